@@ -1,0 +1,20 @@
+"""Configuration: pydantic schemas, TOML loading and shipped presets."""
+
+from fwavsim.config.loader import (
+    ConfigError,
+    episode_from_dict,
+    list_presets,
+    load_episode,
+    load_vehicle,
+)
+from fwavsim.config.schema import EpisodeConfig, VehicleConfig
+
+__all__ = [
+    "ConfigError",
+    "EpisodeConfig",
+    "VehicleConfig",
+    "episode_from_dict",
+    "list_presets",
+    "load_episode",
+    "load_vehicle",
+]

@@ -1,0 +1,353 @@
+"""Typed configuration schemas (pydantic). SI units; angles in degrees where the field
+name says ``_deg``. Every field has a range; bad values are refused at load time with the
+field's path and the allowed range (see :mod:`fwavsim.config.loader`)."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Vec3 = tuple[float, float, float]
+PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+COEFFICIENT_MODEL_NAMES = Literal[
+    "fwavsim", "fwavsim-printed", "dickinson1999", "whitney2010", "wang2004"
+]
+
+
+class Strict(BaseModel):
+    """Base: unknown keys are errors, values are immutable after validation."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class FuselageConfig(Strict):
+    """The fuselage: a rigid body carrying everything but the wings."""
+
+    mass_kg: float = Field(gt=0.0, le=10.0, description="mass without the wings [kg]")
+    inertia_kgm2: tuple[float, float, float, float, float, float] = Field(
+        description="inertia about the centre of mass, body axes: Ixx, Iyy, Izz, Ixy, Ixz, Iyz"
+    )
+    com_m: Vec3 = Field((0.0, 0.0, 0.0), description="centre of mass in the body frame [m]")
+    shape: Literal["ellipsoid", "box", "capsule"] = "ellipsoid"
+    size_m: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
+        description="collision shape half-sizes along body x, y, z [m] (capsule: radius, "
+        "half-length, unused)"
+    )
+    frontal_area_m2: float = Field(gt=0.0, le=1.0, description="effective frontal area [m^2]")
+    drag_coefficient: float = Field(ge=0.0, le=5.0, description="bluff-body drag coefficient")
+
+    @model_validator(mode="after")
+    def _inertia_positive_definite(self) -> FuselageConfig:
+        ixx, iyy, izz, ixy, ixz, iyz = self.inertia_kgm2
+        tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+        eig = np.linalg.eigvalsh(tensor)
+        if eig.min() <= 0.0 or not np.all(np.isfinite(eig)):
+            raise ValueError(f"inertia_kgm2 must be positive definite, eigenvalues {eig}")
+        if max(eig) > (sum(eig) - max(eig)) * (1.0 + 1e-9):
+            raise ValueError("inertia_kgm2 violates the triangle inequality of principal moments")
+        return self
+
+
+class WingConfig(Strict):
+    """One wing (the left; the right is its mirror image in the body x-z plane)."""
+
+    length_m: float = Field(gt=0.0, le=2.0, description="wing length R from the base [m]")
+    mean_chord_m: float = Field(gt=0.0, le=1.0, description="mean chord S/R [m]")
+    planform: Literal["rectangular", "elliptic", "beta"] = "rectangular"
+    r1_hat: float | None = Field(None, gt=0.0, lt=1.0, description="Ellington r1_hat (beta)")
+    r2_hat: float | None = Field(None, gt=0.0, lt=1.0, description="Ellington r2_hat (beta)")
+    mass_kg: float = Field(gt=0.0, le=1.0, description="wing mass [kg]")
+    root_position_m: Vec3 = Field(description="left wing base (hinge point) in the body frame [m]")
+    pitch_axis_chord_fraction: float = Field(
+        0.25, ge=0.0, le=1.0, description="pitch axis from the leading edge, fraction of chord"
+    )
+    cp_chord_fraction: float = Field(
+        0.25, ge=0.0, le=1.0, description="centre of pressure from the leading edge, fraction"
+    )
+    thickness_m: float = Field(0.0005, gt=0.0, le=0.05, description="visual thickness [m]")
+
+    @model_validator(mode="after")
+    def _planform_parameters(self) -> WingConfig:
+        if self.planform == "beta":
+            if self.r1_hat is None or self.r2_hat is None:
+                raise ValueError("planform 'beta' needs r1_hat and r2_hat")
+            if not self.r1_hat < self.r2_hat < math.sqrt(self.r1_hat):
+                raise ValueError(
+                    "beta planform needs r1_hat < r2_hat < sqrt(r1_hat), got "
+                    f"r1_hat={self.r1_hat}, r2_hat={self.r2_hat}"
+                )
+        if self.root_position_m[1] < 0.0:
+            raise ValueError("root_position_m is the left wing's: its y must be >= 0")
+        return self
+
+
+class JointsConfig(Strict):
+    """Symmetric joint limits of the stroke, elevation and pitch hinges [deg]."""
+
+    stroke_limit_deg: float = Field(gt=0.0, le=180.0)
+    elevation_limit_deg: float = Field(gt=0.0, le=90.0)
+    pitch_limit_deg: float = Field(gt=0.0, le=180.0)
+
+
+class ServoConfig(Strict):
+    """Joint servos (PD with rate feed-forward) that drive the wings to the reference.
+
+    Gains follow from the natural frequency and damping ratio with each joint's own
+    inertia: ``kp = I w^2``, ``kd = 2 zeta I w``.
+    """
+
+    natural_frequency_hz: float = Field(300.0, gt=0.0, le=5000.0)
+    damping_ratio: float = Field(1.0, gt=0.0, le=10.0)
+    max_torque_nm: float | None = Field(None, gt=0.0, description="torque limit, None = none")
+
+
+class WingbeatConfig(Strict):
+    """The nominal wingbeat and its limits (see :mod:`fwavsim.vehicle.kinematics`)."""
+
+    frequency_hz: float = Field(gt=0.0, le=500.0)
+    min_frequency_hz: float = Field(gt=0.0, le=500.0)
+    max_frequency_hz: float = Field(gt=0.0, le=500.0)
+    stroke_amplitude_deg: float = Field(gt=0.0, le=180.0)
+    stroke_bias_deg: FiniteFloat = 0.0
+    split_cycle: float = Field(0.5, ge=0.05, le=0.95)
+    stroke_waveform: Literal["sinusoid", "triangle"] = "sinusoid"
+    stroke_shape: float = Field(0.0, ge=0.0, le=0.99, description="triangle K (0 = sinusoid)")
+    pitch_amplitude_deg: float = Field(ge=0.0, le=90.0)
+    pitch_shape: float = Field(1.0, ge=0.0, le=20.0, description="tanh shape C (0 = sinusoid)")
+    rotation_phase_deg: float = Field(0.0, ge=-90.0, le=90.0, description=">0: advanced")
+    elevation_amplitude_deg: float = Field(0.0, ge=0.0, le=45.0)
+    elevation_phase_deg: FiniteFloat = 0.0
+    elevation_harmonic: Literal[1, 2] = 2
+    command_time_constant_s: float = Field(0.005, gt=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _frequency_band(self) -> WingbeatConfig:
+        if not self.min_frequency_hz <= self.frequency_hz <= self.max_frequency_hz:
+            raise ValueError(
+                "need min_frequency_hz <= frequency_hz <= max_frequency_hz, got "
+                f"{self.min_frequency_hz} <= {self.frequency_hz} <= {self.max_frequency_hz}"
+            )
+        return self
+
+
+class AeroConfig(Strict):
+    """Aerodynamic model of the wings (see :mod:`fwavsim.aero.blade_element`)."""
+
+    enabled: bool = True
+    model: COEFFICIENT_MODEL_NAMES = "fwavsim"
+    cl_max: float = Field(1.8, ge=0.0, le=5.0, description="fwavsim models only")
+    cd_min: float = Field(0.4, ge=0.0, le=5.0, description="fwavsim models only")
+    cd_max: float = Field(3.4, ge=0.0, le=10.0, description="fwavsim models only")
+    mode: Literal["blade-element", "single-element"] = "blade-element"
+    n_strips: int = Field(20, ge=1, le=500)
+    rotational: bool = True
+    rotational_coefficient: float | None = Field(
+        None, ge=0.0, le=10.0, description="None = thin-airfoil pi (0.75 - x0)"
+    )
+    added_mass: bool = True
+    body_drag: bool = True
+
+    @model_validator(mode="after")
+    def _drag_order(self) -> AeroConfig:
+        if self.cd_max < self.cd_min:
+            raise ValueError(f"need cd_min <= cd_max, got {self.cd_min} > {self.cd_max}")
+        return self
+
+
+class VehicleConfig(Strict):
+    """A flapping-wing vehicle: fuselage, two mirror-image wings, joints, servos, wingbeat."""
+
+    name: str = Field(min_length=1)
+    description: str = ""
+    fuselage: FuselageConfig
+    wing: WingConfig
+    joints: JointsConfig
+    servo: ServoConfig = ServoConfig()
+    wingbeat: WingbeatConfig
+    aero: AeroConfig = AeroConfig()
+    sources: dict[str, str] = Field(
+        default_factory=dict, description="parameter -> where its value comes from"
+    )
+
+    @property
+    def total_mass_kg(self) -> float:
+        return self.fuselage.mass_kg + 2.0 * self.wing.mass_kg
+
+    @model_validator(mode="after")
+    def _wingbeat_in_limits(self) -> VehicleConfig:
+        wb, j = self.wingbeat, self.joints
+        if wb.stroke_amplitude_deg + abs(wb.stroke_bias_deg) > j.stroke_limit_deg:
+            raise ValueError(
+                "wingbeat.stroke_amplitude_deg + |stroke_bias_deg| must be <= "
+                f"joints.stroke_limit_deg ({j.stroke_limit_deg})"
+            )
+        if wb.pitch_amplitude_deg > j.pitch_limit_deg:
+            raise ValueError(
+                f"wingbeat.pitch_amplitude_deg must be <= joints.pitch_limit_deg "
+                f"({j.pitch_limit_deg})"
+            )
+        if wb.elevation_amplitude_deg > j.elevation_limit_deg:
+            raise ValueError(
+                "wingbeat.elevation_amplitude_deg must be <= joints.elevation_limit_deg "
+                f"({j.elevation_limit_deg})"
+            )
+        return self
+
+
+class SimConfig(Strict):
+    """Physics settings. ``dt_s`` must resolve the wingbeat (checked against the vehicle)."""
+
+    dt_s: float = Field(1e-4, gt=0.0, le=0.01, description="physics step [s]")
+    air_density_kg_m3: float = Field(1.225, gt=0.0, le=10.0)
+    gravity_m_s2: float = Field(9.81, ge=0.0, le=100.0)
+    min_steps_per_wingbeat: int = Field(100, ge=20, le=100000)
+
+
+class SceneConfig(Strict):
+    ground: bool = True
+    ground_height_m: FiniteFloat = 0.0
+
+
+class ConstantWindConfig(Strict):
+    type: Literal["constant"] = "constant"
+    velocity_m_s: Vec3 = (0.0, 0.0, 0.0)
+
+
+WindConfig = Annotated[ConstantWindConfig, Field(discriminator="type")]
+
+
+class InitialStateConfig(Strict):
+    """Initial state of the fuselage; the wings start on their reference kinematics."""
+
+    position_m: Vec3 = (0.0, 0.0, 1.0)
+    rpy_deg: Vec3 = Field((0.0, 0.0, 0.0), description="roll, pitch, yaw (extrinsic x-y-z)")
+    velocity_m_s: Vec3 = (0.0, 0.0, 0.0)
+    angular_velocity_rad_s: Vec3 = Field((0.0, 0.0, 0.0), description="body frame")
+    position_noise_m: float = Field(0.0, ge=0.0, le=10.0, description="std, from the seed")
+    attitude_noise_deg: float = Field(0.0, ge=0.0, le=45.0, description="std, from the seed")
+
+
+class Waypoint(Strict):
+    t_s: float = Field(ge=0.0)
+    position_m: Vec3
+    yaw_deg: FiniteFloat = 0.0
+
+
+class ReferenceConfig(Strict):
+    """Hover at ``position_m``, or fly through timed waypoints (minimum-jerk segments)."""
+
+    type: Literal["hover", "waypoints"] = "hover"
+    position_m: Vec3 = (0.0, 0.0, 1.0)
+    yaw_deg: FiniteFloat = 0.0
+    waypoints: list[Waypoint] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _waypoints_ordered(self) -> ReferenceConfig:
+        if self.type == "waypoints":
+            if len(self.waypoints) < 1:
+                raise ValueError("reference type 'waypoints' needs at least one waypoint")
+            times = [w.t_s for w in self.waypoints]
+            if any(b <= a for a, b in zip(times, times[1:])):
+                raise ValueError("waypoint t_s must be strictly increasing")
+        return self
+
+
+class HoverControllerConfig(Strict):
+    """Cascaded PID: position -> attitude and thrust -> wingbeat command (see control)."""
+
+    type: Literal["hover-pid"] = "hover-pid"
+    rate_hz: float = Field(500.0, gt=0.0, le=100000.0)
+    position_kp: Vec3 = (4.0, 4.0, 8.0)
+    position_kd: Vec3 = (3.0, 3.0, 5.0)
+    position_ki: Vec3 = (0.5, 0.5, 2.0)
+    attitude_kp: Vec3 = (120.0, 120.0, 30.0)
+    attitude_kd: Vec3 = (15.0, 15.0, 6.0)
+    max_tilt_deg: float = Field(25.0, gt=0.0, le=80.0)
+
+
+class OpenLoopControllerConfig(Strict):
+    """No feedback: the trimmed (or nominal) wingbeat throughout."""
+
+    type: Literal["open-loop"] = "open-loop"
+    rate_hz: float = Field(100.0, gt=0.0, le=100000.0)
+    trim: bool = True
+
+
+ControllerConfig = Annotated[
+    HoverControllerConfig | OpenLoopControllerConfig, Field(discriminator="type")
+]
+
+
+class LoggingConfig(Strict):
+    """What is written. ``state_rate_hz`` None logs every physics step."""
+
+    state_rate_hz: float | None = Field(2000.0, gt=0.0)
+    min_samples_per_wingbeat: int = Field(20, ge=20, le=100000)
+    parquet: bool = True
+    cycle_averages: bool = True
+
+
+class TerminationConfig(Strict):
+    """When an episode ends early (besides its duration)."""
+
+    on_ground_contact: bool = True
+    max_tilt_deg: float = Field(90.0, gt=0.0, le=180.0)
+    min_altitude_m: FiniteFloat = -1.0
+    max_altitude_m: FiniteFloat = 100.0
+    max_speed_m_s: float = Field(50.0, gt=0.0)
+    max_angular_rate_rad_s: float = Field(500.0, gt=0.0)
+
+
+class EpisodeConfig(Strict):
+    """One episode: a vehicle in a scene, with wind, a controller and a reference."""
+
+    name: str = Field("episode", min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    seed: int = Field(0, ge=0, lt=2**63)
+    episodes: int = Field(1, ge=1, le=100000, description="episodes to run, seeds derived")
+    duration_s: float = Field(gt=0.0, le=3600.0)
+    vehicle: VehicleConfig
+    sim: SimConfig = SimConfig()
+    scene: SceneConfig = SceneConfig()
+    wind: WindConfig = ConstantWindConfig()
+    initial: InitialStateConfig = InitialStateConfig()
+    reference: ReferenceConfig = ReferenceConfig()
+    controller: ControllerConfig = HoverControllerConfig()
+    logging: LoggingConfig = LoggingConfig()
+    termination: TerminationConfig = TerminationConfig()
+
+    @model_validator(mode="after")
+    def _rates_resolve_wingbeat(self) -> EpisodeConfig:
+        f_max = self.vehicle.wingbeat.max_frequency_hz
+        dt = self.sim.dt_s
+        steps = 1.0 / (f_max * dt)
+        if steps < self.sim.min_steps_per_wingbeat:
+            raise ValueError(
+                f"sim.dt_s={dt} gives {steps:.1f} steps per wingbeat at the vehicle's "
+                f"max_frequency_hz={f_max}; need >= {self.sim.min_steps_per_wingbeat} "
+                f"(dt_s <= {1.0 / (f_max * self.sim.min_steps_per_wingbeat):.3g})"
+            )
+        for field, rate in (
+            ("logging.state_rate_hz", self.logging.state_rate_hz),
+            ("controller.rate_hz", self.controller.rate_hz),
+        ):
+            if rate is None:
+                continue
+            ratio = 1.0 / (rate * dt)
+            if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6 * ratio:
+                raise ValueError(
+                    f"{field}={rate} must divide the physics rate {1.0 / dt:g} Hz into a whole "
+                    "number of steps"
+                )
+        rate = self.logging.state_rate_hz
+        if rate is not None and rate < self.logging.min_samples_per_wingbeat * f_max:
+            raise ValueError(
+                f"logging.state_rate_hz={rate} gives fewer than "
+                f"{self.logging.min_samples_per_wingbeat} samples per wingbeat at "
+                f"{f_max} Hz (would alias the wingbeat); need >= "
+                f"{self.logging.min_samples_per_wingbeat * f_max:g} Hz or None (physics rate)"
+            )
+        return self

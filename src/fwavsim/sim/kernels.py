@@ -1,0 +1,214 @@
+"""The compiled per-step work of the simulator: aerodynamic loads, servo commands from the
+reference kinematics, cycle averaging and a divergence check, in one numba call.
+
+Physics only: no I/O. Arrays are MuJoCo ``MjData`` views (world frame) plus the packed
+arrays built by :class:`fwavsim.sim.simulator.Simulator`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from fwavsim.aero.blade_element import (
+    OUT_FORCE,
+    OUT_LIFT,
+    OUT_TORQUE,
+    WING_OUT_SIZE,
+    body_drag,
+    wing_forces,
+    wing_points,
+)
+from fwavsim.vehicle.kinematics import (
+    CMD_FREQUENCY,
+    advance_phase,
+    filter_commands,
+    wing_reference,
+)
+
+# Channel layout of the per-step output vector (world frame, SI units).
+CH_WING = (0, WING_OUT_SIZE)  # per-wing blade-element outputs, see aero.blade_element.OUT_*
+CH_BODY_DRAG = 2 * WING_OUT_SIZE  # (3)
+CH_AERO_FORCE = CH_BODY_DRAG + 3  # total aerodynamic force on the vehicle (3)
+CH_AERO_TORQUE = CH_AERO_FORCE + 3  # total aerodynamic torque about the vehicle CoM (3)
+CH_SIGNED_LIFT = CH_AERO_TORQUE + 3  # lift projected on body z, left and right (2)
+CH_WIND = CH_SIGNED_LIFT + 2  # wind at left probe, right probe, body (9)
+CH_QREF = CH_WIND + 9  # reference joint angles l phi, theta, psi, r phi, theta, psi (6)
+CH_SIZE = CH_QREF + 6
+
+# Parameter vector layout.
+P_AERO = 0  # 9 entries, see aero.blade_element.wing_forces
+P_AERO_ON = 9
+P_BODY_DRAG_ON = 10
+P_FRONTAL_AREA = 11
+P_BODY_CD = 12
+P_DT = 13
+P_TAU = 14
+P_MAX_QVEL = 15
+P_KP = 16  # 6
+P_KD = 22  # 6
+P_SIZE = 28
+
+# Wingbeat/step state vector layout.
+S_PHASE = 0
+S_CYCLE_TIME = 1  # time accumulated in the current wingbeat [s]
+S_CYCLE_START = 2  # start time of the current wingbeat [s]
+S_HAS_PREV = 3  # added-mass history available
+S_CYCLE_DONE = 4  # set when a wingbeat completed during the last step (Python clears it)
+S_DONE_START = 5  # completed wingbeat: start [s]
+S_DONE_END = 6  # completed wingbeat: end [s]
+S_DIVERGED = 7  # set when the state is non-finite or exploding
+S_TIME = 8  # simulation time of the step start [s], set from the integer tick
+S_SIZE = 9
+
+
+@njit(cache=True)
+def strip_points(xpos, xmat, xipos, ids, cp, points):
+    """World positions of every strip and probe point of both wings and the body CoM.
+
+    ``points`` rows: left wing (N+1), right wing (N+1), body (1).
+    """
+    m = cp.shape[1]
+    for w in range(2):
+        b = ids[1 + w]
+        wing_points(xpos[b], xmat[b], cp[w], points[w * m : (w + 1) * m])
+    points[2 * m, :] = xipos[ids[0]]
+
+
+@njit(cache=True)
+def pre_step(
+    xpos,
+    xmat,
+    xipos,
+    cvel,
+    subtree_com,
+    qvel,
+    ctrl,
+    xfrc,
+    ids,
+    axes,
+    cp,
+    mid,
+    chord,
+    area,
+    wind,
+    params,
+    shape,
+    cmd,
+    state,
+    prev_vn,
+    ch,
+    cycle,
+):
+    """Loads and servo commands for the step starting now; advance wingbeat and filters.
+
+    Call between ``mj_step1`` and ``mj_step2``. ``cmd`` rows: filtered command, its rate,
+    target. ``cycle`` rows: running integral of ``ch`` over the current wingbeat, mean of
+    the last completed wingbeat.
+    """
+    dt = params[P_DT]
+    m = cp.shape[1]
+    root = ids[3]
+    com = subtree_com[root]
+    fus = ids[0]
+    for k in range(CH_SIZE):
+        ch[k] = 0.0
+
+    # Divergence: any non-finite or exploding generalised velocity.
+    for i in range(qvel.size):
+        if not (abs(qvel[i]) <= params[P_MAX_QVEL]):
+            state[S_DIVERGED] = 1.0
+
+    if params[P_AERO_ON] > 0.5:
+        for w in range(2):
+            b = ids[1 + w]
+            out = ch[w * WING_OUT_SIZE : (w + 1) * WING_OUT_SIZE]
+            wing_forces(
+                xpos[b],
+                xmat[b],
+                cvel[b, 3:6],
+                cvel[b, 0:3],
+                com,
+                axes[w],
+                cp[w],
+                mid[w],
+                chord[w],
+                area[w],
+                wind[w * m : (w + 1) * m],
+                params[P_AERO : P_AERO + 9],
+                prev_vn[w],
+                state[S_HAS_PREV] > 0.5,
+                dt,
+                xipos[b],
+                out,
+            )
+            for i in range(3):
+                xfrc[b, i] = out[OUT_FORCE + i]
+                xfrc[b, 3 + i] = out[OUT_TORQUE + i]
+                ch[CH_AERO_FORCE + i] += out[OUT_FORCE + i]
+            # Torque about the vehicle CoM: own torque plus lever arm of the force.
+            rx, ry, rz = xipos[b, 0] - com[0], xipos[b, 1] - com[1], xipos[b, 2] - com[2]
+            fx, fy, fz = out[OUT_FORCE], out[OUT_FORCE + 1], out[OUT_FORCE + 2]
+            ch[CH_AERO_TORQUE] += out[OUT_TORQUE] + ry * fz - rz * fy
+            ch[CH_AERO_TORQUE + 1] += out[OUT_TORQUE + 1] + rz * fx - rx * fz
+            ch[CH_AERO_TORQUE + 2] += out[OUT_TORQUE + 2] + rx * fy - ry * fx
+            ch[CH_SIGNED_LIFT + w] = (
+                out[OUT_LIFT] * xmat[fus, 2]
+                + out[OUT_LIFT + 1] * xmat[fus, 5]
+                + out[OUT_LIFT + 2] * xmat[fus, 8]
+            )
+        if params[P_BODY_DRAG_ON] > 0.5:
+            v = np.empty(3)
+            ang = cvel[fus, 0:3]
+            rx, ry, rz = xipos[fus, 0] - com[0], xipos[fus, 1] - com[1], xipos[fus, 2] - com[2]
+            v[0] = cvel[fus, 3] + ang[1] * rz - ang[2] * ry
+            v[1] = cvel[fus, 4] + ang[2] * rx - ang[0] * rz
+            v[2] = cvel[fus, 5] + ang[0] * ry - ang[1] * rx
+            drag = ch[CH_BODY_DRAG : CH_BODY_DRAG + 3]
+            body_drag(v, wind[2 * m], params[0], params[P_FRONTAL_AREA], params[P_BODY_CD], drag)
+            for i in range(3):
+                xfrc[fus, i] = drag[i]
+                xfrc[fus, 3 + i] = 0.0
+                ch[CH_AERO_FORCE + i] += drag[i]
+            ch[CH_AERO_TORQUE] += ry * drag[2] - rz * drag[1]
+            ch[CH_AERO_TORQUE + 1] += rz * drag[0] - rx * drag[2]
+            ch[CH_AERO_TORQUE + 2] += rx * drag[1] - ry * drag[0]
+    for i in range(3):
+        ch[CH_WIND + i] = wind[m - 1, i]
+        ch[CH_WIND + 3 + i] = wind[2 * m - 1, i]
+        ch[CH_WIND + 6 + i] = wind[2 * m, i]
+
+    # Servo commands from the reference kinematics at the step start.
+    q = np.empty(3)
+    qd = np.empty(3)
+    for w in range(2):
+        wing_reference(state[S_PHASE], cmd[0], cmd[1], shape, 1.0 - 2.0 * w, q, qd)
+        for i in range(3):
+            j = 3 * w + i
+            ctrl[j] = params[P_KP + j] * q[i] + params[P_KD + j] * qd[i]
+            ch[CH_QREF + j] = q[i]
+
+    # Wingbeat cycle averages: the loads computed now act over [t, t + dt].
+    frequency = cmd[0, CMD_FREQUENCY]
+    new_phase, wrapped = advance_phase(state[S_PHASE], frequency, dt)
+    if wrapped:
+        overshoot = new_phase / (2.0 * math.pi * frequency)
+        before = dt - overshoot
+        total = state[S_CYCLE_TIME] + before
+        for k in range(CH_SIZE):
+            cycle[1, k] = (cycle[0, k] + ch[k] * before) / total
+            cycle[0, k] = ch[k] * overshoot
+        state[S_DONE_START] = state[S_CYCLE_START]
+        state[S_DONE_END] = state[S_TIME] + before
+        state[S_CYCLE_START] = state[S_TIME] + before
+        state[S_CYCLE_TIME] = overshoot
+        state[S_CYCLE_DONE] = 1.0
+    else:
+        for k in range(CH_SIZE):
+            cycle[0, k] += ch[k] * dt
+        state[S_CYCLE_TIME] += dt
+    state[S_PHASE] = new_phase
+    filter_commands(cmd[0], cmd[1], cmd[2], dt, params[P_TAU])
+    state[S_HAS_PREV] = 1.0

@@ -1,0 +1,238 @@
+"""Hover trim: wingbeat parameters whose cycle-averaged aerodynamic force balances the
+weight with near-zero cycle-averaged moments, within the joint limits.
+
+The vehicle is tethered (fuselage welded to the world, level) and simulated with its
+servos and full aerodynamics until the wingbeat is periodic; cycle means are exact
+averages over whole wingbeats. Over a periodic wingbeat the wings' inertial forces
+average to zero, so the tethered cycle-mean aerodynamic force is what a free vehicle
+gets at hover. Unknowns: stroke amplitude (vertical force) and stroke bias (pitch
+moment) at the nominal frequency; if the amplitude saturates, the frequency rises up to
+``max_frequency_hz``. Roll and yaw moments and side force vanish by symmetry and are
+reported as residuals. Control derivatives at the trim point feed the hover controller.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from fwavsim.config.schema import VehicleConfig
+from fwavsim.sim import kernels as K
+from fwavsim.sim.simulator import Simulator, nominal_command
+from fwavsim.vehicle.builder import build_vehicle
+from fwavsim.vehicle.kinematics import WingbeatCommand
+
+STROKE_MARGIN_RAD = math.radians(1.0)  # keep the reference this far inside the joint limit
+
+
+@dataclass
+class CycleMean:
+    """Cycle-averaged aerodynamic force [N] and torque about the CoM [N m], body frame."""
+
+    force_n: np.ndarray
+    torque_nm: np.ndarray
+    channels: np.ndarray
+
+
+class TetheredRig:
+    """A tethered (fixed-base) copy of a vehicle for cycle-averaged force measurements."""
+
+    def __init__(
+        self,
+        vehicle: VehicleConfig,
+        *,
+        dt_s: float = 1e-4,
+        air_density_kg_m3: float = 1.225,
+        gravity_m_s2: float = 9.81,
+    ):
+        self.vehicle = build_vehicle(
+            vehicle, dt_s=dt_s, gravity_m_s2=gravity_m_s2, fixed_base=True, ground=False
+        )
+        self.sim = Simulator(self.vehicle, air_density_kg_m3=air_density_kg_m3)
+        self.evaluations = 0
+
+    def cycle_mean(
+        self, command: WingbeatCommand, *, settle_cycles: int = 3, average_cycles: int = 2
+    ) -> CycleMean:
+        """Mean loads over ``average_cycles`` wingbeats after ``settle_cycles`` transients."""
+        sim = self.sim
+        sim.reset(command=command)
+        means = []
+        max_steps = int((settle_cycles + average_cycles + 2) / (command.frequency_hz * sim.dt))
+        for _ in range(max_steps):
+            sim.step()
+            done = sim.pop_cycle()
+            if done is not None:
+                means.append(done[2])
+                if len(means) == settle_cycles + average_cycles:
+                    break
+        self.evaluations += 1
+        ch = np.mean(means[settle_cycles:], axis=0)
+        return CycleMean(
+            force_n=ch[K.CH_AERO_FORCE : K.CH_AERO_FORCE + 3].copy(),
+            torque_nm=ch[K.CH_AERO_TORQUE : K.CH_AERO_TORQUE + 3].copy(),
+            channels=ch,
+        )
+
+
+@dataclass
+class TrimResult:
+    """Outcome of :func:`trim`. Angles in rad in ``command``; JSON gives degrees too."""
+
+    vehicle: str
+    hover_possible: bool
+    command: WingbeatCommand
+    weight_n: float
+    mean_force_n: list[float]
+    mean_torque_nm: list[float]
+    lift_to_weight: float
+    message: str
+    derivatives: dict[str, float] = field(default_factory=dict)
+    evaluations: int = 0
+
+    def to_dict(self) -> dict:
+        cmd = asdict(self.command)
+        return {
+            "vehicle": self.vehicle,
+            "hover_possible": self.hover_possible,
+            "message": self.message,
+            "command": cmd,
+            "command_deg": {
+                "stroke_amplitude_deg": math.degrees(self.command.amplitude_rad),
+                "stroke_bias_deg": math.degrees(self.command.bias_rad),
+            },
+            "weight_n": self.weight_n,
+            "mean_force_n": self.mean_force_n,
+            "mean_torque_nm": self.mean_torque_nm,
+            "lift_to_weight": self.lift_to_weight,
+            "residuals": {
+                "vertical_force_rel": self.lift_to_weight - 1.0,
+                "side_force_n": self.mean_force_n[1],
+                "forward_force_n": self.mean_force_n[0],
+                "roll_moment_nm": self.mean_torque_nm[0],
+                "pitch_moment_nm": self.mean_torque_nm[1],
+                "yaw_moment_nm": self.mean_torque_nm[2],
+            },
+            "derivatives": self.derivatives,
+            "evaluations": self.evaluations,
+        }
+
+
+def _max_amplitude(vehicle: VehicleConfig, bias: float) -> float:
+    return math.radians(vehicle.joints.stroke_limit_deg) - STROKE_MARGIN_RAD - abs(bias)
+
+
+def trim(
+    vehicle: VehicleConfig,
+    *,
+    dt_s: float = 1e-4,
+    air_density_kg_m3: float = 1.225,
+    gravity_m_s2: float = 9.81,
+    tolerance: float = 2e-3,
+    max_iterations: int = 25,
+    derivatives: bool = True,
+) -> TrimResult:
+    """Find the hover wingbeat of ``vehicle`` (see the module docstring).
+
+    ``tolerance`` is on ``|Fz/W - 1|`` and on the pitch moment relative to ``W * R``.
+    """
+    rig = TetheredRig(
+        vehicle, dt_s=dt_s, air_density_kg_m3=air_density_kg_m3, gravity_m_s2=gravity_m_s2
+    )
+    weight = vehicle.total_mass_kg * gravity_m_s2
+    moment_scale = weight * vehicle.wing.length_m
+    command = nominal_command(rig.vehicle)
+    f_max = vehicle.wingbeat.max_frequency_hz
+
+    def residual(cmd: WingbeatCommand) -> tuple[np.ndarray, CycleMean]:
+        mean = rig.cycle_mean(cmd)
+        return np.array([mean.force_n[2] / weight - 1.0, mean.torque_nm[1] / moment_scale]), mean
+
+    def solve(cmd: WingbeatCommand) -> tuple[WingbeatCommand, np.ndarray, CycleMean, bool]:
+        """Newton iteration on (amplitude, bias) at the command's frequency."""
+        x = np.array([cmd.amplitude_rad, cmd.bias_rad])
+        r, mean = residual(cmd)
+        saturated = False
+        for _ in range(max_iterations):
+            if np.all(np.abs(r) < tolerance):
+                break
+            jac = np.empty((2, 2))
+            steps = (math.radians(0.5), math.radians(0.5))
+            for k in range(2):
+                xk = x.copy()
+                xk[k] -= steps[k] if k == 0 else 0.0
+                xk[k] += 0.0 if k == 0 else steps[k]
+                rk, _ = residual(replace(cmd, amplitude_rad=xk[0], bias_rad=xk[1]))
+                jac[:, k] = (rk - r) / (xk[k] - x[k])
+            dx = -np.linalg.solve(jac, r)
+            dx = np.clip(dx, -math.radians(10.0), math.radians(10.0))
+            x = x + dx
+            x[1] = float(np.clip(x[1], -math.radians(30.0), math.radians(30.0)))
+            limit = _max_amplitude(vehicle, x[1])
+            saturated = x[0] >= limit
+            x[0] = float(np.clip(x[0], math.radians(5.0), limit))
+            cmd = replace(cmd, amplitude_rad=x[0], bias_rad=x[1])
+            r, mean = residual(cmd)
+            if saturated and r[0] < 0.0:
+                break
+        return cmd, r, mean, saturated
+
+    command, r, mean, saturated = solve(command)
+    # Amplitude saturated short of the weight: raise the frequency (lift ~ f^2).
+    while saturated and r[0] < -tolerance and command.frequency_hz < f_max - 1e-9:
+        new_f = min(f_max, command.frequency_hz * math.sqrt(1.0 / max(r[0] + 1.0, 0.25)))
+        command, r, mean, saturated = solve(replace(command, frequency_hz=new_f))
+
+    ok = bool(np.all(np.abs(r) < tolerance))
+    ratio = float(mean.force_n[2] / weight)
+    if ok:
+        message = "trimmed for hover"
+    elif r[0] < 0.0:
+        message = (
+            f"cannot hover: at most {ratio:.3f} of the weight with the stroke at its limit "
+            f"and {command.frequency_hz:.2f} Hz (max_frequency_hz)"
+        )
+    else:
+        message = f"trim did not converge: residuals {r.tolist()}"
+
+    result = TrimResult(
+        vehicle=vehicle.name,
+        hover_possible=ok,
+        command=command,
+        weight_n=weight,
+        mean_force_n=mean.force_n.tolist(),
+        mean_torque_nm=mean.torque_nm.tolist(),
+        lift_to_weight=ratio,
+        message=message,
+    )
+    if derivatives and ok:
+        result.derivatives = control_derivatives(rig, command, mean)
+    result.evaluations = rig.evaluations
+    return result
+
+
+def control_derivatives(rig: TetheredRig, command: WingbeatCommand, at: CycleMean) -> dict:
+    """Finite-difference control derivatives of the cycle-mean loads at ``command``.
+
+    Keys: ``dFz_damplitude`` [N/rad], ``dFz_dfrequency`` [N/Hz], ``dMx_ddiff_amplitude``,
+    ``dMy_dbias``, ``dMz_ddiff_pitch_bias``, ``dMz_ddiff_split_cycle`` [N m per unit].
+    """
+    h = math.radians(1.0)
+    probes = {
+        "dFz_damplitude": (replace(command, amplitude_rad=command.amplitude_rad - h), -h, 2, 0),
+        "dFz_dfrequency": (replace(command, frequency_hz=command.frequency_hz * 0.98),
+                           -0.02 * command.frequency_hz, 2, 0),
+        "dMx_ddiff_amplitude": (replace(command, differential_amplitude_rad=h), h, 0, 1),
+        "dMy_dbias": (replace(command, bias_rad=command.bias_rad + h), h, 1, 1),
+        "dMz_ddiff_pitch_bias": (replace(command, differential_pitch_bias_rad=h), h, 2, 1),
+        "dMz_ddiff_split_cycle": (replace(command, differential_split_cycle=0.02), 0.02, 2, 1),
+    }  # fmt: skip
+    out = {}
+    for name, (cmd, delta, axis, is_torque) in probes.items():
+        mean = rig.cycle_mean(cmd)
+        new = mean.torque_nm if is_torque else mean.force_n
+        ref = at.torque_nm if is_torque else at.force_n
+        out[name] = float((new[axis] - ref[axis]) / delta)
+    return out

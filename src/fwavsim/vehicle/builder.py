@@ -1,0 +1,271 @@
+"""Build the MuJoCo model of a flapping-wing vehicle with MjSpec.
+
+Bodies: ``fuselage`` (a free joint, or welded to the world for tethered studies) and two
+wings, ``wing_left`` and ``wing_right``, each attached at its base by three hinges applied
+in order: stroke ``phi``, elevation ``theta``, pitch ``psi`` (MuJoCo composes the joints
+of a body in order, so this is the Euler sequence stroke -> elevation -> pitch).
+
+Wing frame (origin at the wing base, on the pitch axis; equal to the body frame when all
+joint angles are 0): span ``s`` = +y (left) / -y (right), chord ``c`` (leading to trailing
+edge) = -z, normal ``n = s x c``. Joint axes: left stroke -z, elevation +x, pitch +y;
+right stroke +z, elevation -x, pitch +y: the mirror image, so equal angles give
+mirror-symmetric motion (conventions in :mod:`fwavsim.vehicle.kinematics`).
+
+Each joint has a servo actuator, a general actuator with ``force = ctrl - kp q - kd qdot``;
+the simulator sets ``ctrl = kp q_ref + kd qdot_ref``, a PD servo with rate feed-forward.
+Gains come from the joint's own inertia (``kp = I w^2, kd = 2 zeta I w``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from fwavsim.aero.planform import Planform, StripSet
+from fwavsim.config.schema import VehicleConfig
+
+WING_SIDES = ("left", "right")
+JOINT_KINDS = ("stroke", "elevation", "pitch")
+_AXES = {
+    "left": ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
+    "right": ((0.0, 0.0, 1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
+}
+_SPAN = {"left": np.array([0.0, 1.0, 0.0]), "right": np.array([0.0, -1.0, 0.0])}
+_CHORD = np.array([0.0, 0.0, -1.0])
+_INERTIA_STRIPS = 400
+_VISUAL_STRIPS = 12
+
+
+@dataclass
+class WingGeometry:
+    """Wing-frame geometry of one wing for the aerodynamic kernel (SI units).
+
+    ``axes``: rows span, chord, normal. ``cp`` / ``mid``: (N+1, 3) strip centre-of-pressure
+    and mid-chord points, last row the probe point at the single-element centre of
+    pressure (radius R r2_hat). ``chord``, ``area``: (N,).
+    """
+
+    axes: np.ndarray
+    cp: np.ndarray
+    mid: np.ndarray
+    chord: np.ndarray
+    area: np.ndarray
+
+
+@dataclass
+class VehicleModel:
+    """A compiled vehicle: the MuJoCo model and everything the simulator needs about it."""
+
+    config: VehicleConfig
+    model: mujoco.MjModel
+    planform: Planform
+    strips: StripSet
+    wings: dict[str, WingGeometry]
+    fixed_base: bool
+    body_fuselage: int
+    body_wing: dict[str, int]
+    joint_qpos: np.ndarray  # (6,) qpos addresses: left phi, theta, psi, right phi, theta, psi
+    joint_dof: np.ndarray  # (6,) dof addresses, same order
+    kp: np.ndarray  # (6,) servo stiffness [N m/rad]
+    kd: np.ndarray  # (6,) servo damping [N m s/rad]
+
+
+def _wing_geometry(cfg: VehicleConfig, side: str, planform: Planform, strips: StripSet):
+    w = cfg.wing
+    span = _SPAN[side]
+    x0 = w.pitch_axis_chord_fraction
+    r_probe = w.length_m * planform.r_hat_moment(2)
+    chord_probe = float(planform.chord(np.array(r_probe)))
+    radii = np.append(strips.r, r_probe)
+    chords = np.append(strips.chord, chord_probe)
+    cp = radii[:, None] * span + ((w.cp_chord_fraction - x0) * chords)[:, None] * _CHORD
+    mid = radii[:, None] * span + ((0.5 - x0) * chords)[:, None] * _CHORD
+    axes = np.array([span, _CHORD, np.cross(span, _CHORD)])
+    return WingGeometry(
+        axes=np.ascontiguousarray(axes),
+        cp=np.ascontiguousarray(cp),
+        mid=np.ascontiguousarray(mid),
+        chord=np.ascontiguousarray(strips.chord),
+        area=np.ascontiguousarray(strips.area),
+    )
+
+
+def wing_inertia(cfg: VehicleConfig, side: str, planform: Planform):
+    """Mass [kg], centre of mass [m] and inertia about it (6-vector, MuJoCo ``fullinertia``
+    order) of a wing of uniform areal density, in its wing frame."""
+    w = cfg.wing
+    fine = planform.strips(_INERTIA_STRIPS)
+    span = _SPAN[side]
+    x0 = w.pitch_axis_chord_fraction
+    masses = w.mass_kg * fine.area / fine.area.sum()
+    centres = fine.r[:, None] * span + ((0.5 - x0) * fine.chord)[:, None] * _CHORD
+    com = masses @ centres / masses.sum()
+    inertia = np.zeros((3, 3))
+    normal = np.cross(span, _CHORD)
+    t = w.thickness_m
+    for m, p, c, dr in zip(masses, centres, fine.chord, fine.width):
+        # Plate dr x c x thickness: moments about its own span, chord and normal axes.
+        own = (
+            m * (c**2 + t**2) / 12.0 * np.outer(span, span)
+            + m * (dr**2 + t**2) / 12.0 * np.outer(_CHORD, _CHORD)
+            + m * (c**2 + dr**2) / 12.0 * np.outer(normal, normal)
+        )
+        d = p - com
+        inertia += own + m * (d @ d * np.eye(3) - np.outer(d, d))
+    full = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
+    return float(masses.sum()), com, full
+
+
+def _quat_from_rpy_deg(rpy_deg) -> np.ndarray:
+    quat = np.zeros(4)
+    mujoco.mju_euler2Quat(quat, np.radians(np.asarray(rpy_deg, dtype=float)), "XYZ")
+    return quat
+
+
+def build_vehicle(
+    cfg: VehicleConfig,
+    *,
+    dt_s: float = 1e-4,
+    gravity_m_s2: float = 9.81,
+    fixed_base: bool = False,
+    ground: bool = True,
+    ground_height_m: float = 0.0,
+    base_position_m=(0.0, 0.0, 1.0),
+    base_rpy_deg=(0.0, 0.0, 0.0),
+) -> VehicleModel:
+    """Compile the MuJoCo model of vehicle ``cfg``.
+
+    ``fixed_base`` welds the fuselage to the world at ``base_position_m``/``base_rpy_deg``
+    (tethered: for trim and force studies); otherwise it has a free joint.
+    """
+    planform = Planform(
+        cfg.wing.length_m, cfg.wing.mean_chord_m, cfg.wing.planform, cfg.wing.r1_hat, cfg.wing.r2_hat
+    )
+    strips = (
+        planform.single_element()
+        if cfg.aero.mode == "single-element"
+        else planform.strips(cfg.aero.n_strips)
+    )
+
+    spec = mujoco.MjSpec()
+    spec.modelname = cfg.name
+    spec.option.timestep = dt_s
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.gravity = [0.0, 0.0, -gravity_m_s2]
+    spec.compiler.autolimits = True
+    spec.visual.global_.offwidth = 1280
+    spec.visual.global_.offheight = 720
+    if ground:
+        spec.worldbody.add_geom(
+            name="ground",
+            type=mujoco.mjtGeom.mjGEOM_PLANE,
+            size=[50.0, 50.0, 0.1],
+            pos=[0.0, 0.0, ground_height_m],
+            rgba=[0.55, 0.6, 0.55, 1.0],
+        )
+    spec.worldbody.add_light(
+        pos=[0.0, 0.0, 10.0], dir=[0.0, 0.0, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+    )
+
+    fus_cfg = cfg.fuselage
+    fuselage = spec.worldbody.add_body(
+        name="fuselage", pos=list(base_position_m), quat=list(_quat_from_rpy_deg(base_rpy_deg))
+    )
+    if not fixed_base:
+        fuselage.add_freejoint(name="root")
+    fuselage.explicitinertial = True
+    fuselage.mass = fus_cfg.mass_kg
+    fuselage.ipos = list(fus_cfg.com_m)
+    fuselage.fullinertia = list(fus_cfg.inertia_kgm2)
+    geom_type = {
+        "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+        "box": mujoco.mjtGeom.mjGEOM_BOX,
+        "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
+    }[fus_cfg.shape]
+    fuselage.add_geom(
+        name="fuselage", type=geom_type, size=list(fus_cfg.size_m), rgba=[0.3, 0.3, 0.35, 1.0]
+    )
+    fuselage.add_site(name="imu", pos=list(fus_cfg.com_m))
+
+    wing_cfg, limits = cfg.wing, cfg.joints
+    ranges = [math.radians(x) for x in (
+        limits.stroke_limit_deg, limits.elevation_limit_deg, limits.pitch_limit_deg
+    )]
+    visual = planform.strips(_VISUAL_STRIPS)
+    wings = {}
+    for side in WING_SIDES:
+        mirror = np.array([1.0, 1.0 if side == "left" else -1.0, 1.0])
+        body = fuselage.add_body(name=f"wing_{side}", pos=list(mirror * wing_cfg.root_position_m))
+        mass, com, full = wing_inertia(cfg, side, planform)
+        body.explicitinertial = True
+        body.mass = mass
+        body.ipos = list(com)
+        body.fullinertia = full
+        for kind, axis, limit in zip(JOINT_KINDS, _AXES[side], ranges):
+            body.add_joint(
+                name=f"{side}_{kind}",
+                type=mujoco.mjtJoint.mjJNT_HINGE,
+                axis=list(axis),
+                range=[-limit, limit],
+            )
+        x0 = wing_cfg.pitch_axis_chord_fraction
+        for i in range(visual.n):
+            centre = visual.r[i] * _SPAN[side] + (0.5 - x0) * visual.chord[i] * _CHORD
+            body.add_geom(
+                name=f"wing_{side}_{i}",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[wing_cfg.thickness_m / 2, visual.width[i] / 2, visual.chord[i] / 2],
+                pos=list(centre),
+                contype=0,
+                conaffinity=0,
+                group=1,
+                rgba=[0.85, 0.75, 0.55, 0.8],
+            )
+        wings[side] = _wing_geometry(cfg, side, planform, strips)
+
+    for side in WING_SIDES:
+        for kind in JOINT_KINDS:
+            act = spec.add_actuator(
+                name=f"{side}_{kind}", target=f"{side}_{kind}", trntype=mujoco.mjtTrn.mjTRN_JOINT
+            )
+            act.gainprm[0] = 1.0
+            act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+            if cfg.servo.max_torque_nm is not None:
+                act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+                act.forcerange = [-cfg.servo.max_torque_nm, cfg.servo.max_torque_nm]
+
+    model = spec.compile()
+    joint_ids = [model.joint(f"{s}_{k}").id for s in WING_SIDES for k in JOINT_KINDS]
+    joint_qpos = np.array([model.jnt_qposadr[j] for j in joint_ids])
+    joint_dof = np.array([model.jnt_dofadr[j] for j in joint_ids])
+
+    # Servo gains from each joint's inertia at the rest pose (mass matrix diagonal).
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    mass_matrix = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, mass_matrix)
+    inertia = np.diag(mass_matrix)[joint_dof]
+    omega = 2.0 * math.pi * cfg.servo.natural_frequency_hz
+    kp = inertia * omega**2
+    kd = 2.0 * cfg.servo.damping_ratio * inertia * omega
+    model.actuator_biasprm[:, 1] = -kp
+    model.actuator_biasprm[:, 2] = -kd
+
+    return VehicleModel(
+        config=cfg,
+        model=model,
+        planform=planform,
+        strips=strips,
+        wings=wings,
+        fixed_base=fixed_base,
+        body_fuselage=model.body("fuselage").id,
+        body_wing={s: model.body(f"wing_{s}").id for s in WING_SIDES},
+        joint_qpos=joint_qpos,
+        joint_dof=joint_dof,
+        kp=kp,
+        kd=kd,
+    )

@@ -1,0 +1,175 @@
+"""Wing kinematics: per-wing stroke (phi), elevation (theta) and pitch (psi) from a
+wingbeat description, and the phase-continuous :class:`WingbeatCommand` interface.
+
+Angles follow the joint conventions of :mod:`fwavsim.vehicle.builder` and are the same
+for both wings (mirror-symmetric motion):
+
+* ``phi > 0``: the wing swings forward (towards body +x).
+* ``theta > 0``: the wing tip rises above the stroke plane.
+* ``psi > 0``: the trailing edge swings backward; ``psi = 0`` is the chord normal to the
+  stroke plane (trailing edge below the leading edge).
+
+One wingbeat is a phase ``Theta`` in [0, 2 pi). The downstroke (forward stroke) takes the
+split-cycle fraction ``s`` of the period: the warped phase
+``Theta' = Theta / (2 s)`` on the downstroke and ``pi + (Theta - 2 pi s) / (2 (1 - s))``
+on the upstroke, so ``s = 0.5`` is symmetric. With ``w`` the stroke waveform:
+
+* stroke ``phi = bias + A w(Theta')``: ``w = -cos`` (``sinusoid``) or the smoothed
+  triangle ``w = -asin(K cos Theta') / asin(K)`` (``triangle``, ``0 < K < 1``; Berman &
+  Wang 2007, JFM 582:153);
+* pitch ``psi = pitch_bias + P tanh(C sin(Theta' + delta)) / tanh(C)`` (``C -> 0`` is a
+  sinusoid, large ``C`` a square wave; ``delta > 0`` advances the wing rotation);
+* elevation ``theta = E cos(h Theta' + epsilon)``, ``h`` = 1 (oval) or 2 (figure-eight).
+
+Commands do not jump: each command parameter passes a critically damped second-order
+filter with time constant ``tau`` (so value and rate are continuous) and the phase
+integrates the filtered frequency.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import astuple, dataclass
+
+import numpy as np
+from numba import njit
+
+# Command vector layout (see WingbeatCommand).
+CMD_FREQUENCY = 0
+CMD_AMPLITUDE = 1
+CMD_DIFF_AMPLITUDE = 2
+CMD_BIAS = 3
+CMD_SPLIT = 4
+CMD_DIFF_SPLIT = 5
+CMD_PITCH_BIAS = 6
+CMD_DIFF_PITCH_BIAS = 7
+CMD_SIZE = 8
+
+# Shape vector layout.
+SHAPE_WAVEFORM = 0  # 0 sinusoid, 1 smoothed triangle
+SHAPE_STROKE_K = 1
+SHAPE_PITCH_AMPLITUDE = 2
+SHAPE_PITCH_C = 3
+SHAPE_ROTATION_PHASE = 4
+SHAPE_ELEVATION_AMPLITUDE = 5
+SHAPE_ELEVATION_PHASE = 6
+SHAPE_ELEVATION_HARMONIC = 7
+SHAPE_SIZE = 8
+
+WAVEFORMS = {"sinusoid": 0, "triangle": 1}
+
+
+@dataclass(frozen=True)
+class WingbeatCommand:
+    """What a controller sets: the wingbeat of both wings (SI units, angles in rad).
+
+    ``differential_*`` split a quantity between the wings: the left wing gets
+    ``value + differential/2``, the right ``value - differential/2``. A positive
+    ``differential_amplitude`` therefore rolls the vehicle right-side down (positive
+    moment about body +x); a positive ``bias`` moves the mean stroke angle forward
+    (nose-up pitch moment, negative about body +y).
+    """
+
+    frequency_hz: float
+    amplitude_rad: float
+    differential_amplitude_rad: float = 0.0
+    bias_rad: float = 0.0
+    split_cycle: float = 0.5
+    differential_split_cycle: float = 0.0
+    pitch_bias_rad: float = 0.0
+    differential_pitch_bias_rad: float = 0.0
+
+    def as_array(self) -> np.ndarray:
+        """The command as the kernel's float64 vector (layout ``CMD_*``)."""
+        return np.array(astuple(self), dtype=float)
+
+    @classmethod
+    def from_array(cls, values: np.ndarray) -> WingbeatCommand:
+        return cls(*(float(v) for v in values))
+
+
+@njit(cache=True)
+def filter_commands(x, v, target, dt, tau):
+    """Advance the critically damped filters ``(x, v)`` towards ``target`` by ``dt`` [s].
+
+    Exact solution of ``x'' = -(2/tau) x' - (x - target)/tau^2`` over one step.
+    """
+    w = 1.0 / tau
+    decay = math.exp(-w * dt)
+    for i in range(x.size):
+        e0 = x[i] - target[i]
+        v0 = v[i]
+        k = v0 + w * e0
+        x[i] = target[i] + (e0 + k * dt) * decay
+        v[i] = (v0 - w * k * dt) * decay
+
+
+@njit(cache=True)
+def _warp(phase, split):
+    """Warped phase Theta' and d Theta'/d Theta for split-cycle fraction ``split``."""
+    two_pi = 2.0 * math.pi
+    if phase < two_pi * split:
+        return phase / (2.0 * split), 1.0 / (2.0 * split)
+    return math.pi + (phase - two_pi * split) / (2.0 * (1.0 - split)), 1.0 / (2.0 * (1.0 - split))
+
+
+@njit(cache=True)
+def _stroke_waveform(waveform, k, x):
+    """Stroke waveform w(x) in [-1, 1] and dw/dx."""
+    if waveform == 1 and k > 1e-6:
+        ak = math.asin(k)
+        cx = math.cos(x)
+        return -math.asin(k * cx) / ak, k * math.sin(x) / (ak * math.sqrt(1.0 - k * k * cx * cx))
+    return -math.cos(x), math.sin(x)
+
+
+@njit(cache=True)
+def _pitch_waveform(c, x):
+    """Pitch waveform g(x) in [-1, 1] and dg/dx."""
+    if c > 1e-6:
+        th = math.tanh(c * math.sin(x))
+        tc = math.tanh(c)
+        return th / tc, c * math.cos(x) * (1.0 - th * th) / tc
+    return math.sin(x), math.cos(x)
+
+
+@njit(cache=True)
+def wing_reference(phase, cmd, cmd_rate, shape, side, q, qd):
+    """Reference (phi, theta, psi) [rad] and their rates [rad/s] of one wing into q, qd.
+
+    ``phase`` [rad] in [0, 2 pi); ``cmd``/``cmd_rate``: filtered command vector and its
+    time derivative; ``shape``: shape vector; ``side`` = +1 left wing, -1 right wing.
+    """
+    half = 0.5 * side
+    amp = cmd[CMD_AMPLITUDE] + half * cmd[CMD_DIFF_AMPLITUDE]
+    amp_rate = cmd_rate[CMD_AMPLITUDE] + half * cmd_rate[CMD_DIFF_AMPLITUDE]
+    split = min(max(cmd[CMD_SPLIT] + half * cmd[CMD_DIFF_SPLIT], 0.05), 0.95)
+    pitch_bias = cmd[CMD_PITCH_BIAS] + half * cmd[CMD_DIFF_PITCH_BIAS]
+    pitch_bias_rate = cmd_rate[CMD_PITCH_BIAS] + half * cmd_rate[CMD_DIFF_PITCH_BIAS]
+    omega = 2.0 * math.pi * cmd[CMD_FREQUENCY]
+
+    xw, dxw = _warp(phase, split)
+    xdot = dxw * omega
+    w, dw = _stroke_waveform(int(shape[SHAPE_WAVEFORM]), shape[SHAPE_STROKE_K], xw)
+    q[0] = cmd[CMD_BIAS] + amp * w
+    qd[0] = cmd_rate[CMD_BIAS] + amp_rate * w + amp * dw * xdot
+
+    h = shape[SHAPE_ELEVATION_HARMONIC]
+    arg = h * xw + shape[SHAPE_ELEVATION_PHASE]
+    q[1] = shape[SHAPE_ELEVATION_AMPLITUDE] * math.cos(arg)
+    qd[1] = -shape[SHAPE_ELEVATION_AMPLITUDE] * h * math.sin(arg) * xdot
+
+    g, dg = _pitch_waveform(shape[SHAPE_PITCH_C], xw + shape[SHAPE_ROTATION_PHASE])
+    q[2] = pitch_bias + shape[SHAPE_PITCH_AMPLITUDE] * g
+    qd[2] = pitch_bias_rate + shape[SHAPE_PITCH_AMPLITUDE] * dg * xdot
+
+
+@njit(cache=True)
+def advance_phase(phase, frequency, dt):
+    """Phase [rad] after ``dt`` [s] at ``frequency`` [Hz], wrapped to [0, 2 pi); and whether
+    it wrapped (a new wingbeat began)."""
+    p = phase + 2.0 * math.pi * frequency * dt
+    two_pi = 2.0 * math.pi
+    if p >= two_pi:
+        return p - two_pi * math.floor(p / two_pi), True
+    return p, False

@@ -1,0 +1,40 @@
+"""The wind-field protocol and the constant field.
+
+Adding a field: write a class with ``sample(points, t)`` returning an ``(N, 3)`` array of
+wind velocities [m/s] (world frame, z up) at ``points`` ``(N, 3)`` [m] and time ``t`` [s],
+and ``uniform = False`` unless the field is the same everywhere in space (then the
+simulator samples it once per step instead of at every blade element). A field that is
+also the same at all times may set ``constant = True``: it is sampled once per episode. Random fields
+take a ``numpy.random.Generator`` in their constructor; they never use global state.
+See :class:`ConstantWind` for the smallest complete example.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class WindField(Protocol):
+    """Anything that gives the wind velocity at points in space and time."""
+
+    uniform: bool
+
+    def sample(self, points: np.ndarray, t: float) -> np.ndarray:
+        """Wind velocity [m/s], shape ``(N, 3)``, at ``points`` ``(N, 3)`` [m], time ``t`` [s]."""
+        ...
+
+
+class ConstantWind:
+    """The same wind velocity [m/s] everywhere and always (zero by default: still air)."""
+
+    uniform = True
+    constant = True
+
+    def __init__(self, velocity: tuple[float, float, float] | np.ndarray = (0.0, 0.0, 0.0)):
+        self.velocity = np.asarray(velocity, dtype=float).reshape(3)
+
+    def sample(self, points: np.ndarray, t: float) -> np.ndarray:
+        return np.broadcast_to(self.velocity, (len(points), 3)).copy()
