@@ -137,7 +137,7 @@ class WingbeatConfig(Strict):
 class AeroConfig(Strict):
     """Aerodynamic model of the wings (see :mod:`fwavsim.aero.blade_element`)."""
 
-    enabled: bool = True
+    enabled: bool = Field(True, description="wing aerodynamics on (body drag: body_drag)")
     model: COEFFICIENT_MODEL_NAMES = "fwavsim"
     cl_max: float = Field(1.8, ge=0.0, le=5.0, description="fwavsim models only")
     cd_min: float = Field(0.4, ge=0.0, le=5.0, description="fwavsim models only")
@@ -264,8 +264,8 @@ class HoverControllerConfig(Strict):
     position_kp: Vec3 = (4.0, 4.0, 8.0)
     position_kd: Vec3 = (3.0, 3.0, 5.0)
     position_ki: Vec3 = (0.5, 0.5, 2.0)
-    attitude_kp: Vec3 = (120.0, 120.0, 30.0)
-    attitude_kd: Vec3 = (15.0, 15.0, 6.0)
+    attitude_kp: Vec3 = (1000.0, 1000.0, 60.0)
+    attitude_kd: Vec3 = (50.0, 50.0, 10.0)
     max_tilt_deg: float = Field(25.0, gt=0.0, le=80.0)
 
 

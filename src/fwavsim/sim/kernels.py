@@ -159,22 +159,22 @@ def pre_step(
                 + out[OUT_LIFT + 1] * xmat[fus, 5]
                 + out[OUT_LIFT + 2] * xmat[fus, 8]
             )
-        if params[P_BODY_DRAG_ON] > 0.5:
-            v = np.empty(3)
-            ang = cvel[fus, 0:3]
-            rx, ry, rz = xipos[fus, 0] - com[0], xipos[fus, 1] - com[1], xipos[fus, 2] - com[2]
-            v[0] = cvel[fus, 3] + ang[1] * rz - ang[2] * ry
-            v[1] = cvel[fus, 4] + ang[2] * rx - ang[0] * rz
-            v[2] = cvel[fus, 5] + ang[0] * ry - ang[1] * rx
-            drag = ch[CH_BODY_DRAG : CH_BODY_DRAG + 3]
-            body_drag(v, wind[2 * m], params[0], params[P_FRONTAL_AREA], params[P_BODY_CD], drag)
-            for i in range(3):
-                xfrc[fus, i] = drag[i]
-                xfrc[fus, 3 + i] = 0.0
-                ch[CH_AERO_FORCE + i] += drag[i]
-            ch[CH_AERO_TORQUE] += ry * drag[2] - rz * drag[1]
-            ch[CH_AERO_TORQUE + 1] += rz * drag[0] - rx * drag[2]
-            ch[CH_AERO_TORQUE + 2] += rx * drag[1] - ry * drag[0]
+    if params[P_BODY_DRAG_ON] > 0.5:
+        v = np.empty(3)
+        ang = cvel[fus, 0:3]
+        rx, ry, rz = xipos[fus, 0] - com[0], xipos[fus, 1] - com[1], xipos[fus, 2] - com[2]
+        v[0] = cvel[fus, 3] + ang[1] * rz - ang[2] * ry
+        v[1] = cvel[fus, 4] + ang[2] * rx - ang[0] * rz
+        v[2] = cvel[fus, 5] + ang[0] * ry - ang[1] * rx
+        drag = ch[CH_BODY_DRAG : CH_BODY_DRAG + 3]
+        body_drag(v, wind[2 * m], params[0], params[P_FRONTAL_AREA], params[P_BODY_CD], drag)
+        for i in range(3):
+            xfrc[fus, i] = drag[i]
+            xfrc[fus, 3 + i] = 0.0
+            ch[CH_AERO_FORCE + i] += drag[i]
+        ch[CH_AERO_TORQUE] += ry * drag[2] - rz * drag[1]
+        ch[CH_AERO_TORQUE + 1] += rz * drag[0] - rx * drag[2]
+        ch[CH_AERO_TORQUE + 2] += rx * drag[1] - ry * drag[0]
     for i in range(3):
         ch[CH_WIND + i] = wind[m - 1, i]
         ch[CH_WIND + 3 + i] = wind[2 * m - 1, i]

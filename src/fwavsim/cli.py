@@ -1,0 +1,179 @@
+"""The ``fwavsim`` command: run episodes, trim vehicles, list presets, validate, benchmark."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from fwavsim.config.loader import ConfigError, list_presets, load_episode, load_vehicle
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="fwavsim: flapping-wing vehicle simulation on MuJoCo.",
+    pretty_exceptions_enable=False,
+)
+console = Console()
+err_console = Console(stderr=True)
+
+
+def _fail(message: str) -> None:
+    err_console.print(f"[bold red]error:[/] {message}")
+    raise typer.Exit(code=2)
+
+
+@app.command()
+def run(
+    config: Annotated[
+        str | None,
+        typer.Argument(help="episode TOML file or preset name; default: the embedded episode"),
+    ] = None,
+    out: Annotated[Path | None, typer.Option(help="output directory (default runs/<name>)")] = None,
+    episodes: Annotated[int | None, typer.Option(min=1, help="override the episode count")] = None,
+    seed: Annotated[int | None, typer.Option(min=0, help="override the seed")] = None,
+) -> None:
+    """Run the episodes of CONFIG and write one directory per episode."""
+    from fwavsim.pipeline import run_config
+
+    try:
+        cfg = load_episode(config)
+        updates = {k: v for k, v in (("episodes", episodes), ("seed", seed)) if v is not None}
+        if updates:
+            cfg = cfg.model_validate({**cfg.model_dump(), **updates})
+    except ConfigError as exc:
+        _fail(str(exc))
+    out_dir = out if out is not None else Path("runs") / cfg.name
+    start = time.perf_counter()
+    with Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
+        TimeElapsedColumn(), console=console, transient=True,
+    ) as bar:  # fmt: skip
+        task = bar.add_task(f"{cfg.name}: trim + episode 1/{cfg.episodes}", total=cfg.episodes)
+
+        def progress(index: int, fraction: float) -> None:
+            bar.update(task, completed=index + fraction,
+                       description=f"{cfg.name}: episode {index + 1}/{cfg.episodes}")  # fmt: skip
+
+        try:
+            summaries = run_config(cfg, out_dir, progress=progress)
+        except ValueError as exc:
+            _fail(str(exc))
+    wall = time.perf_counter() - start
+
+    table = Table(title=f"fwavsim run: {cfg.name} ({cfg.vehicle.name}) -> {out_dir}")
+    for col in ("episode", "seed", "ended", "sim time [s]", "rows", "wingbeats",
+                "pos. error rms [m]", "max [m]"):  # fmt: skip
+        table.add_column(col)
+    for s in summaries:
+        table.add_row(
+            f"{s.index:04d}", str(s.seed), s.termination_reason, f"{s.duration_s:.3f}",
+            str(s.state_rows), str(s.cycles), f"{s.stats['position_error_rms_m']:.3f}",
+            f"{s.stats['position_error_max_m']:.3f}",
+        )  # fmt: skip
+    console.print(table)
+    sim_time = sum(s.duration_s for s in summaries)
+    console.print(f"wall time {wall:.1f} s, simulated {sim_time:.2f} s "
+                  f"(real-time factor {sim_time / wall:.2f} incl. trim and file output)")  # fmt: skip
+    for s in summaries:
+        if not s.completed:
+            console.print(f"[yellow]episode {s.index:04d} ended early: {s.termination_message}")
+
+
+@app.command()
+def trim(
+    vehicle: Annotated[str, typer.Argument(help="vehicle preset name or TOML file")],
+    dt: Annotated[float, typer.Option(min=1e-6, help="physics step [s]")] = 1e-4,
+) -> None:
+    """Find the hover wingbeat of VEHICLE; print it and the residuals as JSON."""
+    from fwavsim.sim.trim import trim as solve
+
+    try:
+        cfg = load_vehicle(vehicle)
+    except ConfigError as exc:
+        _fail(str(exc))
+    result = solve(cfg, dt_s=dt)
+    print(json.dumps(result.to_dict(), indent=2))
+    if not result.hover_possible:
+        err_console.print(f"[yellow]{result.message}")
+        raise typer.Exit(code=1)
+
+
+@app.command()
+def presets() -> None:
+    """List the shipped vehicle and episode presets."""
+    table = Table(title="vehicle presets")
+    for col in ("name", "mass [g]", "wing length [mm]", "mean chord [mm]", "frequency [Hz]",
+                "description"):  # fmt: skip
+        table.add_column(col, no_wrap=col == "name")
+    for name in list_presets("vehicles"):
+        v = load_vehicle(name)
+        table.add_row(name, f"{v.total_mass_kg * 1e3:.1f}", f"{v.wing.length_m * 1e3:.1f}",
+                      f"{v.wing.mean_chord_m * 1e3:.1f}", f"{v.wingbeat.frequency_hz:g}",
+                      v.description)  # fmt: skip
+    console.print(table)
+    console.print("episode presets: " + ", ".join(list_presets("episodes")))
+
+
+@app.command()
+def validate() -> None:
+    """Run the physics validation checks and print them against their references."""
+    from fwavsim.experiments.validation import run_all
+
+    with console.status("validating") as status:
+        checks = run_all(progress=lambda name: status.update(f"validating: {name}"))
+    table = Table(title="fwavsim validate")
+    for col in ("check", "measured", "reference", "error", "tolerance", "result", "source"):
+        table.add_column(col)
+    for c in checks:
+        unit = "rel" if c.kind == "rel" else "abs"
+        table.add_row(c.name, f"{c.measured:.6g}", f"{c.reference:.6g}", f"{c.error:.2e}",
+                      f"{c.tolerance:.0e} {unit}",
+                      "[green]pass" if c.passed else "[red]FAIL", c.source)  # fmt: skip
+    console.print(table)
+    failed = [c for c in checks if not c.passed]
+    console.print(f"{len(checks) - len(failed)} passed, {len(failed)} failed")
+    if failed:
+        raise typer.Exit(code=1)
+
+
+@app.command()
+def bench(
+    vehicle: Annotated[str, typer.Option(help="vehicle preset")] = "fwavsim-default",
+    seconds: Annotated[float, typer.Option(min=0.05, help="seconds per measurement")] = 1.0,
+    rounds: Annotated[int, typer.Option(min=1, help="interleaved rounds (best is kept)")] = 3,
+) -> None:
+    """Physics steps per second: bare mj_step vs the full fwavsim step, and their ratio."""
+    from fwavsim.experiments.bench import bench_step
+
+    r = bench_step(vehicle, seconds, rounds)
+    table = Table(title=f"fwavsim bench: {r.vehicle}, dt = {r.dt_s:g} s, {r.n_strips} strips/wing")
+    for col in ("variant", "steps/s", "ratio to bare mj_step", "real-time factor"):
+        table.add_column(col)
+    table.add_row("(a) bare mj_step", f"{r.bare_steps_per_s:,.0f}", "1.00",
+                  f"{r.bare_steps_per_s * r.dt_s:.1f}")  # fmt: skip
+    table.add_row("(b) full step, constant wind", f"{r.full_steps_per_s:,.0f}", f"{r.ratio:.2f}",
+                  f"{r.real_time_factor:.1f}")  # fmt: skip
+    table.add_row("(b') full step, wind sampled at every strip",
+                  f"{r.full_sampled_wind_steps_per_s:,.0f}", f"{r.ratio_sampled_wind:.2f}",
+                  f"{r.full_sampled_wind_steps_per_s * r.dt_s:.1f}")  # fmt: skip
+    console.print(table)
+
+
+def main() -> None:
+    try:
+        app()
+    except ConfigError as exc:  # any config error that escaped a command
+        err_console.print(f"[bold red]error:[/] {exc}")
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,139 @@
+"""A basic stabilising hover controller: cascaded PID on position and attitude acting
+through the :class:`~fwavsim.vehicle.kinematics.WingbeatCommand`.
+
+Outer loop (world frame): ``a_des = a_ref + Kp e_p + Kd e_v + Ki int(e_p)``; the thrust
+vector ``m (a_des + g z)`` is limited to ``max_tilt`` from vertical and gives the desired
+body z axis, with the reference yaw completing the desired attitude ``R_d``.
+Inner loop (body frame): the geometric attitude error ``e_R = vee(R_d^T R - R^T R_d)/2``
+(Lee, Leok & McClamroch 2010) and rate error give moments
+``M = -I (K_R e_R + K_w w)``. Thrust and moments map to the wingbeat through the control
+derivatives of the trim (``fwavsim.sim.trim``): amplitude for thrust, differential
+amplitude for roll, stroke bias for pitch and differential split-cycle for yaw.
+
+The body rate and velocity oscillate at the wingbeat frequency (the wings' inertial and
+aerodynamic loads rock the body every stroke). Fed back raw, that oscillation drives the
+wingbeat command at the wingbeat frequency; the controller therefore feeds back their
+mean over the last wingbeat (a moving average, which notches the wingbeat frequency and
+its harmonics), as flapping-wing controllers do with their gyro signals.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from fwavsim.control.base import ReferenceSample
+from fwavsim.sim.simulator import VehicleState
+from fwavsim.sim.trim import STROKE_MARGIN_RAD, TrimResult
+from fwavsim.vehicle.kinematics import WingbeatCommand
+
+
+class OpenLoop:
+    """Always the same wingbeat (e.g. the trim): no feedback."""
+
+    def __init__(self, command: WingbeatCommand, rate_hz: float = 100.0):
+        self.command = command
+        self.rate_hz = rate_hz
+
+    def update(self, t_s: float, state: VehicleState, reference: ReferenceSample):
+        return self.command
+
+
+def _vee(m: np.ndarray) -> np.ndarray:
+    return np.array([m[2, 1], m[0, 2], m[1, 0]])
+
+
+class HoverPID:
+    """Cascaded PID hover/waypoint controller (see the module docstring).
+
+    ``mass_kg`` and ``inertia_kgm2`` (principal, body axes) of the whole vehicle; gains
+    per axis; ``stroke_limit_rad`` bounds amplitude + |bias|.
+    """
+
+    def __init__(
+        self,
+        trim: TrimResult,
+        *,
+        mass_kg: float,
+        inertia_kgm2: np.ndarray,
+        stroke_limit_rad: float,
+        gravity_m_s2: float = 9.81,
+        rate_hz: float = 500.0,
+        position_kp=(4.0, 4.0, 8.0),
+        position_kd=(3.0, 3.0, 5.0),
+        position_ki=(0.5, 0.5, 2.0),
+        attitude_kp=(1000.0, 1000.0, 60.0),
+        attitude_kd=(50.0, 50.0, 10.0),
+        max_tilt_deg: float = 25.0,
+    ):
+        if not trim.hover_possible:
+            raise ValueError(f"cannot build a hover controller: {trim.message}")
+        self.trim = trim
+        self.rate_hz = rate_hz
+        self.mass = mass_kg
+        self.inertia = np.asarray(inertia_kgm2, dtype=float)
+        self.g = gravity_m_s2
+        self.kp, self.kd, self.ki = map(np.asarray, (position_kp, position_kd, position_ki))
+        self.k_att, self.k_rate = np.asarray(attitude_kp), np.asarray(attitude_kd)
+        self.max_tilt = math.radians(max_tilt_deg)
+        self.stroke_limit = stroke_limit_rad - STROKE_MARGIN_RAD
+        self.integral = np.zeros(3)
+        window = max(1, round(rate_hz / trim.command.frequency_hz))
+        self._history = np.zeros((window, 6))
+        self._filled = 0
+        self.integral_limit = 0.3 * self.g / np.maximum(self.ki, 1e-9)
+        d = trim.derivatives
+        self.dfz_da = d["dFz_damplitude"]
+        self.dmx_dda = d["dMx_ddiff_amplitude"]
+        self.dmy_db = d["dMy_dbias"]
+        self.dmz_dds = d["dMz_ddiff_split_cycle"]
+
+    def update(self, t_s: float, state: VehicleState, reference: ReferenceSample):
+        dt = 1.0 / self.rate_hz
+        self._history[self._filled % len(self._history)] = np.concatenate(
+            [state.velocity_m_s, state.angular_velocity_rad_s]
+        )
+        self._filled += 1
+        mean = self._history[: min(self._filled, len(self._history))].mean(axis=0)
+        velocity, rate = mean[:3], mean[3:]
+        e_p = reference.position - state.position_m
+        e_v = reference.velocity - velocity
+        self.integral = np.clip(
+            self.integral + e_p * dt, -self.integral_limit, self.integral_limit
+        )
+        a_des = reference.acceleration + self.kp * e_p + self.kd * e_v + self.ki * self.integral
+        thrust = self.mass * (a_des + np.array([0.0, 0.0, self.g]))
+        thrust[2] = max(thrust[2], 0.2 * self.mass * self.g)
+        horizontal = np.hypot(thrust[0], thrust[1])
+        max_horizontal = thrust[2] * math.tan(self.max_tilt)
+        if horizontal > max_horizontal:
+            thrust[:2] *= max_horizontal / horizontal
+
+        rot = state.rotation
+        b3 = thrust / np.linalg.norm(thrust)
+        heading = np.array([math.cos(reference.yaw_rad), math.sin(reference.yaw_rad), 0.0])
+        b2 = np.cross(b3, heading)
+        b2 /= np.linalg.norm(b2)
+        rot_des = np.column_stack([np.cross(b2, b3), b2, b3])
+        e_rot = 0.5 * _vee(rot_des.T @ rot - rot.T @ rot_des)
+        moment = -self.inertia * (self.k_att * e_rot + self.k_rate * rate)
+        collective = float(thrust @ rot[:, 2])
+
+        t = self.trim.command
+        amplitude = t.amplitude_rad + (collective - self.trim.weight_n) / self.dfz_da
+        bias = t.bias_rad + moment[1] / self.dmy_db
+        bias = float(np.clip(bias, -0.3 * self.stroke_limit, 0.3 * self.stroke_limit))
+        # Attitude has priority over thrust: the differential keeps its share of the stroke.
+        diff_limit = 0.5 * t.amplitude_rad
+        diff = float(np.clip(moment[0] / self.dmx_dda, -diff_limit, diff_limit))
+        amplitude = float(np.clip(amplitude, 0.1, self.stroke_limit - abs(bias) - abs(diff) / 2))
+        split = float(np.clip(moment[2] / self.dmz_dds, -0.1, 0.1))
+        return replace(
+            t,
+            amplitude_rad=amplitude,
+            differential_amplitude_rad=diff,
+            bias_rad=bias,
+            differential_split_cycle=split,
+        )

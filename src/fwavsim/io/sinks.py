@@ -1,0 +1,144 @@
+"""Sinks receive timestamped tabular records, stream by stream.
+
+Protocol: ``open_stream(name, columns)`` once per stream (the first column is ``t_us``,
+integer microseconds), ``write(name, t_us, rows)`` with an int64 array and a float64
+``(n, len(columns) - 1)`` array, ``close(meta)`` once at the end (``abort()`` instead
+when the run failed). Adding a sink: implement these four; :class:`MemorySink` is the
+smallest example.
+
+:class:`EpisodeDirectorySink` writes one episode directory: ``<stream>.csv`` and
+``<stream>.parquet`` per stream and ``meta.json``, into a hidden temporary directory that
+is renamed into place only when complete, so an interrupted run never leaves a
+directory that looks whole.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+FLOAT_FORMAT = "%.9g"
+
+
+class Sink(Protocol):
+    def open_stream(self, name: str, columns: list[str]) -> None: ...
+
+    def write(self, name: str, t_us: np.ndarray, rows: np.ndarray) -> None: ...
+
+    def close(self, meta: dict[str, Any]) -> None: ...
+
+    def abort(self) -> None: ...
+
+
+class MemorySink:
+    """Keeps every stream in memory: ``tables[name] = (columns, t_us, rows)``."""
+
+    def __init__(self) -> None:
+        self.columns: dict[str, list[str]] = {}
+        self._chunks: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self.meta: dict[str, Any] | None = None
+
+    def open_stream(self, name: str, columns: list[str]) -> None:
+        self.columns[name] = list(columns)
+        self._chunks[name] = []
+
+    def write(self, name: str, t_us: np.ndarray, rows: np.ndarray) -> None:
+        self._chunks[name].append((t_us.copy(), rows.copy()))
+
+    def close(self, meta: dict[str, Any]) -> None:
+        self.meta = meta
+
+    def abort(self) -> None:
+        self.meta = None
+
+    def table(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(t_us, rows) of stream ``name``."""
+        chunks = self._chunks[name]
+        if not chunks:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, len(self.columns[name]) - 1))
+        return np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks])
+
+    def column(self, stream: str, name: str) -> np.ndarray:
+        t_us, rows = self.table(stream)
+        if name == "t_us":
+            return t_us
+        return rows[:, self.columns[stream].index(name) - 1]
+
+
+class EpisodeDirectorySink:
+    """Writes CSV (and Parquet) files plus ``meta.json`` into ``directory`` atomically.
+
+    An existing ``directory`` is replaced only once the new one is complete.
+    """
+
+    def __init__(self, directory: str | Path, *, parquet: bool = True):
+        self.directory = Path(directory)
+        self.parquet = parquet
+        self.directory.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = self.directory.parent / f".{self.directory.name}.partial"
+        if self._tmp.exists():
+            shutil.rmtree(self._tmp)
+        self._tmp.mkdir()
+        self._csv: dict[str, Any] = {}
+        self._parquet: dict[str, pq.ParquetWriter] = {}
+        self._schemas: dict[str, pa.Schema] = {}
+        self._columns: dict[str, list[str]] = {}
+
+    def open_stream(self, name: str, columns: list[str]) -> None:
+        self._columns[name] = list(columns)
+        fh = (self._tmp / f"{name}.csv").open("w", newline="")
+        fh.write(",".join(columns) + "\n")
+        self._csv[name] = fh
+        schema = pa.schema(
+            [pa.field("t_us", pa.int64())] + [pa.field(c, pa.float64()) for c in columns[1:]]
+        )
+        self._schemas[name] = schema
+        if self.parquet:
+            self._parquet[name] = pq.ParquetWriter(self._tmp / f"{name}.parquet", schema)
+
+    def write(self, name: str, t_us: np.ndarray, rows: np.ndarray) -> None:
+        if len(t_us) == 0:
+            return
+        fh = self._csv[name]
+        # One format string per row: the integer timestamp, then the floats.
+        fmt = "%d," + ",".join([FLOAT_FORMAT] * rows.shape[1])
+        np.savetxt(fh, np.column_stack([t_us.astype(np.float64), rows]), fmt=fmt)
+        if self.parquet:
+            arrays = [pa.array(t_us, pa.int64())] + [pa.array(rows[:, i]) for i in range(rows.shape[1])]
+            self._parquet[name].write_table(pa.Table.from_arrays(arrays, schema=self._schemas[name]))
+
+    def _close_files(self) -> None:
+        for fh in self._csv.values():
+            fh.close()
+        for writer in self._parquet.values():
+            writer.close()
+        self._csv.clear()
+        self._parquet.clear()
+
+    def close(self, meta: dict[str, Any]) -> None:
+        self._close_files()
+        with (self._tmp / "meta.json").open("w") as fh:
+            json.dump(meta, fh, indent=2, sort_keys=True)
+            fh.write("\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        old = None
+        if self.directory.exists():
+            old = self.directory.parent / f".{self.directory.name}.old"
+            if old.exists():
+                shutil.rmtree(old)
+            os.replace(self.directory, old)
+        os.replace(self._tmp, self.directory)
+        if old is not None:
+            shutil.rmtree(old)
+
+    def abort(self) -> None:
+        self._close_files()
+        shutil.rmtree(self._tmp, ignore_errors=True)

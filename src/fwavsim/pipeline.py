@@ -1,0 +1,200 @@
+"""Wiring: from an :class:`~fwavsim.config.EpisodeConfig` to built components, episodes run
+and written. This module imports every layer (like the CLI); the layers below it do not
+import each other upward."""
+
+from __future__ import annotations
+
+import math
+import platform
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import mujoco
+import numba
+import numpy as np
+
+import fwavsim
+from fwavsim.config.schema import EpisodeConfig, HoverControllerConfig
+from fwavsim.control.hover import HoverPID, OpenLoop
+from fwavsim.control.reference import HoverReference, WaypointReference
+from fwavsim.io.sinks import EpisodeDirectorySink
+from fwavsim.sim.episode import EpisodeSummary, run_episode
+from fwavsim.sim.seeding import component_rng, episode_seed_sequence
+from fwavsim.sim.simulator import Simulator
+from fwavsim.sim.trim import TrimResult, trim
+from fwavsim.vehicle.builder import build_vehicle
+from fwavsim.wind.base import ConstantWind
+
+
+@dataclass
+class EpisodeSetup:
+    sim: Simulator
+    controller: object
+    reference: object
+    trim: TrimResult | None
+
+
+def make_wind(cfg: EpisodeConfig, rng: np.random.Generator):
+    """The episode's wind field (``rng`` is its own stream, for random fields)."""
+    if cfg.wind.type == "constant":
+        return ConstantWind(cfg.wind.velocity_m_s)
+    raise ValueError(f"unknown wind type {cfg.wind.type!r}")
+
+
+def vehicle_inertia(sim: Simulator) -> np.ndarray:
+    """Principal rotational inertia [kg m^2] of the whole vehicle about its free joint."""
+    mass_matrix = np.zeros((sim.model.nv, sim.model.nv))
+    mujoco.mj_fullM(sim.model, sim.data, mass_matrix)
+    return np.diag(mass_matrix)[3:6].copy()
+
+
+def build_episode(cfg: EpisodeConfig, index: int = 0, trim_cache: dict | None = None) -> EpisodeSetup:
+    """Build the simulator, controller and reference of episode ``index`` of ``cfg``."""
+    root = episode_seed_sequence(cfg.seed, index)
+    init = cfg.initial
+    vehicle = build_vehicle(
+        cfg.vehicle,
+        dt_s=cfg.sim.dt_s,
+        gravity_m_s2=cfg.sim.gravity_m_s2,
+        ground=cfg.scene.ground,
+        ground_height_m=cfg.scene.ground_height_m,
+        base_position_m=init.position_m,
+    )
+    sim = Simulator(
+        vehicle,
+        make_wind(cfg, component_rng(root, "wind")),
+        air_density_kg_m3=cfg.sim.air_density_kg_m3,
+    )
+    trim_result = None
+    needs_trim = isinstance(cfg.controller, HoverControllerConfig) or cfg.controller.trim
+    if needs_trim:
+        key = cfg.vehicle.model_dump_json() + cfg.sim.model_dump_json()
+        if trim_cache is not None and key in trim_cache:
+            trim_result = trim_cache[key]
+        else:
+            trim_result = trim(
+                cfg.vehicle,
+                dt_s=cfg.sim.dt_s,
+                air_density_kg_m3=cfg.sim.air_density_kg_m3,
+                gravity_m_s2=cfg.sim.gravity_m_s2,
+            )
+            if trim_cache is not None:
+                trim_cache[key] = trim_result
+    command = trim_result.command if trim_result is not None and trim_result.hover_possible else None
+
+    rng = component_rng(root, "initial_state")
+    position = np.asarray(init.position_m) + rng.normal(0.0, init.position_noise_m, 3)
+    rpy = np.radians(np.asarray(init.rpy_deg) + rng.normal(0.0, init.attitude_noise_deg, 3))
+    quat = np.zeros(4)
+    mujoco.mju_euler2Quat(quat, rpy, "XYZ")
+    sim.reset(
+        command=command,
+        position_m=position,
+        quaternion_wxyz=quat,
+        velocity_m_s=init.velocity_m_s,
+        angular_velocity_rad_s=init.angular_velocity_rad_s,
+    )
+
+    c = cfg.controller
+    if isinstance(c, HoverControllerConfig):
+        if trim_result is None or not trim_result.hover_possible:
+            msg = trim_result.message if trim_result is not None else "no trim"
+            raise ValueError(f"controller hover-pid needs a hover trim: {msg}")
+        controller = HoverPID(
+            trim_result,
+            mass_kg=cfg.vehicle.total_mass_kg,
+            inertia_kgm2=vehicle_inertia(sim),
+            stroke_limit_rad=math.radians(cfg.vehicle.joints.stroke_limit_deg),
+            gravity_m_s2=cfg.sim.gravity_m_s2,
+            rate_hz=c.rate_hz,
+            position_kp=c.position_kp,
+            position_kd=c.position_kd,
+            position_ki=c.position_ki,
+            attitude_kp=c.attitude_kp,
+            attitude_kd=c.attitude_kd,
+            max_tilt_deg=c.max_tilt_deg,
+        )
+    else:
+        controller = OpenLoop(command if command is not None else sim.command, rate_hz=c.rate_hz)
+
+    ref = cfg.reference
+    if ref.type == "waypoints":
+        reference = WaypointReference(
+            [(w.t_s, np.asarray(w.position_m), math.radians(w.yaw_deg)) for w in ref.waypoints]
+        )
+    else:
+        reference = HoverReference(ref.position_m, math.radians(ref.yaw_deg))
+    return EpisodeSetup(sim, controller, reference, trim_result)
+
+
+def versions() -> dict[str, str]:
+    return {
+        "fwavsim": fwavsim.__version__,
+        "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def episode_meta(cfg: EpisodeConfig, summary: EpisodeSummary, setup: EpisodeSetup) -> dict:
+    """The ``meta.json`` content: everything needed to reproduce and interpret an episode."""
+    return {
+        "config": cfg.model_dump(mode="json"),
+        "episode_index": summary.index,
+        "seed": cfg.seed,
+        "seed_spawn_key": [summary.index],
+        "versions": versions(),
+        "termination": {
+            "reason": summary.termination_reason,
+            "message": summary.termination_message,
+            "t_us": round(summary.duration_s * 1e6),
+        },
+        "ticks": summary.ticks,
+        "dt_s": cfg.sim.dt_s,
+        "rows": {"state": summary.state_rows, "cycles": summary.cycles},
+        "stats": summary.stats,
+        "trim": setup.trim.to_dict() if setup.trim is not None else None,
+        "frames": "world z-up (ENU-like); body FLU; quaternion w,x,y,z; see docs/data.md",
+    }
+
+
+def episode_dir(out_dir: Path, index: int) -> Path:
+    return out_dir / f"episode_{index:04d}"
+
+
+def run_config(
+    cfg: EpisodeConfig,
+    out_dir: str | Path,
+    *,
+    progress: Callable[[int, float], None] | None = None,
+) -> list[EpisodeSummary]:
+    """Run every episode of ``cfg`` and write each into ``out_dir/episode_NNNN``."""
+    out_dir = Path(out_dir)
+    summaries = []
+    trim_cache: dict = {}
+    for index in range(cfg.episodes):
+        setup = build_episode(cfg, index, trim_cache)
+        sink = EpisodeDirectorySink(episode_dir(out_dir, index), parquet=cfg.logging.parquet)
+        try:
+            summary = run_episode(
+                cfg,
+                setup.sim,
+                setup.controller,
+                setup.reference,
+                [sink],
+                index=index,
+                seed=cfg.seed,
+                progress=None if progress is None else (lambda f, i=index: progress(i, f)),
+            )
+        except BaseException:
+            sink.abort()
+            raise
+        sink.close(episode_meta(cfg, summary, setup))
+        summaries.append(summary)
+    return summaries
+
+
+def summary_dict(summary: EpisodeSummary) -> dict:
+    return asdict(summary)

@@ -1,0 +1,196 @@
+"""The episode runner: initialise, execute, log; end on the duration or a recorded reason.
+
+Records go to sinks (anything with ``open_stream``, ``write``, ``close``; see
+:class:`fwavsim.io.sinks.Sink`). The runner never imports I/O: sinks are passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from fwavsim.config.schema import EpisodeConfig
+from fwavsim.sim.records import CYCLE_COLUMNS, STATE_COLUMNS, cycle_row
+from fwavsim.sim.simulator import Simulator
+
+CHUNK_ROWS = 4096
+
+TERMINATION_REASONS = (
+    "duration",
+    "ground_contact",
+    "tilt_limit",
+    "altitude_limit",
+    "speed_limit",
+    "angular_rate_limit",
+    "diverged",
+)
+
+
+@dataclass
+class EpisodeSummary:
+    """What happened in an episode (SI units)."""
+
+    name: str
+    index: int
+    seed: int
+    termination_reason: str
+    termination_message: str
+    ticks: int
+    duration_s: float
+    state_rows: int
+    cycles: int
+    stats: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def completed(self) -> bool:
+        return self.termination_reason == "duration"
+
+
+class _Buffer:
+    """Fixed-size row buffer of one stream, flushed to the sinks when full."""
+
+    def __init__(self, name: str, n_columns: int, sinks: Sequence):
+        self.name, self.sinks = name, sinks
+        self.t_us = np.zeros(CHUNK_ROWS, dtype=np.int64)
+        self.rows = np.zeros((CHUNK_ROWS, n_columns))
+        self.n = 0
+        self.total = 0
+
+    def next_row(self, t_us: int) -> np.ndarray:
+        if self.n == CHUNK_ROWS:
+            self.flush()
+        self.t_us[self.n] = t_us
+        self.n += 1
+        self.total += 1
+        return self.rows[self.n - 1]
+
+    def flush(self) -> None:
+        if self.n:
+            for sink in self.sinks:
+                sink.write(self.name, self.t_us[: self.n], self.rows[: self.n])
+        self.n = 0
+
+
+def _check_termination(cfg: EpisodeConfig, sim: Simulator) -> tuple[str, str] | None:
+    term = cfg.termination
+    if sim.diverged or mujoco.mjtWarning.mjWARN_BADQACC in _warnings(sim):
+        return "diverged", "non-finite or exploding state (|qvel| or qacc out of range)"
+    state = sim.base_state()
+    if not np.all(np.isfinite(state.position_m)):
+        return "diverged", "non-finite position"
+    if term.on_ground_contact and sim.in_ground_contact():
+        return "ground_contact", f"contact at z = {state.position_m[2]:.3f} m"
+    z_body = state.rotation[:, 2]
+    tilt = math.degrees(math.acos(float(np.clip(z_body[2], -1.0, 1.0))))
+    if tilt > term.max_tilt_deg:
+        return "tilt_limit", f"tilt {tilt:.1f} deg > {term.max_tilt_deg} deg"
+    if not term.min_altitude_m <= state.position_m[2] <= term.max_altitude_m:
+        return "altitude_limit", (
+            f"z = {state.position_m[2]:.3f} m outside [{term.min_altitude_m}, "
+            f"{term.max_altitude_m}]"
+        )
+    speed = float(np.linalg.norm(state.velocity_m_s))
+    if speed > term.max_speed_m_s:
+        return "speed_limit", f"speed {speed:.2f} m/s > {term.max_speed_m_s}"
+    rate = float(np.linalg.norm(state.angular_velocity_rad_s))
+    if rate > term.max_angular_rate_rad_s:
+        return "angular_rate_limit", f"angular rate {rate:.1f} rad/s > {term.max_angular_rate_rad_s}"
+    return None
+
+
+def _warnings(sim: Simulator) -> set:
+    return {w for w in mujoco.mjtWarning.__members__.values()
+            if int(w) < len(sim.data.warning) and sim.data.warning[int(w)].number > 0}
+
+
+def run_episode(
+    cfg: EpisodeConfig,
+    sim: Simulator,
+    controller,
+    reference,
+    sinks: Sequence = (),
+    *,
+    index: int = 0,
+    seed: int = 0,
+    progress: Callable[[float], None] | None = None,
+) -> EpisodeSummary:
+    """Run ``sim`` (already reset to its initial state) for ``cfg.duration_s``.
+
+    ``controller`` is called at its ``rate_hz``; states are recorded at
+    ``cfg.logging.state_rate_hz`` (every step if None); completed wingbeats go to the
+    ``cycles`` stream. ``progress`` receives the fraction done now and then.
+    """
+    dt = sim.dt
+    n_steps = int(round(cfg.duration_s / dt))
+    control_every = max(1, int(round(1.0 / (controller.rate_hz * dt))))
+    rate = cfg.logging.state_rate_hz
+    log_every = 1 if rate is None else max(1, int(round(1.0 / (rate * dt))))
+    for sink in sinks:
+        sink.open_stream("state", ["t_us", *STATE_COLUMNS])
+        if cfg.logging.cycle_averages:
+            sink.open_stream("cycles", ["t_us", *CYCLE_COLUMNS])
+    state_buf = _Buffer("state", len(STATE_COLUMNS), sinks)
+    cycle_buf = _Buffer("cycles", len(CYCLE_COLUMNS), sinks)
+
+    errors = []
+    reason, message = "duration", f"ran the full {cfg.duration_s} s"
+    progress_every = max(1, n_steps // 200)
+    healthy_rows = 0  # state rows recorded up to the last check that found a sound state
+    for tick in range(n_steps):
+        if tick % control_every == 0:
+            stop = _check_termination(cfg, sim)
+            if stop is not None:
+                reason, message = stop
+                break
+            healthy_rows = state_buf.total
+            t = sim.time_s
+            ref = reference.sample(t)
+            state = sim.base_state()
+            errors.append(float(np.linalg.norm(ref.position - state.position_m)))
+            sim.set_command(controller.update(t, state, ref))
+        if tick % log_every == 0:
+            sim.step(record=state_buf.next_row(round(tick * dt * 1e6)))
+        else:
+            sim.step()
+        done = sim.pop_cycle()
+        if done is not None and cfg.logging.cycle_averages:
+            start, end, mean = done
+            cycle_buf.next_row(round(start * 1e6))[:] = cycle_row(end, sim.applied_command[0], mean)
+        if progress is not None and tick % progress_every == 0:
+            progress(tick / n_steps)
+    else:
+        stop = _check_termination(cfg, sim)
+        if stop is not None and stop[0] != "duration":
+            reason, message = stop
+    if reason == "diverged":
+        # Rows since the last sound check may hold an exploding (or MuJoCo-reset) state.
+        drop = min(state_buf.total - healthy_rows, state_buf.n)
+        state_buf.n -= drop
+        state_buf.total -= drop
+    state_buf.flush()
+    cycle_buf.flush()
+    if progress is not None:
+        progress(1.0)
+    err = np.array(errors) if errors else np.zeros(1)
+    final = sim.base_state()
+    return EpisodeSummary(
+        name=cfg.name,
+        index=index,
+        seed=seed,
+        termination_reason=reason,
+        termination_message=message,
+        ticks=sim.tick,
+        duration_s=sim.time_s,
+        state_rows=state_buf.total,
+        cycles=cycle_buf.total,
+        stats={
+            "position_error_rms_m": float(np.sqrt(np.mean(err**2))),
+            "position_error_max_m": float(err.max()),
+            "final_position_m": final.position_m.tolist(),
+            "final_speed_m_s": float(np.linalg.norm(final.velocity_m_s)),
+        },
+    )
