@@ -49,7 +49,9 @@ def vehicle_inertia(sim: Simulator) -> np.ndarray:
     return np.diag(mass_matrix)[3:6].copy()
 
 
-def build_episode(cfg: EpisodeConfig, index: int = 0, trim_cache: dict | None = None) -> EpisodeSetup:
+def build_episode(
+    cfg: EpisodeConfig, index: int = 0, trim_cache: dict | None = None
+) -> EpisodeSetup:
     """Build the simulator, controller and reference of episode ``index`` of ``cfg``."""
     root = episode_seed_sequence(cfg.seed, index)
     init = cfg.initial
@@ -81,7 +83,9 @@ def build_episode(cfg: EpisodeConfig, index: int = 0, trim_cache: dict | None = 
             )
             if trim_cache is not None:
                 trim_cache[key] = trim_result
-    command = trim_result.command if trim_result is not None and trim_result.hover_possible else None
+    command = (
+        trim_result.command if trim_result is not None and trim_result.hover_possible else None
+    )
 
     rng = component_rng(root, "initial_state")
     position = np.asarray(init.position_m) + rng.normal(0.0, init.position_noise_m, 3)

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 from fwavsim.aero.coefficients import coefficients_kernel
@@ -144,7 +143,15 @@ def wing_forces(
     rot_x = rot_y = rot_z = am_x = am_y = am_z = 0.0
     tq_x = tq_y = tq_z = 0.0
     r0, r1, r2, r3, r4, r5, r6, r7, r8 = (
-        rot[0], rot[1], rot[2], rot[3], rot[4], rot[5], rot[6], rot[7], rot[8]
+        rot[0],
+        rot[1],
+        rot[2],
+        rot[3],
+        rot[4],
+        rot[5],
+        rot[6],
+        rot[7],
+        rot[8],
     )
     o0, o1, o2 = origin[0], origin[1], origin[2]
     w0, w1, w2 = ang_vel[0], ang_vel[1], ang_vel[2]
@@ -223,11 +230,7 @@ def wing_forces(
         my = o1 + r3 * a + r4 * b + r5 * c
         mz = o2 + r6 * a + r7 * b + r8 * c
         wx, wy, wz = _cross(w0, w1, w2, mx - e0, my - e1, mz - e2)
-        vn = (
-            (v0 + wx - wind[j, 0]) * n0
-            + (v1 + wy - wind[j, 1]) * n1
-            + (v2 + wz - wind[j, 2]) * n2
-        )
+        vn = (v0 + wx - wind[j, 0]) * n0 + (v1 + wy - wind[j, 1]) * n1 + (v2 + wz - wind[j, 2]) * n2
         if am_on and has_prev:
             f_am = -rho * 0.25 * math.pi * chord[j] * area[j] * (vn - prev_vn[j]) / dt
             fx, fy, fz = f_am * n0, f_am * n1, f_am * n2

@@ -101,7 +101,9 @@ def force_coefficients(
     Raises ``KeyError`` naming the allowed models for an unknown name.
     """
     if model not in COEFFICIENT_MODELS:
-        raise KeyError(f"unknown coefficient model {model!r}; allowed: {sorted(COEFFICIENT_MODELS)}")
+        raise KeyError(
+            f"unknown coefficient model {model!r}; allowed: {sorted(COEFFICIENT_MODELS)}"
+        )
     model_id = COEFFICIENT_MODELS[model].model_id
     alpha = np.atleast_1d(np.asarray(alpha_rad, dtype=float))
     cl = np.empty_like(alpha)

@@ -19,6 +19,7 @@ exact area whatever their number.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -122,8 +123,8 @@ class Planform:
         if n < 1:
             raise ValueError(f"number of strips must be >= 1, got {n}")
         edges = np.linspace(0.0, 1.0, n + 1)
-        area_hat = np.array([self.moment_hat(0, a, b) for a, b in zip(edges[:-1], edges[1:])])
-        first = np.array([self.moment_hat(1, a, b) for a, b in zip(edges[:-1], edges[1:])])
+        area_hat = np.array([self.moment_hat(0, a, b) for a, b in itertools.pairwise(edges)])
+        first = np.array([self.moment_hat(1, a, b) for a, b in itertools.pairwise(edges)])
         width = np.diff(edges) * self.length_m
         area = area_hat * self.area_m2
         return StripSet(

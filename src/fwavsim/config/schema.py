@@ -4,6 +4,7 @@ field's path and the allowed range (see :mod:`fwavsim.config.loader`)."""
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Annotated, Literal
 
@@ -251,7 +252,7 @@ class ReferenceConfig(Strict):
             if len(self.waypoints) < 1:
                 raise ValueError("reference type 'waypoints' needs at least one waypoint")
             times = [w.t_s for w in self.waypoints]
-            if any(b <= a for a, b in zip(times, times[1:])):
+            if any(b <= a for a, b in itertools.pairwise(times)):
                 raise ValueError("waypoint t_s must be strictly increasing")
         return self
 

@@ -100,9 +100,7 @@ class HoverPID:
         velocity, rate = mean[:3], mean[3:]
         e_p = reference.position - state.position_m
         e_v = reference.velocity - velocity
-        self.integral = np.clip(
-            self.integral + e_p * dt, -self.integral_limit, self.integral_limit
-        )
+        self.integral = np.clip(self.integral + e_p * dt, -self.integral_limit, self.integral_limit)
         a_des = reference.acceleration + self.kp * e_p + self.kd * e_v + self.ki * self.integral
         thrust = self.mass * (a_des + np.array([0.0, 0.0, self.g]))
         thrust[2] = max(thrust[2], 0.2 * self.mass * self.g)

@@ -56,7 +56,9 @@ def _rate(fn, seconds: float) -> float:
             return n / elapsed
 
 
-def bench_step(vehicle: str = "fwavsim-default", seconds: float = 1.0, rounds: int = 3) -> BenchResult:
+def bench_step(
+    vehicle: str = "fwavsim-default", seconds: float = 1.0, rounds: int = 3
+) -> BenchResult:
     """Best of ``rounds`` interleaved measurements of ``seconds`` each, per variant."""
     cfg = load_vehicle(vehicle)
     model = build_vehicle(cfg)

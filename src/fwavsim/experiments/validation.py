@@ -9,7 +9,6 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-import mujoco
 import numpy as np
 
 from fwavsim.aero import blade_element as B
@@ -17,7 +16,6 @@ from fwavsim.aero.coefficients import COEFFICIENT_MODELS, force_coefficients
 from fwavsim.aero.planform import Planform
 from fwavsim.config.loader import load_vehicle
 from fwavsim.config.schema import VehicleConfig
-from fwavsim.sim import kernels as K
 from fwavsim.sim.simulator import Simulator
 from fwavsim.sim.trim import TetheredRig, trim
 from fwavsim.vehicle.builder import build_vehicle
@@ -140,7 +138,9 @@ def check_translating_wing(alpha_deg: float = 30.0, speed: float = 3.0) -> list[
     planform, _ = _rectangular_wing()
     alpha = math.radians(alpha_deg)
     # Wind in the chord-normal plane at angle alpha to the chord (c = -z, n = -x).
-    wind = speed * (math.cos(alpha) * np.array([0, 0, -1.0]) + math.sin(alpha) * np.array([-1.0, 0, 0]))
+    wind = speed * (
+        math.cos(alpha) * np.array([0, 0, -1.0]) + math.sin(alpha) * np.array([-1.0, 0, 0])
+    )
     out, _ = strip_forces(planform, 10, np.eye(3), np.zeros(3), np.zeros(3), wind)
     cl, cd = force_coefficients("fwavsim", alpha)
     q = 0.5 * RHO * planform.area_m2 * speed**2
@@ -153,8 +153,9 @@ def check_translating_wing(alpha_deg: float = 30.0, speed: float = 3.0) -> list[
     ]  # fmt: skip
 
 
-def revolving_wing_lift(n: int, alpha_deg: float = 45.0, rate: float = 100.0,
-                        planform: Planform | None = None) -> tuple[float, float]:
+def revolving_wing_lift(
+    n: int, alpha_deg: float = 45.0, rate: float = 100.0, planform: Planform | None = None
+) -> tuple[float, float]:
     """(blade-element lift, analytic 0.5 rho C_L phi_dot^2 S R^2 r2^2) of a wing revolving
     about the z axis through its base at ``rate`` [rad/s] and fixed angle of attack."""
     planform = planform or _rectangular_wing()[0]
@@ -162,7 +163,7 @@ def revolving_wing_lift(n: int, alpha_deg: float = 45.0, rate: float = 100.0,
     out, _ = strip_forces(planform, n, rot, np.array([0.0, 0.0, rate]), np.zeros(3), np.zeros(3))
     cl, _ = force_coefficients("fwavsim", math.radians(alpha_deg))
     analytic = 0.5 * RHO * cl[0] * rate**2 * planform.second_moment_m4()
-    return float(np.linalg.norm(out[B.OUT_LIFT:B.OUT_LIFT + 3])), float(analytic)
+    return float(np.linalg.norm(out[B.OUT_LIFT : B.OUT_LIFT + 3])), float(analytic)
 
 
 def check_revolving_wing() -> list[Check]:
@@ -190,7 +191,7 @@ def check_added_mass(accel: float = 5.0, dt: float = 1e-4) -> Check:
     out, _ = strip_forces(planform, 10, np.eye(3), np.zeros(3), v0 + accel * dt * normal,
                           np.zeros(3), added_mass=True, prev_vn=prev, dt=dt)  # fmt: skip
     analytic = RHO * math.pi / 4 * planform.mean_chord_m**2 * planform.length_m * accel
-    measured = float(-out[B.OUT_ADDED_MASS:B.OUT_ADDED_MASS + 3] @ normal)
+    measured = float(-out[B.OUT_ADDED_MASS : B.OUT_ADDED_MASS + 3] @ normal)
     return Check("flat-plate added-mass force [N]", measured, analytic, 1e-6, "rel",
                  "Sane & Dickinson 2001: m_a = rho pi/4 c^2 span")  # fmt: skip
 
@@ -228,19 +229,19 @@ def _com(sim: Simulator) -> np.ndarray:
 
 
 def check_free_fall(vehicle: VehicleConfig, duration: float = 0.5) -> Check:
-    """Aerodynamics off: the centre of mass falls as z0 - g t^2 / 2 (wings still flap)."""
+    """Aerodynamics off: the centre of mass accelerates at g. The CoM height is fitted
+    with a quadratic (the flapping wings give the CoM an initial velocity)."""
     cfg = vehicle.model_copy(update={"aero": vehicle.aero.model_copy(
         update={"enabled": False, "body_drag": False})})  # fmt: skip
     sim = Simulator(build_vehicle(cfg, ground=False, base_position_m=(0, 0, 10.0)))
-    mujoco.mj_subtreeVel(sim.model, sim.data)
-    z0 = _com(sim)[2]
-    vz0 = float(sim.data.subtree_linvel[sim.vehicle.body_fuselage][2])  # flapping wings
     n = int(round(duration / sim.dt))
-    sim.run(n)
-    mujoco.mj_forward(sim.model, sim.data)
-    drop = z0 + vz0 * n * sim.dt - _com(sim)[2]
-    return Check("free fall, aero off: CoM drop in 0.5 s [m]", float(drop),
-                 0.5 * 9.81 * (n * sim.dt) ** 2, 1e-3, "rel", "z0 - g t^2/2")  # fmt: skip
+    t, z = np.zeros(n), np.zeros(n)
+    for k in range(n):
+        sim.step()  # mj_step1 inside: subtree_com is that of the step start
+        t[k], z[k] = (sim.tick - 1) * sim.dt, _com(sim)[2]
+    accel = 2.0 * np.polyfit(t, z, 2)[0]
+    return Check("free fall, aero off: CoM acceleration [m/s^2]", float(-accel), 9.81, 1e-3,
+                 "rel", "g (internal wing forces cannot move the CoM)")  # fmt: skip
 
 
 def check_terminal_velocity(vehicle: VehicleConfig, duration: float = 6.0) -> Check:
@@ -250,7 +251,9 @@ def check_terminal_velocity(vehicle: VehicleConfig, duration: float = 6.0) -> Ch
     sim = Simulator(build_vehicle(cfg, ground=False, base_position_m=(0, 0, 500.0)))
     sim.run(int(round(duration / sim.dt)))
     f = cfg.fuselage
-    analytic = math.sqrt(2 * cfg.total_mass_kg * 9.81 / (RHO * f.frontal_area_m2 * f.drag_coefficient))
+    analytic = math.sqrt(
+        2 * cfg.total_mass_kg * 9.81 / (RHO * f.frontal_area_m2 * f.drag_coefficient)
+    )
     measured = float(-sim.data.qvel[2])
     return Check("body-drag terminal velocity [m/s]", measured, analytic, 0.01, "rel",
                  "sqrt(2 m g / (rho S C_D)), seed eq. (3)")  # fmt: skip

@@ -111,8 +111,12 @@ class EpisodeDirectorySink:
         fmt = "%d," + ",".join([FLOAT_FORMAT] * rows.shape[1])
         np.savetxt(fh, np.column_stack([t_us.astype(np.float64), rows]), fmt=fmt)
         if self.parquet:
-            arrays = [pa.array(t_us, pa.int64())] + [pa.array(rows[:, i]) for i in range(rows.shape[1])]
-            self._parquet[name].write_table(pa.Table.from_arrays(arrays, schema=self._schemas[name]))
+            arrays = [pa.array(t_us, pa.int64())] + [
+                pa.array(rows[:, i]) for i in range(rows.shape[1])
+            ]
+            self._parquet[name].write_table(
+                pa.Table.from_arrays(arrays, schema=self._schemas[name])
+            )
 
     def _close_files(self) -> None:
         for fh in self._csv.values():

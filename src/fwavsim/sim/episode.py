@@ -98,13 +98,19 @@ def _check_termination(cfg: EpisodeConfig, sim: Simulator) -> tuple[str, str] | 
         return "speed_limit", f"speed {speed:.2f} m/s > {term.max_speed_m_s}"
     rate = float(np.linalg.norm(state.angular_velocity_rad_s))
     if rate > term.max_angular_rate_rad_s:
-        return "angular_rate_limit", f"angular rate {rate:.1f} rad/s > {term.max_angular_rate_rad_s}"
+        return (
+            "angular_rate_limit",
+            f"angular rate {rate:.1f} rad/s > {term.max_angular_rate_rad_s}",
+        )
     return None
 
 
 def _warnings(sim: Simulator) -> set:
-    return {w for w in mujoco.mjtWarning.__members__.values()
-            if int(w) < len(sim.data.warning) and sim.data.warning[int(w)].number > 0}
+    return {
+        w
+        for w in mujoco.mjtWarning.__members__.values()
+        if int(w) < len(sim.data.warning) and sim.data.warning[int(w)].number > 0
+    }
 
 
 def run_episode(

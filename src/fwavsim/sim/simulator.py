@@ -116,8 +116,12 @@ class Simulator:
         self._prev_vn = np.zeros(self._chord.shape)
         fus = vehicle.body_fuselage
         self._ids = np.array(
-            [fus, vehicle.body_wing["left"], vehicle.body_wing["right"],
-             self.model.body_rootid[fus]],
+            [
+                fus,
+                vehicle.body_wing["left"],
+                vehicle.body_wing["right"],
+                self.model.body_rootid[fus],
+            ],
             dtype=np.int64,
         )
 
@@ -151,8 +155,16 @@ class Simulator:
 
         # MjData views, fetched once: the buffers live as long as ``self.data``.
         d = self.data
-        self._views = (d.xpos, d.xmat, d.xipos, d.cvel, d.subtree_com, d.qvel, d.ctrl,
-                       d.xfrc_applied)
+        self._views = (
+            d.xpos,
+            d.xmat,
+            d.xipos,
+            d.cvel,
+            d.subtree_com,
+            d.qvel,
+            d.ctrl,
+            d.xfrc_applied,
+        )
         self._xipos_fus = d.xipos[fus]
         self._body_point = np.zeros((1, 3))
         # A field that declares itself constant (same everywhere, always) is sampled once.

@@ -115,7 +115,14 @@ def wing_inertia(cfg: VehicleConfig, side: str, planform: Planform):
         )
         d = p - com
         inertia += own + m * (d @ d * np.eye(3) - np.outer(d, d))
-    full = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
+    full = [
+        inertia[0, 0],
+        inertia[1, 1],
+        inertia[2, 2],
+        inertia[0, 1],
+        inertia[0, 2],
+        inertia[1, 2],
+    ]
     return float(masses.sum()), com, full
 
 
@@ -142,7 +149,11 @@ def build_vehicle(
     (tethered: for trim and force studies); otherwise it has a free joint.
     """
     planform = Planform(
-        cfg.wing.length_m, cfg.wing.mean_chord_m, cfg.wing.planform, cfg.wing.r1_hat, cfg.wing.r2_hat
+        cfg.wing.length_m,
+        cfg.wing.mean_chord_m,
+        cfg.wing.planform,
+        cfg.wing.r1_hat,
+        cfg.wing.r2_hat,
     )
     strips = (
         planform.single_element()
@@ -191,9 +202,10 @@ def build_vehicle(
     fuselage.add_site(name="imu", pos=list(fus_cfg.com_m))
 
     wing_cfg, limits = cfg.wing, cfg.joints
-    ranges = [math.radians(x) for x in (
-        limits.stroke_limit_deg, limits.elevation_limit_deg, limits.pitch_limit_deg
-    )]
+    ranges = [
+        math.radians(x)
+        for x in (limits.stroke_limit_deg, limits.elevation_limit_deg, limits.pitch_limit_deg)
+    ]
     visual = planform.strips(_VISUAL_STRIPS)
     wings = {}
     for side in WING_SIDES:

@@ -1,0 +1,28 @@
+import tomllib
+from importlib import resources
+
+import pytest
+
+from fwavsim.config import episode_from_dict, load_vehicle
+
+
+@pytest.fixture(scope="session")
+def default_vehicle():
+    return load_vehicle("fwavsim-default")
+
+
+@pytest.fixture(scope="session")
+def purdue():
+    return load_vehicle("purdue-hummingbird")
+
+
+def default_episode_dict() -> dict:
+    path = resources.files("fwavsim.config") / "presets" / "episodes" / "default.toml"
+    return tomllib.loads(path.read_text())
+
+
+def short_episode(**overrides):
+    data = default_episode_dict()
+    data.update(duration_s=0.5, reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]})
+    data.update(overrides)
+    return episode_from_dict(data)

@@ -1,0 +1,44 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def fwavsim(*args):
+    return subprocess.run([sys.executable, "-m", "fwavsim.cli", *args], capture_output=True,
+                          text=True, timeout=600)  # fmt: skip
+
+
+@pytest.mark.parametrize("command", ["run", "trim", "presets", "validate", "bench"])
+def test_help(command):
+    proc = fwavsim(command, "--help")
+    assert proc.returncode == 0 and "Usage" in proc.stdout
+
+
+def test_trim_json():
+    proc = fwavsim("trim", "purdue-hummingbird")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["hover_possible"] is True
+    assert abs(out["residuals"]["vertical_force_rel"]) < 0.02
+
+
+def test_trim_cannot_hover():
+    proc = fwavsim("trim", "tests/data/heavy.toml")
+    assert proc.returncode == 1
+    out = json.loads(proc.stdout)
+    assert out["hover_possible"] is False and "cannot hover" in out["message"]
+    assert 0 < out["lift_to_weight"] < 1
+
+
+def test_unknown_preset_message():
+    proc = fwavsim("trim", "nosuch")
+    assert proc.returncode == 2 and "unknown vehicle preset 'nosuch'" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_presets_lists_all():
+    proc = fwavsim("presets")
+    for name in ("purdue-hummingbird", "colibri", "fwavsim-default"):
+        assert name in proc.stdout

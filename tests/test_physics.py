@@ -1,0 +1,86 @@
+"""Simulator-level physics checks against analytic values (tolerances in each check)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fwavsim.experiments import validation as V
+from fwavsim.sim.simulator import Simulator
+from fwavsim.vehicle.builder import build_vehicle
+from fwavsim.vehicle.kinematics import WingbeatCommand
+
+
+def test_symmetric_flapping_and_moment_signs(default_vehicle):
+    for check in V.check_symmetry(default_vehicle):
+        assert check.passed, check
+
+
+def test_free_fall_matches_g(default_vehicle):
+    check = V.check_free_fall(default_vehicle)
+    assert check.passed, check
+
+
+def test_body_drag_terminal_velocity(default_vehicle):
+    check = V.check_terminal_velocity(default_vehicle)
+    assert check.passed, check
+
+
+def test_timestep_convergence(purdue):
+    check = V.check_timestep(purdue)
+    assert check.passed, check
+
+
+def test_default_strip_count_converged(purdue):
+    check = V.check_strip_convergence(purdue, n=20, n_ref=80)
+    assert check.passed, check
+
+
+def test_trimmed_purdue_holds_its_weight(purdue):
+    check = V.check_trim(purdue)
+    assert check.error < 0.02, check
+
+
+def test_wing_joints_track_reference(default_vehicle):
+    sim = Simulator(build_vehicle(default_vehicle, fixed_base=True))
+    sim.run(2000)
+    ref = sim.channels[60:66]  # reference angles at the last step start
+    measured = sim.data.qpos[sim.vehicle.joint_qpos]
+    amplitude = math.radians(default_vehicle.wingbeat.stroke_amplitude_deg)
+    assert np.max(np.abs(measured - ref)) < 0.05 * amplitude
+
+
+def test_command_change_is_continuous(default_vehicle):
+    """A jump in the commanded wingbeat gives no jump in joint angle or rate."""
+    sim = Simulator(build_vehicle(default_vehicle, fixed_base=True))
+    sim.run(300)
+    angles, rates = [], []
+    for k in range(400):
+        if k == 50:
+            sim.set_command(WingbeatCommand(frequency_hz=28.0, amplitude_rad=1.2,
+                                            differential_amplitude_rad=0.2, bias_rad=0.1,
+                                            split_cycle=0.6))  # fmt: skip
+        sim.step()
+        angles.append(sim.channels[60:66].copy())
+        rates.append(sim.data.qvel[sim.vehicle.joint_dof].copy())
+    d_angle = np.abs(np.diff(np.array(angles), axis=0))
+    d_rate = np.abs(np.diff(np.array(rates), axis=0))
+    # Around the switch, no step changes more than the new wingbeat itself does per step.
+    assert d_angle[40:80].max() <= 1.05 * d_angle[150:].max()
+    assert d_rate[40:80].max() <= 1.05 * d_rate[150:].max()
+
+
+def test_split_cycle_timing(default_vehicle):
+    """With split-cycle s, the forward stroke takes s of the period."""
+    sim = Simulator(build_vehicle(default_vehicle, fixed_base=True),
+                    command=WingbeatCommand(25.0, 0.8, split_cycle=0.65))  # fmt: skip
+    phis = []
+    for _ in range(int(2 / 25.0 / sim.dt)):
+        sim.step()
+        phis.append(sim.channels[60])
+    phis = np.array(phis)
+    steps = int(round(1 / 25.0 / sim.dt))
+    one = phis[:steps]
+    t_max, t_min = int(np.argmax(one)), int(np.argmin(one))
+    assert t_max / steps == pytest.approx(0.65, abs=0.01)
+    assert t_min in (0, steps - 1) or t_min / steps < 0.01
