@@ -80,7 +80,7 @@ def test_unknown_preset():
 def test_unknown_key_refused():
     ep = default_episode_dict()
     ep["sim"] = {"dt_s": 1e-4, "typo_field": 1}
-    with pytest.raises(ConfigError, match="sim.typo_field"):
+    with pytest.raises(ConfigError, match=r"sim\.typo_field"):
         episode_from_dict(ep)
 
 
