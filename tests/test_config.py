@@ -103,7 +103,7 @@ def test_preset_overrides_merge():
     ep["vehicle"] = {"preset": "colibri", "aero": {"model": "wang2004"}}
     cfg = episode_from_dict(ep)
     assert cfg.vehicle.name == "colibri" and cfg.vehicle.aero.model == "wang2004"
-    assert cfg.vehicle.aero.n_strips == 20
+    assert cfg.vehicle.aero.n_strips == 12  # the rest of the preset kept
 
 
 def test_cli_bad_config_exits_nonzero_without_traceback(tmp_path):

@@ -84,3 +84,19 @@ def test_split_cycle_timing(default_vehicle):
     t_max, t_min = int(np.argmax(one)), int(np.argmin(one))
     assert t_max / steps == pytest.approx(0.65, abs=0.01)
     assert t_min in (0, steps - 1) or t_min / steps < 0.01
+
+
+def test_compiled_joint_limits_match_config(default_vehicle):
+    """Joint ranges reach MuJoCo in radians (MjSpec defaults to degrees) and no limit
+    constraint is active during normal flapping."""
+    vm = build_vehicle(default_vehicle, ground=False)
+    j = default_vehicle.joints
+    expected = np.radians([j.stroke_limit_deg, j.elevation_limit_deg, j.pitch_limit_deg] * 2)
+    for k, name in enumerate(
+        f"{s}_{kind}" for s in ("left", "right") for kind in ("stroke", "elevation", "pitch")
+    ):
+        np.testing.assert_allclose(vm.model.joint(name).range, [-expected[k], expected[k]])
+    sim = Simulator(vm)
+    for _ in range(500):
+        sim.step()
+        assert sim.data.nefc == 0

@@ -61,15 +61,6 @@ def _cross(a0, a1, a2, b0, b1, b2):
 
 
 @njit(cache=True, inline="always")
-def _rotate(rot, v):
-    return (
-        rot[0] * v[0] + rot[1] * v[1] + rot[2] * v[2],
-        rot[3] * v[0] + rot[4] * v[1] + rot[5] * v[2],
-        rot[6] * v[0] + rot[7] * v[1] + rot[8] * v[2],
-    )
-
-
-@njit(cache=True, inline="always")
 def _sign(x):
     return 1.0 if x >= 0.0 else -1.0
 
@@ -131,44 +122,46 @@ def wing_forces(
     c_rot_fixed = params[6]
     x0 = params[7]
     am_on = params[8] > 0.5
+    inv_dt = 1.0 / dt
+    am_coeff = -rho * 0.25 * math.pi
 
-    # World axes of the wing.
-    s0, s1, s2 = _rotate(rot, axes_local[0])
-    c0, c1, c2 = _rotate(rot, axes_local[1])
-    n0, n1, n2 = _rotate(rot, axes_local[2])
-    omega_s = ang_vel[0] * s0 + ang_vel[1] * s1 + ang_vel[2] * s2
+    # Work in the wing frame: rotate the body motion in once, the loads out once.
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = (
+        rot[0], rot[1], rot[2], rot[3], rot[4], rot[5], rot[6], rot[7], rot[8]
+    )
+    # Velocity of the wing-frame origin, world: v_ref + omega x (origin - ref).
+    ox, oy, oz = _cross(ang_vel[0], ang_vel[1], ang_vel[2], origin[0] - vel_ref[0],
+                        origin[1] - vel_ref[1], origin[2] - vel_ref[2])  # fmt: skip
+    vwx, vwy, vwz = lin_vel[0] + ox, lin_vel[1] + oy, lin_vel[2] + oz
+    # R^T v: local components.
+    v0 = r0 * vwx + r3 * vwy + r6 * vwz
+    v1 = r1 * vwx + r4 * vwy + r7 * vwz
+    v2 = r2 * vwx + r5 * vwy + r8 * vwz
+    w0 = r0 * ang_vel[0] + r3 * ang_vel[1] + r6 * ang_vel[2]
+    w1 = r1 * ang_vel[0] + r4 * ang_vel[1] + r7 * ang_vel[2]
+    w2 = r2 * ang_vel[0] + r5 * ang_vel[1] + r8 * ang_vel[2]
+    s0, s1, s2 = axes_local[0, 0], axes_local[0, 1], axes_local[0, 2]
+    c0, c1, c2 = axes_local[1, 0], axes_local[1, 1], axes_local[1, 2]
+    n0, n1, n2 = axes_local[2, 0], axes_local[2, 1], axes_local[2, 2]
+    omega_s = w0 * s0 + w1 * s1 + w2 * s2
 
-    # Local accumulators (kept in registers; ``out`` is written once at the end).
+    # Local accumulators; torque about the wing-frame origin.
     lift_x = lift_y = lift_z = drag_x = drag_y = drag_z = 0.0
     rot_x = rot_y = rot_z = am_x = am_y = am_z = 0.0
     tq_x = tq_y = tq_z = 0.0
-    r0, r1, r2, r3, r4, r5, r6, r7, r8 = (
-        rot[0],
-        rot[1],
-        rot[2],
-        rot[3],
-        rot[4],
-        rot[5],
-        rot[6],
-        rot[7],
-        rot[8],
-    )
-    o0, o1, o2 = origin[0], origin[1], origin[2]
-    w0, w1, w2 = ang_vel[0], ang_vel[1], ang_vel[2]
-    v0, v1, v2 = lin_vel[0], lin_vel[1], lin_vel[2]
-    e0, e1, e2 = vel_ref[0], vel_ref[1], vel_ref[2]
-    t0, t1, t2 = torque_ref[0], torque_ref[1], torque_ref[2]
     n_strips = chord.size
     for j in range(n_strips + 1):
-        # Centre of pressure of the strip, world frame, and its inertial velocity.
-        a, b, c = cp_local[j, 0], cp_local[j, 1], cp_local[j, 2]
-        px = o0 + r0 * a + r1 * b + r2 * c
-        py = o1 + r3 * a + r4 * b + r5 * c
-        pz = o2 + r6 * a + r7 * b + r8 * c
-        wx, wy, wz = _cross(w0, w1, w2, px - e0, py - e1, pz - e2)
-        ux = wind[j, 0] - (v0 + wx)
-        uy = wind[j, 1] - (v1 + wy)
-        uz = wind[j, 2] - (v2 + wz)
+        # Wind in the wing frame.
+        gx, gy, gz = wind[j, 0], wind[j, 1], wind[j, 2]
+        g0 = r0 * gx + r3 * gy + r6 * gz
+        g1 = r1 * gx + r4 * gy + r7 * gz
+        g2 = r2 * gx + r5 * gy + r8 * gz
+        # Relative air velocity at the strip's centre of pressure.
+        px, py, pz = cp_local[j, 0], cp_local[j, 1], cp_local[j, 2]
+        ex, ey, ez = _cross(w0, w1, w2, px, py, pz)
+        ux = g0 - (v0 + ex)
+        uy = g1 - (v1 + ey)
+        uz = g2 - (v2 + ez)
         us = ux * s0 + uy * s1 + uz * s2
         ux -= us * s0
         uy -= us * s1
@@ -219,38 +212,49 @@ def wing_forces(
                 fx += f_rot * n0
                 fy += f_rot * n1
                 fz += f_rot * n2
-        tx, ty, tz = _cross(px - t0, py - t1, pz - t2, fx, fy, fz)
+        tx, ty, tz = _cross(px, py, pz, fx, fy, fz)
         tq_x += tx
         tq_y += ty
         tq_z += tz
 
         # Added mass at mid-chord from the change of the plate-normal relative velocity.
-        a, b, c = mid_local[j, 0], mid_local[j, 1], mid_local[j, 2]
-        mx = o0 + r0 * a + r1 * b + r2 * c
-        my = o1 + r3 * a + r4 * b + r5 * c
-        mz = o2 + r6 * a + r7 * b + r8 * c
-        wx, wy, wz = _cross(w0, w1, w2, mx - e0, my - e1, mz - e2)
-        vn = (v0 + wx - wind[j, 0]) * n0 + (v1 + wy - wind[j, 1]) * n1 + (v2 + wz - wind[j, 2]) * n2
+        mx, my, mz = mid_local[j, 0], mid_local[j, 1], mid_local[j, 2]
+        ex, ey, ez = _cross(w0, w1, w2, mx, my, mz)
+        vn = (v0 + ex - g0) * n0 + (v1 + ey - g1) * n1 + (v2 + ez - g2) * n2
         if am_on and has_prev:
-            f_am = -rho * 0.25 * math.pi * chord[j] * area[j] * (vn - prev_vn[j]) / dt
+            f_am = am_coeff * chord[j] * area[j] * (vn - prev_vn[j]) * inv_dt
             fx, fy, fz = f_am * n0, f_am * n1, f_am * n2
             am_x += fx
             am_y += fy
             am_z += fz
-            tx, ty, tz = _cross(mx - t0, my - t1, mz - t2, fx, fy, fz)
+            tx, ty, tz = _cross(mx, my, mz, fx, fy, fz)
             tq_x += tx
             tq_y += ty
             tq_z += tz
         prev_vn[j] = vn
 
-    out[OUT_LIFT], out[OUT_LIFT + 1], out[OUT_LIFT + 2] = lift_x, lift_y, lift_z
-    out[OUT_DRAG], out[OUT_DRAG + 1], out[OUT_DRAG + 2] = drag_x, drag_y, drag_z
-    out[OUT_ROT], out[OUT_ROT + 1], out[OUT_ROT + 2] = rot_x, rot_y, rot_z
-    out[OUT_ADDED_MASS], out[OUT_ADDED_MASS + 1], out[OUT_ADDED_MASS + 2] = am_x, am_y, am_z
-    out[OUT_FORCE] = lift_x + drag_x + rot_x + am_x
-    out[OUT_FORCE + 1] = lift_y + drag_y + rot_y + am_y
-    out[OUT_FORCE + 2] = lift_z + drag_z + rot_z + am_z
-    out[OUT_TORQUE], out[OUT_TORQUE + 1], out[OUT_TORQUE + 2] = tq_x, tq_y, tq_z
+    # Back to the world frame; torque moved from the origin to ``torque_ref``.
+    _store_rotated(out, OUT_LIFT, rot, lift_x, lift_y, lift_z)
+    _store_rotated(out, OUT_DRAG, rot, drag_x, drag_y, drag_z)
+    _store_rotated(out, OUT_ROT, rot, rot_x, rot_y, rot_z)
+    _store_rotated(out, OUT_ADDED_MASS, rot, am_x, am_y, am_z)
+    _store_rotated(out, OUT_FORCE, rot, lift_x + drag_x + rot_x + am_x,
+                   lift_y + drag_y + rot_y + am_y, lift_z + drag_z + rot_z + am_z)  # fmt: skip
+    _store_rotated(out, OUT_TORQUE, rot, tq_x, tq_y, tq_z)
+    dx, dy, dz = _cross(origin[0] - torque_ref[0], origin[1] - torque_ref[1],
+                        origin[2] - torque_ref[2], out[OUT_FORCE], out[OUT_FORCE + 1],
+                        out[OUT_FORCE + 2])  # fmt: skip
+    out[OUT_TORQUE] += dx
+    out[OUT_TORQUE + 1] += dy
+    out[OUT_TORQUE + 2] += dz
+
+
+@njit(cache=True, inline="always")
+def _store_rotated(out, at, rot, x, y, z):
+    """out[at:at+3] = R (x, y, z)."""
+    out[at] = rot[0] * x + rot[1] * y + rot[2] * z
+    out[at + 1] = rot[3] * x + rot[4] * y + rot[5] * z
+    out[at + 2] = rot[6] * x + rot[7] * y + rot[8] * z
 
 
 @njit(cache=True)

@@ -144,7 +144,7 @@ class AeroConfig(Strict):
     cd_min: float = Field(0.4, ge=0.0, le=5.0, description="fwavsim models only")
     cd_max: float = Field(3.4, ge=0.0, le=10.0, description="fwavsim models only")
     mode: Literal["blade-element", "single-element"] = "blade-element"
-    n_strips: int = Field(20, ge=1, le=500)
+    n_strips: int = Field(12, ge=1, le=500, description="see docs/aerodynamics.md")
     rotational: bool = True
     rotational_coefficient: float | None = Field(
         None, ge=0.0, le=10.0, description="None = thin-airfoil pi (0.75 - x0)"
@@ -202,10 +202,21 @@ class VehicleConfig(Strict):
 class SimConfig(Strict):
     """Physics settings. ``dt_s`` must resolve the wingbeat (checked against the vehicle)."""
 
-    dt_s: float = Field(1e-4, gt=0.0, le=0.01, description="physics step [s]")
+    dt_s: float = Field(1e-4, gt=0.0, le=0.01, description="physics step [s], whole microseconds")
     air_density_kg_m3: float = Field(1.225, gt=0.0, le=10.0)
     gravity_m_s2: float = Field(9.81, ge=0.0, le=100.0)
     min_steps_per_wingbeat: int = Field(100, ge=20, le=100000)
+
+
+    @model_validator(mode="after")
+    def _whole_microseconds(self) -> SimConfig:
+        us = self.dt_s * 1e6
+        if us < 1.0 - 1e-9 or abs(us - round(us)) > 1e-6:
+            raise ValueError(
+                f"sim.dt_s={self.dt_s} must be a whole number of microseconds (>= 1e-6 s), "
+                "so that t_us timestamps are exact"
+            )
+        return self
 
 
 class SceneConfig(Strict):

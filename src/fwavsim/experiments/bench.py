@@ -1,6 +1,10 @@
 """Step-rate benchmark: bare ``mj_step`` of the compiled vehicle model against the full
 fwavsim step (blade-element aerodynamics, body drag, wind sampling, servo references),
-measured in the same process, interleaved, so that the ratio survives a noisy machine."""
+measured in the same process, interleaved, so that the ratio survives a noisy machine.
+
+The full step is measured as episodes run it: ``Simulator.advance`` over one control period
+(20 steps) with a state row every 5 steps. The benchmark models have no ground plane: uncontrolled vehicles tumble, and contacts
+would make ``mj_step`` cost depend on where each variant happens to fall."""
 
 from __future__ import annotations
 
@@ -8,8 +12,10 @@ import time
 from dataclasses import dataclass
 
 import mujoco
+import numpy as np
 
 from fwavsim.config.loader import load_vehicle
+from fwavsim.sim.records import STATE_COLUMNS
 from fwavsim.sim.simulator import Simulator
 from fwavsim.vehicle.builder import build_vehicle
 from fwavsim.wind.base import ConstantWind
@@ -45,15 +51,30 @@ class BenchResult:
         return self.full_steps_per_s * self.dt_s
 
 
-def _rate(fn, seconds: float) -> float:
+CHUNK = 20  # steps per call, one control period at 500 Hz and dt = 1e-4 s, as in episodes
+RECORD_EVERY = 5  # a state row every 5 steps (2 kHz), as in the default episode
+
+
+def _rate(fn, steps_per_call: int, seconds: float) -> float:
     n, start = 0, time.perf_counter()
     while True:
-        for _ in range(500):
+        for _ in range(25):
             fn()
-        n += 500
+        n += 25 * steps_per_call
         elapsed = time.perf_counter() - start
         if elapsed >= seconds:
             return n / elapsed
+
+
+def _episode_like(sim: Simulator):
+    """A call that advances one control period with state recording, like the runner."""
+    rec_t = np.zeros(CHUNK // RECORD_EVERY + 1, dtype=np.int64)
+    rec_rows = np.zeros((rec_t.size, len(STATE_COLUMNS)))
+
+    def call():
+        sim.advance(CHUNK, record_every=RECORD_EVERY, rec_t=rec_t, rec_rows=rec_rows)
+
+    return call
 
 
 def bench_step(
@@ -61,22 +82,25 @@ def bench_step(
 ) -> BenchResult:
     """Best of ``rounds`` interleaved measurements of ``seconds`` each, per variant."""
     cfg = load_vehicle(vehicle)
-    model = build_vehicle(cfg)
-    sim = Simulator(model)
-    sampled = Simulator(build_vehicle(cfg), _SampledConstantWind((1.0, 0.0, 0.0)))
+    sim = Simulator(build_vehicle(cfg, ground=False))
+    sampled = Simulator(build_vehicle(cfg, ground=False), _SampledConstantWind((1.0, 0.0, 0.0)))
     bare_model, bare_data = sim.model, mujoco.MjData(sim.model)
     bare_data.qpos[:] = sim.data.qpos
+    bare_data.ctrl[:] = sim.data.ctrl
     sim.run(100)
     sampled.run(100)
     best = [0.0, 0.0, 0.0]
+    variants = (
+        (lambda: mujoco.mj_step(bare_model, bare_data), 1),
+        (_episode_like(sim), CHUNK),
+        (_episode_like(sampled), CHUNK),
+    )
     for _ in range(rounds):
-        for i, fn in enumerate(
-            (lambda: mujoco.mj_step(bare_model, bare_data), sim.step, sampled.step)
-        ):
-            best[i] = max(best[i], _rate(fn, seconds))
+        for i, (fn, steps) in enumerate(variants):
+            best[i] = max(best[i], _rate(fn, steps, seconds))
         # Keep the free bodies from falling far: reset between rounds.
+        sim.reset()
         mujoco.mj_resetData(bare_model, bare_data)
         bare_data.qpos[:] = sim.data.qpos
-        sim.reset()
         sampled.reset()
     return BenchResult(vehicle, sim.dt, cfg.aero.n_strips, *best)

@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from fwavsim.config.schema import EpisodeConfig
-from fwavsim.sim.records import CYCLE_COLUMNS, STATE_COLUMNS, cycle_row
+from fwavsim.sim.records import CYCLE_COLUMNS, STATE_COLUMNS
 from fwavsim.sim.simulator import Simulator
 
 CHUNK_ROWS = 4096
@@ -51,27 +51,28 @@ class EpisodeSummary:
 
 
 class _Buffer:
-    """Fixed-size row buffer of one stream, flushed to the sinks when full."""
+    """Row buffer of one stream that the simulator fills in place; flushed to the sinks."""
 
     def __init__(self, name: str, n_columns: int, sinks: Sequence):
         self.name, self.sinks = name, sinks
         self.t_us = np.zeros(CHUNK_ROWS, dtype=np.int64)
         self.rows = np.zeros((CHUNK_ROWS, n_columns))
-        self.n = 0
-        self.total = 0
+        self.n = 0  # rows in the buffer
+        self.flushed = 0  # rows already handed to the sinks
 
-    def next_row(self, t_us: int) -> np.ndarray:
-        if self.n == CHUNK_ROWS:
+    @property
+    def total(self) -> int:
+        return self.flushed + self.n
+
+    def make_room(self, rows: int) -> None:
+        if CHUNK_ROWS - self.n < rows:
             self.flush()
-        self.t_us[self.n] = t_us
-        self.n += 1
-        self.total += 1
-        return self.rows[self.n - 1]
 
     def flush(self) -> None:
         if self.n:
             for sink in self.sinks:
                 sink.write(self.name, self.t_us[: self.n], self.rows[: self.n])
+        self.flushed += self.n
         self.n = 0
 
 
@@ -144,9 +145,10 @@ def run_episode(
 
     errors = []
     reason, message = "duration", f"ran the full {cfg.duration_s} s"
-    progress_every = max(1, n_steps // 200)
+    steps_per_cycle = 1.0 / (cfg.vehicle.wingbeat.max_frequency_hz * dt)
     healthy_rows = 0  # state rows recorded up to the last check that found a sound state
-    for tick in range(n_steps):
+    tick = 0
+    while tick < n_steps:
         if tick % control_every == 0:
             stop = _check_termination(cfg, sim)
             if stop is not None:
@@ -158,27 +160,37 @@ def run_episode(
             state = sim.base_state()
             errors.append(float(np.linalg.norm(ref.position - state.position_m)))
             sim.set_command(controller.update(t, state, ref))
-        if tick % log_every == 0:
-            sim.step(record=state_buf.next_row(round(tick * dt * 1e6)))
-        else:
-            sim.step()
-        done = sim.pop_cycle()
-        if done is not None and cfg.logging.cycle_averages:
-            start, end, mean = done
-            cycle_buf.next_row(round(start * 1e6))[:] = cycle_row(end, sim.applied_command[0], mean)
-        if progress is not None and tick % progress_every == 0:
-            progress(tick / n_steps)
-    else:
-        stop = _check_termination(cfg, sim)
-        if stop is not None and stop[0] != "duration":
-            reason, message = stop
+            if progress is not None:
+                progress(tick / n_steps)
+        n = min(control_every - tick % control_every, n_steps - tick)
+        state_buf.make_room(n // log_every + 2)
+        cycles = cfg.logging.cycle_averages
+        if cycles:
+            cycle_buf.make_room(int(n / steps_per_cycle) + 2)
+        done, state_buf.n, n_cycles = sim.advance(
+            n,
+            record_every=log_every,
+            rec_t=state_buf.t_us,
+            rec_rows=state_buf.rows,
+            rec_start=state_buf.n,
+            cyc_t=cycle_buf.t_us if cycles else None,
+            cyc_rows=cycle_buf.rows if cycles else None,
+            cyc_start=cycle_buf.n,
+        )
+        if cycles:
+            cycle_buf.n = n_cycles
+        tick += done
+        if done < n:
+            break
+    stop = _check_termination(cfg, sim)
+    if stop is not None and reason == "duration":
+        reason, message = stop
     if reason == "diverged":
         # Rows since the last sound check may hold an exploding (or MuJoCo-reset) state.
-        drop = min(state_buf.total - healthy_rows, state_buf.n)
-        state_buf.n -= drop
-        state_buf.total -= drop
+        state_buf.n -= min(state_buf.total - healthy_rows, state_buf.n)
     state_buf.flush()
-    cycle_buf.flush()
+    if cfg.logging.cycle_averages:
+        cycle_buf.flush()
     if progress is not None:
         progress(1.0)
     err = np.array(errors) if errors else np.zeros(1)

@@ -1,5 +1,6 @@
 """The compiled per-step work of the simulator: aerodynamic loads, servo commands from the
-reference kinematics, cycle averaging and a divergence check, in one numba call.
+reference kinematics, cycle averaging and a divergence check (:func:`pre_step`), and
+:func:`advance`, which runs whole physics steps, MuJoCo's included, in compiled code.
 
 Physics only: no I/O. Arrays are MuJoCo ``MjData`` views (world frame) plus the packed
 arrays built by :class:`fwavsim.sim.simulator.Simulator`.
@@ -21,6 +22,7 @@ from fwavsim.aero.blade_element import (
     wing_forces,
     wing_points,
 )
+from fwavsim.sim.mjcall import call_model_data
 from fwavsim.vehicle.kinematics import (
     CMD_FREQUENCY,
     advance_phase,
@@ -212,3 +214,127 @@ def pre_step(
     state[S_PHASE] = new_phase
     filter_commands(cmd[0], cmd[1], cmd[2], dt, params[P_TAU])
     state[S_HAS_PREV] = 1.0
+
+
+# Integer argument vector of :func:`advance`.
+I_STEPS = 0  # physics steps to run
+I_TICK0 = 1  # tick of the first step
+I_RECORD_EVERY = 2  # record a state row when tick % this == 0 (0: never)
+I_REC_START = 3  # first free row of the state buffer
+I_CYC_START = 4  # first free row of the cycle buffer
+I_SKIP_STEP1 = 5  # 1: the caller already ran mj_step1 for the first step (and set the wind)
+I_FREE_BASE = 6  # 1: the fuselage has a free joint at qpos[0:7]
+I_DT_US = 7  # physics step in whole microseconds
+I_SIZE = 8
+
+
+@njit(cache=True)
+def _fill_state_row(row, phase, qpos, qvel, xpos, xquat, fus, free, joint_qpos, ch, channels):
+    if free:
+        for i in range(7):
+            row[i] = qpos[i]
+        for i in range(6):
+            row[7 + i] = qvel[i]
+    else:
+        for i in range(3):
+            row[i] = xpos[fus, i]
+        for i in range(4):
+            row[3 + i] = xquat[fus, i]
+        for i in range(6):
+            row[7 + i] = 0.0
+    two_pi = 2.0 * math.pi
+    for i in range(6):
+        row[13 + i] = (qpos[joint_qpos[i]] + math.pi) % two_pi - math.pi
+    row[19] = phase
+    for i in range(channels.size):
+        row[20 + i] = ch[channels[i]]
+
+
+@njit(cache=True)
+def advance(
+    fn_step1,
+    fn_step2,
+    model_ptr,
+    data_ptr,
+    iargs,
+    iout,
+    xpos,
+    xmat,
+    xipos,
+    xquat,
+    cvel,
+    subtree_com,
+    qpos,
+    qvel,
+    ctrl,
+    xfrc,
+    ids,
+    axes,
+    cp,
+    mid,
+    chord,
+    area,
+    wind,
+    params,
+    shape,
+    cmd,
+    state,
+    prev_vn,
+    ch,
+    cycle,
+    joint_qpos,
+    state_channels,
+    cycle_channels,
+    rec_t,
+    rec_rows,
+    cyc_t,
+    cyc_rows,
+):
+    """Run ``iargs[I_STEPS]`` whole physics steps without returning to Python:
+    ``mj_step1`` -> :func:`pre_step` -> optional state row -> ``mj_step2``; completed
+    wingbeats go to the cycle buffer (if it has room; else their flag stays set).
+
+    Stops early after a step that flagged divergence. ``iout`` receives the number of
+    steps run and the next free state-row and cycle-row indices.
+    """
+    dt = params[P_DT]
+    dt_us = iargs[I_DT_US]
+    tick = iargs[I_TICK0]
+    every = iargs[I_RECORD_EVERY]
+    r = iargs[I_REC_START]
+    c = iargs[I_CYC_START]
+    fus = ids[0]
+    free = iargs[I_FREE_BASE] == 1
+    done = 0
+    for k in range(iargs[I_STEPS]):
+        if k > 0 or iargs[I_SKIP_STEP1] == 0:
+            call_model_data(fn_step1, model_ptr, data_ptr)
+        state[S_TIME] = tick * dt
+        phase = state[S_PHASE]
+        pre_step(
+            xpos, xmat, xipos, cvel, subtree_com, qvel, ctrl, xfrc, ids, axes, cp, mid, chord,
+            area, wind, params, shape, cmd, state, prev_vn, ch, cycle,
+        )  # fmt: skip
+        if every > 0 and tick % every == 0 and r < rec_t.size:
+            rec_t[r] = tick * dt_us
+            _fill_state_row(
+                rec_rows[r], phase, qpos, qvel, xpos, xquat, fus, free, joint_qpos, ch,
+                state_channels,
+            )  # fmt: skip
+            r += 1
+        call_model_data(fn_step2, model_ptr, data_ptr)
+        tick += 1
+        done += 1
+        if state[S_CYCLE_DONE] > 0.5 and c < cyc_t.size:
+            cyc_t[c] = np.int64(np.rint(state[S_DONE_START] * 1e6))
+            cyc_rows[c, 0] = np.rint(state[S_DONE_END] * 1e6)
+            cyc_rows[c, 1] = cmd[0, CMD_FREQUENCY]
+            for i in range(cycle_channels.size):
+                cyc_rows[c, 2 + i] = cycle[1, cycle_channels[i]]
+            c += 1
+            state[S_CYCLE_DONE] = 0.0
+        if state[S_DIVERGED] > 0.5:
+            break
+    iout[0] = done
+    iout[1] = r
+    iout[2] = c

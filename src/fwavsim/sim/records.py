@@ -5,15 +5,10 @@ in ``docs/data.md``; vectors are world-frame unless the name says ``body``.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from fwavsim.aero import blade_element as B
 from fwavsim.sim import kernels as K
-
-if TYPE_CHECKING:
-    from fwavsim.sim.simulator import Simulator
 
 
 def _xyz(name: str) -> list[str]:
@@ -39,8 +34,8 @@ CYCLE_COLUMNS: list[str] = [
 ]  # fmt: skip
 
 _W = B.WING_OUT_SIZE
-# Channel indices copied into the state row after the kinematics, in STATE_COLUMNS order.
-_STATE_CHANNELS = np.array(
+# Channel indices copied into a state row after its kinematic columns, in STATE_COLUMNS order.
+STATE_CHANNELS = np.array(
     [
         *range(B.OUT_LIFT, B.OUT_LIFT + 3), *range(B.OUT_DRAG, B.OUT_DRAG + 3),
         *range(_W + B.OUT_LIFT, _W + B.OUT_LIFT + 3), *range(_W + B.OUT_DRAG, _W + B.OUT_DRAG + 3),
@@ -51,7 +46,7 @@ _STATE_CHANNELS = np.array(
         *range(K.CH_WIND, K.CH_WIND + 9),
     ]
 )  # fmt: skip
-_CYCLE_CHANNELS = np.array(
+CYCLE_CHANNELS = np.array(
     [
         *range(B.OUT_LIFT, B.OUT_LIFT + 3), *range(B.OUT_DRAG, B.OUT_DRAG + 3),
         *range(B.OUT_FORCE, B.OUT_FORCE + 3),
@@ -62,27 +57,6 @@ _CYCLE_CHANNELS = np.array(
         *range(K.CH_AERO_TORQUE, K.CH_AERO_TORQUE + 3),
     ]
 )  # fmt: skip
-_N_KIN = 20  # columns before the channel block: pose, twist, 6 joint angles, phase
-assert _N_KIN + _STATE_CHANNELS.size == len(STATE_COLUMNS)
-assert 2 + _CYCLE_CHANNELS.size == len(CYCLE_COLUMNS)
-
-
-def fill_state_row(sim: Simulator, row: np.ndarray) -> None:
-    """Write the state at the current step's start time into ``row`` (STATE_COLUMNS)."""
-    s = sim.base_state()
-    row[0:3] = s.position_m
-    row[3:7] = s.quaternion_wxyz
-    row[7:10] = s.velocity_m_s
-    row[10:13] = s.angular_velocity_rad_s
-    row[13:19] = sim.wing_angles()
-    row[19] = sim.phase_rad
-    row[_N_KIN:] = sim.channels[_STATE_CHANNELS]
-
-
-def cycle_row(end_s: float, frequency_hz: float, mean_channels: np.ndarray) -> np.ndarray:
-    """A CYCLE_COLUMNS row (without the start time, which is the row's timestamp)."""
-    row = np.empty(len(CYCLE_COLUMNS))
-    row[0] = round(end_s * 1e6)
-    row[1] = frequency_hz
-    row[2:] = mean_channels[_CYCLE_CHANNELS]
-    return row
+N_KINEMATIC_COLUMNS = 20  # pose, twist, 6 joint angles, phase (filled in kernels.advance)
+assert N_KINEMATIC_COLUMNS + STATE_CHANNELS.size == len(STATE_COLUMNS)
+assert 2 + CYCLE_CHANNELS.size == len(CYCLE_COLUMNS)  # t_end_us, frequency_hz, channels

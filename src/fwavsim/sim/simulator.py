@@ -1,17 +1,23 @@
 """The :class:`Simulator`: a vehicle in MuJoCo advanced in fixed physics steps, with
 blade-element aerodynamics, body drag and wind applied every step.
 
-One step (``Simulator.step``):
+One step:
 
 1. ``mj_step1``: positions and velocities of the state at ``t``.
-2. Wind sampled at every blade-element point, the wing probes and the body (once, if the
-   field is spatially uniform).
+2. Wind at every blade-element point, the wing probes and the body: a constant field is
+   sampled once per episode, a spatially uniform one once per step, any other at every
+   point every step.
 3. :func:`fwavsim.sim.kernels.pre_step`: aerodynamic forces and torques into
    ``xfrc_applied``; servo commands from the reference kinematics into ``ctrl``.
-4. Optionally the state and loads at ``t`` are copied out for logging.
+4. Optionally the state and loads at ``t`` are written as a state row.
 5. ``mj_step2``: actuation, constraint forces, integration to ``t + dt``.
 
-Time is the integer tick count; ``time_s = tick * dt``.
+With a constant wind field, :meth:`Simulator.advance` runs any number of such steps in
+compiled code (:func:`fwavsim.sim.kernels.advance`, MuJoCo called through its C API);
+otherwise Python samples the field between steps 1 and 3 of each step.
+
+Time is the integer tick count; ``time_s = tick * dt``; ``dt`` is a whole number of
+microseconds so that file timestamps ``t_us = tick * dt_us`` are exact.
 """
 
 from __future__ import annotations
@@ -24,6 +30,8 @@ import numpy as np
 
 from fwavsim.aero.coefficients import COEFFICIENT_MODELS
 from fwavsim.sim import kernels as K
+from fwavsim.sim.mjcall import MJ_STEP1, MJ_STEP2
+from fwavsim.sim.records import CYCLE_CHANNELS, STATE_CHANNELS
 from fwavsim.vehicle.builder import WING_SIDES, VehicleModel
 from fwavsim.vehicle.kinematics import (
     SHAPE_SIZE,
@@ -101,6 +109,9 @@ class Simulator:
         self.data = mujoco.MjData(self.model)
         self.wind = wind if wind is not None else ConstantWind()
         self.dt = float(self.model.opt.timestep)
+        self.dt_us = round(self.dt * 1e6)
+        if self.dt_us < 1 or abs(self.dt * 1e6 - self.dt_us) > 1e-6:
+            raise ValueError(f"timestep {self.dt} s is not a whole number of microseconds")
         cfg = vehicle.config
         aero = cfg.aero
 
@@ -155,26 +166,26 @@ class Simulator:
 
         # MjData views, fetched once: the buffers live as long as ``self.data``.
         d = self.data
-        self._views = (
-            d.xpos,
-            d.xmat,
-            d.xipos,
-            d.cvel,
-            d.subtree_com,
-            d.qvel,
-            d.ctrl,
-            d.xfrc_applied,
-        )
         self._xipos_fus = d.xipos[fus]
         self._body_point = np.zeros((1, 3))
         # A field that declares itself constant (same everywhere, always) is sampled once.
         self._wind_constant = bool(getattr(self.wind, "constant", False))
         if self._wind_constant:
             self._wind[:] = self.wind.sample(self._body_point, 0.0)[0]
-        self._kernel_args = (
-            *self._views, self._ids, self._axes, self._cp, self._mid, self._chord,
+        self._iargs = np.zeros(K.I_SIZE, dtype=np.int64)
+        self._iargs[K.I_FREE_BASE] = 0 if vehicle.fixed_base else 1
+        self._iargs[K.I_DT_US] = self.dt_us
+        self._iout = np.zeros(3, dtype=np.int64)
+        self._no_t = np.zeros(0, dtype=np.int64)
+        self._no_rows = np.zeros((0, 1))
+        self._head = (MJ_STEP1, MJ_STEP2, self.model._address, d._address, self._iargs,
+                      self._iout)  # fmt: skip
+        self._body = (
+            d.xpos, d.xmat, d.xipos, d.xquat, d.cvel, d.subtree_com, d.qpos, d.qvel, d.ctrl,
+            d.xfrc_applied, self._ids, self._axes, self._cp, self._mid, self._chord,
             self._area, self._wind, self._params, self._shape, self._cmd, self._state,
-            self._prev_vn, self.channels, self._cycle,
+            self._prev_vn, self.channels, self._cycle, np.asarray(vehicle.joint_qpos, np.int64),
+            STATE_CHANNELS.astype(np.int64), CYCLE_CHANNELS.astype(np.int64),
         )  # fmt: skip
         self.tick = 0
         self.reset(command=command)
@@ -289,26 +300,59 @@ class Simulator:
             )
             self._wind[:] = self.wind.sample(self._points, t)
 
-    def step(self, record: np.ndarray | None = None) -> None:
-        """Advance one physics step. If ``record`` is given, the state and loads at the
-        step's start time are written into it (layout of :mod:`fwavsim.io.records`)."""
-        m, d = self.model, self.data
-        mujoco.mj_step1(m, d)
-        if not self._wind_constant:
+    def step(self) -> None:
+        """Advance one physics step."""
+        self.advance(1)
+
+    def advance(
+        self,
+        n_steps: int,
+        *,
+        record_every: int = 0,
+        rec_t: np.ndarray | None = None,
+        rec_rows: np.ndarray | None = None,
+        rec_start: int = 0,
+        cyc_t: np.ndarray | None = None,
+        cyc_rows: np.ndarray | None = None,
+        cyc_start: int = 0,
+    ) -> tuple[int, int, int]:
+        """Advance up to ``n_steps`` physics steps (fewer if the state diverged).
+
+        State rows (:data:`fwavsim.sim.records.STATE_COLUMNS`, the state at each recorded
+        step's start) go to ``rec_t``/``rec_rows`` from ``rec_start`` at ticks that are
+        multiples of ``record_every``; completed wingbeats
+        (:data:`~fwavsim.sim.records.CYCLE_COLUMNS`) to ``cyc_t``/``cyc_rows`` from
+        ``cyc_start``. Without a cycle buffer, :meth:`pop_cycle` returns the last one.
+        Returns (steps run, next free state row, next free cycle row).
+        """
+        rec = (self._no_t, self._no_rows) if rec_t is None else (rec_t, rec_rows)
+        cyc = (self._no_t, self._no_rows) if cyc_t is None else (cyc_t, cyc_rows)
+        ia = self._iargs
+        ia[K.I_RECORD_EVERY] = record_every if rec_t is not None else 0
+        ia[K.I_REC_START] = rec_start
+        ia[K.I_CYC_START] = cyc_start
+        if self._wind_constant:
+            ia[K.I_STEPS] = n_steps
+            ia[K.I_TICK0] = self.tick
+            ia[K.I_SKIP_STEP1] = 0
+            K.advance(*self._head, *self._body, *rec, *cyc)
+            self.tick += int(self._iout[0])
+            return int(self._iout[0]), int(self._iout[1]), int(self._iout[2])
+        done = 0
+        ia[K.I_STEPS] = 1
+        ia[K.I_SKIP_STEP1] = 1
+        for _ in range(n_steps):
+            mujoco.mj_step1(self.model, self.data)
             self._sample_wind()
-        self._state[K.S_TIME] = self.tick * self.dt
-        K.pre_step(*self._kernel_args)
-        if record is not None:
-            self._fill_record(record)
-        mujoco.mj_step2(m, d)
-        self.tick += 1
-
-    def _fill_record(self, row: np.ndarray) -> None:
-        from fwavsim.sim.records import fill_state_row
-
-        fill_state_row(self, row)
+            ia[K.I_TICK0] = self.tick
+            K.advance(*self._head, *self._body, *rec, *cyc)
+            ia[K.I_REC_START], ia[K.I_CYC_START] = self._iout[1], self._iout[2]
+            self.tick += 1
+            done += 1
+            if self.diverged:
+                break
+        return done, int(self._iout[1]), int(self._iout[2])
 
     def run(self, n_steps: int) -> None:
         """Advance ``n_steps`` physics steps without recording."""
-        for _ in range(n_steps):
-            self.step()
+        self.advance(n_steps)

@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from fwavsim.config.schema import VehicleConfig
-from fwavsim.sim import kernels as K
+from fwavsim.sim.records import CYCLE_COLUMNS
 from fwavsim.sim.simulator import Simulator, nominal_command
 from fwavsim.vehicle.builder import build_vehicle
 from fwavsim.vehicle.kinematics import WingbeatCommand
@@ -27,13 +27,19 @@ from fwavsim.vehicle.kinematics import WingbeatCommand
 STROKE_MARGIN_RAD = math.radians(1.0)  # keep the reference this far inside the joint limit
 
 
+_FORCE = [CYCLE_COLUMNS.index(f"aero_force_{a}") for a in "xyz"]
+_TORQUE = [CYCLE_COLUMNS.index(f"aero_torque_{a}") for a in "xyz"]
+
+
 @dataclass
 class CycleMean:
-    """Cycle-averaged aerodynamic force [N] and torque about the CoM [N m], body frame."""
+    """Cycle-averaged aerodynamic force [N] and torque about the CoM [N m] (world frame,
+    which is the body frame of the level tethered vehicle) and the whole cycle row
+    (:data:`fwavsim.sim.records.CYCLE_COLUMNS`)."""
 
     force_n: np.ndarray
     torque_nm: np.ndarray
-    channels: np.ndarray
+    row: np.ndarray
 
 
 class TetheredRig:
@@ -59,22 +65,16 @@ class TetheredRig:
         """Mean loads over ``average_cycles`` wingbeats after ``settle_cycles`` transients."""
         sim = self.sim
         sim.reset(command=command)
-        means = []
-        max_steps = int((settle_cycles + average_cycles + 2) / (command.frequency_hz * sim.dt))
-        for _ in range(max_steps):
-            sim.step()
-            done = sim.pop_cycle()
-            if done is not None:
-                means.append(done[2])
-                if len(means) == settle_cycles + average_cycles:
-                    break
+        wanted = settle_cycles + average_cycles
+        cyc_t = np.zeros(wanted + 2, dtype=np.int64)
+        cyc_rows = np.zeros((wanted + 2, len(CYCLE_COLUMNS)))
+        steps = int(np.ceil(wanted / (command.frequency_hz * sim.dt))) + 2
+        _, _, n_cycles = sim.advance(steps, cyc_t=cyc_t, cyc_rows=cyc_rows)
+        if n_cycles < wanted:
+            raise RuntimeError(f"only {n_cycles} of {wanted} wingbeats completed")
         self.evaluations += 1
-        ch = np.mean(means[settle_cycles:], axis=0)
-        return CycleMean(
-            force_n=ch[K.CH_AERO_FORCE : K.CH_AERO_FORCE + 3].copy(),
-            torque_nm=ch[K.CH_AERO_TORQUE : K.CH_AERO_TORQUE + 3].copy(),
-            channels=ch,
-        )
+        mean = cyc_rows[settle_cycles:wanted].mean(axis=0)
+        return CycleMean(force_n=mean[_FORCE], torque_nm=mean[_TORQUE], row=mean)
 
 
 @dataclass

@@ -167,6 +167,7 @@ def build_vehicle(
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.gravity = [0.0, 0.0, -gravity_m_s2]
     spec.compiler.autolimits = True
+    spec.compiler.degree = False  # every angle given to the spec is in radians
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 720
     if ground:

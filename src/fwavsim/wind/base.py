@@ -37,4 +37,6 @@ class ConstantWind:
         self.velocity = np.asarray(velocity, dtype=float).reshape(3)
 
     def sample(self, points: np.ndarray, t: float) -> np.ndarray:
-        return np.broadcast_to(self.velocity, (len(points), 3)).copy()
+        out = np.empty((len(points), 3))
+        out[:] = self.velocity  # (np.broadcast_to + copy is several times slower)
+        return out
