@@ -44,7 +44,7 @@ def test_trimmed_purdue_holds_its_weight(purdue):
 def test_wing_joints_track_reference(default_vehicle):
     sim = Simulator(build_vehicle(default_vehicle, fixed_base=True))
     sim.run(2000)
-    ref = sim.channels[60:66]  # reference angles at the last step start
+    ref = sim.loads().reference_angles_rad  # at the last step start
     measured = sim.data.qpos[sim.vehicle.joint_qpos]
     amplitude = math.radians(default_vehicle.wingbeat.stroke_amplitude_deg)
     assert np.max(np.abs(measured - ref)) < 0.05 * amplitude
@@ -61,7 +61,7 @@ def test_command_change_is_continuous(default_vehicle):
                                             differential_amplitude_rad=0.2, bias_rad=0.1,
                                             split_cycle=0.6))  # fmt: skip
         sim.step()
-        angles.append(sim.channels[60:66].copy())
+        angles.append(sim.loads().reference_angles_rad)
         rates.append(sim.data.qvel[sim.vehicle.joint_dof].copy())
     d_angle = np.abs(np.diff(np.array(angles), axis=0))
     d_rate = np.abs(np.diff(np.array(rates), axis=0))
@@ -77,7 +77,7 @@ def test_split_cycle_timing(default_vehicle):
     phis = []
     for _ in range(int(2 / 25.0 / sim.dt)):
         sim.step()
-        phis.append(sim.channels[60])
+        phis.append(sim.loads().reference_angles_rad[0])
     phis = np.array(phis)
     steps = int(round(1 / 25.0 / sim.dt))
     one = phis[:steps]
@@ -100,3 +100,23 @@ def test_compiled_joint_limits_match_config(default_vehicle):
     for _ in range(500):
         sim.step()
         assert sim.data.nefc == 0
+
+
+def test_loads_add_up(default_vehicle):
+    """The named per-step outputs are consistent: wing totals are the sum of their terms,
+    the vehicle total is wings + body drag, and the wind comes from the field."""
+    from fwavsim.wind import ConstantWind
+
+    sim = Simulator(build_vehicle(default_vehicle, ground=False), ConstantWind((1.5, -0.5, 0.2)))
+    sim.run(137)
+    loads = sim.loads()
+    for wing in (loads.left, loads.right):
+        total = wing.lift_n + wing.drag_n + wing.rotational_n + wing.added_mass_n
+        np.testing.assert_allclose(wing.force_n, total, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(wing.wind_m_s, [1.5, -0.5, 0.2])
+        assert 0.0 <= wing.angle_of_attack_rad <= math.pi / 2 and wing.airspeed_m_s > 0
+    np.testing.assert_allclose(
+        loads.force_n, loads.left.force_n + loads.right.force_n + loads.body_drag_n, rtol=1e-12
+    )
+    np.testing.assert_allclose(loads.wind_body_m_s, [1.5, -0.5, 0.2])
+    assert np.linalg.norm(loads.body_drag_n) > 0

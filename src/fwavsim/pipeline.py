@@ -50,9 +50,12 @@ def vehicle_inertia(sim: Simulator) -> np.ndarray:
 
 
 def build_episode(
-    cfg: EpisodeConfig, index: int = 0, trim_cache: dict | None = None
+    cfg: EpisodeConfig, index: int = 0, trim_cache: dict | None = None, *, wind=None
 ) -> EpisodeSetup:
-    """Build the simulator, controller and reference of episode ``index`` of ``cfg``."""
+    """Build the simulator, controller and reference of episode ``index`` of ``cfg``.
+
+    ``wind`` replaces the configured wind field with any :class:`~fwavsim.wind.WindField`.
+    """
     root = episode_seed_sequence(cfg.seed, index)
     init = cfg.initial
     vehicle = build_vehicle(
@@ -65,7 +68,11 @@ def build_episode(
     )
     sim = Simulator(
         vehicle,
-        make_wind(cfg, component_rng(root, "wind")),
+        wind
+        if wind is not None
+        else wind
+        if wind is not None
+        else make_wind(cfg, component_rng(root, "wind")),
         air_density_kg_m3=cfg.sim.air_density_kg_m3,
     )
     trim_result = None

@@ -127,7 +127,15 @@ def wing_forces(
 
     # Work in the wing frame: rotate the body motion in once, the loads out once.
     r0, r1, r2, r3, r4, r5, r6, r7, r8 = (
-        rot[0], rot[1], rot[2], rot[3], rot[4], rot[5], rot[6], rot[7], rot[8]
+        rot[0],
+        rot[1],
+        rot[2],
+        rot[3],
+        rot[4],
+        rot[5],
+        rot[6],
+        rot[7],
+        rot[8],
     )
     # Velocity of the wing-frame origin, world: v_ref + omega x (origin - ref).
     ox, oy, oz = _cross(ang_vel[0], ang_vel[1], ang_vel[2], origin[0] - vel_ref[0],

@@ -207,7 +207,6 @@ class SimConfig(Strict):
     gravity_m_s2: float = Field(9.81, ge=0.0, le=100.0)
     min_steps_per_wingbeat: int = Field(100, ge=20, le=100000)
 
-
     @model_validator(mode="after")
     def _whole_microseconds(self) -> SimConfig:
         us = self.dt_s * 1e6

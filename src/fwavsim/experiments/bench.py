@@ -2,9 +2,10 @@
 fwavsim step (blade-element aerodynamics, body drag, wind sampling, servo references),
 measured in the same process, interleaved, so that the ratio survives a noisy machine.
 
-The full step is measured as episodes run it: ``Simulator.advance`` over one control period
-(20 steps) with a state row every 5 steps. The benchmark models have no ground plane: uncontrolled vehicles tumble, and contacts
-would make ``mj_step`` cost depend on where each variant happens to fall."""
+The full step is measured as episodes run it: ``Simulator.advance`` over one control
+period (20 steps) with a state row every 5 steps. The benchmark models have no ground
+plane: uncontrolled vehicles tumble, and contacts would make ``mj_step`` cost depend on
+where each variant happens to fall."""
 
 from __future__ import annotations
 

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from fwavsim.aero import blade_element as B
 from fwavsim.aero.coefficients import COEFFICIENT_MODELS
 from fwavsim.sim import kernels as K
 from fwavsim.sim.mjcall import MJ_STEP1, MJ_STEP2
@@ -59,6 +60,51 @@ class VehicleState:
         mat = np.zeros(9)
         mujoco.mju_quat2Mat(mat, self.quaternion_wxyz)
         return mat.reshape(3, 3)
+
+
+@dataclass(frozen=True)
+class WingLoads:
+    """Aerodynamic outputs of one wing at a step (world frame, SI units)."""
+
+    lift_n: np.ndarray
+    drag_n: np.ndarray
+    rotational_n: np.ndarray
+    added_mass_n: np.ndarray
+    force_n: np.ndarray
+    torque_nm: np.ndarray  # about the wing's centre of mass
+    signed_lift_n: float  # lift projected on the body z axis
+    angle_of_attack_rad: float  # at the centre of pressure (radius R r2_hat)
+    airspeed_m_s: float  # normal to the span, there
+    wind_m_s: np.ndarray  # local wind at the centre of pressure
+
+
+@dataclass(frozen=True)
+class Loads:
+    """What the simulator computed for the last step (world frame, SI units)."""
+
+    left: WingLoads
+    right: WingLoads
+    body_drag_n: np.ndarray
+    force_n: np.ndarray  # total aerodynamic force on the vehicle
+    torque_nm: np.ndarray  # total aerodynamic torque about the vehicle CoM
+    wind_body_m_s: np.ndarray
+    reference_angles_rad: np.ndarray  # l phi, theta, psi, r phi, theta, psi
+
+
+def _wing_loads(ch: np.ndarray, w: int) -> WingLoads:
+    o = w * B.WING_OUT_SIZE
+    return WingLoads(
+        lift_n=ch[o + B.OUT_LIFT : o + B.OUT_LIFT + 3].copy(),
+        drag_n=ch[o + B.OUT_DRAG : o + B.OUT_DRAG + 3].copy(),
+        rotational_n=ch[o + B.OUT_ROT : o + B.OUT_ROT + 3].copy(),
+        added_mass_n=ch[o + B.OUT_ADDED_MASS : o + B.OUT_ADDED_MASS + 3].copy(),
+        force_n=ch[o + B.OUT_FORCE : o + B.OUT_FORCE + 3].copy(),
+        torque_nm=ch[o + B.OUT_TORQUE : o + B.OUT_TORQUE + 3].copy(),
+        signed_lift_n=float(ch[K.CH_SIGNED_LIFT + w]),
+        angle_of_attack_rad=float(ch[o + B.OUT_AOA]),
+        airspeed_m_s=float(ch[o + B.OUT_AIRSPEED]),
+        wind_m_s=ch[K.CH_WIND + 3 * w : K.CH_WIND + 3 * w + 3].copy(),
+    )
 
 
 def nominal_command(vehicle: VehicleModel) -> WingbeatCommand:
@@ -253,6 +299,19 @@ class Simulator:
     @property
     def phase_rad(self) -> float:
         return float(self._state[K.S_PHASE])
+
+    def loads(self) -> Loads:
+        """Aerodynamic loads, angles of attack and local winds of the last step."""
+        ch = self.channels
+        return Loads(
+            left=_wing_loads(ch, 0),
+            right=_wing_loads(ch, 1),
+            body_drag_n=ch[K.CH_BODY_DRAG : K.CH_BODY_DRAG + 3].copy(),
+            force_n=ch[K.CH_AERO_FORCE : K.CH_AERO_FORCE + 3].copy(),
+            torque_nm=ch[K.CH_AERO_TORQUE : K.CH_AERO_TORQUE + 3].copy(),
+            wind_body_m_s=ch[K.CH_WIND + 6 : K.CH_WIND + 9].copy(),
+            reference_angles_rad=ch[K.CH_QREF : K.CH_QREF + 6].copy(),
+        )
 
     @property
     def diverged(self) -> bool:
