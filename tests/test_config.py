@@ -115,3 +115,14 @@ def test_cli_bad_config_exits_nonzero_without_traceback(tmp_path):
     assert "sim.dt_s: Input should be greater than 0" in proc.stderr
     assert "Traceback" not in proc.stderr + proc.stdout
     assert not (tmp_path / "out").exists()
+
+
+def test_configuration_reference_is_current():
+    from pathlib import Path
+
+    from fwavsim.config.reference import reference_markdown
+
+    doc = Path(__file__).parents[1] / "docs" / "configuration.md"
+    assert doc.read_text() == reference_markdown(), (
+        "docs/configuration.md is stale: python -m fwavsim.config.reference > docs/configuration.md"
+    )

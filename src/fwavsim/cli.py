@@ -129,6 +129,7 @@ def validate() -> None:
 
     with console.status("validating") as status:
         checks = run_all(progress=lambda name: status.update(f"validating: {name}"))
+    wide = Console(width=max(console.width, 160))
     table = Table(title="fwavsim validate")
     for col in ("check", "measured", "reference", "error", "tolerance", "result", "source"):
         table.add_column(col)
@@ -137,7 +138,7 @@ def validate() -> None:
         table.add_row(c.name, f"{c.measured:.6g}", f"{c.reference:.6g}", f"{c.error:.2e}",
                       f"{c.tolerance:.0e} {unit}",
                       "[green]pass" if c.passed else "[red]FAIL", c.source)  # fmt: skip
-    console.print(table)
+    wide.print(table)
     failed = [c for c in checks if not c.passed]
     console.print(f"{len(checks) - len(failed)} passed, {len(failed)} failed")
     if failed:

@@ -78,7 +78,9 @@ class _Buffer:
 
 def _check_termination(cfg: EpisodeConfig, sim: Simulator) -> tuple[str, str] | None:
     term = cfg.termination
-    if sim.diverged or mujoco.mjtWarning.mjWARN_BADQACC in _warnings(sim):
+    # MuJoCo resets the state when qacc blows up; its warning counter says it happened.
+    bad_qacc = sim.data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)].number > 0
+    if sim.diverged or bad_qacc:
         return "diverged", "non-finite or exploding state (|qvel| or qacc out of range)"
     state = sim.base_state()
     if not np.all(np.isfinite(state.position_m)):
@@ -104,14 +106,6 @@ def _check_termination(cfg: EpisodeConfig, sim: Simulator) -> tuple[str, str] | 
             f"angular rate {rate:.1f} rad/s > {term.max_angular_rate_rad_s}",
         )
     return None
-
-
-def _warnings(sim: Simulator) -> set:
-    return {
-        w
-        for w in mujoco.mjtWarning.__members__.values()
-        if int(w) < len(sim.data.warning) and sim.data.warning[int(w)].number > 0
-    }
 
 
 def run_episode(

@@ -1,0 +1,111 @@
+"""A Markdown reference of every configuration field, generated from the pydantic schemas
+(``docs/configuration.md`` is this output; a test keeps the two equal)."""
+
+from __future__ import annotations
+
+import types
+import typing
+
+from pydantic import BaseModel
+from pydantic.fields import FieldInfo
+
+from fwavsim.config.schema import EpisodeConfig, VehicleConfig
+
+_HEADER = """# Configuration reference
+
+Generated from `fwavsim.config.schema` by `python -m fwavsim.config.reference`; do not
+edit by hand. An episode TOML has the top-level keys below; `vehicle` is a preset name,
+a TOML path, a full table, or a table with `preset = "..."` whose other keys override
+that preset. Units are SI (angles in degrees where the name says `_deg`). Unknown keys
+are errors. Example: `src/fwavsim/config/presets/episodes/default.toml`.
+"""
+
+
+def _models(annotation) -> list[type[BaseModel]]:
+    args = typing.get_args(annotation)
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    found = []
+    for arg in args:
+        found.extend(_models(arg))
+    return found
+
+
+def _type_name(annotation) -> str:
+    if isinstance(annotation, type):
+        return annotation.__name__
+    origin = typing.get_origin(annotation)
+    if origin is typing.Annotated:
+        return _type_name(typing.get_args(annotation)[0])
+    if origin is typing.Literal:
+        return " | ".join(repr(a) for a in typing.get_args(annotation))
+    if origin in (types.UnionType, typing.Union):
+        return " | ".join(_type_name(a) for a in typing.get_args(annotation))
+    if origin is tuple:
+        return "(" + ", ".join(_type_name(a) for a in typing.get_args(annotation)) + ")"
+    if origin is list:
+        return "list of " + _type_name(typing.get_args(annotation)[0])
+    if origin is dict:
+        return "table"
+    return str(annotation).replace("typing.", "")
+
+
+def _range(info: FieldInfo) -> str:
+    parts = []
+    for meta in info.metadata:
+        for attr, sign in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
+            value = getattr(meta, attr, None)
+            if value is not None:
+                parts.append(f"{sign} {value:g}" if isinstance(value, float) else f"{sign} {value}")
+        if getattr(meta, "min_length", None):
+            parts.append(f"length >= {meta.min_length}")
+    return ", ".join(parts)
+
+
+def _default(info: FieldInfo) -> str:
+    if info.is_required():
+        return "required"
+    if info.default_factory is not None:
+        return "(empty)"
+    value = info.default
+    if isinstance(value, BaseModel):
+        return "(table)"
+    return f"`{value!r}`"
+
+
+def _section(prefix: str, model: type[BaseModel], lines: list[str], seen: set) -> None:
+    nested = []
+    lines.append(f"\n## `{prefix or 'episode'}`" + (f" ({model.__name__})" if prefix else ""))
+    doc = (model.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
+    if doc:
+        lines.append(f"\n{doc}\n")
+    lines.append("| field | type | default | allowed | meaning |")
+    lines.append("|---|---|---|---|---|")
+    for name, info in model.model_fields.items():
+        subs = _models(info.annotation)
+        kind = (
+            " / ".join(f"table {m.__name__}" for m in subs) if subs else _type_name(info.annotation)
+        )
+        desc = (info.description or "").replace("|", r"\|")
+        kind = kind.replace("|", r"\|")
+        lines.append(f"| `{name}` | {kind} | {_default(info)} | {_range(info)} | {desc} |")
+        for sub in subs:
+            key = (f"{prefix}.{name}" if prefix else name, sub)
+            if key not in seen:
+                seen.add(key)
+                nested.append(key)
+    for path, sub in nested:
+        _section(path, sub, lines, seen)
+
+
+def reference_markdown() -> str:
+    lines = [_HEADER.rstrip()]
+    seen: set = set()
+    _section("", EpisodeConfig, lines, seen)
+    if not any(m is VehicleConfig for _, m in seen):  # pragma: no cover - always nested
+        _section("vehicle", VehicleConfig, lines, seen)
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    print(reference_markdown(), end="")
