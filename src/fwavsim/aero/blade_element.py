@@ -3,10 +3,14 @@
 For each strip ``j`` of a wing with world axes span ``s``, chord ``c`` (leading edge to
 trailing edge) and normal ``n = s x c``:
 
-* Relative air velocity at the strip's centre of pressure ``p_j``:
-  ``u = v_wind(p_j) - v_point(p_j)`` with ``v_point`` the full inertial velocity of that
-  point of the wing body (body translation and rotation and flapping). This is the
-  corrected form of the seed paper's eqs. (1)-(2) (see ``docs/aerodynamics.md``).
+* Relative air velocity of the strip: ``u = v_wind(p_j) - v_point(a_j)``, the wind at the
+  strip's centre of pressure ``p_j`` minus the full inertial velocity (body translation and
+  rotation and flapping) of the strip's point ``a_j`` on the pitch axis. This is the
+  corrected form of the seed paper's eqs. (1)-(2) (see ``docs/aerodynamics.md``). The
+  velocity is taken on the pitch axis because the pitch rotation's own contribution is the
+  rotational-circulation term below, whose thin-airfoil coefficient ``pi (0.75 - x0)``
+  assumes exactly that; taking it at the centre of pressure would count it twice.
+  Forces act at the centre of pressure.
 * The spanwise component is discarded: ``u_p = u - (u.s) s``, ``U = |u_p|``.
 * Angle of attack: the acute angle between the chord line and ``u_p``,
   ``alpha = atan2(|u_hat.n|, |u_hat.c|)`` in [0, pi/2]; flat-plate polars are symmetric
@@ -164,9 +168,12 @@ def wing_forces(
         g0 = r0 * gx + r3 * gy + r6 * gz
         g1 = r1 * gx + r4 * gy + r7 * gz
         g2 = r2 * gx + r5 * gy + r8 * gz
-        # Relative air velocity at the strip's centre of pressure.
+        # Relative air velocity of the strip's point on the pitch axis (the centre of
+        # pressure less its chordwise offset): the pitch rotation enters through the
+        # rotational term only, as in Sane & Dickinson's quasi-steady model.
         px, py, pz = cp_local[j, 0], cp_local[j, 1], cp_local[j, 2]
-        ex, ey, ez = _cross(w0, w1, w2, px, py, pz)
+        off = px * c0 + py * c1 + pz * c2
+        ex, ey, ez = _cross(w0, w1, w2, px - off * c0, py - off * c1, pz - off * c2)
         ux = g0 - (v0 + ex)
         uy = g1 - (v1 + ey)
         uz = g2 - (v2 + ez)

@@ -114,7 +114,9 @@ class WingbeatConfig(Strict):
     max_frequency_hz: float = Field(gt=0.0, le=500.0)
     stroke_amplitude_deg: float = Field(gt=0.0, le=180.0)
     stroke_bias_deg: FiniteFloat = 0.0
-    split_cycle: float = Field(0.5, ge=0.05, le=0.95)
+    split_cycle: float = Field(
+        0.5, ge=0.3, le=0.7, description="downstroke fraction of the period (smooth warp)"
+    )
     stroke_waveform: Literal["sinusoid", "triangle"] = "sinusoid"
     stroke_shape: float = Field(0.0, ge=0.0, le=0.99, description="triangle K (0 = sinusoid)")
     pitch_amplitude_deg: float = Field(ge=0.0, le=90.0)

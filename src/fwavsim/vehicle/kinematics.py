@@ -10,9 +10,12 @@ for both wings (mirror-symmetric motion):
   stroke plane (trailing edge below the leading edge).
 
 One wingbeat is a phase ``Theta`` in [0, 2 pi). The downstroke (forward stroke) takes the
-split-cycle fraction ``s`` of the period: the warped phase
-``Theta' = Theta / (2 s)`` on the downstroke and ``pi + (Theta - 2 pi s) / (2 (1 - s))``
-on the upstroke, so ``s = 0.5`` is symmetric. With ``w`` the stroke waveform:
+split-cycle fraction ``s`` of the period through the smooth warp
+``Theta' = Theta + A [sin(Theta - pi s) + sin(pi s)]``, ``A = pi (1 - 2 s) / (2 sin(pi s))``,
+which maps ``Theta = 2 pi s`` to the stroke reversal ``Theta' = pi``, is periodic and
+infinitely differentiable (a piecewise-linear warp would make the pitch and elevation
+rates jump at every reversal), and is monotonic for ``|A| < 1``, i.e. ``0.3 <= s <= 0.7``;
+``s = 0.5`` is symmetric. With ``w`` the stroke waveform:
 
 * stroke ``phi = bias + A w(Theta')``: ``w = -cos`` (``sinusoid``) or the smoothed
   triangle ``w = -asin(K cos Theta') / asin(K)`` (``triangle``, ``0 < K < 1``; Berman &
@@ -104,13 +107,25 @@ def filter_commands(x, v, target, dt, tau):
         v[i] = (v0 - w * k * dt) * decay
 
 
+SPLIT_MIN, SPLIT_MAX = 0.3, 0.7
+
+
 @njit(cache=True)
 def _warp(phase, split):
-    """Warped phase Theta' and d Theta'/d Theta for split-cycle fraction ``split``."""
-    two_pi = 2.0 * math.pi
-    if phase < two_pi * split:
-        return phase / (2.0 * split), 1.0 / (2.0 * split)
-    return math.pi + (phase - two_pi * split) / (2.0 * (1.0 - split)), 1.0 / (2.0 * (1.0 - split))
+    """Warped phase Theta', d Theta'/d Theta and d Theta'/d s for split-cycle fraction s."""
+    ps = math.pi * split
+    sin_ps, cos_ps = math.sin(ps), math.cos(ps)
+    amp = math.pi * (1.0 - 2.0 * split) / (2.0 * sin_ps)
+    damp = (
+        -math.pi * (2.0 * sin_ps + math.pi * (1.0 - 2.0 * split) * cos_ps) / (2.0 * sin_ps * sin_ps)
+    )
+    x = phase - ps
+    bump = math.sin(x) + sin_ps
+    return (
+        phase + amp * bump,
+        1.0 + amp * math.cos(x),
+        damp * bump + amp * math.pi * (cos_ps - math.cos(x)),
+    )
 
 
 @njit(cache=True)
@@ -143,13 +158,14 @@ def wing_reference(phase, cmd, cmd_rate, shape, side, q, qd):
     half = 0.5 * side
     amp = cmd[CMD_AMPLITUDE] + half * cmd[CMD_DIFF_AMPLITUDE]
     amp_rate = cmd_rate[CMD_AMPLITUDE] + half * cmd_rate[CMD_DIFF_AMPLITUDE]
-    split = min(max(cmd[CMD_SPLIT] + half * cmd[CMD_DIFF_SPLIT], 0.05), 0.95)
+    split = min(max(cmd[CMD_SPLIT] + half * cmd[CMD_DIFF_SPLIT], SPLIT_MIN), SPLIT_MAX)
+    split_rate = cmd_rate[CMD_SPLIT] + half * cmd_rate[CMD_DIFF_SPLIT]
     pitch_bias = cmd[CMD_PITCH_BIAS] + half * cmd[CMD_DIFF_PITCH_BIAS]
     pitch_bias_rate = cmd_rate[CMD_PITCH_BIAS] + half * cmd_rate[CMD_DIFF_PITCH_BIAS]
     omega = 2.0 * math.pi * cmd[CMD_FREQUENCY]
 
-    xw, dxw = _warp(phase, split)
-    xdot = dxw * omega
+    xw, dxw, dxw_ds = _warp(phase, split)
+    xdot = dxw * omega + dxw_ds * split_rate
     w, dw = _stroke_waveform(int(shape[SHAPE_WAVEFORM]), shape[SHAPE_STROKE_K], xw)
     q[0] = cmd[CMD_BIAS] + amp * w
     qd[0] = cmd_rate[CMD_BIAS] + amp_rate * w + amp * dw * xdot
