@@ -150,3 +150,22 @@ def test_reversed_flow_folds_angle_and_keeps_lift_side():
     q = 0.5 * RHO * p.area_m2 * 4.0
     assert np.linalg.norm(out[B.OUT_LIFT : B.OUT_LIFT + 3]) == pytest.approx(q * cl[0], rel=1e-9)
     assert out[B.OUT_LIFT : B.OUT_LIFT + 3] @ np.array([-1.0, 0, 0]) > 0
+
+
+def test_added_mass_of_a_plate_pitching_about_its_leading_edge():
+    """Pitch acceleration about the leading edge: the mid-chord normal velocity is
+    omega c/2, so F = -rho pi/4 c^2 R (c/2) d(omega)/dt along the normal."""
+    p = Planform(0.08, 0.02)
+    dt, omega0, accel = 1e-4, 3.0, 400.0
+    span = np.array([0.0, 1.0, 0.0])
+    _, prev = strip_forces(p, 8, np.eye(3), omega0 * span, np.zeros(3), np.zeros(3),
+                           added_mass=True, pitch_axis=0.0, dt=dt)  # fmt: skip
+    out, _ = strip_forces(p, 8, np.eye(3), (omega0 + accel * dt) * span, np.zeros(3),
+                          np.zeros(3), added_mass=True, prev_vn=prev, pitch_axis=0.0,
+                          dt=dt)  # fmt: skip
+    normal = np.array([-1.0, 0.0, 0.0])
+    # Mid-chord point (0, r, -c/2) moves with omega x r_mid = omega * (c/2) * (-x) for s = +y.
+    expected = -RHO * math.pi / 4 * 0.02**2 * 0.08 * (0.02 / 2) * accel
+    assert out[B.OUT_ADDED_MASS : B.OUT_ADDED_MASS + 3] @ normal == pytest.approx(
+        expected, rel=1e-9
+    )

@@ -35,9 +35,13 @@ def test_corrected_eq4_reaches_cd_max_and_printed_form_overshoots():
 
 
 def test_dickinson_uses_degrees():
-    # With the phase constants read as radians the value at 45 deg would be far off.
-    cl, _ = force_coefficients("dickinson1999", math.radians(45))
-    assert cl[0] == pytest.approx(0.225 + 1.58 * math.sin(math.radians(2.13 * 45 - 7.2)))
+    """The fit's phase constants are degrees: read as radians, C_L(20 deg) would be
+    0.225 + 1.58 sin(2.13 * 0.349 - 7.20) = -0.05 instead of the reference 1.140."""
+    cl, cd = force_coefficients("dickinson1999", math.radians(20))
+    assert cl[0] == pytest.approx(1.140, abs=1e-3)
+    assert cd[0] == pytest.approx(0.591, abs=1e-3)
+    misread = 0.225 + 1.58 * math.sin(2.13 * math.radians(20) - 7.20)
+    assert abs(cl[0] - misread) > 1.0
 
 
 def test_unknown_model():

@@ -126,3 +126,43 @@ def test_configuration_reference_is_current():
     assert doc.read_text() == reference_markdown(), (
         "docs/configuration.md is stale: python -m fwavsim.config.reference > docs/configuration.md"
     )
+
+
+@pytest.mark.parametrize(
+    "section,key,value,expected",
+    [
+        ("initial", "position_m", [float("nan"), 0.0, 1.0], "initial.position_m.0"),
+        ("initial", "velocity_m_s", [float("inf"), 0.0, 0.0], "initial.velocity_m_s.0"),
+        ("wind", "velocity_m_s", [0.0, float("nan"), 0.0], "wind.constant.velocity_m_s.1"),
+        ("termination", "max_speed_m_s", float("inf"), "termination.max_speed_m_s"),
+    ],
+)
+def test_nan_and_inf_refused(section, key, value, expected):
+    ep = default_episode_dict()
+    ep[section] = {**ep.get(section, {}), key: value}
+    with pytest.raises(ConfigError) as info:
+        episode_from_dict(ep)
+    assert expected in str(info.value) and "finite" in str(info.value)
+
+
+def test_nan_in_vehicle_vector_refused():
+    with pytest.raises(ConfigError, match=r"vehicle\.fuselage\.com_m\.0: Input should be a finite"):
+        episode_from_dict(_vehicle_with(["fuselage", "com_m"], [float("nan"), 0.0, 0.0]))
+
+
+def test_negative_gain_and_inverted_altitude_window_refused():
+    ep = default_episode_dict()
+    ep["controller"] = {"type": "hover-pid", "attitude_kp": [-1.0, 1.0, 1.0]}
+    with pytest.raises(ConfigError, match=r"controller\.hover-pid\.attitude_kp\.0"):
+        episode_from_dict(ep)
+    ep = default_episode_dict()
+    ep["termination"] = {"min_altitude_m": 5.0, "max_altitude_m": 1.0}
+    with pytest.raises(ConfigError, match="min_altitude_m < max_altitude_m"):
+        episode_from_dict(ep)
+
+
+def test_dt_must_be_whole_microseconds():
+    ep = default_episode_dict()
+    ep["sim"] = {"dt_s": 1.5e-6 * 33.3}
+    with pytest.raises(ConfigError, match="whole number of microseconds"):
+        episode_from_dict(ep)

@@ -68,29 +68,85 @@ def test_same_config_and_seed_give_identical_files(tmp_path):
 
 
 def test_cycle_stream_averages_whole_wingbeats():
-    cfg = short_episode(duration_s=0.4, controller={"type": "open-loop"})
+    """Each cycle row equals the time average of the per-step loads over that wingbeat
+    (each step's loads act over [t, t + dt]; boundary steps count by their overlap)."""
+    cfg = short_episode(duration_s=0.3, controller={"type": "open-loop"},
+                        logging={"state_rate_hz": None})  # fmt: skip
     setup = build_episode(cfg)
     sink = MemorySink()
     run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink])
-    start = sink.column("cycles", "t_us")
-    end = sink.column("cycles", "t_end_us")
-    assert len(start) >= 8
+    t = sink.column("state", "t_us").astype(float)
+    start, end = sink.column("cycles", "t_us"), sink.column("cycles", "t_end_us")
+    assert len(start) >= 6
     assert np.allclose(end - start, 1e6 / setup.trim.command.frequency_hz, atol=1.0)
+    for name in ("aero_force_z", "aero_torque_y", "signed_lift_l"):
+        per_step = sink.column("state", name)
+        means = sink.column("cycles", name)
+        scale = np.abs(per_step).max()
+        for s0, s1, mean in zip(start, end, means):
+            overlap = np.clip(np.minimum(t + 100.0, s1) - np.maximum(t, s0), 0.0, None)
+            expected = (overlap * per_step).sum() / (s1 - s0)
+            assert mean == pytest.approx(expected, abs=2e-4 * scale)
 
 
-def test_divergence_stops_with_a_reason():
-    # An exploding state (body spin far beyond anything physical) with every other limit off.
-    cfg = short_episode(initial={"position_m": [0, 0, 1], "angular_velocity_rad_s": [0, 0, 2e4]},
-                        controller={"type": "open-loop", "trim": False},
-                        termination={"max_tilt_deg": 180.0, "max_speed_m_s": 1e9,
-                                     "max_angular_rate_rad_s": 1e9, "min_altitude_m": -1e9,
-                                     "max_altitude_m": 1e9, "on_ground_contact": False})  # fmt: skip
+class _ExplodingWind:
+    """Still air, then 3 km/s from ``t_blow`` on: drives the state to divergence."""
+
+    uniform = True
+
+    def __init__(self, t_blow: float):
+        self.t_blow = t_blow
+
+    def sample(self, points, t):
+        return np.tile([3000.0 if t >= self.t_blow else 0.0, 0.0, 0.0], (len(points), 1))
+
+
+NO_LIMITS = {"max_tilt_deg": 180.0, "max_speed_m_s": 1e9, "max_angular_rate_rad_s": 1e9,
+             "min_altitude_m": -1e9, "max_altitude_m": 1e9, "on_ground_contact": False}  # fmt: skip
+
+
+def test_divergence_stops_with_a_reason_and_no_bad_rows():
+    t_blow = 0.2
+    cfg = short_episode(duration_s=1.0, controller={"type": "open-loop"}, termination=NO_LIMITS)
+    setup = build_episode(cfg, wind=_ExplodingWind(t_blow))
+    sink = MemorySink()
+    summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink])
+    assert summary.termination_reason == "diverged", summary.termination_message
+    assert summary.duration_s < 0.5
+    t_us, rows = sink.table("state")
+    assert len(t_us) > 300  # the sound part up to the blow-up is kept
+    assert np.all(np.isfinite(rows))
+    assert t_us[-1] <= (t_blow + 0.002) * 1e6  # nothing after the last sound check
+    speed = np.linalg.norm(rows[:, 7:10], axis=1)
+    assert speed.max() < 50.0
+    c_t, c_rows = sink.table("cycles")
+    assert len(c_t) >= 3 and np.all(np.isfinite(c_rows))
+    fz = sink.column("cycles", "aero_force_z")
+    assert np.all(np.abs(fz) < 10 * cfg.vehicle.total_mass_kg * 9.81)
+    assert c_rows[-1, 0] <= (t_blow + 0.002) * 1e6  # last kept wingbeat ended before
+
+
+def test_long_control_period_keeps_every_row():
+    cfg = short_episode(duration_s=1.2, controller={"type": "open-loop", "rate_hz": 1.0},
+                        logging={"state_rate_hz": None}, termination=NO_LIMITS)  # fmt: skip
     setup = build_episode(cfg)
     sink = MemorySink()
     summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink])
-    assert summary.termination_reason == "diverged"
-    _, rows = sink.table("state")
-    assert np.all(np.isfinite(rows))
+    t_us = sink.column("state", "t_us")
+    assert summary.ticks == 12000 and len(t_us) == 12000
+    assert np.all(np.diff(t_us) == 100)
+
+
+def test_ground_contact_found_between_slow_control_ticks():
+    cfg = short_episode(duration_s=1.5, initial={"position_m": [0, 0, 0.1]},
+                        controller={"type": "open-loop", "trim": False, "rate_hz": 1.0},
+                        vehicle={"preset": "fwavsim-default",
+                                 "wingbeat": {"stroke_amplitude_deg": 20.0}})  # fmt: skip
+    setup = build_episode(cfg)
+    summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [])
+    assert summary.termination_reason == "ground_contact"
+    # Falling 0.1 m minus the fuselage half-height takes ~0.1 s; checks run at >= 500 Hz.
+    assert summary.duration_s < 0.2
 
 
 def test_crash_on_ground_contact():
@@ -110,3 +166,22 @@ def test_presets_hover(vehicle):
     summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [])
     assert summary.termination_reason == "duration", summary.termination_message
     assert summary.stats["position_error_max_m"] < 0.2
+
+
+def test_csv_and_parquet_hold_the_same_values(tmp_path):
+    cfg = short_episode(duration_s=0.1)
+    run_config(cfg, tmp_path)
+    ep = tmp_path / "episode_0000"
+    table = pq.read_table(ep / "state.parquet")
+    csv = np.loadtxt(ep / "state.csv", delimiter=",", skiprows=1)
+    parquet = np.column_stack([table.column(c).to_numpy() for c in table.column_names])
+    assert np.array_equal(csv, parquet)
+
+
+def test_output_directory_of_another_run_is_refused(tmp_path):
+    run_config(short_episode(duration_s=0.05, episodes=2), tmp_path)
+    with pytest.raises(ValueError, match="holds episodes of another run"):
+        run_config(short_episode(duration_s=0.05, episodes=1), tmp_path)
+    # The same run again replaces its episodes in place.
+    run_config(short_episode(duration_s=0.05, episodes=2), tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["episode_0000", "episode_0001"]

@@ -31,9 +31,13 @@ def test_timestep_convergence(purdue):
     assert check.passed, check
 
 
-def test_default_strip_count_converged(purdue):
-    check = V.check_strip_convergence(purdue, n=20, n_ref=80)
-    assert check.passed, check
+@pytest.mark.parametrize("name", ["purdue-hummingbird", "colibri", "fwavsim-default"])
+def test_default_strip_count_converged(name):
+    from fwavsim.config import load_vehicle
+
+    vehicle = load_vehicle(name)
+    check = V.check_strip_convergence(vehicle)  # the preset's own N vs 160, 0.3 %
+    assert vehicle.aero.n_strips == 12 and check.passed, check
 
 
 def test_trimmed_purdue_holds_its_weight(purdue):

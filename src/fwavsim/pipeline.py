@@ -181,8 +181,23 @@ def run_config(
     *,
     progress: Callable[[int, float], None] | None = None,
 ) -> list[EpisodeSummary]:
-    """Run every episode of ``cfg`` and write each into ``out_dir/episode_NNNN``."""
+    """Run every episode of ``cfg`` and write each into ``out_dir/episode_NNNN``.
+
+    An existing episode directory of the same index is replaced once the new one is
+    complete; a directory holding episodes beyond ``cfg.episodes`` (from another run) is
+    refused, so that one directory never mixes two runs.
+    """
     out_dir = Path(out_dir)
+    stale = sorted(
+        p.name
+        for p in out_dir.glob("episode_*")
+        if p.is_dir() and p.name[8:].isdigit() and int(p.name[8:]) >= cfg.episodes
+    )
+    if stale:
+        raise ValueError(
+            f"{out_dir} holds episodes of another run ({', '.join(stale[:3])}"
+            f"{', ...' if len(stale) > 3 else ''}); remove them or choose another --out"
+        )
     summaries = []
     trim_cache: dict = {}
     for index in range(cfg.episodes):

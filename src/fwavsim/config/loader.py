@@ -18,6 +18,8 @@ from pydantic import ValidationError
 from fwavsim.config.schema import EpisodeConfig, VehicleConfig
 
 DEFAULT_EPISODE = "default"
+# Sections that are tagged unions: their ``type`` when a table leaves it out.
+DEFAULT_TYPES = {"wind": "constant", "controller": "hover-pid"}
 
 
 class ConfigError(ValueError):
@@ -96,6 +98,9 @@ def episode_from_dict(data: dict[str, Any]) -> EpisodeConfig:
     data = dict(data)
     if "vehicle" not in data:
         raise ConfigError("vehicle: field required (a preset name or a table)")
+    for section, default in DEFAULT_TYPES.items():
+        if isinstance(data.get(section), dict) and "type" not in data[section]:
+            data[section] = {"type": default, **data[section]}
     data["vehicle"] = _resolve_vehicle(data["vehicle"])
     try:
         return EpisodeConfig.model_validate(data)

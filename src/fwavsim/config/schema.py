@@ -11,25 +11,30 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-Vec3 = tuple[float, float, float]
-PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegativeFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Vec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
+Gains3 = tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat]
 COEFFICIENT_MODEL_NAMES = Literal[
     "fwavsim", "fwavsim-printed", "dickinson1999", "whitney2010", "wang2004"
 ]
 
 
 class Strict(BaseModel):
-    """Base: unknown keys are errors, values are immutable after validation."""
+    """Base: unknown keys are errors, NaN and infinity are refused in every float field,
+    values are immutable after validation."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class FuselageConfig(Strict):
     """The fuselage: a rigid body carrying everything but the wings."""
 
     mass_kg: float = Field(gt=0.0, le=10.0, description="mass without the wings [kg]")
-    inertia_kgm2: tuple[float, float, float, float, float, float] = Field(
+    inertia_kgm2: tuple[
+        FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat
+    ] = Field(
         description="inertia about the centre of mass, body axes: Ixx, Iyy, Izz, Ixy, Ixz, Iyz"
     )
     com_m: Vec3 = Field((0.0, 0.0, 0.0), description="centre of mass in the body frame [m]")
@@ -103,7 +108,9 @@ class ServoConfig(Strict):
 
     natural_frequency_hz: float = Field(300.0, gt=0.0, le=5000.0)
     damping_ratio: float = Field(1.0, gt=0.0, le=10.0)
-    max_torque_nm: float | None = Field(None, gt=0.0, description="torque limit, None = none")
+    max_torque_nm: float | None = Field(
+        None, gt=0.0, allow_inf_nan=False, description="torque limit, None = none"
+    )
 
 
 class WingbeatConfig(Strict):
@@ -274,11 +281,11 @@ class HoverControllerConfig(Strict):
 
     type: Literal["hover-pid"] = "hover-pid"
     rate_hz: float = Field(500.0, gt=0.0, le=100000.0)
-    position_kp: Vec3 = (4.0, 4.0, 8.0)
-    position_kd: Vec3 = (3.0, 3.0, 5.0)
-    position_ki: Vec3 = (0.5, 0.5, 2.0)
-    attitude_kp: Vec3 = (1000.0, 1000.0, 60.0)
-    attitude_kd: Vec3 = (50.0, 50.0, 10.0)
+    position_kp: Gains3 = (4.0, 4.0, 8.0)
+    position_kd: Gains3 = (3.0, 3.0, 5.0)
+    position_ki: Gains3 = (0.5, 0.5, 2.0)
+    attitude_kp: Gains3 = (1000.0, 1000.0, 60.0)
+    attitude_kd: Gains3 = (50.0, 50.0, 10.0)
     max_tilt_deg: float = Field(25.0, gt=0.0, le=80.0)
 
 
@@ -313,6 +320,15 @@ class TerminationConfig(Strict):
     max_altitude_m: FiniteFloat = 100.0
     max_speed_m_s: float = Field(50.0, gt=0.0)
     max_angular_rate_rad_s: float = Field(500.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _altitude_window(self) -> TerminationConfig:
+        if not self.min_altitude_m < self.max_altitude_m:
+            raise ValueError(
+                f"need min_altitude_m < max_altitude_m, got {self.min_altitude_m} >= "
+                f"{self.max_altitude_m}"
+            )
+        return self
 
 
 class EpisodeConfig(Strict):

@@ -277,9 +277,14 @@ def strip_lift(vehicle: VehicleConfig, n: int) -> float:
     return float(tethered_means(cfg)[1].force_n[2])
 
 
-def check_strip_convergence(vehicle: VehicleConfig, n: int = 20, n_ref: int = 160) -> Check:
+def check_strip_convergence(
+    vehicle: VehicleConfig, n: int | None = None, n_ref: int = 160, tolerance: float = 0.003
+) -> Check:
+    """Cycle-mean lift with ``n`` strips (default: the vehicle's own) vs ``n_ref``; the
+    default strip count is chosen so that this is within 0.3 % (docs/aerodynamics.md)."""
+    n = vehicle.aero.n_strips if n is None else n
     return Check(f"cycle-mean lift, N={n} vs N={n_ref} strips [N]", strip_lift(vehicle, n),
-                 strip_lift(vehicle, n_ref), 0.005, "rel", "strip convergence")  # fmt: skip
+                 strip_lift(vehicle, n_ref), tolerance, "rel", "strip convergence")  # fmt: skip
 
 
 def check_trim(vehicle: VehicleConfig) -> Check:
@@ -300,7 +305,10 @@ CHECKS: dict[str, Callable[[], list[Check]]] = {
     "free fall": lambda: [check_free_fall(load_vehicle("fwavsim-default"))],
     "terminal velocity": lambda: [check_terminal_velocity(load_vehicle("fwavsim-default"))],
     "timestep": lambda: [check_timestep(load_vehicle("purdue-hummingbird"))],
-    "strips": lambda: [check_strip_convergence(load_vehicle("purdue-hummingbird"))],
+    "strips": lambda: [
+        check_strip_convergence(load_vehicle(name))
+        for name in ("purdue-hummingbird", "colibri", "fwavsim-default")
+    ],
     "trim": lambda: [check_trim(load_vehicle("purdue-hummingbird"))],
 }
 

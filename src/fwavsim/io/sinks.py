@@ -24,7 +24,15 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-FLOAT_FORMAT = "%.9g"
+FLOAT_FORMAT = "%.17g"  # round-trips float64 exactly: CSV and Parquet hold the same values
+
+
+def _fsync_path(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 class Sink(Protocol):
@@ -118,21 +126,27 @@ class EpisodeDirectorySink:
                 pa.Table.from_arrays(arrays, schema=self._schemas[name])
             )
 
-    def _close_files(self) -> None:
+    def _close_files(self, sync: bool = False) -> None:
         for fh in self._csv.values():
+            if sync:
+                fh.flush()
+                os.fsync(fh.fileno())
             fh.close()
-        for writer in self._parquet.values():
+        for name, writer in self._parquet.items():
             writer.close()
+            if sync:
+                _fsync_path(self._tmp / f"{name}.parquet")
         self._csv.clear()
         self._parquet.clear()
 
     def close(self, meta: dict[str, Any]) -> None:
-        self._close_files()
+        self._close_files(sync=True)
         with (self._tmp / "meta.json").open("w") as fh:
             json.dump(meta, fh, indent=2, sort_keys=True)
             fh.write("\n")
             fh.flush()
             os.fsync(fh.fileno())
+        _fsync_path(self._tmp)  # the directory entries, before the rename publishes them
         old = None
         if self.directory.exists():
             old = self.directory.parent / f".{self.directory.name}.old"
@@ -140,6 +154,7 @@ class EpisodeDirectorySink:
                 shutil.rmtree(old)
             os.replace(self.directory, old)
         os.replace(self._tmp, self.directory)
+        _fsync_path(self.directory.parent)
         if old is not None:
             shutil.rmtree(old)
 

@@ -18,6 +18,7 @@ from fwavsim.sim.records import CYCLE_COLUMNS, STATE_COLUMNS
 from fwavsim.sim.simulator import Simulator
 
 CHUNK_ROWS = 4096
+TERMINATION_CHECK_HZ = 500.0  # minimum rate of the termination checks
 
 TERMINATION_REASONS = (
     "duration",
@@ -139,28 +140,34 @@ def run_episode(
 
     errors = []
     reason, message = "duration", f"ran the full {cfg.duration_s} s"
+    # Termination is checked at the controller's rate or at 500 Hz, whichever is faster.
+    check_every = min(control_every, max(1, round(1.0 / (TERMINATION_CHECK_HZ * dt))))
     steps_per_cycle = 1.0 / (cfg.vehicle.wingbeat.max_frequency_hz * dt)
-    healthy_rows = 0  # state rows recorded up to the last check that found a sound state
+    cycles = cfg.logging.cycle_averages
+    healthy = (0, 0)  # state and cycle rows up to the last check that found a sound state
+    progress_every = max(1, n_steps // 200)
     tick = 0
     while tick < n_steps:
-        if tick % control_every == 0:
+        if tick % check_every == 0:
             stop = _check_termination(cfg, sim)
             if stop is not None:
                 reason, message = stop
                 break
-            healthy_rows = state_buf.total
+            # Flush only here, right after a sound check: rows after it stay droppable.
+            state_buf.make_room(check_every // log_every + 2)
+            if cycles:
+                cycle_buf.make_room(int(check_every / steps_per_cycle) + 2)
+            healthy = (state_buf.total, cycle_buf.total)
+        if tick % control_every == 0:
             t = sim.time_s
             ref = reference.sample(t)
             state = sim.base_state()
             errors.append(float(np.linalg.norm(ref.position - state.position_m)))
             sim.set_command(controller.update(t, state, ref))
-            if progress is not None:
-                progress(tick / n_steps)
-        n = min(control_every - tick % control_every, n_steps - tick)
-        state_buf.make_room(n // log_every + 2)
-        cycles = cfg.logging.cycle_averages
-        if cycles:
-            cycle_buf.make_room(int(n / steps_per_cycle) + 2)
+        if progress is not None and tick % progress_every < check_every:
+            progress(tick / n_steps)
+        n = min(check_every - tick % check_every, control_every - tick % control_every,
+                n_steps - tick)  # fmt: skip
         done, state_buf.n, n_cycles = sim.advance(
             n,
             record_every=log_every,
@@ -174,16 +181,17 @@ def run_episode(
         if cycles:
             cycle_buf.n = n_cycles
         tick += done
-        if done < n:
+        if sim.diverged:
             break
     stop = _check_termination(cfg, sim)
     if stop is not None and reason == "duration":
         reason, message = stop
     if reason == "diverged":
         # Rows since the last sound check may hold an exploding (or MuJoCo-reset) state.
-        state_buf.n -= min(state_buf.total - healthy_rows, state_buf.n)
+        state_buf.n -= min(state_buf.total - healthy[0], state_buf.n)
+        cycle_buf.n -= min(cycle_buf.total - healthy[1], cycle_buf.n)
     state_buf.flush()
-    if cfg.logging.cycle_averages:
+    if cycles:
         cycle_buf.flush()
     if progress is not None:
         progress(1.0)

@@ -294,8 +294,10 @@ def advance(
     ``mj_step1`` -> :func:`pre_step` -> optional state row -> ``mj_step2``; completed
     wingbeats go to the cycle buffer (if it has room; else their flag stays set).
 
-    Stops early after a step that flagged divergence. ``iout`` receives the number of
-    steps run and the next free state-row and cycle-row indices.
+    Stops early after a step that flagged divergence, and before a step whose state row
+    or wingbeat would not fit its buffer (nothing is dropped: the caller flushes and calls
+    again). ``iout`` receives the number of steps run and the next free state-row and
+    cycle-row indices.
     """
     dt = params[P_DT]
     dt_us = iargs[I_DT_US]
@@ -307,6 +309,10 @@ def advance(
     free = iargs[I_FREE_BASE] == 1
     done = 0
     for k in range(iargs[I_STEPS]):
+        if every > 0 and tick % every == 0 and r >= rec_t.size:
+            break
+        if cyc_t.size > 0 and c >= cyc_t.size:
+            break
         if k > 0 or iargs[I_SKIP_STEP1] == 0:
             call_model_data(fn_step1, model_ptr, data_ptr)
         state[S_TIME] = tick * dt
@@ -315,7 +321,7 @@ def advance(
             xpos, xmat, xipos, cvel, subtree_com, qvel, ctrl, xfrc, ids, axes, cp, mid, chord,
             area, wind, params, shape, cmd, state, prev_vn, ch, cycle,
         )  # fmt: skip
-        if every > 0 and tick % every == 0 and r < rec_t.size:
+        if every > 0 and tick % every == 0:
             rec_t[r] = tick * dt_us
             _fill_state_row(
                 rec_rows[r], phase, qpos, qvel, xpos, xquat, fus, free, joint_qpos, ch,
@@ -325,7 +331,7 @@ def advance(
         call_model_data(fn_step2, model_ptr, data_ptr)
         tick += 1
         done += 1
-        if state[S_CYCLE_DONE] > 0.5 and c < cyc_t.size:
+        if state[S_CYCLE_DONE] > 0.5 and cyc_t.size > 0:
             cyc_t[c] = np.int64(np.rint(state[S_DONE_START] * 1e6))
             cyc_rows[c, 0] = np.rint(state[S_DONE_END] * 1e6)
             cyc_rows[c, 1] = cmd[0, CMD_FREQUENCY]

@@ -375,7 +375,8 @@ class Simulator:
         cyc_rows: np.ndarray | None = None,
         cyc_start: int = 0,
     ) -> tuple[int, int, int]:
-        """Advance up to ``n_steps`` physics steps (fewer if the state diverged).
+        """Advance up to ``n_steps`` physics steps (fewer if the state diverged or a
+        buffer filled up; nothing recorded is ever dropped).
 
         State rows (:data:`fwavsim.sim.records.STATE_COLUMNS`, the state at each recorded
         step's start) go to ``rec_t``/``rec_rows`` from ``rec_start`` at ticks that are
@@ -401,11 +402,13 @@ class Simulator:
         ia[K.I_STEPS] = 1
         ia[K.I_SKIP_STEP1] = 1
         for _ in range(n_steps):
-            mujoco.mj_step1(self.model, self.data)
+            mujoco.mj_step1(self.model, self.data)  # idempotent if the kernel declines
             self._sample_wind()
             ia[K.I_TICK0] = self.tick
             K.advance(*self._head, *self._body, *rec, *cyc)
             ia[K.I_REC_START], ia[K.I_CYC_START] = self._iout[1], self._iout[2]
+            if self._iout[0] == 0:  # a buffer is full
+                break
             self.tick += 1
             done += 1
             if self.diverged:

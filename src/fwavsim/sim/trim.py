@@ -189,7 +189,7 @@ def trim(
     ratio = float(mean.force_n[2] / weight)
     if ok:
         message = "trimmed for hover"
-    elif r[0] < 0.0:
+    elif r[0] < -tolerance:
         message = (
             f"cannot hover: at most {ratio:.3f} of the weight with the stroke at its limit "
             f"and {command.frequency_hz:.2f} Hz (max_frequency_hz)"
