@@ -24,7 +24,7 @@ def test_default_episode_flies_its_duration():
     assert summary.termination_reason == "duration", summary.termination_message
     z = sink.column("state", "pz")
     assert z.min() > 0.5  # never near the ground
-    assert summary.stats["position_error_max_m"] < 0.3
+    assert summary.stats["position_error_max_m"] < 0.08
 
 
 def test_files_columns_and_meta(tmp_path):
@@ -185,3 +185,16 @@ def test_output_directory_of_another_run_is_refused(tmp_path):
     # The same run again replaces its episodes in place.
     run_config(short_episode(duration_s=0.05, episodes=2), tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["episode_0000", "episode_0001"]
+
+
+def test_hover_holds_station_in_steady_wind():
+    """1.5 m/s of wind: the flapping counter-force needs ~23 deg of tilt and a steady
+    nose-up moment; the integrators must carry both and bring the vehicle back."""
+    cfg = short_episode(duration_s=6.0, wind={"type": "constant", "velocity_m_s": [1.5, 0.5, 0.0]})
+    setup = build_episode(cfg)
+    sink = MemorySink()
+    summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink])
+    assert summary.termination_reason == "duration", summary.termination_message
+    late = sink.column("state", "t_us") > 4.5e6
+    offset = np.hypot(sink.column("state", "px")[late], sink.column("state", "py")[late])
+    assert offset.max() < 0.05

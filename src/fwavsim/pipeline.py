@@ -118,13 +118,7 @@ def build_episode(
             inertia_kgm2=vehicle_inertia(sim),
             stroke_limit_rad=math.radians(cfg.vehicle.joints.stroke_limit_deg),
             gravity_m_s2=cfg.sim.gravity_m_s2,
-            rate_hz=c.rate_hz,
-            position_kp=c.position_kp,
-            position_kd=c.position_kd,
-            position_ki=c.position_ki,
-            attitude_kp=c.attitude_kp,
-            attitude_kd=c.attitude_kd,
-            max_tilt_deg=c.max_tilt_deg,
+            gains=c,
         )
     else:
         controller = OpenLoop(command if command is not None else sim.command, rate_hz=c.rate_hz)

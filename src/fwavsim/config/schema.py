@@ -281,12 +281,13 @@ class HoverControllerConfig(Strict):
 
     type: Literal["hover-pid"] = "hover-pid"
     rate_hz: float = Field(500.0, gt=0.0, le=100000.0)
-    position_kp: Gains3 = (4.0, 4.0, 8.0)
-    position_kd: Gains3 = (3.0, 3.0, 5.0)
-    position_ki: Gains3 = (0.5, 0.5, 2.0)
-    attitude_kp: Gains3 = (1000.0, 1000.0, 60.0)
-    attitude_kd: Gains3 = (50.0, 50.0, 10.0)
-    max_tilt_deg: float = Field(25.0, gt=0.0, le=80.0)
+    position_kp: Gains3 = Field((16.0, 16.0, 25.0), description="world x, y, z [1/s^2]")
+    position_kd: Gains3 = Field((7.0, 7.0, 10.0), description="[1/s]")
+    position_ki: Gains3 = Field((10.0, 10.0, 10.0), description="[1/s^3]")
+    attitude_kp: Gains3 = Field((1000.0, 1000.0, 60.0), description="body roll, pitch, yaw [1/s^2]")
+    attitude_kd: Gains3 = Field((50.0, 50.0, 10.0), description="[1/s]")
+    attitude_ki: Gains3 = Field((5000.0, 5000.0, 200.0), description="[1/s^3]")
+    max_tilt_deg: float = Field(35.0, gt=0.0, le=80.0)
 
 
 class OpenLoopControllerConfig(Strict):

@@ -5,10 +5,12 @@ Outer loop (world frame): ``a_des = a_ref + Kp e_p + Kd e_v + Ki int(e_p)``; the
 vector ``m (a_des + g z)`` is limited to ``max_tilt`` from vertical and gives the desired
 body z axis, with the reference yaw completing the desired attitude ``R_d``.
 Inner loop (body frame): the geometric attitude error ``e_R = vee(R_d^T R - R^T R_d)/2``
-(Lee, Leok & McClamroch 2010) and rate error give moments
-``M = -I (K_R e_R + K_w w)``. Thrust and moments map to the wingbeat through the control
-derivatives of the trim (``fwavsim.sim.trim``): amplitude for thrust, differential
-amplitude for roll, stroke bias for pitch and differential split-cycle for yaw.
+(Lee, Leok & McClamroch 2010), its integral and the rate give moments
+``M = -I (K_R e_R + K_I int(e_R) + K_w w)``; the integral carries steady moments such as
+the nose-up moment a head wind puts on flapping wings. Thrust and moments map to the
+wingbeat through the control derivatives of the trim (``fwavsim.sim.trim``): amplitude
+for thrust, differential amplitude for roll, stroke bias for pitch and differential
+split-cycle for yaw.
 
 The body rate and velocity oscillate at the wingbeat frequency (the wings' inertial and
 aerodynamic loads rock the body every stroke). Fed back raw, that oscillation drives the
@@ -24,6 +26,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from fwavsim.config.schema import HoverControllerConfig
 from fwavsim.control.base import ReferenceSample
 from fwavsim.sim.simulator import VehicleState
 from fwavsim.sim.trim import STROKE_MARGIN_RAD, TrimResult
@@ -48,8 +51,9 @@ def _vee(m: np.ndarray) -> np.ndarray:
 class HoverPID:
     """Cascaded PID hover/waypoint controller (see the module docstring).
 
-    ``mass_kg`` and ``inertia_kgm2`` (principal, body axes) of the whole vehicle; gains
-    per axis; ``stroke_limit_rad`` bounds amplitude + |bias|.
+    ``mass_kg`` and ``inertia_kgm2`` (principal, body axes) of the whole vehicle; rate,
+    gains and tilt limit from ``gains`` (the ``hover-pid`` configuration, whose defaults
+    are the tuned ones); ``stroke_limit_rad`` bounds amplitude + |bias|.
     """
 
     def __init__(
@@ -60,30 +64,35 @@ class HoverPID:
         inertia_kgm2: np.ndarray,
         stroke_limit_rad: float,
         gravity_m_s2: float = 9.81,
-        rate_hz: float = 500.0,
-        position_kp=(4.0, 4.0, 8.0),
-        position_kd=(3.0, 3.0, 5.0),
-        position_ki=(0.5, 0.5, 2.0),
-        attitude_kp=(1000.0, 1000.0, 60.0),
-        attitude_kd=(50.0, 50.0, 10.0),
-        max_tilt_deg: float = 25.0,
+        gains: HoverControllerConfig | None = None,
     ):
+        gains = gains if gains is not None else HoverControllerConfig()
         if not trim.hover_possible:
             raise ValueError(f"cannot build a hover controller: {trim.message}")
         self.trim = trim
-        self.rate_hz = rate_hz
+        self.rate_hz = gains.rate_hz
         self.mass = mass_kg
         self.inertia = np.asarray(inertia_kgm2, dtype=float)
         self.g = gravity_m_s2
-        self.kp, self.kd, self.ki = map(np.asarray, (position_kp, position_kd, position_ki))
-        self.k_att, self.k_rate = np.asarray(attitude_kp), np.asarray(attitude_kd)
-        self.max_tilt = math.radians(max_tilt_deg)
+        self.kp, self.kd, self.ki = (
+            np.asarray(g) for g in (gains.position_kp, gains.position_kd, gains.position_ki)
+        )
+        self.k_att, self.k_rate = np.asarray(gains.attitude_kp), np.asarray(gains.attitude_kd)
+        self.k_att_i = np.asarray(gains.attitude_ki)
+        self.attitude_integral = np.zeros(3)
+        # Anti-windup: the integral alone may ask for at most 0.3 rad of attitude-error
+        # equivalent (about a quarter of the stroke bias range on the pitch axis).
+        self.attitude_integral_limit = 0.3 * self.k_att / np.maximum(self.k_att_i, 1e-9)
+        self.max_tilt = math.radians(gains.max_tilt_deg)
         self.stroke_limit = stroke_limit_rad - STROKE_MARGIN_RAD
         self.integral = np.zeros(3)
-        window = max(1, round(rate_hz / trim.command.frequency_hz))
+        window = max(1, round(self.rate_hz / trim.command.frequency_hz))
         self._history = np.zeros((window, 6))
         self._filled = 0
-        self.integral_limit = 0.3 * self.g / np.maximum(self.ki, 1e-9)
+        # The position integral may supply up to 0.6 g (about 31 deg of tilt, inside the
+        # default 35 deg cap): enough to hold station against the flapping counter-force
+        # of a 1.5 m/s wind on the presets.
+        self.integral_limit = 0.6 * self.g / np.maximum(self.ki, 1e-9)
         d = trim.derivatives
         self.dfz_da = d["dFz_damplitude"]
         self.dmx_dda = d["dMx_ddiff_amplitude"]
@@ -116,7 +125,14 @@ class HoverPID:
         b2 /= np.linalg.norm(b2)
         rot_des = np.column_stack([np.cross(b2, b3), b2, b3])
         e_rot = 0.5 * _vee(rot_des.T @ rot - rot.T @ rot_des)
-        moment = -self.inertia * (self.k_att * e_rot + self.k_rate * rate)
+        self.attitude_integral = np.clip(
+            self.attitude_integral + e_rot * dt,
+            -self.attitude_integral_limit,
+            self.attitude_integral_limit,
+        )
+        moment = -self.inertia * (
+            self.k_att * e_rot + self.k_att_i * self.attitude_integral + self.k_rate * rate
+        )
         collective = float(thrust @ rot[:, 2])
 
         t = self.trim.command
