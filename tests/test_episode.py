@@ -105,7 +105,8 @@ NO_LIMITS = {"max_tilt_deg": 180.0, "max_speed_m_s": 1e9, "max_angular_rate_rad_
              "min_altitude_m": -1e9, "max_altitude_m": 1e9, "on_ground_contact": False}  # fmt: skip
 
 
-def test_divergence_stops_with_a_reason_and_no_bad_rows():
+def test_divergence_stops_with_a_reason_and_no_bad_rows(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT here
     t_blow = 0.2
     cfg = short_episode(duration_s=1.0, controller={"type": "open-loop"}, termination=NO_LIMITS)
     setup = build_episode(cfg, wind=_ExplodingWind(t_blow))
@@ -180,7 +181,7 @@ def test_csv_and_parquet_hold_the_same_values(tmp_path):
 
 def test_output_directory_of_another_run_is_refused(tmp_path):
     run_config(short_episode(duration_s=0.05, episodes=2), tmp_path)
-    with pytest.raises(ValueError, match="holds episodes of another run"):
+    with pytest.raises(ValueError, match="of another run"):
         run_config(short_episode(duration_s=0.05, episodes=1), tmp_path)
     # The same run again replaces its episodes in place.
     run_config(short_episode(duration_s=0.05, episodes=2), tmp_path)
@@ -198,3 +199,37 @@ def test_hover_holds_station_in_steady_wind():
     late = sink.column("state", "t_us") > 4.5e6
     offset = np.hypot(sink.column("state", "px")[late], sink.column("state", "py")[late])
     assert offset.max() < 0.05
+
+
+def test_output_directory_with_another_configuration_is_refused(tmp_path):
+    run_config(short_episode(duration_s=0.05, seed=7), tmp_path)
+    with pytest.raises(ValueError, match="episode_0000 of another run"):
+        run_config(short_episode(duration_s=0.05, seed=1), tmp_path)
+    meta = json.loads((tmp_path / "episode_0000" / "meta.json").read_text())
+    assert meta["seed"] == 7  # untouched
+
+
+def test_interrupted_swap_restores_the_previous_episode(tmp_path):
+    from fwavsim.io.sinks import EpisodeDirectorySink
+
+    run_config(short_episode(duration_s=0.05), tmp_path)
+    ep, old = tmp_path / "episode_0000", tmp_path / ".episode_0000.old"
+    ep.rename(old)  # as if the process died between the two renames
+    sink = EpisodeDirectorySink(ep)
+    assert ep.is_dir() and not old.exists()
+    sink.abort()
+    assert (ep / "meta.json").is_file()
+
+
+def test_advance_checks_its_buffers(default_vehicle):
+    from fwavsim.sim.simulator import Simulator
+    from fwavsim.vehicle.builder import build_vehicle
+
+    sim = Simulator(build_vehicle(default_vehicle, ground=False))
+    t = np.zeros(4, dtype=np.int64)
+    with pytest.raises(ValueError, match="state buffer"):
+        sim.advance(10, record_every=5, rec_t=t, rec_rows=np.zeros((4, 10)))
+    with pytest.raises(ValueError, match="state buffer"):
+        sim.advance(10, record_every=5, rec_t=t, rec_rows=np.zeros((4, len(STATE_COLUMNS))),
+                    rec_start=5)  # fmt: skip
+    assert sim.advance(0) == (0, 0, 0)

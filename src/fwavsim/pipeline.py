@@ -4,6 +4,7 @@ import each other upward."""
 
 from __future__ import annotations
 
+import json
 import math
 import platform
 from collections.abc import Callable
@@ -169,6 +170,21 @@ def episode_dir(out_dir: Path, index: int) -> Path:
     return out_dir / f"episode_{index:04d}"
 
 
+def _refuse_other_runs(cfg: EpisodeConfig, out_dir: Path) -> None:
+    config = cfg.model_dump(mode="json")
+    for path in sorted(out_dir.glob("episode_*")):
+        if not path.is_dir():
+            continue
+        index = path.name[len("episode_") :]
+        meta_path = path / "meta.json"
+        other = json.loads(meta_path.read_text()).get("config") if meta_path.is_file() else None
+        if not index.isdigit() or int(index) >= cfg.episodes or other != config:
+            raise ValueError(
+                f"{out_dir} holds {path.name} of another run (other configuration or more "
+                "episodes); remove it or choose another --out"
+            )
+
+
 def run_config(
     cfg: EpisodeConfig,
     out_dir: str | Path,
@@ -177,21 +193,13 @@ def run_config(
 ) -> list[EpisodeSummary]:
     """Run every episode of ``cfg`` and write each into ``out_dir/episode_NNNN``.
 
-    An existing episode directory of the same index is replaced once the new one is
-    complete; a directory holding episodes beyond ``cfg.episodes`` (from another run) is
-    refused, so that one directory never mixes two runs.
+    An existing episode directory is replaced once the new one is complete, but only if it
+    belongs to the same run (same resolved configuration, an index below
+    ``cfg.episodes``): one output directory never mixes two runs, even after an
+    interrupted one.
     """
     out_dir = Path(out_dir)
-    stale = sorted(
-        p.name
-        for p in out_dir.glob("episode_*")
-        if p.is_dir() and p.name[8:].isdigit() and int(p.name[8:]) >= cfg.episodes
-    )
-    if stale:
-        raise ValueError(
-            f"{out_dir} holds episodes of another run ({', '.join(stale[:3])}"
-            f"{', ...' if len(stale) > 3 else ''}); remove them or choose another --out"
-        )
+    _refuse_other_runs(cfg, out_dir)
     summaries = []
     trim_cache: dict = {}
     for index in range(cfg.episodes):

@@ -91,6 +91,10 @@ class EpisodeDirectorySink:
         self.parquet = parquet
         self.directory.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.directory.parent / f".{self.directory.name}.partial"
+        self._old = self.directory.parent / f".{self.directory.name}.old"
+        if self._old.exists() and not self.directory.exists():
+            # A swap was interrupted between its two renames: put the old episode back.
+            os.replace(self._old, self.directory)
         if self._tmp.exists():
             shutil.rmtree(self._tmp)
         self._tmp.mkdir()
@@ -149,7 +153,7 @@ class EpisodeDirectorySink:
         _fsync_path(self._tmp)  # the directory entries, before the rename publishes them
         old = None
         if self.directory.exists():
-            old = self.directory.parent / f".{self.directory.name}.old"
+            old = self._old
             if old.exists():
                 shutil.rmtree(old)
             os.replace(self.directory, old)

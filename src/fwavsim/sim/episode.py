@@ -183,6 +183,11 @@ def run_episode(
         tick += done
         if sim.diverged:
             break
+        if done == 0:  # the buffers always have room for a check interval
+            raise RuntimeError(
+                f"no step advanced at tick {tick}: wingbeat faster than the buffers allow "
+                f"(command frequency {sim.applied_command[0]:.1f} Hz)"
+            )
     stop = _check_termination(cfg, sim)
     if stop is not None and reason == "duration":
         reason, message = stop

@@ -6,12 +6,17 @@ on-disk cache (its address changes per process) and as an argument costs ~10 us 
 per call. Instead the kernels receive plain integer addresses and call through them with
 the small LLVM intrinsic below; the addresses are taken at import time from the very
 ``libmujoco`` that the ``mujoco`` package has loaded.
+
+Limitation: MuJoCo's fatal errors (e.g. its arena running out) raise ``FatalError`` only
+inside calls made through the bindings; through these addresses MuJoCo's default handler
+prints the error and exits the process. Episode directories stay consistent (an
+unfinished one keeps its hidden ``.partial`` name), and the vehicle models here need far
+less than their arena (see ``fwavsim.vehicle.builder``).
 """
 
 from __future__ import annotations
 
 import ctypes
-import glob
 import os
 
 import mujoco
@@ -21,11 +26,20 @@ from numba.extending import intrinsic
 
 
 def _libmujoco() -> ctypes.CDLL:
-    folder = os.path.dirname(mujoco.__file__)
-    candidates = sorted(glob.glob(os.path.join(folder, "libmujoco.so*")))
-    if not candidates:  # pragma: no cover - wheels always ship it next to the bindings
-        raise ImportError(f"libmujoco not found in {folder}")
-    return ctypes.CDLL(candidates[0])
+    """The ``libmujoco`` that the ``mujoco`` bindings loaded, never a second copy.
+
+    ``RTLD_NOLOAD`` makes ``dlopen`` fail unless the library is already in the process;
+    two copies would have separate globals and allocators and corrupt each other's data.
+    """
+    name = os.path.join(os.path.dirname(mujoco.__file__), f"libmujoco.so.{mujoco.__version__}")
+    try:
+        lib = ctypes.CDLL(name, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+    except OSError as exc:  # pragma: no cover - a wheel layout we do not know
+        raise ImportError(f"the mujoco bindings' library {name} is not loaded: {exc}") from exc
+    lib.mj_version.restype = ctypes.c_int
+    if lib.mj_version() != mujoco.mj_version():  # pragma: no cover
+        raise ImportError("libmujoco version differs from the mujoco bindings'")
+    return lib
 
 
 _LIB = _libmujoco()

@@ -32,7 +32,7 @@ from fwavsim.aero import blade_element as B
 from fwavsim.aero.coefficients import COEFFICIENT_MODELS
 from fwavsim.sim import kernels as K
 from fwavsim.sim.mjcall import MJ_STEP1, MJ_STEP2
-from fwavsim.sim.records import CYCLE_CHANNELS, STATE_CHANNELS
+from fwavsim.sim.records import CYCLE_CHANNELS, CYCLE_COLUMNS, STATE_CHANNELS, STATE_COLUMNS
 from fwavsim.vehicle.builder import WING_SIDES, VehicleModel
 from fwavsim.vehicle.kinematics import (
     SHAPE_SIZE,
@@ -105,6 +105,22 @@ def _wing_loads(ch: np.ndarray, w: int) -> WingLoads:
         airspeed_m_s=float(ch[o + B.OUT_AIRSPEED]),
         wind_m_s=ch[K.CH_WIND + 3 * w : K.CH_WIND + 3 * w + 3].copy(),
     )
+
+
+def _check_buffer(kind: str, t: np.ndarray, rows, n_columns: int, start: int) -> None:
+    ok = (
+        isinstance(t, np.ndarray) and t.dtype == np.int64 and t.ndim == 1
+        and t.flags.c_contiguous and isinstance(rows, np.ndarray) and rows.dtype == np.float64
+        and rows.shape == (t.size, n_columns) and rows.flags.c_contiguous
+        and 0 <= start <= t.size
+    )  # fmt: skip
+    if not ok:
+        raise ValueError(
+            f"{kind} buffer: need int64 t of shape (n,), C-contiguous float64 rows of shape "
+            f"(n, {n_columns}) and 0 <= start <= n; got t {getattr(t, 'dtype', type(t))} "
+            f"{getattr(t, 'shape', '')}, rows {getattr(rows, 'dtype', type(rows))} "
+            f"{getattr(rows, 'shape', '')}, start {start}"
+        )
 
 
 def nominal_command(vehicle: VehicleModel) -> WingbeatCommand:
@@ -385,8 +401,14 @@ class Simulator:
         ``cyc_start``. Without a cycle buffer, :meth:`pop_cycle` returns the last one.
         Returns (steps run, next free state row, next free cycle row).
         """
+        # Compiled code has no bounds checks: the buffers are checked here.
         rec = (self._no_t, self._no_rows) if rec_t is None else (rec_t, rec_rows)
         cyc = (self._no_t, self._no_rows) if cyc_t is None else (cyc_t, cyc_rows)
+        if rec_t is not None:
+            _check_buffer("state", rec_t, rec_rows, len(STATE_COLUMNS), rec_start)
+        if cyc_t is not None:
+            _check_buffer("cycle", cyc_t, cyc_rows, len(CYCLE_COLUMNS), cyc_start)
+        self._iout[:] = (0, rec_start, cyc_start)
         ia = self._iargs
         ia[K.I_RECORD_EVERY] = record_every if rec_t is not None else 0
         ia[K.I_REC_START] = rec_start

@@ -158,8 +158,11 @@ def wing_reference(phase, cmd, cmd_rate, shape, side, q, qd):
     half = 0.5 * side
     amp = cmd[CMD_AMPLITUDE] + half * cmd[CMD_DIFF_AMPLITUDE]
     amp_rate = cmd_rate[CMD_AMPLITUDE] + half * cmd_rate[CMD_DIFF_AMPLITUDE]
-    split = min(max(cmd[CMD_SPLIT] + half * cmd[CMD_DIFF_SPLIT], SPLIT_MIN), SPLIT_MAX)
+    split = cmd[CMD_SPLIT] + half * cmd[CMD_DIFF_SPLIT]
     split_rate = cmd_rate[CMD_SPLIT] + half * cmd_rate[CMD_DIFF_SPLIT]
+    if split < SPLIT_MIN or split > SPLIT_MAX:  # held at the limit: it does not move
+        split = min(max(split, SPLIT_MIN), SPLIT_MAX)
+        split_rate = 0.0
     pitch_bias = cmd[CMD_PITCH_BIAS] + half * cmd[CMD_DIFF_PITCH_BIAS]
     pitch_bias_rate = cmd_rate[CMD_PITCH_BIAS] + half * cmd_rate[CMD_DIFF_PITCH_BIAS]
     omega = 2.0 * math.pi * cmd[CMD_FREQUENCY]
