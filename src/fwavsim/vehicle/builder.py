@@ -14,6 +14,10 @@ mirror-symmetric motion (conventions in :mod:`fwavsim.vehicle.kinematics`).
 Each joint has a servo actuator, a general actuator with ``force = ctrl - kp q - kd qdot``;
 the simulator sets ``ctrl = kp q_ref + kd qdot_ref``, a PD servo with rate feed-forward.
 Gains come from the joint's own inertia (``kp = I w^2, kd = 2 zeta I w``).
+
+MuJoCo's default arena (14 MiB) is about 1000 times the peak use measured here with the
+vehicle flapping on the ground (6-14 KiB, 1-4 contacts), which matters because arena
+overflows cannot be caught in the compiled step loop (:mod:`fwavsim.sim.mjcall`).
 """
 
 from __future__ import annotations
