@@ -233,3 +233,20 @@ def test_advance_checks_its_buffers(default_vehicle):
         sim.advance(10, record_every=5, rec_t=t, rec_rows=np.zeros((4, len(STATE_COLUMNS))),
                     rec_start=5)  # fmt: skip
     assert sim.advance(0) == (0, 0, 0)
+
+
+def test_hover_turns_to_a_yaw_reference():
+    """Yaw is heavily damped by the flapping counter-torque: the yaw loop must still turn
+    the vehicle to a 20 deg heading within about a second, without large overshoot."""
+    cfg = short_episode(duration_s=2.0,
+                        reference={"type": "hover", "position_m": [0, 0, 1], "yaw_deg": 20.0})  # fmt: skip
+    setup = build_episode(cfg)
+    sink = MemorySink()
+    run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink])
+    c = sink.column
+    yaw = np.degrees(np.arctan2(2 * (c("state", "qw") * c("state", "qz") + c("state", "qx") *
+                                     c("state", "qy")),
+                                1 - 2 * (c("state", "qy") ** 2 + c("state", "qz") ** 2)))  # fmt: skip
+    t = c("state", "t_us") / 1e6
+    assert abs(yaw[(t > 1.2) & (t < 1.3)].mean() - 20.0) < 3.0
+    assert yaw.max() < 23.0
