@@ -34,6 +34,14 @@ def test_beta_planform_recovers_its_radii():
     assert p.moment_hat(0) == pytest.approx(1.0, rel=1e-9)
 
 
+def test_elliptic_moments_exact():
+    """Quarter ellipse c = (4/pi) c_mean sqrt(1 - r^2): r1_hat = 4/(3 pi), r2_hat^2 = 1/4."""
+    p = Planform(0.07, 0.02, "elliptic")
+    assert p.moment_hat(0) == pytest.approx(1.0, rel=1e-10)
+    assert p.r_hat_moment(1) == pytest.approx(4 / (3 * math.pi), rel=1e-10)
+    assert p.r_hat_moment(2) ** 2 == pytest.approx(0.25, rel=1e-10)
+
+
 def test_rectangular_second_moment():
     p = Planform(0.1, 0.02, "rectangular")
     assert p.second_moment_m4() == pytest.approx(0.02 * 0.1**3 / 3, rel=1e-12)

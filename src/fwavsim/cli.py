@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -26,7 +27,7 @@ err_console = Console(stderr=True)
 
 
 def _fail(message: str) -> None:
-    err_console.print(f"[bold red]error:[/] {message}")
+    err_console.print(f"[bold red]error:[/] {escape(message)}")
     raise typer.Exit(code=2)
 
 
@@ -84,7 +85,9 @@ def run(
                   f"(real-time factor {sim_time / wall:.2f} incl. trim and file output)")  # fmt: skip
     for s in summaries:
         if not s.completed:
-            console.print(f"[yellow]episode {s.index:04d} ended early: {s.termination_message}")
+            console.print(
+                f"[yellow]episode {s.index:04d} ended early: {escape(s.termination_message)}"
+            )
 
 
 @app.command()
@@ -102,7 +105,7 @@ def trim(
     result = solve(cfg, dt_s=dt)
     print(json.dumps(result.to_dict(), indent=2))
     if not result.hover_possible:
-        err_console.print(f"[yellow]{result.message}")
+        err_console.print(f"[yellow]{escape(result.message)}")
         raise typer.Exit(code=1)
 
 
@@ -135,9 +138,9 @@ def validate() -> None:
         table.add_column(col)
     for c in checks:
         unit = "rel" if c.kind == "rel" else "abs"
-        table.add_row(c.name, f"{c.measured:.6g}", f"{c.reference:.6g}", f"{c.error:.2e}",
-                      f"{c.tolerance:.0e} {unit}",
-                      "[green]pass" if c.passed else "[red]FAIL", c.source)  # fmt: skip
+        table.add_row(escape(c.name), f"{c.measured:.6g}", f"{c.reference:.6g}",
+                      f"{c.error:.2e}", f"{c.tolerance:.0e} {unit}",
+                      "[green]pass" if c.passed else "[red]FAIL", escape(c.source))  # fmt: skip
     wide.print(table)
     failed = [c for c in checks if not c.passed]
     console.print(f"{len(checks) - len(failed)} passed, {len(failed)} failed")
@@ -172,7 +175,7 @@ def main() -> None:
     try:
         app()
     except ConfigError as exc:  # any config error that escaped a command
-        err_console.print(f"[bold red]error:[/] {exc}")
+        err_console.print(f"[bold red]error:[/] {escape(str(exc))}")
         sys.exit(2)
 
 

@@ -284,7 +284,9 @@ class HoverControllerConfig(Strict):
     position_kp: Gains3 = Field((16.0, 16.0, 25.0), description="world x, y, z [1/s^2]")
     position_kd: Gains3 = Field((7.0, 7.0, 10.0), description="[1/s]")
     position_ki: Gains3 = Field((10.0, 10.0, 10.0), description="[1/s^3]")
-    attitude_kp: Gains3 = Field((1000.0, 1000.0, 900.0), description="body roll, pitch, yaw [1/s^2]")
+    attitude_kp: Gains3 = Field(
+        (1000.0, 1000.0, 900.0), description="body roll, pitch, yaw [1/s^2]"
+    )
     attitude_kd: Gains3 = Field((50.0, 50.0, 10.0), description="[1/s]")
     attitude_ki: Gains3 = Field((5000.0, 5000.0, 500.0), description="[1/s^3]")
     max_tilt_deg: float = Field(35.0, gt=0.0, le=80.0)

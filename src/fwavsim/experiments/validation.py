@@ -296,6 +296,39 @@ def check_trim(vehicle: VehicleConfig) -> Check:
                  0.02, "rel", "hover: mean vertical force = weight")  # fmt: skip
 
 
+def check_reproducible(duration_s: float = 0.3) -> Check:
+    """The same config and seed, run twice, give byte-identical files."""
+    import filecmp
+    import tempfile
+    from pathlib import Path
+
+    from fwavsim.config.loader import load_episode
+    from fwavsim.pipeline import run_config
+
+    cfg = load_episode().model_copy(update={"duration_s": duration_s})
+    with tempfile.TemporaryDirectory() as tmp:
+        run_config(cfg, Path(tmp) / "a")
+        run_config(cfg, Path(tmp) / "b")
+        a, b = Path(tmp) / "a" / "episode_0000", Path(tmp) / "b" / "episode_0000"
+        names = sorted(p.name for p in a.iterdir())
+        differing = [n for n in names if not filecmp.cmp(a / n, b / n, shallow=False)]
+    return Check(f"same config + seed: differing files of {len(names)}", float(len(differing)),
+                 0.0, 0.0, "abs", "reproducibility")  # fmt: skip
+
+
+def check_default_episode() -> Check:
+    """The embedded default episode flies its whole duration."""
+    from fwavsim.config.loader import load_episode
+    from fwavsim.pipeline import build_episode
+    from fwavsim.sim.episode import run_episode
+
+    cfg = load_episode()
+    setup = build_episode(cfg)
+    summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [])
+    return Check(f"default episode flown [s] ({summary.termination_reason})", summary.duration_s,
+                 cfg.duration_s, 0.0, "abs", "no crash, no limit reached")  # fmt: skip
+
+
 CHECKS: dict[str, Callable[[], list[Check]]] = {
     "coefficients": check_coefficients,
     "translating wing": lambda: check_translating_wing(30.0) + check_translating_wing(60.0),
@@ -310,6 +343,8 @@ CHECKS: dict[str, Callable[[], list[Check]]] = {
         for name in ("purdue-hummingbird", "colibri", "fwavsim-default")
     ],
     "trim": lambda: [check_trim(load_vehicle("purdue-hummingbird"))],
+    "reproducibility": lambda: [check_reproducible()],
+    "default episode": lambda: [check_default_episode()],
 }
 
 
