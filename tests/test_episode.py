@@ -8,7 +8,7 @@ import pytest
 from fwavsim.config import load_episode
 from fwavsim.io.sinks import MemorySink
 from fwavsim.pipeline import build_episode, run_config
-from fwavsim.sim.episode import run_episode
+from fwavsim.sim.episode import TERMINATION_REASONS, run_episode
 from fwavsim.sim.records import CYCLE_COLUMNS, STATE_COLUMNS
 
 from .conftest import short_episode
@@ -146,6 +146,7 @@ def test_ground_contact_found_between_slow_control_ticks():
     setup = build_episode(cfg)
     summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [])
     assert summary.termination_reason == "ground_contact"
+    assert summary.termination_reason in TERMINATION_REASONS
     # Falling 0.1 m minus the fuselage half-height takes ~0.1 s; checks run at >= 500 Hz.
     assert summary.duration_s < 0.2
 

@@ -124,3 +124,6 @@ def test_loads_add_up(default_vehicle):
     )
     np.testing.assert_allclose(loads.wind_body_m_s, [1.5, -0.5, 0.2])
     assert np.linalg.norm(loads.body_drag_n) > 0
+    assert np.all(np.abs(sim.wing_angles()) <= math.pi) and 0.0 <= sim.phase_rad < 2 * math.pi
+    # 137 steps of 1e-4 s at 25 Hz: the phase advanced by 2 pi f t (mod 2 pi).
+    assert sim.phase_rad == pytest.approx(2 * math.pi * 25.0 * 137e-4 % (2 * math.pi), abs=1e-9)

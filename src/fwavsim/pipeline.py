@@ -8,7 +8,7 @@ import json
 import math
 import platform
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
@@ -222,7 +222,3 @@ def run_config(
         sink.close(episode_meta(cfg, summary, setup))
         summaries.append(summary)
     return summaries
-
-
-def summary_dict(summary: EpisodeSummary) -> dict:
-    return asdict(summary)

@@ -314,6 +314,7 @@ class Simulator:
 
     @property
     def phase_rad(self) -> float:
+        """Wingbeat phase [rad] in [0, 2 pi) of the next step (0 = start of the downstroke)."""
         return float(self._state[K.S_PHASE])
 
     def loads(self) -> Loads:
