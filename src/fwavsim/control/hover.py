@@ -100,6 +100,7 @@ class HoverPID:
         self.dmz_dds = d["dMz_ddiff_split_cycle"]
 
     def update(self, t_s: float, state: VehicleState, reference: ReferenceSample):
+        """The wingbeat command for ``state`` at time ``t_s`` [s]; called every 1/rate_hz."""
         dt = 1.0 / self.rate_hz
         self._history[self._filled % len(self._history)] = np.concatenate(
             [state.velocity_m_s, state.angular_velocity_rad_s]
