@@ -1,0 +1,121 @@
+"""Fractal gradient-noise turbulence (seed paper eq. 5, corrected; references sheet sec. 6).
+
+``v(p, t) = v_mean + s * sum_i A_i N(q_i)``, ``q_i = (p - v_drift_i t) / lambda_i + o_i``:
+``K`` octaves of 3-D, 3-component improved Perlin noise ``N`` (Perlin 2002; quintic fade,
+so the field is C2), each frozen pattern advected with its drift velocity ``v_drift_i``
+(the mean wind by default: Taylor's frozen turbulence) and shifted by a random lattice
+offset ``o_i`` so that the octaves do not share lattice points. fBm defaults: scales
+``lambda_i = lambda_0 / l^i`` and amplitudes ``A_i = g^i`` with lacunarity ``l = 2`` and gain
+``g = l^(-H)``, ``H = 1/3``, whose 1-D spectrum falls as ``k^-(2H+1) = k^-5/3`` inside the
+octave band. ``s`` scales the turbulent part to a requested standard deviation, measured
+on the field itself at random points (not assumed: one octave of Perlin noise has a
+standard deviation near 0.27, and sums differ).
+
+Divergence-free variant: the velocity is the curl of a noise vector potential,
+``sum_i A_i lambda_i curl_p N(q_i) = sum_i A_i (curl_q N)(q_i)``, so every octave keeps its
+amplitude share and the field is exactly solenoidal.
+
+Each velocity component uses its own permutation table, drawn from the field's random
+generator: a seed gives one field, sampled anywhere, at any time, without stepping.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Improved-noise gradient set: the 12 cube-edge directions, 4 of them twice (hash & 15).
+_GRADIENTS = np.array(
+    [
+        [1, 1, 0], [-1, 1, 0], [1, -1, 0], [-1, -1, 0],
+        [1, 0, 1], [-1, 0, 1], [1, 0, -1], [-1, 0, -1],
+        [0, 1, 1], [0, -1, 1], [0, 1, -1], [0, -1, -1],
+        [1, 1, 0], [0, -1, 1], [-1, 1, 0], [0, -1, -1],
+    ],
+    dtype=np.float64,
+)  # fmt: skip
+
+
+def permutation_tables(rng: np.random.Generator, n: int = 3) -> np.ndarray:
+    """``n`` independent doubled permutation tables of 0..255, shape (n, 512), int64."""
+    tables = np.empty((n, 512), dtype=np.int64)
+    for i in range(n):
+        perm = rng.permutation(256)
+        tables[i, :256] = perm
+        tables[i, 256:] = perm
+    return tables
+
+
+@njit(cache=True, inline="always")
+def _fade(t):
+    return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
+
+
+@njit(cache=True, inline="always")
+def _dfade(t):
+    return 30.0 * t * t * (t * (t - 2.0) + 1.0)
+
+
+@njit(cache=True)
+def noise_and_gradient(perm, x, y, z):
+    """Improved Perlin noise at (x, y, z) and its gradient: (n, dn/dx, dn/dy, dn/dz).
+
+    Zero on lattice points, bounded (about +-1), C2 (quintic fade).
+    """
+    fx, fy, fz = math.floor(x), math.floor(y), math.floor(z)
+    ix, iy, iz = int(fx) & 255, int(fy) & 255, int(fz) & 255
+    x -= fx
+    y -= fy
+    z -= fz
+    u, v, w = _fade(x), _fade(y), _fade(z)
+    du, dv, dw = _dfade(x), _dfade(y), _dfade(z)
+    value = gx_sum = gy_sum = gz_sum = 0.0
+    for cx in range(2):
+        wx = u if cx else 1.0 - u
+        dwx = du if cx else -du
+        for cy in range(2):
+            wy = v if cy else 1.0 - v
+            dwy = dv if cy else -dv
+            for cz in range(2):
+                wz = w if cz else 1.0 - w
+                dwz = dw if cz else -dw
+                h = perm[perm[perm[ix + cx] + iy + cy] + iz + cz] & 15
+                g0, g1, g2 = _GRADIENTS[h, 0], _GRADIENTS[h, 1], _GRADIENTS[h, 2]
+                corner = g0 * (x - cx) + g1 * (y - cy) + g2 * (z - cz)
+                weight = wx * wy * wz
+                value += weight * corner
+                gx_sum += dwx * wy * wz * corner + weight * g0
+                gy_sum += wx * dwy * wz * corner + weight * g1
+                gz_sum += wx * wy * dwz * corner + weight * g2
+    return value, gx_sum, gy_sum, gz_sum
+
+
+@njit(cache=True)
+def fractal_noise(points, t, perm, inv_scales, amplitudes, drift, offsets, curl, out):
+    """Turbulent part ``sum_i A_i N(q_i)`` (or its curl form) at ``points`` (N, 3) and time
+    ``t`` [s] into ``out`` (N, 3), unscaled. ``inv_scales`` = 1/lambda_i [1/m], ``drift``
+    (K, 3) [m/s], ``offsets`` (K, 3) lattice offsets, ``perm`` (3, 512)."""
+    for j in range(points.shape[0]):
+        ox = oy = oz = 0.0
+        for i in range(inv_scales.size):
+            k = inv_scales[i]
+            qx = (points[j, 0] - drift[i, 0] * t) * k + offsets[i, 0]
+            qy = (points[j, 1] - drift[i, 1] * t) * k + offsets[i, 1]
+            qz = (points[j, 2] - drift[i, 2] * t) * k + offsets[i, 2]
+            a = amplitudes[i]
+            n0, _g0x, g0y, g0z = noise_and_gradient(perm[0], qx, qy, qz)
+            n1, g1x, _g1y, g1z = noise_and_gradient(perm[1], qx, qy, qz)
+            n2, g2x, g2y, _g2z = noise_and_gradient(perm[2], qx, qy, qz)
+            if curl:
+                ox += a * (g2y - g1z)
+                oy += a * (g0z - g2x)
+                oz += a * (g1x - g0y)
+            else:
+                ox += a * n0
+                oy += a * n1
+                oz += a * n2
+        out[j, 0] = ox
+        out[j, 1] = oy
+        out[j, 2] = oz
