@@ -1,0 +1,83 @@
+"""Discrete gusts and sums of wind fields.
+
+A 1-cos gust (MIL-F-8785C discrete gust shape) starting at ``start_s`` and lasting
+``duration_s`` adds ``amplitude * direction * (1 - cos(2 pi (t - start) / duration)) / 2``:
+zero with zero slope at both ends, the full amplitude at ``start + duration / 2``. A gust
+given by its length ``L`` [m] (distance from start to end) and the speed ``V`` at which it
+sweeps over the vehicle lasts ``L / V``. The gust is the same everywhere in space at a time
+(``uniform``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Gust:
+    """One 1-cos gust: start [s], duration [s], peak speed [m/s], direction (normalised)."""
+
+    start_s: float
+    duration_s: float
+    amplitude_m_s: float
+    direction: tuple[float, float, float] = (1.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if not self.duration_s > 0.0:
+            raise ValueError(f"gust duration_s must be > 0, got {self.duration_s}")
+        if not np.linalg.norm(self.direction) > 0.0:
+            raise ValueError("gust direction must be a non-zero vector")
+
+    @classmethod
+    def from_length(cls, start_s, length_m, speed_m_s, amplitude_m_s, direction=(1.0, 0.0, 0.0)):
+        """A gust of length ``length_m`` [m] swept over the vehicle at ``speed_m_s`` [m/s]."""
+        if not (length_m > 0.0 and speed_m_s > 0.0):
+            raise ValueError("gust length_m and speed_m_s must be > 0")
+        return cls(start_s, length_m / speed_m_s, amplitude_m_s, direction)
+
+    def velocity(self, t: float) -> np.ndarray:
+        """Gust velocity [m/s] at time ``t`` [s]."""
+        x = (t - self.start_s) / self.duration_s
+        if not 0.0 <= x <= 1.0:
+            return np.zeros(3)
+        d = np.asarray(self.direction, dtype=float)
+        return (
+            self.amplitude_m_s * 0.5 * (1.0 - math.cos(2.0 * math.pi * x)) * d / np.linalg.norm(d)
+        )
+
+
+class GustWind:
+    """A sequence of 1-cos gusts (they may overlap: their velocities add)."""
+
+    uniform = True
+
+    def __init__(self, gusts: list[Gust]):
+        self.gusts = list(gusts)
+
+    def sample(self, points: np.ndarray, t: float) -> np.ndarray:
+        v = np.zeros(3)
+        for gust in self.gusts:
+            v += gust.velocity(t)
+        out = np.empty((len(points), 3))
+        out[:] = v
+        return out
+
+
+class SumWind:
+    """The sum of any wind fields (e.g. mean wind + turbulence + gusts)."""
+
+    def __init__(self, fields: list):
+        if not fields:
+            raise ValueError("SumWind needs at least one field")
+        self.fields = list(fields)
+        self.uniform = all(f.uniform for f in self.fields)
+        self.constant = all(getattr(f, "constant", False) for f in self.fields)
+
+    def sample(self, points: np.ndarray, t: float) -> np.ndarray:
+        out = self.fields[0].sample(points, t).copy()
+        for field in self.fields[1:]:
+            out += field.sample(points, t)
+        return out
