@@ -26,6 +26,9 @@ from fwavsim.sim.simulator import Simulator
 from fwavsim.sim.trim import TrimResult, trim
 from fwavsim.vehicle.builder import build_vehicle
 from fwavsim.wind.base import ConstantWind
+from fwavsim.wind.dryden import DrydenWind, TurbulenceScales, low_altitude_scales
+from fwavsim.wind.fractal import FractalNoiseWind
+from fwavsim.wind.gust import Gust, GustWind, SumWind
 
 
 @dataclass
@@ -36,11 +39,42 @@ class EpisodeSetup:
     trim: TrimResult | None
 
 
-def make_wind(cfg: EpisodeConfig, rng: np.random.Generator):
-    """The episode's wind field (``rng`` is its own stream, for random fields)."""
-    if cfg.wind.type == "constant":
-        return ConstantWind(cfg.wind.velocity_m_s)
-    raise ValueError(f"unknown wind type {cfg.wind.type!r}")
+def make_wind(cfg: EpisodeConfig, rng: np.random.Generator, wind=None):
+    """The episode's wind field from ``wind`` (default ``cfg.wind``); ``rng`` is the
+    episode's wind stream (each field of a sum gets its own spawned stream)."""
+    w = cfg.wind if wind is None else wind
+    if w.type == "sum":
+        return SumWind([make_wind(cfg, r, f) for f, r in zip(w.fields, rng.spawn(len(w.fields)))])
+    if w.type == "gusts":
+        return GustWind([
+            Gust(g.start_s, g.duration_s, g.amplitude_m_s, g.direction)
+            if g.duration_s is not None
+            else Gust.from_length(g.start_s, g.length_m, g.sweep_speed_m_s, g.amplitude_m_s,
+                                  g.direction)
+            for g in w.gusts
+        ])  # fmt: skip
+    mean = w.mean_velocity(rng)
+    if w.type == "constant":
+        return ConstantWind(mean)
+    if w.type == "fractal":
+        sigma = (
+            w.sigma_m_s if w.sigma_m_s is not None else w.intensity * float(np.linalg.norm(mean))
+        )
+        return FractalNoiseWind(
+            rng, mean_m_s=mean, sigma_m_s=sigma, largest_scale_m=w.largest_scale_m,
+            octaves=w.octaves, lacunarity=w.lacunarity, hurst=w.hurst, drift_m_s=w.drift_m_s,
+            divergence_free=w.divergence_free,
+        )  # fmt: skip
+    if w.length_m is not None:
+        scales = TurbulenceScales(tuple(w.length_m), tuple(w.sigma_m_s))
+    else:
+        altitude = w.altitude_m
+        if altitude is None:
+            altitude = max(cfg.initial.position_m[2] - cfg.scene.ground_height_m, 0.0)
+        wind20 = w.wind20_m_s if w.wind20_m_s is not None else float(np.linalg.norm(mean))
+        scales = low_altitude_scales(altitude, wind20)
+    return DrydenWind(w.type, scales, rng, mean_m_s=mean, dt_s=cfg.sim.dt_s,
+                      v_floor_m_s=w.v_floor_m_s)  # fmt: skip
 
 
 def vehicle_inertia(sim: Simulator) -> np.ndarray:

@@ -89,11 +89,10 @@ def _section(prefix: str, model: type[BaseModel], lines: list[str], seen: set) -
         desc = (info.description or "").replace("|", r"\|")
         kind = kind.replace("|", r"\|")
         lines.append(f"| `{name}` | {kind} | {_default(info)} | {_range(info)} | {desc} |")
-        for sub in subs:
-            key = (f"{prefix}.{name}" if prefix else name, sub)
-            if key not in seen:
-                seen.add(key)
-                nested.append(key)
+        for sub in subs:  # each model is documented once, at its first path (sums recurse)
+            if sub not in seen:
+                seen.add(sub)
+                nested.append((f"{prefix}.{name}" if prefix else name, sub))
     for path, sub in nested:
         _section(path, sub, lines, seen)
 
@@ -102,7 +101,7 @@ def reference_markdown() -> str:
     lines = [_HEADER.rstrip()]
     seen: set = set()
     _section("", EpisodeConfig, lines, seen)
-    if not any(m is VehicleConfig for _, m in seen):  # pragma: no cover - always nested
+    if VehicleConfig not in seen:  # pragma: no cover - always nested
         _section("vehicle", VehicleConfig, lines, seen)
     return "\n".join(lines) + "\n"
 

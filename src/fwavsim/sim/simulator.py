@@ -154,7 +154,9 @@ def shape_vector(vehicle: VehicleModel) -> np.ndarray:
 class Simulator:
     """Advance a compiled vehicle in fixed steps of ``vehicle.model.opt.timestep``.
 
-    ``wind`` is any :class:`~fwavsim.wind.WindField` (still air by default);
+    ``wind`` is any :class:`~fwavsim.wind.WindField` (still air by default), sampled at
+    every blade element (``wind_sampling="strips"``) or once per wing at its centre of
+    pressure (``"centre_of_pressure"``; the wing's strips share that wind) and at the body;
     ``air_density_kg_m3`` is the air density used by all aerodynamic terms.
     """
 
@@ -165,7 +167,11 @@ class Simulator:
         *,
         air_density_kg_m3: float = 1.225,
         command: WingbeatCommand | None = None,
+        wind_sampling: str = "strips",
     ) -> None:
+        if wind_sampling not in ("strips", "centre_of_pressure"):
+            raise ValueError(f"wind_sampling {wind_sampling!r}: strips or centre_of_pressure")
+        self.wind_sampling = wind_sampling
         self.vehicle = vehicle
         self.model = vehicle.model
         self.data = mujoco.MjData(self.model)
@@ -374,7 +380,14 @@ class Simulator:
             K.strip_points(
                 self.data.xpos, self.data.xmat, self.data.xipos, self._ids, self._cp, self._points
             )
-            self._wind[:] = self.wind.sample(self._points, t)
+            if self.wind_sampling == "strips":
+                self._wind[:] = self.wind.sample(self._points, t)
+            else:
+                m = self._cp.shape[1]
+                w = self.wind.sample(self._points[[m - 1, 2 * m - 1, 2 * m]], t)
+                self._wind[:m] = w[0]
+                self._wind[m : 2 * m] = w[1]
+                self._wind[2 * m] = w[2]
 
     def step(self) -> None:
         """Advance one physics step."""

@@ -208,3 +208,58 @@ class TurbulenceSeries:
     def step(self) -> np.ndarray:
         """The gust velocity [m/s] (u, v, w) after one more step."""
         return self.generate(1)[0]
+
+    def current(self) -> np.ndarray:
+        """The gust velocity [m/s] (u, v, w) of the present state (no step)."""
+        return np.einsum("ij,ij->i", self._c, self._x)
+
+
+class DrydenWind:
+    """Mean wind plus Dryden or von Karman turbulence as a :class:`~fwavsim.wind.WindField`.
+
+    The turbulence is one time series for the whole vehicle: the same gust velocity at every
+    sampling point at a time (the scale lengths, >= 3 m, exceed a flapping vehicle's span
+    many times; the standard's rotational gust terms for span effects are not modelled).
+    Taylor's hypothesis uses the airspeed ``V = |mean wind|`` (a vehicle hovering or moving
+    slowly in the mean wind), floored at ``v_floor_m_s``. The gust components (u, v, w) are
+    along the mean wind, horizontal across it, and vertical (for calm air: world x, y, z).
+
+    The series advances in steps of ``dt_s``: sampling at time ``t`` first steps it up to
+    ``t`` (times must not go backwards; repeated times return the same wind).
+    """
+
+    uniform = True
+
+    def __init__(
+        self,
+        model: str,
+        scales: TurbulenceScales,
+        rng: np.random.Generator,
+        *,
+        mean_m_s=(0.0, 0.0, 0.0),
+        dt_s: float = 1e-4,
+        v_floor_m_s: float = 1.0,
+    ):
+        self.mean = np.asarray(mean_m_s, dtype=float).reshape(3)
+        speed = float(np.linalg.norm(self.mean))
+        self.series = TurbulenceSeries(model, scales, speed, dt_s, rng, v_floor_m_s)
+        self.dt = dt_s
+        along = self.mean / speed if speed > 0 else np.array([1.0, 0.0, 0.0])
+        across = np.cross([0.0, 0.0, 1.0], along)
+        if np.linalg.norm(across) < 1e-9:  # mean wind vertical: any horizontal axis
+            across = np.array([0.0, 1.0, 0.0])
+        across /= np.linalg.norm(across)
+        self.axes = np.column_stack([along, across, np.cross(along, across)])
+        self._steps = 0
+        self._gust = self.series.current()
+
+    def sample(self, points: np.ndarray, t: float) -> np.ndarray:
+        target = int(round(t / self.dt))
+        if target < self._steps:
+            raise ValueError(f"DrydenWind sampled at t={t} s after t={self._steps * self.dt} s")
+        if target > self._steps:
+            self._gust = self.series.generate(target - self._steps)[-1]
+            self._steps = target
+        out = np.empty((len(points), 3))
+        out[:] = self.mean + self.axes @ self._gust
+        return out

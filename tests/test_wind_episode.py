@@ -1,0 +1,96 @@
+"""Wind in episodes (issue 3): configured fields reach every wing and the body, the loads
+respond, randomised mean wind is drawn from the episode seed."""
+
+import numpy as np
+import pytest
+
+from fwavsim.config import ConfigError
+from fwavsim.io.sinks import MemorySink
+from fwavsim.pipeline import build_episode, make_wind
+from fwavsim.sim.episode import run_episode
+from fwavsim.sim.seeding import component_rng, episode_seed_sequence
+from fwavsim.wind import ConstantWind, FractalNoiseWind, GustWind, SumWind
+from fwavsim.wind.dryden import DrydenWind
+
+from .conftest import short_episode
+
+FRACTAL = {"type": "fractal", "speed_m_s": 1.0, "sigma_m_s": 0.4, "largest_scale_m": 0.5}
+
+
+def _run(wind, duration_s=1.0):
+    cfg = short_episode(duration_s=duration_s, wind=wind)
+    setup = build_episode(cfg)
+    sink = MemorySink()
+    summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink])
+    return summary, sink
+
+
+def test_turbulence_differs_at_each_wing_and_body_and_loads_respond():
+    summary, sink = _run(FRACTAL)
+    assert summary.termination_reason == "duration", summary.termination_message
+    col = sink.column
+    wind_l = np.column_stack([col("state", f"wind_l_{a}") for a in "xyz"])
+    wind_r = np.column_stack([col("state", f"wind_r_{a}") for a in "xyz"])
+    wind_b = np.column_stack([col("state", f"wind_body_{a}") for a in "xyz"])
+    for a, b in ((wind_l, wind_r), (wind_l, wind_b), (wind_r, wind_b)):
+        assert np.mean(np.linalg.norm(a - b, axis=1)) > 0.02
+    assert 0.2 < wind_b[:, 0].std() < 0.8  # sigma 0.4 m/s, advected past the vehicle
+    _, still = _run({"type": "constant"})
+
+    def settled_spread(run):  # cycle-to-cycle spread of the mean force after 0.3 s
+        late = run.column("cycles", "t_us") > 3e5
+        return run.column("cycles", "aero_force_x")[late].std()
+
+    assert settled_spread(sink) > 5 * settled_spread(still)
+
+
+@pytest.mark.parametrize("model", ["dryden", "von_karman"])
+def test_dryden_episode(model):
+    summary, sink = _run({"type": model, "speed_m_s": 1.0, "wind20_m_s": 2.0})
+    assert summary.termination_reason == "duration", summary.termination_message
+    u = sink.column("state", "wind_body_x")
+    assert np.ptp(u) > 0.01 and np.allclose(u, sink.column("state", "wind_l_x"))
+
+
+def test_wind_built_from_config():
+    cfg = short_episode(wind={"type": "sum", "fields": [
+        FRACTAL, {"type": "gusts", "gusts": [{"start_s": 0.1, "duration_s": 0.2,
+                                               "amplitude_m_s": 1.0}]},
+        {"type": "von_karman", "speed_m_s": 2.0, "altitude_m": 5.0},
+        {"type": "constant", "speed_m_s": 1.0, "direction_deg": 90.0}]})  # fmt: skip
+    wind = make_wind(cfg, np.random.default_rng(0))
+    assert isinstance(wind, SumWind)
+    kinds = [type(f) for f in wind.fields]
+    assert kinds == [FractalNoiseWind, GustWind, DrydenWind, ConstantWind]
+    np.testing.assert_allclose(wind.fields[3].velocity, [0.0, 1.0, 0.0], atol=1e-15)
+
+
+def test_mean_wind_randomised_per_episode_from_the_seed():
+    cfg = short_episode(wind={"type": "constant", "speed_range_m_s": [0.0, 5.0],
+                              "direction_range_deg": [0.0, 360.0]}, episodes=3)  # fmt: skip
+
+    def mean(seed, index):
+        rng = component_rng(episode_seed_sequence(seed, index), "wind")
+        return make_wind(cfg, rng).velocity
+
+    a, b = mean(0, 0), mean(0, 1)
+    assert np.array_equal(a, mean(0, 0)) and not np.allclose(a, b)
+    assert 0.0 <= np.linalg.norm(a) <= 5.0 and a[2] == 0.0
+
+
+@pytest.mark.parametrize(
+    "wind,match",
+    [
+        ({"type": "fractal", "speed_m_s": 1.0}, "exactly one of sigma_m_s and intensity"),
+        ({"type": "fractal", "sigma_m_s": 0.5, "octaves": 0}, "octaves"),
+        ({"type": "fractal", "sigma_m_s": -0.5}, "sigma_m_s"),
+        ({"type": "fractal", "sigma_m_s": 0.5, "largest_scale_m": 0.0}, "largest_scale_m"),
+        ({"type": "dryden", "altitude_m": 400.0}, "altitude_m"),
+        ({"type": "gusts", "gusts": [{"start_s": 0, "amplitude_m_s": 1}]}, "duration_s"),
+        ({"type": "tornado"}, "does not match any of the expected tags"),
+        ({"type": "constant", "speed_m_s": 1.0, "velocity_m_s": [1, 0, 0]}, "give one of"),
+    ],
+)
+def test_bad_wind_config_refused(wind, match):
+    with pytest.raises(ConfigError, match=match):
+        short_episode(wind=wind)
