@@ -10,7 +10,7 @@ def fwavsim(*args):
                           text=True, timeout=600)  # fmt: skip
 
 
-@pytest.mark.parametrize("command", ["run", "trim", "presets", "validate", "bench"])
+@pytest.mark.parametrize("command", ["run", "trim", "presets", "validate", "bench", "wind"])
 def test_help(command):
     proc = fwavsim(command, "--help")
     assert proc.returncode == 0 and "Usage" in proc.stdout
@@ -42,3 +42,9 @@ def test_presets_lists_all():
     proc = fwavsim("presets")
     for name in ("purdue-hummingbird", "colibri", "fwavsim-default"):
         assert name in proc.stdout
+
+
+def test_wind_plot_cli(tmp_path):
+    proc = fwavsim("wind", "plot", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["series.png", "slice.png", "spectrum.png"]

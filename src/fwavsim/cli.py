@@ -171,6 +171,31 @@ def bench(
     console.print(table)
 
 
+wind_app = typer.Typer(no_args_is_help=True, help="Wind fields: pictures.")
+app.add_typer(wind_app, name="wind")
+
+
+@wind_app.command("plot")
+def wind_plot(
+    config: Annotated[
+        str | None, typer.Argument(help="episode TOML file or preset; default: the embedded one")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="output directory")] = Path("runs/wind"),
+    episode: Annotated[int, typer.Option(min=0, help="episode index (its wind stream)")] = 0,
+) -> None:
+    """Write PNGs of CONFIG's wind: a horizontal slice, a time series, the spectrum."""
+    from fwavsim.experiments.wind_plots import plot_wind
+
+    try:
+        cfg = load_episode(config)
+    except ConfigError as exc:
+        _fail(str(exc))
+    with console.status("plotting wind"):
+        paths = plot_wind(cfg, out, episode=episode)
+    for path in paths:
+        console.print(f"wrote {escape(str(path))}")
+
+
 def main() -> None:
     try:
         app()
