@@ -94,3 +94,41 @@ def test_mean_wind_randomised_per_episode_from_the_seed():
 def test_bad_wind_config_refused(wind, match):
     with pytest.raises(ConfigError, match=match):
         short_episode(wind=wind)
+
+
+class _ViaPython:
+    """The same field behind a plain WindField, so the simulator samples it from Python."""
+
+    uniform = False
+
+    def __init__(self, field):
+        self.field = field
+
+    def sample(self, points, t):
+        return self.field.sample(points, t)
+
+
+@pytest.mark.parametrize("sampling", ["strips", "centre_of_pressure"])
+def test_compiled_fractal_wind_equals_the_python_path(sampling):
+    """The fractal field is sampled inside the compiled step loop; the result must be
+    bit-identical to sampling it from Python every step."""
+    from fwavsim.config import load_vehicle
+    from fwavsim.sim.records import STATE_COLUMNS
+    from fwavsim.sim.simulator import Simulator
+    from fwavsim.vehicle.builder import build_vehicle
+
+    vehicle = load_vehicle("fwavsim-default")
+    rows = {}
+    for path in ("compiled", "python"):
+        field = FractalNoiseWind(np.random.default_rng(4), mean_m_s=(1.5, 0.3, 0.0),
+                                 sigma_m_s=0.6, largest_scale_m=1.0)  # fmt: skip
+        wind = field if path == "compiled" else _ViaPython(field)
+        sim = Simulator(build_vehicle(vehicle, ground=False), wind, wind_sampling=sampling)
+        assert sim._wind_compiled == (path == "compiled")
+        t = np.zeros(80, dtype=np.int64)
+        r = np.zeros((80, len(STATE_COLUMNS)))
+        sim.advance(400, record_every=5, rec_t=t, rec_rows=r)
+        rows[path] = r
+    assert np.array_equal(rows["compiled"], rows["python"])
+    winds = rows["compiled"][:, STATE_COLUMNS.index("wind_l_x")]
+    assert np.ptp(winds) > 0.05  # the wind really varies

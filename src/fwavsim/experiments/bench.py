@@ -20,6 +20,7 @@ from fwavsim.sim.records import STATE_COLUMNS
 from fwavsim.sim.simulator import Simulator
 from fwavsim.vehicle.builder import build_vehicle
 from fwavsim.wind.base import ConstantWind
+from fwavsim.wind.fractal import FractalNoiseWind
 
 
 class _SampledConstantWind(ConstantWind):
@@ -38,6 +39,8 @@ class BenchResult:
     bare_steps_per_s: float
     full_steps_per_s: float
     full_sampled_wind_steps_per_s: float
+    fractal_strips_steps_per_s: float
+    fractal_cp_steps_per_s: float
 
     @property
     def ratio(self) -> float:
@@ -46,6 +49,10 @@ class BenchResult:
     @property
     def ratio_sampled_wind(self) -> float:
         return self.full_sampled_wind_steps_per_s / self.bare_steps_per_s
+
+    def wind_share(self, steps_per_s: float) -> float:
+        """Share of a full step spent on wind, against the constant-wind step."""
+        return 1.0 - steps_per_s / self.full_steps_per_s
 
     @property
     def real_time_factor(self) -> float:
@@ -85,23 +92,33 @@ def bench_step(
     cfg = load_vehicle(vehicle)
     sim = Simulator(build_vehicle(cfg, ground=False))
     sampled = Simulator(build_vehicle(cfg, ground=False), _SampledConstantWind((1.0, 0.0, 0.0)))
+
+    def fractal(sampling: str) -> Simulator:
+        field = FractalNoiseWind(np.random.default_rng(0), mean_m_s=(1.0, 0.0, 0.0),
+                                 sigma_m_s=0.5)  # fmt: skip
+        return Simulator(build_vehicle(cfg, ground=False), field, wind_sampling=sampling)
+
+    turbulent = fractal("strips")
+    turbulent_cp = fractal("centre_of_pressure")
     bare_model, bare_data = sim.model, mujoco.MjData(sim.model)
     bare_data.qpos[:] = sim.data.qpos
     bare_data.ctrl[:] = sim.data.ctrl
-    sim.run(100)
-    sampled.run(100)
-    best = [0.0, 0.0, 0.0]
+    for s_ in (sim, sampled, turbulent, turbulent_cp):
+        s_.run(100)
+    best = [0.0] * 5
     variants = (
         (lambda: mujoco.mj_step(bare_model, bare_data), 1),
         (_episode_like(sim), CHUNK),
         (_episode_like(sampled), CHUNK),
+        (_episode_like(turbulent), CHUNK),
+        (_episode_like(turbulent_cp), CHUNK),
     )
     for _ in range(rounds):
         for i, (fn, steps) in enumerate(variants):
             best[i] = max(best[i], _rate(fn, steps, seconds))
         # Keep the free bodies from falling far: reset between rounds.
-        sim.reset()
+        for s_ in (sim, sampled, turbulent, turbulent_cp):
+            s_.reset()
         mujoco.mj_resetData(bare_model, bare_data)
         bare_data.qpos[:] = sim.data.qpos
-        sampled.reset()
     return BenchResult(vehicle, sim.dt, cfg.aero.n_strips, *best)

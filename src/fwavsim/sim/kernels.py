@@ -29,6 +29,7 @@ from fwavsim.vehicle.kinematics import (
     filter_commands,
     wing_reference,
 )
+from fwavsim.wind.noise import fractal_point
 
 # Channel layout of the per-step output vector (world frame, SI units).
 CH_WING = (0, WING_OUT_SIZE)  # per-wing blade-element outputs, see aero.blade_element.OUT_*
@@ -225,7 +226,15 @@ I_CYC_START = 4  # first free row of the cycle buffer
 I_SKIP_STEP1 = 5  # 1: the caller already ran mj_step1 for the first step (and set the wind)
 I_FREE_BASE = 6  # 1: the fuselage has a free joint at qpos[0:7]
 I_DT_US = 7  # physics step in whole microseconds
-I_SIZE = 8
+I_WIND_KIND = 8  # 0: the wind array as given; 1: fractal noise sampled here every step
+I_WIND_CP = 9  # 1: sample once per wing (its centre-of-pressure probe) and at the body
+I_SIZE = 10
+
+# Fractal-wind parameter vector (with I_WIND_KIND = 1).
+W_GAIN = 0
+W_MEAN = 1  # 3
+W_CURL = 4
+W_SIZE = 5
 
 
 @njit(cache=True)
@@ -248,6 +257,27 @@ def _fill_state_row(row, phase, qpos, qvel, xpos, xquat, fus, free, joint_qpos, 
     row[19] = phase
     for i in range(channels.size):
         row[20 + i] = ch[channels[i]]
+
+
+@njit(cache=True)
+def _sample_fractal(points, rows, t, perm, scales, amps, drift, offsets, wpar, wind, cp_only, m):
+    """Fractal wind at the sample points into ``wind``; with ``cp_only`` each wing's probe
+    wind is shared by its strips."""
+    curl = wpar[W_CURL] > 0.5
+    gain = wpar[W_GAIN]
+    for j in range(rows):
+        if cp_only and not (j == m - 1 or j == 2 * m - 1 or j == 2 * m):
+            continue
+        vx, vy, vz = fractal_point(points[j, 0], points[j, 1], points[j, 2], t, perm, scales,
+                                   amps, drift, offsets, curl)  # fmt: skip
+        wind[j, 0] = wpar[W_MEAN] + gain * vx
+        wind[j, 1] = wpar[W_MEAN + 1] + gain * vy
+        wind[j, 2] = wpar[W_MEAN + 2] + gain * vz
+    if cp_only:
+        for j in range(m - 1):
+            for i in range(3):
+                wind[j, i] = wind[m - 1, i]
+                wind[m + j, i] = wind[2 * m - 1, i]
 
 
 @njit(cache=True)
@@ -289,9 +319,17 @@ def advance(
     rec_rows,
     cyc_t,
     cyc_rows,
+    wpoints,
+    wperm,
+    wscales,
+    wamps,
+    wdrift,
+    woffsets,
+    wpar,
 ):
     """Run ``iargs[I_STEPS]`` whole physics steps without returning to Python:
-    ``mj_step1`` -> :func:`pre_step` -> optional state row -> ``mj_step2``; completed
+    ``mj_step1`` -> fractal wind (``I_WIND_KIND = 1``) -> :func:`pre_step` -> optional state
+    row -> ``mj_step2``; completed
     wingbeats go to the cycle buffer (if it has room; else their flag stays set).
 
     Stops early after a step that flagged divergence, and before a step whose state row
@@ -315,6 +353,10 @@ def advance(
             break
         if k > 0 or iargs[I_SKIP_STEP1] == 0:
             call_model_data(fn_step1, model_ptr, data_ptr)
+        if iargs[I_WIND_KIND] == 1:
+            strip_points(xpos, xmat, xipos, ids, cp, wpoints)
+            _sample_fractal(wpoints, wpoints.shape[0], tick * dt, wperm, wscales, wamps, wdrift,
+                            woffsets, wpar, wind, iargs[I_WIND_CP] == 1, cp.shape[1])  # fmt: skip
         state[S_TIME] = tick * dt
         phase = state[S_PHASE]
         pre_step(

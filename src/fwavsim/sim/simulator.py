@@ -12,8 +12,9 @@ One step:
 4. Optionally the state and loads at ``t`` are written as a state row.
 5. ``mj_step2``: actuation, constraint forces, integration to ``t + dt``.
 
-With a constant wind field, :meth:`Simulator.advance` runs any number of such steps in
-compiled code (:func:`fwavsim.sim.kernels.advance`, MuJoCo called through its C API);
+With a constant or a fractal-noise wind field, :meth:`Simulator.advance` runs any number
+of such steps in compiled code (:func:`fwavsim.sim.kernels.advance`, MuJoCo called through
+its C API, the fractal field sampled by the same numba kernel its ``sample`` uses);
 otherwise Python samples the field between steps 1 and 3 of each step.
 
 Time is the integer tick count; ``time_s = tick * dt``; ``dt`` is a whole number of
@@ -41,6 +42,7 @@ from fwavsim.vehicle.kinematics import (
     wing_reference,
 )
 from fwavsim.wind.base import ConstantWind, WindField
+from fwavsim.wind.fractal import FractalNoiseWind
 
 MAX_QVEL = 1e4  # |generalised velocity| beyond which the state counts as diverged
 
@@ -244,6 +246,17 @@ class Simulator:
         self._iargs[K.I_FREE_BASE] = 0 if vehicle.fixed_base else 1
         self._iargs[K.I_DT_US] = self.dt_us
         self._iout = np.zeros(3, dtype=np.int64)
+        # A fractal field is sampled inside the compiled step loop (no Python per step).
+        self._wind_compiled = isinstance(self.wind, FractalNoiseWind)
+        if self._wind_compiled:
+            w = self.wind
+            wind_arrays = (w._perm, w._inv_scales, w.amplitudes, w.drift, w._offsets,
+                           np.array([w.gain, *w.mean, float(w.divergence_free)]))  # fmt: skip
+            self._iargs[K.I_WIND_KIND] = 1
+        else:
+            wind_arrays = (np.zeros((3, 512), np.int64), np.zeros(0), np.zeros(0),
+                           np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(K.W_SIZE))  # fmt: skip
+        self._iargs[K.I_WIND_CP] = int(wind_sampling == "centre_of_pressure")
         self._no_t = np.zeros(0, dtype=np.int64)
         self._no_rows = np.zeros((0, 1))
         self._head = (MJ_STEP1, MJ_STEP2, self.model._address, d._address, self._iargs,
@@ -255,6 +268,7 @@ class Simulator:
             self._prev_vn, self.channels, self._cycle, np.asarray(vehicle.joint_qpos, np.int64),
             STATE_CHANNELS.astype(np.int64), CYCLE_CHANNELS.astype(np.int64),
         )  # fmt: skip
+        self._tail = (self._points, *wind_arrays)
         self.tick = 0
         self.reset(command=command)
 
@@ -427,11 +441,11 @@ class Simulator:
         ia[K.I_RECORD_EVERY] = record_every if rec_t is not None else 0
         ia[K.I_REC_START] = rec_start
         ia[K.I_CYC_START] = cyc_start
-        if self._wind_constant:
+        if self._wind_constant or self._wind_compiled:
             ia[K.I_STEPS] = n_steps
             ia[K.I_TICK0] = self.tick
             ia[K.I_SKIP_STEP1] = 0
-            K.advance(*self._head, *self._body, *rec, *cyc)
+            K.advance(*self._head, *self._body, *rec, *cyc, *self._tail)
             self.tick += int(self._iout[0])
             return int(self._iout[0]), int(self._iout[1]), int(self._iout[2])
         done = 0
@@ -441,7 +455,7 @@ class Simulator:
             mujoco.mj_step1(self.model, self.data)  # idempotent if the kernel declines
             self._sample_wind()
             ia[K.I_TICK0] = self.tick
-            K.advance(*self._head, *self._body, *rec, *cyc)
+            K.advance(*self._head, *self._body, *rec, *cyc, *self._tail)
             ia[K.I_REC_START], ia[K.I_CYC_START] = self._iout[1], self._iout[2]
             if self._iout[0] == 0:  # a buffer is full
                 break

@@ -92,30 +92,82 @@ def noise_and_gradient(perm, x, y, z):
     return value, gx_sum, gy_sum, gz_sum
 
 
+@njit(cache=True, inline="always")
+def _corner(perm, ix, iy, iz, x, y, z):
+    """Gradient of the lattice corner (ix, iy, iz) and its dot with the offset (x, y, z)."""
+    h = perm[perm[perm[ix] + iy] + iz] & 15
+    g0, g1, g2 = _GRADIENTS[h, 0], _GRADIENTS[h, 1], _GRADIENTS[h, 2]
+    return g0 * x + g1 * y + g2 * z, g0, g1, g2
+
+
+@njit(cache=True)
+def fractal_point(x, y, z, t, perm, inv_scales, amplitudes, drift, offsets, curl):
+    """Unscaled turbulent velocity (3 components) at (x, y, z) [m], time t [s].
+
+    The three components share each octave's lattice cell and fade weights (only their
+    permutation tables differ); in curl form the velocity is the curl of the three
+    potentials' analytic gradients.
+    """
+    ox = oy = oz = 0.0
+    for i in range(inv_scales.size):
+        k = inv_scales[i]
+        qx = (x - drift[i, 0] * t) * k + offsets[i, 0]
+        qy = (y - drift[i, 1] * t) * k + offsets[i, 1]
+        qz = (z - drift[i, 2] * t) * k + offsets[i, 2]
+        fx, fy, fz = math.floor(qx), math.floor(qy), math.floor(qz)
+        ix, iy, iz = int(fx) & 255, int(fy) & 255, int(fz) & 255
+        rx, ry, rz = qx - fx, qy - fy, qz - fz
+        u, v, w = _fade(rx), _fade(ry), _fade(rz)
+        du, dv, dw = _dfade(rx), _dfade(ry), _dfade(rz)
+        a = amplitudes[i]
+        # Values n_c of the three components and the partial derivatives the curl needs.
+        n0 = n1 = n2 = 0.0
+        d0y = d0z = d1x = d1z = d2x = d2y = 0.0  # the derivatives the curl needs
+        for cx in range(2):
+            wx = u if cx else 1.0 - u
+            dwx = du if cx else -du
+            for cy in range(2):
+                wy = v if cy else 1.0 - v
+                dwy = dv if cy else -dv
+                for cz in range(2):
+                    wz = w if cz else 1.0 - w
+                    dwz = dw if cz else -dw
+                    weight = wx * wy * wz
+                    gxw, gyw, gzw = dwx * wy * wz, wx * dwy * wz, wx * wy * dwz
+                    px, py, pz = rx - cx, ry - cy, rz - cz
+                    c0, e0, e1, e2 = _corner(perm[0], ix + cx, iy + cy, iz + cz, px, py, pz)
+                    n0 += weight * c0
+                    if curl:
+                        d0y += gyw * c0 + weight * e1
+                        d0z += gzw * c0 + weight * e2
+                    c1, e0, e1, e2 = _corner(perm[1], ix + cx, iy + cy, iz + cz, px, py, pz)
+                    n1 += weight * c1
+                    if curl:
+                        d1x += gxw * c1 + weight * e0
+                        d1z += gzw * c1 + weight * e2
+                    c2, e0, e1, e2 = _corner(perm[2], ix + cx, iy + cy, iz + cz, px, py, pz)
+                    n2 += weight * c2
+                    if curl:
+                        d2x += gxw * c2 + weight * e0
+                        d2y += gyw * c2 + weight * e1
+        if curl:
+            ox += a * (d2y - d1z)
+            oy += a * (d0z - d2x)
+            oz += a * (d1x - d0y)
+        else:
+            ox += a * n0
+            oy += a * n1
+            oz += a * n2
+    return ox, oy, oz
+
+
 @njit(cache=True)
 def fractal_noise(points, t, perm, inv_scales, amplitudes, drift, offsets, curl, out):
     """Turbulent part ``sum_i A_i N(q_i)`` (or its curl form) at ``points`` (N, 3) and time
     ``t`` [s] into ``out`` (N, 3), unscaled. ``inv_scales`` = 1/lambda_i [1/m], ``drift``
     (K, 3) [m/s], ``offsets`` (K, 3) lattice offsets, ``perm`` (3, 512)."""
     for j in range(points.shape[0]):
-        ox = oy = oz = 0.0
-        for i in range(inv_scales.size):
-            k = inv_scales[i]
-            qx = (points[j, 0] - drift[i, 0] * t) * k + offsets[i, 0]
-            qy = (points[j, 1] - drift[i, 1] * t) * k + offsets[i, 1]
-            qz = (points[j, 2] - drift[i, 2] * t) * k + offsets[i, 2]
-            a = amplitudes[i]
-            n0, _g0x, g0y, g0z = noise_and_gradient(perm[0], qx, qy, qz)
-            n1, g1x, _g1y, g1z = noise_and_gradient(perm[1], qx, qy, qz)
-            n2, g2x, g2y, _g2z = noise_and_gradient(perm[2], qx, qy, qz)
-            if curl:
-                ox += a * (g2y - g1z)
-                oy += a * (g0z - g2x)
-                oz += a * (g1x - g0y)
-            else:
-                ox += a * n0
-                oy += a * n1
-                oz += a * n2
-        out[j, 0] = ox
-        out[j, 1] = oy
-        out[j, 2] = oz
+        out[j, 0], out[j, 1], out[j, 2] = fractal_point(
+            points[j, 0], points[j, 1], points[j, 2], t, perm, inv_scales, amplitudes, drift,
+            offsets, curl,
+        )  # fmt: skip
