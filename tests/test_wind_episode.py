@@ -108,7 +108,7 @@ class _ViaPython:
         return self.field.sample(points, t)
 
 
-@pytest.mark.parametrize("sampling", ["strips", "centre_of_pressure"])
+@pytest.mark.parametrize("sampling", ["strips", "centre_of_pressure", "span_quadratic"])
 def test_compiled_fractal_wind_equals_the_python_path(sampling):
     """The fractal field is sampled inside the compiled step loop; the result must be
     bit-identical to sampling it from Python every step."""

@@ -170,14 +170,17 @@ def bench(
                   f"{r.full_sampled_wind_steps_per_s * r.dt_s:.1f}")  # fmt: skip
     for label, rate in (("(c) fractal turbulence, every strip (compiled)",
                          r.fractal_strips_steps_per_s),
-                        ("(c') fractal turbulence, per wing CP (compiled)",
+                        ("(c') fractal, span_quadratic (compiled)",
+                         r.fractal_quadratic_steps_per_s),
+                        ("(c'') fractal, per wing CP (compiled)",
                          r.fractal_cp_steps_per_s)):  # fmt: skip
         table.add_row(label, f"{rate:,.0f}", f"{rate / r.bare_steps_per_s:.2f}",
                       f"{rate * r.dt_s:.1f}")  # fmt: skip
     console.print(table)
     console.print(
         f"wind share of the full step: (c) {r.wind_share(r.fractal_strips_steps_per_s):.0%}, "
-        f"(c') {r.wind_share(r.fractal_cp_steps_per_s):.0%} (default fractal field, 6 octaves)"
+        f"(c') {r.wind_share(r.fractal_quadratic_steps_per_s):.0%}, "
+        f"(c'') {r.wind_share(r.fractal_cp_steps_per_s):.0%} (default fractal field, 6 octaves)"
     )
 
 

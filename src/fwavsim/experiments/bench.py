@@ -40,6 +40,7 @@ class BenchResult:
     full_steps_per_s: float
     full_sampled_wind_steps_per_s: float
     fractal_strips_steps_per_s: float
+    fractal_quadratic_steps_per_s: float
     fractal_cp_steps_per_s: float
 
     @property
@@ -99,25 +100,28 @@ def bench_step(
         return Simulator(build_vehicle(cfg, ground=False), field, wind_sampling=sampling)
 
     turbulent = fractal("strips")
+    turbulent_q = fractal("span_quadratic")
     turbulent_cp = fractal("centre_of_pressure")
     bare_model, bare_data = sim.model, mujoco.MjData(sim.model)
     bare_data.qpos[:] = sim.data.qpos
     bare_data.ctrl[:] = sim.data.ctrl
-    for s_ in (sim, sampled, turbulent, turbulent_cp):
+    sims = (sim, sampled, turbulent, turbulent_q, turbulent_cp)
+    for s_ in sims:
         s_.run(100)
-    best = [0.0] * 5
+    best = [0.0] * 6
     variants = (
         (lambda: mujoco.mj_step(bare_model, bare_data), 1),
         (_episode_like(sim), CHUNK),
         (_episode_like(sampled), CHUNK),
         (_episode_like(turbulent), CHUNK),
+        (_episode_like(turbulent_q), CHUNK),
         (_episode_like(turbulent_cp), CHUNK),
     )
     for _ in range(rounds):
         for i, (fn, steps) in enumerate(variants):
             best[i] = max(best[i], _rate(fn, steps, seconds))
         # Keep the free bodies from falling far: reset between rounds.
-        for s_ in (sim, sampled, turbulent, turbulent_cp):
+        for s_ in sims:
             s_.reset()
         mujoco.mj_resetData(bare_model, bare_data)
         bare_data.qpos[:] = sim.data.qpos

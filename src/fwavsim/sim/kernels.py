@@ -227,7 +227,7 @@ I_SKIP_STEP1 = 5  # 1: the caller already ran mj_step1 for the first step (and s
 I_FREE_BASE = 6  # 1: the fuselage has a free joint at qpos[0:7]
 I_DT_US = 7  # physics step in whole microseconds
 I_WIND_KIND = 8  # 0: the wind array as given; 1: fractal noise sampled here every step
-I_WIND_CP = 9  # 1: sample once per wing (its centre-of-pressure probe) and at the body
+I_WIND_CP = 9  # sampling: 0 every strip, 1 once per wing (CP probe), 2 root/CP/tip quadratic
 I_SIZE = 10
 
 # Fractal-wind parameter vector (with I_WIND_KIND = 1).
@@ -260,24 +260,63 @@ def _fill_state_row(row, phase, qpos, qvel, xpos, xquat, fus, free, joint_qpos, 
 
 
 @njit(cache=True)
-def _sample_fractal(points, rows, t, perm, scales, amps, drift, offsets, wpar, wind, cp_only, m):
-    """Fractal wind at the sample points into ``wind``; with ``cp_only`` each wing's probe
-    wind is shared by its strips."""
-    curl = wpar[W_CURL] > 0.5
+def _fractal_row(points, j, t, perm, scales, amps, drift, offsets, wpar, wind):
+    vx, vy, vz = fractal_point(points[j, 0], points[j, 1], points[j, 2], t, perm, scales, amps,
+                               drift, offsets, wpar[W_CURL] > 0.5)  # fmt: skip
     gain = wpar[W_GAIN]
-    for j in range(rows):
-        if cp_only and not (j == m - 1 or j == 2 * m - 1 or j == 2 * m):
-            continue
-        vx, vy, vz = fractal_point(points[j, 0], points[j, 1], points[j, 2], t, perm, scales,
-                                   amps, drift, offsets, curl)  # fmt: skip
-        wind[j, 0] = wpar[W_MEAN] + gain * vx
-        wind[j, 1] = wpar[W_MEAN + 1] + gain * vy
-        wind[j, 2] = wpar[W_MEAN + 2] + gain * vz
-    if cp_only:
-        for j in range(m - 1):
-            for i in range(3):
-                wind[j, i] = wind[m - 1, i]
-                wind[m + j, i] = wind[2 * m - 1, i]
+    wind[j, 0] = wpar[W_MEAN] + gain * vx
+    wind[j, 1] = wpar[W_MEAN + 1] + gain * vy
+    wind[j, 2] = wpar[W_MEAN + 2] + gain * vz
+
+
+@njit(cache=True)
+def spread_wind(wind, cp, axes, mode):
+    """Fill the rows that ``mode`` did not sample: 1 (once per wing) copies the wing's probe
+    row to its strips; 2 interpolates the strips quadratically in radius through the
+    wing's first strip, its probe (radius R r2_hat) and its last strip."""
+    m = cp.shape[1]
+    for w in range(2):
+        o = w * m
+        if mode == 1:
+            for j in range(m - 1):
+                for i in range(3):
+                    wind[o + j, i] = wind[o + m - 1, i]
+        elif mode == 2:
+            # Quadratic in radius through the first strip, the probe and the last strip.
+            s0, s1, s2 = axes[w, 0, 0], axes[w, 0, 1], axes[w, 0, 2]
+            ra = cp[w, 0, 0] * s0 + cp[w, 0, 1] * s1 + cp[w, 0, 2] * s2
+            rb = cp[w, m - 1, 0] * s0 + cp[w, m - 1, 1] * s1 + cp[w, m - 1, 2] * s2
+            rc = cp[w, m - 2, 0] * s0 + cp[w, m - 2, 1] * s1 + cp[w, m - 2, 2] * s2
+            for j in range(1, m - 2):
+                r = cp[w, j, 0] * s0 + cp[w, j, 1] * s1 + cp[w, j, 2] * s2
+                la = (r - rb) * (r - rc) / ((ra - rb) * (ra - rc))
+                lb = (r - ra) * (r - rc) / ((rb - ra) * (rb - rc))
+                lc = (r - ra) * (r - rb) / ((rc - ra) * (rc - rb))
+                for i in range(3):
+                    wind[o + j, i] = (
+                        la * wind[o, i] + lb * wind[o + m - 1, i] + lc * wind[o + m - 2, i]
+                    )
+
+
+@njit(cache=True)
+def sampled_rows(m, mode, j):
+    """Whether sample-point row ``j`` is sampled in ``mode`` (see :func:`spread_wind`)."""
+    if j == 2 * m or mode == 0:
+        return True
+    k = j % m
+    if mode == 1:
+        return k == m - 1
+    return k == 0 or k == m - 2 or k == m - 1
+
+
+@njit(cache=True)
+def _sample_fractal(points, t, perm, scales, amps, drift, offsets, wpar, wind, cp, axes, mode):
+    """Fractal wind at the sample points of ``mode`` into ``wind``, the rest spread."""
+    m = cp.shape[1]
+    for j in range(points.shape[0]):
+        if sampled_rows(m, mode, j):
+            _fractal_row(points, j, t, perm, scales, amps, drift, offsets, wpar, wind)
+    spread_wind(wind, cp, axes, mode)
 
 
 @njit(cache=True)
@@ -355,8 +394,8 @@ def advance(
             call_model_data(fn_step1, model_ptr, data_ptr)
         if iargs[I_WIND_KIND] == 1:
             strip_points(xpos, xmat, xipos, ids, cp, wpoints)
-            _sample_fractal(wpoints, wpoints.shape[0], tick * dt, wperm, wscales, wamps, wdrift,
-                            woffsets, wpar, wind, iargs[I_WIND_CP] == 1, cp.shape[1])  # fmt: skip
+            _sample_fractal(wpoints, tick * dt, wperm, wscales, wamps, wdrift, woffsets, wpar,
+                            wind, cp, axes, iargs[I_WIND_CP])  # fmt: skip
         state[S_TIME] = tick * dt
         phase = state[S_PHASE]
         pre_step(

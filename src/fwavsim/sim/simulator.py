@@ -45,6 +45,8 @@ from fwavsim.wind.base import ConstantWind, WindField
 from fwavsim.wind.fractal import FractalNoiseWind
 
 MAX_QVEL = 1e4  # |generalised velocity| beyond which the state counts as diverged
+# Where a spatially varying wind is sampled (see kernels.spread_wind).
+WIND_SAMPLING = {"strips": 0, "centre_of_pressure": 1, "span_quadratic": 2}
 
 
 @dataclass(frozen=True)
@@ -157,8 +159,10 @@ class Simulator:
     """Advance a compiled vehicle in fixed steps of ``vehicle.model.opt.timestep``.
 
     ``wind`` is any :class:`~fwavsim.wind.WindField` (still air by default), sampled at
-    every blade element (``wind_sampling="strips"``) or once per wing at its centre of
-    pressure (``"centre_of_pressure"``; the wing's strips share that wind) and at the body;
+    every blade element (``wind_sampling="strips"``), once per wing at its centre of
+    pressure (``"centre_of_pressure"``; the wing's strips share that wind), or at each
+    wing's first strip, probe and last strip with the others interpolated quadratically in
+    radius (``"span_quadratic"``), and always at the body;
     ``air_density_kg_m3`` is the air density used by all aerodynamic terms.
     """
 
@@ -171,8 +175,8 @@ class Simulator:
         command: WingbeatCommand | None = None,
         wind_sampling: str = "strips",
     ) -> None:
-        if wind_sampling not in ("strips", "centre_of_pressure"):
-            raise ValueError(f"wind_sampling {wind_sampling!r}: strips or centre_of_pressure")
+        if wind_sampling not in WIND_SAMPLING:
+            raise ValueError(f"wind_sampling {wind_sampling!r}; allowed: {list(WIND_SAMPLING)}")
         self.wind_sampling = wind_sampling
         self.vehicle = vehicle
         self.model = vehicle.model
@@ -256,7 +260,11 @@ class Simulator:
         else:
             wind_arrays = (np.zeros((3, 512), np.int64), np.zeros(0), np.zeros(0),
                            np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(K.W_SIZE))  # fmt: skip
-        self._iargs[K.I_WIND_CP] = int(wind_sampling == "centre_of_pressure")
+        self._iargs[K.I_WIND_CP] = WIND_SAMPLING[wind_sampling]
+        m = self._cp.shape[1]
+        self._sample_rows = np.array(
+            [j for j in range(2 * m + 1) if K.sampled_rows(m, WIND_SAMPLING[wind_sampling], j)]
+        )
         self._no_t = np.zeros(0, dtype=np.int64)
         self._no_rows = np.zeros((0, 1))
         self._head = (MJ_STEP1, MJ_STEP2, self.model._address, d._address, self._iargs,
@@ -397,11 +405,9 @@ class Simulator:
             if self.wind_sampling == "strips":
                 self._wind[:] = self.wind.sample(self._points, t)
             else:
-                m = self._cp.shape[1]
-                w = self.wind.sample(self._points[[m - 1, 2 * m - 1, 2 * m]], t)
-                self._wind[:m] = w[0]
-                self._wind[m : 2 * m] = w[1]
-                self._wind[2 * m] = w[2]
+                rows = self._sample_rows
+                self._wind[rows] = self.wind.sample(self._points[rows], t)
+                K.spread_wind(self._wind, self._cp, self._axes, WIND_SAMPLING[self.wind_sampling])
 
     def step(self) -> None:
         """Advance one physics step."""
