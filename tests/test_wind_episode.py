@@ -132,3 +132,15 @@ def test_compiled_fractal_wind_equals_the_python_path(sampling):
     assert np.array_equal(rows["compiled"], rows["python"])
     winds = rows["compiled"][:, STATE_COLUMNS.index("wind_l_x")]
     assert np.ptp(winds) > 0.05  # the wind really varies
+
+
+def test_turbulence_intensity_is_exposed():
+    from fwavsim.wind import turbulence_sigma
+
+    cfg = short_episode(wind={"type": "sum", "fields": [
+        {"type": "fractal", "sigma_m_s": 0.3},
+        {"type": "dryden", "length_m": [20.0, 20.0, 3.0], "sigma_m_s": [0.4, 0.4, 0.4]},
+        {"type": "gusts", "gusts": [{"start_s": 0, "duration_s": 1, "amplitude_m_s": 2}]}]})  # fmt: skip
+    setup = build_episode(cfg)
+    assert setup.sim.turbulence_intensity_m_s == pytest.approx(0.5, rel=1e-12)  # hypot(.3, .4)
+    assert turbulence_sigma(ConstantWind((3.0, 0.0, 0.0))) == 0.0

@@ -41,7 +41,7 @@ from fwavsim.vehicle.kinematics import (
     WingbeatCommand,
     wing_reference,
 )
-from fwavsim.wind.base import ConstantWind, WindField
+from fwavsim.wind.base import ConstantWind, WindField, turbulence_sigma
 from fwavsim.wind.fractal import FractalNoiseWind
 
 MAX_QVEL = 1e4  # |generalised velocity| beyond which the state counts as diverged
@@ -357,6 +357,12 @@ class Simulator:
             wind_body_m_s=ch[K.CH_WIND + 6 : K.CH_WIND + 9].copy(),
             reference_angles_rad=ch[K.CH_QREF : K.CH_QREF + 6].copy(),
         )
+
+    @property
+    def turbulence_intensity_m_s(self) -> float:
+        """Turbulence intensity of the wind around the vehicle [m/s] (std of one component;
+        the fields are homogeneous, so the local value is the field's)."""
+        return turbulence_sigma(self.wind)
 
     @property
     def diverged(self) -> bool:

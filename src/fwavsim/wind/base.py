@@ -4,7 +4,10 @@ Adding a field: write a class with ``sample(points, t)`` returning an ``(N, 3)``
 wind velocities [m/s] (world frame, z up) at ``points`` ``(N, 3)`` [m] and time ``t`` [s],
 and ``uniform = False`` unless the field is the same everywhere in space (then the
 simulator samples it once per step instead of at every blade element). A field that is
-also the same at all times may set ``constant = True``: it is sampled once per episode. Random fields
+also the same at all times may set ``constant = True``: it is sampled once per episode.
+A turbulent field gives its turbulence intensity (the standard deviation of one velocity
+component, [m/s]) as ``turbulence_sigma_m_s``; fields without it count as 0
+(:func:`turbulence_sigma`). Random fields
 take a ``numpy.random.Generator`` in their constructor; they never use global state.
 See :class:`ConstantWind` for the smallest complete example.
 """
@@ -25,6 +28,12 @@ class WindField(Protocol):
     def sample(self, points: np.ndarray, t: float) -> np.ndarray:
         """Wind velocity [m/s], shape ``(N, 3)``, at ``points`` ``(N, 3)`` [m], time ``t`` [s]."""
         ...
+
+
+def turbulence_sigma(field) -> float:
+    """Turbulence intensity [m/s] of ``field`` (RMS over components; 0 if it has none).
+    The fields here are statistically homogeneous, so it is also the local intensity."""
+    return float(getattr(field, "turbulence_sigma_m_s", 0.0))
 
 
 class ConstantWind:

@@ -253,6 +253,11 @@ class DrydenWind:
         self._steps = 0
         self._gust = self.series.current()
 
+    @property
+    def turbulence_sigma_m_s(self) -> float:
+        """RMS over the three components of their standard deviations [m/s]."""
+        return float(np.sqrt(np.mean(np.square(self.series.scales.sigma_m_s))))
+
     def sample(self, points: np.ndarray, t: float) -> np.ndarray:
         target = int(round(t / self.dt))
         if target < self._steps:

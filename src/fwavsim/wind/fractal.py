@@ -64,6 +64,11 @@ class FractalNoiseWind:
         self.raw_std = float(np.sqrt(np.mean(raw.var(axis=0))))
         self.gain = self.sigma / self.raw_std if self.raw_std > 0.0 else 0.0
 
+    @property
+    def turbulence_sigma_m_s(self) -> float:
+        """Standard deviation of each turbulent component [m/s] (as calibrated)."""
+        return self.sigma
+
     def _turbulence(self, points: np.ndarray, t: float) -> np.ndarray:
         out = np.empty((len(points), 3))
         fractal_noise(

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fwavsim.wind.base import turbulence_sigma
+
 
 @dataclass(frozen=True)
 class Gust:
@@ -75,6 +77,11 @@ class SumWind:
         self.fields = list(fields)
         self.uniform = all(f.uniform for f in self.fields)
         self.constant = all(getattr(f, "constant", False) for f in self.fields)
+
+    @property
+    def turbulence_sigma_m_s(self) -> float:
+        """Independent turbulent parts add in variance."""
+        return float(np.sqrt(sum(turbulence_sigma(f) ** 2 for f in self.fields)))
 
     def sample(self, points: np.ndarray, t: float) -> np.ndarray:
         out = self.fields[0].sample(points, t).copy()
