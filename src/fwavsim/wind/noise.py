@@ -100,13 +100,48 @@ def _corner(perm, ix, iy, iz, x, y, z):
     return g0 * x + g1 * y + g2 * z, g0, g1, g2
 
 
+@njit(cache=True, inline="always")
+def _grad_dot(h, x, y, z):
+    h &= 15
+    return _GRADIENTS[h, 0] * x + _GRADIENTS[h, 1] * y + _GRADIENTS[h, 2] * z
+
+
+@njit(cache=True, inline="always")
+def _value3(perm, ix, iy, iz, x, y, z, u, v, w):
+    """Noise value of one component in Perlin's reference form: the corner hashes share
+    their first two permutation levels (14 lookups), trilinear blend with fade weights."""
+    a = perm[ix] + iy
+    aa = perm[a] + iz
+    ab = perm[a + 1] + iz
+    b = perm[ix + 1] + iy
+    ba = perm[b] + iz
+    bb = perm[b + 1] + iz
+    x1, y1, z1 = x - 1.0, y - 1.0, z - 1.0
+    n000 = _grad_dot(perm[aa], x, y, z)
+    n100 = _grad_dot(perm[ba], x1, y, z)
+    n010 = _grad_dot(perm[ab], x, y1, z)
+    n110 = _grad_dot(perm[bb], x1, y1, z)
+    n001 = _grad_dot(perm[aa + 1], x, y, z1)
+    n101 = _grad_dot(perm[ba + 1], x1, y, z1)
+    n011 = _grad_dot(perm[ab + 1], x, y1, z1)
+    n111 = _grad_dot(perm[bb + 1], x1, y1, z1)
+    x00 = n000 + u * (n100 - n000)
+    x10 = n010 + u * (n110 - n010)
+    x01 = n001 + u * (n101 - n001)
+    x11 = n011 + u * (n111 - n011)
+    y0 = x00 + v * (x10 - x00)
+    y1_ = x01 + v * (x11 - x01)
+    return y0 + w * (y1_ - y0)
+
+
 @njit(cache=True)
 def fractal_point(x, y, z, t, perm, inv_scales, amplitudes, drift, offsets, curl):
     """Unscaled turbulent velocity (3 components) at (x, y, z) [m], time t [s].
 
     The three components share each octave's lattice cell and fade weights (only their
-    permutation tables differ); in curl form the velocity is the curl of the three
-    potentials' analytic gradients.
+    permutation tables differ). Plain form: Perlin's reference evaluation (shared hash
+    levels, trilinear blend); curl form: the curl of the three potentials' analytic
+    gradients.
     """
     ox = oy = oz = 0.0
     for i in range(inv_scales.size):
@@ -118,11 +153,15 @@ def fractal_point(x, y, z, t, perm, inv_scales, amplitudes, drift, offsets, curl
         ix, iy, iz = int(fx) & 255, int(fy) & 255, int(fz) & 255
         rx, ry, rz = qx - fx, qy - fy, qz - fz
         u, v, w = _fade(rx), _fade(ry), _fade(rz)
-        du, dv, dw = _dfade(rx), _dfade(ry), _dfade(rz)
         a = amplitudes[i]
-        # Values n_c of the three components and the partial derivatives the curl needs.
-        n0 = n1 = n2 = 0.0
-        d0y = d0z = d1x = d1z = d2x = d2y = 0.0  # the derivatives the curl needs
+        if not curl:
+            ox += a * _value3(perm[0], ix, iy, iz, rx, ry, rz, u, v, w)
+            oy += a * _value3(perm[1], ix, iy, iz, rx, ry, rz, u, v, w)
+            oz += a * _value3(perm[2], ix, iy, iz, rx, ry, rz, u, v, w)
+            continue
+        du, dv, dw = _dfade(rx), _dfade(ry), _dfade(rz)
+        # Curl form: the partial derivatives of the three potentials that the curl needs.
+        d0y = d0z = d1x = d1z = d2x = d2y = 0.0
         for cx in range(2):
             wx = u if cx else 1.0 - u
             dwx = du if cx else -du
@@ -136,28 +175,17 @@ def fractal_point(x, y, z, t, perm, inv_scales, amplitudes, drift, offsets, curl
                     gxw, gyw, gzw = dwx * wy * wz, wx * dwy * wz, wx * wy * dwz
                     px, py, pz = rx - cx, ry - cy, rz - cz
                     c0, e0, e1, e2 = _corner(perm[0], ix + cx, iy + cy, iz + cz, px, py, pz)
-                    n0 += weight * c0
-                    if curl:
-                        d0y += gyw * c0 + weight * e1
-                        d0z += gzw * c0 + weight * e2
+                    d0y += gyw * c0 + weight * e1
+                    d0z += gzw * c0 + weight * e2
                     c1, e0, e1, e2 = _corner(perm[1], ix + cx, iy + cy, iz + cz, px, py, pz)
-                    n1 += weight * c1
-                    if curl:
-                        d1x += gxw * c1 + weight * e0
-                        d1z += gzw * c1 + weight * e2
+                    d1x += gxw * c1 + weight * e0
+                    d1z += gzw * c1 + weight * e2
                     c2, e0, e1, e2 = _corner(perm[2], ix + cx, iy + cy, iz + cz, px, py, pz)
-                    n2 += weight * c2
-                    if curl:
-                        d2x += gxw * c2 + weight * e0
-                        d2y += gyw * c2 + weight * e1
-        if curl:
-            ox += a * (d2y - d1z)
-            oy += a * (d0z - d2x)
-            oz += a * (d1x - d0y)
-        else:
-            ox += a * n0
-            oy += a * n1
-            oz += a * n2
+                    d2x += gxw * c2 + weight * e0
+                    d2y += gyw * c2 + weight * e1
+        ox += a * (d2y - d1z)
+        oy += a * (d0z - d2x)
+        oz += a * (d1x - d0y)
     return ox, oy, oz
 
 
