@@ -144,3 +144,37 @@ def test_turbulence_intensity_is_exposed():
     setup = build_episode(cfg)
     assert setup.sim.turbulence_intensity_m_s == pytest.approx(0.5, rel=1e-12)  # hypot(.3, .4)
     assert turbulence_sigma(ConstantWind((3.0, 0.0, 0.0))) == 0.0
+
+
+@pytest.mark.parametrize("kind", ["dryden", "gusts"])
+def test_uniform_fields_sampled_ahead_equal_the_python_path(kind):
+    """Uniform time-varying fields are sampled once per advance() over the coming steps
+    (Dryden through sample_times); the result must equal per-step sampling from Python."""
+    from fwavsim.config import load_vehicle
+    from fwavsim.sim.records import STATE_COLUMNS
+    from fwavsim.sim.simulator import Simulator
+    from fwavsim.vehicle.builder import build_vehicle
+    from fwavsim.wind import Gust
+    from fwavsim.wind.dryden import low_altitude_scales
+
+    def field():
+        if kind == "dryden":
+            return DrydenWind("dryden", low_altitude_scales(1.0, 4.0), np.random.default_rng(3),
+                              mean_m_s=(1.5, 0.0, 0.0), dt_s=1e-4)  # fmt: skip
+        return GustWind([Gust(0.005, 0.02, 2.0, (0.0, 1.0, 0.0))])
+
+    rows = {}
+    for path in ("ahead", "python"):
+        wind = field() if path == "ahead" else _ViaPython(field())
+        sim = Simulator(build_vehicle(load_vehicle("fwavsim-default"), ground=False), wind)
+        assert sim._wind_series == (path == "ahead")
+        t = np.zeros(80, dtype=np.int64)
+        r = np.zeros((80, len(STATE_COLUMNS)))
+        row = 0
+        for _ in range(20):  # in chunks, as the episode runner calls it
+            _, row, _ = sim.advance(20, record_every=5, rec_t=t, rec_rows=r, rec_start=row)
+        assert row == 80
+        rows[path] = r
+    assert np.array_equal(rows["ahead"], rows["python"])
+    col = STATE_COLUMNS.index("wind_body_x" if kind == "dryden" else "wind_body_y")
+    assert np.ptp(rows["ahead"][:, col]) > 0.01

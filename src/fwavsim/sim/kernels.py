@@ -226,7 +226,7 @@ I_CYC_START = 4  # first free row of the cycle buffer
 I_SKIP_STEP1 = 5  # 1: the caller already ran mj_step1 for the first step (and set the wind)
 I_FREE_BASE = 6  # 1: the fuselage has a free joint at qpos[0:7]
 I_DT_US = 7  # physics step in whole microseconds
-I_WIND_KIND = 8  # 0: the wind array as given; 1: fractal noise sampled here every step
+I_WIND_KIND = 8  # 0: the wind array as given; 1: fractal noise here; 2: uniform series
 I_WIND_CP = 9  # sampling: 0 every strip, 1 once per wing (CP probe), 2 root/CP/tip quadratic
 I_SIZE = 10
 
@@ -365,6 +365,7 @@ def advance(
     wdrift,
     woffsets,
     wpar,
+    wseries,
 ):
     """Run ``iargs[I_STEPS]`` whole physics steps without returning to Python:
     ``mj_step1`` -> fractal wind (``I_WIND_KIND = 1``) -> :func:`pre_step` -> optional state
@@ -396,6 +397,10 @@ def advance(
             strip_points(xpos, xmat, xipos, ids, cp, wpoints)
             _sample_fractal(wpoints, tick * dt, wperm, wscales, wamps, wdrift, woffsets, wpar,
                             wind, cp, axes, iargs[I_WIND_CP])  # fmt: skip
+        elif iargs[I_WIND_KIND] == 2:  # spatially uniform field, sampled ahead in time
+            for j in range(wind.shape[0]):
+                for i in range(3):
+                    wind[j, i] = wseries[k, i]
         state[S_TIME] = tick * dt
         phase = state[S_PHASE]
         pre_step(

@@ -12,10 +12,11 @@ One step:
 4. Optionally the state and loads at ``t`` are written as a state row.
 5. ``mj_step2``: actuation, constraint forces, integration to ``t + dt``.
 
-With a constant or a fractal-noise wind field, :meth:`Simulator.advance` runs any number
-of such steps in compiled code (:func:`fwavsim.sim.kernels.advance`, MuJoCo called through
-its C API, the fractal field sampled by the same numba kernel its ``sample`` uses);
-otherwise Python samples the field between steps 1 and 3 of each step.
+:meth:`Simulator.advance` runs any number of such steps in compiled code
+(:func:`fwavsim.sim.kernels.advance`, MuJoCo called through its C API) when the wind is
+constant, fractal noise (sampled by the same numba kernel its ``sample`` uses) or
+spatially uniform (sampled ahead over the steps' times, ``sample_times`` if the field has
+it); otherwise Python samples the field between steps 1 and 3 of each step.
 
 Time is the integer tick count; ``time_s = tick * dt``; ``dt`` is a whole number of
 microseconds so that file timestamps ``t_us = tick * dt_us`` are exact.
@@ -277,6 +278,11 @@ class Simulator:
             STATE_CHANNELS.astype(np.int64), CYCLE_CHANNELS.astype(np.int64),
         )  # fmt: skip
         self._tail = (self._points, *wind_arrays)
+        # A uniform, time-varying field is sampled once per advance() over the coming steps.
+        self._wind_series = (
+            self.wind.uniform and not self._wind_constant and not self._wind_compiled
+        )
+        self._no_series = np.zeros((0, 3))
         self.tick = 0
         self.reset(command=command)
 
@@ -399,6 +405,15 @@ class Simulator:
         return self.data.ncon > 0
 
     # ------------------------------------------------------------------ stepping
+    def _uniform_series(self, n_steps: int) -> np.ndarray:
+        """Wind [m/s] of a spatially uniform field at the next ``n_steps`` step times."""
+        times = (self.tick + np.arange(n_steps)) * self.dt
+        sample_times = getattr(self.wind, "sample_times", None)
+        if sample_times is not None:
+            return np.ascontiguousarray(sample_times(times))
+        point = self._body_point
+        return np.array([self.wind.sample(point, t)[0] for t in times]).reshape(n_steps, 3)
+
     def _sample_wind(self) -> None:
         t = self.time_s
         if self.wind.uniform:
@@ -453,11 +468,15 @@ class Simulator:
         ia[K.I_RECORD_EVERY] = record_every if rec_t is not None else 0
         ia[K.I_REC_START] = rec_start
         ia[K.I_CYC_START] = cyc_start
-        if self._wind_constant or self._wind_compiled:
+        if self._wind_constant or self._wind_compiled or self._wind_series:
             ia[K.I_STEPS] = n_steps
             ia[K.I_TICK0] = self.tick
             ia[K.I_SKIP_STEP1] = 0
-            K.advance(*self._head, *self._body, *rec, *cyc, *self._tail)
+            series = self._no_series
+            if self._wind_series:
+                ia[K.I_WIND_KIND] = 2
+                series = self._uniform_series(n_steps)
+            K.advance(*self._head, *self._body, *rec, *cyc, *self._tail, series)
             self.tick += int(self._iout[0])
             return int(self._iout[0]), int(self._iout[1]), int(self._iout[2])
         done = 0
@@ -467,7 +486,7 @@ class Simulator:
             mujoco.mj_step1(self.model, self.data)  # idempotent if the kernel declines
             self._sample_wind()
             ia[K.I_TICK0] = self.tick
-            K.advance(*self._head, *self._body, *rec, *cyc, *self._tail)
+            K.advance(*self._head, *self._body, *rec, *cyc, *self._tail, self._no_series)
             ia[K.I_REC_START], ia[K.I_CYC_START] = self._iout[1], self._iout[2]
             if self._iout[0] == 0:  # a buffer is full
                 break

@@ -3,8 +3,9 @@
 Adding a field: write a class with ``sample(points, t)`` returning an ``(N, 3)`` array of
 wind velocities [m/s] (world frame, z up) at ``points`` ``(N, 3)`` [m] and time ``t`` [s],
 and ``uniform = False`` unless the field is the same everywhere in space (then the
-simulator samples it once per step instead of at every blade element). A field that is
-also the same at all times may set ``constant = True``: it is sampled once per episode.
+simulator samples it once per step instead of at every blade element; a uniform field may
+offer ``sample_times(times) -> (n, 3)`` to be sampled for many steps at once). A field that
+is also the same at all times may set ``constant = True``: it is sampled once per episode.
 A turbulent field gives its turbulence intensity (the standard deviation of one velocity
 component, [m/s]) as ``turbulence_sigma_m_s``; fields without it count as 0
 (:func:`turbulence_sigma`). Random fields
@@ -48,4 +49,10 @@ class ConstantWind:
     def sample(self, points: np.ndarray, t: float) -> np.ndarray:
         out = np.empty((len(points), 3))
         out[:] = self.velocity  # (np.broadcast_to + copy is several times slower)
+        return out
+
+    def sample_times(self, times: np.ndarray) -> np.ndarray:
+        """Wind [m/s] (n, 3) at ``times`` [s]: the same velocity."""
+        out = np.empty((len(times), 3))
+        out[:] = self.velocity
         return out

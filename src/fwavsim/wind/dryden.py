@@ -258,6 +258,32 @@ class DrydenWind:
         """RMS over the three components of their standard deviations [m/s]."""
         return float(np.sqrt(np.mean(np.square(self.series.scales.sigma_m_s))))
 
+    def sample_times(self, times: np.ndarray) -> np.ndarray:
+        """Wind [m/s] (n, 3) at increasing ``times`` [s], stepping the series once for all
+        (the same values as calling :meth:`sample` at each time)."""
+        targets = np.rint(np.asarray(times) / self.dt).astype(np.int64)
+        if len(targets) == 0:
+            return np.zeros((0, 3))
+        if targets[0] < self._steps or np.any(np.diff(targets) < 0):
+            raise ValueError("DrydenWind sampled at times before its present time")
+        steps = targets[-1] - self._steps
+        gusts = (
+            np.vstack([self._gust[None, :], self.series.generate(steps)])
+            if steps
+            else (self._gust[None, :])
+        )
+        self._steps = int(targets[-1])
+        self._gust = gusts[-1].copy()
+        return self._world(gusts[targets - targets[-1] + steps])
+
+    def _world(self, gusts: np.ndarray) -> np.ndarray:
+        """Mean + gust rows (n, 3) turned from (along, across, up) into world axes; written
+        element-wise so that every row rounds the same whatever n (BLAS would not)."""
+        a = self.axes
+        return self.mean + (
+            gusts[:, 0:1] * a[:, 0] + gusts[:, 1:2] * a[:, 1] + gusts[:, 2:3] * a[:, 2]
+        )
+
     def sample(self, points: np.ndarray, t: float) -> np.ndarray:
         target = int(round(t / self.dt))
         if target < self._steps:
@@ -266,5 +292,5 @@ class DrydenWind:
             self._gust = self.series.generate(target - self._steps)[-1]
             self._steps = target
         out = np.empty((len(points), 3))
-        out[:] = self.mean + self.axes @ self._gust
+        out[:] = self._world(self._gust[None, :])
         return out

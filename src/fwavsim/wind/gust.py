@@ -42,13 +42,14 @@ class Gust:
 
     def velocity(self, t: float) -> np.ndarray:
         """Gust velocity [m/s] at time ``t`` [s]."""
-        x = (t - self.start_s) / self.duration_s
-        if not 0.0 <= x <= 1.0:
-            return np.zeros(3)
+        return self.velocities(np.array([t]))[0]
+
+    def velocities(self, times: np.ndarray) -> np.ndarray:
+        """Gust velocity [m/s] (n, 3) at ``times`` [s] (n,)."""
+        x = (np.asarray(times, dtype=float) - self.start_s) / self.duration_s
+        shape = np.where((x >= 0.0) & (x <= 1.0), 0.5 * (1.0 - np.cos(2.0 * math.pi * x)), 0.0)
         d = np.asarray(self.direction, dtype=float)
-        return (
-            self.amplitude_m_s * 0.5 * (1.0 - math.cos(2.0 * math.pi * x)) * d / np.linalg.norm(d)
-        )
+        return (self.amplitude_m_s * shape)[:, None] * (d / np.linalg.norm(d))
 
 
 class GustWind:
@@ -59,12 +60,16 @@ class GustWind:
     def __init__(self, gusts: list[Gust]):
         self.gusts = list(gusts)
 
-    def sample(self, points: np.ndarray, t: float) -> np.ndarray:
-        v = np.zeros(3)
+    def sample_times(self, times: np.ndarray) -> np.ndarray:
+        """Wind [m/s] (n, 3) at ``times`` [s] (it is the same everywhere)."""
+        out = np.zeros((len(times), 3))
         for gust in self.gusts:
-            v += gust.velocity(t)
+            out += gust.velocities(times)
+        return out
+
+    def sample(self, points: np.ndarray, t: float) -> np.ndarray:
         out = np.empty((len(points), 3))
-        out[:] = v
+        out[:] = self.sample_times(np.array([t]))[0]
         return out
 
 
@@ -82,6 +87,20 @@ class SumWind:
     def turbulence_sigma_m_s(self) -> float:
         """Independent turbulent parts add in variance."""
         return float(np.sqrt(sum(turbulence_sigma(f) ** 2 for f in self.fields)))
+
+    def sample_times(self, times: np.ndarray) -> np.ndarray:
+        """For a sum of uniform fields: wind [m/s] (n, 3) at ``times`` [s]."""
+        if not self.uniform:
+            raise ValueError("sample_times needs spatially uniform fields")
+        point = np.zeros((1, 3))
+        out = np.zeros((len(times), 3))
+        for field in self.fields:
+            own = getattr(field, "sample_times", None)
+            if own is not None:
+                out += own(times)
+            else:
+                out += np.array([field.sample(point, t)[0] for t in times]).reshape(-1, 3)
+        return out
 
     def sample(self, points: np.ndarray, t: float) -> np.ndarray:
         out = self.fields[0].sample(points, t).copy()
