@@ -182,6 +182,7 @@ def bench(
         f"(c') {r.wind_share(r.fractal_quadratic_steps_per_s):.0%}, "
         f"(c'') {r.wind_share(r.fractal_cp_steps_per_s):.0%} (default fractal field, 6 octaves)"
     )
+    console.print(f"default fractal field: {r.fractal_points_per_s:,.0f} points sampled per second")
 
 
 wind_app = typer.Typer(no_args_is_help=True, help="Wind fields: pictures.")

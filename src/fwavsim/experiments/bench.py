@@ -42,6 +42,7 @@ class BenchResult:
     fractal_strips_steps_per_s: float
     fractal_quadratic_steps_per_s: float
     fractal_cp_steps_per_s: float
+    fractal_points_per_s: float
 
     @property
     def ratio(self) -> float:
@@ -125,4 +126,15 @@ def bench_step(
             s_.reset()
         mujoco.mj_resetData(bare_model, bare_data)
         bare_data.qpos[:] = sim.data.qpos
-    return BenchResult(vehicle, sim.dt, cfg.aero.n_strips, *best)
+    # Raw sampling rate of the default fractal field, in batches of 10,000 points.
+    field = FractalNoiseWind(np.random.default_rng(0), mean_m_s=(1.0, 0.0, 0.0), sigma_m_s=0.5)
+    points = np.random.default_rng(1).uniform(0.0, 50.0, (10_000, 3))
+    field.sample(points, 0.0)
+    points_rate = 0.0
+    for _ in range(rounds):
+        n, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            field.sample(points, 0.37)
+            n += len(points)
+        points_rate = max(points_rate, n / (time.perf_counter() - start))
+    return BenchResult(vehicle, sim.dt, cfg.aero.n_strips, *best, points_rate)
