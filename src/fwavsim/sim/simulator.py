@@ -254,9 +254,7 @@ class Simulator:
         # A fractal field is sampled inside the compiled step loop (no Python per step).
         self._wind_compiled = isinstance(self.wind, FractalNoiseWind)
         if self._wind_compiled:
-            w = self.wind
-            wind_arrays = (w._perm, w._inv_scales, w.amplitudes, w.drift, w._offsets,
-                           np.array([w.gain, *w.mean, float(w.divergence_free)]))  # fmt: skip
+            wind_arrays = self.wind.kernel_arrays()
             self._iargs[K.I_WIND_KIND] = 1
         else:
             wind_arrays = (np.zeros((3, 512), np.int64), np.zeros(0), np.zeros(0),
@@ -282,6 +280,8 @@ class Simulator:
         self._wind_series = (
             self.wind.uniform and not self._wind_constant and not self._wind_compiled
         )
+        if self._wind_series:
+            self._iargs[K.I_WIND_KIND] = 2
         self._no_series = np.zeros((0, 3))
         self.tick = 0
         self.reset(command=command)
@@ -472,10 +472,7 @@ class Simulator:
             ia[K.I_STEPS] = n_steps
             ia[K.I_TICK0] = self.tick
             ia[K.I_SKIP_STEP1] = 0
-            series = self._no_series
-            if self._wind_series:
-                ia[K.I_WIND_KIND] = 2
-                series = self._uniform_series(n_steps)
+            series = self._uniform_series(n_steps) if self._wind_series else self._no_series
             K.advance(*self._head, *self._body, *rec, *cyc, *self._tail, series)
             self.tick += int(self._iout[0])
             return int(self._iout[0]), int(self._iout[1]), int(self._iout[2])

@@ -69,6 +69,13 @@ class FractalNoiseWind:
         """Standard deviation of each turbulent component [m/s] (as calibrated)."""
         return self.sigma
 
+    def kernel_arrays(self) -> tuple:
+        """The arrays the compiled step loop samples this field with
+        (:func:`fwavsim.sim.kernels.advance`): permutations, 1/scales, amplitudes, drift,
+        offsets and (gain, mean x, y, z, curl)."""
+        return (self._perm, self._inv_scales, self.amplitudes, self.drift, self._offsets,
+                np.array([self.gain, *self.mean, float(self.divergence_free)]))  # fmt: skip
+
     def _turbulence(self, points: np.ndarray, t: float) -> np.ndarray:
         out = np.empty((len(points), 3))
         fractal_noise(
