@@ -178,3 +178,23 @@ def test_uniform_fields_sampled_ahead_equal_the_python_path(kind):
     assert np.array_equal(rows["ahead"], rows["python"])
     col = STATE_COLUMNS.index("wind_body_x" if kind == "dryden" else "wind_body_y")
     assert np.ptp(rows["ahead"][:, col]) > 0.01
+
+
+def test_turbulent_runs_are_byte_identical(tmp_path):
+    import filecmp
+
+    from fwavsim.pipeline import run_config
+
+    wind = {"type": "sum", "fields": [
+        {"type": "fractal", "speed_range_m_s": [0.5, 2.0], "sigma_m_s": 0.3},
+        {"type": "dryden", "wind20_m_s": 2.0},
+        {"type": "gusts", "gusts": [{"start_s": 0.1, "duration_s": 0.1, "amplitude_m_s": 1}]}]}  # fmt: skip
+    cfg = short_episode(duration_s=0.25, wind=wind, episodes=2)
+    run_config(cfg, tmp_path / "a")
+    run_config(cfg, tmp_path / "b")
+    for ep in ("episode_0000", "episode_0001"):
+        for name in ("state.csv", "state.parquet", "cycles.csv", "meta.json"):
+            assert filecmp.cmp(tmp_path / "a" / ep / name, tmp_path / "b" / ep / name,
+                               shallow=False), (ep, name)  # fmt: skip
+    assert not filecmp.cmp(tmp_path / "a/episode_0000/state.csv",
+                           tmp_path / "a/episode_0001/state.csv", shallow=False)  # fmt: skip
