@@ -93,14 +93,6 @@ def noise_and_gradient(perm, x, y, z):
 
 
 @njit(cache=True, inline="always")
-def _corner(perm, ix, iy, iz, x, y, z):
-    """Gradient of the lattice corner (ix, iy, iz) and its dot with the offset (x, y, z)."""
-    h = perm[perm[perm[ix] + iy] + iz] & 15
-    g0, g1, g2 = _GRADIENTS[h, 0], _GRADIENTS[h, 1], _GRADIENTS[h, 2]
-    return g0 * x + g1 * y + g2 * z, g0, g1, g2
-
-
-@njit(cache=True, inline="always")
 def _grad_dot(h, x, y, z):
     h &= 15
     return _GRADIENTS[h, 0] * x + _GRADIENTS[h, 1] * y + _GRADIENTS[h, 2] * z
@@ -138,10 +130,10 @@ def _value3(perm, ix, iy, iz, x, y, z, u, v, w):
 def fractal_point(x, y, z, t, perm, inv_scales, amplitudes, drift, offsets, curl):
     """Unscaled turbulent velocity (3 components) at (x, y, z) [m], time t [s].
 
-    The three components share each octave's lattice cell and fade weights (only their
-    permutation tables differ). Plain form: Perlin's reference evaluation (shared hash
-    levels, trilinear blend); curl form: the curl of the three potentials' analytic
-    gradients.
+    Plain form: the three components share each octave's lattice cell and fade weights
+    (only their permutation tables differ), each evaluated in Perlin's reference form
+    (shared hash levels, trilinear blend). Curl form: the curl of the three potentials'
+    analytic gradients (:func:`noise_and_gradient`).
     """
     ox = oy = oz = 0.0
     for i in range(inv_scales.size):
@@ -149,43 +141,22 @@ def fractal_point(x, y, z, t, perm, inv_scales, amplitudes, drift, offsets, curl
         qx = (x - drift[i, 0] * t) * k + offsets[i, 0]
         qy = (y - drift[i, 1] * t) * k + offsets[i, 1]
         qz = (z - drift[i, 2] * t) * k + offsets[i, 2]
+        a = amplitudes[i]
+        if curl:
+            _, _, g0y, g0z = noise_and_gradient(perm[0], qx, qy, qz)
+            _, g1x, _, g1z = noise_and_gradient(perm[1], qx, qy, qz)
+            _, g2x, g2y, _ = noise_and_gradient(perm[2], qx, qy, qz)
+            ox += a * (g2y - g1z)
+            oy += a * (g0z - g2x)
+            oz += a * (g1x - g0y)
+            continue
         fx, fy, fz = math.floor(qx), math.floor(qy), math.floor(qz)
         ix, iy, iz = int(fx) & 255, int(fy) & 255, int(fz) & 255
         rx, ry, rz = qx - fx, qy - fy, qz - fz
         u, v, w = _fade(rx), _fade(ry), _fade(rz)
-        a = amplitudes[i]
-        if not curl:
-            ox += a * _value3(perm[0], ix, iy, iz, rx, ry, rz, u, v, w)
-            oy += a * _value3(perm[1], ix, iy, iz, rx, ry, rz, u, v, w)
-            oz += a * _value3(perm[2], ix, iy, iz, rx, ry, rz, u, v, w)
-            continue
-        du, dv, dw = _dfade(rx), _dfade(ry), _dfade(rz)
-        # Curl form: the partial derivatives of the three potentials that the curl needs.
-        d0y = d0z = d1x = d1z = d2x = d2y = 0.0
-        for cx in range(2):
-            wx = u if cx else 1.0 - u
-            dwx = du if cx else -du
-            for cy in range(2):
-                wy = v if cy else 1.0 - v
-                dwy = dv if cy else -dv
-                for cz in range(2):
-                    wz = w if cz else 1.0 - w
-                    dwz = dw if cz else -dw
-                    weight = wx * wy * wz
-                    gxw, gyw, gzw = dwx * wy * wz, wx * dwy * wz, wx * wy * dwz
-                    px, py, pz = rx - cx, ry - cy, rz - cz
-                    c0, e0, e1, e2 = _corner(perm[0], ix + cx, iy + cy, iz + cz, px, py, pz)
-                    d0y += gyw * c0 + weight * e1
-                    d0z += gzw * c0 + weight * e2
-                    c1, e0, e1, e2 = _corner(perm[1], ix + cx, iy + cy, iz + cz, px, py, pz)
-                    d1x += gxw * c1 + weight * e0
-                    d1z += gzw * c1 + weight * e2
-                    c2, e0, e1, e2 = _corner(perm[2], ix + cx, iy + cy, iz + cz, px, py, pz)
-                    d2x += gxw * c2 + weight * e0
-                    d2y += gyw * c2 + weight * e1
-        ox += a * (d2y - d1z)
-        oy += a * (d0z - d2x)
-        oz += a * (d1x - d0y)
+        ox += a * _value3(perm[0], ix, iy, iz, rx, ry, rz, u, v, w)
+        oy += a * _value3(perm[1], ix, iy, iz, rx, ry, rz, u, v, w)
+        oz += a * _value3(perm[2], ix, iy, iz, rx, ry, rz, u, v, w)
     return ox, oy, oz
 
 
