@@ -251,3 +251,20 @@ def test_hover_turns_to_a_yaw_reference():
     t = c("state", "t_us") / 1e6
     assert abs(yaw[(t > 1.2) & (t < 1.3)].mean() - 20.0) < 3.0
     assert yaw.max() < 23.0
+
+
+def test_no_stale_wingbeat_after_advancing_without_a_cycle_buffer(default_vehicle):
+    """A wingbeat completed while no cycle buffer was given is not written later."""
+    from fwavsim.sim.simulator import Simulator
+    from fwavsim.vehicle.builder import build_vehicle
+
+    sim = Simulator(build_vehicle(default_vehicle, ground=False))
+    sim.advance(int(1.5 / 25.0 / sim.dt))  # 1.5 wingbeats, no buffer: one completes
+    t = np.zeros(4, dtype=np.int64)
+    rows = np.zeros((4, len(CYCLE_COLUMNS)))
+    _, _, n = sim.advance(5, cyc_t=t, cyc_rows=rows)  # far from the next wrap
+    assert n == 0
+    _, _, n = sim.advance(int(1.0 / 25.0 / sim.dt), cyc_t=t, cyc_rows=rows)
+    # The second wingbeat (40-80 ms); a stale first one would start at 0.
+    assert n == 1 and t[0] == pytest.approx(1 / 25.0 * 1e6, abs=1.0)
+    assert rows[0, 0] == pytest.approx(2 / 25.0 * 1e6, abs=1.0)

@@ -59,7 +59,7 @@ S_PHASE = 0
 S_CYCLE_TIME = 1  # time accumulated in the current wingbeat [s]
 S_CYCLE_START = 2  # start time of the current wingbeat [s]
 S_HAS_PREV = 3  # added-mass history available
-S_CYCLE_DONE = 4  # set when a wingbeat completed during the last step (Python clears it)
+S_CYCLE_DONE = 4  # set when a wingbeat completed during the last step (advance clears it)
 S_DONE_START = 5  # completed wingbeat: start [s]
 S_DONE_END = 6  # completed wingbeat: end [s]
 S_DIVERGED = 7  # set when the state is non-finite or exploding
@@ -370,7 +370,7 @@ def advance(
     """Run ``iargs[I_STEPS]`` whole physics steps without returning to Python:
     ``mj_step1`` -> fractal wind (``I_WIND_KIND = 1``) -> :func:`pre_step` -> optional state
     row -> ``mj_step2``; completed
-    wingbeats go to the cycle buffer (if it has room; else their flag stays set).
+    wingbeats go to the cycle buffer (without one they are not kept).
 
     Stops early after a step that flagged divergence, and before a step whose state row
     or wingbeat would not fit its buffer (nothing is dropped: the caller flushes and calls
@@ -417,7 +417,9 @@ def advance(
         call_model_data(fn_step2, model_ptr, data_ptr)
         tick += 1
         done += 1
-        if state[S_CYCLE_DONE] > 0.5 and cyc_t.size > 0:
+        if state[S_CYCLE_DONE] > 0.5 and cyc_t.size == 0:
+            state[S_CYCLE_DONE] = 0.0  # no buffer: the wingbeat is not kept
+        elif state[S_CYCLE_DONE] > 0.5:
             cyc_t[c] = np.int64(np.rint(state[S_DONE_START] * 1e6))
             cyc_rows[c, 0] = np.rint(state[S_DONE_END] * 1e6)
             cyc_rows[c, 1] = cmd[0, CMD_FREQUENCY]

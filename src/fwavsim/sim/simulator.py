@@ -241,7 +241,6 @@ class Simulator:
 
         # MjData views, fetched once: the buffers live as long as ``self.data``.
         d = self.data
-        self._xipos_fus = d.xipos[fus]
         self._body_point = np.zeros((1, 3))
         # A field that declares itself constant (same everywhere, always) is sampled once.
         self._wind_constant = bool(getattr(self.wind, "constant", False))
@@ -374,17 +373,6 @@ class Simulator:
     def diverged(self) -> bool:
         return bool(self._state[K.S_DIVERGED])
 
-    def pop_cycle(self) -> tuple[float, float, np.ndarray] | None:
-        """(start [s], end [s], mean channels) of a wingbeat completed since the last call."""
-        if self._state[K.S_CYCLE_DONE] < 0.5:
-            return None
-        self._state[K.S_CYCLE_DONE] = 0.0
-        return (
-            float(self._state[K.S_DONE_START]),
-            float(self._state[K.S_DONE_END]),
-            self._cycle[1].copy(),
-        )
-
     def base_state(self) -> VehicleState:
         """The fuselage state now (after the last completed step)."""
         d = self.data
@@ -415,20 +403,17 @@ class Simulator:
         return np.array([self.wind.sample(point, t)[0] for t in times]).reshape(n_steps, 3)
 
     def _sample_wind(self) -> None:
+        """Sample a spatially varying field from Python (fields without a compiled path)."""
         t = self.time_s
-        if self.wind.uniform:
-            self._body_point[0] = self._xipos_fus
-            self._wind[:] = self.wind.sample(self._body_point, t)[0]
+        K.strip_points(
+            self.data.xpos, self.data.xmat, self.data.xipos, self._ids, self._cp, self._points
+        )
+        if self.wind_sampling == "strips":
+            self._wind[:] = self.wind.sample(self._points, t)
         else:
-            K.strip_points(
-                self.data.xpos, self.data.xmat, self.data.xipos, self._ids, self._cp, self._points
-            )
-            if self.wind_sampling == "strips":
-                self._wind[:] = self.wind.sample(self._points, t)
-            else:
-                rows = self._sample_rows
-                self._wind[rows] = self.wind.sample(self._points[rows], t)
-                K.spread_wind(self._wind, self._cp, self._axes, WIND_SAMPLING[self.wind_sampling])
+            rows = self._sample_rows
+            self._wind[rows] = self.wind.sample(self._points[rows], t)
+            K.spread_wind(self._wind, self._cp, self._axes, WIND_SAMPLING[self.wind_sampling])
 
     def step(self) -> None:
         """Advance one physics step."""
@@ -453,7 +438,7 @@ class Simulator:
         step's start) go to ``rec_t``/``rec_rows`` from ``rec_start`` at ticks that are
         multiples of ``record_every``; completed wingbeats
         (:data:`~fwavsim.sim.records.CYCLE_COLUMNS`) to ``cyc_t``/``cyc_rows`` from
-        ``cyc_start``. Without a cycle buffer, :meth:`pop_cycle` returns the last one.
+        ``cyc_start``. Without a cycle buffer, completed wingbeats are not kept.
         Returns (steps run, next free state row, next free cycle row).
         """
         # Compiled code has no bounds checks: the buffers are checked here.
