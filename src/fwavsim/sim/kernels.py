@@ -29,7 +29,7 @@ from fwavsim.vehicle.kinematics import (
     filter_commands,
     wing_reference,
 )
-from fwavsim.wind.noise import fractal_point
+from fwavsim.wind.noise import fractal_curl, fractal_plain
 
 # Channel layout of the per-step output vector (world frame, SI units).
 CH_WING = (0, WING_OUT_SIZE)  # per-wing blade-element outputs, see aero.blade_element.OUT_*
@@ -260,16 +260,6 @@ def _fill_state_row(row, phase, qpos, qvel, xpos, xquat, fus, free, joint_qpos, 
 
 
 @njit(cache=True)
-def _fractal_row(points, j, t, perm, scales, amps, drift, offsets, wpar, wind):
-    vx, vy, vz = fractal_point(points[j, 0], points[j, 1], points[j, 2], t, perm, scales, amps,
-                               drift, offsets, wpar[W_CURL] > 0.5)  # fmt: skip
-    gain = wpar[W_GAIN]
-    wind[j, 0] = wpar[W_MEAN] + gain * vx
-    wind[j, 1] = wpar[W_MEAN + 1] + gain * vy
-    wind[j, 2] = wpar[W_MEAN + 2] + gain * vz
-
-
-@njit(cache=True)
 def spread_wind(wind, cp, axes, mode):
     """Fill the rows that ``mode`` did not sample: 1 (once per wing) copies the wing's probe
     row to its strips; 2 interpolates the strips quadratically in radius through the
@@ -310,12 +300,26 @@ def sampled_rows(m, mode, j):
 
 
 @njit(cache=True)
-def _sample_fractal(points, t, perm, scales, amps, drift, offsets, wpar, wind, cp, axes, mode):
+def _sample_fractal(
+    points, t, perm, grad, scales, amps, drift, offsets, wpar, wind, cp, axes, mode
+):
     """Fractal wind at the sample points of ``mode`` into ``wind``, the rest spread."""
     m = cp.shape[1]
+    gain = wpar[W_GAIN]
+    curl = wpar[W_CURL] > 0.5
     for j in range(points.shape[0]):
-        if sampled_rows(m, mode, j):
-            _fractal_row(points, j, t, perm, scales, amps, drift, offsets, wpar, wind)
+        if not sampled_rows(m, mode, j):
+            continue
+        # The form is chosen per point, not inside the octave loop (40 % slower there).
+        if curl:
+            vx, vy, vz = fractal_curl(points[j, 0], points[j, 1], points[j, 2], t, perm,
+                                      scales, amps, drift, offsets)  # fmt: skip
+        else:
+            vx, vy, vz = fractal_plain(points[j, 0], points[j, 1], points[j, 2], t, perm,
+                                       grad, scales, amps, drift, offsets)  # fmt: skip
+        wind[j, 0] = wpar[W_MEAN] + gain * vx
+        wind[j, 1] = wpar[W_MEAN + 1] + gain * vy
+        wind[j, 2] = wpar[W_MEAN + 2] + gain * vz
     spread_wind(wind, cp, axes, mode)
 
 
@@ -360,6 +364,7 @@ def advance(
     cyc_rows,
     wpoints,
     wperm,
+    wgrad,
     wscales,
     wamps,
     wdrift,
@@ -395,7 +400,7 @@ def advance(
             call_model_data(fn_step1, model_ptr, data_ptr)
         if iargs[I_WIND_KIND] == 1:
             strip_points(xpos, xmat, xipos, ids, cp, wpoints)
-            _sample_fractal(wpoints, tick * dt, wperm, wscales, wamps, wdrift, woffsets, wpar,
+            _sample_fractal(wpoints, tick * dt, wperm, wgrad, wscales, wamps, wdrift, woffsets, wpar,
                             wind, cp, axes, iargs[I_WIND_CP])  # fmt: skip
         elif iargs[I_WIND_KIND] == 2:  # spatially uniform field, sampled ahead in time
             for j in range(wind.shape[0]):

@@ -256,7 +256,8 @@ class Simulator:
             wind_arrays = self.wind.kernel_arrays()
             self._iargs[K.I_WIND_KIND] = 1
         else:
-            wind_arrays = (np.zeros((3, 512), np.int64), np.zeros(0), np.zeros(0),
+            wind_arrays = (np.zeros((3, 512), np.uint8), np.zeros((3, 512, 3), np.float64),
+                           np.zeros(0), np.zeros(0),
                            np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(K.W_SIZE))  # fmt: skip
         self._iargs[K.I_WIND_CP] = WIND_SAMPLING[wind_sampling]
         m = self._cp.shape[1]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fwavsim.wind.noise import fractal_noise, permutation_tables
+from fwavsim.wind.noise import corner_gradients, fractal_noise, permutation_tables
 
 CALIBRATION_POINTS = 16384  # random points at which the field's own std is measured
 
@@ -57,6 +57,7 @@ class FractalNoiseWind:
         self.divergence_free = bool(divergence_free)
         self._inv_scales = 1.0 / self.scales_m
         self._perm = permutation_tables(rng)
+        self._grad = corner_gradients(self._perm)
         self._offsets = rng.uniform(0.0, 256.0, (octaves, 3))
         # Calibration on the field itself, over many largest-scale cells.
         points = rng.uniform(0.0, 32.0 * largest_scale_m, (CALIBRATION_POINTS, 3))
@@ -71,16 +72,17 @@ class FractalNoiseWind:
 
     def kernel_arrays(self) -> tuple:
         """The arrays the compiled step loop samples this field with
-        (:func:`fwavsim.sim.kernels.advance`): permutations, 1/scales, amplitudes, drift,
-        offsets and (gain, mean x, y, z, curl)."""
-        return (self._perm, self._inv_scales, self.amplitudes, self.drift, self._offsets,
-                np.array([self.gain, *self.mean, float(self.divergence_free)]))  # fmt: skip
+        (:func:`fwavsim.sim.kernels.advance`): permutations, corner gradients, 1/scales,
+        amplitudes, drift, offsets and (gain, mean x, y, z, curl)."""
+        return (self._perm, self._grad, self._inv_scales, self.amplitudes, self.drift,
+                self._offsets, np.array([self.gain, *self.mean, float(self.divergence_free)]))  # fmt: skip
 
     def _turbulence(self, points: np.ndarray, t: float) -> np.ndarray:
         out = np.empty((len(points), 3))
         fractal_noise(
-            np.ascontiguousarray(points, dtype=float), float(t), self._perm, self._inv_scales,
-            self.amplitudes, self.drift, self._offsets, self.divergence_free, out,
+            np.ascontiguousarray(points, dtype=float), float(t), self._perm, self._grad,
+            self._inv_scales, self.amplitudes, self.drift, self._offsets, self.divergence_free,
+            out,
         )  # fmt: skip
         return out
 
