@@ -48,3 +48,9 @@ def test_wind_plot_cli(tmp_path):
     proc = fwavsim("wind", "plot", "--out", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["series.png", "slice.png", "spectrum.png"]
+
+
+def test_wind_sampling_cli():
+    proc = fwavsim("wind", "sampling", "--wingbeats", "4")
+    assert proc.returncode == 0, proc.stderr
+    assert "span_quadratic" in proc.stdout and "centre_of_pressure" in proc.stdout

@@ -185,7 +185,7 @@ def bench(
     console.print(f"default fractal field: {r.fractal_points_per_s:,.0f} points sampled per second")
 
 
-wind_app = typer.Typer(no_args_is_help=True, help="Wind fields: pictures.")
+wind_app = typer.Typer(no_args_is_help=True, help="Wind fields: pictures, sampling study.")
 app.add_typer(wind_app, name="wind")
 
 
@@ -208,6 +208,34 @@ def wind_plot(
         paths = plot_wind(cfg, out, episode=episode)
     for path in paths:
         console.print(f"wrote {escape(str(path))}")
+
+
+@wind_app.command("sampling")
+def wind_sampling(
+    vehicle: Annotated[str, typer.Option(help="vehicle preset")] = "fwavsim-default",
+    sigma: Annotated[float, typer.Option(min=0.0, help="turbulence sigma [m/s]")] = 0.5,
+    largest_scale: Annotated[float, typer.Option(min=1e-3, help="lambda_0 [m]")] = 4.0,
+    mean: Annotated[float, typer.Option(help="mean wind along x [m/s]")] = 2.0,
+    wingbeats: Annotated[int, typer.Option(min=1, help="wingbeats compared")] = 30,
+    seed: Annotated[int, typer.Option(help="field seed")] = 0,
+) -> None:
+    """Cycle-mean load change of each wind sampling shortcut against per-strip sampling
+    (tethered vehicle at trim in fractal turbulence)."""
+    from fwavsim.experiments.wind_sampling import sampling_study
+
+    with console.status("tethered flights in turbulence"):
+        results = sampling_study(vehicle, sigma_m_s=sigma, largest_scale_m=largest_scale,
+                                 mean_m_s=(mean, 0.0, 0.0), wingbeats=wingbeats,
+                                 seed=seed)  # fmt: skip
+    table = Table(title=f"wind sampling vs strips: {vehicle}, sigma {sigma:g} m/s, "
+                        f"lambda_0 {largest_scale:g} m, {wingbeats} wingbeats")  # fmt: skip
+    for col in ("sampling", "max |dF| / W", "max |dM| / (W R)"):
+        table.add_column(col)
+    for r in results:
+        table.add_row(r.sampling, f"{r.force_rel:.3%}", f"{r.moment_rel:.3%}")
+    console.print(table)
+    spread = ", ".join(f"{s:.1%}" for s in results[0].force_spread_rel)
+    console.print(f"cycle-to-cycle std of the per-strip force / W (x, y, z): {spread}")
 
 
 def main() -> None:

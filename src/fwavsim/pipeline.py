@@ -103,12 +103,9 @@ def build_episode(
     )
     sim = Simulator(
         vehicle,
-        wind
-        if wind is not None
-        else wind
-        if wind is not None
-        else make_wind(cfg, component_rng(root, "wind")),
+        wind if wind is not None else make_wind(cfg, component_rng(root, "wind")),
         air_density_kg_m3=cfg.sim.air_density_kg_m3,
+        wind_sampling=cfg.sim.wind_sampling,
     )
     trim_result = None
     needs_trim = isinstance(cfg.controller, HoverControllerConfig) or cfg.controller.trim
@@ -193,6 +190,7 @@ def episode_meta(cfg: EpisodeConfig, summary: EpisodeSummary, setup: EpisodeSetu
         },
         "ticks": summary.ticks,
         "dt_s": cfg.sim.dt_s,
+        "wind_sampling": setup.sim.wind_sampling,
         "rows": {"state": summary.state_rows, "cycles": summary.cycles},
         "stats": summary.stats,
         "trim": setup.trim.to_dict() if setup.trim is not None else None,

@@ -215,10 +215,11 @@ class SimConfig(Strict):
     air_density_kg_m3: float = Field(1.225, gt=0.0, le=10.0)
     gravity_m_s2: float = Field(9.81, ge=0.0, le=100.0)
     min_steps_per_wingbeat: int = Field(100, ge=20, le=100000)
-    wind_sampling: Literal["strips", "centre_of_pressure", "span_quadratic"] = Field(
-        "strips",
+    wind_sampling: Literal["auto", "strips", "centre_of_pressure", "span_quadratic"] = Field(
+        "auto",
         description="wind at every blade element, once per wing (its CP), or at each wing's "
-        "first strip, CP and last strip, quadratic in between (docs/wind.md)",
+        "first strip, CP and last strip, quadratic in between; auto: span_quadratic for a "
+        "fractal field whose smallest scale is >= 1.5 wing lengths, else strips (docs/wind.md)",
     )
 
     @model_validator(mode="after")

@@ -50,6 +50,17 @@ MAX_QVEL = 1e4  # |generalised velocity| beyond which the state counts as diverg
 WIND_SAMPLING = {"strips": 0, "centre_of_pressure": 1, "span_quadratic": 2}
 
 
+AUTO_QUADRATIC_SCALES = 1.5  # smallest fractal scale / wing length for "auto" quadratic
+
+
+def auto_wind_sampling(wind: WindField, wing_length_m: float) -> str:
+    """The scheme ``wind_sampling="auto"`` uses for ``wind`` on wings of ``wing_length_m``."""
+    fine = isinstance(wind, FractalNoiseWind) and (
+        wind.scales_m.min() >= AUTO_QUADRATIC_SCALES * wing_length_m
+    )
+    return "span_quadratic" if fine else "strips"
+
+
 @dataclass(frozen=True)
 class VehicleState:
     """Fuselage state, world frame z-up; angular velocity in the body (FLU) frame."""
@@ -163,7 +174,10 @@ class Simulator:
     every blade element (``wind_sampling="strips"``), once per wing at its centre of
     pressure (``"centre_of_pressure"``; the wing's strips share that wind), or at each
     wing's first strip, probe and last strip with the others interpolated quadratically in
-    radius (``"span_quadratic"``), and always at the body;
+    radius (``"span_quadratic"``), and always at the body; ``"auto"`` picks
+    ``"span_quadratic"`` for a fractal field whose smallest scale is at least
+    :data:`AUTO_QUADRATIC_SCALES` wing lengths (its error is then < 0.5 % of the weight,
+    docs/wind.md), else ``"strips"``; :attr:`wind_sampling` is the scheme in use;
     ``air_density_kg_m3`` is the air density used by all aerodynamic terms.
     """
 
@@ -174,15 +188,18 @@ class Simulator:
         *,
         air_density_kg_m3: float = 1.225,
         command: WingbeatCommand | None = None,
-        wind_sampling: str = "strips",
+        wind_sampling: str = "auto",
     ) -> None:
-        if wind_sampling not in WIND_SAMPLING:
-            raise ValueError(f"wind_sampling {wind_sampling!r}; allowed: {list(WIND_SAMPLING)}")
-        self.wind_sampling = wind_sampling
+        if wind_sampling != "auto" and wind_sampling not in WIND_SAMPLING:
+            allowed = ["auto", *WIND_SAMPLING]
+            raise ValueError(f"wind_sampling {wind_sampling!r}; allowed: {allowed}")
         self.vehicle = vehicle
         self.model = vehicle.model
         self.data = mujoco.MjData(self.model)
         self.wind = wind if wind is not None else ConstantWind()
+        if wind_sampling == "auto":
+            wind_sampling = auto_wind_sampling(self.wind, vehicle.config.wing.length_m)
+        self.wind_sampling = wind_sampling
         self.dt = float(self.model.opt.timestep)
         self.dt_us = round(self.dt * 1e6)
         if self.dt_us < 1 or abs(self.dt * 1e6 - self.dt_us) > 1e-6:
