@@ -139,7 +139,8 @@ def test_configuration_reference_is_current():
 )
 def test_nan_and_inf_refused(section, key, value, expected):
     ep = default_episode_dict()
-    ep[section] = {**ep.get(section, {}), key: value}
+    # The wind table is replaced (its default type is constant), the others are merged.
+    ep[section] = {key: value} if section == "wind" else {**ep.get(section, {}), key: value}
     with pytest.raises(ConfigError) as info:
         episode_from_dict(ep)
     assert expected in str(info.value) and "finite" in str(info.value)

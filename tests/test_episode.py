@@ -6,6 +6,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from fwavsim.config import load_episode
+from fwavsim.config.schema import ConstantWindConfig
 from fwavsim.io.sinks import MemorySink
 from fwavsim.pipeline import build_episode, run_config
 from fwavsim.sim.episode import TERMINATION_REASONS, run_episode
@@ -16,15 +17,21 @@ from .conftest import short_episode
 FILES = ["state.csv", "state.parquet", "cycles.csv", "cycles.parquet", "meta.json"]
 
 
-def test_default_episode_flies_its_duration():
+@pytest.mark.parametrize(("still_air", "max_error_m"), [(False, 0.2), (True, 0.08)])
+def test_default_episode_flies_its_duration(still_air, max_error_m):
+    """The default waypoint flight, in its turbulent breeze and in still air."""
     cfg = load_episode()
+    if still_air:
+        cfg = cfg.model_copy(update={"wind": ConstantWindConfig()})
     setup = build_episode(cfg)
     sink = MemorySink()
     summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink])
     assert summary.termination_reason == "duration", summary.termination_message
     z = sink.column("state", "pz")
     assert z.min() > 0.5  # never near the ground
-    assert summary.stats["position_error_max_m"] < 0.08
+    assert summary.stats["position_error_max_m"] < max_error_m
+    wind_x = sink.column("state", "wind_body_x")
+    assert (np.ptp(wind_x) > 0.5) != still_air
 
 
 def test_files_columns_and_meta(tmp_path):

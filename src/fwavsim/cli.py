@@ -69,14 +69,16 @@ def run(
             _fail(str(exc))
     wall = time.perf_counter() - start
 
-    table = Table(title=f"fwavsim run: {cfg.name} ({cfg.vehicle.name}) -> {out_dir}")
-    for col in ("episode", "seed", "ended", "sim time [s]", "rows", "wingbeats",
-                "pos. error rms [m]", "max [m]"):  # fmt: skip
+    table = Table(title=f"fwavsim run: {cfg.name} ({cfg.vehicle.name}, {cfg.wind.type} wind) "
+                        f"-> {out_dir}")  # fmt: skip
+    for col in ("episode", "seed", "ended", "t [s]", "rows", "wingbeats", "turb. sigma [m/s]",
+                "pos. err rms [m]", "max [m]"):  # fmt: skip
         table.add_column(col)
     for s in summaries:
         table.add_row(
             f"{s.index:04d}", str(s.seed), s.termination_reason, f"{s.duration_s:.3f}",
-            str(s.state_rows), str(s.cycles), f"{s.stats['position_error_rms_m']:.3f}",
+            str(s.state_rows), str(s.cycles), f"{s.stats['turbulence_sigma_m_s']:.2f}",
+            f"{s.stats['position_error_rms_m']:.3f}",
             f"{s.stats['position_error_max_m']:.3f}",
         )  # fmt: skip
     console.print(table)

@@ -217,5 +217,6 @@ def run_episode(
             "position_error_max_m": float(err.max()),
             "final_position_m": final.position_m.tolist(),
             "final_speed_m_s": float(np.linalg.norm(final.velocity_m_s)),
+            "turbulence_sigma_m_s": sim.turbulence_intensity_m_s,
         },
     )
