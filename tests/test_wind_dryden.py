@@ -10,6 +10,8 @@ import pytest
 from scipy import signal
 
 from fwavsim.wind.dryden import (
+    DrydenWind,
+    TurbulenceScales,
     TurbulenceSeries,
     filter_coefficients,
     low_altitude_scales,
@@ -123,3 +125,18 @@ def test_hover_rule_and_determinism():
     a = TurbulenceSeries("dryden", scales, 3.0, 0.01, np.random.default_rng(5)).generate(100)
     b = TurbulenceSeries("dryden", scales, 3.0, 0.01, np.random.default_rng(5)).generate(100)
     assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    ("mean", "airspeed", "expected"),
+    [((2.0, 0.0, 0.0), None, 2.0), ((0.3, 0.0, 0.0), None, 1.0), ((0.0, 0.0, 0.0), 5.0, 5.0)],
+)
+def test_taylor_airspeed_rule(mean, airspeed, expected):
+    """Taylor's hypothesis runs at the given airspeed (a cruising vehicle), else at the mean
+    wind speed (hover), floored at v_floor: the u filter's discrete pole is e^(-V dt / L)."""
+    scales = TurbulenceScales((10.0, 10.0, 3.0), (1.0, 1.0, 1.0))
+    wind = DrydenWind("dryden", scales, np.random.default_rng(0), mean_m_s=mean, dt_s=1e-3,
+                      airspeed_m_s=airspeed)  # fmt: skip
+    assert wind.series.speed == expected
+    pole = np.linalg.eigvals(wind.series._phi[0, :1, :1])[0]
+    assert pole == pytest.approx(np.exp(-expected * 1e-3 / 10.0), rel=1e-12)

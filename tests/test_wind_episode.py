@@ -88,6 +88,7 @@ def test_mean_wind_randomised_per_episode_from_the_seed():
         ({"type": "dryden", "altitude_m": 400.0}, "altitude_m"),
         ({"type": "gusts", "gusts": [{"start_s": 0, "amplitude_m_s": 1}]}, "duration_s"),
         ({"type": "tornado"}, "does not match any of the expected tags"),
+        ({"type": "dryden", "airspeed_m_s": -1.0}, "airspeed_m_s"),
         ({"type": "constant", "speed_m_s": 1.0, "velocity_m_s": [1, 0, 0]}, "give one of"),
     ],
 )

@@ -74,7 +74,7 @@ def make_wind(cfg: EpisodeConfig, rng: np.random.Generator, wind=None):
         wind20 = w.wind20_m_s if w.wind20_m_s is not None else float(np.linalg.norm(mean))
         scales = low_altitude_scales(altitude, wind20)
     return DrydenWind(w.type, scales, rng, mean_m_s=mean, dt_s=cfg.sim.dt_s,
-                      v_floor_m_s=w.v_floor_m_s)  # fmt: skip
+                      v_floor_m_s=w.v_floor_m_s, airspeed_m_s=w.airspeed_m_s)  # fmt: skip
 
 
 def vehicle_inertia(sim: Simulator) -> np.ndarray:

@@ -316,6 +316,10 @@ class DrydenWindConfig(MeanWindFields):
     wind20_m_s: float | None = Field(None, ge=0.0, le=50.0)
     length_m: tuple[PositiveFloat, PositiveFloat, PositiveFloat] | None = None
     sigma_m_s: tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat] | None = None
+    airspeed_m_s: float | None = Field(
+        None, ge=0.0, le=100.0,
+        description="airspeed for Taylor's hypothesis; None: the mean wind speed (hovering)",
+    )  # fmt: skip
     v_floor_m_s: float = Field(1.0, gt=0.0, le=50.0, description="airspeed floor (hover)")
 
     @model_validator(mode="after")

@@ -36,6 +36,8 @@ their ``omega^-2`` tail falls faster than ``omega^-5/3``.
 Near-zero airspeed (hover): Taylor's hypothesis maps a frozen field past a vehicle; at
 ``V -> 0`` the time scales ``L/V`` diverge. The rule applied: ``V_eff = max(V, v_floor)``
 with ``v_floor`` = 1 m/s by default (eddies then evolve on the time scale ``L / v_floor``).
+``V`` is a nominal airspeed fixed per episode: the configured ``airspeed_m_s`` (a vehicle
+cruising through the air) or, by default, the mean wind speed (a vehicle hovering in it).
 """
 
 from __future__ import annotations
@@ -220,8 +222,10 @@ class DrydenWind:
     The turbulence is one time series for the whole vehicle: the same gust velocity at every
     sampling point at a time (the scale lengths, >= 3 m, exceed a flapping vehicle's span
     many times; the standard's rotational gust terms for span effects are not modelled).
-    Taylor's hypothesis uses the airspeed ``V = |mean wind|`` (a vehicle hovering or moving
-    slowly in the mean wind), floored at ``v_floor_m_s``. The gust components (u, v, w) are
+    Taylor's hypothesis uses the airspeed ``airspeed_m_s`` (a vehicle cruising through the
+    air; None: ``V = |mean wind|``, a vehicle hovering in the mean wind), floored at
+    ``v_floor_m_s``: the filters are fixed for the episode, so the airspeed is a nominal
+    one, not the vehicle's instantaneous airspeed. The gust components (u, v, w) are
     along the mean wind, horizontal across it, and vertical (for calm air: world x, y, z).
 
     The series advances in steps of ``dt_s``: sampling at time ``t`` first steps it up to
@@ -239,10 +243,12 @@ class DrydenWind:
         mean_m_s=(0.0, 0.0, 0.0),
         dt_s: float = 1e-4,
         v_floor_m_s: float = 1.0,
+        airspeed_m_s: float | None = None,
     ):
         self.mean = np.asarray(mean_m_s, dtype=float).reshape(3)
         speed = float(np.linalg.norm(self.mean))
-        self.series = TurbulenceSeries(model, scales, speed, dt_s, rng, v_floor_m_s)
+        airspeed = speed if airspeed_m_s is None else float(airspeed_m_s)
+        self.series = TurbulenceSeries(model, scales, airspeed, dt_s, rng, v_floor_m_s)
         self.dt = dt_s
         along = self.mean / speed if speed > 0 else np.array([1.0, 0.0, 0.0])
         across = np.cross([0.0, 0.0, 1.0], along)
