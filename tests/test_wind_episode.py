@@ -199,3 +199,39 @@ def test_turbulent_runs_are_byte_identical(tmp_path):
                                shallow=False), (ep, name)  # fmt: skip
     assert not filecmp.cmp(tmp_path / "a/episode_0000/state.csv",
                            tmp_path / "a/episode_0001/state.csv", shallow=False)  # fmt: skip
+
+
+def _dryden_sim():
+    from fwavsim.config import load_vehicle
+    from fwavsim.sim.simulator import Simulator
+    from fwavsim.vehicle.builder import build_vehicle
+    from fwavsim.wind.dryden import low_altitude_scales
+
+    wind = DrydenWind("dryden", low_altitude_scales(1.0, 4.0), np.random.default_rng(3),
+                      mean_m_s=(1.5, 0.0, 0.0), dt_s=1e-4)  # fmt: skip
+    return Simulator(build_vehicle(load_vehicle("fwavsim-default"), ground=False), wind)
+
+
+def test_time_series_wind_survives_early_stops_and_resets():
+    """An advance() that stops early (full buffer) keeps the Dryden rows it sampled ahead
+    for the next call, and reset() rewinds the series: the state rows are the same as one
+    uninterrupted run."""
+    from fwavsim.sim.records import STATE_COLUMNS
+
+    def rows(chunk):
+        t = np.zeros(chunk, dtype=np.int64)
+        r = np.zeros((chunk, len(STATE_COLUMNS)))
+        out = []
+        while sum(len(o) for o in out) < 40:
+            _, n, _ = sim.advance(400, record_every=5, rec_t=t, rec_rows=r)
+            out.append(r[:n].copy())
+        return np.vstack(out)[:40]
+
+    sim = _dryden_sim()
+    whole = rows(40)
+    assert sim.tick == 200
+    sim.reset()
+    assert np.array_equal(rows(40), whole)  # rewound
+    sim.reset()
+    assert np.array_equal(rows(3), whole)  # 3-row buffer: each advance stops after 15 steps
+    assert np.ptp(whole[:, STATE_COLUMNS.index("wind_body_x")]) > 0.0

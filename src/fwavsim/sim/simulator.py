@@ -300,6 +300,8 @@ class Simulator:
         if self._wind_series:
             self._iargs[K.I_WIND_KIND] = 2
         self._no_series = np.zeros((0, 3))
+        self._series = self._no_series  # sampled ahead, rows for ticks from _series_tick
+        self._series_tick = 0
         self.tick = 0
         self.reset(command=command)
 
@@ -313,12 +315,16 @@ class Simulator:
         velocity_m_s=None,
         angular_velocity_rad_s=None,
     ) -> None:
-        """Reset to tick 0 with the wings on their reference kinematics at phase 0.
+        """Reset to tick 0 with the wings on their reference kinematics at phase 0; a wind
+        field with a time state (``rewind()``, e.g. Dryden) starts its series again.
 
         Base state arguments apply to a free-flying vehicle; ``None`` keeps the model's
         initial pose and zero velocity.
         """
         mujoco.mj_resetData(self.model, self.data)
+        if hasattr(self.wind, "rewind"):
+            self.wind.rewind()
+        self._series, self._series_tick = self._no_series, 0
         if command is None:
             command = nominal_command(self.vehicle)
         self._cmd[:] = 0.0
@@ -412,13 +418,23 @@ class Simulator:
 
     # ------------------------------------------------------------------ stepping
     def _uniform_series(self, n_steps: int) -> np.ndarray:
-        """Wind [m/s] of a spatially uniform field at the next ``n_steps`` step times."""
-        times = (self.tick + np.arange(n_steps)) * self.dt
-        sample_times = getattr(self.wind, "sample_times", None)
-        if sample_times is not None:
-            return np.ascontiguousarray(sample_times(times))
-        point = self._body_point
-        return np.array([self.wind.sample(point, t)[0] for t in times]).reshape(n_steps, 3)
+        """Wind [m/s] of a spatially uniform field at the next ``n_steps`` step times.
+
+        Rows sampled ahead but not used (an advance that stopped early) are kept for the
+        next call: a time-series field cannot be sampled at earlier times again.
+        """
+        have = self._series[self.tick - self._series_tick :]
+        if len(have) < n_steps:
+            times = (self.tick + len(have) + np.arange(n_steps - len(have))) * self.dt
+            sample_times = getattr(self.wind, "sample_times", None)
+            if sample_times is not None:
+                new = sample_times(times)
+            else:
+                point = self._body_point
+                new = np.array([self.wind.sample(point, t)[0] for t in times]).reshape(-1, 3)
+            have = np.vstack([have, new])
+        self._series, self._series_tick = have, self.tick
+        return np.ascontiguousarray(have[:n_steps])
 
     def _sample_wind(self) -> None:
         """Sample a spatially varying field from Python (fields without a compiled path)."""

@@ -9,7 +9,9 @@ is also the same at all times may set ``constant = True``: it is sampled once pe
 A turbulent field gives its turbulence intensity (the standard deviation of one velocity
 component, [m/s]) as ``turbulence_sigma_m_s``; fields without it count as 0
 (:func:`turbulence_sigma`). Random fields
-take a ``numpy.random.Generator`` in their constructor; they never use global state.
+take a ``numpy.random.Generator`` in their constructor; they never use global state. A
+field with a time state (a filtered time series) offers ``rewind()``, back to t = 0 and
+the same series, which ``Simulator.reset`` calls.
 See :class:`ConstantWind` for the smallest complete example.
 """
 

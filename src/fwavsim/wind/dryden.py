@@ -199,6 +199,12 @@ class TurbulenceSeries:
             # Start in the stationary distribution: x ~ N(0, P), P = Phi P Phi^T + Q.
             p = linalg.solve_discrete_lyapunov(phi, chol @ chol.T)
             self._x[i, :n] = linalg.cholesky(p, lower=True) @ rng.standard_normal(n)
+        self._start = (self._x.copy(), rng.bit_generator.state)
+
+    def rewind(self) -> None:
+        """Back to the initial state and noise stream: the same series is generated again."""
+        self._x[:] = self._start[0]
+        self.rng.bit_generator.state = self._start[1]
 
     def generate(self, n: int) -> np.ndarray:
         """Gust velocities [m/s] (u, v, w) of the next ``n`` steps, shape (n, 3)."""
@@ -229,7 +235,8 @@ class DrydenWind:
     along the mean wind, horizontal across it, and vertical (for calm air: world x, y, z).
 
     The series advances in steps of ``dt_s``: sampling at time ``t`` first steps it up to
-    ``t`` (times must not go backwards; repeated times return the same wind).
+    ``t`` (times must not go backwards; repeated times return the same wind);
+    :meth:`rewind` returns to t = 0 and the same series.
     """
 
     uniform = True
@@ -256,6 +263,12 @@ class DrydenWind:
             across = np.array([0.0, 1.0, 0.0])
         across /= np.linalg.norm(across)
         self.axes = np.column_stack([along, across, np.cross(along, across)])
+        self._steps = 0
+        self._gust = self.series.current()
+
+    def rewind(self) -> None:
+        """Back to t = 0: sampling again gives the same wind as before."""
+        self.series.rewind()
         self._steps = 0
         self._gust = self.series.current()
 

@@ -83,6 +83,12 @@ class SumWind:
         self.uniform = all(f.uniform for f in self.fields)
         self.constant = all(getattr(f, "constant", False) for f in self.fields)
 
+    def rewind(self) -> None:
+        """Rewind the parts that keep a time state (:meth:`DrydenWind.rewind`)."""
+        for field in self.fields:
+            if hasattr(field, "rewind"):
+                field.rewind()
+
     @property
     def turbulence_sigma_m_s(self) -> float:
         """Independent turbulent parts add in variance."""
