@@ -235,3 +235,39 @@ def test_time_series_wind_survives_early_stops_and_resets():
     sim.reset()
     assert np.array_equal(rows(3), whole)  # 3-row buffer: each advance stops after 15 steps
     assert np.ptp(whole[:, STATE_COLUMNS.index("wind_body_x")]) > 0.0
+
+
+@pytest.mark.parametrize("sampling", ["strips", "span_quadratic"])
+def test_compiled_sum_of_fractal_and_uniform_fields_equals_the_python_path(sampling):
+    """Fractal + Dryden + gusts: the fractal part is sampled in the compiled loop and the
+    uniform parts ahead; against per-step Python sampling of the same sum the only
+    difference is the order of the floating-point additions (rounding)."""
+    from fwavsim.config import load_vehicle
+    from fwavsim.sim.records import STATE_COLUMNS
+    from fwavsim.sim.simulator import Simulator
+    from fwavsim.vehicle.builder import build_vehicle
+    from fwavsim.wind import Gust
+    from fwavsim.wind.dryden import low_altitude_scales
+
+    def field():
+        return SumWind([
+            FractalNoiseWind(np.random.default_rng(4), mean_m_s=(1.5, 0.3, 0.0), sigma_m_s=0.6,
+                             largest_scale_m=1.0),
+            DrydenWind("dryden", low_altitude_scales(1.0, 4.0), np.random.default_rng(3),
+                       dt_s=1e-4),
+            GustWind([Gust(0.005, 0.02, 2.0, (0.0, 1.0, 0.0))]),
+        ])  # fmt: skip
+
+    rows = {}
+    for path in ("compiled", "python"):
+        wind = field() if path == "compiled" else _ViaPython(field())
+        sim = Simulator(build_vehicle(load_vehicle("fwavsim-default"), ground=False), wind,
+                        wind_sampling=sampling)  # fmt: skip
+        assert sim._wind_compiled == (path == "compiled")
+        t = np.zeros(80, dtype=np.int64)
+        r = np.zeros((80, len(STATE_COLUMNS)))
+        sim.advance(400, record_every=5, rec_t=t, rec_rows=r)
+        rows[path] = r
+    np.testing.assert_allclose(rows["compiled"], rows["python"], rtol=1e-9, atol=1e-12)
+    gust_y = rows["compiled"][:, STATE_COLUMNS.index("wind_body_y")]
+    assert np.ptp(gust_y) > 1.5  # the 2 m/s gust is there

@@ -226,7 +226,8 @@ I_CYC_START = 4  # first free row of the cycle buffer
 I_SKIP_STEP1 = 5  # 1: the caller already ran mj_step1 for the first step (and set the wind)
 I_FREE_BASE = 6  # 1: the fuselage has a free joint at qpos[0:7]
 I_DT_US = 7  # physics step in whole microseconds
-I_WIND_KIND = 8  # 0: the wind array as given; 1: fractal noise here; 2: uniform series
+I_WIND_KIND = 8  # 0: the wind array as given; 1: fractal noise here; 2: uniform series;
+# 3: fractal noise here plus the uniform series
 I_WIND_CP = 9  # sampling: 0 every strip, 1 once per wing (CP probe), 2 root/CP/tip quadratic
 I_SIZE = 10
 
@@ -398,11 +399,16 @@ def advance(
             break
         if k > 0 or iargs[I_SKIP_STEP1] == 0:
             call_model_data(fn_step1, model_ptr, data_ptr)
-        if iargs[I_WIND_KIND] == 1:
+        kind = iargs[I_WIND_KIND]
+        if kind == 1 or kind == 3:
             strip_points(xpos, xmat, xipos, ids, cp, wpoints)
-            _sample_fractal(wpoints, tick * dt, wperm, wgrad, wscales, wamps, wdrift, woffsets, wpar,
-                            wind, cp, axes, iargs[I_WIND_CP])  # fmt: skip
-        elif iargs[I_WIND_KIND] == 2:  # spatially uniform field, sampled ahead in time
+            _sample_fractal(wpoints, tick * dt, wperm, wgrad, wscales, wamps, wdrift, woffsets,
+                            wpar, wind, cp, axes, iargs[I_WIND_CP])  # fmt: skip
+            if kind == 3:  # plus spatially uniform fields, sampled ahead in time
+                for j in range(wind.shape[0]):
+                    for i in range(3):
+                        wind[j, i] += wseries[k, i]
+        elif kind == 2:  # spatially uniform field, sampled ahead in time
             for j in range(wind.shape[0]):
                 for i in range(3):
                     wind[j, i] = wseries[k, i]

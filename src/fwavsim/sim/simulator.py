@@ -44,6 +44,7 @@ from fwavsim.vehicle.kinematics import (
 )
 from fwavsim.wind.base import ConstantWind, WindField, turbulence_sigma
 from fwavsim.wind.fractal import FractalNoiseWind
+from fwavsim.wind.gust import SumWind
 
 MAX_QVEL = 1e4  # |generalised velocity| beyond which the state counts as diverged
 # Where a spatially varying wind is sampled (see kernels.spread_wind).
@@ -53,11 +54,26 @@ WIND_SAMPLING = {"strips": 0, "centre_of_pressure": 1, "span_quadratic": 2}
 AUTO_QUADRATIC_SCALES = 1.5  # smallest fractal scale / wing length for "auto" quadratic
 
 
+def split_compiled_wind(wind: WindField) -> tuple[FractalNoiseWind | None, WindField | None]:
+    """(fractal part, uniform rest) of a field the compiled step loop can sample: a fractal
+    field alone (rest None) or a :class:`SumWind` of one fractal field and uniform fields
+    (their sum as the rest); (None, None) for any other field."""
+    if isinstance(wind, FractalNoiseWind):
+        return wind, None
+    if isinstance(wind, SumWind):
+        fractal = [f for f in wind.fields if isinstance(f, FractalNoiseWind)]
+        rest = [f for f in wind.fields if not isinstance(f, FractalNoiseWind)]
+        if len(fractal) == 1 and rest and all(f.uniform for f in rest):
+            return fractal[0], SumWind(rest)
+    return None, None
+
+
 def auto_wind_sampling(wind: WindField, wing_length_m: float) -> str:
-    """The scheme ``wind_sampling="auto"`` uses for ``wind`` on wings of ``wing_length_m``."""
-    fine = isinstance(wind, FractalNoiseWind) and (
-        wind.scales_m.min() >= AUTO_QUADRATIC_SCALES * wing_length_m
-    )
+    """The scheme ``wind_sampling="auto"`` uses for ``wind`` on wings of ``wing_length_m``:
+    ``"span_quadratic"`` where the only spatially varying part is a fractal field whose
+    smallest scale is at least :data:`AUTO_QUADRATIC_SCALES` wing lengths."""
+    fractal, _ = split_compiled_wind(wind)
+    fine = fractal is not None and (fractal.scales_m.min() >= AUTO_QUADRATIC_SCALES * wing_length_m)
     return "span_quadratic" if fine else "strips"
 
 
@@ -267,11 +283,13 @@ class Simulator:
         self._iargs[K.I_FREE_BASE] = 0 if vehicle.fixed_base else 1
         self._iargs[K.I_DT_US] = self.dt_us
         self._iout = np.zeros(3, dtype=np.int64)
-        # A fractal field is sampled inside the compiled step loop (no Python per step).
-        self._wind_compiled = isinstance(self.wind, FractalNoiseWind)
+        # A fractal field, alone or summed with uniform fields, is sampled inside the
+        # compiled step loop (no Python per step); the uniform parts are sampled ahead.
+        fractal, self._series_field = split_compiled_wind(self.wind)
+        self._wind_compiled = fractal is not None
         if self._wind_compiled:
-            wind_arrays = self.wind.kernel_arrays()
-            self._iargs[K.I_WIND_KIND] = 1
+            wind_arrays = fractal.kernel_arrays()
+            self._iargs[K.I_WIND_KIND] = 1 if self._series_field is None else 3
         else:
             wind_arrays = (np.zeros((3, 512), np.uint8), np.zeros((3, 512, 3), np.float64),
                            np.zeros(0), np.zeros(0),
@@ -294,11 +312,10 @@ class Simulator:
         )  # fmt: skip
         self._tail = (self._points, *wind_arrays)
         # A uniform, time-varying field is sampled once per advance() over the coming steps.
-        self._wind_series = (
-            self.wind.uniform and not self._wind_constant and not self._wind_compiled
-        )
-        if self._wind_series:
+        if self.wind.uniform and not self._wind_constant:
+            self._series_field = self.wind
             self._iargs[K.I_WIND_KIND] = 2
+        self._wind_series = self._series_field is not None
         self._no_series = np.zeros((0, 3))
         self._series = self._no_series  # sampled ahead, rows for ticks from _series_tick
         self._series_tick = 0
@@ -426,12 +443,13 @@ class Simulator:
         have = self._series[self.tick - self._series_tick :]
         if len(have) < n_steps:
             times = (self.tick + len(have) + np.arange(n_steps - len(have))) * self.dt
-            sample_times = getattr(self.wind, "sample_times", None)
+            field = self._series_field
+            sample_times = getattr(field, "sample_times", None)
             if sample_times is not None:
                 new = sample_times(times)
             else:
                 point = self._body_point
-                new = np.array([self.wind.sample(point, t)[0] for t in times]).reshape(-1, 3)
+                new = np.array([field.sample(point, t)[0] for t in times]).reshape(-1, 3)
             have = np.vstack([have, new])
         self._series, self._series_tick = have, self.tick
         return np.ascontiguousarray(have[:n_steps])
