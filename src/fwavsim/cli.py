@@ -172,7 +172,7 @@ def bench(
                   f"{r.full_sampled_wind_steps_per_s * r.dt_s:.1f}")  # fmt: skip
     for label, rate in (("(c) fractal turbulence, every strip (compiled)",
                          r.fractal_strips_steps_per_s),
-                        ("(c') fractal, span_quadratic (compiled)",
+                        ("(c') fractal, span_quadratic (compiled; the auto default)",
                          r.fractal_quadratic_steps_per_s),
                         ("(c'') fractal, per wing CP (compiled)",
                          r.fractal_cp_steps_per_s)):  # fmt: skip
