@@ -1,8 +1,8 @@
-"""Adding your own components to fwavsim: a wind field, a controller and a sink.
+"""Adding your own components to fwavsim: a wind field, a controller, a sensor and a sink.
 
 Each component kind has one small protocol (see the module docstrings of
-``fwavsim.wind.base``, ``fwavsim.control.base`` and ``fwavsim.io.sinks``); any object with
-those methods plugs in. Run: ``.venv/bin/python examples/extend.py``
+``fwavsim.wind.base``, ``fwavsim.control.base``, ``fwavsim.sensors.base`` and
+``fwavsim.io.sinks``); any object with those methods plugs in. Run: ``.venv/bin/python examples/extend.py``
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import numpy as np
 
 from fwavsim.config import load_episode
 from fwavsim.pipeline import build_episode
+from fwavsim.sensors import SensorClock
 from fwavsim.sim.episode import run_episode
 
 
@@ -44,6 +45,25 @@ class CommandLogger:
         return command
 
 
+class Altimeter:
+    """Sensor: height above the ground [m] at 50 Hz with Gaussian noise of ``sigma_m``;
+    its own random stream, so adding it changes nothing else."""
+
+    name = "altimeter"
+
+    def __init__(self, dt_s: float, sigma_m: float = 0.01, seed: int = 0):
+        self.columns = ["height_m", "true_height_m"]
+        self.clock = SensorClock.from_rate(50.0, 0.0, dt_s)
+        self.sigma_m, self.seed = sigma_m, seed
+
+    def reset(self) -> None:
+        self.rng = np.random.default_rng(self.seed)
+
+    def sample(self, sim) -> np.ndarray:
+        z = float(sim.base_state().position_m[2])
+        return np.array([z + self.sigma_m * self.rng.standard_normal(), z])
+
+
 class PeakForceSink:
     """Sink: keeps only the largest total aerodynamic force magnitude per stream."""
 
@@ -73,13 +93,16 @@ def main(duration_s: float = 2.0) -> dict:
     setup = build_episode(cfg, wind=ShearWind(u_ref_m_s=0.5))
     controller = CommandLogger(setup.controller)
     sink = PeakForceSink()
-    summary = run_episode(cfg, setup.sim, controller, setup.reference, [sink])
+    altimeter = Altimeter(cfg.sim.dt_s)
+    summary = run_episode(cfg, setup.sim, controller, setup.reference, [sink],
+                          sensors=[altimeter])  # fmt: skip
     sink.close({"termination": summary.termination_reason})
     loads = setup.sim.loads()
     result = {
         "termination": summary.termination_reason,
         "commands": len(controller.commands),
         "peak_aero_force_n": sink.peak_n,
+        "streams": sorted(sink.columns),
         "wind_left_m_s": loads.left.wind_m_s.tolist(),
         "wind_body_m_s": loads.wind_body_m_s.tolist(),
     }

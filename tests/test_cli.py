@@ -10,7 +10,7 @@ def fwavsim(*args):
                           text=True, timeout=600)  # fmt: skip
 
 
-@pytest.mark.parametrize("command", ["run", "trim", "presets", "validate", "bench", "wind"])
+@pytest.mark.parametrize("command", ["run", "trim", "presets", "validate", "bench", "wind", "imu"])
 def test_help(command):
     proc = fwavsim(command, "--help")
     assert proc.returncode == 0 and "Usage" in proc.stdout

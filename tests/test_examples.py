@@ -12,6 +12,7 @@ def test_extension_example_runs():
     assert result["termination"] == "duration"
     assert result["commands"] == 250  # 0.5 s at 500 Hz
     assert result["peak_aero_force_n"] > 0.0
+    assert "altimeter" in result["streams"]  # the example sensor got its stream
     # The shear profile gives a wind that depends on height, sampled where each part is.
     assert 0.45 < result["wind_body_m_s"][0] < 0.55
     assert result["wind_left_m_s"][0] != result["wind_body_m_s"][0]

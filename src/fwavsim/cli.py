@@ -240,6 +240,36 @@ def wind_sampling(
     console.print(f"cycle-to-cycle std of the per-strip force / W (x, y, z): {spread}")
 
 
+imu_app = typer.Typer(no_args_is_help=True, help="IMU data: Allan deviation.")
+app.add_typer(imu_app, name="imu")
+
+
+@imu_app.command("allan")
+def imu_allan(
+    file: Annotated[Path, typer.Argument(help="imu.csv or imu.parquet of an episode")],
+    out: Annotated[Path | None, typer.Option(help="output directory (default: the file's)")] = None,
+) -> None:
+    """Allan deviation of each IMU axis, with the fitted noise density and random walk:
+    writes allan.png and allan.json."""
+    from fwavsim.experiments.imu_allan import allan_report
+
+    if not file.is_file():
+        _fail(f"{file}: no such file")
+    try:
+        report = allan_report(file, out if out is not None else file.parent)
+    except ValueError as exc:
+        _fail(str(exc))
+    table = Table(title=f"Allan fit: {escape(str(file))}, {report['record_s']:.0f} s at "
+                        f"{report['rate_hz']:g} Hz")  # fmt: skip
+    for col in ("axis", "noise density", "random walk"):
+        table.add_column(col)
+    for axis, fit in report["axes"].items():
+        table.add_row(axis, f"{fit['noise_density']:.4g} {fit['noise_density_unit']}",
+                      f"{fit['random_walk']:.4g} {fit['random_walk_unit']}")  # fmt: skip
+    console.print(table)
+    console.print(f"wrote {escape(str((out or file.parent) / 'allan.png'))} and allan.json")
+
+
 def main() -> None:
     try:
         app()

@@ -8,7 +8,7 @@ import json
 import math
 import platform
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
@@ -20,6 +20,8 @@ from fwavsim.config.schema import EpisodeConfig, HoverControllerConfig
 from fwavsim.control.hover import HoverPID, OpenLoop
 from fwavsim.control.reference import HoverReference, WaypointReference
 from fwavsim.io.sinks import EpisodeDirectorySink
+from fwavsim.sensors.base import SensorClock
+from fwavsim.sensors.imu import ImuSensor, imu_noise_from
 from fwavsim.sim.episode import EpisodeSummary, run_episode
 from fwavsim.sim.seeding import component_rng, episode_seed_sequence
 from fwavsim.sim.simulator import Simulator
@@ -30,6 +32,13 @@ from fwavsim.wind.dryden import DrydenWind, TurbulenceScales, low_altitude_scale
 from fwavsim.wind.fractal import FractalNoiseWind
 from fwavsim.wind.gust import Gust, GustWind, SumWind
 
+# ImuConfig fields passed to ImuNoise as they are (None: the preset's value).
+IMU_OVERRIDES = (
+    "gyro_noise_density", "gyro_random_walk", "accel_noise_density", "accel_random_walk",
+    "gyro_sigma", "accel_sigma", "gyro_turn_on_bias", "accel_turn_on_bias",
+    "scale_factor_std", "vibration_gain",
+)  # fmt: skip
+
 
 @dataclass
 class EpisodeSetup:
@@ -37,6 +46,25 @@ class EpisodeSetup:
     controller: object
     reference: object
     trim: TrimResult | None
+    sensors: list = field(default_factory=list)
+
+
+def make_sensors(cfg: EpisodeConfig, root) -> list:
+    """The episode's sensors, each with its own random stream from the episode seed."""
+    sensors = []
+    imu = cfg.sensors.imu
+    if imu is not None:
+        noise = imu_noise_from(
+            imu.preset,
+            **{k: getattr(imu, k) for k in IMU_OVERRIDES},
+            misalignment_std_rad=None
+            if imu.misalignment_std_deg is None
+            else math.radians(imu.misalignment_std_deg),
+        )
+        clock = SensorClock.from_rate(imu.rate_hz, imu.offset_s, cfg.sim.dt_s)
+        sensors.append(ImuSensor(noise, clock, cfg.sim.dt_s, component_rng(root, "imu"),
+                                 average=imu.filter == "average"))  # fmt: skip
+    return sensors
 
 
 def make_wind(cfg: EpisodeConfig, rng: np.random.Generator, wind=None):
@@ -100,12 +128,16 @@ def build_episode(
         ground=cfg.scene.ground,
         ground_height_m=cfg.scene.ground_height_m,
         base_position_m=init.position_m,
+        imu_mount=None
+        if cfg.sensors.imu is None
+        else (cfg.sensors.imu.position_m, cfg.sensors.imu.rpy_deg),
     )
     sim = Simulator(
         vehicle,
         wind if wind is not None else make_wind(cfg, component_rng(root, "wind")),
         air_density_kg_m3=cfg.sim.air_density_kg_m3,
         wind_sampling=cfg.sim.wind_sampling,
+        imu=cfg.sensors.imu is not None,
     )
     trim_result = None
     needs_trim = isinstance(cfg.controller, HoverControllerConfig) or cfg.controller.trim
@@ -162,7 +194,7 @@ def build_episode(
         )
     else:
         reference = HoverReference(ref.position_m, math.radians(ref.yaw_deg))
-    return EpisodeSetup(sim, controller, reference, trim_result)
+    return EpisodeSetup(sim, controller, reference, trim_result, make_sensors(cfg, root))
 
 
 def versions() -> dict[str, str]:
@@ -244,6 +276,7 @@ def run_config(
                 setup.controller,
                 setup.reference,
                 [sink],
+                sensors=setup.sensors,
                 index=index,
                 seed=cfg.seed,
                 progress=None if progress is None else (lambda f, i=index: progress(i, f)),

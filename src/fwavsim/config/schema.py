@@ -442,6 +442,43 @@ class LoggingConfig(Strict):
     cycle_averages: bool = True
 
 
+IMU_PRESET_NAMES = Literal["ideal", "paper", "adis16448", "bmi088", "icm-42688-p"]
+
+
+class ImuConfig(Strict):
+    """A MEMS IMU on the fuselage (``fwavsim.sensors.imu``): a noise ``preset`` and
+    optional overrides of its parameters (None: the preset's value)."""
+
+    rate_hz: float = Field(1000.0, gt=0.0, le=1e5, description="output rate, divides physics")
+    offset_s: float = Field(0.0, ge=0.0, le=10.0, description="first sample after it, whole steps")
+    filter: Literal["average", "none"] = Field(
+        "average", description="mean over the output period (anti-alias) or point sampling"
+    )
+    position_m: Vec3 | None = Field(None, description="in the fuselage frame; None: its CoM")
+    rpy_deg: Vec3 = Field((0.0, 0.0, 0.0), description="mount orientation in the fuselage frame")
+    preset: IMU_PRESET_NAMES = "adis16448"
+    gyro_noise_density: float | None = Field(None, ge=0.0, le=1.0, description="rad/s/sqrt(Hz)")
+    gyro_random_walk: float | None = Field(None, ge=0.0, le=1.0, description="rad/s^2/sqrt(Hz)")
+    accel_noise_density: float | None = Field(None, ge=0.0, le=10.0, description="m/s^2/sqrt(Hz)")
+    accel_random_walk: float | None = Field(None, ge=0.0, le=10.0, description="m/s^3/sqrt(Hz)")
+    gyro_sigma: float | None = Field(None, ge=0.0, le=10.0, description="rad/s per sample")
+    accel_sigma: float | None = Field(None, ge=0.0, le=100.0, description="m/s^2 per sample")
+    gyro_turn_on_bias: float | None = Field(None, ge=0.0, le=1.0, description="std, rad/s")
+    accel_turn_on_bias: float | None = Field(None, ge=0.0, le=10.0, description="std, m/s^2")
+    scale_factor_std: float | None = Field(None, ge=0.0, le=0.1, description="fraction")
+    misalignment_std_deg: float | None = Field(None, ge=0.0, le=10.0)
+    vibration_gain: float | None = Field(
+        None, ge=0.0, le=100.0,
+        description="extra accel noise per sample [m/s^2] per m/s of turbulence sigma",
+    )  # fmt: skip
+
+
+class SensorsConfig(Strict):
+    """The sensors of an episode, each on its own clock (rate and offset)."""
+
+    imu: ImuConfig | None = None
+
+
 class TerminationConfig(Strict):
     """When an episode ends early (besides its duration)."""
 
@@ -477,6 +514,7 @@ class EpisodeConfig(Strict):
     reference: ReferenceConfig = ReferenceConfig()
     controller: ControllerConfig = HoverControllerConfig()
     logging: LoggingConfig = LoggingConfig()
+    sensors: SensorsConfig = SensorsConfig()
     termination: TerminationConfig = TerminationConfig()
 
     @model_validator(mode="after")
@@ -490,9 +528,11 @@ class EpisodeConfig(Strict):
                 f"max_frequency_hz={f_max}; need >= {self.sim.min_steps_per_wingbeat} "
                 f"(dt_s <= {1.0 / (f_max * self.sim.min_steps_per_wingbeat):.3g})"
             )
+        imu = self.sensors.imu
         for field, rate in (
             ("logging.state_rate_hz", self.logging.state_rate_hz),
             ("controller.rate_hz", self.controller.rate_hz),
+            ("sensors.imu.rate_hz", imu.rate_hz if imu is not None else None),
         ):
             if rate is None:
                 continue
@@ -500,7 +540,15 @@ class EpisodeConfig(Strict):
             if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6 * ratio:
                 raise ValueError(
                     f"{field}={rate} must divide the physics rate {1.0 / dt:g} Hz into a whole "
-                    "number of steps"
+                    f"number of steps (at most {1.0 / dt:g} Hz; e.g. {0.1 / dt:g}, "
+                    f"{0.01 / dt:g} Hz); no rate is rounded"
+                )
+        if imu is not None:
+            steps = imu.offset_s / dt
+            if abs(steps - round(steps)) > 1e-6:
+                raise ValueError(
+                    f"sensors.imu.offset_s={imu.offset_s} must be a whole number of physics "
+                    f"steps of {dt} s"
                 )
         rate = self.logging.state_rate_hz
         if rate is not None and rate < self.logging.min_samples_per_wingbeat * f_max:

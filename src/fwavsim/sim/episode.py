@@ -116,6 +116,7 @@ def run_episode(
     reference,
     sinks: Sequence = (),
     *,
+    sensors: Sequence = (),
     index: int = 0,
     seed: int = 0,
     progress: Callable[[float], None] | None = None,
@@ -124,7 +125,9 @@ def run_episode(
 
     ``controller`` is called at its ``rate_hz``; states are recorded at
     ``cfg.logging.state_rate_hz`` (every step if None); completed wingbeats go to the
-    ``cycles`` stream. ``progress`` receives the fraction done now and then.
+    ``cycles`` stream. Each of ``sensors`` (:class:`fwavsim.sensors.Sensor`) is sampled at
+    its clock's ticks into a stream of its name. ``progress`` receives the fraction done
+    now and then.
     """
     dt = sim.dt
     n_steps = int(round(cfg.duration_s / dt))
@@ -137,6 +140,20 @@ def run_episode(
             sink.open_stream("cycles", ["t_us", *CYCLE_COLUMNS])
     state_buf = _Buffer("state", len(STATE_COLUMNS), sinks)
     cycle_buf = _Buffer("cycles", len(CYCLE_COLUMNS), sinks)
+    sensor_bufs = []
+    for sensor in sensors:
+        for sink in sinks:
+            sink.open_stream(sensor.name, ["t_us", *sensor.columns])
+        sensor.reset()
+        sensor_bufs.append(_Buffer(sensor.name, len(sensor.columns), sinks))
+    dt_us = sim.dt_us
+
+    def sample_sensors(tick: int) -> None:
+        for sensor, buf in zip(sensors, sensor_bufs):
+            if sensor.clock.due(tick):
+                buf.t_us[buf.n] = tick * dt_us
+                buf.rows[buf.n] = sensor.sample(sim)
+                buf.n += 1
 
     errors = []
     reason, message = "duration", f"ran the full {cfg.duration_s} s"
@@ -144,7 +161,8 @@ def run_episode(
     check_every = min(control_every, max(1, round(1.0 / (TERMINATION_CHECK_HZ * dt))))
     steps_per_cycle = 1.0 / (cfg.vehicle.wingbeat.max_frequency_hz * dt)
     cycles = cfg.logging.cycle_averages
-    healthy = (0, 0)  # state and cycle rows up to the last check that found a sound state
+    # State, cycle and sensor rows up to the last check that found a sound state.
+    healthy = (0, 0, [0] * len(sensors))
     progress_every = max(1, n_steps // 200)
     tick = 0
     while tick < n_steps:
@@ -157,7 +175,10 @@ def run_episode(
             state_buf.make_room(check_every // log_every + 2)
             if cycles:
                 cycle_buf.make_room(int(check_every / steps_per_cycle) + 2)
-            healthy = (state_buf.total, cycle_buf.total)
+            for buf in sensor_bufs:
+                buf.make_room(check_every + 2)
+            healthy = (state_buf.total, cycle_buf.total, [b.total for b in sensor_bufs])
+        sample_sensors(tick)
         if tick % control_every == 0:
             t = sim.time_s
             ref = reference.sample(t)
@@ -167,7 +188,7 @@ def run_episode(
         if progress is not None and tick % progress_every < check_every:
             progress(tick / n_steps)
         n = min(check_every - tick % check_every, control_every - tick % control_every,
-                n_steps - tick)  # fmt: skip
+                n_steps - tick, *(sensor.clock.next_after(tick) - tick for sensor in sensors))  # fmt: skip
         done, state_buf.n, n_cycles = sim.advance(
             n,
             record_every=log_every,
@@ -195,9 +216,17 @@ def run_episode(
         # Rows since the last sound check may hold an exploding (or MuJoCo-reset) state.
         state_buf.n -= min(state_buf.total - healthy[0], state_buf.n)
         cycle_buf.n -= min(cycle_buf.total - healthy[1], cycle_buf.n)
+        for buf, total in zip(sensor_bufs, healthy[2]):
+            buf.n -= min(buf.total - total, buf.n)
+    elif tick == n_steps:
+        for buf in sensor_bufs:
+            buf.make_room(1)
+        sample_sensors(tick)  # a sample due at the very end closes its period
     state_buf.flush()
     if cycles:
         cycle_buf.flush()
+    for buf in sensor_bufs:
+        buf.flush()
     if progress is not None:
         progress(1.0)
     err = np.array(errors) if errors else np.zeros(1)

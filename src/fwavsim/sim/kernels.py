@@ -229,13 +229,113 @@ I_DT_US = 7  # physics step in whole microseconds
 I_WIND_KIND = 8  # 0: the wind array as given; 1: fractal noise here; 2: uniform series;
 # 3: fractal noise here plus the uniform series
 I_WIND_CP = 9  # sampling: 0 every strip, 1 once per wing (CP probe), 2 root/CP/tip quadratic
-I_SIZE = 10
+I_IMU = 10  # 1: accumulate the IMU truth (imu_accumulate) every step
+I_SIZE = 11
+
+# IMU truth state (:func:`imu_start`, :func:`imu_accumulate`): sums over the steps since
+# the last read, and the IMU frame's kinematics at the start of the coming step.
+IMU_SUM = 0  # 6: specific force [m/s^2], angular rate [rad/s], IMU frame
+IMU_COUNT = 6
+IMU_LAST = 7  # 6: the last step's values
+IMU_V = 13  # 3: velocity of the IMU point, world [m/s]
+IMU_R = 16  # 9: IMU-to-world rotation, row-major
+IMU_W = 25  # 3: angular rate in the IMU frame [rad/s]
+# IMU configuration vector: mount in the fuselage frame, gravity.
+IMUC_POS = 0  # 3: position in the fuselage frame [m]
+IMUC_ROT = 3  # 9: IMU-to-fuselage rotation, row-major
+IMUC_GRAVITY = 12  # 3: gravity, world [m/s^2]
+IMUC_SIZE = 15
 
 # Fractal-wind parameter vector (with I_WIND_KIND = 1).
 W_GAIN = 0
 W_MEAN = 1  # 3
 W_CURL = 4
 W_SIZE = 5
+
+
+IMU_PREV = 28  # 15: scratch, the previous V, R and W
+IMU_SIZE = IMU_PREV + 15
+
+
+@njit(cache=True, inline="always")
+def _imu_kinematics(qpos, qvel, xmat, fus, free, cfg, imu):
+    """The IMU frame's velocity, rotation and rate now into ``imu[IMU_V:IMU_PREV]`` (from
+    qpos and qvel, valid right after ``mj_step2``; a fixed base does not move). No heap
+    allocation: this runs every step."""
+    if free:
+        qw, qx, qy, qz = qpos[3], qpos[4], qpos[5], qpos[6]
+        n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        qw, qx, qy, qz = qw * n, qx * n, qy * n, qz * n
+        r00, r01, r02 = (
+            1 - 2 * (qy * qy + qz * qz),
+            2 * (qx * qy - qw * qz),
+            2 * (qx * qz + qw * qy),
+        )
+        r10, r11, r12 = (
+            2 * (qx * qy + qw * qz),
+            1 - 2 * (qx * qx + qz * qz),
+            2 * (qy * qz - qw * qx),
+        )
+        r20, r21, r22 = (
+            2 * (qx * qz - qw * qy),
+            2 * (qy * qz + qw * qx),
+            1 - 2 * (qx * qx + qy * qy),
+        )
+        w0, w1, w2 = qvel[3], qvel[4], qvel[5]  # body frame
+        px, py, pz = cfg[IMUC_POS], cfg[IMUC_POS + 1], cfg[IMUC_POS + 2]
+        # v_imu = v_origin + R (w x p), the free joint's linear velocity being the origin's.
+        c0, c1, c2 = w1 * pz - w2 * py, w2 * px - w0 * pz, w0 * py - w1 * px
+        imu[IMU_V] = qvel[0] + r00 * c0 + r01 * c1 + r02 * c2
+        imu[IMU_V + 1] = qvel[1] + r10 * c0 + r11 * c1 + r12 * c2
+        imu[IMU_V + 2] = qvel[2] + r20 * c0 + r21 * c1 + r22 * c2
+    else:
+        r00, r01, r02 = xmat[fus, 0], xmat[fus, 1], xmat[fus, 2]
+        r10, r11, r12 = xmat[fus, 3], xmat[fus, 4], xmat[fus, 5]
+        r20, r21, r22 = xmat[fus, 6], xmat[fus, 7], xmat[fus, 8]
+        w0 = w1 = w2 = 0.0
+        imu[IMU_V] = imu[IMU_V + 1] = imu[IMU_V + 2] = 0.0
+    for j in range(3):  # R_imu = R_fuselage R_mount
+        a, b, c = cfg[IMUC_ROT + j], cfg[IMUC_ROT + 3 + j], cfg[IMUC_ROT + 6 + j]
+        imu[IMU_R + j] = r00 * a + r01 * b + r02 * c
+        imu[IMU_R + 3 + j] = r10 * a + r11 * b + r12 * c
+        imu[IMU_R + 6 + j] = r20 * a + r21 * b + r22 * c
+        imu[IMU_W + j] = a * w0 + b * w1 + c * w2
+
+
+@njit(cache=True)
+def imu_start(qpos, qvel, xmat, fus, free, cfg, imu):
+    """Start the IMU truth at the present state (after a reset): empty window."""
+    for i in range(IMU_V):
+        imu[i] = 0.0
+    _imu_kinematics(qpos, qvel, xmat, fus, free, cfg, imu)
+
+
+@njit(cache=True)
+def imu_accumulate(qpos, qvel, xmat, fus, free, cfg, dt, imu):
+    """Add the step just integrated to the IMU window (call right after ``mj_step2``).
+
+    Specific force of the step: ``R0^T ((v1 - v0) / dt - g)`` in the IMU frame, with the
+    IMU point's velocities before and after the step as the integrator left them, so the
+    window mean is exactly the delta-velocity over the window divided by its length (an
+    accelerometer model from MuJoCo's explicit ``qacc`` would not match the implicit
+    integrator's velocity change where the servos' damping acts). Rate: the IMU-frame
+    angular velocity at the step's start.
+    """
+    for i in range(15):
+        imu[IMU_PREV + i] = imu[IMU_V + i]
+    _imu_kinematics(qpos, qvel, xmat, fus, free, cfg, imu)
+    ax = (imu[IMU_V] - imu[IMU_PREV]) / dt - cfg[IMUC_GRAVITY]
+    ay = (imu[IMU_V + 1] - imu[IMU_PREV + 1]) / dt - cfg[IMUC_GRAVITY + 1]
+    az = (imu[IMU_V + 2] - imu[IMU_PREV + 2]) / dt - cfg[IMUC_GRAVITY + 2]
+    r0 = IMU_PREV + 3
+    for i in range(3):
+        f = imu[r0 + i] * ax + imu[r0 + 3 + i] * ay + imu[r0 + 6 + i] * az
+        w = imu[IMU_PREV + 12 + i]
+        imu[IMU_SUM + i] += f
+        imu[IMU_LAST + i] = f
+        imu[IMU_SUM + 3 + i] += w
+        imu[IMU_LAST + 3 + i] = w
+    imu[IMU_COUNT] += 1.0
 
 
 @njit(cache=True)
@@ -372,10 +472,12 @@ def advance(
     woffsets,
     wpar,
     wseries,
+    imu_cfg,
+    imu,
 ):
     """Run ``iargs[I_STEPS]`` whole physics steps without returning to Python:
     ``mj_step1`` -> fractal wind (``I_WIND_KIND = 1``) -> :func:`pre_step` -> optional state
-    row -> ``mj_step2``; completed
+    row -> ``mj_step2`` -> IMU truth (``I_IMU = 1``, :func:`imu_accumulate`); completed
     wingbeats go to the cycle buffer (without one they are not kept).
 
     Stops early after a step that flagged divergence, and before a step whose state row
@@ -426,6 +528,8 @@ def advance(
             )  # fmt: skip
             r += 1
         call_model_data(fn_step2, model_ptr, data_ptr)
+        if iargs[I_IMU] == 1:
+            imu_accumulate(qpos, qvel, xmat, fus, free, imu_cfg, dt, imu)
         tick += 1
         done += 1
         if state[S_CYCLE_DONE] > 0.5 and cyc_t.size == 0:

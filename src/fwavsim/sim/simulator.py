@@ -194,6 +194,7 @@ class Simulator:
     ``"span_quadratic"`` for a fractal field whose smallest scale is at least
     :data:`AUTO_QUADRATIC_SCALES` wing lengths (its error is then < 0.5 % of the weight,
     docs/wind.md), else ``"strips"``; :attr:`wind_sampling` is the scheme in use;
+    ``imu`` accumulates the IMU truth at the ``imu`` site every step (:meth:`read_imu`);
     ``air_density_kg_m3`` is the air density used by all aerodynamic terms.
     """
 
@@ -205,6 +206,7 @@ class Simulator:
         air_density_kg_m3: float = 1.225,
         command: WingbeatCommand | None = None,
         wind_sampling: str = "auto",
+        imu: bool = False,
     ) -> None:
         if wind_sampling != "auto" and wind_sampling not in WIND_SAMPLING:
             allowed = ["auto", *WIND_SAMPLING]
@@ -310,12 +312,23 @@ class Simulator:
             self._prev_vn, self.channels, self._cycle, np.asarray(vehicle.joint_qpos, np.int64),
             STATE_CHANNELS.astype(np.int64), CYCLE_CHANNELS.astype(np.int64),
         )  # fmt: skip
-        self._tail = (self._points, *wind_arrays)
+        # IMU truth at the "imu" site, accumulated every step if asked for (read_imu).
+        self._iargs[K.I_IMU] = 1 if imu else 0
+        site = self.model.site("imu")
+        self._imu_cfg = np.zeros(K.IMUC_SIZE)
+        self._imu_cfg[K.IMUC_POS : K.IMUC_POS + 3] = site.pos
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, site.quat)
+        self._imu_cfg[K.IMUC_ROT : K.IMUC_ROT + 9] = rot
+        self._imu_cfg[K.IMUC_GRAVITY : K.IMUC_GRAVITY + 3] = self.model.opt.gravity
+        self._imu = np.zeros(K.IMU_SIZE)
+        self._sensors = (self._imu_cfg, self._imu)
         # A uniform, time-varying field is sampled once per advance() over the coming steps.
         if self.wind.uniform and not self._wind_constant:
             self._series_field = self.wind
             self._iargs[K.I_WIND_KIND] = 2
         self._wind_series = self._series_field is not None
+        self._tail = (self._points, *wind_arrays)
         self._no_series = np.zeros((0, 3))
         self._series = self._no_series  # sampled ahead, rows for ticks from _series_tick
         self._series_tick = 0
@@ -367,6 +380,9 @@ class Simulator:
             self.data.qpos[self.vehicle.joint_qpos[3 * w : 3 * w + 3]] = q
             self.data.qvel[self.vehicle.joint_dof[3 * w : 3 * w + 3]] = qd
         mujoco.mj_forward(self.model, self.data)
+        d = self.data
+        K.imu_start(d.qpos, d.qvel, d.xmat, self.vehicle.body_fuselage,
+                    not self.vehicle.fixed_base, self._imu_cfg, self._imu)  # fmt: skip
 
     @property
     def time_s(self) -> float:
@@ -409,6 +425,23 @@ class Simulator:
         """Turbulence intensity of the wind around the vehicle [m/s] (std of one component;
         the fields are homogeneous, so the local value is the field's)."""
         return turbulence_sigma(self.wind)
+
+    def read_imu(self, average: bool = True) -> np.ndarray:
+        """True IMU output at the ``imu`` site over the physics steps since the last read,
+        IMU frame: specific force [m/s^2] then angular rate [rad/s] (6,), their mean
+        (``average``: the integrate-and-dump filter of a MEMS part's decimation; the force
+        is then the delta-velocity over the window / its length) or the last step's
+        values (:func:`fwavsim.sim.kernels.imu_accumulate`). Clears the window."""
+        if self._iargs[K.I_IMU] != 1:
+            raise RuntimeError("IMU truth is off: create the Simulator with imu=True")
+        imu = self._imu
+        count = imu[K.IMU_COUNT]
+        if count == 0:
+            raise RuntimeError("no physics step since the last IMU read")
+        window = imu[K.IMU_SUM : K.IMU_SUM + 6] / count
+        out = window if average else imu[K.IMU_LAST : K.IMU_LAST + 6].copy()
+        imu[: K.IMU_V] = 0.0
+        return out
 
     @property
     def diverged(self) -> bool:
@@ -510,7 +543,8 @@ class Simulator:
             ia[K.I_TICK0] = self.tick
             ia[K.I_SKIP_STEP1] = 0
             series = self._uniform_series(n_steps) if self._wind_series else self._no_series
-            K.advance(*self._head, *self._body, *rec, *cyc, *self._tail, series)
+            K.advance(*self._head, *self._body, *rec, *cyc, *self._tail, series,
+                      *self._sensors)  # fmt: skip
             self.tick += int(self._iout[0])
             return int(self._iout[0]), int(self._iout[1]), int(self._iout[2])
         done = 0
@@ -520,7 +554,8 @@ class Simulator:
             mujoco.mj_step1(self.model, self.data)  # idempotent if the kernel declines
             self._sample_wind()
             ia[K.I_TICK0] = self.tick
-            K.advance(*self._head, *self._body, *rec, *cyc, *self._tail, self._no_series)
+            K.advance(*self._head, *self._body, *rec, *cyc, *self._tail, self._no_series,
+                      *self._sensors)  # fmt: skip
             ia[K.I_REC_START], ia[K.I_CYC_START] = self._iout[1], self._iout[2]
             if self._iout[0] == 0:  # a buffer is full
                 break

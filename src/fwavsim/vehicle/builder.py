@@ -146,11 +146,15 @@ def build_vehicle(
     ground_height_m: float = 0.0,
     base_position_m=(0.0, 0.0, 1.0),
     base_rpy_deg=(0.0, 0.0, 0.0),
+    imu_mount=None,
 ) -> VehicleModel:
     """Compile the MuJoCo model of vehicle ``cfg``.
 
     ``fixed_base`` welds the fuselage to the world at ``base_position_m``/``base_rpy_deg``
     (tethered: for trim and force studies); otherwise it has a free joint.
+    ``imu_mount`` = (position [m], roll-pitch-yaw [deg]) of the ``imu`` site in the
+    fuselage frame (default: the fuselage CoM, level); the simulator's IMU truth is taken
+    there (:meth:`fwavsim.sim.simulator.Simulator.read_imu`).
     """
     planform = Planform(
         cfg.wing.length_m,
@@ -204,7 +208,12 @@ def build_vehicle(
     fuselage.add_geom(
         name="fuselage", type=geom_type, size=list(fus_cfg.size_m), rgba=[0.3, 0.3, 0.35, 1.0]
     )
-    fuselage.add_site(name="imu", pos=list(fus_cfg.com_m))
+    imu_pos, imu_rpy = imu_mount if imu_mount is not None else (None, (0.0, 0.0, 0.0))
+    fuselage.add_site(
+        name="imu",
+        pos=list(fus_cfg.com_m if imu_pos is None else imu_pos),
+        quat=list(_quat_from_rpy_deg(imu_rpy)),
+    )
 
     wing_cfg, limits = cfg.wing, cfg.joints
     ranges = [
