@@ -10,7 +10,9 @@ def fwavsim(*args):
                           text=True, timeout=600)  # fmt: skip
 
 
-@pytest.mark.parametrize("command", ["run", "trim", "presets", "validate", "bench", "wind", "imu"])
+@pytest.mark.parametrize(
+    "command", ["run", "trim", "presets", "validate", "bench", "wind", "imu", "scene"]
+)
 def test_help(command):
     proc = fwavsim(command, "--help")
     assert proc.returncode == 0 and "Usage" in proc.stdout
@@ -54,3 +56,21 @@ def test_wind_sampling_cli():
     proc = fwavsim("wind", "sampling", "--wingbeats", "4")
     assert proc.returncode == 0, proc.stderr
     assert "span_quadratic" in proc.stdout and "centre_of_pressure" in proc.stdout
+
+
+def test_scene_preview_and_export(tmp_path):
+    cfg = tmp_path / "room.toml"
+    cfg.write_text('name = "room"\nduration_s = 1.0\nvehicle = "fwavsim-default"\n'
+                   '[scene]\ntype = "room"\n')  # fmt: skip
+    png, xml = tmp_path / "scene.png", tmp_path / "scene.xml"
+    proc = fwavsim("scene", "preview", str(cfg), "--out", str(png))
+    assert proc.returncode == 0, proc.stderr
+    assert png.stat().st_size > 50_000  # three rendered panels
+    proc = fwavsim("scene", "export", str(cfg), "--out", str(xml))
+    assert proc.returncode == 0, proc.stderr
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_path(str(xml))
+    assert (
+        model.nmocap == 3 and mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "obj/ceiling") >= 0
+    )

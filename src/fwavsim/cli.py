@@ -240,6 +240,47 @@ def wind_sampling(
     console.print(f"cycle-to-cycle std of the per-strip force / W (x, y, z): {spread}")
 
 
+scene_app = typer.Typer(no_args_is_help=True, help="Procedural scenes: preview, MJCF export.")
+app.add_typer(scene_app, name="scene")
+ConfigArg = Annotated[
+    str | None, typer.Argument(help="episode TOML file or preset; default: the embedded one")
+]
+
+
+@scene_app.command("preview")
+def scene_preview(
+    config: ConfigArg = None,
+    out: Annotated[Path, typer.Option(help="PNG to write")] = Path("runs/scene.png"),
+    episode: Annotated[int, typer.Option(min=0, help="episode index (its scene)")] = 0,
+) -> None:
+    """Render CONFIG's scene offscreen: top view, perspective, semantic classes."""
+    from fwavsim.experiments.scene_preview import preview_scene
+
+    try:
+        cfg = load_episode(config)
+    except ConfigError as exc:
+        _fail(str(exc))
+    with console.status("rendering"):
+        path = preview_scene(cfg, out, episode=episode)
+    console.print(f"wrote {escape(str(path))}")
+
+
+@scene_app.command("export")
+def scene_export(
+    config: ConfigArg = None,
+    out: Annotated[Path, typer.Option(help="MJCF file to write")] = Path("runs/scene.xml"),
+    episode: Annotated[int, typer.Option(min=0, help="episode index (its scene)")] = 0,
+) -> None:
+    """Write CONFIG's model (vehicle and scene) as MJCF."""
+    from fwavsim.experiments.scene_preview import export_scene
+
+    try:
+        cfg = load_episode(config)
+    except ConfigError as exc:
+        _fail(str(exc))
+    console.print(f"wrote {escape(str(export_scene(cfg, out, episode=episode)))}")
+
+
 imu_app = typer.Typer(no_args_is_help=True, help="IMU data: Allan deviation.")
 app.add_typer(imu_app, name="imu")
 

@@ -31,6 +31,7 @@ from fwavsim.wind.base import ConstantWind
 from fwavsim.wind.dryden import DrydenWind, TurbulenceScales, low_altitude_scales
 from fwavsim.wind.fractal import FractalNoiseWind
 from fwavsim.wind.gust import Gust, GustWind, SumWind
+from fwavsim.world.scene import Scene, generate_scene
 
 # ImuConfig fields passed to ImuNoise as they are (None: the preset's value).
 IMU_OVERRIDES = (
@@ -47,6 +48,19 @@ class EpisodeSetup:
     reference: object
     trim: TrimResult | None
     sensors: list = field(default_factory=list)
+
+
+def make_scene(cfg: EpisodeConfig, root) -> Scene | None:
+    """The episode's generated scene (None for ``empty``): from ``scene.seed`` if given,
+    else the episode's scene stream; the initial position and every reference waypoint
+    are kept free."""
+    if cfg.scene.type == "empty":
+        return None
+    rng = (component_rng(root, "scene") if cfg.scene.seed is None
+           else np.random.default_rng(cfg.scene.seed))  # fmt: skip
+    ref = cfg.reference
+    keep = [w.position_m for w in ref.waypoints] if ref.type == "waypoints" else [ref.position_m]
+    return generate_scene(cfg.scene, cfg.initial.position_m, rng, keep_points=keep)
 
 
 def make_sensors(cfg: EpisodeConfig, root) -> list:
@@ -121,6 +135,7 @@ def build_episode(
     """
     root = episode_seed_sequence(cfg.seed, index)
     init = cfg.initial
+    scene = make_scene(cfg, root)
     vehicle = build_vehicle(
         cfg.vehicle,
         dt_s=cfg.sim.dt_s,
@@ -131,6 +146,7 @@ def build_episode(
         imu_mount=None
         if cfg.sensors.imu is None
         else (cfg.sensors.imu.position_m, cfg.sensors.imu.rpy_deg),
+        scene=scene,
     )
     sim = Simulator(
         vehicle,

@@ -233,9 +233,44 @@ class SimConfig(Strict):
         return self
 
 
+FurnitureKind = Literal["table", "chair", "shelf", "sofa", "cabinet"]
+ObstacleKind = Literal["pillar", "box", "pole", "lamp"]
+
+
 class SceneConfig(Strict):
+    """The world around the vehicle (``fwavsim.world``): the ground alone (``empty``), a
+    furnished ``room`` or an ``outdoor`` area, generated from ``seed`` (None: the
+    episode's scene stream) around the initial position; no object comes within
+    ``keep_out_m`` (horizontally) of it or of any reference waypoint."""
+
+    type: Literal["empty", "room", "outdoor"] = "empty"
     ground: bool = True
     ground_height_m: FiniteFloat = 0.0
+    seed: int | None = Field(None, ge=0, lt=2**63, description="None: from the episode seed")
+    room_size_m: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
+        (8.0, 6.0, 3.0), description="room (or outdoor area) x, y, height [m]"
+    )
+    wall_thickness_m: float = Field(0.15, gt=0.0, le=1.0)
+    doorways: int = Field(2, ge=0, le=4)
+    furniture: dict[FurnitureKind, Annotated[int, Field(ge=0, le=50)]] = Field(
+        default_factory=lambda: {"table": 2, "chair": 4, "shelf": 2, "sofa": 1, "cabinet": 1}
+    )
+    obstacles: dict[ObstacleKind, Annotated[int, Field(ge=0, le=50)]] = Field(
+        default_factory=lambda: {"pillar": 1, "box": 3, "pole": 1, "lamp": 2}
+    )
+    dynamic_objects: int = Field(3, ge=0, le=20, description="walking people, carts, swings")
+    trees: int = Field(12, ge=0, le=200, description="outdoor")
+    buildings: int = Field(3, ge=0, le=50, description="outdoor")
+    posts: int = Field(6, ge=0, le=200, description="outdoor")
+    keep_out_m: float = Field(0.6, ge=0.1, le=10.0, description="free radius around spawn")
+
+    @model_validator(mode="after")
+    def _room_fits(self) -> SceneConfig:
+        if self.type == "room" and min(self.room_size_m[:2]) < 2 * self.keep_out_m + 0.5:
+            raise ValueError(
+                f"room_size_m={self.room_size_m}: x and y must be >= 2 keep_out_m + 0.5 m"
+            )
+        return self
 
 
 class MeanWindFields(Strict):

@@ -23,6 +23,7 @@ TERMINATION_CHECK_HZ = 500.0  # minimum rate of the termination checks
 TERMINATION_REASONS = (
     "duration",
     "ground_contact",
+    "collision",
     "tilt_limit",
     "altitude_limit",
     "speed_limit",
@@ -87,6 +88,9 @@ def _check_termination(cfg: EpisodeConfig, sim: Simulator) -> tuple[str, str] | 
     if not np.all(np.isfinite(state.position_m)):
         return "diverged", "non-finite position"
     if term.on_ground_contact and sim.in_ground_contact():
+        hit = sim.contact_object()
+        if hit is not None:
+            return "collision", f"hit {hit} at {np.round(state.position_m, 3).tolist()} m"
         return "ground_contact", f"contact at z = {state.position_m[2]:.3f} m"
     z_body = state.rotation[:, 2]
     tilt = math.degrees(math.acos(float(np.clip(z_body[2], -1.0, 1.0))))

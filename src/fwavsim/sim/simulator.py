@@ -47,6 +47,7 @@ from fwavsim.wind.fractal import FractalNoiseWind
 from fwavsim.wind.gust import SumWind
 
 MAX_QVEL = 1e4  # |generalised velocity| beyond which the state counts as diverged
+MOVER_STEPS = 20  # moving scene objects are re-posed at least this often [steps]
 # Where a spatially varying wind is sampled (see kernels.spread_wind).
 WIND_SAMPLING = {"strips": 0, "centre_of_pressure": 1, "span_quadratic": 2}
 
@@ -329,6 +330,7 @@ class Simulator:
             self._iargs[K.I_WIND_KIND] = 2
         self._wind_series = self._series_field is not None
         self._tail = (self._points, *wind_arrays)
+        self._movers = vehicle.scene is not None and bool(vehicle.scene.scene.dynamic)
         self._no_series = np.zeros((0, 3))
         self._series = self._no_series  # sampled ahead, rows for ticks from _series_tick
         self._series_tick = 0
@@ -463,8 +465,20 @@ class Simulator:
         return (q + np.pi) % (2.0 * np.pi) - np.pi
 
     def in_ground_contact(self) -> bool:
-        """Whether any contact touches the vehicle."""
+        """Whether any contact touches the vehicle (scene objects touch only the vehicle)."""
         return self.data.ncon > 0
+
+    def contact_object(self) -> str | None:
+        """The name of a scene object in contact with the vehicle, or None."""
+        scene = self.vehicle.scene
+        if scene is None:
+            return None
+        for c in self.data.contact[: self.data.ncon]:
+            for g in c.geom:
+                inst = scene.geom_instance[g]
+                if inst > 0:
+                    return scene.scene.objects[inst - 1].name
+        return None
 
     # ------------------------------------------------------------------ stepping
     def _uniform_series(self, n_steps: int) -> np.ndarray:
@@ -525,7 +539,21 @@ class Simulator:
         (:data:`~fwavsim.sim.records.CYCLE_COLUMNS`) to ``cyc_t``/``cyc_rows`` from
         ``cyc_start``. Without a cycle buffer, completed wingbeats are not kept.
         Returns (steps run, next free state row, next free cycle row).
+
+        Moving scene objects are posed from their paths every :data:`MOVER_STEPS` steps
+        at most (a long call is split).
         """
+        if self._movers and n_steps > MOVER_STEPS:
+            done, r, c = 0, rec_start, cyc_start
+            while done < n_steps:
+                n = min(MOVER_STEPS, n_steps - done)
+                k, r, c = self.advance(n, record_every=record_every, rec_t=rec_t,
+                                       rec_rows=rec_rows, rec_start=r, cyc_t=cyc_t,
+                                       cyc_rows=cyc_rows, cyc_start=c)  # fmt: skip
+                done += k
+                if k < n:  # a buffer is full or the state diverged
+                    break
+            return done, r, c
         # Compiled code has no bounds checks: the buffers are checked here.
         rec = (self._no_t, self._no_rows) if rec_t is None else (rec_t, rec_rows)
         cyc = (self._no_t, self._no_rows) if cyc_t is None else (cyc_t, cyc_rows)
@@ -534,6 +562,8 @@ class Simulator:
         if cyc_t is not None:
             _check_buffer("cycle", cyc_t, cyc_rows, len(CYCLE_COLUMNS), cyc_start)
         self._iout[:] = (0, rec_start, cyc_start)
+        if self._movers:  # kinematic scene objects: their pose at the call's start time
+            self.vehicle.scene.move(self.data, self.time_s)
         ia = self._iargs
         ia[K.I_RECORD_EVERY] = record_every if rec_t is not None else 0
         ia[K.I_REC_START] = rec_start

@@ -30,6 +30,7 @@ import numpy as np
 
 from fwavsim.aero.planform import Planform, StripSet
 from fwavsim.config.schema import VehicleConfig
+from fwavsim.world.build import SCENE_CONTYPE, SCENE_GROUP, SceneModel, add_scene
 
 WING_SIDES = ("left", "right")
 JOINT_KINDS = ("stroke", "elevation", "pitch")
@@ -75,6 +76,8 @@ class VehicleModel:
     joint_dof: np.ndarray  # (6,) dof addresses, same order
     kp: np.ndarray  # (6,) servo stiffness [N m/rad]
     kd: np.ndarray  # (6,) servo damping [N m s/rad]
+    scene: SceneModel | None = None  # the scene's registry in this model
+    spec: mujoco.MjSpec | None = None  # what was compiled (``spec.to_xml()``: MJCF)
 
 
 def _wing_geometry(cfg: VehicleConfig, side: str, planform: Planform, strips: StripSet):
@@ -147,6 +150,7 @@ def build_vehicle(
     base_position_m=(0.0, 0.0, 1.0),
     base_rpy_deg=(0.0, 0.0, 0.0),
     imu_mount=None,
+    scene=None,
 ) -> VehicleModel:
     """Compile the MuJoCo model of vehicle ``cfg``.
 
@@ -154,7 +158,9 @@ def build_vehicle(
     (tethered: for trim and force studies); otherwise it has a free joint.
     ``imu_mount`` = (position [m], roll-pitch-yaw [deg]) of the ``imu`` site in the
     fuselage frame (default: the fuselage CoM, level); the simulator's IMU truth is taken
-    there (:meth:`fwavsim.sim.simulator.Simulator.read_imu`).
+    there (:meth:`fwavsim.sim.simulator.Simulator.read_imu`). ``scene`` (a
+    :class:`fwavsim.world.Scene`) adds its objects; ``VehicleModel.scene`` is then their
+    registry in the compiled model.
     """
     planform = Planform(
         cfg.wing.length_m,
@@ -185,7 +191,10 @@ def build_vehicle(
             size=[50.0, 50.0, 0.1],
             pos=[0.0, 0.0, ground_height_m],
             rgba=[0.55, 0.6, 0.55, 1.0],
+            group=SCENE_GROUP,
         )
+    if scene is not None:
+        add_scene(spec, scene)
     spec.worldbody.add_light(
         pos=[0.0, 0.0, 10.0], dir=[0.0, 0.0, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
     )
@@ -206,8 +215,9 @@ def build_vehicle(
         "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
     }[fus_cfg.shape]
     fuselage.add_geom(
-        name="fuselage", type=geom_type, size=list(fus_cfg.size_m), rgba=[0.3, 0.3, 0.35, 1.0]
-    )
+        name="fuselage", type=geom_type, size=list(fus_cfg.size_m), rgba=[0.3, 0.3, 0.35, 1.0],
+        conaffinity=1 | SCENE_CONTYPE,  # the ground and scene objects
+    )  # fmt: skip
     imu_pos, imu_rpy = imu_mount if imu_mount is not None else (None, (0.0, 0.0, 0.0))
     fuselage.add_site(
         name="imu",
@@ -280,6 +290,8 @@ def build_vehicle(
     kd = 2.0 * cfg.servo.damping_ratio * inertia * omega
     model.actuator_biasprm[:, 1] = -kp
     model.actuator_biasprm[:, 2] = -kd
+    for i, act in enumerate(spec.actuators):  # the spec (MJCF export) says the same
+        act.biasprm[1], act.biasprm[2] = -kp[i], -kd[i]
 
     return VehicleModel(
         config=cfg,
@@ -294,4 +306,6 @@ def build_vehicle(
         joint_dof=joint_dof,
         kp=kp,
         kd=kd,
+        scene=None if scene is None else SceneModel.from_model(model, scene),
+        spec=spec,
     )

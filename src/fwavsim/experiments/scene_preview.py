@@ -1,0 +1,95 @@
+"""Scene pictures and export (``fwavsim scene preview | export``): the episode's scene
+rendered offscreen (MuJoCo, EGL) from above, in perspective and by semantic class, and the
+whole model as MJCF."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no display
+import matplotlib.pyplot as plt
+import mujoco
+import numpy as np
+
+from fwavsim.config.schema import EpisodeConfig
+from fwavsim.pipeline import build_episode
+from fwavsim.world.semantics import CLASSES
+
+
+def _camera(lookat, distance, azimuth, elevation) -> mujoco.MjvCamera:
+    cam = mujoco.MjvCamera()
+    cam.lookat[:] = lookat
+    cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
+    return cam
+
+
+def preview_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0, width: int = 640) -> Path:
+    """Write a PNG of episode ``episode``'s scene: top view, perspective view, semantic
+    classes (perspective); the vehicle at its spawn point. Returns the path."""
+    setup = build_episode(cfg, episode)
+    model, data = setup.sim.model, setup.sim.data
+    scene = setup.sim.vehicle.scene
+    if scene is not None:
+        scene.move(data, 0.0)
+    mujoco.mj_forward(model, data)
+    lo, hi = (scene.scene.bounds if scene is not None
+              else (np.array([-3.0, -3.0, 0.0]), np.array([3.0, 3.0, 2.0])))  # fmt: skip
+    centre = (np.asarray(lo) + np.asarray(hi)) / 2
+    extent = float(np.max(np.asarray(hi) - np.asarray(lo)))
+    height = width * 3 // 4
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+    views = {
+        "top": _camera(centre, 1.1 * extent, 90.0, -89.0),
+        "perspective": _camera(centre, 0.9 * extent, 135.0, -35.0),
+    }
+    images = {}
+    with mujoco.Renderer(model, height, width) as renderer:
+        # Shadows and reflections dominate software rendering cost; a preview needs neither.
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        opt = mujoco.MjvOption()
+        opt.geomgroup[:] = 1
+        hide_roof = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "obj/ceiling/0")]
+        for name, cam in views.items():
+            if hide_roof[0] >= 0:  # look into the room through its ceiling
+                model.geom_rgba[hide_roof[0], 3] = 0.0
+            renderer.update_scene(data, camera=cam, scene_option=opt)
+            images[name] = renderer.render().copy()
+        renderer.enable_segmentation_rendering()
+        renderer.update_scene(data, camera=views["perspective"], scene_option=opt)
+        seg = renderer.render()
+    colours = np.array([c.rgb for c in CLASSES])
+    klass = np.zeros(seg.shape[:2], dtype=int)
+    geom = seg[..., 0]
+    is_geom = (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & (geom >= 0)
+    if scene is not None:
+        klass[is_geom] = scene.geom_class[geom[is_geom]]
+    semantic = colours[klass]
+    semantic[~is_geom] = 1.0
+    fig, axes = plt.subplots(1, 3, figsize=(18, 4.8))
+    for ax, (title, img) in zip(axes, (("top", images["top"]),
+                                       ("perspective", images["perspective"]),
+                                       ("semantic classes", semantic))):  # fmt: skip
+        ax.imshow(img)
+        ax.set_title(title)
+        ax.axis("off")
+    handles = [plt.Rectangle((0, 0), 1, 1, color=c.rgb) for c in CLASSES]
+    axes[2].legend(handles, [c.name for c in CLASSES], loc="lower right", fontsize=8)
+    n = 0 if scene is None else len(scene.scene.objects)
+    fig.suptitle(f"{cfg.name}: {cfg.scene.type} scene, {n} objects, episode {episode}")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def export_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0) -> Path:
+    """Write episode ``episode``'s whole model (vehicle and scene) as MJCF."""
+    setup = build_episode(cfg, episode)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(setup.sim.vehicle.spec.to_xml())
+    return out

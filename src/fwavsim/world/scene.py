@@ -1,0 +1,473 @@
+"""Procedural scenes as plain data: objects made of primitive geoms, each an instance of a
+semantic class, some moving on paths (kinematic bodies), generated from a seed.
+
+:func:`generate_scene` builds a :class:`Scene` from a :class:`~fwavsim.config.schema.
+SceneConfig`: an indoor room (floor, walls with doorways, ceiling, furniture, obstacles,
+moving objects) or an outdoor area (trees, posts, buildings, moving objects), or nothing
+but the ground. :func:`fwavsim.world.build.add_scene` turns it into MuJoCo geometry.
+Objects never overlap each other (footprints are placed by rejection) nor a keep-out
+sphere around the spawn point; moving objects' paths keep out of it too.
+
+Units: m, rad. Frames: world z-up; an object's frame has its origin on the floor at the
+footprint centre, yawed about z.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fwavsim.world.semantics import CLASS_BY_NAME
+
+BOX, CYLINDER, SPHERE, CAPSULE = "box", "cylinder", "sphere", "capsule"
+
+
+@dataclass(frozen=True)
+class Part:
+    """A primitive geom in its object's frame: MuJoCo ``size`` convention (box half-sizes;
+    cylinder/capsule radius and half-length along local z; sphere radius)."""
+
+    kind: str
+    size: tuple[float, ...]
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    euler: tuple[float, float, float] = (0.0, 0.0, 0.0)  # extrinsic x-y-z [rad]
+    rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.6, 1.0)
+
+    def local_extent(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned bounds (lo, hi) of the part in its object's frame [m] (exact for
+        parts rotated about z only, an enclosing box otherwise)."""
+        if self.kind == BOX:
+            half = np.array(self.size[:3])
+        elif self.kind == SPHERE:
+            half = np.full(3, self.size[0])
+        else:  # cylinder, capsule along local z
+            r, h = self.size[0], self.size[1] + (self.size[0] if self.kind == CAPSULE else 0.0)
+            half = np.array([r, r, h])
+        rot = _euler_matrix(self.euler)
+        half_world = np.abs(rot) @ half
+        pos = np.asarray(self.pos)
+        return pos - half_world, pos + half_world
+
+
+@dataclass
+class Path:
+    """A closed path of a moving object: waypoints (n, 3) [m] traversed at ``speed_m_s``,
+    back to the first; or a swing about ``pivot`` (pendulum-like, amplitude [rad] and
+    period [s]) when ``swing`` is set."""
+
+    waypoints: np.ndarray | None = None
+    speed_m_s: float = 0.5
+    swing: tuple[float, float] | None = None  # (amplitude_rad, period_s)
+    pivot: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    phase_s: float = 0.0
+
+    def pose(self, t: float) -> tuple[np.ndarray, float, float]:
+        """(position [m], yaw [rad], swing angle about the local x axis [rad]) at ``t``."""
+        t = t + self.phase_s
+        if self.swing is not None:
+            amplitude, period = self.swing
+            return (
+                np.asarray(self.pivot, float),
+                0.0,
+                amplitude * math.sin(2 * math.pi * t / period),
+            )
+        pts = self.waypoints
+        seg = np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1)
+        s = (t * self.speed_m_s) % seg.sum()
+        i = int(np.searchsorted(np.cumsum(seg), s, side="right"))
+        i = min(i, len(seg) - 1)
+        start = s - (np.cumsum(seg)[i] - seg[i])
+        a, b = pts[i], pts[(i + 1) % len(pts)]
+        u = start / seg[i] if seg[i] > 0 else 0.0
+        d = b - a
+        return a + u * d, math.atan2(d[1], d[0]), 0.0
+
+
+@dataclass
+class SceneObject:
+    """One instance: ``name``, semantic ``class_name``, parts in its frame, its pose
+    (position of the frame origin, yaw) and, for a moving object, its path."""
+
+    name: str
+    class_name: str
+    parts: list[Part]
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw: float = 0.0
+    path: Path | None = None
+    instance_id: int = 0
+
+    @property
+    def class_id(self) -> int:
+        return CLASS_BY_NAME[self.class_name].id
+
+    def local_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(centre, half-size) of the object's bounding box in its own frame [m]."""
+        lo, hi = zip(*(p.local_extent() for p in self.parts))
+        lo, hi = np.min(lo, axis=0), np.max(hi, axis=0)
+        return (lo + hi) / 2, (hi - lo) / 2
+
+
+@dataclass
+class Scene:
+    """A generated scene: objects (instance ids from 1), the spawn point it keeps free,
+    and the region it spans (lo, hi corners) [m]."""
+
+    objects: list[SceneObject] = field(default_factory=list)
+    spawn: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    keep_out_m: float = 0.5
+    keep_points: np.ndarray = field(default_factory=lambda: np.zeros((1, 3)))
+    bounds: tuple[np.ndarray, np.ndarray] = (np.full(3, -5.0), np.full(3, 5.0))
+    kind: str = "empty"
+
+    def add(self, obj: SceneObject) -> SceneObject:
+        obj.instance_id = len(self.objects) + 1
+        self.objects.append(obj)
+        return obj
+
+    @property
+    def dynamic(self) -> list[SceneObject]:
+        return [o for o in self.objects if o.path is not None]
+
+
+def _euler_matrix(euler) -> np.ndarray:
+    rx, ry, rz = euler
+    cx, sx, cy, sy, cz, sz = (math.cos(rx), math.sin(rx), math.cos(ry), math.sin(ry),
+                              math.cos(rz), math.sin(rz))  # fmt: skip
+    x = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    y = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    z = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return z @ y @ x
+
+
+# ----------------------------------------------------------------------------- furniture
+def _rgba(rng: np.random.Generator, base, spread: float = 0.08):
+    c = np.clip(np.asarray(base) + rng.uniform(-spread, spread, 3), 0.0, 1.0)
+    return (*c.tolist(), 1.0)
+
+
+def table(rng) -> list[Part]:
+    w, d, h = rng.uniform(0.8, 1.6), rng.uniform(0.6, 0.9), rng.uniform(0.7, 0.78)
+    wood = _rgba(rng, (0.55, 0.38, 0.22))
+    top = 0.02
+    legs = [Part(BOX, (0.025, 0.025, (h - 2 * top) / 2), (sx * (w / 2 - 0.05),
+                                                           sy * (d / 2 - 0.05), (h - 2 * top) / 2), rgba=wood)
+            for sx in (-1, 1) for sy in (-1, 1)]  # fmt: skip
+    return [Part(BOX, (w / 2, d / 2, top), (0, 0, h - top), rgba=wood), *legs]
+
+
+def chair(rng) -> list[Part]:
+    s, h = rng.uniform(0.4, 0.48), rng.uniform(0.43, 0.47)
+    c = _rgba(rng, (0.3, 0.3, 0.35))
+    legs = [Part(BOX, (0.015, 0.015, h / 2), (sx * (s / 2 - 0.03), sy * (s / 2 - 0.03), h / 2),
+                 rgba=c) for sx in (-1, 1) for sy in (-1, 1)]  # fmt: skip
+    back = Part(BOX, (0.015, s / 2, 0.22), (-s / 2 + 0.015, 0, h + 0.22), rgba=c)
+    return [Part(BOX, (s / 2, s / 2, 0.02), (0, 0, h), rgba=c), back, *legs]
+
+
+def shelf(rng) -> list[Part]:
+    w, d, h = rng.uniform(0.8, 1.2), rng.uniform(0.3, 0.4), rng.uniform(1.5, 2.0)
+    c = _rgba(rng, (0.7, 0.68, 0.6))
+    sides = [Part(BOX, (0.015, d / 2, h / 2), (sx * (w / 2 - 0.015), 0, h / 2), rgba=c)
+             for sx in (-1, 1)]  # fmt: skip
+    boards = [Part(BOX, (w / 2, d / 2, 0.012), (0, 0, z), rgba=c)
+              for z in np.linspace(0.05, h - 0.012, 5)]  # fmt: skip
+    return [*sides, *boards, Part(BOX, (w / 2, 0.005, h / 2), (0, -d / 2 + 0.005, h / 2), rgba=c)]
+
+
+def sofa(rng) -> list[Part]:
+    w, d = rng.uniform(1.6, 2.2), rng.uniform(0.8, 0.95)
+    c = _rgba(rng, (0.35, 0.4, 0.55))
+    return [
+        Part(BOX, (w / 2, d / 2, 0.21), (0, 0, 0.21), rgba=c),
+        Part(BOX, (w / 2, 0.1, 0.2), (0, -d / 2 + 0.1, 0.62), rgba=c),
+        *[Part(BOX, (0.1, d / 2, 0.12), (sx * (w / 2 - 0.1), 0, 0.54), rgba=c) for sx in (-1, 1)],
+    ]
+
+
+def cabinet(rng) -> list[Part]:
+    w, d, h = rng.uniform(0.5, 1.0), rng.uniform(0.4, 0.6), rng.uniform(0.8, 1.2)
+    return [Part(BOX, (w / 2, d / 2, h / 2), (0, 0, h / 2), rgba=_rgba(rng, (0.82, 0.8, 0.75)))]
+
+
+FURNITURE = {"table": table, "chair": chair, "shelf": shelf, "sofa": sofa, "cabinet": cabinet}
+
+
+def pillar(rng, height) -> list[Part]:
+    r = rng.uniform(0.12, 0.25)
+    return [Part(CYLINDER, (r, height / 2), (0, 0, height / 2), rgba=_rgba(rng, (0.8, 0.8, 0.78)))]
+
+
+def crate(rng, height) -> list[Part]:
+    a = rng.uniform(0.25, 0.6)
+    return [Part(BOX, (a / 2, a / 2, a / 2), (0, 0, a / 2), rgba=_rgba(rng, (0.72, 0.55, 0.3)))]
+
+
+def pole(rng, height) -> list[Part]:
+    h = min(height, rng.uniform(1.2, 2.5))
+    return [Part(CYLINDER, (0.025, h / 2), (0, 0, h / 2), rgba=_rgba(rng, (0.4, 0.4, 0.42)))]
+
+
+def lamp(rng, height) -> list[Part]:
+    """Hanging from the ceiling at ``height``: a cord and a shade."""
+    cord = rng.uniform(0.4, 0.9)
+    return [Part(CYLINDER, (0.006, cord / 2), (0, 0, height - cord / 2), rgba=(0.1, 0.1, 0.1, 1)),
+            Part(SPHERE, (0.15,), (0, 0, height - cord - 0.12), rgba=(0.95, 0.9, 0.7, 1))]  # fmt: skip
+
+
+OBSTACLES = {"pillar": pillar, "box": crate, "pole": pole, "lamp": lamp}
+
+
+def person(rng) -> list[Part]:
+    h = rng.uniform(1.55, 1.85)
+    c = _rgba(rng, (0.3, 0.3, 0.6), 0.15)
+    return [Part(CAPSULE, (0.17, (h - 0.55) / 2), (0, 0, 0.17 + (h - 0.55) / 2), rgba=c),
+            Part(SPHERE, (0.11,), (0, 0, h - 0.11), rgba=(0.85, 0.7, 0.6, 1))]  # fmt: skip
+
+
+def cart(rng) -> list[Part]:
+    c = _rgba(rng, (0.6, 0.6, 0.65))
+    return [Part(BOX, (0.45, 0.3, 0.04), (0, 0, 0.8), rgba=c),
+            Part(BOX, (0.45, 0.3, 0.04), (0, 0, 0.3), rgba=c),
+            *[Part(CYLINDER, (0.015, 0.4), (sx * 0.42, sy * 0.27, 0.45), rgba=c)
+              for sx in (-1, 1) for sy in (-1, 1)]]  # fmt: skip
+
+
+def swinging(rng, height) -> list[Part]:
+    """A weight on a rod hanging from a pivot at ``height`` (its frame origin)."""
+    rod = rng.uniform(0.5, 0.9)
+    return [Part(CYLINDER, (0.01, rod / 2), (0, 0, -rod / 2), rgba=(0.2, 0.2, 0.2, 1)),
+            Part(SPHERE, (0.12,), (0, 0, -rod - 0.1), rgba=_rgba(rng, (0.8, 0.2, 0.2)))]  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- placement
+class _Placer:
+    """Rejection placement of yawed footprints (2-D oriented rectangles) in a region."""
+
+    def __init__(self, lo, hi, keep_points, keep_out, rng, margin=0.15):
+        self.lo, self.hi = np.asarray(lo, float), np.asarray(hi, float)
+        self.points = np.asarray(keep_points, float)[:, :2]
+        self.keep_out, self.rng, self.margin = keep_out, rng, margin
+        self.taken: list[np.ndarray] = []  # corners (4, 2) of placed footprints
+
+    @staticmethod
+    def _corners(c, half, yaw):
+        r = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+        return c + (np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * half) @ r.T
+
+    @staticmethod
+    def _separated(a, b):
+        """Separating-axis test of two convex polygons (corner arrays)."""
+        for poly in (a, b):
+            for i in range(len(poly)):
+                edge = poly[(i + 1) % len(poly)] - poly[i]
+                axis = np.array([-edge[1], edge[0]])
+                pa, pb = a @ axis, b @ axis
+                if pa.max() < pb.min() or pb.max() < pa.min():
+                    return True
+        return False
+
+    def place(self, half, against_wall=False, tries=200):
+        """A free (centre, yaw) for a footprint of half-sizes ``half`` or None."""
+        half = np.asarray(half) + self.margin / 2
+        for _ in range(tries):
+            yaw = self.rng.choice([0.0, math.pi / 2, math.pi, 3 * math.pi / 2])
+            yaw += self.rng.uniform(-0.15, 0.15) * (not against_wall)
+            reach = np.abs(np.array([[math.cos(yaw), math.sin(yaw)],
+                                     [math.sin(yaw), math.cos(yaw)]])) @ half  # fmt: skip
+            lo, hi = self.lo + reach, self.hi - reach
+            if np.any(lo >= hi):
+                return None
+            c = self.rng.uniform(lo, hi)
+            if against_wall:  # push to the nearest wall
+                k = int(self.rng.integers(2))
+                c[k] = lo[k] if self.rng.random() < 0.5 else hi[k]
+            corners = self._corners(c, half, yaw)
+            clear = all(_outside_by(p, corners, self.keep_out) for p in self.points)
+            if clear and all(self._separated(corners, t) for t in self.taken):
+                self.taken.append(corners)
+                return c, yaw
+        return None
+
+
+def _outside_by(point, corners, radius) -> bool:
+    """Whether ``point`` lies outside the convex polygon ``corners`` (4, 2), farther than
+    ``radius`` from it."""
+    edge = np.roll(corners, -1, axis=0) - corners
+    rel = point - corners
+    side = edge[:, 0] * rel[:, 1] - edge[:, 1] * rel[:, 0]
+    if np.all(side >= 0) or np.all(side <= 0):
+        return False  # inside
+    d = np.inf
+    for i in range(4):
+        a, b = corners[i], corners[(i + 1) % 4]
+        ab = b - a
+        u = np.clip(np.dot(point - a, ab) / np.dot(ab, ab), 0.0, 1.0)
+        d = min(d, float(np.linalg.norm(point - (a + u * ab))))
+    return d > radius
+
+
+def _path_clear(points: np.ndarray, keep_points, clearance: float) -> bool:
+    """Whether the closed polyline ``points`` keeps ``clearance`` from every keep point
+    (2-D)."""
+    loop = np.vstack([points[:, :2], points[:1, :2]])
+    for p in np.asarray(keep_points, float)[:, :2]:
+        for a, b in itertools.pairwise(loop):
+            ab = b - a
+            u = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0)
+            if np.linalg.norm(p - (a + u * ab)) < clearance:
+                return False
+    return True
+
+
+def generate_scene(cfg, spawn, rng: np.random.Generator, keep_points=()) -> Scene:
+    """The scene of ``cfg`` (:class:`fwavsim.config.schema.SceneConfig`) centred on the
+    spawn point ``spawn`` [m], drawn from ``rng``. No object comes within
+    ``cfg.keep_out_m`` (horizontally) of the spawn or of any of ``keep_points`` (e.g. the
+    reference waypoints)."""
+    points = np.vstack([np.asarray(spawn, float)[None, :3],
+                        np.asarray(keep_points, float).reshape(-1, 3)])  # fmt: skip
+    scene = Scene(spawn=tuple(float(x) for x in spawn), keep_out_m=cfg.keep_out_m, kind=cfg.type,
+                  keep_points=points)  # fmt: skip
+    if cfg.type == "empty":
+        return scene
+    if cfg.type == "room":
+        _room(scene, cfg, rng)
+    else:
+        _outdoor(scene, cfg, rng)
+    return scene
+
+
+def _room(scene: Scene, cfg, rng) -> None:
+    lx, ly, lz = cfg.room_size_m
+    t = cfg.wall_thickness_m
+    g = cfg.ground_height_m
+    cx, cy = scene.spawn[0], scene.spawn[1]
+    scene.bounds = (
+        np.array([cx - lx / 2, cy - ly / 2, g]),
+        np.array([cx + lx / 2, cy + ly / 2, g + lz]),
+    )
+    wall = (0.85, 0.83, 0.8, 1.0)
+    scene.add(SceneObject("ceiling", "structure", [Part(BOX, (lx / 2 + t, ly / 2 + t, t / 2),
+                                                        (0, 0, lz + t / 2), rgba=wall)],
+                          (cx, cy, g)))  # fmt: skip
+    doors = set(rng.choice(4, size=min(cfg.doorways, 4), replace=False).tolist())
+    for k, (length, offset, yaw) in enumerate(((lx, (0, -ly / 2 - t / 2), 0.0),
+                                               (ly, (lx / 2 + t / 2, 0), math.pi / 2),
+                                               (lx, (0, ly / 2 + t / 2), math.pi),
+                                               (ly, (-lx / 2 - t / 2, 0), -math.pi / 2))):  # fmt: skip
+        full = length / 2 + t
+        if k in doors and length > 2.0:
+            door_w, door_h = 0.9, min(2.1, lz - 0.1)
+            d0 = rng.uniform(-full + 0.5 + door_w / 2, full - 0.5 - door_w / 2)
+            a, b = -full, d0 - door_w / 2
+            c, e = d0 + door_w / 2, full
+            parts = [Part(BOX, ((b - a) / 2, t / 2, lz / 2), ((a + b) / 2, 0, lz / 2), rgba=wall),
+                     Part(BOX, ((e - c) / 2, t / 2, lz / 2), ((c + e) / 2, 0, lz / 2), rgba=wall),
+                     Part(BOX, (door_w / 2, t / 2, (lz - door_h) / 2),
+                          (d0, 0, door_h + (lz - door_h) / 2), rgba=wall)]  # fmt: skip
+        else:
+            parts = [Part(BOX, (full, t / 2, lz / 2), (0, 0, lz / 2), rgba=wall)]
+        ox, oy = offset
+        scene.add(SceneObject(f"wall_{k}", "structure", parts, (cx + ox, cy + oy, g), yaw))
+    placer = _Placer(scene.bounds[0][:2], scene.bounds[1][:2], scene.keep_points,
+                     scene.keep_out_m, rng)  # fmt: skip
+    _furnish(scene, cfg, rng, placer, lz)
+    _movers(scene, cfg, rng, lz)
+
+
+def _furnish(scene, cfg, rng, placer, height) -> None:
+    g = cfg.ground_height_m
+    for kind, count in cfg.furniture.items():
+        for i in range(count):
+            parts = FURNITURE[kind](rng)
+            obj = SceneObject(f"{kind}_{i}", "furniture", parts)
+            _, half = obj.local_box()
+            spot = placer.place(half[:2], against_wall=kind in ("shelf", "sofa", "cabinet"))
+            if spot is None:
+                continue  # no room left: fewer objects, recorded in the scene
+            (x, y), yaw = spot
+            obj.position, obj.yaw = (float(x), float(y), g), float(yaw)
+            scene.add(obj)
+    for kind, count in cfg.obstacles.items():
+        for i in range(count):
+            parts = OBSTACLES[kind](rng, height)
+            obj = SceneObject(f"{kind}_{i}", "obstacle", parts)
+            _, half = obj.local_box()
+            spot = placer.place(half[:2])
+            if spot is None:
+                continue
+            (x, y), yaw = spot
+            obj.position, obj.yaw = (float(x), float(y), g), float(yaw)
+            scene.add(obj)
+
+
+def _movers(scene, cfg, rng, height) -> None:
+    lo, hi = scene.bounds
+    g = cfg.ground_height_m
+    kinds = ["person", "cart", "swing"]
+    for i in range(cfg.dynamic_objects):
+        kind = kinds[i % 3]
+        for _ in range(100):
+            if kind == "swing" and cfg.type == "room":
+                pivot = np.array([*rng.uniform(lo[:2] + 0.8, hi[:2] - 0.8), g + height])
+                parts = swinging(rng, height)
+                reach = np.linalg.norm(scene.keep_points[:, :2] - pivot[:2], axis=1)
+                clear = reach.min() > scene.keep_out_m + 1.2  # rod + weight + swing
+                if clear:
+                    path = Path(swing=(rng.uniform(0.3, 0.7), rng.uniform(1.5, 3.0)),
+                                pivot=tuple(pivot), phase_s=rng.uniform(0, 3))  # fmt: skip
+                    scene.add(SceneObject(f"swing_{i}", "dynamic", parts, tuple(pivot), path=path))
+                    break
+                continue
+            if kind == "swing":
+                kind = "person"
+            parts = person(rng) if kind == "person" else cart(rng)
+            margin = 0.6
+            pts = rng.uniform(lo[:2] + margin, hi[:2] - margin, (int(rng.integers(2, 5)), 2))
+            pts = np.column_stack([pts, np.full(len(pts), g)])
+            if _path_clear(pts, scene.keep_points, scene.keep_out_m + 0.5):
+                path = Path(
+                    waypoints=pts, speed_m_s=rng.uniform(0.4, 1.2), phase_s=rng.uniform(0, 5)
+                )
+                scene.add(SceneObject(f"{kind}_{i}", "dynamic", parts, tuple(pts[0]), path=path))
+                break
+
+
+def tree(rng) -> list[Part]:
+    h, r = rng.uniform(2.5, 6.0), rng.uniform(0.08, 0.25)
+    crown = rng.uniform(0.8, 1.8)
+    return [Part(CYLINDER, (r, h / 2), (0, 0, h / 2), rgba=(0.4, 0.28, 0.15, 1)),
+            Part(SPHERE, (crown,), (0, 0, h + crown * 0.6), rgba=_rgba(rng, (0.2, 0.5, 0.2)))]  # fmt: skip
+
+
+def building(rng) -> list[Part]:
+    w, d, h = rng.uniform(4, 10), rng.uniform(4, 10), rng.uniform(4, 15)
+    return [Part(BOX, (w / 2, d / 2, h / 2), (0, 0, h / 2), rgba=_rgba(rng, (0.7, 0.68, 0.65)))]
+
+
+def _outdoor(scene: Scene, cfg, rng) -> None:
+    lx, ly, lz = cfg.room_size_m
+    cx, cy = scene.spawn[0], scene.spawn[1]
+    g = cfg.ground_height_m
+    scene.bounds = (
+        np.array([cx - lx / 2, cy - ly / 2, g]),
+        np.array([cx + lx / 2, cy + ly / 2, g + lz]),
+    )
+    placer = _Placer(scene.bounds[0][:2], scene.bounds[1][:2], scene.keep_points,
+                     scene.keep_out_m, rng, margin=0.5)  # fmt: skip
+    for kind, make, cls, count in (("tree", tree, "vegetation", cfg.trees),
+                                   ("building", building, "structure", cfg.buildings),
+                                   ("post", lambda r: pole(r, 3.0), "obstacle", cfg.posts)):  # fmt: skip
+        for i in range(count):
+            obj = SceneObject(f"{kind}_{i}", cls, make(rng))
+            _, half = obj.local_box()
+            spot = placer.place(half[:2])
+            if spot is None:
+                continue
+            (x, y), yaw = spot
+            obj.position, obj.yaw = (float(x), float(y), g), float(yaw)
+            scene.add(obj)
+    _movers(scene, cfg, rng, lz)
