@@ -22,6 +22,15 @@ from fwavsim.control.reference import HoverReference, WaypointReference
 from fwavsim.io.sinks import EpisodeDirectorySink
 from fwavsim.sensors.base import SensorClock
 from fwavsim.sensors.imu import ImuSensor, imu_noise_from
+from fwavsim.sensors.lidar import (
+    LIDAR_PRESETS,
+    LidarPattern,
+    LidarSensor,
+    ReturnModel,
+    rosette_pattern,
+    spinning_pattern,
+    unit_vectors,
+)
 from fwavsim.sim.episode import EpisodeSummary, run_episode
 from fwavsim.sim.seeding import component_rng, episode_seed_sequence
 from fwavsim.sim.simulator import Simulator
@@ -50,12 +59,10 @@ class EpisodeSetup:
     sensors: list = field(default_factory=list)
 
 
-def make_scene(cfg: EpisodeConfig, root) -> Scene | None:
-    """The episode's generated scene (None for ``empty``): from ``scene.seed`` if given,
-    else the episode's scene stream; the initial position and every reference waypoint
-    are kept free."""
-    if cfg.scene.type == "empty":
-        return None
+def make_scene(cfg: EpisodeConfig, root) -> Scene:
+    """The episode's generated scene (no objects for ``empty``): from ``scene.seed`` if
+    given, else the episode's scene stream; the initial position and every reference
+    waypoint are kept free."""
     rng = (component_rng(root, "scene") if cfg.scene.seed is None
            else np.random.default_rng(cfg.scene.seed))  # fmt: skip
     ref = cfg.reference
@@ -78,7 +85,43 @@ def make_sensors(cfg: EpisodeConfig, root) -> list:
         clock = SensorClock.from_rate(imu.rate_hz, imu.offset_s, cfg.sim.dt_s)
         sensors.append(ImuSensor(noise, clock, cfg.sim.dt_s, component_rng(root, "imu"),
                                  average=imu.filter == "average"))  # fmt: skip
+    if cfg.sensors.lidar is not None:
+        sensors.append(make_lidar(cfg.sensors.lidar, cfg.sim.dt_s, component_rng(root, "lidar")))
     return sensors
+
+
+def make_lidar(c, dt_s: float, rng: np.random.Generator) -> LidarSensor:
+    """The LiDAR of config ``c`` (:class:`~fwavsim.config.schema.LidarConfig`)."""
+    preset = LIDAR_PRESETS.get(c.preset, {})
+
+    def pick(name, default=None):
+        value = getattr(c, name)
+        return value if value is not None else preset.get(name, default)
+
+    rosette = None
+    if c.preset == "user":
+        n = len(c.azimuth_deg)
+        times = np.asarray(c.time_offset_s if c.time_offset_s is not None else np.zeros(n))
+        pattern = LidarPattern(
+            unit_vectors(np.radians(c.azimuth_deg), np.radians(c.elevation_deg)), times,
+            np.zeros(n, dtype=int), 1.0 / c.rate_hz,
+        )  # fmt: skip
+    elif c.preset == "livox-avia":
+        fov = pick("rosette_fov_deg")
+        pattern = rosette_pattern(int(pick("points_per_s") / c.rate_hz), c.rate_hz, fov)
+        rosette = (fov, 113.1, -71.3)
+    else:
+        pattern = spinning_pattern(pick("channels"), tuple(pick("vertical_fov_deg")),
+                                   pick("columns"), c.rate_hz)  # fmt: skip
+    r = c.returns
+    returns = (ReturnModel(r.p0, r.k_turbulence, r.k_rate, r.k_aoa,
+                           math.radians(r.aoa_threshold_deg)) if r.enabled else None)  # fmt: skip
+    return LidarSensor(
+        pattern, dt_s=dt_s, offset_s=c.offset_s, mount=(c.position_m, c.rpy_deg),
+        sweep=c.mode == "sweep", sweep_slice_s=c.sweep_slice_s, min_range_m=c.min_range_m,
+        max_range_m=pick("max_range_m", 100.0), range_noise_m=pick("range_noise_m", 0.0),
+        returns=returns, rng=rng, rosette=rosette,
+    )  # fmt: skip
 
 
 def make_wind(cfg: EpisodeConfig, rng: np.random.Generator, wind=None):

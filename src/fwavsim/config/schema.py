@@ -508,10 +508,74 @@ class ImuConfig(Strict):
     )  # fmt: skip
 
 
+LIDAR_PRESET_NAMES = Literal["vlp-16", "os1-64", "os-128", "livox-avia", "user"]
+
+
+class LidarReturnConfig(Strict):
+    """Return-rate model (``fwavsim.sensors.lidar``): each ray is kept with probability
+    ``p0 exp(-k_turbulence sigma_turb - k_rate |omega| - k_aoa max(0, |alpha| - alpha0))``."""
+
+    enabled: bool = False
+    p0: float = Field(1.0, gt=0.0, le=1.0)
+    k_turbulence: float = Field(0.0, ge=0.0, le=100.0, description="1/(m/s)")
+    k_rate: float = Field(0.0, ge=0.0, le=100.0, description="1/(rad/s)")
+    k_aoa: float = Field(0.0, ge=0.0, le=100.0, description="1/rad")
+    aoa_threshold_deg: float = Field(20.0, ge=0.0, le=180.0)
+
+
+class LidarConfig(Strict):
+    """A LiDAR on the fuselage (``fwavsim.sensors.lidar``): a ``preset`` pattern and range
+    model, each value overridable (None: the preset's)."""
+
+    preset: LIDAR_PRESET_NAMES = "vlp-16"
+    rate_hz: float = Field(10.0, gt=0.0, le=1000.0, description="scans per second")
+    offset_s: float = Field(0.0, ge=0.0, le=10.0)
+    mode: Literal["instantaneous", "sweep"] = "instantaneous"
+    sweep_slice_s: float = Field(1e-3, gt=0.0, le=1.0, description="sweep time resolution")
+    channels: int | None = Field(None, ge=1, le=512)
+    vertical_fov_deg: tuple[FiniteFloat, FiniteFloat] | None = None
+    columns: int | None = Field(None, ge=1, le=100000, description="azimuths per scan")
+    rosette_fov_deg: float | None = Field(None, gt=0.0, le=180.0)
+    points_per_s: int | None = Field(None, ge=1, le=10_000_000)
+    azimuth_deg: list[FiniteFloat] | None = Field(None, description="user pattern")
+    elevation_deg: list[FiniteFloat] | None = Field(None, description="user pattern")
+    time_offset_s: list[FiniteFloat] | None = Field(None, description="user pattern")
+    min_range_m: float = Field(0.1, ge=0.0, le=100.0)
+    max_range_m: float | None = Field(None, gt=0.0, le=1000.0)
+    range_noise_m: float | None = Field(None, ge=0.0, le=1.0, description="std")
+    position_m: Vec3 = Field((0.0, 0.0, 0.02), description="mount in the fuselage frame")
+    rpy_deg: Vec3 = (0.0, 0.0, 0.0)
+    returns: LidarReturnConfig = LidarReturnConfig()
+
+    @model_validator(mode="after")
+    def _pattern(self) -> LidarConfig:
+        fov = self.vertical_fov_deg
+        if fov is not None and not (-90.0 <= fov[0] <= fov[1] <= 90.0):
+            raise ValueError(f"vertical_fov_deg={fov}: need -90 <= low <= high <= 90")
+        if self.preset == "user":
+            az, el = self.azimuth_deg, self.elevation_deg
+            if not az or el is None or len(az) != len(el):
+                raise ValueError(
+                    "preset 'user' needs azimuth_deg and elevation_deg of equal length"
+                )
+            if any(not -90.0 <= e <= 90.0 for e in el):
+                raise ValueError("elevation_deg values must be in [-90, 90]")
+            if self.time_offset_s is not None and len(self.time_offset_s) != len(az):
+                raise ValueError("time_offset_s must have one value per ray")
+        if self.time_offset_s is not None and any(
+            not 0.0 <= t < 1.0 / self.rate_hz for t in self.time_offset_s
+        ):
+            raise ValueError("time_offset_s values must lie in [0, 1 / rate_hz)")
+        if self.max_range_m is not None and self.max_range_m <= self.min_range_m:
+            raise ValueError("max_range_m must exceed min_range_m")
+        return self
+
+
 class SensorsConfig(Strict):
     """The sensors of an episode, each on its own clock (rate and offset)."""
 
     imu: ImuConfig | None = None
+    lidar: LidarConfig | None = None
 
 
 class TerminationConfig(Strict):
@@ -568,6 +632,7 @@ class EpisodeConfig(Strict):
             ("logging.state_rate_hz", self.logging.state_rate_hz),
             ("controller.rate_hz", self.controller.rate_hz),
             ("sensors.imu.rate_hz", imu.rate_hz if imu is not None else None),
+            ("sensors.lidar.rate_hz", self.sensors.lidar.rate_hz if self.sensors.lidar else None),
         ):
             if rate is None:
                 continue
@@ -577,6 +642,27 @@ class EpisodeConfig(Strict):
                     f"{field}={rate} must divide the physics rate {1.0 / dt:g} Hz into a whole "
                     f"number of steps (at most {1.0 / dt:g} Hz; e.g. {0.1 / dt:g}, "
                     f"{0.01 / dt:g} Hz); no rate is rounded"
+                )
+        lidar = self.sensors.lidar
+        if lidar is not None:
+            slice_steps = lidar.sweep_slice_s / dt
+            if lidar.mode == "sweep" and (
+                slice_steps < 1.0 - 1e-9 or abs(slice_steps - round(slice_steps)) > 1e-6
+            ):
+                raise ValueError(
+                    f"sensors.lidar.sweep_slice_s={lidar.sweep_slice_s} must be a whole number "
+                    f"(>= 1) of physics steps of {dt} s"
+                )
+            if lidar.mode == "sweep" and round(1.0 / (lidar.rate_hz * dt)) % round(slice_steps):
+                raise ValueError(
+                    f"sensors.lidar.sweep_slice_s={lidar.sweep_slice_s} must divide the scan "
+                    f"period 1 / rate_hz = {1.0 / lidar.rate_hz} s"
+                )
+            steps = lidar.offset_s / dt
+            if abs(steps - round(steps)) > 1e-6:
+                raise ValueError(
+                    f"sensors.lidar.offset_s={lidar.offset_s} must be a whole number of "
+                    f"physics steps of {dt} s"
                 )
         if imu is not None:
             steps = imu.offset_s / dt

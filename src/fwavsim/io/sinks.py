@@ -2,9 +2,10 @@
 
 Protocol: ``open_stream(name, columns)`` once per stream (the first column is ``t_us``,
 integer microseconds), ``write(name, t_us, rows)`` with an int64 array and a float64
-``(n, len(columns) - 1)`` array, ``close(meta)`` once at the end (``abort()`` instead
-when the run failed). Adding a sink: implement these four; :class:`MemorySink` is the
-smallest example.
+``(n, len(columns) - 1)`` array, ``write_file(path, data)`` for a binary file of a sensor
+(a LiDAR scan; ``path`` relative, with ``/``), ``close(meta)`` once at the end
+(``abort()`` instead when the run failed). Adding a sink: implement these five;
+:class:`MemorySink` is the smallest example.
 
 :class:`EpisodeDirectorySink` writes one episode directory: ``<stream>.csv`` and
 ``<stream>.parquet`` per stream and ``meta.json``, into a hidden temporary directory that
@@ -17,7 +18,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any, Protocol
 
 import numpy as np
@@ -40,6 +41,8 @@ class Sink(Protocol):
 
     def write(self, name: str, t_us: np.ndarray, rows: np.ndarray) -> None: ...
 
+    def write_file(self, path: str, data: bytes) -> None: ...
+
     def close(self, meta: dict[str, Any]) -> None: ...
 
     def abort(self) -> None: ...
@@ -52,10 +55,14 @@ class MemorySink:
         self.columns: dict[str, list[str]] = {}
         self._chunks: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
         self.meta: dict[str, Any] | None = None
+        self.files: dict[str, bytes] = {}
 
     def open_stream(self, name: str, columns: list[str]) -> None:
         self.columns[name] = list(columns)
         self._chunks[name] = []
+
+    def write_file(self, path: str, data: bytes) -> None:
+        self.files[path] = bytes(data)
 
     def write(self, name: str, t_us: np.ndarray, rows: np.ndarray) -> None:
         self._chunks[name].append((t_us.copy(), rows.copy()))
@@ -102,6 +109,16 @@ class EpisodeDirectorySink:
         self._parquet: dict[str, pq.ParquetWriter] = {}
         self._schemas: dict[str, pa.Schema] = {}
         self._columns: dict[str, list[str]] = {}
+        self._files: list[Path] = []
+
+    def write_file(self, path: str, data: bytes) -> None:
+        rel = PurePosixPath(path)
+        if rel.is_absolute() or ".." in rel.parts:
+            raise ValueError(f"file path {path!r} must stay inside the episode directory")
+        target = self._tmp / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+        self._files.append(target)
 
     def open_stream(self, name: str, columns: list[str]) -> None:
         self._columns[name] = list(columns)
@@ -145,6 +162,8 @@ class EpisodeDirectorySink:
 
     def close(self, meta: dict[str, Any]) -> None:
         self._close_files(sync=True)
+        for path in self._files:
+            _fsync_path(path)
         with (self._tmp / "meta.json").open("w") as fh:
             json.dump(meta, fh, indent=2, sort_keys=True)
             fh.write("\n")

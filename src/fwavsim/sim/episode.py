@@ -154,10 +154,17 @@ def run_episode(
 
     def sample_sensors(tick: int) -> None:
         for sensor, buf in zip(sensors, sensor_bufs):
-            if sensor.clock.due(tick):
-                buf.t_us[buf.n] = tick * dt_us
-                buf.rows[buf.n] = sensor.sample(sim)
+            if not sensor.clock.due(tick):
+                continue
+            row = sensor.sample(sim)
+            if row is not None:  # a sensor may emit a row only now and then (a sweep)
+                # A row may describe an earlier tick (a sweep scan: its start).
+                buf.t_us[buf.n] = getattr(sensor, "row_tick", tick) * dt_us
+                buf.rows[buf.n] = row
                 buf.n += 1
+            for name, data in getattr(sensor, "pop_files", list)():
+                for sink in sinks:
+                    sink.write_file(name, data)
 
     errors = []
     reason, message = "duration", f"ran the full {cfg.duration_s} s"

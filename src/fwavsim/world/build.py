@@ -16,7 +16,15 @@ import mujoco
 import numpy as np
 from scipy import ndimage
 
-from fwavsim.world.scene import BOX, CAPSULE, CYLINDER, SPHERE, Scene, SceneObject
+from fwavsim.world.scene import (
+    BOX,
+    CAPSULE,
+    CYLINDER,
+    GROUND_REFLECTIVITY,
+    SPHERE,
+    Scene,
+    SceneObject,
+)
 from fwavsim.world.semantics import CLASSES
 
 SCENE_GROUP = 2  # geom group of the scene and the ground
@@ -64,11 +72,13 @@ class SceneModel:
     geom_class: np.ndarray
     body: np.ndarray
     mocap: np.ndarray
+    geom_reflectivity: np.ndarray  # (ngeom,) diffuse reflectivity (LiDAR intensity)
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel, scene: Scene) -> SceneModel:
         inst = np.zeros(model.ngeom, dtype=np.int32)
         klass = np.zeros(model.ngeom, dtype=np.int32)
+        refl = np.full(model.ngeom, GROUND_REFLECTIVITY)
         body = np.zeros(len(scene.objects), dtype=np.int32)
         mocap = np.full(len(scene.objects), -1, dtype=np.int32)
         for i, obj in enumerate(scene.objects):
@@ -77,11 +87,11 @@ class SceneModel:
             mocap[i] = model.body_mocapid[b]
             for k in range(len(obj.parts)):
                 g = model.geom(f"obj/{obj.name}/{k}").id
-                inst[g], klass[g] = obj.instance_id, obj.class_id
+                inst[g], klass[g], refl[g] = obj.instance_id, obj.class_id, obj.reflectivity
         ground = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "ground")
         if ground >= 0:
             klass[ground] = 1  # structure, no instance (the floor has no box)
-        return cls(scene, inst, klass, body, mocap)
+        return cls(scene, inst, klass, body, mocap, refl)
 
     def move(self, data: mujoco.MjData, t: float) -> None:
         """Set every moving object's mocap pose to its path's pose at time ``t`` [s]."""

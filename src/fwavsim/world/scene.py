@@ -23,6 +23,11 @@ import numpy as np
 from fwavsim.world.semantics import CLASS_BY_NAME
 
 BOX, CYLINDER, SPHERE, CAPSULE = "box", "cylinder", "sphere", "capsule"
+# Mean diffuse reflectivity per class (painted walls, wood, mixed obstacles, clothing,
+# foliage; orders of magnitude of near-infrared reflectance at 905 nm).
+REFLECTIVITY = {"structure": 0.6, "furniture": 0.4, "obstacle": 0.5, "dynamic": 0.3,
+                "vegetation": 0.25, "unlabelled": 0.5}  # fmt: skip
+GROUND_REFLECTIVITY = 0.3
 
 
 @dataclass(frozen=True)
@@ -98,6 +103,7 @@ class SceneObject:
     yaw: float = 0.0
     path: Path | None = None
     instance_id: int = 0
+    reflectivity: float = 0.5  # diffuse LiDAR reflectivity in [0, 1]
 
     @property
     def class_id(self) -> int:
@@ -122,8 +128,13 @@ class Scene:
     bounds: tuple[np.ndarray, np.ndarray] = (np.full(3, -5.0), np.full(3, 5.0))
     kind: str = "empty"
 
-    def add(self, obj: SceneObject) -> SceneObject:
+    def add(self, obj: SceneObject, rng: np.random.Generator | None = None) -> SceneObject:
+        """Append ``obj`` as the next instance; with ``rng``, draw its reflectivity around
+        its class's (:data:`REFLECTIVITY`, +-0.1)."""
         obj.instance_id = len(self.objects) + 1
+        if rng is not None:
+            obj.reflectivity = float(np.clip(REFLECTIVITY[obj.class_name] + rng.uniform(-0.1, 0.1),
+                                             0.05, 1.0))  # fmt: skip
         self.objects.append(obj)
         return obj
 
@@ -352,7 +363,7 @@ def _room(scene: Scene, cfg, rng) -> None:
     wall = (0.85, 0.83, 0.8, 1.0)
     scene.add(SceneObject("ceiling", "structure", [Part(BOX, (lx / 2 + t, ly / 2 + t, t / 2),
                                                         (0, 0, lz + t / 2), rgba=wall)],
-                          (cx, cy, g)))  # fmt: skip
+                          (cx, cy, g)), rng)  # fmt: skip
     doors = set(rng.choice(4, size=min(cfg.doorways, 4), replace=False).tolist())
     for k, (length, offset, yaw) in enumerate(((lx, (0, -ly / 2 - t / 2), 0.0),
                                                (ly, (lx / 2 + t / 2, 0), math.pi / 2),
@@ -371,7 +382,7 @@ def _room(scene: Scene, cfg, rng) -> None:
         else:
             parts = [Part(BOX, (full, t / 2, lz / 2), (0, 0, lz / 2), rgba=wall)]
         ox, oy = offset
-        scene.add(SceneObject(f"wall_{k}", "structure", parts, (cx + ox, cy + oy, g), yaw))
+        scene.add(SceneObject(f"wall_{k}", "structure", parts, (cx + ox, cy + oy, g), yaw), rng)
     placer = _Placer(scene.bounds[0][:2], scene.bounds[1][:2], scene.keep_points,
                      scene.keep_out_m, rng)  # fmt: skip
     _furnish(scene, cfg, rng, placer, lz)
@@ -390,7 +401,7 @@ def _furnish(scene, cfg, rng, placer, height) -> None:
                 continue  # no room left: fewer objects, recorded in the scene
             (x, y), yaw = spot
             obj.position, obj.yaw = (float(x), float(y), g), float(yaw)
-            scene.add(obj)
+            scene.add(obj, rng)
     for kind, count in cfg.obstacles.items():
         for i in range(count):
             parts = OBSTACLES[kind](rng, height)
@@ -401,7 +412,7 @@ def _furnish(scene, cfg, rng, placer, height) -> None:
                 continue
             (x, y), yaw = spot
             obj.position, obj.yaw = (float(x), float(y), g), float(yaw)
-            scene.add(obj)
+            scene.add(obj, rng)
 
 
 def _movers(scene, cfg, rng, height) -> None:
@@ -419,7 +430,9 @@ def _movers(scene, cfg, rng, height) -> None:
                 if clear:
                     path = Path(swing=(rng.uniform(0.3, 0.7), rng.uniform(1.5, 3.0)),
                                 pivot=tuple(pivot), phase_s=rng.uniform(0, 3))  # fmt: skip
-                    scene.add(SceneObject(f"swing_{i}", "dynamic", parts, tuple(pivot), path=path))
+                    scene.add(
+                        SceneObject(f"swing_{i}", "dynamic", parts, tuple(pivot), path=path), rng
+                    )
                     break
                 continue
             if kind == "swing":
@@ -432,7 +445,9 @@ def _movers(scene, cfg, rng, height) -> None:
                 path = Path(
                     waypoints=pts, speed_m_s=rng.uniform(0.4, 1.2), phase_s=rng.uniform(0, 5)
                 )
-                scene.add(SceneObject(f"{kind}_{i}", "dynamic", parts, tuple(pts[0]), path=path))
+                scene.add(
+                    SceneObject(f"{kind}_{i}", "dynamic", parts, tuple(pts[0]), path=path), rng
+                )
                 break
 
 
@@ -469,5 +484,5 @@ def _outdoor(scene: Scene, cfg, rng) -> None:
                 continue
             (x, y), yaw = spot
             obj.position, obj.yaw = (float(x), float(y), g), float(yaw)
-            scene.add(obj)
+            scene.add(obj, rng)
     _movers(scene, cfg, rng, lz)

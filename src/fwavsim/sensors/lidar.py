@@ -1,0 +1,323 @@
+"""A LiDAR from MuJoCo ray casting (``mj_multiRay``), auto-labelled from the scene.
+
+Patterns (directions in the sensor frame: x forward, y left, z up; FLU like the body):
+
+* spinning multi-channel (``vlp-16``, ``os1-64``, ``os-128`` or given channels, vertical
+  FOV, columns per revolution): a column of ``channels`` rays every ``1 / (columns
+  rate)`` s, azimuth sweeping once per scan;
+* ``livox-avia``: a non-repetitive rosette, the sum of two counter-rotating circles of
+  radii ``A1`` and ``A2`` at incommensurate rates (Risley prisms), forward-looking, the
+  pattern continuing from scan to scan so coverage grows with integration time;
+* ``user``: given azimuth/elevation lists (and optional time offsets).
+
+Modes: ``instantaneous`` (the seed paper: every ray of a scan from the pose at the scan
+tick) or ``sweep`` (each ray at its own time, in slices of ``sweep_slice_s`` on physics
+ticks, from the sensor pose then: motion distortion, and per-point time offsets).
+
+Per return: range ``d + N(0, sigma^2)`` within [min, max] range; intensity
+``reflectivity x |cos(incidence)|`` (diffuse: the object's reflectivity, the angle
+between the ray and the surface normal); instance and class of the geom hit. Return
+model (seed paper III-D: fewer returns in turbulence and at high angle of attack), each
+ray kept with probability
+``p = p0 exp(-k_turb sigma_turb) exp(-k_rate |omega|) exp(-k_aoa max(0, |alpha| - alpha0))``,
+``sigma_turb`` the local turbulence intensity [m/s], ``omega`` the body rate [rad/s],
+``alpha`` the angle between the body x axis and the air-relative velocity (0 below 0.5 m/s
+airspeed); off by default (p = 1).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from fwavsim.sensors.base import SensorClock
+from fwavsim.world.build import SCENE_GROUP
+from fwavsim.world.semantics import CLASSES
+
+
+@dataclass(frozen=True)
+class LidarPattern:
+    """Ray directions (n, 3) in the sensor frame (unit), their time offsets (n,) [s] in
+    the scan and ring / channel numbers (n,); ``period_s`` the scan period."""
+
+    directions: np.ndarray
+    time_offset_s: np.ndarray
+    ring: np.ndarray
+    period_s: float
+
+
+def unit_vectors(azimuth: np.ndarray, elevation: np.ndarray) -> np.ndarray:
+    """Unit vectors (n, 3) at ``azimuth`` (from +x towards +y) and ``elevation`` [rad]."""
+    ce = np.cos(elevation)
+    return np.stack([ce * np.cos(azimuth), ce * np.sin(azimuth), np.sin(elevation)], axis=1)
+
+
+def spinning_pattern(channels: int, fov_deg: tuple[float, float], columns: int,
+                     rate_hz: float) -> LidarPattern:  # fmt: skip
+    """A spinning multi-channel pattern: ``columns`` azimuths per scan (starting forward,
+    counter-clockwise seen from above), ``channels`` elevations over ``fov_deg``."""
+    period = 1.0 / rate_hz
+    col = np.repeat(np.arange(columns), channels)
+    ring = np.tile(np.arange(channels), columns)
+    elevation = np.radians(np.linspace(fov_deg[0], fov_deg[1], channels))[ring]
+    azimuth = 2 * math.pi * col / columns
+    return LidarPattern(unit_vectors(azimuth, elevation), col * period / columns, ring, period)
+
+
+def rosette_pattern(points: int, rate_hz: float, fov_deg: float = 70.0,
+                    f1_hz: float = 113.1, f2_hz: float = -71.3) -> LidarPattern:  # fmt: skip
+    """A non-repetitive rosette of ``points`` rays per scan within a cone of full angle
+    ``fov_deg``: deflection = A (e^{i 2 pi f1 t} + e^{i 2 pi f2 t}) / 2 [rad], looking
+    along +x. The time argument is absolute, so successive scans differ (see
+    :meth:`LidarSensor._scan_rays`)."""
+    period = 1.0 / rate_hz
+    t = np.arange(points) * period / points
+    return LidarPattern(np.zeros((points, 3)), t, np.zeros(points, dtype=int), period)
+
+
+def _rosette_directions(t: np.ndarray, fov_deg: float, f1: float, f2: float) -> np.ndarray:
+    a = math.radians(fov_deg) / 4.0  # two circles of radius A/2 each reach A/2 + A/2
+    dy = a * (np.cos(2 * math.pi * f1 * t) + np.cos(2 * math.pi * f2 * t))
+    dz = a * (np.sin(2 * math.pi * f1 * t) + np.sin(2 * math.pi * f2 * t))
+    v = np.stack([np.ones_like(t), np.tan(dy), np.tan(dz)], axis=1)
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+LIDAR_PRESETS = {
+    # Velodyne VLP-16: 16 channels over -15..+15 deg, 0.2 deg at 10 Hz, 100 m, +-3 cm.
+    "vlp-16": {"channels": 16, "vertical_fov_deg": (-15.0, 15.0), "columns": 1800,
+               "max_range_m": 100.0, "range_noise_m": 0.015},
+    # Ouster OS1-64: 64 channels over -22.5..+22.5 deg, 1024 columns, 120 m.
+    "os1-64": {"channels": 64, "vertical_fov_deg": (-22.5, 22.5), "columns": 1024,
+               "max_range_m": 120.0, "range_noise_m": 0.015},
+    # Ouster OS-128 class: 128 channels, 2048 columns.
+    "os-128": {"channels": 128, "vertical_fov_deg": (-22.5, 22.5), "columns": 2048,
+               "max_range_m": 120.0, "range_noise_m": 0.015},
+    # Livox Avia-like rosette: 70 deg circular FOV, 240 000 points/s.
+    "livox-avia": {"rosette_fov_deg": 70.0, "points_per_s": 240_000, "max_range_m": 190.0,
+                   "range_noise_m": 0.02},
+}  # fmt: skip
+
+SCAN_COLUMNS = ["scan", "points", "boxes", "px", "py", "pz", "qw", "qx", "qy", "qz"]
+BOX_HEADER = "instance,class_id,class,cx,cy,cz,sx,sy,sz,qw,qx,qy,qz,points"
+
+
+@dataclass(frozen=True)
+class ReturnModel:
+    """The return probability of the module docstring (all gains >= 0)."""
+
+    p0: float = 1.0
+    k_turbulence: float = 0.0  # 1/(m/s)
+    k_rate: float = 0.0  # 1/(rad/s)
+    k_aoa: float = 0.0  # 1/rad
+    aoa_threshold_rad: float = math.radians(20.0)
+
+    def probability(self, sigma_turb: float, rate: float, aoa: float) -> float:
+        return self.p0 * math.exp(
+            -self.k_turbulence * sigma_turb - self.k_rate * rate
+            - self.k_aoa * max(0.0, abs(aoa) - self.aoa_threshold_rad)
+        )  # fmt: skip
+
+
+class LidarSensor:
+    """The LiDAR as a :class:`~fwavsim.sensors.base.Sensor` of stream ``lidar`` (the scan
+    index: one row per scan with its number, point and box counts and the sensor pose at
+    the scan time, world). Each scan goes to files (``lidar/NNNNNN.*``, docs/sensors.md):
+    ``.bin`` float32 (n, 4) x, y, z [m] (sensor frame at the ray's time), intensity
+    (KITTI velodyne layout); ``.extra.bin`` float32 (n, 4) time offset [s], ring,
+    instance id, class id; ``.label`` uint32 (n,) class | instance << 16
+    (SemanticKITTI layout); ``.boxes.csv`` the oriented box of every object hit, from the
+    scene's ground truth at the scan time (sweep: its start), in the sensor frame then.
+    """
+
+    name = "lidar"
+    columns = SCAN_COLUMNS
+
+    def __init__(self, pattern: LidarPattern, *, dt_s: float, offset_s: float = 0.0,
+                 mount=((0.0, 0.0, 0.02), (0.0, 0.0, 0.0)), sweep: bool = False,
+                 sweep_slice_s: float = 1e-3, min_range_m: float = 0.1,
+                 max_range_m: float = 100.0, range_noise_m: float = 0.0,
+                 returns: ReturnModel | None = None, rng: np.random.Generator,
+                 rosette: tuple[float, float, float] | None = None):  # fmt: skip
+        self.pattern, self.dt, self.sweep = pattern, dt_s, sweep
+        scan = SensorClock.from_rate(1.0 / pattern.period_s, offset_s, dt_s)
+        self.scan_ticks = scan.period_ticks
+        if sweep:
+            slice_clock = SensorClock.from_rate(1.0 / sweep_slice_s, 0.0, dt_s)
+            if scan.period_ticks % slice_clock.period_ticks:
+                raise ValueError("sweep_slice_s must divide the scan period")
+            self.slice_ticks = slice_clock.period_ticks
+            # A slice sample at tick k casts the rays of [k - slice, k) of its scan.
+            self.clock = SensorClock(self.slice_ticks, scan.offset_ticks)
+        else:
+            self.slice_ticks = self.scan_ticks
+            self.clock = scan
+        self.mount_pos = np.asarray(mount[0], float)
+        q = np.zeros(4)
+        mujoco.mju_euler2Quat(q, np.radians(np.asarray(mount[1], float)), "XYZ")
+        self.mount_rot = np.zeros(9)
+        mujoco.mju_quat2Mat(self.mount_rot, q)
+        self.mount_rot = self.mount_rot.reshape(3, 3)
+        self.min_range, self.max_range, self.noise = min_range_m, max_range_m, range_noise_m
+        self.returns = returns or ReturnModel()
+        self.rosette = rosette  # (fov_deg, f1, f2) for the rosette pattern
+        self.rng = rng
+        self._rng_state = rng.bit_generator.state
+        self._groups = np.zeros(6, dtype=np.uint8)
+        self._groups[SCENE_GROUP] = 1  # the scene and the ground; never the vehicle
+
+    def reset(self) -> None:
+        self.rng.bit_generator.state = self._rng_state
+        self._scan = 0
+        self._parts: list[dict] = []
+        self._files: list[tuple[str, bytes]] = []
+        self._start_pose = None
+
+    # ------------------------------------------------------------------ geometry
+    def sensor_pose(self, sim) -> tuple[np.ndarray, np.ndarray]:
+        """(position [m], rotation sensor-to-world) now."""
+        d, fus = sim.data, sim.vehicle.body_fuselage
+        rot = d.xmat[fus].reshape(3, 3)
+        if not sim.vehicle.fixed_base:  # qpos is current after mj_step2; xpos lags a step
+            q = sim.data.qpos[3:7]
+            m = np.zeros(9)
+            mujoco.mju_quat2Mat(m, q / np.linalg.norm(q))
+            rot = m.reshape(3, 3)
+            origin = sim.data.qpos[0:3]
+        else:
+            origin = d.xpos[fus]
+        return origin + rot @ self.mount_pos, rot @ self.mount_rot
+
+    def _rays(self, t0_tick: int, lo_tick: int, hi_tick: int) -> np.ndarray:
+        """Indices of the pattern's rays with time offsets in [lo, hi) ticks of the scan."""
+        off = self.pattern.time_offset_s / self.dt
+        return np.nonzero((off >= lo_tick - 1e-9) & (off < hi_tick - 1e-9))[0]
+
+    def _directions(self, idx: np.ndarray, scan_start_s: float) -> np.ndarray:
+        if self.rosette is None:
+            return self.pattern.directions[idx]
+        fov, f1, f2 = self.rosette
+        return _rosette_directions(scan_start_s + self.pattern.time_offset_s[idx], fov, f1, f2)
+
+    def _cast(self, sim, idx: np.ndarray, t_offset: float, scan_start_s: float) -> dict:
+        pos, rot = self.sensor_pose(sim)
+        local = self._directions(idx, scan_start_s)
+        world = np.ascontiguousarray(local @ rot.T)
+        n = len(idx)
+        dist = np.zeros(n)
+        geom = np.zeros(n, dtype=np.int32)
+        normal = np.zeros(3 * n)
+        mujoco.mj_multiRay(sim.model, sim.data, pos, world.reshape(-1), self._groups, 1, -1,
+                           geom, dist, normal, n, self.max_range)  # fmt: skip
+        hit = (geom >= 0) & (dist >= self.min_range) & (dist <= self.max_range)
+        scene = sim.vehicle.scene
+        state = sim.base_state()
+        p = self.returns.probability(sim.turbulence_intensity_m_s,
+                                     float(np.linalg.norm(state.angular_velocity_rad_s)),
+                                     _angle_of_attack(sim, state))  # fmt: skip
+        keep = self.rng.random(n) < p if p < 1.0 else np.ones(n, dtype=bool)
+        noise = self.rng.standard_normal(n) * self.noise if self.noise > 0 else np.zeros(n)
+        ok = hit & keep
+        r = dist[ok] + noise[ok]
+        g = geom[ok]
+        cos_inc = np.abs(np.einsum("ij,ij->i", world[ok], normal.reshape(-1, 3)[ok]))
+        return {
+            "xyz": local[ok] * r[:, None],
+            "intensity": scene.geom_reflectivity[g] * cos_inc,
+            "time": np.full(int(ok.sum()), t_offset),
+            "ring": self.pattern.ring[idx][ok],
+            "instance": scene.geom_instance[g],
+            "klass": scene.geom_class[g],
+        }
+
+    # ------------------------------------------------------------------ sampling
+    def sample(self, sim):
+        """Cast this tick's rays; at the end of a scan, write its files and return its
+        index row (None in between, in sweep mode)."""
+        tick = sim.tick
+        if not self.sweep:
+            self._start_pose = self.sensor_pose(sim)
+            self._parts = [self._cast(sim, np.arange(len(self.pattern.time_offset_s)), 0.0,
+                                      tick * self.dt)]  # fmt: skip
+            return self._finish(sim, tick, sim.vehicle.scene.boxes(sim.data))
+        # Sweep: this sample (at tick) is the slice [tick - slice, tick) of its scan; the
+        # rays are cast from the pose at the slice's end tick.
+        start_tick = tick - self.slice_ticks
+        k = (start_tick - self.clock.offset_ticks) % self.scan_ticks
+        if k == 0:
+            self._parts, self._scan_start = [], start_tick
+            self._start_pose = self.sensor_pose(sim)
+            self._start_boxes = sim.vehicle.scene.boxes(sim.data)
+        if self._start_pose is None:
+            return None
+        idx = self._rays(0, k, k + self.slice_ticks)
+        t_off = (tick - self._scan_start) * self.dt
+        self._parts.append(self._cast(sim, idx, t_off, self._scan_start * self.dt))
+        if k + self.slice_ticks < self.scan_ticks:
+            return None
+        return self._finish(sim, self._scan_start, self._start_boxes)
+
+    def _finish(self, sim, start_tick: int, boxes_world: np.ndarray) -> np.ndarray:
+        cat = {key: np.concatenate([p[key] for p in self._parts]) for key in self._parts[0]}
+        self._parts = []
+        pos, rot = self._start_pose
+        boxes = _boxes_in_sensor(boxes_world, cat["instance"], pos, rot)
+        stem = f"lidar/{self._scan:06d}"
+        pts = np.column_stack([cat["xyz"], cat["intensity"]]).astype(np.float32)
+        extra = np.column_stack([cat["time"], cat["ring"], cat["instance"],
+                                 cat["klass"]]).astype(np.float32)  # fmt: skip
+        label = cat["klass"].astype(np.uint32) | (cat["instance"].astype(np.uint32) << 16)
+        self._files += [(f"{stem}.bin", pts.tobytes()), (f"{stem}.extra.bin", extra.tobytes()),
+                        (f"{stem}.label", label.tobytes()),
+                        (f"{stem}.boxes.csv", _boxes_csv(boxes))]  # fmt: skip
+        q = np.zeros(4)
+        mujoco.mju_mat2Quat(q, rot.reshape(-1))
+        row = np.array([self._scan, len(pts), len(boxes), *pos, *q], dtype=float)
+        self.row_tick = start_tick  # the index row is stamped with the scan's start
+        self._scan += 1
+        return row
+
+    def pop_files(self) -> list[tuple[str, bytes]]:
+        """Files of the scans finished since the last call: (relative path, bytes)."""
+        files, self._files = self._files, []
+        return files
+
+
+def _angle_of_attack(sim, state) -> float:
+    """Angle [rad] between the body x axis and the air-relative velocity (0 below
+    0.5 m/s airspeed)."""
+    air = state.velocity_m_s - sim.loads().wind_body_m_s
+    speed = float(np.linalg.norm(air))
+    if speed < 0.5:
+        return 0.0
+    body_x = state.rotation[:, 0]
+    return math.acos(float(np.clip(np.dot(body_x, air) / speed, -1.0, 1.0)))
+
+
+def _boxes_in_sensor(boxes_world: np.ndarray, instances: np.ndarray, pos, rot) -> np.ndarray:
+    """The boxes of the instances hit (with their point counts), in the sensor frame."""
+    ids, counts = np.unique(instances[instances > 0], return_counts=True)
+    out = []
+    for inst, count in zip(ids, counts):
+        b = boxes_world[inst - 1]
+        centre = rot.T @ (b[2:5] - pos)
+        box_rot = np.zeros(9)
+        mujoco.mju_quat2Mat(box_rot, b[8:12])
+        q = np.zeros(4)
+        mujoco.mju_mat2Quat(q, (rot.T @ box_rot.reshape(3, 3)).reshape(-1))
+        out.append([inst, b[1], *centre, *b[5:8], *q, count])
+    return np.array(out).reshape(-1, 13)
+
+
+def _boxes_csv(boxes: np.ndarray) -> bytes:
+    buf = io.StringIO()
+    buf.write(BOX_HEADER + "\n")
+    for b in boxes:
+        name = CLASSES[int(b[1])].name
+        vals = ",".join(f"{v:.9g}" for v in b[2:12])
+        buf.write(f"{int(b[0])},{int(b[1])},{name},{vals},{int(b[12])}\n")
+    return buf.getvalue().encode()
