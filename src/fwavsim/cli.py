@@ -155,9 +155,14 @@ def bench(
     vehicle: Annotated[str, typer.Option(help="vehicle preset")] = "fwavsim-default",
     seconds: Annotated[float, typer.Option(min=0.05, help="seconds per measurement")] = 1.0,
     rounds: Annotated[int, typer.Option(min=1, help="interleaved rounds (best is kept)")] = 3,
+    sensors: Annotated[
+        bool, typer.Option(help="also the LiDAR and sensor-episode figures")
+    ] = False,
 ) -> None:
-    """Physics steps per second: bare mj_step vs the full fwavsim step, and their ratio."""
-    from fwavsim.experiments.bench import bench_step
+    """Physics steps per second: bare mj_step vs the full fwavsim step, and their ratio;
+    with --sensors, LiDAR rays/s vs bare mj_multiRay and the real-time factor of an
+    episode with IMU and LiDAR in a furnished room."""
+    from fwavsim.experiments.bench import bench_sensors, bench_step
 
     r = bench_step(vehicle, seconds, rounds)
     table = Table(title=f"fwavsim bench: {r.vehicle}, dt = {r.dt_s:g} s, {r.n_strips} strips/wing")
@@ -185,6 +190,18 @@ def bench(
         f"(c'') {r.wind_share(r.fractal_cp_steps_per_s):.0%} (default fractal field, 6 octaves)"
     )
     console.print(f"default fractal field: {r.fractal_points_per_s:,.0f} points sampled per second")
+    if sensors:
+        with console.status("sensor benchmarks"):
+            b = bench_sensors(seconds, rounds)
+        console.print(
+            f"LiDAR 16 x 1024 scan in a furnished room: {b.lidar_rays_per_s:,.0f} rays/s vs bare "
+            f"mj_multiRay {b.bare_rays_per_s:,.0f} rays/s: ratio {b.ray_ratio:.2f}"
+        )
+        console.print(
+            f"episode ({b.episode_s:g} s hover in the room): real-time factor "
+            f"{b.sensors_rtf:.2f} with IMU 1 kHz + LiDAR 10 Hz, {b.plain_rtf:.2f} without "
+            f"sensors (ratio {b.sensors_rtf / b.plain_rtf:.2f})"
+        )
 
 
 wind_app = typer.Typer(no_args_is_help=True, help="Wind fields: pictures, sampling study.")

@@ -138,3 +138,74 @@ def bench_step(
             n += len(points)
         points_rate = max(points_rate, n / (time.perf_counter() - start))
     return BenchResult(vehicle, sim.dt, cfg.aero.n_strips, *best, points_rate)
+
+
+@dataclass
+class SensorBenchResult:
+    rays: int
+    bare_rays_per_s: float
+    lidar_rays_per_s: float
+    episode_s: float
+    sensors_rtf: float
+    plain_rtf: float
+
+    @property
+    def ray_ratio(self) -> float:
+        return self.lidar_rays_per_s / self.bare_rays_per_s
+
+
+def bench_sensors(seconds: float = 1.0, rounds: int = 3, episode_s: float = 1.0):
+    """(1) Rays per second of a whole 16 x 1024 LiDAR scan (cast, noise, intensity, labels,
+    boxes, files) against bare ``mj_multiRay`` of the same rays from the same point in the
+    same furnished room, interleaved; (2) real-time factor of ``episode_s`` of hover in that
+    room with an IMU at 1 kHz and the LiDAR at 10 Hz, against the same episode without
+    sensors (trim excluded, the better of two runs each)."""
+    from fwavsim.config import load_episode
+    from fwavsim.config.schema import EpisodeConfig, LidarConfig
+    from fwavsim.io.sinks import MemorySink
+    from fwavsim.pipeline import build_episode, make_lidar
+    from fwavsim.sim.episode import run_episode
+
+    base = load_episode().model_dump()
+    base.update(duration_s=episode_s, scene={"type": "room"},
+                reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]})  # fmt: skip
+    plain_cfg = EpisodeConfig.model_validate(base)
+    sensed = dict(base, sensors={"imu": {"rate_hz": 1000.0},
+                                 "lidar": {"preset": "vlp-16", "columns": 1024}})  # fmt: skip
+    sensed_cfg = EpisodeConfig.model_validate(sensed)
+
+    setup = build_episode(plain_cfg)
+    sim = setup.sim
+    sim.run(10)
+    lidar = make_lidar(LidarConfig(preset="vlp-16", columns=1024), sim.dt,
+                       np.random.default_rng(0))  # fmt: skip
+    lidar.reset()
+    n = len(lidar.pattern.time_offset_s)
+    pos, rot = lidar.sensor_pose(sim)
+    vec = np.ascontiguousarray(lidar.pattern.directions @ rot.T).reshape(-1)
+    geom, dist, normal = np.zeros(n, np.int32), np.zeros(n), np.zeros(3 * n)
+    groups = lidar._groups
+
+    def bare():
+        mujoco.mj_multiRay(sim.model, sim.data, pos, vec, groups, 1, -1, geom, dist, normal,
+                           n, lidar.max_range)  # fmt: skip
+
+    def ours():
+        lidar.sample(sim)
+        lidar.pop_files()
+
+    best = [0.0, 0.0]
+    for _ in range(rounds):
+        for i, fn in enumerate((bare, ours)):
+            best[i] = max(best[i], _rate(fn, n, seconds))
+    rtf = []
+    for cfg in (sensed_cfg, plain_cfg):
+        times = []
+        for _ in range(2):
+            setup = build_episode(cfg)
+            start = time.perf_counter()
+            run_episode(cfg, setup.sim, setup.controller, setup.reference, [MemorySink()],
+                        sensors=setup.sensors)  # fmt: skip
+            times.append(time.perf_counter() - start)
+        rtf.append(episode_s / min(times))
+    return SensorBenchResult(n, best[0], best[1], episode_s, rtf[0], rtf[1])

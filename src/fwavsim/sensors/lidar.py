@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from numba import njit
+from scipy.spatial.transform import Rotation
 
 from fwavsim.sensors.base import SensorClock
 from fwavsim.world.build import SCENE_GROUP
@@ -116,6 +118,11 @@ class ReturnModel:
     k_aoa: float = 0.0  # 1/rad
     aoa_threshold_rad: float = math.radians(20.0)
 
+    @property
+    def active(self) -> bool:
+        """Whether any ray can be dropped."""
+        return self.p0 < 1.0 or self.k_turbulence > 0 or self.k_rate > 0 or self.k_aoa > 0
+
     def probability(self, sigma_turb: float, rate: float, aoa: float) -> float:
         return self.p0 * math.exp(
             -self.k_turbulence * sigma_turb - self.k_rate * rate
@@ -197,9 +204,12 @@ class LidarSensor:
         off = self.pattern.time_offset_s / self.dt
         return np.nonzero((off >= lo_tick - 1e-9) & (off < hi_tick - 1e-9))[0]
 
-    def _directions(self, idx: np.ndarray, scan_start_s: float) -> np.ndarray:
+    def _directions(self, idx: np.ndarray | None, scan_start_s: float) -> np.ndarray:
+        """Sensor-frame directions of rays ``idx`` (None: all)."""
         if self.rosette is None:
-            return self.pattern.directions[idx]
+            return self.pattern.directions if idx is None else self.pattern.directions[idx]
+        if idx is None:
+            idx = np.arange(len(self.pattern.time_offset_s))
         fov, f1, f2 = self.rosette
         return _rosette_directions(scan_start_s + self.pattern.time_offset_s[idx], fov, f1, f2)
 
@@ -207,32 +217,29 @@ class LidarSensor:
         pos, rot = self.sensor_pose(sim)
         local = self._directions(idx, scan_start_s)
         world = np.ascontiguousarray(local @ rot.T)
-        n = len(idx)
+        n = len(local)
         dist = np.zeros(n)
         geom = np.zeros(n, dtype=np.int32)
         normal = np.zeros(3 * n)
         mujoco.mj_multiRay(sim.model, sim.data, pos, world.reshape(-1), self._groups, 1, -1,
                            geom, dist, normal, n, self.max_range)  # fmt: skip
-        hit = (geom >= 0) & (dist >= self.min_range) & (dist <= self.max_range)
         scene = sim.vehicle.scene
-        state = sim.base_state()
-        p = self.returns.probability(sim.turbulence_intensity_m_s,
-                                     float(np.linalg.norm(state.angular_velocity_rad_s)),
-                                     _angle_of_attack(sim, state))  # fmt: skip
-        keep = self.rng.random(n) < p if p < 1.0 else np.ones(n, dtype=bool)
-        noise = self.rng.standard_normal(n) * self.noise if self.noise > 0 else np.zeros(n)
-        ok = hit & keep
-        r = dist[ok] + noise[ok]
-        g = geom[ok]
-        cos_inc = np.abs(np.einsum("ij,ij->i", world[ok], normal.reshape(-1, 3)[ok]))
-        return {
-            "xyz": local[ok] * r[:, None],
-            "intensity": scene.geom_reflectivity[g] * cos_inc,
-            "time": np.full(int(ok.sum()), t_offset),
-            "ring": self.pattern.ring[idx][ok],
-            "instance": scene.geom_instance[g],
-            "klass": scene.geom_class[g],
-        }
+        keep = np.empty(0, dtype=np.bool_)
+        if self.returns.active:
+            state = sim.base_state()
+            p = self.returns.probability(sim.turbulence_intensity_m_s,
+                                         float(np.linalg.norm(state.angular_velocity_rad_s)),
+                                         _angle_of_attack(sim, state))  # fmt: skip
+            keep = self.rng.random(n) < p
+        noise = self.noise * self.rng.standard_normal(n) if self.noise > 0 else np.empty(0)
+        ring = self.pattern.ring if idx is None else self.pattern.ring[idx]
+        points = np.empty((n, 4), np.float32)
+        extra = np.empty((n, 4), np.float32)
+        label = np.empty(n, np.uint32)
+        k = _returns(local, world, geom, dist, normal, noise, keep, self.min_range,
+                     self.max_range, scene.geom_reflectivity, scene.geom_instance,
+                     scene.geom_class, ring, t_offset, points, extra, label)  # fmt: skip
+        return {"points": points[:k], "extra": extra[:k], "label": label[:k]}
 
     # ------------------------------------------------------------------ sampling
     def sample(self, sim):
@@ -241,8 +248,7 @@ class LidarSensor:
         tick = sim.tick
         if not self.sweep:
             self._start_pose = self.sensor_pose(sim)
-            self._parts = [self._cast(sim, np.arange(len(self.pattern.time_offset_s)), 0.0,
-                                      tick * self.dt)]  # fmt: skip
+            self._parts = [self._cast(sim, None, 0.0, tick * self.dt)]
             return self._finish(sim, tick, sim.vehicle.scene.boxes(sim.data))
         # Sweep: this sample (at tick) is the slice [tick - slice, tick) of its scan; the
         # rays are cast from the pose at the slice's end tick.
@@ -262,15 +268,14 @@ class LidarSensor:
         return self._finish(sim, self._scan_start, self._start_boxes)
 
     def _finish(self, sim, start_tick: int, boxes_world: np.ndarray) -> np.ndarray:
-        cat = {key: np.concatenate([p[key] for p in self._parts]) for key in self._parts[0]}
+        parts = self._parts
+        cat = parts[0] if len(parts) == 1 else {
+            key: np.concatenate([p[key] for p in parts]) for key in parts[0]}  # fmt: skip
         self._parts = []
         pos, rot = self._start_pose
-        boxes = _boxes_in_sensor(boxes_world, cat["instance"], pos, rot)
+        pts, extra, label = cat["points"], cat["extra"], cat["label"]
+        boxes = _boxes_in_sensor(boxes_world, (label >> 16).astype(np.int64), pos, rot)
         stem = f"lidar/{self._scan:06d}"
-        pts = np.column_stack([cat["xyz"], cat["intensity"]]).astype(np.float32)
-        extra = np.column_stack([cat["time"], cat["ring"], cat["instance"],
-                                 cat["klass"]]).astype(np.float32)  # fmt: skip
-        label = cat["klass"].astype(np.uint32) | (cat["instance"].astype(np.uint32) << 16)
         self._files += [(f"{stem}.bin", pts.tobytes()), (f"{stem}.extra.bin", extra.tobytes()),
                         (f"{stem}.label", label.tobytes()),
                         (f"{stem}.boxes.csv", _boxes_csv(boxes))]  # fmt: skip
@@ -287,6 +292,35 @@ class LidarSensor:
         return files
 
 
+@njit(cache=True)
+def _returns(local, world, geom, dist, normal, noise, keep, min_range, max_range, refl,
+             instance, klass, ring, t_offset, points, extra, label):  # fmt: skip
+    """The returns of one cast, in one pass (numpy masking took 1.3 ms per 16k rays):
+    rows of ``points`` (x, y, z sensor frame [m], intensity), ``extra`` (time offset [s],
+    ring, instance, class) and ``label`` (class | instance << 16). Returns their count."""
+    k = 0
+    for i in range(dist.size):
+        g = geom[i]
+        d = dist[i]
+        if g < 0 or d < min_range or d > max_range:
+            continue
+        if keep.size and not keep[i]:
+            continue
+        r = d + noise[i] if noise.size else d
+        cos_inc = abs(world[i, 0] * normal[3 * i] + world[i, 1] * normal[3 * i + 1]
+                      + world[i, 2] * normal[3 * i + 2])  # fmt: skip
+        for j in range(3):
+            points[k, j] = local[i, j] * r
+        points[k, 3] = refl[g] * cos_inc
+        extra[k, 0] = t_offset
+        extra[k, 1] = ring[i]
+        extra[k, 2] = instance[g]
+        extra[k, 3] = klass[g]
+        label[k] = np.uint32(klass[g]) | (np.uint32(instance[g]) << np.uint32(16))
+        k += 1
+    return k
+
+
 def _angle_of_attack(sim, state) -> float:
     """Angle [rad] between the body x axis and the air-relative velocity (0 below
     0.5 m/s airspeed)."""
@@ -301,16 +335,12 @@ def _angle_of_attack(sim, state) -> float:
 def _boxes_in_sensor(boxes_world: np.ndarray, instances: np.ndarray, pos, rot) -> np.ndarray:
     """The boxes of the instances hit (with their point counts), in the sensor frame."""
     ids, counts = np.unique(instances[instances > 0], return_counts=True)
-    out = []
-    for inst, count in zip(ids, counts):
-        b = boxes_world[inst - 1]
-        centre = rot.T @ (b[2:5] - pos)
-        box_rot = np.zeros(9)
-        mujoco.mju_quat2Mat(box_rot, b[8:12])
-        q = np.zeros(4)
-        mujoco.mju_mat2Quat(q, (rot.T @ box_rot.reshape(3, 3)).reshape(-1))
-        out.append([inst, b[1], *centre, *b[5:8], *q, count])
-    return np.array(out).reshape(-1, 13)
+    b = boxes_world[ids - 1]
+    centre = (b[:, 2:5] - pos) @ rot
+    world_q = b[:, [9, 10, 11, 8]]  # w, x, y, z -> scipy's x, y, z, w
+    q = (Rotation.from_matrix(rot).inv() * Rotation.from_quat(world_q)).as_quat()
+    q = q[:, [3, 0, 1, 2]] * np.where(q[:, 3:4] < 0, -1.0, 1.0)  # w >= 0
+    return np.column_stack([ids, b[:, 1], centre, b[:, 5:8], q, counts]).reshape(-1, 13)
 
 
 def _boxes_csv(boxes: np.ndarray) -> bytes:

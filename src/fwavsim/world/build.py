@@ -104,20 +104,20 @@ class SceneModel:
             mujoco.mju_euler2Quat(q, np.array([swing, 0.0, yaw]), "XYZ")
             data.mocap_quat[self.mocap[i]] = q
 
+    def __post_init__(self) -> None:
+        objects = self.scene.objects
+        local = [o.local_box() for o in objects]
+        self._centre = np.array([c for c, _ in local]).reshape(-1, 3)
+        self._size = 2 * np.array([h for _, h in local]).reshape(-1, 3)
+        self._ids = np.array([[o.instance_id, o.class_id] for o in objects], float).reshape(-1, 2)
+
     def boxes(self, data: mujoco.MjData) -> np.ndarray:
         """Oriented bounding box of every instance now (from the scene's ground truth, not
         from any sensor data): rows of instance id, class id, centre (3) [m], size (3)
         (full edge lengths) [m], quaternion w, x, y, z (box-to-world), world frame."""
-        out = np.zeros((len(self.scene.objects), 12))
-        for i, obj in enumerate(self.scene.objects):
-            centre, half = obj.local_box()
-            b = self.body[i]
-            rot = data.xmat[b].reshape(3, 3)
-            out[i, 0], out[i, 1] = obj.instance_id, obj.class_id
-            out[i, 2:5] = data.xpos[b] + rot @ centre
-            out[i, 5:8] = 2 * half
-            out[i, 8:12] = data.xquat[b]
-        return out
+        rot = data.xmat[self.body].reshape(-1, 3, 3)
+        centre = data.xpos[self.body] + np.einsum("nij,nj->ni", rot, self._centre)
+        return np.hstack([self._ids, centre, self._size, data.xquat[self.body]])
 
 
 def class_table() -> list[dict]:
