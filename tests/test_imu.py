@@ -1,6 +1,8 @@
 """The IMU: truth at the site from the simulated body, the noise model, Allan fits, the
 sensor clock and its place in episodes."""
 
+import math
+
 import allantools
 import mujoco
 import numpy as np
@@ -241,3 +243,25 @@ def test_imu_truth_is_off_unless_asked_for():
     sim.run(10)
     with pytest.raises(RuntimeError, match="imu=True"):
         sim.read_imu()
+
+
+def test_vibration_term_grows_with_turbulence():
+    """With vibration_gain k, the accelerometer noise per sample is
+    sqrt(sigma_white^2 + (k sigma_turb)^2); off (k = 0) by default."""
+    from fwavsim.sensors import ImuSensor
+    from fwavsim.wind import FractalNoiseWind
+
+    assert IMU_PRESETS["adis16448"].vibration_gain == 0.0
+    wind = FractalNoiseWind(np.random.default_rng(0), sigma_m_s=0.8)
+    sim = Simulator(build_vehicle(load_vehicle("fwavsim-default"), fixed_base=True,
+                                  ground=False), wind, imu=True)  # fmt: skip
+    noise = IMU_PRESETS["paper"].__class__(accel_sigma=0.1, vibration_gain=0.5)
+    sensor = ImuSensor(noise, SensorClock(10), sim.dt, np.random.default_rng(1))
+    rows = []
+    for _ in range(1500):
+        sim.run(10)
+        rows.append(sensor.sample(sim))
+    rows = np.array(rows)
+    resid = rows[:, 0:3] - rows[:, 6:9] - rows[:, 12:15]
+    expected = math.hypot(0.1, 0.5 * 0.8)
+    np.testing.assert_allclose(resid.std(axis=0), expected, rtol=0.06)  # 1500 samples

@@ -143,3 +143,11 @@ def test_free_space_queries():
 def test_bad_scene_config_refused(scene, match):
     with pytest.raises(ConfigError, match=match):
         short_episode(scene=scene)
+
+
+def test_room_sensors_preset_builds():
+    from fwavsim.config import load_episode
+
+    setup = build_episode(load_episode("room-sensors"))
+    assert [s.name for s in setup.sensors] == ["imu", "lidar"]
+    assert len(setup.sim.vehicle.scene.scene.objects) > 15
