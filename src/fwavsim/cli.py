@@ -273,10 +273,7 @@ def scene_preview(
     """Render CONFIG's scene offscreen: top view, perspective, semantic classes."""
     from fwavsim.experiments.scene_preview import preview_scene
 
-    try:
-        cfg = load_episode(config)
-    except ConfigError as exc:
-        _fail(str(exc))
+    cfg = load_episode(config)  # a ConfigError is reported by main()
     with console.status("rendering"):
         path = preview_scene(cfg, out, episode=episode)
     console.print(f"wrote {escape(str(path))}")
@@ -291,10 +288,7 @@ def scene_export(
     """Write CONFIG's model (vehicle and scene) as MJCF."""
     from fwavsim.experiments.scene_preview import export_scene
 
-    try:
-        cfg = load_episode(config)
-    except ConfigError as exc:
-        _fail(str(exc))
+    cfg = load_episode(config)  # a ConfigError is reported by main()
     console.print(f"wrote {escape(str(export_scene(cfg, out, episode=episode)))}")
 
 

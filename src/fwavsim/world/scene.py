@@ -389,30 +389,27 @@ def _room(scene: Scene, cfg, rng) -> None:
     _movers(scene, cfg, rng, lz)
 
 
+def _place(scene, placer, obj, ground_m, rng, against_wall=False) -> None:
+    """Put ``obj`` on the floor where ``placer`` finds room, or leave it out (no room left:
+    the scene then has fewer objects)."""
+    _, half = obj.local_box()
+    spot = placer.place(half[:2], against_wall=against_wall)
+    if spot is not None:
+        (x, y), yaw = spot
+        obj.position, obj.yaw = (float(x), float(y), ground_m), float(yaw)
+        scene.add(obj, rng)
+
+
 def _furnish(scene, cfg, rng, placer, height) -> None:
     g = cfg.ground_height_m
     for kind, count in cfg.furniture.items():
         for i in range(count):
-            parts = FURNITURE[kind](rng)
-            obj = SceneObject(f"{kind}_{i}", "furniture", parts)
-            _, half = obj.local_box()
-            spot = placer.place(half[:2], against_wall=kind in ("shelf", "sofa", "cabinet"))
-            if spot is None:
-                continue  # no room left: fewer objects, recorded in the scene
-            (x, y), yaw = spot
-            obj.position, obj.yaw = (float(x), float(y), g), float(yaw)
-            scene.add(obj, rng)
+            obj = SceneObject(f"{kind}_{i}", "furniture", FURNITURE[kind](rng))
+            _place(scene, placer, obj, g, rng, against_wall=kind in ("shelf", "sofa", "cabinet"))
     for kind, count in cfg.obstacles.items():
         for i in range(count):
-            parts = OBSTACLES[kind](rng, height)
-            obj = SceneObject(f"{kind}_{i}", "obstacle", parts)
-            _, half = obj.local_box()
-            spot = placer.place(half[:2])
-            if spot is None:
-                continue
-            (x, y), yaw = spot
-            obj.position, obj.yaw = (float(x), float(y), g), float(yaw)
-            scene.add(obj, rng)
+            obj = SceneObject(f"{kind}_{i}", "obstacle", OBSTACLES[kind](rng, height))
+            _place(scene, placer, obj, g, rng)
 
 
 def _movers(scene, cfg, rng, height) -> None:
@@ -477,12 +474,5 @@ def _outdoor(scene: Scene, cfg, rng) -> None:
                                    ("building", building, "structure", cfg.buildings),
                                    ("post", lambda r: pole(r, 3.0), "obstacle", cfg.posts)):  # fmt: skip
         for i in range(count):
-            obj = SceneObject(f"{kind}_{i}", cls, make(rng))
-            _, half = obj.local_box()
-            spot = placer.place(half[:2])
-            if spot is None:
-                continue
-            (x, y), yaw = spot
-            obj.position, obj.yaw = (float(x), float(y), g), float(yaw)
-            scene.add(obj, rng)
+            _place(scene, placer, SceneObject(f"{kind}_{i}", cls, make(rng)), g, rng)
     _movers(scene, cfg, rng, lz)
