@@ -16,11 +16,12 @@ import numba
 import numpy as np
 
 import fwavsim
-from fwavsim.config.schema import EpisodeConfig, HoverControllerConfig
+from fwavsim.config.schema import CAMERA_PRESETS, EpisodeConfig, HoverControllerConfig
 from fwavsim.control.hover import HoverPID, OpenLoop
 from fwavsim.control.reference import HoverReference, WaypointReference
 from fwavsim.io.sinks import EpisodeDirectorySink
 from fwavsim.sensors.base import SensorClock
+from fwavsim.sensors.camera import CameraModel, CameraSensor
 from fwavsim.sensors.imu import ImuSensor, imu_noise_from
 from fwavsim.sensors.lidar import (
     LIDAR_PRESETS,
@@ -70,7 +71,26 @@ def make_scene(cfg: EpisodeConfig, root) -> Scene:
     return generate_scene(cfg.scene, cfg.initial.position_m, rng, keep_points=keep)
 
 
-def make_sensors(cfg: EpisodeConfig, root) -> list:
+def camera_model(cfg: EpisodeConfig) -> CameraModel:
+    """The camera of ``cfg.sensors.camera``: its preset with the given overrides."""
+    c = cfg.sensors.camera
+    preset = CAMERA_PRESETS.get(c.preset, {})
+    pick = {k: getattr(c, k) if getattr(c, k) is not None else preset[k]
+            for k in ("width", "height", "hfov_deg", "readout_s", "bands")}  # fmt: skip
+    same = ("rate_hz", "offset_s", "exposure_s", "gain", "auto_exposure", "ae_target",
+            "ae_rate", "min_exposure_s", "max_exposure_s", "max_gain", "noise", "full_well_e",
+            "read_noise_e", "bits", "blur", "max_subframes", "vibration_std_m", "depth",
+            "segmentation", "depth_format", "backend", "msaa_samples", "shadows")  # fmt: skip
+    return CameraModel(**pick, **{k: getattr(c, k) for k in same},
+                       mount_position_m=c.position_m, mount_rpy_deg=c.rpy_deg)  # fmt: skip
+
+
+def camera_mount(m: CameraModel) -> tuple:
+    """The builder's ``camera_mount`` for camera ``m``."""
+    return (m.mount_position_m, m.mount_rpy_deg, m.fovy_deg, (m.width, m.height))
+
+
+def make_sensors(cfg: EpisodeConfig, root, sim: Simulator) -> list:
     """The episode's sensors, each with its own random stream from the episode seed."""
     sensors = []
     imu = cfg.sensors.imu
@@ -87,6 +107,8 @@ def make_sensors(cfg: EpisodeConfig, root) -> list:
                                  average=imu.filter == "average"))  # fmt: skip
     if cfg.sensors.lidar is not None:
         sensors.append(make_lidar(cfg.sensors.lidar, cfg.sim.dt_s, component_rng(root, "lidar")))
+    if cfg.sensors.camera is not None:
+        sensors.append(CameraSensor(camera_model(cfg), sim, component_rng(root, "camera")))
     return sensors
 
 
@@ -190,6 +212,7 @@ def build_episode(
         if cfg.sensors.imu is None
         else (cfg.sensors.imu.position_m, cfg.sensors.imu.rpy_deg),
         scene=scene,
+        camera_mount=None if cfg.sensors.camera is None else camera_mount(camera_model(cfg)),
     )
     sim = Simulator(
         vehicle,
@@ -253,7 +276,7 @@ def build_episode(
         )
     else:
         reference = HoverReference(ref.position_m, math.radians(ref.yaw_deg))
-    return EpisodeSetup(sim, controller, reference, trim_result, make_sensors(cfg, root))
+    return EpisodeSetup(sim, controller, reference, trim_result, make_sensors(cfg, root, sim))
 
 
 def versions() -> dict[str, str]:

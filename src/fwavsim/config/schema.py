@@ -571,11 +571,90 @@ class LidarConfig(Strict):
         return self
 
 
+CAMERA_PRESET_NAMES = Literal["ov7251", "ov5647", "imx219", "custom"]
+CAMERA_PRESETS: dict[str, dict] = {
+    # Small-FWAV cameras; readout times marked "estimated" come from the frame rate limit.
+    "ov7251": {"width": 640, "height": 480, "hfov_deg": 86.0, "max_rate_hz": 120.0,
+               "readout_s": 0.0, "bands": 1,
+               "source": "OmniVision OV7251 global-shutter VGA, 120 fps (datasheet); FOV of a "
+               "typical M12 lens"},
+    "ov5647": {"width": 640, "height": 480, "hfov_deg": 62.0, "max_rate_hz": 90.0,
+               "readout_s": 0.010, "bands": 24,
+               "source": "OmniVision OV5647 rolling shutter, VGA 90 fps, 53.5 x 41.4 deg "
+               "... 62 deg module lens; readout estimated from 90 fps"},
+    "imx219": {"width": 820, "height": 616, "hfov_deg": 77.0, "max_rate_hz": 60.0,
+               "readout_s": 0.016, "bands": 32,
+               "source": "Sony IMX219 binned 2x2, rolling shutter, 60 fps (RPi v2 "
+               "module: 62.2 deg; 77 deg lens variant); readout estimated from 60 fps"},
+}  # fmt: skip
+
+
+class CameraConfig(Strict):
+    """A camera on the fuselage (``fwavsim.sensors.camera``): a ``preset`` (resolution,
+    FOV, rate limit, readout) with overrides (None: the preset's)."""
+
+    preset: CAMERA_PRESET_NAMES = "ov7251"
+    rate_hz: float = Field(30.0, gt=0.0, le=1000.0, description="frames per second")
+    offset_s: float = Field(0.0, ge=0.0, le=10.0)
+    width: int | None = Field(None, ge=1, le=1280)
+    height: int | None = Field(None, ge=1, le=720)
+    hfov_deg: float | None = Field(None, gt=0.0, lt=180.0, description="horizontal FOV")
+    readout_s: float | None = Field(None, ge=0.0, le=1.0, description="0: global shutter")
+    bands: int | None = Field(None, ge=1, le=720, description="rolling-shutter bands")
+    exposure_s: float = Field(0.005, gt=0.0, le=1.0, description="initial / fixed")
+    gain: float = Field(1.0, ge=1.0, le=64.0)
+    auto_exposure: bool = True
+    ae_target: float = Field(0.18, gt=0.0, lt=1.0, description="mean linear brightness")
+    ae_rate: float = Field(0.5, gt=0.0, le=1.0, description="log-error fraction per frame")
+    min_exposure_s: float = Field(1e-5, gt=0.0, le=1.0)
+    max_exposure_s: float = Field(0.02, gt=0.0, le=1.0)
+    max_gain: float = Field(16.0, ge=1.0, le=64.0)
+    noise: bool = True
+    full_well_e: float = Field(10000.0, gt=0.0, le=1e6)
+    read_noise_e: float = Field(5.0, ge=0.0, le=1000.0)
+    bits: int = Field(10, ge=8, le=16)
+    blur: Literal["subframes", "kernel", "off"] = "subframes"
+    max_subframes: int = Field(8, ge=1, le=256)
+    vibration_std_m: float = Field(1e-4, ge=0.0, le=0.01, description="per frame, per axis")
+    depth: bool = True
+    segmentation: bool = True
+    depth_format: Literal["png16", "float32"] = "png16"
+    position_m: Vec3 = Field((0.03, 0.0, 0.0), description="mount in the fuselage frame")
+    rpy_deg: Vec3 = Field((0.0, 0.0, 0.0), description="0: looking along body +x")
+    backend: Literal["auto", "egl", "osmesa"] = "auto"
+    msaa_samples: int = Field(0, ge=0, le=16, description="costly on llvmpipe")
+    shadows: bool = Field(False, description="costly on llvmpipe")
+
+
 class SensorsConfig(Strict):
     """The sensors of an episode, each on its own clock (rate and offset)."""
 
     imu: ImuConfig | None = None
     lidar: LidarConfig | None = None
+    camera: CameraConfig | None = None
+
+    @model_validator(mode="after")
+    def _camera_timing(self) -> SensorsConfig:
+        c = self.camera
+        if c is None:
+            return self
+        preset = CAMERA_PRESETS.get(c.preset, {})
+        period = 1.0 / c.rate_hz
+        max_rate = preset.get("max_rate_hz")
+        if max_rate is not None and c.rate_hz > max_rate:
+            raise ValueError(f"camera.rate_hz={c.rate_hz} above the {c.preset}'s {max_rate} Hz")
+        readout = c.readout_s if c.readout_s is not None else preset.get("readout_s", 0.0)
+        if readout >= period:
+            raise ValueError(f"camera.readout_s={readout} must be shorter than the frame "
+                             f"period {period:g} s")  # fmt: skip
+        if c.exposure_s + readout >= period:
+            raise ValueError(f"camera.exposure_s={c.exposure_s} plus readout {readout} s must "
+                             f"be shorter than the frame period {period:g} s")  # fmt: skip
+        if c.min_exposure_s > c.max_exposure_s:
+            raise ValueError("camera.min_exposure_s must not exceed max_exposure_s")
+        if c.preset == "custom" and (c.width is None or c.height is None or c.hfov_deg is None):
+            raise ValueError("camera preset 'custom' needs width, height and hfov_deg")
+        return self
 
 
 class TerminationConfig(Strict):
@@ -633,6 +712,10 @@ class EpisodeConfig(Strict):
             ("controller.rate_hz", self.controller.rate_hz),
             ("sensors.imu.rate_hz", imu.rate_hz if imu is not None else None),
             ("sensors.lidar.rate_hz", self.sensors.lidar.rate_hz if self.sensors.lidar else None),
+            (
+                "sensors.camera.rate_hz",
+                self.sensors.camera.rate_hz if self.sensors.camera else None,
+            ),
         ):
             if rate is None:
                 continue

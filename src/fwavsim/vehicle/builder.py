@@ -133,6 +133,18 @@ def wing_inertia(cfg: VehicleConfig, side: str, planform: Planform):
     return float(masses.sum()), com, full
 
 
+def camera_quaternion(rpy_deg) -> np.ndarray:
+    """Quaternion (w, x, y, z) of a MuJoCo camera (looking along its -z, y up) mounted on
+    the fuselage: with zero roll-pitch-yaw [deg] it looks along body +x with its image
+    up along body +z; the angles then rotate the mount in the body frame."""
+    look_x = np.zeros(4)  # camera axes in the body: x_cam = -y_b, y_cam = +z_b, z_cam = -x_b
+    mujoco.mju_mat2Quat(look_x, np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0],
+                                          [0.0, 1.0, 0.0]]).reshape(-1))  # fmt: skip
+    out = np.zeros(4)
+    mujoco.mju_mulQuat(out, _quat_from_rpy_deg(rpy_deg), look_x)
+    return out
+
+
 def _quat_from_rpy_deg(rpy_deg) -> np.ndarray:
     quat = np.zeros(4)
     mujoco.mju_euler2Quat(quat, np.radians(np.asarray(rpy_deg, dtype=float)), "XYZ")
@@ -151,6 +163,7 @@ def build_vehicle(
     base_rpy_deg=(0.0, 0.0, 0.0),
     imu_mount=None,
     scene=None,
+    camera_mount=None,
 ) -> VehicleModel:
     """Compile the MuJoCo model of vehicle ``cfg``.
 
@@ -160,7 +173,9 @@ def build_vehicle(
     fuselage frame (default: the fuselage CoM, level); the simulator's IMU truth is taken
     there (:meth:`fwavsim.sim.simulator.Simulator.read_imu`). ``scene`` (a
     :class:`fwavsim.world.Scene`) adds its objects; ``VehicleModel.scene`` is then their
-    registry in the compiled model.
+    registry in the compiled model. ``camera_mount`` = (position [m], roll-pitch-yaw
+    [deg], vertical FOV [deg], (width, height)) adds a camera ``camera`` on the fuselage
+    looking along body +x when the angles are zero (see :func:`camera_quaternion`).
     """
     planform = Planform(
         cfg.wing.length_m,
@@ -225,6 +240,12 @@ def build_vehicle(
         quat=list(_quat_from_rpy_deg(imu_rpy)),
     )
 
+    if camera_mount is not None:
+        cam_pos, cam_rpy, fovy_deg, (cam_w, cam_h) = camera_mount
+        fuselage.add_camera(name="camera", pos=list(cam_pos),
+                            quat=list(camera_quaternion(cam_rpy)), fovy=fovy_deg)  # fmt: skip
+        spec.visual.global_.offwidth = max(spec.visual.global_.offwidth, int(cam_w))
+        spec.visual.global_.offheight = max(spec.visual.global_.offheight, int(cam_h))
     wing_cfg, limits = cfg.wing, cfg.joints
     ranges = [
         math.radians(x)

@@ -1,0 +1,359 @@
+"""A camera: RGB, metric depth and segmentation rendered offscreen on the simulated
+vehicle, with the effects that make flapping-wing perception hard.
+
+Geometry: a pinhole camera on the fuselage (mount position and roll-pitch-yaw; zero
+angles look along body +x). Intrinsics from the resolution and horizontal FOV:
+``fx = fy = (w / 2) / tan(hfov / 2)``, principal point at the image centre
+``((w - 1) / 2, (h - 1) / 2)`` (pixel centres at integers, OpenCV axes: u right, v down,
+optical axis z forward); no lens distortion.
+
+Timing: frame ``j`` starts at tick ``offset + j P`` (j >= 1); with a rolling shutter the
+image is read out in ``bands`` bands, band ``b`` exposed over
+``[t0 + b R / B, t0 + b R / B + T]`` (``R`` readout time, ``T`` exposure); a global shutter
+has ``R = 0``. The frame records the wingbeat phase at each band's mid-exposure time, so
+images are synchronised to the wingbeat.
+
+Motion blur (``blur``): ``subframes`` integrates each band over its exposure by rendering
+``n`` sub-frames at the true poses within it (``n`` from the image-space motion: one per
+pixel of motion, at most ``max_subframes``); ``kernel`` (the seed paper's method, kept for
+comparison) renders once per band at mid-exposure and smears it along the image motion
+``(-fx w_y, fy w_x) T`` of the camera's angular velocity ``w``; ``off`` renders once per
+band at mid-exposure. Times fall on physics ticks.
+
+Exposure and noise: the render is taken as the scene radiance for a reference exposure
+``T_ref`` at gain 1 (sRGB decoded to linear); the sensor collects
+``L T / T_ref x full_well`` electrons, with Poisson shot noise and Gaussian read noise,
+times the gain, quantised to ``bits`` and sRGB-encoded to 8 bits. Auto-exposure scales
+exposure x gain by ``(target / measured)^rate`` per frame (``measured``: the frame's mean
+linear brightness), exposure first up to ``min(max_exposure, P - R)``, then gain up to
+``max_gain``.
+
+Depth and segmentation are ground truth: rendered without blur or noise at the tick of
+the frame's mid-exposure (of its middle band). Mount vibration: the camera position gets
+``N(0, vibration_std^2)`` per axis per frame (the seed paper: 0.1 mm).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from PIL import Image
+from scipy import ndimage
+
+from fwavsim.config.schema import CAMERA_PRESETS  # noqa: F401 (re-exported)
+from fwavsim.sensors.render import OffscreenRenderer
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Camera parameters (SI units)."""
+
+    width: int = 640
+    height: int = 480
+    hfov_deg: float = 80.0
+    rate_hz: float = 30.0
+    offset_s: float = 0.0
+    readout_s: float = 0.0  # 0: global shutter
+    bands: int = 1
+    exposure_s: float = 0.005
+    gain: float = 1.0
+    auto_exposure: bool = True
+    ae_target: float = 0.18  # mean linear brightness
+    ae_rate: float = 0.5  # fraction of the log error corrected per frame
+    min_exposure_s: float = 1e-5
+    max_exposure_s: float = 0.02
+    max_gain: float = 16.0
+    reference_exposure_s: float = 0.005
+    full_well_e: float = 10000.0
+    read_noise_e: float = 5.0
+    bits: int = 10
+    noise: bool = True
+    blur: str = "subframes"  # subframes | kernel | off
+    max_subframes: int = 8
+    vibration_std_m: float = 1e-4
+    depth: bool = True
+    segmentation: bool = True
+    depth_format: str = "png16"  # png16 (mm) | float32
+    mount_position_m: tuple[float, float, float] = (0.03, 0.0, 0.0)
+    mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    backend: str = "auto"
+    msaa_samples: int = 0
+    shadows: bool = False
+
+    @property
+    def fx(self) -> float:
+        return (self.width / 2) / math.tan(math.radians(self.hfov_deg) / 2)
+
+    @property
+    def fovy_deg(self) -> float:
+        return math.degrees(2 * math.atan((self.height / 2) / self.fx))
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """The pinhole matrix K (3, 3) [px]."""
+        return np.array([[self.fx, 0.0, (self.width - 1) / 2],
+                         [0.0, self.fx, (self.height - 1) / 2], [0.0, 0.0, 1.0]])  # fmt: skip
+
+
+INDEX_FIXED = ["frame", "exposure_s", "gain", "brightness", "phase_mid_rad",
+               "vib_x", "vib_y", "vib_z", "px", "py", "pz", "qw", "qx", "qy", "qz"]  # fmt: skip
+
+
+def srgb_to_linear(x: np.ndarray) -> np.ndarray:
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+
+
+class CameraClock:
+    """Frame starts every ``period_ticks`` (from ``offset_ticks``, j >= 1) plus the extra
+    ticks a frame needs (its exposure samples), set when the frame starts."""
+
+    def __init__(self, period_ticks: int, offset_ticks: int):
+        self.period_ticks, self.offset_ticks = period_ticks, offset_ticks
+        self.pending: list[int] = []
+
+    def _frame_start(self, tick: int) -> bool:
+        k = tick - self.offset_ticks
+        return k > 0 and k % self.period_ticks == 0
+
+    def due(self, tick: int) -> bool:
+        return self._frame_start(tick) or tick in self.pending
+
+    def next_after(self, tick: int) -> int:
+        k = tick - self.offset_ticks
+        nxt = self.offset_ticks + (max(k, 0) // self.period_ticks + 1) * self.period_ticks
+        later = [t for t in self.pending if t > tick]
+        return min([nxt, *later])
+
+
+@dataclass
+class _Frame:
+    start_tick: int
+    band_ticks: list[list[int]]  # per band, the ticks rendered for it
+    mid_tick: int
+    phases: list[float] = field(default_factory=list)
+    sums: np.ndarray | None = None  # per-band accumulated linear radiance
+    counts: np.ndarray | None = None
+    kernel: tuple[float, float] | None = None
+    vib: np.ndarray | None = None
+    truth: tuple | None = None
+
+
+class CameraSensor:
+    """The camera as a :class:`~fwavsim.sensors.base.Sensor` of stream ``camera`` (one
+    index row per frame: number, exposure [s], gain, mean linear brightness, wingbeat
+    phase at mid-exposure [rad] and per band, vibration offset [m], camera pose at
+    mid-exposure, world) writing ``camera/rgb/NNNNNN.png``, ``camera/depth/NNNNNN.png``
+    (uint16 millimetres, 0 = nothing within 65.535 m) or ``.f32`` (float32 metres),
+    ``camera/class/NNNNNN.png`` (uint8 class ids) and ``camera/instance/NNNNNN.png``
+    (uint16 instance ids), and ``camera/camera_info.json`` once."""
+
+    name = "camera"
+
+    def __init__(self, model: CameraModel, sim, rng: np.random.Generator):
+        self.m, self.rng = model, rng
+        self._rng_state = rng.bit_generator.state
+        self.dt = sim.dt
+        self.period_ticks = round(1.0 / (model.rate_hz * sim.dt))
+        self.clock = CameraClock(self.period_ticks, round(model.offset_s / sim.dt))
+        self.columns = [*INDEX_FIXED, *(f"phase_b{b}" for b in range(model.bands))]
+        self.cam_id = sim.model.camera("camera").id
+        sim.model.vis.quality.offsamples = model.msaa_samples
+        self.renderer = OffscreenRenderer(sim.model, model.width, model.height,
+                                          backend=model.backend, shadows=model.shadows)  # fmt: skip
+        self._cam_pos0 = sim.model.cam_pos[self.cam_id].copy()
+
+    # ------------------------------------------------------------------ protocol
+    def reset(self) -> None:
+        self.rng.bit_generator.state = self._rng_state
+        self.exposure, self.gain = self.m.exposure_s, self.m.gain
+        self.frame: _Frame | None = None
+        self.clock.pending = []
+        self._n = 0
+        self._files: list[tuple[str, bytes]] = [("camera/camera_info.json", self._info())]
+
+    def pop_files(self) -> list[tuple[str, bytes]]:
+        files, self._files = self._files, []
+        return files
+
+    def sample(self, sim):
+        tick = sim.tick
+        if self.frame is None and self.clock._frame_start(tick):
+            self._start(sim, tick)
+        f = self.frame
+        if f is None:
+            return None
+        self._render_tick(sim, tick)
+        if tick < max(max(t) for t in f.band_ticks) or tick < f.mid_tick:
+            return None
+        return self._finish(sim)
+
+    # ------------------------------------------------------------------ frames
+    def _max_exposure(self) -> float:
+        return min(self.m.max_exposure_s, 1.0 / self.m.rate_hz - self.m.readout_s)
+
+    def _start(self, sim, tick: int) -> None:
+        m = self.m
+        exposure = self.exposure
+        n = 1
+        if m.blur == "subframes":
+            w = self._camera_rates(sim)
+            motion_px = math.hypot(w[0], w[1]) * exposure * m.fx
+            n = int(min(max(math.ceil(motion_px), 1), m.max_subframes))
+        band_ticks = []
+        for b in range(m.bands):
+            t_b = b * m.readout_s / m.bands
+            times = [t_b + (k + 0.5) * exposure / n for k in range(n)]
+            band_ticks.append(sorted({tick + round(t / self.dt) for t in times}))
+        mid = tick + round((m.readout_s / 2 + exposure / 2) / self.dt)
+        self.frame = _Frame(tick, band_ticks, mid)
+        self.frame.sums = np.zeros((m.bands, *self._band_shape(0), 3))
+        self.frame.counts = np.zeros(m.bands)
+        self.frame.vib = self.rng.normal(0.0, m.vibration_std_m, 3)
+        self.frame.phases = [0.0] * m.bands
+        self.clock.pending = sorted({t for ticks in band_ticks for t in ticks} | {mid})
+
+    def _band_rows(self, b: int) -> slice:
+        h = self.m.height
+        return slice(b * h // self.m.bands, (b + 1) * h // self.m.bands)
+
+    def _band_shape(self, b: int) -> tuple[int, int]:
+        rows = self._band_rows(b)
+        return (rows.stop - rows.start, self.m.width)
+
+    def _pose_now(self, sim) -> None:
+        """Kinematics of the present state (qpos is current after a step; xpos lags)."""
+        mujoco.mj_kinematics(sim.model, sim.data)
+        mujoco.mj_camlight(sim.model, sim.data)
+
+    def _camera_rates(self, sim) -> np.ndarray:
+        """Angular velocity of the camera in OpenCV camera axes (x right, y down, z fwd)."""
+        st = sim.base_state()
+        w_world = st.rotation @ st.angular_velocity_rad_s
+        cam = sim.data.cam_xmat[self.cam_id].reshape(3, 3)  # MuJoCo: x right, y up, -z fwd
+        w = cam.T @ w_world
+        return np.array([w[0], -w[1], -w[2]])
+
+    def _render_tick(self, sim, tick: int) -> None:
+        f, m = self.frame, self.m
+        bands = [b for b in range(m.bands) if tick in f.band_ticks[b]]
+        want_truth = tick == f.mid_tick and (m.depth or m.segmentation)
+        if not bands and not want_truth:
+            return
+        sim.model.cam_pos[self.cam_id] = self._cam_pos0 + f.vib  # the vibration, this frame
+        try:
+            self._pose_now(sim)
+            if bands:
+                rgb, _ = self.renderer.render(sim.data, self.cam_id)
+                linear = srgb_to_linear(rgb / 255.0)
+                if m.blur == "kernel":
+                    f.kernel = tuple(self._camera_rates(sim)[:2])
+                for b in bands:
+                    f.sums[b] += linear[self._band_rows(b)]
+                    f.counts[b] += 1
+                    f.phases[b] = sim.phase_rad
+            if want_truth:
+                depth = (
+                    self.renderer.render(sim.data, self.cam_id, depth=True)[1] if m.depth else None
+                )
+                seg = self.renderer.segmentation(sim.data, self.cam_id) if m.segmentation else None
+                pos = sim.data.cam_xpos[self.cam_id].copy()
+                quat = np.zeros(4)
+                mujoco.mju_mat2Quat(quat, sim.data.cam_xmat[self.cam_id])
+                f.truth = (depth, seg, pos, quat, sim.phase_rad)
+        finally:
+            sim.model.cam_pos[self.cam_id] = self._cam_pos0
+
+    def _finish(self, sim) -> np.ndarray:
+        f, m = self.frame, self.m
+        radiance = np.concatenate([f.sums[b] / max(f.counts[b], 1) for b in range(m.bands)])
+        if m.blur == "kernel" and f.kernel is not None:
+            radiance = _smear(radiance, -m.fx * f.kernel[1] * self.exposure,
+                              m.fx * f.kernel[0] * self.exposure)  # fmt: skip
+        # Sensor: electrons, shot and read noise, gain, quantisation, sRGB.
+        scale = self.exposure / m.reference_exposure_s
+        electrons = radiance * scale * m.full_well_e
+        if m.noise:
+            electrons = self.rng.poisson(np.clip(electrons, 0, None)).astype(float)
+            electrons += self.rng.normal(0.0, m.read_noise_e, electrons.shape)
+        levels = 2**m.bits - 1
+        signal = (
+            np.clip(np.round(electrons * self.gain / m.full_well_e * levels), 0, levels) / levels
+        )
+        rgb = np.round(linear_to_srgb(signal) * 255).astype(np.uint8)
+        brightness = float((radiance * scale * self.gain).mean())
+        depth, seg, pos, quat, phase_mid = f.truth if f.truth else (None, None, np.zeros(3),
+                                                                    np.zeros(4), 0.0)  # fmt: skip
+        stem = f"{self._n:06d}"
+        self._files.append((f"camera/rgb/{stem}.png", _png(rgb)))
+        if depth is not None:
+            if m.depth_format == "png16":
+                mm = np.round(depth * 1000.0)
+                mm[(mm > 65535) | (mm <= 0)] = 0
+                self._files.append((f"camera/depth/{stem}.png", _png(mm.astype(np.uint16))))
+            else:
+                self._files.append((f"camera/depth/{stem}.f32", depth.astype("<f4").tobytes()))
+        if seg is not None:
+            reg = sim.vehicle.scene
+            inst = np.where(seg >= 0, reg.geom_instance[np.clip(seg, 0, None)], 0)
+            klass = np.where(seg >= 0, reg.geom_class[np.clip(seg, 0, None)], 0)
+            self._files.append((f"camera/class/{stem}.png", _png(klass.astype(np.uint8))))
+            self._files.append((f"camera/instance/{stem}.png", _png(inst.astype(np.uint16))))
+        row = np.array([self._n, self.exposure, self.gain, brightness, phase_mid, *f.vib, *pos,
+                        *quat, *f.phases])  # fmt: skip
+        self.row_tick = f.start_tick
+        self._n += 1
+        if m.auto_exposure:
+            self._auto_expose(brightness)
+        self.frame = None
+        self.clock.pending = []
+        return row
+
+    def _auto_expose(self, measured: float) -> None:
+        m = self.m
+        product = self.exposure * self.gain
+        if measured > 0:
+            product *= (m.ae_target / measured) ** m.ae_rate
+        top = self._max_exposure()
+        self.exposure = float(np.clip(product, m.min_exposure_s, top))
+        self.gain = float(np.clip(product / self.exposure, 1.0, m.max_gain))
+
+    def _info(self) -> bytes:
+        m = self.m
+        return json.dumps({
+            "width": m.width, "height": m.height, "K": m.intrinsics.tolist(), "distortion": [],
+            "hfov_deg": m.hfov_deg, "fovy_deg": m.fovy_deg, "rate_hz": m.rate_hz,
+            "readout_s": m.readout_s, "bands": m.bands, "blur": m.blur,
+            "mount_position_m": list(m.mount_position_m), "mount_rpy_deg": list(m.mount_rpy_deg),
+            "axes": "OpenCV: x right, y down, z forward; the index pose is MuJoCo's camera "
+                    "frame (x right, y up, looking along -z), world",
+            "depth": "png16: uint16 millimetres along the optical axis, 0 = none; "
+                     "float32: metres",
+        }, indent=2).encode()  # fmt: skip
+
+
+def _smear(img: np.ndarray, du: float, dv: float) -> np.ndarray:
+    """Average of ``img`` shifted along (du, dv) pixels (a box blur along the motion)."""
+    n = int(math.ceil(math.hypot(du, dv)))
+    if n < 1:
+        return img
+    out = np.zeros_like(img)
+    for k in range(n + 1):
+        s = k / n - 0.5
+        out += ndimage.shift(img, (s * dv, s * du, 0), order=1, mode="nearest")
+    return out / (n + 1)
+
+
+def _png(img: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="PNG")
+    return buf.getvalue()

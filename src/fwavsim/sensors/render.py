@@ -1,0 +1,144 @@
+"""Headless offscreen rendering of a MuJoCo model: RGB and metric depth from one pass,
+segmentation (geom ids) from a second.
+
+The GL backend is chosen here, not by ``mujoco.Renderer``'s import-time ``MUJOCO_GL``:
+``backend="auto"`` tries EGL (the GPU where there is one, Mesa llvmpipe on a CPU
+machine), then OSMesa; ``"egl"`` or ``"osmesa"`` forces one; the ``FWAVSIM_GL``
+environment variable overrides ``auto``. Written instead of using ``mujoco.Renderer``
+because that one picks its backend when ``mujoco`` is first imported and reads RGB and
+depth in separate renders.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+import mujoco
+import numpy as np
+
+_CONTEXTS: dict[str, type] = {}
+
+
+def _context_class(name: str):
+    if name == "egl":
+        from mujoco.egl import GLContext
+    elif name == "osmesa":
+        from mujoco.osmesa import GLContext
+    else:
+        raise ValueError(f"unknown GL backend {name!r}; allowed: auto, egl, osmesa")
+    return GLContext
+
+
+def make_gl_context(width: int, height: int, backend: str = "auto"):
+    """An offscreen GL context (made current) and the backend's name."""
+    if backend == "auto":
+        backend = os.environ.get("FWAVSIM_GL", "auto")
+    names = ["egl", "osmesa"] if backend == "auto" else [backend]
+    errors = []
+    for name in names:
+        try:
+            ctx = _context_class(name)(width, height)
+            ctx.make_current()
+            return ctx, name
+        except Exception as exc:  # a missing library or device: try the next backend
+            errors.append(f"{name}: {exc}")
+    raise RuntimeError("no offscreen GL backend works: " + "; ".join(errors)
+                       + " (make system-deps installs the EGL/Mesa packages)")  # fmt: skip
+
+
+class OffscreenRenderer:
+    """Renders ``model`` at ``width`` x ``height`` from a named or free camera.
+
+    ``shadows``, ``reflections`` (off by default: on llvmpipe they dominate the cost) and
+    the model's ``vis.quality.offsamples`` (MSAA) set the cost.
+    """
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int, *,
+                 backend: str = "auto", shadows: bool = False, reflections: bool = False):  # fmt: skip
+        if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
+            raise ValueError(
+                f"image {width} x {height} exceeds the model's offscreen buffer "
+                f"{model.vis.global_.offwidth} x {model.vis.global_.offheight}"
+            )
+        self.model, self.width, self.height = model, width, height
+        self.ctx, self.backend = make_gl_context(width, height, backend)
+        self.scene = mujoco.MjvScene(model, maxgeom=10000)
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = reflections
+        self.option = mujoco.MjvOption()
+        self.mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.mjr)
+        self.mjr.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self.rect = mujoco.MjrRect(0, 0, width, height)
+        self.camera = mujoco.MjvCamera()
+        self._rgb = np.empty((height, width, 3), np.uint8)
+        self._depth = np.empty((height, width), np.float32)
+
+    def _update(self, data: mujoco.MjData, camera) -> None:
+        if isinstance(camera, mujoco.MjvCamera):
+            cam = camera
+        else:
+            cam = self.camera
+            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            cam.fixedcamid = camera
+        mujoco.mjv_updateScene(self.model, data, self.option, None, cam,
+                               mujoco.mjtCatBit.mjCAT_ALL.value, self.scene)  # fmt: skip
+
+    def render(self, data: mujoco.MjData, camera, depth: bool = False):
+        """RGB (h, w, 3) uint8 and, with ``depth``, metric depth along the optical axis
+        (h, w) float32 [m] from the same render, top row first."""
+        self.ctx.make_current()
+        self._update(data, camera)
+        mujoco.mjr_render(self.rect, self.scene, self.mjr)
+        mujoco.mjr_readPixels(self._rgb, self._depth if depth else None, self.rect, self.mjr)
+        rgb = np.flipud(self._rgb).copy()
+        if not depth:
+            return rgb, None
+        return rgb, np.flipud(self._metric(self._depth)).copy()
+
+    def _metric(self, z: np.ndarray) -> np.ndarray:
+        """Depth buffer (reversed Z) to metric depth [m], as MuJoCo's own renderer."""
+        extent = self.model.stat.extent
+        near = np.float32(self.model.vis.map.znear * extent)
+        far = np.float32(self.model.vis.map.zfar * extent)
+        c = np.float32(-0.5) * (-(far + near) / (far - near)) - np.float32(0.5)
+        d = np.float32(-0.5) * (-(np.float32(2) * far * near) / (far - near))
+        return (d / (z.astype(np.float64) + c)).astype(np.float32)
+
+    def segmentation(self, data: mujoco.MjData, camera) -> np.ndarray:
+        """Geom id of every pixel (h, w) int32, -1 where no geom is seen."""
+        self.ctx.make_current()
+        self._update(data, camera)
+        flags = self.scene.flags
+        saved = flags.copy()
+        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+        flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        try:
+            mujoco.mjr_render(self.rect, self.scene, self.mjr)
+            mujoco.mjr_readPixels(self._rgb, None, self.rect, self.mjr)
+        finally:
+            np.copyto(flags, saved)
+        img = np.flipud(self._rgb).astype(np.int64)
+        segid = img[..., 0] + (img[..., 1] << 8) + (img[..., 2] << 16)
+        lut = np.full(self.scene.ngeom + 1, -1, dtype=np.int32)
+        for g in self.scene.geoms[: self.scene.ngeom]:
+            if g.segid != -1 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                lut[g.segid + 1] = g.objid
+        return lut[np.clip(segid, 0, self.scene.ngeom)]
+
+    def close(self) -> None:
+        """Free the GL resources with this renderer's own context current: freed under
+        another context, the MjrContext would delete that context's framebuffers (GL
+        object ids repeat across contexts)."""
+        ctx = getattr(self, "ctx", None)
+        if ctx is None:
+            return
+        ctx.make_current()
+        self.mjr.free()
+        ctx.free()
+        self.ctx = None
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):  # at exit the GL library may be gone first
+            self.close()

@@ -1,0 +1,223 @@
+"""The camera: pinhole projection, depth, segmentation, motion blur, rolling shutter,
+auto-exposure, frames in an episode, and bad input."""
+
+import io
+import math
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from fwavsim.config import ConfigError, load_vehicle
+from fwavsim.io.sinks import MemorySink
+from fwavsim.pipeline import build_episode, camera_mount
+from fwavsim.sensors.camera import CameraModel, CameraSensor, srgb_to_linear
+from fwavsim.sim.episode import run_episode
+from fwavsim.sim.simulator import Simulator
+from fwavsim.vehicle.builder import build_vehicle
+from fwavsim.vehicle.kinematics import WingbeatCommand
+from fwavsim.world.scene import BOX, SPHERE, Part, Scene, SceneObject
+
+from .conftest import short_episode
+
+STILL = WingbeatCommand(frequency_hz=0.01, amplitude_rad=0.0)
+BALL = ((2.0, 0.3, 1.2), 0.05)
+WALL_X = 3.0  # the wall's face
+PLAIN = dict(noise=False, auto_exposure=False, vibration_std_m=0.0, blur="off")
+
+
+def _scene(wall_half_width=2.0) -> Scene:
+    scene = Scene(spawn=(0.0, 0.0, 1.0))
+    scene.add(SceneObject("wall", "structure",
+                          [Part(BOX, (0.1, wall_half_width, 1.5), (0, 0, 1.5),
+                                rgba=(0.9, 0.9, 0.9, 1))], (WALL_X + 0.1, 0.0, -0.5)))  # fmt: skip
+    scene.add(SceneObject("ball", "obstacle", [Part(SPHERE, (BALL[1],), rgba=(0.9, 0.1, 0.1, 1))],
+                          BALL[0]))  # fmt: skip
+    return scene
+
+
+def _rig(model: CameraModel, *, spin=None, wall_half_width=2.0):
+    """Tethered vehicle at (0, 0, 1), level; or free in zero gravity spinning at ``spin``
+    (rad/s about world z), aerodynamics off, wings still."""
+    vehicle = load_vehicle("fwavsim-default")
+    vehicle = vehicle.model_copy(update={"aero": vehicle.aero.model_copy(
+        update={"enabled": False, "body_drag": False})})  # fmt: skip
+    built = build_vehicle(vehicle, fixed_base=spin is None, ground=False,
+                          gravity_m_s2=0.0 if spin is not None else 9.81,
+                          scene=_scene(wall_half_width), camera_mount=camera_mount(model))  # fmt: skip
+    sim = Simulator(built, command=STILL)
+    if spin is not None:
+        sim.reset(command=STILL, position_m=(0.0, 0.0, 1.0), angular_velocity_rad_s=(0, 0, spin))
+    camera = CameraSensor(model, sim, np.random.default_rng(0))
+    camera.reset()
+    return sim, camera
+
+
+def _frames(sim, camera, n):
+    rows, files = [], {}
+    while len(rows) < n:
+        sim.run(camera.clock.next_after(sim.tick) - sim.tick)
+        if camera.clock.due(sim.tick):
+            row = camera.sample(sim)
+            if row is not None:
+                rows.append(row)
+        files.update(camera.pop_files())
+    return np.array(rows), files
+
+
+def _img(files, kind, i=0, ext="png"):
+    return np.array(Image.open(io.BytesIO(files[f"camera/{kind}/{i:06d}.{ext}"])))
+
+
+def test_projection_depth_and_segmentation():
+    model = CameraModel(width=320, height=240, hfov_deg=80.0, rate_hz=10.0,
+                        depth_format="float32", **PLAIN)  # fmt: skip
+    sim, camera = _rig(model)
+    _, files = _frames(sim, camera, 1)
+    inst = _img(files, "instance")
+    klass = _img(files, "class")
+    # Sphere: pixel predicted by the pinhole model from the mount (camera at (0.03, 0, 1)
+    # looking along +x; OpenCV axes x right = -y world, y down = -z world).
+    c = np.array([0.03, 0.0, 1.0])
+    x, y, z = np.asarray(BALL[0]) - c
+    u = model.intrinsics[0, 2] + model.fx * (-y / x)
+    v = model.intrinsics[1, 2] + model.fx * (-z / x)
+    vs, us = np.nonzero(inst == 2)
+    assert len(us) > 10
+    assert math.hypot(us.mean() - u, vs.mean() - v) < 1.0
+    assert np.all(klass[inst == 2] == 3) and np.all(klass[inst == 1] == 1)  # obstacle, structure
+    assert set(np.unique(inst)) <= {0, 1, 2}
+    # Depth along the optical axis to the wall face: 3 - 0.03 m everywhere on the wall.
+    depth = np.frombuffer(files["camera/depth/000000.f32"], "<f4").reshape(240, 320)
+    wall = inst == 1
+    assert wall.sum() > 10000
+    np.testing.assert_allclose(depth[wall], WALL_X - 0.03, atol=2e-3)
+
+
+def _edge_profile(rgb, rows):
+    """Horizontal gradient of the mean linear brightness over ``rows`` (blur averages
+    radiance; the sRGB encoding would bend the ramp)."""
+    g = srgb_to_linear(rgb[rows] / 255.0).mean(axis=(0, 2))
+    return np.abs(np.diff(g))
+
+
+def _width(grad):
+    """Width [px] of a smeared edge: the rise of a box blur is linear over its width, so
+    fit a line to the cumulative rise between 20 % and 80 % and take rise / slope (a
+    sub-frame staircase of n steps spaced W / n has the same mean slope), over the span
+    around the strongest gradient where pixels rise by more than a fifth of its."""
+    peak = int(np.argmax(grad))
+    near = np.arange(max(peak - 30, 0), min(peak + 31, len(grad)))
+    strong = near[grad[near] > 0.2 * grad[peak]]  # the wall's own shading rises far less
+    win = grad[strong.min() - 1 : strong.max() + 2]
+    rise = np.cumsum(win) / win.sum()
+    mid = np.nonzero((rise > 0.2) & (rise < 0.8))[0]
+    if len(mid) < 2:
+        return 0.0  # a sharp edge: all of the rise in one pixel
+    return 1.0 / np.polyfit(mid, rise[mid], 1)[0]
+
+
+def test_motion_blur_width_is_rate_times_exposure():
+    """Spinning at 4 rad/s with a 20 ms exposure: the wall edge is smeared over
+    fx x rate x exposure / cos^2(angle off axis) pixels (15 % tolerance; 4x MSAA gives the
+    edges sub-pixel positions); sharp without blur."""
+    spin, exposure = 4.0, 0.02
+    widths = {}
+    for blur in ("subframes", "off"):
+        model = CameraModel(width=320, height=240, hfov_deg=80.0, rate_hz=25.0,
+                            exposure_s=exposure, reference_exposure_s=exposure,  # no clipping
+                            **{**PLAIN, "blur": blur}, msaa_samples=4,
+                            max_subframes=64, depth=False, segmentation=False)  # fmt: skip
+        sim, camera = _rig(model, spin=spin, wall_half_width=0.6)
+        _, files = _frames(sim, camera, 1)
+        grad = _edge_profile(_img(files, "rgb"), slice(100, 140))
+        widths[blur], edge_u = _width(grad), int(np.argmax(grad))
+    # Image speed of a point at angle a off the axis under a yaw rate w: fx w / cos^2 a.
+    off = (edge_u - model.intrinsics[0, 2]) / model.fx
+    expected = model.fx * spin * exposure * (1 + off**2)
+    assert widths["off"] < 1.5
+    assert widths["subframes"] == pytest.approx(expected, rel=0.15)
+
+
+def test_rolling_shutter_skews_a_vertical_edge():
+    """Spinning at 3 rad/s, readout 20 ms in 30 bands, short exposure: the edge moves by
+    fx x rate per second of readout from top to bottom (10 % tolerance)."""
+    spin, readout = 3.0, 0.02
+    model = CameraModel(width=320, height=240, hfov_deg=80.0, rate_hz=25.0, exposure_s=2e-4,
+                        reference_exposure_s=2e-4, readout_s=readout, bands=30, **PLAIN,
+                        msaa_samples=4, depth=False, segmentation=False)  # fmt: skip
+    sim, camera = _rig(model, spin=spin, wall_half_width=0.6)
+    rows, files = _frames(sim, camera, 1)
+    rgb = _img(files, "rgb")
+    centres, times = [], []
+    right = 190  # the wall's right edge lies right of here, its left edge left of it
+    for b in range(30):
+        band = slice(b * 8 + 2, b * 8 + 6)
+        grad = _edge_profile(rgb, band)[right:]
+        if grad.max() < 0.1:
+            continue  # the wall does not span this band
+        peak = int(np.argmax(grad))
+        win = grad[max(peak - 6, 0) : peak + 7]
+        centre = max(peak - 6, 0) + (win * np.arange(len(win))).sum() / win.sum()
+        centres.append(right + centre)
+        times.append(b * readout / 30)
+    assert len(centres) > 15
+    slope = np.polyfit(times, centres, 1)[0]  # px per second of readout
+    # Image speed of a point at angle a off the axis under a yaw rate w: fx w / cos^2 a.
+    off = (np.mean(centres) - model.intrinsics[0, 2]) / model.fx
+    assert slope == pytest.approx(model.fx * spin * (1 + off**2), rel=0.10)
+    phases = rows[0, -30:]
+    assert np.all(np.diff(phases) > 0)  # each band records its own wingbeat phase
+
+
+def test_auto_exposure_converges_after_a_lighting_change():
+    """Exposure starts 10x too short; then the lights drop to a quarter. With rate 0.5
+    (half the log error per frame) the brightness is within 5 % of the target after
+    6 frames each time."""
+    model = CameraModel(width=160, height=120, hfov_deg=80.0, rate_hz=20.0, exposure_s=5e-4,
+                        noise=False, vibration_std_m=0.0, blur="off", depth=False,
+                        segmentation=False, ae_target=0.18, ae_rate=0.5)  # fmt: skip
+    sim, camera = _rig(model)
+    rows, _ = _frames(sim, camera, 8)
+    assert rows[0, 3] < 0.5 * 0.18
+    assert abs(rows[6, 3] / 0.18 - 1) < 0.05 and abs(rows[7, 3] / 0.18 - 1) < 0.05
+    sim.model.light_diffuse[:] *= 0.25
+    sim.model.vis.headlight.diffuse[:] = np.asarray(sim.model.vis.headlight.diffuse) * 0.25
+    sim.model.vis.headlight.ambient[:] = np.asarray(sim.model.vis.headlight.ambient) * 0.25
+    rows2, _ = _frames(sim, camera, 8)
+    assert rows2[0, 3] < 0.6 * 0.18
+    assert abs(rows2[6, 3] / 0.18 - 1) < 0.05
+    assert rows2[7, 1] > rows[7, 1] * 2 or rows2[7, 2] > 1.5  # more exposure or gain
+
+
+def test_flight_writes_frames_at_the_rate_with_exact_timestamps():
+    cfg = short_episode(duration_s=0.35, scene={"type": "room"},
+                        sensors={"camera": {"preset": "ov5647", "rate_hz": 10.0, "width": 160,
+                                            "height": 120}})  # fmt: skip
+    setup = build_episode(cfg)
+    sink = MemorySink()
+    run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink], sensors=setup.sensors)
+    assert sink.column("camera", "t_us").tolist() == [100000, 200000, 300000]
+    for i in range(3):
+        for kind in ("rgb", "depth", "class", "instance"):
+            assert f"camera/{kind}/{i:06d}.png" in sink.files
+    assert "camera/camera_info.json" in sink.files
+    rgb = np.array(Image.open(io.BytesIO(sink.files["camera/rgb/000001.png"])))
+    assert rgb.shape == (120, 160, 3) and rgb.std() > 5
+
+
+@pytest.mark.parametrize(
+    ("camera", "match"),
+    [
+        ({"hfov_deg": 180.0}, "hfov_deg"),
+        ({"hfov_deg": 0.0}, "hfov_deg"),
+        ({"width": 0}, "width"),
+        ({"exposure_s": 0.05, "rate_hz": 30.0}, "exposure_s=0.05 plus readout"),
+        ({"preset": "ov5647", "readout_s": 0.05, "rate_hz": 30.0}, "readout_s=0.05 must be"),
+        ({"preset": "ov7251", "rate_hz": 200.0}, "above the ov7251"),
+        ({"preset": "custom"}, "needs width, height and hfov_deg"),
+    ],
+)
+def test_bad_camera_config_refused(camera, match):
+    with pytest.raises(ConfigError, match=match):
+        short_episode(sensors={"camera": camera})
