@@ -61,7 +61,7 @@ def _frames(sim, camera, n):
             row = camera.sample(sim)
             if row is not None:
                 rows.append(row)
-        files.update(camera.pop_files())
+        files.update(camera.pop_files(final=True))
     return np.array(rows), files
 
 

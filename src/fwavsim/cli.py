@@ -162,7 +162,7 @@ def bench(
     """Physics steps per second: bare mj_step vs the full fwavsim step, and their ratio;
     with --sensors, LiDAR rays/s vs bare mj_multiRay and the real-time factor of an
     episode with IMU and LiDAR in a furnished room."""
-    from fwavsim.experiments.bench import bench_sensors, bench_step
+    from fwavsim.experiments.bench import bench_camera, bench_sensors, bench_step
 
     r = bench_step(vehicle, seconds, rounds)
     table = Table(title=f"fwavsim bench: {r.vehicle}, dt = {r.dt_s:g} s, {r.n_strips} strips/wing")
@@ -197,6 +197,15 @@ def bench(
             f"LiDAR 16 x 1024 scan in a furnished room: {b.lidar_rays_per_s:,.0f} rays/s vs bare "
             f"mj_multiRay {b.bare_rays_per_s:,.0f} rays/s: ratio {b.ray_ratio:.2f}"
         )
+        with console.status("camera benchmarks"):
+            cam = bench_camera(seconds, max(1, rounds - 1))
+        table = Table(title=f"camera {cam.width} x {cam.height}, furnished room: frames/s")
+        for col in ("variant", "frames/s", "ratio to bare mujoco.Renderer RGB"):
+            table.add_column(col)
+        table.add_row("bare mujoco.Renderer RGB", f"{cam.bare_fps:.1f}", "1.00")
+        for name, fps in cam.variants.items():
+            table.add_row(name, f"{fps:.1f}", f"{cam.ratio(name):.2f}")
+        console.print(table)
         console.print(
             f"episode ({b.episode_s:g} s hover in the room): real-time factor "
             f"{b.sensors_rtf:.2f} with IMU 1 kHz + LiDAR 10 Hz, {b.plain_rtf:.2f} without "

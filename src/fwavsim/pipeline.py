@@ -75,7 +75,8 @@ def camera_model(cfg: EpisodeConfig) -> CameraModel:
     """The camera of ``cfg.sensors.camera``: its preset with the given overrides."""
     c = cfg.sensors.camera
     preset = CAMERA_PRESETS.get(c.preset, {})
-    pick = {k: getattr(c, k) if getattr(c, k) is not None else preset[k]
+    defaults = {"readout_s": 0.0, "bands": 1, **preset}  # custom: a global shutter
+    pick = {k: getattr(c, k) if getattr(c, k) is not None else defaults[k]
             for k in ("width", "height", "hfov_deg", "readout_s", "bands")}  # fmt: skip
     same = ("rate_hz", "offset_s", "exposure_s", "gain", "auto_exposure", "ae_target",
             "ae_rate", "min_exposure_s", "max_exposure_s", "max_gain", "noise", "full_well_e",

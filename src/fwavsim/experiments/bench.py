@@ -10,7 +10,7 @@ where each variant happens to fall."""
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -209,3 +209,82 @@ def bench_sensors(seconds: float = 1.0, rounds: int = 3, episode_s: float = 1.0)
             times.append(time.perf_counter() - start)
         rtf.append(episode_s / min(times))
     return SensorBenchResult(n, best[0], best[1], episode_s, rtf[0], rtf[1])
+
+
+@dataclass
+class CameraBenchResult:
+    width: int
+    height: int
+    bare_fps: float
+    variants: dict[str, float]  # name -> frames per second
+
+    def ratio(self, name: str) -> float:
+        return self.variants[name] / self.bare_fps
+
+
+def bench_camera(seconds: float = 2.0, rounds: int = 2, width: int = 640, height: int = 480):
+    """Frames per second of the camera sensor at ``width`` x ``height`` in the furnished
+    room, per variant, against a bare ``mujoco.Renderer`` RGB render of the same camera
+    (shadows, reflections and MSAA off in both), interleaved, with the same physics steps
+    between frames (a 25 Hz frame period) in every variant."""
+    from fwavsim.config import load_episode
+    from fwavsim.config.schema import EpisodeConfig
+    from fwavsim.pipeline import build_episode
+    from fwavsim.sensors.camera import CameraSensor
+
+    base = load_episode().model_dump()
+    base.update(scene={"type": "room"}, reference={"type": "hover", "position_m": [0, 0, 1]},
+                sensors={"camera": {"preset": "custom", "width": width, "height": height,
+                                    "hfov_deg": 80.0, "rate_hz": 25.0}})  # fmt: skip
+    cfg = EpisodeConfig.model_validate(base)
+    setup = build_episode(cfg)
+    sim = setup.sim
+    sim.run(10)
+    template = setup.sensors[0].m
+    off = dict(blur="off", readout_s=0.0, bands=1, noise=False, auto_exposure=False,
+               depth=False, segmentation=False)  # fmt: skip
+    variants = {
+        "RGB": dict(off),
+        "RGB + noise + auto-exposure": dict(off, noise=True, auto_exposure=True),
+        "RGB + depth + segmentation": dict(off, depth=True, segmentation=True),
+        "all + blur (sub-frames) + rolling shutter (10 ms, 16 bands)": dict(
+            blur="subframes", max_subframes=4, readout_s=0.01, bands=16, noise=True,
+            auto_exposure=True, depth=True, segmentation=True),
+    }  # fmt: skip
+    sensors = {}
+    for name, change in variants.items():
+        sensors[name] = CameraSensor(replace(template, **change), sim, np.random.default_rng(0))
+        sensors[name].reset()
+    steps = sensors["RGB"].period_ticks
+    bare = mujoco.Renderer(sim.model, height, width)
+    bare.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+    bare.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+
+    def bare_frame():
+        sim.run(steps)
+        bare.update_scene(sim.data, camera="camera")
+        bare.render()
+
+    def frame_of(camera):
+        def run():
+            end = camera.clock.next_after(sim.tick) + steps  # a frame takes under a period
+            while sim.tick < end:
+                sim.run(camera.clock.next_after(sim.tick) - sim.tick)
+                if camera.clock.due(sim.tick) and camera.sample(sim) is not None:
+                    camera.pop_files()
+                    return
+
+        return run
+
+    calls = {"bare": bare_frame, **{n: frame_of(c) for n, c in sensors.items()}}
+    best = dict.fromkeys(calls, 0.0)
+    for _ in range(rounds):
+        for name, fn in calls.items():
+            fn()  # warm
+            n, start = 0, time.perf_counter()
+            while time.perf_counter() - start < seconds:
+                fn()
+                n += 1
+            best[name] = max(best[name], n / (time.perf_counter() - start))
+    bare.close()
+    return CameraBenchResult(width, height, best.pop("bare"), best)

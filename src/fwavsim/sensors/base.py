@@ -7,6 +7,11 @@ stream. ``reset()`` is called before an episode. Sensors draw noise from their o
 ``numpy.random.Generator`` (one stream per sensor, from the episode seed), so adding a
 sensor changes nothing else.
 
+A sensor may return None from ``sample`` (no row at this tick, e.g. in the middle of a
+scan or an exposure), stamp its row with an earlier tick through ``row_tick``, and hand
+binary files to the sinks through ``pop_files(final=False) -> [(path, bytes)]`` (called
+after every sample, and with ``final=True`` at the episode's end).
+
 Adding a sensor: implement ``name``, ``columns``, ``clock``, ``reset()`` and
 ``sample(sim) -> (len(columns),) float64``; :class:`fwavsim.sensors.imu.ImuSensor` is a
 complete example, ``examples/extend.py`` a small one.

@@ -22,7 +22,8 @@ band at mid-exposure. Times fall on physics ticks.
 
 Exposure and noise: the render is taken as the scene radiance for a reference exposure
 ``T_ref`` at gain 1 (sRGB decoded to linear); the sensor collects
-``L T / T_ref x full_well`` electrons, with Poisson shot noise and Gaussian read noise,
+``L T / T_ref x full_well`` electrons, with shot noise (Gaussian of variance = electrons,
+Poisson's limit) and Gaussian read noise,
 times the gain, quantised to ``bits`` and sRGB-encoded to 8 bits. Auto-exposure scales
 exposure x gain by ``(target / measured)^rate`` per frame (``measured``: the frame's mean
 linear brightness), exposure first up to ``min(max_exposure, P - R)``, then gain up to
@@ -38,10 +39,12 @@ from __future__ import annotations
 import io
 import json
 import math
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from numba import njit
 from PIL import Image
 from scipy import ndimage
 
@@ -102,6 +105,43 @@ class CameraModel:
 
 INDEX_FIXED = ["frame", "exposure_s", "gain", "brightness", "phase_mid_rad",
                "vib_x", "vib_y", "vib_z", "px", "py", "pz", "qw", "qx", "qy", "qz"]  # fmt: skip
+
+
+_SRGB_DECODE: list[np.ndarray] = []  # 8-bit sRGB -> linear, built on first use
+
+
+def _decode_table() -> np.ndarray:
+    if not _SRGB_DECODE:
+        _SRGB_DECODE.append(srgb_to_linear(np.arange(256) / 255.0).astype(np.float32))
+    return _SRGB_DECODE[0]
+
+
+@njit(cache=True)
+def _accumulate(acc, rgb, table):
+    """acc += linear(rgb) for an (h, w, 3) uint8 band (numpy would allocate twice)."""
+    h, w, _ = rgb.shape
+    for i in range(h):
+        for j in range(w):
+            for c in range(3):
+                acc[i, j, c] += table[rgb[i, j, c]]
+
+
+@njit(cache=True)
+def _expose(radiance, scale, read_noise, noise, to_dn, encode, out):
+    """The sensor of the module docstring in one pass: electrons = radiance x scale, plus
+    shot noise (sqrt(e) x noise[0]) and read noise (x noise[1]) when ``noise`` is given,
+    x ``to_dn`` rounded and clipped to the DN range, then 8-bit sRGB via ``encode``."""
+    h, w, _ = radiance.shape
+    top = encode.size - 1
+    noisy = noise.shape[1] > 0
+    for i in range(h):
+        for j in range(w):
+            for c in range(3):
+                e = radiance[i, j, c] * scale
+                if noisy:
+                    e += math.sqrt(max(e, 0.0)) * noise[0, i, j, c] + read_noise * noise[1, i, j, c]
+                dn = int(round(e * to_dn))
+                out[i, j, c] = encode[min(max(dn, 0), top)]
 
 
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
@@ -167,10 +207,15 @@ class CameraSensor:
         self.clock = CameraClock(self.period_ticks, round(model.offset_s / sim.dt))
         self.columns = [*INDEX_FIXED, *(f"phase_b{b}" for b in range(model.bands))]
         self.cam_id = sim.model.camera("camera").id
+        levels = 2**model.bits - 1  # digital number -> 8-bit sRGB, as a table
+        self._encode = np.round(linear_to_srgb(np.arange(levels + 1) / levels) * 255).astype(
+            np.uint8
+        )
         sim.model.vis.quality.offsamples = model.msaa_samples
         self.renderer = OffscreenRenderer(sim.model, model.width, model.height,
                                           backend=model.backend, shadows=model.shadows)  # fmt: skip
         self._cam_pos0 = sim.model.cam_pos[self.cam_id].copy()
+        self._pool = ThreadPoolExecutor(max_workers=1)  # PNG encoding beside the physics
 
     # ------------------------------------------------------------------ protocol
     def reset(self) -> None:
@@ -181,9 +226,18 @@ class CameraSensor:
         self._n = 0
         self._files: list[tuple[str, bytes]] = [("camera/camera_info.json", self._info())]
 
-    def pop_files(self) -> list[tuple[str, bytes]]:
-        files, self._files = self._files, []
-        return files
+    def pop_files(self, final: bool = False) -> list[tuple[str, bytes]]:
+        """Files ready since the last call; PNGs are encoded on a worker thread (PIL
+        releases the GIL), so a frame's images come with a later call, all with
+        ``final``."""
+        ready, pending = [], []
+        for name, data in self._files:
+            if isinstance(data, Future) and not (final or data.done()):
+                pending.append((name, data))
+            else:
+                ready.append((name, data.result() if isinstance(data, Future) else data))
+        self._files = pending
+        return ready
 
     def sample(self, sim):
         tick = sim.tick
@@ -216,7 +270,7 @@ class CameraSensor:
             band_ticks.append(sorted({tick + round(t / self.dt) for t in times}))
         mid = tick + round((m.readout_s / 2 + exposure / 2) / self.dt)
         self.frame = _Frame(tick, band_ticks, mid)
-        self.frame.sums = np.zeros((m.bands, *self._band_shape(0), 3))
+        self.frame.sums = [np.zeros((*self._band_shape(b), 3), np.float32) for b in range(m.bands)]
         self.frame.counts = np.zeros(m.bands)
         self.frame.vib = self.rng.normal(0.0, m.vibration_std_m, 3)
         self.frame.phases = [0.0] * m.bands
@@ -254,11 +308,11 @@ class CameraSensor:
             self._pose_now(sim)
             if bands:
                 rgb, _ = self.renderer.render(sim.data, self.cam_id)
-                linear = srgb_to_linear(rgb / 255.0)
                 if m.blur == "kernel":
                     f.kernel = tuple(self._camera_rates(sim)[:2])
                 for b in bands:
-                    f.sums[b] += linear[self._band_rows(b)]
+                    rows = self._band_rows(b)
+                    _accumulate(f.sums[b], rgb[rows], _decode_table())
                     f.counts[b] += 1
                     f.phases[b] = sim.phase_rad
             if want_truth:
@@ -279,35 +333,39 @@ class CameraSensor:
         if m.blur == "kernel" and f.kernel is not None:
             radiance = _smear(radiance, -m.fx * f.kernel[1] * self.exposure,
                               m.fx * f.kernel[0] * self.exposure)  # fmt: skip
-        # Sensor: electrons, shot and read noise, gain, quantisation, sRGB.
-        scale = self.exposure / m.reference_exposure_s
-        electrons = radiance * scale * m.full_well_e
-        if m.noise:
-            electrons = self.rng.poisson(np.clip(electrons, 0, None)).astype(float)
-            electrons += self.rng.normal(0.0, m.read_noise_e, electrons.shape)
-        levels = 2**m.bits - 1
-        signal = (
-            np.clip(np.round(electrons * self.gain / m.full_well_e * levels), 0, levels) / levels
-        )
-        rgb = np.round(linear_to_srgb(signal) * 255).astype(np.uint8)
-        brightness = float((radiance * scale * self.gain).mean())
+        # Sensor: electrons, shot and read noise, gain, quantisation, sRGB (float32; the
+        # shot noise is Gaussian with variance = electrons, Poisson's limit, within 1 % of
+        # it in standard deviation above 10 e-, and 4x cheaper on a frame).
+        scale = self.exposure / m.reference_exposure_s * m.full_well_e
+        noise = (self.rng.standard_normal((2, *radiance.shape), dtype=np.float32) if m.noise
+                 else np.zeros((2, 0, 0, 0), np.float32))  # fmt: skip
+        rgb = np.empty(radiance.shape, np.uint8)
+        _expose(radiance, scale, m.read_noise_e, noise,
+                self.gain / m.full_well_e * (2**m.bits - 1), self._encode, rgb)  # fmt: skip
+        brightness = float(radiance.mean()) * self.exposure / m.reference_exposure_s * self.gain
         depth, seg, pos, quat, phase_mid = f.truth if f.truth else (None, None, np.zeros(3),
                                                                     np.zeros(4), 0.0)  # fmt: skip
         stem = f"{self._n:06d}"
-        self._files.append((f"camera/rgb/{stem}.png", _png(rgb)))
+        self._files.append((f"camera/rgb/{stem}.png", self._pool.submit(_png, rgb)))
         if depth is not None:
             if m.depth_format == "png16":
                 mm = np.round(depth * 1000.0)
                 mm[(mm > 65535) | (mm <= 0)] = 0
-                self._files.append((f"camera/depth/{stem}.png", _png(mm.astype(np.uint16))))
+                self._files.append(
+                    (f"camera/depth/{stem}.png", self._pool.submit(_png, mm.astype(np.uint16)))
+                )
             else:
                 self._files.append((f"camera/depth/{stem}.f32", depth.astype("<f4").tobytes()))
         if seg is not None:
             reg = sim.vehicle.scene
             inst = np.where(seg >= 0, reg.geom_instance[np.clip(seg, 0, None)], 0)
             klass = np.where(seg >= 0, reg.geom_class[np.clip(seg, 0, None)], 0)
-            self._files.append((f"camera/class/{stem}.png", _png(klass.astype(np.uint8))))
-            self._files.append((f"camera/instance/{stem}.png", _png(inst.astype(np.uint16))))
+            self._files.append(
+                (f"camera/class/{stem}.png", self._pool.submit(_png, klass.astype(np.uint8)))
+            )
+            self._files.append(
+                (f"camera/instance/{stem}.png", self._pool.submit(_png, inst.astype(np.uint16)))
+            )
         row = np.array([self._n, self.exposure, self.gain, brightness, phase_mid, *f.vib, *pos,
                         *quat, *f.phases])  # fmt: skip
         self.row_tick = f.start_tick
@@ -355,5 +413,5 @@ def _smear(img: np.ndarray, du: float, dv: float) -> np.ndarray:
 
 def _png(img: np.ndarray) -> bytes:
     buf = io.BytesIO()
-    Image.fromarray(img).save(buf, format="PNG")
+    Image.fromarray(img).save(buf, format="PNG", compress_level=1)  # lossless either way
     return buf.getvalue()

@@ -286,7 +286,7 @@ class LidarSensor:
         self._scan += 1
         return row
 
-    def pop_files(self) -> list[tuple[str, bytes]]:
+    def pop_files(self, final: bool = False) -> list[tuple[str, bytes]]:
         """Files of the scans finished since the last call: (relative path, bytes)."""
         files, self._files = self._files, []
         return files

@@ -233,6 +233,11 @@ def run_episode(
         for buf in sensor_bufs:
             buf.make_room(1)
         sample_sensors(tick)  # a sample due at the very end closes its period
+    for sensor in sensors:  # files still being written (a camera's last PNGs)
+        pop = getattr(sensor, "pop_files", None)
+        for name, data in pop(final=True) if pop is not None else ():
+            for sink in sinks:
+                sink.write_file(name, data)
     state_buf.flush()
     if cycles:
         cycle_buf.flush()
