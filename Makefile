@@ -4,8 +4,9 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
-# Offscreen rendering (cameras, later issues) needs EGL + Mesa; installed here, never by hand.
-DEB_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0
+# Offscreen rendering (cameras, scene previews) needs EGL + Mesa, and OSMesa as the fallback;
+# installed here, never by hand.
+DEB_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libosmesa6
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: run test lint bench system-deps clean clean-cache

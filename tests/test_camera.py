@@ -3,6 +3,8 @@ auto-exposure, frames in an episode, and bad input."""
 
 import io
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -221,3 +223,46 @@ def test_flight_writes_frames_at_the_rate_with_exact_timestamps():
 def test_bad_camera_config_refused(camera, match):
     with pytest.raises(ConfigError, match=match):
         short_episode(sensors={"camera": camera})
+
+
+def test_backends_render_the_same_scene(tmp_path):
+    """EGL (this process) and OSMesa (forced by FWAVSIM_GL in a subprocess; one backend per
+    process) give the same image of the same state: both are Mesa's llvmpipe here."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "render.py"
+    root = str(Path(__file__).parents[1])
+    script.write_text(
+        "import sys, numpy as np\n"
+        f"sys.path.insert(0, {root!r})\n"
+        "from tests.test_camera import CameraModel, PLAIN, _rig\n"
+        "sim, camera = _rig(CameraModel(width=160, height=120, hfov_deg=80.0, rate_hz=10.0,"
+        " **PLAIN))\n"
+        "rgb = camera.renderer.render(sim.data, camera.cam_id)[0]\n"
+        "np.save(sys.argv[1], rgb); print(camera.renderer.backend)\n"
+    )  # fmt: skip
+    images = {}
+    for backend in ("egl", "osmesa"):
+        out = tmp_path / f"{backend}.npy"
+        env = {**os.environ, "FWAVSIM_GL": backend}
+        proc = subprocess.run([sys.executable, str(script), str(out)], env=env,
+                              capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.strip().splitlines()[0] == backend
+        images[backend] = np.load(out).astype(int)
+    assert np.abs(images["egl"] - images["osmesa"]).mean() < 2.0
+    assert images["egl"].std() > 10  # there is a scene in it
+
+
+def test_kernel_blur_mode_is_kept_for_comparison():
+    """The seed paper's fast blur (one render, smeared along the instantaneous image
+    motion): its edge width also follows fx x rate x exposure (20 %: no off-axis term)."""
+    spin, exposure = 4.0, 0.02
+    model = CameraModel(width=320, height=240, hfov_deg=80.0, rate_hz=25.0, exposure_s=exposure,
+                        reference_exposure_s=exposure, **{**PLAIN, "blur": "kernel"},
+                        msaa_samples=4, depth=False, segmentation=False)  # fmt: skip
+    sim, camera = _rig(model, spin=spin, wall_half_width=0.6)
+    _, files = _frames(sim, camera, 1)
+    width = _width(_edge_profile(_img(files, "rgb"), slice(100, 140)))
+    assert width == pytest.approx(model.fx * spin * exposure, rel=0.20)

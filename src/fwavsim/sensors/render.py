@@ -2,9 +2,10 @@
 segmentation (geom ids) from a second.
 
 The GL backend is chosen here, not by ``mujoco.Renderer``'s import-time ``MUJOCO_GL``:
-``backend="auto"`` tries EGL (the GPU where there is one, Mesa llvmpipe on a CPU
-machine), then OSMesa; ``"egl"`` or ``"osmesa"`` forces one; the ``FWAVSIM_GL``
-environment variable overrides ``auto``. Written instead of using ``mujoco.Renderer``
+``backend="auto"`` takes EGL if its library is installed (the GPU where there is one,
+Mesa llvmpipe on a CPU machine), else OSMesa; ``"egl"`` or ``"osmesa"`` forces one; the
+``FWAVSIM_GL`` environment variable overrides ``auto``. One backend per process
+(PyOpenGL binds its platform once). Written instead of using ``mujoco.Renderer``
 because that one picks its backend when ``mujoco`` is first imported and reads RGB and
 depth in separate renders.
 """
@@ -12,10 +13,11 @@ depth in separate renders.
 from __future__ import annotations
 
 import contextlib
-import os
 
 import mujoco
 import numpy as np
+
+from fwavsim._gl import default_backend
 
 _CONTEXTS: dict[str, type] = {}
 
@@ -30,21 +32,30 @@ def _context_class(name: str):
     return GLContext
 
 
+def choose_backend(backend: str = "auto") -> str:
+    """The backend to use: ``backend`` if given, else the process's
+    (:func:`fwavsim._gl.default_backend`: ``FWAVSIM_GL``, ``MUJOCO_GL``, EGL if installed,
+    OSMesa). PyOpenGL binds one platform per process: set ``FWAVSIM_GL`` before the first
+    import of fwavsim or mujoco to change it."""
+    if backend != "auto":
+        return backend
+    name = default_backend()
+    if name is None:
+        raise RuntimeError("no offscreen GL library (EGL or OSMesa) is installed; "
+                           "make system-deps installs them")  # fmt: skip
+    return name
+
+
 def make_gl_context(width: int, height: int, backend: str = "auto"):
     """An offscreen GL context (made current) and the backend's name."""
-    if backend == "auto":
-        backend = os.environ.get("FWAVSIM_GL", "auto")
-    names = ["egl", "osmesa"] if backend == "auto" else [backend]
-    errors = []
-    for name in names:
-        try:
-            ctx = _context_class(name)(width, height)
-            ctx.make_current()
-            return ctx, name
-        except Exception as exc:  # a missing library or device: try the next backend
-            errors.append(f"{name}: {exc}")
-    raise RuntimeError("no offscreen GL backend works: " + "; ".join(errors)
-                       + " (make system-deps installs the EGL/Mesa packages)")  # fmt: skip
+    name = choose_backend(backend)
+    try:
+        ctx = _context_class(name)(width, height)
+    except Exception as exc:
+        raise RuntimeError(f"offscreen GL backend {name!r} failed: {exc} (another backend: "
+                           "set FWAVSIM_GL=egl or osmesa before the first render)") from exc  # fmt: skip
+    ctx.make_current()
+    return ctx, name
 
 
 class OffscreenRenderer:
