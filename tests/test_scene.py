@@ -149,5 +149,5 @@ def test_room_sensors_preset_builds():
     from fwavsim.config import load_episode
 
     setup = build_episode(load_episode("room-sensors"))
-    assert [s.name for s in setup.sensors] == ["imu", "lidar"]
+    assert [s.name for s in setup.sensors] == ["imu", "lidar", "camera"]
     assert len(setup.sim.vehicle.scene.scene.objects) > 15
