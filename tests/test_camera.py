@@ -266,3 +266,16 @@ def test_kernel_blur_mode_is_kept_for_comparison():
     _, files = _frames(sim, camera, 1)
     width = _width(_edge_profile(_img(files, "rgb"), slice(100, 140)))
     assert width == pytest.approx(model.fx * spin * exposure, rel=0.20)
+
+
+def test_mount_vibration_moves_the_camera_per_frame():
+    """Each frame's camera position is offset by N(0, sigma^2) per axis (recorded in the
+    index and applied to the render): 60 frames, sigma = 1 mm, std within 25 %."""
+    model = CameraModel(width=80, height=60, hfov_deg=80.0, rate_hz=50.0,
+                        **{**PLAIN, "vibration_std_m": 1e-3}, depth=False, segmentation=False)  # fmt: skip
+    sim, camera = _rig(model)
+    rows, _ = _frames(sim, camera, 60)
+    vib = rows[:, 5:8]
+    np.testing.assert_allclose(vib.std(axis=0), 1e-3, rtol=0.25)
+    base = np.array([0.03, 0.0, 1.0])  # the mount on the tethered fuselage
+    np.testing.assert_allclose(rows[:, 8:11] - base, vib, atol=1e-9)  # the pose used

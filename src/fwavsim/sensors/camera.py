@@ -300,7 +300,7 @@ class CameraSensor:
     def _render_tick(self, sim, tick: int) -> None:
         f, m = self.frame, self.m
         bands = [b for b in range(m.bands) if tick in f.band_ticks[b]]
-        want_truth = tick == f.mid_tick and (m.depth or m.segmentation)
+        want_truth = tick == f.mid_tick  # the pose, and depth / segmentation if asked
         if not bands and not want_truth:
             return
         sim.model.cam_pos[self.cam_id] = self._cam_pos0 + f.vib  # the vibration, this frame
