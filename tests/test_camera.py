@@ -279,3 +279,29 @@ def test_mount_vibration_moves_the_camera_per_frame():
     np.testing.assert_allclose(vib.std(axis=0), 1e-3, rtol=0.25)
     base = np.array([0.03, 0.0, 1.0])  # the mount on the tethered fuselage
     np.testing.assert_allclose(rows[:, 8:11] - base, vib, atol=1e-9)  # the pose used
+
+
+def test_optical_flow_matches_the_image_motion():
+    """Spinning at 3 rad/s: the ground-truth flow at the wall's right edge equals the
+    edge's measured motion between two frames 20 ms apart (5 %), and on the wall it is
+    fx w (1 + x^2) horizontally, ~0 vertically at the image centre row."""
+    spin = 3.0
+    model = CameraModel(width=320, height=240, hfov_deg=80.0, rate_hz=50.0, exposure_s=2e-4,
+                        reference_exposure_s=2e-4, **PLAIN, msaa_samples=4,
+                        optical_flow=True, segmentation=False)  # fmt: skip
+    sim, camera = _rig(model, spin=spin, wall_half_width=0.6)
+    _, files = _frames(sim, camera, 2)
+    edges = []
+    for i in range(2):
+        grad = _edge_profile(_img(files, "rgb", i), slice(110, 130))[190:]
+        peak = int(np.argmax(grad))
+        win = grad[peak - 4 : peak + 5]
+        edges.append(190 + peak - 4 + (win * np.arange(9)).sum() / win.sum())
+    measured = (edges[1] - edges[0]) / 0.02
+    flow = np.frombuffer(files["camera/flow/000000.f32"], "<f4").reshape(240, 320, 2)
+    u = int(round(edges[0]))
+    at_edge = flow[118:122, u - 3, 0].mean()  # on the wall, just inside its edge
+    assert at_edge == pytest.approx(measured, rel=0.05)
+    x = (u - 3 - model.intrinsics[0, 2]) / model.fx
+    assert at_edge == pytest.approx(model.fx * spin * (1 + x * x), rel=0.03)
+    assert abs(flow[119:121, u - 3, 1]).max() < 0.02 * at_edge

@@ -81,7 +81,8 @@ def camera_model(cfg: EpisodeConfig) -> CameraModel:
     same = ("rate_hz", "offset_s", "exposure_s", "gain", "auto_exposure", "ae_target",
             "ae_rate", "min_exposure_s", "max_exposure_s", "max_gain", "noise", "full_well_e",
             "read_noise_e", "bits", "blur", "max_subframes", "vibration_std_m", "depth",
-            "segmentation", "depth_format", "backend", "msaa_samples", "shadows")  # fmt: skip
+            "segmentation", "depth_format", "optical_flow", "backend", "msaa_samples",
+            "shadows")  # fmt: skip
     return CameraModel(**pick, **{k: getattr(c, k) for k in same},
                        mount_position_m=c.position_m, mount_rpy_deg=c.rpy_deg)  # fmt: skip
 

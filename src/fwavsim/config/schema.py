@@ -619,6 +619,7 @@ class CameraConfig(Strict):
     depth: bool = True
     segmentation: bool = True
     depth_format: Literal["png16", "float32"] = "png16"
+    optical_flow: bool = Field(False, description="ground-truth flow, static scene [px/s]")
     position_m: Vec3 = Field((0.03, 0.0, 0.0), description="mount in the fuselage frame")
     rpy_deg: Vec3 = Field((0.0, 0.0, 0.0), description="0: looking along body +x")
     backend: Literal["auto", "egl", "osmesa"] = "auto"

@@ -30,8 +30,10 @@ linear brightness), exposure first up to ``min(max_exposure, P - R)``, then gain
 ``max_gain``.
 
 Depth and segmentation are ground truth: rendered without blur or noise at the tick of
-the frame's mid-exposure (of its middle band). Mount vibration: the camera position gets
-``N(0, vibration_std^2)`` per axis per frame (the seed paper: 0.1 mm).
+the frame's mid-exposure (of its middle band); so is the optional optical flow
+(:func:`motion_field`, from that depth and the camera's velocity then). Mount vibration:
+the camera position gets ``N(0, vibration_std^2)`` per axis per frame (the seed paper:
+0.1 mm).
 """
 
 from __future__ import annotations
@@ -82,6 +84,7 @@ class CameraModel:
     depth: bool = True
     segmentation: bool = True
     depth_format: str = "png16"  # png16 (mm) | float32
+    optical_flow: bool = False
     mount_position_m: tuple[float, float, float] = (0.03, 0.0, 0.0)
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     backend: str = "auto"
@@ -184,6 +187,7 @@ class _Frame:
     sums: np.ndarray | None = None  # per-band accumulated linear radiance
     counts: np.ndarray | None = None
     kernel: tuple[float, float] | None = None
+    flow: np.ndarray | None = None
     vib: np.ndarray | None = None
     truth: tuple | None = None
 
@@ -289,6 +293,15 @@ class CameraSensor:
         mujoco.mj_kinematics(sim.model, sim.data)
         mujoco.mj_camlight(sim.model, sim.data)
 
+    def _camera_velocity(self, sim) -> tuple[np.ndarray, np.ndarray]:
+        """(linear [m/s], angular [rad/s]) velocity of the camera in OpenCV camera axes."""
+        st = sim.base_state()
+        w_world = st.rotation @ st.angular_velocity_rad_s
+        cam_pos = sim.data.cam_xpos[self.cam_id]
+        v_world = st.velocity_m_s + np.cross(w_world, cam_pos - st.position_m)
+        cam = sim.data.cam_xmat[self.cam_id].reshape(3, 3) * np.array([1.0, -1.0, -1.0])
+        return cam.T @ v_world, cam.T @ w_world
+
     def _camera_rates(self, sim) -> np.ndarray:
         """Angular velocity of the camera in OpenCV camera axes (x right, y down, z fwd)."""
         st = sim.base_state()
@@ -316,19 +329,23 @@ class CameraSensor:
                     f.counts[b] += 1
                     f.phases[b] = sim.phase_rad
             if want_truth:
-                depth = (
-                    self.renderer.render(sim.data, self.cam_id, depth=True)[1] if m.depth else None
-                )
+                need_depth = m.depth or m.optical_flow
+                depth = (self.renderer.render(sim.data, self.cam_id, depth=True)[1]
+                         if need_depth else None)  # fmt: skip
                 seg = self.renderer.segmentation(sim.data, self.cam_id) if m.segmentation else None
                 pos = sim.data.cam_xpos[self.cam_id].copy()
                 quat = np.zeros(4)
                 mujoco.mju_mat2Quat(quat, sim.data.cam_xmat[self.cam_id])
-                f.truth = (depth, seg, pos, quat, sim.phase_rad)
+                if m.optical_flow:
+                    f.flow = motion_field(depth, m.intrinsics, *self._camera_velocity(sim))
+                f.truth = (depth if m.depth else None, seg, pos, quat, sim.phase_rad)
         finally:
             sim.model.cam_pos[self.cam_id] = self._cam_pos0
 
     def _finish(self, sim) -> np.ndarray:
         f, m = self.frame, self.m
+        if f.flow is not None:
+            self._files.append((f"camera/flow/{self._n:06d}.f32", f.flow.astype("<f4").tobytes()))
         radiance = np.concatenate([f.sums[b] / max(f.counts[b], 1) for b in range(m.bands)])
         if m.blur == "kernel" and f.kernel is not None:
             radiance = _smear(radiance, -m.fx * f.kernel[1] * self.exposure,
@@ -397,6 +414,27 @@ class CameraSensor:
             "depth": "png16: uint16 millimetres along the optical axis, 0 = none; "
                      "float32: metres",
         }, indent=2).encode()  # fmt: skip
+
+
+def motion_field(depth: np.ndarray, K: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Ground-truth optical flow (h, w, 2) [px/s] of a static scene seen at ``depth``
+    (h, w) [m, along the optical axis] by a camera of intrinsics ``K`` moving at ``v``
+    [m/s] and ``w`` [rad/s] (OpenCV camera axes): the instantaneous motion field
+    (Longuet-Higgins and Prazdny 1980), with x = (u - cx) / fx, y = (v - cy) / fy,
+    ``x' = (-vx + x vz) / Z + x y wx - (1 + x^2) wy + y wz``,
+    ``y' = (-vy + y vz) / Z + (1 + y^2) wx - x y wy - x wz``. Pixels without depth get 0;
+    moving objects' own motion is not in it."""
+    h, wid = depth.shape
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    x = (np.arange(wid) - cx) / fx
+    y = (np.arange(h) - cy) / fy
+    x, y = np.meshgrid(x, y)
+    inv_z = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-9), 0.0)
+    xd = (-v[0] + x * v[2]) * inv_z + x * y * w[0] - (1 + x * x) * w[1] + y * w[2]
+    yd = (-v[1] + y * v[2]) * inv_z + (1 + y * y) * w[0] - x * y * w[1] - x * w[2]
+    flow = np.stack([fx * xd, fy * yd], axis=-1)
+    flow[depth <= 0] = 0.0
+    return flow
 
 
 def _smear(img: np.ndarray, du: float, dv: float) -> np.ndarray:
