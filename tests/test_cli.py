@@ -11,7 +11,7 @@ def fwavsim(*args):
 
 
 @pytest.mark.parametrize(
-    "command", ["run", "trim", "presets", "validate", "bench", "wind", "imu", "scene"]
+    "command", ["run", "trim", "presets", "validate", "bench", "wind", "imu", "scene", "dataset"]
 )
 def test_help(command):
     proc = fwavsim(command, "--help")

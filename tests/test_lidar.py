@@ -254,7 +254,7 @@ def test_bad_lidar_config_refused(lidar, match):
 
 
 def test_memory_sink_gets_scan_files():
-    cfg = short_episode(duration_s=0.2, scene={"type": "room"},
+    cfg = short_episode(duration_s=0.25, scene={"type": "room"},
                         sensors={"lidar": {"columns": 180}})  # fmt: skip
     setup = build_episode(cfg)
     sink = MemorySink()

@@ -11,7 +11,14 @@ from typing import Annotated
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 
 from fwavsim.config.loader import ConfigError, list_presets, load_episode, load_vehicle
@@ -299,6 +306,52 @@ def scene_export(
 
     cfg = load_episode(config)  # a ConfigError is reported by main()
     console.print(f"wrote {escape(str(export_scene(cfg, out, episode=episode)))}")
+
+
+dataset_app = typer.Typer(no_args_is_help=True, help="Datasets: many episodes, a manifest.")
+app.add_typer(dataset_app, name="dataset")
+
+
+@dataset_app.command("generate")
+def dataset_generate(
+    config: ConfigArg = None,
+    out: Annotated[Path, typer.Option(help="dataset directory")] = Path("runs/dataset"),
+    episodes: Annotated[int | None, typer.Option(min=1, help="default: the config's")] = None,
+    workers: Annotated[int, typer.Option(min=0, help="processes (0: this one)")] = 1,
+    resume: Annotated[bool, typer.Option(help="complete an interrupted dataset")] = False,
+) -> None:
+    """Generate a dataset: episodes of CONFIG (each with its seed and randomised
+    parameters) on a process pool, with manifest.json (parameters, checksums, errors)."""
+    from fwavsim.dataset import generate
+
+    cfg = load_episode(config)  # a ConfigError is reported by main()
+    total = cfg.episodes if episodes is None else episodes
+    start = time.perf_counter()
+    sim_s = [0.0]
+    with Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+        console=console,
+    ) as bar:  # fmt: skip
+        task = bar.add_task(f"{cfg.name}: episodes", total=total, rate="")
+
+        def progress(entry: dict) -> None:
+            sim_s[0] += entry.get("simulated_s", 0.0)
+            rate = f"{sim_s[0] / (time.perf_counter() - start):.2f} sim s / wall s"
+            bar.update(task, advance=1, rate=rate)
+
+        try:
+            manifest = generate(cfg, out, episodes=episodes, workers=workers, resume=resume,
+                                progress=progress)  # fmt: skip
+        except ValueError as exc:
+            _fail(str(exc))
+    failed = [e for e in manifest["episodes"] if e["status"] != "complete"]
+    console.print(f"{len(manifest['episodes']) - len(failed)} of {total} episodes complete in "
+                  f"{escape(str(out))} (manifest.json)")  # fmt: skip
+    for e in failed:
+        console.print(f"[red]episode {e['index']:04d} failed: {escape(e['error'])}")
+    if failed:
+        raise typer.Exit(code=1)
 
 
 imu_app = typer.Typer(no_args_is_help=True, help="IMU data: Allan deviation.")

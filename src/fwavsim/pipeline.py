@@ -37,7 +37,7 @@ from fwavsim.sim.seeding import component_rng, episode_seed_sequence
 from fwavsim.sim.simulator import Simulator
 from fwavsim.sim.trim import TrimResult, trim
 from fwavsim.vehicle.builder import build_vehicle
-from fwavsim.wind.base import ConstantWind
+from fwavsim.wind.base import ConstantWind, mean_wind
 from fwavsim.wind.dryden import DrydenWind, TurbulenceScales, low_altitude_scales
 from fwavsim.wind.fractal import FractalNoiseWind
 from fwavsim.wind.gust import Gust, GustWind, SumWind
@@ -58,6 +58,22 @@ class EpisodeSetup:
     reference: object
     trim: TrimResult | None
     sensors: list = field(default_factory=list)
+    parameters: dict = field(default_factory=dict)  # what this episode drew
+
+
+def randomized(cfg: EpisodeConfig, root) -> tuple[EpisodeConfig, dict]:
+    """``cfg`` with this episode's draws of ``cfg.randomize`` applied (its own stream
+    ``randomize`` of the episode seed), and the draws."""
+    r = cfg.randomize
+    drawn: dict = {}
+    if r.wingbeat_frequency_hz is not None:
+        rng = component_rng(root, "randomize")
+        f = float(rng.uniform(*r.wingbeat_frequency_hz))
+        wingbeat = cfg.vehicle.wingbeat.model_copy(update={"frequency_hz": f})
+        vehicle = cfg.vehicle.model_copy(update={"wingbeat": wingbeat})
+        cfg = cfg.model_copy(update={"vehicle": vehicle})
+        drawn["wingbeat_frequency_hz"] = f
+    return cfg, drawn
 
 
 def make_scene(cfg: EpisodeConfig, root) -> Scene:
@@ -201,6 +217,7 @@ def build_episode(
     ``wind`` replaces the configured wind field with any :class:`~fwavsim.wind.WindField`.
     """
     root = episode_seed_sequence(cfg.seed, index)
+    cfg, parameters = randomized(cfg, root)
     init = cfg.initial
     scene = make_scene(cfg, root)
     vehicle = build_vehicle(
@@ -247,6 +264,16 @@ def build_episode(
     rpy = np.radians(np.asarray(init.rpy_deg) + rng.normal(0.0, init.attitude_noise_deg, 3))
     quat = np.zeros(4)
     mujoco.mju_euler2Quat(quat, rpy, "XYZ")
+    parameters.update(
+        initial_position_m=position.tolist(),
+        initial_rpy_deg=np.degrees(rpy).tolist(),
+        mean_wind_m_s=mean_wind(sim.wind).tolist(),
+        turbulence_sigma_m_s=sim.turbulence_intensity_m_s,
+        scene_objects=len(scene.objects),
+        wingbeat_frequency_hz=parameters.get(
+            "wingbeat_frequency_hz", cfg.vehicle.wingbeat.frequency_hz
+        ),
+    )
     sim.reset(
         command=command,
         position_m=position,
@@ -278,7 +305,8 @@ def build_episode(
         )
     else:
         reference = HoverReference(ref.position_m, math.radians(ref.yaw_deg))
-    return EpisodeSetup(sim, controller, reference, trim_result, make_sensors(cfg, root, sim))
+    return EpisodeSetup(sim, controller, reference, trim_result, make_sensors(cfg, root, sim),
+                        parameters)  # fmt: skip
 
 
 def versions() -> dict[str, str]:
@@ -307,9 +335,10 @@ def episode_meta(cfg: EpisodeConfig, summary: EpisodeSummary, setup: EpisodeSetu
         "ticks": summary.ticks,
         "dt_s": cfg.sim.dt_s,
         "wind_sampling": setup.sim.wind_sampling,
-        "rows": {"state": summary.state_rows, "cycles": summary.cycles},
+        "rows": {"state": summary.state_rows, "cycles": summary.cycles, **summary.sensor_rows},
         "stats": summary.stats,
         "trim": setup.trim.to_dict() if setup.trim is not None else None,
+        "parameters": setup.parameters,
         "frames": "world z-up (ENU-like); body FLU; quaternion w,x,y,z; see docs/data.md",
     }
 
@@ -331,6 +360,21 @@ def _refuse_other_runs(cfg: EpisodeConfig, out_dir: Path) -> None:
                 f"{out_dir} holds {path.name} of another run (other configuration or more "
                 "episodes); remove it or choose another --out"
             )
+
+
+def run_episode_to(cfg: EpisodeConfig, out_dir: Path, index: int, trim_cache=None):
+    """Run episode ``index`` of ``cfg`` into ``out_dir/episode_NNNN`` (atomically);
+    returns its summary and drawn parameters."""
+    setup = build_episode(cfg, index, trim_cache)
+    sink = EpisodeDirectorySink(episode_dir(out_dir, index), parquet=cfg.logging.parquet)
+    try:
+        summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink],
+                              sensors=setup.sensors, index=index, seed=cfg.seed)  # fmt: skip
+    except BaseException:
+        sink.abort()
+        raise
+    sink.close(episode_meta(cfg, summary, setup))
+    return summary, setup.parameters
 
 
 def run_config(

@@ -678,6 +678,23 @@ class TerminationConfig(Strict):
         return self
 
 
+class RandomizeConfig(Strict):
+    """Per-episode domain randomisation beyond the wind's ``speed_range_m_s`` /
+    ``direction_range_deg`` and the initial-state noise: each episode draws from its own
+    stream of the episode seed, and records what it drew (``meta.json`` parameters)."""
+
+    wingbeat_frequency_hz: tuple[PositiveFloat, PositiveFloat] | None = Field(
+        None, description="nominal wingbeat frequency range (the seed paper: 10-30 Hz)"
+    )
+
+    @model_validator(mode="after")
+    def _ordered(self) -> RandomizeConfig:
+        f = self.wingbeat_frequency_hz
+        if f is not None and f[0] > f[1]:
+            raise ValueError(f"wingbeat_frequency_hz={f}: need low <= high")
+        return self
+
+
 class EpisodeConfig(Strict):
     """One episode: a vehicle in a scene, with wind, a controller and a reference."""
 
@@ -694,10 +711,20 @@ class EpisodeConfig(Strict):
     controller: ControllerConfig = HoverControllerConfig()
     logging: LoggingConfig = LoggingConfig()
     sensors: SensorsConfig = SensorsConfig()
+    randomize: RandomizeConfig = RandomizeConfig()
     termination: TerminationConfig = TerminationConfig()
 
     @model_validator(mode="after")
     def _rates_resolve_wingbeat(self) -> EpisodeConfig:
+        wb = self.vehicle.wingbeat
+        f_range = self.randomize.wingbeat_frequency_hz
+        if f_range is not None and not (
+            wb.min_frequency_hz <= f_range[0] and f_range[1] <= wb.max_frequency_hz
+        ):
+            raise ValueError(
+                f"randomize.wingbeat_frequency_hz={f_range} must lie within the vehicle's "
+                f"[{wb.min_frequency_hz}, {wb.max_frequency_hz}] Hz"
+            )
         f_max = self.vehicle.wingbeat.max_frequency_hz
         dt = self.sim.dt_s
         steps = 1.0 / (f_max * dt)

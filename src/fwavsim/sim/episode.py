@@ -46,6 +46,7 @@ class EpisodeSummary:
     state_rows: int
     cycles: int
     stats: dict[str, float] = field(default_factory=dict)
+    sensor_rows: dict[str, int] = field(default_factory=dict)  # rows per sensor stream
 
     @property
     def completed(self) -> bool:
@@ -229,10 +230,6 @@ def run_episode(
         cycle_buf.n -= min(cycle_buf.total - healthy[1], cycle_buf.n)
         for buf, total in zip(sensor_bufs, healthy[2]):
             buf.n -= min(buf.total - total, buf.n)
-    elif tick == n_steps:
-        for buf in sensor_bufs:
-            buf.make_room(1)
-        sample_sensors(tick)  # a sample due at the very end closes its period
     for sensor in sensors:  # files still being written (a camera's last PNGs)
         pop = getattr(sensor, "pop_files", None)
         for name, data in pop(final=True) if pop is not None else ():
@@ -264,4 +261,5 @@ def run_episode(
             "final_speed_m_s": float(np.linalg.norm(final.velocity_m_s)),
             "turbulence_sigma_m_s": sim.turbulence_intensity_m_s,
         },
+        sensor_rows={s.name: b.total for s, b in zip(sensors, sensor_bufs)},
     )

@@ -39,6 +39,17 @@ def turbulence_sigma(field) -> float:
     return float(getattr(field, "turbulence_sigma_m_s", 0.0))
 
 
+def mean_wind(field) -> np.ndarray:
+    """The mean wind [m/s] of ``field``: a constant field's velocity, a turbulent field's
+    mean, a sum's total; zero for fields that declare neither (gusts, user fields)."""
+    if hasattr(field, "fields"):
+        return sum((mean_wind(f) for f in field.fields), np.zeros(3))
+    for name in ("mean", "velocity"):
+        if hasattr(field, name):
+            return np.asarray(getattr(field, name), dtype=float).reshape(3)
+    return np.zeros(3)
+
+
 class ConstantWind:
     """The same wind velocity [m/s] everywhere and always (zero by default: still air)."""
 

@@ -1,0 +1,187 @@
+"""Reading episodes and datasets back: tables as numpy columns, LiDAR scans and camera
+frames on demand, with checks that name the file and what is wrong.
+
+``open_episode(path)`` -> :class:`Episode`; ``open_dataset(path)`` -> :class:`Dataset`.
+Layouts: docs/data.md and docs/sensors.md.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.csv as pacsv
+import pyarrow.parquet as pq
+from PIL import Image
+
+
+def file_table(directory: Path) -> dict[str, dict]:
+    """Size and SHA-256 of every file under ``directory`` (relative POSIX paths)."""
+    out = {}
+    for path in sorted(p for p in Path(directory).rglob("*") if p.is_file()):
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        out[path.relative_to(directory).as_posix()] = {"bytes": path.stat().st_size,
+                                                        "sha256": digest}  # fmt: skip
+    return out
+
+
+class EpisodeError(ValueError):
+    """A missing, truncated or inconsistent episode file (the message names it)."""
+
+
+class Episode:
+    """One episode directory: ``meta`` (meta.json), ``streams`` (names of its tables),
+    ``table(name)`` -> {column: array} (``t_us`` int64 [us], the rest float64, SI),
+    ``scan(i)`` and ``frame(i)`` for sensor files."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        meta = self.path / "meta.json"
+        if not self.path.is_dir():
+            raise EpisodeError(f"{self.path}: not an episode directory")
+        if not meta.is_file():
+            raise EpisodeError(f"{meta}: missing (the episode is incomplete)")
+        try:
+            self.meta = json.loads(meta.read_text())
+        except json.JSONDecodeError as exc:
+            raise EpisodeError(f"{meta}: not valid JSON ({exc})") from exc
+        rows = self.meta.get("rows", {})
+        self.streams = [n for n in rows if (self.path / f"{n}.csv").is_file()]
+        for name, expected in rows.items():
+            csv_path = self.path / f"{name}.csv"
+            if not csv_path.is_file():
+                raise EpisodeError(f"{csv_path}: missing (meta.json lists {expected} rows)")
+        self._tables: dict[str, dict[str, np.ndarray]] = {}
+
+    def table(self, name: str) -> dict[str, np.ndarray]:
+        """The columns of stream ``name`` (from Parquet if present, else CSV), checked
+        against the row count in meta.json."""
+        if name in self._tables:
+            return self._tables[name]
+        parquet, csv_path = self.path / f"{name}.parquet", self.path / f"{name}.csv"
+        try:
+            table = pq.read_table(parquet) if parquet.is_file() else pacsv.read_csv(csv_path)
+        except Exception as exc:
+            source = parquet if parquet.is_file() else csv_path
+            raise EpisodeError(f"{source}: unreadable ({exc})") from exc
+        expected = self.meta["rows"].get(name)
+        if expected is not None and table.num_rows != expected:
+            raise EpisodeError(f"{csv_path if not parquet.is_file() else parquet}: "
+                               f"{table.num_rows} rows, meta.json says {expected} (truncated?)")  # fmt: skip
+        cols = {c: table.column(c).to_numpy() for c in table.column_names}
+        self._tables[name] = cols
+        return cols
+
+    def check(self) -> None:
+        """Read every table and CSV and every sensor file's size: raise EpisodeError on
+        the first problem."""
+        for name in self.meta.get("rows", {}):
+            self.table(name)
+            with (self.path / f"{name}.csv").open() as fh:
+                n = sum(1 for _ in csv.reader(fh)) - 1
+            if n != self.meta["rows"][name]:
+                raise EpisodeError(f"{self.path / (name + '.csv')}: {n} rows, meta.json says "
+                                   f"{self.meta['rows'][name]} (truncated?)")  # fmt: skip
+        if "lidar" in self.meta.get("rows", {}):
+            for i in range(self.meta["rows"]["lidar"]):
+                self.scan(i)
+        if "camera" in self.meta.get("rows", {}):
+            for i in range(self.meta["rows"]["camera"]):
+                self.frame(i)
+
+    def scan(self, i: int) -> dict:
+        """LiDAR scan ``i``: ``points`` (n, 4) float32 x, y, z [m] (sensor frame),
+        intensity; ``time_offset_s``, ``ring``, ``instance``, ``class_id`` (n,);
+        ``label`` (n,) uint32; ``boxes`` (list of dicts)."""
+        stem = self.path / "lidar" / f"{i:06d}"
+        n = int(self.table("lidar")["points"][i])
+        pts = self._binary(stem.with_suffix(".bin"), np.float32, (n, 4))
+        extra = self._binary(Path(f"{stem}.extra.bin"), np.float32, (n, 4))
+        label = self._binary(stem.with_suffix(".label"), np.uint32, (n,))
+        boxes_path = Path(f"{stem}.boxes.csv")
+        if not boxes_path.is_file():
+            raise EpisodeError(f"{boxes_path}: missing")
+        with boxes_path.open() as fh:
+            boxes = list(csv.DictReader(fh))
+        return {"points": pts, "time_offset_s": extra[:, 0], "ring": extra[:, 1].astype(int),
+                "instance": extra[:, 2].astype(int), "class_id": extra[:, 3].astype(int),
+                "label": label, "boxes": boxes}  # fmt: skip
+
+    def frame(self, i: int) -> dict:
+        """Camera frame ``i``: ``rgb`` (h, w, 3) uint8 and, where written, ``depth_m``
+        (h, w) float32 [m, 0 = none], ``class_id`` and ``instance`` (h, w)."""
+        out = {}
+        base = self.path / "camera"
+        for kind, key in (("rgb", "rgb"), ("class", "class_id"), ("instance", "instance")):
+            path = base / kind / f"{i:06d}.png"
+            if path.is_file():
+                out[key] = self._png(path)
+            elif kind == "rgb":
+                raise EpisodeError(f"{path}: missing (camera.csv lists frame {i})")
+        png, raw = base / "depth" / f"{i:06d}.png", base / "depth" / f"{i:06d}.f32"
+        if png.is_file():
+            out["depth_m"] = self._png(png).astype(np.float32) / 1000.0
+        elif raw.is_file():
+            h, w = out["rgb"].shape[:2]
+            out["depth_m"] = self._binary(raw, "<f4", (h, w))
+        return out
+
+    @staticmethod
+    def _binary(path: Path, dtype, shape) -> np.ndarray:
+        if not path.is_file():
+            raise EpisodeError(f"{path}: missing")
+        data = np.fromfile(path, dtype=dtype)
+        if data.size != int(np.prod(shape)):
+            raise EpisodeError(f"{path}: {data.size} values, expected {int(np.prod(shape))} "
+                               "(truncated?)")  # fmt: skip
+        return data.reshape(shape)
+
+    @staticmethod
+    def _png(path: Path) -> np.ndarray:
+        try:
+            with Image.open(path) as img:
+                return np.array(img)
+        except Exception as exc:
+            raise EpisodeError(f"{path}: unreadable image ({exc})") from exc
+
+
+class Dataset:
+    """A generated dataset: ``manifest`` and its complete ``episodes`` (:class:`Episode`,
+    opened on access); ``verify()`` checks every file against its checksum."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        manifest = self.path / "manifest.json"
+        if not manifest.is_file():
+            raise EpisodeError(f"{manifest}: missing (not a dataset directory)")
+        self.manifest = json.loads(manifest.read_text())
+        self.entries = [e for e in self.manifest["episodes"] if e["status"] == "complete"]
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def episode(self, k: int) -> Episode:
+        return Episode(self.path / self.entries[k]["directory"])
+
+    def verify(self) -> None:
+        for e in self.entries:
+            directory = self.path / e["directory"]
+            found = file_table(directory) if directory.is_dir() else {}
+            for name, info in e["files"].items():
+                got = found.get(name)
+                if got is None:
+                    raise EpisodeError(f"{directory / name}: missing")
+                if got != info:
+                    raise EpisodeError(f"{directory / name}: checksum or size differs from "
+                                       "the manifest")  # fmt: skip
+
+
+def open_episode(path: str | Path) -> Episode:
+    return Episode(path)
+
+
+def open_dataset(path: str | Path) -> Dataset:
+    return Dataset(path)
