@@ -165,11 +165,12 @@ def bench(
     sensors: Annotated[
         bool, typer.Option(help="also the LiDAR and sensor-episode figures")
     ] = False,
+    dataset: Annotated[bool, typer.Option(help="also dataset generation, 1 and 2 workers")] = False,
 ) -> None:
     """Physics steps per second: bare mj_step vs the full fwavsim step, and their ratio;
     with --sensors, LiDAR rays/s vs bare mj_multiRay and the real-time factor of an
     episode with IMU and LiDAR in a furnished room."""
-    from fwavsim.experiments.bench import bench_camera, bench_sensors, bench_step
+    from fwavsim.experiments.bench import bench_camera, bench_dataset, bench_sensors, bench_step
 
     r = bench_step(vehicle, seconds, rounds)
     table = Table(title=f"fwavsim bench: {r.vehicle}, dt = {r.dt_s:g} s, {r.n_strips} strips/wing")
@@ -218,6 +219,14 @@ def bench(
             f"{b.sensors_rtf:.2f} with IMU 1 kHz + LiDAR 10 Hz, {b.plain_rtf:.2f} without "
             f"sensors (ratio {b.sensors_rtf / b.plain_rtf:.2f})"
         )
+    if dataset:
+        with console.status("dataset generation, 1 and 2 workers"):
+            d = bench_dataset()
+        r = d["sim_s_per_wall_s"]
+        console.print(f"dataset generation (all sensors, room): {r[1]:.2f} sim s / wall s with 1 "
+                      f"worker, {r[2]:.2f} with 2: scaling efficiency {d['efficiency']:.2f}")  # fmt: skip
+        sizes = ", ".join(f"{k} {v / 1e6:.2f}" for k, v in d["bytes_per_sim_s"].items())
+        console.print(f"MB per simulated second: {sizes}")
 
 
 wind_app = typer.Typer(no_args_is_help=True, help="Wind fields: pictures, sampling study.")

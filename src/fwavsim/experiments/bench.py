@@ -288,3 +288,40 @@ def bench_camera(seconds: float = 2.0, rounds: int = 2, width: int = 640, height
             best[name] = max(best[name], n / (time.perf_counter() - start))
     bare.close()
     return CameraBenchResult(width, height, best.pop("bare"), best)
+
+
+def bench_dataset(episodes: int = 4, duration_s: float = 2.0) -> dict:
+    """Dataset generation with every sensor in the furnished room (IMU 1 kHz, VLP-16 at
+    10 Hz with 1024 columns, a 320 x 240 camera at 10 Hz): simulated seconds per wall
+    second with 1 and 2 workers (spawn start-up included), the scaling efficiency, and
+    bytes per simulated second per stream."""
+    import tempfile
+    from pathlib import Path
+
+    from fwavsim.config import load_episode
+    from fwavsim.config.schema import EpisodeConfig
+    from fwavsim.dataset import generate
+
+    base = load_episode().model_dump()
+    base.update(duration_s=duration_s, scene={"type": "room"},
+                reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]},
+                randomize={"wingbeat_frequency_hz": [22.0, 28.0]},
+                sensors={"imu": {"rate_hz": 1000.0},
+                         "lidar": {"preset": "vlp-16", "columns": 1024},
+                         "camera": {"preset": "ov7251", "rate_hz": 10.0, "width": 320,
+                                    "height": 240}})  # fmt: skip
+    cfg = EpisodeConfig.model_validate(base)
+    rates, manifest = {}, None
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            start = time.perf_counter()
+            manifest = generate(cfg, Path(tmp), episodes=episodes, workers=workers)
+            rates[workers] = episodes * duration_s / (time.perf_counter() - start)
+    streams: dict[str, int] = {}
+    for e in manifest["episodes"]:
+        for name, info in e["files"].items():
+            key = name.split("/")[0].split(".")[0]
+            streams[key] = streams.get(key, 0) + info["bytes"]
+    total_s = episodes * duration_s
+    return {"sim_s_per_wall_s": rates, "efficiency": rates[2] / (2 * rates[1]),
+            "bytes_per_sim_s": {k: v / total_s for k, v in sorted(streams.items())}}  # fmt: skip
