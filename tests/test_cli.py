@@ -11,7 +11,8 @@ def fwavsim(*args):
 
 
 @pytest.mark.parametrize(
-    "command", ["run", "trim", "presets", "validate", "bench", "wind", "imu", "scene", "dataset"]
+    "command",
+    ["run", "trim", "presets", "validate", "bench", "wind", "imu", "scene", "dataset", "export"],
 )
 def test_help(command):
     proc = fwavsim(command, "--help")

@@ -180,3 +180,44 @@ def _toml(data: dict) -> str:
                 lines.append(f"[{k}.{kk}]")
                 lines += [f"{a} = {value(b)}" for a, b in vv.items()]
     return "\n".join(lines) + "\n"
+
+
+def test_tum_and_kitti_exports_parse_with_readers_from_the_specs(reference, tmp_path):
+    """TUM: 'timestamp tx ty tz qx qy qz qw' lines (seconds). KITTI odometry: velodyne
+    .bin files of float32 quadruples, times.txt one time per scan, poses/SS.txt twelve
+    floats per line (3 x 4 row-major), the first the identity. Readers written here from
+    those specifications only."""
+    from fwavsim.io.export import export_kitti, export_tum
+
+    ep = open_episode(reference[0] / "episode_0001")
+    tum = export_tum(ep, tmp_path / "gt.tum")
+    lines = [ln.split() for ln in tum.read_text().splitlines() if not ln.startswith("#")]
+    state = ep.table("state")
+    assert len(lines) == len(state["t_us"]) and all(len(ln) == 8 for ln in lines)
+    t = np.array([float(ln[0]) for ln in lines])
+    np.testing.assert_allclose(t, state["t_us"] / 1e6, atol=1e-9)
+    np.testing.assert_allclose([float(ln[3]) for ln in lines], state["pz"], atol=1e-9)
+    q = np.array([[float(v) for v in ln[4:8]] for ln in lines])
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-8)
+
+    seq = export_kitti(ep, tmp_path / "kitti")
+    index = ep.table("lidar")
+    times = [float(v) for v in (seq / "times.txt").read_text().split()]
+    np.testing.assert_allclose(times, index["t_us"] / 1e6)
+    poses = [[float(v) for v in ln.split()] for ln in
+             (tmp_path / "kitti" / "poses" / "00.txt").read_text().splitlines()]  # fmt: skip
+    assert len(poses) == len(times) and all(len(p) == 12 for p in poses)
+    first = np.array(poses[0]).reshape(3, 4)
+    np.testing.assert_allclose(first, np.eye(4)[:3], atol=1e-9)
+    for i, pose in enumerate(poses):
+        m = np.array(pose).reshape(3, 4)
+        np.testing.assert_allclose(m[:, :3] @ m[:, :3].T, np.eye(3), atol=1e-8)
+        raw = (seq / "velodyne" / f"{i:06d}.bin").read_bytes()
+        assert len(raw) % 16 == 0 and len(raw) // 16 == int(index["points"][i])
+    # The second pose's translation is the LiDAR's displacement, in the first scan's frame.
+    from scipy.spatial.transform import Rotation
+
+    r0 = Rotation.from_quat([index["qx"][0], index["qy"][0], index["qz"][0], index["qw"][0]])
+    d = np.array([index[k][1] - index[k][0] for k in ("px", "py", "pz")])
+    np.testing.assert_allclose(np.array(poses[1]).reshape(3, 4)[:, 3], r0.inv().apply(d),
+                               atol=1e-9)  # fmt: skip

@@ -363,6 +363,33 @@ def dataset_generate(
         raise typer.Exit(code=1)
 
 
+@app.command("export")
+def export(
+    episode: Annotated[Path, typer.Argument(help="an episode directory")],
+    fmt: Annotated[str, typer.Option("--format", help="tum | kitti")] = "tum",
+    out: Annotated[Path, typer.Option(help="file (tum) or directory (kitti)")] = Path(
+        "runs/export"
+    ),
+) -> None:
+    """Export EPISODE: its ground-truth trajectory as TUM, its LiDAR scans as KITTI
+    odometry (velodyne, times, poses)."""
+    from fwavsim.io import EpisodeError, open_episode
+    from fwavsim.io.export import export_kitti, export_tum
+
+    if fmt not in ("tum", "kitti"):
+        _fail(f"--format {fmt!r}: allowed tum, kitti")
+    try:
+        ep = open_episode(episode)
+        path = (
+            export_tum(ep, out if out.suffix else out / "trajectory.tum")
+            if fmt == "tum"
+            else export_kitti(ep, out)
+        )
+    except (EpisodeError, ValueError) as exc:
+        _fail(str(exc))
+    console.print(f"wrote {escape(str(path))}")
+
+
 imu_app = typer.Typer(no_args_is_help=True, help="IMU data: Allan deviation.")
 app.add_typer(imu_app, name="imu")
 
