@@ -221,3 +221,44 @@ def test_tum_and_kitti_exports_parse_with_readers_from_the_specs(reference, tmp_
     d = np.array([index[k][1] - index[k][0] for k in ("px", "py", "pz")])
     np.testing.assert_allclose(np.array(poses[1]).reshape(3, 4)[:, 3], r0.inv().apply(d),
                                atol=1e-9)  # fmt: skip
+
+
+def test_euroc_export_parses_with_a_reader_from_the_spec(reference, tmp_path):
+    """EuRoC/ASL: mav0/imu0/data.csv (ns; w_x..z rad/s; a_x..z m/s^2), cam0/data.csv (ns,
+    filename) with 8-bit grayscale PNGs, state_groundtruth_estimate0/data.csv (ns, p, q
+    w x y z, v, gyro bias, accel bias), each with sensor.yaml (T_BS 4 x 4, rate_hz; camera
+    intrinsics). Read here with csv and a minimal YAML reading of those keys."""
+    import csv
+
+    from fwavsim.io.export import export_euroc
+
+    ep = open_episode(reference[0] / "episode_0000")
+    mav = export_euroc(ep, tmp_path / "euroc")
+    imu = ep.table("imu")
+
+    def rows(path):
+        with path.open() as fh:
+            return [r for r in csv.reader(fh) if r and not r[0].startswith("#")]
+
+    imu_rows = rows(mav / "imu0" / "data.csv")
+    assert len(imu_rows) == len(imu["t_us"]) and all(len(r) == 7 for r in imu_rows)
+    assert [int(r[0]) for r in imu_rows] == (imu["t_us"] * 1000).tolist()
+    np.testing.assert_allclose([float(r[1]) for r in imu_rows], imu["gx"], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose([float(r[6]) for r in imu_rows], imu["az"], rtol=1e-8)
+    gt = rows(mav / "state_groundtruth_estimate0" / "data.csv")
+    assert len(gt) == len(imu_rows) and all(len(r) == 17 for r in gt)
+    q = np.array([[float(v) for v in r[4:8]] for r in gt])
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-8)
+    cams = rows(mav / "cam0" / "data.csv")
+    assert [int(r[0]) for r in cams] == (ep.table("camera")["t_us"] * 1000).tolist()
+    from PIL import Image
+
+    img = Image.open(mav / "cam0" / "data" / cams[0][1])
+    assert img.mode == "L" and img.size == (80, 60)
+    yaml = (mav / "cam0" / "sensor.yaml").read_text()
+    assert "camera_model: pinhole" in yaml and "rate_hz: 10" in yaml
+    data = yaml.split("data: [")[1].split("]")[0]
+    t_bs = np.array([float(v) for v in data.replace("\n", " ").split(",")]).reshape(4, 4)
+    # The camera looks along body +x: its optical axis (third column) is the IMU's x axis.
+    np.testing.assert_allclose(t_bs[:3, 2], [1.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(t_bs[3], [0, 0, 0, 1])

@@ -366,25 +366,23 @@ def dataset_generate(
 @app.command("export")
 def export(
     episode: Annotated[Path, typer.Argument(help="an episode directory")],
-    fmt: Annotated[str, typer.Option("--format", help="tum | kitti")] = "tum",
+    fmt: Annotated[str, typer.Option("--format", help="tum | kitti | euroc")] = "tum",
     out: Annotated[Path, typer.Option(help="file (tum) or directory (kitti)")] = Path(
         "runs/export"
     ),
 ) -> None:
     """Export EPISODE: its ground-truth trajectory as TUM, its LiDAR scans as KITTI
-    odometry (velodyne, times, poses)."""
+    odometry (velodyne, times, poses), its IMU, camera and ground truth as EuRoC."""
     from fwavsim.io import EpisodeError, open_episode
-    from fwavsim.io.export import export_kitti, export_tum
+    from fwavsim.io.export import export_euroc, export_kitti, export_tum
 
-    if fmt not in ("tum", "kitti"):
-        _fail(f"--format {fmt!r}: allowed tum, kitti")
+    writers = {"tum": lambda ep: export_tum(ep, out if out.suffix else out / "trajectory.tum"),
+               "kitti": lambda ep: export_kitti(ep, out),
+               "euroc": lambda ep: export_euroc(ep, out)}  # fmt: skip
+    if fmt not in writers:
+        _fail(f"--format {fmt!r}: allowed {', '.join(writers)}")
     try:
-        ep = open_episode(episode)
-        path = (
-            export_tum(ep, out if out.suffix else out / "trajectory.tum")
-            if fmt == "tum"
-            else export_kitti(ep, out)
-        )
+        path = writers[fmt](open_episode(episode))
     except (EpisodeError, ValueError) as exc:
         _fail(str(exc))
     console.print(f"wrote {escape(str(path))}")

@@ -2,6 +2,8 @@
 
 * TUM RGB-D trajectory (for ``evo``): ``timestamp tx ty tz qx qy qz qw`` per line, time in
   seconds, the fuselage ground truth (world frame, z up) at every state row.
+* EuRoC/ASL layout (for visual-inertial pipelines: VINS-Fusion, OpenVINS): ``mav0/imu0``,
+  ``mav0/cam0``, ``mav0/state_groundtruth_estimate0`` (:func:`export_euroc`).
 * KITTI odometry layout (for LiDAR odometry such as KISS-ICP):
   ``sequences/SS/velodyne/NNNNNN.bin`` (float32 x, y, z, intensity: our scans as they
   are), ``sequences/SS/times.txt`` (seconds of each scan), ``sequences/SS/calib.txt``
@@ -12,10 +14,12 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 from scipy.spatial.transform import Rotation
 
 from fwavsim.io.reader import Episode
@@ -62,3 +66,96 @@ def export_kitti(episode: Episode, out_dir: str | Path, sequence: int = 0) -> Pa
     identity = " ".join(f"{v:.1f}" for v in np.eye(4)[:3].reshape(-1))
     (seq / "calib.txt").write_text(f"Tr: {identity}\n")
     return seq
+
+
+def _rpy_matrix(rpy_deg) -> np.ndarray:
+    return Rotation.from_euler("xyz", rpy_deg, degrees=True).as_matrix()
+
+
+# OpenCV camera axes (x right, y down, z forward) in the fuselage frame at zero mount angles.
+_CV_IN_BODY = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def _yaml_matrix(m: np.ndarray) -> str:
+    rows = ",\n         ".join(", ".join(f"{v:.9f}" for v in row) for row in m)
+    return f"  cols: 4\n  rows: 4\n  data: [{rows}]"
+
+
+def export_euroc(episode: Episode, out_dir: str | Path) -> Path:
+    """Write the IMU, camera and ground truth of ``episode`` in the EuRoC/ASL layout
+    (``mav0/imu0``, ``mav0/cam0``, ``mav0/state_groundtruth_estimate0``, each with
+    ``data.csv`` and ``sensor.yaml``; nanosecond timestamps; the body frame B is the IMU
+    frame; camera images 8-bit grayscale as in EuRoC). Returns the ``mav0`` directory."""
+    rows = episode.meta.get("rows", {})
+    if "imu" not in rows:
+        raise ValueError(f"{episode.path}: no IMU stream (EuRoC needs imu0)")
+    sensors = episode.meta["config"]["sensors"]
+    imu_cfg = sensors["imu"]
+    fus = episode.meta["config"]["vehicle"]["fuselage"]
+    imu_pos = np.asarray(imu_cfg["position_m"] if imu_cfg["position_m"] is not None
+                         else fus["com_m"], float)  # fmt: skip
+    t_fi = np.eye(4)  # IMU in the fuselage frame
+    t_fi[:3, :3], t_fi[:3, 3] = _rpy_matrix(imu_cfg["rpy_deg"]), imu_pos
+    mav = Path(out_dir) / "mav0"
+    imu_dir = mav / "imu0"
+    imu_dir.mkdir(parents=True, exist_ok=True)
+    imu = episode.table("imu")
+    ns = imu["t_us"].astype(np.int64) * 1000
+    cols = ["gx", "gy", "gz", "ax", "ay", "az"]
+    with (imu_dir / "data.csv").open("w") as fh:
+        fh.write("#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
+                 "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\n")  # fmt: skip
+        for i in range(len(ns)):
+            fh.write(f"{ns[i]}," + ",".join(f"{imu[c][i]:.9g}" for c in cols) + "\n")
+    rate = 1e9 / np.median(np.diff(ns)) if len(ns) > 1 else imu_cfg["rate_hz"]
+    (imu_dir / "sensor.yaml").write_text(
+        f"sensor_type: imu\ncomment: fwavsim IMU, preset {imu_cfg['preset']}\nT_BS:\n"
+        f"{_yaml_matrix(np.eye(4))}\nrate_hz: {rate:g}\n"
+    )
+    gt_dir = mav / "state_groundtruth_estimate0"
+    gt_dir.mkdir(parents=True, exist_ok=True)
+    with (gt_dir / "data.csv").open("w") as fh:
+        fh.write("#timestamp,p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],"
+                 "q_RS_y [],q_RS_z [],v_RS_R_x [m s^-1],v_RS_R_y [m s^-1],v_RS_R_z [m s^-1],"
+                 "b_w_RS_S_x [rad s^-1],b_w_RS_S_y [rad s^-1],b_w_RS_S_z [rad s^-1],"
+                 "b_a_RS_S_x [m s^-2],b_a_RS_S_y [m s^-2],b_a_RS_S_z [m s^-2]\n")  # fmt: skip
+        for i in range(len(ns)):  # the IMU frame's pose: fuselage pose x mount
+            r = Rotation.from_quat([imu["qx"][i], imu["qy"][i], imu["qz"][i], imu["qw"][i]])
+            p = np.array([imu["px"][i], imu["py"][i], imu["pz"][i]]) + r.apply(imu_pos)
+            q = (r * Rotation.from_matrix(t_fi[:3, :3])).as_quat()  # x, y, z, w
+            w_body = np.array([imu["wx"][i], imu["wy"][i], imu["wz"][i]])
+            v = np.array([imu["vx"][i], imu["vy"][i], imu["vz"][i]]) + r.apply(
+                np.cross(w_body, imu_pos))  # fmt: skip
+            bias = [imu[f"bias_{c}"][i] for c in cols]
+            vals = [*p, q[3], q[0], q[1], q[2], *v, *bias]
+            fh.write(f"{ns[i]}," + ",".join(f"{x:.9g}" for x in vals) + "\n")
+    (gt_dir / "sensor.yaml").write_text(
+        "sensor_type: visual-inertial\ncomment: fwavsim ground truth of the IMU frame\n"
+        f"T_BS:\n{_yaml_matrix(np.eye(4))}\n"
+    )
+    if "camera" in rows:
+        cam = sensors["camera"]
+        info = json.loads((episode.path / "camera" / "camera_info.json").read_text())
+        t_fc = np.eye(4)
+        t_fc[:3, :3] = _rpy_matrix(info["mount_rpy_deg"]) @ _CV_IN_BODY
+        t_fc[:3, 3] = info["mount_position_m"]
+        t_bs = np.linalg.inv(t_fi) @ t_fc
+        cam_dir = mav / "cam0"
+        (cam_dir / "data").mkdir(parents=True, exist_ok=True)
+        index = episode.table("camera")
+        with (cam_dir / "data.csv").open("w") as fh:
+            fh.write("#timestamp [ns],filename\n")
+            for i, t_us in enumerate(index["t_us"]):
+                stamp = int(t_us) * 1000
+                gray = np.array(Image.fromarray(episode.frame(i)["rgb"]).convert("L"))
+                Image.fromarray(gray).save(cam_dir / "data" / f"{stamp}.png")
+                fh.write(f"{stamp},{stamp}.png\n")
+        k = np.array(info["K"])
+        (cam_dir / "sensor.yaml").write_text(
+            f"sensor_type: camera\ncomment: fwavsim camera, preset {cam['preset']}\nT_BS:\n"
+            f"{_yaml_matrix(t_bs)}\nrate_hz: {info['rate_hz']:g}\n"
+            f"resolution: [{info['width']}, {info['height']}]\ncamera_model: pinhole\n"
+            f"intrinsics: [{k[0, 0]:.6f}, {k[1, 1]:.6f}, {k[0, 2]:.6f}, {k[1, 2]:.6f}]\n"
+            "distortion_model: radial-tangential\ndistortion_coefficients: [0.0, 0.0, 0.0, 0.0]\n"
+        )
+    return mav
