@@ -17,7 +17,7 @@ import numpy as np
 from fwavsim.config.loader import load_vehicle
 from fwavsim.sim.records import CYCLE_COLUMNS
 from fwavsim.sim.simulator import WIND_SAMPLING, Simulator
-from fwavsim.sim.trim import trim
+from fwavsim.sim.trim import run_wingbeats, trim
 from fwavsim.vehicle.builder import build_vehicle
 from fwavsim.wind.fractal import FractalNoiseWind
 
@@ -62,13 +62,7 @@ def sampling_study(
                                  sigma_m_s=sigma_m_s, largest_scale_m=largest_scale_m)  # fmt: skip
         model = build_vehicle(cfg, fixed_base=True, ground=False)
         sim = Simulator(model, field, command=command, wind_sampling=sampling)
-        cyc_t = np.zeros(total + 2, dtype=np.int64)
-        cyc_rows = np.zeros((total + 2, len(CYCLE_COLUMNS)))
-        steps = int(np.ceil(total / (command.frequency_hz * sim.dt))) + 2
-        _, _, n = sim.advance(steps, cyc_t=cyc_t, cyc_rows=cyc_rows)
-        if n < total:
-            raise RuntimeError(f"only {n} of {total} wingbeats completed")
-        means[sampling] = cyc_rows[SETTLE_CYCLES:total]
+        means[sampling] = run_wingbeats(sim, total, command.frequency_hz)[SETTLE_CYCLES:]
     ref = means["strips"]
     spread = tuple(float(s) for s in ref[:, _FORCE].std(axis=0) / weight)
     return [

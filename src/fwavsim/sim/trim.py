@@ -42,6 +42,18 @@ class CycleMean:
     row: np.ndarray
 
 
+def run_wingbeats(sim: Simulator, wingbeats: int, frequency_hz: float) -> np.ndarray:
+    """Advance ``sim`` until ``wingbeats`` wingbeats at ``frequency_hz`` [Hz] completed;
+    their cycle rows (:data:`fwavsim.sim.records.CYCLE_COLUMNS`), shape (wingbeats, n)."""
+    cyc_t = np.zeros(wingbeats + 2, dtype=np.int64)
+    cyc_rows = np.zeros((wingbeats + 2, len(CYCLE_COLUMNS)))
+    steps = int(np.ceil(wingbeats / (frequency_hz * sim.dt))) + 2
+    _, _, n_cycles = sim.advance(steps, cyc_t=cyc_t, cyc_rows=cyc_rows)
+    if n_cycles < wingbeats:
+        raise RuntimeError(f"only {n_cycles} of {wingbeats} wingbeats completed")
+    return cyc_rows[:wingbeats]
+
+
 class TetheredRig:
     """A tethered (fixed-base) copy of a vehicle for cycle-averaged force measurements."""
 
@@ -65,15 +77,9 @@ class TetheredRig:
         """Mean loads over ``average_cycles`` wingbeats after ``settle_cycles`` transients."""
         sim = self.sim
         sim.reset(command=command)
-        wanted = settle_cycles + average_cycles
-        cyc_t = np.zeros(wanted + 2, dtype=np.int64)
-        cyc_rows = np.zeros((wanted + 2, len(CYCLE_COLUMNS)))
-        steps = int(np.ceil(wanted / (command.frequency_hz * sim.dt))) + 2
-        _, _, n_cycles = sim.advance(steps, cyc_t=cyc_t, cyc_rows=cyc_rows)
-        if n_cycles < wanted:
-            raise RuntimeError(f"only {n_cycles} of {wanted} wingbeats completed")
+        rows = run_wingbeats(sim, settle_cycles + average_cycles, command.frequency_hz)
         self.evaluations += 1
-        mean = cyc_rows[settle_cycles:wanted].mean(axis=0)
+        mean = rows[settle_cycles:].mean(axis=0)
         return CycleMean(force_n=mean[_FORCE], torque_nm=mean[_TORQUE], row=mean)
 
 

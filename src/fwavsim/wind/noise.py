@@ -134,6 +134,15 @@ def _value3(perm, grad, ix, iy, iz, x, y, z, u, v, w):
     return y0 + w * (y1_ - y0)
 
 
+@njit(cache=True, inline="always")
+def _lattice_point(i, x, y, z, t, inv_scales, drift, offsets):
+    """Octave ``i``'s lattice coordinates of the point (x, y, z) [m] at time t [s]: the
+    frozen pattern drifting at ``drift[i]``, scaled by 1/lambda_i, shifted by its offset."""
+    k = inv_scales[i]
+    return ((x - drift[i, 0] * t) * k + offsets[i, 0], (y - drift[i, 1] * t) * k + offsets[i, 1],
+            (z - drift[i, 2] * t) * k + offsets[i, 2])  # fmt: skip
+
+
 @njit(cache=True)
 def fractal_plain(x, y, z, t, perm, grad, inv_scales, amplitudes, drift, offsets):
     """Unscaled turbulent velocity (3 components) at (x, y, z) [m], time t [s].
@@ -146,10 +155,7 @@ def fractal_plain(x, y, z, t, perm, grad, inv_scales, amplitudes, drift, offsets
     """
     ox = oy = oz = 0.0
     for i in range(inv_scales.size):
-        k = inv_scales[i]
-        qx = (x - drift[i, 0] * t) * k + offsets[i, 0]
-        qy = (y - drift[i, 1] * t) * k + offsets[i, 1]
-        qz = (z - drift[i, 2] * t) * k + offsets[i, 2]
+        qx, qy, qz = _lattice_point(i, x, y, z, t, inv_scales, drift, offsets)
         fx, fy, fz = math.floor(qx), math.floor(qy), math.floor(qz)
         ix, iy, iz = int(fx) & 255, int(fy) & 255, int(fz) & 255
         rx, ry, rz = qx - fx, qy - fy, qz - fz
@@ -167,10 +173,7 @@ def fractal_curl(x, y, z, t, perm, inv_scales, amplitudes, drift, offsets):
     three noise potentials from their analytic gradients (:func:`noise_and_gradient`)."""
     ox = oy = oz = 0.0
     for i in range(inv_scales.size):
-        k = inv_scales[i]
-        qx = (x - drift[i, 0] * t) * k + offsets[i, 0]
-        qy = (y - drift[i, 1] * t) * k + offsets[i, 1]
-        qz = (z - drift[i, 2] * t) * k + offsets[i, 2]
+        qx, qy, qz = _lattice_point(i, x, y, z, t, inv_scales, drift, offsets)
         _, _, g0y, g0z = noise_and_gradient(perm[0], qx, qy, qz)
         _, g1x, _, g1z = noise_and_gradient(perm[1], qx, qy, qz)
         _, g2x, g2y, _ = noise_and_gradient(perm[2], qx, qy, qz)
