@@ -262,3 +262,45 @@ def test_euroc_export_parses_with_a_reader_from_the_spec(reference, tmp_path):
     # The camera looks along body +x: its optical axis (third column) is the IMU's x axis.
     np.testing.assert_allclose(t_bs[:3, 2], [1.0, 0.0, 0.0], atol=1e-9)
     np.testing.assert_allclose(t_bs[3], [0, 0, 0, 1])
+
+
+def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
+    """The rosbag2 (MCAP) export: message counts, stamps and values equal the CSVs, read
+    with rosbags (deserialising CDR with its own typestore) and with the mcap reader."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from fwavsim.io.rosbag import export_rosbag2
+
+    ep = open_episode(reference[0] / "episode_0000")
+    bag = export_rosbag2(ep, tmp_path / "bag")
+    state, imu, lidar = ep.table("state"), ep.table("imu"), ep.table("lidar")
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    msgs: dict[str, list] = {}
+    with Reader(bag) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        for c, t, raw in reader.messages():
+            msgs.setdefault(c.topic, []).append((t, ts.deserialize_cdr(raw, c.msgtype)))
+    assert counts["/ground_truth/odometry"] == counts["/tf"] == len(state["t_us"])
+    assert counts["/imu"] == len(imu["t_us"]) and counts["/lidar/points"] == len(lidar["t_us"])
+    assert counts["/camera/image_raw"] == counts["/camera/camera_info"] == 2
+    odo = msgs["/ground_truth/odometry"]
+    assert [t for t, _ in odo] == (state["t_us"] * 1000).tolist()
+    np.testing.assert_allclose([m.pose.pose.position.z for _, m in odo], state["pz"])
+    imu_msgs = msgs["/imu"]
+    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in imu_msgs] == (
+        imu["t_us"] * 1000).tolist()  # fmt: skip
+    np.testing.assert_allclose([m.linear_acceleration.z for _, m in imu_msgs], imu["az"])
+    cloud = msgs["/lidar/points"][1][1]
+    assert cloud.width == int(lidar["points"][1]) and cloud.point_step == 32
+    pts = np.frombuffer(bytes(cloud.data), "<f4").reshape(-1, 8)
+    np.testing.assert_array_equal(pts[:, :4], ep.scan(1)["points"])
+    image = msgs["/camera/image_raw"][0][1]
+    assert (image.encoding, image.width, image.height) == ("rgb8", 80, 60)
+    with (bag / f"{bag.name}.mcap").open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert sum(summary.statistics.channel_message_counts.values()) == sum(counts.values())
+    assert {s.name for s in summary.schemas.values()} >= {"sensor_msgs/msg/Imu",
+                                                          "nav_msgs/msg/Odometry"}  # fmt: skip
+    assert (bag / "metadata.yaml").is_file()

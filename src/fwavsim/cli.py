@@ -366,19 +366,22 @@ def dataset_generate(
 @app.command("export")
 def export(
     episode: Annotated[Path, typer.Argument(help="an episode directory")],
-    fmt: Annotated[str, typer.Option("--format", help="tum | kitti | euroc")] = "tum",
+    fmt: Annotated[str, typer.Option("--format", help="tum | kitti | euroc | rosbag2")] = "tum",
     out: Annotated[Path, typer.Option(help="file (tum) or directory (kitti)")] = Path(
         "runs/export"
     ),
 ) -> None:
     """Export EPISODE: its ground-truth trajectory as TUM, its LiDAR scans as KITTI
-    odometry (velodyne, times, poses), its IMU, camera and ground truth as EuRoC."""
+    odometry (velodyne, times, poses), its IMU, camera and ground truth as EuRoC, all of
+    it as a ROS 2 bag (rosbag2 directory, MCAP)."""
     from fwavsim.io import EpisodeError, open_episode
     from fwavsim.io.export import export_euroc, export_kitti, export_tum
+    from fwavsim.io.rosbag import export_rosbag2
 
     writers = {"tum": lambda ep: export_tum(ep, out if out.suffix else out / "trajectory.tum"),
                "kitti": lambda ep: export_kitti(ep, out),
-               "euroc": lambda ep: export_euroc(ep, out)}  # fmt: skip
+               "euroc": lambda ep: export_euroc(ep, out),
+               "rosbag2": lambda ep: export_rosbag2(ep, out)}  # fmt: skip
     if fmt not in writers:
         _fail(f"--format {fmt!r}: allowed {', '.join(writers)}")
     try:
