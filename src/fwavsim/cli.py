@@ -33,6 +33,11 @@ console = Console()
 err_console = Console(stderr=True)
 
 
+ConfigArg = Annotated[
+    str | None, typer.Argument(help="episode TOML file or preset; default: the embedded one")
+]
+
+
 def _fail(message: str) -> None:
     err_console.print(f"[bold red]error:[/] {escape(message)}")
     raise typer.Exit(code=2)
@@ -235,9 +240,7 @@ app.add_typer(wind_app, name="wind")
 
 @wind_app.command("plot")
 def wind_plot(
-    config: Annotated[
-        str | None, typer.Argument(help="episode TOML file or preset; default: the embedded one")
-    ] = None,
+    config: ConfigArg = None,
     out: Annotated[Path, typer.Option(help="output directory")] = Path("runs/wind"),
     episode: Annotated[int, typer.Option(min=0, help="episode index (its wind stream)")] = 0,
 ) -> None:
@@ -284,9 +287,6 @@ def wind_sampling(
 
 scene_app = typer.Typer(no_args_is_help=True, help="Procedural scenes: preview, MJCF export.")
 app.add_typer(scene_app, name="scene")
-ConfigArg = Annotated[
-    str | None, typer.Argument(help="episode TOML file or preset; default: the embedded one")
-]
 
 
 @scene_app.command("preview")

@@ -52,10 +52,10 @@ def preview_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0, width: int
         renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
         opt = mujoco.MjvOption()
         opt.geomgroup[:] = 1
-        hide_roof = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "obj/ceiling/0")]
+        ceiling = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "obj/ceiling/0")
+        if ceiling >= 0:  # look into the room through its ceiling
+            model.geom_rgba[ceiling, 3] = 0.0
         for name, cam in views.items():
-            if hide_roof[0] >= 0:  # look into the room through its ceiling
-                model.geom_rgba[hide_roof[0], 3] = 0.0
             renderer.update_scene(data, camera=cam, scene_option=opt)
             images[name] = renderer.render().copy()
         renderer.enable_segmentation_rendering()

@@ -38,6 +38,7 @@ the camera position gets ``N(0, vibration_std^2)`` per axis per frame (the seed 
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import math
@@ -50,7 +51,6 @@ from numba import njit
 from PIL import Image
 from scipy import ndimage
 
-from fwavsim.config.schema import CAMERA_PRESETS  # noqa: F401 (re-exported)
 from fwavsim.sensors.render import OffscreenRenderer
 
 
@@ -110,13 +110,10 @@ INDEX_FIXED = ["frame", "exposure_s", "gain", "brightness", "phase_mid_rad",
                "vib_x", "vib_y", "vib_z", "px", "py", "pz", "qw", "qx", "qy", "qz"]  # fmt: skip
 
 
-_SRGB_DECODE: list[np.ndarray] = []  # 8-bit sRGB -> linear, built on first use
-
-
+@functools.cache
 def _decode_table() -> np.ndarray:
-    if not _SRGB_DECODE:
-        _SRGB_DECODE.append(srgb_to_linear(np.arange(256) / 255.0).astype(np.float32))
-    return _SRGB_DECODE[0]
+    """8-bit sRGB -> linear radiance, float32 (256,)."""
+    return srgb_to_linear(np.arange(256) / 255.0).astype(np.float32)
 
 
 @njit(cache=True)

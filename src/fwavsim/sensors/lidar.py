@@ -199,7 +199,7 @@ class LidarSensor:
             origin = d.xpos[fus]
         return origin + rot @ self.mount_pos, rot @ self.mount_rot
 
-    def _rays(self, t0_tick: int, lo_tick: int, hi_tick: int) -> np.ndarray:
+    def _rays(self, lo_tick: int, hi_tick: int) -> np.ndarray:
         """Indices of the pattern's rays with time offsets in [lo, hi) ticks of the scan."""
         off = self.pattern.time_offset_s / self.dt
         return np.nonzero((off >= lo_tick - 1e-9) & (off < hi_tick - 1e-9))[0]
@@ -260,7 +260,7 @@ class LidarSensor:
             self._start_boxes = sim.vehicle.scene.boxes(sim.data)
         if self._start_pose is None:
             return None
-        idx = self._rays(0, k, k + self.slice_ticks)
+        idx = self._rays(k, k + self.slice_ticks)
         t_off = (tick - self._scan_start) * self.dt
         self._parts.append(self._cast(sim, idx, t_off, self._scan_start * self.dt))
         if k + self.slice_ticks < self.scan_ticks:
