@@ -362,14 +362,25 @@ def _refuse_other_runs(cfg: EpisodeConfig, out_dir: Path) -> None:
             )
 
 
-def run_episode_to(cfg: EpisodeConfig, out_dir: Path, index: int, trim_cache=None):
-    """Run episode ``index`` of ``cfg`` into ``out_dir/episode_NNNN`` (atomically);
-    returns its summary and drawn parameters."""
+def run_episode_to(
+    cfg: EpisodeConfig,
+    out_dir: Path,
+    index: int,
+    trim_cache: dict | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> tuple[EpisodeSummary, dict]:
+    """Run episode ``index`` of ``cfg`` into ``out_dir/episode_NNNN`` (atomically: the
+    directory appears only when complete, ``scene.json`` included when the scene has
+    objects); returns its summary and drawn parameters."""
     setup = build_episode(cfg, index, trim_cache)
     sink = EpisodeDirectorySink(episode_dir(out_dir, index), parquet=cfg.logging.parquet)
     try:
         summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink],
-                              sensors=setup.sensors, index=index, seed=cfg.seed)  # fmt: skip
+                              sensors=setup.sensors, index=index, seed=cfg.seed,
+                              progress=progress)  # fmt: skip
+        scene = setup.sim.vehicle.scene
+        if scene is not None and scene.scene.objects:
+            sink.write_file("scene.json", json.dumps(scene.scene.record(), indent=1).encode())
     except BaseException:
         sink.abort()
         raise
@@ -395,23 +406,7 @@ def run_config(
     summaries = []
     trim_cache: dict = {}
     for index in range(cfg.episodes):
-        setup = build_episode(cfg, index, trim_cache)
-        sink = EpisodeDirectorySink(episode_dir(out_dir, index), parquet=cfg.logging.parquet)
-        try:
-            summary = run_episode(
-                cfg,
-                setup.sim,
-                setup.controller,
-                setup.reference,
-                [sink],
-                sensors=setup.sensors,
-                index=index,
-                seed=cfg.seed,
-                progress=None if progress is None else (lambda f, i=index: progress(i, f)),
-            )
-        except BaseException:
-            sink.abort()
-            raise
-        sink.close(episode_meta(cfg, summary, setup))
+        on_progress = None if progress is None else (lambda f, i=index: progress(i, f))
+        summary, _ = run_episode_to(cfg, out_dir, index, trim_cache, on_progress)
         summaries.append(summary)
     return summaries

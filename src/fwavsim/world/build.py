@@ -25,7 +25,6 @@ from fwavsim.world.scene import (
     Scene,
     SceneObject,
 )
-from fwavsim.world.semantics import CLASSES
 
 SCENE_GROUP = 2  # geom group of the scene and the ground
 SCENE_CONTYPE, SCENE_CONAFFINITY = 2, 0  # collide with geoms whose conaffinity has bit 2
@@ -118,11 +117,6 @@ class SceneModel:
         rot = data.xmat[self.body].reshape(-1, 3, 3)
         centre = data.xpos[self.body] + np.einsum("nij,nj->ni", rot, self._centre)
         return np.hstack([self._ids, centre, self._size, data.xquat[self.body]])
-
-
-def class_table() -> list[dict]:
-    """The semantic classes as records (id, name, rgb), for metadata files."""
-    return [{"id": c.id, "name": c.name, "rgb": list(c.rgb)} for c in CLASSES]
 
 
 class FreeSpace:

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fwavsim.world.semantics import CLASS_BY_NAME
+from fwavsim.world.semantics import CLASS_BY_NAME, class_table
 
 BOX, CYLINDER, SPHERE, CAPSULE = "box", "cylinder", "sphere", "capsule"
 # Mean diffuse reflectivity per class (painted walls, wood, mixed obstacles, clothing,
@@ -127,6 +127,28 @@ class Scene:
     keep_points: np.ndarray = field(default_factory=lambda: np.zeros((1, 3)))
     bounds: tuple[np.ndarray, np.ndarray] = (np.full(3, -5.0), np.full(3, 5.0))
     kind: str = "empty"
+
+    def record(self) -> dict:
+        """The scene as plain JSON-ready data (``scene.json`` of an episode): kind, bounds
+        [m], and per object its instance and class ids, pose (position [m], yaw [rad]),
+        whether it moves, reflectivity and parts (kind, MuJoCo size [m], position [m] and
+        extrinsic x-y-z Euler angles [rad] in the object's frame, RGBA)."""
+        return {
+            "kind": self.kind,
+            "bounds_m": [np.asarray(b, float).tolist() for b in self.bounds],
+            "classes": class_table(),
+            "objects": [
+                {"instance": o.instance_id, "name": o.name, "class_id": o.class_id,
+                 "class": o.class_name, "position_m": list(map(float, o.position)),
+                 "yaw_rad": float(o.yaw), "moving": o.path is not None,
+                 "reflectivity": float(o.reflectivity),
+                 "parts": [{"kind": p.kind, "size_m": list(map(float, p.size)),
+                            "pos_m": list(map(float, p.pos)),
+                            "euler_rad": list(map(float, p.euler)),
+                            "rgba": list(map(float, p.rgba))} for p in o.parts]}
+                for o in self.objects
+            ],
+        }  # fmt: skip
 
     def add(self, obj: SceneObject, rng: np.random.Generator | None = None) -> SceneObject:
         """Append ``obj`` as the next instance; with ``rng``, draw its reflectivity around

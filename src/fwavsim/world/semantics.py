@@ -28,3 +28,8 @@ CLASSES: tuple[SemanticClass, ...] = (
     SemanticClass(5, "vegetation", (0.2, 0.6, 0.25)),
 )
 CLASS_BY_NAME = {c.name: c for c in CLASSES}
+
+
+def class_table() -> list[dict]:
+    """The semantic classes as records (id, name, rgb), for metadata files."""
+    return [{"id": c.id, "name": c.name, "rgb": list(c.rgb)} for c in CLASSES]
