@@ -66,6 +66,23 @@ def test_workers_give_identical_files(reference, tmp_path):
     assert _episodes(pooled) == _episodes(manifest), _differing(pooled, manifest)
 
 
+def test_ray_backend_gives_the_pool_files(reference, tmp_path):
+    """The same dataset as Ray tasks on a local Ray instance (the CLI, as a user runs it):
+    identical files to the process-pool run."""
+    pytest.importorskip("ray")
+    toml = tmp_path / "ds.toml"
+    toml.write_text(_toml(SMALL))
+    out = tmp_path / "ray"
+    proc = subprocess.run([sys.executable, "-m", "fwavsim.cli", "dataset", "generate", str(toml),
+                           "--out", str(out), "--backend", "ray", "--workers", "2"],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    on_ray = json.loads((out / "manifest.json").read_text())
+    assert _episodes(on_ray) == _episodes(reference[1]), _differing(on_ray, reference[1])
+    with pytest.raises(ValueError, match="backend must be one of pool, ray"):
+        generate(_cfg(), tmp_path / "x", backend="dask")
+
+
 def test_reader_round_trip_and_stream_timestamps(reference):
     out = reference[0]
     ds = open_dataset(out)

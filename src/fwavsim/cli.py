@@ -326,11 +326,18 @@ def dataset_generate(
     config: ConfigArg = None,
     out: Annotated[Path, typer.Option(help="dataset directory")] = Path("runs/dataset"),
     episodes: Annotated[int | None, typer.Option(min=1, help="default: the config's")] = None,
-    workers: Annotated[int, typer.Option(min=0, help="processes (0: this one)")] = 1,
+    workers: Annotated[
+        int, typer.Option(min=0, help="processes (0: this one), or local Ray CPUs")
+    ] = 1,
     resume: Annotated[bool, typer.Option(help="complete an interrupted dataset")] = False,
+    backend: Annotated[str, typer.Option(help="pool (local processes) | ray")] = "pool",
+    address: Annotated[
+        str | None, typer.Option(help="Ray cluster address (default: start a local Ray)")
+    ] = None,
 ) -> None:
     """Generate a dataset: episodes of CONFIG (each with its seed and randomised
-    parameters) on a process pool, with manifest.json (parameters, checksums, errors)."""
+    parameters) on a process pool or as Ray tasks, with manifest.json (parameters,
+    checksums, errors). The files do not depend on the backend or the worker count."""
     from fwavsim.dataset import generate
 
     cfg = load_episode(config)  # a ConfigError is reported by main()
@@ -351,8 +358,8 @@ def dataset_generate(
 
         try:
             manifest = generate(cfg, out, episodes=episodes, workers=workers, resume=resume,
-                                progress=progress)  # fmt: skip
-        except ValueError as exc:
+                                backend=backend, address=address, progress=progress)  # fmt: skip
+        except (ValueError, RuntimeError) as exc:
             _fail(str(exc))
     failed = [e for e in manifest["episodes"] if e["status"] != "complete"]
     console.print(f"{len(manifest['episodes']) - len(failed)} of {total} episodes complete in "

@@ -1,5 +1,5 @@
-"""Datasets: many episodes of one configuration, generated on a process pool, with a
-manifest, resumable, crash-safe and deterministic.
+"""Datasets: many episodes of one configuration, generated on a process pool or as Ray
+tasks, with a manifest, resumable, crash-safe and deterministic.
 
 Each episode depends only on the configuration and its index (its seed is spawned from
 the run seed), so the files do not depend on the number of workers or on the order in
@@ -69,6 +69,9 @@ def _intact(out_dir: Path, entry: dict) -> bool:
     return directory.is_dir() and file_table(directory) == entry["files"]
 
 
+BACKENDS = ("pool", "ray")
+
+
 def generate(
     cfg: EpisodeConfig,
     out_dir: str | Path,
@@ -76,11 +79,24 @@ def generate(
     episodes: int | None = None,
     workers: int = 1,
     resume: bool = False,
+    backend: str = "pool",
+    address: str | None = None,
     progress: Callable[[dict], None] | None = None,
 ) -> dict:
     """Generate ``episodes`` (default ``cfg.episodes``) episodes of ``cfg`` into
-    ``out_dir`` on ``workers`` processes (0: in this process); returns the manifest.
-    ``progress`` gets each new manifest entry."""
+    ``out_dir``; returns the manifest. ``progress`` gets each new manifest entry.
+
+    ``backend="pool"``: ``workers`` spawned processes on this machine (0: in this
+    process). ``backend="ray"``: Ray tasks of one CPU each, on the cluster at ``address``
+    (``"auto"``, ``"ray://host:10001"``, ...) or, without one, on a local Ray instance of
+    ``workers`` CPUs started for this call. Ray workers write into ``out_dir``
+    themselves, so on a cluster it must be a filesystem every node shares; an episode
+    whose files the driver cannot see is recorded as failed.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if workers < 0 or (workers == 0 and backend == "ray"):
+        raise ValueError(f"workers must be >= 1 (>= 0 for the pool backend), got {workers}")
     out_dir = Path(out_dir)
     n = cfg.episodes if episodes is None else episodes
     cfg = cfg.model_copy(update={"episodes": n})
@@ -113,16 +129,55 @@ def generate(
     manifest["episodes"] = [entries[i] for i in sorted(entries)]
     _write_manifest(out_dir, manifest)
     cfg_json = cfg.model_dump_json()
-    if workers == 0:
+    if backend == "ray":
+        _run_on_ray(cfg_json, out_dir, todo, workers, address, record)
+    elif workers == 0:
         for i in todo:
             record(run_one(cfg_json, str(out_dir), i))
-        return manifest
-    # Spawned workers: a forked child would inherit GL contexts and numba state.
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        pending = {pool.submit(run_one, cfg_json, str(out_dir), i) for i in todo}
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                record(fut.result())
+    else:
+        # Spawned workers: a forked child would inherit GL contexts and numba state.
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            pending = {pool.submit(run_one, cfg_json, str(out_dir), i) for i in todo}
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    record(fut.result())
     return manifest
+
+
+def _run_on_ray(cfg_json: str, out_dir: Path, todo: list[int], workers: int,
+                address: str | None, record: Callable[[dict], None]) -> None:  # fmt: skip
+    """Run the episodes ``todo`` as Ray tasks (one CPU each) and record each as it ends."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError("the ray backend needs Ray: pip install 'fwavsim[ray]'") from exc
+    started = not ray.is_initialized()
+    if started and address is None:
+        # A private local instance: no dashboard, a small object store (results are
+        # manifest entries of a few kB; the episodes go to disk).
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                 object_store_memory=100 * 2**20)  # fmt: skip
+    elif started:
+        ray.init(address=address, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(run_one)
+        pending = {task.remote(cfg_json, str(out_dir), i): i for i in todo}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                index = pending.pop(ref)
+                try:
+                    entry = ray.get(ref)
+                except Exception as exc:  # the task's process died (killed, out of memory)
+                    entry = {"index": index, "status": "failed",
+                             "error": f"{type(exc).__name__}: {exc}", "traceback": ""}  # fmt: skip
+                if entry["status"] == "complete" and not _intact(out_dir, entry):
+                    entry = {"index": index, "status": "failed", "traceback": "",
+                             "error": f"episode {index} was written where the driver cannot "
+                                      f"see it: {out_dir} must be shared by every node"}  # fmt: skip
+                record(entry)
+    finally:
+        if started:
+            ray.shutdown()
