@@ -315,6 +315,32 @@ def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
     np.testing.assert_array_equal(pts[:, :4], ep.scan(1)["points"])
     image = msgs["/camera/image_raw"][0][1]
     assert (image.encoding, image.width, image.height) == ("rgb8", 80, 60)
+    # Per-wing wrenches about the CoM: force and torque as in state.csv; both wings' torques
+    # plus the fuselage drag's give the total aerodynamic torque.
+    for side, w in (("left", "l"), ("right", "r")):
+        wrench = msgs[f"/wing/{side}/wrench"]
+        assert len(wrench) == len(state["t_us"]) and wrench[5][1].header.frame_id == "cog"
+        np.testing.assert_allclose([m.wrench.torque.y for _, m in wrench], state[f"torque_{w}_y"])
+        np.testing.assert_allclose([m.wrench.force.z for _, m in wrench], state[f"force_{w}_z"])
+    total = state["torque_l_x"] + state["torque_r_x"]
+    assert np.abs(total - state["aero_torque_x"]).max() < 1e-3 * np.abs(total).max()
+    tf = msgs["/tf"][3][1].transforms
+    assert [x.child_frame_id for x in tf] == ["base_link", "cog"]
+    assert tf[1].transform.translation.z == pytest.approx(state["com_z"][3])
+    # Static mounts, latched: the LiDAR at its configured position in base_link.
+    ((_, static),) = msgs["/tf_static"]
+    frames = {x.child_frame_id: x for x in static.transforms}
+    assert set(frames) == {"imu", "lidar", "camera_optical"}
+    assert frames["lidar"].transform.translation.z == pytest.approx(0.02)
+    assert "durability: 1" in (bag / "metadata.yaml").read_text()  # transient local
+    # Ground-truth boxes: one marker array per scan, a cube per boxes.csv row.
+    boxes = msgs["/lidar/boxes"]
+    assert len(boxes) == len(lidar["t_us"])
+    rows = ep.scan(1)["boxes"]
+    cubes = boxes[1][1].markers
+    assert [m.id for m in cubes] == [int(b["instance"]) for b in rows]
+    assert cubes[0].scale.x == pytest.approx(float(rows[0]["sx"]))
+    assert cubes[0].pose.position.y == pytest.approx(float(rows[0]["cy"]))
     with (bag / f"{bag.name}.mcap").open("rb") as fh:
         summary = make_reader(fh).get_summary()
     assert sum(summary.statistics.channel_message_counts.values()) == sum(counts.values())

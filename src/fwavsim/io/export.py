@@ -76,6 +76,33 @@ def _rpy_matrix(rpy_deg) -> np.ndarray:
 _CV_IN_BODY = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
+def sensor_mounts(meta: dict) -> dict[str, np.ndarray]:
+    """The configured sensors' frames in the fuselage frame (``base_link``) as 4 x 4
+    transforms [m]: ``imu`` (at the fuselage CoM unless its position is set), ``lidar``
+    (x forward, y left, z up) and ``camera_optical`` (OpenCV axes). Nominal mounts: the
+    camera's per-frame vibration (camera.csv) is not in them."""
+    sensors, out = meta["config"]["sensors"], {}
+    if sensors.get("imu") is not None:
+        imu = sensors["imu"]
+        com = meta["config"]["vehicle"]["fuselage"]["com_m"]
+        out["imu"] = _transform(_rpy_matrix(imu["rpy_deg"]),
+                                imu["position_m"] if imu["position_m"] is not None else com)  # fmt: skip
+    if sensors.get("lidar") is not None:
+        lidar = sensors["lidar"]
+        out["lidar"] = _transform(_rpy_matrix(lidar["rpy_deg"]), lidar["position_m"])
+    if sensors.get("camera") is not None:
+        cam = sensors["camera"]
+        out["camera_optical"] = _transform(_rpy_matrix(cam["rpy_deg"]) @ _CV_IN_BODY,
+                                           cam["position_m"])  # fmt: skip
+    return out
+
+
+def _transform(rot: np.ndarray, pos) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3], t[:3, 3] = rot, pos
+    return t
+
+
 def _yaml_matrix(m: np.ndarray) -> str:
     rows = ",\n         ".join(", ".join(f"{v:.9f}" for v in row) for row in m)
     return f"  cols: 4\n  rows: 4\n  data: [{rows}]"
@@ -91,11 +118,9 @@ def export_euroc(episode: Episode, out_dir: str | Path) -> Path:
         raise ValueError(f"{episode.path}: no IMU stream (EuRoC needs imu0)")
     sensors = episode.meta["config"]["sensors"]
     imu_cfg = sensors["imu"]
-    fus = episode.meta["config"]["vehicle"]["fuselage"]
-    imu_pos = np.asarray(imu_cfg["position_m"] if imu_cfg["position_m"] is not None
-                         else fus["com_m"], float)  # fmt: skip
-    t_fi = np.eye(4)  # IMU in the fuselage frame
-    t_fi[:3, :3], t_fi[:3, 3] = _rpy_matrix(imu_cfg["rpy_deg"]), imu_pos
+    mounts = sensor_mounts(episode.meta)
+    t_fi = mounts["imu"]  # IMU in the fuselage frame
+    imu_pos = t_fi[:3, 3]
     mav = Path(out_dir) / "mav0"
     imu_dir = mav / "imu0"
     imu_dir.mkdir(parents=True, exist_ok=True)
@@ -136,10 +161,7 @@ def export_euroc(episode: Episode, out_dir: str | Path) -> Path:
     if "camera" in rows:
         cam = sensors["camera"]
         info = json.loads((episode.path / "camera" / "camera_info.json").read_text())
-        t_fc = np.eye(4)
-        t_fc[:3, :3] = _rpy_matrix(info["mount_rpy_deg"]) @ _CV_IN_BODY
-        t_fc[:3, 3] = info["mount_position_m"]
-        t_bs = np.linalg.inv(t_fi) @ t_fc
+        t_bs = np.linalg.inv(t_fi) @ mounts["camera_optical"]
         cam_dir = mav / "cam0"
         (cam_dir / "data").mkdir(parents=True, exist_ok=True)
         index = episode.table("camera")

@@ -2,22 +2,30 @@
 messages with their schemas embedded) that ``ros2 bag play``, Foxglove and the ``mcap``
 and ``rosbags`` readers open. Written with ``rosbags`` (pure Python, no ROS install).
 
-Topics (frames: ``world`` z-up, ``base_link`` the fuselage FLU, ``imu``, ``lidar``,
-``camera_optical``):
+Topics (frames: ``world`` z-up, ``base_link`` the fuselage FLU, ``cog`` the vehicle's
+centre of mass with world axes, ``imu``, ``lidar``, ``camera_optical``):
 
 ==========================  ===========================  =================================
 topic                       type                         from
 ==========================  ===========================  =================================
 /ground_truth/odometry      nav_msgs/msg/Odometry        state rows (twist in base_link)
-/tf                         tf2_msgs/msg/TFMessage       world -> base_link, each state row
-/wing/left/force            geometry_msgs/msg/           lift + drag of the left wing
-                            WrenchStamped                (world frame), each state row
-/wing/right/force           geometry_msgs/msg/...        the right wing
+/tf                         tf2_msgs/msg/TFMessage       world -> base_link and
+                                                         world -> cog, each state row
+/tf_static                  tf2_msgs/msg/TFMessage       base_link -> imu, lidar,
+                                                         camera_optical (nominal mounts;
+                                                         transient-local, latched)
+/wing/left/wrench           geometry_msgs/msg/           the left wing's aerodynamic force
+                            WrenchStamped                and torque about the CoM (frame
+                                                         cog), each state row
+/wing/right/wrench          geometry_msgs/msg/...        the right wing
 /wind                       geometry_msgs/msg/           wind at the body (world frame)
                             Vector3Stamped
 /imu                        sensor_msgs/msg/Imu          imu rows (no orientation: cov -1)
 /lidar/points               sensor_msgs/msg/PointCloud2  scans: x y z intensity time ring
                                                          instance class, float32
+/lidar/boxes                visualization_msgs/msg/      each scan's ground-truth boxes
+                            MarkerArray                  (frame lidar; CUBE markers, ns
+                                                         the class, id the instance)
 /camera/image_raw           sensor_msgs/msg/Image        rgb8 frames
 /camera/camera_info         sensor_msgs/msg/CameraInfo   K, P, no distortion
 ==========================  ===========================  =================================
@@ -31,14 +39,30 @@ import json
 from pathlib import Path
 
 import numpy as np
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
+from scipy.spatial.transform import Rotation
 
+from fwavsim.io.export import sensor_mounts
 from fwavsim.io.reader import Episode
+from fwavsim.world.semantics import CLASSES
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 T = TYPESTORE.types
+_MARKER = T["visualization_msgs/msg/Marker"]
 POINT_FIELDS = ("x", "y", "z", "intensity", "time", "ring", "instance", "class_id")
+_INFINITE = QosTime(sec=2147483647, nsec=4294967295)
+# /tf_static as tf2's static broadcaster offers it: reliable, transient local (latched).
+STATIC_QOS = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
+                 _INFINITE, _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False)  # fmt: skip
 
 
 def _stamp(t_us: int):
@@ -53,6 +77,51 @@ def _header(t_us: int, frame: str):
 
 def _vec(x, y, z):
     return T["geometry_msgs/msg/Vector3"](x=float(x), y=float(y), z=float(z))
+
+
+def _quat(q_wxyz):
+    w, x, y, z = (float(v) for v in q_wxyz)
+    return T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w)
+
+
+def _tf(t_us: int, parent: str, child: str, p, q_wxyz):
+    return T["geometry_msgs/msg/TransformStamped"](
+        header=_header(t_us, parent),
+        child_frame_id=child,
+        transform=T["geometry_msgs/msg/Transform"](translation=_vec(*p), rotation=_quat(q_wxyz)),
+    )
+
+
+def _wxyz(rot: np.ndarray) -> np.ndarray:
+    x, y, z, w = Rotation.from_matrix(rot).as_quat()
+    return np.array([w, x, y, z])
+
+
+def _box_markers(t_us: int, boxes: list[dict], classes: dict[int, tuple], life_s: float):
+    """Each box of a scan (boxes.csv rows, lidar frame) as a CUBE marker lasting
+    ``life_s`` [s]."""
+    life = T["builtin_interfaces/msg/Duration"](sec=int(life_s), nanosec=int(life_s % 1 * 1e9))
+    markers = []
+    for b in boxes:
+        rgb = classes.get(int(b["class_id"]), (0.5, 0.5, 0.5))
+        markers.append(T["visualization_msgs/msg/Marker"](
+            header=_header(t_us, "lidar"), ns=b["class"], id=int(b["instance"]),
+            type=_MARKER.CUBE, action=_MARKER.ADD,
+            pose=T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=float(b["cx"]), y=float(b["cy"]),
+                                                      z=float(b["cz"])),
+                orientation=_quat([b["qw"], b["qx"], b["qy"], b["qz"]])),
+            scale=_vec(b["sx"], b["sy"], b["sz"]),
+            color=T["std_msgs/msg/ColorRGBA"](r=float(rgb[0]), g=float(rgb[1]), b=float(rgb[2]),
+                                              a=0.4),
+            lifetime=life, frame_locked=False, points=[], colors=[], texture_resource="",
+            texture=T["sensor_msgs/msg/CompressedImage"](header=_header(t_us, "lidar"),
+                                                         format="", data=np.zeros(0, np.uint8)),
+            uv_coordinates=[], text="", mesh_resource="",
+            mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
+            mesh_use_embedded_materials=False,
+        ))  # fmt: skip
+    return T["visualization_msgs/msg/MarkerArray"](markers=markers)
 
 
 def export_rosbag2(episode: Episode, out_dir: str | Path) -> Path:
@@ -71,8 +140,17 @@ def export_rosbag2(episode: Episode, out_dir: str | Path) -> Path:
             conn("/ground_truth/odometry", "nav_msgs/msg/Odometry"),
             conn("/tf", "tf2_msgs/msg/TFMessage"),
         )
+        mounts = sensor_mounts(episode.meta)
+        if mounts:
+            static = bag.add_connection("/tf_static", "tf2_msgs/msg/TFMessage",
+                                        typestore=TYPESTORE,
+                                        offered_qos_profiles=[STATIC_QOS])  # fmt: skip
+            t0 = int(s["t_us"][0])
+            put(static, t0, T["tf2_msgs/msg/TFMessage"](transforms=[
+                _tf(t0, "base_link", name, m[:3, 3], _wxyz(m[:3, :3]))
+                for name, m in mounts.items()]))  # fmt: skip
         wings = {
-            w: conn(f"/wing/{name}/force", "geometry_msgs/msg/WrenchStamped")
+            w: conn(f"/wing/{name}/wrench", "geometry_msgs/msg/WrenchStamped")
             for w, name in (("l", "left"), ("r", "right"))
         }
         wind = conn("/wind", "geometry_msgs/msg/Vector3Stamped")
@@ -112,29 +190,19 @@ def export_rosbag2(episode: Episode, out_dir: str | Path) -> Path:
                     ),
                 ),
             )
-            put(
-                tf,
-                t,
-                T["tf2_msgs/msg/TFMessage"](
-                    transforms=[
-                        T["geometry_msgs/msg/TransformStamped"](
-                            header=_header(t, "world"),
-                            child_frame_id="base_link",
-                            transform=T["geometry_msgs/msg/Transform"](
-                                translation=_vec(p.x, p.y, p.z), rotation=q
-                            ),
-                        )
-                    ]
-                ),
-            )
+            com = (s["com_x"][i], s["com_y"][i], s["com_z"][i])
+            put(tf, t, T["tf2_msgs/msg/TFMessage"](transforms=[
+                _tf(t, "world", "base_link", (p.x, p.y, p.z), (qw, qx, qy, qz)),
+                _tf(t, "world", "cog", com, (1.0, 0.0, 0.0, 0.0))]))  # fmt: skip
             for w, c in wings.items():
-                f = [s[f"lift_{w}_{a}"][i] + s[f"drag_{w}_{a}"][i] for a in "xyz"]
+                f = [s[f"force_{w}_{a}"][i] for a in "xyz"]
+                m = [s[f"torque_{w}_{a}"][i] for a in "xyz"]
                 put(
                     c,
                     t,
                     T["geometry_msgs/msg/WrenchStamped"](
-                        header=_header(t, "world"),
-                        wrench=T["geometry_msgs/msg/Wrench"](force=_vec(*f), torque=_vec(0, 0, 0)),
+                        header=_header(t, "cog"),
+                        wrench=T["geometry_msgs/msg/Wrench"](force=_vec(*f), torque=_vec(*m)),
                     ),
                 )
             put(
@@ -170,8 +238,12 @@ def export_rosbag2(episode: Episode, out_dir: str | Path) -> Path:
                 T["sensor_msgs/msg/PointField"](name=n, offset=4 * k, datatype=7, count=1)
                 for k, n in enumerate(POINT_FIELDS)
             ]  # 7: FLOAT32
+            boxes_c = conn("/lidar/boxes", "visualization_msgs/msg/MarkerArray")
+            classes = {c.id: c.rgb for c in CLASSES}
+            life_s = 1.0 / episode.meta["config"]["sensors"]["lidar"]["rate_hz"]
             for i, t in enumerate(index["t_us"]):
                 scan = episode.scan(i)
+                put(boxes_c, t, _box_markers(t, scan["boxes"], classes, life_s))
                 cloud = np.column_stack(
                     [
                         scan["points"],

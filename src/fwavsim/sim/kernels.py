@@ -39,7 +39,9 @@ CH_AERO_TORQUE = CH_AERO_FORCE + 3  # total aerodynamic torque about the vehicle
 CH_SIGNED_LIFT = CH_AERO_TORQUE + 3  # lift projected on body z, left and right (2)
 CH_WIND = CH_SIGNED_LIFT + 2  # wind at left probe, right probe, body (9)
 CH_QREF = CH_WIND + 9  # reference joint angles l phi, theta, psi, r phi, theta, psi (6)
-CH_SIZE = CH_QREF + 6
+CH_WING_TORQUE = CH_QREF + 6  # each wing's aerodynamic torque about the vehicle CoM (2 x 3)
+CH_COM = CH_WING_TORQUE + 6  # vehicle centre of mass (3) [m]
+CH_SIZE = CH_COM + 3
 
 # Parameter vector layout.
 P_AERO = 0  # 9 entries, see aero.blade_element.wing_forces
@@ -118,6 +120,8 @@ def pre_step(
     fus = ids[0]
     for k in range(CH_SIZE):
         ch[k] = 0.0
+    for i in range(3):
+        ch[CH_COM + i] = com[i]
 
     # Divergence: any non-finite or exploding generalised velocity.
     for i in range(qvel.size):
@@ -154,9 +158,12 @@ def pre_step(
             # Torque about the vehicle CoM: own torque plus lever arm of the force.
             rx, ry, rz = xipos[b, 0] - com[0], xipos[b, 1] - com[1], xipos[b, 2] - com[2]
             fx, fy, fz = out[OUT_FORCE], out[OUT_FORCE + 1], out[OUT_FORCE + 2]
-            ch[CH_AERO_TORQUE] += out[OUT_TORQUE] + ry * fz - rz * fy
-            ch[CH_AERO_TORQUE + 1] += out[OUT_TORQUE + 1] + rz * fx - rx * fz
-            ch[CH_AERO_TORQUE + 2] += out[OUT_TORQUE + 2] + rx * fy - ry * fx
+            wt = CH_WING_TORQUE + 3 * w
+            ch[wt] = out[OUT_TORQUE] + ry * fz - rz * fy
+            ch[wt + 1] = out[OUT_TORQUE + 1] + rz * fx - rx * fz
+            ch[wt + 2] = out[OUT_TORQUE + 2] + rx * fy - ry * fx
+            for i in range(3):
+                ch[CH_AERO_TORQUE + i] += ch[wt + i]
             ch[CH_SIGNED_LIFT + w] = (
                 out[OUT_LIFT] * xmat[fus, 2]
                 + out[OUT_LIFT + 1] * xmat[fus, 5]

@@ -23,6 +23,7 @@ STATE_COLUMNS: list[str] = [
     *_xyz("body_drag"), *_xyz("aero_force"), *_xyz("aero_torque"),
     "aoa_l", "aoa_r", "airspeed_l", "airspeed_r",
     *_xyz("wind_l"), *_xyz("wind_r"), *_xyz("wind_body"),
+    *_xyz("force_l"), *_xyz("torque_l"), *_xyz("force_r"), *_xyz("torque_r"), *_xyz("com"),
 ]  # fmt: skip
 
 CYCLE_COLUMNS: list[str] = [
@@ -31,6 +32,7 @@ CYCLE_COLUMNS: list[str] = [
     *_xyz("lift_r"), *_xyz("drag_r"), *_xyz("force_r"),
     "signed_lift_l", "signed_lift_r",
     *_xyz("body_drag"), *_xyz("aero_force"), *_xyz("aero_torque"),
+    *_xyz("torque_l"), *_xyz("torque_r"),
 ]  # fmt: skip
 
 _W = B.WING_OUT_SIZE
@@ -44,6 +46,9 @@ STATE_CHANNELS = np.array(
         *range(K.CH_AERO_TORQUE, K.CH_AERO_TORQUE + 3),
         B.OUT_AOA, _W + B.OUT_AOA, B.OUT_AIRSPEED, _W + B.OUT_AIRSPEED,
         *range(K.CH_WIND, K.CH_WIND + 9),
+        *range(B.OUT_FORCE, B.OUT_FORCE + 3), *range(K.CH_WING_TORQUE, K.CH_WING_TORQUE + 3),
+        *range(_W + B.OUT_FORCE, _W + B.OUT_FORCE + 3),
+        *range(K.CH_WING_TORQUE + 3, K.CH_WING_TORQUE + 6), *range(K.CH_COM, K.CH_COM + 3),
     ]
 )  # fmt: skip
 CYCLE_CHANNELS = np.array(
@@ -55,6 +60,7 @@ CYCLE_CHANNELS = np.array(
         K.CH_SIGNED_LIFT, K.CH_SIGNED_LIFT + 1,
         *range(K.CH_BODY_DRAG, K.CH_BODY_DRAG + 3), *range(K.CH_AERO_FORCE, K.CH_AERO_FORCE + 3),
         *range(K.CH_AERO_TORQUE, K.CH_AERO_TORQUE + 3),
+        *range(K.CH_WING_TORQUE, K.CH_WING_TORQUE + 6),
     ]
 )  # fmt: skip
 N_KINEMATIC_COLUMNS = 20  # pose, twist, 6 joint angles, phase (filled in kernels.advance)
