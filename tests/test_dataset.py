@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from fwavsim import pipeline
 from fwavsim.config import episode_from_dict
@@ -347,3 +348,94 @@ def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
     assert {s.name for s in summary.schemas.values()} >= {"sensor_msgs/msg/Imu",
                                                           "nav_msgs/msg/Odometry"}  # fmt: skip
     assert (bag / "metadata.yaml").is_file()
+
+
+def _kitti_calib(path):
+    """A KITTI object calib file: 'KEY: v v v ...' lines."""
+    out = {}
+    for line in path.read_text().splitlines():
+        key, values = line.split(":", 1)
+        out[key] = np.array([float(v) for v in values.split()])
+    return out
+
+
+def _kitti_corners(h, w, l, x, y, z, ry):  # noqa: E741 (the devkit's names)
+    """The KITTI devkit's box corners in the rectified camera frame (compute_box_3d)."""
+    xs = np.array([l, l, -l, -l, l, l, -l, -l]) / 2
+    ys = np.array([0, 0, 0, 0, -h, -h, -h, -h], float)
+    zs = np.array([w, -w, -w, w, w, -w, -w, w]) / 2
+    c, s = np.cos(ry), np.sin(ry)
+    rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    return (rot @ np.vstack([xs, ys, zs])).T + np.array([x, y, z])
+
+
+def test_kitti_object_export_parses_with_a_reader_from_the_spec(tmp_path):
+    """KITTI 3-D objects, read as the devkit reads them: each label line's 3-D box (bottom
+    centre, h w l, rotation_y in the rectified camera frame), taken to the velodyne frame
+    through R0_rect and Tr_velo_to_cam, contains every LiDAR point of its object (no range
+    noise, so within 1 mm); P2 projects the box around the object's pixels in image_2;
+    Tr_sensor_to_velo undoes the levelling of the scan."""
+    from fwavsim.io.kitti_object import export_kitti_object
+
+    sensors = {**SMALL["sensors"], "lidar": {"columns": 360, "range_noise_m": 0.0},
+               "camera": {"preset": "ov7251", "rate_hz": 10.0, "width": 160, "height": 120}}  # fmt: skip
+    cfg = _cfg(duration_s=0.45, sensors=sensors, episodes=1,
+               scene={"type": "room", "seed": 3, "dynamic_objects": 6})  # fmt: skip
+    pipeline.run_episode_to(cfg, tmp_path, 0)
+    ep = open_episode(tmp_path / "episode_0000")
+    train = export_kitti_object(ep, tmp_path / "ko")
+    index, camera = ep.table("lidar"), ep.table("camera")
+    frames = (tmp_path / "ko" / "ImageSets" / "train.txt").read_text().split()
+    assert frames == [f"{i:06d}" for i in range(len(index["t_us"]))]
+    checked_points = checked_pixels = 0
+    for i, name in enumerate(frames):
+        scan = ep.scan(i)
+        calib = _kitti_calib(train / "calib" / f"{name}.txt")
+        velo = np.fromfile(train / "velodyne" / f"{name}.bin", np.float32).reshape(-1, 4)
+        level = calib["Tr_sensor_to_velo"].reshape(3, 4)[:, :3]
+        np.testing.assert_allclose(velo[:, :3] @ level, scan["points"][:, :3], atol=2e-5)
+        np.testing.assert_array_equal(velo[:, 3], scan["points"][:, 3])
+        tr = np.vstack([calib["Tr_velo_to_cam"].reshape(3, 4), [0, 0, 0, 1]])
+        rect = (
+            calib["R0_rect"].reshape(3, 3) @ (tr @ np.c_[velo[:, :3], np.ones(len(velo))].T)[:3]
+        ).T
+        p2 = calib["P2"].reshape(3, 4)
+        image = np.array(Image.open(train / "image_2" / f"{name}.png"))
+        j = int(np.argmin(np.abs(camera["t_us"] - index["t_us"][i])))
+        instance = ep.frame(j)["instance"]
+        assert image.shape[:2] == instance.shape
+        labelled = [b for b in scan["boxes"] if int(b["points"]) > 0]
+        lines = (train / "label_2" / f"{name}.txt").read_text().splitlines()
+        assert len(lines) == len(labelled) > 0
+        for box, line in zip(labelled, lines):
+            f = line.split()
+            assert len(f) == 15 and f[0] == box["class"].capitalize()
+            truncated, occluded = float(f[1]), int(f[2])
+            assert 0.0 <= truncated <= 1.0 and occluded in (0, 1, 2, 3)
+            h, w, l, x, y, z, ry = map(float, f[8:15])  # noqa: E741
+            corners = _kitti_corners(h, w, l, x, y, z, ry)
+            # Each point of the object inside its box (in the box's own axes).
+            c, s = np.cos(ry), np.sin(ry)
+            rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+            local = (rect[scan["instance"] == int(box["instance"])] - [x, y, z]) @ rot
+            tol = 1e-3
+            assert np.all(np.abs(local[:, 0]) <= l / 2 + tol), line
+            assert np.all((local[:, 1] <= tol) & (local[:, 1] >= -h - tol)), line
+            assert np.all(np.abs(local[:, 2]) <= w / 2 + tol), line
+            checked_points += len(local)
+            alpha = float(f[3])
+            assert np.isclose(np.angle(np.exp(1j * (ry - np.arctan2(x, z)))), alpha, atol=1e-5)
+            pixels = np.argwhere(instance == int(box["instance"]))
+            if occluded == 3 or not len(pixels) or np.any(corners[:, 2] < 0.05):
+                continue
+            uvw = np.c_[corners, np.ones(8)] @ p2.T
+            uv = uvw[:, :2] / uvw[:, 2:3]
+            x0, y0, x1, y1 = map(float, f[4:8])
+            # The 2-D box holds the object's pixels and lies within the 3-D box's projection.
+            inside = ((pixels[:, 1] >= x0 - 1) & (pixels[:, 1] < x1 + 1)
+                      & (pixels[:, 0] >= y0 - 1) & (pixels[:, 0] < y1 + 1))  # fmt: skip
+            assert inside.mean() >= 0.98, line
+            assert x0 >= max(uv[:, 0].min(), 0) - 1
+            assert x1 <= min(uv[:, 0].max(), image.shape[1]) + 1
+            checked_pixels += len(pixels)
+    assert checked_points > 1000 and checked_pixels > 100, (checked_points, checked_pixels)

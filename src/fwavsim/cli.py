@@ -373,26 +373,30 @@ def dataset_generate(
 @app.command("export")
 def export(
     episode: Annotated[Path, typer.Argument(help="an episode directory")],
-    fmt: Annotated[str, typer.Option("--format", help="tum | kitti | euroc | rosbag2")] = "tum",
-    out: Annotated[Path, typer.Option(help="file (tum) or directory (kitti)")] = Path(
-        "runs/export"
-    ),
+    fmt: Annotated[
+        str, typer.Option("--format", help="tum | kitti | kitti-object | euroc | rosbag2")
+    ] = "tum",
+    out: Annotated[
+        Path, typer.Option(help="file (tum) or directory (the others); must not exist")
+    ] = Path("runs/export"),
 ) -> None:
     """Export EPISODE: its ground-truth trajectory as TUM, its LiDAR scans as KITTI
-    odometry (velodyne, times, poses), its IMU, camera and ground truth as EuRoC, all of
-    it as a ROS 2 bag (rosbag2 directory, MCAP)."""
+    odometry (velodyne, times, poses) or as KITTI 3-D objects (levelled scans, labels,
+    calib, images), its IMU, camera and ground truth as EuRoC, all of it as a ROS 2 bag
+    (rosbag2 directory, MCAP)."""
     from fwavsim.io import EpisodeError, open_episode
-    from fwavsim.io.export import export_euroc, export_kitti, export_tum
+    from fwavsim.io.export import export_euroc, export_kitti, export_tum, write_atomically
+    from fwavsim.io.kitti_object import export_kitti_object
     from fwavsim.io.rosbag import export_rosbag2
 
-    writers = {"tum": lambda ep: export_tum(ep, out if out.suffix else out / "trajectory.tum"),
-               "kitti": lambda ep: export_kitti(ep, out),
-               "euroc": lambda ep: export_euroc(ep, out),
-               "rosbag2": lambda ep: export_rosbag2(ep, out)}  # fmt: skip
+    writers = {"tum": export_tum, "kitti": export_kitti, "kitti-object": export_kitti_object,
+               "euroc": export_euroc, "rosbag2": export_rosbag2}  # fmt: skip
     if fmt not in writers:
         _fail(f"--format {fmt!r}: allowed {', '.join(writers)}")
+    target = out / "trajectory.tum" if fmt == "tum" and not out.suffix else out
     try:
-        path = writers[fmt](open_episode(episode))
+        ep = open_episode(episode)
+        path = write_atomically(target, lambda tmp: writers[fmt](ep, tmp))
     except (EpisodeError, ValueError) as exc:
         _fail(str(exc))
     console.print(f"wrote {escape(str(path))}")

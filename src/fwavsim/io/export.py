@@ -15,7 +15,9 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +25,25 @@ from PIL import Image
 from scipy.spatial.transform import Rotation
 
 from fwavsim.io.reader import Episode
+
+
+def write_atomically(out: str | Path, write: Callable[[Path], Path]) -> Path:
+    """Run ``write(path)`` (an export into a file or directory ``path``) on a hidden
+    temporary path beside ``out`` and rename the result to ``out`` once complete, so an
+    interrupted export leaves no complete-looking output; returns what ``write`` returned,
+    moved under ``out``. Refuses an existing ``out``."""
+    out = Path(out)
+    if out.exists():
+        raise ValueError(f"{out} exists: remove it or choose another --out")
+    staging = out.parent / f".{out.name}.partial"
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir(parents=True)
+    try:
+        result = write(staging / out.name)  # the same name, so files named after it match
+        os.replace(staging / out.name, out)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return out / Path(result).relative_to(staging / out.name)
 
 
 def export_tum(episode: Episode, path: str | Path) -> Path:

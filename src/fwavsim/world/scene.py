@@ -41,6 +41,10 @@ class Part:
     euler: tuple[float, float, float] = (0.0, 0.0, 0.0)  # extrinsic x-y-z [rad]
     rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.6, 1.0)
 
+    def rotation(self) -> np.ndarray:
+        """The part's rotation in its object's frame (3 x 3)."""
+        return _euler_matrix(self.euler)
+
     def local_extent(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned bounds (lo, hi) of the part in its object's frame [m] (exact for
         parts rotated about z only, an enclosing box otherwise)."""
@@ -51,7 +55,7 @@ class Part:
         else:  # cylinder, capsule along local z
             r, h = self.size[0], self.size[1] + (self.size[0] if self.kind == CAPSULE else 0.0)
             half = np.array([r, r, h])
-        rot = _euler_matrix(self.euler)
+        rot = self.rotation()
         half_world = np.abs(rot) @ half
         pos = np.asarray(self.pos)
         return pos - half_world, pos + half_world
@@ -149,6 +153,21 @@ class Scene:
                 for o in self.objects
             ],
         }  # fmt: skip
+
+    @classmethod
+    def from_record(cls, record: dict) -> Scene:
+        """The scene's geometry back from :meth:`record` (moving objects keep their shape
+        and start pose, not their paths)."""
+        objects = [
+            SceneObject(name=o["name"], class_name=o["class"],
+                        parts=[Part(p["kind"], tuple(p["size_m"]), tuple(p["pos_m"]),
+                                    tuple(p["euler_rad"]), tuple(p["rgba"])) for p in o["parts"]],
+                        position=tuple(o["position_m"]), yaw=o["yaw_rad"],
+                        instance_id=o["instance"], reflectivity=o["reflectivity"])
+            for o in record["objects"]
+        ]  # fmt: skip
+        lo, hi = (np.asarray(b, float) for b in record["bounds_m"])
+        return cls(objects=objects, bounds=(lo, hi), kind=record["kind"])
 
     def add(self, obj: SceneObject, rng: np.random.Generator | None = None) -> SceneObject:
         """Append ``obj`` as the next instance; with ``rng``, draw its reflectivity around
