@@ -12,7 +12,20 @@ def fwavsim(*args):
 
 @pytest.mark.parametrize(
     "command",
-    ["run", "trim", "presets", "validate", "bench", "wind", "imu", "scene", "dataset", "export"],
+    [
+        "run",
+        "trim",
+        "presets",
+        "validate",
+        "bench",
+        "wind",
+        "imu",
+        "scene",
+        "dataset",
+        "export",
+        "view",
+        "report",
+    ],
 )
 def test_help(command):
     proc = fwavsim(command, "--help")
@@ -75,3 +88,47 @@ def test_scene_preview_and_export(tmp_path):
     assert (
         model.nmocap == 3 and mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "obj/ceiling") >= 0
     )
+
+
+SHORT_SENSOR_EPISODE = """
+name = "short"
+vehicle = "fwavsim-default"
+duration_s = 0.3
+reference = { type = "hover", position_m = [0.0, 0.0, 1.0] }
+scene = { type = "room" }
+[sensors]
+imu = { rate_hz = 1000.0 }
+lidar = { columns = 180 }
+camera = { preset = "ov7251", width = 80, height = 60, rate_hz = 10.0 }
+"""
+
+
+def test_view_report_and_exports_of_an_episode(tmp_path):
+    """An episode with every sensor through view, report and export as a user runs them:
+    outputs appear whole, an existing output is refused (an earlier report or recording
+    is replaced)."""
+    pytest.importorskip("rerun")
+    cfg = tmp_path / "short.toml"
+    cfg.write_text(SHORT_SENSOR_EPISODE)
+    assert fwavsim("run", str(cfg), "--out", str(tmp_path / "run")).returncode == 0
+    episode = str(tmp_path / "run" / "episode_0000")
+    rrd = tmp_path / "ep.rrd"
+    for _ in range(2):  # the second replaces the first
+        proc = fwavsim("view", episode, "--out", str(rrd))
+        said = " ".join(proc.stdout.split())  # rich wraps long lines
+        assert proc.returncode == 0 and "2 scans, 2 frames" in said, proc.stderr
+    assert rrd.stat().st_size > 10_000
+    assert "ends in .rrd" in fwavsim("view", episode, "--out", str(tmp_path / "x.txt")).stderr
+    report = tmp_path / "report"
+    for _ in range(2):
+        proc = fwavsim("report", episode, "--out", str(report))
+        assert proc.returncode == 0, proc.stderr
+    assert {p.name for p in report.iterdir()} >= {"report.html", "trajectory.png"}
+    proc = fwavsim("report", episode, "--out", str(tmp_path / "run"))  # not a report
+    assert proc.returncode != 0 and "exists" in proc.stderr
+    out = tmp_path / "objects"
+    assert fwavsim("export", episode, "--format", "kitti-object", "--out", str(out)).returncode == 0
+    assert len(list((out / "training" / "label_2").iterdir())) == 2  # scans at 0.1, 0.2 s
+    proc = fwavsim("export", episode, "--format", "kitti-object", "--out", str(out))
+    assert proc.returncode != 0 and "exists" in proc.stderr
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]

@@ -187,6 +187,18 @@ def test_csv_and_parquet_hold_the_same_values(tmp_path):
     assert np.array_equal(csv, parquet)
 
 
+def test_an_episode_without_cycle_averages_reads_back(tmp_path):
+    """logging.cycle_averages = false: no cycles stream, and meta.json does not list one."""
+    from fwavsim.io import open_episode
+
+    cfg = short_episode(duration_s=0.1, logging={"cycle_averages": False})
+    run_config(cfg, tmp_path)
+    ep = open_episode(tmp_path / "episode_0000")
+    ep.check()
+    assert "cycles" not in ep.meta["rows"] and not (ep.path / "cycles.csv").exists()
+    assert ep.streams == ["state"]
+
+
 def test_output_directory_of_another_run_is_refused(tmp_path):
     run_config(short_episode(duration_s=0.05, episodes=2), tmp_path)
     with pytest.raises(ValueError, match="of another run"):

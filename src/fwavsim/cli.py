@@ -402,6 +402,91 @@ def export(
     console.print(f"wrote {escape(str(path))}")
 
 
+def _derived_path(episode: Path, kind: str, suffix: str = "") -> Path:
+    """Default output of a view or report of ``episode``: runs/<kind>/<run>_<episode>."""
+    resolved = episode.resolve()
+    return Path("runs") / kind / f"{resolved.parent.name}_{resolved.name}{suffix}"
+
+
+@app.command("view")
+def view(
+    episode: Annotated[Path, typer.Argument(help="an episode directory")],
+    out: Annotated[
+        Path | None, typer.Option(help="the .rrd file (default runs/view/<run>_<episode>.rrd)")
+    ] = None,
+    open_viewer: Annotated[
+        bool, typer.Option("--open", help="open it in the Rerun viewer")
+    ] = False,
+    max_scans: Annotated[int | None, typer.Option(min=0, help="log only the first scans")] = None,
+    max_frames: Annotated[int | None, typer.Option(min=0, help="log only the first frames")] = None,
+    state_stride: Annotated[
+        int | None, typer.Option(min=1, help="log every n-th state row (default: ~200 Hz)")
+    ] = None,
+) -> None:
+    """Write EPISODE as a Rerun recording (.rrd): scene, vehicle and wing poses, trajectory,
+    LiDAR points by class, 3-D boxes, camera images, force and wind vectors, time series.
+    Needs the viz extra (pip install 'fwavsim[viz]')."""
+    try:
+        from fwavsim.viz import rerun_view
+    except ImportError:
+        _fail("fwavsim view needs Rerun: pip install 'fwavsim[viz]'")
+    from fwavsim.io import EpisodeError
+    from fwavsim.io.export import write_atomically
+
+    target = out if out is not None else _derived_path(episode, "view", ".rrd")
+    if target.suffix != ".rrd":
+        _fail(f"--out {target}: a Rerun recording's name ends in .rrd")
+    summary: dict = {}
+
+    def write(path: Path) -> Path:
+        summary.update(rerun_view.write_recording(episode, path, max_scans=max_scans,
+                                                  max_frames=max_frames,
+                                                  state_stride=state_stride))  # fmt: skip
+        return path
+
+    try:
+        write_atomically(target, write, replaces=lambda p: p.is_file())
+    except (EpisodeError, ValueError) as exc:
+        _fail(str(exc))
+    console.print(f"wrote {escape(str(target))} ({summary['bytes'] / 1e6:.1f} MB): "
+                  f"{summary['state_rows']} poses, {summary['lidar_scans']} scans, "
+                  f"{summary['camera_frames']} frames, {summary['scene_objects']} objects")  # fmt: skip
+    if open_viewer:
+        rerun_view.open_viewer(target)
+
+
+@app.command("report")
+def report(
+    episode: Annotated[Path, typer.Argument(help="an episode directory")],
+    out: Annotated[
+        Path | None, typer.Option(help="directory (default runs/report/<run>_<episode>)")
+    ] = None,
+    formats: Annotated[str, typer.Option("--format", help="html, png or html,png")] = "html,png",
+) -> None:
+    """Write a static report of EPISODE (report.html with embedded figures, and the PNGs):
+    trajectory against the reference, forces over wingbeats, wind at the vehicle, sensor
+    rates."""
+    from fwavsim.io import EpisodeError
+    from fwavsim.io.export import write_atomically
+    from fwavsim.viz.report import write_report
+
+    target = out if out is not None else _derived_path(episode, "report")
+    result: dict = {}
+
+    def write(path: Path) -> Path:
+        result.update(write_report(episode, path, formats=tuple(formats.split(","))))
+        return path
+
+    try:  # an earlier report (its report.html or figures) is replaced
+        write_atomically(target, write, replaces=lambda p: p.is_dir() and all(
+            f.name == "report.html" or f.suffix == ".png" for f in p.iterdir()))  # fmt: skip
+    except (EpisodeError, ValueError) as exc:
+        _fail(str(exc))
+    console.print(f"wrote {escape(str(target))}: RMS position error "
+                  f"{result['position_error_rms_m'] * 100:.1f} cm, mean wind "
+                  f"{result['wind_speed_mean_m_s']:.2f} m/s")  # fmt: skip
+
+
 imu_app = typer.Typer(no_args_is_help=True, help="IMU data: Allan deviation.")
 app.add_typer(imu_app, name="imu")
 

@@ -335,7 +335,9 @@ def episode_meta(cfg: EpisodeConfig, summary: EpisodeSummary, setup: EpisodeSetu
         "ticks": summary.ticks,
         "dt_s": cfg.sim.dt_s,
         "wind_sampling": setup.sim.wind_sampling,
-        "rows": {"state": summary.state_rows, "cycles": summary.cycles, **summary.sensor_rows},
+        "rows": {"state": summary.state_rows,
+                 **({"cycles": summary.cycles} if cfg.logging.cycle_averages else {}),
+                 **summary.sensor_rows},  # fmt: skip
         "stats": summary.stats,
         "trim": setup.trim.to_dict() if setup.trim is not None else None,
         "parameters": setup.parameters,

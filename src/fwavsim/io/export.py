@@ -27,19 +27,26 @@ from scipy.spatial.transform import Rotation
 from fwavsim.io.reader import Episode
 
 
-def write_atomically(out: str | Path, write: Callable[[Path], Path]) -> Path:
+def write_atomically(
+    out: str | Path,
+    write: Callable[[Path], Path],
+    replaces: Callable[[Path], bool] | None = None,
+) -> Path:
     """Run ``write(path)`` (an export into a file or directory ``path``) on a hidden
     temporary path beside ``out`` and rename the result to ``out`` once complete, so an
     interrupted export leaves no complete-looking output; returns what ``write`` returned,
-    moved under ``out``. Refuses an existing ``out``."""
+    moved under ``out``. An existing ``out`` is refused unless ``replaces(out)`` says it
+    is an earlier output of the same kind, which is then replaced."""
     out = Path(out)
-    if out.exists():
+    if out.exists() and not (replaces is not None and replaces(out)):
         raise ValueError(f"{out} exists: remove it or choose another --out")
     staging = out.parent / f".{out.name}.partial"
     shutil.rmtree(staging, ignore_errors=True)
     staging.mkdir(parents=True)
     try:
         result = write(staging / out.name)  # the same name, so files named after it match
+        if out.is_dir():
+            os.replace(out, staging / "old")
         os.replace(staging / out.name, out)
     finally:
         shutil.rmtree(staging, ignore_errors=True)

@@ -34,12 +34,14 @@ from fwavsim.world.build import SCENE_CONTYPE, SCENE_GROUP, SceneModel, add_scen
 
 WING_SIDES = ("left", "right")
 JOINT_KINDS = ("stroke", "elevation", "pitch")
-_AXES = {
+# Each wing's hinge axes (stroke, elevation, pitch) in the frame the previous joints leave,
+# and the span and chord directions of the wing in its own frame (viewers reuse them).
+JOINT_AXES = {
     "left": ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
     "right": ((0.0, 0.0, 1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
 }
-_SPAN = {"left": np.array([0.0, 1.0, 0.0]), "right": np.array([0.0, -1.0, 0.0])}
-_CHORD = np.array([0.0, 0.0, -1.0])
+SPAN_AXIS = {"left": np.array([0.0, 1.0, 0.0]), "right": np.array([0.0, -1.0, 0.0])}
+CHORD_AXIS = np.array([0.0, 0.0, -1.0])
 _INERTIA_STRIPS = 400
 _VISUAL_STRIPS = 12
 
@@ -82,15 +84,15 @@ class VehicleModel:
 
 def _wing_geometry(cfg: VehicleConfig, side: str, planform: Planform, strips: StripSet):
     w = cfg.wing
-    span = _SPAN[side]
+    span = SPAN_AXIS[side]
     x0 = w.pitch_axis_chord_fraction
     r_probe = w.length_m * planform.r_hat_moment(2)
     chord_probe = float(planform.chord(np.array(r_probe)))
     radii = np.append(strips.r, r_probe)
     chords = np.append(strips.chord, chord_probe)
-    cp = radii[:, None] * span + ((w.cp_chord_fraction - x0) * chords)[:, None] * _CHORD
-    mid = radii[:, None] * span + ((0.5 - x0) * chords)[:, None] * _CHORD
-    axes = np.array([span, _CHORD, np.cross(span, _CHORD)])
+    cp = radii[:, None] * span + ((w.cp_chord_fraction - x0) * chords)[:, None] * CHORD_AXIS
+    mid = radii[:, None] * span + ((0.5 - x0) * chords)[:, None] * CHORD_AXIS
+    axes = np.array([span, CHORD_AXIS, np.cross(span, CHORD_AXIS)])
     return WingGeometry(
         axes=np.ascontiguousarray(axes),
         cp=np.ascontiguousarray(cp),
@@ -105,19 +107,19 @@ def wing_inertia(cfg: VehicleConfig, side: str, planform: Planform):
     order) of a wing of uniform areal density, in its wing frame."""
     w = cfg.wing
     fine = planform.strips(_INERTIA_STRIPS)
-    span = _SPAN[side]
+    span = SPAN_AXIS[side]
     x0 = w.pitch_axis_chord_fraction
     masses = w.mass_kg * fine.area / fine.area.sum()
-    centres = fine.r[:, None] * span + ((0.5 - x0) * fine.chord)[:, None] * _CHORD
+    centres = fine.r[:, None] * span + ((0.5 - x0) * fine.chord)[:, None] * CHORD_AXIS
     com = masses @ centres / masses.sum()
     inertia = np.zeros((3, 3))
-    normal = np.cross(span, _CHORD)
+    normal = np.cross(span, CHORD_AXIS)
     t = w.thickness_m
     for m, p, c, dr in zip(masses, centres, fine.chord, fine.width):
         # Plate dr x c x thickness: moments about its own span, chord and normal axes.
         own = (
             m * (c**2 + t**2) / 12.0 * np.outer(span, span)
-            + m * (dr**2 + t**2) / 12.0 * np.outer(_CHORD, _CHORD)
+            + m * (dr**2 + t**2) / 12.0 * np.outer(CHORD_AXIS, CHORD_AXIS)
             + m * (c**2 + dr**2) / 12.0 * np.outer(normal, normal)
         )
         d = p - com
@@ -261,7 +263,7 @@ def build_vehicle(
         body.mass = mass
         body.ipos = list(com)
         body.fullinertia = full
-        for kind, axis, limit in zip(JOINT_KINDS, _AXES[side], ranges):
+        for kind, axis, limit in zip(JOINT_KINDS, JOINT_AXES[side], ranges):
             body.add_joint(
                 name=f"{side}_{kind}",
                 type=mujoco.mjtJoint.mjJNT_HINGE,
@@ -270,7 +272,7 @@ def build_vehicle(
             )
         x0 = wing_cfg.pitch_axis_chord_fraction
         for i in range(visual.n):
-            centre = visual.r[i] * _SPAN[side] + (0.5 - x0) * visual.chord[i] * _CHORD
+            centre = visual.r[i] * SPAN_AXIS[side] + (0.5 - x0) * visual.chord[i] * CHORD_AXIS
             body.add_geom(
                 name=f"wing_{side}_{i}",
                 type=mujoco.mjtGeom.mjGEOM_BOX,
