@@ -321,6 +321,10 @@ def versions() -> dict[str, str]:
 
 def episode_meta(cfg: EpisodeConfig, summary: EpisodeSummary, setup: EpisodeSetup) -> dict:
     """The ``meta.json`` content: everything needed to reproduce and interpret an episode."""
+    rows = {"state": summary.state_rows}
+    if cfg.logging.cycle_averages:  # no cycles stream is written otherwise
+        rows["cycles"] = summary.cycles
+    rows.update(summary.sensor_rows)
     return {
         "config": cfg.model_dump(mode="json"),
         "episode_index": summary.index,
@@ -335,9 +339,7 @@ def episode_meta(cfg: EpisodeConfig, summary: EpisodeSummary, setup: EpisodeSetu
         "ticks": summary.ticks,
         "dt_s": cfg.sim.dt_s,
         "wind_sampling": setup.sim.wind_sampling,
-        "rows": {"state": summary.state_rows,
-                 **({"cycles": summary.cycles} if cfg.logging.cycle_averages else {}),
-                 **summary.sensor_rows},  # fmt: skip
+        "rows": rows,
         "stats": summary.stats,
         "trim": setup.trim.to_dict() if setup.trim is not None else None,
         "parameters": setup.parameters,

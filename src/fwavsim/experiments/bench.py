@@ -290,11 +290,12 @@ def bench_camera(seconds: float = 2.0, rounds: int = 2, width: int = 640, height
     return CameraBenchResult(width, height, best.pop("bare"), best)
 
 
-def bench_dataset(episodes: int = 4, duration_s: float = 2.0) -> dict:
+def bench_dataset(episodes: int = 8, duration_s: float = 2.0) -> dict:
     """Dataset generation with every sensor in the furnished room (IMU 1 kHz, VLP-16 at
     10 Hz with 1024 columns, a 320 x 240 camera at 10 Hz): simulated seconds per wall
-    second with 1 and 2 workers (spawn start-up included), the scaling efficiency, and
-    bytes per simulated second per stream."""
+    second with 1 and 2 workers (each worker's start-up included: spawn, imports, loading
+    the compiled kernels; with 4 episodes per worker it weighs about 5 %), the scaling
+    efficiency, and bytes per simulated second per stream."""
     import tempfile
     from pathlib import Path
 

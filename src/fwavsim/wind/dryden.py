@@ -47,7 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy import linalg, signal
+from scipy import linalg
 
 FT = 0.3048  # m per ft
 H_MIN_FT, H_MAX_FT = 10.0, 1000.0
@@ -124,6 +124,8 @@ def filter_coefficients(model: str, component: int, length_m: float, sigma: floa
 def _discretise(num, den, dt: float):
     """Exact discretisation of a strictly proper filter driven by white noise of one-sided
     density 1 per rad/s, i.e. E[w(t) w(t')] = pi delta(t - t'): (Phi, chol(Q_d), C)."""
+    from scipy import signal  # half a second to import: only Dryden fields pay it
+
     a, b, c, d = signal.tf2ss(num, den)
     if np.any(np.abs(d) > 0):  # pragma: no cover - every filter here is strictly proper
         raise ValueError("filter must be strictly proper")
