@@ -104,6 +104,11 @@ def test_reader_round_trip_and_stream_timestamps(reference):
     assert scan["points"].shape == (int(lidar["points"][1]), 4) and len(scan["boxes"]) > 3
     frame = ep.frame(0)
     assert frame["rgb"].shape == (60, 80, 3) and frame["depth_m"].max() > 1.0
+    # The scene record names every instance the sensors saw, with its class.
+    scene = {o["instance"]: o for o in ep.scene()["objects"]}
+    for box in scan["boxes"]:
+        assert scene[int(box["instance"])]["class"] == box["class"]
+    assert set(np.unique(frame["instance"])) - {0} <= set(scene)
 
 
 def test_resume_after_a_kill_gives_the_same_dataset(reference, tmp_path):
@@ -165,6 +170,9 @@ def test_reader_reports_truncated_and_missing_files(reference, tmp_path):
     (ep_dir / "state.parquet").unlink()
     with pytest.raises(EpisodeError, match=r"state\.csv: 99 rows, meta\.json says 500"):
         open_episode(ep_dir).table("state")
+    (ep_dir / "scene.json").write_text('{"kind": "room", "objects": [')
+    with pytest.raises(EpisodeError, match=r"scene\.json: not valid JSON"):
+        open_episode(ep_dir).check()
     (ep_dir / "lidar" / "000001.bin").write_bytes(b"\0" * 100)
     with pytest.raises(EpisodeError, match=r"000001\.bin: 25 values"):
         open_episode(ep_dir).scan(1)

@@ -76,8 +76,9 @@ class Episode:
         return cols
 
     def check(self) -> None:
-        """Read every table and CSV and every sensor file's size: raise EpisodeError on
-        the first problem."""
+        """Read every table and CSV, the scene and every sensor file's size: raise
+        EpisodeError on the first problem."""
+        self.scene()
         for name in self.meta.get("rows", {}):
             self.table(name)
             with (self.path / f"{name}.csv").open() as fh:
@@ -91,6 +92,21 @@ class Episode:
         if "camera" in self.meta.get("rows", {}):
             for i in range(self.meta["rows"]["camera"]):
                 self.frame(i)
+
+    def scene(self) -> dict | None:
+        """The scene record of ``scene.json`` (docs/data.md; ``fwavsim.world.Scene.
+        from_record`` rebuilds its geometry), or None for an episode without objects."""
+        path = self.path / "scene.json"
+        if not path.is_file():
+            return None
+        try:
+            record = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise EpisodeError(f"{path}: not valid JSON ({exc})") from exc
+        missing = {"kind", "bounds_m", "classes", "objects"} - set(record)
+        if missing:
+            raise EpisodeError(f"{path}: missing {', '.join(sorted(missing))}")
+        return record
 
     def scan(self, i: int) -> dict:
         """LiDAR scan ``i``: ``points`` (n, 4) float32 x, y, z [m] (sensor frame),
