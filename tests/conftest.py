@@ -29,3 +29,11 @@ def short_episode(**overrides):
                 wind={"type": "constant"})  # fmt: skip
     data.update(overrides)
     return episode_from_dict(data)
+
+
+def episode_with(*layers: dict):
+    """The default episode with each of ``layers`` (top-level keys) laid over it in turn."""
+    data = default_episode_dict()
+    for layer in layers:
+        data.update(layer)
+    return episode_from_dict(data)

@@ -12,11 +12,10 @@ import pytest
 from PIL import Image
 
 from fwavsim import pipeline
-from fwavsim.config import episode_from_dict
 from fwavsim.dataset import generate
 from fwavsim.io import EpisodeError, open_dataset, open_episode
 
-from .conftest import default_episode_dict
+from .conftest import episode_with
 
 SMALL = {
     "name": "ds", "seed": 5, "episodes": 2, "duration_s": 0.25,
@@ -31,10 +30,7 @@ SMALL = {
 
 
 def _cfg(**changes):
-    data = default_episode_dict()
-    data.update(SMALL)
-    data.update(changes)
-    return episode_from_dict(data)
+    return episode_with(SMALL, changes)
 
 
 def _differing(a, b):

@@ -11,12 +11,11 @@ import pytest
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
-from fwavsim.config import episode_from_dict
 from fwavsim.io import open_episode
 from fwavsim.pipeline import episode_dir, run_episode_to
 from fwavsim.vehicle.builder import build_vehicle
 
-from .conftest import default_episode_dict
+from .conftest import episode_with
 
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
@@ -38,10 +37,7 @@ SMALL = {
 
 
 def _cfg(**changes):
-    data = default_episode_dict()
-    data.update(SMALL)
-    data.update(changes)
-    return episode_from_dict(data)
+    return episode_with(SMALL, changes)
 
 
 def _decode(path) -> dict[tuple[str, str], list]:
