@@ -9,6 +9,10 @@ STAMP  := $(VENV)/.installed
 DEB_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libosmesa6
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
+# Foxglove's MCAP and ROS 2 CDR readers (Node.js), for the bag test: see tools/foxglove-read.
+FOXGLOVE_READER := tools/foxglove-read
+NODE_STAMP := $(FOXGLOVE_READER)/node_modules/.installed
+
 .PHONY: run test lint bench system-deps clean clean-cache
 
 system-deps:
@@ -27,7 +31,13 @@ $(STAMP): pyproject.toml | system-deps
 run: $(STAMP)
 	$(BIN)/fwavsim run
 
-test: $(STAMP) lint
+$(NODE_STAMP): $(FOXGLOVE_READER)/package-lock.json
+	@command -v npm >/dev/null || { echo "installing Debian packages: nodejs npm"; \
+	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq nodejs npm; }
+	npm ci --silent --no-audit --no-fund --prefix $(FOXGLOVE_READER)
+	@touch $@
+
+test: $(STAMP) lint $(NODE_STAMP)
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
@@ -41,4 +51,4 @@ clean-cache:
 	find src -name '*.nbi' -delete -o -name '*.nbc' -delete
 
 clean: clean-cache
-	rm -rf $(VENV) runs .pytest_cache .ruff_cache
+	rm -rf $(VENV) runs .pytest_cache .ruff_cache $(FOXGLOVE_READER)/node_modules

@@ -2,10 +2,12 @@
 failures recorded, the reader and its checks."""
 
 import json
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -155,8 +157,6 @@ def test_a_failed_episode_is_recorded_and_the_others_go_on(tmp_path, monkeypatch
 
 
 def test_reader_reports_truncated_and_missing_files(reference, tmp_path):
-    import shutil
-
     out = reference[0]
     ep_dir = tmp_path / "episode_0000"
     shutil.copytree(out / "episode_0000", ep_dir)
@@ -352,6 +352,45 @@ def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
     assert {s.name for s in summary.schemas.values()} >= {"sensor_msgs/msg/Imu",
                                                           "nav_msgs/msg/Odometry"}  # fmt: skip
     assert (bag / "metadata.yaml").is_file()
+
+
+FOXGLOVE_READER = Path(__file__).parent.parent / "tools" / "foxglove-read"
+
+
+def test_rosbag2_export_reads_with_foxglove_libraries(reference, tmp_path):
+    """The bag's MCAP read by Foxglove's own libraries (@mcap/core with CRC checks, the
+    ROS 2 .msg parser and CDR reader that Foxglove decodes bags with; make test installs
+    them): every topic decodes with its embedded schema; counts, log times and values
+    equal the CSVs."""
+    node = shutil.which("node")
+    if node is None or not (FOXGLOVE_READER / "node_modules").is_dir():
+        pytest.skip("Foxglove's readers not installed (make test installs them)")
+    from fwavsim.io.rosbag import export_rosbag2
+
+    ep = open_episode(reference[0] / "episode_0000")
+    bag = export_rosbag2(ep, tmp_path / "bag")
+    proc = subprocess.run([node, str(FOXGLOVE_READER / "read.mjs"), str(bag / "bag.mcap")],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    topics = json.loads(proc.stdout)
+    state, imu, lidar = ep.table("state"), ep.table("imu"), ep.table("lidar")
+    assert {t["encoding"] for t in topics.values()} == {"ros2msg"}
+    assert {t["messageEncoding"] for t in topics.values()} == {"cdr"}
+    for topic, times in (("/ground_truth/odometry", state["t_us"]), ("/imu", imu["t_us"]),
+                         ("/wing/right/wrench", state["t_us"]), ("/lidar/points", lidar["t_us"]),
+                         ("/lidar/boxes", lidar["t_us"])):  # fmt: skip
+        assert topics[topic]["count"] == len(times)
+        assert [int(t) for t in topics[topic]["times"]] == (times * 1000).tolist()
+    last = topics["/ground_truth/odometry"]["last"]["pose"]["pose"]["position"]
+    assert (last["x"], last["z"]) == (state["px"][-1], state["pz"][-1])
+    wrench = topics["/wing/right/wrench"]["first"]["wrench"]
+    assert wrench["torque"]["z"] == state["torque_r_z"][0]
+    assert topics["/imu"]["last"]["linear_acceleration"]["z"] == imu["az"][-1]
+    cloud = topics["/lidar/points"]["first"]
+    assert cloud["width"] == int(lidar["points"][0]) and len(cloud["fields"]) == 8
+    assert topics["/camera/image_raw"]["first"]["encoding"] == "rgb8"
+    static = topics["/tf_static"]["first"]["transforms"]
+    assert {x["child_frame_id"] for x in static} == {"imu", "lidar", "camera_optical"}
 
 
 def _kitti_calib(path):
