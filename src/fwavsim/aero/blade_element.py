@@ -55,9 +55,6 @@ OUT_AOA = 18  # angle of attack at the probe (centre of pressure) point [rad]
 OUT_AIRSPEED = 19  # airspeed normal to the span at the probe point [m/s]
 WING_OUT_SIZE = 20
 
-# Fast-math without "nnan"/"ninf": NaNs must survive so that divergence is detected.
-_FASTMATH = {"contract", "arcp", "nsz", "reassoc", "afn"}
-
 
 @njit(cache=True, inline="always")
 def _cross(a0, a1, a2, b0, b1, b2):
@@ -69,7 +66,11 @@ def _sign(x):
     return 1.0 if x >= 0.0 else -1.0
 
 
-@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+# No fast-math: with it, this function compiled inside the simulator's kernel and compiled
+# on its own (a direct call, as the tests make) could round differently, and a process that
+# had made both gave other last bits (seen in lift, 1e-17) than a fresh one; the step is
+# not measurably faster with it (fwavsim bench, 2026-12-13).
+@njit(cache=True, error_model="numpy")
 def wing_forces(
     origin,
     rot,
