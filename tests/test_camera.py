@@ -305,3 +305,22 @@ def test_optical_flow_matches_the_image_motion():
     x = (u - 3 - model.intrinsics[0, 2]) / model.fx
     assert at_edge == pytest.approx(model.fx * spin * (1 + x * x), rel=0.03)
     assert abs(flow[119:121, u - 3, 1]).max() < 0.02 * at_edge
+
+
+def test_band_render_equals_the_whole_frames_rows():
+    """A rolling-shutter band rendered through its slice of the frustum has the pixels of
+    the same rows of a whole-frame render (the ball and the wall's edge cross the bands)."""
+    model = CameraModel(width=160, height=120, hfov_deg=80.0, rate_hz=10.0, **PLAIN)
+    sim, camera = _rig(model, wall_half_width=0.5)
+    camera._pose_now(sim)
+    renderer = camera.renderer
+    whole, whole_depth = renderer.render(sim.data, camera.cam_id, depth=True)
+    for rows in (slice(0, 15), slice(45, 60), slice(50, 83), slice(105, 120)):
+        band, depth = renderer.render(sim.data, camera.cam_id, depth=True, rows=rows)
+        assert band.shape == (rows.stop - rows.start, 160, 3)
+        differs = np.abs(band.astype(int) - whole[rows].astype(int)).max(axis=2) > 1
+        assert differs.mean() < 0.002, (rows, differs.sum())
+        np.testing.assert_allclose(depth, whole_depth[rows], atol=1e-3)
+    assert len(np.unique(whole.reshape(-1, 3), axis=0)) > 3  # not a blank image
+    with pytest.raises(ValueError, match="select no row"):
+        renderer.render(sim.data, camera.cam_id, rows=slice(60, 60))

@@ -316,13 +316,15 @@ class CameraSensor:
         sim.model.cam_pos[self.cam_id] = self._cam_pos0 + f.vib  # the vibration, this frame
         try:
             self._pose_now(sim)
-            if bands:
-                rgb, _ = self.renderer.render(sim.data, self.cam_id)
+            if bands:  # only the rows of the bands exposed now
+                first, last = self._band_rows(bands[0]).start, self._band_rows(bands[-1]).stop
+                rgb, _ = self.renderer.render(sim.data, self.cam_id, rows=slice(first, last))
                 if m.blur == "kernel":
                     f.kernel = tuple(self._camera_rates(sim)[:2])
                 for b in bands:
                     rows = self._band_rows(b)
-                    _accumulate(f.sums[b], rgb[rows], _decode_table())
+                    band = rgb[rows.start - first : rows.stop - first]
+                    _accumulate(f.sums[b], band, _decode_table())
                     f.counts[b] += 1
                     f.phases[b] = sim.phase_rad
             if want_truth:

@@ -96,17 +96,36 @@ class OffscreenRenderer:
         mujoco.mjv_updateScene(self.model, data, self.option, None, cam,
                                mujoco.mjtCatBit.mjCAT_ALL.value, self.scene)  # fmt: skip
 
-    def render(self, data: mujoco.MjData, camera, depth: bool = False):
+    def render(self, data: mujoco.MjData, camera, depth: bool = False,
+               rows: slice | None = None):  # fmt: skip
         """RGB (h, w, 3) uint8 and, with ``depth``, metric depth along the optical axis
-        (h, w) float32 [m] from the same render, top row first."""
+        (h, w) float32 [m] from the same render, top row first. ``rows``: only the image
+        rows ``[start, stop)`` (top row 0), rendered through that slice of the frustum: the
+        same pixels as the whole frame's rows, at a share of the cost (rolling-shutter
+        bands)."""
         self.ctx.make_current()
         self._update(data, camera)
-        mujoco.mjr_render(self.rect, self.scene, self.mjr)
-        mujoco.mjr_readPixels(self._rgb, self._depth if depth else None, self.rect, self.mjr)
-        rgb = np.flipud(self._rgb).copy()
+        whole = rows is None or rows.indices(self.height)[:2] == (0, self.height)
+        rect = self.rect if whole else self._crop(rows)
+        rgb, z = self._rgb[: rect.height], self._depth[: rect.height]
+        mujoco.mjr_render(rect, self.scene, self.mjr)
+        mujoco.mjr_readPixels(rgb, z if depth else None, rect, self.mjr)
         if not depth:
-            return rgb, None
-        return rgb, np.flipud(self._metric(self._depth)).copy()
+            return np.flipud(rgb).copy(), None
+        return np.flipud(rgb).copy(), np.flipud(self._metric(z)).copy()
+
+    def _crop(self, rows: slice) -> mujoco.MjrRect:
+        """Narrow the updated scene's frustum to image rows ``rows``; their viewport."""
+        start, stop = rows.indices(self.height)[:2]
+        if stop <= start:
+            raise ValueError(f"rows {rows} select no row of a {self.height}-row image")
+        for cam in self.scene.camera:
+            top, bottom = cam.frustum_top, cam.frustum_bottom
+            if cam.frustum_width == 0:  # MuJoCo's default: the half-width from the aspect
+                cam.frustum_width = (top - bottom) / 2 * self.width / self.height
+            cam.frustum_top = top - (top - bottom) * start / self.height
+            cam.frustum_bottom = top - (top - bottom) * stop / self.height
+        return mujoco.MjrRect(0, 0, self.width, stop - start)
 
     def _metric(self, z: np.ndarray) -> np.ndarray:
         """Depth buffer (reversed Z) to metric depth [m], as MuJoCo's own renderer."""
