@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from fwavsim.sensors.base import SensorClock
@@ -107,18 +108,30 @@ class ImuNoiseModel:
         """Measurements (n, 6) for true values ``true`` (n, 6) (specific force [m/s^2],
         angular rate [rad/s]) of consecutive samples, and the total bias of each (n, 6).
 
-        Draws 15 normals per sample in a fixed order, so batching does not change values.
+        Draws 15 normals per sample in a fixed order and walks the bias sample by sample,
+        so batching does not change values.
         """
-        true = np.atleast_2d(true)
+        true = np.ascontiguousarray(np.atleast_2d(true), dtype=np.float64)
         z = self.rng.standard_normal((len(true), 15))
-        bias = self.bias + np.cumsum(z[:, 0:6] * self.walk, axis=0)
-        self.bias = bias[-1].copy()
-        bias = bias + self.turn_on
-        acc = true[:, 0:3] @ self.misalign[0].T * self.scale[0:3]
-        gyr = true[:, 3:6] @ self.misalign[1].T * self.scale[3:6]
-        meas = np.hstack([acc, gyr]) + bias + z[:, 6:12] * self.white
-        meas[:, 0:3] += vibration_sigma * z[:, 12:15]
+        meas, bias = np.empty_like(true), np.empty_like(true)
+        _apply_noise(true, z, self.bias, self.walk, self.turn_on, self.scale, self.misalign[0],
+                     self.misalign[1], self.white, float(vibration_sigma), meas, bias)  # fmt: skip
         return meas, bias
+
+
+@njit(cache=True)
+def _apply_noise(true, z, walk_bias, walk, turn_on, scale, mis_a, mis_g, white, vib, meas, bias):
+    """The noise model of :class:`ImuNoiseModel` row by row (compiled: one sample costs a few
+    microseconds instead of tens in numpy); advances ``walk_bias`` (6,) in place."""
+    for k in range(true.shape[0]):
+        for j in range(6):
+            walk_bias[j] += z[k, j] * walk[j]
+            bias[k, j] = walk_bias[j] + turn_on[j]
+        for r in range(3):
+            a = mis_a[r, 0] * true[k, 0] + mis_a[r, 1] * true[k, 1] + mis_a[r, 2] * true[k, 2]
+            g = mis_g[r, 0] * true[k, 3] + mis_g[r, 1] * true[k, 4] + mis_g[r, 2] * true[k, 5]
+            meas[k, r] = a * scale[r] + bias[k, r] + z[k, 6 + r] * white[r] + vib * z[k, 12 + r]
+            meas[k, 3 + r] = g * scale[3 + r] + bias[k, 3 + r] + z[k, 9 + r] * white[3 + r]
 
 
 IMU_COLUMNS = (

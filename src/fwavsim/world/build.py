@@ -94,17 +94,19 @@ class SceneModel:
 
     def move(self, data: mujoco.MjData, t: float) -> None:
         """Set every moving object's mocap pose to its path's pose at time ``t`` [s]."""
-        for i, obj in enumerate(self.scene.objects):
-            if obj.path is None:
-                continue
-            pos, yaw, swing = obj.path.pose(t)
-            data.mocap_pos[self.mocap[i]] = pos
-            q = np.zeros(4)
-            mujoco.mju_euler2Quat(q, np.array([swing, 0.0, yaw]), "XYZ")
-            data.mocap_quat[self.mocap[i]] = q
+        q, euler = self._quat, self._euler
+        for k, path in self._moving:
+            pos, yaw, swing = path.pose(t)
+            data.mocap_pos[k] = pos
+            euler[0], euler[2] = swing, yaw
+            mujoco.mju_euler2Quat(q, euler, "XYZ")
+            data.mocap_quat[k] = q
 
     def __post_init__(self) -> None:
         objects = self.scene.objects
+        self._moving = [(int(self.mocap[i]), o.path) for i, o in enumerate(objects)
+                        if o.path is not None]  # fmt: skip
+        self._quat, self._euler = np.zeros(4), np.zeros(3)
         local = [o.local_box() for o in objects]
         self._centre = np.array([c for c, _ in local]).reshape(-1, 3)
         self._size = 2 * np.array([h for _, h in local]).reshape(-1, 3)

@@ -14,9 +14,11 @@ footprint centre, yawed about z.
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -83,16 +85,22 @@ class Path:
                 0.0,
                 amplitude * math.sin(2 * math.pi * t / period),
             )
-        pts = self.waypoints
-        seg = np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1)
-        s = (t * self.speed_m_s) % seg.sum()
-        i = int(np.searchsorted(np.cumsum(seg), s, side="right"))
-        i = min(i, len(seg) - 1)
-        start = s - (np.cumsum(seg)[i] - seg[i])
-        a, b = pts[i], pts[(i + 1) % len(pts)]
-        u = start / seg[i] if seg[i] > 0 else 0.0
-        d = b - a
-        return a + u * d, math.atan2(d[1], d[0]), 0.0
+        pts, d, seg, cum, yaw = self._segments
+        s = (t * self.speed_m_s) % cum[-1]
+        i = min(bisect.bisect_right(cum, s), len(seg) - 1)
+        u = (s - (cum[i] - seg[i])) / seg[i] if seg[i] > 0 else 0.0
+        return pts[i] + u * d[i], yaw[i], 0.0
+
+    @cached_property
+    def _segments(self) -> tuple:
+        """The closed polyline once (poses are asked for every few physics steps): segment
+        starts and vectors (n, 3) [m]; lengths, cumulative lengths [m] and headings [rad]
+        as lists (scalar lookups are faster on lists)."""
+        pts = np.asarray(self.waypoints, float)
+        d = np.diff(np.vstack([pts, pts[:1]]), axis=0)
+        seg = np.linalg.norm(d, axis=1)
+        yaw = [math.atan2(y, x) for x, y in d[:, :2]]
+        return pts, d, seg.tolist(), np.cumsum(seg).tolist(), yaw
 
 
 @dataclass
