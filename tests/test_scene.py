@@ -107,6 +107,29 @@ def test_moving_objects_move_and_boxes_follow():
     assert np.all(np.linalg.norm(after - before, axis=1) > 0.05)
 
 
+def test_scene_record_round_trips_and_poses_objects_as_the_simulator(tmp_path):
+    """scene.json's record rebuilds the scene (paths included), and ``pose_at`` puts every
+    object, moving or not, where the simulator has its body."""
+    from fwavsim.world import Scene
+
+    cfg = short_episode(scene={"type": "room", "dynamic_objects": 6}, duration_s=1.0)
+    sim = build_episode(cfg).sim
+    reg = sim.vehicle.scene
+    record = reg.scene.record()
+    again = Scene.from_record(record)
+    assert again.record() == record
+    assert sum(o.path is not None for o in again.objects) == 6
+    t = 0.37
+    reg.move(sim.data, t)
+    mujoco.mj_kinematics(sim.model, sim.data)
+    for i, obj in enumerate(again.objects):
+        pos, rot = obj.pose_at(t)
+        np.testing.assert_allclose(pos, sim.data.xpos[reg.body[i]], atol=1e-12)
+        np.testing.assert_allclose(rot, sim.data.xmat[reg.body[i]].reshape(3, 3), atol=1e-9)
+    swinging = [o for o in again.objects if o.path is not None and o.path.swing is not None]
+    assert swinging and abs(swinging[0].pose_at(t)[1][2, 1]) > 1e-3  # tilted about x
+
+
 def test_collision_names_the_object():
     scene = _scene(2)
     target = next(o for o in scene.objects if o.name.startswith("table"))

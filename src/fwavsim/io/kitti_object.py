@@ -24,8 +24,8 @@ with the upright box enclosing it. ``truncated`` is the fraction of the object's
 silhouette outside the image, ``occluded`` 0/1/2 when at least 90 % / 50 % / less of the
 silhouette's pixels inside the image show the object in the instance image, 3 (unknown)
 without an instance image or for objects outside the image. Silhouettes are the union of
-the projected convex hulls of the object's parts (scene.json), posed from the scan's
-ground-truth box; moving objects are taken at scan time, not image time.
+the projected convex hulls of the object's parts (scene.json), posed at the image's
+mid-exposure (moving objects on their paths), as the instance image was rendered.
 """
 
 from __future__ import annotations
@@ -90,24 +90,26 @@ class _Silhouettes:
     """Rasterises objects' silhouettes into a camera image (padded by :data:`PAD`)."""
 
     def __init__(self, scene: Scene):
-        self.local_centre = {o.instance_id: o.local_box()[0] for o in scene.objects}
+        self.objects = {o.instance_id: o for o in scene.objects}
         # Per object, per part: surface points in the object's frame.
         self.points = {
             o.instance_id: [_part_points(p) @ p.rotation().T + p.pos for p in o.parts]
             for o in scene.objects
         }
 
-    def mask(self, instance: int, rot_cb: np.ndarray, centre_c: np.ndarray, k: np.ndarray,
-             shape: tuple[int, int]) -> np.ndarray | None:  # fmt: skip
-        """Silhouette of ``instance`` whose box (box-to-camera rotation, centre [m], OpenCV
-        camera axes) is given: a bool mask over the padded image, None if behind."""
+    def mask(self, instance: int, t_s: float, rot_wc: np.ndarray, cam_w: np.ndarray,
+             k: np.ndarray, shape: tuple[int, int]) -> np.ndarray | None:  # fmt: skip
+        """Silhouette of ``instance`` at time ``t_s`` [s] seen by a camera at ``cam_w`` [m]
+        with axes ``rot_wc`` (OpenCV, in the world): a bool mask over the padded image,
+        None if it is behind the camera."""
         h, w = shape
-        origin = centre_c - rot_cb @ self.local_centre[instance]  # the object frame's
+        origin_w, rot_wo = self.objects[instance].pose_at(t_s)
+        rot_co, origin_c = rot_wc.T @ rot_wo, rot_wc.T @ (origin_w - cam_w)
         mask = Image.new("1", ((1 + 2 * PAD) * w, (1 + 2 * PAD) * h), 0)
         draw = ImageDraw.Draw(mask)
         drawn = False
         for pts in self.points[instance]:
-            cam = pts @ rot_cb.T + origin
+            cam = pts @ rot_co.T + origin_c
             cam = cam[cam[:, 2] > NEAR_M]
             if len(cam) < 3:
                 continue
@@ -181,6 +183,7 @@ def export_kitti_object(episode: Episode, out_dir: str | Path) -> Path:
             rot_cr = rot_wc.T @ rot_wl @ VELO_TO_CAM.T
             t_cr = rot_wc.T @ (pos_w - cam_w)
             t_cam = k @ np.hstack([rot_cr, t_cr[:, None]])
+            t_image_s = camera["t_mid_us"][j] / 1e6
             times.append((idx["t_us"][i], camera["t_us"][j]))
         else:
             times.append((idx["t_us"][i], -1))
@@ -199,9 +202,7 @@ def export_kitti_object(episode: Episode, out_dir: str | Path) -> Path:
             alpha = _wrap(ry - math.atan2(location[0], location[2]))
             bbox, truncated, occluded = (0.0, 0.0, 0.0, 0.0), 0.0, 3
             if camera is not None and silhouettes is not None:
-                rot_cb = rot_cr @ VELO_TO_CAM @ rot_ls @ rot_sb
-                mask = silhouettes.mask(int(b["instance"]), rot_cb,
-                                        rot_cr @ centre_c + t_cr, k, shape)  # fmt: skip
+                mask = silhouettes.mask(int(b["instance"]), t_image_s, rot_wc, cam_w, k, shape)
                 bbox, truncated, occluded = _image_fields(mask, shape, frame.get("instance"),
                                                           int(b["instance"]))  # fmt: skip
             lines.append(

@@ -106,7 +106,7 @@ class CameraModel:
                          [0.0, self.fx, (self.height - 1) / 2], [0.0, 0.0, 1.0]])  # fmt: skip
 
 
-INDEX_FIXED = ["frame", "exposure_s", "gain", "brightness", "phase_mid_rad",
+INDEX_FIXED = ["frame", "exposure_s", "gain", "brightness", "phase_mid_rad", "t_mid_us",
                "vib_x", "vib_y", "vib_z", "px", "py", "pz", "qw", "qx", "qy", "qz"]  # fmt: skip
 
 
@@ -382,8 +382,9 @@ class CameraSensor:
             self._files.append(
                 (f"camera/instance/{stem}.png", self._pool.submit(_png, inst.astype(np.uint16)))
             )
-        row = np.array([self._n, self.exposure, self.gain, brightness, phase_mid, *f.vib, *pos,
-                        *quat, *f.phases])  # fmt: skip
+        t_mid_us = f.mid_tick * sim.dt_us  # the time of the pose and the truth
+        row = np.array([self._n, self.exposure, self.gain, brightness, phase_mid, t_mid_us,
+                        *f.vib, *pos, *quat, *f.phases])  # fmt: skip
         self.row_tick = f.start_tick
         self._n += 1
         if m.auto_exposure:

@@ -75,6 +75,22 @@ class Path:
     pivot: tuple[float, float, float] = (0.0, 0.0, 0.0)
     phase_s: float = 0.0
 
+    def record(self) -> dict:
+        """The path as plain data (``scene.json``)."""
+        return {"waypoints_m": None if self.waypoints is None else np.asarray(self.waypoints,
+                                                                               float).tolist(),
+                "speed_m_s": float(self.speed_m_s),
+                "swing": None if self.swing is None else [float(v) for v in self.swing],
+                "pivot_m": [float(v) for v in self.pivot], "phase_s": float(self.phase_s)}  # fmt: skip
+
+    @classmethod
+    def from_record(cls, record: dict) -> Path:
+        waypoints = record["waypoints_m"]
+        return cls(waypoints=None if waypoints is None else np.array(waypoints, float),
+                   speed_m_s=record["speed_m_s"],
+                   swing=None if record["swing"] is None else tuple(record["swing"]),
+                   pivot=tuple(record["pivot_m"]), phase_s=record["phase_s"])  # fmt: skip
+
     def pose(self, t: float) -> tuple[np.ndarray, float, float]:
         """(position [m], yaw [rad], swing angle about the local x axis [rad]) at ``t``."""
         t = t + self.phase_s
@@ -121,6 +137,15 @@ class SceneObject:
     def class_id(self) -> int:
         return CLASS_BY_NAME[self.class_name].id
 
+    def pose_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(origin [m], rotation 3 x 3) of the object's frame in the world at time ``t`` [s]:
+        its path's pose (yaw about z after the swing about x, as the simulator poses it), or
+        its fixed pose."""
+        if self.path is None:
+            return np.asarray(self.position, float), _euler_matrix((0.0, 0.0, self.yaw))
+        pos, yaw, swing = self.path.pose(t)
+        return np.asarray(pos, float), _euler_matrix((swing, 0.0, yaw))
+
     def local_box(self) -> tuple[np.ndarray, np.ndarray]:
         """(centre, half-size) of the object's bounding box in its own frame [m]."""
         lo, hi = zip(*(p.local_extent() for p in self.parts))
@@ -153,6 +178,7 @@ class Scene:
                 {"instance": o.instance_id, "name": o.name, "class_id": o.class_id,
                  "class": o.class_name, "position_m": list(map(float, o.position)),
                  "yaw_rad": float(o.yaw), "moving": o.path is not None,
+                 "path": None if o.path is None else o.path.record(),
                  "reflectivity": float(o.reflectivity),
                  "parts": [{"kind": p.kind, "size_m": list(map(float, p.size)),
                             "pos_m": list(map(float, p.pos)),
@@ -164,13 +190,13 @@ class Scene:
 
     @classmethod
     def from_record(cls, record: dict) -> Scene:
-        """The scene's geometry back from :meth:`record` (moving objects keep their shape
-        and start pose, not their paths)."""
+        """The scene back from :meth:`record`: geometry, poses and moving objects' paths."""
         objects = [
             SceneObject(name=o["name"], class_name=o["class"],
                         parts=[Part(p["kind"], tuple(p["size_m"]), tuple(p["pos_m"]),
                                     tuple(p["euler_rad"]), tuple(p["rgba"])) for p in o["parts"]],
                         position=tuple(o["position_m"]), yaw=o["yaw_rad"],
+                        path=None if o["path"] is None else Path.from_record(o["path"]),
                         instance_id=o["instance"], reflectivity=o["reflectivity"])
             for o in record["objects"]
         ]  # fmt: skip
