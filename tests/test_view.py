@@ -88,6 +88,15 @@ def test_entities_and_counts(recorded):
     scene = [e for e in entities if e.startswith("/world/scene/") and e.count("/") == 3]
     assert len(scene) == summary["scene_objects"] > 5
     assert "/world/scene/ceiling/box" in entities
+    # Moving objects on their paths, at the logged state times.
+    from fwavsim.world import Scene
+
+    movers = [o for o in Scene.from_record(ep.scene()).objects if o.path is not None]
+    assert len(movers) == summary["moving_objects"] == 3
+    t, pos = _temporal(data, f"/world/scene/{movers[0].name}", "Transform3D:translation")
+    assert len(t) == summary["state_rows"]
+    np.testing.assert_allclose(np.array(pos)[5, 0], movers[0].pose_at(t[5] / 1e6)[0], atol=1e-6)
+    assert np.linalg.norm(np.array(pos)[-1, 0] - np.array(pos)[0, 0]) > 1e-3  # it moves
 
     state, lidar = ep.table("state"), ep.table("lidar")
     stride = summary["state_stride"]

@@ -8,8 +8,9 @@ Entity paths (world z-up, metres, seconds of simulated time from the integer ``t
 
 * ``world``: view coordinates (right-handed, z up) and the semantic classes (ids, names,
   colours: everything with class ids below is coloured by class).
-* ``world/scene/<object>/{box,cylinder,sphere,capsule}``: the static objects of
-  ``scene.json`` at their poses, static.
+* ``world/scene/<object>/{box,cylinder,sphere,capsule}``: the objects of ``scene.json``,
+  static ones at their poses (static), moving ones on their paths at the logged state
+  rows' times.
 * ``world/trajectory`` (the logged fuselage positions) and
   ``world/reference/{waypoints,path}`` (``config.reference``), static.
 * ``world/vehicle``: fuselage pose (body FLU) per logged state row; ``.../fuselage`` its
@@ -50,8 +51,8 @@ What is approximated:
   the default 2 kHz state rate and 1 ms slices): motion distortion of the static scene is
   removed; moving objects' own motion is not (their boxes are at the scan start).
   Instantaneous-mode points are logged as they are in the files.
-* Moving scene objects are not drawn from ``scene.json`` (their paths are not in it): they
-  appear as their LiDAR ground-truth boxes, at the scan times, when a scan hit them. The
+* Moving scene objects are posed exactly on their paths at the logged rows' times (the
+  simulator re-poses them every few physics steps, so they lag it by at most that). The
   ground plane is not drawn.
 * Camera frames are logged at mid-exposure (``camera.csv``'s ``t_us`` is the frame
   start), where their pose, depth and segmentation are from; the RGB image integrates the
@@ -74,6 +75,7 @@ from fwavsim.aero.planform import Planform
 from fwavsim.io import open_episode
 from fwavsim.io.reader import Episode
 from fwavsim.vehicle.builder import CHORD_AXIS, JOINT_AXES, SPAN_AXIS
+from fwavsim.world.scene import Scene
 from fwavsim.world.semantics import CLASSES
 
 APPLICATION_ID = "fwavsim"
@@ -128,13 +130,14 @@ def write_recording(
         rec.send_recording_name(f"{meta['config']['name']} episode {meta['episode_index']}")
         context = rr.AnnotationContext([(c.id, c.name, _rgb8(c.rgb)) for c in CLASSES])
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, context, static=True)
-        scene_file = ep.path / "scene.json"
-        scene = json.loads(scene_file.read_text()) if scene_file.is_file() else None
-        summary = (
-            {"scene_objects": 0, "scene_parts": 0} if scene is None else _log_scene(rec, scene)
-        )
+        scene = ep.scene()
         state = ep.table("state")
         stride = _auto_stride(state["t_us"]) if state_stride is None else state_stride
+        summary = (
+            {"scene_objects": 0, "moving_objects": 0, "scene_parts": 0}
+            if scene is None
+            else _log_scene(rec, scene, state["t_us"][::stride])
+        )
         summary["state_stride"] = stride
         summary.update(_log_state(rec, {k: v[::stride] for k, v in state.items()}, meta["config"]))
         summary["reference_points"] = _log_reference(rec, meta["config"]["reference"])
@@ -230,18 +233,26 @@ def _log_parts(rec: rr.RecordingStream, path: str, parts: list[dict], **style) -
 
 
 # ----------------------------------------------------------------------------- streams
-def _log_scene(rec: rr.RecordingStream, scene: dict) -> dict:
-    """The static objects of ``scene.json``, each at its pose (position, yaw about z)."""
-    objects = [o for o in scene["objects"] if not o["moving"]]
+def _log_scene(rec: rr.RecordingStream, scene: dict, t_us: np.ndarray) -> dict:
+    """The objects of ``scene.json``: static ones at their pose (position, yaw about z),
+    moving ones on their paths at the times ``t_us`` [us] (the logged state rows)."""
+    moving = {o.instance_id: o for o in Scene.from_record(scene).objects if o.path is not None}
     parts = 0
-    for o in objects:
+    for o in scene["objects"]:
         path = f"world/scene/{rr.escape_entity_path_part(o['name'])}"
-        yaw = rr.RotationAxisAngle(axis=(0.0, 0.0, 1.0), radians=o["yaw_rad"])
-        rec.log(path, rr.Transform3D(translation=o["position_m"], rotation=yaw), static=True)
+        if o["instance"] in moving:
+            poses = [moving[o["instance"]].pose_at(t / 1e6) for t in t_us]
+            rec.send_columns(path, [_times(t_us)], rr.Transform3D.columns(
+                translation=np.array([p for p, _ in poses]),
+                quaternion=Rotation.from_matrix(np.array([r for _, r in poses])).as_quat()))  # fmt: skip
+        else:
+            yaw = rr.RotationAxisAngle(axis=(0.0, 0.0, 1.0), radians=o["yaw_rad"])
+            rec.log(path, rr.Transform3D(translation=o["position_m"], rotation=yaw), static=True)
         parts += _log_parts(
             rec, path, o["parts"], class_ids=o["class_id"], labels=o["name"], show_labels=False
         )
-    return {"scene_objects": len(objects), "scene_parts": parts}
+    return {"scene_objects": len(scene["objects"]), "moving_objects": len(moving),
+            "scene_parts": parts}  # fmt: skip
 
 
 def _wing_rotations(state: dict, side: str, s: str) -> Rotation:
@@ -431,10 +442,7 @@ def _log_camera(rec: rr.RecordingStream, ep: Episode, scene: dict | None, n_fram
     pos, rot = _pose(index)
     quat = (rot * _CV_IN_MUJOCO).as_quat()
     png16 = ep.meta["config"]["sensors"]["camera"]["depth_format"] == "png16"
-    dt_s = ep.meta["dt_s"]
-    mid_us = index["t_us"] + np.round(
-        np.round((info["readout_s"] / 2 + index["exposure_s"] / 2) / dt_s) * dt_s * 1e6
-    ).astype(np.int64)
+    mid_us = index["t_mid_us"].astype(np.int64)
     rec.log(
         "world/camera/image",
         rr.Pinhole(image_from_camera=info["K"], resolution=[info["width"], info["height"]]),
