@@ -338,9 +338,13 @@ def dataset_generate(
     """Generate a dataset: episodes of CONFIG (each with its seed and randomised
     parameters) on a process pool or as Ray tasks, with manifest.json (parameters,
     checksums, errors). The files do not depend on the backend or the worker count."""
-    from fwavsim.dataset import generate
+    from fwavsim.dataset import check_backend, generate
 
     cfg = load_episode(config)  # a ConfigError is reported by main()
+    try:
+        check_backend(backend, workers)
+    except ValueError as exc:
+        _fail(str(exc))
     total = cfg.episodes if episodes is None else episodes
     start = time.perf_counter()
     sim_s = [0.0]

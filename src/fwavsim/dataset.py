@@ -72,6 +72,14 @@ def _intact(out_dir: Path, entry: dict) -> bool:
 BACKENDS = ("pool", "ray")
 
 
+def check_backend(backend: str, workers: int) -> None:
+    """Refuse an unknown backend or a worker count it cannot use (ValueError)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if workers < 0 or (workers == 0 and backend == "ray"):
+        raise ValueError(f"workers must be >= 1 (>= 0 for the pool backend), got {workers}")
+
+
 def generate(
     cfg: EpisodeConfig,
     out_dir: str | Path,
@@ -93,10 +101,7 @@ def generate(
     themselves, so on a cluster it must be a filesystem every node shares; an episode
     whose files the driver cannot see is recorded as failed.
     """
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    if workers < 0 or (workers == 0 and backend == "ray"):
-        raise ValueError(f"workers must be >= 1 (>= 0 for the pool backend), got {workers}")
+    check_backend(backend, workers)
     out_dir = Path(out_dir)
     n = cfg.episodes if episodes is None else episodes
     cfg = cfg.model_copy(update={"episodes": n})
