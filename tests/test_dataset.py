@@ -83,6 +83,39 @@ def test_ray_backend_gives_the_pool_files(reference, tmp_path):
         generate(_cfg(), tmp_path / "x", backend="dask")
 
 
+def test_ray_backend_on_an_existing_cluster(reference, tmp_path):
+    """--address: the episodes go to a running Ray cluster (one head started here, as
+    `ray start --head` starts one on a cluster node, with token authentication as Ray
+    recommends for clusters) and give the same files."""
+    pytest.importorskip("ray")
+    import os
+    import secrets
+    import socket
+
+    ray_cli = Path(sys.executable).parent / "ray"
+    with socket.socket() as sock:  # a free port for the head's GCS
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    start = subprocess.run([str(ray_cli), "start", "--head", f"--port={port}", "--num-cpus=2",
+                            "--include-dashboard=false", "--disable-usage-stats"],
+                           capture_output=True, text=True, timeout=120, env=env)  # fmt: skip
+    assert start.returncode == 0, start.stdout + start.stderr
+    try:
+        toml = tmp_path / "ds.toml"
+        toml.write_text(_toml(SMALL))
+        out = tmp_path / "cluster"
+        proc = subprocess.run([sys.executable, "-m", "fwavsim.cli", "dataset", "generate",
+                               str(toml), "--out", str(out), "--backend", "ray", "--address",
+                               f"127.0.0.1:{port}"], capture_output=True, text=True,
+                              timeout=300, env=env)  # fmt: skip
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+    finally:
+        subprocess.run([str(ray_cli), "stop"], capture_output=True, timeout=120)
+    on_cluster = json.loads((out / "manifest.json").read_text())
+    assert _episodes(on_cluster) == _episodes(reference[1]), _differing(on_cluster, reference[1])
+
+
 def test_reader_round_trip_and_stream_timestamps(reference):
     out = reference[0]
     ds = open_dataset(out)
