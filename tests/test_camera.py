@@ -200,6 +200,10 @@ def test_flight_writes_frames_at_the_rate_with_exact_timestamps():
     sink = MemorySink()
     run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink], sensors=setup.sensors)
     assert sink.column("camera", "t_us").tolist() == [100000, 200000, 300000]
+    # Mid-exposure: half the readout (ov5647: 10 ms) and half the exposure later, on a tick.
+    mid = sink.column("camera", "t_mid_us") - sink.column("camera", "t_us")
+    expect = np.round((0.005 + sink.column("camera", "exposure_s") / 2) / 1e-4) * 100
+    np.testing.assert_array_equal(mid, expect)
     for i in range(3):
         for kind in ("rgb", "depth", "class", "instance"):
             assert f"camera/{kind}/{i:06d}.png" in sink.files
@@ -275,10 +279,12 @@ def test_mount_vibration_moves_the_camera_per_frame():
                         **{**PLAIN, "vibration_std_m": 1e-3}, depth=False, segmentation=False)  # fmt: skip
     sim, camera = _rig(model)
     rows, _ = _frames(sim, camera, 60)
-    vib = rows[:, 5:8]
+    col = {name: k for k, name in enumerate(camera.columns)}
+    vib = rows[:, col["vib_x"] : col["vib_z"] + 1]
     np.testing.assert_allclose(vib.std(axis=0), 1e-3, rtol=0.25)
     base = np.array([0.03, 0.0, 1.0])  # the mount on the tethered fuselage
-    np.testing.assert_allclose(rows[:, 8:11] - base, vib, atol=1e-9)  # the pose used
+    pos = rows[:, col["px"] : col["pz"] + 1]
+    np.testing.assert_allclose(pos - base, vib, atol=1e-9)  # the pose used
 
 
 def test_optical_flow_matches_the_image_motion():
