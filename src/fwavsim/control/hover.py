@@ -48,6 +48,19 @@ def _vee(m: np.ndarray) -> np.ndarray:
     return np.array([m[2, 1], m[0, 2], m[1, 0]])
 
 
+def _clamp(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one number (as a float), without numpy's per-call cost."""
+    return float(min(max(x, lo), hi))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of 3-vectors, the same arithmetic as ``np.cross`` at a tenth of its overhead
+    (it took 40 % of a control update)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 class HoverPID:
     """Cascaded PID hover/waypoint controller (see the module docstring).
 
@@ -122,9 +135,9 @@ class HoverPID:
         rot = state.rotation
         b3 = thrust / np.linalg.norm(thrust)
         heading = np.array([math.cos(reference.yaw_rad), math.sin(reference.yaw_rad), 0.0])
-        b2 = np.cross(b3, heading)
+        b2 = _cross(b3, heading)
         b2 /= np.linalg.norm(b2)
-        rot_des = np.column_stack([np.cross(b2, b3), b2, b3])
+        rot_des = np.column_stack([_cross(b2, b3), b2, b3])
         e_rot = 0.5 * _vee(rot_des.T @ rot - rot.T @ rot_des)
         self.attitude_integral = np.clip(
             self.attitude_integral + e_rot * dt,
@@ -139,12 +152,12 @@ class HoverPID:
         t = self.trim.command
         amplitude = t.amplitude_rad + (collective - self.trim.weight_n) / self.dfz_da
         bias = t.bias_rad + moment[1] / self.dmy_db
-        bias = float(np.clip(bias, -0.3 * self.stroke_limit, 0.3 * self.stroke_limit))
+        bias = _clamp(bias, -0.3 * self.stroke_limit, 0.3 * self.stroke_limit)
         # Attitude has priority over thrust: the differential keeps its share of the stroke.
         diff_limit = 0.5 * t.amplitude_rad
-        diff = float(np.clip(moment[0] / self.dmx_dda, -diff_limit, diff_limit))
-        amplitude = float(np.clip(amplitude, 0.1, self.stroke_limit - abs(bias) - abs(diff) / 2))
-        split = float(np.clip(moment[2] / self.dmz_dds, -0.1, 0.1))
+        diff = _clamp(moment[0] / self.dmx_dda, -diff_limit, diff_limit)
+        amplitude = _clamp(amplitude, 0.1, self.stroke_limit - abs(bias) - abs(diff) / 2)
+        split = _clamp(moment[2] / self.dmz_dds, -0.1, 0.1)
         return replace(
             t,
             amplitude_rad=amplitude,
