@@ -222,6 +222,7 @@ def test_flight_writes_frames_at_the_rate_with_exact_timestamps():
         ({"preset": "ov5647", "readout_s": 0.05, "rate_hz": 30.0}, "readout_s=0.05 must be"),
         ({"preset": "ov7251", "rate_hz": 200.0}, "above the ov7251"),
         ({"preset": "custom"}, "needs width, height and hfov_deg"),
+        ({"preset": "imx219", "height": 24, "width": 32}, "bands=32 must not exceed the image"),
     ],
 )
 def test_bad_camera_config_refused(camera, match):

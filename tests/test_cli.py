@@ -132,3 +132,37 @@ def test_view_report_and_exports_of_an_episode(tmp_path):
     proc = fwavsim("export", episode, "--format", "kitti-object", "--out", str(out))
     assert proc.returncode != 0 and "exists" in proc.stderr
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
+
+
+def test_atomic_writes_replace_only_what_they_may(tmp_path):
+    """write_atomically: a new output appears whole; an earlier one of the same kind is
+    replaced (whatever its name, "old" included); anything else is refused, untouched."""
+    from fwavsim.io.export import write_atomically
+
+    def report(path):
+        path.mkdir()
+        (path / "report.html").write_text(str(len(list(tmp_path.iterdir()))))
+        return path
+
+    def is_report(path):
+        return (path / "report.html").is_file()
+
+    for name in ("old", "partial", "r"):
+        out = tmp_path / name
+        write_atomically(out, report, replaces=is_report)
+        write_atomically(out, report, replaces=is_report)
+        assert [p.name for p in out.iterdir()] == ["report.html"]
+    other = tmp_path / "data"
+    other.mkdir()
+    (other / "keep.txt").write_text("x")
+    with pytest.raises(ValueError, match="exists"):
+        write_atomically(other, report, replaces=is_report)
+    assert (other / "keep.txt").read_text() == "x"
+
+    def failing(path):
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        write_atomically(tmp_path / "r", failing, replaces=is_report)
+    assert (tmp_path / "r" / "report.html").is_file()  # the earlier one is kept
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data", "old", "partial", "r"]

@@ -97,18 +97,21 @@ def test_ray_backend_on_an_existing_cluster(reference, tmp_path):
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
     env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    head = tmp_path / "head"  # the cluster's working directory, not the driver's
+    head.mkdir()
     start = subprocess.run([str(ray_cli), "start", "--head", f"--port={port}", "--num-cpus=2",
                             "--include-dashboard=false", "--disable-usage-stats"],
-                           capture_output=True, text=True, timeout=120, env=env)  # fmt: skip
+                           capture_output=True, text=True, timeout=120, env=env,
+                           cwd=head)  # fmt: skip
     assert start.returncode == 0, start.stdout + start.stderr
     try:
         toml = tmp_path / "ds.toml"
         toml.write_text(_toml(SMALL))
-        out = tmp_path / "cluster"
+        out = tmp_path / "cluster"  # given relative to the driver's directory, not the head's
         proc = subprocess.run([sys.executable, "-m", "fwavsim.cli", "dataset", "generate",
-                               str(toml), "--out", str(out), "--backend", "ray", "--address",
+                               str(toml), "--out", "cluster", "--backend", "ray", "--address",
                                f"127.0.0.1:{port}"], capture_output=True, text=True,
-                              timeout=300, env=env)  # fmt: skip
+                              timeout=300, env=env, cwd=tmp_path)  # fmt: skip
         assert proc.returncode == 0, proc.stdout + proc.stderr
     finally:
         subprocess.run([str(ray_cli), "stop"], capture_output=True, timeout=120)
@@ -516,3 +519,30 @@ def test_kitti_object_export_parses_with_a_reader_from_the_spec(tmp_path):
             assert x1 <= min(uv[:, 0].max(), image.shape[1]) + 1
             checked_pixels += len(pixels)
     assert checked_points > 1000 and checked_pixels > 100, (checked_points, checked_pixels)
+
+
+def test_kitti_silhouette_of_a_part_reaching_past_the_camera():
+    """A wall beside and behind the camera: its silhouette is the wall cut by the near
+    plane (as dense sampling of its surface in front of the camera draws it), not only the
+    hull of its corners in front."""
+    from fwavsim.io.kitti_object import NEAR_M, PAD, _Silhouettes
+    from fwavsim.world.scene import BOX, Part, Scene, SceneObject
+
+    scene = Scene()
+    scene.add(SceneObject("wall", "structure", [Part(BOX, (4.0, 0.05, 1.5), (0.0, 0.0, 1.5))],
+                          (0.0, 0.9, 0.0)))  # fmt: skip
+    k = np.array([[80.0, 0.0, 79.5], [0.0, 80.0, 59.5], [0.0, 0.0, 1.0]])
+    # Camera 1.9 m from the wall's end along it, 1 m up, looking along +x (OpenCV axes).
+    rot_wc = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    cam_w = np.array([-2.1, 0.0, 1.0])
+    mask = _Silhouettes(scene).mask(1, 0.0, rot_wc, cam_w, k, (120, 160))
+    g = np.linspace(-1.0, 1.0, 201)
+    face = np.array([[x, -1.0, z] for x in g for z in g]) * [4.0, 0.05, 1.5] + [0, 0.9, 1.5]
+    cam = (face - cam_w) @ rot_wc
+    cam = cam[cam[:, 2] > NEAR_M]
+    uv = cam[:, :2] / cam[:, 2:3] @ k[:2, :2].T + k[:2, 2]
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < 160) & (uv[:, 1] >= 0) & (uv[:, 1] < 120)
+    u, v = uv[inside].T
+    rows, cols = np.nonzero(mask[PAD * 120 : (PAD + 1) * 120, PAD * 160 : (PAD + 1) * 160])
+    assert abs(cols.min() - u.min()) <= 2 and abs(rows.min() - v.min()) <= 2
+    assert abs(rows.max() - v.max()) <= 2 and abs(cols.max() - u.max()) <= 2

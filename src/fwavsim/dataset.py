@@ -102,7 +102,7 @@ def generate(
     whose files the driver cannot see is recorded as failed.
     """
     check_backend(backend, workers)
-    out_dir = Path(out_dir)
+    out_dir = Path(out_dir).resolve()  # workers elsewhere (Ray nodes) have another cwd
     n = cfg.episodes if episodes is None else episodes
     cfg = cfg.model_copy(update={"episodes": n})
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -655,6 +655,11 @@ class SensorsConfig(Strict):
             raise ValueError("camera.min_exposure_s must not exceed max_exposure_s")
         if c.preset == "custom" and (c.width is None or c.height is None or c.hfov_deg is None):
             raise ValueError("camera preset 'custom' needs width, height and hfov_deg")
+        bands = c.bands if c.bands is not None else preset.get("bands", 1)
+        height = c.height if c.height is not None else preset.get("height")
+        if height is not None and bands > height:
+            raise ValueError(f"camera.bands={bands} must not exceed the image height {height} "
+                             "(a band is at least one row)")  # fmt: skip
         return self
 
 

@@ -41,15 +41,23 @@ def write_atomically(
     if out.exists() and not (replaces is not None and replaces(out)):
         raise ValueError(f"{out} exists: remove it or choose another --out")
     staging = out.parent / f".{out.name}.partial"
-    shutil.rmtree(staging, ignore_errors=True)
+    old = out.parent / f".{out.name}.old"
+    for leftover in (staging, old):
+        shutil.rmtree(leftover, ignore_errors=True)
     staging.mkdir(parents=True)
     try:
         result = write(staging / out.name)  # the same name, so files named after it match
         if out.is_dir():
-            os.replace(out, staging / "old")
-        os.replace(staging / out.name, out)
+            os.replace(out, old)
+        try:
+            os.replace(staging / out.name, out)
+        except OSError:
+            if old.exists():  # put the earlier output back
+                os.replace(old, out)
+            raise
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+        shutil.rmtree(old, ignore_errors=True)
     return out / Path(result).relative_to(staging / out.name)
 
 

@@ -16,7 +16,9 @@ recoverable; the episode's own files keep the sensor frame). The rectified camer
 is that frame in camera axes (``Tr_velo_to_cam`` is the fixed axis change, ``R0_rect`` the
 identity), and ``P2`` projects from it into the real camera's image of the frame nearest in
 time, at that frame's pose (vehicle motion and mount vibration included), ``P0 = P1 = P3 =
-P2``. Without a camera the P matrices are zero and the 2-D boxes ``0 0 0 0``.
+P2``; so ``P2 = K [R | t]`` with a rotation in it, and tools that read the intrinsics off
+``P2`` must take K from ``camera_info.json`` instead. Without a camera the P matrices are
+zero and the 2-D boxes ``0 0 0 0``; without an IMU ``Tr_imu_to_velo`` is zero.
 
 Labels: every object with LiDAR points in the scan, type its semantic class (capitalised).
 Upright boxes are exact; a box tilted out of the vertical (a swinging object) is labelled
@@ -30,6 +32,7 @@ mid-exposure (moving objects on their paths), as the instance image was rendered
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
@@ -65,13 +68,11 @@ def _wrap(a: float) -> float:
 
 
 def _part_points(part) -> np.ndarray:
-    """Points on the surface of a part (its frame) whose projected hull is its silhouette
-    (exact for boxes, 32-gons for round parts)."""
+    """Points of a part (its frame) whose hull is the part: a box's corners, 32-gon rings
+    for round parts."""
     size = np.asarray(part.size, float)
     if part.kind == "box":
-        g = np.linspace(-1.0, 1.0, 5)  # a grid, so near-plane clipping keeps the rest
-        pts = np.array(np.meshgrid(g, g, g)).reshape(3, -1).T
-        return pts[np.abs(pts).max(axis=1) == 1.0] * size[:3]
+        return np.array(list(itertools.product((-1.0, 1.0), repeat=3))) * size[:3]
     a = np.linspace(0.0, 2 * math.pi, 32, endpoint=False)
     ring = np.column_stack([np.cos(a), np.sin(a), np.zeros_like(a)])
     if part.kind == "sphere":
@@ -84,6 +85,19 @@ def _part_points(part) -> np.ndarray:
     sphere = (np.sqrt(1 - u**2) * ring[None] + u * np.array([0, 0, 1.0])).reshape(-1, 3) * r
     offset = np.array([0.0, 0.0, half])
     return np.vstack([sphere + offset, sphere - offset])
+
+
+def _clip_near(pts: np.ndarray) -> np.ndarray:
+    """The points of a convex part (camera frame) in front of the plane z = NEAR_M, plus
+    where the segments between points in front and behind cross it: their hull is the
+    part cut by the plane (dropping the points behind would shrink a part that reaches
+    past the camera)."""
+    front, back = pts[pts[:, 2] > NEAR_M], pts[pts[:, 2] <= NEAR_M]
+    if not len(back) or not len(front):
+        return front
+    a, b = front[:, None, :], back[None, :, :]
+    u = (a[..., 2] - NEAR_M) / (a[..., 2] - b[..., 2])  # in (0, 1]
+    return np.vstack([front, (a + u[..., None] * (b - a)).reshape(-1, 3)])
 
 
 class _Silhouettes:
@@ -109,8 +123,7 @@ class _Silhouettes:
         draw = ImageDraw.Draw(mask)
         drawn = False
         for pts in self.points[instance]:
-            cam = pts @ rot_co.T + origin_c
-            cam = cam[cam[:, 2] > NEAR_M]
+            cam = _clip_near(pts @ rot_co.T + origin_c)
             if len(cam) < 3:
                 continue
             uv = (cam[:, :2] / cam[:, 2:3]) @ k[:2, :2].T + k[:2, 2] + [PAD * w, PAD * h]
@@ -147,12 +160,12 @@ def export_kitti_object(episode: Episode, out_dir: str | Path) -> Path:
     scene = Scene.from_record(json.loads(scene_path.read_text())) if scene_path.is_file() else None
     root = Path(out_dir)
     train = root / "training"
-    for sub in ("velodyne", "label_2", "calib") + (("image_2",) if "camera" in rows else ()):
+    for sub in ("velodyne", "label_2", "calib") + (("image_2",) if rows.get("camera", 0) else ()):
         (train / sub).mkdir(parents=True, exist_ok=True)
     (root / "ImageSets").mkdir(parents=True, exist_ok=True)
     idx = episode.table("lidar")
     mounts = sensor_mounts(episode.meta)
-    camera = episode.table("camera") if "camera" in rows else None
+    camera = episode.require("camera", ["t_mid_us"]) if rows.get("camera", 0) else None
     if camera is not None:
         info = json.loads((episode.path / "camera" / "camera_info.json").read_text())
         k = np.array(info["K"])
@@ -246,7 +259,7 @@ def _image_fields(mask, shape, instance_image, instance: int):
     if seen == 0:
         return (0.0, 0.0, 0.0, 0.0), 1.0, 3
     rows, cols = np.nonzero(inside.any(axis=1))[0], np.nonzero(inside.any(axis=0))[0]
-    bbox = (float(cols[0]), float(rows[0]), float(cols[-1] + 1), float(rows[-1] + 1))
+    bbox = (float(cols[0]), float(rows[0]), float(cols[-1]), float(rows[-1]))  # KITTI: last pixel
     truncated = 1.0 - seen / total
     if instance_image is None:
         return bbox, truncated, 3

@@ -75,6 +75,16 @@ class Episode:
         self._tables[name] = cols
         return cols
 
+    def require(self, name: str, columns) -> dict[str, np.ndarray]:
+        """The table of stream ``name`` (:meth:`table`), raising EpisodeError if it lacks any
+        of ``columns`` (an episode written by an older fwavsim)."""
+        table = self.table(name)
+        missing = [c for c in columns if c not in table]
+        if missing:
+            raise EpisodeError(f"{self.path / (name + '.csv')}: no column {', '.join(missing)} "
+                               "(written by an older fwavsim? run the episode again)")  # fmt: skip
+        return table
+
     def check(self) -> None:
         """Read every table and CSV, the scene and every sensor file's size: raise
         EpisodeError on the first problem."""

@@ -58,6 +58,9 @@ from fwavsim.world.semantics import CLASSES
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 T = TYPESTORE.types
 _MARKER = T["visualization_msgs/msg/Marker"]
+# State columns the wing wrenches and the cog frame come from.
+WRENCH_COLUMNS = [f"{q}_{w}_{a}" for q in ("force", "torque") for w in "lr" for a in "xyz"] + [
+    "com_x", "com_y", "com_z"]  # fmt: skip
 POINT_FIELDS = ("x", "y", "z", "intensity", "time", "ring", "instance", "class_id")
 _INFINITE = QosTime(sec=2147483647, nsec=4294967295)
 # /tf_static as tf2's static broadcaster offers it: reliable, transient local (latched).
@@ -135,7 +138,7 @@ def export_rosbag2(episode: Episode, out_dir: str | Path) -> Path:
         def put(c, t_us, msg):
             bag.write(c, int(t_us) * 1000, TYPESTORE.serialize_cdr(msg, c.msgtype))
 
-        s = episode.table("state")
+        s = episode.require("state", WRENCH_COLUMNS)
         odo, tf = (
             conn("/ground_truth/odometry", "nav_msgs/msg/Odometry"),
             conn("/tf", "tf2_msgs/msg/TFMessage"),
