@@ -27,6 +27,7 @@ from scipy.spatial.transform import Rotation
 
 from fwavsim.control.reference import HoverReference, WaypointReference
 from fwavsim.io import Episode, open_episode
+from fwavsim.world.scene import Part, Scene, SceneObject
 
 FORMATS = ("html", "png")
 DPI = 110
@@ -227,35 +228,18 @@ def _trajectory_figure(t_s, position, reference, error, cfg: dict) -> Figure:
     return fig
 
 
-def _half_extents(part: dict) -> np.ndarray:
-    """Half edge lengths [m] of the part's enclosing box in its own frame (cylinders and
-    capsules along their local z)."""
-    kind, size = part["kind"], part["size_m"]
-    if kind == "box":
-        return np.array(size[:3])
-    if kind == "sphere":
-        return np.full(3, size[0])
-    return np.array([size[0], size[0], size[1] + (size[0] if kind == "capsule" else 0.0)])
-
-
-def _footprint(obj: dict, part: dict):
+def _footprint(obj: SceneObject, part: Part):
     """The part's outline seen from above, in the world [m]: a circle for a sphere or an
     upright cylinder or capsule, else the outline of its (enclosing) box."""
-    yaw = Rotation.from_euler("z", obj["yaw_rad"])
-    rot = yaw * Rotation.from_euler("xyz", part["euler_rad"])
-    centre = np.array(obj["position_m"]) + yaw.apply(part["pos_m"])
-    upright = abs(part["euler_rad"][0]) < 1e-9 and abs(part["euler_rad"][1]) < 1e-9
-    if part["kind"] == "sphere" or (part["kind"] != "box" and upright):
-        return Circle(tuple(centre[:2]), part["size_m"][0])
+    yaw = Rotation.from_euler("z", obj.yaw)
+    rot = yaw * Rotation.from_matrix(part.rotation())
+    centre = np.array(obj.position) + yaw.apply(part.pos)
+    upright = abs(part.euler[0]) < 1e-9 and abs(part.euler[1]) < 1e-9
+    if part.kind == "sphere" or (part.kind != "box" and upright):
+        return Circle(tuple(centre[:2]), part.size[0])
     corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
-    xy = rot.apply(corners * _half_extents(part))[:, :2] + centre[:2]
+    xy = rot.apply(corners * part.half_size())[:, :2] + centre[:2]
     return Polygon(xy[ConvexHull(xy).vertices])
-
-
-def _part_bottom(obj: dict, part: dict) -> float:
-    """Height [m] of the lowest point of the part's enclosing box."""
-    tilt = Rotation.from_euler("xyz", part["euler_rad"]).as_matrix()
-    return obj["position_m"][2] + part["pos_m"][2] - float(np.abs(tilt[2]) @ _half_extents(part))
 
 
 def _scene_figure(scene: dict, position, reference) -> Figure:
@@ -268,15 +252,16 @@ def _scene_figure(scene: dict, position, reference) -> Figure:
                            ls=":"))  # fmt: skip
     colours = {c["id"]: c["rgb"] for c in scene["classes"]}
     seen = set()
-    for obj in scene["objects"]:
-        for part in obj["parts"]:
-            if _part_bottom(obj, part) >= hi[2] - 1e-9:  # a ceiling would hide the rest
+    for obj in Scene.from_record(scene).objects:
+        for part in obj.parts:
+            bottom = obj.position[2] + part.local_extent()[0][2]
+            if bottom >= hi[2] - 1e-9:  # a ceiling would hide the rest
                 continue
             patch = _footprint(obj, part)
-            label = obj["class"] if obj["class"] not in seen else None
-            seen.add(obj["class"])
-            patch.set(fc=colours.get(obj["class_id"], (0.5, 0.5, 0.5)), alpha=0.6,
-                      ec="0.2", lw=0.5, ls="--" if obj["moving"] else "-", label=label)  # fmt: skip
+            label = obj.class_name if obj.class_name not in seen else None
+            seen.add(obj.class_name)
+            patch.set(fc=colours.get(obj.class_id, (0.5, 0.5, 0.5)), alpha=0.6, ec="0.2",
+                      lw=0.5, ls="--" if obj.path is not None else "-", label=label)  # fmt: skip
             ax.add_patch(patch)
     if len(position):
         ax.plot(reference[:, 0], reference[:, 1], "k--", lw=1.0, label="reference")

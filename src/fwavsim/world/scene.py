@@ -47,18 +47,20 @@ class Part:
         """The part's rotation in its object's frame (3 x 3)."""
         return _euler_matrix(self.euler)
 
+    def half_size(self) -> np.ndarray:
+        """Half edge lengths [m] of the part's bounding box in its own frame (cylinders and
+        capsules along their local z)."""
+        if self.kind == BOX:
+            return np.array(self.size[:3])
+        if self.kind == SPHERE:
+            return np.full(3, self.size[0])
+        r, h = self.size[0], self.size[1] + (self.size[0] if self.kind == CAPSULE else 0.0)
+        return np.array([r, r, h])
+
     def local_extent(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned bounds (lo, hi) of the part in its object's frame [m] (exact for
         parts rotated about z only, an enclosing box otherwise)."""
-        if self.kind == BOX:
-            half = np.array(self.size[:3])
-        elif self.kind == SPHERE:
-            half = np.full(3, self.size[0])
-        else:  # cylinder, capsule along local z
-            r, h = self.size[0], self.size[1] + (self.size[0] if self.kind == CAPSULE else 0.0)
-            half = np.array([r, r, h])
-        rot = self.rotation()
-        half_world = np.abs(rot) @ half
+        half_world = np.abs(self.rotation()) @ self.half_size()
         pos = np.asarray(self.pos)
         return pos - half_world, pos + half_world
 
