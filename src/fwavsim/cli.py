@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -22,6 +21,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from fwavsim._json import dumps as strict_json
 from fwavsim.config.loader import (
     ConfigError,
     list_presets,
@@ -134,7 +134,7 @@ def trim(
         result = solve(cfg, dt_s=dt)
     except ValueError as exc:
         _fail(str(exc))
-    print(json.dumps(result.to_dict(), indent=2))
+    print(strict_json(result.to_dict(), indent=2))  # null for an undefined figure
     if result.power is not None and result.wing is not None:
         p, w = result.power, result.wing
         err_console.print(

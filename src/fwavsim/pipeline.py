@@ -16,6 +16,8 @@ import numba
 import numpy as np
 
 import fwavsim
+from fwavsim._json import dumps as strict_json
+from fwavsim._json import finite_or_null
 from fwavsim.config.schema import CAMERA_PRESETS, EpisodeConfig, HoverControllerConfig
 from fwavsim.control.hover import HoverPID, OpenLoop
 from fwavsim.control.reference import HoverReference, WaypointReference
@@ -320,12 +322,13 @@ def versions() -> dict[str, str]:
 
 
 def episode_meta(cfg: EpisodeConfig, summary: EpisodeSummary, setup: EpisodeSetup) -> dict:
-    """The ``meta.json`` content: everything needed to reproduce and interpret an episode."""
+    """The ``meta.json`` content: everything needed to reproduce and interpret an episode
+    (strict JSON data: a diverged episode's non-finite statistics are None)."""
     rows = {"state": summary.state_rows}
     if cfg.logging.cycle_averages:  # no cycles stream is written otherwise
         rows["cycles"] = summary.cycles
     rows.update(summary.sensor_rows)
-    return {
+    meta = {
         "config": cfg.model_dump(mode="json"),
         "episode_index": summary.index,
         "seed": cfg.seed,
@@ -345,6 +348,7 @@ def episode_meta(cfg: EpisodeConfig, summary: EpisodeSummary, setup: EpisodeSetu
         "parameters": setup.parameters,
         "frames": "world z-up (ENU-like); body FLU; quaternion w,x,y,z; see docs/data.md",
     }
+    return finite_or_null(meta)
 
 
 def episode_dir(out_dir: Path, index: int) -> Path:
@@ -384,7 +388,7 @@ def run_episode_to(
                               progress=progress)  # fmt: skip
         scene = setup.sim.vehicle.scene
         if scene is not None and scene.scene.objects:
-            sink.write_file("scene.json", json.dumps(scene.scene.record(), indent=1).encode())
+            sink.write_file("scene.json", strict_json(scene.scene.record(), indent=1).encode())
     except BaseException:
         sink.abort()
         raise

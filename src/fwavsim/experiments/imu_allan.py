@@ -5,7 +5,6 @@ the fits and the -1/2 and +1/2 slopes, and the figures as JSON."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import allantools
@@ -17,6 +16,7 @@ import numpy as np
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
+from fwavsim._json import dumps as strict_json
 from fwavsim.sensors.allan import fit_allan
 
 AXES = ("ax", "ay", "az", "gx", "gy", "gz")
@@ -67,5 +67,5 @@ def allan_report(path: Path, out_dir: Path) -> dict:
     fig.tight_layout()
     fig.savefig(out_dir / "allan.png", dpi=120)
     plt.close(fig)
-    (out_dir / "allan.json").write_text(json.dumps(report, indent=2))
+    (out_dir / "allan.json").write_text(strict_json(report, indent=2))
     return report

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import functools
 import io
-import json
 import math
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -51,6 +50,7 @@ from numba import njit
 from PIL import Image
 from scipy import ndimage
 
+from fwavsim._json import dumps as strict_json
 from fwavsim.sensors.render import OffscreenRenderer
 
 
@@ -404,7 +404,7 @@ class CameraSensor:
 
     def _info(self) -> bytes:
         m = self.m
-        return json.dumps({
+        return strict_json({
             "width": m.width, "height": m.height, "K": m.intrinsics.tolist(), "distortion": [],
             "hfov_deg": m.hfov_deg, "fovy_deg": m.fovy_deg, "rate_hz": m.rate_hz,
             "readout_s": m.readout_s, "bands": m.bands, "blur": m.blur,
