@@ -8,12 +8,15 @@ table, or as a table with ``preset = "..."`` whose other keys override the prese
 from __future__ import annotations
 
 import copy
+import datetime
+import json
+import numbers
 import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from fwavsim.config.schema import EpisodeConfig, VehicleConfig
 
@@ -36,13 +39,69 @@ def list_presets(kind: str) -> list[str]:
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
+    """The table of the TOML file ``path``; ConfigError naming it and the cause for a
+    missing, unreadable (permissions, a directory), non-UTF-8 or invalid file."""
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
+        if path.is_dir():
+            raise ConfigError(f"{path}: is a directory, not a config file")
+        text = path.read_bytes().decode("utf-8")
+        return tomllib.loads(text)
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a config file") from None
+    except PermissionError:
+        raise ConfigError(f"{path}: cannot read the config file: permission denied") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the config file: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{path}: not a text (UTF-8) TOML file: byte {exc.start} is {exc.object[exc.start]:#04x}"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def _json_ready(value: Any, path: str) -> Any:
+    """``value`` (a TOML-parsed table, or a dict built in code) as plain JSON types, for
+    strict validation: TOML dates and times, and any other object, are refused with their
+    path (a date would otherwise pass as a string)."""
+    if isinstance(value, dict):
+        out = {}
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise ConfigError(f"{path or 'config'}: key {key!r} is not a string")
+            out[key] = _json_ready(item, f"{path}.{key}" if path else key)
+        return out
+    if isinstance(value, list | tuple):
+        return [_json_ready(item, f"{path}.{i}") for i, item in enumerate(value)]
+    if value is None or isinstance(value, str | bool):
+        return value
+    if isinstance(value, datetime.date | datetime.time):  # datetime is a date
+        raise ConfigError(f"{path}: a TOML date/time ({value.isoformat()}) is not allowed here")
+    if isinstance(value, numbers.Integral):  # int, numpy integers
+        return int(value)
+    if isinstance(value, numbers.Real):  # float, numpy floats
+        return float(value)
+    if isinstance(value, BaseModel):  # a validated section built in code
+        return _json_ready(value.model_dump(mode="json"), path)
+    raise ConfigError(f"{path}: {type(value).__name__} is not a configuration value")
+
+
+def _validate(model: type[BaseModel], data: Any, prefix: str = "") -> Any:
+    """``model`` validated from ``data`` strictly: no bool or string for a number, no
+    float for an integer, NaN and infinity refused (by the fields); through JSON, so that
+    TOML arrays are accepted for tuples."""
+    text = json.dumps(_json_ready(data, prefix.rstrip(".")), allow_nan=True)
+    try:
+        return model.model_validate_json(text, strict=True)
+    except ValidationError as exc:
+        raise ConfigError(_format_validation_error(exc, prefix)) from None
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 5] + " ...)"
 
 
 def _format_validation_error(exc: ValidationError, prefix: str = "") -> str:
@@ -50,7 +109,7 @@ def _format_validation_error(exc: ValidationError, prefix: str = "") -> str:
     for err in exc.errors():
         loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-"))
         field = f"{prefix}{loc}" if loc else prefix.rstrip(".") or "config"
-        got = f" (got {err['input']!r})" if not isinstance(err.get("input"), dict) else ""
+        got = "" if isinstance(err.get("input"), dict) else f" (got {_short(err.get('input'))})"
         lines.append(f"{field}: {err['msg']}{got}")
     return "invalid configuration:\n  " + "\n  ".join(lines)
 
@@ -86,20 +145,13 @@ def _resolve_vehicle(value: Any) -> Any:
 
 def load_vehicle(name_or_path: str) -> VehicleConfig:
     """A validated vehicle from a preset name or a TOML file path."""
-    data = _resolve_vehicle(name_or_path)
-    try:
-        return VehicleConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(_format_validation_error(exc, "vehicle.")) from None
+    return _validate(VehicleConfig, _resolve_vehicle(name_or_path), "vehicle.")
 
 
 def vehicle_with(vehicle: VehicleConfig, overrides: dict[str, Any]) -> VehicleConfig:
     """``vehicle`` with ``overrides`` (nested tables, as in TOML) merged in, validated."""
-    data = _deep_merge(vehicle.model_dump(), overrides)
-    try:
-        return VehicleConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(_format_validation_error(exc, "vehicle.")) from None
+    return _validate(VehicleConfig, _deep_merge(vehicle.model_dump(mode="json"), overrides),
+                     "vehicle.")  # fmt: skip
 
 
 def episode_from_dict(data: dict[str, Any]) -> EpisodeConfig:
@@ -111,10 +163,7 @@ def episode_from_dict(data: dict[str, Any]) -> EpisodeConfig:
         if isinstance(data.get(section), dict) and "type" not in data[section]:
             data[section] = {"type": default, **data[section]}
     data["vehicle"] = _resolve_vehicle(data["vehicle"])
-    try:
-        return EpisodeConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(_format_validation_error(exc)) from None
+    return _validate(EpisodeConfig, data)
 
 
 def load_episode(path: str | Path | None = None) -> EpisodeConfig:

@@ -50,16 +50,43 @@ def _type_name(annotation) -> str:
     return str(annotation).replace("typing.", "")
 
 
-def _range(info: FieldInfo) -> str:
+def _bounds(metadata) -> list[str]:
     parts = []
-    for meta in info.metadata:
+    for meta in metadata:
         for attr, sign in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
             value = getattr(meta, attr, None)
             if value is not None:
                 parts.append(f"{sign} {value:g}" if isinstance(value, float) else f"{sign} {value}")
         if getattr(meta, "min_length", None):
             parts.append(f"length >= {meta.min_length}")
-    return ", ".join(parts)
+        if getattr(meta, "max_length", None):
+            parts.append(f"length <= {meta.max_length}")
+        if getattr(meta, "pattern", None):
+            parts.append(f"matches `{meta.pattern}`")
+    return parts
+
+
+def _element_bounds(annotation) -> list[str]:
+    """The bounds of a tuple's or list's elements (or a table's values), if they share
+    them: ``each >= a, <= b``."""
+    origin = typing.get_origin(annotation)
+    if origin in (types.UnionType, typing.Union):
+        found = [_element_bounds(a) for a in typing.get_args(annotation) if a is not type(None)]
+        return found[0] if len(found) == 1 else []
+    if origin not in (tuple, list, dict):
+        return []
+    args = typing.get_args(annotation)[-1:] if origin is dict else typing.get_args(annotation)
+    each = set()
+    for arg in args:
+        meta = typing.get_args(arg)[1:] if typing.get_origin(arg) is typing.Annotated else ()
+        each.add(tuple(_bounds(m for info in meta for m in getattr(info, "metadata", [info]))))
+    if len(each) != 1 or not next(iter(each)):
+        return []
+    return ["each " + ", ".join(next(iter(each)))]
+
+
+def _range(info: FieldInfo) -> str:
+    return ", ".join(_bounds(info.metadata) + _element_bounds(info.annotation))
 
 
 def _default(info: FieldInfo) -> str:

@@ -11,14 +11,52 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
-PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
-NonNegativeFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
-Vec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
-Gains3 = tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat]
+# Physical bounds on the magnitudes a user sets (a start at 1e300 m or a 1e6 m/s gust makes
+# the integrator diverge instead of failing at load time).
+# Positions in the world: 100 km is far beyond any scene (the largest outdoor area is
+# 1 km), and float64 keeps 1e-11 m resolution there.
+MAX_POSITION_M = 1e5
+# Offsets in the vehicle (mounts, centres of mass, hinges): the largest wing is 2 m long.
+MAX_BODY_OFFSET_M = 10.0
+# Velocities (initial, wind, gusts, drift) per component: a small flapping-wing vehicle
+# flies below 10 m/s and the wind models are specified below 50 m/s; 100 m/s is a
+# hurricane's gusts.
+MAX_SPEED_M_S = 100.0
+# Angular velocity per component: wingbeat-averaged body rates stay below ~50 rad/s;
+# 1000 rad/s is twice the default termination rate.
+MAX_RATE_RAD_S = 1000.0
+# Angles [deg]: one turn either way; yaw references up to ten turns (unwrapped spins).
+MAX_ANGLE_DEG = 360.0
+MAX_YAW_DEG = 3600.0
+# Controller gains: 200x the largest default (attitude_ki = 5000).
+MAX_GAIN = 1e6
+# Times inside an episode [s] (the longest episode is 3600 s).
+MAX_TIME_S = 3600.0
+
+Position = Annotated[float, Field(ge=-MAX_POSITION_M, le=MAX_POSITION_M, allow_inf_nan=False)]
+BodyOffset = Annotated[
+    float, Field(ge=-MAX_BODY_OFFSET_M, le=MAX_BODY_OFFSET_M, allow_inf_nan=False)
+]
+Speed = Annotated[float, Field(ge=-MAX_SPEED_M_S, le=MAX_SPEED_M_S, allow_inf_nan=False)]
+Rate = Annotated[float, Field(ge=-MAX_RATE_RAD_S, le=MAX_RATE_RAD_S, allow_inf_nan=False)]
+Angle = Annotated[float, Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG, allow_inf_nan=False)]
+Yaw = Annotated[float, Field(ge=-MAX_YAW_DEG, le=MAX_YAW_DEG, allow_inf_nan=False)]
+Position3 = tuple[Position, Position, Position]
+Offset3 = tuple[BodyOffset, BodyOffset, BodyOffset]
+Velocity3 = tuple[Speed, Speed, Speed]
+Rate3 = tuple[Rate, Rate, Rate]
+Angles3 = tuple[Angle, Angle, Angle]
+Gain = Annotated[float, Field(ge=0.0, le=MAX_GAIN, allow_inf_nan=False)]
+Gains3 = tuple[Gain, Gain, Gain]
 COEFFICIENT_MODEL_NAMES = Literal[
     "fwavsim", "fwavsim-printed", "dickinson1999", "whitney2010", "wang2004"
 ]
+
+
+# Inertia components [kg m^2]: 10 kg (the mass bound) at 3 m is 90 kg m^2.
+Inertia = Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False)]
+# Collision half-sizes [m] of a fuselage: a 10 kg vehicle is not 10 m long.
+HalfSize = Annotated[float, Field(gt=0.0, le=MAX_BODY_OFFSET_M, allow_inf_nan=False)]
 
 
 class Strict(BaseModel):
@@ -32,14 +70,12 @@ class FuselageConfig(Strict):
     """The fuselage: a rigid body carrying everything but the wings."""
 
     mass_kg: float = Field(gt=0.0, le=10.0, description="mass without the wings [kg]")
-    inertia_kgm2: tuple[
-        FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat
-    ] = Field(
+    inertia_kgm2: tuple[Inertia, Inertia, Inertia, Inertia, Inertia, Inertia] = Field(
         description="inertia about the centre of mass, body axes: Ixx, Iyy, Izz, Ixy, Ixz, Iyz"
     )
-    com_m: Vec3 = Field((0.0, 0.0, 0.0), description="centre of mass in the body frame [m]")
+    com_m: Offset3 = Field((0.0, 0.0, 0.0), description="centre of mass in the body frame [m]")
     shape: Literal["ellipsoid", "box", "capsule"] = "ellipsoid"
-    size_m: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
+    size_m: tuple[HalfSize, HalfSize, HalfSize] = Field(
         description="collision shape half-sizes along body x, y, z [m] (capsule: radius, "
         "half-length, unused)"
     )
@@ -67,7 +103,9 @@ class WingConfig(Strict):
     r1_hat: float | None = Field(None, gt=0.0, lt=1.0, description="Ellington r1_hat (beta)")
     r2_hat: float | None = Field(None, gt=0.0, lt=1.0, description="Ellington r2_hat (beta)")
     mass_kg: float = Field(gt=0.0, le=1.0, description="wing mass [kg]")
-    root_position_m: Vec3 = Field(description="left wing base (hinge point) in the body frame [m]")
+    root_position_m: Offset3 = Field(
+        description="left wing base (hinge point) in the body frame [m]"
+    )
     pitch_axis_chord_fraction: float = Field(
         0.25, ge=0.0, le=1.0, description="pitch axis from the leading edge, fraction of chord"
     )
@@ -83,12 +121,10 @@ class WingConfig(Strict):
         description="mass [kg] of the wing's root link (e.g. a leading-edge spar and its "
         "mount), a body that moves with stroke and elevation but not with pitch; 0: none",
     )  # fmt: skip
-    root_link_com_m: Vec3 = Field(
+    root_link_com_m: Offset3 = Field(
         (0.0, 0.0, 0.0), description="its centre of mass from the hinge, body axes [m] (left)"
     )
-    root_link_inertia_kgm2: tuple[
-        FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat
-    ] = Field(
+    root_link_inertia_kgm2: tuple[Inertia, Inertia, Inertia, Inertia, Inertia, Inertia] = Field(
         (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         description="its inertia about its centre of mass, body axes (left wing): Ixx, Iyy, "
         "Izz, Ixy, Ixz, Iyz [kg m^2]",
@@ -142,7 +178,7 @@ class JointsConfig(Strict):
         0.0, ge=0.0, le=1.0, description="passive: torsional damper [N m s/rad]"
     )
     pitch_rest_deg: float = Field(0.0, ge=-90.0, le=90.0, description="passive: spring rest")
-    pitch_stops_deg: tuple[FiniteFloat, FiniteFloat] | None = Field(
+    pitch_stops_deg: tuple[Angle, Angle] | None = Field(
         None, description="passive: (lower, upper) stop angles [deg]; None: +-pitch_limit_deg"
     )
     pitch_stop_time_constant_s: float = Field(
@@ -196,7 +232,7 @@ class ServoConfig(Strict):
     natural_frequency_hz: float = Field(300.0, gt=0.0, le=5000.0)
     damping_ratio: float = Field(1.0, gt=0.0, le=10.0)
     max_torque_nm: float | None = Field(
-        None, gt=0.0, allow_inf_nan=False, description="torque limit, None = none"
+        None, gt=0.0, le=100.0, allow_inf_nan=False, description="torque limit, None = none"
     )
 
 
@@ -207,7 +243,7 @@ class WingbeatConfig(Strict):
     min_frequency_hz: float = Field(gt=0.0, le=500.0)
     max_frequency_hz: float = Field(gt=0.0, le=500.0)
     stroke_amplitude_deg: float = Field(gt=0.0, le=180.0)
-    stroke_bias_deg: FiniteFloat = 0.0
+    stroke_bias_deg: float = Field(0.0, ge=-180.0, le=180.0)
     split_cycle: float = Field(
         0.5, ge=0.3, le=0.7, description="downstroke fraction of the period (smooth warp)"
     )
@@ -217,8 +253,8 @@ class WingbeatConfig(Strict):
     pitch_shape: float = Field(1.0, ge=0.0, le=20.0, description="tanh shape C (0 = sinusoid)")
     rotation_phase_deg: float = Field(0.0, ge=-90.0, le=90.0, description=">0: advanced")
     elevation_amplitude_deg: float = Field(0.0, ge=0.0, le=45.0)
-    elevation_phase_deg: FiniteFloat = 0.0
-    elevation_harmonic: Literal[1, 2] = 2
+    elevation_phase_deg: Angle = 0.0
+    elevation_harmonic: int = Field(2, ge=1, le=2, description="1 or 2 per wingbeat")
     command_time_constant_s: float = Field(0.005, gt=0.0, le=1.0)
 
     @model_validator(mode="after")
@@ -263,8 +299,8 @@ class AeroConfig(Strict):
 class VehicleConfig(Strict):
     """A flapping-wing vehicle: fuselage, two mirror-image wings, joints, servos, wingbeat."""
 
-    name: str = Field(min_length=1)
-    description: str = ""
+    name: str = Field(min_length=1, max_length=100)
+    description: str = Field("", max_length=10_000)
     fuselage: FuselageConfig
     wing: WingConfig
     joints: JointsConfig
@@ -335,6 +371,8 @@ class SimConfig(Strict):
         return self
 
 
+# A room or outdoor area [m]: its objects (at most 200 of a kind) are placed in it.
+RoomSize = Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)]
 FurnitureKind = Literal["table", "chair", "shelf", "sofa", "cabinet"]
 ObstacleKind = Literal["pillar", "box", "pole", "lamp"]
 
@@ -347,9 +385,9 @@ class SceneConfig(Strict):
 
     type: Literal["empty", "room", "outdoor"] = "empty"
     ground: bool = True
-    ground_height_m: FiniteFloat = 0.0
+    ground_height_m: float = Field(0.0, ge=-1e4, le=1e4, description="|z| <= 10 km")
     seed: int | None = Field(None, ge=0, lt=2**63, description="None: from the episode seed")
-    room_size_m: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = Field(
+    room_size_m: tuple[RoomSize, RoomSize, RoomSize] = Field(
         (8.0, 6.0, 3.0), description="room (or outdoor area) x, y, height [m]"
     )
     wall_thickness_m: float = Field(0.15, gt=0.0, le=1.0)
@@ -375,17 +413,20 @@ class SceneConfig(Strict):
         return self
 
 
+WindSpeed = Annotated[float, Field(ge=0.0, le=50.0, allow_inf_nan=False)]
+
+
 class MeanWindFields(Strict):
     """The mean wind: ``velocity_m_s``, or a horizontal ``speed_m_s`` blowing towards
     ``direction_deg`` (from +x, counter-clockwise), or a speed drawn per episode from
     ``speed_range_m_s`` (the seed paper uses 0-5 m/s) with a direction drawn from
     ``direction_range_deg``. Random draws come from the episode's wind stream."""
 
-    velocity_m_s: Vec3 | None = None
+    velocity_m_s: Velocity3 | None = None
     speed_m_s: float | None = Field(None, ge=0.0, le=50.0)
-    direction_deg: FiniteFloat = 0.0
-    speed_range_m_s: tuple[NonNegativeFloat, NonNegativeFloat] | None = None
-    direction_range_deg: tuple[FiniteFloat, FiniteFloat] | None = None
+    direction_deg: Angle = 0.0
+    speed_range_m_s: tuple[WindSpeed, WindSpeed] | None = None
+    direction_range_deg: tuple[Angle, Angle] | None = None
 
     @model_validator(mode="after")
     def _one_mean(self) -> MeanWindFields:
@@ -433,7 +474,7 @@ class FractalWindConfig(MeanWindFields):
     octaves: int = Field(6, ge=1, le=16)
     lacunarity: float = Field(2.0, gt=1.0, le=8.0)
     hurst: float = Field(1.0 / 3.0, gt=0.0, le=2.0, description="gain = lacunarity^-H")
-    drift_m_s: Vec3 | None = Field(None, description="pattern velocity; None = mean wind")
+    drift_m_s: Velocity3 | None = Field(None, description="pattern velocity; None = mean wind")
     divergence_free: bool = False
 
     @model_validator(mode="after")
@@ -441,6 +482,11 @@ class FractalWindConfig(MeanWindFields):
         if (self.sigma_m_s is None) == (self.intensity is None):
             raise ValueError("give exactly one of sigma_m_s and intensity")
         return self
+
+
+# MIL-F-8785C scale lengths reach 533 m (1750 ft); intensities as the fractal field's.
+ScaleLength = Annotated[float, Field(gt=0.0, le=1e4, allow_inf_nan=False)]
+Sigma = Annotated[float, Field(ge=0.0, le=20.0, allow_inf_nan=False)]
 
 
 class DrydenWindConfig(MeanWindFields):
@@ -451,8 +497,12 @@ class DrydenWindConfig(MeanWindFields):
     type: Literal["dryden", "von_karman"] = "dryden"
     altitude_m: float | None = Field(None, ge=0.0, le=304.8, description="<= 1000 ft")
     wind20_m_s: float | None = Field(None, ge=0.0, le=50.0)
-    length_m: tuple[PositiveFloat, PositiveFloat, PositiveFloat] | None = None
-    sigma_m_s: tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat] | None = None
+    length_m: tuple[ScaleLength, ScaleLength, ScaleLength] | None = Field(
+        None, description="turbulence scale lengths u, v, w [m]"
+    )
+    sigma_m_s: tuple[Sigma, Sigma, Sigma] | None = Field(
+        None, description="turbulence intensities u, v, w [m/s]"
+    )
     airspeed_m_s: float | None = Field(
         None, ge=0.0, le=100.0,
         description="airspeed for Taylor's hypothesis; None: the mean wind speed (hovering)",
@@ -466,36 +516,43 @@ class DrydenWindConfig(MeanWindFields):
         return self
 
 
+Direction = Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]
+
+
 class GustConfig(Strict):
     """A 1-cos gust: duration, or length swept at ``sweep_speed_m_s``."""
 
-    start_s: float = Field(ge=0.0)
-    amplitude_m_s: FiniteFloat
-    duration_s: float | None = Field(None, gt=0.0)
-    length_m: float | None = Field(None, gt=0.0)
-    sweep_speed_m_s: float | None = Field(None, gt=0.0)
-    direction: Vec3 = (1.0, 0.0, 0.0)
+    start_s: float = Field(ge=0.0, le=MAX_TIME_S)
+    amplitude_m_s: float = Field(ge=-MAX_SPEED_M_S, le=MAX_SPEED_M_S)
+    # At least a physics step (1 us) long: shorter, its phase t / duration overflows.
+    duration_s: float | None = Field(None, ge=1e-6, le=MAX_TIME_S)
+    length_m: float | None = Field(None, ge=1e-6, le=MAX_POSITION_M)
+    sweep_speed_m_s: float | None = Field(None, ge=1e-3, le=MAX_SPEED_M_S)
+    direction: tuple[Direction, Direction, Direction] = (1.0, 0.0, 0.0)
 
     @model_validator(mode="after")
     def _duration_or_length(self) -> GustConfig:
         by_length = self.length_m is not None and self.sweep_speed_m_s is not None
         if (self.duration_s is not None) == by_length:
             raise ValueError("give duration_s, or length_m with sweep_speed_m_s")
-        if all(abs(c) == 0.0 for c in self.direction):
-            raise ValueError("gust direction must be a non-zero vector")
+        if math.hypot(*self.direction) < 1e-3:
+            raise ValueError(
+                f"direction={self.direction}: a vector (components in [-1, 1]) of length "
+                ">= 1e-3 (it is normalised)"
+            )
         return self
 
 
 class GustWindConfig(Strict):
     type: Literal["gusts"] = "gusts"
-    gusts: list[GustConfig] = Field(min_length=1)
+    gusts: list[GustConfig] = Field(min_length=1, max_length=1000)
 
 
 class SumWindConfig(Strict):
     """The sum of several fields (each with its own random stream)."""
 
     type: Literal["sum"] = "sum"
-    fields: list[WindConfig] = Field(min_length=1)
+    fields: list[WindConfig] = Field(min_length=1, max_length=16)
 
 
 WindConfig = Annotated[
@@ -508,27 +565,27 @@ SumWindConfig.model_rebuild()
 class InitialStateConfig(Strict):
     """Initial state of the fuselage; the wings start on their reference kinematics."""
 
-    position_m: Vec3 = (0.0, 0.0, 1.0)
-    rpy_deg: Vec3 = Field((0.0, 0.0, 0.0), description="roll, pitch, yaw (extrinsic x-y-z)")
-    velocity_m_s: Vec3 = (0.0, 0.0, 0.0)
-    angular_velocity_rad_s: Vec3 = Field((0.0, 0.0, 0.0), description="body frame")
+    position_m: Position3 = (0.0, 0.0, 1.0)
+    rpy_deg: Angles3 = Field((0.0, 0.0, 0.0), description="roll, pitch, yaw (extrinsic x-y-z)")
+    velocity_m_s: Velocity3 = (0.0, 0.0, 0.0)
+    angular_velocity_rad_s: Rate3 = Field((0.0, 0.0, 0.0), description="body frame")
     position_noise_m: float = Field(0.0, ge=0.0, le=10.0, description="std, from the seed")
     attitude_noise_deg: float = Field(0.0, ge=0.0, le=45.0, description="std, from the seed")
 
 
 class Waypoint(Strict):
-    t_s: float = Field(ge=0.0)
-    position_m: Vec3
-    yaw_deg: FiniteFloat = 0.0
+    t_s: float = Field(ge=0.0, le=MAX_TIME_S)
+    position_m: Position3
+    yaw_deg: Yaw = 0.0
 
 
 class ReferenceConfig(Strict):
     """Hover at ``position_m``, or fly through timed waypoints (minimum-jerk segments)."""
 
     type: Literal["hover", "waypoints"] = "hover"
-    position_m: Vec3 = (0.0, 0.0, 1.0)
-    yaw_deg: FiniteFloat = 0.0
-    waypoints: list[Waypoint] = Field(default_factory=list)
+    position_m: Position3 = (0.0, 0.0, 1.0)
+    yaw_deg: Yaw = 0.0
+    waypoints: list[Waypoint] = Field(default_factory=list, max_length=10_000)
 
     @model_validator(mode="after")
     def _waypoints_ordered(self) -> ReferenceConfig:
@@ -573,7 +630,7 @@ ControllerConfig = Annotated[
 class LoggingConfig(Strict):
     """What is written. ``state_rate_hz`` None logs every physics step."""
 
-    state_rate_hz: float | None = Field(2000.0, gt=0.0)
+    state_rate_hz: float | None = Field(2000.0, gt=0.0, le=1e6, description="<= physics")
     min_samples_per_wingbeat: int = Field(20, ge=20, le=100000)
     parquet: bool = True
     cycle_averages: bool = True
@@ -591,8 +648,8 @@ class ImuConfig(Strict):
     filter: Literal["average", "none"] = Field(
         "average", description="mean over the output period (anti-alias) or point sampling"
     )
-    position_m: Vec3 | None = Field(None, description="in the fuselage frame; None: its CoM")
-    rpy_deg: Vec3 = Field((0.0, 0.0, 0.0), description="mount orientation in the fuselage frame")
+    position_m: Offset3 | None = Field(None, description="in the fuselage frame; None: its CoM")
+    rpy_deg: Angles3 = Field((0.0, 0.0, 0.0), description="mount orientation in the fuselage frame")
     preset: IMU_PRESET_NAMES = "adis16448"
     gyro_noise_density: float | None = Field(None, ge=0.0, le=1.0, description="rad/s/sqrt(Hz)")
     gyro_random_walk: float | None = Field(None, ge=0.0, le=1.0, description="rad/s^2/sqrt(Hz)")
@@ -611,6 +668,48 @@ class ImuConfig(Strict):
 
 
 LIDAR_PRESET_NAMES = Literal["vlp-16", "os1-64", "os-128", "livox-avia", "user"]
+# The pattern sizes of fwavsim.sensors.lidar.LIDAR_PRESETS (which imports MuJoCo; a test
+# keeps the two equal), for the load-time size check.
+LIDAR_PRESET_SIZES: dict[str, dict[str, int]] = {
+    "vlp-16": {"channels": 16, "columns": 1800},
+    "os1-64": {"channels": 64, "columns": 1024},
+    "os-128": {"channels": 128, "columns": 2048},
+    "livox-avia": {"points_per_s": 240_000},
+}
+# Working memory per ray of a scan (fwavsim.sensors.lidar): the pattern (direction 24 B,
+# time offset 8, ring 8), the cast (world direction 24, range 8, geom id 4, normal 24,
+# noise 8, keep 1, points 16, extra 16, label 4), the scan's concatenation and its file
+# bytes (2 x 36) and the box lookup (8): ~225 B, rounded up for temporaries.
+LIDAR_BYTES_PER_RAY = 256
+# 2^22 rays per scan (~1 GiB of working memory): 16x an OS-128 at 2048 columns (262 144),
+# 17x a Livox Avia integrated for a whole second (240 000 points at 1 Hz).
+MAX_LIDAR_RAYS = 2**22
+Elevation = Annotated[float, Field(ge=-90.0, le=90.0, allow_inf_nan=False)]
+
+
+def lidar_rays_per_scan(lidar: LidarConfig) -> int:
+    """Rays cast per scan: channels x columns (spinning), points_per_s / rate_hz (rosette,
+    as ``fwavsim.pipeline.make_lidar`` rounds it), or the user pattern's length."""
+    preset = LIDAR_PRESET_SIZES.get(lidar.preset, {})
+
+    def pick(name: str) -> int:
+        value = getattr(lidar, name)
+        return value if value is not None else preset[name]
+
+    if lidar.preset == "user":
+        return len(lidar.azimuth_deg or ())
+    if lidar.preset == "livox-avia":
+        return int(pick("points_per_s") / lidar.rate_hz)
+    return pick("channels") * pick("columns")
+
+
+def lidar_scan_bytes(rays: int) -> int:
+    """Estimated working memory [bytes] of a scan of ``rays`` rays."""
+    return rays * LIDAR_BYTES_PER_RAY
+
+
+def _mib(n_bytes: float) -> str:
+    return f"{n_bytes / 2**20:,.0f} MiB" if n_bytes < 2**30 else f"{n_bytes / 2**30:,.1f} GiB"
 
 
 class LidarReturnConfig(Strict):
@@ -635,18 +734,24 @@ class LidarConfig(Strict):
     mode: Literal["instantaneous", "sweep"] = "instantaneous"
     sweep_slice_s: float = Field(1e-3, gt=0.0, le=1.0, description="sweep time resolution")
     channels: int | None = Field(None, ge=1, le=512)
-    vertical_fov_deg: tuple[FiniteFloat, FiniteFloat] | None = None
+    vertical_fov_deg: tuple[Elevation, Elevation] | None = None
     columns: int | None = Field(None, ge=1, le=100000, description="azimuths per scan")
     rosette_fov_deg: float | None = Field(None, gt=0.0, le=180.0)
     points_per_s: int | None = Field(None, ge=1, le=10_000_000)
-    azimuth_deg: list[FiniteFloat] | None = Field(None, description="user pattern")
-    elevation_deg: list[FiniteFloat] | None = Field(None, description="user pattern")
-    time_offset_s: list[FiniteFloat] | None = Field(None, description="user pattern")
+    azimuth_deg: list[Angle] | None = Field(
+        None, max_length=MAX_LIDAR_RAYS, description="user pattern"
+    )
+    elevation_deg: list[Elevation] | None = Field(
+        None, max_length=MAX_LIDAR_RAYS, description="user pattern"
+    )
+    time_offset_s: list[Annotated[float, Field(ge=0.0, le=1.0)]] | None = Field(
+        None, max_length=MAX_LIDAR_RAYS, description="user pattern, each < 1 / rate_hz"
+    )
     min_range_m: float = Field(0.1, ge=0.0, le=100.0)
     max_range_m: float | None = Field(None, gt=0.0, le=1000.0)
     range_noise_m: float | None = Field(None, ge=0.0, le=1.0, description="std")
-    position_m: Vec3 = Field((0.0, 0.0, 0.02), description="mount in the fuselage frame")
-    rpy_deg: Vec3 = (0.0, 0.0, 0.0)
+    position_m: Offset3 = Field((0.0, 0.0, 0.02), description="mount in the fuselage frame")
+    rpy_deg: Angles3 = (0.0, 0.0, 0.0)
     returns: LidarReturnConfig = LidarReturnConfig()
 
     @model_validator(mode="after")
@@ -670,10 +775,47 @@ class LidarConfig(Strict):
             raise ValueError("time_offset_s values must lie in [0, 1 / rate_hz)")
         if self.max_range_m is not None and self.max_range_m <= self.min_range_m:
             raise ValueError("max_range_m must exceed min_range_m")
+        rays = lidar_rays_per_scan(self)
+        if rays < 1:
+            raise ValueError(
+                f"points_per_s / rate_hz = {rays} rays per scan: need at least one "
+                f"(points_per_s >= rate_hz = {self.rate_hz})"
+            )
+        if rays > MAX_LIDAR_RAYS:
+            raise ValueError(
+                f"{rays:,} rays per scan (channels x columns, points_per_s / rate_hz or the "
+                f"user pattern's length) would need ~{_mib(lidar_scan_bytes(rays))} of memory "
+                f"per scan ({LIDAR_BYTES_PER_RAY} B per ray); at most {MAX_LIDAR_RAYS:,} rays "
+                f"(~{_mib(lidar_scan_bytes(MAX_LIDAR_RAYS))})"
+            )
         return self
 
 
 CAMERA_PRESET_NAMES = Literal["ov7251", "ov5647", "imx219", "custom"]
+# Working memory per pixel of a frame (fwavsim.sensors.camera and .render): the float32
+# radiance sums (12 B) and their mean (12), the shot and read noise (24), the rendered
+# band and its flipped copy (6), the 8-bit output (3), depth (float32 4, float64
+# conversion 8, copies 8, millimetres 8 + 2), segmentation (int64 colour 24, ids 8 + 4,
+# instance and class 16 + 3), optical flow (float64 2 x 8 + grids 48): ~210 B, rounded
+# up. Memory does not grow with the sub-frames (they accumulate into the sums); the
+# rendering work does: every sub-frame renders the whole image once.
+CAMERA_BYTES_PER_PIXEL = 256
+# Pixels rendered per frame (width x height x max_subframes): 32 sub-frames of the largest
+# image (1280 x 720), 7x the IMX219 preset at 8 sub-frames (820 x 616 x 8 = 4.0 M); a
+# software renderer (llvmpipe) takes tens of ms per megapixel.
+MAX_CAMERA_SUBFRAME_PIXELS = 1280 * 720 * 32
+
+
+def camera_frame_bytes(width: int, height: int) -> int:
+    """Estimated working memory [bytes] of one ``width`` x ``height`` frame."""
+    return width * height * CAMERA_BYTES_PER_PIXEL
+
+
+def camera_subframe_pixels(width: int, height: int, max_subframes: int) -> int:
+    """Pixels rendered for one frame at most: the image once per sub-frame."""
+    return width * height * max_subframes
+
+
 CAMERA_PRESETS: dict[str, dict] = {
     # Small-FWAV cameras; readout times marked "estimated" come from the frame rate limit.
     "ov7251": {"width": 640, "height": 480, "hfov_deg": 86.0, "max_rate_hz": 120.0,
@@ -722,8 +864,8 @@ class CameraConfig(Strict):
     segmentation: bool = True
     depth_format: Literal["png16", "float32"] = "png16"
     optical_flow: bool = Field(False, description="ground-truth flow, static scene [px/s]")
-    position_m: Vec3 = Field((0.03, 0.0, 0.0), description="mount in the fuselage frame")
-    rpy_deg: Vec3 = Field((0.0, 0.0, 0.0), description="0: looking along body +x")
+    position_m: Offset3 = Field((0.03, 0.0, 0.0), description="mount in the fuselage frame")
+    rpy_deg: Angles3 = Field((0.0, 0.0, 0.0), description="0: looking along body +x")
     backend: Literal["auto", "egl", "osmesa"] = "auto"
     msaa_samples: int = Field(0, ge=0, le=16, description="costly on llvmpipe")
     shadows: bool = Field(False, description="costly on llvmpipe")
@@ -749,10 +891,11 @@ class SensorsConfig(Strict):
         readout = c.readout_s if c.readout_s is not None else preset.get("readout_s", 0.0)
         if readout >= period:
             raise ValueError(f"camera.readout_s={readout} must be shorter than the frame "
-                             f"period {period:g} s")  # fmt: skip
+                             f"period 1 / camera.rate_hz = {period:g} s")  # fmt: skip
         if c.exposure_s + readout >= period:
             raise ValueError(f"camera.exposure_s={c.exposure_s} plus readout {readout} s must "
-                             f"be shorter than the frame period {period:g} s")  # fmt: skip
+                             f"be shorter than the frame period 1 / camera.rate_hz = "
+                             f"{period:g} s")  # fmt: skip
         if c.min_exposure_s > c.max_exposure_s:
             raise ValueError("camera.min_exposure_s must not exceed max_exposure_s")
         if c.preset == "custom" and (c.width is None or c.height is None or c.hfov_deg is None):
@@ -762,6 +905,17 @@ class SensorsConfig(Strict):
         if height is not None and bands > height:
             raise ValueError(f"camera.bands={bands} must not exceed the image height {height} "
                              "(a band is at least one row)")  # fmt: skip
+        width = c.width if c.width is not None else preset.get("width")
+        if width is not None and height is not None:
+            pixels = camera_subframe_pixels(width, height, c.max_subframes)
+            if c.blur == "subframes" and pixels > MAX_CAMERA_SUBFRAME_PIXELS:
+                raise ValueError(
+                    f"camera.width x height x max_subframes = {width} x {height} x "
+                    f"{c.max_subframes} = {pixels:,} pixels rendered per frame; at most "
+                    f"{MAX_CAMERA_SUBFRAME_PIXELS:,} (the frame itself needs "
+                    f"~{_mib(camera_frame_bytes(width, height))} of memory, "
+                    f"{CAMERA_BYTES_PER_PIXEL} B per pixel; each sub-frame renders it again)"
+                )
         return self
 
 
@@ -770,10 +924,10 @@ class TerminationConfig(Strict):
 
     on_ground_contact: bool = True
     max_tilt_deg: float = Field(90.0, gt=0.0, le=180.0)
-    min_altitude_m: FiniteFloat = -1.0
-    max_altitude_m: FiniteFloat = 100.0
-    max_speed_m_s: float = Field(50.0, gt=0.0)
-    max_angular_rate_rad_s: float = Field(500.0, gt=0.0)
+    min_altitude_m: Position = -1.0
+    max_altitude_m: Position = 100.0
+    max_speed_m_s: float = Field(50.0, gt=0.0, le=10 * MAX_SPEED_M_S)
+    max_angular_rate_rad_s: float = Field(500.0, gt=0.0, le=10 * MAX_RATE_RAD_S)
 
     @model_validator(mode="after")
     def _altitude_window(self) -> TerminationConfig:
@@ -785,12 +939,15 @@ class TerminationConfig(Strict):
         return self
 
 
+Frequency = Annotated[float, Field(gt=0.0, le=500.0, allow_inf_nan=False)]
+
+
 class RandomizeConfig(Strict):
     """Per-episode domain randomisation beyond the wind's ``speed_range_m_s`` /
     ``direction_range_deg`` and the initial-state noise: each episode draws from its own
     stream of the episode seed, and records what it drew (``meta.json`` parameters)."""
 
-    wingbeat_frequency_hz: tuple[PositiveFloat, PositiveFloat] | None = Field(
+    wingbeat_frequency_hz: tuple[Frequency, Frequency] | None = Field(
         None, description="nominal wingbeat frequency range (the seed paper: 10-30 Hz)"
     )
 
@@ -802,10 +959,55 @@ class RandomizeConfig(Strict):
         return self
 
 
+# Files of an episode besides its sensors' per-scan / per-frame files: a CSV and a Parquet
+# file for each stream (state, cycles, imu, lidar, camera) and meta.json, scene.json,
+# camera/camera_info.json; rounded up.
+EPISODE_STREAM_FILES = 16
+# Memory per file entry of the dataset manifest (fwavsim.dataset keeps a size and SHA-256
+# for every file of every episode in memory and rewrites manifest.json after each episode):
+# measured ~440 B as Python dicts and ~140 B of JSON text, rounded up.
+MANIFEST_BYTES_PER_ENTRY = 600
+# 4 million files (~2.2 GiB of manifest memory): 8000 episodes of the room-sensors preset
+# (~500 files each), 400 000 of the default (16).
+MAX_MANIFEST_ENTRIES = 4_000_000
+
+
+def episode_file_count(cfg: EpisodeConfig) -> int:
+    """Files an episode writes at most: 4 per LiDAR scan (.bin, .extra.bin, .label,
+    .boxes.csv), per camera frame its rgb, depth, class and instance images and flow (as
+    switched on), and the stream files and metadata."""
+    files = EPISODE_STREAM_FILES
+    lidar, camera = cfg.sensors.lidar, cfg.sensors.camera
+    if lidar is not None:
+        files += 4 * (math.floor(cfg.duration_s * lidar.rate_hz) + 1)
+    if camera is not None:
+        per_frame = 1 + camera.depth + 2 * camera.segmentation + camera.optical_flow
+        files += per_frame * (math.floor(cfg.duration_s * camera.rate_hz) + 1)
+    return files
+
+
+def manifest_bytes(entries: int) -> int:
+    """Estimated memory [bytes] of a dataset manifest of ``entries`` files."""
+    return entries * MANIFEST_BYTES_PER_ENTRY
+
+
+def fuselage_lowest_extent_m(fuselage: FuselageConfig) -> float:
+    """How far the fuselage reaches below its origin, level: the z half-size (ellipsoid,
+    box) or radius + half-length (capsule, along body z)."""
+    if fuselage.shape == "capsule":
+        return fuselage.size_m[0] + fuselage.size_m[1]
+    return fuselage.size_m[2]
+
+
 class EpisodeConfig(Strict):
     """One episode: a vehicle in a scene, with wind, a controller and a reference."""
 
-    name: str = Field("episode", min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    # A single safe path component (runs/<name>): no slash, no leading dot ("." and ".."
+    # included), at most 100 characters.
+    name: str = Field(
+        "episode", min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$",
+        description="run directory name: letters, digits, _ . -, not starting with a dot",
+    )  # fmt: skip
     seed: int = Field(0, ge=0, lt=2**63)
     episodes: int = Field(1, ge=1, le=100000, description="episodes to run, seeds derived")
     duration_s: float = Field(gt=0.0, le=3600.0)
@@ -820,6 +1022,42 @@ class EpisodeConfig(Strict):
     sensors: SensorsConfig = SensorsConfig()
     randomize: RandomizeConfig = RandomizeConfig()
     termination: TerminationConfig = TerminationConfig()
+
+    @model_validator(mode="after")
+    def _start_and_sizes(self) -> EpisodeConfig:
+        z = self.initial.position_m[2]
+        term = self.termination
+        if not term.min_altitude_m <= z <= term.max_altitude_m:
+            raise ValueError(
+                f"initial.position_m z={z} lies outside the termination altitude window "
+                f"[termination.min_altitude_m, termination.max_altitude_m] = "
+                f"[{term.min_altitude_m}, {term.max_altitude_m}]: the episode would end at t=0"
+            )
+        if self.scene.ground:
+            floor = self.scene.ground_height_m + fuselage_lowest_extent_m(self.vehicle.fuselage)
+            where = (f"the ground (scene.ground_height_m={self.scene.ground_height_m} + the "
+                     f"fuselage's lowest extent, vehicle.fuselage.size_m: {floor:g} m)")  # fmt: skip
+            if z < floor:
+                raise ValueError(f"initial.position_m z={z} is below {where}")
+            ref = self.reference
+            targets = [("reference.position_m", ref.position_m)] if ref.type == "hover" else [
+                (f"reference.waypoints.{i}.position_m", w.position_m)
+                for i, w in enumerate(ref.waypoints)]  # fmt: skip
+            for field, position in targets:
+                if position[2] < floor:
+                    raise ValueError(f"{field} z={position[2]} is below {where}")
+        files = episode_file_count(self)
+        entries = self.episodes * files
+        if entries > MAX_MANIFEST_ENTRIES:
+            raise ValueError(
+                f"episodes x files per episode = {self.episodes} x {files:,} = {entries:,} "
+                f"dataset manifest entries (files from duration_s, sensors.lidar.rate_hz, "
+                f"sensors.camera.rate_hz and its images) would need "
+                f"~{_mib(manifest_bytes(entries))} of memory ({MANIFEST_BYTES_PER_ENTRY} B "
+                f"each); at most {MAX_MANIFEST_ENTRIES:,} (fewer episodes or a shorter "
+                "duration_s)"
+            )
+        return self
 
     @model_validator(mode="after")
     def _rates_resolve_wingbeat(self) -> EpisodeConfig:
