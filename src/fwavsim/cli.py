@@ -86,29 +86,73 @@ def run(
             summaries = run_config(cfg, out_dir, progress=progress)
         except ValueError as exc:
             _fail(str(exc))
+        except RuntimeError as exc:  # e.g. the trim's tethered wingbeats did not complete
+            _fail(f"could not simulate {cfg.vehicle.name}: {exc}")
     wall = time.perf_counter() - start
 
-    table = Table(title=f"fwavsim run: {cfg.name} ({cfg.vehicle.name}, {cfg.wind.type} wind) "
-                        f"-> {out_dir}")  # fmt: skip
-    for col in ("episode", "seed", "ended", "t [s]", "rows", "wingbeats", "turb. sigma [m/s]",
-                "pos. err rms [m]", "max [m]"):  # fmt: skip
-        table.add_column(col)
-    for s in summaries:
-        table.add_row(
-            f"{s.index:04d}", str(s.seed), s.termination_reason, f"{s.duration_s:.3f}",
-            str(s.state_rows), str(s.cycles), f"{s.stats['turbulence_sigma_m_s']:.2f}",
-            f"{s.stats['position_error_rms_m']:.3f}",
-            f"{s.stats['position_error_max_m']:.3f}",
-        )  # fmt: skip
-    console.print(table)
+    console.print(_run_table(cfg, out_dir, summaries))
     sim_time = sum(s.duration_s for s in summaries)
     console.print(f"wall time {wall:.1f} s, simulated {sim_time:.2f} s "
                   f"(real-time factor {sim_time / wall:.2f} incl. trim and file output)")  # fmt: skip
     for s in summaries:
-        if not s.completed:
-            console.print(
-                f"[yellow]episode {s.index:04d} ended early: {escape(s.termination_message)}"
-            )
+        message = escape(s.termination_message)
+        if s.termination_reason == "diverged":
+            console.print(f"[bold red]episode {s.index:04d} diverged at t = {s.duration_s:.4f} s: "
+                          f"{message}; rows after the last sound state dropped")  # fmt: skip
+        elif s.state_rows == 0:
+            console.print(f"[bold red]episode {s.index:04d} ended at t = {s.duration_s:g} s "
+                          f"with no rows: {message}")  # fmt: skip
+        elif not s.completed:
+            console.print(f"[yellow]episode {s.index:04d} ended early: {message}")
+    code = run_exit_code(summaries)
+    if code:
+        raise typer.Exit(code=code)
+
+
+# Exit codes of ``fwavsim run`` besides 0 (every episode ran; an early end by a termination
+# limit, such as ground contact or tilt, with rows recorded is not a failure) and 2 (a
+# usage or configuration error, as for every command; see README.md).
+EXIT_DIVERGED = 3  # an episode's state diverged (its files end at the last sound state)
+EXIT_NO_ROWS = 4  # an episode ended with no state row (e.g. it started outside a limit)
+
+
+def run_exit_code(summaries) -> int:
+    """``fwavsim run``'s exit status for these episode summaries: 3 if any diverged, else
+    4 if any recorded no state row, else 0."""
+    if any(s.termination_reason == "diverged" for s in summaries):
+        return EXIT_DIVERGED
+    if any(s.state_rows == 0 for s in summaries):
+        return EXIT_NO_ROWS
+    return 0
+
+
+# Short headers, units on their own lines: all of them fit 80 columns.
+RUN_COLUMNS = ("episode", "ended", "t [s]", "rows", "wing-\nbeats", "turb.\nsigma\n[m/s]",
+               "pos. err\nrms [m]", "pos. err\nmax [m]")  # fmt: skip
+
+
+def _run_table(cfg, out_dir: Path, summaries) -> Table:
+    """The summary table of ``fwavsim run``: one row per episode; a diverged episode, or
+    one with no rows, in bold red capitals, another early end in yellow."""
+    table = Table(title=f"fwavsim run: {cfg.name} ({cfg.vehicle.name}, {cfg.wind.type} wind, "
+                        f"seed {cfg.seed}) -> {escape(str(out_dir))}")  # fmt: skip
+    for col in RUN_COLUMNS:  # "[s]" is a unit, not markup; only a long reason folds
+        table.add_column(escape(col), no_wrap=col != "ended", overflow="fold",
+                         min_width=8 if col == "ended" else None)  # fmt: skip
+    for s in summaries:
+        table.add_row(
+            f"{s.index:04d}", _ended_cell(s), f"{s.duration_s:.3f}", str(s.state_rows),
+            str(s.cycles), f"{s.stats['turbulence_sigma_m_s']:.2f}",
+            f"{s.stats['position_error_rms_m']:.3f}",
+            f"{s.stats['position_error_max_m']:.3f}",
+        )  # fmt: skip
+    return table
+
+
+def _ended_cell(s) -> str:
+    if s.termination_reason == "diverged" or s.state_rows == 0:
+        return f"[bold red]{s.termination_reason.upper()}"
+    return s.termination_reason if s.completed else f"[yellow]{s.termination_reason}"
 
 
 @app.command()
@@ -134,6 +178,8 @@ def trim(
         result = solve(cfg, dt_s=dt)
     except ValueError as exc:
         _fail(str(exc))
+    except RuntimeError as exc:  # the tethered wingbeats did not complete (a diverging model)
+        _fail(f"could not simulate {cfg.name}: {exc}")
     print(strict_json(result.to_dict(), indent=2))  # null for an undefined figure
     if result.power is not None and result.wing is not None:
         p, w = result.power, result.wing
