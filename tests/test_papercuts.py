@@ -40,3 +40,59 @@ def test_run_exit_code():
     assert run_exit_code([_summary(0, "duration"), _summary(1, "diverged")]) == 3
     assert run_exit_code([_summary(0, "altitude_limit", rows=0)]) == 4
     assert run_exit_code([_summary(0, "tilt_limit", rows=0), _summary(1, "diverged")]) == 3
+
+
+def _help_texts():
+    """(command path, text) of every help text of the CLI: commands and parameters."""
+    import typer.main
+
+    from fwavsim.cli import app
+
+    def walk(cmd, path):
+        yield path, cmd.help or ""
+        for param in cmd.params:
+            yield f"{path} {param.name}", getattr(param, "help", None) or ""
+        for name, sub in getattr(cmd, "commands", {}).items():
+            yield from walk(sub, f"{path} {name}")
+
+    yield from walk(typer.main.get_command(app), "fwavsim")
+
+
+def test_no_help_text_loses_brackets_to_markup():
+    """Typer renders help as rich markup, which takes "[viz]" or a unit "[m/s]" for a tag
+    and drops it: every bracket in a help text must be escaped ("\\[")."""
+    import inspect
+
+    from rich.text import Text
+
+    texts = list(_help_texts())
+    assert len(texts) > 50
+    for where, text in texts:
+        text = inspect.cleandoc(text)
+        assert Text.from_markup(text).plain == text.replace("\\[", "["), where
+
+
+def test_help_shows_extras_and_units():
+    from typer.testing import CliRunner
+
+    from fwavsim.cli import app
+
+    for args, literal in ((["view", "--help"], "pip install 'fwavsim[viz]'"),
+                          (["trim", "--help"], "physics step [s]"),
+                          (["wind", "sampling", "--help"], "mean wind along x [m/s]")):  # fmt: skip
+        result = CliRunner().invoke(app, args, terminal_width=100)
+        assert result.exit_code == 0
+        assert literal in " ".join(result.stdout.replace("│", " ").split()), args
+
+
+def test_presets_table_shows_units():
+    from typer.testing import CliRunner
+
+    from fwavsim.cli import app
+
+    result = CliRunner().invoke(app, ["presets"], terminal_width=80)
+    assert result.exit_code == 0
+    for unit in ("[g]", "[mm]", "[Hz]"):
+        assert unit in result.stdout
+    assert "…" not in result.stdout  # no name or figure cut off
+    assert "(Roshanbin et al. 2017)" in " ".join(result.stdout.split())

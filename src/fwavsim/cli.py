@@ -158,7 +158,7 @@ def _ended_cell(s) -> str:
 @app.command()
 def trim(
     vehicle: Annotated[str, typer.Argument(help="vehicle preset name or TOML file")],
-    dt: Annotated[float, typer.Option(min=1e-6, help="physics step [s]")] = 1e-4,
+    dt: Annotated[float, typer.Option(min=1e-6, help="physics step \\[s]")] = 1e-4,
     added_mass_model: Annotated[
         str | None,
         typer.Option(help="override aero.added_mass_model: impulse or normal-only"),
@@ -332,9 +332,9 @@ def wind_plot(
 @wind_app.command("sampling")
 def wind_sampling(
     vehicle: Annotated[str, typer.Option(help="vehicle preset")] = "fwavsim-default",
-    sigma: Annotated[float, typer.Option(min=0.0, help="turbulence sigma [m/s]")] = 0.5,
-    largest_scale: Annotated[float, typer.Option(min=1e-3, help="lambda_0 [m]")] = 4.0,
-    mean: Annotated[float, typer.Option(help="mean wind along x [m/s]")] = 2.0,
+    sigma: Annotated[float, typer.Option(min=0.0, help="turbulence sigma \\[m/s]")] = 0.5,
+    largest_scale: Annotated[float, typer.Option(min=1e-3, help="lambda_0 \\[m]")] = 4.0,
+    mean: Annotated[float, typer.Option(help="mean wind along x \\[m/s]")] = 2.0,
     wingbeats: Annotated[int, typer.Option(min=1, help="wingbeats compared")] = 30,
     seed: Annotated[int, typer.Option(help="field seed")] = 0,
 ) -> None:
@@ -501,7 +501,7 @@ def view(
 ) -> None:
     """Write EPISODE as a Rerun recording (.rrd): scene, vehicle and wing poses, trajectory,
     LiDAR points by class, 3-D boxes, camera images, force and wind vectors, time series.
-    Needs the viz extra (pip install 'fwavsim[viz]')."""
+    Needs the viz extra (pip install 'fwavsim\\[viz]')."""
     try:
         from fwavsim.viz import rerun_view
     except ImportError:
