@@ -199,15 +199,18 @@ def trim(
 def presets() -> None:
     """List the shipped vehicle and episode presets."""
     table = Table(title="vehicle presets")
-    for col in ("name", "mass [g]", "wing length [mm]", "mean chord [mm]", "frequency [Hz]",
-                "description"):  # fmt: skip
-        table.add_column(col, no_wrap=col == "name")
-    for name in list_presets("vehicles"):
-        v = load_vehicle(name)
+    # Units on their own header lines ("[g]" escaped: rich would take it for a tag); the
+    # descriptions follow the table, where they need not squeeze into a narrow column.
+    for col in ("name", "mass\n[g]", "wing length\n[mm]", "mean chord\n[mm]",
+                "frequency\n[Hz]"):  # fmt: skip
+        table.add_column(escape(col), no_wrap=True, justify="left" if col == "name" else "right")
+    vehicles = {name: load_vehicle(name) for name in list_presets("vehicles")}
+    for name, v in vehicles.items():
         table.add_row(name, f"{v.total_mass_kg * 1e3:.1f}", f"{v.wing.length_m * 1e3:.1f}",
-                      f"{v.wing.mean_chord_m * 1e3:.1f}", f"{v.wingbeat.frequency_hz:g}",
-                      v.description)  # fmt: skip
+                      f"{v.wing.mean_chord_m * 1e3:.1f}", f"{v.wingbeat.frequency_hz:g}")  # fmt: skip
     console.print(table)
+    for name, v in vehicles.items():
+        console.print(f"[bold]{name}[/]: {escape(v.description)}")
     console.print("episode presets: " + ", ".join(list_presets("episodes")))
 
 
