@@ -96,3 +96,23 @@ def test_presets_table_shows_units():
         assert unit in result.stdout
     assert "…" not in result.stdout  # no name or figure cut off
     assert "(Roshanbin et al. 2017)" in " ".join(result.stdout.split())
+
+
+def test_bench_wind_share_is_never_negative():
+    """A wind variant measured faster than the constant-wind step (noise) is reported as
+    below the noise of the rounds, not as a negative share."""
+    import math
+
+    from fwavsim.experiments.bench import BenchResult, format_share
+
+    assert format_share(0.213, 0.04) == "21%"
+    assert format_share(-0.02, 0.04) == "< noise (±4.0 %)"
+    assert format_share(0.03, 0.04) == "< noise (±4.0 %)"
+    assert format_share(-0.02, math.nan) == "~0 (noise unknown: one round)"
+    assert format_share(0.2, math.nan) == "20%"
+    r = BenchResult("v", 1e-4, 12, 150e3, 80e3, 30e3, 40e3, 82e3, 70e3, 1e6,
+                    spread={"full": 0.02, "strips": 0.01, "quadratic": 0.03, "cp": 0.01})  # fmt: skip
+    assert r.wind_share_text("strips") == "50%"
+    assert r.wind_share_text("quadratic") == "< noise (±5.0 %)"  # measured 2.5 % faster
+    assert r.wind_share_text("cp") == "12%"
+    assert "-" not in r.wind_share_text("quadratic")

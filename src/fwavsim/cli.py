@@ -273,9 +273,9 @@ def bench(
                       f"{rate * r.dt_s:.1f}")  # fmt: skip
     console.print(table)
     console.print(
-        f"wind share of the full step: (c) {r.wind_share(r.fractal_strips_steps_per_s):.0%}, "
-        f"(c') {r.wind_share(r.fractal_quadratic_steps_per_s):.0%}, "
-        f"(c'') {r.wind_share(r.fractal_cp_steps_per_s):.0%} (default fractal field, 6 octaves)"
+        f"wind share of the full step: (c) {r.wind_share_text('strips')}, "
+        f"(c') {r.wind_share_text('quadratic')}, (c'') {r.wind_share_text('cp')} "
+        "(default fractal field, 6 octaves)"
     )
     console.print(f"default fractal field: {r.fractal_points_per_s:,.0f} points sampled per second")
     if sensors:

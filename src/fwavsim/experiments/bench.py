@@ -9,8 +9,9 @@ where each variant happens to fall."""
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
@@ -43,6 +44,9 @@ class BenchResult:
     fractal_quadratic_steps_per_s: float
     fractal_cp_steps_per_s: float
     fractal_points_per_s: float
+    # Relative spread (max - min) / max of each variant's rate over the rounds (NaN with
+    # one round): "bare", "full", "sampled", "strips", "quadratic", "cp".
+    spread: dict[str, float] = field(default_factory=dict)
 
     @property
     def ratio(self) -> float:
@@ -53,12 +57,33 @@ class BenchResult:
         return self.full_sampled_wind_steps_per_s / self.bare_steps_per_s
 
     def wind_share(self, steps_per_s: float) -> float:
-        """Share of a full step spent on wind, against the constant-wind step."""
+        """Share of a full step spent on wind, against the constant-wind step (negative
+        when noise made the wind variant measure faster)."""
         return 1.0 - steps_per_s / self.full_steps_per_s
+
+    def wind_share_text(self, variant: str) -> str:
+        """The wind share of ``variant`` ("strips", "quadratic", "cp") as printed: a
+        percentage, or "< noise" where the measurement cannot tell it from zero."""
+        rate = {"strips": self.fractal_strips_steps_per_s,
+                "quadratic": self.fractal_quadratic_steps_per_s,
+                "cp": self.fractal_cp_steps_per_s}[variant]  # fmt: skip
+        noise = self.spread.get("full", math.nan) + self.spread.get(variant, math.nan)
+        return format_share(self.wind_share(rate), noise)
 
     @property
     def real_time_factor(self) -> float:
         return self.full_steps_per_s * self.dt_s
+
+
+def format_share(share: float, noise: float) -> str:
+    """``share`` as a percentage, unless it is within ``noise`` (both fractions) of zero or
+    below: then "< noise (±x %)", never a negative share; ``noise`` NaN (one round, no
+    spread to measure it by) prints a share at or below zero as "~0 (noise unknown)"."""
+    if math.isnan(noise):
+        return f"{share:.0%}" if share > 0.0 else "~0 (noise unknown: one round)"
+    if share <= noise:
+        return f"< noise (±{noise * 100:.1f} %)"
+    return f"{share:.0%}"
 
 
 CHUNK = 20  # steps per call, one control period at 500 Hz and dt = 1e-4 s, as in episodes
@@ -109,7 +134,7 @@ def bench_step(
     sims = (sim, sampled, turbulent, turbulent_q, turbulent_cp)
     for s_ in sims:
         s_.run(100)
-    best = [0.0] * 6
+    rates: list[list[float]] = [[] for _ in range(6)]
     variants = (
         (lambda: mujoco.mj_step(bare_model, bare_data), 1),
         (_episode_like(sim), CHUNK),
@@ -120,7 +145,7 @@ def bench_step(
     )
     for _ in range(rounds):
         for i, (fn, steps) in enumerate(variants):
-            best[i] = max(best[i], _rate(fn, steps, seconds))
+            rates[i].append(_rate(fn, steps, seconds))
         # Keep the free bodies from falling far: reset between rounds.
         for s_ in sims:
             s_.reset()
@@ -137,7 +162,11 @@ def bench_step(
             field.sample(points, 0.37)
             n += len(points)
         points_rate = max(points_rate, n / (time.perf_counter() - start))
-    return BenchResult(vehicle, sim.dt, cfg.aero.n_strips, *best, points_rate)
+    best = [max(r) for r in rates]
+    names = ("bare", "full", "sampled", "strips", "quadratic", "cp")
+    spread = {name: (max(r) - min(r)) / max(r) if len(r) > 1 else math.nan
+              for name, r in zip(names, rates)}  # fmt: skip
+    return BenchResult(vehicle, sim.dt, cfg.aero.n_strips, *best, points_rate, spread)
 
 
 @dataclass
