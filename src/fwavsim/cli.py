@@ -411,9 +411,15 @@ def dataset_generate(
     ] = None,
 ) -> None:
     """Generate a dataset: episodes of CONFIG (each with its seed and randomised
-    parameters) on a process pool or as Ray tasks, with manifest.json (parameters,
-    checksums, errors). The files do not depend on the backend or the worker count."""
-    from fwavsim.dataset import check_backend, generate
+    parameters) on worker processes or as Ray tasks, with manifest.json (parameters,
+    checksums, errors). The files do not depend on the backend or the worker count.
+
+    Exit codes: 0 all episodes complete, 1 some failed (manifest.json has the errors),
+    2 bad configuration or options, 3 the directory is locked by another generator,
+    4 the output cannot be written (full, read-only, not a directory), 130 / 143
+    interrupted by SIGINT / SIGTERM (finished episodes kept: resume with --resume).
+    """
+    from fwavsim.dataset import DatasetError, RunInterruptedError, check_backend, generate
 
     cfg = load_episode(config)  # a ConfigError is reported by main()
     try:
@@ -435,9 +441,25 @@ def dataset_generate(
             rate = f"{sim_s[0] / (time.perf_counter() - start):.2f} sim s / wall s"
             bar.update(task, advance=1, rate=rate)
 
+        def notice(line: str) -> None:
+            bar.console.print(f"[yellow]{escape(line)}")
+
         try:
             manifest = generate(cfg, out, episodes=episodes, workers=workers, resume=resume,
-                                backend=backend, address=address, progress=progress)  # fmt: skip
+                                backend=backend, address=address, progress=progress,
+                                notice=notice)  # fmt: skip
+        except RunInterruptedError as exc:
+            bar.stop()
+            done = sum(e["status"] == "complete" for e in exc.manifest["episodes"])
+            again = " ".join(a for a in sys.argv[1:] if a != "--resume")
+            err_console.print(f"{exc}: {done} of {total} episodes complete in {escape(str(out))}"
+                              f"; resume with: fwavsim {escape(again)} --resume",
+                              highlight=False)  # fmt: skip
+            raise typer.Exit(code=exc.exit_code) from None
+        except DatasetError as exc:
+            bar.stop()
+            err_console.print(f"[bold red]error:[/] {escape(str(exc))}")
+            raise typer.Exit(code=exc.exit_code) from None
         except (ValueError, RuntimeError) as exc:
             _fail(str(exc))
     failed = [e for e in manifest["episodes"] if e["status"] != "complete"]

@@ -15,7 +15,6 @@ directory that looks whole.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 from pathlib import Path, PurePosixPath
@@ -25,6 +24,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
+
+from fwavsim import _json
 
 # Arrow's CSV writer prints every float as its shortest decimal that reads back exactly, so
 # the CSV and Parquet files hold the same values; it is about five times faster than
@@ -154,15 +155,29 @@ class EpisodeDirectorySink:
         self._parquet.clear()
 
     def close(self, meta: dict[str, Any]) -> None:
-        self._close_files(sync=True)
-        for path in self._files:
-            _fsync_path(path)
-        with (self._tmp / "meta.json").open("w") as fh:
-            json.dump(meta, fh, indent=2, sort_keys=True)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        _fsync_path(self._tmp)  # the directory entries, before the rename publishes them
+        """Publish the episode directory. An existing one is replaced only if it holds no
+        file this episode does not write (FileExistsError otherwise: a user's file is never
+        deleted); on any error the partial directory is removed."""
+        try:
+            self._close_files(sync=True)
+            for path in self._files:
+                _fsync_path(path)
+            with (self._tmp / "meta.json").open("w") as fh:
+                fh.write(_json.dumps(meta, indent=2, sort_keys=True) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+            _fsync_path(self._tmp)  # the directory entries, before the rename publishes them
+            if self.directory.exists():
+                extra = sorted(_relative_files(self.directory) - _relative_files(self._tmp))
+                if extra:
+                    raise FileExistsError(
+                        f"{self.directory} holds files this episode does not write "
+                        f"({', '.join(extra)}): not replacing it; move them away or choose "
+                        "another output directory"
+                    )
+        except BaseException:
+            self.abort()
+            raise
         old = None
         if self.directory.exists():
             old = self._old
@@ -175,5 +190,20 @@ class EpisodeDirectorySink:
             shutil.rmtree(old)
 
     def abort(self) -> None:
-        self._close_files()
+        """Drop the partial directory (also when closing its files fails, e.g. on a full
+        disk)."""
+        for writer in (*self._csv.values(), *self._parquet.values()):
+            try:
+                writer.close()
+            except OSError:
+                # pyarrow's ParquetWriter retries a failed close from __del__ and prints
+                # the error again; the file is being deleted anyway.
+                if isinstance(writer, pq.ParquetWriter):
+                    writer.is_open = False
+        self._csv.clear()
+        self._parquet.clear()
         shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def _relative_files(directory: Path) -> set[str]:
+    return {p.relative_to(directory).as_posix() for p in directory.rglob("*") if p.is_file()}
