@@ -116,3 +116,53 @@ def test_bench_wind_share_is_never_negative():
     assert r.wind_share_text("quadratic") == "< noise (±5.0 %)"  # measured 2.5 % faster
     assert r.wind_share_text("cp") == "12%"
     assert "-" not in r.wind_share_text("quadratic")
+
+
+def _imu_file(path: Path, meas) -> Path:
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from fwavsim.sensors.imu import IMU_COLUMNS
+
+    t_us = (np.arange(len(meas)) + 1) * 5000  # 200 Hz
+    columns = {"t_us": t_us, **{c: np.zeros(len(meas)) for c in IMU_COLUMNS}}
+    columns.update({c: meas[:, i] for i, c in enumerate(("ax", "ay", "az", "gx", "gy", "gz"))})
+    pq.write_table(pa.table(columns), path)
+    return path
+
+
+def test_allan_static_record_passes_the_static_check(tmp_path):
+    import numpy as np
+
+    from fwavsim.experiments.imu_allan import allan_report
+    from fwavsim.sensors import IMU_PRESETS, ImuNoiseModel
+
+    true = np.zeros((200 * 600, 6))  # 10 min at rest, gravity along +z
+    true[:, 2] = 9.81
+    meas, _ = ImuNoiseModel(IMU_PRESETS["bmi088"], 0.005, np.random.default_rng(3)).apply(true)
+    report = allan_report(_imu_file(tmp_path / "imu.parquet", meas), tmp_path)
+    assert report["static"] is True and "warning" not in report
+    for fit in report["axes"].values():
+        assert 0.8 < fit["variance_ratio"] < 1.25 and fit["fit_deviation"] < 1.6
+
+
+def test_allan_of_a_flying_vehicle_warns(tmp_path):
+    """An ordinary (hovering, flapping) episode's IMU: a yellow warning line, and
+    "static": false with the warning in allan.json."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from fwavsim.cli import app
+    from fwavsim.pipeline import run_config
+
+    from .conftest import short_episode
+
+    run_config(short_episode(sensors={"imu": {"rate_hz": 1000.0}}), tmp_path)
+    imu = tmp_path / "episode_0000" / "imu.csv"
+    result = CliRunner().invoke(app, ["imu", "allan", str(imu)], terminal_width=200)
+    assert result.exit_code == 0, result.output
+    assert "warning: not a static record" in result.stdout
+    report = json.loads((imu.parent / "allan.json").read_text())
+    assert report["static"] is False and "describe the motion" in report["warning"]

@@ -598,7 +598,8 @@ def imu_allan(
     out: Annotated[Path | None, typer.Option(help="output directory (default: the file's)")] = None,
 ) -> None:
     """Allan deviation of each IMU axis, with the fitted noise density and random walk:
-    writes allan.png and allan.json."""
+    writes allan.png and allan.json. Meaningful for a record at rest only: a record that
+    is not static (a flying vehicle) gets a warning, and "static": false in allan.json."""
     from fwavsim.experiments.imu_allan import allan_report
 
     if not file.is_file():
@@ -615,6 +616,8 @@ def imu_allan(
         table.add_row(axis, f"{fit['noise_density']:.4g} {fit['noise_density_unit']}",
                       f"{fit['random_walk']:.4g} {fit['random_walk_unit']}")  # fmt: skip
     console.print(table)
+    if not report["static"]:
+        console.print(f"[yellow]warning: {escape(report['warning'])}")
     console.print(f"wrote {escape(str((out or file.parent) / 'allan.png'))} and allan.json")
 
 
