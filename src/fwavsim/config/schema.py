@@ -32,6 +32,9 @@ MAX_YAW_DEG = 3600.0
 MAX_GAIN = 1e6
 # Times inside an episode [s] (the longest episode is 3600 s).
 MAX_TIME_S = 3600.0
+# Sample rates (controller, logging, sensors) [Hz]: one sample in 1000 s, below which the
+# physics steps per sample (up to 1e9 at dt = 1 us) stop being exact in float64 checks.
+MIN_RATE_HZ = 1e-3
 
 Position = Annotated[float, Field(ge=-MAX_POSITION_M, le=MAX_POSITION_M, allow_inf_nan=False)]
 BodyOffset = Annotated[
@@ -148,7 +151,8 @@ class WingConfig(Strict):
             eig = np.linalg.eigvalsh(tensor)
             if eig.min() <= 0.0 or max(eig) > (sum(eig) - max(eig)) * (1.0 + 1e-9):
                 raise ValueError(
-                    "root_link_inertia_kgm2 must be positive definite and satisfy the "
+                    f"root_link_mass_kg={self.root_link_mass_kg} > 0 needs a "
+                    "root_link_inertia_kgm2 that is positive definite and satisfies the "
                     f"triangle inequality (principal moments {eig})"
                 )
         return self
@@ -602,7 +606,7 @@ class HoverControllerConfig(Strict):
     """Cascaded PID: position -> attitude and thrust -> wingbeat command (see control)."""
 
     type: Literal["hover-pid"] = "hover-pid"
-    rate_hz: float = Field(500.0, gt=0.0, le=100000.0)
+    rate_hz: float = Field(500.0, ge=MIN_RATE_HZ, le=100000.0)
     position_kp: Gains3 = Field((16.0, 16.0, 25.0), description="world x, y, z [1/s^2]")
     position_kd: Gains3 = Field((7.0, 7.0, 10.0), description="[1/s]")
     position_ki: Gains3 = Field((10.0, 10.0, 10.0), description="[1/s^3]")
@@ -618,7 +622,7 @@ class OpenLoopControllerConfig(Strict):
     """No feedback: the trimmed (or nominal) wingbeat throughout."""
 
     type: Literal["open-loop"] = "open-loop"
-    rate_hz: float = Field(100.0, gt=0.0, le=100000.0)
+    rate_hz: float = Field(100.0, ge=MIN_RATE_HZ, le=100000.0)
     trim: bool = True
 
 
@@ -630,7 +634,7 @@ ControllerConfig = Annotated[
 class LoggingConfig(Strict):
     """What is written. ``state_rate_hz`` None logs every physics step."""
 
-    state_rate_hz: float | None = Field(2000.0, gt=0.0, le=1e6, description="<= physics")
+    state_rate_hz: float | None = Field(2000.0, ge=MIN_RATE_HZ, le=1e6, description="<= physics")
     min_samples_per_wingbeat: int = Field(20, ge=20, le=100000)
     parquet: bool = True
     cycle_averages: bool = True
@@ -643,7 +647,9 @@ class ImuConfig(Strict):
     """A MEMS IMU on the fuselage (``fwavsim.sensors.imu``): a noise ``preset`` and
     optional overrides of its parameters (None: the preset's value)."""
 
-    rate_hz: float = Field(1000.0, gt=0.0, le=1e5, description="output rate, divides physics")
+    rate_hz: float = Field(
+        1000.0, ge=MIN_RATE_HZ, le=1e5, description="output rate, divides physics"
+    )
     offset_s: float = Field(0.0, ge=0.0, le=10.0, description="first sample after it, whole steps")
     filter: Literal["average", "none"] = Field(
         "average", description="mean over the output period (anti-alias) or point sampling"
@@ -729,7 +735,7 @@ class LidarConfig(Strict):
     model, each value overridable (None: the preset's)."""
 
     preset: LIDAR_PRESET_NAMES = "vlp-16"
-    rate_hz: float = Field(10.0, gt=0.0, le=1000.0, description="scans per second")
+    rate_hz: float = Field(10.0, ge=MIN_RATE_HZ, le=1000.0, description="scans per second")
     offset_s: float = Field(0.0, ge=0.0, le=10.0)
     mode: Literal["instantaneous", "sweep"] = "instantaneous"
     sweep_slice_s: float = Field(1e-3, gt=0.0, le=1.0, description="sweep time resolution")
@@ -838,7 +844,7 @@ class CameraConfig(Strict):
     FOV, rate limit, readout) with overrides (None: the preset's)."""
 
     preset: CAMERA_PRESET_NAMES = "ov7251"
-    rate_hz: float = Field(30.0, gt=0.0, le=1000.0, description="frames per second")
+    rate_hz: float = Field(30.0, ge=MIN_RATE_HZ, le=1000.0, description="frames per second")
     offset_s: float = Field(0.0, ge=0.0, le=10.0)
     width: int | None = Field(None, ge=1, le=1280)
     height: int | None = Field(None, ge=1, le=720)
@@ -1075,8 +1081,9 @@ class EpisodeConfig(Strict):
         steps = 1.0 / (f_max * dt)
         if steps < self.sim.min_steps_per_wingbeat:
             raise ValueError(
-                f"sim.dt_s={dt} gives {steps:.1f} steps per wingbeat at the vehicle's "
-                f"max_frequency_hz={f_max}; need >= {self.sim.min_steps_per_wingbeat} "
+                f"sim.dt_s={dt} gives {steps:.1f} steps per wingbeat at "
+                f"vehicle.wingbeat.max_frequency_hz={f_max}; need >= "
+                f"{self.sim.min_steps_per_wingbeat} (sim.min_steps_per_wingbeat) "
                 f"(dt_s <= {1.0 / (f_max * self.sim.min_steps_per_wingbeat):.3g})"
             )
         self.vehicle.joints.check_stop_time_constant(dt, "sim.dt_s")
@@ -1132,8 +1139,9 @@ class EpisodeConfig(Strict):
         if rate is not None and rate < self.logging.min_samples_per_wingbeat * f_max:
             raise ValueError(
                 f"logging.state_rate_hz={rate} gives fewer than "
-                f"{self.logging.min_samples_per_wingbeat} samples per wingbeat at "
-                f"{f_max} Hz (would alias the wingbeat); need >= "
+                f"logging.min_samples_per_wingbeat={self.logging.min_samples_per_wingbeat} "
+                f"samples per wingbeat at vehicle.wingbeat.max_frequency_hz={f_max} Hz "
+                "(would alias the wingbeat); need >= "
                 f"{self.logging.min_samples_per_wingbeat * f_max:g} Hz or None (physics rate)"
             )
         return self
