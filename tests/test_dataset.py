@@ -164,7 +164,7 @@ def test_resume_after_a_kill_gives_the_same_dataset(reference, tmp_path):
     proc.wait()
     done = json.loads((target / "manifest.json").read_text())["episodes"]
     assert len(done) == 1
-    with pytest.raises(ValueError, match="pass resume"):
+    with pytest.raises(ValueError, match="pass --resume"):
         generate(_cfg(), target, workers=0)
     resumed = generate(_cfg(), target, workers=1, resume=True)
     assert _episodes(resumed) == _episodes(manifest), _differing(resumed, manifest)
