@@ -166,3 +166,24 @@ def test_allan_of_a_flying_vehicle_warns(tmp_path):
     assert "warning: not a static record" in result.stdout
     report = json.loads((imu.parent / "allan.json").read_text())
     assert report["static"] is False and "describe the motion" in report["warning"]
+
+
+def test_scene_top_view_is_a_map_with_a_scale_bar():
+    import matplotlib.pyplot as plt
+    import numpy as np
+    import pytest
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    from fwavsim.experiments.scene_preview import draw_top_view, scale_bar_length
+
+    assert [scale_bar_length(w) for w in (12.1, 60.0, 1.0, 0.3, 5.0)] == pytest.approx(
+        [2.0, 10.0, 0.2, 0.05, 1.0]
+    )
+    fig, ax = plt.subplots()
+    bar = draw_top_view(ax, np.zeros((480, 640, 3), np.uint8), (1.0, -2.0, 1.5), 8.8)
+    assert ax.get_xlabel() == "x [m]" and ax.get_ylabel() == "y [m]"
+    assert ax.get_xlim() == pytest.approx((1.0 - 5.867, 1.0 + 5.867), abs=1e-3)
+    assert ax.get_ylim() == pytest.approx((-2.0 - 4.4, -2.0 + 4.4))
+    (sizebar,) = [a for a in ax.artists if isinstance(a, AnchoredSizeBar)]
+    assert bar == 2.0 and sizebar.txt_label.get_text() == "2 m"
+    plt.close(fig)

@@ -1,9 +1,10 @@
 """Scene pictures and export (``fwavsim scene preview | export``): the episode's scene
-rendered offscreen (MuJoCo, EGL) from above, in perspective and by semantic class, and the
-whole model as MJCF."""
+rendered offscreen (MuJoCo, EGL) from above (orthographic, as a map: axes in metres and a
+scale bar), in perspective and by semantic class, and the whole model as MJCF."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
@@ -12,17 +13,45 @@ matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt
 import mujoco
 import numpy as np
+from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
 from fwavsim.config.schema import EpisodeConfig
 from fwavsim.pipeline import build_episode
 from fwavsim.world.semantics import CLASSES
 
 
-def _camera(lookat, distance, azimuth, elevation) -> mujoco.MjvCamera:
+def _camera(lookat, distance, azimuth, elevation, orthographic=False) -> mujoco.MjvCamera:
     cam = mujoco.MjvCamera()
     cam.lookat[:] = lookat
     cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
+    cam.orthographic = int(orthographic)  # then vis.global_.fovy is the height [m]
     return cam
+
+
+def scale_bar_length(width_m: float) -> float:
+    """A round length (1, 2 or 5 x 10^k m) of about a fifth of ``width_m``: the top view's
+    scale bar."""
+    target = width_m / 5.0
+    power = 10.0 ** math.floor(math.log10(target))
+    return max(m * power for m in (1.0, 2.0, 5.0) if m * power <= target)
+
+
+def draw_top_view(ax, image: np.ndarray, centre, height_m: float) -> float:
+    """Show the orthographic top view ``image`` (its rows span ``height_m`` metres along
+    world y, centred on ``centre``) as a map: world x right, y up, axes in metres, and a
+    scale bar. Returns the bar's length [m]."""
+    h_px, w_px = image.shape[:2]
+    width_m = height_m * w_px / h_px
+    cx, cy = float(centre[0]), float(centre[1])
+    ax.imshow(image, extent=(cx - width_m / 2, cx + width_m / 2, cy - height_m / 2,
+                             cy + height_m / 2))  # fmt: skip
+    ax.set(xlabel="x [m]", ylabel="y [m]")
+    bar = scale_bar_length(width_m)
+    label = f"{bar:g} m"
+    ax.add_artist(AnchoredSizeBar(ax.transData, bar, label, "lower left", pad=0.4,
+                                  color="black", frameon=True, size_vertical=height_m / 150,
+                                  label_top=True))  # fmt: skip
+    return bar
 
 
 def preview_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0, width: int = 640) -> Path:
@@ -41,8 +70,9 @@ def preview_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0, width: int
     height = width * 3 // 4
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
     model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+    top_height_m = 1.1 * extent  # the top view's vertical extent (orthographic)
     views = {
-        "top": _camera(centre, 1.1 * extent, 90.0, -89.0),
+        "top": _camera(centre, 1.1 * extent, 90.0, -90.0, orthographic=True),  # up: +y
         "perspective": _camera(centre, 0.9 * extent, 135.0, -35.0),
     }
     images = {}
@@ -55,9 +85,13 @@ def preview_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0, width: int
         ceiling = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "obj/ceiling/0")
         if ceiling >= 0:  # look into the room through its ceiling
             model.geom_rgba[ceiling, 3] = 0.0
+        vis = model.vis.global_
+        fovy_deg = vis.fovy
         for name, cam in views.items():
+            vis.fovy = top_height_m if cam.orthographic else fovy_deg
             renderer.update_scene(data, camera=cam, scene_option=opt)
             images[name] = renderer.render().copy()
+        vis.fovy = fovy_deg
         renderer.enable_segmentation_rendering()
         renderer.update_scene(data, camera=views["perspective"], scene_option=opt)
         seg = renderer.render()
@@ -69,10 +103,11 @@ def preview_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0, width: int
         klass[is_geom] = scene.geom_class[geom[is_geom]]
     semantic = colours[klass]
     semantic[~is_geom] = 1.0
-    fig, axes = plt.subplots(1, 3, figsize=(18, 4.8))
-    for ax, (title, img) in zip(axes, (("top", images["top"]),
-                                       ("perspective", images["perspective"]),
-                                       ("semantic classes", semantic))):  # fmt: skip
+    fig, axes = plt.subplots(1, 3, figsize=(18, 5.2), layout="constrained")
+    draw_top_view(axes[0], images["top"], centre, top_height_m)
+    axes[0].set_title("top (orthographic)")
+    for ax, (title, img) in zip(axes[1:], (("perspective", images["perspective"]),
+                                           ("semantic classes", semantic))):  # fmt: skip
         ax.imshow(img)
         ax.set_title(title)
         ax.axis("off")
@@ -80,7 +115,6 @@ def preview_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0, width: int
     axes[2].legend(handles, [c.name for c in CLASSES], loc="lower right", fontsize=8)
     n = 0 if scene is None else len(scene.scene.objects)
     fig.suptitle(f"{cfg.name}: {cfg.scene.type} scene, {n} objects, episode {episode}")
-    fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
     plt.close(fig)
