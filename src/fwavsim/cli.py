@@ -241,15 +241,19 @@ def validate() -> None:
 def bench(
     vehicle: Annotated[str, typer.Option(help="vehicle preset")] = "fwavsim-default",
     seconds: Annotated[float, typer.Option(min=0.05, help="seconds per measurement")] = 1.0,
-    rounds: Annotated[int, typer.Option(min=1, help="interleaved rounds (best is kept)")] = 3,
+    rounds: Annotated[
+        int, typer.Option(min=1, help="interleaved rounds (best kept, spread = noise)")
+    ] = 3,
     sensors: Annotated[
         bool, typer.Option(help="also the LiDAR and sensor-episode figures")
     ] = False,
     dataset: Annotated[bool, typer.Option(help="also dataset generation, 1 and 2 workers")] = False,
 ) -> None:
-    """Physics steps per second: bare mj_step vs the full fwavsim step, and their ratio;
-    with --sensors, LiDAR rays/s vs bare mj_multiRay and the real-time factor of an
-    episode with IMU and LiDAR in a furnished room."""
+    """Physics steps per second: bare mj_step vs the full fwavsim step (still air, and
+    turbulence per wind sampling), their ratios and the wind's share of the step; with
+    --sensors, LiDAR rays/s vs bare mj_multiRay, camera frames/s vs a bare render, and
+    the real-time factor of an episode with IMU and LiDAR in a furnished room; with
+    --dataset, dataset generation with 1 and 2 workers."""
     from fwavsim.experiments.bench import bench_camera, bench_dataset, bench_sensors, bench_step
 
     r = bench_step(vehicle, seconds, rounds)
@@ -608,7 +612,7 @@ def imu_allan(
         report = allan_report(file, out if out is not None else file.parent)
     except ValueError as exc:
         _fail(str(exc))
-    table = Table(title=f"Allan fit: {escape(str(file))}, {report['record_s']:.0f} s at "
+    table = Table(title=f"Allan fit: {escape(str(file))}, {report['record_s']:.1f} s at "
                         f"{report['rate_hz']:g} Hz")  # fmt: skip
     for col in ("axis", "noise density", "random walk"):
         table.add_column(col)

@@ -115,7 +115,7 @@ def allan_report(path: Path, out_dir: Path) -> dict:
             f"not a static record ({', '.join(moving)} vary beyond sensor noise): the "
             "fitted noise density and random walk describe the motion, not the sensor"
         )
-    fig.suptitle(f"{path.name}: {record_s:.0f} s at {rate:g} Hz"
+    fig.suptitle(f"{path.name}: {record_s:.1f} s at {rate:g} Hz"
                  + ("" if static else " - NOT STATIC: the fits describe the motion"))  # fmt: skip
     fig.tight_layout()
     fig.savefig(out_dir / "allan.png", dpi=120)
