@@ -335,7 +335,7 @@ def test_reference_below_the_ground_refused():
         ("wind", {"type": "fractal", "sigma_m_s": 0.1, "drift_m_s": [1e9, 0.0, 0.0]},
          "wind.fractal.drift_m_s.0: Input should be less than or equal to 100"),
         ("termination", {"min_altitude_m": -1e300}, "termination.min_altitude_m: Input should "
-         "be greater than or equal to -100000"),
+         "be greater than or equal to -1000000000000"),
         ("wind", {"type": "gusts", "gusts": [{"start_s": 1.0, "amplitude_m_s": 1.0,
                                               "duration_s": 5e-324}]},
          "wind.gusts.gusts.0.duration_s: Input should be greater than or equal to 0.000001"),

@@ -32,6 +32,8 @@ MAX_YAW_DEG = 3600.0
 MAX_GAIN = 1e6
 # Times inside an episode [s] (the longest episode is 3600 s).
 MAX_TIME_S = 3600.0
+# Termination thresholds: finite, but large enough to mean "off".
+MAX_THRESHOLD = 1e12
 # Sample rates (controller, logging, sensors) [Hz]: one sample in 1000 s, below which the
 # physics steps per sample (up to 1e9 at dt = 1 us) stop being exact in float64 checks.
 MIN_RATE_HZ = 1e-3
@@ -930,10 +932,11 @@ class TerminationConfig(Strict):
 
     on_ground_contact: bool = True
     max_tilt_deg: float = Field(90.0, gt=0.0, le=180.0)
-    min_altitude_m: Position = -1.0
-    max_altitude_m: Position = 100.0
-    max_speed_m_s: float = Field(50.0, gt=0.0, le=10 * MAX_SPEED_M_S)
-    max_angular_rate_rad_s: float = Field(500.0, gt=0.0, le=10 * MAX_RATE_RAD_S)
+    # Thresholds, not states: a huge one switches its check off (finite, |.| <= 1e12).
+    min_altitude_m: float = Field(-1.0, ge=-MAX_THRESHOLD, le=MAX_THRESHOLD)
+    max_altitude_m: float = Field(100.0, ge=-MAX_THRESHOLD, le=MAX_THRESHOLD)
+    max_speed_m_s: float = Field(50.0, gt=0.0, le=MAX_THRESHOLD)
+    max_angular_rate_rad_s: float = Field(500.0, gt=0.0, le=MAX_THRESHOLD)
 
     @model_validator(mode="after")
     def _altitude_window(self) -> TerminationConfig:
