@@ -181,19 +181,19 @@ servo = { natural_frequency_hz = 5000.0, damping_ratio = 0.05 }  # in bounds, un
 @pytest.mark.parametrize(
     ("episode", "code", "line"),
     [
-        (UNSTABLE_EPISODE, 3, "episode 0000 diverged at t = "),
+        (UNSTABLE_EPISODE, 5, "episode 0000 diverged at t = "),
         ('name = "tipped"\nduration_s = 0.2\nvehicle = "fwavsim-default"\n'
          'controller = { type = "open-loop", trim = false }\n'
-         "initial = { rpy_deg = [0.0, 120.0, 0.0] }\n", 4, "ended at t = 0 s with no rows"),
+         "initial = { rpy_deg = [0.0, 120.0, 0.0] }\n", 6, "ended at t = 0 s with no rows"),
     ],
 )  # fmt: skip
 def test_run_exit_status_of_a_failed_episode(tmp_path, episode, code, line):
-    """``fwavsim run``: 3 when an episode diverged, 4 when one recorded no row; the table
+    """``fwavsim run``: 5 when an episode diverged, 6 when one recorded no row; the table
     and a line say so, and the episode directory is written."""
     cfg = tmp_path / "episode.toml"
     cfg.write_text(episode)
     proc = fwavsim("run", str(cfg), "--out", str(tmp_path / "out"))
     assert proc.returncode == code, proc.stdout + proc.stderr
     assert line in " ".join(proc.stdout.split())
-    assert ("DIVERGED" if code == 3 else "TILT_LIMIT") in proc.stdout
+    assert ("DIVERGED" if code == 5 else "TILT_LIMIT") in proc.stdout
     assert (tmp_path / "out" / "episode_0000" / "meta.json").is_file()

@@ -37,9 +37,9 @@ def test_run_exit_code():
     from fwavsim.cli import run_exit_code
 
     assert run_exit_code([_summary(0, "duration"), _summary(1, "tilt_limit")]) == 0
-    assert run_exit_code([_summary(0, "duration"), _summary(1, "diverged")]) == 3
-    assert run_exit_code([_summary(0, "altitude_limit", rows=0)]) == 4
-    assert run_exit_code([_summary(0, "tilt_limit", rows=0), _summary(1, "diverged")]) == 3
+    assert run_exit_code([_summary(0, "duration"), _summary(1, "diverged")]) == 5
+    assert run_exit_code([_summary(0, "altitude_limit", rows=0)]) == 6
+    assert run_exit_code([_summary(0, "tilt_limit", rows=0), _summary(1, "diverged")]) == 5
 
 
 def _help_texts():

@@ -111,14 +111,15 @@ def run(
 
 # Exit codes of ``fwavsim run`` besides 0 (every episode ran; an early end by a termination
 # limit, such as ground contact or tilt, with rows recorded is not a failure) and 2 (a
-# usage or configuration error, as for every command; see README.md).
-EXIT_DIVERGED = 3  # an episode's state diverged (its files end at the last sound state)
-EXIT_NO_ROWS = 4  # an episode ended with no state row (e.g. it started outside a limit)
+# usage or configuration error, as for every command; see README.md). 1, 3 and 4 mean
+# other things for ``dataset generate`` (an episode failed, locked, output unwritable).
+EXIT_DIVERGED = 5  # an episode's state diverged (its files end at the last sound state)
+EXIT_NO_ROWS = 6  # an episode ended with no state row (e.g. it started outside a limit)
 
 
 def run_exit_code(summaries) -> int:
-    """``fwavsim run``'s exit status for these episode summaries: 3 if any diverged, else
-    4 if any recorded no state row, else 0."""
+    """``fwavsim run``'s exit status for these episode summaries: 5 if any diverged, else
+    6 if any recorded no state row, else 0."""
     if any(s.termination_reason == "diverged" for s in summaries):
         return EXIT_DIVERGED
     if any(s.state_rows == 0 for s in summaries):
