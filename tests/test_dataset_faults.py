@@ -305,7 +305,7 @@ def test_resume_keeps_files_it_did_not_write(tmp_path):
     assert again["episodes"] == first["episodes"] and notes.read_text() == "mine"
     # A listed file changed: the episode must be rerun, which would delete notes.txt.
     (out / "episode_0001" / "state.csv").write_text("damaged")
-    with pytest.raises(ValueError, match="notes.txt"):
+    with pytest.raises(ValueError, match=r"notes\.txt"):
         generate(_tiny(), out, workers=0, resume=True)
     assert notes.read_text() == "mine"
     notes.unlink()

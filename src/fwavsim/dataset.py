@@ -51,6 +51,7 @@ from fwavsim import _json
 from fwavsim.config.loader import episode_from_dict
 from fwavsim.config.schema import EpisodeConfig
 from fwavsim.io.reader import file_table
+from fwavsim.io.sinks import partial_dir
 
 MANIFEST = "manifest.json"
 LOCK = ".fwavsim.lock"
@@ -496,23 +497,38 @@ def _die_with_parent(parent_pid: int) -> None:
 
 def _worker_main() -> None:
     """A worker: run the episodes its parent sends, until told to stop or abandoned."""
+    abandoning = []
 
     def abandon(signum, frame):
-        raise _Abandon()
+        # Once: the parent-death signal and the watchdog may both send SIGTERM, and a
+        # second exception would cut short the cleanup the first one started.
+        if not abandoning:
+            abandoning.append(signum)
+            raise _Abandon()
 
     signal.signal(signal.SIGTERM, abandon)
     parent_pid, result_fd = (int(a) for a in sys.argv[1:3])
+    index, out_dir = None, None
     try:
         _die_with_parent(parent_pid)
         header = json.loads(sys.stdin.readline())
+        out_dir = Path(header["out_dir"])
         with os.fdopen(result_fd, "w") as results:
             for line in sys.stdin:
                 if not line.strip():
                     break
-                entry = run_one(header["config"], header["out_dir"], int(line))
+                index = int(line)
+                entry = run_one(header["config"], str(out_dir), index)
                 results.write(_json.dumps(entry) + "\n")
                 results.flush()
-    except _Abandon:  # the episode's sink removed its partial directory on the way out
+                index = None
+    except _Abandon:
+        # The episode's sink removes its partial directory on the way out; this catches
+        # a signal that came before the sink's own cleanup was armed.
+        if index is not None and out_dir is not None:
+            from fwavsim.pipeline import episode_dir
+
+            shutil.rmtree(partial_dir(episode_dir(out_dir, index)), ignore_errors=True)
         sys.exit(EXIT_INTERRUPTED + signal.SIGTERM)
 
 

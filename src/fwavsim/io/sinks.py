@@ -41,6 +41,11 @@ def _fsync_path(path: Path) -> None:
         os.close(fd)
 
 
+def partial_dir(directory: Path) -> Path:
+    """Where :class:`EpisodeDirectorySink` writes ``directory`` until it is complete."""
+    return directory.parent / f".{directory.name}.partial"
+
+
 class Sink(Protocol):
     def open_stream(self, name: str, columns: list[str]) -> None: ...
 
@@ -102,7 +107,7 @@ class EpisodeDirectorySink:
         self.directory = Path(directory)
         self.parquet = parquet
         self.directory.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = self.directory.parent / f".{self.directory.name}.partial"
+        self._tmp = partial_dir(self.directory)
         self._old = self.directory.parent / f".{self.directory.name}.old"
         if self._old.exists() and not self.directory.exists():
             # A swap was interrupted between its two renames: put the old episode back.
