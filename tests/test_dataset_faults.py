@@ -61,15 +61,17 @@ def reference(tmp_path_factory):
     return toml, {e["index"]: e["files"] for e in manifest["episodes"]}
 
 
-def _worker_processes() -> list[int]:
-    """PIDs of every fwavsim dataset worker on this machine."""
+def _worker_processes(parent: int) -> list[int]:
+    """PIDs of the fwavsim dataset workers started by process ``parent`` (still alive,
+    even if their parent is not): a worker's first argument is its parent's PID."""
     pids = []
     for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
         try:
-            if b"_worker_main" in cmdline.read_bytes():
-                pids.append(int(cmdline.parent.name))
+            args = cmdline.read_bytes().split(b"\0")
         except OSError:
-            pass
+            continue
+        if any(b"_worker_main" in a for a in args) and str(parent).encode() in args:
+            pids.append(int(cmdline.parent.name))
     return pids
 
 
@@ -118,10 +120,11 @@ def _check_on_disk(out: Path, reference_files: dict) -> dict[int, dict]:
     return entries
 
 
-def _gone(pids: list[int], within_s: float) -> bool:
+def _gone(parent: int, within_s: float) -> bool:
+    """Whether every worker of ``parent`` has exited within ``within_s`` seconds."""
     deadline = time.time() + within_s
     while time.time() < deadline:
-        if not set(pids) & set(_worker_processes()):
+        if not _worker_processes(parent):
             return True
         time.sleep(0.05)
     return False
@@ -152,7 +155,7 @@ def test_a_killed_worker_fails_its_episode_only(reference, tmp_path):
     assert sorted(entries) == [0, 1, 2, 3] and len(failed) == 1
     assert f"worker process {pids[0]} died from SIGKILL" in failed[0]["error"]
     assert _manifest(out)["state"] == "finished"
-    assert _gone(pids, 5.0)
+    assert _gone(proc.pid, 5.0)
     _resume_completes(toml, out, files)
 
 
@@ -160,10 +163,10 @@ def test_workers_stop_when_the_parent_is_killed(reference, tmp_path):
     toml, files = reference
     out = tmp_path / "ds"
     proc = _start(toml, out, "--workers", "2")
-    pids = _wait_mid_episode(proc, out, 2)
+    _wait_mid_episode(proc, out, 2)
     proc.kill()
     proc.communicate()
-    assert _gone(pids, 5.0), "workers outlived their parent"
+    assert _gone(proc.pid, 5.0), "workers outlived their parent"
     _check_on_disk(out, files)  # nothing unlisted looks complete, no partial directory
     assert json.loads((out / dataset.LOCK).read_text())["pid"] == proc.pid  # stale
     log = _resume_completes(toml, out, files)
@@ -174,7 +177,7 @@ def test_sigint_keeps_finished_episodes_and_says_how_to_resume(reference, tmp_pa
     toml, files = reference
     out = tmp_path / "ds"
     proc = _start(toml, out, "--workers", "2")
-    pids = _wait_mid_episode(proc, out, 2)
+    _wait_mid_episode(proc, out, 2)
     # A second generator on the same directory is refused, naming the holder.
     second = subprocess.run([*CLI, str(toml), "--out", str(out), "--resume"],
                             capture_output=True, text=True, timeout=120)  # fmt: skip
@@ -185,7 +188,7 @@ def test_sigint_keeps_finished_episodes_and_says_how_to_resume(reference, tmp_pa
     assert proc.returncode == 130
     lines = [line for line in err.splitlines() if line.strip()]
     assert "--resume" in " ".join(lines) and "Traceback" not in err
-    assert _gone(pids, 5.0)
+    assert _gone(proc.pid, 5.0)
     assert _manifest(out)["state"] == "interrupted"
     _check_on_disk(out, files)
     _resume_completes(toml, out, files)
@@ -229,12 +232,13 @@ def test_a_full_disk_stops_the_run_with_the_cause_recorded(reference, tmp_path, 
     toml, _ = reference
     if small_tmpfs is not None:
         out = small_tmpfs / "ds"
-        done = subprocess.run([*CLI, str(toml), "--out", str(out), "--workers", "2"],
-                              capture_output=True, text=True, timeout=300)  # fmt: skip
-        assert done.returncode == dataset.EXIT_OUTPUT, done.stderr
-        message = " ".join(done.stderr.split())
+        proc = _start(toml, out, "--workers", "2")
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == dataset.EXIT_OUTPUT, err
+        message = " ".join(err.split())
         assert str(out) in message and "No space left on device" in message
-        assert "Traceback" not in done.stderr and "Exception ignored" not in done.stderr
+        assert "Traceback" not in err and "Exception ignored" not in err
+        assert not _worker_processes(proc.pid)
     else:  # not root: the same failure injected into the sink's file writes
         from fwavsim.io import sinks
 
@@ -251,7 +255,6 @@ def test_a_full_disk_stops_the_run_with_the_cause_recorded(reference, tmp_path, 
     assert failed and all(e["errno"] == "ENOSPC" for e in failed)
     assert len(manifest["episodes"]) < 4  # stopped, not every episode tried in vain
     assert sorted(p.name for p in out.iterdir()) == ["manifest.json"]
-    assert not _worker_processes()
 
 
 def test_read_only_and_invalid_outputs_are_one_line(reference, tmp_path):
