@@ -337,3 +337,24 @@ def test_resume_never_drops_listed_episodes(tmp_path):
     with pytest.raises(ValueError, match="would drop 2 of them"):
         generate(_tiny(4), out, episodes=2, workers=0, resume=True)
     assert len(_manifest(out)["episodes"]) == 4
+
+
+def test_fwavsim_run_output_faults_and_sigint(reference, tmp_path):
+    toml, _ = reference
+    (tmp_path / "file").write_text("")
+    run = [sys.executable, "-m", "fwavsim.cli", "run", str(toml), "--out"]
+    done = subprocess.run([*run, str(tmp_path / "file" / "x")], capture_output=True, text=True,
+                          timeout=120)  # fmt: skip
+    assert done.returncode == dataset.EXIT_OUTPUT and "Traceback" not in done.stderr
+    assert "is a file, not a directory" in " ".join(done.stderr.split())
+    out = tmp_path / "run"
+    proc = subprocess.Popen([*run, str(out)], text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)  # fmt: skip
+    deadline = time.time() + 120
+    while not any(out.glob(".episode_*.partial")) and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in err
+    assert "interrupted: " in err and "episodes complete" in " ".join(err.split())
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]

@@ -60,8 +60,15 @@ def run(
     episodes: Annotated[int | None, typer.Option(min=1, help="override the episode count")] = None,
     seed: Annotated[int | None, typer.Option(min=0, help="override the seed")] = None,
 ) -> None:
-    """Run the episodes of CONFIG and write one directory per episode."""
-    from fwavsim.pipeline import run_config
+    """Run the episodes of CONFIG and write one directory per episode.
+
+    Exit codes: 0 every episode ran (an early end at a termination limit included), 2 bad
+    configuration or options, 4 the output cannot be written, 5 an episode diverged, 6 an
+    episode ended with no state row, 130 interrupted (Ctrl-C).
+    """
+    from fwavsim.dataset import EXIT_OUTPUT
+    from fwavsim.io.sinks import os_error_cause
+    from fwavsim.pipeline import episode_dir, run_config
 
     try:
         cfg = load_episode(config)
@@ -88,6 +95,19 @@ def run(
             _fail(str(exc))
         except RuntimeError as exc:  # e.g. the trim's tethered wingbeats did not complete
             _fail(f"could not simulate {cfg.vehicle.name}: {exc}")
+        except OSError as exc:  # the episode was abandoned, its partial directory removed
+            bar.stop()
+            err_console.print(f"[bold red]error:[/] {escape(str(out_dir))}: cannot write the "
+                              f"episodes there: {escape(os_error_cause(exc))}")  # fmt: skip
+            raise typer.Exit(code=EXIT_OUTPUT) from None
+        except KeyboardInterrupt:  # the episode in flight was abandoned cleanly
+            bar.stop()
+            done = sum(episode_dir(out_dir, i).joinpath("meta.json").is_file()
+                       for i in range(cfg.episodes))  # fmt: skip
+            err_console.print(f"interrupted: {done} of {cfg.episodes} episodes complete in "
+                              f"{escape(str(out_dir))}; rerun the same command to complete it",
+                              highlight=False)  # fmt: skip
+            raise typer.Exit(code=130) from None
     wall = time.perf_counter() - start
 
     console.print(_run_table(cfg, out_dir, summaries))

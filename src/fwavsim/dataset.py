@@ -51,7 +51,7 @@ from fwavsim import _json
 from fwavsim.config.loader import episode_from_dict
 from fwavsim.config.schema import EpisodeConfig
 from fwavsim.io.reader import file_table
-from fwavsim.io.sinks import partial_dir
+from fwavsim.io.sinks import os_error_cause, partial_dir
 
 MANIFEST = "manifest.json"
 LOCK = ".fwavsim.lock"
@@ -140,10 +140,7 @@ def _fatal(entry: dict) -> bool:
 
 
 def _output_error(path: Path, exc: OSError) -> OutputError:
-    cause = exc.strerror or type(exc).__name__
-    if isinstance(exc, FileExistsError | NotADirectoryError):
-        cause = "a component of the path is a file, not a directory"
-    return OutputError(f"{path}: cannot write the dataset there: {cause}")
+    return OutputError(f"{path}: cannot write the dataset there: {os_error_cause(exc)}")
 
 
 def _write_manifest(out_dir: Path, manifest: dict) -> None:

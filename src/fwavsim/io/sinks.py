@@ -41,6 +41,14 @@ def _fsync_path(path: Path) -> None:
         os.close(fd)
 
 
+def os_error_cause(exc: OSError) -> str:
+    """The cause of a failed write, for a one-line message: the OS's words, or what a
+    path component that is a file means."""
+    if isinstance(exc, FileExistsError | NotADirectoryError):
+        return "a component of the path is a file, not a directory"
+    return exc.strerror or str(exc) or type(exc).__name__
+
+
 def partial_dir(directory: Path) -> Path:
     """Where :class:`EpisodeDirectorySink` writes ``directory`` until it is complete."""
     return directory.parent / f".{directory.name}.partial"
