@@ -358,3 +358,59 @@ def test_fwavsim_run_output_faults_and_sigint(reference, tmp_path):
     assert proc.returncode == 130 and "Traceback" not in err
     assert "interrupted: " in err and "episodes complete" in " ".join(err.split())
     assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
+
+
+def test_an_episode_published_as_it_is_abandoned_is_reported_or_removed(tmp_path,
+                                                                        monkeypatch):  # fmt: skip
+    """The instant between an episode directory's rename into place and its report: the
+    entry still reaches the manifest, or, if it cannot (the parent is gone), the directory
+    goes, so nothing unlisted looks complete."""
+    cfg_json = _tiny(1).model_dump_json()
+    real = dataset.run_one
+
+    def published_then_abandoned(*args):
+        real(*args)
+        raise dataset._Abandon()
+
+    monkeypatch.setattr(dataset, "run_one", published_then_abandoned)
+    reports = []
+    with pytest.raises(dataset._Abandon):
+        dataset._attempt(cfg_json, tmp_path, 0, reports.append)
+    assert [e["status"] for e in reports] == ["complete"]
+    assert dataset._intact(tmp_path, reports[0])
+
+    def parent_gone(entry):
+        raise BrokenPipeError()
+
+    with pytest.raises(dataset._Abandon):
+        dataset._attempt(cfg_json, tmp_path, 0, parent_gone)
+    assert not list(tmp_path.iterdir())
+
+
+def test_ray_backend_sigterm_is_an_interruption(reference, tmp_path):
+    pytest.importorskip("ray")
+    toml, files = reference
+    out = tmp_path / "ds"
+    proc = _start(toml, out, "--backend", "ray", "--workers", "2")
+    deadline = time.time() + 120
+    while not any(out.glob(".episode_*.partial")) and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert "--resume" in " ".join(err.split()) and "Traceback" not in err
+    assert _manifest(out)["state"] == "interrupted"
+    _check_on_disk(out, files)
+
+
+def test_fwavsim_run_does_not_replace_a_directory_holding_foreign_files(reference, tmp_path):
+    del reference  # its module fixture only for the shared configuration helpers
+    short = tmp_path / "short.toml"
+    short.write_text(_toml(_config(duration_s=0.1, episodes=1)))
+    run = [sys.executable, "-m", "fwavsim.cli", "run", str(short), "--out", str(tmp_path / "r")]
+    assert subprocess.run(run, capture_output=True, timeout=120).returncode == 0
+    (tmp_path / "r" / "episode_0000" / "notes.txt").write_text("mine")
+    done = subprocess.run(run, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "notes.txt" in done.stderr and "Traceback" not in done.stderr
+    assert (tmp_path / "r" / "episode_0000" / "notes.txt").read_text() == "mine"
+    assert not [p.name for p in (tmp_path / "r").iterdir() if p.name.startswith(".")]

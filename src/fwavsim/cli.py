@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -67,7 +68,7 @@ def run(
     episode ended with no state row, 130 interrupted (Ctrl-C).
     """
     from fwavsim.dataset import EXIT_OUTPUT
-    from fwavsim.io.sinks import os_error_cause
+    from fwavsim.io.sinks import ForeignFilesError, os_error_cause
     from fwavsim.pipeline import episode_dir, run_config
 
     try:
@@ -95,6 +96,8 @@ def run(
             _fail(str(exc))
         except RuntimeError as exc:  # e.g. the trim's tethered wingbeats did not complete
             _fail(f"could not simulate {cfg.vehicle.name}: {exc}")
+        except ForeignFilesError as exc:
+            _fail(str(exc))
         except OSError as exc:  # the episode was abandoned, its partial directory removed
             bar.stop()
             err_console.print(f"[bold red]error:[/] {escape(str(out_dir))}: cannot write the "
@@ -476,11 +479,15 @@ def dataset_generate(
         except RunInterruptedError as exc:
             bar.stop()
             done = sum(e["status"] == "complete" for e in exc.manifest["episodes"])
-            again = " ".join(a for a in sys.argv[1:] if a != "--resume")
+            again = shlex.join(["fwavsim", *(a for a in sys.argv[1:] if a != "--resume")])
             err_console.print(f"{exc}: {done} of {total} episodes complete in {escape(str(out))}"
-                              f"; resume with: fwavsim {escape(again)} --resume",
+                              f"; resume with: {escape(again)} --resume",
                               highlight=False)  # fmt: skip
             raise typer.Exit(code=exc.exit_code) from None
+        except KeyboardInterrupt:  # before the run took the directory: nothing written
+            bar.stop()
+            err_console.print("interrupted before any episode ran", highlight=False)
+            raise typer.Exit(code=130) from None
         except DatasetError as exc:
             bar.stop()
             err_console.print(f"[bold red]error:[/] {escape(str(exc))}")

@@ -118,19 +118,54 @@ def run_one(cfg_json: str, out_dir: str, index: int) -> dict:
 
     cfg = EpisodeConfig.model_validate_json(cfg_json)
     try:
-        summary, parameters = run_episode_to(cfg, Path(out_dir), index)
+        run_episode_to(cfg, Path(out_dir), index)
     except Exception as exc:  # recorded; the other episodes go on
         entry = {"index": index, "status": "failed", "error": f"{type(exc).__name__}: {exc}",
                  "traceback": traceback.format_exc()}  # fmt: skip
         if isinstance(exc, OSError) and exc.errno is not None:
             entry["errno"] = errno.errorcode.get(exc.errno, str(exc.errno))
         return entry
-    directory = episode_dir(Path(out_dir), index)
+    return _complete_entry(episode_dir(Path(out_dir), index), index)
+
+
+def _complete_entry(directory: Path, index: int) -> dict:
+    """The manifest entry of the published episode directory ``directory``."""
+    meta = json.loads((directory / "meta.json").read_text())
     return {
         "index": index, "status": "complete", "directory": directory.name,
-        "parameters": parameters, "termination": summary.termination_reason,
-        "simulated_s": summary.duration_s, "files": file_table(directory),
+        "parameters": meta["parameters"], "termination": meta["termination"]["reason"],
+        "simulated_s": meta["termination"]["t_us"] / 1e6, "files": file_table(directory),
     }  # fmt: skip
+
+
+def _inode(path: Path) -> int | None:
+    try:
+        return path.stat().st_ino
+    except OSError:
+        return None
+
+
+def _attempt(cfg_json: str, out_dir: Path, index: int, report: Callable[[dict], None]) -> None:
+    """Run episode ``index`` and ``report`` its manifest entry. Abandoned (:class:`_Abandon`)
+    after its directory was published but before it was reported, it is reported all the
+    same, or, if that fails too (the parent is gone), removed: a complete-looking episode
+    directory is always one the manifest lists (or will, when resumed)."""
+    from fwavsim.pipeline import episode_dir
+
+    directory = episode_dir(out_dir, index)
+    before = _inode(directory)
+    reported = False
+    try:
+        report(run_one(cfg_json, str(out_dir), index))
+        reported = True
+    except _Abandon:
+        shutil.rmtree(partial_dir(directory), ignore_errors=True)
+        if not reported and _inode(directory) not in (None, before):  # published now
+            try:
+                report(_complete_entry(directory, index))
+            except Exception:
+                shutil.rmtree(directory, ignore_errors=True)
+        raise
 
 
 def _fatal(entry: dict) -> bool:
@@ -273,16 +308,20 @@ class OutputLock:
         self.fd = -1
 
 
-def _tidy(out_dir: Path) -> None:
-    """Remove what interrupted writers left (under the lock, so nobody writes them now):
-    partial episode directories and a manifest's temporary file; put back an episode an
-    interrupted swap had moved aside."""
+def _restore_swapped(out_dir: Path) -> None:
+    """Put back an episode an interrupted swap had moved aside (before resume checks it);
+    drop the old copy where the swap completed."""
     for path in out_dir.glob(".episode_*.old"):
         episode = out_dir / path.name[1 : -len(".old")]
         if episode.exists():
             shutil.rmtree(path, ignore_errors=True)
         else:
             os.replace(path, episode)
+
+
+def _tidy(out_dir: Path) -> None:
+    """Remove what interrupted writers left (under the lock, so nobody writes them now):
+    partial episode directories and a manifest's temporary file."""
     for path in out_dir.glob(".episode_*.partial"):
         shutil.rmtree(path, ignore_errors=True)
     (out_dir / f".{MANIFEST}.tmp").unlink(missing_ok=True)
@@ -323,12 +362,18 @@ def generate(
     except OSError as exc:
         raise _output_error(out_dir, exc) from None
     lock = OutputLock(out_dir).acquire()
+    manifest: dict = {"episodes": []}  # filled in as the run goes
     try:
-        if lock.took_over is not None and notice is not None:
-            notice(f"took over the lock of PID {lock.took_over}, which is no longer running")
-        return _generate_locked(cfg, out_dir, n, lock, workers=workers, resume=resume,
-                                backend=backend, address=address, progress=progress,
-                                notice=notice)  # fmt: skip
+        with _signals_raise() as caught:
+            try:
+                if lock.took_over is not None and notice is not None:
+                    notice(f"took over the lock of PID {lock.took_over}, which is no longer "
+                           "running")  # fmt: skip
+                return _generate_locked(cfg, out_dir, n, lock, manifest, workers=workers,
+                                        resume=resume, backend=backend, address=address,
+                                        progress=progress, notice=notice)  # fmt: skip
+            except _Abandon:
+                raise RunInterruptedError(caught[0], manifest) from None
     finally:
         lock.release()
 
@@ -376,16 +421,17 @@ def _resumable(cfg: EpisodeConfig, out_dir: Path, n: int, digest: str, resume: b
     return entries
 
 
-def _generate_locked(cfg: EpisodeConfig, out_dir: Path, n: int, lock: OutputLock, *,
-                     workers: int, resume: bool, backend: str, address: str | None,
-                     progress: Callable[[dict], None] | None,
+def _generate_locked(cfg: EpisodeConfig, out_dir: Path, n: int, lock: OutputLock,
+                     manifest: dict, *, workers: int, resume: bool, backend: str,
+                     address: str | None, progress: Callable[[dict], None] | None,
                      notice: Callable[[str], None] | None) -> dict:  # fmt: skip
     digest = config_hash(cfg)
+    _restore_swapped(out_dir)
     entries = _resumable(cfg, out_dir, n, digest, resume)
     _tidy(out_dir)
     todo = [i for i in range(n) if i not in entries]
-    manifest = {"format": FORMAT, "config_sha256": digest, "config": cfg.model_dump(mode="json"),
-                "state": "running", "episodes": []}  # fmt: skip
+    manifest.update(format=FORMAT, config_sha256=digest, config=cfg.model_dump(mode="json"),
+                    state="running", episodes=[])  # fmt: skip
 
     def write(state: str | None = None) -> None:
         if state is not None:
@@ -401,27 +447,26 @@ def _generate_locked(cfg: EpisodeConfig, out_dir: Path, n: int, lock: OutputLock
 
     write()
     cfg_json = cfg.model_dump_json()
-    with _signals_raise() as caught:
-        try:
-            if backend == "ray":
-                _run_on_ray(cfg_json, out_dir, todo, workers, address, record)
-            elif workers == 0:
-                for i in todo:
-                    entry = run_one(cfg_json, str(out_dir), i)
-                    record(entry)
-                    if _fatal(entry):
-                        break
-            else:
-                _run_on_workers(cfg_json, out_dir, todo, workers, record, lock, notice)
-        except _Abandon:
-            _tidy(out_dir)
+    try:
+        if backend == "ray":
+            _run_on_ray(cfg_json, out_dir, todo, workers, address, record)
+        elif workers == 0:
+            for i in todo:
+                _attempt(cfg_json, out_dir, i, record)
+                if _fatal(entries[i]):
+                    break
+        else:
+            _run_on_workers(cfg_json, out_dir, todo, workers, record, lock, notice)
+    except _Abandon:
+        _tidy(out_dir)
+        with contextlib.suppress(OutputError):
             write("interrupted")
-            raise RunInterruptedError(caught[0], manifest) from None
-        except OutputError:
-            _tidy(out_dir)
-            with contextlib.suppress(OutputError):  # the disk may be too full for it
-                write("stopped")
-            raise
+        raise
+    except OutputError:
+        _tidy(out_dir)
+        with contextlib.suppress(OutputError):  # the disk may be too full for it
+            write("stopped")
+        raise
     _tidy(out_dir)
     fatal = [e for e in entries.values() if _fatal(e)]
     if fatal:
@@ -464,8 +509,9 @@ def _signals_raise():
 # its own process group (a terminal's Ctrl-C goes to the parent, which decides), with the
 # output lock's file descriptor inherited. The protocol is JSON lines: the parent writes
 # the configuration, then one episode index per line (an empty line: stop) to the
-# worker's stdin; the worker writes each manifest entry as one line to a result pipe,
-# whose end of file tells the parent that the worker is gone.
+# worker's stdin; the worker writes {"started": index} when it takes an episode and the
+# manifest entry when it is done, each as one line to a result pipe, whose end of file
+# tells the parent that the worker is gone.
 
 _WORKER_CODE = "from fwavsim.dataset import _worker_main; _worker_main()"
 
@@ -504,28 +550,31 @@ def _worker_main() -> None:
             raise _Abandon()
 
     signal.signal(signal.SIGTERM, abandon)
-    parent_pid, result_fd = (int(a) for a in sys.argv[1:3])
-    index, out_dir = None, None
+    parent_pid, result_fd, lock_fd = (int(a) for a in sys.argv[1:4])
+    # Held, not passed on: a process an episode starts must not keep them open.
+    os.set_inheritable(result_fd, False)
+    os.set_inheritable(lock_fd, False)
     try:
         _die_with_parent(parent_pid)
         header = json.loads(sys.stdin.readline())
         out_dir = Path(header["out_dir"])
         with os.fdopen(result_fd, "w") as results:
+
+            def send(message: dict) -> None:
+                # SIGTERM waits until the line is whole: a half line reads as a crash.
+                signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+                try:
+                    results.write(_json.dumps(message) + "\n")
+                    results.flush()
+                finally:
+                    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
+
             for line in sys.stdin:
                 if not line.strip():
                     break
-                index = int(line)
-                entry = run_one(header["config"], str(out_dir), index)
-                results.write(_json.dumps(entry) + "\n")
-                results.flush()
-                index = None
-    except _Abandon:
-        # The episode's sink removes its partial directory on the way out; this catches
-        # a signal that came before the sink's own cleanup was armed.
-        if index is not None and out_dir is not None:
-            from fwavsim.pipeline import episode_dir
-
-            shutil.rmtree(partial_dir(episode_dir(out_dir, index)), ignore_errors=True)
+                send({"started": int(line)})
+                _attempt(header["config"], out_dir, int(line), send)
+    except _Abandon:  # _attempt removed what the episode had written
         sys.exit(EXIT_INTERRUPTED + signal.SIGTERM)
 
 
@@ -536,22 +585,25 @@ class _Worker:
         read_fd, write_fd = os.pipe()
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", _WORKER_CODE, str(os.getpid()), str(write_fd)],
+            [sys.executable, "-c", _WORKER_CODE, str(os.getpid()), str(write_fd), str(lock.fd)],
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, pass_fds=(write_fd, lock.fd),
             process_group=0, env=env, text=True,
         )  # fmt: skip
         os.close(write_fd)
         self.results = os.fdopen(read_fd, "r")
-        self.index: int | None = None
-        self.proc.stdin.write(_json.dumps({"config": cfg_json, "out_dir": str(out_dir)}) + "\n")
-        self.proc.stdin.flush()
+        self.sent: int | None = None  # the episode given to it
+        self.index: int | None = None  # the episode it said it started
+        self._write(_json.dumps({"config": cfg_json, "out_dir": str(out_dir)}) + "\n")
+
+    def _write(self, text: str) -> None:
+        with contextlib.suppress(BrokenPipeError):  # it died: its pipe's EOF reports it
+            self.proc.stdin.write(text)
+            self.proc.stdin.flush()
 
     def send(self, index: int | None) -> None:
         """Give the worker episode ``index``, or tell it to stop (None)."""
-        self.index = index
-        with contextlib.suppress(BrokenPipeError):  # it died: its pipe's EOF reports it
-            self.proc.stdin.write("\n" if index is None else f"{index}\n")
-            self.proc.stdin.flush()
+        self.sent, self.index = index, None
+        self._write("\n" if index is None else f"{index}\n")
 
     def death(self) -> str:
         """Why the process ended (after its result pipe closed)."""
@@ -588,6 +640,9 @@ def _run_on_workers(cfg_json: str, out_dir: Path, todo: list[int], n_workers: in
     selector = selectors.DefaultSelector()
     live: list[_Worker] = []
     stopping = False
+    # Episodes put back because their worker died before starting them; a third such
+    # death fails the episode (a worker that cannot start at all must not loop forever).
+    requeued: dict[int, int] = {}
 
     def start() -> None:
         w = _Worker(cfg_json, out_dir, lock)
@@ -610,21 +665,29 @@ def _run_on_workers(cfg_json: str, out_dir: Path, todo: list[int], n_workers: in
                 w = key.data
                 line = w.results.readline()
                 if line.endswith("\n"):
-                    entry = json.loads(line)
-                    record(entry)
-                    stopping = stopping or _fatal(entry)
+                    message = json.loads(line)
+                    if "started" in message:
+                        w.index = message["started"]
+                        continue
+                    record(message)
+                    stopping = stopping or _fatal(message)
                     w.send(queue.pop() if queue and not stopping else None)
                     continue
-                # End of file: the worker is gone; if it was running an episode, that
-                # episode failed with the worker's death as its cause.
-                cause, index = w.death(), w.index
+                # End of file: the worker is gone. The episode it was running failed with
+                # the worker's death as its cause; one it had not started yet goes back.
+                cause, index, sent = w.death(), w.index, w.sent
                 retire(w)
-                if index is not None:
-                    record({"index": index, "status": "failed", "error": cause, "traceback": ""})
-                    if queue and not stopping:
-                        if notice is not None:
-                            notice(f"episode {index:04d} failed: {cause}; a new worker goes on")
-                        start()
+                if index is None and sent is not None and requeued.get(sent, 0) < 2:
+                    requeued[sent] = requeued.get(sent, 0) + 1
+                    queue.append(sent)
+                elif sent is not None:
+                    record({"index": sent, "status": "failed", "traceback": "",
+                            "error": cause if index is not None else f"{cause} before "
+                            "starting it, three times"})  # fmt: skip
+                    if notice is not None and queue and not stopping:
+                        notice(f"episode {sent:04d} failed: {cause}; a new worker goes on")
+                if queue and not stopping:
+                    start()
     finally:
         # Interrupted or failed: abandon the episodes in flight (their workers remove
         # their partial directories), keep what finished, and leave no process behind.
@@ -638,7 +701,9 @@ def _run_on_workers(cfg_json: str, out_dir: Path, todo: list[int], n_workers: in
                 line = w.results.readline()
                 if line.endswith("\n"):  # a result that was already on its way
                     with contextlib.suppress(Exception):
-                        record(json.loads(line))
+                        message = json.loads(line)
+                        if "started" not in message:
+                            record(message)
                 else:
                     w.death()
                     retire(w)
@@ -657,15 +722,20 @@ def _run_on_ray(cfg_json: str, out_dir: Path, todo: list[int], workers: int,
     except ImportError as exc:
         raise RuntimeError("the ray backend needs Ray: pip install 'fwavsim[ray]'") from exc
     started = not ray.is_initialized()
-    if started and address is None:
-        # A private local instance: no dashboard, a small object store (results are
-        # manifest entries of a few kB; the episodes go to disk).
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                 object_store_memory=100 * 2**20)  # fmt: skip
-    elif started:
-        ray.init(address=address, log_to_driver=False)
     pending: dict = {}
+    ours = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        if started and address is None:
+            # A private local instance: no dashboard, a small object store (results are
+            # manifest entries of a few kB; the episodes go to disk).
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                     object_store_memory=100 * 2**20)  # fmt: skip
+        elif started:
+            ray.init(address=address, log_to_driver=False)
+        if threading.current_thread() is threading.main_thread():
+            # ray.init makes SIGTERM exit the driver at once; ours record and tidy first.
+            for s, h in ours.items():
+                signal.signal(s, h)
         task = ray.remote(num_cpus=1, max_retries=0)(run_one)
         pending = {task.remote(cfg_json, str(out_dir), i): i for i in todo}
         while pending:
@@ -685,8 +755,19 @@ def _run_on_ray(cfg_json: str, out_dir: Path, todo: list[int], workers: int,
                 if _fatal(entry):
                     return
     finally:
-        for ref in pending:  # interrupted or stopped: the rest is abandoned
+        # Interrupted or stopped: cancel the rest (a running task gets KeyboardInterrupt,
+        # and its sink removes its partial directory), and record those that finished
+        # before the cancellation reached them.
+        for ref in pending:
             with contextlib.suppress(Exception):
-                ray.cancel(ref, force=True)
+                ray.cancel(ref)
+        if pending:
+            done, _ = ray.wait(list(pending), num_returns=len(pending),
+                               timeout=ABANDON_GRACE_S)  # fmt: skip
+            for ref in done:
+                with contextlib.suppress(Exception):
+                    entry = ray.get(ref)
+                    if entry["status"] == "complete" and _intact(out_dir, entry):
+                        record(entry)
         if started:
             ray.shutdown()

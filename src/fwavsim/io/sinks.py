@@ -15,6 +15,7 @@ directory that looks whole.
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 from pathlib import Path, PurePosixPath
@@ -41,10 +42,14 @@ def _fsync_path(path: Path) -> None:
         os.close(fd)
 
 
+class ForeignFilesError(FileExistsError):
+    """An episode directory to be replaced holds files the new episode does not write."""
+
+
 def os_error_cause(exc: OSError) -> str:
     """The cause of a failed write, for a one-line message: the OS's words, or what a
     path component that is a file means."""
-    if isinstance(exc, FileExistsError | NotADirectoryError):
+    if exc.errno in (errno.EEXIST, errno.ENOTDIR):
         return "a component of the path is a file, not a directory"
     return exc.strerror or str(exc) or type(exc).__name__
 
@@ -183,7 +188,7 @@ class EpisodeDirectorySink:
             if self.directory.exists():
                 extra = sorted(_relative_files(self.directory) - _relative_files(self._tmp))
                 if extra:
-                    raise FileExistsError(
+                    raise ForeignFilesError(
                         f"{self.directory} holds files this episode does not write "
                         f"({', '.join(extra)}): not replacing it; move them away or choose "
                         "another output directory"
