@@ -197,3 +197,22 @@ def test_run_exit_status_of_a_failed_episode(tmp_path, episode, code, line):
     assert line in " ".join(proc.stdout.split())
     assert ("DIVERGED" if code == 5 else "TILT_LIMIT") in proc.stdout
     assert (tmp_path / "out" / "episode_0000" / "meta.json").is_file()
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["run", "--seed", str(2**70)], "seed: Input should be less than"),
+        (["run", "--episodes", "200000"], "episodes: Input should be less than or equal"),
+        (["dataset", "generate", "--episodes", "200000"], "episodes: Input should be less"),
+        (["wind", "sampling", "--wingbeats", "100000000"], "--wingbeats"),
+        (["trim", "fwavsim-default", "--dt", "1"], "--dt"),
+    ],
+)
+def test_command_line_overrides_are_bounded(args, field, tmp_path):
+    """Options a user types get the config's bounds: one message naming them, exit 2."""
+    done = subprocess.run([sys.executable, "-m", "fwavsim.cli", *args], capture_output=True,
+                          text=True, timeout=120, cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert field in " ".join(done.stderr.split())
+    assert not list(tmp_path.iterdir())

@@ -25,6 +25,7 @@ from rich.table import Table
 from fwavsim._json import dumps as strict_json
 from fwavsim.config.loader import (
     ConfigError,
+    episode_from_dict,
     list_presets,
     load_episode,
     load_vehicle,
@@ -74,8 +75,8 @@ def run(
     try:
         cfg = load_episode(config)
         updates = {k: v for k, v in (("episodes", episodes), ("seed", seed)) if v is not None}
-        if updates:
-            cfg = cfg.model_validate({**cfg.model_dump(), **updates})
+        if updates:  # validated as if they were in the file (bounds, strict types)
+            cfg = episode_from_dict({**cfg.model_dump(mode="json"), **updates})
     except ConfigError as exc:
         _fail(str(exc))
     out_dir = out if out is not None else Path("runs") / cfg.name
@@ -182,7 +183,7 @@ def _ended_cell(s) -> str:
 @app.command()
 def trim(
     vehicle: Annotated[str, typer.Argument(help="vehicle preset name or TOML file")],
-    dt: Annotated[float, typer.Option(min=1e-6, help="physics step \\[s]")] = 1e-4,
+    dt: Annotated[float, typer.Option(min=1e-6, max=0.01, help="physics step \\[s]")] = 1e-4,
     added_mass_model: Annotated[
         str | None,
         typer.Option(help="override aero.added_mass_model: impulse or normal-only"),
@@ -264,9 +265,11 @@ def validate() -> None:
 @app.command()
 def bench(
     vehicle: Annotated[str, typer.Option(help="vehicle preset")] = "fwavsim-default",
-    seconds: Annotated[float, typer.Option(min=0.05, help="seconds per measurement")] = 1.0,
+    seconds: Annotated[
+        float, typer.Option(min=0.05, max=600.0, help="seconds per measurement")
+    ] = 1.0,
     rounds: Annotated[
-        int, typer.Option(min=1, help="interleaved rounds (best kept, spread = noise)")
+        int, typer.Option(min=1, max=100, help="interleaved rounds (best kept, spread = noise)")
     ] = 3,
     sensors: Annotated[
         bool, typer.Option(help="also the LiDAR and sensor-episode figures")
@@ -345,7 +348,9 @@ app.add_typer(wind_app, name="wind")
 def wind_plot(
     config: ConfigArg = None,
     out: Annotated[Path, typer.Option(help="output directory")] = Path("runs/wind"),
-    episode: Annotated[int, typer.Option(min=0, help="episode index (its wind stream)")] = 0,
+    episode: Annotated[
+        int, typer.Option(min=0, max=2**32 - 1, help="episode index (its wind stream)")
+    ] = 0,
 ) -> None:
     """Write PNGs of CONFIG's wind: a horizontal slice, a time series, the spectrum."""
     from fwavsim.experiments.wind_plots import plot_wind
@@ -363,11 +368,13 @@ def wind_plot(
 @wind_app.command("sampling")
 def wind_sampling(
     vehicle: Annotated[str, typer.Option(help="vehicle preset")] = "fwavsim-default",
-    sigma: Annotated[float, typer.Option(min=0.0, help="turbulence sigma \\[m/s]")] = 0.5,
-    largest_scale: Annotated[float, typer.Option(min=1e-3, help="lambda_0 \\[m]")] = 4.0,
-    mean: Annotated[float, typer.Option(help="mean wind along x \\[m/s]")] = 2.0,
-    wingbeats: Annotated[int, typer.Option(min=1, help="wingbeats compared")] = 30,
-    seed: Annotated[int, typer.Option(help="field seed")] = 0,
+    sigma: Annotated[float, typer.Option(min=0.0, max=20.0, help="turbulence sigma \\[m/s]")] = 0.5,
+    largest_scale: Annotated[float, typer.Option(min=1e-3, max=1e4, help="lambda_0 \\[m]")] = 4.0,
+    mean: Annotated[
+        float, typer.Option(min=-50.0, max=50.0, help="mean wind along x \\[m/s]")
+    ] = 2.0,
+    wingbeats: Annotated[int, typer.Option(min=1, max=10000, help="wingbeats compared")] = 30,
+    seed: Annotated[int, typer.Option(min=0, max=2**63 - 1, help="field seed")] = 0,
 ) -> None:
     """Cycle-mean load change of each wind sampling shortcut against per-strip sampling
     (tethered vehicle at trim in fractal turbulence)."""
@@ -396,7 +403,9 @@ app.add_typer(scene_app, name="scene")
 def scene_preview(
     config: ConfigArg = None,
     out: Annotated[Path, typer.Option(help="PNG to write")] = Path("runs/scene.png"),
-    episode: Annotated[int, typer.Option(min=0, help="episode index (its scene)")] = 0,
+    episode: Annotated[
+        int, typer.Option(min=0, max=2**32 - 1, help="episode index (its scene)")
+    ] = 0,
 ) -> None:
     """Render CONFIG's scene offscreen: top view, perspective, semantic classes."""
     from fwavsim.experiments.scene_preview import preview_scene
@@ -411,7 +420,9 @@ def scene_preview(
 def scene_export(
     config: ConfigArg = None,
     out: Annotated[Path, typer.Option(help="MJCF file to write")] = Path("runs/scene.xml"),
-    episode: Annotated[int, typer.Option(min=0, help="episode index (its scene)")] = 0,
+    episode: Annotated[
+        int, typer.Option(min=0, max=2**32 - 1, help="episode index (its scene)")
+    ] = 0,
 ) -> None:
     """Write CONFIG's model (vehicle and scene) as MJCF."""
     from fwavsim.experiments.scene_preview import export_scene
@@ -450,11 +461,13 @@ def dataset_generate(
     from fwavsim.dataset import DatasetError, RunInterruptedError, check_backend, generate
 
     cfg = load_episode(config)  # a ConfigError is reported by main()
+    if episodes is not None:  # its bounds (the manifest's size) before anything starts
+        cfg = episode_from_dict({**cfg.model_dump(mode="json"), "episodes": episodes})
     try:
         check_backend(backend, workers)
     except ValueError as exc:
         _fail(str(exc))
-    total = cfg.episodes if episodes is None else episodes
+    total = cfg.episodes
     start = time.perf_counter()
     sim_s = [0.0]
     with Progress(
