@@ -414,3 +414,14 @@ def test_fwavsim_run_does_not_replace_a_directory_holding_foreign_files(referenc
     assert done.returncode == 2 and "notes.txt" in done.stderr and "Traceback" not in done.stderr
     assert (tmp_path / "r" / "episode_0000" / "notes.txt").read_text() == "mine"
     assert not [p.name for p in (tmp_path / "r").iterdir() if p.name.startswith(".")]
+
+
+def test_worker_counts_beyond_the_machine_are_refused(monkeypatch):
+    cores = os.cpu_count() or 1
+    dataset.check_backend("pool", dataset.MAX_WORKERS_PER_CORE * cores)
+    with pytest.raises(ValueError, match="per core"):
+        dataset.check_backend("pool", dataset.MAX_WORKERS_PER_CORE * cores + 1)
+    dataset.check_backend("ray", 10_000, address="auto")  # a cluster's own business
+    monkeypatch.setattr(dataset, "WORKER_BYTES", 2**50)
+    with pytest.raises(ValueError, match=r"would need about .* GiB"):
+        dataset.check_backend("pool", 1)

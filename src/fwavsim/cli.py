@@ -464,7 +464,7 @@ def dataset_generate(
     if episodes is not None:  # its bounds (the manifest's size) before anything starts
         cfg = episode_from_dict({**cfg.model_dump(mode="json"), "episodes": episodes})
     try:
-        check_backend(backend, workers)
+        check_backend(backend, workers, address)
     except ValueError as exc:
         _fail(str(exc))
     total = cfg.episodes

@@ -212,12 +212,34 @@ def _intact(out_dir: Path, entry: dict) -> bool:
 BACKENDS = ("pool", "ray")
 
 
-def check_backend(backend: str, workers: int) -> None:
-    """Refuse an unknown backend or a worker count it cannot use (ValueError)."""
+# A worker's resident memory with every sensor on in a furnished room, measured at about
+# 390 MB (MuJoCo model, renderer, compiled kernels, buffers): what a worker count costs.
+WORKER_BYTES = 400 * 2**20
+# Workers beyond the cores only share them; a few per core still make sense to overlap
+# the camera's PNG thread and file output.
+MAX_WORKERS_PER_CORE = 4
+
+
+def check_backend(backend: str, workers: int, address: str | None = None) -> None:
+    """Refuse an unknown backend or a worker count it cannot use (ValueError); workers
+    on this machine (all but those of a Ray cluster at ``address``) at most
+    MAX_WORKERS_PER_CORE per core and within its memory."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if workers < 0 or (workers == 0 and backend == "ray"):
         raise ValueError(f"workers must be >= 1 (>= 0 for the pool backend), got {workers}")
+    if address is not None:
+        return
+    cores = os.cpu_count() or 1
+    if workers > MAX_WORKERS_PER_CORE * cores:
+        raise ValueError(f"workers={workers}: at most {MAX_WORKERS_PER_CORE * cores} on this "
+                         f"machine ({MAX_WORKERS_PER_CORE} per core, {cores} cores)")  # fmt: skip
+    memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    if workers * WORKER_BYTES > memory:
+        raise ValueError(
+            f"workers={workers} would need about {workers * WORKER_BYTES / 2**30:.1f} GiB "
+            f"({WORKER_BYTES / 2**20:.0f} MiB each) of this machine's {memory / 2**30:.1f} GiB"
+        )
 
 
 def _pid_alive(pid: int) -> bool:
@@ -353,7 +375,7 @@ def generate(
     Raises ValueError (a directory that cannot be resumed this way), :class:`LockedError`,
     :class:`OutputError`, :class:`RunInterruptedError`.
     """
-    check_backend(backend, workers)
+    check_backend(backend, workers, address)
     out_dir = Path(out_dir).resolve()  # workers elsewhere (Ray nodes) have another cwd
     n = cfg.episodes if episodes is None else episodes
     cfg = episode_from_dict({**cfg.model_dump(mode="json"), "episodes": n})  # its bounds
