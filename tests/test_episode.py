@@ -10,11 +10,12 @@ from fwavsim.config.schema import ConstantWindConfig
 from fwavsim.io.sinks import MemorySink
 from fwavsim.pipeline import build_episode, run_config
 from fwavsim.sim.episode import TERMINATION_REASONS, run_episode
-from fwavsim.sim.records import CYCLE_COLUMNS, STATE_COLUMNS
+from fwavsim.sim.records import CONTROL_COLUMNS, CYCLE_COLUMNS, STATE_COLUMNS
 
 from .conftest import short_episode
 
-FILES = ["state.csv", "state.parquet", "cycles.csv", "cycles.parquet", "meta.json"]
+FILES = ["state.csv", "state.parquet", "cycles.csv", "cycles.parquet", "control.csv",
+         "control.parquet", "meta.json"]  # fmt: skip
 
 
 @pytest.mark.parametrize(("still_air", "max_error_m"), [(False, 0.2), (True, 0.08)])
@@ -55,6 +56,14 @@ def test_files_columns_and_meta(tmp_path):
     # Joint angles logged wrapped to [-pi, pi].
     for col in ("phi_l", "psi_r"):
         assert np.all(np.abs(table.column(col).to_numpy()) <= np.pi)
+    # The control stream: one row per controller update (500 Hz), its reference and command.
+    control = pq.read_table(ep / "control.parquet")
+    assert control.column_names == ["t_us", *CONTROL_COLUMNS]
+    assert meta["rows"]["control"] == control.num_rows == summary.control_rows == 150
+    assert np.all(np.diff(control.column("t_us").to_numpy()) == 2000)
+    assert np.allclose(control.column("ref_pz").to_numpy(), 1.0)
+    amplitude = control.column("cmd_amplitude").to_numpy()
+    assert np.all((amplitude > 0.5) & (amplitude < 1.5)) and np.ptp(amplitude) > 0  # feedback
 
 
 def test_same_config_and_seed_give_identical_files(tmp_path):
@@ -191,7 +200,7 @@ def test_an_episode_without_cycle_averages_reads_back(tmp_path):
     """logging.cycle_averages = false: no cycles stream, and meta.json does not list one."""
     from fwavsim.io import open_episode
 
-    cfg = short_episode(duration_s=0.1, logging={"cycle_averages": False})
+    cfg = short_episode(duration_s=0.1, logging={"cycle_averages": False, "control": False})
     run_config(cfg, tmp_path)
     ep = open_episode(tmp_path / "episode_0000")
     ep.check()

@@ -327,6 +327,8 @@ def episode_meta(cfg: EpisodeConfig, summary: EpisodeSummary, setup: EpisodeSetu
     rows = {"state": summary.state_rows}
     if cfg.logging.cycle_averages:  # no cycles stream is written otherwise
         rows["cycles"] = summary.cycles
+    if cfg.logging.control:
+        rows["control"] = summary.control_rows
     rows.update(summary.sensor_rows)
     meta = {
         "config": cfg.model_dump(mode="json"),

@@ -640,6 +640,9 @@ class LoggingConfig(Strict):
     min_samples_per_wingbeat: int = Field(20, ge=20, le=100000)
     parquet: bool = True
     cycle_averages: bool = True
+    control: bool = Field(
+        True, description="the control stream: each controller update's reference and command"
+    )
 
 
 IMU_PRESET_NAMES = Literal["ideal", "paper", "adis16448", "bmi088", "icm-42688-p"]
@@ -969,8 +972,8 @@ class RandomizeConfig(Strict):
 
 
 # Files of an episode besides its sensors' per-scan / per-frame files: a CSV and a Parquet
-# file for each stream (state, cycles, imu, lidar, camera) and meta.json, scene.json,
-# camera/camera_info.json; rounded up.
+# file for each stream (state, cycles, control, imu, lidar, camera) and meta.json,
+# scene.json, camera/camera_info.json (15); rounded up.
 EPISODE_STREAM_FILES = 16
 # Memory per file entry of the dataset manifest (fwavsim.dataset keeps a size and SHA-256
 # for every file of every episode in memory and rewrites manifest.json after each episode):

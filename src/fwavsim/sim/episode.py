@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from fwavsim.config.schema import EpisodeConfig
-from fwavsim.sim.records import CYCLE_COLUMNS, STATE_COLUMNS
+from fwavsim.sim.records import CONTROL_COLUMNS, CYCLE_COLUMNS, STATE_COLUMNS
 from fwavsim.sim.simulator import Simulator
 
 CHUNK_ROWS = 4096
@@ -45,6 +45,7 @@ class EpisodeSummary:
     duration_s: float
     state_rows: int
     cycles: int
+    control_rows: int = 0  # rows of the control stream (0: not logged)
     stats: dict[str, float] = field(default_factory=dict)
     sensor_rows: dict[str, int] = field(default_factory=dict)  # rows per sensor stream
 
@@ -128,11 +129,11 @@ def run_episode(
 ) -> EpisodeSummary:
     """Run ``sim`` (already reset to its initial state) for ``cfg.duration_s``.
 
-    ``controller`` is called at its ``rate_hz``; states are recorded at
-    ``cfg.logging.state_rate_hz`` (every step if None); completed wingbeats go to the
-    ``cycles`` stream. Each of ``sensors`` (:class:`fwavsim.sensors.Sensor`) is sampled at
-    its clock's ticks into a stream of its name. ``progress`` receives the fraction done
-    now and then.
+    ``controller`` is called at its ``rate_hz`` (each call's reference and command go to
+    the ``control`` stream); states are recorded at ``cfg.logging.state_rate_hz`` (every
+    step if None); completed wingbeats go to the ``cycles`` stream. Each of ``sensors``
+    (:class:`fwavsim.sensors.Sensor`) is sampled at its clock's ticks into a stream of its
+    name. ``progress`` receives the fraction done now and then.
     """
     dt = sim.dt
     n_steps = int(round(cfg.duration_s / dt))
@@ -143,8 +144,12 @@ def run_episode(
         sink.open_stream("state", ["t_us", *STATE_COLUMNS])
         if cfg.logging.cycle_averages:
             sink.open_stream("cycles", ["t_us", *CYCLE_COLUMNS])
+        if cfg.logging.control:
+            sink.open_stream("control", ["t_us", *CONTROL_COLUMNS])
     state_buf = _Buffer("state", len(STATE_COLUMNS), sinks)
     cycle_buf = _Buffer("cycles", len(CYCLE_COLUMNS), sinks)
+    control_buf = _Buffer("control", len(CONTROL_COLUMNS), sinks)
+    log_control = cfg.logging.control
     sensor_bufs = []
     for sensor in sensors:
         for sink in sinks:
@@ -173,8 +178,8 @@ def run_episode(
     check_every = min(control_every, max(1, round(1.0 / (TERMINATION_CHECK_HZ * dt))))
     steps_per_cycle = 1.0 / (cfg.vehicle.wingbeat.max_frequency_hz * dt)
     cycles = cfg.logging.cycle_averages
-    # State, cycle and sensor rows up to the last check that found a sound state.
-    healthy = (0, 0, [0] * len(sensors))
+    # State, cycle, control and sensor rows up to the last check that found a sound state.
+    healthy = (0, 0, 0, [0] * len(sensors))
     progress_every = max(1, n_steps // 200)
     tick = 0
     while tick < n_steps:
@@ -187,16 +192,27 @@ def run_episode(
             state_buf.make_room(check_every // log_every + 2)
             if cycles:
                 cycle_buf.make_room(int(check_every / steps_per_cycle) + 2)
+            if log_control:
+                control_buf.make_room(check_every // control_every + 2)
             for buf in sensor_bufs:
                 buf.make_room(check_every + 2)
-            healthy = (state_buf.total, cycle_buf.total, [b.total for b in sensor_bufs])
+            healthy = (state_buf.total, cycle_buf.total, control_buf.total,
+                       [b.total for b in sensor_bufs])  # fmt: skip
         sample_sensors(tick)
         if tick % control_every == 0:
             t = sim.time_s
             ref = reference.sample(t)
             state = sim.base_state()
             errors.append(float(np.linalg.norm(ref.position - state.position_m)))
-            sim.set_command(controller.update(t, state, ref))
+            command = controller.update(t, state, ref)
+            sim.set_command(command)
+            if log_control:
+                row = control_buf.rows[control_buf.n]
+                row[:9] = (*ref.position, *ref.velocity, *ref.acceleration)
+                row[9] = ref.yaw_rad
+                row[10:] = command.as_array()
+                control_buf.t_us[control_buf.n] = sim.tick * dt_us
+                control_buf.n += 1
         if progress is not None and tick % progress_every < check_every:
             progress(tick / n_steps)
         n = min(check_every - tick % check_every, control_every - tick % control_every,
@@ -228,7 +244,8 @@ def run_episode(
         # Rows since the last sound check may hold an exploding (or MuJoCo-reset) state.
         state_buf.n -= min(state_buf.total - healthy[0], state_buf.n)
         cycle_buf.n -= min(cycle_buf.total - healthy[1], cycle_buf.n)
-        for buf, total in zip(sensor_bufs, healthy[2]):
+        control_buf.n -= min(control_buf.total - healthy[2], control_buf.n)
+        for buf, total in zip(sensor_bufs, healthy[3]):
             buf.n -= min(buf.total - total, buf.n)
     for sensor in sensors:  # files still being written (a camera's last PNGs)
         pop = getattr(sensor, "pop_files", None)
@@ -238,6 +255,8 @@ def run_episode(
     state_buf.flush()
     if cycles:
         cycle_buf.flush()
+    if log_control:
+        control_buf.flush()
     for buf in sensor_bufs:
         buf.flush()
     if progress is not None:
@@ -254,6 +273,7 @@ def run_episode(
         duration_s=sim.time_s,
         state_rows=state_buf.total,
         cycles=cycle_buf.total,
+        control_rows=control_buf.total,
         stats={
             "position_error_rms_m": float(np.sqrt(np.mean(err**2))),
             "position_error_max_m": float(err.max()),

@@ -33,6 +33,15 @@ STATE_COLUMNS: list[str] = [
     *_xyz("added_mass_l"), *_xyz("added_mass_r"), *POWER_COLUMNS,
 ]  # fmt: skip
 
+# One row per controller update: the reference it was given (world, SI; yaw [rad]) and the
+# wingbeat command it returned (fwavsim.vehicle.kinematics.WingbeatCommand, rad and Hz).
+CONTROL_COLUMNS: list[str] = [
+    "ref_px", "ref_py", "ref_pz", "ref_vx", "ref_vy", "ref_vz", "ref_ax", "ref_ay", "ref_az",
+    "ref_yaw", "cmd_frequency_hz", "cmd_amplitude", "cmd_differential_amplitude", "cmd_bias",
+    "cmd_split_cycle", "cmd_differential_split_cycle", "cmd_pitch_bias",
+    "cmd_differential_pitch_bias",
+]  # fmt: skip
+
 CYCLE_COLUMNS: list[str] = [
     "t_end_us", "frequency_hz",
     *_xyz("lift_l"), *_xyz("drag_l"), *_xyz("force_l"),
