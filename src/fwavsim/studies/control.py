@@ -1,0 +1,67 @@
+"""The control benchmark's metrics (docs/control.md): tracking error, control effort,
+wing power and success of one episode, from its files.
+
+- ``rmse_m``: RMS of the position error |reference - position| at the controller's updates
+  (the episode's ``position_error_rms_m``); ``max_error_m`` its maximum.
+- ``effort``: the time mean, over the controller's updates, of the sum over the command's
+  channels of the squared deviation from the hover trim, each normalised by its channel's
+  range (:func:`channel_ranges`); 0 for a controller that never leaves the trim.
+- ``power_w``: the mean mechanical power the six wing servos deliver [W].
+- ``success``: the full duration flown (no termination limit: tilt, altitude, speed,
+  contact) with the tracking error never above ``max_error_m`` (SUCCESS_MAX_ERROR_M).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fwavsim.io.reader import Episode
+from fwavsim.sim.records import CONTROL_COLUMNS, POWER_COLUMNS
+
+COMMAND_COLUMNS = [c for c in CONTROL_COLUMNS if c.startswith("cmd_")]
+SERVO_POWER_COLUMNS = [c for c in POWER_COLUMNS if not c.startswith("power_aero")]
+SUCCESS_MAX_ERROR_M = 0.5  # a run whose tracking error ever exceeds this has failed
+
+
+def channel_ranges(vehicle: dict) -> np.ndarray:
+    """The range of each command channel (COMMAND_COLUMNS order) of a vehicle (its config
+    as in meta.json): the frequency band [Hz]; the stroke limit for amplitude,
+    differential amplitude and bias [rad]; the split-cycle range 0.3-0.7 for both
+    split-cycle channels; the pitch limit for both pitch-bias channels [rad]."""
+    wb, joints = vehicle["wingbeat"], vehicle["joints"]
+    stroke = math.radians(joints["stroke_limit_deg"])
+    pitch = math.radians(joints["pitch_limit_deg"])
+    band = wb["max_frequency_hz"] - wb["min_frequency_hz"]
+    return np.array([max(band, 1e-9), stroke, stroke, stroke, 0.4, 0.4, pitch, pitch])
+
+
+def trim_vector(trim: dict) -> np.ndarray:
+    """The hover trim command of meta.json's ``trim`` in COMMAND_COLUMNS order."""
+    c = trim["command"]
+    return np.array([c["frequency_hz"], c["amplitude_rad"], c["differential_amplitude_rad"],
+                     c["bias_rad"], c["split_cycle"], c["differential_split_cycle"],
+                     c["pitch_bias_rad"], c["differential_pitch_bias_rad"]])  # fmt: skip
+
+
+def control_metrics(ep: Episode, max_error_m: float = SUCCESS_MAX_ERROR_M) -> dict:
+    """The benchmark's metrics of episode ``ep`` (see the module docstring)."""
+    meta = ep.meta
+    control = ep.table("control")
+    commands = np.column_stack([control[c] for c in COMMAND_COLUMNS])
+    effort = float("nan")
+    if meta.get("trim") is not None and len(commands):
+        scaled = (commands - trim_vector(meta["trim"])) / channel_ranges(meta["config"]["vehicle"])
+        effort = float(np.mean(np.sum(scaled**2, axis=1)))
+    state = ep.table("state")
+    power = sum(state[c] for c in SERVO_POWER_COLUMNS)
+    stats = meta["stats"]
+    completed = meta["termination"]["reason"] == "duration"
+    return {
+        "rmse_m": stats["position_error_rms_m"],
+        "max_error_m": stats["position_error_max_m"],
+        "effort": effort,
+        "power_w": float(np.mean(power)) if len(state["t_us"]) else float("nan"),
+        "success": bool(completed and stats["position_error_max_m"] <= max_error_m),
+    }

@@ -1,0 +1,174 @@
+"""The shared study runner: cells (labelled episode configurations) run over seeds on the
+dataset machinery, a metric per episode, a results table and its summary.
+
+A study is a list of :class:`Cell`: each holds labels (``{"controller": "pid-gs",
+"wind_m_s": 3.0}``) and an episode configuration. Every cell is a dataset
+(:func:`fwavsim.dataset.generate`) under ``DIR/cells/<slug>/``, one episode per seed, so
+cells run in parallel workers, survive faults, resume, and are deterministic per seed:
+seed ``k`` of a cell is its dataset's episode ``k`` (the seed spawned from the cell's
+``seed`` and ``k``). ``metrics(episode)`` turns each episode directory into a row;
+``DIR/results.csv`` has one row per episode (labels, seed, metrics, termination) and
+``DIR/table.json`` / ``DIR/table.md`` the mean, standard deviation and 95 % interval of
+each metric per cell. ``DIR/study.json`` records the cells, their directories and the
+configuration hashes.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from fwavsim import _json
+from fwavsim.config.schema import EpisodeConfig
+from fwavsim.dataset import config_hash, generate
+from fwavsim.io.export import write_atomically
+from fwavsim.io.reader import Episode, open_dataset
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One configuration of a study: its labels (column -> value) and episode config."""
+
+    labels: dict[str, str | float | int]
+    config: EpisodeConfig
+
+    @property
+    def slug(self) -> str:
+        """Its directory name: the labels, filesystem-safe."""
+        text = "_".join(f"{k}-{v}" for k, v in self.labels.items())
+        return re.sub(r"[^A-Za-z0-9_.-]+", "-", text)
+
+
+@dataclass
+class StudyResult:
+    """Rows of ``results.csv`` (dicts) and the per-cell summary of ``table.json``."""
+
+    rows: list[dict]
+    table: list[dict]
+    out_dir: Path
+
+
+def run_study(
+    cells: Sequence[Cell],
+    out_dir: str | Path,
+    *,
+    seeds: int,
+    metrics: Callable[[Episode], dict],
+    workers: int = 1,
+    backend: str = "pool",
+    resume: bool = False,
+    progress: Callable[[dict], None] | None = None,
+) -> StudyResult:
+    """Run ``seeds`` episodes of every cell into ``out_dir`` and tabulate ``metrics``.
+
+    A failed episode gets a row with its error and no metrics; ``resume`` completes an
+    interrupted study (each cell's dataset resumes). Raises what
+    :func:`fwavsim.dataset.generate` raises.
+    """
+    out_dir = Path(out_dir)
+    slugs = [c.slug for c in cells]
+    if len(set(slugs)) != len(slugs):
+        raise ValueError(f"two cells share the labels of {sorted(slugs)}")
+    rows: list[dict] = []
+    for cell in cells:
+        directory = out_dir / "cells" / cell.slug
+        generate(cell.config, directory, episodes=seeds, workers=workers, resume=resume,
+                 backend=backend, progress=progress)  # fmt: skip
+        dataset = open_dataset(directory)
+        by_index = {e["index"]: e for e in dataset.manifest["episodes"]}
+        for k in range(seeds):
+            entry = by_index[k]
+            row = {**cell.labels, "seed": k}
+            if entry["status"] == "complete":
+                row.update(termination=entry["termination"], error="")
+                row.update(metrics(Episode(directory / entry["directory"])))
+            else:
+                row.update(termination="failed", error=entry["error"])
+            rows.append(row)
+    table = summarise(rows, list(cells[0].labels) if cells else [])
+    _write(out_dir, cells, rows, table)
+    return StudyResult(rows, table, out_dir)
+
+
+def interval95(values: np.ndarray) -> tuple[float, float]:
+    """The 95 % confidence interval of the mean of ``values`` (Student t; for one value,
+    the value itself twice)."""
+    n = len(values)
+    mean = float(np.mean(values))
+    if n < 2:
+        return mean, mean
+    half = float(stats.t.ppf(0.975, n - 1) * np.std(values, ddof=1) / math.sqrt(n))
+    return mean - half, mean + half
+
+
+def summarise(rows: list[dict], labels: list[str]) -> list[dict]:
+    """Per cell (rows with the same ``labels``): count, and for every numeric metric its
+    mean, standard deviation (ddof 1) and 95 % interval over the rows that have it; a
+    boolean metric (success) gives its rate."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault(tuple(row[k] for k in labels), []).append(row)
+    skip = {*labels, "seed", "termination", "error"}
+    table = []
+    for key, members in groups.items():
+        entry: dict = {**dict(zip(labels, key)), "runs": len(members)}
+        names = [k for k in members[0] if k not in skip]
+        for row in members[1:]:
+            names += [k for k in row if k not in skip and k not in names]
+        for name in names:
+            values = [r[name] for r in members if r.get(name) is not None]
+            values = [v for v in values if isinstance(v, bool | int | float) and math.isfinite(v)]
+            if not values:
+                continue
+            x = np.asarray(values, dtype=float)
+            low, high = interval95(x)
+            entry[name] = {"mean": float(x.mean()), "std": float(x.std(ddof=1)) if len(x) > 1
+                           else 0.0, "ci95": [low, high], "n": len(x)}  # fmt: skip
+        table.append(entry)
+    return table
+
+
+def table_markdown(table: list[dict], labels: list[str], metrics: list[str]) -> str:
+    """``table`` as a Markdown table: the labels, runs, and mean ± std of each metric."""
+    head = [*labels, "runs", *metrics]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for entry in table:
+        cells = [str(entry[k]) for k in labels] + [str(entry["runs"])]
+        for m in metrics:
+            s = entry.get(m)
+            cells.append("—" if s is None else f"{s['mean']:.3g} ± {s['std']:.2g}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _write(out_dir: Path, cells: Sequence[Cell], rows: list[dict], table: list[dict]) -> None:
+    labels = list(cells[0].labels) if cells else []
+    columns = [*labels, "seed"]
+    for row in rows:
+        columns += [k for k in row if k not in columns]
+    text = io.StringIO()
+    writer = csv.DictWriter(text, columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    metrics = [c for c in columns if c not in {*labels, "seed", "termination", "error"}]
+    study = {"cells": [{"labels": c.labels, "directory": f"cells/{c.slug}",
+                        "config_sha256": config_hash(c.config)} for c in cells]}  # fmt: skip
+    for name, data in (("results.csv", text.getvalue()),
+                       ("table.json", _json.dumps(table, indent=1)),
+                       ("table.md", table_markdown(table, labels, metrics)),
+                       ("study.json", _json.dumps(study, indent=1))):  # fmt: skip
+        write_atomically(out_dir / name, lambda tmp, d=data: _write_text(tmp, d),
+                         replaces=lambda p: p.is_file())  # fmt: skip
+
+
+def _write_text(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path

@@ -1,0 +1,81 @@
+"""The shared study runner and the control benchmark's metrics: cells over seeds on the
+dataset machinery, results read back, deterministic per seed, resumable."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from fwavsim.io import open_episode
+from fwavsim.studies.control import control_metrics
+from fwavsim.studies.runner import Cell, interval95, run_study, summarise
+
+from .conftest import short_episode
+
+
+def _cells(controller: dict | None = None):
+    extra = {} if controller is None else {"controller": controller}
+    return [Cell({"controller": "hover-pid" if controller is None else controller["type"],
+                  "wind_m_s": w},
+                 short_episode(duration_s=0.4, seed=3, wind={"type": "constant",
+                               "speed_m_s": w, "direction_range_deg": [0.0, 360.0]},
+                               initial={"position_m": [0.0, 0.0, 1.0], "position_noise_m": 0.02},
+                               **extra))
+            for w in (0.0, 1.0)]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    return out, run_study(_cells(), out, seeds=2, metrics=control_metrics)
+
+
+def test_a_study_writes_one_row_per_run_and_its_table(study):
+    out, _ = study
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert [(r["wind_m_s"], r["seed"]) for r in rows] == [("0.0", "0"), ("0.0", "1"),
+                                                         ("1.0", "0"), ("1.0", "1")]  # fmt: skip
+    assert all(r["termination"] == "duration" and r["success"] == "True" for r in rows)
+    table = json.loads((out / "table.json").read_text())
+    assert [(t["wind_m_s"], t["runs"]) for t in table] == [(0.0, 2), (1.0, 2)]
+    for t, pair in zip(table, (rows[:2], rows[2:])):
+        values = [float(r["rmse_m"]) for r in pair]
+        assert t["rmse_m"]["mean"] == pytest.approx(np.mean(values))
+        assert t["rmse_m"]["ci95"][0] < t["rmse_m"]["mean"] < t["rmse_m"]["ci95"][1]
+        assert t["success"]["mean"] == 1.0
+    # The wind adds tracking error (the still-air cell hovers within a few mm).
+    assert table[1]["rmse_m"]["mean"] > table[0]["rmse_m"]["mean"]
+    assert "| hover-pid | 1.0 | 2 |" in (out / "table.md").read_text()
+    # Each row's metrics are the episode's, recomputed from its files.
+    ep = open_episode(out / "cells" / "controller-hover-pid_wind_m_s-1.0" / "episode_0001")
+    assert control_metrics(ep)["rmse_m"] == pytest.approx(float(rows[3]["rmse_m"]))
+    assert ep.meta["stats"]["position_error_rms_m"] == pytest.approx(float(rows[3]["rmse_m"]))
+
+
+def test_a_study_is_deterministic_per_seed_and_resumes(study, tmp_path):
+    out, _ = study
+    again = run_study(_cells(), tmp_path, seeds=2, metrics=control_metrics)
+    assert (tmp_path / "results.csv").read_text() == (out / "results.csv").read_text()
+    resumed = run_study(_cells(), tmp_path, seeds=2, metrics=control_metrics, resume=True)
+    assert resumed.rows == again.rows
+
+
+def test_effort_is_zero_at_the_trim_and_grows_with_feedback(study, tmp_path):
+    _, result = study
+    assert all(r["effort"] > 0 for r in result.rows)  # the PID moves the wingbeat
+    open_loop = run_study(_cells({"type": "open-loop"})[:1], tmp_path, seeds=1,
+                          metrics=control_metrics)  # fmt: skip
+    assert open_loop.rows[0]["effort"] == 0.0
+
+
+def test_summary_statistics():
+    rows = [{"c": "a", "seed": k, "x": v, "ok": v < 3} for k, v in enumerate([1.0, 2.0, 4.0])]
+    (entry,) = summarise(rows, ["c"])
+    assert entry["x"]["mean"] == pytest.approx(7 / 3) and entry["x"]["n"] == 3
+    assert entry["x"]["std"] == pytest.approx(np.std([1, 2, 4], ddof=1))
+    assert entry["ok"]["mean"] == pytest.approx(2 / 3)
+    low, high = interval95(np.array([1.0, 2.0, 4.0]))
+    half = 4.302653 * np.std([1, 2, 4], ddof=1) / np.sqrt(3)  # t(0.975, 2)
+    assert (low, high) == pytest.approx((7 / 3 - half, 7 / 3 + half))
+    assert interval95(np.array([5.0])) == (5.0, 5.0)
