@@ -79,3 +79,26 @@ def test_summary_statistics():
     half = 4.302653 * np.std([1, 2, 4], ddof=1) / np.sqrt(3)  # t(0.975, 2)
     assert (low, high) == pytest.approx((7 / 3 - half, 7 / 3 + half))
     assert interval95(np.array([5.0])) == (5.0, 5.0)
+
+
+def test_the_control_study_runs_through_the_cli(tmp_path):
+    import subprocess
+    import sys
+
+    toml = tmp_path / "short.toml"
+    toml.write_text('name = "st"\nseed = 1\nduration_s = 0.4\nvehicle = "fwavsim-default"\n'
+                    '[reference]\ntype = "hover"\nposition_m = [0.0, 0.0, 1.0]\n')  # fmt: skip
+    out = tmp_path / "study"
+    cli = [sys.executable, "-m", "fwavsim.cli", "study", "control", str(toml)]
+    done = subprocess.run([*cli, "--controllers", "hover-pid,open-loop", "--winds", "1",
+                           "--seeds", "1", "--out", str(out), "--workers", "0"],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    table = {t["controller"]: t for t in json.loads((out / "table.json").read_text())}
+    assert set(table) == {"hover-pid", "open-loop"}
+    assert (
+        table["hover-pid"]["success"]["mean"] == 1.0 and table["open-loop"]["effort"]["mean"] == 0
+    )
+    bad = subprocess.run([*cli, "--winds", "1,x", "--out", str(tmp_path / "b")],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert bad.returncode == 2 and "--winds" in bad.stderr and "Traceback" not in bad.stderr

@@ -633,6 +633,71 @@ def report(
                   f"{result['wind_speed_mean_m_s']:.2f} m/s")  # fmt: skip
 
 
+study_app = typer.Typer(no_args_is_help=True, help="The paper's experiments as studies.")
+app.add_typer(study_app, name="study")
+
+
+def _floats(text: str, option: str, low: float, high: float) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        _fail(f"{option} {text!r}: comma-separated numbers expected")
+    if not values or any(not low <= v <= high for v in values):
+        _fail(f"{option} {text!r}: each value must lie in [{low:g}, {high:g}]")
+    return values
+
+
+@study_app.command("control")
+def study_control(
+    config: ConfigArg = None,
+    controllers: Annotated[str, typer.Option(help="comma-separated controller types")] = (
+        "hover-pid"
+    ),
+    winds: Annotated[
+        str, typer.Option(help="comma-separated mean wind speeds \\[m/s], 0-20")
+    ] = "0,3,5",
+    seeds: Annotated[int, typer.Option(min=1, max=10000, help="runs per cell")] = 10,
+    out: Annotated[Path, typer.Option(help="study directory")] = Path("runs/study-control"),
+    workers: Annotated[int, typer.Option(min=0, help="processes (0: this one)")] = 1,
+    backend: Annotated[str, typer.Option(help="pool | ray")] = "pool",
+    resume: Annotated[bool, typer.Option(help="complete an interrupted study")] = False,
+) -> None:
+    """The control benchmark: each controller tracks CONFIG's reference in each mean wind
+    (from a random direction, with turbulence and a gust), SEEDS runs per cell; writes
+    results.csv, table.json and table.md (docs/control.md). Exit codes: 0 done, 2 bad
+    input, 3 locked, 4 output not writable, 130/143 interrupted (resume with --resume)."""
+    from fwavsim.dataset import DatasetError, check_backend
+    from fwavsim.studies.control import control_cells, control_metrics
+    from fwavsim.studies.runner import run_study, table_markdown
+
+    cfg = load_episode(config)  # a ConfigError is reported by main()
+    names = [c.strip() for c in controllers.split(",") if c.strip()]
+    wind_speeds = _floats(winds, "--winds", 0.0, 20.0)
+    try:
+        check_backend(backend, workers)
+        cells = control_cells(cfg.model_dump(mode="json"), names, wind_speeds)
+    except ValueError as exc:  # ConfigError included: an unknown controller type
+        _fail(str(exc))
+    with console.status(f"control study: {len(cells)} cells x {seeds} seeds") as status:
+
+        def progress(entry: dict) -> None:
+            status.update(f"control study: episode {entry['index']} {entry['status']}")
+
+        try:
+            result = run_study(cells, out, seeds=seeds, metrics=control_metrics,
+                               workers=workers, backend=backend, resume=resume,
+                               progress=progress)  # fmt: skip
+        except DatasetError as exc:
+            err_console.print(f"[bold red]error:[/] {escape(str(exc))}")
+            raise typer.Exit(code=exc.exit_code) from None
+        except ValueError as exc:
+            _fail(str(exc))
+    console.print(table_markdown(result.table, ["controller", "wind_m_s"],
+                                 ["rmse_m", "effort", "power_w", "success"]),
+                  markup=False, highlight=False)  # fmt: skip
+    console.print(f"wrote {escape(str(out))}/results.csv, table.json, table.md")
+
+
 imu_app = typer.Typer(no_args_is_help=True, help="IMU data: Allan deviation.")
 app.add_typer(imu_app, name="imu")
 

@@ -65,3 +65,39 @@ def control_metrics(ep: Episode, max_error_m: float = SUCCESS_MAX_ERROR_M) -> di
         "power_w": float(np.mean(power)) if len(state["t_us"]) else float("nan"),
         "success": bool(completed and stats["position_error_max_m"] <= max_error_m),
     }
+
+
+# The study's wind (docs/control.md): a mean wind of the cell's speed from a direction
+# drawn per episode, fractal turbulence of TURBULENCE_INTENSITY times the mean speed per
+# component, and one 1-cos crosswind gust of GUST_FRACTION times the mean speed.
+TURBULENCE_INTENSITY = 0.15
+GUST_FRACTION = 0.3
+GUST_START_S = 4.0
+GUST_DURATION_S = 1.0
+
+
+def study_wind(speed_m_s: float, *, intensity: float = TURBULENCE_INTENSITY,
+               gust_fraction: float = GUST_FRACTION) -> dict:  # fmt: skip
+    """The wind table of a cell of mean speed ``speed_m_s`` [m/s] (TOML-shaped)."""
+    turbulent = {"type": "fractal", "speed_m_s": speed_m_s, "direction_range_deg": [0.0, 360.0],
+                 "sigma_m_s": intensity * speed_m_s}  # fmt: skip
+    if gust_fraction * speed_m_s <= 0.0:
+        return turbulent
+    gust = {"start_s": GUST_START_S, "duration_s": GUST_DURATION_S,
+            "amplitude_m_s": gust_fraction * speed_m_s, "direction": [0.0, 1.0, 0.0]}  # fmt: skip
+    return {"type": "sum", "fields": [turbulent, {"type": "gusts", "gusts": [gust]}]}
+
+
+def control_cells(base: dict, controllers: list[str], winds: list[float], **wind_options):
+    """The study's cells: every controller (a config ``type`` with its defaults) at every
+    mean wind [m/s], on the episode table ``base`` (TOML-shaped; its reference, vehicle,
+    duration and seed)."""
+    from fwavsim.config.loader import episode_from_dict
+    from fwavsim.studies.runner import Cell
+
+    return [
+        Cell({"controller": c, "wind_m_s": float(w)},
+             episode_from_dict({**base, "controller": {"type": c},
+                                "wind": study_wind(float(w), **wind_options)}))
+        for c in controllers for w in winds
+    ]  # fmt: skip
