@@ -114,18 +114,34 @@ class HoverPID:
 
     def update(self, t_s: float, state: VehicleState, reference: ReferenceSample):
         """The wingbeat command for ``state`` at time ``t_s`` [s]; called every 1/rate_hz."""
-        dt = 1.0 / self.rate_hz
+        velocity, rate = self.filtered(state)
+        thrust, moment = self.wrench(state, reference, velocity, rate)
+        return self.command(thrust, moment, state.rotation)
+
+    def filtered(self, state: VehicleState) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity [m/s] (world) and body rate [rad/s], averaged over the last wingbeat;
+        call once per update."""
         self._history[self._filled % len(self._history)] = np.concatenate(
             [state.velocity_m_s, state.angular_velocity_rad_s]
         )
         self._filled += 1
         mean = self._history[: min(self._filled, len(self._history))].mean(axis=0)
-        velocity, rate = mean[:3], mean[3:]
+        return mean[:3], mean[3:]
+
+    def wrench(self, state: VehicleState, reference: ReferenceSample, velocity: np.ndarray,
+               rate: np.ndarray, force_offset: np.ndarray | None = None,
+               moment_offset: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """The desired thrust vector [N] (world) and body moment [N m] for the filtered
+        ``velocity`` and ``rate``; an augmentation (L1) adds ``force_offset`` [N] to the
+        thrust vector before the tilt limit and ``moment_offset`` [N m] to the moment."""
+        dt = 1.0 / self.rate_hz
         e_p = reference.position - state.position_m
         e_v = reference.velocity - velocity
         self.integral = np.clip(self.integral + e_p * dt, -self.integral_limit, self.integral_limit)
         a_des = reference.acceleration + self.kp * e_p + self.kd * e_v + self.ki * self.integral
         thrust = self.mass * (a_des + np.array([0.0, 0.0, self.g]))
+        if force_offset is not None:
+            thrust = thrust + force_offset
         thrust[2] = max(thrust[2], 0.2 * self.mass * self.g)
         horizontal = np.hypot(thrust[0], thrust[1])
         max_horizontal = thrust[2] * math.tan(self.max_tilt)
@@ -147,8 +163,15 @@ class HoverPID:
         moment = -self.inertia * (
             self.k_att * e_rot + self.k_att_i * self.attitude_integral + self.k_rate * rate
         )
-        collective = float(thrust @ rot[:, 2])
+        if moment_offset is not None:
+            moment = moment + moment_offset
+        return thrust, moment
 
+    def command(self, thrust: np.ndarray, moment: np.ndarray, rot: np.ndarray) -> WingbeatCommand:
+        """The wingbeat for the thrust vector [N] (world) and body moment [N m] at attitude
+        ``rot``: the collective (thrust along body z) through the amplitude, the moments
+        through differential amplitude, bias and differential split cycle, within limits."""
+        collective = float(thrust @ rot[:, 2])
         t = self.trim.command
         amplitude = t.amplitude_rad + (collective - self.trim.weight_n) / self.dfz_da
         bias = t.bias_rad + moment[1] / self.dmy_db
@@ -165,3 +188,15 @@ class HoverPID:
             bias_rad=bias,
             differential_split_cycle=split,
         )
+
+    def applied(self, command: WingbeatCommand) -> tuple[float, np.ndarray]:
+        """The collective [N] and body moment [N m] that ``command`` gives through the
+        trim's derivatives (what the limits left of the wrench asked for)."""
+        t = self.trim.command
+        collective = self.trim.weight_n + (command.amplitude_rad - t.amplitude_rad) * self.dfz_da
+        moment = np.array([
+            command.differential_amplitude_rad * self.dmx_dda,
+            (command.bias_rad - t.bias_rad) * self.dmy_db,
+            command.differential_split_cycle * self.dmz_dds,
+        ])  # fmt: skip
+        return collective, moment
