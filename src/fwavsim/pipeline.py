@@ -20,7 +20,7 @@ from fwavsim._json import dumps as strict_json
 from fwavsim._json import finite_or_null
 from fwavsim.config.schema import CAMERA_PRESETS, EpisodeConfig, HoverControllerConfig
 from fwavsim.control.hover import HoverPID, OpenLoop
-from fwavsim.control.reference import HoverReference, WaypointReference
+from fwavsim.control.reference import FigureEightReference, HoverReference, WaypointReference
 from fwavsim.io.sinks import EpisodeDirectorySink
 from fwavsim.sensors.base import SensorClock
 from fwavsim.sensors.camera import CameraModel, CameraSensor
@@ -305,6 +305,13 @@ def build_episode(
         reference = WaypointReference(
             [(w.t_s, np.asarray(w.position_m), math.radians(w.yaw_deg)) for w in ref.waypoints]
         )
+    elif ref.type == "figure-eight":
+        f = ref.figure_eight
+        reference = FigureEightReference(
+            ref.position_m, f.half_extents_m, f.period_s,
+            axis_yaw_rad=math.radians(f.axis_yaw_deg), tilt_rad=math.radians(f.tilt_deg),
+            heading=f.heading, yaw_rad=math.radians(ref.yaw_deg), ramp_s=f.ramp_s, laps=f.laps,
+        )  # fmt: skip
     else:
         reference = HoverReference(ref.position_m, math.radians(ref.yaw_deg))
     return EpisodeSetup(sim, controller, reference, trim_result, make_sensors(cfg, root, sim),

@@ -585,13 +585,91 @@ class Waypoint(Strict):
     yaw_deg: Yaw = 0.0
 
 
-class ReferenceConfig(Strict):
-    """Hover at ``position_m``, or fly through timed waypoints (minimum-jerk segments)."""
+# A figure-eight's half-extent [m]: from 1 cm (below it, position noise and the vehicle's
+# own size) to 500 m (it fits the largest 1 km outdoor area).
+FigureHalfExtent = Annotated[float, Field(ge=0.01, le=500.0, allow_inf_nan=False)]
+# Peaks a figure-eight may ask for (ramps included): 10 m/s (a small flapping-wing vehicle
+# flies below it), 20 m/s^2 (about 2 g; the hover-pid tilt limit of 35 deg gives 0.7 g
+# horizontally) and, with heading "path", 2 pi rad/s of yaw (one turn a second; yaw, by
+# split-cycle, is a flapping-wing vehicle's weakest axis).
+MAX_FIGURE_SPEED_M_S = 10.0
+MAX_FIGURE_ACCELERATION_M_S2 = 20.0
+MAX_FIGURE_YAW_RATE_RAD_S = 2.0 * math.pi
 
-    type: Literal["hover", "waypoints"] = "hover"
-    position_m: Position3 = (0.0, 0.0, 1.0)
+
+class FigureEightConfig(Strict):
+    """A Gerono lemniscate ``(a sin p, b sin 2p)`` centred at ``reference.position_m``,
+    which is also its start (the crossing point); see docs/control.md."""
+
+    half_extents_m: tuple[FigureHalfExtent, FigureHalfExtent] = Field(
+        (1.0, 0.5), description="a along the long axis (two lobes), b across it [m]"
+    )
+    period_s: float = Field(8.0, ge=1.0, le=MAX_TIME_S, description="one lap [s]")
+    axis_yaw_deg: Angle = Field(0.0, description="the long axis's heading from world x")
+    tilt_deg: float = Field(
+        0.0, ge=-90.0, le=90.0, description="plane tilt about the long axis, +y side up"
+    )
+    heading: Literal["fixed", "path"] = Field(
+        "fixed", description="fixed: reference.yaw_deg; path: tangent + reference.yaw_deg"
+    )
+    ramp_s: float = Field(
+        4.0, ge=0.0, le=MAX_TIME_S, description="smooth start from rest (0: at full speed)"
+    )
+    laps: int | None = Field(
+        None, ge=1, le=100_000, description="then a ramp down to rest at the start; None: no end"
+    )
+
+    @model_validator(mode="after")
+    def _ramps_apart(self) -> FigureEightConfig:
+        if self.laps is not None and self.laps * self.period_s < self.ramp_s:
+            raise ValueError(
+                f"laps x period_s = {self.laps} x {self.period_s} s is shorter than "
+                f"ramp_s={self.ramp_s} s: the ramps up and down would overlap"
+            )
+        return self
+
+    def peaks(self) -> tuple[float, float, float]:
+        """Peak speed [m/s], acceleration [m/s^2] and heading-"path" yaw rate [rad/s] over
+        the whole figure, ramps included (the ramp down mirrors the ramp up).
+
+        Sampled from the closed form (``fwavsim.control.reference``; a test keeps them
+        equal): tilt and axis yaw rotate the figure, so only ``a``, ``b``, ``period_s``,
+        ``ramp_s`` and, for the yaw rate, ``tilt_deg`` matter.
+        """
+        a, b = self.half_extents_m
+        w = 2.0 * math.pi / self.period_s
+        # One lap at full rate: phase, its rate and acceleration; then the ramp's.
+        p, dp, ddp = [np.linspace(0.0, 2.0 * math.pi, 4001)], [np.full(4001, w)], [np.zeros(4001)]
+        if self.ramp_s > 0.0:
+            u = np.linspace(0.0, 1.0, 2001)
+            p.append(w * self.ramp_s * u**4 * (2.5 - 3 * u + u**2))
+            dp.append(w * u**3 * (10 - 15 * u + 6 * u**2))
+            with np.errstate(over="ignore"):  # inf for a ramp_s of ~1e-300 s; 0 at the ends
+                ddp.append(w * 30 * u**2 * (1 - u) ** 2 / self.ramp_s)
+        p, dp, ddp = (np.concatenate(x) for x in (p, dp, ddp))
+        t1 = np.array([a * np.cos(p), 2 * b * np.cos(2 * p)])
+        t2 = np.array([-a * np.sin(p), -4 * b * np.sin(2 * p)])
+        acceleration = np.hypot(*(t2 * dp**2 + t1 * ddp))
+        c = math.cos(math.radians(self.tilt_deg))
+        tx, ty, dtx, dty = t1[0], c * t1[1], t2[0], c * t2[1]
+        yaw_rate = np.abs(dp * (tx * dty - ty * dtx) / (tx**2 + ty**2))
+        # The speed peaks at the crossing, where |d position / d phase| does.
+        return w * math.hypot(a, 2 * b), float(acceleration.max()), float(yaw_rate.max())
+
+    def depth_m(self) -> float:
+        """How far the figure reaches below its centre [m]: ``b |sin tilt|``."""
+        return self.half_extents_m[1] * abs(math.sin(math.radians(self.tilt_deg)))
+
+
+class ReferenceConfig(Strict):
+    """Hover at ``position_m``, fly through timed waypoints (minimum-jerk segments), or
+    fly a figure-eight centred at ``position_m`` (``figure_eight``)."""
+
+    type: Literal["hover", "waypoints", "figure-eight"] = "hover"
+    position_m: Position3 = Field((0.0, 0.0, 1.0), description="hover point, figure centre")
     yaw_deg: Yaw = 0.0
     waypoints: list[Waypoint] = Field(default_factory=list, max_length=10_000)
+    figure_eight: FigureEightConfig = FigureEightConfig()
 
     @model_validator(mode="after")
     def _waypoints_ordered(self) -> ReferenceConfig:
@@ -601,6 +679,34 @@ class ReferenceConfig(Strict):
             times = [w.t_s for w in self.waypoints]
             if any(b <= a for a, b in itertools.pairwise(times)):
                 raise ValueError("waypoint t_s must be strictly increasing")
+        return self
+
+    @model_validator(mode="after")
+    def _figure_flyable(self) -> ReferenceConfig:
+        if self.type != "figure-eight":
+            return self
+        f = self.figure_eight
+        speed, acceleration, yaw_rate = f.peaks()
+        # "not <=": the inf that a ramp_s of ~1e-300 s gives is refused, as a NaN would be.
+        shape = (f"figure_eight.half_extents_m={f.half_extents_m}, period_s={f.period_s}, "
+                 f"ramp_s={f.ramp_s}")  # fmt: skip
+        if not speed <= MAX_FIGURE_SPEED_M_S:
+            raise ValueError(
+                f"{shape} give a peak speed of {speed:.3g} m/s; at most "
+                f"{MAX_FIGURE_SPEED_M_S:g} m/s (a longer period_s or a smaller figure)"
+            )
+        if not acceleration <= MAX_FIGURE_ACCELERATION_M_S2:
+            raise ValueError(
+                f"{shape} give a peak acceleration of {acceleration:.3g} m/s^2; at most "
+                f"{MAX_FIGURE_ACCELERATION_M_S2:g} m/s^2 (about 2 g; a longer period_s or "
+                "ramp_s, or a smaller figure)"
+            )
+        if f.heading == "path" and not yaw_rate <= MAX_FIGURE_YAW_RATE_RAD_S:
+            raise ValueError(
+                f"{shape}, tilt_deg={f.tilt_deg} with heading 'path' give a peak yaw rate of "
+                f"{yaw_rate:.3g} rad/s; at most {MAX_FIGURE_YAW_RATE_RAD_S:.3g} rad/s (one "
+                "turn a second; a longer period_s, a rounder figure or heading 'fixed')"
+            )
         return self
 
 
@@ -1052,12 +1158,20 @@ class EpisodeConfig(Strict):
             if z < floor:
                 raise ValueError(f"initial.position_m z={z} is below {where}")
             ref = self.reference
-            targets = [("reference.position_m", ref.position_m)] if ref.type == "hover" else [
+            targets = [("reference.position_m", ref.position_m)] if ref.type != "waypoints" else [
                 (f"reference.waypoints.{i}.position_m", w.position_m)
                 for i, w in enumerate(ref.waypoints)]  # fmt: skip
             for field, position in targets:
                 if position[2] < floor:
                     raise ValueError(f"{field} z={position[2]} is below {where}")
+            f = ref.figure_eight
+            lowest = ref.position_m[2] - f.depth_m()
+            if ref.type == "figure-eight" and lowest < floor:
+                raise ValueError(
+                    f"the figure-eight's lowest point z={lowest:g} (reference.position_m "
+                    f"z={ref.position_m[2]} - reference.figure_eight.half_extents_m b="
+                    f"{f.half_extents_m[1]} x |sin tilt_deg={f.tilt_deg}|) is below {where}"
+                )
         files = episode_file_count(self)
         entries = self.episodes * files
         if entries > MAX_MANIFEST_ENTRIES:

@@ -21,12 +21,14 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class ReferenceSample:
-    """Desired position [m], velocity [m/s], acceleration [m/s^2] (world) and yaw [rad]."""
+    """Desired position [m], velocity [m/s], acceleration [m/s^2] (world) and yaw [rad];
+    ``jerk`` [m/s^3] (world) where the reference gives it, else None."""
 
     position: np.ndarray
     velocity: np.ndarray
     acceleration: np.ndarray
     yaw_rad: float
+    jerk: np.ndarray | None = None
 
 
 class Reference(Protocol):

@@ -14,11 +14,22 @@ At the trim point the result also gives the wings' motion (:class:`WingMotion`: 
 pitch, an outcome for a passive pitch joint), the power (:class:`HoverPower`: servo and
 aerodynamic power, and the actuator-disc induced power for scale) and the cycle-mean
 added-mass force (zero for the impulse model; the bias of the ``normal-only`` one).
+
+Forward-flight trim (:func:`trim_forward`, :func:`trim_sweep`): the vehicle flies at airspeed
+``V`` along world +x in still air. On the rig that is a uniform wind of ``-V`` along x
+(:class:`fwavsim.wind.ConstantWind`) with the welded fuselage pitched by the tilt
+``theta`` about body y; FLU, so ``theta > 0`` is nose-down (forward-leaning): the body z
+axis is ``(sin theta, 0, cos theta)`` in the world. Unknowns: amplitude, bias and
+``theta`` (the frequency rises as in hover if the amplitude saturates); equations on the
+cycle-mean total aerodynamic force (wings and body drag, world frame) ``F`` and pitch moment
+``M_y`` about the CoM: ``F_x = 0``, ``F_z = W``, ``M_y = 0``. At ``V = 0`` it is the hover
+trim with the tilt free.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
@@ -28,12 +39,15 @@ from fwavsim.sim.records import CYCLE_COLUMNS, POWER_COLUMNS, STATE_COLUMNS
 from fwavsim.sim.simulator import Simulator, nominal_command
 from fwavsim.vehicle.builder import build_vehicle
 from fwavsim.vehicle.kinematics import WingbeatCommand
+from fwavsim.wind.base import ConstantWind
 
 STROKE_MARGIN_RAD = math.radians(1.0)  # keep the reference this far inside the joint limit
+MAX_TILT_DEG = 60.0  # forward-flight trims beyond this body tilt are reported as failed
 
 
 _FORCE = [CYCLE_COLUMNS.index(f"aero_force_{a}") for a in "xyz"]
 _TORQUE = [CYCLE_COLUMNS.index(f"aero_torque_{a}") for a in "xyz"]
+_BODY_DRAG = [CYCLE_COLUMNS.index(f"body_drag_{a}") for a in "xyz"]
 _ADDED_MASS = [[CYCLE_COLUMNS.index(f"added_mass_{w}_{a}") for a in "xyz"] for w in "lr"]
 
 
@@ -61,7 +75,8 @@ def run_wingbeats(sim: Simulator, wingbeats: int, frequency_hz: float) -> np.nda
 
 
 class TetheredRig:
-    """A tethered (fixed-base) copy of a vehicle for cycle-averaged force measurements."""
+    """A tethered (fixed-base) copy of a vehicle for cycle-averaged force measurements:
+    level in still air, or in forward flight (:meth:`set_flight`)."""
 
     def __init__(
         self,
@@ -74,11 +89,26 @@ class TetheredRig:
         self.vehicle = build_vehicle(
             vehicle, dt_s=dt_s, gravity_m_s2=gravity_m_s2, fixed_base=True, ground=False
         )
+        self.air_density_kg_m3 = air_density_kg_m3
         self.sim = Simulator(self.vehicle, air_density_kg_m3=air_density_kg_m3)
+        self.airspeed_m_s = 0.0
+        self.tilt_rad = 0.0
         self.evaluations = 0
 
         # A passive pitch joint needs more wingbeats to settle from rest than the servos.
         self.settle_cycles = 6 if vehicle.joints.pitch == "passive" else 3
+
+    def set_flight(self, airspeed_m_s: float, tilt_rad: float) -> None:
+        """Fly at ``airspeed_m_s`` [m/s] along world +x (a wind of ``-airspeed_m_s`` along x)
+        with the fuselage pitched by ``tilt_rad`` [rad] about body y (positive nose-down)."""
+        # The welded fuselage's pose is its body_quat, read by every kinematics pass.
+        quat = (math.cos(0.5 * tilt_rad), 0.0, math.sin(0.5 * tilt_rad), 0.0)
+        self.vehicle.model.body_quat[self.vehicle.body_fuselage] = quat
+        self.tilt_rad = tilt_rad
+        if airspeed_m_s != self.airspeed_m_s:  # a constant wind is sampled when built
+            wind = ConstantWind((-airspeed_m_s, 0.0, 0.0))
+            self.sim = Simulator(self.vehicle, wind, air_density_kg_m3=self.air_density_kg_m3)
+            self.airspeed_m_s = airspeed_m_s
 
     def cycle_mean(
         self,
@@ -336,26 +366,340 @@ def hover_power(
     )
 
 
-def control_derivatives(rig: TetheredRig, command: WingbeatCommand, at: CycleMean) -> dict:
-    """Finite-difference control derivatives of the cycle-mean loads at ``command``.
+# The longitudinal loads: (name, torque?, world axis).
+_LONGITUDINAL = (("Fx", False, 0), ("Fz", False, 2), ("My", True, 1))
 
-    Keys: ``dFz_damplitude`` [N/rad], ``dFz_dfrequency`` [N/Hz], ``dMx_ddiff_amplitude``,
-    ``dMy_dbias``, ``dMz_ddiff_pitch_bias``, ``dMz_ddiff_split_cycle`` [N m per unit].
+
+def _slopes(new: CycleMean, ref: CycleMean, delta: float, name: str) -> dict[str, float]:
+    """``dFx_d<name>``, ``dFz_d<name>``, ``dMy_d<name>``: (new - ref) / delta."""
+    return {
+        f"d{load}_d{name}": float(
+            ((new.torque_nm if torque else new.force_n)[axis]
+             - (ref.torque_nm if torque else ref.force_n)[axis]) / delta
+        )
+        for load, torque, axis in _LONGITUDINAL
+    }  # fmt: skip
+
+
+def control_derivatives(rig: TetheredRig, command: WingbeatCommand, at: CycleMean) -> dict:
+    """Finite-difference control derivatives of the cycle-mean loads at ``command`` (world
+    frame, the rig's flight state).
+
+    Longitudinal: ``dFx_d*``, ``dFz_d*`` [N per unit], ``dMy_d*`` [N m per unit] for
+    ``amplitude`` and ``bias`` [rad] and ``frequency`` [Hz]; lateral:
+    ``dMx_ddiff_amplitude``, ``dMz_ddiff_pitch_bias`` [N m/rad], ``dMz_ddiff_split_cycle``
+    [N m per unit split].
     """
     h = math.radians(1.0)
-    probes = {
-        "dFz_damplitude": (replace(command, amplitude_rad=command.amplitude_rad - h), -h, 2, 0),
-        "dFz_dfrequency": (replace(command, frequency_hz=command.frequency_hz * 0.98),
-                           -0.02 * command.frequency_hz, 2, 0),
-        "dMx_ddiff_amplitude": (replace(command, differential_amplitude_rad=h), h, 0, 1),
-        "dMy_dbias": (replace(command, bias_rad=command.bias_rad + h), h, 1, 1),
-        "dMz_ddiff_pitch_bias": (replace(command, differential_pitch_bias_rad=h), h, 2, 1),
-        "dMz_ddiff_split_cycle": (replace(command, differential_split_cycle=0.02), 0.02, 2, 1),
-    }  # fmt: skip
+    df = 0.02 * command.frequency_hz
     out = {}
-    for name, (cmd, delta, axis, is_torque) in probes.items():
+    for name, cmd, delta in (
+        ("amplitude", replace(command, amplitude_rad=command.amplitude_rad - h), -h),
+        ("bias", replace(command, bias_rad=command.bias_rad + h), h),
+        ("frequency", replace(command, frequency_hz=command.frequency_hz - df), -df),
+    ):
+        out.update(_slopes(rig.cycle_mean(cmd), at, delta, name))
+    lateral = {
+        "dMx_ddiff_amplitude": (replace(command, differential_amplitude_rad=h), h, 0),
+        "dMz_ddiff_pitch_bias": (replace(command, differential_pitch_bias_rad=h), h, 2),
+        "dMz_ddiff_split_cycle": (replace(command, differential_split_cycle=0.02), 0.02, 2),
+    }
+    for name, (cmd, delta, axis) in lateral.items():
         mean = rig.cycle_mean(cmd)
-        new = mean.torque_nm if is_torque else mean.force_n
-        ref = at.torque_nm if is_torque else at.force_n
-        out[name] = float((new[axis] - ref[axis]) / delta)
+        out[name] = float((mean.torque_nm[axis] - at.torque_nm[axis]) / delta)
+    return out
+
+
+@dataclass
+class FlightPower:
+    """Cycle-mean power at a forward-flight trim [W]: servo power (all joints, and per
+    joint), the wings' aerodynamic power on the rig (rate of work on the air moving past
+    it), the induced power of an actuator disc in edgewise flow (Glauert:
+    ``T v_i`` with ``v_i^2 = (sqrt(V^4 + 4 v_h^4) - V^2) / 2``, ``v_h^2 = T / (2 rho A)``,
+    ``T`` the wings' mean force magnitude, ``A = 2 Phi R^2``; the hover value at V = 0), the
+    parasite power of the body drag ``|D_x| V`` and the servo power per unit mass [W/kg]."""
+
+    servo_w: float
+    servo_by_joint_w: dict[str, float]
+    aero_w: float
+    induced_w: float
+    parasite_w: float
+    specific_power_w_kg: float
+
+
+@dataclass
+class ForwardTrimResult:
+    """Outcome of :func:`trim_forward` at ``airspeed_m_s`` along world +x. ``tilt_rad``:
+    body pitch, positive nose-down (FLU). Loads are cycle means in the world frame (wings
+    and body drag), torques about the CoM; ``mean_force_body_n`` is the force in the body
+    frame. ``status``: ``trimmed``, ``lift-limited`` (stroke at its limit and frequency at
+    ``max_frequency_hz``), ``tilt-limited`` (the tilt needed is beyond ``max_tilt_deg``) or
+    ``not-converged``; a failed trim keeps the numbers where it stopped."""
+
+    vehicle: str
+    airspeed_m_s: float
+    trimmed: bool
+    status: str
+    message: str
+    tilt_rad: float
+    command: WingbeatCommand
+    weight_n: float
+    mean_force_n: list[float]
+    mean_force_body_n: list[float]
+    mean_torque_nm: list[float]
+    body_drag_n: list[float]
+    residuals: dict[str, float]
+    derivatives: dict[str, float] = field(default_factory=dict)
+    evaluations: int = 0
+    wall_s: float = 0.0
+    wing: WingMotion | None = None
+    power: FlightPower | None = None
+
+    def to_dict(self) -> dict:
+        return {
+            "vehicle": self.vehicle,
+            "airspeed_m_s": self.airspeed_m_s,
+            "trimmed": self.trimmed,
+            "status": self.status,
+            "message": self.message,
+            "tilt_rad": self.tilt_rad,
+            "tilt_deg": math.degrees(self.tilt_rad),
+            "command": asdict(self.command),
+            "command_deg": {
+                "stroke_amplitude_deg": math.degrees(self.command.amplitude_rad),
+                "stroke_bias_deg": math.degrees(self.command.bias_rad),
+            },
+            "weight_n": self.weight_n,
+            "mean_force_n": self.mean_force_n,
+            "mean_force_body_n": self.mean_force_body_n,
+            "mean_torque_nm": self.mean_torque_nm,
+            "body_drag_n": self.body_drag_n,
+            "residuals": self.residuals,
+            "derivatives": self.derivatives,
+            "evaluations": self.evaluations,
+            "wall_s": self.wall_s,
+            "wing": asdict(self.wing) if self.wing is not None else None,
+            "power": asdict(self.power) if self.power is not None else None,
+        }
+
+
+def flight_power(
+    vehicle: VehicleConfig, mean: CycleMean, command: WingbeatCommand, airspeed_m_s: float,
+    air_density_kg_m3: float,
+) -> FlightPower:  # fmt: skip
+    """:class:`FlightPower` from the cycle means at the forward-flight trim ``command``."""
+    p = {c: float(mean.row[CYCLE_COLUMNS.index(c)]) for c in POWER_COLUMNS}
+    joints = {k.removeprefix("power_"): v for k, v in p.items() if not k.startswith("power_aero")}
+    servo = sum(joints.values())
+    drag = mean.row[_BODY_DRAG]
+    thrust = float(np.linalg.norm(mean.force_n - drag))
+    area = 2.0 * command.amplitude_rad * vehicle.wing.length_m**2
+    vh2 = thrust / (2.0 * air_density_kg_m3 * area)
+    v2 = airspeed_m_s**2
+    induced = thrust * math.sqrt(0.5 * (math.sqrt(v2 * v2 + 4.0 * vh2 * vh2) - v2))
+    return FlightPower(
+        servo_w=servo,
+        servo_by_joint_w=joints,
+        aero_w=p["power_aero_l"] + p["power_aero_r"],
+        induced_w=induced,
+        parasite_w=abs(float(drag[0])) * airspeed_m_s,
+        specific_power_w_kg=servo / vehicle.total_mass_kg,
+    )
+
+
+def trim_forward(
+    vehicle: VehicleConfig,
+    speed_m_s: float,
+    *,
+    start: ForwardTrimResult | None = None,
+    dt_s: float = 1e-4,
+    air_density_kg_m3: float = 1.225,
+    gravity_m_s2: float = 9.81,
+    tolerance: float = 2e-3,
+    max_iterations: int = 25,
+    max_tilt_deg: float = MAX_TILT_DEG,
+    derivatives: bool = True,
+) -> ForwardTrimResult:
+    """Trim ``vehicle`` in level forward flight at ``speed_m_s`` [m/s] in still air (see
+    the module docstring); ``start`` (a neighbouring speed's result) warm-starts the
+    amplitude, bias and tilt.
+
+    ``tolerance`` is on ``|F_x| / W``, ``|F_z / W - 1|`` and ``|M_y| / (W R)``; the tilt
+    is bounded by ``max_tilt_deg`` [deg]. A vehicle that cannot trim is reported
+    (``trimmed`` false, ``status``, the numbers where it stopped), not raised.
+    """
+    rig = TetheredRig(
+        vehicle, dt_s=dt_s, air_density_kg_m3=air_density_kg_m3, gravity_m_s2=gravity_m_s2
+    )
+    return _trim_forward(rig, vehicle, speed_m_s, start, gravity_m_s2, tolerance,
+                         max_iterations, math.radians(max_tilt_deg), derivatives)  # fmt: skip
+
+
+def trim_sweep(
+    vehicle: VehicleConfig,
+    speeds_m_s,
+    *,
+    dt_s: float = 1e-4,
+    air_density_kg_m3: float = 1.225,
+    gravity_m_s2: float = 9.81,
+    tolerance: float = 2e-3,
+    max_iterations: int = 25,
+    max_tilt_deg: float = MAX_TILT_DEG,
+    derivatives: bool = True,
+) -> list[ForwardTrimResult]:
+    """:func:`trim_forward` at each of ``speeds_m_s`` [m/s] in order, on one rig, each
+    warm-started from the previous result (options as there)."""
+    rig = TetheredRig(
+        vehicle, dt_s=dt_s, air_density_kg_m3=air_density_kg_m3, gravity_m_s2=gravity_m_s2
+    )
+    results: list[ForwardTrimResult] = []
+    for speed in speeds_m_s:
+        start = results[-1] if results else None
+        result = _trim_forward(rig, vehicle, float(speed), start, gravity_m_s2, tolerance,
+                               max_iterations, math.radians(max_tilt_deg), derivatives)  # fmt: skip
+        results.append(result)
+    return results
+
+
+def _trim_forward(
+    rig: TetheredRig, vehicle: VehicleConfig, speed: float, start: ForwardTrimResult | None,
+    gravity_m_s2: float, tolerance: float, max_iterations: int, max_tilt: float,
+    derivatives: bool,
+) -> ForwardTrimResult:  # fmt: skip
+    """:func:`trim_forward` on ``rig``; ``max_tilt`` [rad]."""
+    t0 = time.perf_counter()
+    evaluations0 = rig.evaluations
+    weight = vehicle.total_mass_kg * gravity_m_s2
+    moment_scale = weight * vehicle.wing.length_m
+    nominal = nominal_command(rig.vehicle)
+    f_max = vehicle.wingbeat.max_frequency_hz
+    # The frequency starts at the nominal one (as in hover) whatever the start's.
+    command = (
+        nominal if start is None else replace(start.command, frequency_hz=nominal.frequency_hz)
+    )
+    tilt = 0.0 if start is None else start.tilt_rad
+
+    def residual(cmd: WingbeatCommand, theta: float) -> tuple[np.ndarray, CycleMean]:
+        rig.set_flight(speed, theta)
+        mean = rig.cycle_mean(cmd)
+        f, m = mean.force_n, mean.torque_nm
+        return np.array([f[0] / weight, f[2] / weight - 1.0, m[1] / moment_scale]), mean
+
+    def solve(cmd: WingbeatCommand, theta: float):
+        """Newton iteration on (amplitude, bias, tilt) at the command's frequency."""
+        x = np.array([cmd.amplitude_rad, cmd.bias_rad, theta])
+        r, mean = residual(cmd, theta)
+        saturated = tilt_limited = False
+        clipped_tilt = 0
+        steps = np.radians([-0.5, 0.5, 0.5])  # amplitude probed downwards: off the limit
+        for _ in range(max_iterations):
+            if np.all(np.abs(r) < tolerance):
+                break
+            jac = np.empty((3, 3))
+            for k in range(3):
+                xk = x.copy()
+                xk[k] += steps[k]
+                rk, _ = residual(replace(cmd, amplitude_rad=xk[0], bias_rad=xk[1]), xk[2])
+                jac[:, k] = (rk - r) / steps[k]
+            dx = np.clip(-np.linalg.solve(jac, r), -math.radians(10.0), math.radians(10.0))
+            x = x + dx
+            x[1] = float(np.clip(x[1], -math.radians(30.0), math.radians(30.0)))
+            clipped_tilt = clipped_tilt + 1 if abs(x[2]) > max_tilt else 0
+            x[2] = float(np.clip(x[2], -max_tilt, max_tilt))
+            limit = _max_amplitude(vehicle, x[1])
+            saturated = x[0] >= limit
+            x[0] = float(np.clip(x[0], math.radians(5.0), limit))
+            cmd = replace(cmd, amplitude_rad=x[0], bias_rad=x[1])
+            r, mean = residual(cmd, x[2])
+            if saturated and r[1] < 0.0:
+                break
+            tilt_limited = clipped_tilt >= 2  # twice pushed past the bound: not an overshoot
+            if tilt_limited:
+                break
+        return cmd, float(x[2]), r, mean, saturated, tilt_limited
+
+    command, tilt, r, mean, saturated, tilt_limited = solve(command, tilt)
+    # Amplitude saturated short of the weight: raise the frequency (lift ~ f^2).
+    while saturated and r[1] < -tolerance and command.frequency_hz < f_max - 1e-9:
+        new_f = min(f_max, command.frequency_hz * math.sqrt(1.0 / max(r[1] + 1.0, 0.25)))
+        command, tilt, r, mean, saturated, tilt_limited = solve(
+            replace(command, frequency_hz=new_f), tilt
+        )
+
+    ok = bool(np.all(np.abs(r) < tolerance))
+    ratio = float(mean.force_n[2] / weight)
+    tilt_deg = math.degrees(tilt)
+    if ok:
+        status = "trimmed"
+        message = f"trimmed at {speed:g} m/s: tilt {tilt_deg:.2f} deg nose-down"
+    elif saturated and r[1] < -tolerance:
+        status = "lift-limited"
+        message = (
+            f"cannot trim at {speed:g} m/s: at most {ratio:.3f} of the weight with the stroke "
+            f"at its limit and {command.frequency_hz:.2f} Hz (max_frequency_hz), tilt "
+            f"{tilt_deg:.2f} deg"
+        )
+    elif tilt_limited:
+        status = "tilt-limited"
+        message = (
+            f"cannot trim at {speed:g} m/s: the tilt needed exceeds {math.degrees(max_tilt):g} "
+            f"deg (F_x/W = {r[0]:.3f} there)"
+        )
+    else:
+        status = "not-converged"
+        message = f"trim did not converge at {speed:g} m/s: residuals {r.tolist()}"
+
+    rig.set_flight(speed, tilt)
+    c, s = math.cos(tilt), math.sin(tilt)
+    body_from_world = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+    result = ForwardTrimResult(
+        vehicle=vehicle.name,
+        airspeed_m_s=speed,
+        trimmed=ok,
+        status=status,
+        message=message,
+        tilt_rad=tilt,
+        command=command,
+        weight_n=weight,
+        mean_force_n=mean.force_n.tolist(),
+        mean_force_body_n=(body_from_world @ mean.force_n).tolist(),
+        mean_torque_nm=mean.torque_nm.tolist(),
+        body_drag_n=mean.row[_BODY_DRAG].tolist(),
+        residuals={
+            "forward_force_rel": float(r[0]),
+            "vertical_force_rel": float(r[1]),
+            "pitch_moment_rel": float(r[2]),
+            "side_force_n": float(mean.force_n[1]),
+            "roll_moment_nm": float(mean.torque_nm[0]),
+            "yaw_moment_nm": float(mean.torque_nm[2]),
+        },
+        wing=wing_motion(rig.wingbeat_rows(command)),
+        power=flight_power(vehicle, mean, command, speed, rig.air_density_kg_m3),
+    )
+    if derivatives and ok:
+        result.derivatives = flight_derivatives(rig, command, mean, speed, tilt)
+    result.evaluations = rig.evaluations - evaluations0
+    result.wall_s = time.perf_counter() - t0
+    return result
+
+
+def flight_derivatives(
+    rig: TetheredRig, command: WingbeatCommand, at: CycleMean, airspeed_m_s: float,
+    tilt_rad: float,
+) -> dict[str, float]:  # fmt: skip
+    """:func:`control_derivatives` at the forward-flight state, plus central differences in
+    tilt (``d*_dtilt``, per rad nose-down) and airspeed (``d*_dairspeed``, per m/s of flight
+    speed along +x: the drag, lift and pitch-moment slopes) of ``Fx``, ``Fz``, ``My``."""
+    rig.set_flight(airspeed_m_s, tilt_rad)
+    out = control_derivatives(rig, command, at)
+    h, dv = math.radians(0.5), 0.25
+    for name, lo, hi, delta in (
+        ("tilt", (airspeed_m_s, tilt_rad - h), (airspeed_m_s, tilt_rad + h), 2.0 * h),
+        ("airspeed", (airspeed_m_s - dv, tilt_rad), (airspeed_m_s + dv, tilt_rad), 2.0 * dv),
+    ):
+        rig.set_flight(*lo)
+        below = rig.cycle_mean(command)
+        rig.set_flight(*hi)
+        out.update(_slopes(rig.cycle_mean(command), below, delta, name))
+    rig.set_flight(airspeed_m_s, tilt_rad)
     return out
