@@ -180,6 +180,39 @@ def _ended_cell(s) -> str:
     return s.termination_reason if s.completed else f"[yellow]{s.termination_reason}"
 
 
+MAX_TRIM_SPEED_M_S = 30.0
+MAX_SWEEP_SPEEDS = 301
+
+
+def _sweep_speeds(text: str) -> list[float]:
+    """The airspeeds [m/s] of ``--sweep start:stop:step``, stop included."""
+    try:
+        start, stop, step = (float(v) for v in text.split(":"))
+    except ValueError:
+        _fail(f"--sweep {text!r}: start:stop:step [m/s] expected, e.g. 0:5:1")
+    if not 0.0 <= start <= stop <= MAX_TRIM_SPEED_M_S or not step > 0.0:
+        _fail(f"--sweep {text!r}: need 0 <= start <= stop <= {MAX_TRIM_SPEED_M_S:g}, step > 0")
+    n = math.floor((stop - start) / step + 1e-9) + 1
+    if n > MAX_SWEEP_SPEEDS:
+        _fail(f"--sweep {text!r}: {n} speeds, at most {MAX_SWEEP_SPEEDS}")
+    return [round(start + k * step, 9) for k in range(n)]
+
+
+def _forward_table(results) -> Table:
+    table = Table(title=f"{results[0].vehicle}: forward-flight trim")
+    for col in ("speed\n[m/s]", "tilt\n[deg]", "amplitude\n[deg]", "bias\n[deg]",
+                "frequency\n[Hz]", "servo power\n[W]", "status"):  # fmt: skip
+        table.add_column(escape(col), justify="left" if col == "status" else "right")
+    for r in results:
+        table.add_row(
+            f"{r.airspeed_m_s:g}", f"{math.degrees(r.tilt_rad):.2f}",
+            f"{math.degrees(r.command.amplitude_rad):.2f}",
+            f"{math.degrees(r.command.bias_rad):.2f}", f"{r.command.frequency_hz:.2f}",
+            f"{r.power.servo_w:.3f}", r.status if r.trimmed else f"[yellow]{r.status}",
+        )  # fmt: skip
+    return table
+
+
 @app.command()
 def trim(
     vehicle: Annotated[str, typer.Argument(help="vehicle preset name or TOML file")],
@@ -188,11 +221,35 @@ def trim(
         str | None,
         typer.Option(help="override aero.added_mass_model: impulse or normal-only"),
     ] = None,
+    speed: Annotated[
+        float | None,
+        typer.Option(help="forward-flight trim at this airspeed \\[m/s], 0-30"),
+    ] = None,
+    sweep: Annotated[
+        str | None,
+        typer.Option(help="forward-flight trims at start:stop:step \\[m/s] (stop included)"),
+    ] = None,
+    max_tilt: Annotated[
+        float, typer.Option(help="forward flight: largest body tilt \\[deg], 1-85")
+    ] = 60.0,
 ) -> None:
     """Find the hover wingbeat of VEHICLE; print it, the residuals, the wings' pitch and the
-    hover power as JSON, and a summary line."""
-    from fwavsim.sim.trim import trim as solve
+    hover power as JSON, and a summary line.
 
+    With --speed, trim in level forward flight instead (body tilt, nose-down positive,
+    wingbeat, power, control and airspeed derivatives); with --sweep, at each speed (a
+    table, and the JSON list). Exit 1 if a trim fails (the JSON says why).
+    """
+    from fwavsim.sim.trim import trim as solve
+    from fwavsim.sim.trim import trim_forward, trim_sweep
+
+    if speed is not None and sweep is not None:
+        _fail("give --speed or --sweep, not both")
+    if speed is not None and not 0.0 <= speed <= MAX_TRIM_SPEED_M_S:
+        _fail(f"--speed {speed:g}: need 0 <= speed <= {MAX_TRIM_SPEED_M_S:g} m/s")
+    if not 1.0 <= max_tilt <= 85.0:
+        _fail(f"--max-tilt {max_tilt:g}: need 1 <= max_tilt <= 85 deg")
+    speeds = _sweep_speeds(sweep) if sweep is not None else None
     try:
         cfg = load_vehicle(vehicle)
         if added_mass_model is not None:
@@ -200,11 +257,37 @@ def trim(
     except ConfigError as exc:
         _fail(str(exc))
     try:
-        result = solve(cfg, dt_s=dt)
+        if speeds is not None:
+            results = trim_sweep(cfg, speeds, dt_s=dt, max_tilt_deg=max_tilt)
+        elif speed is not None:
+            results = [trim_forward(cfg, speed, dt_s=dt, max_tilt_deg=max_tilt)]
+        else:
+            result = solve(cfg, dt_s=dt)
     except ValueError as exc:
         _fail(str(exc))
     except RuntimeError as exc:  # the tethered wingbeats did not complete (a diverging model)
         _fail(f"could not simulate {cfg.name}: {exc}")
+    if speeds is not None:
+        print(strict_json([r.to_dict() for r in results], indent=2))
+        err_console.print(_forward_table(results))
+        wall = sum(r.wall_s for r in results)
+        err_console.print(f"{len(results)} trims in {wall:.1f} s (max tilt {max_tilt:g} deg)")
+    elif speed is not None:
+        r = results[0]
+        print(strict_json(r.to_dict(), indent=2))
+        err_console.print(
+            f"{cfg.name} at {r.airspeed_m_s:g} m/s: tilt {math.degrees(r.tilt_rad):.2f} deg "
+            f"nose-down, stroke amplitude {math.degrees(r.command.amplitude_rad):.2f} deg, "
+            f"bias {math.degrees(r.command.bias_rad):.2f} deg at {r.command.frequency_hz:.2f} "
+            f"Hz; servo power {r.power.servo_w:.3f} W ({r.power.specific_power_w_kg:.1f} W/kg)"
+        )
+    if speeds is not None or speed is not None:
+        failed = [r for r in results if not r.trimmed]
+        for r in failed:
+            err_console.print(f"[yellow]{escape(r.message)}")
+        if failed:
+            raise typer.Exit(code=1)
+        return
     print(strict_json(result.to_dict(), indent=2))  # null for an undefined figure
     if result.power is not None and result.wing is not None:
         p, w = result.power, result.wing
