@@ -18,8 +18,14 @@ import numpy as np
 import fwavsim
 from fwavsim._json import dumps as strict_json
 from fwavsim._json import finite_or_null
-from fwavsim.config.schema import CAMERA_PRESETS, EpisodeConfig, HoverControllerConfig
+from fwavsim.config.schema import (
+    CAMERA_PRESETS,
+    EpisodeConfig,
+    HoverControllerConfig,
+    L1ControllerConfig,
+)
 from fwavsim.control.hover import HoverPID, OpenLoop
+from fwavsim.control.l1 import L1Augmented
 from fwavsim.control.reference import FigureEightReference, HoverReference, WaypointReference
 from fwavsim.io.sinks import EpisodeDirectorySink
 from fwavsim.sensors.base import SensorClock
@@ -297,6 +303,12 @@ def build_episode(
             gravity_m_s2=cfg.sim.gravity_m_s2,
             gains=c,
         )
+        if isinstance(c, L1ControllerConfig):
+            controller = L1Augmented(
+                controller, predictor_rate_1_s=c.predictor_rate_1_s,
+                force_cutoff_hz=c.force_cutoff_hz, moment_cutoff_hz=c.moment_cutoff_hz,
+                max_force_fraction=c.max_force_fraction,
+            )  # fmt: skip
     else:
         controller = OpenLoop(command if command is not None else sim.command, rate_hz=c.rate_hz)
 

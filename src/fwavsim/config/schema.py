@@ -726,6 +726,22 @@ class HoverControllerConfig(Strict):
     max_tilt_deg: float = Field(35.0, gt=0.0, le=80.0)
 
 
+class L1ControllerConfig(HoverControllerConfig):
+    """The cascaded PID (its gains as ``hover-pid``'s) with L1 adaptive augmentation
+    (``fwavsim.control.l1``): a predictor on velocity and body rate, piecewise-constant
+    adaptation at the control period, low-passed force and moment compensation."""
+
+    type: Literal["l1"] = "l1"
+    predictor_rate_1_s: float = Field(
+        10.0, gt=0.0, le=1000.0, description="a in the predictor's A = -a I [1/s]"
+    )
+    force_cutoff_hz: float = Field(2.0, gt=0.0, le=100.0, description="force low-pass [Hz]")
+    moment_cutoff_hz: float = Field(2.0, gt=0.0, le=100.0, description="moment low-pass [Hz]")
+    max_force_fraction: float = Field(
+        0.5, gt=0.0, le=2.0, description="compensating force bound, fraction of the weight"
+    )
+
+
 class OpenLoopControllerConfig(Strict):
     """No feedback: the trimmed (or nominal) wingbeat throughout."""
 
@@ -735,7 +751,8 @@ class OpenLoopControllerConfig(Strict):
 
 
 ControllerConfig = Annotated[
-    HoverControllerConfig | OpenLoopControllerConfig, Field(discriminator="type")
+    HoverControllerConfig | L1ControllerConfig | OpenLoopControllerConfig,
+    Field(discriminator="type"),
 ]
 
 
