@@ -750,6 +750,44 @@ class OpenLoopControllerConfig(Strict):
     trim: bool = True
 
 
+class NmpcControllerConfig(Strict):
+    """Nonlinear MPC by real-time iteration on the cycle-averaged model identified from the
+    simulator (``fwavsim.control.nmpc``, docs/control.md). Weights act on squared errors in
+    SI units (m, m/s, rad, rad/s); inputs are the deviations of amplitude, differential
+    amplitude, bias [rad] and differential split-cycle [-] from the trim."""
+
+    type: Literal["nmpc"] = "nmpc"
+    rate_hz: float = Field(100.0, ge=100.0, le=1000.0, description="control rate [Hz]")
+    horizon_s: float = Field(0.5, ge=0.5, le=5.0, description="prediction horizon [s]")
+    steps: int = Field(25, ge=5, le=200, description="shooting intervals over the horizon")
+    position_weight: Gains3 = Field((400.0, 400.0, 400.0), description="world x, y, z [1/m^2]")
+    velocity_weight: Gains3 = Field((20.0, 20.0, 20.0), description="world [s^2/m^2]")
+    attitude_weight: Gains3 = Field((2.0, 2.0, 20.0), description="roll, pitch, yaw [1/rad^2]")
+    rate_weight: Gains3 = Field((0.05, 0.05, 0.05), description="body rates [s^2/rad^2]")
+    input_weight: tuple[Gain, Gain, Gain, Gain] = Field(
+        (1.0, 1.0, 1.0, 10.0), description="amplitude, diff. amplitude, bias, diff. split"
+    )
+    input_rate_weight: tuple[Gain, Gain, Gain, Gain] = Field(
+        (20.0, 20.0, 20.0, 200.0), description="on the change between steps, same order"
+    )
+    terminal_factor: float = Field(
+        10.0, ge=0.0, le=1e4, description="terminal state weight over the stage weight"
+    )
+    max_bias_fraction: float = Field(
+        0.3, gt=0.0, le=0.5, description="|bias| limit over the stroke limit (as hover-pid)"
+    )
+    max_diff_fraction: float = Field(
+        0.5, gt=0.0, le=1.0, description="|diff. amplitude| limit over the trim amplitude"
+    )
+    max_diff_split: float = Field(0.1, gt=0.0, le=0.3, description="|diff. split-cycle| limit")
+    solver: Literal["hpipm", "fatrop", "qrqp"] = Field(
+        "hpipm", description="QP solver of each iteration (casadi conic plugin)"
+    )
+    sqp_iterations: int = Field(
+        1, ge=1, le=10, description="SQP iterations per update (1: real-time iteration)"
+    )
+
+
 ControllerConfig = Annotated[
     HoverControllerConfig | L1ControllerConfig | OpenLoopControllerConfig,
     Field(discriminator="type"),
