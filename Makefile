@@ -25,7 +25,7 @@ $(STAMP): pyproject.toml | system-deps
 	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || { echo "Python >= 3.11 required"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev,ray,viz]'
+	$(BIN)/python -m pip install -q -e '.[dev,ray,viz,nmpc]'
 	@touch $@
 
 run: $(STAMP)
