@@ -732,7 +732,9 @@ def _floats(text: str, option: str, low: float, high: float) -> list[float]:
 
 @study_app.command("control")
 def study_control(
-    config: ConfigArg = None,
+    config: Annotated[
+        str, typer.Argument(help="the episode (TOML file or preset): reference, vehicle, duration")
+    ] = "control-figure-eight",
     controllers: Annotated[str, typer.Option(help="comma-separated controller types")] = (
         "hover-pid"
     ),

@@ -23,6 +23,8 @@ from fwavsim.config.schema import (
     EpisodeConfig,
     HoverControllerConfig,
     L1ControllerConfig,
+    NmpcControllerConfig,
+    OpenLoopControllerConfig,
 )
 from fwavsim.control.hover import HoverPID, OpenLoop
 from fwavsim.control.l1 import L1Augmented
@@ -249,7 +251,7 @@ def build_episode(
         imu=cfg.sensors.imu is not None,
     )
     trim_result = None
-    needs_trim = isinstance(cfg.controller, HoverControllerConfig) or cfg.controller.trim
+    needs_trim = not isinstance(cfg.controller, OpenLoopControllerConfig) or cfg.controller.trim
     if needs_trim:
         key = cfg.vehicle.model_dump_json() + cfg.sim.model_dump_json()
         if trim_cache is not None and key in trim_cache:
@@ -291,10 +293,20 @@ def build_episode(
     )
 
     c = cfg.controller
-    if isinstance(c, HoverControllerConfig):
-        if trim_result is None or not trim_result.hover_possible:
-            msg = trim_result.message if trim_result is not None else "no trim"
-            raise ValueError(f"controller hover-pid needs a hover trim: {msg}")
+    if not isinstance(c, OpenLoopControllerConfig) and (
+        trim_result is None or not trim_result.hover_possible
+    ):
+        msg = trim_result.message if trim_result is not None else "no trim"
+        raise ValueError(f"controller {c.type} needs a hover trim: {msg}")
+    if isinstance(c, NmpcControllerConfig):
+        from fwavsim.control.nmpc import NmpcController  # casadi: the nmpc extra
+
+        controller = NmpcController.from_trim(
+            trim_result, cfg.vehicle, dt_s=cfg.sim.dt_s,
+            air_density_kg_m3=cfg.sim.air_density_kg_m3, gravity_m_s2=cfg.sim.gravity_m_s2,
+            config=c,
+        )  # fmt: skip
+    elif isinstance(c, HoverControllerConfig):
         controller = HoverPID(
             trim_result,
             mass_kg=cfg.vehicle.total_mass_kg,

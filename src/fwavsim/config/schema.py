@@ -789,7 +789,7 @@ class NmpcControllerConfig(Strict):
 
 
 ControllerConfig = Annotated[
-    HoverControllerConfig | L1ControllerConfig | OpenLoopControllerConfig,
+    HoverControllerConfig | L1ControllerConfig | NmpcControllerConfig | OpenLoopControllerConfig,
     Field(discriminator="type"),
 ]
 
