@@ -24,3 +24,12 @@ def test_each_controller_flies_the_figure_eight_in_still_air(controller):
     rmse = summary.stats["position_error_rms_m"]
     assert rmse < BOUNDS[controller], rmse
     assert rmse > 0.2 * BOUNDS[controller]  # the bound is not far above what it does
+
+
+def test_the_controller_benchmark_runs():
+    """``fwavsim bench --control``'s measurement (its figures go to docs/performance.md)."""
+    from fwavsim.experiments.bench import bench_controllers
+
+    result = bench_controllers(controllers=("hover-pid",), duration_s=0.2, seconds=0.05)
+    assert set(result.update_s) == {"hover-pid"} and result.update_s["hover-pid"] > 0
+    assert result.sim_s_per_wall_s["hover-pid"] > 0 and result.bare_step_s > 0

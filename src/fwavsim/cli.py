@@ -358,6 +358,9 @@ def bench(
         bool, typer.Option(help="also the LiDAR and sensor-episode figures")
     ] = False,
     dataset: Annotated[bool, typer.Option(help="also dataset generation, 1 and 2 workers")] = False,
+    control: Annotated[
+        bool, typer.Option(help="also each controller's update cost and its episode's speed")
+    ] = False,
 ) -> None:
     """Physics steps per second: bare mj_step vs the full fwavsim step (still air, and
     turbulence per wind sampling), their ratios and the wind's share of the step; with
@@ -421,6 +424,18 @@ def bench(
                       f"worker, {r[2]:.2f} with 2: scaling efficiency {d['efficiency']:.2f}")  # fmt: skip
         sizes = ", ".join(f"{k} {v / 1e6:.2f}" for k, v in d["bytes_per_sim_s"].items())
         console.print(f"MB per simulated second: {sizes}")
+    if control:
+        from fwavsim.experiments.bench import bench_controllers
+
+        with console.status("controllers on the control benchmark's figure-eight"):
+            c = bench_controllers(seconds=seconds)
+        table = Table(title="controllers, control-figure-eight episode (still air, 4 s)")
+        for col in ("controller", "update \\[us]", "in bare mj_steps", "sim s / wall s"):
+            table.add_column(col)
+        for name, cost in c.update_s.items():
+            table.add_row(name, f"{cost * 1e6:,.0f}", f"{cost / c.bare_step_s:,.1f}",
+                          f"{c.sim_s_per_wall_s[name]:.2f}")  # fmt: skip
+        console.print(table)
 
 
 wind_app = typer.Typer(no_args_is_help=True, help="Wind fields: pictures, sampling study.")

@@ -355,3 +355,53 @@ def bench_dataset(episodes: int = 8, duration_s: float = 2.0) -> dict:
     total_s = episodes * duration_s
     return {"sim_s_per_wall_s": rates, "efficiency": rates[2] / (2 * rates[1]),
             "bytes_per_sim_s": {k: v / total_s for k, v in sorted(streams.items())}}  # fmt: skip
+
+
+@dataclass
+class ControllerBenchResult:
+    """Per controller: mean wall time of an ``update`` call [s], and the simulated seconds
+    per wall second of the control benchmark's episode (trim excluded) with it; the bare
+    ``mj_step`` time [s] of the same vehicle measured in the same run, as the baseline."""
+
+    update_s: dict[str, float]
+    sim_s_per_wall_s: dict[str, float]
+    bare_step_s: float
+
+
+def bench_controllers(controllers=("hover-pid", "l1", "nmpc"), duration_s: float = 4.0,
+                      seconds: float = 0.5) -> ControllerBenchResult:  # fmt: skip
+    """Fly ``duration_s`` of the ``control-figure-eight`` episode (still air) with each
+    controller (those whose extras are missing are left out), timing its updates."""
+    import importlib.util
+
+    from fwavsim.config.loader import episode_from_dict, load_episode
+    from fwavsim.pipeline import build_episode
+    from fwavsim.sim.episode import run_episode
+
+    episode = load_episode("control-figure-eight")
+    base = episode.model_dump(mode="json")
+    update_s, rates = {}, {}
+    for name in controllers:
+        if name == "nmpc" and importlib.util.find_spec("casadi") is None:
+            continue
+        cfg = episode_from_dict({**base, "duration_s": duration_s, "controller": {"type": name}})
+        setup = build_episode(cfg, 0)
+        calls = [0, 0.0]
+        inner = setup.controller.update
+
+        def timed(t, state, ref, inner=inner, calls=calls):
+            start = time.perf_counter()
+            command = inner(t, state, ref)
+            calls[0] += 1
+            calls[1] += time.perf_counter() - start
+            return command
+
+        setup.controller.update = timed
+        start = time.perf_counter()
+        run_episode(cfg, setup.sim, setup.controller, setup.reference, [])
+        rates[name] = duration_s / (time.perf_counter() - start)
+        update_s[name] = calls[1] / max(calls[0], 1)
+    vehicle = build_vehicle(episode.vehicle, ground=False)
+    model, data = vehicle.model, mujoco.MjData(vehicle.model)
+    bare = _rate(lambda: mujoco.mj_step(model, data, 100), 100, seconds)
+    return ControllerBenchResult(update_s, rates, 1.0 / bare)
