@@ -742,6 +742,34 @@ class L1ControllerConfig(HoverControllerConfig):
     )
 
 
+class PidGsControllerConfig(HoverControllerConfig):
+    """The cascaded PID (its gains as ``hover-pid``'s) with trim, allocation and drag
+    feed-forward scheduled on the estimated airspeed (``fwavsim.control.pid_gs``): a
+    forward-flight trim sweep over ``schedule_speeds_m_s`` and a wind observer."""
+
+    type: Literal["pid-gs"] = "pid-gs"
+    schedule_speeds_m_s: list[Annotated[float, Field(ge=0.0, le=20.0)]] = Field(
+        default_factory=lambda: [0.5 * i for i in range(13)],
+        min_length=2,
+        max_length=41,
+        description="trim sweep airspeeds [m/s]: from 0, strictly increasing",
+    )
+    observer_cutoff_hz: float = Field(
+        0.5, gt=0.0, le=10.0, description="wind observer bandwidth [Hz]"
+    )
+    max_wind_m_s: float = Field(10.0, gt=0.0, le=50.0, description="wind estimate bound [m/s]")
+    tilt_margin_deg: float = Field(
+        15.0, ge=0.0, le=45.0, description="tilt limit above the scheduled trim tilt [deg]"
+    )
+
+    @model_validator(mode="after")
+    def _speeds_from_zero_increasing(self) -> PidGsControllerConfig:
+        s = self.schedule_speeds_m_s
+        if s[0] != 0.0 or any(s[i + 1] <= s[i] for i in range(len(s) - 1)):
+            raise ValueError(f"schedule_speeds_m_s must start at 0 and increase strictly: {s}")
+        return self
+
+
 class OpenLoopControllerConfig(Strict):
     """No feedback: the trimmed (or nominal) wingbeat throughout."""
 
