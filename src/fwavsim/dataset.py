@@ -736,6 +736,18 @@ def _run_on_workers(cfg_json: str, out_dir: Path, todo: list[int], n_workers: in
         selector.close()
 
 
+@contextlib.contextmanager
+def _abandon_through_ray():
+    """Ray's C++ waits run our signal handler and wrap its :class:`_Abandon` in a
+    SystemError ("returned a result with an exception set"): unwrap it."""
+    try:
+        yield
+    except SystemError as exc:
+        if isinstance(exc.__cause__, _Abandon):
+            raise exc.__cause__ from None
+        raise
+
+
 def _run_on_ray(cfg_json: str, out_dir: Path, todo: list[int], workers: int,
                 address: str | None, record: Callable[[dict], None]) -> None:  # fmt: skip
     """Run the episodes ``todo`` as Ray tasks (one CPU each) and record each as it ends."""
@@ -743,8 +755,11 @@ def _run_on_ray(cfg_json: str, out_dir: Path, todo: list[int], workers: int,
         import ray
     except ImportError as exc:
         raise RuntimeError("the ray backend needs Ray: pip install 'fwavsim[ray]'") from exc
+    from fwavsim.pipeline import episode_dir
+
     started = not ray.is_initialized()
     pending: dict = {}
+    before: dict[int, int | None] = {}
     ours = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         if started and address is None:
@@ -759,13 +774,16 @@ def _run_on_ray(cfg_json: str, out_dir: Path, todo: list[int], workers: int,
             for s, h in ours.items():
                 signal.signal(s, h)
         task = ray.remote(num_cpus=1, max_retries=0)(run_one)
+        before = {i: _inode(episode_dir(out_dir, i)) for i in todo}
         pending = {task.remote(cfg_json, str(out_dir), i): i for i in todo}
         while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
+            with _abandon_through_ray():
+                done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
                 index = pending.pop(ref)
                 try:
-                    entry = ray.get(ref)
+                    with _abandon_through_ray():
+                        entry = ray.get(ref)
                 except Exception as exc:  # the task's process died (killed, out of memory)
                     entry = {"index": index, "status": "failed",
                              "error": f"{type(exc).__name__}: {exc}", "traceback": ""}  # fmt: skip
@@ -777,19 +795,22 @@ def _run_on_ray(cfg_json: str, out_dir: Path, todo: list[int], workers: int,
                 if _fatal(entry):
                     return
     finally:
-        # Interrupted or stopped: cancel the rest (a running task gets KeyboardInterrupt,
-        # and its sink removes its partial directory), and record those that finished
-        # before the cancellation reached them.
-        for ref in pending:
-            with contextlib.suppress(Exception):
-                ray.cancel(ref)
-        if pending:
-            done, _ = ray.wait(list(pending), num_returns=len(pending),
-                               timeout=ABANDON_GRACE_S)  # fmt: skip
-            for ref in done:
+        # Interrupted or stopped: stop the rest. A local instance is shut down, which ends
+        # its workers (their partial directories are tidied under the lock); ray.cancel
+        # there crashed Ray 2.6x's task manager now and then ("Tried to complete task that
+        # was not pending"). On someone else's cluster the tasks must be cancelled, or they
+        # would go on writing into out_dir.
+        if pending and not started:
+            for ref in pending:
                 with contextlib.suppress(Exception):
-                    entry = ray.get(ref)
-                    if entry["status"] == "complete" and _intact(out_dir, entry):
-                        record(entry)
+                    ray.cancel(ref)
+            ray.wait(list(pending), num_returns=len(pending), timeout=ABANDON_GRACE_S)
         if started:
             ray.shutdown()
+        # A task that published its episode before it was stopped is recorded from the
+        # directory itself (complete, since published atomically).
+        for index in pending.values():
+            directory = episode_dir(out_dir, index)
+            if _inode(directory) not in (None, before[index]):
+                with contextlib.suppress(Exception):
+                    record(_complete_entry(directory, index))
