@@ -25,9 +25,11 @@ from fwavsim.config.schema import (
     L1ControllerConfig,
     NmpcControllerConfig,
     OpenLoopControllerConfig,
+    PidGsControllerConfig,
 )
 from fwavsim.control.hover import HoverPID, OpenLoop
 from fwavsim.control.l1 import L1Augmented
+from fwavsim.control.pid_gs import build_pid_gs
 from fwavsim.control.reference import FigureEightReference, HoverReference, WaypointReference
 from fwavsim.io.sinks import EpisodeDirectorySink
 from fwavsim.sensors.base import SensorClock
@@ -306,6 +308,8 @@ def build_episode(
             air_density_kg_m3=cfg.sim.air_density_kg_m3, gravity_m_s2=cfg.sim.gravity_m_s2,
             config=c,
         )  # fmt: skip
+    elif isinstance(c, PidGsControllerConfig):
+        controller = build_pid_gs(c, cfg.vehicle, cfg.sim, trim_result, vehicle_inertia(sim))
     elif isinstance(c, HoverControllerConfig):
         controller = HoverPID(
             trim_result,

@@ -817,7 +817,11 @@ class NmpcControllerConfig(Strict):
 
 
 ControllerConfig = Annotated[
-    HoverControllerConfig | L1ControllerConfig | NmpcControllerConfig | OpenLoopControllerConfig,
+    HoverControllerConfig
+    | L1ControllerConfig
+    | NmpcControllerConfig
+    | OpenLoopControllerConfig
+    | PidGsControllerConfig,
     Field(discriminator="type"),
 ]
 
