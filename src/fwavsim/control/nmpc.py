@@ -417,14 +417,25 @@ class NmpcController:
                                 self.states[n]])  # fmt: skip
             grad, g, jac = self.qp_data(w, params)
             g = np.asarray(g).ravel()
-            sol = self.qp(h=self.hessian, g=grad, a=jac, lba=self.lbg - g, uba=self.ubg - g,
-                          lbx=lbw - w, ubx=ubw - w)  # fmt: skip
+            try:
+                sol = self.qp(h=self.hessian, g=grad, a=jac, lba=self.lbg - g, uba=self.ubg - g,
+                              lbx=lbw - w, ubx=ubw - w)  # fmt: skip
+            except RuntimeError:
+                # HPIPM raises when it cannot solve (seen far from the model's envelope, in
+                # 3-5 m/s wind): keep the shifted plan of the last solve, count the failure.
+                self.qp_failures += 1
+                break
             if not self.qp.stats()["success"]:
                 self.qp_failures += 1
             w = w + np.asarray(sol["x"]).ravel()
             stages = w[: n * (NZ + NU)].reshape(n, NZ + NU)
             self.states = np.vstack([stages[:, :NZ], w[n * (NZ + NU) :]])
             self.inputs = stages[:, NZ:]
+        if not (np.all(np.isfinite(self.inputs)) and np.all(np.isfinite(self.states))):
+            # A failed QP left a non-finite plan: fall back to the trim and start afresh.
+            self.qp_failures += 1
+            self.inputs = np.zeros_like(self.inputs)
+            self.states = None  # the next update's warm start begins from its state
         u = np.clip(self.inputs[0], self.u_lo, self.u_hi)
         self.u_prev = u
         t = self.trim_command
