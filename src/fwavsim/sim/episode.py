@@ -45,9 +45,9 @@ class EpisodeSummary:
     duration_s: float
     state_rows: int
     cycles: int
-    control_rows: int = 0  # rows of the control stream (0: not logged)
     stats: dict[str, float] = field(default_factory=dict)
     sensor_rows: dict[str, int] = field(default_factory=dict)  # rows per sensor stream
+    control_rows: int = 0  # rows of the control stream (0: not logged)
 
     @property
     def completed(self) -> bool:

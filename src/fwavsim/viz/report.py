@@ -33,7 +33,7 @@ FORMATS = ("html", "png")
 DPI = 110
 # Matplotlib writes only a "Software" text chunk into a PNG (its version): drop it.
 PNG_METADATA = {"Software": None}
-NOT_SENSORS = ("state", "cycles")  # the streams every episode has
+NOT_SENSORS = ("state", "cycles", "control")  # the streams of the simulation itself
 WINGBEATS_SHOWN = 4  # representative wingbeats in the phase plot
 PHASE_TICKS = (
     (0.0, "0"), (math.pi / 2, "π/2"), (math.pi, "π"), (1.5 * math.pi, "3π/2"), (2 * math.pi, "2π"),
