@@ -16,3 +16,32 @@ def test_extension_example_runs():
     # The shear profile gives a wind that depends on height, sampled where each part is.
     assert 0.45 < result["wind_body_m_s"][0] < 0.55
     assert result["wind_left_m_s"][0] != result["wind_body_m_s"][0]
+
+
+def test_own_controller_in_the_study(tmp_path):
+    """examples/study_controller.py: a user's controller named by its factory runs in the
+    study beside hover-pid (in worker processes too: the factory is loaded from its file)."""
+    spec = importlib.util.spec_from_file_location(
+        "study_controller_example", EXAMPLE.parent / "study_controller.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    table = module.main(tmp_path / "study", duration_s=2.0, seeds=1, workers=1)
+    assert set(table) == {(c, w) for c in ("hover-pid", "stiff-pd") for w in (0.0, 1.0)}
+    assert table[("stiff-pd", 0.0)]["success"]["mean"] == 1.0
+    assert table[("stiff-pd", 0.0)]["rmse_m"]["mean"] < 0.1
+
+
+def test_a_bad_controller_factory_is_one_clear_error(tmp_path):
+    import pytest
+
+    from fwavsim.config.loader import ConfigError
+    from fwavsim.pipeline import build_episode
+
+    from .conftest import short_episode
+
+    with pytest.raises(ConfigError, match="controller"):
+        short_episode(controller={"type": "custom", "factory": "no colon"})
+    cfg = short_episode(controller={"type": "custom", "factory": f"{tmp_path}/none.py:make"})
+    with pytest.raises(ValueError, match="no file"):
+        build_episode(cfg, 0)

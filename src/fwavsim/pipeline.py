@@ -20,6 +20,7 @@ from fwavsim._json import dumps as strict_json
 from fwavsim._json import finite_or_null
 from fwavsim.config.schema import (
     CAMERA_PRESETS,
+    CustomControllerConfig,
     EpisodeConfig,
     HoverControllerConfig,
     L1ControllerConfig,
@@ -27,6 +28,7 @@ from fwavsim.config.schema import (
     OpenLoopControllerConfig,
     PidGsControllerConfig,
 )
+from fwavsim.control.custom import ControllerContext, custom_controller
 from fwavsim.control.hover import HoverPID, OpenLoop
 from fwavsim.control.l1 import L1Augmented
 from fwavsim.control.pid_gs import build_pid_gs
@@ -253,7 +255,10 @@ def build_episode(
         imu=cfg.sensors.imu is not None,
     )
     trim_result = None
-    needs_trim = not isinstance(cfg.controller, OpenLoopControllerConfig) or cfg.controller.trim
+    needs_trim = (
+        not isinstance(cfg.controller, OpenLoopControllerConfig | CustomControllerConfig)
+        or cfg.controller.trim
+    )
     if needs_trim:
         key = cfg.vehicle.model_dump_json() + cfg.sim.model_dump_json()
         if trim_cache is not None and key in trim_cache:
@@ -295,12 +300,20 @@ def build_episode(
     )
 
     c = cfg.controller
-    if not isinstance(c, OpenLoopControllerConfig) and (
+    if not isinstance(c, OpenLoopControllerConfig | CustomControllerConfig) and (
         trim_result is None or not trim_result.hover_possible
     ):
         msg = trim_result.message if trim_result is not None else "no trim"
         raise ValueError(f"controller {c.type} needs a hover trim: {msg}")
-    if isinstance(c, NmpcControllerConfig):
+    if isinstance(c, CustomControllerConfig):
+        controller = custom_controller(
+            c, ControllerContext(trim=trim_result, vehicle=cfg.vehicle, sim=sim,
+                                 mass_kg=cfg.vehicle.total_mass_kg,
+                                 inertia_kgm2=vehicle_inertia(sim),
+                                 gravity_m_s2=cfg.sim.gravity_m_s2, rate_hz=c.rate_hz,
+                                 params=dict(c.params)),
+        )  # fmt: skip
+    elif isinstance(c, NmpcControllerConfig):
         from fwavsim.control.nmpc import NmpcController  # casadi: the nmpc extra
 
         controller = NmpcController.from_trim(

@@ -816,12 +816,30 @@ class NmpcControllerConfig(Strict):
     )
 
 
+class CustomControllerConfig(Strict):
+    """A controller of your own (``fwavsim.control.custom``): ``factory`` names a function
+    ``factory(context) -> Controller``, as ``package.module:function`` (importable in every
+    worker) or ``path/to/file.py:function``; ``params`` are handed to it as they are."""
+
+    type: Literal["custom"] = "custom"
+    factory: str = Field(
+        min_length=3, max_length=500, pattern=r"^[^:]+:[A-Za-z_][A-Za-z0-9_]*$",
+        description="module:function or file.py:function",
+    )  # fmt: skip
+    rate_hz: float = Field(500.0, ge=MIN_RATE_HZ, le=100000.0)
+    trim: bool = Field(True, description="solve the hover trim and hand it to the factory")
+    params: dict[str, float | int | bool | str] = Field(
+        default_factory=dict, max_length=100, description="passed to the factory"
+    )
+
+
 ControllerConfig = Annotated[
     HoverControllerConfig
     | L1ControllerConfig
     | NmpcControllerConfig
     | OpenLoopControllerConfig
-    | PidGsControllerConfig,
+    | PidGsControllerConfig
+    | CustomControllerConfig,
     Field(discriminator="type"),
 ]
 
