@@ -1,13 +1,21 @@
 """L1 adaptive augmentation (fwavsim.control.l1): it cuts the baseline's steady error in a
-crosswind step, and it is wired from the config."""
+crosswind step, on pid-gs it improves the figure-eight (the scheduled drag is known to its
+predictor, not estimated a second time), and it is wired from the config."""
+
+import warnings
 
 import numpy as np
 import pytest
 
+from fwavsim.config.loader import episode_from_dict, load_episode
+from fwavsim.config.schema import L1ControllerConfig, PidGsControllerConfig
+from fwavsim.control.hover import HoverPID
 from fwavsim.control.l1 import L1Augmented
+from fwavsim.control.pid_gs import PidGs
 from fwavsim.io.sinks import MemorySink
 from fwavsim.pipeline import build_episode
 from fwavsim.sim.episode import run_episode
+from fwavsim.studies.control import study_wind
 
 from .conftest import short_episode
 
@@ -55,8 +63,60 @@ def test_l1_cuts_the_steady_crosswind_error_of_its_baseline():
     assert controller.force[1] > 0.0 and abs(controller.force[1]) > abs(controller.force[0])
 
 
+def _figure_eight(controller: dict, duration_s: float, wind: dict | None = None, seed: int = 0):
+    """Position RMSE [m] of ``controller`` (a config table) on the ``control-figure-eight``
+    episode over ``duration_s`` [s] (still air unless ``wind``), and the controller."""
+    base = load_episode("control-figure-eight").model_dump(mode="json")
+    data = {**base, "duration_s": duration_s, "controller": controller}
+    if wind is not None:
+        data["wind"] = wind
+    cfg = episode_from_dict(data)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the default schedule stops at 3.5 m/s
+        setup = build_episode(cfg, seed)
+    summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [])
+    assert summary.termination_reason == "duration"
+    return summary.stats["position_error_rms_m"], setup.controller
+
+
+def test_l1_on_pid_gs_flies_the_figure_eight_in_still_air():
+    """Measured 2026-12-15 (10 s: the ramp and one lap): pid-gs 0.033 m, L1 on pid-gs
+    0.0072 m; 0.080 m when its predictor left out the scheduled drag (estimated, then
+    compensated a second time on top of pid-gs's feed-forward)."""
+    gs, _ = _figure_eight({"type": "pid-gs"}, 10.0)
+    l1, controller = _figure_eight({"type": "l1", "baseline": "pid-gs"}, 10.0)
+    assert isinstance(controller, L1Augmented) and isinstance(controller.baseline, PidGs)
+    assert l1 <= gs, (l1, gs)
+    assert 0.002 < l1 < 0.011, l1
+
+
+def test_l1_on_pid_gs_cuts_pid_gs_error_in_a_3_m_s_wind():
+    """The study's 3 m/s wind (turbulence and a gust), seed 1: a head wind 10 deg off the
+    fixed heading (pid-gs's schedule covers flight along the heading, not a tail wind).
+    Measured 2026-12-15 over 18 s: pid-gs 0.169 m, L1 on pid-gs 0.084 m (0.149 m without
+    the drag in its predictor)."""
+    gs, _ = _figure_eight({"type": "pid-gs"}, 18.0, study_wind(3.0), seed=1)
+    l1, _ = _figure_eight({"type": "l1", "baseline": "pid-gs"}, 18.0, study_wind(3.0), seed=1)
+    assert l1 <= 0.75 * gs, (l1, gs)
+    assert l1 < 0.13, l1
+    assert gs > 0.1  # the wind is felt (the check is not vacuous)
+
+
 def test_l1_config_is_bounded():
     from fwavsim.config.loader import ConfigError
 
     with pytest.raises(ConfigError, match=r"controller\.l1\.force_cutoff_hz"):
         short_episode(controller={"type": "l1", "force_cutoff_hz": 0.0})
+    with pytest.raises(ConfigError, match=r"controller\.l1\.baseline"):
+        short_episode(controller={"type": "l1", "baseline": "nmpc"})
+
+
+def test_l1_config_picks_its_baseline():
+    """The union tells l1 from pid-gs by ``type`` (L1's config subclasses pid-gs's), and
+    ``baseline`` picks the controller that L1 wraps."""
+    gs = short_episode(controller={"type": "pid-gs"}).controller
+    assert type(gs) is PidGsControllerConfig
+    l1 = short_episode(controller={"type": "l1"}).controller
+    assert isinstance(l1, L1ControllerConfig) and l1.baseline == "hover-pid"
+    controller = build_episode(short_episode(controller={"type": "l1"}), 0).controller
+    assert type(controller.baseline) is HoverPID

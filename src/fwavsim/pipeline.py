@@ -321,6 +321,20 @@ def build_episode(
             air_density_kg_m3=cfg.sim.air_density_kg_m3, gravity_m_s2=cfg.sim.gravity_m_s2,
             config=c,
         )  # fmt: skip
+    elif isinstance(c, L1ControllerConfig):  # before pid-gs and hover-pid: it subclasses both
+        if c.baseline == "pid-gs":
+            baseline = build_pid_gs(c, cfg.vehicle, cfg.sim, trim_result, vehicle_inertia(sim))
+        else:
+            baseline = HoverPID(
+                trim_result, mass_kg=cfg.vehicle.total_mass_kg, inertia_kgm2=vehicle_inertia(sim),
+                stroke_limit_rad=math.radians(cfg.vehicle.joints.stroke_limit_deg),
+                gravity_m_s2=cfg.sim.gravity_m_s2, gains=c,
+            )  # fmt: skip
+        controller = L1Augmented(
+            baseline, predictor_rate_1_s=c.predictor_rate_1_s,
+            force_cutoff_hz=c.force_cutoff_hz, moment_cutoff_hz=c.moment_cutoff_hz,
+            max_force_fraction=c.max_force_fraction,
+        )  # fmt: skip
     elif isinstance(c, PidGsControllerConfig):
         controller = build_pid_gs(c, cfg.vehicle, cfg.sim, trim_result, vehicle_inertia(sim))
     elif isinstance(c, HoverControllerConfig):
@@ -332,12 +346,6 @@ def build_episode(
             gravity_m_s2=cfg.sim.gravity_m_s2,
             gains=c,
         )
-        if isinstance(c, L1ControllerConfig):
-            controller = L1Augmented(
-                controller, predictor_rate_1_s=c.predictor_rate_1_s,
-                force_cutoff_hz=c.force_cutoff_hz, moment_cutoff_hz=c.moment_cutoff_hz,
-                max_force_fraction=c.max_force_fraction,
-            )  # fmt: skip
     else:
         controller = OpenLoop(command if command is not None else sim.command, rate_hz=c.rate_hz)
 

@@ -726,22 +726,6 @@ class HoverControllerConfig(Strict):
     max_tilt_deg: float = Field(35.0, gt=0.0, le=80.0)
 
 
-class L1ControllerConfig(HoverControllerConfig):
-    """The cascaded PID (its gains as ``hover-pid``'s) with L1 adaptive augmentation
-    (``fwavsim.control.l1``): a predictor on velocity and body rate, piecewise-constant
-    adaptation at the control period, low-passed force and moment compensation."""
-
-    type: Literal["l1"] = "l1"
-    predictor_rate_1_s: float = Field(
-        10.0, gt=0.0, le=1000.0, description="a in the predictor's A = -a I [1/s]"
-    )
-    force_cutoff_hz: float = Field(2.0, gt=0.0, le=100.0, description="force low-pass [Hz]")
-    moment_cutoff_hz: float = Field(2.0, gt=0.0, le=100.0, description="moment low-pass [Hz]")
-    max_force_fraction: float = Field(
-        0.5, gt=0.0, le=2.0, description="compensating force bound, fraction of the weight"
-    )
-
-
 class PidGsControllerConfig(HoverControllerConfig):
     """The cascaded PID (its gains as ``hover-pid``'s) with trim, allocation and drag
     feed-forward scheduled on the estimated airspeed (``fwavsim.control.pid_gs``): a
@@ -768,6 +752,27 @@ class PidGsControllerConfig(HoverControllerConfig):
         if s[0] != 0.0 or any(s[i + 1] <= s[i] for i in range(len(s) - 1)):
             raise ValueError(f"schedule_speeds_m_s must start at 0 and increase strictly: {s}")
         return self
+
+
+class L1ControllerConfig(PidGsControllerConfig):
+    """L1 adaptive augmentation (``fwavsim.control.l1``) of a cascaded PID ``baseline``:
+    ``hover-pid`` (its gains as ``hover-pid``'s) or ``pid-gs`` (also its schedule and
+    observer fields, which ``hover-pid`` ignores); a predictor on velocity and body rate
+    with the baseline's modelled forces, piecewise-constant adaptation at the control
+    period, low-passed force and moment compensation."""
+
+    type: Literal["l1"] = "l1"
+    baseline: Literal["hover-pid", "pid-gs"] = Field(
+        "hover-pid", description="the augmented controller"
+    )
+    predictor_rate_1_s: float = Field(
+        10.0, gt=0.0, le=1000.0, description="a in the predictor's A = -a I [1/s]"
+    )
+    force_cutoff_hz: float = Field(2.0, gt=0.0, le=100.0, description="force low-pass [Hz]")
+    moment_cutoff_hz: float = Field(2.0, gt=0.0, le=100.0, description="moment low-pass [Hz]")
+    max_force_fraction: float = Field(
+        0.5, gt=0.0, le=2.0, description="compensating force bound, fraction of the weight"
+    )
 
 
 class OpenLoopControllerConfig(Strict):

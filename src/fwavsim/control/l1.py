@@ -9,8 +9,10 @@ rocks at the wingbeat frequency). Three parts, at the control period ``Ts``:
 
 - state predictor: ``dv_hat/dt = g + F/m + sigma_v + A_v (v_hat - v)`` and
   ``dw_hat/dt = I^-1 (M - w x I w) + sigma_w + A_w (w_hat - w)``, with ``F`` the applied
-  thrust (the collective along body z) and ``M`` the applied moment, both read back from
-  the command the baseline's limits let through, and Hurwitz ``A = -a I``;
+  thrust (the collective along body z) plus the forces the baseline models (pid-gs's
+  scheduled drag ``D(V) h``, which its feed-forward cancels) and ``M`` the applied moment,
+  the thrust and moment read back from the command the baseline's limits let through, and
+  Hurwitz ``A = -a I``: ``sigma`` is then what the baseline's model leaves unexplained;
 - piecewise-constant adaptation: ``sigma = -Phi^-1 mu`` with ``Phi = A^-1 (e^{A Ts} - I)``
   and ``mu = e^{A Ts} (z_hat - z)``, which for ``A = -a I`` is
   ``sigma = -a / (e^{a Ts} - 1) (z_hat - z)``: the estimate that would have cancelled the
@@ -34,11 +36,13 @@ import numpy as np
 
 from fwavsim.control.base import ReferenceSample
 from fwavsim.control.hover import HoverPID, _cross
+from fwavsim.control.pid_gs import PidGs
 from fwavsim.sim.simulator import VehicleState
 
 
 class L1Augmented:
-    """L1 augmentation of ``baseline`` (see the module docstring).
+    """L1 augmentation of ``baseline`` (see the module docstring): a :class:`HoverPID` or a
+    :class:`~fwavsim.control.pid_gs.PidGs`, whose scheduled drag enters the predictor.
 
     ``predictor_rate_1_s`` is ``a`` in ``A = -a I`` for velocity and rate [1/s];
     ``force_cutoff_hz`` / ``moment_cutoff_hz`` the low-pass cut-offs [Hz];
@@ -68,6 +72,7 @@ class L1Augmented:
         self.inertia = baseline.inertia
         self.gravity = np.array([0.0, 0.0, -baseline.g])
         self.max_force = max_force_fraction * baseline.mass * baseline.g
+        self._models_drag = isinstance(baseline, PidGs)
         # By default as much moment as the bias range gives about pitch (the tightest axis).
         self.max_moment = (
             max_moment_nm if max_moment_nm is not None
@@ -100,7 +105,10 @@ class L1Augmented:
         # Predictor, one period ahead with the wrench actually applied.
         collective, applied_moment = b.applied(command)
         dt = 1.0 / self.rate_hz
-        dv = self.gravity + collective * rot[:, 2] / self.mass + sigma_v - self.a * (self.v_hat - v)
+        force = collective * rot[:, 2]
+        if self._models_drag:
+            force = force + b.drag_force_n  # the drag the feed-forward cancels is known
+        dv = self.gravity + force / self.mass + sigma_v - self.a * (self.v_hat - v)
         gyroscopic = _cross(w, self.inertia * w)
         dw = (applied_moment - gyroscopic) / self.inertia + sigma_w - self.a * (self.w_hat - w)
         self.v_hat = self.v_hat + dt * dv
