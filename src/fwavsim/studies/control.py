@@ -88,16 +88,28 @@ def study_wind(speed_m_s: float, *, intensity: float = TURBULENCE_INTENSITY,
     return {"type": "sum", "fields": [turbulent, {"type": "gusts", "gusts": [gust]}]}
 
 
+# Study names for controller configurations beyond a bare ``type``.
+CONTROLLERS: dict[str, dict] = {
+    "l1-pid-gs": {"type": "l1", "baseline": "pid-gs"},
+}
+
+
+def controller_table(name: str) -> dict:
+    """The controller table of study name ``name``: a CONTROLLERS entry, else the
+    ``type`` of that name with its defaults."""
+    return dict(CONTROLLERS.get(name, {"type": name}))
+
+
 def control_cells(base: dict, controllers: list[str], winds: list[float], **wind_options):
-    """The study's cells: every controller (a config ``type`` with its defaults) at every
-    mean wind [m/s], on the episode table ``base`` (TOML-shaped; its reference, vehicle,
-    duration and seed)."""
+    """The study's cells: every controller (a config ``type`` with its defaults, or a
+    CONTROLLERS name) at every mean wind [m/s], on the episode table ``base`` (TOML-shaped;
+    its reference, vehicle, duration and seed)."""
     from fwavsim.config.loader import episode_from_dict
     from fwavsim.studies.runner import Cell
 
     return [
         Cell({"controller": c, "wind_m_s": float(w)},
-             episode_from_dict({**base, "controller": {"type": c},
+             episode_from_dict({**base, "controller": controller_table(c),
                                 "wind": study_wind(float(w), **wind_options)}))
         for c in controllers for w in winds
     ]  # fmt: skip
