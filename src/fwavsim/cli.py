@@ -460,7 +460,7 @@ def wind_plot(
     with console.status("plotting wind"):
         paths = plot_wind(cfg, out, episode=episode)
     for path in paths:
-        console.print(f"wrote {escape(str(path))}")
+        console.print(f"wrote {escape(str(path))}", soft_wrap=True)  # one line per path
 
 
 @wind_app.command("sampling")
@@ -764,10 +764,12 @@ def study_control(
 ) -> None:
     """The control benchmark: each controller tracks CONFIG's reference in each mean wind
     (from a random direction, with turbulence and a gust), SEEDS runs per cell; writes
-    results.csv, table.json and table.md (docs/control.md). Exit codes: 0 done, 2 bad
-    input, 3 locked, 4 output not writable, 130/143 interrupted (resume with --resume)."""
+    results.csv, table.json and table.md, and the figures under figures/ (docs/control.md).
+    Exit codes: 0 done, 2 bad input, 3 locked, 4 output not writable, 130/143 interrupted
+    (resume with --resume)."""
     from fwavsim.dataset import DatasetError, check_backend
     from fwavsim.studies.control import control_cells, control_metrics
+    from fwavsim.studies.control_figures import control_figures
     from fwavsim.studies.runner import run_study, table_markdown
 
     cfg = load_episode(config)  # a ConfigError is reported by main()
@@ -796,6 +798,8 @@ def study_control(
                                  ["rmse_m", "effort", "power_w", "success"]),
                   markup=False, highlight=False)  # fmt: skip
     console.print(f"wrote {escape(str(out))}/results.csv, table.json, table.md")
+    for path in control_figures(out):
+        console.print(f"wrote {escape(str(path))}", soft_wrap=True)  # one line per path
 
 
 imu_app = typer.Typer(no_args_is_help=True, help="IMU data: Allan deviation.")
