@@ -750,9 +750,9 @@ def study_control(
     config: Annotated[
         str, typer.Argument(help="the episode (TOML file or preset): reference, vehicle, duration")
     ] = "control-figure-eight",
-    controllers: Annotated[str, typer.Option(help="comma-separated controller types")] = (
-        "hover-pid"
-    ),
+    controllers: Annotated[
+        str, typer.Option(help="comma-separated controller types, or l1-pid-gs")
+    ] = "hover-pid,pid-gs,l1,l1-pid-gs,nmpc",
     winds: Annotated[
         str, typer.Option(help="comma-separated mean wind speeds \\[m/s], 0-20")
     ] = "0,3,5",
