@@ -29,6 +29,7 @@ from fwavsim.config.schema import (
     PidGsControllerConfig,
 )
 from fwavsim.control.custom import ControllerContext, custom_controller
+from fwavsim.control.estimator import ImuPropagator
 from fwavsim.control.hover import HoverPID, OpenLoop
 from fwavsim.control.l1 import L1Augmented
 from fwavsim.control.pid_gs import build_pid_gs
@@ -73,6 +74,7 @@ class EpisodeSetup:
     trim: TrimResult | None
     sensors: list = field(default_factory=list)
     parameters: dict = field(default_factory=dict)  # what this episode drew
+    estimator: ImuPropagator | None = None  # the controller's state (None: the truth)
 
 
 def randomized(cfg: EpisodeConfig, root) -> tuple[EpisodeConfig, dict]:
@@ -363,8 +365,13 @@ def build_episode(
         )  # fmt: skip
     else:
         reference = HoverReference(ref.position_m, math.radians(ref.yaw_deg))
-    return EpisodeSetup(sim, controller, reference, trim_result, make_sensors(cfg, root, sim),
-                        parameters)  # fmt: skip
+    sensors = make_sensors(cfg, root, sim)
+    estimator = None
+    if cfg.controller_input == "imu-propagated":
+        imu = next(s for s in sensors if isinstance(s, ImuSensor))
+        estimator = ImuPropagator.for_simulator(sim, imu)
+    return EpisodeSetup(sim, controller, reference, trim_result, sensors, parameters,
+                        estimator)  # fmt: skip
 
 
 def versions() -> dict[str, str]:
@@ -405,6 +412,7 @@ def episode_meta(cfg: EpisodeConfig, summary: EpisodeSummary, setup: EpisodeSetu
         "trim": setup.trim.to_dict() if setup.trim is not None else None,
         "parameters": setup.parameters,
         "frames": "world z-up (ENU-like); body FLU; quaternion w,x,y,z; see docs/data.md",
+        "controller_input": cfg.controller_input,
     }
     return finite_or_null(meta)
 
@@ -443,7 +451,7 @@ def run_episode_to(
     try:
         summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink],
                               sensors=setup.sensors, index=index, seed=cfg.seed,
-                              progress=progress)  # fmt: skip
+                              progress=progress, estimator=setup.estimator)  # fmt: skip
         scene = setup.sim.vehicle.scene
         if scene is not None and scene.scene.objects:
             sink.write_file("scene.json", strict_json(scene.scene.record(), indent=1).encode())

@@ -1246,6 +1246,11 @@ class EpisodeConfig(Strict):
     initial: InitialStateConfig = InitialStateConfig()
     reference: ReferenceConfig = ReferenceConfig()
     controller: ControllerConfig = HoverControllerConfig()
+    controller_input: Literal["true-state", "imu-propagated"] = Field(
+        "true-state",
+        description="the controller's state: the truth or the IMU-propagated estimate "
+        "(fwavsim.control.estimator; needs sensors.imu)",
+    )
     logging: LoggingConfig = LoggingConfig()
     sensors: SensorsConfig = SensorsConfig()
     randomize: RandomizeConfig = RandomizeConfig()
@@ -1293,6 +1298,12 @@ class EpisodeConfig(Strict):
                 f"each); at most {MAX_MANIFEST_ENTRIES:,} (fewer episodes or a shorter "
                 "duration_s)"
             )
+        return self
+
+    @model_validator(mode="after")
+    def _estimate_needs_imu(self) -> EpisodeConfig:
+        if self.controller_input == "imu-propagated" and self.sensors.imu is None:
+            raise ValueError('controller_input = "imu-propagated" needs sensors.imu (an IMU)')
         return self
 
     @model_validator(mode="after")

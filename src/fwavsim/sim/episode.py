@@ -115,6 +115,18 @@ def _check_termination(cfg: EpisodeConfig, sim: Simulator) -> tuple[str, str] | 
     return None
 
 
+def _estimate_error(estimate, truth) -> tuple[float, float, float]:
+    """Position [m], velocity [m/s] and attitude [rad] error of ``estimate``."""
+    dq = np.zeros(4)
+    mujoco.mju_mulQuat(dq, np.array([1.0, -1.0, -1.0, -1.0]) * truth.quaternion_wxyz,
+                       estimate.quaternion_wxyz)  # fmt: skip
+    return (
+        float(np.linalg.norm(estimate.position_m - truth.position_m)),
+        float(np.linalg.norm(estimate.velocity_m_s - truth.velocity_m_s)),
+        2.0 * math.atan2(float(np.linalg.norm(dq[1:])), abs(float(dq[0]))),
+    )
+
+
 def run_episode(
     cfg: EpisodeConfig,
     sim: Simulator,
@@ -126,6 +138,7 @@ def run_episode(
     index: int = 0,
     seed: int = 0,
     progress: Callable[[float], None] | None = None,
+    estimator=None,
 ) -> EpisodeSummary:
     """Run ``sim`` (already reset to its initial state) for ``cfg.duration_s``.
 
@@ -134,7 +147,17 @@ def run_episode(
     step if None); completed wingbeats go to the ``cycles`` stream. Each of ``sensors``
     (:class:`fwavsim.sensors.Sensor`) is sampled at its clock's ticks into a stream of its
     name. ``progress`` receives the fraction done now and then.
+
+    ``estimator`` (:class:`fwavsim.control.estimator.ImuPropagator`, required when
+    ``cfg.controller_input`` is ``"imu-propagated"``) starts from the true state now, takes
+    every row of its ``sensor`` and gives the controller its estimate instead of the true
+    state; the state stream and the tracking error stay true.
     """
+    if (estimator is not None) != (cfg.controller_input == "imu-propagated"):
+        raise ValueError(
+            f"controller_input={cfg.controller_input!r} "
+            + ("needs an estimator" if estimator is None else "takes no estimator")
+        )
     dt = sim.dt
     n_steps = int(round(cfg.duration_s / dt))
     control_every = max(1, int(round(1.0 / (controller.rate_hz * dt))))
@@ -157,6 +180,9 @@ def run_episode(
         sensor.reset()
         sensor_bufs.append(_Buffer(sensor.name, len(sensor.columns), sinks))
     dt_us = sim.dt_us
+    if estimator is not None:
+        estimator.reset(sim.base_state(), 0)
+    estimate_errors = []  # position [m], velocity [m/s], attitude [rad] at controller ticks
 
     def sample_sensors(tick: int) -> None:
         for sensor, buf in zip(sensors, sensor_bufs):
@@ -168,6 +194,8 @@ def run_episode(
                 buf.t_us[buf.n] = getattr(sensor, "row_tick", tick) * dt_us
                 buf.rows[buf.n] = row
                 buf.n += 1
+                if estimator is not None and sensor is estimator.sensor:
+                    estimator.update(tick, row)
             for name, data in getattr(sensor, "pop_files", list)():
                 for sink in sinks:
                     sink.write_file(name, data)
@@ -204,6 +232,10 @@ def run_episode(
             ref = reference.sample(t)
             state = sim.base_state()
             errors.append(float(np.linalg.norm(ref.position - state.position_m)))
+            if estimator is not None:
+                estimate = estimator.state(tick)
+                estimate_errors.append(_estimate_error(estimate, state))
+                state = estimate
             command = controller.update(t, state, ref)
             sim.set_command(command)
             if log_control:
@@ -263,6 +295,22 @@ def run_episode(
         progress(1.0)
     err = np.array(errors) if errors else np.zeros(1)
     final = sim.base_state()
+    stats = {
+        "position_error_rms_m": float(np.sqrt(np.mean(err**2))),
+        "position_error_max_m": float(err.max()),
+        "final_position_m": final.position_m.tolist(),
+        "final_speed_m_s": float(np.linalg.norm(final.velocity_m_s)),
+        "turbulence_sigma_m_s": sim.turbulence_intensity_m_s,
+    }
+    if estimate_errors:
+        e = np.array(estimate_errors)
+        rms = np.sqrt(np.mean(e**2, axis=0))
+        stats.update(
+            estimate_position_error_rms_m=float(rms[0]),
+            estimate_position_error_max_m=float(e[:, 0].max()),
+            estimate_velocity_error_rms_m_s=float(rms[1]),
+            estimate_attitude_error_rms_deg=float(np.degrees(rms[2])),
+        )
     return EpisodeSummary(
         name=cfg.name,
         index=index,
@@ -274,12 +322,6 @@ def run_episode(
         state_rows=state_buf.total,
         cycles=cycle_buf.total,
         control_rows=control_buf.total,
-        stats={
-            "position_error_rms_m": float(np.sqrt(np.mean(err**2))),
-            "position_error_max_m": float(err.max()),
-            "final_position_m": final.position_m.tolist(),
-            "final_speed_m_s": float(np.linalg.norm(final.velocity_m_s)),
-            "turbulence_sigma_m_s": sim.turbulence_intensity_m_s,
-        },
+        stats=stats,
         sensor_rows={s.name: b.total for s, b in zip(sensors, sensor_bufs)},
     )
