@@ -290,8 +290,10 @@ def _envelope_figure(controllers: list[str], winds: list[float],
         rate_ax.plot(ws, rates, "o-", color=color, label=name + _note(undrawn))
         if rmse:
             mean, low, high = np.array(rmse).T
-            rmse_ax.errorbar(ws, mean, yerr=[mean - low, high - mean], fmt="o-", color=color,
-                             capsize=3, label=name)  # fmt: skip
+            # The mean of equal values may round a hair past them: no negative bar.
+            bars = [np.maximum(mean - low, 0.0), np.maximum(high - mean, 0.0)]
+            rmse_ax.errorbar(ws, mean, yerr=bars, fmt="o-", color=color, capsize=3,
+                             label=name)  # fmt: skip
     for ax in (rate_ax, rmse_ax):
         ax.set_xticks(winds)
         ax.grid(alpha=0.3, which="both")
