@@ -102,3 +102,23 @@ def test_the_control_study_runs_through_the_cli(tmp_path):
     bad = subprocess.run([*cli, "--winds", "1,x", "--out", str(tmp_path / "b")],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert bad.returncode == 2 and "--winds" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_the_control_study_flies_another_vehicle_on_the_imu_estimate(tmp_path):
+    import subprocess
+    import sys
+
+    toml = tmp_path / "short.toml"
+    toml.write_text('name = "st"\nseed = 1\nduration_s = 0.3\nvehicle = "fwavsim-default"\n'
+                    '[reference]\ntype = "hover"\nposition_m = [0.0, 0.0, 1.0]\n')  # fmt: skip
+    out = tmp_path / "study"
+    done = subprocess.run([sys.executable, "-m", "fwavsim.cli", "study", "control", str(toml),
+                           "--controllers", "hover-pid", "--winds", "0", "--seeds", "1",
+                           "--out", str(out), "--workers", "0", "--vehicle",
+                           "purdue-hummingbird", "--controller-input", "imu-propagated"],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    meta = open_episode(next((out / "cells").iterdir()) / "episode_0000").meta
+    assert meta["config"]["vehicle"]["name"] == "purdue-hummingbird"
+    assert meta["controller_input"] == "imu-propagated"
+    assert meta["config"]["sensors"]["imu"] is not None

@@ -761,6 +761,12 @@ def study_control(
     workers: Annotated[int, typer.Option(min=0, help="processes (0: this one)")] = 1,
     backend: Annotated[str, typer.Option(help="pool | ray")] = "pool",
     resume: Annotated[bool, typer.Option(help="complete an interrupted study")] = False,
+    vehicle: Annotated[
+        str | None, typer.Option(help="fly this vehicle preset or TOML instead of CONFIG's")
+    ] = None,
+    controller_input: Annotated[
+        str, typer.Option(help="true-state | imu-propagated (adds CONFIG's IMU or the default)")
+    ] = "true-state",
 ) -> None:
     """The control benchmark: each controller tracks CONFIG's reference in each mean wind
     (from a random direction, with turbulence and a gust), SEEDS runs per cell; writes
@@ -773,11 +779,17 @@ def study_control(
     from fwavsim.studies.runner import run_study, table_markdown
 
     cfg = load_episode(config)  # a ConfigError is reported by main()
+    base = cfg.model_dump(mode="json")
+    if vehicle is not None:
+        base["vehicle"] = load_vehicle(vehicle).model_dump(mode="json")
+    base["controller_input"] = controller_input
+    if controller_input == "imu-propagated" and base["sensors"]["imu"] is None:
+        base["sensors"]["imu"] = {}
     names = [c.strip() for c in controllers.split(",") if c.strip()]
     wind_speeds = _floats(winds, "--winds", 0.0, 20.0)
     try:
         check_backend(backend, workers)
-        cells = control_cells(cfg.model_dump(mode="json"), names, wind_speeds)
+        cells = control_cells(base, names, wind_speeds)
     except ValueError as exc:  # ConfigError included: an unknown controller type
         _fail(str(exc))
     with console.status(f"control study: {len(cells)} cells x {seeds} seeds") as status:
