@@ -3,8 +3,6 @@ envelope, failed and missing runs skipped and noted, byte-identical when redrawn
 
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -126,18 +124,3 @@ def test_a_directory_without_a_finished_study_is_refused(tmp_path):
     (tmp_path / "study.json").write_text(json.dumps({"cells": []}))
     with pytest.raises(FileNotFoundError, match=r"results\.csv: missing"):
         control_figures(tmp_path)
-
-
-def test_the_cli_writes_and_prints_the_figures(tmp_path):
-    toml = tmp_path / "short.toml"
-    toml.write_text('name = "st"\nseed = 1\nduration_s = 0.4\nvehicle = "fwavsim-default"\n'
-                    '[reference]\ntype = "hover"\nposition_m = [0.0, 0.0, 1.0]\n')  # fmt: skip
-    out = tmp_path / "study"
-    done = subprocess.run([sys.executable, "-m", "fwavsim.cli", "study", "control", str(toml),
-                           "--controllers", "hover-pid,open-loop", "--winds", "1", "--seeds",
-                           "1", "--out", str(out), "--workers", "0"],
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
-    assert done.returncode == 0, done.stderr
-    for name in ("paths_wind_1.png", "error_wind_1.png", "envelope.png"):
-        path = out / "figures" / name
-        assert path.is_file() and f"wrote {path}\n" in done.stdout

@@ -3,6 +3,8 @@ dataset machinery, results read back, deterministic per seed, resumable."""
 
 import csv
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -81,42 +83,39 @@ def test_summary_statistics():
     assert interval95(np.array([5.0])) == (5.0, 5.0)
 
 
-def test_the_control_study_runs_through_the_cli(tmp_path):
-    import subprocess
-    import sys
-
+def _study_cli(tmp_path, *args: str, duration_s: float = 0.4):
+    """``fwavsim study control`` on a short hover episode (``tmp_path/short.toml``)."""
     toml = tmp_path / "short.toml"
-    toml.write_text('name = "st"\nseed = 1\nduration_s = 0.4\nvehicle = "fwavsim-default"\n'
-                    '[reference]\ntype = "hover"\nposition_m = [0.0, 0.0, 1.0]\n')  # fmt: skip
+    toml.write_text(f'name = "st"\nseed = 1\nduration_s = {duration_s}\n'
+                    'vehicle = "fwavsim-default"\n[reference]\ntype = "hover"\n'
+                    'position_m = [0.0, 0.0, 1.0]\n')  # fmt: skip
+    return subprocess.run([sys.executable, "-m", "fwavsim.cli", "study", "control", str(toml),
+                           *args], capture_output=True, text=True, timeout=300)  # fmt: skip
+
+
+def test_the_control_study_runs_through_the_cli(tmp_path):
     out = tmp_path / "study"
-    cli = [sys.executable, "-m", "fwavsim.cli", "study", "control", str(toml)]
-    done = subprocess.run([*cli, "--controllers", "hover-pid,open-loop", "--winds", "1",
-                           "--seeds", "1", "--out", str(out), "--workers", "0"],
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    done = _study_cli(tmp_path, "--controllers", "hover-pid,open-loop", "--winds", "1",
+                      "--seeds", "1", "--out", str(out), "--workers", "0")  # fmt: skip
     assert done.returncode == 0, done.stderr
     table = {t["controller"]: t for t in json.loads((out / "table.json").read_text())}
     assert set(table) == {"hover-pid", "open-loop"}
     assert (
         table["hover-pid"]["success"]["mean"] == 1.0 and table["open-loop"]["effort"]["mean"] == 0
     )
-    bad = subprocess.run([*cli, "--winds", "1,x", "--out", str(tmp_path / "b")],
-                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    # The figures are drawn and their paths printed.
+    for name in ("paths_wind_1.png", "error_wind_1.png", "envelope.png"):
+        path = out / "figures" / name
+        assert path.is_file() and f"wrote {path}\n" in done.stdout
+    bad = _study_cli(tmp_path, "--winds", "1,x", "--out", str(tmp_path / "b"))
     assert bad.returncode == 2 and "--winds" in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_the_control_study_flies_another_vehicle_on_the_imu_estimate(tmp_path):
-    import subprocess
-    import sys
-
-    toml = tmp_path / "short.toml"
-    toml.write_text('name = "st"\nseed = 1\nduration_s = 0.3\nvehicle = "fwavsim-default"\n'
-                    '[reference]\ntype = "hover"\nposition_m = [0.0, 0.0, 1.0]\n')  # fmt: skip
     out = tmp_path / "study"
-    done = subprocess.run([sys.executable, "-m", "fwavsim.cli", "study", "control", str(toml),
-                           "--controllers", "hover-pid", "--winds", "0", "--seeds", "1",
-                           "--out", str(out), "--workers", "0", "--vehicle",
-                           "purdue-hummingbird", "--controller-input", "imu-propagated"],
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    done = _study_cli(tmp_path, "--controllers", "hover-pid", "--winds", "0", "--seeds", "1",
+                      "--out", str(out), "--workers", "0", "--vehicle", "purdue-hummingbird",
+                      "--controller-input", "imu-propagated", duration_s=0.3)  # fmt: skip
     assert done.returncode == 0, done.stderr
     meta = open_episode(next((out / "cells").iterdir()) / "episode_0000").meta
     assert meta["config"]["vehicle"]["name"] == "purdue-hummingbird"

@@ -47,9 +47,10 @@ ConfigArg = Annotated[
 ]
 
 
-def _fail(message: str) -> None:
+def _fail(message: str, code: int = 2) -> None:
+    """One error line on stderr, then exit with ``code`` (2: usage or configuration)."""
     err_console.print(f"[bold red]error:[/] {escape(message)}")
-    raise typer.Exit(code=2)
+    raise typer.Exit(code=code)
 
 
 @app.command()
@@ -101,9 +102,8 @@ def run(
             _fail(str(exc))
         except OSError as exc:  # the episode was abandoned, its partial directory removed
             bar.stop()
-            err_console.print(f"[bold red]error:[/] {escape(str(out_dir))}: cannot write the "
-                              f"episodes there: {escape(os_error_cause(exc))}")  # fmt: skip
-            raise typer.Exit(code=EXIT_OUTPUT) from None
+            _fail(f"{out_dir}: cannot write the episodes there: {os_error_cause(exc)}",
+                  EXIT_OUTPUT)  # fmt: skip
         except KeyboardInterrupt:  # the episode in flight was abandoned cleanly
             bar.stop()
             done = sum(episode_dir(out_dir, i).joinpath("meta.json").is_file()
@@ -601,8 +601,7 @@ def dataset_generate(
             raise typer.Exit(code=130) from None
         except DatasetError as exc:
             bar.stop()
-            err_console.print(f"[bold red]error:[/] {escape(str(exc))}")
-            raise typer.Exit(code=exc.exit_code) from None
+            _fail(str(exc), exc.exit_code)
         except (ValueError, RuntimeError) as exc:
             _fail(str(exc))
     failed = [e for e in manifest["episodes"] if e["status"] != "complete"]
@@ -802,8 +801,7 @@ def study_control(
                                workers=workers, backend=backend, resume=resume,
                                progress=progress)  # fmt: skip
         except DatasetError as exc:
-            err_console.print(f"[bold red]error:[/] {escape(str(exc))}")
-            raise typer.Exit(code=exc.exit_code) from None
+            _fail(str(exc), exc.exit_code)
         except ValueError as exc:
             _fail(str(exc))
     console.print(table_markdown(result.table, ["controller", "wind_m_s"],

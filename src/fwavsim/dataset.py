@@ -51,7 +51,7 @@ from fwavsim import _json
 from fwavsim.config.loader import episode_from_dict
 from fwavsim.config.schema import EpisodeConfig
 from fwavsim.io.reader import file_table
-from fwavsim.io.sinks import os_error_cause, partial_dir
+from fwavsim.io.sinks import os_error_cause, partial_dir, relative_files
 
 MANIFEST = "manifest.json"
 LOCK = ".fwavsim.lock"
@@ -194,9 +194,7 @@ def _write_manifest(out_dir: Path, manifest: dict) -> None:
 
 def _extra_files(directory: Path, entry: dict) -> list[str]:
     """Files in an episode directory that its manifest entry does not list."""
-    listed = set(entry.get("files", {}))
-    return sorted(p.relative_to(directory).as_posix() for p in directory.rglob("*")
-                  if p.is_file() and p.relative_to(directory).as_posix() not in listed)  # fmt: skip
+    return sorted(relative_files(directory) - set(entry.get("files", {})))
 
 
 def _intact(out_dir: Path, entry: dict) -> bool:
@@ -627,6 +625,11 @@ class _Worker:
         self.sent, self.index = index, None
         self._write("\n" if index is None else f"{index}\n")
 
+    def receive(self) -> dict | None:
+        """Its next message; None at end of file (it is gone: a half line counts too)."""
+        line = self.results.readline()
+        return json.loads(line) if line.endswith("\n") else None
+
     def death(self) -> str:
         """Why the process ended (after its result pipe closed)."""
         try:
@@ -685,9 +688,8 @@ def _run_on_workers(cfg_json: str, out_dir: Path, todo: list[int], n_workers: in
         while live:
             for key, _ in selector.select(timeout=1.0):
                 w = key.data
-                line = w.results.readline()
-                if line.endswith("\n"):
-                    message = json.loads(line)
+                message = w.receive()
+                if message is not None:
                     if "started" in message:
                         w.index = message["started"]
                         continue
@@ -720,15 +722,16 @@ def _run_on_workers(cfg_json: str, out_dir: Path, todo: list[int], n_workers: in
         while live and time.monotonic() < deadline:
             for key, _ in selector.select(timeout=max(0.0, deadline - time.monotonic())):
                 w = key.data
-                line = w.results.readline()
-                if line.endswith("\n"):  # a result that was already on its way
-                    with contextlib.suppress(Exception):
-                        message = json.loads(line)
-                        if "started" not in message:
-                            record(message)
-                else:
+                try:
+                    message = w.receive()
+                except ValueError:  # a garbled line: skip it, its end of file follows
+                    continue
+                if message is None:
                     w.death()
                     retire(w)
+                elif "started" not in message:  # a result that was already on its way
+                    with contextlib.suppress(Exception):
+                        record(message)
         for w in list(live):  # still there after the grace period
             w.proc.kill()
             w.proc.wait()

@@ -42,8 +42,6 @@ def _read_toml(path: Path) -> dict[str, Any]:
     """The table of the TOML file ``path``; ConfigError naming it and the cause for a
     missing, unreadable (permissions, a directory), non-UTF-8 or invalid file."""
     try:
-        if path.is_dir():
-            raise ConfigError(f"{path}: is a directory, not a config file")
         text = path.read_bytes().decode("utf-8")
         return tomllib.loads(text)
     except FileNotFoundError:

@@ -186,7 +186,7 @@ class EpisodeDirectorySink:
                 os.fsync(fh.fileno())
             _fsync_path(self._tmp)  # the directory entries, before the rename publishes them
             if self.directory.exists():
-                extra = sorted(_relative_files(self.directory) - _relative_files(self._tmp))
+                extra = sorted(relative_files(self.directory) - relative_files(self._tmp))
                 if extra:
                     raise ForeignFilesError(
                         f"{self.directory} holds files this episode does not write "
@@ -223,5 +223,6 @@ class EpisodeDirectorySink:
         shutil.rmtree(self._tmp, ignore_errors=True)
 
 
-def _relative_files(directory: Path) -> set[str]:
+def relative_files(directory: Path) -> set[str]:
+    """Every file under ``directory``, as relative POSIX paths."""
     return {p.relative_to(directory).as_posix() for p in directory.rglob("*") if p.is_file()}
