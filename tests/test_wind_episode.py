@@ -271,3 +271,20 @@ def test_compiled_sum_of_fractal_and_uniform_fields_equals_the_python_path(sampl
     np.testing.assert_allclose(rows["compiled"], rows["python"], rtol=1e-9, atol=1e-12)
     gust_y = rows["compiled"][:, STATE_COLUMNS.index("wind_body_y")]
     assert np.ptp(gust_y) > 1.5  # the 2 m/s gust is there
+
+
+def test_the_control_study_wind_runs_in_the_compiled_loop():
+    """The study's wind is a sum of (turbulence + onset) and a gust: nested sums are
+    flattened, so its fractal part is sampled in the compiled loop, not from Python per
+    step (about 6x slower), and the sum keeps its terms."""
+    from fwavsim.config.loader import episode_from_dict, load_episode
+    from fwavsim.pipeline import build_episode
+    from fwavsim.studies.control import study_wind
+    from fwavsim.wind.gust import MeanOnset
+
+    base = load_episode("control-figure-eight").model_dump(mode="json")
+    cfg = episode_from_dict({**base, "controller": {"type": "open-loop"}, "wind": study_wind(3.0)})
+    sim = build_episode(cfg).sim
+    assert sim._wind_compiled
+    kinds = [type(f) for f in sim.wind.fields]
+    assert kinds == [FractalNoiseWind, MeanOnset, GustWind]

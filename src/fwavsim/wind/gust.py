@@ -99,12 +99,16 @@ class MeanOnset:
 
 
 class SumWind:
-    """The sum of any wind fields (e.g. mean wind + turbulence + gusts)."""
+    """The sum of any wind fields (e.g. mean wind + turbulence + gusts).
+
+    Nested sums are flattened (same terms, same order), so that the simulator's compiled
+    step loop finds a fractal field among them (``split_compiled_wind``).
+    """
 
     def __init__(self, fields: list):
         if not fields:
             raise ValueError("SumWind needs at least one field")
-        self.fields = list(fields)
+        self.fields = [g for f in fields for g in (f.fields if isinstance(f, SumWind) else [f])]
         self.uniform = all(f.uniform for f in self.fields)
         self.constant = all(getattr(f, "constant", False) for f in self.fields)
 
