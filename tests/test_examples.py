@@ -45,3 +45,22 @@ def test_a_bad_controller_factory_is_one_clear_error(tmp_path):
     cfg = short_episode(controller={"type": "custom", "factory": f"{tmp_path}/none.py:make"})
     with pytest.raises(ValueError, match="no file"):
         build_episode(cfg, 0)
+
+
+def test_own_reward_example_trains(tmp_path):
+    """examples/rl_custom_reward.py: a user's reward on fwavsim/Hover-v0 trains with PPO
+    on the threaded vector env (a few rollouts here)."""
+    import warnings
+
+    warnings.filterwarnings("ignore", message="pid-gs: schedule stops")
+    spec = importlib.util.spec_from_file_location(
+        "rl_example", EXAMPLE.parent / "rl_custom_reward.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    model = module.main(timesteps=512)
+    assert model.num_timesteps == 512
+    env = module.MyReward(module.gym.make("fwavsim/Hover-v0", duration_s=1.0))
+    env.reset(seed=0)
+    _, reward, *_ = env.step(module.np.zeros(4, module.np.float32))
+    assert 0.0 < reward < 0.02  # 1/s for 0.02 s, less the error

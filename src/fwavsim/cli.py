@@ -380,6 +380,13 @@ def bench(
     control: Annotated[
         bool, typer.Option(help="also each controller's update cost and its episode's speed")
     ] = False,
+    vector: Annotated[
+        bool,
+        typer.Option(
+            help="also the vector env: N = 1, 2, 8, 64 vs bare mujoco.rollout and "
+            "AsyncVectorEnv (needs the rl extra)"
+        ),
+    ] = False,
 ) -> None:
     """Physics steps per second: bare mj_step vs the full fwavsim step (still air, and
     turbulence per wind sampling), their ratios and the wind's share of the step; with
@@ -455,6 +462,38 @@ def bench(
             table.add_row(name, f"{cost * 1e6:,.0f}", f"{cost / c.bare_step_s:,.1f}",
                           f"{c.sim_s_per_wall_s[name]:.2f}")  # fmt: skip
         console.print(table)
+    if vector:
+        from fwavsim.experiments.bench_vector import bench_vector
+
+        with console.status("vector env") as status:
+            v = bench_vector(seconds=max(seconds, 2.0), progress=status.update)
+        table = Table(title=f"fwavsim/FigureEight-v0 vector env, {v.threads} threads, still "
+                      f"air, {v.physics_steps_per_env_step} physics steps per env step")  # fmt: skip
+        for col in (
+            "mode",
+            "N",
+            "env-steps/s",
+            "vs N = 1",
+            "physics steps/s",
+            "bare rollout steps/s",
+            "vs bare",
+            "AsyncVectorEnv env-steps/s",
+            "vs async",
+        ):
+            table.add_column(col)
+        for row in v.rows:
+            a = row.async_env_steps_per_s
+            table.add_row(row.mode, str(row.n_envs), f"{row.env_steps_per_s:,.0f}",
+                          f"{v.speedup(row):.2f}", f"{row.physics_steps_per_s:,.0f}",
+                          f"{row.bare_steps_per_s:,.0f}",
+                          f"{row.physics_steps_per_s / row.bare_steps_per_s:.2f}",
+                          "-" if a is None else f"{a:,.0f}",
+                          "-" if a is None else f"{row.env_steps_per_s / a:.2f}")  # fmt: skip
+        console.print(table)
+        console.print(
+            "alone: the policy alone, zero action (the vehicle falls in ~0.7 s: "
+            "resets included); residual: on pid-gs, zero action (flies throughout)"
+        )
 
 
 wind_app = typer.Typer(no_args_is_help=True, help="Wind fields: pictures, sampling study.")
@@ -829,6 +868,59 @@ def study_control(
     console.print(f"wrote {escape(str(out))}/results.csv, table.json, table.md")
     for path in control_figures(out):
         console.print(f"wrote {escape(str(path))}", soft_wrap=True)  # one line per path
+
+
+train_app = typer.Typer(no_args_is_help=True, help="Train policies on the gymnasium envs.")
+app.add_typer(train_app, name="train")
+
+
+@train_app.command("ppo")
+def train_ppo_command(
+    env: Annotated[
+        str, typer.Option(help="fwavsim/FigureEight-v0 or fwavsim/Hover-v0")
+    ] = "fwavsim/FigureEight-v0",
+    timesteps: Annotated[int, typer.Option(min=1, max=10**9, help="env-steps in total")] = 100_000,
+    out: Annotated[Path, typer.Option(help="training directory")] = Path("runs/ppo"),
+    seed: Annotated[int, typer.Option(min=0, max=2**31 - 1, help="the run's seed")] = 0,
+    config: Annotated[
+        Path | None, typer.Option(help="env config TOML (FlightEnvConfig fields, docs/rl.md)")
+    ] = None,
+    envs: Annotated[int, typer.Option(min=1, max=1024, help="vehicles stepped together")] = 4,
+    threads: Annotated[int, typer.Option(min=0, max=1024, help="env threads (0: CPUs)")] = 0,
+    resume: Annotated[bool, typer.Option(help="continue from OUT's checkpoint")] = False,
+    checkpoint_every: Annotated[
+        int, typer.Option(min=1, help="env-steps between checkpoints")
+    ] = 20_000,
+) -> None:
+    """PPO (stable-baselines3) on the threaded vector env: writes OUT/model.zip,
+    vecnormalize.pkl, policy.npz (for controller.type = "ppo"), curve.csv, curve.png and
+    train.json (command, seed, revision, budget, env-steps, wall time); --resume continues
+    an interrupted run to TIMESTEPS (docs/rl.md). Needs the rl extra."""
+    from fwavsim.config.loader import load_env_config
+    from fwavsim.envs import ENV_IDS
+
+    if env not in ENV_IDS:
+        _fail(f"--env {env!r}: one of {sorted(ENV_IDS)}")
+    env_config = None if config is None else load_env_config(config)
+    from fwavsim.studies.rl import train_ppo
+
+    # The command as it reproduces this run (its options spelled out, defaults included).
+    command = (f"fwavsim train ppo --env {env} --timesteps {timesteps} --out {out} --seed {seed} "
+               f"--envs {envs} --threads {threads} --checkpoint-every {checkpoint_every}"
+               + (f" --config {config}" if config is not None else "")
+               + (" --resume" if resume else ""))  # fmt: skip
+    with Progress(console=console, transient=False) as bar:
+        task = bar.add_task("PPO", total=timesteps)
+        try:
+            info = train_ppo(env, timesteps, out, seed=seed, n_envs=envs,
+                             threads=threads or None, config=env_config, resume=resume,
+                             checkpoint_every=checkpoint_every,
+                             command=command,
+                             progress=lambda done, total: bar.update(task, completed=done))  # fmt: skip
+        except ValueError as exc:
+            _fail(str(exc))
+    console.print(f"{info['env_steps']:,} env-steps in {info['wall_s']:.0f} s; wrote "
+                  f"{escape(str(out))}/model.zip, policy.npz, curve.csv, curve.png, train.json")  # fmt: skip
 
 
 imu_app = typer.Typer(no_args_is_help=True, help="IMU data: Allan deviation.")

@@ -4,11 +4,12 @@ import each other upward."""
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import platform
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import mujoco
@@ -27,12 +28,14 @@ from fwavsim.config.schema import (
     NmpcControllerConfig,
     OpenLoopControllerConfig,
     PidGsControllerConfig,
+    PpoControllerConfig,
 )
 from fwavsim.control.custom import ControllerContext, custom_controller
 from fwavsim.control.estimator import ImuPropagator
 from fwavsim.control.hover import HoverPID, OpenLoop
 from fwavsim.control.l1 import L1Augmented
 from fwavsim.control.pid_gs import build_pid_gs
+from fwavsim.control.ppo import PolicyInterface, PpoController, load_policy
 from fwavsim.control.reference import FigureEightReference, HoverReference, WaypointReference
 from fwavsim.io.sinks import EpisodeDirectorySink
 from fwavsim.sensors.base import SensorClock
@@ -239,10 +242,32 @@ def vehicle_inertia(sim: Simulator) -> np.ndarray:
     return np.diag(mass_matrix)[3:6].copy()
 
 
+def build_ppo(c: PpoControllerConfig, cfg: EpisodeConfig, trim: TrimResult,
+              inertia_kgm2: np.ndarray) -> PpoController:  # fmt: skip
+    """The ``ppo`` controller: the policy file's network and interface, on pid-gs (its
+    defaults at the policy's inner rate, as in training) where it was trained as a
+    residual; the vehicle is the episode's (the policy file names the one it learnt on)."""
+    policy = load_policy(c.policy)
+    pc = policy.config
+    if abs(c.rate_hz - pc.inner_rate_hz) > 1e-9:
+        raise ValueError(
+            f"controller.rate_hz = {c.rate_hz}: this policy runs at its inner rate, "
+            f"{pc.inner_rate_hz} Hz"
+        )
+    baseline = None
+    if pc.baseline == "pid-gs":
+        baseline = build_pid_gs(PidGsControllerConfig(rate_hz=pc.inner_rate_hz), cfg.vehicle,
+                                cfg.sim, trim, inertia_kgm2)  # fmt: skip
+    return PpoController(policy, PolicyInterface(pc, trim.command, cfg.vehicle, baseline))
+
+
 def build_episode(
     cfg: EpisodeConfig, index: int = 0, trim_cache: dict | None = None, *, wind=None
 ) -> EpisodeSetup:
     """Build the simulator, controller and reference of episode ``index`` of ``cfg``.
+
+    ``trim_cache`` (a dict kept across calls) caches the hover trims and the vehicle
+    models of scenes without objects.
 
     ``wind`` replaces the configured wind field with any :class:`~fwavsim.wind.WindField`.
     """
@@ -250,19 +275,29 @@ def build_episode(
     cfg, parameters = randomized(cfg, root)
     init = cfg.initial
     scene = make_scene(cfg, root)
-    vehicle = build_vehicle(
-        cfg.vehicle,
-        dt_s=cfg.sim.dt_s,
-        gravity_m_s2=cfg.sim.gravity_m_s2,
-        ground=cfg.scene.ground,
-        ground_height_m=cfg.scene.ground_height_m,
-        base_position_m=init.position_m,
-        imu_mount=None
+    build = {
+        "dt_s": cfg.sim.dt_s,
+        "gravity_m_s2": cfg.sim.gravity_m_s2,
+        "ground": cfg.scene.ground,
+        "ground_height_m": cfg.scene.ground_height_m,
+        "base_position_m": init.position_m,
+        "imu_mount": None
         if cfg.sensors.imu is None
         else (cfg.sensors.imu.position_m, cfg.sensors.imu.rpy_deg),
-        scene=scene,
-        camera_mount=None if cfg.sensors.camera is None else camera_mount(camera_model(cfg)),
-    )
+        "camera_mount": None if cfg.sensors.camera is None else camera_mount(camera_model(cfg)),
+    }
+    # Without scene objects the model depends on the config alone: a cached build is
+    # reused with its own copy of the MjModel (an episode may perturb its model).
+    key = None
+    if trim_cache is not None and not scene.objects:
+        key = "vehicle:" + cfg.vehicle.model_dump_json() + repr(sorted(build.items()))
+    if key is not None and key in trim_cache:
+        cached = trim_cache[key]
+        vehicle = replace(cached, model=copy.copy(cached.model))
+    else:
+        vehicle = build_vehicle(cfg.vehicle, scene=scene, **build)
+        if key is not None:
+            trim_cache[key] = replace(vehicle, model=copy.copy(vehicle.model))
     sim = Simulator(
         vehicle,
         wind if wind is not None else make_wind(cfg, component_rng(root, "wind")),
@@ -351,6 +386,8 @@ def build_episode(
             force_cutoff_hz=c.force_cutoff_hz, moment_cutoff_hz=c.moment_cutoff_hz,
             max_force_fraction=c.max_force_fraction,
         )  # fmt: skip
+    elif isinstance(c, PpoControllerConfig):
+        controller = build_ppo(c, cfg, trim_result, vehicle_inertia(sim))
     elif isinstance(c, PidGsControllerConfig):
         controller = build_pid_gs(c, cfg.vehicle, cfg.sim, trim_result, vehicle_inertia(sim))
     elif isinstance(c, HoverControllerConfig):

@@ -18,7 +18,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from fwavsim.config.schema import EpisodeConfig, VehicleConfig
+from fwavsim.config.schema import EpisodeConfig, FlightEnvConfig, VehicleConfig
 
 DEFAULT_EPISODE = "default"
 # Sections that are tagged unions: their ``type`` when a table leaves it out.
@@ -175,3 +175,18 @@ def load_episode(path: str | Path | None = None) -> EpisodeConfig:
     if not path.exists() and path.suffix == "" and path.name in list_presets("episodes"):
         path = _preset_dir("episodes") / f"{path.name}.toml"
     return episode_from_dict(_read_toml(path))
+
+
+def load_env_config(source: Any = None, overrides: dict[str, Any] | None = None) -> FlightEnvConfig:
+    """A validated :class:`~fwavsim.config.schema.FlightEnvConfig` from ``source`` (None:
+    the defaults; a config object, a dict, or a TOML path) with ``overrides`` (keyword
+    arguments of ``gymnasium.make``) deep-merged on top; ConfigError naming the field."""
+    if isinstance(source, FlightEnvConfig):
+        data = source.model_dump(mode="json")
+    elif isinstance(source, str | Path):
+        data = _read_toml(Path(source))
+    elif source is None or isinstance(source, dict):
+        data = dict(source or {})
+    else:
+        raise ConfigError(f"env config: a FlightEnvConfig, dict or TOML path, not {source!r}")
+    return _validate(FlightEnvConfig, _deep_merge(data, dict(overrides or {})))

@@ -80,7 +80,7 @@ class _Buffer:
         self.n = 0
 
 
-def _check_termination(cfg: EpisodeConfig, sim: Simulator) -> tuple[str, str] | None:
+def check_termination(cfg: EpisodeConfig, sim: Simulator) -> tuple[str, str] | None:
     term = cfg.termination
     # MuJoCo resets the state when qacc blows up; its warning counter says it happened.
     bad_qacc = sim.data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)].number > 0
@@ -212,7 +212,7 @@ def run_episode(
     tick = 0
     while tick < n_steps:
         if tick % check_every == 0:
-            stop = _check_termination(cfg, sim)
+            stop = check_termination(cfg, sim)
             if stop is not None:
                 reason, message = stop
                 break
@@ -269,7 +269,7 @@ def run_episode(
                 f"no step advanced at tick {tick}: wingbeat faster than the buffers allow "
                 f"(command frequency {sim.applied_command[0]:.1f} Hz)"
             )
-    stop = _check_termination(cfg, sim)
+    stop = check_termination(cfg, sim)
     if stop is not None and reason == "duration":
         reason, message = stop
     if reason == "diverged":

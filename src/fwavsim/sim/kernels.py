@@ -458,7 +458,9 @@ def _sample_fractal(
     spread_wind(wind, cp, axes, mode)
 
 
-@njit(cache=True)
+# nogil: the loop touches only its own arrays and MuJoCo's C API, so simulators on
+# other threads (fwavsim.envs.vector) step while this one does.
+@njit(cache=True, nogil=True)
 def advance(
     fn_step1,
     fn_step2,

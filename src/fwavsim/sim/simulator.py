@@ -426,6 +426,30 @@ class Simulator:
         K.imu_start(d.qpos, d.qvel, d.xmat, self.vehicle.body_fuselage,
                     not self.vehicle.fixed_base, self._imu_cfg, self._imu)  # fmt: skip
 
+    def perturb(self, *, mass_factor: float = 1.0, inertia_factor: float = 1.0,
+                servo_bandwidth_factor: float = 1.0) -> None:  # fmt: skip
+        """Scale the fuselage's mass and rotational inertia and the wing servos' bandwidth
+        (their stiffness by the factor squared, damping by the factor) in this simulator's
+        model, for domain randomisation: the vehicle config keeps its nominal values. The
+        model's derived constants and the current state's quantities are recomputed."""
+        m, fus = self.model, self.vehicle.body_fuselage
+        m.body_mass[fus] *= mass_factor
+        m.body_inertia[fus] *= inertia_factor
+        kp = self.vehicle.kp * servo_bandwidth_factor**2
+        kd = self.vehicle.kd * servo_bandwidth_factor
+        for j, a in enumerate(self.vehicle.joint_actuator):
+            if a >= 0:
+                m.actuator_biasprm[a, 1], m.actuator_biasprm[a, 2] = -kp[j], -kd[j]
+        self._params[K.P_KP : K.P_KP + 6] = kp
+        self._params[K.P_KD : K.P_KD + 6] = kd
+        if mass_factor == inertia_factor == 1.0:
+            return  # the model's constants stand (mj_setConst would re-derive them anew)
+        d = self.data
+        qpos, qvel = d.qpos.copy(), d.qvel.copy()  # mj_setConst works at qpos0 in d
+        mujoco.mj_setConst(m, d)
+        d.qpos[:], d.qvel[:] = qpos, qvel
+        mujoco.mj_forward(m, d)
+
     @property
     def time_s(self) -> float:
         return self.tick * self.dt

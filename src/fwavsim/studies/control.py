@@ -13,10 +13,10 @@ wing power and success of one episode, from its files.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from fwavsim.config.schema import VehicleConfig
+from fwavsim.control.ppo import command_ranges
 from fwavsim.io.reader import Episode
 from fwavsim.sim.records import CONTROL_COLUMNS, POWER_COLUMNS
 
@@ -27,14 +27,9 @@ SUCCESS_MAX_ERROR_M = 0.5  # a run whose tracking error ever exceeds this has fa
 
 def channel_ranges(vehicle: dict) -> np.ndarray:
     """The range of each command channel (COMMAND_COLUMNS order) of a vehicle (its config
-    as in meta.json): the frequency band [Hz]; the stroke limit for amplitude,
-    differential amplitude and bias [rad]; the split-cycle range 0.3-0.7 for both
-    split-cycle channels; the pitch limit for both pitch-bias channels [rad]."""
-    wb, joints = vehicle["wingbeat"], vehicle["joints"]
-    stroke = math.radians(joints["stroke_limit_deg"])
-    pitch = math.radians(joints["pitch_limit_deg"])
-    band = wb["max_frequency_hz"] - wb["min_frequency_hz"]
-    return np.array([max(band, 1e-9), stroke, stroke, stroke, 0.4, 0.4, pitch, pitch])
+    as in meta.json): :func:`fwavsim.control.ppo.command_ranges`, which the RL
+    environments scale their actions by."""
+    return command_ranges(VehicleConfig.model_validate(vehicle))
 
 
 def trim_vector(trim: dict) -> np.ndarray:

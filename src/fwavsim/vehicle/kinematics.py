@@ -32,7 +32,7 @@ integrates the filtered frequency.
 from __future__ import annotations
 
 import math
-from dataclasses import astuple, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -84,7 +84,12 @@ class WingbeatCommand:
 
     def as_array(self) -> np.ndarray:
         """The command as the kernel's float64 vector (layout ``CMD_*``)."""
-        return np.array(astuple(self), dtype=float)
+        # Listed, not dataclasses.astuple: that deep-copies each field (10x slower).
+        return np.array(
+            [self.frequency_hz, self.amplitude_rad, self.differential_amplitude_rad,
+             self.bias_rad, self.split_cycle, self.differential_split_cycle,
+             self.pitch_bias_rad, self.differential_pitch_bias_rad], dtype=float,
+        )  # fmt: skip
 
     @classmethod
     def from_array(cls, values: np.ndarray) -> WingbeatCommand:

@@ -1,0 +1,241 @@
+"""The flight environments: one vehicle, a reference to track, a wind drawn per reset
+(docs/rl.md has every observation element, the action, the reward and the randomisation).
+
+An episode is built by the same wiring as ``fwavsim run`` (:func:`fwavsim.pipeline.
+build_episode`) from the env config's episode (vehicle, reference, start, limits), so a
+config means the same in both. Per reset, from the reset's seed: the mean wind speed
+(uniform in ``wind_speed_m_s``), its direction, the turbulence and a crosswind gust's time
+and side; the physical randomisation (fuselage mass and inertia, the wings' frequency
+against the command, servo bandwidth); the initial-state noise of the episode config.
+
+The policy acts every ``1 / control_rate_hz`` s; between its actions the inner loop
+(:class:`fwavsim.control.ppo.PolicyInterface`) runs at ``inner_rate_hz``, exactly as the
+``ppo`` controller runs it in an episode.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+from fwavsim.config.loader import ConfigError, episode_from_dict, load_env_config, load_episode
+from fwavsim.config.schema import FlightEnvConfig
+from fwavsim.control.ppo import PolicyInterface
+from fwavsim.pipeline import build_episode
+from fwavsim.sim.episode import check_termination
+from fwavsim.sim.records import STATE_COLUMNS
+from fwavsim.vehicle.kinematics import CMD_FREQUENCY, WingbeatCommand
+
+GUST_DURATION_S = 1.0
+
+
+def wind_table(speed_m_s: float, config: FlightEnvConfig, rng: np.random.Generator,
+               duration_s: float) -> dict:  # fmt: skip
+    """The wind of one reset (TOML-shaped): a fractal field of mean ``speed_m_s`` from a
+    direction the episode's wind stream draws, sigma ``turbulence_intensity`` x speed,
+    rising over ``wind_onset_s``; and a 1 s 1-cos gust of ``gust_fraction`` x speed
+    across the world y axis (either side) starting at a time drawn from ``rng``; still air
+    for a zero speed."""
+    turbulent = {"type": "fractal", "speed_m_s": speed_m_s, "direction_range_deg": [0.0, 360.0],
+                 "sigma_m_s": config.turbulence_intensity * speed_m_s,
+                 "onset_s": config.wind_onset_s}  # fmt: skip
+    amplitude = config.gust_fraction * speed_m_s
+    start = float(rng.uniform(0.0, max(duration_s - GUST_DURATION_S, 0.0)))
+    side = float(rng.choice([-1.0, 1.0]))
+    if speed_m_s == 0.0:
+        return {"type": "constant"}  # still air: no field to sample every step
+    if amplitude <= 0.0:
+        return turbulent
+    gust = {"start_s": start, "duration_s": GUST_DURATION_S, "amplitude_m_s": amplitude,
+            "direction": [0.0, side, 0.0]}  # fmt: skip
+    return {"type": "sum", "fields": [turbulent, {"type": "gusts", "gusts": [gust]}]}
+
+
+class FlightEnv(gym.Env):
+    """A flapping-wing vehicle tracking a reference in wind (module docstring).
+
+    ``config``: a :class:`~fwavsim.config.schema.FlightEnvConfig`, a dict or a TOML path
+    (None: the defaults); keyword arguments override its fields (``gymnasium.make(id,
+    wind_speed_m_s=(0, 5), baseline="pid-gs")``). Bad values raise ConfigError naming
+    the field.
+    """
+
+    metadata: ClassVar[dict] = {"render_modes": []}
+    task = "figure-eight"
+    spec_id = "fwavsim/FigureEight-v0"
+
+    def __init__(self, config: Any = None, render_mode: str | None = None, **overrides):
+        if render_mode is not None:
+            raise ValueError(f"render_mode {render_mode!r}: the flight envs do not render")
+        if overrides.get("task", self.task) != self.task:
+            raise ConfigError(
+                f"task: {self.spec_id} flies {self.task!r}, not {overrides['task']!r}"
+            )
+        overrides["task"] = self.task  # the env id sets the task, over a config file's
+        self.config = cfg = load_env_config(config, overrides)
+        episode = load_episode(cfg.episode).model_dump(mode="json")
+        if cfg.vehicle is not None:
+            episode["vehicle"] = cfg.vehicle
+        if cfg.duration_s is not None:
+            episode["duration_s"] = cfg.duration_s
+        episode["reference"]["type"] = cfg.task
+        episode["sim"]["wind_sampling"] = cfg.wind_sampling
+        episode["controller"] = (
+            {"type": "open-loop", "trim": True} if cfg.baseline == "none"
+            else {"type": "pid-gs", "rate_hz": cfg.inner_rate_hz}
+        )  # fmt: skip
+        if cfg.imu_samples > 0 and episode["sensors"].get("imu") is None:
+            episode["sensors"]["imu"] = {}
+        episode["sensors"]["lidar"] = episode["sensors"]["camera"] = None
+        self._episode = episode
+        self._trim_cache: dict = {}
+        nominal = self._build(0, {"type": "constant"})
+        self.episode_config = nominal[0]
+        trim = nominal[1].trim
+        if trim is None or not trim.hover_possible:
+            raise ValueError(f"env: the vehicle cannot hover: {trim.message if trim else ''}")
+        self.trim_command: WingbeatCommand = trim.command
+        self.dt_s = nominal[1].sim.dt
+        self.inner_steps = round(1.0 / (cfg.inner_rate_hz * self.dt_s))
+        if abs(self.inner_steps * cfg.inner_rate_hz * self.dt_s - 1.0) > 1e-9:
+            raise ValueError(
+                f"inner_rate_hz ({cfg.inner_rate_hz}) must divide the physics rate "
+                f"({1.0 / self.dt_s:g} Hz)"
+            )
+        self.max_steps = round(self.episode_config.duration_s * cfg.control_rate_hz)
+        size = PolicyInterface(cfg, self.trim_command, self.episode_config.vehicle,
+                               nominal[1].controller if cfg.baseline != "none" else None).size  # fmt: skip
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (size,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (len(cfg.action_channels),), np.float32)
+        self.render_mode = None
+        self._setup = None
+        # State rows of one policy step's inner ticks (the fast path, _advance_alone).
+        ticks = round(cfg.inner_rate_hz / cfg.control_rate_hz)
+        self._rec_t = np.zeros(ticks, dtype=np.int64)
+        self._rec_rows = np.zeros((ticks, len(STATE_COLUMNS)))
+
+    def _build(self, seed: int, wind: dict):
+        cfg = episode_from_dict({**self._episode, "seed": seed, "wind": wind})
+        return cfg, build_episode(cfg, 0, self._trim_cache)
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        cfg, rng = self.config, self.np_random
+        speed = float(rng.uniform(*cfg.wind_speed_m_s))
+        episode_seed = int(rng.integers(2**31))
+        wind = wind_table(speed, cfg, rng, self.episode_config.duration_s)
+        r = cfg.randomize
+        factors = {name: float(rng.uniform(1.0 - f, 1.0 + f)) for name, f in (
+            ("mass", r.mass_fraction), ("inertia", r.inertia_fraction),
+            ("frequency", r.wingbeat_frequency_fraction),
+            ("servo_bandwidth", r.servo_bandwidth_fraction))}  # fmt: skip
+        ep_cfg, setup = self._build(episode_seed, wind)
+        setup.sim.perturb(mass_factor=factors["mass"], inertia_factor=factors["inertia"],
+                          servo_bandwidth_factor=factors["servo_bandwidth"])  # fmt: skip
+        self._frequency_factor = factors["frequency"]
+        self._setup, self._cfg = setup, ep_cfg
+        baseline = setup.controller if cfg.baseline != "none" else None
+        self.interface = PolicyInterface(cfg, self.trim_command, ep_cfg.vehicle, baseline)
+        self._imu = setup.sensors[0] if cfg.imu_samples > 0 else None
+        self._steps = 0
+        sim = setup.sim
+        obs = self.interface.observe(sim.base_state(), setup.reference.sample(sim.time_s))
+        info = {"wind_speed_m_s": speed, "episode_seed": episode_seed,
+                **{f"{k}_factor": v for k, v in factors.items()}}  # fmt: skip
+        return obs, info
+
+    def _advance(self, n: int) -> None:
+        """``n`` physics steps, the IMU sampled at its clock's ticks on the way."""
+        sim, imu = self._setup.sim, self._imu
+        end = sim.tick + n
+        while sim.tick < end and not sim.diverged:
+            if imu is not None and imu.clock.due(sim.tick):
+                self.interface.push_imu(imu.sample(sim))
+            k = (
+                end - sim.tick
+                if imu is None
+                else min(end, imu.clock.next_after(sim.tick)) - sim.tick
+            )
+            if sim.advance(k)[0] < k:
+                break
+
+    def _set_command(self, command: WingbeatCommand) -> None:
+        c = command.as_array()
+        c[CMD_FREQUENCY] *= self._frequency_factor
+        self._setup.sim.set_command(WingbeatCommand.from_array(c))
+
+    def _advance_alone(self) -> None:
+        """A policy step without a baseline or IMU in one compiled call: the command (trim
+        plus action) is the same at every inner tick, and the states of the inner ticks
+        after the first are the recorded rows (what ``PolicyInterface.command`` would
+        have taken in at each tick)."""
+        sim, iface = self._setup.sim, self.interface
+        n = iface.ticks_per_action * self.inner_steps
+        self._set_command(iface.command(sim.time_s, None, None, pushed=True))
+        start = sim.tick
+        _, rows, _ = sim.advance(n, record_every=self.inner_steps, rec_t=self._rec_t,
+                                    rec_rows=self._rec_rows)  # fmt: skip
+        for k in range(rows):
+            if self._rec_t[k] != start * sim.dt_us:  # the first tick's state is in already
+                iface.push_motion(self._rec_rows[k, 7:10], self._rec_rows[k, 10:13])
+
+    def step(self, action):
+        if self._setup is None:
+            raise RuntimeError("call reset() before step()")
+        cfg, iface = self.config, self.interface
+        sim, reference = self._setup.sim, self._setup.reference
+        iface.set_action(action)
+        if iface.baseline is None and self._imu is None:
+            self._advance_alone()
+        else:
+            for j in range(iface.ticks_per_action):
+                t = sim.time_s
+                command = iface.command(t, sim.base_state(), reference.sample(t), pushed=j == 0)
+                self._set_command(command)
+                self._advance(self.inner_steps)
+                if sim.diverged:
+                    break
+        self._steps += 1
+        state = sim.base_state()
+        ref = reference.sample(sim.time_s)
+        error = float(np.linalg.norm(ref.position - state.position_m))
+        stop = check_termination(self._cfg, sim)
+        if stop is None and not error <= cfg.max_position_error_m:
+            stop = ("position_error", f"tracking error {error:.3f} m > {cfg.max_position_error_m}")
+        terminated = stop is not None
+        obs = iface.observe(state, ref)
+        if terminated:
+            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+        w = cfg.reward
+        velocity, _ = iface.mean_motion()
+        dt = 1.0 / cfg.control_rate_hz
+        reward = dt * (
+            w.alive - w.position * min(error, cfg.max_position_error_m)
+            - w.velocity * min(float(np.linalg.norm(ref.velocity - velocity)), 10.0)
+            - w.action * float(iface.action @ iface.action)
+            - w.action_rate * float(np.sum((iface.action - iface.previous_action) ** 2))
+        )  # fmt: skip
+        if terminated:
+            reward -= w.crash
+        truncated = not terminated and self._steps >= self.max_steps
+        info = {"position_error_m": error, "t_s": sim.time_s}
+        if terminated:
+            info["termination"] = stop[0]
+        return obs, float(reward), terminated, truncated, info
+
+
+class HoverEnv(FlightEnv):
+    """``fwavsim/Hover-v0``: hold the episode's reference position in wind."""
+
+    task = "hover"
+    spec_id = "fwavsim/Hover-v0"
+
+
+class FigureEightEnv(FlightEnv):
+    """``fwavsim/FigureEight-v0``: fly the episode's figure-eight in wind."""
+
+    task = "figure-eight"
+    spec_id = "fwavsim/FigureEight-v0"

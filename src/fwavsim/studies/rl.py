@@ -1,0 +1,196 @@
+"""PPO training on the threaded vector env (``fwavsim train ppo``, docs/rl.md).
+
+stable-baselines3's PPO on :func:`fwavsim.envs.vector.make_vector` (through its VecEnv
+adapter), observations normalised by ``VecNormalize``. ``OUT`` receives, each written
+atomically:
+
+- ``model.zip`` and ``vecnormalize.pkl``: the checkpoint, rewritten every
+  ``checkpoint_every`` env-steps and at the end; ``--resume`` continues from it to the
+  total budget;
+- ``policy.npz``: the policy for ``controller.type = "ppo"`` (numpy, no torch);
+- ``curve.csv`` / ``curve.png``: the learning curve, one row per rollout (env-steps,
+  wall seconds, episodes, mean return and length of the last 100 episodes);
+- ``train.json``: the command, seed, revision, budget, env config, hyperparameters,
+  env-steps done and wall time.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fwavsim.config.schema import FlightEnvConfig
+from fwavsim.control.ppo import MlpPolicy
+
+# PPO's settings (stable-baselines3 names). A small MLP (64-64 tanh): it flies in an
+# episode at a few microseconds per action with numpy. log_std_init -1 (an action noise
+# of 0.37): the default 1.0 makes a residual's exploration as large as its authority.
+HYPERPARAMETERS = {
+    "n_steps": 256, "batch_size": 256, "n_epochs": 5, "learning_rate": 3e-4, "gamma": 0.99,
+    "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "net_arch": [64, 64],
+    "log_std_init": -1.0,
+}  # fmt: skip
+CURVE_COLUMNS = ["env_steps", "wall_s", "episodes", "return_mean", "length_mean"]
+
+
+def revision() -> str:
+    """The git revision of the source tree (with ``-dirty``), else the package version."""
+    import fwavsim
+
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=12"],
+                             cwd=here, capture_output=True, text=True, timeout=10)  # fmt: skip
+        if out.returncode == 0 and out.stdout.strip():
+            return out.stdout.strip()
+    except OSError:
+        pass
+    return f"fwavsim {fwavsim.__version__}"
+
+
+def _atomic(path: Path, write) -> None:
+    """``write(tmp)`` then rename to ``path`` (the temporary name keeps the suffix)."""
+    tmp = path.with_name(f".partial-{path.name}")
+    write(tmp)
+    Path(tmp).replace(path)
+
+
+def export_policy(model, vecnormalize, meta: dict) -> MlpPolicy:
+    """The numpy :class:`~fwavsim.control.ppo.MlpPolicy` of an SB3 PPO ``model`` (its
+    deterministic action) and its ``VecNormalize`` statistics."""
+    import torch
+
+    layers = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    layers.append(model.policy.action_net)
+    weights = [(layer.weight.detach().numpy().astype(float).copy(),
+                layer.bias.detach().numpy().astype(float).copy()) for layer in layers]  # fmt: skip
+    rms = vecnormalize.obs_rms
+    meta = {**meta, "epsilon": float(vecnormalize.epsilon)}
+    return MlpPolicy(weights, np.asarray(rms.mean, float), np.asarray(rms.var, float),
+                     float(vecnormalize.clip_obs), float(vecnormalize.epsilon), meta)  # fmt: skip
+
+
+def draw_curve(curve_csv: Path, png: Path) -> None:
+    """The learning curve PNG: mean episode return against env-steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(curve_csv) as f:
+        rows = [r for r in csv.DictReader(f) if r["return_mean"] not in ("", "nan")]
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    if rows:
+        ax.plot([int(r["env_steps"]) for r in rows], [float(r["return_mean"]) for r in rows])
+    ax.set_xlabel("env-steps")
+    ax.set_ylabel("mean episode return (last 100)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    _atomic(png, lambda p: fig.savefig(p, format="png", metadata={"Software": None}))
+    plt.close(fig)
+
+
+def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: int = 4,
+              threads: int | None = None, config: FlightEnvConfig | None = None,
+              resume: bool = False, checkpoint_every: int = 20_000, command: str = "",
+              progress=None) -> dict:  # fmt: skip
+    """Train (or resume) PPO to ``timesteps`` env-steps in total; returns train.json's
+    content. ``progress(done, total)`` is called after every rollout."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from fwavsim.envs.vector import make_vector, sb3_vec_env
+
+    torch.set_num_threads(1)  # the env threads use the cores; one is enough for a 64-64 MLP
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    model_path, norm_path = out / "model.zip", out / "vecnormalize.pkl"
+    state_path = out / "train.json"
+    if resume and not (model_path.is_file() and norm_path.is_file() and state_path.is_file()):
+        raise ValueError(f"--resume: no checkpoint in {out} (model.zip, vecnormalize.pkl)")
+    if not resume and model_path.exists():
+        raise ValueError(f"{out} has a model already: --resume, or another --out")
+    previous = json.loads(state_path.read_text()) if resume else {}
+    if resume:
+        config = FlightEnvConfig.model_validate(previous["env_config"])
+        seed, n_envs = previous["seed"], previous["n_envs"]
+    config = config or FlightEnvConfig()
+    env_kwargs = config.model_dump(mode="json")
+    env_kwargs.pop("task")
+    venv = make_vector(env_id, n_envs, threads=threads, autoreset_mode="SameStep",
+                       config=env_kwargs)  # fmt: skip
+    vec = VecMonitor(sb3_vec_env(venv))
+    if resume:
+        vec = VecNormalize.load(str(norm_path), vec)
+        model = PPO.load(str(model_path), env=vec, device="cpu")
+        vec.seed(seed + int(model.num_timesteps))  # the resumed episodes, from the seed too
+    else:
+        vec.seed(seed)
+        vec = VecNormalize(vec, norm_obs=True, norm_reward=True, gamma=HYPERPARAMETERS["gamma"])
+        hp = dict(HYPERPARAMETERS)
+        policy_kwargs = {"net_arch": hp.pop("net_arch"), "log_std_init": hp.pop("log_std_init")}
+        model = PPO("MlpPolicy", vec, seed=seed, device="cpu", policy_kwargs=policy_kwargs,
+                    verbose=0, **hp)  # fmt: skip
+    curve_csv = out / "curve.csv"
+    if not resume:
+        with open(curve_csv, "w", newline="") as f:
+            csv.writer(f).writerow(CURVE_COLUMNS)
+    wall0 = float(previous.get("wall_s", 0.0))
+    started = time.perf_counter()
+    meta = {
+        "env_id": env_id, "env_config": config.model_dump(mode="json"), "seed": seed,
+        "n_envs": n_envs, "threads": venv.threads, "timesteps": timesteps,
+        "hyperparameters": HYPERPARAMETERS, "command": command or " ".join(sys.argv),
+        "revision": revision(), "cpu_count": os.cpu_count(),
+    }  # fmt: skip
+
+    def save() -> dict:
+        done = int(model.num_timesteps)
+        info = {**meta, "env_steps": done, "wall_s": wall0 + time.perf_counter() - started}
+        _atomic(model_path, lambda p: model.save(str(p)))
+        _atomic(norm_path, lambda p: vec.save(str(p)))
+        _atomic(out / "policy.npz", lambda p: export_policy(model, vec, info).save(p))
+        _atomic(state_path, lambda p: Path(p).write_text(json.dumps(info, indent=2) + "\n"))
+        draw_curve(curve_csv, out / "curve.png")
+        return info
+
+    class Curve(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.last_checkpoint = model.num_timesteps
+            self.episodes = int(previous.get("episodes", 0))
+
+        def _on_step(self) -> bool:
+            self.episodes += int(np.sum(self.locals["dones"]))
+            return True
+
+        def _on_rollout_end(self) -> None:
+            buf = list(self.model.ep_info_buffer)
+            ret = float(np.mean([e["r"] for e in buf])) if buf else float("nan")
+            length = float(np.mean([e["l"] for e in buf])) if buf else float("nan")
+            with open(curve_csv, "a", newline="") as f:
+                csv.writer(f).writerow([self.model.num_timesteps,
+                                        f"{wall0 + time.perf_counter() - started:.1f}",
+                                        self.episodes, f"{ret:.4f}", f"{length:.1f}"])  # fmt: skip
+            meta["episodes"] = self.episodes
+            if self.model.num_timesteps - self.last_checkpoint >= checkpoint_every:
+                save()
+                self.last_checkpoint = self.model.num_timesteps
+            if progress is not None:
+                progress(self.model.num_timesteps, timesteps)
+
+    remaining = timesteps - int(model.num_timesteps)
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=Curve(), reset_num_timesteps=not resume)
+    info = save()
+    vec.close()
+    return info

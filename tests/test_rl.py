@@ -1,0 +1,252 @@
+"""The gymnasium environments, the threaded vector env, PPO training and the ppo
+controller (docs/rl.md)."""
+
+import json
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import fwavsim.envs  # noqa: F401  (registers the ids)
+from fwavsim.config.loader import ConfigError, episode_from_dict, load_episode
+from fwavsim.envs.vector import make_vector, sb3_vec_env
+from fwavsim.pipeline import build_episode
+from fwavsim.sim.episode import run_episode
+
+SHORT = {"duration_s": 1.0, "wind_speed_m_s": (1.0, 3.0)}
+RANDOMIZED = {"mass_fraction": 0.1, "inertia_fraction": 0.2, "wingbeat_frequency_fraction": 0.05,
+              "servo_bandwidth_fraction": 0.2}  # fmt: skip
+
+
+def _quiet():
+    warnings.filterwarnings("ignore", message="pid-gs: schedule stops")
+
+
+@pytest.mark.parametrize("env_id", ["fwavsim/Hover-v0", "fwavsim/FigureEight-v0"])
+def test_check_env_passes(env_id):
+    env = gym.make(env_id, **SHORT)
+    check_env(env.unwrapped, skip_render_check=True)
+    assert env.observation_space.shape == (27,) and env.action_space.shape == (4,)
+
+
+def test_the_same_seed_gives_identical_observations():
+    """Wind, turbulence, gust and the physical randomisation all come from the reset's
+    seed: the same seed repeats the episode bit for bit, another changes it."""
+    kwargs = {**SHORT, "randomize": RANDOMIZED, "duration_s": 2.0}
+
+    def run(seed):
+        env = gym.make("fwavsim/Hover-v0", **kwargs)
+        obs, info = env.reset(seed=seed)
+        rng = np.random.default_rng(0)
+        seq = [obs]
+        for _ in range(40):
+            obs, _, terminated, truncated, _ = env.step(rng.uniform(-0.2, 0.2, 4).astype(np.float32))
+            seq.append(obs)
+            if terminated or truncated:
+                break
+        return np.array(seq), info
+
+    a, info_a = run(11)
+    b, info_b = run(11)
+    c, info_c = run(12)
+    assert np.array_equal(a, b) and info_a == info_b
+    assert info_c["wind_speed_m_s"] != info_a["wind_speed_m_s"]
+    assert info_a["mass_factor"] != 1.0 and info_a["servo_bandwidth_factor"] != 1.0
+    n = min(len(a), len(c))
+    assert not np.array_equal(a[:n], c[:n])
+
+
+@pytest.mark.parametrize("baseline", ["none", "pid-gs"])
+def test_vector_env_equals_single_envs_bit_for_bit(baseline):
+    """N vehicles stepped on threads, autoresets included (the policy alone falls within
+    1 s), equal N single envs seeded seed + i."""
+    _quiet()
+    kwargs = {**SHORT, "baseline": baseline, "randomize": RANDOMIZED}
+    n = 3
+    venv = make_vector("fwavsim/FigureEight-v0", n, threads=2, **kwargs)
+    singles = [gym.make("fwavsim/FigureEight-v0", **kwargs) for _ in range(n)]
+    obs, _ = venv.reset(seed=5)
+    assert np.array_equal(obs, np.stack([e.reset(seed=5 + i)[0] for i, e in enumerate(singles)]))
+    rng = np.random.default_rng(1)
+    restart = [False] * n
+    ends = 0
+    for _ in range(70):
+        actions = rng.uniform(-1.0, 1.0, (n, 4)).astype(np.float32)
+        obs, rewards, terminated, truncated, _ = venv.step(actions)
+        for i, env in enumerate(singles):
+            if restart[i]:
+                o, r, te, tr = (*env.reset()[:1], 0.0, False, False)
+            else:
+                o, r, te, tr, _ = env.step(actions[i])
+            restart[i] = te or tr
+            ends += restart[i]
+            assert np.array_equal(obs[i], o) and rewards[i] == r
+            assert (terminated[i], truncated[i]) == (te, tr)
+    venv.close()
+    assert ends >= n  # every vehicle went through a reset
+
+
+def test_sb3_adapter_resets_in_the_same_step():
+    venv = make_vector("fwavsim/Hover-v0", 2, autoreset_mode="SameStep", **SHORT)
+    vec = sb3_vec_env(venv)
+    vec.seed(3)
+    obs = vec.reset()
+    assert obs.shape == (2, 27)
+    for _ in range(60):
+        obs, rewards, dones, infos = vec.step_async(np.zeros((2, 4), np.float32)) or vec.step_wait()
+        if dones.any():
+            i = int(np.flatnonzero(dones)[0])
+            assert infos[i]["terminal_observation"].shape == (27,)
+            assert "TimeLimit.truncated" in infos[i]
+            break
+    else:
+        pytest.fail("no episode ended")
+    vec.close()
+    with pytest.raises(ValueError, match="SameStep"):
+        sb3_vec_env(make_vector("fwavsim/Hover-v0", 1, **SHORT))
+
+
+def test_bad_env_input_names_the_field():
+    with pytest.raises(ConfigError, match="control_rate_hz"):
+        gym.make("fwavsim/Hover-v0", control_rate_hz=0.0)
+    with pytest.raises(ConfigError, match="wind_speed_m_s"):
+        gym.make("fwavsim/Hover-v0", wind_speed_m_s=(4.0, 2.0))
+    with pytest.raises(ConfigError, match="inner_rate_hz"):
+        gym.make("fwavsim/Hover-v0", control_rate_hz=30.0)
+    with pytest.raises(ConfigError, match="task"):
+        gym.make("fwavsim/Hover-v0", task="figure-eight")
+
+
+def test_reward_and_termination_semantics():
+    """The policy alone with zero action leaves the trim open-loop: the vehicle falls and
+    the episode terminates (with the crash penalty); a residual on pid-gs flies to the
+    time limit and is truncated."""
+    _quiet()
+    env = gym.make("fwavsim/Hover-v0", duration_s=2.0, wind_speed_m_s=(0.0, 0.0))
+    env.reset(seed=0)
+    for _ in range(100):
+        _, reward, terminated, truncated, info = env.step(np.zeros(4, np.float32))
+        if terminated or truncated:
+            break
+    assert terminated and not truncated and reward < -5.0 and "termination" in info
+    env = gym.make("fwavsim/Hover-v0", duration_s=2.0, wind_speed_m_s=(0.0, 0.0), baseline="pid-gs")
+    env.reset(seed=0)
+    total = 0.0
+    for k in range(100):
+        _, reward, terminated, truncated, info = env.step(np.zeros(4, np.float32))
+        total += reward
+        if terminated or truncated:
+            break
+    assert truncated and not terminated and k == 99
+    assert 1.8 < total < 2.0  # alive 1/s for 2 s, less a small tracking penalty
+    assert info["position_error_m"] < 0.05
+
+
+def test_ppo_cli_writes_model_curve_and_resumes(tmp_path):
+    """A short seeded run through the CLI: the checkpoint, the numpy policy (equal to
+    the torch policy's deterministic action), the curve and train.json; --resume goes on
+    to the larger budget."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+    from typer.testing import CliRunner
+
+    from fwavsim.cli import app
+    from fwavsim.control.ppo import load_policy
+
+    config = tmp_path / "env.toml"
+    config.write_text('duration_s = 1.0\nwind_speed_m_s = [0.0, 1.0]\n')
+    out = tmp_path / "ppo"
+    args = ["train", "ppo", "--env", "fwavsim/Hover-v0", "--config", str(config), "--envs", "2",
+            "--seed", "3", "--out", str(out), "--checkpoint-every", "512"]  # fmt: skip
+    result = CliRunner().invoke(app, [*args, "--timesteps", "1024"])
+    assert result.exit_code == 0, result.output
+    for name in ("model.zip", "vecnormalize.pkl", "policy.npz", "curve.csv", "curve.png",
+                 "train.json"):  # fmt: skip
+        assert (out / name).is_file(), name
+    info = json.loads((out / "train.json").read_text())
+    assert info["seed"] == 3 and info["timesteps"] == 1024 and info["env_steps"] == 1024
+    assert info["command"].startswith("fwavsim train ppo") and info["revision"]
+    assert info["wall_s"] > 0 and info["env_config"]["duration_s"] == 1.0
+    rows = (out / "curve.csv").read_text().splitlines()
+    assert rows[0].startswith("env_steps,") and len(rows) == 1 + 1024 // 512
+    model = PPO.load(str(out / "model.zip"), device="cpu")
+    norm = VecNormalize.load(str(out / "vecnormalize.pkl"), sb3_vec_env(
+        make_vector("fwavsim/Hover-v0", 1, autoreset_mode="SameStep", config={"duration_s": 1.0})))
+    policy = load_policy(out / "policy.npz")
+    obs = np.random.default_rng(0).normal(size=(5, 27)).astype(np.float32)
+    with torch.no_grad():
+        expected = model.predict(norm.normalize_obs(obs), deterministic=True)[0]
+    assert np.allclose([policy(o) for o in obs], np.clip(expected, -1, 1), atol=1e-5)
+    again = CliRunner().invoke(app, [*args, "--timesteps", "1536", "--resume"])
+    assert again.exit_code == 0, again.output
+    assert json.loads((out / "train.json").read_text())["env_steps"] == 1536
+    refused = CliRunner().invoke(app, [*args, "--timesteps", "1024"])
+    assert refused.exit_code == 2 and "--resume" in refused.output
+
+
+def _ppo_episode(duration_s, policy=None):
+    base = load_episode("control-figure-eight").model_dump(mode="json")
+    controller = {"type": "ppo"} if policy is None else {"type": "ppo", "policy": str(policy)}
+    return episode_from_dict({**base, "duration_s": duration_s, "controller": controller})
+
+
+def test_shipped_policy_flies_the_figure_eight_in_still_air():
+    """The shipped policy (a residual on pid-gs) over one lap in still air: within pid-gs's
+    bound, 0.05 m RMSE (tests/test_pid_gs.py), the figure flown."""
+    _quiet()
+    cfg = _ppo_episode(10.0)
+    setup = build_episode(cfg)
+    summary = run_episode(cfg, setup.sim, setup.controller, setup.reference)
+    assert summary.termination_reason == "duration"
+    assert summary.stats["position_error_rms_m"] < 0.05
+    assert summary.stats["position_error_max_m"] < 0.5
+    assert setup.controller.policy.meta["env_steps"] > 100_000
+
+
+def test_ppo_controller_flies_as_the_env():
+    """The ppo controller in an episode and the policy acting in FigureEight-v0 (still
+    air, no randomisation) give the same flight: the same interface, the same numbers."""
+    _quiet()
+    cfg = _ppo_episode(2.0)
+    setup = build_episode(cfg)
+    run_episode(cfg, setup.sim, setup.controller, setup.reference)
+    policy = setup.controller.policy
+    env_cfg = policy.config.model_dump(mode="json")
+    env_cfg.update(duration_s=2.0, wind_speed_m_s=(0.0, 0.0), randomize={})
+    env = gym.make("fwavsim/FigureEight-v0", config=env_cfg)
+    obs, _ = env.reset(seed=0)
+    truncated = False
+    while not truncated:
+        obs, _, terminated, truncated, _ = env.step(policy(obs).astype(np.float32))
+        assert not terminated
+    sim = env.unwrapped._setup.sim
+    assert sim.tick == setup.sim.tick
+    assert np.array_equal(sim.base_state().position_m, setup.sim.base_state().position_m)
+
+
+def test_bad_policy_file_is_one_clear_error(tmp_path):
+    cfg = _ppo_episode(1.0, tmp_path / "missing.npz")
+    with pytest.raises(ValueError, match="controller.policy"):
+        build_episode(cfg)
+    cfg = episode_from_dict({**cfg.model_dump(mode="json"),
+                             "controller": {"type": "ppo", "rate_hz": 250.0}})  # fmt: skip
+    with pytest.raises(ValueError, match="inner rate"):
+        build_episode(cfg)
+
+
+def test_perturb_scales_mass_inertia_and_servos():
+    cfg = load_episode("control-figure-eight")
+    sim = build_episode(cfg).sim
+    fus = sim.vehicle.body_fuselage
+    mass, inertia = sim.model.body_mass[fus], sim.model.body_inertia[fus].copy()
+    subtree = sim.model.body_subtreemass[fus]
+    sim.perturb(mass_factor=1.1, inertia_factor=0.8, servo_bandwidth_factor=1.2)
+    assert sim.model.body_mass[fus] == pytest.approx(1.1 * mass)
+    assert np.allclose(sim.model.body_inertia[fus], 0.8 * inertia)
+    a = sim.vehicle.joint_actuator[0]
+    assert sim.model.actuator_biasprm[a, 1] == pytest.approx(-sim.vehicle.kp[0] * 1.44)
+    assert math.isclose(sim.model.body_subtreemass[fus], subtree + 0.1 * mass)  # mj_setConst
