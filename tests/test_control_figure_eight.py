@@ -8,8 +8,9 @@ from fwavsim.pipeline import build_episode
 from fwavsim.sim.episode import run_episode
 
 # Position RMSE [m] measured 2026-12-15 over 10 s (the ramp and one lap) on the 2-core VM,
-# and the bound (about 1.5 x): hover-pid 0.088, l1 0.0069, nmpc 0.022, pid-gs 0.033.
-BOUNDS = {"hover-pid": 0.13, "l1": 0.011, "nmpc": 0.035, "pid-gs": 0.05}
+# and the bound (about 1.5 x): hover-pid 0.088, l1 0.0069, nmpc 0.022, pid-gs 0.033. ppo,
+# the shipped policy (a residual on pid-gs, docs/rl.md), is held to pid-gs's bound.
+BOUNDS = {"hover-pid": 0.13, "l1": 0.011, "nmpc": 0.035, "pid-gs": 0.05, "ppo": 0.05}
 
 
 @pytest.mark.parametrize("controller", sorted(BOUNDS))

@@ -194,17 +194,15 @@ def _ppo_episode(duration_s, policy=None):
     return episode_from_dict({**base, "duration_s": duration_s, "controller": controller})
 
 
-def test_shipped_policy_flies_the_figure_eight_in_still_air():
-    """The shipped policy (a residual on pid-gs) over one lap in still air: within pid-gs's
-    bound, 0.05 m RMSE (tests/test_pid_gs.py), the figure flown."""
-    _quiet()
-    cfg = _ppo_episode(10.0)
-    setup = build_episode(cfg)
-    summary = run_episode(cfg, setup.sim, setup.controller, setup.reference)
-    assert summary.termination_reason == "duration"
-    assert summary.stats["position_error_rms_m"] < 0.05
-    assert summary.stats["position_error_max_m"] < 0.5
-    assert setup.controller.policy.meta["env_steps"] > 100_000
+def test_the_shipped_policy_says_what_produced_it():
+    """The shipped policy's own record (its still-air flight is tested with the other
+    controllers' in tests/test_control_figure_eight.py)."""
+    from fwavsim.control.ppo import load_policy
+
+    meta = load_policy().meta
+    assert meta["env_id"] == "fwavsim/FigureEight-v0" and meta["env_steps"] >= 100_000
+    assert meta["env_config"]["baseline"] == "pid-gs" and meta["wall_s"] > 0
+    assert meta["command"].startswith("fwavsim train ppo") and meta["revision"]
 
 
 def test_ppo_controller_flies_as_the_env():

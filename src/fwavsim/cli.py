@@ -809,7 +809,7 @@ def study_control(
     ] = "control-figure-eight",
     controllers: Annotated[
         str, typer.Option(help="comma-separated controller types, or l1-pid-gs")
-    ] = "hover-pid,pid-gs,l1,l1-pid-gs,nmpc",
+    ] = "hover-pid,pid-gs,l1,l1-pid-gs,nmpc,ppo",
     winds: Annotated[
         str, typer.Option(help="comma-separated mean wind speeds \\[m/s], 0-20")
     ] = "0,3,5",

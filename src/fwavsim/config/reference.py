@@ -9,7 +9,7 @@ import typing
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
-from fwavsim.config.schema import EpisodeConfig, VehicleConfig
+from fwavsim.config.schema import EpisodeConfig, FlightEnvConfig, VehicleConfig
 
 _HEADER = """# Configuration reference
 
@@ -92,9 +92,7 @@ def _range(info: FieldInfo) -> str:
 def _default(info: FieldInfo) -> str:
     if info.is_required():
         return "required"
-    if info.default_factory is not None:
-        return "(empty)"
-    value = info.default
+    value = info.get_default(call_default_factory=True)
     if isinstance(value, BaseModel):
         return "(table)"
     return f"`{value!r}`"
@@ -130,6 +128,12 @@ def reference_markdown() -> str:
     _section("", EpisodeConfig, lines, seen)
     if VehicleConfig not in seen:  # pragma: no cover - always nested
         _section("vehicle", VehicleConfig, lines, seen)
+    lines.append(
+        "\n# Flight environments\n\nThe gymnasium environments' configuration (docs/rl.md): "
+        "`gymnasium.make` keyword arguments, or a TOML file (`config=`, `fwavsim train ppo "
+        "--config`) with these top-level keys."
+    )
+    _section("env", FlightEnvConfig, lines, seen)
     return "\n".join(lines) + "\n"
 
 

@@ -368,7 +368,7 @@ class ControllerBenchResult:
     bare_step_s: float
 
 
-def bench_controllers(controllers=("hover-pid", "pid-gs", "l1", "l1-pid-gs", "nmpc"),
+def bench_controllers(controllers=("hover-pid", "pid-gs", "l1", "l1-pid-gs", "nmpc", "ppo"),
                       duration_s: float = 4.0, seconds: float = 0.5) -> ControllerBenchResult:  # fmt: skip
     """Fly ``duration_s`` of the ``control-figure-eight`` episode (still air) with each
     controller (a study name, ``studies.control.controller_table``; those whose extras are
