@@ -43,7 +43,9 @@ def test_the_same_seed_gives_identical_observations():
         rng = np.random.default_rng(0)
         seq = [obs]
         for _ in range(40):
-            obs, _, terminated, truncated, _ = env.step(rng.uniform(-0.2, 0.2, 4).astype(np.float32))
+            obs, _, terminated, truncated, _ = env.step(
+                rng.uniform(-0.2, 0.2, 4).astype(np.float32)
+            )
             seq.append(obs)
             if terminated or truncated:
                 break
@@ -96,7 +98,8 @@ def test_sb3_adapter_resets_in_the_same_step():
     obs = vec.reset()
     assert obs.shape == (2, 27)
     for _ in range(60):
-        obs, rewards, dones, infos = vec.step_async(np.zeros((2, 4), np.float32)) or vec.step_wait()
+        vec.step_async(np.zeros((2, 4), np.float32))
+        obs, _, dones, infos = vec.step_wait()
         if dones.any():
             i = int(np.flatnonzero(dones)[0])
             assert infos[i]["terminal_observation"].shape == (27,)
@@ -134,13 +137,14 @@ def test_reward_and_termination_semantics():
     assert terminated and not truncated and reward < -5.0 and "termination" in info
     env = gym.make("fwavsim/Hover-v0", duration_s=2.0, wind_speed_m_s=(0.0, 0.0), baseline="pid-gs")
     env.reset(seed=0)
-    total = 0.0
-    for k in range(100):
+    total, steps = 0.0, 0
+    for _ in range(100):
         _, reward, terminated, truncated, info = env.step(np.zeros(4, np.float32))
         total += reward
+        steps += 1
         if terminated or truncated:
             break
-    assert truncated and not terminated and k == 99
+    assert truncated and not terminated and steps == 100
     assert 1.8 < total < 2.0  # alive 1/s for 2 s, less a small tracking penalty
     assert info["position_error_m"] < 0.05
 
@@ -158,7 +162,7 @@ def test_ppo_cli_writes_model_curve_and_resumes(tmp_path):
     from fwavsim.control.ppo import load_policy
 
     config = tmp_path / "env.toml"
-    config.write_text('duration_s = 1.0\nwind_speed_m_s = [0.0, 1.0]\n')
+    config.write_text("duration_s = 1.0\nwind_speed_m_s = [0.0, 1.0]\n")
     out = tmp_path / "ppo"
     args = ["train", "ppo", "--env", "fwavsim/Hover-v0", "--config", str(config), "--envs", "2",
             "--seed", "3", "--out", str(out), "--checkpoint-every", "512"]  # fmt: skip
@@ -174,8 +178,14 @@ def test_ppo_cli_writes_model_curve_and_resumes(tmp_path):
     rows = (out / "curve.csv").read_text().splitlines()
     assert rows[0].startswith("env_steps,") and len(rows) == 1 + 1024 // 512
     model = PPO.load(str(out / "model.zip"), device="cpu")
-    norm = VecNormalize.load(str(out / "vecnormalize.pkl"), sb3_vec_env(
-        make_vector("fwavsim/Hover-v0", 1, autoreset_mode="SameStep", config={"duration_s": 1.0})))
+    norm = VecNormalize.load(
+        str(out / "vecnormalize.pkl"),
+        sb3_vec_env(
+            make_vector(
+                "fwavsim/Hover-v0", 1, autoreset_mode="SameStep", config={"duration_s": 1.0}
+            )
+        ),
+    )
     policy = load_policy(out / "policy.npz")
     obs = np.random.default_rng(0).normal(size=(5, 27)).astype(np.float32)
     with torch.no_grad():
@@ -228,7 +238,7 @@ def test_ppo_controller_flies_as_the_env():
 
 def test_bad_policy_file_is_one_clear_error(tmp_path):
     cfg = _ppo_episode(1.0, tmp_path / "missing.npz")
-    with pytest.raises(ValueError, match="controller.policy"):
+    with pytest.raises(ValueError, match=r"controller\.policy"):
         build_episode(cfg)
     cfg = episode_from_dict({**cfg.model_dump(mode="json"),
                              "controller": {"type": "ppo", "rate_hz": 250.0}})  # fmt: skip
