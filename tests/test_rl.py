@@ -160,23 +160,25 @@ def test_ppo_cli_writes_model_curve_and_resumes(tmp_path):
 
     from fwavsim.cli import app
     from fwavsim.control.ppo import load_policy
+    from fwavsim.studies.rl import HYPERPARAMETERS
 
     config = tmp_path / "env.toml"
     config.write_text("duration_s = 1.0\nwind_speed_m_s = [0.0, 1.0]\n")
     out = tmp_path / "ppo"
     args = ["train", "ppo", "--env", "fwavsim/Hover-v0", "--config", str(config), "--envs", "2",
-            "--seed", "3", "--out", str(out), "--checkpoint-every", "512"]  # fmt: skip
-    result = CliRunner().invoke(app, [*args, "--timesteps", "1024"])
+            "--seed", "3", "--out", str(out), "--checkpoint-every", "1024"]  # fmt: skip
+    rollout = 2 * HYPERPARAMETERS["n_steps"]  # env-steps per rollout on 2 envs
+    result = CliRunner().invoke(app, [*args, "--timesteps", str(2 * rollout)])
     assert result.exit_code == 0, result.output
     for name in ("model.zip", "vecnormalize.pkl", "policy.npz", "curve.csv", "curve.png",
                  "train.json"):  # fmt: skip
         assert (out / name).is_file(), name
     info = json.loads((out / "train.json").read_text())
-    assert info["seed"] == 3 and info["timesteps"] == 1024 and info["env_steps"] == 1024
+    assert info["seed"] == 3 and info["timesteps"] == info["env_steps"] == 2 * rollout
     assert info["command"].startswith("fwavsim train ppo") and info["revision"]
     assert info["wall_s"] > 0 and info["env_config"]["duration_s"] == 1.0
     rows = (out / "curve.csv").read_text().splitlines()
-    assert rows[0].startswith("env_steps,") and len(rows) == 1 + 1024 // 512
+    assert rows[0].startswith("env_steps,") and len(rows) == 1 + 2
     model = PPO.load(str(out / "model.zip"), device="cpu")
     norm = VecNormalize.load(
         str(out / "vecnormalize.pkl"),
@@ -191,11 +193,15 @@ def test_ppo_cli_writes_model_curve_and_resumes(tmp_path):
     with torch.no_grad():
         expected = model.predict(norm.normalize_obs(obs), deterministic=True)[0]
     assert np.allclose([policy(o) for o in obs], np.clip(expected, -1, 1), atol=1e-5)
-    again = CliRunner().invoke(app, [*args, "--timesteps", "1536", "--resume"])
+    resume = [a for a in args if a not in ("--config", str(config))]
+    again = CliRunner().invoke(app, [*resume, "--timesteps", str(3 * rollout), "--resume"])
     assert again.exit_code == 0, again.output
-    assert json.loads((out / "train.json").read_text())["env_steps"] == 1536
+    assert json.loads((out / "train.json").read_text())["env_steps"] == 3 * rollout
+    assert len((out / "curve.csv").read_text().splitlines()) == 1 + 3
     refused = CliRunner().invoke(app, [*args, "--timesteps", "1024"])
     assert refused.exit_code == 2 and "--resume" in refused.output
+    refused = CliRunner().invoke(app, [*args, "--timesteps", "1024", "--resume"])
+    assert refused.exit_code == 2 and "drop --config" in refused.output
 
 
 def _ppo_episode(duration_s, policy=None):
@@ -258,3 +264,31 @@ def test_perturb_scales_mass_inertia_and_servos():
     a = sim.vehicle.joint_actuator[0]
     assert sim.model.actuator_biasprm[a, 1] == pytest.approx(-sim.vehicle.kp[0] * 1.44)
     assert math.isclose(sim.model.body_subtreemass[fus], subtree + 0.1 * mass)  # mj_setConst
+
+
+def test_a_policy_alone_flies_as_in_the_env(tmp_path):
+    """A policy without a baseline (random weights here) takes the env's one-call fast
+    path; the ppo controller, ticking at 500 Hz, gives the same flight."""
+    from fwavsim.config.schema import FlightEnvConfig
+    from fwavsim.control.ppo import MlpPolicy
+
+    rng = np.random.default_rng(2)
+    sizes = [27, 16, 4]
+    weights = [(rng.normal(0.0, 0.05, (o, i)), rng.normal(0.0, 0.05, o))
+               for i, o in zip(sizes[:-1], sizes[1:])]  # fmt: skip
+    env_cfg = FlightEnvConfig(duration_s=1.0, wind_speed_m_s=(0.0, 0.0))
+    meta = {"env_config": env_cfg.model_dump(mode="json"), "epsilon": 1e-8}
+    MlpPolicy(weights, np.zeros(27), np.ones(27), 10.0, 1e-8, meta).save(tmp_path / "p.npz")
+    cfg = _ppo_episode(0.3, tmp_path / "p.npz")
+    setup = build_episode(cfg)
+    run_episode(cfg, setup.sim, setup.controller, setup.reference)
+    policy = setup.controller.policy
+    env = gym.make("fwavsim/FigureEight-v0", config=env_cfg.model_dump(mode="json"))
+    obs, _ = env.reset(seed=0)
+    for _ in range(15):
+        obs, *_ = env.step(policy(obs).astype(np.float32))
+    sim = env.unwrapped._setup.sim
+    assert sim.tick == setup.sim.tick == 3000
+    assert np.ptp(setup.controller.interface.action) > 0.0  # it acted
+    assert np.array_equal(sim.base_state().position_m, setup.sim.base_state().position_m)
+    assert np.array_equal(sim.base_state().velocity_m_s, setup.sim.base_state().velocity_m_s)

@@ -286,10 +286,11 @@ def build_episode(
         else (cfg.sensors.imu.position_m, cfg.sensors.imu.rpy_deg),
         "camera_mount": None if cfg.sensors.camera is None else camera_mount(camera_model(cfg)),
     }
-    # Without scene objects the model depends on the config alone: a cached build is
-    # reused with its own copy of the MjModel (an episode may perturb its model).
+    # Without scene objects or randomised vehicle parameters the model depends on the
+    # config alone: a cached build is reused with its own copy of the MjModel (an episode
+    # may perturb its model).
     key = None
-    if trim_cache is not None and not scene.objects:
+    if trim_cache is not None and not scene.objects and not parameters:
         key = "vehicle:" + cfg.vehicle.model_dump_json() + repr(sorted(build.items()))
     if key is not None and key in trim_cache:
         cached = trim_cache[key]

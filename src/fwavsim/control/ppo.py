@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -235,7 +236,7 @@ def load_policy(path: str | Path | None = None) -> MlpPolicy:
             weights = [(z[f"w{i}"], z[f"b{i}"]) for i in range(n)]
             return MlpPolicy(weights, z["obs_mean"], z["obs_var"], float(z["clip_obs"]),
                              float(meta["epsilon"]), meta)  # fmt: skip
-    except (KeyError, ValueError, OSError) as exc:
+    except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
         raise ValueError(f"controller.policy: {path} is not a policy file ({exc})") from exc
 
 

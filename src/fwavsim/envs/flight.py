@@ -15,6 +15,7 @@ The policy acts every ``1 / control_rate_hz`` s; between its actions the inner l
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -141,24 +142,29 @@ class FlightEnv(gym.Env):
         self.interface = PolicyInterface(cfg, self.trim_command, ep_cfg.vehicle, baseline)
         self._imu = setup.sensors[0] if cfg.imu_samples > 0 else None
         self._steps = 0
+        self._imu_tick = -1
         sim = setup.sim
+        self._sample_imu()
         obs = self.interface.observe(sim.base_state(), setup.reference.sample(sim.time_s))
         info = {"wind_speed_m_s": speed, "episode_seed": episode_seed,
                 **{f"{k}_factor": v for k, v in factors.items()}}  # fmt: skip
         return obs, info
+
+    def _sample_imu(self) -> None:
+        """The IMU's sample at this tick if one is due and not taken yet (as the episode
+        runner samples sensors before the controller at a tick)."""
+        sim, imu = self._setup.sim, self._imu
+        if imu is not None and imu.clock.due(sim.tick) and self._imu_tick != sim.tick:
+            self.interface.push_imu(imu.sample(sim))
+            self._imu_tick = sim.tick
 
     def _advance(self, n: int) -> None:
         """``n`` physics steps, the IMU sampled at its clock's ticks on the way."""
         sim, imu = self._setup.sim, self._imu
         end = sim.tick + n
         while sim.tick < end and not sim.diverged:
-            if imu is not None and imu.clock.due(sim.tick):
-                self.interface.push_imu(imu.sample(sim))
-            k = (
-                end - sim.tick
-                if imu is None
-                else min(end, imu.clock.next_after(sim.tick)) - sim.tick
-            )
+            self._sample_imu()
+            k = end - sim.tick if imu is None else min(end, imu.clock.next_after(sim.tick)) - sim.tick
             if sim.advance(k)[0] < k:
                 break
 
@@ -199,9 +205,13 @@ class FlightEnv(gym.Env):
                 if sim.diverged:
                     break
         self._steps += 1
+        if not sim.diverged:
+            self._sample_imu()
         state = sim.base_state()
         ref = reference.sample(sim.time_s)
         error = float(np.linalg.norm(ref.position - state.position_m))
+        if not math.isfinite(error):  # a diverged state: the reward takes the error's cap
+            error = math.inf
         stop = check_termination(self._cfg, sim)
         if stop is None and not error <= cfg.max_position_error_m:
             stop = ("position_error", f"tracking error {error:.3f} m > {cfg.max_position_error_m}")
@@ -212,9 +222,10 @@ class FlightEnv(gym.Env):
         w = cfg.reward
         velocity, _ = iface.mean_motion()
         dt = 1.0 / cfg.control_rate_hz
+        speed_error = float(np.linalg.norm(ref.velocity - velocity))
         reward = dt * (
             w.alive - w.position * min(error, cfg.max_position_error_m)
-            - w.velocity * min(float(np.linalg.norm(ref.velocity - velocity)), 10.0)
+            - w.velocity * (min(speed_error, 10.0) if math.isfinite(speed_error) else 10.0)
             - w.action * float(iface.action @ iface.action)
             - w.action_rate * float(np.sum((iface.action - iface.previous_action) ** 2))
         )  # fmt: skip

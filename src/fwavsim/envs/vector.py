@@ -41,8 +41,6 @@ class ThreadVectorEnv(SyncVectorEnv):
         if mode == AutoresetMode.NEXT_STEP and self._autoreset_envs[i]:
             obs, info = env.reset()
             return obs, 0.0, False, False, info, None
-        if mode == AutoresetMode.DISABLED and self._autoreset_envs[i]:
-            raise RuntimeError(f"sub-environment {i} ended: reset it (reset_mask) first")
         obs, reward, terminated, truncated, info = env.step(action)
         if mode == AutoresetMode.SAME_STEP and (terminated or truncated):
             final = {"final_obs": obs, "final_info": info}
@@ -50,6 +48,9 @@ class ThreadVectorEnv(SyncVectorEnv):
         return obs, reward, terminated, truncated, info, final
 
     def step(self, actions):
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._autoreset_envs.any():
+            ended = np.flatnonzero(self._autoreset_envs).tolist()
+            raise RuntimeError(f"sub-environments {ended} ended: reset them (reset_mask) first")
         results = list(self._pool.map(self._step_one, range(self.num_envs),
                                       iterate(self.action_space, actions)))  # fmt: skip
         infos: dict = {}
@@ -96,9 +97,9 @@ def sb3_vec_env(env: ThreadVectorEnv):
 
     class FwavsimVecEnv(VecEnv):
         def __init__(self):
-            super().__init__(env.num_envs, env.single_observation_space, env.single_action_space)
-            self.venv = env
+            self.venv = env  # before VecEnv.__init__, which asks for render_mode
             self._actions = None
+            super().__init__(env.num_envs, env.single_observation_space, env.single_action_space)
 
         def reset(self):
             seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
@@ -117,11 +118,11 @@ def sb3_vec_env(env: ThreadVectorEnv):
             out = []
             for i in range(self.num_envs):
                 info = _info_at(infos, i)
+                if dones[i]:  # SB3: the last step's info; the new episode's in reset_infos
+                    self.reset_infos[i] = {k: v for k, v in info.items()
+                                           if k not in ("final_obs", "final_info")}  # fmt: skip
+                    info = {**info["final_info"], "terminal_observation": info["final_obs"]}
                 info["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-                if dones[i]:
-                    info["terminal_observation"] = infos["final_obs"][i]
-                    info.pop("final_obs", None)
-                    info.pop("final_info", None)
                 out.append(info)
             return obs, rewards.astype(np.float32), dones, out
 

@@ -30,12 +30,14 @@ from fwavsim.config.schema import FlightEnvConfig
 from fwavsim.control.ppo import MlpPolicy
 
 # PPO's settings (stable-baselines3 names). A small MLP (64-64 tanh): it flies in an
-# episode at a few microseconds per action with numpy. log_std_init -1 (an action noise
-# of 0.37): the default 1.0 makes a residual's exploration as large as its authority.
+# episode at a few microseconds per action with numpy. log_std_init -1.5 (an action noise
+# of 0.22): the default 0 makes a residual's exploration as large as its authority. A
+# cautious update (lr 1e-4, clip 0.1, a KL stop): with lr 3e-4, clip 0.2 and 256-step
+# rollouts our first residual run peaked at 97k env-steps and then fell (docs/rl.md).
 HYPERPARAMETERS = {
-    "n_steps": 256, "batch_size": 256, "n_epochs": 5, "learning_rate": 3e-4, "gamma": 0.99,
-    "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "net_arch": [64, 64],
-    "log_std_init": -1.0,
+    "n_steps": 512, "batch_size": 512, "n_epochs": 4, "learning_rate": 1e-4, "gamma": 0.99,
+    "gae_lambda": 0.95, "clip_range": 0.1, "target_kl": 0.02, "ent_coef": 0.0,
+    "net_arch": [64, 64], "log_std_init": -1.5,
 }  # fmt: skip
 CURVE_COLUMNS = ["env_steps", "wall_s", "episodes", "return_mean", "length_mean"]
 
@@ -121,6 +123,10 @@ def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: 
         raise ValueError(f"{out} has a model already: --resume, or another --out")
     previous = json.loads(state_path.read_text()) if resume else {}
     if resume:
+        if config is not None:
+            raise ValueError("--resume goes on with the run's own env config: drop --config")
+        if previous["env_id"] != env_id:
+            raise ValueError(f"--resume: {out} trains {previous['env_id']}, not {env_id}")
         config = FlightEnvConfig.model_validate(previous["env_config"])
         seed, n_envs = previous["seed"], previous["n_envs"]
     config = config or FlightEnvConfig()
@@ -141,13 +147,22 @@ def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: 
         model = PPO("MlpPolicy", vec, seed=seed, device="cpu", policy_kwargs=policy_kwargs,
                     verbose=0, **hp)  # fmt: skip
     curve_csv = out / "curve.csv"
-    if not resume:
-        with open(curve_csv, "w", newline="") as f:
-            csv.writer(f).writerow(CURVE_COLUMNS)
+    kept = []
+    if resume:  # rows past the checkpoint belong to steps the resumed run does again
+        with open(curve_csv, newline="") as f:
+            kept = [r for r in csv.reader(f)][1:]
+        kept = [r for r in kept if int(r[0]) <= model.num_timesteps]
+
+    def write_curve(p):
+        with open(p, "w", newline="") as f:
+            csv.writer(f).writerows([CURVE_COLUMNS, *kept])
+
+    _atomic(curve_csv, write_curve)
     wall0 = float(previous.get("wall_s", 0.0))
     started = time.perf_counter()
     meta = {
-        "env_id": env_id, "env_config": config.model_dump(mode="json"), "seed": seed,
+        "env_id": env_id, "env_config": venv.envs[0].unwrapped.config.model_dump(mode="json"),
+        "seed": seed,
         "n_envs": n_envs, "threads": venv.threads, "timesteps": timesteps,
         "hyperparameters": HYPERPARAMETERS, "command": command or " ".join(sys.argv),
         "revision": revision(), "cpu_count": os.cpu_count(),
@@ -173,6 +188,12 @@ def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: 
             self.episodes += int(np.sum(self.locals["dones"]))
             return True
 
+        def _on_rollout_start(self) -> None:
+            # Here, after the update on the last rollout (SB3 trains after its rollout_end).
+            if self.model.num_timesteps - self.last_checkpoint >= checkpoint_every:
+                save()
+                self.last_checkpoint = self.model.num_timesteps
+
         def _on_rollout_end(self) -> None:
             buf = list(self.model.ep_info_buffer)
             ret = float(np.mean([e["r"] for e in buf])) if buf else float("nan")
@@ -182,9 +203,6 @@ def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: 
                                         f"{wall0 + time.perf_counter() - started:.1f}",
                                         self.episodes, f"{ret:.4f}", f"{length:.1f}"])  # fmt: skip
             meta["episodes"] = self.episodes
-            if self.model.num_timesteps - self.last_checkpoint >= checkpoint_every:
-                save()
-                self.last_checkpoint = self.model.num_timesteps
             if progress is not None:
                 progress(self.model.num_timesteps, timesteps)
 
