@@ -1,6 +1,7 @@
 """The gymnasium environments, the threaded vector env, PPO training and the ppo
 controller (docs/rl.md)."""
 
+import itertools
 import json
 import math
 import warnings
@@ -275,7 +276,7 @@ def test_a_policy_alone_flies_as_in_the_env(tmp_path):
     rng = np.random.default_rng(2)
     sizes = [27, 16, 4]
     weights = [(rng.normal(0.0, 0.05, (o, i)), rng.normal(0.0, 0.05, o))
-               for i, o in zip(sizes[:-1], sizes[1:])]  # fmt: skip
+               for i, o in itertools.pairwise(sizes)]  # fmt: skip
     env_cfg = FlightEnvConfig(duration_s=1.0, wind_speed_m_s=(0.0, 0.0))
     meta = {"env_config": env_cfg.model_dump(mode="json"), "epsilon": 1e-8}
     MlpPolicy(weights, np.zeros(27), np.ones(27), 10.0, 1e-8, meta).save(tmp_path / "p.npz")

@@ -164,7 +164,11 @@ class FlightEnv(gym.Env):
         end = sim.tick + n
         while sim.tick < end and not sim.diverged:
             self._sample_imu()
-            k = end - sim.tick if imu is None else min(end, imu.clock.next_after(sim.tick)) - sim.tick
+            k = (
+                end - sim.tick
+                if imu is None
+                else min(end, imu.clock.next_after(sim.tick)) - sim.tick
+            )
             if sim.advance(k)[0] < k:
                 break
 
