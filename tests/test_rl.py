@@ -293,3 +293,23 @@ def test_a_policy_alone_flies_as_in_the_env(tmp_path):
     assert np.ptp(setup.controller.interface.action) > 0.0  # it acted
     assert np.array_equal(sim.base_state().position_m, setup.sim.base_state().position_m)
     assert np.array_equal(sim.base_state().velocity_m_s, setup.sim.base_state().velocity_m_s)
+
+
+def test_imu_samples_in_the_observation():
+    """The imu group: the last 40 IMU rows (1 kHz: one wingbeat) at each 50 Hz step, scaled
+    by g and 10 rad/s. Hovering on pid-gs the specific force rocks by g's at the wingbeat
+    frequency; its mean over the wingbeat is about 1 g up the body z axis."""
+    _quiet()
+    groups = ["position_error", "velocity_error", "velocity", "attitude", "angular_rate",
+              "reference", "last_action", "imu"]  # fmt: skip
+    env = gym.make("fwavsim/Hover-v0", baseline="pid-gs", duration_s=1.0,
+                   wind_speed_m_s=(0.0, 0.0), observation=groups, imu_samples=40)  # fmt: skip
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (27 + 240,)
+    for _ in range(20):
+        obs, *_ = env.step(np.zeros(4, np.float32))
+    imu = obs[27:].reshape(40, 6)
+    assert abs(imu[:, 2].mean() - 1.0) < 0.2 and np.ptp(imu[:, 2]) > 1.0
+    with pytest.raises(ConfigError, match="imu"):
+        gym.make("fwavsim/Hover-v0", imu_samples=4)
