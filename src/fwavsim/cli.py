@@ -469,17 +469,9 @@ def bench(
             v = bench_vector(seconds=max(seconds, 2.0), progress=status.update)
         table = Table(title=f"fwavsim/FigureEight-v0 vector env, {v.threads} threads, still "
                       f"air, {v.physics_steps_per_env_step} physics steps per env step")  # fmt: skip
-        for col in (
-            "mode",
-            "N",
-            "env-steps/s",
-            "vs N = 1",
-            "physics steps/s",
-            "bare rollout steps/s",
-            "vs bare",
-            "AsyncVectorEnv env-steps/s",
-            "vs async",
-        ):
+        # Short headers: rich fits the table to 80 columns when not on a terminal.
+        for col in ("mode", "N", "env-steps/s", "/N=1", "physics steps/s", "bare rollout",
+                    "/bare", "async env-steps/s", "/async"):  # fmt: skip
             table.add_column(col)
         for row in v.rows:
             a = row.async_env_steps_per_s
@@ -491,8 +483,10 @@ def bench(
                           "-" if a is None else f"{row.env_steps_per_s / a:.2f}")  # fmt: skip
         console.print(table)
         console.print(
-            "alone: the policy alone, zero action (the vehicle falls in ~0.7 s: "
-            "resets included); residual: on pid-gs, zero action (flies throughout)"
+            "alone: the policy alone, zero action (the vehicle falls in ~0.7 s: resets "
+            "included); residual: on pid-gs, zero action (flies throughout); bare rollout: "
+            "mujoco.rollout of the bare model [steps/s], same threads; async: gymnasium's "
+            "AsyncVectorEnv, one process per env"
         )
 
 
