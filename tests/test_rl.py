@@ -313,3 +313,18 @@ def test_imu_samples_in_the_observation():
     assert abs(imu[:, 2].mean() - 1.0) < 0.2 and np.ptp(imu[:, 2]) > 1.0
     with pytest.raises(ConfigError, match="imu"):
         gym.make("fwavsim/Hover-v0", imu_samples=4)
+
+
+def test_the_vector_benchmark_runs():
+    """``fwavsim bench --vector``'s measurement, small (its figures are in
+    docs/performance.md): N = 1 and 2, threads against N = 1, the bare rollout and the
+    process-based vector env."""
+    from fwavsim.experiments.bench_vector import bench_vector
+
+    result = bench_vector(ns=(1, 2), seconds=0.2, modes=("alone",), threads=2)
+    assert [r.n_envs for r in result.rows] == [1, 2]
+    assert result.physics_steps_per_env_step == 200
+    for row in result.rows:
+        assert row.env_steps_per_s > 0 and row.bare_steps_per_s > row.physics_steps_per_s > 0
+        assert row.async_env_steps_per_s > 0
+    assert result.speedup(result.rows[0]) == 1.0
