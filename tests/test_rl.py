@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import fwavsim.envs  # noqa: F401  (registers the ids)
+import fwavsim.envs  # registers the ids
 from fwavsim.config.loader import ConfigError, episode_from_dict, load_episode
 from fwavsim.envs.vector import make_vector, sb3_vec_env
 from fwavsim.pipeline import build_episode
@@ -31,6 +31,14 @@ def test_check_env_passes(env_id):
     env = gym.make(env_id, **SHORT)
     check_env(env.unwrapped, skip_render_check=True)
     assert env.observation_space.shape == (27,) and env.action_space.shape == (4,)
+
+
+def test_registered_ids_resolve_by_module():
+    """``gymnasium.make("fwavsim.envs:<id>")`` imports the package that registers the ids
+    (gymnasium 1.x has no plugin entry points)."""
+    env = gym.make("fwavsim.envs:fwavsim/Hover-v0", duration_s=1.0)
+    assert env.spec.id == "fwavsim/Hover-v0" and env.unwrapped.config.task == "hover"
+    assert set(fwavsim.envs.ENV_IDS) <= set(gym.registry)
 
 
 def test_the_same_seed_gives_identical_observations():
