@@ -465,6 +465,11 @@ def bench(
     if vector:
         from fwavsim.experiments.bench_vector import bench_vector
 
+        try:
+            import gymnasium  # noqa: F401
+        except ImportError:
+            _fail("fwavsim bench --vector needs the rl extra: pip install 'fwavsim[rl]'")
+
         with console.status("vector env") as status:
             v = bench_vector(seconds=max(seconds, 2.0), progress=status.update)
         table = Table(title=f"fwavsim/FigureEight-v0 vector env, {v.threads} threads, still "
@@ -891,7 +896,14 @@ def train_ppo_command(
     train.json (command, seed, revision, budget, env-steps, wall time); --resume continues
     an interrupted run to TIMESTEPS (docs/rl.md). Needs the rl extra."""
     from fwavsim.config.loader import load_env_config
-    from fwavsim.envs import ENV_IDS
+
+    try:
+        import stable_baselines3  # noqa: F401
+        import torch  # noqa: F401
+
+        from fwavsim.envs import ENV_IDS
+    except ImportError as exc:
+        _fail(f"fwavsim train ppo needs the rl extra: pip install 'fwavsim[rl]' ({exc})")
 
     if env not in ENV_IDS:
         _fail(f"--env {env!r}: one of {sorted(ENV_IDS)}")
