@@ -289,9 +289,10 @@ def build_episode(
     # Without scene objects or randomised vehicle parameters the model depends on the
     # config alone: a cached build is reused with its own copy of the MjModel (an episode
     # may perturb its model).
+    vehicle_json = cfg.vehicle.model_dump_json()  # the caches' keys
     key = None
     if trim_cache is not None and not scene.objects and not parameters:
-        key = "vehicle:" + cfg.vehicle.model_dump_json() + repr(sorted(build.items()))
+        key = "vehicle:" + vehicle_json + repr(sorted(build.items()))
     if key is not None and key in trim_cache:
         cached = trim_cache[key]
         vehicle = replace(cached, model=copy.copy(cached.model))
@@ -312,7 +313,7 @@ def build_episode(
         or cfg.controller.trim
     )
     if needs_trim:
-        key = cfg.vehicle.model_dump_json() + cfg.sim.model_dump_json()
+        key = vehicle_json + cfg.sim.model_dump_json()
         if trim_cache is not None and key in trim_cache:
             trim_result = trim_cache[key]
         else:

@@ -193,7 +193,8 @@ class MlpPolicy:
     def __init__(self, weights: list[tuple[np.ndarray, np.ndarray]], obs_mean: np.ndarray,
                  obs_var: np.ndarray, clip_obs: float, epsilon: float, meta: dict):  # fmt: skip
         self.weights = weights
-        self.obs_mean, self.obs_std = obs_mean, np.sqrt(obs_var + epsilon)
+        self.obs_mean, self.obs_var = obs_mean, obs_var
+        self.obs_std = np.sqrt(obs_var + epsilon)
         self.clip_obs = clip_obs
         self.meta = meta
         self.config = FlightEnvConfig.model_validate(meta["env_config"])
@@ -214,7 +215,7 @@ class MlpPolicy:
         arrays.update({f"b{i}": b for i, (_, b) in enumerate(self.weights)})
         tmp = path.with_name(f".{path.name}.partial")
         with open(tmp, "wb") as f:
-            np.savez(f, obs_mean=self.obs_mean, obs_var=self.obs_std**2 - self.meta["epsilon"],
+            np.savez(f, obs_mean=self.obs_mean, obs_var=self.obs_var,
                      clip_obs=self.clip_obs, meta=json.dumps(self.meta, sort_keys=True),
                      **arrays)  # fmt: skip
         tmp.replace(path)

@@ -106,16 +106,15 @@ class FlightEnv(gym.Env):
                 f"({1.0 / self.dt_s:g} Hz)"
             )
         self.max_steps = round(self.episode_config.duration_s * cfg.control_rate_hz)
-        size = PolicyInterface(cfg, self.trim_command, self.episode_config.vehicle,
-                               nominal[1].controller if cfg.baseline != "none" else None).size  # fmt: skip
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (size,), np.float32)
+        iface = PolicyInterface(cfg, self.trim_command, self.episode_config.vehicle,
+                                nominal[1].controller if cfg.baseline != "none" else None)  # fmt: skip
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (iface.size,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (len(cfg.action_channels),), np.float32)
         self.render_mode = None
         self._setup = None
         # State rows of one policy step's inner ticks (the fast path, _advance_alone).
-        ticks = round(cfg.inner_rate_hz / cfg.control_rate_hz)
-        self._rec_t = np.zeros(ticks, dtype=np.int64)
-        self._rec_rows = np.zeros((ticks, len(STATE_COLUMNS)))
+        self._rec_t = np.zeros(iface.ticks_per_action, dtype=np.int64)
+        self._rec_rows = np.zeros((iface.ticks_per_action, len(STATE_COLUMNS)))
 
     def _build(self, seed: int, wind: dict):
         cfg = episode_from_dict({**self._episode, "seed": seed, "wind": wind})

@@ -90,12 +90,14 @@ CHUNK = 20  # steps per call, one control period at 500 Hz and dt = 1e-4 s, as i
 RECORD_EVERY = 5  # a state row every 5 steps (2 kHz), as in the default episode
 
 
-def _rate(fn, steps_per_call: int, seconds: float) -> float:
+def call_rate(fn, steps_per_call: int, seconds: float, batch: int = 25) -> float:
+    """Steps per second of ``fn`` (``steps_per_call`` each), called in batches of
+    ``batch`` until ``seconds`` have passed (a batch keeps the clock out of cheap calls)."""
     n, start = 0, time.perf_counter()
     while True:
-        for _ in range(25):
+        for _ in range(batch):
             fn()
-        n += 25 * steps_per_call
+        n += batch * steps_per_call
         elapsed = time.perf_counter() - start
         if elapsed >= seconds:
             return n / elapsed
@@ -145,7 +147,7 @@ def bench_step(
     )
     for _ in range(rounds):
         for i, (fn, steps) in enumerate(variants):
-            rates[i].append(_rate(fn, steps, seconds))
+            rates[i].append(call_rate(fn, steps, seconds))
         # Keep the free bodies from falling far: reset between rounds.
         for s_ in sims:
             s_.reset()
@@ -226,7 +228,7 @@ def bench_sensors(seconds: float = 1.0, rounds: int = 3, episode_s: float = 1.0)
     best = [0.0, 0.0]
     for _ in range(rounds):
         for i, fn in enumerate((bare, ours)):
-            best[i] = max(best[i], _rate(fn, n, seconds))
+            best[i] = max(best[i], call_rate(fn, n, seconds))
     rtf = []
     for cfg in (sensed_cfg, plain_cfg):
         times = []
@@ -409,5 +411,5 @@ def bench_controllers(controllers=("hover-pid", "pid-gs", "l1", "l1-pid-gs", "nm
         update_s[name] = calls[1] / max(calls[0], 1)
     vehicle = build_vehicle(episode.vehicle, ground=False)
     model, data = vehicle.model, mujoco.MjData(vehicle.model)
-    bare = _rate(lambda: mujoco.mj_step(model, data, 100), 100, seconds)
+    bare = call_rate(lambda: mujoco.mj_step(model, data, 100), 100, seconds)
     return ControllerBenchResult(update_s, rates, 1.0 / bare)

@@ -8,10 +8,11 @@ machine)."""
 from __future__ import annotations
 
 import os
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from fwavsim.experiments.bench import call_rate
 
 ASYNC_MAX_ENVS = 8  # one process per env: 64 processes do not fit in 2 cores' time or memory
 
@@ -49,12 +50,10 @@ MODES = {
 
 
 def _rate(step, n_envs: int, seconds: float) -> float:
-    step()  # warm-up
-    t0, k = time.perf_counter(), 0
-    while time.perf_counter() - t0 < seconds:
-        step()
-        k += 1
-    return k * n_envs / (time.perf_counter() - t0)
+    """Calls per second of ``step`` times ``n_envs``, after a warm-up call; one call at a
+    time (a call here lasts milliseconds to a second)."""
+    step()
+    return call_rate(step, n_envs, seconds, batch=1)
 
 
 def _bare_rate(model, n_envs: int, threads: int, seconds: float) -> float:
@@ -93,13 +92,11 @@ def bench_vector(env_id: str = "fwavsim/FigureEight-v0", ns=(1, 2, 8, 64), secon
             if progress is not None:
                 progress(f"{mode}, N = {n}")
             env = make_vector(env_id, n, threads=threads, **kwargs)
+            env.reset(seed=0)
             one = env.envs[0].unwrapped
-            per_step = one.inner_steps * round(
-                one.config.inner_rate_hz / one.config.control_rate_hz
-            )
+            per_step = one.inner_steps * one.interface.ticks_per_action
             if result is None:
                 result = VectorBench(threads, per_step)
-            env.reset(seed=0)
             action = np.zeros(env.action_space.shape, np.float32)
             rate = _rate(lambda env=env, action=action: env.step(action), n, seconds)
             model = one._setup.sim.model

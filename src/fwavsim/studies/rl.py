@@ -28,6 +28,8 @@ import numpy as np
 
 from fwavsim.config.schema import FlightEnvConfig
 from fwavsim.control.ppo import MlpPolicy
+from fwavsim.io.export import write_atomically
+from fwavsim.viz.report import PNG_METADATA
 
 # PPO's settings (stable-baselines3 names). A small MLP (64-64 tanh): it flies in an
 # episode at a few microseconds per action with numpy. log_std_init -1.5 (an action noise
@@ -58,10 +60,14 @@ def revision() -> str:
 
 
 def _atomic(path: Path, write) -> None:
-    """``write(tmp)`` then rename to ``path`` (the temporary name keeps the suffix)."""
-    tmp = path.with_name(f".partial-{path.name}")
-    write(tmp)
-    Path(tmp).replace(path)
+    """``write(tmp)`` on a hidden path of the same name, then renamed over ``path``
+    (:func:`fwavsim.io.export.write_atomically`, replacing the earlier file)."""
+
+    def run(tmp: Path) -> Path:
+        write(tmp)
+        return tmp
+
+    write_atomically(path, run, replaces=lambda p: p.is_file())
 
 
 def export_policy(model, vecnormalize, meta: dict) -> MlpPolicy:
@@ -95,7 +101,7 @@ def draw_curve(curve_csv: Path, png: Path) -> None:
     ax.set_ylabel("mean episode return (last 100)")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    _atomic(png, lambda p: fig.savefig(p, format="png", metadata={"Software": None}))
+    _atomic(png, lambda p: fig.savefig(p, format="png", metadata=PNG_METADATA))
     plt.close(fig)
 
 
@@ -150,7 +156,7 @@ def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: 
     kept = []
     if resume:  # rows past the checkpoint belong to steps the resumed run does again
         with open(curve_csv, newline="") as f:
-            kept = [r for r in csv.reader(f)][1:]
+            kept = list(csv.reader(f))[1:]
         kept = [r for r in kept if int(r[0]) <= model.num_timesteps]
 
     def write_curve(p):
@@ -173,7 +179,7 @@ def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: 
         info = {**meta, "env_steps": done, "wall_s": wall0 + time.perf_counter() - started}
         _atomic(model_path, lambda p: model.save(str(p)))
         _atomic(norm_path, lambda p: vec.save(str(p)))
-        _atomic(out / "policy.npz", lambda p: export_policy(model, vec, info).save(p))
+        export_policy(model, vec, info).save(out / "policy.npz")  # atomic itself
         _atomic(state_path, lambda p: Path(p).write_text(json.dumps(info, indent=2) + "\n"))
         draw_curve(curve_csv, out / "curve.png")
         return info
