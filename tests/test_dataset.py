@@ -325,36 +325,71 @@ def test_euroc_export_parses_with_a_reader_from_the_spec(reference, tmp_path):
 
 def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
     """The rosbag2 (MCAP) export: message counts, stamps and values equal the CSVs, read
-    with rosbags (deserialising CDR with its own typestore) and with the mcap reader."""
+    with rosbags (deserialising CDR with its own Kilted typestore) and with the mcap reader;
+    REP-105 frames, natural point-field types, IMU covariances from the noise model, /clock
+    and the offered QoS recorded."""
     from mcap.reader import make_reader
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
+    from fwavsim.bridge.messages import DEFAULT_START_EPOCH_S
     from fwavsim.io.rosbag import export_rosbag2
 
     ep = open_episode(reference[0] / "episode_0000")
     bag = export_rosbag2(ep, tmp_path / "bag")
     state, imu, lidar = ep.table("state"), ep.table("imu"), ep.table("lidar")
-    ts = get_typestore(Stores.ROS2_HUMBLE)
+    epoch_ns = DEFAULT_START_EPOCH_S * 10**9
+    ts = get_typestore(Stores.ROS2_KILTED)
     msgs: dict[str, list] = {}
     with Reader(bag) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
         for c, t, raw in reader.messages():
             msgs.setdefault(c.topic, []).append((t, ts.deserialize_cdr(raw, c.msgtype)))
     assert counts["/ground_truth/odometry"] == counts["/tf"] == len(state["t_us"])
     assert counts["/imu"] == len(imu["t_us"]) and counts["/lidar/points"] == len(lidar["t_us"])
     assert counts["/camera/image_raw"] == counts["/camera/camera_info"] == 2
+    # Every topic records the QoS it is offered with: best effort for sensors.
+    assert all(len(q) == 1 for q in qos.values())
+    assert qos["/imu"][0].reliability.name == "BEST_EFFORT"
+    assert qos["/tf"][0].reliability.name == "RELIABLE" and qos["/tf"][0].depth == 100
+    assert qos["/tf_static"][0].durability.name == "TRANSIENT_LOCAL"
     odo = msgs["/ground_truth/odometry"]
-    assert [t for t, _ in odo] == (state["t_us"] * 1000).tolist()
+    assert [t for t, _ in odo] == (epoch_ns + state["t_us"] * 1000).tolist()
+    assert {m.header.frame_id for _, m in odo} == {"odom"}
     np.testing.assert_allclose([m.pose.pose.position.z for _, m in odo], state["pz"])
+    # /clock at each controller update, from the start epoch.
+    meta = ep.meta
+    every_us = round(1e6 / meta["config"]["controller"]["rate_hz"])
+    clock = [m.clock.sec * 10**9 + m.clock.nanosec for _, m in msgs["/clock"]]
+    assert clock == [epoch_ns + k * every_us * 1000 for k in range(len(clock))]
+    assert len(clock) == int(np.ceil(meta["ticks"] * meta["dt_s"] * 1e6 / every_us))
     imu_msgs = msgs["/imu"]
     assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in imu_msgs] == (
-        imu["t_us"] * 1000).tolist()  # fmt: skip
+        epoch_ns + imu["t_us"] * 1000).tolist()  # fmt: skip
     np.testing.assert_allclose([m.linear_acceleration.z for _, m in imu_msgs], imu["az"])
+    # The reference episode's IMU is the ADIS16448 preset at its configured rate: white
+    # noise variance density^2 x rate on the diagonal.
+    rate = meta["config"]["sensors"]["imu"]["rate_hz"]
+    first = imu_msgs[0][1]
+    np.testing.assert_allclose(first.angular_velocity_covariance.reshape(3, 3),
+                               np.eye(3) * 1.6968e-4**2 * rate)  # fmt: skip
+    np.testing.assert_allclose(first.linear_acceleration_covariance.reshape(3, 3),
+                               np.eye(3) * 2.0e-3**2 * rate)  # fmt: skip
+    assert first.orientation_covariance[0] == -1.0
     cloud = msgs["/lidar/points"][1][1]
-    assert cloud.width == int(lidar["points"][1]) and cloud.point_step == 32
-    pts = np.frombuffer(bytes(cloud.data), "<f4").reshape(-1, 8)
-    np.testing.assert_array_equal(pts[:, :4], ep.scan(1)["points"])
+    assert cloud.width == int(lidar["points"][1]) and cloud.point_step == 28
+    types = {f.name: (f.offset, f.datatype) for f in cloud.fields}
+    assert types["ring"] == (20, 4) and types["x"] == (0, 7)  # UINT16, FLOAT32
+    dtype = np.dtype({"names": ["xyzi", "time", "ring", "label", "instance"],
+                      "formats": [("<f4", 4), "<f4", "<u2", "<u2", "<u2"],
+                      "offsets": [0, 16, 20, 22, 24], "itemsize": 28})  # fmt: skip
+    pts = np.frombuffer(bytes(cloud.data), dtype)
+    scan = ep.scan(1)
+    np.testing.assert_array_equal(pts["xyzi"], scan["points"])
+    np.testing.assert_array_equal(pts["ring"], scan["ring"])
+    np.testing.assert_array_equal(pts["label"], scan["class_id"])
+    np.testing.assert_array_equal(pts["instance"], scan["instance"])
     image = msgs["/camera/image_raw"][0][1]
     assert (image.encoding, image.width, image.height) == ("rgb8", 80, 60)
     # Per-wing wrenches about the CoM: force and torque as in state.csv; both wings' torques
@@ -367,14 +402,16 @@ def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
     total = state["torque_l_x"] + state["torque_r_x"]
     assert np.abs(total - state["aero_torque_x"]).max() < 1e-3 * np.abs(total).max()
     tf = msgs["/tf"][3][1].transforms
-    assert [x.child_frame_id for x in tf] == ["base_link", "cog"]
+    assert [(x.header.frame_id, x.child_frame_id) for x in tf] == [("odom", "base_link"),
+                                                                   ("odom", "cog")]  # fmt: skip
     assert tf[1].transform.translation.z == pytest.approx(state["com_z"][3])
-    # Static mounts, latched: the LiDAR at its configured position in base_link.
+    # Static frames, latched: map -> odom, and the LiDAR at its configured position in
+    # base_link.
     ((_, static),) = msgs["/tf_static"]
     frames = {x.child_frame_id: x for x in static.transforms}
-    assert set(frames) == {"imu", "lidar", "camera_optical"}
+    assert set(frames) == {"odom", "imu", "lidar", "camera_optical"}
+    assert frames["odom"].header.frame_id == "map"
     assert frames["lidar"].transform.translation.z == pytest.approx(0.02)
-    assert "durability: 1" in (bag / "metadata.yaml").read_text()  # transient local
     # Ground-truth boxes: one marker array per scan, a cube per boxes.csv row.
     boxes = msgs["/lidar/boxes"]
     assert len(boxes) == len(lidar["t_us"])
@@ -389,6 +426,11 @@ def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
     assert {s.name for s in summary.schemas.values()} >= {"sensor_msgs/msg/Imu",
                                                           "nav_msgs/msg/Odometry"}  # fmt: skip
     assert (bag / "metadata.yaml").is_file()
+    # Another start epoch shifts every stamp.
+    again = export_rosbag2(ep, tmp_path / "bag1", start_epoch_s=10.0)
+    with Reader(again) as reader:
+        first_t = min(t for _, t, _ in reader.messages())
+    assert first_t == 10 * 10**9
 
 
 FOXGLOVE_READER = Path(__file__).parent.parent / "tools" / "foxglove-read"
@@ -402,6 +444,7 @@ def test_rosbag2_export_reads_with_foxglove_libraries(reference, tmp_path):
     node = shutil.which("node")
     if node is None or not (FOXGLOVE_READER / "node_modules").is_dir():
         pytest.skip("Foxglove's readers not installed (make test installs them)")
+    from fwavsim.bridge.messages import DEFAULT_START_EPOCH_S
     from fwavsim.io.rosbag import export_rosbag2
 
     ep = open_episode(reference[0] / "episode_0000")
@@ -413,11 +456,12 @@ def test_rosbag2_export_reads_with_foxglove_libraries(reference, tmp_path):
     state, imu, lidar = ep.table("state"), ep.table("imu"), ep.table("lidar")
     assert {t["encoding"] for t in topics.values()} == {"ros2msg"}
     assert {t["messageEncoding"] for t in topics.values()} == {"cdr"}
+    epoch_ns = DEFAULT_START_EPOCH_S * 10**9
     for topic, times in (("/ground_truth/odometry", state["t_us"]), ("/imu", imu["t_us"]),
                          ("/wing/right/wrench", state["t_us"]), ("/lidar/points", lidar["t_us"]),
                          ("/lidar/boxes", lidar["t_us"])):  # fmt: skip
         assert topics[topic]["count"] == len(times)
-        assert [int(t) for t in topics[topic]["times"]] == (times * 1000).tolist()
+        assert [int(t) for t in topics[topic]["times"]] == (epoch_ns + times * 1000).tolist()
     last = topics["/ground_truth/odometry"]["last"]["pose"]["pose"]["position"]
     assert (last["x"], last["z"]) == (state["px"][-1], state["pz"][-1])
     wrench = topics["/wing/right/wrench"]["first"]["wrench"]
@@ -427,7 +471,7 @@ def test_rosbag2_export_reads_with_foxglove_libraries(reference, tmp_path):
     assert cloud["width"] == int(lidar["points"][0]) and len(cloud["fields"]) == 8
     assert topics["/camera/image_raw"]["first"]["encoding"] == "rgb8"
     static = topics["/tf_static"]["first"]["transforms"]
-    assert {x["child_frame_id"] for x in static} == {"imu", "lidar", "camera_optical"}
+    assert {x["child_frame_id"] for x in static} == {"odom", "imu", "lidar", "camera_optical"}
 
 
 def _kitti_calib(path):

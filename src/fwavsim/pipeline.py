@@ -8,7 +8,7 @@ import copy
 import json
 import math
 import platform
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -24,6 +24,7 @@ from fwavsim.config.schema import (
     CustomControllerConfig,
     EpisodeConfig,
     HoverControllerConfig,
+    ImuConfig,
     L1ControllerConfig,
     NmpcControllerConfig,
     OpenLoopControllerConfig,
@@ -40,7 +41,7 @@ from fwavsim.control.reference import FigureEightReference, HoverReference, Wayp
 from fwavsim.io.sinks import EpisodeDirectorySink
 from fwavsim.sensors.base import SensorClock
 from fwavsim.sensors.camera import CameraModel, CameraSensor
-from fwavsim.sensors.imu import ImuSensor, imu_noise_from
+from fwavsim.sensors.imu import ImuNoise, ImuSensor, imu_noise_from
 from fwavsim.sensors.lidar import (
     LIDAR_PRESETS,
     LidarPattern,
@@ -67,6 +68,17 @@ IMU_OVERRIDES = (
     "gyro_sigma", "accel_sigma", "gyro_turn_on_bias", "accel_turn_on_bias",
     "scale_factor_std", "vibration_gain",
 )  # fmt: skip
+
+
+def imu_noise(imu: ImuConfig) -> ImuNoise:
+    """The noise parameters of ``imu``: its preset with the overrides it sets."""
+    return imu_noise_from(
+        imu.preset,
+        **{k: getattr(imu, k) for k in IMU_OVERRIDES},
+        misalignment_std_rad=None
+        if imu.misalignment_std_deg is None
+        else math.radians(imu.misalignment_std_deg),
+    )
 
 
 @dataclass
@@ -132,13 +144,7 @@ def make_sensors(cfg: EpisodeConfig, root, sim: Simulator) -> list:
     sensors = []
     imu = cfg.sensors.imu
     if imu is not None:
-        noise = imu_noise_from(
-            imu.preset,
-            **{k: getattr(imu, k) for k in IMU_OVERRIDES},
-            misalignment_std_rad=None
-            if imu.misalignment_std_deg is None
-            else math.radians(imu.misalignment_std_deg),
-        )
+        noise = imu_noise(imu)
         clock = SensorClock.from_rate(imu.rate_hz, imu.offset_s, cfg.sim.dt_s)
         sensors.append(ImuSensor(noise, clock, cfg.sim.dt_s, component_rng(root, "imu"),
                                  average=imu.filter == "average"))  # fmt: skip
@@ -495,19 +501,31 @@ def run_episode_to(
     index: int,
     trim_cache: dict | None = None,
     progress: Callable[[float], None] | None = None,
+    *,
+    live: Sequence = (),
+    wrap: Callable[[EpisodeSetup], tuple] | None = None,
+    extra_files: Callable[[EpisodeSummary], dict[str, bytes]] | None = None,
 ) -> tuple[EpisodeSummary, dict]:
     """Run episode ``index`` of ``cfg`` into ``out_dir/episode_NNNN`` (atomically: the
     directory appears only when complete, ``scene.json`` included when the scene has
-    objects); returns its summary and drawn parameters."""
+    objects); returns its summary and drawn parameters.
+
+    The ROS 2 bridge adds ``live`` sinks (:func:`fwavsim.sim.episode.run_episode`),
+    ``wrap(setup) -> (reference, controller)`` in place of the setup's, and
+    ``extra_files(summary) -> {path: bytes}`` written into the episode directory."""
     setup = build_episode(cfg, index, trim_cache)
     sink = EpisodeDirectorySink(episode_dir(out_dir, index), parquet=cfg.logging.parquet)
     try:
-        summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink],
+        reference, controller = (setup.reference, setup.controller) if wrap is None else wrap(setup)
+        summary = run_episode(cfg, setup.sim, controller, reference, [sink],
                               sensors=setup.sensors, index=index, seed=cfg.seed,
-                              progress=progress, estimator=setup.estimator)  # fmt: skip
+                              progress=progress, estimator=setup.estimator,
+                              live=live)  # fmt: skip
         scene = setup.sim.vehicle.scene
         if scene is not None and scene.scene.objects:
             sink.write_file("scene.json", strict_json(scene.scene.record(), indent=1).encode())
+        for name, data in (extra_files(summary) if extra_files is not None else {}).items():
+            sink.write_file(name, data)
     except BaseException:
         sink.abort()
         raise

@@ -1264,6 +1264,66 @@ def fuselage_lowest_extent_m(fuselage: FuselageConfig) -> float:
     return fuselage.size_m[2]
 
 
+class BridgeConfig(Strict):
+    """The live ROS 2 bridge (``fwavsim bridge``; docs/ros2.md): how simulated time runs,
+    which commands come in, and the lockstep failsafe. ``fwavsim run`` ignores it, except
+    ``start_epoch_s``, which the bag export also stamps with."""
+
+    mode: Literal["paced", "fast", "lockstep"] = Field(
+        "paced",
+        description="paced: sim time follows the wall clock (x real_time_factor); fast: as "
+        "fast as it runs; lockstep: each input tick waits for the external command",
+    )
+    real_time_factor: float = Field(1.0, gt=0.0, le=100.0, description="paced: sim s per wall s")
+    domain_id: int = Field(0, ge=0, le=232, description="DDS domain (ROS_DOMAIN_ID)")
+    loopback: bool = Field(
+        False, description="DDS on 127.0.0.1 only, no multicast (tests; one machine)"
+    )
+    start_epoch_s: float = Field(
+        1_767_225_600.0, ge=0.0, le=4.0e9,
+        description="message stamp of sim time 0 [s since 1970]; default 2026-01-01",
+    )  # fmt: skip
+    input: Literal["none", "wingbeat", "setpoint"] = Field(
+        "none",
+        description="what an external node commands: nothing (the onboard controller flies "
+        "the reference), the wingbeat, or the onboard controller's setpoint",
+    )
+    input_rate_hz: float | None = Field(
+        None, ge=1.0, le=1000.0,
+        description="input ticks (lockstep waits at each) [Hz]; None: the controller's rate; "
+        "divides it",
+    )  # fmt: skip
+    timeout_s: float = Field(
+        0.5, gt=0.0, le=60.0, description="lockstep: wall time to wait for a tick's command"
+    )
+    hold_s: float = Field(
+        0.05, ge=0.0, le=10.0,
+        description="sim time the last command is held without a new one, then the onboard "
+        "hover controller takes over where the vehicle is",
+    )  # fmt: skip
+    latency_s: float = Field(
+        0.0, ge=0.0, le=1.0,
+        description="injected command latency [s of sim time]: a command applies this long "
+        "after its stamp",
+    )  # fmt: skip
+    ground_truth_rate_hz: float | None = Field(
+        None, ge=1.0, le=1e6,
+        description="rate of /tf, odometry, wind and wrenches [Hz]; None: every state row; "
+        "divides logging.state_rate_hz",
+    )  # fmt: skip
+    discovery_s: float = Field(
+        1.0,
+        ge=0.0,
+        le=60.0,
+        description="wall time to wait after creating the topics, for DDS discovery",
+    )
+    foxglove_port: int | None = Field(
+        None, ge=0, le=65535,
+        description="also serve the topics to Foxglove on ws://localhost:PORT (0: any free "
+        "port); None: off",
+    )  # fmt: skip
+
+
 class EpisodeConfig(Strict):
     """One episode: a vehicle in a scene, with wind, a controller and a reference."""
 
@@ -1292,6 +1352,25 @@ class EpisodeConfig(Strict):
     sensors: SensorsConfig = SensorsConfig()
     randomize: RandomizeConfig = RandomizeConfig()
     termination: TerminationConfig = TerminationConfig()
+    bridge: BridgeConfig = BridgeConfig()
+
+    @model_validator(mode="after")
+    def _bridge_rates(self) -> EpisodeConfig:
+        b = self.bridge
+        for field, rate, of, base in (
+            ("bridge.input_rate_hz", b.input_rate_hz, "controller.rate_hz",
+             self.controller.rate_hz),
+            ("bridge.ground_truth_rate_hz", b.ground_truth_rate_hz, "logging.state_rate_hz",
+             self.logging.state_rate_hz or 1.0 / self.sim.dt_s),
+        ):  # fmt: skip
+            if rate is None:
+                continue
+            ratio = base / rate
+            if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6 * ratio:
+                raise ValueError(
+                    f"{field}={rate} must divide {of} ({base:g} Hz) into a whole number of ticks"
+                )
+        return self
 
     @model_validator(mode="after")
     def _start_and_sizes(self) -> EpisodeConfig:

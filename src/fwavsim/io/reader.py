@@ -28,6 +28,15 @@ def file_table(directory: Path) -> dict[str, dict]:
     return out
 
 
+def scan_dict(points: np.ndarray, extra: np.ndarray, label: np.ndarray, boxes: list[dict]) -> dict:
+    """A scan's arrays (its ``.bin``, ``.extra.bin`` and ``.label`` files as (n, 4), (n, 4)
+    float32 and (n,) uint32, and its ``.boxes.csv`` rows) as :meth:`Episode.scan` gives
+    them."""
+    return {"points": points, "time_offset_s": extra[:, 0], "ring": extra[:, 1].astype(int),
+            "instance": extra[:, 2].astype(int), "class_id": extra[:, 3].astype(int),
+            "label": label, "boxes": boxes}  # fmt: skip
+
+
 class EpisodeError(ValueError):
     """A missing, truncated or inconsistent episode file (the message names it)."""
 
@@ -132,9 +141,7 @@ class Episode:
             raise EpisodeError(f"{boxes_path}: missing")
         with boxes_path.open() as fh:
             boxes = list(csv.DictReader(fh))
-        return {"points": pts, "time_offset_s": extra[:, 0], "ring": extra[:, 1].astype(int),
-                "instance": extra[:, 2].astype(int), "class_id": extra[:, 3].astype(int),
-                "label": label, "boxes": boxes}  # fmt: skip
+        return scan_dict(pts, extra, label, boxes)
 
     def frame(self, i: int) -> dict:
         """Camera frame ``i``: ``rgb`` (h, w, 3) uint8 and, where written, ``depth_m``

@@ -57,12 +57,13 @@ class EpisodeSummary:
 class _Buffer:
     """Row buffer of one stream that the simulator fills in place; flushed to the sinks."""
 
-    def __init__(self, name: str, n_columns: int, sinks: Sequence):
-        self.name, self.sinks = name, sinks
+    def __init__(self, name: str, n_columns: int, sinks: Sequence, live: Sequence = ()):
+        self.name, self.sinks, self.live = name, sinks, live
         self.t_us = np.zeros(CHUNK_ROWS, dtype=np.int64)
         self.rows = np.zeros((CHUNK_ROWS, n_columns))
         self.n = 0  # rows in the buffer
         self.flushed = 0  # rows already handed to the sinks
+        self.pushed = 0  # rows of the buffer already handed to the live sinks
 
     @property
     def total(self) -> int:
@@ -72,7 +73,17 @@ class _Buffer:
         if CHUNK_ROWS - self.n < rows:
             self.flush()
 
+    def push(self) -> None:
+        """Hand the rows made since the last push to the live sinks."""
+        if self.n > self.pushed:
+            for sink in self.live:
+                sink.write(self.name, self.t_us[self.pushed : self.n],
+                           self.rows[self.pushed : self.n])  # fmt: skip
+        self.pushed = self.n
+
     def flush(self) -> None:
+        self.push()
+        self.pushed = 0
         if self.n:
             for sink in self.sinks:
                 sink.write(self.name, self.t_us[: self.n], self.rows[: self.n])
@@ -139,6 +150,7 @@ def run_episode(
     seed: int = 0,
     progress: Callable[[float], None] | None = None,
     estimator=None,
+    live: Sequence = (),
 ) -> EpisodeSummary:
     """Run ``sim`` (already reset to its initial state) for ``cfg.duration_s``.
 
@@ -152,6 +164,11 @@ def run_episode(
     ``cfg.controller_input`` is ``"imu-propagated"``) starts from the true state now, takes
     every row of its ``sensor`` and gives the controller its estimate instead of the true
     state; the state stream and the tracking error stay true.
+
+    ``live`` sinks (the ROS 2 bridge) get each row as soon as it is made, before the
+    controller update of its tick, and each file as a sensor hands it over, instead of in
+    chunks, and ``flush()`` once the last rows are in; rows a divergence drops from the
+    files have been sent to them already.
     """
     if (estimator is not None) != (cfg.controller_input == "imu-propagated"):
         raise ValueError(
@@ -163,22 +180,23 @@ def run_episode(
     control_every = max(1, int(round(1.0 / (controller.rate_hz * dt))))
     rate = cfg.logging.state_rate_hz
     log_every = 1 if rate is None else max(1, int(round(1.0 / (rate * dt))))
-    for sink in sinks:
+    for sink in (*sinks, *live):
         sink.open_stream("state", ["t_us", *STATE_COLUMNS])
         if cfg.logging.cycle_averages:
             sink.open_stream("cycles", ["t_us", *CYCLE_COLUMNS])
         if cfg.logging.control:
             sink.open_stream("control", ["t_us", *CONTROL_COLUMNS])
-    state_buf = _Buffer("state", len(STATE_COLUMNS), sinks)
+    state_buf = _Buffer("state", len(STATE_COLUMNS), sinks, live)
     cycle_buf = _Buffer("cycles", len(CYCLE_COLUMNS), sinks)
     control_buf = _Buffer("control", len(CONTROL_COLUMNS), sinks)
     log_control = cfg.logging.control
     sensor_bufs = []
     for sensor in sensors:
-        for sink in sinks:
+        for sink in (*sinks, *live):
             sink.open_stream(sensor.name, ["t_us", *sensor.columns])
         sensor.reset()
-        sensor_bufs.append(_Buffer(sensor.name, len(sensor.columns), sinks))
+        sensor_bufs.append(_Buffer(sensor.name, len(sensor.columns), sinks, live))
+    live_bufs = [state_buf, *sensor_bufs] if live else []
     dt_us = sim.dt_us
     if estimator is not None:
         estimator.reset(sim.base_state(), 0)
@@ -197,7 +215,7 @@ def run_episode(
                 if estimator is not None and sensor is estimator.sensor:
                     estimator.update(tick, row)
             for name, data in getattr(sensor, "pop_files", list)():
-                for sink in sinks:
+                for sink in (*sinks, *live):
                     sink.write_file(name, data)
 
     errors = []
@@ -227,6 +245,8 @@ def run_episode(
             healthy = (state_buf.total, cycle_buf.total, control_buf.total,
                        [b.total for b in sensor_bufs])  # fmt: skip
         sample_sensors(tick)
+        for buf in live_bufs:
+            buf.push()
         if tick % control_every == 0:
             t = sim.time_s
             ref = reference.sample(t)
@@ -279,11 +299,17 @@ def run_episode(
         control_buf.n -= min(control_buf.total - healthy[2], control_buf.n)
         for buf, total in zip(sensor_bufs, healthy[3]):
             buf.n -= min(buf.total - total, buf.n)
+        for buf in live_bufs:
+            buf.pushed = min(buf.pushed, buf.n)
     for sensor in sensors:  # files still being written (a camera's last PNGs)
         pop = getattr(sensor, "pop_files", None)
         for name, data in pop(final=True) if pop is not None else ():
-            for sink in sinks:
+            for sink in (*sinks, *live):
                 sink.write_file(name, data)
+    for buf in live_bufs:  # the live sinks first: the files take a while
+        buf.push()
+    for sink in live:
+        sink.flush()
     state_buf.flush()
     if cycles:
         cycle_buf.flush()
