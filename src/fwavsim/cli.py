@@ -387,6 +387,13 @@ def bench(
             "AsyncVectorEnv (needs the rl extra)"
         ),
     ] = False,
+    bridge: Annotated[
+        bool,
+        typer.Option(
+            help="also the ROS 2 bridge: real-time factor on and off, IMU 1 kHz latency to "
+            "an rclpy subscriber (needs the ros and ros-test extras)"
+        ),
+    ] = False,
 ) -> None:
     """Physics steps per second: bare mj_step vs the full fwavsim step (still air, and
     turbulence per wind sampling), their ratios and the wind's share of the step; with
@@ -493,6 +500,29 @@ def bench(
             "mujoco.rollout of the bare model [steps/s], same threads; async: gymnasium's "
             "AsyncVectorEnv, one process per env"
         )
+
+    if bridge:
+        try:
+            import rclpy  # noqa: F401
+
+            from fwavsim.experiments.bench_bridge import bench_bridge
+        except ImportError as exc:
+            _fail(f"fwavsim bench --bridge needs the ros and ros-test extras: {exc}")
+        with console.status("ROS 2 bridge") as status:
+            br = bench_bridge(duration_s=max(2.0, seconds), rounds=rounds,
+                              progress=status.update)  # fmt: skip
+        table = Table(title=f"ROS 2 bridge: {br.episode_s:g} s hover, IMU {br.imu_rate_hz:g} Hz, "
+                      f"ground truth {br.ground_truth_rate_hz:g} Hz, fast mode")  # fmt: skip
+        for col in ("variant", "real-time factor", "ratio to off"):
+            table.add_column(col)
+        for name, value in br.rtf.items():
+            table.add_row(name, f"{value:.2f}", f"{value / br.rtf['off']:.2f}")
+        console.print(table)
+        lat = br.latency_s
+        console.print(f"IMU publish -> rclpy callback latency: p50 {lat['p50'] * 1e3:.2f} ms, "
+                      f"p99 {lat['p99'] * 1e3:.2f} ms, max {lat['max'] * 1e3:.2f} ms; "
+                      f"{lat['received']:.1%} of the best-effort samples received "
+                      f"(best of {br.rounds} rounds for the factors)")  # fmt: skip
 
 
 wind_app = typer.Typer(no_args_is_help=True, help="Wind fields: pictures, sampling study.")
@@ -668,6 +698,124 @@ def dataset_generate(
         console.print(f"[red]episode {e['index']:04d} failed: {escape(e['error'])}")
     if failed:
         raise typer.Exit(code=1)
+
+
+@app.command("bridge")
+def bridge(
+    config: ConfigArg = None,
+    mode: Annotated[
+        str | None, typer.Option(help="paced | fast | lockstep (default: the bridge table's)")
+    ] = None,
+    input_: Annotated[
+        str | None,
+        typer.Option("--input", help="none | wingbeat | setpoint: what a ROS node commands"),
+    ] = None,
+    rtf: Annotated[
+        float | None, typer.Option("--rtf", help="paced: sim seconds per wall second")
+    ] = None,
+    domain_id: Annotated[int | None, typer.Option(help="DDS domain (ROS_DOMAIN_ID)")] = None,
+    loopback: Annotated[
+        bool | None, typer.Option("--loopback/--no-loopback", help="DDS on 127.0.0.1 only")
+    ] = None,
+    foxglove: Annotated[
+        int | None,
+        typer.Option("--foxglove", help="also serve Foxglove on ws://localhost:PORT (0: any)"),
+    ] = None,
+    out: Annotated[Path | None, typer.Option(help="output directory (default runs/<name>)")] = None,
+    topics: Annotated[
+        bool, typer.Option("--topics", help="print the topic table of CONFIG and exit")
+    ] = False,
+) -> None:
+    """Run CONFIG live on ROS 2: every sensor topic and the ground truth published over
+    DDS as the episode runs (docs/ros2.md), commands taken in; the episode's files are
+    written as by ``fwavsim run``, plus bridge.json (lateness, command latency, failsafe).
+
+    Exit codes as ``fwavsim run``'s; 3 the ROS 2 extra is missing.
+    """
+    try:
+        cfg = load_episode(config)
+        updates = {k: v for k, v in (("mode", mode), ("input", input_), ("real_time_factor", rtf),
+                                     ("domain_id", domain_id), ("loopback", loopback),
+                                     ("foxglove_port", foxglove))
+                   if v is not None}  # fmt: skip
+        if updates:  # validated as if they were in the file's [bridge] table
+            data = cfg.model_dump(mode="json")
+            cfg = episode_from_dict({**data, "bridge": {**data["bridge"], **updates}})
+    except ConfigError as exc:
+        _fail(str(exc))
+    from fwavsim.bridge.messages import topics_for
+
+    if topics:
+        from fwavsim.bridge.messages import QOS_WORDS, TOPICS, topic_rates
+
+        data = cfg.model_dump(mode="json")
+        outgoing, rates = {t.name for t in topics_for({"config": data})}, topic_rates(data)
+        table = Table(title=f"fwavsim bridge: {cfg.name} (docs/ros2.md)")
+        for col in ("topic", "type", "frame", "QoS", "rate [Hz]"):
+            table.add_column(escape(col), no_wrap=col in ("topic", "type"), overflow="fold")
+        for t in TOPICS:
+            if t.name in outgoing:
+                rate = rates[t.name]
+                table.add_row(t.name, t.msgtype.replace("/msg/", "/"), t.frame.split(",")[0],
+                              QOS_WORDS[t.qos], "latched" if rate is None else f"{rate:g}")  # fmt: skip
+            elif t.direction == "in" and cfg.bridge.input in t.needs:
+                table.add_row(t.name, t.msgtype.replace("/msg/", "/"), t.frame or "-",
+                              QOS_WORDS[t.qos], "in")  # fmt: skip
+        console.print(table)
+        return
+    try:
+        from fwavsim.bridge.live import run_bridge
+    except ImportError as exc:
+        _fail(f"the ROS 2 bridge needs the 'ros' extra (pip install 'fwavsim[ros]'): {exc}", 3)
+    from fwavsim.dataset import EXIT_OUTPUT
+    from fwavsim.io.sinks import ForeignFilesError, os_error_cause
+
+    out_dir = out if out is not None else Path("runs") / cfg.name
+    b = cfg.bridge
+    console.print(f"fwavsim bridge: {cfg.name}, {b.mode}, input {b.input}, DDS domain "
+                  f"{b.domain_id}{' (loopback)' if b.loopback else ''}; Ctrl-C stops")  # fmt: skip
+
+    def started(bridge) -> None:
+        if bridge.view is not None:
+            console.print(f"Foxglove: open ws://localhost:{bridge.view.port}")
+
+    try:
+        results = run_bridge(cfg, out_dir, on_start=started)
+    except (ValueError, ForeignFilesError) as exc:
+        _fail(str(exc))
+    except RuntimeError as exc:
+        _fail(f"could not simulate {cfg.vehicle.name}: {exc}")
+    except OSError as exc:
+        _fail(f"{out_dir}: cannot write the episodes there: {os_error_cause(exc)}", EXIT_OUTPUT)
+    except KeyboardInterrupt:
+        err_console.print("interrupted: the episode in flight was abandoned", highlight=False)
+        raise typer.Exit(code=130) from None
+    summaries = [s for s, _ in results]
+    console.print(_run_table(cfg, out_dir, summaries))
+    for s, stats in results:
+        console.print(_bridge_line(s.index, stats))
+    code = run_exit_code(summaries)
+    if code:
+        raise typer.Exit(code=code)
+
+
+def _bridge_line(index: int, stats: dict) -> str:
+    """One episode's bridge figures, in words."""
+
+    def ms(d: dict) -> str:
+        return (f"p50 {d['p50'] * 1e3:.2f} ms, p99 {d['p99'] * 1e3:.2f} ms" if d["n"]
+                else "none")  # fmt: skip
+
+    rtf = stats["real_time_factor"]
+    text = f"episode {index:04d}: real-time factor {rtf:.2f}" if rtf else f"episode {index:04d}:"
+    if stats["mode"] == "paced":
+        late = stats["lateness_s"]
+        text += f"; lateness {ms(late)} ({late['late_over_1ms']} updates over 1 ms)"
+    if stats["input"] != "none":
+        ticks = ", ".join(f"{k} {v}" for k, v in stats["input_ticks"].items())
+        text += (f"; input ticks: {ticks}; command latency {ms(stats['command_latency_s'])}; "
+                 f"{stats['timeouts']} timeouts, failsafe engaged {stats['failsafe_engaged']}x")  # fmt: skip
+    return escape(text)
 
 
 @app.command("export")

@@ -1,0 +1,518 @@
+"""The live bridge: an episode run as ``fwavsim run`` runs it (the same files), with every
+row published as it is made, and the controller's input taken from ROS 2.
+
+Pieces, each small and given to :func:`fwavsim.pipeline.run_episode_to`:
+
+- :class:`LivePublisher`, a live sink (:class:`fwavsim.io.sinks.Sink`): each state,
+  IMU, LiDAR and camera row goes out on its topics as soon as the runner makes it;
+- :class:`BridgeReference`, wrapping the episode's reference: it paces simulated time
+  (``paced``), publishes ``/clock`` at each controller update and, with
+  ``bridge.input = "setpoint"``, returns the external setpoint;
+- :class:`BridgeController`, wrapping the onboard controller: with ``bridge.input =
+  "wingbeat"`` it returns the external wingbeat command.
+
+Input ticks (``bridge.input_rate_hz``) and the failsafe (docs/ros2.md):
+
+- ``lockstep``: at each input tick the bridge has published every row up to it and
+  ``/clock``; it then waits up to ``timeout_s`` of wall time for a command stamped at
+  that tick or later. The wall time from ``/clock`` to that command is the measured
+  latency.
+- A command applies ``latency_s`` of sim time after its stamp (the injected latency).
+- Without a new command the last one is held for ``hold_s``; then the onboard controller
+  hovers where the vehicle is (failsafe), until commands come again. Before the first
+  command the onboard controller flies the episode's reference.
+
+A subscriber that disappears costs nothing: sensor topics are best effort, and the
+reliable ones keep only their last samples, so a writer never waits for a reader.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState, WaitSet
+from cyclonedds.sub import InvalidSample
+from cyclonedds.util import duration
+
+from fwavsim.bridge.messages import (
+    IMU_NEEDS,
+    STATE_NEEDS,
+    WINGBEAT_FIELDS,
+    Messages,
+    topics_for,
+)
+from fwavsim.control.base import ReferenceSample
+from fwavsim.control.reference import HoverReference
+from fwavsim.io.reader import scan_dict
+from fwavsim.vehicle.kinematics import WingbeatCommand
+
+_SCAN_FILES = (".bin", ".extra.bin", ".label", ".boxes.csv")
+LATE_S = 1e-3  # paced: a controller update this far behind the wall clock is late
+MAX_LATE_TICKS = 1000  # late updates listed in bridge.json (sim time, lateness), the first
+
+
+@dataclass
+class BridgeStats:
+    """What the bridge measured (wall times [s]; counts of input ticks)."""
+
+    mode: str
+    input: str
+    published: dict[str, int] = field(default_factory=dict)
+    lateness_s: list[float] = field(default_factory=list)  # paced: wall behind schedule
+    late_ticks: list[tuple[float, float]] = field(default_factory=list)  # (sim s, late s)
+    latency_s: list[float] = field(default_factory=list)  # lockstep: /clock -> command
+    ticks: dict[str, int] = field(default_factory=lambda: {
+        "external": 0, "hold": 0, "failsafe": 0, "onboard": 0})  # fmt: skip
+    timeouts: int = 0
+    failsafe_engaged: int = 0
+    failsafe_at: list = field(default_factory=list)  # (sim time [s], hover point [m])
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+
+    def summary(self) -> dict:
+        def pct(values: list[float]) -> dict:
+            if not values:
+                return {"n": 0}
+            v = np.asarray(values)
+            return {"n": len(v), "p50": float(np.percentile(v, 50)),
+                    "p99": float(np.percentile(v, 99)), "max": float(v.max())}  # fmt: skip
+
+        late = self.lateness_s
+        return {
+            "mode": self.mode, "input": self.input, "published": dict(self.published),
+            "wall_s": self.wall_s, "sim_s": self.sim_s,
+            "real_time_factor": self.sim_s / self.wall_s if self.wall_s > 0 else None,
+            "lateness_s": {**pct(late), "late_over_1ms": int(sum(x > LATE_S for x in late)),
+                           "late_ticks": [list(x) for x in self.late_ticks]},
+            "command_latency_s": pct(self.latency_s),
+            "input_ticks": dict(self.ticks), "timeouts": self.timeouts,
+            "failsafe_engaged": self.failsafe_engaged,
+            "failsafe_at": [[t, p] for t, p in self.failsafe_at[:MAX_LATE_TICKS]],
+        }  # fmt: skip
+
+
+class LivePublisher:
+    """A live sink: publishes the episode's rows and sensor files on their topics."""
+
+    def __init__(self, transport, build: Messages, meta: dict, stats: BridgeStats,
+                 ground_truth_every: int = 1):  # fmt: skip
+        self.t, self.build, self.stats = transport, build, stats
+        self.gt_every = ground_truth_every
+        self.topics = {t.name for t in topics_for(meta)}
+        cam = meta["config"]["sensors"].get("camera") or {}
+        self._frame_files = {"rgb"} | ({"depth"} if cam.get("depth") else set()) | (
+            {"class", "instance"} if cam.get("segmentation") else set())  # fmt: skip
+        self.columns: dict[str, list[str]] = {}
+        self._state_rows = 0
+        self._scan_files: dict[int, dict[str, bytes]] = {}
+        self._scan_rows: dict[int, tuple[int, int]] = {}
+        self._frame_bytes: dict[int, dict[str, bytes]] = {}
+        self._frame_rows: dict[int, int] = {}
+        self._static_sent = False
+        self._pending: dict[str, list] = {"state": [], "imu": []}
+        self._picks: dict[str, np.ndarray] = {}
+        self.probe = None  # probe(topic, t_us, wall time [s]) after each publish (the bench)
+        self.view = None  # a FoxgloveView, where bridge.foxglove_port is set
+
+    def send(self, rows: list) -> None:
+        """Publish [(t_us, topic, CDR bytes)]."""
+        for t_us, topic, data in rows:
+            self.t.publish_raw(topic, data)
+            self.stats.published[topic] = self.stats.published.get(topic, 0) + 1
+            if self.view is not None:
+                self.view.log(topic, self.build.bag_time_ns(t_us), data)
+            if self.probe is not None:
+                self.probe(topic, t_us, time.time())
+
+    # ---------------------------------------------------------------- the Sink protocol
+    def open_stream(self, name: str, columns: list[str]) -> None:
+        self.columns[name] = list(columns)
+
+    def write(self, name: str, t_us: np.ndarray, rows: np.ndarray) -> None:
+        if name in ("state", "imu"):  # batched until the next flush
+            self._pending[name].append((t_us.copy(), rows.copy()))
+            return
+        cols = {c: rows[:, j - 1] for j, c in enumerate(self.columns[name]) if j}
+        if name == "lidar":
+            for i, t in enumerate(t_us):
+                scan = int(cols["scan"][i])
+                self._scan_rows[scan] = (int(t), int(cols["points"][i]))
+                self._try_scan(scan)
+        elif name == "camera":
+            for i, t in enumerate(t_us):
+                frame = int(cols["frame"][i])
+                self._frame_rows[frame] = int(t)
+                self._try_frame(frame)
+
+    def flush(self) -> None:
+        """Publish the state and IMU rows made since the last flush (each controller update:
+        one batch costs about as much as one row)."""
+        for name, chunks in self._pending.items():
+            if not chunks:
+                continue
+            if len(chunks) == 1:
+                t_us, rows = chunks[0]
+            else:
+                t_us = np.concatenate([c[0] for c in chunks])
+                rows = np.concatenate([c[1] for c in chunks])
+            chunks.clear()
+            if name == "imu":
+                self.send(self.build.imu_rows(t_us, self._columns(name, rows, IMU_NEEDS)))
+                continue
+            if not self._static_sent:
+                self.send(self.build.serialized(t_us[0], self.build.static_tf(int(t_us[0]))))
+                self._static_sent = True
+            # Every gt_every-th row of the episode, counted across flushes.
+            keep = (self._state_rows + np.arange(len(t_us))) % self.gt_every == 0
+            self._state_rows += len(t_us)
+            if keep.any():
+                self.send(self.build.state_rows(
+                    t_us[keep], self._columns(name, rows[keep], STATE_NEEDS)))  # fmt: skip
+
+    def _columns(self, name: str, rows: np.ndarray, needs: list[str]) -> np.ndarray:
+        """The columns ``needs`` of a stream's rows, in that order."""
+        if name not in self._picks:
+            self._picks[name] = np.array([self.columns[name].index(c) - 1 for c in needs])
+        return rows[:, self._picks[name]]
+
+    def write_file(self, path: str, data: bytes) -> None:
+        parts = path.split("/")
+        if parts[0] == "lidar":
+            stem, _, ext = parts[1].partition(".")
+            self._scan_files.setdefault(int(stem), {})["." + ext] = data
+            self._try_scan(int(stem))
+        elif path == "camera/camera_info.json":
+            import json
+
+            self.build.camera_info = json.loads(data)
+        elif parts[0] == "camera" and parts[1] in self._frame_files:
+            stem, _, ext = parts[2].partition(".")
+            self._frame_bytes.setdefault(int(stem), {})[parts[1]] = (ext, data)
+            self._try_frame(int(stem))
+
+    def close(self, meta: dict) -> None:
+        """The last rows go out."""
+        self.flush()
+
+    def abort(self) -> None:
+        """Nothing to undo."""
+
+    # ---------------------------------------------------------------- sensor files
+    def _try_scan(self, scan: int) -> None:
+        files = self._scan_files.get(scan, {})
+        if scan not in self._scan_rows or len(files) < len(_SCAN_FILES):
+            return
+        from fwavsim.bridge.messages import parse_boxes
+
+        t_us, n = self._scan_rows.pop(scan)
+        del self._scan_files[scan]
+        arrays = scan_dict(np.frombuffer(files[".bin"], np.float32).reshape(n, 4),
+                           np.frombuffer(files[".extra.bin"], np.float32).reshape(n, 4),
+                           np.frombuffer(files[".label"], np.uint32),
+                           parse_boxes(files[".boxes.csv"].decode()))  # fmt: skip
+        self.send(self.build.serialized(t_us, self.build.scan(t_us, arrays)))
+
+    def _try_frame(self, frame: int) -> None:
+        files = self._frame_bytes.get(frame, {})
+        if frame not in self._frame_rows or set(files) != self._frame_files:
+            return
+        import io
+
+        from PIL import Image
+
+        t_us = self._frame_rows.pop(frame)
+        del self._frame_bytes[frame]
+
+        def png(data: bytes) -> np.ndarray:
+            with Image.open(io.BytesIO(data)) as img:
+                return np.array(img)
+
+        images = {"rgb": png(files["rgb"][1])}
+        if "depth" in files:  # as Episode.frame reads it: uint16 mm (PNG) or float32 m
+            ext, data = files["depth"]
+            shape = images["rgb"].shape[:2]
+            images["depth_m"] = (png(data).astype(np.float32) / 1000.0 if ext == "png"
+                                 else np.frombuffer(data, "<f4").reshape(shape))  # fmt: skip
+        if "class" in files:
+            images["class_id"] = png(files["class"][1])
+            images["instance"] = png(files["instance"][1])
+        self.send(self.build.serialized(t_us, self.build.frame(t_us, images)))
+
+
+class Inputs:
+    """The bridge's subscriptions and the lockstep wait: commands of ``kind``
+    (``wingbeat`` or ``setpoint``) as (stamp [us of sim time], value), in stamp order."""
+
+    def __init__(self, transport, build: Messages, kind: str):
+        self.build, self.kind = build, kind
+        names = (["/fwavsim/wingbeat_command", "/fwavsim/wingbeat_command/joint_state"]
+                 if kind == "wingbeat" else ["/fwavsim/setpoint", "/fwavsim/setpoint/pose"])  # fmt: skip
+        self.readers = {n: transport.reader(n) for n in names}
+        self.waitset = WaitSet(transport.participant)
+        mask = SampleState.NotRead | ViewState.Any | InstanceState.Any
+        self._conditions = [ReadCondition(r, mask) for r in self.readers.values()]
+        for c in self._conditions:
+            self.waitset.attach(c)
+        self.queue: list[tuple[int, object]] = []
+        self.newest_us = -1
+
+    def poll(self) -> None:
+        """Take everything that has arrived."""
+        for name, reader in self.readers.items():
+            for sample in reader.take(N=256):
+                if isinstance(sample, InvalidSample):  # a writer left (its instance state)
+                    continue
+                parsed = self._parse(name, sample)
+                if parsed is not None:
+                    self.queue.append(parsed)
+                    self.newest_us = max(self.newest_us, parsed[0])
+        self.queue.sort(key=lambda c: c[0])
+
+    def wait(self, t_us: int, timeout_s: float) -> bool:
+        """Wait until a command stamped ``t_us`` or later has arrived (True) or
+        ``timeout_s`` of wall time has passed (False)."""
+        deadline = time.perf_counter() + timeout_s
+        self.poll()
+        while self.newest_us < t_us:
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                return False
+            self.waitset.wait(duration(seconds=left))
+            self.poll()
+        return True
+
+    def due(self, t_us: int):
+        """(stamp, value) of the newest command stamped at or before ``t_us`` (None if
+        none); older ones are dropped."""
+        k = 0
+        while k < len(self.queue) and self.queue[k][0] <= t_us:
+            k += 1
+        if k == 0:
+            return None
+        newest = self.queue[k - 1]
+        del self.queue[:k]
+        return newest
+
+    def _parse(self, name: str, s):
+        stamp = self.build.stamp_us(s.header.stamp)
+        if name == "/fwavsim/wingbeat_command":
+            return stamp, WingbeatCommand(*(float(getattr(s, f)) for f in WINGBEAT_FIELDS))
+        if name == "/fwavsim/wingbeat_command/joint_state":
+            values = dict(zip(s.name, s.position))
+            if set(values) != set(WINGBEAT_FIELDS):
+                return None  # not a wingbeat command: ignored (docs/ros2.md)
+            return stamp, WingbeatCommand(*(float(values[f]) for f in WINGBEAT_FIELDS))
+        if name == "/fwavsim/setpoint":
+            return stamp, ReferenceSample(
+                np.array([s.position.x, s.position.y, s.position.z]),
+                np.array([s.velocity.x, s.velocity.y, s.velocity.z]),
+                np.array([s.acceleration.x, s.acceleration.y, s.acceleration.z]),
+                float(s.yaw_rad))  # fmt: skip
+        q = s.pose.orientation
+        yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+        p = s.pose.position
+        return stamp, ReferenceSample(np.array([p.x, p.y, p.z]), np.zeros(3), np.zeros(3), yaw)
+
+
+class Bridge:
+    """The bridge of one episode: ``reference(ref)`` and ``controller(ctrl)`` wrap the
+    episode's, ``publisher`` is its live sink, ``stats`` what it measured."""
+
+    def __init__(self, cfg, meta: dict, transport, *, sim_dt_s: float):
+        b = cfg.bridge
+        self.cfg, self.b, self.t = cfg, b, transport
+        self.build = Messages(meta)
+        self.stats = BridgeStats(b.mode, b.input)
+        state_rate = cfg.logging.state_rate_hz or 1.0 / sim_dt_s
+        gt_every = round(state_rate / b.ground_truth_rate_hz) if b.ground_truth_rate_hz else 1
+        self.publisher = LivePublisher(transport, self.build, meta, self.stats, gt_every)
+        for topic in topics_for(meta):
+            transport.writer(topic.name)
+        self.inputs = Inputs(transport, self.build, b.input) if b.input != "none" else None
+        rate = b.input_rate_hz or cfg.controller.rate_hz
+        self.input_every_us = round(1e6 / rate)
+        self.latency_us = round(b.latency_s * 1e6)
+        self.hold_us = round(b.hold_s * 1e6)
+        self._wall0: float | None = None
+        self._last_tick: tuple[float, float] | None = None  # (sim [s], wall [s])
+        self._last: tuple[int, object] | None = None  # the command in force
+        self._failsafe: HoverReference | None = None
+        self.view = None  # the Foxglove view, set by run_bridge
+        self.mode_now = "onboard"
+        self.current: object | None = None  # this update's input (Bridge.tick's result)
+
+    def start(self) -> None:
+        """Load the compiled packers, and wait ``discovery_s`` for DDS discovery; the wall
+        clock of ``paced`` starts at the first controller update."""
+        zero = np.zeros(1, np.int64)
+        self.build.clock_rows(zero)
+        self.build.state_rows(zero, np.zeros((1, len(STATE_NEEDS))))
+        if self.build.imu_cov is not None:
+            self.build.imu_rows(zero, np.zeros((1, len(IMU_NEEDS))))
+        time.sleep(self.b.discovery_s)
+
+    def finish(self) -> dict:
+        """Publish the last rows; what the bridge measured (:meth:`BridgeStats.summary`)."""
+        self.publisher.flush()
+        # From the first controller update to the last (the files written after it are not
+        # part of the flight).
+        t_s, wall = self._last_tick or (0.0, self._wall0)
+        self.stats.wall_s = wall - self._wall0 if self._wall0 is not None else 0.0
+        self.stats.sim_s = t_s
+        return self.stats.summary()
+
+    # ---------------------------------------------------------------- each update
+    def tick(self, t_s: float, state_now) -> object | None:
+        """Called at each controller update (time ``t_s``): pace, publish /clock, take the
+        input. Returns the input in force (a WingbeatCommand or a ReferenceSample), or
+        None where the onboard controller flies its own reference; ``state_now`` gives
+        the failsafe's hover point."""
+        t_us = round(t_s * 1e6)
+        self.publisher.flush()
+        if self._wall0 is None:  # the first update is on time by definition
+            self._wall0 = time.perf_counter() - t_s / self.b.real_time_factor
+        self._last_tick = (t_s, time.perf_counter())
+        if self.b.mode == "paced":
+            target = self._wall0 + t_s / self.b.real_time_factor
+            ahead = target - time.perf_counter()
+            if ahead > 0:
+                time.sleep(ahead)
+            late = max(0.0, time.perf_counter() - target)
+            self.stats.lateness_s.append(late)
+            if late > LATE_S and len(self.stats.late_ticks) < MAX_LATE_TICKS:
+                self.stats.late_ticks.append((t_s, late))
+        sent = time.perf_counter()
+        self.publisher.send(self.build.clock_rows(np.array([t_us])))
+        if self.inputs is None:
+            return None
+        if t_us % self.input_every_us:
+            return self._in_force(t_us, state_now, count=False)
+        if self.b.mode == "lockstep":
+            if self.inputs.wait(t_us, self.b.timeout_s):
+                self.stats.latency_s.append(time.perf_counter() - sent)
+            else:
+                self.stats.timeouts += 1
+        else:
+            self.inputs.poll()
+        newest = self.inputs.due(t_us - self.latency_us)
+        if newest is not None:
+            self._last = newest
+        return self._in_force(t_us, state_now, count=True)
+
+    def _in_force(self, t_us: int, state_now, count: bool):
+        last = self._last
+        if last is None:
+            mode, value = "onboard", None
+        elif t_us - self.latency_us - last[0] <= self.input_every_us:
+            mode, value = "external", last[1]
+        elif t_us - self.latency_us - last[0] <= self.hold_us + self.input_every_us:
+            mode, value = "hold", last[1]
+        else:
+            mode, value = "failsafe", None
+        if mode == "failsafe" and self.mode_now != "failsafe":
+            self.stats.failsafe_engaged += 1
+            pos = state_now().position_m.copy()
+            self.stats.failsafe_at.append((t_us / 1e6, pos.tolist()))
+            self._failsafe = HoverReference(pos, self._yaw(state_now()))
+        self.mode_now = mode
+        if count:
+            self.stats.ticks[mode] += 1
+        if mode == "failsafe":
+            return self._failsafe.sample(0.0)
+        return value
+
+    @staticmethod
+    def _yaw(state) -> float:
+        w, x, y, z = state.quaternion_wxyz
+        return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+    # ---------------------------------------------------------------- the wrappers
+    def reference(self, reference, sim) -> BridgeReference:
+        return BridgeReference(self, reference, sim)
+
+    def controller(self, controller) -> BridgeController:
+        return BridgeController(self, controller)
+
+
+class BridgeReference:
+    """The episode's reference, or the external setpoint (``bridge.input = "setpoint"``);
+    each sample is a controller update's tick of the bridge."""
+
+    def __init__(self, bridge: Bridge, reference, sim):
+        self.bridge, self.reference, self.sim = bridge, reference, sim
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        got = self.bridge.current = self.bridge.tick(t_s, self.sim.base_state)
+        # A setpoint, or a failsafe's hover point.
+        return got if isinstance(got, ReferenceSample) else self.reference.sample(t_s)
+
+
+class BridgeController:
+    """The onboard controller, or the external wingbeat (``bridge.input = "wingbeat"``)."""
+
+    def __init__(self, bridge: Bridge, controller):
+        self.bridge, self.onboard = bridge, controller
+        self.rate_hz = controller.rate_hz
+
+    def update(self, t_s: float, state, reference: ReferenceSample) -> WingbeatCommand:
+        got = self.bridge.current
+        if isinstance(got, WingbeatCommand):
+            return got
+        return self.onboard.update(t_s, state, reference)
+
+
+def run_bridge(cfg, out_dir, *, progress=None, on_start=None, probe=None) -> list[tuple]:
+    """Run every episode of ``cfg`` through the bridge into ``out_dir/episode_NNNN`` (the
+    files of ``fwavsim run``, plus ``bridge.json``: what the bridge measured). Returns
+    ``[(summary, bridge stats), ...]``. ``on_start(bridge)`` is called once an episode's
+    topics exist and discovery has had its time (``bridge.view.port``: the Foxglove
+    server's); ``probe(topic, t_us, wall time)`` after
+    each message published."""
+    from pathlib import Path
+
+    from fwavsim import _json
+    from fwavsim.bridge.dds import Transport
+    from fwavsim.pipeline import run_episode_to
+
+    out_dir = Path(out_dir)
+    transport = Transport(cfg.bridge.domain_id, loopback=cfg.bridge.loopback)
+    results = []
+    view = None
+    try:
+        trim_cache: dict = {}
+        for index in range(cfg.episodes):
+            meta = {"config": cfg.model_dump(mode="json")}
+            bridge = Bridge(cfg, meta, transport, sim_dt_s=cfg.sim.dt_s)
+            bridge.publisher.probe = probe
+            if cfg.bridge.foxglove_port is not None and view is None:
+                from fwavsim.bridge.foxglove_view import FoxgloveView
+
+                view = FoxgloveView(topics_for(meta), cfg.bridge.foxglove_port)
+            bridge.view = bridge.publisher.view = view
+            stats: dict = {}
+
+            def wrap(setup, bridge=bridge):
+                bridge.start()
+                if on_start is not None:
+                    on_start(bridge)
+                return (bridge.reference(setup.reference, setup.sim),
+                        bridge.controller(setup.controller))  # fmt: skip
+
+            def extra(summary, bridge=bridge, stats=stats):
+                stats.update(bridge.finish())
+                return {"bridge.json": (_json.dumps(stats, indent=2, sort_keys=True)
+                                        + "\n").encode()}  # fmt: skip
+
+            on_progress = None if progress is None else (lambda f, i=index: progress(i, f))
+            summary, _ = run_episode_to(cfg, out_dir, index, trim_cache, on_progress,
+                                        live=[bridge.publisher], wrap=wrap,
+                                        extra_files=extra)  # fmt: skip
+            results.append((summary, stats))
+    finally:
+        transport.close()
+        if view is not None:
+            view.close()
+    return results

@@ -1,0 +1,60 @@
+"""A ROS 2 node (rclpy) that times one topic's messages as a user's subscriber sees them:
+``python -m fwavsim.bridge.probe TOPIC OUT.json`` prints ``ready`` once subscribed, and
+on SIGTERM (or ``--idle`` s after the last message) writes ``[[stamp_ns, receive time
+(time.time(), s)], ...]``. ``fwavsim bench --bridge`` runs it for the IMU's latency.
+Needs the ros-test extra (rclpy); sensor topics are taken best effort, as a ROS user would
+(qos_profile_sensor_data)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import time
+
+TYPES = {"/imu": ("sensor_msgs.msg", "Imu"), "/clock": ("rosgraph_msgs.msg", "Clock"),
+         "/ground_truth/odometry": ("nav_msgs.msg", "Odometry")}  # fmt: skip
+
+
+def main() -> None:
+    import importlib
+
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.qos import QoSProfile, qos_profile_sensor_data
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("topic", choices=sorted(TYPES))
+    ap.add_argument("out")
+    ap.add_argument("--idle", type=float, default=2.0)
+    args = ap.parse_args()
+    module, name = TYPES[args.topic]
+    msg_type = getattr(importlib.import_module(module), name)
+    rclpy.init()
+    executor = EventsExecutor()  # the default executor is ~0.5 ms a message on 2 cores
+    node = rclpy.create_node("fwavsim_probe")
+    got: list[list] = []
+    last = [None]
+
+    def take(msg) -> None:
+        now = time.time()
+        stamp = msg.clock if args.topic == "/clock" else msg.header.stamp
+        got.append([stamp.sec * 10**9 + stamp.nanosec, now])
+        last[0] = time.monotonic()
+
+    qos = qos_profile_sensor_data if args.topic == "/imu" else QoSProfile(depth=100)
+    node.create_subscription(msg_type, args.topic, take, qos)
+    executor.add_node(node)
+    stop = [False]
+    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__(0, True))
+    print("ready", flush=True)
+    while not stop[0] and (last[0] is None or time.monotonic() - last[0] < args.idle):
+        executor.spin_once(timeout_sec=0.05)
+    with open(args.out, "w") as fh:
+        json.dump(got, fh)
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    main()
