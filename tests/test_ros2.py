@@ -309,56 +309,63 @@ def test_killed_subscriber_neither_stops_nor_slows_the_run(tmp_path):
     assert max((d for _, d in late), default=0.0) < 0.05, late
 
 
-def test_custom_wingbeat_message_and_the_failsafe(tmp_path):
-    """fwavsim_msgs/WingbeatCommand over the wire (a Cyclone node of our own IDL type)
-    drives the vehicle; when it falls silent, lockstep times out, holds the last command
-    for hold_s and then hovers on the onboard controller where the vehicle is."""
+def _answering(cfg, topic: str, make, out: Path):
+    """Run ``cfg`` through the bridge with a Cyclone node of our own IDL types answering
+    each /clock (stamp t_us) with ``make(t_us)`` on ``topic`` (None: stay silent)."""
     from cyclonedds.sub import InvalidSample
 
     from fwavsim.bridge.dds import Transport
-    from fwavsim.bridge.messages import T
 
-    cfg = _cfg(mode="lockstep", input="wingbeat", timeout_s=0.02, hold_s=0.05)
-    trim = {}
     ext = Transport(DOMAIN, loopback=True)
-    writer_name = "/fwavsim/wingbeat_command"
     build = Messages({"config": cfg.model_dump(mode="json")})
     clock = ext.reader("/clock")
-    sent = []
+    stop = threading.Event()
 
-    def answer(stop):
+    def answer():
         while not stop.is_set():
             for c in clock.take(N=100):
                 if isinstance(c, InvalidSample):  # the bridge's writer has gone
                     continue
-                t_us = build.stamp_us(c.clock)
-                if t_us >= 300_000:  # silent after 0.3 s
-                    continue
-                cmd = trim["command"]
-                ext.publish(writer_name, T["fwavsim_msgs/msg/WingbeatCommand"](
-                    header=build.header(t_us, ""), **dict(zip(
-                        ("frequency_hz", "amplitude_rad", "differential_amplitude_rad",
-                         "bias_rad", "split_cycle", "differential_split_cycle",
-                         "pitch_bias_rad", "differential_pitch_bias_rad"),
-                        cmd.as_array().tolist()))))  # fmt: skip
-                sent.append(t_us)
+                msg = make(build.stamp_us(c.clock))
+                if msg is not None:
+                    ext.publish(topic, msg)
             time.sleep(0.0002)
 
-    stop = threading.Event()
+    thread = threading.Thread(target=answer, daemon=True)
 
     def start(_bridge):
-        from fwavsim.pipeline import build_episode
+        ext.writer(topic)
+        thread.start()
 
-        trim["command"] = build_episode(cfg, 0).trim.command
-        ext.writer(writer_name)
-        threads.append(threading.Thread(target=answer, args=(stop,), daemon=True))
-        threads[0].start()
+    try:
+        return _bridge(cfg, out, on_start=start)
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        ext.close()
 
-    threads: list[threading.Thread] = []
-    summary, stats = _bridge(cfg, tmp_path / "run", on_start=start)
-    stop.set()
-    threads[0].join(timeout=10)
-    ext.close()
+
+def _wingbeat_msg(build: Messages, t_us: int, command):
+    from fwavsim.bridge.messages import WINGBEAT_FIELDS, T
+
+    return T["fwavsim_msgs/msg/WingbeatCommand"](
+        header=build.header(t_us, ""), **dict(zip(WINGBEAT_FIELDS, command.as_array().tolist())))  # fmt: skip
+
+
+def test_custom_wingbeat_message_and_the_failsafe(tmp_path):
+    """fwavsim_msgs/WingbeatCommand over the wire (a Cyclone node of our own IDL type)
+    drives the vehicle; when it falls silent, lockstep times out, holds the last command
+    for hold_s and then hovers on the onboard controller where the vehicle is."""
+    from fwavsim.pipeline import build_episode
+
+    cfg = _cfg(mode="lockstep", input="wingbeat", timeout_s=0.02, hold_s=0.05)
+    build = Messages({"config": cfg.model_dump(mode="json")})
+    trim = build_episode(cfg, 0).trim.command
+
+    def make(t_us):  # the trim until 0.3 s, then silence
+        return _wingbeat_msg(build, t_us, trim) if t_us < 300_000 else None
+
+    summary, stats = _answering(cfg, "/fwavsim/wingbeat_command", make, tmp_path / "run")
     ticks = stats["input_ticks"]
     assert summary.completed, summary.termination_message
     assert ticks["external"] >= 140 and stats["failsafe_engaged"] == 1, stats
@@ -366,12 +373,64 @@ def test_custom_wingbeat_message_and_the_failsafe(tmp_path):
     assert stats["timeouts"] >= ticks["hold"] + ticks["failsafe"] - 1
     control = open_episode(tmp_path / "run" / "episode_0000").table("control")
     held = control["t_us"] < 300_000
-    np.testing.assert_array_equal(control["cmd_amplitude"][held][1:],
-                                  trim["command"].amplitude_rad)  # fmt: skip
+    np.testing.assert_array_equal(control["cmd_amplitude"][held][1:], trim.amplitude_rad)
     # The onboard controller holds the point where the failsafe engaged, 0.35 s in.
     ((t_failsafe, point),) = stats["failsafe_at"]
     assert t_failsafe == pytest.approx(0.352, abs=0.003)
     assert np.linalg.norm(np.subtract(summary.stats["final_position_m"], point)) < 0.03
+
+
+def test_injected_latency_delays_each_command_by_its_amount(tmp_path):
+    """With latency_s = 20 ms, the command stamped t is the one applied at t + 20 ms:
+    each answer carries its own stamp in its amplitude, and control.csv shows it 10
+    ticks later; before the first command is due, the onboard controller flies."""
+    from fwavsim.pipeline import build_episode
+
+    cfg = _cfg(mode="lockstep", input="wingbeat", latency_s=0.02, episode={"duration_s": 0.3})
+    build = Messages({"config": cfg.model_dump(mode="json")})
+    trim = build_episode(cfg, 0).trim.command
+    from dataclasses import replace
+
+    def make(t_us):  # amplitude = trim + 1e-6 rad per ms of the stamp: traceable
+        return _wingbeat_msg(build, t_us, replace(trim, amplitude_rad=trim.amplitude_rad
+                                                  + 1e-6 * t_us / 1000))  # fmt: skip
+
+    summary, stats = _answering(cfg, "/fwavsim/wingbeat_command", make, tmp_path / "run")
+    assert summary.completed and stats["timeouts"] == 0, stats
+    control = open_episode(tmp_path / "run" / "episode_0000").table("control")
+    late = control["t_us"] >= 20_000
+    expected = trim.amplitude_rad + 1e-6 * (control["t_us"][late] - 20_000) / 1000
+    np.testing.assert_allclose(control["cmd_amplitude"][late], expected, rtol=0, atol=1e-12)
+    assert stats["input_ticks"]["onboard"] == 10  # 0, 2, ..., 18 ms: nothing due yet
+
+
+def test_trajectory_setpoint_message_is_the_reference(tmp_path):
+    """fwavsim_msgs/TrajectorySetpoint (position, velocity, acceleration, yaw) becomes the
+    onboard controller's reference, as control.csv records it."""
+    from fwavsim.bridge.messages import T
+
+    cfg = _cfg(mode="lockstep", input="setpoint", input_rate_hz=100.0,
+               episode={"duration_s": 0.3})  # fmt: skip
+    build = Messages({"config": cfg.model_dump(mode="json")})
+
+    def make(t_us):
+        s = t_us / 1e6
+        return T["fwavsim_msgs/msg/TrajectorySetpoint"](
+            header=build.header(t_us, "map"),
+            position=T["geometry_msgs/msg/Point"](x=0.1 * s, y=0.0, z=1.0),
+            velocity=T["geometry_msgs/msg/Vector3"](x=0.1, y=0.0, z=0.0),
+            acceleration=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.01),
+            yaw_rad=0.05)  # fmt: skip
+
+    summary, stats = _answering(cfg, "/fwavsim/setpoint", make, tmp_path / "run")
+    assert summary.completed and stats["timeouts"] == 0, stats
+    assert stats["input_ticks"]["external"] == 30  # 100 Hz for 0.3 s
+    control = open_episode(tmp_path / "run" / "episode_0000").table("control")
+    # Between input ticks (10 ms) the setpoint of the last tick holds.
+    tick_s = control["t_us"] // 10_000 * 10_000 / 1e6
+    np.testing.assert_allclose(control["ref_px"], 0.1 * tick_s, atol=1e-15)
+    assert set(control["ref_vx"]) == {0.1} and set(control["ref_az"]) == {0.01}
+    assert set(control["ref_yaw"]) == {0.05}
 
 
 def test_shipped_idl_is_what_rosidl_generates(tmp_path):

@@ -523,6 +523,10 @@ def bench(
                       f"p99 {lat['p99'] * 1e3:.2f} ms, max {lat['max'] * 1e3:.2f} ms; "
                       f"{lat['received']:.1%} of the best-effort samples received "
                       f"(best of {br.rounds} rounds for the factors)")  # fmt: skip
+        lock = br.lockstep_s
+        console.print(f"lockstep round trip, /clock -> the rclpy node's command: p50 "
+                      f"{lock['p50'] * 1e3:.2f} ms, p99 {lock['p99'] * 1e3:.2f} ms, max "
+                      f"{lock['max'] * 1e3:.2f} ms (the median round)")  # fmt: skip
 
 
 wind_app = typer.Typer(no_args_is_help=True, help="Wind fields: pictures, sampling study.")

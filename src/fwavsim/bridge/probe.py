@@ -1,9 +1,14 @@
-"""A ROS 2 node (rclpy) that times one topic's messages as a user's subscriber sees them:
-``python -m fwavsim.bridge.probe TOPIC OUT.json`` prints ``ready`` once subscribed, and
-on SIGTERM (or ``--idle`` s after the last message) writes ``[[stamp_ns, receive time
-(time.time(), s)], ...]``. ``fwavsim bench --bridge`` runs it for the IMU's latency.
-Needs the ros-test extra (rclpy); sensor topics are taken best effort, as a ROS user would
-(qos_profile_sensor_data)."""
+"""A ROS 2 node (rclpy) for ``fwavsim bench --bridge``, in one of two roles:
+
+- ``python -m fwavsim.bridge.probe TOPIC OUT.json`` times TOPIC's messages as a user's
+  subscriber sees them, and on SIGTERM (or ``--idle`` s after the last message) writes
+  ``[[stamp_ns, receive time (time.time(), s)], ...]``; sensor topics are taken best
+  effort, as a ROS user would (qos_profile_sensor_data);
+- ``--answer V1 ... V8`` (TOPIC /clock) answers each /clock with that wingbeat command
+  as a JointState stamped with it: the quickest possible lockstep controller, whose round
+  trip is the bridge's and the middleware's latency.
+
+It prints ``ready`` once subscribed. Needs the ros-test extra (rclpy)."""
 
 from __future__ import annotations
 
@@ -27,6 +32,7 @@ def main() -> None:
     ap.add_argument("topic", choices=sorted(TYPES))
     ap.add_argument("out")
     ap.add_argument("--idle", type=float, default=2.0)
+    ap.add_argument("--answer", type=float, nargs=8, default=None)
     args = ap.parse_args()
     module, name = TYPES[args.topic]
     msg_type = getattr(importlib.import_module(module), name)
@@ -36,9 +42,24 @@ def main() -> None:
     got: list[list] = []
     last = [None]
 
+    answer = None
+    if args.answer is not None:
+        from sensor_msgs.msg import JointState
+
+        from fwavsim.bridge.messages import WINGBEAT_FIELDS
+
+        answer = node.create_publisher(JointState, "/fwavsim/wingbeat_command/joint_state",
+                                       QoSProfile(depth=10))  # fmt: skip
+
     def take(msg) -> None:
         now = time.time()
         stamp = msg.clock if args.topic == "/clock" else msg.header.stamp
+        if answer is not None:
+            out = JointState()
+            out.header.stamp = stamp
+            out.name = list(WINGBEAT_FIELDS)
+            out.position = list(args.answer)
+            answer.publish(out)
         got.append([stamp.sec * 10**9 + stamp.nanosec, now])
         last[0] = time.monotonic()
 
