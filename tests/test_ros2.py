@@ -374,9 +374,10 @@ def test_custom_wingbeat_message_and_the_failsafe(tmp_path):
     control = open_episode(tmp_path / "run" / "episode_0000").table("control")
     held = control["t_us"] < 300_000
     np.testing.assert_array_equal(control["cmd_amplitude"][held][1:], trim.amplitude_rad)
-    # The onboard controller holds the point where the failsafe engaged, 0.35 s in.
+    # The last command is stamped 0.298 s; held through 0.348 s, the failsafe engages at
+    # 0.350 s, and the onboard controller holds the point where it was then.
     ((t_failsafe, point),) = stats["failsafe_at"]
-    assert t_failsafe == pytest.approx(0.352, abs=0.003)
+    assert t_failsafe == pytest.approx(0.350, abs=1e-9)
     assert np.linalg.norm(np.subtract(summary.stats["final_position_m"], point)) < 0.03
 
 
@@ -542,3 +543,32 @@ def test_docs_topic_table_lists_every_topic():
     text = (Path(__file__).parents[1] / "docs" / "ros2.md").read_text()
     for t in TOPIC.values():
         assert f"`{t.name}`" in text, t.name
+
+
+def test_packed_rows_are_rosbags_bytes():
+    """The batch packer's state, IMU and clock messages are byte for byte rosbags'
+    serialisation of the one-row builders, for random rows, at t = 0 and late in a long
+    episode, with another start epoch too."""
+    from fwavsim.bridge.messages import IMU_NEEDS, STATE_NEEDS, serialize
+
+    rng = np.random.default_rng(3)
+    meta = {"config": _cfg().model_dump(mode="json")}
+    for epoch in (None, 12.5):
+        build = Messages(meta, start_epoch_s=epoch)
+        t_us = np.array([0, 500, 1_234_567, 3_599_999_999], np.int64)
+        x = rng.normal(size=(4, len(STATE_NEEDS)))
+        q = x[:, 3:7] / np.linalg.norm(x[:, 3:7], axis=1, keepdims=True)
+        x[:, 3:7] = q  # qw qx qy qz
+        cols = {c: x[:, j] for j, c in enumerate(STATE_NEEDS)}
+        packed = build.state_rows(t_us, x)
+        one = [(int(t), topic, serialize(topic, msg)) for i, t in enumerate(t_us)
+               for topic, msg in build.state(int(t), cols, i)]  # fmt: skip
+        assert packed == one
+        imu = rng.normal(size=(4, 6))
+        imu_cols = {c: imu[:, j] for j, c in enumerate(IMU_NEEDS)}
+        assert build.imu_rows(t_us, imu) == [
+            (int(t), "/imu", serialize("/imu", build.imu(int(t), imu_cols, i)[0][1]))
+            for i, t in enumerate(t_us)]  # fmt: skip
+        assert build.clock_rows(t_us) == [
+            (int(t), "/clock", serialize("/clock", build.clock(int(t))[0][1])) for t in t_us
+        ]

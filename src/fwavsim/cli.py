@@ -769,6 +769,9 @@ def bridge(
         return
     try:
         from fwavsim.bridge.live import run_bridge
+
+        if cfg.bridge.foxglove_port is not None:
+            import foxglove
     except ImportError as exc:
         _fail(f"the ROS 2 bridge needs the 'ros' extra (pip install 'fwavsim[ros]'): {exc}", 3)
     from fwavsim.dataset import EXIT_OUTPUT

@@ -51,7 +51,7 @@ from fwavsim.vehicle.kinematics import WingbeatCommand
 
 _SCAN_FILES = (".bin", ".extra.bin", ".label", ".boxes.csv")
 LATE_S = 1e-3  # paced: a controller update this far behind the wall clock is late
-MAX_LATE_TICKS = 1000  # late updates listed in bridge.json (sim time, lateness), the first
+MAX_LATE_TICKS = 1000  # bridge.json lists at most this many late updates, failsafe events
 
 
 @dataclass
@@ -194,11 +194,11 @@ class LivePublisher:
             self._try_frame(int(stem))
 
     def close(self, meta: dict) -> None:
-        """The last rows go out."""
+        """The Sink protocol's end (a live sink gets ``flush()`` from the runner instead)."""
         self.flush()
 
     def abort(self) -> None:
-        """Nothing to undo."""
+        """Nothing to undo: what went out is out."""
 
     # ---------------------------------------------------------------- sensor files
     def _try_scan(self, scan: int) -> None:
@@ -270,6 +270,12 @@ class Inputs:
                     self.queue.append(parsed)
                     self.newest_us = max(self.newest_us, parsed[0])
         self.queue.sort(key=lambda c: c[0])
+
+    def drain(self) -> None:
+        """Drop everything that has arrived."""
+        self.poll()
+        self.queue.clear()
+        self.newest_us = -1
 
     def wait(self, t_us: int, timeout_s: float) -> bool:
         """Wait until a command stamped ``t_us`` or later has arrived (True) or
@@ -353,6 +359,8 @@ class Bridge:
         if self.build.imu_cov is not None:
             self.build.imu_rows(zero, np.zeros((1, len(IMU_NEEDS))))
         time.sleep(self.b.discovery_s)
+        if self.inputs is not None:  # commands left from an earlier episode of the run
+            self.inputs.drain()
 
     def finish(self) -> dict:
         """Publish the last rows; what the bridge measured (:meth:`BridgeStats.summary`)."""
@@ -371,7 +379,6 @@ class Bridge:
         None where the onboard controller flies its own reference; ``state_now`` gives
         the failsafe's hover point."""
         t_us = round(t_s * 1e6)
-        self.publisher.flush()
         if self._wall0 is None:  # the first update is on time by definition
             self._wall0 = time.perf_counter() - t_s / self.b.real_time_factor
         self._last_tick = (t_s, time.perf_counter())
@@ -384,6 +391,7 @@ class Bridge:
             self.stats.lateness_s.append(late)
             if late > LATE_S and len(self.stats.late_ticks) < MAX_LATE_TICKS:
                 self.stats.late_ticks.append((t_s, late))
+        self.publisher.flush()  # the rows before this update, never before their wall time
         sent = time.perf_counter()
         self.publisher.send(self.build.clock_rows(np.array([t_us])))
         if self.inputs is None:
@@ -398,17 +406,17 @@ class Bridge:
         else:
             self.inputs.poll()
         newest = self.inputs.due(t_us - self.latency_us)
-        if newest is not None:
-            self._last = newest
+        if newest is not None and (self._last is None or newest[0] >= self._last[0]):
+            self._last = newest  # a command stamped before the one in force is ignored
         return self._in_force(t_us, state_now, count=True)
 
     def _in_force(self, t_us: int, state_now, count: bool):
         last = self._last
         if last is None:
             mode, value = "onboard", None
-        elif t_us - self.latency_us - last[0] <= self.input_every_us:
+        elif t_us - self.latency_us - last[0] < self.input_every_us:  # this tick's command
             mode, value = "external", last[1]
-        elif t_us - self.latency_us - last[0] <= self.hold_us + self.input_every_us:
+        elif t_us - self.latency_us - last[0] < self.hold_us + self.input_every_us:
             mode, value = "hold", last[1]
         else:
             mode, value = "failsafe", None

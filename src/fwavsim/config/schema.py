@@ -1266,8 +1266,8 @@ def fuselage_lowest_extent_m(fuselage: FuselageConfig) -> float:
 
 class BridgeConfig(Strict):
     """The live ROS 2 bridge (``fwavsim bridge``; docs/ros2.md): how simulated time runs,
-    which commands come in, and the lockstep failsafe. ``fwavsim run`` ignores it, except
-    ``start_epoch_s``, which the bag export also stamps with."""
+    which commands come in, and the lockstep failsafe. ``fwavsim run`` ignores it; the bag
+    export takes ``start_epoch_s`` and ``ground_truth_rate_hz`` from it."""
 
     mode: Literal["paced", "fast", "lockstep"] = Field(
         "paced",
@@ -1280,8 +1280,9 @@ class BridgeConfig(Strict):
         False, description="DDS on 127.0.0.1 only, no multicast (tests; one machine)"
     )
     start_epoch_s: float = Field(
-        1_767_225_600.0, ge=0.0, le=4.0e9,
-        description="message stamp of sim time 0 [s since 1970]; default 2026-01-01",
+        1_767_225_600.0, ge=0.0, le=2.1e9,
+        description="message stamp of sim time 0 [s since 1970]; default 2026-01-01 "
+        "(a ROS stamp's seconds are int32: at most 2.1e9, 2036)",
     )  # fmt: skip
     input: Literal["none", "wingbeat", "setpoint"] = Field(
         "none",
