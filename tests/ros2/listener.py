@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
-import signal
 import time
 
 import rclpy
@@ -22,6 +20,8 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2
 from visualization_msgs.msg import MarkerArray
+
+from fwavsim.bridge.probe import spin_until_idle
 
 
 def _ns(stamp) -> int:
@@ -138,18 +138,7 @@ def main() -> None:
     for topic in args.topics:
         qos = qos_profile_sensor_data if topic in SENSORS else QoSProfile(depth=1000)
         node.create_subscription(TYPES[topic], topic, callback(topic), qos)
-    stop = [False]
-    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__(0, True))
-    executor.add_node(node)
-    print("ready", flush=True)
-    while not stop[0]:
-        executor.spin_once(timeout_sec=0.05)
-        if last[0] is not None and time.monotonic() - last[0] > args.idle:
-            break
-    with open(args.out, "w") as fh:
-        json.dump(got, fh)
-    node.destroy_node()
-    rclpy.shutdown()
+    spin_until_idle(node, executor, last, args.idle, args.out, got)
 
 
 if __name__ == "__main__":

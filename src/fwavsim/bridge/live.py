@@ -28,6 +28,7 @@ reliable ones keep only their last samples, so a writer never waits for a reader
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -42,16 +43,23 @@ from fwavsim.bridge.messages import (
     STATE_NEEDS,
     WINGBEAT_FIELDS,
     Messages,
+    ground_truth_every,
+    parse_boxes,
     topics_for,
 )
 from fwavsim.control.base import ReferenceSample
 from fwavsim.control.reference import HoverReference
-from fwavsim.io.reader import scan_dict
+from fwavsim.io.reader import depth_png_m, png_array, scan_dict
 from fwavsim.vehicle.kinematics import WingbeatCommand
 
 _SCAN_FILES = (".bin", ".extra.bin", ".label", ".boxes.csv")
 LATE_S = 1e-3  # paced: a controller update this far behind the wall clock is late
 MAX_LATE_TICKS = 1000  # bridge.json lists at most this many late updates, failsafe events
+
+
+def yaw_of(w: float, x: float, y: float, z: float) -> float:
+    """The heading [rad] about world z of attitude quaternion (w, x, y, z)."""
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 @dataclass
@@ -98,10 +106,9 @@ class LivePublisher:
     """A live sink: publishes the episode's rows and sensor files on their topics."""
 
     def __init__(self, transport, build: Messages, meta: dict, stats: BridgeStats,
-                 ground_truth_every: int = 1):  # fmt: skip
+                 gt_every: int = 1):  # fmt: skip
         self.t, self.build, self.stats = transport, build, stats
-        self.gt_every = ground_truth_every
-        self.topics = {t.name for t in topics_for(meta)}
+        self.gt_every = gt_every
         cam = meta["config"]["sensors"].get("camera") or {}
         self._frame_files = {"rgb"} | ({"depth"} if cam.get("depth") else set()) | (
             {"class", "instance"} if cam.get("segmentation") else set())  # fmt: skip
@@ -185,8 +192,6 @@ class LivePublisher:
             self._scan_files.setdefault(int(stem), {})["." + ext] = data
             self._try_scan(int(stem))
         elif path == "camera/camera_info.json":
-            import json
-
             self.build.camera_info = json.loads(data)
         elif parts[0] == "camera" and parts[1] in self._frame_files:
             stem, _, ext = parts[2].partition(".")
@@ -205,8 +210,6 @@ class LivePublisher:
         files = self._scan_files.get(scan, {})
         if scan not in self._scan_rows or len(files) < len(_SCAN_FILES):
             return
-        from fwavsim.bridge.messages import parse_boxes
-
         t_us, n = self._scan_rows.pop(scan)
         del self._scan_files[scan]
         arrays = scan_dict(np.frombuffer(files[".bin"], np.float32).reshape(n, 4),
@@ -219,26 +222,19 @@ class LivePublisher:
         files = self._frame_bytes.get(frame, {})
         if frame not in self._frame_rows or set(files) != self._frame_files:
             return
-        import io
-
-        from PIL import Image
-
         t_us = self._frame_rows.pop(frame)
         del self._frame_bytes[frame]
 
-        def png(data: bytes) -> np.ndarray:
-            with Image.open(io.BytesIO(data)) as img:
-                return np.array(img)
+        def png(kind: str) -> np.ndarray:
+            return png_array(files[kind][1], f"camera/{kind}/{frame:06d}.png")
 
-        images = {"rgb": png(files["rgb"][1])}
+        images = {"rgb": png("rgb")}
         if "depth" in files:  # as Episode.frame reads it: uint16 mm (PNG) or float32 m
             ext, data = files["depth"]
-            shape = images["rgb"].shape[:2]
-            images["depth_m"] = (png(data).astype(np.float32) / 1000.0 if ext == "png"
-                                 else np.frombuffer(data, "<f4").reshape(shape))  # fmt: skip
+            images["depth_m"] = (depth_png_m(png("depth")) if ext == "png" else
+                                 np.frombuffer(data, "<f4").reshape(images["rgb"].shape[:2]))  # fmt: skip
         if "class" in files:
-            images["class_id"] = png(files["class"][1])
-            images["instance"] = png(files["instance"][1])
+            images["class_id"], images["instance"] = png("class"), png("instance")
         self.send(self.build.serialized(t_us, self.build.frame(t_us, images)))
 
 
@@ -318,7 +314,7 @@ class Inputs:
                 np.array([s.acceleration.x, s.acceleration.y, s.acceleration.z]),
                 float(s.yaw_rad))  # fmt: skip
         q = s.pose.orientation
-        yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+        yaw = yaw_of(q.w, q.x, q.y, q.z)
         p = s.pose.position
         return stamp, ReferenceSample(np.array([p.x, p.y, p.z]), np.zeros(3), np.zeros(3), yaw)
 
@@ -327,14 +323,13 @@ class Bridge:
     """The bridge of one episode: ``reference(ref)`` and ``controller(ctrl)`` wrap the
     episode's, ``publisher`` is its live sink, ``stats`` what it measured."""
 
-    def __init__(self, cfg, meta: dict, transport, *, sim_dt_s: float):
+    def __init__(self, cfg, meta: dict, transport):
         b = cfg.bridge
         self.cfg, self.b, self.t = cfg, b, transport
         self.build = Messages(meta)
         self.stats = BridgeStats(b.mode, b.input)
-        state_rate = cfg.logging.state_rate_hz or 1.0 / sim_dt_s
-        gt_every = round(state_rate / b.ground_truth_rate_hz) if b.ground_truth_rate_hz else 1
-        self.publisher = LivePublisher(transport, self.build, meta, self.stats, gt_every)
+        self.publisher = LivePublisher(transport, self.build, meta, self.stats,
+                                       ground_truth_every(meta["config"]))  # fmt: skip
         for topic in topics_for(meta):
             transport.writer(topic.name)
         self.inputs = Inputs(transport, self.build, b.input) if b.input != "none" else None
@@ -422,20 +417,15 @@ class Bridge:
             mode, value = "failsafe", None
         if mode == "failsafe" and self.mode_now != "failsafe":
             self.stats.failsafe_engaged += 1
-            pos = state_now().position_m.copy()
-            self.stats.failsafe_at.append((t_us / 1e6, pos.tolist()))
-            self._failsafe = HoverReference(pos, self._yaw(state_now()))
+            state = state_now()
+            self.stats.failsafe_at.append((t_us / 1e6, state.position_m.tolist()))
+            self._failsafe = HoverReference(state.position_m, yaw_of(*state.quaternion_wxyz))
         self.mode_now = mode
         if count:
             self.stats.ticks[mode] += 1
         if mode == "failsafe":
             return self._failsafe.sample(0.0)
         return value
-
-    @staticmethod
-    def _yaw(state) -> float:
-        w, x, y, z = state.quaternion_wxyz
-        return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
     # ---------------------------------------------------------------- the wrappers
     def reference(self, reference, sim) -> BridgeReference:
@@ -493,7 +483,7 @@ def run_bridge(cfg, out_dir, *, progress=None, on_start=None, probe=None) -> lis
         trim_cache: dict = {}
         for index in range(cfg.episodes):
             meta = {"config": cfg.model_dump(mode="json")}
-            bridge = Bridge(cfg, meta, transport, sim_dt_s=cfg.sim.dt_s)
+            bridge = Bridge(cfg, meta, transport)
             bridge.publisher.probe = probe
             if cfg.bridge.foxglove_port is not None and view is None:
                 from fwavsim.bridge.foxglove_view import FoxgloveView

@@ -89,59 +89,45 @@ def bag_qos(kind: str) -> Qos:
 # ------------------------------------------------------------------ the topic table
 @dataclass(frozen=True)
 class Topic:
-    """One topic: ``name``, ROS type, header frame, QoS kind, the stream it comes from
-    (``needs``) and its rate, in words, for the docs."""
+    """One topic: ``name``, ROS type, header frame, QoS kind, and the stream (or the
+    configuration) it comes from, ``needs``; docs/ros2.md describes each."""
 
     name: str
     msgtype: str
     frame: str
     qos: str
     needs: str
-    rate: str
     direction: str = "out"
 
 
 TOPICS: tuple[Topic, ...] = (
-    Topic("/clock", "rosgraph_msgs/msg/Clock", "", "reliable", "state",
-          "each controller update (controller.rate_hz)"),
-    Topic("/tf_static", "tf2_msgs/msg/TFMessage", "map, base_link", "static", "state",
-          "once: map -> odom, base_link -> imu, lidar, camera_optical"),
-    Topic("/tf", "tf2_msgs/msg/TFMessage", "odom", "tf", "state",
-          "each ground-truth row: odom -> base_link, odom -> cog"),
-    Topic("/ground_truth/odometry", "nav_msgs/msg/Odometry", "odom", "reliable", "state",
-          "each ground-truth row (child base_link; twist in base_link)"),
-    Topic("/wind", "geometry_msgs/msg/Vector3Stamped", "odom", "reliable", "state",
-          "each ground-truth row: the wind at the body, world axes [m/s]"),
-    Topic("/wing/left/wrench", "geometry_msgs/msg/WrenchStamped", "cog", "reliable", "state",
-          "each ground-truth row: the left wing's aerodynamic force [N] and torque [N m] "
-          "about the CoM"),
-    Topic("/wing/right/wrench", "geometry_msgs/msg/WrenchStamped", "cog", "reliable", "state",
-          "each ground-truth row: the right wing's"),
-    Topic("/imu", "sensor_msgs/msg/Imu", "imu", "sensor", "imu",
-          "sensors.imu.rate_hz (no orientation; covariances from the noise model)"),
-    Topic("/lidar/points", "sensor_msgs/msg/PointCloud2", "lidar", "sensor", "lidar",
-          "sensors.lidar rate: x y z intensity time ring label instance"),
-    Topic("/lidar/boxes", "visualization_msgs/msg/MarkerArray", "lidar", "reliable", "lidar",
-          "each scan: its ground-truth boxes (CUBE, ns the class, id the instance)"),
-    Topic("/camera/image_raw", "sensor_msgs/msg/Image", "camera_optical", "sensor", "camera",
-          "sensors.camera.rate_hz, rgb8"),
+    Topic("/clock", "rosgraph_msgs/msg/Clock", "", "reliable", "state"),
+    Topic("/tf_static", "tf2_msgs/msg/TFMessage", "map, base_link", "static", "state"),
+    Topic("/tf", "tf2_msgs/msg/TFMessage", "odom", "tf", "state"),
+    Topic("/ground_truth/odometry", "nav_msgs/msg/Odometry", "odom", "reliable", "state"),
+    Topic("/wind", "geometry_msgs/msg/Vector3Stamped", "odom", "reliable", "state"),
+    Topic("/wing/left/wrench", "geometry_msgs/msg/WrenchStamped", "cog", "reliable", "state"),
+    Topic("/wing/right/wrench", "geometry_msgs/msg/WrenchStamped", "cog", "reliable", "state"),
+    Topic("/imu", "sensor_msgs/msg/Imu", "imu", "sensor", "imu"),
+    Topic("/lidar/points", "sensor_msgs/msg/PointCloud2", "lidar", "sensor", "lidar"),
+    Topic("/lidar/boxes", "visualization_msgs/msg/MarkerArray", "lidar", "reliable", "lidar"),
+    Topic("/camera/image_raw", "sensor_msgs/msg/Image", "camera_optical", "sensor", "camera"),
     Topic("/camera/camera_info", "sensor_msgs/msg/CameraInfo", "camera_optical", "sensor",
-          "camera", "with each image: K, P, no distortion"),
+          "camera"),
     Topic("/camera/depth/image_raw", "sensor_msgs/msg/Image", "camera_optical", "sensor",
-          "camera.depth", "with each image: 32FC1 metres (REP-118; NaN: nothing)"),
+          "camera.depth"),
     Topic("/camera/segmentation/class", "sensor_msgs/msg/Image", "camera_optical", "sensor",
-          "camera.segmentation", "with each image: mono8 class ids (docs/sensors.md)"),
+          "camera.segmentation"),
     Topic("/camera/segmentation/instance", "sensor_msgs/msg/Image", "camera_optical",
-          "sensor", "camera.segmentation", "with each image: mono16 instance ids"),
+          "sensor", "camera.segmentation"),
     Topic("/fwavsim/wingbeat_command", "fwavsim_msgs/msg/WingbeatCommand", "", "command",
-          "bridge.input wingbeat", "in: the wingbeat for the tick of its stamp", "in"),
+          "bridge.input wingbeat", "in"),
     Topic("/fwavsim/wingbeat_command/joint_state", "sensor_msgs/msg/JointState", "", "command",
-          "bridge.input wingbeat", "in: the same as name/position pairs, for a ROS install "
-          "without fwavsim_msgs built", "in"),
+          "bridge.input wingbeat", "in"),
     Topic("/fwavsim/setpoint", "fwavsim_msgs/msg/TrajectorySetpoint", "map", "command",
-          "bridge.input setpoint", "in: position, velocity, acceleration, yaw", "in"),
+          "bridge.input setpoint", "in"),
     Topic("/fwavsim/setpoint/pose", "geometry_msgs/msg/PoseStamped", "map", "command",
-          "bridge.input setpoint", "in: a pose setpoint (yaw from its orientation)", "in"),
+          "bridge.input setpoint", "in"),
 )  # fmt: skip
 TOPIC = {t.name: t for t in TOPICS}
 # The wingbeat command's fields, in WingbeatCommand order (the joint-state names).
@@ -650,13 +636,23 @@ def topics_for(meta: dict) -> list[Topic]:
     return [t for t in TOPICS if t.direction == "out" and have[t.needs]]
 
 
+def _state_rate_hz(cfg: dict) -> float:
+    return cfg["logging"]["state_rate_hz"] or 1.0 / cfg["sim"]["dt_s"]
+
+
+def ground_truth_every(cfg: dict) -> int:
+    """Every how many state rows the ground-truth topics go out, for episode
+    configuration ``cfg`` (its JSON form; ``bridge.ground_truth_rate_hz``)."""
+    rate = (cfg.get("bridge") or {}).get("ground_truth_rate_hz")
+    return round(_state_rate_hz(cfg) / rate) if rate else 1
+
+
 def topic_rates(cfg: dict) -> dict[str, float | None]:
     """Each outgoing topic's rate [Hz] for episode configuration ``cfg`` (its JSON form;
     None: once, latched)."""
-    sensors, b = cfg["sensors"], cfg.get("bridge") or {}
-    state = cfg["logging"]["state_rate_hz"] or 1.0 / cfg["sim"]["dt_s"]
-    gt = b.get("ground_truth_rate_hz") or state
-    by_stream = {"state": gt, "imu": (sensors.get("imu") or {}).get("rate_hz"),
+    sensors = cfg["sensors"]
+    by_stream = {"state": _state_rate_hz(cfg) / ground_truth_every(cfg),
+                 "imu": (sensors.get("imu") or {}).get("rate_hz"),
                  "lidar": (sensors.get("lidar") or {}).get("rate_hz"),
                  "camera": (sensors.get("camera") or {}).get("rate_hz")}  # fmt: skip
     rates = {}

@@ -65,13 +65,22 @@ def main() -> None:
 
     qos = qos_profile_sensor_data if args.topic == "/imu" else QoSProfile(depth=100)
     node.create_subscription(msg_type, args.topic, take, qos)
+    spin_until_idle(node, executor, last, args.idle, args.out, got)
+
+
+def spin_until_idle(node, executor, last: list, idle_s: float, out: str, got) -> None:
+    """Print ``ready``, spin ``node`` until SIGTERM or ``idle_s`` after the last message
+    (``last[0]``, a monotonic time the callbacks set), write ``got`` as JSON to ``out``,
+    and shut rclpy down. The test listener (tests/ros2) shares it."""
+    import rclpy
+
     executor.add_node(node)
     stop = [False]
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__(0, True))
     print("ready", flush=True)
-    while not stop[0] and (last[0] is None or time.monotonic() - last[0] < args.idle):
+    while not stop[0] and (last[0] is None or time.monotonic() - last[0] < idle_s):
         executor.spin_once(timeout_sec=0.05)
-    with open(args.out, "w") as fh:
+    with open(out, "w") as fh:
         json.dump(got, fh)
     node.destroy_node()
     rclpy.shutdown()

@@ -1256,6 +1256,13 @@ def manifest_bytes(entries: int) -> int:
     return entries * MANIFEST_BYTES_PER_ENTRY
 
 
+def divides(base_hz: float, rate_hz: float) -> bool:
+    """Whether ``rate_hz`` divides ``base_hz`` into a whole number (>= 1) of ticks; no rate
+    is rounded."""
+    ratio = base_hz / rate_hz
+    return ratio >= 1.0 - 1e-9 and abs(ratio - round(ratio)) <= 1e-6 * ratio
+
+
 def fuselage_lowest_extent_m(fuselage: FuselageConfig) -> float:
     """How far the fuselage reaches below its origin, level: the z half-size (ellipsoid,
     box) or radius + half-length (capsule, along body z)."""
@@ -1364,10 +1371,7 @@ class EpisodeConfig(Strict):
             ("bridge.ground_truth_rate_hz", b.ground_truth_rate_hz, "logging.state_rate_hz",
              self.logging.state_rate_hz or 1.0 / self.sim.dt_s),
         ):  # fmt: skip
-            if rate is None:
-                continue
-            ratio = base / rate
-            if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6 * ratio:
+            if rate is not None and not divides(base, rate):
                 raise ValueError(
                     f"{field}={rate} must divide {of} ({base:g} Hz) into a whole number of ticks"
                 )
@@ -1456,10 +1460,7 @@ class EpisodeConfig(Strict):
                 self.sensors.camera.rate_hz if self.sensors.camera else None,
             ),
         ):
-            if rate is None:
-                continue
-            ratio = 1.0 / (rate * dt)
-            if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6 * ratio:
+            if rate is not None and not divides(1.0 / dt, rate):
                 raise ValueError(
                     f"{field}={rate} must divide the physics rate {1.0 / dt:g} Hz into a whole "
                     f"number of steps (at most {1.0 / dt:g} Hz; e.g. {0.1 / dt:g}, "

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 from pathlib import Path
 
@@ -39,6 +40,21 @@ def scan_dict(points: np.ndarray, extra: np.ndarray, label: np.ndarray, boxes: l
 
 class EpisodeError(ValueError):
     """A missing, truncated or inconsistent episode file (the message names it)."""
+
+
+def png_array(source: Path | bytes, name: str | Path) -> np.ndarray:
+    """A PNG image, from its file or its bytes, as an array (EpisodeError naming ``name``
+    if it cannot be read)."""
+    try:
+        with Image.open(io.BytesIO(source) if isinstance(source, bytes) else source) as img:
+            return np.array(img)
+    except Exception as exc:
+        raise EpisodeError(f"{name}: unreadable image ({exc})") from exc
+
+
+def depth_png_m(img: np.ndarray) -> np.ndarray:
+    """A depth PNG's uint16 millimetres as float32 metres (0: nothing; docs/sensors.md)."""
+    return img.astype(np.float32) / 1000.0
 
 
 class Episode:
@@ -156,7 +172,7 @@ class Episode:
                 raise EpisodeError(f"{path}: missing (camera.csv lists frame {i})")
         png, raw = base / "depth" / f"{i:06d}.png", base / "depth" / f"{i:06d}.f32"
         if png.is_file():
-            out["depth_m"] = self._png(png).astype(np.float32) / 1000.0
+            out["depth_m"] = depth_png_m(self._png(png))
         elif raw.is_file():
             h, w = out["rgb"].shape[:2]
             out["depth_m"] = self._binary(raw, "<f4", (h, w))
@@ -174,11 +190,7 @@ class Episode:
 
     @staticmethod
     def _png(path: Path) -> np.ndarray:
-        try:
-            with Image.open(path) as img:
-                return np.array(img)
-        except Exception as exc:
-            raise EpisodeError(f"{path}: unreadable image ({exc})") from exc
+        return png_array(path, path)
 
 
 class Dataset:

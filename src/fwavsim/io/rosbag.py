@@ -22,6 +22,7 @@ from fwavsim.bridge.messages import (
     STATE_NEEDS,
     Messages,
     bag_qos,
+    ground_truth_every,
     topics_for,
     typestore,
 )
@@ -33,14 +34,6 @@ def clock_ticks_us(meta: dict) -> range:
     dt_us = round(meta["dt_s"] * 1e6)
     every = max(1, round(1.0 / (meta["config"]["controller"]["rate_hz"] * meta["dt_s"])))
     return range(0, meta["ticks"] * dt_us, every * dt_us)
-
-
-def ground_truth_every(meta: dict) -> int:
-    """Every how many state rows the ground-truth topics go out (bridge.ground_truth_rate_hz)."""
-    cfg = meta["config"]
-    rate = (cfg.get("bridge") or {}).get("ground_truth_rate_hz")
-    state_rate = cfg["logging"]["state_rate_hz"] or 1.0 / meta["dt_s"]
-    return round(state_rate / rate) if rate else 1
 
 
 def export_rosbag2(episode: Episode, out_dir: str | Path, *,
@@ -66,7 +59,7 @@ def export_rosbag2(episode: Episode, out_dir: str | Path, *,
                 bag.write(conns[topic], build.bag_time_ns(t_us), data)
 
         s = episode.require("state", STATE_NEEDS)
-        every = ground_truth_every(meta)
+        every = ground_truth_every(meta["config"])
         t0 = int(s["t_us"][0]) if len(s["t_us"]) else 0
         put(build.serialized(t0, build.static_tf(t0)))
         put(build.clock_rows(np.asarray(clock_ticks_us(meta), np.int64)))
