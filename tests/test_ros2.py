@@ -190,8 +190,10 @@ def test_rclpy_receives_every_topic_equal_to_the_files(tmp_path):
 
 def test_paced_rates_follow_the_wall_clock(tmp_path):
     """Paced at half real time (headroom on two shared cores), the topics arrive at their
-    configured rates x 0.5 in wall time (within 5 %), and the bridge keeps its schedule
-    (lateness)."""
+    configured rates x 0.5 in wall time (within 5 %), and the bridge keeps its schedule: on
+    time at the median update and at the last one. A shared machine's scheduler may stall
+    any process (CI once stalled this one 142 ms); the bridge must then catch up, not
+    drift, so the worst lateness is reported and not asserted."""
     cfg = _cfg(mode="paced", real_time_factor=0.5, ground_truth_rate_hz=200.0,
                episode={"duration_s": 1.5})  # fmt: skip
     listener = _node("listener.py", str(tmp_path / "got.json"), "--idle", "1", "--topics",
@@ -213,8 +215,9 @@ def test_paced_rates_follow_the_wall_clock(tmp_path):
         else:
             assert len(stamps) - half - 1 == sent, topic
     assert stats["real_time_factor"] == pytest.approx(0.5, rel=0.02), stats
-    late = [(t_s, d) for t_s, d in stats["lateness_s"]["late_ticks"] if t_s > 0.1]
-    assert max((d for _, d in late), default=0.0) < 0.05, late
+    late = stats["lateness_s"]
+    assert late["n"] == 750, late  # every update of 1.5 s at 500 Hz was paced
+    assert late["p50"] < 1e-3 and late["last"] < 5e-3, late
 
 
 def _onboard(cfg, out: Path):
@@ -305,8 +308,9 @@ def test_killed_subscriber_neither_stops_nor_slows_the_run(tmp_path):
     # waited for the dead reader would block up to its 100 ms reliability limit on every
     # write; past the first updates (caches warming) no update is even 50 ms late: the
     # rest is this shared machine's noise, a few ms now and then.
-    late = [(t_s, d) for t_s, d in stats["lateness_s"]["late_ticks"] if t_s > 0.1]
-    assert max((d for _, d in late), default=0.0) < 0.05, late
+    late = stats["lateness_s"]
+    assert late["n"] == 750, late  # every update of 1.5 s at 500 Hz was paced
+    assert late["p50"] < 1e-3 and late["last"] < 5e-3, late
 
 
 def _answering(cfg, topic: str, make, out: Path):
