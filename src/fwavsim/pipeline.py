@@ -62,6 +62,9 @@ from fwavsim.wind.fractal import FractalNoiseWind
 from fwavsim.wind.gust import Gust, GustWind, MeanOnset, SumWind
 from fwavsim.world.scene import Scene, generate_scene
 
+# The appearance seed of scenes whose appearance config gives none.
+APPEARANCE_STREAM = 0x61707065  # "appe"
+
 # ImuConfig fields passed to ImuNoise as they are (None: the preset's value).
 IMU_OVERRIDES = (
     "gyro_noise_density", "gyro_random_walk", "accel_noise_density", "accel_random_walk",
@@ -107,19 +110,36 @@ def randomized(cfg: EpisodeConfig, root) -> tuple[EpisodeConfig, dict]:
     return cfg, drawn
 
 
-def make_scene(cfg: EpisodeConfig, root) -> Scene:
+def make_scene(cfg: EpisodeConfig, root, index: int = 0) -> Scene:
     """The episode's generated scene (no objects for ``empty``): from ``scene.seed`` if
-    given, else the episode's scene stream; the initial position and every reference
-    waypoint are kept free."""
-    rng = (component_rng(root, "scene") if cfg.scene.seed is None
-           else np.random.default_rng(cfg.scene.seed))  # fmt: skip
+    given (``seed + index`` with ``seed_per_episode``), else the episode's scene stream;
+    the initial position and every reference waypoint are kept free. Its appearance
+    (``scene.appearance``) comes from a stream of its own: seeded by (appearance seed,
+    scene seed) where the scene seed is given (the appearance seed defaults to
+    :data:`APPEARANCE_STREAM`), else by the appearance seed and the episode index, else
+    the episode's appearance stream."""
+    s = cfg.scene
+    seed = None if s.seed is None else s.seed + index * s.seed_per_episode
+    rng = component_rng(root, "scene") if seed is None else np.random.default_rng(seed)
+    look, app_rng = s.appearance, None
+    if look is not None:
+        if seed is not None:
+            app_seed = APPEARANCE_STREAM if look.seed is None else look.seed
+            app_rng = np.random.default_rng([app_seed, seed])
+        elif look.seed is not None:
+            app_rng = np.random.default_rng(np.random.SeedSequence(look.seed,
+                                                                   spawn_key=root.spawn_key))  # fmt: skip
+        else:
+            app_rng = component_rng(root, "appearance")
     ref = cfg.reference
     keep = [w.position_m for w in ref.waypoints] if ref.type == "waypoints" else [ref.position_m]
-    return generate_scene(cfg.scene, cfg.initial.position_m, rng, keep_points=keep)
+    return generate_scene(s, cfg.initial.position_m, rng, keep_points=keep,
+                          appearance_rng=app_rng, seed=seed)  # fmt: skip
 
 
-def camera_model(cfg: EpisodeConfig) -> CameraModel:
-    """The camera of ``cfg.sensors.camera``: its preset with the given overrides."""
+def camera_model(cfg: EpisodeConfig, exposure_ev: float = 0.0) -> CameraModel:
+    """The camera of ``cfg.sensors.camera``: its preset with the given overrides, and its
+    auto-exposure target (or its fixed exposure) times ``2**exposure_ev``."""
     c = cfg.sensors.camera
     preset = CAMERA_PRESETS.get(c.preset, {})
     defaults = {"readout_s": 0.0, "bands": 1, **preset}  # custom: a global shutter
@@ -130,8 +150,14 @@ def camera_model(cfg: EpisodeConfig) -> CameraModel:
             "read_noise_e", "bits", "blur", "max_subframes", "vibration_std_m", "depth",
             "segmentation", "depth_format", "optical_flow", "backend", "msaa_samples",
             "shadows")  # fmt: skip
-    return CameraModel(**pick, **{k: getattr(c, k) for k in same},
-                       mount_position_m=c.position_m, mount_rpy_deg=c.rpy_deg)  # fmt: skip
+    model = CameraModel(**pick, **{k: getattr(c, k) for k in same},
+                        mount_position_m=c.position_m, mount_rpy_deg=c.rpy_deg)  # fmt: skip
+    if exposure_ev == 0.0:
+        return model
+    k = 2.0**exposure_ev
+    if model.auto_exposure:
+        return replace(model, ae_target=min(model.ae_target * k, 0.95))
+    return replace(model, exposure_s=model.exposure_s * k)
 
 
 def camera_mount(m: CameraModel) -> tuple:
@@ -151,7 +177,10 @@ def make_sensors(cfg: EpisodeConfig, root, sim: Simulator) -> list:
     if cfg.sensors.lidar is not None:
         sensors.append(make_lidar(cfg.sensors.lidar, cfg.sim.dt_s, component_rng(root, "lidar")))
     if cfg.sensors.camera is not None:
-        sensors.append(CameraSensor(camera_model(cfg), sim, component_rng(root, "camera")))
+        scene = sim.vehicle.scene
+        look = None if scene is None else scene.scene.appearance
+        model = camera_model(cfg, 0.0 if look is None else look.exposure_ev)
+        sensors.append(CameraSensor(model, sim, component_rng(root, "camera")))
     return sensors
 
 
@@ -280,7 +309,7 @@ def build_episode(
     root = episode_seed_sequence(cfg.seed, index)
     cfg, parameters = randomized(cfg, root)
     init = cfg.initial
-    scene = make_scene(cfg, root)
+    scene = make_scene(cfg, root, index)
     build = {
         "dt_s": cfg.sim.dt_s,
         "gravity_m_s2": cfg.sim.gravity_m_s2,

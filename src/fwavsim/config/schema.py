@@ -383,6 +383,64 @@ FurnitureKind = Literal["table", "chair", "shelf", "sofa", "cabinet"]
 ObstacleKind = Literal["pillar", "box", "pole", "lamp"]
 
 
+TextureFamily = Literal["noise", "stripes", "checker", "wood"]
+TileSize = Annotated[float, Field(ge=0.01, le=100.0)]
+Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
+
+
+def _ordered(name: str, pair) -> None:
+    if pair[0] > pair[1]:
+        raise ValueError(f"{name}={list(pair)}: must be (low, high) with low <= high")
+
+
+class AppearanceConfig(Strict):
+    """Appearance randomisation of the scene (``fwavsim.world.appearance``): procedural
+    textures of ``families`` in colours within each class's range (``flat_fraction`` of
+    the objects keep a flat colour, drawn in their class's range), lights, the camera's
+    exposure and distractor objects of class ``other``; each range is (low, high), drawn
+    per scene from the appearance stream (``seed``; None: the scene's own). Recorded in
+    ``scene.json``."""
+
+    families: tuple[TextureFamily, ...] = Field(
+        ("noise", "stripes", "checker", "wood"), min_length=1,
+        description="texture families drawn from",
+    )  # fmt: skip
+    flat_fraction: float = Field(0.2, ge=0.0, le=1.0, description="objects without texture")
+    texture_px: int = Field(128, ge=8, le=1024, description="texture tile edge [px]")
+    tile_m: tuple[TileSize, TileSize] = Field(
+        (0.2, 1.5), description="edge of one texture tile on a surface [m]"
+    )
+    lights: tuple[Annotated[int, Field(ge=1, le=8)], Annotated[int, Field(ge=1, le=8)]] = Field(
+        (2, 5), description="number of lights"
+    )
+    light_intensity: tuple[Fraction, Fraction] = Field((0.5, 1.0), description="diffuse, 0-1")
+    light_temperature_k: tuple[
+        Annotated[float, Field(ge=1500.0, le=15000.0)],
+        Annotated[float, Field(ge=1500.0, le=15000.0)],
+    ] = Field((2700.0, 6500.0), description="colour temperature [K]")  # fmt: skip
+    ambient: tuple[Fraction, Fraction] = Field((0.1, 0.35), description="ambient light, 0-1")
+    exposure_ev: tuple[
+        Annotated[float, Field(ge=-4.0, le=4.0)], Annotated[float, Field(ge=-4.0, le=4.0)]
+    ] = Field((-1.0, 1.0), description="camera exposure offset [EV]: the auto-exposure "
+              "target (or the fixed exposure) times 2**ev")  # fmt: skip
+    distractors: tuple[Annotated[int, Field(ge=0, le=100)], Annotated[int, Field(ge=0, le=100)]] = (
+        Field((0, 6), description="clutter objects on the floor")
+    )  # fmt: skip
+    posters: tuple[Annotated[int, Field(ge=0, le=50)], Annotated[int, Field(ge=0, le=50)]] = Field(
+        (0, 4), description="posters on the walls (rooms)"
+    )
+    seed: int | None = Field(None, ge=0, lt=2**63, description="None: from the scene's seed")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> AppearanceConfig:
+        for name in ("tile_m", "lights", "light_intensity", "light_temperature_k", "ambient",
+                     "exposure_ev", "distractors", "posters"):  # fmt: skip
+            _ordered(name, getattr(self, name))
+        if len(set(self.families)) != len(self.families):
+            raise ValueError(f"families={list(self.families)}: each at most once")
+        return self
+
+
 class SceneConfig(Strict):
     """The world around the vehicle (``fwavsim.world``): the ground alone (``empty``), a
     furnished ``room`` or an ``outdoor`` area, generated from ``seed`` (None: the
@@ -393,6 +451,9 @@ class SceneConfig(Strict):
     ground: bool = True
     ground_height_m: float = Field(0.0, ge=-1e4, le=1e4, description="|z| <= 10 km")
     seed: int | None = Field(None, ge=0, lt=2**63, description="None: from the episode seed")
+    seed_per_episode: bool = Field(
+        False, description="episode i of a run takes scene seed ``seed + i`` (needs seed)"
+    )
     room_size_m: tuple[RoomSize, RoomSize, RoomSize] = Field(
         (8.0, 6.0, 3.0), description="room (or outdoor area) x, y, height [m]"
     )
@@ -409,9 +470,14 @@ class SceneConfig(Strict):
     buildings: int = Field(3, ge=0, le=50, description="outdoor")
     posts: int = Field(6, ge=0, le=200, description="outdoor")
     keep_out_m: float = Field(0.6, ge=0.1, le=10.0, description="free radius around spawn")
+    appearance: AppearanceConfig | None = Field(
+        None, description="appearance randomisation; None: flat class colours, one light"
+    )
 
     @model_validator(mode="after")
     def _room_fits(self) -> SceneConfig:
+        if self.seed_per_episode and self.seed is None:
+            raise ValueError("seed_per_episode needs seed")
         if self.type == "room" and min(self.room_size_m[:2]) < 2 * self.keep_out_m + 0.5:
             raise ValueError(
                 f"room_size_m={self.room_size_m}: x and y must be >= 2 keep_out_m + 0.5 m"

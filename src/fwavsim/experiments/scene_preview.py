@@ -14,6 +14,7 @@ import matplotlib.pyplot as plt
 import mujoco
 import numpy as np
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+from PIL import Image
 
 from fwavsim.config.schema import EpisodeConfig
 from fwavsim.pipeline import build_episode
@@ -122,8 +123,23 @@ def preview_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0, width: int
 
 
 def export_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0) -> Path:
-    """Write episode ``episode``'s whole model (vehicle and scene) as MJCF."""
-    setup = build_episode(cfg, episode)
+    """Write episode ``episode``'s whole model (vehicle and scene) as MJCF; the
+    appearance's textures (image buffers in the spec, which MJCF cannot hold) as PNG files
+    in ``<out stem>_textures/`` beside it, referenced by relative path."""
+    spec = build_episode(cfg, episode).sim.vehicle.spec
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(setup.sim.vehicle.spec.to_xml())
+    textures = [t for t in spec.textures if len(t.data)]
+    folder = out.parent / f"{out.stem}_textures"
+    if textures:
+        folder.mkdir(exist_ok=True)
+        spec.modelfiledir = str(out.parent.resolve())  # to_xml compiles: files from there
+    for k, t in enumerate(textures):
+        name, kind = t.name, t.type
+        image = np.frombuffer(bytes(t.data), np.uint8).reshape(t.height, t.width, t.nchannel)
+        file = folder / f"{k:03d}.png"
+        Image.fromarray(image).save(file)
+        spec.delete(t)
+        spec.add_texture(name=name, type=kind, colorspace=mujoco.mjtColorSpace.mjCOLORSPACE_LINEAR,
+                         file=str(file.relative_to(out.parent)))  # fmt: skip
+    out.write_text(spec.to_xml())
     return out

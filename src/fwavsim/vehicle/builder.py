@@ -37,7 +37,7 @@ import numpy as np
 
 from fwavsim.aero.planform import Planform, StripSet
 from fwavsim.config.schema import VehicleConfig
-from fwavsim.world.build import SCENE_CONTYPE, SCENE_GROUP, SceneModel, add_scene
+from fwavsim.world.build import SCENE_CONTYPE, SCENE_GROUP, SceneModel, add_scene, has_lights
 
 WING_SIDES = ("left", "right")
 JOINT_KINDS = ("stroke", "elevation", "pitch")
@@ -221,9 +221,11 @@ def build_vehicle(
         )
     if scene is not None:
         add_scene(spec, scene)
-    spec.worldbody.add_light(
-        pos=[0.0, 0.0, 10.0], dir=[0.0, 0.0, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
-    )
+    if not has_lights(scene):
+        spec.worldbody.add_light(
+            pos=[0.0, 0.0, 10.0], dir=[0.0, 0.0, -1.0],
+            type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        )  # fmt: skip
 
     fus_cfg = cfg.fuselage
     fuselage = spec.worldbody.add_body(

@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 from scipy import ndimage
 
+from fwavsim.world.appearance import Texture, texture_image
 from fwavsim.world.scene import (
     BOX,
     CAPSULE,
@@ -44,19 +45,61 @@ def _quat_euler(euler) -> list[float]:
 
 def add_scene(spec: mujoco.MjSpec, scene: Scene) -> None:
     """Add every object of ``scene`` to ``spec``: body ``obj/<name>``, geoms
-    ``obj/<name>/<k>``."""
+    ``obj/<name>/<k>``. With an appearance, textured objects (and the ``ground`` geom, if
+    the spec has one) get their materials, and its lights and ambient light replace the
+    default light (see :func:`has_lights`)."""
+    look = scene.appearance
+    materials: dict[Texture, str] = {}
+
+    def material(tex: Texture) -> str:
+        if tex not in materials:
+            name = f"appearance/{len(materials)}"
+            image = texture_image(tex, look.texture_px)
+            t = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D,
+                                 width=image.shape[1], height=image.shape[0], nchannel=3)  # fmt: skip
+            t.data = image.tobytes()
+            m = spec.add_material(name=name, rgba=[1.0, 1.0, 1.0, 1.0], texuniform=True,
+                                  texrepeat=[1.0 / tex.tile_m] * 2, specular=0.2)  # fmt: skip
+            m.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
+            materials[tex] = name
+        return materials[tex]
+
     for obj in scene.objects:
         body = spec.worldbody.add_body(name=f"obj/{obj.name}", pos=list(obj.position),
                                        quat=_quat_yaw(obj.yaw))  # fmt: skip
         if obj.path is not None:
             body.mocap = True
+        tex = None if look is None else look.textures.get(obj.instance_id)
         for k, part in enumerate(obj.parts):
             size = list(part.size) + [0.0] * (3 - len(part.size))
-            body.add_geom(
+            geom = body.add_geom(
                 name=f"obj/{obj.name}/{k}", type=_GEOM[part.kind], size=size,
                 pos=list(part.pos), quat=_quat_euler(part.euler), rgba=list(part.rgba),
                 group=SCENE_GROUP, contype=SCENE_CONTYPE, conaffinity=SCENE_CONAFFINITY,
             )  # fmt: skip
+            if tex is not None:
+                geom.material, geom.rgba = material(tex), [1.0, 1.0, 1.0, part.rgba[3]]
+    if look is None:
+        return
+    ground = spec.geom("ground")
+    if ground is not None and look.ground is not None:
+        ground.material, ground.rgba = material(look.ground), [1.0, 1.0, 1.0, 1.0]
+    # The headlight (it follows the rendering camera) carries the ambient light only.
+    spec.visual.headlight.ambient = [look.ambient] * 3
+    spec.visual.headlight.diffuse = [0.0] * 3
+    spec.visual.headlight.specular = [0.0] * 3
+    for light in look.lights:
+        spot = light.kind == "spot"
+        spec.worldbody.add_light(
+            pos=list(light.pos), dir=[0.0, 0.0, -1.0], diffuse=list(light.rgb),
+            specular=[0.1] * 3, cutoff=60.0, exponent=2.0,
+            type=mujoco.mjtLightType.mjLIGHT_SPOT if spot else mujoco.mjtLightType.mjLIGHT_POINT,
+        )  # fmt: skip
+
+
+def has_lights(scene: Scene | None) -> bool:
+    """Whether ``scene`` brings its own lights (an appearance): then the builder adds none."""
+    return scene is not None and scene.appearance is not None
 
 
 @dataclass

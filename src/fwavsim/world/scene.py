@@ -22,14 +22,17 @@ from functools import cached_property
 
 import numpy as np
 
+from fwavsim.world.appearance import Appearance, draw_appearance
 from fwavsim.world.semantics import CLASS_BY_NAME, class_table
 
 BOX, CYLINDER, SPHERE, CAPSULE = "box", "cylinder", "sphere", "capsule"
 # Mean diffuse reflectivity per class (painted walls, wood, mixed obstacles, clothing,
 # foliage; orders of magnitude of near-infrared reflectance at 905 nm).
 REFLECTIVITY = {"structure": 0.6, "furniture": 0.4, "obstacle": 0.5, "dynamic": 0.3,
-                "vegetation": 0.25, "unlabelled": 0.5}  # fmt: skip
+                "vegetation": 0.25, "other": 0.5, "unlabelled": 0.5}  # fmt: skip
 GROUND_REFLECTIVITY = 0.3
+POSTER_M = 0.006  # poster thickness [m]
+CLUTTER_GREY = (0.6, 0.6, 0.6)  # distractors' colour before the appearance draws theirs
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,10 @@ class Part:
             return np.full(3, self.size[0])
         r, h = self.size[0], self.size[1] + (self.size[0] if self.kind == CAPSULE else 0.0)
         return np.array([r, r, h])
+
+    def recoloured(self, rgb) -> Part:
+        """The part in colour ``rgb`` (0-1), its alpha kept."""
+        return Part(self.kind, self.size, self.pos, self.euler, (*map(float, rgb), self.rgba[3]))
 
     def local_extent(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned bounds (lo, hi) of the part in its object's frame [m] (exact for
@@ -158,7 +165,8 @@ class SceneObject:
 @dataclass
 class Scene:
     """A generated scene: objects (instance ids from 1), the spawn point it keeps free,
-    and the region it spans (lo, hi corners) [m]."""
+    the region it spans (lo, hi corners) [m], the integer seed it was drawn from (None:
+    from the episode's stream) and its drawn appearance (None: the parts' flat colours)."""
 
     objects: list[SceneObject] = field(default_factory=list)
     spawn: tuple[float, float, float] = (0.0, 0.0, 1.0)
@@ -166,14 +174,18 @@ class Scene:
     keep_points: np.ndarray = field(default_factory=lambda: np.zeros((1, 3)))
     bounds: tuple[np.ndarray, np.ndarray] = (np.full(3, -5.0), np.full(3, 5.0))
     kind: str = "empty"
+    seed: int | None = None
+    appearance: Appearance | None = None
 
     def record(self) -> dict:
         """The scene as plain JSON-ready data (``scene.json`` of an episode): kind, bounds
         [m], and per object its instance and class ids, pose (position [m], yaw [rad]),
         whether it moves, reflectivity and parts (kind, MuJoCo size [m], position [m] and
-        extrinsic x-y-z Euler angles [rad] in the object's frame, RGBA)."""
+        extrinsic x-y-z Euler angles [rad] in the object's frame, RGBA); the appearance
+        (:meth:`~fwavsim.world.appearance.Appearance.record`) or None."""
         return {
             "kind": self.kind,
+            "seed": self.seed,
             "bounds_m": [np.asarray(b, float).tolist() for b in self.bounds],
             "classes": class_table(),
             "objects": [
@@ -188,6 +200,7 @@ class Scene:
                             "rgba": list(map(float, p.rgba))} for p in o.parts]}
                 for o in self.objects
             ],
+            "appearance": None if self.appearance is None else self.appearance.record(),
         }  # fmt: skip
 
     @classmethod
@@ -203,7 +216,10 @@ class Scene:
             for o in record["objects"]
         ]  # fmt: skip
         lo, hi = (np.asarray(b, float) for b in record["bounds_m"])
-        return cls(objects=objects, bounds=(lo, hi), kind=record["kind"])
+        look = record.get("appearance")
+        return cls(objects=objects, bounds=(lo, hi), kind=record["kind"],
+                   seed=record.get("seed"),
+                   appearance=None if look is None else Appearance.from_record(look))  # fmt: skip
 
     def add(self, obj: SceneObject, rng: np.random.Generator | None = None) -> SceneObject:
         """Append ``obj`` as the next instance; with ``rng``, draw its reflectivity around
@@ -410,22 +426,88 @@ def _path_clear(points: np.ndarray, keep_points, clearance: float) -> bool:
     return True
 
 
-def generate_scene(cfg, spawn, rng: np.random.Generator, keep_points=()) -> Scene:
+def generate_scene(cfg, spawn, rng: np.random.Generator, keep_points=(), *,
+                   appearance_rng: np.random.Generator | None = None,
+                   seed: int | None = None) -> Scene:  # fmt: skip
     """The scene of ``cfg`` (:class:`fwavsim.config.schema.SceneConfig`) centred on the
-    spawn point ``spawn`` [m], drawn from ``rng``. No object comes within
+    spawn point ``spawn`` [m], its geometry drawn from ``rng``. No object comes within
     ``cfg.keep_out_m`` (horizontally) of the spawn or of any of ``keep_points`` (e.g. the
-    reference waypoints)."""
+    reference waypoints). With ``cfg.appearance``, the appearance and its distractors are
+    drawn from ``appearance_rng`` afterwards (the geometry does not depend on it).
+    ``seed`` is recorded."""
     points = np.vstack([np.asarray(spawn, float)[None, :3],
                         np.asarray(keep_points, float).reshape(-1, 3)])  # fmt: skip
     scene = Scene(spawn=tuple(float(x) for x in spawn), keep_out_m=cfg.keep_out_m, kind=cfg.type,
-                  keep_points=points)  # fmt: skip
-    if cfg.type == "empty":
-        return scene
+                  keep_points=points, seed=seed)  # fmt: skip
     if cfg.type == "room":
         _room(scene, cfg, rng)
-    else:
+    elif cfg.type == "outdoor":
         _outdoor(scene, cfg, rng)
+    look = cfg.appearance
+    if look is not None:
+        if appearance_rng is None:
+            raise ValueError("scene.appearance needs an appearance stream")
+        scene.appearance = draw_appearance(scene, look, appearance_rng,
+                                           look.seed if look.seed is not None else -1)  # fmt: skip
     return scene
+
+
+def add_distractors(scene: Scene, rng: np.random.Generator, cfg) -> None:
+    """Add objects of class ``other`` to ``scene`` (after all others, so no labelled object
+    moves): clutter on the floor (small boxes, cylinders, balls) where it finds room, and,
+    in a room, posters on the inner faces of the walls' full-height segments. Counts are
+    drawn in ``cfg.distractors`` and ``cfg.posters``
+    (:class:`~fwavsim.config.schema.AppearanceConfig`)."""
+    lo, hi = scene.bounds
+    ground = float(lo[2])
+    placer = _Placer(lo[:2], hi[:2], scene.keep_points, scene.keep_out_m, rng)
+    for o in scene.objects:  # footprints of what stands on the floor
+        if o.path is None and not o.name.startswith(("wall_", "ceiling")):
+            centre, half = o.local_box()
+            c, s = math.cos(o.yaw), math.sin(o.yaw)
+            xy = np.asarray(o.position[:2]) + np.array([[c, -s], [s, c]]) @ centre[:2]
+            placer.taken.append(placer._corners(xy, half[:2] + placer.margin / 2, o.yaw))
+    for i in range(int(rng.integers(cfg.distractors[0], cfg.distractors[1] + 1))):
+        colour = (*CLUTTER_GREY, 1.0)
+        kind = ("box", "cylinder", "ball")[int(rng.integers(3))]
+        if kind == "box":
+            a = rng.uniform(0.04, 0.18, 3)
+            part = Part(BOX, tuple(a), (0, 0, a[2]), rgba=colour)
+        elif kind == "cylinder":
+            r, h = rng.uniform(0.03, 0.15), rng.uniform(0.03, 0.25)
+            part = Part(CYLINDER, (r, h), (0, 0, h), rgba=colour)
+        else:
+            r = rng.uniform(0.04, 0.15)
+            part = Part(SPHERE, (r,), (0, 0, r), rgba=colour)
+        _place(scene, placer, SceneObject(f"clutter_{i}", "other", [part]), ground, rng)
+    if scene.kind != "room":
+        return
+    walls = [o for o in scene.objects if o.name.startswith("wall_")]
+    used: dict[str, list[tuple[float, float]]] = {w.name: [] for w in walls}
+    height = float(hi[2] - lo[2])
+    for i in range(int(rng.integers(cfg.posters[0], cfg.posters[1] + 1))):
+        for _ in range(20):
+            wall = walls[int(rng.integers(len(walls)))]
+            full = [p for p in wall.parts if abs(p.pos[2] - p.size[2]) < 1e-9
+                    and 2 * p.size[2] >= height - 1e-9]  # fmt: skip
+            t = 2 * wall.parts[0].size[1]
+            inner = max(p.pos[0] + p.size[0] for p in wall.parts) - t  # half the inner face
+            part = full[int(rng.integers(len(full)))]
+            w, h = rng.uniform(0.3, 1.2), rng.uniform(0.3, 1.0)
+            a = max(part.pos[0] - part.size[0], -inner) + w / 2 + 0.05
+            b = min(part.pos[0] + part.size[0], inner) - w / 2 - 0.05
+            if a >= b or height - h / 2 - 0.2 <= h / 2 + 0.6:
+                continue
+            x = rng.uniform(a, b)
+            if any(x - w / 2 < e and s < x + w / 2 for s, e in used[wall.name]):
+                continue
+            used[wall.name].append((x - w / 2, x + w / 2))
+            z = rng.uniform(h / 2 + 0.6, height - h / 2 - 0.2)
+            poster = Part(BOX, (w / 2, POSTER_M / 2, h / 2), (x, t / 2 + POSTER_M / 2, z),
+                          rgba=(*CLUTTER_GREY, 1.0))  # fmt: skip
+            scene.add(SceneObject(f"poster_{i}", "other", [poster], wall.position, wall.yaw),
+                      rng)  # fmt: skip
+            break
 
 
 def _room(scene: Scene, cfg, rng) -> None:

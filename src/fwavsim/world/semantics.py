@@ -26,6 +26,7 @@ CLASSES: tuple[SemanticClass, ...] = (
     SemanticClass(3, "obstacle", (0.85, 0.45, 0.1)),
     SemanticClass(4, "dynamic", (0.2, 0.45, 0.9)),
     SemanticClass(5, "vegetation", (0.2, 0.6, 0.25)),
+    SemanticClass(6, "other", (0.8, 0.3, 0.7)),  # distractors (appearance randomisation)
 )
 CLASS_BY_NAME = {c.name: c for c in CLASSES}
 
