@@ -942,6 +942,57 @@ def report(
                   f"{result['wind_speed_mean_m_s']:.2f} m/s")  # fmt: skip
 
 
+@dataset_app.command("perception")
+def dataset_perception(
+    config: Annotated[
+        str, typer.Argument(help="episode TOML file or preset, with [scene.appearance]")
+    ] = "perception",
+    out: Annotated[Path, typer.Option(help="dataset directory")] = Path("runs/perception"),
+    train: Annotated[int, typer.Option(min=0, max=999_999, help="training rooms")] = 160,
+    val: Annotated[int, typer.Option(min=0, max=999_999, help="validation rooms")] = 20,
+    test: Annotated[int, typer.Option(min=0, max=999_999, help="test rooms")] = 40,
+    test_shift: Annotated[
+        int, typer.Option(min=0, max=999_999, help="test rooms in held-out textures")
+    ] = 40,
+    workers: Annotated[int, typer.Option(min=0, help="processes (0: this one)")] = 1,
+    resume: Annotated[bool, typer.Option(help="complete an interrupted dataset")] = False,
+) -> None:
+    """The perception dataset: train, val and test splits of CONFIG, one new room per
+    episode and no room shared between splits, plus test_shift (the test rooms in texture
+    families held out of training); DIR/<split>/ are datasets, DIR/splits.json lists
+    their scene seeds (docs/perception.md). Exit codes as `fwavsim dataset generate`."""
+    from fwavsim.dataset import DatasetError
+    from fwavsim.studies.perception_data import generate_splits, plan
+
+    cfg = load_episode(config)  # a ConfigError is reported by main()
+    counts = {"train": train, "val": val, "test": test, "test_shift": test_shift}
+    try:
+        plan(counts)
+    except ValueError as exc:
+        _fail(str(exc))
+    with console.status("perception dataset") as status:
+
+        def progress(split: str, entry: dict) -> None:
+            status.update(f"perception dataset: {split} episode {entry['index']} "
+                          f"{entry['status']}")  # fmt: skip
+
+        try:
+            record = generate_splits(cfg, out, counts, workers=workers, resume=resume,
+                                     progress=progress)  # fmt: skip
+        except DatasetError as exc:
+            _fail(str(exc), exc.exit_code)
+        except ValueError as exc:
+            _fail(str(exc))
+    failed = False
+    for name, split in record["splits"].items():
+        console.print(f"{name}: {split['complete']} of {split['episodes']} rooms, textures "
+                      f"{', '.join(split['families'])}")  # fmt: skip
+        failed |= split["complete"] < split["episodes"]
+    console.print(f"wrote {escape(str(out))}/splits.json")
+    if failed:
+        raise typer.Exit(code=1)
+
+
 study_app = typer.Typer(no_args_is_help=True, help="The paper's experiments as studies.")
 app.add_typer(study_app, name="study")
 

@@ -1,0 +1,117 @@
+"""The perception dataset: train, validation and test splits of an episode configuration
+(the ``perception`` preset) by scene seed, so that no test room is seen in training, and
+a second test set under a held-out appearance shift.
+
+Each split is a dataset (:func:`fwavsim.dataset.generate`: parallel workers, manifest,
+resumable) under ``DIR/<split>/``. Episode ``i`` of split ``s`` is built in the room of
+scene seed ``SCENE_SEEDS[s] + i`` (``scene.seed_per_episode``); the bases lie
+:data:`MAX_EPISODES` apart, so the splits share no scene seed. ``train``, ``val`` and
+``test`` draw textures from :data:`TRAIN_FAMILIES`; ``test_shift`` is the rooms of
+``test`` (the same scene seeds, so the geometry is the same) in textures of
+:data:`SHIFT_FAMILIES` only, with an appearance stream of its own. ``DIR/splits.json``
+records each split's episodes, scene seeds and texture families.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from fwavsim import _json
+from fwavsim.config.loader import episode_from_dict
+from fwavsim.config.schema import EpisodeConfig
+from fwavsim.dataset import generate
+from fwavsim.io.export import write_atomically
+
+SPLITS = ("train", "val", "test", "test_shift")
+MAX_EPISODES = 1_000_000  # per split: the distance between the splits' scene seeds
+SCENE_SEEDS = {"train": 1_000_000, "val": 2_000_000, "test": 3_000_000,
+               "test_shift": 3_000_000}  # fmt: skip
+TRAIN_FAMILIES = ("noise", "stripes", "checker")
+SHIFT_FAMILIES = ("wood",)
+# The appearance seeds: test_shift's differs from test's, so its rooms look new.
+APPEARANCE_SEEDS = {"train": 11, "val": 12, "test": 13, "test_shift": 14}
+DEFAULT_EPISODES = {"train": 160, "val": 20, "test": 40, "test_shift": 40}
+
+
+@dataclass(frozen=True)
+class Split:
+    """One split: its name, episode count, first scene seed, texture families and the
+    appearance seed."""
+
+    name: str
+    episodes: int
+    scene_seed: int
+    families: tuple[str, ...]
+    appearance_seed: int
+
+    @property
+    def scene_seeds(self) -> list[int]:
+        return [self.scene_seed + i for i in range(self.episodes)]
+
+
+def plan(episodes: dict[str, int]) -> list[Split]:
+    """The splits for ``episodes`` (split name -> count; absent or 0: left out). A
+    ``test_shift`` takes the rooms of ``test``, so it cannot have more episodes."""
+    unknown = set(episodes) - set(SPLITS)
+    if unknown:
+        raise ValueError(f"unknown split(s) {sorted(unknown)}: known {list(SPLITS)}")
+    for name, n in episodes.items():
+        if not 0 <= n < MAX_EPISODES:
+            raise ValueError(f"{name}: {n} episodes; allowed 0-{MAX_EPISODES - 1}")
+    if episodes.get("test_shift", 0) > episodes.get("test", 0):
+        raise ValueError("test_shift re-uses the rooms of test: at most as many episodes")
+    return [Split(name, episodes[name], SCENE_SEEDS[name],
+                  SHIFT_FAMILIES if name == "test_shift" else TRAIN_FAMILIES,
+                  APPEARANCE_SEEDS[name])
+            for name in SPLITS if episodes.get(name, 0) > 0]  # fmt: skip
+
+
+def split_config(base: EpisodeConfig, split: Split) -> EpisodeConfig:
+    """``base`` for ``split``: its scene seeds, texture families and appearance seed; the
+    run seed offset per split, so wind and sensor noise differ too. ValueError if
+    ``base`` has no appearance randomisation."""
+    data = base.model_dump(mode="json")
+    scene = data["scene"]
+    if scene["appearance"] is None:
+        raise ValueError("the perception splits need [scene.appearance] in the config")
+    scene.update(seed=split.scene_seed, seed_per_episode=True)
+    scene["appearance"].update(families=list(split.families), seed=split.appearance_seed)
+    data.update(seed=base.seed + SPLITS.index(split.name), episodes=split.episodes)
+    return episode_from_dict(data)
+
+
+def generate_splits(base: EpisodeConfig, out_dir: str | Path, episodes: dict[str, int], *,
+                    workers: int = 1, resume: bool = False,
+                    progress: Callable[[str, dict], None] | None = None) -> dict:  # fmt: skip
+    """Generate the splits of ``base`` into ``out_dir`` (``DIR/<split>/`` each a dataset)
+    and write ``DIR/splits.json``; returns it. ``progress(split, entry)`` gets each new
+    manifest entry."""
+    out_dir = Path(out_dir)
+    splits = plan(episodes)
+    record: dict = {"format": "fwavsim-perception-1", "config": base.name, "splits": {}}
+    for split in splits:
+        cfg = split_config(base, split)
+        manifest = generate(cfg, out_dir / split.name, workers=workers, resume=resume,
+                            progress=None if progress is None
+                            else (lambda e, s=split.name: progress(s, e)))  # fmt: skip
+        done = [e["index"] for e in manifest["episodes"] if e["status"] == "complete"]
+        record["splits"][split.name] = {
+            "directory": split.name, "episodes": split.episodes, "complete": len(done),
+            "scene_seeds": [split.scene_seed + i for i in done],
+            "families": list(split.families), "appearance_seed": split.appearance_seed}  # fmt: skip
+    out_dir.mkdir(parents=True, exist_ok=True)
+    text = _json.dumps(record, indent=1)
+    write_atomically(out_dir / "splits.json", lambda p: (p.write_text(text), p)[1],
+                     replaces=lambda p: p.is_file())  # fmt: skip
+    return record
+
+
+def read_splits(data_dir: str | Path) -> dict:
+    """``splits.json`` of a perception dataset (ValueError naming the path if absent)."""
+    path = Path(data_dir) / "splits.json"
+    if not path.is_file():
+        raise ValueError(f"{path}: missing; make the data with `fwavsim dataset perception`")
+    return json.loads(path.read_text())
