@@ -1,0 +1,86 @@
+"""The 3-D detection evaluator on constructed cases: perfect predictions give AP 1, boxes of
+known overlap give the analytic IoU of rotated boxes, duplicates are false positives."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fwavsim.studies.det_eval import Frame, average_precision, iou_matrix, match
+
+
+def _box(x=0.0, y=0.0, z=0.0, dx=1.0, dy=1.0, dz=1.0, yaw=0.0):
+    return np.array([[x, y, z, dx, dy, dz, yaw]])
+
+
+def test_perfect_predictions_give_ap_one():
+    rng = np.random.default_rng(0)
+    frames = []
+    for _ in range(5):
+        n = int(rng.integers(1, 6))
+        truth = np.column_stack([rng.uniform(-5, 5, (n, 3)), rng.uniform(0.2, 2, (n, 3)),
+                                 rng.uniform(-math.pi, math.pi, n)])  # fmt: skip
+        frames.append(Frame(truth, truth.copy(), rng.random(n)))
+    for kind in ("3d", "bev"):
+        assert average_precision(frames, 0.5, kind) == 1.0
+        assert average_precision(frames, 0.99, kind) == 1.0
+
+
+@pytest.mark.parametrize(
+    ("a", "b", "bev", "iou3d"),
+    [
+        # Shifted 0.5 m along x and 0.25 m up: overlap 1.5 x 1 x 0.75 of two 2 x 1 x 1 boxes.
+        (_box(dx=2.0), _box(x=0.5, z=0.25, dx=2.0), 1.5 / 2.5, 1.125 / 2.875),
+        # A 2 x 1 box and the same turned 90 deg: a 1 x 1 overlap.
+        (_box(dx=2.0), _box(dx=2.0, yaw=math.pi / 2), 1 / 3, 1 / 3),
+        # A unit square and itself turned 45 deg: a regular octagon of area 2 (sqrt 2 - 1).
+        (
+            _box(),
+            _box(yaw=math.pi / 4),
+            2 * (math.sqrt(2) - 1) / (2 - 2 * (math.sqrt(2) - 1)),
+            2 * (math.sqrt(2) - 1) / (2 - 2 * (math.sqrt(2) - 1)),
+        ),
+        # Turned by pi: the same box (heading does not change the volume).
+        (_box(dx=3.0, yaw=0.3), _box(dx=3.0, yaw=0.3 + math.pi), 1.0, 1.0),
+        # Apart: no overlap.
+        (_box(), _box(x=1.01), 0.0, 0.0),
+        # Stacked: the same footprint, no vertical overlap.
+        (_box(), _box(z=1.0), 1.0, 0.0),
+    ],
+)
+def test_iou_of_rotated_boxes_is_analytic(a, b, bev, iou3d):
+    assert iou_matrix(a, b, "bev")[0, 0] == pytest.approx(bev, abs=1e-12)
+    assert iou_matrix(a, b, "3d")[0, 0] == pytest.approx(iou3d, abs=1e-12)
+    assert iou_matrix(b, a, "3d")[0, 0] == pytest.approx(iou3d, abs=1e-12)
+
+
+def test_duplicates_are_false_positives():
+    truth = np.vstack([_box(), _box(x=5.0)])
+    # A, a duplicate of A, then B: true, false, true.
+    frame = Frame(truth, np.vstack([_box(), _box(x=0.05), _box(x=5.0)]), np.array([0.9, 0.8, 0.7]))
+    _, tp, n = match([frame])
+    assert tp.tolist() == [True, False, True] and n == 2
+    # Precision 1 up to recall 1/2, then 2/3 up to recall 1: 20 levels each.
+    assert average_precision([frame]) == pytest.approx((20 * 1.0 + 20 * 2 / 3) / 40)
+    # The duplicate scored last costs nothing: recall 1 is reached at precision 1.
+    last = Frame(truth, frame.predicted, np.array([0.9, 0.1, 0.7]))
+    assert average_precision([last]) == 1.0
+
+
+def test_matching_is_across_frames_by_score_and_threshold():
+    # Frame b's detection, scored highest, overlaps its object by 1/3 (below 0.5): a false
+    # positive, and the object missed; frame a's is exact.
+    a = Frame(_box(), _box(), np.array([0.5]))
+    b = Frame(_box(dx=2.0), _box(x=1.0, dx=2.0), np.array([0.9]))  # IoU 1/3
+    assert iou_matrix(b.predicted, b.truth)[0, 0] == pytest.approx(1 / 3)
+    _, tp, n = match([a, b])
+    assert tp.tolist() == [False, True] and n == 2  # ordered by score: b's first
+    # Precision 1/2 at recall 1/2, and no more recall: 20 levels of 1/2, 20 of 0.
+    assert average_precision([a, b]) == pytest.approx(0.25)
+    assert average_precision([a, b], threshold=0.3) == 1.0
+
+
+def test_no_truth_is_nan_and_no_prediction_is_zero():
+    empty = np.zeros((0, 7))
+    assert math.isnan(average_precision([Frame(empty, _box(), np.array([0.3]))]))
+    assert average_precision([Frame(_box(), empty, np.zeros(0))]) == 0.0
