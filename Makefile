@@ -21,12 +21,13 @@ system-deps:
 	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; fi
 
 # The development install takes the optional extras too (Ray, Rerun, casadi, gymnasium with
-# stable-baselines3 and torch, Cyclone DDS and the ROS 2 rclpy wheels), so the tests cover them.
+# stable-baselines3 and torch, Cyclone DDS and the ROS 2 rclpy wheels, transformers and shapely
+# for the perception studies), so the tests cover them.
 $(STAMP): pyproject.toml | system-deps
 	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || { echo "Python >= 3.11 required"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev,ray,viz,nmpc,rl,ros,ros-test]'
+	$(BIN)/python -m pip install -q -e '.[dev,ray,viz,nmpc,rl,ros,ros-test,perception]'
 	@touch $@
 
 run: $(STAMP)

@@ -5,9 +5,11 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from fwavsim.studies.perception_data import SCENE_SEEDS, plan, read_splits
+from fwavsim.studies.seg_eval import SegScores
 
 # The perception preset cut down: 0.45 s per room, a 64 x 48 camera and a sparse LiDAR at
 # 5 Hz (frames and scans at 0.2 and 0.4 s).
@@ -93,3 +95,62 @@ def test_split_plans_are_checked():
         plan({"dev": 1})
     done = cli("dataset", "perception", "default", "--train", "1", "--out", "/nonexistent/x")
     assert done.returncode == 2 and "need [scene.appearance]" in done.stderr, done.stderr
+
+
+def test_segmentation_scores_on_constructed_cases():
+    names = ["unlabelled", "a", "b", "c"]
+    truth = np.array([[[0, 1, 1, 2], [2, 2, 3, 3]]])  # (1, 2, 4); pixel 0 is ignored
+    perfect = np.eye(4)[truth].transpose(0, 3, 1, 2)  # one-hot scores (1, 4, 2, 4)
+    s = SegScores(4, names)
+    s.add(perfect, truth)
+    r = s.result()
+    assert r["miou"] == r["pixel_accuracy"] == r["map"] == 1.0
+    assert r["pixels"] == {"a": 2, "b": 3, "c": 2}
+    # Predict b for one of a's pixels and for one of c's; the ignored pixel says c.
+    pred = truth.copy()
+    pred[0, 0, 0], pred[0, 0, 1], pred[0, 1, 3] = 3, 2, 2
+    s = SegScores(4, names)
+    s.add(np.eye(4)[pred].transpose(0, 3, 1, 2), truth)
+    r = s.result()
+    assert r["iou"] == {"a": 1 / 2, "b": 3 / 5, "c": 1 / 2}  # TP / (TP + FP + FN)
+    assert r["pixel_accuracy"] == 5 / 7 and r["miou"] == pytest.approx((1 / 2 + 3 / 5 + 1 / 2) / 3)
+    # AP of graded scores: class a's two pixels score 0.9 and 0.6, a b pixel 0.7 for a.
+    scores = np.full((1, 4, 2, 4), 0.1)
+    scores[0, 1, 0, 1], scores[0, 1, 0, 2], scores[0, 1, 0, 3] = 0.9, 0.6, 0.7
+    s = SegScores(4, names)
+    s.add(scores, truth)
+    # Ranked: a (0.9), b (0.7), a (0.6): recall 1/2 at precision 1, 1 at precision 2/3.
+    assert s.average_precision(1) == pytest.approx(0.5 * 1 + 0.5 * 2 / 3)
+
+
+# The parameter counts of the architectures as the literature gives them (M): U-Net and
+# DeepLabV3+ on ResNet-34 as segmentation-models-pytorch builds them, PSPNet on its first
+# three stages, SegFormer-B2 (27.4 M with a 7-class head).
+PARAMS_M = {"unet": 24.44, "deeplabv3plus": 22.44, "pspnet": 1.53, "segformer-b2": 27.35}
+
+
+def test_tiny_segmentation_study_through_the_cli(data, tmp_path):
+    """The CI version: one epoch on the tiny dataset, every model, through the CLI; the
+    metrics are read back. It checks the pipeline, not the models (docs/perception.md
+    has the full study)."""
+    out = tmp_path / "seg"
+    done = cli("study", "segmentation", "--data", str(data), "--out", str(out), "--epochs", "1",
+               "--batch-size", "2", "--timing-runs", "2", "--threads", "2")  # fmt: skip
+    assert done.returncode == 0, done.stderr + done.stdout
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["models"]) == set(PARAMS_M)
+    assert results["images"]["train"] >= 2 and results["image_size"] == [64, 48]
+    for name, r in results["models"].items():
+        assert r["params_m"] == pytest.approx(PARAMS_M[name], abs=0.01), name
+        assert r["gflops"] > 0 and r["infer_ms"] > 0 and len(r["curve"]) == 1
+        for test in ("test", "test_shift"):
+            m = r[test]
+            assert 0 <= m["miou"] <= 1 and 0 <= m["pixel_accuracy"] <= 1 and 0 <= m["map"] <= 1
+            assert sum(m["pixels"].values()) > 0
+        assert (out / f"panel_{name}.png").stat().st_size > 0
+    table = (out / "table.md").read_text()
+    assert all(label in table for label in ("U-Net", "DeepLabV3+", "PSPNet", "SegFormer-B2"))
+    assert (out / "learning_curves.png").is_file()
+    bad = cli("study", "segmentation", "--data", str(data), "--models", "fcn", "--out",
+              str(tmp_path / "bad"))  # fmt: skip
+    assert bad.returncode == 2 and "unknown model(s) ['fcn']" in bad.stderr

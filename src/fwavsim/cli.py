@@ -1075,6 +1075,59 @@ def study_control(
         console.print(f"wrote {escape(str(path))}", soft_wrap=True)  # one line per path
 
 
+@study_app.command("segmentation")
+def study_segmentation(
+    data: Annotated[Path, typer.Option(help="perception dataset (fwavsim dataset perception)")],
+    out: Annotated[Path, typer.Option(help="study directory")] = Path("runs/study-segmentation"),
+    models: Annotated[
+        str, typer.Option(help="comma-separated: unet, deeplabv3plus, pspnet, segformer-b2")
+    ] = "unet,deeplabv3plus,pspnet,segformer-b2",
+    epochs: Annotated[int, typer.Option(min=1, max=10000)] = 20,
+    batch_size: Annotated[int, typer.Option(min=1, max=1024)] = 8,
+    lr: Annotated[float, typer.Option(min=1e-7, max=1.0, help="AdamW learning rate")] = 1e-3,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    device: Annotated[str, typer.Option(help="torch device: cpu, cuda, cuda:1")] = "cpu",
+    threads: Annotated[int, typer.Option(min=0, help="CPU threads (0: torch's default)")] = 0,
+    max_images: Annotated[
+        int | None, typer.Option(min=1, help="images per split at most (default: all)")
+    ] = None,
+    timing_runs: Annotated[int, typer.Option(min=1, max=10000)] = 20,
+) -> None:
+    """Table I: train each segmentation model on DATA's train split, keep the best by
+    validation mIoU, score it on test and test_shift (per-class IoU, mIoU, pixel accuracy,
+    mAP), with parameters, GFLOPs and CPU ms per image; writes results.json, table.md,
+    learning_curves.png and panel_<model>.png (docs/perception.md). Exit code 2: bad
+    input."""
+    from fwavsim.io import EpisodeError
+    from fwavsim.studies.segmentation import SegSettings, run_segmentation
+
+    names = [m.strip() for m in models.split(",") if m.strip()]
+    settings = SegSettings(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
+                           device=_torch_device(device), threads=threads,
+                           max_images=max_images, timing_runs=timing_runs)  # fmt: skip
+    with console.status("segmentation study") as status:
+        try:
+            results = run_segmentation(data, out, names, settings, progress=status.update)
+        except (ValueError, EpisodeError) as exc:
+            _fail(str(exc))
+    console.print(Path(out / "table.md").read_text(), markup=False, highlight=False)
+    console.print(f"wrote {escape(str(out))}/results.json, table.md, learning_curves.png and "
+                  f"{len(results['models'])} panels")  # fmt: skip
+
+
+def _torch_device(device: str) -> str:
+    """``device`` if torch has it, else a clear error."""
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except RuntimeError as exc:
+        _fail(f"--device {device!r}: {exc}")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        _fail(f"--device {device!r}: this torch has no CUDA device (use cpu)")
+    return device
+
+
 train_app = typer.Typer(no_args_is_help=True, help="Train policies on the gymnasium envs.")
 app.add_typer(train_app, name="train")
 

@@ -1,0 +1,332 @@
+"""The segmentation study (the seed paper's Table I): ``fwavsim study segmentation``.
+
+Each model of :data:`fwavsim.studies.seg_models.MODELS` is trained from scratch on the
+camera frames of a perception dataset's ``train`` split (``fwavsim dataset perception``),
+the checkpoint of best validation mIoU kept, and scored on ``test`` (unseen rooms) and
+``test_shift`` (the same rooms in a held-out texture family): per-class IoU, mIoU, pixel
+accuracy and mAP (:mod:`fwavsim.studies.seg_eval`), parameters, GFLOPs at the data's image
+size (``torch.utils.flop_counter``: one multiply-add counts 2) and CPU inference time per
+image (batch 1, the median of timed runs after warm-up).
+
+Training: AdamW (lr, weight decay 1e-4) with a cosine schedule, cross-entropy ignoring
+class 0, random horizontal flips; the order of images and flips comes from the seed, and
+so do the initial weights. ``OUT`` receives ``results.json`` (data, settings, machine, and
+per model its metrics, learning curve and wall times), ``table.md``,
+``learning_curves.png`` and ``panel_<model>.png`` (test images: image, truth,
+prediction), each written atomically.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fwavsim.io.export import write_atomically
+from fwavsim.io.reader import open_dataset
+from fwavsim.studies.perception_data import read_splits
+from fwavsim.studies.seg_eval import SegScores
+from fwavsim.world.semantics import CLASSES
+
+MEAN = np.array([0.485, 0.456, 0.406], np.float32)  # ImageNet statistics, the usual input
+STD = np.array([0.229, 0.224, 0.225], np.float32)  # normalisation of these architectures
+TEST_SETS = ("test", "test_shift")
+PANEL_IMAGES = 4
+
+
+@dataclass(frozen=True)
+class SegSettings:
+    """Training settings: epochs, batch size, learning rate, seed, torch device and CPU
+    threads (0: torch's default), the images per split at most (None: all), and the
+    inference timing runs."""
+
+    epochs: int = 20
+    batch_size: int = 8
+    lr: float = 1e-3
+    seed: int = 0
+    device: str = "cpu"
+    threads: int = 0
+    max_images: int | None = None
+    timing_runs: int = 20
+
+
+def load_split(split_dir: Path, limit: int | None = None) -> tuple[np.ndarray, np.ndarray, list]:
+    """A split's camera frames: RGB (n, h, w, 3) uint8, class ids (n, h, w) uint8 and
+    (episode, frame) of each, in episode and frame order; at most ``limit``, taken evenly
+    over the split. ValueError naming the split if it has no labelled frame."""
+    images, labels, refs = [], [], []
+    dataset = open_dataset(split_dir)
+    for k in range(len(dataset)):
+        episode = dataset.episode(k)
+        if "camera" not in episode.streams:
+            continue
+        for i in range(len(episode.table("camera")["frame"])):
+            frame = episode.frame(i)
+            if "class_id" in frame:
+                images.append(frame["rgb"][..., :3])
+                labels.append(frame["class_id"])
+                refs.append((episode.path.name, i))
+    if not images:
+        raise ValueError(f"{split_dir}: no camera frames with class images")
+    if limit is not None and len(images) > limit:
+        keep = np.linspace(0, len(images) - 1, limit).round().astype(int)
+        images, labels, refs = ([x[i] for i in keep] for x in (images, labels, refs))
+    return np.stack(images), np.stack(labels).astype(np.uint8), refs
+
+
+def _tensor(images: np.ndarray):
+    import torch
+
+    x = (images.astype(np.float32) / 255.0 - MEAN) / STD
+    return torch.from_numpy(np.ascontiguousarray(x.transpose(0, 3, 1, 2)))
+
+
+def _scores(model, images: np.ndarray, truth: np.ndarray, batch: int, device) -> dict:
+    import torch
+
+    scores = SegScores(len(CLASSES), [c.name for c in CLASSES])
+    model.eval()
+    with torch.inference_mode():
+        for a in range(0, len(images), batch):
+            logits = model(_tensor(images[a : a + batch]).to(device))
+            scores.add(torch.softmax(logits, 1).cpu().numpy(), truth[a : a + batch])
+    return scores.result()
+
+
+def _predict(model, images: np.ndarray, device) -> np.ndarray:
+    import torch
+
+    model.eval()
+    with torch.inference_mode():
+        return model(_tensor(images).to(device)).argmax(1).cpu().numpy().astype(np.uint8)
+
+
+def model_cost(model, shape: tuple[int, int], runs: int, device) -> dict:
+    """Parameters [M], GFLOPs of one (h, w) = ``shape`` image, and inference time per
+    image [ms] (batch 1: the median of ``runs`` after two warm-up runs)."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    model.eval()
+    x = torch.zeros(1, 3, *shape, device=device)
+    with torch.inference_mode():
+        with FlopCounterMode(display=False) as counter:
+            model(x)
+        for _ in range(2):
+            model(x)
+        times = []
+        for _ in range(runs):
+            t = time.perf_counter()
+            model(x)
+            times.append(time.perf_counter() - t)
+    return {"params_m": sum(p.numel() for p in model.parameters()) / 1e6,
+            "gflops": counter.get_total_flops() / 1e9,
+            "infer_ms": 1e3 * statistics.median(times)}  # fmt: skip
+
+
+def train_model(name: str, data: dict, s: SegSettings,
+                progress: Callable[[str], None] | None = None) -> dict:  # fmt: skip
+    """Train model ``name`` on ``data["train"]`` (images, labels), keep the checkpoint of
+    best ``data["val"]`` mIoU (the last one without a val split), score the test sets;
+    returns its record and the trained model."""
+    import torch
+
+    from fwavsim.studies.seg_models import build
+
+    torch.manual_seed(s.seed)
+    device = torch.device(s.device)
+    model = build(name, len(CLASSES)).to(device)
+    images, labels = data["train"]
+    opt = torch.optim.AdamW(model.parameters(), lr=s.lr, weight_decay=1e-4)
+    steps = s.epochs * -(-len(images) // s.batch_size)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1))
+    loss_fn = torch.nn.CrossEntropyLoss(ignore_index=0)
+    rng = np.random.default_rng(s.seed)
+    curve, best, best_state = [], -1.0, None
+    start = time.perf_counter()
+    for epoch in range(s.epochs):
+        model.train()
+        order = rng.permutation(len(images))
+        losses = []
+        for a in range(0, len(order), s.batch_size):
+            idx = order[a : a + s.batch_size]
+            x, y = images[idx], labels[idx]
+            flip = rng.random(len(idx)) < 0.5
+            x, y = x.copy(), y.copy()
+            x[flip], y[flip] = x[flip, :, ::-1], y[flip, :, ::-1]
+            logits = model(_tensor(x).to(device))
+            loss = loss_fn(logits, torch.from_numpy(y.astype(np.int64)).to(device))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses.append(loss.item())
+        row = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
+               "wall_s": time.perf_counter() - start}  # fmt: skip
+        if "val" in data:
+            row["val_miou"] = _scores(model, *data["val"], s.batch_size, device)["miou"]
+        curve.append(row)
+        score = row.get("val_miou") or 0.0
+        if "val" not in data or score > best:
+            best, best_state = score, copy.deepcopy(model.state_dict())
+        if progress is not None:
+            progress(f"{name}: epoch {epoch + 1}/{s.epochs} loss {row['train_loss']:.3f}"
+                     + (f" val mIoU {row['val_miou']:.3f}" if "val" in data else ""))  # fmt: skip
+    train_s = time.perf_counter() - start
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    record = {"curve": curve, "train_s": train_s,
+              "best_epoch": max(curve, key=lambda r: r.get("val_miou") or 0.0)["epoch"]
+              if "val" in data else s.epochs}  # fmt: skip
+    for test in TEST_SETS:
+        if test in data:
+            record[test] = _scores(model, *data[test], s.batch_size, device)
+    record.update(model_cost(model, images.shape[1:3], s.timing_runs, device))
+    return record, model
+
+
+def run_segmentation(data_dir: str | Path, out_dir: str | Path, models: list[str],
+                     s: SegSettings, progress: Callable[[str], None] | None = None) -> dict:  # fmt: skip
+    """The study: every model of ``models`` on the perception dataset ``data_dir``;
+    writes OUT's files and returns ``results.json``'s content."""
+    import torch
+
+    from fwavsim.studies.seg_models import LABELS, MODELS
+
+    unknown = [m for m in models if m not in MODELS]
+    if unknown:
+        raise ValueError(f"unknown model(s) {unknown}: choose from {', '.join(MODELS)}")
+    data_dir, out_dir = Path(data_dir), Path(out_dir)
+    splits = read_splits(data_dir)["splits"]
+    if "train" not in splits:
+        raise ValueError(f"{data_dir}: no train split")
+    if s.threads:
+        torch.set_num_threads(s.threads)
+    data, refs = {}, {}
+    for name in ("train", "val", *TEST_SETS):
+        if name in splits:
+            images, labels, r = load_split(data_dir / splits[name]["directory"], s.max_images)
+            data[name], refs[name] = (images, labels), r
+    shape = data["train"][0].shape[1:3]
+    if any(d[0].shape[1:3] != shape for d in data.values()):
+        raise ValueError(f"{data_dir}: the splits' images differ in size")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = {
+        "study": "segmentation", "data": str(data_dir),
+        "images": {k: len(v[0]) for k, v in data.items()},
+        "rooms": {k: splits[k]["complete"] for k in data},
+        "image_size": [int(shape[1]), int(shape[0])],
+        "settings": asdict(s), "models": {},
+        "machine": {"platform": platform.platform(), "processor": platform.processor(),
+                    "cpus": os.cpu_count(), "torch": torch.__version__,
+                    "threads": torch.get_num_threads()},
+    }  # fmt: skip
+    start = time.perf_counter()
+    for name in models:
+        record, model = train_model(name, data, s, progress)
+        record["label"] = LABELS[name]
+        results["models"][name] = record
+        if "test" in data:
+            _write(
+                out_dir / f"panel_{name}.png", lambda p, m=model, n=name: _panel(p, m, data, s, n)
+            )
+    results["wall_s"] = time.perf_counter() - start
+    text = json.dumps(results, indent=1, allow_nan=False)
+    _write(out_dir / "results.json", lambda p: p.write_text(text))
+    _write(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
+    _write(out_dir / "learning_curves.png", lambda p: _curves(p, results))
+    return results
+
+
+def _write(path: Path, make: Callable[[Path], object]) -> None:
+    write_atomically(path, lambda p: (make(p), p)[1], replaces=lambda p: p.is_file())
+
+
+def _pct(x) -> str:
+    return "—" if x is None else f"{100 * x:.1f}"
+
+
+def table_markdown(results: dict) -> str:
+    """Our Table I: per model its size and cost, and mIoU, pixel accuracy and mAP [%] on
+    each test set."""
+    tests = [t for t in TEST_SETS if t in results["images"]]
+    head = ["model", "params (M)", "GFLOPs", "CPU ms/image"]
+    for t in tests:
+        head += [f"{t} mIoU", f"{t} pixel acc.", f"{t} mAP"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in results["models"].values():
+        cells = [r["label"], f"{r['params_m']:.1f}", f"{r['gflops']:.1f}", f"{r['infer_ms']:.0f}"]
+        for t in tests:
+            m = r.get(t, {})
+            cells += [_pct(m.get("miou")), _pct(m.get("pixel_accuracy")), _pct(m.get("map"))]
+        lines.append("| " + " | ".join(cells) + " |")
+    size = "x".join(map(str, results["image_size"]))
+    lines.append("")
+    lines.append(f"Images {size}; train/val/test images: "
+                 + ", ".join(f"{k} {v}" for k, v in results["images"].items())
+                 + f"; {results['settings']['epochs']} epochs.")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def _curves(path: Path, results: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fwavsim.viz.report import PNG_METADATA
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
+    for r in results["models"].values():
+        epochs = [c["epoch"] for c in r["curve"]]
+        a.plot(epochs, [c["train_loss"] for c in r["curve"]], marker="o", label=r["label"])
+        if all("val_miou" in c for c in r["curve"]):
+            b.plot(epochs, [100 * c["val_miou"] for c in r["curve"]], marker="o",
+                   label=r["label"])  # fmt: skip
+    a.set(xlabel="epoch", ylabel="training loss (cross-entropy)", yscale="log")
+    b.set(xlabel="epoch", ylabel="validation mIoU [%]")
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+    a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata=PNG_METADATA)
+    plt.close(fig)
+
+
+def _panel(path: Path, model, data: dict, s: SegSettings, name: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fwavsim.viz.report import PNG_METADATA
+
+    palette = (np.array([c.rgb for c in CLASSES]) * 255).astype(np.uint8)
+    tests = [t for t in TEST_SETS if t in data]
+    n = min(PANEL_IMAGES, *(len(data[t][0]) for t in tests))
+    # A row per image; per test set three columns: the image, the truth, the prediction.
+    fig, axes = plt.subplots(n, 3 * len(tests), squeeze=False,
+                             figsize=(2.0 * 3 * len(tests), 1.7 * n))  # fmt: skip
+    for c, test in enumerate(tests):
+        images, truth = data[test]
+        pick = np.linspace(0, len(images) - 1, n).round().astype(int)
+        pred = _predict(model, images[pick], s.device)
+        for j, i in enumerate(pick):
+            for k, (img, title) in enumerate(((images[i], "image"), (palette[truth[i]], "truth"),
+                                              (palette[pred[j]], "predicted"))):  # fmt: skip
+                ax = axes[j, 3 * c + k]
+                ax.imshow(img)
+                ax.set_title(f"{test}: {title}", fontsize=7)
+                ax.axis("off")
+    fig.suptitle(name, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100, metadata=PNG_METADATA)
+    plt.close(fig)
