@@ -55,7 +55,7 @@ def data(tmp_path_factory):
     (root / "tiny.toml").write_text(TINY)
     done = cli("dataset", "perception", str(root / "tiny.toml"), "--out", str(root / "data"),
                "--train", "2", "--val", "1", "--test", "1", "--test-shift", "1",
-               "--workers", "2")  # fmt: skip
+               "--workers", "0")  # fmt: skip
     assert done.returncode == 0, done.stderr + done.stdout
     return root / "data"
 
@@ -154,3 +154,154 @@ def test_tiny_segmentation_study_through_the_cli(data, tmp_path):
     bad = cli("study", "segmentation", "--data", str(data), "--models", "fcn", "--out",
               str(tmp_path / "bad"))  # fmt: skip
     assert bad.returncode == 2 and "unknown model(s) ['fcn']" in bad.stderr
+
+
+def _dense_weight(conv):
+    """A sparse convolution's weight as conv3d's (cout, cin, k, k, k)."""
+    k = conv.kernel
+    return conv.weight.reshape(k, k, k, *conv.weight.shape[1:]).permute(4, 3, 0, 1, 2)
+
+
+def test_sparse_convolution_is_conv3d_at_the_active_sites():
+    """Our sparse convolutions (SECOND's encoder) against torch's dense conv3d: the same
+    values at the output's active sites, and the same gradients (spconv's CPU backward
+    gets these wrong: docs/perception.md)."""
+    import torch
+    import torch.nn.functional as F
+
+    from fwavsim.studies.sparse_conv import SparseConv3d, SparseTensor, SubMConv3d
+
+    torch.manual_seed(0)
+    shape = (9, 10, 11)
+    coords = torch.unique(torch.stack([torch.randint(0, 2, (300,)), torch.randint(0, 9, (300,)),
+                                       torch.randint(0, 10, (300,)), torch.randint(0, 11, (300,))],
+                                      1), dim=0)  # fmt: skip
+    feats = torch.randn(len(coords), 3, dtype=torch.float64, requires_grad=True)
+    x = SparseTensor(feats, coords, shape, 2)
+    for conv, stride, pad in (
+        (SubMConv3d(3, 4), 1, 1),
+        (SparseConv3d(3, 4, 3, 2, 1), 2, 1),
+        (SparseConv3d(3, 4, 3, (2, 1, 1), (1, 0, 1)), (2, 1, 1), (1, 0, 1)),
+    ):
+        conv = conv.double()
+        y = conv(x)
+        ref = F.conv3d(x.dense(), _dense_weight(conv), stride=stride, padding=pad)
+        b, z, yy, xx = y.coords.unbind(1)
+        np.testing.assert_allclose(y.features.detach(), ref[b, :, z, yy, xx].detach(), atol=1e-12)
+        if stride == 1:
+            assert torch.equal(y.coords, coords)  # submanifold: the input's sites
+        else:  # every site the dense output is nonzero at is active in ours
+            assert y.shape == tuple(ref.shape[2:])
+            nonzero = ref.abs().sum(1) > 0
+            active = torch.zeros_like(nonzero)
+            active[b, z, yy, xx] = True
+            assert not (nonzero & ~active).any()
+        g = torch.randn_like(y.features)
+        ours = torch.autograd.grad((y.features * g).sum(), [conv.weight, feats])
+        dense_out = torch.zeros_like(ref)
+        dense_out[b, :, z, yy, xx] = g
+        w = _dense_weight(conv)
+        theirs = torch.autograd.grad((F.conv3d(x.dense(), w, stride=stride, padding=pad)
+                                      * dense_out).sum(), [conv.weight, feats])  # fmt: skip
+        for a, c in zip(ours, theirs, strict=True):
+            np.testing.assert_allclose(a, c, atol=1e-10)
+
+
+def test_kitti_labels_read_back_as_the_scans_boxes(data, tmp_path):
+    """The detection study reads our KITTI export: its boxes, converted back from the
+    camera frame, are the scan's ground-truth boxes in the levelled LiDAR frame."""
+    from scipy.spatial.transform import Rotation
+
+    from fwavsim.io.reader import open_dataset
+    from fwavsim.studies.detection import GROUPS, export_split, read_kitti
+
+    (training,) = export_split(data / "test", tmp_path / "kitti")[:1]
+    frames = read_kitti(training)
+    episode = open_dataset(data / "test").episode(0)
+    checked = 0
+    for i, frame in enumerate(frames):
+        calib = dict(line.split(":", 1) for line in
+                     (training / "calib" / f"{i:06d}.txt").read_text().splitlines())  # fmt: skip
+        rot_ls = np.array(calib["Tr_sensor_to_velo"].split(), float).reshape(3, 4)[:, :3]
+        for b in episode.scan(i)["boxes"]:
+            if b["class"].capitalize() not in GROUPS or int(b["points"]) == 0:
+                continue
+            v = {
+                k: float(b[k]) for k in ("qw", "qx", "qy", "qz", "cx", "cy", "cz", "sx", "sy", "sz")
+            }
+            rot = rot_ls @ Rotation.from_quat([v["qx"], v["qy"], v["qz"], v["qw"]]).as_matrix()
+            if abs(rot[2, 2]) < 0.9999:  # tilted (a swinging weight): labelled upright
+                continue
+            centre = rot_ls @ np.array([v["cx"], v["cy"], v["cz"]])
+            k = int(np.argmin(np.linalg.norm(frame["boxes"][:, :3] - centre, axis=1)))
+            got = frame["boxes"][k]
+            np.testing.assert_allclose(got[:3], centre, atol=1e-5)
+            np.testing.assert_allclose(got[3:6], [v["sx"], v["sy"], v["sz"]], atol=1e-5)
+            yaw = np.arctan2(rot[1, 0], rot[0, 0])
+            assert abs(np.sin(got[6] - yaw)) < 1e-5  # the same box (heading modulo pi)
+            assert frame["labels"][k] == GROUPS[b["class"].capitalize()]
+            checked += 1
+    assert checked >= 3
+
+
+def test_tiny_detection_study_through_the_cli(data, tmp_path):
+    """The CI version: one epoch on the tiny dataset, every detector, through the CLI;
+    the metrics are read back. It checks the pipeline, not the models."""
+    out = tmp_path / "det"
+    done = cli("study", "detection", "--data", str(data), "--out", str(out), "--epochs", "1",
+               "--timing-runs", "1", "--threads", "2")  # fmt: skip
+    assert done.returncode == 0, done.stderr + done.stdout
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["models"]) == {"pointpillars", "second", "centerpoint"}
+    assert results["scans"]["train"] >= 2 and sum(results["objects"]["test"].values()) > 0
+    for name, r in results["models"].items():
+        assert r["params_m"] > 0 and r["infer_ms"] > 0 and len(r["curve"]) == 1
+        assert np.isfinite(r["curve"][0]["train_loss"])
+        for test in ("test", "test_shift"):
+            for ap in (*r[test]["ap3d"].values(), *r[test]["ap_bev"].values()):
+                assert ap is None or 0.0 <= ap <= 1.0
+        assert (out / f"bev_{name}.png").stat().st_size > 0
+    assert (out / "kitti" / "train" / "episode_0000" / "training" / "label_2").is_dir()
+    assert "PointPillars" in (out / "table.md").read_text()
+    bad = cli("study", "detection", "--data", str(data), "--models", "pv-rcnn", "--out",
+              str(tmp_path / "bad"))  # fmt: skip
+    assert bad.returncode == 2 and "PV-RCNN is not implemented" in bad.stderr
+
+
+def test_a_detector_learns_its_training_scans():
+    """CenterPoint fits two synthetic scans (boxes of points, one per class, on a small
+    grid) until it finds their objects: targets, losses and decoding agree with the
+    evaluator."""
+    import torch
+
+    from fwavsim.studies.det_models import Grid, build
+    from fwavsim.studies.detection import DetSettings, score
+
+    rng = np.random.default_rng(0)
+    frames = []
+    for _ in range(2):
+        boxes = np.array([[rng.uniform(-1.6, 1.6), rng.uniform(-1.6, 1.6), -0.6, 0.8, 0.5, 0.8,
+                           rng.uniform(-np.pi, np.pi)] for _ in range(3)])  # fmt: skip
+        pts = []
+        for b in boxes:  # points on each box's surface, in the box's frame then turned
+            local = rng.uniform(-0.5, 0.5, (300, 3)) * b[3:6]
+            c, s = np.cos(b[6]), np.sin(b[6])
+            xy = local[:, :2] @ np.array([[c, s], [-s, c]])
+            pts.append(np.column_stack([xy + b[:2], local[:, 2] + b[2], np.full(300, 0.5)]))
+        frames.append({"points": np.vstack(pts).astype(np.float32), "boxes": boxes,
+                       "labels": np.array([0, 1, 2])})  # fmt: skip
+    torch.manual_seed(0)
+    grid = Grid(lo=(-2.4, -2.4, -1.6), hi=(2.4, 2.4, 2.4))
+    model = build("centerpoint", grid, np.tile([0.8, 0.5, 0.8], (3, 1)), np.full(3, -0.6))
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    pts = [torch.from_numpy(f["points"]) for f in frames]
+    targets = [(torch.from_numpy(f["boxes"]).float(), torch.from_numpy(f["labels"]))
+               for f in frames]  # fmt: skip
+    for _ in range(150):
+        model.train()
+        loss = model.loss(model(pts), targets)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    result = score(model, frames, DetSettings(batch_size=2))
+    assert result["mean_ap_bev"] > 0.8 and result["mean_ap3d"] > 0.6, result

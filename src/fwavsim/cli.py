@@ -1115,6 +1115,46 @@ def study_segmentation(
                   f"{len(results['models'])} panels")  # fmt: skip
 
 
+@study_app.command("detection")
+def study_detection(
+    data: Annotated[Path, typer.Option(help="perception dataset (fwavsim dataset perception)")],
+    out: Annotated[Path, typer.Option(help="study directory")] = Path("runs/study-detection"),
+    models: Annotated[
+        str, typer.Option(help="comma-separated: pointpillars, second, centerpoint")
+    ] = "pointpillars,second,centerpoint",
+    epochs: Annotated[int, typer.Option(min=1, max=10000)] = 20,
+    batch_size: Annotated[int, typer.Option(min=1, max=256)] = 4,
+    lr: Annotated[float, typer.Option(min=1e-7, max=1.0, help="AdamW learning rate")] = 2e-3,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    device: Annotated[str, typer.Option(help="torch device: cpu, cuda, cuda:1")] = "cpu",
+    threads: Annotated[int, typer.Option(min=0, help="CPU threads (0: torch's default)")] = 0,
+    max_scans: Annotated[
+        int | None, typer.Option(min=1, help="scans per split at most (default: all)")
+    ] = None,
+    timing_runs: Annotated[int, typer.Option(min=1, max=10000)] = 10,
+) -> None:
+    """Table II: export DATA's scans to KITTI object format, train each detector on the
+    train split, keep the best by validation mean AP, score it on test and test_shift
+    (AP|R40 at 3-D IoU 0.5 for furniture, dynamic objects and obstacles, their mean, BEV
+    mean AP); writes results.json, table.md, learning_curves.png and bev_<model>.png
+    (docs/perception.md). Exit code 2: bad input."""
+    from fwavsim.io import EpisodeError
+    from fwavsim.studies.detection import DetSettings, run_detection
+
+    names = [m.strip() for m in models.split(",") if m.strip()]
+    settings = DetSettings(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
+                           device=_torch_device(device), threads=threads, max_scans=max_scans,
+                           timing_runs=timing_runs)  # fmt: skip
+    with console.status("detection study") as status:
+        try:
+            results = run_detection(data, out, names, settings, progress=status.update)
+        except (ValueError, EpisodeError) as exc:
+            _fail(str(exc))
+    console.print(Path(out / "table.md").read_text(), markup=False, highlight=False)
+    console.print(f"wrote {escape(str(out))}/results.json, table.md, learning_curves.png and "
+                  f"{len(results['models'])} BEV figures")  # fmt: skip
+
+
 def _torch_device(device: str) -> str:
     """``device`` if torch has it, else a clear error."""
     import torch

@@ -1,0 +1,423 @@
+"""The LiDAR detection study (the seed paper's Table II): ``fwavsim study detection``.
+
+The scans of a perception dataset (``fwavsim dataset perception``) are exported to KITTI's
+3-D object layout (:func:`fwavsim.io.kitti_object.export_kitti_object`, one directory per
+episode under ``OUT/kitti/<split>/``) and read back from it, so the study trains on the
+export as a user's KITTI tooling would: velodyne points in the levelled LiDAR frame, and
+label boxes converted from the rectified camera frame (bottom centre, ``rotation_y``) to
+``x y z dx dy dz yaw`` there.
+
+Classes: the label types ``Furniture``, ``Dynamic`` and ``Obstacle`` (our semantic
+classes of those names) are the groups furniture, dynamic objects and obstacles; walls,
+ceilings, floors, vegetation and distractors are not detection targets. Every object with
+LiDAR points in a scan is labelled, and boxes whose centre lies outside the detection
+range (:class:`~fwavsim.studies.det_models.Grid`) are left out of training and scoring.
+
+Each model of :data:`~fwavsim.studies.det_models.MODELS` is trained from scratch (AdamW,
+cosine schedule, random flips about x and turns of up to 45 deg about z from the seed),
+the checkpoint of best validation mean AP kept, and scored on ``test`` and
+``test_shift``: AP|R40 at 3-D IoU 0.5 per class and their mean, and BEV AP at 0.5
+(:mod:`fwavsim.studies.det_eval`), after per-class non-maximum suppression at BEV IoU
+0.2. ``OUT`` receives ``results.json``, ``table.md``, ``learning_curves.png`` and
+``bev_<model>.png`` (a test scan from above: points, truth, detections), each written
+atomically.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fwavsim.io.export import write_atomically
+from fwavsim.io.kitti_object import VELO_TO_CAM, export_kitti_object
+from fwavsim.io.reader import open_dataset
+from fwavsim.studies.det_eval import Frame, average_precision, iou_matrix
+from fwavsim.studies.perception_data import read_splits
+
+GROUPS = {"Furniture": 0, "Dynamic": 1, "Obstacle": 2}  # KITTI label type -> class index
+GROUP_NAMES = ("furniture", "dynamic", "obstacles")
+TEST_SETS = ("test", "test_shift")
+NMS_IOU = 0.2
+MAX_DETECTIONS = 50
+
+
+@dataclass(frozen=True)
+class DetSettings:
+    """Training settings: epochs, batch size, learning rate, seed, torch device, CPU
+    threads (0: torch's default), scans per split at most (None: all), the score below
+    which detections are dropped, and the inference timing runs."""
+
+    epochs: int = 20
+    batch_size: int = 4
+    lr: float = 2e-3
+    seed: int = 0
+    device: str = "cpu"
+    threads: int = 0
+    max_scans: int | None = None
+    score_threshold: float = 0.05
+    timing_runs: int = 10
+
+
+def label_box(fields: list[str]) -> np.ndarray:
+    """A KITTI label line's fields (type first) as ``x y z dx dy dz yaw`` in the
+    levelled LiDAR ("velo") frame: the export's camera frame is the velo frame in camera
+    axes (``Tr_velo_to_cam`` an axis change, ``R0_rect`` the identity)."""
+    h, w, length, x, y, z, ry = (float(v) for v in fields[8:15])
+    centre = VELO_TO_CAM.T @ np.array([x, y - h / 2, z])  # bottom centre -> centre
+    yaw = -ry - math.pi / 2
+    return np.array([*centre, length, w, h, math.atan2(math.sin(yaw), math.cos(yaw))])
+
+
+def export_split(split_dir: Path, kitti_dir: Path) -> list[Path]:
+    """Every episode of the dataset ``split_dir`` as a KITTI object dataset under
+    ``kitti_dir/<episode>/`` (kept if already there, written atomically otherwise); their
+    ``training`` directories."""
+    out = []
+    dataset = open_dataset(split_dir)
+    kitti_dir.mkdir(parents=True, exist_ok=True)
+    for k in range(len(dataset)):
+        episode = dataset.episode(k)
+        target = kitti_dir / episode.path.name
+        if not (target / "ImageSets" / "train.txt").is_file():
+            write_atomically(target, lambda p, e=episode: export_kitti_object(e, p))
+        out.append(target / "training")
+    return out
+
+
+def read_kitti(training: Path) -> list[dict]:
+    """The frames of one KITTI object dataset: points (n, 4) float32, boxes (m, 7) and
+    class indices (m,) of the detection classes."""
+    ids = (training.parent / "ImageSets" / "train.txt").read_text().split()
+    frames = []
+    for i in ids:
+        points = np.fromfile(training / "velodyne" / f"{i}.bin", np.float32).reshape(-1, 4)
+        boxes, labels = [], []
+        for line in (training / "label_2" / f"{i}.txt").read_text().splitlines():
+            fields = line.split()
+            if fields and fields[0] in GROUPS:
+                boxes.append(label_box(fields))
+                labels.append(GROUPS[fields[0]])
+        frames.append({"points": points, "boxes": np.array(boxes).reshape(-1, 7),
+                       "labels": np.array(labels, np.int64),
+                       "frame": f"{training.parent.name}/{i}"})  # fmt: skip
+    return frames
+
+
+def _in_range(frames: list[dict], grid) -> list[dict]:
+    out = []
+    for f in frames:
+        keep = grid.inside(f["boxes"][:, :3])
+        out.append({**f, "boxes": f["boxes"][keep], "labels": f["labels"][keep]})
+    return out
+
+
+def load_split(split_dir: Path, kitti_dir: Path, grid, limit: int | None) -> list[dict]:
+    """A split's scans through the KITTI export, boxes outside ``grid`` dropped; at most
+    ``limit`` scans, taken evenly."""
+    frames = [f for t in export_split(split_dir, kitti_dir) for f in read_kitti(t)]
+    if not frames:
+        raise ValueError(f"{split_dir}: no LiDAR scans")
+    if limit is not None and len(frames) > limit:
+        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, limit).round().astype(int)]
+    return _in_range(frames, grid)
+
+
+def class_priors(frames: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean size (3,) and centre height of each class's training boxes (the anchors); a
+    class without one gets 0.5 m and 0 m."""
+    sizes, zs = np.full((len(GROUPS), 3), 0.5), np.zeros(len(GROUPS))
+    boxes = np.vstack([f["boxes"] for f in frames])
+    labels = np.concatenate([f["labels"] for f in frames])
+    for c in range(len(GROUPS)):
+        if (labels == c).any():
+            sizes[c] = boxes[labels == c, 3:6].mean(0)
+            zs[c] = boxes[labels == c, 2].mean()
+    return sizes, zs
+
+
+def _augment(f: dict, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    pts, boxes = f["points"].copy(), f["boxes"].copy()
+    if rng.random() < 0.5:  # mirror about the x axis
+        pts[:, 1] *= -1
+        boxes[:, 1] *= -1
+        boxes[:, 6] *= -1
+    a = rng.uniform(-math.pi / 4, math.pi / 4)
+    c, s = math.cos(a), math.sin(a)
+    rot = np.array([[c, -s], [s, c]], np.float32)
+    pts[:, :2] = pts[:, :2] @ rot.T
+    boxes[:, :2] = boxes[:, :2] @ rot.T.astype(float)
+    boxes[:, 6] += a
+    return pts, boxes
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, iou: float = NMS_IOU) -> np.ndarray:
+    """Indices kept by greedy non-maximum suppression at BEV IoU ``iou``, best first."""
+    order = np.argsort(-scores)
+    overlap = iou_matrix(boxes[order], boxes[order], "bev")
+    kept, dropped = [], np.zeros(len(order), bool)
+    for i in range(len(order)):
+        if not dropped[i]:
+            kept.append(order[i])
+            dropped |= overlap[i] > iou
+    return np.array(kept, int)
+
+
+def detect(model, frames: list[dict], s: DetSettings) -> list[list[tuple]]:
+    """Per frame and class: (boxes, scores) after the score threshold and NMS."""
+    import torch
+
+    model.eval()
+    out = []
+    with torch.inference_mode():
+        for a in range(0, len(frames), s.batch_size):
+            chunk = frames[a : a + s.batch_size]
+            pts = [torch.from_numpy(f["points"]).to(s.device) for f in chunk]
+            for boxes, scores, cls in model.decode(model(pts)):
+                boxes, scores, cls = (x.cpu().numpy() for x in (boxes, scores, cls))
+                per_class = []
+                for c in range(len(GROUPS)):
+                    keep = (cls == c) & (scores >= s.score_threshold)
+                    b, sc = boxes[keep].astype(float), scores[keep].astype(float)
+                    idx = nms(b, sc)[:MAX_DETECTIONS] if len(b) else np.zeros(0, int)
+                    per_class.append((b[idx], sc[idx]))
+                out.append(per_class)
+    return out
+
+
+def score(model, frames: list[dict], s: DetSettings) -> dict:
+    """AP|R40 at IoU 0.5, 3-D and BEV, per class and the mean over classes present."""
+    dets = detect(model, frames, s)
+    result: dict = {"ap3d": {}, "ap_bev": {}, "objects": {}}
+    for c, name in enumerate(GROUP_NAMES):
+        per = [Frame(f["boxes"][f["labels"] == c], d[c][0], d[c][1])
+               for f, d in zip(frames, dets, strict=True)]  # fmt: skip
+        result["objects"][name] = int(sum(len(p.truth) for p in per))
+        for key, kind in (("ap3d", "3d"), ("ap_bev", "bev")):
+            ap = average_precision(per, 0.5, kind)
+            result[key][name] = None if math.isnan(ap) else ap
+    for key in ("ap3d", "ap_bev"):
+        vals = [v for v in result[key].values() if v is not None]
+        result[f"mean_{key}"] = float(np.mean(vals)) if vals else None
+    return result
+
+
+def train_model(name: str, data: dict, grid, s: DetSettings,
+                progress: Callable[[str], None] | None = None):  # fmt: skip
+    """Train detector ``name`` on ``data["train"]``; keep the checkpoint of best
+    validation mean 3-D AP (the last without a val split); score the test sets. Returns
+    its record and the model."""
+    import torch
+
+    from fwavsim.studies.det_models import build
+
+    torch.manual_seed(s.seed)
+    sizes, zs = class_priors(data["train"])
+    model = build(name, grid, sizes, zs).to(s.device)
+    train = data["train"]
+    opt = torch.optim.AdamW(model.parameters(), lr=s.lr, weight_decay=1e-2)
+    steps = s.epochs * -(-len(train) // s.batch_size)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1))
+    rng = np.random.default_rng(s.seed)
+    curve, best, best_state = [], -1.0, None
+    start = time.perf_counter()
+    for epoch in range(s.epochs):
+        model.train()
+        losses = []
+        order = rng.permutation(len(train))
+        for a in range(0, len(order), s.batch_size):
+            batch = [_augment(train[i], rng) for i in order[a : a + s.batch_size]]
+            labels = [torch.from_numpy(train[i]["labels"]) for i in order[a : a + s.batch_size]]
+            pts = [torch.from_numpy(p).to(s.device) for p, _ in batch]
+            targets = [(torch.from_numpy(b).float().to(s.device), lab.to(s.device))
+                       for (_, b), lab in zip(batch, labels, strict=True)]  # fmt: skip
+            loss = model.loss(model(pts), targets)
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            sched.step()
+            losses.append(loss.item())
+        row = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
+               "wall_s": time.perf_counter() - start}  # fmt: skip
+        if "val" in data:
+            row["val_mean_ap3d"] = score(model, data["val"], s)["mean_ap3d"]
+        curve.append(row)
+        val = row.get("val_mean_ap3d") or 0.0
+        if "val" not in data or val > best:
+            best, best_state = val, copy.deepcopy(model.state_dict())
+        if progress is not None:
+            progress(f"{name}: epoch {epoch + 1}/{s.epochs} loss {row['train_loss']:.3f}"
+                     + (f" val AP {val:.3f}" if "val" in data else ""))  # fmt: skip
+    record = {"curve": curve, "train_s": time.perf_counter() - start,
+              "anchor_sizes_m": sizes.tolist(), "anchor_z_m": zs.tolist()}  # fmt: skip
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    for test in TEST_SETS:
+        if test in data:
+            record[test] = score(model, data[test], s)
+    record["params_m"] = sum(p.numel() for p in model.parameters()) / 1e6
+    record["infer_ms"] = _infer_ms(model, data["test" if "test" in data else "train"][0], s)
+    return record, model
+
+
+def _infer_ms(model, frame: dict, s: DetSettings) -> float:
+    """Median time [ms] of one scan through the network (batch 1, after warm-up)."""
+    import torch
+
+    model.eval()
+    pts = [torch.from_numpy(frame["points"]).to(s.device)]
+    times = []
+    with torch.inference_mode():
+        for k in range(s.timing_runs + 2):
+            t = time.perf_counter()
+            model.decode(model(pts))
+            if k >= 2:
+                times.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(times)
+
+
+def run_detection(data_dir: str | Path, out_dir: str | Path, models: list[str],
+                  s: DetSettings, progress: Callable[[str], None] | None = None) -> dict:  # fmt: skip
+    """The study on the perception dataset ``data_dir``; writes OUT's files and returns
+    ``results.json``'s content."""
+    import torch
+
+    from fwavsim.studies.det_models import LABELS, MODELS, Grid
+
+    unknown = [m for m in models if m not in MODELS]
+    if unknown:
+        raise ValueError(f"unknown model(s) {unknown}: choose from {', '.join(MODELS)}"
+                         " (PV-RCNN is not implemented: docs/perception.md)")  # fmt: skip
+    data_dir, out_dir = Path(data_dir), Path(out_dir)
+    splits = read_splits(data_dir)["splits"]
+    if "train" not in splits:
+        raise ValueError(f"{data_dir}: no train split")
+    if s.threads:
+        torch.set_num_threads(s.threads)
+    grid = Grid()
+    data = {}
+    for name in ("train", "val", *TEST_SETS):
+        if name in splits:
+            if progress is not None:
+                progress(f"detection: exporting and reading {name}")
+            data[name] = load_split(data_dir / splits[name]["directory"],
+                                    out_dir / "kitti" / name, grid, s.max_scans)  # fmt: skip
+    results = {
+        "study": "detection", "data": str(data_dir),
+        "scans": {k: len(v) for k, v in data.items()},
+        "objects": {k: {n: int(sum((f["labels"] == c).sum() for f in v))
+                        for c, n in enumerate(GROUP_NAMES)} for k, v in data.items()},
+        "grid": asdict(grid), "settings": asdict(s), "models": {},
+        "machine": {"platform": platform.platform(), "processor": platform.processor(),
+                    "cpus": os.cpu_count(), "torch": torch.__version__,
+                    "threads": torch.get_num_threads()},
+    }  # fmt: skip
+    start = time.perf_counter()
+    for name in models:
+        record, model = train_model(name, data, grid, s, progress)
+        record["label"] = LABELS[name]
+        results["models"][name] = record
+        if "test" in data:
+            _write(out_dir / f"bev_{name}.png",
+                   lambda p, m=model, n=name: _bev(p, m, data["test"], s, grid, n))  # fmt: skip
+    results["wall_s"] = time.perf_counter() - start
+    text = json.dumps(results, indent=1, allow_nan=False)
+    _write(out_dir / "results.json", lambda p: p.write_text(text))
+    _write(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
+    _write(out_dir / "learning_curves.png", lambda p: _curves(p, results))
+    return results
+
+
+def _write(path: Path, make: Callable[[Path], object]) -> None:
+    write_atomically(path, lambda p: (make(p), p)[1], replaces=lambda p: p.is_file())
+
+
+def _pct(x) -> str:
+    return "—" if x is None else f"{100 * x:.1f}"
+
+
+def table_markdown(results: dict) -> str:
+    """Our Table II: per model AP|R40 [%] at 3-D IoU 0.5 per class and the mean, BEV mean
+    AP, on each test set; parameters and CPU ms per scan."""
+    tests = [t for t in TEST_SETS if t in results["scans"]]
+    head = ["model", "params (M)", "CPU ms/scan"]
+    for t in tests:
+        head += [f"{t} {n}" for n in GROUP_NAMES] + [f"{t} mean", f"{t} BEV mean"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in results["models"].values():
+        cells = [r["label"], f"{r['params_m']:.2f}", f"{r['infer_ms']:.0f}"]
+        for t in tests:
+            m = r[t]
+            cells += [_pct(m["ap3d"][n]) for n in GROUP_NAMES]
+            cells += [_pct(m["mean_ap3d"]), _pct(m["mean_ap_bev"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("AP|R40 at IoU 0.5 [%]; scans: " + ", ".join(
+        f"{k} {v}" for k, v in results["scans"].items())
+        + f"; {results['settings']['epochs']} epochs.")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def _curves(path: Path, results: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fwavsim.viz.report import PNG_METADATA
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
+    for r in results["models"].values():
+        epochs = [c["epoch"] for c in r["curve"]]
+        a.plot(epochs, [c["train_loss"] for c in r["curve"]], marker="o", label=r["label"])
+        if all("val_mean_ap3d" in c for c in r["curve"]):
+            b.plot(epochs, [100 * (c["val_mean_ap3d"] or 0.0) for c in r["curve"]], marker="o",
+                   label=r["label"])  # fmt: skip
+    a.set(xlabel="epoch", ylabel="training loss", yscale="log")
+    b.set(xlabel="epoch", ylabel="validation mean AP|R40 (3-D IoU 0.5) [%]")
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+    a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata=PNG_METADATA)
+    plt.close(fig)
+
+
+def _bev(path: Path, model, frames: list[dict], s: DetSettings, grid, name: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fwavsim.studies.det_eval import bev_polygons
+    from fwavsim.viz.report import PNG_METADATA
+
+    frame = max(frames, key=lambda f: len(f["boxes"]))  # the busiest test scan
+    dets = detect(model, [frame], s)[0]
+    fig, ax = plt.subplots(figsize=(6, 6))
+    p = frame["points"]
+    inside = grid.inside(p[:, :3])
+    ax.scatter(p[inside, 0], p[inside, 1], s=0.3, c=p[inside, 2], cmap="viridis")
+    colours = ("tab:brown", "tab:blue", "tab:orange")
+    for c in range(len(GROUPS)):
+        for poly in bev_polygons(frame["boxes"][frame["labels"] == c]):
+            ax.plot(*poly.exterior.xy, color=colours[c], lw=2)
+        for poly in bev_polygons(dets[c][0]):
+            ax.plot(*poly.exterior.xy, color=colours[c], lw=1, ls="--")
+    ax.set(xlim=(grid.lo[0], grid.hi[0]), ylim=(grid.lo[1], grid.hi[1]), aspect="equal",
+           xlabel="x [m]", ylabel="y [m]",
+           title=f"{name}, {frame['frame']}: truth (solid), detections (dashed)\n"
+           + ", ".join(f"{n}: {col[4:]}" for n, col in zip(GROUP_NAMES, colours, strict=True)))  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=100, metadata=PNG_METADATA)
+    plt.close(fig)

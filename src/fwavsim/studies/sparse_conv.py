@@ -1,0 +1,151 @@
+"""Sparse 3-D convolution in plain PyTorch (gather, matrix product, scatter-add), for
+SECOND's voxel encoder.
+
+Why not spconv: spconv 2.3.8 (with cumm 0.7.11) computes the forward pass on CPU
+correctly, but its CPU backward pass calls ``torch.cuda.current_stream()`` (an error with
+the CPU torch wheel) and, with that call bypassed, returns wrong weight gradients (we
+measured finite differences of 11.8 against a gradient of -4.7 for one weight of a
+SubMConv3d, and no weight of a strided SparseConv3d right); docs/perception.md. Here
+autograd differentiates ordinary tensor operations, so the gradients are right by
+construction, on CPU and GPU alike.
+
+A sparse tensor is ``features`` (n, c) at integer ``coords`` (n, 4): batch, z, y, x, in a
+grid of ``shape`` (z, y, x). :class:`SubMConv3d` keeps the active sites (submanifold);
+:class:`SparseConv3d` with a stride makes every site that a kernel centred on it would
+reach active; both match ``torch.nn.functional.conv3d`` on the densified tensor at the
+output's active sites (tests/test_perception.py).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+
+@dataclass
+class SparseTensor:
+    """Features (n, c) at coords (n, 4) = (batch, z, y, x) in a grid ``shape`` (z, y, x)."""
+
+    features: torch.Tensor
+    coords: torch.Tensor
+    shape: tuple[int, int, int]
+    batch_size: int
+
+    def keys(self, coords: torch.Tensor | None = None) -> torch.Tensor:
+        """A unique int64 per site (batch-major, then z, y, x) of ``coords`` (default its
+        own)."""
+        c = self.coords if coords is None else coords
+        z, y, x = self.shape
+        return ((c[:, 0] * z + c[:, 1]) * y + c[:, 2]) * x + c[:, 3]
+
+    def dense(self) -> torch.Tensor:
+        """(batch, c, z, y, x), zero at inactive sites."""
+        out = self.features.new_zeros(self.batch_size, self.features.shape[1], *self.shape)
+        b, z, y, x = self.coords.long().unbind(1)
+        out[b, :, z, y, x] = self.features
+        return out
+
+    def replace(self, features: torch.Tensor) -> SparseTensor:
+        return SparseTensor(features, self.coords, self.shape, self.batch_size)
+
+
+def _lookup(sorted_keys: torch.Tensor, order: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
+    """Index into the unsorted key array of each ``query`` key, -1 where absent."""
+    pos = torch.searchsorted(sorted_keys, query).clamp(max=max(len(sorted_keys) - 1, 0))
+    if not len(sorted_keys):
+        return torch.full_like(query, -1)
+    found = sorted_keys[pos] == query
+    return torch.where(found, order[pos], torch.full_like(query, -1))
+
+
+class _SparseConvBase(nn.Module):
+    def __init__(self, cin: int, cout: int, kernel: int = 3, bias: bool = False):
+        super().__init__()
+        self.kernel = kernel
+        self.offsets = list(itertools.product(range(kernel), repeat=3))
+        # weight[k] (cin, cout) is conv3d's weight[:, :, dz, dy, dx].T for offset k;
+        # initialised as torch's Conv3d: uniform within 1 / sqrt(fan-in).
+        bound = (len(self.offsets) * cin) ** -0.5
+        self.weight = nn.Parameter(
+            torch.empty(len(self.offsets), cin, cout).uniform_(-bound, bound)
+        )
+        self.bias = nn.Parameter(torch.zeros(cout)) if bias else None
+
+    def _convolve(self, x: SparseTensor, out_coords: torch.Tensor, out_shape, stride,
+                  pad) -> SparseTensor:  # fmt: skip
+        """Sum over kernel offsets ``k``: output site ``o`` takes input site
+        ``o * stride - pad + k`` (per axis z, y, x)."""
+        keys = x.keys()
+        sorted_keys, order = torch.sort(keys)
+        out = x.features.new_zeros(len(out_coords), self.weight.shape[2])
+        base = out_coords[:, 1:] * torch.tensor(stride) - torch.tensor(pad)
+        for k, (dz, dy, dx) in enumerate(self.offsets):
+            src = base + torch.tensor([dz, dy, dx], device=base.device)
+            inside = ((src >= 0) & (src < torch.tensor(x.shape, device=src.device))).all(1)
+            q = torch.cat([out_coords[:, :1], src], 1)
+            idx = _lookup(sorted_keys, order, x.keys(q))
+            hit = torch.nonzero(inside & (idx >= 0)).squeeze(1)
+            if len(hit):
+                out.index_add_(0, hit, x.features[idx[hit]] @ self.weight[k])
+        if self.bias is not None:
+            out = out + self.bias
+        return SparseTensor(out, out_coords, out_shape, x.batch_size)
+
+
+class SubMConv3d(_SparseConvBase):
+    """Submanifold sparse convolution (odd kernel, stride 1): the output is active where
+    the input is."""
+
+    def forward(self, x: SparseTensor) -> SparseTensor:
+        return self._convolve(x, x.coords, x.shape, (1, 1, 1), (self.kernel // 2,) * 3)
+
+
+class SparseConv3d(_SparseConvBase):
+    """Strided sparse convolution (kernel ``kernel``, ``stride`` and ``padding`` per axis
+    z, y, x or for all three): an output site is active if its kernel window holds an
+    active input site."""
+
+    def __init__(self, cin: int, cout: int, kernel: int = 3, stride=2, padding=1,
+                 bias: bool = False):  # fmt: skip
+        super().__init__(cin, cout, kernel, bias)
+        self.stride = (stride,) * 3 if isinstance(stride, int) else tuple(stride)
+        self.padding = (padding,) * 3 if isinstance(padding, int) else tuple(padding)
+
+    def out_shape(self, shape) -> tuple[int, int, int]:
+        return tuple((n + 2 * p - self.kernel) // s + 1
+                     for n, s, p in zip(shape, self.stride, self.padding, strict=True))  # fmt: skip
+
+    def forward(self, x: SparseTensor) -> SparseTensor:
+        shape = self.out_shape(x.shape)
+        c = x.coords
+        stride, pad = torch.tensor(self.stride), torch.tensor(self.padding)
+        cand = []
+        # Output o reaches input i when i = o * stride - pad + k: o = (i + pad - k) / stride.
+        for dz, dy, dx in self.offsets:
+            num = c[:, 1:] + pad - torch.tensor([dz, dy, dx], device=c.device)
+            ok = (num % stride == 0).all(1)
+            o = num // stride
+            ok &= ((o >= 0) & (o < torch.tensor(shape, device=c.device))).all(1)
+            cand.append(torch.cat([c[ok, :1], o[ok]], 1))
+        cand = torch.cat(cand)
+        z, y, x_ = shape
+        keys = ((cand[:, 0] * z + cand[:, 1]) * y + cand[:, 2]) * x_ + cand[:, 3]
+        uniq = torch.unique(keys)  # sorted: a deterministic output order
+        b = uniq // (z * y * x_)
+        rem = uniq % (z * y * x_)
+        coords = torch.stack([b, rem // (y * x_), (rem // x_) % y, rem % x_], 1)
+        return self._convolve(x, coords, shape, self.stride, self.padding)
+
+
+class SparseBatchNormReLU(nn.Module):
+    """Batch norm and ReLU over the active sites' features."""
+
+    def __init__(self, c: int):
+        super().__init__()
+        self.bn = nn.BatchNorm1d(c)
+
+    def forward(self, x: SparseTensor) -> SparseTensor:
+        return x.replace(torch.relu(self.bn(x.features)))
