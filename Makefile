@@ -39,8 +39,11 @@ $(NODE_STAMP): $(FOXGLOVE_READER)/package-lock.json
 	npm ci --silent --no-audit --no-fund --prefix $(FOXGLOVE_READER)
 	@touch $@
 
+# The tests on two processes (pytest-xdist; a file's tests stay together, so module fixtures
+# run once), then those that time the wall clock alone.
 test: $(STAMP) lint $(NODE_STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow and not serial"
+	$(BIN)/python -m pytest -q -m "serial and not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks examples

@@ -20,6 +20,10 @@ from fwavsim.dataset import OutputError, generate
 
 from .conftest import default_episode_dict
 
+# Wall-clock timing (paced rates, signals, kills): run alone, after the parallel tests
+# (Makefile).
+pytestmark = pytest.mark.serial
+
 # Long enough (about a second of wall time per episode) to be caught mid-episode.
 FAULT = {"name": "faults", "seed": 11, "episodes": 4, "duration_s": 3.0,
          "reference": {"type": "hover", "position_m": [0.0, 0.0, 1.0]},

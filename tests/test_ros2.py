@@ -25,6 +25,10 @@ from fwavsim.io import open_episode
 from fwavsim.pipeline import run_episode_to
 from tests.conftest import episode_with
 
+# Wall-clock timing (paced rates, signals, kills): run alone, after the parallel tests
+# (Makefile).
+pytestmark = pytest.mark.serial
+
 pytest.importorskip("cyclonedds")
 NODES = Path(__file__).parent / "ros2"
 DOMAIN = 57  # apart from the default 0, so that nothing else on the machine joins in
