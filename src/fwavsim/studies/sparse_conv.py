@@ -19,7 +19,7 @@ output's active sites (tests/test_perception.py).
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import nn
@@ -33,6 +33,9 @@ class SparseTensor:
     coords: torch.Tensor
     shape: tuple[int, int, int]
     batch_size: int
+    # The submanifold rulebook (input and output index pairs per kernel offset) of these
+    # coords, shared by every SubMConv3d at this resolution (spconv's ``indice_key``).
+    rules: dict = field(default_factory=dict, repr=False)
 
     def keys(self, coords: torch.Tensor | None = None) -> torch.Tensor:
         """A unique int64 per site (batch-major, then z, y, x) of ``coords`` (default its
@@ -49,7 +52,8 @@ class SparseTensor:
         return out
 
     def replace(self, features: torch.Tensor) -> SparseTensor:
-        return SparseTensor(features, self.coords, self.shape, self.batch_size)
+        """The same sites (and rulebook) with other features."""
+        return SparseTensor(features, self.coords, self.shape, self.batch_size, self.rules)
 
 
 def _lookup(sorted_keys: torch.Tensor, order: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
@@ -74,22 +78,27 @@ class _SparseConvBase(nn.Module):
         )
         self.bias = nn.Parameter(torch.zeros(cout)) if bias else None
 
-    def _convolve(self, x: SparseTensor, out_coords: torch.Tensor, out_shape, stride,
-                  pad) -> SparseTensor:  # fmt: skip
-        """Sum over kernel offsets ``k``: output site ``o`` takes input site
-        ``o * stride - pad + k`` (per axis z, y, x)."""
-        keys = x.keys()
-        sorted_keys, order = torch.sort(keys)
-        out = x.features.new_zeros(len(out_coords), self.weight.shape[2])
+    def _rules(self, x: SparseTensor, out_coords: torch.Tensor, stride, pad) -> list:
+        """(offset, input rows, output rows) of every kernel offset with a pair: output
+        site ``o`` takes input site ``o * stride - pad + k`` (per axis z, y, x)."""
+        sorted_keys, order = torch.sort(x.keys())
         base = out_coords[:, 1:] * torch.tensor(stride) - torch.tensor(pad)
+        limit = torch.tensor(x.shape)
+        rules = []
         for k, (dz, dy, dx) in enumerate(self.offsets):
-            src = base + torch.tensor([dz, dy, dx], device=base.device)
-            inside = ((src >= 0) & (src < torch.tensor(x.shape, device=src.device))).all(1)
-            q = torch.cat([out_coords[:, :1], src], 1)
-            idx = _lookup(sorted_keys, order, x.keys(q))
+            src = base + torch.tensor([dz, dy, dx])
+            inside = ((src >= 0) & (src < limit)).all(1)
+            idx = _lookup(sorted_keys, order, x.keys(torch.cat([out_coords[:, :1], src], 1)))
             hit = torch.nonzero(inside & (idx >= 0)).squeeze(1)
             if len(hit):
-                out.index_add_(0, hit, x.features[idx[hit]] @ self.weight[k])
+                rules.append((k, idx[hit], hit))
+        return rules
+
+    def _convolve(self, x: SparseTensor, out_coords: torch.Tensor, out_shape, stride, pad,
+                  rules: list) -> SparseTensor:  # fmt: skip
+        out = x.features.new_zeros(len(out_coords), self.weight.shape[2])
+        for k, src, dst in rules:
+            out.index_add_(0, dst, x.features[src] @ self.weight[k])
         if self.bias is not None:
             out = out + self.bias
         return SparseTensor(out, out_coords, out_shape, x.batch_size)
@@ -100,7 +109,13 @@ class SubMConv3d(_SparseConvBase):
     the input is."""
 
     def forward(self, x: SparseTensor) -> SparseTensor:
-        return self._convolve(x, x.coords, x.shape, (1, 1, 1), (self.kernel // 2,) * 3)
+        key = ("subm", self.kernel)
+        pad = (self.kernel // 2,) * 3
+        if key not in x.rules:
+            x.rules[key] = self._rules(x, x.coords, (1, 1, 1), pad)
+        y = self._convolve(x, x.coords, x.shape, (1, 1, 1), pad, x.rules[key])
+        y.rules = x.rules  # the same sites
+        return y
 
 
 class SparseConv3d(_SparseConvBase):
@@ -137,7 +152,8 @@ class SparseConv3d(_SparseConvBase):
         b = uniq // (z * y * x_)
         rem = uniq % (z * y * x_)
         coords = torch.stack([b, rem // (y * x_), (rem // x_) % y, rem % x_], 1)
-        return self._convolve(x, coords, shape, self.stride, self.padding)
+        rules = self._rules(x, coords, self.stride, self.padding)
+        return self._convolve(x, coords, shape, self.stride, self.padding, rules)
 
 
 class SparseBatchNormReLU(nn.Module):
