@@ -147,3 +147,30 @@ def test_exported_mjcf_carries_the_textures(tmp_path):
     loaded = mujoco.MjModel.from_xml_path(str(out))
     assert loaded.ntex == built.ntex > 0 and loaded.nlight == built.nlight
     assert np.array_equal(loaded.tex_data, built.tex_data)
+
+
+def test_textures_vary_across_vertical_faces():
+    """A checker on a box's side face varies along both image axes: objects wear cube
+    maps (a 2-D texture on a box is projected along its z axis and streaks its sides)."""
+    from fwavsim.sensors.render import OffscreenRenderer
+    from fwavsim.world.appearance import Appearance
+    from fwavsim.world.build import add_scene
+    from fwavsim.world.scene import BOX, Part, SceneObject
+
+    scene = Scene(kind="room")
+    scene.add(SceneObject("slab", "structure", [Part(BOX, (1.0, 0.05, 1.0), (0, 0, 1.0))]))
+    checker = Texture("checker", (0.9, 0.9, 0.9), (0.1, 0.1, 0.1), 4, 0, 0, 1.0)
+    scene.appearance = Appearance(families=("checker",), textures={1: checker}, lights=[],
+                                  ambient=0.9)  # fmt: skip
+    spec = mujoco.MjSpec()
+    add_scene(spec, scene)
+    spec.worldbody.add_camera(name="c", pos=[0.0, -2.5, 1.0], xyaxes=[1, 0, 0, 0, 0, 1])
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    r = OffscreenRenderer(model, 120, 120)
+    rgb, _ = r.render(data, 0)
+    r.close()
+    face = rgb[40:80, 40:80].mean(axis=2)  # inside the slab's face
+    along_x, along_z = face.std(axis=1).mean(), face.std(axis=0).mean()
+    assert along_x > 40 and along_z > 40, (along_x, along_z)

@@ -79,11 +79,20 @@ def test_splits_share_no_scene_seed_and_shift_the_textures(data):
                 for name in record["splits"]}  # fmt: skip
     assert families["test_shift"] == {"wood"}
     assert families["train"] and "wood" not in families["train"] | families["test"]
+    # test_shift is test in other patterns: the same objects, distractors included, the
+    # same colours, lights and exposure, the same flight.
     test, shift = _scenes(data / "test")[0], _scenes(data / "test_shift")[0]
-    geometry = [(o["instance"], o["class"], o["position_m"]) for o in test["objects"]
-                if o["class"] != "other"]  # fmt: skip
-    assert geometry == [(o["instance"], o["class"], o["position_m"]) for o in shift["objects"]
-                        if o["class"] != "other"]  # fmt: skip
+    assert test["objects"] == shift["objects"]
+    look, shifted = test["appearance"], shift["appearance"]
+    for key in ("lights", "ambient", "exposure_ev"):
+        assert look[key] == shifted[key], key
+    assert look["textures"].keys() == shifted["textures"].keys()
+    for k, t in look["textures"].items():
+        assert (t["rgb1"], t["rgb2"]) == (shifted["textures"][k]["rgb1"],
+                                          shifted["textures"][k]["rgb2"])  # fmt: skip
+    state = [(data / name / "episode_0000" / "state.csv").read_bytes() for name in
+             ("test", "test_shift")]  # fmt: skip
+    assert state[0] == state[1]
 
 
 def test_split_plans_are_checked():
@@ -123,9 +132,9 @@ def test_segmentation_scores_on_constructed_cases():
     assert s.average_precision(1) == pytest.approx(0.5 * 1 + 0.5 * 2 / 3)
 
 
-# The parameter counts of the architectures as the literature gives them (M): U-Net and
-# DeepLabV3+ on ResNet-34 as segmentation-models-pytorch builds them, PSPNet on its first
-# three stages, SegFormer-B2 (27.4 M with a 7-class head).
+# The parameter counts of the architectures (M): U-Net and DeepLabV3+ on ResNet-34 as
+# segmentation-models-pytorch counts them, PSPNet's in use (its first three stages; smp
+# counts about 21.4 M, the unused stages included), SegFormer-B2 with a 7-class head.
 PARAMS_M = {"unet": 24.44, "deeplabv3plus": 22.44, "pspnet": 1.53, "segformer-b2": 27.35}
 
 

@@ -1083,7 +1083,7 @@ def study_segmentation(
         str, typer.Option(help="comma-separated: unet, deeplabv3plus, pspnet, segformer-b2")
     ] = "unet,deeplabv3plus,pspnet,segformer-b2",
     epochs: Annotated[int, typer.Option(min=1, max=10000)] = 20,
-    batch_size: Annotated[int, typer.Option(min=1, max=1024)] = 8,
+    batch_size: Annotated[int, typer.Option(min=2, max=1024, help="2 at least (batch norm)")] = 8,
     lr: Annotated[float, typer.Option(min=1e-7, max=1.0, help="AdamW learning rate")] = 1e-3,
     seed: Annotated[int, typer.Option(min=0)] = 0,
     device: Annotated[str, typer.Option(help="torch device: cpu, cuda, cuda:1")] = "cpu",
@@ -1098,10 +1098,11 @@ def study_segmentation(
     mAP), with parameters, GFLOPs and CPU ms per image; writes results.json, table.md,
     learning_curves.png and panel_<model>.png (docs/perception.md). Exit code 2: bad
     input."""
+    names = [m.strip() for m in models.split(",") if m.strip()]
+    _need_perception("torch", *(["transformers"] if "segformer-b2" in names else []))
     from fwavsim.io import EpisodeError
     from fwavsim.studies.segmentation import SegSettings, run_segmentation
 
-    names = [m.strip() for m in models.split(",") if m.strip()]
     settings = SegSettings(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
                            device=_torch_device(device), threads=threads,
                            max_images=max_images, timing_runs=timing_runs)  # fmt: skip
@@ -1138,6 +1139,7 @@ def study_detection(
     (AP|R40 at 3-D IoU 0.5 for furniture, dynamic objects and obstacles, their mean, BEV
     mean AP); writes results.json, table.md, learning_curves.png and bev_<model>.png
     (docs/perception.md). Exit code 2: bad input."""
+    _need_perception("torch", "shapely")
     from fwavsim.io import EpisodeError
     from fwavsim.studies.detection import DetSettings, run_detection
 
@@ -1153,6 +1155,16 @@ def study_detection(
     console.print(Path(out / "table.md").read_text(), markup=False, highlight=False)
     console.print(f"wrote {escape(str(out))}/results.json, table.md, learning_curves.png and "
                   f"{len(results['models'])} BEV figures")  # fmt: skip
+
+
+def _need_perception(*modules: str) -> None:
+    """A one-line error where the perception extra is missing."""
+    import importlib.util
+
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        _fail(f"the perception studies need {', '.join(missing)}: pip install "
+              "'fwavsim[perception]' (make installs it)")  # fmt: skip
 
 
 def _torch_device(device: str) -> str:

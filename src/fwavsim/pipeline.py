@@ -157,7 +157,11 @@ def camera_model(cfg: EpisodeConfig, exposure_ev: float = 0.0) -> CameraModel:
     k = 2.0**exposure_ev
     if model.auto_exposure:
         return replace(model, ae_target=min(model.ae_target * k, 0.95))
-    return replace(model, exposure_s=model.exposure_s * k)
+    # A fixed exposure stays within the frame (as the schema checks the configured one);
+    # what it cannot take goes to the gain.
+    exposure = min(model.exposure_s * k, 1.0 / model.rate_hz - model.readout_s)
+    gain = min(model.gain * model.exposure_s * k / exposure, model.max_gain)
+    return replace(model, exposure_s=exposure, gain=gain)
 
 
 def camera_mount(m: CameraModel) -> tuple:

@@ -408,7 +408,8 @@ class AppearanceConfig(Strict):
     flat_fraction: float = Field(0.2, ge=0.0, le=1.0, description="objects without texture")
     texture_px: int = Field(128, ge=8, le=1024, description="texture tile edge [px]")
     tile_m: tuple[TileSize, TileSize] = Field(
-        (0.2, 1.5), description="edge of one texture tile on a surface [m]"
+        (0.2, 1.5),
+        description="edge of one texture tile on the ground [m] (objects: one tile per face)",
     )
     lights: tuple[Annotated[int, Field(ge=1, le=8)], Annotated[int, Field(ge=1, le=8)]] = Field(
         (2, 5), description="number of lights"
@@ -478,6 +479,8 @@ class SceneConfig(Strict):
     def _room_fits(self) -> SceneConfig:
         if self.seed_per_episode and self.seed is None:
             raise ValueError("seed_per_episode needs seed")
+        if self.appearance is not None and self.type == "empty":
+            raise ValueError("appearance needs a room or an outdoor scene (type)")
         if self.type == "room" and min(self.room_size_m[:2]) < 2 * self.keep_out_m + 0.5:
             raise ValueError(
                 f"room_size_m={self.room_size_m}: x and y must be >= 2 keep_out_m + 0.5 m"

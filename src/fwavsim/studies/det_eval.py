@@ -10,7 +10,10 @@ class over all frames, by descending score, each matched to the unmatched ground
 box of its frame with which it has the largest IoU, if that is at least the threshold (a
 true positive), else a false positive, so a second detection of a matched object is a
 false positive; AP is the mean over recall levels 1/40, 2/40, ..., 1 of the largest
-precision at a recall at least that level (0 where the curve never gets there). KITTI's
+precision at a recall at least that level (0 where the curve never gets there). An IoU
+equal to the threshold matches. (The KITTI devkit assigns detections per ground-truth box
+and needs an overlap above the threshold, and samples the curve at score thresholds: its
+AP on the same detections can differ slightly.) KITTI's
 difficulty levels (by 2-D box height, occlusion, truncation) do not apply to a LiDAR-only
 study of our rooms: every labelled object counts.
 """

@@ -76,11 +76,12 @@ class Grid:
 def _batch_points(points: list[torch.Tensor], grid: Grid):
     """Points of a batch inside the grid: (n, 4) x y z intensity and (n,) sample index."""
     kept, index = [], []
-    lo, hi = torch.tensor(grid.lo), torch.tensor(grid.hi)
+    dev = points[0].device
+    lo, hi = torch.tensor(grid.lo, device=dev), torch.tensor(grid.hi, device=dev)
     for b, p in enumerate(points):
         p = p[((p[:, :3] >= lo) & (p[:, :3] < hi)).all(1)]
         kept.append(p)
-        index.append(torch.full((len(p),), b, dtype=torch.long))
+        index.append(torch.full((len(p),), b, dtype=torch.long, device=dev))
     return torch.cat(kept), torch.cat(index)
 
 
@@ -100,13 +101,13 @@ class PillarEncoder(nn.Module):
         iy = ((p[:, 1] - g.lo[1]) / g.voxel_m).long().clamp(0, g.ny - 1)
         key = (b * g.ny + iy) * g.nx + ix
         uniq, inv = torch.unique(key, return_inverse=True)
-        count = torch.zeros(len(uniq)).index_add_(0, inv, torch.ones(len(p)))
-        mean = torch.zeros(len(uniq), 3).index_add_(0, inv, p[:, :3]) / count[:, None]
+        count = p.new_zeros(len(uniq)).index_add_(0, inv, p.new_ones(len(p)))
+        mean = p.new_zeros(len(uniq), 3).index_add_(0, inv, p[:, :3]) / count[:, None]
         centre = torch.stack([(ix.float() + 0.5) * g.voxel_m + g.lo[0],
                               (iy.float() + 0.5) * g.voxel_m + g.lo[1]], 1)  # fmt: skip
         feats = torch.cat([p, p[:, :3] - mean[inv], p[:, :2] - centre], 1)
         x = F.relu(self.norm(self.linear(feats)))
-        pillar = torch.full((len(uniq), self.channels), -torch.inf).scatter_reduce(
+        pillar = x.new_full((len(uniq), self.channels), -torch.inf).scatter_reduce(
             0, inv[:, None].expand(-1, self.channels), x, "amax")  # fmt: skip
         canvas = x.new_zeros(len(points) * g.ny * g.nx, self.channels)
         canvas[uniq] = pillar
@@ -141,8 +142,8 @@ class SparseVoxelEncoder(nn.Module):
         iz = ((p[:, 2] - g.lo[2]) / g.voxel_z_m).long().clamp(0, g.nz - 1)
         key = ((b * g.nz + iz) * g.ny + iy) * g.nx + ix
         uniq, inv = torch.unique(key, return_inverse=True)
-        count = torch.zeros(len(uniq)).index_add_(0, inv, torch.ones(len(p)))
-        feats = torch.zeros(len(uniq), 4).index_add_(0, inv, p) / count[:, None]
+        count = p.new_zeros(len(uniq)).index_add_(0, inv, p.new_ones(len(p)))
+        feats = p.new_zeros(len(uniq), 4).index_add_(0, inv, p) / count[:, None]
         coords = torch.stack([uniq // (g.nz * g.ny * g.nx), (uniq // (g.ny * g.nx)) % g.nz,
                               (uniq // g.nx) % g.ny, uniq % g.nx], 1)  # fmt: skip
         x = SparseTensor(feats, coords, (g.nz, g.ny, g.nx), len(points))
@@ -246,19 +247,21 @@ class AnchorHead(nn.Module):
     def _targets(self, boxes: torch.Tensor, labels: torch.Tensor):
         a = self.anchors
         n = len(a)
-        cls_t = torch.zeros(n)
-        care = torch.ones(n, dtype=torch.bool)
-        reg_t = torch.zeros(n, 7)
-        pos = torch.zeros(n, dtype=torch.bool)
+        dev = a.device
+        cls_t = torch.zeros(n, device=dev)
+        care = torch.ones(n, dtype=torch.bool, device=dev)
+        reg_t = torch.zeros(n, 7, device=dev)
+        pos = torch.zeros(n, dtype=torch.bool, device=dev)
         if len(boxes):
             iou = _aligned_iou(_nearest_aligned(a), _nearest_aligned(boxes))
             iou = torch.where(self.anchor_class[:, None] == labels[None, :], iou, 0.0)
             best, arg = iou.max(1)
             pos = best >= self.POS
             forced = iou.argmax(0)  # every object gets its best anchor
-            ok = iou[forced, torch.arange(len(boxes))] > 0
+            every = torch.arange(len(boxes), device=dev)
+            ok = iou[forced, every] > 0
             pos[forced[ok]] = True
-            arg[forced[ok]] = torch.arange(len(boxes))[ok]
+            arg[forced[ok]] = every[ok]
             care = pos | (best < self.NEG)
             g = boxes[arg[pos]]
             aa = a[pos]
@@ -328,10 +331,11 @@ class CenterHead(nn.Module):
         heat, reg = out
         ny, nx = self.grid_shape
         total = heat.new_zeros(())
-        ys = torch.arange(ny, dtype=torch.float32)[:, None]
-        xs = torch.arange(nx, dtype=torch.float32)[None, :]
+        dev = heat.device
+        ys = torch.arange(ny, dtype=torch.float32, device=dev)[:, None]
+        xs = torch.arange(nx, dtype=torch.float32, device=dev)[None, :]
         for i, (boxes, labels) in enumerate(targets):
-            target = torch.zeros(self.n_classes, ny, nx)
+            target = torch.zeros(self.n_classes, ny, nx, device=dev)
             if len(boxes):
                 fx, fy, ix, iy = self._cells(boxes)
                 for k in range(len(boxes)):

@@ -18,7 +18,8 @@ cosine schedule, random flips about x and turns of up to 45 deg about z from the
 the checkpoint of best validation mean AP kept, and scored on ``test`` and
 ``test_shift``: AP|R40 at 3-D IoU 0.5 per class and their mean, and BEV AP at 0.5
 (:mod:`fwavsim.studies.det_eval`), after per-class non-maximum suppression at BEV IoU
-0.2. ``OUT`` receives ``results.json``, ``table.md``, ``learning_curves.png`` and
+0.2. ``OUT`` receives ``results.json`` (rewritten after each model, ``complete`` true
+after the last), ``table.md``, ``learning_curves.png`` and
 ``bev_<model>.png`` (a test scan from above: points, truth, detections), each written
 atomically.
 """
@@ -26,6 +27,7 @@ atomically.
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import math
 import os
@@ -38,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fwavsim import _json
 from fwavsim.io.export import write_atomically
 from fwavsim.io.kitti_object import VELO_TO_CAM, export_kitti_object
 from fwavsim.io.reader import open_dataset
@@ -80,16 +83,27 @@ def label_box(fields: list[str]) -> np.ndarray:
 
 def export_split(split_dir: Path, kitti_dir: Path) -> list[Path]:
     """Every episode of the dataset ``split_dir`` as a KITTI object dataset under
-    ``kitti_dir/<episode>/`` (kept if already there, written atomically otherwise); their
-    ``training`` directories."""
+    ``kitti_dir/<episode>/``, written atomically; an export already there is kept if its
+    ``source.json`` names the same episode (path and the SHA-256 of its meta.json), else
+    replaced. Their ``training`` directories."""
     out = []
     dataset = open_dataset(split_dir)
     kitti_dir.mkdir(parents=True, exist_ok=True)
     for k in range(len(dataset)):
         episode = dataset.episode(k)
         target = kitti_dir / episode.path.name
-        if not (target / "ImageSets" / "train.txt").is_file():
-            write_atomically(target, lambda p, e=episode: export_kitti_object(e, p))
+        source = {"episode": str(episode.path.resolve()),
+                  "meta_sha256": hashlib.sha256((episode.path / "meta.json").read_bytes())
+                  .hexdigest()}  # fmt: skip
+        stamp = target / "source.json"
+        if not (stamp.is_file() and json.loads(stamp.read_text()) == source):
+
+            def write(p, e=episode, src=source):
+                training = export_kitti_object(e, p)
+                (p / "source.json").write_text(json.dumps(src))
+                return training
+
+            write_atomically(target, write, replaces=lambda p: (p / "source.json").is_file())
         out.append(target / "training")
     return out
 
@@ -228,18 +242,20 @@ def train_model(name: str, data: dict, grid, s: DetSettings,
     steps = s.epochs * -(-len(train) // s.batch_size)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1))
     rng = np.random.default_rng(s.seed)
-    curve, best, best_state = [], -1.0, None
+    curve, best, best_state, best_epoch = [], -1.0, None, 0
     start = time.perf_counter()
     for epoch in range(s.epochs):
         model.train()
         losses = []
         order = rng.permutation(len(train))
         for a in range(0, len(order), s.batch_size):
-            batch = [_augment(train[i], rng) for i in order[a : a + s.batch_size]]
-            labels = [torch.from_numpy(train[i]["labels"]) for i in order[a : a + s.batch_size]]
-            pts = [torch.from_numpy(p).to(s.device) for p, _ in batch]
-            targets = [(torch.from_numpy(b).float().to(s.device), lab.to(s.device))
-                       for (_, b), lab in zip(batch, labels, strict=True)]  # fmt: skip
+            pts, targets = [], []
+            for i in order[a : a + s.batch_size]:
+                p, b = _augment(train[i], rng)
+                keep = grid.inside(b[:, :3])  # turned off the grid: not a target
+                pts.append(torch.from_numpy(p).to(s.device))
+                targets.append((torch.from_numpy(b[keep]).float().to(s.device),
+                                torch.from_numpy(train[i]["labels"][keep]).to(s.device)))  # fmt: skip
             loss = model.loss(model(pts), targets)
             opt.zero_grad()
             loss.backward()
@@ -253,12 +269,12 @@ def train_model(name: str, data: dict, grid, s: DetSettings,
             row["val_mean_ap3d"] = score(model, data["val"], s)["mean_ap3d"]
         curve.append(row)
         val = row.get("val_mean_ap3d") or 0.0
-        if "val" not in data or val > best:
-            best, best_state = val, copy.deepcopy(model.state_dict())
+        if "val" not in data or val >= best:  # a tie: the later, more trained epoch
+            best, best_state, best_epoch = val, copy.deepcopy(model.state_dict()), epoch + 1
         if progress is not None:
             progress(f"{name}: epoch {epoch + 1}/{s.epochs} loss {row['train_loss']:.3f}"
                      + (f" val AP {val:.3f}" if "val" in data else ""))  # fmt: skip
-    record = {"curve": curve, "train_s": time.perf_counter() - start,
+    record = {"curve": curve, "train_s": time.perf_counter() - start, "best_epoch": best_epoch,
               "anchor_sizes_m": sizes.tolist(), "anchor_z_m": zs.tolist()}  # fmt: skip
     if best_state is not None:
         model.load_state_dict(best_state)
@@ -277,10 +293,15 @@ def _infer_ms(model, frame: dict, s: DetSettings) -> float:
     model.eval()
     pts = [torch.from_numpy(frame["points"]).to(s.device)]
     times = []
+    cuda = torch.device(s.device).type == "cuda"
     with torch.inference_mode():
         for k in range(s.timing_runs + 2):
+            if cuda:
+                torch.cuda.synchronize(s.device)
             t = time.perf_counter()
             model.decode(model(pts))
+            if cuda:
+                torch.cuda.synchronize(s.device)
             if k >= 2:
                 times.append(time.perf_counter() - t)
     return 1e3 * statistics.median(times)
@@ -323,18 +344,21 @@ def run_detection(data_dir: str | Path, out_dir: str | Path, models: list[str],
                     "threads": torch.get_num_threads()},
     }  # fmt: skip
     start = time.perf_counter()
+    results["complete"] = False
     for name in models:
         record, model = train_model(name, data, grid, s, progress)
         record["label"] = LABELS[name]
         results["models"][name] = record
+        results["wall_s"] = time.perf_counter() - start
+        results["complete"] = name == models[-1]
         if "test" in data:
             _write(out_dir / f"bev_{name}.png",
                    lambda p, m=model, n=name: _bev(p, m, data["test"], s, grid, n))  # fmt: skip
-    results["wall_s"] = time.perf_counter() - start
-    text = json.dumps(results, indent=1, allow_nan=False)
-    _write(out_dir / "results.json", lambda p: p.write_text(text))
-    _write(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
-    _write(out_dir / "learning_curves.png", lambda p: _curves(p, results))
+        # After every model: a later failure keeps the finished ones.
+        text = _json.dumps(results, indent=1)
+        _write(out_dir / "results.json", lambda p, t=text: p.write_text(t))
+        _write(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
+        _write(out_dir / "learning_curves.png", lambda p: _curves(p, results))
     return results
 
 

@@ -6,10 +6,12 @@ Each split is a dataset (:func:`fwavsim.dataset.generate`: parallel workers, man
 resumable) under ``DIR/<split>/``. Episode ``i`` of split ``s`` is built in the room of
 scene seed ``SCENE_SEEDS[s] + i`` (``scene.seed_per_episode``); the bases lie
 :data:`MAX_EPISODES` apart, so the splits share no scene seed. ``train``, ``val`` and
-``test`` draw textures from :data:`TRAIN_FAMILIES`; ``test_shift`` is the rooms of
-``test`` (the same scene seeds, so the geometry is the same) in textures of
-:data:`SHIFT_FAMILIES` only, with an appearance stream of its own. ``DIR/splits.json``
-records each split's episodes, scene seeds and texture families.
+``test`` draw textures from :data:`TRAIN_FAMILIES`; ``test_shift`` is ``test`` with the
+texture patterns of :data:`SHIFT_FAMILIES` only: the same scene seeds, appearance seed and
+run seed, so the same rooms, distractors, colours, lights, exposure, flight and sensor
+noise (the texture patterns have a stream of their own,
+:func:`fwavsim.world.appearance.draw_appearance`). ``DIR/splits.json`` records each
+split's episodes, scene seeds and texture families.
 """
 
 from __future__ import annotations
@@ -31,8 +33,10 @@ SCENE_SEEDS = {"train": 1_000_000, "val": 2_000_000, "test": 3_000_000,
                "test_shift": 3_000_000}  # fmt: skip
 TRAIN_FAMILIES = ("noise", "stripes", "checker")
 SHIFT_FAMILIES = ("wood",)
-# The appearance seeds: test_shift's differs from test's, so its rooms look new.
-APPEARANCE_SEEDS = {"train": 11, "val": 12, "test": 13, "test_shift": 14}
+# The appearance seeds (test_shift is test in other texture patterns) and the run seeds'
+# offsets from the config's seed (wind, initial state, sensor noise).
+APPEARANCE_SEEDS = {"train": 11, "val": 12, "test": 13, "test_shift": 13}
+RUN_SEEDS = {"train": 0, "val": 1, "test": 2, "test_shift": 2}
 DEFAULT_EPISODES = {"train": 160, "val": 20, "test": 40, "test_shift": 40}
 
 
@@ -71,15 +75,15 @@ def plan(episodes: dict[str, int]) -> list[Split]:
 
 def split_config(base: EpisodeConfig, split: Split) -> EpisodeConfig:
     """``base`` for ``split``: its scene seeds, texture families and appearance seed; the
-    run seed offset per split, so wind and sensor noise differ too. ValueError if
-    ``base`` has no appearance randomisation."""
+    run seed offset per split (:data:`RUN_SEEDS`). ValueError if ``base`` has no
+    appearance randomisation."""
     data = base.model_dump(mode="json")
     scene = data["scene"]
     if scene["appearance"] is None:
         raise ValueError("the perception splits need [scene.appearance] in the config")
     scene.update(seed=split.scene_seed, seed_per_episode=True)
     scene["appearance"].update(families=list(split.families), seed=split.appearance_seed)
-    data.update(seed=base.seed + SPLITS.index(split.name), episodes=split.episodes)
+    data.update(seed=base.seed + RUN_SEEDS[split.name], episodes=split.episodes)
     return episode_from_dict(data)
 
 

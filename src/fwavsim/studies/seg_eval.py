@@ -6,9 +6,10 @@ A class absent from both the truth and the predictions of a test set has no IoU 
 left out of the mean). "mAP" (docs/perception.md): the mean over classes of the average
 precision of the per-pixel class scores (softmax probabilities), one class against the
 rest, over every scored pixel: AP = sum over score thresholds, high to low, of the gain in
-recall times the precision there. Scores are binned in :data:`BINS` equal bins of [0, 1]
-(pixels within a bin share a threshold), so the sums need no sort of every pixel; classes
-without a true pixel are left out of the mean.
+recall times the precision there. Scores are binned in :data:`BINS` equal bins of their
+log-odds within +-:data:`LOGIT` (pixels within a bin share a threshold; log-odds keep
+confident scores apart, where softmax crowds them near 1), so the sums need no sort of
+every pixel; classes without a true pixel are left out of the mean.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 
 IGNORE = 0
 BINS = 1000
+LOGIT = 12.0  # log-odds range of the bins: probabilities 6e-6 to 1 - 6e-6
 
 
 class SegScores:
@@ -35,7 +37,9 @@ class SegScores:
         p = scores.argmax(axis=1)[keep].astype(np.int64)
         self.confusion += np.bincount(t * self.n + p, minlength=self.n**2).reshape(self.n, self.n)
         flat = np.moveaxis(scores, 1, -1)[keep]  # (pixels, classes)
-        bins = np.clip((flat * BINS).astype(np.int64), 0, BINS - 1)
+        p_ = np.clip(flat.astype(np.float64), 1e-12, 1 - 1e-12)
+        logit = np.clip(np.log(p_) - np.log1p(-p_), -LOGIT, LOGIT)
+        bins = np.clip(((logit + LOGIT) / (2 * LOGIT) * BINS).astype(np.int64), 0, BINS - 1)
         for c in range(1, self.n):
             is_c = t == c
             self.pos[c] += np.bincount(bins[is_c, c], minlength=BINS)

@@ -171,9 +171,12 @@ class PSPNet(nn.Module):
         self.encoder = ResNet34Encoder(depth=3)
         cin = 128
         self.bins = bins
-        self.stages = nn.ModuleList([nn.Sequential(nn.AdaptiveAvgPool2d(b),
-                                                   _conv_bn_relu(cin, cin // len(bins), 1))
-                                     for b in bins])  # fmt: skip
+        # The 1 x 1 bin without batch norm (one value per channel and image), as smp's.
+        self.stages = nn.ModuleList([nn.Sequential(
+            nn.AdaptiveAvgPool2d(b),
+            _conv_bn_relu(cin, cin // len(bins), 1) if b > 1 else nn.Sequential(
+                nn.Conv2d(cin, cin // len(bins), 1), nn.ReLU(inplace=True)))
+            for b in bins])  # fmt: skip
         self.fuse = nn.Sequential(_conv_bn_relu(cin * 2, width, 1), nn.Dropout2d(0.2))
         self.head = nn.Conv2d(width, n_classes, 3, padding=1)
 

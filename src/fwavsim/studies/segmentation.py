@@ -11,7 +11,8 @@ image (batch 1, the median of timed runs after warm-up).
 Training: AdamW (lr, weight decay 1e-4) with a cosine schedule, cross-entropy ignoring
 class 0, random horizontal flips; the order of images and flips comes from the seed, and
 so do the initial weights. ``OUT`` receives ``results.json`` (data, settings, machine, and
-per model its metrics, learning curve and wall times), ``table.md``,
+per model its metrics, learning curve and wall times; rewritten after each model, with
+``complete`` true after the last), ``table.md``,
 ``learning_curves.png`` and ``panel_<model>.png`` (test images: image, truth,
 prediction), each written atomically.
 """
@@ -19,7 +20,6 @@ prediction), each written atomically.
 from __future__ import annotations
 
 import copy
-import json
 import os
 import platform
 import statistics
@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fwavsim import _json
 from fwavsim.io.export import write_atomically
 from fwavsim.io.reader import open_dataset
 from fwavsim.studies.perception_data import read_splits
@@ -124,12 +125,31 @@ def model_cost(model, shape: tuple[int, int], runs: int, device) -> dict:
             model(x)
         times = []
         for _ in range(runs):
+            _sync(device)
             t = time.perf_counter()
             model(x)
+            _sync(device)
             times.append(time.perf_counter() - t)
     return {"params_m": sum(p.numel() for p in model.parameters()) / 1e6,
             "gflops": counter.get_total_flops() / 1e9,
             "infer_ms": 1e3 * statistics.median(times)}  # fmt: skip
+
+
+def batches(order: np.ndarray, size: int) -> list[np.ndarray]:
+    """``order`` in batches of ``size``, a last batch of one merged into the one before
+    (batch norm needs two samples: DeepLabV3+'s image pooling, PSPNet's bins)."""
+    chunks = [order[a : a + size] for a in range(0, len(order), size)]
+    if len(chunks) > 1 and len(chunks[-1]) == 1:
+        chunks[-2:] = [np.concatenate(chunks[-2:])]
+    return chunks
+
+
+def _sync(device) -> None:
+    """Wait for the device (timings of CUDA work)."""
+    import torch
+
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 def train_model(name: str, data: dict, s: SegSettings,
@@ -150,14 +170,14 @@ def train_model(name: str, data: dict, s: SegSettings,
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1))
     loss_fn = torch.nn.CrossEntropyLoss(ignore_index=0)
     rng = np.random.default_rng(s.seed)
-    curve, best, best_state = [], -1.0, None
+    curve, best, best_state, best_epoch = [], -1.0, None, 0
     start = time.perf_counter()
+    if len(images) < 2:
+        raise ValueError("the train split needs at least 2 images (batch norm)")
     for epoch in range(s.epochs):
         model.train()
-        order = rng.permutation(len(images))
         losses = []
-        for a in range(0, len(order), s.batch_size):
-            idx = order[a : a + s.batch_size]
+        for idx in batches(rng.permutation(len(images)), s.batch_size):
             x, y = images[idx], labels[idx]
             flip = rng.random(len(idx)) < 0.5
             x, y = x.copy(), y.copy()
@@ -175,17 +195,15 @@ def train_model(name: str, data: dict, s: SegSettings,
             row["val_miou"] = _scores(model, *data["val"], s.batch_size, device)["miou"]
         curve.append(row)
         score = row.get("val_miou") or 0.0
-        if "val" not in data or score > best:
-            best, best_state = score, copy.deepcopy(model.state_dict())
+        if "val" not in data or score >= best:  # a tie: the later, more trained epoch
+            best, best_state, best_epoch = score, copy.deepcopy(model.state_dict()), epoch + 1
         if progress is not None:
             progress(f"{name}: epoch {epoch + 1}/{s.epochs} loss {row['train_loss']:.3f}"
                      + (f" val mIoU {row['val_miou']:.3f}" if "val" in data else ""))  # fmt: skip
     train_s = time.perf_counter() - start
     if best_state is not None:
         model.load_state_dict(best_state)
-    record = {"curve": curve, "train_s": train_s,
-              "best_epoch": max(curve, key=lambda r: r.get("val_miou") or 0.0)["epoch"]
-              if "val" in data else s.epochs}  # fmt: skip
+    record = {"curve": curve, "train_s": train_s, "best_epoch": best_epoch}
     for test in TEST_SETS:
         if test in data:
             record[test] = _scores(model, *data[test], s.batch_size, device)
@@ -230,19 +248,21 @@ def run_segmentation(data_dir: str | Path, out_dir: str | Path, models: list[str
                     "threads": torch.get_num_threads()},
     }  # fmt: skip
     start = time.perf_counter()
+    results["complete"] = False
     for name in models:
         record, model = train_model(name, data, s, progress)
         record["label"] = LABELS[name]
         results["models"][name] = record
+        results["wall_s"] = time.perf_counter() - start
+        results["complete"] = name == models[-1]
         if "test" in data:
-            _write(
-                out_dir / f"panel_{name}.png", lambda p, m=model, n=name: _panel(p, m, data, s, n)
-            )
-    results["wall_s"] = time.perf_counter() - start
-    text = json.dumps(results, indent=1, allow_nan=False)
-    _write(out_dir / "results.json", lambda p: p.write_text(text))
-    _write(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
-    _write(out_dir / "learning_curves.png", lambda p: _curves(p, results))
+            _write(out_dir / f"panel_{name}.png",
+                   lambda p, m=model, n=name: _panel(p, m, data, s, n))  # fmt: skip
+        # After every model: a later failure keeps the finished ones.
+        text = _json.dumps(results, indent=1)
+        _write(out_dir / "results.json", lambda p, t=text: p.write_text(t))
+        _write(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
+        _write(out_dir / "learning_curves.png", lambda p: _curves(p, results))
     return results
 
 

@@ -82,11 +82,12 @@ class _SparseConvBase(nn.Module):
         """(offset, input rows, output rows) of every kernel offset with a pair: output
         site ``o`` takes input site ``o * stride - pad + k`` (per axis z, y, x)."""
         sorted_keys, order = torch.sort(x.keys())
-        base = out_coords[:, 1:] * torch.tensor(stride) - torch.tensor(pad)
-        limit = torch.tensor(x.shape)
+        dev = out_coords.device
+        base = out_coords[:, 1:] * torch.tensor(stride, device=dev) - torch.tensor(pad, device=dev)
+        limit = torch.tensor(x.shape, device=dev)
         rules = []
         for k, (dz, dy, dx) in enumerate(self.offsets):
-            src = base + torch.tensor([dz, dy, dx])
+            src = base + torch.tensor([dz, dy, dx], device=dev)
             inside = ((src >= 0) & (src < limit)).all(1)
             idx = _lookup(sorted_keys, order, x.keys(torch.cat([out_coords[:, :1], src], 1)))
             hit = torch.nonzero(inside & (idx >= 0)).squeeze(1)
@@ -136,7 +137,8 @@ class SparseConv3d(_SparseConvBase):
     def forward(self, x: SparseTensor) -> SparseTensor:
         shape = self.out_shape(x.shape)
         c = x.coords
-        stride, pad = torch.tensor(self.stride), torch.tensor(self.padding)
+        stride = torch.tensor(self.stride, device=c.device)
+        pad = torch.tensor(self.padding, device=c.device)
         cand = []
         # Output o reaches input i when i = o * stride - pad + k: o = (i + pad - k) / stride.
         for dz, dy, dx in self.offsets:

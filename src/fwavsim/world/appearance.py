@@ -50,7 +50,7 @@ class Texture:
     """A procedural texture: ``family``, its two colours (linear RGB 0-1), ``scale``
     (features across one tile), ``angle`` (stripes and grain, a multiple of 45 deg so the
     tile repeats seamlessly), ``seed`` of its noise, and ``tile_m``: the edge of one tile
-    on the surface [m]."""
+    on the ground [m] (objects wear one tile per face: a cube map)."""
 
     family: str
     rgb1: tuple[float, float, float]
@@ -168,19 +168,26 @@ def class_colour(rng: np.random.Generator, class_name: str) -> tuple[float, floa
     return tuple(float(c) for c in colorsys.hsv_to_rgb(h, s, v))
 
 
-def draw_texture(rng: np.random.Generator, class_name: str, families, tile_m) -> Texture:
-    """A texture of a family among ``families`` in ``class_name``'s colours: the second
-    colour is the first made lighter or darker and shifted in hue a little."""
-    family = str(families[int(rng.integers(len(families)))])
+def draw_texture(rng: np.random.Generator, pattern: np.random.Generator, class_name: str,
+                 families, tile_m) -> Texture:  # fmt: skip
+    """A texture in ``class_name``'s colours (drawn from ``rng``: the second colour is the
+    first made lighter or darker and shifted in hue a little) of a family among
+    ``families`` (its pattern: family, scale, angle, noise seed and tile, drawn from
+    ``pattern``, so that other families change nothing else of a scene)."""
     rgb1 = class_colour(rng, class_name)
     h, s, v = colorsys.rgb_to_hsv(*rgb1)
     v2 = float(np.clip(v * rng.uniform(0.45, 1.6), 0.03, 1.0))
     rgb2 = colorsys.hsv_to_rgb((h + rng.uniform(-0.05, 0.05)) % 1.0, s, v2)
-    scale = {"noise": (2, 8), "stripes": (2, 10), "checker": (2, 8), "wood": (3, 12)}[family]
-    return Texture(family=family, rgb1=rgb1, rgb2=tuple(float(c) for c in rgb2),
-                   scale=int(rng.integers(scale[0], scale[1] + 1)),
-                   angle_deg=int(rng.choice([0, 45, 90, 135])),
-                   seed=int(rng.integers(2**31)), tile_m=float(rng.uniform(*tile_m)))  # fmt: skip
+    family = str(families[int(pattern.integers(len(families)))])
+    scale = int(pattern.integers(*SCALES[family]) * (2 if family == "checker" else 1))
+    return Texture(family=family, rgb1=rgb1, rgb2=tuple(float(c) for c in rgb2), scale=scale,
+                   angle_deg=int(pattern.choice([0, 45, 90, 135])),
+                   seed=int(pattern.integers(2**31)), tile_m=float(pattern.uniform(*tile_m)))  # fmt: skip
+
+
+# Features across a tile per family: (low, high + 1) for integers(); checker cells in
+# pairs (an even count tiles without a double cell at the seam).
+SCALES = {"noise": (2, 9), "stripes": (2, 11), "checker": (1, 5), "wood": (3, 13)}
 
 
 def colour_temperature_rgb(kelvin: float) -> tuple[float, float, float]:
@@ -204,11 +211,15 @@ def draw_appearance(scene, cfg, rng: np.random.Generator, seed: int) -> Appearan
     """Draw the appearance of ``scene`` (a :class:`~fwavsim.world.scene.Scene` whose
     objects are all generated) from ``rng`` for ``cfg``
     (:class:`~fwavsim.config.schema.AppearanceConfig`), adding its distractors to the
-    scene. ``seed`` is recorded (the stream's seed)."""
+    scene. ``seed`` is recorded (the stream's seed). The texture patterns come from a
+    stream of their own (seeded from ``rng`` first), so the same seed with other texture
+    families gives the same scene in other patterns: the same distractors, colours,
+    lights and exposure."""
     from fwavsim.world.scene import add_distractors
 
     families = tuple(cfg.families)
     app = Appearance(families=families, texture_px=cfg.texture_px, seed=seed)
+    pattern = np.random.default_rng(rng.integers(2**63))
     add_distractors(scene, rng, cfg)
     # The walls of a room share one paint (a texture or a flat colour).
     shared: dict[str, Texture | tuple] = {}
@@ -217,14 +228,14 @@ def draw_appearance(scene, cfg, rng: np.random.Generator, seed: int) -> Appearan
         if key not in shared:
             flat = rng.random() < cfg.flat_fraction
             shared[key] = (class_colour(rng, obj.class_name) if flat
-                           else draw_texture(rng, obj.class_name, families, cfg.tile_m))  # fmt: skip
+                           else draw_texture(rng, pattern, obj.class_name, families, cfg.tile_m))  # fmt: skip
         look = shared[key]
         if isinstance(look, Texture):
             app.textures[obj.instance_id] = look
         else:
             obj.parts = [p.recoloured(look) for p in obj.parts]
-    app.ground = draw_texture(rng, "floor" if scene.kind == "room" else "vegetation", families,
-                              cfg.tile_m)  # fmt: skip
+    app.ground = draw_texture(rng, pattern, "floor" if scene.kind == "room" else "vegetation",
+                              families, cfg.tile_m)  # fmt: skip
     lo, hi = (np.asarray(b, float) for b in scene.bounds)
     for _ in range(int(rng.integers(cfg.lights[0], cfg.lights[1] + 1))):
         kind = "spot" if rng.random() < 0.4 else "point"

@@ -49,20 +49,24 @@ def add_scene(spec: mujoco.MjSpec, scene: Scene) -> None:
     the spec has one) get their materials, and its lights and ambient light replace the
     default light (see :func:`has_lights`)."""
     look = scene.appearance
-    materials: dict[Texture, str] = {}
+    materials: dict[tuple[Texture, bool], str] = {}
 
-    def material(tex: Texture) -> str:
-        if tex not in materials:
+    def material(tex: Texture, plane: bool = False) -> str:
+        """The material of ``tex``: on a plane (the ground) a 2-D texture repeating every
+        ``tile_m``; on a primitive a cube map, one tile per face (a 2-D texture on a box
+        is projected along its z axis and streaks every vertical face)."""
+        if (tex, plane) not in materials:
             name = f"appearance/{len(materials)}"
             image = texture_image(tex, look.texture_px)
-            t = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D,
-                                 width=image.shape[1], height=image.shape[0], nchannel=3)  # fmt: skip
+            kind = mujoco.mjtTexture.mjTEXTURE_2D if plane else mujoco.mjtTexture.mjTEXTURE_CUBE
+            t = spec.add_texture(name=name, type=kind, width=image.shape[1],
+                                 height=image.shape[0], nchannel=3)  # fmt: skip
             t.data = image.tobytes()
-            m = spec.add_material(name=name, rgba=[1.0, 1.0, 1.0, 1.0], texuniform=True,
+            m = spec.add_material(name=name, rgba=[1.0, 1.0, 1.0, 1.0], texuniform=plane,
                                   texrepeat=[1.0 / tex.tile_m] * 2, specular=0.2)  # fmt: skip
             m.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
-            materials[tex] = name
-        return materials[tex]
+            materials[tex, plane] = name
+        return materials[tex, plane]
 
     for obj in scene.objects:
         body = spec.worldbody.add_body(name=f"obj/{obj.name}", pos=list(obj.position),
@@ -83,7 +87,7 @@ def add_scene(spec: mujoco.MjSpec, scene: Scene) -> None:
         return
     ground = spec.geom("ground")
     if ground is not None and look.ground is not None:
-        ground.material, ground.rgba = material(look.ground), [1.0, 1.0, 1.0, 1.0]
+        ground.material, ground.rgba = material(look.ground, plane=True), [1.0, 1.0, 1.0, 1.0]
     # The headlight (it follows the rendering camera) carries the ambient light only.
     spec.visual.headlight.ambient = [look.ambient] * 3
     spec.visual.headlight.diffuse = [0.0] * 3
