@@ -945,7 +945,7 @@ def report(
 @dataset_app.command("perception")
 def dataset_perception(
     config: Annotated[
-        str, typer.Argument(help="episode TOML file or preset, with [scene.appearance]")
+        str, typer.Argument(help="episode TOML file or preset, with \\[scene.appearance]")
     ] = "perception",
     out: Annotated[Path, typer.Option(help="dataset directory")] = Path("runs/perception"),
     train: Annotated[int, typer.Option(min=0, max=999_999, help="training rooms")] = 160,
