@@ -116,6 +116,7 @@ def test_nmpc_holds_hover_and_tracks_a_waypoint_move(tracked):
     assert controller.qp_failures == 0
 
 
+@pytest.mark.serial  # times the solver on the wall clock: alone, not beside other tests
 def test_nmpc_solve_times_are_recorded_and_below_the_control_period(tracked):
     _, controller, _, _ = tracked
     timing = controller.timing()
