@@ -30,8 +30,6 @@ import copy
 import hashlib
 import json
 import math
-import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -46,6 +44,7 @@ from fwavsim.io.kitti_object import VELO_TO_CAM, export_kitti_object
 from fwavsim.io.reader import open_dataset
 from fwavsim.studies.det_eval import Frame, average_precision, iou_matrix
 from fwavsim.studies.perception_data import read_splits
+from fwavsim.studies.runner import learning_curves, machine_info, percent, write_file
 
 GROUPS = {"Furniture": 0, "Dynamic": 1, "Obstacle": 2}  # KITTI label type -> class index
 GROUP_NAMES = ("furniture", "dynamic", "obstacles")
@@ -339,9 +338,7 @@ def run_detection(data_dir: str | Path, out_dir: str | Path, models: list[str],
         "objects": {k: {n: int(sum((f["labels"] == c).sum() for f in v))
                         for c, n in enumerate(GROUP_NAMES)} for k, v in data.items()},
         "grid": asdict(grid), "settings": asdict(s), "models": {},
-        "machine": {"platform": platform.platform(), "processor": platform.processor(),
-                    "cpus": os.cpu_count(), "torch": torch.__version__,
-                    "threads": torch.get_num_threads()},
+        "machine": machine_info(),
     }  # fmt: skip
     start = time.perf_counter()
     results["complete"] = False
@@ -352,22 +349,23 @@ def run_detection(data_dir: str | Path, out_dir: str | Path, models: list[str],
         results["wall_s"] = time.perf_counter() - start
         results["complete"] = name == models[-1]
         if "test" in data:
-            _write(out_dir / f"bev_{name}.png",
+            write_file(out_dir / f"bev_{name}.png",
                    lambda p, m=model, n=name: _bev(p, m, data["test"], s, grid, n))  # fmt: skip
         # After every model: a later failure keeps the finished ones.
         text = _json.dumps(results, indent=1)
-        _write(out_dir / "results.json", lambda p, t=text: p.write_text(t))
-        _write(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
-        _write(out_dir / "learning_curves.png", lambda p: _curves(p, results))
+        write_file(out_dir / "results.json", lambda p, t=text: p.write_text(t))
+        write_file(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
+        write_file(
+            out_dir / "learning_curves.png",
+            lambda p: learning_curves(
+                p,
+                results,
+                "val_mean_ap3d",
+                "validation mean AP|R40 (3-D IoU 0.5) [%]",
+                "training loss",
+            ),
+        )
     return results
-
-
-def _write(path: Path, make: Callable[[Path], object]) -> None:
-    write_atomically(path, lambda p: (make(p), p)[1], replaces=lambda p: p.is_file())
-
-
-def _pct(x) -> str:
-    return "—" if x is None else f"{100 * x:.1f}"
 
 
 def table_markdown(results: dict) -> str:
@@ -382,39 +380,14 @@ def table_markdown(results: dict) -> str:
         cells = [r["label"], f"{r['params_m']:.2f}", f"{r['infer_ms']:.0f}"]
         for t in tests:
             m = r[t]
-            cells += [_pct(m["ap3d"][n]) for n in GROUP_NAMES]
-            cells += [_pct(m["mean_ap3d"]), _pct(m["mean_ap_bev"])]
+            cells += [percent(m["ap3d"][n]) for n in GROUP_NAMES]
+            cells += [percent(m["mean_ap3d"]), percent(m["mean_ap_bev"])]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append("AP|R40 at IoU 0.5 [%]; scans: " + ", ".join(
         f"{k} {v}" for k, v in results["scans"].items())
         + f"; {results['settings']['epochs']} epochs.")  # fmt: skip
     return "\n".join(lines) + "\n"
-
-
-def _curves(path: Path, results: dict) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from fwavsim.viz.report import PNG_METADATA
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
-    for r in results["models"].values():
-        epochs = [c["epoch"] for c in r["curve"]]
-        a.plot(epochs, [c["train_loss"] for c in r["curve"]], marker="o", label=r["label"])
-        if all("val_mean_ap3d" in c for c in r["curve"]):
-            b.plot(epochs, [100 * (c["val_mean_ap3d"] or 0.0) for c in r["curve"]], marker="o",
-                   label=r["label"])  # fmt: skip
-    a.set(xlabel="epoch", ylabel="training loss", yscale="log")
-    b.set(xlabel="epoch", ylabel="validation mean AP|R40 (3-D IoU 0.5) [%]")
-    for ax in (a, b):
-        ax.grid(alpha=0.3)
-    a.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, metadata=PNG_METADATA)
-    plt.close(fig)
 
 
 def _bev(path: Path, model, frames: list[dict], s: DetSettings, grid, name: str) -> None:

@@ -18,6 +18,8 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
+import platform
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -172,3 +174,52 @@ def _write(out_dir: Path, cells: Sequence[Cell], rows: list[dict], table: list[d
 def _write_text(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
+
+
+# Shared by the trained studies (segmentation, detection): their files and figures.
+def write_file(path: Path, make: Callable[[Path], object]) -> None:
+    """``make(tmp)`` writes a file, which replaces ``path`` atomically once complete."""
+    write_atomically(path, lambda p: (make(p), p)[1], replaces=lambda p: p.is_file())
+
+
+def percent(x) -> str:
+    """A fraction as a percentage with one decimal, or a dash for None."""
+    return "—" if x is None else f"{100 * x:.1f}"
+
+
+def machine_info() -> dict:
+    """The machine a trained study ran on: platform, processor, CPUs, torch and its
+    threads."""
+    import torch
+
+    return {"platform": platform.platform(), "processor": platform.processor(),
+            "cpus": os.cpu_count(), "torch": torch.__version__,
+            "threads": torch.get_num_threads()}  # fmt: skip
+
+
+def learning_curves(path: Path, results: dict, val_key: str, val_label: str,
+                    loss_label: str) -> None:  # fmt: skip
+    """Each model's training loss and validation metric ``val_key`` (a fraction, drawn
+    in %) per epoch, from ``results["models"]``, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fwavsim.viz.report import PNG_METADATA
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
+    for r in results["models"].values():
+        epochs = [c["epoch"] for c in r["curve"]]
+        a.plot(epochs, [c["train_loss"] for c in r["curve"]], marker="o", label=r["label"])
+        if all(val_key in c for c in r["curve"]):
+            b.plot(epochs, [100 * (c[val_key] or 0.0) for c in r["curve"]], marker="o",
+                   label=r["label"])  # fmt: skip
+    a.set(xlabel="epoch", ylabel=loss_label, yscale="log")
+    b.set(xlabel="epoch", ylabel=val_label)
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+    a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata=PNG_METADATA)
+    plt.close(fig)

@@ -20,8 +20,6 @@ prediction), each written atomically.
 from __future__ import annotations
 
 import copy
-import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -31,9 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from fwavsim import _json
-from fwavsim.io.export import write_atomically
 from fwavsim.io.reader import open_dataset
 from fwavsim.studies.perception_data import read_splits
+from fwavsim.studies.runner import learning_curves, machine_info, percent, write_file
 from fwavsim.studies.seg_eval import SegScores
 from fwavsim.world.semantics import CLASSES
 
@@ -243,9 +241,7 @@ def run_segmentation(data_dir: str | Path, out_dir: str | Path, models: list[str
         "rooms": {k: splits[k]["complete"] for k in data},
         "image_size": [int(shape[1]), int(shape[0])],
         "settings": asdict(s), "models": {},
-        "machine": {"platform": platform.platform(), "processor": platform.processor(),
-                    "cpus": os.cpu_count(), "torch": torch.__version__,
-                    "threads": torch.get_num_threads()},
+        "machine": machine_info(),
     }  # fmt: skip
     start = time.perf_counter()
     results["complete"] = False
@@ -256,22 +252,19 @@ def run_segmentation(data_dir: str | Path, out_dir: str | Path, models: list[str
         results["wall_s"] = time.perf_counter() - start
         results["complete"] = name == models[-1]
         if "test" in data:
-            _write(out_dir / f"panel_{name}.png",
+            write_file(out_dir / f"panel_{name}.png",
                    lambda p, m=model, n=name: _panel(p, m, data, s, n))  # fmt: skip
         # After every model: a later failure keeps the finished ones.
         text = _json.dumps(results, indent=1)
-        _write(out_dir / "results.json", lambda p, t=text: p.write_text(t))
-        _write(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
-        _write(out_dir / "learning_curves.png", lambda p: _curves(p, results))
+        write_file(out_dir / "results.json", lambda p, t=text: p.write_text(t))
+        write_file(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
+        write_file(
+            out_dir / "learning_curves.png",
+            lambda p: learning_curves(
+                p, results, "val_miou", "validation mIoU [%]", "training loss (cross-entropy)"
+            ),
+        )
     return results
-
-
-def _write(path: Path, make: Callable[[Path], object]) -> None:
-    write_atomically(path, lambda p: (make(p), p)[1], replaces=lambda p: p.is_file())
-
-
-def _pct(x) -> str:
-    return "—" if x is None else f"{100 * x:.1f}"
 
 
 def table_markdown(results: dict) -> str:
@@ -286,7 +279,11 @@ def table_markdown(results: dict) -> str:
         cells = [r["label"], f"{r['params_m']:.1f}", f"{r['gflops']:.1f}", f"{r['infer_ms']:.0f}"]
         for t in tests:
             m = r.get(t, {})
-            cells += [_pct(m.get("miou")), _pct(m.get("pixel_accuracy")), _pct(m.get("map"))]
+            cells += [
+                percent(m.get("miou")),
+                percent(m.get("pixel_accuracy")),
+                percent(m.get("map")),
+            ]
         lines.append("| " + " | ".join(cells) + " |")
     size = "x".join(map(str, results["image_size"]))
     lines.append("")
@@ -294,31 +291,6 @@ def table_markdown(results: dict) -> str:
                  + ", ".join(f"{k} {v}" for k, v in results["images"].items())
                  + f"; {results['settings']['epochs']} epochs.")  # fmt: skip
     return "\n".join(lines) + "\n"
-
-
-def _curves(path: Path, results: dict) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from fwavsim.viz.report import PNG_METADATA
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
-    for r in results["models"].values():
-        epochs = [c["epoch"] for c in r["curve"]]
-        a.plot(epochs, [c["train_loss"] for c in r["curve"]], marker="o", label=r["label"])
-        if all("val_miou" in c for c in r["curve"]):
-            b.plot(epochs, [100 * c["val_miou"] for c in r["curve"]], marker="o",
-                   label=r["label"])  # fmt: skip
-    a.set(xlabel="epoch", ylabel="training loss (cross-entropy)", yscale="log")
-    b.set(xlabel="epoch", ylabel="validation mIoU [%]")
-    for ax in (a, b):
-        ax.grid(alpha=0.3)
-    a.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, metadata=PNG_METADATA)
-    plt.close(fig)
 
 
 def _panel(path: Path, model, data: dict, s: SegSettings, name: str) -> None:
