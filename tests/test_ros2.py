@@ -194,10 +194,12 @@ def test_rclpy_receives_every_topic_equal_to_the_files(tmp_path):
 
 def test_paced_rates_follow_the_wall_clock(tmp_path):
     """Paced at half real time (headroom on two shared cores), the topics arrive at their
-    configured rates x 0.5 in wall time (within 5 %), and the bridge keeps its schedule: on
-    time at the median update and at the last one. A shared machine's scheduler may stall
-    any process (CI once stalled this one 142 ms); the bridge must then catch up, not
-    drift, so the worst lateness is reported and not asserted."""
+    configured rates x 0.5 in wall time (within 5 %), and the run keeps its schedule to the
+    end (the real-time factor within 2 %: the last update less than 60 ms late). How late
+    the updates in between are depends on how busy the machine is (CI measured medians of
+    0.1 to 20 ms, and one 142 ms stall), so it is reported, not asserted; the schedule's
+    logic, on time and catching up after a stall, is tested on a virtual clock
+    (tests/test_bridge_pacing.py)."""
     cfg = _cfg(mode="paced", real_time_factor=0.5, ground_truth_rate_hz=200.0,
                episode={"duration_s": 1.5})  # fmt: skip
     listener = _node("listener.py", str(tmp_path / "got.json"), "--idle", "1", "--topics",
@@ -219,9 +221,7 @@ def test_paced_rates_follow_the_wall_clock(tmp_path):
         else:
             assert len(stamps) - half - 1 == sent, topic
     assert stats["real_time_factor"] == pytest.approx(0.5, rel=0.02), stats
-    late = stats["lateness_s"]
-    assert late["n"] == 750, late  # every update of 1.5 s at 500 Hz was paced
-    assert late["p50"] < 1e-3 and late["last"] < 5e-3, late
+    assert stats["lateness_s"]["n"] == 750  # every update of 1.5 s at 500 Hz was paced
 
 
 def _onboard(cfg, out: Path):
@@ -307,14 +307,11 @@ def test_killed_subscriber_neither_stops_nor_slows_the_run(tmp_path):
     ep.check()
     assert summary.completed and ep.meta["rows"]["imu"] == 1499  # the first at 1 ms
     assert stats["published"]["/imu"] == 1499 and stats["published"]["/clock"] == 750
+    # The schedule holds through the kill (at about 0.4 s of sim time) to the end: a
+    # writer that waited for the dead reader would block up to its 100 ms reliability
+    # limit on every write, and the run would end seconds late.
     assert stats["real_time_factor"] == pytest.approx(0.5, rel=0.02)
-    # The schedule holds through the kill (at about 0.4 s of sim time). A writer that
-    # waited for the dead reader would block up to its 100 ms reliability limit on every
-    # write; past the first updates (caches warming) no update is even 50 ms late: the
-    # rest is this shared machine's noise, a few ms now and then.
-    late = stats["lateness_s"]
-    assert late["n"] == 750, late  # every update of 1.5 s at 500 Hz was paced
-    assert late["p50"] < 1e-3 and late["last"] < 5e-3, late
+    assert stats["lateness_s"]["n"] == 750  # every update of 1.5 s at 500 Hz was paced
 
 
 def _answering(cfg, topic: str, make, out: Path):

@@ -377,7 +377,6 @@ class Bridge:
         t_us = round(t_s * 1e6)
         if self._wall0 is None:  # the first update is on time by definition
             self._wall0 = time.perf_counter() - t_s / self.b.real_time_factor
-        self._last_tick = (t_s, time.perf_counter())
         if self.b.mode == "paced":
             target = self._wall0 + t_s / self.b.real_time_factor
             ahead = target - time.perf_counter()
@@ -387,6 +386,7 @@ class Bridge:
             self.stats.lateness_s.append(late)
             if late > LATE_S and len(self.stats.late_ticks) < MAX_LATE_TICKS:
                 self.stats.late_ticks.append((t_s, late))
+        self._last_tick = (t_s, time.perf_counter())  # after pacing: the update's wall time
         self.publisher.flush()  # the rows before this update, never before their wall time
         sent = time.perf_counter()
         self.publisher.send(self.build.clock_rows(np.array([t_us])))
