@@ -66,6 +66,9 @@ def test_workers_give_identical_files(reference, tmp_path):
     assert _episodes(here) == _episodes(manifest), _differing(here, manifest)
 
 
+# Ray starts its own processes on every core: these run alone, after the parallel tests
+# (Makefile). Beside another test process one took 4 min, alone 17 s.
+@pytest.mark.serial
 def test_ray_backend_gives_the_pool_files(reference, tmp_path):
     """The same dataset as Ray tasks on a local Ray instance (the CLI, as a user runs it):
     identical files to the process-pool run."""
@@ -83,6 +86,9 @@ def test_ray_backend_gives_the_pool_files(reference, tmp_path):
         generate(_cfg(), tmp_path / "x", backend="dask")
 
 
+# Ray starts its own processes on every core: these run alone, after the parallel tests
+# (Makefile). Beside another test process one took 4 min, alone 17 s.
+@pytest.mark.serial
 def test_ray_backend_on_an_existing_cluster(reference, tmp_path):
     """--address: the episodes go to a running Ray cluster (one head started here, as
     `ray start --head` starts one on a cluster node, with token authentication as Ray
