@@ -40,10 +40,11 @@ $(NODE_STAMP): $(FOXGLOVE_READER)/package-lock.json
 	@touch $@
 
 # The tests on two processes (pytest-xdist; a file's tests stay together, so module fixtures
-# run once), then those that time the wall clock alone.
+# run once), one BLAS/OpenMP thread each since the two share two cores, then those that time
+# the wall clock or need every core, alone. Each lists its slowest tests, for the time budget.
 test: $(STAMP) lint $(NODE_STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow and not serial"
-	$(BIN)/python -m pytest -q -m "serial and not slow"
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow and not serial" --durations=15
+	$(BIN)/python -m pytest -q -m "serial and not slow" --durations=15
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks examples

@@ -144,7 +144,7 @@ def test_tiny_segmentation_study_through_the_cli(data, tmp_path):
     has the full study)."""
     out = tmp_path / "seg"
     done = cli("study", "segmentation", "--data", str(data), "--out", str(out), "--epochs", "1",
-               "--batch-size", "2", "--timing-runs", "2", "--threads", "2")  # fmt: skip
+               "--batch-size", "2", "--timing-runs", "2", "--threads", "1")  # fmt: skip
     assert done.returncode == 0, done.stderr + done.stdout
     results = json.loads((out / "results.json").read_text())
     assert set(results["models"]) == set(PARAMS_M)
@@ -258,7 +258,7 @@ def test_tiny_detection_study_through_the_cli(data, tmp_path):
     the metrics are read back. It checks the pipeline, not the models."""
     out = tmp_path / "det"
     done = cli("study", "detection", "--data", str(data), "--out", str(out), "--epochs", "1",
-               "--timing-runs", "1", "--threads", "2")  # fmt: skip
+               "--timing-runs", "1", "--threads", "1")  # fmt: skip
     assert done.returncode == 0, done.stderr + done.stdout
     results = json.loads((out / "results.json").read_text())
     assert set(results["models"]) == {"pointpillars", "second", "centerpoint"}
