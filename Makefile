@@ -27,7 +27,10 @@ $(STAMP): pyproject.toml | system-deps
 	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || { echo "Python >= 3.11 required"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev,ray,viz,nmpc,rl,ros,ros-test,perception]'
+	$(BIN)/python -m pip install -q --no-compile -e '.[dev,ray,viz,nmpc,rl,ros,ros-test,perception]'
+	@# Byte-compiled on every core (pip compiles its 20 000 files on one). Like pip, it passes
+	@# over the few files written for another Python (torch's py3.12 tests).
+	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
 	@touch $@
 
 run: $(STAMP)
