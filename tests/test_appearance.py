@@ -2,6 +2,7 @@
 the labels' geometry; distractors placed as the scene's objects are."""
 
 import json
+import math
 
 import mujoco
 import numpy as np
@@ -75,6 +76,16 @@ def test_appearance_is_deterministic_recorded_and_leaves_the_geometry():
     assert json.dumps(again.record()) == json.dumps(a.record())
 
 
+def _footprint(obj):
+    """An object's bird's-eye footprint, its box turned by its yaw (a shapely polygon)."""
+    shapely = pytest.importorskip("shapely")
+    centre, half = obj.local_box()
+    c, s = math.cos(obj.yaw), math.sin(obj.yaw)
+    rot = np.array([[c, -s], [s, c]])
+    corners = [centre[:2] + half[:2] * np.array(k) for k in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+    return shapely.Polygon([np.asarray(obj.position[:2]) + rot @ k for k in corners])
+
+
 def test_distractors_keep_clear_of_the_spawn_and_the_furniture():
     for seed in range(6):
         scene = _scene(seed, {"distractors": [6, 6], "posters": [4, 4]}, seed)
@@ -82,6 +93,13 @@ def test_distractors_keep_clear_of_the_spawn_and_the_furniture():
         assert clutter, seed
         for obj in clutter:
             assert _footprint_distance(obj, obj.parts[0], (0.0, 0.0)) > 0.6
+        standing = [o for o in scene.objects if o.path is None and not o.name.startswith(
+            ("wall_", "ceiling", "clutter", "poster"))]  # fmt: skip
+        assert standing, seed
+        for obj in clutter:  # footprints apart from each piece of furniture and each other
+            others = standing + [o for o in clutter if o is not obj]
+            mine = _footprint(obj)
+            assert all(mine.intersection(_footprint(o)).area < 1e-12 for o in others), seed
         assert FreeSpace(scene).is_free((0.0, 0.0, 1.0), clearance_m=0.5)
         lo, hi = scene.bounds
         for obj in scene.objects:

@@ -42,6 +42,28 @@ def test_perfect_predictions_give_ap_one():
         ),
         # Turned by pi: the same box (heading does not change the volume).
         (_box(dx=3.0, yaw=0.3), _box(dx=3.0, yaw=0.3 + math.pi), 1.0, 1.0),
+        # Off the origin and turned 45 deg, then moved 0.5 m along its heading, or 0.25 m
+        # across it: 1.5 of 2.5 either way. A wrong sign of yaw turns either move into
+        # the other, and the IoU into 1/3 or 1.75 / 2.25.
+        (
+            _box(3.0, 1.0, dx=2.0, yaw=math.pi / 4),
+            _box(3.0 + 0.5 * math.sqrt(0.5), 1.0 + 0.5 * math.sqrt(0.5), dx=2.0, yaw=math.pi / 4),
+            0.6,
+            0.6,
+        ),
+        (
+            _box(3.0, 1.0, dx=2.0, yaw=math.pi / 4),
+            _box(3.0 - 0.25 * math.sqrt(0.5), 1.0 + 0.25 * math.sqrt(0.5), dx=2.0, yaw=math.pi / 4),
+            0.6,
+            0.6,
+        ),
+        # Turned 90 deg about its own centre, off the origin: a 1 x 1 overlap.
+        (
+            _box(3.0, 1.0, dx=2.0, yaw=0.3),
+            _box(3.0, 1.0, dx=2.0, yaw=0.3 + math.pi / 2),
+            1 / 3,
+            1 / 3,
+        ),
         # Apart: no overlap.
         (_box(), _box(x=1.01), 0.0, 0.0),
         # Stacked: the same footprint, no vertical overlap.

@@ -156,6 +156,12 @@ def test_tiny_segmentation_study_through_the_cli(data, tmp_path):
             m = r[test]
             assert 0 <= m["miou"] <= 1 and 0 <= m["pixel_accuracy"] <= 1 and 0 <= m["map"] <= 1
             assert sum(m["pixels"].values()) > 0
+            # Per class: an IoU wherever the class is in the truth; mIoU the mean of those
+            # given (a class predicted but absent scores 0).
+            iou = m["iou"]
+            assert all(iou[c] is not None for c, n in m["pixels"].items() if n > 0)
+            given = [v for v in iou.values() if v is not None]
+            assert all(0 <= v <= 1 for v in given) and m["miou"] == pytest.approx(np.mean(given))
         assert (out / f"panel_{name}.png").stat().st_size > 0
     table = (out / "table.md").read_text()
     assert all(label in table for label in ("U-Net", "DeepLabV3+", "PSPNet", "SegFormer-B2"))
@@ -256,6 +262,8 @@ def test_kitti_labels_read_back_as_the_scans_boxes(data, tmp_path):
 def test_tiny_detection_study_through_the_cli(data, tmp_path):
     """The CI version: one epoch on the tiny dataset, every detector, through the CLI;
     the metrics are read back. It checks the pipeline, not the models."""
+    from fwavsim.studies.detection import GROUP_NAMES
+
     out = tmp_path / "det"
     done = cli("study", "detection", "--data", str(data), "--out", str(out), "--epochs", "1",
                "--timing-runs", "1", "--threads", "1")  # fmt: skip
@@ -267,8 +275,13 @@ def test_tiny_detection_study_through_the_cli(data, tmp_path):
         assert r["params_m"] > 0 and r["infer_ms"] > 0 and len(r["curve"]) == 1
         assert np.isfinite(r["curve"][0]["train_loss"])
         for test in ("test", "test_shift"):
-            for ap in (*r[test]["ap3d"].values(), *r[test]["ap_bev"].values()):
-                assert ap is None or 0.0 <= ap <= 1.0
+            m = r[test]
+            for key in ("ap3d", "ap_bev"):
+                assert set(m[key]) == set(GROUP_NAMES), key
+                for group, ap in m[key].items():  # a score wherever there are objects
+                    assert (ap is None) == (m["objects"][group] == 0), (test, key, group)
+                    assert ap is None or 0.0 <= ap <= 1.0
+                assert 0.0 <= m[f"mean_{key}"] <= 1.0
         assert (out / f"bev_{name}.png").stat().st_size > 0
     assert (out / "kitti" / "train" / "episode_0000" / "training" / "label_2").is_dir()
     assert "PointPillars" in (out / "table.md").read_text()

@@ -281,26 +281,33 @@ def train_model(name: str, data: dict, grid, s: DetSettings,
         if test in data:
             record[test] = score(model, data[test], s)
     record["params_m"] = sum(p.numel() for p in model.parameters()) / 1e6
-    record["infer_ms"] = _infer_ms(model, data["test" if "test" in data else "train"][0], s)
+    frame = data["test" if "test" in data else "train"][0]
+    # CPU inference, whatever device trained the model; on another device, its time too.
+    cpu = torch.device(s.device).type == "cpu"
+    record["infer_ms"] = _infer_ms(model if cpu else copy.deepcopy(model).cpu(), frame,
+                                   s.timing_runs, "cpu")  # fmt: skip
+    if not cpu:
+        record["device_ms"] = _infer_ms(model, frame, s.timing_runs, s.device)
     return record, model
 
 
-def _infer_ms(model, frame: dict, s: DetSettings) -> float:
-    """Median time [ms] of one scan through the network (batch 1, after warm-up)."""
+def _infer_ms(model, frame: dict, runs: int, device) -> float:
+    """Median time [ms] of one scan through the network and its decoding on ``device``
+    (batch 1, ``runs`` after two warm-up runs)."""
     import torch
 
     model.eval()
-    pts = [torch.from_numpy(frame["points"]).to(s.device)]
+    pts = [torch.from_numpy(frame["points"]).to(device)]
     times = []
-    cuda = torch.device(s.device).type == "cuda"
+    cuda = torch.device(device).type == "cuda"
     with torch.inference_mode():
-        for k in range(s.timing_runs + 2):
+        for k in range(runs + 2):
             if cuda:
-                torch.cuda.synchronize(s.device)
+                torch.cuda.synchronize(device)
             t = time.perf_counter()
             model.decode(model(pts))
             if cuda:
-                torch.cuda.synchronize(s.device)
+                torch.cuda.synchronize(device)
             if k >= 2:
                 times.append(time.perf_counter() - t)
     return 1e3 * statistics.median(times)
@@ -338,7 +345,7 @@ def run_detection(data_dir: str | Path, out_dir: str | Path, models: list[str],
         "objects": {k: {n: int(sum((f["labels"] == c).sum() for f in v))
                         for c, n in enumerate(GROUP_NAMES)} for k, v in data.items()},
         "grid": asdict(grid), "settings": asdict(s), "models": {},
-        "machine": machine_info(),
+        "machine": machine_info(s.device),
     }  # fmt: skip
     start = time.perf_counter()
     results["complete"] = False

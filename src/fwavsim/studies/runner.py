@@ -187,14 +187,17 @@ def percent(x) -> str:
     return "—" if x is None else f"{100 * x:.1f}"
 
 
-def machine_info() -> dict:
+def machine_info(device: str = "cpu") -> dict:
     """The machine a trained study ran on: platform, processor, CPUs, torch and its
-    threads."""
+    threads, and the GPU where ``device`` is one."""
     import torch
 
-    return {"platform": platform.platform(), "processor": platform.processor(),
+    info = {"platform": platform.platform(), "processor": platform.processor(),
             "cpus": os.cpu_count(), "torch": torch.__version__,
             "threads": torch.get_num_threads()}  # fmt: skip
+    if torch.device(device).type == "cuda":
+        info["gpu"] = torch.cuda.get_device_name(device)
+    return info
 
 
 def learning_curves(path: Path, results: dict, val_key: str, val_label: str,

@@ -2,7 +2,7 @@
 mIoU, pixel accuracy) and per-class score histograms (mAP).
 
 Pixels of class 0 (``unlabelled``: the vehicle itself, no scene geometry) are ignored.
-A class absent from both the truth and the predictions of a test set has no IoU (NaN,
+A class absent from both the truth and the predictions of a test set has no IoU (None,
 left out of the mean). "mAP" (docs/perception.md): the mean over classes of the average
 precision of the per-pixel class scores (softmax probabilities), one class against the
 rest, over every scored pixel: AP = sum over score thresholds, high to low, of the gain in

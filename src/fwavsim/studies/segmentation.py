@@ -109,28 +109,42 @@ def _predict(model, images: np.ndarray, device) -> np.ndarray:
 
 
 def model_cost(model, shape: tuple[int, int], runs: int, device) -> dict:
-    """Parameters [M], GFLOPs of one (h, w) = ``shape`` image, and inference time per
-    image [ms] (batch 1: the median of ``runs`` after two warm-up runs)."""
+    """Parameters [M], GFLOPs of one (h, w) = ``shape`` image, and CPU inference time per
+    image [ms] (batch 1: the median of ``runs`` after two warm-up runs), on the CPU
+    whatever ``device`` trained the model; on another device its time is ``device_ms``."""
+    import copy
+
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
     model.eval()
+    cost = {"params_m": sum(p.numel() for p in model.parameters()) / 1e6}
     x = torch.zeros(1, 3, *shape, device=device)
+    with torch.inference_mode(), FlopCounterMode(display=False) as counter:
+        model(x)
+    cost["gflops"] = counter.get_total_flops() / 1e9
+    cpu = torch.device(device).type == "cpu"
+    cost["infer_ms"] = _median_ms(model if cpu else copy.deepcopy(model).cpu(),
+                                  x.cpu(), runs, "cpu")  # fmt: skip
+    if not cpu:
+        cost["device_ms"] = _median_ms(model, x, runs, device)
+    return cost
+
+
+def _median_ms(model, x, runs: int, device) -> float:
+    """The median time [ms] of ``model(x)`` over ``runs``, after two warm-up runs."""
+    import torch
+
+    times = []
     with torch.inference_mode():
-        with FlopCounterMode(display=False) as counter:
-            model(x)
-        for _ in range(2):
-            model(x)
-        times = []
-        for _ in range(runs):
+        for k in range(runs + 2):
             _sync(device)
             t = time.perf_counter()
             model(x)
             _sync(device)
-            times.append(time.perf_counter() - t)
-    return {"params_m": sum(p.numel() for p in model.parameters()) / 1e6,
-            "gflops": counter.get_total_flops() / 1e9,
-            "infer_ms": 1e3 * statistics.median(times)}  # fmt: skip
+            if k >= 2:
+                times.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(times)
 
 
 def batches(order: np.ndarray, size: int) -> list[np.ndarray]:
@@ -241,7 +255,7 @@ def run_segmentation(data_dir: str | Path, out_dir: str | Path, models: list[str
         "rooms": {k: splits[k]["complete"] for k in data},
         "image_size": [int(shape[1]), int(shape[0])],
         "settings": asdict(s), "models": {},
-        "machine": machine_info(),
+        "machine": machine_info(s.device),
     }  # fmt: skip
     start = time.perf_counter()
     results["complete"] = False
