@@ -106,3 +106,26 @@ def test_no_truth_is_nan_and_no_prediction_is_zero():
     empty = np.zeros((0, 7))
     assert math.isnan(average_precision([Frame(empty, _box(), np.array([0.3]))]))
     assert average_precision([Frame(_box(), empty, np.zeros(0))]) == 0.0
+
+
+def test_nms_is_greedy_suppression_over_the_full_iou_matrix():
+    """The pruned NMS (IoU only where circumcircles meet, the best ``pre``, at most
+    ``keep``) keeps what greedy suppression over every pair's IoU keeps."""
+    from fwavsim.studies.detection import nms
+
+    rng = np.random.default_rng(0)
+    for n in (1, 7, 300):
+        boxes = np.column_stack([rng.uniform(-3, 3, (n, 3)), rng.uniform(0.2, 1.5, (n, 3)),
+                                 rng.uniform(-math.pi, math.pi, n)])  # fmt: skip
+        scores = rng.random(n)
+        order = np.argsort(-scores, kind="stable")
+        overlap = iou_matrix(boxes[order], boxes[order], "bev")
+        kept, dropped = [], np.zeros(n, bool)
+        for i in range(n):
+            if not dropped[i]:
+                kept.append(order[i])
+                dropped |= overlap[i] > 0.2
+        assert nms(boxes, scores, 0.2, keep=n, pre=n).tolist() == kept
+        assert nms(boxes, scores, 0.2, keep=3, pre=n).tolist() == kept[:3]
+    top = nms(boxes, scores, 0.2, keep=n, pre=10)
+    assert set(top) <= set(order[:10].tolist()) and top[0] == order[0]

@@ -51,6 +51,7 @@ GROUP_NAMES = ("furniture", "dynamic", "obstacles")
 TEST_SETS = ("test", "test_shift")
 NMS_IOU = 0.2
 MAX_DETECTIONS = 50
+PRE_NMS = 1000  # candidates per class and scan, best first, that NMS considers
 
 
 @dataclass(frozen=True)
@@ -173,15 +174,26 @@ def _augment(f: dict, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]
     return pts, boxes
 
 
-def nms(boxes: np.ndarray, scores: np.ndarray, iou: float = NMS_IOU) -> np.ndarray:
-    """Indices kept by greedy non-maximum suppression at BEV IoU ``iou``, best first."""
-    order = np.argsort(-scores)
-    overlap = iou_matrix(boxes[order], boxes[order], "bev")
-    kept, dropped = [], np.zeros(len(order), bool)
+def nms(boxes: np.ndarray, scores: np.ndarray, iou: float = NMS_IOU,
+        keep: int = MAX_DETECTIONS, pre: int = PRE_NMS) -> np.ndarray:  # fmt: skip
+    """Indices kept by greedy non-maximum suppression at BEV IoU ``iou``, best first: at
+    most ``keep`` of the ``pre`` best-scored. Each kept box's IoU is computed only with the
+    boxes left whose footprints' circumcircles meet its own (an untrained detector emits
+    thousands of candidates, and the full matrix of polygon IoUs took most of a study)."""
+    order = np.argsort(-scores, kind="stable")[:pre]
+    b = boxes[order]
+    centre, radius = b[:, :2], np.hypot(b[:, 3], b[:, 4]) / 2
+    kept, alive = [], np.ones(len(order), bool)
     for i in range(len(order)):
-        if not dropped[i]:
-            kept.append(order[i])
-            dropped |= overlap[i] > iou
+        if not alive[i]:
+            continue
+        kept.append(order[i])
+        if len(kept) == keep:
+            break
+        alive[i] = False
+        near = np.flatnonzero(alive & (np.hypot(*(centre - centre[i]).T) < radius + radius[i]))
+        if len(near):
+            alive[near[iou_matrix(b[i : i + 1], b[near], "bev")[0] > iou]] = False
     return np.array(kept, int)
 
 
@@ -201,7 +213,7 @@ def detect(model, frames: list[dict], s: DetSettings) -> list[list[tuple]]:
                 for c in range(len(GROUPS)):
                     keep = (cls == c) & (scores >= s.score_threshold)
                     b, sc = boxes[keep].astype(float), scores[keep].astype(float)
-                    idx = nms(b, sc)[:MAX_DETECTIONS] if len(b) else np.zeros(0, int)
+                    idx = nms(b, sc) if len(b) else np.zeros(0, int)
                     per_class.append((b[idx], sc[idx]))
                 out.append(per_class)
     return out
