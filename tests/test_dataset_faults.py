@@ -79,9 +79,17 @@ def _worker_processes(parent: int) -> list[int]:
     return pids
 
 
+def _sigint_default() -> None:
+    """In the child before exec: SIGINT's default action. A test run started in a
+    non-interactive shell's background (`make test &`) has SIGINT ignored, which children
+    inherit and Python keeps; the signals these tests send are a user's Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(toml: Path, out: Path, *args: str) -> subprocess.Popen:
     return subprocess.Popen([*CLI, str(toml), "--out", str(out), *args], text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=_sigint_default)  # fmt: skip
 
 
 def _wait_mid_episode(proc: subprocess.Popen, out: Path, workers: int) -> list[int]:
@@ -353,7 +361,7 @@ def test_fwavsim_run_output_faults_and_sigint(reference, tmp_path):
     assert "is a file, not a directory" in " ".join(done.stderr.split())
     out = tmp_path / "run"
     proc = subprocess.Popen([*run, str(out)], text=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)  # fmt: skip
+                            stderr=subprocess.PIPE, preexec_fn=_sigint_default)  # fmt: skip
     deadline = time.time() + 120
     while not any(out.glob(".episode_*.partial")) and time.time() < deadline:
         time.sleep(0.05)
