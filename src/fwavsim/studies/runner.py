@@ -208,6 +208,7 @@ def learning_curves(path: Path, results: dict, val_key: str, val_label: str,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     from fwavsim.viz.report import PNG_METADATA
 
@@ -222,6 +223,7 @@ def learning_curves(path: Path, results: dict, val_key: str, val_label: str,
     b.set(xlabel="epoch", ylabel=val_label)
     for ax in (a, b):
         ax.grid(alpha=0.3)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # whole epochs
     a.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110, metadata=PNG_METADATA)
