@@ -30,7 +30,6 @@ import copy
 import hashlib
 import json
 import math
-import statistics
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -44,7 +43,7 @@ from fwavsim.io.kitti_object import VELO_TO_CAM, export_kitti_object
 from fwavsim.io.reader import open_dataset
 from fwavsim.studies.det_eval import Frame, average_precision, iou_matrix
 from fwavsim.studies.perception_data import read_splits
-from fwavsim.studies.runner import learning_curves, machine_info, percent, write_file
+from fwavsim.studies.runner import learning_curves, machine_info, median_ms, percent, write_file
 
 GROUPS = {"Furniture": 0, "Dynamic": 1, "Obstacle": 2}  # KITTI label type -> class index
 GROUP_NAMES = ("furniture", "dynamic", "obstacles")
@@ -310,19 +309,7 @@ def _infer_ms(model, frame: dict, runs: int, device) -> float:
 
     model.eval()
     pts = [torch.from_numpy(frame["points"]).to(device)]
-    times = []
-    cuda = torch.device(device).type == "cuda"
-    with torch.inference_mode():
-        for k in range(runs + 2):
-            if cuda:
-                torch.cuda.synchronize(device)
-            t = time.perf_counter()
-            model.decode(model(pts))
-            if cuda:
-                torch.cuda.synchronize(device)
-            if k >= 2:
-                times.append(time.perf_counter() - t)
-    return 1e3 * statistics.median(times)
+    return median_ms(lambda: model.decode(model(pts)), runs, device)
 
 
 def run_detection(data_dir: str | Path, out_dir: str | Path, models: list[str],

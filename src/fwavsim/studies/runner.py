@@ -187,6 +187,29 @@ def percent(x) -> str:
     return "—" if x is None else f"{100 * x:.1f}"
 
 
+def median_ms(call: Callable[[], object], runs: int, device) -> float:
+    """The median wall time [ms] of ``call()`` over ``runs``, after two warm-up calls,
+    waiting for ``device`` around each where it is a GPU (inference timings)."""
+    import statistics
+    import time
+
+    import torch
+
+    cuda = torch.device(device).type == "cuda"
+    times = []
+    with torch.inference_mode():
+        for k in range(runs + 2):
+            if cuda:
+                torch.cuda.synchronize(device)
+            t = time.perf_counter()
+            call()
+            if cuda:
+                torch.cuda.synchronize(device)
+            if k >= 2:
+                times.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(times)
+
+
 def machine_info(device: str = "cpu") -> dict:
     """The machine a trained study ran on: platform, processor, CPUs, torch and its
     threads, and the GPU where ``device`` is one."""

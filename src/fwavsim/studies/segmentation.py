@@ -20,7 +20,6 @@ prediction), each written atomically.
 from __future__ import annotations
 
 import copy
-import statistics
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -31,7 +30,7 @@ import numpy as np
 from fwavsim import _json
 from fwavsim.io.reader import open_dataset
 from fwavsim.studies.perception_data import read_splits
-from fwavsim.studies.runner import learning_curves, machine_info, percent, write_file
+from fwavsim.studies.runner import learning_curves, machine_info, median_ms, percent, write_file
 from fwavsim.studies.seg_eval import SegScores
 from fwavsim.world.semantics import CLASSES
 
@@ -124,27 +123,11 @@ def model_cost(model, shape: tuple[int, int], runs: int, device) -> dict:
         model(x)
     cost["gflops"] = counter.get_total_flops() / 1e9
     cpu = torch.device(device).type == "cpu"
-    cost["infer_ms"] = _median_ms(model if cpu else copy.deepcopy(model).cpu(),
-                                  x.cpu(), runs, "cpu")  # fmt: skip
+    on_cpu, x_cpu = (model, x) if cpu else (copy.deepcopy(model).cpu(), x.cpu())
+    cost["infer_ms"] = median_ms(lambda: on_cpu(x_cpu), runs, "cpu")
     if not cpu:
-        cost["device_ms"] = _median_ms(model, x, runs, device)
+        cost["device_ms"] = median_ms(lambda: model(x), runs, device)
     return cost
-
-
-def _median_ms(model, x, runs: int, device) -> float:
-    """The median time [ms] of ``model(x)`` over ``runs``, after two warm-up runs."""
-    import torch
-
-    times = []
-    with torch.inference_mode():
-        for k in range(runs + 2):
-            _sync(device)
-            t = time.perf_counter()
-            model(x)
-            _sync(device)
-            if k >= 2:
-                times.append(time.perf_counter() - t)
-    return 1e3 * statistics.median(times)
 
 
 def batches(order: np.ndarray, size: int) -> list[np.ndarray]:
@@ -154,14 +137,6 @@ def batches(order: np.ndarray, size: int) -> list[np.ndarray]:
     if len(chunks) > 1 and len(chunks[-1]) == 1:
         chunks[-2:] = [np.concatenate(chunks[-2:])]
     return chunks
-
-
-def _sync(device) -> None:
-    """Wait for the device (timings of CUDA work)."""
-    import torch
-
-    if torch.device(device).type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def train_model(name: str, data: dict, s: SegSettings,
