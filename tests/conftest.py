@@ -1,9 +1,17 @@
+import os
 import tomllib
 from importlib import resources
+from pathlib import Path
 
 import pytest
 
 from fwavsim.config import episode_from_dict, load_vehicle
+
+# The pid-gs trim sweeps (~20 s each, fwavsim._cache) are computed once for the whole run,
+# its workers and the CLI processes they start: in this checkout, not the user's cache.
+os.environ.setdefault(
+    "FWAVSIM_CACHE_DIR", str(Path(__file__).resolve().parent.parent / ".pytest_cache" / "fwavsim")
+)
 
 
 @pytest.fixture(scope="session")

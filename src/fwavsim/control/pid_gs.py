@@ -51,6 +51,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from fwavsim._cache import cached
 from fwavsim.config.schema import PidGsControllerConfig, SimConfig, VehicleConfig
 from fwavsim.control.base import ReferenceSample
 from fwavsim.control.hover import HoverPID, _clamp
@@ -291,18 +292,20 @@ class PidGs(HoverPID):
 def _sweep(vehicle_json: str, speeds: tuple[float, ...], dt_s: float, air_density_kg_m3: float,
            gravity_m_s2: float, tilt_target_deg: float | None,
            sideways: bool) -> list[ForwardTrimResult]:  # fmt: skip
-    return trim_sweep(VehicleConfig.model_validate_json(vehicle_json), speeds, dt_s=dt_s,
-                      air_density_kg_m3=air_density_kg_m3, gravity_m_s2=gravity_m_s2,
-                      tilt_target_deg=tilt_target_deg, sideways=sideways)  # fmt: skip
+    key = [vehicle_json, speeds, dt_s, air_density_kg_m3, gravity_m_s2, tilt_target_deg, sideways]
+    return cached("trim-sweep", key, lambda: trim_sweep(
+        VehicleConfig.model_validate_json(vehicle_json), speeds, dt_s=dt_s,
+        air_density_kg_m3=air_density_kg_m3, gravity_m_s2=gravity_m_s2,
+        tilt_target_deg=tilt_target_deg, sideways=sideways))  # fmt: skip
 
 
 def cached_sweep(vehicle: VehicleConfig, sim: SimConfig, speeds_m_s,
                  tilt_target_deg: float | None = None,
                  sideways: bool = False) -> list[ForwardTrimResult]:  # fmt: skip
     """:func:`~fwavsim.sim.trim.trim_sweep` of ``vehicle`` over ``speeds_m_s`` [m/s] at the
-    step, air density and gravity of ``sim``, computed once per process for each
-    (vehicle JSON, those settings, speeds, ``tilt_target_deg``, ``sideways``); the results
-    are shared: do not modify them."""
+    step, air density and gravity of ``sim``, computed once for each (vehicle JSON, those
+    settings, speeds, ``tilt_target_deg``, ``sideways``): kept per process and on disk
+    (:mod:`fwavsim._cache`); the results are shared: do not modify them."""
     return _sweep(vehicle.model_dump_json(), tuple(float(s) for s in speeds_m_s), sim.dt_s,
                   sim.air_density_kg_m3, sim.gravity_m_s2, tilt_target_deg, sideways)  # fmt: skip
 
