@@ -881,6 +881,9 @@ def view(
     """Write EPISODE as a Rerun recording (.rrd): scene, vehicle and wing poses, trajectory,
     LiDAR points by class, 3-D boxes, camera images, force and wind vectors, time series.
     Needs the viz extra (pip install 'fwavsim\\[viz]')."""
+    target = out if out is not None else _derived_path(episode, "view", ".rrd")
+    if target.suffix != ".rrd":  # before the imports (seconds): bad input fails at once
+        _fail(f"--out {target}: a Rerun recording's name ends in .rrd")
     try:
         from fwavsim.viz import rerun_view
     except ImportError:
@@ -888,9 +891,6 @@ def view(
     from fwavsim.io import EpisodeError
     from fwavsim.io.export import write_atomically
 
-    target = out if out is not None else _derived_path(episode, "view", ".rrd")
-    if target.suffix != ".rrd":
-        _fail(f"--out {target}: a Rerun recording's name ends in .rrd")
     summary: dict = {}
 
     def write(path: Path) -> Path:
@@ -923,12 +923,13 @@ def report(
     rates."""
     from fwavsim.io import EpisodeError
     from fwavsim.io.export import write_atomically
-    from fwavsim.viz.report import write_report
 
     target = out if out is not None else _derived_path(episode, "report")
     result: dict = {}
 
     def write(path: Path) -> Path:
+        from fwavsim.viz.report import write_report  # matplotlib (seconds): once it is needed
+
         result.update(write_report(episode, path, formats=tuple(formats.split(","))))
         return path
 
