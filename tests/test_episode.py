@@ -56,6 +56,16 @@ def test_files_columns_and_meta(tmp_path):
     # Joint angles logged wrapped to [-pi, pi].
     for col in ("phi_l", "psi_r"):
         assert np.all(np.abs(table.column(col).to_numpy()) <= np.pi)
+    # Their rates are the joints' velocities: the angles' derivative (central differences
+    # at 2 kHz, 80 samples per wingbeat, agree to 3 % of the peak stroke rate here),
+    # after the first 10 ms of servo start-up.
+    peak = np.abs(table.column("phi_dot_l").to_numpy()).max()
+    assert peak > 50.0  # about 2 pi f A
+    for angle in ("phi", "theta", "psi"):
+        for w in "lr":
+            a, rate = (table.column(c).to_numpy() for c in (f"{angle}_{w}", f"{angle}_dot_{w}"))
+            slope = np.gradient(a, 5e-4)[20:-1]
+            assert np.abs(slope - rate[20:-1]).max() <= 0.05 * peak, (angle, w)
     # The control stream: one row per controller update (500 Hz), its reference and command.
     control = pq.read_table(ep / "control.parquet")
     assert control.column_names == ["t_us", *CONTROL_COLUMNS]

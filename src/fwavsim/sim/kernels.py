@@ -373,7 +373,7 @@ def imu_accumulate(qpos, qvel, xmat, fus, free, cfg, dt, imu):
 
 
 @njit(cache=True)
-def _fill_state_row(row, phase, qpos, qvel, xpos, xquat, fus, free, joint_qpos, ch, channels):
+def _fill_state_row(row, phase, qpos, qvel, xpos, xquat, fus, free, joints, ch, channels):
     if free:
         for i in range(7):
             row[i] = qpos[i]
@@ -388,10 +388,11 @@ def _fill_state_row(row, phase, qpos, qvel, xpos, xquat, fus, free, joint_qpos, 
             row[7 + i] = 0.0
     two_pi = 2.0 * math.pi
     for i in range(6):
-        row[13 + i] = (qpos[joint_qpos[i]] + math.pi) % two_pi - math.pi
-    row[19] = phase
+        row[13 + i] = (qpos[joints[J_QPOS, i]] + math.pi) % two_pi - math.pi
+        row[19 + i] = qvel[joints[J_DOF, i]]
+    row[25] = phase
     for i in range(channels.size):
-        row[20 + i] = ch[channels[i]]
+        row[26 + i] = ch[channels[i]]
 
 
 @njit(cache=True)
@@ -559,7 +560,7 @@ def advance(
         if every > 0 and tick % every == 0:
             rec_t[r] = tick * dt_us
             _fill_state_row(
-                rec_rows[r], phase, qpos, qvel, xpos, xquat, fus, free, joints[J_QPOS], ch,
+                rec_rows[r], phase, qpos, qvel, xpos, xquat, fus, free, joints, ch,
                 state_channels,
             )  # fmt: skip
             r += 1

@@ -23,7 +23,9 @@ POWER_COLUMNS = [
 
 STATE_COLUMNS: list[str] = [
     "px", "py", "pz", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "wx", "wy", "wz",
-    "phi_l", "theta_l", "psi_l", "phi_r", "theta_r", "psi_r", "wingbeat_phase",
+    "phi_l", "theta_l", "psi_l", "phi_r", "theta_r", "psi_r",
+    "phi_dot_l", "theta_dot_l", "psi_dot_l", "phi_dot_r", "theta_dot_r", "psi_dot_r",
+    "wingbeat_phase",
     *_xyz("lift_l"), *_xyz("drag_l"), *_xyz("lift_r"), *_xyz("drag_r"),
     "signed_lift_l", "signed_lift_r",
     *_xyz("body_drag"), *_xyz("aero_force"), *_xyz("aero_torque"),
@@ -88,6 +90,7 @@ CYCLE_CHANNELS = np.array(
         *range(_W + B.OUT_AM_TORQUE, _W + B.OUT_AM_TORQUE + 3), *_POWER_CHANNELS,
     ]
 )  # fmt: skip
-N_KINEMATIC_COLUMNS = 20  # pose, twist, 6 joint angles, phase (filled in kernels.advance)
+# Pose, twist, 6 joint angles and their rates, phase (filled in kernels.advance).
+N_KINEMATIC_COLUMNS = 26
 assert N_KINEMATIC_COLUMNS + STATE_CHANNELS.size == len(STATE_COLUMNS)
 assert 2 + CYCLE_CHANNELS.size == len(CYCLE_COLUMNS)  # t_end_us, frequency_hz, channels
