@@ -1158,6 +1158,71 @@ def study_detection(
                   f"{len(results['models'])} BEV figures")  # fmt: skip
 
 
+@study_app.command("forces")
+def study_forces(
+    config: Annotated[
+        str, typer.Argument(help="the episode (TOML file or preset): vehicle, controller, wind")
+    ] = "forces",
+    out: Annotated[Path, typer.Option(help="study directory")] = Path("runs/study-forces"),
+    models: Annotated[
+        str, typer.Option(help="comma-separated: pinn, mlp, quasi-steady, residual")
+    ] = "pinn,mlp,quasi-steady,residual",
+    train_episodes: Annotated[
+        int, typer.Option("--train", min=2, max=10000, help="episodes per training cell")
+    ] = 24,
+    val_episodes: Annotated[
+        int, typer.Option("--val", min=1, max=9999, help="of them held out for validation")
+    ] = 4,
+    test_episodes: Annotated[
+        int, typer.Option("--test", min=1, max=10000, help="episodes per test cell")
+    ] = 10,
+    duration: Annotated[float, typer.Option(min=0.5, max=600.0, help="episode [s]")] = 4.0,
+    steps: Annotated[int, typer.Option(min=1, max=10_000_000, help="training updates")] = 20_000,
+    batch_size: Annotated[int, typer.Option(min=2, max=65536, help="even")] = 256,
+    lr: Annotated[float, typer.Option(min=1e-7, max=1.0, help="Adam learning rate")] = 1e-4,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    threads: Annotated[int, typer.Option(min=0, help="CPU threads (0: torch's default)")] = 0,
+    workers: Annotated[int, typer.Option(min=0, help="episode processes (0: this one)")] = 1,
+    resume: Annotated[bool, typer.Option(help="reuse the episodes flown so far")] = False,
+    timing_runs: Annotated[int, typer.Option(min=1, max=1_000_000)] = 2000,
+) -> None:
+    """Section IV-C: fly CONFIG's episodes at drawn wingbeat frequencies (10-30 Hz) and mean
+    winds (0-5 m/s; 17-23 Hz and 4-5 m/s held out for testing), sample each wing's
+    kinematics, local wind and forces at the logged rate and at the paper's 50 Hz, train
+    the paper's PINN and the baselines on each and score them on the held-out splits (R²,
+    RMSE over the weight, µs per prediction against the blade-element kernel); writes
+    results.json, table.md and figures (docs/studies.md). Exit codes: 0 done, 2 bad input,
+    3 locked, 4 output not writable, 130/143 interrupted (rerun with --resume)."""
+    _need_perception("torch")
+    from fwavsim.dataset import DatasetError
+    from fwavsim.io import EpisodeError
+    from fwavsim.studies.forces import MODELS, ForceData, ForceSettings, run_forces
+
+    names = [m.strip() for m in models.split(",") if m.strip()]
+    unknown = [m for m in names if m not in MODELS]
+    if unknown or not names:
+        _fail(f"--models {models!r}: choose from {', '.join(MODELS)}")
+    if val_episodes >= train_episodes:
+        _fail(f"--val {val_episodes} must be below --train {train_episodes} (some must train)")
+    if batch_size % 2:
+        _fail(f"--batch-size {batch_size}: must be even (pairs of successive samples)")
+    base = load_episode(config).model_dump(mode="json")  # a ConfigError is reported by main()
+    data = ForceData(train=train_episodes, val=val_episodes, test=test_episodes,
+                     duration_s=duration)  # fmt: skip
+    settings = ForceSettings(steps=steps, batch_size=batch_size, lr=lr, seed=seed,
+                             threads=threads, timing_runs=timing_runs)  # fmt: skip
+    with console.status("force study") as status:
+        try:
+            run_forces(base, out, data, settings, models=names, workers=workers, resume=resume,
+                       progress=status.update)  # fmt: skip
+        except DatasetError as exc:
+            _fail(str(exc), exc.exit_code)
+        except (ValueError, EpisodeError) as exc:
+            _fail(str(exc))
+    console.print(Path(out / "table.md").read_text(), markup=False, highlight=False)
+    console.print(f"wrote {escape(str(out))}/results.json, table.md and 4 figures")
+
+
 def _need_perception(*modules: str) -> None:
     """A one-line error where the perception extra is missing."""
     import importlib.util
