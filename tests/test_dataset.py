@@ -305,6 +305,16 @@ def test_euroc_export_parses_with_a_reader_from_the_spec(reference, tmp_path):
         with path.open() as fh:
             return [r for r in csv.reader(fh) if r and not r[0].startswith("#")]
 
+    # The noise the simulator used, under EuRoC's keys (VINS, OpenVINS and Kalibr read
+    # them): the default adis16448 preset's are EuRoC's own values; meta.json has them too.
+    imu_yaml = dict(ln.split(": ", 1) for ln in (mav / "imu0" / "sensor.yaml").read_text()
+                    .splitlines() if ": " in ln)  # fmt: skip
+    expected = {"gyroscope_noise_density": 1.6968e-4, "gyroscope_random_walk": 1.9393e-5,
+                "accelerometer_noise_density": 2.0e-3, "accelerometer_random_walk": 3.0e-3}  # fmt: skip
+    for key, value in expected.items():
+        assert float(imu_yaml[key]) == pytest.approx(value, rel=1e-6), key
+        assert ep.meta["imu_noise"]["kalibr"][key] == value
+    assert ep.meta["imu_noise"]["gyro_noise_density"] == 1.6968e-4  # not null
     imu_rows = rows(mav / "imu0" / "data.csv")
     assert len(imu_rows) == len(imu["t_us"]) and all(len(r) == 7 for r in imu_rows)
     assert [int(r[0]) for r in imu_rows] == (imu["t_us"] * 1000).tolist()

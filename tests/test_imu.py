@@ -265,3 +265,21 @@ def test_vibration_term_grows_with_turbulence():
     resid = rows[:, 0:3] - rows[:, 6:9] - rows[:, 12:15]
     expected = math.hypot(0.1, 0.5 * 0.8)
     np.testing.assert_allclose(resid.std(axis=0), expected, rtol=0.06)  # 1500 samples
+
+
+def test_the_noise_summary_gives_kalibr_densities_for_every_preset():
+    """meta.json's ``imu_noise`` and EuRoC's sensor.yaml: the preset's values where the
+    config leaves them None, overrides as given, and a per-sample sigma as the density
+    it equals at the output rate (sigma / sqrt(rate))."""
+    from fwavsim.config.schema import ImuConfig
+    from fwavsim.pipeline import imu_noise_summary
+
+    s = imu_noise_summary(ImuConfig(preset="bmi088", gyro_random_walk=3e-5))
+    assert s["gyro_noise_density"] == 2.4e-4 and s["gyro_random_walk"] == 3e-5
+    assert s["kalibr"] == {"gyroscope_noise_density": 2.4e-4, "gyroscope_random_walk": 3e-5,
+                           "accelerometer_noise_density": 1.7e-3,
+                           "accelerometer_random_walk": 2.0e-4}  # fmt: skip
+    paper = imu_noise_summary(ImuConfig(preset="paper", rate_hz=400.0))["kalibr"]
+    assert paper["gyroscope_noise_density"] == pytest.approx(0.05 / 20.0)
+    assert paper["accelerometer_noise_density"] == pytest.approx(0.1 / 20.0)
+    assert paper["gyroscope_random_walk"] == 0.0

@@ -9,7 +9,7 @@ import json
 import math
 import platform
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import mujoco
@@ -82,6 +82,22 @@ def imu_noise(imu: ImuConfig) -> ImuNoise:
         if imu.misalignment_std_deg is None
         else math.radians(imu.misalignment_std_deg),
     )
+
+
+def imu_noise_summary(imu: ImuConfig) -> dict:
+    """The noise of ``imu`` as it is simulated, for meta.json and the exports: every
+    :class:`~fwavsim.sensors.imu.ImuNoise` field (the preset's value where the config
+    leaves it None), and under ``kalibr`` the four continuous-time densities that
+    Kalibr, VINS and OpenVINS read (EuRoC's ``sensor.yaml`` names). Where the preset gives
+    a per-sample sigma instead of a density, the density is sigma / sqrt(rate_hz)."""
+    n = imu_noise(imu)
+    root_rate = math.sqrt(imu.rate_hz)
+    gyro = n.gyro_noise_density if n.gyro_sigma is None else n.gyro_sigma / root_rate
+    accel = n.accel_noise_density if n.accel_sigma is None else n.accel_sigma / root_rate
+    return {**asdict(n), "kalibr": {
+        "gyroscope_noise_density": gyro, "gyroscope_random_walk": n.gyro_random_walk,
+        "accelerometer_noise_density": accel, "accelerometer_random_walk": n.accel_random_walk,
+    }}  # fmt: skip
 
 
 @dataclass
@@ -505,6 +521,7 @@ def episode_meta(cfg: EpisodeConfig, summary: EpisodeSummary, setup: EpisodeSetu
         "parameters": setup.parameters,
         "frames": "world z-up (ENU-like); body FLU; quaternion w,x,y,z; see docs/data.md",
         "controller_input": cfg.controller_input,
+        "imu_noise": None if cfg.sensors.imu is None else imu_noise_summary(cfg.sensors.imu),
     }
     return finite_or_null(meta)
 

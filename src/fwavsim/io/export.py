@@ -144,11 +144,25 @@ def _yaml_matrix(m: np.ndarray) -> str:
     return f"  cols: 4\n  rows: 4\n  data: [{rows}]"
 
 
+def _kalibr_noise(meta: dict) -> dict[str, float]:
+    """The IMU's continuous-time noise densities and random walks under EuRoC's names
+    (meta.json's ``imu_noise``; for an episode written before it, resolved from the
+    config as the simulator does)."""
+    if meta.get("imu_noise") is not None:
+        return meta["imu_noise"]["kalibr"]
+    from fwavsim.config.schema import ImuConfig
+    from fwavsim.pipeline import imu_noise_summary
+
+    return imu_noise_summary(ImuConfig.model_validate(meta["config"]["sensors"]["imu"]))["kalibr"]
+
+
 def export_euroc(episode: Episode, out_dir: str | Path) -> Path:
     """Write the IMU, camera and ground truth of ``episode`` in the EuRoC/ASL layout
     (``mav0/imu0``, ``mav0/cam0``, ``mav0/state_groundtruth_estimate0``, each with
     ``data.csv`` and ``sensor.yaml``; nanosecond timestamps; the body frame B is the IMU
-    frame; camera images 8-bit grayscale as in EuRoC). Returns the ``mav0`` directory."""
+    frame; the IMU's noise densities and random walks in ``imu0/sensor.yaml`` as EuRoC
+    gives them; camera images 8-bit grayscale as in EuRoC). Returns the ``mav0``
+    directory."""
     rows = episode.meta.get("rows", {})
     if "imu" not in rows:
         raise ValueError(f"{episode.path}: no IMU stream (EuRoC needs imu0)")
@@ -169,9 +183,10 @@ def export_euroc(episode: Episode, out_dir: str | Path) -> Path:
         for i in range(len(ns)):
             fh.write(f"{ns[i]}," + ",".join(f"{imu[c][i]:.9g}" for c in cols) + "\n")
     rate = 1e9 / np.median(np.diff(ns)) if len(ns) > 1 else imu_cfg["rate_hz"]
+    noise = "".join(f"{k}: {v:.6e}\n" for k, v in _kalibr_noise(episode.meta).items())
     (imu_dir / "sensor.yaml").write_text(
         f"sensor_type: imu\ncomment: fwavsim IMU, preset {imu_cfg['preset']}\nT_BS:\n"
-        f"{_yaml_matrix(np.eye(4))}\nrate_hz: {rate:g}\n"
+        f"{_yaml_matrix(np.eye(4))}\nrate_hz: {rate:g}\n{noise}"
     )
     gt_dir = mav / "state_groundtruth_estimate0"
     gt_dir.mkdir(parents=True, exist_ok=True)
