@@ -128,7 +128,7 @@ def test_tiny_force_study_through_the_cli(study, tmp_path):
     a = results["aliasing"]
     assert a["coarse_rate_hz"] == 50.0 and a["power_above_nyquist"] > 0.3
     assert a["dominant_hz"] > 25.0 > a["apparent_hz"]  # 2 x the wingbeat folds below Nyquist
-    assert results["kernel_us"] > 0
+    assert 0 < results["kernel_us"]["compiled_us"] < results["kernel_us"]["python_call_us"]
     table = (study / "table.md").read_text()
     assert "PINN (paper)" in table and "quasi-steady formula, fitted" in table
     rows = [line for line in table.splitlines() if line.startswith("| ")]

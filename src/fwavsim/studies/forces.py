@@ -26,7 +26,8 @@ standardised with the training split's statistics; the weights of the best valid
 over the weight (:func:`fwavsim.studies.forces_data.r2_rmse`), on the ``dense`` test
 samples whatever the training rate. Cost: microseconds per prediction on the CPU (batch 1
 through torch and through NumPy, and per sample in a batch of 4096) against one
-evaluation of our blade-element kernel for both wings (:func:`kernel_cost_us`).
+evaluation of our blade-element kernel for both wings (:func:`kernel_cost_us`: compiled,
+as the simulator runs it, and called from Python).
 """
 
 from __future__ import annotations
@@ -256,11 +257,14 @@ def surrogate_cost_us(model: Surrogate, x: np.ndarray, runs: int) -> dict:
     return cost
 
 
-def kernel_cost_us(vehicle_cfg, runs: int) -> float:
+def kernel_cost_us(vehicle_cfg, runs: int) -> dict:
     """Microseconds per evaluation of our blade-element kernel
-    (:func:`fwavsim.aero.blade_element.wing_forces`, the vehicle's strips, its rotational
-    and added-mass terms) for both wings, called from Python as the simulator's kernel
-    would be for one step."""
+    (:func:`fwavsim.aero.blade_element.wing_forces` with the vehicle's strips, rotational
+    and added-mass terms) for both wings: ``compiled_us`` in a compiled loop, as the
+    simulator calls it each step, and ``python_call_us`` called from Python (with the
+    call's overhead, as a Python caller of the kernel pays it)."""
+    from numba import njit
+
     from fwavsim.aero import blade_element as B
     from fwavsim.aero.coefficients import COEFFICIENT_MODELS
     from fwavsim.aero.planform import Planform
@@ -280,18 +284,44 @@ def kernel_cost_us(vehicle_cfg, runs: int) -> float:
                        aero.cd_min, aero.cd_max, float(aero.rotational), -1.0, offset,
                        float(am)])  # fmt: skip
     rot = np.eye(3).reshape(9)
-    lin, ang, zero = np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, 120.0]), np.zeros(3)
-    wind = np.tile(np.array([1.0, 0.0, 0.0]), (strips.n + 1, 1))
-    history = np.zeros(B.history_size(strips.n))
-    out = np.zeros(B.WING_OUT_SIZE)
-    chord, area = strips.chord.copy(), strips.area.copy()
+    lin, ang, zero = np.zeros(3), np.array([0.0, 0.0, 120.0]), np.zeros(3)
+    args = (
+        zero,
+        rot,
+        lin,
+        ang,
+        zero,
+        axes,
+        cp,
+        mid,
+        strips.chord.copy(),
+        strips.area.copy(),
+        np.tile(np.array([1.0, 0.0, 0.0]), (strips.n + 1, 1)),
+        params,
+        np.zeros(B.history_size(strips.n)),
+        True,
+        1e-4,
+        zero,
+        np.zeros(B.WING_OUT_SIZE),
+    )
+
+    @njit(cache=True)
+    def evaluations(n, a):
+        for _ in range(2 * n):  # both wings
+            B.wing_forces(*a)
 
     def both_wings():
-        for _ in range(2):
-            B.wing_forces(zero, rot, lin, ang, zero, axes, cp, mid, chord, area, wind,
-                          params, history, True, 1e-4, zero, out)  # fmt: skip
+        B.wing_forces(*args)
+        B.wing_forces(*args)
 
-    return _median_us(both_wings, runs)
+    n = 100 * runs
+    evaluations(1, args)  # compile (or load from the cache)
+    t = time.perf_counter()
+    evaluations(n, args)
+    return {
+        "compiled_us": 1e6 * (time.perf_counter() - t) / n,
+        "python_call_us": _median_us(both_wings, runs),
+    }
 
 
 @dataclass(frozen=True)
@@ -466,7 +496,11 @@ def table_markdown(results: dict) -> str:
         cells += [f"{r['cost']['torch_batch1_us']:.1f}", f"{r['cost']['torch_per_sample_us']:.3f}"]
         lines.append("| " + " | ".join(cells) + " |")
     a = results.get("aliasing") or {}
-    notes = [f"\nBlade-element kernel, both wings: {results['kernel_us']:.1f} µs per evaluation."]
+    k = results["kernel_us"]
+    notes = [
+        f"\nBlade-element kernel, both wings: {k['compiled_us']:.2f} µs per evaluation "
+        f"in compiled code, {k['python_call_us']:.1f} µs called from Python."
+    ]
     if a:
         notes.append(
             f"At {a['coarse_rate_hz']:g} Hz, {100 * a['power_above_nyquist']:.0f} % of the "
