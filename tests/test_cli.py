@@ -28,8 +28,14 @@ def fwavsim(*args):
     ],
 )
 def test_help(command):
-    proc = fwavsim(command, "--help")
-    assert proc.returncode == 0 and "Usage" in proc.stdout
+    """In-process (each subprocess would pay the imports, ~2 s): the entry point itself is
+    run by the other tests here."""
+    from typer.testing import CliRunner
+
+    from fwavsim.cli import app
+
+    result = CliRunner().invoke(app, [command, "--help"])
+    assert result.exit_code == 0 and "Usage" in result.output, result.output
 
 
 def test_trim_json():

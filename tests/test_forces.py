@@ -138,8 +138,15 @@ def test_tiny_force_study_through_the_cli(study, tmp_path):
 
 
 def test_bad_study_input_is_refused_by_name(tmp_path):
-    bad = cli("study", "forces", "--out", str(tmp_path / "x"), "--models", "pinn,gpr")
-    assert bad.returncode == 2 and "--models" in bad.stderr and "quasi-steady" in bad.stderr
-    bad = cli("study", "forces", "--out", str(tmp_path / "x"), "--train", "3", "--val", "3")
-    assert bad.returncode == 2 and "--val 3 must be below --train 3" in bad.stderr
+    from typer.testing import CliRunner
+
+    from fwavsim.cli import app
+
+    def run(*args):
+        return CliRunner().invoke(app, ["study", "forces", "--out", str(tmp_path / "x"), *args])
+
+    bad = run("--models", "pinn,gpr")
+    assert bad.exit_code == 2 and "--models" in bad.output and "quasi-steady" in bad.output
+    bad = run("--train", "3", "--val", "3")
+    assert bad.exit_code == 2 and "--val 3 must be below --train 3" in bad.output
     assert not (tmp_path / "x").exists()
