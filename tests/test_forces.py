@@ -113,6 +113,11 @@ def test_tiny_force_study_through_the_cli(study, tmp_path):
     train_f = data["frequency_hz"]["train"]
     assert train_f[0] < 17.0 and train_f[1] > 23.0
     assert all(v == 0.0 for v in data["outside_envelope"].values())  # the bound holds
+    # Independent draws: no two cells share a seed (turbulence, directions, frequencies).
+    seeds = [
+        json.loads(p.read_text())["seed"] for p in study.glob("episodes/*/cells/*/ep*/meta.json")
+    ]
+    assert len(seeds) == 7 and len(set(seeds)) == 5
     assert set(results["models"]) == {f"{m}@{r}" for m in MODELS for r in ("dense", "50hz")}
     for r in results["models"].values():
         for split in ("test_frequency", "test_wind"):

@@ -89,11 +89,15 @@ TEST_SETS = ("test_frequency", "test_wind")
 
 def force_cells(base: dict, specs=CELLS) -> list[tuple[CellSpec, Cell]]:
     """Each spec's cell: ``base`` (an episode dict, the ``forces`` preset's fields) with
-    the spec's ranges of frequency and mean wind speed."""
+    the spec's ranges of frequency and mean wind speed, and a seed of its own drawn from
+    ``base``'s and the cell's place, so that no two cells' episodes share their draws
+    (turbulence, wind direction, the place within the frequency range)."""
     cells = []
-    for spec in specs:
-        data = {**base, "randomize": {**base.get("randomize", {}),
-                                      "wingbeat_frequency_hz": list(spec.frequency_hz)},
+    for k, spec in enumerate(specs):
+        seed = int(np.random.SeedSequence([base["seed"], k]).generate_state(1, np.uint64)[0] >> 1)
+        data = {**base, "seed": seed,
+                "randomize": {**base.get("randomize", {}),
+                              "wingbeat_frequency_hz": list(spec.frequency_hz)},
                 "wind": {**base["wind"], "speed_range_m_s": list(spec.wind_m_s)}}  # fmt: skip
         cells.append((spec, Cell({"cell": spec.name}, episode_from_dict(data))))
     return cells
