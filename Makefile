@@ -29,8 +29,12 @@ $(STAMP): pyproject.toml | system-deps
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q --no-compile -e '.[dev,ray,viz,nmpc,rl,ros,ros-test,perception]'
 	@# Byte-compiled on every core (pip compiles its 20 000 files on one). Like pip, it passes
-	@# over the few files written for another Python (torch's py3.12 tests).
-	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
+	@# over the few files written for another Python (torch's py3.12 tests). Meanwhile numba
+	@# compiles the flight kernels into its cache (about a minute, once, instead of in each
+	@# process that starts before the cache exists: tools/warm-kernels.toml).
+	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib > /dev/null & \
+	$(BIN)/fwavsim run tools/warm-kernels.toml --out $(VENV)/.warm-kernels > /dev/null; \
+	status=$$?; wait; rm -rf $(VENV)/.warm-kernels; exit $$status
 	@touch $@
 
 run: $(STAMP)
