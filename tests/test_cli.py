@@ -118,18 +118,24 @@ def test_view_report_and_exports_of_an_episode(tmp_path):
     cfg.write_text(SHORT_SENSOR_EPISODE)
     assert fwavsim("run", str(cfg), "--out", str(tmp_path / "run")).returncode == 0
     episode = str(tmp_path / "run" / "episode_0000")
+    # Earlier outputs of the same kind stand in place, to be replaced (one run each: a
+    # second real run would cost its imports and figures again).
     rrd = tmp_path / "ep.rrd"
-    for _ in range(2):  # the second replaces the first
-        proc = fwavsim("view", episode, "--out", str(rrd))
-        said = " ".join(proc.stdout.split())  # rich wraps long lines
-        assert proc.returncode == 0 and "2 scans, 2 frames" in said, proc.stderr
+    rrd.write_bytes(b"an earlier recording")
+    proc = fwavsim("view", episode, "--out", str(rrd))
+    said = " ".join(proc.stdout.split())  # rich wraps long lines
+    assert proc.returncode == 0 and "2 scans, 2 frames" in said, proc.stderr
     assert rrd.stat().st_size > 10_000
     assert "ends in .rrd" in fwavsim("view", episode, "--out", str(tmp_path / "x.txt")).stderr
     report = tmp_path / "report"
-    for _ in range(2):
-        proc = fwavsim("report", episode, "--out", str(report))
-        assert proc.returncode == 0, proc.stderr
+    report.mkdir()
+    (report / "report.html").write_text("an earlier report")
+    (report / "old.png").write_bytes(b"an earlier figure")
+    proc = fwavsim("report", episode, "--out", str(report))
+    assert proc.returncode == 0, proc.stderr
     assert {p.name for p in report.iterdir()} >= {"report.html", "trajectory.png"}
+    assert "old.png" not in {p.name for p in report.iterdir()}
+    assert (report / "report.html").read_text() != "an earlier report"
     proc = fwavsim("report", episode, "--out", str(tmp_path / "run"))  # not a report
     assert proc.returncode != 0 and "exists" in proc.stderr
     out = tmp_path / "objects"

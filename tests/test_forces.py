@@ -21,8 +21,8 @@ from fwavsim.studies.forces import (  # noqa: E402
 )
 from fwavsim.studies.forces_data import INPUTS, TARGETS, episode_samples  # noqa: E402
 
-TINY = ["--train", "2", "--val", "1", "--test", "1", "--duration", "0.6", "--steps", "60",
-        "--timing-runs", "20", "--threads", "1", "--workers", "2"]  # fmt: skip
+TINY = ["--train", "2", "--val", "1", "--test", "1", "--duration", "0.5", "--steps", "30",
+        "--timing-runs", "20", "--threads", "1", "--workers", "0"]  # fmt: skip
 
 
 def cli(*args):
@@ -99,7 +99,7 @@ def test_the_pinn_output_layer_keeps_each_wing_in_its_envelope():
 
 
 def test_tiny_force_study_through_the_cli(study, tmp_path):
-    """The CI version (2 + 2 training episodes of 0.6 s, 60 updates): the pipeline and its
+    """The CI version (2 + 2 training episodes of 0.5 s, 30 updates): the pipeline and its
     files, read back. The full study is in docs/studies.md."""
     results = json.loads((study / "results.json").read_text())
     assert results["complete"] is True

@@ -1176,7 +1176,7 @@ def study_forces(
     test_episodes: Annotated[
         int, typer.Option("--test", min=1, max=10000, help="episodes per test cell")
     ] = 10,
-    duration: Annotated[float, typer.Option(min=0.5, max=600.0, help="episode [s]")] = 4.0,
+    duration: Annotated[float, typer.Option(min=0.5, max=600.0, help="episode \\[s]")] = 4.0,
     steps: Annotated[int, typer.Option(min=1, max=10_000_000, help="training updates")] = 20_000,
     batch_size: Annotated[int, typer.Option(min=2, max=65536, help="even")] = 256,
     lr: Annotated[float, typer.Option(min=1e-7, max=1.0, help="Adam learning rate")] = 1e-4,
