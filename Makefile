@@ -8,6 +8,10 @@ STAMP  := $(VENV)/.installed
 # installed here, never by hand.
 DEB_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libosmesa6
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+# Python writes the bytecode of what it imports (into .venv and src), which every later
+# process then reuses: an environment that sets PYTHONDONTWRITEBYTECODE would otherwise
+# make each of them compile its imports again (tens of seconds for torch and its kin).
+unexport PYTHONDONTWRITEBYTECODE
 
 # Foxglove's MCAP and ROS 2 CDR readers (Node.js), for the bag test: see tools/foxglove-read.
 FOXGLOVE_READER := tools/foxglove-read
@@ -28,13 +32,13 @@ $(STAMP): pyproject.toml | system-deps
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q --no-compile -e '.[dev,ray,viz,nmpc,rl,ros,ros-test,perception]'
-	@# Byte-compiled on every core (pip compiles its 20 000 files on one). Like pip, it passes
-	@# over the few files written for another Python (torch's py3.12 tests). Meanwhile numba
-	@# compiles the flight kernels into its cache (about a minute, once, instead of in each
-	@# process that starts before the cache exists: tools/warm-kernels.toml).
-	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib > /dev/null & \
+	@# Two warm-ups side by side, each about a minute, once instead of in every process
+	@# that starts before their caches exist: the bytecode of what we import (pip would
+	@# compile all 20 000 files on one core, most never imported: tools/warm-imports.py)
+	@# and numba's flight kernels (tools/warm-kernels.toml).
+	$(BIN)/python tools/warm-imports.py & \
 	$(BIN)/fwavsim run tools/warm-kernels.toml --out $(VENV)/.warm-kernels > /dev/null; \
-	status=$$?; wait; rm -rf $(VENV)/.warm-kernels; exit $$status
+	status=$$?; wait $$! || status=1; rm -rf $(VENV)/.warm-kernels; exit $$status
 	@touch $@
 
 run: $(STAMP)
