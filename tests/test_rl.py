@@ -158,10 +158,13 @@ def test_reward_and_termination_semantics():
     assert info["position_error_m"] < 0.05
 
 
-def test_ppo_cli_writes_model_curve_and_resumes(tmp_path):
+def test_ppo_cli_writes_model_curve_and_resumes(tmp_path, monkeypatch):
     """A short seeded run through the CLI: the checkpoint, the numpy policy (equal to
     the torch policy's deterministic action), the curve and train.json; --resume goes on
-    to the larger budget."""
+    to the larger budget. SB3's default logger, which makes an empty folder in the temporary
+    directory per run, is not used."""
+    import tempfile
+
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
@@ -171,6 +174,9 @@ def test_ppo_cli_writes_model_curve_and_resumes(tmp_path):
     from fwavsim.control.ppo import load_policy
     from fwavsim.studies.rl import HYPERPARAMETERS
 
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
     config = tmp_path / "env.toml"
     config.write_text("duration_s = 1.0\nwind_speed_m_s = [0.0, 1.0]\n")
     out = tmp_path / "ppo"
@@ -211,6 +217,7 @@ def test_ppo_cli_writes_model_curve_and_resumes(tmp_path):
     assert refused.exit_code == 2 and "--resume" in refused.output
     refused = CliRunner().invoke(app, [*args, "--timesteps", "1024", "--resume"])
     assert refused.exit_code == 2 and "drop --config" in refused.output
+    assert not list(scratch.glob("SB3-*"))  # (torch keeps its inductor cache there)
 
 
 def _ppo_episode(duration_s, policy=None):

@@ -114,6 +114,7 @@ def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: 
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from fwavsim.envs.vector import make_vector, sb3_vec_env
@@ -212,6 +213,9 @@ def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: 
             if progress is not None:
                 progress(self.model.num_timesteps, timesteps)
 
+    # SB3's default logger writes nothing here but makes an empty /tmp/SB3-<time> folder
+    # per run; the curve and train.json are ours.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     remaining = timesteps - int(model.num_timesteps)
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=Curve(), reset_num_timesteps=not resume)
