@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import copy
 import math
-import statistics
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -56,7 +55,7 @@ from fwavsim.studies.forces_data import (
     outside_envelope,
     r2_rmse,
 )
-from fwavsim.studies.runner import machine_info, write_file
+from fwavsim.studies.runner import machine_info, median_ms, write_file
 
 MODELS = ("pinn", "mlp", "quasi-steady", "residual")
 LABELS = {"pinn": "PINN (paper)", "mlp": "MLP, no physics terms",
@@ -144,21 +143,23 @@ class Surrogate:
     net: object | None = None  # torch module
     formula: QuasiSteady | None = None
 
-    def features(self, x: np.ndarray) -> np.ndarray:
+    def _inputs(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The network's inputs, and the formula's prediction they include (residual)."""
         z = self.scale(x)
-        if self.name == "residual":
-            z = np.hstack([z, self.formula.predict(x).astype(np.float32)])
-        return z
+        if self.name != "residual":
+            return z, None
+        base = self.formula.predict(x)
+        return np.hstack([z, base.astype(np.float32)]), base
+
+    def features(self, x: np.ndarray) -> np.ndarray:
+        return self._inputs(x)[0]
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         import torch
 
         if self.net is None:
             return self.formula.predict(x)
-        z = self.scale(x)
-        base = self.formula.predict(x) if self.name == "residual" else None
-        if base is not None:
-            z = np.hstack([z, base.astype(np.float32)])
+        z, base = self._inputs(x)
         env = envelope(x, self.geometry).astype(np.float32) if self.name == "pinn" else None
         with torch.inference_mode():
             out = self.net(torch.from_numpy(z), None if env is None else torch.from_numpy(env))
@@ -217,14 +218,7 @@ def train(name: str, data: ForceSet, val: ForceSet, geometry: WingGeometry,
 
 
 def _median_us(call: Callable[[], object], runs: int) -> float:
-    for _ in range(min(runs, 20)):  # warm-up
-        call()
-    times = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - t)
-    return 1e6 * statistics.median(times)
+    return 1e3 * median_ms(call, runs, "cpu")
 
 
 def _numpy_mlp(net) -> Callable[[np.ndarray], np.ndarray]:
@@ -266,44 +260,20 @@ def kernel_cost_us(vehicle_cfg, runs: int) -> dict:
     from numba import njit
 
     from fwavsim.aero import blade_element as B
-    from fwavsim.aero.coefficients import COEFFICIENT_MODELS
     from fwavsim.aero.planform import Planform
+    from fwavsim.experiments.validation import strip_kernel_args
 
     wing, aero = vehicle_cfg.wing, vehicle_cfg.aero
     planform = Planform(wing.length_m, wing.mean_chord_m, wing.planform, wing.r1_hat,
                         wing.r2_hat)  # fmt: skip
-    strips = planform.strips(aero.n_strips)
-    span, chord_dir = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, -1.0])
-    r, c = np.append(strips.r, strips.r[-1]), np.append(strips.chord, strips.chord[-1])
-    offset = wing.pitch_axis_chord_fraction
-    cp = r[:, None] * span + ((vehicle_cfg.cp_chord_fraction - offset) * c)[:, None] * chord_dir
-    mid = r[:, None] * span + ((0.5 - offset) * c)[:, None] * chord_dir
-    axes = np.array([span, chord_dir, np.cross(span, chord_dir)])
-    am = B.ADDED_MASS_MODELS[aero.added_mass_model] if aero.added_mass else B.AM_OFF
-    params = np.array([1.225, COEFFICIENT_MODELS[aero.model].model_id, aero.cl_max,
-                       aero.cd_min, aero.cd_max, float(aero.rotational), -1.0, offset,
-                       float(am)])  # fmt: skip
-    rot = np.eye(3).reshape(9)
-    lin, ang, zero = np.zeros(3), np.array([0.0, 0.0, 120.0]), np.zeros(3)
-    args = (
-        zero,
-        rot,
-        lin,
-        ang,
-        zero,
-        axes,
-        cp,
-        mid,
-        strips.chord.copy(),
-        strips.area.copy(),
-        np.tile(np.array([1.0, 0.0, 0.0]), (strips.n + 1, 1)),
-        params,
-        np.zeros(B.history_size(strips.n)),
-        True,
-        1e-4,
-        zero,
-        np.zeros(B.WING_OUT_SIZE),
-    )
+    args = strip_kernel_args(
+        planform, aero.n_strips, np.eye(3), (0.0, 0.0, 120.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0),
+        aero.model, rotational=aero.rotational,
+        added_mass=aero.added_mass_model if aero.added_mass else None,
+        prev=np.zeros(B.history_size(aero.n_strips)),
+        pitch_axis=wing.pitch_axis_chord_fraction, cp_fraction=vehicle_cfg.cp_chord_fraction,
+        coefficients=(aero.cl_max, aero.cd_min, aero.cd_max),
+    )  # fmt: skip
 
     @njit(cache=True)
     def evaluations(n, a):
