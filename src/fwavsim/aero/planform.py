@@ -144,3 +144,8 @@ class Planform:
             area=np.array([self.area_m2]),
             chord=np.array([self.mean_chord_m]),
         )
+
+
+def wing_planform(wing) -> Planform:
+    """The planform of a wing configuration (``fwavsim.config.schema.WingConfig``)."""
+    return Planform(wing.length_m, wing.mean_chord_m, wing.planform, wing.r1_hat, wing.r2_hat)

@@ -260,12 +260,11 @@ def kernel_cost_us(vehicle_cfg, runs: int) -> dict:
     from numba import njit
 
     from fwavsim.aero import blade_element as B
-    from fwavsim.aero.planform import Planform
+    from fwavsim.aero.planform import wing_planform
     from fwavsim.experiments.validation import strip_kernel_args
 
     wing, aero = vehicle_cfg.wing, vehicle_cfg.aero
-    planform = Planform(wing.length_m, wing.mean_chord_m, wing.planform, wing.r1_hat,
-                        wing.r2_hat)  # fmt: skip
+    planform = wing_planform(wing)
     args = strip_kernel_args(
         planform, aero.n_strips, np.eye(3), (0.0, 0.0, 120.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0),
         aero.model, rotational=aero.rotational,

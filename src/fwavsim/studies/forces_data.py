@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fwavsim.aero.coefficients import force_coefficients
-from fwavsim.aero.planform import Planform
+from fwavsim.aero.planform import wing_planform
 from fwavsim.config import episode_from_dict
 from fwavsim.config.schema import VehicleConfig
 from fwavsim.io.reader import Episode
@@ -196,8 +196,7 @@ class WingGeometry:
     @classmethod
     def of(cls, vehicle: VehicleConfig, rho: float, gravity: float) -> WingGeometry:
         wing, aero = vehicle.wing, vehicle.aero
-        planform = Planform(wing.length_m, wing.mean_chord_m, wing.planform, wing.r1_hat,
-                            wing.r2_hat)  # fmt: skip
+        planform = wing_planform(wing)
         alpha = np.linspace(0.0, math.pi / 2, 901)
         cl, cd = force_coefficients(aero.model, alpha, aero.cl_max, aero.cd_min, aero.cd_max)
         chord_max = float(planform.chord(planform.strips(aero.n_strips).r).max())

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from fwavsim.aero.planform import Planform, StripSet
+from fwavsim.aero.planform import Planform, StripSet, wing_planform
 from fwavsim.config.schema import VehicleConfig
 from fwavsim.world.build import SCENE_CONTYPE, SCENE_GROUP, SceneModel, add_scene, has_lights
 
@@ -188,13 +188,7 @@ def build_vehicle(
     [deg], vertical FOV [deg], (width, height)) adds a camera ``camera`` on the fuselage
     looking along body +x when the angles are zero (see :func:`camera_quaternion`).
     """
-    planform = Planform(
-        cfg.wing.length_m,
-        cfg.wing.mean_chord_m,
-        cfg.wing.planform,
-        cfg.wing.r1_hat,
-        cfg.wing.r2_hat,
-    )
+    planform = wing_planform(cfg.wing)
     strips = (
         planform.single_element()
         if cfg.aero.mode == "single-element"
