@@ -279,12 +279,18 @@ def test_tum_and_kitti_exports_parse_with_readers_from_the_specs(reference, tmp_
         np.testing.assert_allclose(m[:, :3] @ m[:, :3].T, np.eye(3), atol=1e-8)
         raw = (seq / "velodyne" / f"{i:06d}.bin").read_bytes()
         assert len(raw) % 16 == 0 and len(raw) // 16 == int(index["points"][i])
-    # The second pose's translation is the LiDAR's displacement, in the first scan's frame.
+    # The poses are camera 0's (KITTI's meaning): through Tr (velodyne -> camera 0), the
+    # second is the LiDAR's displacement in the first scan's frame.
     from scipy.spatial.transform import Rotation
 
+    calib = dict(ln.split(":", 1) for ln in (seq / "calib.txt").read_text().splitlines())
+    tr = np.eye(4)
+    tr[:3] = np.array(calib["Tr"].split(), dtype=float).reshape(3, 4)
+    p1 = np.eye(4)
+    p1[:3] = np.array(poses[1]).reshape(3, 4)
     r0 = Rotation.from_quat([index["qx"][0], index["qy"][0], index["qz"][0], index["qw"][0]])
     d = np.array([index[k][1] - index[k][0] for k in ("px", "py", "pz")])
-    np.testing.assert_allclose(np.array(poses[1]).reshape(3, 4)[:, 3], r0.inv().apply(d),
+    np.testing.assert_allclose((np.linalg.inv(tr) @ p1 @ tr)[:3, 3], r0.inv().apply(d),
                                atol=1e-9)  # fmt: skip
 
 

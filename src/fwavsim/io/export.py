@@ -4,12 +4,18 @@
   seconds, the fuselage ground truth (world frame, z up) at every state row.
 * EuRoC/ASL layout (for visual-inertial pipelines: VINS-Fusion, OpenVINS): ``mav0/imu0``,
   ``mav0/cam0``, ``mav0/state_groundtruth_estimate0`` (:func:`export_euroc`).
-* KITTI odometry layout (for LiDAR odometry such as KISS-ICP):
-  ``sequences/SS/velodyne/NNNNNN.bin`` (float32 x, y, z, intensity: our scans as they
-  are), ``sequences/SS/times.txt`` (seconds of each scan), ``sequences/SS/calib.txt``
-  (``Tr`` = identity: the poses are of the LiDAR itself) and ``poses/SS.txt``: per scan
-  the 3 x 4 row-major pose of the LiDAR at the scan's time in the first scan's frame
-  (``T_0^-1 T_i``).
+* KITTI odometry layout (for LiDAR odometry such as KISS-ICP; :func:`export_kitti`), with
+  KITTI's meaning: ``sequences/SS/velodyne/NNNNNN.bin`` (float32 x, y, z, intensity: our
+  scans as they are, in the LiDAR frame), ``sequences/SS/times.txt`` (each scan's ``t_us``
+  in seconds), ``sequences/SS/calib.txt`` (``P0:`` .. ``P3:``, the 3 x 4 projections
+  ``K [I | 0]`` of camera 0, all four equal: one camera, no stereo baseline; ``Tr:``, the
+  3 x 4 LiDAR -> camera-0 transform of the configured mounts) and ``poses/SS.txt``: per scan
+  the 3 x 4 row-major pose of camera 0 (x right, y down, z forward) at the scan's ``t_us``
+  in its pose at the first scan, ``Tr T_0^-1 T_i Tr^-1`` (``T_i`` the LiDAR's pose of
+  ``lidar.csv``), so that ``Tr^-1 P_i Tr`` (KISS-ICP's conversion) is the LiDAR's
+  ``T_0^-1 T_i``. Without a camera, camera 0 is a virtual one at the LiDAR with OpenCV axes
+  (``Tr`` a pure rotation) and ``K`` the identity (``P0`` = ``[I | 0]``: normalised image
+  coordinates, not a real camera).
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ import numpy as np
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
-from fwavsim.io.reader import Episode
+from fwavsim.io.reader import Episode, EpisodeError
 
 
 def write_atomically(
@@ -80,27 +86,48 @@ def _pose(row: dict, i: int) -> np.ndarray:
     return t
 
 
+def _kitti_row(m: np.ndarray) -> str:
+    """A 3 x 4 matrix as one KITTI line's numbers: row-major, single spaces."""
+    return " ".join(f"{v:.12e}" for v in np.asarray(m, float)[:3, :4].reshape(-1))
+
+
 def export_kitti(episode: Episode, out_dir: str | Path, sequence: int = 0) -> Path:
-    """Write the LiDAR scans of ``episode`` in the KITTI odometry layout under
-    ``out_dir`` as sequence ``sequence``; returns the sequence directory."""
+    """Write the LiDAR scans of ``episode`` in the KITTI odometry layout under ``out_dir``
+    as sequence ``sequence`` (the module docstring gives the files and frames); returns the
+    sequence directory. KISS-ICP's KITTI loader reads ground-truth poses only for
+    sequences below 11."""
     if "lidar" not in episode.meta.get("rows", {}):
         raise ValueError(f"{episode.path}: no LiDAR stream to export")
+    mounts = sensor_mounts(episode.meta)
+    if "camera_optical" in mounts:
+        info_path = episode.path / "camera" / "camera_info.json"
+        if not info_path.is_file():
+            raise EpisodeError(f"{info_path}: missing (the episode has a camera)")
+        k = np.array(json.loads(info_path.read_text())["K"], float)  # [px]
+        # Tr maps LiDAR coordinates to camera-0 coordinates: T_cam^-1 T_lidar (fuselage).
+        tr = np.linalg.inv(mounts["camera_optical"]) @ mounts["lidar"]
+    else:  # a virtual camera 0 at the LiDAR, OpenCV axes (the LiDAR is FLU like the body)
+        k = np.eye(3)
+        tr = _transform(_CV_IN_BODY.T, np.zeros(3))
     idx = episode.table("lidar")
     seq = Path(out_dir) / "sequences" / f"{sequence:02d}"
     (seq / "velodyne").mkdir(parents=True, exist_ok=True)
     (Path(out_dir) / "poses").mkdir(parents=True, exist_ok=True)
     n = len(idx["t_us"])
     first = np.linalg.inv(_pose(idx, 0)) if n else np.eye(4)
+    tr_inv = np.linalg.inv(tr)
     poses = []
     for i in range(n):
         episode.scan(i)  # checks the files first
         shutil.copyfile(episode.path / "lidar" / f"{i:06d}.bin", seq / "velodyne" / f"{i:06d}.bin")
-        poses.append((first @ _pose(idx, i))[:3].reshape(-1))
-    np.savetxt(seq / "times.txt", idx["t_us"] / 1e6, fmt="%.6e")
+        poses.append((tr @ first @ _pose(idx, i) @ tr_inv)[:3].reshape(-1))  # camera 0
+    # 1 us resolution up to 1000 s (KITTI's own %e would round to 10 us beyond 10 s).
+    np.savetxt(seq / "times.txt", idx["t_us"] / 1e6, fmt="%.9e")
     np.savetxt(Path(out_dir) / "poses" / f"{sequence:02d}.txt", np.array(poses).reshape(-1, 12),
-               fmt="%.9e")  # fmt: skip
-    identity = " ".join(f"{v:.1f}" for v in np.eye(4)[:3].reshape(-1))
-    (seq / "calib.txt").write_text(f"Tr: {identity}\n")
+               fmt="%.12e")  # fmt: skip
+    p0 = k @ np.eye(4)[:3]  # K [I | 0]
+    lines = [f"P{c}: {_kitti_row(p0)}" for c in range(4)] + [f"Tr: {_kitti_row(tr)}"]
+    (seq / "calib.txt").write_text("\n".join(lines) + "\n")
     return seq
 
 
