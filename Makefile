@@ -26,12 +26,13 @@ system-deps:
 
 # The development install takes the optional extras too (Ray, Rerun, casadi, gymnasium with
 # stable-baselines3 and torch, Cyclone DDS and the ROS 2 rclpy wheels, transformers and shapely
-# for the perception studies), so the tests cover them.
+# for the perception studies, the odometry pipelines with GTSAM, OpenCV and evo), so the
+# tests cover them.
 $(STAMP): pyproject.toml | system-deps
 	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || { echo "Python >= 3.11 required"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q --no-compile -e '.[dev,ray,viz,nmpc,rl,ros,ros-test,perception]'
+	$(BIN)/python -m pip install -q --no-compile -e '.[dev,ray,viz,nmpc,rl,ros,ros-test,perception,odometry]'
 	@# Two warm-ups side by side, each about a minute, once instead of in every process
 	@# that starts before their caches exist: the bytecode of what we import (pip would
 	@# compile all 20 000 files on one core, most never imported: tools/warm-imports.py)

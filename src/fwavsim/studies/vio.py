@@ -1,0 +1,829 @@
+"""A monocular visual-inertial odometry (VIO) baseline on GTSAM, reading the EuRoC/ASL layout.
+
+No VINS-Fusion, OpenVINS or Basalt is installable here, so the odometry study compares
+against this: a textbook keyframe VIO built from GTSAM's parts, meant to be simple enough to
+trust and to describe in one paragraph.
+
+**Input** (:func:`load_euroc`): ``mav0/imu0`` (``data.csv``: ``t_ns, w[rad/s], a[m/s^2]``,
+specific force in the IMU frame; ``sensor.yaml``: noise densities), ``mav0/cam0``
+(``data.csv`` of PNG names, ``sensor.yaml``: pinhole intrinsics, radial-tangential
+distortion, ``T_BS`` camera-to-body) and, optionally, ``mav0/state_groundtruth_estimate0``.
+The body frame B is the IMU frame (a non-identity IMU ``T_BS`` is folded into the camera
+extrinsics). Malformed input raises :class:`ValueError` naming the file.
+
+**Front end.** KLT on every camera frame: ``goodFeaturesToTrack`` re-detection outside a
+``min_distance_px`` mask around live tracks up to ``max_features``, pyramidal LK with a
+forward-backward check, a fundamental-matrix RANSAC on the undistorted points, then
+``cv2.undistortPoints`` to undistorted pixel coordinates.
+
+**Back end.** A sliding window of the last ``window`` keyframes (every ``keyframe_every``-th
+camera frame), each with pose ``x``, velocity ``v`` and IMU bias ``b``; the graph holds
+
+* ``CombinedImuFactor`` between consecutive keyframes (``PreintegrationCombinedParams.
+  MakeSharedU(9.81)``, z up). The sensor.yaml densities are continuous-time spectral
+  densities, which is what GTSAM's covariances are (it divides by the sample interval
+  itself): accelerometer/gyroscope covariance = (noise density x ``imu_noise_scale``)^2 in
+  (m/s^2)^2/Hz and (rad/s)^2/Hz, bias covariances = (random walk x ``imu_noise_scale``)^2 in
+  (m/s^3)^2/Hz and (rad/s^2)^2/Hz;
+* one ``SmartProjectionPoseFactorCal3_S2`` per feature track seen in >= ``min_track_obs``
+  window keyframes (landmark eliminated by Schur complement, ``body_P_sensor`` = camera in
+  the IMU frame, ``pixel_sigma`` isotropic, zero contribution when degenerate or when the
+  triangulated point reprojects worse than ``outlier_px``);
+* the marginal prior of everything marginalised so far.
+
+Each keyframe re-solves the whole window with Levenberg-Marquardt from the IMU prediction.
+Our own window rather than GTSAM's fixed-lag smoothers: those marginalise a smart factor
+whole when its oldest pose leaves, after which the track can get no new observations (a
+factor inside the smoother cannot grow), so long tracks would either stop contributing or
+be counted twice. **Marginalisation** (after VINS-Mono) of the oldest keyframe: the prior,
+its IMU factor and the smart factors of the tracks it observes are linearised at the current
+estimate and its x, v, b eliminated (Schur complement, ``eliminatePartialSequential``); the
+dense Gaussian left on the remaining keyframes becomes a ``LinearContainerFactor``. Those
+tracks restart from the next keyframe, so no observation is counted twice. The prior stays
+linearised where it was made; the other factors are relinearised at every solve (no
+first-estimate Jacobians).
+
+**Initialisation** (``init="imu"``): the vehicle at rest or near hover at the first camera
+frame; roll and pitch from the mean specific force over the first ``init_s`` (averaging out
+flapping vibration), yaw 0, position 0, velocity 0, biases 0: the VIO's own world frame,
+z up. ``init="groundtruth"``: the first ground-truth pose and velocity (nearest ground-truth
+sample to the first camera frame), biases 0; the world is then the ground truth's.
+
+**Output**: the body (IMU) pose in the VIO's world frame at every camera frame from the
+first, causal (the newest keyframe's estimate right after its solve; non-keyframes by IMU
+prediction from the last keyframe); frames before the first IMU sample (and, for
+``init="groundtruth"``, the first ground-truth sample) are skipped.
+**Lost**: fewer than ``min_tracks`` tracks, an
+optimiser exception, a non-finite estimate or a speed above ``max_speed_mps`` stop the run
+there; the trajectory before that frame is kept and ``lost_t_ns`` is the frame's time.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import gtsam
+import numpy as np
+
+try:
+    import yaml
+except ImportError:  # pragma: no cover - PyYAML ships with the project's environment
+    yaml = None
+
+GRAVITY_MPS2 = 9.81
+
+_IMU_COLS = 7  # t, gyro xyz, accel xyz
+_GT_MIN_COLS = 11  # t, p xyz, q wxyz, v xyz (biases optional)
+
+
+@dataclass(frozen=True)
+class VioParams:
+    """Settings of :func:`run_vio`; lengths in pixels [px], times in seconds [s]."""
+
+    window: int = 12  # keyframes in the sliding window
+    keyframe_every: int = 1  # every n-th camera frame is a keyframe
+    max_features: int = 150  # tracks kept
+    min_distance_px: float = 12.0  # between detected corners
+    quality_level: float = 0.01  # goodFeaturesToTrack, relative to the best corner
+    klt_window_px: int = 21
+    klt_levels: int = 3
+    fb_error_px: float = 1.0  # forward-backward KLT error above which a track is dropped
+    ransac_px: float = 1.0  # fundamental-matrix RANSAC threshold
+    min_tracks: int = 15  # fewer live tracks: lost
+    min_track_obs: int = 3  # window keyframes a track needs to enter the graph
+    pixel_sigma: float = 1.0  # feature measurement noise [px]
+    outlier_px: float = 5.0  # smart-factor reprojection outlier threshold [px]
+    landmark_max_m: float = 50.0  # triangulations farther than this are degenerate [m]
+    imu_noise_scale: float = 1.0  # multiplies all four sensor.yaml IMU figures
+    init: str = "imu"  # "imu" or "groundtruth"
+    init_s: float = 0.3  # accelerometer averaging window for init="imu" [s]
+    init_sigma_rp_rad: float = 0.02  # prior on roll and pitch [rad]
+    init_sigma_v_mps: float = 0.1  # prior on the initial velocity [m/s]
+    init_sigma_ba_mps2: float = 0.1  # prior on the accelerometer bias [m/s^2]
+    init_sigma_bg_radps: float = 0.01  # prior on the gyroscope bias [rad/s]
+    max_speed_mps: float = 20.0  # faster: lost
+    lm_iterations: int = 10
+
+
+@dataclass
+class VioResult:
+    """A VIO run: poses of the body (IMU) frame in the VIO's world frame (z up)."""
+
+    t_ns: np.ndarray  # (n,) int64, camera frame times [ns]
+    positions_m: np.ndarray  # (n, 3) [m]
+    quat_xyzw: np.ndarray  # (n, 4) unit quaternion, body to world
+    ms_per_frame: np.ndarray  # (n,) wall time spent on each camera frame [ms]
+    lost: bool
+    lost_t_ns: int | None  # camera frame time at which tracking was lost [ns]
+    frames: int  # camera frames in the sequence
+
+
+@dataclass
+class EurocSequence:
+    """An EuRoC/ASL ``mav0`` folder in memory (SI units, times in ns)."""
+
+    root: Path
+    imu_t_ns: np.ndarray  # (m,) int64
+    gyro_radps: np.ndarray  # (m, 3)
+    accel_mps2: np.ndarray  # (m, 3) specific force
+    gyro_noise_density: float  # [rad/s/sqrt(Hz)]
+    gyro_random_walk: float  # [rad/s^2/sqrt(Hz)]
+    accel_noise_density: float  # [m/s^2/sqrt(Hz)]
+    accel_random_walk: float  # [m/s^3/sqrt(Hz)]
+    cam_t_ns: np.ndarray  # (n,) int64
+    cam_files: list[Path]
+    intrinsics: tuple[float, float, float, float]  # fx, fy, cx, cy [px]
+    distortion: np.ndarray  # (4,) k1, k2, p1, p2
+    resolution: tuple[int, int]  # width, height [px]
+    T_imu_cam: np.ndarray  # (4, 4) camera pose in the IMU (body) frame
+    gt_t_ns: np.ndarray | None = None  # (k,) int64
+    gt_positions_m: np.ndarray | None = None  # (k, 3)
+    gt_quat_wxyz: np.ndarray | None = None  # (k, 4)
+    gt_velocities_mps: np.ndarray | None = None  # (k, 3)
+
+
+# --------------------------------------------------------------------------- input
+
+
+def _read_csv(path: Path, cols: int) -> tuple[np.ndarray, list[list[str]]]:
+    """Integer ns timestamps and the string fields of an EuRoC csv; checks header and order."""
+    if not path.is_file():
+        raise ValueError(f"{path}: file missing")
+    lines = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
+    if not lines or not lines[0].startswith("#"):
+        raise ValueError(f"{path}: expected a header line starting with '#'")
+    rows = [[f.strip() for f in ln.split(",")] for ln in lines[1:]]
+    if not rows:
+        raise ValueError(f"{path}: no data rows")
+    try:
+        if any(len(r) < cols for r in rows):
+            raise ValueError("short row")
+        t = np.array([int(r[0]) for r in rows], dtype=np.int64)
+    except ValueError as err:
+        raise ValueError(f"{path}: malformed row ({err}); expected {cols} fields") from None
+    if np.any(np.diff(t) <= 0):
+        raise ValueError(f"{path}: timestamps not strictly increasing")
+    return t, rows
+
+
+def _floats(path: Path, rows: list[list[str]], cols: slice) -> np.ndarray:
+    try:
+        return np.array([[float(f) for f in r[cols]] for r in rows])
+    except ValueError as err:
+        raise ValueError(f"{path}: non-numeric field ({err})") from None
+
+
+def _read_yaml(path: Path) -> dict:
+    """A sensor.yaml as a dict (PyYAML, or a regex reader of the keys used here)."""
+    if not path.is_file():
+        raise ValueError(f"{path}: file missing")
+    text = "\n".join(ln for ln in path.read_text().splitlines() if not ln.startswith("%"))
+    if yaml is not None:
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as err:
+            raise ValueError(f"{path}: not valid YAML ({err})") from None
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: expected a mapping")
+        return data
+    data: dict = {}
+    for key, val in re.findall(r"^(\w+):[ \t]*(\[[^\]]*\]|[^\n#]*)", text, re.MULTILINE):
+        val = val.strip()
+        if val.startswith("["):
+            data[key] = [_scalar(v) for v in val[1:-1].split(",") if v.strip()]
+        elif val:
+            data[key] = _scalar(val)
+    m = re.search(r"^T_BS:.*?data:\s*\[([^\]]*)\]", text, re.MULTILINE | re.DOTALL)
+    if m:
+        data["T_BS"] = {"data": [float(v) for v in m.group(1).split(",")]}
+    return data
+
+
+def _scalar(s: str) -> float | str:
+    s = s.strip()
+    try:
+        return float(s)
+    except ValueError:
+        return s
+
+
+def _yaml_get(path: Path, data: dict, key: str, length: int | None = None):
+    if key not in data:
+        raise ValueError(f"{path}: missing key '{key}'")
+    val = data[key]
+    if key == "T_BS":
+        try:
+            mat = np.asarray(val["data"], dtype=float)
+        except (TypeError, KeyError, ValueError):
+            raise ValueError(f"{path}: T_BS needs a 16-element 'data' list") from None
+        if mat.size != 16:
+            raise ValueError(f"{path}: T_BS needs a 16-element 'data' list")
+        return mat.reshape(4, 4)
+    if length is not None:
+        try:
+            arr = np.asarray(val, dtype=float)
+        except (TypeError, ValueError):
+            arr = np.zeros(0)
+        if arr.shape != (length,):
+            raise ValueError(f"{path}: '{key}' needs {length} numbers")
+        return arr
+    try:
+        return float(val)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: '{key}' is not a number") from None
+
+
+def load_euroc(mav0: str | Path) -> EurocSequence:
+    """Read an EuRoC/ASL ``mav0`` folder (images stay on disk); ValueError if malformed."""
+    root = Path(mav0)
+    if not root.is_dir():
+        raise ValueError(f"{root}: not a directory")
+    imu_csv = root / "imu0" / "data.csv"
+    imu_t, imu_rows = _read_csv(imu_csv, _IMU_COLS)
+    imu = _floats(imu_csv, imu_rows, slice(1, 7))
+    imu_yaml = root / "imu0" / "sensor.yaml"
+    iy = _read_yaml(imu_yaml)
+    cam_csv = root / "cam0" / "data.csv"
+    cam_t, cam_rows = _read_csv(cam_csv, 2)
+    cam_dir = root / "cam0" / "data"
+    if not cam_dir.is_dir():
+        raise ValueError(f"{cam_dir}: image directory missing")
+    cam_yaml = root / "cam0" / "sensor.yaml"
+    cy = _read_yaml(cam_yaml)
+    if str(cy.get("camera_model", "pinhole")) != "pinhole":
+        raise ValueError(f"{cam_yaml}: only camera_model 'pinhole' is supported")
+    dist_model = str(cy.get("distortion_model", "radial-tangential"))
+    if dist_model not in ("radial-tangential", "radtan"):
+        raise ValueError(f"{cam_yaml}: only distortion_model 'radial-tangential' is supported")
+    fx, fy, cx, cyy = _yaml_get(cam_yaml, cy, "intrinsics", 4)
+    res = _yaml_get(cam_yaml, cy, "resolution", 2)
+    seq = EurocSequence(
+        root=root,
+        imu_t_ns=imu_t,
+        gyro_radps=imu[:, :3],
+        accel_mps2=imu[:, 3:],
+        gyro_noise_density=_yaml_get(imu_yaml, iy, "gyroscope_noise_density"),
+        gyro_random_walk=_yaml_get(imu_yaml, iy, "gyroscope_random_walk"),
+        accel_noise_density=_yaml_get(imu_yaml, iy, "accelerometer_noise_density"),
+        accel_random_walk=_yaml_get(imu_yaml, iy, "accelerometer_random_walk"),
+        cam_t_ns=cam_t,
+        cam_files=[cam_dir / r[1] for r in cam_rows],
+        intrinsics=(fx, fy, cx, cyy),
+        distortion=_yaml_get(cam_yaml, cy, "distortion_coefficients", 4),
+        resolution=(int(res[0]), int(res[1])),
+        T_imu_cam=np.linalg.inv(_yaml_get(imu_yaml, iy, "T_BS")) @ _yaml_get(cam_yaml, cy, "T_BS"),
+    )
+    gt_csv = root / "state_groundtruth_estimate0" / "data.csv"
+    if gt_csv.is_file():
+        gt_t, gt_rows = _read_csv(gt_csv, _GT_MIN_COLS)
+        gt = _floats(gt_csv, gt_rows, slice(1, 11))
+        seq.gt_t_ns, seq.gt_positions_m = gt_t, gt[:, :3]
+        seq.gt_quat_wxyz, seq.gt_velocities_mps = gt[:, 3:7], gt[:, 7:10]
+    return seq
+
+
+def write_tum(result: VioResult, path: str | Path) -> Path:
+    """Write ``timestamp tx ty tz qx qy qz qw`` lines (timestamp in seconds) to ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w") as f:
+        for t, p, q in zip(result.t_ns, result.positions_m, result.quat_xyzw):
+            f.write(f"{int(t) // 1_000_000_000}.{int(t) % 1_000_000_000:09d} ")
+            f.write(" ".join(f"{x:.9f}" for x in (*p, *q)) + "\n")
+    return path
+
+
+# --------------------------------------------------------------------------- front end
+
+
+class _Tracker:
+    """KLT feature tracks; returns ids and undistorted pixel coordinates per frame."""
+
+    def __init__(self, p: VioParams, seq: EurocSequence) -> None:
+        self.p = p
+        fx, fy, cx, cy = seq.intrinsics
+        self.K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        self.dist = seq.distortion.astype(float)
+        self.prev: np.ndarray | None = None
+        self.pts = np.zeros((0, 2), np.float32)
+        self.ids = np.zeros(0, np.int64)
+        self.next_id = 0
+        self.lk = {
+            "winSize": (p.klt_window_px, p.klt_window_px),
+            "maxLevel": p.klt_levels,
+            "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+        }
+
+    def _undistort(self, pts: np.ndarray) -> np.ndarray:
+        if len(pts) == 0:
+            return pts.astype(float)
+        und = cv2.undistortPoints(pts.reshape(-1, 1, 2), self.K, self.dist, P=self.K)
+        return und.reshape(-1, 2).astype(float)
+
+    def step(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = self.p
+        h, w = img.shape
+        if self.prev is not None and len(self.pts):
+            nxt, st, _ = cv2.calcOpticalFlowPyrLK(self.prev, img, self.pts, None, **self.lk)
+            back, st2, _ = cv2.calcOpticalFlowPyrLK(img, self.prev, nxt, None, **self.lk)
+            fb = np.linalg.norm(back - self.pts, axis=1)
+            inside = (nxt[:, 0] >= 0) & (nxt[:, 0] < w - 1) & (nxt[:, 1] >= 0)
+            inside &= nxt[:, 1] < h - 1
+            ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (fb < p.fb_error_px) & inside
+            prev_u, self.pts, self.ids = self.pts[ok], nxt[ok], self.ids[ok]
+            if len(self.pts) >= 8:
+                _, mask = cv2.findFundamentalMat(
+                    self._undistort(prev_u),
+                    self._undistort(self.pts),
+                    cv2.FM_RANSAC,
+                    p.ransac_px,
+                    0.999,
+                )
+                if mask is not None:
+                    keep = mask[:, 0] == 1
+                    self.pts, self.ids = self.pts[keep], self.ids[keep]
+        need = p.max_features - len(self.pts)
+        if need > 0:
+            mask = np.full((h, w), 255, np.uint8)
+            for u, v in self.pts:
+                cv2.circle(mask, (int(u), int(v)), int(p.min_distance_px), 0, -1)
+            new = cv2.goodFeaturesToTrack(
+                img, need, p.quality_level, p.min_distance_px, mask=mask, blockSize=5
+            )
+            if new is not None:
+                new = new.reshape(-1, 2).astype(np.float32)
+                self.pts = np.vstack([self.pts, new])
+                self.ids = np.concatenate(
+                    [self.ids, np.arange(self.next_id, self.next_id + len(new))]
+                )
+                self.next_id += len(new)
+        self.prev = img
+        return self.ids.copy(), self._undistort(self.pts)
+
+
+# --------------------------------------------------------------------------- back end
+
+
+def _kx(k: int) -> int:
+    return gtsam.symbol("x", k)
+
+
+def _kv(k: int) -> int:
+    return gtsam.symbol("v", k)
+
+
+def _kb(k: int) -> int:
+    return gtsam.symbol("b", k)
+
+
+def _imu_params(seq: EurocSequence, p: VioParams) -> gtsam.PreintegrationCombinedParams:
+    ip = gtsam.PreintegrationCombinedParams.MakeSharedU(GRAVITY_MPS2)
+    s2 = p.imu_noise_scale**2
+    eye = np.eye(3)
+    ip.setAccelerometerCovariance(eye * seq.accel_noise_density**2 * s2)
+    ip.setGyroscopeCovariance(eye * seq.gyro_noise_density**2 * s2)
+    ip.setBiasAccCovariance(eye * seq.accel_random_walk**2 * s2)
+    ip.setBiasOmegaCovariance(eye * seq.gyro_random_walk**2 * s2)
+    ip.setIntegrationCovariance(eye * 1e-8)  # position integration error [m^2 s]
+    return ip
+
+
+def _integrate(pim, seq: EurocSequence, t0: int, t1: int) -> None:
+    """Add the IMU samples covering [t0, t1) ns to ``pim`` (each held until the next one)."""
+    t = seq.imu_t_ns
+    i0 = max(int(np.searchsorted(t, t0, side="right")) - 1, 0)
+    i1 = int(np.searchsorted(t, t1, side="left"))
+    for i in range(i0, i1):
+        a = max(t[i], t0)
+        b = min(t[i + 1], t1) if i + 1 < len(t) else t1
+        if b > a:
+            pim.integrateMeasurement(seq.accel_mps2[i], seq.gyro_radps[i], (b - a) * 1e-9)
+
+
+def _initial_state(seq: EurocSequence, p: VioParams, t0: int) -> gtsam.NavState:
+    if p.init == "groundtruth":
+        if seq.gt_t_ns is None:
+            raise ValueError(
+                f"{seq.root / 'state_groundtruth_estimate0' / 'data.csv'}: file missing, "
+                "needed by init='groundtruth'"
+            )
+        j = int(np.argmin(np.abs(seq.gt_t_ns - t0)))
+        qw, qx, qy, qz = seq.gt_quat_wxyz[j]
+        pose = gtsam.Pose3(gtsam.Rot3.Quaternion(qw, qx, qy, qz), seq.gt_positions_m[j])
+        return gtsam.NavState(pose, seq.gt_velocities_mps[j])
+    if p.init != "imu":
+        raise ValueError(f"VioParams.init must be 'imu' or 'groundtruth', not {p.init!r}")
+    sel = (seq.imu_t_ns >= t0) & (seq.imu_t_ns <= t0 + int(p.init_s * 1e9))
+    f = seq.accel_mps2[sel].mean(axis=0) if sel.any() else seq.accel_mps2[0]
+    roll = np.arctan2(f[1], f[2])
+    pitch = np.arctan2(-f[0], np.hypot(f[1], f[2]))
+    return gtsam.NavState(gtsam.Pose3(gtsam.Rot3.Ypr(0.0, pitch, roll), np.zeros(3)), np.zeros(3))
+
+
+def _quat_xyzw(rot: gtsam.Rot3) -> np.ndarray:
+    q = rot.toQuaternion()
+    return np.array([q.x(), q.y(), q.z(), q.w()])
+
+
+class _Recorder:
+    def __init__(self) -> None:
+        self.t: list[int] = []
+        self.pos: list[np.ndarray] = []
+        self.quat: list[np.ndarray] = []
+        self.ms: list[float] = []
+
+    def add(self, t_ns: int, pose: gtsam.Pose3, started: float) -> None:
+        self.t.append(int(t_ns))
+        self.pos.append(np.asarray(pose.translation(), float))
+        self.quat.append(_quat_xyzw(pose.rotation()))
+        self.ms.append((time.perf_counter() - started) * 1e3)
+
+    def result(self, lost_t: int | None, frames: int) -> VioResult:
+        n = len(self.t)
+        return VioResult(
+            t_ns=np.asarray(self.t, np.int64),
+            positions_m=np.asarray(self.pos, float).reshape(n, 3),
+            quat_xyzw=np.asarray(self.quat, float).reshape(n, 4),
+            ms_per_frame=np.asarray(self.ms, float),
+            lost=lost_t is not None,
+            lost_t_ns=lost_t,
+            frames=frames,
+        )
+
+
+def _as_sequence(seq_or_path: EurocSequence | str | Path) -> EurocSequence:
+    return seq_or_path if isinstance(seq_or_path, EurocSequence) else load_euroc(seq_or_path)
+
+
+def _first_frame(seq: EurocSequence, p: VioParams) -> int:
+    """Index of the first camera frame with IMU data (and, for init="groundtruth", ground
+    truth) at or before it."""
+    t0 = seq.imu_t_ns[0]
+    if p.init == "groundtruth" and seq.gt_t_ns is not None:
+        t0 = max(t0, seq.gt_t_ns[0])
+    return int(np.searchsorted(seq.cam_t_ns, t0, side="left"))
+
+
+def _read_image(path: Path) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ValueError(f"{path}: image missing or unreadable")
+    return img
+
+
+def _prior_factors(nav: gtsam.NavState, p: VioParams) -> list:
+    """Priors on the first keyframe: yaw and position fixed (gauge), roll/pitch, v, b loose."""
+    rp, tiny = p.init_sigma_rp_rad, 1e-3
+    pose_sig = np.array([rp, rp, tiny, tiny, tiny, tiny])  # Pose3 tangent: rot then trans
+    bias_sig = np.r_[np.full(3, p.init_sigma_ba_mps2), np.full(3, p.init_sigma_bg_radps)]
+    return [
+        gtsam.PriorFactorPose3(_kx(0), nav.pose(), gtsam.noiseModel.Diagonal.Sigmas(pose_sig)),
+        gtsam.PriorFactorVector(
+            _kv(0), nav.velocity(), gtsam.noiseModel.Isotropic.Sigma(3, p.init_sigma_v_mps)
+        ),
+        gtsam.PriorFactorConstantBias(
+            _kb(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bias_sig)
+        ),
+    ]
+
+
+def run_vio(seq_or_path: EurocSequence | str | Path, params: VioParams | None = None) -> VioResult:
+    """Run the VIO on a sequence (or its ``mav0`` path); see the module docstring.
+
+    Never raises on a bad flight (``lost`` says so); raises ValueError on malformed input.
+    """
+    p = params or VioParams()
+    seq = _as_sequence(seq_or_path)
+    rec = _Recorder()
+    first = _first_frame(seq, p)
+    n_frames = len(seq.cam_t_ns)
+    if first >= n_frames:
+        return rec.result(None, n_frames)
+    fx, fy, cx, cy = seq.intrinsics
+    K = gtsam.Cal3_S2(fx, fy, 0.0, cx, cy)
+    body_P_cam = gtsam.Pose3(seq.T_imu_cam)
+    pix_noise = gtsam.noiseModel.Isotropic.Sigma(2, p.pixel_sigma)
+    sp = gtsam.SmartProjectionParams()
+    sp.setDegeneracyMode(gtsam.DegeneracyMode.ZERO_ON_DEGENERACY)
+    sp.setLinearizationMode(gtsam.LinearizationMode.HESSIAN)
+    sp.setLandmarkDistanceThreshold(p.landmark_max_m)
+    sp.setDynamicOutlierRejectionThreshold(p.outlier_px)
+    imu_p = _imu_params(seq, p)
+    lm_p = gtsam.LevenbergMarquardtParams()
+    lm_p.setMaxIterations(p.lm_iterations)
+    lm_p.setRelativeErrorTol(1e-4)
+
+    tracker = _Tracker(p, seq)
+    nav = _initial_state(seq, p, int(seq.cam_t_ns[first]))
+    bias = gtsam.imuBias.ConstantBias()
+    values = gtsam.Values()
+    values.insert(_kx(0), nav.pose())
+    values.insert(_kv(0), nav.velocity())
+    values.insert(_kb(0), bias)
+    priors: list = _prior_factors(nav, p)
+    window = [0]  # keyframe indices in the window, oldest first
+    imu_factors: dict[int, gtsam.CombinedImuFactor] = {}  # keyed by the later keyframe
+    # track id -> [(pose key, undistorted uv [px])] of the window keyframes since its reset
+    tracks: dict[int, list[tuple[int, np.ndarray]]] = {}
+    pim = gtsam.PreintegratedCombinedMeasurements(imu_p, bias)
+
+    def smart(obs: list[tuple[int, np.ndarray]]) -> gtsam.SmartProjectionPoseFactorCal3_S2:
+        fac = gtsam.SmartProjectionPoseFactorCal3_S2(pix_noise, K, body_P_cam, sp)
+        for key, uv in obs:
+            fac.add(uv, key)
+        return fac
+
+    def graph() -> gtsam.NonlinearFactorGraph:
+        g = gtsam.NonlinearFactorGraph()
+        for f in priors:
+            g.add(f)
+        for k in window[1:]:
+            g.add(imu_factors[k])
+        for obs in tracks.values():
+            if len(obs) >= p.min_track_obs:
+                g.add(smart(obs))
+        return g
+
+    def marginalise() -> None:
+        nonlocal priors
+        k0, k1 = window[0], window[1]
+        old = {tid for tid, obs in tracks.items() if obs and obs[0][0] == _kx(k0)}
+        g = gtsam.NonlinearFactorGraph()
+        for f in priors:
+            g.add(f)
+        g.add(imu_factors.pop(k1))
+        for tid in old:
+            if len(tracks[tid]) >= p.min_track_obs:
+                g.add(smart(tracks[tid]))
+        _, rest = g.linearize(values).eliminatePartialSequential(
+            gtsam.Ordering([_kx(k0), _kv(k0), _kb(k0)])
+        )
+        priors = [gtsam.LinearContainerFactor(rest.at(i), values) for i in range(rest.size())]
+        for tid in old:
+            tracks[tid] = []  # restarts at the next keyframe: no observation counted twice
+        for key in (_kx(k0), _kv(k0), _kb(k0)):
+            values.erase(key)
+        window.pop(0)
+
+    lost_t: int | None = None
+    pim_t = int(seq.cam_t_ns[first])  # pim holds the IMU from the last keyframe to here [ns]
+    for fi in range(first, n_frames):
+        started = time.perf_counter()
+        t_ns = int(seq.cam_t_ns[fi])
+        ids, uv = tracker.step(_read_image(seq.cam_files[fi]))
+        if fi == first:
+            rec.add(t_ns, nav.pose(), started)
+            for tid, z in zip(ids, uv):
+                tracks[int(tid)] = [(_kx(0), z)]
+            continue
+        if len(ids) < p.min_tracks:
+            lost_t = t_ns
+            break
+        _integrate(pim, seq, pim_t, t_ns)
+        pim_t = t_ns
+        kl = window[-1]
+        pred = pim.predict(
+            gtsam.NavState(values.atPose3(_kx(kl)), values.atVector(_kv(kl))),
+            values.atConstantBias(_kb(kl)),
+        )
+        if (fi - first) % p.keyframe_every:
+            rec.add(t_ns, pred.pose(), started)
+            continue
+        k = kl + 1
+        window.append(k)
+        values.insert(_kx(k), pred.pose())
+        values.insert(_kv(k), pred.velocity())
+        values.insert(_kb(k), values.atConstantBias(_kb(kl)))
+        imu_factors[k] = gtsam.CombinedImuFactor(
+            _kx(kl), _kv(kl), _kx(k), _kv(k), _kb(kl), _kb(k), pim
+        )
+        key = _kx(k)
+        for tid, z in zip(ids, uv):
+            tracks.setdefault(int(tid), []).append((key, z))
+        for tid in [t for t, obs in tracks.items() if not obs]:  # reset and no longer seen
+            del tracks[tid]
+        try:
+            est = gtsam.LevenbergMarquardtOptimizer(graph(), values, lm_p).optimize()
+            pose, vel = est.atPose3(_kx(k)), est.atVector(_kv(k))
+            ok = bool(np.all(np.isfinite(pose.matrix())) and np.all(np.isfinite(vel)))
+            ok = ok and float(np.linalg.norm(vel)) <= p.max_speed_mps
+            if ok:
+                values.update(est)
+                if len(window) > p.window:
+                    marginalise()
+        except (RuntimeError, ValueError):  # gtsam's IndeterminantLinearSystem and kin
+            ok = False
+        if not ok:
+            lost_t = t_ns
+            break
+        rec.add(t_ns, pose, started)
+        pim = gtsam.PreintegratedCombinedMeasurements(imu_p, values.atConstantBias(_kb(k)))
+    return rec.result(lost_t, n_frames)
+
+
+def dead_reckoning(
+    seq_or_path: EurocSequence | str | Path, params: VioParams | None = None
+) -> VioResult:
+    """IMU-only propagation from the same initial state and zero biases (no vision).
+
+    The reference that shows what the camera adds; ``ms_per_frame`` is the propagation cost.
+    """
+    p = params or VioParams()
+    seq = _as_sequence(seq_or_path)
+    rec = _Recorder()
+    first = _first_frame(seq, p)
+    if first >= len(seq.cam_t_ns):
+        return rec.result(None, len(seq.cam_t_ns))
+    t0 = int(seq.cam_t_ns[first])
+    nav = _initial_state(seq, p, t0)
+    pim = gtsam.PreintegratedCombinedMeasurements(_imu_params(seq, p), gtsam.imuBias.ConstantBias())
+    pim_t = t0
+    for t_ns in seq.cam_t_ns[first:]:
+        started = time.perf_counter()
+        _integrate(pim, seq, pim_t, int(t_ns))
+        pim_t = int(t_ns)
+        rec.add(int(t_ns), pim.predict(nav, gtsam.imuBias.ConstantBias()).pose(), started)
+    return rec.result(None, len(seq.cam_t_ns))
+
+
+# --------------------------------------------------------------------------- synthetic data
+
+_BOX_LO = np.array([-3.0, -2.5, 0.0])  # the textured room's walls [m]
+_BOX_HI = np.array([3.0, 2.5, 3.0])
+_TEX_RES_M = 0.005  # texel size [m]
+_TEX_SIZE = 2048  # texels per side (wraps)
+# Camera in the body (x forward, y left, z up): OpenCV axes x right, y down, z forward.
+_R_BC = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+_T_BC = np.array([0.05, 0.0, 0.02])  # [m]
+
+
+def _smoothstep(t: np.ndarray, t0: float, ramp: float) -> tuple[np.ndarray, ...]:
+    """C2 ramp from 0 at t0 to 1 at t0 + ramp [s], with its first two time derivatives."""
+    u = np.clip((t - t0) / ramp, 0.0, 1.0)
+    e = u**3 * (10 - 15 * u + 6 * u**2)
+    de = 30 * u**2 * (1 - u) ** 2 / ramp
+    dde = 60 * u * (1 - u) * (1 - 2 * u) / ramp**2
+    return e, de, dde
+
+
+def _enveloped_sines(t, amp, freq_hz, phase, env) -> tuple[np.ndarray, ...]:
+    """``env(t) * amp * sin(2 pi f t + phase)`` per column, with exact 1st/2nd derivatives."""
+    e, de, dde = (x[:, None] for x in env)
+    w = 2 * np.pi * np.asarray(freq_hz)
+    arg = w * t[:, None] + phase
+    s, ds, dds = amp * np.sin(arg), amp * w * np.cos(arg), -amp * w**2 * np.sin(arg)
+    return e * s, de * s + e * ds, dde * s + 2 * de * ds + e * dds
+
+
+def _trajectory(t: np.ndarray, rest_s: float) -> tuple[np.ndarray, ...]:
+    """Body position [m], velocity [m/s], acceleration [m/s^2] in the world, R_WB, and the
+    body angular velocity [rad/s], at times ``t`` [s]: at rest until ``rest_s``, then
+    sinusoids of 0.3-0.6 m and 6-17 degrees ramping in over 1 s."""
+    env = _smoothstep(t, rest_s, 1.0)
+    p, v, a = _enveloped_sines(
+        t, np.array([0.6, 0.5, 0.3]), [0.25, 0.35, 0.45], np.array([0.0, 1.0, 2.0]), env
+    )
+    p = p + np.array([-0.5, 0.0, 1.5])
+    ang, dang, _ = _enveloped_sines(  # roll, pitch, yaw (ZYX Euler)
+        t, np.array([0.1, 0.1, 0.3]), [0.3, 0.4, 0.2], np.array([0.5, 1.5, 0.0]), env
+    )
+    (r, pt, y), (dr, dp, dy) = ang.T, dang.T
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(pt), np.sin(pt), np.cos(y), np.sin(y)
+    R = np.empty((len(t), 3, 3))
+    R[:, 0] = np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], 1)
+    R[:, 1] = np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], 1)
+    R[:, 2] = np.stack([-sp, cp * sr, cp * cr], 1)
+    omega = np.stack([dr - dy * sp, dp * cr + dy * sr * cp, -dp * sr + dy * cr * cp], 1)
+    return p, v, a, R, omega
+
+
+def _texture(rng: np.random.Generator) -> np.ndarray:
+    """A wrapping grey texture: smooth shading under random rectangles and discs (5-25 cm)."""
+    n = _TEX_SIZE
+    tex = cv2.resize(rng.uniform(60, 190, (16, 16)), (n, n), interpolation=cv2.INTER_CUBIC)
+    for _ in range(2500):
+        x, y = rng.integers(0, n, 2)
+        w, h = rng.integers(10, 50, 2)
+        cv2.rectangle(
+            tex, (int(x), int(y)), (int(x + w), int(y + h)), float(rng.uniform(0, 255)), -1
+        )
+    for _ in range(600):
+        x, y = rng.integers(0, n, 2)
+        cv2.circle(tex, (int(x), int(y)), int(rng.integers(5, 25)), float(rng.uniform(0, 255)), -1)
+    return cv2.GaussianBlur(tex.astype(np.float32), (0, 0), 1.5)
+
+
+def _render(tex, rays_c, shape, R_WC, c_W, rng) -> np.ndarray:
+    """Ray-cast the textured box from camera centre ``c_W`` [m]; 8-bit grey image of
+    ``shape`` (h, w). ``rays_c``: (3, h*w) float32 pixel rays in the camera frame."""
+    c = c_W.astype(np.float32)[:, None]
+    d = R_WC.astype(np.float32) @ rays_c  # world ray directions, one column per pixel
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_ax = (np.where(d > 0, _BOX_HI[:, None], _BOX_LO[:, None]).astype(np.float32) - c) / d
+    t_ax[~np.isfinite(t_ax) | (t_ax < 0)] = np.inf
+    t_hit = np.minimum(np.minimum(t_ax[0], t_ax[1]), t_ax[2])
+    hit = c + t_hit * d
+    on_x, on_z = t_ax[0] == t_hit, t_ax[2] == t_hit
+    on_y = ~on_x & ~on_z
+    # In-plane coordinates of the wall hit, offset so that each wall shows its own patch.
+    u = np.where(on_x, hit[1], hit[0]) + 3.0
+    v = np.where(on_z, hit[1], hit[2]) + 3.0
+    wall = np.where(on_x, 0, np.where(on_y, 2, 4)) + (d[0] > 0) * on_x + (d[1] > 0) * on_y
+    wall = (wall + (d[2] > 0) * on_z).astype(np.float32)
+    mu = ((u + 0.7 * wall) / _TEX_RES_M).reshape(shape)
+    mv = ((v + 1.3 * wall) / _TEX_RES_M).reshape(shape)
+    img = cv2.remap(tex, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    img += rng.normal(0.0, 1.5, img.shape).astype(np.float32)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _matrix_yaml(T: np.ndarray) -> str:
+    return (
+        "T_BS:\n  cols: 4\n  rows: 4\n  data: [" + ", ".join(f"{x:.9g}" for x in T.ravel()) + "]\n"
+    )
+
+
+def synthetic_euroc(
+    out_dir: str | Path,
+    seed: int = 0,
+    duration_s: float = 10.0,
+    imu_rate_hz: float = 200.0,
+    cam_rate_hz: float = 20.0,
+    resolution: tuple[int, int] = (320, 240),
+    focal_px: float = 200.0,
+    rest_s: float = 1.0,
+) -> Path:
+    """Write a synthetic EuRoC-layout sequence under ``out_dir``; returns its ``mav0`` path.
+
+    A forward-looking pinhole camera (no distortion, mounted 5 cm ahead and 2 cm above the
+    IMU) on a body that rests for ``rest_s`` then moves smoothly (:func:`_trajectory`) inside
+    a 6 x 5 x 3 m room whose walls, floor and ceiling carry a random texture. The IMU
+    (``T_BS`` identity) reads the exact specific force and body rate of the analytic
+    trajectory plus constant biases (~N(0, 0.02) m/s^2, ~N(0, 0.002) rad/s, in the ground
+    truth) and white noise at the sensor.yaml densities; images get 1.5 grey levels of noise.
+    Ground truth at the IMU rate. Timestamps start at 1.7e18 ns like real ones.
+    """
+    rng = np.random.default_rng(seed)
+    mav0 = Path(out_dir) / "mav0"
+    for sub in ("imu0", "cam0/data", "state_groundtruth_estimate0"):
+        (mav0 / sub).mkdir(parents=True, exist_ok=True)
+    t0_ns = 1_700_000_000_000_000_000
+    noise = {"gyro": (1.7e-4, 2.0e-5), "accel": (2.0e-3, 3.0e-3)}  # density, random walk
+
+    n_imu = int(duration_s * imu_rate_hz) + 1
+    t_imu = np.arange(n_imu) / imu_rate_hz
+    p, v, a, R, omega = _trajectory(t_imu, rest_s)
+    ba, bg = rng.normal(0, 0.02, 3), rng.normal(0, 0.002, 3)
+    f_B = np.einsum("nji,nj->ni", R, a + np.array([0.0, 0.0, GRAVITY_MPS2]))
+    sq = np.sqrt(imu_rate_hz)
+    gyro = omega + bg + rng.normal(0, noise["gyro"][0] * sq, omega.shape)
+    acc = f_B + ba + rng.normal(0, noise["accel"][0] * sq, f_B.shape)
+    t_imu_ns = t0_ns + np.round(t_imu * 1e9).astype(np.int64)
+    with (mav0 / "imu0" / "data.csv").open("w") as fh:
+        fh.write("#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
+                 "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\n")  # fmt: skip
+        for ti, g, f in zip(t_imu_ns, gyro, acc):
+            fh.write(f"{ti}," + ",".join(f"{x:.9g}" for x in (*g, *f)) + "\n")
+    (mav0 / "imu0" / "sensor.yaml").write_text(
+        "sensor_type: imu\n" + _matrix_yaml(np.eye(4)) + f"rate_hz: {imu_rate_hz:g}\n"
+        f"gyroscope_noise_density: {noise['gyro'][0]:g}\n"
+        f"gyroscope_random_walk: {noise['gyro'][1]:g}\n"
+        f"accelerometer_noise_density: {noise['accel'][0]:g}\n"
+        f"accelerometer_random_walk: {noise['accel'][1]:g}\n"
+    )
+    quat = np.array([_quat_xyzw(gtsam.Rot3(Ri)) for Ri in R])[:, [3, 0, 1, 2]]
+    with (mav0 / "state_groundtruth_estimate0" / "data.csv").open("w") as fh:
+        fh.write("#timestamp,p_x,p_y,p_z,q_w,q_x,q_y,q_z,v_x,v_y,v_z,"
+                 "b_w_x,b_w_y,b_w_z,b_a_x,b_a_y,b_a_z\n")  # fmt: skip
+        for i, ti in enumerate(t_imu_ns):
+            fh.write(f"{ti}," + ",".join(f"{x:.9g}" for x in (*p[i], *quat[i], *v[i], *bg, *ba)))
+            fh.write("\n")
+
+    w, h = resolution
+    cx, cy = w / 2, h / 2
+    T_BC = np.eye(4)
+    T_BC[:3, :3], T_BC[:3, 3] = _R_BC, _T_BC
+    (mav0 / "cam0" / "sensor.yaml").write_text(
+        "sensor_type: camera\n" + _matrix_yaml(T_BC) + f"rate_hz: {cam_rate_hz:g}\n"
+        f"resolution: [{w}, {h}]\ncamera_model: pinhole\n"
+        f"intrinsics: [{focal_px:g}, {focal_px:g}, {cx:g}, {cy:g}]\n"
+        "distortion_model: radial-tangential\ndistortion_coefficients: [0.0, 0.0, 0.0, 0.0]\n"
+    )
+    uu, vv = np.meshgrid(np.arange(w), np.arange(h))
+    rays_c = np.stack([(uu - cx) / focal_px, (vv - cy) / focal_px, np.ones(uu.shape)])
+    rays_c = rays_c.reshape(3, -1).astype(np.float32)
+    tex = _texture(rng)
+    t_cam = np.arange(int(duration_s * cam_rate_hz) + 1) / cam_rate_hz
+    pc, _, _, Rc, _ = _trajectory(t_cam, rest_s)
+    t_cam_ns = t0_ns + np.round(t_cam * 1e9).astype(np.int64)
+    with (mav0 / "cam0" / "data.csv").open("w") as fh:
+        fh.write("#timestamp [ns],filename\n")
+        for ti, pi, Ri in zip(t_cam_ns, pc, Rc):
+            img = _render(tex, rays_c, (h, w), Ri @ _R_BC, pi + Ri @ _T_BC, rng)
+            cv2.imwrite(str(mav0 / "cam0" / "data" / f"{ti}.png"), img)
+            fh.write(f"{ti},{ti}.png\n")
+    return mav0
