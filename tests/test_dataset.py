@@ -331,7 +331,10 @@ def test_euroc_export_parses_with_a_reader_from_the_spec(reference, tmp_path):
     q = np.array([[float(v) for v in r[4:8]] for r in gt])
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-8)
     cams = rows(mav / "cam0" / "data.csv")
-    assert [int(r[0]) for r in cams] == (ep.table("camera")["t_us"] * 1000).tolist()
+    # Stamped at mid-exposure, the time of the frame's pose (after the frame's start).
+    index = ep.table("camera")
+    assert [int(r[0]) for r in cams] == (index["t_mid_us"] * 1000).tolist()
+    assert np.all(index["t_mid_us"] > index["t_us"])
     from PIL import Image
 
     img = Image.open(mav / "cam0" / "data" / cams[0][1])

@@ -188,7 +188,7 @@ def export_euroc(episode: Episode, out_dir: str | Path) -> Path:
     (``mav0/imu0``, ``mav0/cam0``, ``mav0/state_groundtruth_estimate0``, each with
     ``data.csv`` and ``sensor.yaml``; nanosecond timestamps; the body frame B is the IMU
     frame; the IMU's noise densities and random walks in ``imu0/sensor.yaml`` as EuRoC
-    gives them; camera images 8-bit grayscale as in EuRoC). Returns the ``mav0``
+    gives them; camera images 8-bit grayscale as in EuRoC, stamped at mid-exposure). Returns the ``mav0``
     directory."""
     rows = episode.meta.get("rows", {})
     if "imu" not in rows:
@@ -245,7 +245,11 @@ def export_euroc(episode: Episode, out_dir: str | Path) -> Path:
         index = episode.table("camera")
         with (cam_dir / "data.csv").open("w") as fh:
             fh.write("#timestamp [ns],filename\n")
-            for i, t_us in enumerate(index["t_us"]):
+            # Stamped at the frame's mid-exposure (of its middle band): the time of its
+            # pose, which is what a VIO takes an image's stamp for (the frame's start,
+            # t_us, is up to readout / 2 + exposure / 2 earlier, degrees of wingbeat
+            # rocking).
+            for i, t_us in enumerate(index["t_mid_us"]):
                 stamp = int(t_us) * 1000
                 gray = np.array(Image.fromarray(episode.frame(i)["rgb"]).convert("L"))
                 Image.fromarray(gray).save(cam_dir / "data" / f"{stamp}.png")
