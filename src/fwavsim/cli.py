@@ -1223,6 +1223,76 @@ def study_forces(
     console.print(f"wrote {escape(str(out))}/results.json, table.md and 4 figures")
 
 
+@study_app.command("odometry")
+def study_odometry(
+    config: Annotated[
+        str, typer.Argument(help="the episode (TOML file or preset): vehicle, sensors, scene")
+    ] = "odometry",
+    out: Annotated[Path, typer.Option(help="study directory")] = Path("runs/study-odometry"),
+    scenes: Annotated[str, typer.Option(help="comma-separated: room, outdoor")] = "room,outdoor",
+    motions: Annotated[str, typer.Option(help="comma-separated: low, high")] = "low,high",
+    pipelines: Annotated[
+        str, typer.Option(help="comma-separated: kiss-icp, genz-icp, rko-lio, vio")
+    ] = "kiss-icp,genz-icp,rko-lio,vio",
+    seeds: Annotated[int, typer.Option(min=1, max=1000, help="flights per cell")] = 3,
+    duration: Annotated[float, typer.Option(min=2.0, max=600.0, help="flight \\[s]")] = 20.0,
+    ablations: Annotated[
+        bool, typer.Option(help="the high-motion flights without distortion, shutter, vibration")
+    ] = True,
+    workers: Annotated[int, typer.Option(min=1, help="processes for flights and pipelines")] = 1,
+    resume: Annotated[bool, typer.Option(help="reuse the flights and estimates so far")] = False,
+) -> None:
+    """Section IV-D: fly CONFIG's figure-eight in each scene at each motion level (SEEDS
+    flights a cell), run the LiDAR pipelines on the scans and the VIO on the EuRoC export,
+    score them with evo (ATE, drift, ms per frame, failures); with ablations, the same
+    high-motion flights without LiDAR motion distortion, without the rolling shutter and
+    blur, and without the wingbeat vibration in the IMU. Writes results.json, table.md
+    (Tables IV and V beside the paper's) and figures/ (docs/studies.md). Exit codes: 0
+    done, 2 bad input, 3 locked, 4 output not writable, 130/143 interrupted (rerun with
+    --resume)."""
+    _need_odometry()
+    from fwavsim.dataset import DatasetError
+    from fwavsim.io import EpisodeError
+    from fwavsim.studies.odometry import MOTIONS, PIPELINES, SCENES, OdometrySettings, run_odometry
+
+    picked = {}
+    for option, text, allowed in (("--scenes", scenes, SCENES), ("--motions", motions, MOTIONS),
+                                  ("--pipelines", pipelines, PIPELINES)):  # fmt: skip
+        names = tuple(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
+        if not names or any(n not in allowed for n in names):
+            _fail(f"{option} {text!r}: choose from {', '.join(allowed)}")
+        picked[option] = names
+    base = load_episode(config).model_dump(mode="json")  # a ConfigError is reported by main()
+    if base["reference"]["type"] != "figure-eight":
+        _fail(f"{config}: reference.type must be figure-eight (the study sets its size and lap)")
+    missing = [s for s in ("imu", "lidar", "camera") if base["sensors"].get(s) is None]
+    if missing:
+        _fail(f"{config}: the study needs sensors.{', sensors.'.join(missing)}")
+    settings = OdometrySettings(scenes=picked["--scenes"], motions=picked["--motions"],
+                                seeds=seeds, duration_s=duration, ablations=ablations,
+                                pipelines=picked["--pipelines"], workers=workers)  # fmt: skip
+    with console.status("odometry study") as status:
+        try:
+            run_odometry(base, out, settings, resume=resume, progress=status.update)
+        except DatasetError as exc:
+            _fail(str(exc), exc.exit_code)
+        except (ValueError, EpisodeError) as exc:
+            _fail(str(exc))
+    console.print(Path(out / "table.md").read_text(), markup=False, highlight=False)
+    console.print(f"wrote {escape(str(out))}/results.json, table.md and figures/")
+
+
+def _need_odometry() -> None:
+    """A one-line error where the odometry extra is missing."""
+    import importlib.util
+
+    need = ("kiss_icp", "genz_icp", "rko_lio", "gtsam", "cv2", "evo")
+    missing = [m for m in need if importlib.util.find_spec(m) is None]
+    if missing:
+        _fail(f"the odometry study needs {', '.join(missing)}: pip install "
+              "'fwavsim[odometry]' (make installs it)")  # fmt: skip
+
+
 def _need_perception(*modules: str) -> None:
     """A one-line error where the perception extra is missing."""
     import importlib.util

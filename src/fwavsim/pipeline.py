@@ -126,10 +126,33 @@ def randomized(cfg: EpisodeConfig, root) -> tuple[EpisodeConfig, dict]:
     return cfg, drawn
 
 
+def make_reference(cfg: EpisodeConfig):
+    """The reference trajectory of ``cfg.reference``."""
+    ref = cfg.reference
+    if ref.type == "waypoints":
+        return WaypointReference(
+            [(w.t_s, np.asarray(w.position_m), math.radians(w.yaw_deg)) for w in ref.waypoints]
+        )
+    if ref.type == "figure-eight":
+        f = ref.figure_eight
+        return FigureEightReference(
+            ref.position_m, f.half_extents_m, f.period_s,
+            axis_yaw_rad=math.radians(f.axis_yaw_deg), tilt_rad=math.radians(f.tilt_deg),
+            heading=f.heading, yaw_rad=math.radians(ref.yaw_deg), ramp_s=f.ramp_s, laps=f.laps,
+        )  # fmt: skip
+    return HoverReference(ref.position_m, math.radians(ref.yaw_deg))
+
+
+# Points along a figure-eight kept free of scene objects: 64 per lap, 0.1 m apart on a
+# 2 m x 1 m figure (each keeps keep_out_m around it).
+FIGURE_KEEP_POINTS = 64
+
+
 def make_scene(cfg: EpisodeConfig, root, index: int = 0) -> Scene:
     """The episode's generated scene (no objects for ``empty``): from ``scene.seed`` if
     given (``seed + index`` with ``seed_per_episode``), else the episode's scene stream;
-    the initial position and every reference waypoint are kept free. Its appearance
+    the initial position, every reference waypoint and a figure-eight's path are kept
+    free. Its appearance
     (``scene.appearance``) comes from a stream of its own: seeded by (appearance seed,
     scene seed) where the scene seed is given (the appearance seed defaults to
     :data:`APPEARANCE_STREAM`), else by the appearance seed and the episode index, else
@@ -149,6 +172,8 @@ def make_scene(cfg: EpisodeConfig, root, index: int = 0) -> Scene:
             app_rng = component_rng(root, "appearance")
     ref = cfg.reference
     keep = [w.position_m for w in ref.waypoints] if ref.type == "waypoints" else [ref.position_m]
+    if ref.type == "figure-eight":
+        keep += [tuple(p) for p in make_reference(cfg).path_points(FIGURE_KEEP_POINTS)]
     return generate_scene(s, cfg.initial.position_m, rng, keep_points=keep,
                           appearance_rng=app_rng, seed=seed)  # fmt: skip
 
@@ -459,20 +484,7 @@ def build_episode(
     else:
         controller = OpenLoop(command if command is not None else sim.command, rate_hz=c.rate_hz)
 
-    ref = cfg.reference
-    if ref.type == "waypoints":
-        reference = WaypointReference(
-            [(w.t_s, np.asarray(w.position_m), math.radians(w.yaw_deg)) for w in ref.waypoints]
-        )
-    elif ref.type == "figure-eight":
-        f = ref.figure_eight
-        reference = FigureEightReference(
-            ref.position_m, f.half_extents_m, f.period_s,
-            axis_yaw_rad=math.radians(f.axis_yaw_deg), tilt_rad=math.radians(f.tilt_deg),
-            heading=f.heading, yaw_rad=math.radians(ref.yaw_deg), ramp_s=f.ramp_s, laps=f.laps,
-        )  # fmt: skip
-    else:
-        reference = HoverReference(ref.position_m, math.radians(ref.yaw_deg))
+    reference = make_reference(cfg)
     sensors = make_sensors(cfg, root, sim)
     estimator = None
     if cfg.controller_input == "imu-propagated":

@@ -210,14 +210,16 @@ def median_ms(call: Callable[[], object], runs: int, device) -> float:
     return 1e3 * statistics.median(times)
 
 
-def machine_info(device: str = "cpu") -> dict:
-    """The machine a trained study ran on: platform, processor, CPUs, torch and its
-    threads, and the GPU where ``device`` is one."""
+def machine_info(device: str = "cpu", torch_used: bool = True) -> dict:
+    """The machine a study ran on: platform, processor, CPUs and, for a study that
+    ``torch_used``, torch and its threads, and the GPU where ``device`` is one."""
+    info = {"platform": platform.platform(), "processor": platform.processor(),
+            "cpus": os.cpu_count()}  # fmt: skip
+    if not torch_used:
+        return info
     import torch
 
-    info = {"platform": platform.platform(), "processor": platform.processor(),
-            "cpus": os.cpu_count(), "torch": torch.__version__,
-            "threads": torch.get_num_threads()}  # fmt: skip
+    info.update(torch=torch.__version__, threads=torch.get_num_threads())
     if torch.device(device).type == "cuda":
         info["gpu"] = torch.cuda.get_device_name(device)
     return info
