@@ -196,41 +196,30 @@ def _offsets(ep: Episode, i: int) -> np.ndarray:
 
 
 @pytest.mark.parametrize("name", ["camera", "sweep"])
-def test_scan_t_us_is_the_start_of_its_acquisition(episodes, exports, name):
-    """``t_us`` is the start of a scan's acquisition, a point's time ``t_us +
-    time_offset_s`` (each point in the sensor frame then), ``times.txt`` t_us in seconds.
-    Instantaneous: one instant (the scan tick, the first one period in), offsets 0, the
-    index pose the sensor's at t_us. Sweep: [t_us, t_us + period), the first at 0; points
-    at their slice's end (offsets in [slice, period]); the index pose (and boxes) the
-    first slice's, at t_us + sweep_slice_s (see the xfail below)."""
+def test_scan_t_us_is_the_time_of_its_first_rays_and_its_pose(episodes, exports, name):
+    """``t_us`` is the time of a scan's first rays and of its index pose, a point's time
+    ``t_us + time_offset_s`` (each point in the sensor frame then), ``times.txt`` t_us in
+    seconds. Instantaneous: the scan tick (the first one period in), offsets 0. Sweep:
+    the first slice's end (the first scan at one slice), points at their slice's end
+    (offsets whole slices in [0, period - slice])."""
     ep = episodes[name]
     idx = ep.table("lidar")
     cfg = ep.meta["config"]["sensors"]["lidar"]
     period_us, slice_us = 1e6 / cfg["rate_hz"], 1e6 * cfg["sweep_slice_s"]
     sweep = cfg["mode"] == "sweep"
     assert sweep == (name == "sweep")
-    first = 0 if sweep else 1
-    np.testing.assert_array_equal(idx["t_us"], (first + np.arange(3)) * period_us)
+    first = slice_us if sweep else period_us
+    np.testing.assert_array_equal(idx["t_us"], first + np.arange(3) * period_us)
     times = np.loadtxt(exports[name] / "sequences" / "00" / "times.txt")
     np.testing.assert_allclose(times, idx["t_us"] / 1e6, rtol=0, atol=1e-9)
     mount = sensor_mounts(ep.meta)["lidar"]
-    pose_at = idx["t_us"] + (slice_us if sweep else 0.0)
-    for i, t in enumerate(pose_at):
+    for i, t in enumerate(idx["t_us"]):
         np.testing.assert_allclose(_pose(idx, i), _truth(ep, t, mount), atol=1e-9)
         off = _offsets(ep, i)
         if sweep:
             slices = off * 1e6 / slice_us  # each point at the end of its slice
             np.testing.assert_allclose(slices, np.round(slices), atol=1e-4)
-            assert np.round(slices).min() == 1 and np.round(slices).max() <= period_us / slice_us
+            assert np.round(slices).min() == 0
+            assert np.round(slices).max() <= period_us / slice_us - 1
         else:
             np.testing.assert_array_equal(off, 0.0)
-
-
-@pytest.mark.xfail(strict=True, reason="sweep: lidar.py takes the index pose at the first "
-                   "slice's end, t_us + sweep_slice_s, not at t_us")  # fmt: skip
-def test_sweep_index_pose_is_the_pose_at_t_us(episodes):
-    ep = episodes["sweep"]
-    idx = ep.table("lidar")
-    mount = sensor_mounts(ep.meta)["lidar"]
-    for i, t in enumerate(idx["t_us"]):
-        np.testing.assert_allclose(_pose(idx, i), _truth(ep, t, mount), atol=1e-9)

@@ -219,7 +219,8 @@ def test_episode_lidar_files_are_reproducible_and_indexed(tmp_path):
     for n in names:
         assert (a / "lidar" / n).read_bytes() == (b / "lidar" / n).read_bytes()
     index = np.loadtxt(a / "lidar.csv", delimiter=",", skiprows=1)
-    assert index[:, 0].tolist() == [0, 100000] and index[:, 1].tolist() == [0, 1]
+    # Sweep scans are stamped at their first slice's cast (1 ms in, docs/sensors.md).
+    assert index[:, 0].tolist() == [1000, 101000] and index[:, 1].tolist() == [0, 1]
     n_points = len((a / "lidar" / "000000.bin").read_bytes()) // 16
     assert index[0, 2] == n_points > 1000
 

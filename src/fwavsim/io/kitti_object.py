@@ -10,7 +10,7 @@ Tr_imu_to_velo, then ``Tr_sensor_to_velo``), ``training/image_2/NNNNNN.png`` wit
 
 Frames. KITTI's boxes turn about the vertical only, and its loaders take the LiDAR as
 upright; a flapping vehicle's LiDAR rolls and pitches. So the "velo" frame of this export
-is the LiDAR at scan start with its roll and pitch removed (its heading kept, z up): the
+is the LiDAR at the scan's ``t_us`` with its roll and pitch removed (its heading kept, z up): the
 scan is rotated into it (``Tr_sensor_to_velo`` gives that rotation, so the raw scan is
 recoverable; the episode's own files keep the sensor frame). The rectified camera frame
 is that frame in camera axes (``Tr_velo_to_cam`` is the fixed axis change, ``R0_rect`` the
@@ -227,7 +227,7 @@ def export_kitti_object(episode: Episode, out_dir: str | Path) -> Path:
             )
         (train / "label_2" / f"{i:06d}.txt").write_text("".join(x + "\n" for x in lines))
 
-        # IMU -> velo: the fuselage pose at scan start from the LiDAR's and its mount.
+        # IMU -> velo: the fuselage pose at the scan's t_us from the LiDAR's and its mount.
         t_imu_velo = np.zeros((3, 4))
         if "imu" in mounts:
             lidar_in_body, imu_in_body = mounts["lidar"], mounts["imu"]

@@ -14,15 +14,14 @@ Modes: ``instantaneous`` (the seed paper: every ray of a scan from the pose at t
 tick) or ``sweep`` (each ray at its own time, in slices of ``sweep_slice_s`` on physics
 ticks, from the sensor pose then: motion distortion, and per-point time offsets).
 
-Times. A scan's ``t_us`` (its index row) is the start of its acquisition, and a point's
-time is ``t_us + time_offset_s`` (the point in the sensor frame at that time).
-Instantaneous: the acquisition is one instant, the scan tick ``offset_s + j / rate_hz``,
-``j >= 1`` (the first one period in); every offset is 0 and the index pose is the sensor's
-at ``t_us``. Sweep: scan ``j >= 0`` covers ``[t_us, t_us + period)`` from ``t_us =
-offset_s + j / rate_hz`` (the first at ``offset_s``); the rays whose pattern times fall in
-slice ``k`` are cast at its end, offset ``(k + 1) sweep_slice_s`` (in [slice, period]);
-the index pose and the boxes are those of the first slice's cast, at ``t_us +
-sweep_slice_s``, not at ``t_us`` (a one-slice lag, 1 ms by default).
+Times. A scan's ``t_us`` (its index row) is the time of its first rays and of its index
+pose (and boxes), and a point's time is ``t_us + time_offset_s`` (the point in the sensor
+frame at that time). Instantaneous: every ray at the scan tick ``offset_s + j / rate_hz``,
+``j >= 1`` (the first one period in), every offset 0. Sweep: the rays whose pattern times
+fall in slice ``k`` of scan ``j >= 0`` (``[offset_s + j / rate_hz + k sweep_slice_s``, one
+slice on)) are cast at the slice's end, so ``t_us`` is the first slice's end, ``offset_s +
+j / rate_hz + sweep_slice_s`` (the first scan at one slice), and the offsets run over
+``[0, period - sweep_slice_s]``.
 
 Per return: range ``d + N(0, sigma^2)`` within [min, max] range; intensity
 ``reflectivity x |cos(incidence)|`` (diffuse: the object's reflectivity, the angle
@@ -142,15 +141,15 @@ class ReturnModel:
 
 class LidarSensor:
     """The LiDAR as a :class:`~fwavsim.sensors.base.Sensor` of stream ``lidar`` (the scan
-    index: one row per scan, stamped ``t_us`` = the start of its acquisition (module
+    index: one row per scan, stamped ``t_us`` = the time of its first rays (module
     docstring, Times), with its number, point and box counts and the sensor pose in the
-    world at ``t_us``; sweep: at ``t_us + sweep_slice_s``). Each scan goes to files
+    world at ``t_us``). Each scan goes to files
     (``lidar/NNNNNN.*``, docs/sensors.md): ``.bin`` float32 (n, 4) x, y, z [m] (sensor
     frame at the point's time ``t_us + time offset``), intensity (KITTI velodyne layout);
     ``.extra.bin`` float32 (n, 4) time offset [s] from ``t_us``, ring, instance id, class
     id; ``.label`` uint32 (n,) class | instance << 16 (SemanticKITTI layout);
     ``.boxes.csv`` the oriented box of every object hit, from the scene's ground truth at
-    the index pose's time, in the sensor frame then.
+    ``t_us``, in the sensor frame then.
     """
 
     name = "lidar"
@@ -256,8 +255,8 @@ class LidarSensor:
     # ------------------------------------------------------------------ sampling
     def sample(self, sim):
         """Cast this tick's rays; at the end of a scan, write its files and return its
-        index row (None in between, in sweep mode), stamped (``row_tick``) at the scan's
-        start: instantaneous, this tick; sweep, the first slice's start tick."""
+        index row (None in between, in sweep mode), stamped (``row_tick``) at its first
+        rays' tick: instantaneous, this tick; sweep, the first slice's end."""
         tick = sim.tick
         if not self.sweep:
             self._start_pose = self.sensor_pose(sim)
@@ -274,16 +273,15 @@ class LidarSensor:
         if self._start_pose is None:
             return None
         idx = self._rays(k, k + self.slice_ticks)
-        t_off = (tick - self._scan_start) * self.dt
+        t_off = (tick - self._scan_start - self.slice_ticks) * self.dt  # from the first cast
         self._parts.append(self._cast(sim, idx, t_off, self._scan_start * self.dt))
         if k + self.slice_ticks < self.scan_ticks:
             return None
-        return self._finish(sim, self._scan_start, self._start_boxes)
+        return self._finish(sim, self._scan_start + self.slice_ticks, self._start_boxes)
 
     def _finish(self, sim, start_tick: int, boxes_world: np.ndarray) -> np.ndarray:
         """Queue the scan's files and return its index row, to be stamped ``start_tick``
-        (its acquisition start): the pose of ``_start_pose`` (instantaneous: at that tick;
-        sweep: at the first slice's end, one slice later), ``boxes_world`` with it."""
+        (its first rays' tick, where ``_start_pose`` and ``boxes_world`` were taken)."""
         parts = self._parts
         cat = parts[0] if len(parts) == 1 else {
             key: np.concatenate([p[key] for p in parts]) for key in parts[0]}  # fmt: skip
@@ -298,7 +296,7 @@ class LidarSensor:
         q = np.zeros(4)
         mujoco.mju_mat2Quat(q, rot.reshape(-1))
         row = np.array([self._scan, len(pts), len(boxes), *pos, *q], dtype=float)
-        self.row_tick = start_tick  # the index row is stamped with the scan's start
+        self.row_tick = start_tick  # the index row is stamped with its first rays' tick
         self._scan += 1
         return row
 

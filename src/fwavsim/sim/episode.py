@@ -208,7 +208,7 @@ def run_episode(
                 continue
             row = sensor.sample(sim)
             if row is not None:  # a sensor may emit a row only now and then (a sweep)
-                # A row may describe an earlier tick (a sweep scan: its start).
+                # A row may describe an earlier tick (a sweep scan: its first slice's).
                 buf.t_us[buf.n] = getattr(sensor, "row_tick", tick) * dt_us
                 buf.rows[buf.n] = row
                 buf.n += 1

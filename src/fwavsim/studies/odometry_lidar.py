@@ -190,14 +190,13 @@ def _rko(ep: Episode, s: LidarSettings, deskew: bool, imu: dict | None = None) -
     imu_ns = imu["t_us"].astype(np.int64) * 1000
     acc = np.column_stack([imu["ax"], imu["ay"], imu["az"]])
     gyro = np.column_stack([imu["gx"], imu["gy"], imu["gz"]])
-    period_ns = round(1e9 * _lidar_period_s(ep))
     ms, k = [], 0
     error = None
     try:
         for t_us, xyz, offsets in _scans(ep):
+            stamps = t_us * 1000 + np.round(1e9 * offsets).astype(np.int64)
             start_ns = t_us * 1000
-            end_ns = start_ns + (period_ns if deskew else 0)
-            stamps = start_ns + np.round(1e9 * offsets).astype(np.int64)
+            end_ns = int(stamps.max()) if deskew and len(stamps) else start_ns
             while k < len(imu_ns) and imu_ns[k] <= end_ns:  # the IMU up to the scan's end
                 lio.add_imu_measurement(acc[k], gyro[k], int(imu_ns[k]), imu_to_lidar)
                 k += 1

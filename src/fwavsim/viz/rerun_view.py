@@ -19,7 +19,7 @@ Entity paths (world z-up, metres, seconds of simulated time from the integer ``t
 * ``world/forces/wing_{left,right}``: each wing's whole aerodynamic force;
   ``world/wind/{wing_left,wing_right,body}``: the local wind at each wing's centre of
   pressure and at the fuselage CoM; per row.
-* ``world/lidar``: the LiDAR pose at each scan's start; ``world/lidar/points`` (class ids)
+* ``world/lidar``: the LiDAR pose at each scan's ``t_us``; ``world/lidar/points`` (class ids)
   and ``world/lidar/boxes`` (ground truth: class ids, labels ``<class> <instance>``) in
   that frame.
 * ``world/camera``: the camera pose at each frame's mid-exposure, OpenCV axes;
