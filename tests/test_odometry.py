@@ -116,11 +116,13 @@ def cli(*args):
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
-    """A 2.5 s room flight at low motion with small sensors, every pipeline on it."""
+    """A 2.5 s room flight at low motion with small sensors under hover-pid, every
+    pipeline on it."""
     tmp = tmp_path_factory.mktemp("odometry")
     text = (_preset_dir("episodes") / "odometry.toml").read_text()
     text = text.replace("columns = 1024", "columns = 256")
     text = text.replace("width = 320\nheight = 240", "width = 160\nheight = 120")
+    text = text.replace('type = "pid-gs"', 'type = "hover-pid"')  # no trim sweeps to compute
     (tmp / "tiny.toml").write_text(text)
     out = tmp / "study"
     done = cli("study", "odometry", str(tmp / "tiny.toml"), "--out", str(out), "--scenes",

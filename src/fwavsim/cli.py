@@ -1250,7 +1250,8 @@ def study_odometry(
     (Tables IV and V beside the paper's) and figures/ (docs/studies.md). Exit codes: 0
     done, 2 bad input, 3 locked, 4 output not writable, 130/143 interrupted (rerun with
     --resume)."""
-    _need_odometry()
+    _need_extra("odometry", "the odometry study's pipelines", "kiss_icp", "genz_icp", "rko_lio",
+                "gtsam", "cv2", "evo")  # fmt: skip
     from fwavsim.dataset import DatasetError
     from fwavsim.io import EpisodeError
     from fwavsim.studies.odometry import MOTIONS, PIPELINES, SCENES, OdometrySettings, run_odometry
@@ -1282,25 +1283,19 @@ def study_odometry(
     console.print(f"wrote {escape(str(out))}/results.json, table.md and figures/")
 
 
-def _need_odometry() -> None:
-    """A one-line error where the odometry extra is missing."""
-    import importlib.util
-
-    need = ("kiss_icp", "genz_icp", "rko_lio", "gtsam", "cv2", "evo")
-    missing = [m for m in need if importlib.util.find_spec(m) is None]
-    if missing:
-        _fail(f"the odometry study needs {', '.join(missing)}: pip install "
-              "'fwavsim[odometry]' (make installs it)")  # fmt: skip
-
-
-def _need_perception(*modules: str) -> None:
-    """A one-line error where the perception extra is missing."""
+def _need_extra(extra: str, who: str, *modules: str) -> None:
+    """A one-line error where optional extra ``extra`` (its ``modules``) is missing."""
     import importlib.util
 
     missing = [m for m in modules if importlib.util.find_spec(m) is None]
     if missing:
-        _fail(f"the perception studies need {', '.join(missing)}: pip install "
-              "'fwavsim[perception]' (make installs it)")  # fmt: skip
+        _fail(f"{who} need {', '.join(missing)}: pip install 'fwavsim[{extra}]' (make "
+              "installs it)")  # fmt: skip
+
+
+def _need_perception(*modules: str) -> None:
+    """A one-line error where the perception extra is missing."""
+    _need_extra("perception", "the perception studies", *modules)
 
 
 def _torch_device(device: str) -> str:

@@ -90,6 +90,12 @@ MOTION_SKIP_S = 0.5
 # off by the wingbeat's rectified vibration (11.5 deg on a room flight's first 0.3 s;
 # 1.8 deg over 0.6 s), which no later frame corrects.
 VIO_PARAMS_INIT = "groundtruth"
+# The IMU noise the VIO assumes: 10x the datasheet densities of sensor.yaml. Tuned on flights
+# outside the study (seed 99, room, low motion, 10 s; and 4 s with a clean global-shutter
+# camera), where 10x cut the ATE from 13.4 to 3.6 m and from 8.7 to 6.5 cm: the wingbeat's
+# +-60 m/s^2 vibration leaves errors in the preintegrated motion (sample timing and
+# discretisation) far above the sensor's own noise.
+VIO_IMU_NOISE_SCALE = 10.0
 # The wingbeat band taken out of the IMU in the smooth-IMU ablation: above this fraction of
 # the trim's wingbeat frequency.
 SMOOTH_CUTOFF_FRACTION = 0.4
@@ -210,7 +216,7 @@ def episode_runs(ep: Episode, pipelines) -> list[str]:
 def _vio_params():
     from fwavsim.studies.vio import VioParams
 
-    return VioParams(init=VIO_PARAMS_INIT)
+    return VioParams(init=VIO_PARAMS_INIT, imu_noise_scale=VIO_IMU_NOISE_SCALE)
 
 
 def _vio_estimate(ep: Episode, imu: dict | None, workdir: Path) -> dict:
