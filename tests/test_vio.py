@@ -141,3 +141,28 @@ def test_malformed_input_names_the_file(csv_only, target, damage):
 def test_missing_image_names_the_file(csv_only):
     with pytest.raises(ValueError, match=r"\.png"):
         vio.run_vio(csv_only)
+
+
+def test_the_rolling_shutter_compensation_rotates_each_row_to_the_stamp():
+    """A camera yawing at a constant rate (about its own y axis) reading out over 10 ms: a
+    feature on the middle row stays, one on the top row (5 ms before the stamp) moves by
+    fx w dt, one on the bottom row by the opposite; a global shutter moves nothing."""
+    w_y = 2.0  # [rad/s] about the camera's y axis (body = camera here)
+    t = np.arange(0, 200_000_000, 1_000_000, dtype=np.int64)  # 1 kHz for 0.2 s [ns]
+    fx = 266.0
+    seq = vio.EurocSequence(
+        root=Path("."), imu_t_ns=t, gyro_radps=np.tile([0.0, w_y, 0.0], (len(t), 1)),
+        accel_mps2=np.tile([0.0, 0.0, 9.81], (len(t), 1)), gyro_noise_density=1e-4,
+        gyro_random_walk=1e-5, accel_noise_density=1e-3, accel_random_walk=1e-4,
+        cam_t_ns=np.array([100_000_000]), cam_files=[Path("x.png")],
+        intrinsics=(fx, fx, 159.5, 119.5), distortion=np.zeros(4), resolution=(320, 240),
+        T_imu_cam=np.eye(4),
+    )  # fmt: skip
+    K = np.array([[fx, 0, 159.5], [0, fx, 119.5], [0, 0, 1.0]])
+    uv = np.array([[159.5, 119.5], [159.5, 0.0], [159.5, 239.0]])
+    p = vio.VioParams(readout_s=0.01)
+    out = vio._unroll(uv, seq, 100_000_000, p, K, np.zeros(3))
+    np.testing.assert_allclose(out[0], uv[0], atol=1e-9)
+    assert out[1, 0] - uv[1, 0] == pytest.approx(fx * w_y * -0.005, rel=1e-3)
+    assert out[2, 0] - uv[2, 0] == pytest.approx(fx * w_y * 0.005, rel=1e-3)
+    assert np.array_equal(vio._unroll(uv, seq, 100_000_000, vio.VioParams(), K, np.zeros(3)), uv)

@@ -35,6 +35,7 @@ the ablations and the motion levels) and ``figures/`` (Fig. 9).
 from __future__ import annotations
 
 import copy
+import json
 import multiprocessing
 import time
 from collections.abc import Callable
@@ -90,12 +91,13 @@ MOTION_SKIP_S = 0.5
 # off by the wingbeat's rectified vibration (11.5 deg on a room flight's first 0.3 s;
 # 1.8 deg over 0.6 s), which no later frame corrects.
 VIO_PARAMS_INIT = "groundtruth"
-# The IMU noise the VIO assumes: 10x the datasheet densities of sensor.yaml. Tuned on flights
-# outside the study (seed 99, room, low motion, 10 s; and 4 s with a clean global-shutter
-# camera), where 10x cut the ATE from 13.4 to 3.6 m and from 8.7 to 6.5 cm: the wingbeat's
-# +-60 m/s^2 vibration leaves errors in the preintegrated motion (sample timing and
-# discretisation) far above the sensor's own noise.
-VIO_IMU_NOISE_SCALE = 10.0
+# The VIO's settings beyond its defaults, tuned on a flight outside the study (seed 99,
+# room, low motion, 10 s; ATE after each step): the rolling shutter compensated with the
+# camera's readout (camera_info.json) and the gyro (3.6 -> 1.8 m), 10x the datasheet IMU
+# noise (13.4 -> 3.6 m: the wingbeat's +-60 m/s^2 vibration leaves preintegration errors far
+# above the sensor's own noise), 2 px feature noise and a 10 px outlier threshold (1.8 ->
+# 0.26 m: rolling-shutter bands and blur the compensation leaves).
+VIO_TUNED = {"imu_noise_scale": 10.0, "pixel_sigma": 2.0, "outlier_px": 10.0}
 # The wingbeat band taken out of the IMU in the smooth-IMU ablation: above this fraction of
 # the trim's wingbeat frequency.
 SMOOTH_CUTOFF_FRACTION = 0.4
@@ -213,10 +215,10 @@ def episode_runs(ep: Episode, pipelines) -> list[str]:
     return runs
 
 
-def _vio_params():
+def _vio_params(readout_s: float = 0.0):
     from fwavsim.studies.vio import VioParams
 
-    return VioParams(init=VIO_PARAMS_INIT, imu_noise_scale=VIO_IMU_NOISE_SCALE)
+    return VioParams(init=VIO_PARAMS_INIT, readout_s=readout_s, **VIO_TUNED)
 
 
 def _vio_estimate(ep: Episode, imu: dict | None, workdir: Path) -> dict:
@@ -234,7 +236,8 @@ def _vio_estimate(ep: Episode, imu: dict | None, workdir: Path) -> dict:
             seq = replace(seq, imu_t_ns=imu["t_us"].astype(np.int64) * 1000,
                           gyro_radps=np.column_stack([imu[c] for c in ("gx", "gy", "gz")]),
                           accel_mps2=np.column_stack([imu[c] for c in ("ax", "ay", "az")]))  # fmt: skip
-        r = vio.run_vio(seq, _vio_params())
+        info = json.loads((ep.path / "camera" / "camera_info.json").read_text())
+        r = vio.run_vio(seq, _vio_params(info["readout_s"]))
     finally:
         shutil.rmtree(workdir / "euroc", ignore_errors=True)
     poses = np.tile(np.eye(4), (len(r.t_ns), 1, 1))
@@ -336,7 +339,8 @@ def run_odometry(base: dict, out: str | Path, settings: OdometrySettings, *,
     results = {
         "settings": asdict(settings), "motions": MOTIONS, "paper": PAPER, "labels": LABELS,
         "lidar_settings": {k: asdict(v) for k, v in SCENE_SETTINGS.items()},
-        "vio_params": asdict(_vio_params()), "machine": machine_info(torch_used=False),
+        "vio_params": {**asdict(_vio_params()), "readout_s": "the camera's"},
+        "machine": machine_info(torch_used=False),
         "wall_s": time.perf_counter() - started,
         "rows": result.rows, "table": result.table,
     }  # fmt: skip

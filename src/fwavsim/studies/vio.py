@@ -14,7 +14,10 @@ extrinsics). Malformed input raises :class:`ValueError` naming the file.
 **Front end.** KLT on every camera frame: ``goodFeaturesToTrack`` re-detection outside a
 ``min_distance_px`` mask around live tracks up to ``max_features``, pyramidal LK with a
 forward-backward check, a fundamental-matrix RANSAC on the undistorted points, then
-``cv2.undistortPoints`` to undistorted pixel coordinates.
+``cv2.undistortPoints`` to undistorted pixel coordinates. A rolling-shutter camera
+(``readout_s`` > 0, rows read top to bottom around the stamp) has each point rotated to
+where the camera at the stamp sees it, with the gyro integrated between the row's time and
+the stamp (first order: the translation in that time is left).
 
 **Back end.** A sliding window of the last ``window`` keyframes (every ``keyframe_every``-th
 camera frame), each with pose ``x``, velocity ``v`` and IMU bias ``b``; the graph holds
@@ -107,6 +110,10 @@ class VioParams:
     init_sigma_bg_radps: float = 0.01  # prior on the gyroscope bias [rad/s]
     max_speed_mps: float = 20.0  # faster: lost
     lm_iterations: int = 10
+    # Rolling shutter: rows read out top to bottom over this time [s] around the image's
+    # stamp (the middle row's time); each feature is rotated to the stamp with the gyro.
+    # 0: a global shutter (EuRoC's cameras).
+    readout_s: float = 0.0
 
 
 @dataclass
@@ -404,6 +411,47 @@ def _integrate(pim, seq: EurocSequence, t0: int, t1: int) -> None:
             pim.integrateMeasurement(seq.accel_mps2[i], seq.gyro_radps[i], (b - a) * 1e-9)
 
 
+def _unroll(uv: np.ndarray, seq: EurocSequence, t_ns: int, p: VioParams, K: np.ndarray,
+            gyro_bias: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Undistorted pixels ``uv`` of a rolling-shutter image stamped ``t_ns`` moved to where
+    the camera at ``t_ns`` sees each (first order: the rotation between a row's time, offset
+    ``(v / (h - 1) - 0.5) readout_s``, and the stamp, integrated from the gyro; the
+    translation in that time, millimetres, is left)."""
+    if p.readout_s <= 0.0 or len(uv) == 0:
+        return uv
+    h = seq.resolution[1]
+    dt = (uv[:, 1] / (h - 1) - 0.5) * p.readout_s  # [s]
+    half = 0.5 * p.readout_s
+    t, gyro = seq.imu_t_ns, seq.gyro_radps - gyro_bias
+    sel = np.nonzero((t >= t_ns - 1e9 * half) & (t <= t_ns + 1e9 * half))[0]
+    r_cb = seq.T_imu_cam[:3, :3].T
+    if len(sel) == 0:
+        w = r_cb @ gyro[min(int(np.searchsorted(t, t_ns)), len(t) - 1)]
+        angles = np.outer(dt, w)
+    else:  # the camera's rotation vector from the stamp to each row (trapezoids)
+        tau = (t[sel] - t_ns) * 1e-9
+        w = gyro[sel] @ r_cb.T
+        cum = np.vstack([np.zeros(3), np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(tau)[:, None],
+                                                axis=0)])  # fmt: skip
+        angles = np.column_stack([np.interp(dt, tau, cum[:, k]) - np.interp(0.0, tau, cum[:, k])
+                                  for k in range(3)])  # fmt: skip
+    rays = np.linalg.solve(K, np.column_stack([uv, np.ones(len(uv))]).T).T
+    moved = np.einsum("nij,nj->ni", _rotations(angles), rays)
+    out = (K @ moved.T).T
+    return out[:, :2] / out[:, 2:3]
+
+
+def _rotations(rotvecs: np.ndarray) -> np.ndarray:
+    """Rotation matrices (n, 3, 3) of rotation vectors (n, 3) [rad] (Rodrigues)."""
+    theta = np.linalg.norm(rotvecs, axis=1)
+    k = rotvecs / np.where(theta > 1e-12, theta, 1.0)[:, None]
+    kx = np.zeros((len(k), 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx -= kx.transpose(0, 2, 1)
+    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
+    return np.eye(3) + s * kx + (1 - c) * kx @ kx
+
+
 def _initial_state(seq: EurocSequence, p: VioParams, t0: int) -> gtsam.NavState:
     if p.init == "groundtruth":
         if seq.gt_t_ns is None:
@@ -575,6 +623,8 @@ def run_vio(seq_or_path: EurocSequence | str | Path, params: VioParams | None = 
         started = time.perf_counter()
         t_ns = int(seq.cam_t_ns[fi])
         ids, uv = tracker.step(_read_image(seq.cam_files[fi]))
+        bg = values.atConstantBias(_kb(window[-1])).gyroscope()
+        uv = _unroll(uv, seq, t_ns, p, tracker.K, np.asarray(bg))
         if fi == first:
             rec.add(t_ns, nav.pose(), started)
             for tid, z in zip(ids, uv):
