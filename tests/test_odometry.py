@@ -166,13 +166,14 @@ def test_the_smooth_imu_keeps_the_slow_signal_and_drops_the_wingbeat(study):
     freq = np.fft.rfftfreq(len(imu["t_us"]), 1e-3)
     at_f = np.argmin(np.abs(freq - f))
     low = freq < 0.2 * f
+    hann = np.hanning(len(imu["t_us"]))  # else the wingbeat line leaks into every bin
     for c in ("ax", "gy"):
-        recorded, out = np.abs(np.fft.rfft(imu[c])), np.abs(np.fft.rfft(smooth[c]))
+        recorded, out = (np.abs(np.fft.rfft(hann * x)) for x in (imu[c], smooth[c]))
         assert out[at_f] < 0.05 * recorded[at_f], c  # the wingbeat line is gone
         assert np.allclose(out[low], recorded[low], rtol=0.05, atol=0.05 * recorded[low].max())
         # What is taken away is the noise-free signal's wingbeat: the noise stays.
-        removed = np.abs(np.fft.rfft(imu[c] - smooth[c]))
-        true = np.abs(np.fft.rfft(imu[f"true_{c}"]))
+        removed = np.abs(np.fft.rfft(hann * (imu[c] - smooth[c])))
+        true = np.abs(np.fft.rfft(hann * imu[f"true_{c}"]))
         assert removed[at_f] == pytest.approx(true[at_f], rel=0.02), c
 
 

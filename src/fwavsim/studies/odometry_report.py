@@ -142,7 +142,8 @@ def odometry_table(results: dict) -> str:
 
 def figure9(out: Path, results: dict) -> list[Path]:
     """Fig. 9: per nominal cell, the first flight's true LiDAR (and IMU) path from above
-    with each pipeline's estimate after SE(3) alignment; ``figures/fig9_trajectories.png``."""
+    with each pipeline's estimate after SE(3) alignment (dotted where the run failed),
+    within the truth's extent; ``figures/fig9_trajectories.png``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -166,6 +167,8 @@ def figure9(out: Path, results: dict) -> list[Path]:
             continue
         ep = Episode(out / slug / estimates[0].name)
         mounts = sensor_mounts(ep.meta)
+        row = next(r for r in results["rows"] if r["seed"] == 0 and all(
+            r[k] == c[k] for k in ("scene", "motion", "variant")))  # fmt: skip
         truth_drawn = False
         for tum in sorted(estimates[0].glob("*.tum")):
             rows = np.loadtxt(tum, ndmin=2)
@@ -179,8 +182,14 @@ def figure9(out: Path, results: dict) -> list[Path]:
             est.align(ref)
             if not truth_drawn:
                 ax.plot(truth[:, 0, 3], truth[:, 1, 3], "k-", lw=2.0, label="ground truth")
+                lo, hi = truth[:, :2, 3].min(axis=0) - 0.5, truth[:, :2, 3].max(axis=0) + 0.5
                 truth_drawn = True
-            ax.plot(est.positions_xyz[:, 0], est.positions_xyz[:, 1], lw=1.0, label=tum.stem)
+            failed = bool(row.get(f"{tum.stem}_failed"))
+            ax.plot(est.positions_xyz[:, 0], est.positions_xyz[:, 1], ":" if failed else "-",
+                    lw=1.0, label=tum.stem + (" (failed)" if failed else ""))  # fmt: skip
+        if truth_drawn:  # the truth's extent: a diverged estimate leaves it
+            ax.set_xlim(lo[0], hi[0])
+            ax.set_ylim(lo[1], hi[1])
         ax.set(title=f"{c['scene']}, {c['motion']} motion", xlabel="x [m]", ylabel="y [m]",
                aspect="equal")  # fmt: skip
         ax.grid(alpha=0.3)
