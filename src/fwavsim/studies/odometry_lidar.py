@@ -28,7 +28,7 @@ registration on one thread.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -81,7 +81,6 @@ class LidarEstimate:
     ms: np.ndarray
     error: str | None = None
     deskew: bool = False
-    notes: dict = field(default_factory=dict)
 
 
 def _scans(ep: Episode):
@@ -117,13 +116,11 @@ def run_lidar(name: str, episode_dir: str | Path, settings: LidarSettings,
     return {"kiss-icp": _kiss, "genz-icp": _genz}[name](ep, settings, is_sweep(ep))
 
 
-def _finish(times: list, poses: list, ms: list, error: str | None, deskew: bool,
-            **notes) -> LidarEstimate:  # fmt: skip
+def _finish(times: list, poses: list, ms: list, error: str | None, deskew: bool) -> LidarEstimate:
     p = np.array(poses).reshape(-1, 4, 4)
     if len(p):  # in the frame of the first estimate
         p = np.linalg.inv(p[0]) @ p
-    return LidarEstimate(np.asarray(times, dtype=np.int64), p, np.asarray(ms), error, deskew,
-                         notes)  # fmt: skip
+    return LidarEstimate(np.asarray(times, dtype=np.int64), p, np.asarray(ms), error, deskew)
 
 
 def _kiss(ep: Episode, s: LidarSettings, deskew: bool) -> LidarEstimate:
