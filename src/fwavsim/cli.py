@@ -373,6 +373,9 @@ def bench(
     rounds: Annotated[
         int, typer.Option(min=1, max=100, help="interleaved rounds (best kept, spread = noise)")
     ] = 3,
+    profile: Annotated[
+        bool, typer.Option(help="also where the full step's time goes, part by part")
+    ] = False,
     sensors: Annotated[
         bool, typer.Option(help="also the LiDAR and sensor-episode figures")
     ] = False,
@@ -428,6 +431,25 @@ def bench(
         "(default fractal field, 6 octaves)"
     )
     console.print(f"default fractal field: {r.fractal_points_per_s:,.0f} points sampled per second")
+    if profile:
+        from fwavsim.experiments.bench import bench_profile
+
+        with console.status("step profile"):
+            p = bench_profile(vehicle, seconds, rounds)
+        table = Table(title="where the full step (b) goes, per step (CPU cycle counter, "
+                      f"{p.cycles_per_us:,.0f} cycles/us)")  # fmt: skip
+        for col in ("part", "us/step", "share of the profiled step"):
+            table.add_column(col)
+        for name, us in [*p.parts_us.items(), ("Python of each advance call, per step",
+                                                p.python_us)]:  # fmt: skip
+            table.add_row(name, f"{us:.3f}", f"{us / p.profiled_us:.0%}")
+        table.add_row("profiled step (wall)", f"{p.profiled_us:.3f}", "100%")
+        console.print(table)
+        console.print(
+            f"full step unprofiled {p.full_us:.3f} us; bare mj_step {p.bare_us:.3f} us from "
+            f"Python, {p.bare_batched_us:.3f} us in calls of 100; the step's overhead over "
+            f"its own mj_step1 + mj_step2: {p.overhead_us:.3f} us"
+        )
     if sensors:
         with console.status("sensor benchmarks"):
             b = bench_sensors(seconds, rounds)

@@ -65,9 +65,14 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
-from fwavsim.aero.coefficients import coefficients_kernel
+from fwavsim.aero.coefficients import (
+    coefficients_kernel,
+    double_angle_form,
+    has_double_angle_form,
+)
 
 # Layout of the per-wing output vector written by :func:`wing_forces`.
 OUT_LIFT = 0  # translational lift, world frame [N] (3)
@@ -105,10 +110,68 @@ def _sign(x):
     return 1.0 if x >= 0.0 else -1.0
 
 
+# The strip loop runs over a strip table: a flat float64 buffer of chunks of CHUNK points,
+# each chunk T_ROWS rows of CHUNK values (structure of arrays). A row's stride is a
+# compile-time constant and every row lies in the one buffer, so LLVM can prove the loops'
+# reads and writes apart and vectorise them (AVX2: 4 points an instruction); with one array
+# per quantity it needs a run-time alias check per pair of arrays and declines. The last
+# chunk is padded with points of zero area. Rows:
+CHUNK = 16
+# constants of each point (wing frame): its point on the pitch axis, its centre of pressure,
+# its mid-chord point, area, chord, and its added-mass impulse per unit normal velocity
+T_AX, T_AY, T_AZ, T_PX, T_PY, T_PZ, T_MX, T_MY, T_MZ, T_AREA, T_CHORD, T_KAM = range(12)
+# per step: wind (wing frame), unit relative air velocity normal to the span, its normal and
+# chordwise components, airspeed, mid-chord normal velocity, the coefficients
+T_G0, T_G1, T_G2, T_UX, T_UY, T_UZ, T_UN, T_UC, T_SPEED, T_VN, T_CL, T_CD = range(12, 24)
+# per step, the strip's terms of the wing's sums: lift, drag, rotational force, torque about
+# the hinge (each 3), and the impulse m_a v_n with its moments m_a v_n x_mid and m_a v_n w
+T_LIFT, T_DRAG, T_ROT, T_TORQUE, T_IMP, T_IMP_X, T_IMP_G = 24, 27, 30, 33, 36, 37, 40
+T_ROWS = 43
+
+
+@njit(cache=True)
+def strip_table_size(n_strips):
+    """Length of a wing's strip table for ``n_strips`` strips and the probe point; its
+    last entry holds the wing's rotational added inertia ``sum I_a`` [kg m^2]."""
+    return -(-(n_strips + 1) // CHUNK) * T_ROWS * CHUNK + 1
+
+
+@njit(cache=True)
+def fill_strip_table(axes_local, cp_local, mid_local, chord, area, rho, table):
+    """Write the constant rows of a wing's strip table (see :data:`CHUNK`) and its added
+    inertia; the probe point (last row of ``cp_local``) gets zero chord and area."""
+    table[:] = 0.0
+    c0, c1, c2 = axes_local[1, 0], axes_local[1, 1], axes_local[1, 2]
+    am_coeff = -rho * 0.25 * math.pi
+    n = chord.size
+    inertia_a = 0.0
+    for j in range(n + 1):
+        t = (j // CHUNK) * T_ROWS * CHUNK + j % CHUNK
+        px, py, pz = cp_local[j, 0], cp_local[j, 1], cp_local[j, 2]
+        off = px * c0 + py * c1 + pz * c2
+        table[t + T_AX * CHUNK] = px - off * c0
+        table[t + T_AY * CHUNK] = py - off * c1
+        table[t + T_AZ * CHUNK] = pz - off * c2
+        table[t + T_PX * CHUNK] = px
+        table[t + T_PY * CHUNK] = py
+        table[t + T_PZ * CHUNK] = pz
+        for i in range(3):
+            table[t + (T_MX + i) * CHUNK] = mid_local[j, i]
+        if j < n:
+            table[t + T_AREA * CHUNK] = area[j]
+            table[t + T_CHORD * CHUNK] = chord[j]
+            table[t + T_KAM * CHUNK] = -am_coeff * chord[j] * area[j]
+            cj = chord[j]
+            inertia_a += (math.pi / 128.0) * rho * cj * cj * cj * area[j]
+    table[table.size - 1] = inertia_a
+
+
 # No fast-math: with it, this function compiled inside the simulator's kernel and compiled
 # on its own (a direct call, as the tests make) could round differently, and a process that
 # had made both gave other last bits (seen in lift, 1e-17) than a fresh one; the step is
-# not measurably faster with it (fwavsim bench, 2026-12-13).
+# not measurably faster with it (fwavsim bench, 2026-12-13). Without it LLVM neither
+# reassociates nor contracts into FMAs, so the vectorised strip loops give the same bits
+# as scalar code, on any x86-64.
 @njit(cache=True, error_model="numpy")
 def wing_forces(
     origin,
@@ -159,7 +222,36 @@ def wing_forces(
         Physics step [s] for the added-mass differences.
     torque_ref : (3,)
         Point about which the total torque is reported [m].
+
+    This builds the strip table on every call; the simulator keeps one per wing and calls
+    :func:`wing_loads`.
     """
+    table = np.empty(strip_table_size(chord.size))
+    fill_strip_table(axes_local, cp_local, mid_local, chord, area, params[0], table)
+    wing_loads(origin, rot, lin_vel, ang_vel, vel_ref, axes_local, chord.size, table, wind,
+               params, prev, has_prev, dt, torque_ref, out)  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def wing_loads(
+    origin,
+    rot,
+    lin_vel,
+    ang_vel,
+    vel_ref,
+    axes_local,
+    n_strips,
+    table,
+    wind,
+    params,
+    prev,
+    has_prev,
+    dt,
+    torque_ref,
+    out,
+):
+    """:func:`wing_forces` over the wing's strip table (:func:`fill_strip_table`, made with
+    the same air density) of ``n_strips`` strips; the table's per-step rows are scratch."""
     rho = params[0]
     model_id = int(params[1])
     cl_max, cd_min, cd_max = params[2], params[3], params[4]
@@ -169,6 +261,11 @@ def wing_forces(
     am_model = int(params[8])
     inv_dt = 1.0 / dt
     am_coeff = -rho * 0.25 * math.pi
+    if c_rot_fixed < 0.0:  # thin-airfoil value, flow meeting the leading or trailing edge
+        c_rot_le = math.pi * (0.75 - x0)
+        c_rot_te = math.pi * (0.75 - (1.0 - x0))
+    else:
+        c_rot_le = c_rot_te = c_rot_fixed
 
     # Work in the wing frame: rotate the body motion in once, the loads out once.
     r0, r1, r2, r3, r4, r5, r6, r7, r8 = (
@@ -197,116 +294,157 @@ def wing_forces(
     c0, c1, c2 = axes_local[1, 0], axes_local[1, 1], axes_local[1, 2]
     n0, n1, n2 = axes_local[2, 0], axes_local[2, 1], axes_local[2, 2]
     omega_s = w0 * s0 + w1 * s1 + w2 * s2
+    n_points = n_strips + 1
+    n_chunks = -(-n_points // CHUNK)
+    for j in range(n_points):  # the wind, row by row into the table's rows
+        t = (j // CHUNK) * T_ROWS * CHUNK + j % CHUNK
+        table[t + T_G0 * CHUNK] = wind[j, 0]
+        table[t + T_G1 * CHUNK] = wind[j, 1]
+        table[t + T_G2 * CHUNK] = wind[j, 2]
 
-    # Local accumulators; torque about the wing-frame origin.
+    for k in range(n_chunks):
+        b = k * T_ROWS * CHUNK
+        for j in range(CHUNK):
+            t = b + j
+            # Wind in the wing frame.
+            gx, gy, gz = table[t + T_G0 * CHUNK], table[t + T_G1 * CHUNK], table[t + T_G2 * CHUNK]
+            g0 = r0 * gx + r3 * gy + r6 * gz
+            g1 = r1 * gx + r4 * gy + r7 * gz
+            g2 = r2 * gx + r5 * gy + r8 * gz
+            # Relative air velocity of the strip's point on the pitch axis (the centre of
+            # pressure less its chordwise offset): the pitch rotation enters through the
+            # rotational term only, as in Sane & Dickinson's quasi-steady model.
+            ex, ey, ez = _cross(w0, w1, w2, table[t + T_AX * CHUNK], table[t + T_AY * CHUNK],
+                                table[t + T_AZ * CHUNK])  # fmt: skip
+            ux = g0 - (v0 + ex)
+            uy = g1 - (v1 + ey)
+            uz = g2 - (v2 + ez)
+            us = ux * s0 + uy * s1 + uz * s2
+            ux -= us * s0
+            uy -= us * s1
+            uz -= us * s2
+            speed = math.sqrt(ux * ux + uy * uy + uz * uz)
+            inv = 1.0 / speed if speed > 1e-12 else 1.0
+            ux *= inv
+            uy *= inv
+            uz *= inv
+            # Normal velocity of the mid-chord point relative to the air.
+            mx, my, mz = table[t + T_MX * CHUNK], table[t + T_MY * CHUNK], table[t + T_MZ * CHUNK]
+            ex, ey, ez = _cross(w0, w1, w2, mx, my, mz)
+            table[t + T_VN * CHUNK] = (
+                (v0 + ex - g0) * n0 + (v1 + ey - g1) * n1 + (v2 + ez - g2) * n2
+            )
+            table[t + T_G0 * CHUNK] = g0
+            table[t + T_G1 * CHUNK] = g1
+            table[t + T_G2 * CHUNK] = g2
+            table[t + T_UX * CHUNK] = ux
+            table[t + T_UY * CHUNK] = uy
+            table[t + T_UZ * CHUNK] = uz
+            table[t + T_UN * CHUNK] = ux * n0 + uy * n1 + uz * n2
+            table[t + T_UC * CHUNK] = ux * c0 + uy * c1 + uz * c2
+            table[t + T_SPEED * CHUNK] = speed
+        _coefficient_rows(table, b, model_id, cl_max, cd_min, cd_max)
+        for j in range(CHUNK):
+            t = b + j
+            ux, uy, uz = table[t + T_UX * CHUNK], table[t + T_UY * CHUNK], table[t + T_UZ * CHUNK]
+            un, uc = table[t + T_UN * CHUNK], table[t + T_UC * CHUNK]
+            speed = table[t + T_SPEED * CHUNK]
+            area, chord = table[t + T_AREA * CHUNK], table[t + T_CHORD * CHUNK]
+            moving = speed > 1e-12
+            q = 0.5 * rho * speed * speed * area
+            # Lift direction: s x u_hat, turned to the pushed side of the plate.
+            lx, ly, lz = _cross(s0, s1, s2, ux, uy, uz)
+            turn = -1.0 if (lx * n0 + ly * n1 + lz * n2) * un < 0.0 else 1.0
+            lx, ly, lz = turn * lx, turn * ly, turn * lz
+            ql = q * table[t + T_CL * CHUNK] if moving else 0.0
+            qd = q * table[t + T_CD * CHUNK] if moving else 0.0
+            flow_from_le = uc >= 0.0
+            side = _sign(un)
+            alpha_dot = -omega_s * side * (1.0 if flow_from_le else -1.0)
+            c_rot = c_rot_le if flow_from_le else c_rot_te
+            f_rot = c_rot * rho * speed * alpha_dot * chord * area * side
+            f_rot = f_rot if moving and rot_on else 0.0
+            table[t + T_LIFT * CHUNK] = ql * lx
+            table[t + (T_LIFT + 1) * CHUNK] = ql * ly
+            table[t + (T_LIFT + 2) * CHUNK] = ql * lz
+            table[t + T_DRAG * CHUNK] = qd * ux
+            table[t + (T_DRAG + 1) * CHUNK] = qd * uy
+            table[t + (T_DRAG + 2) * CHUNK] = qd * uz
+            table[t + T_ROT * CHUNK] = f_rot * n0
+            table[t + (T_ROT + 1) * CHUNK] = f_rot * n1
+            table[t + (T_ROT + 2) * CHUNK] = f_rot * n2
+            fx = ql * lx + qd * ux if moving else 0.0
+            fy = ql * ly + qd * uy if moving else 0.0
+            fz = ql * lz + qd * uz if moving else 0.0
+            if moving and rot_on:
+                fx += f_rot * n0
+                fy += f_rot * n1
+                fz += f_rot * n2
+            tx, ty, tz = _cross(table[t + T_PX * CHUNK], table[t + T_PY * CHUNK],
+                                table[t + T_PZ * CHUNK], fx, fy, fz)  # fmt: skip
+            table[t + T_TORQUE * CHUNK] = tx
+            table[t + (T_TORQUE + 1) * CHUNK] = ty
+            table[t + (T_TORQUE + 2) * CHUNK] = tz
+            # This strip's impulse m_a v_n n (summed over the wing, differenced below).
+            ma_vn = table[t + T_KAM * CHUNK] * table[t + T_VN * CHUNK]
+            table[t + T_IMP * CHUNK] = ma_vn
+            table[t + T_IMP_X * CHUNK] = ma_vn * table[t + T_MX * CHUNK]
+            table[t + (T_IMP_X + 1) * CHUNK] = ma_vn * table[t + T_MY * CHUNK]
+            table[t + (T_IMP_X + 2) * CHUNK] = ma_vn * table[t + T_MZ * CHUNK]
+            table[t + T_IMP_G * CHUNK] = ma_vn * table[t + T_G0 * CHUNK]
+            table[t + (T_IMP_G + 1) * CHUNK] = ma_vn * table[t + T_G1 * CHUNK]
+            table[t + (T_IMP_G + 2) * CHUNK] = ma_vn * table[t + T_G2 * CHUNK]
+
+    # The wing's sums, strip by strip in order (so they round as a plain loop would).
     lift_x = lift_y = lift_z = drag_x = drag_y = drag_z = 0.0
     rot_x = rot_y = rot_z = am_x = am_y = am_z = 0.0
     tq_x = tq_y = tq_z = 0.0
     amt_x = amt_y = amt_z = 0.0  # normal-only added-mass moment about the origin
-    # Impulse sums (wing frame): sum m_a v_n, sum m_a v_n x_j, sum m_a v_n w_j, sum I_a.
+    # Impulse sums (wing frame): sum m_a v_n, sum m_a v_n x_j, sum m_a v_n w_j.
     imp = 0.0
     imp_x = imp_y = imp_z = 0.0
     imp_gx = imp_gy = imp_gz = 0.0
-    inertia_a = 0.0
-    n_strips = chord.size
-    for j in range(n_strips + 1):
-        # Wind in the wing frame.
-        gx, gy, gz = wind[j, 0], wind[j, 1], wind[j, 2]
-        g0 = r0 * gx + r3 * gy + r6 * gz
-        g1 = r1 * gx + r4 * gy + r7 * gz
-        g2 = r2 * gx + r5 * gy + r8 * gz
-        # Relative air velocity of the strip's point on the pitch axis (the centre of
-        # pressure less its chordwise offset): the pitch rotation enters through the
-        # rotational term only, as in Sane & Dickinson's quasi-steady model.
-        px, py, pz = cp_local[j, 0], cp_local[j, 1], cp_local[j, 2]
-        off = px * c0 + py * c1 + pz * c2
-        ex, ey, ez = _cross(w0, w1, w2, px - off * c0, py - off * c1, pz - off * c2)
-        ux = g0 - (v0 + ex)
-        uy = g1 - (v1 + ey)
-        uz = g2 - (v2 + ez)
-        us = ux * s0 + uy * s1 + uz * s2
-        ux -= us * s0
-        uy -= us * s1
-        uz -= us * s2
-        speed = math.sqrt(ux * ux + uy * uy + uz * uz)
-        if speed > 1e-12:
-            inv = 1.0 / speed
-            ux *= inv
-            uy *= inv
-            uz *= inv
-        un = ux * n0 + uy * n1 + uz * n2
-        uc = ux * c0 + uy * c1 + uz * c2
-        if j == n_strips:  # probe point: angle of attack and airspeed only
-            out[OUT_AOA] = math.atan2(abs(un), abs(uc))
-            out[OUT_AIRSPEED] = speed
-            break
-
-        fx = fy = fz = 0.0
-        if speed > 1e-12:
-            cl, cd = coefficients_kernel(model_id, abs(un), abs(uc), cl_max, cd_min, cd_max)
-            q = 0.5 * rho * speed * speed * area[j]
-            # Lift direction: s x u_hat, turned to the pushed side of the plate.
-            lx, ly, lz = _cross(s0, s1, s2, ux, uy, uz)
-            if (lx * n0 + ly * n1 + lz * n2) * un < 0.0:
-                lx, ly, lz = -lx, -ly, -lz
-            ql, qd = q * cl, q * cd
-            lift_x += ql * lx
-            lift_y += ql * ly
-            lift_z += ql * lz
-            drag_x += qd * ux
-            drag_y += qd * uy
-            drag_z += qd * uz
-            fx = ql * lx + qd * ux
-            fy = ql * ly + qd * uy
-            fz = ql * lz + qd * uz
-            if rot_on:
-                flow_from_le = uc >= 0.0
-                if c_rot_fixed < 0.0:
-                    c_rot = math.pi * (0.75 - (x0 if flow_from_le else 1.0 - x0))
-                else:
-                    c_rot = c_rot_fixed
-                side = _sign(un)
-                alpha_dot = -omega_s * side * (1.0 if flow_from_le else -1.0)
-                f_rot = c_rot * rho * speed * alpha_dot * chord[j] * area[j] * side
-                rot_x += f_rot * n0
-                rot_y += f_rot * n1
-                rot_z += f_rot * n2
-                fx += f_rot * n0
-                fy += f_rot * n1
-                fz += f_rot * n2
-        tx, ty, tz = _cross(px, py, pz, fx, fy, fz)
-        tq_x += tx
-        tq_y += ty
-        tq_z += tz
-
-        # Normal velocity of the mid-chord point relative to the air.
-        mx, my, mz = mid_local[j, 0], mid_local[j, 1], mid_local[j, 2]
-        ex, ey, ez = _cross(w0, w1, w2, mx, my, mz)
-        vn = (v0 + ex - g0) * n0 + (v1 + ey - g1) * n1 + (v2 + ez - g2) * n2
+    for j in range(n_strips):
+        t = (j // CHUNK) * T_ROWS * CHUNK + j % CHUNK
+        lift_x += table[t + T_LIFT * CHUNK]
+        lift_y += table[t + (T_LIFT + 1) * CHUNK]
+        lift_z += table[t + (T_LIFT + 2) * CHUNK]
+        drag_x += table[t + T_DRAG * CHUNK]
+        drag_y += table[t + (T_DRAG + 1) * CHUNK]
+        drag_z += table[t + (T_DRAG + 2) * CHUNK]
+        rot_x += table[t + T_ROT * CHUNK]
+        rot_y += table[t + (T_ROT + 1) * CHUNK]
+        rot_z += table[t + (T_ROT + 2) * CHUNK]
+        tq_x += table[t + T_TORQUE * CHUNK]
+        tq_y += table[t + (T_TORQUE + 1) * CHUNK]
+        tq_z += table[t + (T_TORQUE + 2) * CHUNK]
         if am_model == AM_IMPULSE:
-            # This strip's impulse m_a v_n n, summed over the wing (differenced below).
-            ma_vn = -am_coeff * chord[j] * area[j] * vn
-            imp += ma_vn
-            imp_x += ma_vn * mx
-            imp_y += ma_vn * my
-            imp_z += ma_vn * mz
-            imp_gx += ma_vn * g0
-            imp_gy += ma_vn * g1
-            imp_gz += ma_vn * g2
-            cj = chord[j]
-            inertia_a += (math.pi / 128.0) * rho * cj * cj * cj * area[j]
+            imp += table[t + T_IMP * CHUNK]
+            imp_x += table[t + T_IMP_X * CHUNK]
+            imp_y += table[t + (T_IMP_X + 1) * CHUNK]
+            imp_z += table[t + (T_IMP_X + 2) * CHUNK]
+            imp_gx += table[t + T_IMP_G * CHUNK]
+            imp_gy += table[t + (T_IMP_G + 1) * CHUNK]
+            imp_gz += table[t + (T_IMP_G + 2) * CHUNK]
         elif am_model == AM_NORMAL_ONLY:
+            vn = table[t + T_VN * CHUNK]
             if has_prev:
-                f_am = am_coeff * chord[j] * area[j] * (vn - prev[j]) * inv_dt
+                f_am = (am_coeff * table[t + T_CHORD * CHUNK] * table[t + T_AREA * CHUNK]
+                        * (vn - prev[j]) * inv_dt)  # fmt: skip
                 fx, fy, fz = f_am * n0, f_am * n1, f_am * n2
                 am_x += fx
                 am_y += fy
                 am_z += fz
-                tx, ty, tz = _cross(mx, my, mz, fx, fy, fz)
+                tx, ty, tz = _cross(table[t + T_MX * CHUNK], table[t + T_MY * CHUNK],
+                                    table[t + T_MZ * CHUNK], fx, fy, fz)  # fmt: skip
                 amt_x += tx
                 amt_y += ty
                 amt_z += tz
             prev[j] = vn
+    # The probe point: angle of attack and airspeed only.
+    t = (n_strips // CHUNK) * T_ROWS * CHUNK + n_strips % CHUNK
+    out[OUT_AOA] = math.atan2(abs(table[t + T_UN * CHUNK]), abs(table[t + T_UC * CHUNK]))
+    out[OUT_AIRSPEED] = table[t + T_SPEED * CHUNK]
 
     # Back to the world frame; torque moved from the origin to ``torque_ref``.
     _store_rotated(out, OUT_LIFT, rot, lift_x, lift_y, lift_z)
@@ -314,6 +452,7 @@ def wing_forces(
     _store_rotated(out, OUT_ROT, rot, rot_x, rot_y, rot_z)
     if am_model == AM_IMPULSE:
         _store_rotated(out, OUT_TORQUE, rot, tq_x, tq_y, tq_z)
+        inertia_a = table[table.size - 1]
         _impulse_loads(out, rot, prev, n_strips, has_prev, inv_dt, imp, imp_x, imp_y, imp_z,
                        imp_gx, imp_gy, imp_gz, inertia_a * omega_s, v0, v1, v2, s0, s1, s2,
                        n0, n1, n2)  # fmt: skip
@@ -341,6 +480,29 @@ def wing_forces(
     out[OUT_TORQUE] += dx
     out[OUT_TORQUE + 1] += dy
     out[OUT_TORQUE + 2] += dz
+
+
+@njit(cache=True, inline="always")
+def _coefficient_rows(table, b, model_id, cl_max, cd_min, cd_max):
+    """C_L and C_D rows of the chunk at ``b`` from its |u.n| and |u.c| rows: a vectorised
+    loop for the models of the sin 2a / cos 2a form, a loop of calls for the others."""
+    if has_double_angle_form(model_id):
+        a, b0, k, one_minus = double_angle_form(model_id, cl_max, cd_min, cd_max)
+        for j in range(CHUNK):
+            t = b + j
+            sin_a, cos_a = abs(table[t + T_UN * CHUNK]), abs(table[t + T_UC * CHUNK])
+            sin2 = 2.0 * sin_a * cos_a
+            cos2 = cos_a * cos_a - sin_a * sin_a
+            table[t + T_CL * CHUNK] = a * sin2
+            table[t + T_CD * CHUNK] = b0 + k * (1.0 - cos2) if one_minus else b0 - k * cos2
+    else:
+        for j in range(CHUNK):
+            t = b + j
+            cl, cd = coefficients_kernel(model_id, abs(table[t + T_UN * CHUNK]),
+                                         abs(table[t + T_UC * CHUNK]), cl_max, cd_min,
+                                         cd_max)  # fmt: skip
+            table[t + T_CL * CHUNK] = cl
+            table[t + T_CD * CHUNK] = cd
 
 
 @njit(cache=True, inline="always")
@@ -406,12 +568,13 @@ def wing_points(origin, rot, cp_local, out):
 
 
 @njit(cache=True)
-def body_drag(vel, wind, rho, frontal_area, drag_coefficient, out):
+def body_drag(vx, vy, vz, wind, rho, frontal_area, drag_coefficient, out):
     """Bluff-body drag (seed eq. 3), ``-0.5 rho S C_D |v_rel| v_rel``, into ``out`` [N].
 
-    ``v_rel = vel - wind`` is the body's velocity relative to the air at its centre of mass.
+    ``v_rel = (vx, vy, vz) - wind`` is the body's velocity [m/s] relative to the air at its
+    centre of mass.
     """
-    vx, vy, vz = vel[0] - wind[0], vel[1] - wind[1], vel[2] - wind[2]
+    vx, vy, vz = vx - wind[0], vy - wind[1], vz - wind[2]
     k = -0.5 * rho * frontal_area * drag_coefficient * math.sqrt(vx * vx + vy * vy + vz * vz)
     out[0] = k * vx
     out[1] = k * vy

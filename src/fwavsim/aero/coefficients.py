@@ -88,6 +88,28 @@ def coefficients_kernel(
     return 1.2 * sin2, 1.4 - cos2
 
 
+@njit(cache=True, inline="always")
+def has_double_angle_form(model_id: int) -> bool:
+    """Whether model ``model_id`` is ``C_L = a sin 2a`` and ``C_D = b + k (1 - cos 2a)`` or
+    ``b - k cos 2a`` (:func:`double_angle_form`)."""
+    return model_id != MODEL_DICKINSON1999
+
+
+@njit(cache=True, inline="always")
+def double_angle_form(model_id: int, cl_max: float, cd_min: float, cd_max: float):
+    """``(a, b, k, one_minus)`` of a model of :func:`has_double_angle_form`, with the
+    constants grouped as :func:`coefficients_kernel` evaluates them (so the same bits):
+    ``C_L = a sin 2a``; ``C_D = b + k (1 - cos 2a)`` if ``one_minus``, else
+    ``b - k cos 2a``."""
+    if model_id == MODEL_FWAVSIM:
+        return cl_max, cd_min, (cd_max - cd_min) * 0.5, True
+    if model_id == MODEL_FWAVSIM_PRINTED:
+        return cl_max, cd_min, cd_max - cd_min, True
+    if model_id == MODEL_WHITNEY2010:
+        return 1.8, 1.9, 1.5, False
+    return 1.2, 1.4, 1.0, False  # MODEL_WANG2004
+
+
 def force_coefficients(
     model: str,
     alpha_rad: np.ndarray | float,

@@ -172,6 +172,84 @@ def bench_step(
 
 
 @dataclass
+class StepProfile:
+    """Where a full step's time goes (constant wind, as (b)): microseconds per step per part
+    (``fwavsim.sim.kernels.PROFILE_PARTS``, from the CPU's cycle counter), the Python of
+    each ``advance`` call spread over its steps, the unprofiled full step and bare
+    ``mj_step`` (from Python, one call a step, and in one call of 100 steps)."""
+
+    parts_us: dict[str, float]
+    python_us: float
+    full_us: float
+    profiled_us: float
+    bare_us: float
+    bare_batched_us: float
+    cycles_per_us: float
+
+    @property
+    def overhead_us(self) -> float:
+        """The full step less MuJoCo's own ``mj_step1`` + ``mj_step2`` [us]."""
+        return self.full_us - self.parts_us["mj_step1"] - self.parts_us["mj_step2"]
+
+
+def _cycles_per_us(seconds: float = 0.2) -> float:
+    """The cycle counter's rate against ``time.perf_counter`` [cycles/us]."""
+    from numba import njit
+
+    from fwavsim.sim.mjcall import read_cycles
+
+    cycles = njit(lambda: read_cycles())
+    cycles()
+    t0, c0 = time.perf_counter(), cycles()
+    while time.perf_counter() - t0 < seconds:
+        pass
+    return (cycles() - c0) / ((time.perf_counter() - t0) * 1e6)
+
+
+def bench_profile(vehicle: str = "fwavsim-default", seconds: float = 1.0, rounds: int = 3):
+    """Profile the full step of :func:`bench_step`'s (b): each part's cycles over ``seconds``
+    of episode-like calls (best round of ``rounds``, by total time), against the same calls
+    unprofiled and bare ``mj_step``, interleaved."""
+    from fwavsim.sim import kernels as K
+
+    cfg = load_vehicle(vehicle)
+    sim = Simulator(build_vehicle(cfg, ground=False))
+    sim.run(100)
+    bare_model, bare_data = sim.model, mujoco.MjData(sim.model)
+    bare_data.qpos[:] = sim.data.qpos
+    bare_data.ctrl[:] = sim.data.ctrl
+    call = _episode_like(sim)
+    rec_t = np.zeros(1, dtype=np.int64)
+    rec_rows = np.zeros((1, len(STATE_COLUMNS)))
+
+    def empty():  # an advance call of no steps: its Python and dispatch alone
+        sim.advance(0, record_every=RECORD_EVERY, rec_t=rec_t, rec_rows=rec_rows)
+
+    rate = _cycles_per_us()
+    best = None
+    full = bare = bare_batched = calls_per_s = 0.0
+    for _ in range(rounds):
+        full = max(full, call_rate(call, CHUNK, seconds))
+        bare = max(bare, call_rate(lambda: mujoco.mj_step(bare_model, bare_data), 1, seconds))
+        bare_batched = max(bare_batched, call_rate(
+            lambda: mujoco.mj_step(bare_model, bare_data, 100), 100, seconds))  # fmt: skip
+        calls_per_s = max(calls_per_s, call_rate(empty, 1, seconds))
+        sim.profile(True)
+        profiled = call_rate(call, CHUNK, seconds)
+        parts, steps = sim.profile_cycles()
+        sim.profile(False)
+        if best is None or profiled > best[0]:
+            best = (profiled, parts, steps)
+        sim.reset()
+        mujoco.mj_resetData(bare_model, bare_data)
+        bare_data.qpos[:] = sim.data.qpos
+    profiled, parts, steps = best
+    parts_us = {name: parts[name] / rate / steps for name in K.PROFILE_PARTS}
+    return StepProfile(parts_us, 1e6 / calls_per_s / CHUNK, 1e6 / full, 1e6 / profiled,
+                       1e6 / bare, 1e6 / bare_batched, rate)  # fmt: skip
+
+
+@dataclass
 class SensorBenchResult:
     rays: int
     bare_rays_per_s: float

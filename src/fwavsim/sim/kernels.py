@@ -19,15 +19,15 @@ from fwavsim.aero.blade_element import (
     OUT_TORQUE,
     WING_OUT_SIZE,
     body_drag,
-    wing_forces,
+    wing_loads,
     wing_points,
 )
-from fwavsim.sim.mjcall import call_model_data
+from fwavsim.sim.mjcall import call_model_data, read_cycles
 from fwavsim.vehicle.kinematics import (
     CMD_FREQUENCY,
     advance_phase,
     filter_commands,
-    wing_reference,
+    wing_references,
 )
 from fwavsim.wind.noise import fractal_curl, fractal_plain
 
@@ -75,7 +75,40 @@ S_DONE_END = 6  # completed wingbeat: end [s]
 S_DIVERGED = 7  # set when the state is non-finite or exploding
 S_TIME = 8  # simulation time of the step start [s], set from the integer tick
 S_PREV_RATE = 9  # joint rates at the previous step (6) [rad/s], for the servo power
-S_SIZE = 15
+S_QREF = 15  # reference joint angles of this step (6) [rad], l phi, theta, psi, r ...
+S_QDREF = 21  # and their rates (6) [rad/s]
+S_SIZE = 27
+
+
+# Parts of a step timed by the profile (``I_PROFILE = 1``): CPU cycles summed per part in
+# the int64 ``prof`` vector of :func:`advance`, whose last entry counts the steps.
+PROFILE_PARTS = (
+    "mj_step1",
+    "wind sampling",
+    "wing aerodynamics",
+    "body drag, channels, checks",
+    "servo references and power",
+    "wingbeat averages, command filter",
+    "state row",
+    "mj_step2",
+    "IMU truth",
+    "wingbeat row, loop",
+)
+PR_STEP1, PR_WIND, PR_AERO, PR_BODY, PR_SERVO, PR_CYCLE, PR_RECORD, PR_STEP2, PR_IMU, PR_LOOP = (
+    range(len(PROFILE_PARTS))
+)
+PR_STEPS = len(PROFILE_PARTS)
+PR_SIZE = PR_STEPS + 1
+
+
+@njit(cache=True, inline="always")
+def _lap(on, prof, part, t0):
+    """With the profile on, add the cycles since ``t0`` to ``prof[part]``; the new mark."""
+    if on:
+        t1 = read_cycles()
+        prof[part] += t1 - t0
+        return t1
+    return t0
 
 
 @njit(cache=True)
@@ -106,9 +139,7 @@ def pre_step(
     joints,
     axes,
     cp,
-    mid,
-    chord,
-    area,
+    tables,
     wind,
     params,
     shape,
@@ -117,12 +148,16 @@ def pre_step(
     prev_am,
     ch,
     cycle,
+    prof,
+    profiling,
+    mark,
 ):
     """Loads and servo commands for the step starting now; advance wingbeat and filters.
 
     Call between ``mj_step1`` and ``mj_step2``. ``cmd`` rows: filtered command, its rate,
     target. ``cycle`` rows: running integral of ``ch`` over the current wingbeat, mean of
-    the last completed wingbeat.
+    the last completed wingbeat. With ``profiling``, the parts' cycles since ``mark`` go
+    to ``prof`` (:data:`PROFILE_PARTS`); returns the last mark.
     """
     dt = params[P_DT]
     has_prev = state[S_HAS_PREV] > 0.5
@@ -139,22 +174,21 @@ def pre_step(
     for i in range(qvel.size):
         if not (abs(qvel[i]) <= params[P_MAX_QVEL]):
             state[S_DIVERGED] = 1.0
+    mark = _lap(profiling, prof, PR_BODY, mark)
 
     if params[P_AERO_ON] > 0.5:
         for w in range(2):
             b = ids[1 + w]
             out = ch[w * WING_OUT_SIZE : (w + 1) * WING_OUT_SIZE]
-            wing_forces(
+            wing_loads(
                 xpos[b],
                 xmat[b],
                 cvel[b, 3:6],
                 cvel[b, 0:3],
                 com,
                 axes[w],
-                cp[w],
-                mid[w],
-                chord[w],
-                area[w],
+                m - 1,
+                tables[w],
                 wind[w * m : (w + 1) * m],
                 params[P_AERO : P_AERO + 9],
                 prev_am[w],
@@ -181,15 +215,17 @@ def pre_step(
                 + out[OUT_LIFT + 1] * xmat[fus, 5]
                 + out[OUT_LIFT + 2] * xmat[fus, 8]
             )
+    mark = _lap(profiling, prof, PR_AERO, mark)
     if params[P_BODY_DRAG_ON] > 0.5:
-        v = np.empty(3)
         ang = cvel[fus, 0:3]
         rx, ry, rz = xipos[fus, 0] - com[0], xipos[fus, 1] - com[1], xipos[fus, 2] - com[2]
-        v[0] = cvel[fus, 3] + ang[1] * rz - ang[2] * ry
-        v[1] = cvel[fus, 4] + ang[2] * rx - ang[0] * rz
-        v[2] = cvel[fus, 5] + ang[0] * ry - ang[1] * rx
         drag = ch[CH_BODY_DRAG : CH_BODY_DRAG + 3]
-        body_drag(v, wind[2 * m], params[0], params[P_FRONTAL_AREA], params[P_BODY_CD], drag)
+        body_drag(
+            cvel[fus, 3] + ang[1] * rz - ang[2] * ry,
+            cvel[fus, 4] + ang[2] * rx - ang[0] * rz,
+            cvel[fus, 5] + ang[0] * ry - ang[1] * rx,
+            wind[2 * m], params[0], params[P_FRONTAL_AREA], params[P_BODY_CD], drag,
+        )  # fmt: skip
         for i in range(3):
             xfrc[fus, i] = drag[i]
             xfrc[fus, 3 + i] = 0.0
@@ -201,31 +237,31 @@ def pre_step(
         ch[CH_WIND + i] = wind[m - 1, i]
         ch[CH_WIND + 3 + i] = wind[2 * m - 1, i]
         ch[CH_WIND + 6 + i] = wind[2 * m, i]
+    mark = _lap(profiling, prof, PR_BODY, mark)
 
     # Servo commands from the reference kinematics at the step start, and each servo's
     # power: its torque as MuJoCo will apply it (ctrl - kp q - kd qdot, within the limit)
     # times the joint rate at the middle of the step (extrapolated, as the wings' power).
-    q = np.empty(3)
-    qd = np.empty(3)
+    q = state[S_QREF : S_QREF + 6]
+    qd = state[S_QDREF : S_QDREF + 6]
+    wing_references(state[S_PHASE], cmd[0], cmd[1], shape, q, qd)
     max_torque = params[P_MAX_TORQUE]
-    for w in range(2):
-        wing_reference(state[S_PHASE], cmd[0], cmd[1], shape, 1.0 - 2.0 * w, q, qd)
-        for i in range(3):
-            j = 3 * w + i
-            a = joints[J_ACTUATOR, j]
-            rate = qvel[joints[J_DOF, j]]
-            mid_rate = 1.5 * rate - 0.5 * state[S_PREV_RATE + j] if has_prev else rate
-            state[S_PREV_RATE + j] = rate
-            if a < 0:  # passive joint: no servo
-                ch[CH_QREF + j] = params[P_PITCH_REST]
-                continue
-            kp, kd = params[P_KP + j], params[P_KD + j]
-            ctrl[a] = kp * q[i] + kd * qd[i]
-            ch[CH_QREF + j] = q[i]
-            tau = ctrl[a] - kp * qpos[joints[J_QPOS, j]] - kd * rate
-            if max_torque > 0.0:
-                tau = min(max(tau, -max_torque), max_torque)
-            ch[CH_JOINT_POWER + j] = tau * mid_rate
+    for j in range(6):
+        a = joints[J_ACTUATOR, j]
+        rate = qvel[joints[J_DOF, j]]
+        mid_rate = 1.5 * rate - 0.5 * state[S_PREV_RATE + j] if has_prev else rate
+        state[S_PREV_RATE + j] = rate
+        if a < 0:  # passive joint: no servo
+            ch[CH_QREF + j] = params[P_PITCH_REST]
+            continue
+        kp, kd = params[P_KP + j], params[P_KD + j]
+        ctrl[a] = kp * q[j] + kd * qd[j]
+        ch[CH_QREF + j] = q[j]
+        tau = ctrl[a] - kp * qpos[joints[J_QPOS, j]] - kd * rate
+        if max_torque > 0.0:
+            tau = min(max(tau, -max_torque), max_torque)
+        ch[CH_JOINT_POWER + j] = tau * mid_rate
+    mark = _lap(profiling, prof, PR_SERVO, mark)
 
     # Wingbeat cycle averages: the loads computed now act over [t, t + dt].
     frequency = cmd[0, CMD_FREQUENCY]
@@ -249,6 +285,7 @@ def pre_step(
     state[S_PHASE] = new_phase
     filter_commands(cmd[0], cmd[1], cmd[2], dt, params[P_TAU])
     state[S_HAS_PREV] = 1.0
+    return _lap(profiling, prof, PR_CYCLE, mark)
 
 
 # Integer argument vector of :func:`advance`.
@@ -264,7 +301,8 @@ I_WIND_KIND = 8  # 0: the wind array as given; 1: fractal noise here; 2: uniform
 # 3: fractal noise here plus the uniform series
 I_WIND_CP = 9  # sampling: 0 every strip, 1 once per wing (CP probe), 2 root/CP/tip quadratic
 I_IMU = 10  # 1: accumulate the IMU truth (imu_accumulate) every step
-I_SIZE = 11
+I_PROFILE = 11  # 1: time the parts of each step into ``prof`` (PROFILE_PARTS)
+I_SIZE = 12
 
 # IMU truth state (:func:`imu_start`, :func:`imu_accumulate`): sums over the steps since
 # the last read, and the IMU frame's kinematics at the start of the coming step.
@@ -483,9 +521,7 @@ def advance(
     joints,
     axes,
     cp,
-    mid,
-    chord,
-    area,
+    tables,
     wind,
     params,
     shape,
@@ -511,11 +547,13 @@ def advance(
     wseries,
     imu_cfg,
     imu,
+    prof,
 ):
     """Run ``iargs[I_STEPS]`` whole physics steps without returning to Python:
     ``mj_step1`` -> fractal wind (``I_WIND_KIND = 1``) -> :func:`pre_step` -> optional state
     row -> ``mj_step2`` -> IMU truth (``I_IMU = 1``, :func:`imu_accumulate`); completed
-    wingbeats go to the cycle buffer (without one they are not kept).
+    wingbeats go to the cycle buffer (without one they are not kept). With
+    ``I_PROFILE = 1`` each part's CPU cycles are added to ``prof`` (:data:`PROFILE_PARTS`).
 
     Stops early after a step that flagged divergence, and before a step whose state row
     or wingbeat would not fit its buffer (nothing is dropped: the caller flushes and calls
@@ -530,6 +568,8 @@ def advance(
     c = iargs[I_CYC_START]
     fus = ids[0]
     free = iargs[I_FREE_BASE] == 1
+    on = iargs[I_PROFILE] == 1
+    mark = read_cycles() if on else 0
     done = 0
     for k in range(iargs[I_STEPS]):
         if every > 0 and tick % every == 0 and r >= rec_t.size:
@@ -538,6 +578,7 @@ def advance(
             break
         if k > 0 or iargs[I_SKIP_STEP1] == 0:
             call_model_data(fn_step1, model_ptr, data_ptr)
+        mark = _lap(on, prof, PR_STEP1, mark)
         kind = iargs[I_WIND_KIND]
         if kind == 1 or kind == 3:
             strip_points(xpos, xmat, xipos, ids, cp, wpoints)
@@ -553,9 +594,10 @@ def advance(
                     wind[j, i] = wseries[k, i]
         state[S_TIME] = tick * dt
         phase = state[S_PHASE]
-        pre_step(
+        mark = _lap(on, prof, PR_WIND, mark)
+        mark = pre_step(
             xpos, xmat, xipos, cvel, subtree_com, qpos, qvel, ctrl, xfrc, ids, joints, axes, cp,
-            mid, chord, area, wind, params, shape, cmd, state, prev_am, ch, cycle,
+            tables, wind, params, shape, cmd, state, prev_am, ch, cycle, prof, on, mark,
         )  # fmt: skip
         if every > 0 and tick % every == 0:
             rec_t[r] = tick * dt_us
@@ -564,9 +606,12 @@ def advance(
                 state_channels,
             )  # fmt: skip
             r += 1
+        mark = _lap(on, prof, PR_RECORD, mark)
         call_model_data(fn_step2, model_ptr, data_ptr)
+        mark = _lap(on, prof, PR_STEP2, mark)
         if iargs[I_IMU] == 1:
             imu_accumulate(qpos, qvel, xmat, fus, free, imu_cfg, dt, imu)
+        mark = _lap(on, prof, PR_IMU, mark)
         tick += 1
         done += 1
         if state[S_CYCLE_DONE] > 0.5 and cyc_t.size == 0:
@@ -579,6 +624,9 @@ def advance(
                 cyc_rows[c, 2 + i] = cycle[1, cycle_channels[i]]
             c += 1
             state[S_CYCLE_DONE] = 0.0
+        mark = _lap(on, prof, PR_LOOP, mark)
+        if on:
+            prof[PR_STEPS] += 1
         if state[S_DIVERGED] > 0.5:
             break
     iout[0] = done

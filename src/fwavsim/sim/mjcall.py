@@ -1,5 +1,5 @@
 """Calling MuJoCo's C API from compiled (numba) code, so that a run of physics steps needs
-no Python per step.
+no Python per step; and the CPU's cycle counter, for the step's profile.
 
 numba can call a ``ctypes`` function, but a ctypes object as a global defeats numba's
 on-disk cache (its address changes per process) and as an argument costs ~10 us to unbox
@@ -22,6 +22,7 @@ import os
 import mujoco
 from llvmlite import ir
 from numba import types
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 
@@ -59,3 +60,17 @@ def call_model_data(typingctx, fn, model, data):
         return context.get_dummy_value()
 
     return types.void(types.int64, types.int64, types.int64), codegen
+
+
+@intrinsic
+def read_cycles(typingctx):
+    """The CPU's cycle counter (LLVM ``readcyclecounter``: ``rdtsc`` on x86-64, a
+    constant-rate counter; 0 where a target has none), for timing parts of a step in
+    compiled code at ~10 ns a read, where a clock call would cost more than the parts."""
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.IntType(64), [])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.readcyclecounter")
+        return builder.call(fn, [])
+
+    return types.int64(), codegen

@@ -307,6 +307,11 @@ class Simulator:
             dtype=np.int64,
         )
         self._params = p
+        # Each wing's strip table (constants for the vectorised strip loops, and scratch).
+        self._tables = np.zeros((2, B.strip_table_size(self._chord.shape[1])))
+        for w in range(2):
+            B.fill_strip_table(self._axes[w], self._cp[w], self._mid[w], self._chord[w],
+                               self._area[w], air_density_kg_m3, self._tables[w])  # fmt: skip
         self._shape = shape_vector(vehicle)
         self._cmd = np.zeros((3, 8))
         self._state = np.zeros(K.S_SIZE)
@@ -346,8 +351,8 @@ class Simulator:
                       self._iout)  # fmt: skip
         self._body = (
             d.xpos, d.xmat, d.xipos, d.xquat, d.cvel, d.subtree_com, d.qpos, d.qvel, d.ctrl,
-            d.xfrc_applied, self._ids, self._joints, self._axes, self._cp, self._mid,
-            self._chord, self._area, self._wind, self._params, self._shape, self._cmd,
+            d.xfrc_applied, self._ids, self._joints, self._axes, self._cp, self._tables,
+            self._wind, self._params, self._shape, self._cmd,
             self._state, self._prev_am, self.channels, self._cycle,
             STATE_CHANNELS.astype(np.int64), CYCLE_CHANNELS.astype(np.int64),
         )  # fmt: skip
@@ -361,7 +366,8 @@ class Simulator:
         self._imu_cfg[K.IMUC_ROT : K.IMUC_ROT + 9] = rot
         self._imu_cfg[K.IMUC_GRAVITY : K.IMUC_GRAVITY + 3] = self.model.opt.gravity
         self._imu = np.zeros(K.IMU_SIZE)
-        self._sensors = (self._imu_cfg, self._imu)
+        self._prof = np.zeros(K.PR_SIZE, dtype=np.int64)
+        self._sensors = (self._imu_cfg, self._imu, self._prof)
         # A uniform, time-varying field is sampled once per advance() over the coming steps.
         if self.wind.uniform and not self._wind_constant:
             self._series_field = self.wind
@@ -659,6 +665,18 @@ class Simulator:
             if self.diverged:
                 break
         return done, int(self._iout[1]), int(self._iout[2])
+
+    def profile(self, on: bool = True) -> None:
+        """Start (counters zeroed) or stop timing the parts of each compiled step;
+        :meth:`profile_cycles` reads them. The timing adds ~10 cycle-counter reads a step."""
+        self._prof[:] = 0
+        self._iargs[K.I_PROFILE] = 1 if on else 0
+
+    def profile_cycles(self) -> tuple[dict[str, int], int]:
+        """CPU cycles per part (:data:`fwavsim.sim.kernels.PROFILE_PARTS`) summed over the
+        steps profiled since :meth:`profile`, and the number of those steps."""
+        parts = dict(zip(K.PROFILE_PARTS, (int(v) for v in self._prof[: K.PR_STEPS])))
+        return parts, int(self._prof[K.PR_STEPS])
 
     def run(self, n_steps: int) -> None:
         """Advance ``n_steps`` physics steps without recording."""

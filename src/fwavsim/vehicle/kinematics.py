@@ -153,6 +153,49 @@ def _pitch_waveform(c, x):
     return math.sin(x), math.cos(x)
 
 
+@njit(cache=True, inline="always")
+def _split_of(cmd, cmd_rate, half):
+    """Split-cycle fraction and its rate of the wing on side ``half`` (+-1/2), held at the
+    limits (where it does not move)."""
+    split = cmd[CMD_SPLIT] + half * cmd[CMD_DIFF_SPLIT]
+    split_rate = cmd_rate[CMD_SPLIT] + half * cmd_rate[CMD_DIFF_SPLIT]
+    if split < SPLIT_MIN or split > SPLIT_MAX:
+        split = min(max(split, SPLIT_MIN), SPLIT_MAX)
+        split_rate = 0.0
+    return split, split_rate
+
+
+@njit(cache=True)
+def _waveforms(phase, split, shape):
+    """The wing-independent part of the reference: warped phase, d/d phase, d/d split; the
+    stroke waveform and its derivative; cos and sin of the elevation argument; the pitch
+    waveform and its derivative."""
+    xw, dxw, dxw_ds = _warp(phase, split)
+    w, dw = _stroke_waveform(int(shape[SHAPE_WAVEFORM]), shape[SHAPE_STROKE_K], xw)
+    arg = shape[SHAPE_ELEVATION_HARMONIC] * xw + shape[SHAPE_ELEVATION_PHASE]
+    g, dg = _pitch_waveform(shape[SHAPE_PITCH_C], xw + shape[SHAPE_ROTATION_PHASE])
+    return xw, dxw, dxw_ds, w, dw, math.cos(arg), math.sin(arg), g, dg
+
+
+@njit(cache=True, inline="always")
+def _wing_angles(cmd, cmd_rate, shape, half, split_rate, wave, q, qd, o):
+    """One wing's (phi, theta, psi) and rates into ``q[o:o+3]``, ``qd[o:o+3]`` from its
+    :func:`_waveforms`."""
+    _, dxw, dxw_ds, w, dw, ce, se, g, dg = wave
+    amp = cmd[CMD_AMPLITUDE] + half * cmd[CMD_DIFF_AMPLITUDE]
+    amp_rate = cmd_rate[CMD_AMPLITUDE] + half * cmd_rate[CMD_DIFF_AMPLITUDE]
+    pitch_bias = cmd[CMD_PITCH_BIAS] + half * cmd[CMD_DIFF_PITCH_BIAS]
+    pitch_bias_rate = cmd_rate[CMD_PITCH_BIAS] + half * cmd_rate[CMD_DIFF_PITCH_BIAS]
+    omega = 2.0 * math.pi * cmd[CMD_FREQUENCY]
+    xdot = dxw * omega + dxw_ds * split_rate
+    q[o] = cmd[CMD_BIAS] + amp * w
+    qd[o] = cmd_rate[CMD_BIAS] + amp_rate * w + amp * dw * xdot
+    q[o + 1] = shape[SHAPE_ELEVATION_AMPLITUDE] * ce
+    qd[o + 1] = -shape[SHAPE_ELEVATION_AMPLITUDE] * shape[SHAPE_ELEVATION_HARMONIC] * se * xdot
+    q[o + 2] = pitch_bias + shape[SHAPE_PITCH_AMPLITUDE] * g
+    qd[o + 2] = pitch_bias_rate + shape[SHAPE_PITCH_AMPLITUDE] * dg * xdot
+
+
 @njit(cache=True)
 def wing_reference(phase, cmd, cmd_rate, shape, side, q, qd):
     """Reference (phi, theta, psi) [rad] and their rates [rad/s] of one wing into q, qd.
@@ -161,31 +204,23 @@ def wing_reference(phase, cmd, cmd_rate, shape, side, q, qd):
     time derivative; ``shape``: shape vector; ``side`` = +1 left wing, -1 right wing.
     """
     half = 0.5 * side
-    amp = cmd[CMD_AMPLITUDE] + half * cmd[CMD_DIFF_AMPLITUDE]
-    amp_rate = cmd_rate[CMD_AMPLITUDE] + half * cmd_rate[CMD_DIFF_AMPLITUDE]
-    split = cmd[CMD_SPLIT] + half * cmd[CMD_DIFF_SPLIT]
-    split_rate = cmd_rate[CMD_SPLIT] + half * cmd_rate[CMD_DIFF_SPLIT]
-    if split < SPLIT_MIN or split > SPLIT_MAX:  # held at the limit: it does not move
-        split = min(max(split, SPLIT_MIN), SPLIT_MAX)
-        split_rate = 0.0
-    pitch_bias = cmd[CMD_PITCH_BIAS] + half * cmd[CMD_DIFF_PITCH_BIAS]
-    pitch_bias_rate = cmd_rate[CMD_PITCH_BIAS] + half * cmd_rate[CMD_DIFF_PITCH_BIAS]
-    omega = 2.0 * math.pi * cmd[CMD_FREQUENCY]
+    split, split_rate = _split_of(cmd, cmd_rate, half)
+    _wing_angles(cmd, cmd_rate, shape, half, split_rate, _waveforms(phase, split, shape), q,
+                 qd, 0)  # fmt: skip
 
-    xw, dxw, dxw_ds = _warp(phase, split)
-    xdot = dxw * omega + dxw_ds * split_rate
-    w, dw = _stroke_waveform(int(shape[SHAPE_WAVEFORM]), shape[SHAPE_STROKE_K], xw)
-    q[0] = cmd[CMD_BIAS] + amp * w
-    qd[0] = cmd_rate[CMD_BIAS] + amp_rate * w + amp * dw * xdot
 
-    h = shape[SHAPE_ELEVATION_HARMONIC]
-    arg = h * xw + shape[SHAPE_ELEVATION_PHASE]
-    q[1] = shape[SHAPE_ELEVATION_AMPLITUDE] * math.cos(arg)
-    qd[1] = -shape[SHAPE_ELEVATION_AMPLITUDE] * h * math.sin(arg) * xdot
-
-    g, dg = _pitch_waveform(shape[SHAPE_PITCH_C], xw + shape[SHAPE_ROTATION_PHASE])
-    q[2] = pitch_bias + shape[SHAPE_PITCH_AMPLITUDE] * g
-    qd[2] = pitch_bias_rate + shape[SHAPE_PITCH_AMPLITUDE] * dg * xdot
+@njit(cache=True)
+def wing_references(phase, cmd, cmd_rate, shape, q, qd):
+    """:func:`wing_reference` of the left then the right wing into ``q[0:6]``,
+    ``qd[0:6]``; the waveforms (12 transcendental calls) are evaluated once when both
+    wings have the same split cycle, the usual case."""
+    split_l, rate_l = _split_of(cmd, cmd_rate, 0.5)
+    split_r, rate_r = _split_of(cmd, cmd_rate, -0.5)
+    wave = _waveforms(phase, split_l, shape)
+    _wing_angles(cmd, cmd_rate, shape, 0.5, rate_l, wave, q, qd, 0)
+    if split_r != split_l:
+        wave = _waveforms(phase, split_r, shape)
+    _wing_angles(cmd, cmd_rate, shape, -0.5, rate_r, wave, q, qd, 3)
 
 
 @njit(cache=True)
