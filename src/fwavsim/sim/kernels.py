@@ -9,9 +9,11 @@ arrays built by :class:`fwavsim.sim.simulator.Simulator`.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
-from numba import njit
+from numba import carray, njit, types
+from numba.extending import intrinsic
 
 from fwavsim.aero.blade_element import (
     OUT_FORCE,
@@ -497,58 +499,99 @@ def _sample_fractal(
     spread_wind(wind, cp, axes, mode)
 
 
+# The arrays of :func:`advance` that live as long as their simulator, passed as one table
+# of addresses and shapes (:func:`address_table`) instead of one argument each: numba
+# unboxes every array argument (a MemInfo made and freed, ~150 ns), which for these 36 was
+# 5-6 us a call, 0.3 us a step at one call per 500 Hz control period. Name, dtype, ndim.
+ADVANCE_ARRAYS = (
+    ("xpos", "f8", 2), ("xmat", "f8", 2), ("xipos", "f8", 2), ("xquat", "f8", 2),
+    ("cvel", "f8", 2), ("subtree_com", "f8", 2), ("qpos", "f8", 1), ("qvel", "f8", 1),
+    ("ctrl", "f8", 1), ("xfrc", "f8", 2), ("ids", "i8", 1), ("joints", "i8", 2),
+    ("axes", "f8", 3), ("cp", "f8", 3), ("tables", "f8", 2), ("wind", "f8", 2),
+    ("params", "f8", 1), ("shape", "f8", 1), ("cmd", "f8", 2), ("state", "f8", 1),
+    ("prev_am", "f8", 2), ("ch", "f8", 1), ("cycle", "f8", 2), ("state_channels", "i8", 1),
+    ("cycle_channels", "i8", 1), ("wpoints", "f8", 2), ("wperm", "u1", 2), ("wgrad", "f8", 3),
+    ("wscales", "f8", 1), ("wamps", "f8", 1), ("wdrift", "f8", 2), ("woffsets", "f8", 2),
+    ("wpar", "f8", 1), ("imu_cfg", "f8", 1), ("imu", "f8", 1), ("prof", "i8", 1),
+)  # fmt: skip
+# Entry numbers by name (a namedtuple, which compiled code reads as constants).
+A = namedtuple("AdvanceArrays", [name for name, _, _ in ADVANCE_ARRAYS])(
+    *range(len(ADVANCE_ARRAYS))
+)
+
+
+def address_table(arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(addresses, shapes) of :data:`ADVANCE_ARRAYS` for :func:`advance`. The caller keeps
+    every array alive and in place (never rebinds or resizes one) while it calls
+    :func:`advance` with the table; each must be C-contiguous with the declared type."""
+    addr = np.zeros(len(ADVANCE_ARRAYS), dtype=np.int64)
+    dims = np.zeros((len(ADVANCE_ARRAYS), 3), dtype=np.int64)
+    for i, (name, dtype, ndim) in enumerate(ADVANCE_ARRAYS):
+        a = arrays[name]
+        if a.dtype != np.dtype(dtype) or a.ndim != ndim or not a.flags.c_contiguous:
+            raise ValueError(f"advance array {name}: need a C-contiguous {dtype} array of "
+                             f"{ndim} dimensions, got {a.dtype} {a.shape}")  # fmt: skip
+        addr[i] = a.ctypes.data
+        dims[i, :ndim] = a.shape
+    return addr, dims
+
+
+def _pointer_intrinsic(element):
+    @intrinsic
+    def to_pointer(typingctx, address):
+        target = types.CPointer(element)
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(target))
+
+        return target(types.int64), codegen
+
+    return to_pointer
+
+
+_f8_ptr = _pointer_intrinsic(types.float64)
+_i8_ptr = _pointer_intrinsic(types.int64)
+_u1_ptr = _pointer_intrinsic(types.uint8)
+
+
+# Views of entry ``i`` of an address table, by element type and dimensions.
+@njit(cache=True, inline="always")
+def _f1(addr, dims, i):
+    return carray(_f8_ptr(addr[i]), (dims[i, 0],))
+
+
+@njit(cache=True, inline="always")
+def _f2(addr, dims, i):
+    return carray(_f8_ptr(addr[i]), (dims[i, 0], dims[i, 1]))
+
+
+@njit(cache=True, inline="always")
+def _f3(addr, dims, i):
+    return carray(_f8_ptr(addr[i]), (dims[i, 0], dims[i, 1], dims[i, 2]))
+
+
+@njit(cache=True, inline="always")
+def _i1(addr, dims, i):
+    return carray(_i8_ptr(addr[i]), (dims[i, 0],))
+
+
+@njit(cache=True, inline="always")
+def _i2(addr, dims, i):
+    return carray(_i8_ptr(addr[i]), (dims[i, 0], dims[i, 1]))
+
+
+@njit(cache=True, inline="always")
+def _u2(addr, dims, i):
+    return carray(_u1_ptr(addr[i]), (dims[i, 0], dims[i, 1]))
+
+
 # nogil: the loop touches only its own arrays and MuJoCo's C API, so simulators on
 # other threads (fwavsim.envs.vector) step while this one does.
 @njit(cache=True, nogil=True)
 def advance(
-    fn_step1,
-    fn_step2,
-    model_ptr,
-    data_ptr,
-    iargs,
-    iout,
-    xpos,
-    xmat,
-    xipos,
-    xquat,
-    cvel,
-    subtree_com,
-    qpos,
-    qvel,
-    ctrl,
-    xfrc,
-    ids,
-    joints,
-    axes,
-    cp,
-    tables,
-    wind,
-    params,
-    shape,
-    cmd,
-    state,
-    prev_am,
-    ch,
-    cycle,
-    state_channels,
-    cycle_channels,
-    rec_t,
-    rec_rows,
-    cyc_t,
-    cyc_rows,
-    wpoints,
-    wperm,
-    wgrad,
-    wscales,
-    wamps,
-    wdrift,
-    woffsets,
-    wpar,
-    wseries,
-    imu_cfg,
-    imu,
-    prof,
-):
+    fn_step1, fn_step2, model_ptr, data_ptr, iargs, iout, addr, dims, rec_t, rec_rows, cyc_t,
+    cyc_rows, wseries,
+):  # fmt: skip
     """Run ``iargs[I_STEPS]`` whole physics steps without returning to Python:
     ``mj_step1`` -> fractal wind (``I_WIND_KIND = 1``) -> :func:`pre_step` -> optional state
     row -> ``mj_step2`` -> IMU truth (``I_IMU = 1``, :func:`imu_accumulate`); completed
@@ -560,6 +603,34 @@ def advance(
     again). ``iout`` receives the number of steps run and the next free state-row and
     cycle-row indices.
     """
+    xpos, xmat, xipos = _f2(addr, dims, A.xpos), _f2(addr, dims, A.xmat), _f2(addr, dims, A.xipos)
+    xquat, cvel = _f2(addr, dims, A.xquat), _f2(addr, dims, A.cvel)
+    subtree_com = _f2(addr, dims, A.subtree_com)
+    qpos, qvel, ctrl = _f1(addr, dims, A.qpos), _f1(addr, dims, A.qvel), _f1(addr, dims, A.ctrl)
+    xfrc, ids, joints = _f2(addr, dims, A.xfrc), _i1(addr, dims, A.ids), _i2(addr, dims, A.joints)
+    axes, cp, tables = _f3(addr, dims, A.axes), _f3(addr, dims, A.cp), _f2(addr, dims, A.tables)
+    wind, params, shape = (
+        _f2(addr, dims, A.wind),
+        _f1(addr, dims, A.params),
+        _f1(addr, dims, A.shape),
+    )
+    cmd, state, prev_am = (
+        _f2(addr, dims, A.cmd),
+        _f1(addr, dims, A.state),
+        _f2(addr, dims, A.prev_am),
+    )
+    ch, cycle = _f1(addr, dims, A.ch), _f2(addr, dims, A.cycle)
+    state_channels = _i1(addr, dims, A.state_channels)
+    cycle_channels = _i1(addr, dims, A.cycle_channels)
+    wpoints, wperm, wgrad = (
+        _f2(addr, dims, A.wpoints),
+        _u2(addr, dims, A.wperm),
+        _f3(addr, dims, A.wgrad),
+    )
+    wscales, wamps = _f1(addr, dims, A.wscales), _f1(addr, dims, A.wamps)
+    wdrift, woffsets = _f2(addr, dims, A.wdrift), _f2(addr, dims, A.woffsets)
+    wpar, imu_cfg, imu = _f1(addr, dims, A.wpar), _f1(addr, dims, A.imu_cfg), _f1(addr, dims, A.imu)
+    prof = _i1(addr, dims, A.prof)
     dt = params[P_DT]
     dt_us = iargs[I_DT_US]
     tick = iargs[I_TICK0]

@@ -329,6 +329,7 @@ class Simulator:
         self._iargs[K.I_FREE_BASE] = 0 if vehicle.fixed_base else 1
         self._iargs[K.I_DT_US] = self.dt_us
         self._iout = np.zeros(3, dtype=np.int64)
+        self._checked: list[tuple | None] = [None, None]  # the buffers last checked
         # A fractal field, alone or summed with uniform fields, is sampled inside the
         # compiled step loop (no Python per step); the uniform parts are sampled ahead.
         fractal, self._series_field = split_compiled_wind(self.wind)
@@ -347,15 +348,6 @@ class Simulator:
         )
         self._no_t = np.zeros(0, dtype=np.int64)
         self._no_rows = np.zeros((0, 1))
-        self._head = (MJ_STEP1, MJ_STEP2, self.model._address, d._address, self._iargs,
-                      self._iout)  # fmt: skip
-        self._body = (
-            d.xpos, d.xmat, d.xipos, d.xquat, d.cvel, d.subtree_com, d.qpos, d.qvel, d.ctrl,
-            d.xfrc_applied, self._ids, self._joints, self._axes, self._cp, self._tables,
-            self._wind, self._params, self._shape, self._cmd,
-            self._state, self._prev_am, self.channels, self._cycle,
-            STATE_CHANNELS.astype(np.int64), CYCLE_CHANNELS.astype(np.int64),
-        )  # fmt: skip
         # IMU truth at the "imu" site, accumulated every step if asked for (read_imu).
         self._iargs[K.I_IMU] = 1 if imu else 0
         site = self.model.site("imu")
@@ -367,13 +359,28 @@ class Simulator:
         self._imu_cfg[K.IMUC_GRAVITY : K.IMUC_GRAVITY + 3] = self.model.opt.gravity
         self._imu = np.zeros(K.IMU_SIZE)
         self._prof = np.zeros(K.PR_SIZE, dtype=np.int64)
-        self._sensors = (self._imu_cfg, self._imu, self._prof)
         # A uniform, time-varying field is sampled once per advance() over the coming steps.
         if self.wind.uniform and not self._wind_constant:
             self._series_field = self.wind
             self._iargs[K.I_WIND_KIND] = 2
         self._wind_series = self._series_field is not None
-        self._tail = (self._points, *wind_arrays)
+        # The kernel's long-lived arrays, by address (kernels.address_table): every one is
+        # held here and only ever written in place.
+        names = ("wperm", "wgrad", "wscales", "wamps", "wdrift", "woffsets", "wpar")
+        self._kernel_arrays = {
+            "xpos": d.xpos, "xmat": d.xmat, "xipos": d.xipos, "xquat": d.xquat, "cvel": d.cvel,
+            "subtree_com": d.subtree_com, "qpos": d.qpos, "qvel": d.qvel, "ctrl": d.ctrl,
+            "xfrc": d.xfrc_applied, "ids": self._ids, "joints": self._joints,
+            "axes": self._axes, "cp": self._cp, "tables": self._tables, "wind": self._wind,
+            "params": self._params, "shape": self._shape, "cmd": self._cmd,
+            "state": self._state, "prev_am": self._prev_am, "ch": self.channels,
+            "cycle": self._cycle, "state_channels": STATE_CHANNELS.astype(np.int64),
+            "cycle_channels": CYCLE_CHANNELS.astype(np.int64), "wpoints": self._points,
+            **dict(zip(names, wind_arrays)), "imu_cfg": self._imu_cfg, "imu": self._imu,
+            "prof": self._prof,
+        }  # fmt: skip
+        self._head = (MJ_STEP1, MJ_STEP2, self.model._address, d._address, self._iargs,
+                      self._iout, *K.address_table(self._kernel_arrays))  # fmt: skip
         self._movers = vehicle.scene is not None and bool(vehicle.scene.scene.dynamic)
         self._no_series = np.zeros((0, 3))
         self._series = self._no_series  # sampled ahead, rows for ticks from _series_tick
@@ -629,10 +636,9 @@ class Simulator:
         rec = (self._no_t, self._no_rows) if rec_t is None else (rec_t, rec_rows)
         cyc = (self._no_t, self._no_rows) if cyc_t is None else (cyc_t, cyc_rows)
         if rec_t is not None:
-            _check_buffer("state", rec_t, rec_rows, len(STATE_COLUMNS), rec_start)
+            self._check(0, "state", rec_t, rec_rows, len(STATE_COLUMNS), rec_start)
         if cyc_t is not None:
-            _check_buffer("cycle", cyc_t, cyc_rows, len(CYCLE_COLUMNS), cyc_start)
-        self._iout[:] = (0, rec_start, cyc_start)
+            self._check(1, "cycle", cyc_t, cyc_rows, len(CYCLE_COLUMNS), cyc_start)
         if self._movers:  # kinematic scene objects: their pose at the call's start time
             self.vehicle.scene.move(self.data, self.time_s)
         ia = self._iargs
@@ -644,27 +650,40 @@ class Simulator:
             ia[K.I_TICK0] = self.tick
             ia[K.I_SKIP_STEP1] = 0
             series = self._uniform_series(n_steps) if self._wind_series else self._no_series
-            K.advance(*self._head, *self._body, *rec, *cyc, *self._tail, series,
-                      *self._sensors)  # fmt: skip
-            self.tick += int(self._iout[0])
-            return int(self._iout[0]), int(self._iout[1]), int(self._iout[2])
-        done = 0
+            K.advance(*self._head, *rec, *cyc, series)
+            done, r, c = self._iout.tolist()
+            self.tick += done
+            return done, r, c
+        done, r, c = 0, rec_start, cyc_start
         ia[K.I_STEPS] = 1
         ia[K.I_SKIP_STEP1] = 1
         for _ in range(n_steps):
             mujoco.mj_step1(self.model, self.data)  # idempotent if the kernel declines
             self._sample_wind()
             ia[K.I_TICK0] = self.tick
-            K.advance(*self._head, *self._body, *rec, *cyc, *self._tail, self._no_series,
-                      *self._sensors)  # fmt: skip
-            ia[K.I_REC_START], ia[K.I_CYC_START] = self._iout[1], self._iout[2]
-            if self._iout[0] == 0:  # a buffer is full
+            K.advance(*self._head, *rec, *cyc, self._no_series)
+            k, r, c = self._iout.tolist()
+            ia[K.I_REC_START], ia[K.I_CYC_START] = r, c
+            if k == 0:  # a buffer is full
                 break
             self.tick += 1
             done += 1
             if self.diverged:
                 break
-        return done, int(self._iout[1]), int(self._iout[2])
+        return done, r, c
+
+    def _check(self, slot: int, kind: str, t, rows, n_columns: int, start: int) -> None:
+        """:func:`_check_buffer`, once per buffer: a buffer seen in the last call with the
+        same shapes and strides needs only its start checked (~0.1 us, not 1.7)."""
+        seen = self._checked[slot]
+        if (
+            seen is None or seen[0] is not t or seen[1] is not rows
+            or seen[2] != (t.shape, rows.shape, t.strides, rows.strides)
+        ):  # fmt: skip
+            _check_buffer(kind, t, rows, n_columns, start)
+            self._checked[slot] = (t, rows, (t.shape, rows.shape, t.strides, rows.strides))
+        elif not 0 <= start <= t.size:
+            _check_buffer(kind, t, rows, n_columns, start)
 
     def profile(self, on: bool = True) -> None:
         """Start (counters zeroed) or stop timing the parts of each compiled step;
