@@ -38,12 +38,12 @@ from __future__ import annotations
 
 import io
 import math
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 from numba import njit
-from scipy.spatial.transform import Rotation
 
 from fwavsim.sensors.base import SensorClock
 from fwavsim.world.build import SCENE_GROUP
@@ -187,13 +187,19 @@ class LidarSensor:
         self._rng_state = rng.bit_generator.state
         self._groups = np.zeros(6, dtype=np.uint8)
         self._groups[SCENE_GROUP] = 1  # the scene and the ground; never the vehicle
+        # Ray-cast buffers, reused by every cast (a sweep slice uses their first rows).
+        n = len(pattern.time_offset_s)
+        self._world, self._dist = np.zeros((n, 3)), np.zeros(n)
+        self._geom, self._normal = np.zeros(n, dtype=np.int32), np.zeros(3 * n)
+        self._pool = ThreadPoolExecutor(max_workers=1)  # a scan's files beside the physics
 
     def reset(self) -> None:
         self.rng.bit_generator.state = self._rng_state
         self._scan = 0
         self._parts: list[dict] = []
-        self._files: list[tuple[str, bytes]] = []
+        self._files: list[Future] = []  # each: the list of one scan's (path, bytes)
         self._start_pose = None
+        self._counts = np.zeros(0, dtype=np.int64)  # points per instance in this scan
 
     # ------------------------------------------------------------------ geometry
     def sensor_pose(self, sim) -> tuple[np.ndarray, np.ndarray]:
@@ -227,11 +233,10 @@ class LidarSensor:
     def _cast(self, sim, idx: np.ndarray, t_offset: float, scan_start_s: float) -> dict:
         pos, rot = self.sensor_pose(sim)
         local = self._directions(idx, scan_start_s)
-        world = np.ascontiguousarray(local @ rot.T)
         n = len(local)
-        dist = np.zeros(n)
-        geom = np.zeros(n, dtype=np.int32)
-        normal = np.zeros(3 * n)
+        world, dist, geom = self._world[:n], self._dist[:n], self._geom[:n]
+        normal = self._normal[: 3 * n]
+        np.matmul(local, rot.T, out=world)
         mujoco.mj_multiRay(sim.model, sim.data, pos, world.reshape(-1), self._groups, 1, -1,
                            geom, dist, normal, n, self.max_range)  # fmt: skip
         scene = sim.vehicle.scene
@@ -247,9 +252,12 @@ class LidarSensor:
         points = np.empty((n, 4), np.float32)
         extra = np.empty((n, 4), np.float32)
         label = np.empty(n, np.uint32)
+        if self._counts.size != len(scene.body) + 1:  # instance ids run 1..objects
+            self._counts = np.zeros(len(scene.body) + 1, dtype=np.int64)
         k = _returns(local, world, geom, dist, normal, noise, keep, self.min_range,
                      self.max_range, scene.geom_reflectivity, scene.geom_instance,
-                     scene.geom_class, ring, t_offset, points, extra, label)  # fmt: skip
+                     scene.geom_class, ring, t_offset, points, extra, label,
+                     self._counts)  # fmt: skip
         return {"points": points[:k], "extra": extra[:k], "label": label[:k]}
 
     # ------------------------------------------------------------------ sampling
@@ -280,38 +288,50 @@ class LidarSensor:
         return self._finish(sim, self._scan_start + self.slice_ticks, self._start_boxes)
 
     def _finish(self, sim, start_tick: int, boxes_world: np.ndarray) -> np.ndarray:
-        """Queue the scan's files and return its index row, to be stamped ``start_tick``
-        (its first rays' tick, where ``_start_pose`` and ``boxes_world`` were taken)."""
-        parts = self._parts
-        cat = parts[0] if len(parts) == 1 else {
-            key: np.concatenate([p[key] for p in parts]) for key in parts[0]}  # fmt: skip
-        self._parts = []
+        """Queue the scan's files (made on the worker thread) and return its index row, to
+        be stamped ``start_tick`` (its first rays' tick, where ``_start_pose`` and
+        ``boxes_world`` were taken)."""
+        parts, self._parts = self._parts, []
         pos, rot = self._start_pose
-        pts, extra, label = cat["points"], cat["extra"], cat["label"]
-        boxes = _boxes_in_sensor(boxes_world, (label >> 16).astype(np.int64), pos, rot)
-        stem = f"lidar/{self._scan:06d}"
-        self._files += [(f"{stem}.bin", pts.tobytes()), (f"{stem}.extra.bin", extra.tobytes()),
-                        (f"{stem}.label", label.tobytes()),
-                        (f"{stem}.boxes.csv", _boxes_csv(boxes))]  # fmt: skip
         q = np.zeros(4)
         mujoco.mju_mat2Quat(q, rot.reshape(-1))
-        row = np.array([self._scan, len(pts), len(boxes), *pos, *q], dtype=float)
+        boxes = np.empty((np.count_nonzero(self._counts[1:]), 13))
+        _boxes_in_sensor(boxes_world, self._counts, pos, rot, q, boxes)
+        self._counts[:] = 0
+        n_points = sum(len(p["label"]) for p in parts)
+        self._files.append(self._pool.submit(_scan_files, f"lidar/{self._scan:06d}", parts,
+                                             boxes))  # fmt: skip
+        row = np.array([self._scan, n_points, len(boxes), *pos, *q], dtype=float)
         self.row_tick = start_tick  # the index row is stamped with its first rays' tick
         self._scan += 1
         return row
 
     def pop_files(self, final: bool = False) -> list[tuple[str, bytes]]:
-        """Files of the scans finished since the last call: (relative path, bytes)."""
-        files, self._files = self._files, []
-        return files
+        """Files of the scans finished since the last call, (relative path, bytes), in scan
+        order; a scan's files are made on a worker thread, so they may come with a later
+        call, all with ``final``."""
+        ready = []
+        while self._files and (final or self._files[0].done()):
+            ready += self._files.pop(0).result()
+        return ready
+
+
+def _scan_files(stem: str, parts: list[dict], boxes: np.ndarray) -> list[tuple[str, bytes]]:
+    """One scan's files from its casts' returns and its boxes (see :class:`LidarSensor`)."""
+    cat = parts[0] if len(parts) == 1 else {
+        key: np.concatenate([p[key] for p in parts]) for key in parts[0]}  # fmt: skip
+    return [(f"{stem}.bin", cat["points"].tobytes()), (f"{stem}.extra.bin",
+             cat["extra"].tobytes()), (f"{stem}.label", cat["label"].tobytes()),
+            (f"{stem}.boxes.csv", _boxes_csv(boxes))]  # fmt: skip
 
 
 @njit(cache=True)
 def _returns(local, world, geom, dist, normal, noise, keep, min_range, max_range, refl,
-             instance, klass, ring, t_offset, points, extra, label):  # fmt: skip
+             instance, klass, ring, t_offset, points, extra, label, counts):  # fmt: skip
     """The returns of one cast, in one pass (numpy masking took 1.3 ms per 16k rays):
     rows of ``points`` (x, y, z sensor frame [m], intensity), ``extra`` (time offset [s],
-    ring, instance, class) and ``label`` (class | instance << 16). Returns their count."""
+    ring, instance, class) and ``label`` (class | instance << 16); each return of an
+    instance is counted in ``counts`` (by instance id). Returns the count of returns."""
     k = 0
     for i in range(dist.size):
         g = geom[i]
@@ -331,8 +351,38 @@ def _returns(local, world, geom, dist, normal, noise, keep, min_range, max_range
         extra[k, 2] = instance[g]
         extra[k, 3] = klass[g]
         label[k] = np.uint32(klass[g]) | (np.uint32(instance[g]) << np.uint32(16))
+        if instance[g] > 0:
+            counts[instance[g]] += 1
         k += 1
     return k
+
+
+@njit(cache=True)
+def _boxes_in_sensor(boxes_world, counts, pos, rot, q_sensor, out):
+    """The boxes of the instances hit (``counts[id] > 0``, by ascending id, with their
+    point counts) into ``out`` rows (:data:`BOX_HEADER` order), in the sensor frame at
+    ``pos`` [m], ``rot`` (sensor-to-world; ``q_sensor`` its quaternion w, x, y, z); box
+    quaternions with w >= 0."""
+    aw, ax, ay, az = q_sensor[0], -q_sensor[1], -q_sensor[2], -q_sensor[3]  # its inverse
+    k = 0
+    for i in range(1, counts.size):
+        if counts[i] == 0:
+            continue
+        b = boxes_world[i - 1]
+        out[k, 0], out[k, 1] = i, b[1]
+        dx, dy, dz = b[2] - pos[0], b[3] - pos[1], b[4] - pos[2]
+        for j in range(3):  # R^T (c - p)
+            out[k, 2 + j] = dx * rot[0, j] + dy * rot[1, j] + dz * rot[2, j]
+        out[k, 5], out[k, 6], out[k, 7] = b[5], b[6], b[7]
+        bw, bx, by, bz = b[8], b[9], b[10], b[11]
+        qw = aw * bw - ax * bx - ay * by - az * bz
+        qx = aw * bx + ax * bw + ay * bz - az * by
+        qy = aw * by - ax * bz + ay * bw + az * bx
+        qz = aw * bz + ax * by - ay * bx + az * bw
+        sign = -1.0 if qw < 0.0 else 1.0
+        out[k, 8], out[k, 9], out[k, 10], out[k, 11] = sign * qw, sign * qx, sign * qy, sign * qz
+        out[k, 12] = counts[i]
+        k += 1
 
 
 def _angle_of_attack(sim, state) -> float:
@@ -346,22 +396,13 @@ def _angle_of_attack(sim, state) -> float:
     return math.acos(float(np.clip(np.dot(body_x, air) / speed, -1.0, 1.0)))
 
 
-def _boxes_in_sensor(boxes_world: np.ndarray, instances: np.ndarray, pos, rot) -> np.ndarray:
-    """The boxes of the instances hit (with their point counts), in the sensor frame."""
-    ids, counts = np.unique(instances[instances > 0], return_counts=True)
-    b = boxes_world[ids - 1]
-    centre = (b[:, 2:5] - pos) @ rot
-    world_q = b[:, [9, 10, 11, 8]]  # w, x, y, z -> scipy's x, y, z, w
-    q = (Rotation.from_matrix(rot).inv() * Rotation.from_quat(world_q)).as_quat()
-    q = q[:, [3, 0, 1, 2]] * np.where(q[:, 3:4] < 0, -1.0, 1.0)  # w >= 0
-    return np.column_stack([ids, b[:, 1], centre, b[:, 5:8], q, counts]).reshape(-1, 13)
+_BOX_ROW = "%d,%d,%s," + ",".join(["%.9g"] * 10) + ",%d\n"
 
 
 def _boxes_csv(boxes: np.ndarray) -> bytes:
-    buf = io.StringIO()
-    buf.write(BOX_HEADER + "\n")
-    for b in boxes:
-        name = CLASSES[int(b[1])].name
-        vals = ",".join(f"{v:.9g}" for v in b[2:12])
-        buf.write(f"{int(b[0])},{int(b[1])},{name},{vals},{int(b[12])}\n")
-    return buf.getvalue().encode()
+    """The boxes as :data:`BOX_HEADER` CSV (one %-format a row: 5x faster than one per
+    value, the same text)."""
+    lines = [BOX_HEADER + "\n"]
+    for b in boxes.tolist():
+        lines.append(_BOX_ROW % (b[0], b[1], CLASSES[int(b[1])].name, *b[2:12], b[12]))
+    return "".join(lines).encode()
