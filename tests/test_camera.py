@@ -331,3 +331,70 @@ def test_band_render_equals_the_whole_frames_rows():
     assert len(np.unique(whole.reshape(-1, 3), axis=0)) > 3  # not a blank image
     with pytest.raises(ValueError, match="select no row"):
         renderer.render(sim.data, camera.cam_id, rows=slice(60, 60))
+
+
+def test_pixel_noise_generator_is_standard_normal_and_independent():
+    """The exposure pass's counter-based normals (two per pixel and channel): mean 0 and
+    std 1 within 5 standard errors over 2 million draws, a fourth moment of 3 within 2 %,
+    and no correlation (|r| < 5 / sqrt(n)) between the two draws of a counter, between
+    neighbouring counters, or between the streams of two frames."""
+    from fwavsim.sensors.camera import _normal_table, frame_seed, gaussian_pairs
+
+    n = 1_000_000
+    a, b = np.empty((n, 2), np.float32), np.empty((n, 2), np.float32)
+    gaussian_pairs(np.uint64(frame_seed(np.uint64(12345), 0)), n, _normal_table(), a)
+    gaussian_pairs(np.uint64(frame_seed(np.uint64(12345), 1)), n, _normal_table(), b)
+    z = a.astype(np.float64)
+    se = 1.0 / math.sqrt(2 * n)
+    assert abs(z.mean()) < 5 * se
+    assert abs(z.std() - 1.0) < 5 * se
+    assert abs(np.mean(z**4) - 3.0) < 0.06
+    bound = 5.0 / math.sqrt(n)
+    pairs = {"shot-read": (z[:, 0], z[:, 1]), "neighbours": (z[:-1, 0], z[1:, 0]),
+             "frames": (z[:, 0], b[:, 0].astype(np.float64))}  # fmt: skip
+    for name, (x, y) in pairs.items():
+        assert abs(np.corrcoef(x, y)[0, 1]) < bound, name
+    # Reproducible: the same stream gives the same draws.
+    again = np.empty((1000, 2), np.float32)
+    gaussian_pairs(np.uint64(frame_seed(np.uint64(12345), 0)), 1000, _normal_table(), again)
+    np.testing.assert_array_equal(again, a[:1000])
+
+
+def test_noise_leaves_the_vibration_draws_alone():
+    """Pixel noise has its own stream: the same camera with and without noise gets the
+    same mount vibration every frame (paired ablations), and different RGB."""
+    rows, rgb = {}, {}
+    for noise in (False, True):
+        model = CameraModel(width=80, height=60, hfov_deg=80.0, rate_hz=50.0,
+                            **{**PLAIN, "noise": noise, "vibration_std_m": 1e-3},
+                            depth=False, segmentation=False)  # fmt: skip
+        sim, camera = _rig(model)
+        rows[noise], files = _frames(sim, camera, 5)
+        rgb[noise] = _img(files, "rgb", 4)
+    col = {name: k for k, name in enumerate(camera.columns)}
+    vib = slice(col["vib_x"], col["vib_z"] + 1)
+    np.testing.assert_array_equal(rows[True][:, vib], rows[False][:, vib])
+    assert not np.array_equal(rgb[True], rgb[False])
+
+
+def test_depth_and_label_conversions_match_their_definitions():
+    """The compiled depth-to-millimetre and label passes against the numpy formulas:
+    round half to even, 0 beyond 65.535 m or at no depth; -1 geoms get class and
+    instance 0."""
+    from fwavsim.sensors.camera import _depth_mm, _labels
+
+    rng = np.random.default_rng(3)
+    depth = rng.uniform(-1.0, 70.0, (50, 40)).astype(np.float32)
+    depth[0, :4] = [0.0005, 0.0015, 65.535, 65.5355]
+    mm = np.empty(depth.shape, np.uint16)
+    _depth_mm(depth, mm)
+    ref = np.round(depth * 1000.0)
+    ref[(ref > 65535) | (ref <= 0)] = 0
+    np.testing.assert_array_equal(mm, ref.astype(np.uint16))
+    seg = rng.integers(-1, 6, (50, 40)).astype(np.int32)
+    geom_class = np.array([0, 3, 4, 1, 2, 2], np.int32)
+    geom_instance = np.array([0, 7, 300, 0, 1, 2], np.int32)
+    klass, inst = np.empty(seg.shape, np.uint8), np.empty(seg.shape, np.uint16)
+    _labels(seg, geom_class, geom_instance, klass, inst)
+    np.testing.assert_array_equal(klass, np.where(seg >= 0, geom_class[seg.clip(0)], 0))
+    np.testing.assert_array_equal(inst, np.where(seg >= 0, geom_instance[seg.clip(0)], 0))

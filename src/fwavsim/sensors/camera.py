@@ -52,6 +52,7 @@ from scipy import ndimage
 
 from fwavsim._json import dumps as strict_json
 from fwavsim.sensors.render import OffscreenRenderer
+from fwavsim.sim.seeding import substream_key
 
 
 @dataclass(frozen=True)
@@ -126,22 +127,96 @@ def _accumulate(acc, rgb, table):
                 acc[i, j, c] += table[rgb[i, j, c]]
 
 
+# Sensor noise: a counter-based generator, so that the noise of every pixel and channel is
+# drawn inside the exposure pass (numpy's float32 normals for a 640 x 480 frame took
+# ~25 ms, most of the frame's cost). splitmix64's output function of (seed + index x its
+# odd constant) gives 64 independent bits per pixel and channel; two 16-bit fields of them
+# pick standard normal quantiles from a table (65536 equiprobable levels: the N(0, 1)
+# distribution to 1/65536 in probability, its tails cut at 4.3 sigma). Shot and read noise
+# are Gaussian already (Poisson's limit), so the quantisation of the table is far below the
+# model's own approximation. Tested in tests/test_camera.py: mean, std, independence.
+_GAMMA = np.uint64(0x9E3779B97F4A7C15)
+
+
+@functools.cache
+def _normal_table() -> np.ndarray:
+    """The 65536 equiprobable standard-normal quantiles, float32."""
+    from scipy.special import ndtri
+
+    return ndtri((np.arange(65536) + 0.5) / 65536).astype(np.float32)
+
+
+@njit(cache=True, inline="always")
+def _bits(seed, index):
+    """64 random bits for counter ``index`` of stream ``seed`` (both uint64)."""
+    z = seed + index * _GAMMA
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
 @njit(cache=True)
-def _expose(radiance, scale, read_noise, noise, to_dn, encode, out):
-    """The sensor of the module docstring in one pass: electrons = radiance x scale, plus
-    shot noise (sqrt(e) x noise[0]) and read noise (x noise[1]) when ``noise`` is given,
-    x ``to_dn`` rounded and clipped to the DN range, then 8-bit sRGB via ``encode``."""
-    h, w, _ = radiance.shape
+def frame_seed(key, frame):
+    """The noise stream of frame ``frame`` of a camera whose pixel-noise key is ``key``."""
+    return _bits(np.uint64(key), np.uint64(frame))
+
+
+@njit(cache=True)
+def gaussian_pairs(seed, n, table, out):
+    """The generator of :func:`_expose` alone: ``out[i] = (shot, read)`` normals of counter
+    ``i`` of stream ``seed`` (uint64), for its tests."""
+    s = np.uint64(seed)
+    for i in range(n):
+        z = _bits(s, np.uint64(i))
+        out[i, 0] = table[z & np.uint64(0xFFFF)]
+        out[i, 1] = table[(z >> np.uint64(16)) & np.uint64(0xFFFF)]
+
+
+@njit(cache=True)
+def _expose(sums, row_scale, scale, read_noise, seed, noisy, table, to_dn, encode, out):
+    """The sensor of the module docstring in one pass: radiance = ``sums`` x the row's
+    ``row_scale`` (1 / renders summed); electrons = radiance x scale, plus shot noise
+    (sqrt(e) x a standard normal) and read noise (x another) when ``noisy``, both from
+    stream ``seed`` (:func:`gaussian_pairs`), x ``to_dn`` rounded and clipped to the DN
+    range, then 8-bit sRGB via ``encode``. Returns the radiance's sum (float64)."""
+    h, w, _ = sums.shape
     top = encode.size - 1
-    noisy = noise.shape[1] > 0
+    s = np.uint64(seed)
+    total = 0.0
     for i in range(h):
         for j in range(w):
             for c in range(3):
-                e = radiance[i, j, c] * scale
+                radiance = sums[i, j, c] * row_scale[i]
+                total += radiance
+                e = radiance * scale
                 if noisy:
-                    e += math.sqrt(max(e, 0.0)) * noise[0, i, j, c] + read_noise * noise[1, i, j, c]
+                    z = _bits(s, np.uint64((i * w + j) * 3 + c))
+                    shot = table[z & np.uint64(0xFFFF)]
+                    read = table[(z >> np.uint64(16)) & np.uint64(0xFFFF)]
+                    e += math.sqrt(max(e, 0.0)) * shot + read_noise * read
                 dn = int(round(e * to_dn))
                 out[i, j, c] = encode[min(max(dn, 0), top)]
+    return total
+
+
+@njit(cache=True)
+def _depth_mm(depth, out):
+    """Depth [m] (float32) as uint16 millimetres, rounded half to even; 0 where none or
+    beyond 65.535 m."""
+    for i in range(depth.shape[0]):
+        for j in range(depth.shape[1]):
+            mm = np.rint(depth[i, j] * np.float32(1000.0))
+            out[i, j] = np.uint16(mm) if 0.0 < mm <= 65535.0 else 0
+
+
+@njit(cache=True)
+def _labels(seg, geom_class, geom_instance, klass, inst):
+    """Class (uint8) and instance (uint16) images from the geom id image (-1: none)."""
+    for i in range(seg.shape[0]):
+        for j in range(seg.shape[1]):
+            g = seg[i, j]
+            klass[i, j] = np.uint8(geom_class[g]) if g >= 0 else 0
+            inst[i, j] = np.uint16(geom_instance[g]) if g >= 0 else 0
 
 
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
@@ -181,8 +256,8 @@ class _Frame:
     band_ticks: list[list[int]]  # per band, the ticks rendered for it
     mid_tick: int
     phases: list[float] = field(default_factory=list)
-    sums: np.ndarray | None = None  # per-band accumulated linear radiance
-    counts: np.ndarray | None = None
+    sums: np.ndarray | None = None  # (h, w, 3) accumulated linear radiance, band by band
+    counts: np.ndarray | None = None  # per band, the renders summed
     kernel: tuple[float, float] | None = None
     flow: np.ndarray | None = None
     vib: np.ndarray | None = None
@@ -203,6 +278,7 @@ class CameraSensor:
     def __init__(self, model: CameraModel, sim, rng: np.random.Generator):
         self.m, self.rng = model, rng
         self._rng_state = rng.bit_generator.state
+        self._noise_key = substream_key(rng, "pixel-noise")
         self.dt = sim.dt
         self.period_ticks = round(1.0 / (model.rate_hz * sim.dt))
         self.clock = CameraClock(self.period_ticks, round(model.offset_s / sim.dt))
@@ -271,7 +347,7 @@ class CameraSensor:
             band_ticks.append(sorted({tick + round(t / self.dt) for t in times}))
         mid = tick + round((m.readout_s / 2 + exposure / 2) / self.dt)
         self.frame = _Frame(tick, band_ticks, mid)
-        self.frame.sums = [np.zeros((*self._band_shape(b), 3), np.float32) for b in range(m.bands)]
+        self.frame.sums = np.zeros((m.height, m.width, 3), np.float32)
         self.frame.counts = np.zeros(m.bands)
         self.frame.vib = self.rng.normal(0.0, m.vibration_std_m, 3)
         self.frame.phases = [0.0] * m.bands
@@ -316,21 +392,24 @@ class CameraSensor:
         sim.model.cam_pos[self.cam_id] = self._cam_pos0 + f.vib  # the vibration, this frame
         try:
             self._pose_now(sim)
+            need_depth = want_truth and (m.depth or m.optical_flow)
+            depth = None
             if bands:  # only the rows of the bands exposed now
                 first, last = self._band_rows(bands[0]).start, self._band_rows(bands[-1]).stop
-                rgb, _ = self.renderer.render(sim.data, self.cam_id, rows=slice(first, last))
+                whole = first == 0 and last == m.height  # then its depth buffer is the truth's
+                rgb, depth = self.renderer.render(sim.data, self.cam_id, depth=need_depth and whole,
+                                                  rows=slice(first, last))  # fmt: skip
                 if m.blur == "kernel":
                     f.kernel = tuple(self._camera_rates(sim)[:2])
                 for b in bands:
                     rows = self._band_rows(b)
-                    band = rgb[rows.start - first : rows.stop - first]
-                    _accumulate(f.sums[b], band, _decode_table())
+                    _accumulate(f.sums[rows], rgb[rows.start - first : rows.stop - first],
+                                _decode_table())  # fmt: skip
                     f.counts[b] += 1
                     f.phases[b] = sim.phase_rad
             if want_truth:
-                need_depth = m.depth or m.optical_flow
-                depth = (self.renderer.render(sim.data, self.cam_id, depth=True)[1]
-                         if need_depth else None)  # fmt: skip
+                if need_depth and depth is None:
+                    depth = self.renderer.render(sim.data, self.cam_id, depth=True)[1]
                 seg = self.renderer.segmentation(sim.data, self.cam_id) if m.segmentation else None
                 pos = sim.data.cam_xpos[self.cam_id].copy()
                 quat = np.zeros(4)
@@ -345,43 +424,43 @@ class CameraSensor:
         f, m = self.frame, self.m
         if f.flow is not None:
             self._files.append((f"camera/flow/{self._n:06d}.f32", f.flow.astype("<f4").tobytes()))
-        radiance = np.concatenate([f.sums[b] / max(f.counts[b], 1) for b in range(m.bands)])
+        heights = [self._band_shape(b)[0] for b in range(m.bands)]
+        row_scale = np.repeat(1.0 / np.maximum(f.counts, 1), heights).astype(np.float32)
+        radiance = f.sums
         if m.blur == "kernel" and f.kernel is not None:
-            radiance = _smear(radiance, -m.fx * f.kernel[1] * self.exposure,
+            radiance = _smear(radiance * row_scale[:, None, None],
+                              -m.fx * f.kernel[1] * self.exposure,
                               m.fx * f.kernel[0] * self.exposure)  # fmt: skip
-        # Sensor: electrons, shot and read noise, gain, quantisation, sRGB (float32; the
-        # shot noise is Gaussian with variance = electrons, Poisson's limit, within 1 % of
-        # it in standard deviation above 10 e-, and 4x cheaper on a frame).
+            row_scale = np.ones(m.height, np.float32)
+        # Sensor: electrons, shot and read noise, gain, quantisation, sRGB (the shot noise
+        # is Gaussian with variance = electrons, Poisson's limit, within 1 % of it in
+        # standard deviation above 10 e-). Its own stream (the vibration's draws do not
+        # depend on it), a seed a frame.
         scale = self.exposure / m.reference_exposure_s * m.full_well_e
-        noise = (self.rng.standard_normal((2, *radiance.shape), dtype=np.float32) if m.noise
-                 else np.zeros((2, 0, 0, 0), np.float32))  # fmt: skip
+        seed = np.uint64(frame_seed(np.uint64(self._noise_key), self._n))
         rgb = np.empty(radiance.shape, np.uint8)
-        _expose(radiance, scale, m.read_noise_e, noise,
-                self.gain / m.full_well_e * (2**m.bits - 1), self._encode, rgb)  # fmt: skip
-        brightness = float(radiance.mean()) * self.exposure / m.reference_exposure_s * self.gain
+        total = _expose(radiance, row_scale, scale, m.read_noise_e, seed, m.noise,
+                        _normal_table(), self.gain / m.full_well_e * (2**m.bits - 1),
+                        self._encode, rgb)  # fmt: skip
+        mean = total / radiance.size  # the mean linear radiance
+        brightness = mean * self.exposure / m.reference_exposure_s * self.gain
         depth, seg, pos, quat, phase_mid = f.truth if f.truth else (None, None, np.zeros(3),
                                                                     np.zeros(4), 0.0)  # fmt: skip
         stem = f"{self._n:06d}"
         self._files.append((f"camera/rgb/{stem}.png", self._pool.submit(_png, rgb)))
         if depth is not None:
             if m.depth_format == "png16":
-                mm = np.round(depth * 1000.0)
-                mm[(mm > 65535) | (mm <= 0)] = 0
-                self._files.append(
-                    (f"camera/depth/{stem}.png", self._pool.submit(_png, mm.astype(np.uint16)))
-                )
+                mm = np.empty(depth.shape, np.uint16)
+                _depth_mm(depth, mm)
+                self._files.append((f"camera/depth/{stem}.png", self._pool.submit(_png, mm)))
             else:
                 self._files.append((f"camera/depth/{stem}.f32", depth.astype("<f4").tobytes()))
         if seg is not None:
             reg = sim.vehicle.scene
-            inst = np.where(seg >= 0, reg.geom_instance[np.clip(seg, 0, None)], 0)
-            klass = np.where(seg >= 0, reg.geom_class[np.clip(seg, 0, None)], 0)
-            self._files.append(
-                (f"camera/class/{stem}.png", self._pool.submit(_png, klass.astype(np.uint8)))
-            )
-            self._files.append(
-                (f"camera/instance/{stem}.png", self._pool.submit(_png, inst.astype(np.uint16)))
-            )
+            klass, inst = np.empty(seg.shape, np.uint8), np.empty(seg.shape, np.uint16)
+            _labels(seg, reg.geom_class, reg.geom_instance, klass, inst)
+            self._files.append((f"camera/class/{stem}.png", self._pool.submit(_png, klass)))
+            self._files.append((f"camera/instance/{stem}.png", self._pool.submit(_png, inst)))
         t_mid_us = f.mid_tick * sim.dt_us  # the time of the pose and the truth
         row = np.array([self._n, self.exposure, self.gain, brightness, phase_mid, t_mid_us,
                         *f.vib, *pos, *quat, *f.phases])  # fmt: skip

@@ -36,7 +36,6 @@ airspeed); off by default (p = 1).
 
 from __future__ import annotations
 
-import io
 import math
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass

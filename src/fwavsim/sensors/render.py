@@ -16,6 +16,7 @@ import contextlib
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from fwavsim._gl import default_backend
 
@@ -149,13 +150,13 @@ class OffscreenRenderer:
             mujoco.mjr_readPixels(self._rgb, None, self.rect, self.mjr)
         finally:
             np.copyto(flags, saved)
-        img = np.flipud(self._rgb).astype(np.int64)
-        segid = img[..., 0] + (img[..., 1] << 8) + (img[..., 2] << 16)
         lut = np.full(self.scene.ngeom + 1, -1, dtype=np.int32)
         for g in self.scene.geoms[: self.scene.ngeom]:
             if g.segid != -1 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
                 lut[g.segid + 1] = g.objid
-        return lut[np.clip(segid, 0, self.scene.ngeom)]
+        out = np.empty((self.height, self.width), np.int32)
+        _segment_ids(self._rgb, lut, out)
+        return out
 
     def close(self) -> None:
         """Free the GL resources with this renderer's own context current: freed under
@@ -172,3 +173,16 @@ class OffscreenRenderer:
     def __del__(self) -> None:
         with contextlib.suppress(Exception):  # at exit the GL library may be gone first
             self.close()
+
+
+@njit(cache=True)
+def _segment_ids(rgb, lut, out):
+    """Geom ids (``lut`` of the colour-coded segment id, 0 = none; ids beyond the table
+    clipped to its end) of a segmentation render read bottom row first, top row first."""
+    h = rgb.shape[0]
+    top = lut.size - 1
+    for i in range(h):
+        for j in range(rgb.shape[1]):
+            p = rgb[h - 1 - i, j]
+            segid = np.int64(p[0]) + (np.int64(p[1]) << 8) + (np.int64(p[2]) << 16)
+            out[i, j] = lut[min(segid, top)]

@@ -19,3 +19,14 @@ def component_rng(root: np.random.SeedSequence, component: str) -> np.random.Gen
     key = zlib.crc32(component.encode("utf-8"))
     child = np.random.SeedSequence(entropy=root.entropy, spawn_key=(*root.spawn_key, key))
     return np.random.default_rng(child)
+
+
+def substream_key(rng: np.random.Generator, name: str) -> int:
+    """A 64-bit key of the named sub-stream of ``rng``'s seed (as :func:`component_rng`
+    derives one from the episode's), without drawing from ``rng``: a component's second
+    random source (a camera's pixel noise beside its vibration) stays independent of the
+    first, and switching it on or off leaves the first's draws as they were."""
+    seq = rng.bit_generator.seed_seq
+    key = zlib.crc32(name.encode("utf-8"))
+    child = np.random.SeedSequence(entropy=seq.entropy, spawn_key=(*seq.spawn_key, key))
+    return int(child.generate_state(1, np.uint64)[0])
