@@ -398,3 +398,38 @@ def test_depth_and_label_conversions_match_their_definitions():
     _labels(seg, geom_class, geom_instance, klass, inst)
     np.testing.assert_array_equal(klass, np.where(seg >= 0, geom_class[seg.clip(0)], 0))
     np.testing.assert_array_equal(inst, np.where(seg >= 0, geom_instance[seg.clip(0)], 0))
+
+
+def test_rolling_shutter_sub_frames_share_renders_with_the_same_offsets():
+    """Blur and a rolling shutter (16 bands, 10 ms readout, up to 4 sub-frames, spinning
+    fast enough for 4): every band is rendered at the same offsets from its own start
+    (whole band steps, so the skew between bands is exact), and the bands share their
+    renders: 16 + 8 render ticks a frame, not 16 x 4."""
+    bands, readout, exposure = 16, 0.01, 0.005
+    model = CameraModel(width=160, height=128, hfov_deg=80.0, rate_hz=25.0,
+                        exposure_s=exposure, readout_s=readout, bands=bands,
+                        **{**PLAIN, "blur": "subframes"}, max_subframes=4, depth=False,
+                        segmentation=False)  # fmt: skip
+    sim, camera = _rig(model, spin=20.0)
+    calls, band_ticks = [], []
+    render, finish = camera.renderer.render, camera._finish
+
+    def spy(data, cam, depth=False, rows=None):
+        calls.append(sim.tick)
+        return render(data, cam, depth=depth, rows=rows)
+
+    def spy_finish(sim_):
+        band_ticks.extend(camera.frame.band_ticks)
+        return finish(sim_)
+
+    camera.renderer.render, camera._finish = spy, spy_finish
+    _frames(sim, camera, 1)
+    start = camera.period_ticks  # the first frame's start (offset 0)
+    step = readout / bands / sim.dt  # 6.25 ticks: band starts are rounded to ticks
+    offsets = np.array([np.array(t) - start - round(b * step) for b, t in enumerate(band_ticks)])
+    assert offsets.shape == (bands, 4)
+    assert np.ptp(offsets, axis=0).max() <= 1  # the same, up to that rounding
+    np.testing.assert_allclose(offsets[0], np.array([1, 3, 5, 7]) * step, atol=1)
+    assert len(set(calls)) == len(calls)  # one render a tick
+    assert len(calls) <= bands + 8  # shared, where 16 bands x 4 sub-frames were 64
+    assert bands <= len(calls) <= bands + 8 + 1

@@ -14,8 +14,10 @@ has ``R = 0``. The frame records the wingbeat phase at each band's mid-exposure 
 images are synchronised to the wingbeat.
 
 Motion blur (``blur``): ``subframes`` integrates each band over its exposure by rendering
-``n`` sub-frames at the true poses within it (``n`` from the image-space motion: one per
-pixel of motion, at most ``max_subframes``); ``kernel`` (the seed paper's method, kept for
+``n`` sub-frames at the true poses within it (``n`` from the image-space motion when the
+band's exposure starts: one per pixel of motion, at most ``max_subframes``; with a rolling
+shutter the sub-frame offsets are whole band steps ``R / B``, the same for every band, so
+bands exposed together share one render of their rows); ``kernel`` (the seed paper's method, kept for
 comparison) renders once per band at mid-exposure and smears it along the image motion
 ``(-fx w_y, fy w_x) T`` of the camera's angular velocity ``w``; ``off`` renders once per
 band at mid-exposure. Times fall on physics ticks.
@@ -255,6 +257,7 @@ class _Frame:
     start_tick: int
     band_ticks: list[list[int]]  # per band, the ticks rendered for it
     mid_tick: int
+    decide: dict[int, list[int]] = field(default_factory=dict)  # tick -> bands to schedule
     phases: list[float] = field(default_factory=list)
     sums: np.ndarray | None = None  # (h, w, 3) accumulated linear radiance, band by band
     counts: np.ndarray | None = None  # per band, the renders summed
@@ -323,8 +326,10 @@ class CameraSensor:
         f = self.frame
         if f is None:
             return None
+        if tick in f.decide:
+            self._schedule(sim, tick)
         self._render_tick(sim, tick)
-        if tick < max(max(t) for t in f.band_ticks) or tick < f.mid_tick:
+        if f.decide or tick < max(max(t) for t in f.band_ticks) or tick < f.mid_tick:
             return None
         return self._finish(sim)
 
@@ -334,24 +339,40 @@ class CameraSensor:
 
     def _start(self, sim, tick: int) -> None:
         m = self.m
-        exposure = self.exposure
+        mid = tick + round((m.readout_s / 2 + self.exposure / 2) / self.dt)
+        self.frame = _Frame(tick, [[] for _ in range(m.bands)], mid)
+        f = self.frame
+        f.sums = np.zeros((m.height, m.width, 3), np.float32)
+        f.counts = np.zeros(m.bands)
+        f.vib = self.rng.normal(0.0, m.vibration_std_m, 3)
+        f.phases = [0.0] * m.bands
+        # Each band's sub-frames are chosen when its exposure starts (its decision tick).
+        for b in range(m.bands):
+            f.decide.setdefault(tick + round(b * m.readout_s / m.bands / self.dt), []).append(b)
+        self.clock.pending = sorted({*f.decide, mid})
+
+    def _schedule(self, sim, tick: int) -> None:
+        """Sub-frames of the bands whose exposure starts at ``tick``: ``n`` from the
+        image-space motion now (one per pixel of motion from the camera's rotation, at most
+        ``max_subframes``), at ``(k + 1/2) T / n`` into the exposure. With a rolling
+        shutter and ``n > 1``, those offsets are rounded to whole band steps ``R / B``
+        (the readout's own time resolution; the same offsets for every band, so the skew
+        between bands is exact), so that the bands exposed together share their renders:
+        a tick renders all of them at once."""
+        m, f = self.m, self.frame
         n = 1
         if m.blur == "subframes":
             w = self._camera_rates(sim)
-            motion_px = math.hypot(w[0], w[1]) * exposure * m.fx
+            motion_px = math.hypot(w[0], w[1]) * self.exposure * m.fx
             n = int(min(max(math.ceil(motion_px), 1), m.max_subframes))
-        band_ticks = []
-        for b in range(m.bands):
-            t_b = b * m.readout_s / m.bands
-            times = [t_b + (k + 0.5) * exposure / n for k in range(n)]
-            band_ticks.append(sorted({tick + round(t / self.dt) for t in times}))
-        mid = tick + round((m.readout_s / 2 + exposure / 2) / self.dt)
-        self.frame = _Frame(tick, band_ticks, mid)
-        self.frame.sums = np.zeros((m.height, m.width, 3), np.float32)
-        self.frame.counts = np.zeros(m.bands)
-        self.frame.vib = self.rng.normal(0.0, m.vibration_std_m, 3)
-        self.frame.phases = [0.0] * m.bands
-        self.clock.pending = sorted({t for ticks in band_ticks for t in ticks} | {mid})
+        step = m.readout_s / m.bands if m.bands > 1 else 0.0
+        offsets = [(k + 0.5) * self.exposure / n for k in range(n)]
+        if n > 1 and step > 0.0:
+            offsets = [step * math.floor(c / step + 0.5) for c in offsets]
+        for b in f.decide.pop(tick, []):
+            t_b = b * step
+            f.band_ticks[b] = sorted({f.start_tick + round((t_b + c) / self.dt) for c in offsets})
+            self.clock.pending = sorted({*self.clock.pending, *f.band_ticks[b]})
 
     def _band_rows(self, b: int) -> slice:
         h = self.m.height
