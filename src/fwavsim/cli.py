@@ -379,6 +379,16 @@ def bench(
     sensors: Annotated[
         bool, typer.Option(help="also the LiDAR and sensor-episode figures")
     ] = False,
+    scaling: Annotated[
+        bool,
+        typer.Option(
+            help="also how cost grows: steps/s by strips per wing, rays/s by rays per scan "
+            "and by geoms, frames/s by resolution, each against bare MuJoCo"
+        ),
+    ] = False,
+    figure: Annotated[
+        Path | None, typer.Option(help="with --scaling, write its curves to this PNG")
+    ] = None,
     dataset: Annotated[bool, typer.Option(help="also dataset generation, 1 and 2 workers")] = False,
     control: Annotated[
         bool, typer.Option(help="also each controller's update cost and its episode's speed")
@@ -447,8 +457,8 @@ def bench(
         console.print(table)
         console.print(
             f"full step unprofiled {p.full_us:.3f} us; bare mj_step {p.bare_us:.3f} us from "
-            f"Python, {p.bare_batched_us:.3f} us in calls of 100; the step's overhead over "
-            f"its own mj_step1 + mj_step2: {p.overhead_us:.3f} us"
+            f"Python, {p.bare_batched_us:.3f} us in calls of 100; the step's own work beyond "
+            f"its mj_step1 + mj_step2: {p.overhead_us:.3f} us"
         )
     if sensors:
         with console.status("sensor benchmarks"):
@@ -471,6 +481,30 @@ def bench(
             f"{b.sensors_rtf:.2f} with IMU 1 kHz + LiDAR 10 Hz, {b.plain_rtf:.2f} without "
             f"sensors (ratio {b.sensors_rtf / b.plain_rtf:.2f})"
         )
+    if scaling:
+        from fwavsim.experiments.bench_scaling import bench_scaling, plot_scaling
+
+        with console.status("scaling") as status:
+            sc = bench_scaling(vehicle, seconds, rounds, progress=status.update)
+        for title, rows, unit in (("steps/s by strips per wing", sc.strips, "steps/s"),
+                                  ("LiDAR rays/s by rays per scan (room)", sc.rays, "rays/s"),
+                                  ("LiDAR rays/s by geoms in the model", sc.geoms, "rays/s"),
+                                  ("camera frames/s by resolution (room)", sc.frames,
+                                   "frames/s")):  # fmt: skip
+            table = Table(title=title)
+            for col in ("work", f"fwavsim {unit}", f"bare {unit}", "ratio",
+                        *(("+ noise, AE", "ratio") if rows is sc.frames else ())):  # fmt: skip
+                table.add_column(col)
+            for row in rows:
+                extra = (f"{row[3]:,.1f}", f"{row[3] / row[2]:.2f}") if len(row) > 3 else ()
+                table.add_row(str(row[0]), f"{row[1]:,.0f}" if row[1] > 100 else f"{row[1]:.1f}",
+                              f"{row[2]:,.0f}" if row[2] > 100 else f"{row[2]:.1f}",
+                              f"{row[1] / row[2]:.2f}", *extra)  # fmt: skip
+            console.print(table)
+        if figure is not None:
+            console.print(
+                f"figure: {plot_scaling(sc, figure, f'fwavsim bench --scaling, {vehicle}')}"
+            )
     if dataset:
         with console.status("dataset generation, 1 and 2 workers"):
             d = bench_dataset()

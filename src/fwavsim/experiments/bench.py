@@ -188,8 +188,10 @@ class StepProfile:
 
     @property
     def overhead_us(self) -> float:
-        """The full step less MuJoCo's own ``mj_step1`` + ``mj_step2`` [us]."""
-        return self.full_us - self.parts_us["mj_step1"] - self.parts_us["mj_step2"]
+        """The step's own work beyond MuJoCo's ``mj_step1`` + ``mj_step2`` [us]: its other
+        parts and the Python of each call, from the same profiled run."""
+        ours = sum(v for k, v in self.parts_us.items() if k not in ("mj_step1", "mj_step2"))
+        return ours + self.python_us
 
 
 def _cycles_per_us(seconds: float = 0.2) -> float:
@@ -331,11 +333,12 @@ class CameraBenchResult:
         return self.variants[name] / self.bare_fps
 
 
-def bench_camera(seconds: float = 2.0, rounds: int = 2, width: int = 640, height: int = 480):
+def bench_camera(seconds: float = 2.0, rounds: int = 2, width: int = 640, height: int = 480,
+                 only: tuple[str, ...] | None = None):  # fmt: skip
     """Frames per second of the camera sensor at ``width`` x ``height`` in the furnished
-    room, per variant, against a bare ``mujoco.Renderer`` RGB render of the same camera
-    (shadows, reflections and MSAA off in both), interleaved, with the same physics steps
-    between frames (a 25 Hz frame period) in every variant."""
+    room, per variant (``only``: these variants), against a bare ``mujoco.Renderer`` RGB
+    render of the same camera (shadows, reflections and MSAA off in both), interleaved,
+    with the same physics steps between frames (a 25 Hz frame period) in every variant."""
     from fwavsim.config import load_episode
     from fwavsim.config.schema import EpisodeConfig
     from fwavsim.pipeline import build_episode
@@ -360,11 +363,13 @@ def bench_camera(seconds: float = 2.0, rounds: int = 2, width: int = 640, height
             blur="subframes", max_subframes=4, readout_s=0.01, bands=16, noise=True,
             auto_exposure=True, depth=True, segmentation=True),
     }  # fmt: skip
+    if only is not None:
+        variants = {name: variants[name] for name in only}
     sensors = {}
     for name, change in variants.items():
         sensors[name] = CameraSensor(replace(template, **change), sim, np.random.default_rng(0))
         sensors[name].reset()
-    steps = sensors["RGB"].period_ticks
+    steps = next(iter(sensors.values())).period_ticks
     bare = mujoco.Renderer(sim.model, height, width)
     bare.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
     bare.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
