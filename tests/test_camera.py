@@ -338,12 +338,12 @@ def test_pixel_noise_generator_is_standard_normal_and_independent():
     std 1 within 5 standard errors over 2 million draws, a fourth moment of 3 within 2 %,
     and no correlation (|r| < 5 / sqrt(n)) between the two draws of a counter, between
     neighbouring counters, or between the streams of two frames."""
-    from fwavsim.sensors.camera import _normal_table, frame_seed, gaussian_pairs
+    from fwavsim.sensors.streams import frame_seed, gaussian_pairs, normal_table
 
     n = 1_000_000
     a, b = np.empty((n, 2), np.float32), np.empty((n, 2), np.float32)
-    gaussian_pairs(np.uint64(frame_seed(np.uint64(12345), 0)), n, _normal_table(), a)
-    gaussian_pairs(np.uint64(frame_seed(np.uint64(12345), 1)), n, _normal_table(), b)
+    gaussian_pairs(np.uint64(frame_seed(np.uint64(12345), 0)), n, normal_table(), a)
+    gaussian_pairs(np.uint64(frame_seed(np.uint64(12345), 1)), n, normal_table(), b)
     z = a.astype(np.float64)
     se = 1.0 / math.sqrt(2 * n)
     assert abs(z.mean()) < 5 * se
@@ -356,7 +356,7 @@ def test_pixel_noise_generator_is_standard_normal_and_independent():
         assert abs(np.corrcoef(x, y)[0, 1]) < bound, name
     # Reproducible: the same stream gives the same draws.
     again = np.empty((1000, 2), np.float32)
-    gaussian_pairs(np.uint64(frame_seed(np.uint64(12345), 0)), 1000, _normal_table(), again)
+    gaussian_pairs(np.uint64(frame_seed(np.uint64(12345), 0)), 1000, normal_table(), again)
     np.testing.assert_array_equal(again, a[:1000])
 
 

@@ -54,6 +54,7 @@ from scipy import ndimage
 
 from fwavsim._json import dumps as strict_json
 from fwavsim.sensors.render import OffscreenRenderer
+from fwavsim.sensors.streams import LOW16, counter_bits, frame_seed, normal_table
 from fwavsim.sim.seeding import substream_key
 
 
@@ -129,58 +130,14 @@ def _accumulate(acc, rgb, table):
                 acc[i, j, c] += table[rgb[i, j, c]]
 
 
-# Sensor noise: a counter-based generator, so that the noise of every pixel and channel is
-# drawn inside the exposure pass (numpy's float32 normals for a 640 x 480 frame took
-# ~25 ms, most of the frame's cost). splitmix64's output function of (seed + index x its
-# odd constant) gives 64 independent bits per pixel and channel; two 16-bit fields of them
-# pick standard normal quantiles from a table (65536 equiprobable levels: the N(0, 1)
-# distribution to 1/65536 in probability, its tails cut at 4.3 sigma). Shot and read noise
-# are Gaussian already (Poisson's limit), so the quantisation of the table is far below the
-# model's own approximation. Tested in tests/test_camera.py: mean, std, independence.
-_GAMMA = np.uint64(0x9E3779B97F4A7C15)
-
-
-@functools.cache
-def _normal_table() -> np.ndarray:
-    """The 65536 equiprobable standard-normal quantiles, float32."""
-    from scipy.special import ndtri
-
-    return ndtri((np.arange(65536) + 0.5) / 65536).astype(np.float32)
-
-
-@njit(cache=True, inline="always")
-def _bits(seed, index):
-    """64 random bits for counter ``index`` of stream ``seed`` (both uint64)."""
-    z = seed + index * _GAMMA
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
-
-
-@njit(cache=True)
-def frame_seed(key, frame):
-    """The noise stream of frame ``frame`` of a camera whose pixel-noise key is ``key``."""
-    return _bits(np.uint64(key), np.uint64(frame))
-
-
-@njit(cache=True)
-def gaussian_pairs(seed, n, table, out):
-    """The generator of :func:`_expose` alone: ``out[i] = (shot, read)`` normals of counter
-    ``i`` of stream ``seed`` (uint64), for its tests."""
-    s = np.uint64(seed)
-    for i in range(n):
-        z = _bits(s, np.uint64(i))
-        out[i, 0] = table[z & np.uint64(0xFFFF)]
-        out[i, 1] = table[(z >> np.uint64(16)) & np.uint64(0xFFFF)]
-
-
 @njit(cache=True)
 def _expose(sums, row_scale, scale, read_noise, seed, noisy, table, to_dn, encode, out):
     """The sensor of the module docstring in one pass: radiance = ``sums`` x the row's
     ``row_scale`` (1 / renders summed); electrons = radiance x scale, plus shot noise
     (sqrt(e) x a standard normal) and read noise (x another) when ``noisy``, both from
-    stream ``seed`` (:func:`gaussian_pairs`), x ``to_dn`` rounded and clipped to the DN
-    range, then 8-bit sRGB via ``encode``. Returns the radiance's sum (float64)."""
+    stream ``seed`` (:func:`fwavsim.sensors.streams.gaussian_pairs`), x ``to_dn``
+    rounded and clipped to the DN range, then 8-bit sRGB via ``encode``. Returns the
+    radiance's sum (float64)."""
     h, w, _ = sums.shape
     top = encode.size - 1
     s = np.uint64(seed)
@@ -192,9 +149,9 @@ def _expose(sums, row_scale, scale, read_noise, seed, noisy, table, to_dn, encod
                 total += radiance
                 e = radiance * scale
                 if noisy:
-                    z = _bits(s, np.uint64((i * w + j) * 3 + c))
-                    shot = table[z & np.uint64(0xFFFF)]
-                    read = table[(z >> np.uint64(16)) & np.uint64(0xFFFF)]
+                    z = counter_bits(s, np.uint64((i * w + j) * 3 + c))
+                    shot = table[z & LOW16]
+                    read = table[(z >> np.uint64(16)) & LOW16]
                     e += math.sqrt(max(e, 0.0)) * shot + read_noise * read
                 dn = int(round(e * to_dn))
                 out[i, j, c] = encode[min(max(dn, 0), top)]
@@ -461,7 +418,7 @@ class CameraSensor:
         seed = np.uint64(frame_seed(np.uint64(self._noise_key), self._n))
         rgb = np.empty(radiance.shape, np.uint8)
         total = _expose(radiance, row_scale, scale, m.read_noise_e, seed, m.noise,
-                        _normal_table(), self.gain / m.full_well_e * (2**m.bits - 1),
+                        normal_table(), self.gain / m.full_well_e * (2**m.bits - 1),
                         self._encode, rgb)  # fmt: skip
         mean = total / radiance.size  # the mean linear radiance
         brightness = mean * self.exposure / m.reference_exposure_s * self.gain

@@ -45,6 +45,8 @@ import numpy as np
 from numba import njit
 
 from fwavsim.sensors.base import SensorClock
+from fwavsim.sensors.streams import LOW16, counter_bits, frame_seed, normal_table
+from fwavsim.sim.seeding import substream_key
 from fwavsim.world.build import SCENE_GROUP
 from fwavsim.world.semantics import CLASSES
 
@@ -184,6 +186,9 @@ class LidarSensor:
         self.rosette = rosette  # (fov_deg, f1, f2) for the rosette pattern
         self.rng = rng
         self._rng_state = rng.bit_generator.state
+        # Range noise and dropped returns are drawn in the returns pass (sensors.streams),
+        # a stream per cast.
+        self._key = np.uint64(substream_key(rng, "returns"))
         self._groups = np.zeros(6, dtype=np.uint8)
         self._groups[SCENE_GROUP] = 1  # the scene and the ground; never the vehicle
         # Ray-cast buffers, reused by every cast (a sweep slice uses their first rows).
@@ -197,6 +202,7 @@ class LidarSensor:
         self._scan = 0
         self._parts: list[dict] = []
         self._files: list[Future] = []  # each: the list of one scan's (path, bytes)
+        self._casts = 0
         self._start_pose = None
         self._counts = np.zeros(0, dtype=np.int64)  # points per instance in this scan
 
@@ -235,28 +241,28 @@ class LidarSensor:
         n = len(local)
         world, dist, geom = self._world[:n], self._dist[:n], self._geom[:n]
         normal = self._normal[: 3 * n]
-        np.matmul(local, rot.T, out=world)
+        _rotate(local, rot, world)
         mujoco.mj_multiRay(sim.model, sim.data, pos, world.reshape(-1), self._groups, 1, -1,
                            geom, dist, normal, n, self.max_range)  # fmt: skip
         scene = sim.vehicle.scene
-        keep = np.empty(0, dtype=np.bool_)
+        p = 1.0
         if self.returns.active:
             state = sim.base_state()
             p = self.returns.probability(sim.turbulence_intensity_m_s,
                                          float(np.linalg.norm(state.angular_velocity_rad_s)),
                                          _angle_of_attack(sim, state))  # fmt: skip
-            keep = self.rng.random(n) < p
-        noise = self.noise * self.rng.standard_normal(n) if self.noise > 0 else np.empty(0)
+        seed = np.uint64(frame_seed(self._key, self._casts))
+        self._casts += 1
         ring = self.pattern.ring if idx is None else self.pattern.ring[idx]
         points = np.empty((n, 4), np.float32)
         extra = np.empty((n, 4), np.float32)
         label = np.empty(n, np.uint32)
         if self._counts.size != len(scene.body) + 1:  # instance ids run 1..objects
             self._counts = np.zeros(len(scene.body) + 1, dtype=np.int64)
-        k = _returns(local, world, geom, dist, normal, noise, keep, self.min_range,
-                     self.max_range, scene.geom_reflectivity, scene.geom_instance,
-                     scene.geom_class, ring, t_offset, points, extra, label,
-                     self._counts)  # fmt: skip
+        k = _returns(local, world, geom, dist, normal, seed, self.noise, p, normal_table(),
+                     self.min_range, self.max_range, scene.geom_reflectivity,
+                     scene.geom_instance, scene.geom_class, ring, t_offset, points, extra,
+                     label, self._counts)  # fmt: skip
         return {"points": points[:k], "extra": extra[:k], "label": label[:k]}
 
     # ------------------------------------------------------------------ sampling
@@ -325,21 +331,36 @@ def _scan_files(stem: str, parts: list[dict], boxes: np.ndarray) -> list[tuple[s
 
 
 @njit(cache=True)
-def _returns(local, world, geom, dist, normal, noise, keep, min_range, max_range, refl,
-             instance, klass, ring, t_offset, points, extra, label, counts):  # fmt: skip
+def _rotate(local, rot, world):
+    """``world = local @ rot.T`` for (n, 3) directions (numpy's matmul with its copy of the
+    transposed rotation took 0.2 ms a 16k-ray scan)."""
+    for i in range(local.shape[0]):
+        x, y, z = local[i, 0], local[i, 1], local[i, 2]
+        for j in range(3):
+            world[i, j] = rot[j, 0] * x + rot[j, 1] * y + rot[j, 2] * z
+
+
+@njit(cache=True)
+def _returns(local, world, geom, dist, normal, seed, sigma, p_keep, table, min_range,
+             max_range, refl, instance, klass, ring, t_offset, points, extra, label,
+             counts):  # fmt: skip
     """The returns of one cast, in one pass (numpy masking took 1.3 ms per 16k rays):
     rows of ``points`` (x, y, z sensor frame [m], intensity), ``extra`` (time offset [s],
     ring, instance, class) and ``label`` (class | instance << 16); each return of an
-    instance is counted in ``counts`` (by instance id). Returns the count of returns."""
+    instance is counted in ``counts`` (by instance id). Ray ``i`` of stream ``seed``
+    (:mod:`fwavsim.sensors.streams`) is kept with probability ``p_keep`` (bits 16-63 as
+    a uniform) and its range gets ``sigma`` [m] times a standard normal (bits 0-15).
+    Returns the count of returns."""
     k = 0
     for i in range(dist.size):
         g = geom[i]
         d = dist[i]
         if g < 0 or d < min_range or d > max_range:
             continue
-        if keep.size and not keep[i]:
+        bits = counter_bits(seed, np.uint64(i))
+        if p_keep < 1.0 and (bits >> np.uint64(16)) * 2.0**-48 >= p_keep:
             continue
-        r = d + noise[i] if noise.size else d
+        r = d + sigma * table[bits & LOW16] if sigma > 0.0 else d
         cos_inc = abs(world[i, 0] * normal[3 * i] + world[i, 1] * normal[3 * i + 1]
                       + world[i, 2] * normal[3 * i + 2])  # fmt: skip
         for j in range(3):
