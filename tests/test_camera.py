@@ -433,3 +433,18 @@ def test_rolling_shutter_sub_frames_share_renders_with_the_same_offsets():
     assert len(set(calls)) == len(calls)  # one render a tick
     assert len(calls) <= bands + 8  # shared, where 16 bands x 4 sub-frames were 64
     assert bands <= len(calls) <= bands + 8 + 1
+
+
+@pytest.mark.parametrize("shape,dtype", [((7, 5, 3), np.uint8), ((9, 4), np.uint8),
+                                          ((6, 11), np.uint16), ((1, 3, 3), np.uint8)])  # fmt: skip
+def test_png_writer_round_trips_through_pil(shape, dtype):
+    """The camera's own PNG writer: PIL decodes exactly the array written (RGB, 8- and
+    16-bit grey, a single row), extremes included."""
+    from fwavsim.sensors.camera import _png
+
+    top = np.iinfo(dtype).max
+    img = np.random.default_rng(1).integers(0, top, shape, endpoint=True).astype(dtype)
+    img.flat[0], img.flat[-1] = 0, top
+    back = np.array(Image.open(io.BytesIO(_png(img))))
+    assert back.dtype == dtype
+    np.testing.assert_array_equal(back, img)

@@ -303,7 +303,7 @@ def bench_sensors(seconds: float = 1.0, rounds: int = 3, episode_s: float = 1.0)
 
     def ours():
         lidar.sample(sim)
-        lidar.pop_files()
+        lidar.pop_files(final=True)  # its files made, as a scan takes them
 
     best = [0.0, 0.0]
     for _ in range(rounds):
@@ -338,7 +338,9 @@ def bench_camera(seconds: float = 2.0, rounds: int = 2, width: int = 640, height
     """Frames per second of the camera sensor at ``width`` x ``height`` in the furnished
     room, per variant (``only``: these variants), against a bare ``mujoco.Renderer`` RGB
     render of the same camera (shadows, reflections and MSAA off in both), interleaved,
-    with the same physics steps between frames (a 25 Hz frame period) in every variant."""
+    with the same physics steps between frames (a 25 Hz frame period) in every variant.
+    A variant's time runs until its last PNG is encoded (they are made on a worker
+    thread, and a backlog left at the end would flatter the rate)."""
     from fwavsim.config import load_episode
     from fwavsim.config.schema import EpisodeConfig
     from fwavsim.pipeline import build_episode
@@ -395,10 +397,14 @@ def bench_camera(seconds: float = 2.0, rounds: int = 2, width: int = 640, height
     for _ in range(rounds):
         for name, fn in calls.items():
             fn()  # warm
+            if name in sensors:
+                sensors[name].pop_files(final=True)
             n, start = 0, time.perf_counter()
             while time.perf_counter() - start < seconds:
                 fn()
                 n += 1
+            if name in sensors:  # the PNGs still being encoded are part of the frames
+                sensors[name].pop_files(final=True)
             best[name] = max(best[name], n / (time.perf_counter() - start))
     bare.close()
     return CameraBenchResult(width, height, best.pop("bare"), best)

@@ -39,42 +39,66 @@ class ScalingResult:
     frames: list[tuple[str, float, float, float]] = field(default_factory=list)
 
 
+@dataclass
+class _Point:
+    """One point of a curve: its work, the two calls and the units each call does."""
+
+    work: int
+    ours: object
+    ours_units: int
+    bare: object
+    bare_units: int
+    between: object = None  # run after each round (keep a falling vehicle near its start)
+
+
+def _interleaved(points: list[_Point], seconds: float, rounds: int, batch: int):
+    """(work, ours, bare) rates of every point, best of ``rounds``, every point measured
+    once a round (a slow spell of the machine costs each point one round, not a point all
+    of its rounds)."""
+    from fwavsim.experiments.bench import call_rate
+
+    best = [[0.0, 0.0] for _ in points]
+    for _ in range(rounds):
+        for b, p in zip(best, points):
+            b[0] = max(b[0], call_rate(p.ours, p.ours_units, seconds, batch))
+            b[1] = max(b[1], call_rate(p.bare, p.bare_units, seconds, batch))
+            if p.between is not None:
+                p.between()
+    return [(p.work, *b) for p, b in zip(points, best)]
+
+
 def scaling_strips(vehicle: str, seconds: float, rounds: int,
                    strips=STRIPS) -> list[tuple[int, float, float]]:  # fmt: skip
     """(strips per wing, full steps/s, bare mj_step steps/s) for each of ``strips``."""
     from fwavsim.config.loader import load_vehicle, vehicle_with
-    from fwavsim.experiments.bench import CHUNK, _episode_like, call_rate
+    from fwavsim.experiments.bench import CHUNK, _episode_like
     from fwavsim.sim.simulator import Simulator
     from fwavsim.vehicle.builder import build_vehicle
 
     base = load_vehicle(vehicle)
-    rows = []
+    points = []
     for n in strips:
-        cfg = vehicle_with(base, {"aero": {"n_strips": n}})
-        sim = Simulator(build_vehicle(cfg, ground=False))
+        sim = Simulator(build_vehicle(vehicle_with(base, {"aero": {"n_strips": n}}),
+                                      ground=False))  # fmt: skip
         sim.run(100)
         data = mujoco.MjData(sim.model)
-        data.qpos[:], data.ctrl[:] = sim.data.qpos, sim.data.ctrl
-        full, bare = 0.0, 0.0
-        call = _episode_like(sim)
+
+        def restart(sim=sim, data=data):
+            sim.reset()
+            mujoco.mj_resetData(sim.model, data)
+            data.qpos[:], data.ctrl[:] = sim.data.qpos, sim.data.ctrl
 
         def step(model=sim.model, data=data):
             mujoco.mj_step(model, data)
 
-        for _ in range(rounds):
-            full = max(full, call_rate(call, CHUNK, seconds))
-            bare = max(bare, call_rate(step, 1, seconds))
-            sim.reset()  # keep the free bodies from falling far
-            mujoco.mj_resetData(sim.model, data)
-            data.qpos[:], data.ctrl[:] = sim.data.qpos, sim.data.ctrl
-        rows.append((n, full, bare))
-    return rows
+        restart()
+        points.append(_Point(n, _episode_like(sim), CHUNK, step, 1, restart))
+    return _interleaved(points, seconds, rounds, batch=25)
 
 
-def _lidar_rates(sim, lidar, seconds: float, rounds: int) -> tuple[float, float]:
-    """(ours, bare) rays/s of whole scans of ``lidar`` from the vehicle's present pose."""
-    from fwavsim.experiments.bench import call_rate
-
+def _lidar_point(work: int, sim, lidar) -> _Point:
+    """Whole scans of ``lidar`` from the vehicle's present pose, and bare mj_multiRay of
+    the same rays."""
     lidar.reset()
     n = len(lidar.pattern.time_offset_s)
     pos, rot = lidar.sensor_pose(sim)
@@ -87,14 +111,9 @@ def _lidar_rates(sim, lidar, seconds: float, rounds: int) -> tuple[float, float]
 
     def ours():
         lidar.sample(sim)
-        lidar.pop_files()
+        lidar.pop_files(final=True)  # its files made, as a scan takes them
 
-    best = [0.0, 0.0]
-    for _ in range(rounds):
-        for i, fn in enumerate((ours, bare)):
-            best[i] = max(best[i], call_rate(fn, n, seconds, batch=1))
-    lidar.pop_files(final=True)
-    return best[0], best[1]
+    return _Point(work, ours, n, bare, n)
 
 
 def _room_sim(scene: dict | None = None):
@@ -117,12 +136,10 @@ def scaling_rays(seconds: float, rounds: int, columns=COLUMNS) -> list[tuple[int
     from fwavsim.pipeline import make_lidar
 
     sim = _room_sim()
-    rows = []
-    for n in columns:
-        lidar = make_lidar(LidarConfig(preset="vlp-16", columns=n), sim.dt,
-                           np.random.default_rng(0))  # fmt: skip
-        rows.append((16 * n, *_lidar_rates(sim, lidar, seconds, rounds)))
-    return rows
+    points = [_lidar_point(16 * n, sim, make_lidar(LidarConfig(preset="vlp-16", columns=n),
+                                                   sim.dt, np.random.default_rng(0)))
+              for n in columns]  # fmt: skip
+    return _interleaved(points, seconds, rounds, batch=1)
 
 
 def scattered_boxes(n: int, seed: int = 0):
@@ -149,14 +166,14 @@ def scaling_geoms(seconds: float, rounds: int, boxes=BOXES) -> list[tuple[int, f
     from fwavsim.vehicle.builder import build_vehicle
 
     vehicle = load_episode().vehicle
-    rows = []
+    points = []
     for n in boxes:
         sim = Simulator(build_vehicle(vehicle, scene=scattered_boxes(n)))
         sim.run(10)
         lidar = make_lidar(LidarConfig(preset="vlp-16", columns=1024), sim.dt,
                            np.random.default_rng(0))  # fmt: skip
-        rows.append((sim.model.ngeom, *_lidar_rates(sim, lidar, seconds, rounds)))
-    return rows
+        points.append(_lidar_point(sim.model.ngeom, sim, lidar))
+    return _interleaved(points, seconds, rounds, batch=1)
 
 
 def scaling_frames(seconds: float, rounds: int,
@@ -200,6 +217,7 @@ def plot_scaling(r: ScalingResult, path: str | Path, title: str = "") -> Path:
 
     matplotlib.use("Agg")  # files only, no display
     import matplotlib.pyplot as plt
+    from matplotlib import ticker
 
     fig, axes = plt.subplots(1, 4, figsize=(17, 4))
     panels = (
@@ -219,6 +237,8 @@ def plot_scaling(r: ScalingResult, path: str | Path, title: str = "") -> Path:
         ax.set_yscale("log")
         if logx:
             ax.set_xscale("log")
+            ax.xaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.xaxis.set_minor_formatter(ticker.NullFormatter())
         twin = ax.twinx()
         twin.plot(x, ours / bare, "k:", marker=".", label="ratio")
         twin.set_ylim(0.0, max(1.1, 1.05 * float(np.max(ours / bare))))

@@ -41,15 +41,15 @@ the camera position gets ``N(0, vibration_std^2)`` per axis per frame (the seed 
 from __future__ import annotations
 
 import functools
-import io
 import math
+import struct
+import zlib
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 from numba import njit
-from PIL import Image
 from scipy import ndimage
 
 from fwavsim._json import dumps as strict_json
@@ -507,6 +507,34 @@ def _smear(img: np.ndarray, du: float, dv: float) -> np.ndarray:
 
 
 def _png(img: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    Image.fromarray(img).save(buf, format="PNG", compress_level=1)  # lossless either way
-    return buf.getvalue()
+    """A PNG of ``img``: (h, w, 3) uint8 RGB, (h, w) uint8 or uint16 grey (lossless).
+
+    Written here rather than with PIL, whose PNG writer exposes neither the row filter
+    nor zlib's strategy: at its fastest level it took 13 ms for a 320 x 240 frame of the
+    room (50-70 ms at 640 x 480 with noise, more than the frame's render), the camera's
+    bottleneck. Every row takes the Up filter (numpy, one subtraction) and zlib's
+    level 1 with run-length matching for 8-bit images or its default matching for 16-bit
+    ones: 5.4 ms and 15 % smaller than PIL's file for that frame, 1.5 ms and at its size
+    for a depth map. Any PNG reader decodes it (tested against PIL)."""
+    a = np.ascontiguousarray(img)
+    if a.dtype == np.uint16:
+        a = a.astype(">u2")  # PNG samples are big-endian
+    h, w = a.shape[:2]
+    channels = 1 if a.ndim == 2 else a.shape[2]
+    raw = a.view(np.uint8).reshape(h, -1)
+    rows = np.empty((h, raw.shape[1] + 1), np.uint8)
+    rows[:, 0] = 2  # the Up filter: each byte less the one above it, modulo 256
+    rows[0, 1:] = raw[0]
+    np.subtract(raw[1:], raw[:-1], out=rows[1:, 1:])
+    strategy = zlib.Z_DEFAULT_STRATEGY if a.dtype.itemsize == 2 else zlib.Z_RLE
+    z = zlib.compressobj(1, zlib.DEFLATED, 15, 9, strategy)
+    data = z.compress(rows.data) + z.flush()
+    header = struct.pack(">IIBBBBB", w, h, 8 * a.dtype.itemsize, {1: 0, 3: 2}[channels],
+                         0, 0, 0)  # fmt: skip
+    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header) + _chunk(b"IDAT", data) + _chunk(
+        b"IEND", b"")  # fmt: skip
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return (struct.pack(">I", len(data)) + kind + data
+            + struct.pack(">I", zlib.crc32(kind + data)))  # fmt: skip
