@@ -448,3 +448,20 @@ def test_png_writer_round_trips_through_pil(shape, dtype):
     back = np.array(Image.open(io.BytesIO(_png(img))))
     assert back.dtype == dtype
     np.testing.assert_array_equal(back, img)
+
+
+def test_direct_exposure_equals_the_general_pass():
+    """A frame rendered once a band without noise takes the table path: the same bytes
+    and the same radiance sum as the general exposure pass over its decoded values."""
+    from fwavsim.sensors.camera import _decode_table, _expose, _expose_direct
+
+    render = np.random.default_rng(2).integers(0, 256, (30, 40, 3)).astype(np.uint8)
+    encode = np.round(np.linspace(0, 255, 1024)).astype(np.uint8)
+    table = _decode_table()
+    for scale, to_dn in ((12345.6, 0.1023), (2000.0, 0.5)):
+        a, b = np.empty_like(render), np.empty_like(render)
+        total_a = _expose_direct(render, table, scale, to_dn, encode, a)
+        total_b = _expose(table[render], np.ones(30, np.float32), scale, 5.0, np.uint64(0),
+                          False, table, to_dn, encode, b)  # fmt: skip
+        np.testing.assert_array_equal(a, b)
+        assert total_a == total_b

@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from isal import isal_zlib
 from numba import njit
 from scipy import ndimage
 
@@ -159,6 +160,28 @@ def _expose(sums, row_scale, scale, read_noise, seed, noisy, table, to_dn, encod
 
 
 @njit(cache=True)
+def _expose_direct(render, table, scale, to_dn, encode, out):
+    """:func:`_expose` of a frame rendered once a band, without noise: the same arithmetic
+    on each of the 256 input values, then a table lookup per value (the same bytes and
+    the same radiance sum, in the same order)."""
+    top = encode.size - 1
+    lut = np.empty(256, np.uint8)
+    for v in range(256):
+        radiance = table[v] * np.float32(1.0)
+        dn = int(round(radiance * scale * to_dn))
+        lut[v] = encode[min(max(dn, 0), top)]
+    h, w, _ = render.shape
+    total = 0.0
+    for i in range(h):
+        for j in range(w):
+            for c in range(3):
+                v = render[i, j, c]
+                total += table[v]
+                out[i, j, c] = lut[v]
+    return total
+
+
+@njit(cache=True)
 def _depth_mm(depth, out):
     """Depth [m] (float32) as uint16 millimetres, rounded half to even; 0 where none or
     beyond 65.535 m."""
@@ -217,6 +240,7 @@ class _Frame:
     decide: dict[int, list[int]] = field(default_factory=dict)  # tick -> bands to schedule
     phases: list[float] = field(default_factory=list)
     sums: np.ndarray | None = None  # (h, w, 3) accumulated linear radiance, band by band
+    direct: bool = False  # sums holds the 8-bit render itself (see _start)
     counts: np.ndarray | None = None  # per band, the renders summed
     kernel: tuple[float, float] | None = None
     flow: np.ndarray | None = None
@@ -299,7 +323,11 @@ class CameraSensor:
         mid = tick + round((m.readout_s / 2 + self.exposure / 2) / self.dt)
         self.frame = _Frame(tick, [[] for _ in range(m.bands)], mid)
         f = self.frame
-        f.sums = np.zeros((m.height, m.width, 3), np.float32)
+        # One render a band and no noise: each value's output is a function of its 8-bit
+        # input alone, so the render's bytes are kept and mapped through a table.
+        f.direct = m.blur == "off" and not m.noise
+        shape = (m.height, m.width, 3)
+        f.sums = np.empty(shape, np.uint8) if f.direct else np.zeros(shape, np.float32)
         f.counts = np.zeros(m.bands)
         f.vib = self.rng.normal(0.0, m.vibration_std_m, 3)
         f.phases = [0.0] * m.bands
@@ -381,8 +409,11 @@ class CameraSensor:
                     f.kernel = tuple(self._camera_rates(sim)[:2])
                 for b in bands:
                     rows = self._band_rows(b)
-                    _accumulate(f.sums[rows], rgb[rows.start - first : rows.stop - first],
-                                _decode_table())  # fmt: skip
+                    band = rgb[rows.start - first : rows.stop - first]
+                    if f.direct:
+                        f.sums[rows] = band
+                    else:
+                        _accumulate(f.sums[rows], band, _decode_table())
                     f.counts[b] += 1
                     f.phases[b] = sim.phase_rad
             if want_truth:
@@ -417,9 +448,12 @@ class CameraSensor:
         scale = self.exposure / m.reference_exposure_s * m.full_well_e
         seed = np.uint64(frame_seed(np.uint64(self._noise_key), self._n))
         rgb = np.empty(radiance.shape, np.uint8)
-        total = _expose(radiance, row_scale, scale, m.read_noise_e, seed, m.noise,
-                        normal_table(), self.gain / m.full_well_e * (2**m.bits - 1),
-                        self._encode, rgb)  # fmt: skip
+        to_dn = self.gain / m.full_well_e * (2**m.bits - 1)
+        if f.direct:
+            total = _expose_direct(radiance, _decode_table(), scale, to_dn, self._encode, rgb)
+        else:
+            total = _expose(radiance, row_scale, scale, m.read_noise_e, seed, m.noise,
+                            normal_table(), to_dn, self._encode, rgb)  # fmt: skip
         mean = total / radiance.size  # the mean linear radiance
         brightness = mean * self.exposure / m.reference_exposure_s * self.gain
         depth, seg, pos, quat, phase_mid = f.truth if f.truth else (None, None, np.zeros(3),
@@ -509,13 +543,13 @@ def _smear(img: np.ndarray, du: float, dv: float) -> np.ndarray:
 def _png(img: np.ndarray) -> bytes:
     """A PNG of ``img``: (h, w, 3) uint8 RGB, (h, w) uint8 or uint16 grey (lossless).
 
-    Written here rather than with PIL, whose PNG writer exposes neither the row filter
-    nor zlib's strategy: at its fastest level it took 13 ms for a 320 x 240 frame of the
-    room (50-70 ms at 640 x 480 with noise, more than the frame's render), the camera's
-    bottleneck. Every row takes the Up filter (numpy, one subtraction) and zlib's
-    level 1 with run-length matching for 8-bit images or its default matching for 16-bit
-    ones: 5.4 ms and 15 % smaller than PIL's file for that frame, 1.5 ms and at its size
-    for a depth map. Any PNG reader decodes it (tested against PIL)."""
+    Written here rather than with PIL, whose PNG writer takes zlib's deflate and its own
+    row filters: at its fastest level that took 13 ms for a 320 x 240 frame of the room
+    and 50-70 ms at 640 x 480 with noise, more than the frame's render, and the camera's
+    worker could not keep up. Here every row takes the Up filter (one numpy subtraction)
+    and the rows are deflated by ISA-L (python-isal) at its level 1: 3.3 ms for a
+    640 x 480 room frame against 11.8 ms for zlib's level 1, in a file no larger. Any
+    PNG reader decodes it (tested against PIL)."""
     a = np.ascontiguousarray(img)
     if a.dtype == np.uint16:
         a = a.astype(">u2")  # PNG samples are big-endian
@@ -526,13 +560,10 @@ def _png(img: np.ndarray) -> bytes:
     rows[:, 0] = 2  # the Up filter: each byte less the one above it, modulo 256
     rows[0, 1:] = raw[0]
     np.subtract(raw[1:], raw[:-1], out=rows[1:, 1:])
-    strategy = zlib.Z_DEFAULT_STRATEGY if a.dtype.itemsize == 2 else zlib.Z_RLE
-    z = zlib.compressobj(1, zlib.DEFLATED, 15, 9, strategy)
-    data = z.compress(rows.data) + z.flush()
     header = struct.pack(">IIBBBBB", w, h, 8 * a.dtype.itemsize, {1: 0, 3: 2}[channels],
                          0, 0, 0)  # fmt: skip
-    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header) + _chunk(b"IDAT", data) + _chunk(
-        b"IEND", b"")  # fmt: skip
+    return (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header)
+            + _chunk(b"IDAT", isal_zlib.compress(rows.data, 1)) + _chunk(b"IEND", b""))  # fmt: skip
 
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
