@@ -90,9 +90,11 @@ CHUNK = 20  # steps per call, one control period at 500 Hz and dt = 1e-4 s, as i
 RECORD_EVERY = 5  # a state row every 5 steps (2 kHz), as in the default episode
 
 
-def call_rate(fn, steps_per_call: int, seconds: float, batch: int = 25) -> float:
+def call_rate(fn, steps_per_call: int, seconds: float, batch: int = 25, finish=None) -> float:
     """Steps per second of ``fn`` (``steps_per_call`` each), called in batches of
-    ``batch`` until ``seconds`` have passed (a batch keeps the clock out of cheap calls)."""
+    ``batch`` until ``seconds`` have passed (a batch keeps the clock out of cheap calls);
+    ``finish()``, if given, runs inside the time at the end (work ``fn`` left to a
+    worker thread, so that a backlog does not flatter the rate)."""
     n, start = 0, time.perf_counter()
     while True:
         for _ in range(batch):
@@ -100,6 +102,9 @@ def call_rate(fn, steps_per_call: int, seconds: float, batch: int = 25) -> float
         n += batch * steps_per_call
         elapsed = time.perf_counter() - start
         if elapsed >= seconds:
+            if finish is not None:
+                finish()
+                elapsed = time.perf_counter() - start
             return n / elapsed
 
 
@@ -303,12 +308,15 @@ def bench_sensors(seconds: float = 1.0, rounds: int = 3, episode_s: float = 1.0)
 
     def ours():
         lidar.sample(sim)
-        lidar.pop_files(final=True)  # its files made, as a scan takes them
+        lidar.pop_files()
+
+    def files():  # the scans' files still being made on the worker thread
+        lidar.pop_files(final=True)
 
     best = [0.0, 0.0]
     for _ in range(rounds):
-        for i, fn in enumerate((bare, ours)):
-            best[i] = max(best[i], call_rate(fn, n, seconds))
+        best[0] = max(best[0], call_rate(bare, n, seconds))
+        best[1] = max(best[1], call_rate(ours, n, seconds, finish=files))
     rtf = []
     for cfg in (sensed_cfg, plain_cfg):
         times = []

@@ -49,6 +49,7 @@ class _Point:
     bare: object
     bare_units: int
     between: object = None  # run after each round (keep a falling vehicle near its start)
+    finish: object = None  # run inside our call's time at its end (see call_rate)
 
 
 def _interleaved(points: list[_Point], seconds: float, rounds: int, batch: int):
@@ -60,7 +61,7 @@ def _interleaved(points: list[_Point], seconds: float, rounds: int, batch: int):
     best = [[0.0, 0.0] for _ in points]
     for _ in range(rounds):
         for b, p in zip(best, points):
-            b[0] = max(b[0], call_rate(p.ours, p.ours_units, seconds, batch))
+            b[0] = max(b[0], call_rate(p.ours, p.ours_units, seconds, batch, p.finish))
             b[1] = max(b[1], call_rate(p.bare, p.bare_units, seconds, batch))
             if p.between is not None:
                 p.between()
@@ -111,9 +112,9 @@ def _lidar_point(work: int, sim, lidar) -> _Point:
 
     def ours():
         lidar.sample(sim)
-        lidar.pop_files(final=True)  # its files made, as a scan takes them
+        lidar.pop_files()
 
-    return _Point(work, ours, n, bare, n)
+    return _Point(work, ours, n, bare, n, finish=lambda: lidar.pop_files(final=True))
 
 
 def _room_sim(scene: dict | None = None):
