@@ -89,3 +89,15 @@ def test_the_scaling_curves_run_and_draw(tmp_path):
         assert all(row[1] > 0 and row[2] > 0 for row in rows)
     png = S.plot_scaling(r, tmp_path / "scaling.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("args,match", [(["--figure", "{tmp}/f.png"], "give --scaling"),
+                                        (["--scaling", "--figure", "{tmp}"], "writable")])  # fmt: skip
+def test_bench_refuses_a_bad_figure_before_measuring(tmp_path, args, match):
+    """``fwavsim bench --figure``: one line and exit 2 at once, not after the run."""
+    from typer.testing import CliRunner
+
+    from fwavsim.cli import app
+
+    result = CliRunner().invoke(app, ["bench", *(a.format(tmp=tmp_path) for a in args)])
+    assert result.exit_code == 2 and match in result.output, result.output

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import shlex
 import sys
 import time
@@ -412,9 +413,20 @@ def bench(
     turbulence per wind sampling), their ratios and the wind's share of the step; with
     --sensors, LiDAR rays/s vs bare mj_multiRay, camera frames/s vs a bare render, and
     the real-time factor of an episode with IMU and LiDAR in a furnished room; with
+    --profile, where the full step's time goes part by part; with --scaling, steps/s,
+    rays/s and frames/s as the work grows (--figure: a PNG of the curves); with
     --dataset, dataset generation with 1 and 2 workers."""
     from fwavsim.experiments.bench import bench_camera, bench_dataset, bench_sensors, bench_step
 
+    if figure is not None:  # refused now, not after minutes of measuring
+        if not scaling:
+            _fail("--figure draws the --scaling curves: give --scaling too")
+        try:
+            figure.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            _fail(f"--figure {figure}: cannot create its directory: {exc}")
+        if figure.is_dir() or not os.access(figure.parent, os.W_OK):
+            _fail(f"--figure {figure}: not a writable file path")
     r = bench_step(vehicle, seconds, rounds)
     table = Table(title=f"fwavsim bench: {r.vehicle}, dt = {r.dt_s:g} s, {r.n_strips} strips/wing")
     for col in ("variant", "steps/s", "ratio to bare mj_step", "real-time factor"):
