@@ -129,6 +129,12 @@ T_LIFT, T_DRAG, T_ROT, T_TORQUE, T_IMP, T_IMP_X, T_IMP_G = 24, 27, 30, 33, 36, 3
 T_ROWS = 43
 
 
+@njit(cache=True, inline="always")
+def _slot(j):
+    """Where point ``j``'s values start in a strip table (its row ``r`` at + r CHUNK)."""
+    return (j // CHUNK) * T_ROWS * CHUNK + j % CHUNK
+
+
 @njit(cache=True)
 def strip_table_size(n_strips):
     """Length of a wing's strip table for ``n_strips`` strips and the probe point; its
@@ -146,7 +152,7 @@ def fill_strip_table(axes_local, cp_local, mid_local, chord, area, rho, table):
     n = chord.size
     inertia_a = 0.0
     for j in range(n + 1):
-        t = (j // CHUNK) * T_ROWS * CHUNK + j % CHUNK
+        t = _slot(j)
         px, py, pz = cp_local[j, 0], cp_local[j, 1], cp_local[j, 2]
         off = px * c0 + py * c1 + pz * c2
         table[t + T_AX * CHUNK] = px - off * c0
@@ -297,7 +303,7 @@ def wing_loads(
     n_points = n_strips + 1
     n_chunks = -(-n_points // CHUNK)
     for j in range(n_points):  # the wind, row by row into the table's rows
-        t = (j // CHUNK) * T_ROWS * CHUNK + j % CHUNK
+        t = _slot(j)
         table[t + T_G0 * CHUNK] = wind[j, 0]
         table[t + T_G1 * CHUNK] = wind[j, 1]
         table[t + T_G2 * CHUNK] = wind[j, 2]
@@ -405,7 +411,7 @@ def wing_loads(
     imp_x = imp_y = imp_z = 0.0
     imp_gx = imp_gy = imp_gz = 0.0
     for j in range(n_strips):
-        t = (j // CHUNK) * T_ROWS * CHUNK + j % CHUNK
+        t = _slot(j)
         lift_x += table[t + T_LIFT * CHUNK]
         lift_y += table[t + (T_LIFT + 1) * CHUNK]
         lift_z += table[t + (T_LIFT + 2) * CHUNK]
@@ -442,7 +448,7 @@ def wing_loads(
                 amt_z += tz
             prev[j] = vn
     # The probe point: angle of attack and airspeed only.
-    t = (n_strips // CHUNK) * T_ROWS * CHUNK + n_strips % CHUNK
+    t = _slot(n_strips)
     out[OUT_AOA] = math.atan2(abs(table[t + T_UN * CHUNK]), abs(table[t + T_UC * CHUNK]))
     out[OUT_AIRSPEED] = table[t + T_SPEED * CHUNK]
 

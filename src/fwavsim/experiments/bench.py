@@ -270,21 +270,53 @@ class SensorBenchResult:
         return self.lidar_rays_per_s / self.bare_rays_per_s
 
 
+def room_hover(**updates) -> dict:
+    """The embedded episode as a dict, hovering at 1 m in the furnished room, with
+    ``updates`` (the sensor benchmarks' setting)."""
+    from fwavsim.config import load_episode
+
+    base = load_episode().model_dump()
+    base.update(scene={"type": "room"}, reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]},
+                **updates)  # fmt: skip
+    return base
+
+
+def lidar_calls(sim, lidar):
+    """(ours, bare, finish, rays): a whole scan of ``lidar`` from the vehicle's present
+    pose (its files left to the worker), bare ``mj_multiRay`` of the same rays, the call
+    that finishes the files still being made (for :func:`call_rate`), rays per scan."""
+    lidar.reset()
+    n = len(lidar.pattern.time_offset_s)
+    pos, rot = lidar.sensor_pose(sim)
+    vec = np.ascontiguousarray(lidar.pattern.directions @ rot.T).reshape(-1)
+    geom, dist, normal = np.zeros(n, np.int32), np.zeros(n), np.zeros(3 * n)
+
+    def bare():
+        mujoco.mj_multiRay(sim.model, sim.data, pos, vec, lidar._groups, 1, -1, geom, dist,
+                           normal, n, lidar.max_range)  # fmt: skip
+
+    def ours():
+        lidar.sample(sim)
+        lidar.pop_files()
+
+    def files():  # the scans' files still being made on the worker thread
+        lidar.pop_files(final=True)
+
+    return ours, bare, files, n
+
+
 def bench_sensors(seconds: float = 1.0, rounds: int = 3, episode_s: float = 1.0):
     """(1) Rays per second of a whole 16 x 1024 LiDAR scan (cast, noise, intensity, labels,
     boxes, files) against bare ``mj_multiRay`` of the same rays from the same point in the
     same furnished room, interleaved; (2) real-time factor of ``episode_s`` of hover in that
     room with an IMU at 1 kHz and the LiDAR at 10 Hz, against the same episode without
     sensors (trim excluded, the better of two runs each)."""
-    from fwavsim.config import load_episode
     from fwavsim.config.schema import EpisodeConfig, LidarConfig
     from fwavsim.io.sinks import MemorySink
     from fwavsim.pipeline import build_episode, make_lidar
     from fwavsim.sim.episode import run_episode
 
-    base = load_episode().model_dump()
-    base.update(duration_s=episode_s, scene={"type": "room"},
-                reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]})  # fmt: skip
+    base = room_hover(duration_s=episode_s)
     plain_cfg = EpisodeConfig.model_validate(base)
     sensed = dict(base, sensors={"imu": {"rate_hz": 1000.0},
                                  "lidar": {"preset": "vlp-16", "columns": 1024}})  # fmt: skip
@@ -295,24 +327,7 @@ def bench_sensors(seconds: float = 1.0, rounds: int = 3, episode_s: float = 1.0)
     sim.run(10)
     lidar = make_lidar(LidarConfig(preset="vlp-16", columns=1024), sim.dt,
                        np.random.default_rng(0))  # fmt: skip
-    lidar.reset()
-    n = len(lidar.pattern.time_offset_s)
-    pos, rot = lidar.sensor_pose(sim)
-    vec = np.ascontiguousarray(lidar.pattern.directions @ rot.T).reshape(-1)
-    geom, dist, normal = np.zeros(n, np.int32), np.zeros(n), np.zeros(3 * n)
-    groups = lidar._groups
-
-    def bare():
-        mujoco.mj_multiRay(sim.model, sim.data, pos, vec, groups, 1, -1, geom, dist, normal,
-                           n, lidar.max_range)  # fmt: skip
-
-    def ours():
-        lidar.sample(sim)
-        lidar.pop_files()
-
-    def files():  # the scans' files still being made on the worker thread
-        lidar.pop_files(final=True)
-
+    ours, bare, files, n = lidar_calls(sim, lidar)
     best = [0.0, 0.0]
     for _ in range(rounds):
         best[0] = max(best[0], call_rate(bare, n, seconds))
@@ -349,16 +364,13 @@ def bench_camera(seconds: float = 2.0, rounds: int = 2, width: int = 640, height
     with the same physics steps between frames (a 25 Hz frame period) in every variant.
     A variant's time runs until its last PNG is encoded (they are made on a worker
     thread, and a backlog left at the end would flatter the rate)."""
-    from fwavsim.config import load_episode
     from fwavsim.config.schema import EpisodeConfig
     from fwavsim.pipeline import build_episode
     from fwavsim.sensors.camera import CameraSensor
 
-    base = load_episode().model_dump()
-    base.update(scene={"type": "room"}, reference={"type": "hover", "position_m": [0, 0, 1]},
-                sensors={"camera": {"preset": "custom", "width": width, "height": height,
-                                    "hfov_deg": 80.0, "rate_hz": 25.0}})  # fmt: skip
-    cfg = EpisodeConfig.model_validate(base)
+    cfg = EpisodeConfig.model_validate(room_hover(
+        sensors={"camera": {"preset": "custom", "width": width, "height": height,
+                            "hfov_deg": 80.0, "rate_hz": 25.0}}))  # fmt: skip
     setup = build_episode(cfg)
     sim = setup.sim
     sim.run(10)

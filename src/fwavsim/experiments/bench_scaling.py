@@ -98,34 +98,19 @@ def scaling_strips(vehicle: str, seconds: float, rounds: int,
 
 
 def _lidar_point(work: int, sim, lidar) -> _Point:
-    """Whole scans of ``lidar`` from the vehicle's present pose, and bare mj_multiRay of
-    the same rays."""
-    lidar.reset()
-    n = len(lidar.pattern.time_offset_s)
-    pos, rot = lidar.sensor_pose(sim)
-    vec = np.ascontiguousarray(lidar.pattern.directions @ rot.T).reshape(-1)
-    geom, dist, normal = np.zeros(n, np.int32), np.zeros(n), np.zeros(3 * n)
+    """Whole scans of ``lidar`` and bare mj_multiRay of the same rays (bench.lidar_calls)."""
+    from fwavsim.experiments.bench import lidar_calls
 
-    def bare():
-        mujoco.mj_multiRay(sim.model, sim.data, pos, vec, lidar._groups, 1, -1, geom, dist,
-                           normal, n, lidar.max_range)  # fmt: skip
-
-    def ours():
-        lidar.sample(sim)
-        lidar.pop_files()
-
-    return _Point(work, ours, n, bare, n, finish=lambda: lidar.pop_files(final=True))
+    ours, bare, files, n = lidar_calls(sim, lidar)
+    return _Point(work, ours, n, bare, n, finish=files)
 
 
-def _room_sim(scene: dict | None = None):
-    from fwavsim.config import load_episode
+def _room_sim():
     from fwavsim.config.schema import EpisodeConfig
+    from fwavsim.experiments.bench import room_hover
     from fwavsim.pipeline import build_episode
 
-    base = load_episode().model_dump()
-    base.update(duration_s=1.0, scene=scene or {"type": "room"},
-                reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]})  # fmt: skip
-    setup = build_episode(EpisodeConfig.model_validate(base))
+    setup = build_episode(EpisodeConfig.model_validate(room_hover(duration_s=1.0)))
     setup.sim.run(10)
     return setup.sim
 

@@ -184,10 +184,8 @@ class LidarSensor:
         self.min_range, self.max_range, self.noise = min_range_m, max_range_m, range_noise_m
         self.returns = returns or ReturnModel()
         self.rosette = rosette  # (fov_deg, f1, f2) for the rosette pattern
-        self.rng = rng
-        self._rng_state = rng.bit_generator.state
         # Range noise and dropped returns are drawn in the returns pass (sensors.streams),
-        # a stream per cast.
+        # a stream per cast, keyed by ``rng``'s seed (nothing is drawn from ``rng`` itself).
         self._key = np.uint64(substream_key(rng, "returns"))
         self._groups = np.zeros(6, dtype=np.uint8)
         self._groups[SCENE_GROUP] = 1  # the scene and the ground; never the vehicle
@@ -198,7 +196,6 @@ class LidarSensor:
         self._pool = ThreadPoolExecutor(max_workers=1)  # a scan's files beside the physics
 
     def reset(self) -> None:
-        self.rng.bit_generator.state = self._rng_state
         self._scan = 0
         self._parts: list[dict] = []
         self._files: list[Future] = []  # each: the list of one scan's (path, bytes)
