@@ -283,11 +283,15 @@ LEAVES = all_leaves()
 
 # ---------------------------------------------------------------------- the check
 def with_value(leaf: Leaf, value) -> dict:
-    data = copy.deepcopy(bases()[leaf.base])
+    """The base with ``value`` at the leaf: the containers on its path are copied, the rest
+    shared with the base (validation does not change its input)."""
+    data = dict(bases()[leaf.base])
     node = data
     keys = leaf.path if leaf.template is None else leaf.path[:-1]
     for key in keys[:-1]:
-        node = node[key]
+        child = node[key]
+        node[key] = child = list(child) if isinstance(child, list) else dict(child)
+        node = child
     if leaf.template is not None:
         i, full = leaf.template
         value = [value if j == i else v for j, v in enumerate(full)]
@@ -391,6 +395,15 @@ def test_the_walk_reaches_every_section():
                      "termination.max_speed_m_s"):  # fmt: skip
         assert expected in locs
     assert len(LEAVES) > 250
+
+
+def test_checks_leave_the_bases_as_they_were():
+    """with_value shares the base's untouched containers: validation must not change them."""
+    before = copy.deepcopy(bases())
+    for leaf in LEAVES[::7]:
+        for value in (math.nan, None, "1", leaf.lower, leaf.upper):
+            check(leaf, value)
+    assert bases() == before
 
 
 @pytest.mark.parametrize("leaf", LEAVES, ids=lambda leaf: leaf.loc)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy import integrate, special
+from scipy import special
 
 
 @dataclass(frozen=True)
@@ -105,6 +105,10 @@ class Planform:
             p, q = self.beta_pq
             scale = special.beta(p + k, q) / special.beta(p, q)
             return float(scale * (special.betainc(p + k, q, hi) - special.betainc(p + k, q, lo)))
+        # Imported here: scipy.integrate costs about 0.5 s to import, which every process
+        # flying the default (beta) planform would pay for nothing.
+        from scipy import integrate
+
         value, _ = integrate.quad(
             lambda x: x**k * float(self.chord_hat(np.array(x))), lo, hi, epsabs=1e-13, epsrel=1e-12
         )

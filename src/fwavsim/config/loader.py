@@ -60,19 +60,26 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
 
 
+_PLAIN = frozenset({str, bool, int, float, type(None)})  # JSON's own scalar types, exactly
+
+
 def _json_ready(value: Any, path: str) -> Any:
     """``value`` (a TOML-parsed table, or a dict built in code) as plain JSON types, for
     strict validation: TOML dates and times, and any other object, are refused with their
     path (a date would otherwise pass as a string)."""
+    # Plain values pass as they are, without building their path (a whole episode holds
+    # hundreds, and this runs for every episode and section validated).
     if isinstance(value, dict):
         out = {}
         for key, item in value.items():
             if not isinstance(key, str):
                 raise ConfigError(f"{path or 'config'}: key {key!r} is not a string")
-            out[key] = _json_ready(item, f"{path}.{key}" if path else key)
+            out[key] = item if type(item) in _PLAIN else (
+                _json_ready(item, f"{path}.{key}" if path else key))  # fmt: skip
         return out
     if isinstance(value, list | tuple):
-        return [_json_ready(item, f"{path}.{i}") for i, item in enumerate(value)]
+        return [item if type(item) in _PLAIN else _json_ready(item, f"{path}.{i}")
+                for i, item in enumerate(value)]  # fmt: skip
     if value is None or isinstance(value, str | bool):
         return value
     if isinstance(value, datetime.date | datetime.time):  # datetime is a date
