@@ -12,8 +12,6 @@ depth in separate renders.
 
 from __future__ import annotations
 
-import contextlib
-
 import mujoco
 import numpy as np
 from numba import njit
@@ -171,8 +169,12 @@ class OffscreenRenderer:
         self.ctx = None
 
     def __del__(self) -> None:
-        with contextlib.suppress(Exception):  # at exit the GL library may be gone first
+        # Not contextlib.suppress: at interpreter exit the module's globals (contextlib
+        # among them) may already be None, and the GL library gone.
+        try:  # noqa: SIM105
             self.close()
+        except Exception:
+            pass
 
 
 @njit(cache=True)
