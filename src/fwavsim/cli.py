@@ -253,9 +253,6 @@ def trim(
     table, and the JSON list); with --tilt-target, the wing-pitch bias holds the tilt
     there; with --sideways, flight along body +y. Exit 1 if a trim fails (the JSON says why).
     """
-    from fwavsim.sim.trim import trim as solve
-    from fwavsim.sim.trim import trim_forward, trim_sweep
-
     if speed is not None and sweep is not None:
         _fail("give --speed or --sweep, not both")
     if speed is not None and not 0.0 <= speed <= MAX_TRIM_SPEED_M_S:
@@ -265,6 +262,9 @@ def trim(
     if tilt_target is not None and not 1.0 <= tilt_target <= max_tilt:
         _fail(f"--tilt-target {tilt_target:g}: need 1 <= tilt_target <= --max-tilt ({max_tilt:g})")
     speeds = _sweep_speeds(sweep) if sweep is not None else None
+    from fwavsim.sim.trim import trim as solve  # after the checks: it takes seconds
+    from fwavsim.sim.trim import trim_forward, trim_sweep
+
     try:
         cfg = load_vehicle(vehicle)
         if added_mass_model is not None:
