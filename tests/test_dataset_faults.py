@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from fwavsim import dataset
-from fwavsim.config.loader import episode_from_dict
+from fwavsim.config.loader import episode_from_dict, load_episode
 from fwavsim.dataset import OutputError, generate
 
 from .conftest import default_episode_dict
@@ -142,16 +142,27 @@ def _gone(parent: int, within_s: float) -> bool:
     return False
 
 
-def _resume_completes(toml: Path, out: Path, reference_files: dict) -> str:
-    done = subprocess.run([*CLI, str(toml), "--out", str(out), "--resume", "--workers", "2"],
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
-    assert done.returncode == 0, done.stderr
+def _resume_completes(toml: Path, out: Path, reference_files: dict, *, cli: bool = False) -> str:
+    """Resume ``out`` to the complete dataset; its log. By the CLI where the test reads
+    what it prints, else in this process (``generate``, whose notices are the log): the
+    resume's logic is the same, without a process start and workers' imports."""
+    if cli:
+        done = subprocess.run([*CLI, str(toml), "--out", str(out), "--resume", "--workers", "2"],
+                              capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        log = done.stdout + done.stderr
+    else:
+        notices: list[str] = []
+        manifest = generate(load_episode(toml), out, workers=0, resume=True,
+                            notice=notices.append)  # fmt: skip
+        assert manifest["state"] == "finished"
+        log = "\n".join(notices)
     entries = _check_on_disk(out, reference_files)
     assert sorted(entries) == [0, 1, 2, 3]
     assert all(e["status"] == "complete" for e in entries.values())
     assert _manifest(out)["state"] == "finished"
     assert not (out / dataset.LOCK).exists()
-    return done.stdout + done.stderr
+    return log
 
 
 def test_a_killed_worker_fails_its_episode_only(reference, tmp_path):
@@ -181,7 +192,7 @@ def test_workers_stop_when_the_parent_is_killed(reference, tmp_path):
     assert _gone(proc.pid, 5.0), "workers outlived their parent"
     _check_on_disk(out, files)  # nothing unlisted looks complete, no partial directory
     assert json.loads((out / dataset.LOCK).read_text())["pid"] == proc.pid  # stale
-    log = _resume_completes(toml, out, files)
+    log = _resume_completes(toml, out, files, cli=True)
     assert f"took over the lock of PID {proc.pid}" in log
 
 
@@ -416,11 +427,15 @@ def test_ray_backend_sigterm_is_an_interruption(reference, tmp_path):
 
 
 def test_fwavsim_run_does_not_replace_a_directory_holding_foreign_files(reference, tmp_path):
+    from fwavsim.pipeline import run_config
+
     del reference  # its module fixture only for the shared configuration helpers
     short = tmp_path / "short.toml"
     short.write_text(_toml(_config(duration_s=0.1, episodes=1)))
+    # The first run in this process (what `fwavsim run` calls, on the same file), the
+    # second by the CLI, whose refusal is what is checked.
+    run_config(load_episode(short), tmp_path / "r")
     run = [sys.executable, "-m", "fwavsim.cli", "run", str(short), "--out", str(tmp_path / "r")]
-    assert subprocess.run(run, capture_output=True, timeout=120).returncode == 0
     (tmp_path / "r" / "episode_0000" / "notes.txt").write_text("mine")
     done = subprocess.run(run, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and "notes.txt" in done.stderr and "Traceback" not in done.stderr
