@@ -92,12 +92,21 @@ def test_lost_when_the_images_go_blank(seq, tmp_path):
 
 
 def test_write_tum(result, tmp_path):
-    path = vio.write_tum(result, tmp_path / "est.tum")
-    rows = path.read_text().splitlines()
+    """The package's one TUM writer, on the VIO's estimate: nanoseconds exact near 1.7e9 s
+    (a float64 of seconds would not keep them), one ``#`` header line."""
+    from fwavsim.io.export import write_tum
+
+    path = write_tum(tmp_path / "est.tum", result.t_ns, result.positions_m, result.quat_xyzw)
+    header, *rows = path.read_text().splitlines()
+    assert header == "# timestamp tx ty tz qx qy qz qw"
     assert len(rows) == len(result.t_ns)
     first = rows[0].split()
     assert first[0] == "1700000000.000000000" and len(first) == 8
+    stamps = [row.split()[0].split(".") for row in rows]
+    assert [int(s) * 10**9 + int(ns) for s, ns in stamps] == [int(t) for t in result.t_ns]
     assert np.allclose(np.loadtxt(path)[:, 4:], result.quat_xyzw, atol=1e-6)
+    with pytest.raises(ValueError, match="timestamps for"):
+        write_tum(tmp_path / "bad.tum", result.t_ns[:-1], result.positions_m, result.quat_xyzw)
 
 
 @pytest.fixture

@@ -67,15 +67,35 @@ def write_atomically(
     return out / Path(result).relative_to(staging / out.name)
 
 
+def write_tum(path: str | Path, t_ns, positions_m, quat_xyzw) -> Path:
+    """Write a trajectory as TUM lines ``timestamp tx ty tz qx qy qz qw`` to ``path``
+    (after one ``#`` header line) and return it. ``t_ns``: integer nanoseconds, written
+    exactly as seconds with 9 decimals (a float would lose nanoseconds past about 10^7 s,
+    and EuRoC's stamps are near 1.7e9 s); ``positions_m`` (N, 3) [m]; ``quat_xyzw`` (N, 4),
+    scalar last. The one TUM writer of the package: the ground-truth export and the
+    odometry estimates go through it."""
+    t_ns = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+    values = np.column_stack([np.reshape(positions_m, (-1, 3)), np.reshape(quat_xyzw, (-1, 4))])
+    if len(values) != len(t_ns):
+        raise ValueError(f"{len(t_ns)} timestamps for {len(values)} poses")
+    if len(t_ns) and t_ns.min() < 0:
+        raise ValueError(f"negative timestamp {int(t_ns.min())} ns")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w") as f:
+        f.write("# timestamp tx ty tz qx qy qz qw\n")
+        for t, row in zip(t_ns.tolist(), values.tolist()):
+            f.write(f"{t // 1_000_000_000}.{t % 1_000_000_000:09d} "
+                    + " ".join(f"{x:.9f}" for x in row) + "\n")  # fmt: skip
+    return path
+
+
 def export_tum(episode: Episode, path: str | Path) -> Path:
     """Write the ground-truth trajectory of ``episode`` as a TUM file at ``path``."""
     s = episode.table("state")
-    rows = np.column_stack([s["t_us"] / 1e6, s["px"], s["py"], s["pz"],
-                            s["qx"], s["qy"], s["qz"], s["qw"]])  # fmt: skip
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savetxt(path, rows, fmt="%.9f", header="timestamp tx ty tz qx qy qz qw")
-    return path
+    return write_tum(path, s["t_us"].astype(np.int64) * 1000,
+                     np.column_stack([s["px"], s["py"], s["pz"]]),
+                     np.column_stack([s["qx"], s["qy"], s["qz"], s["qw"]]))  # fmt: skip
 
 
 def _pose(row: dict, i: int) -> np.ndarray:

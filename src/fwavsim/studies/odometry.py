@@ -274,12 +274,14 @@ def _estimate_task(run: str, episode_dir: str, scene: str, out: str) -> str:
 
 
 def _write_tum(path: Path, t_us: np.ndarray, poses: np.ndarray) -> None:
+    """An estimate's (N, 4, 4) poses at ``t_us`` [us] as a TUM file, atomically."""
     from scipy.spatial.transform import Rotation
 
+    from fwavsim.io.export import write_tum
+
     q = Rotation.from_matrix(poses[:, :3, :3]).as_quat() if len(poses) else np.zeros((0, 4))
-    rows = np.column_stack([t_us / 1e6, poses[:, :3, 3], q]) if len(poses) else np.zeros((0, 8))
-    write_file(path, lambda p: np.savetxt(p, rows, fmt="%.9f",
-                                          header="timestamp tx ty tz qx qy qz qw"))  # fmt: skip
+    t_ns = np.asarray(t_us, dtype=np.int64) * 1000
+    write_file(path, lambda p: write_tum(p, t_ns, poses[:, :3, 3], q))
 
 
 class OdometryMetrics:

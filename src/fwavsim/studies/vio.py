@@ -293,17 +293,6 @@ def load_euroc(mav0: str | Path) -> EurocSequence:
     return seq
 
 
-def write_tum(result: VioResult, path: str | Path) -> Path:
-    """Write ``timestamp tx ty tz qx qy qz qw`` lines (timestamp in seconds) to ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w") as f:
-        for t, p, q in zip(result.t_ns, result.positions_m, result.quat_xyzw):
-            f.write(f"{int(t) // 1_000_000_000}.{int(t) % 1_000_000_000:09d} ")
-            f.write(" ".join(f"{x:.9f}" for x in (*p, *q)) + "\n")
-    return path
-
-
 # --------------------------------------------------------------------------- front end
 
 
