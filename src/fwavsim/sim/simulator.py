@@ -40,7 +40,7 @@ from fwavsim.vehicle.kinematics import (
     SHAPE_SIZE,
     WAVEFORMS,
     WingbeatCommand,
-    wing_reference,
+    wing_references,
 )
 from fwavsim.wind.base import ConstantWind, WindField, turbulence_sigma
 from fwavsim.wind.fractal import FractalNoiseWind
@@ -426,14 +426,14 @@ class Simulator:
                 self.data.qvel[0:3] = velocity_m_s
             if angular_velocity_rad_s is not None:
                 self.data.qvel[3:6] = angular_velocity_rad_s
-        q = np.empty(3)
-        qd = np.empty(3)
+        q = np.empty(6)  # left wing's (phi, theta, psi), then the right's
+        qd = np.empty(6)
+        wing_references(0.0, self._cmd[0], self._cmd[1], self._shape, q, qd)
         for w in range(2):
-            wing_reference(0.0, self._cmd[0], self._cmd[1], self._shape, 1.0 - 2.0 * w, q, qd)
             if self.vehicle.joint_actuator[3 * w + 2] < 0:  # passive pitch: at rest
-                q[2], qd[2] = self._params[K.P_PITCH_REST], 0.0
-            self.data.qpos[self.vehicle.joint_qpos[3 * w : 3 * w + 3]] = q
-            self.data.qvel[self.vehicle.joint_dof[3 * w : 3 * w + 3]] = qd
+                q[3 * w + 2], qd[3 * w + 2] = self._params[K.P_PITCH_REST], 0.0
+        self.data.qpos[self.vehicle.joint_qpos[:6]] = q
+        self.data.qvel[self.vehicle.joint_dof[:6]] = qd
         mujoco.mj_forward(self.model, self.data)
         d = self.data
         K.imu_start(d.qpos, d.qvel, d.xmat, self.vehicle.body_fuselage,

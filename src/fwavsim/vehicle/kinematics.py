@@ -197,23 +197,13 @@ def _wing_angles(cmd, cmd_rate, shape, half, split_rate, wave, q, qd, o):
 
 
 @njit(cache=True)
-def wing_reference(phase, cmd, cmd_rate, shape, side, q, qd):
-    """Reference (phi, theta, psi) [rad] and their rates [rad/s] of one wing into q, qd.
+def wing_references(phase, cmd, cmd_rate, shape, q, qd):
+    """Reference (phi, theta, psi) [rad] of the left then the right wing into ``q[0:6]``
+    and their rates [rad/s] into ``qd[0:6]``.
 
     ``phase`` [rad] in [0, 2 pi); ``cmd``/``cmd_rate``: filtered command vector and its
-    time derivative; ``shape``: shape vector; ``side`` = +1 left wing, -1 right wing.
-    """
-    half = 0.5 * side
-    split, split_rate = _split_of(cmd, cmd_rate, half)
-    _wing_angles(cmd, cmd_rate, shape, half, split_rate, _waveforms(phase, split, shape), q,
-                 qd, 0)  # fmt: skip
-
-
-@njit(cache=True)
-def wing_references(phase, cmd, cmd_rate, shape, q, qd):
-    """:func:`wing_reference` of the left then the right wing into ``q[0:6]``,
-    ``qd[0:6]``; the waveforms (12 transcendental calls) are evaluated once when both
-    wings have the same split cycle, the usual case."""
+    time derivative; ``shape``: shape vector. The waveforms (12 transcendental calls) are
+    evaluated once when both wings have the same split cycle, the usual case."""
     split_l, rate_l = _split_of(cmd, cmd_rate, 0.5)
     split_r, rate_r = _split_of(cmd, cmd_rate, -0.5)
     wave = _waveforms(phase, split_l, shape)
