@@ -417,6 +417,15 @@ def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
     np.testing.assert_array_equal(pts["instance"], scan["instance"])
     image = msgs["/camera/image_raw"][0][1]
     assert (image.encoding, image.width, image.height) == ("rgb8", 80, 60)
+    # Camera messages at each frame's mid-exposure, as the bridge and the EuRoC export
+    # stamp them (the pose their depth and segmentation were rendered at).
+    camera = ep.table("camera")
+    mid_ns = (epoch_ns + camera["t_mid_us"].astype(np.int64) * 1000).tolist()
+    for topic in ("/camera/image_raw", "/camera/camera_info"):
+        assert [t for t, _ in msgs[topic]] == mid_ns, topic
+        assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                for _, m in msgs[topic]] == mid_ns, topic  # fmt: skip
+    assert np.all(camera["t_mid_us"] > camera["t_us"])
     # Per-wing wrenches about the CoM: force and torque as in state.csv; both wings' torques
     # plus the fuselage drag's give the total aerodynamic torque.
     for side, w in (("left", "l"), ("right", "r")):

@@ -116,9 +116,11 @@ def test_rclpy_receives_every_topic_equal_to_the_files(tmp_path):
               "/wing/left/wrench": gt["t_us"], "/wing/right/wrench": gt["t_us"],
               "/imu": imu["t_us"], "/lidar/points": ep.table("lidar")["t_us"],
               "/lidar/boxes": ep.table("lidar")["t_us"]}  # fmt: skip
+    camera = ep.table("camera")
     for topic in ("/camera/image_raw", "/camera/camera_info", "/camera/depth/image_raw",
                   "/camera/segmentation/class", "/camera/segmentation/instance"):  # fmt: skip
-        expect[topic] = ep.table("camera")["t_us"]
+        expect[topic] = camera["t_mid_us"].astype(np.int64)  # mid-exposure, as the bag, EuRoC
+    assert np.all(camera["t_mid_us"] > camera["t_us"])  # not the exposure's start
     clock_us = np.arange(0, summary.ticks * 100, 2000)  # 500 Hz controller, dt 0.1 ms
     expect["/clock"] = clock_us
     received = {}
@@ -138,10 +140,12 @@ def test_rclpy_receives_every_topic_equal_to_the_files(tmp_path):
             assert {r["frame"] for r in got[topic]} == {frame}, topic
     # The rates: each topic's stamp step is its configured period exactly ...
     for topic, period_us in (("/ground_truth/odometry", 5000), ("/imu", 5000),
-                             ("/clock", 2000), ("/lidar/points", 100_000),
-                             ("/camera/image_raw", 100_000)):  # fmt: skip
+                             ("/clock", 2000), ("/lidar/points", 100_000)):  # fmt: skip
         steps = np.diff(epoch_ns + expect[topic] * 1000)
         assert set(steps) == {period_us * 1000}, topic
+    # ... and the frames' exposures start at the camera's period (their mid-exposure
+    # stamps move with the auto-exposure).
+    assert set(np.diff(camera["t_us"])) == {100_000}
     # Values, as in the CSVs.
     odo = got["/ground_truth/odometry"]
     np.testing.assert_array_equal([r["p"] for r in odo], np.column_stack(

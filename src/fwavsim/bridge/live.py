@@ -150,10 +150,12 @@ class LivePublisher:
                 self._scan_rows[scan] = (int(t), int(cols["points"][i]))
                 self._try_scan(scan)
         elif name == "camera":
-            for i, t in enumerate(t_us):
-                frame = int(cols["frame"][i])
-                self._frame_rows[frame] = int(t)
-                self._try_frame(frame)
+            # A frame is stamped at its mid-exposure (of its middle band), the time of the
+            # pose its depth and segmentation were rendered at; its row's time is the
+            # exposure's start.
+            for frame, t_mid in zip(cols["frame"].tolist(), cols["t_mid_us"].tolist()):
+                self._frame_rows[int(frame)] = int(t_mid)
+                self._try_frame(int(frame))
 
     def flush(self) -> None:
         """Publish the state and IMU rows made since the last flush (each controller update:

@@ -71,7 +71,7 @@ def export_rosbag2(episode: Episode, out_dir: str | Path, *,
         if "lidar" in rows:
             for i, t in enumerate(episode.table("lidar")["t_us"]):
                 put(build.serialized(t, build.scan(int(t), episode.scan(i))))
-        if "camera" in rows:
-            for i, t in enumerate(episode.table("camera")["t_us"]):
+        if "camera" in rows:  # stamped at mid-exposure, as the bridge and EuRoC do
+            for i, t in enumerate(episode.require("camera", ["t_mid_us"])["t_mid_us"]):
                 put(build.serialized(t, build.frame(int(t), episode.frame(i))))
     return out
