@@ -169,6 +169,27 @@ def test_tiny_segmentation_study_through_the_cli(data, tmp_path):
     bad = cli("study", "segmentation", "--data", str(data), "--models", "fcn", "--out",
               str(tmp_path / "bad"))  # fmt: skip
     assert bad.returncode == 2 and "unknown model(s) ['fcn']" in bad.stderr
+    # --resume after an interruption that lost the last model (results.json is written
+    # after every model): the three finished ones are kept, the last is trained again from
+    # its own seed, and gives what the uninterrupted run gave.
+    args = ["study", "segmentation", "--data", str(data), "--out", str(out), "--epochs", "1",
+            "--batch-size", "2", "--timing-runs", "2", "--threads", "1", "--resume"]  # fmt: skip
+    cut = {**results, "complete": False,
+           "models": {k: v for k, v in results["models"].items() if k != "pspnet"}}  # fmt: skip
+    (out / "results.json").write_text(json.dumps(cut))
+    (out / "panel_pspnet.png").unlink()
+    done = cli(*args)
+    assert done.returncode == 0, done.stderr + done.stdout
+    again = json.loads((out / "results.json").read_text())
+    assert again["complete"] and again["resumed"] == ["unet", "deeplabv3plus", "segformer-b2"]
+    assert list(again["models"]) == list(results["models"])  # the order asked for
+    for name in again["resumed"]:
+        assert again["models"][name] == results["models"][name], name
+    fresh, first = again["models"]["pspnet"], results["models"]["pspnet"]
+    for key in ("test", "test_shift", "best_epoch", "params_m", "gflops"):
+        assert fresh[key] == first[key], key
+    assert [r["train_loss"] for r in fresh["curve"]] == [r["train_loss"] for r in first["curve"]]
+    assert (out / "panel_pspnet.png").stat().st_size > 0
 
 
 def _dense_weight(conv):
@@ -288,6 +309,13 @@ def test_tiny_detection_study_through_the_cli(data, tmp_path):
     bad = cli("study", "detection", "--data", str(data), "--models", "pv-rcnn", "--out",
               str(tmp_path / "bad"))  # fmt: skip
     assert bad.returncode == 2 and "PV-RCNN is not implemented" in bad.stderr
+    # --resume of the finished study keeps every model (nothing is trained again).
+    done = cli("study", "detection", "--data", str(data), "--out", str(out), "--epochs", "1",
+               "--timing-runs", "1", "--threads", "1", "--resume")  # fmt: skip
+    assert done.returncode == 0, done.stderr + done.stdout
+    again = json.loads((out / "results.json").read_text())
+    assert again["resumed"] == list(results["models"]) and again["complete"]
+    assert again["models"] == results["models"]
 
 
 def test_a_detector_learns_its_training_scans():

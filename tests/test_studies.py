@@ -121,3 +121,48 @@ def test_the_control_study_flies_another_vehicle_on_the_imu_estimate(tmp_path):
     assert meta["config"]["vehicle"]["name"] == "purdue-hummingbird"
     assert meta["controller_input"] == "imu-propagated"
     assert meta["config"]["sensors"]["imu"] is not None
+
+
+def test_a_trained_study_resumes_the_models_it_finished(tmp_path):
+    """The trained studies' loop (segmentation, detection): results.json after every
+    model; --resume keeps the finished models and their figures and trains the rest, and
+    refuses an earlier run of other settings or none at all."""
+    from fwavsim.studies.runner import train_models
+
+    base = {"study": "demo", "data": "d", "settings": {"epochs": 1}, "models": {},
+            "machine": {"host": "a"}}  # fmt: skip
+    trained, drawn, tables = [], [], []
+
+    def train(name):
+        if name == "fail":
+            raise RuntimeError("interrupted")
+        trained.append(name)
+        return {"score": len(name)}, name.upper()
+
+    def draw(path, model, name):
+        path.write_text(model)
+        drawn.append(name)
+
+    figure = ("fig_{}.txt", draw)
+    with pytest.raises(RuntimeError):
+        train_models(tmp_path, {**base, "models": {}}, ["a", "fail", "ccc"], train, figure,
+                     tables.append)  # fmt: skip
+    cut = json.loads((tmp_path / "results.json").read_text())
+    assert list(cut["models"]) == ["a"] and not cut["complete"] and len(tables) == 1
+    # Another machine may resume; the models are trained from their own seeds.
+    moved = {**base, "models": {}, "machine": {"host": "b"}}
+    done = train_models(tmp_path, moved, ["a", "bb", "ccc"], train, figure, tables.append,
+                        resume=True)  # fmt: skip
+    assert trained == ["a", "bb", "ccc"] and drawn == ["a", "bb", "ccc"]  # "a" not again
+    assert done["resumed"] == ["a"] and done["complete"]
+    assert done["models"] == {"a": {"score": 1}, "bb": {"score": 2}, "ccc": {"score": 3}}
+    assert json.loads((tmp_path / "results.json").read_text())["models"] == done["models"]
+    assert (tmp_path / "fig_a.txt").read_text() == "A" and done["wall_s"] >= cut["wall_s"]
+    with pytest.raises(
+        ValueError, match=r"another settings \(\{'epochs': 1\}, now \{'epochs': 2\}"
+    ):
+        train_models(tmp_path, {**base, "models": {}, "settings": {"epochs": 2}}, ["a"], train,
+                     None, tables.append, resume=True)  # fmt: skip
+    with pytest.raises(ValueError, match=r"--resume: no .*results\.json"):
+        train_models(tmp_path / "new", {**base, "models": {}}, ["a"], train, None,
+                     tables.append, resume=True)  # fmt: skip

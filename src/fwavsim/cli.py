@@ -1161,11 +1161,15 @@ def study_segmentation(
         int | None, typer.Option(min=1, help="images per split at most (default: all)")
     ] = None,
     timing_runs: Annotated[int, typer.Option(min=1, max=10000)] = 20,
+    resume: Annotated[
+        bool, typer.Option(help="keep the models an interrupted run of the same study finished")
+    ] = False,
 ) -> None:
     """Table I: train each segmentation model on DATA's train split, keep the best by
     validation mIoU, score it on test and test_shift (per-class IoU, mIoU, pixel accuracy,
     mAP), with parameters, GFLOPs and CPU ms per image; writes results.json, table.md,
-    learning_curves.png and panel_<model>.png (docs/perception.md). Exit code 2: bad
+    learning_curves.png and panel_<model>.png (docs/perception.md), results.json after
+    every model (--resume keeps those an interrupted run finished). Exit code 2: bad
     input."""
     names = [m.strip() for m in models.split(",") if m.strip()]
     _need_perception("torch", *(["transformers"] if "segformer-b2" in names else []))
@@ -1177,7 +1181,9 @@ def study_segmentation(
                            max_images=max_images, timing_runs=timing_runs)  # fmt: skip
     with console.status("segmentation study") as status:
         try:
-            results = run_segmentation(data, out, names, settings, progress=status.update)
+            results = run_segmentation(
+                data, out, names, settings, progress=status.update, resume=resume
+            )
         except (ValueError, EpisodeError) as exc:
             _fail(str(exc))
     console.print(Path(out / "table.md").read_text(), markup=False, highlight=False)
@@ -1202,12 +1208,16 @@ def study_detection(
         int | None, typer.Option(min=1, help="scans per split at most (default: all)")
     ] = None,
     timing_runs: Annotated[int, typer.Option(min=1, max=10000)] = 10,
+    resume: Annotated[
+        bool, typer.Option(help="keep the models an interrupted run of the same study finished")
+    ] = False,
 ) -> None:
     """Table II: export DATA's scans to KITTI object format, train each detector on the
     train split, keep the best by validation mean AP, score it on test and test_shift
     (AP|R40 at 3-D IoU 0.5 for furniture, dynamic objects and obstacles, their mean, BEV
     mean AP); writes results.json, table.md, learning_curves.png and bev_<model>.png
-    (docs/perception.md). Exit code 2: bad input."""
+    (docs/perception.md), results.json after every model (--resume keeps those an
+    interrupted run finished). Exit code 2: bad input."""
     _need_perception("torch", "shapely")
     from fwavsim.io import EpisodeError
     from fwavsim.studies.detection import DetSettings, run_detection
@@ -1218,7 +1228,9 @@ def study_detection(
                            timing_runs=timing_runs)  # fmt: skip
     with console.status("detection study") as status:
         try:
-            results = run_detection(data, out, names, settings, progress=status.update)
+            results = run_detection(
+                data, out, names, settings, progress=status.update, resume=resume
+            )
         except (ValueError, EpisodeError) as exc:
             _fail(str(exc))
     console.print(Path(out / "table.md").read_text(), markup=False, highlight=False)

@@ -37,13 +37,19 @@ from pathlib import Path
 
 import numpy as np
 
-from fwavsim import _json
 from fwavsim.io.export import write_atomically
 from fwavsim.io.kitti_object import VELO_TO_CAM, export_kitti_object
 from fwavsim.io.reader import open_dataset
 from fwavsim.studies.det_eval import Frame, average_precision, iou_matrix
 from fwavsim.studies.perception_data import read_splits
-from fwavsim.studies.runner import learning_curves, machine_info, median_ms, percent, write_file
+from fwavsim.studies.runner import (
+    learning_curves,
+    machine_info,
+    median_ms,
+    percent,
+    train_models,
+    write_file,
+)
 
 GROUPS = {"Furniture": 0, "Dynamic": 1, "Obstacle": 2}  # KITTI label type -> class index
 GROUP_NAMES = ("furniture", "dynamic", "obstacles")
@@ -313,9 +319,11 @@ def _infer_ms(model, frame: dict, runs: int, device) -> float:
 
 
 def run_detection(data_dir: str | Path, out_dir: str | Path, models: list[str],
-                  s: DetSettings, progress: Callable[[str], None] | None = None) -> dict:  # fmt: skip
+                  s: DetSettings, progress: Callable[[str], None] | None = None, *,
+                  resume: bool = False) -> dict:  # fmt: skip
     """The study on the perception dataset ``data_dir``; writes OUT's files and returns
-    ``results.json``'s content."""
+    ``results.json``'s content. ``resume``: keep the models an interrupted run of the same
+    study finished (:func:`~fwavsim.studies.runner.train_models`)."""
     import torch
 
     from fwavsim.studies.det_models import LABELS, MODELS, Grid
@@ -346,31 +354,21 @@ def run_detection(data_dir: str | Path, out_dir: str | Path, models: list[str],
         "grid": asdict(grid), "settings": asdict(s), "models": {},
         "machine": machine_info(s.device),
     }  # fmt: skip
-    start = time.perf_counter()
-    results["complete"] = False
-    for name in models:
+
+    def train(name: str) -> tuple[dict, object]:
         record, model = train_model(name, data, grid, s, progress)
         record["label"] = LABELS[name]
-        results["models"][name] = record
-        results["wall_s"] = time.perf_counter() - start
-        results["complete"] = name == models[-1]
-        if "test" in data:
-            write_file(out_dir / f"bev_{name}.png",
-                   lambda p, m=model, n=name: _bev(p, m, data["test"], s, grid, n))  # fmt: skip
-        # After every model: a later failure keeps the finished ones.
-        text = _json.dumps(results, indent=1)
-        write_file(out_dir / "results.json", lambda p, t=text: p.write_text(t))
+        return record, model
+
+    def write(results: dict) -> None:
         write_file(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
-        write_file(
-            out_dir / "learning_curves.png",
-            lambda p: learning_curves(
-                p,
-                results,
-                "val_mean_ap3d",
-                "validation mean AP|R40 (3-D IoU 0.5) [%]",
-                "training loss",
-            ),
-        )
+        write_file(out_dir / "learning_curves.png", lambda p: learning_curves(
+            p, results, "val_mean_ap3d", "validation mean AP|R40 (3-D IoU 0.5) [%]",
+            "training loss"))  # fmt: skip
+
+    bev = (("bev_{}.png", lambda p, m, n: _bev(p, m, data["test"], s, grid, n))
+           if "test" in data else None)  # fmt: skip
+    train_models(out_dir, results, models, train, bev, write, resume=resume, progress=progress)
     return results
 
 

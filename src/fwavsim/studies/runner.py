@@ -21,6 +21,7 @@ import math
 import os
 import platform
 import re
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -182,6 +183,74 @@ def write_file(path: Path, make: Callable[[Path], object]) -> None:
     write_atomically(path, lambda p: (make(p), p)[1], replaces=lambda p: p.is_file())
 
 
+# Keys of a trained study's results.json that its run does not set before training: the
+# rest (study, data, split sizes, settings) must match for --resume.
+_RUN_KEYS = {"machine", "models", "complete", "resumed", "wall_s"}
+
+
+def train_models(
+    out_dir: Path,
+    results: dict,
+    models: Sequence[str],
+    train: Callable[[str], tuple[dict, object]],
+    figure: tuple[str, Callable[[Path, object, str], None]] | None,
+    write: Callable[[dict], None],
+    *,
+    resume: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """The trained studies' loop (segmentation, detection): each of ``models`` trained by
+    ``train(name)`` -> (record, model) into ``results["models"]``, its figure written by
+    ``figure = (file name pattern, draw(path, model, name))``, then ``results.json`` and
+    the study's other files (``write(results)``) after every model, so an interrupted
+    study keeps the models it finished. ``resume``: the models that an earlier run of the
+    same study (same data, split sizes and settings) recorded in ``out_dir/results.json``
+    are kept, figures included, not trained again; each trains from its own seed, so the
+    records are those of an uninterrupted run. ValueError: nothing to resume, or an
+    earlier run of other settings. Returns ``results``."""
+    kept, earlier_s = _finished_models(out_dir, results) if resume else ({}, 0.0)
+    pattern, draw = figure if figure is not None else ("", None)
+    start = time.perf_counter()
+    results.update(complete=False, resumed=[])
+    for name in models:
+        if name in kept:
+            results["models"][name] = kept[name]
+            results["resumed"].append(name)
+            if progress is not None:
+                progress(f"{name}: kept from the earlier run")
+        else:
+            record, model = train(name)
+            results["models"][name] = record
+            if figure is not None:
+                write_file(out_dir / pattern.format(name),
+                           lambda p, m=model, n=name: draw(p, m, n))  # fmt: skip
+        results["wall_s"] = earlier_s + time.perf_counter() - start
+        results["complete"] = name == models[-1]
+        text = _json.dumps(results, indent=1)
+        write_file(out_dir / "results.json", lambda p, t=text: p.write_text(t))
+        write(results)
+    return results
+
+
+def _finished_models(out_dir: Path, results: dict) -> tuple[dict[str, dict], float]:
+    """The model records and wall time [s] of the earlier run in ``out_dir`` (--resume)."""
+    import json
+
+    path = out_dir / "results.json"
+    if not path.is_file():
+        raise ValueError(f"--resume: no {path} of an earlier run")
+    try:
+        earlier = json.loads(path.read_text())
+    except ValueError as exc:
+        raise ValueError(f"--resume: {path} is not JSON ({exc})") from None
+    now = json.loads(_json.dumps({k: v for k, v in results.items() if k not in _RUN_KEYS}))
+    for key, value in now.items():
+        if earlier.get(key) != value:
+            raise ValueError(f"--resume: {path} was written with another {key} "
+                             f"({earlier.get(key)!r}, now {value!r}): choose another --out")  # fmt: skip
+    return earlier.get("models", {}), float(earlier.get("wall_s", 0.0))
+
+
 def percent(x) -> str:
     """A fraction as a percentage with one decimal, or a dash for None."""
     return "—" if x is None else f"{100 * x:.1f}"
@@ -191,7 +260,6 @@ def median_ms(call: Callable[[], object], runs: int, device) -> float:
     """The median wall time [ms] of ``call()`` over ``runs``, after two warm-up calls,
     waiting for ``device`` around each where it is a GPU (inference timings)."""
     import statistics
-    import time
 
     import torch
 

@@ -27,10 +27,16 @@ from pathlib import Path
 
 import numpy as np
 
-from fwavsim import _json
 from fwavsim.io.reader import open_dataset
 from fwavsim.studies.perception_data import read_splits
-from fwavsim.studies.runner import learning_curves, machine_info, median_ms, percent, write_file
+from fwavsim.studies.runner import (
+    learning_curves,
+    machine_info,
+    median_ms,
+    percent,
+    train_models,
+    write_file,
+)
 from fwavsim.studies.seg_eval import SegScores
 from fwavsim.world.semantics import CLASSES
 
@@ -199,9 +205,11 @@ def train_model(name: str, data: dict, s: SegSettings,
 
 
 def run_segmentation(data_dir: str | Path, out_dir: str | Path, models: list[str],
-                     s: SegSettings, progress: Callable[[str], None] | None = None) -> dict:  # fmt: skip
+                     s: SegSettings, progress: Callable[[str], None] | None = None, *,
+                     resume: bool = False) -> dict:  # fmt: skip
     """The study: every model of ``models`` on the perception dataset ``data_dir``;
-    writes OUT's files and returns ``results.json``'s content."""
+    writes OUT's files and returns ``results.json``'s content. ``resume``: keep the models
+    an interrupted run of the same study finished (:func:`~fwavsim.studies.runner.train_models`)."""
     import torch
 
     from fwavsim.studies.seg_models import LABELS, MODELS
@@ -232,27 +240,19 @@ def run_segmentation(data_dir: str | Path, out_dir: str | Path, models: list[str
         "settings": asdict(s), "models": {},
         "machine": machine_info(s.device),
     }  # fmt: skip
-    start = time.perf_counter()
-    results["complete"] = False
-    for name in models:
+
+    def train(name: str) -> tuple[dict, object]:
         record, model = train_model(name, data, s, progress)
         record["label"] = LABELS[name]
-        results["models"][name] = record
-        results["wall_s"] = time.perf_counter() - start
-        results["complete"] = name == models[-1]
-        if "test" in data:
-            write_file(out_dir / f"panel_{name}.png",
-                   lambda p, m=model, n=name: _panel(p, m, data, s, n))  # fmt: skip
-        # After every model: a later failure keeps the finished ones.
-        text = _json.dumps(results, indent=1)
-        write_file(out_dir / "results.json", lambda p, t=text: p.write_text(t))
+        return record, model
+
+    def write(results: dict) -> None:
         write_file(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
-        write_file(
-            out_dir / "learning_curves.png",
-            lambda p: learning_curves(
-                p, results, "val_miou", "validation mIoU [%]", "training loss (cross-entropy)"
-            ),
-        )
+        write_file(out_dir / "learning_curves.png", lambda p: learning_curves(
+            p, results, "val_miou", "validation mIoU [%]", "training loss (cross-entropy)"))  # fmt: skip
+
+    panel = ("panel_{}.png", lambda p, m, n: _panel(p, m, data, s, n)) if "test" in data else None
+    train_models(out_dir, results, models, train, panel, write, resume=resume, progress=progress)
     return results
 
 
