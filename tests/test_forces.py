@@ -142,6 +142,38 @@ def test_tiny_force_study_through_the_cli(study, tmp_path):
         assert (study / f"{name}.png").stat().st_size > 10_000, name
 
 
+def test_resume_keeps_the_trained_networks(study, tmp_path):
+    """--resume after an interruption that lost the last network: the five saved ones are
+    kept and score as before from their weights; the last is trained again and gives what
+    the uninterrupted run gave. Another run's settings keep no network."""
+    import shutil
+
+    from fwavsim.studies.forces import _trained_before
+
+    out = tmp_path / "study"
+    shutil.copytree(study, out)
+    first = json.loads((out / "results.json").read_text())
+    cut = {**first, "complete": False,
+           "models": {k: v for k, v in first["models"].items() if k != "residual@50hz"}}  # fmt: skip
+    (out / "results.json").write_text(json.dumps(cut))
+    (out / "models" / "residual@50hz.pt").unlink()
+    done = cli("study", "forces", "--out", str(out), *TINY, "--resume")
+    assert done.returncode == 0, done.stderr + done.stdout
+    again = json.loads((out / "results.json").read_text())
+    networks = [f"{m}@{r}" for r in ("dense", "50hz") for m in MODELS if m != "quasi-steady"]
+    assert again["complete"] and again["resumed"] == networks[:-1]
+    assert list(again["models"]) == list(first["models"])
+    for key, record in again["models"].items():
+        assert record["scores"] == first["models"][key]["scores"], key
+        assert record["val"] == first["models"][key]["val"], key
+    assert again["models"]["residual@50hz"]["curve"] == first["models"]["residual@50hz"]["curve"]
+    assert (out / "models" / "residual@50hz.pt").is_file()
+    said = []
+    other = {**again, "settings": {**again["settings"], "steps": 31}}
+    assert _trained_before(out, other, said.append) == ({}, 0.0)
+    assert said == ["every model trained again: the earlier run had other settings"]
+
+
 def test_bad_study_input_is_refused_by_name(tmp_path):
     from typer.testing import CliRunner
 

@@ -1263,7 +1263,9 @@ def study_forces(
     seed: Annotated[int, typer.Option(min=0)] = 0,
     threads: Annotated[int, typer.Option(min=0, help="CPU threads (0: torch's default)")] = 0,
     workers: Annotated[int, typer.Option(min=0, help="episode processes (0: this one)")] = 1,
-    resume: Annotated[bool, typer.Option(help="reuse the episodes flown so far")] = False,
+    resume: Annotated[
+        bool, typer.Option(help="reuse the episodes flown and the networks trained so far")
+    ] = False,
     timing_runs: Annotated[int, typer.Option(min=1, max=1_000_000)] = 2000,
 ) -> None:
     """Section IV-C: fly CONFIG's episodes at drawn wingbeat frequencies (10-30 Hz) and mean

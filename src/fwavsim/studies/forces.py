@@ -355,7 +355,12 @@ def run_forces(base: dict, out: str | Path, data: ForceData, settings: ForceSett
                progress: Callable[[str], None] | None = None) -> dict:  # fmt: skip
     """The whole study into ``out`` (module docstring): episodes, samples at both rates,
     the aliasing analysis, every model trained at both rates and scored on the dense test
-    splits, costs; ``results.json``, ``table.md`` and the figures. Returns the results."""
+    splits, costs; ``results.json``, ``table.md`` and the figures. Returns the results.
+
+    Each network's weights go to ``out/models/<model>@<rate>.pt`` and results.json is
+    written after every model. ``resume``: the finished episodes are kept, and so are the
+    networks an earlier run of the same data, settings and geometry trained (scored again
+    from their saved weights); the rest are trained from the seed, as without resume."""
     import torch
 
     from fwavsim.config.schema import VehicleConfig
@@ -406,36 +411,89 @@ def run_forces(base: dict, out: str | Path, data: ForceData, settings: ForceSett
         "kernel_us": kernel_cost_us(vehicle, settings.timing_runs),
         "models": {},
     }  # fmt: skip
+    kept, earlier_s = _trained_before(out, results, say) if resume else ({}, 0.0)
+    results["resumed"] = []
     trained: dict = {}
     for rate in ("dense", "50hz"):
         train_set, val_set = sets[rate]["train"], sets[rate]["val"]
         formula = QuasiSteady(geometry).fit(train_set.x, train_set.y)
         for name in models:
+            key = f"{name}@{rate}"
             t0 = time.perf_counter()
             if name == "quasi-steady":
                 model, curve = Surrogate(name, geometry, Standardiser(train_set.x),
                                          formula=formula), []  # fmt: skip
+            elif key in kept:
+                model = _load_network(out, key, name, geometry, Standardiser(train_set.x),
+                                      formula)  # fmt: skip
+                results["resumed"].append(key)
+                say(f"{key}: kept from the earlier run")
             else:
                 model, curve = train(name, train_set, val_set, geometry, formula, settings,
                                      lambda m, r=rate: say(f"{r} {m}"))  # fmt: skip
+                write_file(out / "models" / f"{key}.pt",
+                           lambda p, m=model: torch.save(m.net.state_dict(), p))  # fmt: skip
             train_s = time.perf_counter() - t0
+            # Scored from the model in hand, a kept one too (its weights as saved).
             scores = {t: r2_rmse(sets["dense"][t].y, model.predict(sets["dense"][t].x))
                       for t in TEST_SETS}  # fmt: skip
-            key = f"{name}@{rate}"
-            results["models"][key] = {
-                "model": name, "label": LABELS[name], "rate": rate, "scores": scores,
-                "val": r2_rmse(sets["dense"]["val"].y, model.predict(sets["dense"]["val"].x)),
-                "curve": curve, "train_s": train_s,
-                "cost": surrogate_cost_us(model, sets["dense"]["train"].x, settings.timing_runs),
-                **({"coefficients": formula.coefficients} if name == "quasi-steady" else {}),
-            }  # fmt: skip
+            val_score = r2_rmse(sets["dense"]["val"].y, model.predict(sets["dense"]["val"].x))
+            if key in kept:  # its training: the earlier run's curve, time and cost
+                record = {**kept[key], "scores": scores, "val": val_score}
+            else:
+                record = {
+                    "model": name, "label": LABELS[name], "rate": rate, "scores": scores,
+                    "val": val_score, "curve": curve, "train_s": train_s,
+                    "cost": surrogate_cost_us(model, sets["dense"]["train"].x,
+                                              settings.timing_runs),
+                    **({"coefficients": formula.coefficients} if name == "quasi-steady" else {}),
+                }  # fmt: skip
+            results["models"][key] = record
             trained[key] = model
+            results["wall_s"] = earlier_s + time.perf_counter() - started
             _write_results(out, results)
     results["complete"] = True
-    results["wall_s"] = time.perf_counter() - started
+    results["wall_s"] = earlier_s + time.perf_counter() - started
     _write_results(out, results)
     force_figures(out, results, sets, trained, samples)
     return results
+
+
+def _trained_before(out: Path, results: dict, say: Callable[[str], None]
+                   ) -> tuple[dict[str, dict], float]:  # fmt: skip
+    """For --resume: the records of the networks an earlier run into ``out`` trained and
+    saved (``models/<model>@<rate>.pt``), and its wall time [s]; none where that run had
+    other data, settings or geometry (its flights are still reused, its models not)."""
+    import json
+
+    path = out / "results.json"
+    try:
+        earlier = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}, 0.0
+    now = json.loads(_json.dumps({k: results[k] for k in ("settings", "geometry", "data")}))
+    now["data"].pop("generation_s")
+    before = {k: earlier.get(k) for k in now}
+    if isinstance(before["data"], dict):
+        before["data"] = {k: v for k, v in before["data"].items() if k != "generation_s"}
+    if before != now:
+        changed = [k for k in now if before[k] != now[k]]
+        say(f"every model trained again: the earlier run had other {', '.join(changed)}")
+        return {}, 0.0
+    kept = {key: r for key, r in earlier.get("models", {}).items()
+            if r.get("model") != "quasi-steady" and (out / "models" / f"{key}.pt").is_file()}  # fmt: skip
+    return kept, float(earlier.get("wall_s", 0.0))
+
+
+def _load_network(out: Path, key: str, name: str, geometry: WingGeometry, scale: Standardiser,
+                  formula: QuasiSteady) -> Surrogate:  # fmt: skip
+    """The surrogate ``key`` (``<model>@<rate>``) from the weights an earlier run saved."""
+    import torch
+
+    net = _network(len(INPUTS) + (4 if name == "residual" else 0), name == "pinn")
+    net.load_state_dict(torch.load(out / "models" / f"{key}.pt", weights_only=True))
+    net.eval()
+    return Surrogate(name, geometry, scale, net=net, formula=formula)
 
 
 def _range(values: np.ndarray) -> list[float]:
