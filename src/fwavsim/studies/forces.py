@@ -55,7 +55,7 @@ from fwavsim.studies.forces_data import (
     outside_envelope,
     r2_rmse,
 )
-from fwavsim.studies.runner import machine_info, median_ms, write_file
+from fwavsim.studies.runner import changed_keys, machine_info, median_ms, write_file
 
 MODELS = ("pinn", "mlp", "quasi-steady", "residual")
 LABELS = {"pinn": "PINN (paper)", "mlp": "MLP, no physics terms",
@@ -471,13 +471,13 @@ def _trained_before(out: Path, results: dict, say: Callable[[str], None]
         earlier = json.loads(path.read_text())
     except (OSError, ValueError):
         return {}, 0.0
-    now = json.loads(_json.dumps({k: results[k] for k in ("settings", "geometry", "data")}))
-    now["data"].pop("generation_s")
-    before = {k: earlier.get(k) for k in now}
-    if isinstance(before["data"], dict):
-        before["data"] = {k: v for k, v in before["data"].items() if k != "generation_s"}
-    if before != now:
-        changed = [k for k in now if before[k] != now[k]]
+
+    def compared(r: dict) -> dict:  # the data less its flying time
+        data = {k: v for k, v in (r.get("data") or {}).items() if k != "generation_s"}
+        return {"settings": r.get("settings"), "geometry": r.get("geometry"), "data": data}
+
+    changed = changed_keys(compared(earlier), compared(results))
+    if changed:
         say(f"every model trained again: the earlier run had other {', '.join(changed)}")
         return {}, 0.0
     kept = {key: r for key, r in earlier.get("models", {}).items()

@@ -243,12 +243,22 @@ def _finished_models(out_dir: Path, results: dict) -> tuple[dict[str, dict], flo
         earlier = json.loads(path.read_text())
     except ValueError as exc:
         raise ValueError(f"--resume: {path} is not JSON ({exc})") from None
-    now = json.loads(_json.dumps({k: v for k, v in results.items() if k not in _RUN_KEYS}))
-    for key, value in now.items():
-        if earlier.get(key) != value:
-            raise ValueError(f"--resume: {path} was written with another {key} "
-                             f"({earlier.get(key)!r}, now {value!r}): choose another --out")  # fmt: skip
+    now = {k: v for k, v in results.items() if k not in _RUN_KEYS}
+    changed = changed_keys(earlier, now)
+    if changed:
+        key = changed[0]
+        raise ValueError(f"--resume: {path} was written with another {key} "
+                         f"({earlier.get(key)!r}, now {now[key]!r}): choose another --out")  # fmt: skip
     return earlier.get("models", {}), float(earlier.get("wall_s", 0.0))
+
+
+def changed_keys(earlier: dict, now: dict) -> list[str]:
+    """The keys of ``now`` whose values, as results.json holds them, differ in ``earlier``
+    (a study's earlier run): what makes that run another one for ``--resume``."""
+    import json
+
+    plain = json.loads(_json.dumps(now))
+    return [k for k, v in plain.items() if earlier.get(k) != v]
 
 
 def percent(x) -> str:
