@@ -97,8 +97,7 @@ def main(duration_s: float = 2.0) -> dict:
     controller = CommandLogger(setup.controller)
     sink = PeakForceSink()
     altimeter = Altimeter(cfg.sim.dt_s)
-    summary = run_episode(cfg, setup.sim, controller, setup.reference, [sink],
-                          sensors=[altimeter])  # fmt: skip
+    summary = run_episode(cfg, setup.sim, controller, setup.reference, [sink], sensors=[altimeter])
     sink.close({"termination": summary.termination_reason})
     loads = setup.sim.loads()
     result = {

@@ -28,8 +28,15 @@ class MyReward(gym.Wrapper):
 def main(timesteps: int = 20_000, seed: int = 0) -> PPO:
     make = lambda: MyReward(gym.make("fwavsim/Hover-v0", baseline="pid-gs", duration_s=5.0))  # noqa: E731
     venv = ThreadVectorEnv([make] * 2, autoreset_mode="SameStep")
-    model = PPO("MlpPolicy", sb3_vec_env(venv), n_steps=256, batch_size=128, seed=seed,
-                policy_kwargs={"log_std_init": -1.0}, device="cpu")  # fmt: skip
+    model = PPO(
+        "MlpPolicy",
+        sb3_vec_env(venv),
+        n_steps=256,
+        batch_size=128,
+        seed=seed,
+        policy_kwargs={"log_std_init": -1.0},
+        device="cpu",
+    )
     model.learn(total_timesteps=timesteps)
     return model
 

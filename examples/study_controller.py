@@ -35,13 +35,20 @@ class StiffPD:
 
     def __init__(self, context: ControllerContext):
         p = context.params
-        gains = HoverControllerConfig(rate_hz=context.rate_hz,
-                                      position_kp=(p["kp"],) * 3, position_kd=(p["kd"],) * 3,
-                                      position_ki=(0.0, 0.0, 0.0))  # fmt: skip
-        self.inner = HoverPID(context.trim, mass_kg=context.mass_kg,
-                              inertia_kgm2=context.inertia_kgm2,
-                              stroke_limit_rad=np.radians(context.vehicle.joints.stroke_limit_deg),
-                              gravity_m_s2=context.gravity_m_s2, gains=gains)  # fmt: skip
+        gains = HoverControllerConfig(
+            rate_hz=context.rate_hz,
+            position_kp=(p["kp"],) * 3,
+            position_kd=(p["kd"],) * 3,
+            position_ki=(0.0, 0.0, 0.0),
+        )
+        self.inner = HoverPID(
+            context.trim,
+            mass_kg=context.mass_kg,
+            inertia_kgm2=context.inertia_kgm2,
+            stroke_limit_rad=np.radians(context.vehicle.joints.stroke_limit_deg),
+            gravity_m_s2=context.gravity_m_s2,
+            gains=gains,
+        )
         self.rate_hz = context.rate_hz
 
     def update(self, t_s, state, reference):
@@ -55,16 +62,24 @@ def make(context: ControllerContext) -> StiffPD:
     return StiffPD(context)
 
 
-def main(out_dir: str | Path = "runs/study-own-controller", duration_s: float = 18.0,
-         seeds: int = 2, workers: int = 0) -> dict:  # fmt: skip
+def main(
+    out_dir: str | Path = "runs/study-own-controller",
+    duration_s: float = 18.0,
+    seeds: int = 2,
+    workers: int = 0,
+) -> dict:
     """hover-pid against your controller in still air and a 1 m/s wind."""
     base = load_episode("control-figure-eight").model_dump(mode="json")
     base["duration_s"] = duration_s
     cells = control_cells(base, ["hover-pid"], [0.0, 1.0])
     mine = {"type": "custom", "factory": f"{HERE}:make", "params": {"kp": 25.0, "kd": 9.0}}
-    cells += [Cell({"controller": "stiff-pd", "wind_m_s": c.labels["wind_m_s"]},
-                   c.config.model_validate({**c.config.model_dump(), "controller": mine}))
-              for c in cells]  # fmt: skip
+    cells += [
+        Cell(
+            {"controller": "stiff-pd", "wind_m_s": c.labels["wind_m_s"]},
+            c.config.model_validate({**c.config.model_dump(), "controller": mine}),
+        )
+        for c in cells
+    ]
     result = run_study(cells, out_dir, seeds=seeds, metrics=control_metrics, workers=workers)
     for entry in result.table:
         print(entry["controller"], entry["wind_m_s"], "RMSE", round(entry["rmse_m"]["mean"], 4))

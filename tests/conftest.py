@@ -33,8 +33,11 @@ def short_episode(**overrides):
     """The default episode cut to 0.5 s of hover at 1 m, in still air unless ``wind`` is
     given (the default episode's breeze would blur the controller and logging checks)."""
     data = default_episode_dict()
-    data.update(duration_s=0.5, reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]},
-                wind={"type": "constant"})  # fmt: skip
+    data.update(
+        duration_s=0.5,
+        reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]},
+        wind={"type": "constant"},
+    )
     data.update(overrides)
     return episode_from_dict(data)
 

@@ -35,22 +35,58 @@ def test_pitching_about_mid_chord_is_the_rotational_inertia():
     dt, omega0, alpha = 1e-4, 5.0, 900.0
     span = np.array([0.0, 1.0, 0.0])
     theta0 = 0.2
-    _, prev = V.strip_forces(p, 6, V.rot_y(theta0), omega0 * span, np.zeros(3), np.zeros(3),
-                             added_mass="impulse", pitch_axis=0.5, dt=dt)  # fmt: skip
+    _, prev = V.strip_forces(
+        p,
+        6,
+        V.rot_y(theta0),
+        omega0 * span,
+        np.zeros(3),
+        np.zeros(3),
+        added_mass="impulse",
+        pitch_axis=0.5,
+        dt=dt,
+    )
     theta1 = theta0 + (omega0 + 0.5 * alpha * dt) * dt
-    out, _ = V.strip_forces(p, 6, V.rot_y(theta1), (omega0 + alpha * dt) * span, np.zeros(3),
-                            np.zeros(3), added_mass="impulse", prev=prev, pitch_axis=0.5,
-                            dt=dt)  # fmt: skip
+    out, _ = V.strip_forces(
+        p,
+        6,
+        V.rot_y(theta1),
+        (omega0 + alpha * dt) * span,
+        np.zeros(3),
+        np.zeros(3),
+        added_mass="impulse",
+        prev=prev,
+        pitch_axis=0.5,
+        dt=dt,
+    )
     b = 0.01
     expected = -math.pi * V.RHO * b**4 / 8 * 0.08 * alpha
     assert np.abs(out[B.OUT_ADDED_MASS : B.OUT_ADDED_MASS + 3]).max() < 1e-15
     assert out[B.OUT_AM_TORQUE + 1] == pytest.approx(expected, rel=1e-9)
     # The normal-only form has no such moment.
-    _, prev = V.strip_forces(p, 6, V.rot_y(theta0), omega0 * span, np.zeros(3), np.zeros(3),
-                             added_mass="normal-only", pitch_axis=0.5, dt=dt)  # fmt: skip
-    old, _ = V.strip_forces(p, 6, V.rot_y(theta1), (omega0 + alpha * dt) * span, np.zeros(3),
-                            np.zeros(3), added_mass="normal-only", prev=prev, pitch_axis=0.5,
-                            dt=dt)  # fmt: skip
+    _, prev = V.strip_forces(
+        p,
+        6,
+        V.rot_y(theta0),
+        omega0 * span,
+        np.zeros(3),
+        np.zeros(3),
+        added_mass="normal-only",
+        pitch_axis=0.5,
+        dt=dt,
+    )
+    old, _ = V.strip_forces(
+        p,
+        6,
+        V.rot_y(theta1),
+        (omega0 + alpha * dt) * span,
+        np.zeros(3),
+        np.zeros(3),
+        added_mass="normal-only",
+        prev=prev,
+        pitch_axis=0.5,
+        dt=dt,
+    )
     assert abs(old[B.OUT_AM_TORQUE + 1]) < 1e-15
 
 
@@ -88,8 +124,10 @@ def test_a_wing_too_light_for_its_added_inertia_is_refused(tmp_path):
     from fwavsim.cli import app
 
     config = tmp_path / "light.toml"
-    config.write_text('name = "light"\nduration_s = 0.2\n[vehicle]\n'
-                      'preset = "purdue-hummingbird-passive"\n[vehicle.wing]\nmass_kg = 2e-5\n')  # fmt: skip
+    config.write_text(
+        'name = "light"\nduration_s = 0.2\n[vehicle]\n'
+        'preset = "purdue-hummingbird-passive"\n[vehicle.wing]\nmass_kg = 2e-5\n'
+    )
     result = CliRunner().invoke(app, ["run", str(config), "--out", str(tmp_path / "out")])
     assert result.exit_code == 2
     message = " ".join(result.output.split())
@@ -160,15 +198,36 @@ def test_three_dimensional_motion_matches_the_impulse_derivative():
     h = 1e-7
     for k in range(int(round(1 / (f * dt))) + 1):
         rot, omega, x_a, v_a = motion(k * dt)
-        B.wing_forces(x_a, np.ascontiguousarray(rot).reshape(9), v_a, omega, x_a, axes, cp, mid,
-                      chord, chord * width, wind, params, history, k > 0, dt, x_a, out)  # fmt: skip
+        B.wing_forces(
+            x_a,
+            np.ascontiguousarray(rot).reshape(9),
+            v_a,
+            omega,
+            x_a,
+            axes,
+            cp,
+            mid,
+            chord,
+            chord * width,
+            wind,
+            params,
+            history,
+            k > 0,
+            dt,
+            x_a,
+            out,
+        )
         if k == 0:
             continue
         t = (k - 0.5) * dt
         (p1, l1, _), (p0, l0, _), (_, _, munk) = impulse(t + h), impulse(t - h), impulse(t)
         ref = np.concatenate([-(p1 - p0) / (2 * h), -(l1 - l0) / (2 * h) + munk])
-        got = np.concatenate([out[B.OUT_ADDED_MASS : B.OUT_ADDED_MASS + 3],
-                              out[B.OUT_AM_TORQUE : B.OUT_AM_TORQUE + 3]])  # fmt: skip
+        got = np.concatenate(
+            [
+                out[B.OUT_ADDED_MASS : B.OUT_ADDED_MASS + 3],
+                out[B.OUT_AM_TORQUE : B.OUT_AM_TORQUE + 3],
+            ]
+        )
         errors.append(got - ref)
         scale.append(ref)
     errors, scale = np.array(errors), np.array(scale)
@@ -188,12 +247,14 @@ def test_steady_translation_has_only_the_munk_couple():
     for deg in (10.0, 20.0, 45.0, 60.0, 89.9):
         a = math.radians(deg)
         # The plate moves along -chord and -normal (air from the leading edge, below).
-        velocity = -speed * (math.cos(a) * np.array([0, 0, -1.0]) + math.sin(a) * np.array(
-            [-1.0, 0, 0]))  # fmt: skip
+        velocity = -speed * (
+            math.cos(a) * np.array([0, 0, -1.0]) + math.sin(a) * np.array([-1.0, 0, 0])
+        )
         kwargs = dict(added_mass="impulse", pitch_axis=0.0, cp_fraction=0.5)
         _, prev = V.strip_forces(p, 6, np.eye(3), np.zeros(3), velocity, np.zeros(3), **kwargs)
-        out, _ = V.strip_forces(p, 6, np.eye(3), np.zeros(3), velocity, np.zeros(3), prev=prev,
-                                **kwargs)  # fmt: skip
+        out, _ = V.strip_forces(
+            p, 6, np.eye(3), np.zeros(3), velocity, np.zeros(3), prev=prev, **kwargs
+        )
         assert np.abs(out[B.OUT_ADDED_MASS : B.OUT_ADDED_MASS + 3]).max() < 1e-15
         munk = math.pi * V.RHO * b**2 * speed**2 * math.sin(a) * math.cos(a) * 0.08
         # Negative about the span (+y): it turns the chord away from the flow (broadside).

@@ -168,11 +168,29 @@ def test_normal_only_added_mass_of_a_plate_pitching_about_its_leading_edge():
     p = Planform(0.08, 0.02)
     dt, omega0, accel = 1e-4, 3.0, 400.0
     span = np.array([0.0, 1.0, 0.0])
-    _, prev = strip_forces(p, 8, np.eye(3), omega0 * span, np.zeros(3), np.zeros(3),
-                           added_mass="normal-only", pitch_axis=0.0, dt=dt)  # fmt: skip
-    out, _ = strip_forces(p, 8, np.eye(3), (omega0 + accel * dt) * span, np.zeros(3),
-                          np.zeros(3), added_mass="normal-only", prev=prev, pitch_axis=0.0,
-                          dt=dt)  # fmt: skip
+    _, prev = strip_forces(
+        p,
+        8,
+        np.eye(3),
+        omega0 * span,
+        np.zeros(3),
+        np.zeros(3),
+        added_mass="normal-only",
+        pitch_axis=0.0,
+        dt=dt,
+    )
+    out, _ = strip_forces(
+        p,
+        8,
+        np.eye(3),
+        (omega0 + accel * dt) * span,
+        np.zeros(3),
+        np.zeros(3),
+        added_mass="normal-only",
+        prev=prev,
+        pitch_axis=0.0,
+        dt=dt,
+    )
     normal = np.array([-1.0, 0.0, 0.0])
     # Mid-chord point (0, r, -c/2) moves with omega x r_mid = omega * (c/2) * (-x) for s = +y.
     expected = -RHO * math.pi / 4 * 0.02**2 * 0.08 * (0.02 / 2) * accel

@@ -25,20 +25,33 @@ STILL = {"exposure_ev": [0.0, 0.0], "distractors": [0, 0], "posters": [0, 0]}
 
 def _scene(seed: int, look: dict | None, app_seed: int = 0) -> Scene:
     cfg = SceneConfig(type="room", appearance=look)
-    return generate_scene(cfg, (0.0, 0.0, 1.0), np.random.default_rng(seed),
-                          appearance_rng=np.random.default_rng(app_seed))  # fmt: skip
+    return generate_scene(
+        cfg,
+        (0.0, 0.0, 1.0),
+        np.random.default_rng(seed),
+        appearance_rng=np.random.default_rng(app_seed),
+    )
 
 
 def _geometry(scene: Scene, classes=None) -> list:
-    return [(o.instance_id, o.name, o.class_name, o.position, o.yaw,
-             [(p.kind, p.size, p.pos, p.euler) for p in o.parts], o.path and o.path.record())
-            for o in scene.objects if classes is None or o.class_name in classes]  # fmt: skip
+    return [
+        (
+            o.instance_id,
+            o.name,
+            o.class_name,
+            o.position,
+            o.yaw,
+            [(p.kind, p.size, p.pos, p.euler) for p in o.parts],
+            o.path and o.path.record(),
+        )
+        for o in scene.objects
+        if classes is None or o.class_name in classes
+    ]
 
 
 @pytest.mark.parametrize("family", FAMILIES)
 def test_textures_are_pure_tileable_and_in_their_colours(family):
-    t = Texture(family, (0.8, 0.2, 0.1), (0.1, 0.3, 0.9), scale=4, angle_deg=45, seed=3,
-                tile_m=0.5)  # fmt: skip
+    t = Texture(family, (0.8, 0.2, 0.1), (0.1, 0.3, 0.9), scale=4, angle_deg=45, seed=3, tile_m=0.5)
     a, b = texture_image(t, 64), texture_image(t, 64)
     assert a.shape == (64, 64, 3) and a.dtype == np.uint8 and np.array_equal(a, b)
     # Every pixel mixes the two colours: on the segment between them.
@@ -67,8 +80,9 @@ def test_appearance_is_deterministic_recorded_and_leaves_the_geometry():
     # The labelled objects are those of the plain scene, in place and numbered alike; the
     # distractors come after them.
     assert _geometry(a, labelled) == _geometry(c, labelled) == _geometry(plain)
-    assert [o.class_name for o in a.objects[len(plain.objects):]] == ["other"] * (
-        len(a.objects) - len(plain.objects))  # fmt: skip
+    assert [o.class_name for o in a.objects[len(plain.objects) :]] == ["other"] * (
+        len(a.objects) - len(plain.objects)
+    )
     assert any(o.name.startswith("poster") for o in a.objects)
     assert any(o.name.startswith("clutter") for o in a.objects)
     # Recorded: the scene back from scene.json is the same scene.
@@ -93,8 +107,11 @@ def test_distractors_keep_clear_of_the_spawn_and_the_furniture():
         assert clutter, seed
         for obj in clutter:
             assert _footprint_distance(obj, obj.parts[0], (0.0, 0.0)) > 0.6
-        standing = [o for o in scene.objects if o.path is None and not o.name.startswith(
-            ("wall_", "ceiling", "clutter", "poster"))]  # fmt: skip
+        standing = [
+            o
+            for o in scene.objects
+            if o.path is None and not o.name.startswith(("wall_", "ceiling", "clutter", "poster"))
+        ]
         assert standing, seed
         for obj in clutter:  # footprints apart from each piece of furniture and each other
             others = standing + [o for o in clutter if o is not obj]
@@ -115,11 +132,25 @@ def _render(tmp_path, name: str, look: dict | None):
     scene = {"type": "room", "seed": 11, "room_size_m": [6.0, 5.0, 3.0]}
     if look is not None:
         scene["appearance"] = look
-    cfg = episode_with({"duration_s": 0.25, "scene": scene,
-                        "sensors": {"camera": {"preset": "custom", "rate_hz": 10.0, "width": 96,
-                                               "height": 72, "hfov_deg": 90.0, "blur": "off",
-                                               "noise": False, "auto_exposure": False,
-                                               "exposure_s": 0.02}}})  # fmt: skip
+    cfg = episode_with(
+        {
+            "duration_s": 0.25,
+            "scene": scene,
+            "sensors": {
+                "camera": {
+                    "preset": "custom",
+                    "rate_hz": 10.0,
+                    "width": 96,
+                    "height": 72,
+                    "hfov_deg": 90.0,
+                    "blur": "off",
+                    "noise": False,
+                    "auto_exposure": False,
+                    "exposure_s": 0.02,
+                }
+            },
+        }
+    )
     run_episode_to(cfg, tmp_path / name, 0)
     ep = open_episode(tmp_path / name / "episode_0000")
     frames = [ep.frame(i) for i in range(2)]
@@ -178,8 +209,9 @@ def test_textures_vary_across_vertical_faces():
     scene = Scene(kind="room")
     scene.add(SceneObject("slab", "structure", [Part(BOX, (1.0, 0.05, 1.0), (0, 0, 1.0))]))
     checker = Texture("checker", (0.9, 0.9, 0.9), (0.1, 0.1, 0.1), 4, 0, 0, 1.0)
-    scene.appearance = Appearance(families=("checker",), textures={1: checker}, lights=[],
-                                  ambient=0.9)  # fmt: skip
+    scene.appearance = Appearance(
+        families=("checker",), textures={1: checker}, lights=[], ambient=0.9
+    )
     spec = mujoco.MjSpec()
     add_scene(spec, scene)
     spec.worldbody.add_camera(name="c", pos=[0.0, -2.5, 1.0], xyaxes=[1, 0, 0, 0, 0, 1])

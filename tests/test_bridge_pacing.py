@@ -50,14 +50,28 @@ def test_paced_schedule_is_kept_and_caught_up_after_a_stall(tmp_path, monkeypatc
     import fwavsim.bridge.live as live
 
     clock = VirtualTime()
-    monkeypatch.setattr(live, "time", SimpleNamespace(perf_counter=clock.perf_counter,
-                                                      sleep=clock.sleep, time=clock.time))  # fmt: skip
+    monkeypatch.setattr(
+        live,
+        "time",
+        SimpleNamespace(perf_counter=clock.perf_counter, sleep=clock.sleep, time=clock.time),
+    )
     cfg = episode_with(
-        {"duration_s": 1.5, "reference": {"type": "hover", "position_m": [0.0, 0.0, 1.0]},
-         "wind": {"type": "constant"}},
-        {"sensors": {"imu": {"rate_hz": 1000.0}},
-         "bridge": {"mode": "paced", "real_time_factor": 0.5, "loopback": True,
-                    "domain_id": DOMAIN, "discovery_s": 0.0}})  # fmt: skip
+        {
+            "duration_s": 1.5,
+            "reference": {"type": "hover", "position_m": [0.0, 0.0, 1.0]},
+            "wind": {"type": "constant"},
+        },
+        {
+            "sensors": {"imu": {"rate_hz": 1000.0}},
+            "bridge": {
+                "mode": "paced",
+                "real_time_factor": 0.5,
+                "loopback": True,
+                "domain_id": DOMAIN,
+                "discovery_s": 0.0,
+            },
+        },
+    )
     ((summary, stats),) = live.run_bridge(cfg, tmp_path, probe=clock.probe)
     assert summary.completed
     late = stats["lateness_s"]

@@ -30,11 +30,19 @@ PLAIN = dict(noise=False, auto_exposure=False, vibration_std_m=0.0, blur="off")
 
 def _scene(wall_half_width=2.0) -> Scene:
     scene = Scene(spawn=(0.0, 0.0, 1.0))
-    scene.add(SceneObject("wall", "structure",
-                          [Part(BOX, (0.1, wall_half_width, 1.5), (0, 0, 1.5),
-                                rgba=(0.9, 0.9, 0.9, 1))], (WALL_X + 0.1, 0.0, -0.5)))  # fmt: skip
-    scene.add(SceneObject("ball", "obstacle", [Part(SPHERE, (BALL[1],), rgba=(0.9, 0.1, 0.1, 1))],
-                          BALL[0]))  # fmt: skip
+    scene.add(
+        SceneObject(
+            "wall",
+            "structure",
+            [Part(BOX, (0.1, wall_half_width, 1.5), (0, 0, 1.5), rgba=(0.9, 0.9, 0.9, 1))],
+            (WALL_X + 0.1, 0.0, -0.5),
+        )
+    )
+    scene.add(
+        SceneObject(
+            "ball", "obstacle", [Part(SPHERE, (BALL[1],), rgba=(0.9, 0.1, 0.1, 1))], BALL[0]
+        )
+    )
     return scene
 
 
@@ -42,11 +50,17 @@ def _rig(model: CameraModel, *, spin=None, wall_half_width=2.0):
     """Tethered vehicle at (0, 0, 1), level; or free in zero gravity spinning at ``spin``
     (rad/s about world z), aerodynamics off, wings still."""
     vehicle = load_vehicle("fwavsim-default")
-    vehicle = vehicle.model_copy(update={"aero": vehicle.aero.model_copy(
-        update={"enabled": False, "body_drag": False})})  # fmt: skip
-    built = build_vehicle(vehicle, fixed_base=spin is None, ground=False,
-                          gravity_m_s2=0.0 if spin is not None else 9.81,
-                          scene=_scene(wall_half_width), camera_mount=camera_mount(model))  # fmt: skip
+    vehicle = vehicle.model_copy(
+        update={"aero": vehicle.aero.model_copy(update={"enabled": False, "body_drag": False})}
+    )
+    built = build_vehicle(
+        vehicle,
+        fixed_base=spin is None,
+        ground=False,
+        gravity_m_s2=0.0 if spin is not None else 9.81,
+        scene=_scene(wall_half_width),
+        camera_mount=camera_mount(model),
+    )
     sim = Simulator(built, command=STILL)
     if spin is not None:
         sim.reset(command=STILL, position_m=(0.0, 0.0, 1.0), angular_velocity_rad_s=(0, 0, spin))
@@ -72,8 +86,9 @@ def _img(files, kind, i=0, ext="png"):
 
 
 def test_projection_depth_and_segmentation():
-    model = CameraModel(width=320, height=240, hfov_deg=80.0, rate_hz=10.0,
-                        depth_format="float32", **PLAIN)  # fmt: skip
+    model = CameraModel(
+        width=320, height=240, hfov_deg=80.0, rate_hz=10.0, depth_format="float32", **PLAIN
+    )
     sim, camera = _rig(model)
     _, files = _frames(sim, camera, 1)
     inst = _img(files, "instance")
@@ -126,10 +141,19 @@ def test_motion_blur_width_is_rate_times_exposure():
     spin, exposure = 4.0, 0.02
     widths = {}
     for blur in ("subframes", "off"):
-        model = CameraModel(width=320, height=240, hfov_deg=80.0, rate_hz=25.0,
-                            exposure_s=exposure, reference_exposure_s=exposure,  # no clipping
-                            **{**PLAIN, "blur": blur}, msaa_samples=4,
-                            max_subframes=64, depth=False, segmentation=False)  # fmt: skip
+        model = CameraModel(
+            width=320,
+            height=240,
+            hfov_deg=80.0,
+            rate_hz=25.0,
+            exposure_s=exposure,
+            reference_exposure_s=exposure,  # no clipping
+            **{**PLAIN, "blur": blur},
+            msaa_samples=4,
+            max_subframes=64,
+            depth=False,
+            segmentation=False,
+        )
         sim, camera = _rig(model, spin=spin, wall_half_width=0.6)
         _, files = _frames(sim, camera, 1)
         grad = _edge_profile(_img(files, "rgb"), slice(100, 140))
@@ -145,9 +169,20 @@ def test_rolling_shutter_skews_a_vertical_edge():
     """Spinning at 3 rad/s, readout 20 ms in 30 bands, short exposure: the edge moves by
     fx x rate per second of readout from top to bottom (10 % tolerance)."""
     spin, readout = 3.0, 0.02
-    model = CameraModel(width=320, height=240, hfov_deg=80.0, rate_hz=25.0, exposure_s=2e-4,
-                        reference_exposure_s=2e-4, readout_s=readout, bands=30, **PLAIN,
-                        msaa_samples=4, depth=False, segmentation=False)  # fmt: skip
+    model = CameraModel(
+        width=320,
+        height=240,
+        hfov_deg=80.0,
+        rate_hz=25.0,
+        exposure_s=2e-4,
+        reference_exposure_s=2e-4,
+        readout_s=readout,
+        bands=30,
+        **PLAIN,
+        msaa_samples=4,
+        depth=False,
+        segmentation=False,
+    )
     sim, camera = _rig(model, spin=spin, wall_half_width=0.6)
     rows, files = _frames(sim, camera, 1)
     rgb = _img(files, "rgb")
@@ -176,9 +211,20 @@ def test_auto_exposure_converges_after_a_lighting_change():
     """Exposure starts 10x too short; then the lights drop to a quarter. With rate 0.5
     (half the log error per frame) the brightness is within 5 % of the target after
     6 frames each time."""
-    model = CameraModel(width=160, height=120, hfov_deg=80.0, rate_hz=20.0, exposure_s=5e-4,
-                        noise=False, vibration_std_m=0.0, blur="off", depth=False,
-                        segmentation=False, ae_target=0.18, ae_rate=0.5)  # fmt: skip
+    model = CameraModel(
+        width=160,
+        height=120,
+        hfov_deg=80.0,
+        rate_hz=20.0,
+        exposure_s=5e-4,
+        noise=False,
+        vibration_std_m=0.0,
+        blur="off",
+        depth=False,
+        segmentation=False,
+        ae_target=0.18,
+        ae_rate=0.5,
+    )
     sim, camera = _rig(model)
     rows, _ = _frames(sim, camera, 8)
     assert rows[0, 3] < 0.5 * 0.18
@@ -193,9 +239,11 @@ def test_auto_exposure_converges_after_a_lighting_change():
 
 
 def test_flight_writes_frames_at_the_rate_with_exact_timestamps():
-    cfg = short_episode(duration_s=0.35, scene={"type": "room"},
-                        sensors={"camera": {"preset": "ov5647", "rate_hz": 10.0, "width": 160,
-                                            "height": 120}})  # fmt: skip
+    cfg = short_episode(
+        duration_s=0.35,
+        scene={"type": "room"},
+        sensors={"camera": {"preset": "ov5647", "rate_hz": 10.0, "width": 160, "height": 120}},
+    )
     setup = build_episode(cfg)
     sink = MemorySink()
     run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink], sensors=setup.sensors)
@@ -246,13 +294,18 @@ def test_backends_render_the_same_scene(tmp_path):
         " **PLAIN))\n"
         "rgb = camera.renderer.render(sim.data, camera.cam_id)[0]\n"
         "np.save(sys.argv[1], rgb); print(camera.renderer.backend)\n"
-    )  # fmt: skip
+    )
     images = {}
     for backend in ("egl", "osmesa"):
         out = tmp_path / f"{backend}.npy"
         env = {**os.environ, "FWAVSIM_GL": backend}
-        proc = subprocess.run([sys.executable, str(script), str(out)], env=env,
-                              capture_output=True, text=True, timeout=300)  # fmt: skip
+        proc = subprocess.run(
+            [sys.executable, str(script), str(out)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert proc.returncode == 0, proc.stderr
         assert proc.stdout.strip().splitlines()[0] == backend
         images[backend] = np.load(out).astype(int)
@@ -264,9 +317,18 @@ def test_kernel_blur_mode_is_kept_for_comparison():
     """The seed paper's fast blur (one render, smeared along the instantaneous image
     motion): its edge width also follows fx x rate x exposure (20 %: no off-axis term)."""
     spin, exposure = 4.0, 0.02
-    model = CameraModel(width=320, height=240, hfov_deg=80.0, rate_hz=25.0, exposure_s=exposure,
-                        reference_exposure_s=exposure, **{**PLAIN, "blur": "kernel"},
-                        msaa_samples=4, depth=False, segmentation=False)  # fmt: skip
+    model = CameraModel(
+        width=320,
+        height=240,
+        hfov_deg=80.0,
+        rate_hz=25.0,
+        exposure_s=exposure,
+        reference_exposure_s=exposure,
+        **{**PLAIN, "blur": "kernel"},
+        msaa_samples=4,
+        depth=False,
+        segmentation=False,
+    )
     sim, camera = _rig(model, spin=spin, wall_half_width=0.6)
     _, files = _frames(sim, camera, 1)
     width = _width(_edge_profile(_img(files, "rgb"), slice(100, 140)))
@@ -276,8 +338,15 @@ def test_kernel_blur_mode_is_kept_for_comparison():
 def test_mount_vibration_moves_the_camera_per_frame():
     """Each frame's camera position is offset by N(0, sigma^2) per axis (recorded in the
     index and applied to the render): 60 frames, sigma = 1 mm, std within 25 %."""
-    model = CameraModel(width=80, height=60, hfov_deg=80.0, rate_hz=50.0,
-                        **{**PLAIN, "vibration_std_m": 1e-3}, depth=False, segmentation=False)  # fmt: skip
+    model = CameraModel(
+        width=80,
+        height=60,
+        hfov_deg=80.0,
+        rate_hz=50.0,
+        **{**PLAIN, "vibration_std_m": 1e-3},
+        depth=False,
+        segmentation=False,
+    )
     sim, camera = _rig(model)
     rows, _ = _frames(sim, camera, 60)
     col = {name: k for k, name in enumerate(camera.columns)}
@@ -293,9 +362,18 @@ def test_optical_flow_matches_the_image_motion():
     edge's measured motion between two frames 20 ms apart (5 %), and on the wall it is
     fx w (1 + x^2) horizontally, ~0 vertically at the image centre row."""
     spin = 3.0
-    model = CameraModel(width=320, height=240, hfov_deg=80.0, rate_hz=50.0, exposure_s=2e-4,
-                        reference_exposure_s=2e-4, **PLAIN, msaa_samples=4,
-                        optical_flow=True, segmentation=False)  # fmt: skip
+    model = CameraModel(
+        width=320,
+        height=240,
+        hfov_deg=80.0,
+        rate_hz=50.0,
+        exposure_s=2e-4,
+        reference_exposure_s=2e-4,
+        **PLAIN,
+        msaa_samples=4,
+        optical_flow=True,
+        segmentation=False,
+    )
     sim, camera = _rig(model, spin=spin, wall_half_width=0.6)
     _, files = _frames(sim, camera, 2)
     edges = []
@@ -350,8 +428,11 @@ def test_pixel_noise_generator_is_standard_normal_and_independent():
     assert abs(z.std() - 1.0) < 5 * se
     assert abs(np.mean(z**4) - 3.0) < 0.06
     bound = 5.0 / math.sqrt(n)
-    pairs = {"shot-read": (z[:, 0], z[:, 1]), "neighbours": (z[:-1, 0], z[1:, 0]),
-             "frames": (z[:, 0], b[:, 0].astype(np.float64))}  # fmt: skip
+    pairs = {
+        "shot-read": (z[:, 0], z[:, 1]),
+        "neighbours": (z[:-1, 0], z[1:, 0]),
+        "frames": (z[:, 0], b[:, 0].astype(np.float64)),
+    }
     for name, (x, y) in pairs.items():
         assert abs(np.corrcoef(x, y)[0, 1]) < bound, name
     # Reproducible: the same stream gives the same draws.
@@ -365,9 +446,15 @@ def test_noise_leaves_the_vibration_draws_alone():
     same mount vibration every frame (paired ablations), and different RGB."""
     rows, rgb = {}, {}
     for noise in (False, True):
-        model = CameraModel(width=80, height=60, hfov_deg=80.0, rate_hz=50.0,
-                            **{**PLAIN, "noise": noise, "vibration_std_m": 1e-3},
-                            depth=False, segmentation=False)  # fmt: skip
+        model = CameraModel(
+            width=80,
+            height=60,
+            hfov_deg=80.0,
+            rate_hz=50.0,
+            **{**PLAIN, "noise": noise, "vibration_std_m": 1e-3},
+            depth=False,
+            segmentation=False,
+        )
         sim, camera = _rig(model)
         rows[noise], files = _frames(sim, camera, 5)
         rgb[noise] = _img(files, "rgb", 4)
@@ -406,10 +493,19 @@ def test_rolling_shutter_sub_frames_share_renders_with_the_same_offsets():
     (whole band steps, so the skew between bands is exact), and the bands share their
     renders: 16 + 8 render ticks a frame, not 16 x 4."""
     bands, readout, exposure = 16, 0.01, 0.005
-    model = CameraModel(width=160, height=128, hfov_deg=80.0, rate_hz=25.0,
-                        exposure_s=exposure, readout_s=readout, bands=bands,
-                        **{**PLAIN, "blur": "subframes"}, max_subframes=4, depth=False,
-                        segmentation=False)  # fmt: skip
+    model = CameraModel(
+        width=160,
+        height=128,
+        hfov_deg=80.0,
+        rate_hz=25.0,
+        exposure_s=exposure,
+        readout_s=readout,
+        bands=bands,
+        **{**PLAIN, "blur": "subframes"},
+        max_subframes=4,
+        depth=False,
+        segmentation=False,
+    )
     sim, camera = _rig(model, spin=20.0)
     calls, band_ticks = [], []
     render, finish = camera.renderer.render, camera._finish
@@ -435,8 +531,10 @@ def test_rolling_shutter_sub_frames_share_renders_with_the_same_offsets():
     assert bands <= len(calls) <= bands + 8 + 1
 
 
-@pytest.mark.parametrize("shape,dtype", [((7, 5, 3), np.uint8), ((9, 4), np.uint8),
-                                          ((6, 11), np.uint16), ((1, 3, 3), np.uint8)])  # fmt: skip
+@pytest.mark.parametrize(
+    "shape,dtype",
+    [((7, 5, 3), np.uint8), ((9, 4), np.uint8), ((6, 11), np.uint16), ((1, 3, 3), np.uint8)],
+)
 def test_png_writer_round_trips_through_pil(shape, dtype):
     """The camera's own PNG writer: PIL decodes exactly the array written (RGB, 8- and
     16-bit grey, a single row), extremes included."""
@@ -461,7 +559,17 @@ def test_direct_exposure_equals_the_general_pass():
     for scale, to_dn in ((12345.6, 0.1023), (2000.0, 0.5)):
         a, b = np.empty_like(render), np.empty_like(render)
         total_a = _expose_direct(render, table, scale, to_dn, encode, a)
-        total_b = _expose(table[render], np.ones(30, np.float32), scale, 5.0, np.uint64(0),
-                          False, table, to_dn, encode, b)  # fmt: skip
+        total_b = _expose(
+            table[render],
+            np.ones(30, np.float32),
+            scale,
+            5.0,
+            np.uint64(0),
+            False,
+            table,
+            to_dn,
+            encode,
+            b,
+        )
         np.testing.assert_array_equal(a, b)
         assert total_a == total_b

@@ -6,8 +6,9 @@ import pytest
 
 
 def fwavsim(*args):
-    return subprocess.run([sys.executable, "-m", "fwavsim.cli", *args], capture_output=True,
-                          text=True, timeout=600)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", *args], capture_output=True, text=True, timeout=600
+    )
 
 
 @pytest.mark.parametrize(
@@ -80,8 +81,9 @@ def test_wind_sampling_cli():
 
 def test_scene_preview_and_export(tmp_path):
     cfg = tmp_path / "room.toml"
-    cfg.write_text('name = "room"\nduration_s = 1.0\nvehicle = "fwavsim-default"\n'
-                   '[scene]\ntype = "room"\n')  # fmt: skip
+    cfg.write_text(
+        'name = "room"\nduration_s = 1.0\nvehicle = "fwavsim-default"\n[scene]\ntype = "room"\n'
+    )
     png, xml = tmp_path / "scene.png", tmp_path / "scene.xml"
     proc = fwavsim("scene", "preview", str(cfg), "--out", str(png))
     assert proc.returncode == 0, proc.stderr
@@ -194,11 +196,15 @@ servo = { natural_frequency_hz = 5000.0, damping_ratio = 0.05 }  # in bounds, un
     ("episode", "code", "line"),
     [
         (UNSTABLE_EPISODE, 5, "episode 0000 diverged at t = "),
-        ('name = "tipped"\nduration_s = 0.2\nvehicle = "fwavsim-default"\n'
-         'controller = { type = "open-loop", trim = false }\n'
-         "initial = { rpy_deg = [0.0, 120.0, 0.0] }\n", 6, "ended at t = 0 s with no rows"),
+        (
+            'name = "tipped"\nduration_s = 0.2\nvehicle = "fwavsim-default"\n'
+            'controller = { type = "open-loop", trim = false }\n'
+            "initial = { rpy_deg = [0.0, 120.0, 0.0] }\n",
+            6,
+            "ended at t = 0 s with no rows",
+        ),
     ],
-)  # fmt: skip
+)
 def test_run_exit_status_of_a_failed_episode(tmp_path, episode, code, line):
     """``fwavsim run``: 5 when an episode diverged, 6 when one recorded no row; the table
     and a line say so, and the episode directory is written."""
@@ -223,8 +229,13 @@ def test_run_exit_status_of_a_failed_episode(tmp_path, episode, code, line):
 )
 def test_command_line_overrides_are_bounded(args, field, tmp_path):
     """Options a user types get the config's bounds: one message naming them, exit 2."""
-    done = subprocess.run([sys.executable, "-m", "fwavsim.cli", *args], capture_output=True,
-                          text=True, timeout=120, cwd=tmp_path)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert field in " ".join(done.stderr.split())
     assert not list(tmp_path.iterdir())

@@ -109,8 +109,11 @@ def test_preset_overrides_merge():
 def test_cli_bad_config_exits_nonzero_without_traceback(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('duration_s = 1.0\nvehicle = "fwavsim-default"\n[sim]\ndt_s = -1.0\n')
-    proc = subprocess.run([sys.executable, "-m", "fwavsim.cli", "run", str(bad), "--out",
-                           str(tmp_path / "out")], capture_output=True, text=True)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", "run", str(bad), "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2
     assert "sim.dt_s: Input should be greater than 0" in proc.stderr
     assert "Traceback" not in proc.stderr + proc.stdout
@@ -189,11 +192,13 @@ def _toml_episode(tmp_path, text: str):
         ("duration_s = 1.0\nseed = 1.0", "seed: Input should be a valid integer"),
         ("duration_s = 1.0\nseed = true", "seed: Input should be a valid integer"),
         ("duration_s = 1.0\n[initial]\nposition_m = [0.0, nan, 1.0]", "initial.position_m.1"),
-        ("duration_s = 1.0\n[initial]\nposition_m = [0.0, 1979-05-27T07:32:00, 1.0]",
-         "initial.position_m.1: a TOML date/time"),
+        (
+            "duration_s = 1.0\n[initial]\nposition_m = [0.0, 1979-05-27T07:32:00, 1.0]",
+            "initial.position_m.1: a TOML date/time",
+        ),
         ("duration_s = 1.0\n[initial]\nposition_m = [0.0, true, 1.0]", "initial.position_m.1"),
     ],
-)  # fmt: skip
+)
 def test_toml_types_are_strict(tmp_path, line, expected):
     with pytest.raises(ConfigError) as info:
         _toml_episode(tmp_path, line)
@@ -206,8 +211,12 @@ def test_int_for_float_accepted_float_for_int_refused(tmp_path):
         with pytest.raises(
             ConfigError, match=r"vehicle\.aero\.n_strips: Input should be a valid int"
         ):
-            episode_from_dict(_vehicle_with(["aero", "n_strips"], float(value) if "." in value
-                                            else {"true": True, '"12"': "12"}[value]))  # fmt: skip
+            episode_from_dict(
+                _vehicle_with(
+                    ["aero", "n_strips"],
+                    float(value) if "." in value else {"true": True, '"12"': "12"}[value],
+                )
+            )
     with pytest.raises(ConfigError, match=r"vehicle\.wingbeat\.elevation_harmonic"):
         episode_from_dict(_vehicle_with(["wingbeat", "elevation_harmonic"], True))
 
@@ -247,16 +256,18 @@ def test_unreadable_config_files_are_named(tmp_path, monkeypatch):
 
 
 def test_cli_directory_config_is_one_line_exit_2(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "fwavsim.cli", "run", str(tmp_path)],
-                          capture_output=True, text=True)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", "run", str(tmp_path)], capture_output=True, text=True
+    )
     assert proc.returncode == 2
     assert "is a directory, not a config file" in " ".join(proc.stderr.split())
     assert "Traceback" not in proc.stderr + proc.stdout
 
 
 # ---------------------------------------------------------------- names
-@pytest.mark.parametrize("name", ["..", ".", ".hidden", "a/b", "../x", "a\\b", "", "x" * 101,
-                                  "a b", "/abs"])  # fmt: skip
+@pytest.mark.parametrize(
+    "name", ["..", ".", ".hidden", "a/b", "../x", "a\\b", "", "x" * 101, "a b", "/abs"]
+)
 def test_unsafe_episode_names_refused(name):
     ep = default_episode_dict()
     ep["name"] = name
@@ -321,26 +332,51 @@ def test_reference_below_the_ground_refused():
 @pytest.mark.parametrize(
     "section,value,expected",
     [
-        ("initial", {"position_m": [1e300, 0.0, 1.0]},
-         "initial.position_m.0: Input should be less than or equal to 100000"),
-        ("initial", {"velocity_m_s": [0.0, 0.0, -1e6]},
-         "initial.velocity_m_s.2: Input should be greater than or equal to -100"),
-        ("initial", {"angular_velocity_rad_s": [0.0, 5e3, 0.0]},
-         "initial.angular_velocity_rad_s.1: Input should be less than or equal to 1000"),
-        ("wind", {"type": "gusts", "gusts": [{"start_s": 1.0, "amplitude_m_s": 1e6,
-                                              "duration_s": 0.5}]},
-         "wind.gusts.gusts.0.amplitude_m_s: Input should be less than or equal to 100"),
-        ("wind", {"type": "constant", "velocity_m_s": [0.0, 1e4, 0.0]},
-         "wind.constant.velocity_m_s.1: Input should be less than or equal to 100"),
-        ("wind", {"type": "fractal", "sigma_m_s": 0.1, "drift_m_s": [1e9, 0.0, 0.0]},
-         "wind.fractal.drift_m_s.0: Input should be less than or equal to 100"),
-        ("termination", {"min_altitude_m": -1e300}, "termination.min_altitude_m: Input should "
-         "be greater than or equal to -1000000000000"),
-        ("wind", {"type": "gusts", "gusts": [{"start_s": 1.0, "amplitude_m_s": 1.0,
-                                              "duration_s": 5e-324}]},
-         "wind.gusts.gusts.0.duration_s: Input should be greater than or equal to 0.000001"),
+        (
+            "initial",
+            {"position_m": [1e300, 0.0, 1.0]},
+            "initial.position_m.0: Input should be less than or equal to 100000",
+        ),
+        (
+            "initial",
+            {"velocity_m_s": [0.0, 0.0, -1e6]},
+            "initial.velocity_m_s.2: Input should be greater than or equal to -100",
+        ),
+        (
+            "initial",
+            {"angular_velocity_rad_s": [0.0, 5e3, 0.0]},
+            "initial.angular_velocity_rad_s.1: Input should be less than or equal to 1000",
+        ),
+        (
+            "wind",
+            {"type": "gusts", "gusts": [{"start_s": 1.0, "amplitude_m_s": 1e6, "duration_s": 0.5}]},
+            "wind.gusts.gusts.0.amplitude_m_s: Input should be less than or equal to 100",
+        ),
+        (
+            "wind",
+            {"type": "constant", "velocity_m_s": [0.0, 1e4, 0.0]},
+            "wind.constant.velocity_m_s.1: Input should be less than or equal to 100",
+        ),
+        (
+            "wind",
+            {"type": "fractal", "sigma_m_s": 0.1, "drift_m_s": [1e9, 0.0, 0.0]},
+            "wind.fractal.drift_m_s.0: Input should be less than or equal to 100",
+        ),
+        (
+            "termination",
+            {"min_altitude_m": -1e300},
+            "termination.min_altitude_m: Input should be greater than or equal to -1000000000000",
+        ),
+        (
+            "wind",
+            {
+                "type": "gusts",
+                "gusts": [{"start_s": 1.0, "amplitude_m_s": 1.0, "duration_s": 5e-324}],
+            },
+            "wind.gusts.gusts.0.duration_s: Input should be greater than or equal to 0.000001",
+        ),
     ],
-)  # fmt: skip
+)
 def test_absurd_magnitudes_refused(section, value, expected):
     ep = default_episode_dict()
     ep[section] = value
@@ -372,11 +408,13 @@ def test_huge_lidar_refused_with_its_memory():
 def test_realistic_lidars_accepted():
     from fwavsim.config.schema import MAX_LIDAR_RAYS, lidar_rays_per_scan
 
-    for lidar, rays in [({"preset": "vlp-16"}, 16 * 1800), ({"preset": "os1-64"}, 64 * 1024),
-                        ({"preset": "os-128"}, 128 * 2048),
-                        ({"preset": "livox-avia", "rate_hz": 1.0}, 240_000),
-                        ({"preset": "user", "azimuth_deg": [0.0, 1.0],
-                          "elevation_deg": [0.0, 0.0]}, 2)]:  # fmt: skip
+    for lidar, rays in [
+        ({"preset": "vlp-16"}, 16 * 1800),
+        ({"preset": "os1-64"}, 64 * 1024),
+        ({"preset": "os-128"}, 128 * 2048),
+        ({"preset": "livox-avia", "rate_hz": 1.0}, 240_000),
+        ({"preset": "user", "azimuth_deg": [0.0, 1.0], "elevation_deg": [0.0, 0.0]}, 2),
+    ]:
         cfg = episode_from_dict(_sensors(lidar=lidar))
         assert lidar_rays_per_scan(cfg.sensors.lidar) == rays <= MAX_LIDAR_RAYS / 16
 
@@ -393,8 +431,14 @@ def test_lidar_preset_sizes_match_the_sensor():
 def test_huge_camera_refused_with_its_memory():
     from fwavsim.config.schema import camera_frame_bytes, camera_subframe_pixels
 
-    cam = {"preset": "custom", "width": 1280, "height": 720, "hfov_deg": 90.0, "rate_hz": 10.0,
-           "max_subframes": 256}  # fmt: skip
+    cam = {
+        "preset": "custom",
+        "width": 1280,
+        "height": 720,
+        "hfov_deg": 90.0,
+        "rate_hz": 10.0,
+        "max_subframes": 256,
+    }
     with pytest.raises(ConfigError) as info:
         episode_from_dict(_sensors(camera=cam))
     msg = str(info.value)

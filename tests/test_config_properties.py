@@ -26,9 +26,12 @@ from fwavsim.config.loader import ConfigError, episode_from_dict, load_episode
 from fwavsim.config.schema import EpisodeConfig
 
 SETTINGS = settings(
-    max_examples=25, deadline=None, derandomize=True, database=None,
+    max_examples=25,
+    deadline=None,
+    derandomize=True,
+    database=None,
     suppress_health_check=[HealthCheck.too_slow],
-)  # fmt: skip
+)
 
 
 # ---------------------------------------------------------------------- base episodes
@@ -51,13 +54,27 @@ def _variants() -> dict[str, dict]:
     out["sensors-overrides"] = variant(
         sensors={
             "imu": {"rate_hz": 1000.0, "preset": "paper", "position_m": [0.0, 0.0, 0.0]},
-            "lidar": {"preset": "livox-avia", "rate_hz": 10.0, "points_per_s": 100_000,
-                      "rosette_fov_deg": 60.0, "max_range_m": 50.0, "range_noise_m": 0.01,
-                      "returns": {"enabled": True, "k_rate": 0.1}},
-            "camera": {"preset": "custom", "rate_hz": 10.0, "width": 160, "height": 120,
-                       "hfov_deg": 90.0, "readout_s": 0.01, "bands": 4, "max_subframes": 2},
+            "lidar": {
+                "preset": "livox-avia",
+                "rate_hz": 10.0,
+                "points_per_s": 100_000,
+                "rosette_fov_deg": 60.0,
+                "max_range_m": 50.0,
+                "range_noise_m": 0.01,
+                "returns": {"enabled": True, "k_rate": 0.1},
+            },
+            "camera": {
+                "preset": "custom",
+                "rate_hz": 10.0,
+                "width": 160,
+                "height": 120,
+                "hfov_deg": 90.0,
+                "readout_s": 0.01,
+                "bands": 4,
+                "max_subframes": 2,
+            },
         }
-    )  # fmt: skip
+    )
     out["lidar-spinning"] = variant(
         sensors={
             "lidar": {
@@ -108,9 +125,14 @@ def _variants() -> dict[str, dict]:
     )
     gusts = [
         {"start_s": 1.0, "amplitude_m_s": 2.0, "duration_s": 0.5},
-        {"start_s": 2.0, "amplitude_m_s": -1.0, "length_m": 2.0, "sweep_speed_m_s": 4.0,
-         "direction": [0.0, 1.0, 0.0]},
-    ]  # fmt: skip
+        {
+            "start_s": 2.0,
+            "amplitude_m_s": -1.0,
+            "length_m": 2.0,
+            "sweep_speed_m_s": 4.0,
+            "direction": [0.0, 1.0, 0.0],
+        },
+    ]
     out["wind-gusts"] = variant(wind={"type": "gusts", "gusts": gusts})
     out["wind-sum"] = variant(
         wind={
@@ -134,8 +156,7 @@ def _variants() -> dict[str, dict]:
     passive["vehicle"]["servo"]["max_torque_nm"] = 0.01
     out["vehicle-passive"] = passive
     beta = copy.deepcopy(base)
-    beta["vehicle"]["wing"].update(planform="beta", r1_hat=0.5, r2_hat=0.55,
-                                   cp_chord_fraction=0.25)  # fmt: skip
+    beta["vehicle"]["wing"].update(planform="beta", r1_hat=0.5, r2_hat=0.55, cp_chord_fraction=0.25)
     beta["vehicle"]["aero"]["rotational_coefficient"] = 1.5
     out["vehicle-beta"] = beta
     return out
@@ -144,8 +165,9 @@ def _variants() -> dict[str, dict]:
 @functools.cache
 def bases() -> dict[str, dict]:
     # Each must be valid, or the walk would not start; dumped, every field is in the dict.
-    return {name: episode_from_dict(data).model_dump(mode="json")
-            for name, data in _variants().items()}  # fmt: skip
+    return {
+        name: episode_from_dict(data).model_dump(mode="json") for name, data in _variants().items()
+    }
 
 
 # ---------------------------------------------------------------------- the walk
@@ -241,8 +263,9 @@ def walk(model: BaseModel, base: str, path: tuple = (), loc: tuple = ()) -> list
         kind, meta = _scalar(annotation)
         if kind is not None:
             b = _bounds(list(info.metadata) + meta)
-            leaves.append(Leaf(path=(*path, name), loc=".".join((*loc, name)), kind=kind,
-                               **here, **b))  # fmt: skip
+            leaves.append(
+                Leaf(path=(*path, name), loc=".".join((*loc, name)), kind=kind, **here, **b)
+            )
             continue
         origin = typing.get_origin(annotation)
         if origin is tuple:
@@ -251,20 +274,41 @@ def walk(model: BaseModel, base: str, path: tuple = (), loc: tuple = ()) -> list
                 continue
             full = [_fill(k, _bounds(m)) for k, m in elems] if value is None else list(value)
             for i, (k, m) in enumerate(elems):
-                leaves.append(Leaf(path=(*path, name, i), loc=".".join((*loc, name, str(i))),
-                                   kind=k, template=(i, tuple(full)) if value is None else None,
-                                   **{**here, "optional": False}, **_bounds(m)))  # fmt: skip
+                leaves.append(
+                    Leaf(
+                        path=(*path, name, i),
+                        loc=".".join((*loc, name, str(i))),
+                        kind=k,
+                        template=(i, tuple(full)) if value is None else None,
+                        **{**here, "optional": False},
+                        **_bounds(m),
+                    )
+                )
         elif origin is list and value:
             k, m = _scalar(typing.get_args(annotation)[0])
             if k is not None:
-                leaves.append(Leaf(path=(*path, name, 0), loc=".".join((*loc, name, "0")),
-                                   kind=k, **{**here, "optional": False}, **_bounds(m)))  # fmt: skip
+                leaves.append(
+                    Leaf(
+                        path=(*path, name, 0),
+                        loc=".".join((*loc, name, "0")),
+                        kind=k,
+                        **{**here, "optional": False},
+                        **_bounds(m),
+                    )
+                )
         elif origin is dict and value:
             k, m = _scalar(typing.get_args(annotation)[1])
             if k is not None:
                 key = next(iter(value))
-                leaves.append(Leaf(path=(*path, name, key), loc=".".join((*loc, name, key)),
-                                   kind=k, **{**here, "optional": False}, **_bounds(m)))  # fmt: skip
+                leaves.append(
+                    Leaf(
+                        path=(*path, name, key),
+                        loc=".".join((*loc, name, key)),
+                        kind=k,
+                        **{**here, "optional": False},
+                        **_bounds(m),
+                    )
+                )
     return leaves
 
 
@@ -301,8 +345,7 @@ def with_value(leaf: Leaf, value) -> dict:
 
 def _untagged(loc: str) -> str:
     """The location as the TOML spells it: without pydantic's union tags."""
-    tags = {"constant", "fractal", "dryden", "von_karman", "gusts", "sum", "hover-pid",
-            "open-loop"}  # fmt: skip
+    tags = {"constant", "fractal", "dryden", "von_karman", "gusts", "sum", "hover-pid", "open-loop"}
     return ".".join(p for p in loc.split(".") if p not in tags)
 
 
@@ -341,9 +384,11 @@ def must_refuse(leaf: Leaf, value) -> bool:
     if isinstance(value, float) and not math.isfinite(value):
         return True
     return (
-        (leaf.gt is not None and value <= leaf.gt) or (leaf.ge is not None and value < leaf.ge)
-        or (leaf.lt is not None and value >= leaf.lt) or (leaf.le is not None and value > leaf.le)
-    )  # fmt: skip
+        (leaf.gt is not None and value <= leaf.gt)
+        or (leaf.ge is not None and value < leaf.ge)
+        or (leaf.lt is not None and value >= leaf.lt)
+        or (leaf.le is not None and value > leaf.le)
+    )
 
 
 def check(leaf: Leaf, value) -> None:
@@ -361,8 +406,21 @@ def check(leaf: Leaf, value) -> None:
 
 def edge_values(leaf: Leaf) -> list:
     lo, hi = leaf.lower, leaf.upper
-    values: list = [math.nan, math.inf, -math.inf, True, False, "1", "0.5", None, 1e300,
-                    -1e300, 5e-324, 0, 1]  # fmt: skip
+    values: list = [
+        math.nan,
+        math.inf,
+        -math.inf,
+        True,
+        False,
+        "1",
+        "0.5",
+        None,
+        1e300,
+        -1e300,
+        5e-324,
+        0,
+        1,
+    ]
     for bound in (lo, hi):
         if bound is not None:
             values += [bound, bound - 1, bound + 1, float(bound)]
@@ -381,18 +439,31 @@ def edge_values(leaf: Leaf) -> list:
 
 def test_the_walk_reaches_every_section():
     locs = {leaf.loc for leaf in LEAVES}
-    for expected in ("duration_s", "vehicle.fuselage.inertia_kgm2.0", "vehicle.aero.n_strips",
-                     "vehicle.wing.r1_hat", "vehicle.joints.pitch_stops_deg.1",
-                     "initial.position_m.2", "reference.waypoints.0.position_m.2",
-                     "sensors.imu.gyro_sigma", "sensors.lidar.columns",
-                     "sensors.lidar.points_per_s", "sensors.lidar.azimuth_deg.0",
-                     "sensors.camera.max_subframes", "sensors.camera.width",
-                     "scene.furniture.table", "wind.fractal.sigma_m_s",
-                     "wind.constant.velocity_m_s.0", "wind.dryden.length_m.0",
-                     "wind.von_karman.altitude_m", "wind.gusts.gusts.0.amplitude_m_s",
-                     "wind.sum.fields.1.gusts.gusts.0.start_s",
-                     "controller.open-loop.rate_hz", "randomize.wingbeat_frequency_hz.0",
-                     "termination.max_speed_m_s"):  # fmt: skip
+    for expected in (
+        "duration_s",
+        "vehicle.fuselage.inertia_kgm2.0",
+        "vehicle.aero.n_strips",
+        "vehicle.wing.r1_hat",
+        "vehicle.joints.pitch_stops_deg.1",
+        "initial.position_m.2",
+        "reference.waypoints.0.position_m.2",
+        "sensors.imu.gyro_sigma",
+        "sensors.lidar.columns",
+        "sensors.lidar.points_per_s",
+        "sensors.lidar.azimuth_deg.0",
+        "sensors.camera.max_subframes",
+        "sensors.camera.width",
+        "scene.furniture.table",
+        "wind.fractal.sigma_m_s",
+        "wind.constant.velocity_m_s.0",
+        "wind.dryden.length_m.0",
+        "wind.von_karman.altitude_m",
+        "wind.gusts.gusts.0.amplitude_m_s",
+        "wind.sum.fields.1.gusts.gusts.0.start_s",
+        "controller.open-loop.rate_hz",
+        "randomize.wingbeat_frequency_hz.0",
+        "termination.max_speed_m_s",
+    ):
         assert expected in locs
     assert len(LEAVES) > 250
 
@@ -418,11 +489,13 @@ def _values(leaf: Leaf) -> st.SearchStrategy:
     span = max(hi - lo, 1.0)
     if leaf.kind is int:
         near = st.integers(int(lo - span) - 2, int(hi + span) + 2)
-        return st.one_of(near, st.integers(), st.floats(allow_nan=True), st.booleans(),
-                         st.text(max_size=4))  # fmt: skip
+        return st.one_of(
+            near, st.integers(), st.floats(allow_nan=True), st.booleans(), st.text(max_size=4)
+        )
     near = st.floats(lo - span, hi + span, allow_nan=False)
-    return st.one_of(near, st.floats(), st.integers(int(lo) - 2, int(hi) + 2),
-                     st.booleans(), st.text(max_size=4))  # fmt: skip
+    return st.one_of(
+        near, st.floats(), st.integers(int(lo) - 2, int(hi) + 2), st.booleans(), st.text(max_size=4)
+    )
 
 
 @pytest.mark.parametrize("leaf", LEAVES, ids=lambda leaf: leaf.loc)

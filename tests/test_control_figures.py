@@ -26,8 +26,13 @@ from fwavsim.studies.runner import run_study
 
 # Runs that raise instead of flying: (cell directory, seed).
 INJECTED = {("controller-hover-pid_wind_m_s-1.0", 1), ("controller-open-loop_wind_m_s-1.0", 0)}
-NAMES = ["paths_wind_0.png", "error_wind_0.png", "paths_wind_1.png", "error_wind_1.png",
-         "envelope.png"]  # fmt: skip
+NAMES = [
+    "paths_wind_0.png",
+    "error_wind_0.png",
+    "paths_wind_1.png",
+    "error_wind_1.png",
+    "envelope.png",
+]
 
 
 def _pixels(size_in: tuple[float, float]) -> tuple[int, int]:
@@ -50,10 +55,18 @@ def study(tmp_path_factory):
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(pipeline, "run_episode_to", flaky)
-        result = run_study(control_cells(base, ["hover-pid", "open-loop"], [0.0, 1.0]), out,
-                           seeds=2, metrics=control_metrics, workers=0)  # fmt: skip
-    failed = {(r["controller"], r["wind_m_s"], r["seed"]) for r in result.rows
-              if r["termination"] == "failed"}  # fmt: skip
+        result = run_study(
+            control_cells(base, ["hover-pid", "open-loop"], [0.0, 1.0]),
+            out,
+            seeds=2,
+            metrics=control_metrics,
+            workers=0,
+        )
+    failed = {
+        (r["controller"], r["wind_m_s"], r["seed"])
+        for r in result.rows
+        if r["termination"] == "failed"
+    }
     assert failed == {("hover-pid", 1.0, 1), ("open-loop", 1.0, 0)}
     return out, control_figures(out)
 

@@ -20,15 +20,21 @@ from fwavsim.io import EpisodeError, open_dataset, open_episode
 from .conftest import episode_with
 
 SMALL = {
-    "name": "ds", "seed": 5, "episodes": 2, "duration_s": 0.25,
+    "name": "ds",
+    "seed": 5,
+    "episodes": 2,
+    "duration_s": 0.25,
     "reference": {"type": "hover", "position_m": [0.0, 0.0, 1.0]},
     "initial": {"position_m": [0.0, 0.0, 1.0], "position_noise_m": 0.03},
     "wind": {"type": "fractal", "speed_range_m_s": [0.0, 2.0], "sigma_m_s": 0.2},
     "randomize": {"wingbeat_frequency_hz": [22.0, 28.0]},
     "scene": {"type": "room"},
-    "sensors": {"imu": {"rate_hz": 1000.0}, "lidar": {"columns": 180},
-                "camera": {"preset": "ov7251", "rate_hz": 10.0, "width": 80, "height": 60}},
-}  # fmt: skip
+    "sensors": {
+        "imu": {"rate_hz": 1000.0},
+        "lidar": {"columns": 180},
+        "camera": {"preset": "ov7251", "rate_hz": 10.0, "width": 80, "height": 60},
+    },
+}
 
 
 def _cfg(**changes):
@@ -37,13 +43,18 @@ def _cfg(**changes):
 
 def _differing(a, b):
     """Files whose checksums differ between two manifests (for the failure message)."""
-    return [(ea["index"], k) for ea, eb in zip(a["episodes"], b["episodes"])
-            for k in ea.get("files", {}) if ea["files"][k] != eb.get("files", {}).get(k)]  # fmt: skip
+    return [
+        (ea["index"], k)
+        for ea, eb in zip(a["episodes"], b["episodes"])
+        for k in ea.get("files", {})
+        if ea["files"][k] != eb.get("files", {}).get(k)
+    ]
 
 
 def _episodes(manifest):
-    return [{k: e[k] for k in ("index", "status", "parameters", "files")}
-            for e in manifest["episodes"]]  # fmt: skip
+    return [
+        {k: e[k] for k in ("index", "status", "parameters", "files")} for e in manifest["episodes"]
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -76,9 +87,25 @@ def test_ray_backend_gives_the_pool_files(reference, tmp_path):
     toml = tmp_path / "ds.toml"
     toml.write_text(_toml(SMALL))
     out = tmp_path / "ray"
-    proc = subprocess.run([sys.executable, "-m", "fwavsim.cli", "dataset", "generate", str(toml),
-                           "--out", str(out), "--backend", "ray", "--workers", "2"],
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fwavsim.cli",
+            "dataset",
+            "generate",
+            str(toml),
+            "--out",
+            str(out),
+            "--backend",
+            "ray",
+            "--workers",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     on_ray = json.loads((out / "manifest.json").read_text())
     assert _episodes(on_ray) == _episodes(reference[1]), _differing(on_ray, reference[1])
@@ -105,19 +132,48 @@ def test_ray_backend_on_an_existing_cluster(reference, tmp_path):
     env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
     head = tmp_path / "head"  # the cluster's working directory, not the driver's
     head.mkdir()
-    start = subprocess.run([str(ray_cli), "start", "--head", f"--port={port}", "--num-cpus=2",
-                            "--include-dashboard=false", "--disable-usage-stats"],
-                           capture_output=True, text=True, timeout=120, env=env,
-                           cwd=head)  # fmt: skip
+    start = subprocess.run(
+        [
+            str(ray_cli),
+            "start",
+            "--head",
+            f"--port={port}",
+            "--num-cpus=2",
+            "--include-dashboard=false",
+            "--disable-usage-stats",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        cwd=head,
+    )
     assert start.returncode == 0, start.stdout + start.stderr
     try:
         toml = tmp_path / "ds.toml"
         toml.write_text(_toml(SMALL))
         out = tmp_path / "cluster"  # given relative to the driver's directory, not the head's
-        proc = subprocess.run([sys.executable, "-m", "fwavsim.cli", "dataset", "generate",
-                               str(toml), "--out", "cluster", "--backend", "ray", "--address",
-                               f"127.0.0.1:{port}"], capture_output=True, text=True,
-                              timeout=300, env=env, cwd=tmp_path)  # fmt: skip
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "fwavsim.cli",
+                "dataset",
+                "generate",
+                str(toml),
+                "--out",
+                "cluster",
+                "--backend",
+                "ray",
+                "--address",
+                f"127.0.0.1:{port}",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env=env,
+            cwd=tmp_path,
+        )
         assert proc.returncode == 0, proc.stdout + proc.stderr
     finally:
         subprocess.run([str(ray_cli), "stop"], capture_output=True, timeout=120)
@@ -157,9 +213,22 @@ def test_resume_after_a_kill_gives_the_same_dataset(reference, tmp_path):
     toml = tmp_path / "ds.toml"
     toml.write_text(_toml(SMALL))
     target = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "fwavsim.cli", "dataset", "generate", str(toml),
-                             "--out", str(target), "--workers", "0"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "fwavsim.cli",
+            "dataset",
+            "generate",
+            str(toml),
+            "--out",
+            str(target),
+            "--workers",
+            "0",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 240
     while time.time() < deadline:  # kill it once the first episode is in the manifest
         m = target / "manifest.json"
@@ -269,8 +338,10 @@ def test_tum_and_kitti_exports_parse_with_readers_from_the_specs(reference, tmp_
     index = ep.table("lidar")
     times = [float(v) for v in (seq / "times.txt").read_text().split()]
     np.testing.assert_allclose(times, index["t_us"] / 1e6)
-    poses = [[float(v) for v in ln.split()] for ln in
-             (tmp_path / "kitti" / "poses" / "00.txt").read_text().splitlines()]  # fmt: skip
+    poses = [
+        [float(v) for v in ln.split()]
+        for ln in (tmp_path / "kitti" / "poses" / "00.txt").read_text().splitlines()
+    ]
     assert len(poses) == len(times) and all(len(p) == 12 for p in poses)
     first = np.array(poses[0]).reshape(3, 4)
     np.testing.assert_allclose(first, np.eye(4)[:3], atol=1e-9)
@@ -290,8 +361,7 @@ def test_tum_and_kitti_exports_parse_with_readers_from_the_specs(reference, tmp_
     p1[:3] = np.array(poses[1]).reshape(3, 4)
     r0 = Rotation.from_quat([index["qx"][0], index["qy"][0], index["qz"][0], index["qw"][0]])
     d = np.array([index[k][1] - index[k][0] for k in ("px", "py", "pz")])
-    np.testing.assert_allclose((np.linalg.inv(tr) @ p1 @ tr)[:3, 3], r0.inv().apply(d),
-                               atol=1e-9)  # fmt: skip
+    np.testing.assert_allclose((np.linalg.inv(tr) @ p1 @ tr)[:3, 3], r0.inv().apply(d), atol=1e-9)
 
 
 def test_euroc_export_parses_with_a_reader_from_the_spec(reference, tmp_path):
@@ -313,10 +383,17 @@ def test_euroc_export_parses_with_a_reader_from_the_spec(reference, tmp_path):
 
     # The noise the simulator used, under EuRoC's keys (VINS, OpenVINS and Kalibr read
     # them): the default adis16448 preset's are EuRoC's own values; meta.json has them too.
-    imu_yaml = dict(ln.split(": ", 1) for ln in (mav / "imu0" / "sensor.yaml").read_text()
-                    .splitlines() if ": " in ln)  # fmt: skip
-    expected = {"gyroscope_noise_density": 1.6968e-4, "gyroscope_random_walk": 1.9393e-5,
-                "accelerometer_noise_density": 2.0e-3, "accelerometer_random_walk": 3.0e-3}  # fmt: skip
+    imu_yaml = dict(
+        ln.split(": ", 1)
+        for ln in (mav / "imu0" / "sensor.yaml").read_text().splitlines()
+        if ": " in ln
+    )
+    expected = {
+        "gyroscope_noise_density": 1.6968e-4,
+        "gyroscope_random_walk": 1.9393e-5,
+        "accelerometer_noise_density": 2.0e-3,
+        "accelerometer_random_walk": 3.0e-3,
+    }
     for key, value in expected.items():
         assert float(imu_yaml[key]) == pytest.approx(value, rel=1e-6), key
         assert ep.meta["imu_noise"]["kalibr"][key] == value
@@ -391,24 +468,32 @@ def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
     assert len(clock) == int(np.ceil(meta["ticks"] * meta["dt_s"] * 1e6 / every_us))
     imu_msgs = msgs["/imu"]
     assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in imu_msgs] == (
-        epoch_ns + imu["t_us"] * 1000).tolist()  # fmt: skip
+        epoch_ns + imu["t_us"] * 1000
+    ).tolist()
     np.testing.assert_allclose([m.linear_acceleration.z for _, m in imu_msgs], imu["az"])
     # The reference episode's IMU is the ADIS16448 preset at its configured rate: white
     # noise variance density^2 x rate on the diagonal.
     rate = meta["config"]["sensors"]["imu"]["rate_hz"]
     first = imu_msgs[0][1]
-    np.testing.assert_allclose(first.angular_velocity_covariance.reshape(3, 3),
-                               np.eye(3) * 1.6968e-4**2 * rate)  # fmt: skip
-    np.testing.assert_allclose(first.linear_acceleration_covariance.reshape(3, 3),
-                               np.eye(3) * 2.0e-3**2 * rate)  # fmt: skip
+    np.testing.assert_allclose(
+        first.angular_velocity_covariance.reshape(3, 3), np.eye(3) * 1.6968e-4**2 * rate
+    )
+    np.testing.assert_allclose(
+        first.linear_acceleration_covariance.reshape(3, 3), np.eye(3) * 2.0e-3**2 * rate
+    )
     assert first.orientation_covariance[0] == -1.0
     cloud = msgs["/lidar/points"][1][1]
     assert cloud.width == int(lidar["points"][1]) and cloud.point_step == 28
     types = {f.name: (f.offset, f.datatype) for f in cloud.fields}
     assert types["ring"] == (20, 4) and types["x"] == (0, 7)  # UINT16, FLOAT32
-    dtype = np.dtype({"names": ["xyzi", "time", "ring", "label", "instance"],
-                      "formats": [("<f4", 4), "<f4", "<u2", "<u2", "<u2"],
-                      "offsets": [0, 16, 20, 22, 24], "itemsize": 28})  # fmt: skip
+    dtype = np.dtype(
+        {
+            "names": ["xyzi", "time", "ring", "label", "instance"],
+            "formats": [("<f4", 4), "<f4", "<u2", "<u2", "<u2"],
+            "offsets": [0, 16, 20, 22, 24],
+            "itemsize": 28,
+        }
+    )
     pts = np.frombuffer(bytes(cloud.data), dtype)
     scan = ep.scan(1)
     np.testing.assert_array_equal(pts["xyzi"], scan["points"])
@@ -423,8 +508,9 @@ def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
     mid_ns = (epoch_ns + camera["t_mid_us"].astype(np.int64) * 1000).tolist()
     for topic in ("/camera/image_raw", "/camera/camera_info"):
         assert [t for t, _ in msgs[topic]] == mid_ns, topic
-        assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
-                for _, m in msgs[topic]] == mid_ns, topic  # fmt: skip
+        assert [
+            m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in msgs[topic]
+        ] == mid_ns, topic
     assert np.all(camera["t_mid_us"] > camera["t_us"])
     # Per-wing wrenches about the CoM: force and torque as in state.csv; both wings' torques
     # plus the fuselage drag's give the total aerodynamic torque.
@@ -436,8 +522,10 @@ def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
     total = state["torque_l_x"] + state["torque_r_x"]
     assert np.abs(total - state["aero_torque_x"]).max() < 1e-3 * np.abs(total).max()
     tf = msgs["/tf"][3][1].transforms
-    assert [(x.header.frame_id, x.child_frame_id) for x in tf] == [("odom", "base_link"),
-                                                                   ("odom", "cog")]  # fmt: skip
+    assert [(x.header.frame_id, x.child_frame_id) for x in tf] == [
+        ("odom", "base_link"),
+        ("odom", "cog"),
+    ]
     assert tf[1].transform.translation.z == pytest.approx(state["com_z"][3])
     # Static frames, latched: map -> odom, and the LiDAR at its configured position in
     # base_link.
@@ -457,8 +545,10 @@ def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
     with (bag / f"{bag.name}.mcap").open("rb") as fh:
         summary = make_reader(fh).get_summary()
     assert sum(summary.statistics.channel_message_counts.values()) == sum(counts.values())
-    assert {s.name for s in summary.schemas.values()} >= {"sensor_msgs/msg/Imu",
-                                                          "nav_msgs/msg/Odometry"}  # fmt: skip
+    assert {s.name for s in summary.schemas.values()} >= {
+        "sensor_msgs/msg/Imu",
+        "nav_msgs/msg/Odometry",
+    }
     assert (bag / "metadata.yaml").is_file()
     # Another start epoch shifts every stamp.
     again = export_rosbag2(ep, tmp_path / "bag1", start_epoch_s=10.0)
@@ -483,17 +573,25 @@ def test_rosbag2_export_reads_with_foxglove_libraries(reference, tmp_path):
 
     ep = open_episode(reference[0] / "episode_0000")
     bag = export_rosbag2(ep, tmp_path / "bag")
-    proc = subprocess.run([node, str(FOXGLOVE_READER / "read.mjs"), str(bag / "bag.mcap")],
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    proc = subprocess.run(
+        [node, str(FOXGLOVE_READER / "read.mjs"), str(bag / "bag.mcap")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     topics = json.loads(proc.stdout)
     state, imu, lidar = ep.table("state"), ep.table("imu"), ep.table("lidar")
     assert {t["encoding"] for t in topics.values()} == {"ros2msg"}
     assert {t["messageEncoding"] for t in topics.values()} == {"cdr"}
     epoch_ns = DEFAULT_START_EPOCH_S * 10**9
-    for topic, times in (("/ground_truth/odometry", state["t_us"]), ("/imu", imu["t_us"]),
-                         ("/wing/right/wrench", state["t_us"]), ("/lidar/points", lidar["t_us"]),
-                         ("/lidar/boxes", lidar["t_us"])):  # fmt: skip
+    for topic, times in (
+        ("/ground_truth/odometry", state["t_us"]),
+        ("/imu", imu["t_us"]),
+        ("/wing/right/wrench", state["t_us"]),
+        ("/lidar/points", lidar["t_us"]),
+        ("/lidar/boxes", lidar["t_us"]),
+    ):
         assert topics[topic]["count"] == len(times)
         assert [int(t) for t in topics[topic]["times"]] == (epoch_ns + times * 1000).tolist()
     last = topics["/ground_truth/odometry"]["last"]["pose"]["pose"]["position"]
@@ -535,10 +633,17 @@ def test_kitti_object_export_parses_with_a_reader_from_the_spec(tmp_path):
     Tr_sensor_to_velo undoes the levelling of the scan."""
     from fwavsim.io.kitti_object import export_kitti_object
 
-    sensors = {**SMALL["sensors"], "lidar": {"columns": 360, "range_noise_m": 0.0},
-               "camera": {"preset": "ov7251", "rate_hz": 10.0, "width": 160, "height": 120}}  # fmt: skip
-    cfg = _cfg(duration_s=0.45, sensors=sensors, episodes=1,
-               scene={"type": "room", "seed": 3, "dynamic_objects": 6})  # fmt: skip
+    sensors = {
+        **SMALL["sensors"],
+        "lidar": {"columns": 360, "range_noise_m": 0.0},
+        "camera": {"preset": "ov7251", "rate_hz": 10.0, "width": 160, "height": 120},
+    }
+    cfg = _cfg(
+        duration_s=0.45,
+        sensors=sensors,
+        episodes=1,
+        scene={"type": "room", "seed": 3, "dynamic_objects": 6},
+    )
     pipeline.run_episode_to(cfg, tmp_path, 0)
     ep = open_episode(tmp_path / "episode_0000")
     train = export_kitti_object(ep, tmp_path / "ko")
@@ -592,8 +697,12 @@ def test_kitti_object_export_parses_with_a_reader_from_the_spec(tmp_path):
             uv = uvw[:, :2] / uvw[:, 2:3]
             x0, y0, x1, y1 = map(float, f[4:8])
             # The 2-D box holds the object's pixels and lies within the 3-D box's projection.
-            inside = ((pixels[:, 1] >= x0 - 1) & (pixels[:, 1] < x1 + 1)
-                      & (pixels[:, 0] >= y0 - 1) & (pixels[:, 0] < y1 + 1))  # fmt: skip
+            inside = (
+                (pixels[:, 1] >= x0 - 1)
+                & (pixels[:, 1] < x1 + 1)
+                & (pixels[:, 0] >= y0 - 1)
+                & (pixels[:, 0] < y1 + 1)
+            )
             assert inside.mean() >= 0.98, line
             assert x0 >= max(uv[:, 0].min(), 0) - 1
             assert x1 <= min(uv[:, 0].max(), image.shape[1]) + 1
@@ -609,8 +718,11 @@ def test_kitti_silhouette_of_a_part_reaching_past_the_camera():
     from fwavsim.world.scene import BOX, Part, Scene, SceneObject
 
     scene = Scene()
-    scene.add(SceneObject("wall", "structure", [Part(BOX, (4.0, 0.05, 1.5), (0.0, 0.0, 1.5))],
-                          (0.0, 0.9, 0.0)))  # fmt: skip
+    scene.add(
+        SceneObject(
+            "wall", "structure", [Part(BOX, (4.0, 0.05, 1.5), (0.0, 0.0, 1.5))], (0.0, 0.9, 0.0)
+        )
+    )
     k = np.array([[80.0, 0.0, 79.5], [0.0, 80.0, 59.5], [0.0, 0.0, 1.0]])
     # Camera 1.9 m from the wall's end along it, 1 m up, looking along +x (OpenCV axes).
     rot_wc = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])

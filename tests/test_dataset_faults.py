@@ -25,10 +25,17 @@ from .conftest import default_episode_dict
 pytestmark = pytest.mark.serial
 
 # Long enough (about a second of wall time per episode) to be caught mid-episode.
-FAULT = {"name": "faults", "seed": 11, "episodes": 4, "duration_s": 3.0,
-         "reference": {"type": "hover", "position_m": [0.0, 0.0, 1.0]},
-         "initial": {"position_m": [0.0, 0.0, 1.0], "position_noise_m": 0.02},
-         "wind": {"type": "constant"}, "sensors": {}, "scene": {"type": "empty"}}  # fmt: skip
+FAULT = {
+    "name": "faults",
+    "seed": 11,
+    "episodes": 4,
+    "duration_s": 3.0,
+    "reference": {"type": "hover", "position_m": [0.0, 0.0, 1.0]},
+    "initial": {"position_m": [0.0, 0.0, 1.0], "position_noise_m": 0.02},
+    "wind": {"type": "constant"},
+    "sensors": {},
+    "scene": {"type": "empty"},
+}
 CLI = [sys.executable, "-m", "fwavsim.cli", "dataset", "generate"]
 
 
@@ -87,9 +94,13 @@ def _sigint_default() -> None:
 
 
 def _start(toml: Path, out: Path, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([*CLI, str(toml), "--out", str(out), *args], text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            preexec_fn=_sigint_default)  # fmt: skip
+    return subprocess.Popen(
+        [*CLI, str(toml), "--out", str(out), *args],
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        preexec_fn=_sigint_default,
+    )
 
 
 def _wait_mid_episode(proc: subprocess.Popen, out: Path, workers: int) -> list[int]:
@@ -147,14 +158,17 @@ def _resume_completes(toml: Path, out: Path, reference_files: dict, *, cli: bool
     what it prints, else in this process (``generate``, whose notices are the log): the
     resume's logic is the same, without a process start and workers' imports."""
     if cli:
-        done = subprocess.run([*CLI, str(toml), "--out", str(out), "--resume", "--workers", "2"],
-                              capture_output=True, text=True, timeout=300)  # fmt: skip
+        done = subprocess.run(
+            [*CLI, str(toml), "--out", str(out), "--resume", "--workers", "2"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert done.returncode == 0, done.stderr
         log = done.stdout + done.stderr
     else:
         notices: list[str] = []
-        manifest = generate(load_episode(toml), out, workers=0, resume=True,
-                            notice=notices.append)  # fmt: skip
+        manifest = generate(load_episode(toml), out, workers=0, resume=True, notice=notices.append)
         assert manifest["state"] == "finished"
         log = "\n".join(notices)
     entries = _check_on_disk(out, reference_files)
@@ -202,8 +216,12 @@ def test_sigint_keeps_finished_episodes_and_says_how_to_resume(reference, tmp_pa
     proc = _start(toml, out, "--workers", "2")
     _wait_mid_episode(proc, out, 2)
     # A second generator on the same directory is refused, naming the holder.
-    second = subprocess.run([*CLI, str(toml), "--out", str(out), "--resume"],
-                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    second = subprocess.run(
+        [*CLI, str(toml), "--out", str(out), "--resume"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert second.returncode == dataset.EXIT_LOCKED
     assert f"PID {proc.pid}" in " ".join(second.stderr.split())
     proc.send_signal(signal.SIGINT)
@@ -241,8 +259,9 @@ def small_tmpfs(tmp_path):
     if os.geteuid() != 0:
         yield None
         return
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mnt)],
-                          capture_output=True)  # fmt: skip
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mnt)], capture_output=True
+    )
     if done.returncode != 0:
         yield None
         return
@@ -250,8 +269,9 @@ def small_tmpfs(tmp_path):
     subprocess.run(["umount", "-l", str(mnt)], check=True)
 
 
-def test_a_full_disk_stops_the_run_with_the_cause_recorded(reference, tmp_path, small_tmpfs,
-                                                           monkeypatch):  # fmt: skip
+def test_a_full_disk_stops_the_run_with_the_cause_recorded(
+    reference, tmp_path, small_tmpfs, monkeypatch
+):
     toml, _ = reference
     if small_tmpfs is not None:
         out = small_tmpfs / "ds"
@@ -284,17 +304,24 @@ def test_read_only_and_invalid_outputs_are_one_line(reference, tmp_path):
     toml, _ = reference
     ro = tmp_path / "ro"
     ro.mkdir()
-    mounted = os.geteuid() == 0 and subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(ro)], capture_output=True
-    ).returncode == 0  # fmt: skip
+    mounted = (
+        os.geteuid() == 0
+        and subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(ro)], capture_output=True
+        ).returncode
+        == 0
+    )
     if not mounted:
         ro.chmod(0o555)
     (tmp_path / "file").write_text("")
     try:
-        for out, cause in ((ro / "ds", "Read-only file system" if mounted else "Permission"),
-                           (tmp_path / "file" / "ds", "is a file, not a directory")):  # fmt: skip
-            done = subprocess.run([*CLI, str(toml), "--out", str(out)], capture_output=True,
-                                  text=True, timeout=120)  # fmt: skip
+        for out, cause in (
+            (ro / "ds", "Read-only file system" if mounted else "Permission"),
+            (tmp_path / "file" / "ds", "is a file, not a directory"),
+        ):
+            done = subprocess.run(
+                [*CLI, str(toml), "--out", str(out)], capture_output=True, text=True, timeout=120
+            )
             assert done.returncode == dataset.EXIT_OUTPUT
             message = " ".join(done.stderr.split())
             assert str(out) in message and cause in message and "Traceback" not in message
@@ -310,8 +337,12 @@ def test_bad_config_paths_are_one_line(tmp_path):
     binary = tmp_path / "binary.toml"
     binary.write_bytes(bytes(range(256)))
     for config, cause in ((tmp_path, "is a directory"), (binary, "UTF-8")):
-        done = subprocess.run([*CLI, str(config), "--out", str(tmp_path / "ds")],
-                              capture_output=True, text=True, timeout=120)  # fmt: skip
+        done = subprocess.run(
+            [*CLI, str(config), "--out", str(tmp_path / "ds")],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert done.returncode == 2 and "Traceback" not in done.stderr
         message = " ".join(done.stderr.split())
         assert str(config) in message and cause in message
@@ -366,13 +397,19 @@ def test_fwavsim_run_output_faults_and_sigint(reference, tmp_path):
     toml, _ = reference
     (tmp_path / "file").write_text("")
     run = [sys.executable, "-m", "fwavsim.cli", "run", str(toml), "--out"]
-    done = subprocess.run([*run, str(tmp_path / "file" / "x")], capture_output=True, text=True,
-                          timeout=120)  # fmt: skip
+    done = subprocess.run(
+        [*run, str(tmp_path / "file" / "x")], capture_output=True, text=True, timeout=120
+    )
     assert done.returncode == dataset.EXIT_OUTPUT and "Traceback" not in done.stderr
     assert "is a file, not a directory" in " ".join(done.stderr.split())
     out = tmp_path / "run"
-    proc = subprocess.Popen([*run, str(out)], text=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, preexec_fn=_sigint_default)  # fmt: skip
+    proc = subprocess.Popen(
+        [*run, str(out)],
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        preexec_fn=_sigint_default,
+    )
     deadline = time.time() + 120
     while not any(out.glob(".episode_*.partial")) and time.time() < deadline:
         time.sleep(0.05)
@@ -383,8 +420,7 @@ def test_fwavsim_run_output_faults_and_sigint(reference, tmp_path):
     assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
 
 
-def test_an_episode_published_as_it_is_abandoned_is_reported_or_removed(tmp_path,
-                                                                        monkeypatch):  # fmt: skip
+def test_an_episode_published_as_it_is_abandoned_is_reported_or_removed(tmp_path, monkeypatch):
     """The instant between an episode directory's rename into place and its report: the
     entry still reaches the manifest, or, if it cannot (the parent is gone), the directory
     goes, so nothing unlisted looks complete."""

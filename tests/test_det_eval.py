@@ -18,8 +18,13 @@ def test_perfect_predictions_give_ap_one():
     frames = []
     for _ in range(5):
         n = int(rng.integers(1, 6))
-        truth = np.column_stack([rng.uniform(-5, 5, (n, 3)), rng.uniform(0.2, 2, (n, 3)),
-                                 rng.uniform(-math.pi, math.pi, n)])  # fmt: skip
+        truth = np.column_stack(
+            [
+                rng.uniform(-5, 5, (n, 3)),
+                rng.uniform(0.2, 2, (n, 3)),
+                rng.uniform(-math.pi, math.pi, n),
+            ]
+        )
         frames.append(Frame(truth, truth.copy(), rng.random(n)))
     for kind in ("3d", "bev"):
         assert average_precision(frames, 0.5, kind) == 1.0
@@ -115,8 +120,13 @@ def test_nms_is_greedy_suppression_over_the_full_iou_matrix():
 
     rng = np.random.default_rng(0)
     for n in (1, 7, 300):
-        boxes = np.column_stack([rng.uniform(-3, 3, (n, 3)), rng.uniform(0.2, 1.5, (n, 3)),
-                                 rng.uniform(-math.pi, math.pi, n)])  # fmt: skip
+        boxes = np.column_stack(
+            [
+                rng.uniform(-3, 3, (n, 3)),
+                rng.uniform(0.2, 1.5, (n, 3)),
+                rng.uniform(-math.pi, math.pi, n),
+            ]
+        )
         scores = rng.random(n)
         order = np.argsort(-scores, kind="stable")
         overlap = iou_matrix(boxes[order], boxes[order], "bev")

@@ -14,8 +14,15 @@ from fwavsim.sim.records import CONTROL_COLUMNS, CYCLE_COLUMNS, STATE_COLUMNS
 
 from .conftest import short_episode
 
-FILES = ["state.csv", "state.parquet", "cycles.csv", "cycles.parquet", "control.csv",
-         "control.parquet", "meta.json"]  # fmt: skip
+FILES = [
+    "state.csv",
+    "state.parquet",
+    "cycles.csv",
+    "cycles.parquet",
+    "control.csv",
+    "control.parquet",
+    "meta.json",
+]
 
 
 @pytest.mark.parametrize(("still_air", "max_error_m"), [(False, 0.2), (True, 0.08)])
@@ -83,21 +90,24 @@ def test_same_config_and_seed_give_identical_files(tmp_path):
     run_config(cfg, tmp_path / "a")
     run_config(cfg, tmp_path / "b")
     for name in FILES:
-        assert filecmp.cmp(tmp_path / "a/episode_0000" / name, tmp_path / "b/episode_0000" / name,
-                           shallow=False), name  # fmt: skip
+        assert filecmp.cmp(
+            tmp_path / "a/episode_0000" / name, tmp_path / "b/episode_0000" / name, shallow=False
+        ), name
     other = short_episode(
         duration_s=0.3, seed=1, initial={"position_m": [0, 0, 1], "attitude_noise_deg": 2.0}
     )
     run_config(other, tmp_path / "c")
-    assert not filecmp.cmp(tmp_path / "a/episode_0000/state.csv",
-                           tmp_path / "c/episode_0000/state.csv", shallow=False)  # fmt: skip
+    assert not filecmp.cmp(
+        tmp_path / "a/episode_0000/state.csv", tmp_path / "c/episode_0000/state.csv", shallow=False
+    )
 
 
 def test_cycle_stream_averages_whole_wingbeats():
     """Each cycle row equals the time average of the per-step loads over that wingbeat
     (each step's loads act over [t, t + dt]; boundary steps count by their overlap)."""
-    cfg = short_episode(duration_s=0.3, controller={"type": "open-loop"},
-                        logging={"state_rate_hz": None})  # fmt: skip
+    cfg = short_episode(
+        duration_s=0.3, controller={"type": "open-loop"}, logging={"state_rate_hz": None}
+    )
     setup = build_episode(cfg)
     sink = MemorySink()
     run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink])
@@ -127,8 +137,14 @@ class _ExplodingWind:
         return np.tile([3000.0 if t >= self.t_blow else 0.0, 0.0, 0.0], (len(points), 1))
 
 
-NO_LIMITS = {"max_tilt_deg": 180.0, "max_speed_m_s": 1e9, "max_angular_rate_rad_s": 1e9,
-             "min_altitude_m": -1e9, "max_altitude_m": 1e9, "on_ground_contact": False}  # fmt: skip
+NO_LIMITS = {
+    "max_tilt_deg": 180.0,
+    "max_speed_m_s": 1e9,
+    "max_angular_rate_rad_s": 1e9,
+    "min_altitude_m": -1e9,
+    "max_altitude_m": 1e9,
+    "on_ground_contact": False,
+}
 
 
 def test_divergence_stops_with_a_reason_and_no_bad_rows(tmp_path, monkeypatch):
@@ -154,8 +170,12 @@ def test_divergence_stops_with_a_reason_and_no_bad_rows(tmp_path, monkeypatch):
 
 
 def test_long_control_period_keeps_every_row():
-    cfg = short_episode(duration_s=1.2, controller={"type": "open-loop", "rate_hz": 1.0},
-                        logging={"state_rate_hz": None}, termination=NO_LIMITS)  # fmt: skip
+    cfg = short_episode(
+        duration_s=1.2,
+        controller={"type": "open-loop", "rate_hz": 1.0},
+        logging={"state_rate_hz": None},
+        termination=NO_LIMITS,
+    )
     setup = build_episode(cfg)
     sink = MemorySink()
     summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink])
@@ -165,10 +185,12 @@ def test_long_control_period_keeps_every_row():
 
 
 def test_ground_contact_found_between_slow_control_ticks():
-    cfg = short_episode(duration_s=1.5, initial={"position_m": [0, 0, 0.1]},
-                        controller={"type": "open-loop", "trim": False, "rate_hz": 1.0},
-                        vehicle={"preset": "fwavsim-default",
-                                 "wingbeat": {"stroke_amplitude_deg": 20.0}})  # fmt: skip
+    cfg = short_episode(
+        duration_s=1.5,
+        initial={"position_m": [0, 0, 0.1]},
+        controller={"type": "open-loop", "trim": False, "rate_hz": 1.0},
+        vehicle={"preset": "fwavsim-default", "wingbeat": {"stroke_amplitude_deg": 20.0}},
+    )
     setup = build_episode(cfg)
     summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [])
     assert summary.termination_reason == "ground_contact"
@@ -178,10 +200,12 @@ def test_ground_contact_found_between_slow_control_ticks():
 
 
 def test_crash_on_ground_contact():
-    cfg = short_episode(duration_s=1.5, initial={"position_m": [0, 0, 0.1]},
-                        controller={"type": "open-loop", "trim": False},
-                        vehicle={"preset": "fwavsim-default",
-                                 "wingbeat": {"stroke_amplitude_deg": 20.0}})  # fmt: skip
+    cfg = short_episode(
+        duration_s=1.5,
+        initial={"position_m": [0, 0, 0.1]},
+        controller={"type": "open-loop", "trim": False},
+        vehicle={"preset": "fwavsim-default", "wingbeat": {"stroke_amplitude_deg": 20.0}},
+    )
     setup = build_episode(cfg)
     summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [])
     assert summary.termination_reason == "ground_contact"
@@ -269,23 +293,28 @@ def test_advance_checks_its_buffers(default_vehicle):
     with pytest.raises(ValueError, match="state buffer"):
         sim.advance(10, record_every=5, rec_t=t, rec_rows=np.zeros((4, 10)))
     with pytest.raises(ValueError, match="state buffer"):
-        sim.advance(10, record_every=5, rec_t=t, rec_rows=np.zeros((4, len(STATE_COLUMNS))),
-                    rec_start=5)  # fmt: skip
+        sim.advance(
+            10, record_every=5, rec_t=t, rec_rows=np.zeros((4, len(STATE_COLUMNS))), rec_start=5
+        )
     assert sim.advance(0) == (0, 0, 0)
 
 
 def test_hover_turns_to_a_yaw_reference():
     """Yaw is heavily damped by the flapping counter-torque: the yaw loop must still turn
     the vehicle to a 20 deg heading within about a second, without large overshoot."""
-    cfg = short_episode(duration_s=2.0,
-                        reference={"type": "hover", "position_m": [0, 0, 1], "yaw_deg": 20.0})  # fmt: skip
+    cfg = short_episode(
+        duration_s=2.0, reference={"type": "hover", "position_m": [0, 0, 1], "yaw_deg": 20.0}
+    )
     setup = build_episode(cfg)
     sink = MemorySink()
     run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink])
     c = sink.column
-    yaw = np.degrees(np.arctan2(2 * (c("state", "qw") * c("state", "qz") + c("state", "qx") *
-                                     c("state", "qy")),
-                                1 - 2 * (c("state", "qy") ** 2 + c("state", "qz") ** 2)))  # fmt: skip
+    yaw = np.degrees(
+        np.arctan2(
+            2 * (c("state", "qw") * c("state", "qz") + c("state", "qx") * c("state", "qy")),
+            1 - 2 * (c("state", "qy") ** 2 + c("state", "qz") ** 2),
+        )
+    )
     t = c("state", "t_us") / 1e6
     assert abs(yaw[(t > 1.2) & (t < 1.3)].mean() - 20.0) < 3.0
     assert yaw.max() < 23.0

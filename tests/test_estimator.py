@@ -106,8 +106,9 @@ def test_episode_flies_on_the_estimate_and_meta_records_it(tmp_path):
     differently; meta.json says which the controller saw."""
     runs = {}
     for choice in ("imu-propagated", "true-state"):
-        cfg = short_episode(duration_s=1.0, controller_input=choice,
-                            sensors={"imu": {"preset": "ideal"}})  # fmt: skip
+        cfg = short_episode(
+            duration_s=1.0, controller_input=choice, sensors={"imu": {"preset": "ideal"}}
+        )
         (summary,) = run_config(cfg, tmp_path / choice)
         assert summary.termination_reason == "duration", summary.termination_message
         ep = tmp_path / choice / "episode_0000"

@@ -67,10 +67,15 @@ def test_mean_wind_onset():
     np.testing.assert_allclose(onset.sample_times(times)[:, 0], expected)
     with pytest.raises(ValueError, match="onset_s"):
         MeanOnset((1.0, 0.0, 0.0), 0.0)
-    wind = {"type": "fractal", "speed_m_s": 4.0, "direction_range_deg": [0.0, 360.0],
-            "sigma_m_s": 0.5}  # fmt: skip
-    fields = [build_episode(short_episode(wind={**wind, "onset_s": s}), 3).sim.wind
-              for s in (0.0, 2.0)]  # fmt: skip
+    wind = {
+        "type": "fractal",
+        "speed_m_s": 4.0,
+        "direction_range_deg": [0.0, 360.0],
+        "sigma_m_s": 0.5,
+    }
+    fields = [
+        build_episode(short_episode(wind={**wind, "onset_s": s}), 3).sim.wind for s in (0.0, 2.0)
+    ]
     points = np.array([[0.0, 0.0, 1.0], [0.3, -0.2, 1.1]])
     for t in (0.0, 1.0, 2.0, 2.5):
         ramp = 1.0 - 0.5 * (1.0 + math.cos(math.pi * min(t / 2.0, 1.0)))
@@ -83,9 +88,17 @@ def test_mean_wind_onset():
 def _hover(controller: dict, direction_deg: float, speed: float, duration_s: float):
     """Hover at 1 m on VEHICLE in a constant wind rising over 2 s; the summary and the
     position error [m] at the controller's updates from 3 s on."""
-    cfg = short_episode(vehicle=VEHICLE, duration_s=duration_s, controller=controller,
-                        wind={"type": "constant", "speed_m_s": speed,
-                              "direction_deg": direction_deg, "onset_s": 2.0})  # fmt: skip
+    cfg = short_episode(
+        vehicle=VEHICLE,
+        duration_s=duration_s,
+        controller=controller,
+        wind={
+            "type": "constant",
+            "speed_m_s": speed,
+            "direction_deg": direction_deg,
+            "onset_s": 2.0,
+        },
+    )
     setup = build_episode(cfg)
     sink = MemorySink()
     summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink])
@@ -114,7 +127,8 @@ def test_pid_gs_holds_station_in_5_m_s(direction_deg):
     """pid-gs on VEHICLE, hover in 5 m/s (blowing along +x, +y, -x: the vehicle flies
     backwards, sideways, forwards through the air), the wind on over 2 s: the full 4.5 s
     flown and within 10 cm from 3 s on (measured 4.1-6.3 cm)."""
-    summary, error = _hover({"type": "pid-gs", "schedule_speeds_m_s": SPEEDS}, direction_deg,
-                            5.0, 4.5)  # fmt: skip
+    summary, error = _hover(
+        {"type": "pid-gs", "schedule_speeds_m_s": SPEEDS}, direction_deg, 5.0, 4.5
+    )
     assert summary.termination_reason == "duration", summary.termination_message
     assert error.max() < 0.1, error.max()

@@ -21,13 +21,30 @@ from fwavsim.studies.forces import (  # noqa: E402
 )
 from fwavsim.studies.forces_data import INPUTS, TARGETS, episode_samples  # noqa: E402
 
-TINY = ["--train", "2", "--val", "1", "--test", "1", "--duration", "0.5", "--steps", "30",
-        "--timing-runs", "20", "--threads", "1", "--workers", "0"]  # fmt: skip
+TINY = [
+    "--train",
+    "2",
+    "--val",
+    "1",
+    "--test",
+    "1",
+    "--duration",
+    "0.5",
+    "--steps",
+    "30",
+    "--timing-runs",
+    "20",
+    "--threads",
+    "1",
+    "--workers",
+    "0",
+]
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "fwavsim.cli", *args], capture_output=True,
-                          text=True, timeout=900)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", *args], capture_output=True, text=True, timeout=900
+    )
 
 
 @pytest.fixture(scope="module")
@@ -47,9 +64,12 @@ def test_the_samples_are_the_logged_forces_and_kinematics(study):
     s = episode_samples(ep, 0.25)
     keep = state["t_us"] >= 250_000
     weight = ep.meta["config"]["sim"]["gravity_m_s2"] * sum(
-        [ep.meta["config"]["vehicle"]["fuselage"]["mass_kg"],
-         2 * ep.meta["config"]["vehicle"]["wing"]["mass_kg"],
-         2 * ep.meta["config"]["vehicle"]["wing"]["root_link_mass_kg"]])  # fmt: skip
+        [
+            ep.meta["config"]["vehicle"]["fuselage"]["mass_kg"],
+            2 * ep.meta["config"]["vehicle"]["wing"]["mass_kg"],
+            2 * ep.meta["config"]["vehicle"]["wing"]["root_link_mass_kg"],
+        ]
+    )
     assert s["weight_n"] == pytest.approx(weight)
     assert np.array_equal(s["t_us"], state["t_us"][keep])
     for k, (lift, w) in enumerate((("signed_lift_l", "l"), ("signed_lift_r", "r"))):
@@ -128,8 +148,10 @@ def test_tiny_force_study_through_the_cli(study, tmp_path):
         assert (len(r["curve"]) > 0) == (r["model"] != "quasi-steady")
     # The fitted formula needs few samples: it already explains most of the variance.
     for rate in ("dense", "50hz"):
-        assert results["models"][f"quasi-steady@{rate}"]["scores"]["test_frequency"]["mean"][
-            "r2"] > 0.8  # fmt: skip
+        assert (
+            results["models"][f"quasi-steady@{rate}"]["scores"]["test_frequency"]["mean"]["r2"]
+            > 0.8
+        )
     a = results["aliasing"]
     assert a["coarse_rate_hz"] == 50.0 and a["power_above_nyquist"] > 0.3
     assert a["dominant_hz"] > 25.0 > a["apparent_hz"]  # 2 x the wingbeat folds below Nyquist
@@ -153,8 +175,11 @@ def test_resume_keeps_the_trained_networks(study, tmp_path):
     out = tmp_path / "study"
     shutil.copytree(study, out)
     first = json.loads((out / "results.json").read_text())
-    cut = {**first, "complete": False,
-           "models": {k: v for k, v in first["models"].items() if k != "residual@50hz"}}  # fmt: skip
+    cut = {
+        **first,
+        "complete": False,
+        "models": {k: v for k, v in first["models"].items() if k != "residual@50hz"},
+    }
     (out / "results.json").write_text(json.dumps(cut))
     (out / "models" / "residual@50hz.pt").unlink()
     done = cli("study", "forces", "--out", str(out), *TINY, "--resume")

@@ -32,8 +32,9 @@ def _no_aero(vehicle):
 
 def test_tethered_imu_reads_plus_g_and_no_rate():
     """Welded to the world, level: specific force (0, 0, +g) exactly, zero rate."""
-    sim = Simulator(build_vehicle(load_vehicle("fwavsim-default"), fixed_base=True,
-                                  ground=False), imu=True)  # fmt: skip
+    sim = Simulator(
+        build_vehicle(load_vehicle("fwavsim-default"), fixed_base=True, ground=False), imu=True
+    )
     sim.run(100)
     np.testing.assert_allclose(sim.read_imu(), [0, 0, G, 0, 0, 0], atol=1e-12)
 
@@ -53,8 +54,12 @@ def test_imu_truth_matches_mujoco_site_kinematics():
     and rate equal MuJoCo's own site velocity (mj_objectVelocity) differenced over the
     step, rotated into the site frame at the step start."""
     vehicle = _no_aero(load_vehicle("fwavsim-default"))
-    model = build_vehicle(vehicle, ground=False, gravity_m_s2=0.0,
-                          imu_mount=((0.01, -0.005, 0.008), (10.0, -20.0, 35.0)))  # fmt: skip
+    model = build_vehicle(
+        vehicle,
+        ground=False,
+        gravity_m_s2=0.0,
+        imu_mount=((0.01, -0.005, 0.008), (10.0, -20.0, 35.0)),
+    )
     sim = Simulator(model, command=STILL, imu=True)
     sim.reset(command=STILL, velocity_m_s=(0.3, 0.0, 0.1), angular_velocity_rad_s=(4.0, -3.0, 6.0))
     site = sim.model.site("imu").id
@@ -92,8 +97,14 @@ def _rest_on_ground(imu: dict, duration_s: float = 1.5):
     setup = build_episode(cfg)
     setup.sim.reset(command=STILL, position_m=(0.0, 0.0, 0.0301))
     sink = MemorySink()
-    run_episode(cfg, setup.sim, OpenLoop(STILL, rate_hz=100.0), setup.reference, [sink],
-                sensors=setup.sensors)  # fmt: skip
+    run_episode(
+        cfg,
+        setup.sim,
+        OpenLoop(STILL, rate_hz=100.0),
+        setup.reference,
+        [sink],
+        sensors=setup.sensors,
+    )
     return sink
 
 
@@ -113,7 +124,8 @@ def test_at_rest_on_the_ground_mean_is_g_and_noise_is_as_configured():
     noise = IMU_PRESETS["adis16448"]
     period = 1.0 / 500.0
     expected = [noise.accel_noise_density / np.sqrt(period)] * 3 + [
-        noise.gyro_noise_density / np.sqrt(period)] * 3  # fmt: skip
+        noise.gyro_noise_density / np.sqrt(period)
+    ] * 3
     std = (meas - true - bias).std(axis=0)
     # 500 samples: the sample std is within ~3 % (1 sigma); tolerance 10 %.
     np.testing.assert_allclose(std, expected, rtol=0.10)
@@ -131,10 +143,13 @@ def test_allan_fit_recovers_noise_density_and_random_walk(preset):
     rate, record_s = 20.0, 24 * 3600.0
     model = ImuNoiseModel(noise, 1.0 / rate, np.random.default_rng(7))
     meas, _ = model.apply(np.zeros((int(record_s * rate), 6)))
-    for axis, (nd, rw) in ((0, (noise.accel_noise_density, noise.accel_random_walk)),
-                           (3, (noise.gyro_noise_density, noise.gyro_random_walk))):  # fmt: skip
-        taus, adev, _, _ = allantools.oadev(meas[:, axis], rate=rate, data_type="freq",
-                                            taus="octave")  # fmt: skip
+    for axis, (nd, rw) in (
+        (0, (noise.accel_noise_density, noise.accel_random_walk)),
+        (3, (noise.gyro_noise_density, noise.gyro_random_walk)),
+    ):
+        taus, adev, _, _ = allantools.oadev(
+            meas[:, axis], rate=rate, data_type="freq", taus="octave"
+        )
         fit = fit_allan(taus, adev, record_s)
         assert fit.noise_density == pytest.approx(nd, rel=0.10)
         assert fit.random_walk == pytest.approx(rw, rel=0.10)
@@ -199,12 +214,16 @@ def test_imu_same_seed_same_samples_and_wind_unchanged():
     """Same config and seed: identical IMU rows; adding the IMU leaves the state unchanged."""
     runs = []
     for imu in ({"preset": "bmi088"}, {"preset": "bmi088"}, None):
-        cfg = short_episode(duration_s=0.2, wind={"type": "fractal", "sigma_m_s": 0.3},
-                            sensors={"imu": imu} if imu else {})  # fmt: skip
+        cfg = short_episode(
+            duration_s=0.2,
+            wind={"type": "fractal", "sigma_m_s": 0.3},
+            sensors={"imu": imu} if imu else {},
+        )
         setup = build_episode(cfg)
         sink = MemorySink()
-        run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink],
-                    sensors=setup.sensors)  # fmt: skip
+        run_episode(
+            cfg, setup.sim, setup.controller, setup.reference, [sink], sensors=setup.sensors
+        )
         runs.append(sink)
     assert np.array_equal(runs[0].table("imu")[1], runs[1].table("imu")[1])
     assert np.array_equal(runs[0].table("state")[1], runs[2].table("state")[1])
@@ -225,10 +244,20 @@ def test_imu_allan_cli(tmp_path):
     rows[:, :6] = meas
     t_us = (np.arange(n) + 1) * 50_000
     path = tmp_path / "imu.csv"
-    np.savetxt(path, np.column_stack([t_us, rows]), delimiter=",", comments="",
-               header=",".join(["t_us", *IMU_COLUMNS]), fmt="%.17g")  # fmt: skip
-    proc = subprocess.run([sys.executable, "-m", "fwavsim.cli", "imu", "allan", str(path)],
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    np.savetxt(
+        path,
+        np.column_stack([t_us, rows]),
+        delimiter=",",
+        comments="",
+        header=",".join(["t_us", *IMU_COLUMNS]),
+        fmt="%.17g",
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", "imu", "allan", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     report = json.loads((tmp_path / "allan.json").read_text())
     assert (tmp_path / "allan.png").stat().st_size > 10_000
@@ -253,8 +282,11 @@ def test_vibration_term_grows_with_turbulence():
 
     assert IMU_PRESETS["adis16448"].vibration_gain == 0.0
     wind = FractalNoiseWind(np.random.default_rng(0), sigma_m_s=0.8)
-    sim = Simulator(build_vehicle(load_vehicle("fwavsim-default"), fixed_base=True,
-                                  ground=False), wind, imu=True)  # fmt: skip
+    sim = Simulator(
+        build_vehicle(load_vehicle("fwavsim-default"), fixed_base=True, ground=False),
+        wind,
+        imu=True,
+    )
     noise = IMU_PRESETS["paper"].__class__(accel_sigma=0.1, vibration_gain=0.5)
     sensor = ImuSensor(noise, SensorClock(10), sim.dt, np.random.default_rng(1))
     rows = []
@@ -276,9 +308,12 @@ def test_the_noise_summary_gives_kalibr_densities_for_every_preset():
 
     s = imu_noise_summary(ImuConfig(preset="bmi088", gyro_random_walk=3e-5))
     assert s["gyro_noise_density"] == 2.4e-4 and s["gyro_random_walk"] == 3e-5
-    assert s["kalibr"] == {"gyroscope_noise_density": 2.4e-4, "gyroscope_random_walk": 3e-5,
-                           "accelerometer_noise_density": 1.7e-3,
-                           "accelerometer_random_walk": 2.0e-4}  # fmt: skip
+    assert s["kalibr"] == {
+        "gyroscope_noise_density": 2.4e-4,
+        "gyroscope_random_walk": 3e-5,
+        "accelerometer_noise_density": 1.7e-3,
+        "accelerometer_random_walk": 2.0e-4,
+    }
     paper = imu_noise_summary(ImuConfig(preset="paper", rate_hz=400.0))["kalibr"]
     assert paper["gyroscope_noise_density"] == pytest.approx(0.05 / 20.0)
     assert paper["accelerometer_noise_density"] == pytest.approx(0.1 / 20.0)

@@ -17,11 +17,23 @@ from .conftest import short_episode
 
 # Moving and turning (so that a wrong frame convention shows), sensors mounted askew.
 MOTION = {"velocity_m_s": [0.4, 0.2, 0.1], "angular_velocity_rad_s": [0.3, -0.2, 0.4]}
-LIDAR = {"preset": "vlp-16", "columns": 90, "rate_hz": 10.0, "position_m": [0.01, -0.02, 0.03],
-         "rpy_deg": [5.0, -10.0, 30.0]}  # fmt: skip
-CAMERA = {"preset": "ov7251", "rate_hz": 10.0, "width": 32, "height": 24,
-          "position_m": [0.03, 0.01, -0.005], "rpy_deg": [3.0, 15.0, -20.0],
-          "depth": False, "segmentation": False}  # fmt: skip
+LIDAR = {
+    "preset": "vlp-16",
+    "columns": 90,
+    "rate_hz": 10.0,
+    "position_m": [0.01, -0.02, 0.03],
+    "rpy_deg": [5.0, -10.0, 30.0],
+}
+CAMERA = {
+    "preset": "ov7251",
+    "rate_hz": 10.0,
+    "width": 32,
+    "height": 24,
+    "position_m": [0.03, 0.01, -0.005],
+    "rpy_deg": [3.0, 15.0, -20.0],
+    "depth": False,
+    "segmentation": False,
+}
 KITTI_CORRECTION_RAD = np.radians(0.205)  # KISS-ICP's KITTI loader raises every point by it
 
 
@@ -30,12 +42,18 @@ def episodes(tmp_path_factory) -> dict[str, Episode]:
     """Two 0.35 s episodes in a room: ``camera`` (an instantaneous LiDAR and a camera) and
     ``sweep`` (a sweep LiDAR, no camera); three scans each."""
     out = tmp_path_factory.mktemp("kitti_episodes")
-    runs = {"camera": {"lidar": LIDAR, "camera": CAMERA},
-            "sweep": {"lidar": {**LIDAR, "mode": "sweep"}}}  # fmt: skip
+    runs = {
+        "camera": {"lidar": LIDAR, "camera": CAMERA},
+        "sweep": {"lidar": {**LIDAR, "mode": "sweep"}},
+    }
     eps = {}
     for name, sensors in runs.items():
-        cfg = short_episode(duration_s=0.35, scene={"type": "room"}, sensors=sensors,
-                            initial={"position_m": [0.0, 0.0, 1.0], **MOTION})  # fmt: skip
+        cfg = short_episode(
+            duration_s=0.35,
+            scene={"type": "room"},
+            sensors=sensors,
+            initial={"position_m": [0.0, 0.0, 1.0], **MOTION},
+        )
         run_config(cfg, out / name)
         eps[name] = open_episode(out / name / "episode_0000")
         assert len(eps[name].table("lidar")["t_us"]) == 3
@@ -107,15 +125,17 @@ def test_calib_holds_the_cameras_projections_and_the_lidar_to_camera_transform(e
         np.testing.assert_array_equal(calib[c], calib["P0"])
     mounts = sensor_mounts(episodes["camera"].meta)
     tr = _h(calib["Tr"])
-    np.testing.assert_allclose(tr, np.linalg.inv(mounts["camera_optical"]) @ mounts["lidar"],
-                               atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        tr, np.linalg.inv(mounts["camera_optical"]) @ mounts["lidar"], atol=1e-12
+    )
     # Axes: both look forward (50 deg apart in yaw), so the LiDAR's x is near the camera's z.
     assert (tr[:3, :3] @ [1.0, 0.0, 0.0])[2] > 0.5
     # A LiDAR point seen by the camera: Tr composes the mounts (fuselage -> each frame).
     p_lidar = np.array([2.0, 0.3, -0.1, 1.0])
     p_fus = mounts["lidar"] @ p_lidar
-    np.testing.assert_allclose(tr @ p_lidar, np.linalg.inv(mounts["camera_optical"]) @ p_fus,
-                               atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        tr @ p_lidar, np.linalg.inv(mounts["camera_optical"]) @ p_fus, atol=1e-12
+    )
 
 
 def test_poses_are_camera_0_and_tr_turns_them_into_the_lidar_poses(episodes, exports):
@@ -163,14 +183,16 @@ def test_kiss_icps_kitti_loader_reads_the_export(episodes, exports, name):
         np.testing.assert_array_equal(generic[i][0], ours)
         theirs, _ = data[i]
         assert theirs.shape == ours.shape
-        np.testing.assert_allclose(np.linalg.norm(theirs, axis=1), np.linalg.norm(ours, axis=1),
-                                   rtol=1e-9)  # fmt: skip
+        np.testing.assert_allclose(
+            np.linalg.norm(theirs, axis=1), np.linalg.norm(ours, axis=1), rtol=1e-9
+        )
 
         def elevation(p):
             return np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1]))
 
-        np.testing.assert_allclose(elevation(theirs) - elevation(ours), KITTI_CORRECTION_RAD,
-                                   atol=1e-9)  # fmt: skip
+        np.testing.assert_allclose(
+            elevation(theirs) - elevation(ours), KITTI_CORRECTION_RAD, atol=1e-9
+        )
 
 
 def test_without_a_camera_camera_0_is_virtual_at_the_lidar(episodes, exports):

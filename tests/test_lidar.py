@@ -28,8 +28,11 @@ SENSOR = np.array([0.0, 0.0, 1.02])  # fuselage at (0, 0, 1), mount 2 cm up
 
 def _test_scene() -> Scene:
     scene = Scene(spawn=(0.0, 0.0, 1.0))
-    scene.add(SceneObject("wall", "structure", [Part(BOX, (0.1, 4.0, 2.0), (0, 0, 2.0))],
-                          (WALL_X + 0.1, 0.0, 0.0)))  # fmt: skip
+    scene.add(
+        SceneObject(
+            "wall", "structure", [Part(BOX, (0.1, 4.0, 2.0), (0, 0, 2.0))], (WALL_X + 0.1, 0.0, 0.0)
+        )
+    )
     scene.add(SceneObject("ball", "obstacle", [Part(SPHERE, (BALL[1],), (0, 0, 0))], BALL[0]))
     return scene
 
@@ -55,8 +58,12 @@ def _scan(sim, sensor):
 def _user(az_deg, el_deg, rate=10.0, times=None):
     az, el = np.radians(az_deg), np.radians(el_deg)
     n = len(az)
-    return LidarPattern(unit_vectors(az, el), np.zeros(n) if times is None else times,
-                        np.zeros(n, dtype=int), 1.0 / rate)  # fmt: skip
+    return LidarPattern(
+        unit_vectors(az, el),
+        np.zeros(n) if times is None else times,
+        np.zeros(n, dtype=int),
+        1.0 / rate,
+    )
 
 
 def test_ranges_match_a_plane_and_a_sphere():
@@ -64,8 +71,7 @@ def test_ranges_match_a_plane_and_a_sphere():
     az = np.concatenate([rng.uniform(-30, 30, 300), rng.uniform(85, 95, 300)])
     el = np.concatenate([rng.uniform(-15, 15, 300), rng.uniform(-5, 5, 300)])
     sim = _tethered()
-    sensor = LidarSensor(_user(az, el), dt_s=sim.dt, rng=np.random.default_rng(1),
-                         max_range_m=50.0)  # fmt: skip
+    sensor = LidarSensor(_user(az, el), dt_s=sim.dt, rng=np.random.default_rng(1), max_range_m=50.0)
     _, pts, extra, _, _ = _scan(sim, sensor)
     d = np.linalg.norm(pts[:, :3], axis=1)
     u = pts[:, :3] / d[:, None]
@@ -78,8 +84,13 @@ def test_ranges_match_a_plane_and_a_sphere():
     expected = -b - np.sqrt(b**2 - (oc @ oc - BALL[1] ** 2))
     np.testing.assert_allclose(d[ball], expected, rtol=2e-6)  # float32 files
     # With range noise: the residuals have the configured standard deviation.
-    noisy = LidarSensor(_user(az, el), dt_s=sim.dt, rng=np.random.default_rng(2),
-                        max_range_m=50.0, range_noise_m=0.01)  # fmt: skip
+    noisy = LidarSensor(
+        _user(az, el),
+        dt_s=sim.dt,
+        rng=np.random.default_rng(2),
+        max_range_m=50.0,
+        range_noise_m=0.01,
+    )
     _, pts_n, extra_n, _, _ = _scan(sim, noisy)
     wall_n = extra_n[:, 2] == 1
     u_n = pts_n[wall_n, :3] / np.linalg.norm(pts_n[wall_n, :3], axis=1)[:, None]
@@ -92,8 +103,9 @@ def _room_scan(**kw):
     setup = build_episode(cfg)
     sim = setup.sim
     sim.run(200)
-    lidar = make_lidar(LidarConfig(preset="os1-64", range_noise_m=0.0), sim.dt,
-                       np.random.default_rng(0))  # fmt: skip
+    lidar = make_lidar(
+        LidarConfig(preset="os1-64", range_noise_m=0.0), sim.dt, np.random.default_rng(0)
+    )
     return sim, _scan(sim, lidar), lidar
 
 
@@ -126,8 +138,7 @@ def test_labels_match_the_geom_hit_and_boxes_contain_their_points():
     assert np.array_equal(label & 0xFFFF, klass) and np.array_equal(label >> 16, inst)
     assert len(np.unique(inst)) > 10
     for i in np.unique(inst):
-        geoms = np.nonzero(reg.geom_instance == i)[0] if i > 0 else [
-            sim.model.geom("ground").id]  # fmt: skip
+        geoms = np.nonzero(reg.geom_instance == i)[0] if i > 0 else [sim.model.geom("ground").id]
         cls = reg.geom_class[geoms[0]]
         assert np.all(klass[inst == i] == cls)
         for p in world[inst == i][:200]:
@@ -156,8 +167,9 @@ def test_return_rate_follows_turbulence(sigma):
     pattern = _user(az.ravel(), el.ravel())
     full = _scan(sim, LidarSensor(pattern, dt_s=sim.dt, rng=np.random.default_rng(1)))[1]
     model = ReturnModel(k_turbulence=1.2)
-    kept = _scan(sim, LidarSensor(pattern, dt_s=sim.dt, rng=np.random.default_rng(1),
-                                  returns=model))[1]  # fmt: skip
+    kept = _scan(
+        sim, LidarSensor(pattern, dt_s=sim.dt, rng=np.random.default_rng(1), returns=model)
+    )[1]
     assert sim.turbulence_intensity_m_s == pytest.approx(sigma)
     p = math.exp(-1.2 * sigma)
     n = len(full)
@@ -169,8 +181,9 @@ def test_sweep_shows_motion_distortion():
     the pose at their own time, lie on the wall; with the scan-start pose they are off by
     the distance flown, v x time offset. Instantaneous points lie on the wall exactly."""
     vehicle = load_vehicle("fwavsim-default")
-    vehicle = vehicle.model_copy(update={"aero": vehicle.aero.model_copy(
-        update={"enabled": False, "body_drag": False})})  # fmt: skip
+    vehicle = vehicle.model_copy(
+        update={"aero": vehicle.aero.model_copy(update={"enabled": False, "body_drag": False})}
+    )
     model = build_vehicle(vehicle, gravity_m_s2=0.0, scene=_test_scene(), ground=False)
     v = np.array([2.0, 0.0, 0.0])
     results = {}
@@ -179,8 +192,12 @@ def test_sweep_shows_motion_distortion():
         sim.reset(command=STILL, position_m=(0.0, 0.0, 1.0), velocity_m_s=v)
         az, el = np.meshgrid(np.linspace(-40, 40, 200), np.linspace(-10, 10, 5))
         times = np.tile(np.linspace(0, 0.099, 200), 5)  # a spinning-like sweep over 0.1 s
-        sensor = LidarSensor(_user(az.ravel(), el.ravel(), times=times), dt_s=sim.dt,
-                             sweep=sweep, rng=np.random.default_rng(0))  # fmt: skip
+        sensor = LidarSensor(
+            _user(az.ravel(), el.ravel(), times=times),
+            dt_s=sim.dt,
+            sweep=sweep,
+            rng=np.random.default_rng(0),
+        )
         sensor.reset()
         start = None
         while True:
@@ -207,15 +224,18 @@ def test_sweep_shows_motion_distortion():
 def test_episode_lidar_files_are_reproducible_and_indexed(tmp_path):
     from fwavsim.pipeline import run_config
 
-    cfg = short_episode(duration_s=0.25, scene={"type": "room"},
-                        sensors={"lidar": {"preset": "vlp-16", "columns": 360, "rate_hz": 10.0,
-                                           "mode": "sweep"}})  # fmt: skip
+    cfg = short_episode(
+        duration_s=0.25,
+        scene={"type": "room"},
+        sensors={"lidar": {"preset": "vlp-16", "columns": 360, "rate_hz": 10.0, "mode": "sweep"}},
+    )
     run_config(cfg, tmp_path / "a")
     run_config(cfg, tmp_path / "b")
     a, b = tmp_path / "a" / "episode_0000", tmp_path / "b" / "episode_0000"
     names = sorted(p.name for p in (a / "lidar").iterdir())
-    assert names == sorted(f"{i:06d}.{s}" for i in range(2)
-                           for s in ("bin", "extra.bin", "label", "boxes.csv"))  # fmt: skip
+    assert names == sorted(
+        f"{i:06d}.{s}" for i in range(2) for s in ("bin", "extra.bin", "label", "boxes.csv")
+    )
     for n in names:
         assert (a / "lidar" / n).read_bytes() == (b / "lidar" / n).read_bytes()
     index = np.loadtxt(a / "lidar.csv", delimiter=",", skiprows=1)
@@ -227,8 +247,9 @@ def test_episode_lidar_files_are_reproducible_and_indexed(tmp_path):
 
 def test_livox_rosette_is_non_repetitive():
     sim = _tethered()
-    lidar = make_lidar(LidarConfig(preset="livox-avia", range_noise_m=0.0), sim.dt,
-                       np.random.default_rng(0))  # fmt: skip
+    lidar = make_lidar(
+        LidarConfig(preset="livox-avia", range_noise_m=0.0), sim.dt, np.random.default_rng(0)
+    )
     lidar.reset()
     first = lidar._directions(np.arange(100), 0.0)
     second = lidar._directions(np.arange(100), 0.1)
@@ -255,8 +276,9 @@ def test_bad_lidar_config_refused(lidar, match):
 
 
 def test_memory_sink_gets_scan_files():
-    cfg = short_episode(duration_s=0.25, scene={"type": "room"},
-                        sensors={"lidar": {"columns": 180}})  # fmt: skip
+    cfg = short_episode(
+        duration_s=0.25, scene={"type": "room"}, sensors={"lidar": {"columns": 180}}
+    )
     setup = build_episode(cfg)
     sink = MemorySink()
     run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink], sensors=setup.sensors)

@@ -18,9 +18,13 @@ pytest.importorskip("casadi")
 
 from fwavsim.control.nmpc import NmpcController, euler_zyx
 
-MOVE = {"type": "waypoints", "waypoints": [
-    {"t_s": 0.5, "position_m": [0.0, 0.0, 1.0]}, {"t_s": 2.0, "position_m": [0.3, 0.2, 1.1]},
-]}  # fmt: skip
+MOVE = {
+    "type": "waypoints",
+    "waypoints": [
+        {"t_s": 0.5, "position_m": [0.0, 0.0, 1.0]},
+        {"t_s": 2.0, "position_m": [0.3, 0.2, 1.1]},
+    ],
+}
 
 
 @pytest.fixture(scope="module")
@@ -55,10 +59,12 @@ class _StepAfter:
             self.held = self.controller.u_prev + self.step
             t = self.controller.trim_command
             self.command = replace(
-                t, amplitude_rad=t.amplitude_rad + self.held[0],
-                differential_amplitude_rad=self.held[1], bias_rad=t.bias_rad + self.held[2],
+                t,
+                amplitude_rad=t.amplitude_rad + self.held[0],
+                differential_amplitude_rad=self.held[1],
+                bias_rad=t.bias_rad + self.held[2],
                 differential_split_cycle=self.held[3],
-            )  # fmt: skip
+            )
         return self.command
 
 
@@ -75,8 +81,10 @@ def test_model_predicts_the_cycle_averaged_response():
     sink = MemorySink()
     run_episode(cfg, setup.sim, wrapper, setup.reference, [sink])
     _, rows = sink.table("state")
-    cols = [STATE_COLUMNS.index(c) for c in ("px", "py", "pz", "qw", "qx", "qy", "qz",
-                                             "vx", "vy", "vz", "wx", "wy", "wz")]  # fmt: skip
+    cols = [
+        STATE_COLUMNS.index(c)
+        for c in ("px", "py", "pz", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "wx", "wy", "wz")
+    ]
     period = 1.0 / setup.trim.command.frequency_hz
     per = int(round(period / setup.sim.dt))
     first = int(round(t_step / setup.sim.dt))

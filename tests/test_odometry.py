@@ -30,8 +30,9 @@ from fwavsim.studies.odometry_eval import FAIL_ATE_M, score
 def _path(t_s: np.ndarray) -> np.ndarray:
     """A curved, turning 3-D path (4 x 4 poses)."""
     poses = np.tile(np.eye(4), (len(t_s), 1, 1))
-    poses[:, :3, :3] = Rotation.from_euler("xyz", np.column_stack(
-        [0.1 * np.sin(t_s), 0.05 * np.cos(2 * t_s), 0.3 * t_s])).as_matrix()  # fmt: skip
+    poses[:, :3, :3] = Rotation.from_euler(
+        "xyz", np.column_stack([0.1 * np.sin(t_s), 0.05 * np.cos(2 * t_s), 0.3 * t_s])
+    ).as_matrix()
     poses[:, :3, 3] = np.column_stack([np.sin(t_s), 0.5 * np.sin(2 * t_s), 1 + 0.1 * t_s])
     return poses
 
@@ -53,8 +54,14 @@ MS = np.full(len(T_S), 5.0)
 
 
 def test_the_metrics_of_a_perfect_estimate_in_another_frame_are_zero():
-    s = score(_moved(TRUTH, [0.1, -0.2, 0.7], [3.0, -1.0, 0.5]), TRUTH, T_US, frames=len(T_S),
-              ms=MS, scale=True)  # fmt: skip
+    s = score(
+        _moved(TRUTH, [0.1, -0.2, 0.7], [3.0, -1.0, 0.5]),
+        TRUTH,
+        T_US,
+        frames=len(T_S),
+        ms=MS,
+        scale=True,
+    )
     assert not s["failed"] and s["ms"] == 5.0
     for key in ("ate_m", "ate_sim3_m", "drift_m_s", "rot_drift_deg_s"):
         assert s[key] == pytest.approx(0.0, abs=1e-9), key
@@ -74,8 +81,14 @@ def test_ate_is_the_rms_position_error_and_drift_the_error_per_second():
 
 
 def test_a_scaled_estimate_has_an_se3_error_and_no_sim3_error():
-    s = score(_moved(TRUTH, [0, 0, 0.3], [1, 2, 3], scale=0.7), TRUTH, T_US, frames=len(T_S),
-              ms=MS, scale=True)  # fmt: skip
+    s = score(
+        _moved(TRUTH, [0, 0, 0.3], [1, 2, 3], scale=0.7),
+        TRUTH,
+        T_US,
+        frames=len(T_S),
+        ms=MS,
+        scale=True,
+    )
     assert s["ate_m"] > 0.05
     assert s["ate_sim3_m"] == pytest.approx(0.0, abs=1e-9)
 
@@ -102,7 +115,10 @@ def test_the_ablation_variants_change_one_sensor_and_drop_the_other():
     glob = variant_sensors(sensors, "camera-global")
     assert glob["lidar"] is None and glob["imu"] == sensors["imu"]
     assert (glob["camera"]["readout_s"], glob["camera"]["bands"], glob["camera"]["blur"]) == (
-        0.0, 1, "off")  # fmt: skip
+        0.0,
+        1,
+        "off",
+    )
     assert sensors["lidar"]["mode"] == "sweep"  # the input is left as it was
     assert variant_sensors(sensors, "nominal") == sensors
     with pytest.raises(ValueError, match="unknown variant"):
@@ -110,8 +126,9 @@ def test_the_ablation_variants_change_one_sensor_and_drop_the_other():
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "fwavsim.cli", *args], capture_output=True,
-                          text=True, timeout=900)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", *args], capture_output=True, text=True, timeout=900
+    )
 
 
 @pytest.fixture(scope="module")
@@ -125,9 +142,24 @@ def study(tmp_path_factory):
     text = text.replace('type = "pid-gs"', 'type = "hover-pid"')  # no trim sweeps to compute
     (tmp / "tiny.toml").write_text(text)
     out = tmp / "study"
-    done = cli("study", "odometry", str(tmp / "tiny.toml"), "--out", str(out), "--scenes",
-               "room", "--motions", "low", "--seeds", "1", "--duration", "2.5",
-               "--no-ablations", "--workers", "2")  # fmt: skip
+    done = cli(
+        "study",
+        "odometry",
+        str(tmp / "tiny.toml"),
+        "--out",
+        str(out),
+        "--scenes",
+        "room",
+        "--motions",
+        "low",
+        "--seeds",
+        "1",
+        "--duration",
+        "2.5",
+        "--no-ablations",
+        "--workers",
+        "2",
+    )
     assert done.returncode == 0, done.stderr + done.stdout
     return out
 
@@ -136,7 +168,11 @@ def test_the_ci_study_scores_every_pipeline_and_writes_its_tables(study):
     results = json.loads((study / "results.json").read_text())
     (row,) = results["rows"]
     assert (row["scene"], row["motion"], row["variant"], row["termination"]) == (
-        "room", "low", "nominal", "duration")  # fmt: skip
+        "room",
+        "low",
+        "nominal",
+        "duration",
+    )
     runs = ["kiss-icp", "genz-icp", "rko-lio", "vio", "rko-lio" + SMOOTH, "vio" + SMOOTH]
     (cell,) = sorted((study / "cells").iterdir())
     ep = Episode(next(cell.glob("episode_*")))
@@ -152,8 +188,15 @@ def test_the_ci_study_scores_every_pipeline_and_writes_its_tables(study):
     for run in ("kiss-icp", "genz-icp", "rko-lio"):
         assert not row[f"{run}_failed"] and row[f"{run}_ate_m"] < 0.15, (run, row[f"{run}_ate_m"])
     table = (study / "table.md").read_text()
-    for text in ("Table IV", "Table V", "0.28 ± 0.05", "0.15 ± 0.03", "KISS-ICP 1.3.0",
-                 "room, low", "failed"):  # fmt: skip
+    for text in (
+        "Table IV",
+        "Table V",
+        "0.28 ± 0.05",
+        "0.15 ± 0.03",
+        "KISS-ICP 1.3.0",
+        "room, low",
+        "failed",
+    ):
         assert text in table, text
     assert (study / "figures" / "fig9_trajectories.png").stat().st_size > 10_000
 
@@ -177,15 +220,17 @@ def test_the_smooth_imu_keeps_the_slow_signal_and_drops_the_wingbeat(study):
         assert removed[at_f] == pytest.approx(true[at_f], rel=0.02), c
 
 
-@pytest.mark.parametrize(("option", "value"), [("--scenes", "moon"), ("--motions", "fast"),
-                                               ("--pipelines", "orb-slam")])  # fmt: skip
+@pytest.mark.parametrize(
+    ("option", "value"), [("--scenes", "moon"), ("--motions", "fast"), ("--pipelines", "orb-slam")]
+)
 def test_bad_study_options_are_refused_with_the_allowed_values(option, value, tmp_path):
     from typer.testing import CliRunner
 
     from fwavsim.cli import app
 
-    done = CliRunner().invoke(app, ["study", "odometry", "--out", str(tmp_path / "s"), option,
-                                    value])  # fmt: skip
+    done = CliRunner().invoke(
+        app, ["study", "odometry", "--out", str(tmp_path / "s"), option, value]
+    )
     assert done.exit_code == 2
     assert option in done.output and "choose from" in done.output
     assert not (tmp_path / "s").exists()

@@ -8,8 +8,7 @@ from rich.console import Console
 from fwavsim.config import load_episode
 from fwavsim.sim.episode import EpisodeSummary
 
-STATS = {"turbulence_sigma_m_s": 0.31, "position_error_rms_m": 0.012,
-         "position_error_max_m": 0.046}  # fmt: skip
+STATS = {"turbulence_sigma_m_s": 0.31, "position_error_rms_m": 0.012, "position_error_max_m": 0.046}
 
 
 def _summary(index: int, reason: str, rows: int = 16001) -> EpisodeSummary:
@@ -25,8 +24,12 @@ def _render(renderable, width: int = 80) -> str:
 def test_run_table_shows_units_and_marks_divergence_in_80_columns():
     from fwavsim.cli import _run_table
 
-    summaries = [_summary(0, "duration"), _summary(1, "angular_rate_limit"),
-                 _summary(2, "diverged"), _summary(3, "ground_contact")]  # fmt: skip
+    summaries = [
+        _summary(0, "duration"),
+        _summary(1, "angular_rate_limit"),
+        _summary(2, "diverged"),
+        _summary(3, "ground_contact"),
+    ]
     text = _render(_run_table(load_episode(), Path("runs/default"), summaries))
     for unit in ("t [s]", "[m/s]", "rms [m]", "max [m]"):
         assert unit in text
@@ -77,9 +80,11 @@ def test_help_shows_extras_and_units():
 
     from fwavsim.cli import app
 
-    for args, literal in ((["view", "--help"], "pip install 'fwavsim[viz]'"),
-                          (["trim", "--help"], "physics step [s]"),
-                          (["wind", "sampling", "--help"], "mean wind along x [m/s]")):  # fmt: skip
+    for args, literal in (
+        (["view", "--help"], "pip install 'fwavsim[viz]'"),
+        (["trim", "--help"], "physics step [s]"),
+        (["wind", "sampling", "--help"], "mean wind along x [m/s]"),
+    ):
         result = CliRunner().invoke(app, args, terminal_width=100)
         assert result.exit_code == 0
         assert literal in " ".join(result.stdout.replace("│", " ").split()), args
@@ -110,8 +115,19 @@ def test_bench_wind_share_is_never_negative():
     assert format_share(0.03, 0.04) == "< noise (±4.0 %)"
     assert format_share(-0.02, math.nan) == "~0 (noise unknown: one round)"
     assert format_share(0.2, math.nan) == "20%"
-    r = BenchResult("v", 1e-4, 12, 150e3, 80e3, 30e3, 40e3, 82e3, 70e3, 1e6,
-                    spread={"full": 0.02, "strips": 0.01, "quadratic": 0.03, "cp": 0.01})  # fmt: skip
+    r = BenchResult(
+        "v",
+        1e-4,
+        12,
+        150e3,
+        80e3,
+        30e3,
+        40e3,
+        82e3,
+        70e3,
+        1e6,
+        spread={"full": 0.02, "strips": 0.01, "quadratic": 0.03, "cp": 0.01},
+    )
     assert r.wind_share_text("strips") == "50%"
     assert r.wind_share_text("quadratic") == "< noise (±5.0 %)"  # measured 2.5 % faster
     assert r.wind_share_text("cp") == "12%"

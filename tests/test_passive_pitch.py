@@ -25,10 +25,17 @@ def passive_trim(passive):
 
 
 def test_passive_joint_is_a_spring_damper_with_stops_and_no_servo(passive):
-    cfg = vehicle_with(passive, {"joints": {"pitch_stiffness_nm_per_rad": 2e-4,
-                                            "pitch_damping_nms_per_rad": 3e-7,
-                                            "pitch_rest_deg": 5.0,
-                                            "pitch_stops_deg": [-40.0, 30.0]}})  # fmt: skip
+    cfg = vehicle_with(
+        passive,
+        {
+            "joints": {
+                "pitch_stiffness_nm_per_rad": 2e-4,
+                "pitch_damping_nms_per_rad": 3e-7,
+                "pitch_rest_deg": 5.0,
+                "pitch_stops_deg": [-40.0, 30.0],
+            }
+        },
+    )
     vm = build_vehicle(cfg, fixed_base=True, dt_s=1e-4)
     m = vm.model
     assert m.nu == 4
@@ -68,8 +75,12 @@ def test_bad_passive_pitch_settings_are_refused_at_load(passive, joints, field):
 
 def test_a_stop_softer_than_the_integrator_allows_is_refused():
     with pytest.raises(ConfigError, match="pitch_stop_time_constant_s"):
-        short_episode(vehicle={"preset": "purdue-hummingbird-passive",
-                               "joints": {"pitch_stop_time_constant_s": 1e-4}})  # fmt: skip
+        short_episode(
+            vehicle={
+                "preset": "purdue-hummingbird-passive",
+                "joints": {"pitch_stop_time_constant_s": 1e-4},
+            }
+        )
 
 
 def _one_wingbeat(cfg, command, record):
@@ -89,10 +100,17 @@ def test_stiff_spring_deflects_by_the_moment_a_servo_must_hold(passive):
     k = 0.2
     command = TetheredRig(passive).sim.command
     stiff = vehicle_with(passive, {"joints": {"pitch_stiffness_nm_per_rad": k}})
-    held = vehicle_with(passive, {
-        "joints": {"pitch": "driven", "pitch_damping_nms_per_rad": 0.0, "pitch_stops_deg": None},
-        "wingbeat": {"pitch_amplitude_deg": 0.0},
-    })  # fmt: skip
+    held = vehicle_with(
+        passive,
+        {
+            "joints": {
+                "pitch": "driven",
+                "pitch_damping_nms_per_rad": 0.0,
+                "pitch_stops_deg": None,
+            },
+            "wingbeat": {"pitch_amplitude_deg": 0.0},
+        },
+    )
     psi = _one_wingbeat(stiff, command, lambda sim: sim.wing_angles()[2])
     act = build_vehicle(held, fixed_base=True).joint_actuator[2]
     expected = _one_wingbeat(held, command, lambda sim: -sim.data.actuator_force[act] / k)

@@ -44,8 +44,12 @@ height = 48
 
 
 def cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "fwavsim.cli", *args], capture_output=True,
-                          text=True, timeout=timeout)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -53,9 +57,23 @@ def data(tmp_path_factory):
     """A tiny perception dataset: 2 training rooms, 1 each for val, test and test_shift."""
     root = tmp_path_factory.mktemp("perception")
     (root / "tiny.toml").write_text(TINY)
-    done = cli("dataset", "perception", str(root / "tiny.toml"), "--out", str(root / "data"),
-               "--train", "2", "--val", "1", "--test", "1", "--test-shift", "1",
-               "--workers", "0")  # fmt: skip
+    done = cli(
+        "dataset",
+        "perception",
+        str(root / "tiny.toml"),
+        "--out",
+        str(root / "data"),
+        "--train",
+        "2",
+        "--val",
+        "1",
+        "--test",
+        "1",
+        "--test-shift",
+        "1",
+        "--workers",
+        "0",
+    )
     assert done.returncode == 0, done.stderr + done.stdout
     return root / "data"
 
@@ -74,9 +92,14 @@ def test_splits_share_no_scene_seed_and_shift_the_textures(data):
     assert not seeds["train"] & seeds["test"]
     assert not seeds["val"] & seeds["test"]
     assert seeds["test_shift"] == seeds["test"]  # the same rooms, in other textures
-    families = {name: {t["family"] for s in _scenes(data / name)
-                       for t in [*s["appearance"]["textures"].values(), s["appearance"]["ground"]]}
-                for name in record["splits"]}  # fmt: skip
+    families = {
+        name: {
+            t["family"]
+            for s in _scenes(data / name)
+            for t in [*s["appearance"]["textures"].values(), s["appearance"]["ground"]]
+        }
+        for name in record["splits"]
+    }
     assert families["test_shift"] == {"wood"}
     assert families["train"] and "wood" not in families["train"] | families["test"]
     # test_shift is test in other patterns: the same objects, distractors included, the
@@ -88,16 +111,21 @@ def test_splits_share_no_scene_seed_and_shift_the_textures(data):
         assert look[key] == shifted[key], key
     assert look["textures"].keys() == shifted["textures"].keys()
     for k, t in look["textures"].items():
-        assert (t["rgb1"], t["rgb2"]) == (shifted["textures"][k]["rgb1"],
-                                          shifted["textures"][k]["rgb2"])  # fmt: skip
-    state = [(data / name / "episode_0000" / "state.csv").read_bytes() for name in
-             ("test", "test_shift")]  # fmt: skip
+        assert (t["rgb1"], t["rgb2"]) == (
+            shifted["textures"][k]["rgb1"],
+            shifted["textures"][k]["rgb2"],
+        )
+    state = [
+        (data / name / "episode_0000" / "state.csv").read_bytes() for name in ("test", "test_shift")
+    ]
     assert state[0] == state[1]
 
 
 def test_split_plans_are_checked():
-    assert [s.scene_seed for s in plan({"train": 3, "test": 2})] == [SCENE_SEEDS["train"],
-                                                                     SCENE_SEEDS["test"]]  # fmt: skip
+    assert [s.scene_seed for s in plan({"train": 3, "test": 2})] == [
+        SCENE_SEEDS["train"],
+        SCENE_SEEDS["test"],
+    ]
     with pytest.raises(ValueError, match="test_shift re-uses the rooms of test"):
         plan({"test": 1, "test_shift": 2})
     with pytest.raises(ValueError, match=r"unknown split\(s\) \['dev'\]"):
@@ -143,8 +171,22 @@ def test_tiny_segmentation_study_through_the_cli(data, tmp_path):
     metrics are read back. It checks the pipeline, not the models (docs/perception.md
     has the full study)."""
     out = tmp_path / "seg"
-    done = cli("study", "segmentation", "--data", str(data), "--out", str(out), "--epochs", "1",
-               "--batch-size", "2", "--timing-runs", "2", "--threads", "1")  # fmt: skip
+    done = cli(
+        "study",
+        "segmentation",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--epochs",
+        "1",
+        "--batch-size",
+        "2",
+        "--timing-runs",
+        "2",
+        "--threads",
+        "1",
+    )
     assert done.returncode == 0, done.stderr + done.stdout
     results = json.loads((out / "results.json").read_text())
     assert set(results["models"]) == set(PARAMS_M)
@@ -166,16 +208,42 @@ def test_tiny_segmentation_study_through_the_cli(data, tmp_path):
     table = (out / "table.md").read_text()
     assert all(label in table for label in ("U-Net", "DeepLabV3+", "PSPNet", "SegFormer-B2"))
     assert (out / "learning_curves.png").is_file()
-    bad = cli("study", "segmentation", "--data", str(data), "--models", "fcn", "--out",
-              str(tmp_path / "bad"))  # fmt: skip
+    bad = cli(
+        "study",
+        "segmentation",
+        "--data",
+        str(data),
+        "--models",
+        "fcn",
+        "--out",
+        str(tmp_path / "bad"),
+    )
     assert bad.returncode == 2 and "unknown model(s) ['fcn']" in bad.stderr
     # --resume after an interruption that lost the last model (results.json is written
     # after every model): the three finished ones are kept, the last is trained again from
     # its own seed, and gives what the uninterrupted run gave.
-    args = ["study", "segmentation", "--data", str(data), "--out", str(out), "--epochs", "1",
-            "--batch-size", "2", "--timing-runs", "2", "--threads", "1", "--resume"]  # fmt: skip
-    cut = {**results, "complete": False,
-           "models": {k: v for k, v in results["models"].items() if k != "pspnet"}}  # fmt: skip
+    args = [
+        "study",
+        "segmentation",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--epochs",
+        "1",
+        "--batch-size",
+        "2",
+        "--timing-runs",
+        "2",
+        "--threads",
+        "1",
+        "--resume",
+    ]
+    cut = {
+        **results,
+        "complete": False,
+        "models": {k: v for k, v in results["models"].items() if k != "pspnet"},
+    }
     (out / "results.json").write_text(json.dumps(cut))
     (out / "panel_pspnet.png").unlink()
     done = cli(*args)
@@ -209,9 +277,18 @@ def test_sparse_convolution_is_conv3d_at_the_active_sites():
 
     torch.manual_seed(0)
     shape = (9, 10, 11)
-    coords = torch.unique(torch.stack([torch.randint(0, 2, (300,)), torch.randint(0, 9, (300,)),
-                                       torch.randint(0, 10, (300,)), torch.randint(0, 11, (300,))],
-                                      1), dim=0)  # fmt: skip
+    coords = torch.unique(
+        torch.stack(
+            [
+                torch.randint(0, 2, (300,)),
+                torch.randint(0, 9, (300,)),
+                torch.randint(0, 10, (300,)),
+                torch.randint(0, 11, (300,)),
+            ],
+            1,
+        ),
+        dim=0,
+    )
     feats = torch.randn(len(coords), 3, dtype=torch.float64, requires_grad=True)
     x = SparseTensor(feats, coords, shape, 2)
     for conv, stride, pad in (
@@ -237,8 +314,10 @@ def test_sparse_convolution_is_conv3d_at_the_active_sites():
         dense_out = torch.zeros_like(ref)
         dense_out[b, :, z, yy, xx] = g
         w = _dense_weight(conv)
-        theirs = torch.autograd.grad((F.conv3d(x.dense(), w, stride=stride, padding=pad)
-                                      * dense_out).sum(), [conv.weight, feats])  # fmt: skip
+        theirs = torch.autograd.grad(
+            (F.conv3d(x.dense(), w, stride=stride, padding=pad) * dense_out).sum(),
+            [conv.weight, feats],
+        )
         for a, c in zip(ours, theirs, strict=True):
             np.testing.assert_allclose(a, c, atol=1e-10)
 
@@ -256,8 +335,10 @@ def test_kitti_labels_read_back_as_the_scans_boxes(data, tmp_path):
     episode = open_dataset(data / "test").episode(0)
     checked = 0
     for i, frame in enumerate(frames):
-        calib = dict(line.split(":", 1) for line in
-                     (training / "calib" / f"{i:06d}.txt").read_text().splitlines())  # fmt: skip
+        calib = dict(
+            line.split(":", 1)
+            for line in (training / "calib" / f"{i:06d}.txt").read_text().splitlines()
+        )
         rot_ls = np.array(calib["Tr_sensor_to_velo"].split(), float).reshape(3, 4)[:, :3]
         for b in episode.scan(i)["boxes"]:
             if b["class"].capitalize() not in GROUPS or int(b["points"]) == 0:
@@ -286,8 +367,20 @@ def test_tiny_detection_study_through_the_cli(data, tmp_path):
     from fwavsim.studies.detection import GROUP_NAMES
 
     out = tmp_path / "det"
-    done = cli("study", "detection", "--data", str(data), "--out", str(out), "--epochs", "1",
-               "--timing-runs", "1", "--threads", "1")  # fmt: skip
+    done = cli(
+        "study",
+        "detection",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--epochs",
+        "1",
+        "--timing-runs",
+        "1",
+        "--threads",
+        "1",
+    )
     assert done.returncode == 0, done.stderr + done.stdout
     results = json.loads((out / "results.json").read_text())
     assert set(results["models"]) == {"pointpillars", "second", "centerpoint"}
@@ -306,12 +399,33 @@ def test_tiny_detection_study_through_the_cli(data, tmp_path):
         assert (out / f"bev_{name}.png").stat().st_size > 0
     assert (out / "kitti" / "train" / "episode_0000" / "training" / "label_2").is_dir()
     assert "PointPillars" in (out / "table.md").read_text()
-    bad = cli("study", "detection", "--data", str(data), "--models", "pv-rcnn", "--out",
-              str(tmp_path / "bad"))  # fmt: skip
+    bad = cli(
+        "study",
+        "detection",
+        "--data",
+        str(data),
+        "--models",
+        "pv-rcnn",
+        "--out",
+        str(tmp_path / "bad"),
+    )
     assert bad.returncode == 2 and "PV-RCNN is not implemented" in bad.stderr
     # --resume of the finished study keeps every model (nothing is trained again).
-    done = cli("study", "detection", "--data", str(data), "--out", str(out), "--epochs", "1",
-               "--timing-runs", "1", "--threads", "1", "--resume")  # fmt: skip
+    done = cli(
+        "study",
+        "detection",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--epochs",
+        "1",
+        "--timing-runs",
+        "1",
+        "--threads",
+        "1",
+        "--resume",
+    )
     assert done.returncode == 0, done.stderr + done.stdout
     again = json.loads((out / "results.json").read_text())
     assert again["resumed"] == list(results["models"]) and again["complete"]
@@ -330,23 +444,41 @@ def test_a_detector_learns_its_training_scans():
     rng = np.random.default_rng(0)
     frames = []
     for _ in range(2):
-        boxes = np.array([[rng.uniform(-1.6, 1.6), rng.uniform(-1.6, 1.6), -0.6, 0.8, 0.5, 0.8,
-                           rng.uniform(-np.pi, np.pi)] for _ in range(3)])  # fmt: skip
+        boxes = np.array(
+            [
+                [
+                    rng.uniform(-1.6, 1.6),
+                    rng.uniform(-1.6, 1.6),
+                    -0.6,
+                    0.8,
+                    0.5,
+                    0.8,
+                    rng.uniform(-np.pi, np.pi),
+                ]
+                for _ in range(3)
+            ]
+        )
         pts = []
         for b in boxes:  # points on each box's surface, in the box's frame then turned
             local = rng.uniform(-0.5, 0.5, (300, 3)) * b[3:6]
             c, s = np.cos(b[6]), np.sin(b[6])
             xy = local[:, :2] @ np.array([[c, s], [-s, c]])
             pts.append(np.column_stack([xy + b[:2], local[:, 2] + b[2], np.full(300, 0.5)]))
-        frames.append({"points": np.vstack(pts).astype(np.float32), "boxes": boxes,
-                       "labels": np.array([0, 1, 2])})  # fmt: skip
+        frames.append(
+            {
+                "points": np.vstack(pts).astype(np.float32),
+                "boxes": boxes,
+                "labels": np.array([0, 1, 2]),
+            }
+        )
     torch.manual_seed(0)
     grid = Grid(lo=(-2.4, -2.4, -1.6), hi=(2.4, 2.4, 2.4))
     model = build("centerpoint", grid, np.tile([0.8, 0.5, 0.8], (3, 1)), np.full(3, -0.6))
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
     pts = [torch.from_numpy(f["points"]) for f in frames]
-    targets = [(torch.from_numpy(f["boxes"]).float(), torch.from_numpy(f["labels"]))
-               for f in frames]  # fmt: skip
+    targets = [
+        (torch.from_numpy(f["boxes"]).float(), torch.from_numpy(f["labels"])) for f in frames
+    ]
     for _ in range(150):
         model.train()
         loss = model.loss(model(pts), targets)

@@ -64,8 +64,11 @@ def test_address_table_refuses_arrays_it_cannot_view():
     for i, (name, _, ndim) in enumerate(K.ADVANCE_ARRAYS):
         assert addr[i] == arrays[name].ctypes.data
         assert tuple(dims[i, :ndim]) == arrays[name].shape
-    for name, bad in (("params", arrays["params"].astype(np.float32)),
-                      ("cmd", arrays["cmd"][:, ::2]), ("ids", arrays["ids"][None, :])):  # fmt: skip
+    for name, bad in (
+        ("params", arrays["params"].astype(np.float32)),
+        ("cmd", arrays["cmd"][:, ::2]),
+        ("ids", arrays["ids"][None, :]),
+    ):
         with pytest.raises(ValueError, match=f"advance array {name}"):
             K.address_table({**arrays, name: bad})
     sim.reset()
@@ -91,8 +94,13 @@ def test_the_scaling_curves_run_and_draw(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.mark.parametrize("args,match", [(["--figure", "{tmp}/f.png"], "give --scaling"),
-                                        (["--scaling", "--figure", "{tmp}"], "writable")])  # fmt: skip
+@pytest.mark.parametrize(
+    "args,match",
+    [
+        (["--figure", "{tmp}/f.png"], "give --scaling"),
+        (["--scaling", "--figure", "{tmp}"], "writable"),
+    ],
+)
 def test_bench_refuses_a_bad_figure_before_measuring(tmp_path, args, match):
     """``fwavsim bench --figure``: one line and exit 2 at once, not after the run."""
     from typer.testing import CliRunner

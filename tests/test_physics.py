@@ -61,9 +61,15 @@ def test_command_change_is_continuous(default_vehicle):
     angles, rates = [], []
     for k in range(400):
         if k == 50:
-            sim.set_command(WingbeatCommand(frequency_hz=28.0, amplitude_rad=1.2,
-                                            differential_amplitude_rad=0.2, bias_rad=0.1,
-                                            split_cycle=0.6))  # fmt: skip
+            sim.set_command(
+                WingbeatCommand(
+                    frequency_hz=28.0,
+                    amplitude_rad=1.2,
+                    differential_amplitude_rad=0.2,
+                    bias_rad=0.1,
+                    split_cycle=0.6,
+                )
+            )
         sim.step()
         angles.append(sim.loads().reference_angles_rad)
         rates.append(sim.data.qvel[sim.vehicle.joint_dof].copy())
@@ -76,8 +82,10 @@ def test_command_change_is_continuous(default_vehicle):
 
 def test_split_cycle_timing(default_vehicle):
     """With split-cycle s, the forward stroke takes s of the period."""
-    sim = Simulator(build_vehicle(default_vehicle, fixed_base=True),
-                    command=WingbeatCommand(25.0, 0.8, split_cycle=0.65))  # fmt: skip
+    sim = Simulator(
+        build_vehicle(default_vehicle, fixed_base=True),
+        command=WingbeatCommand(25.0, 0.8, split_cycle=0.65),
+    )
     phis = []
     for _ in range(int(2 / 25.0 / sim.dt)):
         sim.step()

@@ -21,9 +21,16 @@ from .conftest import short_episode
 from .test_l1 import StepWind
 
 SPEEDS = [0.0, 2.0, 4.0]  # coarse, for speed: fwavsim-default trims to 4 m/s with pitch bias
-FIGURE = {"type": "figure-eight", "position_m": [0.0, 0.0, 1.0],
-          "figure_eight": {"half_extents_m": [1.0, 0.5], "period_s": 8.0, "ramp_s": 2.0,
-                           "heading": "fixed"}}  # fmt: skip
+FIGURE = {
+    "type": "figure-eight",
+    "position_m": [0.0, 0.0, 1.0],
+    "figure_eight": {
+        "half_extents_m": [1.0, 0.5],
+        "period_s": 8.0,
+        "ramp_s": 2.0,
+        "heading": "fixed",
+    },
+}
 
 
 def _col(name: str) -> int:
@@ -33,8 +40,10 @@ def _col(name: str) -> int:
 @pytest.fixture(scope="module")
 def sweeps(default_vehicle):
     """The forward and backward sweeps of pid-gs's default trim tilt (40 deg)."""
-    return (cached_sweep(default_vehicle, SimConfig(), SPEEDS, 40.0),
-            cached_sweep(default_vehicle, SimConfig(), [-v for v in SPEEDS], 40.0))  # fmt: skip
+    return (
+        cached_sweep(default_vehicle, SimConfig(), SPEEDS, 40.0),
+        cached_sweep(default_vehicle, SimConfig(), [-v for v in SPEEDS], 40.0),
+    )
 
 
 def _fly(cfg, gs: bool, wind=None, tap=None):
@@ -47,8 +56,9 @@ def _fly(cfg, gs: bool, wind=None, tap=None):
         gains = PidGsControllerConfig(schedule_speeds_m_s=SPEEDS)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the schedule stops at 2 m/s (tested below)
-            controller = build_pid_gs(gains, cfg.vehicle, cfg.sim, setup.trim,
-                                      vehicle_inertia(setup.sim))  # fmt: skip
+            controller = build_pid_gs(
+                gains, cfg.vehicle, cfg.sim, setup.trim, vehicle_inertia(setup.sim)
+            )
     if tap is not None:
         update = controller.update
 
@@ -82,19 +92,25 @@ def test_schedule_interpolates_the_sweep(sweeps, default_vehicle):
         c, s = math.cos(r.tilt_rad), math.sin(r.tilt_rad)
         d = r.derivatives
         expected = {
-            "tilt_rad": r.tilt_rad, "amplitude_rad": r.command.amplitude_rad,
-            "bias_rad": r.command.bias_rad, "frequency_hz": r.command.frequency_hz,
-            "collective_n": r.weight_n / c, "drag_n": r.weight_n * s / c,
+            "tilt_rad": r.tilt_rad,
+            "amplitude_rad": r.command.amplitude_rad,
+            "bias_rad": r.command.bias_rad,
+            "frequency_hz": r.command.frequency_hz,
+            "collective_n": r.weight_n / c,
+            "drag_n": r.weight_n * s / c,
             "dT_damplitude": s * d["dFx_damplitude"] + c * d["dFz_damplitude"],
-            "dMx_ddiff_amplitude": d["dMx_ddiff_amplitude"] / c, "dMy_dbias": d["dMy_dbias"],
+            "dMx_ddiff_amplitude": d["dMx_ddiff_amplitude"] / c,
+            "dMy_dbias": d["dMy_dbias"],
             "dMz_ddiff_split_cycle": d["dMz_ddiff_split_cycle"] / c,
-            "pitch_bias_rad": r.command.pitch_bias_rad, "drag_slope_n_s_m": -d["dFx_dairspeed"],
-        }  # fmt: skip
+            "pitch_bias_rad": r.command.pitch_bias_rad,
+            "drag_slope_n_s_m": -d["dFx_dairspeed"],
+        }
         for name, value in expected.items():
             assert row[_col(name)] == pytest.approx(value, rel=1e-12, abs=1e-15), name
     for odd in ("tilt_rad", "bias_rad", "drag_n", "pitch_bias_rad"):
-        assert schedule.at(-4.0)[_col(odd)] == pytest.approx(-schedule.at(4.0)[_col(odd)],
-                                                             rel=0.02, abs=1e-3), odd  # fmt: skip
+        assert schedule.at(-4.0)[_col(odd)] == pytest.approx(
+            -schedule.at(4.0)[_col(odd)], rel=0.02, abs=1e-3
+        ), odd
     np.testing.assert_allclose(schedule.at(0.5), 0.75 * schedule.at(0.0) + 0.25 * schedule.at(2.0))
     tilts = [schedule.at(v)[_col("tilt_rad")] for v in np.linspace(-5.0, 5.0, 101)]
     assert np.all(np.diff(tilts) >= 0.0) and tilts[-1] > math.radians(40.0)
@@ -110,8 +126,13 @@ def test_schedule_interpolates_the_sweep(sweeps, default_vehicle):
     cfg = short_episode()
     setup = build_episode(cfg)
     with pytest.warns(UserWarning, match="schedule stops at 2 m/s.*; schedule stops at -2 m/s"):
-        build_pid_gs(PidGsControllerConfig(schedule_speeds_m_s=SPEEDS, trim_tilt_deg=None),
-                     cfg.vehicle, cfg.sim, setup.trim, vehicle_inertia(setup.sim))  # fmt: skip
+        build_pid_gs(
+            PidGsControllerConfig(schedule_speeds_m_s=SPEEDS, trim_tilt_deg=None),
+            cfg.vehicle,
+            cfg.sim,
+            setup.trim,
+            vehicle_inertia(setup.sim),
+        )
 
 
 def test_observer_estimates_a_constant_wind():
@@ -121,9 +142,12 @@ def test_observer_estimates_a_constant_wind():
     reads the difference between the rig's trim and free flight as wind)."""
     wind = -1.5
     estimates = []
-    _, t, summary, controller, _ = _fly(short_episode(duration_s=4.0), True,
-                                     StepWind(0.0, (wind, 0.0, 0.0)),
-                                     lambda c: estimates.append(c.wind_m_s.copy()))  # fmt: skip
+    _, t, summary, controller, _ = _fly(
+        short_episode(duration_s=4.0),
+        True,
+        StepWind(0.0, (wind, 0.0, 0.0)),
+        lambda c: estimates.append(c.wind_m_s.copy()),
+    )
     assert summary.termination_reason == "duration"
     estimates = np.array(estimates)
     assert np.all(np.abs(estimates[t >= 1.5, 0] - wind) < 0.2)
@@ -168,8 +192,13 @@ def test_l1_wraps_pid_gs():
     setup = build_episode(cfg)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        baseline = build_pid_gs(PidGsControllerConfig(schedule_speeds_m_s=SPEEDS), cfg.vehicle,
-                                cfg.sim, setup.trim, vehicle_inertia(setup.sim))  # fmt: skip
+        baseline = build_pid_gs(
+            PidGsControllerConfig(schedule_speeds_m_s=SPEEDS),
+            cfg.vehicle,
+            cfg.sim,
+            setup.trim,
+            vehicle_inertia(setup.sim),
+        )
     summary = run_episode(cfg, setup.sim, L1Augmented(baseline), setup.reference, [MemorySink()])
     assert summary.termination_reason == "duration"
     assert summary.stats["position_error_rms_m"] < 0.03  # measured 0.024 m; hover-pid 0.022 m

@@ -32,11 +32,23 @@ def test_aerodynamic_power_of_a_revolving_wing_is_its_drag_power():
     velocity, so the power is the strip sum of 0.5 rho C_D (w r)^3 dA."""
     planform, _ = V._rectangular_wing()
     alpha, rate = math.radians(40.0), 90.0
-    out, prev = V.strip_forces(planform, 10, V.rot_y(math.radians(50.0)),
-                               np.array([0.0, 0.0, rate]), np.zeros(3), np.zeros(3))  # fmt: skip
-    out, _ = V.strip_forces(planform, 10, V.rot_y(math.radians(50.0)),
-                            np.array([0.0, 0.0, rate]), np.zeros(3), np.zeros(3),
-                            prev=prev)  # fmt: skip
+    out, prev = V.strip_forces(
+        planform,
+        10,
+        V.rot_y(math.radians(50.0)),
+        np.array([0.0, 0.0, rate]),
+        np.zeros(3),
+        np.zeros(3),
+    )
+    out, _ = V.strip_forces(
+        planform,
+        10,
+        V.rot_y(math.radians(50.0)),
+        np.array([0.0, 0.0, rate]),
+        np.zeros(3),
+        np.zeros(3),
+        prev=prev,
+    )
     strips = planform.strips(10)
     _, cd = force_coefficients("fwavsim", alpha)
     expected = float(np.sum(0.5 * V.RHO * cd[0] * (rate * strips.r) ** 3 * strips.area))

@@ -24,12 +24,20 @@ from .test_config_properties import edge_values, must_refuse, names_field, walk
 CENTRE = np.array([0.5, -0.2, 1.5])
 FIGURES = {
     "level": dict(half_extents_m=(1.0, 0.5), period_s=8.0, ramp_s=3.0),
-    "tilted-path-laps": dict(half_extents_m=(1.5, 0.6), period_s=6.0, ramp_s=2.5, laps=2,
-                             tilt_rad=math.radians(35.0), axis_yaw_rad=math.radians(170.0),
-                             heading="path", yaw_rad=0.3),
-    "ramp-longer-than-a-lap": dict(half_extents_m=(0.4, 0.8), period_s=2.0, ramp_s=5.0,
-                                   heading="path"),
-}  # fmt: skip
+    "tilted-path-laps": dict(
+        half_extents_m=(1.5, 0.6),
+        period_s=6.0,
+        ramp_s=2.5,
+        laps=2,
+        tilt_rad=math.radians(35.0),
+        axis_yaw_rad=math.radians(170.0),
+        heading="path",
+        yaw_rad=0.3,
+    ),
+    "ramp-longer-than-a-lap": dict(
+        half_extents_m=(0.4, 0.8), period_s=2.0, ramp_s=5.0, heading="path"
+    ),
+}
 
 
 def figure(name: str) -> FigureEightReference:
@@ -75,14 +83,16 @@ def test_derivatives_are_those_of_the_position(name):
         if np.min(np.abs(cut - t)) < 2 * h:
             continue
         s, plus, minus = ref.sample(t), ref.sample(t + h), ref.sample(t - h)
-        np.testing.assert_allclose((plus.position - minus.position) / (2 * h), s.velocity,
-                                   atol=1e-7)  # fmt: skip
-        np.testing.assert_allclose((plus.velocity - minus.velocity) / (2 * h), s.acceleration,
-                                   atol=1e-6)  # fmt: skip
-        np.testing.assert_allclose((plus.acceleration - minus.acceleration) / (2 * h), s.jerk,
-                                   atol=1e-5)  # fmt: skip
-        assert (plus.yaw_rad - minus.yaw_rad) / (2 * h) == pytest.approx(ref.yaw_rate(t),
-                                                                         abs=1e-5)  # fmt: skip
+        np.testing.assert_allclose(
+            (plus.position - minus.position) / (2 * h), s.velocity, atol=1e-7
+        )
+        np.testing.assert_allclose(
+            (plus.velocity - minus.velocity) / (2 * h), s.acceleration, atol=1e-6
+        )
+        np.testing.assert_allclose(
+            (plus.acceleration - minus.acceleration) / (2 * h), s.jerk, atol=1e-5
+        )
+        assert (plus.yaw_rad - minus.yaw_rad) / (2 * h) == pytest.approx(ref.yaw_rate(t), abs=1e-5)
         checked += 1
     assert checked > 0.99 * len(times(ref))
 
@@ -100,8 +110,12 @@ def test_starts_at_rest_at_the_centre_and_is_continuous(name):
     eps = 1e-9
     for t in knots(ref):
         a, b = ref.sample(t - eps), ref.sample(t + eps)
-        for x, y in ((a.position, b.position), (a.velocity, b.velocity),
-                     (a.acceleration, b.acceleration), (a.jerk, b.jerk)):  # fmt: skip
+        for x, y in (
+            (a.position, b.position),
+            (a.velocity, b.velocity),
+            (a.acceleration, b.acceleration),
+            (a.jerk, b.jerk),
+        ):
             np.testing.assert_allclose(x, y, atol=1e-6)
         assert a.yaw_rad == pytest.approx(b.yaw_rad, abs=1e-6)
         assert ref.yaw_rate(t - eps) == pytest.approx(ref.yaw_rate(t + eps), abs=1e-6)
@@ -116,8 +130,9 @@ def test_laps_end_at_rest_at_the_centre():
     for t in (ref.end_s, ref.end_s + 3.0):
         s = ref.sample(t)
         np.testing.assert_allclose(s.position, CENTRE, atol=1e-12)
-        np.testing.assert_allclose(np.concatenate([s.velocity, s.acceleration, s.jerk]), 0.0,
-                                   atol=1e-12)  # fmt: skip
+        np.testing.assert_allclose(
+            np.concatenate([s.velocity, s.acceleration, s.jerk]), 0.0, atol=1e-12
+        )
         assert ref.phase(t)[0] == pytest.approx(4 * math.pi)
     assert np.linalg.norm(ref.sample(ref.end_s - 1.0).velocity) > 0.1
     # The heading at rest is where the figure starts and ends moving: the same.
@@ -130,8 +145,12 @@ def test_periodic_after_the_ramp(name):
     end = ref.end_s - ref.ramp_s - ref.period_s if ref.end_s else ref.ramp_s + 2 * ref.period_s
     for t in np.linspace(ref.ramp_s, end, 200):
         s, later = ref.sample(t), ref.sample(t + ref.period_s)
-        for x, y in ((s.position, later.position), (s.velocity, later.velocity),
-                     (s.acceleration, later.acceleration), (s.jerk, later.jerk)):  # fmt: skip
+        for x, y in (
+            (s.position, later.position),
+            (s.velocity, later.velocity),
+            (s.acceleration, later.acceleration),
+            (s.jerk, later.jerk),
+        ):
             np.testing.assert_allclose(x, y, atol=1e-9)
         assert s.yaw_rad == pytest.approx(later.yaw_rad, abs=1e-9)
     # Not during the ramp: there the phase lags the full-rate one.
@@ -165,15 +184,24 @@ def test_fixed_heading_holds_the_yaw():
     assert ref.yaw_rate(5.0) == 0.0
 
 
-@pytest.mark.parametrize(("axis_deg", "crosses_pi"), [(0.0, True), (100.0, False),
-                                                     (180.0, True), (-135.0, True)])  # fmt: skip
+@pytest.mark.parametrize(
+    ("axis_deg", "crosses_pi"), [(0.0, True), (100.0, False), (180.0, True), (-135.0, True)]
+)
 def test_path_heading_follows_the_velocity_continuously(axis_deg, crosses_pi):
     """Nose along the horizontal velocity (plus yaw_rad) while moving, along the direction
     it starts in at rest, and unwrapped: no 2 pi jumps when the heading crosses +-pi."""
     offset = 0.4
-    ref = FigureEightReference(CENTRE, (1.0, 0.5), 5.0, axis_yaw_rad=math.radians(axis_deg),
-                               tilt_rad=math.radians(50.0), heading="path", yaw_rad=offset,
-                               ramp_s=2.0, laps=2)  # fmt: skip
+    ref = FigureEightReference(
+        CENTRE,
+        (1.0, 0.5),
+        5.0,
+        axis_yaw_rad=math.radians(axis_deg),
+        tilt_rad=math.radians(50.0),
+        heading="path",
+        yaw_rad=offset,
+        ramp_s=2.0,
+        laps=2,
+    )
     ts = np.arange(0.0, ref.end_s, 0.002)
     yaws = np.array([ref.sample(t).yaw_rad for t in ts])
     assert np.abs(np.diff(yaws)).max() < 0.02
@@ -195,21 +223,42 @@ def test_path_heading_follows_the_velocity_continuously(axis_deg, crosses_pi):
 # ---------------------------------------------------------------------- configuration
 def figure_episode(figure_eight: dict, position_m=(0.0, 0.0, 1.0), **reference) -> dict:
     data = default_episode_dict()
-    data["reference"] = {"type": "figure-eight", "position_m": list(position_m),
-                         "figure_eight": figure_eight, **reference}  # fmt: skip
+    data["reference"] = {
+        "type": "figure-eight",
+        "position_m": list(position_m),
+        "figure_eight": figure_eight,
+        **reference,
+    }
     return data
 
 
 def test_config_builds_the_reference():
-    data = figure_episode({"half_extents_m": [1.2, 0.4], "period_s": 6.0, "axis_yaw_deg": 30.0,
-                           "tilt_deg": 20.0, "heading": "path", "ramp_s": 1.5, "laps": 3},
-                          position_m=(1.0, 2.0, 1.5), yaw_deg=10.0)  # fmt: skip
+    data = figure_episode(
+        {
+            "half_extents_m": [1.2, 0.4],
+            "period_s": 6.0,
+            "axis_yaw_deg": 30.0,
+            "tilt_deg": 20.0,
+            "heading": "path",
+            "ramp_s": 1.5,
+            "laps": 3,
+        },
+        position_m=(1.0, 2.0, 1.5),
+        yaw_deg=10.0,
+    )
     data["initial"] = {"position_m": [1.0, 2.0, 1.5]}
     ref = build_episode(episode_from_dict(data)).reference
-    expected = FigureEightReference((1.0, 2.0, 1.5), (1.2, 0.4), 6.0,
-                                    axis_yaw_rad=math.radians(30.0), tilt_rad=math.radians(20.0),
-                                    heading="path", yaw_rad=math.radians(10.0), ramp_s=1.5,
-                                    laps=3)  # fmt: skip
+    expected = FigureEightReference(
+        (1.0, 2.0, 1.5),
+        (1.2, 0.4),
+        6.0,
+        axis_yaw_rad=math.radians(30.0),
+        tilt_rad=math.radians(20.0),
+        heading="path",
+        yaw_rad=math.radians(10.0),
+        ramp_s=1.5,
+        laps=3,
+    )
     assert isinstance(ref, FigureEightReference) and ref.end_s == 19.5
     for t in (0.0, 0.7, 4.0, 19.0):
         a, b = ref.sample(t), expected.sample(t)
@@ -228,9 +277,14 @@ def test_config_builds_the_reference():
 def test_peaks_are_those_of_the_reference(fields):
     """The schema's peaks (checked at load) are the maxima of the reference's samples."""
     cfg = FigureEightConfig(**fields)
-    ref = FigureEightReference((0.0, 0.0, 1.0), cfg.half_extents_m, cfg.period_s,
-                               tilt_rad=math.radians(cfg.tilt_deg), heading="path",
-                               ramp_s=cfg.ramp_s)  # fmt: skip
+    ref = FigureEightReference(
+        (0.0, 0.0, 1.0),
+        cfg.half_extents_m,
+        cfg.period_s,
+        tilt_rad=math.radians(cfg.tilt_deg),
+        heading="path",
+        ramp_s=cfg.ramp_s,
+    )
     ts = np.linspace(0.0, cfg.ramp_s + cfg.period_s, 20001)
     samples = [ref.sample(t) for t in ts]
     speed = max(np.linalg.norm(s.velocity) for s in samples)
@@ -282,8 +336,9 @@ def test_figure_and_heading_that_pass():
     """The limits are the figure's own: the same thin figure is fine with a fixed heading,
     and a fast small one is fine when its peaks are."""
     assert episode_from_dict(figure_episode({"half_extents_m": [1.0, 0.05]}))
-    assert episode_from_dict(figure_episode({"half_extents_m": [0.2, 0.1], "period_s": 1.5,
-                                             "ramp_s": 1.0}))  # fmt: skip
+    assert episode_from_dict(
+        figure_episode({"half_extents_m": [0.2, 0.1], "period_s": 1.5, "ramp_s": 1.0})
+    )
     # Another reference type ignores the section (its values still in their ranges).
     data = figure_episode({"period_s": 1.0})
     data["reference"]["type"] = "hover"
@@ -298,9 +353,12 @@ def test_lowest_point_above_the_ground():
     assert episode_from_dict(level)
     tilted = copy.deepcopy(level)
     tilted["reference"]["figure_eight"]["tilt_deg"] = -45.0
-    with pytest.raises(ConfigError, match=r"the figure-eight's lowest point z=-0\.0535534 "
-                       r"\(reference\.position_m z=0\.3 - reference\.figure_eight\.half_extents_m "
-                       r"b=0\.5 x \|sin tilt_deg=-45\.0\|\) is below the ground"):  # fmt: skip
+    with pytest.raises(
+        ConfigError,
+        match=r"the figure-eight's lowest point z=-0\.0535534 "
+        r"\(reference\.position_m z=0\.3 - reference\.figure_eight\.half_extents_m "
+        r"b=0\.5 x \|sin tilt_deg=-45\.0\|\) is below the ground",
+    ):
         episode_from_dict(tilted)
     tilted["scene"] = {"ground": False}
     assert episode_from_dict(tilted)
@@ -346,10 +404,19 @@ def test_every_figure_field_is_bounded_and_named():
 def test_hover_pid_flies_the_figure_eight(heading, max_rmse_m, max_yaw_rms_deg):
     """hover-pid from hover at the centre through the 2 s ramp and 4 s of a 2 x 1 m
     figure (half-extents 1.0 x 0.5 m, 8 s laps, peak 1.1 m/s and 1.3 m/s^2)."""
-    cfg = short_episode(duration_s=6.0, reference={
-        "type": "figure-eight", "position_m": [0.0, 0.0, 1.0],
-        "figure_eight": {"half_extents_m": [1.0, 0.5], "period_s": 8.0, "ramp_s": 2.0,
-                         "heading": heading}})  # fmt: skip
+    cfg = short_episode(
+        duration_s=6.0,
+        reference={
+            "type": "figure-eight",
+            "position_m": [0.0, 0.0, 1.0],
+            "figure_eight": {
+                "half_extents_m": [1.0, 0.5],
+                "period_s": 8.0,
+                "ramp_s": 2.0,
+                "heading": heading,
+            },
+        },
+    )
     setup = build_episode(cfg)
     sink = MemorySink()
     summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink])

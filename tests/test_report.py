@@ -42,8 +42,12 @@ def _episode(out, **changes):
 def with_sensors(tmp_path_factory):
     """A hover episode in a room with an IMU, a LiDAR and a camera, and its report."""
     base = tmp_path_factory.mktemp("sensors")
-    ep = _episode(base, reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]},
-                  scene={"type": "room"}, sensors=SENSORS)  # fmt: skip
+    ep = _episode(
+        base,
+        reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]},
+        scene={"type": "room"},
+        sensors=SENSORS,
+    )
     return ep, write_report(ep, base / "report"), base / "report"
 
 

@@ -18,8 +18,12 @@ from fwavsim.pipeline import build_episode
 from fwavsim.sim.episode import run_episode
 
 SHORT = {"duration_s": 1.0, "wind_speed_m_s": (1.0, 3.0)}
-RANDOMIZED = {"mass_fraction": 0.1, "inertia_fraction": 0.2, "wingbeat_frequency_fraction": 0.05,
-              "servo_bandwidth_fraction": 0.2}  # fmt: skip
+RANDOMIZED = {
+    "mass_fraction": 0.1,
+    "inertia_fraction": 0.2,
+    "wingbeat_frequency_fraction": 0.05,
+    "servo_bandwidth_fraction": 0.2,
+}
 
 
 def _quiet():
@@ -180,13 +184,33 @@ def test_ppo_cli_writes_model_curve_and_resumes(tmp_path, monkeypatch):
     config = tmp_path / "env.toml"
     config.write_text("duration_s = 1.0\nwind_speed_m_s = [0.0, 1.0]\n")
     out = tmp_path / "ppo"
-    args = ["train", "ppo", "--env", "fwavsim/Hover-v0", "--config", str(config), "--envs", "2",
-            "--seed", "3", "--out", str(out), "--checkpoint-every", "1024"]  # fmt: skip
+    args = [
+        "train",
+        "ppo",
+        "--env",
+        "fwavsim/Hover-v0",
+        "--config",
+        str(config),
+        "--envs",
+        "2",
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+        "--checkpoint-every",
+        "1024",
+    ]
     rollout = 2 * HYPERPARAMETERS["n_steps"]  # env-steps per rollout on 2 envs
     result = CliRunner().invoke(app, [*args, "--timesteps", str(2 * rollout)])
     assert result.exit_code == 0, result.output
-    for name in ("model.zip", "vecnormalize.pkl", "policy.npz", "curve.csv", "curve.png",
-                 "train.json"):  # fmt: skip
+    for name in (
+        "model.zip",
+        "vecnormalize.pkl",
+        "policy.npz",
+        "curve.csv",
+        "curve.png",
+        "train.json",
+    ):
         assert (out / name).is_file(), name
     info = json.loads((out / "train.json").read_text())
     assert info["seed"] == 3 and info["timesteps"] == info["env_steps"] == 2 * rollout
@@ -262,8 +286,9 @@ def test_bad_policy_file_is_one_clear_error(tmp_path):
     cfg = _ppo_episode(1.0, tmp_path / "missing.npz")
     with pytest.raises(ValueError, match=r"controller\.policy"):
         build_episode(cfg)
-    cfg = episode_from_dict({**cfg.model_dump(mode="json"),
-                             "controller": {"type": "ppo", "rate_hz": 250.0}})  # fmt: skip
+    cfg = episode_from_dict(
+        {**cfg.model_dump(mode="json"), "controller": {"type": "ppo", "rate_hz": 250.0}}
+    )
     with pytest.raises(ValueError, match="inner rate"):
         build_episode(cfg)
 
@@ -290,8 +315,10 @@ def test_a_policy_alone_flies_as_in_the_env(tmp_path):
 
     rng = np.random.default_rng(2)
     sizes = [27, 16, 4]
-    weights = [(rng.normal(0.0, 0.05, (o, i)), rng.normal(0.0, 0.05, o))
-               for i, o in itertools.pairwise(sizes)]  # fmt: skip
+    weights = [
+        (rng.normal(0.0, 0.05, (o, i)), rng.normal(0.0, 0.05, o))
+        for i, o in itertools.pairwise(sizes)
+    ]
     env_cfg = FlightEnvConfig(duration_s=1.0, wind_speed_m_s=(0.0, 0.0))
     meta = {"env_config": env_cfg.model_dump(mode="json"), "epsilon": 1e-8}
     MlpPolicy(weights, np.zeros(27), np.ones(27), 10.0, 1e-8, meta).save(tmp_path / "p.npz")
@@ -315,10 +342,24 @@ def test_imu_samples_in_the_observation():
     by g and 10 rad/s. Hovering on pid-gs the specific force rocks by g's at the wingbeat
     frequency; its mean over the wingbeat is about 1 g up the body z axis."""
     _quiet()
-    groups = ["position_error", "velocity_error", "velocity", "attitude", "angular_rate",
-              "reference", "last_action", "imu"]  # fmt: skip
-    env = gym.make("fwavsim/Hover-v0", baseline="pid-gs", duration_s=1.0,
-                   wind_speed_m_s=(0.0, 0.0), observation=groups, imu_samples=40)  # fmt: skip
+    groups = [
+        "position_error",
+        "velocity_error",
+        "velocity",
+        "attitude",
+        "angular_rate",
+        "reference",
+        "last_action",
+        "imu",
+    ]
+    env = gym.make(
+        "fwavsim/Hover-v0",
+        baseline="pid-gs",
+        duration_s=1.0,
+        wind_speed_m_s=(0.0, 0.0),
+        observation=groups,
+        imu_samples=40,
+    )
     check_env(env.unwrapped, skip_render_check=True)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (27 + 240,)

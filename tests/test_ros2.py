@@ -32,28 +32,44 @@ pytestmark = pytest.mark.serial
 pytest.importorskip("cyclonedds")
 NODES = Path(__file__).parent / "ros2"
 DOMAIN = 57  # apart from the default 0, so that nothing else on the machine joins in
-HOVER = {"duration_s": 1.0, "reference": {"type": "hover", "position_m": [0.0, 0.0, 1.0]},
-         "wind": {"type": "constant"}}  # fmt: skip
+HOVER = {
+    "duration_s": 1.0,
+    "reference": {"type": "hover", "position_m": [0.0, 0.0, 1.0]},
+    "wind": {"type": "constant"},
+}
 
 
 def _cfg(**bridge):
     sensors = bridge.pop("sensors", {"imu": {"rate_hz": 1000.0}})
     layer = {**HOVER, **bridge.pop("episode", {})}
-    return episode_with(layer, {"sensors": sensors, "bridge": {
-        "loopback": True, "domain_id": DOMAIN, "discovery_s": 2.0, **bridge}})  # fmt: skip
+    return episode_with(
+        layer,
+        {
+            "sensors": sensors,
+            "bridge": {"loopback": True, "domain_id": DOMAIN, "discovery_s": 2.0, **bridge},
+        },
+    )
 
 
 def ros_env() -> dict:
-    return {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN),
-            "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-            "FASTDDS_DEFAULT_PROFILES_FILE": str(MSGS_PACKAGE.parent / "fastdds_loopback.xml")}  # fmt: skip
+    return {
+        **os.environ,
+        "ROS_DOMAIN_ID": str(DOMAIN),
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "FASTDDS_DEFAULT_PROFILES_FILE": str(MSGS_PACKAGE.parent / "fastdds_loopback.xml"),
+    }
 
 
 def _node(script: str, *args: str) -> subprocess.Popen:
     """Start a node of tests/ros2 and wait for its ``ready``."""
     pytest.importorskip("rclpy")
-    proc = subprocess.Popen([sys.executable, str(NODES / script), *args], env=ros_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, str(NODES / script), *args],
+        env=ros_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     line = proc.stdout.readline()
     if line.strip() != "ready":
         proc.kill()
@@ -77,10 +93,17 @@ def test_rclpy_receives_every_topic_equal_to_the_files(tmp_path):
     frames and values equal the episode's CSVs and sensor files, every message of every
     topic arrives, and each topic's rate is the configured one, in stamps and in wall
     time (paced)."""
-    sensors = {"imu": {"rate_hz": 200.0}, "lidar": {"columns": 180},
-               "camera": {"preset": "ov7251", "rate_hz": 10.0, "width": 80, "height": 60}}  # fmt: skip
-    cfg = _cfg(sensors=sensors, mode="fast", ground_truth_rate_hz=200.0,
-               episode={"duration_s": 0.6, "scene": {"type": "room"}})  # fmt: skip
+    sensors = {
+        "imu": {"rate_hz": 200.0},
+        "lidar": {"columns": 180},
+        "camera": {"preset": "ov7251", "rate_hz": 10.0, "width": 80, "height": 60},
+    }
+    cfg = _cfg(
+        sensors=sensors,
+        mode="fast",
+        ground_truth_rate_hz=200.0,
+        episode={"duration_s": 0.6, "scene": {"type": "room"}},
+    )
     listener = _node("listener.py", str(tmp_path / "got.json"), "--idle", "3")
     from cyclonedds.core import Policy, Qos
     from cyclonedds.sub import DataReader
@@ -112,13 +135,23 @@ def test_rclpy_receives_every_topic_equal_to_the_files(tmp_path):
     state, imu = ep.table("state"), ep.table("imu")
     gt = {k: v[::10] for k, v in state.items()}  # 2 kHz rows, 200 Hz topics
     # Every message of every topic, in order, stamped with the episode's times.
-    expect = {"/ground_truth/odometry": gt["t_us"], "/wind": gt["t_us"],
-              "/wing/left/wrench": gt["t_us"], "/wing/right/wrench": gt["t_us"],
-              "/imu": imu["t_us"], "/lidar/points": ep.table("lidar")["t_us"],
-              "/lidar/boxes": ep.table("lidar")["t_us"]}  # fmt: skip
+    expect = {
+        "/ground_truth/odometry": gt["t_us"],
+        "/wind": gt["t_us"],
+        "/wing/left/wrench": gt["t_us"],
+        "/wing/right/wrench": gt["t_us"],
+        "/imu": imu["t_us"],
+        "/lidar/points": ep.table("lidar")["t_us"],
+        "/lidar/boxes": ep.table("lidar")["t_us"],
+    }
     camera = ep.table("camera")
-    for topic in ("/camera/image_raw", "/camera/camera_info", "/camera/depth/image_raw",
-                  "/camera/segmentation/class", "/camera/segmentation/instance"):  # fmt: skip
+    for topic in (
+        "/camera/image_raw",
+        "/camera/camera_info",
+        "/camera/depth/image_raw",
+        "/camera/segmentation/class",
+        "/camera/segmentation/instance",
+    ):
         expect[topic] = camera["t_mid_us"].astype(np.int64)  # mid-exposure, as the bag, EuRoC
     assert np.all(camera["t_mid_us"] > camera["t_us"])  # not the exposure's start
     clock_us = np.arange(0, summary.ticks * 100, 2000)  # 500 Hz controller, dt 0.1 ms
@@ -139,8 +172,12 @@ def test_rclpy_receives_every_topic_equal_to_the_files(tmp_path):
         if frame:
             assert {r["frame"] for r in got[topic]} == {frame}, topic
     # The rates: each topic's stamp step is its configured period exactly ...
-    for topic, period_us in (("/ground_truth/odometry", 5000), ("/imu", 5000),
-                             ("/clock", 2000), ("/lidar/points", 100_000)):  # fmt: skip
+    for topic, period_us in (
+        ("/ground_truth/odometry", 5000),
+        ("/imu", 5000),
+        ("/clock", 2000),
+        ("/lidar/points", 100_000),
+    ):
         steps = np.diff(epoch_ns + expect[topic] * 1000)
         assert set(steps) == {period_us * 1000}, topic
     # ... and the frames' exposures start at the camera's period (their mid-exposure
@@ -148,29 +185,33 @@ def test_rclpy_receives_every_topic_equal_to_the_files(tmp_path):
     assert set(np.diff(camera["t_us"])) == {100_000}
     # Values, as in the CSVs.
     odo = got["/ground_truth/odometry"]
-    np.testing.assert_array_equal([r["p"] for r in odo], np.column_stack(
-        [gt["px"], gt["py"], gt["pz"]]))  # fmt: skip
-    np.testing.assert_array_equal([r["q"] for r in odo], np.column_stack(
-        [gt["qw"], gt["qx"], gt["qy"], gt["qz"]]))  # fmt: skip
-    np.testing.assert_array_equal([r["w"] for r in odo], np.column_stack(
-        [gt["wx"], gt["wy"], gt["wz"]]))  # fmt: skip
+    np.testing.assert_array_equal(
+        [r["p"] for r in odo], np.column_stack([gt["px"], gt["py"], gt["pz"]])
+    )
+    np.testing.assert_array_equal(
+        [r["q"] for r in odo], np.column_stack([gt["qw"], gt["qx"], gt["qy"], gt["qz"]])
+    )
+    np.testing.assert_array_equal(
+        [r["w"] for r in odo], np.column_stack([gt["wx"], gt["wy"], gt["wz"]])
+    )
     assert {r["child"] for r in odo} == {"base_link"}
-    np.testing.assert_array_equal([r["gyro"] for r in got["/imu"]], np.column_stack(
-        [imu["gx"], imu["gy"], imu["gz"]])[received["/imu"]])  # fmt: skip
+    np.testing.assert_array_equal(
+        [r["gyro"] for r in got["/imu"]],
+        np.column_stack([imu["gx"], imu["gy"], imu["gz"]])[received["/imu"]],
+    )
     assert got["/imu"][0]["gyro_cov"][0] > 0  # from the noise model
-    np.testing.assert_array_equal([r["t"][2] for r in got["/wing/right/wrench"]],
-                                  gt["torque_r_z"])  # fmt: skip
+    np.testing.assert_array_equal([r["t"][2] for r in got["/wing/right/wrench"]], gt["torque_r_z"])
     np.testing.assert_array_equal([r["v"][0] for r in got["/wind"]], gt["wind_body_x"])
     # Sensor payloads: the very bytes the bag export builds from the files.
     for i, rec in zip(received["/lidar/points"], got["/lidar/points"]):
         scan = ep.scan(i)
         assert rec["width"] == len(scan["points"]) and rec["point_step"] == 28
-        (_, _, cloud), _ = build.serialized(0, build.scan(int(ep.table("lidar")["t_us"][i]),
-                                                          scan))  # fmt: skip
+        (_, _, cloud), _ = build.serialized(0, build.scan(int(ep.table("lidar")["t_us"][i]), scan))
         msg = typestore().deserialize_cdr(cloud, "sensor_msgs/msg/PointCloud2")
         assert rec["sha"] == hashlib.sha256(bytes(msg.data)).hexdigest()
         assert [b["instance"] for b in scan["boxes"]] == [
-            str(x) for x in got["/lidar/boxes"][i]["ids"]]  # fmt: skip
+            str(x) for x in got["/lidar/boxes"][i]["ids"]
+        ]
     k = int(np.searchsorted(received["/camera/image_raw"], 1))
     i = received["/camera/image_raw"][k]
     frame = ep.frame(i)
@@ -178,21 +219,28 @@ def test_rclpy_receives_every_topic_equal_to_the_files(tmp_path):
     assert image["encoding"] == "rgb8" and image["size"] == [80, 60]
     assert image["sha"] == hashlib.sha256(frame["rgb"].tobytes()).hexdigest()
     assert {r["encoding"] for r in got["/camera/depth/image_raw"]} == {"32FC1"}
-    classes = dict(zip(received["/camera/segmentation/class"],
-                       got["/camera/segmentation/class"]))  # fmt: skip
+    classes = dict(zip(received["/camera/segmentation/class"], got["/camera/segmentation/class"]))
     if i in classes:
-        assert classes[i]["sha"] == hashlib.sha256(
-            frame["class_id"].astype(np.uint8).tobytes()).hexdigest()  # fmt: skip
+        assert (
+            classes[i]["sha"]
+            == hashlib.sha256(frame["class_id"].astype(np.uint8).tobytes()).hexdigest()
+        )
     # /tf: odom -> base_link at each ground-truth row, the pose of the odometry.
     samples = tf.take(N=100000)
     assert len(samples) == len(gt["t_us"])
     first = samples[3].transforms
     assert [(x.header.frame_id, x.child_frame_id) for x in first] == [
-        ("odom", "base_link"), ("odom", "cog")]  # fmt: skip
+        ("odom", "base_link"),
+        ("odom", "cog"),
+    ]
     assert first[0].transform.translation.z == gt["pz"][3]
     (latched,) = static.take(N=10)
-    assert {x.child_frame_id for x in latched.transforms} == {"odom", "imu", "lidar",
-                                                              "camera_optical"}  # fmt: skip
+    assert {x.child_frame_id for x in latched.transforms} == {
+        "odom",
+        "imu",
+        "lidar",
+        "camera_optical",
+    }
     tf_side.close()
 
 
@@ -204,10 +252,19 @@ def test_paced_rates_follow_the_wall_clock(tmp_path):
     0.1 to 20 ms, and one 142 ms stall), so it is reported, not asserted; the schedule's
     logic, on time and catching up after a stall, is tested on a virtual clock
     (tests/test_bridge_pacing.py)."""
-    cfg = _cfg(mode="paced", real_time_factor=0.5, ground_truth_rate_hz=200.0,
-               episode={"duration_s": 1.5})  # fmt: skip
-    listener = _node("listener.py", str(tmp_path / "got.json"), "--idle", "1", "--topics",
-                     "/clock", "/imu", "/ground_truth/odometry")  # fmt: skip
+    cfg = _cfg(
+        mode="paced", real_time_factor=0.5, ground_truth_rate_hz=200.0, episode={"duration_s": 1.5}
+    )
+    listener = _node(
+        "listener.py",
+        str(tmp_path / "got.json"),
+        "--idle",
+        "1",
+        "--topics",
+        "/clock",
+        "/imu",
+        "/ground_truth/odometry",
+    )
     summary, stats = _bridge(cfg, tmp_path / "run")
     listener.wait(timeout=60)
     assert summary.completed
@@ -264,11 +321,17 @@ def test_lockstep_hover_through_setpoints(tmp_path):
     up; the onboard controller flies there, in lockstep, as close as it flies to the same
     point given as its own reference."""
     target = [0.1, 0.0, 1.05]
-    cfg = _cfg(mode="lockstep", input="setpoint", input_rate_hz=50.0,
-               episode={"duration_s": 2.0})  # fmt: skip
+    cfg = _cfg(mode="lockstep", input="setpoint", input_rate_hz=50.0, episode={"duration_s": 2.0})
     (tmp_path / "cfg.json").write_text(json.dumps(cfg.model_dump(mode="json")))
-    node = _node("hover_controller.py", "setpoint", str(tmp_path / "cfg.json"), "--target",
-                 *map(str, target), "--every", "10")  # fmt: skip
+    node = _node(
+        "hover_controller.py",
+        "setpoint",
+        str(tmp_path / "cfg.json"),
+        "--target",
+        *map(str, target),
+        "--every",
+        "10",
+    )
     summary, stats = _bridge(cfg, tmp_path / "run")
     node.terminate()
     node.wait(timeout=30)
@@ -291,10 +354,18 @@ def test_killed_subscriber_neither_stops_nor_slows_the_run(tmp_path):
     """SIGKILL the rclpy subscriber mid-run (its reliable subscriptions matched, never to
     acknowledge again): the paced run keeps its schedule to the end, publishes every row,
     and writes complete files."""
-    cfg = _cfg(mode="paced", real_time_factor=0.5, ground_truth_rate_hz=200.0,
-               episode={"duration_s": 1.5})  # fmt: skip
-    listener = _node("listener.py", str(tmp_path / "got.json"), "--topics", "/clock", "/imu",
-                     "/ground_truth/odometry", "/wing/left/wrench")  # fmt: skip
+    cfg = _cfg(
+        mode="paced", real_time_factor=0.5, ground_truth_rate_hz=200.0, episode={"duration_s": 1.5}
+    )
+    listener = _node(
+        "listener.py",
+        str(tmp_path / "got.json"),
+        "--topics",
+        "/clock",
+        "/imu",
+        "/ground_truth/odometry",
+        "/wing/left/wrench",
+    )
     killed = {}
 
     def kill_soon(_bridge):
@@ -358,7 +429,8 @@ def _wingbeat_msg(build: Messages, t_us: int, command):
     from fwavsim.bridge.messages import WINGBEAT_FIELDS, T
 
     return T["fwavsim_msgs/msg/WingbeatCommand"](
-        header=build.header(t_us, ""), **dict(zip(WINGBEAT_FIELDS, command.as_array().tolist())))  # fmt: skip
+        header=build.header(t_us, ""), **dict(zip(WINGBEAT_FIELDS, command.as_array().tolist()))
+    )
 
 
 def test_custom_wingbeat_message_and_the_failsafe(tmp_path):
@@ -402,8 +474,9 @@ def test_injected_latency_delays_each_command_by_its_amount(tmp_path):
     from dataclasses import replace
 
     def make(t_us):  # amplitude = trim + 1e-6 rad per ms of the stamp: traceable
-        return _wingbeat_msg(build, t_us, replace(trim, amplitude_rad=trim.amplitude_rad
-                                                  + 1e-6 * t_us / 1000))  # fmt: skip
+        return _wingbeat_msg(
+            build, t_us, replace(trim, amplitude_rad=trim.amplitude_rad + 1e-6 * t_us / 1000)
+        )
 
     summary, stats = _answering(cfg, "/fwavsim/wingbeat_command", make, tmp_path / "run")
     assert summary.completed and stats["timeouts"] == 0, stats
@@ -419,8 +492,7 @@ def test_trajectory_setpoint_message_is_the_reference(tmp_path):
     onboard controller's reference, as control.csv records it."""
     from fwavsim.bridge.messages import T
 
-    cfg = _cfg(mode="lockstep", input="setpoint", input_rate_hz=100.0,
-               episode={"duration_s": 0.3})  # fmt: skip
+    cfg = _cfg(mode="lockstep", input="setpoint", input_rate_hz=100.0, episode={"duration_s": 0.3})
     build = Messages({"config": cfg.model_dump(mode="json")})
 
     def make(t_us):
@@ -430,7 +502,8 @@ def test_trajectory_setpoint_message_is_the_reference(tmp_path):
             position=T["geometry_msgs/msg/Point"](x=0.1 * s, y=0.0, z=1.0),
             velocity=T["geometry_msgs/msg/Vector3"](x=0.1, y=0.0, z=0.0),
             acceleration=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.01),
-            yaw_rad=0.05)  # fmt: skip
+            yaw_rad=0.05,
+        )
 
     summary, stats = _answering(cfg, "/fwavsim/setpoint", make, tmp_path / "run")
     assert summary.completed and stats["timeouts"] == 0, stats
@@ -451,8 +524,9 @@ def test_shipped_idl_is_what_rosidl_generates(tmp_path):
     from rosidl_parser.parser import parse_idl_file
 
     for msg in sorted((MSGS_PACKAGE / "msg").glob("*.msg")):
-        out = adapter.convert_msg_to_idl(MSGS_PACKAGE.resolve(), "fwavsim_msgs",
-                                         Path("msg") / msg.name, tmp_path)  # fmt: skip
+        out = adapter.convert_msg_to_idl(
+            MSGS_PACKAGE.resolve(), "fwavsim_msgs", Path("msg") / msg.name, tmp_path
+        )
         assert out.read_text() == msg.with_suffix(".idl").read_text(), msg.name
         parse_idl_file(IdlLocator(MSGS_PACKAGE, Path("msg") / f"{msg.stem}.idl"))
 
@@ -480,8 +554,14 @@ def test_foxglove_view_serves_the_bag_bytes(tmp_path):
                 if msg["op"] == "advertise":
                     channels.update({c["topic"]: c for c in msg["channels"]})
             got["channels"] = channels
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": 7, "channelId": channels["/imu"]["id"]}]}))  # fmt: skip
+            ws.send(
+                json.dumps(
+                    {
+                        "op": "subscribe",
+                        "subscriptions": [{"id": 7, "channelId": channels["/imu"]["id"]}],
+                    }
+                )
+            )
             subscribed.set()
             try:
                 while True:
@@ -525,8 +605,11 @@ def test_bridge_config_errors_name_the_field(tmp_path):
     def load(**bridge):
         return episode_from_dict({**default_episode_dict(), "bridge": bridge})
 
-    with pytest.raises(ConfigError, match=r"bridge.input_rate_hz=300.0 must divide "
-                                          r"controller.rate_hz \(500 Hz\)"):  # fmt: skip
+    with pytest.raises(
+        ConfigError,
+        match=r"bridge.input_rate_hz=300.0 must divide "
+        r"controller.rate_hz \(500 Hz\)",
+    ):
         load(input_rate_hz=300.0)
     with pytest.raises(ConfigError, match=r"bridge.ground_truth_rate_hz=3000.0 must divide"):
         load(ground_truth_rate_hz=3000.0)
@@ -534,13 +617,21 @@ def test_bridge_config_errors_name_the_field(tmp_path):
         load(mode="realtime")
     with pytest.raises(ConfigError, match=r"bridge.domain_id"):
         load(domain_id=300)
-    proc = subprocess.run([sys.executable, "-m", "fwavsim.cli", "bridge", "--rtf", "-1"],
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", "bridge", "--rtf", "-1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2 and "bridge.real_time_factor" in proc.stderr
     assert "Traceback" not in proc.stderr
-    proc = subprocess.run([sys.executable, "-m", "fwavsim.cli", "bridge", "--topics",
-                           "--input", "setpoint"], capture_output=True, text=True,
-                          timeout=120, env={**os.environ, "COLUMNS": "160"})  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", "bridge", "--topics", "--input", "setpoint"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "COLUMNS": "160"},
+    )
     assert proc.returncode == 0, proc.stderr
     for topic in ("/clock", "/tf_static", "/ground_truth/odometry", "/fwavsim/setpoint/pose"):
         assert topic in proc.stdout
@@ -570,14 +661,18 @@ def test_packed_rows_are_rosbags_bytes():
         x[:, 3:7] = q  # qw qx qy qz
         cols = {c: x[:, j] for j, c in enumerate(STATE_NEEDS)}
         packed = build.state_rows(t_us, x)
-        one = [(int(t), topic, serialize(topic, msg)) for i, t in enumerate(t_us)
-               for topic, msg in build.state(int(t), cols, i)]  # fmt: skip
+        one = [
+            (int(t), topic, serialize(topic, msg))
+            for i, t in enumerate(t_us)
+            for topic, msg in build.state(int(t), cols, i)
+        ]
         assert packed == one
         imu = rng.normal(size=(4, 6))
         imu_cols = {c: imu[:, j] for j, c in enumerate(IMU_NEEDS)}
         assert build.imu_rows(t_us, imu) == [
             (int(t), "/imu", serialize("/imu", build.imu(int(t), imu_cols, i)[0][1]))
-            for i, t in enumerate(t_us)]  # fmt: skip
+            for i, t in enumerate(t_us)
+        ]
         assert build.clock_rows(t_us) == [
             (int(t), "/clock", serialize("/clock", build.clock(int(t))[0][1])) for t in t_us
         ]

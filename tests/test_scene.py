@@ -27,8 +27,16 @@ def _scene(seed, **kw):
 
 
 def _signature(scene):
-    return [(o.name, o.class_name, np.round(o.position, 12).tolist(), round(o.yaw, 12),
-             [(p.kind, p.size, p.pos) for p in o.parts]) for o in scene.objects]  # fmt: skip
+    return [
+        (
+            o.name,
+            o.class_name,
+            np.round(o.position, 12).tolist(),
+            round(o.yaw, 12),
+            [(p.kind, p.size, p.pos) for p in o.parts],
+        )
+        for o in scene.objects
+    ]
 
 
 def _footprint_distance(obj, part, point) -> float:
@@ -134,9 +142,11 @@ def test_collision_names_the_object():
     scene = _scene(2)
     target = next(o for o in scene.objects if o.name.startswith("table"))
     _, half = target.local_box()
-    model = build_vehicle(load_vehicle("fwavsim-default"), scene=scene,
-                          base_position_m=(target.position[0], target.position[1],
-                                           target.position[2] + 2 * half[2]))  # fmt: skip
+    model = build_vehicle(
+        load_vehicle("fwavsim-default"),
+        scene=scene,
+        base_position_m=(target.position[0], target.position[1], target.position[2] + 2 * half[2]),
+    )
     sim = Simulator(model)
     sim.reset(position_m=(target.position[0], target.position[1], target.position[2] + 2 * half[2]))
     assert sim.in_ground_contact() and sim.contact_object() == target.name

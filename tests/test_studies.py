@@ -18,13 +18,22 @@ from .conftest import short_episode
 
 def _cells(controller: dict | None = None):
     extra = {} if controller is None else {"controller": controller}
-    return [Cell({"controller": "hover-pid" if controller is None else controller["type"],
-                  "wind_m_s": w},
-                 short_episode(duration_s=0.4, seed=3, wind={"type": "constant",
-                               "speed_m_s": w, "direction_range_deg": [0.0, 360.0]},
-                               initial={"position_m": [0.0, 0.0, 1.0], "position_noise_m": 0.02},
-                               **extra))
-            for w in (0.0, 1.0)]  # fmt: skip
+    return [
+        Cell(
+            {
+                "controller": "hover-pid" if controller is None else controller["type"],
+                "wind_m_s": w,
+            },
+            short_episode(
+                duration_s=0.4,
+                seed=3,
+                wind={"type": "constant", "speed_m_s": w, "direction_range_deg": [0.0, 360.0]},
+                initial={"position_m": [0.0, 0.0, 1.0], "position_noise_m": 0.02},
+                **extra,
+            ),
+        )
+        for w in (0.0, 1.0)
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +45,12 @@ def study(tmp_path_factory):
 def test_a_study_writes_one_row_per_run_and_its_table(study):
     out, _ = study
     rows = list(csv.DictReader((out / "results.csv").open()))
-    assert [(r["wind_m_s"], r["seed"]) for r in rows] == [("0.0", "0"), ("0.0", "1"),
-                                                         ("1.0", "0"), ("1.0", "1")]  # fmt: skip
+    assert [(r["wind_m_s"], r["seed"]) for r in rows] == [
+        ("0.0", "0"),
+        ("0.0", "1"),
+        ("1.0", "0"),
+        ("1.0", "1"),
+    ]
     assert all(r["termination"] == "duration" and r["success"] == "True" for r in rows)
     table = json.loads((out / "table.json").read_text())
     assert [(t["wind_m_s"], t["runs"]) for t in table] == [(0.0, 2), (1.0, 2)]
@@ -66,8 +79,9 @@ def test_a_study_is_deterministic_per_seed_and_resumes(study, tmp_path):
 def test_effort_is_zero_at_the_trim_and_grows_with_feedback(study, tmp_path):
     _, result = study
     assert all(r["effort"] > 0 for r in result.rows)  # the PID moves the wingbeat
-    open_loop = run_study(_cells({"type": "open-loop"})[:1], tmp_path, seeds=1,
-                          metrics=control_metrics)  # fmt: skip
+    open_loop = run_study(
+        _cells({"type": "open-loop"})[:1], tmp_path, seeds=1, metrics=control_metrics
+    )
     assert open_loop.rows[0]["effort"] == 0.0
 
 
@@ -86,17 +100,34 @@ def test_summary_statistics():
 def _study_cli(tmp_path, *args: str, duration_s: float = 0.4):
     """``fwavsim study control`` on a short hover episode (``tmp_path/short.toml``)."""
     toml = tmp_path / "short.toml"
-    toml.write_text(f'name = "st"\nseed = 1\nduration_s = {duration_s}\n'
-                    'vehicle = "fwavsim-default"\n[reference]\ntype = "hover"\n'
-                    'position_m = [0.0, 0.0, 1.0]\n')  # fmt: skip
-    return subprocess.run([sys.executable, "-m", "fwavsim.cli", "study", "control", str(toml),
-                           *args], capture_output=True, text=True, timeout=300)  # fmt: skip
+    toml.write_text(
+        f'name = "st"\nseed = 1\nduration_s = {duration_s}\n'
+        'vehicle = "fwavsim-default"\n[reference]\ntype = "hover"\n'
+        "position_m = [0.0, 0.0, 1.0]\n"
+    )
+    return subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", "study", "control", str(toml), *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_the_control_study_runs_through_the_cli(tmp_path):
     out = tmp_path / "study"
-    done = _study_cli(tmp_path, "--controllers", "hover-pid,open-loop", "--winds", "1",
-                      "--seeds", "1", "--out", str(out), "--workers", "0")  # fmt: skip
+    done = _study_cli(
+        tmp_path,
+        "--controllers",
+        "hover-pid,open-loop",
+        "--winds",
+        "1",
+        "--seeds",
+        "1",
+        "--out",
+        str(out),
+        "--workers",
+        "0",
+    )
     assert done.returncode == 0, done.stderr
     table = {t["controller"]: t for t in json.loads((out / "table.json").read_text())}
     assert set(table) == {"hover-pid", "open-loop"}
@@ -113,9 +144,24 @@ def test_the_control_study_runs_through_the_cli(tmp_path):
 
 def test_the_control_study_flies_another_vehicle_on_the_imu_estimate(tmp_path):
     out = tmp_path / "study"
-    done = _study_cli(tmp_path, "--controllers", "hover-pid", "--winds", "0", "--seeds", "1",
-                      "--out", str(out), "--workers", "0", "--vehicle", "purdue-hummingbird",
-                      "--controller-input", "imu-propagated", duration_s=0.3)  # fmt: skip
+    done = _study_cli(
+        tmp_path,
+        "--controllers",
+        "hover-pid",
+        "--winds",
+        "0",
+        "--seeds",
+        "1",
+        "--out",
+        str(out),
+        "--workers",
+        "0",
+        "--vehicle",
+        "purdue-hummingbird",
+        "--controller-input",
+        "imu-propagated",
+        duration_s=0.3,
+    )
     assert done.returncode == 0, done.stderr
     meta = open_episode(next((out / "cells").iterdir()) / "episode_0000").meta
     assert meta["config"]["vehicle"]["name"] == "purdue-hummingbird"
@@ -129,8 +175,13 @@ def test_a_trained_study_resumes_the_models_it_finished(tmp_path):
     refuses an earlier run of other settings or none at all."""
     from fwavsim.studies.runner import train_models
 
-    base = {"study": "demo", "data": "d", "settings": {"epochs": 1}, "models": {},
-            "machine": {"host": "a"}}  # fmt: skip
+    base = {
+        "study": "demo",
+        "data": "d",
+        "settings": {"epochs": 1},
+        "models": {},
+        "machine": {"host": "a"},
+    }
     trained, drawn, tables = [], [], []
 
     def train(name):
@@ -145,14 +196,16 @@ def test_a_trained_study_resumes_the_models_it_finished(tmp_path):
 
     figure = ("fig_{}.txt", draw)
     with pytest.raises(RuntimeError):
-        train_models(tmp_path, {**base, "models": {}}, ["a", "fail", "ccc"], train, figure,
-                     tables.append)  # fmt: skip
+        train_models(
+            tmp_path, {**base, "models": {}}, ["a", "fail", "ccc"], train, figure, tables.append
+        )
     cut = json.loads((tmp_path / "results.json").read_text())
     assert list(cut["models"]) == ["a"] and not cut["complete"] and len(tables) == 1
     # Another machine may resume; the models are trained from their own seeds.
     moved = {**base, "models": {}, "machine": {"host": "b"}}
-    done = train_models(tmp_path, moved, ["a", "bb", "ccc"], train, figure, tables.append,
-                        resume=True)  # fmt: skip
+    done = train_models(
+        tmp_path, moved, ["a", "bb", "ccc"], train, figure, tables.append, resume=True
+    )
     assert trained == ["a", "bb", "ccc"] and drawn == ["a", "bb", "ccc"]  # "a" not again
     assert done["resumed"] == ["a"] and done["complete"]
     assert done["models"] == {"a": {"score": 1}, "bb": {"score": 2}, "ccc": {"score": 3}}
@@ -161,8 +214,16 @@ def test_a_trained_study_resumes_the_models_it_finished(tmp_path):
     with pytest.raises(
         ValueError, match=r"another settings \(\{'epochs': 1\}, now \{'epochs': 2\}"
     ):
-        train_models(tmp_path, {**base, "models": {}, "settings": {"epochs": 2}}, ["a"], train,
-                     None, tables.append, resume=True)  # fmt: skip
+        train_models(
+            tmp_path,
+            {**base, "models": {}, "settings": {"epochs": 2}},
+            ["a"],
+            train,
+            None,
+            tables.append,
+            resume=True,
+        )
     with pytest.raises(ValueError, match=r"--resume: no .*results\.json"):
-        train_models(tmp_path / "new", {**base, "models": {}}, ["a"], train, None,
-                     tables.append, resume=True)  # fmt: skip
+        train_models(
+            tmp_path / "new", {**base, "models": {}}, ["a"], train, None, tables.append, resume=True
+        )

@@ -120,8 +120,9 @@ def test_a_failed_trim_is_reported_with_its_numbers(default_vehicle):
 
 
 def fwavsim(*args):
-    return subprocess.run([sys.executable, "-m", "fwavsim.cli", *args], capture_output=True,
-                          text=True, timeout=300)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def test_cli_speed_and_sweep():

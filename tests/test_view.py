@@ -26,14 +26,18 @@ TIMELINE = rerun_view.TIMELINE
 # A room, every sensor; sweep-mode LiDAR without range noise, so motion-compensated points
 # must lie on their objects exactly. 0.25 s: two scans and two frames at 10 Hz.
 SMALL = {
-    "name": "view", "seed": 3, "duration_s": 0.25,
+    "name": "view",
+    "seed": 3,
+    "duration_s": 0.25,
     "initial": {"position_m": [0.0, 0.0, 1.0]},
     "wind": {"type": "fractal", "speed_m_s": 1.0, "sigma_m_s": 0.2},
     "scene": {"type": "room"},
-    "sensors": {"imu": {"rate_hz": 1000.0},
-                "lidar": {"columns": 180, "mode": "sweep", "range_noise_m": 0.0},
-                "camera": {"preset": "ov7251", "rate_hz": 10.0, "width": 80, "height": 60}},
-}  # fmt: skip
+    "sensors": {
+        "imu": {"rate_hz": 1000.0},
+        "lidar": {"columns": 180, "mode": "sweep", "range_noise_m": 0.0},
+        "camera": {"preset": "ov7251", "rate_hz": 10.0, "width": 80, "height": 60},
+    },
+}
 
 
 def _cfg(**changes):
@@ -47,8 +51,11 @@ def _decode(path) -> dict[tuple[str, str], list]:
     data = defaultdict(list)
     for chunk in RrdReader(path).store().stream():
         batch = chunk.to_record_batch()
-        times = ([None] * batch.num_rows if chunk.is_static
-                 else batch.column(TIMELINE).cast("int64").to_pylist())  # fmt: skip
+        times = (
+            [None] * batch.num_rows
+            if chunk.is_static
+            else batch.column(TIMELINE).cast("int64").to_pylist()
+        )
         for name in batch.schema.names:
             if name in ("rerun.controls.RowId", TIMELINE):
                 continue
@@ -76,13 +83,29 @@ def recorded(tmp_path_factory):
 def test_entities_and_counts(recorded):
     _, ep, summary, path, data = recorded
     entities = {e for e, _ in data}
-    for e in ("/world", "/world/vehicle", "/world/vehicle/wing_left/planform",
-              "/world/vehicle/wing_right", "/world/trajectory", "/world/reference/waypoints",
-              "/world/lidar", "/world/lidar/points", "/world/lidar/boxes", "/world/camera",
-              "/world/camera/image", "/world/camera/image/rgb", "/world/camera/image/depth",
-              "/world/camera/image/class", "/world/camera/image/instance",
-              "/world/forces/wing_left", "/world/wind/body", "/plots/force/aero",
-              "/plots/force/signed_lift", "/plots/joints/left", "/plots/wind/right"):  # fmt: skip
+    for e in (
+        "/world",
+        "/world/vehicle",
+        "/world/vehicle/wing_left/planform",
+        "/world/vehicle/wing_right",
+        "/world/trajectory",
+        "/world/reference/waypoints",
+        "/world/lidar",
+        "/world/lidar/points",
+        "/world/lidar/boxes",
+        "/world/camera",
+        "/world/camera/image",
+        "/world/camera/image/rgb",
+        "/world/camera/image/depth",
+        "/world/camera/image/class",
+        "/world/camera/image/instance",
+        "/world/forces/wing_left",
+        "/world/wind/body",
+        "/plots/force/aero",
+        "/plots/force/signed_lift",
+        "/plots/joints/left",
+        "/plots/wind/right",
+    ):
         assert e in entities, e
     assert data[("/world", "ViewCoordinates:xyz")][0][1] == [[3, 5, 1]]  # right, forward, up
     scene = [e for e in entities if e.startswith("/world/scene/") and e.count("/") == 3]
@@ -104,9 +127,11 @@ def test_entities_and_counts(recorded):
     times, _ = _temporal(data, "/world/vehicle", "Transform3D:translation")
     np.testing.assert_array_equal(times, state["t_us"][::stride])
     assert summary["state_rows"] == len(times) == 50
-    for e, c in (("/world/vehicle/wing_left", "Transform3D:quaternion"),
-                 ("/world/forces/wing_right", "Arrows3D:vectors"),
-                 ("/plots/joints/right", "Scalars:scalars")):  # fmt: skip
+    for e, c in (
+        ("/world/vehicle/wing_left", "Transform3D:quaternion"),
+        ("/world/forces/wing_right", "Arrows3D:vectors"),
+        ("/plots/joints/right", "Scalars:scalars"),
+    ):
         np.testing.assert_array_equal(_temporal(data, e, c)[0], times)
 
     times, points = _temporal(data, "/world/lidar/points", "Points3D:positions")
@@ -144,8 +169,9 @@ def test_values_match_the_tables(recorded):
     np.testing.assert_allclose(np.array(quat)[:, 0], expect, atol=1e-7)
     _, force = _temporal(data, "/world/forces/wing_left", "Arrows3D:vectors")
     expect = np.column_stack([state[f"force_l_{a}"][rows] for a in "xyz"])
-    np.testing.assert_allclose(np.array(force)[:, 0] / rerun_view.FORCE_SCALE_M_PER_N, expect,
-                               rtol=1e-6, atol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(
+        np.array(force)[:, 0] / rerun_view.FORCE_SCALE_M_PER_N, expect, rtol=1e-6, atol=1e-9
+    )
     _, lift = _temporal(data, "/plots/force/signed_lift", "Scalars:scalars")
     np.testing.assert_array_equal(np.array(lift)[:, 1], state["signed_lift_r"][rows])  # float64
     _, wind = _temporal(data, "/plots/wind/body", "Scalars:scalars")
@@ -161,9 +187,13 @@ def test_wing_poses_match_mujoco(recorded):
     d = mujoco.MjData(vm.model)
     _, pos = _temporal(data, "/world/vehicle", "Transform3D:translation")
     _, quat = _temporal(data, "/world/vehicle", "Transform3D:quaternion")
-    wings = {side: (_temporal(data, f"/world/vehicle/wing_{side}", "Transform3D:translation")[1],
-                    _temporal(data, f"/world/vehicle/wing_{side}", "Transform3D:quaternion")[1])
-             for side in ("left", "right")}  # fmt: skip
+    wings = {
+        side: (
+            _temporal(data, f"/world/vehicle/wing_{side}", "Transform3D:translation")[1],
+            _temporal(data, f"/world/vehicle/wing_{side}", "Transform3D:quaternion")[1],
+        )
+        for side in ("left", "right")
+    }
     cols = [f"{a}_{s}" for s in "lr" for a in ("phi", "theta", "psi")]
     for k in (0, 7, 23, 49):
         row = k * summary["state_stride"]
@@ -183,8 +213,11 @@ def test_sweep_points_are_motion_compensated(recorded):
     """Sweep points in the scan-start sensor frame lie inside their static objects' boxes
     (the files' points, each in the frame of its own time, do not)."""
     _, ep, _, _, data = recorded
-    moving = {o["instance"] for o in json.loads((ep.path / "scene.json").read_text())["objects"]
-              if o["moving"]}  # fmt: skip
+    moving = {
+        o["instance"]
+        for o in json.loads((ep.path / "scene.json").read_text())["objects"]
+        if o["moving"]
+    }
     _, logged = _temporal(data, "/world/lidar/points", "Points3D:positions")
     for i, points in enumerate(logged):
         scan = ep.scan(i)
@@ -247,8 +280,9 @@ def test_same_episode_same_data_and_limits(recorded, tmp_path):
     assert store.recording_id == rerun_view.recording_id(ep.meta)
     assert "seed3-episode0000" in store.recording_id
 
-    cut = rerun_view.write_recording(ep.path, tmp_path / "c.rrd", max_scans=1, max_frames=0,
-                                     state_stride=25)  # fmt: skip
+    cut = rerun_view.write_recording(
+        ep.path, tmp_path / "c.rrd", max_scans=1, max_frames=0, state_stride=25
+    )
     assert (cut["lidar_scans"], cut["camera_frames"], cut["state_rows"]) == (1, 0, 20)
     cut_data = _decode(tmp_path / "c.rrd")
     assert len(_temporal(cut_data, "/world/lidar/points", "Points3D:positions")[1]) == 1

@@ -160,13 +160,21 @@ def test_the_rolling_shutter_compensation_rotates_each_row_to_the_stamp():
     t = np.arange(0, 200_000_000, 1_000_000, dtype=np.int64)  # 1 kHz for 0.2 s [ns]
     fx = 266.0
     seq = vio.EurocSequence(
-        root=Path("."), imu_t_ns=t, gyro_radps=np.tile([0.0, w_y, 0.0], (len(t), 1)),
-        accel_mps2=np.tile([0.0, 0.0, 9.81], (len(t), 1)), gyro_noise_density=1e-4,
-        gyro_random_walk=1e-5, accel_noise_density=1e-3, accel_random_walk=1e-4,
-        cam_t_ns=np.array([100_000_000]), cam_files=[Path("x.png")],
-        intrinsics=(fx, fx, 159.5, 119.5), distortion=np.zeros(4), resolution=(320, 240),
+        root=Path("."),
+        imu_t_ns=t,
+        gyro_radps=np.tile([0.0, w_y, 0.0], (len(t), 1)),
+        accel_mps2=np.tile([0.0, 0.0, 9.81], (len(t), 1)),
+        gyro_noise_density=1e-4,
+        gyro_random_walk=1e-5,
+        accel_noise_density=1e-3,
+        accel_random_walk=1e-4,
+        cam_t_ns=np.array([100_000_000]),
+        cam_files=[Path("x.png")],
+        intrinsics=(fx, fx, 159.5, 119.5),
+        distortion=np.zeros(4),
+        resolution=(320, 240),
         T_imu_cam=np.eye(4),
-    )  # fmt: skip
+    )
     K = np.array([[fx, 0, 159.5], [0, fx, 119.5], [0, 0, 1.0]])
     uv = np.array([[159.5, 119.5], [159.5, 0.0], [159.5, 239.0]])
     p = vio.VioParams(readout_s=0.01)

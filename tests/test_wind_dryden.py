@@ -48,8 +48,9 @@ def test_altitude_rules():
     with pytest.raises(ValueError, match="wind20_m_s"):
         low_altitude_scales(10.0, -1.0)
     with pytest.raises(ValueError, match="unknown turbulence model"):
-        TurbulenceSeries("kolmogorov", low_altitude_scales(10, 5), 5.0, 0.01,
-                         np.random.default_rng(0))  # fmt: skip
+        TurbulenceSeries(
+            "kolmogorov", low_altitude_scales(10, 5), 5.0, 0.01, np.random.default_rng(0)
+        )
 
 
 NPERSEG = 2**13
@@ -71,15 +72,20 @@ def _welch_vs(model, reference, seed=1, n=400_000, dt=0.02, speed=5.0):
             m = (f >= a) & (f < b)
             ratios.append(p[m].mean() / ref[m].mean())
             tolerances.append(4.0 / math.sqrt(segments * m.sum()) + 0.02)
-        out.append((series[:, i].std() / scales.sigma_m_s[i], np.array(ratios),
-                    np.array(tolerances)))  # fmt: skip
+        out.append(
+            (series[:, i].std() / scales.sigma_m_s[i], np.array(ratios), np.array(tolerances))
+        )
     return out
 
 
 def _analytic_per_hz(model, i, f, scales, speed):
     # One-sided per Hz: 2 pi Phi(omega) with Phi(omega) = Phi(Omega = omega / V) / V.
-    return 2 * math.pi * spectrum(model, i, 2 * math.pi * f / speed, scales.length_m[i],
-                                  scales.sigma_m_s[i]) / speed  # fmt: skip
+    return (
+        2
+        * math.pi
+        * spectrum(model, i, 2 * math.pi * f / speed, scales.length_m[i], scales.sigma_m_s[i])
+        / speed
+    )
 
 
 def _filter_per_hz(model, i, f, scales, speed):
@@ -135,8 +141,9 @@ def test_taylor_airspeed_rule(mean, airspeed, expected):
     """Taylor's hypothesis runs at the given airspeed (a cruising vehicle), else at the mean
     wind speed (hover), floored at v_floor: the u filter's discrete pole is e^(-V dt / L)."""
     scales = TurbulenceScales((10.0, 10.0, 3.0), (1.0, 1.0, 1.0))
-    wind = DrydenWind("dryden", scales, np.random.default_rng(0), mean_m_s=mean, dt_s=1e-3,
-                      airspeed_m_s=airspeed)  # fmt: skip
+    wind = DrydenWind(
+        "dryden", scales, np.random.default_rng(0), mean_m_s=mean, dt_s=1e-3, airspeed_m_s=airspeed
+    )
     assert wind.series.speed == expected
     pole = np.linalg.eigvals(wind.series._phi[0, :1, :1])[0]
     assert pole == pytest.approx(np.exp(-expected * 1e-3 / 10.0), rel=1e-12)

@@ -53,11 +53,20 @@ def test_dryden_episode(model):
 
 
 def test_wind_built_from_config():
-    cfg = short_episode(wind={"type": "sum", "fields": [
-        FRACTAL, {"type": "gusts", "gusts": [{"start_s": 0.1, "duration_s": 0.2,
-                                               "amplitude_m_s": 1.0}]},
-        {"type": "von_karman", "speed_m_s": 2.0, "altitude_m": 5.0},
-        {"type": "constant", "speed_m_s": 1.0, "direction_deg": 90.0}]})  # fmt: skip
+    cfg = short_episode(
+        wind={
+            "type": "sum",
+            "fields": [
+                FRACTAL,
+                {
+                    "type": "gusts",
+                    "gusts": [{"start_s": 0.1, "duration_s": 0.2, "amplitude_m_s": 1.0}],
+                },
+                {"type": "von_karman", "speed_m_s": 2.0, "altitude_m": 5.0},
+                {"type": "constant", "speed_m_s": 1.0, "direction_deg": 90.0},
+            ],
+        }
+    )
     wind = make_wind(cfg, np.random.default_rng(0))
     assert isinstance(wind, SumWind)
     kinds = [type(f) for f in wind.fields]
@@ -66,8 +75,14 @@ def test_wind_built_from_config():
 
 
 def test_mean_wind_randomised_per_episode_from_the_seed():
-    cfg = short_episode(wind={"type": "constant", "speed_range_m_s": [0.0, 5.0],
-                              "direction_range_deg": [0.0, 360.0]}, episodes=3)  # fmt: skip
+    cfg = short_episode(
+        wind={
+            "type": "constant",
+            "speed_range_m_s": [0.0, 5.0],
+            "direction_range_deg": [0.0, 360.0],
+        },
+        episodes=3,
+    )
 
     def mean(seed, index):
         rng = component_rng(episode_seed_sequence(seed, index), "wind")
@@ -121,8 +136,9 @@ def test_compiled_fractal_wind_equals_the_python_path(sampling):
     vehicle = load_vehicle("fwavsim-default")
     rows = {}
     for path in ("compiled", "python"):
-        field = FractalNoiseWind(np.random.default_rng(4), mean_m_s=(1.5, 0.3, 0.0),
-                                 sigma_m_s=0.6, largest_scale_m=1.0)  # fmt: skip
+        field = FractalNoiseWind(
+            np.random.default_rng(4), mean_m_s=(1.5, 0.3, 0.0), sigma_m_s=0.6, largest_scale_m=1.0
+        )
         wind = field if path == "compiled" else _ViaPython(field)
         sim = Simulator(build_vehicle(vehicle, ground=False), wind, wind_sampling=sampling)
         assert sim._wind_compiled == (path == "compiled")
@@ -138,10 +154,16 @@ def test_compiled_fractal_wind_equals_the_python_path(sampling):
 def test_turbulence_intensity_is_exposed():
     from fwavsim.wind import turbulence_sigma
 
-    cfg = short_episode(wind={"type": "sum", "fields": [
-        {"type": "fractal", "sigma_m_s": 0.3},
-        {"type": "dryden", "length_m": [20.0, 20.0, 3.0], "sigma_m_s": [0.4, 0.4, 0.4]},
-        {"type": "gusts", "gusts": [{"start_s": 0, "duration_s": 1, "amplitude_m_s": 2}]}]})  # fmt: skip
+    cfg = short_episode(
+        wind={
+            "type": "sum",
+            "fields": [
+                {"type": "fractal", "sigma_m_s": 0.3},
+                {"type": "dryden", "length_m": [20.0, 20.0, 3.0], "sigma_m_s": [0.4, 0.4, 0.4]},
+                {"type": "gusts", "gusts": [{"start_s": 0, "duration_s": 1, "amplitude_m_s": 2}]},
+            ],
+        }
+    )
     setup = build_episode(cfg)
     assert setup.sim.turbulence_intensity_m_s == pytest.approx(0.5, rel=1e-12)  # hypot(.3, .4)
     assert turbulence_sigma(ConstantWind((3.0, 0.0, 0.0))) == 0.0
@@ -160,8 +182,13 @@ def test_uniform_fields_sampled_ahead_equal_the_python_path(kind):
 
     def field():
         if kind == "dryden":
-            return DrydenWind("dryden", low_altitude_scales(1.0, 4.0), np.random.default_rng(3),
-                              mean_m_s=(1.5, 0.0, 0.0), dt_s=1e-4)  # fmt: skip
+            return DrydenWind(
+                "dryden",
+                low_altitude_scales(1.0, 4.0),
+                np.random.default_rng(3),
+                mean_m_s=(1.5, 0.0, 0.0),
+                dt_s=1e-4,
+            )
         return GustWind([Gust(0.005, 0.02, 2.0, (0.0, 1.0, 0.0))])
 
     rows = {}
@@ -186,19 +213,25 @@ def test_turbulent_runs_are_byte_identical(tmp_path):
 
     from fwavsim.pipeline import run_config
 
-    wind = {"type": "sum", "fields": [
-        {"type": "fractal", "speed_range_m_s": [0.5, 2.0], "sigma_m_s": 0.3},
-        {"type": "dryden", "wind20_m_s": 2.0},
-        {"type": "gusts", "gusts": [{"start_s": 0.1, "duration_s": 0.1, "amplitude_m_s": 1}]}]}  # fmt: skip
+    wind = {
+        "type": "sum",
+        "fields": [
+            {"type": "fractal", "speed_range_m_s": [0.5, 2.0], "sigma_m_s": 0.3},
+            {"type": "dryden", "wind20_m_s": 2.0},
+            {"type": "gusts", "gusts": [{"start_s": 0.1, "duration_s": 0.1, "amplitude_m_s": 1}]},
+        ],
+    }
     cfg = short_episode(duration_s=0.25, wind=wind, episodes=2)
     run_config(cfg, tmp_path / "a")
     run_config(cfg, tmp_path / "b")
     for ep in ("episode_0000", "episode_0001"):
         for name in ("state.csv", "state.parquet", "cycles.csv", "meta.json"):
-            assert filecmp.cmp(tmp_path / "a" / ep / name, tmp_path / "b" / ep / name,
-                               shallow=False), (ep, name)  # fmt: skip
-    assert not filecmp.cmp(tmp_path / "a/episode_0000/state.csv",
-                           tmp_path / "a/episode_0001/state.csv", shallow=False)  # fmt: skip
+            assert filecmp.cmp(
+                tmp_path / "a" / ep / name, tmp_path / "b" / ep / name, shallow=False
+            ), (ep, name)
+    assert not filecmp.cmp(
+        tmp_path / "a/episode_0000/state.csv", tmp_path / "a/episode_0001/state.csv", shallow=False
+    )
 
 
 def _dryden_sim():
@@ -207,8 +240,13 @@ def _dryden_sim():
     from fwavsim.vehicle.builder import build_vehicle
     from fwavsim.wind.dryden import low_altitude_scales
 
-    wind = DrydenWind("dryden", low_altitude_scales(1.0, 4.0), np.random.default_rng(3),
-                      mean_m_s=(1.5, 0.0, 0.0), dt_s=1e-4)  # fmt: skip
+    wind = DrydenWind(
+        "dryden",
+        low_altitude_scales(1.0, 4.0),
+        np.random.default_rng(3),
+        mean_m_s=(1.5, 0.0, 0.0),
+        dt_s=1e-4,
+    )
     return Simulator(build_vehicle(load_vehicle("fwavsim-default"), ground=False), wind)
 
 
@@ -250,19 +288,29 @@ def test_compiled_sum_of_fractal_and_uniform_fields_equals_the_python_path(sampl
     from fwavsim.wind.dryden import low_altitude_scales
 
     def field():
-        return SumWind([
-            FractalNoiseWind(np.random.default_rng(4), mean_m_s=(1.5, 0.3, 0.0), sigma_m_s=0.6,
-                             largest_scale_m=1.0),
-            DrydenWind("dryden", low_altitude_scales(1.0, 4.0), np.random.default_rng(3),
-                       dt_s=1e-4),
-            GustWind([Gust(0.005, 0.02, 2.0, (0.0, 1.0, 0.0))]),
-        ])  # fmt: skip
+        return SumWind(
+            [
+                FractalNoiseWind(
+                    np.random.default_rng(4),
+                    mean_m_s=(1.5, 0.3, 0.0),
+                    sigma_m_s=0.6,
+                    largest_scale_m=1.0,
+                ),
+                DrydenWind(
+                    "dryden", low_altitude_scales(1.0, 4.0), np.random.default_rng(3), dt_s=1e-4
+                ),
+                GustWind([Gust(0.005, 0.02, 2.0, (0.0, 1.0, 0.0))]),
+            ]
+        )
 
     rows = {}
     for path in ("compiled", "python"):
         wind = field() if path == "compiled" else _ViaPython(field())
-        sim = Simulator(build_vehicle(load_vehicle("fwavsim-default"), ground=False), wind,
-                        wind_sampling=sampling)  # fmt: skip
+        sim = Simulator(
+            build_vehicle(load_vehicle("fwavsim-default"), ground=False),
+            wind,
+            wind_sampling=sampling,
+        )
         assert sim._wind_compiled == (path == "compiled")
         t = np.zeros(80, dtype=np.int64)
         r = np.zeros((80, len(STATE_COLUMNS)))

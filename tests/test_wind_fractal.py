@@ -34,8 +34,13 @@ def test_noise_is_zero_on_lattice_bounded_and_has_exact_gradient():
 @pytest.mark.parametrize("divergence_free", [False, True])
 @pytest.mark.parametrize("sigma", [0.3, 1.2])
 def test_requested_intensity_within_5_percent(sigma, divergence_free):
-    field = FractalNoiseWind(np.random.default_rng(11), sigma_m_s=sigma, largest_scale_m=5.0,
-                             octaves=6, divergence_free=divergence_free)  # fmt: skip
+    field = FractalNoiseWind(
+        np.random.default_rng(11),
+        sigma_m_s=sigma,
+        largest_scale_m=5.0,
+        octaves=6,
+        divergence_free=divergence_free,
+    )
     # Independent of the calibration points: other points, other region, later time.
     points = np.random.default_rng(99).uniform(-400.0, -100.0, (40000, 3))
     v = field.sample(points, 3.7)
@@ -45,9 +50,14 @@ def test_requested_intensity_within_5_percent(sigma, divergence_free):
 
 def _line_slope(hurst, divergence_free=False, octaves=10, lines=3, n=2**16):
     lam0 = 16.0
-    field = FractalNoiseWind(np.random.default_rng(3), sigma_m_s=1.0, largest_scale_m=lam0,
-                             octaves=octaves, hurst=hurst,
-                             divergence_free=divergence_free)  # fmt: skip
+    field = FractalNoiseWind(
+        np.random.default_rng(3),
+        sigma_m_s=1.0,
+        largest_scale_m=lam0,
+        octaves=octaves,
+        hurst=hurst,
+        divergence_free=divergence_free,
+    )
     dx = lam0 / 2 ** (octaves - 1) / 4
     spectra = []
     for k in range(lines):
@@ -77,8 +87,9 @@ def test_in_band_spectrum_slope(hurst, divergence_free):
 def test_continuous_across_lattice_cells():
     """C1 field: along a line crossing many lattice cells of every octave, the change per
     step h stays below (max |dv/dx|) * h, and halving h halves the largest change."""
-    field = FractalNoiseWind(np.random.default_rng(5), sigma_m_s=1.0, largest_scale_m=2.0,
-                             octaves=5)  # fmt: skip
+    field = FractalNoiseWind(
+        np.random.default_rng(5), sigma_m_s=1.0, largest_scale_m=2.0, octaves=5
+    )
     for h in (1e-4, 5e-5):
         x = np.arange(0.0, 20.0, h)  # crosses ~160 cells of the finest octave
         v = field.sample(np.column_stack([x, np.full_like(x, 0.37), np.full_like(x, 1.91)]), 0.0)
@@ -91,10 +102,16 @@ def test_continuous_across_lattice_cells():
 
 
 def test_divergence_free_variant_has_no_divergence():
-    field = FractalNoiseWind(np.random.default_rng(7), sigma_m_s=1.0, largest_scale_m=3.0,
-                             octaves=5, divergence_free=True)  # fmt: skip
-    plain = FractalNoiseWind(np.random.default_rng(7), sigma_m_s=1.0, largest_scale_m=3.0,
-                             octaves=5)  # fmt: skip
+    field = FractalNoiseWind(
+        np.random.default_rng(7),
+        sigma_m_s=1.0,
+        largest_scale_m=3.0,
+        octaves=5,
+        divergence_free=True,
+    )
+    plain = FractalNoiseWind(
+        np.random.default_rng(7), sigma_m_s=1.0, largest_scale_m=3.0, octaves=5
+    )
     points = np.random.default_rng(8).uniform(0.0, 50.0, (500, 3))
     h = 1e-5
 
@@ -125,8 +142,9 @@ def test_frozen_pattern_advects_with_the_mean_wind():
     field = FractalNoiseWind(np.random.default_rng(2), mean_m_s=mean, sigma_m_s=0.5)
     points = np.random.default_rng(3).uniform(0.0, 20.0, (50, 3))
     t = 2.5
-    np.testing.assert_allclose(field.sample(points + mean * t, t), field.sample(points, 0.0),
-                               atol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(
+        field.sample(points + mean * t, t), field.sample(points, 0.0), atol=1e-9
+    )
     # Sampled anywhere at any time without stepping: the order of calls does not matter.
     later = field.sample(points, 7.0)
     field.sample(points, 1.0)

@@ -14,11 +14,18 @@ PNG = b"\x89PNG\r\n\x1a\n"
     [
         {"type": "fractal", "speed_m_s": 2.0, "sigma_m_s": 0.5},
         {"type": "dryden", "speed_m_s": 3.0, "wind20_m_s": 4.0},
-        {"type": "sum", "fields": [{"type": "constant", "speed_m_s": 1.0},
-                                   {"type": "gusts", "gusts": [{"start_s": 0.1,
-                                    "duration_s": 0.2, "amplitude_m_s": 1.0}]}]},
+        {
+            "type": "sum",
+            "fields": [
+                {"type": "constant", "speed_m_s": 1.0},
+                {
+                    "type": "gusts",
+                    "gusts": [{"start_s": 0.1, "duration_s": 0.2, "amplitude_m_s": 1.0}],
+                },
+            ],
+        },
     ],
-)  # fmt: skip
+)
 def test_pictures_written(tmp_path, wind):
     paths = plot_wind(short_episode(duration_s=0.5, wind=wind), tmp_path)
     assert sorted(p.name for p in paths) == ["series.png", "slice.png", "spectrum.png"]

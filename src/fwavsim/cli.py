@@ -84,14 +84,21 @@ def run(
     out_dir = out if out is not None else Path("runs") / cfg.name
     start = time.perf_counter()
     with Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
-        TimeElapsedColumn(), console=console, transient=True,
-    ) as bar:  # fmt: skip
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>5.1f}%"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
         task = bar.add_task(f"{cfg.name}: trim + episode 1/{cfg.episodes}", total=cfg.episodes)
 
         def progress(index: int, fraction: float) -> None:
-            bar.update(task, completed=index + fraction,
-                       description=f"{cfg.name}: episode {index + 1}/{cfg.episodes}")  # fmt: skip
+            bar.update(
+                task,
+                completed=index + fraction,
+                description=f"{cfg.name}: episode {index + 1}/{cfg.episodes}",
+            )
 
         try:
             summaries = run_config(cfg, out_dir, progress=progress)
@@ -103,30 +110,38 @@ def run(
             _fail(str(exc))
         except OSError as exc:  # the episode was abandoned, its partial directory removed
             bar.stop()
-            _fail(f"{out_dir}: cannot write the episodes there: {os_error_cause(exc)}",
-                  EXIT_OUTPUT)  # fmt: skip
+            _fail(f"{out_dir}: cannot write the episodes there: {os_error_cause(exc)}", EXIT_OUTPUT)
         except KeyboardInterrupt:  # the episode in flight was abandoned cleanly
             bar.stop()
-            done = sum(episode_dir(out_dir, i).joinpath("meta.json").is_file()
-                       for i in range(cfg.episodes))  # fmt: skip
-            err_console.print(f"interrupted: {done} of {cfg.episodes} episodes complete in "
-                              f"{escape(str(out_dir))}; rerun the same command to complete it",
-                              highlight=False)  # fmt: skip
+            done = sum(
+                episode_dir(out_dir, i).joinpath("meta.json").is_file() for i in range(cfg.episodes)
+            )
+            err_console.print(
+                f"interrupted: {done} of {cfg.episodes} episodes complete in "
+                f"{escape(str(out_dir))}; rerun the same command to complete it",
+                highlight=False,
+            )
             raise typer.Exit(code=130) from None
     wall = time.perf_counter() - start
 
     console.print(_run_table(cfg, out_dir, summaries))
     sim_time = sum(s.duration_s for s in summaries)
-    console.print(f"wall time {wall:.1f} s, simulated {sim_time:.2f} s "
-                  f"(real-time factor {sim_time / wall:.2f} incl. trim and file output)")  # fmt: skip
+    console.print(
+        f"wall time {wall:.1f} s, simulated {sim_time:.2f} s "
+        f"(real-time factor {sim_time / wall:.2f} incl. trim and file output)"
+    )
     for s in summaries:
         message = escape(s.termination_message)
         if s.termination_reason == "diverged":
-            console.print(f"[bold red]episode {s.index:04d} diverged at t = {s.duration_s:.4f} s: "
-                          f"{message}; rows after the last sound state dropped")  # fmt: skip
+            console.print(
+                f"[bold red]episode {s.index:04d} diverged at t = {s.duration_s:.4f} s: "
+                f"{message}; rows after the last sound state dropped"
+            )
         elif s.state_rows == 0:
-            console.print(f"[bold red]episode {s.index:04d} ended at t = {s.duration_s:g} s "
-                          f"with no rows: {message}")  # fmt: skip
+            console.print(
+                f"[bold red]episode {s.index:04d} ended at t = {s.duration_s:g} s "
+                f"with no rows: {message}"
+            )
         elif not s.completed:
             console.print(f"[yellow]episode {s.index:04d} ended early: {message}")
     code = run_exit_code(summaries)
@@ -153,25 +168,43 @@ def run_exit_code(summaries) -> int:
 
 
 # Short headers, units on their own lines: all of them fit 80 columns.
-RUN_COLUMNS = ("episode", "ended", "t [s]", "rows", "wing-\nbeats", "turb.\nsigma\n[m/s]",
-               "pos. err\nrms [m]", "pos. err\nmax [m]")  # fmt: skip
+RUN_COLUMNS = (
+    "episode",
+    "ended",
+    "t [s]",
+    "rows",
+    "wing-\nbeats",
+    "turb.\nsigma\n[m/s]",
+    "pos. err\nrms [m]",
+    "pos. err\nmax [m]",
+)
 
 
 def _run_table(cfg, out_dir: Path, summaries) -> Table:
     """The summary table of ``fwavsim run``: one row per episode; a diverged episode, or
     one with no rows, in bold red capitals, another early end in yellow."""
-    table = Table(title=f"fwavsim run: {cfg.name} ({cfg.vehicle.name}, {cfg.wind.type} wind, "
-                        f"seed {cfg.seed}) -> {escape(str(out_dir))}")  # fmt: skip
+    table = Table(
+        title=f"fwavsim run: {cfg.name} ({cfg.vehicle.name}, {cfg.wind.type} wind, "
+        f"seed {cfg.seed}) -> {escape(str(out_dir))}"
+    )
     for col in RUN_COLUMNS:  # "[s]" is a unit, not markup; only a long reason folds
-        table.add_column(escape(col), no_wrap=col != "ended", overflow="fold",
-                         min_width=8 if col == "ended" else None)  # fmt: skip
+        table.add_column(
+            escape(col),
+            no_wrap=col != "ended",
+            overflow="fold",
+            min_width=8 if col == "ended" else None,
+        )
     for s in summaries:
         table.add_row(
-            f"{s.index:04d}", _ended_cell(s), f"{s.duration_s:.3f}", str(s.state_rows),
-            str(s.cycles), f"{s.stats['turbulence_sigma_m_s']:.2f}",
+            f"{s.index:04d}",
+            _ended_cell(s),
+            f"{s.duration_s:.3f}",
+            str(s.state_rows),
+            str(s.cycles),
+            f"{s.stats['turbulence_sigma_m_s']:.2f}",
             f"{s.stats['position_error_rms_m']:.3f}",
             f"{s.stats['position_error_max_m']:.3f}",
-        )  # fmt: skip
+        )
     return table
 
 
@@ -201,17 +234,28 @@ def _sweep_speeds(text: str) -> list[float]:
 
 def _forward_table(results) -> Table:
     table = Table(title=f"{results[0].vehicle}: forward-flight trim")
-    for col in ("speed\n[m/s]", "tilt\n[deg]", "amplitude\n[deg]", "bias\n[deg]",
-                "pitch bias\n[deg]", "frequency\n[Hz]", "servo power\n[W]", "status"):  # fmt: skip
+    for col in (
+        "speed\n[m/s]",
+        "tilt\n[deg]",
+        "amplitude\n[deg]",
+        "bias\n[deg]",
+        "pitch bias\n[deg]",
+        "frequency\n[Hz]",
+        "servo power\n[W]",
+        "status",
+    ):
         table.add_column(escape(col), justify="left" if col == "status" else "right")
     for r in results:
         table.add_row(
-            f"{r.airspeed_m_s:g}", f"{math.degrees(r.tilt_rad):.2f}",
+            f"{r.airspeed_m_s:g}",
+            f"{math.degrees(r.tilt_rad):.2f}",
             f"{math.degrees(r.command.amplitude_rad):.2f}",
             f"{math.degrees(r.command.bias_rad):.2f}",
-            f"{math.degrees(r.command.pitch_bias_rad):.2f}", f"{r.command.frequency_hz:.2f}",
-            f"{r.power.servo_w:.3f}", r.status if r.trimmed else f"[yellow]{r.status}",
-        )  # fmt: skip
+            f"{math.degrees(r.command.pitch_bias_rad):.2f}",
+            f"{r.command.frequency_hz:.2f}",
+            f"{r.power.servo_w:.3f}",
+            r.status if r.trimmed else f"[yellow]{r.status}",
+        )
     return table
 
 
@@ -273,11 +317,25 @@ def trim(
         _fail(str(exc))
     try:
         if speeds is not None:
-            results = trim_sweep(cfg, speeds, dt_s=dt, max_tilt_deg=max_tilt,
-                                 tilt_target_deg=tilt_target, sideways=sideways)  # fmt: skip
+            results = trim_sweep(
+                cfg,
+                speeds,
+                dt_s=dt,
+                max_tilt_deg=max_tilt,
+                tilt_target_deg=tilt_target,
+                sideways=sideways,
+            )
         elif speed is not None:
-            results = [trim_forward(cfg, speed, dt_s=dt, max_tilt_deg=max_tilt,
-                                    tilt_target_deg=tilt_target, sideways=sideways)]  # fmt: skip
+            results = [
+                trim_forward(
+                    cfg,
+                    speed,
+                    dt_s=dt,
+                    max_tilt_deg=max_tilt,
+                    tilt_target_deg=tilt_target,
+                    sideways=sideways,
+                )
+            ]
         else:
             result = solve(cfg, dt_s=dt)
     except ValueError as exc:
@@ -329,13 +387,17 @@ def presets() -> None:
     table = Table(title="vehicle presets")
     # Units on their own header lines ("[g]" escaped: rich would take it for a tag); the
     # descriptions follow the table, where they need not squeeze into a narrow column.
-    for col in ("name", "mass\n[g]", "wing length\n[mm]", "mean chord\n[mm]",
-                "frequency\n[Hz]"):  # fmt: skip
+    for col in ("name", "mass\n[g]", "wing length\n[mm]", "mean chord\n[mm]", "frequency\n[Hz]"):
         table.add_column(escape(col), no_wrap=True, justify="left" if col == "name" else "right")
     vehicles = {name: load_vehicle(name) for name in list_presets("vehicles")}
     for name, v in vehicles.items():
-        table.add_row(name, f"{v.total_mass_kg * 1e3:.1f}", f"{v.wing.length_m * 1e3:.1f}",
-                      f"{v.wing.mean_chord_m * 1e3:.1f}", f"{v.wingbeat.frequency_hz:g}")  # fmt: skip
+        table.add_row(
+            name,
+            f"{v.total_mass_kg * 1e3:.1f}",
+            f"{v.wing.length_m * 1e3:.1f}",
+            f"{v.wing.mean_chord_m * 1e3:.1f}",
+            f"{v.wingbeat.frequency_hz:g}",
+        )
     console.print(table)
     for name, v in vehicles.items():
         console.print(f"[bold]{name}[/]: {escape(v.description)}")
@@ -355,9 +417,15 @@ def validate() -> None:
         table.add_column(col)
     for c in checks:
         unit = "rel" if c.kind == "rel" else "abs"
-        table.add_row(escape(c.name), f"{c.measured:.6g}", f"{c.reference:.6g}",
-                      f"{c.error:.2e}", f"{c.tolerance:.0e} {unit}",
-                      "[green]pass" if c.passed else "[red]FAIL", escape(c.source))  # fmt: skip
+        table.add_row(
+            escape(c.name),
+            f"{c.measured:.6g}",
+            f"{c.reference:.6g}",
+            f"{c.error:.2e}",
+            f"{c.tolerance:.0e} {unit}",
+            "[green]pass" if c.passed else "[red]FAIL",
+            escape(c.source),
+        )
     wide.print(table)
     failed = [c for c in checks if not c.passed]
     console.print(f"{len(checks) - len(failed)} passed, {len(failed)} failed")
@@ -431,21 +499,35 @@ def bench(
     table = Table(title=f"fwavsim bench: {r.vehicle}, dt = {r.dt_s:g} s, {r.n_strips} strips/wing")
     for col in ("variant", "steps/s", "ratio to bare mj_step", "real-time factor"):
         table.add_column(col)
-    table.add_row("(a) bare mj_step", f"{r.bare_steps_per_s:,.0f}", "1.00",
-                  f"{r.bare_steps_per_s * r.dt_s:.1f}")  # fmt: skip
-    table.add_row("(b) full step, constant wind", f"{r.full_steps_per_s:,.0f}", f"{r.ratio:.2f}",
-                  f"{r.real_time_factor:.1f}")  # fmt: skip
-    table.add_row("(b') full step, wind sampled at every strip",
-                  f"{r.full_sampled_wind_steps_per_s:,.0f}", f"{r.ratio_sampled_wind:.2f}",
-                  f"{r.full_sampled_wind_steps_per_s * r.dt_s:.1f}")  # fmt: skip
-    for label, rate in (("(c) fractal turbulence, every strip (compiled)",
-                         r.fractal_strips_steps_per_s),
-                        ("(c') fractal, span_quadratic (compiled; the auto default)",
-                         r.fractal_quadratic_steps_per_s),
-                        ("(c'') fractal, per wing CP (compiled)",
-                         r.fractal_cp_steps_per_s)):  # fmt: skip
-        table.add_row(label, f"{rate:,.0f}", f"{rate / r.bare_steps_per_s:.2f}",
-                      f"{rate * r.dt_s:.1f}")  # fmt: skip
+    table.add_row(
+        "(a) bare mj_step",
+        f"{r.bare_steps_per_s:,.0f}",
+        "1.00",
+        f"{r.bare_steps_per_s * r.dt_s:.1f}",
+    )
+    table.add_row(
+        "(b) full step, constant wind",
+        f"{r.full_steps_per_s:,.0f}",
+        f"{r.ratio:.2f}",
+        f"{r.real_time_factor:.1f}",
+    )
+    table.add_row(
+        "(b') full step, wind sampled at every strip",
+        f"{r.full_sampled_wind_steps_per_s:,.0f}",
+        f"{r.ratio_sampled_wind:.2f}",
+        f"{r.full_sampled_wind_steps_per_s * r.dt_s:.1f}",
+    )
+    for label, rate in (
+        ("(c) fractal turbulence, every strip (compiled)", r.fractal_strips_steps_per_s),
+        (
+            "(c') fractal, span_quadratic (compiled; the auto default)",
+            r.fractal_quadratic_steps_per_s,
+        ),
+        ("(c'') fractal, per wing CP (compiled)", r.fractal_cp_steps_per_s),
+    ):
+        table.add_row(
+            label, f"{rate:,.0f}", f"{rate / r.bare_steps_per_s:.2f}", f"{rate * r.dt_s:.1f}"
+        )
     console.print(table)
     console.print(
         f"wind share of the full step: (c) {r.wind_share_text('strips')}, "
@@ -458,12 +540,16 @@ def bench(
 
         with console.status("step profile"):
             p = bench_profile(vehicle, seconds, rounds)
-        table = Table(title="where the full step (b) goes, per step (CPU cycle counter, "
-                      f"{p.cycles_per_us:,.0f} cycles/us)")  # fmt: skip
+        table = Table(
+            title="where the full step (b) goes, per step (CPU cycle counter, "
+            f"{p.cycles_per_us:,.0f} cycles/us)"
+        )
         for col in ("part", "us/step", "share of the profiled step"):
             table.add_column(col)
-        for name, us in [*p.parts_us.items(), ("Python of each advance call, per step",
-                                                p.python_us)]:  # fmt: skip
+        for name, us in [
+            *p.parts_us.items(),
+            ("Python of each advance call, per step", p.python_us),
+        ]:
             table.add_row(name, f"{us:.3f}", f"{us / p.profiled_us:.0%}")
         table.add_row("profiled step (wall)", f"{p.profiled_us:.3f}", "100%")
         console.print(table)
@@ -498,20 +584,30 @@ def bench(
 
         with console.status("scaling") as status:
             sc = bench_scaling(vehicle, seconds, rounds, progress=status.update)
-        for title, rows, unit in (("steps/s by strips per wing", sc.strips, "steps/s"),
-                                  ("LiDAR rays/s by rays per scan (room)", sc.rays, "rays/s"),
-                                  ("LiDAR rays/s by geoms in the model", sc.geoms, "rays/s"),
-                                  ("camera frames/s by resolution (room)", sc.frames,
-                                   "frames/s")):  # fmt: skip
+        for title, rows, unit in (
+            ("steps/s by strips per wing", sc.strips, "steps/s"),
+            ("LiDAR rays/s by rays per scan (room)", sc.rays, "rays/s"),
+            ("LiDAR rays/s by geoms in the model", sc.geoms, "rays/s"),
+            ("camera frames/s by resolution (room)", sc.frames, "frames/s"),
+        ):
             table = Table(title=title)
-            for col in ("work", f"fwavsim {unit}", f"bare {unit}", "ratio",
-                        *(("+ noise, AE", "ratio") if rows is sc.frames else ())):  # fmt: skip
+            for col in (
+                "work",
+                f"fwavsim {unit}",
+                f"bare {unit}",
+                "ratio",
+                *(("+ noise, AE", "ratio") if rows is sc.frames else ()),
+            ):
                 table.add_column(col)
             for row in rows:
                 extra = (f"{row[3]:,.1f}", f"{row[3] / row[2]:.2f}") if len(row) > 3 else ()
-                table.add_row(str(row[0]), f"{row[1]:,.0f}" if row[1] > 100 else f"{row[1]:.1f}",
-                              f"{row[2]:,.0f}" if row[2] > 100 else f"{row[2]:.1f}",
-                              f"{row[1] / row[2]:.2f}", *extra)  # fmt: skip
+                table.add_row(
+                    str(row[0]),
+                    f"{row[1]:,.0f}" if row[1] > 100 else f"{row[1]:.1f}",
+                    f"{row[2]:,.0f}" if row[2] > 100 else f"{row[2]:.1f}",
+                    f"{row[1] / row[2]:.2f}",
+                    *extra,
+                )
             console.print(table)
         if figure is not None:
             console.print(
@@ -521,8 +617,10 @@ def bench(
         with console.status("dataset generation, 1 and 2 workers"):
             d = bench_dataset()
         r = d["sim_s_per_wall_s"]
-        console.print(f"dataset generation (all sensors, room): {r[1]:.2f} sim s / wall s with 1 "
-                      f"worker, {r[2]:.2f} with 2: scaling efficiency {d['efficiency']:.2f}")  # fmt: skip
+        console.print(
+            f"dataset generation (all sensors, room): {r[1]:.2f} sim s / wall s with 1 "
+            f"worker, {r[2]:.2f} with 2: scaling efficiency {d['efficiency']:.2f}"
+        )
         sizes = ", ".join(f"{k} {v / 1e6:.2f}" for k, v in d["bytes_per_sim_s"].items())
         console.print(f"MB per simulated second: {sizes}")
     if control:
@@ -534,8 +632,12 @@ def bench(
         for col in ("controller", "update \\[us]", "in bare mj_steps", "sim s / wall s"):
             table.add_column(col)
         for name, cost in c.update_s.items():
-            table.add_row(name, f"{cost * 1e6:,.0f}", f"{cost / c.bare_step_s:,.1f}",
-                          f"{c.sim_s_per_wall_s[name]:.2f}")  # fmt: skip
+            table.add_row(
+                name,
+                f"{cost * 1e6:,.0f}",
+                f"{cost / c.bare_step_s:,.1f}",
+                f"{c.sim_s_per_wall_s[name]:.2f}",
+            )
         console.print(table)
     if vector:
         from fwavsim.experiments.bench_vector import bench_vector
@@ -547,20 +649,36 @@ def bench(
 
         with console.status("vector env") as status:
             v = bench_vector(seconds=max(seconds, 2.0), progress=status.update)
-        table = Table(title=f"fwavsim/FigureEight-v0 vector env, {v.threads} threads, still "
-                      f"air, {v.physics_steps_per_env_step} physics steps per env step")  # fmt: skip
+        table = Table(
+            title=f"fwavsim/FigureEight-v0 vector env, {v.threads} threads, still "
+            f"air, {v.physics_steps_per_env_step} physics steps per env step"
+        )
         # Short headers: rich fits the table to 80 columns when not on a terminal.
-        for col in ("mode", "N", "env-steps/s", "/N=1", "physics steps/s", "bare rollout",
-                    "/bare", "async env-steps/s", "/async"):  # fmt: skip
+        for col in (
+            "mode",
+            "N",
+            "env-steps/s",
+            "/N=1",
+            "physics steps/s",
+            "bare rollout",
+            "/bare",
+            "async env-steps/s",
+            "/async",
+        ):
             table.add_column(col)
         for row in v.rows:
             a = row.async_env_steps_per_s
-            table.add_row(row.mode, str(row.n_envs), f"{row.env_steps_per_s:,.0f}",
-                          f"{v.speedup(row):.2f}", f"{row.physics_steps_per_s:,.0f}",
-                          f"{row.bare_steps_per_s:,.0f}",
-                          f"{row.physics_steps_per_s / row.bare_steps_per_s:.2f}",
-                          "-" if a is None else f"{a:,.0f}",
-                          "-" if a is None else f"{row.env_steps_per_s / a:.2f}")  # fmt: skip
+            table.add_row(
+                row.mode,
+                str(row.n_envs),
+                f"{row.env_steps_per_s:,.0f}",
+                f"{v.speedup(row):.2f}",
+                f"{row.physics_steps_per_s:,.0f}",
+                f"{row.bare_steps_per_s:,.0f}",
+                f"{row.physics_steps_per_s / row.bare_steps_per_s:.2f}",
+                "-" if a is None else f"{a:,.0f}",
+                "-" if a is None else f"{row.env_steps_per_s / a:.2f}",
+            )
         console.print(table)
         console.print(
             "alone: the policy alone, zero action (the vehicle falls in ~0.7 s: resets "
@@ -577,24 +695,29 @@ def bench(
         except ImportError as exc:
             _fail(f"fwavsim bench --bridge needs the ros and ros-test extras: {exc}")
         with console.status("ROS 2 bridge") as status:
-            br = bench_bridge(duration_s=max(2.0, seconds), rounds=rounds,
-                              progress=status.update)  # fmt: skip
-        table = Table(title=f"ROS 2 bridge: {br.episode_s:g} s hover, IMU {br.imu_rate_hz:g} Hz, "
-                      f"ground truth {br.ground_truth_rate_hz:g} Hz, fast mode")  # fmt: skip
+            br = bench_bridge(duration_s=max(2.0, seconds), rounds=rounds, progress=status.update)
+        table = Table(
+            title=f"ROS 2 bridge: {br.episode_s:g} s hover, IMU {br.imu_rate_hz:g} Hz, "
+            f"ground truth {br.ground_truth_rate_hz:g} Hz, fast mode"
+        )
         for col in ("variant", "real-time factor", "ratio to off"):
             table.add_column(col)
         for name, value in br.rtf.items():
             table.add_row(name, f"{value:.2f}", f"{value / br.rtf['off']:.2f}")
         console.print(table)
         lat = br.latency_s
-        console.print(f"IMU publish -> rclpy callback latency: p50 {lat['p50'] * 1e3:.2f} ms, "
-                      f"p99 {lat['p99'] * 1e3:.2f} ms, max {lat['max'] * 1e3:.2f} ms; "
-                      f"{lat['received']:.1%} of the best-effort samples received "
-                      f"(best of {br.rounds} rounds for the factors)")  # fmt: skip
+        console.print(
+            f"IMU publish -> rclpy callback latency: p50 {lat['p50'] * 1e3:.2f} ms, "
+            f"p99 {lat['p99'] * 1e3:.2f} ms, max {lat['max'] * 1e3:.2f} ms; "
+            f"{lat['received']:.1%} of the best-effort samples received "
+            f"(best of {br.rounds} rounds for the factors)"
+        )
         lock = br.lockstep_s
-        console.print(f"lockstep round trip, /clock -> the rclpy node's command: p50 "
-                      f"{lock['p50'] * 1e3:.2f} ms, p99 {lock['p99'] * 1e3:.2f} ms, max "
-                      f"{lock['max'] * 1e3:.2f} ms (the median round)")  # fmt: skip
+        console.print(
+            f"lockstep round trip, /clock -> the rclpy node's command: p50 "
+            f"{lock['p50'] * 1e3:.2f} ms, p99 {lock['p99'] * 1e3:.2f} ms, max "
+            f"{lock['max'] * 1e3:.2f} ms (the median round)"
+        )
 
 
 wind_app = typer.Typer(no_args_is_help=True, help="Wind fields: pictures, sampling study.")
@@ -638,11 +761,18 @@ def wind_sampling(
     from fwavsim.experiments.wind_sampling import sampling_study
 
     with console.status("tethered flights in turbulence"):
-        results = sampling_study(vehicle, sigma_m_s=sigma, largest_scale_m=largest_scale,
-                                 mean_m_s=(mean, 0.0, 0.0), wingbeats=wingbeats,
-                                 seed=seed)  # fmt: skip
-    table = Table(title=f"wind sampling vs strips: {vehicle}, sigma {sigma:g} m/s, "
-                        f"lambda_0 {largest_scale:g} m, {wingbeats} wingbeats")  # fmt: skip
+        results = sampling_study(
+            vehicle,
+            sigma_m_s=sigma,
+            largest_scale_m=largest_scale,
+            mean_m_s=(mean, 0.0, 0.0),
+            wingbeats=wingbeats,
+            seed=seed,
+        )
+    table = Table(
+        title=f"wind sampling vs strips: {vehicle}, sigma {sigma:g} m/s, "
+        f"lambda_0 {largest_scale:g} m, {wingbeats} wingbeats"
+    )
     for col in ("sampling", "max |dF| / W", "max |dM| / (W R)"):
         table.add_column(col)
     for r in results:
@@ -728,10 +858,14 @@ def dataset_generate(
     start = time.perf_counter()
     sim_s = [0.0]
     with Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
         console=console,
-    ) as bar:  # fmt: skip
+    ) as bar:
         task = bar.add_task(f"{cfg.name}: episodes", total=total, rate="")
 
         def progress(entry: dict) -> None:
@@ -743,16 +877,26 @@ def dataset_generate(
             bar.console.print(f"[yellow]{escape(line)}")
 
         try:
-            manifest = generate(cfg, out, episodes=episodes, workers=workers, resume=resume,
-                                backend=backend, address=address, progress=progress,
-                                notice=notice)  # fmt: skip
+            manifest = generate(
+                cfg,
+                out,
+                episodes=episodes,
+                workers=workers,
+                resume=resume,
+                backend=backend,
+                address=address,
+                progress=progress,
+                notice=notice,
+            )
         except RunInterruptedError as exc:
             bar.stop()
             done = sum(e["status"] == "complete" for e in exc.manifest["episodes"])
             again = shlex.join(["fwavsim", *(a for a in sys.argv[1:] if a != "--resume")])
-            err_console.print(f"{exc}: {done} of {total} episodes complete in {escape(str(out))}"
-                              f"; resume with: {escape(again)} --resume",
-                              highlight=False)  # fmt: skip
+            err_console.print(
+                f"{exc}: {done} of {total} episodes complete in {escape(str(out))}"
+                f"; resume with: {escape(again)} --resume",
+                highlight=False,
+            )
             raise typer.Exit(code=exc.exit_code) from None
         except KeyboardInterrupt:  # before the run took the directory: nothing written
             bar.stop()
@@ -764,8 +908,10 @@ def dataset_generate(
         except (ValueError, RuntimeError) as exc:
             _fail(str(exc))
     failed = [e for e in manifest["episodes"] if e["status"] != "complete"]
-    console.print(f"{len(manifest['episodes']) - len(failed)} of {total} episodes complete in "
-                  f"{escape(str(out))} (manifest.json)")  # fmt: skip
+    console.print(
+        f"{len(manifest['episodes']) - len(failed)} of {total} episodes complete in "
+        f"{escape(str(out))} (manifest.json)"
+    )
     for e in failed:
         console.print(f"[red]episode {e['index']:04d} failed: {escape(e['error'])}")
     if failed:
@@ -806,10 +952,18 @@ def bridge(
     """
     try:
         cfg = load_episode(config)
-        updates = {k: v for k, v in (("mode", mode), ("input", input_), ("real_time_factor", rtf),
-                                     ("domain_id", domain_id), ("loopback", loopback),
-                                     ("foxglove_port", foxglove))
-                   if v is not None}  # fmt: skip
+        updates = {
+            k: v
+            for k, v in (
+                ("mode", mode),
+                ("input", input_),
+                ("real_time_factor", rtf),
+                ("domain_id", domain_id),
+                ("loopback", loopback),
+                ("foxglove_port", foxglove),
+            )
+            if v is not None
+        }
         if updates:  # validated as if they were in the file's [bridge] table
             data = cfg.model_dump(mode="json")
             cfg = episode_from_dict({**data, "bridge": {**data["bridge"], **updates}})
@@ -828,11 +982,17 @@ def bridge(
         for t in TOPICS:
             if t.name in outgoing:
                 rate = rates[t.name]
-                table.add_row(t.name, t.msgtype.replace("/msg/", "/"), t.frame.split(",")[0],
-                              QOS_WORDS[t.qos], "latched" if rate is None else f"{rate:g}")  # fmt: skip
+                table.add_row(
+                    t.name,
+                    t.msgtype.replace("/msg/", "/"),
+                    t.frame.split(",")[0],
+                    QOS_WORDS[t.qos],
+                    "latched" if rate is None else f"{rate:g}",
+                )
             elif t.direction == "in" and cfg.bridge.input in t.needs:
-                table.add_row(t.name, t.msgtype.replace("/msg/", "/"), t.frame or "-",
-                              QOS_WORDS[t.qos], "in")  # fmt: skip
+                table.add_row(
+                    t.name, t.msgtype.replace("/msg/", "/"), t.frame or "-", QOS_WORDS[t.qos], "in"
+                )
         console.print(table)
         return
     try:
@@ -847,8 +1007,10 @@ def bridge(
 
     out_dir = out if out is not None else Path("runs") / cfg.name
     b = cfg.bridge
-    console.print(f"fwavsim bridge: {cfg.name}, {b.mode}, input {b.input}, DDS domain "
-                  f"{b.domain_id}{' (loopback)' if b.loopback else ''}; Ctrl-C stops")  # fmt: skip
+    console.print(
+        f"fwavsim bridge: {cfg.name}, {b.mode}, input {b.input}, DDS domain "
+        f"{b.domain_id}{' (loopback)' if b.loopback else ''}; Ctrl-C stops"
+    )
 
     def started(bridge) -> None:
         if bridge.view is not None:
@@ -878,8 +1040,7 @@ def _bridge_line(index: int, stats: dict) -> str:
     """One episode's bridge figures, in words."""
 
     def ms(d: dict) -> str:
-        return (f"p50 {d['p50'] * 1e3:.2f} ms, p99 {d['p99'] * 1e3:.2f} ms" if d["n"]
-                else "none")  # fmt: skip
+        return f"p50 {d['p50'] * 1e3:.2f} ms, p99 {d['p99'] * 1e3:.2f} ms" if d["n"] else "none"
 
     rtf = stats["real_time_factor"]
     text = f"episode {index:04d}: real-time factor {rtf:.2f}" if rtf else f"episode {index:04d}:"
@@ -888,8 +1049,10 @@ def _bridge_line(index: int, stats: dict) -> str:
         text += f"; lateness {ms(late)} ({late['late_over_1ms']} updates over 1 ms)"
     if stats["input"] != "none":
         ticks = ", ".join(f"{k} {v}" for k, v in stats["input_ticks"].items())
-        text += (f"; input ticks: {ticks}; command latency {ms(stats['command_latency_s'])}; "
-                 f"{stats['timeouts']} timeouts, failsafe engaged {stats['failsafe_engaged']}x")  # fmt: skip
+        text += (
+            f"; input ticks: {ticks}; command latency {ms(stats['command_latency_s'])}; "
+            f"{stats['timeouts']} timeouts, failsafe engaged {stats['failsafe_engaged']}x"
+        )
     return escape(text)
 
 
@@ -912,8 +1075,13 @@ def export(
     from fwavsim.io.kitti_object import export_kitti_object
     from fwavsim.io.rosbag import export_rosbag2
 
-    writers = {"tum": export_tum, "kitti": export_kitti, "kitti-object": export_kitti_object,
-               "euroc": export_euroc, "rosbag2": export_rosbag2}  # fmt: skip
+    writers = {
+        "tum": export_tum,
+        "kitti": export_kitti,
+        "kitti-object": export_kitti_object,
+        "euroc": export_euroc,
+        "rosbag2": export_rosbag2,
+    }
     if fmt not in writers:
         _fail(f"--format {fmt!r}: allowed {', '.join(writers)}")
     target = out / "trajectory.tum" if fmt == "tum" and not out.suffix else out
@@ -962,18 +1130,22 @@ def view(
     summary: dict = {}
 
     def write(path: Path) -> Path:
-        summary.update(rerun_view.write_recording(episode, path, max_scans=max_scans,
-                                                  max_frames=max_frames,
-                                                  state_stride=state_stride))  # fmt: skip
+        summary.update(
+            rerun_view.write_recording(
+                episode, path, max_scans=max_scans, max_frames=max_frames, state_stride=state_stride
+            )
+        )
         return path
 
     try:
         write_atomically(target, write, replaces=lambda p: p.is_file())
     except (EpisodeError, ValueError) as exc:
         _fail(str(exc))
-    console.print(f"wrote {escape(str(target))} ({summary['bytes'] / 1e6:.1f} MB): "
-                  f"{summary['state_rows']} poses, {summary['lidar_scans']} scans, "
-                  f"{summary['camera_frames']} frames, {summary['scene_objects']} objects")  # fmt: skip
+    console.print(
+        f"wrote {escape(str(target))} ({summary['bytes'] / 1e6:.1f} MB): "
+        f"{summary['state_rows']} poses, {summary['lidar_scans']} scans, "
+        f"{summary['camera_frames']} frames, {summary['scene_objects']} objects"
+    )
     if open_viewer:
         rerun_view.open_viewer(target)
 
@@ -1002,13 +1174,21 @@ def report(
         return path
 
     try:  # an earlier report (its report.html or figures) is replaced
-        write_atomically(target, write, replaces=lambda p: p.is_dir() and all(
-            f.name == "report.html" or f.suffix == ".png" for f in p.iterdir()))  # fmt: skip
+        write_atomically(
+            target,
+            write,
+            replaces=lambda p: (
+                p.is_dir()
+                and all(f.name == "report.html" or f.suffix == ".png" for f in p.iterdir())
+            ),
+        )
     except (EpisodeError, ValueError) as exc:
         _fail(str(exc))
-    console.print(f"wrote {escape(str(target))}: RMS position error "
-                  f"{result['position_error_rms_m'] * 100:.1f} cm, mean wind "
-                  f"{result['wind_speed_mean_m_s']:.2f} m/s")  # fmt: skip
+    console.print(
+        f"wrote {escape(str(target))}: RMS position error "
+        f"{result['position_error_rms_m'] * 100:.1f} cm, mean wind "
+        f"{result['wind_speed_mean_m_s']:.2f} m/s"
+    )
 
 
 @dataset_app.command("perception")
@@ -1042,20 +1222,22 @@ def dataset_perception(
     with console.status("perception dataset") as status:
 
         def progress(split: str, entry: dict) -> None:
-            status.update(f"perception dataset: {split} episode {entry['index']} "
-                          f"{entry['status']}")  # fmt: skip
+            status.update(f"perception dataset: {split} episode {entry['index']} {entry['status']}")
 
         try:
-            record = generate_splits(cfg, out, counts, workers=workers, resume=resume,
-                                     progress=progress)  # fmt: skip
+            record = generate_splits(
+                cfg, out, counts, workers=workers, resume=resume, progress=progress
+            )
         except DatasetError as exc:
             _fail(str(exc), exc.exit_code)
         except ValueError as exc:
             _fail(str(exc))
     failed = False
     for name, split in record["splits"].items():
-        console.print(f"{name}: {split['complete']} of {split['episodes']} rooms, textures "
-                      f"{', '.join(split['families'])}")  # fmt: skip
+        console.print(
+            f"{name}: {split['complete']} of {split['episodes']} rooms, textures "
+            f"{', '.join(split['families'])}"
+        )
         failed |= split["complete"] < split["episodes"]
     console.print(f"wrote {escape(str(out))}/splits.json")
     if failed:
@@ -1129,16 +1311,27 @@ def study_control(
             status.update(f"control study: episode {entry['index']} {entry['status']}")
 
         try:
-            result = run_study(cells, out, seeds=seeds, metrics=control_metrics,
-                               workers=workers, backend=backend, resume=resume,
-                               progress=progress)  # fmt: skip
+            result = run_study(
+                cells,
+                out,
+                seeds=seeds,
+                metrics=control_metrics,
+                workers=workers,
+                backend=backend,
+                resume=resume,
+                progress=progress,
+            )
         except DatasetError as exc:
             _fail(str(exc), exc.exit_code)
         except ValueError as exc:
             _fail(str(exc))
-    console.print(table_markdown(result.table, ["controller", "wind_m_s"],
-                                 ["rmse_m", "effort", "power_w", "success"]),
-                  markup=False, highlight=False)  # fmt: skip
+    console.print(
+        table_markdown(
+            result.table, ["controller", "wind_m_s"], ["rmse_m", "effort", "power_w", "success"]
+        ),
+        markup=False,
+        highlight=False,
+    )
     console.print(f"wrote {escape(str(out))}/results.csv, table.json, table.md")
     for path in control_figures(out):
         console.print(f"wrote {escape(str(path))}", soft_wrap=True)  # one line per path
@@ -1176,9 +1369,16 @@ def study_segmentation(
     from fwavsim.io import EpisodeError
     from fwavsim.studies.segmentation import SegSettings, run_segmentation
 
-    settings = SegSettings(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                           device=_torch_device(device), threads=threads,
-                           max_images=max_images, timing_runs=timing_runs)  # fmt: skip
+    settings = SegSettings(
+        epochs=epochs,
+        batch_size=batch_size,
+        lr=lr,
+        seed=seed,
+        device=_torch_device(device),
+        threads=threads,
+        max_images=max_images,
+        timing_runs=timing_runs,
+    )
     with console.status("segmentation study") as status:
         try:
             results = run_segmentation(
@@ -1187,8 +1387,10 @@ def study_segmentation(
         except (ValueError, EpisodeError) as exc:
             _fail(str(exc))
     console.print(Path(out / "table.md").read_text(), markup=False, highlight=False)
-    console.print(f"wrote {escape(str(out))}/results.json, table.md, learning_curves.png and "
-                  f"{len(results['models'])} panels")  # fmt: skip
+    console.print(
+        f"wrote {escape(str(out))}/results.json, table.md, learning_curves.png and "
+        f"{len(results['models'])} panels"
+    )
 
 
 @study_app.command("detection")
@@ -1223,9 +1425,16 @@ def study_detection(
     from fwavsim.studies.detection import DetSettings, run_detection
 
     names = [m.strip() for m in models.split(",") if m.strip()]
-    settings = DetSettings(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                           device=_torch_device(device), threads=threads, max_scans=max_scans,
-                           timing_runs=timing_runs)  # fmt: skip
+    settings = DetSettings(
+        epochs=epochs,
+        batch_size=batch_size,
+        lr=lr,
+        seed=seed,
+        device=_torch_device(device),
+        threads=threads,
+        max_scans=max_scans,
+        timing_runs=timing_runs,
+    )
     with console.status("detection study") as status:
         try:
             results = run_detection(
@@ -1234,8 +1443,10 @@ def study_detection(
         except (ValueError, EpisodeError) as exc:
             _fail(str(exc))
     console.print(Path(out / "table.md").read_text(), markup=False, highlight=False)
-    console.print(f"wrote {escape(str(out))}/results.json, table.md, learning_curves.png and "
-                  f"{len(results['models'])} BEV figures")  # fmt: skip
+    console.print(
+        f"wrote {escape(str(out))}/results.json, table.md, learning_curves.png and "
+        f"{len(results['models'])} BEV figures"
+    )
 
 
 @study_app.command("forces")
@@ -1289,14 +1500,29 @@ def study_forces(
     if batch_size % 2:
         _fail(f"--batch-size {batch_size}: must be even (pairs of successive samples)")
     base = load_episode(config).model_dump(mode="json")  # a ConfigError is reported by main()
-    data = ForceData(train=train_episodes, val=val_episodes, test=test_episodes,
-                     duration_s=duration)  # fmt: skip
-    settings = ForceSettings(steps=steps, batch_size=batch_size, lr=lr, seed=seed,
-                             threads=threads, timing_runs=timing_runs)  # fmt: skip
+    data = ForceData(
+        train=train_episodes, val=val_episodes, test=test_episodes, duration_s=duration
+    )
+    settings = ForceSettings(
+        steps=steps,
+        batch_size=batch_size,
+        lr=lr,
+        seed=seed,
+        threads=threads,
+        timing_runs=timing_runs,
+    )
     with console.status("force study") as status:
         try:
-            run_forces(base, out, data, settings, models=names, workers=workers, resume=resume,
-                       progress=status.update)  # fmt: skip
+            run_forces(
+                base,
+                out,
+                data,
+                settings,
+                models=names,
+                workers=workers,
+                resume=resume,
+                progress=status.update,
+            )
         except DatasetError as exc:
             _fail(str(exc), exc.exit_code)
         except (ValueError, EpisodeError) as exc:
@@ -1332,15 +1558,26 @@ def study_odometry(
     (Tables IV and V beside the paper's) and figures/ (docs/studies.md). Exit codes: 0
     done, 2 bad input, 3 locked, 4 output not writable, 130/143 interrupted (rerun with
     --resume)."""
-    _need_extra("odometry", "the odometry study's pipelines", "kiss_icp", "genz_icp", "rko_lio",
-                "gtsam", "cv2", "evo")  # fmt: skip
+    _need_extra(
+        "odometry",
+        "the odometry study's pipelines",
+        "kiss_icp",
+        "genz_icp",
+        "rko_lio",
+        "gtsam",
+        "cv2",
+        "evo",
+    )
     from fwavsim.dataset import DatasetError
     from fwavsim.io import EpisodeError
     from fwavsim.studies.odometry import MOTIONS, PIPELINES, SCENES, OdometrySettings, run_odometry
 
     picked = {}
-    for option, text, allowed in (("--scenes", scenes, SCENES), ("--motions", motions, MOTIONS),
-                                  ("--pipelines", pipelines, PIPELINES)):  # fmt: skip
+    for option, text, allowed in (
+        ("--scenes", scenes, SCENES),
+        ("--motions", motions, MOTIONS),
+        ("--pipelines", pipelines, PIPELINES),
+    ):
         names = tuple(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
         if not names or any(n not in allowed for n in names):
             _fail(f"{option} {text!r}: choose from {', '.join(allowed)}")
@@ -1351,9 +1588,15 @@ def study_odometry(
     missing = [s for s in ("imu", "lidar", "camera") if base["sensors"].get(s) is None]
     if missing:
         _fail(f"{config}: the study needs sensors.{', sensors.'.join(missing)}")
-    settings = OdometrySettings(scenes=picked["--scenes"], motions=picked["--motions"],
-                                seeds=seeds, duration_s=duration, ablations=ablations,
-                                pipelines=picked["--pipelines"], workers=workers)  # fmt: skip
+    settings = OdometrySettings(
+        scenes=picked["--scenes"],
+        motions=picked["--motions"],
+        seeds=seeds,
+        duration_s=duration,
+        ablations=ablations,
+        pipelines=picked["--pipelines"],
+        workers=workers,
+    )
     with console.status("odometry study") as status:
         try:
             run_odometry(base, out, settings, resume=resume, progress=status.update)
@@ -1371,8 +1614,7 @@ def _need_extra(extra: str, who: str, *modules: str) -> None:
 
     missing = [m for m in modules if importlib.util.find_spec(m) is None]
     if missing:
-        _fail(f"{who} need {', '.join(missing)}: pip install 'fwavsim[{extra}]' (make "
-              "installs it)")  # fmt: skip
+        _fail(f"{who} need {', '.join(missing)}: pip install 'fwavsim[{extra}]' (make installs it)")
 
 
 def _need_perception(*modules: str) -> None:
@@ -1435,22 +1677,34 @@ def train_ppo_command(
     from fwavsim.studies.rl import train_ppo
 
     # The command as it reproduces this run (its options spelled out, defaults included).
-    command = (f"fwavsim train ppo --env {env} --timesteps {timesteps} --out {out} --seed {seed} "
-               f"--envs {envs} --threads {threads} --checkpoint-every {checkpoint_every}"
-               + (f" --config {config}" if config is not None else "")
-               + (" --resume" if resume else ""))  # fmt: skip
+    command = (
+        f"fwavsim train ppo --env {env} --timesteps {timesteps} --out {out} --seed {seed} "
+        f"--envs {envs} --threads {threads} --checkpoint-every {checkpoint_every}"
+        + (f" --config {config}" if config is not None else "")
+        + (" --resume" if resume else "")
+    )
     with Progress(console=console, transient=False) as bar:
         task = bar.add_task("PPO", total=timesteps)
         try:
-            info = train_ppo(env, timesteps, out, seed=seed, n_envs=envs,
-                             threads=threads or None, config=env_config, resume=resume,
-                             checkpoint_every=checkpoint_every,
-                             command=command,
-                             progress=lambda done, total: bar.update(task, completed=done))  # fmt: skip
+            info = train_ppo(
+                env,
+                timesteps,
+                out,
+                seed=seed,
+                n_envs=envs,
+                threads=threads or None,
+                config=env_config,
+                resume=resume,
+                checkpoint_every=checkpoint_every,
+                command=command,
+                progress=lambda done, total: bar.update(task, completed=done),
+            )
         except ValueError as exc:
             _fail(str(exc))
-    console.print(f"{info['env_steps']:,} env-steps in {info['wall_s']:.0f} s; wrote "
-                  f"{escape(str(out))}/model.zip, policy.npz, curve.csv, curve.png, train.json")  # fmt: skip
+    console.print(
+        f"{info['env_steps']:,} env-steps in {info['wall_s']:.0f} s; wrote "
+        f"{escape(str(out))}/model.zip, policy.npz, curve.csv, curve.png, train.json"
+    )
 
 
 imu_app = typer.Typer(no_args_is_help=True, help="IMU data: Allan deviation.")
@@ -1473,13 +1727,18 @@ def imu_allan(
         report = allan_report(file, out if out is not None else file.parent)
     except ValueError as exc:
         _fail(str(exc))
-    table = Table(title=f"Allan fit: {escape(str(file))}, {report['record_s']:.1f} s at "
-                        f"{report['rate_hz']:g} Hz")  # fmt: skip
+    table = Table(
+        title=f"Allan fit: {escape(str(file))}, {report['record_s']:.1f} s at "
+        f"{report['rate_hz']:g} Hz"
+    )
     for col in ("axis", "noise density", "random walk"):
         table.add_column(col)
     for axis, fit in report["axes"].items():
-        table.add_row(axis, f"{fit['noise_density']:.4g} {fit['noise_density_unit']}",
-                      f"{fit['random_walk']:.4g} {fit['random_walk_unit']}")  # fmt: skip
+        table.add_row(
+            axis,
+            f"{fit['noise_density']:.4g} {fit['noise_density_unit']}",
+            f"{fit['random_walk']:.4g} {fit['random_walk_unit']}",
+        )
     console.print(table)
     if not report["static"]:
         console.print(f"[yellow]warning: {escape(report['warning'])}")

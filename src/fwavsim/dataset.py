@@ -120,8 +120,12 @@ def run_one(cfg_json: str, out_dir: str, index: int) -> dict:
     try:
         run_episode_to(cfg, Path(out_dir), index)
     except Exception as exc:  # recorded; the other episodes go on
-        entry = {"index": index, "status": "failed", "error": f"{type(exc).__name__}: {exc}",
-                 "traceback": traceback.format_exc()}  # fmt: skip
+        entry = {
+            "index": index,
+            "status": "failed",
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(),
+        }
         if isinstance(exc, OSError) and exc.errno is not None:
             entry["errno"] = errno.errorcode.get(exc.errno, str(exc.errno))
         return entry
@@ -132,10 +136,14 @@ def _complete_entry(directory: Path, index: int) -> dict:
     """The manifest entry of the published episode directory ``directory``."""
     meta = json.loads((directory / "meta.json").read_text())
     return {
-        "index": index, "status": "complete", "directory": directory.name,
-        "parameters": meta["parameters"], "termination": meta["termination"]["reason"],
-        "simulated_s": meta["termination"]["t_us"] / 1e6, "files": file_table(directory),
-    }  # fmt: skip
+        "index": index,
+        "status": "complete",
+        "directory": directory.name,
+        "parameters": meta["parameters"],
+        "termination": meta["termination"]["reason"],
+        "simulated_s": meta["termination"]["t_us"] / 1e6,
+        "files": file_table(directory),
+    }
 
 
 def _inode(path: Path) -> int | None:
@@ -230,8 +238,10 @@ def check_backend(backend: str, workers: int, address: str | None = None) -> Non
         return
     cores = os.cpu_count() or 1
     if workers > MAX_WORKERS_PER_CORE * cores:
-        raise ValueError(f"workers={workers}: at most {MAX_WORKERS_PER_CORE * cores} on this "
-                         f"machine ({MAX_WORKERS_PER_CORE} per core, {cores} cores)")  # fmt: skip
+        raise ValueError(
+            f"workers={workers}: at most {MAX_WORKERS_PER_CORE * cores} on this "
+            f"machine ({MAX_WORKERS_PER_CORE} per core, {cores} cores)"
+        )
     memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     if workers * WORKER_BYTES > memory:
         raise ValueError(
@@ -274,8 +284,10 @@ class OutputLock:
             except BlockingIOError:
                 holder = self._read(fd)
                 os.close(fd)
-                pid, alive = holder.get("pid", "?"), [p for p in holder.get("workers", [])
-                                                      if _pid_alive(p)]  # fmt: skip
+                pid, alive = (
+                    holder.get("pid", "?"),
+                    [p for p in holder.get("workers", []) if _pid_alive(p)],
+                )
                 who = f"PID {pid} on {holder.get('host', '?')}, since {holder.get('started', '?')}"
                 if isinstance(pid, int) and not _pid_alive(pid) and alive:
                     who += f"; it is gone but its workers {alive} still run"
@@ -295,8 +307,12 @@ class OutputLock:
         if old.get("pid") not in (None, os.getpid()) and not _pid_alive(old["pid"]):
             self.took_over = old["pid"]
         self.fd = fd
-        self._record = {"pid": os.getpid(), "host": socket.gethostname(),
-                        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "workers": []}  # fmt: skip
+        self._record = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "workers": [],
+        }
         self._write()
         return self
 
@@ -387,11 +403,22 @@ def generate(
         with _signals_raise() as caught:
             try:
                 if lock.took_over is not None and notice is not None:
-                    notice(f"took over the lock of PID {lock.took_over}, which is no longer "
-                           "running")  # fmt: skip
-                return _generate_locked(cfg, out_dir, n, lock, manifest, workers=workers,
-                                        resume=resume, backend=backend, address=address,
-                                        progress=progress, notice=notice)  # fmt: skip
+                    notice(
+                        f"took over the lock of PID {lock.took_over}, which is no longer running"
+                    )
+                return _generate_locked(
+                    cfg,
+                    out_dir,
+                    n,
+                    lock,
+                    manifest,
+                    workers=workers,
+                    resume=resume,
+                    backend=backend,
+                    address=address,
+                    progress=progress,
+                    notice=notice,
+                )
             except _Abandon:
                 raise RunInterruptedError(caught[0], manifest) from None
     finally:
@@ -406,15 +433,19 @@ def _resumable(cfg: EpisodeConfig, out_dir: Path, n: int, digest: str, resume: b
     if not (old.exists() or any(out_dir.glob("episode_*"))):
         return {}
     if not resume:
-        raise ValueError(f"{out_dir} already holds a dataset: pass --resume to complete it, "
-                         "or choose another directory")  # fmt: skip
+        raise ValueError(
+            f"{out_dir} already holds a dataset: pass --resume to complete it, "
+            "or choose another directory"
+        )
     try:
         manifest = json.loads(old.read_text()) if old.exists() else {}
     except (OSError, ValueError) as exc:
         raise ValueError(f"{old}: unreadable ({exc}); move it away to start afresh") from None
     if manifest.get("config_sha256") != digest:
-        raise ValueError(f"{out_dir} holds a dataset of another configuration "
-                         "(config_sha256 differs): refusing to mix datasets")  # fmt: skip
+        raise ValueError(
+            f"{out_dir} holds a dataset of another configuration "
+            "(config_sha256 differs): refusing to mix datasets"
+        )
     listed = manifest.get("episodes", [])
     beyond = sorted(e["index"] for e in listed if e["index"] >= n)
     if beyond:
@@ -441,17 +472,32 @@ def _resumable(cfg: EpisodeConfig, out_dir: Path, n: int, digest: str, resume: b
     return entries
 
 
-def _generate_locked(cfg: EpisodeConfig, out_dir: Path, n: int, lock: OutputLock,
-                     manifest: dict, *, workers: int, resume: bool, backend: str,
-                     address: str | None, progress: Callable[[dict], None] | None,
-                     notice: Callable[[str], None] | None) -> dict:  # fmt: skip
+def _generate_locked(
+    cfg: EpisodeConfig,
+    out_dir: Path,
+    n: int,
+    lock: OutputLock,
+    manifest: dict,
+    *,
+    workers: int,
+    resume: bool,
+    backend: str,
+    address: str | None,
+    progress: Callable[[dict], None] | None,
+    notice: Callable[[str], None] | None,
+) -> dict:
     digest = config_hash(cfg)
     _restore_swapped(out_dir)
     entries = _resumable(cfg, out_dir, n, digest, resume)
     _tidy(out_dir)
     todo = [i for i in range(n) if i not in entries]
-    manifest.update(format=FORMAT, config_sha256=digest, config=cfg.model_dump(mode="json"),
-                    state="running", episodes=[])  # fmt: skip
+    manifest.update(
+        format=FORMAT,
+        config_sha256=digest,
+        config=cfg.model_dump(mode="json"),
+        state="running",
+        episodes=[],
+    )
 
     def write(state: str | None = None) -> None:
         if state is not None:
@@ -492,9 +538,11 @@ def _generate_locked(cfg: EpisodeConfig, out_dir: Path, n: int, lock: OutputLock
     if fatal:
         write("stopped")
         e = fatal[0]
-        raise OutputError(f"{out_dir}: episode {e['index']} could not be written ({e['error']}); "
-                          "stopped, the manifest records it: free space or fix the "
-                          "directory, then --resume")  # fmt: skip
+        raise OutputError(
+            f"{out_dir}: episode {e['index']} could not be written ({e['error']}); "
+            "stopped, the manifest records it: free space or fix the "
+            "directory, then --resume"
+        )
     write("finished")
     return manifest
 
@@ -606,9 +654,13 @@ class _Worker:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.proc = subprocess.Popen(
             [sys.executable, "-c", _WORKER_CODE, str(os.getpid()), str(write_fd), str(lock.fd)],
-            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, pass_fds=(write_fd, lock.fd),
-            process_group=0, env=env, text=True,
-        )  # fmt: skip
+            stdin=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            pass_fds=(write_fd, lock.fd),
+            process_group=0,
+            env=env,
+            text=True,
+        )
         os.close(write_fd)
         self.results = os.fdopen(read_fd, "r")
         self.sent: int | None = None  # the episode given to it
@@ -656,9 +708,15 @@ class _Worker:
         self.results.close()
 
 
-def _run_on_workers(cfg_json: str, out_dir: Path, todo: list[int], n_workers: int,
-                    record: Callable[[dict], None], lock: OutputLock,
-                    notice: Callable[[str], None] | None) -> None:  # fmt: skip
+def _run_on_workers(
+    cfg_json: str,
+    out_dir: Path,
+    todo: list[int],
+    n_workers: int,
+    record: Callable[[dict], None],
+    lock: OutputLock,
+    notice: Callable[[str], None] | None,
+) -> None:
     """Run the episodes ``todo`` on ``n_workers`` worker processes, replacing any that
     dies; record each episode as it ends."""
     queue = list(reversed(todo))
@@ -705,9 +763,16 @@ def _run_on_workers(cfg_json: str, out_dir: Path, todo: list[int], n_workers: in
                     requeued[sent] = requeued.get(sent, 0) + 1
                     queue.append(sent)
                 elif sent is not None:
-                    record({"index": sent, "status": "failed", "traceback": "",
-                            "error": cause if index is not None else f"{cause} before "
-                            "starting it, three times"})  # fmt: skip
+                    record(
+                        {
+                            "index": sent,
+                            "status": "failed",
+                            "traceback": "",
+                            "error": cause
+                            if index is not None
+                            else f"{cause} before starting it, three times",
+                        }
+                    )
                     if notice is not None and queue and not stopping:
                         notice(f"episode {sent:04d} failed: {cause}; a new worker goes on")
                 if queue and not stopping:
@@ -751,8 +816,14 @@ def _abandon_through_ray():
         raise
 
 
-def _run_on_ray(cfg_json: str, out_dir: Path, todo: list[int], workers: int,
-                address: str | None, record: Callable[[dict], None]) -> None:  # fmt: skip
+def _run_on_ray(
+    cfg_json: str,
+    out_dir: Path,
+    todo: list[int],
+    workers: int,
+    address: str | None,
+    record: Callable[[dict], None],
+) -> None:
     """Run the episodes ``todo`` as Ray tasks (one CPU each) and record each as it ends."""
     try:
         import ray
@@ -768,8 +839,12 @@ def _run_on_ray(cfg_json: str, out_dir: Path, todo: list[int], workers: int,
         if started and address is None:
             # A private local instance: no dashboard, a small object store (results are
             # manifest entries of a few kB; the episodes go to disk).
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                     object_store_memory=100 * 2**20)  # fmt: skip
+            ray.init(
+                num_cpus=workers,
+                include_dashboard=False,
+                log_to_driver=False,
+                object_store_memory=100 * 2**20,
+            )
         elif started:
             ray.init(address=address, log_to_driver=False)
         if threading.current_thread() is threading.main_thread():
@@ -788,12 +863,20 @@ def _run_on_ray(cfg_json: str, out_dir: Path, todo: list[int], workers: int,
                     with _abandon_through_ray():
                         entry = ray.get(ref)
                 except Exception as exc:  # the task's process died (killed, out of memory)
-                    entry = {"index": index, "status": "failed",
-                             "error": f"{type(exc).__name__}: {exc}", "traceback": ""}  # fmt: skip
+                    entry = {
+                        "index": index,
+                        "status": "failed",
+                        "error": f"{type(exc).__name__}: {exc}",
+                        "traceback": "",
+                    }
                 if entry["status"] == "complete" and not _intact(out_dir, entry):
-                    entry = {"index": index, "status": "failed", "traceback": "",
-                             "error": f"episode {index} was written where the driver cannot "
-                                      f"see it: {out_dir} must be shared by every node"}  # fmt: skip
+                    entry = {
+                        "index": index,
+                        "status": "failed",
+                        "traceback": "",
+                        "error": f"episode {index} was written where the driver cannot "
+                        f"see it: {out_dir} must be shared by every node",
+                    }
                 record(entry)
                 if _fatal(entry):
                     return

@@ -67,10 +67,17 @@ APPEARANCE_STREAM = 0x61707065  # "appe"
 
 # ImuConfig fields passed to ImuNoise as they are (None: the preset's value).
 IMU_OVERRIDES = (
-    "gyro_noise_density", "gyro_random_walk", "accel_noise_density", "accel_random_walk",
-    "gyro_sigma", "accel_sigma", "gyro_turn_on_bias", "accel_turn_on_bias",
-    "scale_factor_std", "vibration_gain",
-)  # fmt: skip
+    "gyro_noise_density",
+    "gyro_random_walk",
+    "accel_noise_density",
+    "accel_random_walk",
+    "gyro_sigma",
+    "accel_sigma",
+    "gyro_turn_on_bias",
+    "accel_turn_on_bias",
+    "scale_factor_std",
+    "vibration_gain",
+)
 
 
 def imu_noise(imu: ImuConfig) -> ImuNoise:
@@ -94,10 +101,15 @@ def imu_noise_summary(imu: ImuConfig) -> dict:
     root_rate = math.sqrt(imu.rate_hz)
     gyro = n.gyro_noise_density if n.gyro_sigma is None else n.gyro_sigma / root_rate
     accel = n.accel_noise_density if n.accel_sigma is None else n.accel_sigma / root_rate
-    return {**asdict(n), "kalibr": {
-        "gyroscope_noise_density": gyro, "gyroscope_random_walk": n.gyro_random_walk,
-        "accelerometer_noise_density": accel, "accelerometer_random_walk": n.accel_random_walk,
-    }}  # fmt: skip
+    return {
+        **asdict(n),
+        "kalibr": {
+            "gyroscope_noise_density": gyro,
+            "gyroscope_random_walk": n.gyro_random_walk,
+            "accelerometer_noise_density": accel,
+            "accelerometer_random_walk": n.accel_random_walk,
+        },
+    }
 
 
 @dataclass
@@ -136,10 +148,16 @@ def make_reference(cfg: EpisodeConfig):
     if ref.type == "figure-eight":
         f = ref.figure_eight
         return FigureEightReference(
-            ref.position_m, f.half_extents_m, f.period_s,
-            axis_yaw_rad=math.radians(f.axis_yaw_deg), tilt_rad=math.radians(f.tilt_deg),
-            heading=f.heading, yaw_rad=math.radians(ref.yaw_deg), ramp_s=f.ramp_s, laps=f.laps,
-        )  # fmt: skip
+            ref.position_m,
+            f.half_extents_m,
+            f.period_s,
+            axis_yaw_rad=math.radians(f.axis_yaw_deg),
+            tilt_rad=math.radians(f.tilt_deg),
+            heading=f.heading,
+            yaw_rad=math.radians(ref.yaw_deg),
+            ramp_s=f.ramp_s,
+            laps=f.laps,
+        )
     return HoverReference(ref.position_m, math.radians(ref.yaw_deg))
 
 
@@ -166,16 +184,18 @@ def make_scene(cfg: EpisodeConfig, root, index: int = 0) -> Scene:
             app_seed = APPEARANCE_STREAM if look.seed is None else look.seed
             app_rng = np.random.default_rng([app_seed, seed])
         elif look.seed is not None:
-            app_rng = np.random.default_rng(np.random.SeedSequence(look.seed,
-                                                                   spawn_key=root.spawn_key))  # fmt: skip
+            app_rng = np.random.default_rng(
+                np.random.SeedSequence(look.seed, spawn_key=root.spawn_key)
+            )
         else:
             app_rng = component_rng(root, "appearance")
     ref = cfg.reference
     keep = [w.position_m for w in ref.waypoints] if ref.type == "waypoints" else [ref.position_m]
     if ref.type == "figure-eight":
         keep += [tuple(p) for p in make_reference(cfg).path_points(FIGURE_KEEP_POINTS)]
-    return generate_scene(s, cfg.initial.position_m, rng, keep_points=keep,
-                          appearance_rng=app_rng, seed=seed)  # fmt: skip
+    return generate_scene(
+        s, cfg.initial.position_m, rng, keep_points=keep, appearance_rng=app_rng, seed=seed
+    )
 
 
 def camera_model(cfg: EpisodeConfig, exposure_ev: float = 0.0) -> CameraModel:
@@ -184,15 +204,42 @@ def camera_model(cfg: EpisodeConfig, exposure_ev: float = 0.0) -> CameraModel:
     c = cfg.sensors.camera
     preset = CAMERA_PRESETS.get(c.preset, {})
     defaults = {"readout_s": 0.0, "bands": 1, **preset}  # custom: a global shutter
-    pick = {k: getattr(c, k) if getattr(c, k) is not None else defaults[k]
-            for k in ("width", "height", "hfov_deg", "readout_s", "bands")}  # fmt: skip
-    same = ("rate_hz", "offset_s", "exposure_s", "gain", "auto_exposure", "ae_target",
-            "ae_rate", "min_exposure_s", "max_exposure_s", "max_gain", "noise", "full_well_e",
-            "read_noise_e", "bits", "blur", "max_subframes", "vibration_std_m", "depth",
-            "segmentation", "depth_format", "optical_flow", "backend", "msaa_samples",
-            "shadows")  # fmt: skip
-    model = CameraModel(**pick, **{k: getattr(c, k) for k in same},
-                        mount_position_m=c.position_m, mount_rpy_deg=c.rpy_deg)  # fmt: skip
+    pick = {
+        k: getattr(c, k) if getattr(c, k) is not None else defaults[k]
+        for k in ("width", "height", "hfov_deg", "readout_s", "bands")
+    }
+    same = (
+        "rate_hz",
+        "offset_s",
+        "exposure_s",
+        "gain",
+        "auto_exposure",
+        "ae_target",
+        "ae_rate",
+        "min_exposure_s",
+        "max_exposure_s",
+        "max_gain",
+        "noise",
+        "full_well_e",
+        "read_noise_e",
+        "bits",
+        "blur",
+        "max_subframes",
+        "vibration_std_m",
+        "depth",
+        "segmentation",
+        "depth_format",
+        "optical_flow",
+        "backend",
+        "msaa_samples",
+        "shadows",
+    )
+    model = CameraModel(
+        **pick,
+        **{k: getattr(c, k) for k in same},
+        mount_position_m=c.position_m,
+        mount_rpy_deg=c.rpy_deg,
+    )
     if exposure_ev == 0.0:
         return model
     k = 2.0**exposure_ev
@@ -217,8 +264,15 @@ def make_sensors(cfg: EpisodeConfig, root, sim: Simulator) -> list:
     if imu is not None:
         noise = imu_noise(imu)
         clock = SensorClock.from_rate(imu.rate_hz, imu.offset_s, cfg.sim.dt_s)
-        sensors.append(ImuSensor(noise, clock, cfg.sim.dt_s, component_rng(root, "imu"),
-                                 average=imu.filter == "average"))  # fmt: skip
+        sensors.append(
+            ImuSensor(
+                noise,
+                clock,
+                cfg.sim.dt_s,
+                component_rng(root, "imu"),
+                average=imu.filter == "average",
+            )
+        )
     if cfg.sensors.lidar is not None:
         sensors.append(make_lidar(cfg.sensors.lidar, cfg.sim.dt_s, component_rng(root, "lidar")))
     if cfg.sensors.camera is not None:
@@ -242,25 +296,39 @@ def make_lidar(c, dt_s: float, rng: np.random.Generator) -> LidarSensor:
         n = len(c.azimuth_deg)
         times = np.asarray(c.time_offset_s if c.time_offset_s is not None else np.zeros(n))
         pattern = LidarPattern(
-            unit_vectors(np.radians(c.azimuth_deg), np.radians(c.elevation_deg)), times,
-            np.zeros(n, dtype=int), 1.0 / c.rate_hz,
-        )  # fmt: skip
+            unit_vectors(np.radians(c.azimuth_deg), np.radians(c.elevation_deg)),
+            times,
+            np.zeros(n, dtype=int),
+            1.0 / c.rate_hz,
+        )
     elif c.preset == "livox-avia":
         fov = pick("rosette_fov_deg")
         pattern = rosette_pattern(int(pick("points_per_s") / c.rate_hz), c.rate_hz, fov)
         rosette = (fov, 113.1, -71.3)
     else:
-        pattern = spinning_pattern(pick("channels"), tuple(pick("vertical_fov_deg")),
-                                   pick("columns"), c.rate_hz)  # fmt: skip
+        pattern = spinning_pattern(
+            pick("channels"), tuple(pick("vertical_fov_deg")), pick("columns"), c.rate_hz
+        )
     r = c.returns
-    returns = (ReturnModel(r.p0, r.k_turbulence, r.k_rate, r.k_aoa,
-                           math.radians(r.aoa_threshold_deg)) if r.enabled else None)  # fmt: skip
+    returns = (
+        ReturnModel(r.p0, r.k_turbulence, r.k_rate, r.k_aoa, math.radians(r.aoa_threshold_deg))
+        if r.enabled
+        else None
+    )
     return LidarSensor(
-        pattern, dt_s=dt_s, offset_s=c.offset_s, mount=(c.position_m, c.rpy_deg),
-        sweep=c.mode == "sweep", sweep_slice_s=c.sweep_slice_s, min_range_m=c.min_range_m,
-        max_range_m=pick("max_range_m", 100.0), range_noise_m=pick("range_noise_m", 0.0),
-        returns=returns, rng=rng, rosette=rosette,
-    )  # fmt: skip
+        pattern,
+        dt_s=dt_s,
+        offset_s=c.offset_s,
+        mount=(c.position_m, c.rpy_deg),
+        sweep=c.mode == "sweep",
+        sweep_slice_s=c.sweep_slice_s,
+        min_range_m=c.min_range_m,
+        max_range_m=pick("max_range_m", 100.0),
+        range_noise_m=pick("range_noise_m", 0.0),
+        returns=returns,
+        rng=rng,
+        rosette=rosette,
+    )
 
 
 def make_wind(cfg: EpisodeConfig, rng: np.random.Generator, wind=None):
@@ -270,13 +338,16 @@ def make_wind(cfg: EpisodeConfig, rng: np.random.Generator, wind=None):
     if w.type == "sum":
         return SumWind([make_wind(cfg, r, f) for f, r in zip(w.fields, rng.spawn(len(w.fields)))])
     if w.type == "gusts":
-        return GustWind([
-            Gust(g.start_s, g.duration_s, g.amplitude_m_s, g.direction)
-            if g.duration_s is not None
-            else Gust.from_length(g.start_s, g.length_m, g.sweep_speed_m_s, g.amplitude_m_s,
-                                  g.direction)
-            for g in w.gusts
-        ])  # fmt: skip
+        return GustWind(
+            [
+                Gust(g.start_s, g.duration_s, g.amplitude_m_s, g.direction)
+                if g.duration_s is not None
+                else Gust.from_length(
+                    g.start_s, g.length_m, g.sweep_speed_m_s, g.amplitude_m_s, g.direction
+                )
+                for g in w.gusts
+            ]
+        )
     mean = w.mean_velocity(rng)
     if w.onset_s > 0.0:
         field = make_wind(
@@ -299,10 +370,16 @@ def make_wind(cfg: EpisodeConfig, rng: np.random.Generator, wind=None):
             w.sigma_m_s if w.sigma_m_s is not None else w.intensity * float(np.linalg.norm(mean))
         )
         return FractalNoiseWind(
-            rng, mean_m_s=mean, sigma_m_s=sigma, largest_scale_m=w.largest_scale_m,
-            octaves=w.octaves, lacunarity=w.lacunarity, hurst=w.hurst, drift_m_s=w.drift_m_s,
+            rng,
+            mean_m_s=mean,
+            sigma_m_s=sigma,
+            largest_scale_m=w.largest_scale_m,
+            octaves=w.octaves,
+            lacunarity=w.lacunarity,
+            hurst=w.hurst,
+            drift_m_s=w.drift_m_s,
             divergence_free=w.divergence_free,
-        )  # fmt: skip
+        )
     if w.length_m is not None:
         scales = TurbulenceScales(tuple(w.length_m), tuple(w.sigma_m_s))
     else:
@@ -311,8 +388,15 @@ def make_wind(cfg: EpisodeConfig, rng: np.random.Generator, wind=None):
             altitude = max(cfg.initial.position_m[2] - cfg.scene.ground_height_m, 0.0)
         wind20 = w.wind20_m_s if w.wind20_m_s is not None else float(np.linalg.norm(mean))
         scales = low_altitude_scales(altitude, wind20)
-    return DrydenWind(w.type, scales, rng, mean_m_s=mean, dt_s=cfg.sim.dt_s,
-                      v_floor_m_s=w.v_floor_m_s, airspeed_m_s=w.airspeed_m_s)  # fmt: skip
+    return DrydenWind(
+        w.type,
+        scales,
+        rng,
+        mean_m_s=mean,
+        dt_s=cfg.sim.dt_s,
+        v_floor_m_s=w.v_floor_m_s,
+        airspeed_m_s=w.airspeed_m_s,
+    )
 
 
 def vehicle_inertia(sim: Simulator) -> np.ndarray:
@@ -322,8 +406,9 @@ def vehicle_inertia(sim: Simulator) -> np.ndarray:
     return np.diag(mass_matrix)[3:6].copy()
 
 
-def build_ppo(c: PpoControllerConfig, cfg: EpisodeConfig, trim: TrimResult,
-              inertia_kgm2: np.ndarray) -> PpoController:  # fmt: skip
+def build_ppo(
+    c: PpoControllerConfig, cfg: EpisodeConfig, trim: TrimResult, inertia_kgm2: np.ndarray
+) -> PpoController:
     """The ``ppo`` controller: the policy file's network and interface, on pid-gs (its
     defaults at the policy's inner rate, as in training) where it was trained as a
     residual; the vehicle is the episode's (the policy file names the one it learnt on)."""
@@ -336,8 +421,13 @@ def build_ppo(c: PpoControllerConfig, cfg: EpisodeConfig, trim: TrimResult,
         )
     baseline = None
     if pc.baseline == "pid-gs":
-        baseline = build_pid_gs(PidGsControllerConfig(rate_hz=pc.inner_rate_hz), cfg.vehicle,
-                                cfg.sim, trim, inertia_kgm2)  # fmt: skip
+        baseline = build_pid_gs(
+            PidGsControllerConfig(rate_hz=pc.inner_rate_hz),
+            cfg.vehicle,
+            cfg.sim,
+            trim,
+            inertia_kgm2,
+        )
     return PpoController(policy, PolicyInterface(pc, trim.command, cfg.vehicle, baseline))
 
 
@@ -440,34 +530,48 @@ def build_episode(
         raise ValueError(f"controller {c.type} needs a hover trim: {msg}")
     if isinstance(c, CustomControllerConfig):
         controller = custom_controller(
-            c, ControllerContext(trim=trim_result, vehicle=cfg.vehicle, sim=sim,
-                                 mass_kg=cfg.vehicle.total_mass_kg,
-                                 inertia_kgm2=vehicle_inertia(sim),
-                                 gravity_m_s2=cfg.sim.gravity_m_s2, rate_hz=c.rate_hz,
-                                 params=dict(c.params)),
-        )  # fmt: skip
+            c,
+            ControllerContext(
+                trim=trim_result,
+                vehicle=cfg.vehicle,
+                sim=sim,
+                mass_kg=cfg.vehicle.total_mass_kg,
+                inertia_kgm2=vehicle_inertia(sim),
+                gravity_m_s2=cfg.sim.gravity_m_s2,
+                rate_hz=c.rate_hz,
+                params=dict(c.params),
+            ),
+        )
     elif isinstance(c, NmpcControllerConfig):
         from fwavsim.control.nmpc import NmpcController  # casadi: the nmpc extra
 
         controller = NmpcController.from_trim(
-            trim_result, cfg.vehicle, dt_s=cfg.sim.dt_s,
-            air_density_kg_m3=cfg.sim.air_density_kg_m3, gravity_m_s2=cfg.sim.gravity_m_s2,
+            trim_result,
+            cfg.vehicle,
+            dt_s=cfg.sim.dt_s,
+            air_density_kg_m3=cfg.sim.air_density_kg_m3,
+            gravity_m_s2=cfg.sim.gravity_m_s2,
             config=c,
-        )  # fmt: skip
+        )
     elif isinstance(c, L1ControllerConfig):  # before pid-gs and hover-pid: it subclasses both
         if c.baseline == "pid-gs":
             baseline = build_pid_gs(c, cfg.vehicle, cfg.sim, trim_result, vehicle_inertia(sim))
         else:
             baseline = HoverPID(
-                trim_result, mass_kg=cfg.vehicle.total_mass_kg, inertia_kgm2=vehicle_inertia(sim),
+                trim_result,
+                mass_kg=cfg.vehicle.total_mass_kg,
+                inertia_kgm2=vehicle_inertia(sim),
                 stroke_limit_rad=math.radians(cfg.vehicle.joints.stroke_limit_deg),
-                gravity_m_s2=cfg.sim.gravity_m_s2, gains=c,
-            )  # fmt: skip
+                gravity_m_s2=cfg.sim.gravity_m_s2,
+                gains=c,
+            )
         controller = L1Augmented(
-            baseline, predictor_rate_1_s=c.predictor_rate_1_s,
-            force_cutoff_hz=c.force_cutoff_hz, moment_cutoff_hz=c.moment_cutoff_hz,
+            baseline,
+            predictor_rate_1_s=c.predictor_rate_1_s,
+            force_cutoff_hz=c.force_cutoff_hz,
+            moment_cutoff_hz=c.moment_cutoff_hz,
             max_force_fraction=c.max_force_fraction,
-        )  # fmt: skip
+        )
     elif isinstance(c, PpoControllerConfig):
         controller = build_ppo(c, cfg, trim_result, vehicle_inertia(sim))
     elif isinstance(c, PidGsControllerConfig):
@@ -490,8 +594,7 @@ def build_episode(
     if cfg.controller_input == "imu-propagated":
         imu = next(s for s in sensors if isinstance(s, ImuSensor))
         estimator = ImuPropagator.for_simulator(sim, imu)
-    return EpisodeSetup(sim, controller, reference, trim_result, sensors, parameters,
-                        estimator)  # fmt: skip
+    return EpisodeSetup(sim, controller, reference, trim_result, sensors, parameters, estimator)
 
 
 def versions() -> dict[str, str]:
@@ -579,10 +682,19 @@ def run_episode_to(
     sink = EpisodeDirectorySink(episode_dir(out_dir, index), parquet=cfg.logging.parquet)
     try:
         reference, controller = (setup.reference, setup.controller) if wrap is None else wrap(setup)
-        summary = run_episode(cfg, setup.sim, controller, reference, [sink],
-                              sensors=setup.sensors, index=index, seed=cfg.seed,
-                              progress=progress, estimator=setup.estimator,
-                              live=live)  # fmt: skip
+        summary = run_episode(
+            cfg,
+            setup.sim,
+            controller,
+            reference,
+            [sink],
+            sensors=setup.sensors,
+            index=index,
+            seed=cfg.seed,
+            progress=progress,
+            estimator=setup.estimator,
+            live=live,
+        )
         scene = setup.sim.vehicle.scene
         if scene is not None and scene.scene.objects:
             sink.write_file("scene.json", strict_json(scene.scene.record(), indent=1).encode())

@@ -234,8 +234,23 @@ def wing_forces(
     """
     table = np.empty(strip_table_size(chord.size))
     fill_strip_table(axes_local, cp_local, mid_local, chord, area, params[0], table)
-    wing_loads(origin, rot, lin_vel, ang_vel, vel_ref, axes_local, chord.size, table, wind,
-               params, prev, has_prev, dt, torque_ref, out)  # fmt: skip
+    wing_loads(
+        origin,
+        rot,
+        lin_vel,
+        ang_vel,
+        vel_ref,
+        axes_local,
+        chord.size,
+        table,
+        wind,
+        params,
+        prev,
+        has_prev,
+        dt,
+        torque_ref,
+        out,
+    )
 
 
 @njit(cache=True, error_model="numpy")
@@ -286,8 +301,14 @@ def wing_loads(
         rot[8],
     )
     # Velocity of the wing-frame origin, world: v_ref + omega x (origin - ref).
-    ox, oy, oz = _cross(ang_vel[0], ang_vel[1], ang_vel[2], origin[0] - vel_ref[0],
-                        origin[1] - vel_ref[1], origin[2] - vel_ref[2])  # fmt: skip
+    ox, oy, oz = _cross(
+        ang_vel[0],
+        ang_vel[1],
+        ang_vel[2],
+        origin[0] - vel_ref[0],
+        origin[1] - vel_ref[1],
+        origin[2] - vel_ref[2],
+    )
     vwx, vwy, vwz = lin_vel[0] + ox, lin_vel[1] + oy, lin_vel[2] + oz
     # R^T v: local components.
     v0 = r0 * vwx + r3 * vwy + r6 * vwz
@@ -320,8 +341,14 @@ def wing_loads(
             # Relative air velocity of the strip's point on the pitch axis (the centre of
             # pressure less its chordwise offset): the pitch rotation enters through the
             # rotational term only, as in Sane & Dickinson's quasi-steady model.
-            ex, ey, ez = _cross(w0, w1, w2, table[t + T_AX * CHUNK], table[t + T_AY * CHUNK],
-                                table[t + T_AZ * CHUNK])  # fmt: skip
+            ex, ey, ez = _cross(
+                w0,
+                w1,
+                w2,
+                table[t + T_AX * CHUNK],
+                table[t + T_AY * CHUNK],
+                table[t + T_AZ * CHUNK],
+            )
             ux = g0 - (v0 + ex)
             uy = g1 - (v1 + ey)
             uz = g2 - (v2 + ez)
@@ -386,8 +413,14 @@ def wing_loads(
                 fx += f_rot * n0
                 fy += f_rot * n1
                 fz += f_rot * n2
-            tx, ty, tz = _cross(table[t + T_PX * CHUNK], table[t + T_PY * CHUNK],
-                                table[t + T_PZ * CHUNK], fx, fy, fz)  # fmt: skip
+            tx, ty, tz = _cross(
+                table[t + T_PX * CHUNK],
+                table[t + T_PY * CHUNK],
+                table[t + T_PZ * CHUNK],
+                fx,
+                fy,
+                fz,
+            )
             table[t + T_TORQUE * CHUNK] = tx
             table[t + (T_TORQUE + 1) * CHUNK] = ty
             table[t + (T_TORQUE + 2) * CHUNK] = tz
@@ -435,14 +468,25 @@ def wing_loads(
         elif am_model == AM_NORMAL_ONLY:
             vn = table[t + T_VN * CHUNK]
             if has_prev:
-                f_am = (am_coeff * table[t + T_CHORD * CHUNK] * table[t + T_AREA * CHUNK]
-                        * (vn - prev[j]) * inv_dt)  # fmt: skip
+                f_am = (
+                    am_coeff
+                    * table[t + T_CHORD * CHUNK]
+                    * table[t + T_AREA * CHUNK]
+                    * (vn - prev[j])
+                    * inv_dt
+                )
                 fx, fy, fz = f_am * n0, f_am * n1, f_am * n2
                 am_x += fx
                 am_y += fy
                 am_z += fz
-                tx, ty, tz = _cross(table[t + T_MX * CHUNK], table[t + T_MY * CHUNK],
-                                    table[t + T_MZ * CHUNK], fx, fy, fz)  # fmt: skip
+                tx, ty, tz = _cross(
+                    table[t + T_MX * CHUNK],
+                    table[t + T_MY * CHUNK],
+                    table[t + T_MZ * CHUNK],
+                    fx,
+                    fy,
+                    fz,
+                )
                 amt_x += tx
                 amt_y += ty
                 amt_z += tz
@@ -459,9 +503,31 @@ def wing_loads(
     if am_model == AM_IMPULSE:
         _store_rotated(out, OUT_TORQUE, rot, tq_x, tq_y, tq_z)
         inertia_a = table[table.size - 1]
-        _impulse_loads(out, rot, prev, n_strips, has_prev, inv_dt, imp, imp_x, imp_y, imp_z,
-                       imp_gx, imp_gy, imp_gz, inertia_a * omega_s, v0, v1, v2, s0, s1, s2,
-                       n0, n1, n2)  # fmt: skip
+        _impulse_loads(
+            out,
+            rot,
+            prev,
+            n_strips,
+            has_prev,
+            inv_dt,
+            imp,
+            imp_x,
+            imp_y,
+            imp_z,
+            imp_gx,
+            imp_gy,
+            imp_gz,
+            inertia_a * omega_s,
+            v0,
+            v1,
+            v2,
+            s0,
+            s1,
+            s2,
+            n0,
+            n1,
+            n2,
+        )
     else:
         _store_rotated(out, OUT_ADDED_MASS, rot, am_x, am_y, am_z)
         _store_rotated(out, OUT_AM_TORQUE, rot, amt_x, amt_y, amt_z)
@@ -480,9 +546,14 @@ def wing_loads(
         power -= out[OUT_FORCE + i] * mid_vel  # OUT_TORQUE follows OUT_FORCE
         prev[h + i] = vel[i]
     out[OUT_POWER] = power
-    dx, dy, dz = _cross(origin[0] - torque_ref[0], origin[1] - torque_ref[1],
-                        origin[2] - torque_ref[2], out[OUT_FORCE], out[OUT_FORCE + 1],
-                        out[OUT_FORCE + 2])  # fmt: skip
+    dx, dy, dz = _cross(
+        origin[0] - torque_ref[0],
+        origin[1] - torque_ref[1],
+        origin[2] - torque_ref[2],
+        out[OUT_FORCE],
+        out[OUT_FORCE + 1],
+        out[OUT_FORCE + 2],
+    )
     out[OUT_TORQUE] += dx
     out[OUT_TORQUE + 1] += dy
     out[OUT_TORQUE + 2] += dz
@@ -504,16 +575,44 @@ def _coefficient_rows(table, b, model_id, cl_max, cd_min, cd_max):
     else:
         for j in range(CHUNK):
             t = b + j
-            cl, cd = coefficients_kernel(model_id, abs(table[t + T_UN * CHUNK]),
-                                         abs(table[t + T_UC * CHUNK]), cl_max, cd_min,
-                                         cd_max)  # fmt: skip
+            cl, cd = coefficients_kernel(
+                model_id,
+                abs(table[t + T_UN * CHUNK]),
+                abs(table[t + T_UC * CHUNK]),
+                cl_max,
+                cd_min,
+                cd_max,
+            )
             table[t + T_CL * CHUNK] = cl
             table[t + T_CD * CHUNK] = cd
 
 
 @njit(cache=True, inline="always")
-def _impulse_loads(out, rot, prev, n, has_prev, inv_dt, imp, imp_x, imp_y, imp_z, imp_gx,
-                   imp_gy, imp_gz, h, v0, v1, v2, s0, s1, s2, n0, n1, n2):  # fmt: skip
+def _impulse_loads(
+    out,
+    rot,
+    prev,
+    n,
+    has_prev,
+    inv_dt,
+    imp,
+    imp_x,
+    imp_y,
+    imp_z,
+    imp_gx,
+    imp_gy,
+    imp_gz,
+    h,
+    v0,
+    v1,
+    v2,
+    s0,
+    s1,
+    s2,
+    n0,
+    n1,
+    n2,
+):
     """Added-mass force and hinge moment from the wing's impulse (see the module
     docstring), added to ``out``'s force and torque; ``prev[n:n+9]`` keeps the world-frame
     linear impulse P, angular impulse L about the hinge and Munk moment K for the next

@@ -40,10 +40,22 @@ LOOPBACK_CONFIG = """<CycloneDDS><Domain id="any">
 _DOMAINS: dict[int, object] = {}  # the configured domains of this process
 
 
-_BASE_TYPES = {"bool": bool, "byte": t.uint8, "char": t.uint8, "int8": t.int8, "uint8": t.uint8,
-            "int16": t.int16, "uint16": t.uint16, "int32": t.int32, "uint32": t.uint32,
-            "int64": t.int64, "uint64": t.uint64, "float32": t.float32, "float64": t.float64,
-            "string": str}  # fmt: skip
+_BASE_TYPES = {
+    "bool": bool,
+    "byte": t.uint8,
+    "char": t.uint8,
+    "int8": t.int8,
+    "uint8": t.uint8,
+    "int16": t.int16,
+    "uint16": t.uint16,
+    "int32": t.int32,
+    "uint32": t.uint32,
+    "int64": t.int64,
+    "uint64": t.uint64,
+    "float32": t.float32,
+    "float64": t.float64,
+    "string": str,
+}
 
 
 def _field_type(spec):
@@ -67,20 +79,23 @@ def idl_type(msgtype: str):
     the typestore's definition."""
     pkg, kind, name = msgtype.split("/")
     fields = typestore().fielddefs[msgtype][1]
-    return make_idl_struct(f"{name}_", f"{pkg}::{kind}::dds_::{name}_",
-                           {f: _field_type(spec) for f, spec in fields})  # fmt: skip
+    return make_idl_struct(
+        f"{name}_", f"{pkg}::{kind}::dds_::{name}_", {f: _field_type(spec) for f, spec in fields}
+    )
 
 
 def dds_qos(kind: str):
     """The cyclonedds QoS of a topic QoS kind (:data:`fwavsim.bridge.messages.QOS_KINDS`)."""
     reliability, durability, depth = QOS_KINDS[kind]
     return Qos(
-        Policy.Reliability.Reliable(duration(milliseconds=100)) if reliability == "reliable"
+        Policy.Reliability.Reliable(duration(milliseconds=100))
+        if reliability == "reliable"
         else Policy.Reliability.BestEffort,
-        Policy.Durability.TransientLocal if durability == "transient_local"
+        Policy.Durability.TransientLocal
+        if durability == "transient_local"
         else Policy.Durability.Volatile,
         Policy.History.KeepLast(depth),
-    )  # fmt: skip
+    )
 
 
 class Transport:
@@ -102,20 +117,23 @@ class Transport:
         """The DDS topic of ROS topic ``name``."""
         if name not in self._topics:
             spec = TOPIC[name]
-            self._topics[name] = Topic(self.participant, "rt" + name, idl_type(spec.msgtype),
-                                       qos=dds_qos(spec.qos))  # fmt: skip
+            self._topics[name] = Topic(
+                self.participant, "rt" + name, idl_type(spec.msgtype), qos=dds_qos(spec.qos)
+            )
         return self._topics[name]
 
     def writer(self, name: str):
         if name not in self.writers:
-            self.writers[name] = DataWriter(self.participant, self.topic(name),
-                                            qos=dds_qos(TOPIC[name].qos))  # fmt: skip
+            self.writers[name] = DataWriter(
+                self.participant, self.topic(name), qos=dds_qos(TOPIC[name].qos)
+            )
         return self.writers[name]
 
     def reader(self, name: str, qos_kind: str | None = None):
         if name not in self.readers:
-            self.readers[name] = DataReader(self.participant, self.topic(name),
-                                            qos=dds_qos(qos_kind or TOPIC[name].qos))  # fmt: skip
+            self.readers[name] = DataReader(
+                self.participant, self.topic(name), qos=dds_qos(qos_kind or TOPIC[name].qos)
+            )
         return self.readers[name]
 
     def publish(self, name: str, msg) -> None:

@@ -22,8 +22,7 @@ class FoxgloveView:
         for t in topics:
             text, _ = typestore().generate_msgdef(t.msgtype, ros_version=2)
             schema = foxglove.Schema(name=t.msgtype, encoding="ros2msg", data=text.encode())
-            self.channels[t.name] = foxglove.Channel(t.name, schema=schema,
-                                                     message_encoding="cdr")  # fmt: skip
+            self.channels[t.name] = foxglove.Channel(t.name, schema=schema, message_encoding="cdr")
 
     def log(self, topic: str, time_ns: int, cdr: bytes) -> None:
         """Send ``cdr`` on ``topic``'s channel, logged at ``time_ns`` (its stamp)."""

@@ -72,8 +72,9 @@ class BridgeStats:
     lateness_s: list[float] = field(default_factory=list)  # paced: wall behind schedule
     late_ticks: list[tuple[float, float]] = field(default_factory=list)  # (sim s, late s)
     latency_s: list[float] = field(default_factory=list)  # lockstep: /clock -> command
-    ticks: dict[str, int] = field(default_factory=lambda: {
-        "external": 0, "hold": 0, "failsafe": 0, "onboard": 0})  # fmt: skip
+    ticks: dict[str, int] = field(
+        default_factory=lambda: {"external": 0, "hold": 0, "failsafe": 0, "onboard": 0}
+    )
     timeouts: int = 0
     failsafe_engaged: int = 0
     failsafe_at: list = field(default_factory=list)  # (sim time [s], hover point [m])
@@ -85,34 +86,49 @@ class BridgeStats:
             if not values:
                 return {"n": 0}
             v = np.asarray(values)
-            return {"n": len(v), "p50": float(np.percentile(v, 50)),
-                    "p99": float(np.percentile(v, 99)), "max": float(v.max())}  # fmt: skip
+            return {
+                "n": len(v),
+                "p50": float(np.percentile(v, 50)),
+                "p99": float(np.percentile(v, 99)),
+                "max": float(v.max()),
+            }
 
         late = self.lateness_s
         return {
-            "mode": self.mode, "input": self.input, "published": dict(self.published),
-            "wall_s": self.wall_s, "sim_s": self.sim_s,
+            "mode": self.mode,
+            "input": self.input,
+            "published": dict(self.published),
+            "wall_s": self.wall_s,
+            "sim_s": self.sim_s,
             "real_time_factor": self.sim_s / self.wall_s if self.wall_s > 0 else None,
-            "lateness_s": {**pct(late), "last": late[-1] if late else None,
-                           "late_over_1ms": int(sum(x > LATE_S for x in late)),
-                           "late_ticks": [list(x) for x in self.late_ticks]},
+            "lateness_s": {
+                **pct(late),
+                "last": late[-1] if late else None,
+                "late_over_1ms": int(sum(x > LATE_S for x in late)),
+                "late_ticks": [list(x) for x in self.late_ticks],
+            },
             "command_latency_s": pct(self.latency_s),
-            "input_ticks": dict(self.ticks), "timeouts": self.timeouts,
+            "input_ticks": dict(self.ticks),
+            "timeouts": self.timeouts,
             "failsafe_engaged": self.failsafe_engaged,
             "failsafe_at": [[t, p] for t, p in self.failsafe_at[:MAX_LATE_TICKS]],
-        }  # fmt: skip
+        }
 
 
 class LivePublisher:
     """A live sink: publishes the episode's rows and sensor files on their topics."""
 
-    def __init__(self, transport, build: Messages, meta: dict, stats: BridgeStats,
-                 gt_every: int = 1):  # fmt: skip
+    def __init__(
+        self, transport, build: Messages, meta: dict, stats: BridgeStats, gt_every: int = 1
+    ):
         self.t, self.build, self.stats = transport, build, stats
         self.gt_every = gt_every
         cam = meta["config"]["sensors"].get("camera") or {}
-        self._frame_files = {"rgb"} | ({"depth"} if cam.get("depth") else set()) | (
-            {"class", "instance"} if cam.get("segmentation") else set())  # fmt: skip
+        self._frame_files = (
+            {"rgb"}
+            | ({"depth"} if cam.get("depth") else set())
+            | ({"class", "instance"} if cam.get("segmentation") else set())
+        )
         self.columns: dict[str, list[str]] = {}
         self._state_rows = 0
         self._scan_files: dict[int, dict[str, bytes]] = {}
@@ -179,8 +195,9 @@ class LivePublisher:
             keep = (self._state_rows + np.arange(len(t_us))) % self.gt_every == 0
             self._state_rows += len(t_us)
             if keep.any():
-                self.send(self.build.state_rows(
-                    t_us[keep], self._columns(name, rows[keep], STATE_NEEDS)))  # fmt: skip
+                self.send(
+                    self.build.state_rows(t_us[keep], self._columns(name, rows[keep], STATE_NEEDS))
+                )
 
     def _columns(self, name: str, rows: np.ndarray, needs: list[str]) -> np.ndarray:
         """The columns ``needs`` of a stream's rows, in that order."""
@@ -215,10 +232,12 @@ class LivePublisher:
             return
         t_us, n = self._scan_rows.pop(scan)
         del self._scan_files[scan]
-        arrays = scan_dict(np.frombuffer(files[".bin"], np.float32).reshape(n, 4),
-                           np.frombuffer(files[".extra.bin"], np.float32).reshape(n, 4),
-                           np.frombuffer(files[".label"], np.uint32),
-                           parse_boxes(files[".boxes.csv"].decode()))  # fmt: skip
+        arrays = scan_dict(
+            np.frombuffer(files[".bin"], np.float32).reshape(n, 4),
+            np.frombuffer(files[".extra.bin"], np.float32).reshape(n, 4),
+            np.frombuffer(files[".label"], np.uint32),
+            parse_boxes(files[".boxes.csv"].decode()),
+        )
         self.send(self.build.serialized(t_us, self.build.scan(t_us, arrays)))
 
     def _try_frame(self, frame: int) -> None:
@@ -234,8 +253,11 @@ class LivePublisher:
         images = {"rgb": png("rgb")}
         if "depth" in files:  # as Episode.frame reads it: uint16 mm (PNG) or float32 m
             ext, data = files["depth"]
-            images["depth_m"] = (depth_png_m(png("depth")) if ext == "png" else
-                                 np.frombuffer(data, "<f4").reshape(images["rgb"].shape[:2]))  # fmt: skip
+            images["depth_m"] = (
+                depth_png_m(png("depth"))
+                if ext == "png"
+                else np.frombuffer(data, "<f4").reshape(images["rgb"].shape[:2])
+            )
         if "class" in files:
             images["class_id"], images["instance"] = png("class"), png("instance")
         self.send(self.build.serialized(t_us, self.build.frame(t_us, images)))
@@ -247,8 +269,11 @@ class Inputs:
 
     def __init__(self, transport, build: Messages, kind: str):
         self.build, self.kind = build, kind
-        names = (["/fwavsim/wingbeat_command", "/fwavsim/wingbeat_command/joint_state"]
-                 if kind == "wingbeat" else ["/fwavsim/setpoint", "/fwavsim/setpoint/pose"])  # fmt: skip
+        names = (
+            ["/fwavsim/wingbeat_command", "/fwavsim/wingbeat_command/joint_state"]
+            if kind == "wingbeat"
+            else ["/fwavsim/setpoint", "/fwavsim/setpoint/pose"]
+        )
         self.readers = {n: transport.reader(n) for n in names}
         self.waitset = WaitSet(transport.participant)
         mask = SampleState.NotRead | ViewState.Any | InstanceState.Any
@@ -315,7 +340,8 @@ class Inputs:
                 np.array([s.position.x, s.position.y, s.position.z]),
                 np.array([s.velocity.x, s.velocity.y, s.velocity.z]),
                 np.array([s.acceleration.x, s.acceleration.y, s.acceleration.z]),
-                float(s.yaw_rad))  # fmt: skip
+                float(s.yaw_rad),
+            )
         q = s.pose.orientation
         yaw = yaw_of(q.w, q.x, q.y, q.z)
         p = s.pose.position
@@ -331,8 +357,9 @@ class Bridge:
         self.cfg, self.b, self.t = cfg, b, transport
         self.build = Messages(meta)
         self.stats = BridgeStats(b.mode, b.input)
-        self.publisher = LivePublisher(transport, self.build, meta, self.stats,
-                                       ground_truth_every(meta["config"]))  # fmt: skip
+        self.publisher = LivePublisher(
+            transport, self.build, meta, self.stats, ground_truth_every(meta["config"])
+        )
         for topic in topics_for(meta):
             transport.writer(topic.name)
         self.inputs = Inputs(transport, self.build, b.input) if b.input != "none" else None
@@ -499,18 +526,28 @@ def run_bridge(cfg, out_dir, *, progress=None, on_start=None, probe=None) -> lis
                 bridge.start()
                 if on_start is not None:
                     on_start(bridge)
-                return (bridge.reference(setup.reference, setup.sim),
-                        bridge.controller(setup.controller))  # fmt: skip
+                return (
+                    bridge.reference(setup.reference, setup.sim),
+                    bridge.controller(setup.controller),
+                )
 
             def extra(summary, bridge=bridge, stats=stats):
                 stats.update(bridge.finish())
-                return {"bridge.json": (_json.dumps(stats, indent=2, sort_keys=True)
-                                        + "\n").encode()}  # fmt: skip
+                return {
+                    "bridge.json": (_json.dumps(stats, indent=2, sort_keys=True) + "\n").encode()
+                }
 
             on_progress = None if progress is None else (lambda f, i=index: progress(i, f))
-            summary, _ = run_episode_to(cfg, out_dir, index, trim_cache, on_progress,
-                                        live=[bridge.publisher], wrap=wrap,
-                                        extra_files=extra)  # fmt: skip
+            summary, _ = run_episode_to(
+                cfg,
+                out_dir,
+                index,
+                trim_cache,
+                on_progress,
+                live=[bridge.publisher],
+                wrap=wrap,
+                extra_files=extra,
+            )
             results.append((summary, stats))
     finally:
         transport.close()

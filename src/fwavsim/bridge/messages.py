@@ -79,11 +79,19 @@ _INFINITE = QosTime(sec=2147483647, nsec=4294967295)
 def bag_qos(kind: str) -> Qos:
     """The QoS of ``kind`` as rosbag2 records an offered profile."""
     reliability, durability, depth = QOS_KINDS[kind]
-    return Qos(QosHistory.KEEP_LAST, depth,
-               QosReliability.RELIABLE if reliability == "reliable" else QosReliability.BEST_EFFORT,
-               QosDurability.TRANSIENT_LOCAL if durability == "transient_local"
-               else QosDurability.VOLATILE,
-               _INFINITE, _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False)  # fmt: skip
+    return Qos(
+        QosHistory.KEEP_LAST,
+        depth,
+        QosReliability.RELIABLE if reliability == "reliable" else QosReliability.BEST_EFFORT,
+        QosDurability.TRANSIENT_LOCAL
+        if durability == "transient_local"
+        else QosDurability.VOLATILE,
+        _INFINITE,
+        _INFINITE,
+        QosLiveliness.AUTOMATIC,
+        _INFINITE,
+        False,
+    )
 
 
 # ------------------------------------------------------------------ the topic table
@@ -100,6 +108,7 @@ class Topic:
     direction: str = "out"
 
 
+# fmt: off
 TOPICS: tuple[Topic, ...] = (
     Topic("/clock", "rosgraph_msgs/msg/Clock", "", "reliable", "state"),
     Topic("/tf_static", "tf2_msgs/msg/TFMessage", "map, base_link", "static", "state"),
@@ -128,18 +137,44 @@ TOPICS: tuple[Topic, ...] = (
           "bridge.input setpoint", "in"),
     Topic("/fwavsim/setpoint/pose", "geometry_msgs/msg/PoseStamped", "map", "command",
           "bridge.input setpoint", "in"),
-)  # fmt: skip
+)
+# fmt: on
 TOPIC = {t.name: t for t in TOPICS}
 # The wingbeat command's fields, in WingbeatCommand order (the joint-state names).
 WINGBEAT_FIELDS = (
-    "frequency_hz", "amplitude_rad", "differential_amplitude_rad", "bias_rad", "split_cycle",
-    "differential_split_cycle", "pitch_bias_rad", "differential_pitch_bias_rad",
-)  # fmt: skip
+    "frequency_hz",
+    "amplitude_rad",
+    "differential_amplitude_rad",
+    "bias_rad",
+    "split_cycle",
+    "differential_split_cycle",
+    "pitch_bias_rad",
+    "differential_pitch_bias_rad",
+)
 
 # State columns the state-derived topics read.
-STATE_NEEDS = ["px", "py", "pz", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "wx", "wy", "wz",
-               "wind_body_x", "wind_body_y", "wind_body_z", "com_x", "com_y", "com_z",
-               *(f"{q}_{w}_{a}" for q in ("force", "torque") for w in "lr" for a in "xyz")]  # fmt: skip
+STATE_NEEDS = [
+    "px",
+    "py",
+    "pz",
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+    "vx",
+    "vy",
+    "vz",
+    "wx",
+    "wy",
+    "wz",
+    "wind_body_x",
+    "wind_body_y",
+    "wind_body_z",
+    "com_x",
+    "com_y",
+    "com_z",
+    *(f"{q}_{w}_{a}" for q in ("force", "torque") for w in "lr" for a in "xyz"),
+]
 IMU_NEEDS = ["gx", "gy", "gz", "ax", "ay", "az"]
 
 
@@ -158,19 +193,24 @@ _STATE_FIELDS = [
     *_xyz("/ground_truth/odometry:twist.twist.linear", "@0 @1 @2"),
     *_xyz("/ground_truth/odometry:twist.twist.angular", "wx wy wz"),
     *_xyz("/wind:vector", "wind_body_x wind_body_y wind_body_z"),
-    *[item for w, side in (("l", "left"), ("r", "right")) for item in (
-        *_xyz(f"/wing/{side}/wrench:wrench.force", f"force_{w}_x force_{w}_y force_{w}_z"),
-        *_xyz(f"/wing/{side}/wrench:wrench.torque",
-              f"torque_{w}_x torque_{w}_y torque_{w}_z"))],
-]  # fmt: skip
+    *[
+        item
+        for w, side in (("l", "left"), ("r", "right"))
+        for item in (
+            *_xyz(f"/wing/{side}/wrench:wrench.force", f"force_{w}_x force_{w}_y force_{w}_z"),
+            *_xyz(f"/wing/{side}/wrench:wrench.torque", f"torque_{w}_x torque_{w}_y torque_{w}_z"),
+        )
+    ],
+]
 _LINEAR = "/ground_truth/odometry:twist.twist.linear"
 _STATE_PATHS = [p for p, c in _STATE_FIELDS if not c.startswith("@")] + [
-    f"{_LINEAR}.{a}" for a in "xyz"]  # fmt: skip
-_STATE_SOURCES = np.array([STATE_NEEDS.index(c) for _, c in _STATE_FIELDS
-                           if not c.startswith("@")])  # fmt: skip
+    f"{_LINEAR}.{a}" for a in "xyz"
+]
+_STATE_SOURCES = np.array([STATE_NEEDS.index(c) for _, c in _STATE_FIELDS if not c.startswith("@")])
 _Q_V = np.array([STATE_NEEDS.index(c) for c in ("qw", "qx", "qy", "qz", "vx", "vy", "vz")])
 _IMU_PATHS = [f"/imu:angular_velocity.{a}" for a in "xyz"] + [
-    f"/imu:linear_acceleration.{a}" for a in "xyz"]  # fmt: skip
+    f"/imu:linear_acceleration.{a}" for a in "xyz"
+]
 
 
 def _first(x: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
@@ -178,16 +218,24 @@ def _first(x: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
     return {c: x[:1, j] for j, c in enumerate(names)}
 
 
-_STATE_STAMPS = ["/tf:transforms.0.header.stamp", "/tf:transforms.1.header.stamp",
-                 *(f"{t}:header.stamp" for t in ("/ground_truth/odometry", "/wind",
-                                                 "/wing/left/wrench", "/wing/right/wrench"))]  # fmt: skip
+_STATE_STAMPS = [
+    "/tf:transforms.0.header.stamp",
+    "/tf:transforms.1.header.stamp",
+    *(
+        f"{t}:header.stamp"
+        for t in ("/ground_truth/odometry", "/wind", "/wing/left/wrench", "/wing/right/wrench")
+    ),
+]
 
 # PointCloud2 layout: each field in its natural type (a Velodyne-style ring is uint16).
-POINT_DTYPE = np.dtype({
-    "names": ["x", "y", "z", "intensity", "time", "ring", "label", "instance"],
-    "formats": ["<f4", "<f4", "<f4", "<f4", "<f4", "<u2", "<u2", "<u2"],
-    "offsets": [0, 4, 8, 12, 16, 20, 22, 24], "itemsize": 28,
-})  # fmt: skip
+POINT_DTYPE = np.dtype(
+    {
+        "names": ["x", "y", "z", "intensity", "time", "ring", "label", "instance"],
+        "formats": ["<f4", "<f4", "<f4", "<f4", "<f4", "<u2", "<u2", "<u2"],
+        "offsets": [0, 4, 8, 12, 16, 20, 22, 24],
+        "itemsize": 28,
+    }
+)
 _POINTFIELD_TYPE = {"<f4": 7, "<u2": 4}  # sensor_msgs/PointField FLOAT32, UINT16
 
 
@@ -247,9 +295,21 @@ _SIZES = {
     "float32": 4,
     "float64": 8,
 }
-_DTYPES = {"bool": "u1", "byte": "u1", "char": "u1", "int8": "i1", "uint8": "u1", "int16": "<i2",
-           "uint16": "<u2", "int32": "<i4", "uint32": "<u4", "int64": "<i8", "uint64": "<u8",
-           "float32": "<f4", "float64": "<f8"}  # fmt: skip
+_DTYPES = {
+    "bool": "u1",
+    "byte": "u1",
+    "char": "u1",
+    "int8": "i1",
+    "uint8": "u1",
+    "int16": "<i2",
+    "uint16": "<u2",
+    "int32": "<i4",
+    "uint32": "<u4",
+    "int64": "<i8",
+    "uint64": "<u8",
+    "float32": "<f4",
+    "float64": "<f8",
+}
 
 
 class FixedLayout:
@@ -333,15 +393,25 @@ class FixedLayout:
             plan = self._plans[key] = (
                 np.array([self.fields[f"{p}.sec"][0] for p in stamps], np.int64),
                 np.array([self.fields[f"{p}.nanosec"][0] for p in stamps], np.int64),
-                np.array([self.fields[p][0] for p in floats], np.int64))  # fmt: skip
+                np.array([self.fields[p][0] for p in floats], np.int64),
+            )
         t_us = np.asarray(t_us, np.int64)
         if values is None:
             values = np.zeros((len(t_us), 0))
-        out = _fill(self.template, t_us, epoch_us, *plan[:2],
-                    np.ascontiguousarray(values, np.float64), plan[2])  # fmt: skip
+        out = _fill(
+            self.template,
+            t_us,
+            epoch_us,
+            *plan[:2],
+            np.ascontiguousarray(values, np.float64),
+            plan[2],
+        )
         times = t_us.tolist()
-        return [(times[i], topic, row[a:b].tobytes()) for i, row in enumerate(out)
-                for topic, (a, b) in zip(self.topics, self.spans)]  # fmt: skip
+        return [
+            (times[i], topic, row[a:b].tobytes())
+            for i, row in enumerate(out)
+            for topic, (a, b) in zip(self.topics, self.spans)
+        ]
 
 
 @njit(cache=True)
@@ -395,8 +465,9 @@ class Messages:
     content; :func:`fwavsim.pipeline.episode_meta`): each builder returns
     ``[(topic, message), ...]`` for one row or file of a stream."""
 
-    def __init__(self, meta: dict, *, start_epoch_s: float | None = None,
-                 camera_info: dict | None = None):  # fmt: skip
+    def __init__(
+        self, meta: dict, *, start_epoch_s: float | None = None, camera_info: dict | None = None
+    ):
         cfg = meta["config"]
         if start_epoch_s is None:
             start_epoch_s = (cfg.get("bridge") or {}).get("start_epoch_s", DEFAULT_START_EPOCH_S)
@@ -429,9 +500,12 @@ class Messages:
 
     def _tf(self, t_us: int, parent: str, child: str, p, q_wxyz):
         return T["geometry_msgs/msg/TransformStamped"](
-            header=self.header(t_us, parent), child_frame_id=child,
-            transform=T["geometry_msgs/msg/Transform"](translation=_vec(*p),
-                                                       rotation=_quat(*q_wxyz)))  # fmt: skip
+            header=self.header(t_us, parent),
+            child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=_vec(*p), rotation=_quat(*q_wxyz)
+            ),
+        )
 
     # ---------------------------------------------------------------- builders
     def clock(self, t_us: int) -> list:
@@ -439,8 +513,10 @@ class Messages:
 
     def static_tf(self, t_us: int) -> list:
         transforms = [self._tf(t_us, "map", "odom", (0, 0, 0), (1, 0, 0, 0))]
-        transforms += [self._tf(t_us, "base_link", name, m[:3, 3], _wxyz(m[:3, :3]))
-                       for name, m in self.mounts.items()]  # fmt: skip
+        transforms += [
+            self._tf(t_us, "base_link", name, m[:3, 3], _wxyz(m[:3, :3]))
+            for name, m in self.mounts.items()
+        ]
         return [("/tf_static", T["tf2_msgs/msg/TFMessage"](transforms=transforms))]
 
     def state(self, t_us: int, s: dict[str, np.ndarray], i: int) -> list:
@@ -449,36 +525,58 @@ class Messages:
         p = (float(s["px"][i]), float(s["py"][i]), float(s["pz"][i]))
         # Odometry's twist is in the child frame: the world velocity rotated into the body;
         # the angular velocity is already the body's.
-        v_body = body_velocity(np.array([[qw, qx, qy, qz, s["vx"][i], s["vy"][i],
-                                          s["vz"][i]]]))[0]  # fmt: skip
+        v_body = body_velocity(np.array([[qw, qx, qy, qz, s["vx"][i], s["vy"][i], s["vz"][i]]]))[0]
         zero36 = np.zeros(36)
         odom = T["nav_msgs/msg/Odometry"](
-            header=self.header(t_us, "odom"), child_frame_id="base_link",
+            header=self.header(t_us, "odom"),
+            child_frame_id="base_link",
             pose=T["geometry_msgs/msg/PoseWithCovariance"](
                 pose=T["geometry_msgs/msg/Pose"](
                     position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
-                    orientation=_quat(qw, qx, qy, qz)),
-                covariance=zero36),
+                    orientation=_quat(qw, qx, qy, qz),
+                ),
+                covariance=zero36,
+            ),
             twist=T["geometry_msgs/msg/TwistWithCovariance"](
                 twist=T["geometry_msgs/msg/Twist"](
-                    linear=_vec(*v_body), angular=_vec(s["wx"][i], s["wy"][i], s["wz"][i])),
-                covariance=zero36))  # fmt: skip
+                    linear=_vec(*v_body), angular=_vec(s["wx"][i], s["wy"][i], s["wz"][i])
+                ),
+                covariance=zero36,
+            ),
+        )
         com = (s["com_x"][i], s["com_y"][i], s["com_z"][i])
         out = [
-            ("/tf", T["tf2_msgs/msg/TFMessage"](transforms=[
-                self._tf(t_us, "odom", "base_link", p, (qw, qx, qy, qz)),
-                self._tf(t_us, "odom", "cog", com, (1.0, 0.0, 0.0, 0.0))])),
+            (
+                "/tf",
+                T["tf2_msgs/msg/TFMessage"](
+                    transforms=[
+                        self._tf(t_us, "odom", "base_link", p, (qw, qx, qy, qz)),
+                        self._tf(t_us, "odom", "cog", com, (1.0, 0.0, 0.0, 0.0)),
+                    ]
+                ),
+            ),
             ("/ground_truth/odometry", odom),
-            ("/wind", T["geometry_msgs/msg/Vector3Stamped"](
-                header=self.header(t_us, "odom"),
-                vector=_vec(s["wind_body_x"][i], s["wind_body_y"][i], s["wind_body_z"][i]))),
-        ]  # fmt: skip
+            (
+                "/wind",
+                T["geometry_msgs/msg/Vector3Stamped"](
+                    header=self.header(t_us, "odom"),
+                    vector=_vec(s["wind_body_x"][i], s["wind_body_y"][i], s["wind_body_z"][i]),
+                ),
+            ),
+        ]
         for w, side in (("l", "left"), ("r", "right")):
-            out.append((f"/wing/{side}/wrench", T["geometry_msgs/msg/WrenchStamped"](
-                header=self.header(t_us, "cog"),
-                wrench=T["geometry_msgs/msg/Wrench"](
-                    force=_vec(*(s[f"force_{w}_{a}"][i] for a in "xyz")),
-                    torque=_vec(*(s[f"torque_{w}_{a}"][i] for a in "xyz"))))))  # fmt: skip
+            out.append(
+                (
+                    f"/wing/{side}/wrench",
+                    T["geometry_msgs/msg/WrenchStamped"](
+                        header=self.header(t_us, "cog"),
+                        wrench=T["geometry_msgs/msg/Wrench"](
+                            force=_vec(*(s[f"force_{w}_{a}"][i] for a in "xyz")),
+                            torque=_vec(*(s[f"torque_{w}_{a}"][i] for a in "xyz")),
+                        ),
+                    ),
+                )
+            )
         return out
 
     # ---------------------------------------------------------------- batches
@@ -495,8 +593,9 @@ class Messages:
         """/clock at each of ``t_us``: [(t_us, topic, CDR bytes)]."""
         if not len(t_us):
             return []
-        return self._rows("clock", t_us, lambda: self.clock(int(t_us[0])), ["/clock:clock"],
-                          [], None)  # fmt: skip
+        return self._rows(
+            "clock", t_us, lambda: self.clock(int(t_us[0])), ["/clock:clock"], [], None
+        )
 
     def state_rows(self, t_us: np.ndarray, x: np.ndarray) -> list:
         """The ground-truth topics of the state rows ``t_us``, ``x`` (n, len(STATE_NEEDS))
@@ -505,17 +604,28 @@ class Messages:
         if not len(t_us):
             return []
         values = np.concatenate([x[:, _STATE_SOURCES], body_velocity(x[:, _Q_V])], axis=1)
-        return self._rows("state", t_us, lambda: self.state(int(t_us[0]), _first(x, STATE_NEEDS),
-                                                            0),
-                          _STATE_STAMPS, _STATE_PATHS, values)  # fmt: skip
+        return self._rows(
+            "state",
+            t_us,
+            lambda: self.state(int(t_us[0]), _first(x, STATE_NEEDS), 0),
+            _STATE_STAMPS,
+            _STATE_PATHS,
+            values,
+        )
 
     def imu_rows(self, t_us: np.ndarray, x: np.ndarray) -> list:
         """/imu for the IMU rows ``t_us``, ``x`` (n, 6) their columns in
         :data:`IMU_NEEDS` order: [(t_us, topic, CDR bytes)]."""
         if not len(t_us):
             return []
-        return self._rows("imu", t_us, lambda: self.imu(int(t_us[0]), _first(x, IMU_NEEDS), 0),
-                          ["/imu:header.stamp"], _IMU_PATHS, x)  # fmt: skip
+        return self._rows(
+            "imu",
+            t_us,
+            lambda: self.imu(int(t_us[0]), _first(x, IMU_NEEDS), 0),
+            ["/imu:header.stamp"],
+            _IMU_PATHS,
+            x,
+        )
 
     def serialized(self, t_us: int, messages: list) -> list:
         """[(topic, message)] of one time as [(t_us, topic, CDR bytes)]."""
@@ -524,14 +634,22 @@ class Messages:
     # ---------------------------------------------------------------- one message
     def imu(self, t_us: int, s: dict[str, np.ndarray], i: int) -> list:
         gyro_cov, acc_cov = self.imu_cov
-        return [("/imu", T["sensor_msgs/msg/Imu"](
-            header=self.header(t_us, "imu"),
-            orientation=_quat(1.0, 0.0, 0.0, 0.0),
-            orientation_covariance=np.array([-1.0, 0, 0, 0, 0, 0, 0, 0, 0]),  # none (REP-145)
-            angular_velocity=_vec(s["gx"][i], s["gy"][i], s["gz"][i]),
-            angular_velocity_covariance=gyro_cov,
-            linear_acceleration=_vec(s["ax"][i], s["ay"][i], s["az"][i]),
-            linear_acceleration_covariance=acc_cov))]  # fmt: skip
+        return [
+            (
+                "/imu",
+                T["sensor_msgs/msg/Imu"](
+                    header=self.header(t_us, "imu"),
+                    orientation=_quat(1.0, 0.0, 0.0, 0.0),
+                    orientation_covariance=np.array(
+                        [-1.0, 0, 0, 0, 0, 0, 0, 0, 0]
+                    ),  # none (REP-145)
+                    angular_velocity=_vec(s["gx"][i], s["gy"][i], s["gz"][i]),
+                    angular_velocity_covariance=gyro_cov,
+                    linear_acceleration=_vec(s["ax"][i], s["ay"][i], s["az"][i]),
+                    linear_acceleration_covariance=acc_cov,
+                ),
+            )
+        ]
 
     def scan(self, t_us: int, scan: dict) -> list:
         """A LiDAR scan (:meth:`fwavsim.io.reader.Episode.scan`'s dict) as its cloud and its
@@ -543,52 +661,83 @@ class Messages:
         cloud["time"] = scan["time_offset_s"]
         cloud["ring"], cloud["label"] = scan["ring"], scan["class_id"]
         cloud["instance"] = scan["instance"]
-        fields = [T["sensor_msgs/msg/PointField"](
-            name=n, offset=POINT_DTYPE.fields[n][1],
-            datatype=_POINTFIELD_TYPE[POINT_DTYPE.fields[n][0].str], count=1)
-            for n in POINT_DTYPE.names]  # fmt: skip
+        fields = [
+            T["sensor_msgs/msg/PointField"](
+                name=n,
+                offset=POINT_DTYPE.fields[n][1],
+                datatype=_POINTFIELD_TYPE[POINT_DTYPE.fields[n][0].str],
+                count=1,
+            )
+            for n in POINT_DTYPE.names
+        ]
         msg = T["sensor_msgs/msg/PointCloud2"](
-            header=self.header(t_us, "lidar"), height=1, width=len(cloud), fields=fields,
-            is_bigendian=False, point_step=POINT_DTYPE.itemsize,
+            header=self.header(t_us, "lidar"),
+            height=1,
+            width=len(cloud),
+            fields=fields,
+            is_bigendian=False,
+            point_step=POINT_DTYPE.itemsize,
             row_step=POINT_DTYPE.itemsize * len(cloud),
-            data=np.frombuffer(cloud.tobytes(), np.uint8), is_dense=True)  # fmt: skip
+            data=np.frombuffer(cloud.tobytes(), np.uint8),
+            is_dense=True,
+        )
         return [("/lidar/points", msg), ("/lidar/boxes", self._boxes(t_us, scan["boxes"]))]
 
     def _boxes(self, t_us: int, boxes: list[dict]):
         """Each box of a scan (boxes.csv rows, lidar frame) as a CUBE marker lasting one
         scan period."""
         life_s = self.lidar_period_s
-        life = T["builtin_interfaces/msg/Duration"](sec=int(life_s),
-                                                    nanosec=int(life_s % 1 * 1e9))  # fmt: skip
+        life = T["builtin_interfaces/msg/Duration"](sec=int(life_s), nanosec=int(life_s % 1 * 1e9))
         empty = np.zeros(0, np.uint8)
         markers = []
         for b in boxes:
             rgb = self.classes.get(int(b["class_id"]), (0.5, 0.5, 0.5))
-            markers.append(_MARKER(
-                header=self.header(t_us, "lidar"), ns=b["class"], id=int(b["instance"]),
-                type=_MARKER.CUBE, action=_MARKER.ADD,
-                pose=T["geometry_msgs/msg/Pose"](
-                    position=T["geometry_msgs/msg/Point"](x=float(b["cx"]), y=float(b["cy"]),
-                                                          z=float(b["cz"])),
-                    orientation=_quat(b["qw"], b["qx"], b["qy"], b["qz"])),
-                scale=_vec(b["sx"], b["sy"], b["sz"]),
-                color=T["std_msgs/msg/ColorRGBA"](r=float(rgb[0]), g=float(rgb[1]),
-                                                  b=float(rgb[2]), a=0.4),
-                lifetime=life, frame_locked=False, points=[], colors=[], texture_resource="",
-                texture=T["sensor_msgs/msg/CompressedImage"](
-                    header=self.header(t_us, "lidar"), format="", data=empty),
-                uv_coordinates=[], text="", mesh_resource="",
-                mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=empty),
-                mesh_use_embedded_materials=False))  # fmt: skip
+            markers.append(
+                _MARKER(
+                    header=self.header(t_us, "lidar"),
+                    ns=b["class"],
+                    id=int(b["instance"]),
+                    type=_MARKER.CUBE,
+                    action=_MARKER.ADD,
+                    pose=T["geometry_msgs/msg/Pose"](
+                        position=T["geometry_msgs/msg/Point"](
+                            x=float(b["cx"]), y=float(b["cy"]), z=float(b["cz"])
+                        ),
+                        orientation=_quat(b["qw"], b["qx"], b["qy"], b["qz"]),
+                    ),
+                    scale=_vec(b["sx"], b["sy"], b["sz"]),
+                    color=T["std_msgs/msg/ColorRGBA"](
+                        r=float(rgb[0]), g=float(rgb[1]), b=float(rgb[2]), a=0.4
+                    ),
+                    lifetime=life,
+                    frame_locked=False,
+                    points=[],
+                    colors=[],
+                    texture_resource="",
+                    texture=T["sensor_msgs/msg/CompressedImage"](
+                        header=self.header(t_us, "lidar"), format="", data=empty
+                    ),
+                    uv_coordinates=[],
+                    text="",
+                    mesh_resource="",
+                    mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=empty),
+                    mesh_use_embedded_materials=False,
+                )
+            )
         return T["visualization_msgs/msg/MarkerArray"](markers=markers)
 
     def _image(self, t_us: int, img: np.ndarray, encoding: str):
         h, w = img.shape[:2]
         data = np.ascontiguousarray(img)
         return T["sensor_msgs/msg/Image"](
-            header=self.header(t_us, "camera_optical"), height=h, width=w, encoding=encoding,
-            is_bigendian=0, step=data.strides[0],
-            data=np.frombuffer(data.tobytes(), np.uint8))  # fmt: skip
+            header=self.header(t_us, "camera_optical"),
+            height=h,
+            width=w,
+            encoding=encoding,
+            is_bigendian=0,
+            step=data.strides[0],
+            data=np.frombuffer(data.tobytes(), np.uint8),
+        )
 
     def frame(self, t_us: int, frame: dict) -> list:
         """A camera frame (:meth:`fwavsim.io.reader.Episode.frame`'s dict) as its image,
@@ -596,14 +745,27 @@ class Messages:
         rgb = frame["rgb"]
         h, w = rgb.shape[:2]
         k = np.array(self.camera_info["K"], float)
-        out = [("/camera/image_raw", self._image(t_us, rgb, "rgb8")),
-               ("/camera/camera_info", T["sensor_msgs/msg/CameraInfo"](
-                   header=self.header(t_us, "camera_optical"), height=h, width=w,
-                   distortion_model="plumb_bob", d=np.zeros(5), k=k.reshape(-1),
-                   r=np.eye(3).reshape(-1), p=np.hstack([k, np.zeros((3, 1))]).reshape(-1),
-                   binning_x=0, binning_y=0,
-                   roi=T["sensor_msgs/msg/RegionOfInterest"](
-                       x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)))]  # fmt: skip
+        out = [
+            ("/camera/image_raw", self._image(t_us, rgb, "rgb8")),
+            (
+                "/camera/camera_info",
+                T["sensor_msgs/msg/CameraInfo"](
+                    header=self.header(t_us, "camera_optical"),
+                    height=h,
+                    width=w,
+                    distortion_model="plumb_bob",
+                    d=np.zeros(5),
+                    k=k.reshape(-1),
+                    r=np.eye(3).reshape(-1),
+                    p=np.hstack([k, np.zeros((3, 1))]).reshape(-1),
+                    binning_x=0,
+                    binning_y=0,
+                    roi=T["sensor_msgs/msg/RegionOfInterest"](
+                        x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+                    ),
+                ),
+            ),
+        ]
         if "depth_m" in frame:
             depth = frame["depth_m"].astype("<f4")
             depth = np.where(depth > 0, depth, np.float32(np.nan))  # REP-118: NaN = no return
@@ -629,10 +791,14 @@ def topics_for(meta: dict) -> list[Topic]:
     streams present)."""
     sensors = meta["config"]["sensors"]
     cam = sensors.get("camera")
-    have = {"state": True, "imu": sensors.get("imu") is not None,
-            "lidar": sensors.get("lidar") is not None, "camera": cam is not None,
-            "camera.depth": bool(cam and cam.get("depth")),
-            "camera.segmentation": bool(cam and cam.get("segmentation"))}  # fmt: skip
+    have = {
+        "state": True,
+        "imu": sensors.get("imu") is not None,
+        "lidar": sensors.get("lidar") is not None,
+        "camera": cam is not None,
+        "camera.depth": bool(cam and cam.get("depth")),
+        "camera.segmentation": bool(cam and cam.get("segmentation")),
+    }
     return [t for t in TOPICS if t.direction == "out" and have[t.needs]]
 
 
@@ -651,10 +817,12 @@ def topic_rates(cfg: dict) -> dict[str, float | None]:
     """Each outgoing topic's rate [Hz] for episode configuration ``cfg`` (its JSON form;
     None: once, latched)."""
     sensors = cfg["sensors"]
-    by_stream = {"state": _state_rate_hz(cfg) / ground_truth_every(cfg),
-                 "imu": (sensors.get("imu") or {}).get("rate_hz"),
-                 "lidar": (sensors.get("lidar") or {}).get("rate_hz"),
-                 "camera": (sensors.get("camera") or {}).get("rate_hz")}  # fmt: skip
+    by_stream = {
+        "state": _state_rate_hz(cfg) / ground_truth_every(cfg),
+        "imu": (sensors.get("imu") or {}).get("rate_hz"),
+        "lidar": (sensors.get("lidar") or {}).get("rate_hz"),
+        "camera": (sensors.get("camera") or {}).get("rate_hz"),
+    }
     rates = {}
     for t in TOPICS:
         if t.direction == "out":

@@ -17,8 +17,11 @@ import json
 import signal
 import time
 
-TYPES = {"/imu": ("sensor_msgs.msg", "Imu"), "/clock": ("rosgraph_msgs.msg", "Clock"),
-         "/ground_truth/odometry": ("nav_msgs.msg", "Odometry")}  # fmt: skip
+TYPES = {
+    "/imu": ("sensor_msgs.msg", "Imu"),
+    "/clock": ("rosgraph_msgs.msg", "Clock"),
+    "/ground_truth/odometry": ("nav_msgs.msg", "Odometry"),
+}
 
 
 def main() -> None:
@@ -48,8 +51,9 @@ def main() -> None:
 
         from fwavsim.bridge.messages import WINGBEAT_FIELDS
 
-        answer = node.create_publisher(JointState, "/fwavsim/wingbeat_command/joint_state",
-                                       QoSProfile(depth=10))  # fmt: skip
+        answer = node.create_publisher(
+            JointState, "/fwavsim/wingbeat_command/joint_state", QoSProfile(depth=10)
+        )
 
     def take(msg) -> None:
         now = time.time()

@@ -74,12 +74,17 @@ def _json_ready(value: Any, path: str) -> Any:
         for key, item in value.items():
             if not isinstance(key, str):
                 raise ConfigError(f"{path or 'config'}: key {key!r} is not a string")
-            out[key] = item if type(item) in _PLAIN else (
-                _json_ready(item, f"{path}.{key}" if path else key))  # fmt: skip
+            out[key] = (
+                item
+                if type(item) in _PLAIN
+                else (_json_ready(item, f"{path}.{key}" if path else key))
+            )
         return out
     if isinstance(value, list | tuple):
-        return [item if type(item) in _PLAIN else _json_ready(item, f"{path}.{i}")
-                for i, item in enumerate(value)]  # fmt: skip
+        return [
+            item if type(item) in _PLAIN else _json_ready(item, f"{path}.{i}")
+            for i, item in enumerate(value)
+        ]
     if value is None or isinstance(value, str | bool):
         return value
     if isinstance(value, datetime.date | datetime.time):  # datetime is a date
@@ -155,8 +160,9 @@ def load_vehicle(name_or_path: str) -> VehicleConfig:
 
 def vehicle_with(vehicle: VehicleConfig, overrides: dict[str, Any]) -> VehicleConfig:
     """``vehicle`` with ``overrides`` (nested tables, as in TOML) merged in, validated."""
-    return _validate(VehicleConfig, _deep_merge(vehicle.model_dump(mode="json"), overrides),
-                     "vehicle.")  # fmt: skip
+    return _validate(
+        VehicleConfig, _deep_merge(vehicle.model_dump(mode="json"), overrides), "vehicle."
+    )
 
 
 def episode_from_dict(data: dict[str, Any]) -> EpisodeConfig:

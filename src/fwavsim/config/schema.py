@@ -115,17 +115,21 @@ class WingConfig(Strict):
         0.25, ge=0.0, le=1.0, description="pitch axis from the leading edge, fraction of chord"
     )
     cp_chord_fraction: float | None = Field(
-        None, ge=0.0, le=1.0,
+        None,
+        ge=0.0,
+        le=1.0,
         description="where the circulatory (translational and rotational) forces act, from "
         "the leading edge, fraction of chord; None: mid-chord with the impulse added mass "
         "(whose Munk couple moves the resultant forward, docs/aerodynamics.md), else 0.25",
-    )  # fmt: skip
+    )
     thickness_m: float = Field(0.0005, gt=0.0, le=0.05, description="visual thickness [m]")
     root_link_mass_kg: float = Field(
-        0.0, ge=0.0, le=1.0,
+        0.0,
+        ge=0.0,
+        le=1.0,
         description="mass [kg] of the wing's root link (e.g. a leading-edge spar and its "
         "mount), a body that moves with stroke and elevation but not with pitch; 0: none",
-    )  # fmt: skip
+    )
     root_link_com_m: Offset3 = Field(
         (0.0, 0.0, 0.0), description="its centre of mass from the hinge, body axes [m] (left)"
     )
@@ -193,8 +197,12 @@ class JointsConfig(Strict):
 
     @model_validator(mode="after")
     def _passive_pitch(self) -> JointsConfig:
-        passive_only = {"pitch_stiffness_nm_per_rad": 0.0, "pitch_damping_nms_per_rad": 0.0,
-                        "pitch_rest_deg": 0.0, "pitch_stops_deg": None}  # fmt: skip
+        passive_only = {
+            "pitch_stiffness_nm_per_rad": 0.0,
+            "pitch_damping_nms_per_rad": 0.0,
+            "pitch_rest_deg": 0.0,
+            "pitch_stops_deg": None,
+        }
         if self.pitch == "driven":
             given = [k for k, v in passive_only.items() if getattr(self, k) != v]
             if given:
@@ -402,9 +410,10 @@ class AppearanceConfig(Strict):
     ``scene.json``."""
 
     families: tuple[TextureFamily, ...] = Field(
-        ("noise", "stripes", "checker", "wood"), min_length=1,
+        ("noise", "stripes", "checker", "wood"),
+        min_length=1,
         description="texture families drawn from",
-    )  # fmt: skip
+    )
     flat_fraction: float = Field(0.2, ge=0.0, le=1.0, description="objects without texture")
     texture_px: int = Field(128, ge=8, le=1024, description="texture tile edge [px]")
     tile_m: tuple[TileSize, TileSize] = Field(
@@ -418,15 +427,18 @@ class AppearanceConfig(Strict):
     light_temperature_k: tuple[
         Annotated[float, Field(ge=1500.0, le=15000.0)],
         Annotated[float, Field(ge=1500.0, le=15000.0)],
-    ] = Field((2700.0, 6500.0), description="colour temperature [K]")  # fmt: skip
+    ] = Field((2700.0, 6500.0), description="colour temperature [K]")
     ambient: tuple[Fraction, Fraction] = Field((0.1, 0.35), description="ambient light, 0-1")
     exposure_ev: tuple[
         Annotated[float, Field(ge=-4.0, le=4.0)], Annotated[float, Field(ge=-4.0, le=4.0)]
-    ] = Field((-1.0, 1.0), description="camera exposure offset [EV]: the auto-exposure "
-              "target (or the fixed exposure) times 2**ev")  # fmt: skip
+    ] = Field(
+        (-1.0, 1.0),
+        description="camera exposure offset [EV]: the auto-exposure "
+        "target (or the fixed exposure) times 2**ev",
+    )
     distractors: tuple[Annotated[int, Field(ge=0, le=100)], Annotated[int, Field(ge=0, le=100)]] = (
         Field((0, 6), description="clutter objects on the floor")
-    )  # fmt: skip
+    )
     posters: tuple[Annotated[int, Field(ge=0, le=50)], Annotated[int, Field(ge=0, le=50)]] = Field(
         (0, 4), description="posters on the walls (rooms)"
     )
@@ -434,8 +446,16 @@ class AppearanceConfig(Strict):
 
     @model_validator(mode="after")
     def _ranges(self) -> AppearanceConfig:
-        for name in ("tile_m", "lights", "light_intensity", "light_temperature_k", "ambient",
-                     "exposure_ev", "distractors", "posters"):  # fmt: skip
+        for name in (
+            "tile_m",
+            "lights",
+            "light_intensity",
+            "light_temperature_k",
+            "ambient",
+            "exposure_ev",
+            "distractors",
+            "posters",
+        ):
             _ordered(name, getattr(self, name))
         if len(set(self.families)) != len(self.families):
             raise ValueError(f"families={list(self.families)}: each at most once")
@@ -504,15 +524,20 @@ class MeanWindFields(Strict):
     speed_range_m_s: tuple[WindSpeed, WindSpeed] | None = None
     direction_range_deg: tuple[Angle, Angle] | None = None
     onset_s: float = Field(
-        0.0, ge=0.0, le=MAX_TIME_S,
+        0.0,
+        ge=0.0,
+        le=MAX_TIME_S,
         description="the mean wind rises from zero over this time [s] (half-cosine); 0: on "
         "from the start",
-    )  # fmt: skip
+    )
 
     @model_validator(mode="after")
     def _one_mean(self) -> MeanWindFields:
-        given = [self.velocity_m_s is not None, self.speed_m_s is not None,
-                 self.speed_range_m_s is not None]  # fmt: skip
+        given = [
+            self.velocity_m_s is not None,
+            self.speed_m_s is not None,
+            self.speed_range_m_s is not None,
+        ]
         if sum(given) > 1:
             raise ValueError("give one of velocity_m_s, speed_m_s, speed_range_m_s")
         if self.speed_range_m_s is not None and not (
@@ -585,9 +610,11 @@ class DrydenWindConfig(MeanWindFields):
         None, description="turbulence intensities u, v, w [m/s]"
     )
     airspeed_m_s: float | None = Field(
-        None, ge=0.0, le=100.0,
+        None,
+        ge=0.0,
+        le=100.0,
         description="airspeed for Taylor's hypothesis; None: the mean wind speed (hovering)",
-    )  # fmt: skip
+    )
     v_floor_m_s: float = Field(1.0, gt=0.0, le=50.0, description="airspeed floor (hover)")
 
     @model_validator(mode="after")
@@ -763,8 +790,10 @@ class ReferenceConfig(Strict):
         f = self.figure_eight
         speed, acceleration, yaw_rate = f.peaks()
         # "not <=": the inf that a ramp_s of ~1e-300 s gives is refused, as a NaN would be.
-        shape = (f"figure_eight.half_extents_m={f.half_extents_m}, period_s={f.period_s}, "
-                 f"ramp_s={f.ramp_s}")  # fmt: skip
+        shape = (
+            f"figure_eight.half_extents_m={f.half_extents_m}, period_s={f.period_s}, "
+            f"ramp_s={f.ramp_s}"
+        )
         if not speed <= MAX_FIGURE_SPEED_M_S:
             raise ValueError(
                 f"{shape} give a peak speed of {speed:.3g} m/s; at most "
@@ -918,9 +947,11 @@ class CustomControllerConfig(Strict):
 
     type: Literal["custom"] = "custom"
     factory: str = Field(
-        min_length=3, max_length=500, pattern=r"^[^:]+:[A-Za-z_][A-Za-z0-9_]*$",
+        min_length=3,
+        max_length=500,
+        pattern=r"^[^:]+:[A-Za-z_][A-Za-z0-9_]*$",
         description="module:function or file.py:function",
-    )  # fmt: skip
+    )
     rate_hz: float = Field(500.0, ge=MIN_RATE_HZ, le=100000.0)
     trim: bool = Field(True, description="solve the hover trim and hand it to the factory")
     params: dict[str, float | int | bool | str] = Field(
@@ -995,9 +1026,11 @@ class ImuConfig(Strict):
     scale_factor_std: float | None = Field(None, ge=0.0, le=0.1, description="fraction")
     misalignment_std_deg: float | None = Field(None, ge=0.0, le=10.0)
     vibration_gain: float | None = Field(
-        None, ge=0.0, le=100.0,
+        None,
+        ge=0.0,
+        le=100.0,
         description="extra accel noise per sample [m/s^2] per m/s of turbulence sigma",
-    )  # fmt: skip
+    )
 
 
 LIDAR_PRESET_NAMES = Literal["vlp-16", "os1-64", "os-128", "livox-avia", "user"]
@@ -1151,19 +1184,37 @@ def camera_subframe_pixels(width: int, height: int, max_subframes: int) -> int:
 
 CAMERA_PRESETS: dict[str, dict] = {
     # Small-FWAV cameras; readout times marked "estimated" come from the frame rate limit.
-    "ov7251": {"width": 640, "height": 480, "hfov_deg": 86.0, "max_rate_hz": 120.0,
-               "readout_s": 0.0, "bands": 1,
-               "source": "OmniVision OV7251 global-shutter VGA, 120 fps (datasheet); FOV of a "
-               "typical M12 lens"},
-    "ov5647": {"width": 640, "height": 480, "hfov_deg": 62.0, "max_rate_hz": 90.0,
-               "readout_s": 0.010, "bands": 24,
-               "source": "OmniVision OV5647 rolling shutter, VGA 90 fps, 53.5 x 41.4 deg "
-               "... 62 deg module lens; readout estimated from 90 fps"},
-    "imx219": {"width": 820, "height": 616, "hfov_deg": 77.0, "max_rate_hz": 60.0,
-               "readout_s": 0.016, "bands": 32,
-               "source": "Sony IMX219 binned 2x2, rolling shutter, 60 fps (RPi v2 "
-               "module: 62.2 deg; 77 deg lens variant); readout estimated from 60 fps"},
-}  # fmt: skip
+    "ov7251": {
+        "width": 640,
+        "height": 480,
+        "hfov_deg": 86.0,
+        "max_rate_hz": 120.0,
+        "readout_s": 0.0,
+        "bands": 1,
+        "source": "OmniVision OV7251 global-shutter VGA, 120 fps (datasheet); FOV of a "
+        "typical M12 lens",
+    },
+    "ov5647": {
+        "width": 640,
+        "height": 480,
+        "hfov_deg": 62.0,
+        "max_rate_hz": 90.0,
+        "readout_s": 0.010,
+        "bands": 24,
+        "source": "OmniVision OV5647 rolling shutter, VGA 90 fps, 53.5 x 41.4 deg "
+        "... 62 deg module lens; readout estimated from 90 fps",
+    },
+    "imx219": {
+        "width": 820,
+        "height": 616,
+        "hfov_deg": 77.0,
+        "max_rate_hz": 60.0,
+        "readout_s": 0.016,
+        "bands": 32,
+        "source": "Sony IMX219 binned 2x2, rolling shutter, 60 fps (RPi v2 "
+        "module: 62.2 deg; 77 deg lens variant); readout estimated from 60 fps",
+    },
+}
 
 
 class CameraConfig(Strict):
@@ -1223,12 +1274,16 @@ class SensorsConfig(Strict):
             raise ValueError(f"camera.rate_hz={c.rate_hz} above the {c.preset}'s {max_rate} Hz")
         readout = c.readout_s if c.readout_s is not None else preset.get("readout_s", 0.0)
         if readout >= period:
-            raise ValueError(f"camera.readout_s={readout} must be shorter than the frame "
-                             f"period 1 / camera.rate_hz = {period:g} s")  # fmt: skip
+            raise ValueError(
+                f"camera.readout_s={readout} must be shorter than the frame "
+                f"period 1 / camera.rate_hz = {period:g} s"
+            )
         if c.exposure_s + readout >= period:
-            raise ValueError(f"camera.exposure_s={c.exposure_s} plus readout {readout} s must "
-                             f"be shorter than the frame period 1 / camera.rate_hz = "
-                             f"{period:g} s")  # fmt: skip
+            raise ValueError(
+                f"camera.exposure_s={c.exposure_s} plus readout {readout} s must "
+                f"be shorter than the frame period 1 / camera.rate_hz = "
+                f"{period:g} s"
+            )
         if c.min_exposure_s > c.max_exposure_s:
             raise ValueError("camera.min_exposure_s must not exceed max_exposure_s")
         if c.preset == "custom" and (c.width is None or c.height is None or c.hfov_deg is None):
@@ -1236,8 +1291,10 @@ class SensorsConfig(Strict):
         bands = c.bands if c.bands is not None else preset.get("bands", 1)
         height = c.height if c.height is not None else preset.get("height")
         if height is not None and bands > height:
-            raise ValueError(f"camera.bands={bands} must not exceed the image height {height} "
-                             "(a band is at least one row)")  # fmt: skip
+            raise ValueError(
+                f"camera.bands={bands} must not exceed the image height {height} "
+                "(a band is at least one row)"
+            )
         width = c.width if c.width is not None else preset.get("width")
         if width is not None and height is not None:
             pixels = camera_subframe_pixels(width, height, c.max_subframes)
@@ -1356,38 +1413,48 @@ class BridgeConfig(Strict):
         False, description="DDS on 127.0.0.1 only, no multicast (tests; one machine)"
     )
     start_epoch_s: float = Field(
-        1_767_225_600.0, ge=0.0, le=2.1e9,
+        1_767_225_600.0,
+        ge=0.0,
+        le=2.1e9,
         description="message stamp of sim time 0 [s since 1970]; default 2026-01-01 "
         "(a ROS stamp's seconds are int32: at most 2.1e9, 2036)",
-    )  # fmt: skip
+    )
     input: Literal["none", "wingbeat", "setpoint"] = Field(
         "none",
         description="what an external node commands: nothing (the onboard controller flies "
         "the reference), the wingbeat, or the onboard controller's setpoint",
     )
     input_rate_hz: float | None = Field(
-        None, ge=1.0, le=1000.0,
+        None,
+        ge=1.0,
+        le=1000.0,
         description="input ticks (lockstep waits at each) [Hz]; None: the controller's rate; "
         "divides it",
-    )  # fmt: skip
+    )
     timeout_s: float = Field(
         0.5, gt=0.0, le=60.0, description="lockstep: wall time to wait for a tick's command"
     )
     hold_s: float = Field(
-        0.05, ge=0.0, le=10.0,
+        0.05,
+        ge=0.0,
+        le=10.0,
         description="sim time the last command is held without a new one, then the onboard "
         "hover controller takes over where the vehicle is",
-    )  # fmt: skip
+    )
     latency_s: float = Field(
-        0.0, ge=0.0, le=1.0,
+        0.0,
+        ge=0.0,
+        le=1.0,
         description="injected command latency [s of sim time]: a command applies this long "
         "after its stamp",
-    )  # fmt: skip
+    )
     ground_truth_rate_hz: float | None = Field(
-        None, ge=1.0, le=1e6,
+        None,
+        ge=1.0,
+        le=1e6,
         description="rate of /tf, odometry, wind and wrenches [Hz]; None: every state row; "
         "divides logging.state_rate_hz",
-    )  # fmt: skip
+    )
     discovery_s: float = Field(
         1.0,
         ge=0.0,
@@ -1395,10 +1462,12 @@ class BridgeConfig(Strict):
         description="wall time to wait after creating the topics, for DDS discovery",
     )
     foxglove_port: int | None = Field(
-        None, ge=0, le=65535,
+        None,
+        ge=0,
+        le=65535,
         description="also serve the topics to Foxglove on ws://localhost:PORT (0: any free "
         "port); None: off",
-    )  # fmt: skip
+    )
 
 
 class EpisodeConfig(Strict):
@@ -1407,9 +1476,12 @@ class EpisodeConfig(Strict):
     # A single safe path component (runs/<name>): no slash, no leading dot ("." and ".."
     # included), at most 100 characters.
     name: str = Field(
-        "episode", min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$",
+        "episode",
+        min_length=1,
+        max_length=100,
+        pattern=r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$",
         description="run directory name: letters, digits, _ . -, not starting with a dot",
-    )  # fmt: skip
+    )
     seed: int = Field(0, ge=0, lt=2**63)
     episodes: int = Field(1, ge=1, le=100000, description="episodes to run, seeds derived")
     duration_s: float = Field(gt=0.0, le=3600.0)
@@ -1435,11 +1507,19 @@ class EpisodeConfig(Strict):
     def _bridge_rates(self) -> EpisodeConfig:
         b = self.bridge
         for field, rate, of, base in (
-            ("bridge.input_rate_hz", b.input_rate_hz, "controller.rate_hz",
-             self.controller.rate_hz),
-            ("bridge.ground_truth_rate_hz", b.ground_truth_rate_hz, "logging.state_rate_hz",
-             self.logging.state_rate_hz or 1.0 / self.sim.dt_s),
-        ):  # fmt: skip
+            (
+                "bridge.input_rate_hz",
+                b.input_rate_hz,
+                "controller.rate_hz",
+                self.controller.rate_hz,
+            ),
+            (
+                "bridge.ground_truth_rate_hz",
+                b.ground_truth_rate_hz,
+                "logging.state_rate_hz",
+                self.logging.state_rate_hz or 1.0 / self.sim.dt_s,
+            ),
+        ):
             if rate is not None and not divides(base, rate):
                 raise ValueError(
                     f"{field}={rate} must divide {of} ({base:g} Hz) into a whole number of ticks"
@@ -1458,14 +1538,21 @@ class EpisodeConfig(Strict):
             )
         if self.scene.ground:
             floor = self.scene.ground_height_m + fuselage_lowest_extent_m(self.vehicle.fuselage)
-            where = (f"the ground (scene.ground_height_m={self.scene.ground_height_m} + the "
-                     f"fuselage's lowest extent, vehicle.fuselage.size_m: {floor:g} m)")  # fmt: skip
+            where = (
+                f"the ground (scene.ground_height_m={self.scene.ground_height_m} + the "
+                f"fuselage's lowest extent, vehicle.fuselage.size_m: {floor:g} m)"
+            )
             if z < floor:
                 raise ValueError(f"initial.position_m z={z} is below {where}")
             ref = self.reference
-            targets = [("reference.position_m", ref.position_m)] if ref.type != "waypoints" else [
-                (f"reference.waypoints.{i}.position_m", w.position_m)
-                for i, w in enumerate(ref.waypoints)]  # fmt: skip
+            targets = (
+                [("reference.position_m", ref.position_m)]
+                if ref.type != "waypoints"
+                else [
+                    (f"reference.waypoints.{i}.position_m", w.position_m)
+                    for i, w in enumerate(ref.waypoints)
+                ]
+            )
             for field, position in targets:
                 if position[2] < floor:
                     raise ValueError(f"{field} z={position[2]} is below {where}")
@@ -1577,13 +1664,25 @@ class EpisodeConfig(Strict):
 
 # ------------------------------------------------------------------ RL environments
 COMMAND_CHANNELS = (
-    "frequency", "amplitude", "differential_amplitude", "bias", "split_cycle",
-    "differential_split_cycle", "pitch_bias", "differential_pitch_bias",
-)  # fmt: skip
+    "frequency",
+    "amplitude",
+    "differential_amplitude",
+    "bias",
+    "split_cycle",
+    "differential_split_cycle",
+    "pitch_bias",
+    "differential_pitch_bias",
+)
 OBSERVATION_GROUPS = (
-    "position_error", "velocity_error", "velocity", "attitude", "angular_rate", "reference",
-    "last_action", "imu",
-)  # fmt: skip
+    "position_error",
+    "velocity_error",
+    "velocity",
+    "attitude",
+    "angular_rate",
+    "reference",
+    "last_action",
+    "imu",
+)
 
 
 class EnvRewardConfig(Strict):
@@ -1621,18 +1720,22 @@ class FlightEnvConfig(Strict):
 
     task: Literal["hover", "figure-eight"] = "figure-eight"
     episode: str = Field(
-        "control-figure-eight", min_length=1, max_length=1000,
+        "control-figure-eight",
+        min_length=1,
+        max_length=1000,
         description="episode preset or TOML path: vehicle, reference, start, limits",
-    )  # fmt: skip
+    )
     vehicle: str | None = Field(None, min_length=1, max_length=1000, description="override")
     duration_s: float | None = Field(
         None, gt=0.0, le=MAX_TIME_S, description="episode length [s] (None: the episode's)"
     )
     control_rate_hz: float = Field(50.0, ge=1.0, le=1000.0, description="policy rate [Hz]")
     inner_rate_hz: float = Field(
-        500.0, ge=10.0, le=10000.0,
+        500.0,
+        ge=10.0,
+        le=10000.0,
         description="baseline and observation-filter rate [Hz], a multiple of control_rate_hz",
-    )  # fmt: skip
+    )
     wind_speed_m_s: tuple[float, float] = Field(
         (0.0, 3.0), description="mean wind speed range [m/s], drawn uniformly per reset, 0-10"
     )
@@ -1645,22 +1748,32 @@ class FlightEnvConfig(Strict):
     wind_onset_s: float = Field(2.0, ge=0.0, le=60.0, description="mean wind rise time [s]")
     wind_sampling: Literal["auto", "strips", "centre_of_pressure", "span_quadratic"] = "auto"
     observation: list[Literal[OBSERVATION_GROUPS]] = Field(  # type: ignore[valid-type]
-        default_factory=lambda: list(OBSERVATION_GROUPS[:-1]), min_length=1, max_length=8,
+        default_factory=lambda: list(OBSERVATION_GROUPS[:-1]),
+        min_length=1,
+        max_length=8,
         description="observation groups, in this order",
-    )  # fmt: skip
+    )
     imu_samples: int = Field(
         0, ge=0, le=100, description="IMU samples per observation (the imu group; 0: none)"
     )
     action_channels: list[Literal[COMMAND_CHANNELS]] = Field(  # type: ignore[valid-type]
-        default_factory=lambda: ["amplitude", "differential_amplitude", "bias",
-                                 "differential_split_cycle"],
-        min_length=1, max_length=8, description="wingbeat-command channels the policy sets",
-    )  # fmt: skip
+        default_factory=lambda: [
+            "amplitude",
+            "differential_amplitude",
+            "bias",
+            "differential_split_cycle",
+        ],
+        min_length=1,
+        max_length=8,
+        description="wingbeat-command channels the policy sets",
+    )
     action_scale: float | None = Field(
-        None, gt=0.0, le=1.0,
+        None,
+        gt=0.0,
+        le=1.0,
         description="action 1 as a fraction of the channel's range (None: 0.25 alone, "
         "0.05 as a residual)",
-    )  # fmt: skip
+    )
     baseline: Literal["none", "pid-gs"] = Field(
         "none", description="'pid-gs': the action is a residual on pid-gs's command"
     )

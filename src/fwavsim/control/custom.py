@@ -64,6 +64,8 @@ def custom_controller(config: CustomControllerConfig, context: ControllerContext
     Controller protocol: ``rate_hz`` and ``update``)."""
     controller = load_factory(config.factory)(context)
     if not (hasattr(controller, "rate_hz") and callable(getattr(controller, "update", None))):
-        raise ValueError(f"controller.factory {config.factory!r} returned {controller!r}, "
-                         "which has no rate_hz and update(t_s, state, reference)")  # fmt: skip
+        raise ValueError(
+            f"controller.factory {config.factory!r} returned {controller!r}, "
+            "which has no rate_hz and update(t_s, state, reference)"
+        )
     return controller

@@ -63,8 +63,14 @@ class ImuPropagator:
     the physics step [s] (ticks to seconds).
     """
 
-    def __init__(self, sensor: ImuSensor | None, lever_arm_m: np.ndarray,
-                 mount_rotation: np.ndarray, gravity_m_s2: np.ndarray, dt_s: float):  # fmt: skip
+    def __init__(
+        self,
+        sensor: ImuSensor | None,
+        lever_arm_m: np.ndarray,
+        mount_rotation: np.ndarray,
+        gravity_m_s2: np.ndarray,
+        dt_s: float,
+    ):
         self.sensor = sensor
         self.lever_arm = np.asarray(lever_arm_m, dtype=float)
         self.mount = np.asarray(mount_rotation, dtype=float)
@@ -75,8 +81,9 @@ class ImuPropagator:
     def for_simulator(cls, sim: Simulator, sensor: ImuSensor) -> ImuPropagator:
         """The propagator of ``sensor`` on ``sim``'s vehicle: mount from its ``imu`` site."""
         site = sim.model.site("imu")
-        return cls(sensor, site.pos.copy(), _matrix(site.quat), sim.model.opt.gravity.copy(),
-                   sim.dt)  # fmt: skip
+        return cls(
+            sensor, site.pos.copy(), _matrix(site.quat), sim.model.opt.gravity.copy(), sim.dt
+        )
 
     def reset(self, state: VehicleState, tick: int) -> None:
         """Start from the true fuselage ``state`` at ``tick`` (the episode start)."""
@@ -90,8 +97,9 @@ class ImuPropagator:
         self.turn = np.zeros(3)  # the previous sample's angle [rad] and velocity [m/s] increments
         self.dv = np.zeros(3)
 
-    def _advance(self, seconds: float, coning: np.ndarray | float = 0.0,
-                 sculling: np.ndarray | float = 0.0) -> tuple[np.ndarray, ...]:  # fmt: skip
+    def _advance(
+        self, seconds: float, coning: np.ndarray | float = 0.0, sculling: np.ndarray | float = 0.0
+    ) -> tuple[np.ndarray, ...]:
         """(q, p_imu, v_imu) after ``seconds`` [s] more of the latest reading, with the
         coning [rad] and sculling [m/s] corrections of the increments (fuselage frame)."""
         turn = self.rate * seconds + coning
@@ -118,6 +126,9 @@ class ImuPropagator:
         """The estimated fuselage state at ``tick`` (extrapolated past the last sample)."""
         q, p_imu, v_imu = self._advance((tick - self.tick) * self.dt)
         rot = _matrix(q)
-        return VehicleState(p_imu - rot @ self.lever_arm, q,
-                            v_imu - rot @ np.cross(self.rate, self.lever_arm),
-                            self.rate.copy())  # fmt: skip
+        return VehicleState(
+            p_imu - rot @ self.lever_arm,
+            q,
+            v_imu - rot @ np.cross(self.rate, self.lever_arm),
+            self.rate.copy(),
+        )

@@ -138,9 +138,15 @@ class HoverPID:
         mean = self._history[: min(self._filled, len(self._history))].mean(axis=0)
         return mean[:3], mean[3:]
 
-    def wrench(self, state: VehicleState, reference: ReferenceSample, velocity: np.ndarray,
-               rate: np.ndarray, force_offset: np.ndarray | None = None,
-               moment_offset: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    def wrench(
+        self,
+        state: VehicleState,
+        reference: ReferenceSample,
+        velocity: np.ndarray,
+        rate: np.ndarray,
+        force_offset: np.ndarray | None = None,
+        moment_offset: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The desired thrust vector [N] (world) and body moment [N m] for the filtered
         ``velocity`` and ``rate``; an augmentation (L1) adds ``force_offset`` [N] to the
         thrust vector before the tilt limit and ``moment_offset`` [N m] to the moment."""
@@ -204,9 +210,11 @@ class HoverPID:
         trim's derivatives (what the limits left of the wrench asked for)."""
         t = self.trim.command
         collective = self.trim.weight_n + (command.amplitude_rad - t.amplitude_rad) * self.dfz_da
-        moment = np.array([
-            command.differential_amplitude_rad * self.dmx_dda,
-            (command.bias_rad - t.bias_rad) * self.dmy_db,
-            command.differential_split_cycle * self.dmz_dds,
-        ])  # fmt: skip
+        moment = np.array(
+            [
+                command.differential_amplitude_rad * self.dmx_dda,
+                (command.bias_rad - t.bias_rad) * self.dmy_db,
+                command.differential_split_cycle * self.dmz_dds,
+            ]
+        )
         return collective, moment

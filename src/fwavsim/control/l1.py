@@ -75,9 +75,10 @@ class L1Augmented:
         self._models_drag = isinstance(baseline, PidGs)
         # By default as much moment as the bias range gives about pitch (the tightest axis).
         self.max_moment = (
-            max_moment_nm if max_moment_nm is not None
+            max_moment_nm
+            if max_moment_nm is not None
             else abs(0.3 * baseline.stroke_limit * baseline.dmy_db)
-        )  # fmt: skip
+        )
         self.v_hat = np.zeros(3)
         self.w_hat = np.zeros(3)
         self.force = np.zeros(3)  # low-passed uncertainty force [N], world

@@ -68,8 +68,13 @@ class CycleAveragedModel:
     @property
     def control(self) -> dict[str, float]:
         d = self.trim.derivatives
-        keys = ("dFz_damplitude", "dFx_dbias", "dMx_ddiff_amplitude", "dMy_dbias",
-                "dMz_ddiff_split_cycle")  # fmt: skip
+        keys = (
+            "dFz_damplitude",
+            "dFx_dbias",
+            "dMx_ddiff_amplitude",
+            "dMy_dbias",
+            "dMz_ddiff_split_cycle",
+        )
         return {k: d[k] for k in keys}
 
     def to_dict(self) -> dict:
@@ -91,11 +96,15 @@ class CycleAveragedModel:
         c = self.control
         rot = _rotation(ca, eta)
         v_air = rot.T @ v
-        force = ca.vertcat(c["dFx_dbias"] * u[2], 0.0,
-                           self.trim.weight_n + c["dFz_damplitude"] * u[0])  # fmt: skip
+        force = ca.vertcat(
+            c["dFx_dbias"] * u[2], 0.0, self.trim.weight_n + c["dFz_damplitude"] * u[0]
+        )
         force += ca.DM(self.force_per_airspeed) @ v_air
-        moment = ca.vertcat(c["dMx_ddiff_amplitude"] * u[1], c["dMy_dbias"] * u[2],
-                            c["dMz_ddiff_split_cycle"] * u[3])  # fmt: skip
+        moment = ca.vertcat(
+            c["dMx_ddiff_amplitude"] * u[1],
+            c["dMy_dbias"] * u[2],
+            c["dMz_ddiff_split_cycle"] * u[3],
+        )
         moment += ca.DM(self.moment_per_airspeed) @ v_air + ca.DM(self.moment_per_rate) @ w
         inertia = ca.DM(self.inertia_kgm2)
         acc = rot @ force / self.mass_kg - ca.vertcat(0.0, 0.0, self.gravity_m_s2)
@@ -141,9 +150,13 @@ def _euler_rates(ca, eta, w):
 def euler_zyx(rotation: np.ndarray) -> np.ndarray:
     """(roll, pitch, yaw) [rad] of a body-to-world rotation matrix (ZYX convention)."""
     r = rotation
-    return np.array([math.atan2(r[2, 1], r[2, 2]),
-                     -math.asin(max(-1.0, min(1.0, r[2, 0]))),
-                     math.atan2(r[1, 0], r[0, 0])])  # fmt: skip
+    return np.array(
+        [
+            math.atan2(r[2, 1], r[2, 2]),
+            -math.asin(max(-1.0, min(1.0, r[2, 0]))),
+            math.atan2(r[1, 0], r[0, 0]),
+        ]
+    )
 
 
 def identify_model(
@@ -170,16 +183,18 @@ def identify_model(
     if not trim.hover_possible:
         raise ValueError(f"cannot identify a hover model: {trim.message}")
     command = trim.command
-    rig = TetheredRig(vehicle, dt_s=dt_s, air_density_kg_m3=air_density_kg_m3,
-                      gravity_m_s2=gravity_m_s2)  # fmt: skip
+    rig = TetheredRig(
+        vehicle, dt_s=dt_s, air_density_kg_m3=air_density_kg_m3, gravity_m_s2=gravity_m_s2
+    )
     loads = np.zeros((6, 3))  # d(force, moment)/d(wind) by column
     for k in range(3):
         sides = []
         for sign in (1.0, -1.0):
             wind = np.zeros(3)
             wind[k] = sign * speed_m_s
-            rig.sim = Simulator(rig.vehicle, ConstantWind(tuple(wind)),
-                                air_density_kg_m3=air_density_kg_m3)  # fmt: skip
+            rig.sim = Simulator(
+                rig.vehicle, ConstantWind(tuple(wind)), air_density_kg_m3=air_density_kg_m3
+            )
             mean = rig.cycle_mean(command)
             sides.append(np.concatenate([mean.force_n, mean.torque_nm]))
         loads[:, k] = (sides[0] - sides[1]) / (2.0 * speed_m_s)
@@ -200,8 +215,9 @@ def identify_model(
         sim.reset(command=command, angular_velocity_rad_s=rate)
         rec_t, rows = np.zeros(n + 2, dtype=np.int64), np.zeros((n + 2, len(STATE_COLUMNS)))
         cyc_t, cyc = np.zeros(3, dtype=np.int64), np.zeros((3, len(CYCLE_COLUMNS)))
-        _, _, n_cycles = sim.advance(n + 1, record_every=1, rec_t=rec_t, rec_rows=rows,
-                                     cyc_t=cyc_t, cyc_rows=cyc)  # fmt: skip
+        _, _, n_cycles = sim.advance(
+            n + 1, record_every=1, rec_t=rec_t, rec_rows=rows, cyc_t=cyc_t, cyc_rows=cyc
+        )
         if n_cycles < 1:
             raise RuntimeError("no wingbeat completed in the rate-damping run")
         return rows[:n, rate_cols].mean(axis=0), cyc[0, torque_cols]
@@ -263,8 +279,9 @@ class NmpcController:
         zs = [ca.SX.sym(f"z{k}", NZ) for k in range(n + 1)]
         us = [ca.SX.sym(f"u{k}", NU) for k in range(n)]
         x_ref = ca.SX.sym("x_ref", NX, n + 1)
-        q = ca.DM([*cfg.position_weight, *cfg.velocity_weight, *cfg.attitude_weight,
-                   *cfg.rate_weight])  # fmt: skip
+        q = ca.DM(
+            [*cfg.position_weight, *cfg.velocity_weight, *cfg.attitude_weight, *cfg.rate_weight]
+        )
         r, rd = ca.DM(cfg.input_weight), ca.DM(cfg.input_rate_weight)
         # Stroke limit on each stage: da + sb db + sd dd / 2 <= limit - A0 - sb b0.
         signs = [(sb, sd) for sb in (1.0, -1.0) for sd in (1.0, -1.0)]
@@ -290,22 +307,38 @@ class NmpcController:
         self.qp_data = ca.Function("qp_data", [w, p], [gradient, g, ca.jacobian(g, w)])
         options = {"error_on_fail": False}
         if cfg.solver == "hpipm":
-            options.update(N=n, nx=[NZ] * (n + 1), nu=[NU] * n + [0], ng=[4] * n + [0],
-                           hpipm={"iter_max": 30, "mode": "speed_abs"})  # fmt: skip
+            options.update(
+                N=n,
+                nx=[NZ] * (n + 1),
+                nu=[NU] * n + [0],
+                ng=[4] * n + [0],
+                hpipm={"iter_max": 30, "mode": "speed_abs"},
+            )
         elif cfg.solver == "fatrop":
             options.update(structure_detection="auto", print_time=False, fatrop={"print_level": 0})
         else:
             options.update(print_iter=False, print_header=False, print_info=False)
-        self.qp = ca.conic("qp", cfg.solver,
-                           {"h": self.hessian.sparsity(), "a": ca.jacobian(g, w).sparsity()},
-                           options)  # fmt: skip
+        self.qp = ca.conic(
+            "qp",
+            cfg.solver,
+            {"h": self.hessian.sparsity(), "a": ca.jacobian(g, w).sparsity()},
+            options,
+        )
 
         # Input boxes (deviations from the trim): bias, differential, split as hover-pid.
         max_bias = cfg.max_bias_fraction * limit
-        u_lo = [0.1 - trim.amplitude_rad, -cfg.max_diff_fraction * trim.amplitude_rad,
-                -max_bias - trim.bias_rad, -cfg.max_diff_split]  # fmt: skip
-        u_hi = [limit - trim.amplitude_rad, cfg.max_diff_fraction * trim.amplitude_rad,
-                max_bias - trim.bias_rad, cfg.max_diff_split]  # fmt: skip
+        u_lo = [
+            0.1 - trim.amplitude_rad,
+            -cfg.max_diff_fraction * trim.amplitude_rad,
+            -max_bias - trim.bias_rad,
+            -cfg.max_diff_split,
+        ]
+        u_hi = [
+            limit - trim.amplitude_rad,
+            cfg.max_diff_fraction * trim.amplitude_rad,
+            max_bias - trim.bias_rad,
+            cfg.max_diff_split,
+        ]
         stage_lo, stage_hi = [-np.inf] * NZ + u_lo, [np.inf] * NZ + u_hi
         self.lbw = np.array(stage_lo * n + [-np.inf] * NZ)
         self.ubw = np.array(stage_hi * n + [np.inf] * NZ)
@@ -334,18 +367,24 @@ class NmpcController:
     ) -> NmpcController:
         """Identify the model of ``vehicle`` at ``trim`` (:func:`identify_model`) and build
         the controller with the vehicle's stroke limit."""
-        model = identify_model(vehicle, trim, dt_s=dt_s, air_density_kg_m3=air_density_kg_m3,
-                               gravity_m_s2=gravity_m_s2)  # fmt: skip
-        return cls(model, stroke_limit_rad=math.radians(vehicle.joints.stroke_limit_deg),
-                   config=config)  # fmt: skip
+        model = identify_model(
+            vehicle, trim, dt_s=dt_s, air_density_kg_m3=air_density_kg_m3, gravity_m_s2=gravity_m_s2
+        )
+        return cls(
+            model, stroke_limit_rad=math.radians(vehicle.joints.stroke_limit_deg), config=config
+        )
 
     def timing(self) -> dict[str, float]:
         """Update wall times so far: count, median, p99 and max [s]."""
         t = np.asarray(self.solve_times_s)
         if t.size == 0:
             return {"count": 0, "median_s": math.nan, "p99_s": math.nan, "max_s": math.nan}
-        return {"count": int(t.size), "median_s": float(np.median(t)),
-                "p99_s": float(np.percentile(t, 99)), "max_s": float(t.max())}  # fmt: skip
+        return {
+            "count": int(t.size),
+            "median_s": float(np.median(t)),
+            "p99_s": float(np.percentile(t, 99)),
+            "max_s": float(t.max()),
+        }
 
     def measured_state(self, state: VehicleState) -> np.ndarray:
         """The model state of ``state``: velocity and rate averaged over the last wingbeat,
@@ -366,8 +405,10 @@ class NmpcController:
         tau = np.arange(self.steps + 1) * self.dt
         jerk = reference.jerk if reference.jerk is not None else np.zeros(3)
         a = reference.acceleration[:, None] + jerk[:, None] * tau
-        v = reference.velocity[:, None] + (reference.acceleration[:, None]
-                                           + 0.5 * jerk[:, None] * tau) * tau  # fmt: skip
+        v = (
+            reference.velocity[:, None]
+            + (reference.acceleration[:, None] + 0.5 * jerk[:, None] * tau) * tau
+        )
         p = (
             reference.position[:, None]
             + (
@@ -413,13 +454,19 @@ class NmpcController:
         lbw, ubw = self.lbw.copy(), self.ubw.copy()
         lbw[:NZ] = ubw[:NZ] = np.concatenate([x0, self.u_prev])
         for _ in range(self.config.sqp_iterations):
-            w = np.concatenate([np.hstack([self.states[:n], self.inputs]).ravel(),
-                                self.states[n]])  # fmt: skip
+            w = np.concatenate([np.hstack([self.states[:n], self.inputs]).ravel(), self.states[n]])
             grad, g, jac = self.qp_data(w, params)
             g = np.asarray(g).ravel()
             try:
-                sol = self.qp(h=self.hessian, g=grad, a=jac, lba=self.lbg - g, uba=self.ubg - g,
-                              lbx=lbw - w, ubx=ubw - w)  # fmt: skip
+                sol = self.qp(
+                    h=self.hessian,
+                    g=grad,
+                    a=jac,
+                    lba=self.lbg - g,
+                    uba=self.ubg - g,
+                    lbx=lbw - w,
+                    ubx=ubw - w,
+                )
             except RuntimeError:
                 # HPIPM raises when it cannot solve (seen far from the model's envelope, in
                 # 3-5 m/s wind): keep the shifted plan of the last solve, count the failure.
@@ -441,7 +488,12 @@ class NmpcController:
         t = self.trim_command
         bias = t.bias_rad + u[2]
         amplitude = min(t.amplitude_rad + u[0], self.stroke_limit - abs(bias) - abs(u[1]) / 2)
-        command = replace(t, amplitude_rad=amplitude, differential_amplitude_rad=float(u[1]),
-                          bias_rad=float(bias), differential_split_cycle=float(u[3]))  # fmt: skip
+        command = replace(
+            t,
+            amplitude_rad=amplitude,
+            differential_amplitude_rad=float(u[1]),
+            bias_rad=float(bias),
+            differential_split_cycle=float(u[3]),
+        )
         self.solve_times_s.append(time.perf_counter() - start)
         return command

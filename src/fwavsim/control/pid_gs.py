@@ -60,9 +60,20 @@ from fwavsim.sim.trim import ForwardTrimResult, TrimResult, trim_sweep
 from fwavsim.vehicle.kinematics import WingbeatCommand
 
 # Columns of TrimSchedule.values.
-COLUMNS = ("tilt_rad", "amplitude_rad", "bias_rad", "frequency_hz", "collective_n", "drag_n",
-           "dT_damplitude", "dMx_ddiff_amplitude", "dMy_dbias", "dMz_ddiff_split_cycle",
-           "pitch_bias_rad", "drag_slope_n_s_m")  # fmt: skip
+COLUMNS = (
+    "tilt_rad",
+    "amplitude_rad",
+    "bias_rad",
+    "frequency_hz",
+    "collective_n",
+    "drag_n",
+    "dT_damplitude",
+    "dMx_ddiff_amplitude",
+    "dMy_dbias",
+    "dMz_ddiff_split_cycle",
+    "pitch_bias_rad",
+    "drag_slope_n_s_m",
+)
 _TILT, _AMP, _BIAS, _FREQ, _COLL, _DRAG, _DT_DA, _DMX, _DMY, _DMZ, _PB, _SLOPE = range(len(COLUMNS))
 
 
@@ -101,20 +112,31 @@ class TrimSchedule:
         for r in results:
             c, s = math.cos(r.tilt_rad), math.sin(r.tilt_rad)
             d = r.derivatives
-            rows.append([
-                r.tilt_rad, r.command.amplitude_rad, r.command.bias_rad, r.command.frequency_hz,
-                r.weight_n / c, r.weight_n * math.tan(r.tilt_rad),
-                s * d["dFx_damplitude"] + c * d["dFz_damplitude"],
-                d["dMx_ddiff_amplitude"] / c, d["dMy_dbias"], d["dMz_ddiff_split_cycle"] / c,
-                r.command.pitch_bias_rad, -d["dFx_dairspeed"],
-            ])  # fmt: skip
+            rows.append(
+                [
+                    r.tilt_rad,
+                    r.command.amplitude_rad,
+                    r.command.bias_rad,
+                    r.command.frequency_hz,
+                    r.weight_n / c,
+                    r.weight_n * math.tan(r.tilt_rad),
+                    s * d["dFx_damplitude"] + c * d["dFz_damplitude"],
+                    d["dMx_ddiff_amplitude"] / c,
+                    d["dMy_dbias"],
+                    d["dMz_ddiff_split_cycle"] / c,
+                    r.command.pitch_bias_rad,
+                    -d["dFx_dairspeed"],
+                ]
+            )
         return np.array(rows)
 
     @classmethod
     def from_sweep(
-        cls, forward: list[ForwardTrimResult], backward: list[ForwardTrimResult],
+        cls,
+        forward: list[ForwardTrimResult],
+        backward: list[ForwardTrimResult],
         sideways: list[ForwardTrimResult] | None = None,
-    ) -> TrimSchedule:  # fmt: skip
+    ) -> TrimSchedule:
         """The schedule of the sweeps ``forward`` (ascending speeds from 0) and ``backward``
         (descending from 0), each up to its first failed trim; ``sideways`` (ascending from
         0, :func:`~fwavsim.sim.trim.trim_sweep` with ``sideways``), mirrored to the other
@@ -133,8 +155,11 @@ class TrimSchedule:
             mirror = rows[:0:-1].copy()
             mirror[:, [_TILT, _BIAS, _DRAG, _PB]] *= -1.0  # left-right symmetric
             side_speeds = np.array([r.airspeed_m_s for r in side])
-            lateral = cls(np.concatenate([-side_speeds[:0:-1], side_speeds]),
-                          np.vstack([mirror, rows]), side[0].weight_n)  # fmt: skip
+            lateral = cls(
+                np.concatenate([-side_speeds[:0:-1], side_speeds]),
+                np.vstack([mirror, rows]),
+                side[0].weight_n,
+            )
         return cls(speeds, cls._rows(results), forward[0].weight_n, limit, lateral)
 
     def at(self, airspeed_m_s: float) -> np.ndarray:
@@ -184,9 +209,14 @@ class PidGs(HoverPID):
         gains: PidGsControllerConfig | None = None,
     ):
         gains = gains if gains is not None else PidGsControllerConfig()
-        super().__init__(trim, mass_kg=mass_kg, inertia_kgm2=inertia_kgm2,
-                         stroke_limit_rad=stroke_limit_rad, gravity_m_s2=gravity_m_s2,
-                         gains=gains)  # fmt: skip
+        super().__init__(
+            trim,
+            mass_kg=mass_kg,
+            inertia_kgm2=inertia_kgm2,
+            stroke_limit_rad=stroke_limit_rad,
+            gravity_m_s2=gravity_m_s2,
+            gains=gains,
+        )
         self.schedule = schedule
         self.base_max_tilt = self.max_tilt
         self.tilt_margin = math.radians(gains.tilt_margin_deg)
@@ -229,8 +259,9 @@ class PidGs(HoverPID):
         self.point = self.schedule.at(self.airspeed_m_s)
         self._lateral_drag_n = self._lateral_model(self._airspeeds[1])[0]
         drag = math.hypot(self.point[_DRAG], self._lateral_drag_n)
-        self.max_tilt = max(self.base_max_tilt, math.atan2(drag, self.schedule.weight_n)
-                            + self.tilt_margin)  # fmt: skip
+        self.max_tilt = max(
+            self.base_max_tilt, math.atan2(drag, self.schedule.weight_n) + self.tilt_margin
+        )
         self._velocity = velocity
         return velocity, rate
 
@@ -241,9 +272,15 @@ class PidGs(HoverPID):
         for an augmentation's predictor, L1)."""
         return -self.point[_DRAG] * self._axes[0] - self._lateral_drag_n * self._axes[1]
 
-    def wrench(self, state: VehicleState, reference: ReferenceSample, velocity: np.ndarray,
-               rate: np.ndarray, force_offset: np.ndarray | None = None,
-               moment_offset: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    def wrench(
+        self,
+        state: VehicleState,
+        reference: ReferenceSample,
+        velocity: np.ndarray,
+        rate: np.ndarray,
+        force_offset: np.ndarray | None = None,
+        moment_offset: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`HoverPID.wrench` with the modelled drag's opposite [N] added to the thrust
         vector (with ``force_offset``, before the tilt limit)."""
         feed_forward = -self.drag_force_n
@@ -280,38 +317,67 @@ class PidGs(HoverPID):
         scheduled derivatives."""
         p = self.point
         collective = p[_COLL] + (command.amplitude_rad - p[_AMP]) * p[_DT_DA]
-        moment = np.array([
-            command.differential_amplitude_rad * p[_DMX],
-            (command.bias_rad - p[_BIAS]) * p[_DMY],
-            command.differential_split_cycle * p[_DMZ],
-        ])  # fmt: skip
+        moment = np.array(
+            [
+                command.differential_amplitude_rad * p[_DMX],
+                (command.bias_rad - p[_BIAS]) * p[_DMY],
+                command.differential_split_cycle * p[_DMZ],
+            ]
+        )
         return float(collective), moment
 
 
 @functools.lru_cache(maxsize=32)
-def _sweep(vehicle_json: str, speeds: tuple[float, ...], dt_s: float, air_density_kg_m3: float,
-           gravity_m_s2: float, tilt_target_deg: float | None,
-           sideways: bool) -> list[ForwardTrimResult]:  # fmt: skip
+def _sweep(
+    vehicle_json: str,
+    speeds: tuple[float, ...],
+    dt_s: float,
+    air_density_kg_m3: float,
+    gravity_m_s2: float,
+    tilt_target_deg: float | None,
+    sideways: bool,
+) -> list[ForwardTrimResult]:
     key = [vehicle_json, speeds, dt_s, air_density_kg_m3, gravity_m_s2, tilt_target_deg, sideways]
-    return cached("trim-sweep", key, lambda: trim_sweep(
-        VehicleConfig.model_validate_json(vehicle_json), speeds, dt_s=dt_s,
-        air_density_kg_m3=air_density_kg_m3, gravity_m_s2=gravity_m_s2,
-        tilt_target_deg=tilt_target_deg, sideways=sideways))  # fmt: skip
+    return cached(
+        "trim-sweep",
+        key,
+        lambda: trim_sweep(
+            VehicleConfig.model_validate_json(vehicle_json),
+            speeds,
+            dt_s=dt_s,
+            air_density_kg_m3=air_density_kg_m3,
+            gravity_m_s2=gravity_m_s2,
+            tilt_target_deg=tilt_target_deg,
+            sideways=sideways,
+        ),
+    )
 
 
-def cached_sweep(vehicle: VehicleConfig, sim: SimConfig, speeds_m_s,
-                 tilt_target_deg: float | None = None,
-                 sideways: bool = False) -> list[ForwardTrimResult]:  # fmt: skip
+def cached_sweep(
+    vehicle: VehicleConfig,
+    sim: SimConfig,
+    speeds_m_s,
+    tilt_target_deg: float | None = None,
+    sideways: bool = False,
+) -> list[ForwardTrimResult]:
     """:func:`~fwavsim.sim.trim.trim_sweep` of ``vehicle`` over ``speeds_m_s`` [m/s] at the
     step, air density and gravity of ``sim``, computed once for each (vehicle JSON, those
     settings, speeds, ``tilt_target_deg``, ``sideways``): kept per process and on disk
     (:mod:`fwavsim._cache`); the results are shared: do not modify them."""
-    return _sweep(vehicle.model_dump_json(), tuple(float(s) for s in speeds_m_s), sim.dt_s,
-                  sim.air_density_kg_m3, sim.gravity_m_s2, tilt_target_deg, sideways)  # fmt: skip
+    return _sweep(
+        vehicle.model_dump_json(),
+        tuple(float(s) for s in speeds_m_s),
+        sim.dt_s,
+        sim.air_density_kg_m3,
+        sim.gravity_m_s2,
+        tilt_target_deg,
+        sideways,
+    )
 
 
-def schedule_for(config: PidGsControllerConfig, vehicle: VehicleConfig,
-                 sim: SimConfig) -> TrimSchedule:  # fmt: skip
+def schedule_for(
+    config: PidGsControllerConfig, vehicle: VehicleConfig, sim: SimConfig
+) -> TrimSchedule:
     """The trim schedule of ``config``: (cached) sweeps over ``schedule_speeds_m_s``
     forwards and backwards at ``trim_tilt_deg``, and sideways."""
     speeds = config.schedule_speeds_m_s

@@ -76,9 +76,16 @@ def clip_command(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
 
 def group_sizes(config: FlightEnvConfig) -> dict[str, int]:
     """Length of each observation group of ``config``, in its order."""
-    sizes = {"position_error": 3, "velocity_error": 3, "velocity": 3, "attitude": 5,
-             "angular_rate": 3, "reference": 6, "last_action": len(config.action_channels),
-             "imu": 6 * config.imu_samples}  # fmt: skip
+    sizes = {
+        "position_error": 3,
+        "velocity_error": 3,
+        "velocity": 3,
+        "attitude": 5,
+        "angular_rate": 3,
+        "reference": 6,
+        "last_action": len(config.action_channels),
+        "imu": 6 * config.imu_samples,
+    }
     return {g: sizes[g] for g in config.observation}
 
 
@@ -90,8 +97,9 @@ class PolicyInterface:
     inner rate) where ``config.baseline`` is ``"pid-gs"``, else None.
     """
 
-    def __init__(self, config: FlightEnvConfig, trim: WingbeatCommand,
-                 vehicle: VehicleConfig, baseline=None):  # fmt: skip
+    def __init__(
+        self, config: FlightEnvConfig, trim: WingbeatCommand, vehicle: VehicleConfig, baseline=None
+    ):
         if (baseline is None) != (config.baseline == "none"):
             raise ValueError(f"baseline {config.baseline!r} needs its controller, and only it")
         if baseline is not None and abs(baseline.rate_hz - config.inner_rate_hz) > 1e-9:
@@ -170,8 +178,9 @@ class PolicyInterface:
                 parts.append((self.imu / IMU_SCALE).ravel())
         return np.concatenate([np.asarray(p, dtype=float) for p in parts]).astype(np.float32)
 
-    def command(self, t_s: float, state, reference: ReferenceSample,
-                pushed: bool = False) -> WingbeatCommand:  # fmt: skip
+    def command(
+        self, t_s: float, state, reference: ReferenceSample, pushed: bool = False
+    ) -> WingbeatCommand:
         """The wingbeat command of an inner tick (``pushed``: ``observe`` took the state
         already)."""
         if not pushed:
@@ -190,8 +199,15 @@ class MlpPolicy:
     ``clip((obs - mean) / sqrt(var + eps), -clip, clip)`` (stable-baselines3's
     VecNormalize), tanh hidden layers, a linear output clipped to [-1, 1]."""
 
-    def __init__(self, weights: list[tuple[np.ndarray, np.ndarray]], obs_mean: np.ndarray,
-                 obs_var: np.ndarray, clip_obs: float, epsilon: float, meta: dict):  # fmt: skip
+    def __init__(
+        self,
+        weights: list[tuple[np.ndarray, np.ndarray]],
+        obs_mean: np.ndarray,
+        obs_var: np.ndarray,
+        clip_obs: float,
+        epsilon: float,
+        meta: dict,
+    ):
         self.weights = weights
         self.obs_mean, self.obs_var = obs_mean, obs_var
         self.obs_std = np.sqrt(obs_var + epsilon)
@@ -200,8 +216,11 @@ class MlpPolicy:
         self.config = FlightEnvConfig.model_validate(meta["env_config"])
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        x = np.clip((np.asarray(obs, dtype=float) - self.obs_mean) / self.obs_std,
-                    -self.clip_obs, self.clip_obs)  # fmt: skip
+        x = np.clip(
+            (np.asarray(obs, dtype=float) - self.obs_mean) / self.obs_std,
+            -self.clip_obs,
+            self.clip_obs,
+        )
         for i, (w, b) in enumerate(self.weights):
             x = w @ x + b
             if i < len(self.weights) - 1:
@@ -215,9 +234,14 @@ class MlpPolicy:
         arrays.update({f"b{i}": b for i, (_, b) in enumerate(self.weights)})
         tmp = path.with_name(f".{path.name}.partial")
         with open(tmp, "wb") as f:
-            np.savez(f, obs_mean=self.obs_mean, obs_var=self.obs_var,
-                     clip_obs=self.clip_obs, meta=json.dumps(self.meta, sort_keys=True),
-                     **arrays)  # fmt: skip
+            np.savez(
+                f,
+                obs_mean=self.obs_mean,
+                obs_var=self.obs_var,
+                clip_obs=self.clip_obs,
+                meta=json.dumps(self.meta, sort_keys=True),
+                **arrays,
+            )
         tmp.replace(path)
 
 
@@ -235,8 +259,14 @@ def load_policy(path: str | Path | None = None) -> MlpPolicy:
             meta = json.loads(str(z["meta"]))
             n = sum(1 for k in z.files if k.startswith("w"))
             weights = [(z[f"w{i}"], z[f"b{i}"]) for i in range(n)]
-            return MlpPolicy(weights, z["obs_mean"], z["obs_var"], float(z["clip_obs"]),
-                             float(meta["epsilon"]), meta)  # fmt: skip
+            return MlpPolicy(
+                weights,
+                z["obs_mean"],
+                z["obs_var"],
+                float(z["clip_obs"]),
+                float(meta["epsilon"]),
+                meta,
+            )
     except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
         raise ValueError(f"controller.policy: {path} is not a policy file ({exc})") from exc
 

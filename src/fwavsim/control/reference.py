@@ -150,8 +150,12 @@ class FigureEightReference:
 
     def path_points(self, n: int) -> np.ndarray:
         """``n`` points [m] evenly spaced in phase along one lap of the figure, (n, 3)."""
-        return np.array([self.centre + self._shape(p)[0] @ self.rotation.T
-                         for p in np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)])  # fmt: skip
+        return np.array(
+            [
+                self.centre + self._shape(p)[0] @ self.rotation.T
+                for p in np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+            ]
+        )
 
     def sample(self, t_s: float) -> ReferenceSample:
         p, dp, ddp, dddp = self.phase(t_s)

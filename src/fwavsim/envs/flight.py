@@ -32,16 +32,21 @@ from fwavsim.vehicle.kinematics import CMD_FREQUENCY, WingbeatCommand
 GUST_DURATION_S = 1.0
 
 
-def wind_table(speed_m_s: float, config: FlightEnvConfig, rng: np.random.Generator,
-               duration_s: float) -> dict:  # fmt: skip
+def wind_table(
+    speed_m_s: float, config: FlightEnvConfig, rng: np.random.Generator, duration_s: float
+) -> dict:
     """The wind of one reset (TOML-shaped): a fractal field of mean ``speed_m_s`` from a
     direction the episode's wind stream draws, sigma ``turbulence_intensity`` x speed,
     rising over ``wind_onset_s``; and a 1 s 1-cos gust of ``gust_fraction`` x speed
     across the world y axis (either side) starting at a time drawn from ``rng``; still air
     for a zero speed."""
-    turbulent = {"type": "fractal", "speed_m_s": speed_m_s, "direction_range_deg": [0.0, 360.0],
-                 "sigma_m_s": config.turbulence_intensity * speed_m_s,
-                 "onset_s": config.wind_onset_s}  # fmt: skip
+    turbulent = {
+        "type": "fractal",
+        "speed_m_s": speed_m_s,
+        "direction_range_deg": [0.0, 360.0],
+        "sigma_m_s": config.turbulence_intensity * speed_m_s,
+        "onset_s": config.wind_onset_s,
+    }
     amplitude = config.gust_fraction * speed_m_s
     start = float(rng.uniform(0.0, max(duration_s - GUST_DURATION_S, 0.0)))
     side = float(rng.choice([-1.0, 1.0]))
@@ -49,8 +54,12 @@ def wind_table(speed_m_s: float, config: FlightEnvConfig, rng: np.random.Generat
         return {"type": "constant"}  # still air: no field to sample every step
     if amplitude <= 0.0:
         return turbulent
-    gust = {"start_s": start, "duration_s": GUST_DURATION_S, "amplitude_m_s": amplitude,
-            "direction": [0.0, side, 0.0]}  # fmt: skip
+    gust = {
+        "start_s": start,
+        "duration_s": GUST_DURATION_S,
+        "amplitude_m_s": amplitude,
+        "direction": [0.0, side, 0.0],
+    }
     return {"type": "sum", "fields": [turbulent, {"type": "gusts", "gusts": [gust]}]}
 
 
@@ -84,9 +93,10 @@ class FlightEnv(gym.Env):
         episode["reference"]["type"] = cfg.task
         episode["sim"]["wind_sampling"] = cfg.wind_sampling
         episode["controller"] = (
-            {"type": "open-loop", "trim": True} if cfg.baseline == "none"
+            {"type": "open-loop", "trim": True}
+            if cfg.baseline == "none"
             else {"type": "pid-gs", "rate_hz": cfg.inner_rate_hz}
-        )  # fmt: skip
+        )
         if cfg.imu_samples > 0 and episode["sensors"].get("imu") is None:
             episode["sensors"]["imu"] = {}
         episode["sensors"]["lidar"] = episode["sensors"]["camera"] = None
@@ -106,8 +116,12 @@ class FlightEnv(gym.Env):
                 f"({1.0 / self.dt_s:g} Hz)"
             )
         self.max_steps = round(self.episode_config.duration_s * cfg.control_rate_hz)
-        iface = PolicyInterface(cfg, self.trim_command, self.episode_config.vehicle,
-                                nominal[1].controller if cfg.baseline != "none" else None)  # fmt: skip
+        iface = PolicyInterface(
+            cfg,
+            self.trim_command,
+            self.episode_config.vehicle,
+            nominal[1].controller if cfg.baseline != "none" else None,
+        )
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (iface.size,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (len(cfg.action_channels),), np.float32)
         self.render_mode = None
@@ -128,13 +142,21 @@ class FlightEnv(gym.Env):
         episode_seed = int(rng.integers(2**31))
         wind = wind_table(speed, cfg, rng, self.episode_config.duration_s)
         r = cfg.randomize
-        factors = {name: float(rng.uniform(1.0 - f, 1.0 + f)) for name, f in (
-            ("mass", r.mass_fraction), ("inertia", r.inertia_fraction),
-            ("frequency", r.wingbeat_frequency_fraction),
-            ("servo_bandwidth", r.servo_bandwidth_fraction))}  # fmt: skip
+        factors = {
+            name: float(rng.uniform(1.0 - f, 1.0 + f))
+            for name, f in (
+                ("mass", r.mass_fraction),
+                ("inertia", r.inertia_fraction),
+                ("frequency", r.wingbeat_frequency_fraction),
+                ("servo_bandwidth", r.servo_bandwidth_fraction),
+            )
+        }
         ep_cfg, setup = self._build(episode_seed, wind)
-        setup.sim.perturb(mass_factor=factors["mass"], inertia_factor=factors["inertia"],
-                          servo_bandwidth_factor=factors["servo_bandwidth"])  # fmt: skip
+        setup.sim.perturb(
+            mass_factor=factors["mass"],
+            inertia_factor=factors["inertia"],
+            servo_bandwidth_factor=factors["servo_bandwidth"],
+        )
         self._frequency_factor = factors["frequency"]
         self._setup, self._cfg = setup, ep_cfg
         baseline = setup.controller if cfg.baseline != "none" else None
@@ -145,8 +167,11 @@ class FlightEnv(gym.Env):
         sim = setup.sim
         self._sample_imu()
         obs = self.interface.observe(sim.base_state(), setup.reference.sample(sim.time_s))
-        info = {"wind_speed_m_s": speed, "episode_seed": episode_seed,
-                **{f"{k}_factor": v for k, v in factors.items()}}  # fmt: skip
+        info = {
+            "wind_speed_m_s": speed,
+            "episode_seed": episode_seed,
+            **{f"{k}_factor": v for k, v in factors.items()},
+        }
         return obs, info
 
     def _sample_imu(self) -> None:
@@ -185,8 +210,9 @@ class FlightEnv(gym.Env):
         n = iface.ticks_per_action * self.inner_steps
         self._set_command(iface.command(sim.time_s, None, None, pushed=True))
         start = sim.tick
-        _, rows, _ = sim.advance(n, record_every=self.inner_steps, rec_t=self._rec_t,
-                                    rec_rows=self._rec_rows)  # fmt: skip
+        _, rows, _ = sim.advance(
+            n, record_every=self.inner_steps, rec_t=self._rec_t, rec_rows=self._rec_rows
+        )
         for k in range(rows):
             if self._rec_t[k] != start * sim.dt_us:  # the first tick's state is in already
                 iface.push_motion(self._rec_rows[k, 7:10], self._rec_rows[k, 10:13])
@@ -227,11 +253,12 @@ class FlightEnv(gym.Env):
         dt = 1.0 / cfg.control_rate_hz
         speed_error = float(np.linalg.norm(ref.velocity - velocity))
         reward = dt * (
-            w.alive - w.position * min(error, cfg.max_position_error_m)
+            w.alive
+            - w.position * min(error, cfg.max_position_error_m)
             - w.velocity * (min(speed_error, 10.0) if math.isfinite(speed_error) else 10.0)
             - w.action * float(iface.action @ iface.action)
             - w.action_rate * float(np.sum((iface.action - iface.previous_action) ** 2))
-        )  # fmt: skip
+        )
         if terminated:
             reward -= w.crash
         truncated = not terminated and self._steps >= self.max_steps

@@ -27,8 +27,13 @@ class ThreadVectorEnv(SyncVectorEnv):
     """``SyncVectorEnv`` whose sub-environments step concurrently on ``threads`` threads
     (default: the CPU count)."""
 
-    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], *, threads: int | None = None,
-                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP):  # fmt: skip
+    def __init__(
+        self,
+        env_fns: Sequence[Callable[[], gym.Env]],
+        *,
+        threads: int | None = None,
+        autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+    ):
         super().__init__(env_fns, copy=True, autoreset_mode=autoreset_mode)
         self.threads = threads or os.cpu_count() or 1
         self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="fwavsim-env")
@@ -51,14 +56,19 @@ class ThreadVectorEnv(SyncVectorEnv):
         if self.autoreset_mode == AutoresetMode.DISABLED and self._autoreset_envs.any():
             ended = np.flatnonzero(self._autoreset_envs).tolist()
             raise RuntimeError(f"sub-environments {ended} ended: reset them (reset_mask) first")
-        results = list(self._pool.map(self._step_one, range(self.num_envs),
-                                      iterate(self.action_space, actions)))  # fmt: skip
+        results = list(
+            self._pool.map(
+                self._step_one, range(self.num_envs), iterate(self.action_space, actions)
+            )
+        )
         infos: dict = {}
         for i, (obs, reward, terminated, truncated, info, final) in enumerate(results):
             self._env_obs[i] = obs
             self._rewards[i], self._terminations[i], self._truncations[i] = (
-                reward, terminated, truncated,
-            )  # fmt: skip
+                reward,
+                terminated,
+                truncated,
+            )
             if final is not None:
                 infos = self._add_info(infos, final, i)
             infos = self._add_info(infos, info, i)
@@ -66,24 +76,37 @@ class ThreadVectorEnv(SyncVectorEnv):
             self.single_observation_space, self._env_obs, self._observations
         )
         self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
-        return (deepcopy(self._observations), np.copy(self._rewards),
-                np.copy(self._terminations), np.copy(self._truncations), infos)  # fmt: skip
+        return (
+            deepcopy(self._observations),
+            np.copy(self._rewards),
+            np.copy(self._terminations),
+            np.copy(self._truncations),
+            infos,
+        )
 
     def close_extras(self, **kwargs) -> None:
         self._pool.shutdown(wait=True)
         super().close_extras(**kwargs)
 
 
-def make_vector(env_id: str, num_envs: int, *, threads: int | None = None,
-                autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
-                **kwargs) -> ThreadVectorEnv:  # fmt: skip
+def make_vector(
+    env_id: str,
+    num_envs: int,
+    *,
+    threads: int | None = None,
+    autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+    **kwargs,
+) -> ThreadVectorEnv:
     """``num_envs`` copies of ``gymnasium.make(env_id, **kwargs)`` on ``threads`` threads."""
     import fwavsim.envs  # noqa: F401  (registers the ids)
 
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, not {num_envs}")
-    return ThreadVectorEnv([lambda: gym.make(env_id, **kwargs) for _ in range(num_envs)],
-                           threads=threads, autoreset_mode=autoreset_mode)  # fmt: skip
+    return ThreadVectorEnv(
+        [lambda: gym.make(env_id, **kwargs) for _ in range(num_envs)],
+        threads=threads,
+        autoreset_mode=autoreset_mode,
+    )
 
 
 def sb3_vec_env(env: ThreadVectorEnv):
@@ -119,8 +142,9 @@ def sb3_vec_env(env: ThreadVectorEnv):
             for i in range(self.num_envs):
                 info = _info_at(infos, i)
                 if dones[i]:  # SB3: the last step's info; the new episode's in reset_infos
-                    self.reset_infos[i] = {k: v for k, v in info.items()
-                                           if k not in ("final_obs", "final_info")}  # fmt: skip
+                    self.reset_infos[i] = {
+                        k: v for k, v in info.items() if k not in ("final_obs", "final_info")
+                    }
                     info = {**info["final_info"], "terminal_observation": info["final_obs"]}
                 info["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 out.append(info)
@@ -137,8 +161,10 @@ def sb3_vec_env(env: ThreadVectorEnv):
                 setattr(self.venv.envs[i].unwrapped, attr_name, value)
 
         def env_method(self, method_name, *args, indices=None, **kwargs):
-            return [getattr(self.venv.envs[i].unwrapped, method_name)(*args, **kwargs)
-                    for i in self._idx(indices)]  # fmt: skip
+            return [
+                getattr(self.venv.envs[i].unwrapped, method_name)(*args, **kwargs)
+                for i in self._idx(indices)
+            ]
 
         def env_is_wrapped(self, wrapper_class, indices=None):
             from stable_baselines3.common.env_util import is_wrapped

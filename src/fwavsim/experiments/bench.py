@@ -64,9 +64,11 @@ class BenchResult:
     def wind_share_text(self, variant: str) -> str:
         """The wind share of ``variant`` ("strips", "quadratic", "cp") as printed: a
         percentage, or "< noise" where the measurement cannot tell it from zero."""
-        rate = {"strips": self.fractal_strips_steps_per_s,
-                "quadratic": self.fractal_quadratic_steps_per_s,
-                "cp": self.fractal_cp_steps_per_s}[variant]  # fmt: skip
+        rate = {
+            "strips": self.fractal_strips_steps_per_s,
+            "quadratic": self.fractal_quadratic_steps_per_s,
+            "cp": self.fractal_cp_steps_per_s,
+        }[variant]
         noise = self.spread.get("full", math.nan) + self.spread.get(variant, math.nan)
         return format_share(self.wind_share(rate), noise)
 
@@ -128,8 +130,7 @@ def bench_step(
     sampled = Simulator(build_vehicle(cfg, ground=False), _SampledConstantWind((1.0, 0.0, 0.0)))
 
     def fractal(sampling: str) -> Simulator:
-        field = FractalNoiseWind(np.random.default_rng(0), mean_m_s=(1.0, 0.0, 0.0),
-                                 sigma_m_s=0.5)  # fmt: skip
+        field = FractalNoiseWind(np.random.default_rng(0), mean_m_s=(1.0, 0.0, 0.0), sigma_m_s=0.5)
         return Simulator(build_vehicle(cfg, ground=False), field, wind_sampling=sampling)
 
     turbulent = fractal("strips")
@@ -171,8 +172,10 @@ def bench_step(
         points_rate = max(points_rate, n / (time.perf_counter() - start))
     best = [max(r) for r in rates]
     names = ("bare", "full", "sampled", "strips", "quadratic", "cp")
-    spread = {name: (max(r) - min(r)) / max(r) if len(r) > 1 else math.nan
-              for name, r in zip(names, rates)}  # fmt: skip
+    spread = {
+        name: (max(r) - min(r)) / max(r) if len(r) > 1 else math.nan
+        for name, r in zip(names, rates)
+    }
     return BenchResult(vehicle, sim.dt, cfg.aero.n_strips, *best, points_rate, spread)
 
 
@@ -238,8 +241,10 @@ def bench_profile(vehicle: str = "fwavsim-default", seconds: float = 1.0, rounds
     for _ in range(rounds):
         full = max(full, call_rate(call, CHUNK, seconds))
         bare = max(bare, call_rate(lambda: mujoco.mj_step(bare_model, bare_data), 1, seconds))
-        bare_batched = max(bare_batched, call_rate(
-            lambda: mujoco.mj_step(bare_model, bare_data, 100), 100, seconds))  # fmt: skip
+        bare_batched = max(
+            bare_batched,
+            call_rate(lambda: mujoco.mj_step(bare_model, bare_data, 100), 100, seconds),
+        )
         calls_per_s = max(calls_per_s, call_rate(empty, 1, seconds))
         sim.profile(True)
         profiled = call_rate(call, CHUNK, seconds)
@@ -252,8 +257,15 @@ def bench_profile(vehicle: str = "fwavsim-default", seconds: float = 1.0, rounds
         bare_data.qpos[:] = sim.data.qpos
     profiled, parts, steps = best
     parts_us = {name: parts[name] / rate / steps for name in K.PROFILE_PARTS}
-    return StepProfile(parts_us, 1e6 / calls_per_s / CHUNK, 1e6 / full, 1e6 / profiled,
-                       1e6 / bare, 1e6 / bare_batched, rate)  # fmt: skip
+    return StepProfile(
+        parts_us,
+        1e6 / calls_per_s / CHUNK,
+        1e6 / full,
+        1e6 / profiled,
+        1e6 / bare,
+        1e6 / bare_batched,
+        rate,
+    )
 
 
 @dataclass
@@ -276,8 +288,11 @@ def room_hover(**updates) -> dict:
     from fwavsim.config import load_episode
 
     base = load_episode().model_dump()
-    base.update(scene={"type": "room"}, reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]},
-                **updates)  # fmt: skip
+    base.update(
+        scene={"type": "room"},
+        reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]},
+        **updates,
+    )
     return base
 
 
@@ -292,8 +307,20 @@ def lidar_calls(sim, lidar):
     geom, dist, normal = np.zeros(n, np.int32), np.zeros(n), np.zeros(3 * n)
 
     def bare():
-        mujoco.mj_multiRay(sim.model, sim.data, pos, vec, lidar._groups, 1, -1, geom, dist,
-                           normal, n, lidar.max_range)  # fmt: skip
+        mujoco.mj_multiRay(
+            sim.model,
+            sim.data,
+            pos,
+            vec,
+            lidar._groups,
+            1,
+            -1,
+            geom,
+            dist,
+            normal,
+            n,
+            lidar.max_range,
+        )
 
     def ours():
         lidar.sample(sim)
@@ -318,15 +345,15 @@ def bench_sensors(seconds: float = 1.0, rounds: int = 3, episode_s: float = 1.0)
 
     base = room_hover(duration_s=episode_s)
     plain_cfg = EpisodeConfig.model_validate(base)
-    sensed = dict(base, sensors={"imu": {"rate_hz": 1000.0},
-                                 "lidar": {"preset": "vlp-16", "columns": 1024}})  # fmt: skip
+    sensed = dict(
+        base, sensors={"imu": {"rate_hz": 1000.0}, "lidar": {"preset": "vlp-16", "columns": 1024}}
+    )
     sensed_cfg = EpisodeConfig.model_validate(sensed)
 
     setup = build_episode(plain_cfg)
     sim = setup.sim
     sim.run(10)
-    lidar = make_lidar(LidarConfig(preset="vlp-16", columns=1024), sim.dt,
-                       np.random.default_rng(0))  # fmt: skip
+    lidar = make_lidar(LidarConfig(preset="vlp-16", columns=1024), sim.dt, np.random.default_rng(0))
     ours, bare, files, n = lidar_calls(sim, lidar)
     best = [0.0, 0.0]
     for _ in range(rounds):
@@ -338,8 +365,14 @@ def bench_sensors(seconds: float = 1.0, rounds: int = 3, episode_s: float = 1.0)
         for _ in range(2):
             setup = build_episode(cfg)
             start = time.perf_counter()
-            run_episode(cfg, setup.sim, setup.controller, setup.reference, [MemorySink()],
-                        sensors=setup.sensors)  # fmt: skip
+            run_episode(
+                cfg,
+                setup.sim,
+                setup.controller,
+                setup.reference,
+                [MemorySink()],
+                sensors=setup.sensors,
+            )
             times.append(time.perf_counter() - start)
         rtf.append(episode_s / min(times))
     return SensorBenchResult(n, best[0], best[1], episode_s, rtf[0], rtf[1])
@@ -356,8 +389,13 @@ class CameraBenchResult:
         return self.variants[name] / self.bare_fps
 
 
-def bench_camera(seconds: float = 2.0, rounds: int = 2, width: int = 640, height: int = 480,
-                 only: tuple[str, ...] | None = None):  # fmt: skip
+def bench_camera(
+    seconds: float = 2.0,
+    rounds: int = 2,
+    width: int = 640,
+    height: int = 480,
+    only: tuple[str, ...] | None = None,
+):
     """Frames per second of the camera sensor at ``width`` x ``height`` in the furnished
     room, per variant (``only``: these variants), against a bare ``mujoco.Renderer`` RGB
     render of the same camera (shadows, reflections and MSAA off in both), interleaved,
@@ -368,23 +406,47 @@ def bench_camera(seconds: float = 2.0, rounds: int = 2, width: int = 640, height
     from fwavsim.pipeline import build_episode
     from fwavsim.sensors.camera import CameraSensor
 
-    cfg = EpisodeConfig.model_validate(room_hover(
-        sensors={"camera": {"preset": "custom", "width": width, "height": height,
-                            "hfov_deg": 80.0, "rate_hz": 25.0}}))  # fmt: skip
+    cfg = EpisodeConfig.model_validate(
+        room_hover(
+            sensors={
+                "camera": {
+                    "preset": "custom",
+                    "width": width,
+                    "height": height,
+                    "hfov_deg": 80.0,
+                    "rate_hz": 25.0,
+                }
+            }
+        )
+    )
     setup = build_episode(cfg)
     sim = setup.sim
     sim.run(10)
     template = setup.sensors[0].m
-    off = dict(blur="off", readout_s=0.0, bands=1, noise=False, auto_exposure=False,
-               depth=False, segmentation=False)  # fmt: skip
+    off = dict(
+        blur="off",
+        readout_s=0.0,
+        bands=1,
+        noise=False,
+        auto_exposure=False,
+        depth=False,
+        segmentation=False,
+    )
     variants = {
         "RGB": dict(off),
         "RGB + noise + auto-exposure": dict(off, noise=True, auto_exposure=True),
         "RGB + depth + segmentation": dict(off, depth=True, segmentation=True),
         "all + blur (sub-frames) + rolling shutter (10 ms, 16 bands)": dict(
-            blur="subframes", max_subframes=4, readout_s=0.01, bands=16, noise=True,
-            auto_exposure=True, depth=True, segmentation=True),
-    }  # fmt: skip
+            blur="subframes",
+            max_subframes=4,
+            readout_s=0.01,
+            bands=16,
+            noise=True,
+            auto_exposure=True,
+            depth=True,
+            segmentation=True,
+        ),
+    }
     if only is not None:
         variants = {name: variants[name] for name in only}
     sensors = {}
@@ -444,13 +506,17 @@ def bench_dataset(episodes: int = 8, duration_s: float = 2.0) -> dict:
     from fwavsim.dataset import generate
 
     base = load_episode().model_dump()
-    base.update(duration_s=duration_s, scene={"type": "room"},
-                reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]},
-                randomize={"wingbeat_frequency_hz": [22.0, 28.0]},
-                sensors={"imu": {"rate_hz": 1000.0},
-                         "lidar": {"preset": "vlp-16", "columns": 1024},
-                         "camera": {"preset": "ov7251", "rate_hz": 10.0, "width": 320,
-                                    "height": 240}})  # fmt: skip
+    base.update(
+        duration_s=duration_s,
+        scene={"type": "room"},
+        reference={"type": "hover", "position_m": [0.0, 0.0, 1.0]},
+        randomize={"wingbeat_frequency_hz": [22.0, 28.0]},
+        sensors={
+            "imu": {"rate_hz": 1000.0},
+            "lidar": {"preset": "vlp-16", "columns": 1024},
+            "camera": {"preset": "ov7251", "rate_hz": 10.0, "width": 320, "height": 240},
+        },
+    )
     cfg = EpisodeConfig.model_validate(base)
     rates, manifest = {}, None
     for workers in (1, 2):
@@ -464,8 +530,11 @@ def bench_dataset(episodes: int = 8, duration_s: float = 2.0) -> dict:
             key = name.split("/")[0].split(".")[0]
             streams[key] = streams.get(key, 0) + info["bytes"]
     total_s = episodes * duration_s
-    return {"sim_s_per_wall_s": rates, "efficiency": rates[2] / (2 * rates[1]),
-            "bytes_per_sim_s": {k: v / total_s for k, v in sorted(streams.items())}}  # fmt: skip
+    return {
+        "sim_s_per_wall_s": rates,
+        "efficiency": rates[2] / (2 * rates[1]),
+        "bytes_per_sim_s": {k: v / total_s for k, v in sorted(streams.items())},
+    }
 
 
 @dataclass
@@ -479,8 +548,11 @@ class ControllerBenchResult:
     bare_step_s: float
 
 
-def bench_controllers(controllers=("hover-pid", "pid-gs", "l1", "l1-pid-gs", "nmpc", "ppo"),
-                      duration_s: float = 4.0, seconds: float = 0.5) -> ControllerBenchResult:  # fmt: skip
+def bench_controllers(
+    controllers=("hover-pid", "pid-gs", "l1", "l1-pid-gs", "nmpc", "ppo"),
+    duration_s: float = 4.0,
+    seconds: float = 0.5,
+) -> ControllerBenchResult:
     """Fly ``duration_s`` of the ``control-figure-eight`` episode (still air) with each
     controller (a study name, ``studies.control.controller_table``; those whose extras are
     missing are left out), timing its updates."""
@@ -498,8 +570,9 @@ def bench_controllers(controllers=("hover-pid", "pid-gs", "l1", "l1-pid-gs", "nm
     for name in controllers:
         if name == "nmpc" and importlib.util.find_spec("casadi") is None:
             continue
-        cfg = episode_from_dict({**base, "duration_s": duration_s,
-                                 "controller": controller_table(name)})  # fmt: skip
+        cfg = episode_from_dict(
+            {**base, "duration_s": duration_s, "controller": controller_table(name)}
+        )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # pid-gs: its schedule stops short of 8 m/s
             setup = build_episode(cfg, 0)

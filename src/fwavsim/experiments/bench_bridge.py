@@ -35,11 +35,20 @@ def _config(duration_s: float, mode: str, gt_rate_hz: float, input: str = "none"
     from fwavsim.config.loader import episode_from_dict, load_episode
 
     data = load_episode(None).model_dump(mode="json")
-    data.update(duration_s=duration_s, reference={"type": "hover", "position_m": [0, 0, 1]},
-                wind={"type": "constant"}, sensors={"imu": {"rate_hz": 1000.0}},
-                bridge={"mode": mode, "loopback": True, "domain_id": DOMAIN,
-                        "discovery_s": 1.5, "ground_truth_rate_hz": gt_rate_hz,
-                        "input": input})  # fmt: skip
+    data.update(
+        duration_s=duration_s,
+        reference={"type": "hover", "position_m": [0, 0, 1]},
+        wind={"type": "constant"},
+        sensors={"imu": {"rate_hz": 1000.0}},
+        bridge={
+            "mode": mode,
+            "loopback": True,
+            "domain_id": DOMAIN,
+            "discovery_s": 1.5,
+            "ground_truth_rate_hz": gt_rate_hz,
+            "input": input,
+        },
+    )
     return episode_from_dict(data)
 
 
@@ -48,9 +57,12 @@ def ros_environment() -> dict[str, str]:
     (docs/ros2.md): localhost discovery, the shipped Fast DDS profile."""
     from fwavsim.bridge.messages import MSGS_PACKAGE
 
-    return {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN),
-            "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-            "FASTDDS_DEFAULT_PROFILES_FILE": str(MSGS_PACKAGE.parent / "fastdds_loopback.xml")}  # fmt: skip
+    return {
+        **os.environ,
+        "ROS_DOMAIN_ID": str(DOMAIN),
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "FASTDDS_DEFAULT_PROFILES_FILE": str(MSGS_PACKAGE.parent / "fastdds_loopback.xml"),
+    }
 
 
 def _timed_episode(cfg, out: Path, bridge: bool, probe=None, on_start=None) -> float:
@@ -86,16 +98,21 @@ def _timed_episode(cfg, out: Path, bridge: bool, probe=None, on_start=None) -> f
 
 def _node(*args: str):
     """Start a probe node (fwavsim.bridge.probe) and wait for its ``ready``."""
-    node = subprocess.Popen([sys.executable, "-m", "fwavsim.bridge.probe", *args],
-                            env=ros_environment(), stdout=subprocess.PIPE, text=True)  # fmt: skip
+    node = subprocess.Popen(
+        [sys.executable, "-m", "fwavsim.bridge.probe", *args],
+        env=ros_environment(),
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     if node.stdout.readline().strip() != "ready":
         node.kill()
         raise RuntimeError("the rclpy probe did not start (is the ros-test extra in?)")
     return node
 
 
-def bench_bridge(duration_s: float = 2.0, rounds: int = 3, gt_rate_hz: float = 200.0,
-                 progress=None) -> BridgeBench:  # fmt: skip
+def bench_bridge(
+    duration_s: float = 2.0, rounds: int = 3, gt_rate_hz: float = 200.0, progress=None
+) -> BridgeBench:
     """Interleaved rounds of: no bridge, the bridge in fast mode without a subscriber, the
     bridge with an rclpy IMU subscriber (its latencies kept), and lockstep with an rclpy
     node answering every /clock with a wingbeat command (its round trips kept)."""
@@ -139,18 +156,29 @@ def bench_bridge(duration_s: float = 2.0, rounds: int = 3, gt_rate_hz: float = 2
             from fwavsim.pipeline import build_episode
 
             trim = build_episode(lock, 0).trim.command
-            node = _node("/clock", str(root / "clock.json"), "--idle", "1", "--answer",
-                         *(repr(float(v)) for v in trim.as_array()))  # fmt: skip
+            node = _node(
+                "/clock",
+                str(root / "clock.json"),
+                "--idle",
+                "1",
+                "--answer",
+                *(repr(float(v)) for v in trim.as_array()),
+            )
             rtf = _timed_episode(lock, root / "lock", bridge=True)
-            best["lockstep, rclpy controller"] = max(best.get("lockstep, rclpy controller",
-                                                              0.0), rtf)  # fmt: skip
+            best["lockstep, rclpy controller"] = max(
+                best.get("lockstep, rclpy controller", 0.0), rtf
+            )
             node.wait(timeout=30)
             stats = json.loads((root / "lock" / "episode_0000" / "bridge.json").read_text())
             round_trips.append(stats["command_latency_s"])
     result.rtf = best
     lat = np.array(latencies)
-    result.latency_s = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
-                        "max": float(lat.max()), "received": received / max(sent, 1)}  # fmt: skip
+    result.latency_s = {
+        "p50": float(np.percentile(lat, 50)),
+        "p99": float(np.percentile(lat, 99)),
+        "max": float(lat.max()),
+        "received": received / max(sent, 1),
+    }
     # The median round (by p50) of the lockstep runs: each run gives only percentiles.
     mid = sorted(round_trips, key=lambda r: r["p50"])[len(round_trips) // 2]
     result.lockstep_s = {k: mid[k] for k in ("p50", "p99", "max")}

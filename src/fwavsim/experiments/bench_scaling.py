@@ -68,8 +68,9 @@ def _interleaved(points: list[_Point], seconds: float, rounds: int, batch: int):
     return [(p.work, *b) for p, b in zip(points, best)]
 
 
-def scaling_strips(vehicle: str, seconds: float, rounds: int,
-                   strips=STRIPS) -> list[tuple[int, float, float]]:  # fmt: skip
+def scaling_strips(
+    vehicle: str, seconds: float, rounds: int, strips=STRIPS
+) -> list[tuple[int, float, float]]:
     """(strips per wing, full steps/s, bare mj_step steps/s) for each of ``strips``."""
     from fwavsim.config.loader import load_vehicle, vehicle_with
     from fwavsim.experiments.bench import CHUNK, _episode_like
@@ -79,8 +80,7 @@ def scaling_strips(vehicle: str, seconds: float, rounds: int,
     base = load_vehicle(vehicle)
     points = []
     for n in strips:
-        sim = Simulator(build_vehicle(vehicle_with(base, {"aero": {"n_strips": n}}),
-                                      ground=False))  # fmt: skip
+        sim = Simulator(build_vehicle(vehicle_with(base, {"aero": {"n_strips": n}}), ground=False))
         sim.run(100)
         data = mujoco.MjData(sim.model)
 
@@ -122,9 +122,14 @@ def scaling_rays(seconds: float, rounds: int, columns=COLUMNS) -> list[tuple[int
     from fwavsim.pipeline import make_lidar
 
     sim = _room_sim()
-    points = [_lidar_point(16 * n, sim, make_lidar(LidarConfig(preset="vlp-16", columns=n),
-                                                   sim.dt, np.random.default_rng(0)))
-              for n in columns]  # fmt: skip
+    points = [
+        _lidar_point(
+            16 * n,
+            sim,
+            make_lidar(LidarConfig(preset="vlp-16", columns=n), sim.dt, np.random.default_rng(0)),
+        )
+        for n in columns
+    ]
     return _interleaved(points, seconds, rounds, batch=1)
 
 
@@ -156,14 +161,16 @@ def scaling_geoms(seconds: float, rounds: int, boxes=BOXES) -> list[tuple[int, f
     for n in boxes:
         sim = Simulator(build_vehicle(vehicle, scene=scattered_boxes(n)))
         sim.run(10)
-        lidar = make_lidar(LidarConfig(preset="vlp-16", columns=1024), sim.dt,
-                           np.random.default_rng(0))  # fmt: skip
+        lidar = make_lidar(
+            LidarConfig(preset="vlp-16", columns=1024), sim.dt, np.random.default_rng(0)
+        )
         points.append(_lidar_point(sim.model.ngeom, sim, lidar))
     return _interleaved(points, seconds, rounds, batch=1)
 
 
-def scaling_frames(seconds: float, rounds: int,
-                   resolutions=RESOLUTIONS) -> list[tuple[str, float, float, float]]:  # fmt: skip
+def scaling_frames(
+    seconds: float, rounds: int, resolutions=RESOLUTIONS
+) -> list[tuple[str, float, float, float]]:
     """(``WxH``, RGB frames/s, bare frames/s, RGB + noise + auto-exposure frames/s) at
     each of ``resolutions`` in the furnished room."""
     from fwavsim.experiments.bench import bench_camera
@@ -171,13 +178,20 @@ def scaling_frames(seconds: float, rounds: int,
     rows = []
     for w, h in resolutions:
         cam = bench_camera(seconds, rounds, w, h, only=("RGB", "RGB + noise + auto-exposure"))
-        rows.append((f"{w}x{h}", cam.variants["RGB"], cam.bare_fps,
-                     cam.variants["RGB + noise + auto-exposure"]))  # fmt: skip
+        rows.append(
+            (
+                f"{w}x{h}",
+                cam.variants["RGB"],
+                cam.bare_fps,
+                cam.variants["RGB + noise + auto-exposure"],
+            )
+        )
     return rows
 
 
-def bench_scaling(vehicle: str = "fwavsim-default", seconds: float = 1.0, rounds: int = 3,
-                  progress=None) -> ScalingResult:  # fmt: skip
+def bench_scaling(
+    vehicle: str = "fwavsim-default", seconds: float = 1.0, rounds: int = 3, progress=None
+) -> ScalingResult:
     """All four curves (``progress(text)`` is told which one runs)."""
     say = progress or (lambda text: None)
     out = ScalingResult()
@@ -210,9 +224,13 @@ def plot_scaling(r: ScalingResult, path: str | Path, title: str = "") -> Path:
         (r.strips, "strips per wing", "steps/s", False),
         (r.rays, "rays per scan", "rays/s", True),
         (r.geoms, "geoms in the model", "rays/s", True),
-        ([(_pixels(res), ours, bare) for res, ours, bare, _ in r.frames], "pixels per frame",
-         "frames/s", True),
-    )  # fmt: skip
+        (
+            [(_pixels(res), ours, bare) for res, ours, bare, _ in r.frames],
+            "pixels per frame",
+            "frames/s",
+            True,
+        ),
+    )
     for ax, (rows, xlabel, ylabel, logx) in zip(axes, panels):
         x = np.array([row[0] for row in rows], float)
         ours, bare = np.array([row[1] for row in rows]), np.array([row[2] for row in rows])

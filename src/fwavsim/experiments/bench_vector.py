@@ -76,9 +76,15 @@ def _bare_rate(model, n_envs: int, threads: int, seconds: float) -> float:
         return _rate(call, n_envs * nstep, seconds)
 
 
-def bench_vector(env_id: str = "fwavsim/FigureEight-v0", ns=(1, 2, 8, 64), seconds: float = 3.0,
-                 threads: int | None = None, modes=("alone", "residual"),
-                 asynchronous: bool = True, progress=None) -> VectorBench:  # fmt: skip
+def bench_vector(
+    env_id: str = "fwavsim/FigureEight-v0",
+    ns=(1, 2, 8, 64),
+    seconds: float = 3.0,
+    threads: int | None = None,
+    modes=("alone", "residual"),
+    asynchronous: bool = True,
+    progress=None,
+) -> VectorBench:
     """The table of the module docstring, in still air (``wind_speed_m_s = (0, 0)``)."""
     import gymnasium as gym
 

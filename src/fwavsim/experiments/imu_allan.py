@@ -35,8 +35,10 @@ AXES = ("ax", "ay", "az", "gx", "gy", "gz")
 # a hovering episode's IMU at 50-1000 Hz: up to 23 and 16-114 on its moving axes.
 MAX_VARIANCE_RATIO = 2.0
 MAX_FIT_DEVIATION = 2.5
-UNITS = {"a": ("m/s^2", "m/s^2/sqrt(Hz)", "m/s^3/sqrt(Hz)"),
-         "g": ("rad/s", "rad/s/sqrt(Hz)", "rad/s^2/sqrt(Hz)")}  # fmt: skip
+UNITS = {
+    "a": ("m/s^2", "m/s^2/sqrt(Hz)", "m/s^3/sqrt(Hz)"),
+    "g": ("rad/s", "rad/s/sqrt(Hz)", "rad/s^2/sqrt(Hz)"),
+}
 
 
 def read_imu(path: Path) -> dict[str, np.ndarray]:
@@ -62,9 +64,12 @@ def variance_ratio(x: np.ndarray, rate_hz: float) -> float:
 def static_check(axes: dict[str, dict]) -> tuple[bool, list[str]]:
     """Whether the record is static (see the module docstring), from each axis's
     ``variance_ratio`` and ``fit_deviation``; and the axes that move."""
-    moving = [axis for axis, a in axes.items()
-              if not 1.0 / MAX_VARIANCE_RATIO <= a["variance_ratio"] <= MAX_VARIANCE_RATIO
-              or not a["fit_deviation"] <= MAX_FIT_DEVIATION]  # fmt: skip
+    moving = [
+        axis
+        for axis, a in axes.items()
+        if not 1.0 / MAX_VARIANCE_RATIO <= a["variance_ratio"] <= MAX_VARIANCE_RATIO
+        or not a["fit_deviation"] <= MAX_FIT_DEVIATION
+    ]
     return not moving, moving
 
 
@@ -87,19 +92,22 @@ def allan_report(path: Path, out_dir: Path) -> dict:
     fig, panels = plt.subplots(1, 2, figsize=(12, 5))
     report = {"file": str(path), "rate_hz": rate, "record_s": record_s, "axes": {}}
     for axis in AXES:
-        taus, adev, _, _ = allantools.oadev(cols[axis].astype(float), rate=rate,
-                                            data_type="freq", taus="octave")  # fmt: skip
+        taus, adev, _, _ = allantools.oadev(
+            cols[axis].astype(float), rate=rate, data_type="freq", taus="octave"
+        )
         fit = fit_allan(taus, adev, record_s)
         unit, nd_unit, rw_unit = UNITS[axis[0]]
         fitted = taus <= record_s / 10.0  # as fit_allan
         with np.errstate(divide="ignore", invalid="ignore"):
             log_dev = np.abs(np.log(adev[fitted] / fit.adev(taus[fitted])))
         report["axes"][axis] = {
-            "noise_density": fit.noise_density, "noise_density_unit": nd_unit,
-            "random_walk": fit.random_walk, "random_walk_unit": rw_unit,
+            "noise_density": fit.noise_density,
+            "noise_density_unit": nd_unit,
+            "random_walk": fit.random_walk,
+            "random_walk_unit": rw_unit,
             "variance_ratio": variance_ratio(cols[axis].astype(float), rate),
             "fit_deviation": float(np.exp(np.max(log_dev))) if log_dev.size else math.nan,
-        }  # fmt: skip
+        }
         ax = panels[0 if axis[0] == "a" else 1]
         (line,) = ax.loglog(taus, adev, "o", ms=3, label=axis)
         ax.loglog(taus, fit.adev(taus), "-", color=line.get_color(), lw=0.8)
@@ -115,8 +123,10 @@ def allan_report(path: Path, out_dir: Path) -> dict:
             f"not a static record ({', '.join(moving)} vary beyond sensor noise): the "
             "fitted noise density and random walk describe the motion, not the sensor"
         )
-    fig.suptitle(f"{path.name}: {record_s:.1f} s at {rate:g} Hz"
-                 + ("" if static else " - NOT STATIC: the fits describe the motion"))  # fmt: skip
+    fig.suptitle(
+        f"{path.name}: {record_s:.1f} s at {rate:g} Hz"
+        + ("" if static else " - NOT STATIC: the fits describe the motion")
+    )
     fig.tight_layout()
     fig.savefig(out_dir / "allan.png", dpi=120)
     plt.close(fig)

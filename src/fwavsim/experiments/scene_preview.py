@@ -44,14 +44,25 @@ def draw_top_view(ax, image: np.ndarray, centre, height_m: float) -> float:
     h_px, w_px = image.shape[:2]
     width_m = height_m * w_px / h_px
     cx, cy = float(centre[0]), float(centre[1])
-    ax.imshow(image, extent=(cx - width_m / 2, cx + width_m / 2, cy - height_m / 2,
-                             cy + height_m / 2))  # fmt: skip
+    ax.imshow(
+        image, extent=(cx - width_m / 2, cx + width_m / 2, cy - height_m / 2, cy + height_m / 2)
+    )
     ax.set(xlabel="x [m]", ylabel="y [m]")
     bar = scale_bar_length(width_m)
     label = f"{bar:g} m"
-    ax.add_artist(AnchoredSizeBar(ax.transData, bar, label, "lower left", pad=0.4,
-                                  color="black", frameon=True, size_vertical=height_m / 150,
-                                  label_top=True))  # fmt: skip
+    ax.add_artist(
+        AnchoredSizeBar(
+            ax.transData,
+            bar,
+            label,
+            "lower left",
+            pad=0.4,
+            color="black",
+            frameon=True,
+            size_vertical=height_m / 150,
+            label_top=True,
+        )
+    )
     return bar
 
 
@@ -64,8 +75,11 @@ def preview_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0, width: int
     if scene is not None:
         scene.move(data, 0.0)
     mujoco.mj_forward(model, data)
-    lo, hi = (scene.scene.bounds if scene is not None
-              else (np.array([-3.0, -3.0, 0.0]), np.array([3.0, 3.0, 2.0])))  # fmt: skip
+    lo, hi = (
+        scene.scene.bounds
+        if scene is not None
+        else (np.array([-3.0, -3.0, 0.0]), np.array([3.0, 3.0, 2.0]))
+    )
     centre = (np.asarray(lo) + np.asarray(hi)) / 2
     extent = float(np.max(np.asarray(hi) - np.asarray(lo)))
     height = width * 3 // 4
@@ -107,8 +121,9 @@ def preview_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0, width: int
     fig, axes = plt.subplots(1, 3, figsize=(18, 5.2), layout="constrained")
     draw_top_view(axes[0], images["top"], centre, top_height_m)
     axes[0].set_title("top (orthographic)")
-    for ax, (title, img) in zip(axes[1:], (("perspective", images["perspective"]),
-                                           ("semantic classes", semantic))):  # fmt: skip
+    for ax, (title, img) in zip(
+        axes[1:], (("perspective", images["perspective"]), ("semantic classes", semantic))
+    ):
         ax.imshow(img)
         ax.set_title(title)
         ax.axis("off")
@@ -139,7 +154,11 @@ def export_scene(cfg: EpisodeConfig, out: Path, *, episode: int = 0) -> Path:
         file = folder / f"{k:03d}.png"
         Image.fromarray(image).save(file)
         spec.delete(t)
-        spec.add_texture(name=name, type=kind, colorspace=mujoco.mjtColorSpace.mjCOLORSPACE_LINEAR,
-                         file=str(file.relative_to(out.parent)))  # fmt: skip
+        spec.add_texture(
+            name=name,
+            type=kind,
+            colorspace=mujoco.mjtColorSpace.mjCOLORSPACE_LINEAR,
+            file=str(file.relative_to(out.parent)),
+        )
     out.write_text(spec.to_xml())
     return out

@@ -94,20 +94,48 @@ def strip_kernel_args(
     axes = np.array([span, chord_dir, np.cross(span, chord_dir)])
     am = B.AM_OFF if added_mass is None else B.ADDED_MASS_MODELS[added_mass]
     params = np.array(
-        [RHO, COEFFICIENT_MODELS[model].model_id, *coefficients, float(rotational), -1.0,
-         pitch_axis, float(am)]
-    )  # fmt: skip
+        [
+            RHO,
+            COEFFICIENT_MODELS[model].model_id,
+            *coefficients,
+            float(rotational),
+            -1.0,
+            pitch_axis,
+            float(am),
+        ]
+    )
     history = np.zeros(B.history_size(strips.n)) if prev is None else prev.copy()
     return (
-        np.zeros(3), np.ascontiguousarray(rot, dtype=float).reshape(9),
-        np.asarray(lin_vel, float), np.asarray(ang_vel, float), np.zeros(3), axes, cp, mid,
-        strips.chord.copy(), strips.area.copy(), np.tile(np.asarray(wind, float), (strips.n + 1, 1)),
-        params, history, prev is not None, dt, np.zeros(3), np.zeros(B.WING_OUT_SIZE),
-    )  # fmt: skip
+        np.zeros(3),
+        np.ascontiguousarray(rot, dtype=float).reshape(9),
+        np.asarray(lin_vel, float),
+        np.asarray(ang_vel, float),
+        np.zeros(3),
+        axes,
+        cp,
+        mid,
+        strips.chord.copy(),
+        strips.area.copy(),
+        np.tile(np.asarray(wind, float), (strips.n + 1, 1)),
+        params,
+        history,
+        prev is not None,
+        dt,
+        np.zeros(3),
+        np.zeros(B.WING_OUT_SIZE),
+    )
 
 
-def strip_forces(planform: Planform, n: int, rot: np.ndarray, ang_vel, lin_vel, wind,
-                 model: str = "fwavsim", **options) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def strip_forces(
+    planform: Planform,
+    n: int,
+    rot: np.ndarray,
+    ang_vel,
+    lin_vel,
+    wind,
+    model: str = "fwavsim",
+    **options,
+) -> tuple[np.ndarray, np.ndarray]:
     """Blade-element output of a left-type wing (:func:`strip_kernel_args`, whose keyword
     ``options`` it takes), for unit tests and validation. Returns (out vector, history)."""
     args = strip_kernel_args(planform, n, rot, ang_vel, lin_vel, wind, model, **options)
@@ -127,8 +155,16 @@ def check_coefficients() -> list[Check]:
         cl, cd = force_coefficients(model, angles)
         ref = COEFFICIENT_TABLE[model]
         err = max(np.max(np.abs(cl - ref["cl"])), np.max(np.abs(cd - ref["cd"])))
-        checks.append(Check(f"{model} C_L, C_D at 0-90 deg (max |error|)", float(err), 0.0,
-                            1e-3, "abs", "reference sheet table (3 decimals)"))  # fmt: skip
+        checks.append(
+            Check(
+                f"{model} C_L, C_D at 0-90 deg (max |error|)",
+                float(err),
+                0.0,
+                1e-3,
+                "abs",
+                "reference sheet table (3 decimals)",
+            )
+        )
     # The other two against their closed forms (independent evaluation here).
     a = np.radians(np.linspace(0, 90, 19))
     for model, (fl, fd) in {
@@ -137,11 +173,27 @@ def check_coefficients() -> list[Check]:
     }.items():
         cl, cd = force_coefficients(model, a)
         err = max(np.max(np.abs(cl - fl(a))), np.max(np.abs(cd - fd(a))))
-        checks.append(Check(f"{model} C_L, C_D closed form (max |error|)", float(err), 0.0,
-                            1e-12, "abs", "Wang et al. 2004 / seed eq. (4) corrected"))  # fmt: skip
+        checks.append(
+            Check(
+                f"{model} C_L, C_D closed form (max |error|)",
+                float(err),
+                0.0,
+                1e-12,
+                "abs",
+                "Wang et al. 2004 / seed eq. (4) corrected",
+            )
+        )
     _, cd90 = force_coefficients("fwavsim", math.pi / 2, cd_min=0.4, cd_max=3.4)
-    checks.append(Check("fwavsim C_D(90 deg) = C_Dmax", float(cd90[0]), 3.4, 1e-12, "abs",
-                        "seed eq. (4) corrected"))  # fmt: skip
+    checks.append(
+        Check(
+            "fwavsim C_D(90 deg) = C_Dmax",
+            float(cd90[0]),
+            3.4,
+            1e-12,
+            "abs",
+            "seed eq. (4) corrected",
+        )
+    )
     return checks
 
 
@@ -159,11 +211,23 @@ def check_translating_wing(alpha_deg: float = 30.0, speed: float = 3.0) -> list[
     q = 0.5 * RHO * planform.area_m2 * speed**2
     src = "0.5 rho S U^2 C(alpha)"
     return [
-        Check(f"translating wing lift at {alpha_deg:g} deg [N]",
-              float(np.linalg.norm(out[B.OUT_LIFT:B.OUT_LIFT + 3])), q * cl[0], 0.01, "rel", src),
-        Check(f"translating wing drag at {alpha_deg:g} deg [N]",
-              float(np.linalg.norm(out[B.OUT_DRAG:B.OUT_DRAG + 3])), q * cd[0], 0.01, "rel", src),
-    ]  # fmt: skip
+        Check(
+            f"translating wing lift at {alpha_deg:g} deg [N]",
+            float(np.linalg.norm(out[B.OUT_LIFT : B.OUT_LIFT + 3])),
+            q * cl[0],
+            0.01,
+            "rel",
+            src,
+        ),
+        Check(
+            f"translating wing drag at {alpha_deg:g} deg [N]",
+            float(np.linalg.norm(out[B.OUT_DRAG : B.OUT_DRAG + 3])),
+            q * cd[0],
+            0.01,
+            "rel",
+            src,
+        ),
+    ]
 
 
 def revolving_wing_lift(
@@ -183,15 +247,39 @@ def check_revolving_wing() -> list[Check]:
     checks = []
     for n in (10, 20):
         sim, ref = revolving_wing_lift(n)
-        checks.append(Check(f"revolving rectangular wing lift, N={n} [N]", sim, ref, 0.01,
-                            "rel", "0.5 rho C phi_dot^2 S R^2 r2_hat^2 (Ellington)"))  # fmt: skip
+        checks.append(
+            Check(
+                f"revolving rectangular wing lift, N={n} [N]",
+                sim,
+                ref,
+                0.01,
+                "rel",
+                "0.5 rho C phi_dot^2 S R^2 r2_hat^2 (Ellington)",
+            )
+        )
     beta = Planform(0.07, 0.0212, "beta", 0.451, 0.5331)
     sim, ref = revolving_wing_lift(40, planform=beta)
-    checks.append(Check("revolving beta wing lift, N=40 [N]", sim, ref, 0.01, "rel",
-                        "Ellington 1984 beta planform"))  # fmt: skip
+    checks.append(
+        Check(
+            "revolving beta wing lift, N=40 [N]",
+            sim,
+            ref,
+            0.01,
+            "rel",
+            "Ellington 1984 beta planform",
+        )
+    )
     sim, ref = revolving_wing_lift(0)
-    checks.append(Check("single-element revolving lift [N]", sim, ref, 1e-9, "rel",
-                        "eq. (1) at R r2_hat is exact for revolution"))  # fmt: skip
+    checks.append(
+        Check(
+            "single-element revolving lift [N]",
+            sim,
+            ref,
+            1e-9,
+            "rel",
+            "eq. (1) at R r2_hat is exact for revolution",
+        )
+    )
     return checks
 
 
@@ -204,15 +292,29 @@ def check_added_mass(accel: float = 5.0, dt: float = 1e-4) -> Check:
     normal = np.array([-1.0, 0.0, 0.0])
     wind = np.array([0.4, -0.3, 0.7])
     v0 = 0.5 * normal + np.array([0.0, 0.8, -1.2])  # plus spanwise and chordwise motion
-    _, prev = strip_forces(planform, 10, np.eye(3), np.zeros(3), v0, wind,
-                           added_mass="impulse")  # fmt: skip
-    out, _ = strip_forces(planform, 10, np.eye(3), np.zeros(3), v0 + accel * dt * normal,
-                          wind, added_mass="impulse", prev=prev, dt=dt)  # fmt: skip
+    _, prev = strip_forces(planform, 10, np.eye(3), np.zeros(3), v0, wind, added_mass="impulse")
+    out, _ = strip_forces(
+        planform,
+        10,
+        np.eye(3),
+        np.zeros(3),
+        v0 + accel * dt * normal,
+        wind,
+        added_mass="impulse",
+        prev=prev,
+        dt=dt,
+    )
     analytic = RHO * math.pi / 4 * planform.mean_chord_m**2 * planform.length_m * accel
     force = out[B.OUT_ADDED_MASS : B.OUT_ADDED_MASS + 3]
     measured = float(-force @ normal)
-    return Check("pure plunge: added-mass force = m_a a_n [N]", measured, analytic, 1e-9,
-                 "rel", "m_a = rho pi/4 c^2 R (flat plate, potential flow)")  # fmt: skip
+    return Check(
+        "pure plunge: added-mass force = m_a a_n [N]",
+        measured,
+        analytic,
+        1e-9,
+        "rel",
+        "m_a = rho pi/4 c^2 R (flat plate, potential flow)",
+    )
 
 
 @dataclass(frozen=True)
@@ -239,13 +341,15 @@ class PlateMotion:
         theta_dd = -self.pitch * w * w * math.sin(a)
         b = w * t + self.surge_phase
         v = np.array([self.surge_m_s * math.sin(b), 0.0, self.plunge_m * w * math.cos(w * t)])
-        v_d = np.array([self.surge_m_s * w * math.cos(b), 0.0,
-                        -self.plunge_m * w * w * math.sin(w * t)])  # fmt: skip
+        v_d = np.array(
+            [self.surge_m_s * w * math.cos(b), 0.0, -self.plunge_m * w * w * math.sin(w * t)]
+        )
         return theta, theta_d, theta_dd, v, v_d
 
 
-def kirchhoff_plate_loads(motion: PlateMotion, t: float, chord: float, span: float,
-                          pitch_axis: float) -> tuple[np.ndarray, float]:  # fmt: skip
+def kirchhoff_plate_loads(
+    motion: PlateMotion, t: float, chord: float, span: float, pitch_axis: float
+) -> tuple[np.ndarray, float]:
     """Potential-flow (Kirchhoff) force [N] (world) and moment about the pitch axis [N m]
     (about the span, world y) on a 2-D flat plate of ``chord`` in ``motion``, times
     ``span``: added masses ``pi rho b^2`` normal and ``pi rho b^4 / 8`` in rotation about
@@ -274,9 +378,12 @@ def kirchhoff_plate_loads(motion: PlateMotion, t: float, chord: float, span: flo
 
 
 def plate_added_mass_error(
-    motion: PlateMotion | None = None, pitch_axis: float = 0.1, dt: float = 1e-4,
-    n_strips: int = 4, lag: float = 0.5,
-) -> tuple[float, float]:  # fmt: skip
+    motion: PlateMotion | None = None,
+    pitch_axis: float = 0.1,
+    dt: float = 1e-4,
+    n_strips: int = 4,
+    lag: float = 0.5,
+) -> tuple[float, float]:
     """RMS error of the kernel's added-mass force and hinge moment (span component) over
     one cycle of ``motion``, relative to the RMS of :func:`kirchhoff_plate_loads`.
 
@@ -292,13 +399,23 @@ def plate_added_mass_error(
     for k in range(steps + 1):
         t = k * dt
         theta, td, _, v, _ = motion.at(t)
-        out, prev = strip_forces(planform, n_strips, rot_y(theta), td * span_axis, v,
-                                 np.zeros(3), added_mass="impulse", prev=prev, dt=dt,
-                                 pitch_axis=pitch_axis)  # fmt: skip
+        out, prev = strip_forces(
+            planform,
+            n_strips,
+            rot_y(theta),
+            td * span_axis,
+            v,
+            np.zeros(3),
+            added_mass="impulse",
+            prev=prev,
+            dt=dt,
+            pitch_axis=pitch_axis,
+        )
         if k == 0:
             continue
-        f, m = kirchhoff_plate_loads(motion, t - lag * dt, planform.mean_chord_m,
-                                     planform.length_m, pitch_axis)  # fmt: skip
+        f, m = kirchhoff_plate_loads(
+            motion, t - lag * dt, planform.mean_chord_m, planform.length_m, pitch_axis
+        )
         err_f.append(out[B.OUT_ADDED_MASS : B.OUT_ADDED_MASS + 3] - f)
         ref_f.append(f)
         err_m.append(out[B.OUT_AM_TORQUE + 1] - m)
@@ -317,10 +434,26 @@ def check_added_mass_plate() -> list[Check]:
     src = "Kirchhoff; plate added masses pi rho b^2, pi rho b^4/8 (parallel-axis shift)"
     for x0 in (0.0, 0.1, 0.5):
         ef, em = plate_added_mass_error(pitch_axis=x0)
-        checks.append(Check(f"2-D plate, pitch axis {x0:g} c: added-mass force, RMS error/RMS",
-                            ef, 0.0, 0.01, "abs", src))  # fmt: skip
-        checks.append(Check(f"2-D plate, pitch axis {x0:g} c: added-mass moment, RMS error/RMS",
-                            em, 0.0, 0.01, "abs", src))  # fmt: skip
+        checks.append(
+            Check(
+                f"2-D plate, pitch axis {x0:g} c: added-mass force, RMS error/RMS",
+                ef,
+                0.0,
+                0.01,
+                "abs",
+                src,
+            )
+        )
+        checks.append(
+            Check(
+                f"2-D plate, pitch axis {x0:g} c: added-mass moment, RMS error/RMS",
+                em,
+                0.0,
+                0.01,
+                "abs",
+                src,
+            )
+        )
     return checks
 
 
@@ -332,26 +465,41 @@ def _kinematics_variants() -> dict[str, tuple[str, dict, dict]]:
     return {
         "sinusoid, 25 Hz (400 steps)": ("fwavsim-default", {}, {}),
         "triangle K 0.9, square pitch, 23.7 Hz": (
-            "fwavsim-default", {"stroke_waveform": "triangle", "stroke_shape": 0.9,
-                                "pitch_shape": 4.0}, {"frequency_hz": 23.7}),
-        "split-cycle 0.62, 26.3 Hz": ("fwavsim-default", {}, {"split_cycle": 0.62,
-                                                               "frequency_hz": 26.3}),
+            "fwavsim-default",
+            {"stroke_waveform": "triangle", "stroke_shape": 0.9, "pitch_shape": 4.0},
+            {"frequency_hz": 23.7},
+        ),
+        "split-cycle 0.62, 26.3 Hz": (
+            "fwavsim-default",
+            {},
+            {"split_cycle": 0.62, "frequency_hz": 26.3},
+        ),
         "stroke bias 12 deg, rotation advanced 15 deg, 23.7 Hz": (
-            "fwavsim-default", {"rotation_phase_deg": 15.0},
-            {"bias_rad": rad(12.0), "frequency_hz": 23.7}),
+            "fwavsim-default",
+            {"rotation_phase_deg": 15.0},
+            {"bias_rad": rad(12.0), "frequency_hz": 23.7},
+        ),
         "elevation 15 deg figure-eight, 27.1 Hz": (
-            "fwavsim-default", {"elevation_amplitude_deg": 15.0, "elevation_harmonic": 2,
-                                "elevation_phase_deg": 30.0}, {"frequency_hz": 27.1}),
+            "fwavsim-default",
+            {"elevation_amplitude_deg": 15.0, "elevation_harmonic": 2, "elevation_phase_deg": 30.0},
+            {"frequency_hz": 27.1},
+        ),
         "elevation 10 deg oval, differential amplitude 6 deg, 24.4 Hz": (
-            "fwavsim-default", {"elevation_amplitude_deg": 10.0, "elevation_harmonic": 1},
-            {"differential_amplitude_rad": rad(6.0), "frequency_hz": 24.4}),
+            "fwavsim-default",
+            {"elevation_amplitude_deg": 10.0, "elevation_harmonic": 1},
+            {"differential_amplitude_rad": rad(6.0), "frequency_hz": 24.4},
+        ),
         "passive pitch (purdue-hummingbird-passive), 31.3 Hz": (
-            "purdue-hummingbird-passive", {}, {"frequency_hz": 31.3}),
-    }  # fmt: skip
+            "purdue-hummingbird-passive",
+            {},
+            {"frequency_hz": 31.3},
+        ),
+    }
 
 
-def added_mass_means(vehicle: VehicleConfig, command=None, *, settle_cycles: int = 4,
-                     average_cycles: int = 3) -> tuple[float, float]:  # fmt: skip
+def added_mass_means(
+    vehicle: VehicleConfig, command=None, *, settle_cycles: int = 4, average_cycles: int = 3
+) -> tuple[float, float]:
     """Largest |cycle-mean added-mass force| / W and |hinge moment| / (W R) over both
     wings and all components, tethered at ``command`` (default: the nominal wingbeat)."""
     rig = TetheredRig(vehicle)
@@ -360,8 +508,10 @@ def added_mass_means(vehicle: VehicleConfig, command=None, *, settle_cycles: int
     weight = vehicle.total_mass_kg * 9.81
     force = [row[CYCLE_COLUMNS.index(f"added_mass_{w}_{a}")] for w in "lr" for a in "xyz"]
     moment = [row[CYCLE_COLUMNS.index(f"added_mass_torque_{w}_{a}")] for w in "lr" for a in "xyz"]
-    return (float(np.max(np.abs(force))) / weight,
-            float(np.max(np.abs(moment))) / (weight * vehicle.wing.length_m))  # fmt: skip
+    return (
+        float(np.max(np.abs(force))) / weight,
+        float(np.max(np.abs(moment))) / (weight * vehicle.wing.length_m),
+    )
 
 
 def check_added_mass_zero_mean() -> list[Check]:
@@ -376,8 +526,9 @@ def check_added_mass_zero_mean() -> list[Check]:
         cmd = replace(nominal_command(build_vehicle(vehicle, fixed_base=True)), **command)
         force, moment = added_mass_means(vehicle, cmd)
         checks.append(Check(f"{name}: |mean added-mass force|/W", force, 0.0, 1e-4, "abs", src))
-        checks.append(Check(f"{name}: |mean added-mass hinge moment|/(W R)", moment, 0.0, 1e-4,
-                            "abs", src))  # fmt: skip
+        checks.append(
+            Check(f"{name}: |mean added-mass hinge moment|/(W R)", moment, 0.0, 1e-4, "abs", src)
+        )
     return checks
 
 
@@ -400,13 +551,27 @@ def check_symmetry(vehicle: VehicleConfig) -> list[Check]:
     return [
         Check("symmetric: |mean Fx|/W", abs(mean.force_n[0]) / weight, 0.0, 1e-3, "abs", src),
         Check("symmetric: |mean Fy|/W", abs(mean.force_n[1]) / weight, 0.0, 1e-9, "abs", src),
-        Check("symmetric: |mean roll|/(W R)", abs(mean.torque_nm[0]) / scale, 0.0, 1e-9, "abs", src),
+        Check(
+            "symmetric: |mean roll|/(W R)", abs(mean.torque_nm[0]) / scale, 0.0, 1e-9, "abs", src
+        ),
         Check("symmetric: |mean yaw|/(W R)", abs(mean.torque_nm[2]) / scale, 0.0, 1e-9, "abs", src),
-        Check("left amplitude > right: roll moment > 0 (sign)", float(np.sign(roll)), 1.0, 0.0,
-              "abs", "more lift on the left (+y) wing rolls about +x"),
-        Check("forward stroke bias: pitch moment < 0 (nose up, sign)", float(np.sign(pitch)),
-              -1.0, 0.0, "abs", "lift ahead of the CoM pitches the nose up"),
-    ]  # fmt: skip
+        Check(
+            "left amplitude > right: roll moment > 0 (sign)",
+            float(np.sign(roll)),
+            1.0,
+            0.0,
+            "abs",
+            "more lift on the left (+y) wing rolls about +x",
+        ),
+        Check(
+            "forward stroke bias: pitch moment < 0 (nose up, sign)",
+            float(np.sign(pitch)),
+            -1.0,
+            0.0,
+            "abs",
+            "lift ahead of the CoM pitches the nose up",
+        ),
+    ]
 
 
 def _com(sim: Simulator) -> np.ndarray:
@@ -416,8 +581,9 @@ def _com(sim: Simulator) -> np.ndarray:
 def check_free_fall(vehicle: VehicleConfig, duration: float = 0.5) -> Check:
     """Aerodynamics off: the centre of mass accelerates at g. The CoM height is fitted
     with a quadratic (the flapping wings give the CoM an initial velocity)."""
-    cfg = vehicle.model_copy(update={"aero": vehicle.aero.model_copy(
-        update={"enabled": False, "body_drag": False})})  # fmt: skip
+    cfg = vehicle.model_copy(
+        update={"aero": vehicle.aero.model_copy(update={"enabled": False, "body_drag": False})}
+    )
     sim = Simulator(build_vehicle(cfg, ground=False, base_position_m=(0, 0, 10.0)))
     n = int(round(duration / sim.dt))
     t, z = np.zeros(n), np.zeros(n)
@@ -425,14 +591,21 @@ def check_free_fall(vehicle: VehicleConfig, duration: float = 0.5) -> Check:
         sim.step()  # mj_step1 inside: subtree_com is that of the step start
         t[k], z[k] = (sim.tick - 1) * sim.dt, _com(sim)[2]
     accel = 2.0 * np.polyfit(t, z, 2)[0]
-    return Check("free fall, aero off: CoM acceleration [m/s^2]", float(-accel), 9.81, 1e-3,
-                 "rel", "g (internal wing forces cannot move the CoM)")  # fmt: skip
+    return Check(
+        "free fall, aero off: CoM acceleration [m/s^2]",
+        float(-accel),
+        9.81,
+        1e-3,
+        "rel",
+        "g (internal wing forces cannot move the CoM)",
+    )
 
 
 def check_terminal_velocity(vehicle: VehicleConfig, duration: float = 6.0) -> Check:
     """Body drag only: terminal speed sqrt(2 m g / (rho S C_D))."""
-    cfg = vehicle.model_copy(update={"aero": vehicle.aero.model_copy(
-        update={"enabled": False, "body_drag": True})})  # fmt: skip
+    cfg = vehicle.model_copy(
+        update={"aero": vehicle.aero.model_copy(update={"enabled": False, "body_drag": True})}
+    )
     sim = Simulator(build_vehicle(cfg, ground=False, base_position_m=(0, 0, 500.0)))
     sim.run(int(round(duration / sim.dt)))
     f = cfg.fuselage
@@ -440,8 +613,14 @@ def check_terminal_velocity(vehicle: VehicleConfig, duration: float = 6.0) -> Ch
         2 * cfg.total_mass_kg * 9.81 / (RHO * f.frontal_area_m2 * f.drag_coefficient)
     )
     measured = float(-sim.data.qvel[2])
-    return Check("body-drag terminal velocity [m/s]", measured, analytic, 0.01, "rel",
-                 "sqrt(2 m g / (rho S C_D)), seed eq. (3)")  # fmt: skip
+    return Check(
+        "body-drag terminal velocity [m/s]",
+        measured,
+        analytic,
+        0.01,
+        "rel",
+        "sqrt(2 m g / (rho S C_D)), seed eq. (3)",
+    )
 
 
 def timestep_lift(vehicle: VehicleConfig, dt_s: float, command=None) -> float:
@@ -453,8 +632,14 @@ def check_timestep(vehicle: VehicleConfig, dt_s: float = 1e-4, command=None) -> 
     """Cycle-mean lift at the default dt within 1 % of the dt/4 result."""
     coarse = timestep_lift(vehicle, dt_s, command)
     fine = timestep_lift(vehicle, dt_s / 4, command)
-    return Check(f"{vehicle.name}: cycle-mean lift at dt={dt_s:g} s vs dt/4 [N]", coarse, fine,
-                 0.01, "rel", "timestep convergence")  # fmt: skip
+    return Check(
+        f"{vehicle.name}: cycle-mean lift at dt={dt_s:g} s vs dt/4 [N]",
+        coarse,
+        fine,
+        0.01,
+        "rel",
+        "timestep convergence",
+    )
 
 
 def strip_lift(vehicle: VehicleConfig, n: int) -> float:
@@ -468,8 +653,14 @@ def check_strip_convergence(
     """Cycle-mean lift with ``n`` strips (default: the vehicle's own) vs ``n_ref``; the
     default strip count is chosen so that this is within 0.3 % (docs/aerodynamics.md)."""
     n = vehicle.aero.n_strips if n is None else n
-    return Check(f"cycle-mean lift, N={n} vs N={n_ref} strips [N]", strip_lift(vehicle, n),
-                 strip_lift(vehicle, n_ref), tolerance, "rel", "strip convergence")  # fmt: skip
+    return Check(
+        f"cycle-mean lift, N={n} vs N={n_ref} strips [N]",
+        strip_lift(vehicle, n),
+        strip_lift(vehicle, n_ref),
+        tolerance,
+        "rel",
+        "strip convergence",
+    )
 
 
 def check_trim(vehicle: VehicleConfig) -> Check:
@@ -477,8 +668,14 @@ def check_trim(vehicle: VehicleConfig) -> Check:
     result = trim(vehicle, derivatives=False)
     _, mean = tethered_means(vehicle, result.command)
     weight = vehicle.total_mass_kg * 9.81
-    return Check(f"trimmed {vehicle.name}: cycle-mean lift [N]", float(mean.force_n[2]), weight,
-                 0.02, "rel", "hover: mean vertical force = weight")  # fmt: skip
+    return Check(
+        f"trimmed {vehicle.name}: cycle-mean lift [N]",
+        float(mean.force_n[2]),
+        weight,
+        0.02,
+        "rel",
+        "hover: mean vertical force = weight",
+    )
 
 
 def passive_energy_account(vehicle: VehicleConfig, command, cycles: int = 2) -> dict[str, float]:
@@ -542,14 +739,24 @@ def check_power_balance() -> list[Check]:
     for name in ("fwavsim-default", "purdue-hummingbird"):
         result = trim(load_vehicle(name), derivatives=False)
         p = result.power
-        checks.append(Check(f"trimmed {name}: cycle-mean servo power [W]", p.servo_w, p.aero_w,
-                            0.01, "rel", src))  # fmt: skip
+        checks.append(
+            Check(
+                f"trimmed {name}: cycle-mean servo power [W]", p.servo_w, p.aero_w, 0.01, "rel", src
+            )
+        )
     vehicle = load_vehicle("purdue-hummingbird-passive")
     result = trim(vehicle, derivatives=False)
     e = passive_energy_account(vehicle, result.command)
-    checks.append(Check(f"trimmed {vehicle.name}: servo power [W] vs aero + passive joints",
-                        e["servo"], e["aero"] + e["passive"], 0.01, "rel",
-                        src + " + stop and damper dissipation"))  # fmt: skip
+    checks.append(
+        Check(
+            f"trimmed {vehicle.name}: servo power [W] vs aero + passive joints",
+            e["servo"],
+            e["aero"] + e["passive"],
+            0.01,
+            "rel",
+            src + " + stop and damper dissipation",
+        )
+    )
     return checks
 
 
@@ -563,13 +770,24 @@ def check_passive_pitch() -> list[Check]:
     stiff_motion = wing_motion(TetheredRig(stiff).wingbeat_rows(result.command))
     lo, hi = vehicle.joints.pitch_stops
     return [
-        Check("passive pitch, stiff spring (0.2 N m/rad): peak |pitch| [deg]",
-              stiff_motion.pitch_peak_deg, 0.0, 3.0, "abs", "a stiff spring holds the rest angle"),
-        Check(f"trimmed {vehicle.name}: mid-stroke pitch [deg]", result.wing.pitch_midstroke_deg,
-              0.5 * (hi - lo), 5.0, "abs",
-              "Tu et al. 2019, flappy: passive pitch limited to +-45 deg (the stops)"),
+        Check(
+            "passive pitch, stiff spring (0.2 N m/rad): peak |pitch| [deg]",
+            stiff_motion.pitch_peak_deg,
+            0.0,
+            3.0,
+            "abs",
+            "a stiff spring holds the rest angle",
+        ),
+        Check(
+            f"trimmed {vehicle.name}: mid-stroke pitch [deg]",
+            result.wing.pitch_midstroke_deg,
+            0.5 * (hi - lo),
+            5.0,
+            "abs",
+            "Tu et al. 2019, flappy: passive pitch limited to +-45 deg (the stops)",
+        ),
         check_timestep(vehicle, command=result.command),
-    ]  # fmt: skip
+    ]
 
 
 def check_reproducible(duration_s: float = 0.3) -> Check:
@@ -588,8 +806,14 @@ def check_reproducible(duration_s: float = 0.3) -> Check:
         a, b = Path(tmp) / "a" / "episode_0000", Path(tmp) / "b" / "episode_0000"
         names = sorted(p.name for p in a.iterdir())
         differing = [n for n in names if not filecmp.cmp(a / n, b / n, shallow=False)]
-    return Check(f"same config + seed: differing files of {len(names)}", float(len(differing)),
-                 0.0, 0.0, "abs", "reproducibility")  # fmt: skip
+    return Check(
+        f"same config + seed: differing files of {len(names)}",
+        float(len(differing)),
+        0.0,
+        0.0,
+        "abs",
+        "reproducibility",
+    )
 
 
 def check_default_episode() -> Check:
@@ -601,8 +825,14 @@ def check_default_episode() -> Check:
     cfg = load_episode()
     setup = build_episode(cfg)
     summary = run_episode(cfg, setup.sim, setup.controller, setup.reference, [])
-    return Check(f"default episode flown [s] ({summary.termination_reason})", summary.duration_s,
-                 cfg.duration_s, 0.0, "abs", "no crash, no limit reached")  # fmt: skip
+    return Check(
+        f"default episode flown [s] ({summary.termination_reason})",
+        summary.duration_s,
+        cfg.duration_s,
+        0.0,
+        "abs",
+        "no crash, no limit reached",
+    )
 
 
 CHECKS: dict[str, Callable[[], list[Check]]] = {

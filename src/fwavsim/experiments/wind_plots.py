@@ -79,10 +79,20 @@ def plot_wind(cfg: EpisodeConfig, out_dir: str | Path, *, episode: int = 0) -> l
     mesh = ax.pcolormesh(gx, gy, speed, shading="auto", cmap="viridis")
     fig.colorbar(mesh, ax=ax, label="speed [m/s]")
     step = 3
-    ax.quiver(gx[::step, ::step], gy[::step, ::step], v[:, 0].reshape(gx.shape)[::step, ::step],
-              v[:, 1].reshape(gx.shape)[::step, ::step], color="w", scale_units="xy")  # fmt: skip
-    ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
-           title=f"horizontal slice at z = {centre[2]:.2f} m, t = 0")  # fmt: skip
+    ax.quiver(
+        gx[::step, ::step],
+        gy[::step, ::step],
+        v[:, 0].reshape(gx.shape)[::step, ::step],
+        v[:, 1].reshape(gx.shape)[::step, ::step],
+        color="w",
+        scale_units="xy",
+    )
+    ax.set(
+        xlabel="x [m]",
+        ylabel="y [m]",
+        aspect="equal",
+        title=f"horizontal slice at z = {centre[2]:.2f} m, t = 0",
+    )
     paths.append(_save(fig, out_dir / "slice.png"))
 
     # Spectrum against its reference.
@@ -116,29 +126,40 @@ def plot_wind(cfg: EpisodeConfig, out_dir: str | Path, *, episode: int = 0) -> l
         if band.any():
             ref = p[band][0] * (f[band] / f[band][0]) ** (-5 / 3)
             ax.loglog(f[band], ref, "k--", label="-5/3")
-        ax.set(xlabel="wavenumber [cycles/m]", ylabel="PSD [(m/s)^2 m]",
-               title="fractal turbulence: 1-D spectrum")  # fmt: skip
+        ax.set(
+            xlabel="wavenumber [cycles/m]",
+            ylabel="PSD [(m/s)^2 m]",
+            title="fractal turbulence: 1-D spectrum",
+        )
     elif isinstance(turbulent, DrydenWind):
         s = turbulent.series
         # A long series at a coarse step resolves the spectrum's corner at V / (2 pi L).
         plot_step = min(0.05, s.scales.length_m[2] / s.speed / 20)
-        long = TurbulenceSeries(s.model, s.scales, s.speed, plot_step,
-                                component_rng(root, "wind plot"))  # fmt: skip
+        long = TurbulenceSeries(
+            s.model, s.scales, s.speed, plot_step, component_rng(root, "wind plot")
+        )
         y = long.generate(2**17)
         f, p = signal.welch(y[:, 0], fs=1.0 / plot_step, nperseg=2**12)
         length, sigma = s.scales.length_m[0], s.scales.sigma_m_s[0]
         ax.loglog(f[1:], p[1:], label="measured u")
         if s.model == "dryden":
-            ref = 2 * math.pi * spectrum("dryden", 0, 2 * math.pi * f[1:] / s.speed, length,
-                                         sigma) / s.speed  # fmt: skip
+            ref = (
+                2
+                * math.pi
+                * spectrum("dryden", 0, 2 * math.pi * f[1:] / s.speed, length, sigma)
+                / s.speed
+            )
             label = "MIL-F-8785C Dryden"
         else:
             num, den = filter_coefficients("von_karman", 0, length, sigma, s.speed)
             _, h = signal.freqs(num, den, worN=2 * math.pi * f[1:])
             ref, label = 2 * math.pi * np.abs(h) ** 2, "von Karman filter"
         ax.loglog(f[1:], ref, "k--", label=label)
-        ax.set(xlabel="frequency [Hz]", ylabel="PSD [(m/s)^2/Hz]",
-               title=f"{s.model}: longitudinal spectrum at V = {s.speed:.2f} m/s")  # fmt: skip
+        ax.set(
+            xlabel="frequency [Hz]",
+            ylabel="PSD [(m/s)^2/Hz]",
+            title=f"{s.model}: longitudinal spectrum at V = {s.speed:.2f} m/s",
+        )
     else:
         ax.text(0.5, 0.5, "no turbulence in this wind field", ha="center", va="center")
         ax.set_axis_off()

@@ -58,8 +58,12 @@ def sampling_study(
     total = SETTLE_CYCLES + wingbeats
     means = {}
     for sampling in WIND_SAMPLING:
-        field = FractalNoiseWind(np.random.default_rng(seed), mean_m_s=mean_m_s,
-                                 sigma_m_s=sigma_m_s, largest_scale_m=largest_scale_m)  # fmt: skip
+        field = FractalNoiseWind(
+            np.random.default_rng(seed),
+            mean_m_s=mean_m_s,
+            sigma_m_s=sigma_m_s,
+            largest_scale_m=largest_scale_m,
+        )
         model = build_vehicle(cfg, fixed_base=True, ground=False)
         sim = Simulator(model, field, command=command, wind_sampling=sampling)
         means[sampling] = run_wingbeats(sim, total, command.frequency_hz)[SETTLE_CYCLES:]

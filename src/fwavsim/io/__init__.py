@@ -3,5 +3,13 @@
 from fwavsim.io.reader import Dataset, Episode, EpisodeError, open_dataset, open_episode
 from fwavsim.io.sinks import EpisodeDirectorySink, MemorySink, Sink
 
-__all__ = ["Dataset", "Episode", "EpisodeDirectorySink", "EpisodeError", "MemorySink", "Sink",
-           "open_dataset", "open_episode"]  # fmt: skip
+__all__ = [
+    "Dataset",
+    "Episode",
+    "EpisodeDirectorySink",
+    "EpisodeError",
+    "MemorySink",
+    "Sink",
+    "open_dataset",
+    "open_episode",
+]

@@ -85,23 +85,30 @@ def write_tum(path: str | Path, t_ns, positions_m, quat_xyzw) -> Path:
     with path.open("w") as f:
         f.write("# timestamp tx ty tz qx qy qz qw\n")
         for t, row in zip(t_ns.tolist(), values.tolist()):
-            f.write(f"{t // 1_000_000_000}.{t % 1_000_000_000:09d} "
-                    + " ".join(f"{x:.9f}" for x in row) + "\n")  # fmt: skip
+            f.write(
+                f"{t // 1_000_000_000}.{t % 1_000_000_000:09d} "
+                + " ".join(f"{x:.9f}" for x in row)
+                + "\n"
+            )
     return path
 
 
 def export_tum(episode: Episode, path: str | Path) -> Path:
     """Write the ground-truth trajectory of ``episode`` as a TUM file at ``path``."""
     s = episode.table("state")
-    return write_tum(path, s["t_us"].astype(np.int64) * 1000,
-                     np.column_stack([s["px"], s["py"], s["pz"]]),
-                     np.column_stack([s["qx"], s["qy"], s["qz"], s["qw"]]))  # fmt: skip
+    return write_tum(
+        path,
+        s["t_us"].astype(np.int64) * 1000,
+        np.column_stack([s["px"], s["py"], s["pz"]]),
+        np.column_stack([s["qx"], s["qy"], s["qz"], s["qw"]]),
+    )
 
 
 def _pose(row: dict, i: int) -> np.ndarray:
     t = np.eye(4)
-    t[:3, :3] = Rotation.from_quat([row["qx"][i], row["qy"][i], row["qz"][i],
-                                    row["qw"][i]]).as_matrix()  # fmt: skip
+    t[:3, :3] = Rotation.from_quat(
+        [row["qx"][i], row["qy"][i], row["qz"][i], row["qw"][i]]
+    ).as_matrix()
     t[:3, 3] = [row["px"][i], row["py"][i], row["pz"][i]]
     return t
 
@@ -143,8 +150,11 @@ def export_kitti(episode: Episode, out_dir: str | Path, sequence: int = 0) -> Pa
         poses.append((tr @ first @ _pose(idx, i) @ tr_inv)[:3].reshape(-1))  # camera 0
     # 1 us resolution up to 1000 s (KITTI's own %e would round to 10 us beyond 10 s).
     np.savetxt(seq / "times.txt", idx["t_us"] / 1e6, fmt="%.9e")
-    np.savetxt(Path(out_dir) / "poses" / f"{sequence:02d}.txt", np.array(poses).reshape(-1, 12),
-               fmt="%.12e")  # fmt: skip
+    np.savetxt(
+        Path(out_dir) / "poses" / f"{sequence:02d}.txt",
+        np.array(poses).reshape(-1, 12),
+        fmt="%.12e",
+    )
     p0 = k @ np.eye(4)[:3]  # K [I | 0]
     lines = [f"P{c}: {_kitti_row(p0)}" for c in range(4)] + [f"Tr: {_kitti_row(tr)}"]
     (seq / "calib.txt").write_text("\n".join(lines) + "\n")
@@ -168,15 +178,17 @@ def sensor_mounts(meta: dict) -> dict[str, np.ndarray]:
     if sensors.get("imu") is not None:
         imu = sensors["imu"]
         com = meta["config"]["vehicle"]["fuselage"]["com_m"]
-        out["imu"] = _transform(_rpy_matrix(imu["rpy_deg"]),
-                                imu["position_m"] if imu["position_m"] is not None else com)  # fmt: skip
+        out["imu"] = _transform(
+            _rpy_matrix(imu["rpy_deg"]), imu["position_m"] if imu["position_m"] is not None else com
+        )
     if sensors.get("lidar") is not None:
         lidar = sensors["lidar"]
         out["lidar"] = _transform(_rpy_matrix(lidar["rpy_deg"]), lidar["position_m"])
     if sensors.get("camera") is not None:
         cam = sensors["camera"]
-        out["camera_optical"] = _transform(_rpy_matrix(cam["rpy_deg"]) @ _CV_IN_BODY,
-                                           cam["position_m"])  # fmt: skip
+        out["camera_optical"] = _transform(
+            _rpy_matrix(cam["rpy_deg"]) @ _CV_IN_BODY, cam["position_m"]
+        )
     return out
 
 
@@ -225,8 +237,10 @@ def export_euroc(episode: Episode, out_dir: str | Path) -> Path:
     ns = imu["t_us"].astype(np.int64) * 1000
     cols = ["gx", "gy", "gz", "ax", "ay", "az"]
     with (imu_dir / "data.csv").open("w") as fh:
-        fh.write("#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
-                 "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\n")  # fmt: skip
+        fh.write(
+            "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
+            "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\n"
+        )
         for i in range(len(ns)):
             fh.write(f"{ns[i]}," + ",".join(f"{imu[c][i]:.9g}" for c in cols) + "\n")
     rate = 1e9 / np.median(np.diff(ns)) if len(ns) > 1 else imu_cfg["rate_hz"]
@@ -238,17 +252,20 @@ def export_euroc(episode: Episode, out_dir: str | Path) -> Path:
     gt_dir = mav / "state_groundtruth_estimate0"
     gt_dir.mkdir(parents=True, exist_ok=True)
     with (gt_dir / "data.csv").open("w") as fh:
-        fh.write("#timestamp,p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],"
-                 "q_RS_y [],q_RS_z [],v_RS_R_x [m s^-1],v_RS_R_y [m s^-1],v_RS_R_z [m s^-1],"
-                 "b_w_RS_S_x [rad s^-1],b_w_RS_S_y [rad s^-1],b_w_RS_S_z [rad s^-1],"
-                 "b_a_RS_S_x [m s^-2],b_a_RS_S_y [m s^-2],b_a_RS_S_z [m s^-2]\n")  # fmt: skip
+        fh.write(
+            "#timestamp,p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],"
+            "q_RS_y [],q_RS_z [],v_RS_R_x [m s^-1],v_RS_R_y [m s^-1],v_RS_R_z [m s^-1],"
+            "b_w_RS_S_x [rad s^-1],b_w_RS_S_y [rad s^-1],b_w_RS_S_z [rad s^-1],"
+            "b_a_RS_S_x [m s^-2],b_a_RS_S_y [m s^-2],b_a_RS_S_z [m s^-2]\n"
+        )
         for i in range(len(ns)):  # the IMU frame's pose: fuselage pose x mount
             r = Rotation.from_quat([imu["qx"][i], imu["qy"][i], imu["qz"][i], imu["qw"][i]])
             p = np.array([imu["px"][i], imu["py"][i], imu["pz"][i]]) + r.apply(imu_pos)
             q = (r * Rotation.from_matrix(t_fi[:3, :3])).as_quat()  # x, y, z, w
             w_body = np.array([imu["wx"][i], imu["wy"][i], imu["wz"][i]])
             v = np.array([imu["vx"][i], imu["vy"][i], imu["vz"][i]]) + r.apply(
-                np.cross(w_body, imu_pos))  # fmt: skip
+                np.cross(w_body, imu_pos)
+            )
             bias = [imu[f"bias_{c}"][i] for c in cols]
             vals = [*p, q[3], q[0], q[1], q[2], *v, *bias]
             fh.write(f"{ns[i]}," + ",".join(f"{x:.9g}" for x in vals) + "\n")

@@ -111,8 +111,15 @@ class _Silhouettes:
             for o in scene.objects
         }
 
-    def mask(self, instance: int, t_s: float, rot_wc: np.ndarray, cam_w: np.ndarray,
-             k: np.ndarray, shape: tuple[int, int]) -> np.ndarray | None:  # fmt: skip
+    def mask(
+        self,
+        instance: int,
+        t_s: float,
+        rot_wc: np.ndarray,
+        cam_w: np.ndarray,
+        k: np.ndarray,
+        shape: tuple[int, int],
+    ) -> np.ndarray | None:
         """Silhouette of ``instance`` at time ``t_s`` [s] seen by a camera at ``cam_w`` [m]
         with axes ``rot_wc`` (OpenCV, in the world): a bool mask over the padded image,
         None if it is behind the camera."""
@@ -189,8 +196,9 @@ def export_kitti_object(episode: Episode, out_dir: str | Path) -> Path:
             j = int(np.argmin(np.abs(camera["t_us"] - idx["t_us"][i])))
             frame = episode.frame(j)
             Image.fromarray(frame["rgb"]).save(train / "image_2" / f"{i:06d}.png")
-            rot_wc = _rotation([camera["qw"][j], camera["qx"][j], camera["qy"][j],
-                                camera["qz"][j]]) * np.array([1.0, -1.0, -1.0])  # fmt: skip
+            rot_wc = _rotation(
+                [camera["qw"][j], camera["qx"][j], camera["qy"][j], camera["qz"][j]]
+            ) * np.array([1.0, -1.0, -1.0])
             cam_w = np.array([camera["px"][j], camera["py"][j], camera["pz"][j]])
             # rect (level, camera axes) -> world -> real camera (OpenCV axes)
             rot_cr = rot_wc.T @ rot_wl @ VELO_TO_CAM.T
@@ -216,8 +224,9 @@ def export_kitti_object(episode: Episode, out_dir: str | Path) -> Path:
             bbox, truncated, occluded = (0.0, 0.0, 0.0, 0.0), 0.0, 3
             if camera is not None and silhouettes is not None:
                 mask = silhouettes.mask(int(b["instance"]), t_image_s, rot_wc, cam_w, k, shape)
-                bbox, truncated, occluded = _image_fields(mask, shape, frame.get("instance"),
-                                                          int(b["instance"]))  # fmt: skip
+                bbox, truncated, occluded = _image_fields(
+                    mask, shape, frame.get("instance"), int(b["instance"])
+                )
             lines.append(
                 f"{b['class'].capitalize()} {truncated:.2f} {occluded:d} {alpha:.6f} "
                 + " ".join(f"{v:.2f}" for v in bbox)

@@ -24,8 +24,10 @@ def file_table(directory: Path) -> dict[str, dict]:
     out = {}
     for path in sorted(p for p in Path(directory).rglob("*") if p.is_file()):
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
-        out[path.relative_to(directory).as_posix()] = {"bytes": path.stat().st_size,
-                                                        "sha256": digest}  # fmt: skip
+        out[path.relative_to(directory).as_posix()] = {
+            "bytes": path.stat().st_size,
+            "sha256": digest,
+        }
     return out
 
 
@@ -33,9 +35,15 @@ def scan_dict(points: np.ndarray, extra: np.ndarray, label: np.ndarray, boxes: l
     """A scan's arrays (its ``.bin``, ``.extra.bin`` and ``.label`` files as (n, 4), (n, 4)
     float32 and (n,) uint32, and its ``.boxes.csv`` rows) as :meth:`Episode.scan` gives
     them."""
-    return {"points": points, "time_offset_s": extra[:, 0], "ring": extra[:, 1].astype(int),
-            "instance": extra[:, 2].astype(int), "class_id": extra[:, 3].astype(int),
-            "label": label, "boxes": boxes}  # fmt: skip
+    return {
+        "points": points,
+        "time_offset_s": extra[:, 0],
+        "ring": extra[:, 1].astype(int),
+        "instance": extra[:, 2].astype(int),
+        "class_id": extra[:, 3].astype(int),
+        "label": label,
+        "boxes": boxes,
+    }
 
 
 class EpisodeError(ValueError):
@@ -94,8 +102,10 @@ class Episode:
             raise EpisodeError(f"{source}: unreadable ({exc})") from exc
         expected = self.meta["rows"].get(name)
         if expected is not None and table.num_rows != expected:
-            raise EpisodeError(f"{csv_path if not parquet.is_file() else parquet}: "
-                               f"{table.num_rows} rows, meta.json says {expected} (truncated?)")  # fmt: skip
+            raise EpisodeError(
+                f"{csv_path if not parquet.is_file() else parquet}: "
+                f"{table.num_rows} rows, meta.json says {expected} (truncated?)"
+            )
         cols = {c: table.column(c).to_numpy() for c in table.column_names}
         self._tables[name] = cols
         return cols
@@ -106,8 +116,10 @@ class Episode:
         table = self.table(name)
         missing = [c for c in columns if c not in table]
         if missing:
-            raise EpisodeError(f"{self.path / (name + '.csv')}: no column {', '.join(missing)} "
-                               "(written by an older fwavsim? run the episode again)")  # fmt: skip
+            raise EpisodeError(
+                f"{self.path / (name + '.csv')}: no column {', '.join(missing)} "
+                "(written by an older fwavsim? run the episode again)"
+            )
         return table
 
     def check(self) -> None:
@@ -119,8 +131,10 @@ class Episode:
             with (self.path / f"{name}.csv").open() as fh:
                 n = sum(1 for _ in csv.reader(fh)) - 1
             if n != self.meta["rows"][name]:
-                raise EpisodeError(f"{self.path / (name + '.csv')}: {n} rows, meta.json says "
-                                   f"{self.meta['rows'][name]} (truncated?)")  # fmt: skip
+                raise EpisodeError(
+                    f"{self.path / (name + '.csv')}: {n} rows, meta.json says "
+                    f"{self.meta['rows'][name]} (truncated?)"
+                )
         if "lidar" in self.meta.get("rows", {}):
             for i in range(self.meta["rows"]["lidar"]):
                 self.scan(i)
@@ -184,8 +198,9 @@ class Episode:
             raise EpisodeError(f"{path}: missing")
         data = np.fromfile(path, dtype=dtype)
         if data.size != int(np.prod(shape)):
-            raise EpisodeError(f"{path}: {data.size} values, expected {int(np.prod(shape))} "
-                               "(truncated?)")  # fmt: skip
+            raise EpisodeError(
+                f"{path}: {data.size} values, expected {int(np.prod(shape))} (truncated?)"
+            )
         return data.reshape(shape)
 
     @staticmethod
@@ -220,8 +235,9 @@ class Dataset:
                 if got is None:
                     raise EpisodeError(f"{directory / name}: missing")
                 if got != info:
-                    raise EpisodeError(f"{directory / name}: checksum or size differs from "
-                                       "the manifest")  # fmt: skip
+                    raise EpisodeError(
+                        f"{directory / name}: checksum or size differs from the manifest"
+                    )
 
 
 def open_episode(path: str | Path) -> Episode:

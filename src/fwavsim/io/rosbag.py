@@ -36,8 +36,9 @@ def clock_ticks_us(meta: dict) -> range:
     return range(0, meta["ticks"] * dt_us, every * dt_us)
 
 
-def export_rosbag2(episode: Episode, out_dir: str | Path, *,
-                   start_epoch_s: float | None = None) -> Path:  # fmt: skip
+def export_rosbag2(
+    episode: Episode, out_dir: str | Path, *, start_epoch_s: float | None = None
+) -> Path:
     """Write ``episode`` as a rosbag2 (MCAP) directory ``out_dir`` (must not exist).
     ``start_epoch_s`` [s since 1970] overrides the episode's ``bridge.start_epoch_s``."""
     out = Path(out_dir)
@@ -49,10 +50,11 @@ def export_rosbag2(episode: Episode, out_dir: str | Path, *,
     build = Messages(meta, start_epoch_s=start_epoch_s, camera_info=info)
     with Writer(out, version=8, storage_plugin=StoragePlugin.MCAP) as bag:
         conns = {
-            t.name: bag.add_connection(t.name, t.msgtype, typestore=typestore(),
-                                       offered_qos_profiles=[bag_qos(t.qos)])
+            t.name: bag.add_connection(
+                t.name, t.msgtype, typestore=typestore(), offered_qos_profiles=[bag_qos(t.qos)]
+            )
             for t in topics_for(meta)
-        }  # fmt: skip
+        }
 
         def put(rows: list) -> None:
             for t_us, topic, data in rows:
@@ -63,8 +65,11 @@ def export_rosbag2(episode: Episode, out_dir: str | Path, *,
         t0 = int(s["t_us"][0]) if len(s["t_us"]) else 0
         put(build.serialized(t0, build.static_tf(t0)))
         put(build.clock_rows(np.asarray(clock_ticks_us(meta), np.int64)))
-        put(build.state_rows(s["t_us"][::every],
-                             np.column_stack([s[c][::every] for c in STATE_NEEDS])))  # fmt: skip
+        put(
+            build.state_rows(
+                s["t_us"][::every], np.column_stack([s[c][::every] for c in STATE_NEEDS])
+            )
+        )
         if "imu" in rows:
             imu = episode.require("imu", IMU_NEEDS)
             put(build.imu_rows(imu["t_us"], np.column_stack([imu[c] for c in IMU_NEEDS])))

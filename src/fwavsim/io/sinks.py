@@ -149,8 +149,9 @@ class EpisodeDirectorySink:
             [pa.field("t_us", pa.int64())] + [pa.field(c, pa.float64()) for c in columns[1:]]
         )
         self._schemas[name] = schema
-        self._csv[name] = pacsv.CSVWriter(self._tmp / f"{name}.csv", schema,
-                                          write_options=CSV_OPTIONS)  # fmt: skip
+        self._csv[name] = pacsv.CSVWriter(
+            self._tmp / f"{name}.csv", schema, write_options=CSV_OPTIONS
+        )
         if self.parquet:
             self._parquet[name] = pq.ParquetWriter(self._tmp / f"{name}.parquet", schema)
 

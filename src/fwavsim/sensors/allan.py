@@ -31,8 +31,11 @@ class AllanFit:
     def adev(self, taus: np.ndarray) -> np.ndarray:
         """The fitted Allan deviation at ``taus`` [s]."""
         taus = np.asarray(taus, dtype=float)
-        return np.sqrt(self.noise_density**2 / taus + self.random_walk**2 * taus / 3.0
-                       + (BIAS_INSTABILITY_FACTOR * self.bias_instability) ** 2)  # fmt: skip
+        return np.sqrt(
+            self.noise_density**2 / taus
+            + self.random_walk**2 * taus / 3.0
+            + (BIAS_INSTABILITY_FACTOR * self.bias_instability) ** 2
+        )
 
 
 def fit_allan(
@@ -61,6 +64,7 @@ def fit_allan(
     coef, _ = nnls(basis, weight)
     coef = np.append(coef, 0.0) if not bias_instability else coef
     return AllanFit(
-        float(np.sqrt(coef[0])), float(np.sqrt(coef[1])),
+        float(np.sqrt(coef[0])),
+        float(np.sqrt(coef[1])),
         float(np.sqrt(coef[2]) / BIAS_INSTABILITY_FACTOR),
-    )  # fmt: skip
+    )

@@ -107,12 +107,33 @@ class CameraModel:
     @property
     def intrinsics(self) -> np.ndarray:
         """The pinhole matrix K (3, 3) [px]."""
-        return np.array([[self.fx, 0.0, (self.width - 1) / 2],
-                         [0.0, self.fx, (self.height - 1) / 2], [0.0, 0.0, 1.0]])  # fmt: skip
+        return np.array(
+            [
+                [self.fx, 0.0, (self.width - 1) / 2],
+                [0.0, self.fx, (self.height - 1) / 2],
+                [0.0, 0.0, 1.0],
+            ]
+        )
 
 
-INDEX_FIXED = ["frame", "exposure_s", "gain", "brightness", "phase_mid_rad", "t_mid_us",
-               "vib_x", "vib_y", "vib_z", "px", "py", "pz", "qw", "qx", "qy", "qz"]  # fmt: skip
+INDEX_FIXED = [
+    "frame",
+    "exposure_s",
+    "gain",
+    "brightness",
+    "phase_mid_rad",
+    "t_mid_us",
+    "vib_x",
+    "vib_y",
+    "vib_z",
+    "px",
+    "py",
+    "pz",
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+]
 
 
 @functools.cache
@@ -273,8 +294,9 @@ class CameraSensor:
             np.uint8
         )
         sim.model.vis.quality.offsamples = model.msaa_samples
-        self.renderer = OffscreenRenderer(sim.model, model.width, model.height,
-                                          backend=model.backend, shadows=model.shadows)  # fmt: skip
+        self.renderer = OffscreenRenderer(
+            sim.model, model.width, model.height, backend=model.backend, shadows=model.shadows
+        )
         self._cam_pos0 = sim.model.cam_pos[self.cam_id].copy()
         self._pool = ThreadPoolExecutor(max_workers=1)  # PNG encoding beside the physics
 
@@ -403,8 +425,9 @@ class CameraSensor:
             if bands:  # only the rows of the bands exposed now
                 first, last = self._band_rows(bands[0]).start, self._band_rows(bands[-1]).stop
                 whole = first == 0 and last == m.height  # then its depth buffer is the truth's
-                rgb, depth = self.renderer.render(sim.data, self.cam_id, depth=need_depth and whole,
-                                                  rows=slice(first, last))  # fmt: skip
+                rgb, depth = self.renderer.render(
+                    sim.data, self.cam_id, depth=need_depth and whole, rows=slice(first, last)
+                )
                 if m.blur == "kernel":
                     f.kernel = tuple(self._camera_rates(sim)[:2])
                 for b in bands:
@@ -437,9 +460,11 @@ class CameraSensor:
         row_scale = np.repeat(1.0 / np.maximum(f.counts, 1), heights).astype(np.float32)
         radiance = f.sums
         if m.blur == "kernel" and f.kernel is not None:
-            radiance = _smear(radiance * row_scale[:, None, None],
-                              -m.fx * f.kernel[1] * self.exposure,
-                              m.fx * f.kernel[0] * self.exposure)  # fmt: skip
+            radiance = _smear(
+                radiance * row_scale[:, None, None],
+                -m.fx * f.kernel[1] * self.exposure,
+                m.fx * f.kernel[0] * self.exposure,
+            )
             row_scale = np.ones(m.height, np.float32)
         # Sensor: electrons, shot and read noise, gain, quantisation, sRGB (the shot noise
         # is Gaussian with variance = electrons, Poisson's limit, within 1 % of it in
@@ -452,12 +477,23 @@ class CameraSensor:
         if f.direct:
             total = _expose_direct(radiance, _decode_table(), scale, to_dn, self._encode, rgb)
         else:
-            total = _expose(radiance, row_scale, scale, m.read_noise_e, seed, m.noise,
-                            normal_table(), to_dn, self._encode, rgb)  # fmt: skip
+            total = _expose(
+                radiance,
+                row_scale,
+                scale,
+                m.read_noise_e,
+                seed,
+                m.noise,
+                normal_table(),
+                to_dn,
+                self._encode,
+                rgb,
+            )
         mean = total / radiance.size  # the mean linear radiance
         brightness = mean * self.exposure / m.reference_exposure_s * self.gain
-        depth, seg, pos, quat, phase_mid = f.truth if f.truth else (None, None, np.zeros(3),
-                                                                    np.zeros(4), 0.0)  # fmt: skip
+        depth, seg, pos, quat, phase_mid = (
+            f.truth if f.truth else (None, None, np.zeros(3), np.zeros(4), 0.0)
+        )
         stem = f"{self._n:06d}"
         self._files.append((f"camera/rgb/{stem}.png", self._pool.submit(_png, rgb)))
         if depth is not None:
@@ -474,8 +510,20 @@ class CameraSensor:
             self._files.append((f"camera/class/{stem}.png", self._pool.submit(_png, klass)))
             self._files.append((f"camera/instance/{stem}.png", self._pool.submit(_png, inst)))
         t_mid_us = f.mid_tick * sim.dt_us  # the time of the pose and the truth
-        row = np.array([self._n, self.exposure, self.gain, brightness, phase_mid, t_mid_us,
-                        *f.vib, *pos, *quat, *f.phases])  # fmt: skip
+        row = np.array(
+            [
+                self._n,
+                self.exposure,
+                self.gain,
+                brightness,
+                phase_mid,
+                t_mid_us,
+                *f.vib,
+                *pos,
+                *quat,
+                *f.phases,
+            ]
+        )
         self.row_tick = f.start_tick
         self._n += 1
         if m.auto_exposure:
@@ -495,16 +543,27 @@ class CameraSensor:
 
     def _info(self) -> bytes:
         m = self.m
-        return strict_json({
-            "width": m.width, "height": m.height, "K": m.intrinsics.tolist(), "distortion": [],
-            "hfov_deg": m.hfov_deg, "fovy_deg": m.fovy_deg, "rate_hz": m.rate_hz,
-            "readout_s": m.readout_s, "bands": m.bands, "blur": m.blur,
-            "mount_position_m": list(m.mount_position_m), "mount_rpy_deg": list(m.mount_rpy_deg),
-            "axes": "OpenCV: x right, y down, z forward; the index pose is MuJoCo's camera "
-                    "frame (x right, y up, looking along -z), world",
-            "depth": "png16: uint16 millimetres along the optical axis, 0 = none; "
-                     "float32: metres",
-        }, indent=2).encode()  # fmt: skip
+        return strict_json(
+            {
+                "width": m.width,
+                "height": m.height,
+                "K": m.intrinsics.tolist(),
+                "distortion": [],
+                "hfov_deg": m.hfov_deg,
+                "fovy_deg": m.fovy_deg,
+                "rate_hz": m.rate_hz,
+                "readout_s": m.readout_s,
+                "bands": m.bands,
+                "blur": m.blur,
+                "mount_position_m": list(m.mount_position_m),
+                "mount_rpy_deg": list(m.mount_rpy_deg),
+                "axes": "OpenCV: x right, y down, z forward; the index pose is MuJoCo's camera "
+                "frame (x right, y up, looking along -z), world",
+                "depth": "png16: uint16 millimetres along the optical axis, 0 = none; "
+                "float32: metres",
+            },
+            indent=2,
+        ).encode()
 
 
 def motion_field(depth: np.ndarray, K: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -560,12 +619,14 @@ def _png(img: np.ndarray) -> bytes:
     rows[:, 0] = 2  # the Up filter: each byte less the one above it, modulo 256
     rows[0, 1:] = raw[0]
     np.subtract(raw[1:], raw[:-1], out=rows[1:, 1:])
-    header = struct.pack(">IIBBBBB", w, h, 8 * a.dtype.itemsize, {1: 0, 3: 2}[channels],
-                         0, 0, 0)  # fmt: skip
-    return (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header)
-            + _chunk(b"IDAT", isal_zlib.compress(rows.data, 1)) + _chunk(b"IEND", b""))  # fmt: skip
+    header = struct.pack(">IIBBBBB", w, h, 8 * a.dtype.itemsize, {1: 0, 3: 2}[channels], 0, 0, 0)
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + _chunk(b"IHDR", header)
+        + _chunk(b"IDAT", isal_zlib.compress(rows.data, 1))
+        + _chunk(b"IEND", b"")
+    )
 
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
-    return (struct.pack(">I", len(data)) + kind + data
-            + struct.pack(">I", zlib.crc32(kind + data)))  # fmt: skip
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))

@@ -56,27 +56,34 @@ class ImuNoise:
 IMU_PRESETS: dict[str, ImuNoise] = {
     "ideal": ImuNoise(source="no noise"),
     "paper": ImuNoise(
-        gyro_sigma=0.05, accel_sigma=0.1,
+        gyro_sigma=0.05,
+        accel_sigma=0.1,
         source="seed paper sec. III-D: plain Gaussian, 0.1 m/s^2 and 0.05 rad/s per sample",
     ),
     "adis16448": ImuNoise(
-        gyro_noise_density=1.6968e-4, gyro_random_walk=1.9393e-5,
-        accel_noise_density=2.0e-3, accel_random_walk=3.0e-3,
+        gyro_noise_density=1.6968e-4,
+        gyro_random_walk=1.9393e-5,
+        accel_noise_density=2.0e-3,
+        accel_random_walk=3.0e-3,
         source="EuRoC MAV dataset sensor.yaml (Kalibr), references sheet sec. 7",
     ),
     "bmi088": ImuNoise(
-        gyro_noise_density=2.4e-4, gyro_random_walk=2.0e-5,
-        accel_noise_density=1.7e-3, accel_random_walk=2.0e-4,
+        gyro_noise_density=2.4e-4,
+        gyro_random_walk=2.0e-5,
+        accel_noise_density=1.7e-3,
+        accel_random_walk=2.0e-4,
         source="densities: references sheet sec. 7 (datasheet); random walks estimated "
         "(typical consumer MEMS, no datasheet value)",
     ),
     "icm-42688-p": ImuNoise(
-        gyro_noise_density=4.9e-5, gyro_random_walk=1.0e-5,
-        accel_noise_density=6.9e-4, accel_random_walk=1.0e-4,
+        gyro_noise_density=4.9e-5,
+        gyro_random_walk=1.0e-5,
+        accel_noise_density=6.9e-4,
+        accel_random_walk=1.0e-4,
         source="densities: references sheet sec. 7 (datasheet); random walks estimated "
         "(typical consumer MEMS, no datasheet value)",
     ),
-}  # fmt: skip
+}
 
 
 class ImuNoiseModel:
@@ -87,11 +94,19 @@ class ImuNoiseModel:
         self.noise, self.period, self.rng = noise, float(period_s), rng
         n = noise
         self.white = np.array(
-            [n.accel_sigma if n.accel_sigma is not None
-             else n.accel_noise_density / np.sqrt(self.period)] * 3
-            + [n.gyro_sigma if n.gyro_sigma is not None
-               else n.gyro_noise_density / np.sqrt(self.period)] * 3
-        )  # fmt: skip
+            [
+                n.accel_sigma
+                if n.accel_sigma is not None
+                else n.accel_noise_density / np.sqrt(self.period)
+            ]
+            * 3
+            + [
+                n.gyro_sigma
+                if n.gyro_sigma is not None
+                else n.gyro_noise_density / np.sqrt(self.period)
+            ]
+            * 3
+        )
         self.walk = np.sqrt(self.period) * np.array(
             [n.accel_random_walk] * 3 + [n.gyro_random_walk] * 3
         )
@@ -114,8 +129,20 @@ class ImuNoiseModel:
         true = np.ascontiguousarray(np.atleast_2d(true), dtype=np.float64)
         z = self.rng.standard_normal((len(true), 15))
         meas, bias = np.empty_like(true), np.empty_like(true)
-        _apply_noise(true, z, self.bias, self.walk, self.turn_on, self.scale, self.misalign[0],
-                     self.misalign[1], self.white, float(vibration_sigma), meas, bias)  # fmt: skip
+        _apply_noise(
+            true,
+            z,
+            self.bias,
+            self.walk,
+            self.turn_on,
+            self.scale,
+            self.misalign[0],
+            self.misalign[1],
+            self.white,
+            float(vibration_sigma),
+            meas,
+            bias,
+        )
         return meas, bias
 
 
@@ -180,8 +207,17 @@ class ImuSensor:
         vib = self.noise.vibration_gain * sim.turbulence_intensity_m_s
         meas, bias = self.model.apply(true[None, :], vib)
         s = sim.base_state()
-        return np.concatenate([meas[0], true, bias[0], s.position_m, s.quaternion_wxyz,
-                               s.velocity_m_s, s.angular_velocity_rad_s])  # fmt: skip
+        return np.concatenate(
+            [
+                meas[0],
+                true,
+                bias[0],
+                s.position_m,
+                s.quaternion_wxyz,
+                s.velocity_m_s,
+                s.angular_velocity_rad_s,
+            ]
+        )
 
 
 def imu_noise_from(preset: str, **overrides) -> ImuNoise:

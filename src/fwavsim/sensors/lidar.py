@@ -68,8 +68,9 @@ def unit_vectors(azimuth: np.ndarray, elevation: np.ndarray) -> np.ndarray:
     return np.stack([ce * np.cos(azimuth), ce * np.sin(azimuth), np.sin(elevation)], axis=1)
 
 
-def spinning_pattern(channels: int, fov_deg: tuple[float, float], columns: int,
-                     rate_hz: float) -> LidarPattern:  # fmt: skip
+def spinning_pattern(
+    channels: int, fov_deg: tuple[float, float], columns: int, rate_hz: float
+) -> LidarPattern:
     """A spinning multi-channel pattern: ``columns`` azimuths per scan (starting forward,
     counter-clockwise seen from above), ``channels`` elevations over ``fov_deg``."""
     period = 1.0 / rate_hz
@@ -80,8 +81,9 @@ def spinning_pattern(channels: int, fov_deg: tuple[float, float], columns: int,
     return LidarPattern(unit_vectors(azimuth, elevation), col * period / columns, ring, period)
 
 
-def rosette_pattern(points: int, rate_hz: float, fov_deg: float = 70.0,
-                    f1_hz: float = 113.1, f2_hz: float = -71.3) -> LidarPattern:  # fmt: skip
+def rosette_pattern(
+    points: int, rate_hz: float, fov_deg: float = 70.0, f1_hz: float = 113.1, f2_hz: float = -71.3
+) -> LidarPattern:
     """A non-repetitive rosette of ``points`` rays per scan within a cone of full angle
     ``fov_deg``: deflection = A (e^{i 2 pi f1 t} + e^{i 2 pi f2 t}) / 2 [rad], looking
     along +x. The time argument is absolute, so successive scans differ (see
@@ -101,18 +103,37 @@ def _rosette_directions(t: np.ndarray, fov_deg: float, f1: float, f2: float) -> 
 
 LIDAR_PRESETS = {
     # Velodyne VLP-16: 16 channels over -15..+15 deg, 0.2 deg at 10 Hz, 100 m, +-3 cm.
-    "vlp-16": {"channels": 16, "vertical_fov_deg": (-15.0, 15.0), "columns": 1800,
-               "max_range_m": 100.0, "range_noise_m": 0.015},
+    "vlp-16": {
+        "channels": 16,
+        "vertical_fov_deg": (-15.0, 15.0),
+        "columns": 1800,
+        "max_range_m": 100.0,
+        "range_noise_m": 0.015,
+    },
     # Ouster OS1-64: 64 channels over -22.5..+22.5 deg, 1024 columns, 120 m.
-    "os1-64": {"channels": 64, "vertical_fov_deg": (-22.5, 22.5), "columns": 1024,
-               "max_range_m": 120.0, "range_noise_m": 0.015},
+    "os1-64": {
+        "channels": 64,
+        "vertical_fov_deg": (-22.5, 22.5),
+        "columns": 1024,
+        "max_range_m": 120.0,
+        "range_noise_m": 0.015,
+    },
     # Ouster OS-128 class: 128 channels, 2048 columns.
-    "os-128": {"channels": 128, "vertical_fov_deg": (-22.5, 22.5), "columns": 2048,
-               "max_range_m": 120.0, "range_noise_m": 0.015},
+    "os-128": {
+        "channels": 128,
+        "vertical_fov_deg": (-22.5, 22.5),
+        "columns": 2048,
+        "max_range_m": 120.0,
+        "range_noise_m": 0.015,
+    },
     # Livox Avia-like rosette: 70 deg circular FOV, 240 000 points/s.
-    "livox-avia": {"rosette_fov_deg": 70.0, "points_per_s": 240_000, "max_range_m": 190.0,
-                   "range_noise_m": 0.02},
-}  # fmt: skip
+    "livox-avia": {
+        "rosette_fov_deg": 70.0,
+        "points_per_s": 240_000,
+        "max_range_m": 190.0,
+        "range_noise_m": 0.02,
+    },
+}
 
 SCAN_COLUMNS = ["scan", "points", "boxes", "px", "py", "pz", "qw", "qx", "qy", "qz"]
 BOX_HEADER = "instance,class_id,class,cx,cy,cz,sx,sy,sz,qw,qx,qy,qz,points"
@@ -135,9 +156,10 @@ class ReturnModel:
 
     def probability(self, sigma_turb: float, rate: float, aoa: float) -> float:
         return self.p0 * math.exp(
-            -self.k_turbulence * sigma_turb - self.k_rate * rate
+            -self.k_turbulence * sigma_turb
+            - self.k_rate * rate
             - self.k_aoa * max(0.0, abs(aoa) - self.aoa_threshold_rad)
-        )  # fmt: skip
+        )
 
 
 class LidarSensor:
@@ -156,12 +178,22 @@ class LidarSensor:
     name = "lidar"
     columns = SCAN_COLUMNS
 
-    def __init__(self, pattern: LidarPattern, *, dt_s: float, offset_s: float = 0.0,
-                 mount=((0.0, 0.0, 0.02), (0.0, 0.0, 0.0)), sweep: bool = False,
-                 sweep_slice_s: float = 1e-3, min_range_m: float = 0.1,
-                 max_range_m: float = 100.0, range_noise_m: float = 0.0,
-                 returns: ReturnModel | None = None, rng: np.random.Generator,
-                 rosette: tuple[float, float, float] | None = None):  # fmt: skip
+    def __init__(
+        self,
+        pattern: LidarPattern,
+        *,
+        dt_s: float,
+        offset_s: float = 0.0,
+        mount=((0.0, 0.0, 0.02), (0.0, 0.0, 0.0)),
+        sweep: bool = False,
+        sweep_slice_s: float = 1e-3,
+        min_range_m: float = 0.1,
+        max_range_m: float = 100.0,
+        range_noise_m: float = 0.0,
+        returns: ReturnModel | None = None,
+        rng: np.random.Generator,
+        rosette: tuple[float, float, float] | None = None,
+    ):
         self.pattern, self.dt, self.sweep = pattern, dt_s, sweep
         scan = SensorClock.from_rate(1.0 / pattern.period_s, offset_s, dt_s)
         self.scan_ticks = scan.period_ticks
@@ -239,15 +271,29 @@ class LidarSensor:
         world, dist, geom = self._world[:n], self._dist[:n], self._geom[:n]
         normal = self._normal[: 3 * n]
         _rotate(local, rot, world)
-        mujoco.mj_multiRay(sim.model, sim.data, pos, world.reshape(-1), self._groups, 1, -1,
-                           geom, dist, normal, n, self.max_range)  # fmt: skip
+        mujoco.mj_multiRay(
+            sim.model,
+            sim.data,
+            pos,
+            world.reshape(-1),
+            self._groups,
+            1,
+            -1,
+            geom,
+            dist,
+            normal,
+            n,
+            self.max_range,
+        )
         scene = sim.vehicle.scene
         p = 1.0
         if self.returns.active:
             state = sim.base_state()
-            p = self.returns.probability(sim.turbulence_intensity_m_s,
-                                         float(np.linalg.norm(state.angular_velocity_rad_s)),
-                                         _angle_of_attack(sim, state))  # fmt: skip
+            p = self.returns.probability(
+                sim.turbulence_intensity_m_s,
+                float(np.linalg.norm(state.angular_velocity_rad_s)),
+                _angle_of_attack(sim, state),
+            )
         seed = np.uint64(frame_seed(self._key, self._casts))
         self._casts += 1
         ring = self.pattern.ring if idx is None else self.pattern.ring[idx]
@@ -256,10 +302,28 @@ class LidarSensor:
         label = np.empty(n, np.uint32)
         if self._counts.size != len(scene.body) + 1:  # instance ids run 1..objects
             self._counts = np.zeros(len(scene.body) + 1, dtype=np.int64)
-        k = _returns(local, world, geom, dist, normal, seed, self.noise, p, normal_table(),
-                     self.min_range, self.max_range, scene.geom_reflectivity,
-                     scene.geom_instance, scene.geom_class, ring, t_offset, points, extra,
-                     label, self._counts)  # fmt: skip
+        k = _returns(
+            local,
+            world,
+            geom,
+            dist,
+            normal,
+            seed,
+            self.noise,
+            p,
+            normal_table(),
+            self.min_range,
+            self.max_range,
+            scene.geom_reflectivity,
+            scene.geom_instance,
+            scene.geom_class,
+            ring,
+            t_offset,
+            points,
+            extra,
+            label,
+            self._counts,
+        )
         return {"points": points[:k], "extra": extra[:k], "label": label[:k]}
 
     # ------------------------------------------------------------------ sampling
@@ -301,8 +365,7 @@ class LidarSensor:
         _boxes_in_sensor(boxes_world, self._counts, pos, rot, q, boxes)
         self._counts[:] = 0
         n_points = sum(len(p["label"]) for p in parts)
-        self._files.append(self._pool.submit(_scan_files, f"lidar/{self._scan:06d}", parts,
-                                             boxes))  # fmt: skip
+        self._files.append(self._pool.submit(_scan_files, f"lidar/{self._scan:06d}", parts, boxes))
         row = np.array([self._scan, n_points, len(boxes), *pos, *q], dtype=float)
         self.row_tick = start_tick  # the index row is stamped with its first rays' tick
         self._scan += 1
@@ -320,11 +383,17 @@ class LidarSensor:
 
 def _scan_files(stem: str, parts: list[dict], boxes: np.ndarray) -> list[tuple[str, bytes]]:
     """One scan's files from its casts' returns and its boxes (see :class:`LidarSensor`)."""
-    cat = parts[0] if len(parts) == 1 else {
-        key: np.concatenate([p[key] for p in parts]) for key in parts[0]}  # fmt: skip
-    return [(f"{stem}.bin", cat["points"].tobytes()), (f"{stem}.extra.bin",
-             cat["extra"].tobytes()), (f"{stem}.label", cat["label"].tobytes()),
-            (f"{stem}.boxes.csv", _boxes_csv(boxes))]  # fmt: skip
+    cat = (
+        parts[0]
+        if len(parts) == 1
+        else {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    )
+    return [
+        (f"{stem}.bin", cat["points"].tobytes()),
+        (f"{stem}.extra.bin", cat["extra"].tobytes()),
+        (f"{stem}.label", cat["label"].tobytes()),
+        (f"{stem}.boxes.csv", _boxes_csv(boxes)),
+    ]
 
 
 @njit(cache=True)
@@ -338,9 +407,28 @@ def _rotate(local, rot, world):
 
 
 @njit(cache=True)
-def _returns(local, world, geom, dist, normal, seed, sigma, p_keep, table, min_range,
-             max_range, refl, instance, klass, ring, t_offset, points, extra, label,
-             counts):  # fmt: skip
+def _returns(
+    local,
+    world,
+    geom,
+    dist,
+    normal,
+    seed,
+    sigma,
+    p_keep,
+    table,
+    min_range,
+    max_range,
+    refl,
+    instance,
+    klass,
+    ring,
+    t_offset,
+    points,
+    extra,
+    label,
+    counts,
+):
     """The returns of one cast, in one pass (numpy masking took 1.3 ms per 16k rays):
     rows of ``points`` (x, y, z sensor frame [m], intensity), ``extra`` (time offset [s],
     ring, instance, class) and ``label`` (class | instance << 16); each return of an
@@ -358,8 +446,11 @@ def _returns(local, world, geom, dist, normal, seed, sigma, p_keep, table, min_r
         if p_keep < 1.0 and (bits >> np.uint64(16)) * 2.0**-48 >= p_keep:
             continue
         r = d + sigma * table[bits & LOW16] if sigma > 0.0 else d
-        cos_inc = abs(world[i, 0] * normal[3 * i] + world[i, 1] * normal[3 * i + 1]
-                      + world[i, 2] * normal[3 * i + 2])  # fmt: skip
+        cos_inc = abs(
+            world[i, 0] * normal[3 * i]
+            + world[i, 1] * normal[3 * i + 1]
+            + world[i, 2] * normal[3 * i + 2]
+        )
         for j in range(3):
             points[k, j] = local[i, j] * r
         points[k, 3] = refl[g] * cos_inc

@@ -40,8 +40,9 @@ def choose_backend(backend: str = "auto") -> str:
         return backend
     name = default_backend()
     if name is None:
-        raise RuntimeError("no offscreen GL library (EGL or OSMesa) is installed; "
-                           "make system-deps installs them")  # fmt: skip
+        raise RuntimeError(
+            "no offscreen GL library (EGL or OSMesa) is installed; make system-deps installs them"
+        )
     return name
 
 
@@ -51,8 +52,10 @@ def make_gl_context(width: int, height: int, backend: str = "auto"):
     try:
         ctx = _context_class(name)(width, height)
     except Exception as exc:
-        raise RuntimeError(f"offscreen GL backend {name!r} failed: {exc} (another backend: "
-                           "set FWAVSIM_GL=egl or osmesa before the first render)") from exc  # fmt: skip
+        raise RuntimeError(
+            f"offscreen GL backend {name!r} failed: {exc} (another backend: "
+            "set FWAVSIM_GL=egl or osmesa before the first render)"
+        ) from exc
     ctx.make_current()
     return ctx, name
 
@@ -64,8 +67,16 @@ class OffscreenRenderer:
     the model's ``vis.quality.offsamples`` (MSAA) set the cost.
     """
 
-    def __init__(self, model: mujoco.MjModel, width: int, height: int, *,
-                 backend: str = "auto", shadows: bool = False, reflections: bool = False):  # fmt: skip
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        width: int,
+        height: int,
+        *,
+        backend: str = "auto",
+        shadows: bool = False,
+        reflections: bool = False,
+    ):
         if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
             raise ValueError(
                 f"image {width} x {height} exceeds the model's offscreen buffer "
@@ -92,11 +103,11 @@ class OffscreenRenderer:
             cam = self.camera
             cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
             cam.fixedcamid = camera
-        mujoco.mjv_updateScene(self.model, data, self.option, None, cam,
-                               mujoco.mjtCatBit.mjCAT_ALL.value, self.scene)  # fmt: skip
+        mujoco.mjv_updateScene(
+            self.model, data, self.option, None, cam, mujoco.mjtCatBit.mjCAT_ALL.value, self.scene
+        )
 
-    def render(self, data: mujoco.MjData, camera, depth: bool = False,
-               rows: slice | None = None):  # fmt: skip
+    def render(self, data: mujoco.MjData, camera, depth: bool = False, rows: slice | None = None):
         """RGB (h, w, 3) uint8 and, with ``depth``, metric depth along the optical axis
         (h, w) float32 [m] from the same render, top row first. ``rows``: only the image
         rows ``[start, stop)`` (top row 0), rendered through that slice of the frustum: the

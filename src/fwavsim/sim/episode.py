@@ -77,8 +77,9 @@ class _Buffer:
         """Hand the rows made since the last push to the live sinks."""
         if self.n > self.pushed:
             for sink in self.live:
-                sink.write(self.name, self.t_us[self.pushed : self.n],
-                           self.rows[self.pushed : self.n])  # fmt: skip
+                sink.write(
+                    self.name, self.t_us[self.pushed : self.n], self.rows[self.pushed : self.n]
+                )
         self.pushed = self.n
 
     def flush(self) -> None:
@@ -129,8 +130,9 @@ def check_termination(cfg: EpisodeConfig, sim: Simulator) -> tuple[str, str] | N
 def _estimate_error(estimate, truth) -> tuple[float, float, float]:
     """Position [m], velocity [m/s] and attitude [rad] error of ``estimate``."""
     dq = np.zeros(4)
-    mujoco.mju_mulQuat(dq, np.array([1.0, -1.0, -1.0, -1.0]) * truth.quaternion_wxyz,
-                       estimate.quaternion_wxyz)  # fmt: skip
+    mujoco.mju_mulQuat(
+        dq, np.array([1.0, -1.0, -1.0, -1.0]) * truth.quaternion_wxyz, estimate.quaternion_wxyz
+    )
     return (
         float(np.linalg.norm(estimate.position_m - truth.position_m)),
         float(np.linalg.norm(estimate.velocity_m_s - truth.velocity_m_s)),
@@ -242,8 +244,12 @@ def run_episode(
                 control_buf.make_room(check_every // control_every + 2)
             for buf in sensor_bufs:
                 buf.make_room(check_every + 2)
-            healthy = (state_buf.total, cycle_buf.total, control_buf.total,
-                       [b.total for b in sensor_bufs])  # fmt: skip
+            healthy = (
+                state_buf.total,
+                cycle_buf.total,
+                control_buf.total,
+                [b.total for b in sensor_bufs],
+            )
         sample_sensors(tick)
         for buf in live_bufs:
             buf.push()
@@ -267,8 +273,12 @@ def run_episode(
                 control_buf.n += 1
         if progress is not None and tick % progress_every < check_every:
             progress(tick / n_steps)
-        n = min(check_every - tick % check_every, control_every - tick % control_every,
-                n_steps - tick, *(sensor.clock.next_after(tick) - tick for sensor in sensors))  # fmt: skip
+        n = min(
+            check_every - tick % check_every,
+            control_every - tick % control_every,
+            n_steps - tick,
+            *(sensor.clock.next_after(tick) - tick for sensor in sensors),
+        )
         done, state_buf.n, n_cycles = sim.advance(
             n,
             record_every=log_every,

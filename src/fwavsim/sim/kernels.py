@@ -226,8 +226,12 @@ def pre_step(
             cvel[fus, 3] + ang[1] * rz - ang[2] * ry,
             cvel[fus, 4] + ang[2] * rx - ang[0] * rz,
             cvel[fus, 5] + ang[0] * ry - ang[1] * rx,
-            wind[2 * m], params[0], params[P_FRONTAL_AREA], params[P_BODY_CD], drag,
-        )  # fmt: skip
+            wind[2 * m],
+            params[0],
+            params[P_FRONTAL_AREA],
+            params[P_BODY_CD],
+            drag,
+        )
         for i in range(3):
             xfrc[fus, i] = drag[i]
             xfrc[fus, 3 + i] = 0.0
@@ -488,11 +492,22 @@ def _sample_fractal(
             continue
         # The form is chosen per point, not inside the octave loop (40 % slower there).
         if curl:
-            vx, vy, vz = fractal_curl(points[j, 0], points[j, 1], points[j, 2], t, perm,
-                                      scales, amps, drift, offsets)  # fmt: skip
+            vx, vy, vz = fractal_curl(
+                points[j, 0], points[j, 1], points[j, 2], t, perm, scales, amps, drift, offsets
+            )
         else:
-            vx, vy, vz = fractal_plain(points[j, 0], points[j, 1], points[j, 2], t, perm,
-                                       grad, scales, amps, drift, offsets)  # fmt: skip
+            vx, vy, vz = fractal_plain(
+                points[j, 0],
+                points[j, 1],
+                points[j, 2],
+                t,
+                perm,
+                grad,
+                scales,
+                amps,
+                drift,
+                offsets,
+            )
         wind[j, 0] = wpar[W_MEAN] + gain * vx
         wind[j, 1] = wpar[W_MEAN + 1] + gain * vy
         wind[j, 2] = wpar[W_MEAN + 2] + gain * vz
@@ -504,16 +519,43 @@ def _sample_fractal(
 # unboxes every array argument (a MemInfo made and freed, ~150 ns), which for these 36 was
 # 5-6 us a call, 0.3 us a step at one call per 500 Hz control period. Name, dtype, ndim.
 ADVANCE_ARRAYS = (
-    ("xpos", "f8", 2), ("xmat", "f8", 2), ("xipos", "f8", 2), ("xquat", "f8", 2),
-    ("cvel", "f8", 2), ("subtree_com", "f8", 2), ("qpos", "f8", 1), ("qvel", "f8", 1),
-    ("ctrl", "f8", 1), ("xfrc", "f8", 2), ("ids", "i8", 1), ("joints", "i8", 2),
-    ("axes", "f8", 3), ("cp", "f8", 3), ("tables", "f8", 2), ("wind", "f8", 2),
-    ("params", "f8", 1), ("shape", "f8", 1), ("cmd", "f8", 2), ("state", "f8", 1),
-    ("prev_am", "f8", 2), ("ch", "f8", 1), ("cycle", "f8", 2), ("state_channels", "i8", 1),
-    ("cycle_channels", "i8", 1), ("wpoints", "f8", 2), ("wperm", "u1", 2), ("wgrad", "f8", 3),
-    ("wscales", "f8", 1), ("wamps", "f8", 1), ("wdrift", "f8", 2), ("woffsets", "f8", 2),
-    ("wpar", "f8", 1), ("imu_cfg", "f8", 1), ("imu", "f8", 1), ("prof", "i8", 1),
-)  # fmt: skip
+    ("xpos", "f8", 2),
+    ("xmat", "f8", 2),
+    ("xipos", "f8", 2),
+    ("xquat", "f8", 2),
+    ("cvel", "f8", 2),
+    ("subtree_com", "f8", 2),
+    ("qpos", "f8", 1),
+    ("qvel", "f8", 1),
+    ("ctrl", "f8", 1),
+    ("xfrc", "f8", 2),
+    ("ids", "i8", 1),
+    ("joints", "i8", 2),
+    ("axes", "f8", 3),
+    ("cp", "f8", 3),
+    ("tables", "f8", 2),
+    ("wind", "f8", 2),
+    ("params", "f8", 1),
+    ("shape", "f8", 1),
+    ("cmd", "f8", 2),
+    ("state", "f8", 1),
+    ("prev_am", "f8", 2),
+    ("ch", "f8", 1),
+    ("cycle", "f8", 2),
+    ("state_channels", "i8", 1),
+    ("cycle_channels", "i8", 1),
+    ("wpoints", "f8", 2),
+    ("wperm", "u1", 2),
+    ("wgrad", "f8", 3),
+    ("wscales", "f8", 1),
+    ("wamps", "f8", 1),
+    ("wdrift", "f8", 2),
+    ("woffsets", "f8", 2),
+    ("wpar", "f8", 1),
+    ("imu_cfg", "f8", 1),
+    ("imu", "f8", 1),
+    ("prof", "i8", 1),
+)
 # Entry numbers by name (a namedtuple, which compiled code reads as constants).
 A = namedtuple("AdvanceArrays", [name for name, _, _ in ADVANCE_ARRAYS])(
     *range(len(ADVANCE_ARRAYS))
@@ -529,8 +571,10 @@ def address_table(arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray
     for i, (name, dtype, ndim) in enumerate(ADVANCE_ARRAYS):
         a = arrays[name]
         if a.dtype != np.dtype(dtype) or a.ndim != ndim or not a.flags.c_contiguous:
-            raise ValueError(f"advance array {name}: need a C-contiguous {dtype} array of "
-                             f"{ndim} dimensions, got {a.dtype} {a.shape}")  # fmt: skip
+            raise ValueError(
+                f"advance array {name}: need a C-contiguous {dtype} array of "
+                f"{ndim} dimensions, got {a.dtype} {a.shape}"
+            )
         addr[i] = a.ctypes.data
         dims[i, :ndim] = a.shape
     return addr, dims
@@ -589,9 +633,20 @@ def _u2(addr, dims, i):
 # other threads (fwavsim.envs.vector) step while this one does.
 @njit(cache=True, nogil=True)
 def advance(
-    fn_step1, fn_step2, model_ptr, data_ptr, iargs, iout, addr, dims, rec_t, rec_rows, cyc_t,
-    cyc_rows, wseries,
-):  # fmt: skip
+    fn_step1,
+    fn_step2,
+    model_ptr,
+    data_ptr,
+    iargs,
+    iout,
+    addr,
+    dims,
+    rec_t,
+    rec_rows,
+    cyc_t,
+    cyc_rows,
+    wseries,
+):
     """Run ``iargs[I_STEPS]`` whole physics steps without returning to Python:
     ``mj_step1`` -> fractal wind (``I_WIND_KIND = 1``) -> :func:`pre_step` -> optional state
     row -> ``mj_step2`` -> IMU truth (``I_IMU = 1``, :func:`imu_accumulate`); completed
@@ -653,8 +708,21 @@ def advance(
         kind = iargs[I_WIND_KIND]
         if kind == 1 or kind == 3:
             strip_points(xpos, xmat, xipos, ids, cp, wpoints)
-            _sample_fractal(wpoints, tick * dt, wperm, wgrad, wscales, wamps, wdrift, woffsets,
-                            wpar, wind, cp, axes, iargs[I_WIND_CP])  # fmt: skip
+            _sample_fractal(
+                wpoints,
+                tick * dt,
+                wperm,
+                wgrad,
+                wscales,
+                wamps,
+                wdrift,
+                woffsets,
+                wpar,
+                wind,
+                cp,
+                axes,
+                iargs[I_WIND_CP],
+            )
             if kind == 3:  # plus spatially uniform fields, sampled ahead in time
                 for j in range(wind.shape[0]):
                     for i in range(3):
@@ -667,15 +735,47 @@ def advance(
         phase = state[S_PHASE]
         mark = _lap(on, prof, PR_WIND, mark)
         mark = pre_step(
-            xpos, xmat, xipos, cvel, subtree_com, qpos, qvel, ctrl, xfrc, ids, joints, axes, cp,
-            tables, wind, params, shape, cmd, state, prev_am, ch, cycle, prof, on, mark,
-        )  # fmt: skip
+            xpos,
+            xmat,
+            xipos,
+            cvel,
+            subtree_com,
+            qpos,
+            qvel,
+            ctrl,
+            xfrc,
+            ids,
+            joints,
+            axes,
+            cp,
+            tables,
+            wind,
+            params,
+            shape,
+            cmd,
+            state,
+            prev_am,
+            ch,
+            cycle,
+            prof,
+            on,
+            mark,
+        )
         if every > 0 and tick % every == 0:
             rec_t[r] = tick * dt_us
             _fill_state_row(
-                rec_rows[r], phase, qpos, qvel, xpos, xquat, fus, free, joints, ch,
+                rec_rows[r],
+                phase,
+                qpos,
+                qvel,
+                xpos,
+                xquat,
+                fus,
+                free,
+                joints,
+                ch,
                 state_channels,
-            )  # fmt: skip
+            )
             r += 1
         mark = _lap(on, prof, PR_RECORD, mark)
         call_model_data(fn_step2, model_ptr, data_ptr)

@@ -150,11 +150,16 @@ def _wing_loads(ch: np.ndarray, w: int) -> WingLoads:
 
 def _check_buffer(kind: str, t: np.ndarray, rows, n_columns: int, start: int) -> None:
     ok = (
-        isinstance(t, np.ndarray) and t.dtype == np.int64 and t.ndim == 1
-        and t.flags.c_contiguous and isinstance(rows, np.ndarray) and rows.dtype == np.float64
-        and rows.shape == (t.size, n_columns) and rows.flags.c_contiguous
+        isinstance(t, np.ndarray)
+        and t.dtype == np.int64
+        and t.ndim == 1
+        and t.flags.c_contiguous
+        and isinstance(rows, np.ndarray)
+        and rows.dtype == np.float64
+        and rows.shape == (t.size, n_columns)
+        and rows.flags.c_contiguous
         and 0 <= start <= t.size
-    )  # fmt: skip
+    )
     if not ok:
         raise ValueError(
             f"{kind} buffer: need int64 t of shape (n,), C-contiguous float64 rows of shape "
@@ -310,8 +315,15 @@ class Simulator:
         # Each wing's strip table (constants for the vectorised strip loops, and scratch).
         self._tables = np.zeros((2, B.strip_table_size(self._chord.shape[1])))
         for w in range(2):
-            B.fill_strip_table(self._axes[w], self._cp[w], self._mid[w], self._chord[w],
-                               self._area[w], air_density_kg_m3, self._tables[w])  # fmt: skip
+            B.fill_strip_table(
+                self._axes[w],
+                self._cp[w],
+                self._mid[w],
+                self._chord[w],
+                self._area[w],
+                air_density_kg_m3,
+                self._tables[w],
+            )
         self._shape = shape_vector(vehicle)
         self._cmd = np.zeros((3, 8))
         self._state = np.zeros(K.S_SIZE)
@@ -338,9 +350,15 @@ class Simulator:
             wind_arrays = fractal.kernel_arrays()
             self._iargs[K.I_WIND_KIND] = 1 if self._series_field is None else 3
         else:
-            wind_arrays = (np.zeros((3, 512), np.uint8), np.zeros((3, 512, 3), np.float64),
-                           np.zeros(0), np.zeros(0),
-                           np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(K.W_SIZE))  # fmt: skip
+            wind_arrays = (
+                np.zeros((3, 512), np.uint8),
+                np.zeros((3, 512, 3), np.float64),
+                np.zeros(0),
+                np.zeros(0),
+                np.zeros((0, 3)),
+                np.zeros((0, 3)),
+                np.zeros(K.W_SIZE),
+            )
         self._iargs[K.I_WIND_CP] = WIND_SAMPLING[wind_sampling]
         m = self._cp.shape[1]
         self._sample_rows = np.array(
@@ -368,19 +386,46 @@ class Simulator:
         # held here and only ever written in place.
         names = ("wperm", "wgrad", "wscales", "wamps", "wdrift", "woffsets", "wpar")
         self._kernel_arrays = {
-            "xpos": d.xpos, "xmat": d.xmat, "xipos": d.xipos, "xquat": d.xquat, "cvel": d.cvel,
-            "subtree_com": d.subtree_com, "qpos": d.qpos, "qvel": d.qvel, "ctrl": d.ctrl,
-            "xfrc": d.xfrc_applied, "ids": self._ids, "joints": self._joints,
-            "axes": self._axes, "cp": self._cp, "tables": self._tables, "wind": self._wind,
-            "params": self._params, "shape": self._shape, "cmd": self._cmd,
-            "state": self._state, "prev_am": self._prev_am, "ch": self.channels,
-            "cycle": self._cycle, "state_channels": STATE_CHANNELS.astype(np.int64),
-            "cycle_channels": CYCLE_CHANNELS.astype(np.int64), "wpoints": self._points,
-            **dict(zip(names, wind_arrays)), "imu_cfg": self._imu_cfg, "imu": self._imu,
+            "xpos": d.xpos,
+            "xmat": d.xmat,
+            "xipos": d.xipos,
+            "xquat": d.xquat,
+            "cvel": d.cvel,
+            "subtree_com": d.subtree_com,
+            "qpos": d.qpos,
+            "qvel": d.qvel,
+            "ctrl": d.ctrl,
+            "xfrc": d.xfrc_applied,
+            "ids": self._ids,
+            "joints": self._joints,
+            "axes": self._axes,
+            "cp": self._cp,
+            "tables": self._tables,
+            "wind": self._wind,
+            "params": self._params,
+            "shape": self._shape,
+            "cmd": self._cmd,
+            "state": self._state,
+            "prev_am": self._prev_am,
+            "ch": self.channels,
+            "cycle": self._cycle,
+            "state_channels": STATE_CHANNELS.astype(np.int64),
+            "cycle_channels": CYCLE_CHANNELS.astype(np.int64),
+            "wpoints": self._points,
+            **dict(zip(names, wind_arrays)),
+            "imu_cfg": self._imu_cfg,
+            "imu": self._imu,
             "prof": self._prof,
-        }  # fmt: skip
-        self._head = (MJ_STEP1, MJ_STEP2, self.model._address, d._address, self._iargs,
-                      self._iout, *K.address_table(self._kernel_arrays))  # fmt: skip
+        }
+        self._head = (
+            MJ_STEP1,
+            MJ_STEP2,
+            self.model._address,
+            d._address,
+            self._iargs,
+            self._iout,
+            *K.address_table(self._kernel_arrays),
+        )
         self._movers = vehicle.scene is not None and bool(vehicle.scene.scene.dynamic)
         self._no_series = np.zeros((0, 3))
         self._series = self._no_series  # sampled ahead, rows for ticks from _series_tick
@@ -436,11 +481,23 @@ class Simulator:
         self.data.qvel[self.vehicle.joint_dof[:6]] = qd
         mujoco.mj_forward(self.model, self.data)
         d = self.data
-        K.imu_start(d.qpos, d.qvel, d.xmat, self.vehicle.body_fuselage,
-                    not self.vehicle.fixed_base, self._imu_cfg, self._imu)  # fmt: skip
+        K.imu_start(
+            d.qpos,
+            d.qvel,
+            d.xmat,
+            self.vehicle.body_fuselage,
+            not self.vehicle.fixed_base,
+            self._imu_cfg,
+            self._imu,
+        )
 
-    def perturb(self, *, mass_factor: float = 1.0, inertia_factor: float = 1.0,
-                servo_bandwidth_factor: float = 1.0) -> None:  # fmt: skip
+    def perturb(
+        self,
+        *,
+        mass_factor: float = 1.0,
+        inertia_factor: float = 1.0,
+        servo_bandwidth_factor: float = 1.0,
+    ) -> None:
         """Scale the fuselage's mass and rotational inertia and the wing servos' bandwidth
         (their stiffness by the factor squared, damping by the factor) in this simulator's
         model, for domain randomisation: the vehicle config keeps its nominal values. The
@@ -625,9 +682,16 @@ class Simulator:
             done, r, c = 0, rec_start, cyc_start
             while done < n_steps:
                 n = min(MOVER_STEPS, n_steps - done)
-                k, r, c = self.advance(n, record_every=record_every, rec_t=rec_t,
-                                       rec_rows=rec_rows, rec_start=r, cyc_t=cyc_t,
-                                       cyc_rows=cyc_rows, cyc_start=c)  # fmt: skip
+                k, r, c = self.advance(
+                    n,
+                    record_every=record_every,
+                    rec_t=rec_t,
+                    rec_rows=rec_rows,
+                    rec_start=r,
+                    cyc_t=cyc_t,
+                    cyc_rows=cyc_rows,
+                    cyc_start=c,
+                )
                 done += k
                 if k < n:  # a buffer is full or the state diverged
                     break
@@ -677,9 +741,11 @@ class Simulator:
         same shapes and strides needs only its start checked (~0.1 us, not 1.7)."""
         seen = self._checked[slot]
         if (
-            seen is None or seen[0] is not t or seen[1] is not rows
+            seen is None
+            or seen[0] is not t
+            or seen[1] is not rows
             or seen[2] != (t.shape, rows.shape, t.strides, rows.strides)
-        ):  # fmt: skip
+        ):
             _check_buffer(kind, t, rows, n_columns, start)
             self._checked[slot] = (t, rows, (t.shape, rows.shape, t.strides, rows.strides))
         elif not 0 <= start <= t.size:

@@ -373,9 +373,12 @@ def wing_motion(rows: np.ndarray) -> WingMotion:
 
 
 def hover_power(
-    vehicle: VehicleConfig, mean: CycleMean, command: WingbeatCommand, weight_n: float,
+    vehicle: VehicleConfig,
+    mean: CycleMean,
+    command: WingbeatCommand,
+    weight_n: float,
     air_density_kg_m3: float,
-) -> HoverPower:  # fmt: skip
+) -> HoverPower:
     """:class:`HoverPower` from the cycle means at the trim ``command``."""
     p = {c: float(mean.row[CYCLE_COLUMNS.index(c)]) for c in POWER_COLUMNS}
     aero = p["power_aero_l"] + p["power_aero_r"]
@@ -402,11 +405,14 @@ def _slopes(new: CycleMean, ref: CycleMean, delta: float, name: str) -> dict[str
     """``dFx_d<name>``, ``dFz_d<name>``, ``dMy_d<name>``: (new - ref) / delta."""
     return {
         f"d{load}_d{name}": float(
-            ((new.torque_nm if torque else new.force_n)[axis]
-             - (ref.torque_nm if torque else ref.force_n)[axis]) / delta
+            (
+                (new.torque_nm if torque else new.force_n)[axis]
+                - (ref.torque_nm if torque else ref.force_n)[axis]
+            )
+            / delta
         )
         for load, torque, axis in _LONGITUDINAL
-    }  # fmt: skip
+    }
 
 
 def control_derivatives(rig: TetheredRig, command: WingbeatCommand, at: CycleMean) -> dict:
@@ -515,9 +521,12 @@ class ForwardTrimResult:
 
 
 def flight_power(
-    vehicle: VehicleConfig, mean: CycleMean, command: WingbeatCommand, airspeed_m_s: float,
+    vehicle: VehicleConfig,
+    mean: CycleMean,
+    command: WingbeatCommand,
+    airspeed_m_s: float,
     air_density_kg_m3: float,
-) -> FlightPower:  # fmt: skip
+) -> FlightPower:
     """:class:`FlightPower` from the cycle means at the forward-flight trim ``command``."""
     p = {c: float(mean.row[CYCLE_COLUMNS.index(c)]) for c in POWER_COLUMNS}
     joints = {k.removeprefix("power_"): v for k, v in p.items() if not k.startswith("power_aero")}
@@ -564,11 +573,20 @@ def trim_forward(
     vehicle that cannot trim is reported (``trimmed`` false, ``status``, the numbers where
     it stopped), not raised.
     """
-    return trim_sweep(vehicle, [speed_m_s], start=start, dt_s=dt_s,
-                      air_density_kg_m3=air_density_kg_m3, gravity_m_s2=gravity_m_s2,
-                      tolerance=tolerance, max_iterations=max_iterations,
-                      max_tilt_deg=max_tilt_deg, derivatives=derivatives,
-                      tilt_target_deg=tilt_target_deg, sideways=sideways)[0]  # fmt: skip
+    return trim_sweep(
+        vehicle,
+        [speed_m_s],
+        start=start,
+        dt_s=dt_s,
+        air_density_kg_m3=air_density_kg_m3,
+        gravity_m_s2=gravity_m_s2,
+        tolerance=tolerance,
+        max_iterations=max_iterations,
+        max_tilt_deg=max_tilt_deg,
+        derivatives=derivatives,
+        tilt_target_deg=tilt_target_deg,
+        sideways=sideways,
+    )[0]
 
 
 def trim_sweep(
@@ -595,18 +613,36 @@ def trim_sweep(
     results: list[ForwardTrimResult] = []
     for speed in speeds_m_s:
         start = results[-1] if results else start
-        result = _trim_forward(rig, vehicle, float(speed), start, gravity_m_s2, tolerance,
-                               max_iterations, math.radians(max_tilt_deg), derivatives,
-                               target, sideways)  # fmt: skip
+        result = _trim_forward(
+            rig,
+            vehicle,
+            float(speed),
+            start,
+            gravity_m_s2,
+            tolerance,
+            max_iterations,
+            math.radians(max_tilt_deg),
+            derivatives,
+            target,
+            sideways,
+        )
         results.append(result)
     return results
 
 
 def _trim_forward(
-    rig: TetheredRig, vehicle: VehicleConfig, speed: float, start: ForwardTrimResult | None,
-    gravity_m_s2: float, tolerance: float, max_iterations: int, max_tilt: float,
-    derivatives: bool, tilt_target: float | None = None, sideways: bool = False,
-) -> ForwardTrimResult:  # fmt: skip
+    rig: TetheredRig,
+    vehicle: VehicleConfig,
+    speed: float,
+    start: ForwardTrimResult | None,
+    gravity_m_s2: float,
+    tolerance: float,
+    max_iterations: int,
+    max_tilt: float,
+    derivatives: bool,
+    tilt_target: float | None = None,
+    sideways: bool = False,
+) -> ForwardTrimResult:
     """:func:`trim_forward` on ``rig``; ``max_tilt`` and ``tilt_target`` [rad]."""
     t0 = time.perf_counter()
     rig.sideways = sideways
@@ -650,8 +686,10 @@ def _trim_forward(
             for j, k in enumerate(unknowns):
                 xk = x.copy()
                 xk[k] += steps[k]
-                rk, _ = residual(replace(cmd, amplitude_rad=xk[0], pitch_bias_rad=xk[3],
-                                         **{channel: xk[1]}), xk[2])  # fmt: skip
+                rk, _ = residual(
+                    replace(cmd, amplitude_rad=xk[0], pitch_bias_rad=xk[3], **{channel: xk[1]}),
+                    xk[2],
+                )
                 jac[:, j] = (rk - r) / steps[k]
             dx = np.clip(-np.linalg.solve(jac, r), -math.radians(10.0), math.radians(10.0))
             x[unknowns] += dx
@@ -756,9 +794,12 @@ def _trim_forward(
 
 
 def flight_derivatives(
-    rig: TetheredRig, command: WingbeatCommand, at: CycleMean, airspeed_m_s: float,
+    rig: TetheredRig,
+    command: WingbeatCommand,
+    at: CycleMean,
+    airspeed_m_s: float,
     tilt_rad: float,
-) -> dict[str, float]:  # fmt: skip
+) -> dict[str, float]:
     """:func:`control_derivatives` at the forward-flight state, plus central differences in
     tilt (``d*_dtilt``, per rad nose-down) and airspeed (``d*_dairspeed``, per m/s of flight
     speed along +x: the drag, lift and pitch-moment slopes) of ``Fx``, ``Fz``, ``My``."""

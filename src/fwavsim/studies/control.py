@@ -35,9 +35,18 @@ def channel_ranges(vehicle: dict) -> np.ndarray:
 def trim_vector(trim: dict) -> np.ndarray:
     """The hover trim command of meta.json's ``trim`` in COMMAND_COLUMNS order."""
     c = trim["command"]
-    return np.array([c["frequency_hz"], c["amplitude_rad"], c["differential_amplitude_rad"],
-                     c["bias_rad"], c["split_cycle"], c["differential_split_cycle"],
-                     c["pitch_bias_rad"], c["differential_pitch_bias_rad"]])  # fmt: skip
+    return np.array(
+        [
+            c["frequency_hz"],
+            c["amplitude_rad"],
+            c["differential_amplitude_rad"],
+            c["bias_rad"],
+            c["split_cycle"],
+            c["differential_split_cycle"],
+            c["pitch_bias_rad"],
+            c["differential_pitch_bias_rad"],
+        ]
+    )
 
 
 def control_metrics(ep: Episode, max_error_m: float = SUCCESS_MAX_ERROR_M) -> dict:
@@ -73,15 +82,29 @@ GUST_START_S = 4.0
 GUST_DURATION_S = 1.0
 
 
-def study_wind(speed_m_s: float, *, intensity: float = TURBULENCE_INTENSITY,
-               gust_fraction: float = GUST_FRACTION, onset_s: float = ONSET_S) -> dict:  # fmt: skip
+def study_wind(
+    speed_m_s: float,
+    *,
+    intensity: float = TURBULENCE_INTENSITY,
+    gust_fraction: float = GUST_FRACTION,
+    onset_s: float = ONSET_S,
+) -> dict:
     """The wind table of a cell of mean speed ``speed_m_s`` [m/s] (TOML-shaped)."""
-    turbulent = {"type": "fractal", "speed_m_s": speed_m_s, "direction_range_deg": [0.0, 360.0],
-                 "sigma_m_s": intensity * speed_m_s, "onset_s": onset_s}  # fmt: skip
+    turbulent = {
+        "type": "fractal",
+        "speed_m_s": speed_m_s,
+        "direction_range_deg": [0.0, 360.0],
+        "sigma_m_s": intensity * speed_m_s,
+        "onset_s": onset_s,
+    }
     if gust_fraction * speed_m_s <= 0.0:
         return turbulent
-    gust = {"start_s": GUST_START_S, "duration_s": GUST_DURATION_S,
-            "amplitude_m_s": gust_fraction * speed_m_s, "direction": [0.0, 1.0, 0.0]}  # fmt: skip
+    gust = {
+        "start_s": GUST_START_S,
+        "duration_s": GUST_DURATION_S,
+        "amplitude_m_s": gust_fraction * speed_m_s,
+        "direction": [0.0, 1.0, 0.0],
+    }
     return {"type": "sum", "fields": [turbulent, {"type": "gusts", "gusts": [gust]}]}
 
 
@@ -105,8 +128,16 @@ def control_cells(base: dict, controllers: list[str], winds: list[float], **wind
     from fwavsim.studies.runner import Cell
 
     return [
-        Cell({"controller": c, "wind_m_s": float(w)},
-             episode_from_dict({**base, "controller": controller_table(c),
-                                "wind": study_wind(float(w), **wind_options)}))
-        for c in controllers for w in winds
-    ]  # fmt: skip
+        Cell(
+            {"controller": c, "wind_m_s": float(w)},
+            episode_from_dict(
+                {
+                    **base,
+                    "controller": controller_table(c),
+                    "wind": study_wind(float(w), **wind_options),
+                }
+            ),
+        )
+        for c in controllers
+        for w in winds
+    ]

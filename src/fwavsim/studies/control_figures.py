@@ -196,14 +196,21 @@ def _paths_figure(w: float, at_wind: list[tuple[int, str, _Cell]]) -> Figure:
         outside = np.flatnonzero(np.any((xy < view_low) | (xy > view_high), axis=1))
         inside = xy if not len(outside) else xy[: outside[0]]
         if len(outside):  # drawn up to where it leaves the view, on the view's edge
-            label += (f", out of view from {run.t_s[outside[0]]:.2f} s, ends "
-                      f"{run.error[-1]:.3g} m off")  # fmt: skip
+            label += (
+                f", out of view from {run.t_s[outside[0]]:.2f} s, ends {run.error[-1]:.3g} m off"
+            )
             exit_xy = np.clip(xy[outside[0]], view_low, view_high)
             inside = np.vstack([inside, exit_xy])
         seen_low = np.minimum(seen_low, inside.min(axis=0))
         seen_high = np.maximum(seen_high, inside.max(axis=0))
-        ax.plot(inside[:, 0], inside[:, 1], "--" if _ended_early(run) else "-", color=color,
-                lw=1.1, label=label)  # fmt: skip
+        ax.plot(
+            inside[:, 0],
+            inside[:, 1],
+            "--" if _ended_early(run) else "-",
+            color=color,
+            lw=1.1,
+            label=label,
+        )
         if len(outside):
             ax.plot(*exit_xy, "D", color=color, ms=6, mec="k", mew=0.6, clip_on=False)
             marks.add("D")
@@ -215,10 +222,12 @@ def _paths_figure(w: float, at_wind: list[tuple[int, str, _Cell]]) -> Figure:
             ax.plot([], [], mark, color="0.3", label=text)
     pad = max(0.05 * float(np.max(seen_high - seen_low)), 0.05)
     # auto=None keeps autoscaling on, so that the equal aspect may widen these limits.
-    ax.set_xlim(max(seen_low[0] - pad, view_low[0]), min(seen_high[0] + pad, view_high[0]),
-                auto=None)  # fmt: skip
-    ax.set_ylim(max(seen_low[1] - pad, view_low[1]), min(seen_high[1] + pad, view_high[1]),
-                auto=None)  # fmt: skip
+    ax.set_xlim(
+        max(seen_low[0] - pad, view_low[0]), min(seen_high[0] + pad, view_high[0]), auto=None
+    )
+    ax.set_ylim(
+        max(seen_low[1] - pad, view_low[1]), min(seen_high[1] + pad, view_high[1]), auto=None
+    )
     ax.set_aspect("equal", adjustable="datalim")  # fills the layout's box
     ax.grid(alpha=0.3)
     fig.legend(loc="outside lower center", ncols=2, fontsize="small")
@@ -230,8 +239,12 @@ def _error_figure(w: float, at_wind: list[tuple[int, str, _Cell]]) -> Figure:
     mean over the seeds still flying with the min-max band, each early end marked."""
     fig = Figure(figsize=ERROR_SIZE_IN, layout="constrained")
     ax = fig.subplots()
-    ax.set(xlabel="time [s]", ylabel="|reference - position| [m]", yscale="log",
-           title=f"Tracking error, mean wind {w:g} m/s (mean over seeds, min-max band)")  # fmt: skip
+    ax.set(
+        xlabel="time [s]",
+        ylabel="|reference - position| [m]",
+        yscale="log",
+        title=f"Tracking error, mean wind {w:g} m/s (mean over seeds, min-max band)",
+    )
     if not any(r.drawn for _, _, cell in at_wind for r in cell.runs):
         _no_data(ax, "no episodes to draw")
         return fig
@@ -246,32 +259,50 @@ def _error_figure(w: float, at_wind: list[tuple[int, str, _Cell]]) -> Figure:
         for k, r in enumerate(runs):
             err[k, np.searchsorted(t, r.t_s)] = np.maximum(r.error, ERROR_FLOOR_M)
         label = f"{name} ({len(runs)} run{'s' if len(runs) > 1 else ''}{cell.note()})"
-        ax.fill_between(t, np.nanmin(err, axis=0), np.nanmax(err, axis=0), color=color,
-                        alpha=0.2, lw=0)  # fmt: skip
+        ax.fill_between(
+            t, np.nanmin(err, axis=0), np.nanmax(err, axis=0), color=color, alpha=0.2, lw=0
+        )
         ax.plot(t, np.nanmean(err, axis=0), color=color, lw=1.1, label=label)
         ended = [r for r in runs if _ended_early(r)]
-        ax.plot([r.t_s[-1] for r in ended], [max(r.error[-1], ERROR_FLOOR_M) for r in ended],
-                "x", color=color, ms=8, mew=2)  # fmt: skip
+        ax.plot(
+            [r.t_s[-1] for r in ended],
+            [max(r.error[-1], ERROR_FLOOR_M) for r in ended],
+            "x",
+            color=color,
+            ms=8,
+            mew=2,
+        )
     if any(_ended_early(r) for _, _, cell in at_wind for r in cell.runs if r.drawn):
         ax.plot([], [], "x", color="0.3", label="run ended early")
-    ax.axhline(SUCCESS_MAX_ERROR_M, color="0.4", ls=":", lw=1.0,
-               label=f"success bound {SUCCESS_MAX_ERROR_M:g} m")  # fmt: skip
+    ax.axhline(
+        SUCCESS_MAX_ERROR_M,
+        color="0.4",
+        ls=":",
+        lw=1.0,
+        label=f"success bound {SUCCESS_MAX_ERROR_M:g} m",
+    )
     ax.set_ylim(bottom=ERROR_FLOOR_M)
     ax.grid(alpha=0.3, which="both")
     fig.legend(loc="outside lower center", ncols=2, fontsize="small")
     return fig
 
 
-def _envelope_figure(controllers: list[str], winds: list[float],
-                     cells: dict[tuple[str, float], _Cell]) -> Figure:  # fmt: skip
+def _envelope_figure(
+    controllers: list[str], winds: list[float], cells: dict[tuple[str, float], _Cell]
+) -> Figure:
     """Success rate (failed runs count as unsuccessful) and RMSE (mean over the runs
     with one, min-max bars) against the mean wind, per controller."""
     fig = Figure(figsize=ENVELOPE_SIZE_IN, layout="constrained")
     rate_ax, rmse_ax = fig.subplots(1, 2)
-    rate_ax.set(xlabel="mean wind [m/s]", ylabel="success rate", ylim=(-0.05, 1.05),
-                title="Success rate")  # fmt: skip
-    rmse_ax.set(xlabel="mean wind [m/s]", ylabel="RMSE [m]", yscale="log",
-                title="Tracking RMSE (mean, min-max)")  # fmt: skip
+    rate_ax.set(
+        xlabel="mean wind [m/s]", ylabel="success rate", ylim=(-0.05, 1.05), title="Success rate"
+    )
+    rmse_ax.set(
+        xlabel="mean wind [m/s]",
+        ylabel="RMSE [m]",
+        yscale="log",
+        title="Tracking RMSE (mean, min-max)",
+    )
     for i, name in enumerate(controllers):
         color = f"C{i % 10}"
         ws, rates, rmse = [], [], []
@@ -283,8 +314,9 @@ def _envelope_figure(controllers: list[str], winds: list[float],
             ws.append(w)
             rates.append(np.mean([r.get("success") == "True" for r in cell.rows]))
             values = [float(r["rmse_m"]) for r in cell.rows if r.get("rmse_m")]
-            rmse.append([float(np.mean(values)), min(values), max(values)] if values
-                        else [math.nan] * 3)  # fmt: skip
+            rmse.append(
+                [float(np.mean(values)), min(values), max(values)] if values else [math.nan] * 3
+            )
             for word, n in cell.undrawn().items():
                 undrawn[word] += n
         rate_ax.plot(ws, rates, "o-", color=color, label=name + _note(undrawn))
@@ -292,8 +324,7 @@ def _envelope_figure(controllers: list[str], winds: list[float],
             mean, low, high = np.array(rmse).T
             # The mean of equal values may round a hair past them: no negative bar.
             bars = [np.maximum(mean - low, 0.0), np.maximum(high - mean, 0.0)]
-            rmse_ax.errorbar(ws, mean, yerr=bars, fmt="o-", color=color, capsize=3,
-                             label=name)  # fmt: skip
+            rmse_ax.errorbar(ws, mean, yerr=bars, fmt="o-", color=color, capsize=3, label=name)
     for ax in (rate_ax, rmse_ax):
         ax.set_xticks(winds)
         ax.grid(alpha=0.3, which="both")

@@ -43,8 +43,11 @@ from fwavsim.studies.sparse_conv import (
 )
 
 MODELS = ("pointpillars", "second", "centerpoint")
-LABELS = {"pointpillars": "PointPillars", "second": "SECOND",
-          "centerpoint": "CenterPoint (pillars)"}  # fmt: skip
+LABELS = {
+    "pointpillars": "PointPillars",
+    "second": "SECOND",
+    "centerpoint": "CenterPoint (pillars)",
+}
 
 
 @dataclass(frozen=True)
@@ -103,12 +106,14 @@ class PillarEncoder(nn.Module):
         uniq, inv = torch.unique(key, return_inverse=True)
         count = p.new_zeros(len(uniq)).index_add_(0, inv, p.new_ones(len(p)))
         mean = p.new_zeros(len(uniq), 3).index_add_(0, inv, p[:, :3]) / count[:, None]
-        centre = torch.stack([(ix.float() + 0.5) * g.voxel_m + g.lo[0],
-                              (iy.float() + 0.5) * g.voxel_m + g.lo[1]], 1)  # fmt: skip
+        centre = torch.stack(
+            [(ix.float() + 0.5) * g.voxel_m + g.lo[0], (iy.float() + 0.5) * g.voxel_m + g.lo[1]], 1
+        )
         feats = torch.cat([p, p[:, :3] - mean[inv], p[:, :2] - centre], 1)
         x = F.relu(self.norm(self.linear(feats)))
         pillar = x.new_full((len(uniq), self.channels), -torch.inf).scatter_reduce(
-            0, inv[:, None].expand(-1, self.channels), x, "amax")  # fmt: skip
+            0, inv[:, None].expand(-1, self.channels), x, "amax"
+        )
         canvas = x.new_zeros(len(points) * g.ny * g.nx, self.channels)
         canvas[uniq] = pillar
         return canvas.view(len(points), g.ny, g.nx, self.channels).permute(0, 3, 1, 2)
@@ -121,12 +126,22 @@ class SparseVoxelEncoder(nn.Module):
     def __init__(self, grid: Grid):
         super().__init__()
         self.grid = grid
-        self.layers = nn.ModuleList([
-            SubMConv3d(4, 16), SparseBatchNormReLU(16), SubMConv3d(16, 16), SparseBatchNormReLU(16),
-            SparseConv3d(16, 32, 3, (2, 1, 1), 1), SparseBatchNormReLU(32),
-            SubMConv3d(32, 32), SparseBatchNormReLU(32),
-            SparseConv3d(32, 64, 3, 2, 1), SparseBatchNormReLU(64),
-            SubMConv3d(64, 64), SparseBatchNormReLU(64)])  # fmt: skip
+        self.layers = nn.ModuleList(
+            [
+                SubMConv3d(4, 16),
+                SparseBatchNormReLU(16),
+                SubMConv3d(16, 16),
+                SparseBatchNormReLU(16),
+                SparseConv3d(16, 32, 3, (2, 1, 1), 1),
+                SparseBatchNormReLU(32),
+                SubMConv3d(32, 32),
+                SparseBatchNormReLU(32),
+                SparseConv3d(32, 64, 3, 2, 1),
+                SparseBatchNormReLU(64),
+                SubMConv3d(64, 64),
+                SparseBatchNormReLU(64),
+            ]
+        )
         shape = (grid.nz, grid.ny, grid.nx)
         for layer in self.layers:
             if isinstance(layer, SparseConv3d):
@@ -144,8 +159,15 @@ class SparseVoxelEncoder(nn.Module):
         uniq, inv = torch.unique(key, return_inverse=True)
         count = p.new_zeros(len(uniq)).index_add_(0, inv, p.new_ones(len(p)))
         feats = p.new_zeros(len(uniq), 4).index_add_(0, inv, p) / count[:, None]
-        coords = torch.stack([uniq // (g.nz * g.ny * g.nx), (uniq // (g.ny * g.nx)) % g.nz,
-                              (uniq // g.nx) % g.ny, uniq % g.nx], 1)  # fmt: skip
+        coords = torch.stack(
+            [
+                uniq // (g.nz * g.ny * g.nx),
+                (uniq // (g.ny * g.nx)) % g.nz,
+                (uniq // g.nx) % g.ny,
+                uniq % g.nx,
+            ],
+            1,
+        )
         x = SparseTensor(feats, coords, (g.nz, g.ny, g.nx), len(points))
         for layer in self.layers:
             x = layer(x)
@@ -156,8 +178,11 @@ class SparseVoxelEncoder(nn.Module):
 def _block(cin: int, cout: int, n: int, stride: int) -> nn.Sequential:
     layers = []
     for i in range(n):
-        layers += [nn.Conv2d(cin if i == 0 else cout, cout, 3, stride if i == 0 else 1, 1,
-                             bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]  # fmt: skip
+        layers += [
+            nn.Conv2d(cin if i == 0 else cout, cout, 3, stride if i == 0 else 1, 1, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(inplace=True),
+        ]
     return nn.Sequential(*layers)
 
 
@@ -169,10 +194,14 @@ class BEVBackbone(nn.Module):
         super().__init__()
         self.stage1 = _block(cin, width, 3, 1)
         self.stage2 = _block(width, 2 * width, 4, 2)
-        self.up1 = nn.Sequential(nn.Conv2d(width, width, 1, bias=False), nn.BatchNorm2d(width),
-                                 nn.ReLU(inplace=True))  # fmt: skip
-        self.up2 = nn.Sequential(nn.ConvTranspose2d(2 * width, width, 2, 2, bias=False),
-                                 nn.BatchNorm2d(width), nn.ReLU(inplace=True))  # fmt: skip
+        self.up1 = nn.Sequential(
+            nn.Conv2d(width, width, 1, bias=False), nn.BatchNorm2d(width), nn.ReLU(inplace=True)
+        )
+        self.up2 = nn.Sequential(
+            nn.ConvTranspose2d(2 * width, width, 2, 2, bias=False),
+            nn.BatchNorm2d(width),
+            nn.ReLU(inplace=True),
+        )
         self.out_channels = 2 * width
 
     def forward(self, x):
@@ -196,8 +225,9 @@ def _nearest_aligned(boxes: torch.Tensor) -> torch.Tensor:
     turned = torch.abs(torch.sin(boxes[:, 6])) > math.sqrt(0.5)
     dx = torch.where(turned, boxes[:, 4], boxes[:, 3])
     dy = torch.where(turned, boxes[:, 3], boxes[:, 4])
-    return torch.stack([boxes[:, 0] - dx / 2, boxes[:, 1] - dy / 2,
-                        boxes[:, 0] + dx / 2, boxes[:, 1] + dy / 2], 1)  # fmt: skip
+    return torch.stack(
+        [boxes[:, 0] - dx / 2, boxes[:, 1] - dy / 2, boxes[:, 0] + dx / 2, boxes[:, 1] + dy / 2], 1
+    )
 
 
 def _aligned_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -214,8 +244,9 @@ class AnchorHead(nn.Module):
 
     POS, NEG = 0.45, 0.3  # BEV IoU thresholds of positive and negative anchors
 
-    def __init__(self, cin: int, grid_shape, cell_m: float, lo, sizes: np.ndarray,
-                 z_centres: np.ndarray):  # fmt: skip
+    def __init__(
+        self, cin: int, grid_shape, cell_m: float, lo, sizes: np.ndarray, z_centres: np.ndarray
+    ):
         super().__init__()
         ny, nx = grid_shape
         n_classes = len(sizes)
@@ -235,8 +266,9 @@ class AnchorHead(nn.Module):
                 a[..., 6] = yaw
                 anchors.append(a)
         self.register_buffer("anchors", torch.stack(anchors, 2).view(-1, 7))  # (cells*A, 7)
-        self.register_buffer("anchor_class", torch.arange(n_classes).repeat_interleave(2)
-                             .repeat(ny * nx))  # fmt: skip
+        self.register_buffer(
+            "anchor_class", torch.arange(n_classes).repeat_interleave(2).repeat(ny * nx)
+        )
 
     def forward(self, x):
         b = x.shape[0]
@@ -266,10 +298,16 @@ class AnchorHead(nn.Module):
             g = boxes[arg[pos]]
             aa = a[pos]
             diag = torch.sqrt(aa[:, 3] ** 2 + aa[:, 4] ** 2)
-            reg_t[pos] = torch.stack([(g[:, 0] - aa[:, 0]) / diag, (g[:, 1] - aa[:, 1]) / diag,
-                                      (g[:, 2] - aa[:, 2]) / aa[:, 5],
-                                      *torch.log(g[:, 3:6] / aa[:, 3:6]).unbind(1),
-                                      torch.sin(g[:, 6] - aa[:, 6])], 1)  # fmt: skip
+            reg_t[pos] = torch.stack(
+                [
+                    (g[:, 0] - aa[:, 0]) / diag,
+                    (g[:, 1] - aa[:, 1]) / diag,
+                    (g[:, 2] - aa[:, 2]) / aa[:, 5],
+                    *torch.log(g[:, 3:6] / aa[:, 3:6]).unbind(1),
+                    torch.sin(g[:, 6] - aa[:, 6]),
+                ],
+                1,
+            )
             cls_t[pos] = 1.0
         return cls_t, care, reg_t, pos
 
@@ -281,8 +319,12 @@ class AnchorHead(nn.Module):
             n_pos = max(int(pos.sum()), 1)
             total = total + _focal(scores[i][care], cls_t[care]) / n_pos
             if pos.any():
-                total = total + 2.0 * F.smooth_l1_loss(deltas[i][pos], reg_t[pos], beta=1 / 9,
-                                                       reduction="sum") / n_pos  # fmt: skip
+                total = (
+                    total
+                    + 2.0
+                    * F.smooth_l1_loss(deltas[i][pos], reg_t[pos], beta=1 / 9, reduction="sum")
+                    / n_pos
+                )
         return total / len(targets)
 
     def decode(self, out, top: int = 300):
@@ -295,10 +337,16 @@ class AnchorHead(nn.Module):
             val, idx = s.topk(k)
             aa, dd = a[idx], d[idx]
             diag = torch.sqrt(aa[:, 3] ** 2 + aa[:, 4] ** 2)
-            boxes = torch.stack([aa[:, 0] + dd[:, 0] * diag, aa[:, 1] + dd[:, 1] * diag,
-                                 aa[:, 2] + dd[:, 2] * aa[:, 5],
-                                 *(aa[:, 3:6] * torch.exp(dd[:, 3:6].clamp(max=4))).unbind(1),
-                                 aa[:, 6] + torch.asin(dd[:, 6].clamp(-1, 1))], 1)  # fmt: skip
+            boxes = torch.stack(
+                [
+                    aa[:, 0] + dd[:, 0] * diag,
+                    aa[:, 1] + dd[:, 1] * diag,
+                    aa[:, 2] + dd[:, 2] * aa[:, 5],
+                    *(aa[:, 3:6] * torch.exp(dd[:, 3:6].clamp(max=4))).unbind(1),
+                    aa[:, 6] + torch.asin(dd[:, 6].clamp(-1, 1)),
+                ],
+                1,
+            )
             results.append((boxes, val, self.anchor_class[idx]))
         return results
 
@@ -310,8 +358,9 @@ class CenterHead(nn.Module):
     def __init__(self, cin: int, grid_shape, cell_m: float, lo, n_classes: int):
         super().__init__()
         self.grid_shape, self.cell, self.lo, self.n_classes = grid_shape, cell_m, lo, n_classes
-        self.shared = nn.Sequential(nn.Conv2d(cin, 64, 3, padding=1, bias=False),
-                                    nn.BatchNorm2d(64), nn.ReLU(inplace=True))  # fmt: skip
+        self.shared = nn.Sequential(
+            nn.Conv2d(cin, 64, 3, padding=1, bias=False), nn.BatchNorm2d(64), nn.ReLU(inplace=True)
+        )
         self.heat = nn.Conv2d(64, n_classes, 1)
         self.reg = nn.Conv2d(64, 8, 1)  # dx, dy, z, log l, log w, log h, sin 2y, cos 2y
         nn.init.constant_(self.heat.bias, -2.19)
@@ -354,9 +403,17 @@ class CenterHead(nn.Module):
             total = total + (pos_loss + neg_loss) / n_pos
             if len(boxes):
                 r = reg[i][:, iy, ix].T  # (k, 8)
-                t = torch.stack([fx - ix - 0.5, fy - iy - 0.5, boxes[:, 2],
-                                 *torch.log(boxes[:, 3:6]).unbind(1),
-                                 torch.sin(2 * boxes[:, 6]), torch.cos(2 * boxes[:, 6])], 1)  # fmt: skip
+                t = torch.stack(
+                    [
+                        fx - ix - 0.5,
+                        fy - iy - 0.5,
+                        boxes[:, 2],
+                        *torch.log(boxes[:, 3:6]).unbind(1),
+                        torch.sin(2 * boxes[:, 6]),
+                        torch.cos(2 * boxes[:, 6]),
+                    ],
+                    1,
+                )
                 total = total + 2.0 * F.l1_loss(r, t, reduction="sum") / n_pos
         return total / len(targets)
 
@@ -370,10 +427,16 @@ class CenterHead(nn.Module):
             c, rem = idx // (ny * nx), idx % (ny * nx)
             iy, ix = rem // nx, rem % nx
             rr = r[:, iy, ix].T
-            boxes = torch.stack([(ix + 0.5 + rr[:, 0]) * self.cell + self.lo[0],
-                                 (iy + 0.5 + rr[:, 1]) * self.cell + self.lo[1], rr[:, 2],
-                                 *torch.exp(rr[:, 3:6].clamp(max=4)).unbind(1),
-                                 0.5 * torch.atan2(rr[:, 6], rr[:, 7])], 1)  # fmt: skip
+            boxes = torch.stack(
+                [
+                    (ix + 0.5 + rr[:, 0]) * self.cell + self.lo[0],
+                    (iy + 0.5 + rr[:, 1]) * self.cell + self.lo[1],
+                    rr[:, 2],
+                    *torch.exp(rr[:, 3:6].clamp(max=4)).unbind(1),
+                    0.5 * torch.atan2(rr[:, 6], rr[:, 7]),
+                ],
+                1,
+            )
             results.append((boxes, val, c))
         return results
 

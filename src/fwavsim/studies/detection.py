@@ -97,9 +97,10 @@ def export_split(split_dir: Path, kitti_dir: Path) -> list[Path]:
     for k in range(len(dataset)):
         episode = dataset.episode(k)
         target = kitti_dir / episode.path.name
-        source = {"episode": str(episode.path.resolve()),
-                  "meta_sha256": hashlib.sha256((episode.path / "meta.json").read_bytes())
-                  .hexdigest()}  # fmt: skip
+        source = {
+            "episode": str(episode.path.resolve()),
+            "meta_sha256": hashlib.sha256((episode.path / "meta.json").read_bytes()).hexdigest(),
+        }
         stamp = target / "source.json"
         if not (stamp.is_file() and json.loads(stamp.read_text()) == source):
 
@@ -126,9 +127,14 @@ def read_kitti(training: Path) -> list[dict]:
             if fields and fields[0] in GROUPS:
                 boxes.append(label_box(fields))
                 labels.append(GROUPS[fields[0]])
-        frames.append({"points": points, "boxes": np.array(boxes).reshape(-1, 7),
-                       "labels": np.array(labels, np.int64),
-                       "frame": f"{training.parent.name}/{i}"})  # fmt: skip
+        frames.append(
+            {
+                "points": points,
+                "boxes": np.array(boxes).reshape(-1, 7),
+                "labels": np.array(labels, np.int64),
+                "frame": f"{training.parent.name}/{i}",
+            }
+        )
     return frames
 
 
@@ -179,8 +185,13 @@ def _augment(f: dict, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]
     return pts, boxes
 
 
-def nms(boxes: np.ndarray, scores: np.ndarray, iou: float = NMS_IOU,
-        keep: int = MAX_DETECTIONS, pre: int = PRE_NMS) -> np.ndarray:  # fmt: skip
+def nms(
+    boxes: np.ndarray,
+    scores: np.ndarray,
+    iou: float = NMS_IOU,
+    keep: int = MAX_DETECTIONS,
+    pre: int = PRE_NMS,
+) -> np.ndarray:
     """Indices kept by greedy non-maximum suppression at BEV IoU ``iou``, best first: at
     most ``keep`` of the ``pre`` best-scored. Each kept box's IoU is computed only with the
     boxes left whose footprints' circumcircles meet its own (an untrained detector emits
@@ -229,8 +240,10 @@ def score(model, frames: list[dict], s: DetSettings) -> dict:
     dets = detect(model, frames, s)
     result: dict = {"ap3d": {}, "ap_bev": {}, "objects": {}}
     for c, name in enumerate(GROUP_NAMES):
-        per = [Frame(f["boxes"][f["labels"] == c], d[c][0], d[c][1])
-               for f, d in zip(frames, dets, strict=True)]  # fmt: skip
+        per = [
+            Frame(f["boxes"][f["labels"] == c], d[c][0], d[c][1])
+            for f, d in zip(frames, dets, strict=True)
+        ]
         result["objects"][name] = int(sum(len(p.truth) for p in per))
         for key, kind in (("ap3d", "3d"), ("ap_bev", "bev")):
             ap = average_precision(per, 0.5, kind)
@@ -241,8 +254,9 @@ def score(model, frames: list[dict], s: DetSettings) -> dict:
     return result
 
 
-def train_model(name: str, data: dict, grid, s: DetSettings,
-                progress: Callable[[str], None] | None = None):  # fmt: skip
+def train_model(
+    name: str, data: dict, grid, s: DetSettings, progress: Callable[[str], None] | None = None
+):
     """Train detector ``name`` on ``data["train"]``; keep the checkpoint of best
     validation mean 3-D AP (the last without a val split); score the test sets. Returns
     its record and the model."""
@@ -270,8 +284,12 @@ def train_model(name: str, data: dict, grid, s: DetSettings,
                 p, b = _augment(train[i], rng)
                 keep = grid.inside(b[:, :3])  # turned off the grid: not a target
                 pts.append(torch.from_numpy(p).to(s.device))
-                targets.append((torch.from_numpy(b[keep]).float().to(s.device),
-                                torch.from_numpy(train[i]["labels"][keep]).to(s.device)))  # fmt: skip
+                targets.append(
+                    (
+                        torch.from_numpy(b[keep]).float().to(s.device),
+                        torch.from_numpy(train[i]["labels"][keep]).to(s.device),
+                    )
+                )
             loss = model.loss(model(pts), targets)
             opt.zero_grad()
             loss.backward()
@@ -279,8 +297,11 @@ def train_model(name: str, data: dict, grid, s: DetSettings,
             opt.step()
             sched.step()
             losses.append(loss.item())
-        row = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
-               "wall_s": time.perf_counter() - start}  # fmt: skip
+        row = {
+            "epoch": epoch + 1,
+            "train_loss": float(np.mean(losses)),
+            "wall_s": time.perf_counter() - start,
+        }
         if "val" in data:
             row["val_mean_ap3d"] = score(model, data["val"], s)["mean_ap3d"]
         curve.append(row)
@@ -288,10 +309,17 @@ def train_model(name: str, data: dict, grid, s: DetSettings,
         if "val" not in data or val >= best:  # a tie: the later, more trained epoch
             best, best_state, best_epoch = val, copy.deepcopy(model.state_dict()), epoch + 1
         if progress is not None:
-            progress(f"{name}: epoch {epoch + 1}/{s.epochs} loss {row['train_loss']:.3f}"
-                     + (f" val AP {val:.3f}" if "val" in data else ""))  # fmt: skip
-    record = {"curve": curve, "train_s": time.perf_counter() - start, "best_epoch": best_epoch,
-              "anchor_sizes_m": sizes.tolist(), "anchor_z_m": zs.tolist()}  # fmt: skip
+            progress(
+                f"{name}: epoch {epoch + 1}/{s.epochs} loss {row['train_loss']:.3f}"
+                + (f" val AP {val:.3f}" if "val" in data else "")
+            )
+    record = {
+        "curve": curve,
+        "train_s": time.perf_counter() - start,
+        "best_epoch": best_epoch,
+        "anchor_sizes_m": sizes.tolist(),
+        "anchor_z_m": zs.tolist(),
+    }
     if best_state is not None:
         model.load_state_dict(best_state)
     for test in TEST_SETS:
@@ -301,8 +329,9 @@ def train_model(name: str, data: dict, grid, s: DetSettings,
     frame = data["test" if "test" in data else "train"][0]
     # CPU inference, whatever device trained the model; on another device, its time too.
     cpu = torch.device(s.device).type == "cpu"
-    record["infer_ms"] = _infer_ms(model if cpu else copy.deepcopy(model).cpu(), frame,
-                                   s.timing_runs, "cpu")  # fmt: skip
+    record["infer_ms"] = _infer_ms(
+        model if cpu else copy.deepcopy(model).cpu(), frame, s.timing_runs, "cpu"
+    )
     if not cpu:
         record["device_ms"] = _infer_ms(model, frame, s.timing_runs, s.device)
     return record, model
@@ -318,9 +347,15 @@ def _infer_ms(model, frame: dict, runs: int, device) -> float:
     return median_ms(lambda: model.decode(model(pts)), runs, device)
 
 
-def run_detection(data_dir: str | Path, out_dir: str | Path, models: list[str],
-                  s: DetSettings, progress: Callable[[str], None] | None = None, *,
-                  resume: bool = False) -> dict:  # fmt: skip
+def run_detection(
+    data_dir: str | Path,
+    out_dir: str | Path,
+    models: list[str],
+    s: DetSettings,
+    progress: Callable[[str], None] | None = None,
+    *,
+    resume: bool = False,
+) -> dict:
     """The study on the perception dataset ``data_dir``; writes OUT's files and returns
     ``results.json``'s content. ``resume``: keep the models an interrupted run of the same
     study finished (:func:`~fwavsim.studies.runner.train_models`)."""
@@ -330,8 +365,10 @@ def run_detection(data_dir: str | Path, out_dir: str | Path, models: list[str],
 
     unknown = [m for m in models if m not in MODELS]
     if unknown:
-        raise ValueError(f"unknown model(s) {unknown}: choose from {', '.join(MODELS)}"
-                         " (PV-RCNN is not implemented: docs/perception.md)")  # fmt: skip
+        raise ValueError(
+            f"unknown model(s) {unknown}: choose from {', '.join(MODELS)}"
+            " (PV-RCNN is not implemented: docs/perception.md)"
+        )
     data_dir, out_dir = Path(data_dir), Path(out_dir)
     splits = read_splits(data_dir)["splits"]
     if "train" not in splits:
@@ -344,16 +381,22 @@ def run_detection(data_dir: str | Path, out_dir: str | Path, models: list[str],
         if name in splits:
             if progress is not None:
                 progress(f"detection: exporting and reading {name}")
-            data[name] = load_split(data_dir / splits[name]["directory"],
-                                    out_dir / "kitti" / name, grid, s.max_scans)  # fmt: skip
+            data[name] = load_split(
+                data_dir / splits[name]["directory"], out_dir / "kitti" / name, grid, s.max_scans
+            )
     results = {
-        "study": "detection", "data": str(data_dir),
+        "study": "detection",
+        "data": str(data_dir),
         "scans": {k: len(v) for k, v in data.items()},
-        "objects": {k: {n: int(sum((f["labels"] == c).sum() for f in v))
-                        for c, n in enumerate(GROUP_NAMES)} for k, v in data.items()},
-        "grid": asdict(grid), "settings": asdict(s), "models": {},
+        "objects": {
+            k: {n: int(sum((f["labels"] == c).sum() for f in v)) for c, n in enumerate(GROUP_NAMES)}
+            for k, v in data.items()
+        },
+        "grid": asdict(grid),
+        "settings": asdict(s),
+        "models": {},
         "machine": machine_info(s.device),
-    }  # fmt: skip
+    }
 
     def train(name: str) -> tuple[dict, object]:
         record, model = train_model(name, data, grid, s, progress)
@@ -362,12 +405,22 @@ def run_detection(data_dir: str | Path, out_dir: str | Path, models: list[str],
 
     def write(results: dict) -> None:
         write_file(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
-        write_file(out_dir / "learning_curves.png", lambda p: learning_curves(
-            p, results, "val_mean_ap3d", "validation mean AP|R40 (3-D IoU 0.5) [%]",
-            "training loss"))  # fmt: skip
+        write_file(
+            out_dir / "learning_curves.png",
+            lambda p: learning_curves(
+                p,
+                results,
+                "val_mean_ap3d",
+                "validation mean AP|R40 (3-D IoU 0.5) [%]",
+                "training loss",
+            ),
+        )
 
-    bev = (("bev_{}.png", lambda p, m, n: _bev(p, m, data["test"], s, grid, n))
-           if "test" in data else None)  # fmt: skip
+    bev = (
+        ("bev_{}.png", lambda p, m, n: _bev(p, m, data["test"], s, grid, n))
+        if "test" in data
+        else None
+    )
     train_models(out_dir, results, models, train, bev, write, resume=resume, progress=progress)
     return results
 
@@ -388,9 +441,11 @@ def table_markdown(results: dict) -> str:
             cells += [percent(m["mean_ap3d"]), percent(m["mean_ap_bev"])]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
-    lines.append("AP|R40 at IoU 0.5 [%]; scans: " + ", ".join(
-        f"{k} {v}" for k, v in results["scans"].items())
-        + f"; {results['settings']['epochs']} epochs.")  # fmt: skip
+    lines.append(
+        "AP|R40 at IoU 0.5 [%]; scans: "
+        + ", ".join(f"{k} {v}" for k, v in results["scans"].items())
+        + f"; {results['settings']['epochs']} epochs."
+    )
     return "\n".join(lines) + "\n"
 
 
@@ -415,10 +470,15 @@ def _bev(path: Path, model, frames: list[dict], s: DetSettings, grid, name: str)
             ax.plot(*poly.exterior.xy, color=colours[c], lw=2)
         for poly in bev_polygons(dets[c][0]):
             ax.plot(*poly.exterior.xy, color=colours[c], lw=1, ls="--")
-    ax.set(xlim=(grid.lo[0], grid.hi[0]), ylim=(grid.lo[1], grid.hi[1]), aspect="equal",
-           xlabel="x [m]", ylabel="y [m]",
-           title=f"{name}, {frame['frame']}: truth (solid), detections (dashed)\n"
-           + ", ".join(f"{n}: {col[4:]}" for n, col in zip(GROUP_NAMES, colours, strict=True)))  # fmt: skip
+    ax.set(
+        xlim=(grid.lo[0], grid.hi[0]),
+        ylim=(grid.lo[1], grid.hi[1]),
+        aspect="equal",
+        xlabel="x [m]",
+        ylabel="y [m]",
+        title=f"{name}, {frame['frame']}: truth (solid), detections (dashed)\n"
+        + ", ".join(f"{n}: {col[4:]}" for n, col in zip(GROUP_NAMES, colours, strict=True)),
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100, metadata=PNG_METADATA)
     plt.close(fig)

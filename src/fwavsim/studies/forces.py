@@ -58,8 +58,12 @@ from fwavsim.studies.forces_data import (
 from fwavsim.studies.runner import changed_keys, machine_info, median_ms, write_file
 
 MODELS = ("pinn", "mlp", "quasi-steady", "residual")
-LABELS = {"pinn": "PINN (paper)", "mlp": "MLP, no physics terms",
-          "quasi-steady": "quasi-steady formula, fitted", "residual": "formula + residual MLP"}  # fmt: skip
+LABELS = {
+    "pinn": "PINN (paper)",
+    "mlp": "MLP, no physics terms",
+    "quasi-steady": "quasi-steady formula, fitted",
+    "residual": "formula + residual MLP",
+}
 CONSTRAINT_WEIGHT = 0.1
 SMOOTHNESS_WEIGHT = 0.01
 
@@ -83,8 +87,13 @@ def constraint_penalty(prediction, env):
     (n, 4) in TARGETS order, ``env`` (n, 2)): zero inside the envelope."""
     import torch
 
-    force = torch.stack([torch.hypot(prediction[:, 0], prediction[:, 1]),
-                         torch.hypot(prediction[:, 2], prediction[:, 3])], 1)  # fmt: skip
+    force = torch.stack(
+        [
+            torch.hypot(prediction[:, 0], prediction[:, 1]),
+            torch.hypot(prediction[:, 2], prediction[:, 3]),
+        ],
+        1,
+    )
     drag = torch.relu(-prediction[:, 1::2])  # a negative drag violates the envelope too
     return (torch.relu(force - env) ** 2 + drag**2).mean()
 
@@ -104,9 +113,15 @@ def _network(inputs: int, physics: bool):
 
         def __init__(self):
             super().__init__()
-            self.body = nn.Sequential(nn.Linear(inputs, 64), nn.SiLU(), nn.Linear(64, 64),
-                                      nn.SiLU(), nn.Linear(64, 64), nn.SiLU(),
-                                      nn.Linear(64, 4))  # fmt: skip
+            self.body = nn.Sequential(
+                nn.Linear(inputs, 64),
+                nn.SiLU(),
+                nn.Linear(64, 64),
+                nn.SiLU(),
+                nn.Linear(64, 64),
+                nn.SiLU(),
+                nn.Linear(64, 4),
+            )
             self.physics = physics
 
         def forward(self, x, env=None):
@@ -167,9 +182,15 @@ class Surrogate:
         return out if base is None else out + base
 
 
-def train(name: str, data: ForceSet, val: ForceSet, geometry: WingGeometry,
-          formula: QuasiSteady, settings: ForceSettings,
-          progress: Callable[[str], None] | None = None) -> tuple[Surrogate, list[dict]]:  # fmt: skip
+def train(
+    name: str,
+    data: ForceSet,
+    val: ForceSet,
+    geometry: WingGeometry,
+    formula: QuasiSteady,
+    settings: ForceSettings,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[Surrogate, list[dict]]:
     """Train model ``name`` (pinn, mlp or residual) on ``data``; the surrogate of the best
     validation MSE and its learning curve (``step``, ``train_loss``, ``val_rmse``)."""
     import torch
@@ -196,8 +217,11 @@ def train(name: str, data: ForceSet, val: ForceSet, geometry: WingGeometry,
         out = model.net(x[idx], env[idx])
         loss = torch.mean((out - y[idx]) ** 2)
         if physics:
-            loss = (loss + CONSTRAINT_WEIGHT * constraint_penalty(out, env[idx])
-                    + SMOOTHNESS_WEIGHT * smoothness_penalty(out[:pairs], out[pairs:]))  # fmt: skip
+            loss = (
+                loss
+                + CONSTRAINT_WEIGHT * constraint_penalty(out, env[idx])
+                + SMOOTHNESS_WEIGHT * smoothness_penalty(out[:pairs], out[pairs:])
+            )
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -223,8 +247,11 @@ def _median_us(call: Callable[[], object], runs: int) -> float:
 
 def _numpy_mlp(net) -> Callable[[np.ndarray], np.ndarray]:
     """The network's linear layers as a NumPy forward pass (SiLU between them)."""
-    layers = [(m.weight.detach().numpy().astype(np.float64), m.bias.detach().numpy()
-               .astype(np.float64)) for m in net.body if hasattr(m, "weight")]  # fmt: skip
+    layers = [
+        (m.weight.detach().numpy().astype(np.float64), m.bias.detach().numpy().astype(np.float64))
+        for m in net.body
+        if hasattr(m, "weight")
+    ]
 
     def forward(z: np.ndarray) -> np.ndarray:
         for k, (w, b) in enumerate(layers):
@@ -241,9 +268,11 @@ def surrogate_cost_us(model: Surrogate, x: np.ndarray, runs: int) -> dict:
     (``torch_batch1_us``), per sample of a batch of 4096 (``torch_per_sample_us``), and
     the bare network in NumPy at batch 1 (``numpy_net_batch1_us``)."""
     one, many = x[:1], x[np.arange(4096) % len(x)]
-    cost = {"torch_batch1_us": _median_us(lambda: model.predict(one), runs),
-            "torch_per_sample_us": _median_us(lambda: model.predict(many),
-                                              max(3, runs // 200)) / len(many)}  # fmt: skip
+    cost = {
+        "torch_batch1_us": _median_us(lambda: model.predict(one), runs),
+        "torch_per_sample_us": _median_us(lambda: model.predict(many), max(3, runs // 200))
+        / len(many),
+    }
     if model.net is not None:
         forward, z = _numpy_mlp(model.net), model.features(one).astype(np.float64)
         cost["numpy_net_batch1_us"] = _median_us(lambda: forward(z), runs)
@@ -266,13 +295,20 @@ def kernel_cost_us(vehicle_cfg, runs: int) -> dict:
     wing, aero = vehicle_cfg.wing, vehicle_cfg.aero
     planform = wing_planform(wing)
     args = strip_kernel_args(
-        planform, aero.n_strips, np.eye(3), (0.0, 0.0, 120.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0),
-        aero.model, rotational=aero.rotational,
+        planform,
+        aero.n_strips,
+        np.eye(3),
+        (0.0, 0.0, 120.0),
+        (0.0, 0.0, 0.0),
+        (1.0, 0.0, 0.0),
+        aero.model,
+        rotational=aero.rotational,
         added_mass=aero.added_mass_model if aero.added_mass else None,
         prev=np.zeros(B.history_size(aero.n_strips)),
-        pitch_axis=wing.pitch_axis_chord_fraction, cp_fraction=vehicle_cfg.cp_chord_fraction,
+        pitch_axis=wing.pitch_axis_chord_fraction,
+        cp_fraction=vehicle_cfg.cp_chord_fraction,
         coefficients=(aero.cl_max, aero.cd_min, aero.cd_max),
-    )  # fmt: skip
+    )
 
     @njit(cache=True)
     def evaluations(n, a):
@@ -312,13 +348,16 @@ def episode_metrics(ep) -> dict:
     from fwavsim.studies.forces_data import episode_samples
 
     s = episode_samples(ep, 0.0)
-    return {"frequency_hz": float(np.median(s["x"][:, -1])),
-            "air_speed_m_s": float(np.mean(np.linalg.norm(s["x"][:, 12:15], axis=1))),
-            "samples": len(s["y"])}  # fmt: skip
+    return {
+        "frequency_hz": float(np.median(s["x"][:, -1])),
+        "air_speed_m_s": float(np.mean(np.linalg.norm(s["x"][:, 12:15], axis=1))),
+        "samples": len(s["y"]),
+    }
 
 
-def generate_force_data(base: dict, out: Path, data: ForceData, *, workers: int = 1,
-                        resume: bool = False, progress=None) -> dict[str, list]:  # fmt: skip
+def generate_force_data(
+    base: dict, out: Path, data: ForceData, *, workers: int = 1, resume: bool = False, progress=None
+) -> dict[str, list]:
     """Fly the study's episodes into ``out/episodes/{train,test}`` (study cells, so they
     run in parallel, resume and are deterministic per seed); the complete episodes of
     each split as ``{split: [(cell, episode directory), ...]}`` and the runs' rows."""
@@ -334,14 +373,23 @@ def generate_force_data(base: dict, out: Path, data: ForceData, *, workers: int 
         chosen = [
             (spec, cell) for spec, cell in cells if (spec.split == "train") == (group == "train")
         ]
-        result = run_study([c for _, c in chosen], out / "episodes" / group, seeds=count,
-                           metrics=episode_metrics, workers=workers, resume=resume,
-                           progress=progress)  # fmt: skip
+        result = run_study(
+            [c for _, c in chosen],
+            out / "episodes" / group,
+            seeds=count,
+            metrics=episode_metrics,
+            workers=workers,
+            resume=resume,
+            progress=progress,
+        )
         rows += result.rows
         for spec, cell in chosen:
             dataset = open_dataset(out / "episodes" / group / "cells" / cell.slug)
-            done = sorted((e["index"], e["directory"]) for e in dataset.manifest["episodes"]
-                          if e["status"] == "complete")  # fmt: skip
+            done = sorted(
+                (e["index"], e["directory"])
+                for e in dataset.manifest["episodes"]
+                if e["status"] == "complete"
+            )
             for index, directory in done:
                 split = spec.split
                 if split == "train" and index >= count - data.val:
@@ -350,9 +398,17 @@ def generate_force_data(base: dict, out: Path, data: ForceData, *, workers: int 
     return {"splits": splits, "rows": rows}
 
 
-def run_forces(base: dict, out: str | Path, data: ForceData, settings: ForceSettings, *,
-               models=MODELS, workers: int = 1, resume: bool = False,
-               progress: Callable[[str], None] | None = None) -> dict:  # fmt: skip
+def run_forces(
+    base: dict,
+    out: str | Path,
+    data: ForceData,
+    settings: ForceSettings,
+    *,
+    models=MODELS,
+    workers: int = 1,
+    resume: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
     """The whole study into ``out`` (module docstring): episodes, samples at both rates,
     the aliasing analysis, every model trained at both rates and scored on the dense test
     splits, costs; ``results.json``, ``table.md`` and the figures. Returns the results.
@@ -373,44 +429,66 @@ def run_forces(base: dict, out: str | Path, data: ForceData, settings: ForceSett
     if settings.threads:
         torch.set_num_threads(settings.threads)
     started = time.perf_counter()
-    flown = generate_force_data(base, out, data, workers=workers, resume=resume,
-                                progress=lambda e: say(f"episode {e['index']} {e['status']}"))  # fmt: skip
+    flown = generate_force_data(
+        base,
+        out,
+        data,
+        workers=workers,
+        resume=resume,
+        progress=lambda e: say(f"episode {e['index']} {e['status']}"),
+    )
     splits = flown["splits"]
     for name in ("train", "val", *TEST_SETS):
         if not splits[name]:
-            raise ValueError(f"no complete episode in the {name} split (see "
-                             f"{out / 'episodes'}/*/results.csv)")  # fmt: skip
+            raise ValueError(
+                f"no complete episode in the {name} split (see {out / 'episodes'}/*/results.csv)"
+            )
     first = Episode(splits["train"][0][1])
     vehicle = VehicleConfig.model_validate(first.meta["config"]["vehicle"])
     sim = first.meta["config"]["sim"]
     geometry = WingGeometry.of(vehicle, sim["air_density_kg_m3"], sim["gravity_m_s2"])
     rate_hz = float(first.meta["config"]["logging"]["state_rate_hz"])
     every = round(rate_hz / PAPER_RATE_HZ)
-    samples = {name: [(f"{cell}/{path.name}", episode_samples(Episode(path), data.skip_s))
-                      for cell, path in splits[name]] for name in splits}  # fmt: skip
+    samples = {
+        name: [
+            (f"{cell}/{path.name}", episode_samples(Episode(path), data.skip_s))
+            for cell, path in splits[name]
+        ]
+        for name in splits
+    }
     generation_s = time.perf_counter() - started
-    sets = {rate: {name: build_set(samples[name], step) for name in splits}
-            for rate, step in (("dense", 1), ("50hz", every))}  # fmt: skip
+    sets = {
+        rate: {name: build_set(samples[name], step) for name in splits}
+        for rate, step in (("dense", 1), ("50hz", every))
+    }
     results: dict = {
         "complete": False,
         "data": {
-            "vehicle": vehicle.name, "weight_n": geometry.weight_n,
-            "dense_rate_hz": rate_hz, "paper_rate_hz": rate_hz / every,
+            "vehicle": vehicle.name,
+            "weight_n": geometry.weight_n,
+            "dense_rate_hz": rate_hz,
+            "paper_rate_hz": rate_hz / every,
             "episodes": {k: len(v) for k, v in splits.items()},
             "samples": {rate: {k: len(v) for k, v in s.items()} for rate, s in sets.items()},
             "frequency_hz": {k: _range(v.x[:, -1]) for k, v in sets["dense"].items()},
-            "air_speed_m_s": {k: _range(np.linalg.norm(v.x[:, 12:15], axis=1))
-                              for k, v in sets["dense"].items()},
-            "outside_envelope": {k: outside_envelope(v.y, envelope(v.x, geometry))
-                                 for k, v in sets["dense"].items()},
-            "settings": asdict(data), "generation_s": generation_s,
+            "air_speed_m_s": {
+                k: _range(np.linalg.norm(v.x[:, 12:15], axis=1)) for k, v in sets["dense"].items()
+            },
+            "outside_envelope": {
+                k: outside_envelope(v.y, envelope(v.x, geometry)) for k, v in sets["dense"].items()
+            },
+            "settings": asdict(data),
+            "generation_s": generation_s,
         },
-        "settings": asdict(settings), "machine": machine_info(), "geometry": asdict(geometry),
-        "aliasing": aliasing([s for _, s in samples["test_frequency"] + samples["test_wind"]],
-                             every, rate_hz),
+        "settings": asdict(settings),
+        "machine": machine_info(),
+        "geometry": asdict(geometry),
+        "aliasing": aliasing(
+            [s for _, s in samples["test_frequency"] + samples["test_wind"]], every, rate_hz
+        ),
         "kernel_us": kernel_cost_us(vehicle, settings.timing_runs),
         "models": {},
-    }  # fmt: skip
+    }
     kept, earlier_s = _trained_before(out, results, say) if resume else ({}, 0.0)
     results["resumed"] = []
     trained: dict = {}
@@ -421,33 +499,50 @@ def run_forces(base: dict, out: str | Path, data: ForceData, settings: ForceSett
             key = f"{name}@{rate}"
             t0 = time.perf_counter()
             if name == "quasi-steady":
-                model, curve = Surrogate(name, geometry, Standardiser(train_set.x),
-                                         formula=formula), []  # fmt: skip
+                model, curve = (
+                    Surrogate(name, geometry, Standardiser(train_set.x), formula=formula),
+                    [],
+                )
             elif key in kept:
-                model = _load_network(out, key, name, geometry, Standardiser(train_set.x),
-                                      formula)  # fmt: skip
+                model = _load_network(out, key, name, geometry, Standardiser(train_set.x), formula)
                 results["resumed"].append(key)
                 say(f"{key}: kept from the earlier run")
             else:
-                model, curve = train(name, train_set, val_set, geometry, formula, settings,
-                                     lambda m, r=rate: say(f"{r} {m}"))  # fmt: skip
-                write_file(out / "models" / f"{key}.pt",
-                           lambda p, m=model: torch.save(m.net.state_dict(), p))  # fmt: skip
+                model, curve = train(
+                    name,
+                    train_set,
+                    val_set,
+                    geometry,
+                    formula,
+                    settings,
+                    lambda m, r=rate: say(f"{r} {m}"),
+                )
+                write_file(
+                    out / "models" / f"{key}.pt",
+                    lambda p, m=model: torch.save(m.net.state_dict(), p),
+                )
             train_s = time.perf_counter() - t0
             # Scored from the model in hand, a kept one too (its weights as saved).
-            scores = {t: r2_rmse(sets["dense"][t].y, model.predict(sets["dense"][t].x))
-                      for t in TEST_SETS}  # fmt: skip
+            scores = {
+                t: r2_rmse(sets["dense"][t].y, model.predict(sets["dense"][t].x)) for t in TEST_SETS
+            }
             val_score = r2_rmse(sets["dense"]["val"].y, model.predict(sets["dense"]["val"].x))
             if key in kept:  # its training: the earlier run's curve, time and cost
                 record = {**kept[key], "scores": scores, "val": val_score}
             else:
                 record = {
-                    "model": name, "label": LABELS[name], "rate": rate, "scores": scores,
-                    "val": val_score, "curve": curve, "train_s": train_s,
-                    "cost": surrogate_cost_us(model, sets["dense"]["train"].x,
-                                              settings.timing_runs),
+                    "model": name,
+                    "label": LABELS[name],
+                    "rate": rate,
+                    "scores": scores,
+                    "val": val_score,
+                    "curve": curve,
+                    "train_s": train_s,
+                    "cost": surrogate_cost_us(
+                        model, sets["dense"]["train"].x, settings.timing_runs
+                    ),
                     **({"coefficients": formula.coefficients} if name == "quasi-steady" else {}),
-                }  # fmt: skip
+                }
             results["models"][key] = record
             trained[key] = model
             results["wall_s"] = earlier_s + time.perf_counter() - started
@@ -459,8 +554,9 @@ def run_forces(base: dict, out: str | Path, data: ForceData, settings: ForceSett
     return results
 
 
-def _trained_before(out: Path, results: dict, say: Callable[[str], None]
-                   ) -> tuple[dict[str, dict], float]:  # fmt: skip
+def _trained_before(
+    out: Path, results: dict, say: Callable[[str], None]
+) -> tuple[dict[str, dict], float]:
     """For --resume: the records of the networks an earlier run into ``out`` trained and
     saved (``models/<model>@<rate>.pt``), and its wall time [s]; none where that run had
     other data, settings or geometry (its flights are still reused, its models not)."""
@@ -480,13 +576,22 @@ def _trained_before(out: Path, results: dict, say: Callable[[str], None]
     if changed:
         say(f"every model trained again: the earlier run had other {', '.join(changed)}")
         return {}, 0.0
-    kept = {key: r for key, r in earlier.get("models", {}).items()
-            if r.get("model") != "quasi-steady" and (out / "models" / f"{key}.pt").is_file()}  # fmt: skip
+    kept = {
+        key: r
+        for key, r in earlier.get("models", {}).items()
+        if r.get("model") != "quasi-steady" and (out / "models" / f"{key}.pt").is_file()
+    }
     return kept, float(earlier.get("wall_s", 0.0))
 
 
-def _load_network(out: Path, key: str, name: str, geometry: WingGeometry, scale: Standardiser,
-                  formula: QuasiSteady) -> Surrogate:  # fmt: skip
+def _load_network(
+    out: Path,
+    key: str,
+    name: str,
+    geometry: WingGeometry,
+    scale: Standardiser,
+    formula: QuasiSteady,
+) -> Surrogate:
     """The surrogate ``key`` (``<model>@<rate>``) from the weights an earlier run saved."""
     import torch
 
@@ -518,8 +623,11 @@ def table_markdown(results: dict) -> str:
         cells = [r["label"], r["rate"]]
         for t in TEST_SETS:
             s = r["scores"][t]
-            cells += [f"{s['mean']['r2']:.3f}", *(f"{s[n]['r2']:.3f}" for n in TARGETS),
-                      f"{100 * s['mean']['rmse']:.1f}"]  # fmt: skip
+            cells += [
+                f"{s['mean']['r2']:.3f}",
+                *(f"{s[n]['r2']:.3f}" for n in TARGETS),
+                f"{100 * s['mean']['rmse']:.1f}",
+            ]
         cells += [f"{r['cost']['torch_batch1_us']:.1f}", f"{r['cost']['torch_per_sample_us']:.3f}"]
         lines.append("| " + " | ".join(cells) + " |")
     a = results.get("aliasing") or {}

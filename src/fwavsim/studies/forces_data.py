@@ -95,10 +95,15 @@ def force_cells(base: dict, specs=CELLS) -> list[tuple[CellSpec, Cell]]:
     cells = []
     for k, spec in enumerate(specs):
         seed = int(np.random.SeedSequence([base["seed"], k]).generate_state(1, np.uint64)[0] >> 1)
-        data = {**base, "seed": seed,
-                "randomize": {**base.get("randomize", {}),
-                              "wingbeat_frequency_hz": list(spec.frequency_hz)},
-                "wind": {**base["wind"], "speed_range_m_s": list(spec.wind_m_s)}}  # fmt: skip
+        data = {
+            **base,
+            "seed": seed,
+            "randomize": {
+                **base.get("randomize", {}),
+                "wingbeat_frequency_hz": list(spec.frequency_hz),
+            },
+            "wind": {**base["wind"], "speed_range_m_s": list(spec.wind_m_s)},
+        }
         cells.append((spec, Cell({"cell": spec.name}, episode_from_dict(data))))
     return cells
 
@@ -106,11 +111,14 @@ def force_cells(base: dict, specs=CELLS) -> list[tuple[CellSpec, Cell]]:
 def _body_rotations(state: dict) -> np.ndarray:
     """World-from-body rotation matrices (n, 3, 3) of the logged unit quaternions."""
     w, x, y, z = (state[c] for c in ("qw", "qx", "qy", "qz"))
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], 1)  # fmt: skip
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        1,
+    )
 
 
 def episode_samples(ep: Episode, skip_s: float) -> dict[str, np.ndarray]:
@@ -129,13 +137,19 @@ def episode_samples(ep: Episode, skip_s: float) -> dict[str, np.ndarray]:
         air = np.einsum("nij,nj->ni", rot_t, wind - velocity)
         columns += [air[:, 0], air[:, 1], air[:, 2]]
     columns.append(frequency)
-    drag = [np.linalg.norm(np.column_stack([state[f"drag_{w}_{i}"] for i in "xyz"]), axis=1)
-            for w in "lr"]  # fmt: skip
+    drag = [
+        np.linalg.norm(np.column_stack([state[f"drag_{w}_{i}"] for i in "xyz"]), axis=1)
+        for w in "lr"
+    ]
     y = np.column_stack([state["signed_lift_l"], drag[0], state["signed_lift_r"], drag[1]])
     keep = t >= skip_s
-    return {"x": np.column_stack(columns)[keep], "y": y[keep] / weight,
-            "t_us": state["t_us"][keep], "phase": state["wingbeat_phase"][keep],
-            "weight_n": weight}  # fmt: skip
+    return {
+        "x": np.column_stack(columns)[keep],
+        "y": y[keep] / weight,
+        "t_us": state["t_us"][keep],
+        "phase": state["wingbeat_phase"][keep],
+        "weight_n": weight,
+    }
 
 
 @dataclass
@@ -166,17 +180,26 @@ class ForceSet:
 def build_set(samples: list[tuple[str, dict]], every: int = 1) -> ForceSet:
     """The samples of ``(name, episode_samples(...))`` pairs, every ``every``-th row of
     each episode."""
-    parts = [(name, {k: v[::every] for k, v in s.items() if k != "weight_n"})
-             for name, s in samples]  # fmt: skip
+    parts = [
+        (name, {k: v[::every] for k, v in s.items() if k != "weight_n"}) for name, s in samples
+    ]
     if not parts:
-        return ForceSet(np.zeros((0, len(INPUTS))), np.zeros((0, 4)), np.zeros(0, int),
-                        np.zeros(0, np.int64), np.zeros(0), [])  # fmt: skip
+        return ForceSet(
+            np.zeros((0, len(INPUTS))),
+            np.zeros((0, 4)),
+            np.zeros(0, int),
+            np.zeros(0, np.int64),
+            np.zeros(0),
+            [],
+        )
     return ForceSet(
-        np.concatenate([p["x"] for _, p in parts]), np.concatenate([p["y"] for _, p in parts]),
+        np.concatenate([p["x"] for _, p in parts]),
+        np.concatenate([p["y"] for _, p in parts]),
         np.concatenate([np.full(len(p["y"]), k) for k, (_, p) in enumerate(parts)]),
         np.concatenate([p["t_us"] for _, p in parts]),
-        np.concatenate([p["phase"] for _, p in parts]), [name for name, _ in parts],
-    )  # fmt: skip
+        np.concatenate([p["phase"] for _, p in parts]),
+        [name for name, _ in parts],
+    )
 
 
 @dataclass(frozen=True)
@@ -201,8 +224,15 @@ class WingGeometry:
         cl, cd = force_coefficients(aero.model, alpha, aero.cl_max, aero.cd_min, aero.cd_max)
         chord_max = float(planform.chord(planform.strips(aero.n_strips).r).max())
         offset = abs(vehicle.cp_chord_fraction - wing.pitch_axis_chord_fraction) * chord_max
-        return cls(wing.length_m, planform.area_m2, planform.r_hat_moment(2), offset, rho,
-                   float(np.hypot(cl, cd).max()), vehicle.total_mass_kg * gravity)  # fmt: skip
+        return cls(
+            wing.length_m,
+            planform.area_m2,
+            planform.r_hat_moment(2),
+            offset,
+            rho,
+            float(np.hypot(cl, cd).max()),
+            vehicle.total_mass_kg * gravity,
+        )
 
 
 def envelope(x: np.ndarray, g: WingGeometry) -> np.ndarray:
@@ -211,8 +241,11 @@ def envelope(x: np.ndarray, g: WingGeometry) -> np.ndarray:
     for k, w in enumerate("lr"):
         phi_dot, theta_dot, psi_dot = (x[:, INPUTS.index(f"{a}_dot_{w}")] for a in ANGLES)
         air = np.linalg.norm(x[:, 12 + 3 * k : 15 + 3 * k], axis=1)
-        speed = (g.r2_hat * g.length_m * (np.abs(phi_dot) + np.abs(theta_dot))
-                 + g.cp_offset_m * np.abs(psi_dot) + air)  # fmt: skip
+        speed = (
+            g.r2_hat * g.length_m * (np.abs(phi_dot) + np.abs(theta_dot))
+            + g.cp_offset_m * np.abs(psi_dot)
+            + air
+        )
         out.append(ENVELOPE_MARGIN * 0.5 * g.rho * g.area_m2 * g.c_max * speed**2 / g.weight_n)
     return np.column_stack(out)
 
@@ -272,8 +305,12 @@ class QuasiSteady:
         return self
 
     def predict(self, x: np.ndarray) -> np.ndarray:
-        return np.column_stack([b @ np.asarray(self.coefficients[name])
-                                for name, b in zip(TARGETS, self._basis(x), strict=True)])  # fmt: skip
+        return np.column_stack(
+            [
+                b @ np.asarray(self.coefficients[name])
+                for name, b in zip(TARGETS, self._basis(x), strict=True)
+            ]
+        )
 
 
 def r2_rmse(y: np.ndarray, prediction: np.ndarray) -> dict:
@@ -283,8 +320,10 @@ def r2_rmse(y: np.ndarray, prediction: np.ndarray) -> dict:
     for k, name in enumerate(TARGETS):
         res = y[:, k] - prediction[:, k]
         tot = y[:, k] - y[:, k].mean()
-        out[name] = {"r2": float(1.0 - (res @ res) / (tot @ tot)),
-                     "rmse": float(np.sqrt(np.mean(res**2)))}  # fmt: skip
+        out[name] = {
+            "r2": float(1.0 - (res @ res) / (tot @ tot)),
+            "rmse": float(np.sqrt(np.mean(res**2))),
+        }
     out["mean"] = {m: float(np.mean([out[t][m] for t in TARGETS])) for m in ("r2", "rmse")}
     return out
 
@@ -314,14 +353,19 @@ def aliasing(samples: list[dict], every: int, rate_hz: float) -> dict:
         errors.append(np.interp(t[inside], coarse_t, coarse) - lift[inside])
         rms.append(centred)
         spectrum = np.abs(np.fft.rfft(coarse - coarse.mean()))
-        seen_f.append(float(np.fft.rfftfreq(len(coarse), every / rate_hz)[1:]
-                            [np.argmax(spectrum[1:])]))  # fmt: skip
+        seen_f.append(
+            float(np.fft.rfftfreq(len(coarse), every / rate_hz)[1:][np.argmax(spectrum[1:])])
+        )
     if not shares:
         return {}
-    return {"coarse_rate_hz": rate_hz / every, "nyquist_hz": nyquist,
-            "power_above_nyquist": float(np.mean(shares)),
-            "reconstruction_rmse": float(np.sqrt(np.mean(np.concatenate(errors) ** 2))),
-            "signal_rms": float(np.sqrt(np.mean(np.concatenate(rms) ** 2))),
-            "dominant_hz": float(np.mean(true_f)), "apparent_hz": float(np.mean(seen_f)),
-            "apparent_error_hz": float(np.mean(np.abs(np.subtract(true_f, seen_f)))),
-            "episodes": len(shares)}  # fmt: skip
+    return {
+        "coarse_rate_hz": rate_hz / every,
+        "nyquist_hz": nyquist,
+        "power_above_nyquist": float(np.mean(shares)),
+        "reconstruction_rmse": float(np.sqrt(np.mean(np.concatenate(errors) ** 2))),
+        "signal_rms": float(np.sqrt(np.mean(np.concatenate(rms) ** 2))),
+        "dominant_hz": float(np.mean(true_f)),
+        "apparent_hz": float(np.mean(seen_f)),
+        "apparent_error_hz": float(np.mean(np.abs(np.subtract(true_f, seen_f)))),
+        "episodes": len(shares),
+    }

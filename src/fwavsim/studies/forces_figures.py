@@ -50,14 +50,21 @@ def fig8(path: Path, train) -> None:
     a.scatter(phase[down], lift[down], s=1, alpha=0.3, label="downstroke")
     a.scatter(phase[~down], lift[~down], s=1, alpha=0.3, label="upstroke")
     a.axhline(0.0, color="k", lw=0.6)
-    a.set(xlabel="wingbeat phase [rad]", ylabel="signed lift L_L / weight",
-          title="signed lift over the wingbeat (training split)")  # fmt: skip
+    a.set(
+        xlabel="wingbeat phase [rad]",
+        ylabel="signed lift L_L / weight",
+        title="signed lift over the wingbeat (training split)",
+    )
     a.legend(markerscale=8, fontsize=8)
     b = fig.add_subplot(1, 2, 2, projection="3d")
     angles = np.degrees([x[:, INPUTS.index(f"{n}_l")] for n in ("phi", "theta", "psi")])
     sc = b.scatter(*angles, c=lift, s=1, cmap="coolwarm")
-    b.set(xlabel="stroke phi [deg]", ylabel="elevation theta [deg]", zlabel="pitch psi [deg]",
-          title="kinematic action space (left wing)")  # fmt: skip
+    b.set(
+        xlabel="stroke phi [deg]",
+        ylabel="elevation theta [deg]",
+        zlabel="pitch psi [deg]",
+        title="kinematic action space (left wing)",
+    )
     fig.colorbar(sc, ax=b, shrink=0.7, pad=0.12, label="L_L / weight")
     fig.tight_layout()
     _save(fig, path)
@@ -75,8 +82,9 @@ def aliasing_figure(path: Path, sample: dict, every: int, rate_hz: float) -> Non
     cw = coarse_t <= t[0] + 0.3
     a.plot(t[window], lift[window], lw=1.0, label=f"{rate_hz:g} Hz")
     a.plot(coarse_t[cw], coarse[cw], "o--", ms=4, lw=0.8, label=f"{rate_hz / every:g} Hz")
-    a.set(xlabel="time [s]", ylabel="L_L / weight",
-          title=f"signed lift, wingbeat {frequency:.1f} Hz")  # fmt: skip
+    a.set(
+        xlabel="time [s]", ylabel="L_L / weight", title=f"signed lift, wingbeat {frequency:.1f} Hz"
+    )
     a.legend(fontsize=8)
     for values, step, label in (
         (lift, 1, f"{rate_hz:g} Hz"),
@@ -86,8 +94,12 @@ def aliasing_figure(path: Path, sample: dict, every: int, rate_hz: float) -> Non
         b.plot(np.fft.rfftfreq(len(values), step / rate_hz), spectrum, lw=1.0, label=label)
     b.axvline(rate_hz / every / 2, color="k", ls=":", lw=0.8, label="50 Hz Nyquist")
     b.axvline(frequency, color="C3", ls="--", lw=0.8, label="wingbeat frequency")
-    b.set(xlim=(0, min(rate_hz / 2, 5 * frequency)), xlabel="frequency [Hz]",
-          ylabel="amplitude [weight]", title="spectra")  # fmt: skip
+    b.set(
+        xlim=(0, min(rate_hz / 2, 5 * frequency)),
+        xlabel="frequency [Hz]",
+        ylabel="amplitude [weight]",
+        title="spectra",
+    )
     b.legend(fontsize=8)
     fig.tight_layout()
     _save(fig, path)
@@ -132,11 +144,14 @@ def curves_figure(path: Path, results: dict) -> None:
 def force_figures(out: Path, results: dict, sets: dict, trained: dict, samples: dict) -> list:
     """All four figures; their paths."""
     every = round(results["data"]["dense_rate_hz"] / results["data"]["paper_rate_hz"])
-    paths = [out / n for n in ("fig8_forces.png", "aliasing.png", "predictions.png",
-                               "learning_curves.png")]  # fmt: skip
+    paths = [
+        out / n
+        for n in ("fig8_forces.png", "aliasing.png", "predictions.png", "learning_curves.png")
+    ]
     fig8(paths[0], sets["dense"]["train"])
-    aliasing_figure(paths[1], samples["test_frequency"][0][1], every,
-                    results["data"]["dense_rate_hz"])  # fmt: skip
+    aliasing_figure(
+        paths[1], samples["test_frequency"][0][1], every, results["data"]["dense_rate_hz"]
+    )
     predictions_figure(paths[2], sets["dense"]["test_frequency"], trained)
     curves_figure(paths[3], results)
     return paths

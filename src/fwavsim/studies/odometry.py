@@ -62,26 +62,45 @@ SMOOTH_PIPELINES = ("rko-lio", "vio")
 # scene (mean [m/s], turbulence sigma per component [m/s]). Peak speed and acceleration of
 # the figures: low 0.74 m/s, 0.58 m/s^2; high 2.2 m/s, 3.5 m/s^2.
 MOTIONS: dict[str, dict] = {
-    "low": {"half_extents_m": [1.0, 0.5], "period_s": 12.0,
-            "wind": {"room": (0.0, 0.05), "outdoor": (1.0, 0.15)}},
-    "high": {"half_extents_m": [1.5, 0.75], "period_s": 6.0,
-             "wind": {"room": (0.5, 0.3), "outdoor": (3.0, 0.45)}},
-}  # fmt: skip
+    "low": {
+        "half_extents_m": [1.0, 0.5],
+        "period_s": 12.0,
+        "wind": {"room": (0.0, 0.05), "outdoor": (1.0, 0.15)},
+    },
+    "high": {
+        "half_extents_m": [1.5, 0.75],
+        "period_s": 6.0,
+        "wind": {"room": (0.5, 0.3), "outdoor": (3.0, 0.45)},
+    },
+}
 # The outdoor area: trees, buildings and posts within a 40 m x 40 m square.
-OUTDOOR_SCENE = {"type": "outdoor", "room_size_m": [40.0, 40.0, 12.0], "trees": 30,
-                 "buildings": 4, "posts": 12}  # fmt: skip
+OUTDOOR_SCENE = {
+    "type": "outdoor",
+    "room_size_m": [40.0, 40.0, 12.0],
+    "trees": 30,
+    "buildings": 4,
+    "posts": 12,
+}
 # The paper's Tables IV (VINS-Fusion) and V (FAST-LIO2): mean and std over its runs,
 # scene not stated.
 PAPER = {
-    "vio": {"label": "VINS-Fusion (paper, Table IV)",
-            "low": {"ate_m": (0.28, 0.05), "drift_m_s": (0.04, 0.01), "ms": (22.1, 1.8)},
-            "high": {"ate_m": (0.52, 0.12), "drift_m_s": (0.09, 0.03), "ms": (24.3, 2.1)}},
-    "lio": {"label": "FAST-LIO2 (paper, Table V)",
-            "low": {"ate_m": (0.15, 0.03), "drift_m_s": (0.02, 0.01), "ms": (35.2, 2.8)},
-            "high": {"ate_m": (0.28, 0.07), "drift_m_s": (0.05, 0.02), "ms": (38.1, 3.2)}},
-}  # fmt: skip
-LABELS = {"kiss-icp": "KISS-ICP 1.3.0 (LiDAR)", "genz-icp": "GenZ-ICP 0.3.2 (LiDAR)",
-          "rko-lio": "RKO-LIO 0.4.0 (LiDAR-inertial)", "vio": "GTSAM VIO (ours, mono)"}  # fmt: skip
+    "vio": {
+        "label": "VINS-Fusion (paper, Table IV)",
+        "low": {"ate_m": (0.28, 0.05), "drift_m_s": (0.04, 0.01), "ms": (22.1, 1.8)},
+        "high": {"ate_m": (0.52, 0.12), "drift_m_s": (0.09, 0.03), "ms": (24.3, 2.1)},
+    },
+    "lio": {
+        "label": "FAST-LIO2 (paper, Table V)",
+        "low": {"ate_m": (0.15, 0.03), "drift_m_s": (0.02, 0.01), "ms": (35.2, 2.8)},
+        "high": {"ate_m": (0.28, 0.07), "drift_m_s": (0.05, 0.02), "ms": (38.1, 3.2)},
+    },
+}
+LABELS = {
+    "kiss-icp": "KISS-ICP 1.3.0 (LiDAR)",
+    "genz-icp": "GenZ-ICP 0.3.2 (LiDAR)",
+    "rko-lio": "RKO-LIO 0.4.0 (LiDAR-inertial)",
+    "vio": "GTSAM VIO (ours, mono)",
+}
 METRICS = ("ate_m", "drift_m_s", "rot_drift_deg_s", "ms", "failed")
 # The first wingbeats after the start settle the vehicle (body rates of 300 deg/s below
 # the wingbeat band for ~0.3 s): left out of the motion statistics.
@@ -144,21 +163,30 @@ def odometry_cells(base: dict, settings: OdometrySettings) -> list[Cell]:
             mean, sigma = m["wind"][scene]
             table = copy.deepcopy(base)
             table["duration_s"] = settings.duration_s
-            table["reference"]["figure_eight"].update(half_extents_m=m["half_extents_m"],
-                                                      period_s=m["period_s"])  # fmt: skip
-            table["wind"] = {"type": "fractal", "speed_m_s": mean, "sigma_m_s": sigma,
-                             "direction_range_deg": [0.0, 360.0]}  # fmt: skip
+            table["reference"]["figure_eight"].update(
+                half_extents_m=m["half_extents_m"], period_s=m["period_s"]
+            )
+            table["wind"] = {
+                "type": "fractal",
+                "speed_m_s": mean,
+                "sigma_m_s": sigma,
+                "direction_range_deg": [0.0, 360.0],
+            }
             if scene == "outdoor":
-                keep = {k: base["scene"][k] for k in ("dynamic_objects", "keep_out_m",
-                                                      "appearance")}  # fmt: skip
+                keep = {
+                    k: base["scene"][k] for k in ("dynamic_objects", "keep_out_m", "appearance")
+                }
                 table["scene"] = {**OUTDOOR_SCENE, **keep}
             variants = ["nominal"]
             if settings.ablations and motion == "high":
                 variants += ["lidar-instant", "camera-global"]
             for variant in variants:
                 t = {**table, "sensors": variant_sensors(table["sensors"], variant)}
-                cells.append(Cell({"scene": scene, "motion": motion, "variant": variant},
-                                  episode_from_dict(t)))  # fmt: skip
+                cells.append(
+                    Cell(
+                        {"scene": scene, "motion": motion, "variant": variant}, episode_from_dict(t)
+                    )
+                )
     return cells
 
 
@@ -197,10 +225,14 @@ def motion_stats(ep: Episode) -> dict:
     cutoff = SMOOTH_CUTOFF_FRACTION * ep.meta["trim"]["command"]["frequency_hz"]
     slow = sosfiltfilt(butter(4, cutoff, fs=rate_hz, output="sos"), w, axis=0)
     own, rocking = np.linalg.norm(slow, axis=1), np.linalg.norm(w - slow, axis=1)
-    return {"speed_mean_m_s": float(speed.mean()), "speed_max_m_s": float(speed.max()),
-            "rate_rms_deg_s": float(np.sqrt(np.mean(own**2))), "rate_max_deg_s": float(own.max()),
-            "rocking_rms_deg_s": float(np.sqrt(np.mean(rocking**2))),
-            "turbulence_m_s": float(ep.meta["stats"].get("turbulence_sigma_m_s") or 0.0)}  # fmt: skip
+    return {
+        "speed_mean_m_s": float(speed.mean()),
+        "speed_max_m_s": float(speed.max()),
+        "rate_rms_deg_s": float(np.sqrt(np.mean(own**2))),
+        "rate_max_deg_s": float(own.max()),
+        "rocking_rms_deg_s": float(np.sqrt(np.mean(rocking**2))),
+        "turbulence_m_s": float(ep.meta["stats"].get("turbulence_sigma_m_s") or 0.0),
+    }
 
 
 def episode_runs(ep: Episode, pipelines) -> list[str]:
@@ -233,9 +265,12 @@ def _vio_estimate(ep: Episode, imu: dict | None, workdir: Path) -> dict:
     try:
         seq = vio.load_euroc(mav0)
         if imu is not None:
-            seq = replace(seq, imu_t_ns=imu["t_us"].astype(np.int64) * 1000,
-                          gyro_radps=np.column_stack([imu[c] for c in ("gx", "gy", "gz")]),
-                          accel_mps2=np.column_stack([imu[c] for c in ("ax", "ay", "az")]))  # fmt: skip
+            seq = replace(
+                seq,
+                imu_t_ns=imu["t_us"].astype(np.int64) * 1000,
+                gyro_radps=np.column_stack([imu[c] for c in ("gx", "gy", "gz")]),
+                accel_mps2=np.column_stack([imu[c] for c in ("ax", "ay", "az")]),
+            )
         info = json.loads((ep.path / "camera" / "camera_info.json").read_text())
         r = vio.run_vio(seq, _vio_params(info["readout_s"]))
     finally:
@@ -246,8 +281,14 @@ def _vio_estimate(ep: Episode, imu: dict | None, workdir: Path) -> dict:
 
         poses[:, :3, :3] = Rotation.from_quat(r.quat_xyzw).as_matrix()
         poses[:, :3, 3] = r.positions_m
-    return {"t_us": np.asarray(r.t_ns) // 1000, "poses": poses, "ms": r.ms_per_frame,
-            "error": "lost" if r.lost else "", "frames": r.frames, "lost": r.lost}  # fmt: skip
+    return {
+        "t_us": np.asarray(r.t_ns) // 1000,
+        "poses": poses,
+        "ms": r.ms_per_frame,
+        "error": "lost" if r.lost else "",
+        "frames": r.frames,
+        "lost": r.lost,
+    }
 
 
 def _estimate_task(run: str, episode_dir: str, scene: str, out: str) -> str:
@@ -267,8 +308,14 @@ def _estimate_task(run: str, episode_dir: str, scene: str, out: str) -> str:
         from fwavsim.studies.odometry_lidar import run_lidar
 
         e = run_lidar(name, episode_dir, SCENE_SETTINGS[scene], imu=imu)
-        result = {"t_us": e.t_us, "poses": e.poses, "ms": e.ms, "error": e.error or "",
-                  "frames": len(ep.table("lidar")["t_us"]), "lost": e.error is not None}  # fmt: skip
+        result = {
+            "t_us": e.t_us,
+            "poses": e.poses,
+            "ms": e.ms,
+            "error": e.error or "",
+            "frames": len(ep.table("lidar")["t_us"]),
+            "lost": e.error is not None,
+        }
     write_file(Path(out), lambda p: np.savez(p, **result))
     return out
 
@@ -289,8 +336,13 @@ class OdometryMetrics:
     at a time in processes of their own, each estimate kept under ``DIR/estimates`` (and
     reused on ``--resume``), then scored against the ground truth."""
 
-    def __init__(self, out: Path, settings: OdometrySettings, scene_of: dict[str, str],
-                 progress: Callable[[str], None]):  # fmt: skip
+    def __init__(
+        self,
+        out: Path,
+        settings: OdometrySettings,
+        scene_of: dict[str, str],
+        progress: Callable[[str], None],
+    ):
         self.out, self.settings, self.scene_of, self.say = out, settings, scene_of, progress
 
     def __call__(self, ep: Episode) -> dict:
@@ -302,10 +354,19 @@ class OdometryMetrics:
         self.say(f"{cell}/{ep.path.name}: {', '.join(todo) or 'estimates reused'}")
         if todo:
             context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max(1, self.settings.workers), mp_context=context,
-                                     max_tasks_per_child=1) as pool:  # fmt: skip
-                for f in [pool.submit(_estimate_task, r, str(ep.path), self.scene_of[cell],
-                                      str(where / f"{r}.npz")) for r in todo]:  # fmt: skip
+            with ProcessPoolExecutor(
+                max(1, self.settings.workers), mp_context=context, max_tasks_per_child=1
+            ) as pool:
+                for f in [
+                    pool.submit(
+                        _estimate_task,
+                        r,
+                        str(ep.path),
+                        self.scene_of[cell],
+                        str(where / f"{r}.npz"),
+                    )
+                    for r in todo
+                ]:
                     f.result()
         row = motion_stats(ep)
         mounts = sensor_mounts(ep.meta)
@@ -316,14 +377,27 @@ class OdometryMetrics:
             frame = mounts["imu"] if vio_run else mounts["lidar"]
             truth = sensor_poses(ep, e["t_us"], frame)
             _write_tum(where / f"{run}.tum", e["t_us"], e["poses"])
-            m = score(e["poses"], truth, e["t_us"], frames=int(e["frames"]), ms=e["ms"],
-                      lost=bool(e["lost"]), scale=vio_run)  # fmt: skip
+            m = score(
+                e["poses"],
+                truth,
+                e["t_us"],
+                frames=int(e["frames"]),
+                ms=e["ms"],
+                lost=bool(e["lost"]),
+                scale=vio_run,
+            )
             row.update({f"{run}_{k}": v for k, v in m.items()})
         return row
 
 
-def run_odometry(base: dict, out: str | Path, settings: OdometrySettings, *,
-                 resume: bool = False, progress: Callable[[str], None] | None = None) -> dict:  # fmt: skip
+def run_odometry(
+    base: dict,
+    out: str | Path,
+    settings: OdometrySettings,
+    *,
+    resume: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
     """The whole study into ``out`` (module docstring); returns results.json's content."""
     from fwavsim.studies.odometry_report import figure9, odometry_table
 
@@ -335,17 +409,27 @@ def run_odometry(base: dict, out: str | Path, settings: OdometrySettings, *,
     started = time.perf_counter()
     cells = odometry_cells(base, settings)
     metrics = OdometryMetrics(out, settings, {c.slug: c.labels["scene"] for c in cells}, say)
-    result = run_study(cells, out, seeds=settings.seeds, metrics=metrics,
-                       workers=settings.workers, resume=resume,
-                       progress=lambda e: say(f"flight {e['index']} {e['status']}"))  # fmt: skip
+    result = run_study(
+        cells,
+        out,
+        seeds=settings.seeds,
+        metrics=metrics,
+        workers=settings.workers,
+        resume=resume,
+        progress=lambda e: say(f"flight {e['index']} {e['status']}"),
+    )
     results = {
-        "settings": asdict(settings), "motions": MOTIONS, "paper": PAPER, "labels": LABELS,
+        "settings": asdict(settings),
+        "motions": MOTIONS,
+        "paper": PAPER,
+        "labels": LABELS,
         "lidar_settings": {k: asdict(v) for k, v in SCENE_SETTINGS.items()},
         "vio_params": {**asdict(_vio_params()), "readout_s": "the camera's"},
         "machine": machine_info(torch_used=False),
         "wall_s": time.perf_counter() - started,
-        "rows": result.rows, "table": result.table,
-    }  # fmt: skip
+        "rows": result.rows,
+        "table": result.table,
+    }
     write_file(out / "results.json", lambda p: p.write_text(_json.dumps(results, indent=1)))
     write_file(out / "table.md", lambda p: p.write_text(odometry_table(results)))
     figure9(out, results)

@@ -58,16 +58,30 @@ def _trajectory(poses: np.ndarray, t_s: np.ndarray):
     return PoseTrajectory3D(poses_se3=list(poses), timestamps=np.asarray(t_s, dtype=float))
 
 
-def score(estimate: np.ndarray, truth: np.ndarray, t_us: np.ndarray, *, frames: int,
-          ms: np.ndarray, lost: bool = False, scale: bool = False) -> dict:  # fmt: skip
+def score(
+    estimate: np.ndarray,
+    truth: np.ndarray,
+    t_us: np.ndarray,
+    *,
+    frames: int,
+    ms: np.ndarray,
+    lost: bool = False,
+    scale: bool = False,
+) -> dict:
     """The metrics (module docstring) of the poses ``estimate`` against ``truth`` (each
     (n, 4, 4), at the times ``t_us``), where the sequence had ``frames`` frames and each
     estimate took ``ms`` [ms]; ``lost``: the pipeline raised or reported lost tracking;
     ``scale``: also the Sim(3)-aligned ATE."""
     from evo.core import metrics
 
-    out = {"ate_m": None, "ate_any_m": None, "drift_m_s": None, "rot_drift_deg_s": None,
-           "ms": float(np.mean(ms)) if len(ms) else None, "failed": True}  # fmt: skip
+    out = {
+        "ate_m": None,
+        "ate_any_m": None,
+        "drift_m_s": None,
+        "rot_drift_deg_s": None,
+        "ms": float(np.mean(ms)) if len(ms) else None,
+        "failed": True,
+    }
     if scale:
         out["ate_sim3_m"] = None
     n = len(t_us)

@@ -88,8 +88,11 @@ def _scans(ep: Episode):
     index = ep.table("lidar")
     for i in range(len(index["t_us"])):
         s = ep.scan(i)
-        yield int(index["t_us"][i]), s["points"][:, :3].astype(np.float64), \
-            s["time_offset_s"].astype(np.float64)  # fmt: skip
+        yield (
+            int(index["t_us"][i]),
+            s["points"][:, :3].astype(np.float64),
+            s["time_offset_s"].astype(np.float64),
+        )
 
 
 def _lidar_period_s(ep: Episode) -> float:
@@ -101,8 +104,9 @@ def is_sweep(ep: Episode) -> bool:
     return ep.meta["config"]["sensors"]["lidar"]["mode"] == "sweep"
 
 
-def run_lidar(name: str, episode_dir: str | Path, settings: LidarSettings,
-              imu: dict | None = None) -> LidarEstimate:  # fmt: skip
+def run_lidar(
+    name: str, episode_dir: str | Path, settings: LidarSettings, imu: dict | None = None
+) -> LidarEstimate:
     """Run pipeline ``name`` (LIDAR_PIPELINES) over every scan of the episode at
     ``episode_dir`` (RKO-LIO on ``imu``, an IMU table, instead of the recorded one where
     given); a pipeline that raises ends the run with its error recorded."""
@@ -176,9 +180,14 @@ def _rko(ep: Episode, s: LidarSettings, deskew: bool, imu: dict | None = None) -
     from rko_lio.config import LIOConfig
     from rko_lio.lio import LIO
 
-    cfg = LIOConfig(deskew=deskew, voxel_size=s.voxel_size_m, min_range=s.min_range_m,
-                    max_range=s.max_range_m, max_num_threads=1,
-                    max_correspondence_distance=max(0.5, 5 * s.voxel_size_m))  # fmt: skip
+    cfg = LIOConfig(
+        deskew=deskew,
+        voxel_size=s.voxel_size_m,
+        min_range=s.min_range_m,
+        max_range=s.max_range_m,
+        max_num_threads=1,
+        max_correspondence_distance=max(0.5, 5 * s.voxel_size_m),
+    )
     lio = LIO(cfg)
     mounts = sensor_mounts(ep.meta)
     # The base frame is the LiDAR's, so that every pipeline estimates the same frame.

@@ -9,9 +9,12 @@ import numpy as np
 
 from fwavsim.studies.runner import write_file
 
-_ROWS = (("ate_m", "ATE RMSE, SE(3) [m]", "{:.3f}"), ("drift_m_s", "drift [m/s]", "{:.3f}"),
-         ("rot_drift_deg_s", "rotation drift [deg/s]", "{:.2f}"),
-         ("ms", "runtime [ms per frame or scan]", "{:.1f}"))  # fmt: skip
+_ROWS = (
+    ("ate_m", "ATE RMSE, SE(3) [m]", "{:.3f}"),
+    ("drift_m_s", "drift [m/s]", "{:.3f}"),
+    ("rot_drift_deg_s", "rotation drift [deg/s]", "{:.2f}"),
+    ("ms", "runtime [ms per frame or scan]", "{:.1f}"),
+)
 
 
 def _cells(results: dict, variant: str = "nominal") -> list[dict]:
@@ -26,8 +29,9 @@ def _stat(entry: dict | None, key: str, fmt: str) -> str:
 
 
 def _failures(results: dict, cell: dict, run: str) -> str:
-    rows = [r for r in results["rows"] if all(r[k] == cell[k] for k in ("scene", "motion",
-                                                                           "variant"))]  # fmt: skip
+    rows = [
+        r for r in results["rows"] if all(r[k] == cell[k] for k in ("scene", "motion", "variant"))
+    ]
     ran = [r for r in rows if r.get(f"{run}_failed") is not None]
     failed = sum(bool(r[f"{run}_failed"]) for r in ran)
     flights_failed = sum(r["termination"] == "failed" for r in rows)
@@ -39,25 +43,32 @@ def _block(results: dict, run: str, paper: dict | None, extra=()) -> list[str]:
     cells = _cells(results)
     head = [f"{c['scene']}, {c['motion']}" for c in cells]
     paper_cols = ["paper, low", "paper, high"] if paper else []
-    lines = ["| metric | " + " | ".join(head + paper_cols) + " |",
-             "|" + "---|" * (1 + len(head) + len(paper_cols))]  # fmt: skip
+    lines = [
+        "| metric | " + " | ".join(head + paper_cols) + " |",
+        "|" + "---|" * (1 + len(head) + len(paper_cols)),
+    ]
     for key, label, fmt in (*_ROWS[:1], *extra, *_ROWS[1:]):
         row = [_stat(c, f"{run}_{key}", fmt) for c in cells]
         if paper:
-            row += [f"{paper[m][key][0]} ± {paper[m][key][1]}" if key in paper[m] else "—"
-                    for m in ("low", "high")]  # fmt: skip
+            row += [
+                f"{paper[m][key][0]} ± {paper[m][key][1]}" if key in paper[m] else "—"
+                for m in ("low", "high")
+            ]
         lines.append(f"| {label} | " + " | ".join(row) + " |")
     fails = [_failures(results, c, run) for c in cells]
-    lines.append("| failed (lost, or ATE > 1 m) | " + " | ".join(fails + ["—"] * len(paper_cols))
-                 + " |")  # fmt: skip
+    lines.append(
+        "| failed (lost, or ATE > 1 m) | " + " | ".join(fails + ["—"] * len(paper_cols)) + " |"
+    )
     return lines
 
 
 def _ablations(results: dict) -> list[str]:
     """Paired by seed: each change's effect on the same flight."""
-    lines = ["| scene | pipeline | what changes | ATE as recorded [m] | ATE changed [m] | "
-             "paired difference [m] | failed, recorded → changed |",
-             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| scene | pipeline | what changes | ATE as recorded [m] | ATE changed [m] | "
+        "paired difference [m] | failed, recorded → changed |",
+        "|---|---|---|---|---|---|---|",
+    ]
     rows = results["rows"]
     pipelines = results["settings"]["pipelines"]
     changes = [
@@ -67,8 +78,11 @@ def _ablations(results: dict) -> list[str]:
     ]
     if "vio" in pipelines:
         changes.append(("vio", "global shutter, no motion blur", "camera-global", "vio"))
-    changes += [(p, "IMU without the wingbeat vibration", "nominal", p + "+smooth-imu")
-                for p in ("rko-lio", "vio") if p in pipelines]  # fmt: skip
+    changes += [
+        (p, "IMU without the wingbeat vibration", "nominal", p + "+smooth-imu")
+        for p in ("rko-lio", "vio")
+        if p in pipelines
+    ]
     for scene in results["settings"]["scenes"]:
         base = {
             r["seed"]: r
@@ -76,8 +90,11 @@ def _ablations(results: dict) -> list[str]:
             if r["scene"] == scene and r["motion"] == "high" and r["variant"] == "nominal"
         }
         for run, what, variant, other in changes:
-            changed = {r["seed"]: r for r in rows if r["scene"] == scene and
-                       r["motion"] == "high" and r["variant"] == variant}  # fmt: skip
+            changed = {
+                r["seed"]: r
+                for r in rows
+                if r["scene"] == scene and r["motion"] == "high" and r["variant"] == variant
+            }
             if not changed or not base:
                 continue
             a = [base[k].get(f"{run}_ate_m") for k in sorted(base)]
@@ -106,13 +123,18 @@ def odometry_table(results: dict) -> str:
     numbers beside ours, the ablations and the measured motion of each cell."""
     pipelines = results["settings"]["pipelines"]
     paper = results["paper"]
-    out = ["# Odometry study (fwavsim study odometry)", "",
-           "Mean ± std over the flights that tracked; failures counted separately. The "
-           "paper's numbers are the paper's (its scene is not stated), not ours.", ""]  # fmt: skip
+    out = [
+        "# Odometry study (fwavsim study odometry)",
+        "",
+        "Mean ± std over the flights that tracked; failures counted separately. The "
+        "paper's numbers are the paper's (its scene is not stated), not ours.",
+        "",
+    ]
     if "vio" in pipelines:
         out += [f"## Table IV: visual-inertial odometry, {results['labels']['vio']}", ""]
-        out += _block(results, "vio", paper["vio"],
-                      extra=(("ate_sim3_m", "ATE RMSE, Sim(3) [m]", "{:.3f}"),))  # fmt: skip
+        out += _block(
+            results, "vio", paper["vio"], extra=(("ate_sim3_m", "ATE RMSE, Sim(3) [m]", "{:.3f}"),)
+        )
         out += ["", f"Paper: {paper['vio']['label']}.", ""]
     lidar = [p for p in pipelines if p != "vio"]
     if lidar:
@@ -126,17 +148,32 @@ def odometry_table(results: dict) -> str:
         out += ["## Ablations at high motion: the same flights, one thing changed", ""]
         out += _ablations(results)
         out.append("")
-    out += ["## The motion of each cell (measured)", "",
-            "Body rates split at 0.4 x the wingbeat frequency: the flight's own rotation "
-            "below, the wingbeat rocking above.", "",
-            "| scene, motion | mean speed [m/s] | peak speed [m/s] | body rate RMS [deg/s] "
-            "| body rate peak [deg/s] | wingbeat rocking RMS [deg/s] | turbulence sigma [m/s] |",
-            "|---|---|---|---|---|---|---|"]  # fmt: skip
+    out += [
+        "## The motion of each cell (measured)",
+        "",
+        "Body rates split at 0.4 x the wingbeat frequency: the flight's own rotation "
+        "below, the wingbeat rocking above.",
+        "",
+        "| scene, motion | mean speed [m/s] | peak speed [m/s] | body rate RMS [deg/s] "
+        "| body rate peak [deg/s] | wingbeat rocking RMS [deg/s] | turbulence sigma [m/s] |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for c in _cells(results):
-        out.append(f"| {c['scene']}, {c['motion']} | " + " | ".join(
-            _stat(c, k, "{:.2f}") for k in ("speed_mean_m_s", "speed_max_m_s",
-                                            "rate_rms_deg_s", "rate_max_deg_s",
-                                            "rocking_rms_deg_s", "turbulence_m_s")) + " |")  # fmt: skip
+        out.append(
+            f"| {c['scene']}, {c['motion']} | "
+            + " | ".join(
+                _stat(c, k, "{:.2f}")
+                for k in (
+                    "speed_mean_m_s",
+                    "speed_max_m_s",
+                    "rate_rms_deg_s",
+                    "rate_max_deg_s",
+                    "rocking_rms_deg_s",
+                    "turbulence_m_s",
+                )
+            )
+            + " |"
+        )
     return "\n".join(out) + "\n"
 
 
@@ -160,15 +197,21 @@ def figure9(out: Path, results: dict) -> list[Path]:
         return []
     fig, axes = plt.subplots(1, len(cells), figsize=(4.2 * len(cells), 4.2), squeeze=False)
     for ax, c in zip(axes[0], cells):
-        slug = next(s["directory"] for s in _study_cells(out) if s["labels"] == {
-            "scene": c["scene"], "motion": c["motion"], "variant": "nominal"})  # fmt: skip
+        slug = next(
+            s["directory"]
+            for s in _study_cells(out)
+            if s["labels"] == {"scene": c["scene"], "motion": c["motion"], "variant": "nominal"}
+        )
         estimates = sorted((out / "estimates" / Path(slug).name).glob("*"))
         if not estimates:
             continue
         ep = Episode(out / slug / estimates[0].name)
         mounts = sensor_mounts(ep.meta)
-        row = next(r for r in results["rows"] if r["seed"] == 0 and all(
-            r[k] == c[k] for k in ("scene", "motion", "variant")))  # fmt: skip
+        row = next(
+            r
+            for r in results["rows"]
+            if r["seed"] == 0 and all(r[k] == c[k] for k in ("scene", "motion", "variant"))
+        )
         truth_drawn = False
         for tum in sorted(estimates[0].glob("*.tum")):
             rows = np.loadtxt(tum, ndmin=2)
@@ -185,13 +228,22 @@ def figure9(out: Path, results: dict) -> list[Path]:
                 lo, hi = truth[:, :2, 3].min(axis=0) - 0.5, truth[:, :2, 3].max(axis=0) + 0.5
                 truth_drawn = True
             failed = bool(row.get(f"{tum.stem}_failed"))
-            ax.plot(est.positions_xyz[:, 0], est.positions_xyz[:, 1], ":" if failed else "-",
-                    lw=1.0, label=tum.stem + (" (failed)" if failed else ""))  # fmt: skip
+            ax.plot(
+                est.positions_xyz[:, 0],
+                est.positions_xyz[:, 1],
+                ":" if failed else "-",
+                lw=1.0,
+                label=tum.stem + (" (failed)" if failed else ""),
+            )
         if truth_drawn:  # the truth's extent: a diverged estimate leaves it
             ax.set_xlim(lo[0], hi[0])
             ax.set_ylim(lo[1], hi[1])
-        ax.set(title=f"{c['scene']}, {c['motion']} motion", xlabel="x [m]", ylabel="y [m]",
-               aspect="equal")  # fmt: skip
+        ax.set(
+            title=f"{c['scene']}, {c['motion']} motion",
+            xlabel="x [m]",
+            ylabel="y [m]",
+            aspect="equal",
+        )
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()

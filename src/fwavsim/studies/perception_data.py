@@ -29,8 +29,7 @@ from fwavsim.io.export import write_atomically
 
 SPLITS = ("train", "val", "test", "test_shift")
 MAX_EPISODES = 1_000_000  # per split: the distance between the splits' scene seeds
-SCENE_SEEDS = {"train": 1_000_000, "val": 2_000_000, "test": 3_000_000,
-               "test_shift": 3_000_000}  # fmt: skip
+SCENE_SEEDS = {"train": 1_000_000, "val": 2_000_000, "test": 3_000_000, "test_shift": 3_000_000}
 TRAIN_FAMILIES = ("noise", "stripes", "checker")
 SHIFT_FAMILIES = ("wood",)
 # The appearance seeds (test_shift is test in other texture patterns) and the run seeds'
@@ -67,10 +66,17 @@ def plan(episodes: dict[str, int]) -> list[Split]:
             raise ValueError(f"{name}: {n} episodes; allowed 0-{MAX_EPISODES - 1}")
     if episodes.get("test_shift", 0) > episodes.get("test", 0):
         raise ValueError("test_shift re-uses the rooms of test: at most as many episodes")
-    return [Split(name, episodes[name], SCENE_SEEDS[name],
-                  SHIFT_FAMILIES if name == "test_shift" else TRAIN_FAMILIES,
-                  APPEARANCE_SEEDS[name])
-            for name in SPLITS if episodes.get(name, 0) > 0]  # fmt: skip
+    return [
+        Split(
+            name,
+            episodes[name],
+            SCENE_SEEDS[name],
+            SHIFT_FAMILIES if name == "test_shift" else TRAIN_FAMILIES,
+            APPEARANCE_SEEDS[name],
+        )
+        for name in SPLITS
+        if episodes.get(name, 0) > 0
+    ]
 
 
 def split_config(base: EpisodeConfig, split: Split) -> EpisodeConfig:
@@ -87,9 +93,15 @@ def split_config(base: EpisodeConfig, split: Split) -> EpisodeConfig:
     return episode_from_dict(data)
 
 
-def generate_splits(base: EpisodeConfig, out_dir: str | Path, episodes: dict[str, int], *,
-                    workers: int = 1, resume: bool = False,
-                    progress: Callable[[str, dict], None] | None = None) -> dict:  # fmt: skip
+def generate_splits(
+    base: EpisodeConfig,
+    out_dir: str | Path,
+    episodes: dict[str, int],
+    *,
+    workers: int = 1,
+    resume: bool = False,
+    progress: Callable[[str, dict], None] | None = None,
+) -> dict:
     """Generate the splits of ``base`` into ``out_dir`` (``DIR/<split>/`` each a dataset)
     and write ``DIR/splits.json``; returns it. ``progress(split, entry)`` gets each new
     manifest entry."""
@@ -98,18 +110,29 @@ def generate_splits(base: EpisodeConfig, out_dir: str | Path, episodes: dict[str
     record: dict = {"format": "fwavsim-perception-1", "config": base.name, "splits": {}}
     for split in splits:
         cfg = split_config(base, split)
-        manifest = generate(cfg, out_dir / split.name, workers=workers, resume=resume,
-                            progress=None if progress is None
-                            else (lambda e, s=split.name: progress(s, e)))  # fmt: skip
+        manifest = generate(
+            cfg,
+            out_dir / split.name,
+            workers=workers,
+            resume=resume,
+            progress=None if progress is None else (lambda e, s=split.name: progress(s, e)),
+        )
         done = [e["index"] for e in manifest["episodes"] if e["status"] == "complete"]
         record["splits"][split.name] = {
-            "directory": split.name, "episodes": split.episodes, "complete": len(done),
+            "directory": split.name,
+            "episodes": split.episodes,
+            "complete": len(done),
             "scene_seeds": [split.scene_seed + i for i in done],
-            "families": list(split.families), "appearance_seed": split.appearance_seed}  # fmt: skip
+            "families": list(split.families),
+            "appearance_seed": split.appearance_seed,
+        }
     out_dir.mkdir(parents=True, exist_ok=True)
     text = _json.dumps(record, indent=1)
-    write_atomically(out_dir / "splits.json", lambda p: (p.write_text(text), p)[1],
-                     replaces=lambda p: p.is_file())  # fmt: skip
+    write_atomically(
+        out_dir / "splits.json",
+        lambda p: (p.write_text(text), p)[1],
+        replaces=lambda p: p.is_file(),
+    )
     return record
 
 

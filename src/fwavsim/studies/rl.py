@@ -37,10 +37,18 @@ from fwavsim.viz.report import PNG_METADATA
 # cautious update (lr 1e-4, clip 0.1, a KL stop): with lr 3e-4, clip 0.2 and 256-step
 # rollouts our first residual run peaked at 97k env-steps and then fell (docs/rl.md).
 HYPERPARAMETERS = {
-    "n_steps": 512, "batch_size": 512, "n_epochs": 4, "learning_rate": 1e-4, "gamma": 0.99,
-    "gae_lambda": 0.95, "clip_range": 0.1, "target_kl": 0.02, "ent_coef": 0.0,
-    "net_arch": [64, 64], "log_std_init": -1.5,
-}  # fmt: skip
+    "n_steps": 512,
+    "batch_size": 512,
+    "n_epochs": 4,
+    "learning_rate": 1e-4,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "clip_range": 0.1,
+    "target_kl": 0.02,
+    "ent_coef": 0.0,
+    "net_arch": [64, 64],
+    "log_std_init": -1.5,
+}
 CURVE_COLUMNS = ["env_steps", "wall_s", "episodes", "return_mean", "length_mean"]
 
 
@@ -50,8 +58,13 @@ def revision() -> str:
 
     here = Path(__file__).resolve().parent
     try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=12"],
-                             cwd=here, capture_output=True, text=True, timeout=10)  # fmt: skip
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--abbrev=12"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
         if out.returncode == 0 and out.stdout.strip():
             return out.stdout.strip()
     except OSError:
@@ -77,12 +90,23 @@ def export_policy(model, vecnormalize, meta: dict) -> MlpPolicy:
 
     layers = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
     layers.append(model.policy.action_net)
-    weights = [(layer.weight.detach().numpy().astype(float).copy(),
-                layer.bias.detach().numpy().astype(float).copy()) for layer in layers]  # fmt: skip
+    weights = [
+        (
+            layer.weight.detach().numpy().astype(float).copy(),
+            layer.bias.detach().numpy().astype(float).copy(),
+        )
+        for layer in layers
+    ]
     rms = vecnormalize.obs_rms
     meta = {**meta, "epsilon": float(vecnormalize.epsilon)}
-    return MlpPolicy(weights, np.asarray(rms.mean, float), np.asarray(rms.var, float),
-                     float(vecnormalize.clip_obs), float(vecnormalize.epsilon), meta)  # fmt: skip
+    return MlpPolicy(
+        weights,
+        np.asarray(rms.mean, float),
+        np.asarray(rms.var, float),
+        float(vecnormalize.clip_obs),
+        float(vecnormalize.epsilon),
+        meta,
+    )
 
 
 def draw_curve(curve_csv: Path, png: Path) -> None:
@@ -105,10 +129,20 @@ def draw_curve(curve_csv: Path, png: Path) -> None:
     plt.close(fig)
 
 
-def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: int = 4,
-              threads: int | None = None, config: FlightEnvConfig | None = None,
-              resume: bool = False, checkpoint_every: int = 20_000, command: str = "",
-              progress=None) -> dict:  # fmt: skip
+def train_ppo(
+    env_id: str,
+    timesteps: int,
+    out: Path,
+    *,
+    seed: int = 0,
+    n_envs: int = 4,
+    threads: int | None = None,
+    config: FlightEnvConfig | None = None,
+    resume: bool = False,
+    checkpoint_every: int = 20_000,
+    command: str = "",
+    progress=None,
+) -> dict:
     """Train (or resume) PPO to ``timesteps`` env-steps in total; returns train.json's
     content. ``progress(done, total)`` is called after every rollout."""
     import torch
@@ -139,8 +173,9 @@ def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: 
     config = config or FlightEnvConfig()
     env_kwargs = config.model_dump(mode="json")
     env_kwargs.pop("task")
-    venv = make_vector(env_id, n_envs, threads=threads, autoreset_mode="SameStep",
-                       config=env_kwargs)  # fmt: skip
+    venv = make_vector(
+        env_id, n_envs, threads=threads, autoreset_mode="SameStep", config=env_kwargs
+    )
     vec = VecMonitor(sb3_vec_env(venv))
     if resume:
         vec = VecNormalize.load(str(norm_path), vec)
@@ -151,8 +186,9 @@ def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: 
         vec = VecNormalize(vec, norm_obs=True, norm_reward=True, gamma=HYPERPARAMETERS["gamma"])
         hp = dict(HYPERPARAMETERS)
         policy_kwargs = {"net_arch": hp.pop("net_arch"), "log_std_init": hp.pop("log_std_init")}
-        model = PPO("MlpPolicy", vec, seed=seed, device="cpu", policy_kwargs=policy_kwargs,
-                    verbose=0, **hp)  # fmt: skip
+        model = PPO(
+            "MlpPolicy", vec, seed=seed, device="cpu", policy_kwargs=policy_kwargs, verbose=0, **hp
+        )
     curve_csv = out / "curve.csv"
     kept = []
     if resume:  # rows past the checkpoint belong to steps the resumed run does again
@@ -168,12 +204,17 @@ def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: 
     wall0 = float(previous.get("wall_s", 0.0))
     started = time.perf_counter()
     meta = {
-        "env_id": env_id, "env_config": venv.envs[0].unwrapped.config.model_dump(mode="json"),
+        "env_id": env_id,
+        "env_config": venv.envs[0].unwrapped.config.model_dump(mode="json"),
         "seed": seed,
-        "n_envs": n_envs, "threads": venv.threads, "timesteps": timesteps,
-        "hyperparameters": HYPERPARAMETERS, "command": command or " ".join(sys.argv),
-        "revision": revision(), "cpu_count": os.cpu_count(),
-    }  # fmt: skip
+        "n_envs": n_envs,
+        "threads": venv.threads,
+        "timesteps": timesteps,
+        "hyperparameters": HYPERPARAMETERS,
+        "command": command or " ".join(sys.argv),
+        "revision": revision(),
+        "cpu_count": os.cpu_count(),
+    }
 
     def save() -> dict:
         done = int(model.num_timesteps)
@@ -206,9 +247,15 @@ def train_ppo(env_id: str, timesteps: int, out: Path, *, seed: int = 0, n_envs: 
             ret = float(np.mean([e["r"] for e in buf])) if buf else float("nan")
             length = float(np.mean([e["l"] for e in buf])) if buf else float("nan")
             with open(curve_csv, "a", newline="") as f:
-                csv.writer(f).writerow([self.model.num_timesteps,
-                                        f"{wall0 + time.perf_counter() - started:.1f}",
-                                        self.episodes, f"{ret:.4f}", f"{length:.1f}"])  # fmt: skip
+                csv.writer(f).writerow(
+                    [
+                        self.model.num_timesteps,
+                        f"{wall0 + time.perf_counter() - started:.1f}",
+                        self.episodes,
+                        f"{ret:.4f}",
+                        f"{length:.1f}",
+                    ]
+                )
             meta["episodes"] = self.episodes
             if progress is not None:
                 progress(self.model.num_timesteps, timesteps)

@@ -83,8 +83,15 @@ def run_study(
     rows: list[dict] = []
     for cell in cells:
         directory = out_dir / "cells" / cell.slug
-        generate(cell.config, directory, episodes=seeds, workers=workers, resume=resume,
-                 backend=backend, progress=progress)  # fmt: skip
+        generate(
+            cell.config,
+            directory,
+            episodes=seeds,
+            workers=workers,
+            resume=resume,
+            backend=backend,
+            progress=progress,
+        )
         dataset = open_dataset(directory)
         by_index = {e["index"]: e for e in dataset.manifest["episodes"]}
         for k in range(seeds):
@@ -133,8 +140,12 @@ def summarise(rows: list[dict], labels: list[str]) -> list[dict]:
                 continue
             x = np.asarray(values, dtype=float)
             low, high = interval95(x)
-            entry[name] = {"mean": float(x.mean()), "std": float(x.std(ddof=1)) if len(x) > 1
-                           else 0.0, "ci95": [low, high], "n": len(x)}  # fmt: skip
+            entry[name] = {
+                "mean": float(x.mean()),
+                "std": float(x.std(ddof=1)) if len(x) > 1 else 0.0,
+                "ci95": [low, high],
+                "n": len(x),
+            }
         table.append(entry)
     return table
 
@@ -162,14 +173,25 @@ def _write(out_dir: Path, cells: Sequence[Cell], rows: list[dict], table: list[d
     writer.writeheader()
     writer.writerows(rows)
     metrics = [c for c in columns if c not in {*labels, "seed", "termination", "error"}]
-    study = {"cells": [{"labels": c.labels, "directory": f"cells/{c.slug}",
-                        "config_sha256": config_hash(c.config)} for c in cells]}  # fmt: skip
-    for name, data in (("results.csv", text.getvalue()),
-                       ("table.json", _json.dumps(table, indent=1)),
-                       ("table.md", table_markdown(table, labels, metrics)),
-                       ("study.json", _json.dumps(study, indent=1))):  # fmt: skip
-        write_atomically(out_dir / name, lambda tmp, d=data: _write_text(tmp, d),
-                         replaces=lambda p: p.is_file())  # fmt: skip
+    study = {
+        "cells": [
+            {
+                "labels": c.labels,
+                "directory": f"cells/{c.slug}",
+                "config_sha256": config_hash(c.config),
+            }
+            for c in cells
+        ]
+    }
+    for name, data in (
+        ("results.csv", text.getvalue()),
+        ("table.json", _json.dumps(table, indent=1)),
+        ("table.md", table_markdown(table, labels, metrics)),
+        ("study.json", _json.dumps(study, indent=1)),
+    ):
+        write_atomically(
+            out_dir / name, lambda tmp, d=data: _write_text(tmp, d), replaces=lambda p: p.is_file()
+        )
 
 
 def _write_text(path: Path, text: str) -> Path:
@@ -222,8 +244,7 @@ def train_models(
             record, model = train(name)
             results["models"][name] = record
             if figure is not None:
-                write_file(out_dir / pattern.format(name),
-                           lambda p, m=model, n=name: draw(p, m, n))  # fmt: skip
+                write_file(out_dir / pattern.format(name), lambda p, m=model, n=name: draw(p, m, n))
         results["wall_s"] = earlier_s + time.perf_counter() - start
         results["complete"] = name == models[-1]
         text = _json.dumps(results, indent=1)
@@ -247,8 +268,10 @@ def _finished_models(out_dir: Path, results: dict) -> tuple[dict[str, dict], flo
     changed = changed_keys(earlier, now)
     if changed:
         key = changed[0]
-        raise ValueError(f"--resume: {path} was written with another {key} "
-                         f"({earlier.get(key)!r}, now {now[key]!r}): choose another --out")  # fmt: skip
+        raise ValueError(
+            f"--resume: {path} was written with another {key} "
+            f"({earlier.get(key)!r}, now {now[key]!r}): choose another --out"
+        )
     return earlier.get("models", {}), float(earlier.get("wall_s", 0.0))
 
 
@@ -291,8 +314,11 @@ def median_ms(call: Callable[[], object], runs: int, device) -> float:
 def machine_info(device: str = "cpu", torch_used: bool = True) -> dict:
     """The machine a study ran on: platform, processor, CPUs and, for a study that
     ``torch_used``, torch and its threads, and the GPU where ``device`` is one."""
-    info = {"platform": platform.platform(), "processor": platform.processor(),
-            "cpus": os.cpu_count()}  # fmt: skip
+    info = {
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+        "cpus": os.cpu_count(),
+    }
     if not torch_used:
         return info
     import torch
@@ -303,8 +329,9 @@ def machine_info(device: str = "cpu", torch_used: bool = True) -> dict:
     return info
 
 
-def learning_curves(path: Path, results: dict, val_key: str, val_label: str,
-                    loss_label: str) -> None:  # fmt: skip
+def learning_curves(
+    path: Path, results: dict, val_key: str, val_label: str, loss_label: str
+) -> None:
     """Each model's training loss and validation metric ``val_key`` (a fraction, drawn
     in %) per epoch, from ``results["models"]``, as a PNG."""
     import matplotlib
@@ -320,8 +347,12 @@ def learning_curves(path: Path, results: dict, val_key: str, val_label: str,
         epochs = [c["epoch"] for c in r["curve"]]
         a.plot(epochs, [c["train_loss"] for c in r["curve"]], marker="o", label=r["label"])
         if all(val_key in c for c in r["curve"]):
-            b.plot(epochs, [100 * (c[val_key] or 0.0) for c in r["curve"]], marker="o",
-                   label=r["label"])  # fmt: skip
+            b.plot(
+                epochs,
+                [100 * (c[val_key] or 0.0) for c in r["curve"]],
+                marker="o",
+                label=r["label"],
+            )
     a.set(xlabel="epoch", ylabel=loss_label, yscale="log")
     b.set(xlabel="epoch", ylabel=val_label)
     for ax in (a, b):

@@ -61,8 +61,9 @@ class SegScores:
         cm = self.confusion
         tp = np.diag(cm).astype(float)
         union = cm.sum(0) + cm.sum(1) - np.diag(cm)
-        iou = {self.names[c]: (float(tp[c] / union[c]) if union[c] else None)
-               for c in range(1, self.n)}  # fmt: skip
+        iou = {
+            self.names[c]: (float(tp[c] / union[c]) if union[c] else None) for c in range(1, self.n)
+        }
         ap = {self.names[c]: self.average_precision(c) for c in range(1, self.n)}
         valid_iou = [v for v in iou.values() if v is not None]
         valid_ap = [v for v in ap.values() if not np.isnan(v)]

@@ -21,14 +21,21 @@ import torch.nn.functional as F
 from torch import nn
 
 MODELS = ("unet", "deeplabv3plus", "pspnet", "segformer-b2")
-LABELS = {"unet": "U-Net", "deeplabv3plus": "DeepLabV3+", "pspnet": "PSPNet",
-          "segformer-b2": "SegFormer-B2"}  # fmt: skip
+LABELS = {
+    "unet": "U-Net",
+    "deeplabv3plus": "DeepLabV3+",
+    "pspnet": "PSPNet",
+    "segformer-b2": "SegFormer-B2",
+}
 
 
 def _conv_bn_relu(cin: int, cout: int, k: int = 3, dilation: int = 1) -> nn.Sequential:
     pad = dilation * (k // 2)
-    return nn.Sequential(nn.Conv2d(cin, cout, k, padding=pad, dilation=dilation, bias=False),
-                         nn.BatchNorm2d(cout), nn.ReLU(inplace=True))  # fmt: skip
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, k, padding=pad, dilation=dilation, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    )
 
 
 class BasicBlock(nn.Module):
@@ -36,15 +43,17 @@ class BasicBlock(nn.Module):
 
     def __init__(self, cin: int, cout: int, stride: int = 1, dilation: int = 1):
         super().__init__()
-        self.conv1 = nn.Conv2d(cin, cout, 3, stride, padding=dilation, dilation=dilation,
-                               bias=False)  # fmt: skip
+        self.conv1 = nn.Conv2d(
+            cin, cout, 3, stride, padding=dilation, dilation=dilation, bias=False
+        )
         self.bn1 = nn.BatchNorm2d(cout)
         self.conv2 = nn.Conv2d(cout, cout, 3, padding=dilation, dilation=dilation, bias=False)
         self.bn2 = nn.BatchNorm2d(cout)
         self.down = None
         if stride != 1 or cin != cout:
-            self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False),
-                                      nn.BatchNorm2d(cout))  # fmt: skip
+            self.down = nn.Sequential(
+                nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout)
+            )
 
     def forward(self, x):
         out = F.relu(self.bn1(self.conv1(x)), inplace=True)
@@ -62,8 +71,9 @@ class ResNet34Encoder(nn.Module):
     def __init__(self, output_stride: int = 32, depth: int = 5):
         super().__init__()
         self.depth = depth
-        self.stem = nn.Sequential(nn.Conv2d(3, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64),
-                                  nn.ReLU(inplace=True))  # fmt: skip
+        self.stem = nn.Sequential(
+            nn.Conv2d(3, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU(inplace=True)
+        )
         self.pool = nn.MaxPool2d(3, 2, 1)
         stages, cin = [], 64
         for i, (n, cout) in enumerate(zip((3, 4, 6, 3), (64, 128, 256, 512), strict=True)):
@@ -120,7 +130,10 @@ class _SeparableConv(nn.Sequential):
     def __init__(self, cin: int, cout: int, dilation: int = 1):
         super().__init__(
             nn.Conv2d(cin, cin, 3, padding=dilation, dilation=dilation, groups=cin, bias=False),
-            nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))  # fmt: skip
+            nn.Conv2d(cin, cout, 1, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(inplace=True),
+        )
 
 
 class ASPP(nn.Module):
@@ -129,16 +142,23 @@ class ASPP(nn.Module):
 
     def __init__(self, cin: int, cout: int = 256, rates=(12, 24, 36)):
         super().__init__()
-        self.branches = nn.ModuleList([_conv_bn_relu(cin, cout, 1)]
-                                      + [_SeparableConv(cin, cout, r) for r in rates])  # fmt: skip
-        self.pool = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Conv2d(cin, cout, 1, bias=False),
-                                  nn.BatchNorm2d(cout), nn.ReLU(inplace=True))  # fmt: skip
-        self.project = nn.Sequential(_conv_bn_relu(cout * (len(rates) + 2), cout, 1),
-                                     nn.Dropout(0.5))  # fmt: skip
+        self.branches = nn.ModuleList(
+            [_conv_bn_relu(cin, cout, 1)] + [_SeparableConv(cin, cout, r) for r in rates]
+        )
+        self.pool = nn.Sequential(
+            nn.AdaptiveAvgPool2d(1),
+            nn.Conv2d(cin, cout, 1, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(inplace=True),
+        )
+        self.project = nn.Sequential(
+            _conv_bn_relu(cout * (len(rates) + 2), cout, 1), nn.Dropout(0.5)
+        )
 
     def forward(self, x):
-        pooled = F.interpolate(self.pool(x), size=x.shape[-2:], mode="bilinear",
-                               align_corners=False)  # fmt: skip
+        pooled = F.interpolate(
+            self.pool(x), size=x.shape[-2:], mode="bilinear", align_corners=False
+        )
         return self.project(torch.cat([b(x) for b in self.branches] + [pooled], dim=1))
 
 
@@ -156,8 +176,9 @@ class DeepLabV3Plus(nn.Module):
 
     def forward(self, x):
         f = self.encoder(x)
-        y = F.interpolate(self.aspp(f[4]), size=f[1].shape[-2:], mode="bilinear",
-                          align_corners=False)  # fmt: skip
+        y = F.interpolate(
+            self.aspp(f[4]), size=f[1].shape[-2:], mode="bilinear", align_corners=False
+        )
         y = self.fuse(torch.cat([y, self.low(f[1])], dim=1))
         return F.interpolate(self.head(y), scale_factor=4, mode="bilinear", align_corners=False)
 
@@ -172,18 +193,26 @@ class PSPNet(nn.Module):
         cin = 128
         self.bins = bins
         # The 1 x 1 bin without batch norm (one value per channel and image), as smp's.
-        self.stages = nn.ModuleList([nn.Sequential(
-            nn.AdaptiveAvgPool2d(b),
-            _conv_bn_relu(cin, cin // len(bins), 1) if b > 1 else nn.Sequential(
-                nn.Conv2d(cin, cin // len(bins), 1), nn.ReLU(inplace=True)))
-            for b in bins])  # fmt: skip
+        self.stages = nn.ModuleList(
+            [
+                nn.Sequential(
+                    nn.AdaptiveAvgPool2d(b),
+                    _conv_bn_relu(cin, cin // len(bins), 1)
+                    if b > 1
+                    else nn.Sequential(nn.Conv2d(cin, cin // len(bins), 1), nn.ReLU(inplace=True)),
+                )
+                for b in bins
+            ]
+        )
         self.fuse = nn.Sequential(_conv_bn_relu(cin * 2, width, 1), nn.Dropout2d(0.2))
         self.head = nn.Conv2d(width, n_classes, 3, padding=1)
 
     def forward(self, x):
         f = self.encoder(x)[-1]
-        pyramid = [F.interpolate(s(f), size=f.shape[-2:], mode="bilinear", align_corners=False)
-                   for s in self.stages]  # fmt: skip
+        pyramid = [
+            F.interpolate(s(f), size=f.shape[-2:], mode="bilinear", align_corners=False)
+            for s in self.stages
+        ]
         y = self.head(self.fuse(torch.cat([f, *pyramid], dim=1)))
         return F.interpolate(y, scale_factor=8, mode="bilinear", align_corners=False)
 
@@ -195,8 +224,12 @@ class SegFormer(nn.Module):
         super().__init__()
         from transformers import SegformerConfig, SegformerForSemanticSegmentation
 
-        cfg = SegformerConfig(depths=[3, 4, 6, 3], hidden_sizes=[64, 128, 320, 512],
-                              decoder_hidden_size=768, num_labels=n_classes)  # fmt: skip
+        cfg = SegformerConfig(
+            depths=[3, 4, 6, 3],
+            hidden_sizes=[64, 128, 320, 512],
+            decoder_hidden_size=768,
+            num_labels=n_classes,
+        )
         self.net = SegformerForSemanticSegmentation(cfg)
 
     def forward(self, x):
@@ -223,8 +256,12 @@ class Padded(nn.Module):
 def build(name: str, n_classes: int) -> nn.Module:
     """Model ``name`` (one of :data:`MODELS`) for ``n_classes``, randomly initialised from
     torch's current seed, behind :class:`Padded`."""
-    makers = {"unet": UNet, "deeplabv3plus": DeepLabV3Plus, "pspnet": PSPNet,
-              "segformer-b2": SegFormer}  # fmt: skip
+    makers = {
+        "unet": UNet,
+        "deeplabv3plus": DeepLabV3Plus,
+        "pspnet": PSPNet,
+        "segformer-b2": SegFormer,
+    }
     if name not in makers:
         raise ValueError(f"unknown model {name!r}: one of {', '.join(MODELS)}")
     return Padded(makers[name](n_classes))

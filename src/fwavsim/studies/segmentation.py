@@ -145,8 +145,9 @@ def batches(order: np.ndarray, size: int) -> list[np.ndarray]:
     return chunks
 
 
-def train_model(name: str, data: dict, s: SegSettings,
-                progress: Callable[[str], None] | None = None) -> dict:  # fmt: skip
+def train_model(
+    name: str, data: dict, s: SegSettings, progress: Callable[[str], None] | None = None
+) -> dict:
     """Train model ``name`` on ``data["train"]`` (images, labels), keep the checkpoint of
     best ``data["val"]`` mIoU (the last one without a val split), score the test sets;
     returns its record and the trained model."""
@@ -182,8 +183,11 @@ def train_model(name: str, data: dict, s: SegSettings,
             opt.step()
             sched.step()
             losses.append(loss.item())
-        row = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
-               "wall_s": time.perf_counter() - start}  # fmt: skip
+        row = {
+            "epoch": epoch + 1,
+            "train_loss": float(np.mean(losses)),
+            "wall_s": time.perf_counter() - start,
+        }
         if "val" in data:
             row["val_miou"] = _scores(model, *data["val"], s.batch_size, device)["miou"]
         curve.append(row)
@@ -191,8 +195,10 @@ def train_model(name: str, data: dict, s: SegSettings,
         if "val" not in data or score >= best:  # a tie: the later, more trained epoch
             best, best_state, best_epoch = score, copy.deepcopy(model.state_dict()), epoch + 1
         if progress is not None:
-            progress(f"{name}: epoch {epoch + 1}/{s.epochs} loss {row['train_loss']:.3f}"
-                     + (f" val mIoU {row['val_miou']:.3f}" if "val" in data else ""))  # fmt: skip
+            progress(
+                f"{name}: epoch {epoch + 1}/{s.epochs} loss {row['train_loss']:.3f}"
+                + (f" val mIoU {row['val_miou']:.3f}" if "val" in data else "")
+            )
     train_s = time.perf_counter() - start
     if best_state is not None:
         model.load_state_dict(best_state)
@@ -204,9 +210,15 @@ def train_model(name: str, data: dict, s: SegSettings,
     return record, model
 
 
-def run_segmentation(data_dir: str | Path, out_dir: str | Path, models: list[str],
-                     s: SegSettings, progress: Callable[[str], None] | None = None, *,
-                     resume: bool = False) -> dict:  # fmt: skip
+def run_segmentation(
+    data_dir: str | Path,
+    out_dir: str | Path,
+    models: list[str],
+    s: SegSettings,
+    progress: Callable[[str], None] | None = None,
+    *,
+    resume: bool = False,
+) -> dict:
     """The study: every model of ``models`` on the perception dataset ``data_dir``;
     writes OUT's files and returns ``results.json``'s content. ``resume``: keep the models
     an interrupted run of the same study finished (:func:`~fwavsim.studies.runner.train_models`)."""
@@ -233,13 +245,15 @@ def run_segmentation(data_dir: str | Path, out_dir: str | Path, models: list[str
         raise ValueError(f"{data_dir}: the splits' images differ in size")
     out_dir.mkdir(parents=True, exist_ok=True)
     results = {
-        "study": "segmentation", "data": str(data_dir),
+        "study": "segmentation",
+        "data": str(data_dir),
         "images": {k: len(v[0]) for k, v in data.items()},
         "rooms": {k: splits[k]["complete"] for k in data},
         "image_size": [int(shape[1]), int(shape[0])],
-        "settings": asdict(s), "models": {},
+        "settings": asdict(s),
+        "models": {},
         "machine": machine_info(s.device),
-    }  # fmt: skip
+    }
 
     def train(name: str) -> tuple[dict, object]:
         record, model = train_model(name, data, s, progress)
@@ -248,8 +262,12 @@ def run_segmentation(data_dir: str | Path, out_dir: str | Path, models: list[str
 
     def write(results: dict) -> None:
         write_file(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
-        write_file(out_dir / "learning_curves.png", lambda p: learning_curves(
-            p, results, "val_miou", "validation mIoU [%]", "training loss (cross-entropy)"))  # fmt: skip
+        write_file(
+            out_dir / "learning_curves.png",
+            lambda p: learning_curves(
+                p, results, "val_miou", "validation mIoU [%]", "training loss (cross-entropy)"
+            ),
+        )
 
     panel = ("panel_{}.png", lambda p, m, n: _panel(p, m, data, s, n)) if "test" in data else None
     train_models(out_dir, results, models, train, panel, write, resume=resume, progress=progress)
@@ -276,9 +294,11 @@ def table_markdown(results: dict) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     size = "x".join(map(str, results["image_size"]))
     lines.append("")
-    lines.append(f"Images {size}; train/val/test images: "
-                 + ", ".join(f"{k} {v}" for k, v in results["images"].items())
-                 + f"; {results['settings']['epochs']} epochs.")  # fmt: skip
+    lines.append(
+        f"Images {size}; train/val/test images: "
+        + ", ".join(f"{k} {v}" for k, v in results["images"].items())
+        + f"; {results['settings']['epochs']} epochs."
+    )
     return "\n".join(lines) + "\n"
 
 
@@ -294,15 +314,21 @@ def _panel(path: Path, model, data: dict, s: SegSettings, name: str) -> None:
     tests = [t for t in TEST_SETS if t in data]
     n = min(PANEL_IMAGES, *(len(data[t][0]) for t in tests))
     # A row per image; per test set three columns: the image, the truth, the prediction.
-    fig, axes = plt.subplots(n, 3 * len(tests), squeeze=False,
-                             figsize=(2.0 * 3 * len(tests), 1.7 * n))  # fmt: skip
+    fig, axes = plt.subplots(
+        n, 3 * len(tests), squeeze=False, figsize=(2.0 * 3 * len(tests), 1.7 * n)
+    )
     for c, test in enumerate(tests):
         images, truth = data[test]
         pick = np.linspace(0, len(images) - 1, n).round().astype(int)
         pred = _predict(model, images[pick], s.device)
         for j, i in enumerate(pick):
-            for k, (img, title) in enumerate(((images[i], "image"), (palette[truth[i]], "truth"),
-                                              (palette[pred[j]], "predicted"))):  # fmt: skip
+            for k, (img, title) in enumerate(
+                (
+                    (images[i], "image"),
+                    (palette[truth[i]], "truth"),
+                    (palette[pred[j]], "predicted"),
+                )
+            ):
                 ax = axes[j, 3 * c + k]
                 ax.imshow(img)
                 ax.set_title(f"{test}: {title}", fontsize=7)

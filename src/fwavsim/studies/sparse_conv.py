@@ -95,8 +95,9 @@ class _SparseConvBase(nn.Module):
                 rules.append((k, idx[hit], hit))
         return rules
 
-    def _convolve(self, x: SparseTensor, out_coords: torch.Tensor, out_shape, stride, pad,
-                  rules: list) -> SparseTensor:  # fmt: skip
+    def _convolve(
+        self, x: SparseTensor, out_coords: torch.Tensor, out_shape, stride, pad, rules: list
+    ) -> SparseTensor:
         out = x.features.new_zeros(len(out_coords), self.weight.shape[2])
         for k, src, dst in rules:
             out.index_add_(0, dst, x.features[src] @ self.weight[k])
@@ -124,15 +125,18 @@ class SparseConv3d(_SparseConvBase):
     z, y, x or for all three): an output site is active if its kernel window holds an
     active input site."""
 
-    def __init__(self, cin: int, cout: int, kernel: int = 3, stride=2, padding=1,
-                 bias: bool = False):  # fmt: skip
+    def __init__(
+        self, cin: int, cout: int, kernel: int = 3, stride=2, padding=1, bias: bool = False
+    ):
         super().__init__(cin, cout, kernel, bias)
         self.stride = (stride,) * 3 if isinstance(stride, int) else tuple(stride)
         self.padding = (padding,) * 3 if isinstance(padding, int) else tuple(padding)
 
     def out_shape(self, shape) -> tuple[int, int, int]:
-        return tuple((n + 2 * p - self.kernel) // s + 1
-                     for n, s, p in zip(shape, self.stride, self.padding, strict=True))  # fmt: skip
+        return tuple(
+            (n + 2 * p - self.kernel) // s + 1
+            for n, s, p in zip(shape, self.stride, self.padding, strict=True)
+        )
 
     def forward(self, x: SparseTensor) -> SparseTensor:
         shape = self.out_shape(x.shape)

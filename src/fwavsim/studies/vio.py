@@ -400,8 +400,14 @@ def _integrate(pim, seq: EurocSequence, t0: int, t1: int) -> None:
             pim.integrateMeasurement(seq.accel_mps2[i], seq.gyro_radps[i], (b - a) * 1e-9)
 
 
-def _unroll(uv: np.ndarray, seq: EurocSequence, t_ns: int, p: VioParams, K: np.ndarray,
-            gyro_bias: np.ndarray) -> np.ndarray:  # fmt: skip
+def _unroll(
+    uv: np.ndarray,
+    seq: EurocSequence,
+    t_ns: int,
+    p: VioParams,
+    K: np.ndarray,
+    gyro_bias: np.ndarray,
+) -> np.ndarray:
     """Undistorted pixels ``uv`` of a rolling-shutter image stamped ``t_ns`` moved to where
     the camera at ``t_ns`` sees each (first order: the rotation between a row's time, offset
     ``(v / (h - 1) - 0.5) readout_s``, and the stamp, integrated from the gyro; the
@@ -420,10 +426,12 @@ def _unroll(uv: np.ndarray, seq: EurocSequence, t_ns: int, p: VioParams, K: np.n
     else:  # the camera's rotation vector from the stamp to each row (trapezoids)
         tau = (t[sel] - t_ns) * 1e-9
         w = gyro[sel] @ r_cb.T
-        cum = np.vstack([np.zeros(3), np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(tau)[:, None],
-                                                axis=0)])  # fmt: skip
-        angles = np.column_stack([np.interp(dt, tau, cum[:, k]) - np.interp(0.0, tau, cum[:, k])
-                                  for k in range(3)])  # fmt: skip
+        cum = np.vstack(
+            [np.zeros(3), np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(tau)[:, None], axis=0)]
+        )
+        angles = np.column_stack(
+            [np.interp(dt, tau, cum[:, k]) - np.interp(0.0, tau, cum[:, k]) for k in range(3)]
+        )
     rays = np.linalg.solve(K, np.column_stack([uv, np.ones(len(uv))]).T).T
     moved = np.einsum("nij,nj->ni", _rotations(angles), rays)
     out = (K @ moved.T).T
@@ -823,8 +831,10 @@ def synthetic_euroc(
     acc = f_B + ba + rng.normal(0, noise["accel"][0] * sq, f_B.shape)
     t_imu_ns = t0_ns + np.round(t_imu * 1e9).astype(np.int64)
     with (mav0 / "imu0" / "data.csv").open("w") as fh:
-        fh.write("#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
-                 "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\n")  # fmt: skip
+        fh.write(
+            "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
+            "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\n"
+        )
         for ti, g, f in zip(t_imu_ns, gyro, acc):
             fh.write(f"{ti}," + ",".join(f"{x:.9g}" for x in (*g, *f)) + "\n")
     (mav0 / "imu0" / "sensor.yaml").write_text(
@@ -836,8 +846,10 @@ def synthetic_euroc(
     )
     quat = np.array([_quat_xyzw(gtsam.Rot3(Ri)) for Ri in R])[:, [3, 0, 1, 2]]
     with (mav0 / "state_groundtruth_estimate0" / "data.csv").open("w") as fh:
-        fh.write("#timestamp,p_x,p_y,p_z,q_w,q_x,q_y,q_z,v_x,v_y,v_z,"
-                 "b_w_x,b_w_y,b_w_z,b_a_x,b_a_y,b_a_z\n")  # fmt: skip
+        fh.write(
+            "#timestamp,p_x,p_y,p_z,q_w,q_x,q_y,q_z,v_x,v_y,v_z,"
+            "b_w_x,b_w_y,b_w_z,b_a_x,b_a_y,b_a_z\n"
+        )
         for i, ti in enumerate(t_imu_ns):
             fh.write(f"{ti}," + ",".join(f"{x:.9g}" for x in (*p[i], *quat[i], *v[i], *bg, *ba)))
             fh.write("\n")

@@ -149,8 +149,9 @@ def camera_quaternion(rpy_deg) -> np.ndarray:
     the fuselage: with zero roll-pitch-yaw [deg] it looks along body +x with its image
     up along body +z; the angles then rotate the mount in the body frame."""
     look_x = np.zeros(4)  # camera axes in the body: x_cam = -y_b, y_cam = +z_b, z_cam = -x_b
-    mujoco.mju_mat2Quat(look_x, np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0],
-                                          [0.0, 1.0, 0.0]]).reshape(-1))  # fmt: skip
+    mujoco.mju_mat2Quat(
+        look_x, np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]).reshape(-1)
+    )
     out = np.zeros(4)
     mujoco.mju_mulQuat(out, _quat_from_rpy_deg(rpy_deg), look_x)
     return out
@@ -217,9 +218,10 @@ def build_vehicle(
         add_scene(spec, scene)
     if not has_lights(scene):
         spec.worldbody.add_light(
-            pos=[0.0, 0.0, 10.0], dir=[0.0, 0.0, -1.0],
+            pos=[0.0, 0.0, 10.0],
+            dir=[0.0, 0.0, -1.0],
             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
-        )  # fmt: skip
+        )
 
     fus_cfg = cfg.fuselage
     fuselage = spec.worldbody.add_body(
@@ -237,9 +239,12 @@ def build_vehicle(
         "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
     }[fus_cfg.shape]
     fuselage.add_geom(
-        name="fuselage", type=geom_type, size=list(fus_cfg.size_m), rgba=[0.3, 0.3, 0.35, 1.0],
+        name="fuselage",
+        type=geom_type,
+        size=list(fus_cfg.size_m),
+        rgba=[0.3, 0.3, 0.35, 1.0],
         conaffinity=1 | SCENE_CONTYPE,  # the ground and scene objects
-    )  # fmt: skip
+    )
     imu_pos, imu_rpy = imu_mount if imu_mount is not None else (None, (0.0, 0.0, 0.0))
     fuselage.add_site(
         name="imu",
@@ -249,8 +254,9 @@ def build_vehicle(
 
     if camera_mount is not None:
         cam_pos, cam_rpy, fovy_deg, (cam_w, cam_h) = camera_mount
-        fuselage.add_camera(name="camera", pos=list(cam_pos),
-                            quat=list(camera_quaternion(cam_rpy)), fovy=fovy_deg)  # fmt: skip
+        fuselage.add_camera(
+            name="camera", pos=list(cam_pos), quat=list(camera_quaternion(cam_rpy)), fovy=fovy_deg
+        )
         spec.visual.global_.offwidth = max(spec.visual.global_.offwidth, int(cam_w))
         spec.visual.global_.offheight = max(spec.visual.global_.offheight, int(cam_h))
     wing_cfg, limits = cfg.wing, cfg.joints

@@ -86,10 +86,18 @@ class WingbeatCommand:
         """The command as the kernel's float64 vector (layout ``CMD_*``)."""
         # Listed, not dataclasses.astuple: that deep-copies each field (10x slower).
         return np.array(
-            [self.frequency_hz, self.amplitude_rad, self.differential_amplitude_rad,
-             self.bias_rad, self.split_cycle, self.differential_split_cycle,
-             self.pitch_bias_rad, self.differential_pitch_bias_rad], dtype=float,
-        )  # fmt: skip
+            [
+                self.frequency_hz,
+                self.amplitude_rad,
+                self.differential_amplitude_rad,
+                self.bias_rad,
+                self.split_cycle,
+                self.differential_split_cycle,
+                self.pitch_bias_rad,
+                self.differential_pitch_bias_rad,
+            ],
+            dtype=float,
+        )
 
     @classmethod
     def from_array(cls, values: np.ndarray) -> WingbeatCommand:

@@ -36,8 +36,12 @@ PNG_METADATA = {"Software": None}
 NOT_SENSORS = ("state", "cycles", "control")  # the streams of the simulation itself
 WINGBEATS_SHOWN = 4  # representative wingbeats in the phase plot
 PHASE_TICKS = (
-    (0.0, "0"), (math.pi / 2, "π/2"), (math.pi, "π"), (1.5 * math.pi, "3π/2"), (2 * math.pi, "2π"),
-)  # fmt: skip
+    (0.0, "0"),
+    (math.pi / 2, "π/2"),
+    (math.pi, "π"),
+    (1.5 * math.pi, "3π/2"),
+    (2 * math.pi, "2π"),
+)
 
 
 def write_report(
@@ -123,8 +127,12 @@ def reference_positions(reference: dict, t_s: np.ndarray) -> np.ndarray:
     of a resolved config (meta.json ``config.reference``), sampled from the controller's
     own reference (:mod:`fwavsim.control.reference`)."""
     if reference["type"] == "waypoints":
-        ref = WaypointReference([(w["t_s"], np.asarray(w["position_m"], float),
-                                  math.radians(w["yaw_deg"])) for w in reference["waypoints"]])  # fmt: skip
+        ref = WaypointReference(
+            [
+                (w["t_s"], np.asarray(w["position_m"], float), math.radians(w["yaw_deg"]))
+                for w in reference["waypoints"]
+            ]
+        )
     else:
         ref = HoverReference(reference["position_m"], math.radians(reference["yaw_deg"]))
     return np.array([ref.sample(float(t)).position for t in t_s]).reshape(-1, 3)
@@ -209,8 +217,14 @@ def _trajectory_figure(t_s, position, reference, error, cfg: dict) -> Figure:
     both = np.vstack([position[:, :2], reference[:, :2]])
     centre = (both.min(axis=0) + both.max(axis=0)) / 2
     half = max(0.05, 0.55 * float((both.max(axis=0) - both.min(axis=0)).max()))
-    top.set(xlim=(centre[0] - half, centre[0] + half), ylim=(centre[1] - half, centre[1] + half),
-            aspect="equal", xlabel="x [m]", ylabel="y [m]", title="top view (world)")  # fmt: skip
+    top.set(
+        xlim=(centre[0] - half, centre[0] + half),
+        ylim=(centre[1] - half, centre[1] + half),
+        aspect="equal",
+        xlabel="x [m]",
+        ylabel="y [m]",
+        title="top view (world)",
+    )
     top.legend(fontsize=7, loc="best")
 
     height.plot(t_s, reference[:, 2], "k--", lw=1.2, label="reference")
@@ -221,8 +235,13 @@ def _trajectory_figure(t_s, position, reference, error, cfg: dict) -> Figure:
     for i, axis in enumerate("xyz"):
         err.plot(t_s, position[:, i] - reference[:, i], lw=0.7, label=f"{axis} - {axis}_ref")
     err.plot(t_s, error, "k", lw=1.2, label="|p - p_ref|")
-    err.axhline(_rms(error), color="C3", ls=":", lw=1.0,
-                label=f"RMS {_rms(error) * 100:.2f} cm, max {error.max() * 100:.2f} cm")  # fmt: skip
+    err.axhline(
+        _rms(error),
+        color="C3",
+        ls=":",
+        lw=1.0,
+        label=f"RMS {_rms(error) * 100:.2f} cm, max {error.max() * 100:.2f} cm",
+    )
     err.set(xlabel="t [s]", ylabel="error [m]", title="position error")
     err.legend(fontsize=7)
     return fig
@@ -248,8 +267,9 @@ def _scene_figure(scene: dict, position, reference) -> Figure:
     fig = Figure(figsize=(7.5, 6), layout="constrained")
     ax = fig.subplots()
     lo, hi = scene["bounds_m"]
-    ax.add_patch(Rectangle(lo[:2], hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="0.4", lw=0.8,
-                           ls=":"))  # fmt: skip
+    ax.add_patch(
+        Rectangle(lo[:2], hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="0.4", lw=0.8, ls=":")
+    )
     colours = {c["id"]: c["rgb"] for c in scene["classes"]}
     seen = set()
     for obj in Scene.from_record(scene).objects:
@@ -260,17 +280,28 @@ def _scene_figure(scene: dict, position, reference) -> Figure:
             patch = _footprint(obj, part)
             label = obj.class_name if obj.class_name not in seen else None
             seen.add(obj.class_name)
-            patch.set(fc=colours.get(obj.class_id, (0.5, 0.5, 0.5)), alpha=0.6, ec="0.2",
-                      lw=0.5, ls="--" if obj.path is not None else "-", label=label)  # fmt: skip
+            patch.set(
+                fc=colours.get(obj.class_id, (0.5, 0.5, 0.5)),
+                alpha=0.6,
+                ec="0.2",
+                lw=0.5,
+                ls="--" if obj.path is not None else "-",
+                label=label,
+            )
             ax.add_patch(patch)
     if len(position):
         ax.plot(reference[:, 0], reference[:, 1], "k--", lw=1.0, label="reference")
         ax.plot(position[:, 0], position[:, 1], color="C3", lw=1.5, label="flown")
         ax.plot(*position[0, :2], "o", color="C3", ms=5)
-    ax.set(xlim=(lo[0] - 0.3, hi[0] + 0.3), ylim=(lo[1] - 0.3, hi[1] + 0.3), aspect="equal",
-           xlabel="x [m]", ylabel="y [m]",
-           title=f"scene ({scene['kind']}, {len(scene['objects'])} objects) from above; "
-                 "dashed: moving, at start")  # fmt: skip
+    ax.set(
+        xlim=(lo[0] - 0.3, hi[0] + 0.3),
+        ylim=(lo[1] - 0.3, hi[1] + 0.3),
+        aspect="equal",
+        xlabel="x [m]",
+        ylabel="y [m]",
+        title=f"scene ({scene['kind']}, {len(scene['objects'])} objects) from above; "
+        "dashed: moving, at start",
+    )
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return fig
 
@@ -322,14 +353,23 @@ def _cycles_figure(cycles: dict, weight: float | None) -> Figure:
         return fig
     mid = (cycles["t_us"] + cycles["t_end_us"]) / 2e6
     ax.plot(mid, cycles["aero_force_z"], "o-", ms=3, lw=1.0, label="aero_force_z")
-    ax.plot(mid, cycles["signed_lift_l"] + cycles["signed_lift_r"], "s-", ms=3, lw=1.0,
-            label="signed_lift_l + signed_lift_r")  # fmt: skip
+    ax.plot(
+        mid,
+        cycles["signed_lift_l"] + cycles["signed_lift_r"],
+        "s-",
+        ms=3,
+        lw=1.0,
+        label="signed_lift_l + signed_lift_r",
+    )
     ax.plot(mid, cycles["signed_lift_l"], lw=0.8, label="signed_lift_l")
     ax.plot(mid, cycles["signed_lift_r"], lw=0.8, ls="--", label="signed_lift_r")
     if weight is not None:
         ax.axhline(weight, color="k", ls=":", lw=1.0, label=f"weight {weight * 1e3:.1f} mN")
-    ax.set(xlabel="t (wingbeat middle) [s]", ylabel="wingbeat mean [N]",
-           title=f"wingbeat means ({len(mid)} wingbeats)")  # fmt: skip
+    ax.set(
+        xlabel="t (wingbeat middle) [s]",
+        ylabel="wingbeat mean [N]",
+        title=f"wingbeat means ({len(mid)} wingbeats)",
+    )
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return fig
 
@@ -344,13 +384,20 @@ def _wind_figure(t_s, wind, speed) -> Figure:
         return fig
     for i, axis in enumerate("xyz"):
         mean, std = wind[:, i].mean(), wind[:, i].std()
-        comp.plot(t_s, wind[:, i], color=f"C{i}", lw=0.8,
-                  label=f"wind_body_{axis}: mean {mean:+.3f}, std {std:.3f} m/s")  # fmt: skip
+        comp.plot(
+            t_s,
+            wind[:, i],
+            color=f"C{i}",
+            lw=0.8,
+            label=f"wind_body_{axis}: mean {mean:+.3f}, std {std:.3f} m/s",
+        )
         comp.axhline(mean, color=f"C{i}", ls=":", lw=0.8)
-    mag.plot(t_s, speed, "k", lw=0.8,
-             label=f"|wind|: mean {speed.mean():.3f}, std {speed.std():.3f} m/s")  # fmt: skip
-    mag.axhspan(speed.mean() - speed.std(), speed.mean() + speed.std(), color="0.85",
-                label="mean ± std")  # fmt: skip
+    mag.plot(
+        t_s, speed, "k", lw=0.8, label=f"|wind|: mean {speed.mean():.3f}, std {speed.std():.3f} m/s"
+    )
+    mag.axhspan(
+        speed.mean() - speed.std(), speed.mean() + speed.std(), color="0.85", label="mean ± std"
+    )
     mag.axhline(speed.mean(), color="k", ls=":", lw=0.8)
     comp.set(xlabel="t [s]", ylabel="wind [m/s]", title="wind at the body CoM (world frame)")
     mag.set(xlabel="t [s]", ylabel="speed [m/s]", title="wind speed at the body CoM")
@@ -367,16 +414,32 @@ def _rates_figure(stamps: dict[str, np.ndarray], rates: dict[str, dict], end_s: 
     for ax, (name, t_us) in zip(axes, stamps.items()):
         r = rates[name]
         if r["configured_hz"]:
-            ax.axhline(1e3 / r["configured_hz"], color="k", ls="--", lw=1.0,
-                       label=f"configured {r['configured_hz']:g} Hz")  # fmt: skip
+            ax.axhline(
+                1e3 / r["configured_hz"],
+                color="k",
+                ls="--",
+                lw=1.0,
+                label=f"configured {r['configured_hz']:g} Hz",
+            )
         if t_us.size > 1:
-            ax.plot(t_us[1:] / 1e6, np.diff(t_us) / 1e3, "o", ms=3, color="C0",
-                    label=f"measured {r['measured_hz']:g} Hz (median)")  # fmt: skip
+            ax.plot(
+                t_us[1:] / 1e6,
+                np.diff(t_us) / 1e3,
+                "o",
+                ms=3,
+                color="C0",
+                label=f"measured {r['measured_hz']:g} Hz (median)",
+            )
         else:
-            ax.text(0.5, 0.5, f"{t_us.size} sample(s): no interval", ha="center",
-                    transform=ax.transAxes)  # fmt: skip
-        ax.set(xlim=(0.0, end_s), xlabel="t [s]", ylabel="interval [ms]",
-               title=f"{name} ({t_us.size} samples)")  # fmt: skip
+            ax.text(
+                0.5, 0.5, f"{t_us.size} sample(s): no interval", ha="center", transform=ax.transAxes
+            )
+        ax.set(
+            xlim=(0.0, end_s),
+            xlabel="t [s]",
+            ylabel="interval [ms]",
+            title=f"{name} ({t_us.size} samples)",
+        )
         ax.legend(fontsize=7)
     return fig
 
@@ -409,8 +472,11 @@ def _table(rows: list[tuple], header: tuple | None = None) -> str:
     if header:
         out.append("<tr>" + "".join(f"<th>{html.escape(str(h))}</th>" for h in header) + "</tr>")
     for row in rows:
-        cells = [f"<th>{html.escape(str(row[0]))}</th>" if header is None else
-                 f"<td>{html.escape(str(row[0]))}</td>"]  # fmt: skip
+        cells = [
+            f"<th>{html.escape(str(row[0]))}</th>"
+            if header is None
+            else f"<td>{html.escape(str(row[0]))}</td>"
+        ]
         for v in row[1:]:
             num = isinstance(v, int | float) and not isinstance(v, bool)
             cells.append(f"<td{' class=n' if num else ''}>{html.escape(_fmt(v))}</td>")
@@ -503,11 +569,29 @@ def _html(ep: Episode, result: dict, pngs: dict[str, bytes], cycles: dict) -> st
     ]
 
     if result["sensor_rates"]:
-        header = ("stream", "configured [Hz]", "measured [Hz]", "samples", "first [s]",
-                  "median interval [us]", "min interval [us]", "max interval [us]")  # fmt: skip
-        rows = [(name, r["configured_hz"], r["measured_hz"], r["count"], r["first_s"],
-                 r["median_interval_us"], r["min_interval_us"], r["max_interval_us"])
-                for name, r in result["sensor_rates"].items()]  # fmt: skip
+        header = (
+            "stream",
+            "configured [Hz]",
+            "measured [Hz]",
+            "samples",
+            "first [s]",
+            "median interval [us]",
+            "min interval [us]",
+            "max interval [us]",
+        )
+        rows = [
+            (
+                name,
+                r["configured_hz"],
+                r["measured_hz"],
+                r["count"],
+                r["first_s"],
+                r["median_interval_us"],
+                r["min_interval_us"],
+                r["max_interval_us"],
+            )
+            for name, r in result["sensor_rates"].items()
+        ]
         parts += [
             "<h2 id=sensors>Sensor rates</h2>",
             _table(rows, header=header),

@@ -243,17 +243,25 @@ def _log_scene(rec: rr.RecordingStream, scene: dict, t_us: np.ndarray) -> dict:
         path = f"world/scene/{rr.escape_entity_path_part(o['name'])}"
         if o["instance"] in moving:
             poses = [moving[o["instance"]].pose_at(t / 1e6) for t in t_us]
-            rec.send_columns(path, [_times(t_us)], rr.Transform3D.columns(
-                translation=np.array([p for p, _ in poses]),
-                quaternion=Rotation.from_matrix(np.array([r for _, r in poses])).as_quat()))  # fmt: skip
+            rec.send_columns(
+                path,
+                [_times(t_us)],
+                rr.Transform3D.columns(
+                    translation=np.array([p for p, _ in poses]),
+                    quaternion=Rotation.from_matrix(np.array([r for _, r in poses])).as_quat(),
+                ),
+            )
         else:
             yaw = rr.RotationAxisAngle(axis=(0.0, 0.0, 1.0), radians=o["yaw_rad"])
             rec.log(path, rr.Transform3D(translation=o["position_m"], rotation=yaw), static=True)
         parts += _log_parts(
             rec, path, o["parts"], class_ids=o["class_id"], labels=o["name"], show_labels=False
         )
-    return {"scene_objects": len(scene["objects"]), "moving_objects": len(moving),
-            "scene_parts": parts}  # fmt: skip
+    return {
+        "scene_objects": len(scene["objects"]),
+        "moving_objects": len(moving),
+        "scene_parts": parts,
+    }
 
 
 def _wing_rotations(state: dict, side: str, s: str) -> Rotation:

@@ -211,8 +211,9 @@ class TurbulenceSeries:
     def generate(self, n: int) -> np.ndarray:
         """Gust velocities [m/s] (u, v, w) of the next ``n`` steps, shape (n, 3)."""
         out = np.empty((n, 3))
-        _run_filters(self._phi, self._chol, self._c, self._x,
-                     self.rng.standard_normal((n, 3, ORDER)), out)  # fmt: skip
+        _run_filters(
+            self._phi, self._chol, self._c, self._x, self.rng.standard_normal((n, 3, ORDER)), out
+        )
         return out
 
     def step(self) -> np.ndarray:

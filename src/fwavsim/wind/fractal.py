@@ -74,16 +74,30 @@ class FractalNoiseWind:
         """The arrays the compiled step loop samples this field with
         (:func:`fwavsim.sim.kernels.advance`): permutations, corner gradients, 1/scales,
         amplitudes, drift, offsets and (gain, mean x, y, z, curl)."""
-        return (self._perm, self._grad, self._inv_scales, self.amplitudes, self.drift,
-                self._offsets, np.array([self.gain, *self.mean, float(self.divergence_free)]))  # fmt: skip
+        return (
+            self._perm,
+            self._grad,
+            self._inv_scales,
+            self.amplitudes,
+            self.drift,
+            self._offsets,
+            np.array([self.gain, *self.mean, float(self.divergence_free)]),
+        )
 
     def _turbulence(self, points: np.ndarray, t: float) -> np.ndarray:
         out = np.empty((len(points), 3))
         fractal_noise(
-            np.ascontiguousarray(points, dtype=float), float(t), self._perm, self._grad,
-            self._inv_scales, self.amplitudes, self.drift, self._offsets, self.divergence_free,
+            np.ascontiguousarray(points, dtype=float),
+            float(t),
+            self._perm,
+            self._grad,
+            self._inv_scales,
+            self.amplitudes,
+            self.drift,
+            self._offsets,
+            self.divergence_free,
             out,
-        )  # fmt: skip
+        )
         return out
 
     def sample(self, points: np.ndarray, t: float) -> np.ndarray:

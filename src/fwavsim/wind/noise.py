@@ -29,13 +29,25 @@ from numba import njit
 # Improved-noise gradient set: the 12 cube-edge directions, 4 of them twice (hash & 15).
 _GRADIENTS = np.array(
     [
-        [1, 1, 0], [-1, 1, 0], [1, -1, 0], [-1, -1, 0],
-        [1, 0, 1], [-1, 0, 1], [1, 0, -1], [-1, 0, -1],
-        [0, 1, 1], [0, -1, 1], [0, 1, -1], [0, -1, -1],
-        [1, 1, 0], [0, -1, 1], [-1, 1, 0], [0, -1, -1],
+        [1, 1, 0],
+        [-1, 1, 0],
+        [1, -1, 0],
+        [-1, -1, 0],
+        [1, 0, 1],
+        [-1, 0, 1],
+        [1, 0, -1],
+        [-1, 0, -1],
+        [0, 1, 1],
+        [0, -1, 1],
+        [0, 1, -1],
+        [0, -1, -1],
+        [1, 1, 0],
+        [0, -1, 1],
+        [-1, 1, 0],
+        [0, -1, -1],
     ],
     dtype=np.float64,
-)  # fmt: skip
+)
 
 
 def permutation_tables(rng: np.random.Generator, n: int = 3) -> np.ndarray:
@@ -139,8 +151,11 @@ def _lattice_point(i, x, y, z, t, inv_scales, drift, offsets):
     """Octave ``i``'s lattice coordinates of the point (x, y, z) [m] at time t [s]: the
     frozen pattern drifting at ``drift[i]``, scaled by 1/lambda_i, shifted by its offset."""
     k = inv_scales[i]
-    return ((x - drift[i, 0] * t) * k + offsets[i, 0], (y - drift[i, 1] * t) * k + offsets[i, 1],
-            (z - drift[i, 2] * t) * k + offsets[i, 2])  # fmt: skip
+    return (
+        (x - drift[i, 0] * t) * k + offsets[i, 0],
+        (y - drift[i, 1] * t) * k + offsets[i, 1],
+        (z - drift[i, 2] * t) * k + offsets[i, 2],
+    )
 
 
 @njit(cache=True)
@@ -192,12 +207,27 @@ def fractal_noise(points, t, perm, grad, inv_scales, amplitudes, drift, offsets,
     if curl:
         for j in range(points.shape[0]):
             out[j, 0], out[j, 1], out[j, 2] = fractal_curl(
-                points[j, 0], points[j, 1], points[j, 2], t, perm, inv_scales, amplitudes,
-                drift, offsets,
-            )  # fmt: skip
+                points[j, 0],
+                points[j, 1],
+                points[j, 2],
+                t,
+                perm,
+                inv_scales,
+                amplitudes,
+                drift,
+                offsets,
+            )
     else:
         for j in range(points.shape[0]):
             out[j, 0], out[j, 1], out[j, 2] = fractal_plain(
-                points[j, 0], points[j, 1], points[j, 2], t, perm, grad, inv_scales,
-                amplitudes, drift, offsets,
-            )  # fmt: skip
+                points[j, 0],
+                points[j, 1],
+                points[j, 2],
+                t,
+                perm,
+                grad,
+                inv_scales,
+                amplitudes,
+                drift,
+                offsets,
+            )

@@ -5,5 +5,13 @@ from fwavsim.world.build import SCENE_GROUP, FreeSpace, SceneModel, add_scene
 from fwavsim.world.scene import Scene, SceneObject, generate_scene
 from fwavsim.world.semantics import CLASSES
 
-__all__ = ["CLASSES", "SCENE_GROUP", "FreeSpace", "Scene", "SceneModel", "SceneObject",
-           "add_scene", "generate_scene"]  # fmt: skip
+__all__ = [
+    "CLASSES",
+    "SCENE_GROUP",
+    "FreeSpace",
+    "Scene",
+    "SceneModel",
+    "SceneObject",
+    "add_scene",
+    "generate_scene",
+]

@@ -65,8 +65,15 @@ class Texture:
 
     @classmethod
     def from_record(cls, r: dict) -> Texture:
-        return cls(r["family"], tuple(r["rgb1"]), tuple(r["rgb2"]), int(r["scale"]),
-                   int(r["angle_deg"]), int(r["seed"]), float(r["tile_m"]))  # fmt: skip
+        return cls(
+            r["family"],
+            tuple(r["rgb1"]),
+            tuple(r["rgb2"]),
+            int(r["scale"]),
+            int(r["angle_deg"]),
+            int(r["seed"]),
+            float(r["tile_m"]),
+        )
 
 
 @dataclass(frozen=True)
@@ -98,20 +105,29 @@ class Appearance:
     seed: int = 0
 
     def record(self) -> dict:
-        return {"families": list(self.families), "seed": self.seed,
-                "texture_px": self.texture_px, "exposure_ev": self.exposure_ev,
-                "ambient": self.ambient, "lights": [x.record() for x in self.lights],
-                "ground": None if self.ground is None else self.ground.record(),
-                "textures": {str(k): t.record() for k, t in sorted(self.textures.items())}}  # fmt: skip
+        return {
+            "families": list(self.families),
+            "seed": self.seed,
+            "texture_px": self.texture_px,
+            "exposure_ev": self.exposure_ev,
+            "ambient": self.ambient,
+            "lights": [x.record() for x in self.lights],
+            "ground": None if self.ground is None else self.ground.record(),
+            "textures": {str(k): t.record() for k, t in sorted(self.textures.items())},
+        }
 
     @classmethod
     def from_record(cls, r: dict) -> Appearance:
-        return cls(families=tuple(r["families"]), seed=r["seed"], texture_px=r["texture_px"],
-                   exposure_ev=r["exposure_ev"], ambient=r["ambient"],
-                   lights=[Light(x["kind"], tuple(x["pos"]), tuple(x["rgb"]))
-                           for x in r["lights"]],
-                   ground=None if r["ground"] is None else Texture.from_record(r["ground"]),
-                   textures={int(k): Texture.from_record(t) for k, t in r["textures"].items()})  # fmt: skip
+        return cls(
+            families=tuple(r["families"]),
+            seed=r["seed"],
+            texture_px=r["texture_px"],
+            exposure_ev=r["exposure_ev"],
+            ambient=r["ambient"],
+            lights=[Light(x["kind"], tuple(x["pos"]), tuple(x["rgb"])) for x in r["lights"]],
+            ground=None if r["ground"] is None else Texture.from_record(r["ground"]),
+            textures={int(k): Texture.from_record(t) for k, t in r["textures"].items()},
+        )
 
 
 def _periodic_noise(rng: np.random.Generator, size: int, base: int, octaves: int = 4):
@@ -168,8 +184,9 @@ def class_colour(rng: np.random.Generator, class_name: str) -> tuple[float, floa
     return tuple(float(c) for c in colorsys.hsv_to_rgb(h, s, v))
 
 
-def draw_texture(rng: np.random.Generator, pattern: np.random.Generator, class_name: str,
-                 families, tile_m) -> Texture:  # fmt: skip
+def draw_texture(
+    rng: np.random.Generator, pattern: np.random.Generator, class_name: str, families, tile_m
+) -> Texture:
     """A texture in ``class_name``'s colours (drawn from ``rng``: the second colour is the
     first made lighter or darker and shifted in hue a little) of a family among
     ``families`` (its pattern: family, scale, angle, noise seed and tile, drawn from
@@ -180,9 +197,15 @@ def draw_texture(rng: np.random.Generator, pattern: np.random.Generator, class_n
     rgb2 = colorsys.hsv_to_rgb((h + rng.uniform(-0.05, 0.05)) % 1.0, s, v2)
     family = str(families[int(pattern.integers(len(families)))])
     scale = int(pattern.integers(*SCALES[family]) * (2 if family == "checker" else 1))
-    return Texture(family=family, rgb1=rgb1, rgb2=tuple(float(c) for c in rgb2), scale=scale,
-                   angle_deg=int(pattern.choice([0, 45, 90, 135])),
-                   seed=int(pattern.integers(2**31)), tile_m=float(pattern.uniform(*tile_m)))  # fmt: skip
+    return Texture(
+        family=family,
+        rgb1=rgb1,
+        rgb2=tuple(float(c) for c in rgb2),
+        scale=scale,
+        angle_deg=int(pattern.choice([0, 45, 90, 135])),
+        seed=int(pattern.integers(2**31)),
+        tile_m=float(pattern.uniform(*tile_m)),
+    )
 
 
 # Features across a tile per family: (low, high + 1) for integers(); checker cells in
@@ -196,8 +219,11 @@ def colour_temperature_rgb(kelvin: float) -> tuple[float, float, float]:
     no library holds it)."""
     t = kelvin / 100.0
     r = 255.0 if t <= 66 else 329.698727446 * (t - 60) ** -0.1332047592
-    g = 99.4708025861 * math.log(t) - 161.1195681661 if t <= 66 else (
-        288.1221695283 * (t - 60) ** -0.0755148492)  # fmt: skip
+    g = (
+        99.4708025861 * math.log(t) - 161.1195681661
+        if t <= 66
+        else (288.1221695283 * (t - 60) ** -0.0755148492)
+    )
     b = (
         255.0
         if t >= 66
@@ -227,15 +253,19 @@ def draw_appearance(scene, cfg, rng: np.random.Generator, seed: int) -> Appearan
         key = "wall" if obj.name.startswith("wall_") else obj.name
         if key not in shared:
             flat = rng.random() < cfg.flat_fraction
-            shared[key] = (class_colour(rng, obj.class_name) if flat
-                           else draw_texture(rng, pattern, obj.class_name, families, cfg.tile_m))  # fmt: skip
+            shared[key] = (
+                class_colour(rng, obj.class_name)
+                if flat
+                else draw_texture(rng, pattern, obj.class_name, families, cfg.tile_m)
+            )
         look = shared[key]
         if isinstance(look, Texture):
             app.textures[obj.instance_id] = look
         else:
             obj.parts = [p.recoloured(look) for p in obj.parts]
-    app.ground = draw_texture(rng, pattern, "floor" if scene.kind == "room" else "vegetation",
-                              families, cfg.tile_m)  # fmt: skip
+    app.ground = draw_texture(
+        rng, pattern, "floor" if scene.kind == "room" else "vegetation", families, cfg.tile_m
+    )
     lo, hi = (np.asarray(b, float) for b in scene.bounds)
     for _ in range(int(rng.integers(cfg.lights[0], cfg.lights[1] + 1))):
         kind = "spot" if rng.random() < 0.4 else "point"
@@ -243,8 +273,9 @@ def draw_appearance(scene, cfg, rng: np.random.Generator, seed: int) -> Appearan
         z = hi[2] - rng.uniform(0.1, 0.4) if scene.kind == "room" else lo[2] + rng.uniform(4, 8)
         colour = np.asarray(colour_temperature_rgb(rng.uniform(*cfg.light_temperature_k)))
         rgb = colour * rng.uniform(*cfg.light_intensity)
-        app.lights.append(Light(kind, (float(xy[0]), float(xy[1]), float(z)),
-                                tuple(float(c) for c in rgb)))  # fmt: skip
+        app.lights.append(
+            Light(kind, (float(xy[0]), float(xy[1]), float(z)), tuple(float(c) for c in rgb))
+        )
     app.ambient = float(rng.uniform(*cfg.ambient))
     app.exposure_ev = float(rng.uniform(*cfg.exposure_ev))
     return app

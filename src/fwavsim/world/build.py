@@ -29,8 +29,12 @@ from fwavsim.world.scene import (
 
 SCENE_GROUP = 2  # geom group of the scene and the ground
 SCENE_CONTYPE, SCENE_CONAFFINITY = 2, 0  # collide with geoms whose conaffinity has bit 2
-_GEOM = {BOX: mujoco.mjtGeom.mjGEOM_BOX, CYLINDER: mujoco.mjtGeom.mjGEOM_CYLINDER,
-         SPHERE: mujoco.mjtGeom.mjGEOM_SPHERE, CAPSULE: mujoco.mjtGeom.mjGEOM_CAPSULE}  # fmt: skip
+_GEOM = {
+    BOX: mujoco.mjtGeom.mjGEOM_BOX,
+    CYLINDER: mujoco.mjtGeom.mjGEOM_CYLINDER,
+    SPHERE: mujoco.mjtGeom.mjGEOM_SPHERE,
+    CAPSULE: mujoco.mjtGeom.mjGEOM_CAPSULE,
+}
 
 
 def _quat_yaw(yaw: float) -> list[float]:
@@ -59,28 +63,41 @@ def add_scene(spec: mujoco.MjSpec, scene: Scene) -> None:
             name = f"appearance/{len(materials)}"
             image = texture_image(tex, look.texture_px)
             kind = mujoco.mjtTexture.mjTEXTURE_2D if plane else mujoco.mjtTexture.mjTEXTURE_CUBE
-            t = spec.add_texture(name=name, type=kind, width=image.shape[1],
-                                 height=image.shape[0], nchannel=3)  # fmt: skip
+            t = spec.add_texture(
+                name=name, type=kind, width=image.shape[1], height=image.shape[0], nchannel=3
+            )
             t.data = image.tobytes()
-            m = spec.add_material(name=name, rgba=[1.0, 1.0, 1.0, 1.0], texuniform=plane,
-                                  texrepeat=[1.0 / tex.tile_m] * 2, specular=0.2)  # fmt: skip
+            m = spec.add_material(
+                name=name,
+                rgba=[1.0, 1.0, 1.0, 1.0],
+                texuniform=plane,
+                texrepeat=[1.0 / tex.tile_m] * 2,
+                specular=0.2,
+            )
             m.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
             materials[tex, plane] = name
         return materials[tex, plane]
 
     for obj in scene.objects:
-        body = spec.worldbody.add_body(name=f"obj/{obj.name}", pos=list(obj.position),
-                                       quat=_quat_yaw(obj.yaw))  # fmt: skip
+        body = spec.worldbody.add_body(
+            name=f"obj/{obj.name}", pos=list(obj.position), quat=_quat_yaw(obj.yaw)
+        )
         if obj.path is not None:
             body.mocap = True
         tex = None if look is None else look.textures.get(obj.instance_id)
         for k, part in enumerate(obj.parts):
             size = list(part.size) + [0.0] * (3 - len(part.size))
             geom = body.add_geom(
-                name=f"obj/{obj.name}/{k}", type=_GEOM[part.kind], size=size,
-                pos=list(part.pos), quat=_quat_euler(part.euler), rgba=list(part.rgba),
-                group=SCENE_GROUP, contype=SCENE_CONTYPE, conaffinity=SCENE_CONAFFINITY,
-            )  # fmt: skip
+                name=f"obj/{obj.name}/{k}",
+                type=_GEOM[part.kind],
+                size=size,
+                pos=list(part.pos),
+                quat=_quat_euler(part.euler),
+                rgba=list(part.rgba),
+                group=SCENE_GROUP,
+                contype=SCENE_CONTYPE,
+                conaffinity=SCENE_CONAFFINITY,
+            )
             if tex is not None:
                 geom.material, geom.rgba = material(tex), [1.0, 1.0, 1.0, part.rgba[3]]
     if look is None:
@@ -95,10 +112,14 @@ def add_scene(spec: mujoco.MjSpec, scene: Scene) -> None:
     for light in look.lights:
         spot = light.kind == "spot"
         spec.worldbody.add_light(
-            pos=list(light.pos), dir=[0.0, 0.0, -1.0], diffuse=list(light.rgb),
-            specular=[0.1] * 3, cutoff=60.0, exponent=2.0,
+            pos=list(light.pos),
+            dir=[0.0, 0.0, -1.0],
+            diffuse=list(light.rgb),
+            specular=[0.1] * 3,
+            cutoff=60.0,
+            exponent=2.0,
             type=mujoco.mjtLightType.mjLIGHT_SPOT if spot else mujoco.mjtLightType.mjLIGHT_POINT,
-        )  # fmt: skip
+        )
 
 
 def has_lights(scene: Scene | None) -> bool:
@@ -151,8 +172,9 @@ class SceneModel:
 
     def __post_init__(self) -> None:
         objects = self.scene.objects
-        self._moving = [(int(self.mocap[i]), o.path) for i, o in enumerate(objects)
-                        if o.path is not None]  # fmt: skip
+        self._moving = [
+            (int(self.mocap[i]), o.path) for i, o in enumerate(objects) if o.path is not None
+        ]
         self._quat, self._euler = np.zeros(4), np.zeros(3)
         local = [o.local_box() for o in objects]
         self._centre = np.array([c for c, _ in local]).reshape(-1, 3)

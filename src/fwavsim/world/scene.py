@@ -28,8 +28,15 @@ from fwavsim.world.semantics import CLASS_BY_NAME, class_table
 BOX, CYLINDER, SPHERE, CAPSULE = "box", "cylinder", "sphere", "capsule"
 # Mean diffuse reflectivity per class (painted walls, wood, mixed obstacles, clothing,
 # foliage; orders of magnitude of near-infrared reflectance at 905 nm).
-REFLECTIVITY = {"structure": 0.6, "furniture": 0.4, "obstacle": 0.5, "dynamic": 0.3,
-                "vegetation": 0.25, "other": 0.5, "unlabelled": 0.5}  # fmt: skip
+REFLECTIVITY = {
+    "structure": 0.6,
+    "furniture": 0.4,
+    "obstacle": 0.5,
+    "dynamic": 0.3,
+    "vegetation": 0.25,
+    "other": 0.5,
+    "unlabelled": 0.5,
+}
 GROUND_REFLECTIVITY = 0.3
 POSTER_M = 0.006  # poster thickness [m]
 CLUTTER_GREY = (0.6, 0.6, 0.6)  # distractors' colour before the appearance draws theirs
@@ -86,19 +93,26 @@ class Path:
 
     def record(self) -> dict:
         """The path as plain data (``scene.json``)."""
-        return {"waypoints_m": None if self.waypoints is None else np.asarray(self.waypoints,
-                                                                               float).tolist(),
-                "speed_m_s": float(self.speed_m_s),
-                "swing": None if self.swing is None else [float(v) for v in self.swing],
-                "pivot_m": [float(v) for v in self.pivot], "phase_s": float(self.phase_s)}  # fmt: skip
+        return {
+            "waypoints_m": None
+            if self.waypoints is None
+            else np.asarray(self.waypoints, float).tolist(),
+            "speed_m_s": float(self.speed_m_s),
+            "swing": None if self.swing is None else [float(v) for v in self.swing],
+            "pivot_m": [float(v) for v in self.pivot],
+            "phase_s": float(self.phase_s),
+        }
 
     @classmethod
     def from_record(cls, record: dict) -> Path:
         waypoints = record["waypoints_m"]
-        return cls(waypoints=None if waypoints is None else np.array(waypoints, float),
-                   speed_m_s=record["speed_m_s"],
-                   swing=None if record["swing"] is None else tuple(record["swing"]),
-                   pivot=tuple(record["pivot_m"]), phase_s=record["phase_s"])  # fmt: skip
+        return cls(
+            waypoints=None if waypoints is None else np.array(waypoints, float),
+            speed_m_s=record["speed_m_s"],
+            swing=None if record["swing"] is None else tuple(record["swing"]),
+            pivot=tuple(record["pivot_m"]),
+            phase_s=record["phase_s"],
+        )
 
     def pose(self, t: float) -> tuple[np.ndarray, float, float]:
         """(position [m], yaw [rad], swing angle about the local x axis [rad]) at ``t``."""
@@ -189,45 +203,75 @@ class Scene:
             "bounds_m": [np.asarray(b, float).tolist() for b in self.bounds],
             "classes": class_table(),
             "objects": [
-                {"instance": o.instance_id, "name": o.name, "class_id": o.class_id,
-                 "class": o.class_name, "position_m": list(map(float, o.position)),
-                 "yaw_rad": float(o.yaw), "moving": o.path is not None,
-                 "path": None if o.path is None else o.path.record(),
-                 "reflectivity": float(o.reflectivity),
-                 "parts": [{"kind": p.kind, "size_m": list(map(float, p.size)),
+                {
+                    "instance": o.instance_id,
+                    "name": o.name,
+                    "class_id": o.class_id,
+                    "class": o.class_name,
+                    "position_m": list(map(float, o.position)),
+                    "yaw_rad": float(o.yaw),
+                    "moving": o.path is not None,
+                    "path": None if o.path is None else o.path.record(),
+                    "reflectivity": float(o.reflectivity),
+                    "parts": [
+                        {
+                            "kind": p.kind,
+                            "size_m": list(map(float, p.size)),
                             "pos_m": list(map(float, p.pos)),
                             "euler_rad": list(map(float, p.euler)),
-                            "rgba": list(map(float, p.rgba))} for p in o.parts]}
+                            "rgba": list(map(float, p.rgba)),
+                        }
+                        for p in o.parts
+                    ],
+                }
                 for o in self.objects
             ],
             "appearance": None if self.appearance is None else self.appearance.record(),
-        }  # fmt: skip
+        }
 
     @classmethod
     def from_record(cls, record: dict) -> Scene:
         """The scene back from :meth:`record`: geometry, poses and moving objects' paths."""
         objects = [
-            SceneObject(name=o["name"], class_name=o["class"],
-                        parts=[Part(p["kind"], tuple(p["size_m"]), tuple(p["pos_m"]),
-                                    tuple(p["euler_rad"]), tuple(p["rgba"])) for p in o["parts"]],
-                        position=tuple(o["position_m"]), yaw=o["yaw_rad"],
-                        path=None if o["path"] is None else Path.from_record(o["path"]),
-                        instance_id=o["instance"], reflectivity=o["reflectivity"])
+            SceneObject(
+                name=o["name"],
+                class_name=o["class"],
+                parts=[
+                    Part(
+                        p["kind"],
+                        tuple(p["size_m"]),
+                        tuple(p["pos_m"]),
+                        tuple(p["euler_rad"]),
+                        tuple(p["rgba"]),
+                    )
+                    for p in o["parts"]
+                ],
+                position=tuple(o["position_m"]),
+                yaw=o["yaw_rad"],
+                path=None if o["path"] is None else Path.from_record(o["path"]),
+                instance_id=o["instance"],
+                reflectivity=o["reflectivity"],
+            )
             for o in record["objects"]
-        ]  # fmt: skip
+        ]
         lo, hi = (np.asarray(b, float) for b in record["bounds_m"])
         look = record.get("appearance")
-        return cls(objects=objects, bounds=(lo, hi), kind=record["kind"],
-                   seed=record.get("seed"),
-                   appearance=None if look is None else Appearance.from_record(look))  # fmt: skip
+        return cls(
+            objects=objects,
+            bounds=(lo, hi),
+            kind=record["kind"],
+            seed=record.get("seed"),
+            appearance=None if look is None else Appearance.from_record(look),
+        )
 
     def add(self, obj: SceneObject, rng: np.random.Generator | None = None) -> SceneObject:
         """Append ``obj`` as the next instance; with ``rng``, draw its reflectivity around
         its class's (:data:`REFLECTIVITY`, +-0.1)."""
         obj.instance_id = len(self.objects) + 1
         if rng is not None:
-            obj.reflectivity = float(np.clip(REFLECTIVITY[obj.class_name] + rng.uniform(-0.1, 0.1),
-                                             0.05, 1.0))  # fmt: skip
+            obj.reflectivity = float(
+                np.clip(REFLECTIVITY[obj.class_name] + rng.uniform(-0.1, 0.1), 0.05, 1.0)
+            )
         self.objects.append(obj)
         return obj
 
@@ -238,8 +282,14 @@ class Scene:
 
 def _euler_matrix(euler) -> np.ndarray:
     rx, ry, rz = euler
-    cx, sx, cy, sy, cz, sz = (math.cos(rx), math.sin(rx), math.cos(ry), math.sin(ry),
-                              math.cos(rz), math.sin(rz))  # fmt: skip
+    cx, sx, cy, sy, cz, sz = (
+        math.cos(rx),
+        math.sin(rx),
+        math.cos(ry),
+        math.sin(ry),
+        math.cos(rz),
+        math.sin(rz),
+    )
     x = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
     y = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
     z = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
@@ -256,17 +306,27 @@ def table(rng) -> list[Part]:
     w, d, h = rng.uniform(0.8, 1.6), rng.uniform(0.6, 0.9), rng.uniform(0.7, 0.78)
     wood = _rgba(rng, (0.55, 0.38, 0.22))
     top = 0.02
-    legs = [Part(BOX, (0.025, 0.025, (h - 2 * top) / 2), (sx * (w / 2 - 0.05),
-                                                           sy * (d / 2 - 0.05), (h - 2 * top) / 2), rgba=wood)
-            for sx in (-1, 1) for sy in (-1, 1)]  # fmt: skip
+    legs = [
+        Part(
+            BOX,
+            (0.025, 0.025, (h - 2 * top) / 2),
+            (sx * (w / 2 - 0.05), sy * (d / 2 - 0.05), (h - 2 * top) / 2),
+            rgba=wood,
+        )
+        for sx in (-1, 1)
+        for sy in (-1, 1)
+    ]
     return [Part(BOX, (w / 2, d / 2, top), (0, 0, h - top), rgba=wood), *legs]
 
 
 def chair(rng) -> list[Part]:
     s, h = rng.uniform(0.4, 0.48), rng.uniform(0.43, 0.47)
     c = _rgba(rng, (0.3, 0.3, 0.35))
-    legs = [Part(BOX, (0.015, 0.015, h / 2), (sx * (s / 2 - 0.03), sy * (s / 2 - 0.03), h / 2),
-                 rgba=c) for sx in (-1, 1) for sy in (-1, 1)]  # fmt: skip
+    legs = [
+        Part(BOX, (0.015, 0.015, h / 2), (sx * (s / 2 - 0.03), sy * (s / 2 - 0.03), h / 2), rgba=c)
+        for sx in (-1, 1)
+        for sy in (-1, 1)
+    ]
     back = Part(BOX, (0.015, s / 2, 0.22), (-s / 2 + 0.015, 0, h + 0.22), rgba=c)
     return [Part(BOX, (s / 2, s / 2, 0.02), (0, 0, h), rgba=c), back, *legs]
 
@@ -274,10 +334,12 @@ def chair(rng) -> list[Part]:
 def shelf(rng) -> list[Part]:
     w, d, h = rng.uniform(0.8, 1.2), rng.uniform(0.3, 0.4), rng.uniform(1.5, 2.0)
     c = _rgba(rng, (0.7, 0.68, 0.6))
-    sides = [Part(BOX, (0.015, d / 2, h / 2), (sx * (w / 2 - 0.015), 0, h / 2), rgba=c)
-             for sx in (-1, 1)]  # fmt: skip
-    boards = [Part(BOX, (w / 2, d / 2, 0.012), (0, 0, z), rgba=c)
-              for z in np.linspace(0.05, h - 0.012, 5)]  # fmt: skip
+    sides = [
+        Part(BOX, (0.015, d / 2, h / 2), (sx * (w / 2 - 0.015), 0, h / 2), rgba=c) for sx in (-1, 1)
+    ]
+    boards = [
+        Part(BOX, (w / 2, d / 2, 0.012), (0, 0, z), rgba=c) for z in np.linspace(0.05, h - 0.012, 5)
+    ]
     return [*sides, *boards, Part(BOX, (w / 2, 0.005, h / 2), (0, -d / 2 + 0.005, h / 2), rgba=c)]
 
 
@@ -317,8 +379,10 @@ def pole(rng, height) -> list[Part]:
 def lamp(rng, height) -> list[Part]:
     """Hanging from the ceiling at ``height``: a cord and a shade."""
     cord = rng.uniform(0.4, 0.9)
-    return [Part(CYLINDER, (0.006, cord / 2), (0, 0, height - cord / 2), rgba=(0.1, 0.1, 0.1, 1)),
-            Part(SPHERE, (0.15,), (0, 0, height - cord - 0.12), rgba=(0.95, 0.9, 0.7, 1))]  # fmt: skip
+    return [
+        Part(CYLINDER, (0.006, cord / 2), (0, 0, height - cord / 2), rgba=(0.1, 0.1, 0.1, 1)),
+        Part(SPHERE, (0.15,), (0, 0, height - cord - 0.12), rgba=(0.95, 0.9, 0.7, 1)),
+    ]
 
 
 OBSTACLES = {"pillar": pillar, "box": crate, "pole": pole, "lamp": lamp}
@@ -327,23 +391,32 @@ OBSTACLES = {"pillar": pillar, "box": crate, "pole": pole, "lamp": lamp}
 def person(rng) -> list[Part]:
     h = rng.uniform(1.55, 1.85)
     c = _rgba(rng, (0.3, 0.3, 0.6), 0.15)
-    return [Part(CAPSULE, (0.17, (h - 0.55) / 2), (0, 0, 0.17 + (h - 0.55) / 2), rgba=c),
-            Part(SPHERE, (0.11,), (0, 0, h - 0.11), rgba=(0.85, 0.7, 0.6, 1))]  # fmt: skip
+    return [
+        Part(CAPSULE, (0.17, (h - 0.55) / 2), (0, 0, 0.17 + (h - 0.55) / 2), rgba=c),
+        Part(SPHERE, (0.11,), (0, 0, h - 0.11), rgba=(0.85, 0.7, 0.6, 1)),
+    ]
 
 
 def cart(rng) -> list[Part]:
     c = _rgba(rng, (0.6, 0.6, 0.65))
-    return [Part(BOX, (0.45, 0.3, 0.04), (0, 0, 0.8), rgba=c),
-            Part(BOX, (0.45, 0.3, 0.04), (0, 0, 0.3), rgba=c),
-            *[Part(CYLINDER, (0.015, 0.4), (sx * 0.42, sy * 0.27, 0.45), rgba=c)
-              for sx in (-1, 1) for sy in (-1, 1)]]  # fmt: skip
+    return [
+        Part(BOX, (0.45, 0.3, 0.04), (0, 0, 0.8), rgba=c),
+        Part(BOX, (0.45, 0.3, 0.04), (0, 0, 0.3), rgba=c),
+        *[
+            Part(CYLINDER, (0.015, 0.4), (sx * 0.42, sy * 0.27, 0.45), rgba=c)
+            for sx in (-1, 1)
+            for sy in (-1, 1)
+        ],
+    ]
 
 
 def swinging(rng, height) -> list[Part]:
     """A weight on a rod hanging from a pivot at ``height`` (its frame origin)."""
     rod = rng.uniform(0.5, 0.9)
-    return [Part(CYLINDER, (0.01, rod / 2), (0, 0, -rod / 2), rgba=(0.2, 0.2, 0.2, 1)),
-            Part(SPHERE, (0.12,), (0, 0, -rod - 0.1), rgba=_rgba(rng, (0.8, 0.2, 0.2)))]  # fmt: skip
+    return [
+        Part(CYLINDER, (0.01, rod / 2), (0, 0, -rod / 2), rgba=(0.2, 0.2, 0.2, 1)),
+        Part(SPHERE, (0.12,), (0, 0, -rod - 0.1), rgba=_rgba(rng, (0.8, 0.2, 0.2))),
+    ]
 
 
 # ----------------------------------------------------------------------------- placement
@@ -379,8 +452,10 @@ class _Placer:
         for _ in range(tries):
             yaw = self.rng.choice([0.0, math.pi / 2, math.pi, 3 * math.pi / 2])
             yaw += self.rng.uniform(-0.15, 0.15) * (not against_wall)
-            reach = np.abs(np.array([[math.cos(yaw), math.sin(yaw)],
-                                     [math.sin(yaw), math.cos(yaw)]])) @ half  # fmt: skip
+            reach = (
+                np.abs(np.array([[math.cos(yaw), math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]))
+                @ half
+            )
             lo, hi = self.lo + reach, self.hi - reach
             if np.any(lo >= hi):
                 return None
@@ -426,19 +501,31 @@ def _path_clear(points: np.ndarray, keep_points, clearance: float) -> bool:
     return True
 
 
-def generate_scene(cfg, spawn, rng: np.random.Generator, keep_points=(), *,
-                   appearance_rng: np.random.Generator | None = None,
-                   seed: int | None = None) -> Scene:  # fmt: skip
+def generate_scene(
+    cfg,
+    spawn,
+    rng: np.random.Generator,
+    keep_points=(),
+    *,
+    appearance_rng: np.random.Generator | None = None,
+    seed: int | None = None,
+) -> Scene:
     """The scene of ``cfg`` (:class:`fwavsim.config.schema.SceneConfig`) centred on the
     spawn point ``spawn`` [m], its geometry drawn from ``rng``. No object comes within
     ``cfg.keep_out_m`` (horizontally) of the spawn or of any of ``keep_points`` (e.g. the
     reference waypoints). With ``cfg.appearance``, the appearance and its distractors are
     drawn from ``appearance_rng`` afterwards (the geometry does not depend on it).
     ``seed`` is recorded."""
-    points = np.vstack([np.asarray(spawn, float)[None, :3],
-                        np.asarray(keep_points, float).reshape(-1, 3)])  # fmt: skip
-    scene = Scene(spawn=tuple(float(x) for x in spawn), keep_out_m=cfg.keep_out_m, kind=cfg.type,
-                  keep_points=points, seed=seed)  # fmt: skip
+    points = np.vstack(
+        [np.asarray(spawn, float)[None, :3], np.asarray(keep_points, float).reshape(-1, 3)]
+    )
+    scene = Scene(
+        spawn=tuple(float(x) for x in spawn),
+        keep_out_m=cfg.keep_out_m,
+        kind=cfg.type,
+        keep_points=points,
+        seed=seed,
+    )
     if cfg.type == "room":
         _room(scene, cfg, rng)
     elif cfg.type == "outdoor":
@@ -447,8 +534,9 @@ def generate_scene(cfg, spawn, rng: np.random.Generator, keep_points=(), *,
     if look is not None:
         if appearance_rng is None:
             raise ValueError("scene.appearance needs an appearance stream")
-        scene.appearance = draw_appearance(scene, look, appearance_rng,
-                                           look.seed if look.seed is not None else -1)  # fmt: skip
+        scene.appearance = draw_appearance(
+            scene, look, appearance_rng, look.seed if look.seed is not None else -1
+        )
     return scene
 
 
@@ -488,8 +576,11 @@ def add_distractors(scene: Scene, rng: np.random.Generator, cfg) -> None:
     for i in range(int(rng.integers(cfg.posters[0], cfg.posters[1] + 1))):
         for _ in range(20):
             wall = walls[int(rng.integers(len(walls)))]
-            full = [p for p in wall.parts if abs(p.pos[2] - p.size[2]) < 1e-9
-                    and 2 * p.size[2] >= height - 1e-9]  # fmt: skip
+            full = [
+                p
+                for p in wall.parts
+                if abs(p.pos[2] - p.size[2]) < 1e-9 and 2 * p.size[2] >= height - 1e-9
+            ]
             t = 2 * wall.parts[0].size[1]
             inner = max(p.pos[0] + p.size[0] for p in wall.parts) - t  # half the inner face
             part = full[int(rng.integers(len(full)))]
@@ -503,10 +594,13 @@ def add_distractors(scene: Scene, rng: np.random.Generator, cfg) -> None:
                 continue
             used[wall.name].append((x - w / 2, x + w / 2))
             z = rng.uniform(h / 2 + 0.6, height - h / 2 - 0.2)
-            poster = Part(BOX, (w / 2, POSTER_M / 2, h / 2), (x, t / 2 + POSTER_M / 2, z),
-                          rgba=(*CLUTTER_GREY, 1.0))  # fmt: skip
-            scene.add(SceneObject(f"poster_{i}", "other", [poster], wall.position, wall.yaw),
-                      rng)  # fmt: skip
+            poster = Part(
+                BOX,
+                (w / 2, POSTER_M / 2, h / 2),
+                (x, t / 2 + POSTER_M / 2, z),
+                rgba=(*CLUTTER_GREY, 1.0),
+            )
+            scene.add(SceneObject(f"poster_{i}", "other", [poster], wall.position, wall.yaw), rng)
             break
 
 
@@ -520,30 +614,47 @@ def _room(scene: Scene, cfg, rng) -> None:
         np.array([cx + lx / 2, cy + ly / 2, g + lz]),
     )
     wall = (0.85, 0.83, 0.8, 1.0)
-    scene.add(SceneObject("ceiling", "structure", [Part(BOX, (lx / 2 + t, ly / 2 + t, t / 2),
-                                                        (0, 0, lz + t / 2), rgba=wall)],
-                          (cx, cy, g)), rng)  # fmt: skip
+    scene.add(
+        SceneObject(
+            "ceiling",
+            "structure",
+            [Part(BOX, (lx / 2 + t, ly / 2 + t, t / 2), (0, 0, lz + t / 2), rgba=wall)],
+            (cx, cy, g),
+        ),
+        rng,
+    )
     doors = set(rng.choice(4, size=min(cfg.doorways, 4), replace=False).tolist())
-    for k, (length, offset, yaw) in enumerate(((lx, (0, -ly / 2 - t / 2), 0.0),
-                                               (ly, (lx / 2 + t / 2, 0), math.pi / 2),
-                                               (lx, (0, ly / 2 + t / 2), math.pi),
-                                               (ly, (-lx / 2 - t / 2, 0), -math.pi / 2))):  # fmt: skip
+    for k, (length, offset, yaw) in enumerate(
+        (
+            (lx, (0, -ly / 2 - t / 2), 0.0),
+            (ly, (lx / 2 + t / 2, 0), math.pi / 2),
+            (lx, (0, ly / 2 + t / 2), math.pi),
+            (ly, (-lx / 2 - t / 2, 0), -math.pi / 2),
+        )
+    ):
         full = length / 2 + t
         if k in doors and length > 2.0:
             door_w, door_h = 0.9, min(2.1, lz - 0.1)
             d0 = rng.uniform(-full + 0.5 + door_w / 2, full - 0.5 - door_w / 2)
             a, b = -full, d0 - door_w / 2
             c, e = d0 + door_w / 2, full
-            parts = [Part(BOX, ((b - a) / 2, t / 2, lz / 2), ((a + b) / 2, 0, lz / 2), rgba=wall),
-                     Part(BOX, ((e - c) / 2, t / 2, lz / 2), ((c + e) / 2, 0, lz / 2), rgba=wall),
-                     Part(BOX, (door_w / 2, t / 2, (lz - door_h) / 2),
-                          (d0, 0, door_h + (lz - door_h) / 2), rgba=wall)]  # fmt: skip
+            parts = [
+                Part(BOX, ((b - a) / 2, t / 2, lz / 2), ((a + b) / 2, 0, lz / 2), rgba=wall),
+                Part(BOX, ((e - c) / 2, t / 2, lz / 2), ((c + e) / 2, 0, lz / 2), rgba=wall),
+                Part(
+                    BOX,
+                    (door_w / 2, t / 2, (lz - door_h) / 2),
+                    (d0, 0, door_h + (lz - door_h) / 2),
+                    rgba=wall,
+                ),
+            ]
         else:
             parts = [Part(BOX, (full, t / 2, lz / 2), (0, 0, lz / 2), rgba=wall)]
         ox, oy = offset
         scene.add(SceneObject(f"wall_{k}", "structure", parts, (cx + ox, cy + oy, g), yaw), rng)
-    placer = _Placer(scene.bounds[0][:2], scene.bounds[1][:2], scene.keep_points,
-                     scene.keep_out_m, rng)  # fmt: skip
+    placer = _Placer(
+        scene.bounds[0][:2], scene.bounds[1][:2], scene.keep_points, scene.keep_out_m, rng
+    )
     _furnish(scene, cfg, rng, placer, lz)
     _movers(scene, cfg, rng, lz)
 
@@ -584,8 +695,11 @@ def _movers(scene, cfg, rng, height) -> None:
                 reach = np.linalg.norm(scene.keep_points[:, :2] - pivot[:2], axis=1)
                 clear = reach.min() > scene.keep_out_m + 1.2  # rod + weight + swing
                 if clear:
-                    path = Path(swing=(rng.uniform(0.3, 0.7), rng.uniform(1.5, 3.0)),
-                                pivot=tuple(pivot), phase_s=rng.uniform(0, 3))  # fmt: skip
+                    path = Path(
+                        swing=(rng.uniform(0.3, 0.7), rng.uniform(1.5, 3.0)),
+                        pivot=tuple(pivot),
+                        phase_s=rng.uniform(0, 3),
+                    )
                     scene.add(
                         SceneObject(f"swing_{i}", "dynamic", parts, tuple(pivot), path=path), rng
                     )
@@ -610,8 +724,10 @@ def _movers(scene, cfg, rng, height) -> None:
 def tree(rng) -> list[Part]:
     h, r = rng.uniform(2.5, 6.0), rng.uniform(0.08, 0.25)
     crown = rng.uniform(0.8, 1.8)
-    return [Part(CYLINDER, (r, h / 2), (0, 0, h / 2), rgba=(0.4, 0.28, 0.15, 1)),
-            Part(SPHERE, (crown,), (0, 0, h + crown * 0.6), rgba=_rgba(rng, (0.2, 0.5, 0.2)))]  # fmt: skip
+    return [
+        Part(CYLINDER, (r, h / 2), (0, 0, h / 2), rgba=(0.4, 0.28, 0.15, 1)),
+        Part(SPHERE, (crown,), (0, 0, h + crown * 0.6), rgba=_rgba(rng, (0.2, 0.5, 0.2))),
+    ]
 
 
 def building(rng) -> list[Part]:
@@ -627,11 +743,19 @@ def _outdoor(scene: Scene, cfg, rng) -> None:
         np.array([cx - lx / 2, cy - ly / 2, g]),
         np.array([cx + lx / 2, cy + ly / 2, g + lz]),
     )
-    placer = _Placer(scene.bounds[0][:2], scene.bounds[1][:2], scene.keep_points,
-                     scene.keep_out_m, rng, margin=0.5)  # fmt: skip
-    for kind, make, cls, count in (("tree", tree, "vegetation", cfg.trees),
-                                   ("building", building, "structure", cfg.buildings),
-                                   ("post", lambda r: pole(r, 3.0), "obstacle", cfg.posts)):  # fmt: skip
+    placer = _Placer(
+        scene.bounds[0][:2],
+        scene.bounds[1][:2],
+        scene.keep_points,
+        scene.keep_out_m,
+        rng,
+        margin=0.5,
+    )
+    for kind, make, cls, count in (
+        ("tree", tree, "vegetation", cfg.trees),
+        ("building", building, "structure", cfg.buildings),
+        ("post", lambda r: pole(r, 3.0), "obstacle", cfg.posts),
+    ):
         for i in range(count):
             _place(scene, placer, SceneObject(f"{kind}_{i}", cls, make(rng)), g, rng)
     _movers(scene, cfg, rng, lz)
