@@ -5,7 +5,7 @@ Run: .venv/bin/python benchmarks/bench_step.py [vehicle] [seconds]
 
 import sys
 
-from fwavsim.experiments.bench import bench_step
+from fwavsim.diagnostics.bench import bench_step
 
 if __name__ == "__main__":
     vehicle = sys.argv[1] if len(sys.argv) > 1 else "fwavsim-default"

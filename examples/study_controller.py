@@ -23,7 +23,7 @@ from fwavsim.config.loader import load_episode
 from fwavsim.config.schema import HoverControllerConfig
 from fwavsim.control.custom import ControllerContext
 from fwavsim.control.hover import HoverPID
-from fwavsim.studies.control import control_cells, control_metrics
+from fwavsim.studies.control.study import control_cells, control_metrics
 from fwavsim.studies.runner import Cell, run_study
 
 HERE = Path(__file__).resolve()

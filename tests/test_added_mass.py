@@ -8,7 +8,7 @@ import pytest
 from fwavsim.aero import blade_element as B
 from fwavsim.aero.planform import Planform
 from fwavsim.config import ConfigError, load_vehicle, vehicle_with
-from fwavsim.experiments import validation as V
+from fwavsim.diagnostics import validation as V
 
 
 def test_plate_pitching_and_plunging_matches_kirchhoff():

@@ -7,7 +7,7 @@ import pytest
 from fwavsim.aero import blade_element as B
 from fwavsim.aero.coefficients import force_coefficients
 from fwavsim.aero.planform import Planform
-from fwavsim.experiments.validation import (
+from fwavsim.diagnostics.validation import (
     RHO,
     check_added_mass,
     check_translating_wing,

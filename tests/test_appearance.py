@@ -10,7 +10,7 @@ import pytest
 
 from fwavsim.config import ConfigError
 from fwavsim.config.schema import SceneConfig
-from fwavsim.experiments.scene_preview import export_scene
+from fwavsim.diagnostics.scene_preview import export_scene
 from fwavsim.io.reader import open_episode
 from fwavsim.pipeline import build_episode, run_episode_to
 from fwavsim.world import FreeSpace, generate_scene

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fwavsim.aero.coefficients import force_coefficients
-from fwavsim.experiments.validation import COEFFICIENT_TABLE, check_coefficients
+from fwavsim.diagnostics.validation import COEFFICIENT_TABLE, check_coefficients
 
 ANGLES = np.radians(COEFFICIENT_TABLE["angles_deg"])
 

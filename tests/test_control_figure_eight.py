@@ -29,7 +29,7 @@ def test_each_controller_flies_the_figure_eight_in_still_air(controller):
 
 def test_the_controller_benchmark_runs():
     """``fwavsim bench --control``'s measurement (its figures go to docs/performance.md)."""
-    from fwavsim.experiments.bench import bench_controllers
+    from fwavsim.diagnostics.bench import bench_controllers
 
     result = bench_controllers(controllers=("hover-pid",), duration_s=0.2, seconds=0.05)
     assert set(result.update_s) == {"hover-pid"} and result.update_s["hover-pid"] > 0

@@ -12,8 +12,7 @@ from PIL import Image
 import fwavsim.pipeline as pipeline
 from fwavsim.config.loader import load_episode
 from fwavsim.io.reader import Episode
-from fwavsim.studies.control import control_cells, control_metrics
-from fwavsim.studies.control_figures import (
+from fwavsim.studies.control.figures import (
     DPI,
     ENVELOPE_SIZE_IN,
     ERROR_SIZE_IN,
@@ -22,6 +21,7 @@ from fwavsim.studies.control_figures import (
     _track,
     control_figures,
 )
+from fwavsim.studies.control.study import control_cells, control_metrics
 from fwavsim.studies.runner import run_study
 
 # Runs that raise instead of flying: (cell directory, seed).

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from fwavsim.studies.det_eval import Frame, average_precision, iou_matrix, match
+from fwavsim.studies.perception.det_eval import Frame, average_precision, iou_matrix, match
 
 
 def _box(x=0.0, y=0.0, z=0.0, dx=1.0, dy=1.0, dz=1.0, yaw=0.0):
@@ -116,7 +116,7 @@ def test_no_truth_is_nan_and_no_prediction_is_zero():
 def test_nms_is_greedy_suppression_over_the_full_iou_matrix():
     """The pruned NMS (IoU only where circumcircles meet, the best ``pre``, at most
     ``keep``) keeps what greedy suppression over every pair's IoU keeps."""
-    from fwavsim.studies.detection import nms
+    from fwavsim.studies.perception.detection import nms
 
     rng = np.random.default_rng(0)
     for n in (1, 7, 300):

@@ -1,4 +1,4 @@
-"""The force-learning study (fwavsim.studies.forces, docs/studies.md): its samples against
+"""The force-learning study (fwavsim.studies.forces.study, docs/studies.md): its samples against
 the episodes' logged forces, the PINN's loss terms and output layer, and the CI version of
 the study through the CLI (which checks the pipeline, not the models)."""
 
@@ -13,13 +13,13 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from fwavsim.io.reader import Episode  # noqa: E402
-from fwavsim.studies.forces import (  # noqa: E402
+from fwavsim.studies.forces.data import INPUTS, TARGETS, episode_samples  # noqa: E402
+from fwavsim.studies.forces.study import (  # noqa: E402
     MODELS,
     _network,
     constraint_penalty,
     smoothness_penalty,
 )
-from fwavsim.studies.forces_data import INPUTS, TARGETS, episode_samples  # noqa: E402
 
 TINY = [
     "--train",
@@ -170,7 +170,7 @@ def test_resume_keeps_the_trained_networks(study, tmp_path):
     the uninterrupted run gave. Another run's settings keep no network."""
     import shutil
 
-    from fwavsim.studies.forces import _trained_before
+    from fwavsim.studies.forces.study import _trained_before
 
     out = tmp_path / "study"
     shutil.copytree(study, out)

@@ -15,7 +15,7 @@ from fwavsim.control.pid_gs import PidGs
 from fwavsim.io.sinks import MemorySink
 from fwavsim.pipeline import build_episode
 from fwavsim.sim.episode import run_episode
-from fwavsim.studies.control import study_wind
+from fwavsim.studies.control.study import study_wind
 
 from .conftest import short_episode
 

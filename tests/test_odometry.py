@@ -1,4 +1,4 @@
-"""The odometry study (fwavsim.studies.odometry, docs/studies.md): its metrics on
+"""The odometry study (fwavsim.studies.odometry.study, docs/studies.md): its metrics on
 constructed trajectories, its ablation variants and smooth IMU, and the CI version of the
 study through the CLI (which checks the pipeline: every run scored against the right
 ground truth, the tables and figure written; not the study's result)."""
@@ -18,13 +18,13 @@ pytest.importorskip("gtsam")
 
 from fwavsim.config.loader import _preset_dir
 from fwavsim.io.reader import Episode
-from fwavsim.studies.odometry import (
+from fwavsim.studies.odometry.eval import FAIL_ATE_M, score
+from fwavsim.studies.odometry.study import (
     SMOOTH,
     episode_runs,
     smooth_imu,
     variant_sensors,
 )
-from fwavsim.studies.odometry_eval import FAIL_ATE_M, score
 
 
 def _path(t_s: np.ndarray) -> np.ndarray:

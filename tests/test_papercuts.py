@@ -108,7 +108,7 @@ def test_bench_wind_share_is_never_negative():
     below the noise of the rounds, not as a negative share."""
     import math
 
-    from fwavsim.experiments.bench import BenchResult, format_share
+    from fwavsim.diagnostics.bench import BenchResult, format_share
 
     assert format_share(0.213, 0.04) == "21%"
     assert format_share(-0.02, 0.04) == "< noise (±4.0 %)"
@@ -151,7 +151,7 @@ def _imu_file(path: Path, meas) -> Path:
 def test_allan_static_record_passes_the_static_check(tmp_path):
     import numpy as np
 
-    from fwavsim.experiments.imu_allan import allan_report
+    from fwavsim.diagnostics.imu_allan import allan_report
     from fwavsim.sensors import IMU_PRESETS, ImuNoiseModel
 
     true = np.zeros((200 * 600, 6))  # 10 min at rest, gravity along +z
@@ -190,7 +190,7 @@ def test_scene_top_view_is_a_map_with_a_scale_bar():
     import pytest
     from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
-    from fwavsim.experiments.scene_preview import draw_top_view, scale_bar_length
+    from fwavsim.diagnostics.scene_preview import draw_top_view, scale_bar_length
 
     assert [scale_bar_length(w) for w in (12.1, 60.0, 1.0, 0.3, 5.0)] == pytest.approx(
         [2.0, 10.0, 0.2, 0.05, 1.0]

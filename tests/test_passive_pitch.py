@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fwavsim.config import ConfigError, load_vehicle, vehicle_with
-from fwavsim.experiments import validation as V
+from fwavsim.diagnostics import validation as V
 from fwavsim.sim.simulator import Simulator
 from fwavsim.sim.trim import TetheredRig, trim, wing_motion
 from fwavsim.vehicle.builder import build_vehicle

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from fwavsim.studies.perception_data import SCENE_SEEDS, plan, read_splits
-from fwavsim.studies.seg_eval import SegScores
+from fwavsim.studies.perception.data import SCENE_SEEDS, plan, read_splits
+from fwavsim.studies.perception.seg_eval import SegScores
 
 # The perception preset cut down: 0.45 s per room, a 64 x 48 camera and a sparse LiDAR at
 # 5 Hz (frames and scans at 0.2 and 0.4 s).
@@ -273,7 +273,7 @@ def test_sparse_convolution_is_conv3d_at_the_active_sites():
     import torch
     import torch.nn.functional as F
 
-    from fwavsim.studies.sparse_conv import SparseConv3d, SparseTensor, SubMConv3d
+    from fwavsim.studies.perception.sparse_conv import SparseConv3d, SparseTensor, SubMConv3d
 
     torch.manual_seed(0)
     shape = (9, 10, 11)
@@ -328,7 +328,7 @@ def test_kitti_labels_read_back_as_the_scans_boxes(data, tmp_path):
     from scipy.spatial.transform import Rotation
 
     from fwavsim.io.reader import open_dataset
-    from fwavsim.studies.detection import GROUPS, export_split, read_kitti
+    from fwavsim.studies.perception.detection import GROUPS, export_split, read_kitti
 
     (training,) = export_split(data / "test", tmp_path / "kitti")[:1]
     frames = read_kitti(training)
@@ -364,7 +364,7 @@ def test_kitti_labels_read_back_as_the_scans_boxes(data, tmp_path):
 def test_tiny_detection_study_through_the_cli(data, tmp_path):
     """The CI version: one epoch on the tiny dataset, every detector, through the CLI;
     the metrics are read back. It checks the pipeline, not the models."""
-    from fwavsim.studies.detection import GROUP_NAMES
+    from fwavsim.studies.perception.detection import GROUP_NAMES
 
     out = tmp_path / "det"
     done = cli(
@@ -438,8 +438,8 @@ def test_a_detector_learns_its_training_scans():
     evaluator."""
     import torch
 
-    from fwavsim.studies.det_models import Grid, build
-    from fwavsim.studies.detection import DetSettings, score
+    from fwavsim.studies.perception.det_models import Grid, build
+    from fwavsim.studies.perception.detection import DetSettings, score
 
     rng = np.random.default_rng(0)
     frames = []

@@ -45,7 +45,7 @@ def test_the_profile_leaves_the_physics_alone_and_counts_every_step():
 def test_bench_profile_accounts_for_the_step():
     """The parts and the Python of each call add up to the profiled step's wall time
     (within 40 %: the rest is the timing loop itself)."""
-    from fwavsim.experiments.bench import bench_profile
+    from fwavsim.diagnostics.bench import bench_profile
 
     p = bench_profile(seconds=0.1, rounds=1)
     total = sum(p.parts_us.values()) + p.python_us
@@ -77,7 +77,7 @@ def test_address_table_refuses_arrays_it_cannot_view():
 
 def test_the_scaling_curves_run_and_draw(tmp_path):
     """Two points of each curve, briefly, and their figure."""
-    from fwavsim.experiments import bench_scaling as S
+    from fwavsim.diagnostics import bench_scaling as S
 
     r = S.ScalingResult(
         strips=S.scaling_strips("fwavsim-default", 0.02, 1, strips=(4, 16)),

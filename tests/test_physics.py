@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from fwavsim.experiments import validation as V
+from fwavsim.diagnostics import validation as V
 from fwavsim.sim.simulator import Simulator
 from fwavsim.vehicle.builder import build_vehicle
 from fwavsim.vehicle.kinematics import WingbeatCommand

@@ -7,7 +7,7 @@ import pytest
 
 from fwavsim.aero import blade_element as B
 from fwavsim.aero.coefficients import force_coefficients
-from fwavsim.experiments import validation as V
+from fwavsim.diagnostics import validation as V
 from fwavsim.sim.simulator import Simulator
 from fwavsim.vehicle.builder import build_vehicle
 

@@ -176,7 +176,7 @@ def test_ppo_cli_writes_model_curve_and_resumes(tmp_path, monkeypatch):
 
     from fwavsim.cli import app
     from fwavsim.control.ppo import load_policy
-    from fwavsim.studies.rl import HYPERPARAMETERS
+    from fwavsim.studies.control.rl import HYPERPARAMETERS
 
     scratch = tmp_path / "tmp"
     scratch.mkdir()
@@ -375,7 +375,7 @@ def test_the_vector_benchmark_runs():
     """``fwavsim bench --vector``'s measurement, small (its figures are in
     docs/performance.md): N = 1 and 2, threads against N = 1, the bare rollout and the
     process-based vector env."""
-    from fwavsim.experiments.bench_vector import bench_vector
+    from fwavsim.diagnostics.bench_vector import bench_vector
 
     result = bench_vector(ns=(1, 2), seconds=0.2, modes=("alone",), threads=2)
     assert [r.n_envs for r in result.rows] == [1, 2]

@@ -108,7 +108,7 @@ def test_trim_prints_strict_json(monkeypatch):
 
 def test_allan_json_is_strict(tmp_path, monkeypatch):
     """allan.json of a fit that came out non-finite."""
-    import fwavsim.experiments.imu_allan as imu_allan
+    import fwavsim.diagnostics.imu_allan as imu_allan
     from fwavsim.sensors.allan import AllanFit
 
     monkeypatch.setattr(imu_allan, "fit_allan", lambda *a, **k: AllanFit(math.nan, math.inf, 0.0))

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fwavsim.io import open_episode
-from fwavsim.studies.control import control_metrics
+from fwavsim.studies.control.study import control_metrics
 from fwavsim.studies.runner import Cell, interval95, run_study, summarise
 
 from .conftest import short_episode

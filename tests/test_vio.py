@@ -1,4 +1,4 @@
-"""The GTSAM VIO baseline (fwavsim.studies.vio) on a synthetic EuRoC-layout sequence."""
+"""The GTSAM VIO baseline (fwavsim.studies.odometry.vio) on a synthetic EuRoC-layout sequence."""
 
 import dataclasses
 import shutil
@@ -14,7 +14,7 @@ pytest.importorskip("evo")
 from evo.core import metrics, sync  # noqa: E402
 from evo.core.trajectory import PoseTrajectory3D  # noqa: E402
 
-from fwavsim.studies import vio  # noqa: E402
+from fwavsim.studies.odometry import vio  # noqa: E402
 
 DURATION_S = 8.0
 

@@ -327,7 +327,7 @@ def test_the_control_study_wind_runs_in_the_compiled_loop():
     step (about 6x slower), and the sum keeps its terms."""
     from fwavsim.config.loader import episode_from_dict, load_episode
     from fwavsim.pipeline import build_episode
-    from fwavsim.studies.control import study_wind
+    from fwavsim.studies.control.study import study_wind
     from fwavsim.wind.gust import MeanOnset
 
     base = load_episode("control-figure-eight").model_dump(mode="json")

@@ -2,7 +2,7 @@
 
 import pytest
 
-from fwavsim.experiments.wind_plots import plot_wind
+from fwavsim.diagnostics.wind_plots import plot_wind
 
 from .conftest import short_episode
 

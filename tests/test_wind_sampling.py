@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from fwavsim.experiments.wind_sampling import sampling_study
+from fwavsim.diagnostics.wind_sampling import sampling_study
 from fwavsim.pipeline import build_episode
 from fwavsim.sim.simulator import auto_wind_sampling
 from fwavsim.wind import ConstantWind

@@ -16,11 +16,21 @@ cd "$out"
 
 fw run --out default > /dev/null
 
-cat > sensors.toml <<'EOF'
-preset = "room-sensors"
-name = "sensors"
-duration_s = 2.0
+# A shipped episode preset, renamed and shortened: preset NAME NEW_NAME DURATION_S [EPISODES]
+preset() {
+  "$py" - "$@" <<'EOF'
+import re, sys
+from importlib.resources import files
+name, new, duration = sys.argv[1:4]
+text = (files("fwavsim.config") / "presets" / "episodes" / f"{name}.toml").read_text()
+text = re.sub(r"(?m)^name = .*$", f'name = "{new}"', text, count=1)
+text = re.sub(r"(?m)^duration_s = .*$", f"duration_s = {duration}", text, count=1)
+if len(sys.argv) > 4:
+    text = f"episodes = {sys.argv[4]}\n" + re.sub(r"(?m)^episodes = .*$", "", text)
+print(text)
 EOF
+}
+preset room-sensors sensors 2.0 > sensors.toml
 fw run sensors.toml --out sensors > /dev/null
 ep=sensors/episode_0000
 for f in tum kitti kitti-object euroc rosbag2; do
@@ -28,12 +38,7 @@ for f in tum kitti kitti-object euroc rosbag2; do
 done
 fw report "$ep" --out report > /dev/null
 
-cat > tiny-dataset.toml <<'EOF'
-preset = "default"
-name = "tiny-dataset"
-duration_s = 0.5
-episodes = 2
-EOF
+preset default tiny-dataset 0.5 2 > tiny-dataset.toml
 fw dataset generate tiny-dataset.toml --out dataset --workers 0 > /dev/null
 
 cat > perception.toml <<'EOF'

@@ -33,7 +33,7 @@ MODULES = [
     "xdist",
     "fwavsim.cli",
     "fwavsim.pipeline",
-    "fwavsim.studies.forces",
+    "fwavsim.studies.forces.study",
 ]
 
 for name in MODULES:

@@ -407,7 +407,7 @@ def presets() -> None:
 @app.command()
 def validate() -> None:
     """Run the physics validation checks and print them against their references."""
-    from fwavsim.experiments.validation import run_all
+    from fwavsim.diagnostics.validation import run_all
 
     with console.status("validating") as status:
         checks = run_all(progress=lambda name: status.update(f"validating: {name}"))
@@ -484,7 +484,7 @@ def bench(
     --profile, where the full step's time goes part by part; with --scaling, steps/s,
     rays/s and frames/s as the work grows (--figure: a PNG of the curves); with
     --dataset, dataset generation with 1 and 2 workers."""
-    from fwavsim.experiments.bench import bench_camera, bench_dataset, bench_sensors, bench_step
+    from fwavsim.diagnostics.bench import bench_camera, bench_dataset, bench_sensors, bench_step
 
     if figure is not None:  # refused now, not after minutes of measuring
         if not scaling:
@@ -536,7 +536,7 @@ def bench(
     )
     console.print(f"default fractal field: {r.fractal_points_per_s:,.0f} points sampled per second")
     if profile:
-        from fwavsim.experiments.bench import bench_profile
+        from fwavsim.diagnostics.bench import bench_profile
 
         with console.status("step profile"):
             p = bench_profile(vehicle, seconds, rounds)
@@ -580,7 +580,7 @@ def bench(
             f"sensors (ratio {b.sensors_rtf / b.plain_rtf:.2f})"
         )
     if scaling:
-        from fwavsim.experiments.bench_scaling import bench_scaling, plot_scaling
+        from fwavsim.diagnostics.bench_scaling import bench_scaling, plot_scaling
 
         with console.status("scaling") as status:
             sc = bench_scaling(vehicle, seconds, rounds, progress=status.update)
@@ -624,7 +624,7 @@ def bench(
         sizes = ", ".join(f"{k} {v / 1e6:.2f}" for k, v in d["bytes_per_sim_s"].items())
         console.print(f"MB per simulated second: {sizes}")
     if control:
-        from fwavsim.experiments.bench import bench_controllers
+        from fwavsim.diagnostics.bench import bench_controllers
 
         with console.status("controllers on the control benchmark's figure-eight"):
             c = bench_controllers(seconds=seconds)
@@ -640,7 +640,7 @@ def bench(
             )
         console.print(table)
     if vector:
-        from fwavsim.experiments.bench_vector import bench_vector
+        from fwavsim.diagnostics.bench_vector import bench_vector
 
         try:
             import gymnasium  # noqa: F401
@@ -691,7 +691,7 @@ def bench(
         try:
             import rclpy  # noqa: F401
 
-            from fwavsim.experiments.bench_bridge import bench_bridge
+            from fwavsim.diagnostics.bench_bridge import bench_bridge
         except ImportError as exc:
             _fail(f"fwavsim bench --bridge needs the ros and ros-test extras: {exc}")
         with console.status("ROS 2 bridge") as status:
@@ -733,7 +733,7 @@ def wind_plot(
     ] = 0,
 ) -> None:
     """Write PNGs of CONFIG's wind: a horizontal slice, a time series, the spectrum."""
-    from fwavsim.experiments.wind_plots import plot_wind
+    from fwavsim.diagnostics.wind_plots import plot_wind
 
     try:
         cfg = load_episode(config)
@@ -758,7 +758,7 @@ def wind_sampling(
 ) -> None:
     """Cycle-mean load change of each wind sampling shortcut against per-strip sampling
     (tethered vehicle at trim in fractal turbulence)."""
-    from fwavsim.experiments.wind_sampling import sampling_study
+    from fwavsim.diagnostics.wind_sampling import sampling_study
 
     with console.status("tethered flights in turbulence"):
         results = sampling_study(
@@ -795,7 +795,7 @@ def scene_preview(
     ] = 0,
 ) -> None:
     """Render CONFIG's scene offscreen: top view, perspective, semantic classes."""
-    from fwavsim.experiments.scene_preview import preview_scene
+    from fwavsim.diagnostics.scene_preview import preview_scene
 
     cfg = load_episode(config)  # a ConfigError is reported by main()
     with console.status("rendering"):
@@ -812,7 +812,7 @@ def scene_export(
     ] = 0,
 ) -> None:
     """Write CONFIG's model (vehicle and scene) as MJCF."""
-    from fwavsim.experiments.scene_preview import export_scene
+    from fwavsim.diagnostics.scene_preview import export_scene
 
     cfg = load_episode(config)  # a ConfigError is reported by main()
     console.print(f"wrote {escape(str(export_scene(cfg, out, episode=episode)))}")
@@ -1211,7 +1211,7 @@ def dataset_perception(
     families held out of training); DIR/<split>/ are datasets, DIR/splits.json lists
     their scene seeds (docs/perception.md). Exit codes as `fwavsim dataset generate`."""
     from fwavsim.dataset import DatasetError
-    from fwavsim.studies.perception_data import generate_splits, plan
+    from fwavsim.studies.perception.data import generate_splits, plan
 
     cfg = load_episode(config)  # a ConfigError is reported by main()
     counts = {"train": train, "val": val, "test": test, "test_shift": test_shift}
@@ -1287,8 +1287,8 @@ def study_control(
     Exit codes: 0 done, 2 bad input, 3 locked, 4 output not writable, 130/143 interrupted
     (resume with --resume)."""
     from fwavsim.dataset import DatasetError, check_backend
-    from fwavsim.studies.control import control_cells, control_metrics
-    from fwavsim.studies.control_figures import control_figures
+    from fwavsim.studies.control.figures import control_figures
+    from fwavsim.studies.control.study import control_cells, control_metrics
     from fwavsim.studies.runner import run_study, table_markdown
 
     cfg = load_episode(config)  # a ConfigError is reported by main()
@@ -1367,7 +1367,7 @@ def study_segmentation(
     names = [m.strip() for m in models.split(",") if m.strip()]
     _need_perception("torch", *(["transformers"] if "segformer-b2" in names else []))
     from fwavsim.io import EpisodeError
-    from fwavsim.studies.segmentation import SegSettings, run_segmentation
+    from fwavsim.studies.perception.segmentation import SegSettings, run_segmentation
 
     settings = SegSettings(
         epochs=epochs,
@@ -1422,7 +1422,7 @@ def study_detection(
     interrupted run finished). Exit code 2: bad input."""
     _need_perception("torch", "shapely")
     from fwavsim.io import EpisodeError
-    from fwavsim.studies.detection import DetSettings, run_detection
+    from fwavsim.studies.perception.detection import DetSettings, run_detection
 
     names = [m.strip() for m in models.split(",") if m.strip()]
     settings = DetSettings(
@@ -1489,7 +1489,7 @@ def study_forces(
     _need_perception("torch")
     from fwavsim.dataset import DatasetError
     from fwavsim.io import EpisodeError
-    from fwavsim.studies.forces import MODELS, ForceData, ForceSettings, run_forces
+    from fwavsim.studies.forces.study import MODELS, ForceData, ForceSettings, run_forces
 
     names = [m.strip() for m in models.split(",") if m.strip()]
     unknown = [m for m in names if m not in MODELS]
@@ -1570,7 +1570,13 @@ def study_odometry(
     )
     from fwavsim.dataset import DatasetError
     from fwavsim.io import EpisodeError
-    from fwavsim.studies.odometry import MOTIONS, PIPELINES, SCENES, OdometrySettings, run_odometry
+    from fwavsim.studies.odometry.study import (
+        MOTIONS,
+        PIPELINES,
+        SCENES,
+        OdometrySettings,
+        run_odometry,
+    )
 
     picked = {}
     for option, text, allowed in (
@@ -1674,7 +1680,7 @@ def train_ppo_command(
     if env not in ENV_IDS:
         _fail(f"--env {env!r}: one of {sorted(ENV_IDS)}")
     env_config = None if config is None else load_env_config(config)
-    from fwavsim.studies.rl import train_ppo
+    from fwavsim.studies.control.rl import train_ppo
 
     # The command as it reproduces this run (its options spelled out, defaults included).
     command = (
@@ -1719,7 +1725,7 @@ def imu_allan(
     """Allan deviation of each IMU axis, with the fitted noise density and random walk:
     writes allan.png and allan.json. Meaningful for a record at rest only: a record that
     is not static (a flying vehicle) gets a warning, and "static": false in allan.json."""
-    from fwavsim.experiments.imu_allan import allan_report
+    from fwavsim.diagnostics.imu_allan import allan_report
 
     if not file.is_file():
         _fail(f"{file}: no such file")

@@ -11,7 +11,7 @@ function of their record (:func:`texture_image`), so a recorded scene renders th
 
 Textures are tileable RGB images in four families: ``noise`` (fractal value noise),
 ``stripes``, ``checker`` and ``wood`` (grain lines bent by noise). A family can be held out
-of training and used for a shifted test set (``fwavsim.studies.perception_data``).
+of training and used for a shifted test set (``fwavsim.studies.perception.data``).
 
 Units: m, rad; colours linear 0-1 as MuJoCo takes them (its renderer writes them as the
 image's values).

@@ -1,7 +1,7 @@
 """How cost grows with work (``fwavsim bench --scaling``), every curve measured in one run
 against its bare baseline measured beside it:
 
-- steps/s of the full step (:func:`fwavsim.experiments.bench.bench_step`'s (b)) against
+- steps/s of the full step (:func:`fwavsim.diagnostics.bench.bench_step`'s (b)) against
   the strips per wing, with bare ``mj_step`` of each model;
 - rays/s of a whole LiDAR scan (cast, noise, intensity, labels, boxes, files) against the
   rays per scan (VLP-16 channels, 256 to 4096 columns) in the furnished room, and against
@@ -56,7 +56,7 @@ def _interleaved(points: list[_Point], seconds: float, rounds: int, batch: int):
     """(work, ours, bare) rates of every point, best of ``rounds``, every point measured
     once a round (a slow spell of the machine costs each point one round, not a point all
     of its rounds)."""
-    from fwavsim.experiments.bench import call_rate
+    from fwavsim.diagnostics.bench import call_rate
 
     best = [[0.0, 0.0] for _ in points]
     for _ in range(rounds):
@@ -73,7 +73,7 @@ def scaling_strips(
 ) -> list[tuple[int, float, float]]:
     """(strips per wing, full steps/s, bare mj_step steps/s) for each of ``strips``."""
     from fwavsim.config.loader import load_vehicle, vehicle_with
-    from fwavsim.experiments.bench import CHUNK, _episode_like
+    from fwavsim.diagnostics.bench import CHUNK, _episode_like
     from fwavsim.sim.simulator import Simulator
     from fwavsim.vehicle.builder import build_vehicle
 
@@ -99,7 +99,7 @@ def scaling_strips(
 
 def _lidar_point(work: int, sim, lidar) -> _Point:
     """Whole scans of ``lidar`` and bare mj_multiRay of the same rays (bench.lidar_calls)."""
-    from fwavsim.experiments.bench import lidar_calls
+    from fwavsim.diagnostics.bench import lidar_calls
 
     ours, bare, files, n = lidar_calls(sim, lidar)
     return _Point(work, ours, n, bare, n, finish=files)
@@ -107,7 +107,7 @@ def _lidar_point(work: int, sim, lidar) -> _Point:
 
 def _room_sim():
     from fwavsim.config.schema import EpisodeConfig
-    from fwavsim.experiments.bench import room_hover
+    from fwavsim.diagnostics.bench import room_hover
     from fwavsim.pipeline import build_episode
 
     setup = build_episode(EpisodeConfig.model_validate(room_hover(duration_s=1.0)))
@@ -173,7 +173,7 @@ def scaling_frames(
 ) -> list[tuple[str, float, float, float]]:
     """(``WxH``, RGB frames/s, bare frames/s, RGB + noise + auto-exposure frames/s) at
     each of ``resolutions`` in the furnished room."""
-    from fwavsim.experiments.bench import bench_camera
+    from fwavsim.diagnostics.bench import bench_camera
 
     rows = []
     for w, h in resolutions:

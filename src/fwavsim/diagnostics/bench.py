@@ -562,7 +562,7 @@ def bench_controllers(
     from fwavsim.config.loader import episode_from_dict, load_episode
     from fwavsim.pipeline import build_episode
     from fwavsim.sim.episode import run_episode
-    from fwavsim.studies.control import controller_table
+    from fwavsim.studies.control.study import controller_table
 
     episode = load_episode("control-figure-eight")
     base = episode.model_dump(mode="json")

@@ -27,7 +27,7 @@ from matplotlib.figure import Figure
 
 from fwavsim.io.export import write_atomically
 from fwavsim.io.reader import Episode, open_dataset
-from fwavsim.studies.control import SUCCESS_MAX_ERROR_M
+from fwavsim.studies.control.study import SUCCESS_MAX_ERROR_M
 from fwavsim.viz.report import PNG_METADATA
 
 DPI = 110

@@ -189,7 +189,7 @@ def figure9(out: Path, results: dict) -> list[Path]:
 
     from fwavsim.io.export import sensor_mounts
     from fwavsim.io.reader import Episode
-    from fwavsim.studies.odometry_eval import sensor_poses
+    from fwavsim.studies.odometry.eval import sensor_poses
     from fwavsim.viz.report import PNG_METADATA
 
     cells = [c for c in results["table"] if c["variant"] == "nominal"]

@@ -48,8 +48,8 @@ import numpy as np
 from fwavsim import _json
 from fwavsim.io.export import sensor_mounts
 from fwavsim.io.reader import Episode
-from fwavsim.studies.odometry_eval import score, sensor_poses
-from fwavsim.studies.odometry_lidar import LIDAR_PIPELINES, SCENE_SETTINGS
+from fwavsim.studies.odometry.eval import score, sensor_poses
+from fwavsim.studies.odometry.lidar import LIDAR_PIPELINES, SCENE_SETTINGS
 from fwavsim.studies.runner import Cell, machine_info, run_study, write_file
 
 SCENES = ("room", "outdoor")
@@ -248,7 +248,7 @@ def episode_runs(ep: Episode, pipelines) -> list[str]:
 
 
 def _vio_params(readout_s: float = 0.0):
-    from fwavsim.studies.vio import VioParams
+    from fwavsim.studies.odometry.vio import VioParams
 
     return VioParams(init=VIO_PARAMS_INIT, readout_s=readout_s, **VIO_TUNED)
 
@@ -259,7 +259,7 @@ def _vio_estimate(ep: Episode, imu: dict | None, workdir: Path) -> dict:
     import shutil
 
     from fwavsim.io.export import export_euroc
-    from fwavsim.studies import vio
+    from fwavsim.studies.odometry import vio
 
     mav0 = export_euroc(ep, workdir / "euroc")
     try:
@@ -305,7 +305,7 @@ def _estimate_task(run: str, episode_dir: str, scene: str, out: str) -> str:
     if name == "vio":
         result = _vio_estimate(ep, imu, Path(out).parent / f".{run}")
     else:
-        from fwavsim.studies.odometry_lidar import run_lidar
+        from fwavsim.studies.odometry.lidar import run_lidar
 
         e = run_lidar(name, episode_dir, SCENE_SETTINGS[scene], imu=imu)
         result = {
@@ -399,7 +399,7 @@ def run_odometry(
     progress: Callable[[str], None] | None = None,
 ) -> dict:
     """The whole study into ``out`` (module docstring); returns results.json's content."""
-    from fwavsim.studies.odometry_report import figure9, odometry_table
+    from fwavsim.studies.odometry.report import figure9, odometry_table
 
     out = Path(out)
     say = progress or (lambda _: None)

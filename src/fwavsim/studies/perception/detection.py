@@ -17,7 +17,7 @@ Each model of :data:`~fwavsim.studies.det_models.MODELS` is trained from scratch
 cosine schedule, random flips about x and turns of up to 45 deg about z from the seed),
 the checkpoint of best validation mean AP kept, and scored on ``test`` and
 ``test_shift``: AP|R40 at 3-D IoU 0.5 per class and their mean, and BEV AP at 0.5
-(:mod:`fwavsim.studies.det_eval`), after per-class non-maximum suppression at BEV IoU
+(:mod:`fwavsim.studies.perception.det_eval`), after per-class non-maximum suppression at BEV IoU
 0.2. ``OUT`` receives ``results.json`` (rewritten after each model, ``complete`` true
 after the last), ``table.md``, ``learning_curves.png`` and
 ``bev_<model>.png`` (a test scan from above: points, truth, detections), each written
@@ -40,8 +40,8 @@ import numpy as np
 from fwavsim.io.export import write_atomically
 from fwavsim.io.kitti_object import VELO_TO_CAM, export_kitti_object
 from fwavsim.io.reader import open_dataset
-from fwavsim.studies.det_eval import Frame, average_precision, iou_matrix
-from fwavsim.studies.perception_data import read_splits
+from fwavsim.studies.perception.data import read_splits
+from fwavsim.studies.perception.det_eval import Frame, average_precision, iou_matrix
 from fwavsim.studies.runner import (
     learning_curves,
     machine_info,
@@ -262,7 +262,7 @@ def train_model(
     its record and the model."""
     import torch
 
-    from fwavsim.studies.det_models import build
+    from fwavsim.studies.perception.det_models import build
 
     torch.manual_seed(s.seed)
     sizes, zs = class_priors(data["train"])
@@ -361,7 +361,7 @@ def run_detection(
     study finished (:func:`~fwavsim.studies.runner.train_models`)."""
     import torch
 
-    from fwavsim.studies.det_models import LABELS, MODELS, Grid
+    from fwavsim.studies.perception.det_models import LABELS, MODELS, Grid
 
     unknown = [m for m in models if m not in MODELS]
     if unknown:
@@ -455,7 +455,7 @@ def _bev(path: Path, model, frames: list[dict], s: DetSettings, grid, name: str)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from fwavsim.studies.det_eval import bev_polygons
+    from fwavsim.studies.perception.det_eval import bev_polygons
     from fwavsim.viz.report import PNG_METADATA
 
     frame = max(frames, key=lambda f: len(f["boxes"]))  # the busiest test scan

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fwavsim.experiments.bench import call_rate
+from fwavsim.diagnostics.bench import call_rate
 
 ASYNC_MAX_ENVS = 8  # one process per env: 64 processes do not fit in 2 cores' time or memory
 

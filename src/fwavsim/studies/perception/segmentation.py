@@ -4,7 +4,7 @@ Each model of :data:`fwavsim.studies.seg_models.MODELS` is trained from scratch 
 camera frames of a perception dataset's ``train`` split (``fwavsim dataset perception``),
 the checkpoint of best validation mIoU kept, and scored on ``test`` (unseen rooms) and
 ``test_shift`` (the same rooms in a held-out texture family): per-class IoU, mIoU, pixel
-accuracy and mAP (:mod:`fwavsim.studies.seg_eval`), parameters, GFLOPs at the data's image
+accuracy and mAP (:mod:`fwavsim.studies.perception.seg_eval`), parameters, GFLOPs at the data's image
 size (``torch.utils.flop_counter``: one multiply-add counts 2) and CPU inference time per
 image (batch 1, the median of timed runs after warm-up).
 
@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from fwavsim.io.reader import open_dataset
-from fwavsim.studies.perception_data import read_splits
+from fwavsim.studies.perception.data import read_splits
+from fwavsim.studies.perception.seg_eval import SegScores
 from fwavsim.studies.runner import (
     learning_curves,
     machine_info,
@@ -37,7 +38,6 @@ from fwavsim.studies.runner import (
     train_models,
     write_file,
 )
-from fwavsim.studies.seg_eval import SegScores
 from fwavsim.world.semantics import CLASSES
 
 MEAN = np.array([0.485, 0.456, 0.406], np.float32)  # ImageNet statistics, the usual input
@@ -153,7 +153,7 @@ def train_model(
     returns its record and the trained model."""
     import torch
 
-    from fwavsim.studies.seg_models import build
+    from fwavsim.studies.perception.seg_models import build
 
     torch.manual_seed(s.seed)
     device = torch.device(s.device)
@@ -224,7 +224,7 @@ def run_segmentation(
     an interrupted run of the same study finished (:func:`~fwavsim.studies.runner.train_models`)."""
     import torch
 
-    from fwavsim.studies.seg_models import LABELS, MODELS
+    from fwavsim.studies.perception.seg_models import LABELS, MODELS
 
     unknown = [m for m in models if m not in MODELS]
     if unknown:

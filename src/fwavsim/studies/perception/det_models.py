@@ -10,7 +10,7 @@ Shared parts, scaled for rooms (objects from 5 cm poles to 2 m sofas) and CPU tr
 - encoders: :class:`PillarEncoder` (PointPillars' pillar feature net: each point with its
   offsets to the pillar's mean and centre, a linear layer, max over the pillar, scattered
   to a bird's-eye canvas) and :class:`SparseVoxelEncoder` (SECOND: voxel means through
-  submanifold and strided sparse 3-D convolutions, :mod:`fwavsim.studies.sparse_conv`,
+  submanifold and strided sparse 3-D convolutions, :mod:`fwavsim.studies.perception.sparse_conv`,
   then height folded into channels);
 - :class:`BEVBackbone`: two convolution stages (the second at stride 2) upsampled and
   concatenated (PointPillars' and SECOND's RPN, two stages instead of three);
@@ -22,7 +22,7 @@ Shared parts, scaled for rooms (objects from 5 cm poles to 2 m sofas) and CPU tr
 
 A box's heading and the heading plus pi give the same box, so no direction classifier:
 the yaw is learnt modulo pi (sin of the residual; the doubled angle). Boxes are rows
-``x y z dx dy dz yaw`` (:mod:`fwavsim.studies.det_eval`).
+``x y z dx dy dz yaw`` (:mod:`fwavsim.studies.perception.det_eval`).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fwavsim.studies.sparse_conv import (
+from fwavsim.studies.perception.sparse_conv import (
     SparseBatchNormReLU,
     SparseConv3d,
     SparseTensor,

@@ -1,6 +1,6 @@
 """The force-learning study (the seed paper's section IV-C): ``fwavsim study forces``.
 
-The data (:mod:`fwavsim.studies.forces_data`) are our own blade-element model's forces in
+The data (:mod:`fwavsim.studies.forces.data`) are our own blade-element model's forces in
 simulated flight, so the study measures how learnable they are and what a surrogate
 trades for its cost, not how well anything predicts a real wing.
 
@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from fwavsim import _json
-from fwavsim.studies.forces_data import (
+from fwavsim.studies.forces.data import (
     INPUTS,
     PAPER_RATE_HZ,
     TARGETS,
@@ -290,7 +290,7 @@ def kernel_cost_us(vehicle_cfg, runs: int) -> dict:
 
     from fwavsim.aero import blade_element as B
     from fwavsim.aero.planform import wing_planform
-    from fwavsim.experiments.validation import strip_kernel_args
+    from fwavsim.diagnostics.validation import strip_kernel_args
 
     wing, aero = vehicle_cfg.wing, vehicle_cfg.aero
     planform = wing_planform(wing)
@@ -345,7 +345,7 @@ class ForceData:
 def episode_metrics(ep) -> dict:
     """A force-study episode's row of results.csv: its median wingbeat frequency [Hz],
     mean local air speed at the left wing [m/s] and samples."""
-    from fwavsim.studies.forces_data import episode_samples
+    from fwavsim.studies.forces.data import episode_samples
 
     s = episode_samples(ep, 0.0)
     return {
@@ -362,7 +362,7 @@ def generate_force_data(
     run in parallel, resume and are deterministic per seed); the complete episodes of
     each split as ``{split: [(cell, episode directory), ...]}`` and the runs' rows."""
     from fwavsim.io.reader import open_dataset
-    from fwavsim.studies.forces_data import force_cells
+    from fwavsim.studies.forces.data import force_cells
     from fwavsim.studies.runner import run_study
 
     base = {**base, "duration_s": data.duration_s}
@@ -421,8 +421,8 @@ def run_forces(
 
     from fwavsim.config.schema import VehicleConfig
     from fwavsim.io.reader import Episode
-    from fwavsim.studies.forces_data import build_set, episode_samples
-    from fwavsim.studies.forces_figures import force_figures
+    from fwavsim.studies.forces.data import build_set, episode_samples
+    from fwavsim.studies.forces.figures import force_figures
 
     out = Path(out)
     say = progress or (lambda _: None)

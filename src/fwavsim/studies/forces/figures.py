@@ -39,7 +39,7 @@ def fig8(path: Path, train) -> None:
     """Left: the left wing's signed lift against the wingbeat phase, downstroke (stroke
     rate > 0) and upstroke apart. Right: its (stroke, elevation, pitch) angles, coloured by
     the signed lift."""
-    from fwavsim.studies.forces_data import INPUTS
+    from fwavsim.studies.forces.data import INPUTS
 
     plt = _plt()
     keep = _thin(len(train))
