@@ -6,60 +6,24 @@ so every worker of the study builds its own. Run (from the repository root):
 
 or the same through the command line, with a config whose controller is the one above.
 
-The controller here is a deliberately simple one: a PD position loop with a velocity
-feed-forward of the reference, whose thrust vector and moments go through the built-in
-allocation of the cascaded PID (``HoverPID.wrench`` / ``command``), so only the outer
-loop is yours. Swap ``update`` for anything with ``rate_hz`` and
-``update(t_s, state, reference) -> WingbeatCommand``.
+The controller is the template's (``fwavsim/control/controller_template.py``): a PD
+position loop with a velocity feed-forward of the reference, whose thrust vector and
+moments go through the built-in allocation of the cascaded PID (``HoverPID.wrench`` /
+``command``), so only the outer loop is yours. Copy the template and swap ``update`` for
+anything with ``rate_hz`` and ``update(t_s, state, reference) -> WingbeatCommand``.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from fwavsim.config.loader import load_episode
-from fwavsim.config.schema import HoverControllerConfig
-from fwavsim.control.custom import ControllerContext
-from fwavsim.control.hover import HoverPID
+from fwavsim.control.controller_template import make
 from fwavsim.studies.control.study import control_cells, control_metrics
 from fwavsim.studies.runner import Cell, run_study
 
 HERE = Path(__file__).resolve()
-
-
-class StiffPD:
-    """Position PD (gains ``kp`` [1/s^2], ``kd`` [1/s] from ``params``), no integral, on
-    the cascaded PID's attitude loop and allocation."""
-
-    def __init__(self, context: ControllerContext):
-        p = context.params
-        gains = HoverControllerConfig(
-            rate_hz=context.rate_hz,
-            position_kp=(p["kp"],) * 3,
-            position_kd=(p["kd"],) * 3,
-            position_ki=(0.0, 0.0, 0.0),
-        )
-        self.inner = HoverPID(
-            context.trim,
-            mass_kg=context.mass_kg,
-            inertia_kgm2=context.inertia_kgm2,
-            stroke_limit_rad=np.radians(context.vehicle.joints.stroke_limit_deg),
-            gravity_m_s2=context.gravity_m_s2,
-            gains=gains,
-        )
-        self.rate_hz = context.rate_hz
-
-    def update(self, t_s, state, reference):
-        velocity, rate = self.inner.filtered(state)
-        thrust, moment = self.inner.wrench(state, reference, velocity, rate)
-        return self.inner.command(thrust, moment, state.rotation)
-
-
-def make(context: ControllerContext) -> StiffPD:
-    """The factory the config names."""
-    return StiffPD(context)
+__all__ = ["main", "make"]  # make: the factory the config names, loaded from this file
 
 
 def main(
@@ -75,7 +39,7 @@ def main(
     mine = {"type": "custom", "factory": f"{HERE}:make", "params": {"kp": 25.0, "kd": 9.0}}
     cells += [
         Cell(
-            {"controller": "stiff-pd", "wind_m_s": c.labels["wind_m_s"]},
+            {"controller": "position-pd", "wind_m_s": c.labels["wind_m_s"]},
             c.config.model_validate({**c.config.model_dump(), "controller": mine}),
         )
         for c in cells

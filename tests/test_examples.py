@@ -27,9 +27,9 @@ def test_own_controller_in_the_study(tmp_path):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     table = module.main(tmp_path / "study", duration_s=2.0, seeds=1, workers=1)
-    assert set(table) == {(c, w) for c in ("hover-pid", "stiff-pd") for w in (0.0, 1.0)}
-    assert table[("stiff-pd", 0.0)]["success"]["mean"] == 1.0
-    assert table[("stiff-pd", 0.0)]["rmse_m"]["mean"] < 0.1
+    assert set(table) == {(c, w) for c in ("hover-pid", "position-pd") for w in (0.0, 1.0)}
+    assert table[("position-pd", 0.0)]["success"]["mean"] == 1.0
+    assert table[("position-pd", 0.0)]["rmse_m"]["mean"] < 0.1
 
 
 def test_a_bad_controller_factory_is_one_clear_error(tmp_path):
