@@ -123,6 +123,8 @@ def _section(prefix: str, model: type[BaseModel], lines: list[str], seen: set) -
 
 
 def reference_markdown() -> str:
+    """The Markdown reference of every episode and flight-environment field, as
+    ``docs/configuration.md`` holds it."""
     lines = [_HEADER.rstrip()]
     seen: set = set()
     _section("", EpisodeConfig, lines, seen)

@@ -23,6 +23,8 @@ from fwavsim.config.schema.base import (
 
 
 class Waypoint(Strict):
+    """A reference waypoint: the position [m] and yaw [deg] to pass at ``t_s`` [s]."""
+
     t_s: float = Field(ge=0.0, le=MAX_TIME_S)
     position_m: Position3
     yaw_deg: Yaw = 0.0

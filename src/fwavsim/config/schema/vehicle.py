@@ -288,6 +288,7 @@ class VehicleConfig(Strict):
 
     @property
     def total_mass_kg(self) -> float:
+        """Mass of the whole vehicle [kg]: the fuselage, both wings and their root links."""
         return self.fuselage.mass_kg + 2.0 * (self.wing.mass_kg + self.wing.root_link_mass_kg)
 
     @model_validator(mode="after")

@@ -162,6 +162,8 @@ class GustConfig(Strict):
 
 
 class GustWindConfig(Strict):
+    """A sequence of 1-cos gusts and no mean wind; gusts that overlap add."""
+
     type: Literal["gusts"] = "gusts"
     gusts: list[GustConfig] = Field(min_length=1, max_length=1000)
 
