@@ -472,14 +472,54 @@ def test_dataset_manifest_size_bounded():
 
 
 def test_every_preset_and_example_loads():
+    """Every shipped episode preset loads as an episode, every vehicle preset as a vehicle,
+    and every other TOML we ship (examples/, tools/, the shipped policy's environment) as
+    what it is: a vehicle (it has a fuselage), a flight environment (it names its episode)
+    or an episode."""
+    import tomllib
     from pathlib import Path
 
-    for name in list_presets("episodes"):
+    from fwavsim.config.loader import load_env_config
+
+    episodes, vehicles = list_presets("episodes"), list_presets("vehicles")
+    assert episodes and vehicles
+    for name in episodes:
         load_episode(name)
-    examples = Path(__file__).parents[1] / "examples"
-    for path in sorted(examples.rglob("*.toml")):
-        try:
+    for name in vehicles:
+        load_vehicle(name)
+    root = Path(__file__).parents[1]
+    others = sorted(
+        [
+            *root.glob("examples/**/*.toml"),
+            *root.glob("tools/*.toml"),
+            *root.glob("src/fwavsim/control/policies/*.toml"),
+        ]
+    )
+    assert others
+    for path in others:
+        data = tomllib.loads(path.read_text())
+        if "fuselage" in data:
+            load_vehicle(str(path))
+        elif "episode" in data:
+            load_env_config(path)
+        else:
             load_episode(path)
-        except ConfigError as exc:
-            if "vehicle: field required" not in str(exc):  # a vehicle file, not an episode
-                load_vehicle(str(path))
+
+
+def test_schema_package_exports_and_pickles():
+    """``fwavsim.config.schema`` re-exports every public name of its domain modules, and
+    a loaded episode survives pickling (the dataset pool sends configs to its workers)."""
+    import importlib
+    import pickle
+    import pkgutil
+
+    from fwavsim.config import schema
+
+    for info in pkgutil.iter_modules(schema.__path__):
+        module = importlib.import_module(f"{schema.__name__}.{info.name}")
+        for name, value in vars(module).items():
+            if not name.startswith("_") and getattr(value, "__module__", None) == module.__name__:
+                assert name in schema.__all__, f"{module.__name__}.{name} is not re-exported"
+    assert all(hasattr(schema, name) for name in schema.__all__)
+    cfg = load_episode("room-sensors")
+    assert pickle.loads(pickle.dumps(cfg)) == cfg
