@@ -136,6 +136,8 @@ class FlightEnv(gym.Env):
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """A new episode (wind speed and direction, episode seed drawn from the env's
+        generator): the first observation and its info dict."""
         super().reset(seed=seed)
         cfg, rng = self.config, self.np_random
         speed = float(rng.uniform(*cfg.wind_speed_m_s))
@@ -218,6 +220,8 @@ class FlightEnv(gym.Env):
                 iface.push_motion(self._rec_rows[k, 7:10], self._rec_rows[k, 10:13])
 
     def step(self, action):
+        """Apply ``action`` (each channel in [-1, 1]) for one control period, 1 /
+        control_rate_hz [s]: observation, reward, terminated, truncated, info."""
         if self._setup is None:
             raise RuntimeError("call reset() before step()")
         cfg, iface = self.config, self.interface

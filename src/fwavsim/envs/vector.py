@@ -53,6 +53,8 @@ class ThreadVectorEnv(SyncVectorEnv):
         return obs, reward, terminated, truncated, info, final
 
     def step(self, actions):
+        """Step every sub-environment one control period on the thread pool (the flight
+        kernels run without the GIL): batched observations, rewards, flags and infos."""
         if self.autoreset_mode == AutoresetMode.DISABLED and self._autoreset_envs.any():
             ended = np.flatnonzero(self._autoreset_envs).tolist()
             raise RuntimeError(f"sub-environments {ended} ended: reset them (reset_mask) first")
@@ -85,6 +87,7 @@ class ThreadVectorEnv(SyncVectorEnv):
         )
 
     def close_extras(self, **kwargs) -> None:
+        """Shut the thread pool down, then close the sub-environments."""
         self._pool.shutdown(wait=True)
         super().close_extras(**kwargs)
 
