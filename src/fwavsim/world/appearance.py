@@ -233,20 +233,23 @@ def colour_temperature_rgb(kelvin: float) -> tuple[float, float, float]:
     return tuple(float(c) for c in rgb / rgb.max())
 
 
-def draw_appearance(scene, cfg, rng: np.random.Generator, seed: int) -> Appearance:
-    """Draw the appearance of ``scene`` (a :class:`~fwavsim.world.scene.Scene` whose
-    objects are all generated) from ``rng`` for ``cfg``
-    (:class:`~fwavsim.config.schema.AppearanceConfig`), adding its distractors to the
-    scene. ``seed`` is recorded (the stream's seed). The texture patterns come from a
-    stream of their own (seeded from ``rng`` first), so the same seed with other texture
+def pattern_stream(rng: np.random.Generator) -> np.random.Generator:
+    """The texture patterns' own stream, seeded from ``rng`` (its first draw, before the
+    scene's distractors and :func:`draw_appearance`), so the same seed with other texture
     families gives the same scene in other patterns: the same distractors, colours,
     lights and exposure."""
-    from fwavsim.world.scene import add_distractors
+    return np.random.default_rng(rng.integers(2**63))
 
+
+def draw_appearance(
+    scene, cfg, rng: np.random.Generator, pattern: np.random.Generator, seed: int
+) -> Appearance:
+    """Draw the appearance of ``scene`` (a :class:`~fwavsim.world.scene.Scene` whose
+    objects, its distractors included, are all generated) from ``rng`` for ``cfg``
+    (:class:`~fwavsim.config.schema.AppearanceConfig`), the texture patterns from
+    ``pattern`` (:func:`pattern_stream`). ``seed`` is recorded (the stream's seed)."""
     families = tuple(cfg.families)
     app = Appearance(families=families, texture_px=cfg.texture_px, seed=seed)
-    pattern = np.random.default_rng(rng.integers(2**63))
-    add_distractors(scene, rng, cfg)
     # The walls of a room share one paint (a texture or a flat colour).
     shared: dict[str, Texture | tuple] = {}
     for obj in scene.objects:

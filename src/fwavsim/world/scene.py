@@ -22,7 +22,7 @@ from functools import cached_property
 
 import numpy as np
 
-from fwavsim.world.appearance import Appearance, draw_appearance
+from fwavsim.world.appearance import Appearance, draw_appearance, pattern_stream
 from fwavsim.world.semantics import CLASS_BY_NAME, class_table
 
 BOX, CYLINDER, SPHERE, CAPSULE = "box", "cylinder", "sphere", "capsule"
@@ -534,8 +534,10 @@ def generate_scene(
     if look is not None:
         if appearance_rng is None:
             raise ValueError("scene.appearance needs an appearance stream")
+        pattern = pattern_stream(appearance_rng)
+        add_distractors(scene, appearance_rng, look)
         scene.appearance = draw_appearance(
-            scene, look, appearance_rng, look.seed if look.seed is not None else -1
+            scene, look, appearance_rng, pattern, look.seed if look.seed is not None else -1
         )
     return scene
 
