@@ -304,7 +304,7 @@ def test_the_noise_summary_gives_kalibr_densities_for_every_preset():
     config leaves them None, overrides as given, and a per-sample sigma as the density
     it equals at the output rate (sigma / sqrt(rate))."""
     from fwavsim.config.schema import ImuConfig
-    from fwavsim.pipeline import imu_noise_summary
+    from fwavsim.sensors.imu import imu_noise_summary
 
     s = imu_noise_summary(ImuConfig(preset="bmi088", gyro_random_walk=3e-5))
     assert s["gyro_noise_density"] == 2.4e-4 and s["gyro_random_walk"] == 3e-5

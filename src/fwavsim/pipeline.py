@@ -9,7 +9,7 @@ import json
 import math
 import platform
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import mujoco
@@ -24,7 +24,6 @@ from fwavsim.config.schema import (
     CustomControllerConfig,
     EpisodeConfig,
     HoverControllerConfig,
-    ImuConfig,
     L1ControllerConfig,
     NmpcControllerConfig,
     OpenLoopControllerConfig,
@@ -41,7 +40,7 @@ from fwavsim.control.reference import FigureEightReference, HoverReference, Wayp
 from fwavsim.io.sinks import EpisodeDirectorySink
 from fwavsim.sensors.base import SensorClock
 from fwavsim.sensors.camera import CameraModel, CameraSensor
-from fwavsim.sensors.imu import ImuNoise, ImuSensor, imu_noise_from
+from fwavsim.sensors.imu import ImuSensor, imu_noise, imu_noise_summary
 from fwavsim.sensors.lidar import (
     LIDAR_PRESETS,
     LidarPattern,
@@ -64,52 +63,6 @@ from fwavsim.world.scene import Scene, generate_scene
 
 # The appearance seed of scenes whose appearance config gives none.
 APPEARANCE_STREAM = 0x61707065  # "appe"
-
-# ImuConfig fields passed to ImuNoise as they are (None: the preset's value).
-IMU_OVERRIDES = (
-    "gyro_noise_density",
-    "gyro_random_walk",
-    "accel_noise_density",
-    "accel_random_walk",
-    "gyro_sigma",
-    "accel_sigma",
-    "gyro_turn_on_bias",
-    "accel_turn_on_bias",
-    "scale_factor_std",
-    "vibration_gain",
-)
-
-
-def imu_noise(imu: ImuConfig) -> ImuNoise:
-    """The noise parameters of ``imu``: its preset with the overrides it sets."""
-    return imu_noise_from(
-        imu.preset,
-        **{k: getattr(imu, k) for k in IMU_OVERRIDES},
-        misalignment_std_rad=None
-        if imu.misalignment_std_deg is None
-        else math.radians(imu.misalignment_std_deg),
-    )
-
-
-def imu_noise_summary(imu: ImuConfig) -> dict:
-    """The noise of ``imu`` as it is simulated, for meta.json and the exports: every
-    :class:`~fwavsim.sensors.imu.ImuNoise` field (the preset's value where the config
-    leaves it None), and under ``kalibr`` the four continuous-time densities that
-    Kalibr, VINS and OpenVINS read (EuRoC's ``sensor.yaml`` names). Where the preset gives
-    a per-sample sigma instead of a density, the density is sigma / sqrt(rate_hz)."""
-    n = imu_noise(imu)
-    root_rate = math.sqrt(imu.rate_hz)
-    gyro = n.gyro_noise_density if n.gyro_sigma is None else n.gyro_sigma / root_rate
-    accel = n.accel_noise_density if n.accel_sigma is None else n.accel_sigma / root_rate
-    return {
-        **asdict(n),
-        "kalibr": {
-            "gyroscope_noise_density": gyro,
-            "gyroscope_random_walk": n.gyro_random_walk,
-            "accelerometer_noise_density": accel,
-            "accelerometer_random_walk": n.accel_random_walk,
-        },
-    }
 
 
 @dataclass

@@ -451,7 +451,7 @@ def imu_covariances(meta: dict) -> tuple[np.ndarray, np.ndarray]:
     one IMU sample: the white noise's per-sample variance (density^2 x rate, or the
     preset's per-sample sigma^2), as ROS IMU drivers fill them; biases are not in them."""
     from fwavsim.config.schema import ImuConfig
-    from fwavsim.pipeline import imu_noise
+    from fwavsim.sensors.imu import imu_noise
 
     imu = ImuConfig.model_validate(meta["config"]["sensors"]["imu"])
     n = imu_noise(imu)

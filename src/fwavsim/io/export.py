@@ -210,7 +210,7 @@ def _kalibr_noise(meta: dict) -> dict[str, float]:
     if meta.get("imu_noise") is not None:
         return meta["imu_noise"]["kalibr"]
     from fwavsim.config.schema import ImuConfig
-    from fwavsim.pipeline import imu_noise_summary
+    from fwavsim.sensors.imu import imu_noise_summary
 
     return imu_noise_summary(ImuConfig.model_validate(meta["config"]["sensors"]["imu"]))["kalibr"]
 

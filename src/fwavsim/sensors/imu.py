@@ -23,13 +23,18 @@ and ``k_vib`` [(m/s^2) / (m/s)], off by default.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import math
+from dataclasses import asdict, dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 from scipy.spatial.transform import Rotation
 
 from fwavsim.sensors.base import SensorClock
+
+if TYPE_CHECKING:
+    from fwavsim.config.schema import ImuConfig
 
 
 @dataclass(frozen=True)
@@ -225,3 +230,50 @@ def imu_noise_from(preset: str, **overrides) -> ImuNoise:
     if preset not in IMU_PRESETS:
         raise ValueError(f"unknown IMU preset {preset!r}; known: {sorted(IMU_PRESETS)}")
     return replace(IMU_PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None})
+
+
+# ImuConfig fields passed to ImuNoise as they are (None: the preset's value).
+IMU_OVERRIDES = (
+    "gyro_noise_density",
+    "gyro_random_walk",
+    "accel_noise_density",
+    "accel_random_walk",
+    "gyro_sigma",
+    "accel_sigma",
+    "gyro_turn_on_bias",
+    "accel_turn_on_bias",
+    "scale_factor_std",
+    "vibration_gain",
+)
+
+
+def imu_noise(imu: ImuConfig) -> ImuNoise:
+    """The noise parameters of ``imu``: its preset with the overrides it sets."""
+    return imu_noise_from(
+        imu.preset,
+        **{k: getattr(imu, k) for k in IMU_OVERRIDES},
+        misalignment_std_rad=None
+        if imu.misalignment_std_deg is None
+        else math.radians(imu.misalignment_std_deg),
+    )
+
+
+def imu_noise_summary(imu: ImuConfig) -> dict:
+    """The noise of ``imu`` as it is simulated, for meta.json and the exports: every
+    :class:`ImuNoise` field (the preset's value where the config
+    leaves it None), and under ``kalibr`` the four continuous-time densities that
+    Kalibr, VINS and OpenVINS read (EuRoC's ``sensor.yaml`` names). Where the preset gives
+    a per-sample sigma instead of a density, the density is sigma / sqrt(rate_hz)."""
+    n = imu_noise(imu)
+    root_rate = math.sqrt(imu.rate_hz)
+    gyro = n.gyro_noise_density if n.gyro_sigma is None else n.gyro_sigma / root_rate
+    accel = n.accel_noise_density if n.accel_sigma is None else n.accel_sigma / root_rate
+    return {
+        **asdict(n),
+        "kalibr": {
+            "gyroscope_noise_density": gyro,
+            "gyroscope_random_walk": n.gyro_random_walk,
+            "accelerometer_noise_density": accel,
+            "accelerometer_random_walk": n.accel_random_walk,
+        },
+    }
