@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from fwavsim.aero import blade_element as B
+from fwavsim.aero.isolated_wing import RHO, strip_forces
 from fwavsim.aero.planform import Planform
 from fwavsim.config import ConfigError, load_vehicle, vehicle_with
 from fwavsim.diagnostics import validation as V
@@ -35,7 +36,7 @@ def test_pitching_about_mid_chord_is_the_rotational_inertia():
     dt, omega0, alpha = 1e-4, 5.0, 900.0
     span = np.array([0.0, 1.0, 0.0])
     theta0 = 0.2
-    _, prev = V.strip_forces(
+    _, prev = strip_forces(
         p,
         6,
         V.rot_y(theta0),
@@ -47,7 +48,7 @@ def test_pitching_about_mid_chord_is_the_rotational_inertia():
         dt=dt,
     )
     theta1 = theta0 + (omega0 + 0.5 * alpha * dt) * dt
-    out, _ = V.strip_forces(
+    out, _ = strip_forces(
         p,
         6,
         V.rot_y(theta1),
@@ -60,11 +61,11 @@ def test_pitching_about_mid_chord_is_the_rotational_inertia():
         dt=dt,
     )
     b = 0.01
-    expected = -math.pi * V.RHO * b**4 / 8 * 0.08 * alpha
+    expected = -math.pi * RHO * b**4 / 8 * 0.08 * alpha
     assert np.abs(out[B.OUT_ADDED_MASS : B.OUT_ADDED_MASS + 3]).max() < 1e-15
     assert out[B.OUT_AM_TORQUE + 1] == pytest.approx(expected, rel=1e-9)
     # The normal-only form has no such moment.
-    _, prev = V.strip_forces(
+    _, prev = strip_forces(
         p,
         6,
         V.rot_y(theta0),
@@ -75,7 +76,7 @@ def test_pitching_about_mid_chord_is_the_rotational_inertia():
         pitch_axis=0.5,
         dt=dt,
     )
-    old, _ = V.strip_forces(
+    old, _ = strip_forces(
         p,
         6,
         V.rot_y(theta1),
@@ -148,7 +149,7 @@ def test_three_dimensional_motion_matches_the_impulse_derivative():
     different wind at every strip: the kernel against M_A = -dL_A/dt - sum (v_A - w_j) x P_j
     and F = -dP/dt computed here strip by strip and differentiated numerically (centred,
     half a step back as the kernel's differences are)."""
-    rho, n, x0, f, dt = V.RHO, 7, 0.15, 25.0, 1e-4
+    rho, n, x0, f, dt = RHO, 7, 0.15, 25.0, 1e-4
     w = 2 * math.pi * f
     r = np.linspace(0.01, 0.07, n)
     width = np.full(n, 0.06 / (n - 1))
@@ -251,12 +252,12 @@ def test_steady_translation_has_only_the_munk_couple():
             math.cos(a) * np.array([0, 0, -1.0]) + math.sin(a) * np.array([-1.0, 0, 0])
         )
         kwargs = dict(added_mass="impulse", pitch_axis=0.0, cp_fraction=0.5)
-        _, prev = V.strip_forces(p, 6, np.eye(3), np.zeros(3), velocity, np.zeros(3), **kwargs)
-        out, _ = V.strip_forces(
+        _, prev = strip_forces(p, 6, np.eye(3), np.zeros(3), velocity, np.zeros(3), **kwargs)
+        out, _ = strip_forces(
             p, 6, np.eye(3), np.zeros(3), velocity, np.zeros(3), prev=prev, **kwargs
         )
         assert np.abs(out[B.OUT_ADDED_MASS : B.OUT_ADDED_MASS + 3]).max() < 1e-15
-        munk = math.pi * V.RHO * b**2 * speed**2 * math.sin(a) * math.cos(a) * 0.08
+        munk = math.pi * RHO * b**2 * speed**2 * math.sin(a) * math.cos(a) * 0.08
         # Negative about the span (+y): it turns the chord away from the flow (broadside).
         assert out[B.OUT_AM_TORQUE + 1] == pytest.approx(-munk, rel=1e-9)
         normal = out[B.OUT_FORCE : B.OUT_FORCE + 3] @ np.array([-1.0, 0.0, 0.0])

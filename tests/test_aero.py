@@ -6,14 +6,13 @@ import pytest
 
 from fwavsim.aero import blade_element as B
 from fwavsim.aero.coefficients import force_coefficients
+from fwavsim.aero.isolated_wing import RHO, strip_forces
 from fwavsim.aero.planform import Planform
 from fwavsim.diagnostics.validation import (
-    RHO,
     check_added_mass,
     check_translating_wing,
     revolving_wing_lift,
     rot_y,
-    strip_forces,
 )
 
 

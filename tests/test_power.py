@@ -7,6 +7,7 @@ import pytest
 
 from fwavsim.aero import blade_element as B
 from fwavsim.aero.coefficients import force_coefficients
+from fwavsim.aero.isolated_wing import RHO, strip_forces
 from fwavsim.diagnostics import validation as V
 from fwavsim.sim.simulator import Simulator
 from fwavsim.vehicle.builder import build_vehicle
@@ -32,7 +33,7 @@ def test_aerodynamic_power_of_a_revolving_wing_is_its_drag_power():
     velocity, so the power is the strip sum of 0.5 rho C_D (w r)^3 dA."""
     planform, _ = V._rectangular_wing()
     alpha, rate = math.radians(40.0), 90.0
-    out, prev = V.strip_forces(
+    out, prev = strip_forces(
         planform,
         10,
         V.rot_y(math.radians(50.0)),
@@ -40,7 +41,7 @@ def test_aerodynamic_power_of_a_revolving_wing_is_its_drag_power():
         np.zeros(3),
         np.zeros(3),
     )
-    out, _ = V.strip_forces(
+    out, _ = strip_forces(
         planform,
         10,
         V.rot_y(math.radians(50.0)),
@@ -51,7 +52,7 @@ def test_aerodynamic_power_of_a_revolving_wing_is_its_drag_power():
     )
     strips = planform.strips(10)
     _, cd = force_coefficients("fwavsim", alpha)
-    expected = float(np.sum(0.5 * V.RHO * cd[0] * (rate * strips.r) ** 3 * strips.area))
+    expected = float(np.sum(0.5 * RHO * cd[0] * (rate * strips.r) ** 3 * strips.area))
     assert out[B.OUT_POWER] == pytest.approx(expected, rel=1e-9)
 
 

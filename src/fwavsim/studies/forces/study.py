@@ -289,8 +289,8 @@ def kernel_cost_us(vehicle_cfg, runs: int) -> dict:
     from numba import njit
 
     from fwavsim.aero import blade_element as B
+    from fwavsim.aero.isolated_wing import strip_kernel_args
     from fwavsim.aero.planform import wing_planform
-    from fwavsim.diagnostics.validation import strip_kernel_args
 
     wing, aero = vehicle_cfg.wing, vehicle_cfg.aero
     planform = wing_planform(wing)
