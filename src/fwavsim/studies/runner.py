@@ -340,7 +340,7 @@ def learning_curves(
     import matplotlib.pyplot as plt
     from matplotlib.ticker import MaxNLocator
 
-    from fwavsim.viz.report import PNG_METADATA
+    from fwavsim.io.png import PNG_METADATA
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
     for r in results["models"].values():

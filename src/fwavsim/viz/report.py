@@ -27,12 +27,11 @@ from scipy.spatial.transform import Rotation
 
 from fwavsim.control.reference import HoverReference, WaypointReference
 from fwavsim.io import Episode, open_episode
+from fwavsim.io.png import PNG_METADATA
 from fwavsim.world.scene import Part, Scene, SceneObject
 
 FORMATS = ("html", "png")
 DPI = 110
-# Matplotlib writes only a "Software" text chunk into a PNG (its version): drop it.
-PNG_METADATA = {"Software": None}
 NOT_SENSORS = ("state", "cycles", "control")  # the streams of the simulation itself
 WINGBEATS_SHOWN = 4  # representative wingbeats in the phase plot
 PHASE_TICKS = (

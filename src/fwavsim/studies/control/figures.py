@@ -26,9 +26,9 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from fwavsim.io.export import write_atomically
+from fwavsim.io.png import PNG_METADATA
 from fwavsim.io.reader import Episode, open_dataset
 from fwavsim.studies.control.study import SUCCESS_MAX_ERROR_M
-from fwavsim.viz.report import PNG_METADATA
 
 DPI = 110
 PATHS_SIZE_IN = (8.0, 5.0)  # figure sizes [in]: 880 x 550 px at DPI

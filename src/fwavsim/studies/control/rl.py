@@ -29,7 +29,7 @@ import numpy as np
 from fwavsim.config.schema import FlightEnvConfig
 from fwavsim.control.ppo import MlpPolicy
 from fwavsim.io.export import write_atomically
-from fwavsim.viz.report import PNG_METADATA
+from fwavsim.io.png import PNG_METADATA
 
 # PPO's settings (stable-baselines3 names). A small MLP (64-64 tanh): it flies in an
 # episode at a few microseconds per action with numpy. log_std_init -1.5 (an action noise

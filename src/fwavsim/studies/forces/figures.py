@@ -25,7 +25,7 @@ def _plt():
 
 
 def _save(fig, path: Path) -> None:
-    from fwavsim.viz.report import PNG_METADATA
+    from fwavsim.io.png import PNG_METADATA
 
     write_file(path, lambda p: fig.savefig(p, dpi=110, metadata=PNG_METADATA, format="png"))
     _plt().close(fig)

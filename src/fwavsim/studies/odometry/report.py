@@ -188,9 +188,9 @@ def figure9(out: Path, results: dict) -> list[Path]:
     from evo.core.trajectory import PoseTrajectory3D
 
     from fwavsim.io.export import sensor_mounts
+    from fwavsim.io.png import PNG_METADATA
     from fwavsim.io.reader import Episode
     from fwavsim.studies.odometry.eval import sensor_poses
-    from fwavsim.viz.report import PNG_METADATA
 
     cells = [c for c in results["table"] if c["variant"] == "nominal"]
     if not cells:

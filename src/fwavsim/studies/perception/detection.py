@@ -455,8 +455,8 @@ def _bev(path: Path, model, frames: list[dict], s: DetSettings, grid, name: str)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from fwavsim.io.png import PNG_METADATA
     from fwavsim.studies.perception.det_eval import bev_polygons
-    from fwavsim.viz.report import PNG_METADATA
 
     frame = max(frames, key=lambda f: len(f["boxes"]))  # the busiest test scan
     dets = detect(model, [frame], s)[0]

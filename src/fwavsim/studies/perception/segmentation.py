@@ -308,7 +308,7 @@ def _panel(path: Path, model, data: dict, s: SegSettings, name: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from fwavsim.viz.report import PNG_METADATA
+    from fwavsim.io.png import PNG_METADATA
 
     palette = (np.array([c.rgb for c in CLASSES]) * 255).astype(np.uint8)
     tests = [t for t in TEST_SETS if t in data]
