@@ -434,7 +434,7 @@ def test_rosbag2_export_reads_back_with_rosbags_and_mcap(reference, tmp_path):
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
-    from fwavsim.bridge.messages import DEFAULT_START_EPOCH_S
+    from fwavsim.io.ros2.messages import DEFAULT_START_EPOCH_S
     from fwavsim.io.rosbag import export_rosbag2
 
     ep = open_episode(reference[0] / "episode_0000")
@@ -568,7 +568,7 @@ def test_rosbag2_export_reads_with_foxglove_libraries(reference, tmp_path):
     node = shutil.which("node")
     if node is None or not (FOXGLOVE_READER / "node_modules").is_dir():
         pytest.skip("Foxglove's readers not installed (make test installs them)")
-    from fwavsim.bridge.messages import DEFAULT_START_EPOCH_S
+    from fwavsim.io.ros2.messages import DEFAULT_START_EPOCH_S
     from fwavsim.io.rosbag import export_rosbag2
 
     ep = open_episode(reference[0] / "episode_0000")

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fwavsim.bridge.messages import MSGS_PACKAGE, TOPIC, Messages, topics_for, typestore
 from fwavsim.io import open_episode
+from fwavsim.io.ros2.messages import MSGS_PACKAGE, TOPIC, Messages, topics_for, typestore
 from fwavsim.pipeline import run_episode_to
 from tests.conftest import episode_with
 
@@ -426,7 +426,7 @@ def _answering(cfg, topic: str, make, out: Path):
 
 
 def _wingbeat_msg(build: Messages, t_us: int, command):
-    from fwavsim.bridge.messages import WINGBEAT_FIELDS, T
+    from fwavsim.io.ros2.messages import WINGBEAT_FIELDS, T
 
     return T["fwavsim_msgs/msg/WingbeatCommand"](
         header=build.header(t_us, ""), **dict(zip(WINGBEAT_FIELDS, command.as_array().tolist()))
@@ -490,7 +490,7 @@ def test_injected_latency_delays_each_command_by_its_amount(tmp_path):
 def test_trajectory_setpoint_message_is_the_reference(tmp_path):
     """fwavsim_msgs/TrajectorySetpoint (position, velocity, acceleration, yaw) becomes the
     onboard controller's reference, as control.csv records it."""
-    from fwavsim.bridge.messages import T
+    from fwavsim.io.ros2.messages import T
 
     cfg = _cfg(mode="lockstep", input="setpoint", input_rate_hz=100.0, episode={"duration_s": 0.3})
     build = Messages({"config": cfg.model_dump(mode="json")})
@@ -649,7 +649,7 @@ def test_packed_rows_are_rosbags_bytes():
     """The batch packer's state, IMU and clock messages are byte for byte rosbags'
     serialisation of the one-row builders, for random rows, at t = 0 and late in a long
     episode, with another start epoch too."""
-    from fwavsim.bridge.messages import IMU_NEEDS, STATE_NEEDS, serialize
+    from fwavsim.io.ros2.messages import IMU_NEEDS, STATE_NEEDS, serialize
 
     rng = np.random.default_rng(3)
     meta = {"config": _cfg().model_dump(mode="json")}

@@ -969,10 +969,10 @@ def bridge(
             cfg = episode_from_dict({**data, "bridge": {**data["bridge"], **updates}})
     except ConfigError as exc:
         _fail(str(exc))
-    from fwavsim.bridge.messages import topics_for
+    from fwavsim.io.ros2.messages import topics_for
 
     if topics:
-        from fwavsim.bridge.messages import QOS_WORDS, TOPICS, topic_rates
+        from fwavsim.io.ros2.messages import QOS_WORDS, TOPICS, topic_rates
 
         data = cfg.model_dump(mode="json")
         outgoing, rates = {t.name for t in topics_for({"config": data})}, topic_rates(data)

@@ -25,9 +25,9 @@ from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from fwavsim.bridge.messages import WINGBEAT_FIELDS
 from fwavsim.config.loader import episode_from_dict
 from fwavsim.control.reference import HoverReference
+from fwavsim.io.ros2.messages import WINGBEAT_FIELDS
 from fwavsim.pipeline import build_episode
 from fwavsim.sim.simulator import VehicleState
 

@@ -1,7 +1,8 @@
 """The ROS 2 bridge: an episode's topics live over DDS (cyclonedds, wire-compatible with
 rmw_cyclonedds and rmw_fastrtps), with commands in and hardware-in-the-loop modes.
 
-:mod:`~fwavsim.bridge.messages` holds the topic table and the message builders that the
-bag export shares; :mod:`~fwavsim.bridge.dds` the transport; :mod:`~fwavsim.bridge.live`
-the episode runner's live sink and the lockstep controller. docs/ros2.md is the guide.
+:mod:`~fwavsim.bridge.dds` holds the transport, :mod:`~fwavsim.bridge.live` the episode
+runner's live sink and the lockstep controller; the topic table and the message builders,
+which the bag export shares, are :mod:`fwavsim.io.ros2.messages`. docs/ros2.md is the
+guide.
 """

@@ -3,7 +3,7 @@ middleware puts topics on the wire: DDS topic ``rt/<name>``, type
 ``<pkg>::msg::dds_::<Type>_``, CDR (XCDR1, little endian) payloads. rmw_cyclonedds and
 rmw_fastrtps nodes (``ros2 topic echo``, RViz2, rclpy) see them as ROS topics.
 
-Outgoing messages are serialised once by :func:`fwavsim.bridge.messages.serialize` (the
+Outgoing messages are serialised once by :func:`fwavsim.io.ros2.messages.serialize` (the
 bytes the bag holds) and handed to the writer as they are. The DDS types that announce
 them are generated from the same typestore's definitions, so their layout cannot differ.
 """
@@ -24,7 +24,7 @@ from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 from rosbags.typesys.base import Nodetype
 
-from fwavsim.bridge.messages import QOS_KINDS, TOPIC, serialize, typestore
+from fwavsim.io.ros2.messages import QOS_KINDS, TOPIC, serialize, typestore
 
 # Cyclone on the loopback interface only, peers found by unicast to 127.0.0.1: no
 # multicast leaves the machine (tests, one-machine setups). ROS 2 nodes on the same
@@ -85,7 +85,7 @@ def idl_type(msgtype: str):
 
 
 def dds_qos(kind: str):
-    """The cyclonedds QoS of a topic QoS kind (:data:`fwavsim.bridge.messages.QOS_KINDS`)."""
+    """The cyclonedds QoS of a topic QoS kind (:data:`fwavsim.io.ros2.messages.QOS_KINDS`)."""
     reliability, durability, depth = QOS_KINDS[kind]
     return Qos(
         Policy.Reliability.Reliable(duration(milliseconds=100))

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import foxglove
 
-from fwavsim.bridge.messages import Topic, typestore
+from fwavsim.io.ros2.messages import Topic, typestore
 
 
 class FoxgloveView:

@@ -38,7 +38,10 @@ from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState
 from cyclonedds.sub import InvalidSample
 from cyclonedds.util import duration
 
-from fwavsim.bridge.messages import (
+from fwavsim.control.base import ReferenceSample
+from fwavsim.control.reference import HoverReference
+from fwavsim.io.reader import depth_png_m, png_array, scan_dict
+from fwavsim.io.ros2.messages import (
     IMU_NEEDS,
     STATE_NEEDS,
     WINGBEAT_FIELDS,
@@ -47,9 +50,6 @@ from fwavsim.bridge.messages import (
     parse_boxes,
     topics_for,
 )
-from fwavsim.control.base import ReferenceSample
-from fwavsim.control.reference import HoverReference
-from fwavsim.io.reader import depth_png_m, png_array, scan_dict
 from fwavsim.vehicle.kinematics import WingbeatCommand
 
 _SCAN_FILES = (".bin", ".extra.bin", ".label", ".boxes.csv")

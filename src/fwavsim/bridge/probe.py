@@ -49,7 +49,7 @@ def main() -> None:
     if args.answer is not None:
         from sensor_msgs.msg import JointState
 
-        from fwavsim.bridge.messages import WINGBEAT_FIELDS
+        from fwavsim.io.ros2.messages import WINGBEAT_FIELDS
 
         answer = node.create_publisher(
             JointState, "/fwavsim/wingbeat_command/joint_state", QoSProfile(depth=10)

@@ -55,7 +55,7 @@ def _config(duration_s: float, mode: str, gt_rate_hz: float, input: str = "none"
 def ros_environment() -> dict[str, str]:
     """The environment of a ROS 2 node that talks to the bridge on this machine
     (docs/ros2.md): localhost discovery, the shipped Fast DDS profile."""
-    from fwavsim.bridge.messages import MSGS_PACKAGE
+    from fwavsim.io.ros2.messages import MSGS_PACKAGE
 
     return {
         **os.environ,

@@ -3,7 +3,7 @@ messages with their schemas embedded) that ``ros2 bag play``, Foxglove and the `
 and ``rosbags`` readers open. Written with ``rosbags`` (pure Python, no ROS install).
 
 The topics, their types, frames and QoS are those of the live bridge: the table and the
-message builders are :mod:`fwavsim.bridge.messages` (docs/ros2.md lists them). Each
+message builders are :mod:`fwavsim.io.ros2.messages` (docs/ros2.md lists them). Each
 connection records the QoS the bridge offers; bag timestamps are the message stamps
 (``start_epoch_s`` plus simulated time), and ``/clock`` is recorded at each controller
 update, so ``ros2 bag play --clock`` is not needed for ``use_sim_time``.
@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from fwavsim.bridge.messages import (
+from fwavsim.io.reader import Episode
+from fwavsim.io.ros2.messages import (
     IMU_NEEDS,
     STATE_NEEDS,
     Messages,
@@ -26,7 +27,6 @@ from fwavsim.bridge.messages import (
     topics_for,
     typestore,
 )
-from fwavsim.io.reader import Episode
 
 
 def clock_ticks_us(meta: dict) -> range:

@@ -42,7 +42,7 @@ from fwavsim.world.semantics import CLASSES
 
 # fwavsim_msgs: a ROS 2 interface package (package.xml, CMakeLists.txt, .msg and the .idl
 # that rosidl_adapter generates from them) to copy into a colcon workspace.
-MSGS_PACKAGE = Path(__file__).parent / "ros2" / "fwavsim_msgs"
+MSGS_PACKAGE = Path(__file__).parent / "fwavsim_msgs"
 DEFAULT_START_EPOCH_S = int(BridgeConfig.model_fields["start_epoch_s"].default)  # 2026-01-01
 
 
