@@ -248,7 +248,8 @@ IMU_OVERRIDES = (
 
 
 def imu_noise(imu: ImuConfig) -> ImuNoise:
-    """The noise parameters of ``imu``: its preset with the overrides it sets."""
+    """The noise parameters of ``imu`` (:class:`~fwavsim.config.schema.ImuConfig`): its
+    preset with the overrides it sets."""
     return imu_noise_from(
         imu.preset,
         **{k: getattr(imu, k) for k in IMU_OVERRIDES},
@@ -260,10 +261,10 @@ def imu_noise(imu: ImuConfig) -> ImuNoise:
 
 def imu_noise_summary(imu: ImuConfig) -> dict:
     """The noise of ``imu`` as it is simulated, for meta.json and the exports: every
-    :class:`ImuNoise` field (the preset's value where the config
-    leaves it None), and under ``kalibr`` the four continuous-time densities that
-    Kalibr, VINS and OpenVINS read (EuRoC's ``sensor.yaml`` names). Where the preset gives
-    a per-sample sigma instead of a density, the density is sigma / sqrt(rate_hz)."""
+    :class:`ImuNoise` field (the preset's value where the config leaves it None), and under
+    ``kalibr`` the four continuous-time densities that Kalibr, VINS and OpenVINS read
+    (EuRoC's ``sensor.yaml`` names). Where the preset gives a per-sample sigma instead of a
+    density, the density is sigma / sqrt(rate_hz)."""
     n = imu_noise(imu)
     root_rate = math.sqrt(imu.rate_hz)
     gyro = n.gyro_noise_density if n.gyro_sigma is None else n.gyro_sigma / root_rate
