@@ -42,7 +42,7 @@ from fwavsim.world.semantics import CLASSES
 
 # fwavsim_msgs: a ROS 2 interface package (package.xml, CMakeLists.txt, .msg and the .idl
 # that rosidl_adapter generates from them) to copy into a colcon workspace.
-MSGS_PACKAGE = Path(__file__).parent / "ros2" / "fwavsim_msgs"
+MSGS_PACKAGE = Path(__file__).parent / "fwavsim_msgs"
 DEFAULT_START_EPOCH_S = int(BridgeConfig.model_fields["start_epoch_s"].default)  # 2026-01-01
 
 
@@ -451,7 +451,7 @@ def imu_covariances(meta: dict) -> tuple[np.ndarray, np.ndarray]:
     one IMU sample: the white noise's per-sample variance (density^2 x rate, or the
     preset's per-sample sigma^2), as ROS IMU drivers fill them; biases are not in them."""
     from fwavsim.config.schema import ImuConfig
-    from fwavsim.pipeline import imu_noise
+    from fwavsim.sensors.imu import imu_noise
 
     imu = ImuConfig.model_validate(meta["config"]["sensors"]["imu"])
     n = imu_noise(imu)
