@@ -11,32 +11,37 @@ def fwavsim(*args):
     )
 
 
-@pytest.mark.parametrize(
-    "command",
-    [
-        "run",
-        "trim",
-        "presets",
-        "validate",
-        "bench",
-        "wind",
-        "imu",
-        "scene",
-        "dataset",
-        "export",
-        "view",
-        "report",
-    ],
-)
-def test_help(command):
-    """In-process (each subprocess would pay the imports, ~2 s): the entry point itself is
-    run by the other tests here."""
+def test_help():
+    """Every command and sub-command has its --help, and the groups list them in this
+    order. In-process (each subprocess would pay the imports, ~2 s): the entry point
+    itself is run by the other tests here."""
+    import typer.main
     from typer.testing import CliRunner
 
     from fwavsim.cli import app
 
-    result = CliRunner().invoke(app, [command, "--help"])
-    assert result.exit_code == 0 and "Usage" in result.output, result.output
+    def paths(cmd, path):
+        yield path
+        for name, sub in getattr(cmd, "commands", {}).items():
+            yield from paths(sub, [*path, name])
+
+    root = typer.main.get_command(app)
+    assert list(root.commands) == [
+        *("run", "trim", "presets", "validate", "bench", "bridge", "export", "view", "report"),
+        *("wind", "scene", "dataset", "study", "train", "imu"),
+    ]
+    every = list(paths(root, []))
+    assert len(every) == 29
+    for path in every:
+        result = CliRunner().invoke(app, [*path, "--help"])
+        assert result.exit_code == 0 and "Usage" in result.output, (path, result.output)
+
+
+def test_a_config_error_escaping_a_command_is_one_line():
+    """main() reports a ConfigError that a command leaves to it: one line, exit 2."""
+    proc = fwavsim("scene", "export", "nosuch")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr == "error: config file not found: nosuch\n"
 
 
 def test_trim_json():
@@ -63,6 +68,7 @@ def test_unknown_preset_message():
 
 def test_presets_lists_all():
     proc = fwavsim("presets")
+    assert proc.returncode == 0, proc.stderr
     for name in ("purdue-hummingbird", "colibri", "fwavsim-default"):
         assert name in proc.stdout
 
