@@ -218,6 +218,7 @@ def _run_table(cfg, out_dir: Path, summaries) -> Table:
 
 
 def _ended_cell(s) -> str:
+    """The run table's "ended" cell: the termination reason, marked as in the table."""
     if s.termination_reason == "diverged" or s.state_rows == 0:
         return f"[bold red]{s.termination_reason.upper()}"
     return s.termination_reason if s.completed else f"[yellow]{s.termination_reason}"
@@ -242,6 +243,7 @@ def _sweep_speeds(text: str) -> list[float]:
 
 
 def _forward_table(results) -> Table:
+    """The forward-flight trims of a sweep: one row per airspeed, a failed trim in yellow."""
     table = Table(title=f"{results[0].vehicle}: forward-flight trim")
     for col in (
         "speed\n[m/s]",

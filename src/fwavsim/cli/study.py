@@ -4,6 +4,7 @@ command runs, after the options are checked."""
 from __future__ import annotations
 
 import importlib.util
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
@@ -155,12 +156,8 @@ def study_segmentation(
         max_images=max_images,
         timing_runs=timing_runs,
     )
-    with reported("segmentation study") as status:
-        results = run_segmentation(
-            data, out, names, settings, progress=status.update, resume=resume
-        )
-    _print_table(
-        out, f"results.json, table.md, learning_curves.png and {len(results['models'])} panels"
+    _perception_study(
+        "segmentation", run_segmentation, data, out, names, settings, resume, "panels"
     )
 
 
@@ -203,11 +200,7 @@ def study_detection(
         max_scans=max_scans,
         timing_runs=timing_runs,
     )
-    with reported("detection study") as status:
-        results = run_detection(data, out, names, settings, progress=status.update, resume=resume)
-    _print_table(
-        out, f"results.json, table.md, learning_curves.png and {len(results['models'])} BEV figures"
-    )
+    _perception_study("detection", run_detection, data, out, names, settings, resume, "BEV figures")
 
 
 @study_app.command("forces")
@@ -357,6 +350,24 @@ def study_odometry(
     with reported("odometry study") as status:
         run_odometry(base, out, settings, resume=resume, progress=status.update)
     _print_table(out, "results.json, table.md and figures/")
+
+
+def _perception_study(
+    kind: str,
+    run: Callable[..., dict],
+    data: Path,
+    out: Path,
+    names: list[str],
+    settings: object,
+    resume: bool,
+    figures: str,
+) -> None:
+    """``run`` (run_segmentation or run_detection) of the models ``names`` under a status
+    line, then the study's table and what it wrote; ``figures``: its per-model figures."""
+    with reported(f"{kind} study") as status:
+        results = run(data, out, names, settings, progress=status.update, resume=resume)
+    n = len(results["models"])
+    _print_table(out, f"results.json, table.md, learning_curves.png and {n} {figures}")
 
 
 def _print_table(out: Path, files: str) -> None:
