@@ -64,7 +64,14 @@ def bench(
     --profile, where the full step's time goes part by part; with --scaling, steps/s,
     rays/s and frames/s as the work grows (--figure: a PNG of the curves); with
     --dataset, dataset generation with 1 and 2 workers."""
-    from fwavsim.diagnostics.bench import bench_camera, bench_dataset, bench_sensors, bench_step
+    from fwavsim.diagnostics.bench import (
+        bench_camera,
+        bench_controllers,
+        bench_dataset,
+        bench_profile,
+        bench_sensors,
+        bench_step,
+    )
 
     if figure is not None:  # refused now, not after minutes of measuring
         if not scaling:
@@ -116,8 +123,6 @@ def bench(
     )
     console.print(f"default fractal field: {r.fractal_points_per_s:,.0f} points sampled per second")
     if profile:
-        from fwavsim.diagnostics.bench import bench_profile
-
         with console.status("step profile"):
             p = bench_profile(vehicle, seconds, rounds)
         table = Table(
@@ -204,8 +209,6 @@ def bench(
         sizes = ", ".join(f"{k} {v / 1e6:.2f}" for k, v in d["bytes_per_sim_s"].items())
         console.print(f"MB per simulated second: {sizes}")
     if control:
-        from fwavsim.diagnostics.bench import bench_controllers
-
         with console.status("controllers on the control benchmark's figure-eight"):
             c = bench_controllers(seconds=seconds)
         table = Table(title="controllers, control-figure-eight episode (still air, 4 s)")

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.status import Status
+
+if TYPE_CHECKING:
+    from rich.status import Status
 
 console = Console()
 err_console = Console(stderr=True)
