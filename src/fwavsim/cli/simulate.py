@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
@@ -29,6 +29,10 @@ from fwavsim.config.loader import (
     vehicle_with,
 )
 from fwavsim.config.schema import EpisodeConfig
+
+if TYPE_CHECKING:
+    from fwavsim.sim.episode import EpisodeSummary
+    from fwavsim.sim.trim import ForwardTrimResult
 
 wind_app = typer.Typer(no_args_is_help=True, help="Wind fields: pictures, sampling study.")
 scene_app = typer.Typer(no_args_is_help=True, help="Procedural scenes: preview, MJCF export.")
@@ -112,7 +116,9 @@ def load_with(config: str | None, updates: dict, table: str | None = None) -> Ep
 
 
 @contextmanager
-def episode_errors(cfg, out_dir: Path, stop: Callable[[], None] = lambda: None) -> Iterator[None]:
+def episode_errors(
+    cfg: EpisodeConfig, out_dir: Path, stop: Callable[[], None] = lambda: None
+) -> Iterator[None]:
     """Running CONFIG's episodes into ``out_dir``: a bad input, a model that cannot be
     simulated or an output that cannot be written ends the command with one error line
     (exit 2, or 4 for the output); ``stop`` (a progress bar's) is called before that one."""
@@ -130,7 +136,9 @@ def episode_errors(cfg, out_dir: Path, stop: Callable[[], None] = lambda: None) 
         fail(f"{out_dir}: cannot write the episodes there: {os_error_cause(exc)}", EXIT_OUTPUT)
 
 
-def print_run(cfg, out_dir: Path, summaries, lines: Iterable[str]) -> None:
+def print_run(
+    cfg: EpisodeConfig, out_dir: Path, summaries: Sequence[EpisodeSummary], lines: Iterable[str]
+) -> None:
     """The run table, then ``lines``; exit with :func:`run_exit_code`'s status if not 0."""
     console.print(_run_table(cfg, out_dir, summaries))
     for line in lines:
@@ -140,7 +148,7 @@ def print_run(cfg, out_dir: Path, summaries, lines: Iterable[str]) -> None:
         raise typer.Exit(code=code)
 
 
-def _early_ends(summaries) -> Iterator[str]:
+def _early_ends(summaries: Sequence[EpisodeSummary]) -> Iterator[str]:
     """A line for each episode that diverged, recorded no row or ended early."""
     for s in summaries:
         message = escape(s.termination_message)
@@ -166,7 +174,7 @@ EXIT_DIVERGED = 5  # an episode's state diverged (its files end at the last soun
 EXIT_NO_ROWS = 6  # an episode ended with no state row (e.g. it started outside a limit)
 
 
-def run_exit_code(summaries) -> int:
+def run_exit_code(summaries: Sequence[EpisodeSummary]) -> int:
     """``fwavsim run``'s exit status for these episode summaries: 5 if any diverged, else
     6 if any recorded no state row, else 0."""
     if any(s.termination_reason == "diverged" for s in summaries):
@@ -189,7 +197,7 @@ RUN_COLUMNS = (
 )
 
 
-def _run_table(cfg, out_dir: Path, summaries) -> Table:
+def _run_table(cfg: EpisodeConfig, out_dir: Path, summaries: Sequence[EpisodeSummary]) -> Table:
     """The summary table of ``fwavsim run``: one row per episode; a diverged episode, or
     one with no rows, in bold red capitals, another early end in yellow."""
     table = Table(
@@ -217,7 +225,7 @@ def _run_table(cfg, out_dir: Path, summaries) -> Table:
     return table
 
 
-def _ended_cell(s) -> str:
+def _ended_cell(s: EpisodeSummary) -> str:
     """The run table's "ended" cell: the termination reason, marked as in the table."""
     if s.termination_reason == "diverged" or s.state_rows == 0:
         return f"[bold red]{s.termination_reason.upper()}"
@@ -242,7 +250,7 @@ def _sweep_speeds(text: str) -> list[float]:
     return [round(start + k * step, 9) for k in range(n)]
 
 
-def _forward_table(results) -> Table:
+def _forward_table(results: Sequence[ForwardTrimResult]) -> Table:
     """The forward-flight trims of a sweep: one row per airspeed, a failed trim in yellow."""
     table = Table(title=f"{results[0].vehicle}: forward-flight trim")
     for col in (
