@@ -1,8 +1,9 @@
 """The ``fwavsim`` command: run episodes, trim vehicles, list presets, validate, benchmark,
 datasets, exports, the ROS 2 bridge, the paper's studies, training.
 
-One module per command group; this one assembles ``app`` from them, in the order that
-``fwavsim --help`` lists the commands: first the commands, then the groups."""
+One module per command group. The top-level commands are plain functions there and the
+groups Typers; both are registered here, in the order ``fwavsim --help`` lists them (the
+commands, then the groups), which no import order then decides."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from fwavsim.cli.common import error
 from fwavsim.cli.simulate import _run_table, run_exit_code
 from fwavsim.config.loader import ConfigError
 
+# _run_table and run_exit_code: the tests import them from here.
 __all__ = ["_run_table", "app", "main", "run_exit_code"]
 
 app = typer.Typer(

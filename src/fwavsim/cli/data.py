@@ -23,13 +23,7 @@ from rich.progress import (
 from rich.table import Table
 
 from fwavsim.cli.common import bad_input, console, err_console, fail, reported
-from fwavsim.cli.options import (
-    ConfigArg,
-    DatasetDir,
-    EpisodeDir,
-    Processes,
-    ResumeDataset,
-)
+from fwavsim.cli.options import ConfigArg, DatasetDir, EpisodeDir, Processes, ResumeDataset
 from fwavsim.config.loader import episode_from_dict, load_episode
 
 dataset_app = typer.Typer(no_args_is_help=True, help="Datasets: many episodes, a manifest.")
