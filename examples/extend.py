@@ -81,8 +81,8 @@ class PeakForceSink:
         cols = [self.columns[name].index(f"aero_force_{a}") - 1 for a in "xyz"]
         self.peak_n = max(self.peak_n, float(np.linalg.norm(rows[:, cols], axis=1).max()))
 
-    def write_file(self, path: str, data: bytes) -> None:
-        """Binary sensor files (LiDAR scans): not needed here."""
+    def write_sample(self, sample) -> None:
+        """Sensor samples (LiDAR scans, camera frames): not needed here."""
 
     def close(self, meta: dict) -> None:
         self.meta = meta

@@ -14,6 +14,7 @@ from fwavsim.config import ConfigError, load_vehicle
 from fwavsim.io.sinks import MemorySink
 from fwavsim.pipeline import build_episode, camera_mount
 from fwavsim.sensors.camera import CameraModel, CameraSensor, srgb_to_linear
+from fwavsim.sensors.samples import CameraFrame, CameraInfo
 from fwavsim.sim.episode import run_episode
 from fwavsim.sim.simulator import Simulator
 from fwavsim.vehicle.builder import build_vehicle
@@ -70,29 +71,23 @@ def _rig(model: CameraModel, *, spin=None, wall_half_width=2.0):
 
 
 def _frames(sim, camera, n):
-    rows, files = [], {}
+    """The first ``n`` index rows and frames (CameraFrame samples) of ``camera``."""
+    rows, frames = [], []
     while len(rows) < n:
         sim.run(camera.clock.next_after(sim.tick) - sim.tick)
         if camera.clock.due(sim.tick):
             row = camera.sample(sim)
             if row is not None:
                 rows.append(row)
-        files.update(camera.pop_files(final=True))
-    return np.array(rows), files
-
-
-def _img(files, kind, i=0, ext="png"):
-    return np.array(Image.open(io.BytesIO(files[f"camera/{kind}/{i:06d}.{ext}"])))
+        frames += [s for s in camera.pop_samples() if isinstance(s, CameraFrame)]
+    return np.array(rows), frames
 
 
 def test_projection_depth_and_segmentation():
-    model = CameraModel(
-        width=320, height=240, hfov_deg=80.0, rate_hz=10.0, depth_format="float32", **PLAIN
-    )
+    model = CameraModel(width=320, height=240, hfov_deg=80.0, rate_hz=10.0, **PLAIN)
     sim, camera = _rig(model)
-    _, files = _frames(sim, camera, 1)
-    inst = _img(files, "instance")
-    klass = _img(files, "class")
+    _, (frame,) = _frames(sim, camera, 1)
+    inst, klass = frame.instance, frame.class_id
     # Sphere: pixel predicted by the pinhole model from the mount (camera at (0.03, 0, 1)
     # looking along +x; OpenCV axes x right = -y world, y down = -z world).
     c = np.array([0.03, 0.0, 1.0])
@@ -105,7 +100,8 @@ def test_projection_depth_and_segmentation():
     assert np.all(klass[inst == 2] == 3) and np.all(klass[inst == 1] == 1)  # obstacle, structure
     assert set(np.unique(inst)) <= {0, 1, 2}
     # Depth along the optical axis to the wall face: 3 - 0.03 m everywhere on the wall.
-    depth = np.frombuffer(files["camera/depth/000000.f32"], "<f4").reshape(240, 320)
+    depth = frame.depth_m
+    assert depth.dtype == np.float32 and depth.shape == (240, 320)
     wall = inst == 1
     assert wall.sum() > 10000
     np.testing.assert_allclose(depth[wall], WALL_X - 0.03, atol=2e-3)
@@ -155,8 +151,8 @@ def test_motion_blur_width_is_rate_times_exposure():
             segmentation=False,
         )
         sim, camera = _rig(model, spin=spin, wall_half_width=0.6)
-        _, files = _frames(sim, camera, 1)
-        grad = _edge_profile(_img(files, "rgb"), slice(100, 140))
+        _, (frame,) = _frames(sim, camera, 1)
+        grad = _edge_profile(frame.rgb, slice(100, 140))
         widths[blur], edge_u = _width(grad), int(np.argmax(grad))
     # Image speed of a point at angle a off the axis under a yaw rate w: fx w / cos^2 a.
     off = (edge_u - model.intrinsics[0, 2]) / model.fx
@@ -184,8 +180,8 @@ def test_rolling_shutter_skews_a_vertical_edge():
         segmentation=False,
     )
     sim, camera = _rig(model, spin=spin, wall_half_width=0.6)
-    rows, files = _frames(sim, camera, 1)
-    rgb = _img(files, "rgb")
+    rows, (frame,) = _frames(sim, camera, 1)
+    rgb = frame.rgb
     centres, times = [], []
     right = 190  # the wall's right edge lies right of here, its left edge left of it
     for b in range(30):
@@ -252,12 +248,44 @@ def test_flight_writes_frames_at_the_rate_with_exact_timestamps():
     mid = sink.column("camera", "t_mid_us") - sink.column("camera", "t_us")
     expect = np.round((0.005 + sink.column("camera", "exposure_s") / 2) / 1e-4) * 100
     np.testing.assert_array_equal(mid, expect)
-    for i in range(3):
-        for kind in ("rgb", "depth", "class", "instance"):
-            assert f"camera/{kind}/{i:06d}.png" in sink.files
-    assert "camera/camera_info.json" in sink.files
-    rgb = np.array(Image.open(io.BytesIO(sink.files["camera/rgb/000001.png"])))
-    assert rgb.shape == (120, 160, 3) and rgb.std() > 5
+    # The samples: the info first, then a frame a row with the row's stamps and exposure
+    # and each band's start (24 bands over the 10 ms readout, on ticks).
+    assert isinstance(sink.samples[0], CameraInfo) and sink.samples[0].bands == 24
+    frames = sink.samples_of(CameraFrame)
+    assert [f.index for f in frames] == [0, 1, 2]
+    assert [f.t_us for f in frames] == sink.column("camera", "t_us").tolist()
+    assert [f.t_mid_us for f in frames] == sink.column("camera", "t_mid_us").tolist()
+    assert [f.exposure_s for f in frames] == sink.column("camera", "exposure_s").tolist()
+    band_start = frames[1].band_start_us - frames[1].t_us
+    np.testing.assert_array_equal(band_start, np.round(np.arange(24) * 0.01 / 24 / 1e-4) * 100)
+    assert frames[1].rgb.shape == (120, 160, 3) and frames[1].rgb.std() > 5
+    assert frames[1].flow_px_s is None
+    # The episode directory's files of these samples: each image as a PNG of its array,
+    # depth in millimetres.
+    from fwavsim.io.encode import SampleEncoder, depth_mm
+
+    encoder = SampleEncoder()
+    for sample in sink.samples:
+        encoder.submit(sample)
+    files = dict(encoder.ready(final=True))
+    encoder.close()
+    assert "camera/camera_info.json" in files
+    assert sorted(files) == sorted(
+        ["camera/camera_info.json"]
+        + [
+            f"camera/{k}/{i:06d}.png"
+            for i in range(3)
+            for k in ("rgb", "depth", "class", "instance")
+        ]
+    )
+
+    def png(name):
+        return np.array(Image.open(io.BytesIO(files[f"camera/{name}/000001.png"])))
+
+    np.testing.assert_array_equal(png("rgb"), frames[1].rgb)
+    np.testing.assert_array_equal(png("depth"), depth_mm(frames[1].depth_m))
+    np.testing.assert_array_equal(png("class"), frames[1].class_id)
+    np.testing.assert_array_equal(png("instance"), frames[1].instance)
 
 
 @pytest.mark.parametrize(
@@ -330,8 +358,8 @@ def test_kernel_blur_mode_is_kept_for_comparison():
         segmentation=False,
     )
     sim, camera = _rig(model, spin=spin, wall_half_width=0.6)
-    _, files = _frames(sim, camera, 1)
-    width = _width(_edge_profile(_img(files, "rgb"), slice(100, 140)))
+    _, (frame,) = _frames(sim, camera, 1)
+    width = _width(_edge_profile(frame.rgb, slice(100, 140)))
     assert width == pytest.approx(model.fx * spin * exposure, rel=0.20)
 
 
@@ -375,15 +403,16 @@ def test_optical_flow_matches_the_image_motion():
         segmentation=False,
     )
     sim, camera = _rig(model, spin=spin, wall_half_width=0.6)
-    _, files = _frames(sim, camera, 2)
+    _, frames = _frames(sim, camera, 2)
     edges = []
     for i in range(2):
-        grad = _edge_profile(_img(files, "rgb", i), slice(110, 130))[190:]
+        grad = _edge_profile(frames[i].rgb, slice(110, 130))[190:]
         peak = int(np.argmax(grad))
         win = grad[peak - 4 : peak + 5]
         edges.append(190 + peak - 4 + (win * np.arange(9)).sum() / win.sum())
     measured = (edges[1] - edges[0]) / 0.02
-    flow = np.frombuffer(files["camera/flow/000000.f32"], "<f4").reshape(240, 320, 2)
+    flow = frames[0].flow_px_s
+    assert flow.shape == (240, 320, 2)
     u = int(round(edges[0]))
     at_edge = flow[118:122, u - 3, 0].mean()  # on the wall, just inside its edge
     assert at_edge == pytest.approx(measured, rel=0.05)
@@ -456,8 +485,8 @@ def test_noise_leaves_the_vibration_draws_alone():
             segmentation=False,
         )
         sim, camera = _rig(model)
-        rows[noise], files = _frames(sim, camera, 5)
-        rgb[noise] = _img(files, "rgb", 4)
+        rows[noise], frames = _frames(sim, camera, 5)
+        rgb[noise] = frames[4].rgb
     col = {name: k for k, name in enumerate(camera.columns)}
     vib = slice(col["vib_x"], col["vib_z"] + 1)
     np.testing.assert_array_equal(rows[True][:, vib], rows[False][:, vib])
@@ -468,13 +497,13 @@ def test_depth_and_label_conversions_match_their_definitions():
     """The compiled depth-to-millimetre and label passes against the numpy formulas:
     round half to even, 0 beyond 65.535 m or at no depth; -1 geoms get class and
     instance 0."""
-    from fwavsim.sensors.camera import _depth_mm, _labels
+    from fwavsim.io.encode import depth_mm
+    from fwavsim.sensors.camera import _labels
 
     rng = np.random.default_rng(3)
     depth = rng.uniform(-1.0, 70.0, (50, 40)).astype(np.float32)
     depth[0, :4] = [0.0005, 0.0015, 65.535, 65.5355]
-    mm = np.empty(depth.shape, np.uint16)
-    _depth_mm(depth, mm)
+    mm = depth_mm(depth)
     ref = np.round(depth * 1000.0)
     ref[(ref > 65535) | (ref <= 0)] = 0
     np.testing.assert_array_equal(mm, ref.astype(np.uint16))
@@ -536,14 +565,14 @@ def test_rolling_shutter_sub_frames_share_renders_with_the_same_offsets():
     [((7, 5, 3), np.uint8), ((9, 4), np.uint8), ((6, 11), np.uint16), ((1, 3, 3), np.uint8)],
 )
 def test_png_writer_round_trips_through_pil(shape, dtype):
-    """The camera's own PNG writer: PIL decodes exactly the array written (RGB, 8- and
-    16-bit grey, a single row), extremes included."""
-    from fwavsim.sensors.camera import _png
+    """The episode sink's own PNG writer: PIL decodes exactly the array written (RGB, 8-
+    and 16-bit grey, a single row), extremes included."""
+    from fwavsim.io.encode import png
 
     top = np.iinfo(dtype).max
     img = np.random.default_rng(1).integers(0, top, shape, endpoint=True).astype(dtype)
     img.flat[0], img.flat[-1] = 0, top
-    back = np.array(Image.open(io.BytesIO(_png(img))))
+    back = np.array(Image.open(io.BytesIO(png(img))))
     assert back.dtype == dtype
     np.testing.assert_array_equal(back, img)
 

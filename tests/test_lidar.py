@@ -12,6 +12,7 @@ from fwavsim.config.schema import LidarConfig
 from fwavsim.io.sinks import MemorySink
 from fwavsim.pipeline import build_episode, make_lidar
 from fwavsim.sensors.lidar import LidarPattern, LidarSensor, ReturnModel, unit_vectors
+from fwavsim.sensors.samples import LidarScan
 from fwavsim.sim.episode import run_episode
 from fwavsim.sim.simulator import Simulator
 from fwavsim.vehicle.builder import build_vehicle
@@ -46,13 +47,12 @@ def _tethered(wind=None):
 
 
 def _scan(sim, sensor):
+    """(index row, points, extra, label, boxes) of one instantaneous scan now."""
     sensor.reset()
     row = sensor.sample(sim)
-    files = dict(sensor.pop_files())
-    pts = np.frombuffer(files["lidar/000000.bin"], np.float32).reshape(-1, 4)
-    extra = np.frombuffer(files["lidar/000000.extra.bin"], np.float32).reshape(-1, 4)
-    label = np.frombuffer(files["lidar/000000.label"], np.uint32)
-    return row, pts, extra, label, files["lidar/000000.boxes.csv"].decode()
+    (scan,) = sensor.pop_samples()
+    assert scan.index == 0 and scan.t_us == sim.tick * sim.dt_us
+    return row, scan.points, scan.extra, scan.label, scan.boxes
 
 
 def _user(az_deg, el_deg, rate=10.0, times=None):
@@ -130,7 +130,7 @@ def _surface_distance(model, data, geom, p) -> float:
 
 
 def test_labels_match_the_geom_hit_and_boxes_contain_their_points():
-    sim, (row, pts, extra, label, boxes_csv), lidar = _room_scan()
+    sim, (row, pts, extra, label, boxes), lidar = _room_scan()
     reg = sim.vehicle.scene
     pos, rot = lidar.sensor_pose(sim)
     world = pts[:, :3].astype(float) @ rot.T + pos
@@ -144,17 +144,15 @@ def test_labels_match_the_geom_hit_and_boxes_contain_their_points():
         for p in world[inst == i][:200]:
             # float32 coordinates at a few metres: ~1e-6 m
             assert min(_surface_distance(sim.model, sim.data, g, p) for g in geoms) < 2e-5
-    lines = boxes_csv.strip().splitlines()[1:]
-    assert len(lines) == int(row[2]) == len(np.unique(inst[inst > 0]))
-    for line in lines:
-        f = line.split(",")
-        i, centre, size = int(f[0]), np.array(f[3:6], float), np.array(f[6:9], float)
-        q = np.array(f[9:13], float)
+    assert len(boxes) == int(row[2]) == len(np.unique(inst[inst > 0]))
+    for b in boxes:
+        i, centre, size, q = int(b[0]), b[2:5], b[5:8], b[8:12]
+        assert b[1] == klass[inst == i][0]
         m = np.zeros(9)
         mujoco.mju_quat2Mat(m, q)
         local = (pts[inst == i, :3] - centre) @ m.reshape(3, 3)
         assert np.all(np.abs(local) <= size / 2 + 1e-4), i
-        assert int(f[13]) == (inst == i).sum()
+        assert int(b[12]) == (inst == i).sum()
 
 
 @pytest.mark.parametrize("sigma", [0.0, 0.4, 1.0])
@@ -207,10 +205,9 @@ def test_sweep_shows_motion_distortion():
             row = sensor.sample(sim)
             if row is not None:
                 break
-        files = dict(sensor.pop_files())
-        pts = np.frombuffer(files["lidar/000000.bin"], np.float32).reshape(-1, 4)[:, :3]
-        extra = np.frombuffer(files["lidar/000000.extra.bin"], np.float32).reshape(-1, 4)
-        results[sweep] = (pts.astype(float), extra[:, 0].astype(float), start)
+        (scan,) = sensor.pop_samples()
+        pts = scan.points[:, :3]
+        results[sweep] = (pts.astype(float), scan.time_offset_s.astype(float), start)
     pts, tau, (pos0, rot0) = results[False]
     np.testing.assert_allclose((pts @ rot0.T + pos0)[:, 0], WALL_X, atol=2e-5)
     pts, tau, (pos0, rot0) = results[True]
@@ -275,12 +272,27 @@ def test_bad_lidar_config_refused(lidar, match):
         short_episode(sensors={"lidar": lidar})
 
 
-def test_memory_sink_gets_scan_files():
+def test_memory_sink_gets_scan_samples():
+    """A memory sink keeps each scan's arrays, stamped and counted as its index row; the
+    episode sink's files of a scan are those arrays' bytes and its boxes' CSV."""
+    from fwavsim.io.encode import BOX_HEADER, scan_files
+
     cfg = short_episode(
         duration_s=0.25, scene={"type": "room"}, sensors={"lidar": {"columns": 180}}
     )
     setup = build_episode(cfg)
     sink = MemorySink()
     run_episode(cfg, setup.sim, setup.controller, setup.reference, [sink], sensors=setup.sensors)
-    assert sorted(sink.files)[:2] == ["lidar/000000.bin", "lidar/000000.boxes.csv"]
-    assert len(sink.column("lidar", "scan")) == 2
+    scans = sink.samples_of(LidarScan)
+    assert [s.index for s in scans] == sink.column("lidar", "scan").tolist() == [0, 1]
+    assert [s.t_us for s in scans] == sink.column("lidar", "t_us").tolist()
+    assert [len(s.label) for s in scans] == sink.column("lidar", "points").tolist()
+    assert [len(s.boxes) for s in scans] == sink.column("lidar", "boxes").tolist()
+    files = dict(scan_files(scans[1]))
+    assert sorted(files) == [
+        f"lidar/000001.{s}" for s in ("bin", "boxes.csv", "extra.bin", "label")
+    ]
+    assert files["lidar/000001.bin"] == scans[1].points.astype("<f4").tobytes()
+    assert files["lidar/000001.label"] == scans[1].label.astype("<u4").tobytes()
+    csv = files["lidar/000001.boxes.csv"].decode().splitlines()
+    assert csv[0] == BOX_HEADER and len(csv) == 1 + len(scans[1].boxes)

@@ -228,7 +228,6 @@ def camera_model(cfg: EpisodeConfig, exposure_ev: float = 0.0) -> CameraModel:
         "vibration_std_m",
         "depth",
         "segmentation",
-        "depth_format",
         "optical_flow",
         "backend",
         "msaa_samples",
@@ -679,7 +678,12 @@ def run_episode_to(
     ``wrap(setup) -> (reference, controller)`` in place of the setup's, and
     ``extra_files(summary) -> {path: bytes}`` written into the episode directory."""
     setup = build_episode(cfg, index, trim_cache)
-    sink = EpisodeDirectorySink(episode_dir(out_dir, index), parquet=cfg.logging.parquet)
+    camera = cfg.sensors.camera
+    sink = EpisodeDirectorySink(
+        episode_dir(out_dir, index),
+        parquet=cfg.logging.parquet,
+        depth_format="png16" if camera is None else camera.depth_format,
+    )
     try:
         reference, controller = (setup.reference, setup.controller) if wrap is None else wrap(setup)
         summary = run_episode(

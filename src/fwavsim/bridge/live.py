@@ -3,8 +3,9 @@ row published as it is made, and the controller's input taken from ROS 2.
 
 Pieces, each small and given to :func:`fwavsim.pipeline.run_episode_to`:
 
-- :class:`LivePublisher`, a live sink (:class:`fwavsim.io.sinks.Sink`): each state,
-  IMU, LiDAR and camera row goes out on its topics as soon as the runner makes it;
+- :class:`LivePublisher`, a live sink (:class:`fwavsim.io.sinks.Sink`): each state and
+  IMU row, LiDAR scan and camera frame goes out on its topics as soon as the runner
+  makes it;
 - :class:`BridgeReference`, wrapping the episode's reference: it paces simulated time
   (``paced``), publishes ``/clock`` at each controller update and, with
   ``bridge.input = "setpoint"``, returns the external setpoint;
@@ -28,7 +29,6 @@ reliable ones keep only their last samples, so a writer never waits for a reader
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -44,15 +44,14 @@ from fwavsim.bridge.messages import (
     WINGBEAT_FIELDS,
     Messages,
     ground_truth_every,
-    parse_boxes,
     topics_for,
 )
 from fwavsim.control.base import ReferenceSample
 from fwavsim.control.reference import HoverReference
-from fwavsim.io.reader import depth_png_m, png_array, scan_dict
+from fwavsim.io.encode import box_records, camera_info_record, stored_depth_m
+from fwavsim.sensors.samples import CameraFrame, CameraInfo, LidarScan, Sample
 from fwavsim.vehicle.kinematics import WingbeatCommand
 
-_SCAN_FILES = (".bin", ".extra.bin", ".label", ".boxes.csv")
 LATE_S = 1e-3  # paced: a controller update this far behind the wall clock is late
 MAX_LATE_TICKS = 1000  # bridge.json lists at most this many late updates, failsafe events
 
@@ -116,7 +115,7 @@ class BridgeStats:
 
 
 class LivePublisher:
-    """A live sink: publishes the episode's rows and sensor files on their topics."""
+    """A live sink: publishes the episode's rows and sensor samples on their topics."""
 
     def __init__(
         self, transport, build: Messages, meta: dict, stats: BridgeStats, gt_every: int = 1
@@ -124,17 +123,9 @@ class LivePublisher:
         self.t, self.build, self.stats = transport, build, stats
         self.gt_every = gt_every
         cam = meta["config"]["sensors"].get("camera") or {}
-        self._frame_files = (
-            {"rgb"}
-            | ({"depth"} if cam.get("depth") else set())
-            | ({"class", "instance"} if cam.get("segmentation") else set())
-        )
+        self._depth_format = cam.get("depth_format")
         self.columns: dict[str, list[str]] = {}
         self._state_rows = 0
-        self._scan_files: dict[int, dict[str, bytes]] = {}
-        self._scan_rows: dict[int, tuple[int, int]] = {}
-        self._frame_bytes: dict[int, dict[str, bytes]] = {}
-        self._frame_rows: dict[int, int] = {}
         self._static_sent = False
         self._pending: dict[str, list] = {"state": [], "imu": []}
         self._picks: dict[str, np.ndarray] = {}
@@ -153,25 +144,14 @@ class LivePublisher:
 
     # ---------------------------------------------------------------- the Sink protocol
     def open_stream(self, name: str, columns: list[str]) -> None:
+        """Note stream ``name``'s ``columns``."""
         self.columns[name] = list(columns)
 
     def write(self, name: str, t_us: np.ndarray, rows: np.ndarray) -> None:
-        if name in ("state", "imu"):  # batched until the next flush
+        """Queue the state and IMU rows stamped ``t_us`` [us] for the next :meth:`flush`
+        (the LiDAR and camera index rows go out with their samples)."""
+        if name in ("state", "imu"):
             self._pending[name].append((t_us.copy(), rows.copy()))
-            return
-        cols = {c: rows[:, j - 1] for j, c in enumerate(self.columns[name]) if j}
-        if name == "lidar":
-            for i, t in enumerate(t_us):
-                scan = int(cols["scan"][i])
-                self._scan_rows[scan] = (int(t), int(cols["points"][i]))
-                self._try_scan(scan)
-        elif name == "camera":
-            # A frame is stamped at its mid-exposure (of its middle band), the time of the
-            # pose its depth and segmentation were rendered at; its row's time is the
-            # exposure's start.
-            for frame, t_mid in zip(cols["frame"].tolist(), cols["t_mid_us"].tolist()):
-                self._frame_rows[int(frame)] = int(t_mid)
-                self._try_frame(int(frame))
 
     def flush(self) -> None:
         """Publish the state and IMU rows made since the last flush (each controller update:
@@ -205,18 +185,33 @@ class LivePublisher:
             self._picks[name] = np.array([self.columns[name].index(c) - 1 for c in needs])
         return rows[:, self._picks[name]]
 
-    def write_file(self, path: str, data: bytes) -> None:
-        parts = path.split("/")
-        if parts[0] == "lidar":
-            stem, _, ext = parts[1].partition(".")
-            self._scan_files.setdefault(int(stem), {})["." + ext] = data
-            self._try_scan(int(stem))
-        elif path == "camera/camera_info.json":
-            self.build.camera_info = json.loads(data)
-        elif parts[0] == "camera" and parts[1] in self._frame_files:
-            stem, _, ext = parts[2].partition(".")
-            self._frame_bytes.setdefault(int(stem), {})[parts[1]] = (ext, data)
-            self._try_frame(int(stem))
+    def write_sample(self, sample: Sample) -> None:
+        """Publish a LiDAR scan or a camera frame now (a camera's info is kept for its
+        frames' camera_info). Their arrays are published as the episode's files hold
+        them, as the bag export gives them: depth in whole millimetres where its format
+        is png16, boxes to 9 significant digits."""
+        if isinstance(sample, CameraInfo):
+            self.build.camera_info = camera_info_record(sample)
+        elif isinstance(sample, LidarScan):
+            scan = {
+                "points": sample.points,
+                "time_offset_s": sample.time_offset_s,
+                "ring": sample.ring,
+                "instance": sample.instance,
+                "class_id": sample.class_id,
+                "boxes": box_records(sample.boxes),
+            }
+            self.send(self.build.serialized(sample.t_us, self.build.scan(sample.t_us, scan)))
+        elif isinstance(sample, CameraFrame):
+            # Stamped at its mid-exposure (of its middle band), the time of the pose its
+            # depth and segmentation were rendered at.
+            images = {"rgb": sample.rgb}
+            if sample.depth_m is not None:
+                images["depth_m"] = stored_depth_m(sample.depth_m, self._depth_format)
+            if sample.class_id is not None:
+                images["class_id"], images["instance"] = sample.class_id, sample.instance
+            t_us = sample.t_mid_us
+            self.send(self.build.serialized(t_us, self.build.frame(t_us, images)))
 
     def close(self, meta: dict) -> None:
         """The Sink protocol's end (a live sink gets ``flush()`` from the runner instead)."""
@@ -224,43 +219,6 @@ class LivePublisher:
 
     def abort(self) -> None:
         """Nothing to undo: what went out is out."""
-
-    # ---------------------------------------------------------------- sensor files
-    def _try_scan(self, scan: int) -> None:
-        files = self._scan_files.get(scan, {})
-        if scan not in self._scan_rows or len(files) < len(_SCAN_FILES):
-            return
-        t_us, n = self._scan_rows.pop(scan)
-        del self._scan_files[scan]
-        arrays = scan_dict(
-            np.frombuffer(files[".bin"], np.float32).reshape(n, 4),
-            np.frombuffer(files[".extra.bin"], np.float32).reshape(n, 4),
-            np.frombuffer(files[".label"], np.uint32),
-            parse_boxes(files[".boxes.csv"].decode()),
-        )
-        self.send(self.build.serialized(t_us, self.build.scan(t_us, arrays)))
-
-    def _try_frame(self, frame: int) -> None:
-        files = self._frame_bytes.get(frame, {})
-        if frame not in self._frame_rows or set(files) != self._frame_files:
-            return
-        t_us = self._frame_rows.pop(frame)
-        del self._frame_bytes[frame]
-
-        def png(kind: str) -> np.ndarray:
-            return png_array(files[kind][1], f"camera/{kind}/{frame:06d}.png")
-
-        images = {"rgb": png("rgb")}
-        if "depth" in files:  # as Episode.frame reads it: uint16 mm (PNG) or float32 m
-            ext, data = files["depth"]
-            images["depth_m"] = (
-                depth_png_m(png("depth"))
-                if ext == "png"
-                else np.frombuffer(data, "<f4").reshape(images["rgb"].shape[:2])
-            )
-        if "class" in files:
-            images["class_id"], images["instance"] = png("class"), png("instance")
-        self.send(self.build.serialized(t_us, self.build.frame(t_us, images)))
 
 
 class Inputs:

@@ -298,8 +298,12 @@ def room_hover(**updates) -> dict:
 
 def lidar_calls(sim, lidar):
     """(ours, bare, finish, rays): a whole scan of ``lidar`` from the vehicle's present
-    pose (its files left to the worker), bare ``mj_multiRay`` of the same rays, the call
-    that finishes the files still being made (for :func:`call_rate`), rays per scan."""
+    pose (its files left to an episode sink's encoder), bare ``mj_multiRay`` of the same
+    rays, the call that finishes the files still being made (for :func:`call_rate`), rays
+    per scan."""
+    from fwavsim.io.encode import SampleEncoder
+
+    encoder = SampleEncoder()
     lidar.reset()
     n = len(lidar.pattern.time_offset_s)
     pos, rot = lidar.sensor_pose(sim)
@@ -324,10 +328,12 @@ def lidar_calls(sim, lidar):
 
     def ours():
         lidar.sample(sim)
-        lidar.pop_files()
+        for scan in lidar.pop_samples():
+            encoder.submit(scan)
+        encoder.ready()
 
-    def files():  # the scans' files still being made on the worker thread
-        lidar.pop_files(final=True)
+    def files():  # the scans' files still being made on the worker threads
+        encoder.ready(final=True)
 
     return ours, bare, files, n
 
@@ -400,9 +406,10 @@ def bench_camera(
     room, per variant (``only``: these variants), against a bare ``mujoco.Renderer`` RGB
     render of the same camera (shadows, reflections and MSAA off in both), interleaved,
     with the same physics steps between frames (a 25 Hz frame period) in every variant.
-    A variant's time runs until its last PNG is encoded (they are made on a worker
-    thread, and a backlog left at the end would flatter the rate)."""
+    A variant's time runs until its last PNG is encoded (an episode sink's encoder makes
+    them on worker threads, and a backlog left at the end would flatter the rate)."""
     from fwavsim.config.schema import EpisodeConfig
+    from fwavsim.io.encode import SampleEncoder
     from fwavsim.pipeline import build_episode
     from fwavsim.sensors.camera import CameraSensor
 
@@ -449,10 +456,11 @@ def bench_camera(
     }
     if only is not None:
         variants = {name: variants[name] for name in only}
-    sensors = {}
+    sensors, encoders = {}, {}
     for name, change in variants.items():
         sensors[name] = CameraSensor(replace(template, **change), sim, np.random.default_rng(0))
         sensors[name].reset()
+        encoders[name] = SampleEncoder()
     steps = next(iter(sensors.values())).period_ticks
     bare = mujoco.Renderer(sim.model, height, width)
     bare.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
@@ -463,32 +471,36 @@ def bench_camera(
         bare.update_scene(sim.data, camera="camera")
         bare.render()
 
-    def frame_of(camera):
+    def frame_of(camera, encoder):
         def run():
             end = camera.clock.next_after(sim.tick) + steps  # a frame takes under a period
             while sim.tick < end:
                 sim.run(camera.clock.next_after(sim.tick) - sim.tick)
                 if camera.clock.due(sim.tick) and camera.sample(sim) is not None:
-                    camera.pop_files()
+                    for sample in camera.pop_samples():
+                        encoder.submit(sample)
+                    encoder.ready()
                     return
 
         return run
 
-    calls = {"bare": bare_frame, **{n: frame_of(c) for n, c in sensors.items()}}
+    calls = {"bare": bare_frame, **{n: frame_of(c, encoders[n]) for n, c in sensors.items()}}
     best = dict.fromkeys(calls, 0.0)
     for _ in range(rounds):
         for name, fn in calls.items():
             fn()  # warm
             if name in sensors:
-                sensors[name].pop_files(final=True)
+                encoders[name].ready(final=True)
             n, start = 0, time.perf_counter()
             while time.perf_counter() - start < seconds:
                 fn()
                 n += 1
             if name in sensors:  # the PNGs still being encoded are part of the frames
-                sensors[name].pop_files(final=True)
+                encoders[name].ready(final=True)
             best[name] = max(best[name], n / (time.perf_counter() - start))
     bare.close()
+    for encoder in encoders.values():
+        encoder.close()
     return CameraBenchResult(width, height, best.pop("bare"), best)
 
 

@@ -1,16 +1,18 @@
-"""Sinks receive timestamped tabular records, stream by stream.
+"""Sinks receive timestamped tabular records, stream by stream, and the sensors' samples.
 
 Protocol: ``open_stream(name, columns)`` once per stream (the first column is ``t_us``,
 integer microseconds), ``write(name, t_us, rows)`` with an int64 array and a float64
-``(n, len(columns) - 1)`` array, ``write_file(path, data)`` for a binary file of a sensor
-(a LiDAR scan; ``path`` relative, with ``/``), ``close(meta)`` once at the end
-(``abort()`` instead when the run failed). Adding a sink: implement these five;
-:class:`MemorySink` is the smallest example.
+``(n, len(columns) - 1)`` array, ``write_sample(sample)`` for each sample a sensor hands
+over besides its rows (:mod:`fwavsim.sensors.samples`: a camera frame, a LiDAR scan; in
+the order made), ``close(meta)`` once at the end (``abort()`` instead when the run
+failed). Adding a sink: implement these five; :class:`MemorySink` is the smallest
+example.
 
 :class:`EpisodeDirectorySink` writes one episode directory: ``<stream>.csv`` and
-``<stream>.parquet`` per stream and ``meta.json``, into a hidden temporary directory that
-is renamed into place only when complete, so an interrupted run never leaves a
-directory that looks whole.
+``<stream>.parquet`` per stream, each sample's files (:mod:`fwavsim.io.encode`), the
+run's other files (``write_file``: ``scene.json``, ``bridge.json``) and ``meta.json``,
+into a hidden temporary directory that is renamed into place only when complete, so an
+interrupted run never leaves a directory that looks whole.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import errno
 import os
 import shutil
 from pathlib import Path, PurePosixPath
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import pyarrow as pa
@@ -27,6 +29,9 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
 from fwavsim import _json
+
+if TYPE_CHECKING:  # fwavsim.sensors brings numba, which reading episodes does not need
+    from fwavsim.sensors.samples import Sample
 
 # Arrow's CSV writer prints every float as its shortest decimal that reads back exactly, so
 # the CSV and Parquet files hold the same values; it is about five times faster than
@@ -60,11 +65,13 @@ def partial_dir(directory: Path) -> Path:
 
 
 class Sink(Protocol):
+    """Where an episode's records go (the module docstring)."""
+
     def open_stream(self, name: str, columns: list[str]) -> None: ...
 
     def write(self, name: str, t_us: np.ndarray, rows: np.ndarray) -> None: ...
 
-    def write_file(self, path: str, data: bytes) -> None: ...
+    def write_sample(self, sample: Sample) -> None: ...
 
     def close(self, meta: dict[str, Any]) -> None: ...
 
@@ -72,29 +79,40 @@ class Sink(Protocol):
 
 
 class MemorySink:
-    """Keeps every stream in memory: ``tables[name] = (columns, t_us, rows)``."""
+    """Keeps every stream in memory (:meth:`table`, :meth:`column`) and every sample, in
+    the order received (``samples``; :meth:`samples_of`)."""
 
     def __init__(self) -> None:
         self.columns: dict[str, list[str]] = {}
         self._chunks: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
         self.meta: dict[str, Any] | None = None
-        self.files: dict[str, bytes] = {}
+        self.samples: list[Sample] = []
 
     def open_stream(self, name: str, columns: list[str]) -> None:
+        """Start stream ``name`` of ``columns`` (``t_us`` [us] first)."""
         self.columns[name] = list(columns)
         self._chunks[name] = []
 
-    def write_file(self, path: str, data: bytes) -> None:
-        self.files[path] = bytes(data)
+    def write_sample(self, sample: Sample) -> None:
+        """Keep ``sample`` (its arrays, not copied: a sensor never reuses them)."""
+        self.samples.append(sample)
 
     def write(self, name: str, t_us: np.ndarray, rows: np.ndarray) -> None:
+        """Keep a copy of rows ``rows`` stamped ``t_us`` [us] of stream ``name``."""
         self._chunks[name].append((t_us.copy(), rows.copy()))
 
     def close(self, meta: dict[str, Any]) -> None:
+        """Keep ``meta``."""
         self.meta = meta
 
     def abort(self) -> None:
+        """Forget the meta (the run failed)."""
         self.meta = None
+
+    def samples_of(self, kind: type) -> list:
+        """The samples of type ``kind`` (e.g. :class:`fwavsim.sensors.samples.LidarScan`),
+        in order."""
+        return [s for s in self.samples if isinstance(s, kind)]
 
     def table(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """(t_us, rows) of stream ``name``."""
@@ -104,6 +122,7 @@ class MemorySink:
         return np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks])
 
     def column(self, stream: str, name: str) -> np.ndarray:
+        """Column ``name`` of stream ``stream`` (``t_us``: int64 [us])."""
         t_us, rows = self.table(stream)
         if name == "t_us":
             return t_us
@@ -111,12 +130,17 @@ class MemorySink:
 
 
 class EpisodeDirectorySink:
-    """Writes CSV (and Parquet) files plus ``meta.json`` into ``directory`` atomically.
+    """Writes CSV (and Parquet) files, the samples' files (camera depth as
+    ``depth_format``: ``png16`` or ``float32``) plus ``meta.json`` into ``directory``
+    atomically.
 
     An existing ``directory`` is replaced only once the new one is complete.
     """
 
-    def __init__(self, directory: str | Path, *, parquet: bool = True):
+    def __init__(self, directory: str | Path, *, parquet: bool = True, depth_format: str = "png16"):
+        # Here, not at the top: the encoder's kernels bring numba (as above).
+        from fwavsim.io.encode import SampleEncoder
+
         self.directory = Path(directory)
         self.parquet = parquet
         self.directory.parent.mkdir(parents=True, exist_ok=True)
@@ -133,8 +157,17 @@ class EpisodeDirectorySink:
         self._schemas: dict[str, pa.Schema] = {}
         self._columns: dict[str, list[str]] = {}
         self._files: list[Path] = []
+        self._encoder = SampleEncoder(depth_format)
+
+    def write_sample(self, sample: Sample) -> None:
+        """Queue the files of ``sample`` (made on the encoder's threads) and write those
+        made since the last call."""
+        self._encoder.submit(sample)
+        for path, data in self._encoder.ready():
+            self.write_file(path, data)
 
     def write_file(self, path: str, data: bytes) -> None:
+        """Write ``data`` to ``path`` (relative, with ``/``) in the episode directory."""
         rel = PurePosixPath(path)
         if rel.is_absolute() or ".." in rel.parts:
             raise ValueError(f"file path {path!r} must stay inside the episode directory")
@@ -144,6 +177,7 @@ class EpisodeDirectorySink:
         self._files.append(target)
 
     def open_stream(self, name: str, columns: list[str]) -> None:
+        """Open ``<name>.csv`` (and ``.parquet``) of ``columns`` (``t_us`` [us] first)."""
         self._columns[name] = list(columns)
         schema = pa.schema(
             [pa.field("t_us", pa.int64())] + [pa.field(c, pa.float64()) for c in columns[1:]]
@@ -156,6 +190,7 @@ class EpisodeDirectorySink:
             self._parquet[name] = pq.ParquetWriter(self._tmp / f"{name}.parquet", schema)
 
     def write(self, name: str, t_us: np.ndarray, rows: np.ndarray) -> None:
+        """Append rows ``rows`` stamped ``t_us`` [us] to stream ``name``'s files."""
         if len(t_us) == 0:
             return
         arrays = [pa.array(t_us, pa.int64())] + [pa.array(rows[:, i]) for i in range(rows.shape[1])]
@@ -178,6 +213,9 @@ class EpisodeDirectorySink:
         file this episode does not write (FileExistsError otherwise: a user's file is never
         deleted); on any error the partial directory is removed."""
         try:
+            for path, data in self._encoder.ready(final=True):
+                self.write_file(path, data)
+            self._encoder.close()
             self._close_files(sync=True)
             for path in self._files:
                 _fsync_path(path)
@@ -211,6 +249,7 @@ class EpisodeDirectorySink:
     def abort(self) -> None:
         """Drop the partial directory (also when closing its files fails, e.g. on a full
         disk)."""
+        self._encoder.close()
         for writer in (*self._csv.values(), *self._parquet.values()):
             try:
                 writer.close()

@@ -42,19 +42,15 @@ from __future__ import annotations
 
 import functools
 import math
-import struct
-import zlib
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
-from isal import isal_zlib
 from numba import njit
 from scipy import ndimage
 
-from fwavsim._json import dumps as strict_json
 from fwavsim.sensors.render import OffscreenRenderer
+from fwavsim.sensors.samples import CameraFrame, CameraInfo
 from fwavsim.sensors.streams import LOW16, counter_bits, frame_seed, normal_table
 from fwavsim.sim.seeding import substream_key
 
@@ -88,7 +84,6 @@ class CameraModel:
     vibration_std_m: float = 1e-4
     depth: bool = True
     segmentation: bool = True
-    depth_format: str = "png16"  # png16 (mm) | float32
     optical_flow: bool = False
     mount_position_m: tuple[float, float, float] = (0.03, 0.0, 0.0)
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -203,16 +198,6 @@ def _expose_direct(render, table, scale, to_dn, encode, out):
 
 
 @njit(cache=True)
-def _depth_mm(depth, out):
-    """Depth [m] (float32) as uint16 millimetres, rounded half to even; 0 where none or
-    beyond 65.535 m."""
-    for i in range(depth.shape[0]):
-        for j in range(depth.shape[1]):
-            mm = np.rint(depth[i, j] * np.float32(1000.0))
-            out[i, j] = np.uint16(mm) if 0.0 < mm <= 65535.0 else 0
-
-
-@njit(cache=True)
 def _labels(seg, geom_class, geom_instance, klass, inst):
     """Class (uint8) and instance (uint16) images from the geom id image (-1: none)."""
     for i in range(seg.shape[0]):
@@ -259,6 +244,7 @@ class _Frame:
     band_ticks: list[list[int]]  # per band, the ticks rendered for it
     mid_tick: int
     decide: dict[int, list[int]] = field(default_factory=dict)  # tick -> bands to schedule
+    band_start: list[int] = field(default_factory=list)  # per band, its exposure's first tick
     phases: list[float] = field(default_factory=list)
     sums: np.ndarray | None = None  # (h, w, 3) accumulated linear radiance, band by band
     direct: bool = False  # sums holds the 8-bit render itself (see _start)
@@ -273,10 +259,9 @@ class CameraSensor:
     """The camera as a :class:`~fwavsim.sensors.base.Sensor` of stream ``camera`` (one
     index row per frame: number, exposure [s], gain, mean linear brightness, wingbeat
     phase at mid-exposure [rad] and per band, vibration offset [m], camera pose at
-    mid-exposure, world) writing ``camera/rgb/NNNNNN.png``, ``camera/depth/NNNNNN.png``
-    (uint16 millimetres, 0 = nothing within 65.535 m) or ``.f32`` (float32 metres),
-    ``camera/class/NNNNNN.png`` (uint8 class ids) and ``camera/instance/NNNNNN.png``
-    (uint16 instance ids), and ``camera/camera_info.json`` once."""
+    mid-exposure, world), handing out a :class:`~fwavsim.sensors.samples.CameraInfo` at
+    reset and a :class:`~fwavsim.sensors.samples.CameraFrame` (its images) with each row
+    (:meth:`pop_samples`)."""
 
     name = "camera"
 
@@ -298,31 +283,26 @@ class CameraSensor:
             sim.model, model.width, model.height, backend=model.backend, shadows=model.shadows
         )
         self._cam_pos0 = sim.model.cam_pos[self.cam_id].copy()
-        self._pool = ThreadPoolExecutor(max_workers=1)  # PNG encoding beside the physics
 
     # ------------------------------------------------------------------ protocol
     def reset(self) -> None:
+        """Back to the episode's start: exposure, gain and random stream as built."""
         self.rng.bit_generator.state = self._rng_state
         self.exposure, self.gain = self.m.exposure_s, self.m.gain
         self.frame: _Frame | None = None
         self.clock.pending = []
         self._n = 0
-        self._files: list[tuple[str, bytes]] = [("camera/camera_info.json", self._info())]
+        self._samples: list[CameraInfo | CameraFrame] = [self.info()]
 
-    def pop_files(self, final: bool = False) -> list[tuple[str, bytes]]:
-        """Files ready since the last call; PNGs are encoded on a worker thread (PIL
-        releases the GIL), so a frame's images come with a later call, all with
-        ``final``."""
-        ready, pending = [], []
-        for name, data in self._files:
-            if isinstance(data, Future) and not (final or data.done()):
-                pending.append((name, data))
-            else:
-                ready.append((name, data.result() if isinstance(data, Future) else data))
-        self._files = pending
-        return ready
+    def pop_samples(self) -> list[CameraInfo | CameraFrame]:
+        """The samples made since the last call: the info after a reset, then a frame
+        with each index row."""
+        out, self._samples = self._samples, []
+        return out
 
-    def sample(self, sim):
+    def sample(self, sim) -> np.ndarray | None:
+        """Advance the frame being exposed at ``sim``'s tick; its index row once its last
+        band and its ground truth are in (None before)."""
         tick = sim.tick
         if self.frame is None and self.clock._frame_start(tick):
             self._start(sim, tick)
@@ -354,8 +334,9 @@ class CameraSensor:
         f.vib = self.rng.normal(0.0, m.vibration_std_m, 3)
         f.phases = [0.0] * m.bands
         # Each band's sub-frames are chosen when its exposure starts (its decision tick).
-        for b in range(m.bands):
-            f.decide.setdefault(tick + round(b * m.readout_s / m.bands / self.dt), []).append(b)
+        f.band_start = [tick + round(b * m.readout_s / m.bands / self.dt) for b in range(m.bands)]
+        for b, start in enumerate(f.band_start):
+            f.decide.setdefault(start, []).append(b)
         self.clock.pending = sorted({*f.decide, mid})
 
     def _schedule(self, sim, tick: int) -> None:
@@ -454,8 +435,6 @@ class CameraSensor:
 
     def _finish(self, sim) -> np.ndarray:
         f, m = self.frame, self.m
-        if f.flow is not None:
-            self._files.append((f"camera/flow/{self._n:06d}.f32", f.flow.astype("<f4").tobytes()))
         heights = [self._band_shape(b)[0] for b in range(m.bands)]
         row_scale = np.repeat(1.0 / np.maximum(f.counts, 1), heights).astype(np.float32)
         radiance = f.sums
@@ -494,22 +473,26 @@ class CameraSensor:
         depth, seg, pos, quat, phase_mid = (
             f.truth if f.truth else (None, None, np.zeros(3), np.zeros(4), 0.0)
         )
-        stem = f"{self._n:06d}"
-        self._files.append((f"camera/rgb/{stem}.png", self._pool.submit(_png, rgb)))
-        if depth is not None:
-            if m.depth_format == "png16":
-                mm = np.empty(depth.shape, np.uint16)
-                _depth_mm(depth, mm)
-                self._files.append((f"camera/depth/{stem}.png", self._pool.submit(_png, mm)))
-            else:
-                self._files.append((f"camera/depth/{stem}.f32", depth.astype("<f4").tobytes()))
+        klass = inst = None
         if seg is not None:
             reg = sim.vehicle.scene
             klass, inst = np.empty(seg.shape, np.uint8), np.empty(seg.shape, np.uint16)
             _labels(seg, reg.geom_class, reg.geom_instance, klass, inst)
-            self._files.append((f"camera/class/{stem}.png", self._pool.submit(_png, klass)))
-            self._files.append((f"camera/instance/{stem}.png", self._pool.submit(_png, inst)))
         t_mid_us = f.mid_tick * sim.dt_us  # the time of the pose and the truth
+        self._samples.append(
+            CameraFrame(
+                index=self._n,
+                t_us=f.start_tick * sim.dt_us,
+                t_mid_us=t_mid_us,
+                band_start_us=np.array(f.band_start, np.int64) * sim.dt_us,
+                exposure_s=self.exposure,
+                rgb=rgb,
+                depth_m=depth,
+                class_id=klass,
+                instance=inst,
+                flow_px_s=f.flow,
+            )
+        )
         row = np.array(
             [
                 self._n,
@@ -541,29 +524,22 @@ class CameraSensor:
         self.exposure = float(np.clip(product, m.min_exposure_s, top))
         self.gain = float(np.clip(product / self.exposure, 1.0, m.max_gain))
 
-    def _info(self) -> bytes:
+    def info(self) -> CameraInfo:
+        """The camera's calibration and timing (SI units, K [px])."""
         m = self.m
-        return strict_json(
-            {
-                "width": m.width,
-                "height": m.height,
-                "K": m.intrinsics.tolist(),
-                "distortion": [],
-                "hfov_deg": m.hfov_deg,
-                "fovy_deg": m.fovy_deg,
-                "rate_hz": m.rate_hz,
-                "readout_s": m.readout_s,
-                "bands": m.bands,
-                "blur": m.blur,
-                "mount_position_m": list(m.mount_position_m),
-                "mount_rpy_deg": list(m.mount_rpy_deg),
-                "axes": "OpenCV: x right, y down, z forward; the index pose is MuJoCo's camera "
-                "frame (x right, y up, looking along -z), world",
-                "depth": "png16: uint16 millimetres along the optical axis, 0 = none; "
-                "float32: metres",
-            },
-            indent=2,
-        ).encode()
+        return CameraInfo(
+            width=m.width,
+            height=m.height,
+            K=m.intrinsics,
+            hfov_deg=m.hfov_deg,
+            fovy_deg=m.fovy_deg,
+            rate_hz=m.rate_hz,
+            readout_s=m.readout_s,
+            bands=m.bands,
+            blur=m.blur,
+            mount_position_m=m.mount_position_m,
+            mount_rpy_deg=m.mount_rpy_deg,
+        )
 
 
 def motion_field(depth: np.ndarray, K: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -597,36 +573,3 @@ def _smear(img: np.ndarray, du: float, dv: float) -> np.ndarray:
         s = k / n - 0.5
         out += ndimage.shift(img, (s * dv, s * du, 0), order=1, mode="nearest")
     return out / (n + 1)
-
-
-def _png(img: np.ndarray) -> bytes:
-    """A PNG of ``img``: (h, w, 3) uint8 RGB, (h, w) uint8 or uint16 grey (lossless).
-
-    Written here rather than with PIL, whose PNG writer takes zlib's deflate and its own
-    row filters: at its fastest level that took 13 ms for a 320 x 240 frame of the room
-    and 50-70 ms at 640 x 480 with noise, more than the frame's render, and the camera's
-    worker could not keep up. Here every row takes the Up filter (one numpy subtraction)
-    and the rows are deflated by ISA-L (python-isal) at its level 1: 3.3 ms for a
-    640 x 480 room frame against 11.8 ms for zlib's level 1, in a file no larger. Any
-    PNG reader decodes it (tested against PIL)."""
-    a = np.ascontiguousarray(img)
-    if a.dtype == np.uint16:
-        a = a.astype(">u2")  # PNG samples are big-endian
-    h, w = a.shape[:2]
-    channels = 1 if a.ndim == 2 else a.shape[2]
-    raw = a.view(np.uint8).reshape(h, -1)
-    rows = np.empty((h, raw.shape[1] + 1), np.uint8)
-    rows[:, 0] = 2  # the Up filter: each byte less the one above it, modulo 256
-    rows[0, 1:] = raw[0]
-    np.subtract(raw[1:], raw[:-1], out=rows[1:, 1:])
-    header = struct.pack(">IIBBBBB", w, h, 8 * a.dtype.itemsize, {1: 0, 3: 2}[channels], 0, 0, 0)
-    return (
-        b"\x89PNG\r\n\x1a\n"
-        + _chunk(b"IHDR", header)
-        + _chunk(b"IDAT", isal_zlib.compress(rows.data, 1))
-        + _chunk(b"IEND", b"")
-    )
-
-
-def _chunk(kind: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))

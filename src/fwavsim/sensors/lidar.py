@@ -37,7 +37,6 @@ airspeed); off by default (p = 1).
 from __future__ import annotations
 
 import math
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import mujoco
@@ -45,10 +44,10 @@ import numpy as np
 from numba import njit
 
 from fwavsim.sensors.base import SensorClock
+from fwavsim.sensors.samples import LidarScan
 from fwavsim.sensors.streams import LOW16, counter_bits, frame_seed, normal_table
 from fwavsim.sim.seeding import substream_key
 from fwavsim.world.build import SCENE_GROUP
-from fwavsim.world.semantics import CLASSES
 
 
 @dataclass(frozen=True)
@@ -136,7 +135,6 @@ LIDAR_PRESETS = {
 }
 
 SCAN_COLUMNS = ["scan", "points", "boxes", "px", "py", "pz", "qw", "qx", "qy", "qz"]
-BOX_HEADER = "instance,class_id,class,cx,cy,cz,sx,sy,sz,qw,qx,qy,qz,points"
 
 
 @dataclass(frozen=True)
@@ -166,13 +164,10 @@ class LidarSensor:
     """The LiDAR as a :class:`~fwavsim.sensors.base.Sensor` of stream ``lidar`` (the scan
     index: one row per scan, stamped ``t_us`` = the time of its first rays (module
     docstring, Times), with its number, point and box counts and the sensor pose in the
-    world at ``t_us``). Each scan goes to files
-    (``lidar/NNNNNN.*``, docs/sensors.md): ``.bin`` float32 (n, 4) x, y, z [m] (sensor
-    frame at the point's time ``t_us + time offset``), intensity (KITTI velodyne layout);
-    ``.extra.bin`` float32 (n, 4) time offset [s] from ``t_us``, ring, instance id, class
-    id; ``.label`` uint32 (n,) class | instance << 16 (SemanticKITTI layout);
-    ``.boxes.csv`` the oriented box of every object hit, from the scene's ground truth at
-    ``t_us``, in the sensor frame then.
+    world at ``t_us``), handing out each scan with its row as a
+    :class:`~fwavsim.sensors.samples.LidarScan` (:meth:`pop_samples`): its returns and
+    the oriented box of every object hit, from the scene's ground truth at ``t_us``, in
+    the sensor frame then.
     """
 
     name = "lidar"
@@ -225,12 +220,12 @@ class LidarSensor:
         n = len(pattern.time_offset_s)
         self._world, self._dist = np.zeros((n, 3)), np.zeros(n)
         self._geom, self._normal = np.zeros(n, dtype=np.int32), np.zeros(3 * n)
-        self._pool = ThreadPoolExecutor(max_workers=1)  # a scan's files beside the physics
 
     def reset(self) -> None:
+        """Back to the episode's start: scan 0, no casts."""
         self._scan = 0
         self._parts: list[dict] = []
-        self._files: list[Future] = []  # each: the list of one scan's (path, bytes)
+        self._samples: list[LidarScan] = []
         self._casts = 0
         self._start_pose = None
         self._counts = np.zeros(0, dtype=np.int64)  # points per instance in this scan
@@ -328,7 +323,7 @@ class LidarSensor:
 
     # ------------------------------------------------------------------ sampling
     def sample(self, sim):
-        """Cast this tick's rays; at the end of a scan, write its files and return its
+        """Cast this tick's rays; at the end of a scan, queue its sample and return its
         index row (None in between, in sweep mode), stamped (``row_tick``) at its first
         rays' tick: instantaneous, this tick; sweep, the first slice's end."""
         tick = sim.tick
@@ -354,9 +349,8 @@ class LidarSensor:
         return self._finish(sim, self._scan_start + self.slice_ticks, self._start_boxes)
 
     def _finish(self, sim, start_tick: int, boxes_world: np.ndarray) -> np.ndarray:
-        """Queue the scan's files (made on the worker thread) and return its index row, to
-        be stamped ``start_tick`` (its first rays' tick, where ``_start_pose`` and
-        ``boxes_world`` were taken)."""
+        """Queue the scan's sample and return its index row, to be stamped ``start_tick``
+        (its first rays' tick, where ``_start_pose`` and ``boxes_world`` were taken)."""
         parts, self._parts = self._parts, []
         pos, rot = self._start_pose
         q = np.zeros(4)
@@ -364,36 +358,26 @@ class LidarSensor:
         boxes = np.empty((np.count_nonzero(self._counts[1:]), 13))
         _boxes_in_sensor(boxes_world, self._counts, pos, rot, q, boxes)
         self._counts[:] = 0
-        n_points = sum(len(p["label"]) for p in parts)
-        self._files.append(self._pool.submit(_scan_files, f"lidar/{self._scan:06d}", parts, boxes))
+        cat = (
+            parts[0]
+            if len(parts) == 1
+            else {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+        )
+        n_points = len(cat["label"])
+        self._samples.append(
+            LidarScan(
+                self._scan, start_tick * sim.dt_us, cat["points"], cat["extra"], cat["label"], boxes
+            )
+        )
         row = np.array([self._scan, n_points, len(boxes), *pos, *q], dtype=float)
         self.row_tick = start_tick  # the index row is stamped with its first rays' tick
         self._scan += 1
         return row
 
-    def pop_files(self, final: bool = False) -> list[tuple[str, bytes]]:
-        """Files of the scans finished since the last call, (relative path, bytes), in scan
-        order; a scan's files are made on a worker thread, so they may come with a later
-        call, all with ``final``."""
-        ready = []
-        while self._files and (final or self._files[0].done()):
-            ready += self._files.pop(0).result()
-        return ready
-
-
-def _scan_files(stem: str, parts: list[dict], boxes: np.ndarray) -> list[tuple[str, bytes]]:
-    """One scan's files from its casts' returns and its boxes (see :class:`LidarSensor`)."""
-    cat = (
-        parts[0]
-        if len(parts) == 1
-        else {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
-    )
-    return [
-        (f"{stem}.bin", cat["points"].tobytes()),
-        (f"{stem}.extra.bin", cat["extra"].tobytes()),
-        (f"{stem}.label", cat["label"].tobytes()),
-        (f"{stem}.boxes.csv", _boxes_csv(boxes)),
-    ]
+    def pop_samples(self) -> list[LidarScan]:
+        """The scans finished since the last call, in scan order."""
+        out, self._samples = self._samples, []
+        return out
 
 
 @njit(cache=True)
@@ -468,9 +452,9 @@ def _returns(
 @njit(cache=True)
 def _boxes_in_sensor(boxes_world, counts, pos, rot, q_sensor, out):
     """The boxes of the instances hit (``counts[id] > 0``, by ascending id, with their
-    point counts) into ``out`` rows (:data:`BOX_HEADER` order), in the sensor frame at
-    ``pos`` [m], ``rot`` (sensor-to-world; ``q_sensor`` its quaternion w, x, y, z); box
-    quaternions with w >= 0."""
+    point counts) into ``out`` rows (the layout of :class:`~fwavsim.sensors.samples.
+    LidarScan`), in the sensor frame at ``pos`` [m], ``rot`` (sensor-to-world;
+    ``q_sensor`` its quaternion w, x, y, z); box quaternions with w >= 0."""
     aw, ax, ay, az = q_sensor[0], -q_sensor[1], -q_sensor[2], -q_sensor[3]  # its inverse
     k = 0
     for i in range(1, counts.size):
@@ -502,15 +486,3 @@ def _angle_of_attack(sim, state) -> float:
         return 0.0
     body_x = state.rotation[:, 0]
     return math.acos(float(np.clip(np.dot(body_x, air) / speed, -1.0, 1.0)))
-
-
-_BOX_ROW = "%d,%d,%s," + ",".join(["%.9g"] * 10) + ",%d\n"
-
-
-def _boxes_csv(boxes: np.ndarray) -> bytes:
-    """The boxes as :data:`BOX_HEADER` CSV (one %-format a row: 5x faster than one per
-    value, the same text)."""
-    lines = [BOX_HEADER + "\n"]
-    for b in boxes.tolist():
-        lines.append(_BOX_ROW % (b[0], b[1], CLASSES[int(b[1])].name, *b[2:12], b[12]))
-    return "".join(lines).encode()

@@ -1,7 +1,8 @@
 """The episode runner: initialise, execute, log; end on the duration or a recorded reason.
 
-Records go to sinks (anything with ``open_stream``, ``write``, ``close``; see
-:class:`fwavsim.io.sinks.Sink`). The runner never imports I/O: sinks are passed in.
+Records go to sinks (anything with ``open_stream``, ``write``, ``write_sample``,
+``close``; see :class:`fwavsim.io.sinks.Sink`). The runner never imports I/O: sinks are
+passed in.
 """
 
 from __future__ import annotations
@@ -160,7 +161,9 @@ def run_episode(
     the ``control`` stream); states are recorded at ``cfg.logging.state_rate_hz`` (every
     step if None); completed wingbeats go to the ``cycles`` stream. Each of ``sensors``
     (:class:`fwavsim.sensors.Sensor`) is sampled at its clock's ticks into a stream of its
-    name. ``progress`` receives the fraction done now and then.
+    name, and the samples it hands over (``pop_samples()``, after each of its samples:
+    camera frames, LiDAR scans) go to every sink's ``write_sample``. ``progress``
+    receives the fraction done now and then.
 
     ``estimator`` (:class:`fwavsim.control.estimator.ImuPropagator`, required when
     ``cfg.controller_input`` is ``"imu-propagated"``) starts from the true state now, takes
@@ -168,8 +171,8 @@ def run_episode(
     state; the state stream and the tracking error stay true.
 
     ``live`` sinks (the ROS 2 bridge) get each row as soon as it is made, before the
-    controller update of its tick, and each file as a sensor hands it over, instead of in
-    chunks, and ``flush()`` once the last rows are in; rows a divergence drops from the
+    controller update of its tick, instead of in chunks (samples as the others), and
+    ``flush()`` once the last rows are in; rows a divergence drops from the
     files have been sent to them already.
     """
     if (estimator is not None) != (cfg.controller_input == "imu-propagated"):
@@ -216,9 +219,9 @@ def run_episode(
                 buf.n += 1
                 if estimator is not None and sensor is estimator.sensor:
                     estimator.update(tick, row)
-            for name, data in getattr(sensor, "pop_files", list)():
+            for sample in getattr(sensor, "pop_samples", list)():
                 for sink in (*sinks, *live):
-                    sink.write_file(name, data)
+                    sink.write_sample(sample)
 
     errors = []
     reason, message = "duration", f"ran the full {cfg.duration_s} s"
@@ -311,11 +314,6 @@ def run_episode(
             buf.n -= min(buf.total - total, buf.n)
         for buf in live_bufs:
             buf.pushed = min(buf.pushed, buf.n)
-    for sensor in sensors:  # files still being written (a camera's last PNGs)
-        pop = getattr(sensor, "pop_files", None)
-        for name, data in pop(final=True) if pop is not None else ():
-            for sink in (*sinks, *live):
-                sink.write_file(name, data)
     for buf in live_bufs:  # the live sinks first: the files take a while
         buf.push()
     for sink in live:
