@@ -67,15 +67,20 @@ def partial_dir(directory: Path) -> Path:
 class Sink(Protocol):
     """Where an episode's records go (the module docstring)."""
 
-    def open_stream(self, name: str, columns: list[str]) -> None: ...
+    def open_stream(self, name: str, columns: list[str]) -> None:
+        """Start stream ``name`` of ``columns`` (``t_us`` [us] first)."""
 
-    def write(self, name: str, t_us: np.ndarray, rows: np.ndarray) -> None: ...
+    def write(self, name: str, t_us: np.ndarray, rows: np.ndarray) -> None:
+        """Rows (n, len(columns) - 1) float64 of stream ``name``, stamped ``t_us`` [us]."""
 
-    def write_sample(self, sample: Sample) -> None: ...
+    def write_sample(self, sample: Sample) -> None:
+        """A sensor's sample (:mod:`fwavsim.sensors.samples`; arrays not to be modified)."""
 
-    def close(self, meta: dict[str, Any]) -> None: ...
+    def close(self, meta: dict[str, Any]) -> None:
+        """The run is complete: ``meta`` (meta.json's content) ends it."""
 
-    def abort(self) -> None: ...
+    def abort(self) -> None:
+        """The run failed: drop what is incomplete."""
 
 
 class MemorySink:

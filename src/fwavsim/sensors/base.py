@@ -9,8 +9,9 @@ sensor changes nothing else.
 
 A sensor may return None from ``sample`` (no row at this tick, e.g. in the middle of a
 scan or an exposure), stamp its row with an earlier tick through ``row_tick``, and hand
-binary files to the sinks through ``pop_files(final=False) -> [(path, bytes)]`` (called
-after every sample, and with ``final=True`` at the episode's end).
+samples to the sinks (:mod:`fwavsim.sensors.samples`: plain arrays, which the sinks
+encode into files or publish) through ``pop_samples() -> [sample]``, called after every
+``sample``.
 
 Adding a sensor: implement ``name``, ``columns``, ``clock``, ``reset()`` and
 ``sample(sim) -> (len(columns),) float64``; :class:`fwavsim.sensors.imu.ImuSensor` is a
@@ -73,6 +74,8 @@ class Sensor(Protocol):
     columns: list[str]
     clock: SensorClock
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Back to the state at the episode's start (its random stream included)."""
 
-    def sample(self, sim) -> np.ndarray: ...
+    def sample(self, sim) -> np.ndarray:
+        """The row (len(columns),) float64, SI units, of ``sim`` at this tick (or None)."""

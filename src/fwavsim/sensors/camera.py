@@ -93,10 +93,12 @@ class CameraModel:
 
     @property
     def fx(self) -> float:
+        """Focal length [px] (fx = fy)."""
         return (self.width / 2) / math.tan(math.radians(self.hfov_deg) / 2)
 
     @property
     def fovy_deg(self) -> float:
+        """Vertical field of view [deg]."""
         return math.degrees(2 * math.atan((self.height / 2) / self.fx))
 
     @property
@@ -208,10 +210,12 @@ def _labels(seg, geom_class, geom_instance, klass, inst):
 
 
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
+    """sRGB values in [0, 1] as linear radiance in [0, 1] (IEC 61966-2-1)."""
     return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
 
 
 def linear_to_srgb(x: np.ndarray) -> np.ndarray:
+    """Linear radiance (clipped to [0, 1]) as sRGB values in [0, 1] (IEC 61966-2-1)."""
     x = np.clip(x, 0.0, 1.0)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
 
@@ -229,9 +233,11 @@ class CameraClock:
         return k > 0 and k % self.period_ticks == 0
 
     def due(self, tick: int) -> bool:
+        """Whether the camera is sampled at physics step ``tick``."""
         return self._frame_start(tick) or tick in self.pending
 
     def next_after(self, tick: int) -> int:
+        """The first physics step after ``tick`` at which the camera is sampled."""
         k = tick - self.offset_ticks
         nxt = self.offset_ticks + (max(k, 0) // self.period_ticks + 1) * self.period_ticks
         later = [t for t in self.pending if t > tick]

@@ -203,6 +203,7 @@ class ImuSensor:
         self.model = ImuNoiseModel(self.noise, self._period, self._rng)
 
     def sample(self, sim) -> np.ndarray:
+        """The row of ``columns`` now: measured, true, bias [m/s^2, rad/s], true state (SI)."""
         true = sim.read_imu(self.average)
         vib = self.noise.vibration_gain * sim.turbulence_intensity_m_s
         meas, bias = self.model.apply(true[None, :], vib)

@@ -153,6 +153,7 @@ class ReturnModel:
         return self.p0 < 1.0 or self.k_turbulence > 0 or self.k_rate > 0 or self.k_aoa > 0
 
     def probability(self, sigma_turb: float, rate: float, aoa: float) -> float:
+        """Return probability at turbulence ``sigma_turb`` [m/s], body rate [rad/s], AoA [rad]."""
         return self.p0 * math.exp(
             -self.k_turbulence * sigma_turb
             - self.k_rate * rate
