@@ -10,8 +10,8 @@ sensor changes nothing else.
 A sensor may return None from ``sample`` (no row at this tick, e.g. in the middle of a
 scan or an exposure), stamp its row with an earlier tick through ``row_tick``, and hand
 samples to the sinks (:mod:`fwavsim.sensors.samples`: plain arrays, which the sinks
-encode into files or publish) through ``pop_samples() -> [sample]``, called after every
-``sample``.
+encode into files or publish) through ``pop_samples() -> [sample]``, called after
+``reset()`` and after every ``sample``.
 
 Adding a sensor: implement ``name``, ``columns``, ``clock``, ``reset()`` and
 ``sample(sim) -> (len(columns),) float64``; :class:`fwavsim.sensors.imu.ImuSensor` is a

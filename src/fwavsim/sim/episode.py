@@ -161,8 +161,9 @@ def run_episode(
     the ``control`` stream); states are recorded at ``cfg.logging.state_rate_hz`` (every
     step if None); completed wingbeats go to the ``cycles`` stream. Each of ``sensors``
     (:class:`fwavsim.sensors.Sensor`) is sampled at its clock's ticks into a stream of its
-    name, and the samples it hands over (``pop_samples()``, after each of its samples:
-    camera frames, LiDAR scans) go to every sink's ``write_sample``. ``progress``
+    name, and the samples it hands over (``pop_samples()``, after its reset and after each
+    of its samples: a camera's calibration and frames, LiDAR scans) go to every sink's
+    ``write_sample``. ``progress``
     receives the fraction done now and then.
 
     ``estimator`` (:class:`fwavsim.control.estimator.ImuPropagator`, required when
@@ -195,11 +196,19 @@ def run_episode(
     cycle_buf = _Buffer("cycles", len(CYCLE_COLUMNS), sinks)
     control_buf = _Buffer("control", len(CONTROL_COLUMNS), sinks)
     log_control = cfg.logging.control
+
+    def hand_over(sensor) -> None:
+        """The samples ``sensor`` has made since the last call, to every sink."""
+        for sample in getattr(sensor, "pop_samples", list)():
+            for sink in (*sinks, *live):
+                sink.write_sample(sample)
+
     sensor_bufs = []
     for sensor in sensors:
         for sink in (*sinks, *live):
             sink.open_stream(sensor.name, ["t_us", *sensor.columns])
         sensor.reset()
+        hand_over(sensor)  # what a reset makes (a camera's calibration)
         sensor_bufs.append(_Buffer(sensor.name, len(sensor.columns), sinks, live))
     live_bufs = [state_buf, *sensor_bufs] if live else []
     dt_us = sim.dt_us
@@ -219,9 +228,7 @@ def run_episode(
                 buf.n += 1
                 if estimator is not None and sensor is estimator.sensor:
                     estimator.update(tick, row)
-            for sample in getattr(sensor, "pop_samples", list)():
-                for sink in (*sinks, *live):
-                    sink.write_sample(sample)
+            hand_over(sensor)
 
     errors = []
     reason, message = "duration", f"ran the full {cfg.duration_s} s"
