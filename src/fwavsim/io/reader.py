@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import io
 import json
 from pathlib import Path
 
@@ -50,14 +49,13 @@ class EpisodeError(ValueError):
     """A missing, truncated or inconsistent episode file (the message names it)."""
 
 
-def png_array(source: Path | bytes, name: str | Path) -> np.ndarray:
-    """A PNG image, from its file or its bytes, as an array (EpisodeError naming ``name``
-    if it cannot be read)."""
+def png_array(path: Path) -> np.ndarray:
+    """A PNG image file as an array (EpisodeError naming it if it cannot be read)."""
     try:
-        with Image.open(io.BytesIO(source) if isinstance(source, bytes) else source) as img:
+        with Image.open(path) as img:
             return np.array(img)
     except Exception as exc:
-        raise EpisodeError(f"{name}: unreadable image ({exc})") from exc
+        raise EpisodeError(f"{path}: unreadable image ({exc})") from exc
 
 
 def depth_png_m(img: np.ndarray) -> np.ndarray:
@@ -205,7 +203,7 @@ class Episode:
 
     @staticmethod
     def _png(path: Path) -> np.ndarray:
-        return png_array(path, path)
+        return png_array(path)
 
 
 class Dataset:
