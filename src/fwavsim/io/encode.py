@@ -8,9 +8,9 @@ docs/sensors.md), made by :class:`SampleEncoder` for
   format ``png16``) or ``.f32`` (float32 metres; ``float32``), ``camera/class/NNNNNN.png``
   (uint8 class ids), ``camera/instance/NNNNNN.png`` (uint16 instance ids),
   ``camera/flow/NNNNNN.f32`` (float32 (h, w, 2) [px/s]), each where the frame has it;
-- :class:`~fwavsim.sensors.samples.LidarScan` ``NNNNNN``: ``lidar/NNNNNN.bin``,
-  ``.extra.bin``, ``.label`` (its point arrays' bytes) and ``.boxes.csv``
-  (:data:`BOX_HEADER`).
+- :class:`~fwavsim.sensors.samples.LidarScan` ``NNNNNN``: its point arrays' bytes,
+  ``lidar/NNNNNN.bin`` (points: the KITTI velodyne layout), ``.extra.bin`` and
+  ``.label`` (the SemanticKITTI layout), and ``.boxes.csv`` (:data:`BOX_HEADER`).
 """
 
 from __future__ import annotations

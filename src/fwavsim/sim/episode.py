@@ -163,8 +163,7 @@ def run_episode(
     (:class:`fwavsim.sensors.Sensor`) is sampled at its clock's ticks into a stream of its
     name, and the samples it hands over (``pop_samples()``, after its reset and after each
     of its samples: a camera's calibration and frames, LiDAR scans) go to every sink's
-    ``write_sample``. ``progress``
-    receives the fraction done now and then.
+    ``write_sample``. ``progress`` receives the fraction done now and then.
 
     ``estimator`` (:class:`fwavsim.control.estimator.ImuPropagator`, required when
     ``cfg.controller_input`` is ``"imu-propagated"``) starts from the true state now, takes
@@ -173,8 +172,8 @@ def run_episode(
 
     ``live`` sinks (the ROS 2 bridge) get each row as soon as it is made, before the
     controller update of its tick, instead of in chunks (samples as the others), and
-    ``flush()`` once the last rows are in; rows a divergence drops from the
-    files have been sent to them already.
+    ``flush()`` once the last rows are in; rows a divergence drops from the files have
+    been sent to them already.
     """
     if (estimator is not None) != (cfg.controller_input == "imu-propagated"):
         raise ValueError(
