@@ -602,3 +602,43 @@ def test_direct_exposure_equals_the_general_pass():
         )
         np.testing.assert_array_equal(a, b)
         assert total_a == total_b
+
+
+def test_encoder_writes_float32_depth_and_flow_in_frame_order():
+    """The episode sink's files of a frame with float32 depth and optical flow: the raw
+    little-endian float32 bytes of each, beside the RGB PNG, in the order the frames
+    came; labels only where the frame has them."""
+    from fwavsim.io.encode import SampleEncoder
+
+    rng = np.random.default_rng(2)
+
+    def frame(i):
+        return CameraFrame(
+            index=i,
+            t_us=1000 * i,
+            t_mid_us=1000 * i + 500,
+            band_start_us=np.array([1000 * i]),
+            exposure_s=1e-3,
+            rgb=rng.integers(0, 256, (6, 8, 3), dtype=np.uint8),
+            depth_m=rng.uniform(0.0, 5.0, (6, 8)).astype(np.float32),
+            class_id=None,
+            instance=None,
+            flow_px_s=rng.normal(size=(6, 8, 2)),
+        )
+
+    frames = [frame(0), frame(1)]
+    encoder = SampleEncoder("float32")
+    for f in frames:
+        encoder.submit(f)
+    files = encoder.ready(final=True)
+    encoder.close()
+    assert [name for name, _ in files] == [
+        f"camera/{kind}/{i:06d}.{ext}"
+        for i in range(2)
+        for kind, ext in (("flow", "f32"), ("rgb", "png"), ("depth", "f32"))
+    ]
+    data = dict(files)
+    assert data["camera/depth/000001.f32"] == frames[1].depth_m.astype("<f4").tobytes()
+    assert data["camera/flow/000000.f32"] == frames[0].flow_px_s.astype("<f4").tobytes()
+    rgb = np.array(Image.open(io.BytesIO(data["camera/rgb/000001.png"])))
+    np.testing.assert_array_equal(rgb, frames[1].rgb)
