@@ -18,8 +18,6 @@ tools that take the stamp as a date.
 
 from __future__ import annotations
 
-import csv
-import io
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -439,11 +437,6 @@ def _fill(template, t_us, epoch_us, sec_at, ns_at, values, float_at):
             off = float_at[j]
             out[i, off : off + 8] = bits
     return out
-
-
-def parse_boxes(text: str) -> list[dict]:
-    """The rows of a scan's ``.boxes.csv``."""
-    return list(csv.DictReader(io.StringIO(text)))
 
 
 def imu_covariances(meta: dict) -> tuple[np.ndarray, np.ndarray]:
