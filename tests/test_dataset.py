@@ -371,7 +371,7 @@ def test_euroc_export_parses_with_a_reader_from_the_spec(reference, tmp_path):
     intrinsics). Read here with csv and a minimal YAML reading of those keys."""
     import csv
 
-    from fwavsim.io.export import export_euroc
+    from fwavsim.io.euroc import export_euroc
 
     ep = open_episode(reference[0] / "episode_0000")
     mav = export_euroc(ep, tmp_path / "euroc")

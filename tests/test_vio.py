@@ -14,12 +14,15 @@ pytest.importorskip("evo")
 from evo.core import metrics, sync  # noqa: E402
 from evo.core.trajectory import PoseTrajectory3D  # noqa: E402
 
+from fwavsim.io.euroc import EurocSequence, load_euroc  # noqa: E402
 from fwavsim.studies.odometry import vio  # noqa: E402
+
+from .euroc_synthetic import synthetic_euroc  # noqa: E402
 
 DURATION_S = 8.0
 
 
-def ate_rmse_m(result: vio.VioResult, seq: vio.EurocSequence) -> float:
+def ate_rmse_m(result: vio.VioResult, seq: EurocSequence) -> float:
     """Translation ATE RMSE [m] after SE(3) alignment to the ground truth (evo)."""
     est = PoseTrajectory3D(
         result.positions_m, result.quat_xyzw[:, [3, 0, 1, 2]], result.t_ns * 1e-9
@@ -34,12 +37,12 @@ def ate_rmse_m(result: vio.VioResult, seq: vio.EurocSequence) -> float:
 
 @pytest.fixture(scope="module")
 def mav0(tmp_path_factory) -> Path:
-    return vio.synthetic_euroc(tmp_path_factory.mktemp("euroc"), seed=0, duration_s=DURATION_S)
+    return synthetic_euroc(tmp_path_factory.mktemp("euroc"), seed=0, duration_s=DURATION_S)
 
 
 @pytest.fixture(scope="module")
-def seq(mav0) -> vio.EurocSequence:
-    return vio.load_euroc(mav0)
+def seq(mav0) -> EurocSequence:
+    return load_euroc(mav0)
 
 
 @pytest.fixture(scope="module")
@@ -141,10 +144,10 @@ def _swap_rows(path: Path) -> None:
     ],
 )
 def test_malformed_input_names_the_file(csv_only, target, damage):
-    assert vio.load_euroc(csv_only).gt_t_ns is not None
+    assert load_euroc(csv_only).gt_t_ns is not None
     damage(csv_only / target)
     with pytest.raises(ValueError, match=str(csv_only / target)):
-        vio.load_euroc(csv_only)
+        load_euroc(csv_only)
 
 
 def test_missing_image_names_the_file(csv_only):
@@ -159,7 +162,7 @@ def test_the_rolling_shutter_compensation_rotates_each_row_to_the_stamp():
     w_y = 2.0  # [rad/s] about the camera's y axis (body = camera here)
     t = np.arange(0, 200_000_000, 1_000_000, dtype=np.int64)  # 1 kHz for 0.2 s [ns]
     fx = 266.0
-    seq = vio.EurocSequence(
+    seq = EurocSequence(
         root=Path("."),
         imu_t_ns=t,
         gyro_radps=np.tile([0.0, w_y, 0.0], (len(t), 1)),

@@ -1071,7 +1071,8 @@ def export(
     calib, images), its IMU, camera and ground truth as EuRoC, all of it as a ROS 2 bag
     (rosbag2 directory, MCAP)."""
     from fwavsim.io import EpisodeError, open_episode
-    from fwavsim.io.export import export_euroc, export_kitti, export_tum, write_atomically
+    from fwavsim.io.euroc import export_euroc
+    from fwavsim.io.export import export_kitti, export_tum, write_atomically
     from fwavsim.io.kitti_object import export_kitti_object
     from fwavsim.io.rosbag import export_rosbag2
 

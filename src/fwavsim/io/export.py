@@ -3,7 +3,8 @@
 * TUM RGB-D trajectory (for ``evo``): ``timestamp tx ty tz qx qy qz qw`` per line, time in
   seconds, the fuselage ground truth (world frame, z up) at every state row.
 * EuRoC/ASL layout (for visual-inertial pipelines: VINS-Fusion, OpenVINS): ``mav0/imu0``,
-  ``mav0/cam0``, ``mav0/state_groundtruth_estimate0`` (:func:`export_euroc`).
+  ``mav0/cam0``, ``mav0/state_groundtruth_estimate0`` (:func:`fwavsim.io.euroc.export_euroc`,
+  beside its reader).
 * KITTI odometry layout (for LiDAR odometry such as KISS-ICP; :func:`export_kitti`), with
   KITTI's meaning: ``sequences/SS/velodyne/NNNNNN.bin`` (float32 x, y, z, intensity: our
   scans as they are, in the LiDAR frame), ``sequences/SS/times.txt`` (each scan's ``t_us``
@@ -27,7 +28,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 from scipy.spatial.transform import Rotation
 
 from fwavsim.io.reader import Episode, EpisodeError
@@ -196,107 +196,3 @@ def _transform(rot: np.ndarray, pos) -> np.ndarray:
     t = np.eye(4)
     t[:3, :3], t[:3, 3] = rot, pos
     return t
-
-
-def _yaml_matrix(m: np.ndarray) -> str:
-    rows = ",\n         ".join(", ".join(f"{v:.9f}" for v in row) for row in m)
-    return f"  cols: 4\n  rows: 4\n  data: [{rows}]"
-
-
-def _kalibr_noise(meta: dict) -> dict[str, float]:
-    """The IMU's continuous-time noise densities and random walks under EuRoC's names
-    (meta.json's ``imu_noise``; for an episode written before it, resolved from the
-    config as the simulator does)."""
-    if meta.get("imu_noise") is not None:
-        return meta["imu_noise"]["kalibr"]
-    from fwavsim.config.schema import ImuConfig
-    from fwavsim.pipeline import imu_noise_summary
-
-    return imu_noise_summary(ImuConfig.model_validate(meta["config"]["sensors"]["imu"]))["kalibr"]
-
-
-def export_euroc(episode: Episode, out_dir: str | Path) -> Path:
-    """Write the IMU, camera and ground truth of ``episode`` in the EuRoC/ASL layout
-    (``mav0/imu0``, ``mav0/cam0``, ``mav0/state_groundtruth_estimate0``, each with
-    ``data.csv`` and ``sensor.yaml``; nanosecond timestamps; the body frame B is the IMU
-    frame; the IMU's noise densities and random walks in ``imu0/sensor.yaml`` as EuRoC
-    gives them; camera images 8-bit grayscale as in EuRoC, stamped at mid-exposure). Returns the ``mav0``
-    directory."""
-    rows = episode.meta.get("rows", {})
-    if "imu" not in rows:
-        raise ValueError(f"{episode.path}: no IMU stream (EuRoC needs imu0)")
-    sensors = episode.meta["config"]["sensors"]
-    imu_cfg = sensors["imu"]
-    mounts = sensor_mounts(episode.meta)
-    t_fi = mounts["imu"]  # IMU in the fuselage frame
-    imu_pos = t_fi[:3, 3]
-    mav = Path(out_dir) / "mav0"
-    imu_dir = mav / "imu0"
-    imu_dir.mkdir(parents=True, exist_ok=True)
-    imu = episode.table("imu")
-    ns = imu["t_us"].astype(np.int64) * 1000
-    cols = ["gx", "gy", "gz", "ax", "ay", "az"]
-    with (imu_dir / "data.csv").open("w") as fh:
-        fh.write(
-            "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
-            "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\n"
-        )
-        for i in range(len(ns)):
-            fh.write(f"{ns[i]}," + ",".join(f"{imu[c][i]:.9g}" for c in cols) + "\n")
-    rate = 1e9 / np.median(np.diff(ns)) if len(ns) > 1 else imu_cfg["rate_hz"]
-    noise = "".join(f"{k}: {v:.6e}\n" for k, v in _kalibr_noise(episode.meta).items())
-    (imu_dir / "sensor.yaml").write_text(
-        f"sensor_type: imu\ncomment: fwavsim IMU, preset {imu_cfg['preset']}\nT_BS:\n"
-        f"{_yaml_matrix(np.eye(4))}\nrate_hz: {rate:g}\n{noise}"
-    )
-    gt_dir = mav / "state_groundtruth_estimate0"
-    gt_dir.mkdir(parents=True, exist_ok=True)
-    with (gt_dir / "data.csv").open("w") as fh:
-        fh.write(
-            "#timestamp,p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],"
-            "q_RS_y [],q_RS_z [],v_RS_R_x [m s^-1],v_RS_R_y [m s^-1],v_RS_R_z [m s^-1],"
-            "b_w_RS_S_x [rad s^-1],b_w_RS_S_y [rad s^-1],b_w_RS_S_z [rad s^-1],"
-            "b_a_RS_S_x [m s^-2],b_a_RS_S_y [m s^-2],b_a_RS_S_z [m s^-2]\n"
-        )
-        for i in range(len(ns)):  # the IMU frame's pose: fuselage pose x mount
-            r = Rotation.from_quat([imu["qx"][i], imu["qy"][i], imu["qz"][i], imu["qw"][i]])
-            p = np.array([imu["px"][i], imu["py"][i], imu["pz"][i]]) + r.apply(imu_pos)
-            q = (r * Rotation.from_matrix(t_fi[:3, :3])).as_quat()  # x, y, z, w
-            w_body = np.array([imu["wx"][i], imu["wy"][i], imu["wz"][i]])
-            v = np.array([imu["vx"][i], imu["vy"][i], imu["vz"][i]]) + r.apply(
-                np.cross(w_body, imu_pos)
-            )
-            bias = [imu[f"bias_{c}"][i] for c in cols]
-            vals = [*p, q[3], q[0], q[1], q[2], *v, *bias]
-            fh.write(f"{ns[i]}," + ",".join(f"{x:.9g}" for x in vals) + "\n")
-    (gt_dir / "sensor.yaml").write_text(
-        "sensor_type: visual-inertial\ncomment: fwavsim ground truth of the IMU frame\n"
-        f"T_BS:\n{_yaml_matrix(np.eye(4))}\n"
-    )
-    if "camera" in rows:
-        cam = sensors["camera"]
-        info = json.loads((episode.path / "camera" / "camera_info.json").read_text())
-        t_bs = np.linalg.inv(t_fi) @ mounts["camera_optical"]
-        cam_dir = mav / "cam0"
-        (cam_dir / "data").mkdir(parents=True, exist_ok=True)
-        index = episode.table("camera")
-        with (cam_dir / "data.csv").open("w") as fh:
-            fh.write("#timestamp [ns],filename\n")
-            # Stamped at the frame's mid-exposure (of its middle band): the time of its
-            # pose, which is what a VIO takes an image's stamp for (the frame's start,
-            # t_us, is up to readout / 2 + exposure / 2 earlier, degrees of wingbeat
-            # rocking).
-            for i, t_us in enumerate(index["t_mid_us"]):
-                stamp = int(t_us) * 1000
-                gray = np.array(Image.fromarray(episode.frame(i)["rgb"]).convert("L"))
-                Image.fromarray(gray).save(cam_dir / "data" / f"{stamp}.png")
-                fh.write(f"{stamp},{stamp}.png\n")
-        k = np.array(info["K"])
-        (cam_dir / "sensor.yaml").write_text(
-            f"sensor_type: camera\ncomment: fwavsim camera, preset {cam['preset']}\nT_BS:\n"
-            f"{_yaml_matrix(t_bs)}\nrate_hz: {info['rate_hz']:g}\n"
-            f"resolution: [{info['width']}, {info['height']}]\ncamera_model: pinhole\n"
-            f"intrinsics: [{k[0, 0]:.6f}, {k[1, 1]:.6f}, {k[0, 2]:.6f}, {k[1, 2]:.6f}]\n"
-            "distortion_model: radial-tangential\ndistortion_coefficients: [0.0, 0.0, 0.0, 0.0]\n"
-        )
-    return mav

@@ -258,12 +258,12 @@ def _vio_estimate(ep: Episode, imu: dict | None, workdir: Path) -> dict:
     instead of the recorded IMU where given."""
     import shutil
 
-    from fwavsim.io.export import export_euroc
+    from fwavsim.io.euroc import export_euroc, load_euroc
     from fwavsim.studies.odometry import vio
 
     mav0 = export_euroc(ep, workdir / "euroc")
     try:
-        seq = vio.load_euroc(mav0)
+        seq = load_euroc(mav0)
         if imu is not None:
             seq = replace(
                 seq,
