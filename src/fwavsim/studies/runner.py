@@ -22,7 +22,7 @@ import os
 import platform
 import re
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -152,15 +152,21 @@ def summarise(rows: list[dict], labels: list[str]) -> list[dict]:
 
 def table_markdown(table: list[dict], labels: list[str], metrics: list[str]) -> str:
     """``table`` as a Markdown table: the labels, runs, and mean ± std of each metric."""
-    head = [*labels, "runs", *metrics]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    rows = []
     for entry in table:
         cells = [str(entry[k]) for k in labels] + [str(entry["runs"])]
         for m in metrics:
             s = entry.get(m)
             cells.append("—" if s is None else f"{s['mean']:.3g} ± {s['std']:.2g}")
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+        rows.append(cells)
+    return "\n".join(markdown_rows([*labels, "runs", *metrics], rows)) + "\n"
+
+
+def markdown_rows(head: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    """The lines of a Markdown table: the ``head`` cells, the rule, then one line per row
+    of cells (the studies' tables)."""
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return lines + ["| " + " | ".join(cells) + " |" for cells in rows]
 
 
 def _write(out_dir: Path, cells: Sequence[Cell], rows: list[dict], table: list[dict]) -> None:
@@ -189,20 +195,21 @@ def _write(out_dir: Path, cells: Sequence[Cell], rows: list[dict], table: list[d
         ("table.md", table_markdown(table, labels, metrics)),
         ("study.json", _json.dumps(study, indent=1)),
     ):
-        write_atomically(
-            out_dir / name, lambda tmp, d=data: _write_text(tmp, d), replaces=lambda p: p.is_file()
-        )
+        write_text(out_dir / name, data)
 
 
-def _write_text(path: Path, text: str) -> Path:
-    path.write_text(text)
-    return path
+def write_file(path: Path, make: Callable[[Path], object]) -> Path:
+    """``make(tmp)`` writes a file, which replaces ``path`` atomically once complete;
+    returns ``path``."""
+    return write_atomically(path, lambda p: (make(p), p)[1], replaces=lambda p: p.is_file())
 
 
-# Shared by the trained studies (segmentation, detection): their files and figures.
-def write_file(path: Path, make: Callable[[Path], object]) -> None:
-    """``make(tmp)`` writes a file, which replaces ``path`` atomically once complete."""
-    write_atomically(path, lambda p: (make(p), p)[1], replaces=lambda p: p.is_file())
+def write_text(path: Path, text: str) -> None:
+    """``text`` into the file ``path``, replacing it atomically (:func:`write_file`)."""
+    write_file(path, lambda p: p.write_text(text))
+
+
+# Shared by the trained studies (segmentation, detection): their loop over the models.
 
 
 # Keys of a trained study's results.json that its run does not set before training: the
@@ -247,8 +254,7 @@ def train_models(
                 write_file(out_dir / pattern.format(name), lambda p, m=model, n=name: draw(p, m, n))
         results["wall_s"] = earlier_s + time.perf_counter() - start
         results["complete"] = name == models[-1]
-        text = _json.dumps(results, indent=1)
-        write_file(out_dir / "results.json", lambda p, t=text: p.write_text(t))
+        write_text(out_dir / "results.json", _json.dumps(results, indent=1))
         write(results)
     return results
 

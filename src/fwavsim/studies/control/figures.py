@@ -25,9 +25,9 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from fwavsim.io.export import write_atomically
 from fwavsim.io.reader import Episode, open_dataset
 from fwavsim.studies.control.study import SUCCESS_MAX_ERROR_M
+from fwavsim.studies.runner import write_file
 from fwavsim.viz.report import PNG_METADATA
 
 DPI = 110
@@ -52,6 +52,7 @@ class _Run:
 
     @property
     def drawn(self) -> bool:
+        """Whether the run has a track to draw (a complete episode with samples)."""
         return self.t_s is not None and len(self.t_s) > 0
 
     @property
@@ -153,11 +154,7 @@ def _track(ep: Episode) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _save(fig: Figure, path: Path) -> Path:
-    def write(tmp: Path) -> Path:
-        fig.savefig(tmp, format="png", dpi=DPI, metadata=PNG_METADATA)
-        return tmp
-
-    return write_atomically(path, write, replaces=lambda p: p.is_file())
+    return write_file(path, lambda p: fig.savefig(p, format="png", dpi=DPI, metadata=PNG_METADATA))
 
 
 def _no_data(ax: Axes, text: str) -> None:

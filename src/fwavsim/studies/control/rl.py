@@ -28,7 +28,7 @@ import numpy as np
 
 from fwavsim.config.schema import FlightEnvConfig
 from fwavsim.control.ppo import MlpPolicy
-from fwavsim.io.export import write_atomically
+from fwavsim.studies.runner import write_file
 from fwavsim.viz.report import PNG_METADATA
 
 # PPO's settings (stable-baselines3 names). A small MLP (64-64 tanh): it flies in an
@@ -70,17 +70,6 @@ def revision() -> str:
     except OSError:
         pass
     return f"fwavsim {fwavsim.__version__}"
-
-
-def _atomic(path: Path, write) -> None:
-    """``write(tmp)`` on a hidden path of the same name, then renamed over ``path``
-    (:func:`fwavsim.io.export.write_atomically`, replacing the earlier file)."""
-
-    def run(tmp: Path) -> Path:
-        write(tmp)
-        return tmp
-
-    write_atomically(path, run, replaces=lambda p: p.is_file())
 
 
 def export_policy(model, vecnormalize, meta: dict) -> MlpPolicy:
@@ -125,7 +114,7 @@ def draw_curve(curve_csv: Path, png: Path) -> None:
     ax.set_ylabel("mean episode return (last 100)")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    _atomic(png, lambda p: fig.savefig(p, format="png", metadata=PNG_METADATA))
+    write_file(png, lambda p: fig.savefig(p, format="png", metadata=PNG_METADATA))
     plt.close(fig)
 
 
@@ -200,7 +189,7 @@ def train_ppo(
         with open(p, "w", newline="") as f:
             csv.writer(f).writerows([CURVE_COLUMNS, *kept])
 
-    _atomic(curve_csv, write_curve)
+    write_file(curve_csv, write_curve)
     wall0 = float(previous.get("wall_s", 0.0))
     started = time.perf_counter()
     meta = {
@@ -219,10 +208,10 @@ def train_ppo(
     def save() -> dict:
         done = int(model.num_timesteps)
         info = {**meta, "env_steps": done, "wall_s": wall0 + time.perf_counter() - started}
-        _atomic(model_path, lambda p: model.save(str(p)))
-        _atomic(norm_path, lambda p: vec.save(str(p)))
+        write_file(model_path, lambda p: model.save(str(p)))
+        write_file(norm_path, lambda p: vec.save(str(p)))
         export_policy(model, vec, info).save(out / "policy.npz")  # atomic itself
-        _atomic(state_path, lambda p: Path(p).write_text(json.dumps(info, indent=2) + "\n"))
+        write_file(state_path, lambda p: Path(p).write_text(json.dumps(info, indent=2) + "\n"))
         draw_curve(curve_csv, out / "curve.png")
         return info
 

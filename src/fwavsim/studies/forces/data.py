@@ -168,6 +168,7 @@ class ForceSet:
 
     @property
     def next(self) -> np.ndarray:
+        """Each sample's successor in its episode (the next index), or -1 for an episode's last."""
         nxt = np.arange(1, len(self.episode) + 1)
         last = np.r_[self.episode[1:] != self.episode[:-1], True]
         nxt[last] = -1
@@ -218,6 +219,7 @@ class WingGeometry:
 
     @classmethod
     def of(cls, vehicle: VehicleConfig, rho: float, gravity: float) -> WingGeometry:
+        """``vehicle``'s wing geometry at air density ``rho`` [kg/m^3] and ``gravity`` [m/s^2]."""
         wing, aero = vehicle.wing, vehicle.aero
         planform = wing_planform(wing)
         alpha = np.linspace(0.0, math.pi / 2, 901)
@@ -299,12 +301,14 @@ class QuasiSteady:
         return basis
 
     def fit(self, x: np.ndarray, y: np.ndarray) -> QuasiSteady:
+        """Fit each target's coefficients to inputs ``x`` (n, 19), targets ``y`` (n, 4); itself."""
         for k, (name, b) in enumerate(zip(TARGETS, self._basis(x), strict=True)):
             coef, *_ = np.linalg.lstsq(b, y[:, k], rcond=None)
             self.coefficients[name] = coef.tolist()
         return self
 
     def predict(self, x: np.ndarray) -> np.ndarray:
+        """The formula's lift and drag (n, 4) over the weight at inputs ``x`` (n, 19)."""
         return np.column_stack(
             [
                 b @ np.asarray(self.coefficients[name])

@@ -55,7 +55,14 @@ from fwavsim.studies.forces.data import (
     outside_envelope,
     r2_rmse,
 )
-from fwavsim.studies.runner import changed_keys, machine_info, median_ms, write_file
+from fwavsim.studies.runner import (
+    changed_keys,
+    machine_info,
+    markdown_rows,
+    median_ms,
+    write_file,
+    write_text,
+)
 
 MODELS = ("pinn", "mlp", "quasi-steady", "residual")
 LABELS = {
@@ -167,9 +174,11 @@ class Surrogate:
         return np.hstack([z, base.astype(np.float32)]), base
 
     def features(self, x: np.ndarray) -> np.ndarray:
+        """The network's inputs at ``x`` (n, 19): standardised (and the formula's, residual)."""
         return self._inputs(x)[0]
 
     def predict(self, x: np.ndarray) -> np.ndarray:
+        """The (n, 4) lift and drag of both wings over the weight at raw inputs ``x`` (n, 19)."""
         import torch
 
         if self.net is None:
@@ -607,8 +616,8 @@ def _range(values: np.ndarray) -> list[float]:
 
 def _write_results(out: Path, results: dict) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    write_file(out / "results.json", lambda p: p.write_text(_json.dumps(results, indent=1)))
-    write_file(out / "table.md", lambda p: p.write_text(table_markdown(results)))
+    write_text(out / "results.json", _json.dumps(results, indent=1))
+    write_text(out / "table.md", table_markdown(results))
 
 
 def table_markdown(results: dict) -> str:
@@ -618,7 +627,7 @@ def table_markdown(results: dict) -> str:
     for t in TEST_SETS:
         head += [f"{t} R² (mean)", *(f"{t} R² {n}" for n in TARGETS), f"{t} RMSE %W"]
     head += ["µs/prediction (batch 1)", "µs/sample (batch 4096)"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    rows = []
     for r in results["models"].values():
         cells = [r["label"], r["rate"]]
         for t in TEST_SETS:
@@ -629,7 +638,8 @@ def table_markdown(results: dict) -> str:
                 f"{100 * s['mean']['rmse']:.1f}",
             ]
         cells += [f"{r['cost']['torch_batch1_us']:.1f}", f"{r['cost']['torch_per_sample_us']:.3f}"]
-        lines.append("| " + " | ".join(cells) + " |")
+        rows.append(cells)
+    lines = markdown_rows(head, rows)
     a = results.get("aliasing") or {}
     k = results["kernel_us"]
     notes = [

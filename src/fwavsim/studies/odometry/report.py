@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fwavsim.studies.runner import write_file
+from fwavsim.studies.runner import markdown_rows, write_file
 
 _ROWS = (
     ("ate_m", "ATE RMSE, SE(3) [m]", "{:.3f}"),
@@ -43,10 +43,7 @@ def _block(results: dict, run: str, paper: dict | None, extra=()) -> list[str]:
     cells = _cells(results)
     head = [f"{c['scene']}, {c['motion']}" for c in cells]
     paper_cols = ["paper, low", "paper, high"] if paper else []
-    lines = [
-        "| metric | " + " | ".join(head + paper_cols) + " |",
-        "|" + "---|" * (1 + len(head) + len(paper_cols)),
-    ]
+    rows = []
     for key, label, fmt in (*_ROWS[:1], *extra, *_ROWS[1:]):
         row = [_stat(c, f"{run}_{key}", fmt) for c in cells]
         if paper:
@@ -54,12 +51,10 @@ def _block(results: dict, run: str, paper: dict | None, extra=()) -> list[str]:
                 f"{paper[m][key][0]} ± {paper[m][key][1]}" if key in paper[m] else "—"
                 for m in ("low", "high")
             ]
-        lines.append(f"| {label} | " + " | ".join(row) + " |")
+        rows.append([label, *row])
     fails = [_failures(results, c, run) for c in cells]
-    lines.append(
-        "| failed (lost, or ATE > 1 m) | " + " | ".join(fails + ["—"] * len(paper_cols)) + " |"
-    )
-    return lines
+    rows.append(["failed (lost, or ATE > 1 m)", *fails, *["—"] * len(paper_cols)])
+    return markdown_rows(["metric", *head, *paper_cols], rows)
 
 
 def _ablations(results: dict) -> list[str]:

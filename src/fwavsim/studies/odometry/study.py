@@ -50,7 +50,7 @@ from fwavsim.io.export import sensor_mounts
 from fwavsim.io.reader import Episode
 from fwavsim.studies.odometry.eval import score, sensor_poses
 from fwavsim.studies.odometry.lidar import LIDAR_PIPELINES, SCENE_SETTINGS
-from fwavsim.studies.runner import Cell, machine_info, run_study, write_file
+from fwavsim.studies.runner import Cell, machine_info, run_study, write_file, write_text
 
 SCENES = ("room", "outdoor")
 PIPELINES = (*LIDAR_PIPELINES, "vio")
@@ -430,7 +430,7 @@ def run_odometry(
         "rows": result.rows,
         "table": result.table,
     }
-    write_file(out / "results.json", lambda p: p.write_text(_json.dumps(results, indent=1)))
-    write_file(out / "table.md", lambda p: p.write_text(odometry_table(results)))
+    write_text(out / "results.json", _json.dumps(results, indent=1))
+    write_text(out / "table.md", odometry_table(results))
     figure9(out, results)
     return results

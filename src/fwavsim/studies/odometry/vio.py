@@ -151,6 +151,7 @@ class _Tracker:
         return und.reshape(-1, 2).astype(float)
 
     def step(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Track into grey ``img``: the live tracks' ids and undistorted coordinates [px]."""
         p = self.p
         h, w = img.shape
         if self.prev is not None and len(self.pts):
@@ -312,12 +313,14 @@ class _Recorder:
         self.ms: list[float] = []
 
     def add(self, t_ns: int, pose: gtsam.Pose3, started: float) -> None:
+        """Record the pose at ``t_ns`` [ns] and the time since ``started`` (perf_counter [s])."""
         self.t.append(int(t_ns))
         self.pos.append(np.asarray(pose.translation(), float))
         self.quat.append(_quat_xyzw(pose.rotation()))
         self.ms.append((time.perf_counter() - started) * 1e3)
 
     def result(self, lost_t: int | None, frames: int) -> VioResult:
+        """The recorded run of ``frames`` camera frames, lost at ``lost_t`` [ns] (None: not)."""
         n = len(self.t)
         return VioResult(
             t_ns=np.asarray(self.t, np.int64),

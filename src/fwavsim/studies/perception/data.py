@@ -25,7 +25,7 @@ from fwavsim import _json
 from fwavsim.config.loader import episode_from_dict
 from fwavsim.config.schema import EpisodeConfig
 from fwavsim.dataset import generate
-from fwavsim.io.export import write_atomically
+from fwavsim.studies.runner import write_text
 
 SPLITS = ("train", "val", "test", "test_shift")
 MAX_EPISODES = 1_000_000  # per split: the distance between the splits' scene seeds
@@ -52,6 +52,7 @@ class Split:
 
     @property
     def scene_seeds(self) -> list[int]:
+        """The scene seed of each of the split's episodes, in order."""
         return [self.scene_seed + i for i in range(self.episodes)]
 
 
@@ -127,12 +128,7 @@ def generate_splits(
             "appearance_seed": split.appearance_seed,
         }
     out_dir.mkdir(parents=True, exist_ok=True)
-    text = _json.dumps(record, indent=1)
-    write_atomically(
-        out_dir / "splits.json",
-        lambda p: (p.write_text(text), p)[1],
-        replaces=lambda p: p.is_file(),
-    )
+    write_text(out_dir / "splits.json", _json.dumps(record, indent=1))
     return record
 
 

@@ -62,17 +62,21 @@ class Grid:
 
     @property
     def nx(self) -> int:
+        """Pillars (voxels) along x."""
         return round((self.hi[0] - self.lo[0]) / self.voxel_m)
 
     @property
     def ny(self) -> int:
+        """Pillars (voxels) along y."""
         return round((self.hi[1] - self.lo[1]) / self.voxel_m)
 
     @property
     def nz(self) -> int:
+        """Voxels along z (SECOND)."""
         return round((self.hi[2] - self.lo[2]) / self.voxel_z_m)
 
     def inside(self, xyz: np.ndarray) -> np.ndarray:
+        """Whether each point of ``xyz`` (..., 3) [m] lies in the detection range."""
         return np.all((xyz >= np.asarray(self.lo)) & (xyz < np.asarray(self.hi)), axis=-1)
 
 
@@ -98,6 +102,7 @@ class PillarEncoder(nn.Module):
         self.norm = nn.BatchNorm1d(channels)
 
     def forward(self, points: list[torch.Tensor]) -> torch.Tensor:
+        """A batch of point clouds' pillar features, a BEV map (batch, channels, ny, nx)."""
         g = self.grid
         p, b = _batch_points(points, g)
         ix = ((p[:, 0] - g.lo[0]) / g.voxel_m).long().clamp(0, g.nx - 1)
@@ -150,6 +155,7 @@ class SparseVoxelEncoder(nn.Module):
         self.channels = 64 * shape[0]
 
     def forward(self, points: list[torch.Tensor]) -> torch.Tensor:
+        """A batch of point clouds' voxel features, height in channels (batch, c, y, x)."""
         g = self.grid
         p, b = _batch_points(points, g)
         ix = ((p[:, 0] - g.lo[0]) / g.voxel_m).long().clamp(0, g.nx - 1)
@@ -205,6 +211,7 @@ class BEVBackbone(nn.Module):
         self.out_channels = 2 * width
 
     def forward(self, x):
+        """The BEV map ``x`` through two stages, upsampled to the first's size, concatenated."""
         a = self.stage1(x)
         b = self.stage2(a)
         return torch.cat([self.up1(a), self.up2(b)[..., : a.shape[2], : a.shape[3]]], 1)
@@ -271,6 +278,7 @@ class AnchorHead(nn.Module):
         )
 
     def forward(self, x):
+        """The anchors' class logits (batch, anchors) and box deltas (batch, anchors, 7)."""
         b = x.shape[0]
         scores = self.cls(x).permute(0, 2, 3, 1).reshape(b, -1)
         deltas = self.box(x).permute(0, 2, 3, 1).reshape(b, -1, 7)
@@ -312,6 +320,7 @@ class AnchorHead(nn.Module):
         return cls_t, care, reg_t, pos
 
     def loss(self, out, targets) -> torch.Tensor:
+        """Focal and smooth-L1 box loss against (boxes (m, 7), classes (m,)) per sample."""
         scores, deltas = out
         total = scores.new_zeros(())
         for i, (boxes, labels) in enumerate(targets):
@@ -366,6 +375,7 @@ class CenterHead(nn.Module):
         nn.init.constant_(self.heat.bias, -2.19)
 
     def forward(self, x):
+        """The class heat maps (batch, classes, ny, nx) and box regressions (batch, 8, ny, nx)."""
         y = self.shared(x)
         return self.heat(y), self.reg(y)
 
@@ -377,6 +387,7 @@ class CenterHead(nn.Module):
         return fx, fy, ix, iy
 
     def loss(self, out, targets) -> torch.Tensor:
+        """Heat-map and L1 box loss against (boxes (m, 7), classes (m,)) per sample."""
         heat, reg = out
         ny, nx = self.grid_shape
         total = heat.new_zeros(())
@@ -418,6 +429,7 @@ class CenterHead(nn.Module):
         return total / len(targets)
 
     def decode(self, out, top: int = 100):
+        """Per sample: boxes (k, 7), scores (k,), classes (k,) of the ``top`` heat-map peaks."""
         heat, reg = out
         results = []
         ny, nx = self.grid_shape
@@ -464,12 +476,15 @@ class Detector(nn.Module):
             self.head = AnchorHead(c, (ny, nx), cell, grid.lo, sizes, z_centres)
 
     def forward(self, points: list[torch.Tensor]):
+        """The head's output for a batch of point clouds ((n, 4) x y z [m] intensity each)."""
         return self.head(self.backbone(self.encoder(points)))
 
     def loss(self, out, targets):
+        """The head's training loss of ``out`` against (boxes, class indices) per sample."""
         return self.head.loss(out, targets)
 
     def decode(self, out):
+        """Per sample: the head's boxes (k, 7) [m, rad], scores (k,) and class indices (k,)."""
         return self.head.decode(out)
 
 

@@ -26,11 +26,9 @@ atomically.
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import math
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -40,16 +38,15 @@ import numpy as np
 from fwavsim.io.export import write_atomically
 from fwavsim.io.kitti_object import VELO_TO_CAM, export_kitti_object
 from fwavsim.io.reader import open_dataset
-from fwavsim.studies.perception.data import read_splits
 from fwavsim.studies.perception.det_eval import Frame, average_precision, iou_matrix
-from fwavsim.studies.runner import (
-    learning_curves,
-    machine_info,
-    median_ms,
-    percent,
-    train_models,
-    write_file,
+from fwavsim.studies.perception.training import (
+    TrainSettings,
+    inference_ms,
+    run_trained,
+    study_splits,
+    train_epochs,
 )
+from fwavsim.studies.runner import markdown_rows, percent
 
 GROUPS = {"Furniture": 0, "Dynamic": 1, "Obstacle": 2}  # KITTI label type -> class index
 GROUP_NAMES = ("furniture", "dynamic", "obstacles")
@@ -60,17 +57,13 @@ PRE_NMS = 1000  # candidates per class and scan, best first, that NMS considers
 
 
 @dataclass(frozen=True)
-class DetSettings:
-    """Training settings: epochs, batch size, learning rate, seed, torch device, CPU
-    threads (0: torch's default), scans per split at most (None: all), the score below
-    which detections are dropped, and the inference timing runs."""
+class DetSettings(TrainSettings):
+    """The detection study's settings: :class:`TrainSettings` (with its own batch size
+    and learning rate), the scans per split at most (None: all), the score below which
+    detections are dropped, and the inference timing runs."""
 
-    epochs: int = 20
     batch_size: int = 4
     lr: float = 2e-3
-    seed: int = 0
-    device: str = "cpu"
-    threads: int = 0
     max_scans: int | None = None
     score_threshold: float = 0.05
     timing_runs: int = 10
@@ -257,26 +250,19 @@ def score(model, frames: list[dict], s: DetSettings) -> dict:
 def train_model(
     name: str, data: dict, grid, s: DetSettings, progress: Callable[[str], None] | None = None
 ):
-    """Train detector ``name`` on ``data["train"]``; keep the checkpoint of best
-    validation mean 3-D AP (the last without a val split); score the test sets. Returns
-    its record and the model."""
+    """Train detector ``name`` on ``data["train"]`` (random flips and turns, gradient
+    norm clipped to 10); keep the checkpoint of best validation mean 3-D AP (the last
+    without a val split); score the test sets. Returns its record and the model."""
     import torch
 
-    from fwavsim.studies.perception.det_models import build
+    from fwavsim.studies.perception.det_models import LABELS, build
 
     torch.manual_seed(s.seed)
     sizes, zs = class_priors(data["train"])
     model = build(name, grid, sizes, zs).to(s.device)
     train = data["train"]
-    opt = torch.optim.AdamW(model.parameters(), lr=s.lr, weight_decay=1e-2)
-    steps = s.epochs * -(-len(train) // s.batch_size)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1))
-    rng = np.random.default_rng(s.seed)
-    curve, best, best_state, best_epoch = [], -1.0, None, 0
-    start = time.perf_counter()
-    for epoch in range(s.epochs):
-        model.train()
-        losses = []
+
+    def batch_losses(rng: np.random.Generator):
         order = rng.permutation(len(train))
         for a in range(0, len(order), s.batch_size):
             pts, targets = [], []
@@ -290,61 +276,44 @@ def train_model(
                         torch.from_numpy(train[i]["labels"][keep]).to(s.device),
                     )
                 )
-            loss = model.loss(model(pts), targets)
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-            opt.step()
-            sched.step()
-            losses.append(loss.item())
-        row = {
-            "epoch": epoch + 1,
-            "train_loss": float(np.mean(losses)),
-            "wall_s": time.perf_counter() - start,
-        }
-        if "val" in data:
-            row["val_mean_ap3d"] = score(model, data["val"], s)["mean_ap3d"]
-        curve.append(row)
-        val = row.get("val_mean_ap3d") or 0.0
-        if "val" not in data or val >= best:  # a tie: the later, more trained epoch
-            best, best_state, best_epoch = val, copy.deepcopy(model.state_dict()), epoch + 1
-        if progress is not None:
-            progress(
-                f"{name}: epoch {epoch + 1}/{s.epochs} loss {row['train_loss']:.3f}"
-                + (f" val AP {val:.3f}" if "val" in data else "")
-            )
-    record = {
-        "curve": curve,
-        "train_s": time.perf_counter() - start,
-        "best_epoch": best_epoch,
-        "anchor_sizes_m": sizes.tolist(),
-        "anchor_z_m": zs.tolist(),
-    }
-    if best_state is not None:
-        model.load_state_dict(best_state)
+            yield model.loss(model(pts), targets)
+
+    def val_mean_ap3d() -> float | None:
+        return score(model, data["val"], s)["mean_ap3d"]
+
+    record = train_epochs(
+        name,
+        model,
+        s,
+        len(train),
+        batch_losses,
+        weight_decay=1e-2,
+        clip_norm=10.0,
+        validate=val_mean_ap3d if "val" in data else None,
+        val_key="val_mean_ap3d",
+        val_note=lambda row: f" val AP {row['val_mean_ap3d'] or 0.0:.3f}",
+        progress=progress,
+    )
+    record.update(anchor_sizes_m=sizes.tolist(), anchor_z_m=zs.tolist())
     for test in TEST_SETS:
         if test in data:
             record[test] = score(model, data[test], s)
     record["params_m"] = sum(p.numel() for p in model.parameters()) / 1e6
     frame = data["test" if "test" in data else "train"][0]
-    # CPU inference, whatever device trained the model; on another device, its time too.
-    cpu = torch.device(s.device).type == "cpu"
-    record["infer_ms"] = _infer_ms(
-        model if cpu else copy.deepcopy(model).cpu(), frame, s.timing_runs, "cpu"
+    record.update(
+        inference_ms(model, lambda m, on: _scan_call(m, frame, on), s.timing_runs, s.device)
     )
-    if not cpu:
-        record["device_ms"] = _infer_ms(model, frame, s.timing_runs, s.device)
+    record["label"] = LABELS[name]
     return record, model
 
 
-def _infer_ms(model, frame: dict, runs: int, device) -> float:
-    """Median time [ms] of one scan through the network and its decoding on ``device``
-    (batch 1, ``runs`` after two warm-up runs)."""
+def _scan_call(model, frame: dict, device: str) -> Callable[[], object]:
+    """One scan through the network and its decoding on ``device`` (batch 1), to time."""
     import torch
 
     model.eval()
     pts = [torch.from_numpy(frame["points"]).to(device)]
-    return median_ms(lambda: model.decode(model(pts)), runs, device)
+    return lambda: model.decode(model(pts))
 
 
 def run_detection(
@@ -359,22 +328,11 @@ def run_detection(
     """The study on the perception dataset ``data_dir``; writes OUT's files and returns
     ``results.json``'s content. ``resume``: keep the models an interrupted run of the same
     study finished (:func:`~fwavsim.studies.runner.train_models`)."""
-    import torch
+    from fwavsim.studies.perception.det_models import MODELS, Grid
 
-    from fwavsim.studies.perception.det_models import LABELS, MODELS, Grid
-
-    unknown = [m for m in models if m not in MODELS]
-    if unknown:
-        raise ValueError(
-            f"unknown model(s) {unknown}: choose from {', '.join(MODELS)}"
-            " (PV-RCNN is not implemented: docs/perception.md)"
-        )
     data_dir, out_dir = Path(data_dir), Path(out_dir)
-    splits = read_splits(data_dir)["splits"]
-    if "train" not in splits:
-        raise ValueError(f"{data_dir}: no train split")
-    if s.threads:
-        torch.set_num_threads(s.threads)
+    note = " (PV-RCNN is not implemented: docs/perception.md)"
+    splits = study_splits(data_dir, models, MODELS, s, note)
     grid = Grid()
     data = {}
     for name in ("train", "val", *TEST_SETS):
@@ -384,45 +342,33 @@ def run_detection(
             data[name] = load_split(
                 data_dir / splits[name]["directory"], out_dir / "kitti" / name, grid, s.max_scans
             )
-    results = {
-        "study": "detection",
-        "data": str(data_dir),
+    facts = {
         "scans": {k: len(v) for k, v in data.items()},
         "objects": {
             k: {n: int(sum((f["labels"] == c).sum() for f in v)) for c, n in enumerate(GROUP_NAMES)}
             for k, v in data.items()
         },
         "grid": asdict(grid),
-        "settings": asdict(s),
-        "models": {},
-        "machine": machine_info(s.device),
     }
-
-    def train(name: str) -> tuple[dict, object]:
-        record, model = train_model(name, data, grid, s, progress)
-        record["label"] = LABELS[name]
-        return record, model
-
-    def write(results: dict) -> None:
-        write_file(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
-        write_file(
-            out_dir / "learning_curves.png",
-            lambda p: learning_curves(
-                p,
-                results,
-                "val_mean_ap3d",
-                "validation mean AP|R40 (3-D IoU 0.5) [%]",
-                "training loss",
-            ),
-        )
-
     bev = (
         ("bev_{}.png", lambda p, m, n: _bev(p, m, data["test"], s, grid, n))
         if "test" in data
         else None
     )
-    train_models(out_dir, results, models, train, bev, write, resume=resume, progress=progress)
-    return results
+    return run_trained(
+        "detection",
+        data_dir,
+        out_dir,
+        facts,
+        s,
+        models,
+        lambda name: train_model(name, data, grid, s, progress),
+        table_markdown,
+        ("val_mean_ap3d", "validation mean AP|R40 (3-D IoU 0.5) [%]", "training loss"),
+        bev,
+        resume=resume,
+        progress=progress,
+    )
 
 
 def table_markdown(results: dict) -> str:
@@ -432,14 +378,15 @@ def table_markdown(results: dict) -> str:
     head = ["model", "params (M)", "CPU ms/scan"]
     for t in tests:
         head += [f"{t} {n}" for n in GROUP_NAMES] + [f"{t} mean", f"{t} BEV mean"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    rows = []
     for r in results["models"].values():
         cells = [r["label"], f"{r['params_m']:.2f}", f"{r['infer_ms']:.0f}"]
         for t in tests:
             m = r[t]
             cells += [percent(m["ap3d"][n]) for n in GROUP_NAMES]
             cells += [percent(m["mean_ap3d"]), percent(m["mean_ap_bev"])]
-        lines.append("| " + " | ".join(cells) + " |")
+        rows.append(cells)
+    lines = markdown_rows(head, rows)
     lines.append("")
     lines.append(
         "AP|R40 at IoU 0.5 [%]; scans: "

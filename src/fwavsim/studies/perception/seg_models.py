@@ -56,6 +56,7 @@ class BasicBlock(nn.Module):
             )
 
     def forward(self, x):
+        """Two 3 x 3 convolutions with batch norm of ``x``, plus its shortcut, through a ReLU."""
         out = F.relu(self.bn1(self.conv1(x)), inplace=True)
         out = self.bn2(self.conv2(out))
         return F.relu(out + (x if self.down is None else self.down(x)), inplace=True)
@@ -90,6 +91,7 @@ class ResNet34Encoder(nn.Module):
         self.stages = nn.ModuleList(stages)
 
     def forward(self, x) -> list[torch.Tensor]:
+        """The stem's and each stage's feature maps of ``x``, finest first."""
         x = self.stem(x)
         feats = [x]
         x = self.pool(x)
@@ -115,6 +117,7 @@ class UNet(nn.Module):
         self.head = nn.Conv2d(widths[-1], n_classes, 3, padding=1)
 
     def forward(self, x):
+        """Class logits (batch, classes, h, w) of images ``x`` (batch, 3, h, w)."""
         f = self.encoder(x)
         skips = [f[3], f[2], f[1], f[0], None]
         y = f[4]
@@ -156,6 +159,7 @@ class ASPP(nn.Module):
         )
 
     def forward(self, x):
+        """The atrous branches and the image pooling of ``x``, concatenated and projected."""
         pooled = F.interpolate(
             self.pool(x), size=x.shape[-2:], mode="bilinear", align_corners=False
         )
@@ -175,6 +179,7 @@ class DeepLabV3Plus(nn.Module):
         self.head = nn.Conv2d(width, n_classes, 1)
 
     def forward(self, x):
+        """Class logits (batch, classes, h, w) of images ``x`` (batch, 3, h, w)."""
         f = self.encoder(x)
         y = F.interpolate(
             self.aspp(f[4]), size=f[1].shape[-2:], mode="bilinear", align_corners=False
@@ -208,6 +213,7 @@ class PSPNet(nn.Module):
         self.head = nn.Conv2d(width, n_classes, 3, padding=1)
 
     def forward(self, x):
+        """Class logits (batch, classes, h, w) of images ``x`` (batch, 3, h, w)."""
         f = self.encoder(x)[-1]
         pyramid = [
             F.interpolate(s(f), size=f.shape[-2:], mode="bilinear", align_corners=False)
@@ -233,6 +239,7 @@ class SegFormer(nn.Module):
         self.net = SegformerForSemanticSegmentation(cfg)
 
     def forward(self, x):
+        """Class logits (batch, classes, h, w) of images ``x`` (batch, 3, h, w), upsampled."""
         logits = self.net(pixel_values=x).logits
         return F.interpolate(logits, size=x.shape[-2:], mode="bilinear", align_corners=False)
 
@@ -246,6 +253,7 @@ class Padded(nn.Module):
         self.model, self.multiple = model, multiple
 
     def forward(self, x):
+        """The model's logits of ``x`` (batch, 3, h, w), padded and cropped back to (h, w)."""
         h, w = x.shape[-2:]
         ph, pw = -h % self.multiple, -w % self.multiple
         if ph or pw:

@@ -19,25 +19,22 @@ prediction), each written atomically.
 
 from __future__ import annotations
 
-import copy
-import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from fwavsim.io.reader import open_dataset
-from fwavsim.studies.perception.data import read_splits
 from fwavsim.studies.perception.seg_eval import SegScores
-from fwavsim.studies.runner import (
-    learning_curves,
-    machine_info,
-    median_ms,
-    percent,
-    train_models,
-    write_file,
+from fwavsim.studies.perception.training import (
+    TrainSettings,
+    inference_ms,
+    run_trained,
+    study_splits,
+    train_epochs,
 )
+from fwavsim.studies.runner import markdown_rows, percent
 from fwavsim.world.semantics import CLASSES
 
 MEAN = np.array([0.485, 0.456, 0.406], np.float32)  # ImageNet statistics, the usual input
@@ -47,17 +44,10 @@ PANEL_IMAGES = 4
 
 
 @dataclass(frozen=True)
-class SegSettings:
-    """Training settings: epochs, batch size, learning rate, seed, torch device and CPU
-    threads (0: torch's default), the images per split at most (None: all), and the
-    inference timing runs."""
+class SegSettings(TrainSettings):
+    """The segmentation study's settings: :class:`TrainSettings`, the images per split at
+    most (None: all), and the inference timing runs."""
 
-    epochs: int = 20
-    batch_size: int = 8
-    lr: float = 1e-3
-    seed: int = 0
-    device: str = "cpu"
-    threads: int = 0
     max_images: int | None = None
     timing_runs: int = 20
 
@@ -117,8 +107,6 @@ def model_cost(model, shape: tuple[int, int], runs: int, device) -> dict:
     """Parameters [M], GFLOPs of one (h, w) = ``shape`` image, and CPU inference time per
     image [ms] (batch 1: the median of ``runs`` after two warm-up runs), on the CPU
     whatever ``device`` trained the model; on another device its time is ``device_ms``."""
-    import copy
-
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -128,12 +116,12 @@ def model_cost(model, shape: tuple[int, int], runs: int, device) -> dict:
     with torch.inference_mode(), FlopCounterMode(display=False) as counter:
         model(x)
     cost["gflops"] = counter.get_total_flops() / 1e9
-    cpu = torch.device(device).type == "cpu"
-    on_cpu, x_cpu = (model, x) if cpu else (copy.deepcopy(model).cpu(), x.cpu())
-    cost["infer_ms"] = median_ms(lambda: on_cpu(x_cpu), runs, "cpu")
-    if not cpu:
-        cost["device_ms"] = median_ms(lambda: model(x), runs, device)
-    return cost
+
+    def image(m, on: str) -> Callable[[], object]:
+        x = torch.zeros(1, 3, *shape, device=on)
+        return lambda: m(x)
+
+    return {**cost, **inference_ms(model, image, runs, device)}
 
 
 def batches(order: np.ndarray, size: int) -> list[np.ndarray]:
@@ -148,65 +136,50 @@ def batches(order: np.ndarray, size: int) -> list[np.ndarray]:
 def train_model(
     name: str, data: dict, s: SegSettings, progress: Callable[[str], None] | None = None
 ) -> dict:
-    """Train model ``name`` on ``data["train"]`` (images, labels), keep the checkpoint of
-    best ``data["val"]`` mIoU (the last one without a val split), score the test sets;
-    returns its record and the trained model."""
+    """Train model ``name`` on ``data["train"]`` (images, labels; cross-entropy, random
+    horizontal flips), keep the checkpoint of best ``data["val"]`` mIoU (the last one
+    without a val split), score the test sets; returns its record and the trained model."""
     import torch
 
-    from fwavsim.studies.perception.seg_models import build
+    from fwavsim.studies.perception.seg_models import LABELS, build
 
     torch.manual_seed(s.seed)
     device = torch.device(s.device)
     model = build(name, len(CLASSES)).to(device)
     images, labels = data["train"]
-    opt = torch.optim.AdamW(model.parameters(), lr=s.lr, weight_decay=1e-4)
-    steps = s.epochs * -(-len(images) // s.batch_size)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1))
     loss_fn = torch.nn.CrossEntropyLoss(ignore_index=0)
-    rng = np.random.default_rng(s.seed)
-    curve, best, best_state, best_epoch = [], -1.0, None, 0
-    start = time.perf_counter()
     if len(images) < 2:
         raise ValueError("the train split needs at least 2 images (batch norm)")
-    for epoch in range(s.epochs):
-        model.train()
-        losses = []
+
+    def batch_losses(rng: np.random.Generator):
         for idx in batches(rng.permutation(len(images)), s.batch_size):
             x, y = images[idx], labels[idx]
             flip = rng.random(len(idx)) < 0.5
             x, y = x.copy(), y.copy()
             x[flip], y[flip] = x[flip, :, ::-1], y[flip, :, ::-1]
             logits = model(_tensor(x).to(device))
-            loss = loss_fn(logits, torch.from_numpy(y.astype(np.int64)).to(device))
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sched.step()
-            losses.append(loss.item())
-        row = {
-            "epoch": epoch + 1,
-            "train_loss": float(np.mean(losses)),
-            "wall_s": time.perf_counter() - start,
-        }
-        if "val" in data:
-            row["val_miou"] = _scores(model, *data["val"], s.batch_size, device)["miou"]
-        curve.append(row)
-        score = row.get("val_miou") or 0.0
-        if "val" not in data or score >= best:  # a tie: the later, more trained epoch
-            best, best_state, best_epoch = score, copy.deepcopy(model.state_dict()), epoch + 1
-        if progress is not None:
-            progress(
-                f"{name}: epoch {epoch + 1}/{s.epochs} loss {row['train_loss']:.3f}"
-                + (f" val mIoU {row['val_miou']:.3f}" if "val" in data else "")
-            )
-    train_s = time.perf_counter() - start
-    if best_state is not None:
-        model.load_state_dict(best_state)
-    record = {"curve": curve, "train_s": train_s, "best_epoch": best_epoch}
+            yield loss_fn(logits, torch.from_numpy(y.astype(np.int64)).to(device))
+
+    def val_miou() -> float | None:
+        return _scores(model, *data["val"], s.batch_size, device)["miou"]
+
+    record = train_epochs(
+        name,
+        model,
+        s,
+        len(images),
+        batch_losses,
+        weight_decay=1e-4,
+        validate=val_miou if "val" in data else None,
+        val_key="val_miou",
+        val_note=lambda row: f" val mIoU {row['val_miou']:.3f}",
+        progress=progress,
+    )
     for test in TEST_SETS:
         if test in data:
             record[test] = _scores(model, *data[test], s.batch_size, device)
     record.update(model_cost(model, images.shape[1:3], s.timing_runs, device))
+    record["label"] = LABELS[name]
     return record, model
 
 
@@ -221,20 +194,12 @@ def run_segmentation(
 ) -> dict:
     """The study: every model of ``models`` on the perception dataset ``data_dir``;
     writes OUT's files and returns ``results.json``'s content. ``resume``: keep the models
-    an interrupted run of the same study finished (:func:`~fwavsim.studies.runner.train_models`)."""
-    import torch
+    an interrupted run of the same study finished
+    (:func:`~fwavsim.studies.runner.train_models`)."""
+    from fwavsim.studies.perception.seg_models import MODELS
 
-    from fwavsim.studies.perception.seg_models import LABELS, MODELS
-
-    unknown = [m for m in models if m not in MODELS]
-    if unknown:
-        raise ValueError(f"unknown model(s) {unknown}: choose from {', '.join(MODELS)}")
     data_dir, out_dir = Path(data_dir), Path(out_dir)
-    splits = read_splits(data_dir)["splits"]
-    if "train" not in splits:
-        raise ValueError(f"{data_dir}: no train split")
-    if s.threads:
-        torch.set_num_threads(s.threads)
+    splits = study_splits(data_dir, models, MODELS, s)
     data, refs = {}, {}
     for name in ("train", "val", *TEST_SETS):
         if name in splits:
@@ -243,35 +208,26 @@ def run_segmentation(
     shape = data["train"][0].shape[1:3]
     if any(d[0].shape[1:3] != shape for d in data.values()):
         raise ValueError(f"{data_dir}: the splits' images differ in size")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    results = {
-        "study": "segmentation",
-        "data": str(data_dir),
+    facts = {
         "images": {k: len(v[0]) for k, v in data.items()},
         "rooms": {k: splits[k]["complete"] for k in data},
         "image_size": [int(shape[1]), int(shape[0])],
-        "settings": asdict(s),
-        "models": {},
-        "machine": machine_info(s.device),
     }
-
-    def train(name: str) -> tuple[dict, object]:
-        record, model = train_model(name, data, s, progress)
-        record["label"] = LABELS[name]
-        return record, model
-
-    def write(results: dict) -> None:
-        write_file(out_dir / "table.md", lambda p: p.write_text(table_markdown(results)))
-        write_file(
-            out_dir / "learning_curves.png",
-            lambda p: learning_curves(
-                p, results, "val_miou", "validation mIoU [%]", "training loss (cross-entropy)"
-            ),
-        )
-
     panel = ("panel_{}.png", lambda p, m, n: _panel(p, m, data, s, n)) if "test" in data else None
-    train_models(out_dir, results, models, train, panel, write, resume=resume, progress=progress)
-    return results
+    return run_trained(
+        "segmentation",
+        data_dir,
+        out_dir,
+        facts,
+        s,
+        models,
+        lambda name: train_model(name, data, s, progress),
+        table_markdown,
+        ("val_miou", "validation mIoU [%]", "training loss (cross-entropy)"),
+        panel,
+        resume=resume,
+        progress=progress,
+    )
 
 
 def table_markdown(results: dict) -> str:
@@ -281,7 +237,7 @@ def table_markdown(results: dict) -> str:
     head = ["model", "params (M)", "GFLOPs", "CPU ms/image"]
     for t in tests:
         head += [f"{t} mIoU", f"{t} pixel acc.", f"{t} mAP"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    rows = []
     for r in results["models"].values():
         cells = [r["label"], f"{r['params_m']:.1f}", f"{r['gflops']:.1f}", f"{r['infer_ms']:.0f}"]
         for t in tests:
@@ -291,7 +247,8 @@ def table_markdown(results: dict) -> str:
                 percent(m.get("pixel_accuracy")),
                 percent(m.get("map")),
             ]
-        lines.append("| " + " | ".join(cells) + " |")
+        rows.append(cells)
+    lines = markdown_rows(head, rows)
     size = "x".join(map(str, results["image_size"]))
     lines.append("")
     lines.append(

@@ -111,6 +111,7 @@ class SubMConv3d(_SparseConvBase):
     the input is."""
 
     def forward(self, x: SparseTensor) -> SparseTensor:
+        """The convolution of ``x`` at its own active sites (the rules cached on ``x``)."""
         key = ("subm", self.kernel)
         pad = (self.kernel // 2,) * 3
         if key not in x.rules:
@@ -133,12 +134,14 @@ class SparseConv3d(_SparseConvBase):
         self.padding = (padding,) * 3 if isinstance(padding, int) else tuple(padding)
 
     def out_shape(self, shape) -> tuple[int, int, int]:
+        """The dense (z, y, x) shape of the output of an input of dense ``shape``."""
         return tuple(
             (n + 2 * p - self.kernel) // s + 1
             for n, s, p in zip(shape, self.stride, self.padding, strict=True)
         )
 
     def forward(self, x: SparseTensor) -> SparseTensor:
+        """The strided convolution of ``x``: active where a kernel window holds an input site."""
         shape = self.out_shape(x.shape)
         c = x.coords
         stride = torch.tensor(self.stride, device=c.device)
@@ -170,4 +173,5 @@ class SparseBatchNormReLU(nn.Module):
         self.bn = nn.BatchNorm1d(c)
 
     def forward(self, x: SparseTensor) -> SparseTensor:
+        """Batch norm and ReLU of ``x``'s features, its sites unchanged."""
         return x.replace(torch.relu(self.bn(x.features)))
