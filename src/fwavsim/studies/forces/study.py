@@ -9,21 +9,21 @@ Models, each trained on the ``dense`` and on the ``50hz`` samples of the trainin
 * ``pinn``: the paper's network. Three fully connected layers of 64 with Swish (SiLU),
   then a physics-informed output layer: each wing's lift is ``E tanh(z_L)`` and its drag
   ``E sigmoid(z_D)``, with ``E`` the wing's force envelope at that sample
-  (:func:`fwavsim.studies.forces_data.envelope`), so ``|L| <= E`` and ``0 <= D <= E``.
+  (:func:`fwavsim.studies.forces.data.envelope`), so ``|L| <= E`` and ``0 <= D <= E``.
   Loss: MSE + 0.1 x constraint violation (:func:`constraint_penalty`: the mean squared
   excess of each wing's ``|(L, D)|`` over ``E``, which the layer alone does not prevent)
   + 0.01 x temporal smoothness (:func:`smoothness_penalty`: the mean squared change of
   the prediction between a sample and its successor in the same episode; each batch is
   128 such pairs).
 * ``mlp``: the same network with a linear output layer and the MSE alone.
-* ``quasi-steady``: :class:`fwavsim.studies.forces_data.QuasiSteady`, least squares.
+* ``quasi-steady``: :class:`fwavsim.studies.forces.data.QuasiSteady`, least squares.
 * ``residual``: the ``mlp`` on the inputs and the formula's prediction, trained on the
   formula's error; it predicts formula + network.
 
 Training: Adam, learning rate 1e-4, batch 256 (the paper's), ``steps`` updates, inputs
 standardised with the training split's statistics; the weights of the best validation MSE
 (checked ``evaluations`` times) are kept. Scores per test split and target: R^2 and RMSE
-over the weight (:func:`fwavsim.studies.forces_data.r2_rmse`), on the ``dense`` test
+over the weight (:func:`fwavsim.studies.forces.data.r2_rmse`), on the ``dense`` test
 samples whatever the training rate. Cost: microseconds per prediction on the CPU (batch 1
 through torch and through NumPy, and per sample in a batch of 4096) against one
 evaluation of our blade-element kernel for both wings (:func:`kernel_cost_us`: compiled,

@@ -28,6 +28,7 @@ registration on one thread.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -137,18 +138,15 @@ def _kiss(ep: Episode, s: LidarSettings, deskew: bool) -> LidarEstimate:
     cfg.registration.max_num_threads = 1
     cfg.adaptive_threshold.initial_threshold = s.initial_threshold_m
     cfg.adaptive_threshold.min_motion_th = s.min_motion_m
-    odometry = KissICP(cfg)
-    times, poses, ms = [], [], []
-    try:
-        for t_us, xyz, offsets in _scans(ep):
-            start = time.perf_counter()
-            odometry.register_frame(xyz, offsets if deskew else np.zeros(0))
-            ms.append(1e3 * (time.perf_counter() - start))
-            times.append(t_us + round(1e6 * offsets.max()) if deskew and len(offsets) else t_us)
-            poses.append(np.array(odometry.last_pose))
-    except Exception as exc:  # a pipeline failure is a result, not a crash of the study
-        return _finish(times, poses, ms, f"{type(exc).__name__}: {exc}", deskew)
-    return _finish(times, poses, ms, None, deskew)
+    return _register_scans(
+        ep,
+        KissICP(cfg),
+        deskew,
+        lambda offsets: offsets if deskew else np.zeros(0),
+        lambda t_us, offsets: (
+            t_us + round(1e6 * offsets.max()) if deskew and len(offsets) else t_us
+        ),
+    )
 
 
 def _genz(ep: Episode, s: LidarSettings, deskew: bool) -> LidarEstimate:
@@ -163,13 +161,32 @@ def _genz(ep: Episode, s: LidarSettings, deskew: bool) -> LidarEstimate:
     cfg.adaptive_threshold.min_motion_th = s.min_motion_m
     odometry = GenZICP(cfg)
     period = _lidar_period_s(ep)
+    return _register_scans(
+        ep,
+        odometry,
+        deskew,
+        lambda offsets: offsets / period if deskew else None,
+        lambda t_us, offsets: t_us + round(0.5e6 * period) if deskew else t_us,
+    )
+
+
+def _register_scans(
+    ep: Episode,
+    odometry,
+    deskew: bool,
+    timing: Callable[[np.ndarray], object],
+    stamp: Callable[[int, np.ndarray], int],
+) -> LidarEstimate:
+    """Every scan of ``ep`` through ``odometry.register_frame(xyz, timing(offsets))``
+    (KISS-ICP, GenZ-ICP), timed [ms]; each pose ``odometry.last_pose`` at ``stamp(t_us,
+    offsets)`` [us]."""
     times, poses, ms = [], [], []
     try:
         for t_us, xyz, offsets in _scans(ep):
             start = time.perf_counter()
-            odometry.register_frame(xyz, offsets / period if deskew else None)
+            odometry.register_frame(xyz, timing(offsets))
             ms.append(1e3 * (time.perf_counter() - start))
-            times.append(t_us + round(0.5e6 * period) if deskew else t_us)
+            times.append(stamp(t_us, offsets))
             poses.append(np.array(odometry.last_pose))
     except Exception as exc:  # a pipeline failure is a result, not a crash of the study
         return _finish(times, poses, ms, f"{type(exc).__name__}: {exc}", deskew)

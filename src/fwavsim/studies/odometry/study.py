@@ -6,13 +6,13 @@ flies a figure-eight 1 m up, in a textured room and outdoors, at two motion leve
 cell flies ``seeds`` episodes. Every flight also records what its motion was
 (:func:`motion_stats`: speeds, body rates, the turbulence), so the levels are numbers.
 
-Pipelines on every flight, each in a process of its own (:mod:`.odometry_lidar`):
+Pipelines on every flight, each in a process of its own (:mod:`.lidar`):
 
 * LiDAR: ``kiss-icp``, ``genz-icp`` and ``rko-lio`` (LiDAR-inertial), on the episode's
   scans with each point's time;
 * visual-inertial: ``vio`` (:mod:`.vio`, GTSAM), on the episode's EuRoC export.
 
-Scored by :mod:`.odometry_eval` (ATE after SE(3) alignment, drift per second of flight,
+Scored by :mod:`.eval` (ATE after SE(3) alignment, drift per second of flight,
 ms per scan or frame, failures counted).
 
 Ablations, on the high-motion cells (what only a simulator can show, on the same flight:

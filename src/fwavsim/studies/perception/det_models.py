@@ -81,7 +81,8 @@ class Grid:
 
 
 def _batch_points(points: list[torch.Tensor], grid: Grid):
-    """Points of a batch inside the grid: (n, 4) x y z intensity and (n,) sample index."""
+    """Points of a batch inside the grid: (n, 4) x y z intensity, (n,) sample index, and
+    the (n,) x and y indices of their pillars."""
     kept, index = [], []
     dev = points[0].device
     lo, hi = torch.tensor(grid.lo, device=dev), torch.tensor(grid.hi, device=dev)
@@ -89,7 +90,10 @@ def _batch_points(points: list[torch.Tensor], grid: Grid):
         p = p[((p[:, :3] >= lo) & (p[:, :3] < hi)).all(1)]
         kept.append(p)
         index.append(torch.full((len(p),), b, dtype=torch.long, device=dev))
-    return torch.cat(kept), torch.cat(index)
+    p = torch.cat(kept)
+    ix = ((p[:, 0] - grid.lo[0]) / grid.voxel_m).long().clamp(0, grid.nx - 1)
+    iy = ((p[:, 1] - grid.lo[1]) / grid.voxel_m).long().clamp(0, grid.ny - 1)
+    return p, torch.cat(index), ix, iy
 
 
 class PillarEncoder(nn.Module):
@@ -104,9 +108,7 @@ class PillarEncoder(nn.Module):
     def forward(self, points: list[torch.Tensor]) -> torch.Tensor:
         """A batch of point clouds' pillar features, a BEV map (batch, channels, ny, nx)."""
         g = self.grid
-        p, b = _batch_points(points, g)
-        ix = ((p[:, 0] - g.lo[0]) / g.voxel_m).long().clamp(0, g.nx - 1)
-        iy = ((p[:, 1] - g.lo[1]) / g.voxel_m).long().clamp(0, g.ny - 1)
+        p, b, ix, iy = _batch_points(points, g)
         key = (b * g.ny + iy) * g.nx + ix
         uniq, inv = torch.unique(key, return_inverse=True)
         count = p.new_zeros(len(uniq)).index_add_(0, inv, p.new_ones(len(p)))
@@ -157,9 +159,7 @@ class SparseVoxelEncoder(nn.Module):
     def forward(self, points: list[torch.Tensor]) -> torch.Tensor:
         """A batch of point clouds' voxel features, height in channels (batch, c, y, x)."""
         g = self.grid
-        p, b = _batch_points(points, g)
-        ix = ((p[:, 0] - g.lo[0]) / g.voxel_m).long().clamp(0, g.nx - 1)
-        iy = ((p[:, 1] - g.lo[1]) / g.voxel_m).long().clamp(0, g.ny - 1)
+        p, b, ix, iy = _batch_points(points, g)
         iz = ((p[:, 2] - g.lo[2]) / g.voxel_z_m).long().clamp(0, g.nz - 1)
         key = ((b * g.nz + iz) * g.ny + iy) * g.nx + ix
         uniq, inv = torch.unique(key, return_inverse=True)

@@ -11,9 +11,9 @@ Classes: the label types ``Furniture``, ``Dynamic`` and ``Obstacle`` (our semant
 classes of those names) are the groups furniture, dynamic objects and obstacles; walls,
 ceilings, floors, vegetation and distractors are not detection targets. Every object with
 LiDAR points in a scan is labelled, and boxes whose centre lies outside the detection
-range (:class:`~fwavsim.studies.det_models.Grid`) are left out of training and scoring.
+range (:class:`~fwavsim.studies.perception.det_models.Grid`) are left out of training and scoring.
 
-Each model of :data:`~fwavsim.studies.det_models.MODELS` is trained from scratch (AdamW,
+Each model of :data:`~fwavsim.studies.perception.det_models.MODELS` is trained from scratch (AdamW,
 cosine schedule, random flips about x and turns of up to 45 deg about z from the seed),
 the checkpoint of best validation mean AP kept, and scored on ``test`` and
 ``test_shift``: AP|R40 at 3-D IoU 0.5 per class and their mean, and BEV AP at 0.5

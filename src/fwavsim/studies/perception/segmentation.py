@@ -1,12 +1,12 @@
 """The segmentation study (the seed paper's Table I): ``fwavsim study segmentation``.
 
-Each model of :data:`fwavsim.studies.seg_models.MODELS` is trained from scratch on the
-camera frames of a perception dataset's ``train`` split (``fwavsim dataset perception``),
-the checkpoint of best validation mIoU kept, and scored on ``test`` (unseen rooms) and
-``test_shift`` (the same rooms in a held-out texture family): per-class IoU, mIoU, pixel
-accuracy and mAP (:mod:`fwavsim.studies.perception.seg_eval`), parameters, GFLOPs at the data's image
-size (``torch.utils.flop_counter``: one multiply-add counts 2) and CPU inference time per
-image (batch 1, the median of timed runs after warm-up).
+Each model of :data:`fwavsim.studies.perception.seg_models.MODELS` is trained from scratch
+on the camera frames of a perception dataset's ``train`` split (``fwavsim dataset
+perception``), the checkpoint of best validation mIoU kept, and scored on ``test`` (unseen
+rooms) and ``test_shift`` (the same rooms in a held-out texture family): per-class IoU,
+mIoU, pixel accuracy and mAP (:mod:`fwavsim.studies.perception.seg_eval`), parameters,
+GFLOPs at the data's image size (``torch.utils.flop_counter``: one multiply-add counts 2)
+and CPU inference time per image (batch 1, the median of timed runs after warm-up).
 
 Training: AdamW (lr, weight decay 1e-4) with a cosine schedule, cross-entropy ignoring
 class 0, random horizontal flips; the order of images and flips comes from the seed, and
