@@ -25,10 +25,10 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from fwavsim.io.export import write_atomically
 from fwavsim.io.png import PNG_METADATA
 from fwavsim.io.reader import Episode, open_dataset
 from fwavsim.studies.control.study import SUCCESS_MAX_ERROR_M
+from fwavsim.studies.runner import write_file
 
 DPI = 110
 PATHS_SIZE_IN = (8.0, 5.0)  # figure sizes [in]: 880 x 550 px at DPI
@@ -52,6 +52,7 @@ class _Run:
 
     @property
     def drawn(self) -> bool:
+        """Whether the run has a track to draw (a complete episode with samples)."""
         return self.t_s is not None and len(self.t_s) > 0
 
     @property
@@ -153,11 +154,7 @@ def _track(ep: Episode) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _save(fig: Figure, path: Path) -> Path:
-    def write(tmp: Path) -> Path:
-        fig.savefig(tmp, format="png", dpi=DPI, metadata=PNG_METADATA)
-        return tmp
-
-    return write_atomically(path, write, replaces=lambda p: p.is_file())
+    return write_file(path, lambda p: fig.savefig(p, format="png", dpi=DPI, metadata=PNG_METADATA))
 
 
 def _no_data(ax: Axes, text: str) -> None:

@@ -9,21 +9,21 @@ Models, each trained on the ``dense`` and on the ``50hz`` samples of the trainin
 * ``pinn``: the paper's network. Three fully connected layers of 64 with Swish (SiLU),
   then a physics-informed output layer: each wing's lift is ``E tanh(z_L)`` and its drag
   ``E sigmoid(z_D)``, with ``E`` the wing's force envelope at that sample
-  (:func:`fwavsim.studies.forces_data.envelope`), so ``|L| <= E`` and ``0 <= D <= E``.
+  (:func:`fwavsim.studies.forces.data.envelope`), so ``|L| <= E`` and ``0 <= D <= E``.
   Loss: MSE + 0.1 x constraint violation (:func:`constraint_penalty`: the mean squared
   excess of each wing's ``|(L, D)|`` over ``E``, which the layer alone does not prevent)
   + 0.01 x temporal smoothness (:func:`smoothness_penalty`: the mean squared change of
   the prediction between a sample and its successor in the same episode; each batch is
   128 such pairs).
 * ``mlp``: the same network with a linear output layer and the MSE alone.
-* ``quasi-steady``: :class:`fwavsim.studies.forces_data.QuasiSteady`, least squares.
+* ``quasi-steady``: :class:`fwavsim.studies.forces.data.QuasiSteady`, least squares.
 * ``residual``: the ``mlp`` on the inputs and the formula's prediction, trained on the
   formula's error; it predicts formula + network.
 
 Training: Adam, learning rate 1e-4, batch 256 (the paper's), ``steps`` updates, inputs
 standardised with the training split's statistics; the weights of the best validation MSE
 (checked ``evaluations`` times) are kept. Scores per test split and target: R^2 and RMSE
-over the weight (:func:`fwavsim.studies.forces_data.r2_rmse`), on the ``dense`` test
+over the weight (:func:`fwavsim.studies.forces.data.r2_rmse`), on the ``dense`` test
 samples whatever the training rate. Cost: microseconds per prediction on the CPU (batch 1
 through torch and through NumPy, and per sample in a batch of 4096) against one
 evaluation of our blade-element kernel for both wings (:func:`kernel_cost_us`: compiled,
@@ -55,7 +55,14 @@ from fwavsim.studies.forces.data import (
     outside_envelope,
     r2_rmse,
 )
-from fwavsim.studies.runner import changed_keys, machine_info, median_ms, write_file
+from fwavsim.studies.runner import (
+    changed_keys,
+    machine_info,
+    markdown_rows,
+    median_ms,
+    write_file,
+    write_text,
+)
 
 MODELS = ("pinn", "mlp", "quasi-steady", "residual")
 LABELS = {
@@ -167,9 +174,11 @@ class Surrogate:
         return np.hstack([z, base.astype(np.float32)]), base
 
     def features(self, x: np.ndarray) -> np.ndarray:
+        """The network's inputs at ``x`` (n, 19): standardised (and the formula's, residual)."""
         return self._inputs(x)[0]
 
     def predict(self, x: np.ndarray) -> np.ndarray:
+        """The (n, 4) lift and drag of both wings over the weight at raw inputs ``x`` (n, 19)."""
         import torch
 
         if self.net is None:
@@ -607,8 +616,8 @@ def _range(values: np.ndarray) -> list[float]:
 
 def _write_results(out: Path, results: dict) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    write_file(out / "results.json", lambda p: p.write_text(_json.dumps(results, indent=1)))
-    write_file(out / "table.md", lambda p: p.write_text(table_markdown(results)))
+    write_text(out / "results.json", _json.dumps(results, indent=1))
+    write_text(out / "table.md", table_markdown(results))
 
 
 def table_markdown(results: dict) -> str:
@@ -618,7 +627,7 @@ def table_markdown(results: dict) -> str:
     for t in TEST_SETS:
         head += [f"{t} R² (mean)", *(f"{t} R² {n}" for n in TARGETS), f"{t} RMSE %W"]
     head += ["µs/prediction (batch 1)", "µs/sample (batch 4096)"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    rows = []
     for r in results["models"].values():
         cells = [r["label"], r["rate"]]
         for t in TEST_SETS:
@@ -629,7 +638,8 @@ def table_markdown(results: dict) -> str:
                 f"{100 * s['mean']['rmse']:.1f}",
             ]
         cells += [f"{r['cost']['torch_batch1_us']:.1f}", f"{r['cost']['torch_per_sample_us']:.3f}"]
-        lines.append("| " + " | ".join(cells) + " |")
+        rows.append(cells)
+    lines = markdown_rows(head, rows)
     a = results.get("aliasing") or {}
     k = results["kernel_us"]
     notes = [

@@ -6,13 +6,13 @@ flies a figure-eight 1 m up, in a textured room and outdoors, at two motion leve
 cell flies ``seeds`` episodes. Every flight also records what its motion was
 (:func:`motion_stats`: speeds, body rates, the turbulence), so the levels are numbers.
 
-Pipelines on every flight, each in a process of its own (:mod:`.odometry_lidar`):
+Pipelines on every flight, each in a process of its own (:mod:`.lidar`):
 
 * LiDAR: ``kiss-icp``, ``genz-icp`` and ``rko-lio`` (LiDAR-inertial), on the episode's
   scans with each point's time;
 * visual-inertial: ``vio`` (:mod:`.vio`, GTSAM), on the episode's EuRoC export.
 
-Scored by :mod:`.odometry_eval` (ATE after SE(3) alignment, drift per second of flight,
+Scored by :mod:`.eval` (ATE after SE(3) alignment, drift per second of flight,
 ms per scan or frame, failures counted).
 
 Ablations, on the high-motion cells (what only a simulator can show, on the same flight:
@@ -50,7 +50,7 @@ from fwavsim.io.export import sensor_mounts
 from fwavsim.io.reader import Episode
 from fwavsim.studies.odometry.eval import score, sensor_poses
 from fwavsim.studies.odometry.lidar import LIDAR_PIPELINES, SCENE_SETTINGS
-from fwavsim.studies.runner import Cell, machine_info, run_study, write_file
+from fwavsim.studies.runner import Cell, machine_info, run_study, write_file, write_text
 
 SCENES = ("room", "outdoor")
 PIPELINES = (*LIDAR_PIPELINES, "vio")
@@ -258,12 +258,12 @@ def _vio_estimate(ep: Episode, imu: dict | None, workdir: Path) -> dict:
     instead of the recorded IMU where given."""
     import shutil
 
-    from fwavsim.io.export import export_euroc
+    from fwavsim.io.euroc import export_euroc, load_euroc
     from fwavsim.studies.odometry import vio
 
     mav0 = export_euroc(ep, workdir / "euroc")
     try:
-        seq = vio.load_euroc(mav0)
+        seq = load_euroc(mav0)
         if imu is not None:
             seq = replace(
                 seq,
@@ -430,7 +430,7 @@ def run_odometry(
         "rows": result.rows,
         "table": result.table,
     }
-    write_file(out / "results.json", lambda p: p.write_text(_json.dumps(results, indent=1)))
-    write_file(out / "table.md", lambda p: p.write_text(odometry_table(results)))
+    write_text(out / "results.json", _json.dumps(results, indent=1))
+    write_text(out / "table.md", odometry_table(results))
     figure9(out, results)
     return results
