@@ -6,6 +6,7 @@ import pytest
 
 from fwavsim.control.controller_template import PositionPD
 from fwavsim.control.reference_template import CircleReference
+from fwavsim.io.sink_template import NpzSink
 from fwavsim.io.sinks import MemorySink
 from fwavsim.pipeline import build_episode
 from fwavsim.sensors.base import Sensor
@@ -41,7 +42,7 @@ def test_the_gust_is_uniform_and_samples_many_times_alike():
         np.testing.assert_array_equal(many[k], gust.sample(np.zeros((1, 3)), t)[0])
 
 
-def test_every_template_flies_in_one_episode():
+def test_every_template_flies_in_one_episode(tmp_path):
     cfg = short_episode(
         duration_s=0.4,
         controller={"type": "custom", "factory": "fwavsim.control.controller_template:make"},
@@ -51,9 +52,17 @@ def test_every_template_flies_in_one_episode():
     baro = Barometer(cfg.sim.dt_s, np.random.default_rng(7))
     assert isinstance(baro, Sensor)
     reference = CircleReference(centre_m=(0.0, 0.0, 1.0), radius_m=0.05, speed_m_s=0.05)
-    sink = MemorySink()
-    summary = run_episode(cfg, setup.sim, setup.controller, reference, [sink], sensors=[baro])
+    sink, npz = MemorySink(), NpzSink(tmp_path / "episode.npz")
+    summary = run_episode(cfg, setup.sim, setup.controller, reference, [sink, npz], sensors=[baro])
     assert summary.termination_reason == "duration"
+    npz.close({"termination": summary.termination_reason})
+    saved = np.load(tmp_path / "episode.npz")
+    for stream in ("baro", "state", "control"):
+        t_us, rows = sink.table(stream)
+        np.testing.assert_array_equal(saved[f"{stream}/t_us"], t_us)
+        for j, column in enumerate(sink.columns[stream][1:]):
+            np.testing.assert_array_equal(saved[f"{stream}/{column}"], rows[:, j])
+    assert '"termination": "duration"' in str(saved["meta"])
     t_us, rows = sink.table("baro")
     assert len(t_us) == pytest.approx(0.4 * 50, abs=1) and np.all(np.diff(t_us) == 20_000)
     error = rows[:, 0] - rows[:, 1]

@@ -4,7 +4,9 @@ Adding a controller: a class with ``rate_hz`` and
 ``update(t_s, state, reference) -> WingbeatCommand``; the episode runner calls it every
 ``1 / rate_hz`` seconds of simulated time with the true fuselage state
 (:class:`fwavsim.sim.simulator.VehicleState`) and the reference sample at that time.
-:class:`fwavsim.control.hover.OpenLoop` is the smallest complete example.
+:class:`fwavsim.control.hover.OpenLoop` is the smallest complete example;
+:mod:`fwavsim.control.controller_template` and :mod:`fwavsim.control.reference_template`
+are templates to copy.
 """
 
 from __future__ import annotations

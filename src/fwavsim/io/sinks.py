@@ -6,7 +6,7 @@ integer microseconds), ``write(name, t_us, rows)`` with an int64 array and a flo
 over besides its rows (:mod:`fwavsim.sensors.samples`: a camera frame, a LiDAR scan; in
 the order made), ``close(meta)`` once at the end (``abort()`` instead when the run
 failed). Adding a sink: implement these five; :class:`MemorySink` is the smallest
-example.
+example, :mod:`fwavsim.io.sink_template` a template to copy.
 
 :class:`EpisodeDirectorySink` writes one episode directory: ``<stream>.csv`` and
 ``<stream>.parquet`` per stream, each sample's files (:mod:`fwavsim.io.encode`), the

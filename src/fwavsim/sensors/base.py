@@ -15,7 +15,8 @@ encode into files or publish) through ``pop_samples() -> [sample]``, called afte
 
 Adding a sensor: implement ``name``, ``columns``, ``clock``, ``reset()`` and
 ``sample(sim) -> (len(columns),) float64``; :class:`fwavsim.sensors.imu.ImuSensor` is a
-complete example, ``examples/extend.py`` a small one.
+complete example, ``examples/extend.py`` a small one,
+:mod:`fwavsim.sensors.sensor_template` a template to copy.
 """
 
 from __future__ import annotations

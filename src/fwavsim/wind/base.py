@@ -12,7 +12,8 @@ component, [m/s]) as ``turbulence_sigma_m_s``; fields without it count as 0
 take a ``numpy.random.Generator`` in their constructor; they never use global state. A
 field with a time state (a filtered time series) offers ``rewind()``, back to t = 0 and
 the same series, which ``Simulator.reset`` calls.
-See :class:`ConstantWind` for the smallest complete example.
+See :class:`ConstantWind` for the smallest complete example, and
+:mod:`fwavsim.wind.wind_template` for a template to copy.
 """
 
 from __future__ import annotations
