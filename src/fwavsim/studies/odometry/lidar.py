@@ -157,8 +157,9 @@ def _genz(ep: Episode, s: LidarSettings, deskew: bool) -> LidarEstimate:
     cfg.data.deskew, cfg.data.min_range, cfg.data.max_range = deskew, s.min_range_m, s.max_range_m
     cfg.mapping.voxel_size = s.genz_voxel_m
     cfg.mapping.desired_num_voxelized_points = s.genz_points
-    # One thread, as for the other pipelines: its default (0, TBB's choice) made its
-    # registration's sums, and so its poses, differ between two runs of one seed.
+    # One thread, as for the other pipelines (its default, 0, is TBB's choice): the runtime
+    # is of one thread. Its poses still differ between two runs of one seed by ~5e-15 m
+    # (measured with one thread and with TBB's choice alike): GenZ-ICP's own, not ours.
     cfg.registration.max_num_threads = 1
     cfg.adaptive_threshold.initial_threshold = s.initial_threshold_m
     cfg.adaptive_threshold.min_motion_th = s.min_motion_m
