@@ -222,9 +222,12 @@ class Dataset:
         return len(self.entries)
 
     def episode(self, k: int) -> Episode:
+        """The ``k``-th complete episode of the manifest, opened as an :class:`Episode`."""
         return Episode(self.path / self.entries[k]["directory"])
 
     def verify(self) -> None:
+        """Check every file of every complete episode against the manifest's size and SHA-256:
+        raise EpisodeError naming the first missing or differing file."""
         for e in self.entries:
             directory = self.path / e["directory"]
             found = file_table(directory) if directory.is_dir() else {}
@@ -239,8 +242,10 @@ class Dataset:
 
 
 def open_episode(path: str | Path) -> Episode:
+    """The episode directory ``path`` as an :class:`Episode` (EpisodeError if incomplete)."""
     return Episode(path)
 
 
 def open_dataset(path: str | Path) -> Dataset:
+    """The dataset directory ``path`` (with its manifest.json) as a :class:`Dataset`."""
     return Dataset(path)

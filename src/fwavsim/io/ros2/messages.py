@@ -477,10 +477,12 @@ class Messages:
 
     # ---------------------------------------------------------------- basics
     def stamp(self, t_us: int):
+        """The ``builtin_interfaces/Time`` of sim time ``t_us`` [us]: ``start_epoch_s`` plus it."""
         t = self.epoch_us + int(t_us)
         return T["builtin_interfaces/msg/Time"](sec=t // 1_000_000, nanosec=t % 1_000_000 * 1000)
 
     def header(self, t_us: int, frame: str):
+        """A ``std_msgs/Header`` stamped at sim time ``t_us`` [us] (:meth:`stamp`) in ``frame``."""
         return T["std_msgs/msg/Header"](stamp=self.stamp(t_us), frame_id=frame)
 
     def stamp_us(self, stamp) -> int:
@@ -502,9 +504,12 @@ class Messages:
 
     # ---------------------------------------------------------------- builders
     def clock(self, t_us: int) -> list:
+        """/clock at sim time ``t_us`` [us]: [(topic, message)]."""
         return [("/clock", T["rosgraph_msgs/msg/Clock"](clock=self.stamp(t_us)))]
 
     def static_tf(self, t_us: int) -> list:
+        """/tf_static stamped at ``t_us`` [us]: the identity ``map -> odom`` and each sensor
+        mount in ``base_link`` (FLU) [m] (:func:`fwavsim.io.export.sensor_mounts`)."""
         transforms = [self._tf(t_us, "map", "odom", (0, 0, 0), (1, 0, 0, 0))]
         transforms += [
             self._tf(t_us, "base_link", name, m[:3, 3], _wxyz(m[:3, :3]))
@@ -626,6 +631,8 @@ class Messages:
 
     # ---------------------------------------------------------------- one message
     def imu(self, t_us: int, s: dict[str, np.ndarray], i: int) -> list:
+        """/imu of IMU row ``i`` of columns ``s``: rate [rad/s] and specific force [m/s^2] in
+        the ``imu`` frame, no orientation (REP-145), white-noise covariances."""
         gyro_cov, acc_cov = self.imu_cov
         return [
             (
