@@ -61,10 +61,12 @@ class Texture:
     tile_m: float
 
     def record(self) -> dict:
+        """The texture as its ``scene.json`` record (a plain dict of its fields)."""
         return asdict(self)
 
     @classmethod
     def from_record(cls, r: dict) -> Texture:
+        """The texture of a :meth:`record` dict (as read back from ``scene.json``)."""
         return cls(
             r["family"],
             tuple(r["rgb1"]),
@@ -86,6 +88,7 @@ class Light:
     rgb: tuple[float, float, float]
 
     def record(self) -> dict:
+        """The light as its ``scene.json`` record: ``kind``, ``pos`` (world, z up) [m], ``rgb``."""
         return asdict(self)
 
 
@@ -105,6 +108,8 @@ class Appearance:
     seed: int = 0
 
     def record(self) -> dict:
+        """The appearance as its ``scene.json`` record (textures keyed by instance id as a
+        string); :meth:`from_record` reads it back."""
         return {
             "families": list(self.families),
             "seed": self.seed,
@@ -118,6 +123,7 @@ class Appearance:
 
     @classmethod
     def from_record(cls, r: dict) -> Appearance:
+        """The appearance of a :meth:`record` dict (as read back from ``scene.json``)."""
         return cls(
             families=tuple(r["families"]),
             seed=r["seed"],

@@ -143,6 +143,9 @@ class SceneModel:
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel, scene: Scene) -> SceneModel:
+        """The :class:`SceneModel` of ``scene`` in ``model`` (compiled from a spec that
+        :func:`add_scene` gave ``scene``): its bodies and geoms found by name, each geom's
+        instance, class and reflectivity; the ``ground`` geom gets class 1 (structure)."""
         inst = np.zeros(model.ngeom, dtype=np.int32)
         klass = np.zeros(model.ngeom, dtype=np.int32)
         refl = np.full(model.ngeom, GROUND_REFLECTIVITY)

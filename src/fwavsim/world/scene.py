@@ -105,6 +105,7 @@ class Path:
 
     @classmethod
     def from_record(cls, record: dict) -> Path:
+        """The path back from :meth:`record`."""
         waypoints = record["waypoints_m"]
         return cls(
             waypoints=None if waypoints is None else np.array(waypoints, float),
@@ -158,6 +159,7 @@ class SceneObject:
 
     @property
     def class_id(self) -> int:
+        """The semantic class id of ``class_name`` (:data:`fwavsim.world.semantics.CLASSES`)."""
         return CLASS_BY_NAME[self.class_name].id
 
     def pose_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -277,6 +279,7 @@ class Scene:
 
     @property
     def dynamic(self) -> list[SceneObject]:
+        """The moving objects (those with a path), in instance order."""
         return [o for o in self.objects if o.path is not None]
 
 
@@ -303,6 +306,7 @@ def _rgba(rng: np.random.Generator, base, spread: float = 0.08):
 
 
 def table(rng) -> list[Part]:
+    """A table's parts: a top 0.8-1.6 m (x) by 0.6-0.9 m (y), 0.70-0.78 m high, on four legs."""
     w, d, h = rng.uniform(0.8, 1.6), rng.uniform(0.6, 0.9), rng.uniform(0.7, 0.78)
     wood = _rgba(rng, (0.55, 0.38, 0.22))
     top = 0.02
@@ -320,6 +324,8 @@ def table(rng) -> list[Part]:
 
 
 def chair(rng) -> list[Part]:
+    """A chair's parts: a square seat 0.40-0.48 m wide, 0.43-0.47 m high, on four legs,
+    and a 0.44 m back at its -x edge."""
     s, h = rng.uniform(0.4, 0.48), rng.uniform(0.43, 0.47)
     c = _rgba(rng, (0.3, 0.3, 0.35))
     legs = [
@@ -332,6 +338,8 @@ def chair(rng) -> list[Part]:
 
 
 def shelf(rng) -> list[Part]:
+    """A bookshelf's parts: 0.8-1.2 m (x) by 0.3-0.4 m (y), 1.5-2.0 m high; two sides, five
+    boards and a back panel at its -y face."""
     w, d, h = rng.uniform(0.8, 1.2), rng.uniform(0.3, 0.4), rng.uniform(1.5, 2.0)
     c = _rgba(rng, (0.7, 0.68, 0.6))
     sides = [
@@ -344,6 +352,8 @@ def shelf(rng) -> list[Part]:
 
 
 def sofa(rng) -> list[Part]:
+    """A sofa's parts: a seat 1.6-2.2 m (x) by 0.80-0.95 m (y), 0.42 m high, a back at its -y
+    edge (to 0.82 m) and two armrests."""
     w, d = rng.uniform(1.6, 2.2), rng.uniform(0.8, 0.95)
     c = _rgba(rng, (0.35, 0.4, 0.55))
     return [
@@ -354,6 +364,7 @@ def sofa(rng) -> list[Part]:
 
 
 def cabinet(rng) -> list[Part]:
+    """A cabinet: one box 0.5-1.0 m (x) by 0.4-0.6 m (y), 0.8-1.2 m high."""
     w, d, h = rng.uniform(0.5, 1.0), rng.uniform(0.4, 0.6), rng.uniform(0.8, 1.2)
     return [Part(BOX, (w / 2, d / 2, h / 2), (0, 0, h / 2), rgba=_rgba(rng, (0.82, 0.8, 0.75)))]
 
@@ -362,16 +373,19 @@ FURNITURE = {"table": table, "chair": chair, "shelf": shelf, "sofa": sofa, "cabi
 
 
 def pillar(rng, height) -> list[Part]:
+    """A pillar: a cylinder of radius 0.12-0.25 m from the floor to ``height`` [m] (the ceiling)."""
     r = rng.uniform(0.12, 0.25)
     return [Part(CYLINDER, (r, height / 2), (0, 0, height / 2), rgba=_rgba(rng, (0.8, 0.8, 0.78)))]
 
 
 def crate(rng, height) -> list[Part]:
+    """A crate: a cube of edge 0.25-0.6 m on the floor (``height`` is not used)."""
     a = rng.uniform(0.25, 0.6)
     return [Part(BOX, (a / 2, a / 2, a / 2), (0, 0, a / 2), rgba=_rgba(rng, (0.72, 0.55, 0.3)))]
 
 
 def pole(rng, height) -> list[Part]:
+    """A pole: a cylinder of radius 0.025 m, 1.2-2.5 m high (at most ``height`` [m])."""
     h = min(height, rng.uniform(1.2, 2.5))
     return [Part(CYLINDER, (0.025, h / 2), (0, 0, h / 2), rgba=_rgba(rng, (0.4, 0.4, 0.42)))]
 
@@ -389,6 +403,8 @@ OBSTACLES = {"pillar": pillar, "box": crate, "pole": pole, "lamp": lamp}
 
 
 def person(rng) -> list[Part]:
+    """A person's parts, 1.55-1.85 m tall: a capsule body (radius 0.17 m) and a head sphere
+    (radius 0.11 m)."""
     h = rng.uniform(1.55, 1.85)
     c = _rgba(rng, (0.3, 0.3, 0.6), 0.15)
     return [
@@ -398,6 +414,7 @@ def person(rng) -> list[Part]:
 
 
 def cart(rng) -> list[Part]:
+    """A cart's parts: two 0.9 m (x) by 0.6 m (y) shelves at 0.3 m and 0.8 m on four posts."""
     c = _rgba(rng, (0.6, 0.6, 0.65))
     return [
         Part(BOX, (0.45, 0.3, 0.04), (0, 0, 0.8), rgba=c),
@@ -724,6 +741,8 @@ def _movers(scene, cfg, rng, height) -> None:
 
 
 def tree(rng) -> list[Part]:
+    """A tree's parts: a trunk of radius 0.08-0.25 m, 2.5-6.0 m high, and a sphere crown of
+    radius 0.8-1.8 m."""
     h, r = rng.uniform(2.5, 6.0), rng.uniform(0.08, 0.25)
     crown = rng.uniform(0.8, 1.8)
     return [
@@ -733,6 +752,7 @@ def tree(rng) -> list[Part]:
 
 
 def building(rng) -> list[Part]:
+    """A building: one box 4-10 m (x) by 4-10 m (y), 4-15 m high."""
     w, d, h = rng.uniform(4, 10), rng.uniform(4, 10), rng.uniform(4, 15)
     return [Part(BOX, (w / 2, d / 2, h / 2), (0, 0, h / 2), rgba=_rgba(rng, (0.7, 0.68, 0.65)))]
 
