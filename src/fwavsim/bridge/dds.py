@@ -123,6 +123,7 @@ class Transport:
         return self._topics[name]
 
     def writer(self, name: str):
+        """The DataWriter of ROS topic ``name`` with its table QoS, made on first use."""
         if name not in self.writers:
             self.writers[name] = DataWriter(
                 self.participant, self.topic(name), qos=dds_qos(TOPIC[name].qos)
@@ -130,6 +131,8 @@ class Transport:
         return self.writers[name]
 
     def reader(self, name: str, qos_kind: str | None = None):
+        """The DataReader of ROS topic ``name``, made on first use with the QoS of ``qos_kind``
+        (:data:`~fwavsim.io.ros2.messages.QOS_KINDS`; default: the topic's own)."""
         if name not in self.readers:
             self.readers[name] = DataReader(
                 self.participant, self.topic(name), qos=dds_qos(qos_kind or TOPIC[name].qos)

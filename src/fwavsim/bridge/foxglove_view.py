@@ -29,6 +29,7 @@ class FoxgloveView:
         self.channels[topic].log(cdr, log_time=time_ns)
 
     def close(self) -> None:
+        """Close every channel and stop the server."""
         for channel in self.channels.values():
             channel.close()
         self.server.stop()

@@ -81,6 +81,9 @@ class BridgeStats:
     sim_s: float = 0.0
 
     def summary(self) -> dict:
+        """The measurements as ``bridge.json``'s dict: counts, wall and sim time [s], real-time
+        factor, lateness and command latency [s] as n, p50, p99 and max, failsafe events."""
+
         def pct(values: list[float]) -> dict:
             if not values:
                 return {"n": 0}
@@ -417,9 +420,13 @@ class Bridge:
 
     # ---------------------------------------------------------------- the wrappers
     def reference(self, reference, sim) -> BridgeReference:
+        """The episode's ``reference`` wrapped so that each sample ticks the bridge
+        (:class:`BridgeReference`); ``sim`` gives the failsafe its state."""
         return BridgeReference(self, reference, sim)
 
     def controller(self, controller) -> BridgeController:
+        """The onboard ``controller`` wrapped to fly the external wingbeat command where one
+        is in force (:class:`BridgeController`)."""
         return BridgeController(self, controller)
 
 
@@ -431,6 +438,8 @@ class BridgeReference:
         self.bridge, self.reference, self.sim = bridge, reference, sim
 
     def sample(self, t_s: float) -> ReferenceSample:
+        """Tick the bridge at ``t_s`` [s] and return the reference in force: the external
+        setpoint or the failsafe's hover point (world z-up), else the episode's at ``t_s``."""
         got = self.bridge.current = self.bridge.tick(t_s, self.sim.base_state)
         # A setpoint, or a failsafe's hover point.
         return got if isinstance(got, ReferenceSample) else self.reference.sample(t_s)
@@ -444,6 +453,8 @@ class BridgeController:
         self.rate_hz = controller.rate_hz
 
     def update(self, t_s: float, state, reference: ReferenceSample) -> WingbeatCommand:
+        """The external wingbeat command in force at this tick (set by
+        :meth:`BridgeReference.sample`), else the onboard controller's update at ``t_s`` [s]."""
         got = self.bridge.current
         if isinstance(got, WingbeatCommand):
             return got

@@ -25,6 +25,8 @@ TYPES = {
 
 
 def main() -> None:
+    """Command line entry (see the module docstring): subscribe to TOPIC, record each
+    message's stamp [ns] and receive time [s], optionally answer /clock, write OUT.json."""
     import importlib
 
     import rclpy
