@@ -80,7 +80,7 @@ class Texture:
 
 @dataclass(frozen=True)
 class Light:
-    """A light: ``kind`` (``point`` or ``spot``, pointing down), position [m], diffuse
+    """A light: ``kind`` (``point`` or ``spot``, pointing down), position [m] (world), diffuse
     colour (linear RGB, intensity included)."""
 
     kind: str

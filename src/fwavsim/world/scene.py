@@ -116,7 +116,8 @@ class Path:
         )
 
     def pose(self, t: float) -> tuple[np.ndarray, float, float]:
-        """(position [m], yaw [rad], swing angle about the local x axis [rad]) at ``t``."""
+        """(position [m] (world), yaw [rad] about world z, swing angle about the local x axis
+        [rad]) at time ``t`` [s]."""
         t = t + self.phase_s
         if self.swing is not None:
             amplitude, period = self.swing
@@ -146,7 +147,8 @@ class Path:
 @dataclass
 class SceneObject:
     """One instance: ``name``, semantic ``class_name``, parts in its frame, its pose
-    (position of the frame origin, yaw) and, for a moving object, its path."""
+    (position of the frame origin [m] and yaw about z [rad], world) and, for a moving
+    object, its path."""
 
     name: str
     class_name: str
@@ -391,7 +393,7 @@ def pole(rng, height) -> list[Part]:
 
 
 def lamp(rng, height) -> list[Part]:
-    """Hanging from the ceiling at ``height``: a cord and a shade."""
+    """A lamp's parts hanging from the ceiling at ``height`` [m]: a cord and a shade."""
     cord = rng.uniform(0.4, 0.9)
     return [
         Part(CYLINDER, (0.006, cord / 2), (0, 0, height - cord / 2), rgba=(0.1, 0.1, 0.1, 1)),
@@ -428,7 +430,7 @@ def cart(rng) -> list[Part]:
 
 
 def swinging(rng, height) -> list[Part]:
-    """A weight on a rod hanging from a pivot at ``height`` (its frame origin)."""
+    """A weight on a rod hanging from a pivot at ``height`` [m] (its frame origin)."""
     rod = rng.uniform(0.5, 0.9)
     return [
         Part(CYLINDER, (0.01, rod / 2), (0, 0, -rod / 2), rgba=(0.2, 0.2, 0.2, 1)),
