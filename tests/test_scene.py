@@ -58,9 +58,12 @@ def test_same_seed_same_scene_and_model():
     a, b, c = _scene(5), _scene(5), _scene(6)
     assert _signature(a) == _signature(b) != _signature(c)
     cfg = short_episode(scene=ROOM)
-    xml = [build_episode(cfg).sim.vehicle.spec.to_xml() for _ in range(2)]
+    setups = [build_episode(cfg) for _ in range(2)]
+    xml = [setup.sim.vehicle.spec.to_xml() for setup in setups]
     assert xml[0] == xml[1]
-    assert make_scene(cfg, episode_seed_sequence(0, 0)) is not None
+    # The episode flies in make_scene's room, drawn from the episode's seed stream.
+    scene = make_scene(cfg, episode_seed_sequence(cfg.seed, 0))
+    assert scene.objects and _signature(scene) == _signature(setups[0].sim.vehicle.scene.scene)
 
 
 @pytest.mark.parametrize("kind", ["room", "outdoor"])
