@@ -1,4 +1,5 @@
 import os
+import subprocess
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -48,3 +49,21 @@ def episode_with(*layers: dict):
     for layer in layers:
         data.update(layer)
     return episode_from_dict(data)
+
+
+def cli_in_process(*args: str) -> subprocess.CompletedProcess:
+    """``fwavsim ARGS`` run in this process (typer's CliRunner) rather than in a new
+    interpreter, which would import torch and the rest again (seconds each): its exit code,
+    stdout and stderr as a finished process's. An exception that escapes the command is
+    raised here (``fwavsim.cli.main`` would print it as a one-line error): the tests that
+    use this expect none."""
+    from typer.testing import CliRunner
+
+    from fwavsim.cli import app
+
+    result = CliRunner().invoke(app, list(args))
+    if result.exception is not None and not isinstance(result.exception, SystemExit):
+        raise result.exception
+    return subprocess.CompletedProcess(
+        ["fwavsim", *args], result.exit_code, result.stdout, result.stderr
+    )

@@ -4,8 +4,6 @@ study through the CLI (which checks the pipeline: every run scored against the r
 ground truth, the tables and figure written; not the study's result)."""
 
 import json
-import subprocess
-import sys
 import tomllib
 
 import numpy as np
@@ -25,6 +23,8 @@ from fwavsim.studies.odometry.study import (
     smooth_imu,
     variant_sensors,
 )
+
+from .conftest import cli_in_process
 
 
 def _path(t_s: np.ndarray) -> np.ndarray:
@@ -126,9 +126,8 @@ def test_the_ablation_variants_change_one_sensor_and_drop_the_other():
 
 
 def cli(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "fwavsim.cli", *args], capture_output=True, text=True, timeout=900
-    )
+    # In this process: a new interpreter would import the pipelines and the rest again.
+    return cli_in_process(*args)
 
 
 @pytest.fixture(scope="module")

@@ -3,13 +3,14 @@ versions of the segmentation and detection studies through the CLI."""
 
 import json
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from fwavsim.studies.perception.data import SCENE_SEEDS, plan, read_splits
 from fwavsim.studies.perception.seg_eval import SegScores
+
+from .conftest import cli_in_process
 
 # The perception preset cut down: 0.45 s per room, a 64 x 48 camera and a sparse LiDAR at
 # 5 Hz (frames and scans at 0.2 and 0.4 s).
@@ -43,13 +44,9 @@ height = 48
 """
 
 
-def cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "fwavsim.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+def cli(*args: str) -> subprocess.CompletedProcess:
+    # In this process: a new interpreter per study would import torch and the rest again.
+    return cli_in_process(*args)
 
 
 @pytest.fixture(scope="module")
