@@ -20,9 +20,9 @@ from fwavsim.dataset import OutputError, generate
 
 from .conftest import default_episode_dict
 
-# Wall-clock timing (paced rates, signals, kills): run alone, after the parallel tests
-# (Makefile).
-pytestmark = pytest.mark.serial
+# The tests that catch a run mid-episode (signals, kills; timing on the wall clock) and
+# Ray's (its processes on every core) are marked serial: they run alone, after the
+# parallel tests (Makefile). The rest (locks, resume, one-line errors) run beside others.
 
 # Long enough (about a second of wall time per episode) to be caught mid-episode.
 FAULT = {
@@ -179,6 +179,7 @@ def _resume_completes(toml: Path, out: Path, reference_files: dict, *, cli: bool
     return log
 
 
+@pytest.mark.serial
 def test_a_killed_worker_fails_its_episode_only(reference, tmp_path):
     toml, files = reference
     out = tmp_path / "ds"
@@ -196,6 +197,7 @@ def test_a_killed_worker_fails_its_episode_only(reference, tmp_path):
     _resume_completes(toml, out, files)
 
 
+@pytest.mark.serial
 def test_workers_stop_when_the_parent_is_killed(reference, tmp_path):
     toml, files = reference
     out = tmp_path / "ds"
@@ -210,6 +212,7 @@ def test_workers_stop_when_the_parent_is_killed(reference, tmp_path):
     assert f"took over the lock of PID {proc.pid}" in log
 
 
+@pytest.mark.serial
 def test_sigint_keeps_finished_episodes_and_says_how_to_resume(reference, tmp_path):
     toml, files = reference
     out = tmp_path / "ds"
@@ -269,6 +272,7 @@ def small_tmpfs(tmp_path):
     subprocess.run(["umount", "-l", str(mnt)], check=True)
 
 
+@pytest.mark.serial
 def test_a_full_disk_stops_the_run_with_the_cause_recorded(
     reference, tmp_path, small_tmpfs, monkeypatch
 ):
@@ -300,8 +304,9 @@ def test_a_full_disk_stops_the_run_with_the_cause_recorded(
     assert sorted(p.name for p in out.iterdir()) == ["manifest.json"]
 
 
-def test_read_only_and_invalid_outputs_are_one_line(reference, tmp_path):
-    toml, _ = reference
+def test_read_only_and_invalid_outputs_are_one_line(tmp_path):
+    toml = tmp_path / "faults.toml"
+    toml.write_text(_toml(_config()))
     ro = tmp_path / "ro"
     ro.mkdir()
     mounted = (
@@ -393,6 +398,7 @@ def test_resume_never_drops_listed_episodes(tmp_path):
     assert len(_manifest(out)["episodes"]) == 4
 
 
+@pytest.mark.serial
 def test_fwavsim_run_output_faults_and_sigint(reference, tmp_path):
     toml, _ = reference
     (tmp_path / "file").write_text("")
@@ -446,6 +452,7 @@ def test_an_episode_published_as_it_is_abandoned_is_reported_or_removed(tmp_path
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.serial
 def test_ray_backend_sigterm_is_an_interruption(reference, tmp_path):
     pytest.importorskip("ray")
     toml, files = reference
@@ -462,10 +469,9 @@ def test_ray_backend_sigterm_is_an_interruption(reference, tmp_path):
     _check_on_disk(out, files)
 
 
-def test_fwavsim_run_does_not_replace_a_directory_holding_foreign_files(reference, tmp_path):
+def test_fwavsim_run_does_not_replace_a_directory_holding_foreign_files(tmp_path):
     from fwavsim.pipeline import run_config
 
-    del reference  # its module fixture only for the shared configuration helpers
     short = tmp_path / "short.toml"
     short.write_text(_toml(_config(duration_s=0.1, episodes=1)))
     # The first run in this process (what `fwavsim run` calls, on the same file), the

@@ -25,9 +25,9 @@ from fwavsim.io import open_episode
 from fwavsim.pipeline import run_episode_to
 from tests.conftest import episode_with
 
-# Wall-clock timing (paced rates, signals, kills): run alone, after the parallel tests
-# (Makefile).
-pytestmark = pytest.mark.serial
+# The tests of live runs (wall-clock timing: paced rates, lockstep, signals, kills) are
+# marked serial: they run alone, after the parallel tests (Makefile). The message, IDL and
+# configuration checks run beside others.
 
 pytest.importorskip("cyclonedds")
 NODES = Path(__file__).parent / "ros2"
@@ -88,6 +88,7 @@ def _stamps(recs) -> np.ndarray:
     return np.array([r["stamp"] for r in recs], dtype=np.int64)
 
 
+@pytest.mark.serial
 def test_rclpy_receives_every_topic_equal_to_the_files(tmp_path):
     """Every topic reaches an rclpy subscriber with the QoS a ROS user picks; stamps,
     frames and values equal the episode's CSVs and sensor files, every message of every
@@ -244,6 +245,7 @@ def test_rclpy_receives_every_topic_equal_to_the_files(tmp_path):
     tf_side.close()
 
 
+@pytest.mark.serial
 def test_paced_rates_follow_the_wall_clock(tmp_path):
     """Paced at half real time (headroom on two shared cores), the topics arrive at their
     configured rates x 0.5 in wall time (within 5 %), and the run keeps its schedule to the
@@ -290,6 +292,7 @@ def _onboard(cfg, out: Path):
     return summary
 
 
+@pytest.mark.serial
 def test_lockstep_hover_through_wingbeat_commands(tmp_path):
     """An rclpy node running fwavsim's hover PID on /ground_truth/odometry closes the loop
     through JointState wingbeat commands, in lockstep: every tick but the first waits for
@@ -316,6 +319,7 @@ def test_lockstep_hover_through_wingbeat_commands(tmp_path):
     assert np.ptp(control["cmd_amplitude"]) > 0  # a closed loop, not a constant
 
 
+@pytest.mark.serial
 def test_lockstep_hover_through_setpoints(tmp_path):
     """An rclpy node sends PoseStamped setpoints at 50 Hz to a point 10 cm aside and 5 cm
     up; the onboard controller flies there, in lockstep, as close as it flies to the same
@@ -350,6 +354,7 @@ def test_lockstep_hover_through_setpoints(tmp_path):
     assert control["ref_px"][-1] == target[0]  # the setpoint was the reference
 
 
+@pytest.mark.serial
 def test_killed_subscriber_neither_stops_nor_slows_the_run(tmp_path):
     """SIGKILL the rclpy subscriber mid-run (its reliable subscriptions matched, never to
     acknowledge again): the paced run keeps its schedule to the end, publishes every row,
@@ -433,6 +438,7 @@ def _wingbeat_msg(build: Messages, t_us: int, command):
     )
 
 
+@pytest.mark.serial
 def test_custom_wingbeat_message_and_the_failsafe(tmp_path):
     """fwavsim_msgs/WingbeatCommand over the wire (a Cyclone node of our own IDL type)
     drives the vehicle; when it falls silent, lockstep times out, holds the last command
@@ -462,6 +468,7 @@ def test_custom_wingbeat_message_and_the_failsafe(tmp_path):
     assert np.linalg.norm(np.subtract(summary.stats["final_position_m"], point)) < 0.03
 
 
+@pytest.mark.serial
 def test_injected_latency_delays_each_command_by_its_amount(tmp_path):
     """With latency_s = 20 ms, the command stamped t is the one applied at t + 20 ms:
     each answer carries its own stamp in its amplitude, and control.csv shows it 10
@@ -487,6 +494,7 @@ def test_injected_latency_delays_each_command_by_its_amount(tmp_path):
     assert stats["input_ticks"]["onboard"] == 10  # 0, 2, ..., 18 ms: nothing due yet
 
 
+@pytest.mark.serial
 def test_trajectory_setpoint_message_is_the_reference(tmp_path):
     """fwavsim_msgs/TrajectorySetpoint (position, velocity, acceleration, yaw) becomes the
     onboard controller's reference, as control.csv records it."""
@@ -531,6 +539,7 @@ def test_shipped_idl_is_what_rosidl_generates(tmp_path):
         parse_idl_file(IdlLocator(MSGS_PACKAGE, Path("msg") / f"{msg.stem}.idl"))
 
 
+@pytest.mark.serial
 def test_foxglove_view_serves_the_bag_bytes(tmp_path):
     """With bridge.foxglove_port, a Foxglove WebSocket client (subprotocol
     foxglove.sdk.v1) sees every topic advertised with its ros2msg schema, and the IMU
