@@ -3,8 +3,6 @@ dataset machinery, results read back, deterministic per seed, resumable."""
 
 import csv
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -13,7 +11,7 @@ from fwavsim.io import open_episode
 from fwavsim.studies.control.study import control_metrics
 from fwavsim.studies.runner import Cell, interval95, run_study, summarise
 
-from .conftest import short_episode
+from .conftest import cli_in_process, short_episode
 
 
 def _cells(controller: dict | None = None):
@@ -105,12 +103,7 @@ def _study_cli(tmp_path, *args: str, duration_s: float = 0.4):
         'vehicle = "fwavsim-default"\n[reference]\ntype = "hover"\n'
         "position_m = [0.0, 0.0, 1.0]\n"
     )
-    return subprocess.run(
-        [sys.executable, "-m", "fwavsim.cli", "study", "control", str(toml), *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    return cli_in_process("study", "control", str(toml), *args)
 
 
 def test_the_control_study_runs_through_the_cli(tmp_path):
