@@ -3,8 +3,6 @@
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -13,6 +11,8 @@ from fwavsim.config import load_vehicle
 from fwavsim.sim.simulator import Simulator
 from fwavsim.sim.trim import TetheredRig, trim, trim_forward, trim_sweep
 from fwavsim.vehicle.builder import build_vehicle
+
+from .conftest import cli_in_process
 
 TOLERANCE = 2e-3  # the trims' default: on |Fx|/W, |Fz/W - 1|, |My|/(W R)
 SPEEDS = (0.0, 1.0, 2.0, 3.0)
@@ -120,9 +120,7 @@ def test_a_failed_trim_is_reported_with_its_numbers(default_vehicle):
 
 
 def fwavsim(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "fwavsim.cli", *args], capture_output=True, text=True, timeout=300
-    )
+    return cli_in_process(*args)  # a new interpreter per call would add its imports
 
 
 def test_cli_speed_and_sweep():
