@@ -3,8 +3,6 @@ the episodes' logged forces, the PINN's loss terms and output layer, and the CI 
 the study through the CLI (which checks the pipeline, not the models)."""
 
 import json
-import subprocess
-import sys
 
 import mujoco
 import numpy as np
@@ -20,6 +18,8 @@ from fwavsim.studies.forces.study import (  # noqa: E402
     constraint_penalty,
     smoothness_penalty,
 )
+
+from .conftest import cli_in_process  # noqa: E402
 
 TINY = [
     "--train",
@@ -42,9 +42,8 @@ TINY = [
 
 
 def cli(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "fwavsim.cli", *args], capture_output=True, text=True, timeout=900
-    )
+    # In this process: a new interpreter per study would import torch and the rest again.
+    return cli_in_process(*args)
 
 
 @pytest.fixture(scope="module")
