@@ -183,6 +183,10 @@ def test_ppo_cli_writes_model_curve_and_resumes(tmp_path, monkeypatch):
     monkeypatch.setattr(tempfile, "tempdir", str(scratch))
     config = tmp_path / "env.toml"
     config.write_text("duration_s = 1.0\nwind_speed_m_s = [0.0, 1.0]\n")
+    # Rollouts of 2 x 128 env-steps, not 2 x 512: the run's files, checkpoints and resume
+    # are checked, not what it learns.
+    monkeypatch.setitem(HYPERPARAMETERS, "n_steps", 128)
+    monkeypatch.setitem(HYPERPARAMETERS, "batch_size", 128)
     out = tmp_path / "ppo"
     args = [
         "train",
@@ -198,7 +202,7 @@ def test_ppo_cli_writes_model_curve_and_resumes(tmp_path, monkeypatch):
         "--out",
         str(out),
         "--checkpoint-every",
-        "1024",
+        str(2 * HYPERPARAMETERS["n_steps"]),
     ]
     rollout = 2 * HYPERPARAMETERS["n_steps"]  # env-steps per rollout on 2 envs
     result = CliRunner().invoke(app, [*args, "--timesteps", str(2 * rollout)])
