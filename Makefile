@@ -54,9 +54,8 @@ $(NODE_STAMP): $(FOXGLOVE_READER)/package-lock.json
 # The tests on two processes (pytest-xdist; a file's tests stay together, so module fixtures
 # run once), one BLAS/OpenMP thread each since the two share two cores, then those that time
 # the wall clock or need every core, alone. Each lists its slowest tests, for the time budget.
-# The longest files go first (tests/conftest.py's order, kept by --no-loadscope-reorder).
 test: $(STAMP) lint $(NODE_STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder -m "not slow and not serial" --durations=15
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow and not serial" --durations=15
 	$(BIN)/python -m pytest -q -m "serial and not slow" --durations=15
 
 lint: $(STAMP)

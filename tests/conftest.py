@@ -15,30 +15,6 @@ os.environ.setdefault(
 )
 
 
-# The files that take longest, longest first (CPU seconds, 2026-12-24: docs/performance.md).
-# `make test` hands whole files to its two workers in collection order (with
-# --no-loadscope-reorder: xdist's own order, most tests first, put these few-test files
-# last), so that no worker is left alone with a long file at the end of the pass.
-LONGEST_FIRST = [
-    "test_perception.py",  # 44 s
-    "test_rl.py",  # 44 s
-    "test_odometry.py",  # 39 s
-    "test_examples.py",  # 34 s
-    "test_dataset.py",  # 32 s
-    "test_studies.py",  # 26 s
-    "test_forces.py",  # 25 s
-    "test_control_figure_eight.py",  # 20 s
-    "test_control_figures.py",  # 15 s
-    "test_fast_flight.py",  # 14 s
-    "test_pid_gs.py",  # 14 s
-]
-
-
-def pytest_collection_modifyitems(items):
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole
-
-
 @pytest.fixture(scope="session")
 def default_vehicle():
     return load_vehicle("fwavsim-default")
