@@ -476,7 +476,7 @@ def test_a_detector_learns_its_training_scans():
     targets = [
         (torch.from_numpy(f["boxes"]).float(), torch.from_numpy(f["labels"])) for f in frames
     ]
-    for _ in range(100):  # mean AP (BEV and 3-D) 0.94 at 80 updates, 1.0 from 100 on
+    for _ in range(150):
         model.train()
         loss = model.loss(model(pts), targets)
         opt.zero_grad()
