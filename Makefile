@@ -59,8 +59,8 @@ test: $(STAMP) lint $(NODE_STAMP)
 	$(BIN)/python -m pytest -q -m "serial and not slow" --durations=15
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks examples
-	$(BIN)/ruff format --check src tests benchmarks examples
+	$(BIN)/ruff check src tests benchmarks examples tools
+	$(BIN)/ruff format --check src tests benchmarks examples tools
 
 bench: $(STAMP)
 	$(BIN)/fwavsim bench
