@@ -349,8 +349,9 @@ def test_bad_config_paths_are_one_line(tmp_path):
             timeout=120,
         )
         assert done.returncode == 2 and "Traceback" not in done.stderr
-        message = " ".join(done.stderr.split())
-        assert str(config) in message and cause in message
+        # One line, the path whole: rich broke it at 80 columns when stderr was a pipe.
+        assert done.stderr.count("\n") == 1, done.stderr
+        assert str(config) in done.stderr and cause in done.stderr
     assert not (tmp_path / "ds").exists()
 
 

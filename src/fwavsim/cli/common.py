@@ -15,7 +15,9 @@ if TYPE_CHECKING:
     from rich.status import Status
 
 console = Console()
-err_console = Console(stderr=True)
+# Errors and notices stay one line whatever the width (rich would break them at 80
+# columns when stderr is not a terminal, and a path could be cut in two).
+err_console = Console(stderr=True, soft_wrap=True)
 
 
 def error(message: str) -> None:
