@@ -218,6 +218,83 @@ def test_sweep_shows_motion_distortion():
     np.testing.assert_allclose(WALL_X - start[:, 0], v[0] * (tau - tau.min()), atol=2e-4)
 
 
+def test_deskew_with_the_recorded_poses_is_exact():
+    """Tumbling (3-5 rad/s on every axis) and flying at 1.6 m/s (zero gravity, no
+    aerodynamics) through a 0.1 s sweep: the scan records the pose of each 1 ms cast, the
+    pose the test reads before each one; its points, de-skewed with those poses and
+    placed with the first (the index row's), lie on the wall and on the sphere they hit
+    to float32 precision, where the raw points are centimetres to decimetres off."""
+    from fwavsim.io.deskew import cast_of, deskew
+
+    vehicle = load_vehicle("fwavsim-default")
+    vehicle = vehicle.model_copy(
+        update={"aero": vehicle.aero.model_copy(update={"enabled": False, "body_drag": False})}
+    )
+    model = build_vehicle(vehicle, gravity_m_s2=0.0, scene=_test_scene(), ground=False)
+    sim = Simulator(model, command=STILL)
+    sim.reset(
+        command=STILL,
+        position_m=(0.0, 0.0, 1.0),
+        velocity_m_s=(1.5, -0.5, 0.2),
+        angular_velocity_rad_s=(3.0, -4.0, 5.0),
+    )
+    az, el = np.meshgrid(np.linspace(-45, 135, 360), np.linspace(-10, 10, 5))
+    times = np.tile(np.linspace(0, 0.0995, 360), 5)
+    sensor = LidarSensor(
+        _user(az.ravel(), el.ravel(), times=times),
+        dt_s=sim.dt,
+        sweep=True,
+        rng=np.random.default_rng(0),
+        max_range_m=20.0,
+    )
+    sensor.reset()
+    seen = []
+    while True:
+        sim.run(sensor.clock.next_after(sim.tick) - sim.tick)
+        pos, rot = sensor.sensor_pose(sim)
+        q = np.zeros(4)
+        mujoco.mju_mat2Quat(q, rot.reshape(-1))
+        seen.append(np.r_[pos, q])
+        row = sensor.sample(sim)
+        if row is not None:
+            break
+    (scan,) = sensor.pop_samples()
+    poses = scan.poses
+    assert poses.shape == (100, 8)  # a 0.1 s sweep in 1 ms slices, one pose each
+    np.testing.assert_array_equal(poses[:, 0], np.arange(100) * 10 * sim.dt)  # 10-tick slices
+    np.testing.assert_array_equal(poses[:, 1:], np.array(seen))
+    np.testing.assert_array_equal(row[3:], poses[0, 1:])  # the index row's pose: cast 0
+    k = cast_of(scan.time_offset_s, poses)
+    assert len(np.unique(k)) > 50  # casts that hit something (it tumbles away from both)
+    turned = np.degrees(np.arccos(min(1.0, abs(poses[0, 4:] @ poses[-1, 4:])))) * 2
+    assert turned > 25.0
+    world0 = quaternion(poses[0, 4:])
+    raw = scan.points[:, :3].astype(float) @ world0.T + poses[0, 1:4]
+    fixed = deskew(scan.points[:, :3], scan.time_offset_s, poses) @ world0.T + poses[0, 1:4]
+    wall, ball = scan.instance == 1, scan.instance == 2
+    assert wall.sum() > 300 and ball.sum() > 30
+    # float32 coordinates a few metres out: ~1e-6 m
+    np.testing.assert_allclose(fixed[wall, 0], WALL_X, atol=2e-5)
+    np.testing.assert_allclose(np.linalg.norm(fixed[ball] - BALL[0], axis=1), BALL[1], atol=2e-5)
+    assert np.abs(raw[wall, 0] - WALL_X).max() > 0.1
+    first = k == 0  # the first cast's points are returned as they are
+    np.testing.assert_array_equal(
+        deskew(scan.points[:, :3], scan.time_offset_s, poses)[first],
+        scan.points[first, :3].astype(float),
+    )
+    with pytest.raises(ValueError, match="no cast"):
+        cast_of(scan.time_offset_s + np.float32(2e-4), poses)
+    with pytest.raises(ValueError, match="start at 0"):
+        cast_of(scan.time_offset_s, poses[1:])
+
+
+def quaternion(q_wxyz) -> np.ndarray:
+    """The rotation matrix of a unit quaternion w, x, y, z (MuJoCo's)."""
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, np.asarray(q_wxyz, float))
+    return m.reshape(3, 3)
+
+
 def test_episode_lidar_files_are_reproducible_and_indexed(tmp_path):
     from fwavsim.pipeline import run_config
 
@@ -231,7 +308,9 @@ def test_episode_lidar_files_are_reproducible_and_indexed(tmp_path):
     a, b = tmp_path / "a" / "episode_0000", tmp_path / "b" / "episode_0000"
     names = sorted(p.name for p in (a / "lidar").iterdir())
     assert names == sorted(
-        f"{i:06d}.{s}" for i in range(2) for s in ("bin", "extra.bin", "label", "boxes.csv")
+        f"{i:06d}.{s}"
+        for i in range(2)
+        for s in ("bin", "extra.bin", "label", "boxes.csv", "poses.bin")
     )
     for n in names:
         assert (a / "lidar" / n).read_bytes() == (b / "lidar" / n).read_bytes()
@@ -290,9 +369,11 @@ def test_memory_sink_gets_scan_samples():
     assert [len(s.boxes) for s in scans] == sink.column("lidar", "boxes").tolist()
     files = dict(scan_files(scans[1]))
     assert sorted(files) == [
-        f"lidar/000001.{s}" for s in ("bin", "boxes.csv", "extra.bin", "label")
+        f"lidar/000001.{s}" for s in ("bin", "boxes.csv", "extra.bin", "label", "poses.bin")
     ]
     assert files["lidar/000001.bin"] == scans[1].points.astype("<f4").tobytes()
     assert files["lidar/000001.label"] == scans[1].label.astype("<u4").tobytes()
+    assert files["lidar/000001.poses.bin"] == scans[1].poses.astype("<f8").tobytes()
+    assert scans[1].poses.shape == (1, 8)  # instantaneous: one cast
     csv = files["lidar/000001.boxes.csv"].decode().splitlines()
     assert csv[0] == BOX_HEADER and len(csv) == 1 + len(scans[1].boxes)

@@ -10,7 +10,9 @@ docs/sensors.md), made by :class:`SampleEncoder` for
   ``camera/flow/NNNNNN.f32`` (float32 (h, w, 2) [px/s]), each where the frame has it;
 - :class:`~fwavsim.sensors.samples.LidarScan` ``NNNNNN``: its point arrays' bytes,
   ``lidar/NNNNNN.bin`` (points: the KITTI velodyne layout), ``.extra.bin`` and
-  ``.label`` (the SemanticKITTI layout), and ``.boxes.csv`` (:data:`BOX_HEADER`).
+  ``.label`` (the SemanticKITTI layout), ``.boxes.csv`` (:data:`BOX_HEADER`) and
+  ``.poses.bin`` (its casts' poses, float64 (k, 8) little-endian,
+  :data:`fwavsim.io.deskew.POSE_COLUMNS`).
 """
 
 from __future__ import annotations
@@ -154,13 +156,14 @@ def stored_depth_m(depth_m: np.ndarray, depth_format: str) -> np.ndarray:
 
 
 def scan_files(scan: LidarScan) -> Files:
-    """The four files of ``scan``: points, extra, labels and boxes."""
+    """The five files of ``scan``: points, extra, labels, boxes and the casts' poses."""
     stem = f"lidar/{scan.index:06d}"
     return [
         (f"{stem}.bin", scan.points.tobytes()),
         (f"{stem}.extra.bin", scan.extra.tobytes()),
         (f"{stem}.label", scan.label.tobytes()),
         (f"{stem}.boxes.csv", boxes_csv(scan.boxes)),
+        (f"{stem}.poses.bin", scan.poses.astype("<f8").tobytes()),
     ]
 
 

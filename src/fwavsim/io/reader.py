@@ -17,6 +17,8 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 from PIL import Image
 
+from fwavsim.io.deskew import POSE_COLUMNS
+
 
 def file_table(directory: Path) -> dict[str, dict]:
     """Size and SHA-256 of every file under ``directory`` (relative POSIX paths)."""
@@ -30,10 +32,16 @@ def file_table(directory: Path) -> dict[str, dict]:
     return out
 
 
-def scan_dict(points: np.ndarray, extra: np.ndarray, label: np.ndarray, boxes: list[dict]) -> dict:
+def scan_dict(
+    points: np.ndarray,
+    extra: np.ndarray,
+    label: np.ndarray,
+    boxes: list[dict],
+    poses: np.ndarray | None,
+) -> dict:
     """A scan's arrays (its ``.bin``, ``.extra.bin`` and ``.label`` files as (n, 4), (n, 4)
-    float32 and (n,) uint32, and its ``.boxes.csv`` rows) as :meth:`Episode.scan` gives
-    them."""
+    float32 and (n,) uint32, its ``.boxes.csv`` rows and its ``.poses.bin`` as (k, 8)
+    float64, None for an episode written before it) as :meth:`Episode.scan` gives them."""
     return {
         "points": points,
         "time_offset_s": extra[:, 0],
@@ -42,6 +50,7 @@ def scan_dict(points: np.ndarray, extra: np.ndarray, label: np.ndarray, boxes: l
         "class_id": extra[:, 3].astype(int),
         "label": label,
         "boxes": boxes,
+        "poses": poses,
     }
 
 
@@ -156,9 +165,12 @@ class Episode:
         return record
 
     def scan(self, i: int) -> dict:
-        """LiDAR scan ``i``: ``points`` (n, 4) float32 x, y, z [m] (sensor frame),
-        intensity; ``time_offset_s``, ``ring``, ``instance``, ``class_id`` (n,);
-        ``label`` (n,) uint32; ``boxes`` (list of dicts)."""
+        """LiDAR scan ``i``: ``points`` (n, 4) float32 x, y, z [m] (sensor frame at each
+        point's time), intensity; ``time_offset_s``, ``ring``, ``instance``, ``class_id``
+        (n,); ``label`` (n,) uint32; ``boxes`` (list of dicts); ``poses`` (k, 8) float64,
+        the sensor pose of each cast (:data:`fwavsim.io.deskew.POSE_COLUMNS`; for
+        :func:`fwavsim.io.deskew.deskew`), or None for an episode written before
+        fwavsim recorded them (no ``.poses.bin``: its sweep scans cannot be de-skewed)."""
         stem = self.path / "lidar" / f"{i:06d}"
         n = int(self.table("lidar")["points"][i])
         pts = self._binary(stem.with_suffix(".bin"), np.float32, (n, 4))
@@ -169,7 +181,17 @@ class Episode:
             raise EpisodeError(f"{boxes_path}: missing")
         with boxes_path.open() as fh:
             boxes = list(csv.DictReader(fh))
-        return scan_dict(pts, extra, label, boxes)
+        poses_path = Path(f"{stem}.poses.bin")
+        poses = None
+        if poses_path.is_file():
+            poses = np.fromfile(poses_path, dtype="<f8")
+            if not poses.size or poses.size % len(POSE_COLUMNS):
+                raise EpisodeError(
+                    f"{poses_path}: {poses.size} values, expected a multiple of "
+                    f"{len(POSE_COLUMNS)} and at least one row (truncated?)"
+                )
+            poses = poses.reshape(-1, len(POSE_COLUMNS))
+        return scan_dict(pts, extra, label, boxes, poses)
 
     def frame(self, i: int) -> dict:
         """Camera frame ``i``: ``rgb`` (h, w, 3) uint8 and, where written, ``depth_m``

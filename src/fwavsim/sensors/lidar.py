@@ -15,13 +15,16 @@ tick) or ``sweep`` (each ray at its own time, in slices of ``sweep_slice_s`` on 
 ticks, from the sensor pose then: motion distortion, and per-point time offsets).
 
 Times. A scan's ``t_us`` (its index row) is the time of its first rays and of its index
-pose (and boxes), and a point's time is ``t_us + time_offset_s`` (the point in the sensor
-frame at that time). Instantaneous: every ray at the scan tick ``offset_s + j / rate_hz``,
-``j >= 1`` (the first one period in), every offset 0. Sweep: the rays whose pattern times
-fall in slice ``k`` of scan ``j >= 0`` (``[offset_s + j / rate_hz + k sweep_slice_s``, one
-slice on)) are cast at the slice's end, so ``t_us`` is the first slice's end, ``offset_s +
-j / rate_hz + sweep_slice_s`` (the first scan at one slice), and the offsets run over
-``[0, period - sweep_slice_s]``.
+pose, and a point's time is ``t_us + time_offset_s`` (the point in the sensor frame at
+that time). Instantaneous: every ray at the scan tick ``offset_s + j / rate_hz``, ``j >=
+1`` (the first one period in), every offset 0. Sweep: the rays whose pattern times fall in
+slice ``k`` of scan ``j >= 0`` (``[offset_s + j / rate_hz + k sweep_slice_s``, one slice
+on)) are cast at the slice's end, so ``t_us`` is the first slice's end, ``offset_s + j /
+rate_hz + sweep_slice_s`` (the first scan at one slice), and the offsets run over ``[0,
+period - sweep_slice_s]``. Each scan records the sensor pose of every cast, the pose its
+rays left from (``LidarScan.poses``), so :func:`fwavsim.io.deskew.deskew` moves its
+points to the sensor frame at ``t_us`` exactly; its boxes are in that frame, a moving
+object's at the cast nearest the mean time of its points.
 
 Per return: range ``d + N(0, sigma^2)`` within [min, max] range; intensity
 ``reflectivity x |cos(incidence)|`` (diffuse: the object's reflectivity, the angle
@@ -166,9 +169,10 @@ class LidarSensor:
     index: one row per scan, stamped ``t_us`` = the time of its first rays (module
     docstring, Times), with its number, point and box counts and the sensor pose in the
     world at ``t_us``), handing out each scan with its row as a
-    :class:`~fwavsim.sensors.samples.LidarScan` (:meth:`pop_samples`): its returns and
-    the oriented box of every object hit, from the scene's ground truth at ``t_us``, in
-    the sensor frame then.
+    :class:`~fwavsim.sensors.samples.LidarScan` (:meth:`pop_samples`): its returns, the
+    sensor pose of each cast and the oriented box of every object hit, from the scene's
+    ground truth (a static object's pose, a moving object's at the cast nearest the mean
+    time of its points), in the sensor frame at ``t_us``.
     """
 
     name = "lidar"
@@ -228,7 +232,12 @@ class LidarSensor:
         self._parts: list[dict] = []
         self._samples: list[LidarScan] = []
         self._casts = 0
-        self._start_pose = None
+        self._scan_start: int | None = None  # sweep: the first tick of the scan being cast
+        self._poses: list[tuple[float, ...]] = []  # per cast of the scan: LidarScan.poses
+        # (position, rotation) of the scan's first cast: its index pose, its boxes' frame
+        self._start_pose: tuple[np.ndarray, np.ndarray] | None = None
+        self._moving_boxes: list[np.ndarray] = []  # sweep, per cast: moving objects' boxes
+        self._moving = np.zeros(0, dtype=np.int64)  # rows of the moving objects' boxes
         self._counts = np.zeros(0, dtype=np.int64)  # points per instance in this scan
 
     # ------------------------------------------------------------------ geometry
@@ -261,7 +270,15 @@ class LidarSensor:
         return _rosette_directions(scan_start_s + self.pattern.time_offset_s[idx], fov, f1, f2)
 
     def _cast(self, sim, idx: np.ndarray, t_offset: float, scan_start_s: float) -> dict:
+        """Cast rays ``idx`` (None: all) from the sensor pose now, ``t_offset`` [s] after
+        the scan's first cast, recording the pose (and, in a sweep, the moving objects'
+        boxes); the returns."""
         pos, rot = self.sensor_pose(sim)
+        q = np.zeros(4)
+        mujoco.mju_mat2Quat(q, rot.reshape(-1))
+        if not self._poses:
+            self._start_pose = (pos, rot)
+        self._poses.append((t_offset, *pos, *q))
         local = self._directions(idx, scan_start_s)
         n = len(local)
         world, dist, geom = self._world[:n], self._dist[:n], self._geom[:n]
@@ -282,6 +299,8 @@ class LidarSensor:
             self.max_range,
         )
         scene = sim.vehicle.scene
+        if self.sweep and self._moving.size:  # the geometry these rays hit
+            self._moving_boxes.append(scene.boxes(sim.data)[self._moving])
         p = 1.0
         if self.returns.active:
             state = sim.base_state()
@@ -329,7 +348,7 @@ class LidarSensor:
         rays' tick: instantaneous, this tick; sweep, the first slice's end."""
         tick = sim.tick
         if not self.sweep:
-            self._start_pose = self.sensor_pose(sim)
+            self._poses = []
             self._parts = [self._cast(sim, None, 0.0, tick * self.dt)]
             return self._finish(sim, tick, sim.vehicle.scene.boxes(sim.data))
         # Sweep: this sample (at tick) is the slice [tick - slice, tick) of its scan; the
@@ -337,10 +356,12 @@ class LidarSensor:
         start_tick = tick - self.slice_ticks
         k = (start_tick - self.clock.offset_ticks) % self.scan_ticks
         if k == 0:
-            self._parts, self._scan_start = [], start_tick
-            self._start_pose = self.sensor_pose(sim)
-            self._start_boxes = sim.vehicle.scene.boxes(sim.data)
-        if self._start_pose is None:
+            self._parts, self._poses, self._moving_boxes = [], [], []
+            self._scan_start = start_tick
+            scene = sim.vehicle.scene
+            self._start_boxes = scene.boxes(sim.data)
+            self._moving = np.array([o.instance_id - 1 for o in scene.scene.dynamic], np.int64)
+        if self._scan_start is None:
             return None
         idx = self._rays(k, k + self.slice_ticks)
         t_off = (tick - self._scan_start - self.slice_ticks) * self.dt  # from the first cast
@@ -353,27 +374,51 @@ class LidarSensor:
         """Queue the scan's sample and return its index row, to be stamped ``start_tick``
         (its first rays' tick, where ``_start_pose`` and ``boxes_world`` were taken)."""
         parts, self._parts = self._parts, []
+        poses = np.array(self._poses, dtype=float)
         pos, rot = self._start_pose
-        q = np.zeros(4)
-        mujoco.mju_mat2Quat(q, rot.reshape(-1))
-        boxes = np.empty((np.count_nonzero(self._counts[1:]), 13))
-        _boxes_in_sensor(boxes_world, self._counts, pos, rot, q, boxes)
-        self._counts[:] = 0
+        q = poses[0, 4:8]
         cat = (
             parts[0]
             if len(parts) == 1
             else {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
         )
+        if self._moving_boxes:
+            boxes_world = self._moving_at_their_points(boxes_world, cat["extra"], poses[:, 0])
+        boxes = np.empty((np.count_nonzero(self._counts[1:]), 13))
+        _boxes_in_sensor(boxes_world, self._counts, pos, rot, q, boxes)
+        self._counts[:] = 0
         n_points = len(cat["label"])
         self._samples.append(
             LidarScan(
-                self._scan, start_tick * sim.dt_us, cat["points"], cat["extra"], cat["label"], boxes
+                self._scan,
+                start_tick * sim.dt_us,
+                cat["points"],
+                cat["extra"],
+                cat["label"],
+                boxes,
+                poses,
             )
         )
         row = np.array([self._scan, n_points, len(boxes), *pos, *q], dtype=float)
         self.row_tick = start_tick  # the index row is stamped with its first rays' tick
         self._scan += 1
         return row
+
+    def _moving_at_their_points(
+        self, boxes_world: np.ndarray, extra: np.ndarray, cast_t: np.ndarray
+    ) -> np.ndarray:
+        """``boxes_world`` with each moving object hit in this sweep posed as at the cast
+        nearest the mean time offset of its points (``extra``; casts at ``cast_t`` [s])."""
+        out = boxes_world.copy()
+        n = len(self._counts)
+        t_sum = np.bincount(extra[:, 2].astype(np.int64), extra[:, 0].astype(float), n)
+        at_cast = np.stack(self._moving_boxes)  # (casts, moving, 13)
+        for j, row in enumerate(self._moving):
+            hits = self._counts[row + 1]
+            if hits:
+                k = int(np.argmin(np.abs(cast_t - t_sum[row + 1] / hits)))
+                out[row] = at_cast[k, j]
+        return out
 
     def pop_samples(self) -> list[LidarScan]:
         """The scans finished since the last call, in scan order."""

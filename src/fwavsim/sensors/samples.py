@@ -58,17 +58,26 @@ class CameraFrame:
 
 @dataclass(frozen=True)
 class LidarScan:
-    """One LiDAR scan: its returns and the oriented boxes of the objects they hit.
+    """One LiDAR scan: its returns, the sensor pose of each cast and the oriented boxes of
+    the objects they hit.
 
-    ``t_us`` is the time of its first rays, of the sensor pose its index row gives and of
-    the boxes; a point is in the sensor frame (x forward, y left, z up) at its own time
-    ``t_us + time_offset_s``. Point arrays in the layouts of the scan files:
-    ``points`` (n, 4) float32 x, y, z [m], intensity (reflectivity x |cos incidence|);
-    ``extra`` (n, 4) float32 time offset [s], ring, instance id, class id; ``label`` (n,)
-    uint32 class | instance << 16. ``boxes`` (m, 13) float64, one row per object hit
-    (instance, class id, centre [m], size [m], quaternion w, x, y, z with w >= 0, its
-    points; :data:`fwavsim.io.encode.BOX_HEADER` less the class name), in the sensor
-    frame at ``t_us``."""
+    ``t_us`` is the time of its first rays (its first cast), of the sensor pose its index
+    row gives and of the frame its boxes are in; a point is in the sensor frame (x
+    forward, y left, z up) at its own time ``t_us + time_offset_s``, the time of the cast
+    that made it. Point arrays in the layouts of the scan files: ``points`` (n, 4) float32
+    x, y, z [m], intensity (reflectivity x |cos incidence|); ``extra`` (n, 4) float32 time
+    offset [s], ring, instance id, class id; ``label`` (n,) uint32 class | instance << 16.
+    ``poses`` (k, 8) float64, one row per cast
+    (:data:`fwavsim.io.deskew.POSE_COLUMNS`): its time offset [s] (the float32 of which
+    is its points' offset), the sensor's position [m] and quaternion w, x, y, z
+    (sensor-to-world) in the world then, the first at offset 0; one row in instantaneous
+    mode.
+    ``boxes`` (m, 13) float64, one row per object hit (instance, class id, centre [m],
+    size [m], quaternion w, x, y, z with w >= 0, its points;
+    :data:`fwavsim.io.encode.BOX_HEADER` less the class name), in the sensor frame at
+    ``t_us``: a static object where it stands, a moving one at the cast nearest the mean
+    time of its points (:func:`fwavsim.io.deskew.deskew` puts the points in that
+    frame)."""
 
     index: int  # scan number, from 0
     t_us: int
@@ -76,6 +85,7 @@ class LidarScan:
     extra: np.ndarray
     label: np.ndarray
     boxes: np.ndarray
+    poses: np.ndarray
 
     @property
     def time_offset_s(self) -> np.ndarray:

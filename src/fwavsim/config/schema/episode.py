@@ -129,19 +129,19 @@ EPISODE_STREAM_FILES = 16
 # for every file of every episode in memory and rewrites manifest.json after each episode):
 # measured ~440 B as Python dicts and ~140 B of JSON text, rounded up.
 MANIFEST_BYTES_PER_ENTRY = 600
-# 4 million files (~2.2 GiB of manifest memory): 8000 episodes of the room-sensors preset
-# (~500 files each), 400 000 of the default (16).
+# 4 million files (~2.2 GiB of manifest memory): 7000 episodes of the room-sensors preset
+# (~565 files each), 400 000 of the default (16).
 MAX_MANIFEST_ENTRIES = 4_000_000
 
 
 def episode_file_count(cfg: EpisodeConfig) -> int:
-    """Files an episode writes at most: 4 per LiDAR scan (.bin, .extra.bin, .label,
-    .boxes.csv), per camera frame its rgb, depth, class and instance images and flow (as
+    """Files an episode writes at most: 5 per LiDAR scan (.bin, .extra.bin, .label,
+    .boxes.csv, .poses.bin), per camera frame its rgb, depth, class and instance images and flow (as
     switched on), and the stream files and metadata."""
     files = EPISODE_STREAM_FILES
     lidar, camera = cfg.sensors.lidar, cfg.sensors.camera
     if lidar is not None:
-        files += 4 * (math.floor(cfg.duration_s * lidar.rate_hz) + 1)
+        files += 5 * (math.floor(cfg.duration_s * lidar.rate_hz) + 1)
     if camera is not None:
         per_frame = 1 + camera.depth + 2 * camera.segmentation + camera.optical_flow
         files += per_frame * (math.floor(cfg.duration_s * camera.rate_hz) + 1)
