@@ -1,15 +1,21 @@
 """The KITTI odometry export in KITTI's meaning (``calib.txt`` P0..P3 and ``Tr``, camera-0
 poses), read by KISS-ICP's own KITTI loader, and the one meaning of a LiDAR scan's
-``t_us`` in both modes, checked against the state stream."""
+``t_us`` in both modes, checked against the state stream; the KITTI object export's
+de-skewed points against its boxes under wingbeat rocking, and the scans' cast poses."""
 
 import json
+import tomllib
+from importlib import resources
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from fwavsim.config import episode_from_dict
 from fwavsim.io import open_episode
+from fwavsim.io.deskew import quaternion_matrices
 from fwavsim.io.export import _CV_IN_BODY, export_kitti, sensor_mounts
+from fwavsim.io.kitti_object import export_kitti_object
 from fwavsim.io.reader import Episode
 from fwavsim.pipeline import run_config
 
@@ -245,3 +251,169 @@ def test_scan_t_us_is_the_time_of_its_first_rays_and_its_pose(episodes, exports,
             assert np.round(slices).max() <= period_us / slice_us - 1
         else:
             np.testing.assert_array_equal(off, 0.0)
+
+
+# ---------------------------------------------------------------- KITTI 3-D objects
+PERCEPTION = tomllib.loads(
+    (resources.files("fwavsim.config") / "presets" / "episodes" / "perception.toml").read_text()
+)
+MARGIN_M = 0.05
+
+
+@pytest.fixture(scope="module")
+def rocking(tmp_path_factory) -> tuple[Episode, object]:
+    """The perception preset cut to 0.65 s (three 5 Hz sweeps of the VLP-16 class LiDAR,
+    hovering under the wingbeat's rocking, in a furnished room with moving objects), no
+    camera; and its KITTI object export."""
+    out = tmp_path_factory.mktemp("kitti_object")
+    data = {**PERCEPTION, "duration_s": 0.65}
+    data["sensors"] = {"lidar": PERCEPTION["sensors"]["lidar"]}
+    data["scene"] = {**PERCEPTION["scene"], "dynamic_objects": 4}
+    run_config(episode_from_dict(data), out / "run")
+    ep = open_episode(out / "run" / "episode_0000")
+    return ep, export_kitti_object(ep, out / "ko")
+
+
+def _inside_fractions(ep: Episode, training, velodyne=None) -> dict[str, list[tuple]]:
+    """Per label line, read as the devkit reads it (the 3-D box in the rectified camera
+    frame, the points taken there through Tr_velo_to_cam and R0_rect, their instances
+    from the episode's .label files): (scan, instance,
+    points, fraction of its object's labelled points inside the box with a 5 cm margin),
+    grouped as ``static`` / ``moving`` (scene.json). ``velodyne(i)`` gives the points
+    (default: the export's)."""
+    moving = {o["instance"]: o["moving"] for o in ep.scene()["objects"]}
+    out: dict[str, list[tuple]] = {"static": [], "moving": []}
+    for i in range(len(ep.table("lidar")["t_us"])):
+        name = f"{i:06d}"
+        calib = {}
+        for line in (training / "calib" / f"{name}.txt").read_text().splitlines():
+            key, values = line.split(":", 1)
+            calib[key] = np.array([float(v) for v in values.split()])
+        if velodyne is None:
+            velo = np.fromfile(training / "velodyne" / f"{name}.bin", np.float32).reshape(-1, 4)
+        else:
+            velo = velodyne(i)
+        tr = calib["Tr_velo_to_cam"].reshape(3, 4)
+        rect = (calib["R0_rect"].reshape(3, 3) @ (velo[:, :3] @ tr[:, :3].T + tr[:, 3]).T).T
+        scan = ep.scan(i)
+        labelled = [b for b in scan["boxes"] if int(b["points"]) > 0]
+        lines = (training / "label_2" / f"{name}.txt").read_text().splitlines()
+        assert len(lines) == len(labelled)
+        for box, line in zip(labelled, lines):
+            h, w, l, x, y, z, ry = map(float, line.split()[8:15])  # noqa: E741
+            c, s = np.cos(ry), np.sin(ry)
+            rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+            inst = int(box["instance"])
+            local = (rect[scan["label"] >> 16 == inst] - [x, y, z]) @ rot
+            inside = (
+                (np.abs(local[:, 0]) <= l / 2 + MARGIN_M)
+                & (local[:, 1] <= MARGIN_M)
+                & (local[:, 1] >= -h - MARGIN_M)
+                & (np.abs(local[:, 2]) <= w / 2 + MARGIN_M)
+            )
+            assert len(local) == int(box["points"])
+            group = "moving" if moving[inst] else "static"
+            out[group].append((i, inst, len(local), float(inside.mean())))
+    return out
+
+
+def test_kitti_object_boxes_agree_with_the_points_of_a_rocking_sweep(rocking):
+    """The export's velodyne points are de-skewed with the recorded poses: at least 0.97
+    of every static object's labelled points lie inside its exported box (5 cm margin),
+    read back through calib and label_2 as the devkit reads them, on every box of three
+    sweeps in which the LiDAR turns by 3 to over 15 deg (wingbeat rocking); a point's
+    object is read from the episode's SemanticKITTI .label, in the velodyne file's order.
+    The raw sweep levelled with the pose at t_us (the export before de-skewing) fails
+    this: some static boxes keep under half their points. The export says which points it
+    holds (meta.json)."""
+    ep, training = rocking
+    index = ep.table("lidar")
+    assert len(index["t_us"]) == 3
+    turned = []
+    for i in range(3):
+        q = ep.scan(i)["poses"][:, 4:8]
+        turned.append(np.degrees(2 * np.arccos(np.clip(np.abs(q @ q[0]), 0, 1))).max())
+    assert min(turned) > 3.0 and max(turned) > 15.0, turned
+    fractions = _inside_fractions(ep, training)
+    static = fractions["static"]
+    assert len(static) > 40 and len(fractions["moving"]) > 0
+    worst = min(static, key=lambda r: r[3])
+    assert worst[3] >= 0.97, worst
+    # Moving objects: their box at the cast nearest the mean time of their points.
+    moving_pts = sum(n * f for _, _, n, f in fractions["moving"])
+    assert moving_pts / sum(n for _, _, n, _ in fractions["moving"]) >= 0.9
+
+    def raw_levelled(i):
+        """Scan ``i``'s raw points in the export's velo frame (Tr_sensor_to_velo)."""
+        calib = (training / "calib" / f"{i:06d}.txt").read_text().splitlines()
+        level = np.array(calib[-1].split(":")[1].split(), float).reshape(3, 4)[:, :3]
+        pts = ep.scan(i)["points"].copy()
+        pts[:, :3] = pts[:, :3] @ level.T
+        return pts
+
+    raw = _inside_fractions(ep, training, raw_levelled)["static"]
+    raw_pts = sum(n * f for _, _, n, f in raw) / sum(n for _, _, n, _ in raw)
+    assert raw_pts < 0.8 and min(f for *_, f in raw) < 0.5, raw_pts
+    notes = json.loads((training.parent / "meta.json").read_text())
+    assert notes["lidar_mode"] == "sweep" and "de-skewed" in notes["points"]
+    assert "t_us" in (training / "times.txt").read_text().splitlines()[0]
+
+
+def test_scan_poses_are_the_casts_and_old_episodes_still_read(rocking, tmp_path):
+    """Each scan's poses: one per 1 ms cast, the first the index row's pose and each
+    point's time offset that of a cast; a moving object's box is its path's pose at the
+    cast nearest the mean time of its points (within the simulator's re-posing lag of
+    moving objects). An episode without .poses.bin (written before them) still reads
+    (poses None); its sweep scans are refused by the object export, naming the file, and
+    its instantaneous scans are exported as they are."""
+    import shutil
+
+    from fwavsim.io.deskew import cast_of
+    from fwavsim.io.reader import EpisodeError
+    from fwavsim.world.scene import Scene
+
+    ep, _ = rocking
+    index = ep.table("lidar")
+    scene = Scene.from_record(ep.scene())
+    checked = 0
+    for i in range(len(index["t_us"])):
+        scan = ep.scan(i)
+        poses = scan["poses"]
+        assert poses.shape == (200, 8)
+        np.testing.assert_allclose(poses[:, 0], np.arange(200) * 1e-3, rtol=0, atol=1e-12)
+        pose = [index[c][i] for c in ("px", "py", "pz", "qw", "qx", "qy", "qz")]
+        np.testing.assert_allclose(poses[0, 1:], pose, rtol=0, atol=1e-8)  # lidar.csv: %.9g
+        k = cast_of(scan["time_offset_s"], poses)
+        for box in scan["boxes"]:
+            obj = scene.objects[int(box["instance"]) - 1]
+            if obj.path is None:
+                continue
+            mean_s = poses[k[scan["instance"] == obj.instance_id], 0].mean()
+            cast = np.argmin(np.abs(poses[:, 0] - mean_s))
+            origin, rot_wo = obj.pose_at(index["t_us"][i] / 1e6 + poses[cast, 0])
+            centre_o, _ = obj.local_box()
+            rot_ws = quaternion_matrices(poses[:1, 4:8])[0]
+            expected = rot_ws.T @ (origin + rot_wo @ centre_o - poses[0, 1:4])
+            got = np.array([float(box[c]) for c in ("cx", "cy", "cz")])
+            assert np.linalg.norm(got - expected) < 0.005, (i, obj.name)
+            checked += 1
+    assert checked > 0
+    old = tmp_path / "old"
+    shutil.copytree(ep.path, old)
+    for f in (old / "lidar").glob("*.poses.bin"):
+        f.unlink()
+    scan = open_episode(old).scan(1)
+    assert scan["poses"] is None and len(scan["points"]) == int(index["points"][1])
+    with pytest.raises(EpisodeError, match=r"000000\.poses\.bin: missing, and the scan"):
+        export_kitti_object(open_episode(old), tmp_path / "ko")
+    # An old instantaneous episode (every offset 0) exports its points as they are.
+    for f in (old / "lidar").glob("*.extra.bin"):
+        extra = np.fromfile(f, np.float32).reshape(-1, 4)
+        extra[:, 0] = 0.0
+        extra.tofile(f)
+    training = export_kitti_object(open_episode(old), tmp_path / "ko_old")
+    for i in range(len(index["t_us"])):
+        velo = np.fromfile(training / "velodyne" / f"{i:06d}.bin", np.float32).reshape(-1, 4)
+        calib = (training / "calib" / f"{i:06d}.txt").read_text().splitlines()
+        level = np.array(calib[-1].split(":")[1].split(), float).reshape(3, 4)[:, :3]
+        np.testing.assert_allclose(velo[:, :3] @ level, ep.scan(i)["points"][:, :3], atol=2e-5)

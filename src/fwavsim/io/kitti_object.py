@@ -6,13 +6,22 @@ NNNNNN.txt`` (one line per object: type, truncated, occluded, alpha, 2-D box [px
 dimensions h w l [m], location x y z [m] of the bottom centre in the rectified camera
 frame, rotation_y [rad]), ``training/calib/NNNNNN.txt`` (P0-P3, R0_rect, Tr_velo_to_cam,
 Tr_imu_to_velo, then ``Tr_sensor_to_velo``), ``training/image_2/NNNNNN.png`` with a camera,
-``training/times.txt`` and ``ImageSets/train.txt``. One frame per LiDAR scan.
+``training/times.txt``, ``ImageSets/train.txt`` and ``meta.json`` (what the points and
+boxes are, in words: :data:`EXPORT_NOTES`). One frame per LiDAR scan.
+
+Points. The velodyne points are de-skewed: each point moved, with the recorded sensor pose
+of the cast that made it (:func:`fwavsim.io.deskew.deskew`, exact), from the sensor frame
+at its own time to the sensor frame at the scan's ``t_us`` (``times.txt``), so that the
+boxes, taken at one instant, agree with them under the wingbeat's rocking; an
+instantaneous scan is at ``t_us`` already. The raw sweep, each point at its own time,
+stays in the episode's files and in the KITTI odometry export
+(:func:`fwavsim.io.export.export_kitti`) for odometry.
 
 Frames. KITTI's boxes turn about the vertical only, and its loaders take the LiDAR as
 upright; a flapping vehicle's LiDAR rolls and pitches. So the "velo" frame of this export
 is the LiDAR at the scan's ``t_us`` with its roll and pitch removed (its heading kept, z up): the
-scan is rotated into it (``Tr_sensor_to_velo`` gives that rotation, so the raw scan is
-recoverable; the episode's own files keep the sensor frame). The rectified camera frame
+de-skewed scan is rotated into it (``Tr_sensor_to_velo`` gives that rotation, so the
+de-skewed scan in the sensor frame at ``t_us`` is recoverable). The rectified camera frame
 is that frame in camera axes (``Tr_velo_to_cam`` is the fixed axis change, ``R0_rect`` the
 identity), and ``P2`` projects from it into the real camera's image of the frame nearest in
 time, at that frame's pose (vehicle motion and mount vibration included), ``P0 = P1 = P3 =
@@ -20,7 +29,10 @@ P2``; so ``P2 = K [R | t]`` with a rotation in it, and tools that read the intri
 ``P2`` must take K from ``camera_info.json`` instead. Without a camera the P matrices are
 zero and the 2-D boxes ``0 0 0 0``; without an IMU ``Tr_imu_to_velo`` is zero.
 
-Labels: every object with LiDAR points in the scan, type its semantic class (capitalised).
+Labels: every object with LiDAR points in the scan, type its semantic class (capitalised),
+its box from the scan's ``.boxes.csv`` (in the sensor frame at ``t_us``): a static object
+where it stands, a moving object posed as at the cast nearest the mean time of its
+points (its de-skewed points still spread along its own motion during the sweep).
 Upright boxes are exact; a box tilted out of the vertical (a swinging object) is labelled
 with the upright box enclosing it. ``truncated`` is the fraction of the object's
 silhouette outside the image, ``occluded`` 0/1/2 when at least 90 % / 50 % / less of the
@@ -42,8 +54,10 @@ from PIL import Image, ImageDraw
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.transform import Rotation
 
+from fwavsim._json import dumps as strict_json
+from fwavsim.io.deskew import deskew
 from fwavsim.io.export import sensor_mounts
-from fwavsim.io.reader import Episode
+from fwavsim.io.reader import Episode, EpisodeError
 from fwavsim.world.scene import Scene
 
 # Velodyne (x forward, y left, z up) to KITTI camera axes (x right, y down, z forward).
@@ -51,6 +65,18 @@ VELO_TO_CAM = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 NEAR_M = 0.05  # points nearer the camera plane are dropped from silhouettes [m]
 PAD = 1  # silhouettes are rasterised over the image and PAD image sizes around it
 _UPRIGHT_COS = math.cos(math.radians(0.5))  # a box within 0.5 deg of upright is upright
+EXPORT_NOTES = {
+    "points": "training/velodyne: de-skewed to the scan's t_us (training/times.txt): each "
+    "point moved with the recorded LiDAR pose of its own cast (lidar/NNNNNN.poses.bin) to "
+    "the sensor frame at t_us, then rotated into the velo frame; not the raw sweep, which "
+    "the episode's lidar/NNNNNN.bin and the KITTI odometry export keep",
+    "velo_frame": "the LiDAR at the scan's t_us levelled: roll and pitch removed, heading "
+    "kept, z up; calib Tr_sensor_to_velo rotates the de-skewed sensor frame into it",
+    "boxes": "label_2: static objects where they stand; moving objects posed as at the "
+    "LiDAR cast nearest the mean time of their points, in the velo frame at t_us",
+    "image": "image_2 and P2: the camera frame nearest in time, at its pose; 2-D boxes and "
+    "silhouettes at its mid-exposure",
+}
 
 
 def _rotation(q_wxyz) -> np.ndarray:
@@ -181,13 +207,14 @@ def export_kitti_object(episode: Episode, out_dir: str | Path) -> Path:
     times = []
     for i in range(len(idx["t_us"])):
         scan = episode.scan(i)
+        xyz = _deskewed(episode, i, scan)
         rot_ws = _rotation([idx["qw"][i], idx["qx"][i], idx["qy"][i], idx["qz"][i]])
         pos_w = np.array([idx["px"][i], idx["py"][i], idx["pz"][i]])
         heading = math.atan2(rot_ws[1, 0], rot_ws[0, 0])
         rot_wl = _rz(heading)  # the levelled LiDAR frame in the world
         rot_ls = rot_wl.T @ rot_ws
         pts = scan["points"].copy()
-        pts[:, :3] = (scan["points"][:, :3].astype(np.float64) @ rot_ls.T).astype(np.float32)
+        pts[:, :3] = (xyz @ rot_ls.T).astype(np.float32)
         pts.tofile(train / "velodyne" / f"{i:06d}.bin")
 
         t_cam = np.zeros((3, 4))  # level camera-axes frame -> image, P2
@@ -251,11 +278,37 @@ def export_kitti_object(episode: Episode, out_dir: str | Path) -> Path:
         ]
         (train / "calib" / f"{i:06d}.txt").write_text("\n".join(calib) + "\n")
     with (train / "times.txt").open("w") as fh:
-        fh.write("# frame scan_time_s image_time_s (frame start; -1: no camera)\n")
+        fh.write(
+            "# frame scan_time_s image_time_s (scan: its t_us, the time of the de-skewed "
+            "points and of the boxes' frame; image: frame start, -1: no camera)\n"
+        )
         for i, (ts, ti) in enumerate(times):
             fh.write(f"{i:06d} {ts / 1e6:.6f} {ti / 1e6 if ti >= 0 else -1:.6f}\n")
     (root / "ImageSets" / "train.txt").write_text("".join(f"{i:06d}\n" for i in range(len(times))))
+    lidar = episode.meta.get("config", {}).get("sensors", {}).get("lidar") or {}
+    notes = {"lidar_mode": lidar.get("mode"), **EXPORT_NOTES}
+    (root / "meta.json").write_text(strict_json(notes, indent=2) + "\n")
     return train
+
+
+def _deskewed(episode: Episode, i: int, scan: dict) -> np.ndarray:
+    """Scan ``i``'s points (n, 3) [m] in the sensor frame at its ``t_us`` (float64): de-skewed
+    with its casts' poses; an older episode's scan without them only if all its points
+    are at ``t_us`` (instantaneous)."""
+    raw = scan["points"][:, :3].astype(np.float64)
+    path = episode.path / "lidar" / f"{i:06d}.poses.bin"
+    if scan["poses"] is not None:
+        try:
+            return deskew(raw, scan["time_offset_s"], scan["poses"])
+        except ValueError as exc:
+            raise EpisodeError(f"{path}: {exc}") from exc
+    if np.any(scan["time_offset_s"] != 0.0):
+        raise EpisodeError(
+            f"{path}: missing, and the scan is a "
+            "sweep: its points cannot be moved to one instant (written by an older fwavsim? "
+            "run the episode again)"
+        )
+    return raw
 
 
 def _image_fields(mask, shape, instance_image, instance: int):
