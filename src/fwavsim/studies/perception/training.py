@@ -5,13 +5,24 @@ timing of a trained model, and the run over the models with the files it writes.
 Training (:func:`train_epochs`): AdamW with a cosine schedule over every update, the
 order of the samples and their augmentation drawn from ``numpy.random.default_rng(seed)``
 (the initial weights from ``torch.manual_seed(seed)``, set by the study before it builds
-the model), a validation score after every epoch and the checkpoint of the best one kept
+the model), a validation score after every epoch and the weights of the best one kept
 (the last one without a validation split).
+
+Per-epoch checkpoints: given ``checkpoint`` (a path, :func:`checkpoint_path`),
+:func:`train_epochs` writes after every epoch, atomically, everything the rest of the
+training depends on: the model's weights and buffers, the optimiser's and the scheduler's
+states, the numpy and torch random states, the epoch, the best score, its epoch and
+weights, the learning curve and the training time so far. A later call with the same
+path continues after that epoch, as if never cut off: on the CPU the same curve, weights
+and scores as an uninterrupted run. :func:`run_trained` starts a study without
+``--resume`` by removing ``OUT/checkpoints/``, and removes a model's checkpoint once its
+record is in results.json.
 """
 
 from __future__ import annotations
 
 import copy
+import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
@@ -19,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fwavsim import _json
 from fwavsim.studies.perception.data import read_splits
 from fwavsim.studies.runner import (
     learning_curves,
@@ -62,6 +74,16 @@ def study_splits(
     return splits
 
 
+CHECKPOINTS = "checkpoints"  # OUT/checkpoints/<model>.pt: the epoch checkpoints
+CHECKPOINT_FORMAT = "fwavsim-train-checkpoint-1"
+
+
+def checkpoint_path(out_dir: Path, name: str) -> Path:
+    """Where a trained study in ``out_dir`` keeps model ``name``'s per-epoch checkpoint
+    (:func:`train_epochs`' ``checkpoint``)."""
+    return Path(out_dir) / CHECKPOINTS / f"{name}.pt"
+
+
 def train_epochs(
     name: str,
     model,
@@ -75,6 +97,7 @@ def train_epochs(
     val_key: str = "",
     val_note: Callable[[dict], str] = lambda row: "",
     progress: Callable[[str], None] | None = None,
+    checkpoint: Path | None = None,
 ) -> dict:
     """Train ``model`` (``name`` in progress lines) for ``s.epochs`` over ``samples``
     training samples: ``batch_losses(rng)`` yields each batch's loss (a tensor) of an
@@ -82,17 +105,37 @@ def train_epochs(
     clipped to ``clip_norm`` where given. After each epoch ``validate()`` (where given) is
     the score ``val_key`` of its curve row, the best one's weights are kept (a tie: the
     later epoch) and loaded at the end; ``val_note(row)`` ends the epoch's progress line.
-    Returns the record: ``curve`` (epoch, train_loss, wall_s [s], the score), ``train_s``
-    [s] and ``best_epoch``."""
+    ``checkpoint``: the file written after every epoch, and continued from where it
+    exists (the caller has built ``model`` as for a fresh start; ValueError if the file
+    belongs to another model, sample count or settings). Returns the record: ``curve``
+    (epoch, train_loss, wall_s [s] of training so far, the score), ``train_s`` [s] and
+    ``best_epoch``."""
     import torch
 
     opt = torch.optim.AdamW(model.parameters(), lr=s.lr, weight_decay=weight_decay)
     steps = s.epochs * -(-samples // s.batch_size)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1))
     rng = np.random.default_rng(s.seed)
-    curve, best, best_state, best_epoch = [], -1.0, None, 0
-    start = time.perf_counter()
-    for epoch in range(s.epochs):
+    cuda = torch.device(s.device) if torch.device(s.device).type == "cuda" else None
+    curve, best, best_state, best_epoch, first, earlier_s = [], -1.0, None, 0, 0, 0.0
+    if checkpoint is not None and checkpoint.is_file():
+        saved = _read_checkpoint(checkpoint, name, s, samples)
+        model.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["optimizer"])
+        sched.load_state_dict(saved["scheduler"])
+        rng.bit_generator.state = saved["numpy_rng"]
+        torch.set_rng_state(saved["torch_rng"])
+        if cuda is not None and saved["cuda_rng"] is not None:
+            torch.cuda.set_rng_state(saved["cuda_rng"], cuda)
+        curve, best, best_epoch = saved["curve"], saved["best"], saved["best_epoch"]
+        first, earlier_s = saved["epoch"], saved["train_s"]
+        best_state = saved["best_state"]
+        if best_state is None and best_epoch == first:  # the best is the saved weights
+            best_state = copy.deepcopy(model.state_dict())
+        if progress is not None:
+            progress(f"{name}: resumed after epoch {first}/{s.epochs}")
+    start = time.perf_counter() - earlier_s
+    for epoch in range(first, s.epochs):
         model.train()
         losses = []
         for loss in batch_losses(rng):
@@ -114,6 +157,27 @@ def train_epochs(
         score = row.get(val_key) or 0.0
         if validate is None or score >= best:  # a tie: the later, more trained epoch
             best, best_state, best_epoch = score, copy.deepcopy(model.state_dict()), epoch + 1
+        if checkpoint is not None:
+            state = {
+                "format": CHECKPOINT_FORMAT,
+                "name": name,
+                "samples": samples,
+                "settings": asdict(s),
+                "epoch": epoch + 1,
+                "model": model.state_dict(),
+                "optimizer": opt.state_dict(),
+                "scheduler": sched.state_dict(),
+                "numpy_rng": rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state(),
+                "cuda_rng": None if cuda is None else torch.cuda.get_rng_state(cuda),
+                "curve": curve,
+                "best": best,
+                "best_epoch": best_epoch,
+                # The best weights, unless they are this epoch's (saved once, above).
+                "best_state": None if best_epoch == epoch + 1 else best_state,
+                "train_s": time.perf_counter() - start,
+            }
+            write_file(checkpoint, lambda p, state=state: torch.save(state, p))
         if progress is not None:
             progress(
                 f"{name}: epoch {epoch + 1}/{s.epochs} loss {row['train_loss']:.3f}"
@@ -123,6 +187,26 @@ def train_epochs(
     if best_state is not None:
         model.load_state_dict(best_state)
     return {"curve": curve, "train_s": train_s, "best_epoch": best_epoch}
+
+
+def _read_checkpoint(path: Path, name: str, s: TrainSettings, samples: int) -> dict:
+    """The checkpoint ``path`` of model ``name`` trained with ``s`` on ``samples``
+    samples; ValueError naming the file where it is unreadable or another run's."""
+    import torch
+
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # a damaged file: torch raises several kinds
+        raise ValueError(f"{path}: not a readable checkpoint ({exc}); remove it") from None
+    if not isinstance(saved, dict) or saved.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint; remove it")
+    theirs = (saved["name"], saved["samples"], saved["settings"])
+    if theirs != (name, samples, asdict(s)):
+        raise ValueError(
+            f"{path}: the checkpoint of another run (model {saved['name']!r}, "
+            f"{saved['samples']} samples, settings {saved['settings']}); remove it"
+        )
+    return saved
 
 
 def inference_ms(
@@ -162,7 +246,11 @@ def run_trained(
     ``data_dir``, its ``facts`` (data sizes), the settings, the models and the machine.
     After each model: ``table.md`` (``table(results)``) and ``learning_curves.png``
     (``curves``: the validation key, its axis label and the loss's); ``figure`` as
-    train_models draws it. Returns results.json's content."""
+    train_models draws it. Without ``resume``, ``OUT/checkpoints/`` is removed and
+    results.json written before the first model, so that a run cut off in its first
+    model can be resumed too; a model's checkpoint (``train`` passes
+    :func:`checkpoint_path` to :func:`train_epochs`) is removed once its record is in
+    results.json. Returns results.json's content."""
     out_dir.mkdir(parents=True, exist_ok=True)
     results = {
         "study": study,
@@ -177,5 +265,16 @@ def run_trained(
         write_text(out_dir / "table.md", table(results))
         write_file(out_dir / "learning_curves.png", lambda p: learning_curves(p, results, *curves))
 
-    train_models(out_dir, results, models, train, figure, write, resume=resume, progress=progress)
+    checkpoints = out_dir / CHECKPOINTS
+    if not resume:  # a fresh start: an earlier run's results and checkpoints are not this one's
+        shutil.rmtree(checkpoints, ignore_errors=True)
+        # So that --resume finds this run's data and settings even if the first model is cut off.
+        write_text(out_dir / "results.json", _json.dumps({**results, "complete": False}, indent=1))
+
+    def written(results: dict) -> None:
+        write(results)
+        for name in results["models"]:  # in results.json now: its checkpoint is done with
+            checkpoint_path(out_dir, name).unlink(missing_ok=True)
+
+    train_models(out_dir, results, models, train, figure, written, resume=resume, progress=progress)
     return results
