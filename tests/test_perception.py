@@ -3,6 +3,7 @@ versions of the segmentation and detection studies through the CLI."""
 
 import json
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -157,10 +158,141 @@ def test_segmentation_scores_on_constructed_cases():
     assert s.average_precision(1) == pytest.approx(0.5 * 1 + 0.5 * 2 / 3)
 
 
-# The parameter counts of the architectures (M): U-Net and DeepLabV3+ on ResNet-34 as
-# segmentation-models-pytorch counts them, PSPNet's in use (its first three stages; smp
-# counts about 21.4 M, the unused stages included), SegFormer-B2 with a 7-class head.
+def test_segmentation_classes_weights_and_constant_baseline():
+    """The head has the classes with training pixels; the loss weights follow their
+    definitions; the scores map back to class ids, so a class seen only in a test set
+    counts with IoU 0; the constant baseline scores what it must."""
+    from fwavsim.studies.perception.segmentation import (
+        IGNORE_TARGET,
+        class_facts,
+        class_weights,
+        constant_probabilities,
+        evaluate,
+    )
+
+    # Three 2 x 4 training images: structure (1) 14 pixels, furniture (2) 6, obstacle (3)
+    # 2 (in image 2 only), class 0 twice; no dynamic, vegetation or other.
+    labels = np.array(
+        [
+            [[1, 1, 1, 1], [1, 2, 2, 0]],
+            [[1, 1, 1, 1], [1, 2, 2, 2]],
+            [[1, 1, 1, 1], [2, 3, 3, 0]],
+        ],
+        np.uint8,
+    )
+    head, facts = class_facts(labels, "inverse-sqrt")
+    assert head.ids == (1, 2, 3)
+    assert facts["head"] == ["structure", "furniture", "obstacle"]
+    assert facts["left_out"] == ["dynamic", "vegetation", "other"]
+    assert facts["most_frequent"] == "structure"
+    assert facts["train_pixels"]["structure"] == 14 and facts["train_pixels"]["vegetation"] == 0
+    f = np.array([14, 6, 2]) / 22  # of the labelled pixels
+    np.testing.assert_allclose(head.weights, 1 / np.sqrt(f))
+    assert list(facts["weights"]) == facts["head"]
+    # Median frequency: each class over the labelled pixels of the images holding it.
+    g = np.array([14 / 22, 6 / 22, 2 / 7])  # the median: obstacle's
+    np.testing.assert_allclose(class_weights(labels, (1, 2, 3), "median-frequency"), g[2] / g)
+    np.testing.assert_allclose(class_weights(labels, (1, 2, 3), "none"), 1.0)
+    with pytest.raises(ValueError, match="class_weights 'sqrt'"):
+        class_weights(labels, (1, 2, 3), "sqrt")
+    # Targets: channels, class 0 and classes not in the head ignored.
+    np.testing.assert_array_equal(
+        head.targets(np.array([0, 1, 2, 3, 4, 6])), [IGNORE_TARGET, 0, 1, 2, IGNORE_TARGET, -100]
+    )
+    np.testing.assert_array_equal(head.class_ids(np.array([0, 1, 2])), [1, 2, 3])
+    # A test image with dynamic (4), a class train never had: perfect on the others.
+    truth = np.array([[[1, 1, 2, 3], [4, 4, 1, 0]]], np.uint8)
+    channels = head.targets(np.where(truth == 4, 1, truth))  # dynamic predicted as structure
+    channels[channels == IGNORE_TARGET] = 0
+    probs = np.eye(3)[channels].transpose(0, 3, 1, 2)  # the head's (1, 3, 2, 4)
+    scores = head.class_scores(probs)
+    assert scores.shape == (1, 7, 2, 4) and not scores[:, [0, 4, 5, 6]].any()
+    r = evaluate(lambda images: scores, np.zeros((1, 2, 4, 3), np.uint8), truth, 1)
+    assert r["iou"]["dynamic"] == 0.0 and r["iou"]["vegetation"] is None
+    assert r["iou"]["structure"] == pytest.approx(3 / 5)  # 3 right, 2 dynamic taken for it
+    assert r["miou"] == pytest.approx((3 / 5 + 1 + 1 + 0) / 4)  # dynamic in the mean
+    assert r["ap"]["dynamic"] == pytest.approx(2 / 7)  # a constant score: its pixel share
+    # The constant baseline through the same evaluator: IoU n_s / n of structure, 0 else.
+    r = evaluate(constant_probabilities(1), np.zeros((1, 2, 4, 3), np.uint8), truth, 1)
+    assert r["iou"] == {
+        "structure": 3 / 7,
+        "furniture": 0.0,
+        "obstacle": 0.0,
+        "dynamic": 0.0,
+        "vegetation": None,
+        "other": None,
+    }
+    assert r["miou"] == pytest.approx(3 / 7 / 4) and r["pixel_accuracy"] == 3 / 7
+
+
+def test_segmentation_resumes_a_model_cut_off_mid_training(data, tmp_path, monkeypatch):
+    """A model cut off while writing its second epoch's checkpoint: the first epoch's
+    checkpoint is intact (atomic writes), and --resume continues from it to the scores,
+    curve and kept epoch of an uninterrupted run."""
+    import torch
+
+    from fwavsim.studies.perception import training
+    from fwavsim.studies.perception.segmentation import SegSettings, run_segmentation
+
+    s = SegSettings(epochs=2, batch_size=2, timing_runs=1, threads=1)
+    whole = run_segmentation(data, tmp_path / "whole", ["pspnet"], s)
+
+    class CutOffError(Exception):
+        pass
+
+    save = torch.save
+
+    def cut_in_epoch_2(state, path):
+        if state["epoch"] == 2:
+            Path(path).write_bytes(b"half a checkpoint")
+            raise CutOffError
+        save(state, path)
+
+    out = tmp_path / "cut"
+    ckpt = training.checkpoint_path(out, "pspnet")
+    monkeypatch.setattr(torch, "save", cut_in_epoch_2)
+    with pytest.raises(CutOffError):
+        run_segmentation(data, out, ["pspnet"], s)
+    monkeypatch.undo()
+    assert torch.load(ckpt, weights_only=True)["epoch"] == 1
+    assert json.loads((out / "results.json").read_text())["models"] == {}
+    lines = []
+    again = run_segmentation(data, out, ["pspnet"], s, lines.append, resume=True)
+    assert "pspnet: resumed after epoch 1/2" in lines
+    a, b = again["models"]["pspnet"], whole["models"]["pspnet"]
+    for key in ("test", "test_shift", "best_epoch"):
+        assert a[key] == b[key], key
+    drop_wall = [{k: v for k, v in row.items() if k != "wall_s"} for row in a["curve"]]
+    assert drop_wall == [{k: v for k, v in row.items() if k != "wall_s"} for row in b["curve"]]
+    assert again["complete"] and not ckpt.exists()  # done with once results.json has it
+    assert not list(out.glob("checkpoints/.*"))  # no partial file left
+    # A checkpoint is continued only by the run that wrote it.
+    torch.save(
+        {"format": training.CHECKPOINT_FORMAT, "name": "unet", "samples": 4, "settings": {}}, ckpt
+    )
+    with pytest.raises(ValueError, match="checkpoint of another run"):
+        training.train_epochs(
+            "pspnet",
+            torch.nn.Linear(1, 1),
+            s,
+            4,
+            lambda rng: iter(()),
+            weight_decay=0.0,
+            checkpoint=ckpt,
+        )
+
+
+# The parameter counts of the architectures (M) with a 7-class head: U-Net and DeepLabV3+
+# on ResNet-34 as segmentation-models-pytorch counts them, PSPNet's in use (its first three
+# stages; smp counts about 21.4 M, the unused stages included), SegFormer-B2; and the
+# parameters per head class (the last convolution's weights and bias).
 PARAMS_M = {"unet": 24.44, "deeplabv3plus": 22.44, "pspnet": 1.53, "segformer-b2": 27.35}
+HEAD_PARAMS = {
+    "unet": 16 * 9 + 1,
+    "deeplabv3plus": 256 + 1,
+    "pspnet": 512 * 9 + 1,
+    "segformer-b2": 768 + 1,
+}
 
 
 def test_tiny_segmentation_study_through_the_cli(data, tmp_path):
@@ -188,8 +320,14 @@ def test_tiny_segmentation_study_through_the_cli(data, tmp_path):
     results = json.loads((out / "results.json").read_text())
     assert set(results["models"]) == set(PARAMS_M)
     assert results["images"]["train"] >= 2 and results["image_size"] == [64, 48]
+    classes = results["classes"]
+    assert classes["head"] == [n for n, k in classes["train_pixels"].items() if k > 0]
+    assert "vegetation" in classes["left_out"]  # no plant indoors
+    assert list(classes["weights"]) == classes["head"] and classes["weighting"] == "inverse-sqrt"
+    missing = 7 - len(classes["head"])  # channels fewer than a 7-class head
     for name, r in results["models"].items():
-        assert r["params_m"] == pytest.approx(PARAMS_M[name], abs=0.01), name
+        params = PARAMS_M[name] - missing * HEAD_PARAMS[name] / 1e6
+        assert r["params_m"] == pytest.approx(params, abs=0.005), name
         assert r["gflops"] > 0 and r["infer_ms"] > 0 and len(r["curve"]) == 1
         for test in ("test", "test_shift"):
             m = r[test]
@@ -201,9 +339,23 @@ def test_tiny_segmentation_study_through_the_cli(data, tmp_path):
             assert all(iou[c] is not None for c, n in m["pixels"].items() if n > 0)
             given = [v for v in iou.values() if v is not None]
             assert all(0 <= v <= 1 for v in given) and m["miou"] == pytest.approx(np.mean(given))
+            unseen = [c for c, n in m["pixels"].items() if n > 0 and c not in classes["head"]]
+            assert classes["test_only"][test] == unseen  # counted, with IoU 0
         assert (out / f"panel_{name}.png").stat().st_size > 0
+    # The baseline: the most frequent training class everywhere, by the same evaluator.
+    base = results["baseline"]
+    assert base["class"] == classes["most_frequent"] == "structure"
+    for test in ("test", "test_shift"):
+        px = base[test]["pixels"]
+        share = px["structure"] / sum(px.values())
+        assert base[test]["pixel_accuracy"] == pytest.approx(share)
+        present = sum(n > 0 for n in px.values())
+        assert base[test]["miou"] == pytest.approx(share / present)
+        assert base[test]["map"] == pytest.approx(1 / present)  # each AP its class's share
     table = (out / "table.md").read_text()
-    assert all(label in table for label in ("U-Net", "DeepLabV3+", "PSPNet", "SegFormer-B2"))
+    labels = ("U-Net", "DeepLabV3+", "PSPNet", "SegFormer-B2", "constant (structure)")
+    assert all(f"| {label} |" in table for label in labels)
+    assert "left out (no training pixel): " in table and "Loss weights (inverse-sqrt)" in table
     assert (out / "learning_curves.png").is_file()
     bad = cli(
         "study",
@@ -216,6 +368,8 @@ def test_tiny_segmentation_study_through_the_cli(data, tmp_path):
         str(tmp_path / "bad"),
     )
     assert bad.returncode == 2 and "unknown model(s) ['fcn']" in bad.stderr
+    bad = cli("study", "segmentation", "--data", str(data), "--class-weights", "sqrt")
+    assert bad.returncode == 2 and "--class-weights 'sqrt': choose from inverse-sqrt" in bad.stderr
     # --resume after an interruption that lost the last model (results.json is written
     # after every model): the three finished ones are kept, the last is trained again from
     # its own seed, and gives what the uninterrupted run gave.

@@ -134,17 +134,29 @@ def study_segmentation(
         int | None, typer.Option(min=1, help="images per split at most (default: all)")
     ] = None,
     timing_runs: TimingRuns = 20,
+    class_weights: Annotated[
+        str, typer.Option(help="the loss's class weights: inverse-sqrt, median-frequency, none")
+    ] = "inverse-sqrt",
     resume: KeepModels = False,
 ) -> None:
-    """Table I: train each segmentation model on DATA's train split, keep the best by
-    validation mIoU, score it on test and test_shift (per-class IoU, mIoU, pixel accuracy,
-    mAP), with parameters, GFLOPs and CPU ms per image; writes results.json, table.md,
-    learning_curves.png and panel_<model>.png (docs/perception.md), results.json after
-    every model (--resume keeps those an interrupted run finished). Exit code 2: bad
-    input."""
+    """Table I: train each segmentation model on DATA's train split (a head class per
+    class with training pixels, a class-weighted loss), keep the best by validation mIoU,
+    score it and the constant most-frequent-class baseline on test and test_shift
+    (per-class IoU, mIoU, pixel accuracy, mAP), with parameters, GFLOPs and CPU ms per
+    image; writes results.json, table.md, learning_curves.png and panel_<model>.png
+    (docs/perception.md), results.json after every model and a checkpoint after every
+    epoch (--resume keeps the models an interrupted run finished and continues the one it
+    was training). Exit code 2: bad input."""
     names = _names(models)
     _need_perception("torch", *(["transformers"] if "segformer-b2" in names else []))
-    from fwavsim.studies.perception.segmentation import SegSettings, run_segmentation
+    from fwavsim.studies.perception.segmentation import (
+        WEIGHTINGS,
+        SegSettings,
+        run_segmentation,
+    )
+
+    if class_weights not in WEIGHTINGS:
+        fail(f"--class-weights {class_weights!r}: choose from {', '.join(WEIGHTINGS)}")
 
     settings = SegSettings(
         epochs=epochs,
@@ -155,6 +167,7 @@ def study_segmentation(
         threads=threads,
         max_images=max_images,
         timing_runs=timing_runs,
+        class_weights=class_weights,
     )
     _perception_study(
         "segmentation", run_segmentation, data, out, names, settings, resume, "panels"
