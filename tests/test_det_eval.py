@@ -139,3 +139,23 @@ def test_nms_is_greedy_suppression_over_the_full_iou_matrix():
         assert nms(boxes, scores, 0.2, keep=3, pre=n).tolist() == kept[:3]
     top = nms(boxes, scores, 0.2, keep=n, pre=10)
     assert set(top) <= set(order[:10].tolist()) and top[0] == order[0]
+
+
+def test_centre_distance_ap_matches_thin_objects_by_distance():
+    """A 5 cm pole found 3 cm off: no 3-D or BEV overlap to speak of, but a match by
+    centre distance (0.25 m); 0.3 m off it is not; each prediction takes the nearest
+    unmatched truth, a duplicate is a false positive."""
+    pole = _box(dx=0.05, dy=0.05, dz=2.0)
+    near = _box(x=0.03, dx=0.05, dy=0.05, dz=2.0)
+    assert iou_matrix(near, pole, "3d")[0, 0] < 0.3
+    assert average_precision([Frame(pole, near, np.array([0.9]))], 0.5, "3d") == 0.0
+    assert average_precision([Frame(pole, near, np.array([0.9]))], 0.25, "centre") == 1.0
+    far = _box(x=0.3, dx=0.05, dy=0.05, dz=2.0)
+    assert average_precision([Frame(pole, far, np.array([0.9]))], 0.25, "centre") == 0.0
+    assert average_precision([Frame(pole, far, np.array([0.9]))], 0.5, "centre") == 1.0
+    truth = np.vstack([pole, _box(x=0.4, dx=0.05, dy=0.05)])
+    predicted = np.vstack([_box(x=0.35), _box(x=0.05), _box(x=0.06)])
+    _, tp, n = match([Frame(truth, predicted, np.array([0.9, 0.8, 0.7]))], 0.25, "centre")
+    assert tp.tolist() == [True, True, False] and n == 2
+    with pytest.raises(ValueError, match="kind"):
+        average_precision([Frame(pole, near, np.array([0.9]))], 0.5, "centroid")

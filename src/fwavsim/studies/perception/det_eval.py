@@ -1,5 +1,7 @@
 """3-D detection scoring, KITTI-style: IoU of boxes rotated about the vertical (3-D and
-bird's-eye view) and average precision over 40 recall points (AP|R40).
+bird's-eye view) and average precision over 40 recall points (AP|R40); also AP with a
+match by bird's-eye centre distance (nuScenes' criterion), which does not punish a thin
+object's small footprint.
 
 Boxes are rows ``x, y, z, dx, dy, dz, yaw``: the centre [m], the full edge lengths [m]
 along the box's own x (its heading), y and z, and the heading about the vertical [rad],
@@ -9,12 +11,13 @@ AP (Simonelli et al. 2019, the KITTI benchmark's metric since 2019): the predict
 class over all frames, by descending score, each matched to the unmatched ground-truth
 box of its frame with which it has the largest IoU, if that is at least the threshold (a
 true positive), else a false positive, so a second detection of a matched object is a
-false positive; AP is the mean over recall levels 1/40, 2/40, ..., 1 of the largest
-precision at a recall at least that level (0 where the curve never gets there). An IoU
-equal to the threshold matches. (The KITTI devkit assigns detections per ground-truth box
-and needs an overlap above the threshold, and samples the curve at score thresholds: its
-AP on the same detections can differ slightly.) KITTI's
-difficulty levels (by 2-D box height, occlusion, truncation) do not apply to a LiDAR-only
+false positive (by centre distance: the unmatched box whose centre is nearest in the
+bird's-eye view, if at most the threshold [m] away); AP is the mean over recall levels
+1/40, 2/40, ..., 1 of the largest precision at a recall at least that level (0 where the
+curve never gets there). An IoU equal to the threshold matches. (The KITTI devkit
+assigns detections per ground-truth box and needs an overlap above the threshold, and
+samples the curve at score thresholds: its AP on the same detections can differ
+slightly.) KITTI's difficulty levels (by 2-D box height, occlusion, truncation) do not apply to a LiDAR-only
 study of our rooms: every labelled object counts.
 """
 
@@ -62,6 +65,20 @@ def iou_matrix(a: np.ndarray, b: np.ndarray, kind: str = "3d") -> np.ndarray:
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
+KINDS = ("3d", "bev", "centre")
+
+
+def affinity(predicted: np.ndarray, truth: np.ndarray, kind: str) -> np.ndarray:
+    """How well each prediction fits each truth box (len(predicted), len(truth)), larger
+    better: IoU (``3d``, ``bev``) or minus the bird's-eye centre distance [m] (``centre``)."""
+    if kind == "centre":
+        p, t = np.asarray(predicted, float).reshape(-1, 7), np.asarray(truth, float).reshape(-1, 7)
+        return -np.hypot(*(p[:, None, :2] - t[None, :, :2]).transpose(2, 0, 1))
+    if kind not in KINDS:
+        raise ValueError(f"kind {kind!r}: one of {', '.join(KINDS)}")
+    return iou_matrix(predicted, truth, kind)
+
+
 @dataclass
 class Frame:
     """One frame's ground truth and predictions of one class: boxes (n, 7), and the
@@ -74,18 +91,21 @@ class Frame:
 
 def match(frames: list[Frame], threshold: float = 0.5, kind: str = "3d"):
     """Greedy matching over all frames by descending score: (scores, is-true-positive)
-    of every prediction in that order, and the number of ground-truth boxes."""
+    of every prediction in that order, and the number of ground-truth boxes. A match
+    needs an IoU of at least ``threshold`` (``3d``, ``bev``) or a centre distance of at
+    most ``threshold`` [m] (``centre``)."""
     records = []
     for k, f in enumerate(frames):
         for j, s in enumerate(np.asarray(f.scores, float)):
             records.append((-s, k, j))
     records.sort()
     taken = [np.zeros(len(f.truth), bool) for f in frames]
-    ious = [iou_matrix(f.predicted, f.truth, kind) for f in frames]
+    fit = [affinity(f.predicted, f.truth, kind) for f in frames]
+    least = -threshold if kind == "centre" else threshold
     tp = np.zeros(len(records), bool)
     for i, (_, k, j) in enumerate(records):
-        row = np.where(taken[k], -1.0, ious[k][j]) if len(frames[k].truth) else np.array([])
-        if row.size and row.max() >= threshold:
+        row = np.where(taken[k], -np.inf, fit[k][j]) if len(frames[k].truth) else np.array([])
+        if row.size and row.max() >= least:
             taken[k][int(row.argmax())] = True
             tp[i] = True
     scores = np.array([-r[0] for r in records])
@@ -93,8 +113,9 @@ def match(frames: list[Frame], threshold: float = 0.5, kind: str = "3d"):
 
 
 def average_precision(frames: list[Frame], threshold: float = 0.5, kind: str = "3d") -> float:
-    """AP|R40 of one class over ``frames`` at IoU ``threshold`` (``3d`` or ``bev``); NaN
-    with no ground-truth box at all (the class is absent: not a score of 0)."""
+    """AP|R40 of one class over ``frames`` at IoU ``threshold`` (``3d`` or ``bev``) or
+    centre distance ``threshold`` [m] (``centre``); NaN with no ground-truth box at all
+    (the class is absent: not a score of 0)."""
     _, tp, n_truth = match(frames, threshold, kind)
     if n_truth == 0:
         return float("nan")
