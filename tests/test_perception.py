@@ -2,6 +2,7 @@
 versions of the segmentation and detection studies through the CLI."""
 
 import json
+import math
 import subprocess
 
 import numpy as np
@@ -484,3 +485,70 @@ def test_a_detector_learns_its_training_scans():
         opt.step()
     result = score(model, frames, DetSettings(batch_size=2))
     assert result["mean_ap_bev"] > 0.8 and result["mean_ap3d"] > 0.6, result
+
+
+def _bev_corners(boxes):
+    """The bird's-eye corners (n, 4, 2) of boxes (n, 7)."""
+    boxes = np.asarray(boxes, float)
+    c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+    sx, sy = np.array([1, -1, -1, 1]), np.array([1, 1, -1, -1])
+    lx, ly = sx * boxes[:, 3:4] / 2, sy * boxes[:, 4:5] / 2
+    return np.stack(
+        [
+            boxes[:, :1] + lx * c[:, None] - ly * s[:, None],
+            boxes[:, 1:2] + lx * s[:, None] + ly * c[:, None],
+        ],
+        -1,
+    )
+
+
+def _same_boxes(a, b, atol):
+    """Whether boxes a and b (n, 7) are the same boxes: the same corners (in any order,
+    so a heading and its reverse agree) and the same vertical extent."""
+    ca, cb = _bev_corners(a), _bev_corners(b)
+    gap = np.linalg.norm(ca[:, :, None] - cb[:, None, :], axis=-1).min(2).max(1)
+    return (gap < atol) & np.all(np.abs(a[:, [2, 5]] - b[:, [2, 5]]) < atol, axis=1)
+
+
+def test_anchor_yaw_round_trip_is_exact_for_every_yaw():
+    """The anchor head's residuals decoded give back the boxes encoded, for every yaw
+    (a 0.1 deg grid over a full turn) on every anchor heading and class: directly, and
+    through the head's target assignment and decoding. (The sine of an unwrapped yaw
+    difference gave wrong boxes for about half the yaws.)"""
+    import shapely
+    import torch
+
+    from fwavsim.studies.perception.det_eval import bev_polygons
+    from fwavsim.studies.perception.det_models import AnchorHead, decode_boxes, encode_boxes
+
+    sizes = np.array([[0.8, 0.5, 0.8], [0.4, 0.4, 1.7], [0.3, 0.3, 1.0]])
+    head = AnchorHead(8, (2, 3), 0.5, (-0.75, -0.5, -1.6), sizes, np.array([-0.6, -0.1, -0.5]))
+    anchors = head.anchors.double()  # every anchor: 3 classes x 2 headings x 6 cells
+    yaws = torch.arange(-1800, 1800, dtype=torch.float64) * math.pi / 1800
+    a = anchors.repeat(len(yaws), 1)
+    rng = np.random.default_rng(0)
+    g = a + torch.from_numpy(rng.uniform(-0.2, 0.2, a.shape))  # near each anchor
+    g[:, 3:6] = a[:, 3:6] * torch.from_numpy(rng.uniform(0.5, 1.5, (len(a), 3)))
+    g[:, 6] = yaws.repeat_interleave(len(anchors))
+    back = decode_boxes(encode_boxes(g, a), a).numpy()
+    assert _same_boxes(back, g.numpy(), 1e-9).all()
+    # Through the head: boxes of every yaw at the cells, their positive anchors' targets
+    # as the network's output, decoded best-first.
+    pairs = []
+    for chunk in torch.split(torch.arange(0, 3600, 7, dtype=torch.float64) * math.pi / 1800, 6):
+        boxes = head.anchors.view(6, 6, 7)[: len(chunk), 0].clone()
+        boxes[:, 6] = chunk.float()
+        labels = torch.arange(len(chunk)) % 3
+        boxes[:, 3:6] = torch.from_numpy(sizes[labels.numpy()]).float()
+        _, _, reg_t, pos, arg = head.targets(boxes, labels)
+        assert pos.any()
+        logits = torch.full((len(pos),), -30.0)
+        logits[pos] = torch.linspace(3.0, -3.0, int(pos.sum()))
+        ((got, _, cls),) = head.decode((logits[None], reg_t[None]), top=int(pos.sum()))
+        want = boxes[arg[pos]].double().numpy()
+        assert _same_boxes(got.double().numpy(), want, 1e-4).all()
+        assert torch.equal(cls, labels[arg[pos]])
+        pairs.append((got.double().numpy(), want))
+    got, want = (np.vstack(x) for x in zip(*pairs, strict=True))
+    inter = shapely.area(shapely.intersection(bev_polygons(got), bev_polygons(want)))
+    assert (inter / (want[:, 3] * want[:, 4])).min() > 0.9999  # BEV IoU 1: the same boxes

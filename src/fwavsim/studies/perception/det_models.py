@@ -16,7 +16,9 @@ Shared parts, scaled for rooms (objects from 5 cm poles to 2 m sofas) and CPU tr
   concatenated (PointPillars' and SECOND's RPN, two stages instead of three);
 - heads: :class:`AnchorHead` (PointPillars, SECOND: two anchors per class per cell, at 0
   and 90 deg, of the class's mean training size; focal loss; residuals ``dx/d, dy/d,
-  dz/h, log l/l_a, log w/w_a, log h/h_a, sin(yaw - yaw_a)``) and :class:`CenterHead`
+  dz/h, log l/l_a, log w/w_a, log h/h_a, sin(yaw - yaw_a)``, the yaw residual wrapped
+  into [-pi/2, pi/2) so that ``yaw_a + asin`` inverts it: :func:`encode_boxes`,
+  :func:`decode_boxes`) and :class:`CenterHead`
   (CenterPoint: a Gaussian heat map per class and, at centres, offset, height, log size
   and ``(sin 2 yaw, cos 2 yaw)``).
 
@@ -245,6 +247,44 @@ def _aligned_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return inter / (area(a)[:, None] + area(b)[None, :] - inter).clamp(min=1e-9)
 
 
+def wrap_half_turn(angle: torch.Tensor) -> torch.Tensor:
+    """``angle`` [rad] modulo pi, in [-pi/2, pi/2) (a box turned by pi is the same box)."""
+    return torch.remainder(angle + math.pi / 2, math.pi) - math.pi / 2
+
+
+def encode_boxes(boxes: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
+    """The residuals (k, 7) of ``boxes`` (k, 7) against their ``anchors`` (k, 7):
+    centre over the anchor's diagonal (x, y) and height (z), log size ratios, and the
+    sine of the yaw difference wrapped into [-pi/2, pi/2) (where the sine is one to one)."""
+    diag = torch.sqrt(anchors[:, 3] ** 2 + anchors[:, 4] ** 2)
+    return torch.stack(
+        [
+            (boxes[:, 0] - anchors[:, 0]) / diag,
+            (boxes[:, 1] - anchors[:, 1]) / diag,
+            (boxes[:, 2] - anchors[:, 2]) / anchors[:, 5],
+            *torch.log(boxes[:, 3:6] / anchors[:, 3:6]).unbind(1),
+            torch.sin(wrap_half_turn(boxes[:, 6] - anchors[:, 6])),
+        ],
+        1,
+    )
+
+
+def decode_boxes(deltas: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
+    """The boxes (k, 7) of residuals ``deltas`` (k, 7) on ``anchors`` (k, 7), the inverse of
+    :func:`encode_boxes` (the yaw modulo pi, in [-pi/2, pi/2) of the anchor's)."""
+    diag = torch.sqrt(anchors[:, 3] ** 2 + anchors[:, 4] ** 2)
+    return torch.stack(
+        [
+            anchors[:, 0] + deltas[:, 0] * diag,
+            anchors[:, 1] + deltas[:, 1] * diag,
+            anchors[:, 2] + deltas[:, 2] * anchors[:, 5],
+            *(anchors[:, 3:6] * torch.exp(deltas[:, 3:6].clamp(max=4))).unbind(1),
+            anchors[:, 6] + torch.asin(deltas[:, 6].clamp(-1, 1)),
+        ],
+        1,
+    )
+
+
 class AnchorHead(nn.Module):
     """Class-specific anchors (two headings per class per cell), a score and seven box
     residuals each."""
@@ -284,7 +324,10 @@ class AnchorHead(nn.Module):
         deltas = self.box(x).permute(0, 2, 3, 1).reshape(b, -1, 7)
         return scores, deltas
 
-    def _targets(self, boxes: torch.Tensor, labels: torch.Tensor):
+    def targets(self, boxes: torch.Tensor, labels: torch.Tensor):
+        """Per anchor, for ground truth ``boxes`` (m, 7) of classes ``labels`` (m,): the
+        score target, whether it counts in the loss, the residual target (n, 7), whether
+        it is positive, and the index of its box (n,) (meaningful where positive)."""
         a = self.anchors
         n = len(a)
         dev = a.device
@@ -292,6 +335,7 @@ class AnchorHead(nn.Module):
         care = torch.ones(n, dtype=torch.bool, device=dev)
         reg_t = torch.zeros(n, 7, device=dev)
         pos = torch.zeros(n, dtype=torch.bool, device=dev)
+        arg = torch.zeros(n, dtype=torch.long, device=dev)
         if len(boxes):
             iou = _aligned_iou(_nearest_aligned(a), _nearest_aligned(boxes))
             iou = torch.where(self.anchor_class[:, None] == labels[None, :], iou, 0.0)
@@ -303,28 +347,16 @@ class AnchorHead(nn.Module):
             pos[forced[ok]] = True
             arg[forced[ok]] = every[ok]
             care = pos | (best < self.NEG)
-            g = boxes[arg[pos]]
-            aa = a[pos]
-            diag = torch.sqrt(aa[:, 3] ** 2 + aa[:, 4] ** 2)
-            reg_t[pos] = torch.stack(
-                [
-                    (g[:, 0] - aa[:, 0]) / diag,
-                    (g[:, 1] - aa[:, 1]) / diag,
-                    (g[:, 2] - aa[:, 2]) / aa[:, 5],
-                    *torch.log(g[:, 3:6] / aa[:, 3:6]).unbind(1),
-                    torch.sin(g[:, 6] - aa[:, 6]),
-                ],
-                1,
-            )
+            reg_t[pos] = encode_boxes(boxes[arg[pos]], a[pos])
             cls_t[pos] = 1.0
-        return cls_t, care, reg_t, pos
+        return cls_t, care, reg_t, pos, arg
 
     def loss(self, out, targets) -> torch.Tensor:
         """Focal and smooth-L1 box loss against (boxes (m, 7), classes (m,)) per sample."""
         scores, deltas = out
         total = scores.new_zeros(())
         for i, (boxes, labels) in enumerate(targets):
-            cls_t, care, reg_t, pos = self._targets(boxes, labels)
+            cls_t, care, reg_t, pos, _ = self.targets(boxes, labels)
             n_pos = max(int(pos.sum()), 1)
             total = total + _focal(scores[i][care], cls_t[care]) / n_pos
             if pos.any():
@@ -344,19 +376,7 @@ class AnchorHead(nn.Module):
         for s, d in zip(torch.sigmoid(scores), deltas, strict=True):
             k = min(top, len(s))
             val, idx = s.topk(k)
-            aa, dd = a[idx], d[idx]
-            diag = torch.sqrt(aa[:, 3] ** 2 + aa[:, 4] ** 2)
-            boxes = torch.stack(
-                [
-                    aa[:, 0] + dd[:, 0] * diag,
-                    aa[:, 1] + dd[:, 1] * diag,
-                    aa[:, 2] + dd[:, 2] * aa[:, 5],
-                    *(aa[:, 3:6] * torch.exp(dd[:, 3:6].clamp(max=4))).unbind(1),
-                    aa[:, 6] + torch.asin(dd[:, 6].clamp(-1, 1)),
-                ],
-                1,
-            )
-            results.append((boxes, val, self.anchor_class[idx]))
+            results.append((decode_boxes(d[idx], a[idx]), val, self.anchor_class[idx]))
         return results
 
 
