@@ -322,14 +322,17 @@ def test_sparse_convolution_is_conv3d_at_the_active_sites():
 
 def test_kitti_labels_read_back_as_the_scans_boxes(data, tmp_path):
     """The detection study reads our KITTI export: its boxes, converted back from the
-    camera frame, are the scan's ground-truth boxes in the levelled LiDAR frame."""
+    camera frame, are the scan's ground-truth boxes in the levelled LiDAR frame, and each
+    point's class group is its class in the episode's scan."""
     from scipy.spatial.transform import Rotation
 
     from fwavsim.io.reader import open_dataset
     from fwavsim.studies.perception.detection import GROUPS, export_split, read_kitti
+    from fwavsim.world.semantics import CLASS_BY_NAME
 
     (training,) = export_split(data / "test", tmp_path / "kitti")[:1]
     frames = read_kitti(training)
+    assert [f["frame"] for f in read_kitti(training, per_room=1)] == [frames[0]["frame"]]
     episode = open_dataset(data / "test").episode(0)
     checked = 0
     for i, frame in enumerate(frames):
@@ -338,7 +341,11 @@ def test_kitti_labels_read_back_as_the_scans_boxes(data, tmp_path):
             for line in (training / "calib" / f"{i:06d}.txt").read_text().splitlines()
         )
         rot_ls = np.array(calib["Tr_sensor_to_velo"].split(), float).reshape(3, 4)[:, :3]
-        for b in episode.scan(i)["boxes"]:
+        scan = episode.scan(i)
+        for name, c in GROUPS.items():
+            want = scan["class_id"] == CLASS_BY_NAME[name.lower()].id
+            np.testing.assert_array_equal(frame["point_group"] == c, want)
+        for b in scan["boxes"]:
             if b["class"].capitalize() not in GROUPS or int(b["points"]) == 0:
                 continue
             v = {
@@ -359,9 +366,22 @@ def test_kitti_labels_read_back_as_the_scans_boxes(data, tmp_path):
     assert checked >= 3
 
 
+def test_detection_takes_scans_evenly_spaced():
+    """--scans-per-room and --max-scans take scans evenly spaced, first and last
+    included, and all of them where there are no more than asked."""
+    from fwavsim.studies.perception.detection import evenly_spaced
+
+    assert evenly_spaced(14, 5).tolist() == [0, 3, 6, 10, 13]
+    assert evenly_spaced(14, 1).tolist() == [0]
+    assert evenly_spaced(14, 2).tolist() == [0, 13]
+    assert evenly_spaced(3, 5).tolist() == [0, 1, 2]
+    assert len(evenly_spaced(1000, 999)) == 999
+
+
 def test_tiny_detection_study_through_the_cli(data, tmp_path):
-    """The CI version: one epoch on the tiny dataset, every detector, through the CLI;
-    the metrics are read back. It checks the pipeline, not the models."""
+    """The CI version: one epoch on the tiny dataset, every detector and the no-learning
+    baseline, through the CLI; the metrics are read back. It checks the pipeline, not the
+    models."""
     from fwavsim.studies.perception.detection import GROUP_NAMES
 
     out = tmp_path / "det"
@@ -378,17 +398,24 @@ def test_tiny_detection_study_through_the_cli(data, tmp_path):
         "1",
         "--threads",
         "1",
+        "--scans-per-room",
+        "2",
     )
     assert done.returncode == 0, done.stderr + done.stdout
     results = json.loads((out / "results.json").read_text())
-    assert set(results["models"]) == {"pointpillars", "second", "centerpoint"}
+    assert list(results["models"]) == ["cluster-fit", "pointpillars", "second", "centerpoint"]
     assert results["scans"]["train"] >= 2 and sum(results["objects"]["test"].values()) > 0
+    assert results["settings"]["gt_paste"] == 10 and results["settings"]["scans_per_room"] == 2
     for name, r in results["models"].items():
-        assert r["params_m"] > 0 and r["infer_ms"] > 0 and len(r["curve"]) == 1
-        assert np.isfinite(r["curve"][0]["train_loss"])
+        assert r["infer_ms"] > 0
+        if name == "cluster-fit":
+            assert r["params_m"] == 0 and r["curve"] == []
+        else:
+            assert r["params_m"] > 0 and len(r["curve"]) == 1
+            assert np.isfinite(r["curve"][0]["train_loss"])
         for test in ("test", "test_shift"):
             m = r[test]
-            for key in ("ap3d", "ap_bev"):
+            for key in ("ap3d", "ap_bev", "ap_bev25", "ap_centre"):
                 assert set(m[key]) == set(GROUP_NAMES), key
                 for group, ap in m[key].items():  # a score wherever there are objects
                     assert (ap is None) == (m["objects"][group] == 0), (test, key, group)
@@ -396,7 +423,8 @@ def test_tiny_detection_study_through_the_cli(data, tmp_path):
                 assert 0.0 <= m[f"mean_{key}"] <= 1.0
         assert (out / f"bev_{name}.png").stat().st_size > 0
     assert (out / "kitti" / "train" / "episode_0000" / "training" / "label_2").is_dir()
-    assert "PointPillars" in (out / "table.md").read_text()
+    table = (out / "table.md").read_text()
+    assert "PointPillars" in table and "Cluster-and-fit (no learning)" in table
     bad = cli(
         "study",
         "detection",
@@ -422,6 +450,8 @@ def test_tiny_detection_study_through_the_cli(data, tmp_path):
         "1",
         "--threads",
         "1",
+        "--scans-per-room",
+        "2",
         "--resume",
     )
     assert done.returncode == 0, done.stderr + done.stdout
@@ -552,3 +582,121 @@ def test_anchor_yaw_round_trip_is_exact_for_every_yaw():
     got, want = (np.vstack(x) for x in zip(*pairs, strict=True))
     inter = shapely.area(shapely.intersection(bev_polygons(got), bev_polygons(want)))
     assert (inter / (want[:, 3] * want[:, 4])).min() > 0.9999  # BEV IoU 1: the same boxes
+
+
+def _surface_scan(rng, boxes, labels, floor_z, per_box=400):
+    """A synthetic scan: points on the sides and tops of ``boxes`` (n, 7), each with its
+    box's class in ``point_group``, and a floor of points at ``floor_z`` [m] (group -1)."""
+    pts, group = [], []
+    for b, c in zip(boxes, labels, strict=True):
+        face = rng.integers(0, 5, per_box)  # +x, -x, +y, -y, top
+        u = rng.uniform(-0.5, 0.5, (per_box, 3))
+        u[face == 0, 0], u[face == 1, 0] = 0.5, -0.5
+        u[face == 2, 1], u[face == 3, 1] = 0.5, -0.5
+        u[face == 4, 2] = 0.5
+        local = u * b[3:6]
+        c_, s_ = np.cos(b[6]), np.sin(b[6])
+        x = b[0] + local[:, 0] * c_ - local[:, 1] * s_
+        y = b[1] + local[:, 0] * s_ + local[:, 1] * c_
+        pts.append(np.column_stack([x, y, b[2] + local[:, 2]]))
+        group.append(np.full(per_box, c))
+    gx, gy = np.meshgrid(np.linspace(-3.5, 3.5, 60), np.linspace(-3.5, 3.5, 60))
+    pts.append(np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, floor_z)]))
+    group.append(np.full(gx.size, -1))
+    xyz = np.vstack(pts)
+    return {
+        "points": np.column_stack([xyz, np.full(len(xyz), 0.5)]).astype(np.float32),
+        "point_group": np.concatenate(group).astype(np.int8),
+        "boxes": np.asarray(boxes, float),
+        "labels": np.asarray(labels, np.int64),
+    }
+
+
+def _on_floor(x, y, dx, dy, dz, yaw, floor_z):
+    return [x, y, floor_z + dz / 2, dx, dy, dz, yaw]
+
+
+def test_cluster_fit_baseline_scores_high_on_scans_of_known_boxes():
+    """The no-learning baseline on synthetic scans (points on the objects' sides and tops,
+    a floor): its boxes are the objects', standing ones down to the floor, a hanging one
+    not, a thin pole and two neighbours kept apart, so it scores AP 1 in every metric."""
+    from fwavsim.studies.perception.detection import ClusterFit, DetSettings, score
+
+    rng = np.random.default_rng(1)
+    frames = []
+    for floor in (-1.0, -1.3):
+        boxes = [
+            _on_floor(1.0, 0.5, 0.9, 0.5, 0.8, 0.4, floor),  # a table
+            _on_floor(1.0, -0.5, 0.5, 0.5, 0.9, -1.2, floor),  # a chair 0.27 m beside it
+            _on_floor(-1.5, 1.0, 0.35, 0.35, 1.7, 0.0, floor),  # a person
+            _on_floor(-1.0, -2.0, 0.05, 0.05, 2.0, 0.0, floor),  # a pole
+            [2.0, 2.0, floor + 2.1, 0.3, 0.3, 0.5, 0.7],  # a lamp hanging at 1.85-2.35 m
+        ]
+        frames.append(_surface_scan(rng, boxes, [0, 0, 1, 2, 2], floor))
+    dets = ClusterFit().detect(frames[0])
+    assert [len(d[0]) for d in dets] == [2, 1, 2]
+    lamp = dets[2][0][np.argmax(dets[2][0][:, 2])]
+    np.testing.assert_allclose(lamp[2] - lamp[5] / 2, -1.0 + 1.85, atol=0.02)  # not extended
+    result = score(ClusterFit(), frames, DetSettings())
+    for key in ("ap3d", "ap_bev", "ap_bev25", "ap_centre"):
+        assert result[f"mean_{key}"] == 1.0, (key, result)
+
+
+def _paste_frames(rng):
+    a = _surface_scan(
+        rng,
+        [
+            _on_floor(1.0, 1.0, 0.9, 0.5, 0.8, 0.3, -1.0),
+            _on_floor(-2.0, 0.0, 0.4, 0.4, 1.7, 0, -1.0),
+        ],
+        [0, 1],
+        -1.0,
+    )
+    b = _surface_scan(
+        rng,
+        [
+            _on_floor(1.1, 1.2, 0.6, 0.6, 0.9, 0.0, -1.4),  # meets a's table: never pasted
+            _on_floor(-1.0, -2.0, 0.05, 0.05, 2.0, 0.0, -1.4),
+            _on_floor(2.0, -1.5, 0.4, 0.4, 0.4, 0.5, -1.4),
+            _on_floor(0.0, 2.5, 0.4, 0.4, 1.6, 0.0, -1.4),
+            _on_floor(-1.0, 2.0, 0.5, 0.5, 0.9, 1.0, -1.4),
+        ],
+        [0, 2, 2, 1, 0],
+        -1.4,
+    )
+    return a, b
+
+
+def test_gt_paste_adds_objects_with_their_points_and_no_overlap():
+    """Ground-truth copy-paste: the pasted boxes hold the pasted points and nothing of the
+    scan's own, meet no box of the scan nor each other, stand on the scan's floor, fill
+    each class up to the count asked; the same seed pastes the same."""
+    from fwavsim.studies.perception.det_eval import iou_matrix
+    from fwavsim.studies.perception.detection import gt_database, paste_objects, points_in_boxes
+
+    rng = np.random.default_rng(2)
+    a, b = _paste_frames(rng)
+    database = gt_database([a, b])
+    assert [len(d) for d in database] == [3, 2, 2]  # every box, each with its points
+    pts, boxes, labels = paste_objects(a, database, 3, np.random.default_rng(7))
+    n0 = len(a["boxes"])
+    np.testing.assert_array_equal(boxes[:n0], a["boxes"])
+    pasted = boxes[n0:]
+    assert len(pasted) >= 3
+    assert np.bincount(labels, minlength=3).max() <= 3
+    overlap = iou_matrix(boxes, boxes, "bev")
+    np.fill_diagonal(overlap, 0.0)
+    assert not overlap.any()
+    np.testing.assert_allclose(pasted[:, 2] - pasted[:, 5] / 2, -1.0, atol=1e-9)  # a's floor
+    own = ~points_in_boxes(a["points"][:, :3], pasted).any(1)
+    kept = int(own.sum())
+    np.testing.assert_array_equal(pts[:kept], a["points"][own])
+    grown = np.add(pasted, [0, 0, 0, 1e-4, 1e-4, 1e-4, 0])  # float32 points on the faces
+    inside = points_in_boxes(pts[kept:, :3], grown)
+    assert inside.any(1).all()  # every pasted point in a pasted box
+    assert (inside.sum(0) >= 5).all()
+    assert not points_in_boxes(pts[:kept, :3], pasted).any()
+    again = paste_objects(a, database, 3, np.random.default_rng(7))
+    for x, y in zip(again, (pts, boxes, labels), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert paste_objects(a, database, 0, np.random.default_rng(7))[1] is a["boxes"]

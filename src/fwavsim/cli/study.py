@@ -166,8 +166,12 @@ def study_detection(
     data: PerceptionData,
     out: StudyDir = Path("runs/study-detection"),
     models: Annotated[
-        str, typer.Option(help="comma-separated: pointpillars, second, centerpoint")
-    ] = "pointpillars,second,centerpoint",
+        str,
+        typer.Option(
+            help="comma-separated: cluster-fit (the no-learning baseline), pointpillars, "
+            "second, centerpoint"
+        ),
+    ] = "cluster-fit,pointpillars,second,centerpoint",
     epochs: Epochs = 20,
     batch_size: Annotated[int, typer.Option(min=1, max=256)] = 4,
     lr: AdamWRate = 2e-3,
@@ -177,13 +181,27 @@ def study_detection(
     max_scans: Annotated[
         int | None, typer.Option(min=1, help="scans per split at most (default: all)")
     ] = None,
+    scans_per_room: Annotated[
+        int | None,
+        typer.Option(min=1, help="scans per room (episode) at most, evenly spaced (default: all)"),
+    ] = None,
     timing_runs: TimingRuns = 10,
+    gt_paste: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            max=1000,
+            help="ground-truth copy-paste: fill each class up to this many objects per "
+            "training scan (0: off)",
+        ),
+    ] = 10,
     resume: KeepModels = False,
 ) -> None:
     """Table II: export DATA's scans to KITTI object format, train each detector on the
-    train split, keep the best by validation mean AP, score it on test and test_shift
-    (AP|R40 at 3-D IoU 0.5 for furniture, dynamic objects and obstacles, their mean, BEV
-    mean AP); writes results.json, table.md, learning_curves.png and bev_<model>.png
+    train split, keep the best by validation mean AP, score it and the no-learning
+    cluster-and-fit baseline on test and test_shift (AP|R40 at 3-D IoU 0.5 for furniture,
+    dynamic objects and obstacles and their mean; mean AP at BEV IoU 0.5 and 0.25 and by
+    centre distance); writes results.json, table.md, learning_curves.png and bev_<model>.png
     (docs/perception.md), results.json after every model (--resume keeps those an
     interrupted run finished). Exit code 2: bad input."""
     _need_perception("torch", "shapely")
@@ -198,7 +216,9 @@ def study_detection(
         device=_torch_device(device),
         threads=threads,
         max_scans=max_scans,
+        scans_per_room=scans_per_room,
         timing_runs=timing_runs,
+        gt_paste=gt_paste,
     )
     _perception_study("detection", run_detection, data, out, names, settings, resume, "BEV figures")
 

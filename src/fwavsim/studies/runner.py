@@ -339,7 +339,8 @@ def learning_curves(
     path: Path, results: dict, val_key: str, val_label: str, loss_label: str
 ) -> None:
     """Each model's training loss and validation metric ``val_key`` (a fraction, drawn
-    in %) per epoch, from ``results["models"]``, as a PNG."""
+    in %) per epoch, from ``results["models"]`` (those with a curve: not a no-learning
+    baseline), as a PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -350,6 +351,8 @@ def learning_curves(
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
     for r in results["models"].values():
+        if not r["curve"]:
+            continue
         epochs = [c["epoch"] for c in r["curve"]]
         a.plot(epochs, [c["train_loss"] for c in r["curve"]], marker="o", label=r["label"])
         if all(val_key in c for c in r["curve"]):
@@ -364,7 +367,8 @@ def learning_curves(
     for ax in (a, b):
         ax.grid(alpha=0.3)
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # whole epochs
-    a.legend(fontsize=8)
+    if a.lines:  # not before the first trained model
+        a.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110, metadata=PNG_METADATA)
     plt.close(fig)
