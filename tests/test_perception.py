@@ -520,6 +520,26 @@ def test_kitti_labels_read_back_as_the_scans_boxes(data, tmp_path):
     assert checked >= 3
 
 
+def test_an_export_of_another_format_is_written_again(data, tmp_path):
+    """The study keeps an export only of the same episode and export format: one written
+    before the points were de-skewed (format 1) is replaced, the current one kept."""
+    from fwavsim.io.kitti_object import FORMAT_VERSION
+    from fwavsim.studies.perception.detection import export_split
+
+    (training,) = export_split(data / "test", tmp_path / "kitti")[:1]
+    stamp = training.parent / "source.json"
+    marker = training / "kept"
+    marker.touch()
+    export_split(data / "test", tmp_path / "kitti")
+    assert marker.exists()  # same format: kept
+    source = json.loads(stamp.read_text())
+    assert source["format_version"] == FORMAT_VERSION == 2
+    stamp.write_text(json.dumps({**source, "format_version": 1}))
+    export_split(data / "test", tmp_path / "kitti")
+    assert not marker.exists()
+    assert json.loads(stamp.read_text()) == source
+
+
 def test_detection_takes_scans_evenly_spaced():
     """--scans-per-room and --max-scans take scans evenly spaced, first and last
     included, and all of them where there are no more than asked."""

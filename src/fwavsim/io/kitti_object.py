@@ -65,6 +65,9 @@ VELO_TO_CAM = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 NEAR_M = 0.05  # points nearer the camera plane are dropped from silhouettes [m]
 PAD = 1  # silhouettes are rasterised over the image and PAD image sizes around it
 _UPRIGHT_COS = math.cos(math.radians(0.5))  # a box within 0.5 deg of upright is upright
+# Bumped when what the files hold changes (2: de-skewed points), so a reader that keeps
+# an earlier export, such as the detection study, knows to write it again.
+FORMAT_VERSION = 2
 EXPORT_NOTES = {
     "points": "training/velodyne: de-skewed to the scan's t_us (training/times.txt): each "
     "point moved with the recorded LiDAR pose of its own cast (lidar/NNNNNN.poses.bin) to "
@@ -286,7 +289,7 @@ def export_kitti_object(episode: Episode, out_dir: str | Path) -> Path:
             fh.write(f"{i:06d} {ts / 1e6:.6f} {ti / 1e6 if ti >= 0 else -1:.6f}\n")
     (root / "ImageSets" / "train.txt").write_text("".join(f"{i:06d}\n" for i in range(len(times))))
     lidar = episode.meta.get("config", {}).get("sensors", {}).get("lidar") or {}
-    notes = {"lidar_mode": lidar.get("mode"), **EXPORT_NOTES}
+    notes = {"format_version": FORMAT_VERSION, "lidar_mode": lidar.get("mode"), **EXPORT_NOTES}
     (root / "meta.json").write_text(strict_json(notes, indent=2) + "\n")
     return train
 

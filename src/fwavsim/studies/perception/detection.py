@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from fwavsim.io.export import write_atomically
-from fwavsim.io.kitti_object import VELO_TO_CAM, export_kitti_object
+from fwavsim.io.kitti_object import FORMAT_VERSION, VELO_TO_CAM, export_kitti_object
 from fwavsim.io.reader import Episode, open_dataset
 from fwavsim.studies.perception.det_eval import Frame, average_precision, iou_matrix
 from fwavsim.studies.perception.training import (
@@ -100,8 +100,9 @@ def label_box(fields: list[str]) -> np.ndarray:
 def export_split(split_dir: Path, kitti_dir: Path) -> list[Path]:
     """Every episode of the dataset ``split_dir`` as a KITTI object dataset under
     ``kitti_dir/<episode>/``, written atomically; an export already there is kept if its
-    ``source.json`` names the same episode (path and the SHA-256 of its meta.json), else
-    replaced. Their ``training`` directories."""
+    ``source.json`` names the same episode (path and the SHA-256 of its meta.json) and the
+    same export format (:data:`fwavsim.io.kitti_object.FORMAT_VERSION`), else replaced. Their
+    ``training`` directories."""
     out = []
     dataset = open_dataset(split_dir)
     kitti_dir.mkdir(parents=True, exist_ok=True)
@@ -111,6 +112,7 @@ def export_split(split_dir: Path, kitti_dir: Path) -> list[Path]:
         source = {
             "episode": str(episode.path.resolve()),
             "meta_sha256": hashlib.sha256((episode.path / "meta.json").read_bytes()).hexdigest(),
+            "format_version": FORMAT_VERSION,
         }
         stamp = target / "source.json"
         if not (stamp.is_file() and json.loads(stamp.read_text()) == source):
