@@ -1,5 +1,6 @@
 """Headless offscreen rendering of a MuJoCo model: RGB and metric depth from one pass,
-segmentation (geom ids) from a second.
+segmentation (geom ids) from a second; either of the whole image or of a range of its
+rows (rolling-shutter bands).
 
 The GL backend is chosen here, not by ``mujoco.Renderer``'s import-time ``MUJOCO_GL``:
 ``backend="auto"`` takes EGL if its library is installed (the GPU where there is one,
@@ -115,14 +116,20 @@ class OffscreenRenderer:
         bands)."""
         self.ctx.make_current()
         self._update(data, camera)
-        whole = rows is None or rows.indices(self.height)[:2] == (0, self.height)
-        rect = self.rect if whole else self._crop(rows)
+        rect = self._rows_rect(rows)
         rgb, z = self._rgb[: rect.height], self._depth[: rect.height]
         mujoco.mjr_render(rect, self.scene, self.mjr)
         mujoco.mjr_readPixels(rgb, z if depth else None, rect, self.mjr)
         if not depth:
             return np.flipud(rgb).copy(), None
         return np.flipud(rgb).copy(), np.flipud(self._metric(z)).copy()
+
+    def _rows_rect(self, rows: slice | None) -> mujoco.MjrRect:
+        """The viewport of image rows ``rows`` (None: all), the updated scene's frustum
+        narrowed to them."""
+        if rows is None or rows.indices(self.height)[:2] == (0, self.height):
+            return self.rect
+        return self._crop(rows)
 
     def _crop(self, rows: slice) -> mujoco.MjrRect:
         """Narrow the updated scene's frustum to image rows ``rows``; their viewport."""
@@ -146,25 +153,29 @@ class OffscreenRenderer:
         d = np.float32(-0.5) * (-(np.float32(2) * far * near) / (far - near))
         return (d / (z.astype(np.float64) + c)).astype(np.float32)
 
-    def segmentation(self, data: mujoco.MjData, camera) -> np.ndarray:
-        """Geom id of every pixel (h, w) int32, -1 where no geom is seen."""
+    def segmentation(self, data: mujoco.MjData, camera, rows: slice | None = None) -> np.ndarray:
+        """Geom id of every pixel (h, w) int32, -1 where no geom is seen. ``rows``: only
+        the image rows ``[start, stop)``, through that slice of the frustum (as
+        :meth:`render`)."""
         self.ctx.make_current()
         self._update(data, camera)
+        rect = self._rows_rect(rows)
+        ids = self._rgb[: rect.height]
         flags = self.scene.flags
         saved = flags.copy()
         flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
         flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
         try:
-            mujoco.mjr_render(self.rect, self.scene, self.mjr)
-            mujoco.mjr_readPixels(self._rgb, None, self.rect, self.mjr)
+            mujoco.mjr_render(rect, self.scene, self.mjr)
+            mujoco.mjr_readPixels(ids, None, rect, self.mjr)
         finally:
             np.copyto(flags, saved)
         lut = np.full(self.scene.ngeom + 1, -1, dtype=np.int32)
         for g in self.scene.geoms[: self.scene.ngeom]:
             if g.segid != -1 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
                 lut[g.segid + 1] = g.objid
-        out = np.empty((self.height, self.width), np.int32)
-        _segment_ids(self._rgb, lut, out)
+        out = np.empty((rect.height, self.width), np.int32)
+        _segment_ids(ids, lut, out)
         return out
 
     def close(self) -> None:
