@@ -47,9 +47,10 @@ def _scene(wall_half_width=2.0) -> Scene:
     return scene
 
 
-def _rig(model: CameraModel, *, spin=None, wall_half_width=2.0):
+def _rig(model: CameraModel, *, spin=None, wall_half_width=2.0, scene=None):
     """Tethered vehicle at (0, 0, 1), level; or free in zero gravity spinning at ``spin``
-    (rad/s about world z), aerodynamics off, wings still."""
+    (rad/s about world z), aerodynamics off, wings still; in ``scene`` (default: the wall
+    and the ball)."""
     vehicle = load_vehicle("fwavsim-default")
     vehicle = vehicle.model_copy(
         update={"aero": vehicle.aero.model_copy(update={"enabled": False, "body_drag": False})}
@@ -59,7 +60,7 @@ def _rig(model: CameraModel, *, spin=None, wall_half_width=2.0):
         fixed_base=spin is None,
         ground=False,
         gravity_m_s2=0.0 if spin is not None else 9.81,
-        scene=_scene(wall_half_width),
+        scene=scene or _scene(wall_half_width),
         camera_mount=camera_mount(model),
     )
     sim = Simulator(built, command=STILL)
@@ -299,6 +300,7 @@ def test_flight_writes_frames_at_the_rate_with_exact_timestamps():
         ({"preset": "ov7251", "rate_hz": 200.0}, "above the ov7251"),
         ({"preset": "custom"}, "needs width, height and hfov_deg"),
         ({"preset": "imx219", "height": 24, "width": 32}, "bands=32 must not exceed the image"),
+        ({"labels": "mode"}, "labels"),
     ],
 )
 def test_bad_camera_config_refused(camera, match):
@@ -423,18 +425,24 @@ def test_optical_flow_matches_the_image_motion():
 
 def test_band_render_equals_the_whole_frames_rows():
     """A rolling-shutter band rendered through its slice of the frustum has the pixels of
-    the same rows of a whole-frame render (the ball and the wall's edge cross the bands)."""
+    the same rows of a whole-frame render, RGB, depth and segmentation (the ball and the
+    wall's edge cross the bands)."""
     model = CameraModel(width=160, height=120, hfov_deg=80.0, rate_hz=10.0, **PLAIN)
     sim, camera = _rig(model, wall_half_width=0.5)
     camera._pose_now(sim)
     renderer = camera.renderer
     whole, whole_depth = renderer.render(sim.data, camera.cam_id, depth=True)
+    whole_ids = renderer.segmentation(sim.data, camera.cam_id)
     for rows in (slice(0, 15), slice(45, 60), slice(50, 83), slice(105, 120)):
         band, depth = renderer.render(sim.data, camera.cam_id, depth=True, rows=rows)
         assert band.shape == (rows.stop - rows.start, 160, 3)
         differs = np.abs(band.astype(int) - whole[rows].astype(int)).max(axis=2) > 1
         assert differs.mean() < 0.002, (rows, differs.sum())
         np.testing.assert_allclose(depth, whole_depth[rows], atol=1e-3)
+        ids = renderer.segmentation(sim.data, camera.cam_id, rows=rows)
+        assert ids.shape == band.shape[:2]
+        assert (ids != whole_ids[rows]).mean() < 0.002, rows
+    assert len(np.unique(whole_ids)) >= 3  # the wall, the ball and the background
     assert len(np.unique(whole.reshape(-1, 3), axis=0)) > 3  # not a blank image
     with pytest.raises(ValueError, match="select no row"):
         renderer.render(sim.data, camera.cam_id, rows=slice(60, 60))
@@ -618,6 +626,7 @@ def test_encoder_writes_float32_depth_and_flow_in_frame_order():
             t_us=1000 * i,
             t_mid_us=1000 * i + 500,
             band_start_us=np.array([1000 * i]),
+            band_mid_us=np.array([1000 * i + 500]),
             exposure_s=1e-3,
             rgb=rng.integers(0, 256, (6, 8, 3), dtype=np.uint8),
             depth_m=rng.uniform(0.0, 5.0, (6, 8)).astype(np.float32),
@@ -642,3 +651,219 @@ def test_encoder_writes_float32_depth_and_flow_in_frame_order():
     assert data["camera/flow/000000.f32"] == frames[0].flow_px_s.astype("<f4").tobytes()
     rgb = np.array(Image.open(io.BytesIO(data["camera/rgb/000001.png"])))
     np.testing.assert_array_equal(rgb, frames[1].rgb)
+
+
+def _edge_scene() -> Scene:
+    """A tall flat-coloured dark box (obstacle) 2.4 m ahead, its left edge (vertical, at
+    y = 0.5 m) against a bright wall 3 m ahead that fills the view behind it."""
+    scene = Scene(spawn=(0.0, 0.0, 1.0))
+    scene.add(
+        SceneObject(
+            "wall",
+            "structure",
+            [Part(BOX, (0.1, 4.0, 3.0), rgba=(0.9, 0.9, 0.9, 1))],
+            (WALL_X + 0.1, 0.0, 1.0),
+        )
+    )
+    scene.add(
+        SceneObject(
+            "box",
+            "obstacle",
+            [Part(BOX, (0.1, 2.0, 3.0), rgba=(0.08, 0.08, 0.08, 1))],
+            (2.5, -1.5, 1.0),
+        )
+    )
+    return scene
+
+
+def _rocking_frames(sim, camera, n, *, rate, hz, t0):
+    """The first ``n`` index rows and frames of ``camera`` on a vehicle rocking in yaw
+    about its hover pose: yaw ``rate / (2 pi hz) sin(2 pi hz (t - t0))`` [rad] (peak rate
+    ``rate`` [rad/s] at ``t0`` [s]), the pose and its rate set at every physics tick."""
+    rows, frames = [], []
+    w = 2 * math.pi * hz
+    while len(rows) < n:
+        sim.run(1)
+        t = sim.tick * sim.dt - t0
+        yaw = rate / w * math.sin(w * t)
+        sim.data.qpos[0:7] = (0.0, 0.0, 1.0, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        sim.data.qvel[0:6] = (0.0, 0.0, 0.0, 0.0, 0.0, rate * math.cos(w * t))
+        if camera.clock.due(sim.tick):
+            row = camera.sample(sim)
+            if row is not None:
+                rows.append(row)
+        frames += [s for s in camera.pop_samples() if isinstance(s, CameraFrame)]
+    return np.array(rows), frames
+
+
+def _row_edges(rgb, klass, rows):
+    """Per image row of ``rows``, the box's left edge [px from the left] in the RGB and in
+    the class image, and the RGB edge's 10-90 % width [px]. Class: the first box pixel
+    (the row is wall, then box). RGB: in a window of 31 px about the first pixel darker
+    than halfway between the row's ends, its start plus the summed wall fraction of its
+    pixels (linear brightness scaled from the box's level, the window's last 6 px, to the
+    wall's, a line through its first 6 px: the wall's shading brightens towards the box):
+    for an edge blurred symmetrically about its position (a box blur,
+    a sub-frame staircase) its 50 % crossing, and for a sharp edge its first box pixel."""
+    light = srgb_to_linear(rgb / 255.0).mean(axis=2)
+    out = []
+    for i in rows:
+        g = light[i]
+        c = int(np.argmax(g < (g[:4].mean() + g[-4:].mean()) / 2))
+        win = slice(c - 15, c + 16)
+        assert win.start >= 0 and win.stop <= g.size
+        x = np.arange(win.start, win.stop)
+        wall = np.polyval(np.polyfit(x[:6], g[win][:6], 1), x)
+        box = g[win][-6:].mean()
+        f = np.clip((g[win] - box) / (wall - box), 0.0, 1.0)
+        ramp = ((f > 0.1) & (f < 0.9)).sum()
+        out.append([win.start + f.sum(), np.argmax(klass[i] == 3), ramp])
+        assert np.all(klass[i, : int(out[-1][1])] == 1) and np.all(klass[i, int(out[-1][1]) :] == 3)
+    return np.array(out, float)
+
+
+@pytest.mark.parametrize("labels", ["mid", "majority"])
+def test_rocking_rolling_shutter_blurred_labels_agree_with_image_edges_in_every_band(labels):
+    """A vehicle rocking in yaw (10 Hz, 16 rad/s peak rate), rolling shutter (9.6 ms
+    readout in 16 bands), 10 ms exposure blurred by 8 sub-frames (the box edge smeared
+    over ~12 px and skewed by the readout): in every band the segmentation's box edge lies
+    within 1 px (median over the band's rows) of the image's (its 50 % crossing), and the
+    depth's on the segmentation's (both taken at the band's mid-exposure). Labels of one
+    instant for the whole frame (its mid-exposure: the masks before they were per band)
+    miss by more than 1 px in the top and bottom bands."""
+    from fwavsim.sensors.camera import _labels
+
+    bands, readout, exposure = 16, 0.0096, 0.01  # band steps of 6 ticks
+    model = CameraModel(
+        width=128,
+        height=96,
+        hfov_deg=80.0,
+        rate_hz=25.0,
+        exposure_s=exposure,
+        reference_exposure_s=exposure,
+        readout_s=readout,
+        bands=bands,
+        **{**PLAIN, "blur": "subframes"},
+        max_subframes=8,
+        labels=labels,
+    )
+    sim, camera = _rig(model, spin=0.0, scene=_edge_scene())
+    t_mid = 1 / model.rate_hz + readout / 2 + exposure / 2  # the first frame's mid-exposure
+    renderer, render_tick = camera.renderer, camera._render_tick
+    segmentation, seg_ticks, whole, rgb_ticks = renderer.segmentation, [], [], []
+
+    def spy_segmentation(data, cam, rows=None):
+        seg_ticks.append((sim.tick, rows.start, rows.stop))
+        return segmentation(data, cam, rows=rows)
+
+    def spy_tick(sim_, tick):
+        if any(tick in ticks for ticks in camera.frame.band_ticks):
+            rgb_ticks.append(tick)
+        render_tick(sim_, tick)
+        if tick == camera.frame.mid_tick:  # one instant's labels of the whole frame
+            reg = sim_.vehicle.scene
+            ids = segmentation(sim_.data, camera.cam_id)
+            klass = np.empty(ids.shape, np.uint8)
+            _labels(ids, reg.geom_class, reg.geom_instance, klass, np.empty(ids.shape, np.uint16))
+            whole.append(klass)
+
+    renderer.segmentation, camera._render_tick = spy_segmentation, spy_tick
+    rows, (frame,) = _rocking_frames(sim, camera, 1, rate=16.0, hz=10.0, t0=t_mid)
+    # Each band's labels at its own mid-exposure tick, recorded in the frame and the index.
+    step = readout / bands / sim.dt
+    expect = frame.t_us + np.round(np.arange(bands) * step + exposure / 2 / sim.dt) * sim.dt_us
+    np.testing.assert_array_equal(frame.band_mid_us, expect)
+    col = {name: k for k, name in enumerate(camera.columns)}
+    np.testing.assert_array_equal(rows[0, col["t_mid_b0_us"] :], frame.band_mid_us)
+    h = model.height // bands
+    new, old, depth_off, ramps, edges = [], [], [], [], []
+    for b in range(bands):
+        band = range(b * h, (b + 1) * h)
+        e = _row_edges(frame.rgb, frame.class_id, band)
+        new.append(np.median(np.abs(e[:, 0] - e[:, 1])))
+        old.append(np.median(np.abs(e[:, 0] - _row_edges(frame.rgb, whole[0], band)[:, 1])))
+        d_edge = (frame.depth_m[band] > 2.7).sum(axis=1)  # wall 2.97 m, box 2.37 m ahead
+        depth_off.append(np.median(np.abs(d_edge - e[:, 1])))
+        ramps.append(np.median(e[:, 2]))
+        edges.append(np.median(e[:, 0]))
+    assert min(ramps) >= 8  # blurred: the rate x exposure x fx is 10-12 px
+    assert abs(edges[-1] - edges[0]) > 4  # skewed by the readout
+    assert max(new) <= 1.0, new
+    assert old[0] > 1.0 and old[-1] > 1.0, old
+    if labels == "mid":
+        assert max(depth_off) <= 0.5, depth_off
+    # Segmentation renders: each band's rows once, at its mid-exposure; or (majority) one
+    # at each tick that renders RGB rows or is a band's mid-exposure, for all the bands
+    # voting or labelled then.
+    mids = (frame.band_mid_us // sim.dt_us).tolist()
+    if labels == "mid":
+        assert seg_ticks == [(t, h * b, h * b + h) for b, t in enumerate(mids)]
+    else:
+        assert [t for t, *_ in seg_ticks] == sorted({*rgb_ticks, *mids})
+
+
+@pytest.mark.parametrize("n", [1, 2, 4, 5])
+def test_majority_label_is_the_most_frequent_with_mid_exposure_ties(n):
+    """The majority pass against its definition, per pixel: the most frequent key of the
+    sub-frames' votes; among equally frequent ones the mid-exposure key if it is one, else
+    the first in vote order (nearest mid-exposure first); class the key's low byte,
+    instance the rest."""
+    from collections import Counter
+
+    from fwavsim.sensors.camera import _majority
+
+    rng = np.random.default_rng(n)
+    keys = np.array([1, 2 << 8 | 3, 7 << 8 | 2, 300 << 8 | 4], np.int32)
+    votes = keys[rng.integers(0, 4, (n, 20, 30))]
+    tie = keys[rng.integers(0, 4, (20, 30))]
+    klass, inst = np.empty((20, 30), np.uint8), np.empty((20, 30), np.uint16)
+    _majority(votes, tie, klass, inst)
+    ties = 0
+    for i in range(20):
+        for j in range(30):
+            seq = votes[:, i, j].tolist()
+            count = Counter(seq)
+            top = [k for k in dict.fromkeys(seq) if count[k] == max(count.values())]
+            ties += len(top) > 1
+            want = tie[i, j] if tie[i, j] in top else top[0]
+            assert (klass[i, j], inst[i, j]) == (want & 255, want >> 8)
+    assert n == 1 or ties > 20  # the tie rules were exercised
+
+
+def test_global_shutter_labels_take_one_render():
+    """A global shutter (one band, blur by 3 sub-frames): the labels are one whole-frame
+    segmentation render a frame, and the depth comes from the RGB render at mid-exposure
+    (no render of its own): 3 renders and 1 segmentation a frame, as before labels were
+    per band."""
+    model = CameraModel(
+        width=64,
+        height=48,
+        hfov_deg=80.0,
+        rate_hz=25.0,
+        exposure_s=0.008,
+        **{**PLAIN, "blur": "subframes"},
+        max_subframes=3,
+    )
+    sim, camera = _rig(model, spin=8.0, scene=_edge_scene())
+    calls = []
+    render, segmentation = camera.renderer.render, camera.renderer.segmentation
+
+    def spy_render(data, cam, depth=False, rows=None):
+        calls.append(("render", depth, rows))
+        return render(data, cam, depth=depth, rows=rows)
+
+    def spy_segmentation(data, cam, rows=None):
+        calls.append(("segmentation", False, rows))
+        return segmentation(data, cam, rows=rows)
+
+    camera.renderer.render, camera.renderer.segmentation = spy_render, spy_segmentation
+    _, frames = _frames(sim, camera, 2)
+    full = slice(0, 48)
+    assert calls == 2 * [
+        ("render", False, full),
+        ("render", True, full),
+        ("segmentation", False, full),
+        ("render", False, full),
+    ]
+    assert frames[1].band_mid_us.tolist() == [frames[1].t_mid_us]
+    assert (frames[1].class_id == 3).sum() > 100 and (frames[1].depth_m > 0).all()

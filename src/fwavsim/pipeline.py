@@ -181,6 +181,7 @@ def camera_model(cfg: EpisodeConfig, exposure_ev: float = 0.0) -> CameraModel:
         "vibration_std_m",
         "depth",
         "segmentation",
+        "labels",
         "optical_flow",
         "backend",
         "msaa_samples",

@@ -10,17 +10,19 @@ optical axis z forward); no lens distortion.
 Timing: frame ``j`` starts at tick ``offset + j P`` (j >= 1); with a rolling shutter the
 image is read out in ``bands`` bands, band ``b`` exposed over
 ``[t0 + b R / B, t0 + b R / B + T]`` (``R`` readout time, ``T`` exposure); a global shutter
-has ``R = 0``. The frame records the wingbeat phase at each band's mid-exposure time, so
-images are synchronised to the wingbeat.
+has ``R = 0``. Band ``b``'s mid-exposure is the tick of ``t0 + b R / B + T / 2``; the
+frame records the wingbeat phase there, per band, so images are synchronised to the
+wingbeat.
 
 Motion blur (``blur``): ``subframes`` integrates each band over its exposure by rendering
 ``n`` sub-frames at the true poses within it (``n`` from the image-space motion when the
 band's exposure starts: one per pixel of motion, at most ``max_subframes``; with a rolling
-shutter the sub-frame offsets are whole band steps ``R / B``, the same for every band, so
-bands exposed together share one render of their rows); ``kernel`` (the seed paper's method, kept for
-comparison) renders once per band at mid-exposure and smears it along the image motion
-``(-fx w_y, fy w_x) T`` of the camera's angular velocity ``w``; ``off`` renders once per
-band at mid-exposure. Times fall on physics ticks.
+shutter the sub-frame offsets from mid-exposure are whole band steps ``R / B``, the same
+for every band and symmetric about it, so bands exposed together share one render of
+their rows and each band's sub-frames average to its mid-exposure); ``kernel`` (the seed
+paper's method, kept for comparison) renders once per band at mid-exposure and smears it
+along the image motion ``(-fx w_y, fy w_x) T`` of the camera's angular velocity ``w``;
+``off`` renders once per band at mid-exposure. Times fall on physics ticks.
 
 Exposure and noise: the render is taken as the scene radiance for a reference exposure
 ``T_ref`` at gain 1 (sRGB decoded to linear); the sensor collects
@@ -31,11 +33,22 @@ exposure x gain by ``(target / measured)^rate`` per frame (``measured``: the fra
 linear brightness), exposure first up to ``min(max_exposure, P - R)``, then gain up to
 ``max_gain``.
 
-Depth and segmentation are ground truth: rendered without blur or noise at the tick of
-the frame's mid-exposure (of its middle band); so is the optional optical flow
-(:func:`motion_field`, from that depth and the camera's velocity then). Mount vibration:
-the camera position gets ``N(0, vibration_std^2)`` per axis per frame (the seed paper:
-0.1 mm).
+Labels (depth, class, instance and the optional optical flow) are ground truth, rendered
+without blur or noise band by band: each band's rows at that band's mid-exposure tick
+(``labels = "mid"``), so that every label row describes the instant its image row is
+centred on (bands whose mid-exposures fall on one tick share one render: a global shutter
+renders the labels once). The depth comes from the RGB render of that tick where that
+drew the band's rows, else from its own render; the flow (:func:`motion_field`) from that
+depth and the camera's velocity then. Under blur an image pixel mixes what it saw over
+the exposure; its label is what it saw at mid-exposure. ``labels = "majority"`` instead
+gives each pixel the object (instance and class) it saw in most of its band's sub-frames
+(ties: the one it saw at mid-exposure if tied, else the tied one seen nearest
+mid-exposure), from a segmentation render at every sub-frame tick (one render a tick
+for all the bands voting or labelled then); depth and flow stay at mid-exposure; a band
+of one sub-frame keeps its mid-exposure labels. The frame's pose (index row) is the one
+at ``t_mid``, the frame's mid-exposure ``t0 + R / 2 + T / 2`` (band ``B / 2``'s for an
+even ``B``). Mount vibration: the camera position gets ``N(0, vibration_std^2)`` per
+axis per frame (the seed paper: 0.1 mm).
 """
 
 from __future__ import annotations
@@ -84,6 +97,7 @@ class CameraModel:
     vibration_std_m: float = 1e-4
     depth: bool = True
     segmentation: bool = True
+    labels: str = "mid"  # mid | majority (class and instance under blur)
     optical_flow: bool = False
     mount_position_m: tuple[float, float, float] = (0.03, 0.0, 0.0)
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -209,6 +223,52 @@ def _labels(seg, geom_class, geom_instance, klass, inst):
             inst[i, j] = np.uint16(geom_instance[g]) if g >= 0 else 0
 
 
+@njit(cache=True)
+def _label_keys(seg, geom_class, geom_instance, out):
+    """``instance << 8 | class`` (int32) of each pixel of the geom id image (-1: 0)."""
+    for i in range(seg.shape[0]):
+        for j in range(seg.shape[1]):
+            g = seg[i, j]
+            out[i, j] = (geom_instance[g] << 8) | geom_class[g] if g >= 0 else 0
+
+
+@njit(cache=True)
+def _majority(votes, tie, klass, inst):
+    """Per pixel the most frequent of the ``votes`` (n, h, w) label keys
+    (:func:`_label_keys`); among equally frequent ones ``tie``'s (h, w) key if it is one
+    of them, else the one that appears first along axis 0. As class (uint8) and instance
+    (uint16) images. Work per pixel: n x its distinct keys."""
+    n = votes.shape[0]
+    keys = np.empty(n, np.int32)
+    counts = np.empty(n, np.int32)
+    for i in range(votes.shape[1]):
+        for j in range(votes.shape[2]):
+            k = 0
+            for s in range(n):
+                v = votes[s, i, j]
+                c = 0
+                while c < k and keys[c] != v:
+                    c += 1
+                if c == k:
+                    keys[k], counts[k] = v, 0
+                    k += 1
+                counts[c] += 1
+            best = 0
+            for c in range(1, k):
+                if counts[c] > counts[best]:
+                    best = c
+            for c in range(k):
+                if counts[c] == counts[best] and keys[c] == tie[i, j]:
+                    best = c
+            klass[i, j] = np.uint8(keys[best] & 255)
+            inst[i, j] = np.uint16(keys[best] >> 8)
+
+
+def _round_half_away(x: float) -> float:
+    """``x`` rounded to an integer, halves away from zero (symmetric: -x gives -that)."""
+    return math.copysign(math.floor(abs(x) + 0.5), x)
+
+
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
     """sRGB values in [0, 1] as linear radiance in [0, 1] (IEC 61966-2-1)."""
     return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
@@ -248,25 +308,35 @@ class CameraClock:
 class _Frame:
     start_tick: int
     band_ticks: list[list[int]]  # per band, the ticks rendered for it
-    mid_tick: int
+    mid_tick: int  # the frame's mid-exposure: its pose
+    band_mid: list[int] = field(default_factory=list)  # per band, its mid-exposure tick
+    labels_at: dict[int, list[int]] = field(default_factory=dict)  # tick -> bands labelled
     decide: dict[int, list[int]] = field(default_factory=dict)  # tick -> bands to schedule
     band_start: list[int] = field(default_factory=list)  # per band, its exposure's first tick
-    phases: list[float] = field(default_factory=list)
+    phases: list[float] = field(default_factory=list)  # per band, at its mid-exposure
     sums: np.ndarray | None = None  # (h, w, 3) accumulated linear radiance, band by band
     direct: bool = False  # sums holds the 8-bit render itself (see _start)
     counts: np.ndarray | None = None  # per band, the renders summed
     kernel: tuple[float, float] | None = None
-    flow: np.ndarray | None = None
+    depth: np.ndarray | None = None  # (h, w) float32 [m], filled band by band
+    klass: np.ndarray | None = None  # (h, w) uint8
+    inst: np.ndarray | None = None  # (h, w) uint16
+    flow: np.ndarray | None = None  # (h, w, 2) [px/s]
+    votes: list = field(default_factory=list)  # majority: per band (n, rows, w) label keys
+    slots: list = field(default_factory=list)  # majority: per band, tick -> row of votes
+    ties: list = field(default_factory=list)  # majority: per band, its mid-exposure keys
     vib: np.ndarray | None = None
-    truth: tuple | None = None
+    pose: tuple | None = None  # (position, quaternion, phase) at mid_tick
 
 
 class CameraSensor:
     """The camera as a :class:`~fwavsim.sensors.base.Sensor` of stream ``camera`` (one
     index row per frame: number, exposure [s], gain, mean linear brightness, wingbeat
-    phase at mid-exposure [rad] and per band, vibration offset [m], camera pose at
-    mid-exposure, world), handing out a :class:`~fwavsim.sensors.samples.CameraInfo` at
-    reset and a :class:`~fwavsim.sensors.samples.CameraFrame` (its images) with each row
+    phase at mid-exposure [rad], its time [us], vibration offset [m], camera pose at
+    mid-exposure (world), then per band the wingbeat phase and the time [us] at that
+    band's mid-exposure, when its labels were taken), handing out a
+    :class:`~fwavsim.sensors.samples.CameraInfo` at reset and a
+    :class:`~fwavsim.sensors.samples.CameraFrame` (its images) with each row
     (:meth:`pop_samples`)."""
 
     name = "camera"
@@ -278,7 +348,11 @@ class CameraSensor:
         self.dt = sim.dt
         self.period_ticks = round(1.0 / (model.rate_hz * sim.dt))
         self.clock = CameraClock(self.period_ticks, round(model.offset_s / sim.dt))
-        self.columns = [*INDEX_FIXED, *(f"phase_b{b}" for b in range(model.bands))]
+        self.columns = [
+            *INDEX_FIXED,
+            *(f"phase_b{b}" for b in range(model.bands)),
+            *(f"t_mid_b{b}_us" for b in range(model.bands)),
+        ]
         self.cam_id = sim.model.camera("camera").id
         levels = 2**model.bits - 1  # digital number -> 8-bit sRGB, as a table
         self._encode = np.round(linear_to_srgb(np.arange(levels + 1) / levels) * 255).astype(
@@ -318,7 +392,7 @@ class CameraSensor:
         if tick in f.decide:
             self._schedule(sim, tick)
         self._render_tick(sim, tick)
-        if f.decide or tick < max(max(t) for t in f.band_ticks) or tick < f.mid_tick:
+        if f.decide or tick < max(f.mid_tick, f.band_mid[-1], *(max(t) for t in f.band_ticks)):
             return None
         return self._finish(sim)
 
@@ -339,20 +413,35 @@ class CameraSensor:
         f.counts = np.zeros(m.bands)
         f.vib = self.rng.normal(0.0, m.vibration_std_m, 3)
         f.phases = [0.0] * m.bands
-        # Each band's sub-frames are chosen when its exposure starts (its decision tick).
-        f.band_start = [tick + round(b * m.readout_s / m.bands / self.dt) for b in range(m.bands)]
+        if m.depth:
+            f.depth = np.zeros((m.height, m.width), np.float32)
+        if m.segmentation:
+            f.klass = np.zeros((m.height, m.width), np.uint8)
+            f.inst = np.zeros((m.height, m.width), np.uint16)
+        if m.optical_flow:
+            f.flow = np.zeros((m.height, m.width, 2))
+        f.votes, f.ties = [None] * m.bands, [None] * m.bands
+        f.slots = [{} for _ in range(m.bands)]
+        # Each band's sub-frames are chosen when its exposure starts (its decision tick);
+        # its labels are taken at its mid-exposure.
+        lag = [b * m.readout_s / m.bands for b in range(m.bands)]  # band b's start [s]
+        f.band_start = [tick + round(t / self.dt) for t in lag]
+        f.band_mid = [tick + round((t + self.exposure / 2) / self.dt) for t in lag]
         for b, start in enumerate(f.band_start):
             f.decide.setdefault(start, []).append(b)
-        self.clock.pending = sorted({*f.decide, mid})
+        for b, t in enumerate(f.band_mid):
+            f.labels_at.setdefault(t, []).append(b)
+        self.clock.pending = sorted({*f.decide, *f.labels_at, mid})
 
     def _schedule(self, sim, tick: int) -> None:
         """Sub-frames of the bands whose exposure starts at ``tick``: ``n`` from the
         image-space motion now (one per pixel of motion from the camera's rotation, at most
         ``max_subframes``), at ``(k + 1/2) T / n`` into the exposure. With a rolling
-        shutter and ``n > 1``, those offsets are rounded to whole band steps ``R / B``
-        (the readout's own time resolution; the same offsets for every band, so the skew
-        between bands is exact), so that the bands exposed together share their renders:
-        a tick renders all of them at once."""
+        shutter and ``n > 1``, those offsets from mid-exposure are rounded (half away
+        from it) to whole band steps ``R / B`` (the readout's own time resolution; the
+        same offsets for every band, so the skew between bands is exact, and symmetric
+        about mid-exposure, so they average to it), so that the bands exposed together
+        share their renders: a tick renders all of them at once."""
         m, f = self.m, self.frame
         n = 1
         if m.blur == "subframes":
@@ -360,13 +449,19 @@ class CameraSensor:
             motion_px = math.hypot(w[0], w[1]) * self.exposure * m.fx
             n = int(min(max(math.ceil(motion_px), 1), m.max_subframes))
         step = m.readout_s / m.bands if m.bands > 1 else 0.0
+        half = self.exposure / 2
         offsets = [(k + 0.5) * self.exposure / n for k in range(n)]
         if n > 1 and step > 0.0:
-            offsets = [step * math.floor(c / step + 0.5) for c in offsets]
+            offsets = [half + step * _round_half_away((c - half) / step) for c in offsets]
         for b in f.decide.pop(tick, []):
-            t_b = b * step
+            t_b = b * m.readout_s / m.bands  # as its start and mid-exposure (_start)
             f.band_ticks[b] = sorted({f.start_tick + round((t_b + c) / self.dt) for c in offsets})
             self.clock.pending = sorted({*self.clock.pending, *f.band_ticks[b]})
+            if m.segmentation and m.labels == "majority" and len(f.band_ticks[b]) > 1:
+                # Votes nearest mid-exposure first (they win ties), earlier first.
+                order = sorted(f.band_ticks[b], key=lambda t, c=f.band_mid[b]: (abs(t - c), t))
+                f.slots[b] = {t: k for k, t in enumerate(order)}
+                f.votes[b] = np.empty((len(order), *self._band_shape(b)), np.int32)
 
     def _band_rows(self, b: int) -> slice:
         h = self.m.height
@@ -398,46 +493,108 @@ class CameraSensor:
         w = cam.T @ w_world
         return np.array([w[0], -w[1], -w[2]])
 
+    def _band_span(self, bands: list[int]) -> slice:
+        """The image rows of the consecutive ``bands``."""
+        return slice(self._band_rows(bands[0]).start, self._band_rows(bands[-1]).stop)
+
     def _render_tick(self, sim, tick: int) -> None:
+        """The renders of ``tick``: the rows of the bands exposed now (RGB), the labels of
+        the bands whose mid-exposure is now (depth from the RGB render where that covers
+        their rows, else its own render; flow), one segmentation render of the rows of
+        both those and the bands exposed now that take a majority (a vote each), and the
+        pose at the frame's mid-exposure."""
         f, m = self.frame, self.m
         bands = [b for b in range(m.bands) if tick in f.band_ticks[b]]
-        want_truth = tick == f.mid_tick  # the pose, and depth / segmentation if asked
-        if not bands and not want_truth:
+        labelled = f.labels_at.get(tick, [])
+        for b in labelled:
+            f.phases[b] = sim.phase_rad
+        want_depth = m.depth or m.optical_flow
+        label = bool(labelled) and (want_depth or m.segmentation)
+        if not bands and not label and tick != f.mid_tick:
             return
         sim.model.cam_pos[self.cam_id] = self._cam_pos0 + f.vib  # the vibration, this frame
         try:
             self._pose_now(sim)
-            need_depth = want_truth and (m.depth or m.optical_flow)
+            rows = self._band_span(labelled) if label else None
             depth = None
             if bands:  # only the rows of the bands exposed now
-                first, last = self._band_rows(bands[0]).start, self._band_rows(bands[-1]).stop
-                whole = first == 0 and last == m.height  # then its depth buffer is the truth's
-                rgb, depth = self.renderer.render(
-                    sim.data, self.cam_id, depth=need_depth and whole, rows=slice(first, last)
+                span = self._band_span(bands)
+                covers = rows is not None and span.start <= rows.start and rows.stop <= span.stop
+                rgb, d = self.renderer.render(
+                    sim.data, self.cam_id, depth=want_depth and covers, rows=span
                 )
+                if d is not None:
+                    depth = d[rows.start - span.start : rows.stop - span.start]
                 if m.blur == "kernel":
                     f.kernel = tuple(self._camera_rates(sim)[:2])
                 for b in bands:
-                    rows = self._band_rows(b)
-                    band = rgb[rows.start - first : rows.stop - first]
+                    band_rows = self._band_rows(b)
+                    band = rgb[band_rows.start - span.start : band_rows.stop - span.start]
                     if f.direct:
-                        f.sums[rows] = band
+                        f.sums[band_rows] = band
                     else:
-                        _accumulate(f.sums[rows], band, _decode_table())
+                        _accumulate(f.sums[band_rows], band, _decode_table())
                     f.counts[b] += 1
-                    f.phases[b] = sim.phase_rad
-            if want_truth:
-                if need_depth and depth is None:
-                    depth = self.renderer.render(sim.data, self.cam_id, depth=True)[1]
-                seg = self.renderer.segmentation(sim.data, self.cam_id) if m.segmentation else None
-                pos = sim.data.cam_xpos[self.cam_id].copy()
+            if label:
+                self._depth_flow(sim, rows, depth)
+            voters = [b for b in bands if f.votes[b] is not None]
+            named = labelled if label and m.segmentation else []
+            if voters or named:
+                self._segment(sim, tick, voters, named)
+            if tick == f.mid_tick:
                 quat = np.zeros(4)
                 mujoco.mju_mat2Quat(quat, sim.data.cam_xmat[self.cam_id])
-                if m.optical_flow:
-                    f.flow = motion_field(depth, m.intrinsics, *self._camera_velocity(sim))
-                f.truth = (depth if m.depth else None, seg, pos, quat, sim.phase_rad)
+                f.pose = (sim.data.cam_xpos[self.cam_id].copy(), quat, sim.phase_rad)
         finally:
             sim.model.cam_pos[self.cam_id] = self._cam_pos0
+
+    def _depth_flow(self, sim, rows: slice, depth: np.ndarray | None) -> None:
+        """Depth and flow of image ``rows`` now; ``depth``: theirs from this tick's RGB
+        render, if it drew them."""
+        f, m = self.frame, self.m
+        if not (m.depth or m.optical_flow):
+            return
+        if depth is None:
+            depth = self.renderer.render(sim.data, self.cam_id, depth=True, rows=rows)[1]
+        if m.depth:
+            f.depth[rows] = depth
+        if m.optical_flow:
+            v, w = self._camera_velocity(sim)
+            f.flow[rows] = motion_field(depth, m.intrinsics, v, w, row0=rows.start)
+
+    def _segment(self, sim, tick: int, voters: list[int], named: list[int]) -> None:
+        """One segmentation render now of the rows of ``voters`` (exposed now, taking a
+        majority: a vote each) and ``named`` (at their mid-exposure: their class and
+        instance, or for a band taking a majority its tie-break)."""
+        f = self.frame
+        span = self._band_span(sorted({*voters, *named}))
+        ids = self.renderer.segmentation(sim.data, self.cam_id, rows=span)
+        reg = sim.vehicle.scene
+        for b in named:
+            rows = self._band_rows(b)
+            ids_b = ids[rows.start - span.start : rows.stop - span.start]
+            if f.votes[b] is None:
+                _labels(ids_b, reg.geom_class, reg.geom_instance, f.klass[rows], f.inst[rows])
+            else:
+                f.ties[b] = np.empty(ids_b.shape, np.int32)
+                _label_keys(ids_b, reg.geom_class, reg.geom_instance, f.ties[b])
+        for b in voters:
+            rows = self._band_rows(b)
+            ids_b = ids[rows.start - span.start : rows.stop - span.start]
+            vote = f.votes[b][f.slots[b].pop(tick)]
+            _label_keys(ids_b, reg.geom_class, reg.geom_instance, vote)
+        for b in {*voters, *named}:
+            self._tally(b)
+
+    def _tally(self, b: int) -> None:
+        """Band ``b``'s majority labels, once all its sub-frames and its mid-exposure are
+        in."""
+        f = self.frame
+        if f.slots[b] or f.ties[b] is None:
+            return
+        rows = self._band_rows(b)
+        _majority(f.votes[b], f.ties[b], f.klass[rows], f.inst[rows])
+        f.votes[b] = f.ties[b] = None
 
     def _finish(self, sim) -> np.ndarray:
         f, m = self.frame, self.m
@@ -476,26 +633,21 @@ class CameraSensor:
             )
         mean = total / radiance.size  # the mean linear radiance
         brightness = mean * self.exposure / m.reference_exposure_s * self.gain
-        depth, seg, pos, quat, phase_mid = (
-            f.truth if f.truth else (None, None, np.zeros(3), np.zeros(4), 0.0)
-        )
-        klass = inst = None
-        if seg is not None:
-            reg = sim.vehicle.scene
-            klass, inst = np.empty(seg.shape, np.uint8), np.empty(seg.shape, np.uint16)
-            _labels(seg, reg.geom_class, reg.geom_instance, klass, inst)
-        t_mid_us = f.mid_tick * sim.dt_us  # the time of the pose and the truth
+        pos, quat, phase_mid = f.pose
+        t_mid_us = f.mid_tick * sim.dt_us  # the time of the pose
+        band_mid_us = np.array(f.band_mid, np.int64) * sim.dt_us  # of each band's labels
         self._samples.append(
             CameraFrame(
                 index=self._n,
                 t_us=f.start_tick * sim.dt_us,
                 t_mid_us=t_mid_us,
                 band_start_us=np.array(f.band_start, np.int64) * sim.dt_us,
+                band_mid_us=band_mid_us,
                 exposure_s=self.exposure,
                 rgb=rgb,
-                depth_m=depth,
-                class_id=klass,
-                instance=inst,
+                depth_m=f.depth,
+                class_id=f.klass,
+                instance=f.inst,
                 flow_px_s=f.flow,
             )
         )
@@ -511,6 +663,7 @@ class CameraSensor:
                 *pos,
                 *quat,
                 *f.phases,
+                *band_mid_us,
             ]
         )
         self.row_tick = f.start_tick
@@ -548,18 +701,21 @@ class CameraSensor:
         )
 
 
-def motion_field(depth: np.ndarray, K: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
+def motion_field(
+    depth: np.ndarray, K: np.ndarray, v: np.ndarray, w: np.ndarray, row0: int = 0
+) -> np.ndarray:
     """Ground-truth optical flow (h, w, 2) [px/s] of a static scene seen at ``depth``
-    (h, w) [m, along the optical axis] by a camera of intrinsics ``K`` moving at ``v``
-    [m/s] and ``w`` [rad/s] (OpenCV camera axes): the instantaneous motion field
-    (Longuet-Higgins and Prazdny 1980), with x = (u - cx) / fx, y = (v - cy) / fy,
+    (h, w) [m, along the optical axis; image rows ``row0 .. row0 + h``] by a camera of
+    intrinsics ``K`` moving at ``v`` [m/s] and ``w`` [rad/s] (OpenCV camera axes): the
+    instantaneous motion field (Longuet-Higgins and Prazdny 1980), with
+    x = (u - cx) / fx, y = (v - cy) / fy,
     ``x' = (-vx + x vz) / Z + x y wx - (1 + x^2) wy + y wz``,
     ``y' = (-vy + y vz) / Z + (1 + y^2) wx - x y wy - x wz``. Pixels without depth get 0;
     moving objects' own motion is not in it."""
     h, wid = depth.shape
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     x = (np.arange(wid) - cx) / fx
-    y = (np.arange(h) - cy) / fy
+    y = (np.arange(row0, row0 + h) - cy) / fy
     x, y = np.meshgrid(x, y)
     inv_z = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-9), 0.0)
     xd = (-v[0] + x * v[2]) * inv_z + x * y * w[0] - (1 + x * x) * w[1] + y * w[2]

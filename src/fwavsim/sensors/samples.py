@@ -40,14 +40,19 @@ class CameraFrame:
 
     Stamps: ``t_us`` the exposure start of the first band (the frame's index row), each
     band's exposure start in ``band_start_us`` (rolling shutter: band ``b`` starts ``b R /
-    B`` later; one entry for a global shutter), ``t_mid_us`` the mid-exposure of the middle
-    band: the time of the pose, the depth, the labels and the flow (ground truth, rendered
-    without blur or noise)."""
+    B`` later; one entry a band, all equal for a global shutter), ``t_mid_us`` the
+    frame's mid-exposure ``t_us + R / 2 + T / 2``: the time of its pose. The ground truth
+    (depth, class, instance, flow; rendered without blur or noise) is taken band by band:
+    band ``b``'s rows at its mid-exposure ``band_mid_us[b]`` (``band_start_us[b] + T / 2``
+    on a physics tick), the instant its image rows are centred on. Under blur a label is
+    what the pixel saw then, or with the camera's ``labels = "majority"`` (class and
+    instance) what it saw in most of the band's sub-frames."""
 
     index: int  # frame number, from 0
     t_us: int
     t_mid_us: int
     band_start_us: np.ndarray  # (bands,) int64 [us]
+    band_mid_us: np.ndarray  # (bands,) int64 [us], when each band's labels were taken
     exposure_s: float  # of every band [s]
     rgb: np.ndarray  # (h, w, 3) uint8, sRGB
     depth_m: np.ndarray | None  # (h, w) float32 [m] along the optical axis, 0 = none

@@ -226,7 +226,10 @@ CAMERA_PRESETS: dict[str, dict] = {
 
 class CameraConfig(Strict):
     """A camera on the fuselage (``fwavsim.sensors.camera``): a ``preset`` (resolution,
-    FOV, rate limit, readout) with overrides (None: the preset's)."""
+    FOV, rate limit, readout) with overrides (None: the preset's). Depth, class, instance
+    and flow are ground truth taken band by band, each rolling-shutter band's rows at that
+    band's mid-exposure (a global shutter: once), the instant its image rows are centred
+    on; under blur a label is what the pixel saw then (or see ``labels``)."""
 
     preset: CAMERA_PRESET_NAMES = "ov7251"
     rate_hz: float = Field(30.0, ge=MIN_RATE_HZ, le=1000.0, description="frames per second")
@@ -253,6 +256,12 @@ class CameraConfig(Strict):
     vibration_std_m: float = Field(1e-4, ge=0.0, le=0.01, description="per frame, per axis")
     depth: bool = True
     segmentation: bool = True
+    labels: Literal["mid", "majority"] = Field(
+        "mid",
+        description="class and instance under blur: what the pixel saw at its band's "
+        "mid-exposure, or the object it saw in most of the band's sub-frames (ties: the "
+        "mid-exposure's; a segmentation render at every sub-frame tick)",
+    )
     depth_format: Literal["png16", "float32"] = "png16"
     optical_flow: bool = Field(False, description="ground-truth flow, static scene [px/s]")
     position_m: Offset3 = Field((0.03, 0.0, 0.0), description="mount in the fuselage frame")
