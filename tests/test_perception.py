@@ -874,3 +874,103 @@ def test_gt_paste_adds_objects_with_their_points_and_no_overlap():
     for x, y in zip(again, (pts, boxes, labels), strict=True):
         np.testing.assert_array_equal(x, y)
     assert paste_objects(a, database, 0, np.random.default_rng(7))[1] is a["boxes"]
+
+
+@pytest.mark.parametrize(
+    "command, module, runner, options, want",
+    [
+        (
+            "segmentation",
+            "segmentation",
+            "run_segmentation",
+            [
+                "--epochs",
+                "3",
+                "--batch-size",
+                "4",
+                "--lr",
+                "0.01",
+                "--seed",
+                "7",
+                "--threads",
+                "1",
+                "--max-images",
+                "5",
+                "--timing-runs",
+                "2",
+                "--class-weights",
+                "none",
+            ],
+            {
+                "epochs": 3,
+                "batch_size": 4,
+                "lr": 0.01,
+                "seed": 7,
+                "threads": 1,
+                "max_images": 5,
+                "timing_runs": 2,
+                "class_weights": "none",
+            },
+        ),
+        (
+            "detection",
+            "detection",
+            "run_detection",
+            [
+                "--epochs",
+                "3",
+                "--batch-size",
+                "2",
+                "--lr",
+                "0.01",
+                "--seed",
+                "7",
+                "--threads",
+                "1",
+                "--max-scans",
+                "5",
+                "--scans-per-room",
+                "2",
+                "--timing-runs",
+                "2",
+                "--gt-paste",
+                "0",
+            ],
+            {
+                "epochs": 3,
+                "batch_size": 2,
+                "lr": 0.01,
+                "seed": 7,
+                "threads": 1,
+                "max_scans": 5,
+                "scans_per_room": 2,
+                "timing_runs": 2,
+                "gt_paste": 0,
+            },
+        ),
+    ],
+)
+def test_study_options_reach_the_settings(
+    command, module, runner, options, want, tmp_path, monkeypatch
+):
+    """Each option of a trained study sets the settings field of its name (the command
+    forwards them by name): every field an option names gets the value given."""
+    import dataclasses
+    import importlib
+
+    got = {}
+
+    def capture(data, out, names, settings, progress, resume):
+        got.update(dataclasses.asdict(settings))
+        raise SystemExit(0)
+
+    mod = importlib.import_module(f"fwavsim.studies.perception.{module}")
+    monkeypatch.setattr(mod, runner, capture)
+    data = tmp_path / "data"
+    data.mkdir()
+    result = cli_in_process(
+        "study", command, "--data", str(data), "--out", str(tmp_path / "o"), *options
+    )
+    assert result.returncode == 0, result.stderr
+    assert {k: got[k] for k in want} == want
+    assert got["device"] == "cpu"

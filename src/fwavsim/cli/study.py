@@ -3,10 +3,11 @@ command runs, after the options are checked."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 import typer
 from rich.markup import escape
@@ -25,6 +26,8 @@ from fwavsim.cli.options import (
     TorchThreads,
 )
 from fwavsim.config.loader import load_episode, load_vehicle
+
+T = TypeVar("T")  # a trained study's settings dataclass
 
 study_app = typer.Typer(no_args_is_help=True, help="The paper's experiments as studies.")
 
@@ -158,17 +161,7 @@ def study_segmentation(
     if class_weights not in WEIGHTINGS:
         fail(f"--class-weights {class_weights!r}: choose from {', '.join(WEIGHTINGS)}")
 
-    settings = SegSettings(
-        epochs=epochs,
-        batch_size=batch_size,
-        lr=lr,
-        seed=seed,
-        device=_torch_device(device),
-        threads=threads,
-        max_images=max_images,
-        timing_runs=timing_runs,
-        class_weights=class_weights,
-    )
+    settings = _train_settings(SegSettings, locals())
     _perception_study(
         "segmentation", run_segmentation, data, out, names, settings, resume, "panels"
     )
@@ -221,18 +214,7 @@ def study_detection(
     from fwavsim.studies.perception.detection import DetSettings, run_detection
 
     names = _names(models)
-    settings = DetSettings(
-        epochs=epochs,
-        batch_size=batch_size,
-        lr=lr,
-        seed=seed,
-        device=_torch_device(device),
-        threads=threads,
-        max_scans=max_scans,
-        scans_per_room=scans_per_room,
-        timing_runs=timing_runs,
-        gt_paste=gt_paste,
-    )
+    settings = _train_settings(DetSettings, locals())
     _perception_study("detection", run_detection, data, out, names, settings, resume, "BEV figures")
 
 
@@ -401,6 +383,16 @@ def _perception_study(
         results = run(data, out, names, settings, progress=status.update, resume=resume)
     n = len(results["models"])
     _print_table(out, f"results.json, table.md, learning_curves.png and {n} {figures}")
+
+
+def _train_settings(cls: type[T], options: dict[str, object]) -> T:
+    """A trained study's settings ``cls`` (a :class:`TrainSettings` dataclass) from its
+    command's ``options`` (``locals()``): each option is named as the field it sets, and
+    a field without an option keeps its default; the device is checked."""
+    names = {f.name for f in dataclasses.fields(cls)} & options.keys()
+    values = {name: options[name] for name in names}
+    values["device"] = _torch_device(values["device"])
+    return cls(**values)
 
 
 def _print_table(out: Path, files: str) -> None:
