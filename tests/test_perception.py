@@ -235,7 +235,7 @@ def test_segmentation_resumes_a_model_cut_off_mid_training(data, tmp_path, monke
     from fwavsim.studies.perception import training
     from fwavsim.studies.perception.segmentation import SegSettings, run_segmentation
 
-    s = SegSettings(epochs=2, batch_size=2, timing_runs=1, threads=1)
+    s = SegSettings(epochs=3, batch_size=2, timing_runs=1, threads=1)
     whole = run_segmentation(data, tmp_path / "whole", ["pspnet"], s)
 
     class CutOffError(Exception):
@@ -259,7 +259,7 @@ def test_segmentation_resumes_a_model_cut_off_mid_training(data, tmp_path, monke
     assert json.loads((out / "results.json").read_text())["models"] == {}
     lines = []
     again = run_segmentation(data, out, ["pspnet"], s, lines.append, resume=True)
-    assert "pspnet: resumed after epoch 1/2" in lines
+    assert "pspnet: resumed after epoch 1/3" in lines
     a, b = again["models"]["pspnet"], whole["models"]["pspnet"]
     for key in ("test", "test_shift", "best_epoch"):
         assert a[key] == b[key], key

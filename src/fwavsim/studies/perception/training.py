@@ -9,13 +9,14 @@ the model), a validation score after every epoch and the weights of the best one
 (the last one without a validation split).
 
 Per-epoch checkpoints: given ``checkpoint`` (a path, :func:`checkpoint_path`),
-:func:`train_epochs` writes after every epoch, atomically, everything the rest of the
-training depends on: the model's weights and buffers, the optimiser's and the scheduler's
-states, the numpy and torch random states, the epoch, the best score, its epoch and
-weights, the learning curve and the training time so far. A later call with the same
-path continues after that epoch, as if never cut off: on the CPU the same curve, weights
-and scores as an uninterrupted run. :func:`run_trained` starts a study without
-``--resume`` by removing ``OUT/checkpoints/``, and removes a model's checkpoint once its
+:func:`train_epochs` writes after every epoch but the last (whose weights go into the
+record at once), atomically, everything the rest of the training depends on: the model's
+weights and buffers, the optimiser's and the scheduler's states, the numpy and torch
+random states, the epoch, the best score, its epoch and weights, the learning curve and
+the training time so far. A later call with the same path continues after that epoch,
+as if never cut off: on the CPU the same curve, weights and scores as an uninterrupted
+run. :func:`run_trained` starts a study without ``--resume`` by removing
+``OUT/checkpoints/``, and removes a model's checkpoint once its
 record is in results.json.
 """
 
@@ -105,7 +106,7 @@ def train_epochs(
     clipped to ``clip_norm`` where given. After each epoch ``validate()`` (where given) is
     the score ``val_key`` of its curve row, the best one's weights are kept (a tie: the
     later epoch) and loaded at the end; ``val_note(row)`` ends the epoch's progress line.
-    ``checkpoint``: the file written after every epoch, and continued from where it
+    ``checkpoint``: the file written after every epoch but the last, and continued from where it
     exists (the caller has built ``model`` as for a fresh start; ValueError if the file
     belongs to another model, sample count or settings). Returns the record: ``curve``
     (epoch, train_loss, wall_s [s] of training so far, the score), ``train_s`` [s] and
@@ -157,7 +158,7 @@ def train_epochs(
         score = row.get(val_key) or 0.0
         if validate is None or score >= best:  # a tie: the later, more trained epoch
             best, best_state, best_epoch = score, copy.deepcopy(model.state_dict()), epoch + 1
-        if checkpoint is not None:
+        if checkpoint is not None and epoch + 1 < s.epochs:  # the last: the record is next
             state = {
                 "format": CHECKPOINT_FORMAT,
                 "name": name,
