@@ -877,30 +877,11 @@ def test_gt_paste_adds_objects_with_their_points_and_no_overlap():
 
 
 @pytest.mark.parametrize(
-    "command, module, runner, options, want",
+    "command, runner, want",
     [
         (
             "segmentation",
-            "segmentation",
             "run_segmentation",
-            [
-                "--epochs",
-                "3",
-                "--batch-size",
-                "4",
-                "--lr",
-                "0.01",
-                "--seed",
-                "7",
-                "--threads",
-                "1",
-                "--max-images",
-                "5",
-                "--timing-runs",
-                "2",
-                "--class-weights",
-                "none",
-            ],
             {
                 "epochs": 3,
                 "batch_size": 4,
@@ -914,28 +895,7 @@ def test_gt_paste_adds_objects_with_their_points_and_no_overlap():
         ),
         (
             "detection",
-            "detection",
             "run_detection",
-            [
-                "--epochs",
-                "3",
-                "--batch-size",
-                "2",
-                "--lr",
-                "0.01",
-                "--seed",
-                "7",
-                "--threads",
-                "1",
-                "--max-scans",
-                "5",
-                "--scans-per-room",
-                "2",
-                "--timing-runs",
-                "2",
-                "--gt-paste",
-                "0",
-            ],
             {
                 "epochs": 3,
                 "batch_size": 2,
@@ -950,9 +910,7 @@ def test_gt_paste_adds_objects_with_their_points_and_no_overlap():
         ),
     ],
 )
-def test_study_options_reach_the_settings(
-    command, module, runner, options, want, tmp_path, monkeypatch
-):
+def test_study_options_reach_the_settings(command, runner, want, tmp_path, monkeypatch):
     """Each option of a trained study sets the settings field of its name (the command
     forwards them by name): every field an option names gets the value given."""
     import dataclasses
@@ -964,10 +922,11 @@ def test_study_options_reach_the_settings(
         got.update(dataclasses.asdict(settings))
         raise SystemExit(0)
 
-    mod = importlib.import_module(f"fwavsim.studies.perception.{module}")
+    mod = importlib.import_module(f"fwavsim.studies.perception.{command}")
     monkeypatch.setattr(mod, runner, capture)
     data = tmp_path / "data"
     data.mkdir()
+    options = [a for k, v in want.items() for a in (f"--{k.replace('_', '-')}", str(v))]
     result = cli_in_process(
         "study", command, "--data", str(data), "--out", str(tmp_path / "o"), *options
     )
