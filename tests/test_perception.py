@@ -226,17 +226,26 @@ def test_segmentation_classes_weights_and_constant_baseline():
     assert r["miou"] == pytest.approx(3 / 7 / 4) and r["pixel_accuracy"] == 3 / 7
 
 
-def test_segmentation_resumes_a_model_cut_off_mid_training(data, tmp_path, monkeypatch):
+@pytest.mark.parametrize("study, model", [("segmentation", "pspnet"), ("detection", "centerpoint")])
+def test_a_study_resumes_a_model_cut_off_mid_training(study, model, data, tmp_path, monkeypatch):
     """A model cut off while writing its second epoch's checkpoint: the first epoch's
     checkpoint is intact (atomic writes), and --resume continues from it to the scores,
-    curve and kept epoch of an uninterrupted run."""
+    curve and kept epoch of an uninterrupted run (detection: with copy-paste drawn from
+    the restored random state)."""
+    import importlib
+
     import torch
 
     from fwavsim.studies.perception import training
-    from fwavsim.studies.perception.segmentation import SegSettings, run_segmentation
 
-    s = SegSettings(epochs=3, batch_size=2, timing_runs=1, threads=1)
-    whole = run_segmentation(data, tmp_path / "whole", ["pspnet"], s)
+    mod = importlib.import_module(f"fwavsim.studies.perception.{study}")
+    if study == "segmentation":
+        s = mod.SegSettings(epochs=3, batch_size=2, timing_runs=1, threads=1)
+        run = mod.run_segmentation
+    else:
+        s = mod.DetSettings(epochs=3, batch_size=2, timing_runs=1, threads=1, gt_paste=2)
+        run = mod.run_detection
+    whole = run(data, tmp_path / "whole", [model], s)
 
     class CutOffError(Exception):
         pass
@@ -250,17 +259,17 @@ def test_segmentation_resumes_a_model_cut_off_mid_training(data, tmp_path, monke
         save(state, path)
 
     out = tmp_path / "cut"
-    ckpt = training.checkpoint_path(out, "pspnet")
+    ckpt = training.checkpoint_path(out, model)
     monkeypatch.setattr(torch, "save", cut_in_epoch_2)
     with pytest.raises(CutOffError):
-        run_segmentation(data, out, ["pspnet"], s)
+        run(data, out, [model], s)
     monkeypatch.undo()
     assert torch.load(ckpt, weights_only=True)["epoch"] == 1
     assert json.loads((out / "results.json").read_text())["models"] == {}
     lines = []
-    again = run_segmentation(data, out, ["pspnet"], s, lines.append, resume=True)
-    assert "pspnet: resumed after epoch 1/3" in lines
-    a, b = again["models"]["pspnet"], whole["models"]["pspnet"]
+    again = run(data, out, [model], s, lines.append, resume=True)
+    assert f"{model}: resumed after epoch 1/3" in lines
+    a, b = again["models"][model], whole["models"][model]
     for key in ("test", "test_shift", "best_epoch"):
         assert a[key] == b[key], key
     drop_wall = [{k: v for k, v in row.items() if k != "wall_s"} for row in a["curve"]]

@@ -208,8 +208,9 @@ def study_detection(
     cluster-and-fit baseline on test and test_shift (AP|R40 at 3-D IoU 0.5 for furniture,
     dynamic objects and obstacles and their mean; mean AP at BEV IoU 0.5 and 0.25 and by
     centre distance); writes results.json, table.md, learning_curves.png and bev_<model>.png
-    (docs/perception.md), results.json after every model (--resume keeps those an
-    interrupted run finished). Exit code 2: bad input."""
+    (docs/perception.md), results.json after every model and a checkpoint after every
+    epoch (--resume keeps the models an interrupted run finished and continues the one it
+    was training). Exit code 2: bad input."""
     _need_perception("torch", "shapely")
     from fwavsim.studies.perception.detection import DetSettings, run_detection
 

@@ -20,9 +20,10 @@ the checkpoint of best validation mean AP kept, and scored on ``test`` and
 ``test_shift`` (:func:`score`, :mod:`fwavsim.studies.perception.det_eval`), after per-class
 non-maximum suppression at BEV IoU 0.2. The no-learning baseline :data:`BASELINE`
 (:class:`ClusterFit`) is scored the same way. ``OUT`` receives ``results.json``
-(rewritten after each model, ``complete`` true after the last), ``table.md``,
-``learning_curves.png`` and ``bev_<model>.png`` (a test scan from above: points, truth,
-detections), each written atomically.
+(rewritten after each model, ``complete`` true after the last), a detector's per-epoch
+checkpoint while it trains (``checkpoints/``, :mod:`~fwavsim.studies.perception.training`),
+``table.md``, ``learning_curves.png`` and ``bev_<model>.png`` (a test scan from above:
+points, truth, detections), each written atomically.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from fwavsim.io.reader import Episode, open_dataset
 from fwavsim.studies.perception.det_eval import Frame, average_precision, iou_matrix
 from fwavsim.studies.perception.training import (
     TrainSettings,
+    checkpoint_path,
     inference_ms,
     run_trained,
     study_splits,
@@ -490,13 +492,15 @@ def train_model(
     s: DetSettings,
     progress: Callable[[str], None] | None = None,
     database: list[list[dict]] | None = None,
+    checkpoint: Path | None = None,
 ):
     """Train detector ``name`` on ``data["train"]`` (ground-truth copy-paste up to
     ``s.gt_paste`` objects per class from ``database``, :func:`gt_database` of the
     training scans if None; random flips and turns; gradient norm clipped to 10); keep
     the checkpoint of best validation mean 3-D AP (the last without a val split); score
     the test sets. Returns its record and the model. ``name`` :data:`BASELINE`:
-    :func:`baseline_model`, nothing trained."""
+    :func:`baseline_model`, nothing trained. ``checkpoint``: the per-epoch checkpoint
+    file, continued from where it exists (:func:`train_epochs`)."""
     if name == BASELINE:
         return baseline_model(data, s)
     import torch
@@ -547,6 +551,7 @@ def train_model(
         val_key="val_mean_ap3d",
         val_note=lambda row: f" val AP {row['val_mean_ap3d'] or 0.0:.3f}",
         progress=progress,
+        checkpoint=checkpoint,
     )
     record.update(anchor_sizes_m=sizes.tolist(), anchor_z_m=zs.tolist())
     for test in TEST_SETS:
@@ -628,7 +633,13 @@ def run_detection(
         s,
         models,
         lambda name: train_model(
-            name, data, grid, s, progress, None if name == BASELINE else database()
+            name,
+            data,
+            grid,
+            s,
+            progress,
+            None if name == BASELINE else database(),
+            checkpoint_path(out_dir, name),
         ),
         table_markdown,
         ("val_mean_ap3d", "validation mean AP|R40 (3-D IoU 0.5) [%]", "training loss"),
