@@ -300,7 +300,7 @@ class LidarSensor:
         )
         scene = sim.vehicle.scene
         if self.sweep and self._moving.size:  # the geometry these rays hit
-            self._moving_boxes.append(scene.boxes(sim.data)[self._moving])
+            self._moving_boxes.append(scene.boxes(sim.data, self._moving))
         p = 1.0
         if self.returns.active:
             state = sim.base_state()

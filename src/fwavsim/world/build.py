@@ -184,13 +184,15 @@ class SceneModel:
         self._size = 2 * np.array([h for _, h in local]).reshape(-1, 3)
         self._ids = np.array([[o.instance_id, o.class_id] for o in objects], float).reshape(-1, 2)
 
-    def boxes(self, data: mujoco.MjData) -> np.ndarray:
+    def boxes(self, data: mujoco.MjData, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
         """Oriented bounding box of every instance now (from the scene's ground truth, not
-        from any sensor data): rows of instance id, class id, centre (3) [m], size (3)
+        from any sensor data), or of the objects ``rows`` only (indices into the scene's
+        objects, instance id - 1): rows of instance id, class id, centre (3) [m], size (3)
         (full edge lengths) [m], quaternion w, x, y, z (box-to-world), world frame."""
-        rot = data.xmat[self.body].reshape(-1, 3, 3)
-        centre = data.xpos[self.body] + np.einsum("nij,nj->ni", rot, self._centre)
-        return np.hstack([self._ids, centre, self._size, data.xquat[self.body]])
+        body = self.body[rows]
+        rot = data.xmat[body].reshape(-1, 3, 3)
+        centre = data.xpos[body] + np.einsum("nij,nj->ni", rot, self._centre[rows])
+        return np.hstack([self._ids[rows], centre, self._size[rows], data.xquat[body]])
 
 
 class FreeSpace:
