@@ -568,22 +568,9 @@ def test_tiny_detection_study_through_the_cli(data, tmp_path):
     from fwavsim.studies.perception.detection import GROUP_NAMES
 
     out = tmp_path / "det"
-    done = cli(
-        "study",
-        "detection",
-        "--data",
-        str(data),
-        "--out",
-        str(out),
-        "--epochs",
-        "1",
-        "--timing-runs",
-        "1",
-        "--threads",
-        "1",
-        "--scans-per-room",
-        "2",
-    )
+    study = ("study", "detection", "--data", str(data), "--out", str(out), "--epochs", "1")
+    study += ("--timing-runs", "1", "--threads", "1", "--scans-per-room", "2")
+    done = cli(*study)
     assert done.returncode == 0, done.stderr + done.stdout
     results = json.loads((out / "results.json").read_text())
     assert list(results["models"]) == ["cluster-fit", "pointpillars", "second", "centerpoint"]
@@ -620,23 +607,7 @@ def test_tiny_detection_study_through_the_cli(data, tmp_path):
     )
     assert bad.returncode == 2 and "PV-RCNN is not implemented" in bad.stderr
     # --resume of the finished study keeps every model (nothing is trained again).
-    done = cli(
-        "study",
-        "detection",
-        "--data",
-        str(data),
-        "--out",
-        str(out),
-        "--epochs",
-        "1",
-        "--timing-runs",
-        "1",
-        "--threads",
-        "1",
-        "--scans-per-room",
-        "2",
-        "--resume",
-    )
+    done = cli(*study, "--resume")
     assert done.returncode == 0, done.stderr + done.stdout
     again = json.loads((out / "results.json").read_text())
     assert again["resumed"] == list(results["models"]) and again["complete"]
