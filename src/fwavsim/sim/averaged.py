@@ -1,0 +1,835 @@
+"""The wingbeat-averaged flight model: a vehicle as one rigid body under the cycle-mean
+loads of its own blade-element model, for experience far faster than the full step
+(reinforcement learning, many vehicles at once). docs/averaged.md has its accuracy.
+
+Derived, not written by hand. :func:`fit_averaged` measures the cycle-mean wing loads of
+the free vehicle (:class:`FreeRig`: the vehicle flying free on a soft tether that holds
+only its wingbeat-mean pose; a welded rig would stop the body's rocking, which changes the
+mean loads by several percent of the weight) at flight conditions drawn over the envelope
+around the vehicle's forward-flight trims, and fits them by least squares:
+
+* inputs: the CoM's velocity relative to the air in the body frame ``r`` [m/s], the body
+  rates ``omega`` [rad/s] and the eight wingbeat-command channels (``CMD_*`` order) as
+  deviations from the hover trim, each as the free body actually flew it (its
+  wingbeat-mean attitude, velocity and rates);
+* outputs: the cycle-mean wing force and moment about the vehicle's CoM, body frame (the
+  aerodynamic loads less the body drag, which the model computes as the full model
+  does, at the fuselage);
+* body rates: the air moves past the held body as past one rotating at ``omega`` about
+  its CoM, ``-(v + omega x (p - c))`` at every blade element (:class:`MovingAir`), which
+  is the rotation's whole effect on a blade-element model except the wings' inertial
+  coupling;
+* features: monomials of the scaled inputs (speed to fourth order, commands to second,
+  their products, rates linear with speed and command cross terms); the vehicle's mirror
+  symmetry is exact: the longitudinal loads (Fx, Fz, My) take the features even in the
+  mirror-odd inputs (``r_y``, ``omega_x``, ``omega_z`` and the differential channels),
+  the lateral loads (Fy, Mx, Mz) the odd ones.
+
+The rigid body is the whole vehicle (fuselage and wings) with the wings' mass in its
+inertia: mass, CoM offset and inertia about the CoM are means over the hover wingbeat.
+Commands pass the same critically damped filter as in the full model
+(:func:`~fwavsim.vehicle.kinematics.filter_commands`). :class:`AveragedFleet` integrates N
+vehicles at once in compiled code (RK4), each with its own mass, inertia and load scale
+(domain randomisation) and the wind its caller samples at its CoM.
+
+What the model leaves out: the loads' response within a wingbeat (the body's rocking; the
+IMU of an averaged vehicle sees no vibration), the wings' inertial coupling (zero on
+average over a symmetric wingbeat), ground effect, contact and the servos' transient
+(the rig's loads are those of the settled wingbeat).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from itertools import combinations_with_replacement
+
+import numpy as np
+from numba import njit
+
+from fwavsim.config.schema import VehicleConfig
+from fwavsim.sim.records import STATE_COLUMNS
+from fwavsim.sim.simulator import Simulator
+from fwavsim.sim.trim import ForwardTrimResult, TetheredRig
+from fwavsim.vehicle.builder import build_vehicle
+from fwavsim.vehicle.kinematics import CMD_SIZE, WingbeatCommand, filter_commands
+
+SPEED_SCALE_M_S = 5.0  # r / this is the speed input
+RATE_SCALE_RAD_S = 10.0
+N_INPUTS = 6 + CMD_SIZE
+# Inputs that change sign under the left-right mirror: r_y, omega_x, omega_z and the
+# differential amplitude, split cycle and pitch bias.
+MIRROR_ODD = (1, 3, 5, 6 + 2, 6 + 5, 6 + 7)
+LOAD_NAMES = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
+LONGITUDINAL = (0, 2, 4)
+LATERAL = (1, 3, 5)
+
+
+def command_scales(vehicle: VehicleConfig) -> np.ndarray:
+    """Each command channel's input scale (``CMD_*`` order): the frequency band [Hz], the
+    stroke limit [rad] for amplitude, differential and bias, 0.2 for both split-cycle
+    channels, the pitch limit [rad] for both pitch biases."""
+    wb, joints = vehicle.wingbeat, vehicle.joints
+    stroke = math.radians(joints.stroke_limit_deg)
+    pitch = math.radians(joints.pitch_limit_deg)
+    band = max(wb.max_frequency_hz - wb.min_frequency_hz, 0.1 * wb.frequency_hz)
+    return np.array([band, stroke, stroke, stroke, 0.2, 0.2, pitch, pitch])
+
+
+def feature_exponents() -> np.ndarray:
+    """The fit's monomials as exponents of the 14 scaled inputs, shape (n, 14): speed to
+    fourth order; speed to second order times each command; the commands' products; each
+    rate times one, the speed, each command and a second rate."""
+    speed, rates, cmds = range(3), range(3, 6), range(6, N_INPUTS)
+    rows: set[tuple[int, ...]] = set()
+
+    def add(*variables: int) -> None:
+        e = [0] * N_INPUTS
+        for v in variables:
+            e[v] += 1
+        rows.add(tuple(e))
+
+    for degree in range(5):
+        for combo in combinations_with_replacement(speed, degree):
+            add(*combo)
+            if degree <= 2:
+                for c in cmds:
+                    add(*combo, c)
+    for a, b in combinations_with_replacement(cmds, 2):
+        add(a, b)
+        for s in speed:
+            add(a, b, s)
+    for w in rates:
+        add(w)
+        for other in (*speed, *cmds, *rates):
+            add(w, other)
+        for s in speed:
+            for s2 in speed:
+                add(w, s, s2)
+    return np.array(sorted(rows), dtype=np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _features(z, exponents, out):
+    """The monomials ``prod z**exponents`` of one scaled input vector ``z`` into ``out``."""
+    for k in range(exponents.shape[0]):
+        v = 1.0
+        for i in range(z.size):
+            p = exponents[k, i]
+            for _ in range(p):
+                v *= z[i]
+        out[k] = v
+
+
+@dataclass
+class AveragedModel:
+    """A vehicle's wingbeat-averaged model (module docstring): rigid-body constants, the
+    hover trim, the fitted load coefficients and the fit's own accuracy."""
+
+    vehicle: str
+    mass_kg: float
+    inertia_kg_m2: np.ndarray  # (3, 3) about the CoM, body frame, mean over a wingbeat
+    com_offset_m: np.ndarray  # (3,) CoM from the fuselage origin, body frame
+    drag_offset_m: np.ndarray  # (3,) fuselage CoM (where body drag acts) from the CoM
+    gravity_m_s2: float
+    air_density_kg_m3: float
+    frontal_area_m2: float
+    body_drag_coefficient: float
+    body_drag_on: bool
+    command_time_constant_s: float
+    trim_command: np.ndarray  # (8,) the hover trim, ``CMD_*`` order
+    input_scales: np.ndarray  # (14,)
+    exponents: np.ndarray  # (n, 14)
+    coefficients: np.ndarray  # (n, 6): load = features @ coefficients, in load_scales
+    load_scales: np.ndarray  # (6,) weight [N] for forces, weight x wing length [N m]
+    report: dict = field(default_factory=dict)
+
+    def loads(self, r_m_s, omega_rad_s, command) -> tuple[np.ndarray, np.ndarray]:
+        """The cycle-mean wing force [N] and moment about the CoM [N m], body frame, at air
+        velocity ``r_m_s`` (the CoM's velocity relative to the air, body frame), body rates
+        ``omega_rad_s`` and ``command`` (``CMD_*`` vector); each (3,) or (N, 3)/(N, 8)."""
+        r = np.atleast_2d(np.asarray(r_m_s, dtype=float))
+        w = np.atleast_2d(np.asarray(omega_rad_s, dtype=float))
+        c = np.atleast_2d(np.asarray(command, dtype=float))
+        n = max(len(r), len(w), len(c))
+        z = self.scaled(
+            np.broadcast_to(r, (n, 3)), np.broadcast_to(w, (n, 3)), np.broadcast_to(c, (n, 8))
+        )
+        out = self.predict(z)
+        single = np.ndim(r_m_s) == np.ndim(omega_rad_s) == np.ndim(command) == 1
+        return (out[0, :3], out[0, 3:]) if single else (out[:, :3], out[:, 3:])
+
+    def scaled(self, r, omega, command) -> np.ndarray:
+        """The fit's inputs (N, 14) of air velocities, rates and commands (each (N, .))."""
+        raw = np.concatenate([r, omega, np.asarray(command) - self.trim_command], axis=1)
+        return raw / self.input_scales
+
+    def predict(self, z: np.ndarray) -> np.ndarray:
+        """Loads (N, 6) [N, N m] at scaled inputs ``z`` (N, 14)."""
+        return (design_matrix(z, self.exponents) @ self.coefficients) * self.load_scales
+
+    def body_drag(
+        self, r_m_s: np.ndarray, omega_rad_s: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The body drag [N] at the fuselage and its moment about the CoM [N m], body frame
+        (the full model's bluff-body drag, :func:`fwavsim.aero.blade_element.body_drag`)."""
+        if not self.body_drag_on:
+            return np.zeros(3), np.zeros(3)
+        v = np.asarray(r_m_s, float) + np.cross(omega_rad_s, self.drag_offset_m)
+        k = -0.5 * self.air_density_kg_m3 * self.frontal_area_m2 * self.body_drag_coefficient
+        f = k * np.linalg.norm(v) * v
+        return f, np.cross(self.drag_offset_m, f)
+
+
+def design_matrix(z: np.ndarray, exponents: np.ndarray) -> np.ndarray:
+    """Monomial features (N, n) of scaled inputs ``z`` (N, 14)."""
+    out = np.ones((len(z), len(exponents)))
+    for i in range(z.shape[1]):
+        for p in range(1, int(exponents[:, i].max(initial=0)) + 1):
+            out[:, exponents[:, i] == p] *= (z[:, i] ** p)[:, None]
+    return out
+
+
+class MovingAir:
+    """The air seen on a level rig by a body translating at ``r`` and rotating at
+    ``omega`` about ``centre``: ``-(r + omega x (p - centre))`` [m/s] at world points ``p``
+    (a spatially varying field: the simulator samples it at every blade element)."""
+
+    uniform = False
+
+    def __init__(self, centre_m: np.ndarray):
+        self.centre = np.asarray(centre_m, float)
+        self.r = np.zeros(3)
+        self.omega = np.zeros(3)
+
+    def sample(self, points: np.ndarray, t: float) -> np.ndarray:
+        return -(self.r + np.cross(self.omega, points - self.centre))
+
+
+@dataclass(frozen=True)
+class MassProperties:
+    """The vehicle's mass [kg], CoM from the fuselage origin [m] and inertia about the CoM
+    [kg m^2] (body frame, means over a wingbeat), and the fuselage's CoM from the vehicle's."""
+
+    mass_kg: float
+    com_offset_m: np.ndarray
+    inertia_kg_m2: np.ndarray
+    drag_offset_m: np.ndarray
+
+
+def mass_properties(rig: TetheredRig, command: WingbeatCommand) -> MassProperties:
+    """Means over one settled wingbeat of ``command`` on the level ``rig`` (its world frame
+    is the body frame): the composite CoM and the inertia about it (parallel axes)."""
+    sim = rig.settled(command)
+    model, data = sim.model, sim.data
+    fus = rig.vehicle.body_fuselage
+    bodies = [b for b in range(1, model.nbody) if model.body_rootid[b] == model.body_rootid[fus]]
+    mass = float(sum(model.body_mass[b] for b in bodies))
+    n = int(math.ceil(1.0 / (command.frequency_hz * sim.dt)))
+    coms, inertias, fus_com = [], [], []
+    for _ in range(n):
+        sim.advance(1)
+        origin = data.xpos[fus]
+        com = sum(model.body_mass[b] * data.xipos[b] for b in bodies) / mass
+        inertia = np.zeros((3, 3))
+        for b in bodies:
+            rot = data.ximat[b].reshape(3, 3)
+            d = data.xipos[b] - com
+            inertia += rot @ np.diag(model.body_inertia[b]) @ rot.T
+            inertia += model.body_mass[b] * (d @ d * np.eye(3) - np.outer(d, d))
+        coms.append(com - origin)
+        inertias.append(inertia)
+        fus_com.append(data.xipos[fus] - com)
+    return MassProperties(
+        mass, np.mean(coms, axis=0), np.mean(inertias, axis=0), np.mean(fus_com, axis=0)
+    )
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """Where and how densely :func:`fit_averaged` samples the rig: ``samples`` flight
+    conditions in still-rotating air (``rotating`` of them with body rates), speeds up to
+    ``max_speed_m_s`` [m/s] in any horizontal direction with the tilt of the trim at that
+    speed +- ``tilt_spread_deg`` and a climb rate within +- ``max_climb_m_s``; commands
+    around the trim at that speed within +- ``command_spread`` of each channel's scale;
+    rates normal with ``rate_sigma_rad_s`` per axis; ``holdout`` of the samples kept
+    out of the fit to measure it."""
+
+    samples: int = 1600
+    rotating: int = 400
+    max_speed_m_s: float = 6.5
+    tilt_spread_deg: float = 12.0
+    max_climb_m_s: float = 1.5
+    command_spread: tuple[float, ...] = (0.15, 0.12, 0.08, 0.10, 0.25, 0.25, 0.15, 0.10)
+    rate_sigma_rad_s: float = 3.0
+    holdout: float = 0.15
+    ridge: float = 1e-8
+    seed: int = 0
+
+
+def fit_averaged(
+    vehicle: VehicleConfig,
+    forward: list[ForwardTrimResult],
+    hover: WingbeatCommand,
+    settings: FitSettings = FitSettings(),
+    *,
+    dt_s: float = 1e-4,
+    air_density_kg_m3: float = 1.225,
+    gravity_m_s2: float = 9.81,
+    progress=None,
+) -> AveragedModel:
+    """Fit ``vehicle``'s averaged model (module docstring) from rig measurements around its
+    forward-flight trims ``forward`` (a :func:`~fwavsim.sim.trim.trim_sweep` at increasing
+    speeds from 0; the sample's tilt and base command follow it, the last beyond its end)
+    and its hover trim ``hover``. The report gives the held-out samples' RMS and maximum
+    error of each load, relative to the weight (forces) and weight x wing length
+    (moments), the sample count and the rig time [s]."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(settings.seed)
+    rig = TetheredRig(
+        vehicle, dt_s=dt_s, air_density_kg_m3=air_density_kg_m3, gravity_m_s2=gravity_m_s2
+    )
+    props = mass_properties(rig, hover)
+    weight = vehicle.total_mass_kg * gravity_m_s2
+    load_scales = np.array([weight] * 3 + [weight * vehicle.wing.length_m] * 3)
+    trims = [t for t in forward if t.trimmed] or forward[:1]
+    speeds = np.array([t.airspeed_m_s for t in trims])
+    tilts = np.array([t.tilt_rad for t in trims])
+    base = np.array([t.command.as_array() for t in trims])
+    scales = np.concatenate(
+        [[SPEED_SCALE_M_S] * 3, [RATE_SCALE_RAD_S] * 3, command_scales(vehicle)]
+    )
+    spread = np.asarray(settings.command_spread) * scales[6:]
+    free = FreeRig(
+        vehicle,
+        props,
+        dt_s=dt_s,
+        air_density_kg_m3=air_density_kg_m3,
+        gravity_m_s2=gravity_m_s2,
+    )
+    hover_c = hover.as_array()
+    inputs, targets = [], []
+    for i in range(settings.samples):
+        speed = settings.max_speed_m_s * math.sqrt(rng.uniform())
+        heading = rng.uniform(0.0, 2.0 * math.pi)
+        tilt = float(np.interp(speed, speeds, tilts)) + math.radians(
+            rng.uniform(-settings.tilt_spread_deg, settings.tilt_spread_deg)
+        )
+        climb = rng.uniform(-settings.max_climb_m_s, settings.max_climb_m_s)
+        # A body leaning by ``tilt`` into its flight direction (nose down when forward).
+        ch, sh = math.cos(heading), math.sin(heading)
+        half = 0.5 * tilt
+        attitude = np.array([math.cos(half), -sh * math.sin(half), ch * math.sin(half), 0.0])
+        c = np.array([np.interp(speed, speeds, base[:, k]) for k in range(CMD_SIZE)])
+        c = _clip(c + rng.uniform(-1.0, 1.0, CMD_SIZE) * spread, vehicle)
+        omega = np.zeros(3)
+        if i < settings.rotating:
+            omega = np.clip(rng.normal(0.0, settings.rate_sigma_rad_s, 3), -10.0, 10.0)
+        sample = free.measure(
+            WingbeatCommand.from_array(c),
+            attitude,
+            np.array([speed * ch, speed * sh, climb]),
+            omega,
+        )
+        if sample is None:
+            continue
+        inputs.append(np.concatenate([sample[0], sample[1], c - hover_c]))
+        targets.append(np.concatenate([sample[2], sample[3]]))
+        if progress is not None and (i + 1) % 100 == 0:
+            progress(f"averaged fit: {i + 1}/{settings.samples} rig samples")
+    z = np.array(inputs) / scales
+    y = np.array(targets) / load_scales
+    exponents = feature_exponents()
+    coefficients, report = _least_squares(z, y, exponents, settings, rng)
+    report.update(
+        samples=len(inputs),
+        drawn=settings.samples,
+        rotating=settings.rotating,
+        wall_s=time.perf_counter() - t0,
+    )
+    return AveragedModel(
+        vehicle=vehicle.name,
+        mass_kg=props.mass_kg,
+        inertia_kg_m2=props.inertia_kg_m2,
+        com_offset_m=props.com_offset_m,
+        drag_offset_m=props.drag_offset_m,
+        gravity_m_s2=gravity_m_s2,
+        air_density_kg_m3=air_density_kg_m3,
+        frontal_area_m2=vehicle.fuselage.frontal_area_m2,
+        body_drag_coefficient=vehicle.fuselage.drag_coefficient,
+        body_drag_on=vehicle.aero.body_drag,
+        command_time_constant_s=vehicle.wingbeat.command_time_constant_s,
+        trim_command=hover_c,
+        input_scales=scales,
+        exponents=exponents,
+        coefficients=coefficients,
+        load_scales=load_scales,
+        report=report,
+    )
+
+
+_COM = [STATE_COLUMNS.index(f"com_{a}") for a in "xyz"]
+_FORCE = [STATE_COLUMNS.index(f"aero_force_{a}") for a in "xyz"]
+_TORQUE = [STATE_COLUMNS.index(f"aero_torque_{a}") for a in "xyz"]
+_BODY_DRAG = [STATE_COLUMNS.index(f"body_drag_{a}") for a in "xyz"]
+
+
+def free_flight_sample(rows: np.ndarray, dt_s: float, props: MassProperties):
+    """The means over free flight (state rows of n + 1 steps: both ends): the body-to-world
+    rotation of the mean attitude, the CoM's mean world velocity [m/s], the mean body
+    rates [rad/s], and the mean wing force [N] and moment about the CoM [N m] in the body
+    frame of the mean attitude (the aerodynamic loads less the body drag)."""
+    q = rows[:, 3:7] * np.sign(rows[:, 3:7] @ rows[0, 3:7])[:, None]
+    q = q.mean(axis=0)
+    rot = _rotations((q / np.linalg.norm(q))[None])[0]
+    mean = rows[:-1].mean(axis=0)
+    v_com = (rows[-1, _COM] - rows[0, _COM]) / (dt_s * (len(rows) - 1))
+    drag = mean[_BODY_DRAG]
+    force = rot.T @ (mean[_FORCE] - drag)
+    torque = rot.T @ mean[_TORQUE] - np.cross(props.drag_offset_m, rot.T @ drag)
+    return rot, v_com, mean[10:13], force, torque
+
+
+class FreeRig:
+    """A free-flying copy of a vehicle on a soft tether, for cycle-mean loads as free
+    flight sees them. A welded rig holds the fuselage still, while a free body rocks at
+    the wingbeat (about 6-9 deg on fwavsim-default), which changes the mean loads by
+    several percent of the weight (docs/averaged.md): the fit needs the free body's.
+
+    The tether is a critically damped spring on the free joint (``tether_hz`` [Hz],
+    scaled by the mass and the principal inertia) acting on the state averaged over the
+    last wingbeat, so it holds the mean pose and leaves the motion within a wingbeat
+    untouched. The air moves past it as past a body flying at ``v`` and rotating at
+    ``omega`` about its CoM (:class:`MovingAir`). :meth:`measure` settles ``settle_cycles``
+    wingbeats and averages the next ``average_cycles``; its inputs are what the body
+    actually flew (its mean attitude, velocity and rates, drift included)."""
+
+    def __init__(
+        self,
+        vehicle: VehicleConfig,
+        props: MassProperties,
+        *,
+        dt_s: float = 1e-4,
+        air_density_kg_m3: float = 1.225,
+        gravity_m_s2: float = 9.81,
+        tether_hz: float = 4.0,
+        settle_cycles: int = 5,
+        average_cycles: int = 2,
+    ):
+        self.vehicle = build_vehicle(vehicle, dt_s=dt_s, gravity_m_s2=gravity_m_s2, ground=False)
+        self.air = MovingAir(np.zeros(3))
+        self.sim = Simulator(self.vehicle, self.air, air_density_kg_m3=air_density_kg_m3)
+        self.props = props
+        self.wn = 2.0 * math.pi * tether_hz
+        self.settle_cycles, self.average_cycles = settle_cycles, average_cycles
+        self._gain_f = props.mass_kg
+        self._gain_t = np.diag(props.inertia_kg_m2).copy()
+
+    def measure(
+        self,
+        command: WingbeatCommand,
+        quaternion_wxyz: np.ndarray,
+        velocity_m_s: np.ndarray,
+        omega_rad_s: np.ndarray,
+    ):
+        """One sample at ``command`` with the body held at ``quaternion_wxyz`` in air
+        moving as past a CoM flying at ``velocity_m_s`` (world) and a body rotating at
+        ``omega_rad_s`` (world): (air velocity [m/s], rates [rad/s], wing force [N],
+        moment about the CoM [N m]), all body frame, or None where the body left the
+        tether's hold (more than 60 deg from its pose)."""
+        sim, data = self.sim, self.sim.data
+        q0 = np.asarray(quaternion_wxyz, float)
+        p0 = np.array([0.0, 0.0, 1.0])
+        sim.reset(command=command, position_m=p0, quaternion_wxyz=q0)
+        self.air.centre = np.array(data.subtree_com[self.vehicle.body_fuselage])
+        self.air.r = np.asarray(velocity_m_s, float)
+        self.air.omega = np.asarray(omega_rad_s, float)
+        n = int(round(1.0 / (command.frequency_hz * sim.dt)))
+        window = np.zeros((n, 12))
+        total = np.zeros(12)
+        err = np.empty(12)
+        q0_conj = q0 * np.array([1.0, -1.0, -1.0, -1.0])
+        settle = self.settle_cycles * n
+        steps = settle + self.average_cycles * n + 1
+        rec_t = np.zeros(steps - settle, dtype=np.int64)
+        rows = np.zeros((steps - settle, len(STATE_COLUMNS)))
+        wn = self.wn
+        for k in range(steps):
+            err[0:3] = data.qpos[0:3] - p0
+            e = _quat_mul(q0_conj, data.qpos[3:7])
+            err[3:6] = 2.0 * e[1:4] * (1.0 if e[0] >= 0.0 else -1.0)
+            err[6:12] = data.qvel[0:6]
+            slot = k % n
+            total += err - window[slot]
+            window[slot] = err
+            mean = total / min(k + 1, n)
+            data.qfrc_applied[0:3] = -self._gain_f * (wn * wn * mean[0:3] + 2.0 * wn * mean[6:9])
+            data.qfrc_applied[3:6] = -self._gain_t * (wn * wn * mean[3:6] + 2.0 * wn * mean[9:12])
+            if k < settle:
+                sim.advance(1)
+            else:
+                sim.advance(1, record_every=1, rec_t=rec_t, rec_rows=rows, rec_start=k - settle)
+            if sim.diverged or abs(e[0]) < math.cos(math.radians(30.0)):
+                return None
+        rot, v_com, rates, force, moment = free_flight_sample(rows, sim.dt, self.props)
+        r_b = rot.T @ (v_com + self.air.r)
+        omega_b = rot.T @ self.air.omega + rates
+        return r_b, omega_b, force, moment
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The wxyz quaternion product ``a b``."""
+    return np.array(
+        [
+            a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+            a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+            a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+            a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+        ]
+    )
+
+
+def _least_squares(z, y, exponents, settings: FitSettings, rng) -> tuple[np.ndarray, dict]:
+    """Ridge least squares of ``y`` (N, 6) on the monomials of ``z``, each load on the
+    features of its mirror parity; the held-out samples' errors."""
+    odd = exponents[:, list(MIRROR_ODD)].sum(axis=1) % 2 == 1
+    order = rng.permutation(len(z))
+    n_test = int(settings.holdout * len(z))
+    test, train = order[:n_test], order[n_test:]
+    a = design_matrix(z, exponents)
+    coefficients = np.zeros((len(exponents), 6))
+    for outputs, mask in ((LONGITUDINAL, ~odd), (LATERAL, odd)):
+        at = a[train][:, mask]
+        lhs = at.T @ at + settings.ridge * len(train) * np.eye(at.shape[1])
+        coefficients[np.ix_(mask, outputs)] = np.linalg.solve(lhs, at.T @ y[train][:, outputs])
+    error = a[test] @ coefficients - y[test]
+    report = {
+        "features": int(len(exponents)),
+        "holdout": int(n_test),
+        "rms_rel": dict(zip(LOAD_NAMES, np.sqrt(np.mean(error**2, axis=0)).tolist(), strict=True)),
+        "max_rel": dict(zip(LOAD_NAMES, np.abs(error).max(axis=0).tolist(), strict=True)),
+    }
+    return coefficients, report
+
+
+def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """``v`` rotated by ``angle`` [rad] about the unit ``axis`` (Rodrigues)."""
+    c, s = math.cos(angle), math.sin(angle)
+    return v * c + np.cross(axis, v) * s + axis * (axis @ v) * (1.0 - c)
+
+
+def _clip(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
+    """A sampled command within the limits the controllers keep (as ``clip_command``)."""
+    wb = vehicle.wingbeat
+    limit = math.radians(vehicle.joints.stroke_limit_deg - 1.0)
+    pitch = math.radians(vehicle.joints.pitch_limit_deg)
+    out = c.copy()
+    out[0] = min(max(out[0], wb.min_frequency_hz), wb.max_frequency_hz)
+    out[3] = min(max(out[3], -0.5 * limit), 0.5 * limit)
+    out[2] = min(max(out[2], -0.5 * limit), 0.5 * limit)
+    out[1] = min(max(out[1], 0.05), max(0.05, limit - abs(out[3]) - abs(out[2]) / 2))
+    out[4] = min(max(out[4], 0.3), 0.7)
+    out[5] = min(max(out[5], -0.2), 0.2)
+    if vehicle.joints.pitch == "passive":
+        out[6] = out[7] = 0.0
+    out[6] = min(max(out[6], -0.5 * pitch), 0.5 * pitch)
+    out[7] = min(max(out[7], -0.25 * pitch), 0.25 * pitch)
+    return out
+
+
+def factor_table(exponents: np.ndarray) -> np.ndarray:
+    """Each monomial as the indices of its (up to four) factors into ``[1, z_0, .., z_13]``
+    (0: the factor one), shape (n, 4): the compiled kernel's form of :func:`feature_exponents`."""
+    out = np.zeros((len(exponents), 4), dtype=np.int64)
+    for k, e in enumerate(exponents):
+        factors = [i + 1 for i in range(e.size) for _ in range(e[i])]
+        if len(factors) > 4:
+            raise ValueError(f"monomial {e.tolist()} has more than four factors")
+        out[k, : len(factors)] = factors
+    return out
+
+
+# Constants of the fleet kernel's parameter vector.
+_G, _RHO, _AREA, _CD, _DRAG_ON, _TAU = range(6)
+_DRAG_OFFSET = 6  # (3)
+_N_PARAMS = 9
+
+
+@njit(cache=True, nogil=True)
+def _quat_to_mat(q, out):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    out[0, 0] = 1 - 2 * (y * y + z * z)
+    out[0, 1] = 2 * (x * y - w * z)
+    out[0, 2] = 2 * (x * z + w * y)
+    out[1, 0] = 2 * (x * y + w * z)
+    out[1, 1] = 1 - 2 * (x * x + z * z)
+    out[1, 2] = 2 * (y * z - w * x)
+    out[2, 0] = 2 * (x * z - w * y)
+    out[2, 1] = 2 * (y * z + w * x)
+    out[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True, nogil=True)
+def _derivative(
+    s,
+    cmd,
+    wind,
+    mass,
+    inertia,
+    inv_inertia,
+    gain,
+    params,
+    factors,
+    coef,
+    scales,
+    trim,
+    zz,
+    feat,
+    rot,
+    ds,
+):
+    """The state derivative ``ds`` (13) of one vehicle's CoM state ``s`` (position, wxyz
+    quaternion, velocity, body rates) under command ``cmd`` in ``wind`` [m/s]."""
+    q = s[3:7]
+    _quat_to_mat(q, rot)
+    w = s[10:13]
+    rel = np.empty(3)
+    for i in range(3):
+        rel[i] = 0.0
+        for j in range(3):
+            rel[i] += rot[j, i] * (s[7 + j] - wind[j])  # R^T (v - wind)
+    zz[0] = 1.0
+    for i in range(3):
+        zz[1 + i] = rel[i] / scales[i]
+        zz[4 + i] = w[i] / scales[3 + i]
+    for k in range(cmd.size):
+        zz[7 + k] = (cmd[k] - trim[k]) / scales[6 + k]
+    for k in range(factors.shape[0]):
+        feat[k] = zz[factors[k, 0]] * zz[factors[k, 1]] * zz[factors[k, 2]] * zz[factors[k, 3]]
+    load = np.zeros(6)
+    for k in range(factors.shape[0]):
+        f = feat[k]
+        for j in range(6):
+            load[j] += f * coef[k, j]
+    for j in range(6):
+        load[j] *= gain[j]
+    if params[_DRAG_ON] > 0.5:  # bluff-body drag at the fuselage's CoM (full model's)
+        d = params[_DRAG_OFFSET : _DRAG_OFFSET + 3]
+        vx = rel[0] + w[1] * d[2] - w[2] * d[1]
+        vy = rel[1] + w[2] * d[0] - w[0] * d[2]
+        vz = rel[2] + w[0] * d[1] - w[1] * d[0]
+        k = (
+            -0.5
+            * params[_RHO]
+            * params[_AREA]
+            * params[_CD]
+            * math.sqrt(vx * vx + vy * vy + vz * vz)
+        )
+        fx, fy, fz = k * vx, k * vy, k * vz
+        load[0] += fx
+        load[1] += fy
+        load[2] += fz
+        load[3] += d[1] * fz - d[2] * fy
+        load[4] += d[2] * fx - d[0] * fz
+        load[5] += d[0] * fy - d[1] * fx
+    for i in range(3):
+        ds[i] = s[7 + i]
+        acc = 0.0
+        for j in range(3):
+            acc += rot[i, j] * load[j]
+        ds[7 + i] = acc / mass
+    ds[9] -= params[_G]
+    # Euler: I dw/dt = M - w x (I w).
+    iw = inertia @ w
+    m = np.empty(3)
+    m[0] = load[3] - (w[1] * iw[2] - w[2] * iw[1])
+    m[1] = load[4] - (w[2] * iw[0] - w[0] * iw[2])
+    m[2] = load[5] - (w[0] * iw[1] - w[1] * iw[0])
+    for i in range(3):
+        ds[10 + i] = inv_inertia[i, 0] * m[0] + inv_inertia[i, 1] * m[1] + inv_inertia[i, 2] * m[2]
+    # dq/dt = q (x) (0, w) / 2.
+    ds[3] = -0.5 * (q[1] * w[0] + q[2] * w[1] + q[3] * w[2])
+    ds[4] = 0.5 * (q[0] * w[0] + q[2] * w[2] - q[3] * w[1])
+    ds[5] = 0.5 * (q[0] * w[1] + q[3] * w[0] - q[1] * w[2])
+    ds[6] = 0.5 * (q[0] * w[2] + q[1] * w[1] - q[2] * w[0])
+
+
+@njit(cache=True, nogil=True)
+def _fleet_step(
+    states,
+    cmd_x,
+    cmd_v,
+    cmd_target,
+    wind,
+    masses,
+    inertias,
+    inv_inertias,
+    gains,
+    params,
+    factors,
+    coef,
+    scales,
+    trim,
+    h,
+):
+    """One RK4 step of ``h`` [s] for every vehicle; the commands follow their filter
+    exactly (its value at each stage's time), the wind is held over the step."""
+    n_feat = factors.shape[0]
+    zz = np.empty(1 + 6 + cmd_x.shape[1])
+    feat = np.empty(n_feat)
+    rot = np.empty((3, 3))
+    k1, k2, k3, k4 = np.empty(13), np.empty(13), np.empty(13), np.empty(13)
+    tmp = np.empty(13)
+    c_mid_x, c_mid_v = np.empty(cmd_x.shape[1]), np.empty(cmd_x.shape[1])
+    tau = params[_TAU]
+    for i in range(states.shape[0]):
+        s = states[i]
+        c0 = cmd_x[i].copy()
+        c_mid_x[:] = cmd_x[i]
+        c_mid_v[:] = cmd_v[i]
+        filter_commands(c_mid_x, c_mid_v, cmd_target[i], 0.5 * h, tau)
+        filter_commands(cmd_x[i], cmd_v[i], cmd_target[i], h, tau)
+        a = (
+            wind[i],
+            masses[i],
+            inertias[i],
+            inv_inertias[i],
+            gains[i],
+            params,
+            factors,
+            coef,
+            scales,
+            trim,
+            zz,
+            feat,
+            rot,
+        )
+        _derivative(s, c0, *a, k1)
+        for j in range(13):
+            tmp[j] = s[j] + 0.5 * h * k1[j]
+        _derivative(tmp, c_mid_x, *a, k2)
+        for j in range(13):
+            tmp[j] = s[j] + 0.5 * h * k2[j]
+        _derivative(tmp, c_mid_x, *a, k3)
+        for j in range(13):
+            tmp[j] = s[j] + h * k3[j]
+        _derivative(tmp, cmd_x[i], *a, k4)
+        for j in range(13):
+            s[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        norm = math.sqrt(s[3] ** 2 + s[4] ** 2 + s[5] ** 2 + s[6] ** 2)
+        for j in range(3, 7):
+            s[j] /= norm
+
+
+class AveragedFleet:
+    """``n`` vehicles of one :class:`AveragedModel`, integrated together (RK4, step
+    ``dt_s`` [s]) in compiled code. States are the fuselage's as the full model reports
+    them (:meth:`set_state`, :meth:`fuselage`): origin position, wxyz quaternion, the
+    origin's world velocity and body rates; inside, the CoM's. Per vehicle: ``masses``
+    [kg], ``inertias`` [kg m^2] (body, about the CoM) and ``gains`` (6 factors on the fitted
+    loads), for domain randomisation; commands (``CMD_*`` vectors) pass the full model's
+    filter."""
+
+    def __init__(self, model: AveragedModel, n: int, *, dt_s: float = 0.005):
+        if n < 1:
+            raise ValueError(f"n must be >= 1, not {n}")
+        self.model, self.n, self.dt_s = model, n, dt_s
+        self.states = np.zeros((n, 13))
+        self.states[:, 3] = 1.0
+        self.cmd_x = np.tile(model.trim_command, (n, 1))
+        self.cmd_v = np.zeros((n, CMD_SIZE))
+        self.cmd_target = self.cmd_x.copy()
+        self.masses = np.full(n, model.mass_kg)
+        self.inertias = np.tile(model.inertia_kg_m2, (n, 1, 1))
+        self.gains = np.ones((n, 6))
+        self.time_s = 0.0
+        p = np.zeros(_N_PARAMS)
+        p[_G], p[_RHO] = model.gravity_m_s2, model.air_density_kg_m3
+        p[_AREA], p[_CD] = model.frontal_area_m2, model.body_drag_coefficient
+        p[_DRAG_ON], p[_TAU] = float(model.body_drag_on), model.command_time_constant_s
+        p[_DRAG_OFFSET : _DRAG_OFFSET + 3] = model.drag_offset_m
+        self._params = p
+        self._factors = factor_table(model.exponents)
+        self._coef = np.ascontiguousarray(model.coefficients * model.load_scales)
+
+    def set_state(
+        self, index, position_m, quaternion_wxyz, velocity_m_s, angular_velocity_rad_s, command=None
+    ) -> None:
+        """Vehicles ``index`` (an int, slice or index array) to the fuselage state given
+        (arrays broadcast over them); ``command`` (default the hover trim) as settled."""
+        q = np.atleast_2d(np.asarray(quaternion_wxyz, float))
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        rot = _rotations(q)
+        c = self.model.com_offset_m
+        w = np.atleast_2d(np.asarray(angular_velocity_rad_s, float))
+        s = np.empty((max(len(q), len(w), np.atleast_2d(position_m).shape[0]), 13))
+        s[:, 0:3] = np.asarray(position_m, float) + rot @ c
+        s[:, 3:7] = q
+        s[:, 7:10] = np.asarray(velocity_m_s, float) + np.einsum("nij,nj->ni", rot, np.cross(w, c))
+        s[:, 10:13] = w
+        self.states[index] = s
+        cmd = self.model.trim_command if command is None else np.asarray(command, float)
+        self.cmd_x[index] = cmd
+        self.cmd_target[index] = cmd
+        self.cmd_v[index] = 0.0
+
+    def set_command(self, commands) -> None:
+        """Every vehicle's command target, (n, 8) or (8,) for all (``CMD_*`` order)."""
+        self.cmd_target[:] = commands
+
+    def advance(self, steps: int, wind=None) -> None:
+        """``steps`` steps of ``dt_s``; ``wind``: None (still air), an (n, 3) array [m/s]
+        held, or a callable ``wind(points (n, 3) [m], t [s]) -> (n, 3)`` sampled at the CoMs
+        at the start of every step (a :class:`~fwavsim.wind.base.WindField`'s ``sample``)."""
+        inv = np.linalg.inv(self.inertias)
+        held = np.zeros((self.n, 3)) if wind is None else None
+        for _ in range(steps):
+            if held is not None:
+                w = held
+            elif callable(wind):
+                w = np.ascontiguousarray(wind(self.states[:, 0:3], self.time_s), dtype=float)
+            else:
+                w = np.ascontiguousarray(np.broadcast_to(wind, (self.n, 3)), dtype=float)
+            _fleet_step(
+                self.states,
+                self.cmd_x,
+                self.cmd_v,
+                self.cmd_target,
+                w,
+                self.masses,
+                self.inertias,
+                inv,
+                self.gains,
+                self._params,
+                self._factors,
+                self._coef,
+                self.model.input_scales,
+                self.model.trim_command,
+                self.dt_s,
+            )
+            self.time_s += self.dt_s
+
+    def fuselage(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Fuselage positions [m], wxyz quaternions, origin velocities [m/s] (world) and
+        body rates [rad/s], each (n, .)."""
+        s = self.states
+        rot = _rotations(s[:, 3:7])
+        c = self.model.com_offset_m
+        w = s[:, 10:13]
+        pos = s[:, 0:3] - rot @ c
+        vel = s[:, 7:10] - np.einsum("nij,nj->ni", rot, np.cross(w, c))
+        return pos, s[:, 3:7].copy(), vel, w.copy()
+
+
+def _rotations(q: np.ndarray) -> np.ndarray:
+    """Body-to-world rotation matrices (n, 3, 3) of wxyz quaternions (n, 4)."""
+    w, x, y, z = q.T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=1,
+    )

@@ -1,0 +1,227 @@
+"""The averaged model (:mod:`fwavsim.sim.averaged`) against the full blade-element model:
+its trims against the full model's, and open-loop flights from random states under random
+command sequences (docs/averaged.md gives the figures and how they were made).
+
+Open loop, the averaged model predicts the wingbeat-mean state. So the full model flies
+from the random state, its mean over the first wingbeat (position, velocity as the
+displacement over it, attitude, rates) starts the averaged model at that wingbeat's middle,
+both fly the same commands, and after ``horizon_s`` the averaged state is compared with the
+full model's mean over the wingbeat centred there.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fwavsim.config.schema import VehicleConfig
+from fwavsim.sim.averaged import AveragedFleet, AveragedModel, _clip, _quat_mul
+from fwavsim.sim.records import STATE_COLUMNS
+from fwavsim.sim.simulator import Simulator
+from fwavsim.sim.trim import ForwardTrimResult
+from fwavsim.vehicle.builder import build_vehicle
+from fwavsim.vehicle.kinematics import CMD_AMPLITUDE, CMD_BIAS, CMD_SIZE, WingbeatCommand
+
+
+def _tilt_rotation(tilt: float) -> np.ndarray:
+    c, s = math.cos(tilt), math.sin(tilt)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])  # about +y: nose down
+
+
+def trim_residual(
+    model: AveragedModel, speed: float, tilt: float, command: np.ndarray
+) -> np.ndarray:
+    """The averaged model's (Fx / W, Fz / W - 1, My / (W L)) in the world frame at forward
+    flight ``speed`` [m/s] with nose-down ``tilt`` [rad] and ``command`` (``CMD_*``)."""
+    rot = _tilt_rotation(tilt)
+    r = rot.T @ np.array([speed, 0.0, 0.0])
+    f, m = model.loads(r, np.zeros(3), command)
+    fd, md = model.body_drag(r, np.zeros(3))
+    force, torque = rot @ (f + fd), rot @ (m + md)
+    w, wl = model.load_scales[0], model.load_scales[3]
+    return np.array([force[0] / w, force[2] / w - 1.0, torque[1] / wl])
+
+
+@dataclass
+class TrimComparison:
+    """One forward-flight trim of both models: amplitude, bias, tilt [deg] of each."""
+
+    speed_m_s: float
+    full: tuple[float, float, float]
+    averaged: tuple[float, float, float]
+    residual_at_full: list[float]  # the averaged model's trim residual at the full trim
+
+    @property
+    def amplitude_error(self) -> float:
+        """|A_avg - A_full| / A_full."""
+        return abs(self.averaged[0] - self.full[0]) / self.full[0]
+
+
+def compare_trims(
+    model: AveragedModel, sweep: list[ForwardTrimResult], max_speed_m_s: float = 5.0
+) -> list[TrimComparison]:
+    """The averaged model's trim (amplitude, bias, tilt by Newton's method, the rest of the
+    command as the full trim's) at each trimmed speed of ``sweep`` up to ``max_speed_m_s``."""
+    out = []
+    for t in sweep:
+        if not t.trimmed or t.airspeed_m_s > max_speed_m_s + 1e-9:
+            continue
+        c = t.command.as_array()
+        x = np.array([c[CMD_AMPLITUDE], c[CMD_BIAS], t.tilt_rad])
+        at_full = trim_residual(model, t.airspeed_m_s, t.tilt_rad, c)
+
+        def res(x, c=c, speed=t.airspeed_m_s):
+            cc = c.copy()
+            cc[CMD_AMPLITUDE], cc[CMD_BIAS] = x[0], x[1]
+            return trim_residual(model, speed, x[2], cc)
+
+        for _ in range(20):
+            r = res(x)
+            if np.all(np.abs(r) < 1e-7):
+                break
+            jac = np.empty((3, 3))
+            for j in range(3):
+                dx = np.zeros(3)
+                dx[j] = 1e-5
+                jac[:, j] = (res(x + dx) - r) / 1e-5
+            x = x - np.linalg.solve(jac, r)
+        deg = math.degrees
+        out.append(
+            TrimComparison(
+                t.airspeed_m_s,
+                (deg(c[CMD_AMPLITUDE]), deg(c[CMD_BIAS]), deg(t.tilt_rad)),
+                (deg(x[0]), deg(x[1]), deg(x[2])),
+                at_full.tolist(),
+            )
+        )
+    return out
+
+
+@dataclass
+class OpenLoopCase:
+    """One open-loop case: the errors after the horizon (position [m], attitude [deg])."""
+
+    position_error_m: float
+    attitude_error_deg: float
+    speed_m_s: float
+    diverged: bool = False
+
+
+def _mean_state(
+    rows: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean position, velocity (displacement / duration), attitude (sign-aligned
+    quaternion mean) and body rates of state rows ``rows`` of one wingbeat."""
+    q = rows[:, 3:7] * np.sign(rows[:, 3:7] @ rows[0, 3:7])[:, None]
+    q = q.mean(axis=0)
+    velocity = (rows[-1, 0:3] - rows[0, 0:3]) / (dt * (len(rows) - 1))
+    return rows[:, 0:3].mean(axis=0), q / np.linalg.norm(q), velocity, rows[:, 10:13].mean(axis=0)
+
+
+def _quat_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(2.0 * math.acos(min(1.0, abs(float(a @ b)))))
+
+
+def compare_open_loop(
+    model: AveragedModel,
+    vehicle: VehicleConfig,
+    sweep: list[ForwardTrimResult],
+    *,
+    cases: int = 100,
+    horizon_s: float = 0.25,
+    max_speed_m_s: float = 4.0,
+    segment_s: float = 0.05,
+    command_spread: float = 0.3,
+    seed: int = 0,
+    dt_s: float = 1e-4,
+    averaged_dt_s: float = 0.005,
+) -> list[OpenLoopCase]:
+    """``cases`` open-loop flights of both models in still air (module docstring): a speed
+    up to ``max_speed_m_s`` along a random heading at the tilt of ``sweep``'s trim there
+    (+-10 deg, random yaw, +-0.3 m/s, rates normal 1 rad/s per axis); the trim command
+    there plus, every ``segment_s`` after the first wingbeat, new deviations uniform
+    within ``command_spread`` x the fit's command spread."""
+    from fwavsim.sim.averaged import FitSettings, command_scales
+
+    rng = np.random.default_rng(seed)
+    built = build_vehicle(vehicle, dt_s=dt_s, ground=False, base_position_m=(0.0, 0.0, 10.0))
+    sim = Simulator(built, air_density_kg_m3=model.air_density_kg_m3)
+    fleet = AveragedFleet(model, 1, dt_s=averaged_dt_s)
+    trims = [t for t in sweep if t.trimmed]
+    speeds = np.array([t.airspeed_m_s for t in trims])
+    base = np.array([t.command.as_array() for t in trims])
+    tilts = np.array([t.tilt_rad for t in trims])
+    spread = command_spread * np.asarray(FitSettings().command_spread) * command_scales(vehicle)
+    spread[0] = 0.0  # the frequency stays: the windows below are wingbeats of it
+    out = []
+    for _ in range(cases):
+        speed = rng.uniform(0.0, max_speed_m_s)
+        heading = rng.uniform(0.0, 2.0 * math.pi)
+        c0 = np.array([np.interp(speed, speeds, base[:, k]) for k in range(CMD_SIZE)])
+        tilt = float(np.interp(speed, speeds, tilts)) + math.radians(rng.uniform(-10.0, 10.0))
+        roll = math.radians(rng.uniform(-10.0, 10.0))
+        # Yaw to the heading, then the nose down by ``tilt`` and a roll.
+        q = _quat_mul(
+            _quat_mul(_axis_quat((0, 0, 1), heading), _axis_quat((0, 1, 0), tilt)),
+            _axis_quat((1, 0, 0), roll),
+        )
+        velocity = speed * np.array([math.cos(heading), math.sin(heading), 0.0])
+        velocity += rng.uniform(-0.3, 0.3, 3)
+        rates = rng.normal(0.0, 1.0, 3)
+        period = 1.0 / c0[0]
+        n_period = round(period / dt_s)
+        n_total = round((horizon_s + period) / dt_s) + n_period
+        commands = [c0]
+        switch = list(range(n_period, n_total, round(segment_s / dt_s)))
+        for _k in switch:
+            commands.append(_clip(c0 + rng.uniform(-1.0, 1.0, CMD_SIZE) * spread, vehicle))
+        sim.reset(
+            command=WingbeatCommand.from_array(c0),
+            position_m=(0.0, 0.0, 10.0),
+            quaternion_wxyz=q,
+            velocity_m_s=velocity,
+            angular_velocity_rad_s=rates,
+        )
+        rec_t = np.zeros(n_total, dtype=np.int64)
+        rows = np.zeros((n_total, len(STATE_COLUMNS)))
+        edges = [0, *switch, n_total]
+        done = 0
+        for k in range(len(edges) - 1):
+            sim.set_command(WingbeatCommand.from_array(commands[k]))
+            _, done, _ = sim.advance(
+                edges[k + 1] - edges[k], record_every=1, rec_t=rec_t, rec_rows=rows, rec_start=done
+            )
+            if sim.diverged:
+                break
+        if sim.diverged or done < n_total:
+            out.append(OpenLoopCase(math.inf, math.inf, speed, diverged=True))
+            continue
+        p0, q0, v0, w0 = _mean_state(rows[:n_period], dt_s)
+        fleet.set_state(0, p0, q0, v0, w0, command=c0)
+        fleet.time_s = 0.5 * period
+        # The averaged model from mid first wingbeat, commands switched at the same ticks.
+        t_end = 0.5 * period + horizon_s
+        for k in range(len(edges) - 1):
+            fleet.set_command(commands[k])
+            t_next = min(edges[k + 1] * dt_s, t_end)
+            while fleet.time_s < t_next - 1e-12:
+                h = min(averaged_dt_s, t_next - fleet.time_s)
+                fleet.dt_s = h
+                fleet.advance(1)
+            if fleet.time_s >= t_end - 1e-12:
+                break
+        fleet.dt_s = averaged_dt_s
+        start = round(horizon_s / dt_s)
+        p1, q1, _, _ = _mean_state(rows[start : start + n_period], dt_s)
+        pa, qa, _, _ = fleet.fuselage()
+        out.append(
+            OpenLoopCase(float(np.linalg.norm(pa[0] - p1)), _quat_angle_deg(qa[0], q1), speed)
+        )
+    return out
+
+
+def _axis_quat(axis, angle: float) -> np.ndarray:
+    a = np.asarray(axis, float)
+    return np.concatenate([[math.cos(0.5 * angle)], math.sin(0.5 * angle) * a])

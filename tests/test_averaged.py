@@ -1,0 +1,191 @@
+"""The wingbeat-averaged model (fwavsim.sim.averaged): the compiled fleet integrates the
+model's own equations, the fit keeps the mirror symmetry exactly and recovers what it is
+given, and the free rig measures loads that do not depend on its tether. The accuracy
+against the full model is measured in docs/averaged.md."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from fwavsim.config import load_vehicle
+from fwavsim.sim.averaged import (
+    MIRROR_ODD,
+    AveragedFleet,
+    AveragedModel,
+    FitSettings,
+    FreeRig,
+    _least_squares,
+    _rotations,
+    command_scales,
+    feature_exponents,
+    mass_properties,
+)
+from fwavsim.sim.trim import TetheredRig, trim
+
+
+def _model(seed: int = 0, scale: float = 0.05) -> AveragedModel:
+    """A model of fwavsim-default's size with random (small) load coefficients: hover
+    lift from the constant term, everything else random."""
+    rng = np.random.default_rng(seed)
+    exponents = feature_exponents()
+    coefficients = rng.normal(0.0, scale, (len(exponents), 6))
+    coefficients[0] = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+    mass, weight = 0.01, 0.01 * 9.81
+    inertia = np.array([[4.1e-6, 0.0, 1e-7], [0.0, 3.5e-6, 0.0], [1e-7, 0.0, 2.6e-6]])
+    vehicle = load_vehicle("fwavsim-default")
+    return AveragedModel(
+        vehicle="fwavsim-default",
+        mass_kg=mass,
+        inertia_kg_m2=inertia,
+        com_offset_m=np.array([0.001, 0.0, 0.0005]),
+        drag_offset_m=np.array([-0.001, 0.0, -0.002]),
+        gravity_m_s2=9.81,
+        air_density_kg_m3=1.225,
+        frontal_area_m2=4e-4,
+        body_drag_coefficient=1.0,
+        body_drag_on=True,
+        command_time_constant_s=0.02,
+        trim_command=np.array([25.0, 0.9, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0]),
+        input_scales=np.concatenate([[5.0] * 3, [10.0] * 3, command_scales(vehicle)]),
+        exponents=exponents,
+        coefficients=coefficients,
+        load_scales=np.array([weight] * 3 + [weight * 0.05] * 3),
+    )
+
+
+def _reference_derivative(model: AveragedModel, s: np.ndarray, command: np.ndarray) -> np.ndarray:
+    """The averaged model's equations in NumPy, from its documented loads: CoM state
+    (position, wxyz quaternion, velocity, body rates) in still air."""
+    rot = _rotations(s[None, 3:7] / np.linalg.norm(s[3:7]))[0]
+    w = s[10:13]
+    r = rot.T @ s[7:10]
+    force, moment = model.loads(r, w, command)
+    drag, drag_moment = model.body_drag(r, w)
+    force, moment = force + drag, moment + drag_moment
+    ds = np.empty(13)
+    ds[0:3] = s[7:10]
+    ds[7:10] = rot @ force / model.mass_kg - [0.0, 0.0, model.gravity_m_s2]
+    inertia = model.inertia_kg_m2
+    ds[10:13] = np.linalg.solve(inertia, moment - np.cross(w, inertia @ w))
+    q = s[3:7]
+    ds[3] = -0.5 * (q[1:] @ w)
+    ds[4:7] = 0.5 * (q[0] * w + np.cross(q[1:], w))
+    return ds
+
+
+def test_fleet_integrates_the_models_equations():
+    """Each vehicle of a fleet (its own command, held: the filter settled) against a
+    tight-tolerance integration of the NumPy equations over 0.2 s: position within 1e-6 m,
+    attitude within 1e-5 rad. Different vehicles get different commands and start states,
+    so a mixed-up index would show."""
+    model = _model()
+    rng = np.random.default_rng(1)
+    n = 3
+    fleet = AveragedFleet(model, n, dt_s=0.002)
+    starts, commands = [], []
+    for i in range(n):
+        q = rng.normal(0.0, 1.0, 4) * [0.1, 1, 1, 1] + [1, 0, 0, 0]
+        q /= np.linalg.norm(q)
+        v, w = rng.normal(0.0, 1.0, 3), rng.normal(0.0, 1.0, 3)
+        c = model.trim_command + rng.uniform(-0.05, 0.05, 8) * model.input_scales[6:]
+        fleet.set_state(i, [0.0, 0.0, 1.0], q, v, w, command=c)
+        starts.append(fleet.states[i].copy())
+        commands.append(c)
+    fleet.advance(100)
+    for i in range(n):
+        ref = solve_ivp(
+            lambda _t, s, c=commands[i]: _reference_derivative(model, s, c),
+            (0.0, 0.2),
+            starts[i],
+            rtol=1e-11,
+            atol=1e-12,
+        ).y[:, -1]
+        got = fleet.states[i]
+        assert np.linalg.norm(got[0:3] - ref[0:3]) < 1e-6
+        qr = ref[3:7] / np.linalg.norm(ref[3:7])
+        assert 2.0 * math.acos(min(1.0, abs(float(got[3:7] @ qr)))) < 1e-5
+
+
+def test_fleet_state_is_the_fuselage_state():
+    """set_state takes the fuselage's state and fuselage() returns it: the CoM offset is
+    handled both ways (a rotating body: the origin's velocity differs from the CoM's)."""
+    model = _model()
+    fleet = AveragedFleet(model, 2)
+    q = np.array([math.cos(0.3), 0.0, math.sin(0.3), 0.0])
+    fleet.set_state(
+        slice(None), [[1.0, 2.0, 3.0], [0.0, 0.0, 1.0]], q, [0.5, 0.0, 0.0], [1.0, 2.0, 3.0]
+    )
+    p, qq, v, _ = fleet.fuselage()
+    np.testing.assert_allclose(p, [[1.0, 2.0, 3.0], [0.0, 0.0, 1.0]], atol=1e-15)
+    np.testing.assert_allclose(v, [[0.5, 0.0, 0.0]] * 2, atol=1e-15)
+    np.testing.assert_allclose(qq, [q, q], atol=1e-15)
+    assert not np.allclose(fleet.states[:, 7:10], v)  # the CoM's velocity is not the origin's
+
+
+def _mirror(z: np.ndarray) -> np.ndarray:
+    out = z.copy()
+    out[..., list(MIRROR_ODD)] *= -1.0
+    return out
+
+
+def test_fit_keeps_the_mirror_symmetry_exactly():
+    """Fitted on data with no symmetry at all, the model still predicts mirrored loads for
+    mirrored inputs: Fx, Fz, My the same, Fy, Mx, Mz negated (to rounding)."""
+    rng = np.random.default_rng(2)
+    exponents = feature_exponents()
+    z = rng.uniform(-1.0, 1.0, (800, exponents.shape[1]))
+    y = rng.normal(0.0, 1.0, (800, 6))
+    coefficients, _ = _least_squares(z, y, exponents, FitSettings(), rng)
+    model = _model()
+    model.coefficients = coefficients
+    a, b = model.predict(z[:50]), model.predict(_mirror(z[:50]))
+    scale = np.abs(a).max()
+    np.testing.assert_allclose(b[:, [0, 2, 4]], a[:, [0, 2, 4]], atol=1e-12 * scale)
+    np.testing.assert_allclose(b[:, [1, 3, 5]], -a[:, [1, 3, 5]], atol=1e-12 * scale)
+
+
+def test_fit_recovers_a_model_of_its_own_form():
+    """Loads made by a symmetric model of the fit's own features are recovered: held-out
+    error below 1e-6 of the load scale."""
+    rng = np.random.default_rng(3)
+    truth = _model(seed=4)
+    z = rng.uniform(-1.0, 1.0, (1200, truth.exponents.shape[1]))
+    y = 0.5 * (truth.predict(z) + truth.predict(_mirror(z)) * [1, -1, 1, -1, 1, -1])
+    y /= truth.load_scales
+    _, report = _least_squares(z, y, truth.exponents, FitSettings(ridge=1e-12), rng)
+    assert max(report["rms_rel"].values()) < 1e-6
+
+
+@pytest.fixture(scope="module")
+def free_rig():
+    vehicle = load_vehicle("fwavsim-default")
+    hover = trim(vehicle, derivatives=False).command
+    props = mass_properties(TetheredRig(vehicle), hover)
+    return vehicle, hover, props
+
+
+def test_free_rig_loads_do_not_depend_on_the_tether(free_rig):
+    """The free rig's tether holds the wingbeat-mean pose only: at the hover trim, tethers
+    at 3 and 4 Hz measure the same mean lift within 0.3 % of the weight and pitch moment
+    within 0.1 % of W x wing length. And free flight is not the welded rig: the free body's
+    rocking costs lift (measured 7.5 % of the weight on fwavsim-default; a welded rig's
+    trim lifts exactly the weight)."""
+    vehicle, hover, props = free_rig
+    weight = props.mass_kg * 9.81
+    level = np.array([1.0, 0.0, 0.0, 0.0])
+    loads = []
+    for hz in (3.0, 4.0):
+        sample = FreeRig(vehicle, props, tether_hz=hz).measure(
+            hover, level, np.zeros(3), np.zeros(3)
+        )
+        assert sample is not None
+        loads.append(sample)
+    (_, _, f3, m3), (r4, w4, f4, m4) = loads
+    assert abs(f3[2] - f4[2]) < 3e-3 * weight
+    assert abs(m3[1] - m4[1]) < 1e-3 * weight * vehicle.wing.length_m
+    assert np.linalg.norm(r4) < 0.05 and np.linalg.norm(w4) < 0.1  # held where it was put
+    assert 0.85 < f4[2] / weight < 0.97
