@@ -27,9 +27,10 @@ from fwavsim.sim.averaged import (
 from fwavsim.sim.trim import TetheredRig, trim
 
 
-def _model(seed: int = 0, scale: float = 0.05) -> AveragedModel:
+def _model(seed: int = 0, scale: float = 0.05, bound: float = np.inf) -> AveragedModel:
     """A model of fwavsim-default's size with random (small) load coefficients: hover
-    lift from the constant term, everything else random."""
+    lift from the constant term, everything else random; scaled inputs held within
+    +-``bound``."""
     rng = np.random.default_rng(seed)
     exponents = feature_exponents()
     coefficients = rng.normal(0.0, scale, (len(exponents), 6))
@@ -51,6 +52,7 @@ def _model(seed: int = 0, scale: float = 0.05) -> AveragedModel:
         command_time_constant_s=0.02,
         trim_command=np.array([25.0, 0.9, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0]),
         input_scales=np.concatenate([[5.0] * 3, [10.0] * 3, command_scales(vehicle)]),
+        input_bounds=np.array([[-bound] * 6, [bound] * 6]),
         exponents=exponents,
         coefficients=coefficients,
         load_scales=np.array([weight] * 3 + [weight * 0.05] * 3),
@@ -77,12 +79,14 @@ def _reference_derivative(model: AveragedModel, s: np.ndarray, command: np.ndarr
     return ds
 
 
-def test_fleet_integrates_the_models_equations():
+@pytest.mark.parametrize("bound", [np.inf, 0.05])
+def test_fleet_integrates_the_models_equations(bound):
     """Each vehicle of a fleet (its own command, held: the filter settled) against a
     tight-tolerance integration of the NumPy equations over 0.2 s: position within 1e-6 m,
     attitude within 1e-5 rad. Different vehicles get different commands and start states,
-    so a mixed-up index would show."""
-    model = _model()
+    so a mixed-up index would show. With ``bound`` 0.05 the inputs leave the envelope and
+    both hold them at its edge."""
+    model = _model(bound=bound)
     rng = np.random.default_rng(1)
     n = 3
     fleet = AveragedFleet(model, n, dt_s=0.002)
@@ -108,6 +112,18 @@ def test_fleet_integrates_the_models_equations():
         assert np.linalg.norm(got[0:3] - ref[0:3]) < 1e-6
         qr = ref[3:7] / np.linalg.norm(ref[3:7])
         assert 2.0 * math.acos(min(1.0, abs(float(got[3:7] @ qr)))) < 1e-5
+
+
+def test_inputs_beyond_the_fit_are_held_at_its_edge():
+    """A polynomial grows without bound outside its data: the loads at 50 m/s and 40
+    rad/s are those at the envelope's edge."""
+    model = _model(bound=1.0)
+    c = model.trim_command
+    far = model.loads([50.0, 0.0, 0.0], [0.0, 40.0, 0.0], c)
+    edge = model.loads([5.0, 0.0, 0.0], [0.0, 10.0, 0.0], c)
+    inside = model.loads([4.0, 0.0, 0.0], [0.0, 8.0, 0.0], c)
+    assert np.array_equal(far[0], edge[0]) and np.array_equal(far[1], edge[1])
+    assert not np.allclose(inside[0], edge[0])
 
 
 def test_fleet_state_is_the_fuselage_state():

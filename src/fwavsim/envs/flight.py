@@ -11,10 +11,17 @@ against the command, servo bandwidth); the initial-state noise of the episode co
 The policy acts every ``1 / control_rate_hz`` s; between its actions the inner loop
 (:class:`fwavsim.control.ppo.PolicyInterface`) runs at ``inner_rate_hz``, exactly as the
 ``ppo`` controller runs it in an episode.
+
+``fidelity = "averaged"`` flies the episode on the vehicle's wingbeat-averaged model
+(:mod:`fwavsim.sim.averaged_sim`, docs/averaged.md) instead of the blade-element step: the
+same spaces, rewards, terminations and randomisation, built from the same episode (its
+start state and wind); the model's fit error can be randomised as well
+(``randomize.load_fraction``, the gains in the reset's info).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, ClassVar
 
@@ -25,6 +32,8 @@ from fwavsim.config.loader import ConfigError, episode_from_dict, load_env_confi
 from fwavsim.config.schema import FlightEnvConfig
 from fwavsim.control.ppo import PolicyInterface
 from fwavsim.pipeline import build_episode
+from fwavsim.sim.averaged import FitSettings
+from fwavsim.sim.averaged_sim import AveragedSimulator, averaged_model
 from fwavsim.sim.episode import check_termination
 from fwavsim.sim.records import STATE_COLUMNS
 from fwavsim.vehicle.kinematics import CMD_FREQUENCY, WingbeatCommand
@@ -116,6 +125,17 @@ class FlightEnv(gym.Env):
                 f"({1.0 / self.dt_s:g} Hz)"
             )
         self.max_steps = round(self.episode_config.duration_s * cfg.control_rate_hz)
+        self.averaged_model = None
+        if cfg.fidelity == "averaged":
+            sim_cfg = self.episode_config.sim
+            samples = cfg.averaged_samples
+            self.averaged_model = averaged_model(
+                self.episode_config.vehicle,
+                dt_s=sim_cfg.dt_s,
+                air_density_kg_m3=sim_cfg.air_density_kg_m3,
+                gravity_m_s2=sim_cfg.gravity_m_s2,
+                settings=FitSettings(samples=samples, rotating=samples // 4),
+            )
         iface = PolicyInterface(
             cfg,
             self.trim_command,
@@ -154,11 +174,20 @@ class FlightEnv(gym.Env):
             )
         }
         ep_cfg, setup = self._build(episode_seed, wind)
-        setup.sim.perturb(
-            mass_factor=factors["mass"],
-            inertia_factor=factors["inertia"],
-            servo_bandwidth_factor=factors["servo_bandwidth"],
-        )
+        perturbation = {
+            "mass_factor": factors["mass"],
+            "inertia_factor": factors["inertia"],
+            "servo_bandwidth_factor": factors["servo_bandwidth"],
+        }
+        extra = {}
+        if self.averaged_model is None:
+            setup.sim.perturb(**perturbation)
+        else:
+            gains = rng.uniform(1.0 - r.load_fraction, 1.0 + r.load_fraction, 6)
+            extra["load_gains"] = tuple(float(g) for g in gains)
+            setup = dataclasses.replace(
+                setup, sim=self._averaged_sim(setup.sim, ep_cfg, perturbation, gains)
+            )
         self._frequency_factor = factors["frequency"]
         self._setup, self._cfg = setup, ep_cfg
         baseline = setup.controller if cfg.baseline != "none" else None
@@ -173,8 +202,30 @@ class FlightEnv(gym.Env):
             "wind_speed_m_s": speed,
             "episode_seed": episode_seed,
             **{f"{k}_factor": v for k, v in factors.items()},
+            **extra,
         }
         return obs, info
+
+    def _averaged_sim(self, full, ep_cfg, perturbation: dict, gains) -> AveragedSimulator:
+        """The averaged model in the place of the episode's simulator ``full``: its wind,
+        ground and start state (the episode config's initial state and noise, as drawn)."""
+        scene = ep_cfg.scene
+        sim = AveragedSimulator(
+            self.averaged_model,
+            full.vehicle,
+            full.wind,
+            ground_height_m=scene.ground_height_m if scene.ground else None,
+        )
+        s = full.base_state()
+        sim.reset(
+            command=full.command,
+            position_m=s.position_m,
+            quaternion_wxyz=s.quaternion_wxyz,
+            velocity_m_s=s.velocity_m_s,
+            angular_velocity_rad_s=s.angular_velocity_rad_s,
+        )
+        sim.perturb(**perturbation, load_gains=gains)
+        return sim
 
     def _sample_imu(self) -> None:
         """The IMU's sample at this tick if one is due and not taken yet (as the episode

@@ -140,6 +140,11 @@ class AveragedModel:
     command_time_constant_s: float
     trim_command: np.ndarray  # (8,) the hover trim, ``CMD_*`` order
     input_scales: np.ndarray  # (14,)
+    # (2, 6) the lowest and highest scaled air velocities and rates the fit saw: held at
+    # the edge beyond, as a polynomial outside its data grows without bound. Commands are
+    # not held (the vehicle's limits bound them; holding them would remove the control
+    # authority at the edge).
+    input_bounds: np.ndarray
     exponents: np.ndarray  # (n, 14)
     coefficients: np.ndarray  # (n, 6): load = features @ coefficients, in load_scales
     load_scales: np.ndarray  # (6,) weight [N] for forces, weight x wing length [N m]
@@ -163,7 +168,9 @@ class AveragedModel:
     def scaled(self, r, omega, command) -> np.ndarray:
         """The fit's inputs (N, 14) of air velocities, rates and commands (each (N, .))."""
         raw = np.concatenate([r, omega, np.asarray(command) - self.trim_command], axis=1)
-        return raw / self.input_scales
+        z = raw / self.input_scales
+        z[:, :6] = np.clip(z[:, :6], self.input_bounds[0], self.input_bounds[1])
+        return z
 
     def predict(self, z: np.ndarray) -> np.ndarray:
         """Loads (N, 6) [N, N m] at scaled inputs ``z`` (N, 14)."""
@@ -362,6 +369,7 @@ def fit_averaged(
         command_time_constant_s=vehicle.wingbeat.command_time_constant_s,
         trim_command=hover_c,
         input_scales=scales,
+        input_bounds=np.array([z[:, :6].min(axis=0), z[:, :6].max(axis=0)]),
         exponents=exponents,
         coefficients=coefficients,
         load_scales=load_scales,
@@ -601,10 +609,12 @@ def _derivative(
             rel[i] += rot[j, i] * (s[7 + j] - wind[j])  # R^T (v - wind)
     zz[0] = 1.0
     for i in range(3):
-        zz[1 + i] = rel[i] / scales[i]
-        zz[4 + i] = w[i] / scales[3 + i]
+        zz[1 + i] = rel[i] / scales[0, i]
+        zz[4 + i] = w[i] / scales[0, 3 + i]
     for k in range(cmd.size):
-        zz[7 + k] = (cmd[k] - trim[k]) / scales[6 + k]
+        zz[7 + k] = (cmd[k] - trim[k]) / scales[0, 6 + k]
+    for i in range(6):  # air velocity and rates held inside the fitted envelope
+        zz[1 + i] = min(max(zz[1 + i], scales[1, i]), scales[2, i])
     for k in range(factors.shape[0]):
         feat[k] = zz[factors[k, 0]] * zz[factors[k, 1]] * zz[factors[k, 2]] * zz[factors[k, 3]]
     load = np.zeros(6)
@@ -722,6 +732,66 @@ def _fleet_step(
             s[j] /= norm
 
 
+@njit(cache=True, nogil=True)
+def _fuselage_rows(states, com, out):
+    """The fuselage (origin) states ``out`` (n, 13) of CoM states ``states`` (n, 13), the
+    CoM ``com`` [m] from the origin in the body frame: p - R c and v - R (w x c)."""
+    rot = np.empty((3, 3))
+    for i in range(states.shape[0]):
+        s = states[i]
+        _quat_to_mat(s[3:7], rot)
+        wc0 = s[11] * com[2] - s[12] * com[1]
+        wc1 = s[12] * com[0] - s[10] * com[2]
+        wc2 = s[10] * com[1] - s[11] * com[0]
+        for a in range(3):
+            out[i, a] = s[a] - (rot[a, 0] * com[0] + rot[a, 1] * com[1] + rot[a, 2] * com[2])
+            out[i, 7 + a] = s[7 + a] - (rot[a, 0] * wc0 + rot[a, 1] * wc1 + rot[a, 2] * wc2)
+        out[i, 3:7] = s[3:7]
+        out[i, 10:13] = s[10:13]
+
+
+@njit(cache=True, nogil=True)
+def _fleet_run(
+    states,
+    cmd_x,
+    cmd_v,
+    cmd_target,
+    wind,
+    masses,
+    inertias,
+    inv_inertias,
+    gains,
+    params,
+    factors,
+    coef,
+    scales,
+    trim,
+    h,
+    steps,
+    record_every,
+    com,
+    rec,
+    max_speed,
+):
+    """``steps`` RK4 steps of ``h`` [s] in the held ``wind``; before each step that is a
+    multiple of ``record_every`` (> 0), the fuselage states into the next ``rec`` slot.
+    Stops after a step that leaves a state non-finite or faster than ``max_speed``
+    [m/s]; returns the steps run."""
+    for k in range(steps):
+        if record_every > 0 and k % record_every == 0:
+            _fuselage_rows(states, com, rec[k // record_every])
+        _fleet_step(
+            states, cmd_x, cmd_v, cmd_target, wind, masses, inertias, inv_inertias, gains,
+            params, factors, coef, scales, trim, h,
+        )  # fmt: skip
+        for i in range(states.shape[0]):
+            s = states[i]
+            v2 = s[7] * s[7] + s[8] * s[8] + s[9] * s[9]
+            if not (v2 <= max_speed * max_speed) or not np.all(np.isfinite(s)):
+                return k + 1
+    return steps
+
+
 class AveragedFleet:
     """``n`` vehicles of one :class:`AveragedModel`, integrated together (RK4, step
     ``dt_s`` [s]) in compiled code. States are the fuselage's as the full model reports
@@ -743,6 +813,8 @@ class AveragedFleet:
         self.masses = np.full(n, model.mass_kg)
         self.inertias = np.tile(model.inertia_kg_m2, (n, 1, 1))
         self.gains = np.ones((n, 6))
+        self._inv_of: np.ndarray | None = None
+        self._com = np.asarray(model.com_offset_m, float)
         self.time_s = 0.0
         p = np.zeros(_N_PARAMS)
         p[_G], p[_RHO] = model.gravity_m_s2, model.air_density_kg_m3
@@ -752,6 +824,9 @@ class AveragedFleet:
         self._params = p
         self._factors = factor_table(model.exponents)
         self._coef = np.ascontiguousarray(model.coefficients * model.load_scales)
+        self._inputs = np.zeros((3, len(model.input_scales)))
+        self._inputs[0] = model.input_scales
+        self._inputs[1:, :6] = model.input_bounds
 
     def set_state(
         self, index, position_m, quaternion_wxyz, velocity_m_s, angular_velocity_rad_s, command=None
@@ -778,48 +853,57 @@ class AveragedFleet:
         """Every vehicle's command target, (n, 8) or (8,) for all (``CMD_*`` order)."""
         self.cmd_target[:] = commands
 
+    def _inverse_inertias(self) -> np.ndarray:
+        """The inverses of ``inertias``, computed again only when they changed."""
+        if self._inv_of is None or not np.array_equal(self._inv_of, self.inertias):
+            self._inv_of = self.inertias.copy()
+            self._inv = np.linalg.inv(self.inertias)
+        return self._inv
+
+    def run(
+        self,
+        steps: int,
+        wind=None,
+        *,
+        record_every: int = 0,
+        record: np.ndarray | None = None,
+        max_speed_m_s: float = math.inf,
+    ) -> int:
+        """``steps`` steps of ``dt_s`` in one compiled call, the wind held: None (still
+        air) or (n, 3) / (3,) [m/s]. With ``record_every`` > 0, the fuselage states (13
+        columns: position, wxyz quaternion, origin velocity, body rates) before every
+        ``record_every``-th step go into ``record`` (at least ceil(steps / record_every),
+        n, 13). Stops after a step that leaves a state non-finite or faster than
+        ``max_speed_m_s``; returns the steps run."""
+        w = np.zeros((self.n, 3)) if wind is None else np.broadcast_to(wind, (self.n, 3))
+        rec = np.empty((1, self.n, 13)) if record is None else record
+        done = _fleet_run(
+            self.states, self.cmd_x, self.cmd_v, self.cmd_target,
+            np.ascontiguousarray(w, dtype=float), self.masses, self.inertias,
+            self._inverse_inertias(), self.gains, self._params, self._factors, self._coef,
+            self._inputs, self.model.trim_command, float(self.dt_s), int(steps),
+            int(record_every) if record is not None else 0, self._com, rec,
+            float(max_speed_m_s),
+        )  # fmt: skip
+        self.time_s += done * self.dt_s
+        return int(done)
+
     def advance(self, steps: int, wind=None) -> None:
         """``steps`` steps of ``dt_s``; ``wind``: None (still air), an (n, 3) array [m/s]
         held, or a callable ``wind(points (n, 3) [m], t [s]) -> (n, 3)`` sampled at the CoMs
         at the start of every step (a :class:`~fwavsim.wind.base.WindField`'s ``sample``)."""
-        inv = np.linalg.inv(self.inertias)
-        held = np.zeros((self.n, 3)) if wind is None else None
+        if not callable(wind):
+            self.run(steps, wind)
+            return
         for _ in range(steps):
-            if held is not None:
-                w = held
-            elif callable(wind):
-                w = np.ascontiguousarray(wind(self.states[:, 0:3], self.time_s), dtype=float)
-            else:
-                w = np.ascontiguousarray(np.broadcast_to(wind, (self.n, 3)), dtype=float)
-            _fleet_step(
-                self.states,
-                self.cmd_x,
-                self.cmd_v,
-                self.cmd_target,
-                w,
-                self.masses,
-                self.inertias,
-                inv,
-                self.gains,
-                self._params,
-                self._factors,
-                self._coef,
-                self.model.input_scales,
-                self.model.trim_command,
-                self.dt_s,
-            )
-            self.time_s += self.dt_s
+            self.run(1, wind(self.states[:, 0:3], self.time_s))
 
     def fuselage(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Fuselage positions [m], wxyz quaternions, origin velocities [m/s] (world) and
         body rates [rad/s], each (n, .)."""
-        s = self.states
-        rot = _rotations(s[:, 3:7])
-        c = self.model.com_offset_m
-        w = s[:, 10:13]
-        pos = s[:, 0:3] - rot @ c
-        vel = s[:, 7:10] - np.einsum("nij,nj->ni", rot, np.cross(w, c))
-        return pos, s[:, 3:7].copy(), vel, w.copy()
+        out = np.empty((self.n, 13))
+        _fuselage_rows(self.states, self._com, out)
+        return out[:, 0:3], out[:, 3:7], out[:, 7:10], out[:, 10:13]
 
 
 def _rotations(q: np.ndarray) -> np.ndarray:

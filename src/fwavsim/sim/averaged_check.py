@@ -7,6 +7,9 @@ from the random state, its mean over the first wingbeat (position, velocity as t
 displacement over it, attitude, rates) starts the averaged model at that wingbeat's middle,
 both fly the same commands, and after ``horizon_s`` the averaged state is compared with the
 full model's mean over the wingbeat centred there.
+
+``python -m fwavsim.sim.averaged_check VEHICLE [CASES]`` prints all three for a vehicle's
+cached model (:func:`~fwavsim.sim.averaged_sim.averaged_model`, fitted first if needed).
 """
 
 from __future__ import annotations
@@ -17,7 +20,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from fwavsim.config.schema import VehicleConfig
-from fwavsim.sim.averaged import AveragedFleet, AveragedModel, _clip, _quat_mul
+from fwavsim.sim.averaged import (
+    AveragedFleet,
+    AveragedModel,
+    FitSettings,
+    _clip,
+    _quat_mul,
+    command_scales,
+)
 from fwavsim.sim.records import STATE_COLUMNS
 from fwavsim.sim.simulator import Simulator
 from fwavsim.sim.trim import ForwardTrimResult
@@ -143,8 +153,6 @@ def compare_open_loop(
     (+-10 deg, random yaw, +-0.3 m/s, rates normal 1 rad/s per axis); the trim command
     there plus, every ``segment_s`` after the first wingbeat, new deviations uniform
     within ``command_spread`` x the fit's command spread."""
-    from fwavsim.sim.averaged import FitSettings, command_scales
-
     rng = np.random.default_rng(seed)
     built = build_vehicle(vehicle, dt_s=dt_s, ground=False, base_position_m=(0.0, 0.0, 10.0))
     sim = Simulator(built, air_density_kg_m3=model.air_density_kg_m3)
@@ -225,3 +233,63 @@ def compare_open_loop(
 def _axis_quat(axis, angle: float) -> np.ndarray:
     a = np.asarray(axis, float)
     return np.concatenate([[math.cos(0.5 * angle)], math.sin(0.5 * angle) * a])
+
+
+def report_markdown(vehicle: VehicleConfig, cases: int = 40) -> str:
+    """The accuracy of ``vehicle``'s averaged model as Markdown: the fit's held-out error,
+    the trims of both models and ``cases`` open-loop flights (module docstring)."""
+    from fwavsim.sim.averaged_sim import SWEEP_SPEEDS_M_S, averaged_model
+    from fwavsim.sim.trim import trim_sweep
+
+    model = averaged_model(vehicle)
+    r = model.report
+    lines = [
+        f"## {vehicle.name}",
+        "",
+        f"Fit: {r['samples']} of {r['drawn']} free-rig samples accepted ({r['rotating']} "
+        f"drawn rotating), {r['features']} monomials, {r['holdout']} held out; "
+        f"{r['wall_s']:.0f} s.",
+        "",
+        "| load | held-out RMS | held-out max |",
+        "|---|---|---|",
+    ]
+    for name in r["rms_rel"]:
+        unit = "W" if name.startswith("F") else "W L"
+        lines.append(
+            f"| {name} | {100 * r['rms_rel'][name]:.2f} % {unit} "
+            f"| {100 * r['max_rel'][name]:.2f} % {unit} |"
+        )
+    sweep = trim_sweep(vehicle, SWEEP_SPEEDS_M_S)
+    lines += [
+        "",
+        "| speed [m/s] | amplitude full / averaged [deg] | bias [deg] | tilt [deg] |",
+        "|---|---|---|---|",
+    ]
+    for t in compare_trims(model, sweep):
+        f, a = t.full, t.averaged
+        lines.append(
+            f"| {t.speed_m_s:g} | {f[0]:.1f} / {a[0]:.1f} | {f[1]:.1f} / {a[1]:.1f} "
+            f"| {f[2]:.1f} / {a[2]:.1f} |"
+        )
+    flights = compare_open_loop(model, vehicle, sweep, cases=cases)
+    ok = [c for c in flights if not c.diverged]
+    pos = np.array([c.position_error_m for c in ok]) * 100.0
+    att = np.array([c.attitude_error_deg for c in ok])
+    lines += [
+        "",
+        f"Open loop, {len(flights)} flights of 0.25 s ({len(flights) - len(ok)} diverged "
+        "on the full model): position error median "
+        f"{np.median(pos):.2f} cm (90th percentile {np.percentile(pos, 90):.2f}), attitude "
+        f"median {np.median(att):.1f} deg (90th percentile {np.percentile(att, 90):.1f}).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    import sys
+
+    from fwavsim.config import load_vehicle
+
+    if len(sys.argv) not in (2, 3):
+        sys.exit("usage: python -m fwavsim.sim.averaged_check VEHICLE [CASES]")
+    print(report_markdown(load_vehicle(sys.argv[1]), int(sys.argv[2]) if len(sys.argv) > 2 else 40))

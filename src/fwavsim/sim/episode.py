@@ -93,10 +93,16 @@ class _Buffer:
         self.n = 0
 
 
-def check_termination(cfg: EpisodeConfig, sim: Simulator) -> tuple[str, str] | None:
+def check_termination(cfg: EpisodeConfig, sim) -> tuple[str, str] | None:
+    """Why the episode of ``cfg`` stops now, (reason, message), or None; ``sim`` a
+    :class:`Simulator` or anything with its flight interface (the averaged model's
+    :class:`~fwavsim.sim.averaged_sim.AveragedSimulator`)."""
     term = cfg.termination
     # MuJoCo resets the state when qacc blows up; its warning counter says it happened.
-    bad_qacc = sim.data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)].number > 0
+    bad_qacc = (
+        isinstance(sim, Simulator)
+        and sim.data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)].number > 0
+    )
     if sim.diverged or bad_qacc:
         return "diverged", "non-finite or exploding state (|qvel| or qacc out of range)"
     state = sim.base_state()

@@ -57,6 +57,13 @@ class EnvRandomizeConfig(Strict):
     servo_bandwidth_fraction: float = Field(
         0.0, ge=0.0, le=0.5, description="the wing servos' bandwidth"
     )
+    load_fraction: float = Field(
+        0.0,
+        ge=0.0,
+        le=0.3,
+        description="each averaged-model load (Fx .. Mz) scaled alone: its fit error "
+        "(fidelity 'averaged' only)",
+    )
 
 
 class FlightEnvConfig(Strict):
@@ -126,6 +133,17 @@ class FlightEnvConfig(Strict):
     max_position_error_m: float = Field(
         1.0, gt=0.0, le=100.0, description="terminates beyond this tracking error [m]"
     )
+    fidelity: Literal["blade-element", "averaged"] = Field(
+        "blade-element",
+        description="the flight model: the full blade-element step, or the wingbeat-averaged "
+        "model fitted from it (fwavsim.sim.averaged, docs/averaged.md)",
+    )
+    averaged_samples: int = Field(
+        1600,
+        ge=30,
+        le=100_000,
+        description="free-rig samples of the averaged model's fit (fidelity 'averaged')",
+    )
     reward: EnvRewardConfig = EnvRewardConfig()
     randomize: EnvRandomizeConfig = EnvRandomizeConfig()
 
@@ -146,4 +164,11 @@ class FlightEnvConfig(Strict):
             raise ValueError(f"action_channels lists a channel twice: {self.action_channels}")
         if ("imu" in self.observation) != (self.imu_samples > 0):
             raise ValueError("the imu observation group and imu_samples > 0 go together")
+        if self.fidelity == "averaged" and self.imu_samples > 0:
+            raise ValueError(
+                "imu_samples: the averaged model has no IMU (its body does not vibrate); "
+                "use 0 with fidelity 'averaged'"
+            )
+        if self.fidelity != "averaged" and self.randomize.load_fraction > 0.0:
+            raise ValueError("randomize.load_fraction applies to fidelity 'averaged' only")
         return self

@@ -1,0 +1,109 @@
+"""The flight envs on the wingbeat-averaged model (``fidelity = "averaged"``): the same
+interface as on the blade-element model, seeded determinism, and pid-gs flying both alike.
+The model is fitted from a small free-rig sample here (``SAMPLES``); docs/averaged.md
+measures the default fit."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import fwavsim.envs  # noqa: F401  (registers the ids)
+from fwavsim.config.loader import ConfigError
+
+SAMPLES = 400  # free-rig samples of the test fit (the default is 1600)
+AVERAGED = {"fidelity": "averaged", "averaged_samples": SAMPLES}
+
+
+def _quiet():
+    warnings.filterwarnings("ignore", message="pid-gs: schedule stops")
+
+
+def test_the_interface_is_the_blade_element_envs():
+    """Spaces equal, the first observation of a seed equal (the same episode, start state
+    and filters), and gymnasium's checker passes."""
+    _quiet()
+    kwargs = {"duration_s": 1.0, "wind_speed_m_s": (1.0, 3.0), "baseline": "pid-gs"}
+    full = gym.make("fwavsim/FigureEight-v0", **kwargs)
+    avg = gym.make("fwavsim/FigureEight-v0", **kwargs, **AVERAGED)
+    assert avg.observation_space == full.observation_space
+    assert avg.action_space == full.action_space
+    obs_f, info_f = full.reset(seed=4)
+    obs_a, info_a = avg.reset(seed=4)
+    assert np.array_equal(obs_f, obs_a)
+    assert set(info_a) == set(info_f) | {"load_gains"}
+    assert info_a["wind_speed_m_s"] == info_f["wind_speed_m_s"]
+    check_env(avg.unwrapped, skip_render_check=True)
+
+
+def test_the_same_seed_gives_the_same_episode():
+    """Wind, start and every randomised factor (the fit's load gains included) come from
+    the reset's seed."""
+    randomize = {"mass_fraction": 0.1, "inertia_fraction": 0.2, "load_fraction": 0.1}
+    kwargs = {"duration_s": 2.0, "wind_speed_m_s": (1.0, 3.0), "randomize": randomize}
+
+    def run(seed):
+        env = gym.make("fwavsim/Hover-v0", **kwargs, **AVERAGED)
+        obs, info = env.reset(seed=seed)
+        rng = np.random.default_rng(0)
+        seq = [obs]
+        for _ in range(30):
+            obs, _, terminated, truncated, _ = env.step(
+                rng.uniform(-0.2, 0.2, 4).astype(np.float32)
+            )
+            seq.append(obs)
+            if terminated or truncated:
+                break
+        return np.array(seq), info
+
+    a, info_a = run(3)
+    b, info_b = run(3)
+    c, info_c = run(8)
+    assert np.array_equal(a, b) and info_a == info_b
+    assert len(set(info_a["load_gains"])) == 6 and info_a["load_gains"] != info_c["load_gains"]
+    n = min(len(a), len(c))
+    assert not np.array_equal(a[:n], c[:n])
+
+
+def test_pid_gs_flies_the_averaged_model_as_the_full_one():
+    """pid-gs (zero residual) in a 2 m/s breeze with turbulence and a gust: on both
+    models it holds the hover to the time limit, with tracking errors of the same size
+    and trajectories a few centimetres apart."""
+    _quiet()
+    kwargs = {"duration_s": 3.0, "wind_speed_m_s": (2.0, 2.0), "baseline": "pid-gs"}
+    paths, errors = {}, {}
+    for name, extra in (("full", {}), ("averaged", AVERAGED)):
+        env = gym.make("fwavsim/Hover-v0", **kwargs, **extra)
+        env.reset(seed=1)
+        path, err = [], []
+        for _ in range(150):
+            _, _, terminated, truncated, info = env.step(np.zeros(4, np.float32))
+            path.append(env.unwrapped._setup.sim.base_state().position_m.copy())
+            err.append(info["position_error_m"])
+            if terminated or truncated:
+                break
+        assert truncated and not terminated, name
+        paths[name], errors[name] = np.array(path), float(np.sqrt(np.mean(np.square(err))))
+    gap = np.linalg.norm(paths["full"] - paths["averaged"], axis=1)
+    assert errors["full"] < 0.06 and errors["averaged"] < 0.1
+    assert np.median(gap) < 0.05 and gap.max() < 0.15
+
+
+def test_bad_averaged_input_names_the_field():
+    with pytest.raises(ConfigError, match="imu_samples"):
+        gym.make(
+            "fwavsim/Hover-v0",
+            fidelity="averaged",
+            imu_samples=4,
+            observation=["position_error", "imu"],
+        )
+    with pytest.raises(ConfigError, match="load_fraction"):
+        gym.make("fwavsim/Hover-v0", randomize={"load_fraction": 0.1})
+    with pytest.raises(ConfigError, match="averaged_samples"):
+        gym.make("fwavsim/Hover-v0", fidelity="averaged", averaged_samples=5)
+    with pytest.raises(ConfigError, match="fidelity"):
+        gym.make("fwavsim/Hover-v0", fidelity="quasi-steady")
