@@ -35,7 +35,8 @@ vehicles at once in compiled code (RK4), each with its own mass, inertia and loa
 What the model leaves out: the loads' response within a wingbeat (the body's rocking; the
 IMU of an averaged vehicle sees no vibration), the wings' inertial coupling (zero on
 average over a symmetric wingbeat), ground effect, contact and the servos' transient
-(the rig's loads are those of the settled wingbeat).
+(the rig's loads are those of the settled wingbeat). Beyond the envelope it was fitted
+over, the air velocity and rates are held at its edge (``AveragedModel.input_bounds``).
 """
 
 from __future__ import annotations
@@ -54,6 +55,8 @@ from fwavsim.sim.simulator import Simulator
 from fwavsim.sim.trim import ForwardTrimResult, TetheredRig
 from fwavsim.vehicle.builder import build_vehicle
 from fwavsim.vehicle.kinematics import CMD_SIZE, WingbeatCommand, filter_commands
+from fwavsim.wind.fractal import FractalNoiseWind
+from fwavsim.wind.noise import fractal_noise
 
 SPEED_SCALE_M_S = 5.0  # r / this is the speed input
 RATE_SCALE_RAD_S = 10.0
@@ -757,6 +760,10 @@ def _fleet_run(
     cmd_v,
     cmd_target,
     wind,
+    series,
+    t0,
+    fractal,
+    fractal_params,
     masses,
     inertias,
     inv_inertias,
@@ -773,13 +780,28 @@ def _fleet_run(
     rec,
     max_speed,
 ):
-    """``steps`` RK4 steps of ``h`` [s] in the held ``wind``; before each step that is a
+    """``steps`` RK4 steps of ``h`` [s] from time ``t0`` [s]; before each step that is a
     multiple of ``record_every`` (> 0), the fuselage states into the next ``rec`` slot.
-    Stops after a step that leaves a state non-finite or faster than ``max_speed``
-    [m/s]; returns the steps run."""
+    The wind: held at ``wind`` (n, 3) [m/s] when ``series`` has no rows; else, before
+    step k, the fractal field (``fractal``: its kernel arrays, ``fractal_params`` its
+    gain, mean x, y, z and curl flag) at each CoM plus the uniform ``series[k]``. Stops
+    after a step that leaves a state non-finite or faster than ``max_speed`` [m/s];
+    returns the steps run."""
+    perm, grad, inv_scales, amplitudes, drift, offsets = fractal
+    gain, curl = fractal_params[0], fractal_params[4] > 0.5
+    point, turb = np.empty((1, 3)), np.empty((1, 3))
     for k in range(steps):
         if record_every > 0 and k % record_every == 0:
             _fuselage_rows(states, com, rec[k // record_every])
+        if series.shape[0] > 0:
+            for i in range(states.shape[0]):
+                point[0] = states[i, 0:3]
+                fractal_noise(
+                    point, t0 + k * h, perm, grad, inv_scales, amplitudes, drift, offsets,
+                    curl, turb,
+                )  # fmt: skip
+                for a in range(3):
+                    wind[i, a] = fractal_params[1 + a] + gain * turb[0, a] + series[k, a]
         _fleet_step(
             states, cmd_x, cmd_v, cmd_target, wind, masses, inertias, inv_inertias, gains,
             params, factors, coef, scales, trim, h,
@@ -790,6 +812,16 @@ def _fleet_run(
             if not (v2 <= max_speed * max_speed) or not np.all(np.isfinite(s)):
                 return k + 1
     return steps
+
+
+_NO_FRACTAL = (
+    np.zeros((3, 512), np.uint8),
+    np.zeros((3, 512, 3)),
+    np.zeros(0),
+    np.zeros(0),
+    np.zeros((0, 3)),
+    np.zeros((0, 3)),
+)
 
 
 class AveragedFleet:
@@ -864,24 +896,39 @@ class AveragedFleet:
         self,
         steps: int,
         wind=None,
+        fractal: FractalNoiseWind | None = None,
         *,
         record_every: int = 0,
         record: np.ndarray | None = None,
         max_speed_m_s: float = math.inf,
     ) -> int:
-        """``steps`` steps of ``dt_s`` in one compiled call, the wind held: None (still
-        air) or (n, 3) / (3,) [m/s]. With ``record_every`` > 0, the fuselage states (13
+        """``steps`` steps of ``dt_s`` in one compiled call. The wind: without ``fractal``,
+        ``wind`` held (None: still air, or (n, 3) / (3,) [m/s]); with it, the fractal field
+        sampled at every CoM before each step (in the compiled loop, as the full model's
+        kernel samples it) plus ``wind`` (steps, 3) [m/s], a spatially uniform part at each
+        step's start (None: none). With ``record_every`` > 0, the fuselage states (13
         columns: position, wxyz quaternion, origin velocity, body rates) before every
         ``record_every``-th step go into ``record`` (at least ceil(steps / record_every),
         n, 13). Stops after a step that leaves a state non-finite or faster than
         ``max_speed_m_s``; returns the steps run."""
-        w = np.zeros((self.n, 3)) if wind is None else np.broadcast_to(wind, (self.n, 3))
+        if fractal is None:
+            w = np.zeros((self.n, 3)) if wind is None else np.broadcast_to(wind, (self.n, 3))
+            held, series, arrays = np.ascontiguousarray(w, float), np.zeros((0, 3)), None
+        else:
+            held = np.zeros((self.n, 3))
+            series = np.zeros((steps, 3)) if wind is None else np.asarray(wind, float)
+            if series.shape != (steps, 3):
+                raise ValueError(f"the uniform wind must be ({steps}, 3), not {series.shape}")
+            arrays = fractal.kernel_arrays()
+        frac, frac_params = (_NO_FRACTAL, np.zeros(5)) if arrays is None else (
+            arrays[:6], arrays[6]
+        )  # fmt: skip
         rec = np.empty((1, self.n, 13)) if record is None else record
         done = _fleet_run(
-            self.states, self.cmd_x, self.cmd_v, self.cmd_target,
-            np.ascontiguousarray(w, dtype=float), self.masses, self.inertias,
-            self._inverse_inertias(), self.gains, self._params, self._factors, self._coef,
-            self._inputs, self.model.trim_command, float(self.dt_s), int(steps),
+            self.states, self.cmd_x, self.cmd_v, self.cmd_target, held,
+            np.ascontiguousarray(series), float(self.time_s), frac, frac_params, self.masses,
+            self.inertias, self._inverse_inertias(), self.gains, self._params, self._factors,
+            self._coef, self._inputs, self.model.trim_command, float(self.dt_s), int(steps),
             int(record_every) if record is not None else 0, self._com, rec,
             float(max_speed_m_s),
         )  # fmt: skip

@@ -20,7 +20,7 @@ import numpy as np
 from fwavsim._cache import cached
 from fwavsim.config.schema import VehicleConfig
 from fwavsim.sim.averaged import AveragedFleet, AveragedModel, FitSettings, fit_averaged
-from fwavsim.sim.simulator import VehicleState
+from fwavsim.sim.simulator import VehicleState, split_compiled_wind
 from fwavsim.sim.trim import trim, trim_sweep
 from fwavsim.vehicle.builder import VehicleModel
 from fwavsim.vehicle.kinematics import WingbeatCommand
@@ -111,9 +111,14 @@ class AveragedSimulator:
         self._fuselage_inertia = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
         self.tick = 0
         self._command = model.trim_command.copy()
-        self._callable_wind = wind is not None and not getattr(wind, "constant", False)
+        # The wind: held (none, or constant), a fractal field (alone or with uniform
+        # fields) sampled in the compiled loop as the full model's kernel samples it, or
+        # any other field sampled from Python before each RK4 step.
         self._held_wind = np.zeros((1, 3))
-        if wind is not None and not self._callable_wind:
+        self._fractal, self._series_field = split_compiled_wind(wind)
+        constant = wind is None or getattr(wind, "constant", False)
+        self._callable_wind = not constant and self._fractal is None
+        if wind is not None and constant:
             self._held_wind[0] = wind.sample(np.zeros((1, 3)), 0.0)[0]
 
     @property
@@ -193,6 +198,22 @@ class AveragedSimulator:
         """None: the averaged model flies without scene objects."""
         return None
 
+    def _wind_args(self, steps: int, h: float) -> tuple:
+        """(wind, fractal) for :meth:`AveragedFleet.run` over ``steps`` RK4 steps of ``h``
+        [s] from now: the held wind, or the fractal field and the uniform rest sampled at
+        the steps' start times."""
+        if self._fractal is None:
+            return self._held_wind, None
+        field = self._series_field
+        if field is None:
+            return None, self._fractal
+        times = self.time_s + h * np.arange(steps)
+        sample_times = getattr(field, "sample_times", None)
+        if sample_times is not None:
+            return np.asarray(sample_times(times), float).reshape(steps, 3), self._fractal
+        point = np.zeros((1, 3))
+        return np.array([field.sample(point, t)[0] for t in times]), self._fractal
+
     def advance(
         self,
         n_steps: int,
@@ -226,9 +247,10 @@ class AveragedSimulator:
                 if record:
                     whole = min(whole, (len(rec_t) - row) * stride)
                 buf = np.empty((-(-whole // stride) if record else 1, 1, 13))
+                fleet.time_s = self.time_s
                 k = fleet.run(
-                    whole, self._held_wind, record_every=stride, record=buf,
-                    max_speed_m_s=MAX_SPEED_M_S,
+                    whole, *self._wind_args(whole, tps * self.dt), record_every=stride,
+                    record=buf, max_speed_m_s=MAX_SPEED_M_S,
                 )  # fmt: skip
                 if record:
                     m = -(-k // stride)
