@@ -107,3 +107,15 @@ def test_bad_averaged_input_names_the_field():
         gym.make("fwavsim/Hover-v0", fidelity="averaged", averaged_samples=5)
     with pytest.raises(ConfigError, match="fidelity"):
         gym.make("fwavsim/Hover-v0", fidelity="quasi-steady")
+
+
+def test_the_averaged_benchmark_runs():
+    """``fwavsim bench --averaged``'s measurement, small (its figures are in
+    docs/performance.md)."""
+    from fwavsim.diagnostics.bench_averaged import bench_averaged
+
+    b = bench_averaged(seconds=0.2, ns=(1, 4), modes=("alone, 3 m/s",), averaged_samples=SAMPLES)
+    assert [r.n for r in b.fleet] == [1, 4] and b.fleet_step_s == pytest.approx(0.002)
+    (row,) = b.envs
+    assert row.blade_element > 0 and row.averaged_without_resets >= row.averaged > 0
+    assert all(r.env_steps_per_s == pytest.approx(r.vehicle_steps_per_s / 10) for r in b.fleet)

@@ -49,6 +49,13 @@ def bench(
             "AsyncVectorEnv (needs the rl extra)"
         ),
     ] = False,
+    averaged: Annotated[
+        bool,
+        typer.Option(
+            help="also the flight env on the wingbeat-averaged model against the "
+            "blade-element one, and the averaged fleet for N vehicles (needs the rl extra)"
+        ),
+    ] = False,
     bridge: Annotated[
         bool,
         typer.Option(
@@ -63,7 +70,8 @@ def bench(
     the real-time factor of an episode with IMU and LiDAR in a furnished room; with
     --profile, where the full step's time goes part by part; with --scaling, steps/s,
     rays/s and frames/s as the work grows (--figure: a PNG of the curves); with
-    --dataset, dataset generation with 1 and 2 workers."""
+    --dataset, dataset generation with 1 and 2 workers; with --averaged, the flight env
+    on the wingbeat-averaged model against the blade-element one."""
     from fwavsim.diagnostics.bench import (
         bench_camera,
         bench_controllers,
@@ -270,6 +278,9 @@ def bench(
             "AsyncVectorEnv, one process per env"
         )
 
+    if averaged:
+        _print_averaged(seconds)
+
     if bridge:
         try:
             import rclpy  # noqa: F401
@@ -301,3 +312,46 @@ def bench(
             f"{lock['p50'] * 1e3:.2f} ms, p99 {lock['p99'] * 1e3:.2f} ms, max "
             f"{lock['max'] * 1e3:.2f} ms (the median round)"
         )
+
+
+def _print_averaged(seconds: float) -> None:
+    """``--averaged``: the tables of :mod:`fwavsim.diagnostics.bench_averaged`."""
+    try:
+        import gymnasium  # noqa: F401
+    except ImportError:
+        fail("fwavsim bench --averaged needs the rl extra: pip install 'fwavsim[rl]'")
+    from fwavsim.diagnostics.bench_averaged import bench_averaged
+
+    with console.status("averaged model") as status:
+        b = bench_averaged(seconds=max(seconds, 2.0), progress=status.update)
+    table = Table(title=f"fwavsim/FigureEight-v0, {b.vehicle}: env-steps/s by fidelity")
+    for col in ("mode", "blade-element", "averaged", "ratio", "averaged, resets aside"):
+        table.add_column(col)
+    for row in b.envs:
+        table.add_row(
+            row.mode,
+            f"{row.blade_element:,.0f}",
+            f"{row.averaged:,.0f}",
+            f"{row.ratio:.1f}",
+            f"{row.averaged_without_resets:,.0f}",
+        )
+    console.print(table)
+    base = b.envs[0].blade_element
+    table = Table(
+        title=f"averaged fleet, one call for N vehicles, RK4 steps of {b.fleet_step_s * 1e3:g} ms"
+    )
+    for col in ("N", "vehicle-steps/s", f"env-steps/s at {b.control_rate_hz:g} Hz", "/blade env"):
+        table.add_column(col)
+    for row in b.fleet:
+        table.add_row(
+            str(row.n),
+            f"{row.vehicle_steps_per_s:,.0f}",
+            f"{row.env_steps_per_s:,.0f}",
+            f"{row.env_steps_per_s / base:.0f}",
+        )
+    console.print(table)
+    console.print(
+        "alone: the policy alone, zero action (falls within ~1 s: resets included); "
+        "residual: on pid-gs, zero action; /blade env: the fleet's env-step equivalent over "
+        "the first row's blade-element env (physics only: no observation, reward or reset)"
+    )

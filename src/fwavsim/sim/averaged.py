@@ -41,6 +41,7 @@ over, the air velocity and rates are held at its edge (``AveragedModel.input_bou
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -551,7 +552,15 @@ def _clip(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
 
 def factor_table(exponents: np.ndarray) -> np.ndarray:
     """Each monomial as the indices of its (up to four) factors into ``[1, z_0, .., z_13]``
-    (0: the factor one), shape (n, 4): the compiled kernel's form of :func:`feature_exponents`."""
+    (0: the factor one), shape (n, 4): the compiled kernel's form of :func:`feature_exponents`.
+    Kept per exponent table (an env builds a fleet at every reset)."""
+    e = np.ascontiguousarray(exponents, dtype=np.int64)
+    return _factor_table(e.tobytes(), e.shape).copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _factor_table(data: bytes, shape: tuple[int, int]) -> np.ndarray:
+    exponents = np.frombuffer(data, dtype=np.int64).reshape(shape)
     out = np.zeros((len(exponents), 4), dtype=np.int64)
     for k, e in enumerate(exponents):
         factors = [i + 1 for i in range(e.size) for _ in range(e[i])]
@@ -912,8 +921,10 @@ class AveragedFleet:
         n, 13). Stops after a step that leaves a state non-finite or faster than
         ``max_speed_m_s``; returns the steps run."""
         if fractal is None:
-            w = np.zeros((self.n, 3)) if wind is None else np.broadcast_to(wind, (self.n, 3))
-            held, series, arrays = np.ascontiguousarray(w, float), np.zeros((0, 3)), None
+            held = np.zeros((self.n, 3))
+            if wind is not None:
+                held[:] = wind  # a writable copy: the kernel fills it when sampling
+            series, arrays = np.zeros((0, 3)), None
         else:
             held = np.zeros((self.n, 3))
             series = np.zeros((steps, 3)) if wind is None else np.asarray(wind, float)
