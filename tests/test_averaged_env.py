@@ -119,3 +119,31 @@ def test_the_averaged_benchmark_runs():
     (row,) = b.envs
     assert row.blade_element > 0 and row.averaged_without_resets >= row.averaged > 0
     assert all(r.env_steps_per_s == pytest.approx(r.vehicle_steps_per_s / 10) for r in b.fleet)
+
+
+def test_train_ppo_on_the_averaged_model(tmp_path, monkeypatch):
+    """``fwavsim train ppo --fidelity averaged`` trains on the averaged model (the flag
+    over the config's) and says so in train.json; --resume keeps the run's own model."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from fwavsim.cli import app
+    from fwavsim.studies.control.rl import HYPERPARAMETERS
+
+    monkeypatch.setitem(HYPERPARAMETERS, "n_steps", 64)
+    monkeypatch.setitem(HYPERPARAMETERS, "batch_size", 64)
+    config = tmp_path / "env.toml"
+    config.write_text(
+        f'duration_s = 1.0\nfidelity = "blade-element"\naveraged_samples = {SAMPLES}\n'
+    )
+    out = tmp_path / "ppo"
+    args = ["train", "ppo", "--env", "fwavsim/Hover-v0", "--config", str(config)]
+    args += ["--envs", "1", "--timesteps", "64", "--out", str(out), "--fidelity", "averaged"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    info = json.loads((out / "train.json").read_text())
+    assert info["env_config"]["fidelity"] == "averaged" and info["env_steps"] >= 64
+    assert "--fidelity averaged" in info["command"]
+    again = CliRunner().invoke(app, [*args[:-2], "--resume", "--fidelity", "averaged"])
+    assert again.exit_code == 2 and "drop --fidelity" in again.output

@@ -3,6 +3,7 @@ stable-baselines3) is imported when it runs."""
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
@@ -12,6 +13,14 @@ from rich.progress import Progress
 
 from fwavsim.cli.common import bad_input, console, fail
 from fwavsim.config.loader import load_env_config
+
+
+class Fidelity(StrEnum):
+    """``FlightEnvConfig.fidelity``'s values."""
+
+    blade_element = "blade-element"
+    averaged = "averaged"
+
 
 train_app = typer.Typer(no_args_is_help=True, help="Train policies on the gymnasium envs.")
 
@@ -26,6 +35,13 @@ def train_ppo_command(
     seed: Annotated[int, typer.Option(min=0, max=2**31 - 1, help="the run's seed")] = 0,
     config: Annotated[
         Path | None, typer.Option(help="env config TOML (FlightEnvConfig fields, docs/rl.md)")
+    ] = None,
+    fidelity: Annotated[
+        Fidelity | None,
+        typer.Option(
+            help="the flight model (overrides the config's): blade-element, or the "
+            "wingbeat-averaged model fitted from it (docs/averaged.md)"
+        ),
     ] = None,
     envs: Annotated[int, typer.Option(min=1, max=1024, help="vehicles stepped together")] = 4,
     threads: Annotated[int, typer.Option(min=0, max=1024, help="env threads (0: CPUs)")] = 0,
@@ -49,6 +65,11 @@ def train_ppo_command(
     if env not in ENV_IDS:
         fail(f"--env {env!r}: one of {sorted(ENV_IDS)}")
     env_config = None if config is None else load_env_config(config)
+    if fidelity is not None:
+        if resume:
+            fail("--resume goes on with the run's own env config: drop --fidelity")
+        with bad_input():
+            env_config = load_env_config(env_config, {"fidelity": fidelity.value})
     from fwavsim.studies.control.rl import train_ppo
 
     # The command as it reproduces this run (its options spelled out, defaults included).
@@ -56,6 +77,7 @@ def train_ppo_command(
         f"fwavsim train ppo --env {env} --timesteps {timesteps} --out {out} --seed {seed} "
         f"--envs {envs} --threads {threads} --checkpoint-every {checkpoint_every}"
         + (f" --config {config}" if config is not None else "")
+        + (f" --fidelity {fidelity.value}" if fidelity is not None else "")
         + (" --resume" if resume else "")
     )
     with Progress(console=console, transient=False) as bar:
