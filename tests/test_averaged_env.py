@@ -23,11 +23,13 @@ def _quiet():
     warnings.filterwarnings("ignore", message="pid-gs: schedule stops")
 
 
-def test_the_interface_is_the_blade_element_envs():
+@pytest.mark.parametrize("wind", [(0.0, 0.0), (1.0, 3.0)])
+def test_the_interface_is_the_blade_element_envs(wind):
     """Spaces equal, the first observation of a seed equal (the same episode, start state
-    and filters), and gymnasium's checker passes."""
+    and filters), and gymnasium's checker passes; in still air (a held wind) and in
+    turbulence (sampled in the compiled loop)."""
     _quiet()
-    kwargs = {"duration_s": 1.0, "wind_speed_m_s": (1.0, 3.0), "baseline": "pid-gs"}
+    kwargs = {"duration_s": 1.0, "wind_speed_m_s": wind, "baseline": "pid-gs"}
     full = gym.make("fwavsim/FigureEight-v0", **kwargs)
     avg = gym.make("fwavsim/FigureEight-v0", **kwargs, **AVERAGED)
     assert avg.observation_space == full.observation_space
