@@ -56,18 +56,31 @@ def _model(seed: int = 0, scale: float = 0.05, bound: float = np.inf) -> Average
         exponents=exponents,
         coefficients=coefficients,
         load_scales=np.array([weight] * 3 + [weight * 0.05] * 3),
+        coupling=np.vstack([rng.normal(0.0, 2e-3, (3, 8)), rng.normal(0.0, 1e-6, (3, 8))]),
+        rate_loads=rng.normal(0.0, 1e-3, (6, 8)),
     )
 
 
-def _reference_derivative(model: AveragedModel, s: np.ndarray, command: np.ndarray) -> np.ndarray:
+def _reference_derivative(
+    model: AveragedModel, s: np.ndarray, command: np.ndarray, command_vel=None, command_acc=None
+) -> np.ndarray:
     """The averaged model's equations in NumPy, from its documented loads: CoM state
-    (position, wxyz quaternion, velocity, body rates) in still air."""
+    (position, wxyz quaternion, velocity, body rates) in still air, the command's first
+    and second derivatives ``command_vel``, ``command_acc`` (None: held)."""
     rot = _rotations(s[None, 3:7] / np.linalg.norm(s[3:7]))[0]
     w = s[10:13]
     r = rot.T @ s[7:10]
     force, moment = model.loads(r, w, command)
+    if command_vel is not None:
+        force = force + model.rate_loads[0:3] @ command_vel
+        moment = moment + model.rate_loads[3:6] @ command_vel
     drag, drag_moment = model.body_drag(r, w)
     force, moment = force + drag, moment + drag_moment
+    # Gravity at the command's CoM shift (the command held: no reaction term).
+    shift = model.coupling[0:3] @ (np.asarray(command) - model.trim_command)
+    moment = moment + np.cross(shift, rot.T @ [0.0, 0.0, -model.mass_kg * model.gravity_m_s2])
+    if command_acc is not None:  # the reaction to the wings' mean motion
+        moment = moment - model.coupling[3:6] @ command_acc
     ds = np.empty(13)
     ds[0:3] = s[7:10]
     ds[7:10] = rot @ force / model.mass_kg - [0.0, 0.0, model.gravity_m_s2]
@@ -112,6 +125,52 @@ def test_fleet_integrates_the_models_equations(bound):
         assert np.linalg.norm(got[0:3] - ref[0:3]) < 1e-6
         qr = ref[3:7] / np.linalg.norm(ref[3:7])
         assert 2.0 * math.acos(min(1.0, abs(float(got[3:7] @ qr)))) < 1e-5
+
+
+def test_a_command_change_moves_the_wings_mass():
+    """A command step through the filter: the fleet against the NumPy equations with the
+    filter's exact trajectory, its CoM shift, the wings' reaction and the loads' rate
+    terms included; without the reaction term the attitude would differ by far more than
+    the tolerance."""
+    model = _model(seed=2)
+    tau = model.command_time_constant_s
+    start = model.trim_command.copy()
+    target = start + np.array([0.0, 0.05, 0.02, 0.06, 0.03, 0.01, 0.04, 0.02])
+    e0 = start - target
+
+    def command(t):
+        return target + e0 * (1.0 + t / tau) * math.exp(-t / tau)
+
+    def command_vel(t):
+        return -e0 * t / tau**2 * math.exp(-t / tau)
+
+    def command_acc(t):
+        return e0 * (t / tau - 1.0) / tau**2 * math.exp(-t / tau)
+
+    def reference(m):
+        fleet = AveragedFleet(m, 1, dt_s=0.001)
+        fleet.set_state(0, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0], [0.0] * 3, [0.0] * 3, start)
+        s0 = fleet.states[0].copy()
+        fleet.set_command(target)
+        fleet.advance(100)
+        ref = solve_ivp(
+            lambda t, s: _reference_derivative(m, s, command(t), command_vel(t), command_acc(t)),
+            (0.0, 0.1),
+            s0,
+            rtol=1e-11,
+            atol=1e-12,
+        ).y[:, -1]
+        return fleet.states[0], ref
+
+    def angle(a, b):
+        return 2.0 * math.acos(min(1.0, abs(float(a[3:7] @ b[3:7]) / np.linalg.norm(b[3:7]))))
+
+    got, ref = reference(model)
+    assert np.linalg.norm(got[0:3] - ref[0:3]) < 1e-6 and angle(got, ref) < 1e-5
+    without = _model(seed=2)
+    without.coupling[3:6] = 0.0
+    other, _ = reference(without)
+    assert angle(other, ref) > 1e-3
 
 
 def test_inputs_beyond_the_fit_are_held_at_its_edge():

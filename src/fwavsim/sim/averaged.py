@@ -152,6 +152,13 @@ class AveragedModel:
     exponents: np.ndarray  # (n, 14)
     coefficients: np.ndarray  # (n, 6): load = features @ coefficients, in load_scales
     load_scales: np.ndarray  # (6,) weight [N] for forces, weight x wing length [N m]
+    # (6, 8) what a command change does to the mass (:func:`command_coupling`): rows 0-2
+    # the CoM's shift [m per command unit], rows 3-5 the internal angular momentum of the
+    # wings' mean motion [kg m^2 per command unit]; body frame, ``CMD_*`` columns.
+    coupling: np.ndarray
+    # (6, 8) the cycle-mean loads' change with the command's rate (:func:`rate_loads`):
+    # [N, N m per command unit/s], body frame, ``CMD_*`` columns.
+    rate_loads: np.ndarray
     report: dict = field(default_factory=dict)
 
     def loads(self, r_m_s, omega_rad_s, command) -> tuple[np.ndarray, np.ndarray]:
@@ -255,6 +262,87 @@ def mass_properties(rig: TetheredRig, command: WingbeatCommand) -> MassPropertie
     return MassProperties(
         mass, np.mean(coms, axis=0), np.mean(inertias, axis=0), np.mean(fus_com, axis=0)
     )
+
+
+def command_coupling(rig: TetheredRig, command: WingbeatCommand, scales: np.ndarray) -> np.ndarray:
+    """How the wingbeat's mean mass distribution follows the command, by central
+    differences of ``scales`` / 100 about ``command`` on the level ``rig`` (body frame =
+    world frame): (6, 8), ``CMD_*`` columns (the frequency's left zero: it moves no mass
+    on average). Rows 0-2: the composite CoM's shift [m per unit]. Rows 3-5: ``A`` with
+    the wings' internal angular momentum about the CoM ``A du/dt`` [kg m^2/s]; the body
+    feels ``-A d2u/dt2`` when a command changes (bias moves the wings' mass fore and aft
+    above the CoM). The cycle-mean loads of a settled wingbeat cannot show either; over a
+    wingbeat of a steady command both are zero."""
+    fus = rig.vehicle.body_fuselage
+    model = rig.sim.model
+    bodies = [b for b in range(1, model.nbody) if model.body_rootid[b] == model.body_rootid[fus]]
+    masses = np.array([model.body_mass[b] for b in bodies])
+
+    def positions(c: np.ndarray) -> np.ndarray:
+        """Every body's CoM from the fuselage origin over one wingbeat (n, bodies, 3)."""
+        sim = rig.settled(WingbeatCommand.from_array(c))
+        data = sim.data
+        n = int(math.ceil(1.0 / (c[0] * sim.dt)))
+        out = np.empty((n, len(bodies), 3))
+        for t in range(n):
+            sim.advance(1)
+            out[t] = data.xipos[bodies] - data.xpos[fus]
+        return out
+
+    c0 = command.as_array()
+    base = positions(c0)
+    com = np.einsum("b,tbi->ti", masses, base) / masses.sum()
+    out = np.zeros((6, CMD_SIZE))
+    for k in range(1, CMD_SIZE):
+        h = 0.01 * scales[6 + k]
+        up, down = c0.copy(), c0.copy()
+        up[k] += h
+        down[k] -= h
+        dx = (positions(up) - positions(down)) / (2.0 * h)
+        out[0:3, k] = np.einsum("b,tbi->i", masses, dx) / (masses.sum() * len(dx))
+        arm = base - com[:, None, :]
+        out[3:6, k] = np.einsum("b,tbi->i", masses, np.cross(arm, dx)) / len(dx)
+    return out
+
+
+def rate_loads(
+    rig: TetheredRig, command: WingbeatCommand, scales: np.ndarray, props: MassProperties
+) -> np.ndarray:
+    """The cycle-mean wing loads' change with each command channel's rate, (6, 8) [N, N m
+    per unit/s] about the CoM in the body frame (the frequency's left zero): a changing
+    command moves the wings as a whole (a bias rate sweeps both wings forward, like a
+    head wind on them), which a settled wingbeat cannot show. Central differences of
+    ramps through ``command`` at +-``scales`` / 50 per wingbeat on the level ``rig``, each
+    measured over the wingbeat where the filtered command passes ``command``."""
+    c0 = command.as_array()
+    f = float(c0[0])
+    tau = rig.vehicle.config.wingbeat.command_time_constant_s
+    sim = rig.sim
+    n = int(math.ceil(1.0 / (f * sim.dt)))
+    lead = 2 * n + int(round(2.0 * tau / sim.dt))  # ticks until the filtered ramp is at c0
+    out = np.zeros((6, CMD_SIZE))
+    for k in range(1, CMD_SIZE):
+        rate = 0.02 * scales[6 + k] * f
+        loads = []
+        for sign in (1.0, -1.0):
+            start = c0.copy()
+            start[k] -= sign * rate * 2 * n * sim.dt
+            rig.settled(WingbeatCommand.from_array(start))
+            rows = np.zeros((n + 1, len(STATE_COLUMNS)))
+            rec_t = np.zeros(n + 1, dtype=np.int64)
+            first = lead - n // 2
+            for t in range(first + n + 1):
+                target = start.copy()
+                target[k] += sign * rate * t * sim.dt
+                sim.set_command(WingbeatCommand.from_array(target))
+                if t >= first:
+                    sim.advance(1, record_every=1, rec_t=rec_t, rec_rows=rows, rec_start=t - first)
+                else:
+                    sim.advance(1)
+            _, _, _, force, torque = free_flight_sample(rows, sim.dt, props)
+            loads.append(np.concatenate([force, torque]))
+        out[:, k] = (loads[0] - loads[1]) / (2.0 * rate)
+    return out
 
 
 @dataclass(frozen=True)
@@ -377,6 +465,8 @@ def fit_averaged(
         exponents=exponents,
         coefficients=coefficients,
         load_scales=load_scales,
+        coupling=command_coupling(rig, hover, scales),
+        rate_loads=rate_loads(rig, hover, scales, props),
         report=report,
     )
 
@@ -594,6 +684,8 @@ def _quat_to_mat(q, out):
 def _derivative(
     s,
     cmd,
+    cmd_vel,
+    cmd_acc,
     wind,
     mass,
     inertia,
@@ -604,13 +696,16 @@ def _derivative(
     coef,
     scales,
     trim,
+    coupling,
+    rate_loads,
     zz,
     feat,
     rot,
     ds,
 ):
     """The state derivative ``ds`` (13) of one vehicle's CoM state ``s`` (position, wxyz
-    quaternion, velocity, body rates) under command ``cmd`` in ``wind`` [m/s]."""
+    quaternion, velocity, body rates) under command ``cmd`` (its first and second
+    derivatives ``cmd_vel``, ``cmd_acc``) in ``wind`` [m/s]."""
     q = s[3:7]
     _quat_to_mat(q, rot)
     w = s[10:13]
@@ -635,6 +730,8 @@ def _derivative(
         for j in range(6):
             load[j] += f * coef[k, j]
     for j in range(6):
+        for k in range(cmd.size):
+            load[j] += rate_loads[j, k] * cmd_vel[k]
         load[j] *= gain[j]
     if params[_DRAG_ON] > 0.5:  # bluff-body drag at the fuselage's CoM (full model's)
         d = params[_DRAG_OFFSET : _DRAG_OFFSET + 3]
@@ -655,6 +752,19 @@ def _derivative(
         load[3] += d[1] * fz - d[2] * fy
         load[4] += d[2] * fx - d[0] * fz
         load[5] += d[0] * fy - d[1] * fx
+    # The command moves the wings' mean mass: gravity at the shifted CoM, about this one,
+    # and the reaction to the wings' mean motion (AveragedModel.coupling).
+    mg = mass * params[_G]
+    gb = (-mg * rot[2, 0], -mg * rot[2, 1], -mg * rot[2, 2])  # R^T (0, 0, -m g)
+    dc = np.zeros(3)
+    for k in range(cmd.size):
+        dk = cmd[k] - trim[k]
+        for j in range(3):
+            dc[j] += coupling[j, k] * dk
+            load[3 + j] -= coupling[3 + j, k] * cmd_acc[k]
+    load[3] += dc[1] * gb[2] - dc[2] * gb[1]
+    load[4] += dc[2] * gb[0] - dc[0] * gb[2]
+    load[5] += dc[0] * gb[1] - dc[1] * gb[0]
     for i in range(3):
         ds[i] = s[7 + i]
         acc = 0.0
@@ -678,6 +788,13 @@ def _derivative(
 
 
 @njit(cache=True, nogil=True)
+def _filter_acc(x, v, target, tau, out):
+    """The command filter's second derivative: ``-(2/tau) v - (x - target)/tau^2``."""
+    for k in range(x.size):
+        out[k] = -2.0 * v[k] / tau - (x[k] - target[k]) / (tau * tau)
+
+
+@njit(cache=True, nogil=True)
 def _fleet_step(
     states,
     cmd_x,
@@ -693,10 +810,13 @@ def _fleet_step(
     coef,
     scales,
     trim,
+    coupling,
+    rate_loads,
     h,
 ):
     """One RK4 step of ``h`` [s] for every vehicle; the commands follow their filter
-    exactly (its value at each stage's time), the wind is held over the step."""
+    exactly (its value and second derivative at each stage's time), the wind is held
+    over the step."""
     n_feat = factors.shape[0]
     zz = np.empty(1 + 6 + cmd_x.shape[1])
     feat = np.empty(n_feat)
@@ -704,14 +824,24 @@ def _fleet_step(
     k1, k2, k3, k4 = np.empty(13), np.empty(13), np.empty(13), np.empty(13)
     tmp = np.empty(13)
     c_mid_x, c_mid_v = np.empty(cmd_x.shape[1]), np.empty(cmd_x.shape[1])
+    acc0, acc_mid, acc1 = (
+        np.empty(cmd_x.shape[1]),
+        np.empty(cmd_x.shape[1]),
+        np.empty(cmd_x.shape[1]),
+    )
     tau = params[_TAU]
     for i in range(states.shape[0]):
         s = states[i]
         c0 = cmd_x[i].copy()
+        v0 = cmd_v[i].copy()
+        target = cmd_target[i]
+        _filter_acc(c0, cmd_v[i], target, tau, acc0)
         c_mid_x[:] = cmd_x[i]
         c_mid_v[:] = cmd_v[i]
-        filter_commands(c_mid_x, c_mid_v, cmd_target[i], 0.5 * h, tau)
-        filter_commands(cmd_x[i], cmd_v[i], cmd_target[i], h, tau)
+        filter_commands(c_mid_x, c_mid_v, target, 0.5 * h, tau)
+        filter_commands(cmd_x[i], cmd_v[i], target, h, tau)
+        _filter_acc(c_mid_x, c_mid_v, target, tau, acc_mid)
+        _filter_acc(cmd_x[i], cmd_v[i], target, tau, acc1)
         a = (
             wind[i],
             masses[i],
@@ -723,20 +853,22 @@ def _fleet_step(
             coef,
             scales,
             trim,
+            coupling,
+            rate_loads,
             zz,
             feat,
             rot,
         )
-        _derivative(s, c0, *a, k1)
+        _derivative(s, c0, v0, acc0, *a, k1)
         for j in range(13):
             tmp[j] = s[j] + 0.5 * h * k1[j]
-        _derivative(tmp, c_mid_x, *a, k2)
+        _derivative(tmp, c_mid_x, c_mid_v, acc_mid, *a, k2)
         for j in range(13):
             tmp[j] = s[j] + 0.5 * h * k2[j]
-        _derivative(tmp, c_mid_x, *a, k3)
+        _derivative(tmp, c_mid_x, c_mid_v, acc_mid, *a, k3)
         for j in range(13):
             tmp[j] = s[j] + h * k3[j]
-        _derivative(tmp, cmd_x[i], *a, k4)
+        _derivative(tmp, cmd_x[i], cmd_v[i], acc1, *a, k4)
         for j in range(13):
             s[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
         norm = math.sqrt(s[3] ** 2 + s[4] ** 2 + s[5] ** 2 + s[6] ** 2)
@@ -782,6 +914,8 @@ def _fleet_run(
     coef,
     scales,
     trim,
+    coupling,
+    rate_loads,
     h,
     steps,
     record_every,
@@ -813,7 +947,7 @@ def _fleet_run(
                     wind[i, a] = fractal_params[1 + a] + gain * turb[0, a] + series[k, a]
         _fleet_step(
             states, cmd_x, cmd_v, cmd_target, wind, masses, inertias, inv_inertias, gains,
-            params, factors, coef, scales, trim, h,
+            params, factors, coef, scales, trim, coupling, rate_loads, h,
         )  # fmt: skip
         for i in range(states.shape[0]):
             s = states[i]
@@ -856,6 +990,8 @@ class AveragedFleet:
         self.gains = np.ones((n, 6))
         self._inv_of: np.ndarray | None = None
         self._com = np.asarray(model.com_offset_m, float)
+        self._coupling = np.ascontiguousarray(model.coupling, dtype=float)
+        self._rate_loads = np.ascontiguousarray(model.rate_loads, dtype=float)
         self.time_s = 0.0
         p = np.zeros(_N_PARAMS)
         p[_G], p[_RHO] = model.gravity_m_s2, model.air_density_kg_m3
@@ -939,7 +1075,9 @@ class AveragedFleet:
             self.states, self.cmd_x, self.cmd_v, self.cmd_target, held,
             np.ascontiguousarray(series), float(self.time_s), frac, frac_params, self.masses,
             self.inertias, self._inverse_inertias(), self.gains, self._params, self._factors,
-            self._coef, self._inputs, self.model.trim_command, float(self.dt_s), int(steps),
+            self._coef, self._inputs, self.model.trim_command, self._coupling, self._rate_loads,
+            float(self.dt_s),
+            int(steps),
             int(record_every) if record is not None else 0, self._com, rec,
             float(max_speed_m_s),
         )  # fmt: skip
