@@ -76,9 +76,6 @@ def _reference_derivative(
         moment = moment + model.rate_loads[3:6] @ command_vel
     drag, drag_moment = model.body_drag(r, w)
     force, moment = force + drag, moment + drag_moment
-    # Gravity at the command's CoM shift (the command held: no reaction term).
-    shift = model.coupling[0:3] @ (np.asarray(command) - model.trim_command)
-    moment = moment + np.cross(shift, rot.T @ [0.0, 0.0, -model.mass_kg * model.gravity_m_s2])
     if command_acc is not None:  # the reaction to the wings' mean motion
         moment = moment - model.coupling[3:6] @ command_acc
     ds = np.empty(13)
@@ -129,8 +126,8 @@ def test_fleet_integrates_the_models_equations(bound):
 
 def test_a_command_change_moves_the_wings_mass():
     """A command step through the filter: the fleet against the NumPy equations with the
-    filter's exact trajectory, its CoM shift, the wings' reaction and the loads' rate
-    terms included; without the reaction term the attitude would differ by far more than
+    filter's exact trajectory, the wings' reaction and the loads' rate terms included;
+    without the reaction term the attitude would differ by far more than
     the tolerance."""
     model = _model(seed=2)
     tau = model.command_time_constant_s
@@ -186,14 +183,20 @@ def test_inputs_beyond_the_fit_are_held_at_its_edge():
 
 
 def test_fleet_state_is_the_fuselage_state():
-    """set_state takes the fuselage's state and fuselage() returns it: the CoM offset is
-    handled both ways (a rotating body: the origin's velocity differs from the CoM's)."""
+    """set_state takes the fuselage's state and fuselage() returns it: the CoM offset,
+    where the command puts it, is handled both ways (a rotating body: the origin's
+    velocity differs from the CoM's)."""
     model = _model()
     fleet = AveragedFleet(model, 2)
     q = np.array([math.cos(0.3), 0.0, math.sin(0.3), 0.0])
+    command = model.trim_command + 0.05
     fleet.set_state(
-        slice(None), [[1.0, 2.0, 3.0], [0.0, 0.0, 1.0]], q, [0.5, 0.0, 0.0], [1.0, 2.0, 3.0]
-    )
+        slice(None), [[1.0, 2.0, 3.0], [0.0, 0.0, 1.0]], q, [0.5, 0.0, 0.0], [1.0, 2.0, 3.0],
+        command=command,
+    )  # fmt: skip
+    at_trim = AveragedFleet(model, 1)
+    at_trim.set_state(0, [1.0, 2.0, 3.0], q, [0.5, 0.0, 0.0], [1.0, 2.0, 3.0])
+    assert not np.allclose(at_trim.states[0, 0:3], fleet.states[0, 0:3])  # the CoM moved
     p, qq, v, _ = fleet.fuselage()
     np.testing.assert_allclose(p, [[1.0, 2.0, 3.0], [0.0, 0.0, 1.0]], atol=1e-15)
     np.testing.assert_allclose(v, [[0.5, 0.0, 0.0]] * 2, atol=1e-15)

@@ -752,19 +752,12 @@ def _derivative(
         load[3] += d[1] * fz - d[2] * fy
         load[4] += d[2] * fx - d[0] * fz
         load[5] += d[0] * fy - d[1] * fx
-    # The command moves the wings' mean mass: gravity at the shifted CoM, about this one,
-    # and the reaction to the wings' mean motion (AveragedModel.coupling).
-    mg = mass * params[_G]
-    gb = (-mg * rot[2, 0], -mg * rot[2, 1], -mg * rot[2, 2])  # R^T (0, 0, -m g)
-    dc = np.zeros(3)
+    # The reaction to the wings' mean motion (AveragedModel.coupling). The state is the
+    # CoM's and the fitted moments are about the CoM where the command puts it, so its
+    # shift changes only where the fuselage is (_fuselage_rows), not the moments.
     for k in range(cmd.size):
-        dk = cmd[k] - trim[k]
         for j in range(3):
-            dc[j] += coupling[j, k] * dk
             load[3 + j] -= coupling[3 + j, k] * cmd_acc[k]
-    load[3] += dc[1] * gb[2] - dc[2] * gb[1]
-    load[4] += dc[2] * gb[0] - dc[0] * gb[2]
-    load[5] += dc[0] * gb[1] - dc[1] * gb[0]
     for i in range(3):
         ds[i] = s[7 + i]
         acc = 0.0
@@ -877,18 +870,28 @@ def _fleet_step(
 
 
 @njit(cache=True, nogil=True)
-def _fuselage_rows(states, com, out):
-    """The fuselage (origin) states ``out`` (n, 13) of CoM states ``states`` (n, 13), the
-    CoM ``com`` [m] from the origin in the body frame: p - R c and v - R (w x c)."""
+def _fuselage_rows(states, com, coupling, cmd_x, cmd_v, trim, out):
+    """The fuselage (origin) states ``out`` (n, 13) of CoM states ``states`` (n, 13): the
+    CoM sits at ``c = com + J (u - trim)`` [m] from the origin in the body frame (``J``
+    the first three rows of ``coupling``, ``u`` the filtered command ``cmd_x``), so the
+    origin is at p - R c and moves at v - R (w x c + J du/dt)."""
     rot = np.empty((3, 3))
+    c = np.empty(3)
+    cd = np.empty(3)
     for i in range(states.shape[0]):
         s = states[i]
         _quat_to_mat(s[3:7], rot)
-        wc0 = s[11] * com[2] - s[12] * com[1]
-        wc1 = s[12] * com[0] - s[10] * com[2]
-        wc2 = s[10] * com[1] - s[11] * com[0]
         for a in range(3):
-            out[i, a] = s[a] - (rot[a, 0] * com[0] + rot[a, 1] * com[1] + rot[a, 2] * com[2])
+            c[a] = com[a]
+            cd[a] = 0.0
+            for k in range(cmd_x.shape[1]):
+                c[a] += coupling[a, k] * (cmd_x[i, k] - trim[k])
+                cd[a] += coupling[a, k] * cmd_v[i, k]
+        wc0 = s[11] * c[2] - s[12] * c[1] + cd[0]
+        wc1 = s[12] * c[0] - s[10] * c[2] + cd[1]
+        wc2 = s[10] * c[1] - s[11] * c[0] + cd[2]
+        for a in range(3):
+            out[i, a] = s[a] - (rot[a, 0] * c[0] + rot[a, 1] * c[1] + rot[a, 2] * c[2])
             out[i, 7 + a] = s[7 + a] - (rot[a, 0] * wc0 + rot[a, 1] * wc1 + rot[a, 2] * wc2)
         out[i, 3:7] = s[3:7]
         out[i, 10:13] = s[10:13]
@@ -935,7 +938,7 @@ def _fleet_run(
     point, turb = np.empty((1, 3)), np.empty((1, 3))
     for k in range(steps):
         if record_every > 0 and k % record_every == 0:
-            _fuselage_rows(states, com, rec[k // record_every])
+            _fuselage_rows(states, com, coupling, cmd_x, cmd_v, trim, rec[k // record_every])
         if series.shape[0] > 0:
             for i in range(states.shape[0]):
                 point[0] = states[i, 0:3]
@@ -1013,15 +1016,17 @@ class AveragedFleet:
         q = np.atleast_2d(np.asarray(quaternion_wxyz, float))
         q = q / np.linalg.norm(q, axis=1, keepdims=True)
         rot = _rotations(q)
-        c = self.model.com_offset_m
+        cmd = self.model.trim_command if command is None else np.asarray(command, float)
+        # The CoM where the command puts it (as _fuselage_rows), the command settled.
+        c = self.model.com_offset_m + (cmd - self.model.trim_command) @ self.model.coupling[0:3].T
+        c = np.broadcast_to(c, (len(q), 3)) if c.ndim == 1 else c
         w = np.atleast_2d(np.asarray(angular_velocity_rad_s, float))
         s = np.empty((max(len(q), len(w), np.atleast_2d(position_m).shape[0]), 13))
-        s[:, 0:3] = np.asarray(position_m, float) + rot @ c
+        s[:, 0:3] = np.asarray(position_m, float) + np.einsum("nij,nj->ni", rot, c)
         s[:, 3:7] = q
         s[:, 7:10] = np.asarray(velocity_m_s, float) + np.einsum("nij,nj->ni", rot, np.cross(w, c))
         s[:, 10:13] = w
         self.states[index] = s
-        cmd = self.model.trim_command if command is None else np.asarray(command, float)
         self.cmd_x[index] = cmd
         self.cmd_target[index] = cmd
         self.cmd_v[index] = 0.0
@@ -1098,7 +1103,10 @@ class AveragedFleet:
         """Fuselage positions [m], wxyz quaternions, origin velocities [m/s] (world) and
         body rates [rad/s], each (n, .)."""
         out = np.empty((self.n, 13))
-        _fuselage_rows(self.states, self._com, out)
+        _fuselage_rows(
+            self.states, self._com, self._coupling, self.cmd_x, self.cmd_v,
+            self.model.trim_command, out,
+        )  # fmt: skip
         return out[:, 0:3], out[:, 3:7], out[:, 7:10], out[:, 10:13]
 
 
