@@ -162,6 +162,50 @@ def test_reward_and_termination_semantics():
     assert info["position_error_m"] < 0.05
 
 
+def test_dt_reward_terms_and_success():
+    """``env.dt`` is the policy period; ``info["reward_terms"]`` sums to the reward (the
+    crash included); ``info["is_success"]`` comes at the episode's end: False for a fall,
+    True at the time limit."""
+    _quiet()
+    env = gym.make("fwavsim/Hover-v0", duration_s=1.0, wind_speed_m_s=(0.0, 0.0))
+    assert env.unwrapped.dt == pytest.approx(0.02)
+    for baseline, success in (("none", False), ("pid-gs", True)):
+        env = gym.make(
+            "fwavsim/Hover-v0", duration_s=1.0, wind_speed_m_s=(0.0, 0.0), baseline=baseline
+        )
+        env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        for _ in range(100):
+            _, reward, terminated, truncated, info = env.step(
+                rng.uniform(-0.3, 0.3, 4).astype(np.float32)
+            )
+            terms = info["reward_terms"]
+            assert sum(terms.values()) == pytest.approx(reward, abs=1e-12)
+            assert terms["action"] < 0.0 and terms["alive"] > 0.0
+            if terminated or truncated:
+                break
+            assert "is_success" not in info
+        assert info["is_success"] is success and (terms["crash"] < 0.0) is not success
+
+
+def test_the_learning_curve_has_return_and_length_panels(tmp_path):
+    """curve.png: the return and the episode length against env-steps, titled with the
+    env id."""
+    import matplotlib.image
+
+    from fwavsim.studies.control.rl import CURVE_COLUMNS, draw_curve
+
+    curve = tmp_path / "curve.csv"
+    rows = [",".join(CURVE_COLUMNS), "1024,1.0,10,-9.5,30.0", "2048,2.0,20,-8.0,60.0"]
+    curve.write_text("\n".join(rows) + "\n")
+    draw_curve(curve, tmp_path / "curve.png", "fwavsim/Hover-v0")
+    image = matplotlib.image.imread(tmp_path / "curve.png")
+    assert image.shape[:2] == (500, 600)  # 6 x 5 in at 100 dpi
+    # Each half holds a curve in matplotlib's first colour (31, 119, 180).
+    blue = np.all(np.abs(image[..., :3] - np.array([31, 119, 180]) / 255) < 0.05, axis=-1)
+    assert blue[:250].sum() > 50 and blue[250:].sum() > 50
+
+
 def test_ppo_cli_writes_model_curve_and_resumes(tmp_path, monkeypatch):
     """A short seeded run through the CLI: the checkpoint, the numpy policy (equal to
     the torch policy's deterministic action), the curve and train.json; --resume goes on

@@ -150,6 +150,11 @@ class FlightEnv(gym.Env):
         self._rec_t = np.zeros(iface.ticks_per_action, dtype=np.int64)
         self._rec_rows = np.zeros((iface.ticks_per_action, len(STATE_COLUMNS)))
 
+    @property
+    def dt(self) -> float:
+        """The length of one env step, 1 / control_rate_hz [s]."""
+        return 1.0 / self.config.control_rate_hz
+
     def _build(self, seed: int, wind: dict):
         cfg = episode_from_dict({**self._episode, "seed": seed, "wind": wind})
         return cfg, build_episode(cfg, 0, self._trim_cache)
@@ -307,17 +312,31 @@ class FlightEnv(gym.Env):
         velocity, _ = iface.mean_motion()
         dt = 1.0 / cfg.control_rate_hz
         speed_error = float(np.linalg.norm(ref.velocity - velocity))
-        reward = dt * (
-            w.alive
-            - w.position * min(error, cfg.max_position_error_m)
-            - w.velocity * (min(speed_error, 10.0) if math.isfinite(speed_error) else 10.0)
-            - w.action * float(iface.action @ iface.action)
-            - w.action_rate * float(np.sum((iface.action - iface.previous_action) ** 2))
+        position = w.position * min(error, cfg.max_position_error_m)
+        velocity_term = w.velocity * (
+            min(speed_error, 10.0) if math.isfinite(speed_error) else 10.0
         )
+        action = w.action * float(iface.action @ iface.action)
+        action_rate = w.action_rate * float(np.sum((iface.action - iface.previous_action) ** 2))
+        reward = dt * (w.alive - position - velocity_term - action - action_rate)
         if terminated:
             reward -= w.crash
         truncated = not terminated and self._steps >= self.max_steps
-        info = {"position_error_m": error, "t_s": sim.time_s}
+        info = {
+            "position_error_m": error,
+            "t_s": sim.time_s,
+            # The reward's parts (they sum to it, to rounding), for logging and shaping.
+            "reward_terms": {
+                "alive": dt * w.alive,
+                "position": -dt * position,
+                "velocity": -dt * velocity_term,
+                "action": -dt * action,
+                "action_rate": -dt * action_rate,
+                "crash": -w.crash if terminated else 0.0,
+            },
+        }
+        if terminated or truncated:
+            info["is_success"] = truncated  # flew to the time limit (SB3's success key)
         if terminated:
             info["termination"] = stop[0]
         return obs, float(reward), terminated, truncated, info

@@ -98,8 +98,9 @@ def export_policy(model, vecnormalize, meta: dict) -> MlpPolicy:
     )
 
 
-def draw_curve(curve_csv: Path, png: Path) -> None:
-    """The learning curve PNG: mean episode return against env-steps."""
+def draw_curve(curve_csv: Path, png: Path, title: str = "") -> None:
+    """The learning curve PNG: mean episode return and mean episode length [env-steps]
+    against env-steps, titled ``title`` (the env id)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -107,12 +108,18 @@ def draw_curve(curve_csv: Path, png: Path) -> None:
 
     with open(curve_csv) as f:
         rows = [r for r in csv.DictReader(f) if r["return_mean"] not in ("", "nan")]
-    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    fig, (ax, ax_len) = plt.subplots(2, 1, figsize=(6, 5), dpi=100, sharex=True)
     if rows:
-        ax.plot([int(r["env_steps"]) for r in rows], [float(r["return_mean"]) for r in rows])
-    ax.set_xlabel("env-steps")
+        steps = [int(r["env_steps"]) for r in rows]
+        ax.plot(steps, [float(r["return_mean"]) for r in rows])
+        ax_len.plot(steps, [float(r["length_mean"]) for r in rows])
     ax.set_ylabel("mean episode return (last 100)")
-    ax.grid(alpha=0.3)
+    ax_len.set_ylabel("mean episode length")
+    ax_len.set_xlabel("env-steps")
+    for a in (ax, ax_len):
+        a.grid(alpha=0.3)
+    if title:
+        ax.set_title(title)
     fig.tight_layout()
     write_file(png, lambda p: fig.savefig(p, format="png", metadata=PNG_METADATA))
     plt.close(fig)
@@ -212,7 +219,7 @@ def train_ppo(
         write_file(norm_path, lambda p: vec.save(str(p)))
         export_policy(model, vec, info).save(out / "policy.npz")  # atomic itself
         write_file(state_path, lambda p: Path(p).write_text(json.dumps(info, indent=2) + "\n"))
-        draw_curve(curve_csv, out / "curve.png")
+        draw_curve(curve_csv, out / "curve.png", env_id)
         return info
 
     class Curve(BaseCallback):
