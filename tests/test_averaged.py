@@ -182,6 +182,31 @@ def test_inputs_beyond_the_fit_are_held_at_its_edge():
     assert not np.allclose(inside[0], edge[0])
 
 
+def test_the_simulator_samples_a_fractal_wind_in_part_steps_too():
+    """AveragedSimulator in a fractal field: 40 ticks one at a time (part RK4 steps, the
+    wind sampled at each) end where 40 ticks in one call (two whole RK4 steps) do, and
+    far from still air."""
+    from fwavsim.sim.averaged_sim import AveragedSimulator
+    from fwavsim.vehicle.builder import build_vehicle
+    from fwavsim.wind.fractal import FractalNoiseWind
+
+    model = _model()
+    built = build_vehicle(load_vehicle("fwavsim-default"), dt_s=1e-4)
+
+    def final(wind, chunk):
+        sim = AveragedSimulator(model, built, wind)
+        sim.reset()
+        for _ in range(40 // chunk):
+            sim.advance(chunk)
+        return sim.base_state().velocity_m_s
+
+    def field():
+        return FractalNoiseWind(np.random.default_rng(0), mean_m_s=(4.0, 0.0, 0.0), sigma_m_s=0.0)
+
+    whole, parts, still = final(field(), 40), final(field(), 1), final(None, 40)
+    assert np.linalg.norm(parts - whole) < 1e-3 * np.linalg.norm(whole - still)
+
+
 def test_fleet_state_is_the_fuselage_state():
     """set_state takes the fuselage's state and fuselage() returns it: the CoM offset,
     where the command puts it, is handled both ways (a rotating body: the origin's

@@ -268,14 +268,13 @@ class AveragedSimulator:
             k = min(k, n_steps - done)
             fleet.dt_s = k * self.dt
             fleet.time_s = self.time_s
-            wind = (
-                self.wind.sample(fleet.states[:, 0:3], self.time_s)
-                if self._callable_wind
-                else self._held_wind
-            )
+            if self._callable_wind:
+                wind = (self.wind.sample(fleet.states[:, 0:3], self.time_s), None)
+            else:
+                wind = self._wind_args(1, k * self.dt)
             buf = np.empty((1, 1, 13))
             fleet.run(
-                1, wind, record_every=1 if due else 0, record=buf, max_speed_m_s=MAX_SPEED_M_S
+                1, *wind, record_every=1 if due else 0, record=buf, max_speed_m_s=MAX_SPEED_M_S
             )
             fleet.dt_s = tps * self.dt
             if due:
