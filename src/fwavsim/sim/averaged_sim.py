@@ -24,7 +24,7 @@ from fwavsim.sim.simulator import VehicleState, split_compiled_wind
 from fwavsim.sim.trim import trim, trim_sweep
 from fwavsim.vehicle.builder import VehicleModel
 from fwavsim.vehicle.kinematics import WingbeatCommand
-from fwavsim.wind.base import WindField
+from fwavsim.wind.base import WindField, uniform_series
 
 SWEEP_SPEEDS_M_S = tuple(0.5 * k for k in range(15))  # 0 to 7 m/s
 MAX_SPEED_M_S = 100.0  # beyond this (or a non-finite state) the averaged state diverged
@@ -208,11 +208,7 @@ class AveragedSimulator:
         if field is None:
             return None, self._fractal
         times = self.time_s + h * np.arange(steps)
-        sample_times = getattr(field, "sample_times", None)
-        if sample_times is not None:
-            return np.asarray(sample_times(times), float).reshape(steps, 3), self._fractal
-        point = np.zeros((1, 3))
-        return np.array([field.sample(point, t)[0] for t in times]), self._fractal
+        return uniform_series(field, times), self._fractal
 
     def advance(
         self,

@@ -42,7 +42,7 @@ from fwavsim.vehicle.kinematics import (
     WingbeatCommand,
     wing_references,
 )
-from fwavsim.wind.base import ConstantWind, WindField, turbulence_sigma
+from fwavsim.wind.base import ConstantWind, WindField, turbulence_sigma, uniform_series
 from fwavsim.wind.fractal import FractalNoiseWind
 from fwavsim.wind.gust import SumWind
 
@@ -625,14 +625,7 @@ class Simulator:
         have = self._series[self.tick - self._series_tick :]
         if len(have) < n_steps:
             times = (self.tick + len(have) + np.arange(n_steps - len(have))) * self.dt
-            field = self._series_field
-            sample_times = getattr(field, "sample_times", None)
-            if sample_times is not None:
-                new = sample_times(times)
-            else:
-                point = self._body_point
-                new = np.array([field.sample(point, t)[0] for t in times]).reshape(-1, 3)
-            have = np.vstack([have, new])
+            have = np.vstack([have, uniform_series(self._series_field, times)])
         self._series, self._series_tick = have, self.tick
         return np.ascontiguousarray(have[:n_steps])
 

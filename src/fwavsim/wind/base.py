@@ -51,6 +51,17 @@ def mean_wind(field) -> np.ndarray:
     return np.zeros(3)
 
 
+def uniform_series(field, times: np.ndarray) -> np.ndarray:
+    """Wind [m/s] (n, 3) of the spatially uniform ``field`` at ``times`` [s]: its
+    ``sample_times`` where it has one, else one ``sample`` per time (at the origin: a
+    uniform field is the same everywhere)."""
+    sample_times = getattr(field, "sample_times", None)
+    if sample_times is not None:
+        return np.asarray(sample_times(times), dtype=float).reshape(-1, 3)
+    point = np.zeros((1, 3))
+    return np.array([field.sample(point, t)[0] for t in times], dtype=float).reshape(-1, 3)
+
+
 class ConstantWind:
     """The same wind velocity [m/s] everywhere and always (zero by default: still air)."""
 
