@@ -26,7 +26,7 @@ import numpy as np
 
 from fwavsim.config.schema import COMMAND_CHANNELS, FlightEnvConfig, VehicleConfig
 from fwavsim.control.base import ReferenceSample
-from fwavsim.vehicle.kinematics import WingbeatCommand
+from fwavsim.vehicle.kinematics import WingbeatCommand, clip_command
 
 # Observation scales: each group is divided by its scale, so that ordinary flight gives
 # values of order one (docs/rl.md lists them with their units).
@@ -51,27 +51,6 @@ def command_ranges(vehicle: VehicleConfig) -> np.ndarray:
     pitch = math.radians(joints.pitch_limit_deg)
     band = max(wb.max_frequency_hz - wb.min_frequency_hz, 1e-9)
     return np.array([band, stroke, stroke, stroke, 0.4, 0.4, pitch, pitch])
-
-
-def clip_command(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
-    """Command vector ``c`` (``CMD_*`` order) within the vehicle's limits: the frequency
-    band; |bias| <= half the stroke limit (1 deg margin), |differential| <= half of it, the
-    amplitude in [0.05 rad, what the bias and differential leave]; split cycle 0.3-0.7,
-    its differential +-0.2; pitch bias +-half the pitch limit, its differential +-a
-    quarter."""
-    wb = vehicle.wingbeat
-    limit = math.radians(vehicle.joints.stroke_limit_deg - 1.0)
-    pitch = math.radians(vehicle.joints.pitch_limit_deg)
-    out = c.copy()
-    out[0] = min(max(out[0], wb.min_frequency_hz), wb.max_frequency_hz)
-    out[3] = min(max(out[3], -0.5 * limit), 0.5 * limit)
-    out[2] = min(max(out[2], -0.5 * limit), 0.5 * limit)
-    out[1] = min(max(out[1], 0.05), max(0.05, limit - abs(out[3]) - abs(out[2]) / 2))
-    out[4] = min(max(out[4], 0.3), 0.7)
-    out[5] = min(max(out[5], -0.2), 0.2)
-    out[6] = min(max(out[6], -0.5 * pitch), 0.5 * pitch)
-    out[7] = min(max(out[7], -0.25 * pitch), 0.25 * pitch)
-    return out
 
 
 def group_sizes(config: FlightEnvConfig) -> dict[str, int]:

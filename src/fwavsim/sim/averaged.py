@@ -55,7 +55,7 @@ from fwavsim.sim.records import STATE_COLUMNS
 from fwavsim.sim.simulator import Simulator
 from fwavsim.sim.trim import ForwardTrimResult, TetheredRig
 from fwavsim.vehicle.builder import build_vehicle
-from fwavsim.vehicle.kinematics import CMD_SIZE, WingbeatCommand, filter_commands
+from fwavsim.vehicle.kinematics import CMD_SIZE, WingbeatCommand, clip_command, filter_commands
 from fwavsim.wind.fractal import FractalNoiseWind
 from fwavsim.wind.noise import fractal_noise
 
@@ -622,21 +622,11 @@ def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
 
 
 def _clip(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
-    """A sampled command within the limits the controllers keep (as ``clip_command``)."""
-    wb = vehicle.wingbeat
-    limit = math.radians(vehicle.joints.stroke_limit_deg - 1.0)
-    pitch = math.radians(vehicle.joints.pitch_limit_deg)
-    out = c.copy()
-    out[0] = min(max(out[0], wb.min_frequency_hz), wb.max_frequency_hz)
-    out[3] = min(max(out[3], -0.5 * limit), 0.5 * limit)
-    out[2] = min(max(out[2], -0.5 * limit), 0.5 * limit)
-    out[1] = min(max(out[1], 0.05), max(0.05, limit - abs(out[3]) - abs(out[2]) / 2))
-    out[4] = min(max(out[4], 0.3), 0.7)
-    out[5] = min(max(out[5], -0.2), 0.2)
+    """A sampled command within the limits the controllers keep (:func:`clip_command`),
+    with no pitch bias on a passive pitch joint (it has no servo to take one)."""
+    out = clip_command(c, vehicle)
     if vehicle.joints.pitch == "passive":
         out[6] = out[7] = 0.0
-    out[6] = min(max(out[6], -0.5 * pitch), 0.5 * pitch)
-    out[7] = min(max(out[7], -0.25 * pitch), 0.25 * pitch)
     return out
 
 

@@ -33,9 +33,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
+
+if TYPE_CHECKING:
+    from fwavsim.config.schema import VehicleConfig
 
 # Command vector layout (see WingbeatCommand).
 CMD_FREQUENCY = 0
@@ -118,6 +122,27 @@ def filter_commands(x, v, target, dt, tau):
         k = v0 + w * e0
         x[i] = target[i] + (e0 + k * dt) * decay
         v[i] = (v0 - w * k * dt) * decay
+
+
+def clip_command(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
+    """Command vector ``c`` (``CMD_*`` order) within the vehicle's limits: the frequency
+    band; |bias| <= half the stroke limit (1 deg margin), |differential| <= half of it, the
+    amplitude in [0.05 rad, what the bias and differential leave]; split cycle 0.3-0.7,
+    its differential +-0.2; pitch bias +-half the pitch limit, its differential +-a
+    quarter."""
+    wb = vehicle.wingbeat
+    limit = math.radians(vehicle.joints.stroke_limit_deg - 1.0)
+    pitch = math.radians(vehicle.joints.pitch_limit_deg)
+    out = c.copy()
+    out[0] = min(max(out[0], wb.min_frequency_hz), wb.max_frequency_hz)
+    out[3] = min(max(out[3], -0.5 * limit), 0.5 * limit)
+    out[2] = min(max(out[2], -0.5 * limit), 0.5 * limit)
+    out[1] = min(max(out[1], 0.05), max(0.05, limit - abs(out[3]) - abs(out[2]) / 2))
+    out[4] = min(max(out[4], 0.3), 0.7)
+    out[5] = min(max(out[5], -0.2), 0.2)
+    out[6] = min(max(out[6], -0.5 * pitch), 0.5 * pitch)
+    out[7] = min(max(out[7], -0.25 * pitch), 0.25 * pitch)
+    return out
 
 
 SPLIT_MIN, SPLIT_MAX = 0.3, 0.7
