@@ -681,13 +681,7 @@ def _derivative(
     inertia,
     inv_inertia,
     gain,
-    params,
-    factors,
-    coef,
-    scales,
-    trim,
-    coupling,
-    rate_loads,
+    model,
     zz,
     feat,
     rot,
@@ -695,7 +689,9 @@ def _derivative(
 ):
     """The state derivative ``ds`` (13) of one vehicle's CoM state ``s`` (position, wxyz
     quaternion, velocity, body rates) under command ``cmd`` (its first and second
-    derivatives ``cmd_vel``, ``cmd_acc``) in ``wind`` [m/s]."""
+    derivatives ``cmd_vel``, ``cmd_acc``) in ``wind`` [m/s]; ``model`` the fleet's
+    constant arrays (``AveragedFleet._kernel_model``)."""
+    params, factors, coef, scales, trim, coupling, rate_loads, _ = model
     q = s[3:7]
     _quat_to_mat(q, rot)
     w = s[10:13]
@@ -788,18 +784,13 @@ def _fleet_step(
     inertias,
     inv_inertias,
     gains,
-    params,
-    factors,
-    coef,
-    scales,
-    trim,
-    coupling,
-    rate_loads,
+    model,
     h,
 ):
     """One RK4 step of ``h`` [s] for every vehicle; the commands follow their filter
     exactly (its value and second derivative at each stage's time), the wind is held
     over the step."""
+    params, factors = model[0], model[1]
     n_feat = factors.shape[0]
     zz = np.empty(1 + 6 + cmd_x.shape[1])
     feat = np.empty(n_feat)
@@ -831,13 +822,7 @@ def _fleet_step(
             inertias[i],
             inv_inertias[i],
             gains[i],
-            params,
-            factors,
-            coef,
-            scales,
-            trim,
-            coupling,
-            rate_loads,
+            model,
             zz,
             feat,
             rot,
@@ -902,17 +887,10 @@ def _fleet_run(
     inertias,
     inv_inertias,
     gains,
-    params,
-    factors,
-    coef,
-    scales,
-    trim,
-    coupling,
-    rate_loads,
+    model,
     h,
     steps,
     record_every,
-    com,
     rec,
     max_speed,
 ):
@@ -923,6 +901,7 @@ def _fleet_run(
     gain, mean x, y, z and curl flag) at each CoM plus the uniform ``series[k]``. Stops
     after a step that leaves a state non-finite or faster than ``max_speed`` [m/s];
     returns the steps run."""
+    trim, coupling, com = model[4], model[5], model[7]
     perm, grad, inv_scales, amplitudes, drift, offsets = fractal
     gain, curl = fractal_params[0], fractal_params[4] > 0.5
     point, turb = np.empty((1, 3)), np.empty((1, 3))
@@ -940,7 +919,7 @@ def _fleet_run(
                     wind[i, a] = fractal_params[1 + a] + gain * turb[0, a] + series[k, a]
         _fleet_step(
             states, cmd_x, cmd_v, cmd_target, wind, masses, inertias, inv_inertias, gains,
-            params, factors, coef, scales, trim, coupling, rate_loads, h,
+            model, h,
         )  # fmt: skip
         for i in range(states.shape[0]):
             s = states[i]
@@ -982,21 +961,28 @@ class AveragedFleet:
         self.inertias = np.tile(model.inertia_kg_m2, (n, 1, 1))
         self.gains = np.ones((n, 6))
         self._inv_of: np.ndarray | None = None
-        self._com = np.asarray(model.com_offset_m, float)
-        self._coupling = np.ascontiguousarray(model.coupling, dtype=float)
-        self._rate_loads = np.ascontiguousarray(model.rate_loads, dtype=float)
         self.time_s = 0.0
         p = np.zeros(_N_PARAMS)
         p[_G], p[_RHO] = model.gravity_m_s2, model.air_density_kg_m3
         p[_AREA], p[_CD] = model.frontal_area_m2, model.body_drag_coefficient
         p[_DRAG_ON], p[_TAU] = float(model.body_drag_on), model.command_time_constant_s
         p[_DRAG_OFFSET : _DRAG_OFFSET + 3] = model.drag_offset_m
-        self._params = p
-        self._factors = factor_table(model.exponents)
-        self._coef = np.ascontiguousarray(model.coefficients * model.load_scales)
-        self._inputs = np.zeros((3, len(model.input_scales)))
-        self._inputs[0] = model.input_scales
-        self._inputs[1:, :6] = model.input_bounds
+        inputs = np.zeros((3, len(model.input_scales)))
+        inputs[0] = model.input_scales
+        inputs[1:, :6] = model.input_bounds
+        # The model's constant arrays in the kernels' order (one tuple through them all):
+        # params, factors, coefficients, input scales and bounds, trim, coupling, rate
+        # loads, CoM.
+        self._kernel_model = (
+            p,
+            factor_table(model.exponents),
+            np.ascontiguousarray(model.coefficients * model.load_scales),
+            inputs,
+            np.ascontiguousarray(model.trim_command, dtype=float),
+            np.ascontiguousarray(model.coupling, dtype=float),
+            np.ascontiguousarray(model.rate_loads, dtype=float),
+            np.asarray(model.com_offset_m, float),
+        )
 
     def set_state(
         self, index, position_m, quaternion_wxyz, velocity_m_s, angular_velocity_rad_s, command=None
@@ -1069,11 +1055,8 @@ class AveragedFleet:
         done = _fleet_run(
             self.states, self.cmd_x, self.cmd_v, self.cmd_target, held,
             np.ascontiguousarray(series), float(self.time_s), frac, frac_params, self.masses,
-            self.inertias, self._inverse_inertias(), self.gains, self._params, self._factors,
-            self._coef, self._inputs, self.model.trim_command, self._coupling, self._rate_loads,
-            float(self.dt_s),
-            int(steps),
-            int(record_every) if record is not None else 0, self._com, rec,
+            self.inertias, self._inverse_inertias(), self.gains, self._kernel_model,
+            float(self.dt_s), int(steps), int(record_every) if record is not None else 0, rec,
             float(max_speed_m_s),
         )  # fmt: skip
         self.time_s += done * self.dt_s
@@ -1093,10 +1076,8 @@ class AveragedFleet:
         """Fuselage positions [m], wxyz quaternions, origin velocities [m/s] (world) and
         body rates [rad/s], each (n, .)."""
         out = np.empty((self.n, 13))
-        _fuselage_rows(
-            self.states, self._com, self._coupling, self.cmd_x, self.cmd_v,
-            self.model.trim_command, out,
-        )  # fmt: skip
+        m = self._kernel_model
+        _fuselage_rows(self.states, m[7], m[5], self.cmd_x, self.cmd_v, m[4], out)
         return out[:, 0:3], out[:, 3:7], out[:, 7:10], out[:, 10:13]
 
 
