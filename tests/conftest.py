@@ -67,3 +67,24 @@ def cli_in_process(*args: str) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(
         ["fwavsim", *args], result.exit_code, result.stdout, result.stderr
     )
+
+
+def seeded_rollout(seed: int, steps: int, **env_kwargs):
+    """``fwavsim/Hover-v0`` (``env_kwargs``) reset with ``seed`` and stepped ``steps``
+    times (or to its end) with actions uniform in +-0.2 from a fixed generator: the
+    observations (steps + 1, n) and the reset's info."""
+    import gymnasium as gym
+    import numpy as np
+
+    import fwavsim.envs  # noqa: F401  (registers the ids)
+
+    env = gym.make("fwavsim/Hover-v0", **env_kwargs)
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng(0)
+    seq = [obs]
+    for _ in range(steps):
+        obs, _, terminated, truncated, _ = env.step(rng.uniform(-0.2, 0.2, 4).astype(np.float32))
+        seq.append(obs)
+        if terminated or truncated:
+            break
+    return np.array(seq), info

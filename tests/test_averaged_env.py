@@ -15,6 +15,8 @@ from gymnasium.utils.env_checker import check_env
 import fwavsim.envs  # noqa: F401  (registers the ids)
 from fwavsim.config.loader import ConfigError
 
+from .conftest import seeded_rollout
+
 SAMPLES = 400  # free-rig samples of the test fit (the default is 1600)
 AVERAGED = {"fidelity": "averaged", "averaged_samples": SAMPLES}
 
@@ -49,18 +51,7 @@ def test_the_same_seed_gives_the_same_episode():
     kwargs = {"duration_s": 2.0, "wind_speed_m_s": (1.0, 3.0), "randomize": randomize}
 
     def run(seed):
-        env = gym.make("fwavsim/Hover-v0", **kwargs, **AVERAGED)
-        obs, info = env.reset(seed=seed)
-        rng = np.random.default_rng(0)
-        seq = [obs]
-        for _ in range(30):
-            obs, _, terminated, truncated, _ = env.step(
-                rng.uniform(-0.2, 0.2, 4).astype(np.float32)
-            )
-            seq.append(obs)
-            if terminated or truncated:
-                break
-        return np.array(seq), info
+        return seeded_rollout(seed, 30, **kwargs, **AVERAGED)
 
     a, info_a = run(3)
     b, info_b = run(3)

@@ -17,6 +17,8 @@ from fwavsim.envs.vector import make_vector, sb3_vec_env
 from fwavsim.pipeline import build_episode
 from fwavsim.sim.episode import run_episode
 
+from .conftest import seeded_rollout
+
 SHORT = {"duration_s": 1.0, "wind_speed_m_s": (1.0, 3.0)}
 RANDOMIZED = {
     "mass_fraction": 0.1,
@@ -51,18 +53,7 @@ def test_the_same_seed_gives_identical_observations():
     kwargs = {**SHORT, "randomize": RANDOMIZED, "duration_s": 2.0}
 
     def run(seed):
-        env = gym.make("fwavsim/Hover-v0", **kwargs)
-        obs, info = env.reset(seed=seed)
-        rng = np.random.default_rng(0)
-        seq = [obs]
-        for _ in range(40):
-            obs, _, terminated, truncated, _ = env.step(
-                rng.uniform(-0.2, 0.2, 4).astype(np.float32)
-            )
-            seq.append(obs)
-            if terminated or truncated:
-                break
-        return np.array(seq), info
+        return seeded_rollout(seed, 40, **kwargs)
 
     a, info_a = run(11)
     b, info_b = run(11)
