@@ -292,3 +292,22 @@ def test_free_rig_loads_do_not_depend_on_the_tether(free_rig):
     assert abs(m3[1] - m4[1]) < 1e-3 * weight * vehicle.wing.length_m
     assert np.linalg.norm(r4) < 0.05 and np.linalg.norm(w4) < 0.1  # held where it was put
     assert 0.85 < f4[2] / weight < 0.97
+
+
+def test_the_accuracy_report_refuses_a_bad_vehicle_in_one_line():
+    """``python -m fwavsim.sim.averaged_check`` with an unknown vehicle or a bad count:
+    one line, no traceback."""
+    import subprocess
+    import sys
+
+    for args, expected in (
+        (["nosuch"], "error: unknown vehicle preset 'nosuch'"),
+        (["fwavsim-default", "abc"], "usage: python -m fwavsim.sim.averaged_check"),
+    ):
+        run = subprocess.run(
+            [sys.executable, "-m", "fwavsim.sim.averaged_check", *args],
+            capture_output=True,
+            text=True,
+        )
+        assert run.returncode == 1 and run.stderr.startswith(expected)
+        assert len(run.stderr.strip().splitlines()) == 1 and "Traceback" not in run.stderr

@@ -288,8 +288,13 @@ def report_markdown(vehicle: VehicleConfig, cases: int = 40) -> str:
 if __name__ == "__main__":
     import sys
 
-    from fwavsim.config import load_vehicle
+    from fwavsim.config import ConfigError, load_vehicle
 
-    if len(sys.argv) not in (2, 3):
-        sys.exit("usage: python -m fwavsim.sim.averaged_check VEHICLE [CASES]")
-    print(report_markdown(load_vehicle(sys.argv[1]), int(sys.argv[2]) if len(sys.argv) > 2 else 40))
+    args = sys.argv[1:]
+    if len(args) not in (1, 2) or (len(args) == 2 and not args[1].isdigit()):
+        sys.exit("usage: python -m fwavsim.sim.averaged_check VEHICLE [CASES (a whole number)]")
+    try:
+        vehicle = load_vehicle(args[0])
+    except ConfigError as exc:
+        sys.exit(f"error: {exc}")
+    print(report_markdown(vehicle, int(args[1]) if len(args) == 2 else 40))
