@@ -19,10 +19,10 @@ from fwavsim.sim.averaged import (
     FitSettings,
     FreeRig,
     _least_squares,
-    _rotations,
     command_scales,
     feature_exponents,
     mass_properties,
+    rotations,
 )
 from fwavsim.sim.trim import TetheredRig, trim
 
@@ -67,7 +67,7 @@ def _reference_derivative(
     """The averaged model's equations in NumPy, from its documented loads: CoM state
     (position, wxyz quaternion, velocity, body rates) in still air, the command's first
     and second derivatives ``command_vel``, ``command_acc`` (None: held)."""
-    rot = _rotations(s[None, 3:7] / np.linalg.norm(s[3:7]))[0]
+    rot = rotations(s[None, 3:7] / np.linalg.norm(s[3:7]))[0]
     w = s[10:13]
     r = rot.T @ s[7:10]
     force, moment = model.loads(r, w, command)

@@ -42,10 +42,10 @@ over, the air velocity and rates are held at its edge (``AveragedModel.input_bou
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
-from itertools import combinations_with_replacement
 
 import numpy as np
 from numba import njit
@@ -95,12 +95,12 @@ def feature_exponents() -> np.ndarray:
         rows.add(tuple(e))
 
     for degree in range(5):
-        for combo in combinations_with_replacement(speed, degree):
+        for combo in itertools.combinations_with_replacement(speed, degree):
             add(*combo)
             if degree <= 2:
                 for c in cmds:
                     add(*combo, c)
-    for a, b in combinations_with_replacement(cmds, 2):
+    for a, b in itertools.combinations_with_replacement(cmds, 2):
         add(a, b)
         for s in speed:
             add(a, b, s)
@@ -484,7 +484,7 @@ def free_flight_sample(rows: np.ndarray, dt_s: float, props: MassProperties):
     frame of the mean attitude (the aerodynamic loads less the body drag)."""
     q = rows[:, 3:7] * np.sign(rows[:, 3:7] @ rows[0, 3:7])[:, None]
     q = q.mean(axis=0)
-    rot = _rotations((q / np.linalg.norm(q))[None])[0]
+    rot = rotations((q / np.linalg.norm(q))[None])[0]
     mean = rows[:-1].mean(axis=0)
     v_com = (rows[-1, _COM] - rows[0, _COM]) / (dt_s * (len(rows) - 1))
     drag = mean[_BODY_DRAG]
@@ -631,8 +631,11 @@ def _clip(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
 
 
 def factor_table(exponents: np.ndarray) -> np.ndarray:
-    """Each monomial as the indices of its (up to four) factors into ``[1, z_0, .., z_13]``
-    (0: the factor one), shape (n, 4): the compiled kernel's form of :func:`feature_exponents`.
+    """The monomials as a product chain, the compiled kernel's form of
+    :func:`feature_exponents`: rows (k, parent, i) in an order where each parent comes
+    first, meaning ``feature[k] = feature[parent] * [1, z_0, .., z_13][i]`` (the constant
+    is its own parent, times the one). One multiply a monomial instead of three: every
+    monomial of the set without one of its factors is in the set too (else ValueError).
     Kept per exponent table (an env builds a fleet at every reset)."""
     e = np.ascontiguousarray(exponents, dtype=np.int64)
     return _factor_table(e.tobytes(), e.shape).copy()
@@ -641,13 +644,20 @@ def factor_table(exponents: np.ndarray) -> np.ndarray:
 @functools.lru_cache(maxsize=16)
 def _factor_table(data: bytes, shape: tuple[int, int]) -> np.ndarray:
     exponents = np.frombuffer(data, dtype=np.int64).reshape(shape)
-    out = np.zeros((len(exponents), 4), dtype=np.int64)
-    for k, e in enumerate(exponents):
-        factors = [i + 1 for i in range(e.size) for _ in range(e[i])]
-        if len(factors) > 4:
-            raise ValueError(f"monomial {e.tolist()} has more than four factors")
-        out[k, : len(factors)] = factors
-    return out
+    index = {tuple(e): k for k, e in enumerate(exponents)}
+    rows = []
+    for k in sorted(range(len(exponents)), key=lambda k: int(exponents[k].sum())):
+        e = exponents[k].copy()
+        if not e.any():
+            rows.append((k, k, 0))
+            continue
+        i = int(np.flatnonzero(e)[-1])
+        e[i] -= 1
+        parent = index.get(tuple(e))
+        if parent is None:
+            raise ValueError(f"monomial {exponents[k].tolist()}: {e.tolist()} is not in the set")
+        rows.append((k, parent, i + 1))
+    return np.array(rows, dtype=np.int64)
 
 
 # Constants of the fleet kernel's parameter vector.
@@ -670,7 +680,9 @@ def _quat_to_mat(q, out):
     out[2, 2] = 1 - 2 * (x * x + y * y)
 
 
-@njit(cache=True, nogil=True)
+# Reassociation lets the compiler vectorise the loads' sums (the step 1.7x faster); NaNs and
+# infinities keep their meaning (no 'nnan'/'ninf'), so a diverged state still shows.
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
 def _derivative(
     s,
     cmd,
@@ -695,35 +707,34 @@ def _derivative(
     q = s[3:7]
     _quat_to_mat(q, rot)
     w = s[10:13]
-    rel = np.empty(3)
-    for i in range(3):
-        rel[i] = 0.0
-        for j in range(3):
-            rel[i] += rot[j, i] * (s[7 + j] - wind[j])  # R^T (v - wind)
+    # Scalars and the caller's scratch only: an array made here is a heap allocation at
+    # every stage of every step.
+    r0 = rot[0, 0] * (s[7] - wind[0]) + rot[1, 0] * (s[8] - wind[1]) + rot[2, 0] * (s[9] - wind[2])
+    r1 = rot[0, 1] * (s[7] - wind[0]) + rot[1, 1] * (s[8] - wind[1]) + rot[2, 1] * (s[9] - wind[2])
+    r2 = rot[0, 2] * (s[7] - wind[0]) + rot[1, 2] * (s[8] - wind[1]) + rot[2, 2] * (s[9] - wind[2])
     zz[0] = 1.0
+    zz[1], zz[2], zz[3] = r0 / scales[0, 0], r1 / scales[0, 1], r2 / scales[0, 2]
     for i in range(3):
-        zz[1 + i] = rel[i] / scales[0, i]
         zz[4 + i] = w[i] / scales[0, 3 + i]
     for k in range(cmd.size):
         zz[7 + k] = (cmd[k] - trim[k]) / scales[0, 6 + k]
     for i in range(6):  # air velocity and rates held inside the fitted envelope
         zz[1 + i] = min(max(zz[1 + i], scales[1, i]), scales[2, i])
-    for k in range(factors.shape[0]):
-        feat[k] = zz[factors[k, 0]] * zz[factors[k, 1]] * zz[factors[k, 2]] * zz[factors[k, 3]]
-    load = np.zeros(6)
-    for k in range(factors.shape[0]):
-        f = feat[k]
-        for j in range(6):
-            load[j] += f * coef[k, j]
-    for j in range(6):
+    for r in range(factors.shape[0]):  # the product chain (factor_table); feat[const] is 1
+        feat[factors[r, 0]] = feat[factors[r, 1]] * zz[factors[r, 2]]
+    load = ds  # ds[0:6] holds the loads until the derivative is written (below)
+    for j in range(6):  # coef (6, n): each sum runs along contiguous memory
+        acc = 0.0
+        for k in range(feat.size):
+            acc += feat[k] * coef[j, k]
         for k in range(cmd.size):
-            load[j] += rate_loads[j, k] * cmd_vel[k]
-        load[j] *= gain[j]
+            acc += rate_loads[j, k] * cmd_vel[k]
+        load[j] = acc * gain[j]
     if params[_DRAG_ON] > 0.5:  # bluff-body drag at the fuselage's CoM (full model's)
         d = params[_DRAG_OFFSET : _DRAG_OFFSET + 3]
-        vx = rel[0] + w[1] * d[2] - w[2] * d[1]
-        vy = rel[1] + w[2] * d[0] - w[0] * d[2]
-        vz = rel[2] + w[0] * d[1] - w[1] * d[0]
+        vx = r0 + w[1] * d[2] - w[2] * d[1]
+        vy = r1 + w[2] * d[0] - w[0] * d[2]
+        vz = r2 + w[0] * d[1] - w[1] * d[0]
         k = (
             -0.5
             * params[_RHO]
@@ -744,21 +755,20 @@ def _derivative(
     for k in range(cmd.size):
         for j in range(3):
             load[3 + j] -= coupling[3 + j, k] * cmd_acc[k]
+    f0, f1, f2 = load[0], load[1], load[2]
+    # Euler: I dw/dt = M - w x (I w).
+    iw0 = inertia[0, 0] * w[0] + inertia[0, 1] * w[1] + inertia[0, 2] * w[2]
+    iw1 = inertia[1, 0] * w[0] + inertia[1, 1] * w[1] + inertia[1, 2] * w[2]
+    iw2 = inertia[2, 0] * w[0] + inertia[2, 1] * w[1] + inertia[2, 2] * w[2]
+    m0 = load[3] - (w[1] * iw2 - w[2] * iw1)
+    m1 = load[4] - (w[2] * iw0 - w[0] * iw2)
+    m2 = load[5] - (w[0] * iw1 - w[1] * iw0)
+    for i in range(3):
+        ds[7 + i] = (rot[i, 0] * f0 + rot[i, 1] * f1 + rot[i, 2] * f2) / mass
+        ds[10 + i] = inv_inertia[i, 0] * m0 + inv_inertia[i, 1] * m1 + inv_inertia[i, 2] * m2
+    ds[9] -= params[_G]
     for i in range(3):
         ds[i] = s[7 + i]
-        acc = 0.0
-        for j in range(3):
-            acc += rot[i, j] * load[j]
-        ds[7 + i] = acc / mass
-    ds[9] -= params[_G]
-    # Euler: I dw/dt = M - w x (I w).
-    iw = inertia @ w
-    m = np.empty(3)
-    m[0] = load[3] - (w[1] * iw[2] - w[2] * iw[1])
-    m[1] = load[4] - (w[2] * iw[0] - w[0] * iw[2])
-    m[2] = load[5] - (w[0] * iw[1] - w[1] * iw[0])
-    for i in range(3):
-        ds[10 + i] = inv_inertia[i, 0] * m[0] + inv_inertia[i, 1] * m[1] + inv_inertia[i, 2] * m[2]
     # dq/dt = q (x) (0, w) / 2.
     ds[3] = -0.5 * (q[1] * w[0] + q[2] * w[1] + q[3] * w[2])
     ds[4] = 0.5 * (q[0] * w[0] + q[2] * w[2] - q[3] * w[1])
@@ -793,11 +803,12 @@ def _fleet_step(
     params, factors = model[0], model[1]
     n_feat = factors.shape[0]
     zz = np.empty(1 + 6 + cmd_x.shape[1])
-    feat = np.empty(n_feat)
+    feat = np.ones(n_feat)  # the constant monomial stays one (factor_table)
     rot = np.empty((3, 3))
     k1, k2, k3, k4 = np.empty(13), np.empty(13), np.empty(13), np.empty(13)
     tmp = np.empty(13)
     c_mid_x, c_mid_v = np.empty(cmd_x.shape[1]), np.empty(cmd_x.shape[1])
+    c0, v0 = np.empty(cmd_x.shape[1]), np.empty(cmd_x.shape[1])
     acc0, acc_mid, acc1 = (
         np.empty(cmd_x.shape[1]),
         np.empty(cmd_x.shape[1]),
@@ -806,8 +817,8 @@ def _fleet_step(
     tau = params[_TAU]
     for i in range(states.shape[0]):
         s = states[i]
-        c0 = cmd_x[i].copy()
-        v0 = cmd_v[i].copy()
+        c0[:] = cmd_x[i]
+        v0[:] = cmd_v[i]
         target = cmd_target[i]
         _filter_acc(c0, cmd_v[i], target, tau, acc0)
         c_mid_x[:] = cmd_x[i]
@@ -976,7 +987,7 @@ class AveragedFleet:
         self._kernel_model = (
             p,
             factor_table(model.exponents),
-            np.ascontiguousarray(model.coefficients * model.load_scales),
+            np.ascontiguousarray((model.coefficients * model.load_scales).T),
             inputs,
             np.ascontiguousarray(model.trim_command, dtype=float),
             np.ascontiguousarray(model.coupling, dtype=float),
@@ -991,7 +1002,7 @@ class AveragedFleet:
         (arrays broadcast over them); ``command`` (default the hover trim) as settled."""
         q = np.atleast_2d(np.asarray(quaternion_wxyz, float))
         q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        rot = _rotations(q)
+        rot = rotations(q)
         cmd = self.model.trim_command if command is None else np.asarray(command, float)
         # The CoM where the command puts it (as _fuselage_rows), the command settled.
         c = self.model.com_offset_m + (cmd - self.model.trim_command) @ self.model.coupling[0:3].T
@@ -1062,6 +1073,48 @@ class AveragedFleet:
         self.time_s += done * self.dt_s
         return int(done)
 
+    def run_each(
+        self,
+        steps: int,
+        times_s: np.ndarray,
+        winds: np.ndarray,
+        field: FractalNoiseWind,
+        *,
+        onset_s: float,
+        gust_s: float,
+        record: np.ndarray,
+        pool=None,
+    ) -> None:
+        """``steps`` steps of ``dt_s`` for vehicles each at its own time ``times_s`` (n,)
+        [s] (advanced in place) and in its own wind: ``winds`` (n, 11), per vehicle the
+        mean (3) [m/s], the turbulence std [m/s], its offset in ``field`` (3) [m], the
+        gust's start [s] and peak (3) [m/s] (``_batch_run`` has the model). ``field``
+        (drift zero) gives the turbulence's structure and ``record`` (steps, n, 13) the
+        fuselage states after each step. ``pool`` (a ``concurrent.futures`` executor with
+        ``_max_workers`` threads) splits the vehicles into that many slices that run at
+        once: the kernel holds no GIL, and each vehicle's arithmetic is the same in any
+        slice, so the results do not depend on the split."""
+        arrays = field.kernel_arrays()
+        frac, gain, curl = arrays[:6], float(arrays[6][0]), bool(arrays[6][4] > 0.5)
+        inv = self._inverse_inertias()
+
+        def run(lo: int, hi: int) -> None:
+            _batch_run(
+                self.states[lo:hi], self.cmd_x[lo:hi], self.cmd_v[lo:hi],
+                self.cmd_target[lo:hi], self.masses[lo:hi], self.inertias[lo:hi], inv[lo:hi],
+                self.gains[lo:hi], self._kernel_model, float(self.dt_s), int(steps),
+                times_s[lo:hi], winds[lo:hi], frac, gain, curl, float(onset_s), float(gust_s),
+                record[:, lo:hi],
+            )  # fmt: skip
+
+        parts = 1 if pool is None else min(pool._max_workers, self.n)
+        edges = np.linspace(0, self.n, parts + 1).astype(int)
+        if parts == 1:
+            run(0, self.n)
+        else:
+            for f in [pool.submit(run, a, b) for a, b in itertools.pairwise(edges)]:
+                f.result()
+
     def advance(self, steps: int, wind=None) -> None:
         """``steps`` steps of ``dt_s``; ``wind``: None (still air), an (n, 3) array [m/s]
         held, or a callable ``wind(points (n, 3) [m], t [s]) -> (n, 3)`` sampled at the CoMs
@@ -1081,7 +1134,7 @@ class AveragedFleet:
         return out[:, 0:3], out[:, 3:7], out[:, 7:10], out[:, 10:13]
 
 
-def _rotations(q: np.ndarray) -> np.ndarray:
+def rotations(q: np.ndarray) -> np.ndarray:
     """Body-to-world rotation matrices (n, 3, 3) of wxyz quaternions (n, 4)."""
     w, x, y, z = q.T
     return np.stack(
@@ -1092,3 +1145,74 @@ def _rotations(q: np.ndarray) -> np.ndarray:
         ],
         axis=1,
     )
+
+
+# Columns of the per-vehicle wind table of :func:`batch_run` (BatchWind).
+_W_MEAN, _W_SIGMA, _W_OFFSET, _W_GUST_START, _W_GUST_AMP = 0, 3, 4, 7, 8
+_W_COLUMNS = 11
+
+
+@njit(cache=True, nogil=True)
+def _batch_run(
+    states,
+    cmd_x,
+    cmd_v,
+    cmd_target,
+    masses,
+    inertias,
+    inv_inertias,
+    gains,
+    model,
+    h,
+    steps,
+    times,
+    winds,
+    fractal,
+    fractal_gain,
+    curl,
+    onset_s,
+    gust_s,
+    rec,
+):
+    """``steps`` RK4 steps of ``h`` [s] for vehicles each at its own time ``times`` [s]
+    (advanced in place), each in its own wind (``winds`` rows, :data:`_W_COLUMNS`): a
+    mean rising over ``onset_s`` [s] as ``(1 - cos)/2``, turbulence of std ``sigma`` from
+    one shared fractal field (``fractal``: its kernel arrays without drift, unit std at
+    ``fractal_gain``, its curl form with ``curl``) sampled at the CoM plus the vehicle's
+    field ``offset`` [m] and carried with the mean (frozen turbulence), and a 1-cos gust
+    of ``gust_s`` [s] from ``gust start`` of peak ``gust amp`` (3, world). After step k
+    the fuselage states go into ``rec[k]``."""
+    trim, coupling, com = model[4], model[5], model[7]
+    perm, grad, inv_scales, amplitudes, drift, offsets = fractal
+    n = states.shape[0]
+    wind = np.zeros((n, 3))
+    turb = np.empty((1, 3))
+    point = np.empty((1, 3))
+    for k in range(steps):
+        for i in range(n):
+            t = times[i] + k * h
+            w = winds[i]
+            ramp = 1.0
+            if onset_s > 0.0 and t < onset_s:
+                ramp = 0.5 * (1.0 - math.cos(math.pi * t / onset_s))
+            x = (t - w[_W_GUST_START]) / gust_s
+            gust = 0.5 * (1.0 - math.cos(2.0 * math.pi * x)) if 0.0 <= x <= 1.0 else 0.0
+            if w[_W_SIGMA] > 0.0:
+                for a in range(3):
+                    point[0, a] = states[i, a] + w[_W_OFFSET + a] - w[_W_MEAN + a] * t
+                fractal_noise(
+                    point, t, perm, grad, inv_scales, amplitudes, drift, offsets, curl, turb
+                )
+                sigma = w[_W_SIGMA] * fractal_gain
+            else:
+                turb[0, :] = 0.0
+                sigma = 0.0
+            for a in range(3):
+                wind[i, a] = ramp * w[_W_MEAN + a] + sigma * turb[0, a] + gust * w[_W_GUST_AMP + a]
+        _fleet_step(
+            states, cmd_x, cmd_v, cmd_target, wind, masses, inertias, inv_inertias, gains,
+            model, h,
+        )  # fmt: skip
+        _fuselage_rows(states, com, coupling, cmd_x, cmd_v, trim, rec[k])
+    for i in range(n):
+        times[i] += steps * h
