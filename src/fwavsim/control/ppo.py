@@ -68,6 +68,50 @@ def group_sizes(config: FlightEnvConfig) -> dict[str, int]:
     return {g: sizes[g] for g in config.observation}
 
 
+def observation(
+    config: FlightEnvConfig,
+    rot: np.ndarray,
+    position_m: np.ndarray,
+    velocity_m_s: np.ndarray,
+    rate_rad_s: np.ndarray,
+    reference: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    action: np.ndarray,
+    imu: np.ndarray | None = None,
+) -> np.ndarray:
+    """The observations (n, size) float32 of n vehicles (docs/rl.md has the groups): body
+    rotations ``rot`` (n, 3, 3), positions [m], wingbeat-mean world velocities [m/s] and
+    body rates [rad/s] (n, 3), the reference's position [m], velocity [m/s],
+    acceleration [m/s^2] (n, 3) and yaw [rad] (n,), the last actions (n, a) and the
+    scaled IMU rows (n, 6 k) where the config observes them."""
+    body = np.swapaxes(rot, 1, 2)  # world -> body
+
+    def to_body(v: np.ndarray) -> np.ndarray:
+        return np.einsum("nij,nj->ni", body, v)
+
+    ref_p, ref_v, ref_a, ref_yaw = reference
+    parts = []
+    for group in config.observation:
+        if group == "position_error":
+            parts.append(to_body(ref_p - position_m) / POSITION_SCALE_M)
+        elif group == "velocity_error":
+            parts.append(to_body(ref_v - velocity_m_s) / VELOCITY_SCALE_M_S)
+        elif group == "velocity":
+            parts.append(to_body(velocity_m_s) / VELOCITY_SCALE_M_S)
+        elif group == "attitude":
+            e = ref_yaw - np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
+            parts.append(np.column_stack([rot[:, 2], np.sin(e), np.cos(e)]))
+        elif group == "angular_rate":
+            parts.append(rate_rad_s / RATE_SCALE_RAD_S)
+        elif group == "reference":
+            parts.append(to_body(ref_v) / VELOCITY_SCALE_M_S)
+            parts.append(to_body(ref_a) / ACCELERATION_SCALE_M_S2)
+        elif group == "last_action":
+            parts.append(action)
+        else:  # imu
+            parts.append(imu)
+    return np.concatenate(parts, axis=1).astype(np.float32)
+
+
 class PolicyInterface:
     """Observation, action and inner loop of a policy on one vehicle (module docstring).
 
@@ -132,30 +176,22 @@ class PolicyInterface:
     def observe(self, state, reference: ReferenceSample) -> np.ndarray:
         """The observation at a policy tick (pushes this tick's state), float32."""
         self.push(state)
-        rot = state.rotation
         velocity, rate = self.mean_motion()
-        parts = []
-        for group in self.config.observation:
-            if group == "position_error":
-                parts.append(rot.T @ (reference.position - state.position_m) / POSITION_SCALE_M)
-            elif group == "velocity_error":
-                parts.append(rot.T @ (reference.velocity - velocity) / VELOCITY_SCALE_M_S)
-            elif group == "velocity":
-                parts.append(rot.T @ velocity / VELOCITY_SCALE_M_S)
-            elif group == "attitude":
-                yaw = math.atan2(rot[1, 0], rot[0, 0])
-                e = reference.yaw_rad - yaw
-                parts.append([*rot[2], math.sin(e), math.cos(e)])
-            elif group == "angular_rate":
-                parts.append(rate / RATE_SCALE_RAD_S)
-            elif group == "reference":
-                parts.append(rot.T @ reference.velocity / VELOCITY_SCALE_M_S)
-                parts.append(rot.T @ reference.acceleration / ACCELERATION_SCALE_M_S2)
-            elif group == "last_action":
-                parts.append(self.action)
-            else:  # imu
-                parts.append((self.imu / IMU_SCALE).ravel())
-        return np.concatenate([np.asarray(p, dtype=float) for p in parts]).astype(np.float32)
+        return observation(
+            self.config,
+            state.rotation[None],
+            state.position_m[None],
+            velocity[None],
+            rate[None],
+            (
+                reference.position[None],
+                reference.velocity[None],
+                reference.acceleration[None],
+                np.array([reference.yaw_rad]),
+            ),
+            self.action[None],
+            (self.imu / IMU_SCALE).reshape(1, -1),
+        )[0]
 
     def command(
         self, t_s: float, state, reference: ReferenceSample, pushed: bool = False

@@ -26,6 +26,7 @@ import math
 from typing import Any, ClassVar
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 
 from fwavsim.config.loader import ConfigError, episode_from_dict, load_env_config, load_episode
@@ -39,6 +40,14 @@ from fwavsim.sim.records import STATE_COLUMNS
 from fwavsim.vehicle.kinematics import CMD_FREQUENCY, WingbeatCommand
 
 GUST_DURATION_S = 1.0
+# reset(options=...): the keys, and each one's length and allowed range.
+RESET_OPTIONS = {
+    "wind_speed_m_s": (1, 0.0, 10.0),
+    "position_m": (3, -1e4, 1e4),
+    "velocity_m_s": (3, -20.0, 20.0),
+    "rpy_deg": (3, -180.0, 180.0),
+    "angular_velocity_rad_s": (3, -50.0, 50.0),
+}
 
 
 def wind_table(
@@ -70,6 +79,92 @@ def wind_table(
         "direction": [0.0, side, 0.0],
     }
     return {"type": "sum", "fields": [turbulent, {"type": "gusts", "gusts": [gust]}]}
+
+
+def step_reward(
+    config: FlightEnvConfig,
+    error_m: np.ndarray,
+    speed_error_m_s: np.ndarray,
+    action: np.ndarray,
+    previous_action: np.ndarray,
+    terminated: np.ndarray,
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The rewards (n,) of n env steps (docs/rl.md) and their parts, which sum to them:
+    tracking errors [m] (inf where the state diverged) and wingbeat-mean speed errors
+    [m/s] (n,), the actions and the ones before (n, a), the termination flags."""
+    w, dt = config.reward, 1.0 / config.control_rate_hz
+    speed = np.where(np.isfinite(speed_error_m_s), np.minimum(speed_error_m_s, 10.0), 10.0)
+    terms = {
+        "alive": np.full(len(error_m), dt * w.alive),
+        "position": -dt * w.position * np.minimum(error_m, config.max_position_error_m),
+        "velocity": -dt * w.velocity * speed,
+        "action": -dt * w.action * np.sum(action * action, axis=1),
+        "action_rate": -dt * w.action_rate * np.sum((action - previous_action) ** 2, axis=1),
+        "crash": np.where(terminated, -w.crash, 0.0),
+    }
+    return sum(terms.values()), terms
+
+
+def reset_options(options: dict | None) -> dict:
+    """``reset(options=...)`` checked (:data:`RESET_OPTIONS`): the wind speed [m/s] and
+    the start (position [m], world velocity [m/s], roll-pitch-yaw [deg], body rates
+    [rad/s]) as floats / arrays; ValueError naming the key otherwise."""
+    out: dict = {}
+    for key, value in (options or {}).items():
+        if key not in RESET_OPTIONS:
+            raise ValueError(f"reset options: unknown key {key!r} (allowed: {list(RESET_OPTIONS)})")
+        size, lo, hi = RESET_OPTIONS[key]
+        v = np.asarray(value, dtype=float).reshape(-1)
+        if v.size != size or not np.all((lo <= v) & (v <= hi)):
+            raise ValueError(
+                f"reset options: {key} must be {size} number(s) in [{lo:g}, {hi:g}], not {value!r}"
+            )
+        out[key] = float(v[0]) if size == 1 else v
+    return out
+
+
+def start_state(config: FlightEnvConfig, state, rng: np.random.Generator, options: dict):
+    """The start (position [m], wxyz quaternion, world velocity [m/s], body rates [rad/s])
+    of a reset: the episode's ``state`` plus the ``randomize.start_*`` offsets drawn from
+    ``rng`` (only those that are on, so that other seeds' episodes stay as they were),
+    then what ``options`` (:func:`reset_options`) sets; None where neither changes it."""
+    r = config.randomize
+    keys = ("start_position_m", "start_velocity_m_s", "start_attitude_deg", "start_rate_rad_s")
+    if not any(getattr(r, k) > 0.0 for k in keys) and not set(options) - {"wind_speed_m_s"}:
+        return None
+    p, v, w = (np.array(x, dtype=float) for x in (state[0], state[2], state[3]))
+    q = np.array(state[1], dtype=float)
+    if r.start_position_m > 0.0:
+        p += rng.uniform(-r.start_position_m, r.start_position_m, 3)
+    if r.start_attitude_deg > 0.0:
+        q = quat_mul(q, quat_rpy(np.radians(rng.uniform(-1.0, 1.0, 3) * r.start_attitude_deg)))
+    if r.start_velocity_m_s > 0.0:
+        v += rng.uniform(-r.start_velocity_m_s, r.start_velocity_m_s, 3)
+    if r.start_rate_rad_s > 0.0:
+        w += rng.uniform(-r.start_rate_rad_s, r.start_rate_rad_s, 3)
+    p = options.get("position_m", p)
+    q = quat_rpy(np.radians(options["rpy_deg"])) if "rpy_deg" in options else q
+    v = options.get("velocity_m_s", v)
+    w = options.get("angular_velocity_rad_s", w)
+    return p, q, v, w
+
+
+def quat_rpy(rpy_rad: np.ndarray) -> np.ndarray:
+    """The wxyz quaternion of roll, pitch, yaw [rad] (extrinsic x-y-z, as the episode's
+    ``initial.rpy_deg``)."""
+    out = np.zeros(4)
+    mujoco.mju_euler2Quat(out, np.asarray(rpy_rad, dtype=float), "XYZ")
+    return out
+
+
+def _state_tuple(s) -> tuple:
+    return s.position_m, s.quaternion_wxyz, s.velocity_m_s, s.angular_velocity_rad_s
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.zeros(4)
+    mujoco.mju_mulQuat(out, a, b)
+    return out
 
 
 class FlightEnv(gym.Env):
@@ -164,8 +259,10 @@ class FlightEnv(gym.Env):
         """A new episode (wind speed and direction, episode seed drawn from the env's
         generator): the first observation and its info dict."""
         super().reset(seed=seed)
+        opts = reset_options(options)
         cfg, rng = self.config, self.np_random
         speed = float(rng.uniform(*cfg.wind_speed_m_s))
+        speed = opts.get("wind_speed_m_s", speed)
         episode_seed = int(rng.integers(2**31))
         wind = wind_table(speed, cfg, rng, self.episode_config.duration_s)
         r = cfg.randomize
@@ -185,6 +282,16 @@ class FlightEnv(gym.Env):
             "servo_bandwidth_factor": factors["servo_bandwidth"],
         }
         extra = {}
+        full = setup.sim
+        start = start_state(cfg, _state_tuple(full.base_state()), rng, opts)
+        if start is not None:
+            full.reset(
+                command=full.command,
+                position_m=start[0],
+                quaternion_wxyz=start[1],
+                velocity_m_s=start[2],
+                angular_velocity_rad_s=start[3],
+            )
         if self.averaged_model is None:
             setup.sim.perturb(**perturbation)
         else:
@@ -308,38 +415,27 @@ class FlightEnv(gym.Env):
         obs = iface.observe(state, ref)
         if terminated:
             obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
-        w = cfg.reward
         velocity, _ = iface.mean_motion()
-        dt = 1.0 / cfg.control_rate_hz
-        speed_error = float(np.linalg.norm(ref.velocity - velocity))
-        position = w.position * min(error, cfg.max_position_error_m)
-        velocity_term = w.velocity * (
-            min(speed_error, 10.0) if math.isfinite(speed_error) else 10.0
+        reward, terms = step_reward(
+            cfg,
+            np.array([error]),
+            np.array([float(np.linalg.norm(ref.velocity - velocity))]),
+            iface.action[None],
+            iface.previous_action[None],
+            np.array([terminated]),
         )
-        action = w.action * float(iface.action @ iface.action)
-        action_rate = w.action_rate * float(np.sum((iface.action - iface.previous_action) ** 2))
-        reward = dt * (w.alive - position - velocity_term - action - action_rate)
-        if terminated:
-            reward -= w.crash
         truncated = not terminated and self._steps >= self.max_steps
         info = {
             "position_error_m": error,
             "t_s": sim.time_s,
             # The reward's parts (they sum to it, to rounding), for logging and shaping.
-            "reward_terms": {
-                "alive": dt * w.alive,
-                "position": -dt * position,
-                "velocity": -dt * velocity_term,
-                "action": -dt * action,
-                "action_rate": -dt * action_rate,
-                "crash": -w.crash if terminated else 0.0,
-            },
+            "reward_terms": {k: float(v[0]) for k, v in terms.items()},
         }
         if terminated or truncated:
             info["is_success"] = truncated  # flew to the time limit (SB3's success key)
         if terminated:
             info["termination"] = stop[0]
-        return obs, float(reward), terminated, truncated, info
+        return obs, float(reward[0]), terminated, truncated, info
 
 
 class HoverEnv(FlightEnv):

@@ -125,23 +125,24 @@ def filter_commands(x, v, target, dt, tau):
 
 
 def clip_command(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
-    """Command vector ``c`` (``CMD_*`` order) within the vehicle's limits: the frequency
-    band; |bias| <= half the stroke limit (1 deg margin), |differential| <= half of it, the
-    amplitude in [0.05 rad, what the bias and differential leave]; split cycle 0.3-0.7,
-    its differential +-0.2; pitch bias +-half the pitch limit, its differential +-a
-    quarter."""
+    """Command vector ``c`` (``CMD_*`` order; or an (n, 8) array of them) within the
+    vehicle's limits: the frequency band; |bias| <= half the stroke limit (1 deg margin),
+    |differential| <= half of it, the amplitude in [0.05 rad, what the bias and
+    differential leave]; split cycle 0.3-0.7, its differential +-0.2; pitch bias +-half
+    the pitch limit, its differential +-a quarter."""
     wb = vehicle.wingbeat
     limit = math.radians(vehicle.joints.stroke_limit_deg - 1.0)
     pitch = math.radians(vehicle.joints.pitch_limit_deg)
-    out = c.copy()
-    out[0] = min(max(out[0], wb.min_frequency_hz), wb.max_frequency_hz)
-    out[3] = min(max(out[3], -0.5 * limit), 0.5 * limit)
-    out[2] = min(max(out[2], -0.5 * limit), 0.5 * limit)
-    out[1] = min(max(out[1], 0.05), max(0.05, limit - abs(out[3]) - abs(out[2]) / 2))
-    out[4] = min(max(out[4], 0.3), 0.7)
-    out[5] = min(max(out[5], -0.2), 0.2)
-    out[6] = min(max(out[6], -0.5 * pitch), 0.5 * pitch)
-    out[7] = min(max(out[7], -0.25 * pitch), 0.25 * pitch)
+    out = np.array(c, dtype=float)
+    x = out.T  # rows: channels
+    x[0] = np.clip(x[0], wb.min_frequency_hz, wb.max_frequency_hz)
+    x[3] = np.clip(x[3], -0.5 * limit, 0.5 * limit)
+    x[2] = np.clip(x[2], -0.5 * limit, 0.5 * limit)
+    x[1] = np.clip(x[1], 0.05, np.maximum(0.05, limit - np.abs(x[3]) - np.abs(x[2]) / 2))
+    x[4] = np.clip(x[4], 0.3, 0.7)
+    x[5] = np.clip(x[5], -0.2, 0.2)
+    x[6] = np.clip(x[6], -0.5 * pitch, 0.5 * pitch)
+    x[7] = np.clip(x[7], -0.25 * pitch, 0.25 * pitch)
     return out
 
 

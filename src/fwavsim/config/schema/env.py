@@ -47,7 +47,9 @@ class EnvRewardConfig(Strict):
 class EnvRandomizeConfig(Strict):
     """Per-reset domain randomisation (each a relative half-range ``f``: a factor drawn
     uniformly from ``[1 - f, 1 + f]``; 0 is off). The controller side (trim, baseline,
-    action scaling) stays nominal: it is the model error the policy must tolerate."""
+    action scaling) stays nominal: it is the model error the policy must tolerate. The
+    ``start_*`` fields are half-ranges of uniform offsets from the episode's start state
+    (each component on its own; 0 is off)."""
 
     mass_fraction: float = Field(0.0, ge=0.0, le=0.3, description="fuselage mass")
     inertia_fraction: float = Field(0.0, ge=0.0, le=0.5, description="fuselage inertia")
@@ -64,6 +66,10 @@ class EnvRandomizeConfig(Strict):
         description="each averaged-model load (Fx .. Mz) scaled alone: its fit error "
         "(fidelity 'averaged' only)",
     )
+    start_position_m: float = Field(0.0, ge=0.0, le=1.0, description="x, y, z offsets [m]")
+    start_velocity_m_s: float = Field(0.0, ge=0.0, le=3.0, description="world velocity [m/s]")
+    start_attitude_deg: float = Field(0.0, ge=0.0, le=30.0, description="roll, pitch, yaw [deg]")
+    start_rate_rad_s: float = Field(0.0, ge=0.0, le=5.0, description="body rates [rad/s]")
 
 
 class FlightEnvConfig(Strict):
