@@ -46,7 +46,8 @@ def bench(
         bool,
         typer.Option(
             help="also the vector env: N = 1, 2, 8, 64 vs bare mujoco.rollout and "
-            "AsyncVectorEnv (needs the rl extra)"
+            "AsyncVectorEnv, and the batched averaged env at N = 64, 256, 1024 (needs the "
+            "rl extra)"
         ),
     ] = False,
     averaged: Annotated[
@@ -277,6 +278,26 @@ def bench(
             "mujoco.rollout of the bare model [steps/s], same threads; async: gymnasium's "
             "AsyncVectorEnv, one process per env"
         )
+        from fwavsim.diagnostics.bench_vector import bench_batched
+
+        with console.status("batched averaged env") as status:
+            rows = bench_batched(seconds=max(seconds, 2.0), progress=status.update)
+        full = max((r for r in v.rows if r.mode == "alone"), key=lambda r: r.n_envs)
+        table = Table(
+            title=f"batched env on the averaged model (fwavsim.envs.batched), {v.threads} "
+            f"threads, still air, policy alone, zero action; against the blade-element "
+            f"vector env above (alone, N = {full.n_envs})"
+        )
+        for col in ("N", "env-steps/s", "/blade-element", "resets per call"):
+            table.add_column(col)
+        for row in rows:
+            table.add_row(
+                str(row.n_envs),
+                f"{row.env_steps_per_s:,.0f}",
+                f"{row.env_steps_per_s / full.env_steps_per_s:,.0f}",
+                f"{row.resets_per_step:.1f}",
+            )
+        console.print(table)
 
     if averaged:
         _print_averaged(seconds)

@@ -118,3 +118,45 @@ def bench_vector(
                 a.close()
             result.rows.append(VectorRow(mode, n, rate, rate * per_step, bare, async_rate))
     return result
+
+
+@dataclass
+class BatchedRow:
+    n_envs: int
+    env_steps_per_s: float
+    resets_per_step: float  # episodes ended (and reset) per call, over all N
+
+
+def bench_batched(
+    env_id: str = "fwavsim/FigureEight-v0",
+    ns=(64, 256, 1024),
+    seconds: float = 3.0,
+    threads: int | None = None,
+    averaged_samples: int | None = None,
+    progress=None,
+) -> list[BatchedRow]:
+    """The batched averaged env (:class:`fwavsim.envs.batched.AveragedVectorEnv`, the
+    policy alone, zero action, still air, the default fit and 10 ms step): env-steps/s
+    for each N, one call stepping all N; resets (the vehicles fall within about a
+    second, as early in training) included; ``averaged_samples`` another fit's size."""
+    from fwavsim.envs.batched import AveragedVectorEnv
+
+    fit = {} if averaged_samples is None else {"averaged_samples": averaged_samples}
+    rows = []
+    for n in ns:
+        if progress is not None:
+            progress(f"batched averaged, N = {n}")
+        env = AveragedVectorEnv(env_id, n, threads=threads, wind_speed_m_s=(0.0, 0.0), **fit)
+        env.reset(seed=0)
+        action = np.zeros(env.action_space.shape, np.float32)
+        ends = [0, 0]
+
+        def step(env=env, action=action, ends=ends):
+            _, _, terminated, truncated, _ = env.step(action)
+            ends[0] += int(np.sum(terminated | truncated))
+            ends[1] += 1
+
+        rate = _rate(step, n, seconds)
+        env.close()
+        rows.append(BatchedRow(n, rate, ends[0] / max(ends[1], 1)))
+    return rows
