@@ -54,7 +54,11 @@ def study_control(
         str, typer.Argument(help="the episode (TOML file or preset): reference, vehicle, duration")
     ] = "control-figure-eight",
     controllers: Annotated[
-        str, typer.Option(help="comma-separated controller types, or l1-pid-gs")
+        str,
+        typer.Option(
+            help="comma-separated controller types, l1-pid-gs, or LABEL=POLICY.npz (a ppo "
+            "row flying that policy)"
+        ),
     ] = "hover-pid,pid-gs,l1,l1-pid-gs,nmpc,ppo",
     winds: Annotated[
         str, typer.Option(help="comma-separated mean wind speeds \\[m/s], 0-20")

@@ -43,14 +43,22 @@ def train_ppo_command(
             "wingbeat-averaged model fitted from it (docs/averaged.md)"
         ),
     ] = None,
-    envs: Annotated[int, typer.Option(min=1, max=1024, help="vehicles stepped together")] = 4,
+    envs: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            max=8192,
+            help="vehicles stepped together (0: 256 on the batched averaged env, else 4)",
+        ),
+    ] = 0,
     threads: Annotated[int, typer.Option(min=0, max=1024, help="env threads (0: CPUs)")] = 0,
     resume: Annotated[bool, typer.Option(help="continue from OUT's checkpoint")] = False,
     checkpoint_every: Annotated[
         int, typer.Option(min=1, help="env-steps between checkpoints")
     ] = 20_000,
 ) -> None:
-    """PPO (stable-baselines3) on the threaded vector env: writes OUT/model.zip,
+    """PPO (stable-baselines3) on the threaded vector env, or on the averaged model on the
+    batched env (fwavsim.envs.batched): writes OUT/model.zip,
     vecnormalize.pkl, policy.npz (for controller.type = "ppo"), curve.csv, curve.png and
     train.json (command, seed, revision, budget, env-steps, wall time); --resume continues
     an interrupted run to TIMESTEPS (docs/rl.md). Needs the rl extra."""
@@ -88,7 +96,7 @@ def train_ppo_command(
                 timesteps,
                 out,
                 seed=seed,
-                n_envs=envs,
+                n_envs=envs or None,
                 threads=threads or None,
                 config=env_config,
                 resume=resume,

@@ -49,6 +49,24 @@ HYPERPARAMETERS = {
     "net_arch": [64, 64],
     "log_std_init": -1.5,
 }
+# On the batched averaged env (fwavsim.envs.batched: hundreds of vehicles a call) the
+# rollouts are large: 256 vehicles x 64 steps = 16k samples a rollout, four minibatches,
+# five epochs, the usual learning rate and clip of many-env PPO (as in rsl-rl's
+# locomotion and drone setups); the action noise starts at 0.37.
+BATCHED_HYPERPARAMETERS = {
+    "n_steps": 64,
+    "batch_size": 4096,
+    "n_epochs": 5,
+    "learning_rate": 3e-4,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "clip_range": 0.2,
+    "target_kl": 0.03,
+    "ent_coef": 0.0,
+    "net_arch": [64, 64],
+    "log_std_init": -1.0,
+}
+BATCHED_ENVS = 256  # the batched env's default number of vehicles
 CURVE_COLUMNS = ["env_steps", "wall_s", "episodes", "return_mean", "length_mean"]
 
 
@@ -131,7 +149,7 @@ def train_ppo(
     out: Path,
     *,
     seed: int = 0,
-    n_envs: int = 4,
+    n_envs: int | None = None,
     threads: int | None = None,
     config: FlightEnvConfig | None = None,
     resume: bool = False,
@@ -140,7 +158,10 @@ def train_ppo(
     progress=None,
 ) -> dict:
     """Train (or resume) PPO to ``timesteps`` env-steps in total; returns train.json's
-    content. ``progress(done, total)`` is called after every rollout."""
+    content. ``progress(done, total)`` is called after every rollout. A policy on
+    the averaged model (alone or a residual on pid-gs) trains on the batched env (``n_envs`` default
+    :data:`BATCHED_ENVS`, :data:`BATCHED_HYPERPARAMETERS`), anything else on the
+    threaded vector env (default 4 envs, :data:`HYPERPARAMETERS`)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -169,18 +190,30 @@ def train_ppo(
     config = config or FlightEnvConfig()
     env_kwargs = config.model_dump(mode="json")
     env_kwargs.pop("task")
-    venv = make_vector(
-        env_id, n_envs, threads=threads, autoreset_mode="SameStep", config=env_kwargs
-    )
-    vec = VecMonitor(sb3_vec_env(venv))
+    batched = config.fidelity == "averaged"
+    hyperparameters = BATCHED_HYPERPARAMETERS if batched else HYPERPARAMETERS
+    if batched:
+        from fwavsim.envs.batched import AveragedVectorEnv, sb3_batched
+
+        n_envs = n_envs or BATCHED_ENVS
+        venv = AveragedVectorEnv(env_id, n_envs, config=env_kwargs, threads=threads)
+        vec = VecMonitor(sb3_batched(venv))
+        env_config = venv.config
+    else:
+        n_envs = n_envs or 4
+        venv = make_vector(
+            env_id, n_envs, threads=threads, autoreset_mode="SameStep", config=env_kwargs
+        )
+        vec = VecMonitor(sb3_vec_env(venv))
+        env_config = venv.envs[0].unwrapped.config
     if resume:
         vec = VecNormalize.load(str(norm_path), vec)
         model = PPO.load(str(model_path), env=vec, device="cpu")
         vec.seed(seed + int(model.num_timesteps))  # the resumed episodes, from the seed too
     else:
         vec.seed(seed)
-        vec = VecNormalize(vec, norm_obs=True, norm_reward=True, gamma=HYPERPARAMETERS["gamma"])
-        hp = dict(HYPERPARAMETERS)
+        vec = VecNormalize(vec, norm_obs=True, norm_reward=True, gamma=hyperparameters["gamma"])
+        hp = dict(hyperparameters)
         policy_kwargs = {"net_arch": hp.pop("net_arch"), "log_std_init": hp.pop("log_std_init")}
         model = PPO(
             "MlpPolicy", vec, seed=seed, device="cpu", policy_kwargs=policy_kwargs, verbose=0, **hp
@@ -201,12 +234,13 @@ def train_ppo(
     started = time.perf_counter()
     meta = {
         "env_id": env_id,
-        "env_config": venv.envs[0].unwrapped.config.model_dump(mode="json"),
+        "env_config": env_config.model_dump(mode="json"),
+        "env": "batched averaged" if batched else "threaded vector",
         "seed": seed,
         "n_envs": n_envs,
         "threads": venv.threads,
         "timesteps": timesteps,
-        "hyperparameters": HYPERPARAMETERS,
+        "hyperparameters": hyperparameters,
         "command": command or " ".join(sys.argv),
         "revision": revision(),
         "cpu_count": os.cpu_count(),

@@ -13,8 +13,11 @@ wing power and success of one episode, from its files.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
+from fwavsim.config.loader import ConfigError
 from fwavsim.config.schema import VehicleConfig
 from fwavsim.control.ppo import command_ranges
 from fwavsim.io.reader import Episode
@@ -115,9 +118,22 @@ CONTROLLERS: dict[str, dict] = {
 
 
 def controller_table(name: str) -> dict:
-    """The controller table of study name ``name``: a CONTROLLERS entry, else the
-    ``type`` of that name with its defaults."""
+    """The controller table of study name ``name``: a CONTROLLERS entry; ``LABEL=PATH``, a
+    ``ppo`` controller flying the policy file PATH (a row named LABEL); else the ``type``
+    of that name with its defaults."""
+    if "=" in name:
+        label, path = (part.strip() for part in name.split("=", 1))
+        if not label or not path:
+            raise ConfigError(f"controller {name!r}: LABEL=POLICY.npz expected")
+        if not Path(path).is_file():
+            raise ConfigError(f"controller {label}: no policy file {path!r}")
+        return {"type": "ppo", "policy": path}
     return dict(CONTROLLERS.get(name, {"type": name}))
+
+
+def controller_label(name: str) -> str:
+    """The row name of study name ``name`` (LABEL of ``LABEL=PATH``)."""
+    return name.split("=", 1)[0].strip()
 
 
 def control_cells(base: dict, controllers: list[str], winds: list[float], **wind_options):
@@ -129,7 +145,7 @@ def control_cells(base: dict, controllers: list[str], winds: list[float], **wind
 
     return [
         Cell(
-            {"controller": c, "wind_m_s": float(w)},
+            {"controller": controller_label(c), "wind_m_s": float(w)},
             episode_from_dict(
                 {
                     **base,
