@@ -35,9 +35,9 @@ def _rollout(env, actions):
 @pytest.mark.parametrize("baseline", ["none", "pid-gs"])
 def test_a_vehicle_flies_as_the_single_env_at_the_inner_step(baseline):
     """At ``step_s`` = the inner period, vehicle 0 of a batch gives the single averaged
-    env's observations and rewards exactly (still air, no randomisation), alone and as a
-    residual on pid-gs (the batched pid-gs against the scalar one); the other vehicles
-    fly their own actions beside it."""
+    env's observations and rewards (still air, no randomisation): exactly alone, and as
+    a residual on pid-gs to rounding (the batched pid-gs's array arithmetic against the
+    scalar one's, 1e-15 a command); the other vehicles fly their own actions beside it."""
     kw = {**STILL, "baseline": baseline}
     single = gym.make(ENV, fidelity="averaged", **kw).unwrapped
     batch = AveragedVectorEnv(ENV, 3, step_s=0.002, threads=2, **kw)
@@ -49,7 +49,10 @@ def test_a_vehicle_flies_as_the_single_env_at_the_inner_step(baseline):
     want = _rollout(single, actions[:, 0])
     assert len(got) >= 20
     for (ob, rb, _), (os_, rs, _) in zip(got, want, strict=False):
-        assert np.array_equal(ob[0], os_) and rb[0] == rs[0]
+        if baseline == "none":
+            assert np.array_equal(ob[0], os_) and rb[0] == rs[0]
+        else:
+            assert np.allclose(ob[0], os_, rtol=0.0, atol=1e-6) and abs(rb[0] - rs[0]) < 1e-12
 
 
 def test_the_ten_millisecond_step_stays_close():
@@ -220,3 +223,26 @@ def test_the_batched_benchmark_runs():
     rows = bench_batched(ns=(4, 8), seconds=0.2, threads=2, averaged_samples=SAMPLES)
     assert [r.n_envs for r in rows] == [4, 8]
     assert all(r.env_steps_per_s > 0 and r.resets_per_step >= 0 for r in rows)
+
+
+def test_mean_pose_filters_the_wingbeat_rocking():
+    """On the blade-element model the body rocks at the wingbeat (about +-4 deg in pitch
+    on fwavsim-default); ``mean_pose`` observes the one-wingbeat mean pose instead, so
+    the attitude observation stops swinging with it (hover on pid-gs, still air, after
+    the start's transient: the policy's 50 Hz samples the 25 Hz rocking at alternate
+    phases, so the raw observation flips by +-0.05 every step)."""
+
+    def attitude_spread(mean_pose: bool) -> float:
+        env = gym.make(
+            "fwavsim/Hover-v0",
+            duration_s=1.2,
+            wind_speed_m_s=(0.0, 0.0),
+            baseline="pid-gs",
+            mean_pose=mean_pose,
+        )
+        env.reset(seed=0)
+        rows = [env.step(np.zeros(4, np.float32))[0][9:12] for _ in range(60)]
+        return float(np.std(rows[40:], axis=0).max())
+
+    raw, mean = attitude_spread(False), attitude_spread(True)
+    assert raw > 0.02 and mean < 0.2 * raw, (raw, mean)

@@ -68,6 +68,32 @@ def group_sizes(config: FlightEnvConfig) -> dict[str, int]:
     return {g: sizes[g] for g in config.observation}
 
 
+HISTORY_COLUMNS = 18  # velocity (3), rate (3), position (3), rotation (9)
+
+
+def history_rows(rows: np.ndarray) -> np.ndarray:
+    """Fuselage rows (n, 13: position, wxyz quaternion, velocity, rate) as the policy
+    filter's history rows (n, :data:`HISTORY_COLUMNS`)."""
+    w, x, y, z = rows[:, 3:7].T
+    rot = np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        axis=1,
+    )  # fmt: skip
+    return np.column_stack([rows[:, 7:10], rows[:, 10:13], rows[:, 0:3], rot])
+
+
+def mean_pose(mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The one-wingbeat mean pose of mean history rows (n, :data:`HISTORY_COLUMNS`): the
+    rotations (n, 3, 3), the mean rotation matrix's nearest rotation (U V^T of its
+    SVD), and the positions [m] (n, 3)."""
+    u, _, vt = np.linalg.svd(mean[:, 9:18].reshape(-1, 3, 3))
+    return u @ vt, mean[:, 6:9]
+
+
 def observation(
     config: FlightEnvConfig,
     rot: np.ndarray,
@@ -143,7 +169,8 @@ class PolicyInterface:
         self.sizes = group_sizes(config)
         self.size = sum(self.sizes.values())
         window = max(1, round(config.inner_rate_hz / trim.frequency_hz))
-        self._history = np.zeros((window, 6))
+        # One row per inner tick: velocity, rate, position, rotation (row-major).
+        self._history = np.zeros((window, HISTORY_COLUMNS))
         self._filled = 0
         self.action = np.zeros(len(self.channels))
         self.previous_action = np.zeros(len(self.channels))
@@ -151,18 +178,27 @@ class PolicyInterface:
 
     def push(self, state) -> None:
         """Take the state of this inner tick into the one-wingbeat mean."""
-        self.push_motion(state.velocity_m_s, state.angular_velocity_rad_s)
-
-    def push_motion(self, velocity_m_s: np.ndarray, rate_rad_s: np.ndarray) -> None:
-        """Take an inner tick's velocity [m/s] (world) and body rate [rad/s]."""
         row = self._history[self._filled % len(self._history)]
-        row[:3], row[3:] = velocity_m_s, rate_rad_s
+        row[0:3], row[3:6] = state.velocity_m_s, state.angular_velocity_rad_s
+        row[6:9], row[9:18] = state.position_m, state.rotation.ravel()
         self._filled += 1
+
+    def push_rows(self, rows: np.ndarray) -> None:
+        """Take inner ticks' fuselage rows (k, 13: position [m], wxyz quaternion, world
+        velocity [m/s], body rate [rad/s]; a simulator's state rows) in turn."""
+        for row in history_rows(rows):
+            self._history[self._filled % len(self._history)] = row
+            self._filled += 1
+
+    def _mean(self) -> np.ndarray:
+        # A sum over the whole window (the unfilled rows are zero) over the rows filled:
+        # the batched env's arithmetic, so that both give the same numbers.
+        return self._history.sum(axis=0) / min(self._filled, len(self._history))
 
     def mean_motion(self) -> tuple[np.ndarray, np.ndarray]:
         """Velocity [m/s] (world) and body rate [rad/s], means over the last wingbeat."""
-        mean = self._history[: min(self._filled, len(self._history))].mean(axis=0)
-        return mean[:3], mean[3:]
+        mean = self._mean()
+        return mean[:3], mean[3:6]
 
     def push_imu(self, row: np.ndarray) -> None:
         """Take an IMU row (specific force [m/s^2], then rate [rad/s]) as the newest."""
@@ -176,13 +212,16 @@ class PolicyInterface:
     def observe(self, state, reference: ReferenceSample) -> np.ndarray:
         """The observation at a policy tick (pushes this tick's state), float32."""
         self.push(state)
-        velocity, rate = self.mean_motion()
+        mean = self._mean()[None]
+        rot, position = state.rotation[None], state.position_m[None]
+        if self.config.mean_pose:
+            rot, position = mean_pose(mean)
         return observation(
             self.config,
-            state.rotation[None],
-            state.position_m[None],
-            velocity[None],
-            rate[None],
+            rot,
+            position,
+            mean[:, 0:3],
+            mean[:, 3:6],
             (
                 reference.position[None],
                 reference.velocity[None],

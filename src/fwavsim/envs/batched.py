@@ -39,10 +39,17 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from fwavsim.config.loader import ConfigError, episode_from_dict
 from fwavsim.control.pid_gs_batch import BatchPidGs
-from fwavsim.control.ppo import PolicyInterface, observation
+from fwavsim.control.ppo import (
+    HISTORY_COLUMNS,
+    PolicyInterface,
+    history_rows,
+    mean_pose,
+    observation,
+)
 from fwavsim.envs.flight import (
     GUST_DURATION_S,
     FlightEnv,
+    distance,
     quat_mul,
     quat_rpy,
     reset_options,
@@ -135,14 +142,18 @@ class AveragedVectorEnv(VectorEnv):
         self._trim = template.trim_command.as_array()
         # The one-wingbeat window of the policy's mean motion, in RK4 steps.
         self._window = max(1, round(len(iface._history) / ticks))
-        self._history = np.zeros((num_envs, self._window, 6))
+        self._history = np.zeros((num_envs, self._window, HISTORY_COLUMNS))
         self._filled = np.zeros(num_envs, dtype=np.int64)
         # The reference at every policy tick (and for a baseline every inner tick) of an
         # episode: all episodes share it.
-        self._ref = _reference_table(nominal.reference, self.dt, template.max_steps)
+        tick_s = nominal.sim.dt  # the times as the single env's simulator counts them
+        inner_ticks = template.inner_steps
+        self._ref = _reference_table(
+            nominal.reference, tick_s, inner_ticks * per_action, template.max_steps
+        )
         if self.baseline is not None:
             self._ref_inner = _reference_table(
-                nominal.reference, inner_s, template.max_steps * per_action
+                nominal.reference, tick_s, inner_ticks, template.max_steps * per_action
             )
         self.max_steps = template.max_steps
         # The start as the episode builds it (position, attitude, velocity, rates).
@@ -241,7 +252,7 @@ class AveragedVectorEnv(VectorEnv):
         self._speed[i] = speed
         self._action[i] = self._previous[i] = 0.0
         self._history[i] = 0.0
-        self._history[i, 0, :3], self._history[i, 0, 3:] = start[2], start[3]
+        self._history[i, 0] = history_rows(np.concatenate(start)[None])[0]
         self._filled[i] = 1
         self._starts.append(start)
         return {
@@ -271,7 +282,8 @@ class AveragedVectorEnv(VectorEnv):
 
     # ------------------------------------------------------------------ steps
     def _mean_motion(self, idx: np.ndarray) -> np.ndarray:
-        """The mean over each vehicle's last wingbeat of velocity and rate (n, 6)."""
+        """The means over each vehicle's last wingbeat of its history rows (n,
+        :data:`~fwavsim.control.ppo.HISTORY_COLUMNS`)."""
         n = np.minimum(self._filled[idx], self._window)
         total = self._history[idx].sum(axis=1)  # unfilled slots are zero
         return total / n[:, None]
@@ -280,12 +292,15 @@ class AveragedVectorEnv(VectorEnv):
         p, q, _, _ = self.fleet.fuselage()
         k = np.minimum(self._steps[idx], self.max_steps)
         mean = self._mean_motion(idx)
+        rot, position = _rotations(q[idx]), p[idx]
+        if self.config.mean_pose:
+            rot, position = mean_pose(mean)
         return observation(
             self.config,
-            _rotations(q[idx]),
-            p[idx],
-            mean[:, :3],
-            mean[:, 3:],
+            rot,
+            position,
+            mean[:, 0:3],
+            mean[:, 3:6],
             tuple(r[k] for r in self._ref),
             self._action[idx],
         )
@@ -326,14 +341,13 @@ class AveragedVectorEnv(VectorEnv):
                 state = rec[j]
         for k in range(self.steps_per_action):
             slot = self._filled % self._window
-            self._history[np.arange(self.num_envs), slot, :3] = rec[k, :, 7:10]
-            self._history[np.arange(self.num_envs), slot, 3:] = rec[k, :, 10:13]
+            self._history[np.arange(self.num_envs), slot] = history_rows(rec[k])
             self._filled += 1
         self._steps += 1
         state = rec[-1]
         k = np.minimum(self._steps, self.max_steps)
         ref_p, ref_v = self._ref[0][k], self._ref[1][k]
-        error = np.linalg.norm(ref_p - state[:, 0:3], axis=1)
+        error = distance(ref_p, state[:, 0:3])
         error = np.where(np.isfinite(error), error, np.inf)
         reason = self._terminations(state, error)
         terminated = reason >= 0
@@ -342,7 +356,7 @@ class AveragedVectorEnv(VectorEnv):
         obs = np.nan_to_num(self._observe(idx), nan=0.0, posinf=0.0, neginf=0.0)
         mean = self._mean_motion(idx)
         reward, terms = step_reward(
-            cfg, error, np.linalg.norm(ref_v - mean[:, :3], axis=1), a, self._previous, terminated
+            cfg, error, distance(ref_v, mean[:, :3]), a, self._previous, terminated
         )
         infos: dict = {
             "position_error_m": error,
@@ -408,10 +422,10 @@ class AveragedVectorEnv(VectorEnv):
             self._pool.shutdown(wait=True)
 
 
-def _reference_table(reference, dt_s: float, steps: int) -> tuple[np.ndarray, ...]:
-    """``reference`` at t = k dt_s [s], k = 0 .. steps: positions, velocities,
+def _reference_table(reference, tick_s: float, ticks: int, steps: int) -> tuple[np.ndarray, ...]:
+    """``reference`` at t = (k ticks) tick_s [s], k = 0 .. steps: positions, velocities,
     accelerations (steps + 1, 3) and yaws (steps + 1,)."""
-    samples = [reference.sample(k * dt_s) for k in range(steps + 1)]
+    samples = [reference.sample(k * ticks * tick_s) for k in range(steps + 1)]
     return (
         np.array([s.position for s in samples]),
         np.array([s.velocity for s in samples]),

@@ -81,6 +81,13 @@ def wind_table(
     return {"type": "sum", "fields": [turbulent, {"type": "gusts", "gusts": [gust]}]}
 
 
+def distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise |a - b| of (n, 3) arrays, in one arithmetic for one row or many (the
+    single and the batched env give the same rewards)."""
+    d = a - b
+    return np.sqrt(np.sum(d * d, axis=1))
+
+
 def step_reward(
     config: FlightEnvConfig,
     error_m: np.ndarray,
@@ -378,9 +385,8 @@ class FlightEnv(gym.Env):
         _, rows, _ = sim.advance(
             n, record_every=self.inner_steps, rec_t=self._rec_t, rec_rows=self._rec_rows
         )
-        for k in range(rows):
-            if self._rec_t[k] != start * sim.dt_us:  # the first tick's state is in already
-                iface.push_motion(self._rec_rows[k, 7:10], self._rec_rows[k, 10:13])
+        first = 1 if rows and self._rec_t[0] == start * sim.dt_us else 0  # pushed already
+        iface.push_rows(self._rec_rows[first:rows, 0:13])
 
     def step(self, action):
         """Apply ``action`` (each channel in [-1, 1]) for one control period, 1 /
@@ -405,7 +411,7 @@ class FlightEnv(gym.Env):
             self._sample_imu()
         state = sim.base_state()
         ref = reference.sample(sim.time_s)
-        error = float(np.linalg.norm(ref.position - state.position_m))
+        error = float(distance(ref.position[None], state.position_m[None])[0])
         if not math.isfinite(error):  # a diverged state: the reward takes the error's cap
             error = math.inf
         stop = check_termination(self._cfg, sim)
@@ -419,7 +425,7 @@ class FlightEnv(gym.Env):
         reward, terms = step_reward(
             cfg,
             np.array([error]),
-            np.array([float(np.linalg.norm(ref.velocity - velocity))]),
+            distance(ref.velocity[None], velocity[None]),
             iface.action[None],
             iface.previous_action[None],
             np.array([terminated]),

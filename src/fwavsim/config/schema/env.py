@@ -139,6 +139,11 @@ class FlightEnvConfig(Strict):
     max_position_error_m: float = Field(
         1.0, gt=0.0, le=100.0, description="terminates beyond this tracking error [m]"
     )
+    mean_pose: bool = Field(
+        False,
+        description="observe position and attitude as one-wingbeat means, as velocity and "
+        "rate are (the body's rocking at the wingbeat filtered out)",
+    )
     fidelity: Literal["blade-element", "averaged"] = Field(
         "blade-element",
         description="the flight model: the full blade-element step, or the wingbeat-averaged "
