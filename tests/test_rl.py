@@ -423,3 +423,27 @@ def test_the_vector_benchmark_runs():
         assert row.env_steps_per_s > 0 and row.bare_steps_per_s > row.physics_steps_per_s > 0
         assert row.async_env_steps_per_s > 0
     assert result.speedup(result.rows[0]) == 1.0
+
+
+@pytest.mark.parametrize(
+    "name", ["figure-eight-alone", "figure-eight-alone-delfly", "figure-eight-residual",
+             "figure-eight-residual-delfly"],
+)  # fmt: skip
+def test_the_policies_trained_on_the_averaged_model_are_shipped(name):
+    """Each policy of docs/control.md's PPO rows ships with its record: trained on the
+    batched averaged env by its config's command (their flights on the full model are
+    the control study's, docs/control.md)."""
+    from importlib import resources
+
+    from fwavsim.config.loader import load_env_config
+    from fwavsim.control.ppo import load_policy
+
+    folder = resources.files("fwavsim.control") / "policies"
+    with resources.as_file(folder / f"{name}.npz") as path:
+        meta = load_policy(path).meta
+    config = load_env_config(str(folder / f"{name}.toml"))
+    assert meta["env"] == "batched averaged" and meta["env_config"]["fidelity"] == "averaged"
+    assert meta["env_config"] == config.model_dump(mode="json")
+    assert f"--config src/fwavsim/control/policies/{name}.toml" in meta["command"]
+    assert meta["env_steps"] >= 1_000_000 and 0 < meta["wall_s"] <= 3600
+    assert (folder / f"{name}-curve.csv").is_file()
