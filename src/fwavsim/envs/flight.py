@@ -169,6 +169,7 @@ def _state_tuple(s) -> tuple:
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The wxyz quaternion product a b (b's rotation first, then a's)."""
     out = np.zeros(4)
     mujoco.mju_mulQuat(out, a, b)
     return out
