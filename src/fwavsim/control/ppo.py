@@ -98,17 +98,21 @@ def observation(
     config: FlightEnvConfig,
     rot: np.ndarray,
     position_m: np.ndarray,
-    velocity_m_s: np.ndarray,
-    rate_rad_s: np.ndarray,
+    mean: np.ndarray,
     reference: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     action: np.ndarray,
     imu: np.ndarray | None = None,
 ) -> np.ndarray:
     """The observations (n, size) float32 of n vehicles (docs/rl.md has the groups): body
-    rotations ``rot`` (n, 3, 3), positions [m], wingbeat-mean world velocities [m/s] and
-    body rates [rad/s] (n, 3), the reference's position [m], velocity [m/s],
-    acceleration [m/s^2] (n, 3) and yaw [rad] (n,), the last actions (n, a) and the
-    scaled IMU rows (n, 6 k) where the config observes them."""
+    rotations ``rot`` (n, 3, 3) and positions [m] (n, 3) now, the means of the policy
+    filter's history rows over the last wingbeat (n, :data:`HISTORY_COLUMNS`: velocity,
+    rate and, with ``config.mean_pose``, the pose observed instead of ``rot`` and
+    ``position_m``), the reference's position [m], velocity [m/s], acceleration [m/s^2]
+    (n, 3) and yaw [rad] (n,), the last actions (n, a) and the scaled IMU rows (n, 6 k)
+    where the config observes them."""
+    if config.mean_pose:
+        rot, position_m = mean_pose(mean)
+    velocity_m_s, rate_rad_s = mean[:, 0:3], mean[:, 3:6]
     body = np.swapaxes(rot, 1, 2)  # world -> body
 
     def to_body(v: np.ndarray) -> np.ndarray:
@@ -212,16 +216,11 @@ class PolicyInterface:
     def observe(self, state, reference: ReferenceSample) -> np.ndarray:
         """The observation at a policy tick (pushes this tick's state), float32."""
         self.push(state)
-        mean = self._mean()[None]
-        rot, position = state.rotation[None], state.position_m[None]
-        if self.config.mean_pose:
-            rot, position = mean_pose(mean)
         return observation(
             self.config,
-            rot,
-            position,
-            mean[:, 0:3],
-            mean[:, 3:6],
+            state.rotation[None],
+            state.position_m[None],
+            self._mean()[None],
             (
                 reference.position[None],
                 reference.velocity[None],

@@ -43,19 +43,20 @@ from fwavsim.control.ppo import (
     HISTORY_COLUMNS,
     PolicyInterface,
     history_rows,
-    mean_pose,
     observation,
 )
 from fwavsim.envs.flight import (
     GUST_DURATION_S,
     FlightEnv,
     distance,
+    draw_factors,
     quat_mul,
     quat_rpy,
     reset_options,
     start_state,
     step_reward,
 )
+from fwavsim.envs.vector import sb3_base
 from fwavsim.pipeline import make_wind
 from fwavsim.sim.averaged import AveragedFleet, rotations
 from fwavsim.sim.averaged_sim import MAX_SPEED_M_S
@@ -199,17 +200,16 @@ class AveragedVectorEnv(VectorEnv):
 
     def _reset_many(self, idx, options: dict) -> dict:
         """Vehicles ``idx``' new episodes; their reset infos as arrays."""
-        self._starts = []
-        infos = [self._reset_one(int(i), options) for i in idx]
-        start = [np.array(x) for x in zip(*self._starts, strict=True)]
+        drawn = [self._reset_one(int(i), options) for i in idx]
+        start = [np.array(x) for x in zip(*(s for _, s in drawn), strict=True)]
         self.fleet.set_state(np.asarray(idx), *start, command=self._trim)
         if self.baseline is not None:
             self.baseline.reset(np.asarray(idx))
-        return _stack(infos)
+        return _stack([info for info, _ in drawn])
 
-    def _reset_one(self, i: int, options: dict) -> dict:
-        """Vehicle ``i``'s new episode, drawn from its generator, but its state (which
-        :meth:`_reset_many` sets for all at once); its reset info."""
+    def _reset_one(self, i: int, options: dict) -> tuple[dict, tuple]:
+        """Vehicle ``i``'s new episode, drawn from its generator, but its state, which
+        :meth:`_reset_many` sets for all at once: its reset info and start state."""
         cfg, rng = self.config, self._rngs[i]
         speed = float(rng.uniform(*cfg.wind_speed_m_s))
         speed = options.get("wind_speed_m_s", speed)
@@ -217,15 +217,7 @@ class AveragedVectorEnv(VectorEnv):
         gust_start = float(rng.uniform(0.0, max(self.max_steps * self.dt - GUST_DURATION_S, 0.0)))
         side = float(rng.choice([-1.0, 1.0]))
         r = cfg.randomize
-        factors = {
-            name: float(rng.uniform(1.0 - f, 1.0 + f))
-            for name, f in (
-                ("mass", r.mass_fraction),
-                ("inertia", r.inertia_fraction),
-                ("frequency", r.wingbeat_frequency_fraction),
-                ("servo_bandwidth", r.servo_bandwidth_fraction),
-            )
-        }
+        factors = draw_factors(r, rng)
         gains = rng.uniform(1.0 - r.load_fraction, 1.0 + r.load_fraction, 6)
         p, q, v, w = (np.array(x, float) for x in self._nominal_start)
         pos_noise, att_noise = self._start_noise
@@ -254,12 +246,12 @@ class AveragedVectorEnv(VectorEnv):
         self._history[i] = 0.0
         self._history[i, 0] = history_rows(np.concatenate(start)[None])[0]
         self._filled[i] = 1
-        self._starts.append(start)
-        return {
+        info = {
             "wind_speed_m_s": speed,
             **{f"{k}_factor": v for k, v in factors.items()},
             "load_gains": gains,
         }
+        return info, start
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         """Every vehicle's new episode; ``seed`` seeds vehicle i's generator with ``seed +
@@ -291,16 +283,11 @@ class AveragedVectorEnv(VectorEnv):
     def _observe(self, idx: np.ndarray) -> np.ndarray:
         p, q, _, _ = self.fleet.fuselage()
         k = np.minimum(self._steps[idx], self.max_steps)
-        mean = self._mean_motion(idx)
-        rot, position = _rotations(q[idx]), p[idx]
-        if self.config.mean_pose:
-            rot, position = mean_pose(mean)
         return observation(
             self.config,
-            rot,
-            position,
-            mean[:, 0:3],
-            mean[:, 3:6],
+            _rotations(q[idx]),
+            p[idx],
+            self._mean_motion(idx),
             tuple(r[k] for r in self._ref),
             self._action[idx],
         )
@@ -455,23 +442,14 @@ def sb3_batched(env: AveragedVectorEnv):
     """``env`` as a stable-baselines3 ``VecEnv``: done = terminated or truncated, the
     last observation as ``terminal_observation``, ``TimeLimit.truncated`` and
     ``is_success`` in the infos of the vehicles whose episode ended."""
-    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-    class FwavsimBatchedVecEnv(VecEnv):
-        def __init__(self):
-            self.venv = env
-            self._actions = None
-            super().__init__(env.num_envs, env.single_observation_space, env.single_action_space)
-
+    class FwavsimBatchedVecEnv(sb3_base()):
         def reset(self):
             seeds = None if all(s is None for s in self._seeds) else self._seeds[0]
             obs, _ = self.venv.reset(seed=seeds)
             self._reset_seeds()
             self._reset_options()
             return obs
-
-        def step_async(self, actions):
-            self._actions = actions
 
         def step_wait(self):
             obs, rewards, terminated, truncated, infos = self.venv.step(self._actions)
@@ -488,9 +466,6 @@ def sb3_batched(env: AveragedVectorEnv):
                     }
             return obs, rewards.astype(np.float32), dones, out
 
-        def close(self):
-            self.venv.close()
-
         def get_attr(self, attr_name, indices=None):
             return [getattr(self.venv, attr_name)] * len(self._idx(indices))
 
@@ -503,9 +478,4 @@ def sb3_batched(env: AveragedVectorEnv):
         def env_is_wrapped(self, wrapper_class, indices=None):
             return [False] * len(self._idx(indices))
 
-        def _idx(self, indices):
-            if indices is None:
-                return range(self.num_envs)
-            return [indices] if isinstance(indices, int) else list(indices)
-
-    return FwavsimBatchedVecEnv()
+    return FwavsimBatchedVecEnv(env)

@@ -112,6 +112,21 @@ def step_reward(
     return sum(terms.values()), terms
 
 
+def draw_factors(randomize, rng: np.random.Generator) -> dict[str, float]:
+    """A reset's physical factors (mass, inertia, frequency, servo bandwidth), each
+    uniform in ``[1 - f, 1 + f]`` of its ``randomize`` half-range, drawn in that order."""
+    r = randomize
+    return {
+        name: float(rng.uniform(1.0 - f, 1.0 + f))
+        for name, f in (
+            ("mass", r.mass_fraction),
+            ("inertia", r.inertia_fraction),
+            ("frequency", r.wingbeat_frequency_fraction),
+            ("servo_bandwidth", r.servo_bandwidth_fraction),
+        )
+    }
+
+
 def reset_options(options: dict | None) -> dict:
     """``reset(options=...)`` checked (:data:`RESET_OPTIONS`): the wind speed [m/s] and
     the start (position [m], world velocity [m/s], roll-pitch-yaw [deg], body rates
@@ -274,15 +289,7 @@ class FlightEnv(gym.Env):
         episode_seed = int(rng.integers(2**31))
         wind = wind_table(speed, cfg, rng, self.episode_config.duration_s)
         r = cfg.randomize
-        factors = {
-            name: float(rng.uniform(1.0 - f, 1.0 + f))
-            for name, f in (
-                ("mass", r.mass_fraction),
-                ("inertia", r.inertia_fraction),
-                ("frequency", r.wingbeat_frequency_fraction),
-                ("servo_bandwidth", r.servo_bandwidth_fraction),
-            )
-        }
+        factors = draw_factors(r, rng)
         ep_cfg, setup = self._build(episode_seed, wind)
         perturbation = {
             "mass_factor": factors["mass"],

@@ -12,6 +12,7 @@ single environments (tested).
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -112,21 +113,42 @@ def make_vector(
     )
 
 
+@functools.cache
+def sb3_base() -> type:
+    """The plumbing both stable-baselines3 adapters share (this one and
+    :func:`fwavsim.envs.batched.sb3_batched`): a ``VecEnv`` around a gymnasium vector env
+    ``venv``, its actions held until ``step_wait``, and SB3's ``indices`` as a list. Made
+    on first use: stable-baselines3 is the rl extra's."""
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+    class FwavsimVecEnvBase(VecEnv):
+        def __init__(self, venv):
+            self.venv = venv  # before VecEnv.__init__, which asks for render_mode
+            self._actions = None
+            super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
+
+        def step_async(self, actions):
+            self._actions = actions
+
+        def close(self):
+            self.venv.close()
+
+        def _idx(self, indices):
+            if indices is None:
+                return range(self.num_envs)
+            return [indices] if isinstance(indices, int) else list(indices)
+
+    return FwavsimVecEnvBase
+
+
 def sb3_vec_env(env: ThreadVectorEnv):
     """``env`` as a stable-baselines3 ``VecEnv`` (its API: done = terminated or truncated,
     ``terminal_observation`` and ``TimeLimit.truncated`` in the infos, reset in the same
     step); ``env`` must use ``autoreset_mode="SameStep"``."""
-    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
-
     if env.autoreset_mode != AutoresetMode.SAME_STEP:
         raise ValueError("sb3_vec_env needs a vector env with autoreset_mode='SameStep'")
 
-    class FwavsimVecEnv(VecEnv):
-        def __init__(self):
-            self.venv = env  # before VecEnv.__init__, which asks for render_mode
-            self._actions = None
-            super().__init__(env.num_envs, env.single_observation_space, env.single_action_space)
-
+    class FwavsimVecEnv(sb3_base()):
         def reset(self):
             seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
             obs, infos = self.venv.reset(seed=seeds)
@@ -134,9 +156,6 @@ def sb3_vec_env(env: ThreadVectorEnv):
             self._reset_seeds()
             self._reset_options()
             return obs
-
-        def step_async(self, actions):
-            self._actions = actions
 
         def step_wait(self):
             obs, rewards, terminated, truncated, infos = self.venv.step(self._actions)
@@ -152,9 +171,6 @@ def sb3_vec_env(env: ThreadVectorEnv):
                 info["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 out.append(info)
             return obs, rewards.astype(np.float32), dones, out
-
-        def close(self):
-            self.venv.close()
 
         def get_attr(self, attr_name, indices=None):
             return [getattr(self.venv.envs[i].unwrapped, attr_name) for i in self._idx(indices)]
@@ -174,12 +190,7 @@ def sb3_vec_env(env: ThreadVectorEnv):
 
             return [is_wrapped(self.venv.envs[i], wrapper_class) for i in self._idx(indices)]
 
-        def _idx(self, indices):
-            if indices is None:
-                return range(self.num_envs)
-            return [indices] if isinstance(indices, int) else list(indices)
-
-    return FwavsimVecEnv()
+    return FwavsimVecEnv(env)
 
 
 def _info_at(infos: dict, i: int) -> dict:
