@@ -4,15 +4,16 @@ observations, rewards, terminations and resets computed as arrays; and its adapt
 stable-baselines3's ``VecEnv``.
 
 It flies what :class:`~fwavsim.envs.flight.FlightEnv` flies with ``fidelity =
-"averaged"`` and no baseline (docs/rl.md): the same spaces, observation groups, reward,
-terminations and randomisation (mass, inertia, wingbeat frequency, the fit's load gains,
-the start), built from the same env config. What differs, and why:
+"averaged"``, alone or on pid-gs (docs/rl.md): the same spaces, observation groups,
+reward, terminations and randomisation (mass, inertia, wingbeat frequency, the fit's
+load gains, the start), built from the same env config. What differs, and why:
 
 - the RK4 step is ``step_s`` (default 10 ms, which a policy acting alone allows: its
   command is constant over a policy step; docs/averaged.md measures the step's error)
-  instead of 2 ms, and the policy's one-wingbeat mean of velocity and rate is taken over
-  the states at the steps' ends in the last wingbeat. At ``step_s = 1 / inner_rate_hz``
-  a vehicle flies exactly as the single env does (tested);
+  instead of 2 ms, and the policy's one-wingbeat means are taken over the states at the
+  steps' ends in the last wingbeat. At ``step_s = 1 / inner_rate_hz`` a vehicle flies
+  as the single env does: exactly alone, to rounding on pid-gs, which runs for all
+  vehicles at once (:class:`~fwavsim.control.pid_gs_batch.BatchPidGs`; tested);
 - the turbulence: one fractal field (the env config's fractal settings, drawn from the
   seed) that each vehicle samples at its own random offset and carries with its own mean
   wind (Taylor's frozen turbulence), instead of one field per episode. The mean wind's
@@ -79,9 +80,10 @@ class AveragedVectorEnv(VectorEnv):
     """``num_envs`` vehicles of ``env_id``'s task on the averaged model (module docstring).
 
     ``config`` and keyword overrides as :class:`~fwavsim.envs.flight.FlightEnv`'s
-    (``fidelity`` is "averaged" here and ``baseline`` must be "none"); ``step_s`` the
-    RK4 step [s], a whole number of inner ticks dividing the policy period; ``threads``
-    the threads the vehicles are split over (default: the CPU count).
+    (``fidelity`` is "averaged" here); ``step_s`` the RK4 step [s], a whole number of
+    inner ticks dividing the policy period (default 10 ms alone; with ``baseline =
+    "pid-gs"`` it must be the inner period); ``threads`` the threads the vehicles are
+    split over (default: the CPU count).
     """
 
     metadata: ClassVar[dict] = {"autoreset_mode": AutoresetMode.SAME_STEP}
@@ -166,18 +168,13 @@ class AveragedVectorEnv(VectorEnv):
             s.angular_velocity_rad_s,
         )
         self._start_noise = (ep.initial.position_noise_m, ep.initial.attitude_noise_deg)
-        fus = vehicle.fuselage
-        self._fuselage_mass = fus.mass_kg
-        ixx, iyy, izz, ixy, ixz, iyz = fus.inertia_kgm2
-        self._fuselage_inertia = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-        self._clearance_m = max(fus.size_m)
+        self._clearance_m = max(vehicle.fuselage.size_m)  # as AveragedSimulator's
         self._ground = ep.scene.ground_height_m if ep.scene.ground else None
         self._field = None
         self._times = np.zeros(num_envs)
         self._winds = np.zeros((num_envs, 11))
         self._freq = np.ones(num_envs)
         self._steps = np.zeros(num_envs, dtype=np.int64)
-        self._speed = np.zeros(num_envs)
         self._action = np.zeros((num_envs, len(self._channels)))
         self._previous = np.zeros_like(self._action)
         self._record = np.empty((self.steps_per_action, num_envs, 13))
@@ -234,14 +231,16 @@ class AveragedVectorEnv(VectorEnv):
             wind[4:7] = rng.uniform(0.0, FIELD_OFFSET_M, 3)
             wind[7] = gust_start
             wind[8:11] = 0.0, side * cfg.gust_fraction * speed, 0.0
-        fleet, m = self.fleet, self.fleet.model
-        fleet.masses[i] = m.mass_kg + (factors["mass"] - 1.0) * self._fuselage_mass
-        fleet.inertias[i] = m.inertia_kg_m2 + (factors["inertia"] - 1.0) * self._fuselage_inertia
-        fleet.gains[i] = gains
+        self.fleet.perturb(
+            i,
+            self._vehicle.fuselage,
+            mass_factor=factors["mass"],
+            inertia_factor=factors["inertia"],
+            load_gains=gains,
+        )
         self._freq[i] = factors["frequency"]
         self._times[i] = 0.0
         self._steps[i] = 0
-        self._speed[i] = speed
         self._action[i] = self._previous[i] = 0.0
         self._history[i] = 0.0
         self._history[i, 0] = history_rows(np.concatenate(start)[None])[0]

@@ -1018,6 +1018,26 @@ class AveragedFleet:
         self.cmd_target[index] = cmd
         self.cmd_v[index] = 0.0
 
+    def perturb(
+        self,
+        index,
+        fuselage,
+        *,
+        mass_factor: float = 1.0,
+        inertia_factor: float = 1.0,
+        load_gains=None,
+    ) -> None:
+        """Vehicles ``index``: the fuselage's mass and inertia (``fuselage``, the vehicle
+        config's) scaled by the factors, the wings' kept; ``load_gains`` (6) on the fitted
+        loads (Fx .. Mz), the fit's own error as randomisation."""
+        m = self.model
+        ixx, iyy, izz, ixy, ixz, iyz = fuselage.inertia_kgm2
+        inertia = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+        self.masses[index] = m.mass_kg + (mass_factor - 1.0) * fuselage.mass_kg
+        self.inertias[index] = m.inertia_kg_m2 + (inertia_factor - 1.0) * inertia
+        if load_gains is not None:
+            self.gains[index] = load_gains
+
     def set_command(self, commands) -> None:
         """Every vehicle's command target, (n, 8) or (8,) for all (``CMD_*`` order)."""
         self.cmd_target[:] = commands

@@ -106,9 +106,6 @@ class AveragedSimulator:
         # The fuselage's lowest point below its origin, for any attitude: its largest
         # half-size (a sphere that holds the collision shape).
         self._clearance_m = max(fus.size_m)
-        self._fuselage_mass = fus.mass_kg
-        ixx, iyy, izz, ixy, ixz, iyz = fus.inertia_kgm2
-        self._fuselage_inertia = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
         self.tick = 0
         self._command = model.trim_command.copy()
         # The wind: held (none, or constant), a fractal field (alone or with uniform
@@ -176,11 +173,13 @@ class AveragedSimulator:
         ``load_gains``: six factors on the fitted wing loads (Fx, Fy, Fz, Mx, My, Mz), the
         model's own fit error as randomisation."""
         del servo_bandwidth_factor  # not modelled: see the docstring
-        m = self.model
-        self.fleet.masses[0] = m.mass_kg + (mass_factor - 1.0) * self._fuselage_mass
-        self.fleet.inertias[0] = m.inertia_kg_m2 + (inertia_factor - 1.0) * self._fuselage_inertia
-        if load_gains is not None:
-            self.fleet.gains[0] = load_gains
+        self.fleet.perturb(
+            0,
+            self.vehicle.config.fuselage,
+            mass_factor=mass_factor,
+            inertia_factor=inertia_factor,
+            load_gains=load_gains,
+        )
 
     def base_state(self) -> VehicleState:
         """The fuselage state now."""
