@@ -17,6 +17,7 @@ import pytest
 from fwavsim import dataset
 from fwavsim.config.loader import episode_from_dict, load_episode
 from fwavsim.dataset import OutputError, generate
+from fwavsim.io.outlock import OutputLock, OutputLockedError
 
 from .conftest import default_episode_dict
 
@@ -244,11 +245,11 @@ def test_a_lock_of_a_dead_process_is_taken_over(tmp_path):
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     (out / dataset.LOCK).write_text(json.dumps({"pid": dead.pid, "host": "h", "workers": []}))
-    lock = dataset.OutputLock(out).acquire()
+    lock = OutputLock(out).acquire()
     try:
         assert lock.took_over == dead.pid
-        with pytest.raises(dataset.LockedError, match=f"PID {os.getpid()}"):
-            dataset.OutputLock(out).acquire()
+        with pytest.raises(OutputLockedError, match=f"PID {os.getpid()}"):
+            OutputLock(out).acquire()
     finally:
         lock.release()
     assert not (out / dataset.LOCK).exists()
@@ -424,7 +425,8 @@ def test_fwavsim_run_output_faults_and_sigint(reference, tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "Traceback" not in err
     assert "interrupted: " in err and "episodes complete" in " ".join(err.split())
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
+    # No partial episode or lock is left; a folder the run made and left empty is gone.
+    assert not out.exists() or not [p.name for p in out.iterdir() if p.name.startswith(".")]
 
 
 def test_an_episode_published_as_it_is_abandoned_is_reported_or_removed(tmp_path, monkeypatch):

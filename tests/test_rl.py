@@ -274,8 +274,21 @@ def test_ppo_cli_writes_model_curve_and_resumes(tmp_path, monkeypatch):
     resume = [a for a in args if a not in ("--config", str(config))]
     again = CliRunner().invoke(app, [*resume, "--timesteps", str(3 * rollout), "--resume"])
     assert again.exit_code == 0, again.output
-    assert json.loads((out / "train.json").read_text())["env_steps"] == 3 * rollout
+    resumed = json.loads((out / "train.json").read_text())
+    assert resumed["env_steps"] == 3 * rollout
     assert len((out / "curve.csv").read_text().splitlines()) == 1 + 3
+    # The command that made the run stays, the resume is added, the episode count goes on.
+    assert resumed["command"] == info["command"] and len(resumed["resumed"]) == 1
+    assert resumed["episodes"] > info["episodes"] > 0
+    # Resuming a finished run, without --env, --seed or --envs (the run's own), keeps it.
+    bare = ["train", "ppo", "--out", str(out), "--resume", "--timesteps", str(3 * rollout)]
+    done = CliRunner().invoke(app, bare)
+    assert done.exit_code == 0, done.output
+    finished = json.loads((out / "train.json").read_text())
+    assert finished["episodes"] == resumed["episodes"] and finished["seed"] == 3
+    for option, value in (("--seed", "4"), ("--envs", "3"), ("--env", "fwavsim/FigureEight-v0")):
+        other = CliRunner().invoke(app, [*bare, option, value])
+        assert other.exit_code == 2 and f"drop {option}" in other.output, other.output
     refused = CliRunner().invoke(app, [*args, "--timesteps", "1024"])
     assert refused.exit_code == 2 and "--resume" in refused.output
     refused = CliRunner().invoke(app, [*args, "--timesteps", "1024", "--resume"])

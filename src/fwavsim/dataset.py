@@ -31,14 +31,12 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import fcntl
 import hashlib
 import json
 import os
 import selectors
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -50,18 +48,16 @@ from pathlib import Path
 from fwavsim import _json
 from fwavsim.config.loader import episode_from_dict
 from fwavsim.config.schema import EpisodeConfig
+from fwavsim.io.outlock import EXIT_LOCKED, EXIT_OUTPUT, LOCK, OutputLock, OutputLockedError
 from fwavsim.io.reader import file_table
 from fwavsim.io.sinks import os_error_cause, partial_dir, relative_files
 
 MANIFEST = "manifest.json"
-LOCK = ".fwavsim.lock"
 FORMAT = "fwavsim-dataset-1"
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # some episodes failed; the manifest holds their errors
 EXIT_USAGE = 2  # bad configuration or options, or a directory that cannot be resumed
-EXIT_LOCKED = 3  # another generator holds the output directory
-EXIT_OUTPUT = 4  # the output cannot be written (full, read-only, not a directory)
 EXIT_INTERRUPTED = 128  # + the signal: 130 for SIGINT, 143 for SIGTERM
 
 # errno values after which no further episode can be written: the run stops.
@@ -250,100 +246,6 @@ def check_backend(backend: str, workers: int, address: str | None = None) -> Non
         )
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # exists, another user's
-        return True
-    return True
-
-
-class OutputLock:
-    """An exclusive ``flock`` on ``out_dir/.fwavsim.lock``, which records the holder (PID,
-    host, start time, worker PIDs). The lock belongs to the open file, so workers that
-    inherit it keep the directory locked even if the parent dies first; the kernel
-    releases it when the last holder exits, so a lock whose holders are dead is simply
-    taken over (``took_over`` names the PID it recorded)."""
-
-    def __init__(self, out_dir: Path):
-        self.path = out_dir / LOCK
-        self.took_over: int | None = None
-        self.fd = -1
-        self._record: dict = {}
-
-    def acquire(self) -> OutputLock:
-        for _ in range(10):  # until the locked file is the one at the path
-            try:
-                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-            except OSError as exc:
-                raise _output_error(self.path.parent, exc) from None
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                holder = self._read(fd)
-                os.close(fd)
-                pid, alive = (
-                    holder.get("pid", "?"),
-                    [p for p in holder.get("workers", []) if _pid_alive(p)],
-                )
-                who = f"PID {pid} on {holder.get('host', '?')}, since {holder.get('started', '?')}"
-                if isinstance(pid, int) and not _pid_alive(pid) and alive:
-                    who += f"; it is gone but its workers {alive} still run"
-                raise LockedError(
-                    f"{self.path.parent} is being written by another fwavsim dataset generate "
-                    f"({who}; lock {self.path}): wait for it to end or stop it, then --resume"
-                ) from None
-            # The previous holder may have unlinked the file between our open and flock.
-            if os.path.exists(self.path) and os.stat(self.path).st_ino == os.fstat(fd).st_ino:
-                break
-            os.close(fd)
-        else:
-            raise LockedError(
-                f"{self.path}: could not lock it (another process keeps replacing it)"
-            )
-        old = self._read(fd)
-        if old.get("pid") not in (None, os.getpid()) and not _pid_alive(old["pid"]):
-            self.took_over = old["pid"]
-        self.fd = fd
-        self._record = {
-            "pid": os.getpid(),
-            "host": socket.gethostname(),
-            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "workers": [],
-        }
-        self._write()
-        return self
-
-    @staticmethod
-    def _read(fd: int) -> dict:
-        try:
-            data = json.loads(os.pread(fd, 65536, 0) or b"{}")
-        except (OSError, ValueError):
-            return {}
-        return data if isinstance(data, dict) else {}
-
-    def _write(self) -> None:
-        data = _json.dumps(self._record).encode()
-        with contextlib.suppress(OSError):  # the lock holds without its note
-            os.ftruncate(self.fd, 0)
-            os.pwrite(self.fd, data, 0)
-
-    def set_workers(self, pids: list[int]) -> None:
-        """Record the PIDs of the current workers in the lock file (for the user)."""
-        self._record["workers"] = sorted(pids)
-        self._write()
-
-    def release(self) -> None:
-        if self.fd < 0:
-            return
-        with contextlib.suppress(OSError):
-            self.path.unlink()
-        os.close(self.fd)
-        self.fd = -1
-
-
 def _restore_swapped(out_dir: Path) -> None:
     """Put back an episode an interrupted swap had moved aside (before resume checks it);
     drop the old copy where the swap completed."""
@@ -397,7 +299,12 @@ def generate(
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise _output_error(out_dir, exc) from None
-    lock = OutputLock(out_dir).acquire()
+    try:
+        lock = OutputLock(out_dir, "fwavsim dataset generate").acquire()
+    except OutputLockedError as exc:
+        raise LockedError(str(exc)) from None
+    except OSError as exc:
+        raise _output_error(out_dir / LOCK, exc) from None
     manifest: dict = {"episodes": []}  # filled in as the run goes
     try:
         with _signals_raise() as caught:

@@ -37,6 +37,7 @@ from fwavsim.control.l1 import L1Augmented
 from fwavsim.control.pid_gs import build_pid_gs
 from fwavsim.control.ppo import PolicyInterface, PpoController, load_policy
 from fwavsim.control.reference import FigureEightReference, HoverReference, WaypointReference
+from fwavsim.io.outlock import locked_output
 from fwavsim.io.sinks import EpisodeDirectorySink
 from fwavsim.sensors.base import SensorClock
 from fwavsim.sensors.camera import CameraModel, CameraSensor
@@ -676,14 +677,16 @@ def run_config(
     An existing episode directory is replaced once the new one is complete, but only if it
     belongs to the same run (same resolved configuration, an index below
     ``cfg.episodes``): one output directory never mixes two runs, even after an
-    interrupted one.
+    interrupted one. ``out_dir`` is locked while it runs (:mod:`fwavsim.io.outlock`):
+    a second writer raises :class:`~fwavsim.io.outlock.OutputLockedError`.
     """
     out_dir = Path(out_dir)
-    _refuse_other_runs(cfg, out_dir)
     summaries = []
-    trim_cache: dict = {}
-    for index in range(cfg.episodes):
-        on_progress = None if progress is None else (lambda f, i=index: progress(i, f))
-        summary, _ = run_episode_to(cfg, out_dir, index, trim_cache, on_progress)
-        summaries.append(summary)
+    with locked_output(out_dir, "fwavsim run"):
+        _refuse_other_runs(cfg, out_dir)
+        trim_cache: dict = {}
+        for index in range(cfg.episodes):
+            on_progress = None if progress is None else (lambda f, i=index: progress(i, f))
+            summary, _ = run_episode_to(cfg, out_dir, index, trim_cache, on_progress)
+            summaries.append(summary)
     return summaries

@@ -472,54 +472,58 @@ def run_bridge(cfg, out_dir, *, progress=None, on_start=None, probe=None) -> lis
 
     from fwavsim import _json
     from fwavsim.bridge.dds import Transport
+    from fwavsim.io.outlock import locked_output
     from fwavsim.pipeline import run_episode_to
 
     out_dir = Path(out_dir)
-    transport = Transport(cfg.bridge.domain_id, loopback=cfg.bridge.loopback)
     results = []
     view = None
-    try:
-        trim_cache: dict = {}
-        for index in range(cfg.episodes):
-            meta = {"config": cfg.model_dump(mode="json")}
-            bridge = Bridge(cfg, meta, transport)
-            bridge.publisher.probe = probe
-            if cfg.bridge.foxglove_port is not None and view is None:
-                from fwavsim.bridge.foxglove_view import FoxgloveView
+    with locked_output(out_dir, "fwavsim bridge"):
+        transport = Transport(cfg.bridge.domain_id, loopback=cfg.bridge.loopback)
+        try:
+            trim_cache: dict = {}
+            for index in range(cfg.episodes):
+                meta = {"config": cfg.model_dump(mode="json")}
+                bridge = Bridge(cfg, meta, transport)
+                bridge.publisher.probe = probe
+                if cfg.bridge.foxglove_port is not None and view is None:
+                    from fwavsim.bridge.foxglove_view import FoxgloveView
 
-                view = FoxgloveView(topics_for(meta), cfg.bridge.foxglove_port)
-            bridge.view = bridge.publisher.view = view
-            stats: dict = {}
+                    view = FoxgloveView(topics_for(meta), cfg.bridge.foxglove_port)
+                bridge.view = bridge.publisher.view = view
+                stats: dict = {}
 
-            def wrap(setup, bridge=bridge):
-                bridge.start()
-                if on_start is not None:
-                    on_start(bridge)
-                return (
-                    bridge.reference(setup.reference, setup.sim),
-                    bridge.controller(setup.controller),
+                def wrap(setup, bridge=bridge):
+                    bridge.start()
+                    if on_start is not None:
+                        on_start(bridge)
+                    return (
+                        bridge.reference(setup.reference, setup.sim),
+                        bridge.controller(setup.controller),
+                    )
+
+                def extra(summary, bridge=bridge, stats=stats):
+                    stats.update(bridge.finish())
+                    return {
+                        "bridge.json": (
+                            _json.dumps(stats, indent=2, sort_keys=True) + "\n"
+                        ).encode()
+                    }
+
+                on_progress = None if progress is None else (lambda f, i=index: progress(i, f))
+                summary, _ = run_episode_to(
+                    cfg,
+                    out_dir,
+                    index,
+                    trim_cache,
+                    on_progress,
+                    live=[bridge.publisher],
+                    wrap=wrap,
+                    extra_files=extra,
                 )
-
-            def extra(summary, bridge=bridge, stats=stats):
-                stats.update(bridge.finish())
-                return {
-                    "bridge.json": (_json.dumps(stats, indent=2, sort_keys=True) + "\n").encode()
-                }
-
-            on_progress = None if progress is None else (lambda f, i=index: progress(i, f))
-            summary, _ = run_episode_to(
-                cfg,
-                out_dir,
-                index,
-                trim_cache,
-                on_progress,
-                live=[bridge.publisher],
-                wrap=wrap,
-                extra_files=extra,
-            )
-            results.append((summary, stats))
-    finally:
-        transport.close()
-        if view is not None:
-            view.close()
+                results.append((summary, stats))
+        finally:
+            transport.close()
+            if view is not None:
+                view.close()
     return results

@@ -10,7 +10,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from fwavsim.cli.common import console, err_console, fail
+from fwavsim.cli.common import console, err_console, fail, sigterm_as_interrupt
 from fwavsim.cli.options import ConfigArg, RunDir
 from fwavsim.cli.simulate import episode_errors, load_with, print_run
 from fwavsim.config.schema import EpisodeConfig
@@ -45,7 +45,7 @@ def bridge(
     DDS as the episode runs (docs/ros2.md), commands taken in; the episode's files are
     written as by ``fwavsim run``, plus bridge.json (lateness, command latency, failsafe).
 
-    Exit codes as ``fwavsim run``'s; 3 the ROS 2 extra is missing.
+    Exit codes as ``fwavsim run``'s (2 as well where the ROS 2 extra is missing).
     """
     options = {
         "mode": mode,
@@ -65,7 +65,7 @@ def bridge(
         if cfg.bridge.foxglove_port is not None:
             import foxglove
     except ImportError as exc:
-        fail(f"the ROS 2 bridge needs the 'ros' extra (pip install 'fwavsim[ros]'): {exc}", 3)
+        fail(f"the ROS 2 bridge needs the 'ros' extra (pip install 'fwavsim[ros]'): {exc}")
 
     out_dir = out if out is not None else Path("runs") / cfg.name
     b = cfg.bridge
@@ -79,11 +79,11 @@ def bridge(
             console.print(f"Foxglove: open ws://localhost:{bridge.view.port}")
 
     try:
-        with episode_errors(cfg, out_dir):
+        with sigterm_as_interrupt(), episode_errors(cfg, out_dir):
             results = run_bridge(cfg, out_dir, on_start=started)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # SIGTERM too (exit 143)
         err_console.print("interrupted: the episode in flight was abandoned", highlight=False)
-        raise typer.Exit(code=130) from None
+        raise typer.Exit(code=getattr(exc, "exit_code", 130)) from None
     lines = [_bridge_line(s.index, stats) for s, stats in results]
     print_run(cfg, out_dir, [s for s, _ in results], lines)
 

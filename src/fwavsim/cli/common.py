@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
 
 import typer
@@ -47,6 +48,22 @@ def reported(title: str) -> Iterator[Status]:
 
 
 @contextmanager
+def writing(out: Path) -> Iterator[None]:
+    """The block writes ``out``: another command's lock on it ends the command with one
+    line and exit 3, an OSError with one line (the path and the cause) and exit 4."""
+    from fwavsim.io.outlock import EXIT_LOCKED, EXIT_OUTPUT, OutputLockedError
+    from fwavsim.io.sinks import os_error_cause
+
+    try:
+        yield
+    except OutputLockedError as exc:
+        fail(str(exc), EXIT_LOCKED)
+    except OSError as exc:
+        where = "" if exc.filename in (None, str(out)) else f" ({exc.filename})"
+        fail(f"{out}: cannot write there: {os_error_cause(exc)}{where}", EXIT_OUTPUT)
+
+
+@contextmanager
 def bad_input() -> Iterator[None]:
     """A ValueError raised in the block (a ConfigError or an EpisodeError among them) ends
     the command with one error line and exit 2."""
@@ -54,3 +71,26 @@ def bad_input() -> Iterator[None]:
         yield
     except ValueError as exc:
         fail(str(exc))
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C's KeyboardInterrupt would be, so that both abandon
+    the work in flight the same way (partial files removed)."""
+
+    exit_code = 143
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises :class:`Terminated` in the block (the main thread's handler is put
+    back after it)."""
+    import signal
+
+    def terminate(signum, frame):
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

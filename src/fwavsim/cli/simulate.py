@@ -18,8 +18,15 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from fwavsim._json import dumps as strict_json
-from fwavsim.cli.common import console, err_console, fail
-from fwavsim.cli.options import ConfigArg, RunDir, SceneEpisode, VehiclePreset
+from fwavsim.cli.common import console, err_console, fail, sigterm_as_interrupt
+from fwavsim.cli.options import (
+    ConfigArg,
+    OptionalSeed,
+    RunDir,
+    SceneEpisode,
+    Seed,
+    VehiclePreset,
+)
 from fwavsim.config.loader import (
     ConfigError,
     episode_from_dict,
@@ -45,13 +52,14 @@ def run(
     ] = None,
     out: RunDir = None,
     episodes: Annotated[int | None, typer.Option(min=1, help="override the episode count")] = None,
-    seed: Annotated[int | None, typer.Option(min=0, help="override the seed")] = None,
+    seed: OptionalSeed = None,
 ) -> None:
     """Run the episodes of CONFIG and write one directory per episode.
 
     Exit codes: 0 every episode ran (an early end at a termination limit included), 2 bad
-    configuration or options, 4 the output cannot be written, 5 an episode diverged, 6 an
-    episode ended with no state row, 130 interrupted (Ctrl-C).
+    configuration or options, 3 another command writes OUT, 4 the output cannot be
+    written, 5 an episode diverged, 6 an episode ended with no state row, 130 interrupted
+    (Ctrl-C), 143 terminated (SIGTERM; cleaned up as Ctrl-C).
     """
     from fwavsim.pipeline import episode_dir, run_config
 
@@ -76,9 +84,9 @@ def run(
             )
 
         try:
-            with episode_errors(cfg, out_dir, stop=bar.stop):
+            with sigterm_as_interrupt(), episode_errors(cfg, out_dir, stop=bar.stop):
                 summaries = run_config(cfg, out_dir, progress=progress)
-        except KeyboardInterrupt:  # the episode in flight was abandoned cleanly
+        except KeyboardInterrupt as exc:  # the episode in flight was abandoned cleanly
             bar.stop()
             done = sum(
                 episode_dir(out_dir, i).joinpath("meta.json").is_file() for i in range(cfg.episodes)
@@ -88,7 +96,7 @@ def run(
                 f"{escape(str(out_dir))}; rerun the same command to complete it",
                 highlight=False,
             )
-            raise typer.Exit(code=130) from None
+            raise typer.Exit(code=getattr(exc, "exit_code", 130)) from None
     wall = time.perf_counter() - start
     sim_time = sum(s.duration_s for s in summaries)
     rate = (
@@ -121,12 +129,16 @@ def episode_errors(
 ) -> Iterator[None]:
     """Running CONFIG's episodes into ``out_dir``: a bad input, a model that cannot be
     simulated or an output that cannot be written ends the command with one error line
-    (exit 2, or 4 for the output); ``stop`` (a progress bar's) is called before that one."""
-    from fwavsim.dataset import EXIT_OUTPUT
+    (exit 2, 3 where another command writes ``out_dir``, 4 for the output); ``stop`` (a
+    progress bar's) is called before that one."""
+    from fwavsim.io.outlock import EXIT_LOCKED, EXIT_OUTPUT, OutputLockedError
     from fwavsim.io.sinks import ForeignFilesError, os_error_cause
 
     try:
         yield
+    except OutputLockedError as exc:
+        stop()
+        fail(str(exc), EXIT_LOCKED)
     except (ValueError, ForeignFilesError) as exc:
         fail(str(exc))
     except RuntimeError as exc:  # e.g. the trim's tethered wingbeats did not complete
@@ -168,8 +180,8 @@ def _early_ends(summaries: Sequence[EpisodeSummary]) -> Iterator[str]:
 
 # Exit codes of ``fwavsim run`` besides 0 (every episode ran; an early end by a termination
 # limit, such as ground contact or tilt, with rows recorded is not a failure) and 2 (a
-# usage or configuration error, as for every command; see README.md). 1, 3 and 4 mean
-# other things for ``dataset generate`` (an episode failed, locked, output unwritable).
+# usage or configuration error, as for every command; see README.md); 3 (locked) and 4
+# (output unwritable) as for ``dataset generate``, whose 1 means an episode failed.
 EXIT_DIVERGED = 5  # an episode's state diverged (its files end at the last sound state)
 EXIT_NO_ROWS = 6  # an episode ended with no state row (e.g. it started outside a limit)
 
@@ -476,7 +488,7 @@ def wind_sampling(
         float, typer.Option(min=-50.0, max=50.0, help="mean wind along x \\[m/s]")
     ] = 2.0,
     wingbeats: Annotated[int, typer.Option(min=1, max=10000, help="wingbeats compared")] = 30,
-    seed: Annotated[int, typer.Option(min=0, max=2**63 - 1, help="field seed")] = 0,
+    seed: Seed = 0,
 ) -> None:
     """Cycle-mean load change of each wind sampling shortcut against per-strip sampling
     (tethered vehicle at trim in fractal turbulence)."""

@@ -5,14 +5,15 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, TypeVar
 
 import typer
 from rich.markup import escape
 
-from fwavsim.cli.common import bad_input, console, fail, reported
+from fwavsim.cli.common import bad_input, console, fail, reported, writing
 from fwavsim.cli.options import (
     AdamWRate,
     Epochs,
@@ -32,19 +33,29 @@ T = TypeVar("T")  # a trained study's settings dataclass
 study_app = typer.Typer(no_args_is_help=True, help="The paper's experiments as studies.")
 
 
-def _names(text: str) -> list[str]:
-    """The names of a comma-separated option, blanks dropped."""
-    return [m.strip() for m in text.split(",") if m.strip()]
+def _names(text: str, option: str) -> list[str]:
+    """The items of a comma-separated ``option``, stripped; one line and exit 2 for none,
+    an empty item (``a,,b``) or an item given twice."""
+    items = [m.strip() for m in text.split(",")]
+    if not text.strip() or "" in items:
+        fail(f"{option} {text!r}: comma-separated items expected, none of them empty")
+    twice = sorted({m for m in items if items.count(m) > 1})
+    if twice:
+        fail(f"{option} {text!r}: {', '.join(twice)} given twice")
+    return items
 
 
 def _floats(text: str, option: str, low: float, high: float) -> list[float]:
-    """The numbers of a comma-separated ``option``, each in [low, high]; else an error."""
+    """The numbers of a comma-separated ``option``, each in [low, high] (as :func:`_names`
+    for empty and repeated items); else one line and exit 2."""
     try:
-        values = [float(v) for v in text.split(",") if v.strip()]
+        values = [float(v) for v in _names(text, option)]
     except ValueError:
         fail(f"{option} {text!r}: comma-separated numbers expected")
-    if not values or any(not low <= v <= high for v in values):
+    if any(not low <= v <= high for v in values):
         fail(f"{option} {text!r}: each value must lie in [{low:g}, {high:g}]")
+    if len(set(values)) < len(values):
+        fail(f"{option} {text!r}: a value given twice")
     return values
 
 
@@ -92,12 +103,15 @@ def study_control(
     base["controller_input"] = controller_input
     if controller_input == "imu-propagated" and base["sensors"]["imu"] is None:
         base["sensors"]["imu"] = {}
-    names = _names(controllers)
+    names = _names(controllers, "--controllers")
     wind_speeds = _floats(winds, "--winds", 0.0, 20.0)
     with bad_input():  # a ConfigError among them: an unknown controller type
         check_backend(backend, workers)
         cells = control_cells(base, names, wind_speeds)
-    with reported(f"control study: {len(cells)} cells x {seeds} seeds") as status:
+    with (
+        _locked(out, "control"),
+        reported(f"control study: {len(cells)} cells x {seeds} seeds") as status,
+    ):
 
         def progress(entry: dict) -> None:
             status.update(f"control study: episode {entry['index']} {entry['status']}")
@@ -153,8 +167,8 @@ def study_segmentation(
     image; writes results.json, table.md, learning_curves.png and panel_<model>.png
     (docs/perception.md), results.json after every model and a checkpoint after every
     epoch (--resume keeps the models an interrupted run finished and continues the one it
-    was training). Exit code 2: bad input."""
-    names = _names(models)
+    was training). Exit codes: 2 bad input, 3 locked, 4 output not writable."""
+    names = _names(models, "--models")
     _need_perception("torch", *(["transformers"] if "segformer-b2" in names else []))
     from fwavsim.studies.perception.segmentation import (
         WEIGHTINGS,
@@ -214,11 +228,11 @@ def study_detection(
     centre distance); writes results.json, table.md, learning_curves.png and bev_<model>.png
     (docs/perception.md), results.json after every model and a checkpoint after every
     epoch (--resume keeps the models an interrupted run finished and continues the one it
-    was training). Exit code 2: bad input."""
+    was training). Exit codes: 2 bad input, 3 locked, 4 output not writable."""
     _need_perception("torch", "shapely")
     from fwavsim.studies.perception.detection import DetSettings, run_detection
 
-    names = _names(models)
+    names = _names(models, "--models")
     settings = _train_settings(DetSettings, locals())
     _perception_study("detection", run_detection, data, out, names, settings, resume, "BEV figures")
 
@@ -263,7 +277,7 @@ def study_forces(
     _need_perception("torch")
     from fwavsim.studies.forces.study import MODELS, ForceData, ForceSettings, run_forces
 
-    names = _names(models)
+    names = _names(models, "--models")
     unknown = [m for m in names if m not in MODELS]
     if unknown or not names:
         fail(f"--models {models!r}: choose from {', '.join(MODELS)}")
@@ -283,7 +297,7 @@ def study_forces(
         threads=threads,
         timing_runs=timing_runs,
     )
-    with reported("force study") as status:
+    with _locked(out, "forces"), reported("force study") as status:
         run_forces(
             base,
             out,
@@ -348,8 +362,8 @@ def study_odometry(
         ("--motions", motions, MOTIONS),
         ("--pipelines", pipelines, PIPELINES),
     ):
-        names = tuple(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
-        if not names or any(n not in allowed for n in names):
+        names = tuple(_names(text, option))
+        if any(n not in allowed for n in names):
             fail(f"{option} {text!r}: choose from {', '.join(allowed)}")
         picked[option] = names
     base = load_episode(config).model_dump(mode="json")  # a ConfigError is reported by main()
@@ -367,7 +381,7 @@ def study_odometry(
         pipelines=picked["--pipelines"],
         workers=workers,
     )
-    with reported("odometry study") as status:
+    with _locked(out, "odometry"), reported("odometry study") as status:
         run_odometry(base, out, settings, resume=resume, progress=status.update)
     _print_table(out, "results.json, table.md and figures/")
 
@@ -384,10 +398,20 @@ def _perception_study(
 ) -> None:
     """``run`` (run_segmentation or run_detection) of the models ``names`` under a status
     line, then the study's table and what it wrote; ``figures``: its per-model figures."""
-    with reported(f"{kind} study") as status:
+    with _locked(out, kind), reported(f"{kind} study") as status:
         results = run(data, out, names, settings, progress=status.update, resume=resume)
     n = len(results["models"])
     _print_table(out, f"results.json, table.md, learning_curves.png and {n} {figures}")
+
+
+@contextmanager
+def _locked(out: Path, kind: str) -> Iterator[None]:
+    """OUT locked for ``fwavsim study KIND`` over the block: a second writer ends with one
+    line and exit 3, an output that cannot be written with one line and exit 4."""
+    from fwavsim.io.outlock import locked_output
+
+    with writing(out), locked_output(out, f"fwavsim study {kind}"):
+        yield
 
 
 def _train_settings(cls: type[T], options: dict[str, object]) -> T:

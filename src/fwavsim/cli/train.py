@@ -3,6 +3,7 @@ stable-baselines3) is imported when it runs."""
 
 from __future__ import annotations
 
+import importlib.util
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
@@ -11,7 +12,8 @@ import typer
 from rich.markup import escape
 from rich.progress import Progress
 
-from fwavsim.cli.common import bad_input, console, fail
+from fwavsim.cli.common import bad_input, console, fail, writing
+from fwavsim.cli.options import OptionalSeed
 from fwavsim.config.loader import load_env_config
 
 
@@ -28,11 +30,14 @@ train_app = typer.Typer(no_args_is_help=True, help="Train policies on the gymnas
 @train_app.command("ppo")
 def train_ppo_command(
     env: Annotated[
-        str, typer.Option(help="fwavsim/FigureEight-v0 or fwavsim/Hover-v0")
-    ] = "fwavsim/FigureEight-v0",
+        str | None,
+        typer.Option(
+            help="fwavsim/FigureEight-v0 (the default) or fwavsim/Hover-v0; --resume: the run's"
+        ),
+    ] = None,
     timesteps: Annotated[int, typer.Option(min=1, max=10**9, help="env-steps in total")] = 100_000,
     out: Annotated[Path, typer.Option(help="training directory")] = Path("runs/ppo"),
-    seed: Annotated[int, typer.Option(min=0, max=2**31 - 1, help="the run's seed")] = 0,
+    seed: OptionalSeed = None,
     config: Annotated[
         Path | None, typer.Option(help="env config TOML (FlightEnvConfig fields, docs/rl.md)")
     ] = None,
@@ -44,13 +49,13 @@ def train_ppo_command(
         ),
     ] = None,
     envs: Annotated[
-        int,
+        int | None,
         typer.Option(
-            min=0,
+            min=1,
             max=8192,
-            help="vehicles stepped together (0: 256 on the batched averaged env, else 4)",
+            help="vehicles stepped together (default 256 on the batched averaged env, else 4)",
         ),
-    ] = 0,
+    ] = None,
     threads: Annotated[int, typer.Option(min=0, max=1024, help="env threads (0: CPUs)")] = 0,
     resume: Annotated[bool, typer.Option(help="continue from OUT's checkpoint")] = False,
     checkpoint_every: Annotated[
@@ -62,15 +67,13 @@ def train_ppo_command(
     vecnormalize.pkl, policy.npz (for controller.type = "ppo"), curve.csv, curve.png and
     train.json (command, seed, revision, budget, env-steps, wall time); --resume continues
     an interrupted run to TIMESTEPS (docs/rl.md). Needs the rl extra."""
-    try:
-        import stable_baselines3  # noqa: F401
-        import torch  # noqa: F401
+    # The options are checked before torch and SB3 are imported (seconds).
+    missing = [m for m in ("stable_baselines3", "torch") if importlib.util.find_spec(m) is None]
+    if missing:
+        fail(f"fwavsim train ppo needs the rl extra: pip install 'fwavsim[rl]' ({missing})")
+    from fwavsim.envs import ENV_IDS
 
-        from fwavsim.envs import ENV_IDS
-    except ImportError as exc:
-        fail(f"fwavsim train ppo needs the rl extra: pip install 'fwavsim[rl]' ({exc})")
-
-    if env not in ENV_IDS:
+    if env is not None and env not in ENV_IDS:
         fail(f"--env {env!r}: one of {sorted(ENV_IDS)}")
     env_config = None if config is None else load_env_config(config)
     if fidelity is not None:
@@ -80,23 +83,27 @@ def train_ppo_command(
             env_config = load_env_config(env_config, {"fidelity": fidelity.value})
     from fwavsim.studies.control.rl import train_ppo
 
-    # The command as it reproduces this run (its options spelled out, defaults included).
+    # The command as it reproduces this run (a new run's defaults spelled out; a resume's
+    # options as given, the rest being the run's own).
     command = (
-        f"fwavsim train ppo --env {env} --timesteps {timesteps} --out {out} --seed {seed} "
-        f"--envs {envs} --threads {threads} --checkpoint-every {checkpoint_every}"
+        f"fwavsim train ppo --timesteps {timesteps} --out {out}"
+        + (f" --env {env or 'fwavsim/FigureEight-v0'}" if env is not None or not resume else "")
+        + (f" --seed {seed or 0}" if seed is not None or not resume else "")
+        + (f" --envs {envs}" if envs is not None else "")
+        + f" --threads {threads} --checkpoint-every {checkpoint_every}"
         + (f" --config {config}" if config is not None else "")
         + (f" --fidelity {fidelity.value}" if fidelity is not None else "")
         + (" --resume" if resume else "")
     )
     with Progress(console=console, transient=False) as bar:
         task = bar.add_task("PPO", total=timesteps)
-        with bad_input():
+        with writing(out), bad_input():
             info = train_ppo(
                 env,
                 timesteps,
                 out,
                 seed=seed,
-                n_envs=envs or None,
+                n_envs=envs,
                 threads=threads or None,
                 config=env_config,
                 resume=resume,

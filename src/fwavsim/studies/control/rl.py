@@ -28,6 +28,7 @@ import numpy as np
 
 from fwavsim.config.schema import FlightEnvConfig
 from fwavsim.control.ppo import MlpPolicy
+from fwavsim.io.outlock import locked_output
 from fwavsim.io.png import PNG_METADATA
 from fwavsim.studies.runner import write_file
 
@@ -143,12 +144,24 @@ def draw_curve(curve_csv: Path, png: Path, title: str = "") -> None:
     plt.close(fig)
 
 
+def _previous_run(state_path: Path) -> dict:
+    """The train.json a resumed run goes on from; ValueError where it is not one."""
+    try:
+        previous = json.loads(state_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"--resume: {state_path} cannot be read: {exc}") from None
+    needed = ("env_id", "env_config", "seed", "n_envs")
+    if not isinstance(previous, dict) or any(k not in previous for k in needed):
+        raise ValueError(f"--resume: {state_path} is not a training's record ({', '.join(needed)})")
+    return previous
+
+
 def train_ppo(
-    env_id: str,
+    env_id: str | None,
     timesteps: int,
     out: Path,
     *,
-    seed: int = 0,
+    seed: int | None = None,
     n_envs: int | None = None,
     threads: int | None = None,
     config: FlightEnvConfig | None = None,
@@ -161,7 +174,44 @@ def train_ppo(
     content. ``progress(done, total)`` is called after every rollout. A policy on
     the averaged model (alone or a residual on pid-gs) trains on the batched env (``n_envs`` default
     :data:`BATCHED_ENVS`, :data:`BATCHED_HYPERPARAMETERS`), anything else on the
-    threaded vector env (default 4 envs, :data:`HYPERPARAMETERS`)."""
+    threaded vector env (default 4 envs, :data:`HYPERPARAMETERS`). ``env_id`` None:
+    ``fwavsim/FigureEight-v0``, or on ``resume`` the run's own; ``seed`` None: 0.
+
+    ``resume`` goes on with the run's env, env config, seed and env count: giving another
+    raises ValueError, as does another process training into ``out`` (its lock,
+    :class:`~fwavsim.io.outlock.OutputLockedError`)."""
+    out = Path(out)
+    with locked_output(out, "fwavsim train ppo"):
+        return _train_ppo(
+            env_id,
+            timesteps,
+            out,
+            seed=seed,
+            n_envs=n_envs,
+            threads=threads,
+            config=config,
+            resume=resume,
+            checkpoint_every=checkpoint_every,
+            command=command,
+            progress=progress,
+        )
+
+
+def _train_ppo(
+    env_id,
+    timesteps,
+    out,
+    *,
+    seed,
+    n_envs,
+    threads,
+    config,
+    resume,
+    checkpoint_every,
+    command,
+    progress,
+) -> dict:
+    """:func:`train_ppo` in its locked ``out``."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -171,22 +221,30 @@ def train_ppo(
     from fwavsim.envs.vector import make_vector, sb3_vec_env
 
     torch.set_num_threads(1)  # the env threads use the cores; one is enough for a 64-64 MLP
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     model_path, norm_path = out / "model.zip", out / "vecnormalize.pkl"
     state_path = out / "train.json"
     if resume and not (model_path.is_file() and norm_path.is_file() and state_path.is_file()):
         raise ValueError(f"--resume: no checkpoint in {out} (model.zip, vecnormalize.pkl)")
     if not resume and model_path.exists():
         raise ValueError(f"{out} has a model already: --resume, or another --out")
-    previous = json.loads(state_path.read_text()) if resume else {}
+    previous = _previous_run(state_path) if resume else {}
     if resume:
         if config is not None:
             raise ValueError("--resume goes on with the run's own env config: drop --config")
-        if previous["env_id"] != env_id:
-            raise ValueError(f"--resume: {out} trains {previous['env_id']}, not {env_id}")
+        for option, given, own in (
+            ("--env", env_id, previous["env_id"]),
+            ("--seed", seed, previous["seed"]),
+            ("--envs", n_envs, previous["n_envs"]),
+        ):
+            if given is not None and given != own:
+                raise ValueError(
+                    f"--resume: {out} trains with {option} {own}, not {given} (drop {option})"
+                )
+        env_id = previous["env_id"]
         config = FlightEnvConfig.model_validate(previous["env_config"])
         seed, n_envs = previous["seed"], previous["n_envs"]
+    env_id = env_id or "fwavsim/FigureEight-v0"
+    seed = 0 if seed is None else seed
     config = config or FlightEnvConfig()
     env_kwargs = config.model_dump(mode="json")
     env_kwargs.pop("task")
@@ -241,10 +299,13 @@ def train_ppo(
         "threads": venv.threads,
         "timesteps": timesteps,
         "hyperparameters": hyperparameters,
-        "command": command or " ".join(sys.argv),
+        "command": previous.get("command") or command or " ".join(sys.argv),
         "revision": revision(),
         "cpu_count": os.cpu_count(),
+        "episodes": int(previous.get("episodes", 0)),
     }
+    if resume:  # the command that made the run stays; each resume is added
+        meta["resumed"] = [*previous.get("resumed", []), command or " ".join(sys.argv)]
 
     def save() -> dict:
         done = int(model.num_timesteps)
