@@ -226,7 +226,7 @@ def test_run_exit_status_of_a_failed_episode(tmp_path, episode, code, line):
 @pytest.mark.parametrize(
     ("args", "field"),
     [
-        (["run", "--seed", str(2**70)], "seed: Input should be less than"),
+        (["run", "--seed", str(2**70)], "0<=x<=2147483647"),
         (["run", "--episodes", "200000"], "episodes: Input should be less than or equal"),
         (["dataset", "generate", "--episodes", "200000"], "episodes: Input should be less"),
         (["wind", "sampling", "--wingbeats", "100000000"], "--wingbeats"),

@@ -21,7 +21,13 @@ Processes = Annotated[int, typer.Option(min=0, help="processes (0: this one)")]
 
 # The studies (fwavsim study ...).
 StudyDir = Annotated[Path, typer.Option(help="study directory")]
-Seed = Annotated[int, typer.Option(min=0)]
+# Every --seed on the command line: 0 to 2^31 - 1, what torch, SB3 and numpy's legacy
+# seeding all take (a config file's seed may go to 2^63 - 1).
+MAX_SEED = 2**31 - 1
+Seed = Annotated[int, typer.Option(min=0, max=MAX_SEED, help="the seed, 0 to 2^31 - 1")]
+OptionalSeed = Annotated[
+    int | None, typer.Option(min=0, max=MAX_SEED, help="override the seed (0 to 2^31 - 1)")
+]
 TorchThreads = Annotated[int, typer.Option(min=0, help="CPU threads (0: torch's default)")]
 # The perception studies: segmentation and detection.
 PerceptionData = Annotated[

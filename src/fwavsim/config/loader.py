@@ -43,7 +43,11 @@ def _read_toml(path: Path) -> dict[str, Any]:
     missing, unreadable (permissions, a directory), non-UTF-8 or invalid file."""
     try:
         text = path.read_bytes().decode("utf-8")
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
+    except RecursionError:  # tomllib recurses per nested array or inline table
+        raise ConfigError(
+            f"{path}: nested too deeply to read (a config nests {MAX_DEPTH} levels at most)"
+        ) from None
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}") from None
     except IsADirectoryError:
@@ -58,6 +62,30 @@ def _read_toml(path: Path) -> dict[str, Any]:
         ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    if _depth(data) > MAX_DEPTH:  # before anything walks it recursively
+        raise ConfigError(f"{path}: nested too deeply (a config nests {MAX_DEPTH} levels at most)")
+    return data
+
+
+# Tables and arrays within each other: the shipped presets nest 5 at most.
+MAX_DEPTH = 32
+
+
+def _depth(value: Any) -> int:
+    """How deeply tables and arrays nest in ``value``, walked without recursion."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        item, level = stack.pop()
+        children = (
+            item.values() if isinstance(item, dict) else item if isinstance(item, list) else ()
+        )
+        if isinstance(item, (dict, list)):
+            level += 1
+            deepest = max(deepest, level)
+            if level > MAX_DEPTH:
+                return level
+        stack.extend((c, level) for c in children if isinstance(c, (dict, list)))
+    return deepest
 
 
 _PLAIN = frozenset({str, bool, int, float, type(None)})  # JSON's own scalar types, exactly

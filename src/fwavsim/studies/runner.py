@@ -119,10 +119,17 @@ def interval95(values: np.ndarray) -> tuple[float, float]:
     return mean - half, mean + half
 
 
+def rate_interval95(successes: int, n: int) -> tuple[float, float]:
+    """The 95 % Wilson score interval of a rate, ``successes`` of ``n`` (within [0, 1],
+    unlike Student t on Booleans, and sound at 0 and n)."""
+    ci = stats.binomtest(successes, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
 def summarise(rows: list[dict], labels: list[str]) -> list[dict]:
     """Per cell (rows with the same ``labels``): count, and for every numeric metric its
     mean, standard deviation (ddof 1) and 95 % interval over the rows that have it; a
-    boolean metric (success) gives its rate."""
+    boolean metric (success) gives its rate, with a Wilson interval."""
     groups: dict[tuple, list[dict]] = {}
     for row in rows:
         groups.setdefault(tuple(row[k] for k in labels), []).append(row)
@@ -139,7 +146,10 @@ def summarise(rows: list[dict], labels: list[str]) -> list[dict]:
             if not values:
                 continue
             x = np.asarray(values, dtype=float)
-            low, high = interval95(x)
+            if all(isinstance(v, bool) for v in values):
+                low, high = rate_interval95(int(x.sum()), len(x))
+            else:
+                low, high = interval95(x)
             entry[name] = {
                 "mean": float(x.mean()),
                 "std": float(x.std(ddof=1)) if len(x) > 1 else 0.0,
