@@ -265,3 +265,39 @@ def test_the_build_takes_an_spdx_license_and_a_bounded_backend():
     (backend,) = [Requirement(r) for r in data["build-system"]["requires"]]
     assert backend.name == "setuptools" and "77" in backend.specifier
     assert any(s.operator == "<" for s in backend.specifier)
+
+
+def test_an_export_of_an_episode_missing_a_file_and_a_run_folder_as_episode(tmp_path):
+    """``export --format euroc`` after the episode's camera/ was deleted, and ``report``
+    of a run folder: one line each, exit 2, naming what is wrong; no output is left."""
+    toml = tmp_path / "cam.toml"
+    toml.write_text(
+        SHORT.format(duration=0.2)
+        + 'scene = { type = "room" }\n[sensors]\nimu = { rate_hz = 1000.0 }\n'
+        + 'camera = { preset = "ov7251", width = 80, height = 60, rate_hz = 10.0 }\n'
+    )
+    run = tmp_path / "run"
+    assert _cli("run", str(toml), "--out", str(run)).exit_code == 0
+    episode = run / "episode_0000"
+    for path in sorted((episode / "camera").rglob("*"), reverse=True):
+        path.rmdir() if path.is_dir() else path.unlink()
+    (episode / "camera").rmdir()
+    out = tmp_path / "euroc"
+    result = _cli("export", str(episode), "--format", "euroc", "--out", str(out))
+    said = _one_line(result)
+    assert result.exit_code == 2 and "camera/camera_info.json is missing" in said, said
+    assert not out.exists()
+    result = _cli("report", str(run), "--out", str(tmp_path / "report.html"))
+    said = _one_line(result)
+    assert result.exit_code == 2 and "a run or dataset folder" in said, said
+    assert "episode_0000" in said
+
+
+def test_a_perception_dataset_record_of_another_shape_is_one_line(tmp_path):
+    """``splits.json`` = {"splits": 3} gave a TypeError deep in the study."""
+    from fwavsim.studies.perception.data import read_splits
+
+    for text in ('{"splits": 3}', "[1, 2]", '{"splits": {"train": 1}}', "{not json"):
+        (tmp_path / "splits.json").write_text(text)
+        with pytest.raises(ValueError, match=r"splits\.json"):
+            read_splits(tmp_path)

@@ -22,7 +22,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from fwavsim.cli.common import bad_input, console, err_console, fail, reported
+from fwavsim.cli.common import bad_input, console, err_console, fail, reported, writing
 from fwavsim.cli.options import ConfigArg, DatasetDir, EpisodeDir, Processes, ResumeDataset
 from fwavsim.config.loader import episode_from_dict, load_episode
 
@@ -42,7 +42,8 @@ def export(
     """Export EPISODE: its ground-truth trajectory as TUM, its LiDAR scans as KITTI
     odometry (velodyne, times, poses) or as KITTI 3-D objects (levelled scans, labels,
     calib, images), its IMU, camera and ground truth as EuRoC, all of it as a ROS 2 bag
-    (rosbag2 directory, MCAP)."""
+    (rosbag2 directory, MCAP). Exit codes: 2 a bad or incomplete episode, an existing
+    output; 4 the output cannot be written (nothing is left of it)."""
     from fwavsim.io import open_episode
     from fwavsim.io.euroc import export_euroc
     from fwavsim.io.export import export_kitti, export_tum, write_atomically
@@ -59,10 +60,21 @@ def export(
     if fmt not in writers:
         fail(f"--format {fmt!r}: allowed {', '.join(writers)}")
     target = out / "trajectory.tum" if fmt == "tum" and not out.suffix else out
-    with bad_input():  # a bad episode, an existing output
+    with writing(out), bad_input():  # a bad episode, an existing output, a full disk
         ep = open_episode(episode)
-        path = write_atomically(target, lambda tmp: writers[fmt](ep, tmp))
+        try:
+            path = write_atomically(target, lambda tmp: writers[fmt](ep, tmp))
+        except FileNotFoundError as exc:
+            if not _inside(exc.filename, episode):
+                raise
+            missing = Path(exc.filename).resolve().relative_to(episode.resolve())
+            fail(f"{episode}: {missing} is missing (removed since the episode was written?)")
     console.print(f"wrote {escape(str(path))}")
+
+
+def _inside(filename, directory: Path) -> bool:
+    """Whether the path ``filename`` (an OSError's, maybe None) lies within ``directory``."""
+    return filename is not None and Path(filename).resolve().is_relative_to(directory.resolve())
 
 
 def _derived_path(episode: Path, kind: str, suffix: str = "") -> Path:

@@ -83,6 +83,13 @@ class Episode:
         if not self.path.is_dir():
             raise EpisodeError(f"{self.path}: not an episode directory")
         if not meta.is_file():
+            episodes = sorted(p.name for p in self.path.glob("episode_*") if p.is_dir())
+            if episodes or (self.path / "manifest.json").is_file():
+                shown = ", ".join(episodes[:5]) + (", ..." if len(episodes) > 5 else "")
+                raise EpisodeError(
+                    f"{self.path}: a run or dataset folder, not an episode: name one of its "
+                    f"{len(episodes)} episodes ({shown or 'none complete yet'})"
+                )
             raise EpisodeError(f"{meta}: missing (the episode is incomplete)")
         try:
             self.meta = json.loads(meta.read_text())

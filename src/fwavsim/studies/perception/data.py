@@ -133,8 +133,22 @@ def generate_splits(
 
 
 def read_splits(data_dir: str | Path) -> dict:
-    """``splits.json`` of a perception dataset (ValueError naming the path if absent)."""
+    """``splits.json`` of a perception dataset; ValueError naming the path where it is
+    absent, not JSON, or not shaped as :func:`generate_splits` writes it (each
+    split a table with its ``directory``)."""
     path = Path(data_dir) / "splits.json"
     if not path.is_file():
         raise ValueError(f"{path}: missing; make the data with `fwavsim dataset perception`")
-    return json.loads(path.read_text())
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot be read as JSON: {exc}") from None
+    splits = record.get("splits") if isinstance(record, dict) else None
+    if not isinstance(splits, dict) or not all(
+        isinstance(v, dict) and isinstance(v.get("directory"), str) for v in splits.values()
+    ):
+        raise ValueError(
+            f'{path}: not a perception dataset\'s record ("splits": a table of splits, '
+            'each with its "directory"); make it with `fwavsim dataset perception`'
+        )
+    return record
