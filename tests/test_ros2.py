@@ -457,7 +457,12 @@ def test_custom_wingbeat_message_and_the_failsafe(tmp_path):
     assert summary.completed, summary.termination_message
     assert ticks["external"] >= 140 and stats["failsafe_engaged"] == 1, stats
     assert ticks["hold"] == 25  # 0.05 s at 500 Hz
-    assert stats["timeouts"] >= ticks["hold"] + ticks["failsafe"] - 1
+    # Silent ticks are waited for until silence_ticks (10) in a row have timed out; then
+    # the bridge says so once and goes on at full speed (on_silence = failsafe).
+    (silence,) = stats["silences"]
+    assert silence["ticks"] == 10 and "sent none" in silence["why"], silence
+    assert stats["timeouts"] + stats["silent_ticks"] >= ticks["hold"] + ticks["failsafe"] - 1
+    assert stats["silent_ticks"] > ticks["failsafe"] - 10
     control = open_episode(tmp_path / "run" / "episode_0000").table("control")
     held = control["t_us"] < 300_000
     np.testing.assert_array_equal(control["cmd_amplitude"][held][1:], trim.amplitude_rad)
@@ -685,3 +690,94 @@ def test_packed_rows_are_rosbags_bytes():
         assert build.clock_rows(t_us) == [
             (int(t), "/clock", serialize("/clock", build.clock(int(t))[0][1])) for t in t_us
         ]
+
+
+def _bridge_cli(cfg, out: Path, timeout: float = 120):
+    """``fwavsim bridge`` on ``cfg`` (written as JSON-in-TOML) as a user runs it."""
+    toml = out.parent / f"{out.name}.toml"
+    toml.write_text(_as_toml(cfg.model_dump(mode="json")))
+    start = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", "bridge", str(toml), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    return done, time.perf_counter() - start
+
+
+def _as_toml(data: dict) -> str:
+    """``data`` as TOML: each top-level table a [section], values as inline TOML."""
+
+    def value(v):
+        if v is None:
+            raise ValueError("TOML has no null")
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, dict):
+            items = {k: x for k, x in v.items() if x is not None}
+            return "{" + ", ".join(f"{json.dumps(k)} = {value(x)}" for k, x in items.items()) + "}"
+        return repr(v)
+
+    return "".join(f"{json.dumps(k)} = {value(v)}\n" for k, v in data.items() if v is not None)
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("policy", ["failsafe", "stop", "wait"])
+def test_lockstep_with_no_client_says_so_and_applies_its_policy(policy, tmp_path):
+    """Lockstep with no command node at all (it hung silently, 0.5 s at every tick): after
+    silence_ticks timeouts in a row the bridge says which topics are silent and why, then
+    goes on at full speed (failsafe), ends the episode (stop), or keeps waiting until the
+    wall-clock limit ends it (wait)."""
+    bridge = {"silence_ticks": 5, "on_silence": policy, "timeout_s": 0.2, "discovery_s": 0.5}
+    if policy == "wait":
+        bridge["wall_limit_s"] = 2.0
+    cfg = _cfg(mode="lockstep", input="wingbeat", episode={"duration_s": 1.0}, **bridge)
+    out = tmp_path / "run"
+    done, wall = _bridge_cli(cfg, out)
+    said = " ".join((done.stdout + done.stderr).split())  # stop: in the early end's line
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
+    assert "/fwavsim/wingbeat_command" in said and "no node publishes them" in said, said
+    episode = open_episode(out / "episode_0000")
+    stats = json.loads((out / "episode_0000" / "bridge.json").read_text())
+    reason = episode.meta["termination"]["reason"]
+    if policy == "failsafe":  # 500 input ticks: 5 waited for, the rest not
+        assert reason == "duration" and stats["timeouts"] == 5, stats
+        assert stats["silent_ticks"] == 495 and wall < 30, (stats, wall)
+    elif policy == "stop":
+        assert reason == "no_command" and stats["timeouts"] == 5 and wall < 30
+    else:
+        assert reason == "wall_limit" and 9 <= stats["timeouts"] <= 11, stats
+
+
+@pytest.mark.serial
+def test_lockstep_goes_on_when_its_controller_is_killed(tmp_path):
+    """The rclpy controller killed (-9) mid-episode: the bridge says so within
+    silence_ticks timeouts, and the episode ends on the failsafe at full speed instead of
+    waiting the timeout at every tick for the rest of it (about 250 s of wall time per
+    simulated second with the defaults)."""
+    cfg = _cfg(
+        mode="lockstep",
+        input="wingbeat",
+        timeout_s=0.2,
+        silence_ticks=5,
+        episode={"duration_s": 2.0},
+    )
+    (tmp_path / "cfg.json").write_text(json.dumps(cfg.model_dump(mode="json")))
+    node = _node("hover_controller.py", "wingbeat", str(tmp_path / "cfg.json"))
+
+    def kill_soon(_bridge):
+        threading.Timer(1.0, node.kill).start()  # about 0.5 s of sim time in
+
+    start = time.perf_counter()
+    summary, stats = _bridge(cfg, tmp_path / "run", on_start=kill_soon)
+    wall = time.perf_counter() - start
+    assert node.wait(timeout=10) == -9
+    assert summary.completed and stats["input_ticks"]["external"] > 50, stats
+    (silence,) = stats["silences"]
+    assert silence["ticks"] <= 5 and stats["silent_ticks"] > 100, stats
+    assert stats["failsafe_engaged"] == 1 and wall < 30, (stats, wall)

@@ -50,10 +50,12 @@ from fwavsim.io.ros2.messages import (
     topics_for,
 )
 from fwavsim.sensors.samples import CameraFrame, CameraInfo, LidarScan, Sample
+from fwavsim.sim.episode import EpisodeStop
 from fwavsim.vehicle.kinematics import WingbeatCommand
 
 LATE_S = 1e-3  # paced: a controller update this far behind the wall clock is late
 MAX_LATE_TICKS = 1000  # bridge.json lists at most this many late updates, failsafe events
+WAIT_SLICE_S = 0.05  # lockstep: how often a wait checks that the command nodes are there
 
 
 def yaw_of(w: float, x: float, y: float, z: float) -> float:
@@ -75,6 +77,8 @@ class BridgeStats:
         default_factory=lambda: {"external": 0, "hold": 0, "failsafe": 0, "onboard": 0}
     )
     timeouts: int = 0
+    silent_ticks: int = 0  # lockstep, on_silence failsafe: input ticks not waited for
+    silences: list = field(default_factory=list)  # lockstep: when commands stopped, and why
     failsafe_engaged: int = 0
     failsafe_at: list = field(default_factory=list)  # (sim time [s], hover point [m])
     wall_s: float = 0.0
@@ -112,6 +116,8 @@ class BridgeStats:
             "command_latency_s": pct(self.latency_s),
             "input_ticks": dict(self.ticks),
             "timeouts": self.timeouts,
+            "silent_ticks": self.silent_ticks,
+            "silences": self.silences[:MAX_LATE_TICKS],
             "failsafe_engaged": self.failsafe_engaged,
             "failsafe_at": [[t, p] for t, p in self.failsafe_at[:MAX_LATE_TICKS]],
         }
@@ -243,6 +249,18 @@ class Inputs:
             self.waitset.attach(c)
         self.queue: list[tuple[int, object]] = []
         self.newest_us = -1
+        self.had_writer = False  # a command node was matched once
+
+    def writers(self) -> int:
+        """How many DDS writers (command nodes) the input topics match now."""
+        n = sum(r.get_subscription_matched_status().current_count for r in self.readers.values())
+        self.had_writer |= n > 0
+        return n
+
+    def gone(self) -> bool:
+        """Whether the command nodes that were matched have all left DDS (a controller
+        that exited or was killed: DDS drops it at once or when its lease expires)."""
+        return self.writers() == 0 and self.had_writer
 
     def poll(self) -> None:
         """Take everything that has arrived."""
@@ -263,15 +281,16 @@ class Inputs:
         self.newest_us = -1
 
     def wait(self, t_us: int, timeout_s: float) -> bool:
-        """Wait until a command stamped ``t_us`` or later has arrived (True) or
-        ``timeout_s`` of wall time has passed (False)."""
+        """Wait until a command stamped ``t_us`` or later has arrived (True), or
+        ``timeout_s`` of wall time has passed or the command nodes have gone (False)."""
         deadline = time.perf_counter() + timeout_s
         self.poll()
         while self.newest_us < t_us:
             left = deadline - time.perf_counter()
-            if left <= 0:
+            if left <= 0 or self.gone():
                 return False
-            self.waitset.wait(duration(seconds=left))
+            # In slices, so that a node leaving ends the wait within one.
+            self.waitset.wait(duration(seconds=min(left, WAIT_SLICE_S)))
             self.poll()
         return True
 
@@ -313,8 +332,9 @@ class Bridge:
     """The bridge of one episode: ``reference(ref)`` and ``controller(ctrl)`` wrap the
     episode's, ``publisher`` is its live sink, ``stats`` what it measured."""
 
-    def __init__(self, cfg, meta: dict, transport):
+    def __init__(self, cfg, meta: dict, transport, notice=None):
         b = cfg.bridge
+        self.notice = notice or (lambda text: None)  # a line for the user
         self.cfg, self.b, self.t = cfg, b, transport
         self.build = Messages(meta)
         self.stats = BridgeStats(b.mode, b.input)
@@ -329,6 +349,9 @@ class Bridge:
         self.latency_us = round(b.latency_s * 1e6)
         self.hold_us = round(b.hold_s * 1e6)
         self._wall0: float | None = None
+        self._started: float | None = None  # the wall time of the first update [s]
+        self._missed = 0  # lockstep: input ticks in a row without a command
+        self._silent = False  # lockstep, on_silence: stopped waiting (failsafe) or said so
         self._last_tick: tuple[float, float] | None = None  # (sim [s], wall [s])
         self._last: tuple[int, object] | None = None  # the command in force
         self._failsafe: HoverReference | None = None
@@ -367,6 +390,13 @@ class Bridge:
         t_us = round(t_s * 1e6)
         if self._wall0 is None:  # the first update is on time by definition
             self._wall0 = time.perf_counter() - t_s / self.b.real_time_factor
+            self._started = time.perf_counter()
+        limit = self.b.wall_limit_s
+        if limit is not None and time.perf_counter() - self._started > limit:
+            raise EpisodeStop(
+                "wall_limit",
+                f"bridge.wall_limit_s = {limit:g} s of wall time passed at t = {t_s:.3f} s",
+            )
         if self.b.mode == "paced":
             target = self._wall0 + t_s / self.b.real_time_factor
             ahead = target - time.perf_counter()
@@ -385,16 +415,62 @@ class Bridge:
         if t_us % self.input_every_us:
             return self._in_force(t_us, state_now, count=False)
         if self.b.mode == "lockstep":
-            if self.inputs.wait(t_us, self.b.timeout_s):
-                self.stats.latency_s.append(time.perf_counter() - sent)
-            else:
-                self.stats.timeouts += 1
+            self._lockstep(t_us, sent)
         else:
             self.inputs.poll()
         newest = self.inputs.due(t_us - self.latency_us)
         if newest is not None and (self._last is None or newest[0] >= self._last[0]):
             self._last = newest  # a command stamped before the one in force is ignored
         return self._in_force(t_us, state_now, count=True)
+
+    def _lockstep(self, t_us: int, sent: float) -> None:
+        """Wait for this input tick's command; once commands stop, say so and apply
+        ``bridge.on_silence`` (the module docstring)."""
+        b = self.b
+        if self._silent and b.on_silence == "failsafe":
+            self.inputs.poll()
+            if not self.inputs.queue:
+                self.stats.silent_ticks += 1
+                return
+            self.notice(
+                f"lockstep: commands again at t = {t_us / 1e6:.3f} s; waiting at every tick"
+            )
+            self._silent, self._missed = False, 0
+            return
+        if self.inputs.wait(t_us, b.timeout_s):
+            self.stats.latency_s.append(time.perf_counter() - sent)
+            if self._silent:
+                self.notice(f"lockstep: commands again at t = {t_us / 1e6:.3f} s")
+            self._silent, self._missed = False, 0
+            return
+        self.stats.timeouts += 1
+        self._missed += 1
+        gone = self.inputs.gone()
+        if self._silent or (self._missed < b.silence_ticks and not gone):
+            return
+        if gone:
+            why = "the node that published them has left DDS"
+        elif self.inputs.writers() == 0:
+            why = "no node publishes them"
+        else:
+            why = "a node publishes them but sent none stamped at the tick"
+        text = (
+            f"lockstep: no command on {' or '.join(self.inputs.readers)} for {self._missed} "
+            f"input tick(s) by t = {t_us / 1e6:.3f} s ({b.timeout_s:g} s timeout each): {why}"
+        )
+        self.stats.silences.append({"t_s": t_us / 1e6, "ticks": self._missed, "why": why})
+        if b.on_silence == "stop":
+            raise EpisodeStop("no_command", f"{text}; bridge.on_silence = stop ended the episode")
+        self._silent = True
+        self.notice(
+            text
+            + (
+                "; going on at full speed, the onboard controller flying, until commands "
+                "come again (bridge.on_silence = failsafe)"
+                if b.on_silence == "failsafe"
+                else "; still waiting at every tick (bridge.on_silence = wait)"
+            )
+        )
 
     def _in_force(self, t_us: int, state_now, count: bool):
         last = self._last
@@ -461,13 +537,15 @@ class BridgeController:
         return self.onboard.update(t_s, state, reference)
 
 
-def run_bridge(cfg, out_dir, *, progress=None, on_start=None, probe=None) -> list[tuple]:
+def run_bridge(
+    cfg, out_dir, *, progress=None, on_start=None, probe=None, notice=None
+) -> list[tuple]:
     """Run every episode of ``cfg`` through the bridge into ``out_dir/episode_NNNN`` (the
     files of ``fwavsim run``, plus ``bridge.json``: what the bridge measured). Returns
     ``[(summary, bridge stats), ...]``. ``on_start(bridge)`` is called once an episode's
     topics exist and discovery has had its time (``bridge.view.port``: the Foxglove
-    server's); ``probe(topic, t_us, wall time)`` after
-    each message published."""
+    server's); ``probe(topic, t_us, wall time)`` after each message published;
+    ``notice(line)`` when lockstep's commands stop or come again."""
     from pathlib import Path
 
     from fwavsim import _json
@@ -484,7 +562,7 @@ def run_bridge(cfg, out_dir, *, progress=None, on_start=None, probe=None) -> lis
             trim_cache: dict = {}
             for index in range(cfg.episodes):
                 meta = {"config": cfg.model_dump(mode="json")}
-                bridge = Bridge(cfg, meta, transport)
+                bridge = Bridge(cfg, meta, transport, notice)
                 bridge.publisher.probe = probe
                 if cfg.bridge.foxglove_port is not None and view is None:
                     from fwavsim.bridge.foxglove_view import FoxgloveView

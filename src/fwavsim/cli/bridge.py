@@ -12,7 +12,7 @@ from rich.table import Table
 
 from fwavsim.cli.common import console, err_console, fail, sigterm_as_interrupt
 from fwavsim.cli.options import ConfigArg, RunDir
-from fwavsim.cli.simulate import episode_errors, load_with, print_run
+from fwavsim.cli.simulate import early_ends, episode_errors, load_with, print_run
 from fwavsim.config.schema import EpisodeConfig
 
 
@@ -80,12 +80,18 @@ def bridge(
 
     try:
         with sigterm_as_interrupt(), episode_errors(cfg, out_dir):
-            results = run_bridge(cfg, out_dir, on_start=started)
+            results = run_bridge(
+                cfg,
+                out_dir,
+                on_start=started,
+                notice=lambda text: err_console.print(escape(text), highlight=False),
+            )
     except KeyboardInterrupt as exc:  # SIGTERM too (exit 143)
         err_console.print("interrupted: the episode in flight was abandoned", highlight=False)
         raise typer.Exit(code=getattr(exc, "exit_code", 130)) from None
     lines = [_bridge_line(s.index, stats) for s, stats in results]
-    print_run(cfg, out_dir, [s for s, _ in results], lines)
+    summaries = [s for s, _ in results]
+    print_run(cfg, out_dir, summaries, [*lines, *early_ends(summaries)])
 
 
 def _topic_table(cfg: EpisodeConfig) -> Table:

@@ -103,7 +103,7 @@ def run(
         f"wall time {wall:.1f} s, simulated {sim_time:.2f} s "
         f"(real-time factor {sim_time / wall:.2f} incl. trim and file output)"
     )
-    print_run(cfg, out_dir, summaries, [rate, *_early_ends(summaries)])
+    print_run(cfg, out_dir, summaries, [rate, *early_ends(summaries)])
 
 
 def load_with(config: str | None, updates: dict, table: str | None = None) -> EpisodeConfig:
@@ -160,7 +160,7 @@ def print_run(
         raise typer.Exit(code=code)
 
 
-def _early_ends(summaries: Sequence[EpisodeSummary]) -> Iterator[str]:
+def early_ends(summaries: Sequence[EpisodeSummary]) -> Iterator[str]:
     """A line for each episode that diverged, recorded no row or ended early."""
     for s in summaries:
         message = escape(s.termination_message)

@@ -30,6 +30,8 @@ TERMINATION_REASONS = (
     "speed_limit",
     "angular_rate_limit",
     "diverged",
+    "no_command",  # the ROS 2 bridge's lockstep: commands stopped (bridge.on_silence)
+    "wall_limit",  # the ROS 2 bridge: bridge.wall_limit_s of wall time passed
 )
 
 
@@ -91,6 +93,17 @@ class _Buffer:
                 sink.write(self.name, self.t_us[: self.n], self.rows[: self.n])
         self.flushed += self.n
         self.n = 0
+
+
+class EpisodeStop(Exception):  # noqa: N818 (a request to end the episode, not an error)
+    """Raised by a controller or reference in its update to end the episode there, as an
+    early end with ``reason`` (one of :data:`TERMINATION_REASONS`) and
+    ``message``: the ROS 2 bridge's lockstep ends an episode so when its commands stop
+    (``bridge.on_silence = "stop"``) or its wall-clock limit passes."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason, self.message = reason, message
 
 
 def check_termination(cfg: EpisodeConfig, sim) -> tuple[str, str] | None:
@@ -270,14 +283,18 @@ def run_episode(
             buf.push()
         if tick % control_every == 0:
             t = sim.time_s
-            ref = reference.sample(t)
-            state = sim.base_state()
-            errors.append(float(np.linalg.norm(ref.position - state.position_m)))
-            if estimator is not None:
-                estimate = estimator.state(tick)
-                estimate_errors.append(_estimate_error(estimate, state))
-                state = estimate
-            command = controller.update(t, state, ref)
+            try:  # the reference and the controller may end the episode (EpisodeStop)
+                ref = reference.sample(t)
+                state = sim.base_state()
+                errors.append(float(np.linalg.norm(ref.position - state.position_m)))
+                if estimator is not None:
+                    estimate = estimator.state(tick)
+                    estimate_errors.append(_estimate_error(estimate, state))
+                    state = estimate
+                command = controller.update(t, state, ref)
+            except EpisodeStop as stop:
+                reason, message = stop.reason, stop.message
+                break
             sim.set_command(command)
             if log_control:
                 row = control_buf.rows[control_buf.n]

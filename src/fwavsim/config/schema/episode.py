@@ -190,6 +190,28 @@ class BridgeConfig(Strict):
     timeout_s: float = Field(
         0.5, gt=0.0, le=60.0, description="lockstep: wall time to wait for a tick's command"
     )
+    silence_ticks: int = Field(
+        10,
+        ge=1,
+        le=1_000_000,
+        description="lockstep: input ticks in a row without a command (each a timeout) "
+        "before the bridge says so and applies on_silence; a command node that leaves DDS "
+        "counts at once",
+    )
+    on_silence: Literal["failsafe", "wait", "stop"] = Field(
+        "failsafe",
+        description="lockstep, once commands stop: failsafe: go on at full speed, the "
+        "onboard controller flying (the reference before any command, else the failsafe "
+        "hover), until commands come again; wait: keep waiting timeout_s at every tick; "
+        "stop: end the episode (termination no_command)",
+    )
+    wall_limit_s: float | None = Field(
+        None,
+        gt=0.0,
+        le=1e6,
+        description="end an episode after this much wall time from its first update "
+        "(termination wall_limit) [s]; None: no limit",
+    )
     hold_s: float = Field(
         0.05,
         ge=0.0,
