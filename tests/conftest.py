@@ -88,3 +88,21 @@ def seeded_rollout(seed: int, steps: int, **env_kwargs):
         if terminated or truncated:
             break
     return np.array(seq), info
+
+
+@pytest.fixture
+def small_tmpfs(tmp_path):
+    """A 600 kB tmpfs where the tests run as root (None elsewhere): a disk that fills."""
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    if os.geteuid() != 0:
+        yield None
+        return
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mnt)], capture_output=True
+    )
+    if done.returncode != 0:
+        yield None
+        return
+    yield mnt
+    subprocess.run(["umount", "-l", str(mnt)], check=True)

@@ -255,24 +255,6 @@ def test_a_lock_of_a_dead_process_is_taken_over(tmp_path):
     assert not (out / dataset.LOCK).exists()
 
 
-@pytest.fixture
-def small_tmpfs(tmp_path):
-    """A 600 kB tmpfs where the tests run as root (None elsewhere)."""
-    mnt = tmp_path / "mnt"
-    mnt.mkdir()
-    if os.geteuid() != 0:
-        yield None
-        return
-    done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mnt)], capture_output=True
-    )
-    if done.returncode != 0:
-        yield None
-        return
-    yield mnt
-    subprocess.run(["umount", "-l", str(mnt)], check=True)
-
-
 @pytest.mark.serial
 def test_a_full_disk_stops_the_run_with_the_cause_recorded(
     reference, tmp_path, small_tmpfs, monkeypatch

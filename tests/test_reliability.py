@@ -301,3 +301,41 @@ def test_a_perception_dataset_record_of_another_shape_is_one_line(tmp_path):
         (tmp_path / "splits.json").write_text(text)
         with pytest.raises(ValueError, match=r"splits\.json"):
             read_splits(tmp_path)
+
+
+SENSORS = (
+    'scene = { type = "room" }\n[sensors]\nimu = { rate_hz = 1000.0 }\n'
+    "lidar = { columns = 180 }\n"
+    'camera = { preset = "ov7251", width = 80, height = 60, rate_hz = 10.0 }\n'
+)
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["export", "{ep}", "--format", "euroc"],
+        ["export", "{ep}", "--format", "kitti-object"],
+        ["export", "{ep}", "--format", "rosbag2"],
+        ["export", "{ep}", "--format", "kitti"],
+        ["view", "{ep}"],
+    ],
+    ids=["euroc", "kitti-object", "rosbag2", "kitti", "view"],
+)
+def test_an_export_onto_a_full_disk_is_one_line_and_leaves_nothing(command, tmp_path, small_tmpfs):
+    """Each export and ``view --out`` onto a disk with a few kB left: exit 4 and one line
+    with the path and the cause (OSError tracebacks before; ``view`` wrote a truncated
+    recording, or waited for ever where the disk was full from the start)."""
+    if small_tmpfs is None:
+        pytest.skip("needs root to mount a small tmpfs")
+    toml = tmp_path / "sensors.toml"
+    toml.write_text(SHORT.format(duration=0.3) + SENSORS)
+    assert _cli("run", str(toml), "--out", str(tmp_path / "run")).exit_code == 0
+    episode = tmp_path / "run" / "episode_0000"
+    filler = small_tmpfs / "filler"
+    filler.write_bytes(b"\0" * (600_000 - 40_000))
+    out = small_tmpfs / ("ep.rrd" if command[0] == "view" else "export")
+    result = _cli(*[a.format(ep=episode) for a in command], "--out", str(out))
+    said = _one_line(result)
+    assert result.exit_code == EXIT_OUTPUT, result.output
+    assert str(out) in said and "No space left on device" in said, said
+    assert sorted(p.name for p in small_tmpfs.iterdir()) == ["filler"]

@@ -99,7 +99,8 @@ def view(
 ) -> None:
     """Write EPISODE as a Rerun recording (.rrd): scene, vehicle and wing poses, trajectory,
     LiDAR points by class, 3-D boxes, camera images, force and wind vectors, time series.
-    Needs the viz extra (pip install 'fwavsim\\[viz]')."""
+    Needs the viz extra (pip install 'fwavsim\\[viz]'). Exit codes: 2 bad input, 4 the
+    recording cannot be written (nothing is left of it)."""
     target = out if out is not None else _derived_path(episode, "view", ".rrd")
     if target.suffix != ".rrd":  # before the imports (seconds): bad input fails at once
         fail(f"--out {target}: a Rerun recording's name ends in .rrd")
@@ -119,7 +120,7 @@ def view(
         )
         return path
 
-    with bad_input():
+    with writing(target), bad_input():
         write_atomically(target, write, replaces=lambda p: p.is_file())
     console.print(
         f"wrote {escape(str(target))} ({summary['bytes'] / 1e6:.1f} MB): "
@@ -151,7 +152,7 @@ def report(
         result.update(write_report(episode, path, formats=tuple(formats.split(","))))
         return path
 
-    with bad_input():  # an earlier report (its report.html or figures) is replaced
+    with writing(target), bad_input():  # an earlier report (its figures too) is replaced
         write_atomically(
             target,
             write,

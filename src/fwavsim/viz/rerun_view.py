@@ -63,6 +63,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -126,7 +127,12 @@ def write_recording(
     meta, out_path = ep.meta, Path(out_path)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(meta), send_properties=False)
     rec.set_log_time_enabled(False)
-    rec.save(out_path)
+    # A binary stream, written here in one piece, not rec.save(): Rerun's file sink only
+    # logs a write error (a full disk) and leaves a truncated file that looks complete, or
+    # waits for ever in flush() when the disk was full from the start. (One piece: the
+    # recording's manifest does not survive the stream being read in parts.) The
+    # recording is held in memory until then.
+    stream = rec.binary_stream()
     try:
         rec.send_recording_name(f"{meta['config']['name']} episode {meta['episode_index']}")
         context = rr.AnnotationContext([(c.id, c.name, _rgb8(c.rgb)) for c in CLASSES])
@@ -154,7 +160,12 @@ def write_recording(
         rec.flush()
     finally:
         rec.disconnect()
-    summary["bytes"] = out_path.stat().st_size
+    data = stream.read() or b""
+    with out_path.open("wb") as fh:  # an OSError (a full disk) reaches the caller
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    summary["bytes"] = len(data)
     return summary
 
 
