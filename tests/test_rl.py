@@ -460,3 +460,31 @@ def test_the_policies_trained_on_the_averaged_model_are_shipped(name):
     assert f"--config src/fwavsim/control/policies/{name}.toml" in meta["command"]
     assert meta["env_steps"] >= 1_000_000 and 0 < meta["wall_s"] <= 3600
     assert (folder / f"{name}-curve.csv").is_file()
+
+
+def test_sb3_entry_points_and_rgb_array_render(tmp_path):
+    """SB3's own entry points take the env ids (they crashed: SB3 asks for
+    render_mode="rgb_array" and retried without it only on TypeError), and render()
+    gives frames of the vehicle that change as it flies, for both fidelities' pose."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    model = PPO("MlpPolicy", "fwavsim/Hover-v0", n_steps=8, batch_size=8, device="cpu")
+    assert model.observation_space.shape == (27,)
+    vec = make_vec_env("fwavsim/Hover-v0", n_envs=1)
+    assert vec.reset().shape == (1, 27)
+    vec.close()
+    env = gym.make("fwavsim/Hover-v0", render_mode="rgb_array")
+    assert env.metadata["render_fps"] == 50
+    env.reset(seed=0)
+    first = env.render()
+    assert first.shape == (240, 320, 3) and first.dtype == np.uint8 and first.std() > 5
+    for _ in range(10):
+        env.step(np.ones(env.action_space.shape, np.float32))
+    assert np.abs(env.render().astype(int) - first).mean() > 0.05  # it moved
+    env.close()
+    assert gym.make("fwavsim/Hover-v0").unwrapped.render() is None
+    from fwavsim.envs.flight import HoverEnv
+
+    with pytest.raises(ValueError, match="render_mode 'depth_array'"):
+        HoverEnv(render_mode="depth_array")

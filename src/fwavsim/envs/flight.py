@@ -199,13 +199,13 @@ class FlightEnv(gym.Env):
     the field.
     """
 
-    metadata: ClassVar[dict] = {"render_modes": []}
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 50}
     task = "figure-eight"
     spec_id = "fwavsim/FigureEight-v0"
 
     def __init__(self, config: Any = None, render_mode: str | None = None, **overrides):
-        if render_mode is not None:
-            raise ValueError(f"render_mode {render_mode!r}: the flight envs do not render")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r}: None or 'rgb_array'")
         if overrides.get("task", self.task) != self.task:
             raise ConfigError(
                 f"task: {self.spec_id} flies {self.task!r}, not {overrides['task']!r}"
@@ -262,7 +262,11 @@ class FlightEnv(gym.Env):
         )
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (iface.size,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (len(cfg.action_channels),), np.float32)
-        self.render_mode = None
+        self.render_mode = render_mode
+        # One frame a step: gymnasium's RecordVideo plays it at the control rate.
+        self.metadata = {**self.metadata, "render_fps": cfg.control_rate_hz}
+        self._renderer: mujoco.Renderer | None = None
+        self._render_data: mujoco.MjData | None = None  # the averaged model's pose
         self._setup = None
         # State rows of one policy step's inner ticks (the fast path, _advance_alone).
         self._rec_t = np.zeros(iface.ticks_per_action, dtype=np.int64)
@@ -450,6 +454,52 @@ class FlightEnv(gym.Env):
         if terminated:
             info["termination"] = stop[0]
         return obs, float(reward[0]), terminated, truncated, info
+
+    def render(self):
+        """With ``render_mode="rgb_array"``: the vehicle now, (RENDER_HEIGHT, RENDER_WIDTH,
+        3) uint8, from a camera 1 m behind and above it on a fixed bearing, looking at it
+        (the averaged model drawn as its vehicle in the hover trim's wing pose, at its
+        pose); else None. The GL context is made at the first call."""
+        if self.render_mode != "rgb_array" or self._setup is None:
+            return None
+        sim = self._setup.sim
+        model = sim.vehicle.model
+        if isinstance(sim, AveragedSimulator):
+            if self._render_data is None:
+                self._render_data = mujoco.MjData(model)
+            data = self._render_data
+            state = sim.base_state()
+            data.qpos[0:3], data.qpos[3:7] = state.position_m, state.quaternion_wxyz
+            mujoco.mj_forward(model, data)
+        else:
+            data = sim.data
+        if self._renderer is None or self._renderer.model is not model:
+            self.close()
+            vis = model.vis.global_
+            vis.offwidth, vis.offheight = (
+                max(vis.offwidth, RENDER_WIDTH),
+                max(vis.offheight, RENDER_HEIGHT),
+            )
+            self._renderer = mujoco.Renderer(model, RENDER_HEIGHT, RENDER_WIDTH)
+            # Shadows and reflections dominate software rendering's cost.
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        camera = mujoco.MjvCamera()
+        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        camera.lookat[:] = sim.base_state().position_m
+        camera.distance, camera.azimuth, camera.elevation = 1.0, 135.0, -20.0
+        self._renderer.update_scene(data, camera=camera)
+        return self._renderer.render().copy()
+
+    def close(self) -> None:
+        """Release the renderer's GL context (a later render makes a new one)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        super().close()
+
+
+RENDER_WIDTH, RENDER_HEIGHT = 320, 240  # FlightEnv.render's frames [px]
 
 
 class HoverEnv(FlightEnv):
