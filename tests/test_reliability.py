@@ -339,3 +339,21 @@ def test_an_export_onto_a_full_disk_is_one_line_and_leaves_nothing(command, tmp_
     assert result.exit_code == EXIT_OUTPUT, result.output
     assert str(out) in said and "No space left on device" in said, said
     assert sorted(p.name for p in small_tmpfs.iterdir()) == ["filler"]
+
+
+def test_the_topic_table_is_readable_at_80_columns():
+    """``bridge room-sensors --topics`` piped (80 columns) folded every cell into a
+    column of letters: it is now two lines a topic, none over 80 characters, each topic
+    and type whole."""
+    done = subprocess.run(
+        [sys.executable, "-m", "fwavsim.cli", "bridge", "room-sensors", "--topics"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "COLUMNS": "80"},
+    )
+    lines = done.stdout.splitlines()
+    assert done.returncode == 0 and max(len(line) for line in lines) <= 80, done.stdout
+    assert "/camera/segmentation/instance  sensor_msgs/Image" in lines
+    assert "    10 Hz, frame camera_optical, best effort" in lines
+    assert "/tf_static  tf2_msgs/TFMessage" in lines

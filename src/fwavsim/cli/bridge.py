@@ -57,7 +57,7 @@ def bridge(
     }
     cfg = load_with(config, options, table="bridge")
     if topics:
-        console.print(_topic_table(cfg))
+        _print_topics(cfg)
         return
     try:
         from fwavsim.bridge.live import run_bridge
@@ -94,30 +94,51 @@ def bridge(
     print_run(cfg, out_dir, summaries, [*lines, *early_ends(summaries)])
 
 
-def _topic_table(cfg: EpisodeConfig) -> Table:
-    """The topics CONFIG publishes and those it takes in: type, frame, QoS, rate."""
+def _topic_rows(cfg: EpisodeConfig) -> list[tuple[str, str, str, str, str]]:
+    """The topics CONFIG publishes and those it takes in: (topic, type, frame, QoS, rate
+    [Hz] or "latched" or "in")."""
     from fwavsim.io.ros2.messages import QOS_WORDS, TOPICS, topic_rates, topics_for
 
     data = cfg.model_dump(mode="json")
     outgoing, rates = {t.name for t in topics_for({"config": data})}, topic_rates(data)
-    table = Table(title=f"fwavsim bridge: {cfg.name} (docs/ros2.md)")
-    for col in ("topic", "type", "frame", "QoS", "rate [Hz]"):
-        table.add_column(escape(col), no_wrap=col in ("topic", "type"), overflow="fold")
+    rows = []
     for t in TOPICS:
+        msgtype = t.msgtype.replace("/msg/", "/")
         if t.name in outgoing:
             rate = rates[t.name]
-            table.add_row(
-                t.name,
-                t.msgtype.replace("/msg/", "/"),
-                t.frame.split(",")[0],
-                QOS_WORDS[t.qos],
-                "latched" if rate is None else f"{rate:g}",
-            )
+            rate_text = "latched" if rate is None else f"{rate:g}"
+            rows.append((t.name, msgtype, t.frame.split(",")[0], QOS_WORDS[t.qos], rate_text))
         elif t.direction == "in" and cfg.bridge.input in t.needs:
-            table.add_row(
-                t.name, t.msgtype.replace("/msg/", "/"), t.frame or "-", QOS_WORDS[t.qos], "in"
-            )
-    return table
+            rows.append((t.name, msgtype, t.frame or "-", QOS_WORDS[t.qos], "in"))
+    return rows
+
+
+TOPIC_COLUMNS = ("topic", "type", "frame", "QoS", "rate [Hz]")
+
+
+def _print_topics(cfg: EpisodeConfig) -> None:
+    """The topic table where the console is wide enough for it, else two lines a topic
+    (80 columns, and piped output, which rich takes as 80 wide)."""
+    rows = _topic_rows(cfg)
+    title = f"fwavsim bridge: {cfg.name} (docs/ros2.md)"
+    widths = [max(len(r[k]) for r in [TOPIC_COLUMNS, *rows]) for k in range(5)]
+    if sum(widths) + 3 * len(widths) + 1 <= console.width:
+        table = Table(title=escape(title))
+        for col in TOPIC_COLUMNS:
+            table.add_column(escape(col), no_wrap=True)
+        for row in rows:
+            table.add_row(*row)
+        console.print(table)
+        return
+    console.print(title, highlight=False)
+    for topic, msgtype, frame, qos, rate in rows:
+        parts = [
+            {"latched": "", "in": "in"}.get(rate, f"{rate} Hz"),  # latched: its QoS says so
+            f"frame {frame}" if frame not in ("", "-") else "",
+            qos,
+        ]
+        console.print(f"{topic}  {msgtype}", highlight=False, soft_wrap=True)
+        console.print("    " + ", ".join(p for p in parts if p), highlight=False, soft_wrap=True)
 
 
 def _bridge_line(index: int, stats: dict) -> str:
