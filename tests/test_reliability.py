@@ -357,3 +357,33 @@ def test_the_topic_table_is_readable_at_80_columns():
     assert "/camera/segmentation/instance  sensor_msgs/Image" in lines
     assert "    10 Hz, frame camera_optical, best effort" in lines
     assert "/tf_static  tf2_msgs/TFMessage" in lines
+
+
+@pytest.mark.parametrize(
+    "command, options", [(["run"], []), (["dataset", "generate"], ["--workers", "1"])]
+)
+def test_a_python_warning_is_one_line_once(command, options, tmp_path):
+    """pid-gs's schedule warning (its sweep stops short of the envelope) came as raw
+    ``UserWarning`` lines with the source path, once per process: now one line, once,
+    also from a dataset's worker processes."""
+    toml = tmp_path / "pidgs.toml"
+    toml.write_text(SHORT.format(duration=0.1) + 'episodes = 2\ncontroller = { type = "pid-gs" }\n')
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fwavsim.cli",
+            *command,
+            str(toml),
+            *options,
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    lines = [line for line in done.stderr.splitlines() if "pid-gs: schedule stops" in line]
+    assert len(lines) == 1 and lines[0].startswith("warning: pid-gs"), done.stderr
+    assert "UserWarning" not in done.stderr and ".py:" not in done.stderr

@@ -42,6 +42,7 @@ import sys
 import threading
 import time
 import traceback
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -484,9 +485,9 @@ def _signals_raise():
 # its own process group (a terminal's Ctrl-C goes to the parent, which decides), with the
 # output lock's file descriptor inherited. The protocol is JSON lines: the parent writes
 # the configuration, then one episode index per line (an empty line: stop) to the
-# worker's stdin; the worker writes {"started": index} when it takes an episode and the
-# manifest entry when it is done, each as one line to a result pipe, whose end of file
-# tells the parent that the worker is gone.
+# worker's stdin; the worker writes {"started": index} when it takes an episode, the
+# manifest entry when it is done and {"warning": text} for a Python warning, each as one
+# line to a result pipe, whose end of file tells the parent that the worker is gone.
 
 _WORKER_CODE = "from fwavsim.dataset import _worker_main; _worker_main()"
 
@@ -544,6 +545,8 @@ def _worker_main() -> None:
                 finally:
                     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
 
+            # A warning goes to the parent, which shows each once, not to this stderr.
+            warnings.showwarning = lambda message, *_args, **_kw: send({"warning": str(message)})
             for line in sys.stdin:
                 if not line.strip():
                     break
@@ -658,6 +661,9 @@ def _run_on_workers(
                     if "started" in message:
                         w.index = message["started"]
                         continue
+                    if "warning" in message:  # raised here again: one line, once (the CLI)
+                        warnings.warn(message["warning"], UserWarning, stacklevel=1)
+                        continue
                     record(message)
                     stopping = stopping or _fatal(message)
                     w.send(queue.pop() if queue and not stopping else None)
@@ -701,7 +707,7 @@ def _run_on_workers(
                 if message is None:
                     w.death()
                     retire(w)
-                elif "started" not in message:  # a result that was already on its way
+                elif "started" not in message and "warning" not in message:  # a result
                     with contextlib.suppress(Exception):
                         record(message)
         for w in list(live):  # still there after the grace period

@@ -8,11 +8,13 @@ commands, then the groups), which no import order then decides."""
 from __future__ import annotations
 
 import sys
+import warnings
 
 import typer
+from rich.markup import escape
 
 from fwavsim.cli import bench, bridge, data, simulate, study, train
-from fwavsim.cli.common import error
+from fwavsim.cli.common import err_console, error
 from fwavsim.cli.simulate import _run_table, run_exit_code
 from fwavsim.config.loader import ConfigError
 
@@ -48,9 +50,22 @@ for group, name in (
     app.add_typer(group, name=name)
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A Python warning as one line on stderr, once per text (not the source path and
+    line that ``warnings`` prints by default)."""
+    text = " ".join(str(message).split())
+    if text not in _SHOWN:
+        _SHOWN.add(text)
+        err_console.print(f"[yellow]warning:[/] {escape(text)}", highlight=False)
+
+
+_SHOWN: set[str] = set()
+
+
 def main() -> None:
     """The ``fwavsim`` entry point: ``app``, with a configuration error that escaped a
-    command reported as one line (exit 2)."""
+    command reported as one line (exit 2), and Python warnings as one line each."""
+    warnings.showwarning = _show_warning
     try:
         app()
     except ConfigError as exc:
