@@ -48,8 +48,22 @@ def short_toml(tmp_path):
         ["study", "control", "--controllers", "hover-pid", "--winds", "0", "--seeds", "1"],
         ["study", "forces", "--models", "mlp"],
         ["bridge", "{toml}", "--mode", "paced", "--input", "none", "--loopback"],
+        ["study", "segmentation", "--data", "{toml}"],
+        ["study", "detection", "--data", "{toml}"],
+        ["study", "odometry"],
+        ["dataset", "generate", "{toml}"],
     ],
-    ids=["run", "train-ppo", "study-control", "study-forces", "bridge"],
+    ids=[
+        "run",
+        "train-ppo",
+        "study-control",
+        "study-forces",
+        "bridge",
+        "study-segmentation",
+        "study-detection",
+        "study-odometry",
+        "dataset-generate",
+    ],
 )
 def test_a_second_writer_is_refused_naming_the_holder(command, tmp_path, short_toml):
     """Every command that writes an output folder takes its lock: while another process
@@ -387,3 +401,26 @@ def test_a_python_warning_is_one_line_once(command, options, tmp_path):
     lines = [line for line in done.stderr.splitlines() if "pid-gs: schedule stops" in line]
     assert len(lines) == 1 and lines[0].startswith("warning: pid-gs"), done.stderr
     assert "UserWarning" not in done.stderr and ".py:" not in done.stderr
+
+
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["run", "--out="], "an empty path"),
+        (["study", "forces", "--out", " "], "an empty path"),
+        (["study", "forces", "--lr", "nan"], "a finite number"),
+        (["bridge", "--rtf", "inf"], "a finite number"),
+        (["wind", "sampling", "--sigma", "nan"], "a finite number"),
+        (["dataset", "generate", "--address", "auto"], "for backend ray only"),
+        (["dataset", "generate", "--backend", "ray", "--address", "a,,b"], "HOST:PORT"),
+    ],
+)
+def test_what_the_fuzz_found_is_refused(args, says, tmp_path, monkeypatch):
+    """The CLI fuzz's finds: an empty --out meant the current folder (``study forces
+    --out=`` wrote a whole study there); NaN passed every number range (``--lr nan``
+    trained a study for minutes); --address was ignored without Ray."""
+    monkeypatch.chdir(tmp_path)
+    result = _cli(*args)
+    said = _one_line(result)
+    assert result.exit_code == 2 and says in said, said
+    assert not list(tmp_path.iterdir())

@@ -34,6 +34,7 @@ import errno
 import hashlib
 import json
 import os
+import re
 import selectors
 import shutil
 import signal
@@ -223,6 +224,10 @@ WORKER_BYTES = 400 * 2**20
 MAX_WORKERS_PER_CORE = 4
 
 
+# A Ray cluster's address: "auto", or host:port, plainly or as a Ray client's ray://.
+RAY_ADDRESS = re.compile(r"auto|(ray://)?[A-Za-z0-9.\-]+:[0-9]{1,5}")
+
+
 def check_backend(backend: str, workers: int, address: str | None = None) -> None:
     """Refuse an unknown backend or a worker count it cannot use (ValueError); workers
     on this machine (all but those of a Ray cluster at ``address``) at most
@@ -232,6 +237,12 @@ def check_backend(backend: str, workers: int, address: str | None = None) -> Non
     if workers < 0 or (workers == 0 and backend == "ray"):
         raise ValueError(f"workers must be >= 1 (>= 0 for the pool backend), got {workers}")
     if address is not None:
+        if backend != "ray":
+            raise ValueError(f"address {address!r}: a Ray cluster's, for backend ray only")
+        if not RAY_ADDRESS.fullmatch(address):
+            raise ValueError(
+                f"address {address!r}: auto, HOST:PORT or ray://HOST:PORT (Ray's forms)"
+            )
         return
     cores = os.cpu_count() or 1
     if workers > MAX_WORKERS_PER_CORE * cores:

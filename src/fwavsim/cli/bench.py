@@ -11,13 +11,13 @@ import typer
 from rich.table import Table
 
 from fwavsim.cli.common import console, fail
-from fwavsim.cli.options import VehiclePreset
+from fwavsim.cli.options import VehiclePreset, finite
 
 
 def bench(
     vehicle: VehiclePreset = "fwavsim-default",
     seconds: Annotated[
-        float, typer.Option(min=0.05, max=600.0, help="seconds per measurement")
+        float, typer.Option(callback=finite, min=0.05, max=600.0, help="seconds per measurement")
     ] = 1.0,
     rounds: Annotated[
         int, typer.Option(min=1, max=100, help="interleaved rounds (best kept, spread = noise)")

@@ -11,7 +11,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from fwavsim.cli.common import console, err_console, fail, sigterm_as_interrupt
-from fwavsim.cli.options import ConfigArg, RunDir
+from fwavsim.cli.options import ConfigArg, RunDir, finite
 from fwavsim.cli.simulate import early_ends, episode_errors, load_with, print_run
 from fwavsim.config.schema import EpisodeConfig
 
@@ -26,7 +26,8 @@ def bridge(
         typer.Option("--input", help="none | wingbeat | setpoint: what a ROS node commands"),
     ] = None,
     rtf: Annotated[
-        float | None, typer.Option("--rtf", help="paced: sim seconds per wall second")
+        float | None,
+        typer.Option("--rtf", callback=finite, help="paced: sim seconds per wall second"),
     ] = None,
     domain_id: Annotated[int | None, typer.Option(help="DDS domain (ROS_DOMAIN_ID)")] = None,
     loopback: Annotated[

@@ -23,7 +23,14 @@ from rich.progress import (
 from rich.table import Table
 
 from fwavsim.cli.common import bad_input, console, err_console, fail, reported, writing
-from fwavsim.cli.options import ConfigArg, DatasetDir, EpisodeDir, Processes, ResumeDataset
+from fwavsim.cli.options import (
+    ConfigArg,
+    DatasetDir,
+    EpisodeDir,
+    Processes,
+    ResumeDataset,
+    out_path,
+)
 from fwavsim.config.loader import episode_from_dict, load_episode
 
 dataset_app = typer.Typer(no_args_is_help=True, help="Datasets: many episodes, a manifest.")
@@ -36,7 +43,8 @@ def export(
         str, typer.Option("--format", help="tum | kitti | kitti-object | euroc | rosbag2")
     ] = "tum",
     out: Annotated[
-        Path, typer.Option(help="file (tum) or directory (the others); must not exist")
+        Path,
+        typer.Option(parser=out_path, help="file (tum) or directory (the others); must not exist"),
     ] = Path("runs/export"),
 ) -> None:
     """Export EPISODE: its ground-truth trajectory as TUM, its LiDAR scans as KITTI
@@ -86,7 +94,8 @@ def _derived_path(episode: Path, kind: str, suffix: str = "") -> Path:
 def view(
     episode: EpisodeDir,
     out: Annotated[
-        Path | None, typer.Option(help="the .rrd file (default runs/view/<run>_<episode>.rrd)")
+        Path | None,
+        typer.Option(parser=out_path, help="the .rrd file (default runs/view/<run>_<episode>.rrd)"),
     ] = None,
     open_viewer: Annotated[
         bool, typer.Option("--open", help="open it in the Rerun viewer")
@@ -134,7 +143,8 @@ def view(
 def report(
     episode: EpisodeDir,
     out: Annotated[
-        Path | None, typer.Option(help="directory (default runs/report/<run>_<episode>)")
+        Path | None,
+        typer.Option(parser=out_path, help="directory (default runs/report/<run>_<episode>)"),
     ] = None,
     formats: Annotated[str, typer.Option("--format", help="html, png or html,png")] = "html,png",
 ) -> None:
@@ -310,7 +320,9 @@ def dataset_perception(
 @imu_app.command("allan")
 def imu_allan(
     file: Annotated[Path, typer.Argument(help="imu.csv or imu.parquet of an episode")],
-    out: Annotated[Path | None, typer.Option(help="output directory (default: the file's)")] = None,
+    out: Annotated[
+        Path | None, typer.Option(parser=out_path, help="output directory (default: the file's)")
+    ] = None,
 ) -> None:
     """Allan deviation of each IMU axis, with the fitted noise density and random walk:
     writes allan.png and allan.json. Meaningful for a record at rest only: a record that

@@ -26,6 +26,8 @@ from fwavsim.cli.options import (
     SceneEpisode,
     Seed,
     VehiclePreset,
+    finite,
+    out_path,
 )
 from fwavsim.config.loader import (
     ConfigError,
@@ -292,7 +294,9 @@ def _forward_table(results: Sequence[ForwardTrimResult]) -> Table:
 
 def trim(
     vehicle: Annotated[str, typer.Argument(help="vehicle preset name or TOML file")],
-    dt: Annotated[float, typer.Option(min=1e-6, max=0.01, help="physics step \\[s]")] = 1e-4,
+    dt: Annotated[
+        float, typer.Option(callback=finite, min=1e-6, max=0.01, help="physics step \\[s]")
+    ] = 1e-4,
     added_mass_model: Annotated[
         str | None,
         typer.Option(help="override aero.added_mass_model: impulse or normal-only"),
@@ -306,7 +310,7 @@ def trim(
         typer.Option(help="forward-flight trims at start:stop:step \\[m/s] (stop included)"),
     ] = None,
     max_tilt: Annotated[
-        float, typer.Option(help="forward flight: largest body tilt \\[deg], 1-85")
+        float, typer.Option(callback=finite, help="forward flight: largest body tilt \\[deg], 1-85")
     ] = 60.0,
     tilt_target: Annotated[
         float | None,
@@ -464,7 +468,9 @@ def validate() -> None:
 @wind_app.command("plot")
 def wind_plot(
     config: ConfigArg = None,
-    out: Annotated[Path, typer.Option(help="output directory")] = Path("runs/wind"),
+    out: Annotated[Path, typer.Option(parser=out_path, help="output directory")] = Path(
+        "runs/wind"
+    ),
     episode: Annotated[
         int, typer.Option(min=0, max=2**32 - 1, help="episode index (its wind stream)")
     ] = 0,
@@ -482,10 +488,14 @@ def wind_plot(
 @wind_app.command("sampling")
 def wind_sampling(
     vehicle: VehiclePreset = "fwavsim-default",
-    sigma: Annotated[float, typer.Option(min=0.0, max=20.0, help="turbulence sigma \\[m/s]")] = 0.5,
-    largest_scale: Annotated[float, typer.Option(min=1e-3, max=1e4, help="lambda_0 \\[m]")] = 4.0,
+    sigma: Annotated[
+        float, typer.Option(callback=finite, min=0.0, max=20.0, help="turbulence sigma \\[m/s]")
+    ] = 0.5,
+    largest_scale: Annotated[
+        float, typer.Option(callback=finite, min=1e-3, max=1e4, help="lambda_0 \\[m]")
+    ] = 4.0,
     mean: Annotated[
-        float, typer.Option(min=-50.0, max=50.0, help="mean wind along x \\[m/s]")
+        float, typer.Option(callback=finite, min=-50.0, max=50.0, help="mean wind along x \\[m/s]")
     ] = 2.0,
     wingbeats: Annotated[int, typer.Option(min=1, max=10000, help="wingbeats compared")] = 30,
     seed: Seed = 0,
@@ -519,7 +529,9 @@ def wind_sampling(
 @scene_app.command("preview")
 def scene_preview(
     config: ConfigArg = None,
-    out: Annotated[Path, typer.Option(help="PNG to write")] = Path("runs/scene.png"),
+    out: Annotated[Path, typer.Option(parser=out_path, help="PNG to write")] = Path(
+        "runs/scene.png"
+    ),
     episode: SceneEpisode = 0,
 ) -> None:
     """Render CONFIG's scene offscreen: top view, perspective, semantic classes."""
@@ -534,7 +546,9 @@ def scene_preview(
 @scene_app.command("export")
 def scene_export(
     config: ConfigArg = None,
-    out: Annotated[Path, typer.Option(help="MJCF file to write")] = Path("runs/scene.xml"),
+    out: Annotated[Path, typer.Option(parser=out_path, help="MJCF file to write")] = Path(
+        "runs/scene.xml"
+    ),
     episode: SceneEpisode = 0,
 ) -> None:
     """Write CONFIG's model (vehicle and scene) as MJCF."""

@@ -25,6 +25,7 @@ from fwavsim.cli.options import (
     TimingRuns,
     TorchDevice,
     TorchThreads,
+    finite,
 )
 from fwavsim.config.loader import load_episode, load_vehicle
 
@@ -255,10 +256,14 @@ def study_forces(
     test_episodes: Annotated[
         int, typer.Option("--test", min=1, max=10000, help="episodes per test cell")
     ] = 10,
-    duration: Annotated[float, typer.Option(min=0.5, max=600.0, help="episode \\[s]")] = 4.0,
+    duration: Annotated[
+        float, typer.Option(callback=finite, min=0.5, max=600.0, help="episode \\[s]")
+    ] = 4.0,
     steps: Annotated[int, typer.Option(min=1, max=10_000_000, help="training updates")] = 20_000,
     batch_size: Annotated[int, typer.Option(min=2, max=65536, help="even")] = 256,
-    lr: Annotated[float, typer.Option(min=1e-7, max=1.0, help="Adam learning rate")] = 1e-4,
+    lr: Annotated[
+        float, typer.Option(callback=finite, min=1e-7, max=1.0, help="Adam learning rate")
+    ] = 1e-4,
     seed: Seed = 0,
     threads: TorchThreads = 0,
     workers: Annotated[int, typer.Option(min=0, help="episode processes (0: this one)")] = 1,
@@ -323,7 +328,9 @@ def study_odometry(
         str, typer.Option(help="comma-separated: kiss-icp, genz-icp, rko-lio, vio")
     ] = "kiss-icp,genz-icp,rko-lio,vio",
     seeds: Annotated[int, typer.Option(min=1, max=1000, help="flights per cell")] = 3,
-    duration: Annotated[float, typer.Option(min=2.0, max=600.0, help="flight \\[s]")] = 20.0,
+    duration: Annotated[
+        float, typer.Option(callback=finite, min=2.0, max=600.0, help="flight \\[s]")
+    ] = 20.0,
     ablations: Annotated[
         bool, typer.Option(help="the high-motion flights without distortion, shutter, vibration")
     ] = True,

@@ -13,7 +13,7 @@ from rich.markup import escape
 from rich.progress import Progress
 
 from fwavsim.cli.common import bad_input, console, fail, writing
-from fwavsim.cli.options import OptionalSeed
+from fwavsim.cli.options import OptionalSeed, out_path
 from fwavsim.config.loader import load_env_config
 
 
@@ -36,7 +36,9 @@ def train_ppo_command(
         ),
     ] = None,
     timesteps: Annotated[int, typer.Option(min=1, max=10**9, help="env-steps in total")] = 100_000,
-    out: Annotated[Path, typer.Option(help="training directory")] = Path("runs/ppo"),
+    out: Annotated[Path, typer.Option(parser=out_path, help="training directory")] = Path(
+        "runs/ppo"
+    ),
     seed: OptionalSeed = None,
     config: Annotated[
         Path | None, typer.Option(help="env config TOML (FlightEnvConfig fields, docs/rl.md)")

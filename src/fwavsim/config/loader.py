@@ -165,7 +165,7 @@ def _deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any
 def vehicle_preset_data(name: str) -> dict[str, Any]:
     """The raw table of the vehicle preset ``name``; ConfigError lists the known ones."""
     path = _preset_dir("vehicles") / f"{name}.toml"
-    if not path.is_file():
+    if name not in list_presets("vehicles"):  # not a path test: any text is a name here
         raise ConfigError(f"unknown vehicle preset {name!r}; known: {list_presets('vehicles')}")
     return _read_toml(path)
 
@@ -213,9 +213,17 @@ def load_episode(path: str | Path | None = None) -> EpisodeConfig:
     if path is None:
         path = _preset_dir("episodes") / f"{DEFAULT_EPISODE}.toml"
     path = Path(path)
-    if not path.exists() and path.suffix == "" and path.name in list_presets("episodes"):
+    if path.suffix == "" and path.name in list_presets("episodes") and not _exists(path):
         path = _preset_dir("episodes") / f"{path.name}.toml"
     return episode_from_dict(_read_toml(path))
+
+
+def _exists(path: Path) -> bool:
+    """``path.exists()``, False for a name the OS refuses (too long, say)."""
+    try:
+        return path.exists()
+    except OSError:
+        return False
 
 
 def load_env_config(source: Any = None, overrides: dict[str, Any] | None = None) -> FlightEnvConfig:

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from fwavsim.io.outlock import missing_folders, remove_empty
 from fwavsim.io.reader import Episode, EpisodeError
 
 
@@ -42,7 +43,8 @@ def write_atomically(
     temporary path beside ``out`` and rename the result to ``out`` once complete, so an
     interrupted export leaves no complete-looking output; returns what ``write`` returned,
     moved under ``out``. An existing ``out`` is refused unless ``replaces(out)`` says it
-    is an earlier output of the same kind, which is then replaced."""
+    is an earlier output of the same kind, which is then replaced. A failed export leaves
+    no folder it made."""
     out = Path(out)
     if out.exists() and not (replaces is not None and replaces(out)):
         raise ValueError(f"{out} exists: remove it or choose another --out")
@@ -50,6 +52,7 @@ def write_atomically(
     old = out.parent / f".{out.name}.old"
     for leftover in (staging, old):
         shutil.rmtree(leftover, ignore_errors=True)
+    made = missing_folders(out.parent)
     staging.mkdir(parents=True)
     try:
         result = write(staging / out.name)  # the same name, so files named after it match
@@ -61,6 +64,10 @@ def write_atomically(
             if old.exists():  # put the earlier output back
                 os.replace(old, out)
             raise
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        remove_empty(made)  # a failed export leaves no empty folder behind
+        raise
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         shutil.rmtree(old, ignore_errors=True)

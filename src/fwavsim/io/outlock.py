@@ -130,24 +130,36 @@ class OutputLock:
 
 @contextlib.contextmanager
 def locked_output(out_dir: str | Path, command: str) -> Iterator[OutputLock]:
-    """``out_dir`` made (with its parents) and locked for ``command`` over the block. A
-    directory this call made is removed again where the block leaves it empty, so a
+    """``out_dir`` made (with its parents) and locked for ``command`` over the block. The
+    folders this call made are removed again where the block leaves them empty, so a
     refused or failed command leaves no empty folder behind. Raises
     :class:`OutputLockedError`, or OSError where the directory cannot be made."""
     out_dir = Path(out_dir)
-    made = not out_dir.exists()
+    made = missing_folders(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
         lock = OutputLock(out_dir, command).acquire()
     except BaseException:
-        if made:
-            with contextlib.suppress(OSError):
-                out_dir.rmdir()
+        remove_empty(made)
         raise
     try:
         yield lock
     finally:
         lock.release()
-        if made:
-            with contextlib.suppress(OSError):  # not empty: the command wrote into it
-                out_dir.rmdir()
+        remove_empty(made)
+
+
+def missing_folders(path: Path) -> list[Path]:
+    """``path`` and those of its parents that do not exist, deepest first: what
+    ``path.mkdir(parents=True)`` would make."""
+    return [p for p in (path, *path.parents) if not p.exists()]
+
+
+def remove_empty(folders: list[Path]) -> None:
+    """Remove each of ``folders`` (deepest first) that is empty; stop at one that is not
+    (the command wrote into it)."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:
+            return
