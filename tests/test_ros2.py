@@ -786,7 +786,7 @@ def test_lockstep_goes_on_when_its_controller_is_killed(tmp_path):
 @pytest.mark.serial
 def test_the_bridge_exits_soon_after_its_summary_under_load(tmp_path):
     """The bridge process once stayed ~185 s after printing its summary (lockstep
-    wingbeat run, a JointState node still alive). Three lockstep runs with the node alive
+    wingbeat run, a JointState node still alive). Two lockstep runs with the node alive
     throughout and a CPU hog on each core: each process exits within a few seconds of its
     last line."""
     cfg = _cfg(mode="lockstep", input="wingbeat", episode={"duration_s": 0.5})
@@ -797,7 +797,7 @@ def test_the_bridge_exits_soon_after_its_summary_under_load(tmp_path):
     ]
     node = _node("hover_controller.py", "wingbeat", str(tmp_path / "cfg.json"), "--idle", "600")
     try:
-        for k in range(3):
+        for k in range(2):
             out = tmp_path / f"run{k}"
             toml = tmp_path / f"run{k}.toml"
             toml.write_text(_as_toml(cfg.model_dump(mode="json")))

@@ -543,7 +543,10 @@ def _worker_main() -> None:
     os.set_inheritable(lock_fd, False)
     try:
         _die_with_parent(parent_pid)
-        header = json.loads(sys.stdin.readline())
+        first = sys.stdin.readline()
+        if not first.strip():  # the parent stopped before it sent the work: nothing to do
+            return
+        header = json.loads(first)
         out_dir = Path(header["out_dir"])
         with os.fdopen(result_fd, "w") as results:
 

@@ -35,12 +35,17 @@ def fail(message: str, code: int = 2) -> NoReturn:
 @contextmanager
 def reported(title: str) -> Iterator[Status]:
     """A status line ``title`` over the block; a DatasetError it raises ends the command with
-    one error line and the error's exit code, a ValueError with one line and 2."""
-    from fwavsim.dataset import DatasetError  # numpy and the schema: once a command runs
+    one error line and the error's exit code, a ValueError with one line and 2; a
+    dataset's interruption is raised again as the KeyboardInterrupt (or
+    :class:`Terminated`) it came from."""
+    from fwavsim.dataset import DatasetError, RunInterruptedError  # numpy: once one runs
 
     with console.status(title) as status:
         try:
             yield status
+        except RunInterruptedError as exc:  # as the signal itself, for the caller to say
+            signal = Terminated() if exc.exit_code == Terminated.exit_code else KeyboardInterrupt()
+            raise signal from None
         except DatasetError as exc:
             fail(str(exc), exc.exit_code)
         except ValueError as exc:
@@ -94,3 +99,24 @@ def sigterm_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+@contextmanager
+def guarded(out: Path, command: str) -> Iterator[None]:
+    """OUT made and locked for ``command`` over the block (:mod:`fwavsim.io.outlock`): a
+    second writer ends with one line and exit 3, an output that cannot be written with
+    one line and exit 4; Ctrl-C and SIGTERM (exit 130, 143) keep what was finished,
+    leave no partial file, and say how to go on."""
+    from fwavsim.io.outlock import locked_output
+
+    try:
+        with sigterm_as_interrupt(), writing(out), locked_output(out, command):
+            yield
+    except KeyboardInterrupt as exc:
+        err_console.print(
+            f"interrupted: {escape(str(out))} keeps what was finished; the same command "
+            "with --resume goes on from it",
+            highlight=False,
+            soft_wrap=True,
+        )
+        raise typer.Exit(code=getattr(exc, "exit_code", 130)) from None

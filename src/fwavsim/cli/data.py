@@ -22,7 +22,15 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from fwavsim.cli.common import bad_input, console, err_console, fail, reported, writing
+from fwavsim.cli.common import (
+    bad_input,
+    console,
+    err_console,
+    fail,
+    guarded,
+    reported,
+    writing,
+)
 from fwavsim.cli.options import (
     ConfigArg,
     DatasetDir,
@@ -297,7 +305,7 @@ def dataset_perception(
     counts = {"train": train, "val": val, "test": test, "test_shift": test_shift}
     with bad_input():
         plan(counts)
-    with reported("perception dataset") as status:
+    with guarded(out, "fwavsim dataset perception"), reported("perception dataset") as status:
 
         def progress(split: str, entry: dict) -> None:
             status.update(f"perception dataset: {split} episode {entry['index']} {entry['status']}")

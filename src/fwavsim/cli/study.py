@@ -5,15 +5,20 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, TypeVar
 
 import typer
 from rich.markup import escape
 
-from fwavsim.cli.common import bad_input, console, fail, reported, writing
+from fwavsim.cli.common import (
+    bad_input,
+    console,
+    fail,
+    guarded,
+    reported,
+)
 from fwavsim.cli.options import (
     AdamWRate,
     Epochs,
@@ -110,7 +115,7 @@ def study_control(
         check_backend(backend, workers)
         cells = control_cells(base, names, wind_speeds)
     with (
-        _locked(out, "control"),
+        guarded(out, "fwavsim study control"),
         reported(f"control study: {len(cells)} cells x {seeds} seeds") as status,
     ):
 
@@ -302,7 +307,7 @@ def study_forces(
         threads=threads,
         timing_runs=timing_runs,
     )
-    with _locked(out, "forces"), reported("force study") as status:
+    with guarded(out, "fwavsim study forces"), reported("force study") as status:
         run_forces(
             base,
             out,
@@ -388,7 +393,7 @@ def study_odometry(
         pipelines=picked["--pipelines"],
         workers=workers,
     )
-    with _locked(out, "odometry"), reported("odometry study") as status:
+    with guarded(out, "fwavsim study odometry"), reported("odometry study") as status:
         run_odometry(base, out, settings, resume=resume, progress=status.update)
     _print_table(out, "results.json, table.md and figures/")
 
@@ -405,20 +410,10 @@ def _perception_study(
 ) -> None:
     """``run`` (run_segmentation or run_detection) of the models ``names`` under a status
     line, then the study's table and what it wrote; ``figures``: its per-model figures."""
-    with _locked(out, kind), reported(f"{kind} study") as status:
+    with guarded(out, f"fwavsim study {kind}"), reported(f"{kind} study") as status:
         results = run(data, out, names, settings, progress=status.update, resume=resume)
     n = len(results["models"])
     _print_table(out, f"results.json, table.md, learning_curves.png and {n} {figures}")
-
-
-@contextmanager
-def _locked(out: Path, kind: str) -> Iterator[None]:
-    """OUT locked for ``fwavsim study KIND`` over the block: a second writer ends with one
-    line and exit 3, an output that cannot be written with one line and exit 4."""
-    from fwavsim.io.outlock import locked_output
-
-    with writing(out), locked_output(out, f"fwavsim study {kind}"):
-        yield
 
 
 def _train_settings(cls: type[T], options: dict[str, object]) -> T:

@@ -12,7 +12,14 @@ import typer
 from rich.markup import escape
 from rich.progress import Progress
 
-from fwavsim.cli.common import bad_input, console, fail, writing
+from fwavsim.cli.common import (
+    bad_input,
+    console,
+    err_console,
+    fail,
+    sigterm_as_interrupt,
+    writing,
+)
 from fwavsim.cli.options import OptionalSeed, out_path
 from fwavsim.config.loader import load_env_config
 
@@ -99,21 +106,40 @@ def train_ppo_command(
     )
     with Progress(console=console, transient=False) as bar:
         task = bar.add_task("PPO", total=timesteps)
-        with writing(out), bad_input():
-            info = train_ppo(
-                env,
-                timesteps,
-                out,
-                seed=seed,
-                n_envs=envs,
-                threads=threads or None,
-                config=env_config,
-                resume=resume,
-                checkpoint_every=checkpoint_every,
-                command=command,
-                progress=lambda done, total: bar.update(task, completed=done),
-            )
+        try:
+            with sigterm_as_interrupt(), writing(out), bad_input():
+                info = train_ppo(
+                    env,
+                    timesteps,
+                    out,
+                    seed=seed,
+                    n_envs=envs,
+                    threads=threads or None,
+                    config=env_config,
+                    resume=resume,
+                    checkpoint_every=checkpoint_every,
+                    command=command,
+                    progress=lambda done, total: bar.update(task, completed=done),
+                )
+        except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the last checkpoint stands
+            bar.stop()
+            err_console.print(_interrupted(out), highlight=False, soft_wrap=True)
+            raise typer.Exit(code=getattr(exc, "exit_code", 130)) from None
     console.print(
         f"{info['env_steps']:,} env-steps in {info['wall_s']:.0f} s; wrote "
         f"{escape(str(out))}/model.zip, policy.npz, curve.csv, curve.png, train.json"
+    )
+
+
+def _interrupted(out: Path) -> str:
+    """What an interrupted training left in ``out``, and how to go on."""
+    import json
+
+    try:
+        steps = json.loads((out / "train.json").read_text())["env_steps"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return f"interrupted before the first checkpoint: nothing to resume in {escape(str(out))}"
+    return (
+        f"interrupted: {escape(str(out))} holds the checkpoint of {steps:,} env-steps; "
+        "the same command with --resume goes on from it"
     )
