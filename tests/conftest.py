@@ -106,3 +106,19 @@ def small_tmpfs(tmp_path):
         return
     yield mnt
     subprocess.run(["umount", "-l", str(mnt)], check=True)
+
+
+def interrupt_mid_episode(cmd: list[str], out: Path, sig: int, preexec_fn=None):
+    """Start ``cmd`` (a ``fwavsim run`` into ``out``), send ``sig`` once its first
+    episode is being written (its partial directory exists); its (exit status, stderr)."""
+    import time
+
+    proc = subprocess.Popen(
+        cmd, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=preexec_fn
+    )
+    deadline = time.monotonic() + 120
+    while not any(out.glob(".episode_*.partial")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    return proc.returncode, err

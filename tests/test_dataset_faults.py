@@ -19,7 +19,7 @@ from fwavsim.config.loader import episode_from_dict, load_episode
 from fwavsim.dataset import OutputError, generate
 from fwavsim.io.outlock import OutputLock, OutputLockedError
 
-from .conftest import default_episode_dict
+from .conftest import default_episode_dict, interrupt_mid_episode
 
 # The tests that catch a run mid-episode (signals, kills; timing on the wall clock) and
 # Ray's (its processes on every core) are marked serial: they run alone, after the
@@ -393,19 +393,8 @@ def test_fwavsim_run_output_faults_and_sigint(reference, tmp_path):
     assert done.returncode == dataset.EXIT_OUTPUT and "Traceback" not in done.stderr
     assert "is a file, not a directory" in " ".join(done.stderr.split())
     out = tmp_path / "run"
-    proc = subprocess.Popen(
-        [*run, str(out)],
-        text=True,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        preexec_fn=_sigint_default,
-    )
-    deadline = time.time() + 120
-    while not any(out.glob(".episode_*.partial")) and time.time() < deadline:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "Traceback" not in err
+    code, err = interrupt_mid_episode([*run, str(out)], out, signal.SIGINT, _sigint_default)
+    assert code == 130 and "Traceback" not in err
     assert "interrupted: " in err and "episodes complete" in " ".join(err.split())
     # No partial episode or lock is left; a folder the run made and left empty is gone.
     assert not out.exists() or not [p.name for p in out.iterdir() if p.name.startswith(".")]

@@ -3,6 +3,7 @@ path that cannot be written, bad input that gave a traceback or was accepted sil
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -12,6 +13,8 @@ from typer.testing import CliRunner
 
 from fwavsim.cli import app
 from fwavsim.io.outlock import EXIT_LOCKED, EXIT_OUTPUT, LOCK, OutputLock
+
+from .conftest import interrupt_mid_episode
 
 SHORT = """
 name = "short"
@@ -249,18 +252,9 @@ def test_sigterm_cleans_up_as_ctrl_c_does(tmp_path):
     toml = tmp_path / "long.toml"
     toml.write_text(SHORT.format(duration=5.0))
     out = tmp_path / "run"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "fwavsim.cli", "run", str(toml), "--out", str(out)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    deadline = time.monotonic() + 120
-    while not any(out.glob(".episode_*.partial")) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    proc.terminate()
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 143 and "Traceback" not in err, err
+    cmd = [sys.executable, "-m", "fwavsim.cli", "run", str(toml), "--out", str(out)]
+    code, err = interrupt_mid_episode(cmd, out, signal.SIGTERM)
+    assert code == 143 and "Traceback" not in err, err
     assert "interrupted: 0 of 1 episodes complete" in " ".join(err.split())
     assert not out.exists() or not list(out.iterdir())
 
