@@ -109,3 +109,24 @@ def test_study_control_sigterm_and_a_full_disk(tmp_path, small_tmpfs):
     said = " ".join(done.stderr.split())
     assert done.returncode == EXIT_OUTPUT and "Traceback" not in done.stderr, done.stderr
     assert "No space left on device" in said, said
+
+
+def test_train_ppo_onto_a_full_disk(tmp_path, small_tmpfs):
+    """A checkpoint that does not fit: one line with the path and the cause, exit 4, and
+    no model file that looks complete."""
+    if small_tmpfs is None:
+        pytest.skip("needs root to mount a small tmpfs")
+    env = tmp_path / "env.toml"
+    env.write_text(ENV_TOML)
+    (small_tmpfs / "filler").write_bytes(b"\0" * (600_000 - 40_000))
+    out = small_tmpfs / "ppo"
+    done = subprocess.run(
+        [*CLI, *TRAIN, "--config", str(env), "--timesteps", "2048", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    said = " ".join(done.stderr.split())
+    assert done.returncode == EXIT_OUTPUT and "Traceback" not in done.stderr, done.stderr
+    assert f"{out}: cannot write there: No space left on device" in said, said
+    assert not (out / "model.zip").exists() and not _no_partial(small_tmpfs)
