@@ -130,3 +130,76 @@ def test_train_ppo_onto_a_full_disk(tmp_path, small_tmpfs):
     assert done.returncode == EXIT_OUTPUT and "Traceback" not in done.stderr, done.stderr
     assert f"{out}: cannot write there: No space left on device" in said, said
     assert not (out / "model.zip").exists() and not _no_partial(small_tmpfs)
+
+
+@pytest.mark.parametrize("study", ["odometry", "segmentation", "detection"])
+@pytest.mark.parametrize(
+    "fault, code, says",
+    [
+        (KeyboardInterrupt, 130, "--resume goes on from it"),
+        ("sigterm", 143, "--resume goes on from it"),
+        ("enospc", EXIT_OUTPUT, "No space left on device"),
+    ],
+    ids=["ctrl-c", "sigterm", "full-disk"],
+)
+def test_the_heavy_studies_faults_through_their_guard(
+    study, fault, code, says, tmp_path, monkeypatch
+):
+    """The odometry and perception studies need flights or a dataset to run, so their
+    faults are injected where the study runs: Ctrl-C, SIGTERM (as the handler raises it)
+    and a full disk. Each ends through the studies' one guard: the exit code, one line,
+    the lock released."""
+    import errno
+    import os
+
+    from typer.testing import CliRunner
+
+    from fwavsim.cli import app
+    from fwavsim.cli.common import Terminated
+
+    def run(*args, **kwargs):
+        if fault == "sigterm":
+            os.kill(os.getpid(), signal.SIGTERM)  # the handler raises Terminated here
+            raise AssertionError("SIGTERM was not turned into Terminated")
+        if fault == "enospc":
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        raise fault()
+
+    module = {
+        "odometry": "fwavsim.studies.odometry.study.run_odometry",
+        "segmentation": "fwavsim.studies.perception.segmentation.run_segmentation",
+        "detection": "fwavsim.studies.perception.detection.run_detection",
+    }[study]
+    monkeypatch.setattr(module, run)
+    out = tmp_path / "study"
+    args = ["study", study, "--out", str(out)]
+    if study != "odometry":
+        args += ["--data", str(tmp_path)]
+    result = CliRunner().invoke(app, args)
+    said = " ".join(result.output.split())
+    assert result.exit_code == code and says in said, said
+    assert not isinstance(result.exception, Terminated | OSError), result.exception
+    assert not (out / LOCK).exists()
+
+
+def test_train_ppo_ctrl_c_says_what_stands(tmp_path, monkeypatch):
+    """Ctrl-C (injected where the training runs): exit 130 and one line, before the first
+    checkpoint and after one."""
+    from typer.testing import CliRunner
+
+    from fwavsim.cli import app
+
+    def interrupted(env_id, timesteps, out, **kwargs):
+        raise KeyboardInterrupt()
+
+    monkeypatch.setattr("fwavsim.studies.control.rl.train_ppo", interrupted)
+    out = tmp_path / "ppo"
+    args = ["train", "ppo", "--out", str(out), "--timesteps", "64"]
+    result = CliRunner().invoke(app, args)
+    said = " ".join(result.output.split())
+    assert result.exit_code == 130 and "before the first checkpoint" in said, said
+    out.mkdir()
+    (out / "train.json").write_text(json.dumps({"env_steps": 2048}))
+    result = CliRunner().invoke(app, args)
+    said = " ".join(result.output.split())
+    assert result.exit_code == 130 and "checkpoint of 2,048 env-steps" in said, said
