@@ -88,7 +88,8 @@ def test_study_forces_ctrl_c_then_kill_then_resume(tmp_path):
 
 
 def test_study_control_sigterm_and_a_full_disk(tmp_path, small_tmpfs):
-    """SIGTERM mid-study: 143 and how to go on; onto a full disk: one line, exit 4."""
+    """SIGTERM mid-study: 143 and how to go on; the resumed run killed -9, then --resume
+    completes it; onto a full disk: one line, exit 4."""
     control = ["study", "control", "--controllers", "hover-pid", "--winds", "0", "--seeds", "2"]
     out = tmp_path / "control"
     proc = _start([*control, "--out", str(out)])
@@ -97,6 +98,14 @@ def test_study_control_sigterm_and_a_full_disk(tmp_path, small_tmpfs):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143 and "Traceback" not in err, err
     assert "--resume goes on from it" in " ".join(err.split()) and not _no_partial(out)
+    proc = _start([*control, "--out", str(out), "--resume"])  # killed in turn
+    time.sleep(2.0)
+    proc.kill()
+    proc.communicate(timeout=60)
+    done = subprocess.run(
+        [*CLI, *control, "--out", str(out), "--resume"], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0 and (out / "table.md").is_file(), done.stderr
     if small_tmpfs is None:
         pytest.skip("the full disk needs root to mount a small tmpfs")
     (small_tmpfs / "filler").write_bytes(b"\0" * (600_000 - 20_000))

@@ -141,26 +141,18 @@ def study(tmp_path_factory):
     text = text.replace('type = "pid-gs"', 'type = "hover-pid"')  # no trim sweeps to compute
     (tmp / "tiny.toml").write_text(text)
     out = tmp / "study"
-    done = cli(
-        "study",
-        "odometry",
-        str(tmp / "tiny.toml"),
-        "--out",
-        str(out),
-        "--scenes",
-        "room",
-        "--motions",
-        "low",
-        "--seeds",
-        "1",
-        "--duration",
-        "2.5",
-        "--no-ablations",
-        "--workers",
-        "2",
-    )
+    done = cli(*tiny_study(tmp / "tiny.toml", out))
     assert done.returncode == 0, done.stderr + done.stdout
     return out
+
+
+def tiny_study(config, out) -> list[str]:
+    """The CI study's command line: one low-motion room flight, no ablations."""
+    return [
+        *("study", "odometry", str(config), "--out", str(out), "--scenes", "room"),
+        *("--motions", "low", "--seeds", "1", "--duration", "2.5", "--no-ablations"),
+        *("--workers", "2"),
+    ]
 
 
 def test_the_ci_study_scores_every_pipeline_and_writes_its_tables(study):
@@ -233,3 +225,23 @@ def test_bad_study_options_are_refused_with_the_allowed_values(option, value, tm
     assert done.exit_code == 2
     assert option in done.output and "choose from" in done.output
     assert not (tmp_path / "s").exists()
+
+
+def test_resume_after_a_study_killed_mid_pipelines_reuses_what_it_had(study):
+    """kill -9 while the pipelines run leaves the flights and the estimates written so
+    far (each written whole, under a temporary name until then), and no table: --resume
+    runs only the missing pipeline, reuses the rest, and writes the tables. Last in this
+    file: it rewrites the module's study."""
+    (cell,) = sorted((study / "cells").iterdir())
+    episode = next(cell.glob("episode_*"))
+    where = study / "estimates" / cell.name / episode.name
+    kept = {p.name: p.stat().st_mtime_ns for p in where.glob("*.npz") if p.stem != "kiss-icp"}
+    (where / "kiss-icp.npz").unlink()
+    for name in ("results.json", "table.md"):
+        (study / name).unlink()
+    flown = (episode / "meta.json").stat().st_mtime_ns
+    done = cli(*tiny_study(study.parent / "tiny.toml", study), "--resume")
+    assert done.returncode == 0, done.stderr + done.stdout
+    assert (where / "kiss-icp.npz").is_file() and (study / "table.md").is_file()
+    assert {p: (where / p).stat().st_mtime_ns for p in kept} == kept  # reused, not rerun
+    assert (episode / "meta.json").stat().st_mtime_ns == flown  # the flight too

@@ -418,3 +418,19 @@ def test_what_the_fuzz_found_is_refused(args, says, tmp_path, monkeypatch):
     said = _one_line(result)
     assert result.exit_code == 2 and says in said, said
     assert not list(tmp_path.iterdir())
+
+
+def test_train_ppo_refuses_a_bad_env_before_importing_torch():
+    """``train ppo --env fwavsim/Nope-v0`` took 19-32 s to refuse: it imported torch and
+    SB3 first. Now the options are checked before (timing is not asserted; the imports
+    are)."""
+    code = (
+        "import sys\n"
+        "from fwavsim.cli import main\n"
+        "sys.argv = ['fwavsim', 'train', 'ppo', '--env', 'fwavsim/Nope-v0']\n"
+        "try:\n    main()\nexcept SystemExit as e:\n    print('exit', e.code)\n"
+        "print('torch' in sys.modules, 'stable_baselines3' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.stdout.split()[-3:] == ["2", "False", "False"], done.stdout + done.stderr
+    assert "--env 'fwavsim/Nope-v0'" in done.stderr
