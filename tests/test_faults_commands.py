@@ -141,7 +141,7 @@ def test_train_ppo_onto_a_full_disk(tmp_path, small_tmpfs):
     assert not (out / "model.zip").exists() and not _no_partial(small_tmpfs)
 
 
-@pytest.mark.parametrize("study", ["odometry", "segmentation", "detection"])
+@pytest.mark.parametrize("study", ["control", "forces", "odometry", "segmentation", "detection"])
 @pytest.mark.parametrize(
     "fault, code, says",
     [
@@ -151,13 +151,11 @@ def test_train_ppo_onto_a_full_disk(tmp_path, small_tmpfs):
     ],
     ids=["ctrl-c", "sigterm", "full-disk"],
 )
-def test_the_heavy_studies_faults_through_their_guard(
-    study, fault, code, says, tmp_path, monkeypatch
-):
-    """The odometry and perception studies need flights or a dataset to run, so their
-    faults are injected where the study runs: Ctrl-C, SIGTERM (as the handler raises it)
-    and a full disk. Each ends through the studies' one guard: the exit code, one line,
-    the lock released."""
+def test_every_studys_faults_through_its_guard(study, fault, code, says, tmp_path, monkeypatch):
+    """Every study's Ctrl-C, SIGTERM (as the handler raises it) and full disk, injected
+    where the study runs (the odometry and perception studies need flights or a dataset
+    to run for real; control and forces are also run for real above). Each ends through
+    the studies' one guard: the exit code, one line, the lock released."""
     import errno
     import os
 
@@ -175,6 +173,8 @@ def test_the_heavy_studies_faults_through_their_guard(
         raise fault()
 
     module = {
+        "control": "fwavsim.studies.runner.run_study",
+        "forces": "fwavsim.studies.forces.study.run_forces",
         "odometry": "fwavsim.studies.odometry.study.run_odometry",
         "segmentation": "fwavsim.studies.perception.segmentation.run_segmentation",
         "detection": "fwavsim.studies.perception.detection.run_detection",
@@ -182,7 +182,7 @@ def test_the_heavy_studies_faults_through_their_guard(
     monkeypatch.setattr(module, run)
     out = tmp_path / "study"
     args = ["study", study, "--out", str(out)]
-    if study != "odometry":
+    if study in ("segmentation", "detection"):
         args += ["--data", str(tmp_path)]
     result = CliRunner().invoke(app, args)
     said = " ".join(result.output.split())
