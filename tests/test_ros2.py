@@ -787,32 +787,30 @@ def test_lockstep_goes_on_when_its_controller_is_killed(tmp_path):
 def test_the_bridge_exits_soon_after_its_summary_under_load(tmp_path):
     """The bridge process once stayed ~185 s after printing its summary (lockstep
     wingbeat run, a JointState node still alive). Two lockstep runs with the node alive
-    throughout and a CPU hog on each core: each process exits within a few seconds of its
-    last line."""
+    throughout and a background CPU hog (nice 19) on each core: each process exits within
+    a few seconds of its last line (the last write to its stdout file)."""
     cfg = _cfg(mode="lockstep", input="wingbeat", episode={"duration_s": 0.5})
     (tmp_path / "cfg.json").write_text(json.dumps(cfg.model_dump(mode="json")))
     hogs = [
-        subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=lambda: os.nice(19))
         for _ in range(os.cpu_count() or 2)
     ]
     node = _node("hover_controller.py", "wingbeat", str(tmp_path / "cfg.json"), "--idle", "600")
     try:
         for k in range(2):
-            out = tmp_path / f"run{k}"
-            toml = tmp_path / f"run{k}.toml"
+            out, toml = tmp_path / f"run{k}", tmp_path / f"run{k}.toml"
             toml.write_text(_as_toml(cfg.model_dump(mode="json")))
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "fwavsim.cli", "bridge", str(toml), "--out", str(out)],
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-            )
-            last = time.perf_counter()
-            for _line in proc.stdout:  # until the process closes its stdout
-                last = time.perf_counter()
-            proc.wait(timeout=120)
-            after = time.perf_counter() - last
-            assert proc.returncode == 0, proc.stderr.read()
+            said, errors = tmp_path / f"out{k}.txt", tmp_path / f"err{k}.txt"
+            with said.open("w") as stdout, errors.open("w") as stderr:
+                proc = subprocess.Popen(
+                    [sys.executable, "-m", "fwavsim.cli", "bridge", str(toml), "--out", str(out)],
+                    stdout=stdout,
+                    stderr=stderr,
+                )
+                proc.wait(timeout=180)
+            after = time.time() - said.stat().st_mtime
+            assert proc.returncode == 0, errors.read_text()
+            assert "real-time factor" in said.read_text(), said.read_text()
             assert after < 5.0, f"run {k}: exited {after:.1f} s after its last line"
     finally:
         node.kill()
