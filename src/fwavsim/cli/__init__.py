@@ -7,6 +7,7 @@ commands, then the groups), which no import order then decides."""
 
 from __future__ import annotations
 
+import os
 import sys
 import warnings
 
@@ -68,6 +69,29 @@ def main() -> None:
     warnings.showwarning = _show_warning
     try:
         app()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
     except ConfigError as exc:
         error(str(exc))
-        sys.exit(2)
+        code = 2
+    if "cyclonedds" in sys.modules:
+        _exit_without_dds_teardown(code)
+    sys.exit(code)
+
+
+def _exit_without_dds_teardown(code) -> None:
+    """End the process without Python's finalizers once Cyclone DDS was used (the ROS 2
+    bridge). Cyclone can deadlock deleting its domain while a remote node's discovery
+    traffic arrives: the bridge stayed minutes after its summary, its main thread in
+    ``ddsi_stop`` waiting on the built-ins delivery queue, under a finalizer of the last
+    entity (seen with an rclpy node alive and the cores loaded). By now every file is
+    written and closed and the output lock released; the kernel frees the sockets."""
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):  # sys.exit("text"): print it, status 1
+        print(code, file=sys.stderr)
+        code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
