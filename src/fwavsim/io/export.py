@@ -64,13 +64,10 @@ def write_atomically(
             if old.exists():  # put the earlier output back
                 os.replace(old, out)
             raise
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        remove_empty(made)  # a failed export leaves no empty folder behind
-        raise
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         shutil.rmtree(old, ignore_errors=True)
+        remove_empty(made)  # a failed export's folders; after a success `out` fills them
     return out / Path(result).relative_to(staging / out.name)
 
 

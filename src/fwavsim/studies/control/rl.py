@@ -182,181 +182,157 @@ def train_ppo(
     :class:`~fwavsim.io.outlock.OutputLockedError`)."""
     out = Path(out)
     with locked_output(out, "fwavsim train ppo"):
-        return _train_ppo(
-            env_id,
-            timesteps,
-            out,
-            seed=seed,
-            n_envs=n_envs,
-            threads=threads,
-            config=config,
-            resume=resume,
-            checkpoint_every=checkpoint_every,
-            command=command,
-            progress=progress,
-        )
+        import torch
+        from stable_baselines3 import PPO
+        from stable_baselines3.common.callbacks import BaseCallback
+        from stable_baselines3.common.logger import Logger
+        from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
+        from fwavsim.envs.vector import make_vector, sb3_vec_env
 
-def _train_ppo(
-    env_id,
-    timesteps,
-    out,
-    *,
-    seed,
-    n_envs,
-    threads,
-    config,
-    resume,
-    checkpoint_every,
-    command,
-    progress,
-) -> dict:
-    """:func:`train_ppo` in its locked ``out``."""
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.logger import Logger
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+        torch.set_num_threads(1)  # the env threads use the cores; one is enough for a 64-64 MLP
+        model_path, norm_path = out / "model.zip", out / "vecnormalize.pkl"
+        state_path = out / "train.json"
+        if resume and not (model_path.is_file() and norm_path.is_file() and state_path.is_file()):
+            raise ValueError(f"--resume: no checkpoint in {out} (model.zip, vecnormalize.pkl)")
+        if not resume and model_path.exists():
+            raise ValueError(f"{out} has a model already: --resume, or another --out")
+        previous = _previous_run(state_path) if resume else {}
+        if resume:
+            if config is not None:
+                raise ValueError("--resume goes on with the run's own env config: drop --config")
+            for option, given, own in (
+                ("--env", env_id, previous["env_id"]),
+                ("--seed", seed, previous["seed"]),
+                ("--envs", n_envs, previous["n_envs"]),
+            ):
+                if given is not None and given != own:
+                    raise ValueError(
+                        f"--resume: {out} trains with {option} {own}, not {given} (drop {option})"
+                    )
+            env_id = previous["env_id"]
+            config = FlightEnvConfig.model_validate(previous["env_config"])
+            seed, n_envs = previous["seed"], previous["n_envs"]
+        env_id = env_id or "fwavsim/FigureEight-v0"
+        seed = 0 if seed is None else seed
+        config = config or FlightEnvConfig()
+        env_kwargs = config.model_dump(mode="json")
+        env_kwargs.pop("task")
+        batched = config.fidelity == "averaged"
+        hyperparameters = BATCHED_HYPERPARAMETERS if batched else HYPERPARAMETERS
+        if batched:
+            from fwavsim.envs.batched import AveragedVectorEnv, sb3_batched
 
-    from fwavsim.envs.vector import make_vector, sb3_vec_env
+            n_envs = n_envs or BATCHED_ENVS
+            venv = AveragedVectorEnv(env_id, n_envs, config=env_kwargs, threads=threads)
+            vec = VecMonitor(sb3_batched(venv))
+            env_config = venv.config
+        else:
+            n_envs = n_envs or 4
+            venv = make_vector(
+                env_id, n_envs, threads=threads, autoreset_mode="SameStep", config=env_kwargs
+            )
+            vec = VecMonitor(sb3_vec_env(venv))
+            env_config = venv.envs[0].unwrapped.config
+        if resume:
+            vec = VecNormalize.load(str(norm_path), vec)
+            model = PPO.load(str(model_path), env=vec, device="cpu")
+            vec.seed(seed + int(model.num_timesteps))  # the resumed episodes, from the seed too
+        else:
+            vec.seed(seed)
+            vec = VecNormalize(vec, norm_obs=True, norm_reward=True, gamma=hyperparameters["gamma"])
+            hp = dict(hyperparameters)
+            policy_kwargs = {"net_arch": hp.pop("net_arch"), "log_std_init": hp.pop("log_std_init")}
+            model = PPO(
+                "MlpPolicy",
+                vec,
+                seed=seed,
+                device="cpu",
+                policy_kwargs=policy_kwargs,
+                verbose=0,
+                **hp,
+            )
+        curve_csv = out / "curve.csv"
+        kept = []
+        if resume:  # rows past the checkpoint belong to steps the resumed run does again
+            with open(curve_csv, newline="") as f:
+                kept = list(csv.reader(f))[1:]
+            kept = [r for r in kept if int(r[0]) <= model.num_timesteps]
 
-    torch.set_num_threads(1)  # the env threads use the cores; one is enough for a 64-64 MLP
-    model_path, norm_path = out / "model.zip", out / "vecnormalize.pkl"
-    state_path = out / "train.json"
-    if resume and not (model_path.is_file() and norm_path.is_file() and state_path.is_file()):
-        raise ValueError(f"--resume: no checkpoint in {out} (model.zip, vecnormalize.pkl)")
-    if not resume and model_path.exists():
-        raise ValueError(f"{out} has a model already: --resume, or another --out")
-    previous = _previous_run(state_path) if resume else {}
-    if resume:
-        if config is not None:
-            raise ValueError("--resume goes on with the run's own env config: drop --config")
-        for option, given, own in (
-            ("--env", env_id, previous["env_id"]),
-            ("--seed", seed, previous["seed"]),
-            ("--envs", n_envs, previous["n_envs"]),
-        ):
-            if given is not None and given != own:
-                raise ValueError(
-                    f"--resume: {out} trains with {option} {own}, not {given} (drop {option})"
-                )
-        env_id = previous["env_id"]
-        config = FlightEnvConfig.model_validate(previous["env_config"])
-        seed, n_envs = previous["seed"], previous["n_envs"]
-    env_id = env_id or "fwavsim/FigureEight-v0"
-    seed = 0 if seed is None else seed
-    config = config or FlightEnvConfig()
-    env_kwargs = config.model_dump(mode="json")
-    env_kwargs.pop("task")
-    batched = config.fidelity == "averaged"
-    hyperparameters = BATCHED_HYPERPARAMETERS if batched else HYPERPARAMETERS
-    if batched:
-        from fwavsim.envs.batched import AveragedVectorEnv, sb3_batched
+        def write_curve(p):
+            with open(p, "w", newline="") as f:
+                csv.writer(f).writerows([CURVE_COLUMNS, *kept])
 
-        n_envs = n_envs or BATCHED_ENVS
-        venv = AveragedVectorEnv(env_id, n_envs, config=env_kwargs, threads=threads)
-        vec = VecMonitor(sb3_batched(venv))
-        env_config = venv.config
-    else:
-        n_envs = n_envs or 4
-        venv = make_vector(
-            env_id, n_envs, threads=threads, autoreset_mode="SameStep", config=env_kwargs
-        )
-        vec = VecMonitor(sb3_vec_env(venv))
-        env_config = venv.envs[0].unwrapped.config
-    if resume:
-        vec = VecNormalize.load(str(norm_path), vec)
-        model = PPO.load(str(model_path), env=vec, device="cpu")
-        vec.seed(seed + int(model.num_timesteps))  # the resumed episodes, from the seed too
-    else:
-        vec.seed(seed)
-        vec = VecNormalize(vec, norm_obs=True, norm_reward=True, gamma=hyperparameters["gamma"])
-        hp = dict(hyperparameters)
-        policy_kwargs = {"net_arch": hp.pop("net_arch"), "log_std_init": hp.pop("log_std_init")}
-        model = PPO(
-            "MlpPolicy", vec, seed=seed, device="cpu", policy_kwargs=policy_kwargs, verbose=0, **hp
-        )
-    curve_csv = out / "curve.csv"
-    kept = []
-    if resume:  # rows past the checkpoint belong to steps the resumed run does again
-        with open(curve_csv, newline="") as f:
-            kept = list(csv.reader(f))[1:]
-        kept = [r for r in kept if int(r[0]) <= model.num_timesteps]
+        write_file(curve_csv, write_curve)
+        wall0 = float(previous.get("wall_s", 0.0))
+        started = time.perf_counter()
+        meta = {
+            "env_id": env_id,
+            "env_config": env_config.model_dump(mode="json"),
+            "env": "batched averaged" if batched else "threaded vector",
+            "seed": seed,
+            "n_envs": n_envs,
+            "threads": venv.threads,
+            "timesteps": timesteps,
+            "hyperparameters": hyperparameters,
+            "command": previous.get("command") or command or " ".join(sys.argv),
+            "revision": revision(),
+            "cpu_count": os.cpu_count(),
+            "episodes": int(previous.get("episodes", 0)),
+        }
+        if resume:  # the command that made the run stays; each resume is added
+            meta["resumed"] = [*previous.get("resumed", []), command or " ".join(sys.argv)]
 
-    def write_curve(p):
-        with open(p, "w", newline="") as f:
-            csv.writer(f).writerows([CURVE_COLUMNS, *kept])
+        def save() -> dict:
+            done = int(model.num_timesteps)
+            info = {**meta, "env_steps": done, "wall_s": wall0 + time.perf_counter() - started}
+            write_file(model_path, lambda p: model.save(str(p)))
+            write_file(norm_path, lambda p: vec.save(str(p)))
+            export_policy(model, vec, info).save(out / "policy.npz")  # atomic itself
+            write_file(state_path, lambda p: Path(p).write_text(json.dumps(info, indent=2) + "\n"))
+            draw_curve(curve_csv, out / "curve.png", env_id)
+            return info
 
-    write_file(curve_csv, write_curve)
-    wall0 = float(previous.get("wall_s", 0.0))
-    started = time.perf_counter()
-    meta = {
-        "env_id": env_id,
-        "env_config": env_config.model_dump(mode="json"),
-        "env": "batched averaged" if batched else "threaded vector",
-        "seed": seed,
-        "n_envs": n_envs,
-        "threads": venv.threads,
-        "timesteps": timesteps,
-        "hyperparameters": hyperparameters,
-        "command": previous.get("command") or command or " ".join(sys.argv),
-        "revision": revision(),
-        "cpu_count": os.cpu_count(),
-        "episodes": int(previous.get("episodes", 0)),
-    }
-    if resume:  # the command that made the run stays; each resume is added
-        meta["resumed"] = [*previous.get("resumed", []), command or " ".join(sys.argv)]
+        class Curve(BaseCallback):
+            def __init__(self):
+                super().__init__()
+                self.last_checkpoint = model.num_timesteps
+                self.episodes = int(previous.get("episodes", 0))
 
-    def save() -> dict:
-        done = int(model.num_timesteps)
-        info = {**meta, "env_steps": done, "wall_s": wall0 + time.perf_counter() - started}
-        write_file(model_path, lambda p: model.save(str(p)))
-        write_file(norm_path, lambda p: vec.save(str(p)))
-        export_policy(model, vec, info).save(out / "policy.npz")  # atomic itself
-        write_file(state_path, lambda p: Path(p).write_text(json.dumps(info, indent=2) + "\n"))
-        draw_curve(curve_csv, out / "curve.png", env_id)
+            def _on_step(self) -> bool:
+                self.episodes += int(np.sum(self.locals["dones"]))
+                return True
+
+            def _on_rollout_start(self) -> None:
+                # Here, after the update on the last rollout (SB3 trains after its rollout_end).
+                if self.model.num_timesteps - self.last_checkpoint >= checkpoint_every:
+                    save()
+                    self.last_checkpoint = self.model.num_timesteps
+
+            def _on_rollout_end(self) -> None:
+                buf = list(self.model.ep_info_buffer)
+                ret = float(np.mean([e["r"] for e in buf])) if buf else float("nan")
+                length = float(np.mean([e["l"] for e in buf])) if buf else float("nan")
+                with open(curve_csv, "a", newline="") as f:
+                    csv.writer(f).writerow(
+                        [
+                            self.model.num_timesteps,
+                            f"{wall0 + time.perf_counter() - started:.1f}",
+                            self.episodes,
+                            f"{ret:.4f}",
+                            f"{length:.1f}",
+                        ]
+                    )
+                meta["episodes"] = self.episodes
+                if progress is not None:
+                    progress(self.model.num_timesteps, timesteps)
+
+        # SB3's default logger writes nothing here but makes an empty /tmp/SB3-<time> folder
+        # per run; the curve and train.json are ours.
+        model.set_logger(Logger(folder=None, output_formats=[]))
+        remaining = timesteps - int(model.num_timesteps)
+        if remaining > 0:
+            model.learn(total_timesteps=remaining, callback=Curve(), reset_num_timesteps=not resume)
+        info = save()
+        vec.close()
         return info
-
-    class Curve(BaseCallback):
-        def __init__(self):
-            super().__init__()
-            self.last_checkpoint = model.num_timesteps
-            self.episodes = int(previous.get("episodes", 0))
-
-        def _on_step(self) -> bool:
-            self.episodes += int(np.sum(self.locals["dones"]))
-            return True
-
-        def _on_rollout_start(self) -> None:
-            # Here, after the update on the last rollout (SB3 trains after its rollout_end).
-            if self.model.num_timesteps - self.last_checkpoint >= checkpoint_every:
-                save()
-                self.last_checkpoint = self.model.num_timesteps
-
-        def _on_rollout_end(self) -> None:
-            buf = list(self.model.ep_info_buffer)
-            ret = float(np.mean([e["r"] for e in buf])) if buf else float("nan")
-            length = float(np.mean([e["l"] for e in buf])) if buf else float("nan")
-            with open(curve_csv, "a", newline="") as f:
-                csv.writer(f).writerow(
-                    [
-                        self.model.num_timesteps,
-                        f"{wall0 + time.perf_counter() - started:.1f}",
-                        self.episodes,
-                        f"{ret:.4f}",
-                        f"{length:.1f}",
-                    ]
-                )
-            meta["episodes"] = self.episodes
-            if progress is not None:
-                progress(self.model.num_timesteps, timesteps)
-
-    # SB3's default logger writes nothing here but makes an empty /tmp/SB3-<time> folder
-    # per run; the curve and train.json are ours.
-    model.set_logger(Logger(folder=None, output_formats=[]))
-    remaining = timesteps - int(model.num_timesteps)
-    if remaining > 0:
-        model.learn(total_timesteps=remaining, callback=Curve(), reset_num_timesteps=not resume)
-    info = save()
-    vec.close()
-    return info
