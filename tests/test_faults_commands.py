@@ -102,9 +102,19 @@ def test_study_control_sigterm_and_a_full_disk(tmp_path, small_tmpfs):
     time.sleep(2.0)
     proc.kill()
     proc.communicate(timeout=60)
-    done = subprocess.run(
-        [*CLI, *control, "--out", str(out), "--resume"], capture_output=True, text=True, timeout=300
-    )
+    # Its dataset workers hold the cell's lock until they see their parent gone (about a
+    # second; longer under load): until then --resume is refused with exit 3.
+    deadline = time.monotonic() + 60
+    while True:
+        done = subprocess.run(
+            [*CLI, *control, "--out", str(out), "--resume"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        if done.returncode != 3 or time.monotonic() > deadline:
+            break
+        time.sleep(1.0)
     assert done.returncode == 0 and (out / "table.md").is_file(), done.stderr
     if small_tmpfs is None:
         pytest.skip("the full disk needs root to mount a small tmpfs")
