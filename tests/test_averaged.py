@@ -287,7 +287,7 @@ def test_free_rig_loads_do_not_depend_on_the_tether(free_rig):
         )
         assert sample is not None
         loads.append(sample)
-    (_, _, f3, m3), (r4, w4, f4, m4) = loads
+    (_, _, f3, m3, _), (r4, w4, f4, m4, _) = loads
     assert abs(f3[2] - f4[2]) < 3e-3 * weight
     assert abs(m3[1] - m4[1]) < 1e-3 * weight * vehicle.wing.length_m
     assert np.linalg.norm(r4) < 0.05 and np.linalg.norm(w4) < 0.1  # held where it was put
@@ -311,3 +311,25 @@ def test_the_accuracy_report_refuses_a_bad_vehicle_in_one_line():
         )
         assert run.returncode == 1 and run.stderr.startswith(expected)
         assert len(run.stderr.strip().splitlines()) == 1 and "Traceback" not in run.stderr
+
+
+def test_the_averaged_trims_are_the_free_vehicles(free_rig):
+    """The averaged model's forward trims against the full model's free-flight trims (the
+    free rig trimmed by quasi-Newton) at 0-3 m/s, on the 400-sample test fit: each free
+    trim balances the rig within 0.05 % of the weight, and the averaged amplitude is within
+    1 % of it (docs/averaged.md: 0.6 % at 0-5 m/s with the default fit). The free vehicle
+    needs more amplitude than the welded rig's trim, by at least 2 %: rocking costs lift."""
+    from fwavsim.sim.averaged_check import compare_trims
+    from fwavsim.sim.averaged_sim import SWEEP_SPEEDS_M_S, averaged_model
+    from fwavsim.sim.trim import trim_sweep
+
+    vehicle, _, props = free_rig
+    model = averaged_model(vehicle, settings=FitSettings(samples=400, rotating=100))
+    sweep = trim_sweep(vehicle, SWEEP_SPEEDS_M_S)
+    rows = compare_trims(model, sweep, max_speed_m_s=3.0, free_rig=FreeRig(vehicle, props))
+    assert [t.speed_m_s for t in rows] == [0.5 * k for k in range(7)]
+    for t in rows:
+        assert t.free is not None and t.free.converged, t
+        assert max(abs(r) for r in t.free.residual) < 5e-4
+        assert t.amplitude_error < 0.01, t
+        assert t.free.command_deg[0] > 1.02 * t.full[0], t

@@ -46,6 +46,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -493,6 +494,19 @@ def free_flight_sample(rows: np.ndarray, dt_s: float, props: MassProperties):
     return rot, v_com, mean[10:13], force, torque
 
 
+class FreeSample(NamedTuple):
+    """One free-rig sample: the air velocity [m/s] and rates [rad/s] the body flew, the
+    wing force [N] and moment about the CoM [N m], all in the body frame of the mean
+    attitude, and that attitude as a body-to-world rotation (the body drifts a little
+    within the tether, so it is not quite the pose it was put at)."""
+
+    air_m_s: np.ndarray
+    rates_rad_s: np.ndarray
+    force_n: np.ndarray
+    moment_nm: np.ndarray
+    rotation: np.ndarray
+
+
 class FreeRig:
     """A free-flying copy of a vehicle on a soft tether, for cycle-mean loads as free
     flight sees them. A welded rig holds the fuselage still, while a free body rocks at
@@ -537,8 +551,7 @@ class FreeRig:
     ):
         """One sample at ``command`` with the body held at ``quaternion_wxyz`` in air
         moving as past a CoM flying at ``velocity_m_s`` (world) and a body rotating at
-        ``omega_rad_s`` (world): (air velocity [m/s], rates [rad/s], wing force [N],
-        moment about the CoM [N m]), all body frame, or None where the body left the
+        ``omega_rad_s`` (world): a :class:`FreeSample`, or None where the body left the
         tether's hold (more than 60 deg from its pose)."""
         sim, data = self.sim, self.sim.data
         q0 = np.asarray(quaternion_wxyz, float)
@@ -577,7 +590,7 @@ class FreeRig:
         rot, v_com, rates, force, moment = free_flight_sample(rows, sim.dt, self.props)
         r_b = rot.T @ (v_com + self.air.r)
         omega_b = rot.T @ self.air.omega + rates
-        return r_b, omega_b, force, moment
+        return FreeSample(r_b, omega_b, force, moment, rot)
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -1,5 +1,6 @@
 """The averaged model (:mod:`fwavsim.sim.averaged`) against the full blade-element model:
-its trims against the full model's, and open-loop flights from random states under random
+its trims against the full model's (on the welded rig, and on the free rig, where the body
+rocks at the wingbeat as in flight), and open-loop flights from random states under random
 command sequences (docs/averaged.md gives the figures and how they were made).
 
 Open loop, the averaged model predicts the wingbeat-mean state. So the full model flies
@@ -24,6 +25,7 @@ from fwavsim.sim.averaged import (
     AveragedFleet,
     AveragedModel,
     FitSettings,
+    FreeRig,
     _clip,
     _quat_mul,
     command_scales,
@@ -56,57 +58,141 @@ def trim_residual(
 
 @dataclass
 class TrimComparison:
-    """One forward-flight trim of both models: amplitude, bias, tilt [deg] of each."""
+    """One forward-flight trim of both models: amplitude, bias, tilt [deg] of each (the
+    full model's on the welded rig, None beyond the speeds it trims at)."""
 
     speed_m_s: float
-    full: tuple[float, float, float]
+    full: tuple[float, float, float] | None
     averaged: tuple[float, float, float]
     residual_at_full: list[float]  # the averaged model's trim residual at the full trim
+    free: FreeTrim | None = None  # the full model's trim in free flight
 
     @property
     def amplitude_error(self) -> float:
-        """|A_avg - A_full| / A_full."""
-        return abs(self.averaged[0] - self.full[0]) / self.full[0]
+        """|A_avg - A_free| / A_free against the full model's free-flight trim where there
+        is one, else against its welded-rig trim."""
+        ref = self.free.command_deg[0] if self.free is not None else self.full[0]  # type: ignore[index]
+        return abs(self.averaged[0] - ref) / ref
+
+
+def _averaged_trim(model: AveragedModel, speed: float, x: np.ndarray, c: np.ndarray):
+    """The averaged model's trim (amplitude, bias, tilt) at ``speed`` by Newton's method
+    from ``x``, the rest of the command as ``c``; and its Jacobian there."""
+
+    def res(x):
+        cc = c.copy()
+        cc[CMD_AMPLITUDE], cc[CMD_BIAS] = x[0], x[1]
+        return trim_residual(model, speed, x[2], cc)
+
+    jac = np.eye(3)
+    for _ in range(20):
+        r = res(x)
+        for j in range(3):
+            dx = np.zeros(3)
+            dx[j] = 1e-5
+            jac[:, j] = (res(x + dx) - r) / 1e-5
+        if np.all(np.abs(r) < 1e-7):
+            break
+        x = x - np.linalg.solve(jac, r)
+    return x, jac
 
 
 def compare_trims(
-    model: AveragedModel, sweep: list[ForwardTrimResult], max_speed_m_s: float = 5.0
+    model: AveragedModel,
+    sweep: list[ForwardTrimResult],
+    max_speed_m_s: float = 5.0,
+    free_rig: FreeRig | None = None,
+    step_m_s: float = 0.5,
 ) -> list[TrimComparison]:
-    """The averaged model's trim (amplitude, bias, tilt by Newton's method, the rest of the
-    command as the full trim's) at each trimmed speed of ``sweep`` up to ``max_speed_m_s``."""
+    """The averaged model's forward trim (amplitude, bias, tilt by Newton's method, the rest
+    of the command as the full trim's) at each trimmed speed of ``sweep`` up to
+    ``max_speed_m_s``, and beyond the sweep's last trim in steps of ``step_m_s`` from the
+    trim before (the welded rig's ``full`` is then None); with ``free_rig``, the full
+    model's free-flight trim at each speed too (:func:`free_trim`)."""
     out = []
-    for t in sweep:
-        if not t.trimmed or t.airspeed_m_s > max_speed_m_s + 1e-9:
-            continue
-        c = t.command.as_array()
-        x = np.array([c[CMD_AMPLITUDE], c[CMD_BIAS], t.tilt_rad])
-        at_full = trim_residual(model, t.airspeed_m_s, t.tilt_rad, c)
-
-        def res(x, c=c, speed=t.airspeed_m_s):
-            cc = c.copy()
-            cc[CMD_AMPLITUDE], cc[CMD_BIAS] = x[0], x[1]
-            return trim_residual(model, speed, x[2], cc)
-
-        for _ in range(20):
-            r = res(x)
-            if np.all(np.abs(r) < 1e-7):
-                break
-            jac = np.empty((3, 3))
-            for j in range(3):
-                dx = np.zeros(3)
-                dx[j] = 1e-5
-                jac[:, j] = (res(x + dx) - r) / 1e-5
-            x = x - np.linalg.solve(jac, r)
-        deg = math.degrees
-        out.append(
-            TrimComparison(
-                t.airspeed_m_s,
-                (deg(c[CMD_AMPLITUDE]), deg(c[CMD_BIAS]), deg(t.tilt_rad)),
-                (deg(x[0]), deg(x[1]), deg(x[2])),
-                at_full.tolist(),
-            )
-        )
+    trims = [t for t in sweep if t.trimmed and t.airspeed_m_s <= max_speed_m_s + 1e-9]
+    cases: list[tuple[float, ForwardTrimResult | None]] = [(t.airspeed_m_s, t) for t in trims]
+    if trims:
+        speed = trims[-1].airspeed_m_s + step_m_s
+        while speed <= max_speed_m_s + 1e-9:
+            cases.append((speed, None))
+            speed += step_m_s
+    x = c = None
+    deg = math.degrees
+    for speed, t in cases:
+        full = None
+        if t is not None:
+            c = t.command.as_array()
+            x = np.array([c[CMD_AMPLITUDE], c[CMD_BIAS], t.tilt_rad])
+            full = (deg(c[CMD_AMPLITUDE]), deg(c[CMD_BIAS]), deg(t.tilt_rad))
+        at_full = [] if t is None else trim_residual(model, speed, t.tilt_rad, c).tolist()
+        x, jac = _averaged_trim(model, speed, x, c)
+        free = None
+        if free_rig is not None:
+            free = free_trim(free_rig, model, speed, x, jac, c)
+        out.append(TrimComparison(speed, full, (deg(x[0]), deg(x[1]), deg(x[2])), at_full, free))
     return out
+
+
+@dataclass
+class FreeTrim:
+    """The full model's trim in free flight: amplitude, bias, tilt [deg], and the free
+    rig's residual there (Fx / W, Fz / W - 1, My / (W L))."""
+
+    command_deg: tuple[float, float, float]
+    residual: list[float]
+    converged: bool
+
+
+def free_rig_residual(
+    rig: FreeRig, model: AveragedModel, speed: float, tilt: float, command: np.ndarray
+) -> np.ndarray | None:
+    """The full model's (Fx / W, Fz / W - 1, My / (W L)) in the world frame as
+    :func:`trim_residual`, measured on the free rig (the body free to rock, held at the
+    wingbeat-mean pose) and in the body's mean attitude there; None where the rig refused
+    the sample. The body drag is the averaged model's, which is the full model's formula."""
+    half = 0.5 * tilt
+    q = np.array([math.cos(half), 0.0, math.sin(half), 0.0])  # nose down about +y
+    s = rig.measure(
+        WingbeatCommand.from_array(command), q, np.array([speed, 0.0, 0.0]), np.zeros(3)
+    )
+    if s is None:
+        return None
+    fd, md = model.body_drag(s.air_m_s, s.rates_rad_s)
+    force = s.rotation @ (s.force_n + np.ravel(fd))
+    torque = s.rotation @ (s.moment_nm + np.ravel(md))
+    w, wl = model.load_scales[0], model.load_scales[3]
+    return np.array([force[0] / w, force[2] / w - 1.0, torque[1] / wl])
+
+
+def free_trim(
+    rig: FreeRig,
+    model: AveragedModel,
+    speed: float,
+    x: np.ndarray,
+    jac: np.ndarray,
+    command: np.ndarray,
+    *,
+    tol: float = 5e-4,
+    iterations: int = 16,
+) -> FreeTrim:
+    """The full model's free-flight trim at ``speed`` [m/s]: the amplitude, bias and tilt
+    (``x``, rad) where the free rig's mean loads balance gravity, the rest of the command
+    as ``command``. Quasi-Newton from the averaged model's trim ``x`` with its Jacobian
+    ``jac``: finite differences on the rig would need steps larger than its wingbeat-to-
+    wingbeat scatter, and the model's Jacobian is the rig's to the fit's accuracy. It stops
+    when each residual is below ``tol`` (of the weight, or of the weight x wing length)."""
+    c = command.copy()
+    r = None
+    for _ in range(iterations):
+        c[CMD_AMPLITUDE], c[CMD_BIAS] = x[0], x[1]
+        r = free_rig_residual(rig, model, speed, x[2], c)
+        if r is None or np.all(np.abs(r) < tol):
+            break
+        x = x - np.linalg.solve(jac, r)
+    deg = math.degrees
+    ok = r is not None and bool(np.all(np.abs(r) < tol))
+    return FreeTrim((deg(x[0]), deg(x[1]), deg(x[2])), [] if r is None else r.tolist(), ok)
 
 
 @dataclass
@@ -238,8 +324,9 @@ def _axis_quat(axis, angle: float) -> np.ndarray:
 def report_markdown(vehicle: VehicleConfig, cases: int = 40) -> str:
     """The accuracy of ``vehicle``'s averaged model as Markdown: the fit's held-out error,
     the trims of both models and ``cases`` open-loop flights (module docstring)."""
+    from fwavsim.sim.averaged import TetheredRig, mass_properties
     from fwavsim.sim.averaged_sim import SWEEP_SPEEDS_M_S, averaged_model
-    from fwavsim.sim.trim import trim_sweep
+    from fwavsim.sim.trim import trim, trim_sweep
 
     model = averaged_model(vehicle)
     r = model.report
@@ -260,17 +347,24 @@ def report_markdown(vehicle: VehicleConfig, cases: int = 40) -> str:
             f"| {100 * r['max_rel'][name]:.2f} % {unit} |"
         )
     sweep = trim_sweep(vehicle, SWEEP_SPEEDS_M_S)
+    hover = trim(vehicle, derivatives=False).command
+    rig = FreeRig(vehicle, mass_properties(TetheredRig(vehicle), hover))
     lines += [
         "",
-        "| speed [m/s] | amplitude full / averaged [deg] | bias [deg] | tilt [deg] |",
-        "|---|---|---|---|",
+        "Forward trims: the full model welded / the full model free / the averaged model.",
+        "",
+        "| speed [m/s] | amplitude [deg] | bias [deg] | tilt [deg] | amplitude, averaged "
+        "against free |",
+        "|---|---|---|---|---|",
     ]
-    for t in compare_trims(model, sweep):
-        f, a = t.full, t.averaged
-        lines.append(
-            f"| {t.speed_m_s:g} | {f[0]:.1f} / {a[0]:.1f} | {f[1]:.1f} / {a[1]:.1f} "
-            f"| {f[2]:.1f} / {a[2]:.1f} |"
-        )
+    for t in compare_trims(model, sweep, free_rig=rig):
+        cols = []
+        for k in range(3):
+            welded = "-" if t.full is None else f"{t.full[k]:.1f}"
+            free = "-" if not t.free.converged else f"{t.free.command_deg[k]:.2f}"
+            cols.append(f"{welded} / {free} / {t.averaged[k]:.2f}")
+        error = f"{100 * t.amplitude_error:.2f} %" if t.free.converged else "no free trim"
+        lines.append(f"| {t.speed_m_s:g} | {' | '.join(cols)} | {error} |")
     flights = compare_open_loop(model, vehicle, sweep, cases=cases)
     ok = [c for c in flights if not c.diverged]
     pos = np.array([c.position_error_m for c in ok]) * 100.0
