@@ -333,3 +333,23 @@ def test_the_averaged_trims_are_the_free_vehicles(free_rig):
         assert max(abs(r) for r in t.free.residual) < 5e-4
         assert t.amplitude_error < 0.01, t
         assert t.free.command_deg[0] > 1.02 * t.full[0], t
+
+
+def test_open_loop_the_averaged_model_follows_the_full_one(free_rig):
+    """20 open-loop flights of 0.25 s from random states under random command sequences
+    (docs/averaged.md), on the 400-sample test fit: the wingbeat-mean position within 1 cm
+    of the full model's in at least 90 % of them (measured 0.86 cm at worst). The
+    attitude's 2-deg target is not met by any fit tried (median 3.9 deg with the default
+    fit, 6.4 with this one, docs/averaged.md); its median is held below 10 deg here so that
+    a broken model (a sign, a frame) still fails."""
+    from fwavsim.sim.averaged_check import compare_open_loop
+    from fwavsim.sim.averaged_sim import SWEEP_SPEEDS_M_S, averaged_model
+    from fwavsim.sim.trim import trim_sweep
+
+    vehicle = free_rig[0]
+    model = averaged_model(vehicle, settings=FitSettings(samples=400, rotating=100))
+    flights = compare_open_loop(model, vehicle, trim_sweep(vehicle, SWEEP_SPEEDS_M_S), cases=20)
+    assert not any(c.diverged for c in flights)
+    position = np.array([c.position_error_m for c in flights])
+    assert np.mean(position < 0.01) >= 0.9, np.round(position, 4)
+    assert np.median([c.attitude_error_deg for c in flights]) < 10.0
