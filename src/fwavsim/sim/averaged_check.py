@@ -230,13 +230,16 @@ def compare_open_loop(
     max_speed_m_s: float = 4.0,
     segment_s: float = 0.05,
     command_spread: float = 0.3,
+    attitude_spread_deg: float = 10.0,
+    rate_sigma_rad_s: float = 1.0,
     seed: int = 0,
     dt_s: float = 1e-4,
     averaged_dt_s: float = 0.005,
 ) -> list[OpenLoopCase]:
     """``cases`` open-loop flights of both models in still air (module docstring): a speed
     up to ``max_speed_m_s`` along a random heading at the tilt of ``sweep``'s trim there
-    (+-10 deg, random yaw, +-0.3 m/s, rates normal 1 rad/s per axis); the trim command
+    (pitch and roll within +-``attitude_spread_deg``, random yaw, +-0.3 m/s, rates normal
+    ``rate_sigma_rad_s`` per axis); the trim command
     there plus, every ``segment_s`` after the first wingbeat, new deviations uniform
     within ``command_spread`` x the fit's command spread."""
     rng = np.random.default_rng(seed)
@@ -254,8 +257,9 @@ def compare_open_loop(
         speed = rng.uniform(0.0, max_speed_m_s)
         heading = rng.uniform(0.0, 2.0 * math.pi)
         c0 = np.array([np.interp(speed, speeds, base[:, k]) for k in range(CMD_SIZE)])
-        tilt = float(np.interp(speed, speeds, tilts)) + math.radians(rng.uniform(-10.0, 10.0))
-        roll = math.radians(rng.uniform(-10.0, 10.0))
+        spread_rad = math.radians(attitude_spread_deg)
+        tilt = float(np.interp(speed, speeds, tilts)) + rng.uniform(-spread_rad, spread_rad)
+        roll = rng.uniform(-spread_rad, spread_rad)
         # Yaw to the heading, then the nose down by ``tilt`` and a roll.
         q = _quat_mul(
             _quat_mul(_axis_quat((0, 0, 1), heading), _axis_quat((0, 1, 0), tilt)),
@@ -263,7 +267,7 @@ def compare_open_loop(
         )
         velocity = speed * np.array([math.cos(heading), math.sin(heading), 0.0])
         velocity += rng.uniform(-0.3, 0.3, 3)
-        rates = rng.normal(0.0, 1.0, 3)
+        rates = rng.normal(0.0, rate_sigma_rad_s, 3)
         period = 1.0 / c0[0]
         n_period = round(period / dt_s)
         n_total = round((horizon_s + period) / dt_s) + n_period
