@@ -231,8 +231,9 @@ def test_lists_and_seeds_are_checked_not_trimmed(args, says, tmp_path):
 
 def test_success_intervals_stay_within_zero_and_one():
     """A Boolean metric's 95 % interval is Wilson's: within [0, 1], not the interval of a
-    t-distribution on 0s and 1s (which gave [-0.77, 2.10])."""
-    from fwavsim.studies.runner import summarise
+    t-distribution on 0s and 1s (which gave [-0.77, 2.10]); the studies' table.md prints
+    a rate with that interval, not "± std"."""
+    from fwavsim.studies.runner import summarise, table_markdown
 
     rows = [{"cell": "a", "success": k < 1, "rmse_m": 0.1 + 0.01 * k} for k in range(3)]
     rows += [{"cell": "b", "success": True, "rmse_m": 0.1} for _ in range(10)]
@@ -244,6 +245,9 @@ def test_success_intervals_stay_within_zero_and_one():
     assert b["success"]["ci95"][1] == pytest.approx(1.0) and b["success"]["ci95"][0] > 0.7
     t_low, t_high = a["rmse_m"]["ci95"]  # a real-valued metric keeps Student t
     assert t_low < 0.11 < t_high
+    lines = table_markdown([a, b], ["cell"], ["rmse_m", "success"]).splitlines()
+    assert lines[2] == "| a | 3 | 0.11 ± 0.01 | 0.333 [0.06, 0.79] |", lines
+    assert lines[3].endswith("| 1 [0.72, 1.00] |"), lines
 
 
 def test_sigterm_cleans_up_as_ctrl_c_does(tmp_path):

@@ -146,7 +146,8 @@ def summarise(rows: list[dict], labels: list[str]) -> list[dict]:
             if not values:
                 continue
             x = np.asarray(values, dtype=float)
-            if all(isinstance(v, bool) for v in values):
+            rate = all(isinstance(v, bool) for v in values)
+            if rate:
                 low, high = rate_interval95(int(x.sum()), len(x))
             else:
                 low, high = interval95(x)
@@ -155,19 +156,28 @@ def summarise(rows: list[dict], labels: list[str]) -> list[dict]:
                 "std": float(x.std(ddof=1)) if len(x) > 1 else 0.0,
                 "ci95": [low, high],
                 "n": len(x),
+                "rate": rate,
             }
         table.append(entry)
     return table
 
 
 def table_markdown(table: list[dict], labels: list[str], metrics: list[str]) -> str:
-    """``table`` as a Markdown table: the labels, runs, and mean ± std of each metric."""
+    """``table`` as a Markdown table: the labels, runs, and for each metric its mean ± std,
+    or for a rate (a Boolean metric such as success) the rate and its 95 % Wilson
+    interval, ``0.9 [0.60, 0.98]``."""
     rows = []
     for entry in table:
         cells = [str(entry[k]) for k in labels] + [str(entry["runs"])]
         for m in metrics:
             s = entry.get(m)
-            cells.append("—" if s is None else f"{s['mean']:.3g} ± {s['std']:.2g}")
+            if s is None:
+                cells.append("—")
+            elif s.get("rate"):
+                low, high = s["ci95"]
+                cells.append(f"{s['mean']:.3g} [{low:.2f}, {high:.2f}]")
+            else:
+                cells.append(f"{s['mean']:.3g} ± {s['std']:.2g}")
         rows.append(cells)
     return "\n".join(markdown_rows([*labels, "runs", *metrics], rows)) + "\n"
 
