@@ -135,3 +135,51 @@ def test_loads_add_up(default_vehicle):
     assert np.all(np.abs(sim.wing_angles()) <= math.pi) and 0.0 <= sim.phase_rad < 2 * math.pi
     # 137 steps of 1e-4 s at 25 Hz: the phase advanced by 2 pi f t (mod 2 pi).
     assert sim.phase_rad == pytest.approx(2 * math.pi * 25.0 * 137e-4 % (2 * math.pi), abs=1e-9)
+
+
+def test_the_vehicle_holds_commands_to_its_limits():
+    """A controller cannot drive the wings past the vehicle's limits: a command beyond the
+    stroke joint's range, the split-cycle range or the frequency band is clipped by
+    ``Simulator.set_command`` (each wing on its own) and counted, one within them is taken
+    as it is, a non-finite one is refused; the wings then stay within the joint limit."""
+    from fwavsim.config import load_vehicle
+    from fwavsim.sim.averaged import FitSettings
+    from fwavsim.sim.averaged_sim import AveragedSimulator, averaged_model
+    from fwavsim.sim.records import STATE_COLUMNS
+
+    cfg = load_vehicle("fwavsim-default")
+    sim = Simulator(build_vehicle(cfg, ground=False))
+    ok = WingbeatCommand(25.0, math.radians(60.0), 0.0, math.radians(-5.0), 0.5, 0.1)
+    sim.set_command(ok)
+    assert sim.commands_clipped == 0 and sim.command == ok
+    stroke = math.radians(cfg.joints.stroke_limit_deg)
+    wild = WingbeatCommand(80.0, 2.5, math.radians(40.0), math.radians(20.0), 0.95, 0.4, 1.0, 0.0)
+    sim.set_command(wild)
+    c = sim.command
+    assert sim.commands_clipped == 1
+    assert c.frequency_hz == cfg.wingbeat.max_frequency_hz
+    for side in (0.5, -0.5):  # each wing: stroke reach and split within the limits
+        amp = c.amplitude_rad + side * c.differential_amplitude_rad
+        assert abs(c.bias_rad) + abs(amp) <= stroke + 1e-12
+        assert 0.3 - 1e-12 <= c.split_cycle + side * c.differential_split_cycle <= 0.7 + 1e-12
+        pitch = c.pitch_bias_rad + side * c.differential_pitch_bias_rad
+        assert (
+            abs(pitch)
+            <= math.radians(cfg.joints.pitch_limit_deg - cfg.wingbeat.pitch_amplitude_deg) + 1e-12
+        )
+    rows = np.zeros((2001, len(STATE_COLUMNS)))
+    sim.advance(2001, record_every=1, rec_t=np.zeros(2001, dtype=np.int64), rec_rows=rows)
+    phi = rows[:, [STATE_COLUMNS.index("phi_l"), STATE_COLUMNS.index("phi_r")]]
+    assert np.abs(phi).max() <= stroke + math.radians(0.5)
+    with pytest.raises(ValueError, match="channel 1 is nan"):
+        sim.set_command(WingbeatCommand(25.0, math.nan))
+    sim.reset(command=wild)
+    assert sim.commands_clipped == 1 and sim.command == c  # reset holds it too
+    sim.reset()
+    assert sim.commands_clipped == 0
+    avg = AveragedSimulator(
+        averaged_model(cfg, settings=FitSettings(samples=400, rotating=100)),
+        build_vehicle(cfg, ground=False),
+    )
+    avg.set_command(wild)
+    assert avg.commands_clipped == 1 and avg.command == c  # the same limits

@@ -23,7 +23,7 @@ from fwavsim.sim.averaged import AveragedFleet, AveragedModel, FitSettings, fit_
 from fwavsim.sim.simulator import VehicleState, split_compiled_wind
 from fwavsim.sim.trim import trim, trim_sweep
 from fwavsim.vehicle.builder import VehicleModel
-from fwavsim.vehicle.kinematics import WingbeatCommand
+from fwavsim.vehicle.kinematics import WingbeatCommand, vehicle_limits
 from fwavsim.wind.base import WindField, uniform_series
 
 SWEEP_SPEEDS_M_S = tuple(0.5 * k for k in range(15))  # 0 to 7 m/s
@@ -108,6 +108,7 @@ class AveragedSimulator:
         self._clearance_m = max(fus.size_m)
         self.tick = 0
         self._command = model.trim_command.copy()
+        self.commands_clipped = 0  # commands held to the vehicle's limits since the reset
         # The wind: held (none, or constant), a fractal field (alone or with uniform
         # fields) sampled in the compiled loop as the full model's kernel samples it, or
         # any other field sampled from Python before each RK4 step.
@@ -143,20 +144,27 @@ class AveragedSimulator:
         velocity_m_s=(0.0, 0.0, 0.0),
         angular_velocity_rad_s=(0.0, 0.0, 0.0),
     ) -> None:
-        """Tick 0 at the fuselage state given, ``command`` (default the hover trim) settled;
-        a wind field with a time state starts its series again."""
+        """Tick 0 at the fuselage state given, ``command`` (default the hover trim, held to
+        the vehicle's limits) settled; a wind field with a time state starts its series
+        again."""
         if self.wind is not None and hasattr(self.wind, "rewind"):
             self.wind.rewind()
-        c = self.model.trim_command if command is None else command.as_array()
-        self._command = np.array(c, float)
+        requested = self.model.trim_command if command is None else command.as_array()
+        c = vehicle_limits(requested, self.vehicle.config)
+        self.commands_clipped = int(not np.array_equal(c, requested))
+        self._command = c
         self.fleet.set_state(
             0, position_m, quaternion_wxyz, velocity_m_s, angular_velocity_rad_s, command=c
         )
         self.tick = 0
 
     def set_command(self, command: WingbeatCommand) -> None:
-        """The wingbeat command to track (through the full model's command filter)."""
-        self._command = command.as_array()
+        """The wingbeat command to track (through the full model's command filter), held
+        to the vehicle's limits and counted as :meth:`Simulator.set_command` does."""
+        requested = command.as_array()
+        self._command = vehicle_limits(requested, self.vehicle.config)
+        if not np.array_equal(self._command, requested):
+            self.commands_clipped += 1
         self.fleet.set_command(self._command)
 
     def perturb(

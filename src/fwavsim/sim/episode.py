@@ -364,6 +364,8 @@ def run_episode(
         "final_position_m": final.position_m.tolist(),
         "final_speed_m_s": float(np.linalg.norm(final.velocity_m_s)),
         "turbulence_sigma_m_s": sim.turbulence_intensity_m_s,
+        # Controller commands the vehicle held to its limits (Simulator.set_command).
+        "commands_clipped": sim.commands_clipped,
     }
     if estimate_errors:
         e = np.array(estimate_errors)

@@ -40,6 +40,7 @@ from fwavsim.vehicle.kinematics import (
     SHAPE_SIZE,
     WAVEFORMS,
     WingbeatCommand,
+    vehicle_limits,
     wing_references,
 )
 from fwavsim.wind.base import ConstantWind, WindField, turbulence_sigma, uniform_series
@@ -431,6 +432,7 @@ class Simulator:
         self._series = self._no_series  # sampled ahead, rows for ticks from _series_tick
         self._series_tick = 0
         self.tick = 0
+        self.commands_clipped = 0  # commands held to the vehicle's limits since the reset
         self.reset(command=command)
 
     # ------------------------------------------------------------------ state
@@ -444,7 +446,9 @@ class Simulator:
         angular_velocity_rad_s=None,
     ) -> None:
         """Reset to tick 0 with the wings on their reference kinematics at phase 0; a wind
-        field with a time state (``rewind()``, e.g. Dryden) starts its series again.
+        field with a time state (``rewind()``, e.g. Dryden) starts its series again. The
+        command is held to the vehicle's limits as in :meth:`set_command`, and
+        :attr:`commands_clipped` starts again from it.
 
         Base state arguments apply to a free-flying vehicle; ``None`` keeps the model's
         initial pose and zero velocity.
@@ -455,9 +459,12 @@ class Simulator:
         self._series, self._series_tick = self._no_series, 0
         if command is None:
             command = nominal_command(self.vehicle)
+        requested = command.as_array()
+        limited = vehicle_limits(requested, self.vehicle.config)
+        self.commands_clipped = int(not np.array_equal(limited, requested))
         self._cmd[:] = 0.0
-        self._cmd[0] = command.as_array()
-        self._cmd[2] = command.as_array()
+        self._cmd[0] = limited
+        self._cmd[2] = limited
         self._state[:] = 0.0
         self._cycle[:] = 0.0
         self._prev_am[:] = 0.0
@@ -530,8 +537,16 @@ class Simulator:
         return WingbeatCommand.from_array(self._cmd[2])
 
     def set_command(self, command: WingbeatCommand) -> None:
-        """Set the target wingbeat; phase, joint angles and rates stay continuous."""
-        self._cmd[2] = command.as_array()
+        """Set the target wingbeat; phase, joint angles and rates stay continuous. The
+        vehicle enforces its limits (:func:`~fwavsim.vehicle.kinematics.vehicle_limits`:
+        frequency band, each wing's stroke and pitch within its joint's range, each
+        wing's split cycle in 0.3-0.7): a command beyond them is clipped to them and
+        counted in :attr:`commands_clipped`; a non-finite one raises ValueError."""
+        requested = command.as_array()
+        limited = vehicle_limits(requested, self.vehicle.config)
+        if not np.array_equal(limited, requested):
+            self.commands_clipped += 1
+        self._cmd[2] = limited
 
     @property
     def applied_command(self) -> np.ndarray:

@@ -149,6 +149,41 @@ def clip_command(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
 SPLIT_MIN, SPLIT_MAX = 0.3, 0.7
 
 
+def vehicle_limits(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
+    """Command vector ``c`` (``CMD_*`` order) within what the vehicle can fly, the limits
+    :meth:`~fwavsim.sim.simulator.Simulator.set_command` enforces, each wing on its own
+    (a wing gets ``value +- differential/2``): the frequency band; each wing's split cycle
+    in [``SPLIT_MIN``, ``SPLIT_MAX``] (where the wing references hold it too); each
+    wing's stroke, ``|bias| + |amplitude|``, within the stroke joint's limit; and with a
+    driven pitch joint, each wing's pitch bias plus the pitch amplitude within the pitch
+    joint's. A wing within its limits keeps its value. Wider than :func:`clip_command`'s
+    margins for the stroke; narrower for the pitch bias, which that allows to half the
+    joint's limit whatever the pitch amplitude. Raises ValueError for a non-finite channel."""
+    out = [float(x) for x in c]
+    for k, x in enumerate(out):
+        if not math.isfinite(x):
+            raise ValueError(f"wingbeat command channel {k} is {x}: it must be finite")
+    wb, joints = vehicle.wingbeat, vehicle.joints
+    out[CMD_FREQUENCY] = min(max(out[CMD_FREQUENCY], wb.min_frequency_hz), wb.max_frequency_hz)
+
+    def per_wing(mean: int, diff: int, low: float, high: float) -> None:
+        left, right = out[mean] + 0.5 * out[diff], out[mean] - 0.5 * out[diff]
+        if low <= min(left, right) and max(left, right) <= high:
+            return  # untouched, not re-rounded
+        left, right = min(max(left, low), high), min(max(right, low), high)
+        out[mean], out[diff] = 0.5 * (left + right), left - right
+
+    per_wing(CMD_SPLIT, CMD_DIFF_SPLIT, SPLIT_MIN, SPLIT_MAX)
+    stroke = math.radians(joints.stroke_limit_deg)
+    out[CMD_BIAS] = min(max(out[CMD_BIAS], -stroke), stroke)
+    reach = stroke - abs(out[CMD_BIAS])
+    per_wing(CMD_AMPLITUDE, CMD_DIFF_AMPLITUDE, -reach, reach)
+    if joints.pitch == "driven":
+        spare = max(0.0, math.radians(joints.pitch_limit_deg - wb.pitch_amplitude_deg))
+        per_wing(CMD_PITCH_BIAS, CMD_DIFF_PITCH_BIAS, -spare, spare)
+    return np.array(out)
+
+
 @njit(cache=True)
 def _warp(phase, split):
     """Warped phase Theta', d Theta'/d Theta and d Theta'/d s for split-cycle fraction s."""
