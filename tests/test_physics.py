@@ -171,7 +171,7 @@ def test_the_vehicle_holds_commands_to_its_limits():
     sim.advance(2001, record_every=1, rec_t=np.zeros(2001, dtype=np.int64), rec_rows=rows)
     phi = rows[:, [STATE_COLUMNS.index("phi_l"), STATE_COLUMNS.index("phi_r")]]
     assert np.abs(phi).max() <= stroke + math.radians(0.5)
-    with pytest.raises(ValueError, match="channel 1 is nan"):
+    with pytest.raises(ValueError, match="amplitude_rad is nan"):
         sim.set_command(WingbeatCommand(25.0, math.nan))
     sim.reset(command=wild)
     assert sim.commands_clipped == 1 and sim.command == c  # reset holds it too

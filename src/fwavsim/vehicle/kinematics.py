@@ -32,7 +32,7 @@ integrates the filtered frequency.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -162,7 +162,8 @@ def vehicle_limits(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
     out = [float(x) for x in c]
     for k, x in enumerate(out):
         if not math.isfinite(x):
-            raise ValueError(f"wingbeat command channel {k} is {x}: it must be finite")
+            name = fields(WingbeatCommand)[k].name
+            raise ValueError(f"wingbeat command {name} is {x}: it must be finite")
     wb, joints = vehicle.wingbeat, vehicle.joints
     out[CMD_FREQUENCY] = min(max(out[CMD_FREQUENCY], wb.min_frequency_hz), wb.max_frequency_hz)
 
