@@ -64,3 +64,51 @@ def test_own_reward_example_trains(tmp_path):
     env.reset(seed=0)
     _, reward, *_ = env.step(module.np.zeros(4, module.np.float32))
     assert 0.0 < reward < 0.02  # 1/s for 0.02 s, less the error
+
+
+def test_the_configs_own_controller_is_a_row_through_the_cli(tmp_path):
+    """`fwavsim study control custom.toml --controllers custom` ran into "factory: Field
+    required", and a config's controller was silently replaced by the named rows. Now
+    the config's controller (a custom one here) is a row named by the user (``NAME=config``,
+    or ``custom``), a study without it says so, and an edit of the controller's source
+    file makes ``--resume`` refuse the old runs instead of keeping them."""
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from fwavsim.cli import app
+
+    source = Path(__file__).parents[1] / "src/fwavsim/control/controller_template.py"
+    mine = tmp_path / "mine.py"
+    shutil.copy(source, mine)
+    config = tmp_path / "custom.toml"
+    preset = Path(__file__).parents[1] / "src/fwavsim/config/presets/episodes"
+    text = (preset / "control-figure-eight.toml").read_text()
+    text = text.replace("duration_s = 18.0", "duration_s = 1.0")
+    text = text.replace('type = "hover-pid"', f'type = "custom"\nfactory = "{mine}:make"')
+    config.write_text(text)
+    out = tmp_path / "study"
+    args = ["study", "control", str(config), "--winds", "0", "--seeds", "1", "--workers", "0"]
+    run = CliRunner().invoke(
+        app, [*args, "--controllers", "hover-pid,mine=config", "--out", str(out)]
+    )
+    assert run.exit_code == 0, run.output
+    rows = (out / "results.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["hover-pid", "mine"]
+    alone = CliRunner().invoke(
+        app, [*args, "--controllers", "custom", "--out", str(tmp_path / "b")]
+    )
+    assert alone.exit_code == 0, alone.output
+    assert (tmp_path / "b" / "results.csv").read_text().splitlines()[1].startswith("custom,")
+    other = CliRunner().invoke(
+        app, [*args, "--controllers", "hover-pid", "--out", str(tmp_path / "c")]
+    )
+    assert other.exit_code == 0 and "add NAME=config to --controllers" in " ".join(
+        other.output.split()
+    )
+    mine.write_text(mine.read_text() + "\n# tuned\n")
+    again = CliRunner().invoke(
+        app, [*args, "--controllers", "hover-pid,mine=config", "--out", str(out), "--resume"]
+    )
+    assert again.exit_code == 2 and "another configuration" in " ".join(again.output.split())
+    assert "Traceback" not in again.output

@@ -103,9 +103,15 @@ class _Abandon(BaseException):
 
 def config_hash(cfg: EpisodeConfig) -> str:
     """SHA-256 of the resolved configuration without the episode count (a dataset may
-    grow by resuming with more episodes)."""
+    grow by resuming with more episodes), and of a custom controller's source file (an
+    edited controller makes another dataset: ``--resume`` does not keep runs of the old
+    one)."""
+    from fwavsim.control.custom import factory_source_hash
+
     data = cfg.model_dump(mode="json")
     data.pop("episodes")
+    if data["controller"].get("type") == "custom":
+        data["controller_source_sha256"] = factory_source_hash(data["controller"]["factory"])
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 
 

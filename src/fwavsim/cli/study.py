@@ -15,6 +15,7 @@ from rich.markup import escape
 from fwavsim.cli.common import (
     bad_input,
     console,
+    err_console,
     fail,
     guarded,
     reported,
@@ -73,7 +74,8 @@ def study_control(
     controllers: Annotated[
         str,
         typer.Option(
-            help="comma-separated controller types, l1-pid-gs, or LABEL=POLICY.npz (a ppo "
+            help="comma-separated controller types, l1-pid-gs, LABEL=config (CONFIG's own "
+            "controller, custom included, as a row named LABEL) or LABEL=POLICY.npz (a ppo "
             "row flying that policy)"
         ),
     ] = "hover-pid,pid-gs,l1,l1-pid-gs,nmpc,ppo",
@@ -99,7 +101,7 @@ def study_control(
     (resume with --resume)."""
     from fwavsim.dataset import check_backend
     from fwavsim.studies.control.figures import control_figures
-    from fwavsim.studies.control.study import control_cells, control_metrics
+    from fwavsim.studies.control.study import control_cells, control_metrics, unflown_controller
     from fwavsim.studies.runner import run_study, table_markdown
 
     cfg = load_episode(config)  # a ConfigError is reported by main()
@@ -114,6 +116,9 @@ def study_control(
     with bad_input():  # a ConfigError among them: an unknown controller type
         check_backend(backend, workers)
         cells = control_cells(base, names, wind_speeds)
+    notice = unflown_controller(base, names)
+    if notice is not None:
+        err_console.print(notice, markup=False, highlight=False)
     with (
         guarded(out, "fwavsim study control"),
         reported(f"control study: {len(cells)} cells x {seeds} seeds") as status,

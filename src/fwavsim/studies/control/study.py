@@ -117,18 +117,49 @@ CONTROLLERS: dict[str, dict] = {
 }
 
 
-def controller_table(name: str) -> dict:
-    """The controller table of study name ``name``: a CONTROLLERS entry; ``LABEL=PATH``, a
-    ``ppo`` controller flying the policy file PATH (a row named LABEL); else the ``type``
-    of that name with its defaults."""
+def controller_table(name: str, own: dict | None = None) -> dict:
+    """The controller table of study name ``name``: a CONTROLLERS entry; ``LABEL=config``,
+    the episode config's own controller table ``own`` (any type; a row named LABEL);
+    ``LABEL=PATH``, a ``ppo`` controller flying the policy file PATH; ``custom``, the
+    config's controller where it is a custom one (a custom controller has no defaults:
+    its factory is in the config); else the ``type`` of that name with its defaults."""
     if "=" in name:
         label, path = (part.strip() for part in name.split("=", 1))
         if not label or not path:
-            raise ConfigError(f"controller {name!r}: LABEL=POLICY.npz expected")
+            raise ConfigError(f"controller {name!r}: LABEL=config or LABEL=POLICY.npz expected")
+        if path == "config":
+            if own is None:
+                raise ConfigError(f"controller {label}=config: the episode has no controller")
+            return dict(own)
         if not Path(path).is_file():
             raise ConfigError(f"controller {label}: no policy file {path!r}")
         return {"type": "ppo", "policy": path}
+    if name == "custom":
+        if own is None or own.get("type") != "custom":
+            raise ConfigError(
+                "controller custom: a custom controller's factory comes from the config: put "
+                'controller = {type = "custom", factory = "file.py:make"} in CONFIG and '
+                "name its row NAME=config (or custom)"
+            )
+        return dict(own)
     return dict(CONTROLLERS.get(name, {"type": name}))
+
+
+def unflown_controller(base: dict, controllers: list[str]) -> str | None:
+    """A line saying that the episode config ``base``'s controller is not among the rows
+    ``controllers`` (where it is not the default one), or None."""
+    from fwavsim.config.schema.episode import EpisodeConfig
+
+    own = base.get("controller")
+    default = EpisodeConfig.model_fields["controller"].default.model_dump(mode="json")
+    if own is None or own == default:
+        return None
+    if any(c.split("=", 1)[-1].strip() == "config" or c == "custom" for c in controllers):
+        return None
+    return (
+        f"note: the config's controller (type {own.get('type')}) is not a row of this study; "
+        "add NAME=config to --controllers to fly it"
+    )
 
 
 def controller_label(name: str) -> str:
@@ -137,9 +168,10 @@ def controller_label(name: str) -> str:
 
 
 def control_cells(base: dict, controllers: list[str], winds: list[float], **wind_options):
-    """The study's cells: every controller (a config ``type`` with its defaults, or a
-    CONTROLLERS name) at every mean wind [m/s], on the episode table ``base`` (TOML-shaped;
-    its reference, vehicle, duration and seed)."""
+    """The study's cells: every controller (a config ``type`` with its defaults, a
+    CONTROLLERS name, ``LABEL=config`` for ``base``'s own controller, or ``LABEL=POLICY``:
+    :func:`controller_table`) at every mean wind [m/s], on the episode table ``base``
+    (TOML-shaped; its reference, vehicle, duration and seed)."""
     from fwavsim.config.loader import episode_from_dict
     from fwavsim.studies.runner import Cell
 
@@ -149,7 +181,7 @@ def control_cells(base: dict, controllers: list[str], winds: list[float], **wind
             episode_from_dict(
                 {
                     **base,
-                    "controller": controller_table(c),
+                    "controller": controller_table(c, base.get("controller")),
                     "wind": study_wind(float(w), **wind_options),
                 }
             ),
