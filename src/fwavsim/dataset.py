@@ -48,7 +48,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fwavsim import _json
-from fwavsim.config.loader import episode_from_dict
+from fwavsim.config.loader import episode_from_dict, factory_source_hash
 from fwavsim.config.schema import EpisodeConfig
 from fwavsim.io.outlock import EXIT_LOCKED, EXIT_OUTPUT, LOCK, OutputLock, OutputLockedError
 from fwavsim.io.reader import file_table
@@ -106,8 +106,6 @@ def config_hash(cfg: EpisodeConfig) -> str:
     grow by resuming with more episodes), and of a custom controller's source file (an
     edited controller makes another dataset: ``--resume`` does not keep runs of the old
     one)."""
-    from fwavsim.control.custom import factory_source_hash
-
     data = cfg.model_dump(mode="json")
     data.pop("episodes")
     if data["controller"].get("type") == "custom":

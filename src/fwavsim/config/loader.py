@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import copy
 import datetime
+import hashlib
+import importlib.util
 import json
 import numbers
 import tomllib
@@ -239,3 +241,24 @@ def load_env_config(source: Any = None, overrides: dict[str, Any] | None = None)
     else:
         raise ConfigError(f"env config: a FlightEnvConfig, dict or TOML path, not {source!r}")
     return _validate(FlightEnvConfig, _deep_merge(data, dict(overrides or {})))
+
+
+def factory_source_hash(spec: str) -> str | None:
+    """SHA-256 of the source file that defines the factory ``spec`` (``file.py:function``,
+    or the module file of ``module:function``), or None where it has none to read. Only
+    that file: an edit to a module it imports is not seen."""
+    where = spec.rpartition(":")[0]
+    if where.endswith(".py"):
+        path = Path(where)
+    else:
+        try:
+            found = importlib.util.find_spec(where)
+        except (ImportError, ValueError):
+            return None
+        if found is None or not found.origin or not Path(found.origin).is_file():
+            return None
+        path = Path(found.origin)
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None

@@ -59,29 +59,6 @@ def load_factory(spec: str):
     return factory
 
 
-def factory_source_hash(spec: str) -> str | None:
-    """SHA-256 of the source file that defines the factory ``spec`` (``file.py:function``,
-    or the module file of ``module:function``), or None where it has none to read. Only
-    that file: an edit to a module it imports is not seen."""
-    import hashlib
-
-    where = spec.rpartition(":")[0]
-    if where.endswith(".py"):
-        path = Path(where)
-    else:
-        try:
-            found = importlib.util.find_spec(where)
-        except (ImportError, ValueError):
-            return None
-        if found is None or not found.origin or not Path(found.origin).is_file():
-            return None
-        path = Path(found.origin)
-    try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError:
-        return None
-
-
 def custom_controller(config: CustomControllerConfig, context: ControllerContext):
     """Build the controller of ``config`` (ValueError if the factory's result lacks the
     Controller protocol: ``rate_hz`` and ``update``)."""

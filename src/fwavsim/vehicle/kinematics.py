@@ -152,7 +152,8 @@ SPLIT_MIN, SPLIT_MAX = 0.3, 0.7
 def vehicle_limits(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
     """Command vector ``c`` (``CMD_*`` order) within what the vehicle can fly, the limits
     :meth:`~fwavsim.sim.simulator.Simulator.set_command` enforces, each wing on its own
-    (a wing gets ``value +- differential/2``): the frequency band; each wing's split cycle
+    (a wing gets ``value +- differential/2``): the frequency from 0 (wings held still) to
+    the band's top; each wing's split cycle
     in [``SPLIT_MIN``, ``SPLIT_MAX``] (where the wing references hold it too); each
     wing's stroke, ``|bias| + |amplitude|``, within the stroke joint's limit; and with a
     driven pitch joint, each wing's pitch bias plus the pitch amplitude within the pitch
@@ -165,7 +166,8 @@ def vehicle_limits(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
             name = fields(WingbeatCommand)[k].name
             raise ValueError(f"wingbeat command {name} is {x}: it must be finite")
     wb, joints = vehicle.wingbeat, vehicle.joints
-    out[CMD_FREQUENCY] = min(max(out[CMD_FREQUENCY], wb.min_frequency_hz), wb.max_frequency_hz)
+    # 0 Hz is wings held still (a glide, a test of the sensors); else up to the band's top.
+    out[CMD_FREQUENCY] = min(max(out[CMD_FREQUENCY], 0.0), wb.max_frequency_hz)
 
     def per_wing(mean: int, diff: int, low: float, high: float) -> None:
         left, right = out[mean] + 0.5 * out[diff], out[mean] - 0.5 * out[diff]
