@@ -64,6 +64,10 @@ def test_a_study_writes_one_row_per_run_and_its_table(study):
     ep = open_episode(out / "cells" / "controller-hover-pid_wind_m_s-1.0" / "episode_0001")
     assert control_metrics(ep)["rmse_m"] == pytest.approx(float(rows[3]["rmse_m"]))
     assert ep.meta["stats"]["position_error_rms_m"] == pytest.approx(float(rows[3]["rmse_m"]))
+    # The paper's success counts a run flown to the end whatever its tracking; ours
+    # also bounds the error (here below anything a real flight keeps).
+    strict = control_metrics(ep, max_error_m=1e-6)
+    assert strict["success_paper"] and not strict["success"]
 
 
 def test_a_study_is_deterministic_per_seed_and_resumes(study, tmp_path):

@@ -139,7 +139,9 @@ def study_control(
         )
     console.print(
         table_markdown(
-            result.table, ["controller", "wind_m_s"], ["rmse_m", "effort", "power_w", "success"]
+            result.table,
+            ["controller", "wind_m_s"],
+            ["rmse_m", "effort", "power_w", "success", "success_paper"],
         ),
         markup=False,
         highlight=False,

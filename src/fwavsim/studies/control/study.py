@@ -9,6 +9,8 @@ wing power and success of one episode, from its files.
 - ``power_w``: the mean mechanical power the six wing servos deliver [W].
 - ``success``: the full duration flown (no termination limit: tilt, altitude, speed,
   contact) with the tracking error never above ``max_error_m`` (SUCCESS_MAX_ERROR_M).
+- ``success_paper``: the paper's definition, the full duration flown within the attitude
+  and altitude limits (no termination) whatever the tracking error.
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ def control_metrics(ep: Episode, max_error_m: float = SUCCESS_MAX_ERROR_M) -> di
         "effort": effort,
         "power_w": float(np.mean(power)) if len(state["t_us"]) else float("nan"),
         "success": bool(completed and stats["position_error_max_m"] <= max_error_m),
+        "success_paper": bool(completed),
     }
 
 
