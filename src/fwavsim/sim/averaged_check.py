@@ -51,9 +51,15 @@ def trim_residual(
     r = rot.T @ np.array([speed, 0.0, 0.0])
     f, m = model.loads(r, np.zeros(3), command)
     fd, md = model.body_drag(r, np.zeros(3))
-    force, torque = rot @ (f + fd), rot @ (m + md)
+    return _world_residual(model, rot, f + fd, m + md)
+
+
+def _world_residual(model: AveragedModel, rot: np.ndarray, force, moment) -> np.ndarray:
+    """(Fx / W, Fz / W - 1, My / (W L)) of body-frame loads (wing and body drag) [N, N m]
+    of a body at the body-to-world rotation ``rot``."""
+    f, m = rot @ np.ravel(force), rot @ np.ravel(moment)
     w, wl = model.load_scales[0], model.load_scales[3]
-    return np.array([force[0] / w, force[2] / w - 1.0, torque[1] / wl])
+    return np.array([f[0] / w, f[2] / w - 1.0, m[1] / wl])
 
 
 @dataclass
@@ -151,18 +157,14 @@ def free_rig_residual(
     :func:`trim_residual`, measured on the free rig (the body free to rock, held at the
     wingbeat-mean pose) and in the body's mean attitude there; None where the rig refused
     the sample. The body drag is the averaged model's, which is the full model's formula."""
-    half = 0.5 * tilt
-    q = np.array([math.cos(half), 0.0, math.sin(half), 0.0])  # nose down about +y
+    nose_down = _axis_quat((0.0, 1.0, 0.0), tilt)
     s = rig.measure(
-        WingbeatCommand.from_array(command), q, np.array([speed, 0.0, 0.0]), np.zeros(3)
+        WingbeatCommand.from_array(command), nose_down, np.array([speed, 0.0, 0.0]), np.zeros(3)
     )
     if s is None:
         return None
     fd, md = model.body_drag(s.air_m_s, s.rates_rad_s)
-    force = s.rotation @ (s.force_n + np.ravel(fd))
-    torque = s.rotation @ (s.moment_nm + np.ravel(md))
-    w, wl = model.load_scales[0], model.load_scales[3]
-    return np.array([force[0] / w, force[2] / w - 1.0, torque[1] / wl])
+    return _world_residual(model, s.rotation, s.force_n + np.ravel(fd), s.moment_nm + np.ravel(md))
 
 
 def free_trim(

@@ -23,7 +23,7 @@ from fwavsim.sim.averaged import AveragedFleet, AveragedModel, FitSettings, fit_
 from fwavsim.sim.simulator import VehicleState, split_compiled_wind
 from fwavsim.sim.trim import trim, trim_sweep
 from fwavsim.vehicle.builder import VehicleModel
-from fwavsim.vehicle.kinematics import WingbeatCommand, vehicle_limits
+from fwavsim.vehicle.kinematics import WingbeatCommand, held_to_limits
 from fwavsim.wind.base import WindField, uniform_series
 
 SWEEP_SPEEDS_M_S = tuple(0.5 * k for k in range(15))  # 0 to 7 m/s
@@ -150,8 +150,8 @@ class AveragedSimulator:
         if self.wind is not None and hasattr(self.wind, "rewind"):
             self.wind.rewind()
         requested = self.model.trim_command if command is None else command.as_array()
-        c = vehicle_limits(requested, self.vehicle.config)
-        self.commands_clipped = int(not np.array_equal(c, requested))
+        c, clipped = held_to_limits(requested, self.vehicle.config)
+        self.commands_clipped = int(clipped)
         self._command = c
         self.fleet.set_state(
             0, position_m, quaternion_wxyz, velocity_m_s, angular_velocity_rad_s, command=c
@@ -161,10 +161,8 @@ class AveragedSimulator:
     def set_command(self, command: WingbeatCommand) -> None:
         """The wingbeat command to track (through the full model's command filter), held
         to the vehicle's limits and counted as :meth:`Simulator.set_command` does."""
-        requested = command.as_array()
-        self._command = vehicle_limits(requested, self.vehicle.config)
-        if not np.array_equal(self._command, requested):
-            self.commands_clipped += 1
+        self._command, clipped = held_to_limits(command.as_array(), self.vehicle.config)
+        self.commands_clipped += clipped
         self.fleet.set_command(self._command)
 
     def perturb(

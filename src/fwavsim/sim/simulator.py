@@ -40,7 +40,7 @@ from fwavsim.vehicle.kinematics import (
     SHAPE_SIZE,
     WAVEFORMS,
     WingbeatCommand,
-    vehicle_limits,
+    held_to_limits,
     wing_references,
 )
 from fwavsim.wind.base import ConstantWind, WindField, turbulence_sigma, uniform_series
@@ -459,9 +459,8 @@ class Simulator:
         self._series, self._series_tick = self._no_series, 0
         if command is None:
             command = nominal_command(self.vehicle)
-        requested = command.as_array()
-        limited = vehicle_limits(requested, self.vehicle.config)
-        self.commands_clipped = int(not np.array_equal(limited, requested))
+        limited, clipped = held_to_limits(command.as_array(), self.vehicle.config)
+        self.commands_clipped = int(clipped)
         self._cmd[:] = 0.0
         self._cmd[0] = limited
         self._cmd[2] = limited
@@ -539,14 +538,12 @@ class Simulator:
     def set_command(self, command: WingbeatCommand) -> None:
         """Set the target wingbeat; phase, joint angles and rates stay continuous. The
         vehicle enforces its limits (:func:`~fwavsim.vehicle.kinematics.vehicle_limits`:
-        frequency band, each wing's stroke and pitch within its joint's range, each
-        wing's split cycle in 0.3-0.7): a command beyond them is clipped to them and
-        counted in :attr:`commands_clipped`; a non-finite one raises ValueError."""
-        requested = command.as_array()
-        limited = vehicle_limits(requested, self.vehicle.config)
-        if not np.array_equal(limited, requested):
-            self.commands_clipped += 1
-        self._cmd[2] = limited
+        the frequency at most the band's top, each wing's stroke and pitch within its
+        joint's range, each wing's split cycle in 0.3-0.7): a command beyond them is
+        clipped to them and counted in :attr:`commands_clipped`; a non-finite one raises
+        ValueError."""
+        self._cmd[2], clipped = held_to_limits(command.as_array(), self.vehicle.config)
+        self.commands_clipped += clipped
 
     @property
     def applied_command(self) -> np.ndarray:

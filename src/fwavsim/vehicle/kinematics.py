@@ -149,6 +149,16 @@ def clip_command(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
 SPLIT_MIN, SPLIT_MAX = 0.3, 0.7
 
 
+def _per_wing(out: list, mean: int, diff: int, low: float, high: float) -> None:
+    """Hold each wing's ``value +- differential/2`` of ``out`` within [low, high]; a pair
+    already within is left untouched (not re-rounded)."""
+    left, right = out[mean] + 0.5 * out[diff], out[mean] - 0.5 * out[diff]
+    if low <= min(left, right) and max(left, right) <= high:
+        return
+    left, right = min(max(left, low), high), min(max(right, low), high)
+    out[mean], out[diff] = 0.5 * (left + right), left - right
+
+
 def vehicle_limits(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
     """Command vector ``c`` (``CMD_*`` order) within what the vehicle can fly, the limits
     :meth:`~fwavsim.sim.simulator.Simulator.set_command` enforces, each wing on its own
@@ -160,31 +170,35 @@ def vehicle_limits(c: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
     joint's. A wing within its limits keeps its value. Wider than :func:`clip_command`'s
     margins for the stroke; narrower for the pitch bias, which that allows to half the
     joint's limit whatever the pitch amplitude. Raises ValueError for a non-finite channel."""
-    out = [float(x) for x in c]
-    for k, x in enumerate(out):
-        if not math.isfinite(x):
-            name = fields(WingbeatCommand)[k].name
-            raise ValueError(f"wingbeat command {name} is {x}: it must be finite")
+    return np.array(_limited(np.asarray(c, dtype=float).tolist(), vehicle))
+
+
+def _limited(requested: list[float], vehicle: VehicleConfig) -> list[float]:
+    """:func:`vehicle_limits` on a list of the channels (a new list)."""
+    out = list(requested)
+    if not all(map(math.isfinite, out)):
+        k = next(k for k, x in enumerate(out) if not math.isfinite(x))
+        name = fields(WingbeatCommand)[k].name
+        raise ValueError(f"wingbeat command {name} is {out[k]}: it must be finite")
     wb, joints = vehicle.wingbeat, vehicle.joints
     # 0 Hz is wings held still (a glide, a test of the sensors); else up to the band's top.
     out[CMD_FREQUENCY] = min(max(out[CMD_FREQUENCY], 0.0), wb.max_frequency_hz)
-
-    def per_wing(mean: int, diff: int, low: float, high: float) -> None:
-        left, right = out[mean] + 0.5 * out[diff], out[mean] - 0.5 * out[diff]
-        if low <= min(left, right) and max(left, right) <= high:
-            return  # untouched, not re-rounded
-        left, right = min(max(left, low), high), min(max(right, low), high)
-        out[mean], out[diff] = 0.5 * (left + right), left - right
-
-    per_wing(CMD_SPLIT, CMD_DIFF_SPLIT, SPLIT_MIN, SPLIT_MAX)
+    _per_wing(out, CMD_SPLIT, CMD_DIFF_SPLIT, SPLIT_MIN, SPLIT_MAX)
     stroke = math.radians(joints.stroke_limit_deg)
     out[CMD_BIAS] = min(max(out[CMD_BIAS], -stroke), stroke)
     reach = stroke - abs(out[CMD_BIAS])
-    per_wing(CMD_AMPLITUDE, CMD_DIFF_AMPLITUDE, -reach, reach)
+    _per_wing(out, CMD_AMPLITUDE, CMD_DIFF_AMPLITUDE, -reach, reach)
     if joints.pitch == "driven":
         spare = max(0.0, math.radians(joints.pitch_limit_deg - wb.pitch_amplitude_deg))
-        per_wing(CMD_PITCH_BIAS, CMD_DIFF_PITCH_BIAS, -spare, spare)
-    return np.array(out)
+        _per_wing(out, CMD_PITCH_BIAS, CMD_DIFF_PITCH_BIAS, -spare, spare)
+    return out
+
+
+def held_to_limits(c: np.ndarray, vehicle: VehicleConfig) -> tuple[np.ndarray, bool]:
+    """Command vector ``c`` within :func:`vehicle_limits`, and whether that changed it."""
+    requested = np.asarray(c, dtype=float).tolist()
+    limited = _limited(requested, vehicle)
+    return np.array(limited), limited != requested
 
 
 @njit(cache=True)
