@@ -122,13 +122,19 @@ def test_attitude_gains_follow_the_wingbeat():
     assert errors[25.0] < 0.05 and errors[None] > 4.0 * errors[25.0], errors
 
 
-@pytest.mark.parametrize("direction_deg", [0.0, 90.0, 180.0])
-def test_pid_gs_holds_station_in_5_m_s(direction_deg):
-    """pid-gs on VEHICLE, hover in 5 m/s (blowing along +x, +y, -x: the vehicle flies
-    backwards, sideways, forwards through the air), the wind on over 2 s: the full 4.5 s
-    flown and within 10 cm from 3 s on (measured 4.1-6.3 cm)."""
-    summary, error = _hover(
-        {"type": "pid-gs", "schedule_speeds_m_s": SPEEDS}, direction_deg, 5.0, 4.5
-    )
-    assert summary.termination_reason == "duration", summary.termination_message
-    assert error.max() < 0.1, error.max()
+@pytest.mark.parametrize("direction_deg", [0.0, 45.0, 90.0, 180.0])
+def test_pid_gs_and_l1_on_it_hold_station_in_5_m_s(direction_deg):
+    """pid-gs on VEHICLE, hover in 5 m/s (blowing along +x, +x+y, +y, -x: the vehicle
+    flies backwards, obliquely, sideways, forwards through the air), the wind on over
+    2 s: the full 4.5 s flown and within 10 cm from 3 s on (measured 4.1-6.3 cm). L1 on
+    it is no worse (within 5 mm of pid-gs's maximum error): its compensation fades out
+    above 1-2 m/s of airspeed. Before that schedule, L1 on pid-gs swung in pitch by tens
+    of degrees here, wandered 15-35 cm and flipped in one of the four."""
+    schedule = {"schedule_speeds_m_s": SPEEDS}
+    errors = {}
+    for controller in ({"type": "pid-gs"}, {"type": "l1", "baseline": "pid-gs"}):
+        summary, error = _hover({**controller, **schedule}, direction_deg, 5.0, 4.5)
+        assert summary.termination_reason == "duration", summary.termination_message
+        errors[controller["type"]] = float(error.max())
+    assert errors["pid-gs"] < 0.1, errors
+    assert errors["l1"] < errors["pid-gs"] + 0.005, errors

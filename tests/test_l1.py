@@ -91,8 +91,9 @@ def test_l1_on_pid_gs_flies_the_figure_eight_in_still_air():
 
 
 def test_l1_and_pid_gs_in_a_3_m_s_wind():
-    """The study's 3 m/s wind (turbulence and a gust), seed 1. Measured 2026-12-15 over
-    18 s: pid-gs 0.076 m, L1 on pid-gs 0.081 m. Once pid-gs scheduled flight in every
+    """The study's 3 m/s wind (turbulence and a gust), seed 1. Measured 2026-12-25 over
+    18 s: pid-gs 0.076 m, L1 on pid-gs 0.073 m (its compensation fades out above 1-2 m/s
+    of airspeed; 0.081 m before that schedule). Once pid-gs scheduled flight in every
     direction (it was 0.169 m with the schedule along the heading only, and L1 then halved
     it), L1 no longer improves on it here (docs/control.md)."""
     gs, _ = _figure_eight({"type": "pid-gs"}, 18.0, study_wind(3.0), seed=1)

@@ -3,6 +3,7 @@ hover and waypoint tracking in still air, and its solve times."""
 
 from dataclasses import replace
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -16,7 +17,7 @@ from tests.conftest import short_episode
 
 pytest.importorskip("casadi")
 
-from fwavsim.control.nmpc import NmpcController, euler_zyx
+from fwavsim.control.nmpc import P_FORCE, NmpcController, euler_zyx
 
 MOVE = {
     "type": "waypoints",
@@ -91,12 +92,13 @@ def test_model_predicts_the_cycle_averaged_response():
     x = _model_states(rows[first - per : first + 5 * per, cols])
     means = x.reshape(6, per, 12).mean(axis=1)
     step_fn = controller.model.discrete(period / 20)
+    hover = controller.model.hover_parameters()
     state, predicted = means[0].copy(), []
     for _ in range(5):
         samples = []
         for _ in range(20):
             samples.append(state)
-            state = np.asarray(step_fn(state, wrapper.held)).ravel()
+            state = np.asarray(step_fn(state, wrapper.held, hover)).ravel()
         predicted.append(np.mean(samples, axis=0))
     predicted = np.array(predicted)
     measured = means[1:]
@@ -140,3 +142,91 @@ def test_nmpc_config_bounds():
         NmpcControllerConfig(rate_hz=50.0)
     with pytest.raises(ValueError):
         NmpcControllerConfig(horizon_s=0.2)
+
+
+def _quaternion_zyx(eta: np.ndarray) -> np.ndarray:
+    """The quaternion (w, x, y, z) of ZYX Euler angles (roll, pitch, yaw) [rad]."""
+    q = np.zeros(4)
+    mujoco.mju_euler2Quat(q, np.array([eta[2], eta[1], eta[0]]), "ZYX")
+    return q
+
+
+def test_disturbance_estimate_converges_on_the_models_own_plant():
+    """The NMPC (hover model, no schedule) flying its own model as the plant, with a
+    constant force (4, -3, 5) % of the weight added: the disturbance estimate converges
+    to that force (measured within 0.3 % after 3 s; bound 3 %) and the hover holds."""
+    cfg = short_episode(controller={"type": "nmpc", "scheduled": False})
+    setup = build_episode(cfg)
+    controller = setup.controller
+    model = controller.model
+    force = np.array([0.04, -0.03, 0.05]) * model.trim.weight_n
+    params = model.hover_parameters()
+    params[P_FORCE : P_FORCE + 3] = force
+    rate = controller.rate_hz
+    plant = model.discrete(1.0 / rate / 10)
+    x = np.zeros(12)
+    x[2] = 1.0
+    trim = controller.trim_command
+    reference = setup.reference
+    for k in range(int(3.0 * rate)):
+        state = VehicleState(x[0:3], _quaternion_zyx(x[6:9]), x[3:6], x[9:12])
+        c = controller.update(k / rate, state, reference.sample(k / rate))
+        u = [
+            c.amplitude_rad - trim.amplitude_rad,
+            c.differential_amplitude_rad,
+            c.bias_rad - trim.bias_rad,
+            c.differential_split_cycle,
+        ]
+        for _ in range(10):
+            x = np.asarray(plant(x, u, params)).ravel()
+    error = controller.force_disturbance_n - force
+    assert np.linalg.norm(error) < 0.03 * np.linalg.norm(force), controller.force_disturbance_n
+    assert np.linalg.norm(x[0:3] - [0.0, 0.0, 1.0]) < 0.01
+
+
+def _hover_estimate(gravity: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """3 s of NMPC hover on the default vehicle under ``gravity`` [m/s^2] (world), the
+    controller built for the nominal (0, 0, -9.81): the model's external force (the
+    scheduled drag plus the disturbance estimate) [N] averaged over the last second, its
+    spread (max - min over that second) and the QP failures."""
+    cfg = short_episode(
+        duration_s=3.0, controller={"type": "nmpc"}, logging={"state_rate_hz": None}
+    )
+    setup = build_episode(cfg)
+    controller = setup.controller
+    setup.sim.model.opt.gravity[:] = gravity
+    seen = []
+    update = controller.update
+
+    def recorded(t_s, state, reference):
+        command = update(t_s, state, reference)
+        if t_s >= 2.0:
+            seen.append(controller.parameters[P_FORCE : P_FORCE + 3].copy())
+        return command
+
+    controller.update = recorded
+    run_episode(cfg, setup.sim, controller, setup.reference, [])
+    seen = np.array(seen)
+    return seen.mean(axis=0), np.ptp(seen, axis=0), controller.qp_failures
+
+
+def test_nmpc_estimates_a_constant_force_on_the_blade_element_model():
+    """On the full model, a constant horizontal force on the whole vehicle, applied as a
+    tilt of gravity that the controller does not know of: m (0.6, -0.4, 0) m/s^2 (7 % of
+    the weight). The model's external force (the scheduled drag plus the disturbance
+    estimate) settles, against a run at the nominal gravity, to that force: measured
+    within 12 % of its norm across (bound 20 %), and 19 % of it up or down (bound 30 %:
+    the vehicle tilts into the force, and the tethered rig's thrust derivatives, which
+    overstate the free vehicle's, leave a vertical residual the estimate takes up, as
+    offset-free estimation must), with 0 QP failures and no swinging."""
+    nominal = np.array([0.0, 0.0, -9.81])
+    extra = np.array([0.6, -0.4, 0.0])
+    base, _, _ = _hover_estimate(nominal)
+    pushed, spread, failures = _hover_estimate(nominal + extra)
+    force = short_episode().vehicle.total_mass_kg * extra
+    error = pushed - base - force
+    size = np.linalg.norm(force)
+    assert np.linalg.norm(error[:2]) < 0.2 * size, (pushed - base, force)
+    assert abs(error[2]) < 0.3 * size, (pushed - base, force)
+    assert np.all(spread < 0.3 * size), spread  # settled, not swinging
+    assert failures == 0

@@ -19,7 +19,14 @@ rocks at the wingbeat frequency). Three parts, at the control period ``Ts``:
   prediction error over the last period;
 - control law: the uncertainty as a force ``m sigma_v`` [N] (world) and a moment
   ``I sigma_w`` [N m] (body), low-passed (first order, cut-off ``force_cutoff_hz`` and
-  ``moment_cutoff_hz``), is subtracted from the baseline's thrust vector and moment.
+  ``moment_cutoff_hz``), is subtracted from the baseline's thrust vector and moment;
+- airspeed schedule (on pid-gs, whose wind observer gives the airspeed ``V``): the
+  compensation is scaled by ``k(V)``, 1 below ``fade_start_m_s``, 0 above ``fade_end_m_s``
+  and linear between, so fast flight is left to the baseline's own scheduled trim and
+  wind observer. Measured on ``delfly-nimble-class`` (docs/control.md): at 5 m/s every
+  compensated channel made pid-gs worse (the moment at 2 Hz fights the pitch dynamics of
+  fast flight; the force, even the vertical force alone or low-passed at 0.5 Hz, adds to
+  the wind observer's own estimate of the same residual), so none is kept there.
 
 Matched here means matched at the level of the baseline's inputs: the outer loop steers
 a full thrust vector through the attitude, so a horizontal wind force is compensated by
@@ -47,7 +54,9 @@ class L1Augmented:
     ``predictor_rate_1_s`` is ``a`` in ``A = -a I`` for velocity and rate [1/s];
     ``force_cutoff_hz`` / ``moment_cutoff_hz`` the low-pass cut-offs [Hz];
     ``max_force_fraction`` bounds the compensating force to that fraction of the weight
-    and ``max_moment_nm`` the moment [N m] (per axis).
+    and ``max_moment_nm`` the moment [N m] (per axis); ``fade_speeds_m_s`` (start, end)
+    [m/s] is the airspeed schedule of the compensation (a PidGs baseline only; None: full
+    compensation at every airspeed). :attr:`compensation` is the last update's ``k(V)``.
     """
 
     def __init__(
@@ -59,6 +68,7 @@ class L1Augmented:
         moment_cutoff_hz: float = 2.0,
         max_force_fraction: float = 0.5,
         max_moment_nm: float | None = None,
+        fade_speeds_m_s: tuple[float, float] | None = None,
     ):
         self.baseline = baseline
         self.rate_hz = baseline.rate_hz
@@ -73,6 +83,8 @@ class L1Augmented:
         self.gravity = np.array([0.0, 0.0, -baseline.g])
         self.max_force = max_force_fraction * baseline.mass * baseline.g
         self._models_drag = isinstance(baseline, PidGs)
+        self.fade = fade_speeds_m_s if self._models_drag else None
+        self.compensation = 1.0
         # By default as much moment as the bias range gives about pitch (the tightest axis).
         self.max_moment = (
             max_moment_nm
@@ -99,7 +111,12 @@ class L1Augmented:
         np.clip(self.force, -self.max_force, self.max_force, out=self.force)
         np.clip(self.moment, -self.max_moment, self.max_moment, out=self.moment)
 
-        thrust, moment = b.wrench(state, reference, v, w, -self.force, -self.moment)
+        if self.fade is not None:
+            start, end = self.fade
+            speed = math.hypot(*b.airspeeds_m_s)
+            self.compensation = min(1.0, max(0.0, (end - speed) / (end - start)))
+        k = self.compensation
+        thrust, moment = b.wrench(state, reference, v, w, -k * self.force, -k * self.moment)
         rot = state.rotation
         command = b.command(thrust, moment, rot)
 

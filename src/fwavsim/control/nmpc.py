@@ -1,29 +1,50 @@
-"""Nonlinear MPC on a cycle-averaged rigid-body model, solved by real-time iteration.
+"""Nonlinear MPC on a cycle-averaged rigid-body model, solved by real-time iteration,
+offset-free and scheduled on the airspeed.
 
 Model (:class:`CycleAveragedModel`): the 12-state rigid body ``x = (p, v, eta, w)``,
 position and velocity in the world (z-up), ZYX Euler angles ``eta = (roll, pitch, yaw)``
 and body (FLU) rates ``w``, driven by cycle-mean loads. The inputs ``u`` are the wingbeat
-channels as deviations from the hover trim: amplitude, differential amplitude, bias [rad]
-and differential split-cycle [-]. Body-frame force and moment::
+channels as deviations from the current trim wingbeat: amplitude, differential amplitude,
+bias [rad] and differential split-cycle [-]. With the parameters ``P`` (held over the
+horizon, set each update) the body-frame force and moment are::
 
-    F = (dFx_dbias u3, 0, W + dFz_damplitude u1) + A_v v_air
-    M = (dMx_ddiff_amplitude u2, dMy_dbias u3, dMz_ddiff_split_cycle u4) + B_v v_air + C_w w
+    F = (dFx_dbias u3, 0, T0 + dT_dA u1) + A_v R^T (v - v0)
+    M = (dMx u2, dMy u3, dMz u4) + B_v R^T (v - v0) + C_w w + d_M
 
-with ``v_air = R^T v`` (still air) and ``m dv/dt = R F - m g z``,
-``I dw/dt = M - w x I w``. The control derivatives come from the trim
-(:func:`fwavsim.sim.trim.trim`); :func:`identify_model` measures the rest on the simulator:
-``A_v``, ``B_v`` (force and moment per m/s of airspeed) on the tethered rig in uniform winds
-of +-``speed_m_s`` along each body axis, and ``C_w`` (the flapping counter-torque, per
+and ``m dv/dt = R F + f_ext - m g z``, ``I dw/dt = M - w x I w``. ``P`` holds the trim's
+collective ``T0`` and control derivatives, the external force ``f_ext`` [N] (world), the
+disturbance moment ``d_M`` [N m] (body) and the velocity ``v0`` [m/s] about which the
+airspeed terms are linearised. :func:`identify_model` measures ``A_v``, ``B_v`` (force
+and moment per m/s of airspeed) on the tethered rig in uniform winds of +-``speed_m_s``
+along each body axis at the hover trim, and ``C_w`` (the flapping counter-torque, per
 rad/s of body rate) from the first wingbeat's mean aerodynamic torque of a free vehicle
 started at the trim with a body rate about each axis, against one started at rest.
+At hover ``P`` is the hover trim's (``T0 = W``, no external load, ``v0 = 0``).
 
-Controller (:class:`NmpcController`): multiple shooting with one RK4 step per interval,
-a least-squares cost on the state, input and input-change errors (a constant Gauss-Newton
-Hessian), box bounds on the inputs and four linear rows per stage keeping
-``amplitude + |bias| + |differential| / 2`` inside the stroke limit. Each update is one
-SQP iteration (real-time iteration): linearise at the warm start (the last solution
-shifted by one control period), solve one QP with a structure-exploiting solver, take the
-full step. Velocity and rate are fed back as their mean over the last wingbeat, as in
+Scheduling and offset-free estimation (:class:`NmpcController` with an ``estimator``, a
+:class:`~fwavsim.control.pid_gs.PidGs`): each update the estimator's wind observer gives
+the airspeed along and across the heading, and its trim schedule the trim wingbeat at
+that airspeed (amplitude, bias, frequency, wing-pitch bias), its collective and control
+derivatives, and the modelled drag ``D`` [N] (world). So the model is linearised about
+the forward-flight trim of the current airspeed rather than hover's. A disturbance
+observer estimates what that model leaves unexplained: each update, the residual
+``sigma = (z - z_pred) / Ts`` of the wingbeat-mean velocity and rate ``z`` against the
+model's one-step prediction ``z_pred`` from the last update (with the input applied,
+without the disturbance terms), low-passed (first order, ``disturbance_cutoff_hz``), gives
+``d_F = m sigma_v`` and (with ``disturbance_moment``) ``d_M = I sigma_w``; ``f_ext = D +
+d_F``. It is the L1 augmentation's predictor (:mod:`fwavsim.control.l1`) with ``a = 0``:
+any ``a > 0`` leaves a steady estimate short by ``e^{-a Ts}`` of a constant disturbance,
+where offset-free control needs all of it. The reference attitude
+over the horizon tilts the thrust against ``f_ext`` too (differential flatness of
+``m a = T b3 + f_ext - m g z``), so the steady tilt a wind needs is asked for, not fought.
+
+Controller: multiple shooting with one RK4 step per interval, a least-squares cost on the
+state, input and input-change errors (a constant Gauss-Newton Hessian), box bounds on the
+inputs and four linear rows per stage keeping ``amplitude + |bias| + |differential| / 2``
+inside the stroke limit. Each update is one SQP iteration (real-time iteration):
+linearise at the warm start (the last solution shifted by one control period, its inputs
+moved with the trim), solve one QP with a structure-exploiting solver, take the full
+step. Velocity and rate are fed back as their mean over the last wingbeat, as in
 :class:`fwavsim.control.hover.HoverPID`.
 """
 
@@ -42,10 +63,15 @@ from fwavsim.sim.trim import STROKE_MARGIN_RAD, TrimResult
 
 if TYPE_CHECKING:
     from fwavsim.config.schema import VehicleConfig
+    from fwavsim.control.pid_gs import PidGs
     from fwavsim.sim.simulator import VehicleState
 
 NX, NU = 12, 4
 NZ = NX + NU
+# The model's parameters P (module docstring): trim collective [N] and control
+# derivatives, external force [N] (world), disturbance moment [N m] (body), v0 [m/s].
+P_COLLECTIVE, P_DT_DA, P_DMX, P_DMY, P_DMZ, P_FORCE, P_MOMENT, P_V0 = 0, 1, 2, 3, 4, 5, 8, 11
+P_SIZE = 14
 
 
 @dataclass(frozen=True)
@@ -87,43 +113,49 @@ class CycleAveragedModel:
             "moment_per_rate": self.moment_per_rate.tolist(),
         }
 
+    def hover_parameters(self) -> np.ndarray:
+        """The parameters ``P`` (:data:`P_SIZE`) of the hover trim: no external load."""
+        c = self.control
+        out = np.zeros(P_SIZE)
+        out[P_COLLECTIVE], out[P_DT_DA] = self.trim.weight_n, c["dFz_damplitude"]
+        out[P_DMX], out[P_DMY] = c["dMx_ddiff_amplitude"], c["dMy_dbias"]
+        out[P_DMZ] = c["dMz_ddiff_split_cycle"]
+        return out
+
     def dynamics(self):
-        """``f(x, u) -> dx/dt`` as a casadi Function (SX)."""
+        """``f(x, u, P) -> dx/dt`` as a casadi Function (SX; module docstring)."""
         import casadi as ca
 
-        x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+        x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("P", P_SIZE)
         v, eta, w = x[3:6], x[6:9], x[9:12]
-        c = self.control
         rot = _rotation(ca, eta)
-        v_air = rot.T @ v
+        v_air = rot.T @ (v - p[P_V0 : P_V0 + 3])
         force = ca.vertcat(
-            c["dFx_dbias"] * u[2], 0.0, self.trim.weight_n + c["dFz_damplitude"] * u[0]
+            self.control["dFx_dbias"] * u[2], 0.0, p[P_COLLECTIVE] + p[P_DT_DA] * u[0]
         )
         force += ca.DM(self.force_per_airspeed) @ v_air
-        moment = ca.vertcat(
-            c["dMx_ddiff_amplitude"] * u[1],
-            c["dMy_dbias"] * u[2],
-            c["dMz_ddiff_split_cycle"] * u[3],
-        )
+        moment = ca.vertcat(p[P_DMX] * u[1], p[P_DMY] * u[2], p[P_DMZ] * u[3])
         moment += ca.DM(self.moment_per_airspeed) @ v_air + ca.DM(self.moment_per_rate) @ w
+        moment += p[P_MOMENT : P_MOMENT + 3]
         inertia = ca.DM(self.inertia_kgm2)
-        acc = rot @ force / self.mass_kg - ca.vertcat(0.0, 0.0, self.gravity_m_s2)
+        acc = (rot @ force + p[P_FORCE : P_FORCE + 3]) / self.mass_kg
+        acc -= ca.vertcat(0.0, 0.0, self.gravity_m_s2)
         w_dot = (moment - ca.cross(w, inertia * w)) / inertia
         xdot = ca.vertcat(v, acc, _euler_rates(ca, eta, w), w_dot)
-        return ca.Function("f", [x, u], [xdot], ["x", "u"], ["xdot"])
+        return ca.Function("f", [x, u, p], [xdot], ["x", "u", "P"], ["xdot"])
 
     def discrete(self, dt_s: float):
-        """One RK4 step of ``dt_s`` [s]: ``F(x, u) -> x+`` as a casadi Function."""
+        """One RK4 step of ``dt_s`` [s]: ``F(x, u, P) -> x+`` as a casadi Function."""
         import casadi as ca
 
         f = self.dynamics()
-        x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
-        k1 = f(x, u)
-        k2 = f(x + 0.5 * dt_s * k1, u)
-        k3 = f(x + 0.5 * dt_s * k2, u)
-        k4 = f(x + dt_s * k3, u)
+        x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("P", P_SIZE)
+        k1 = f(x, u, p)
+        k2 = f(x + 0.5 * dt_s * k1, u, p)
+        k3 = f(x + 0.5 * dt_s * k2, u, p)
+        k4 = f(x + dt_s * k3, u, p)
         x_next = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return ca.Function("F", [x, u], [x_next], ["x", "u"], ["x_next"])
+        return ca.Function("F", [x, u, p], [x_next], ["x", "u", "P"], ["x_next"])
 
 
 def _rotation(ca, eta):
@@ -250,10 +282,16 @@ def _wrap(angle: float) -> float:
 class NmpcController:
     """SQP-RTI nonlinear MPC (see the module docstring) on ``model``; ``stroke_limit_rad``
     bounds amplitude + |bias| + |differential| / 2 (less :data:`STROKE_MARGIN_RAD`);
-    rate, horizon, weights, bounds and solver from ``config`` (the ``nmpc`` configuration).
+    rate, horizon, weights, bounds, solver and disturbance cut-off from ``config`` (the
+    ``nmpc`` configuration). With ``estimator`` (a
+    :class:`~fwavsim.control.pid_gs.PidGs` at the same rate, used for its wingbeat-mean
+    filter, wind observer and trim schedule only) the model and the trim are scheduled
+    on the estimated airspeed; without it they are the hover trim's.
 
     Each update's wall time [s] is appended to :attr:`solve_times_s`; :meth:`timing` sums
-    them up. Build it from a trim with :meth:`from_trim`.
+    them up. After each update :attr:`force_disturbance_n` (world) and
+    :attr:`moment_disturbance_nm` (body) hold the low-passed disturbance estimate. Build
+    it from a trim with :meth:`from_trim`.
     """
 
     def __init__(
@@ -262,46 +300,51 @@ class NmpcController:
         *,
         stroke_limit_rad: float,
         config: NmpcControllerConfig | None = None,
+        estimator: PidGs | None = None,
     ):
         import casadi as ca
 
         cfg = config if config is not None else NmpcControllerConfig()
         self.config, self.model, self.rate_hz = cfg, model, cfg.rate_hz
+        self.estimator = estimator
+        if estimator is not None and estimator.rate_hz != cfg.rate_hz:
+            raise ValueError("nmpc: the estimator must run at the controller's rate")
         n = self.steps = cfg.steps
         self.dt = cfg.horizon_s / n
-        trim = model.trim.command
-        self.trim_command = trim
-        limit = self.stroke_limit = stroke_limit_rad - STROKE_MARGIN_RAD
+        self.trim_command = model.trim.command
+        self.stroke_limit = stroke_limit_rad - STROKE_MARGIN_RAD
         step = model.discrete(self.dt)
+        self._f = model.dynamics()
 
         # The stage state z = (x, previous input) keeps the input-change cost stage-wise
         # (the structure the QP solvers exploit); z0 is fixed to the measurement.
         zs = [ca.SX.sym(f"z{k}", NZ) for k in range(n + 1)]
         us = [ca.SX.sym(f"u{k}", NU) for k in range(n)]
         x_ref = ca.SX.sym("x_ref", NX, n + 1)
+        model_p = ca.SX.sym("P", P_SIZE)
         q = ca.DM(
             [*cfg.position_weight, *cfg.velocity_weight, *cfg.attitude_weight, *cfg.rate_weight]
         )
         r, rd = ca.DM(cfg.input_weight), ca.DM(cfg.input_rate_weight)
         # Stroke limit on each stage: da + sb db + sd dd / 2 <= limit - A0 - sb b0.
-        signs = [(sb, sd) for sb in (1.0, -1.0) for sd in (1.0, -1.0)]
-        amp_rows = ca.DM([[1.0, 0.5 * sd, sb, 0.0] for sb, sd in signs])
-        amp_ub = [limit - trim.amplitude_rad - sb * trim.bias_rad for sb, _ in signs]
-        cost, g, ubg = 0.0, [], []
+        self._signs = [(sb, sd) for sb in (1.0, -1.0) for sd in (1.0, -1.0)]
+        amp_rows = ca.DM([[1.0, 0.5 * sd, sb, 0.0] for sb, sd in self._signs])
+        cost, g = 0.0, []
         w = []
         for k in range(n):
             e = zs[k][:NX] - x_ref[:, k]
             du = us[k] - zs[k][NX:]
             cost += ca.sum1(q * e**2) + ca.sum1(r * us[k] ** 2) + ca.sum1(rd * du**2)
             w += [zs[k], us[k]]
-            g += [zs[k + 1] - ca.vertcat(step(zs[k][:NX], us[k]), us[k]), amp_rows @ us[k]]
-            ubg += [0.0] * NZ + amp_ub
+            g += [zs[k + 1] - ca.vertcat(step(zs[k][:NX], us[k], model_p), us[k])]
+            g += [amp_rows @ us[k]]
         e = zs[n][:NX] - x_ref[:, n]
         cost += cfg.terminal_factor * ca.sum1(q * e**2)
         w.append(zs[n])
-        w, g, p = ca.vertcat(*w), ca.vertcat(*g), ca.vec(x_ref)
-        self.lbg = np.array([0.0 if i % (NZ + 4) < NZ else -np.inf for i in range(g.numel())])
-        self.ubg = np.array(ubg)
+        w, g = ca.vertcat(*w), ca.vertcat(*g)
+        p = ca.vertcat(ca.vec(x_ref), model_p)
+        self._dynamic_rows = np.array([i % (NZ + 4) < NZ for i in range(g.numel())])
+        self.lbg = np.where(self._dynamic_rows, 0.0, -np.inf)
         hessian, gradient = ca.hessian(cost, w)
         self.hessian = ca.Function("H", [w, p], [hessian])(np.zeros(w.numel()), np.zeros(p.numel()))
         self.qp_data = ca.Function("qp_data", [w, p], [gradient, g, ca.jacobian(g, w)])
@@ -324,28 +367,9 @@ class NmpcController:
             {"h": self.hessian.sparsity(), "a": ca.jacobian(g, w).sparsity()},
             options,
         )
-
-        # Input boxes (deviations from the trim): bias, differential, split as hover-pid.
-        max_bias = cfg.max_bias_fraction * limit
-        u_lo = [
-            0.1 - trim.amplitude_rad,
-            -cfg.max_diff_fraction * trim.amplitude_rad,
-            -max_bias - trim.bias_rad,
-            -cfg.max_diff_split,
-        ]
-        u_hi = [
-            limit - trim.amplitude_rad,
-            cfg.max_diff_fraction * trim.amplitude_rad,
-            max_bias - trim.bias_rad,
-            cfg.max_diff_split,
-        ]
-        stage_lo, stage_hi = [-np.inf] * NZ + u_lo, [np.inf] * NZ + u_hi
-        self.lbw = np.array(stage_lo * n + [-np.inf] * NZ)
-        self.ubw = np.array(stage_hi * n + [np.inf] * NZ)
-        self.u_lo, self.u_hi = np.array(u_lo), np.array(u_hi)
         self.nw = w.numel()
 
-        window = max(1, round(self.rate_hz / trim.frequency_hz))
+        window = max(1, round(self.rate_hz / self.trim_command.frequency_hz))
         self._history = np.zeros((window, 6))
         self._filled = 0
         self._yaw = 0.0
@@ -353,6 +377,16 @@ class NmpcController:
         self.u_prev = np.zeros(NU)
         self.solve_times_s: list[float] = []
         self.qp_failures = 0
+
+        # The trim point the inputs are deviations from, and the model's parameters.
+        self.parameters = model.hover_parameters()
+        self._trim_point = self._hover_point()
+        self._set_bounds(self._trim_point)
+        # Disturbance observer (module docstring); off with a cut-off of 0.
+        self._alpha = -math.expm1(-2.0 * math.pi * cfg.disturbance_cutoff_hz / self.rate_hz)
+        self._predicted: np.ndarray | None = None  # (v, w) the model expects next
+        self.force_disturbance_n = np.zeros(3)
+        self.moment_disturbance_nm = np.zeros(3)
 
     @classmethod
     def from_trim(
@@ -364,15 +398,41 @@ class NmpcController:
         air_density_kg_m3: float = 1.225,
         gravity_m_s2: float = 9.81,
         config: NmpcControllerConfig | None = None,
+        estimator: PidGs | None = None,
     ) -> NmpcController:
         """Identify the model of ``vehicle`` at ``trim`` (:func:`identify_model`) and build
-        the controller with the vehicle's stroke limit."""
+        the controller with the vehicle's stroke limit (and ``estimator``, see the class)."""
         model = identify_model(
             vehicle, trim, dt_s=dt_s, air_density_kg_m3=air_density_kg_m3, gravity_m_s2=gravity_m_s2
         )
         return cls(
-            model, stroke_limit_rad=math.radians(vehicle.joints.stroke_limit_deg), config=config
+            model,
+            stroke_limit_rad=math.radians(vehicle.joints.stroke_limit_deg),
+            config=config,
+            estimator=estimator,
         )
+
+    def _hover_point(self) -> np.ndarray:
+        """The hover trim as (amplitude, bias, frequency, pitch bias)."""
+        t = self.trim_command
+        return np.array([t.amplitude_rad, t.bias_rad, t.frequency_hz, t.pitch_bias_rad])
+
+    def _set_bounds(self, point: np.ndarray) -> None:
+        """Input boxes and stroke rows about the trim ``point`` (:meth:`_hover_point`'s
+        order); the bias and differential bounds are those of hover-pid."""
+        cfg, limit, n = self.config, self.stroke_limit, self.steps
+        amplitude, bias = point[0], point[1]
+        max_bias = cfg.max_bias_fraction * limit
+        diff = cfg.max_diff_fraction * amplitude
+        self.u_lo = np.array([0.1 - amplitude, -diff, -max_bias - bias, -cfg.max_diff_split])
+        self.u_hi = np.array([limit - amplitude, diff, max_bias - bias, cfg.max_diff_split])
+        stage_lo = np.concatenate([np.full(NZ, -np.inf), self.u_lo])
+        stage_hi = np.concatenate([np.full(NZ, np.inf), self.u_hi])
+        self.lbw = np.concatenate([np.tile(stage_lo, n), np.full(NZ, -np.inf)])
+        self.ubw = np.concatenate([np.tile(stage_hi, n), np.full(NZ, np.inf)])
+        amp_ub = [limit - amplitude - sb * bias for sb, _ in self._signs]
+        self.ubg = np.zeros(len(self._dynamic_rows))
+        self.ubg[~self._dynamic_rows] = np.tile(amp_ub, n)
 
     def timing(self) -> dict[str, float]:
         """Update wall times so far: count, median, p99 and max [s]."""
@@ -387,21 +447,84 @@ class NmpcController:
         }
 
     def measured_state(self, state: VehicleState) -> np.ndarray:
-        """The model state of ``state``: velocity and rate averaged over the last wingbeat,
-        yaw unwrapped against the previous update's."""
-        self._history[self._filled % len(self._history)] = np.concatenate(
-            [state.velocity_m_s, state.angular_velocity_rad_s]
-        )
-        self._filled += 1
-        mean = self._history[: min(self._filled, len(self._history))].mean(axis=0)
+        """The model state of ``state``: velocity and rate averaged over the last wingbeat
+        (by the estimator, which also advances its wind observer, where there is one), yaw
+        unwrapped against the previous update's."""
+        if self.estimator is not None:
+            velocity, rate = self.estimator.filtered(state)
+        else:
+            self._history[self._filled % len(self._history)] = np.concatenate(
+                [state.velocity_m_s, state.angular_velocity_rad_s]
+            )
+            self._filled += 1
+            mean = self._history[: min(self._filled, len(self._history))].mean(axis=0)
+            velocity, rate = mean[:3], mean[3:]
         eta = euler_zyx(state.rotation)
         eta[2] = self._yaw = self._yaw + _wrap(eta[2] - self._yaw)
-        return np.concatenate([state.position_m, mean[:3], eta, mean[3:]])
+        return np.concatenate([state.position_m, velocity, eta, rate])
+
+    def _schedule(self, x0: np.ndarray) -> np.ndarray:
+        """Set the model's parameters for this update (the scheduled trim, the external
+        force and disturbance estimates, ``v0``); return the trim point."""
+        params = self.parameters
+        if self.estimator is not None:
+            from fwavsim.control.pid_gs import (
+                _AMP,
+                _BIAS,
+                _COLL,
+                _DMX,
+                _DMY,
+                _DMZ,
+                _DT_DA,
+                _FREQ,
+                _PB,
+            )
+
+            row = self.estimator.point
+            point = np.array([row[_AMP], row[_BIAS], row[_FREQ], row[_PB]])
+            params[P_COLLECTIVE], params[P_DT_DA] = row[_COLL], row[_DT_DA]
+            params[P_DMX], params[P_DMY], params[P_DMZ] = row[_DMX], row[_DMY], row[_DMZ]
+            drag = self.estimator.drag_force_n
+        else:
+            point, drag = self._trim_point, np.zeros(3)
+        params[P_FORCE : P_FORCE + 3] = drag + self.force_disturbance_n
+        params[P_MOMENT : P_MOMENT + 3] = self.moment_disturbance_nm
+        params[P_V0 : P_V0 + 3] = x0[3:6]
+        return point
+
+    def _observe(self, x0: np.ndarray) -> None:
+        """Low-pass the residual of the last period (module docstring) into the
+        disturbance estimate: the measured wingbeat-mean velocity and rate of ``x0``
+        against the model's one-step prediction from the last update."""
+        if self._predicted is None:
+            return
+        z = np.concatenate([x0[3:6], x0[9:12]])
+        sigma = (z - self._predicted) * self.rate_hz
+        m, inertia = self.model.mass_kg, np.asarray(self.model.inertia_kgm2)
+        self.force_disturbance_n += self._alpha * (m * sigma[:3] - self.force_disturbance_n)
+        if self.config.disturbance_moment:
+            self.moment_disturbance_nm += self._alpha * (
+                inertia * sigma[3:] - self.moment_disturbance_nm
+            )
+
+    def _predict(self, x0: np.ndarray, u: np.ndarray) -> None:
+        """The model's (velocity, rate) one control period after ``x0`` with input ``u``
+        applied, without its disturbance terms (Euler: the period is short against the
+        wingbeat-mean dynamics)."""
+        if self.config.disturbance_cutoff_hz <= 0.0:
+            return
+        p = self.parameters.copy()
+        p[P_FORCE : P_FORCE + 3] -= self.force_disturbance_n
+        p[P_MOMENT : P_MOMENT + 3] = 0.0
+        xdot = np.asarray(self._f(x0, u, p)).ravel()
+        z = np.concatenate([x0[3:6], x0[9:12]])
+        self._predicted = z + np.concatenate([xdot[3:6], xdot[9:12]]) / self.rate_hz
 
     def reference_trajectory(self, reference: ReferenceSample, yaw_rad: float) -> np.ndarray:
         """States to track over the horizon, (NX, steps + 1): the reference extrapolated
-        with its velocity, acceleration (and jerk), the tilt its acceleration needs
-        (differential flatness) and its yaw unwrapped near ``yaw_rad``."""
+        with its velocity, acceleration (and jerk), the tilt its acceleration needs against
+        the model's external force (differential flatness) and its yaw unwrapped near
+        ``yaw_rad``."""
         tau = np.arange(self.steps + 1) * self.dt
         jerk = reference.jerk if reference.jerk is not None else np.zeros(3)
         a = reference.acceleration[:, None] + jerk[:, None] * tau
@@ -418,7 +541,8 @@ class NmpcController:
             * tau
         )
         yaw = yaw_rad + _wrap(reference.yaw_rad - yaw_rad)
-        thrust = a + np.array([[0.0], [0.0], [self.model.gravity_m_s2]])
+        external = self.parameters[P_FORCE : P_FORCE + 3] / self.model.mass_kg
+        thrust = a + (np.array([0.0, 0.0, self.model.gravity_m_s2]) - external)[:, None]
         c, s = math.cos(yaw), math.sin(yaw)
         forward, left = c * thrust[0] + s * thrust[1], -s * thrust[0] + c * thrust[1]
         roll = np.arctan2(-left, np.hypot(forward, thrust[2]))
@@ -427,10 +551,11 @@ class NmpcController:
         out[0:3], out[3:6], out[6], out[7], out[8] = p, v, roll, pitch, yaw
         return out
 
-    def _shift(self, x0: np.ndarray) -> None:
+    def _shift(self, x0: np.ndarray, offset: np.ndarray) -> None:
         """Warm start: the last solution moved on by one control period (or ``x0`` held,
-        the first time)."""
+        the first time), its inputs moved by ``offset`` (the old trim less the new one)."""
         n = self.steps
+        self.u_prev = self.u_prev + offset
         if self.states is None:
             z0 = np.concatenate([x0, self.u_prev])
             self.states, self.inputs = np.tile(z0, (n + 1, 1)), np.zeros((n, NU))
@@ -440,16 +565,26 @@ class NmpcController:
         self.states = np.column_stack(
             [np.interp(later, grid, self.states[:, j]) for j in range(NZ)]
         )
+        self.states[:, NX:] += offset
         index = np.minimum((later[:n] / self.dt + 1e-9).astype(int), n - 1)
-        self.inputs = self.inputs[index]
+        self.inputs = self.inputs[index] + offset
 
     def update(self, t_s: float, state: VehicleState, reference: ReferenceSample):
         """The wingbeat command for ``state`` at ``t_s`` [s]: one (or ``sqp_iterations``)
         SQP iterations; called every 1/rate_hz."""
         start = time.perf_counter()
         x0 = self.measured_state(state)
-        self._shift(x0)
-        params = self.reference_trajectory(reference, x0[8]).ravel(order="F")
+        self._observe(x0)
+        point = self._schedule(x0)
+        offset = np.zeros(NU)
+        offset[0], offset[2] = self._trim_point[0] - point[0], self._trim_point[1] - point[1]
+        if np.any(point != self._trim_point):
+            self._set_bounds(point)
+            self._trim_point = point
+        self._shift(x0, offset)
+        params = np.concatenate(
+            [self.reference_trajectory(reference, x0[8]).ravel(order="F"), self.parameters]
+        )
         n = self.steps
         lbw, ubw = self.lbw.copy(), self.ubw.copy()
         lbw[:NZ] = ubw[:NZ] = np.concatenate([x0, self.u_prev])
@@ -485,15 +620,19 @@ class NmpcController:
             self.states = None  # the next update's warm start begins from its state
         u = np.clip(self.inputs[0], self.u_lo, self.u_hi)
         self.u_prev = u
-        t = self.trim_command
-        bias = t.bias_rad + u[2]
-        amplitude = min(t.amplitude_rad + u[0], self.stroke_limit - abs(bias) - abs(u[1]) / 2)
+        bias = point[1] + u[2]
+        amplitude = min(point[0] + u[0], self.stroke_limit - abs(bias) - abs(u[1]) / 2)
         command = replace(
-            t,
-            amplitude_rad=amplitude,
+            self.trim_command,
+            frequency_hz=float(point[2]),
+            amplitude_rad=float(amplitude),
             differential_amplitude_rad=float(u[1]),
             bias_rad=float(bias),
             differential_split_cycle=float(u[3]),
+            pitch_bias_rad=float(point[3]),
         )
+        self._predict(x0, np.array([amplitude - point[0], u[1], u[2], u[3]]))
+        if self.estimator is not None:
+            self.estimator.record_applied(command, state.rotation)
         self.solve_times_s.append(time.perf_counter() - start)
         return command

@@ -266,6 +266,11 @@ class PidGs(HoverPID):
         return velocity, rate
 
     @property
+    def airspeeds_m_s(self) -> tuple[float, float]:
+        """The estimated airspeed [m/s] along and across the heading (last update)."""
+        return self._airspeeds
+
+    @property
     def drag_force_n(self) -> np.ndarray:
         """The modelled drag [N] (world) that the thrust vector's feed-forward cancels:
         ``-D(V_h) h - D_s(V_s) s`` along the heading ``h`` and across it ``s`` (a model force
@@ -309,8 +314,14 @@ class PidGs(HoverPID):
             differential_split_cycle=split,
             pitch_bias_rad=float(p[_PB]),
         )
-        self._force = self.applied(command)[0] * rot[:, 2]
+        self.record_applied(command, rot)
         return command
+
+    def record_applied(self, command: WingbeatCommand, rot: np.ndarray) -> None:
+        """Note the thrust vector [N] (world) that ``command`` applies at attitude ``rot``
+        for the next update's wind observer (a controller that uses this one as its
+        estimator, nmpc, calls it with its own command)."""
+        self._force = self.applied(command)[0] * rot[:, 2]
 
     def applied(self, command: WingbeatCommand) -> tuple[float, np.ndarray]:
         """The collective [N] and body moment [N m] that ``command`` gives through the

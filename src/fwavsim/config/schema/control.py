@@ -235,6 +235,27 @@ class L1ControllerConfig(PidGsControllerConfig):
     max_force_fraction: float = Field(
         0.5, gt=0.0, le=2.0, description="compensating force bound, fraction of the weight"
     )
+    fade_start_m_s: float = Field(
+        1.0,
+        ge=0.0,
+        le=50.0,
+        description="with baseline pid-gs: full compensation below this airspeed [m/s]",
+    )
+    fade_end_m_s: float = Field(
+        2.0,
+        gt=0.0,
+        le=50.0,
+        description="with baseline pid-gs: none above this airspeed [m/s] (linear between)",
+    )
+
+    @model_validator(mode="after")
+    def _fade_ordered(self) -> L1ControllerConfig:
+        if self.fade_end_m_s <= self.fade_start_m_s:
+            raise ValueError(
+                f"fade_end_m_s={self.fade_end_m_s} must exceed "
+                f"fade_start_m_s={self.fade_start_m_s} [m/s]"
+            )
+        return self
 
 
 class OpenLoopControllerConfig(Strict):
@@ -257,7 +278,7 @@ class NmpcControllerConfig(Strict):
     steps: int = Field(25, ge=5, le=200, description="shooting intervals over the horizon")
     position_weight: Gains3 = Field((400.0, 400.0, 400.0), description="world x, y, z [1/m^2]")
     velocity_weight: Gains3 = Field((20.0, 20.0, 20.0), description="world [s^2/m^2]")
-    attitude_weight: Gains3 = Field((2.0, 2.0, 20.0), description="roll, pitch, yaw [1/rad^2]")
+    attitude_weight: Gains3 = Field((10.0, 10.0, 20.0), description="roll, pitch, yaw [1/rad^2]")
     rate_weight: Gains3 = Field((0.05, 0.05, 0.05), description="body rates [s^2/rad^2]")
     input_weight: tuple[Gain, Gain, Gain, Gain] = Field(
         (1.0, 1.0, 1.0, 10.0), description="amplitude, diff. amplitude, bias, diff. split"
@@ -280,6 +301,17 @@ class NmpcControllerConfig(Strict):
     )
     sqp_iterations: int = Field(
         1, ge=1, le=10, description="SQP iterations per update (1: real-time iteration)"
+    )
+    scheduled: bool = Field(
+        True,
+        description="model and trim scheduled on the airspeed of pid-gs's wind observer "
+        "(its default schedule); false: the hover trim's",
+    )
+    disturbance_cutoff_hz: float = Field(
+        1.0, ge=0.0, le=20.0, description="disturbance estimate's low-pass [Hz]; 0: none"
+    )
+    disturbance_moment: bool = Field(
+        False, description="estimate a moment disturbance too (else the force alone)"
     )
 
 
