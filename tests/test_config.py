@@ -457,16 +457,16 @@ def test_dataset_manifest_size_bounded():
 
     cfg = load_episode("room-sensors")
     files = episode_file_count(cfg)
-    assert files == 16 + 5 * 61 + 4 * 61  # streams + 61 scans and 61 frames of 6 s at 10 Hz
+    assert files == 18 + 5 * 61 + 4 * 61  # streams + 61 scans and 61 frames of 6 s at 10 Hz
     data = cfg.model_dump(mode="json")
     data["episodes"] = 100000
     with pytest.raises(ConfigError) as info:
         episode_from_dict(data)
     msg = str(info.value)
-    assert "episodes x files per episode = 100000 x 565 = 56,500,000" in msg
-    assert "~31.6 GiB of memory" in msg and "at most 4,000,000" in msg
+    assert "episodes x files per episode = 100000 x 567 = 56,700,000" in msg
+    assert "~31.7 GiB of memory" in msg and "at most 4,000,000" in msg
     data["episodes"] = MAX_MANIFEST_ENTRIES // files
-    assert episode_from_dict(data).episodes == 7079
+    assert episode_from_dict(data).episodes == 7054
     assert episode_from_dict({**default_episode_dict(), "episodes": 100000}).episodes == 100000
     assert manifest_bytes(1000) == 600_000
 

@@ -139,7 +139,8 @@ def test_the_control_study_runs_through_the_cli(tmp_path):
     assert bad.returncode == 2 and "--winds" in bad.stderr and "Traceback" not in bad.stderr
 
 
-def test_the_control_study_flies_another_vehicle_on_the_imu_estimate(tmp_path):
+@pytest.mark.parametrize("controller_input", ["imu-propagated", "mocap-ekf"])
+def test_the_control_study_flies_another_vehicle_on_an_estimate(tmp_path, controller_input):
     out = tmp_path / "study"
     done = _study_cli(
         tmp_path,
@@ -156,14 +157,16 @@ def test_the_control_study_flies_another_vehicle_on_the_imu_estimate(tmp_path):
         "--vehicle",
         "purdue-hummingbird",
         "--controller-input",
-        "imu-propagated",
+        controller_input,
         duration_s=0.3,
     )
     assert done.returncode == 0, done.stderr
-    meta = open_episode(next((out / "cells").iterdir()) / "episode_0000").meta
+    episode = open_episode(next((out / "cells").iterdir()) / "episode_0000")
+    meta = episode.meta
     assert meta["config"]["vehicle"]["name"] == "purdue-hummingbird"
-    assert meta["controller_input"] == "imu-propagated"
+    assert meta["controller_input"] == controller_input
     assert meta["config"]["sensors"]["imu"] is not None
+    assert (meta["config"]["sensors"]["mocap"] is not None) == (controller_input == "mocap-ekf")
 
 
 def test_a_trained_study_resumes_the_models_it_finished(tmp_path):

@@ -31,7 +31,7 @@ from fwavsim.config.schema import (
     PpoControllerConfig,
 )
 from fwavsim.control.custom import ControllerContext, custom_controller
-from fwavsim.control.estimator import ImuPropagator
+from fwavsim.control.estimator import ImuPropagator, MocapEkf
 from fwavsim.control.hover import HoverPID, OpenLoop
 from fwavsim.control.l1 import L1Augmented
 from fwavsim.control.pid_gs import build_pid_gs
@@ -51,6 +51,7 @@ from fwavsim.sensors.lidar import (
     spinning_pattern,
     unit_vectors,
 )
+from fwavsim.sensors.mocap import MocapSensor
 from fwavsim.sim.episode import EpisodeSummary, run_episode
 from fwavsim.sim.seeding import component_rng, episode_seed_sequence
 from fwavsim.sim.simulator import Simulator
@@ -229,6 +230,21 @@ def make_sensors(cfg: EpisodeConfig, root, sim: Simulator) -> list:
         )
     if cfg.sensors.lidar is not None:
         sensors.append(make_lidar(cfg.sensors.lidar, cfg.sim.dt_s, component_rng(root, "lidar")))
+    if cfg.sensors.mocap is not None:
+        m = cfg.sensors.mocap
+        sensors.append(
+            MocapSensor(
+                cfg.sim.dt_s,
+                component_rng(root, "mocap"),
+                rate_hz=m.rate_hz,
+                offset_s=m.offset_s,
+                latency_s=m.latency_s,
+                position_sigma_m=m.position_sigma_m,
+                attitude_sigma_rad=math.radians(m.attitude_sigma_deg),
+                dropout_probability=m.dropout_probability,
+                dropout_mean_frames=m.dropout_mean_frames,
+            )
+        )
     if cfg.sensors.camera is not None:
         scene = sim.vehicle.scene
         look = None if scene is None else scene.scene.appearance
@@ -499,6 +515,15 @@ def build_episode(
     elif isinstance(c, NmpcControllerConfig):
         from fwavsim.control.nmpc import NmpcController  # casadi: the nmpc extra
 
+        estimator = None
+        if c.scheduled:
+            estimator = build_pid_gs(
+                PidGsControllerConfig(rate_hz=c.rate_hz),
+                cfg.vehicle,
+                cfg.sim,
+                trim_result,
+                vehicle_inertia(sim),
+            )
         controller = NmpcController.from_trim(
             trim_result,
             cfg.vehicle,
@@ -506,6 +531,7 @@ def build_episode(
             air_density_kg_m3=cfg.sim.air_density_kg_m3,
             gravity_m_s2=cfg.sim.gravity_m_s2,
             config=c,
+            estimator=estimator,
         )
     elif isinstance(c, L1ControllerConfig):  # before pid-gs and hover-pid: it subclasses both
         if c.baseline == "pid-gs":
@@ -525,6 +551,7 @@ def build_episode(
             force_cutoff_hz=c.force_cutoff_hz,
             moment_cutoff_hz=c.moment_cutoff_hz,
             max_force_fraction=c.max_force_fraction,
+            fade_speeds_m_s=(c.fade_start_m_s, c.fade_end_m_s),
         )
     elif isinstance(c, PpoControllerConfig):
         controller = build_ppo(c, cfg, trim_result, vehicle_inertia(sim))
@@ -548,6 +575,10 @@ def build_episode(
     if cfg.controller_input == "imu-propagated":
         imu = next(s for s in sensors if isinstance(s, ImuSensor))
         estimator = ImuPropagator.for_simulator(sim, imu)
+    elif cfg.controller_input == "mocap-ekf":
+        imu = next(s for s in sensors if isinstance(s, ImuSensor))
+        mocap = next(s for s in sensors if isinstance(s, MocapSensor))
+        estimator = MocapEkf.for_sensors(sim, imu, mocap)
     return EpisodeSetup(sim, controller, reference, trim_result, sensors, parameters, estimator)
 
 

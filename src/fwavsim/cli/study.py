@@ -91,7 +91,11 @@ def study_control(
         str | None, typer.Option(help="fly this vehicle preset or TOML instead of CONFIG's")
     ] = None,
     controller_input: Annotated[
-        str, typer.Option(help="true-state | imu-propagated (adds CONFIG's IMU or the default)")
+        str,
+        typer.Option(
+            help="true-state | imu-propagated | mocap-ekf (adds CONFIG's IMU and motion "
+            "capture, or the defaults)"
+        ),
     ] = "true-state",
 ) -> None:
     """The control benchmark: each controller tracks CONFIG's reference in each mean wind
@@ -109,8 +113,10 @@ def study_control(
     if vehicle is not None:
         base["vehicle"] = load_vehicle(vehicle).model_dump(mode="json")
     base["controller_input"] = controller_input
-    if controller_input == "imu-propagated" and base["sensors"]["imu"] is None:
+    if controller_input != "true-state" and base["sensors"]["imu"] is None:
         base["sensors"]["imu"] = {}
+    if controller_input == "mocap-ekf" and base["sensors"].get("mocap") is None:
+        base["sensors"]["mocap"] = {}
     names = _names(controllers, "--controllers")
     wind_speeds = _floats(winds, "--winds", 0.0, 20.0)
     with bad_input():  # a ConfigError among them: an unknown controller type

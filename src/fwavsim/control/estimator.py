@@ -1,5 +1,6 @@
-"""Strapdown IMU propagation: the fuselage state a controller sees when it is given the
-IMU-propagated estimate (``controller_input = "imu-propagated"``) instead of the truth.
+"""State estimates a controller can fly on instead of the truth: strapdown IMU
+propagation (``controller_input = "imu-propagated"``, :class:`ImuPropagator`) and motion
+capture fused with the IMU in an error-state EKF (``"mocap-ekf"``, :class:`MocapEkf`).
 
 The propagator starts from the true state at the episode start (position, velocity,
 attitude and body rate at t = 0) and from then on uses only the IMU's measured specific
@@ -109,6 +110,12 @@ class ImuPropagator:
         q /= np.linalg.norm(q)
         return q, self.p_imu + (self.v_imu + 0.5 * dv) * seconds, self.v_imu + dv
 
+    def observe(self, sensor, tick: int, row: np.ndarray) -> None:
+        """Take the row ``sensor`` gave at ``tick`` (the episode runner hands every row
+        of every sensor): this one's IMU rows are integrated, the rest ignored."""
+        if sensor is self.sensor:
+            self.update(tick, row)
+
     def update(self, tick: int, row: np.ndarray) -> None:
         """Integrate the IMU sample ``row`` (its first six columns: specific force [m/s^2],
         rate [rad/s], IMU frame) that closes the window ending at ``tick``."""
@@ -132,3 +139,171 @@ class ImuPropagator:
             v_imu - rot @ np.cross(self.rate, self.lever_arm),
             self.rate.copy(),
         )
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """The cross-product matrix ``[v]x`` of ``v`` (3,)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+# Floors of the EKF's noise [per-sample m/s^2 and rad/s; m, rad], so that an ideal IMU or
+# a noiseless tracker still gives a well-posed filter.
+_ACCEL_FLOOR, _GYRO_FLOOR = 0.05, 0.005
+_POSITION_FLOOR, _ATTITUDE_FLOOR = 1e-4, np.radians(0.05)
+# Mahalanobis gate of a mocap frame (chi-square, 6 dof; 1e-9 false-rejection odds).
+MOCAP_GATE = 60.0
+
+
+class MocapEkf(ImuPropagator):
+    """Motion capture fused with the IMU: an error-state EKF (``controller_input =
+    "mocap-ekf"``), the input FWAV labs fly their controllers on.
+
+    Nominal state: the strapdown mechanisation of :class:`ImuPropagator` (fuselage
+    attitude ``q``, the IMU point's position and velocity, world) on bias-corrected
+    readings, plus the accelerometer and gyro biases ``b_a``, ``b_g`` (fuselage frame).
+    Error state ``(dp, dv, dth, db_a, db_g)`` (15), ``q_true = q (x) exp(dth)``; per IMU
+    sample of period ``T``, ``F = I + A T`` with ``dp' = dv``, ``dv' = -R [f]x dth - R
+    db_a``, ``dth' = -[w]x dth - db_g``, and the process noise of the IMU's own model (its
+    per-sample white noise integrated over ``T``, its bias random walks). A mocap frame
+    (:class:`fwavsim.sensors.mocap.MocapSensor`) of the fuselage pose is applied
+    ``latency_s`` after its capture, when a lab's controller would have it: its
+    innovation is taken against the nominal state stored at the capture tick (the last
+    IMU sample at or before it), and the correction, with the gain of the present
+    covariance, is added to the present state (the standard treatment of a short
+    measurement delay, exact when the error changes little over it). Position rows
+    ``H = [I, 0, R [r]x, 0, 0]`` (the IMU point is ``r`` from the fuselage origin),
+    attitude rows ``[0, 0, I, 0, 0]``; Joseph-form update; frames beyond a Mahalanobis
+    gate (:data:`MOCAP_GATE`) are rejected and counted (:attr:`rejected`), dropped frames
+    skipped. Starts from the true state (an initialised filter), as the propagator.
+    """
+
+    def __init__(
+        self,
+        sensor: ImuSensor,
+        mocap,
+        lever_arm_m: np.ndarray,
+        mount_rotation: np.ndarray,
+        gravity_m_s2: np.ndarray,
+        dt_s: float,
+    ):
+        super().__init__(sensor, lever_arm_m, mount_rotation, gravity_m_s2, dt_s)
+        self.mocap = mocap
+        n = sensor.noise
+        white = sensor.model.white  # per-sample sigma: accelerometer (3), gyro (3)
+        self.accel_sigma = max(float(white[0]), _ACCEL_FLOOR)
+        self.gyro_sigma = max(float(white[3]), _GYRO_FLOOR)
+        self.accel_walk, self.gyro_walk = n.accel_random_walk, n.gyro_random_walk
+        self.bias_std = (max(n.accel_turn_on_bias, 0.01), max(n.gyro_turn_on_bias, 1e-3))
+        self.measurement_var = np.array(
+            [max(mocap.position_sigma, _POSITION_FLOOR) ** 2] * 3
+            + [max(mocap.attitude_sigma, _ATTITUDE_FLOOR) ** 2] * 3
+        )
+
+    @classmethod
+    def for_sensors(cls, sim: Simulator, imu: ImuSensor, mocap) -> MocapEkf:
+        """The filter of ``imu`` and ``mocap`` on ``sim``'s vehicle (mount from its site)."""
+        site = sim.model.site("imu")
+        return cls(
+            imu, mocap, site.pos.copy(), _matrix(site.quat), sim.model.opt.gravity.copy(), sim.dt
+        )
+
+    def reset(self, state: VehicleState, tick: int) -> None:
+        super().reset(state, tick)
+        self.bias_accel = np.zeros(3)
+        self.bias_gyro = np.zeros(3)
+        self.cov = np.diag(
+            [1e-6] * 3
+            + [0.05**2] * 3
+            + [np.radians(1.0) ** 2] * 3
+            + [self.bias_std[0] ** 2] * 3
+            + [self.bias_std[1] ** 2] * 3
+        )
+        self.history: dict[int, tuple[np.ndarray, np.ndarray]] = {tick: (self.q, self.p_imu)}
+        self.pending: list[tuple[int, int, np.ndarray]] = []  # (usable at, captured, row)
+        self.applied = self.rejected = 0
+
+    def observe(self, sensor, tick: int, row: np.ndarray) -> None:
+        if sensor is self.sensor:
+            self.update(tick, row)
+        elif sensor is self.mocap and row[7] > 0.5:
+            self.pending.append((tick + self.mocap.latency_ticks, tick, row.copy()))
+            self._apply_due(tick)
+
+    def update(self, tick: int, row: np.ndarray) -> None:
+        """Propagate the nominal state and the covariance with the IMU sample ``row``
+        closing the window ending at ``tick``, then apply the mocap frames now due."""
+        seconds = (tick - self.tick) * self.dt
+        corrected = np.array(row[:6], dtype=float)
+        corrected[0:3] -= self.mount.T @ self.bias_accel
+        corrected[3:6] -= self.mount.T @ self.bias_gyro
+        super().update(tick, corrected)
+        rot = _matrix(self.q)
+        a = np.zeros((15, 15))
+        a[0:3, 3:6] = np.eye(3)
+        a[3:6, 6:9] = -rot @ _skew(self.force)
+        a[3:6, 9:12] = -rot
+        a[6:9, 6:9] = -_skew(self.rate)
+        a[6:9, 12:15] = -np.eye(3)
+        f = np.eye(15) + a * seconds
+        q = np.zeros(15)
+        q[3:6] = (self.accel_sigma * seconds) ** 2
+        q[6:9] = (self.gyro_sigma * seconds) ** 2
+        q[9:12] = self.accel_walk**2 * seconds
+        q[12:15] = self.gyro_walk**2 * seconds
+        self.cov = f @ self.cov @ f.T + np.diag(q)
+        self.history[tick] = (self.q, self.p_imu)
+        # Keep what a frame still in flight may need: the latency and two mocap periods.
+        horizon = self.mocap.latency_ticks + 2 * self.mocap.clock.period_ticks
+        for old in [t for t in self.history if t < tick - horizon]:
+            del self.history[old]
+        self._apply_due(tick)
+
+    def state(self, tick: int) -> VehicleState:
+        self._apply_due(tick)
+        return super().state(tick)
+
+    def _apply_due(self, tick: int) -> None:
+        """Apply every pending frame usable at ``tick``, in capture order."""
+        due = [p for p in self.pending if p[0] <= tick]
+        if not due:
+            return
+        self.pending = [p for p in self.pending if p[0] > tick]
+        for _, captured, row in sorted(due, key=lambda p: p[1]):
+            self._correct(captured, row)
+
+    def _correct(self, captured: int, row: np.ndarray) -> None:
+        """The EKF update with the mocap frame ``row`` captured at ``captured``."""
+        stored = [t for t in self.history if t <= captured]
+        if not stored:
+            return  # captured before the history kept: too old to use
+        q_then, p_then = self.history[max(stored)]
+        rot = _matrix(q_then)
+        innovation = np.zeros(6)
+        innovation[0:3] = row[0:3] - (p_then - rot @ self.lever_arm)
+        conj = q_then * np.array([1.0, -1.0, -1.0, -1.0])
+        dq = _mul(conj, row[3:7])
+        if dq[0] < 0.0:
+            dq = -dq
+        innovation[3:6] = 2.0 * dq[1:4]
+        h = np.zeros((6, 15))
+        h[0:3, 0:3] = np.eye(3)
+        h[0:3, 6:9] = rot @ _skew(self.lever_arm)
+        h[3:6, 6:9] = np.eye(3)
+        s = h @ self.cov @ h.T + np.diag(self.measurement_var)
+        if innovation @ np.linalg.solve(s, innovation) > MOCAP_GATE:
+            self.rejected += 1
+            return
+        gain = np.linalg.solve(s, h @ self.cov).T
+        dx = gain @ innovation
+        self.p_imu = self.p_imu + dx[0:3]
+        self.v_imu = self.v_imu + dx[3:6]
+        self.q = _mul(self.q, quat_exp(dx[6:9]))
+        self.q /= np.linalg.norm(self.q)
+        self.bias_accel = self.bias_accel + dx[9:12]
+        self.bias_gyro = self.bias_gyro + dx[12:15]
+        # The latest reading, re-corrected with the new biases, is what extrapolates.
+        self.force = self.force - dx[9:12]
+        self.rate = self.rate - dx[12:15]
+        k = np.eye(15) - gain @ h
+        self.cov = k @ self.cov @ k.T + gain @ np.diag(self.measurement_var) @ gain.T
+        self.applied += 1

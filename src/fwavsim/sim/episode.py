@@ -184,17 +184,18 @@ def run_episode(
     of its samples: a camera's calibration and frames, LiDAR scans) go to every sink's
     ``write_sample``. ``progress`` receives the fraction done now and then.
 
-    ``estimator`` (:class:`fwavsim.control.estimator.ImuPropagator`, required when
-    ``cfg.controller_input`` is ``"imu-propagated"``) starts from the true state now, takes
-    every row of its ``sensor`` and gives the controller its estimate instead of the true
-    state; the state stream and the tracking error stay true.
+    ``estimator`` (:class:`fwavsim.control.estimator.ImuPropagator` or ``MocapEkf``,
+    required when ``cfg.controller_input`` is not ``"true-state"``) starts from the true
+    state now, is handed every sensor row (``observe(sensor, tick, row)``) and gives the
+    controller its estimate instead of the true state; the state stream and the tracking
+    error stay true.
 
     ``live`` sinks (the ROS 2 bridge) get each row as soon as it is made, before the
     controller update of its tick, instead of in chunks (samples as the others), and
     ``flush()`` once the last rows are in; rows a divergence drops from the files have
     been sent to them already.
     """
-    if (estimator is not None) != (cfg.controller_input == "imu-propagated"):
+    if (estimator is not None) != (cfg.controller_input != "true-state"):
         raise ValueError(
             f"controller_input={cfg.controller_input!r} "
             + ("needs an estimator" if estimator is None else "takes no estimator")
@@ -244,8 +245,8 @@ def run_episode(
                 buf.t_us[buf.n] = getattr(sensor, "row_tick", tick) * dt_us
                 buf.rows[buf.n] = row
                 buf.n += 1
-                if estimator is not None and sensor is estimator.sensor:
-                    estimator.update(tick, row)
+                if estimator is not None:
+                    estimator.observe(sensor, tick, row)
             hand_over(sensor)
 
     errors = []

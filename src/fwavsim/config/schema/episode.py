@@ -122,9 +122,9 @@ class RandomizeConfig(Strict):
 
 
 # Files of an episode besides its sensors' per-scan / per-frame files: a CSV and a Parquet
-# file for each stream (state, cycles, control, imu, lidar, camera) and meta.json,
-# scene.json, camera/camera_info.json (15); rounded up.
-EPISODE_STREAM_FILES = 16
+# file for each stream (state, cycles, control, imu, lidar, camera, mocap) and meta.json,
+# scene.json, camera/camera_info.json (17); rounded up.
+EPISODE_STREAM_FILES = 18
 # Memory per file entry of the dataset manifest (fwavsim.dataset keeps a size and SHA-256
 # for every file of every episode in memory and rewrites manifest.json after each episode):
 # measured ~440 B as Python dicts and ~140 B of JSON text, rounded up.
@@ -270,10 +270,11 @@ class EpisodeConfig(Strict):
     initial: InitialStateConfig = InitialStateConfig()
     reference: ReferenceConfig = ReferenceConfig()
     controller: ControllerConfig = HoverControllerConfig()
-    controller_input: Literal["true-state", "imu-propagated"] = Field(
+    controller_input: Literal["true-state", "imu-propagated", "mocap-ekf"] = Field(
         "true-state",
-        description="the controller's state: the truth or the IMU-propagated estimate "
-        "(fwavsim.control.estimator; needs sensors.imu)",
+        description="the controller's state: the truth, the IMU-propagated estimate (needs "
+        "sensors.imu) or motion capture fused with the IMU in an EKF (needs sensors.imu "
+        "and sensors.mocap); fwavsim.control.estimator",
     )
     logging: LoggingConfig = LoggingConfig()
     sensors: SensorsConfig = SensorsConfig()
@@ -359,6 +360,28 @@ class EpisodeConfig(Strict):
     def _estimate_needs_imu(self) -> EpisodeConfig:
         if self.controller_input == "imu-propagated" and self.sensors.imu is None:
             raise ValueError('controller_input = "imu-propagated" needs sensors.imu (an IMU)')
+        if self.controller_input == "mocap-ekf" and (
+            self.sensors.imu is None or self.sensors.mocap is None
+        ):
+            raise ValueError(
+                'controller_input = "mocap-ekf" needs sensors.imu and sensors.mocap '
+                "(an IMU and a motion-capture system)"
+            )
+        if self.sensors.mocap is not None:
+            m = self.sensors.mocap
+            period = 1.0 / (m.rate_hz * self.sim.dt_s)
+            if abs(period - round(period)) > 1e-6 * period:
+                raise ValueError(
+                    f"sensors.mocap.rate_hz={m.rate_hz} must divide the physics rate "
+                    f"1 / sim.dt_s = {1.0 / self.sim.dt_s:g} Hz into whole steps"
+                )
+            for name, value in (("latency_s", m.latency_s), ("offset_s", m.offset_s)):
+                steps = value / self.sim.dt_s
+                if abs(steps - round(steps)) > 1e-6:
+                    raise ValueError(
+                        f"sensors.mocap.{name}={value} must be a whole number of physics "
+                        f"steps of sim.dt_s={self.sim.dt_s} s"
+                    )
         return self
 
     @model_validator(mode="after")

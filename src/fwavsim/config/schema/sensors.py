@@ -1,4 +1,4 @@
-"""The sensors (``sensors``): the IMU, the LiDAR and the camera, their presets and
+"""The sensors (``sensors``): the IMU, the LiDAR, the camera and motion capture, their presets and
 the load-time checks of their working memory."""
 
 from __future__ import annotations
@@ -41,6 +41,26 @@ class ImuConfig(Strict):
         ge=0.0,
         le=100.0,
         description="extra accel noise per sample [m/s^2] per m/s of turbulence sigma",
+    )
+
+
+class MocapConfig(Strict):
+    """A motion-capture system (``fwavsim.sensors.mocap``): fuselage poses at ``rate_hz``
+    with noise, latency and dropouts in bursts; the defaults are a lab's Vicon or
+    OptiTrack setup (docs/control.md)."""
+
+    rate_hz: float = Field(100.0, ge=10.0, le=1000.0, description="frame rate, divides physics")
+    offset_s: float = Field(0.0, ge=0.0, le=10.0, description="first frame after it, whole steps")
+    latency_s: float = Field(
+        0.01, ge=0.0, le=0.2, description="capture to use [s], whole physics steps"
+    )
+    position_sigma_m: float = Field(5e-4, ge=0.0, le=0.1, description="per axis [m]")
+    attitude_sigma_deg: float = Field(0.2, ge=0.0, le=10.0, description="per axis [deg]")
+    dropout_probability: float = Field(
+        0.01, ge=0.0, le=0.5, description="a tracked frame starting a dropout"
+    )
+    dropout_mean_frames: float = Field(
+        3.0, ge=1.0, le=1000.0, description="mean dropout length [frames]"
     )
 
 
@@ -277,6 +297,7 @@ class SensorsConfig(Strict):
     imu: ImuConfig | None = None
     lidar: LidarConfig | None = None
     camera: CameraConfig | None = None
+    mocap: MocapConfig | None = None
 
     @model_validator(mode="after")
     def _camera_timing(self) -> SensorsConfig:
