@@ -58,16 +58,18 @@ def test_mocap_frames_are_noisy_poses_with_dropouts_in_bursts():
     assert len(t_us) == 199 and np.all(np.diff(t_us) == 10_000)  # 0.01 .. 1.99 s
     dropped = rows[:, 7] == 0.0
     assert np.all(np.isnan(rows[dropped, :7])) and not np.any(np.isnan(rows[~dropped]))
+    assert not np.any(np.isnan(rows[:, 8:]))  # the truth, dropped or not
     assert 0.08 < dropped.mean() < 0.3, dropped.mean()
     starts = np.count_nonzero(np.diff(dropped.astype(int)) == 1)
     assert dropped.sum() / max(starts, 1) > 2.0  # bursts, not single frames
     t_state, state = sink.table("state")
-    at = np.searchsorted(t_state, t_us[~dropped])
-    assert np.all(t_state[at] == t_us[~dropped])  # stamped at the capture tick
+    at = np.searchsorted(t_state, t_us)
+    assert np.all(t_state[at] == t_us)  # stamped at the capture tick, whose truth it has
     p = STATE_COLUMNS.index("px")
-    error = rows[~dropped, 0:3] - state[at, p : p + 3]
+    np.testing.assert_array_equal(rows[:, 8:15], state[at, p : p + 7])
+    error = rows[~dropped, 0:3] - rows[~dropped, 8:11]
     assert 2e-3 < error.std() < 4e-3, error.std()
-    q_true = state[at, p + 3 : p + 7]
+    q_true = rows[~dropped, 11:15]
     angle = 2.0 * np.arccos(np.clip(np.abs(np.sum(rows[~dropped, 3:7] * q_true, axis=1)), 0, 1))
     assert 1.0 < np.degrees(np.sqrt(np.mean(angle**2))) < 2.5  # sqrt(3) deg expected
 

@@ -7,7 +7,8 @@ sigma_q^2)`` per axis, a small rotation in the body frame), the tracked rigid bo
 the fuselage frame (the marker frame calibrated to it). Frames drop out in bursts, as
 when markers are occluded: a frame starts a dropout with probability ``p_drop``, and a
 dropout lasts a geometric number of frames of mean ``L``; a dropped frame has
-``valid = 0`` and NaN pose. The row is stamped at its capture tick; the system's
+``valid = 0`` and NaN pose. Every row carries the true pose of its capture tick
+(``true_*``). The row is stamped at its capture tick; the system's
 latency ``latency_s`` (camera exposure, processing, network) is when a consumer may use
 it: :class:`fwavsim.control.estimator.MocapEkf` applies a frame only that long after
 its capture. The true pose is in the state stream at the same tick.
@@ -31,7 +32,10 @@ class MocapSensor:
     consumer), noise from ``rng``."""
 
     name = "mocap"
-    columns: ClassVar[list[str]] = ["px", "py", "pz", "qw", "qx", "qy", "qz", "valid"]
+    columns: ClassVar[list[str]] = [
+        *("px", "py", "pz", "qw", "qx", "qy", "qz", "valid"),
+        *("true_px", "true_py", "true_pz", "true_qw", "true_qx", "true_qy", "true_qz"),
+    ]
 
     def __init__(
         self,
@@ -69,12 +73,13 @@ class MocapSensor:
         u_drop, u_continue = self.rng.random(2)
         noise = self.rng.standard_normal(6)
         self._dropped = (u_continue < self.p_continue) if self._dropped else (u_drop < self.p_drop)
-        if self._dropped:
-            return np.array([*([np.nan] * 7), 0.0])
         state = sim.base_state()
+        truth = [*state.position_m, *state.quaternion_wxyz]
+        if self._dropped:
+            return np.array([*([np.nan] * 7), 0.0, *truth])
         position = state.position_m + self.position_sigma * noise[:3]
         q = np.array(state.quaternion_wxyz, dtype=float)
         mujoco.mju_quatIntegrate(q, self.attitude_sigma * noise[3:], 1.0)  # q (x) exp(n_q)
         if q[0] < 0.0:
             q = -q
-        return np.array([*position, *q, 1.0])
+        return np.array([*position, *q, 1.0, *truth])
