@@ -26,16 +26,19 @@ reading.
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
+from fwavsim.control.hover import _cross
 from fwavsim.sensors.imu import ImuSensor
 from fwavsim.sim.simulator import Simulator, VehicleState
 
 
 def quat_exp(rotvec: np.ndarray) -> np.ndarray:
     """The unit quaternion (w, x, y, z) of rotation vector ``rotvec`` [rad] (exact)."""
-    angle = float(np.linalg.norm(rotvec))
+    angle = math.sqrt(rotvec[0] ** 2 + rotvec[1] ** 2 + rotvec[2] ** 2)
     if angle < 1e-12:
         return np.array([1.0, *(0.5 * rotvec)])  # first order; exact to rounding here
     return np.array([np.cos(0.5 * angle), *(np.sin(0.5 * angle) / angle * rotvec)])
@@ -93,7 +96,7 @@ class ImuPropagator:
         rot = _matrix(self.q)
         self.rate = np.asarray(state.angular_velocity_rad_s, dtype=float).copy()
         self.p_imu = state.position_m + rot @ self.lever_arm
-        self.v_imu = state.velocity_m_s + rot @ np.cross(self.rate, self.lever_arm)
+        self.v_imu = state.velocity_m_s + rot @ _cross(self.rate, self.lever_arm)
         self.force = -rot.T @ self.gravity  # unaccelerated until the first sample
         self.turn = np.zeros(3)  # the previous sample's angle [rad] and velocity [m/s] increments
         self.dv = np.zeros(3)
@@ -124,8 +127,8 @@ class ImuPropagator:
         self.rate = self.mount @ row[3:6]
         turn, dv = self.rate * seconds, self.force * seconds
         # Two-sample coning and sculling terms (the rotation within the window is in q_mid).
-        coning = np.cross(self.turn, turn) / 12.0
-        sculling = (np.cross(self.turn, dv) + np.cross(self.dv, turn)) / 12.0
+        coning = _cross(self.turn, turn) / 12.0
+        sculling = (_cross(self.turn, dv) + _cross(self.dv, turn)) / 12.0
         self.q, self.p_imu, self.v_imu = self._advance(seconds, coning, sculling)
         self.turn, self.dv, self.tick = turn, dv, tick
 
@@ -136,7 +139,7 @@ class ImuPropagator:
         return VehicleState(
             p_imu - rot @ self.lever_arm,
             q,
-            v_imu - rot @ np.cross(self.rate, self.lever_arm),
+            v_imu - rot @ _cross(self.rate, self.lever_arm),
             self.rate.copy(),
         )
 
