@@ -59,6 +59,7 @@ import numpy as np
 
 from fwavsim.config.schema import NmpcControllerConfig
 from fwavsim.control.base import ReferenceSample
+from fwavsim.control.pid_gs import COLUMNS as SCHEDULE_COLUMNS
 from fwavsim.sim.trim import STROKE_MARGIN_RAD, TrimResult
 
 if TYPE_CHECKING:
@@ -72,6 +73,22 @@ NZ = NX + NU
 # derivatives, external force [N] (world), disturbance moment [N m] (body), v0 [m/s].
 P_COLLECTIVE, P_DT_DA, P_DMX, P_DMY, P_DMZ, P_FORCE, P_MOMENT, P_V0 = 0, 1, 2, 3, 4, 5, 8, 11
 P_SIZE = 14
+# Where a pid-gs schedule row (SCHEDULE_COLUMNS) holds the trim point (amplitude, bias,
+# frequency, pitch bias) and the parameters P_COLLECTIVE .. P_DMZ.
+_POINT = [
+    SCHEDULE_COLUMNS.index(c)
+    for c in ("amplitude_rad", "bias_rad", "frequency_hz", "pitch_bias_rad")
+]
+_DERIVATIVES = [
+    SCHEDULE_COLUMNS.index(c)
+    for c in (
+        "collective_n",
+        "dT_damplitude",
+        "dMx_ddiff_amplitude",
+        "dMy_dbias",
+        "dMz_ddiff_split_cycle",
+    )
+]
 
 
 @dataclass(frozen=True)
@@ -468,22 +485,9 @@ class NmpcController:
         force and disturbance estimates, ``v0``); return the trim point."""
         params = self.parameters
         if self.estimator is not None:
-            from fwavsim.control.pid_gs import (
-                _AMP,
-                _BIAS,
-                _COLL,
-                _DMX,
-                _DMY,
-                _DMZ,
-                _DT_DA,
-                _FREQ,
-                _PB,
-            )
-
             row = self.estimator.point
-            point = np.array([row[_AMP], row[_BIAS], row[_FREQ], row[_PB]])
-            params[P_COLLECTIVE], params[P_DT_DA] = row[_COLL], row[_DT_DA]
-            params[P_DMX], params[P_DMY], params[P_DMZ] = row[_DMX], row[_DMY], row[_DMZ]
+            point = row[_POINT]
+            params[[P_COLLECTIVE, P_DT_DA, P_DMX, P_DMY, P_DMZ]] = row[_DERIVATIVES]
             drag = self.estimator.drag_force_n
         else:
             point, drag = self._trim_point, np.zeros(3)
