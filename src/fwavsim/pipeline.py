@@ -515,9 +515,9 @@ def build_episode(
     elif isinstance(c, NmpcControllerConfig):
         from fwavsim.control.nmpc import NmpcController  # casadi: the nmpc extra
 
-        estimator = None
+        scheduler = None  # the pid-gs whose filter, wind observer and schedule nmpc uses
         if c.scheduled:
-            estimator = build_pid_gs(
+            scheduler = build_pid_gs(
                 PidGsControllerConfig(rate_hz=c.rate_hz),
                 cfg.vehicle,
                 cfg.sim,
@@ -531,7 +531,7 @@ def build_episode(
             air_density_kg_m3=cfg.sim.air_density_kg_m3,
             gravity_m_s2=cfg.sim.gravity_m_s2,
             config=c,
-            estimator=estimator,
+            estimator=scheduler,
         )
     elif isinstance(c, L1ControllerConfig):  # before pid-gs and hover-pid: it subclasses both
         if c.baseline == "pid-gs":
