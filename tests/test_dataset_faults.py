@@ -468,3 +468,21 @@ def test_worker_counts_beyond_the_machine_are_refused(monkeypatch):
     monkeypatch.setattr(dataset, "WORKER_BYTES", 2**50)
     with pytest.raises(ValueError, match=r"would need about .* GiB"):
         dataset.check_backend("pool", 1)
+
+
+def test_a_worker_defers_its_abandon_out_of_a_finalizer():
+    """A SIGTERM that lands in a ``__del__`` (numba's compiler frees its objects there)
+    must not raise there: Python prints such an exception as "Exception ignored" with a
+    traceback and drops it, which a clean-clone run of the Ctrl-C test once showed. The
+    worker's handler recognises the finalizer and sends the signal again outside it."""
+    from fwavsim.dataset import in_finalizer
+
+    seen = []
+
+    class Dying:
+        def __del__(self):
+            seen.append(in_finalizer(sys._getframe()))
+
+    Dying()
+    assert seen == [True]
+    assert not in_finalizer(sys._getframe())

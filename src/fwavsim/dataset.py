@@ -529,6 +529,16 @@ def _die_with_parent(parent_pid: int) -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
+def in_finalizer(frame) -> bool:
+    """Whether ``frame`` runs inside an object's ``__del__`` (a finalizer, which Python
+    runs wherever garbage collection strikes, numba's compiler included)."""
+    while frame is not None:
+        if frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
+
+
 def _worker_main() -> None:
     """A worker: run the episodes its parent sends, until told to stop or abandoned."""
     abandoning = []
@@ -536,9 +546,15 @@ def _worker_main() -> None:
     def abandon(signum, frame):
         # Once: the parent-death signal and the watchdog may both send SIGTERM, and a
         # second exception would cut short the cleanup the first one started.
-        if not abandoning:
-            abandoning.append(signum)
-            raise _Abandon()
+        if abandoning:
+            return
+        if in_finalizer(frame):
+            # An exception raised in a finalizer is printed ("Exception ignored") and
+            # dropped: send the signal again a moment later, outside it.
+            threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+            return
+        abandoning.append(signum)
+        raise _Abandon()
 
     signal.signal(signal.SIGTERM, abandon)
     parent_pid, result_fd, lock_fd = (int(a) for a in sys.argv[1:4])
