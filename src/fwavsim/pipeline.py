@@ -572,13 +572,13 @@ def build_episode(
     reference = make_reference(cfg)
     sensors = make_sensors(cfg, root, sim)
     estimator = None
-    if cfg.controller_input == "imu-propagated":
+    if cfg.controller_input != "true-state":
         imu = next(s for s in sensors if isinstance(s, ImuSensor))
-        estimator = ImuPropagator.for_simulator(sim, imu)
-    elif cfg.controller_input == "mocap-ekf":
-        imu = next(s for s in sensors if isinstance(s, ImuSensor))
-        mocap = next(s for s in sensors if isinstance(s, MocapSensor))
-        estimator = MocapEkf.for_sensors(sim, imu, mocap)
+        if cfg.controller_input == "mocap-ekf":
+            mocap = next(s for s in sensors if isinstance(s, MocapSensor))
+            estimator = MocapEkf.for_sensors(sim, imu, mocap)
+        else:
+            estimator = ImuPropagator.for_simulator(sim, imu)
     return EpisodeSetup(sim, controller, reference, trim_result, sensors, parameters, estimator)
 
 

@@ -197,10 +197,12 @@ class MocapEkf(ImuPropagator):
         self.gyro_sigma = max(float(white[3]), _GYRO_FLOOR)
         self.accel_walk, self.gyro_walk = n.accel_random_walk, n.gyro_random_walk
         self.bias_std = (max(n.accel_turn_on_bias, 0.01), max(n.gyro_turn_on_bias, 1e-3))
-        self.measurement_var = np.array(
+        self.measurement_cov = np.diag(
             [max(mocap.position_sigma, _POSITION_FLOOR) ** 2] * 3
             + [max(mocap.attitude_sigma, _ATTITUDE_FLOOR) ** 2] * 3
         )
+        # The history a frame still in flight may need: the latency and two mocap periods.
+        self.history_ticks = mocap.latency_ticks + 2 * mocap.clock.period_ticks
 
     @classmethod
     def for_sensors(cls, sim: Simulator, imu: ImuSensor, mocap) -> MocapEkf:
@@ -255,9 +257,7 @@ class MocapEkf(ImuPropagator):
         q[12:15] = self.gyro_walk**2 * seconds
         self.cov = f @ self.cov @ f.T + np.diag(q)
         self.history[tick] = (self.q, self.p_imu)
-        # Keep what a frame still in flight may need: the latency and two mocap periods.
-        horizon = self.mocap.latency_ticks + 2 * self.mocap.clock.period_ticks
-        for old in [t for t in self.history if t < tick - horizon]:
+        for old in [t for t in self.history if t < tick - self.history_ticks]:
             del self.history[old]
         self._apply_due(tick)
 
@@ -292,7 +292,7 @@ class MocapEkf(ImuPropagator):
         h[0:3, 0:3] = np.eye(3)
         h[0:3, 6:9] = rot @ _skew(self.lever_arm)
         h[3:6, 6:9] = np.eye(3)
-        s = h @ self.cov @ h.T + np.diag(self.measurement_var)
+        s = h @ self.cov @ h.T + self.measurement_cov
         if innovation @ np.linalg.solve(s, innovation) > MOCAP_GATE:
             self.rejected += 1
             return
@@ -308,5 +308,5 @@ class MocapEkf(ImuPropagator):
         self.force = self.force - dx[9:12]
         self.rate = self.rate - dx[12:15]
         k = np.eye(15) - gain @ h
-        self.cov = k @ self.cov @ k.T + gain @ np.diag(self.measurement_var) @ gain.T
+        self.cov = k @ self.cov @ k.T + gain @ self.measurement_cov @ gain.T
         self.applied += 1
