@@ -75,18 +75,29 @@ def main() -> None:
     except ConfigError as exc:
         error(str(exc))
         code = 2
-    if "cyclonedds" in sys.modules:
-        _exit_without_dds_teardown(code)
+    if "cyclonedds" in sys.modules or code in INTERRUPTED_CODES:
+        _exit_without_teardown(code)
     sys.exit(code)
 
 
-def _exit_without_dds_teardown(code) -> None:
-    """End the process without Python's finalizers once Cyclone DDS was used (the ROS 2
-    bridge). Cyclone can deadlock deleting its domain while a remote node's discovery
-    traffic arrives: the bridge stayed minutes after its summary, its main thread in
-    ``ddsi_stop`` waiting on the built-ins delivery queue, under a finalizer of the last
-    entity (seen with an rclpy node alive and the cores loaded). By now every file is
-    written and closed and the output lock released; the kernel frees the sockets."""
+# Exit statuses of a run that Ctrl-C (130) or SIGTERM (143) interrupted.
+INTERRUPTED_CODES = (130, 143)
+
+
+def _exit_without_teardown(code) -> None:
+    """End the process without Python's finalizers, where they are known to hang or crash
+    (by now every file is written and closed, the abandoned ones removed, and the output
+    lock released; the kernel frees the rest):
+
+    - once Cyclone DDS was used (the ROS 2 bridge): Cyclone can deadlock deleting its
+      domain while a remote node's discovery traffic arrives. The bridge stayed minutes
+      after its summary, its main thread in ``ddsi_stop`` waiting on the built-ins
+      delivery queue, under a finalizer of the last entity (seen with an rclpy node alive
+      and the cores loaded);
+    - after an interruption: a thread an extension had running when the signal came can
+      call into Python during finalization. ``train ppo`` stopped by SIGTERM once printed
+      its line and then aborted ("Fatal Python error: PyThreadState_Get: ... the GIL is
+      released", "runtime state: finalizing"), status -6 instead of 143."""
     if code is None:
         code = 0
     elif not isinstance(code, int):  # sys.exit("text"): print it, status 1
